@@ -1,0 +1,328 @@
+"""The per-tick robot state: every Pinocchio quantity the tasks need, computed once per tick.
+
+:class:`RobotState` is created once from a ``pin.Model`` with a free-flyer root joint and the
+names of the contact frames (and, optionally, of other frames to track, e.g. a swing foot).
+:meth:`RobotState.update` then runs Pinocchio's algorithms once per control tick and stores, in
+preallocated arrays:
+
+* the joint-space inertia matrix ``M`` (full, symmetric) and the nonlinear effects ``h`` (the
+  ``N(q, qd)`` of Eq. 1: Coriolis, centrifugal and gravity);
+* for every registered frame its placement ``oMf``, its 6D Jacobian ``J`` in
+  ``LOCAL_WORLD_ALIGNED`` (origin of the frame, world-aligned axes) and its drift ``J̇ v``
+  (the classical acceleration of the frame at ``qdd = 0``, same frame), used by Eq. 2;
+* the centre of mass ``x_G``, its velocity, its Jacobian and its drift;
+* the centroidal momentum ``h_G``, the centroidal momentum matrix ``H_G`` (Eq. 16) and
+  ``Ḣ_G v`` (Eq. 18);
+* total mass, gravity, joint position / velocity / torque limits.
+
+Conventions are Pinocchio's: ``q = [base position, base quaternion (x, y, z, w), joints]``,
+``v = [base linear velocity (LOCAL base frame), base angular velocity (LOCAL), joint
+velocities]``. The first 6 rows of ``M`` belong to the floating base (the Newton-Euler rows of
+Eq. 13), the last ``na`` rows to the actuated joints (Eq. 12).
+
+Tasks read from this object and never call Pinocchio's dynamics algorithms themselves.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from hidyn.errors import ConfigurationError, FrameNotFoundError, InputShapeError, NonFiniteInputError
+
+__all__ = ["RobotState"]
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+_UNBOUNDED = 1e30  # |limit| above this is treated as "no limit" (URDFs use 1.8e308)
+
+
+def _finite_limits(values: NDArray[np.float64], sign: float) -> NDArray[np.float64]:
+    """Replace Pinocchio's "no limit" sentinels (about ±1.8e308) by ±inf."""
+    out = np.array(values, dtype=float, copy=True)
+    out[np.abs(out) > _UNBOUNDED] = sign * np.inf
+    return out
+
+
+class RobotState:
+    """Kinematic and dynamic quantities of a floating-base robot for one control tick.
+
+    Args:
+        model: Pinocchio model whose first joint is a free flyer (``nq = 7 + na``,
+            ``nv = 6 + na``) and whose other joints all have one degree of freedom.
+        contact_frames: the contact frames. Either a sequence of frame names (the contact is then
+            named after its frame) or a mapping ``contact name -> frame name``.
+        frames: further frames whose placement, Jacobian and drift are needed (e.g. the swing
+            foot of a :class:`~hidyn.tasks.motion.FrameTask`). Contact frames are always
+            included.
+
+    Raises:
+        ConfigurationError: the model has no free-flyer root or has multi-DoF actuated joints.
+        FrameNotFoundError: a frame name is not in the model (the message lists valid ones).
+    """
+
+    def __init__(
+        self,
+        model: pin.Model,
+        contact_frames: Sequence[str] | Mapping[str, str],
+        frames: Sequence[str] = (),
+    ) -> None:
+        if model.njoints < 2 or model.joints[1].shortname() != "JointModelFreeFlyer":
+            raise ConfigurationError(
+                "RobotState: the model's first joint must be a free flyer "
+                "(build it with pin.JointModelFreeFlyer())"
+            )
+        if model.nq - 7 != model.nv - 6:
+            raise ConfigurationError(
+                f"RobotState: every actuated joint must have one degree of freedom "
+                f"(got nq={model.nq}, nv={model.nv})"
+            )
+        self.model: pin.Model = model
+        self.data: pin.Data = model.createData()
+        self.nq: int = model.nq
+        self.nv: int = model.nv
+        self.na: int = model.nv - 6
+
+        if isinstance(contact_frames, Mapping):
+            contacts = {str(k): str(f) for k, f in contact_frames.items()}
+        else:
+            contacts = {str(f): str(f) for f in contact_frames}
+        if len(contacts) == 0:
+            raise ConfigurationError("RobotState: at least one contact frame is required")
+        self.contact_names: tuple[str, ...] = tuple(contacts)
+        self.contact_frames: dict[str, str] = dict(contacts)
+
+        valid = [f.name for f in model.frames]
+        frame_names: list[str] = []
+        for f in list(contacts.values()) + list(frames):
+            if f not in frame_names:
+                frame_names.append(f)
+        self._frame_ids: dict[str, int] = {}
+        for f in frame_names:
+            if not model.existFrame(f):
+                raise FrameNotFoundError(
+                    f"RobotState: frame {f!r} is not in the model; valid frames: {valid}"
+                )
+            self._frame_ids[f] = model.getFrameId(f)
+        self.frame_names: tuple[str, ...] = tuple(frame_names)
+
+        nv = self.nv
+        self._q = pin.neutral(model)
+        self._v = np.zeros(nv)
+        self._a0 = np.zeros(nv)
+        self._M = np.zeros((nv, nv))
+        self._h = np.zeros(nv)
+        self._lower = np.tril_indices(nv, -1)
+        self._J = {f: np.zeros((6, nv)) for f in frame_names}
+        self._drift = {f: np.zeros(6) for f in frame_names}
+        self._vel = {f: np.zeros(6) for f in frame_names}
+        self._oMf = {f: pin.SE3.Identity() for f in frame_names}
+        self._com = np.zeros(3)
+        self._vcom = np.zeros(3)
+        self._Jcom = np.zeros((3, nv))
+        self._com_drift = np.zeros(3)
+        self._Ag = np.zeros((6, nv))
+        self._Ag_drift = np.zeros(6)
+        self._hg = np.zeros(6)
+        self._updated = False
+        self._ticks = 0
+
+        self.mass: float = float(pin.computeTotalMass(model))
+        self.gravity: NDArray[np.float64] = np.array(model.gravity.linear, dtype=float)
+
+        # Limits of the actuated joints (ordered like q[7:] and v[6:]).
+        self.joint_position_lower: NDArray[np.float64] = _finite_limits(
+            model.lowerPositionLimit[7:], -1.0
+        )
+        self.joint_position_upper: NDArray[np.float64] = _finite_limits(
+            model.upperPositionLimit[7:], 1.0
+        )
+        self.joint_velocity_limits: NDArray[np.float64] = _finite_limits(
+            model.velocityLimit[6:], 1.0
+        )
+        self.torque_limits: NDArray[np.float64] = _finite_limits(model.effortLimit[6:], 1.0)
+
+    # ----------------------------------------------------------------------------- update
+    def update(self, q: NDArray[np.float64], v: NDArray[np.float64]) -> None:
+        """Compute every quantity of this tick for configuration ``q`` and velocity ``v``.
+
+        Args:
+            q: configuration, shape ``(nq,)`` (base position [m], base quaternion x, y, z, w,
+                joint positions [rad]).
+            v: generalised velocity, shape ``(nv,)`` (base linear [m/s] and angular [rad/s]
+                velocity in the LOCAL base frame, joint velocities [rad/s]).
+
+        Raises:
+            InputShapeError: ``q`` or ``v`` has the wrong shape.
+            NonFiniteInputError: ``q`` or ``v`` holds NaN or inf.
+        """
+        q = np.asarray(q, dtype=float)
+        v = np.asarray(v, dtype=float)
+        if q.shape != (self.nq,):
+            raise InputShapeError(f"RobotState.update: q must have shape ({self.nq},), got {q.shape}")
+        if v.shape != (self.nv,):
+            raise InputShapeError(f"RobotState.update: v must have shape ({self.nv},), got {v.shape}")
+        if not np.isfinite(q).all():
+            raise NonFiniteInputError(f"RobotState.update: q (size {self.nq}) holds NaN or inf")
+        if not np.isfinite(v).all():
+            raise NonFiniteInputError(f"RobotState.update: v (size {self.nv}) holds NaN or inf")
+
+        model, data = self.model, self.data
+        np.copyto(self._q, q)
+        np.copyto(self._v, v)
+        # M, h = N (Eq. 1), joint Jacobians, CoM, its Jacobian, H_G and h_G (Eq. 16).
+        pin.computeAllTerms(model, data, q, v)
+        M = self._M
+        np.copyto(M, data.M)
+        M[self._lower] = M.T[self._lower]  # make sure both triangles are filled
+        np.copyto(self._h, data.nle)
+        np.copyto(self._Jcom, data.Jcom)
+        np.copyto(self._Ag, data.Ag)
+        np.copyto(self._hg, data.hg.vector)
+        np.copyto(self._com, data.com[0])
+        np.copyto(self._vcom, data.vcom[0])
+        # Second-order kinematics at qdd = 0 (computeAllTerms leaves gravity in data.a) and the
+        # momentum rate at qdd = 0, which is Ḣ_G v (Eq. 18).
+        pin.computeCentroidalMomentumTimeVariation(model, data, q, v, self._a0)
+        dhg = data.dhg.vector
+        np.copyto(self._Ag_drift, dhg)
+        np.divide(dhg[:3], self.mass, out=self._com_drift)  # m ẍ_G = ḣ_lin
+        for name, fid in self._frame_ids.items():
+            self._oMf[name] = pin.updateFramePlacement(model, data, fid)
+            np.copyto(self._J[name], pin.getFrameJacobian(model, data, fid, _LWA))
+            np.copyto(
+                self._drift[name],
+                pin.getFrameClassicalAcceleration(model, data, fid, _LWA).vector,
+            )
+            np.dot(self._J[name], v, out=self._vel[name])
+        self._updated = True
+        self._ticks += 1
+
+    # ------------------------------------------------------------------------- accessors
+    @property
+    def is_updated(self) -> bool:
+        """True once :meth:`update` has been called at least once."""
+        return self._updated
+
+    @property
+    def ticks(self) -> int:
+        """Number of calls to :meth:`update` so far."""
+        return self._ticks
+
+    @property
+    def q(self) -> NDArray[np.float64]:
+        """Configuration of the last update, ``(nq,)`` (read-only view)."""
+        return self._q
+
+    @property
+    def v(self) -> NDArray[np.float64]:
+        """Generalised velocity of the last update, ``(nv,)``."""
+        return self._v
+
+    @property
+    def q_joints(self) -> NDArray[np.float64]:
+        """Actuated joint positions [rad], ``(na,)``."""
+        return self._q[7:]
+
+    @property
+    def v_joints(self) -> NDArray[np.float64]:
+        """Actuated joint velocities [rad/s], ``(na,)``."""
+        return self._v[6:]
+
+    @property
+    def M(self) -> NDArray[np.float64]:
+        """Joint-space inertia matrix (Eq. 1), full and symmetric, ``(nv, nv)``."""
+        return self._M
+
+    @property
+    def h(self) -> NDArray[np.float64]:
+        """Nonlinear effects ``N(q, qd)`` of Eq. 1 (Coriolis, centrifugal, gravity), ``(nv,)``."""
+        return self._h
+
+    @property
+    def com(self) -> NDArray[np.float64]:
+        """Centre of mass ``x_G`` in the world frame [m], ``(3,)``."""
+        return self._com
+
+    @property
+    def com_velocity(self) -> NDArray[np.float64]:
+        """Velocity of the centre of mass [m/s], ``(3,)``."""
+        return self._vcom
+
+    @property
+    def com_jacobian(self) -> NDArray[np.float64]:
+        """Jacobian of the CoM, ``ẋ_G = J_com v``, ``(3, nv)``."""
+        return self._Jcom
+
+    @property
+    def com_drift(self) -> NDArray[np.float64]:
+        """CoM acceleration at ``qdd = 0`` (``J̇_com v``) [m/s²], ``(3,)``."""
+        return self._com_drift
+
+    @property
+    def centroidal_momentum_matrix(self) -> NDArray[np.float64]:
+        """``H_G`` of Eq. 16: ``h_G = H_G v`` (linear; angular about the CoM), ``(6, nv)``."""
+        return self._Ag
+
+    @property
+    def centroidal_drift(self) -> NDArray[np.float64]:
+        """``Ḣ_G v`` of Eq. 18 (momentum rate at ``qdd = 0``) [N, N·m], ``(6,)``."""
+        return self._Ag_drift
+
+    @property
+    def centroidal_momentum(self) -> NDArray[np.float64]:
+        """``h_G = [h_lin; h_ang]`` at the CoM, world axes [kg·m/s, kg·m²/s], ``(6,)``."""
+        return self._hg
+
+    def _frame(self, frame: str) -> str:
+        if frame in self._J:
+            return frame
+        if frame in self.contact_frames:  # a contact name
+            return self.contact_frames[frame]
+        raise FrameNotFoundError(
+            f"RobotState: frame {frame!r} was not registered; registered frames: "
+            f"{list(self.frame_names)}, contacts: {list(self.contact_names)}"
+        )
+
+    def frame_jacobian(self, frame: str) -> NDArray[np.float64]:
+        """6D Jacobian of a registered frame (or contact name), LOCAL_WORLD_ALIGNED, ``(6, nv)``.
+
+        Raises:
+            FrameNotFoundError: the frame was not registered at construction.
+        """
+        return self._J[self._frame(frame)]
+
+    def frame_drift(self, frame: str) -> NDArray[np.float64]:
+        """``J̇ v``: classical acceleration of the frame at ``qdd = 0``, LWA, ``(6,)`` (Eq. 2)."""
+        return self._drift[self._frame(frame)]
+
+    def frame_velocity(self, frame: str) -> NDArray[np.float64]:
+        """Spatial velocity ``J v`` of the frame, LWA ([m/s] linear, [rad/s] angular), ``(6,)``."""
+        return self._vel[self._frame(frame)]
+
+    def frame_placement(self, frame: str) -> pin.SE3:
+        """Placement ``oMf`` of the frame in the world."""
+        return self._oMf[self._frame(frame)]
+
+    def contact_frame(self, contact: str) -> str:
+        """Frame name of a contact.
+
+        Raises:
+            FrameNotFoundError: unknown contact name (the message lists the valid ones).
+        """
+        try:
+            return self.contact_frames[contact]
+        except KeyError as e:
+            raise FrameNotFoundError(
+                f"RobotState: unknown contact {contact!r}; contacts: {list(self.contact_names)}"
+            ) from e
+
+    def configuration_error(self, q_ref: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Tangent-space error ``q_ref ⊖ q`` (``pin.difference(q, q_ref)``), ``(nv,)``.
+
+        The base part is ``log6(oMb⁻¹ oMb_ref)`` in the LOCAL base frame, the joint part is
+        ``q_ref - q``.
+        """
+        return pin.difference(self.model, self._q, q_ref)
