@@ -1,0 +1,53 @@
+"""DAQP (dense dual active-set) adapter: the default back-end."""
+
+from __future__ import annotations
+
+import daqp
+import numpy as np
+
+from hidyn.hqp.backends.base import QPBackend, QPResult, QPStatus
+
+# DAQP exit flags (see DAQP's parameter documentation).
+_STATUS = {
+    1: QPStatus.OPTIMAL,
+    2: QPStatus.OPTIMAL,  # soft optimal
+    -1: QPStatus.INFEASIBLE,
+    -2: QPStatus.FAILED,  # cycling
+    -3: QPStatus.FAILED,  # unbounded
+    -4: QPStatus.ITERATION_LIMIT,
+    -5: QPStatus.FAILED,  # non-convex
+    -6: QPStatus.FAILED,  # initial working set overdetermined
+}
+_LOWER = -1e30
+
+
+class DaqpBackend(QPBackend):
+    """Calls ``daqp.solve``; warm-starts from an active-set guess through ``sense``.
+
+    Args:
+        **settings: DAQP settings (e.g. ``primal_tol``, ``dual_tol``, ``iter_limit``).
+    """
+
+    name = "daqp"
+
+    def __init__(self, **settings) -> None:
+        self.settings = {"primal_tol": 1e-9, "dual_tol": 1e-12, "iter_limit": 1000}
+        self.settings.update(settings)
+
+    def solve(self, H, f, G, upper, warm_active=None) -> QPResult:
+        m = G.shape[0]
+        lower = np.full(m, _LOWER)
+        if warm_active is not None and warm_active.shape[0] == m and warm_active.any():
+            sense = warm_active.astype(np.int32)  # 1 = active (warm start), 0 = inequality
+        else:
+            sense = np.zeros(m, dtype=np.int32)
+        x, _fval, flag, info = daqp.solve(H, f, G, upper, lower, sense, **self.settings)
+        status = _STATUS.get(int(flag), QPStatus.UNKNOWN)
+        lam = np.asarray(info.get("lam", np.zeros(m)), dtype=float)
+        return QPResult(
+            x=np.asarray(x, dtype=float),
+            status=status,
+            raw_status=int(flag),
+            multipliers=np.maximum(lam, 0.0),
+            iterations=int(info.get("iterations", 0)),
+        )

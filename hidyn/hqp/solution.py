@@ -1,0 +1,122 @@
+"""Typed results of the cascade: per-level outcome and the whole solution."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class LevelStatus(enum.Enum):
+    """How one priority level ended."""
+
+    #: the least-squares step met every carried and own inequality: no QP was needed
+    OPTIMAL_LEAST_SQUARES = "optimal_least_squares"
+    #: solved by a QP of the back-end
+    OPTIMAL_QP = "optimal_qp"
+    #: the higher levels left no freedom; the level was only evaluated
+    NO_FREEDOM = "no_freedom"
+    #: the level had no rows
+    EMPTY = "empty"
+    #: the level's QP failed; the solution is the one of the levels above
+    FAILED = "failed"
+    #: not attempted, because a level above failed
+    NOT_SOLVED = "not_solved"
+    #: not attempted, because the time budget ran out
+    DEADLINE = "deadline"
+
+    @property
+    def solved(self) -> bool:
+        """True when the level's rows were optimised (or evaluated) at the returned y."""
+        return self in (
+            LevelStatus.OPTIMAL_LEAST_SQUARES,
+            LevelStatus.OPTIMAL_QP,
+            LevelStatus.NO_FREEDOM,
+            LevelStatus.EMPTY,
+        )
+
+
+@dataclass
+class LevelResult:
+    """Outcome of one level (Eqs. 5-7 at the returned y).
+
+    Attributes:
+        name: the level's name.
+        status: how it ended.
+        v: (m,) optimal inequality slacks ``max(0, Ā y + ā)`` (Eq. 6), >= 0.
+        w: (p,) equality residual ``B̄ y + b̄`` (Eq. 7).
+        active: (m,) bool, inequality rows at their bound (or relaxed) at the solution.
+        rank: rank of this level's equalities in the nullspace of the levels above.
+        nullspace_dim: dimension left for the levels below.
+        qp_iterations: back-end iterations summed over this level's QP solves (0 if none).
+        qp_solves: how many QPs this level needed (0 when the least-squares step sufficed).
+        time_s: wall time spent on the level [s].
+        message: a human-readable note when something went wrong.
+    """
+
+    name: str
+    status: LevelStatus
+    v: np.ndarray
+    w: np.ndarray
+    active: np.ndarray
+    rank: int = 0
+    nullspace_dim: int = 0
+    qp_iterations: int = 0
+    qp_solves: int = 0
+    time_s: float = 0.0
+    message: str = ""
+
+    @property
+    def cost(self) -> float:
+        """The level's objective ``||v||^2 + ||w||^2`` (Eq. 5)."""
+        return float(self.v @ self.v + self.w @ self.w)
+
+
+@dataclass
+class HierarchySolution:
+    """The cascade's answer.
+
+    Attributes:
+        y: (n,) solution; always finite and usable, even when a level failed (it is then the
+            solution of the levels above the failed one).
+        levels: one :class:`LevelResult` per input level, in priority order.
+        time_s: wall time of the whole solve [s].
+        backend: name of the QP back-end used.
+    """
+
+    y: np.ndarray
+    levels: list[LevelResult] = field(default_factory=list)
+    time_s: float = 0.0
+    backend: str = ""
+
+    @property
+    def ok(self) -> bool:
+        """True when every level was solved."""
+        return all(level.status.solved for level in self.levels)
+
+    @property
+    def num_solved_levels(self) -> int:
+        """Number of leading levels that were solved (the prefix that y is optimal for)."""
+        count = 0
+        for level in self.levels:
+            if not level.status.solved:
+                break
+            count += 1
+        return count
+
+    @property
+    def qp_solves(self) -> int:
+        """Total QPs solved over all levels."""
+        return sum(level.qp_solves for level in self.levels)
+
+    def summary(self) -> str:
+        """One line per level: name, status, cost, rank, QPs, time."""
+        lines = [f"hierarchy: {len(self.levels)} levels, {self.time_s * 1e6:.1f} us, backend {self.backend}"]
+        for k, lv in enumerate(self.levels):
+            lines.append(
+                f"  {k + 1}. {lv.name or '-':<24} {lv.status.value:<22} cost {lv.cost:10.3e}"
+                f"  rank {lv.rank:3d}  free {lv.nullspace_dim:3d}  QPs {lv.qp_solves}"
+                f"  {lv.time_s * 1e6:7.1f} us" + (f"  ({lv.message})" if lv.message else "")
+            )
+        return "\n".join(lines)
