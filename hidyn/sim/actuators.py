@@ -1,0 +1,281 @@
+"""Actuator models: the torque a joint really applies given the torque the controller asked for.
+
+All models run at the physics rate (one :meth:`Actuator.update` per MuJoCo step) and act on the
+vector of actuated joints:
+
+* :class:`IdealActuator` - applies the desired torque.
+* :class:`FirstOrderLagActuator` - pure delay followed by a first-order lag.
+* :class:`HydraulicActuator` - the paper's low-level torque loop (Herzog et al. 2014, Eq. 15):
+  ``v = PID(F_des, F) + K x_dot_piston + d`` driving a flow-control valve and a piston whose
+  force builds up from the valve flow minus the flow taken by the piston motion.
+
+:class:`TorqueLog` records desired vs actual torque (the paper's Fig. 2).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+
+from hidyn.errors import ConfigurationError
+
+
+@dataclass(frozen=True)
+class LagConfig:
+    """First-order lag with a pure delay.
+
+    Attributes:
+        time_constant: Lag time constant [s]; 0 for none.
+        delay_steps: Pure delay [physics steps].
+    """
+
+    time_constant: float = 0.005
+    delay_steps: int = 1
+
+    def __post_init__(self) -> None:
+        if self.time_constant < 0:
+            raise ConfigurationError(f"time_constant must be >= 0, got {self.time_constant}")
+        if self.delay_steps < 0:
+            raise ConfigurationError(f"delay_steps must be >= 0, got {self.delay_steps}")
+
+
+@dataclass(frozen=True)
+class HydraulicConfig:
+    """Valve/piston model and the torque loop of Eq. (15), in joint-space units.
+
+    The valve command ``u`` is a flow expressed as a joint velocity [rad/s]. The valve spool
+    follows ``u`` with a first-order lag and saturates at ``max_flow``; the joint torque builds
+    up as ``dF/dt = stiffness * (flow - qdot) - leakage * F`` and is bounded by the supply
+    pressure (``max_torque_scale`` times the joint's torque limit).
+
+    Attributes:
+        stiffness: Hydraulic stiffness of the oil column [N m/rad].
+        valve_time_constant: Spool time constant [s].
+        max_flow: Valve saturation [rad/s].
+        leakage: Internal leakage [1/s].
+        valve_bias: Null bias of the real valve [rad/s] (the plant; ``d`` compensates it).
+        kp: Proportional gain of the torque loop [rad/s / (N m)].
+        ki: Integral gain [rad/s / (N m s)].
+        kd: Derivative gain [rad/s / (N m/s)].
+        velocity_gain: ``K`` of Eq. (15), piston velocity feedback [-] (1 = exact compensation).
+        bias: ``d`` of Eq. (15) [rad/s].
+        max_torque_scale: Supply pressure bound as a multiple of the torque limit [-].
+        internal_steps: Integration sub-steps per physics step [-].
+    """
+
+    stiffness: float = 2.0e4
+    valve_time_constant: float = 0.002
+    max_flow: float = 10.0
+    leakage: float = 0.0
+    valve_bias: float = 0.0
+    kp: float = 0.012
+    ki: float = 0.1
+    kd: float = 0.0
+    velocity_gain: float = 1.0
+    bias: float = 0.0
+    max_torque_scale: float = 1.2
+    internal_steps: int = 10
+
+    def __post_init__(self) -> None:
+        for name in ("stiffness", "valve_time_constant", "max_flow", "max_torque_scale"):
+            if getattr(self, name) <= 0:
+                raise ConfigurationError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.internal_steps < 1:
+            raise ConfigurationError(f"internal_steps must be >= 1, got {self.internal_steps}")
+
+
+@dataclass(frozen=True)
+class ActuatorConfig:
+    """Which actuator model the plant uses.
+
+    Attributes:
+        kind: ``"ideal"``, ``"lag"`` or ``"hydraulic"``.
+        lag: Parameters of the lag model.
+        hydraulic: Parameters of the hydraulic model.
+    """
+
+    kind: Literal["ideal", "lag", "hydraulic"] = "ideal"
+    lag: LagConfig = field(default_factory=LagConfig)
+    hydraulic: HydraulicConfig = field(default_factory=HydraulicConfig)
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("ideal", "lag", "hydraulic"):
+            raise ConfigurationError(
+                f"unknown actuator kind {self.kind!r}; use 'ideal', 'lag' or 'hydraulic'"
+            )
+
+
+class Actuator(Protocol):
+    """Interface of an actuator model over all actuated joints."""
+
+    def reset(self, tau: np.ndarray) -> None:
+        """Start at steady state applying ``tau`` [N m]."""
+
+    def update(self, tau_desired: np.ndarray, joint_velocity: np.ndarray, dt: float) -> np.ndarray:
+        """Advance by ``dt`` [s] and return the torque applied over that step [N m]."""
+
+
+class IdealActuator:
+    """Applies the desired torque, clipped to the torque limits."""
+
+    def __init__(self, torque_limits: np.ndarray) -> None:
+        self.torque_limits = np.asarray(torque_limits, dtype=float)
+
+    def reset(self, tau: np.ndarray) -> None:
+        """Nothing to reset."""
+
+    def update(self, tau_desired: np.ndarray, joint_velocity: np.ndarray, dt: float) -> np.ndarray:
+        """Return the clipped desired torque [N m]."""
+        return np.clip(tau_desired, -self.torque_limits, self.torque_limits)
+
+
+class FirstOrderLagActuator:
+    """Pure delay of ``delay_steps`` physics steps, then ``tau_dot = (tau_in - tau) / T``.
+
+    The lag is discretised exactly for a piecewise constant input
+    (``tau += (1 - exp(-dt/T)) (tau_in - tau)``).
+    """
+
+    def __init__(self, config: LagConfig, torque_limits: np.ndarray) -> None:
+        self.config = config
+        self.torque_limits = np.asarray(torque_limits, dtype=float)
+        self.reset(np.zeros_like(self.torque_limits))
+
+    def reset(self, tau: np.ndarray) -> None:
+        """Fill the delay line and the lag state with ``tau`` [N m]."""
+        tau = np.clip(np.asarray(tau, dtype=float), -self.torque_limits, self.torque_limits)
+        self._tau = tau.copy()
+        self._queue: deque[np.ndarray] = deque([tau.copy()] * self.config.delay_steps)
+
+    def update(self, tau_desired: np.ndarray, joint_velocity: np.ndarray, dt: float) -> np.ndarray:
+        """Advance the delay line and the lag by one step of ``dt`` [s]; torque [N m]."""
+        tau_in = np.clip(np.asarray(tau_desired, dtype=float), -self.torque_limits, self.torque_limits)
+        if self.config.delay_steps:
+            self._queue.append(tau_in)
+            tau_in = self._queue.popleft()
+        if self.config.time_constant > 0:
+            self._tau += (1.0 - np.exp(-dt / self.config.time_constant)) * (tau_in - self._tau)
+        else:
+            self._tau = tau_in.copy()
+        return self._tau.copy()
+
+
+class HydraulicActuator:
+    """Flow-control valve + piston with the torque loop of Eq. (15).
+
+    State per joint: spool flow ``s`` [rad/s], torque ``F`` [N m] (the load-cell reading),
+    PID integral. Eq. (15): ``u = kp e + ki int(e) + kd de/dt + K qdot + d`` with
+    ``e = F_des - F``.
+    """
+
+    def __init__(self, config: HydraulicConfig, torque_limits: np.ndarray) -> None:
+        self.config = config
+        self.torque_limits = np.asarray(torque_limits, dtype=float)
+        self.reset(np.zeros_like(self.torque_limits))
+
+    def reset(self, tau: np.ndarray) -> None:
+        """Start at rest applying ``tau`` [N m] (the integral holds the leakage flow)."""
+        c = self.config
+        self._force = np.asarray(tau, dtype=float).copy()
+        self._flow = c.leakage * self._force / c.stiffness
+        self._integral = np.zeros_like(self._force)
+        if c.ki > 0:
+            self._integral = (self._flow - c.bias - c.valve_bias) / c.ki
+        self._previous_error = np.zeros_like(self._force)
+
+    @property
+    def force(self) -> np.ndarray:
+        """Current actuator torque (load-cell reading) [N m]."""
+        return self._force.copy()
+
+    def update(self, tau_desired: np.ndarray, joint_velocity: np.ndarray, dt: float) -> np.ndarray:
+        """Integrate valve and piston over ``dt`` [s]; return the mean torque applied [N m]."""
+        c = self.config
+        tau_desired = np.clip(np.asarray(tau_desired, dtype=float), -self.torque_limits, self.torque_limits)
+        qdot = np.asarray(joint_velocity, dtype=float)
+        h = dt / c.internal_steps
+        force_max = c.max_torque_scale * self.torque_limits
+        spool_gain = 1.0 - np.exp(-h / c.valve_time_constant)
+        mean_force = np.zeros_like(self._force)
+        for _ in range(c.internal_steps):
+            error = tau_desired - self._force
+            self._integral += error * h
+            derivative = (error - self._previous_error) / h
+            self._previous_error = error
+            command = c.kp * error + c.ki * self._integral + c.kd * derivative
+            command += c.velocity_gain * qdot + c.bias  # Eq. (15)
+            command = np.clip(command + c.valve_bias, -c.max_flow, c.max_flow)
+            self._flow += spool_gain * (command - self._flow)
+            force_rate = c.stiffness * (self._flow - qdot) - c.leakage * self._force
+            self._force = np.clip(self._force + h * force_rate, -force_max, force_max)
+            mean_force += self._force / c.internal_steps
+        return mean_force
+
+
+def make_actuator(config: ActuatorConfig, torque_limits: np.ndarray) -> Actuator:
+    """Build the actuator model named by ``config.kind``."""
+    if config.kind == "lag":
+        return FirstOrderLagActuator(config.lag, torque_limits)
+    if config.kind == "hydraulic":
+        return HydraulicActuator(config.hydraulic, torque_limits)
+    return IdealActuator(torque_limits)
+
+
+class TorqueLog:
+    """Records desired and actual joint torques per control tick (paper Fig. 2).
+
+    Args:
+        joint_names: Names of the columns.
+    """
+
+    def __init__(self, joint_names: tuple[str, ...]) -> None:
+        self.joint_names = joint_names
+        self._time: list[float] = []
+        self._desired: list[np.ndarray] = []
+        self._actual: list[np.ndarray] = []
+
+    def append(self, time: float, desired: np.ndarray, actual: np.ndarray) -> None:
+        """Add one row: time [s], desired and actual torque [N m]."""
+        self._time.append(float(time))
+        self._desired.append(np.array(desired, dtype=float))
+        self._actual.append(np.array(actual, dtype=float))
+
+    def __len__(self) -> int:
+        return len(self._time)
+
+    @property
+    def time(self) -> np.ndarray:
+        """Times [s], shape (N,)."""
+        return np.array(self._time)
+
+    @property
+    def desired(self) -> np.ndarray:
+        """Desired torques [N m], shape (N, n_joints)."""
+        return np.array(self._desired).reshape(len(self), len(self.joint_names))
+
+    @property
+    def actual(self) -> np.ndarray:
+        """Actual (applied, mean over the tick) torques [N m], shape (N, n_joints)."""
+        return np.array(self._actual).reshape(len(self), len(self.joint_names))
+
+    def rms_error(self) -> np.ndarray:
+        """RMS of actual - desired per joint [N m]."""
+        if not self._time:
+            return np.zeros(len(self.joint_names))
+        return np.sqrt(np.mean((self.actual - self.desired) ** 2, axis=0))
+
+
+__all__ = [
+    "Actuator",
+    "ActuatorConfig",
+    "FirstOrderLagActuator",
+    "HydraulicActuator",
+    "HydraulicConfig",
+    "IdealActuator",
+    "LagConfig",
+    "TorqueLog",
+    "make_actuator",
+]

@@ -1,0 +1,676 @@
+"""The MuJoCo plant: one robot standing on the ground, driven by joint torques.
+
+The plant owns the MuJoCo model and data. A controller talks to it only through
+:meth:`Plant.step` (desired joint torques in) and :mod:`hidyn.sim.sensors` (readings out); the
+true-state accessors (:meth:`Plant.true_q`, :meth:`Plant.com`, :meth:`Plant.foot_wrench`, ...)
+are for metrics and tests.
+
+Physics runs at ``control_dt / substeps``; every physics step the actuator model turns the
+(possibly delayed) desired torque into the applied torque.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+
+from hidyn.errors import ConfigurationError, InputShapeError, NonFiniteInputError, SimulationError
+from hidyn.sim.actuators import ActuatorConfig, TorqueLog, make_actuator
+from hidyn.sim.state_mapping import StateMapping
+from hidyn.sim.urdf_to_mjcf import FLOOR_GEOM, IMU_SITE, SoleBox, add_plant_elements, urdf_to_spec
+
+#: Name of the mocap body of the movable platform.
+PLATFORM_BODY = "platform"
+
+
+@dataclass(frozen=True)
+class ModelErrorConfig:
+    """Differences between the plant and the controller's (CAD) model, Sect. III-C.
+
+    Attributes:
+        mass_scale: Factor on every body's mass and inertia [-].
+        base_added_mass: Mass added to the root body (hoses, electronics) [kg]; its inertia is
+            scaled with it.
+        base_com_offset: Shift of the root body's centre of mass [m], root frame.
+        joint_damping: Viscous friction on every actuated joint [N m s/rad].
+        joint_friction: Dry (Coulomb) friction on every actuated joint [N m].
+    """
+
+    mass_scale: float = 1.0
+    base_added_mass: float = 0.0
+    base_com_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    joint_damping: float = 0.0
+    joint_friction: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.mass_scale <= 0:
+            raise ConfigurationError(f"mass_scale must be > 0, got {self.mass_scale}")
+        if self.joint_damping < 0 or self.joint_friction < 0:
+            raise ConfigurationError("joint_damping and joint_friction must be >= 0")
+
+
+@dataclass(frozen=True)
+class Block:
+    """A static box on the ground (e.g. under one foot).
+
+    Attributes:
+        center: (x, y) of the box centre in the world [m].
+        size: (length, width) of the box [m].
+        height: Height of its top face above z = 0 [m].
+    """
+
+    center: tuple[float, float]
+    size: tuple[float, float]
+    height: float
+
+
+@dataclass(frozen=True)
+class GroundConfig:
+    """What the feet stand on.
+
+    Attributes:
+        platform: Add a mocap body ``platform`` carrying a box whose top face is at its origin;
+            move or tilt it with :meth:`Plant.set_ground_pose`. The floor is then lowered by
+            ``floor_drop``.
+        platform_size: (length, width, thickness) of the platform box [m].
+        floor_drop: How far the floor is below z = 0 when the platform is present [m].
+        blocks: Static boxes on the floor.
+        friction: Sliding friction of floor, platform and blocks [-].
+    """
+
+    platform: bool = False
+    platform_size: tuple[float, float, float] = (1.0, 1.0, 0.05)
+    floor_drop: float = 0.2
+    blocks: tuple[Block, ...] = ()
+    friction: float = 1.0
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """How the plant simulates the robot.
+
+    Attributes:
+        control_dt: Control period [s] (1 kHz in the paper).
+        substeps: Physics steps per control period [-].
+        integrator: MuJoCo integrator name (``"euler"``, ``"implicitfast"``, ``"rk4"``).
+        control_delay_ticks: Control periods between a command and its application [-].
+        actuator: Actuator model.
+        model_error: Plant-vs-model differences.
+        ground: Floor, platform, blocks.
+        log_torques: Keep a :class:`TorqueLog` of desired vs applied torque.
+        contact_threshold: Normal force above which a foot counts as in contact [N].
+    """
+
+    control_dt: float = 0.001
+    substeps: int = 1
+    integrator: Literal["euler", "implicitfast", "rk4"] = "implicitfast"
+    control_delay_ticks: int = 0
+    actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
+    model_error: ModelErrorConfig = field(default_factory=ModelErrorConfig)
+    ground: GroundConfig = field(default_factory=GroundConfig)
+    log_torques: bool = True
+    contact_threshold: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.control_dt <= 0.001 + 1e-12:
+            raise ConfigurationError(f"control_dt must be in (0, 1 ms], got {self.control_dt}")
+        if self.substeps < 1:
+            raise ConfigurationError(f"substeps must be >= 1, got {self.substeps}")
+        if self.control_delay_ticks < 0:
+            raise ConfigurationError("control_delay_ticks must be >= 0")
+        if self.integrator not in ("euler", "implicitfast", "rk4"):
+            raise ConfigurationError(f"unknown integrator {self.integrator!r}")
+
+    @property
+    def physics_dt(self) -> float:
+        """Physics time step [s]."""
+        return self.control_dt / self.substeps
+
+
+@dataclass(frozen=True)
+class Push:
+    """An external force on a body over a time interval.
+
+    Attributes:
+        body: MuJoCo body name.
+        force: Force in the world frame [N].
+        point: Application point in the body frame [m].
+        start_step: First physics step (inclusive) the force acts.
+        stop_step: Last physics step (exclusive).
+    """
+
+    body: str
+    force: np.ndarray
+    point: np.ndarray
+    start_step: int
+    stop_step: int
+
+
+def _check_vector(name: str, x: Any, size: int) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    if x.shape != (size,):
+        raise InputShapeError(f"{name} has shape {x.shape}, expected ({size},)")
+    if not np.all(np.isfinite(x)):
+        raise NonFiniteInputError(f"{name} holds non-finite values: {x}")
+    return x
+
+
+def _robot_spec(robot: Any, friction: float) -> mujoco.MjSpec:
+    """The MuJoCo spec of a :class:`hidyn.model.robots.Robot` (MJCF or URDF source)."""
+    mjcf = getattr(robot, "mjcf_xml", None)
+    if mjcf is not None:
+        try:
+            return mujoco.MjSpec.from_string(mjcf)
+        except Exception as e:
+            raise SimulationError(f"MuJoCo could not parse the robot's MJCF: {e}") from e
+    source = getattr(robot, "source", {}) or {}
+    urdf = getattr(robot, "urdf_xml", None)
+    if urdf is None and "model_path" in source:
+        with open(source["model_path"], encoding="utf-8") as f:
+            urdf = f.read()
+    if urdf is None:
+        raise ConfigurationError("robot has neither mjcf_xml nor a URDF source")
+    soles = [SoleBox(c.frame, c.length, c.width) for c in robot.contacts]
+    return urdf_to_spec(
+        urdf,
+        robot.model,
+        soles,
+        list(robot.actuated_joint_names),
+        list(np.asarray(robot.torque_limits, dtype=float)),
+        source.get("locked_joints", {}),
+        friction,
+    )
+
+
+class Plant:
+    """MuJoCo simulation of one floating-base robot driven by joint torques.
+
+    Args:
+        spec: Robot spec with a free root joint, one joint motor per actuated joint, colliding
+            sole geoms on the bodies of the sole sites and a floor (see
+            :func:`hidyn.sim.urdf_to_mjcf.add_plant_elements`). Modified (ground, model error).
+        pin_model: Pinocchio model of the robot (free flyer), for the state conventions.
+        actuated_joint_names: Order of the torque vector.
+        torque_limits: Torque limit per actuated joint [N m].
+        sole_frames: Names of the sole sites (= Pinocchio frames).
+        config: Simulation options.
+
+    Raises:
+        SimulationError: The spec does not compile or lacks a required element.
+    """
+
+    def __init__(
+        self,
+        spec: mujoco.MjSpec,
+        pin_model: pin.Model,
+        actuated_joint_names: Sequence[str],
+        torque_limits: Sequence[float],
+        sole_frames: Sequence[str],
+        config: PlantConfig | None = None,
+    ) -> None:
+        self.config = config or PlantConfig()
+        self._add_ground(spec)
+        self._apply_model_error(spec, actuated_joint_names)
+        spec.option.timestep = self.config.physics_dt
+        spec.option.integrator = {
+            "euler": mujoco.mjtIntegrator.mjINT_EULER,
+            "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+            "rk4": mujoco.mjtIntegrator.mjINT_RK4,
+        }[self.config.integrator]
+        try:
+            self.model: mujoco.MjModel = spec.compile()
+        except Exception as e:
+            raise SimulationError(f"the plant model does not compile: {e}") from e
+        self.spec = spec
+        self.data = mujoco.MjData(self.model)
+        self.pin_model = pin_model
+        self.mapping = StateMapping(self.model, pin_model, actuated_joint_names)
+        self.torque_limits = np.asarray(torque_limits, dtype=float)
+        if self.torque_limits.shape != (len(self.mapping.actuated_joint_names),):
+            raise ConfigurationError("one torque limit per actuated joint is required")
+        self.sole_frames = tuple(sole_frames)
+        self._sole_site = {}
+        self._foot_geoms: dict[str, set[int]] = {}
+        for frame in self.sole_frames:
+            site_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, frame)
+            if site_id < 0:
+                raise SimulationError(f"the plant has no site {frame!r} for the sole frame")
+            self._sole_site[frame] = site_id
+            body = self.model.site_bodyid[site_id]
+            geoms = {
+                g
+                for g in range(self.model.ngeom)
+                if self.model.geom_bodyid[g] == body
+                and (self.model.geom_contype[g] or self.model.geom_conaffinity[g])
+            }
+            if not geoms:
+                raise SimulationError(f"the body of sole {frame!r} has no colliding geom")
+            self._foot_geoms[frame] = geoms
+        self.root_body = int(self.model.jnt_bodyid[0])
+        self.imu_site = self._find_imu_site()
+        self._actuator = make_actuator(self.config.actuator, self.torque_limits)
+        self.torque_log = TorqueLog(self.mapping.actuated_joint_names)
+        self._pushes: list[Push] = []
+        self._commands: deque[np.ndarray] = deque()
+        self._step_count = 0
+        self._slip = {f: 0.0 for f in self.sole_frames}
+        self._last_applied = np.zeros(len(self.torque_limits))
+        self.reset(pin.neutral(pin_model))
+
+    @classmethod
+    def from_robot(cls, robot: Any, config: PlantConfig | None = None) -> Plant:
+        """Build the plant of a :class:`hidyn.model.robots.Robot`.
+
+        Uses ``robot.mjcf_xml`` when present, else converts ``robot.urdf_xml`` (or the file
+        ``robot.source["model_path"]``) with ``robot.source["locked_joints"]`` welded.
+        """
+        config = config or PlantConfig()
+        spec = _robot_spec(robot, config.ground.friction)
+        return cls(
+            spec,
+            robot.model,
+            list(robot.actuated_joint_names),
+            list(np.asarray(robot.torque_limits, dtype=float)),
+            [c.frame for c in robot.contacts],
+            config,
+        )
+
+    # -- construction helpers ------------------------------------------------------------------
+    def _add_ground(self, spec: mujoco.MjSpec) -> None:
+        ground = self.config.ground
+        friction = [ground.friction, 0.005, 0.0001]
+        if ground.platform:
+            for geom in spec.worldbody.geoms:
+                if geom.type == mujoco.mjtGeom.mjGEOM_PLANE:
+                    geom.pos = [geom.pos[0], geom.pos[1], geom.pos[2] - ground.floor_drop]
+            body = spec.worldbody.add_body(name=PLATFORM_BODY, mocap=True)
+            length, width, thickness = ground.platform_size
+            body.add_geom(
+                name=PLATFORM_BODY,
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=[length / 2, width / 2, thickness / 2],
+                pos=[0.0, 0.0, -thickness / 2],
+                contype=0,
+                conaffinity=1,
+                condim=6,
+                friction=friction,
+                rgba=[0.4, 0.5, 0.6, 1.0],
+            )
+        for i, block in enumerate(ground.blocks):
+            if block.height <= 0:
+                raise ConfigurationError(f"block {i} height must be > 0, got {block.height}")
+            spec.worldbody.add_geom(
+                name=f"block_{i}",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=[block.size[0] / 2, block.size[1] / 2, block.height / 2],
+                pos=[block.center[0], block.center[1], block.height / 2],
+                contype=0,
+                conaffinity=1,
+                condim=6,
+                friction=friction,
+                rgba=[0.5, 0.4, 0.3, 1.0],
+            )
+
+    def _apply_model_error(self, spec: mujoco.MjSpec, actuated: Sequence[str]) -> None:
+        error = self.config.model_error
+        root = spec.worldbody.first_body()
+        for body in spec.bodies if error.mass_scale != 1.0 else []:
+            if body.name == "world" or body.name == PLATFORM_BODY:
+                continue
+            body.mass = body.mass * error.mass_scale
+            body.inertia = np.asarray(body.inertia) * error.mass_scale
+            body.fullinertia = np.asarray(body.fullinertia) * error.mass_scale
+        if error.base_added_mass and root is not None:
+            if root.mass <= 0:
+                raise ConfigurationError("cannot add mass to a massless root body")
+            scale = 1.0 + error.base_added_mass / root.mass
+            root.mass = root.mass * scale
+            root.inertia = np.asarray(root.inertia) * scale
+            root.fullinertia = np.asarray(root.fullinertia) * scale
+        if any(error.base_com_offset) and root is not None:
+            root.ipos = np.asarray(root.ipos) + np.asarray(error.base_com_offset)
+        for name in actuated:
+            joint = spec.joint(name)
+            if joint is None:
+                raise ConfigurationError(f"actuated joint {name!r} is not in the MuJoCo model")
+            joint.damping = [error.joint_damping, 0.0, 0.0]
+            joint.frictionloss = error.joint_friction
+
+    def _find_imu_site(self) -> int:
+        site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, IMU_SITE)
+        if site >= 0:
+            return int(site)
+        for i in range(self.model.nsite):
+            if "imu" in self.model.site(i).name.lower():
+                return i
+        raise SimulationError(
+            f"the plant has no IMU site (named {IMU_SITE!r} or containing 'imu')"
+        )
+
+    # -- simulation ----------------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """Simulated time [s]."""
+        return float(self.data.time)
+
+    @property
+    def tick(self) -> int:
+        """Number of control periods since the last reset."""
+        return self._step_count // self.config.substeps
+
+    @property
+    def n_actuated(self) -> int:
+        """Number of actuated joints."""
+        return len(self.torque_limits)
+
+    def reset(self, q: np.ndarray, v: np.ndarray | None = None, tau: np.ndarray | None = None) -> None:
+        """Put the robot in state (q, v), Pinocchio convention, at time 0.
+
+        Args:
+            q: Configuration (nq,) [m, -, rad].
+            v: Velocity (nv,) [m/s, rad/s]; zero by default.
+            tau: Torque the actuators (and the delay line) start with [N m]; zero by default.
+        """
+        q = _check_vector("q", q, self.mapping.nq)
+        v = np.zeros(self.mapping.nv) if v is None else _check_vector("v", v, self.mapping.nv)
+        tau = np.zeros(self.n_actuated) if tau is None else _check_vector("tau", tau, self.n_actuated)
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:] = self.mapping.pin_to_mj_q(q)
+        self.data.qvel[:] = self.mapping.pin_to_mj_v(q, v)
+        self._actuator.reset(tau)
+        self._commands = deque([tau.copy()] * self.config.control_delay_ticks)
+        self._pushes = []
+        self._step_count = 0
+        self._slip = {f: 0.0 for f in self.sole_frames}
+        self._last_applied = np.clip(tau, -self.torque_limits, self.torque_limits)
+        self.torque_log = TorqueLog(self.mapping.actuated_joint_names)
+        self._refresh()
+
+    def _refresh(self) -> None:
+        mujoco.mj_forward(self.model, self.data)
+        mujoco.mj_rnePostConstraint(self.model, self.data)
+
+    def step(self, tau: np.ndarray) -> np.ndarray:
+        """Apply desired joint torques for one control period.
+
+        Args:
+            tau: Desired torque per actuated joint [N m], ``actuated_joint_names`` order.
+
+        Returns:
+            The torque actually applied, averaged over the period [N m].
+
+        Raises:
+            InputShapeError: ``tau`` has the wrong shape.
+            NonFiniteInputError: ``tau`` holds NaN or inf.
+            SimulationError: The simulation diverged (non-finite state).
+        """
+        tau = _check_vector("tau", tau, self.n_actuated)
+        self._commands.append(tau.copy())
+        command = self._commands.popleft()
+        dt = self.config.physics_dt
+        applied_sum = np.zeros(self.n_actuated)
+        for _ in range(self.config.substeps):
+            joint_velocity = self.mapping.actuated_velocity(self.data.qvel)
+            applied = self._actuator.update(command, joint_velocity, dt)
+            applied = np.clip(applied, -self.torque_limits, self.torque_limits)
+            self.data.ctrl[:] = self.mapping.tau_to_ctrl(applied)
+            self._apply_pushes()
+            mujoco.mj_step(self.model, self.data)
+            self._step_count += 1
+            self._accumulate_slip(dt)
+            applied_sum += applied
+        self._refresh()
+        if not (np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel))):
+            raise SimulationError(f"simulation diverged at t = {self.time:.4f} s")
+        self._last_applied = applied_sum / self.config.substeps
+        if self.config.log_torques:
+            self.torque_log.append(self.time, tau, self._last_applied)
+        return self._last_applied.copy()
+
+    @property
+    def last_applied_torque(self) -> np.ndarray:
+        """Torque applied over the last control period [N m] (the 'load cell' value)."""
+        return self._last_applied.copy()
+
+    # -- disturbances --------------------------------------------------------------------------
+    def body_names(self) -> list[str]:
+        """Names of all MuJoCo bodies."""
+        return [self.model.body(i).name for i in range(self.model.nbody)]
+
+    def apply_push(
+        self,
+        body: str,
+        force_world: Sequence[float],
+        point: Sequence[float] = (0.0, 0.0, 0.0),
+        start: float | None = None,
+        duration: float = 0.1,
+    ) -> Push:
+        """Schedule an external force on a body.
+
+        Args:
+            body: MuJoCo body name (links are named as in the URDF/Pinocchio model).
+            force_world: Force in the world frame [N].
+            point: Application point in the body frame [m].
+            start: Start time [s]; now by default.
+            duration: Duration [s], rounded to whole physics steps.
+
+        Returns:
+            The scheduled push.
+
+        Raises:
+            ConfigurationError: Unknown body or negative duration.
+        """
+        if mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, body) < 0:
+            raise ConfigurationError(f"unknown body {body!r}; bodies are {self.body_names()}")
+        if duration < 0:
+            raise ConfigurationError(f"duration must be >= 0, got {duration}")
+        dt = self.config.physics_dt
+        start_step = self._step_count if start is None else int(round(start / dt))
+        push = Push(
+            body,
+            _check_vector("force_world", force_world, 3).copy(),
+            _check_vector("point", point, 3).copy(),
+            start_step,
+            start_step + int(round(duration / dt)),
+        )
+        self._pushes.append(push)
+        return push
+
+    def _apply_pushes(self) -> None:
+        self.data.xfrc_applied[:] = 0.0
+        step = self._step_count
+        for push in self._pushes:
+            if push.start_step <= step < push.stop_step:
+                body = self.model.body(push.body).id
+                point = self.data.xpos[body] + self.data.xmat[body].reshape(3, 3) @ push.point
+                self.data.xfrc_applied[body, :3] += push.force
+                self.data.xfrc_applied[body, 3:] += np.cross(point - self.data.xipos[body], push.force)
+
+    def set_ground_pose(self, pos: Sequence[float], rpy: Sequence[float]) -> None:
+        """Move the platform (mocap body): top-face centre position [m] and roll-pitch-yaw [rad].
+
+        The platform is teleported (a mocap body has no velocity): move it slowly.
+
+        Raises:
+            ConfigurationError: The plant was built without a platform.
+        """
+        mocap = self.model.body_mocapid[self.model.body(PLATFORM_BODY).id] if self.config.ground.platform else -1
+        if mocap < 0:
+            raise ConfigurationError("the plant has no platform; use GroundConfig(platform=True)")
+        rotation = pin.rpy.rpyToMatrix(_check_vector("rpy", rpy, 3))
+        x, y, z, w = pin.Quaternion(rotation).coeffs()
+        self.data.mocap_pos[mocap] = _check_vector("pos", pos, 3)
+        self.data.mocap_quat[mocap] = [w, x, y, z]
+
+    # -- true state (metrics only) -------------------------------------------------------------
+    def true_q(self) -> np.ndarray:
+        """True configuration, Pinocchio convention (metrics only)."""
+        return self.mapping.mj_to_pin_q(self.data.qpos)
+
+    def true_v(self) -> np.ndarray:
+        """True velocity, Pinocchio convention (metrics only)."""
+        return self.mapping.mj_to_pin_v(self.data.qpos, self.data.qvel)
+
+    def true_base_acceleration(self) -> np.ndarray:
+        """True base origin linear acceleration in the world frame [m/s^2] (metrics only)."""
+        acc = np.zeros(6)
+        mujoco.mj_objectAcceleration(
+            self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, self.root_body, acc, 0
+        )
+        return acc[3:] + self.model.opt.gravity
+
+    def total_mass(self) -> float:
+        """Mass of the robot [kg]."""
+        return float(self.model.body_subtreemass[self.root_body])
+
+    def com(self) -> np.ndarray:
+        """Centre of mass of the robot in the world [m]."""
+        return self.data.subtree_com[self.root_body].copy()
+
+    def com_velocity(self) -> np.ndarray:
+        """Centre-of-mass velocity in the world [m/s]."""
+        mujoco.mj_subtreeVel(self.model, self.data)
+        return self.data.subtree_linvel[self.root_body].copy()
+
+    def linear_momentum(self) -> np.ndarray:
+        """Linear momentum of the robot in the world [kg m/s]."""
+        return self.total_mass() * self.com_velocity()
+
+    def sole_pose(self, frame: str) -> pin.SE3:
+        """World placement of a sole site (oMf style)."""
+        site = self._site(frame)
+        return pin.SE3(self.data.site_xmat[site].reshape(3, 3).copy(), self.data.site_xpos[site].copy())
+
+    def _site(self, frame: str) -> int:
+        if frame not in self._sole_site:
+            raise ConfigurationError(f"unknown sole {frame!r}; soles are {list(self.sole_frames)}")
+        return self._sole_site[frame]
+
+    def foot_wrench(self, frame: str, local: bool = False) -> np.ndarray:
+        """Contact wrench of the ground on one foot, about the sole frame origin.
+
+        Args:
+            frame: Sole frame name.
+            local: Express it in the sole frame instead of the world axes.
+
+        Returns:
+            (force [N], torque [N m]), shape (6,).
+        """
+        site = self._site(frame)
+        geoms = self._foot_geoms[frame]
+        origin = self.data.site_xpos[site]
+        force_w = np.zeros(3)
+        torque_w = np.zeros(3)
+        f6 = np.zeros(6)
+        for i in range(self.data.ncon):
+            contact = self.data.contact[i]
+            if contact.geom1 in geoms:
+                sign = -1.0
+            elif contact.geom2 in geoms:
+                sign = 1.0
+            else:
+                continue
+            mujoco.mj_contactForce(self.model, self.data, i, f6)
+            axes = contact.frame.reshape(3, 3)  # rows: normal (geom1 -> geom2), tangents
+            force = sign * axes.T @ f6[:3]
+            force_w += force
+            torque_w += np.cross(contact.pos - origin, force) + sign * axes.T @ f6[3:]
+        if local:
+            rotation = self.data.site_xmat[site].reshape(3, 3)
+            return np.concatenate([rotation.T @ force_w, rotation.T @ torque_w])
+        return np.concatenate([force_w, torque_w])
+
+    def foot_wrenches(self, local: bool = False) -> dict[str, np.ndarray]:
+        """:meth:`foot_wrench` for every sole."""
+        return {f: self.foot_wrench(f, local) for f in self.sole_frames}
+
+    def center_of_pressure(self, frame: str) -> np.ndarray | None:
+        """Centre of pressure of one foot in its sole frame (x, y) [m]; None without contact."""
+        wrench = self.foot_wrench(frame, local=True)
+        if wrench[2] < self.config.contact_threshold:
+            return None
+        return np.array([-wrench[4] / wrench[2], wrench[3] / wrench[2]])
+
+    def in_contact(self, frame: str) -> bool:
+        """Whether the foot's normal force exceeds ``contact_threshold``."""
+        return bool(self.foot_wrench(frame, local=True)[2] > self.config.contact_threshold)
+
+    def _accumulate_slip(self, dt: float) -> None:
+        velocity = np.zeros(6)
+        for frame in self.sole_frames:
+            touching = any(
+                self.data.contact[i].geom1 in self._foot_geoms[frame]
+                or self.data.contact[i].geom2 in self._foot_geoms[frame]
+                for i in range(self.data.ncon)
+            )
+            if touching:
+                mujoco.mj_objectVelocity(
+                    self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._sole_site[frame], velocity, 0
+                )
+                self._slip[frame] += float(np.linalg.norm(velocity[3:5])) * dt
+
+    def foot_slip(self) -> dict[str, float]:
+        """Horizontal distance each sole travelled while touching the ground since reset [m]."""
+        return dict(self._slip)
+
+    def contact_pairs(self) -> list[tuple[str, str]]:
+        """Names of the geom pairs in contact now."""
+        return [
+            (self.model.geom(c.geom1).name, self.model.geom(c.geom2).name)
+            for c in self.data.contact[: self.data.ncon]
+        ]
+
+    def imu_pose(self) -> pin.SE3:
+        """World placement of the IMU site."""
+        return pin.SE3(
+            self.data.site_xmat[self.imu_site].reshape(3, 3).copy(),
+            self.data.site_xpos[self.imu_site].copy(),
+        )
+
+    def imu_in_base(self) -> pin.SE3:
+        """Placement of the IMU site in the root body frame (constant)."""
+        quat = self.model.site_quat[self.imu_site]
+        if self.model.site_bodyid[self.imu_site] != self.root_body:
+            raise SimulationError("the IMU site is not on the root body")
+        return pin.SE3(
+            pin.Quaternion(*(float(x) for x in quat)).toRotationMatrix(),  # (w, x, y, z)
+            self.model.site_pos[self.imu_site].copy(),
+        )
+
+    # -- health --------------------------------------------------------------------------------
+    def warnings(self) -> list[str]:
+        """MuJoCo warnings raised since the last reset, e.g. ``["mjWARN_BADQACC x3"]``."""
+        return [
+            f"{mujoco.mjtWarning(i).name} x{w.number}"
+            for i, w in enumerate(self.data.warning)
+            if w.number > 0
+        ]
+
+    def check_warnings(self) -> None:
+        """Raise if MuJoCo warned since the last reset.
+
+        Raises:
+            SimulationError: With the list of warnings.
+        """
+        found = self.warnings()
+        if found:
+            raise SimulationError(f"MuJoCo warnings at t = {self.time:.4f} s: {found}")
+
+
+__all__ = [
+    "Block",
+    "FLOOR_GEOM",
+    "GroundConfig",
+    "ModelErrorConfig",
+    "PLATFORM_BODY",
+    "Plant",
+    "PlantConfig",
+    "Push",
+    "add_plant_elements",
+]
