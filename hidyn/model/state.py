@@ -277,10 +277,10 @@ class RobotState:
         return self._hg
 
     def _frame(self, frame: str) -> str:
-        if frame in self._J:
-            return frame
         if frame in self.contact_frames:  # a contact name
             return self.contact_frames[frame]
+        if frame in self._J:
+            return frame
         raise FrameNotFoundError(
             f"RobotState: frame {frame!r} was not registered; registered frames: "
             f"{list(self.frame_names)}, contacts: {list(self.contact_names)}"

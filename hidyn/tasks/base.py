@@ -1,0 +1,299 @@
+"""Task rows, the abstract task, and parameter validation shared by all tasks.
+
+A task turns the :class:`~hidyn.model.state.RobotState` of the current tick into affine rows
+over the QP variable ``y`` (paper Eqs. 3-4, the ``hidyn.hqp`` convention):
+
+* equalities ``B y + b = 0``;
+* inequalities ``A y + a <= 0``.
+
+Tasks are written once, in terms of the physical blocks ``qdd``, ``lambda_c`` and ``tau``
+(:class:`Blocks`); the :class:`~hidyn.tasks.layout.VariableLayout` maps them onto ``y`` in the
+full or the reduced (Eq. 14) formulation. The task's weight (the ``V``/``W`` of Eqs. 6-7, a
+scalar or one value per row) multiplies its rows.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from hidyn.errors import ConfigurationError, InputShapeError, NonFiniteInputError
+
+if TYPE_CHECKING:
+    from hidyn.model.state import RobotState
+    from hidyn.tasks.layout import VariableLayout
+
+__all__ = [
+    "Blocks",
+    "Rows",
+    "Task",
+    "stack_rows",
+    "check_vector",
+    "check_gain",
+    "active_contacts",
+]
+
+RowKind = Literal["equality", "inequality"]
+
+
+@dataclass(slots=True)
+class Blocks:
+    """Rows written on the physical variables: ``C_qdd qdd + sum_c C_lam[c] lambda_c + C_tau tau + c``.
+
+    Attributes:
+        kind: ``"equality"`` (``... = 0``) or ``"inequality"`` (``... <= 0``).
+        c: constant term, ``(m,)``.
+        qdd: coefficient of ``qdd``, ``(m, nv)`` or None.
+        lam: coefficients of the wrenches, ``{contact name: (m, 6)}`` or None.
+        tau: coefficient of ``tau``, ``(m, na)`` or None.
+    """
+
+    kind: RowKind
+    c: NDArray[np.float64]
+    qdd: NDArray[np.float64] | None = None
+    lam: dict[str, NDArray[np.float64]] | None = None
+    tau: NDArray[np.float64] | None = None
+
+    @property
+    def m(self) -> int:
+        """Number of rows."""
+        return int(self.c.shape[0])
+
+    @classmethod
+    def empty(cls, kind: RowKind = "equality") -> Blocks:
+        """No rows."""
+        return cls(kind=kind, c=np.zeros(0))
+
+
+@dataclass(frozen=True, slots=True)
+class Rows:
+    """One task's affine rows over ``y`` for the current tick.
+
+    ``A y + a <= 0`` (Eq. 3) and ``B y + b = 0`` (Eq. 4); either may have zero rows.
+
+    Attributes:
+        name: name of the task that produced the rows.
+        A: ``(m, n)``; a: ``(m,)``; B: ``(k, n)``; b: ``(k,)``.
+    """
+
+    name: str
+    A: NDArray[np.float64]
+    a: NDArray[np.float64]
+    B: NDArray[np.float64]
+    b: NDArray[np.float64]
+
+    @property
+    def n(self) -> int:
+        """Number of variables (columns)."""
+        return int(self.A.shape[1])
+
+    @property
+    def n_equalities(self) -> int:
+        """Number of equality rows."""
+        return int(self.B.shape[0])
+
+    @property
+    def n_inequalities(self) -> int:
+        """Number of inequality rows."""
+        return int(self.A.shape[0])
+
+    @classmethod
+    def from_blocks(
+        cls,
+        name: str,
+        blocks: Blocks | Sequence[Blocks],
+        layout: VariableLayout,
+        state: RobotState,
+        weight: float | NDArray[np.float64] = 1.0,
+    ) -> Rows:
+        """Convert block rows through the layout, multiply by the weight, split by kind."""
+        if isinstance(blocks, Blocks):
+            blocks = [blocks]
+        n = layout.n
+        eq_C, eq_c, in_C, in_c = [], [], [], []
+        for blk in blocks:
+            C, c = layout.to_matrix(blk, state)
+            (eq_C if blk.kind == "equality" else in_C).append(C)
+            (eq_c if blk.kind == "equality" else in_c).append(c)
+        B = np.vstack(eq_C) if eq_C else np.zeros((0, n))
+        b = np.concatenate(eq_c) if eq_c else np.zeros(0)
+        A = np.vstack(in_C) if in_C else np.zeros((0, n))
+        a = np.concatenate(in_c) if in_c else np.zeros(0)
+        w = np.asarray(weight, dtype=float)
+        if w.ndim == 0:
+            if w != 1.0:
+                A, a, B, b = w * A, w * a, w * B, w * b
+        else:
+            m_total = A.shape[0] + B.shape[0]
+            if w.shape != (m_total,):
+                raise InputShapeError(
+                    f"task {name!r}: weight has shape {w.shape} but the task has {m_total} rows "
+                    f"({B.shape[0]} equalities then {A.shape[0]} inequalities)"
+                )
+            wB, wA = w[: B.shape[0]], w[B.shape[0] :]
+            B, b = wB[:, None] * B, wB * b
+            A, a = wA[:, None] * A, wA * a
+        return cls(name=name, A=A, a=a, B=B, b=b)
+
+
+def stack_rows(
+    rows: Sequence[Rows], n: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Stack the rows of several tasks of one priority level (Eqs. 3-4).
+
+    Args:
+        rows: the tasks' rows, all over the same ``y`` of size ``n``.
+        n: number of variables.
+
+    Returns:
+        ``(A, a, B, b)`` with ``A y + a <= 0`` and ``B y + b = 0``; a kind without rows gives
+        ``(0, n)`` / ``(0,)`` arrays.
+
+    Raises:
+        InputShapeError: some rows do not have ``n`` columns.
+    """
+    for r in rows:
+        if r.A.shape[1] != n or r.B.shape[1] != n:
+            raise InputShapeError(
+                f"stack_rows: task {r.name!r} has {r.A.shape[1]} columns, expected {n}"
+            )
+    A = [r.A for r in rows if r.A.shape[0]]
+    a = [r.a for r in rows if r.A.shape[0]]
+    B = [r.B for r in rows if r.B.shape[0]]
+    b = [r.b for r in rows if r.B.shape[0]]
+    return (
+        np.vstack(A) if A else np.zeros((0, n)),
+        np.concatenate(a) if a else np.zeros(0),
+        np.vstack(B) if B else np.zeros((0, n)),
+        np.concatenate(b) if b else np.zeros(0),
+    )
+
+
+# ------------------------------------------------------------------------ validation
+def check_vector(
+    owner: str, param: str, value: ArrayLike, size: int | None = None, *, allow_scalar: bool = False
+) -> NDArray[np.float64]:
+    """Validate a finite vector parameter and return it as a float array (copy).
+
+    Args:
+        owner: name used in error messages (the task's name).
+        param: parameter name used in error messages.
+        value: the value.
+        size: required length (None: any 1-D length).
+        allow_scalar: broadcast a scalar to ``size``.
+
+    Raises:
+        InputShapeError: wrong shape. NonFiniteInputError: NaN or inf.
+    """
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise InputShapeError(f"task {owner!r}: {param} must be numeric, got {value!r}") from e
+    if arr.ndim == 0 and allow_scalar and size is not None:
+        arr = np.full(size, float(arr))
+    if arr.ndim != 1 or (size is not None and arr.shape != (size,)):
+        want = f"({size},)" if size is not None else "a 1-D array"
+        raise InputShapeError(f"task {owner!r}: {param} must have shape {want}, got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise NonFiniteInputError(f"task {owner!r}: {param} holds NaN or inf: {arr}")
+    return arr
+
+
+def check_gain(owner: str, param: str, value: ArrayLike, size: int) -> NDArray[np.float64]:
+    """Validate a gain (scalar or ``size``-vector, finite, >= 0); returns a ``(size,)`` array.
+
+    Raises:
+        InputShapeError: wrong shape. NonFiniteInputError: NaN/inf.
+        ConfigurationError: a negative entry.
+    """
+    arr = np.array(value, dtype=float) if not isinstance(value, np.ndarray) else value.astype(float)
+    if arr.ndim == 0:
+        arr = np.full(size, float(arr))
+    if arr.shape != (size,):
+        raise InputShapeError(
+            f"task {owner!r}: gain {param} must be a scalar or have shape ({size},), got {arr.shape}"
+        )
+    if not np.isfinite(arr).all():
+        raise NonFiniteInputError(f"task {owner!r}: gain {param} holds NaN or inf: {arr}")
+    if (arr < 0).any():
+        raise ConfigurationError(f"task {owner!r}: gain {param} must be >= 0, got {arr}")
+    return arr
+
+
+class Task(ABC):
+    """A named control objective or constraint producing affine rows each tick.
+
+    Subclasses implement :meth:`compute_blocks`; :meth:`compute` converts the blocks through
+    the layout and applies the weight.
+
+    Args:
+        name: unique name of the task in a stack (used to retarget / remove it).
+        weight: scalar or per-row weight (``V``/``W`` of Eqs. 6-7), > 0.
+    """
+
+    def __init__(self, name: str, weight: float | ArrayLike = 1.0) -> None:
+        if not isinstance(name, str) or not name:
+            raise ConfigurationError(f"task name must be a non-empty string, got {name!r}")
+        self._name = name
+        self._weight: float | NDArray[np.float64] = 1.0
+        self.weight = weight  # type: ignore[assignment]
+
+    @property
+    def name(self) -> str:
+        """Name of the task."""
+        return self._name
+
+    @property
+    def weight(self) -> float | NDArray[np.float64]:
+        """Scalar or per-row weight multiplying the rows (Eqs. 6-7)."""
+        return self._weight
+
+    @weight.setter
+    def weight(self, value: float | ArrayLike) -> None:
+        arr = np.array(value, dtype=float)
+        if arr.ndim > 1:
+            raise InputShapeError(
+                f"task {self._name!r}: weight must be a scalar or a 1-D array, got shape {arr.shape}"
+            )
+        if not np.isfinite(arr).all():
+            raise NonFiniteInputError(f"task {self._name!r}: weight holds NaN or inf")
+        if (arr <= 0).any():
+            raise ConfigurationError(f"task {self._name!r}: weight must be > 0, got {arr}")
+        self._weight = float(arr) if arr.ndim == 0 else arr
+
+    @abstractmethod
+    def compute_blocks(
+        self, state: RobotState, layout: VariableLayout
+    ) -> Blocks | Sequence[Blocks]:
+        """Rows of the task on the blocks ``qdd``, ``lambda_c``, ``tau`` for this tick."""
+
+    def compute(self, state: RobotState, layout: VariableLayout) -> Rows:
+        """Rows of the task over ``y`` for this tick (weighted).
+
+        Raises:
+            ConfigurationError: the state has not been updated yet.
+        """
+        if not state.is_updated:
+            raise ConfigurationError(
+                f"task {self._name!r}: RobotState.update(q, v) must be called before compute()"
+            )
+        return Rows.from_blocks(
+            self._name, self.compute_blocks(state, layout), layout, state, self._weight
+        )
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self._name!r})"
+
+
+def active_contacts(
+    contacts: Sequence[str] | None, layout: VariableLayout
+) -> tuple[str, ...]:
+    """The contacts of a contact task that are active in the layout (None: all active)."""
+    if contacts is None:
+        return layout.active_contacts
+    return tuple(c for c in contacts if layout.is_active(c))

@@ -1,0 +1,314 @@
+"""Contact constraints: rigid contact (Eq. 2), CoP in the sole, friction pyramid, normal force.
+
+Wrench convention (see :mod:`hidyn.tasks.layout`): ``lambda_c = [f; m]`` at the origin of the
+contact frame, world-aligned axes (LOCAL_WORLD_ALIGNED). The sole frame has its z axis along
+the contact normal (pointing from the ground into the foot) and the rectangular sole of
+``length`` (along local x) by ``width`` (along local y) centred on its origin. Constraints on
+the sole rotate the wrench into the sole frame with ``R = oMf.rotation`` (``f_s = R^T f``,
+``m_s = R^T m``), so they hold for tilted soles (balance board) too.
+
+Contact tasks take ``contacts`` (names, None meaning every active contact of the layout);
+contacts that are not active in the current layout produce no rows, so the same task objects
+work across contact switches.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
+
+from hidyn.errors import ConfigurationError, InputShapeError
+from hidyn.tasks.base import Blocks, Task, active_contacts, check_gain
+
+if TYPE_CHECKING:
+    from hidyn.model.state import RobotState
+    from hidyn.tasks.layout import VariableLayout
+
+__all__ = ["ContactConstraint", "CoPConstraint", "FrictionPyramid", "MinimumNormalForce"]
+
+
+def _contacts_arg(owner: str, contacts: Sequence[str] | None) -> tuple[str, ...] | None:
+    if contacts is None:
+        return None
+    if isinstance(contacts, str):
+        return (contacts,)
+    out = tuple(str(c) for c in contacts)
+    if len(set(out)) != len(out):
+        raise ConfigurationError(f"task {owner!r}: duplicate contacts in {out}")
+    return out
+
+
+def _positive(owner: str, param: str, value: float, *, strict: bool = False) -> float:
+    x = float(value)
+    if not np.isfinite(x) or x < 0 or (strict and x == 0):
+        rel = "> 0" if strict else ">= 0"
+        raise ConfigurationError(f"task {owner!r}: {param} must be finite and {rel}, got {value}")
+    return x
+
+
+class ContactConstraint(Task):
+    """Rigid contact, Eq. 2: ``J_c qdd + J̇_c v = a_c`` (6 equalities per active contact).
+
+    With the default zero gains ``a_c = 0`` (the contact frame does not accelerate). Optional
+    Baumgarte-style stabilisation: ``a_c = -D V_c + K e_c``, with ``V_c`` the LWA frame
+    velocity and ``e_c = [p_anchor - p; log3(R_anchor R^T)]`` the drift from the anchor
+    placement (captured when the contact is first seen active, or set by :meth:`set_anchor`).
+
+    Args:
+        contacts: contact names (None: every active contact).
+        damping: ``D`` [1/s], scalar or 6-vector, >= 0.
+        stiffness: ``K`` [1/s²], scalar or 6-vector, >= 0.
+        name: task name. weight: row weight.
+    """
+
+    def __init__(
+        self,
+        contacts: Sequence[str] | None = None,
+        damping: float | ArrayLike = 0.0,
+        stiffness: float | ArrayLike = 0.0,
+        name: str = "contact_constraint",
+        weight: float | ArrayLike = 1.0,
+    ) -> None:
+        super().__init__(name, weight)
+        self._contacts = _contacts_arg(name, contacts)
+        self.damping = damping  # type: ignore[assignment]
+        self.stiffness = stiffness  # type: ignore[assignment]
+        self._anchors: dict[str, pin.SE3] = {}
+
+    @property
+    def damping(self) -> NDArray[np.float64]:
+        """Velocity gain ``D`` [1/s], ``(6,)``."""
+        return self._D
+
+    @damping.setter
+    def damping(self, value: float | ArrayLike) -> None:
+        self._D = check_gain(self.name, "damping", value, 6)
+
+    @property
+    def stiffness(self) -> NDArray[np.float64]:
+        """Position gain ``K`` [1/s²], ``(6,)``."""
+        return self._K
+
+    @stiffness.setter
+    def stiffness(self, value: float | ArrayLike) -> None:
+        self._K = check_gain(self.name, "stiffness", value, 6)
+
+    def set_anchor(self, contact: str, oMf: pin.SE3) -> None:
+        """Placement the contact frame is pulled back to by the stiffness term."""
+        self._anchors[contact] = pin.SE3(oMf)
+
+    def clear_anchor(self, contact: str | None = None) -> None:
+        """Forget one (or every) anchor; it is captured again at the next compute."""
+        if contact is None:
+            self._anchors.clear()
+        else:
+            self._anchors.pop(contact, None)
+
+    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
+        contacts = active_contacts(self._contacts, layout)
+        m = 6 * len(contacts)
+        C = np.empty((m, state.nv))
+        c = np.empty(m)
+        use_k = bool(self._K.any())
+        for i, name in enumerate(contacts):
+            rows = slice(6 * i, 6 * i + 6)
+            C[rows] = state.frame_jacobian(name)
+            c[rows] = state.frame_drift(name) + self._D * state.frame_velocity(name)
+            if use_k:
+                oMf = state.frame_placement(name)
+                anchor = self._anchors.setdefault(name, pin.SE3(oMf))
+                err = np.concatenate(
+                    [anchor.translation - oMf.translation, pin.log3(anchor.rotation @ oMf.rotation.T)]
+                )
+                c[rows] -= self._K * err
+        return Blocks("equality", c=c, qdd=C)
+
+
+class CoPConstraint(Task):
+    """Centre of pressure inside the rectangular sole (4 inequalities per active contact).
+
+    With the sole-frame wrench ``f_s = R^T f``, ``m_s = R^T m`` the CoP on the sole plane is
+    ``p_x = -m_{s,y} / f_{s,z}``, ``p_y = m_{s,x} / f_{s,z}``; with ``X = length/2 - margin``
+    and ``Y = width/2 - margin`` the rows (linear in the wrench, valid for ``f_{s,z} >= 0``)::
+
+        -m_y - X f_z <= 0,   m_y - X f_z <= 0,   m_x - Y f_z <= 0,   -m_x - Y f_z <= 0
+
+    Args:
+        sole_sizes: ``{contact: (length, width)}`` [m]; active contacts not listed get no row.
+        margin: safety margin [m] from every edge, ``0 <= margin < min(length, width) / 2``.
+        name: task name. weight: row weight.
+    """
+
+    def __init__(
+        self,
+        sole_sizes: Mapping[str, tuple[float, float]],
+        margin: float = 0.0,
+        name: str = "cop_constraint",
+        weight: float | ArrayLike = 1.0,
+    ) -> None:
+        super().__init__(name, weight)
+        sizes: dict[str, tuple[float, float]] = {}
+        for contact, size in sole_sizes.items():
+            arr = np.array(size, dtype=float)
+            if arr.shape != (2,):
+                raise InputShapeError(
+                    f"task {name!r}: sole size of {contact!r} must be (length, width), got {size!r}"
+                )
+            if not np.isfinite(arr).all() or (arr <= 0).any():
+                raise ConfigurationError(
+                    f"task {name!r}: sole size of {contact!r} must be finite and > 0 [m], got {size!r}"
+                )
+            sizes[str(contact)] = (float(arr[0]), float(arr[1]))
+        if not sizes:
+            raise ConfigurationError(f"task {name!r}: sole_sizes is empty")
+        self._sizes = sizes
+        self.margin = margin
+
+    @property
+    def sole_sizes(self) -> dict[str, tuple[float, float]]:
+        """``{contact: (length, width)}`` [m]."""
+        return dict(self._sizes)
+
+    @property
+    def margin(self) -> float:
+        """Safety margin from the sole edges [m]."""
+        return self._margin
+
+    @margin.setter
+    def margin(self, value: float) -> None:
+        margin = _positive(self.name, "margin", value)
+        smallest = min(min(s) for s in self._sizes.values())
+        if margin >= smallest / 2:
+            raise ConfigurationError(
+                f"task {self.name!r}: margin {margin} [m] must be < half the smallest sole "
+                f"dimension ({smallest / 2} m)"
+            )
+        self._margin = margin
+
+    def sole_rows(self, contact: str, R: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The ``(4, 6)`` rows on the LWA wrench of ``contact`` for a sole rotation ``R``."""
+        length, width = self._sizes[contact]
+        X = length / 2 - self._margin
+        Y = width / 2 - self._margin
+        ex, ey, ez = R[:, 0], R[:, 1], R[:, 2]
+        rows = np.zeros((4, 6))
+        rows[0, :3], rows[0, 3:] = -X * ez, -ey
+        rows[1, :3], rows[1, 3:] = -X * ez, ey
+        rows[2, :3], rows[2, 3:] = -Y * ez, ex
+        rows[3, :3], rows[3, 3:] = -Y * ez, -ex
+        return rows
+
+    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
+        contacts = [c for c in layout.active_contacts if c in self._sizes]
+        lam = {c: self.sole_rows(c, state.frame_placement(c).rotation) for c in contacts}
+        return Blocks("inequality", c=np.zeros(4 * len(contacts)), lam=_stack_per_contact(lam))
+
+
+def _stack_per_contact(blocks: dict[str, NDArray[np.float64]]) -> dict[str, NDArray[np.float64]]:
+    """Place each contact's rows in its own row range (block-diagonal over contacts)."""
+    m = sum(b.shape[0] for b in blocks.values())
+    out: dict[str, NDArray[np.float64]] = {}
+    r = 0
+    for c, b in blocks.items():
+        full = np.zeros((m, 6))
+        full[r : r + b.shape[0]] = b
+        out[c] = full
+        r += b.shape[0]
+    return out
+
+
+class FrictionPyramid(Task):
+    """Ground reaction force inside the linearised friction cone (4 inequalities per contact).
+
+    With ``f_s = R^T f`` in the sole frame: ``±f_{s,x} - mu f_{s,z} <= 0`` and
+    ``±f_{s,y} - mu f_{s,z} <= 0``. This pyramid circumscribes the cone of coefficient ``mu``;
+    pass ``mu / sqrt(2)`` for an inscribed one.
+
+    Args:
+        mu: friction coefficient (> 0).
+        contacts: contact names (None: every active contact).
+        name: task name. weight: row weight.
+    """
+
+    def __init__(
+        self,
+        mu: float = 0.6,
+        contacts: Sequence[str] | None = None,
+        name: str = "friction_pyramid",
+        weight: float | ArrayLike = 1.0,
+    ) -> None:
+        super().__init__(name, weight)
+        self._contacts = _contacts_arg(name, contacts)
+        self.mu = mu
+
+    @property
+    def mu(self) -> float:
+        """Friction coefficient."""
+        return self._mu
+
+    @mu.setter
+    def mu(self, value: float) -> None:
+        self._mu = _positive(self.name, "mu", value, strict=True)
+
+    def pyramid_rows(self, R: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The ``(4, 6)`` rows on an LWA wrench for a sole rotation ``R``."""
+        ex, ey, ez = R[:, 0], R[:, 1], R[:, 2]
+        rows = np.zeros((4, 6))
+        rows[0, :3] = ex - self._mu * ez
+        rows[1, :3] = -ex - self._mu * ez
+        rows[2, :3] = ey - self._mu * ez
+        rows[3, :3] = -ey - self._mu * ez
+        return rows
+
+    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
+        contacts = active_contacts(self._contacts, layout)
+        lam = {c: self.pyramid_rows(state.frame_placement(c).rotation) for c in contacts}
+        return Blocks("inequality", c=np.zeros(4 * len(contacts)), lam=_stack_per_contact(lam))
+
+
+class MinimumNormalForce(Task):
+    """Normal force at least ``f_min``: ``f_min - f_{s,z} <= 0`` (1 inequality per contact).
+
+    Note: a positive ``f_min`` conflicts with unloading a contact to zero force
+    (:meth:`hidyn.tasks.forces.ForceRegularizer.unload`) if placed at a higher priority.
+
+    Args:
+        f_min: minimum normal force [N], >= 0.
+        contacts: contact names (None: every active contact).
+        name: task name. weight: row weight.
+    """
+
+    def __init__(
+        self,
+        f_min: float = 0.0,
+        contacts: Sequence[str] | None = None,
+        name: str = "minimum_normal_force",
+        weight: float | ArrayLike = 1.0,
+    ) -> None:
+        super().__init__(name, weight)
+        self._contacts = _contacts_arg(name, contacts)
+        self.f_min = f_min
+
+    @property
+    def f_min(self) -> float:
+        """Minimum normal force [N]."""
+        return self._f_min
+
+    @f_min.setter
+    def f_min(self, value: float) -> None:
+        self._f_min = _positive(self.name, "f_min", value)
+
+    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
+        contacts = active_contacts(self._contacts, layout)
+        lam = {}
+        for c in contacts:
+            row = np.zeros((1, 6))
+            row[0, :3] = -state.frame_placement(c).rotation[:, 2]
+            lam[c] = row
+        return Blocks(
+            "inequality", c=np.full(len(contacts), self._f_min), lam=_stack_per_contact(lam)
+        )

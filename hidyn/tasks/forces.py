@@ -1,0 +1,117 @@
+"""Contact-force regularisation and unloading (Tables II-IV, "regularizer on GRFs").
+
+For every active contact the wrench is rotated into the sole frame (``f_s = R^T f``,
+``m_s = R^T m``, ``R = oMf.rotation``) and the rows ask ``w ⊙ ([f_s; m_s] - target) = 0``.
+By default the target is zero and the normal force is left free (component weights
+``(1, 1, 0, 1, 1, 1)``), i.e. tangential forces and moments are minimised (Sect. IV-C);
+components of zero weight produce no row.
+
+:meth:`ForceRegularizer.unload` switches one contact to the unloading mode of the single-support
+experiment (Sect. IV-D): its full wrench is driven to zero (6 rows, unit weights), so that
+removing the contact afterwards does not make the torques jump.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from hidyn.errors import ConfigurationError
+from hidyn.tasks.base import Blocks, Task, active_contacts, check_gain, check_vector
+
+if TYPE_CHECKING:
+    from hidyn.model.state import RobotState
+    from hidyn.tasks.layout import VariableLayout
+
+__all__ = ["ForceRegularizer"]
+
+
+class ForceRegularizer(Task):
+    """Regularise (or unload) the contact wrenches, rows on ``lambda`` only.
+
+    Args:
+        contacts: contact names (None: every active contact).
+        component_weights: weights of ``[f_x, f_y, f_z, m_x, m_y, m_z]`` in the sole frame,
+            >= 0 (default ``(1, 1, 0, 1, 1, 1)``: normal force free).
+        name: task name. weight: overall row weight.
+    """
+
+    def __init__(
+        self,
+        contacts: Sequence[str] | None = None,
+        component_weights: ArrayLike = (1.0, 1.0, 0.0, 1.0, 1.0, 1.0),
+        name: str = "force_regularizer",
+        weight: float | ArrayLike = 1.0,
+    ) -> None:
+        super().__init__(name, weight)
+        self._contacts = None if contacts is None else tuple(contacts)
+        self.component_weights = component_weights  # type: ignore[assignment]
+        self._targets: dict[str, NDArray[np.float64]] = {}
+        self._unloading: set[str] = set()
+
+    @property
+    def component_weights(self) -> NDArray[np.float64]:
+        """Weights of the sole-frame wrench components, ``(6,)``."""
+        return self._w
+
+    @component_weights.setter
+    def component_weights(self, value: ArrayLike) -> None:
+        self._w = check_gain(self.name, "component_weights", value, 6)
+
+    def set_target(self, contact: str, wrench_sole: ArrayLike | None) -> None:
+        """Target wrench ``[f_s; m_s]`` [N, N·m] in the sole frame (None: back to zero)."""
+        if wrench_sole is None:
+            self._targets.pop(contact, None)
+        else:
+            self._targets[contact] = check_vector(self.name, f"target of {contact!r}", wrench_sole, 6)
+
+    def unload(self, contact: str) -> None:
+        """Drive the full wrench of ``contact`` to zero (unloading phase, Sect. IV-D)."""
+        if self._contacts is not None and contact not in self._contacts:
+            raise ConfigurationError(
+                f"task {self.name!r}: cannot unload {contact!r}, it is not one of "
+                f"{list(self._contacts)}"
+            )
+        self._unloading.add(contact)
+
+    def release(self, contact: str) -> None:
+        """Return ``contact`` from unloading to plain regularisation."""
+        self._unloading.discard(contact)
+
+    @property
+    def unloading(self) -> frozenset[str]:
+        """Contacts being unloaded."""
+        return frozenset(self._unloading)
+
+    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
+        contacts = active_contacts(self._contacts, layout)
+        per_contact: list[tuple[str, NDArray[np.float64], NDArray[np.float64]]] = []
+        m = 0
+        for c in contacts:
+            if c in self._unloading:
+                w = np.ones(6)
+                target = np.zeros(6)
+            else:
+                w = self._w
+                target = self._targets.get(c, np.zeros(6))
+            keep = w > 0
+            R = state.frame_placement(c).rotation
+            rot = np.zeros((6, 6))  # [f_s; m_s] = rot @ lambda
+            rot[:3, :3] = R.T
+            rot[3:, 3:] = R.T
+            rows = (w[:, None] * rot)[keep]
+            per_contact.append((c, rows, -(w * target)[keep]))
+            m += rows.shape[0]
+        lam: dict[str, NDArray[np.float64]] = {}
+        cvec = np.zeros(m)
+        r = 0
+        for c, rows, const in per_contact:
+            block = np.zeros((m, 6))
+            block[r : r + rows.shape[0]] = rows
+            cvec[r : r + rows.shape[0]] = const
+            lam[c] = block
+            r += rows.shape[0]
+        return Blocks("equality", c=cvec, lam=lam)

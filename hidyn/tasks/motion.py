@@ -1,0 +1,561 @@
+"""Motion tasks: centroidal momentum (Eqs. 16-19), centre of mass, posture, Cartesian frame.
+
+Each is a PD controller producing a reference (momentum rate, CoM / frame / joint
+acceleration) and the equality rows that ask the robot to realise it. Gains and targets are
+settable at any time; they are validated in the setters.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
+
+from hidyn.errors import ConfigurationError, InputShapeError
+from hidyn.tasks.base import Blocks, Task, check_gain, check_vector
+
+if TYPE_CHECKING:
+    from hidyn.model.state import RobotState
+    from hidyn.tasks.layout import VariableLayout
+
+__all__ = ["MomentumTask", "CoMTask", "PostureTask", "FrameTask", "skew"]
+
+Mode = Literal["kinematic", "force"]
+Components = Literal["both", "linear", "angular"]
+
+_COMPONENT_ROWS = {"both": slice(0, 6), "linear": slice(0, 3), "angular": slice(3, 6)}
+
+
+def skew(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``[x]×`` such that ``[x]× y = x × y``."""
+    return np.array([[0.0, -x[2], x[1]], [x[2], 0.0, -x[0]], [-x[1], x[0], 0.0]])
+
+
+def _check_mode(owner: str, mode: str) -> Mode:
+    if mode not in ("kinematic", "force"):
+        raise ConfigurationError(f"task {owner!r}: mode must be 'kinematic' or 'force', got {mode!r}")
+    return mode  # type: ignore[return-value]
+
+
+def momentum_rate_from_wrenches(
+    state: RobotState, layout: VariableLayout
+) -> tuple[dict[str, NDArray[np.float64]], NDArray[np.float64]]:
+    """Eq. 19 as blocks: ``ḣ_G = sum_c G_c lambda_c + [m g; 0]``.
+
+    ``G_c = [[I, 0], [[x_c - x_G]×, I]]`` maps the LWA wrench at the contact frame origin
+    ``x_c`` to the wrench about the CoM ``x_G`` (world axes).
+
+    Returns:
+        ``({contact: G_c (6, 6)}, [m g; 0] (6,))``.
+    """
+    xG = state.com
+    lam = {}
+    for c in layout.active_contacts:
+        G = np.eye(6)
+        G[3:, :3] = skew(state.frame_placement(c).translation - xG)
+        lam[c] = G
+    gravity_wrench = np.zeros(6)
+    gravity_wrench[:3] = state.mass * state.gravity
+    return lam, gravity_wrench
+
+
+class MomentumTask(Task):
+    """PD control of the centroidal momentum, Eq. 17, realised by Eq. 18 or Eq. 19.
+
+    ``ḣ_ref = [P ⊙ m (x_G,des - x_G); 0] + D ⊙ (h_des - h) + ḣ_des`` (Eq. 17), then either
+
+    * ``mode="kinematic"`` (Eq. 18): ``H_G qdd + Ḣ_G v - ḣ_ref = 0``;
+    * ``mode="force"`` (Eq. 19): ``sum_c G_c lambda_c + [m g; 0] - ḣ_ref = 0``.
+
+    ``components`` selects the linear rows (3), the angular rows (3) or both (6).
+
+    Args:
+        P: CoM gain [1/s²], scalar or 3-vector (Eq. 17 uses it on the linear part only).
+        D: momentum gain [1/s], scalar or 6-vector.
+        mode: ``"kinematic"`` (Table II) or ``"force"``.
+        components: ``"both"``, ``"linear"`` or ``"angular"``.
+        com_des: desired CoM [m]; None: the CoM at the first compute.
+        h_des: desired momentum [kg·m/s, kg·m²/s], 6-vector (default 0).
+        hdot_des: feed-forward momentum rate [N, N·m], 6-vector (default 0).
+        name: task name. weight: row weight.
+    """
+
+    def __init__(
+        self,
+        P: float | ArrayLike = 25.0,
+        D: float | ArrayLike = 10.0,
+        mode: Mode = "kinematic",
+        components: Components = "both",
+        com_des: ArrayLike | None = None,
+        h_des: ArrayLike | None = None,
+        hdot_des: ArrayLike | None = None,
+        name: str = "momentum",
+        weight: float | ArrayLike = 1.0,
+    ) -> None:
+        super().__init__(name, weight)
+        self.mode = mode
+        self.components = components
+        self.P = P  # type: ignore[assignment]
+        self.D = D  # type: ignore[assignment]
+        self._com_des: NDArray[np.float64] | None = None
+        if com_des is not None:
+            self.com_des = com_des  # type: ignore[assignment]
+        self.h_des = np.zeros(6) if h_des is None else h_des  # type: ignore[assignment]
+        self.hdot_des = np.zeros(6) if hdot_des is None else hdot_des  # type: ignore[assignment]
+
+    @property
+    def mode(self) -> Mode:
+        """``"kinematic"`` (Eq. 18) or ``"force"`` (Eq. 19)."""
+        return self._mode
+
+    @mode.setter
+    def mode(self, value: Mode) -> None:
+        self._mode = _check_mode(self.name, value)
+
+    @property
+    def components(self) -> Components:
+        """Controlled rows: ``"both"``, ``"linear"`` or ``"angular"``."""
+        return self._components
+
+    @components.setter
+    def components(self, value: Components) -> None:
+        if value not in _COMPONENT_ROWS:
+            raise ConfigurationError(
+                f"task {self.name!r}: components must be 'both', 'linear' or 'angular', got {value!r}"
+            )
+        self._components = value
+
+    @property
+    def P(self) -> NDArray[np.float64]:
+        """CoM position gain [1/s²], ``(3,)``."""
+        return self._P
+
+    @P.setter
+    def P(self, value: float | ArrayLike) -> None:
+        self._P = check_gain(self.name, "P", value, 3)
+
+    @property
+    def D(self) -> NDArray[np.float64]:
+        """Momentum gain [1/s], ``(6,)``."""
+        return self._D
+
+    @D.setter
+    def D(self, value: float | ArrayLike) -> None:
+        self._D = check_gain(self.name, "D", value, 6)
+
+    @property
+    def com_des(self) -> NDArray[np.float64] | None:
+        """Desired CoM [m] (None until set or captured)."""
+        return self._com_des
+
+    @com_des.setter
+    def com_des(self, value: ArrayLike) -> None:
+        self._com_des = check_vector(self.name, "com_des", value, 3)
+
+    @property
+    def h_des(self) -> NDArray[np.float64]:
+        """Desired centroidal momentum, ``(6,)``."""
+        return self._h_des
+
+    @h_des.setter
+    def h_des(self, value: ArrayLike) -> None:
+        self._h_des = check_vector(self.name, "h_des", value, 6)
+
+    @property
+    def hdot_des(self) -> NDArray[np.float64]:
+        """Feed-forward momentum rate, ``(6,)``."""
+        return self._hdot_des
+
+    @hdot_des.setter
+    def hdot_des(self, value: ArrayLike) -> None:
+        self._hdot_des = check_vector(self.name, "hdot_des", value, 6)
+
+    def reference(self, state: RobotState) -> NDArray[np.float64]:
+        """``ḣ_ref`` of Eq. 17 [N, N·m], ``(6,)``."""
+        if self._com_des is None:
+            self._com_des = state.com.copy()
+        hdot = self._D * (self._h_des - state.centroidal_momentum) + self._hdot_des
+        hdot[:3] += self._P * state.mass * (self._com_des - state.com)
+        return hdot
+
+    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
+        rows = _COMPONENT_ROWS[self._components]
+        hdot_ref = self.reference(state)
+        if self._mode == "kinematic":  # Eq. 18
+            return Blocks(
+                "equality",
+                c=state.centroidal_drift[rows] - hdot_ref[rows],
+                qdd=state.centroidal_momentum_matrix[rows].copy(),
+            )
+        lam, gravity_wrench = momentum_rate_from_wrenches(state, layout)  # Eq. 19
+        return Blocks(
+            "equality",
+            c=gravity_wrench[rows] - hdot_ref[rows],
+            lam={c: G[rows] for c, G in lam.items()},
+        )
+
+
+class CoMTask(Task):
+    """PD control of the centre of mass (3 equalities).
+
+    ``ẍ_ref = ẍ_des + D ⊙ (ẋ_des - ẋ_G) + P ⊙ (x_des - x_G)``, realised either as
+
+    * ``mode="force"`` (Eq. 19, linear rows; Table III): ``sum_c f_c + m g - m ẍ_ref = 0`` [N];
+    * ``mode="kinematic"``: ``J_com qdd + J̇_com v - ẍ_ref = 0`` [m/s²].
+
+    Args:
+        P: [1/s²], D: [1/s]; scalars or 3-vectors.
+        mode: ``"force"`` (default, as in the paper) or ``"kinematic"``.
+        com_des: desired CoM [m]; None: the CoM at the first compute.
+        vcom_des: desired CoM velocity [m/s] (default 0).
+        acom_des: feed-forward CoM acceleration [m/s²] (default 0).
+        name: task name. weight: row weight.
+    """
+
+    def __init__(
+        self,
+        P: float | ArrayLike = 25.0,
+        D: float | ArrayLike = 10.0,
+        mode: Mode = "force",
+        com_des: ArrayLike | None = None,
+        vcom_des: ArrayLike | None = None,
+        acom_des: ArrayLike | None = None,
+        name: str = "com",
+        weight: float | ArrayLike = 1.0,
+    ) -> None:
+        super().__init__(name, weight)
+        self.mode = mode
+        self.P = P  # type: ignore[assignment]
+        self.D = D  # type: ignore[assignment]
+        self._com_des: NDArray[np.float64] | None = None
+        if com_des is not None:
+            self.com_des = com_des  # type: ignore[assignment]
+        self.vcom_des = np.zeros(3) if vcom_des is None else vcom_des  # type: ignore[assignment]
+        self.acom_des = np.zeros(3) if acom_des is None else acom_des  # type: ignore[assignment]
+
+    @property
+    def mode(self) -> Mode:
+        """``"force"`` or ``"kinematic"``."""
+        return self._mode
+
+    @mode.setter
+    def mode(self, value: Mode) -> None:
+        self._mode = _check_mode(self.name, value)
+
+    @property
+    def P(self) -> NDArray[np.float64]:
+        """Position gain [1/s²], ``(3,)``."""
+        return self._P
+
+    @P.setter
+    def P(self, value: float | ArrayLike) -> None:
+        self._P = check_gain(self.name, "P", value, 3)
+
+    @property
+    def D(self) -> NDArray[np.float64]:
+        """Velocity gain [1/s], ``(3,)``."""
+        return self._D
+
+    @D.setter
+    def D(self, value: float | ArrayLike) -> None:
+        self._D = check_gain(self.name, "D", value, 3)
+
+    @property
+    def com_des(self) -> NDArray[np.float64] | None:
+        """Desired CoM [m]."""
+        return self._com_des
+
+    @com_des.setter
+    def com_des(self, value: ArrayLike) -> None:
+        self._com_des = check_vector(self.name, "com_des", value, 3)
+
+    @property
+    def vcom_des(self) -> NDArray[np.float64]:
+        """Desired CoM velocity [m/s]."""
+        return self._vcom_des
+
+    @vcom_des.setter
+    def vcom_des(self, value: ArrayLike) -> None:
+        self._vcom_des = check_vector(self.name, "vcom_des", value, 3)
+
+    @property
+    def acom_des(self) -> NDArray[np.float64]:
+        """Feed-forward CoM acceleration [m/s²]."""
+        return self._acom_des
+
+    @acom_des.setter
+    def acom_des(self, value: ArrayLike) -> None:
+        self._acom_des = check_vector(self.name, "acom_des", value, 3)
+
+    def set_target(
+        self,
+        com: ArrayLike,
+        velocity: ArrayLike | None = None,
+        acceleration: ArrayLike | None = None,
+    ) -> None:
+        """Set position [m], velocity [m/s] and acceleration [m/s²] targets at once."""
+        self.com_des = com  # type: ignore[assignment]
+        self.vcom_des = np.zeros(3) if velocity is None else velocity  # type: ignore[assignment]
+        self.acom_des = np.zeros(3) if acceleration is None else acceleration  # type: ignore[assignment]
+
+    def reference(self, state: RobotState) -> NDArray[np.float64]:
+        """``ẍ_ref`` [m/s²], ``(3,)``."""
+        if self._com_des is None:
+            self._com_des = state.com.copy()
+        return (
+            self._acom_des
+            + self._D * (self._vcom_des - state.com_velocity)
+            + self._P * (self._com_des - state.com)
+        )
+
+    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
+        xdd_ref = self.reference(state)
+        if self._mode == "kinematic":
+            return Blocks(
+                "equality", c=state.com_drift - xdd_ref, qdd=state.com_jacobian.copy()
+            )
+        lam = {}
+        for c in layout.active_contacts:
+            block = np.zeros((3, 6))
+            block[:, :3] = np.eye(3)
+            lam[c] = block
+        return Blocks("equality", c=state.mass * (state.gravity - xdd_ref), lam=lam)
+
+
+class PostureTask(Task):
+    """PD posture regulariser on the joints and the floating base (``na`` + 6 equalities).
+
+    ``qdd - (P ⊙ e + D ⊙ (v_ref - v) + a_ref) = 0`` with ``e = q_ref ⊖ q``
+    (``pin.difference``): for the joints ``q_ref - q``, for the base ``log6(oMb⁻¹ oMb_ref)`` in
+    the LOCAL base frame, matching ``v``. The paper's "14 + 6 eq" (Tables II-III) is 14 joint
+    rows plus these 6 base rows; by default the base position is not servoed (zero gains, the
+    rows then damp nothing and only ask for zero base linear acceleration) while its orientation
+    is.
+
+    Args:
+        q_ref: reference configuration, ``(nq,)`` (base pose and joints).
+        P, D: joint gains [1/s²], [1/s], scalars or ``(na,)``.
+        base_P, base_D: base gains, scalars or 6-vectors ``[linear; angular]``
+            (default ``[0, 0, 0, P, P, P]`` and ``[0, 0, 0, D, D, D]`` from joint scalars).
+        include_base: add the 6 base rows (default True).
+        name: task name. weight: row weight.
+    """
+
+    def __init__(
+        self,
+        q_ref: ArrayLike,
+        P: float | ArrayLike = 100.0,
+        D: float | ArrayLike = 20.0,
+        base_P: float | ArrayLike | None = None,
+        base_D: float | ArrayLike | None = None,
+        include_base: bool = True,
+        name: str = "posture",
+        weight: float | ArrayLike = 1.0,
+    ) -> None:
+        super().__init__(name, weight)
+        self.q_ref = q_ref  # type: ignore[assignment]
+        na = self._q_ref.shape[0] - 7
+        self.P = P  # type: ignore[assignment]
+        self.D = D  # type: ignore[assignment]
+        p0 = float(np.mean(self._P)) if na else 0.0
+        d0 = float(np.mean(self._D)) if na else 0.0
+        self.base_P = [0, 0, 0, p0, p0, p0] if base_P is None else base_P  # type: ignore[assignment]
+        self.base_D = [0, 0, 0, d0, d0, d0] if base_D is None else base_D  # type: ignore[assignment]
+        self.include_base = bool(include_base)
+        self._v_ref = np.zeros(na + 6)
+        self._a_ref = np.zeros(na + 6)
+
+    @property
+    def na(self) -> int:
+        """Number of actuated joints of the reference."""
+        return int(self._q_ref.shape[0] - 7)
+
+    @property
+    def q_ref(self) -> NDArray[np.float64]:
+        """Reference configuration, ``(nq,)`` (quaternion normalised)."""
+        return self._q_ref
+
+    @q_ref.setter
+    def q_ref(self, value: ArrayLike) -> None:
+        q = check_vector(self.name, "q_ref", value)
+        if q.shape[0] < 7:
+            raise InputShapeError(
+                f"task {self.name!r}: q_ref must hold a free-flyer pose (7) and the joints, "
+                f"got shape {q.shape}"
+            )
+        if hasattr(self, "_q_ref") and q.shape != self._q_ref.shape:
+            raise InputShapeError(
+                f"task {self.name!r}: q_ref must have shape {self._q_ref.shape}, got {q.shape}"
+            )
+        norm = np.linalg.norm(q[3:7])
+        if norm < 1e-9:
+            raise ConfigurationError(f"task {self.name!r}: q_ref has a zero base quaternion")
+        q[3:7] /= norm
+        self._q_ref = q
+
+    def set_velocity_reference(self, v_ref: ArrayLike, a_ref: ArrayLike | None = None) -> None:
+        """Reference velocity ``(nv,)`` and feed-forward acceleration ``(nv,)`` (default 0)."""
+        nv = self.na + 6
+        self._v_ref = check_vector(self.name, "v_ref", v_ref, nv)
+        self._a_ref = np.zeros(nv) if a_ref is None else check_vector(self.name, "a_ref", a_ref, nv)
+
+    @property
+    def P(self) -> NDArray[np.float64]:
+        """Joint position gains [1/s²], ``(na,)``."""
+        return self._P
+
+    @P.setter
+    def P(self, value: float | ArrayLike) -> None:
+        self._P = check_gain(self.name, "P", value, self.na)
+
+    @property
+    def D(self) -> NDArray[np.float64]:
+        """Joint velocity gains [1/s], ``(na,)``."""
+        return self._D
+
+    @D.setter
+    def D(self, value: float | ArrayLike) -> None:
+        self._D = check_gain(self.name, "D", value, self.na)
+
+    @property
+    def base_P(self) -> NDArray[np.float64]:
+        """Base gains ``[linear; angular]`` [1/s²], ``(6,)``."""
+        return self._base_P
+
+    @base_P.setter
+    def base_P(self, value: float | ArrayLike) -> None:
+        self._base_P = check_gain(self.name, "base_P", value, 6)
+
+    @property
+    def base_D(self) -> NDArray[np.float64]:
+        """Base damping ``[linear; angular]`` [1/s], ``(6,)``."""
+        return self._base_D
+
+    @base_D.setter
+    def base_D(self, value: float | ArrayLike) -> None:
+        self._base_D = check_gain(self.name, "base_D", value, 6)
+
+    def reference(self, state: RobotState) -> NDArray[np.float64]:
+        """Reference acceleration ``(nv,)`` [m/s², rad/s²]."""
+        if state.nq != self._q_ref.shape[0]:
+            raise InputShapeError(
+                f"task {self.name!r}: q_ref has size {self._q_ref.shape[0]}, the robot nq={state.nq}"
+            )
+        e = state.configuration_error(self._q_ref)
+        P = np.concatenate([self._base_P, self._P])
+        D = np.concatenate([self._base_D, self._D])
+        return P * e + D * (self._v_ref - state.v) + self._a_ref
+
+    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
+        qdd_ref = self.reference(state)
+        rows = slice(0, state.nv) if self.include_base else slice(6, state.nv)
+        return Blocks("equality", c=-qdd_ref[rows], qdd=np.eye(state.nv)[rows])
+
+
+class FrameTask(Task):
+    """6D Cartesian PD on a frame (e.g. the swing foot), LOCAL_WORLD_ALIGNED (6 equalities).
+
+    ``J qdd + J̇ v - a_ref = 0`` with
+    ``a_ref = a_des + D ⊙ (v_des - V) + P ⊙ e``, ``V = J v`` the LWA frame velocity and
+    ``e = [p_des - p; log3(R_des R^T)]`` the placement error (world axes).
+
+    Args:
+        frame: frame name (must be registered in the :class:`RobotState`).
+        P: [1/s²], D: [1/s]; scalars or 6-vectors ``[linear; angular]``.
+        target: desired placement ``oMf_des``; None: the placement at the first compute.
+        name: task name (default ``"frame:<frame>"``). weight: row weight.
+    """
+
+    def __init__(
+        self,
+        frame: str,
+        P: float | ArrayLike = 100.0,
+        D: float | ArrayLike = 20.0,
+        target: pin.SE3 | None = None,
+        name: str | None = None,
+        weight: float | ArrayLike = 1.0,
+    ) -> None:
+        super().__init__(f"frame:{frame}" if name is None else name, weight)
+        self.frame = str(frame)
+        self.P = P  # type: ignore[assignment]
+        self.D = D  # type: ignore[assignment]
+        self._target: pin.SE3 | None = None
+        if target is not None:
+            self.target = target
+        self._v_des = np.zeros(6)
+        self._a_des = np.zeros(6)
+
+    @property
+    def P(self) -> NDArray[np.float64]:
+        """Placement gain [1/s²], ``(6,)``."""
+        return self._P
+
+    @P.setter
+    def P(self, value: float | ArrayLike) -> None:
+        self._P = check_gain(self.name, "P", value, 6)
+
+    @property
+    def D(self) -> NDArray[np.float64]:
+        """Velocity gain [1/s], ``(6,)``."""
+        return self._D
+
+    @D.setter
+    def D(self, value: float | ArrayLike) -> None:
+        self._D = check_gain(self.name, "D", value, 6)
+
+    @property
+    def target(self) -> pin.SE3 | None:
+        """Desired placement ``oMf_des``."""
+        return self._target
+
+    @target.setter
+    def target(self, value: pin.SE3) -> None:
+        if not isinstance(value, pin.SE3):
+            raise ConfigurationError(
+                f"task {self.name!r}: target must be a pinocchio.SE3, got {type(value).__name__}"
+            )
+        if not (np.isfinite(value.translation).all() and np.isfinite(value.rotation).all()):
+            raise ConfigurationError(f"task {self.name!r}: target holds NaN or inf")
+        self._target = pin.SE3(value)
+
+    def set_target(
+        self,
+        oMf_des: pin.SE3,
+        velocity: ArrayLike | None = None,
+        acceleration: ArrayLike | None = None,
+    ) -> None:
+        """Placement, LWA velocity ``(6,)`` [m/s, rad/s] and acceleration ``(6,)`` targets."""
+        self.target = oMf_des
+        self._v_des = np.zeros(6) if velocity is None else check_vector(
+            self.name, "velocity", velocity, 6
+        )
+        self._a_des = np.zeros(6) if acceleration is None else check_vector(
+            self.name, "acceleration", acceleration, 6
+        )
+
+    def error(self, state: RobotState) -> NDArray[np.float64]:
+        """``[p_des - p; log3(R_des R^T)]`` [m, rad] (world axes), ``(6,)``."""
+        oMf = state.frame_placement(self.frame)
+        if self._target is None:
+            self._target = pin.SE3(oMf)
+        return np.concatenate(
+            [
+                self._target.translation - oMf.translation,
+                pin.log3(self._target.rotation @ oMf.rotation.T),
+            ]
+        )
+
+    def reference(self, state: RobotState) -> NDArray[np.float64]:
+        """``a_ref`` [m/s², rad/s²], ``(6,)``."""
+        e = self.error(state)
+        return self._a_des + self._D * (self._v_des - state.frame_velocity(self.frame)) + self._P * e
+
+    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
+        a_ref = self.reference(state)
+        return Blocks(
+            "equality",
+            c=state.frame_drift(self.frame) - a_ref,
+            qdd=state.frame_jacobian(self.frame).copy(),
+        )
