@@ -521,7 +521,7 @@ class Plant:
         """True base origin linear acceleration in the world frame [m/s^2] (metrics only)."""
         acc = np.zeros(6)
         mujoco.mj_objectAcceleration(
-            self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, self.root_body, acc, 0
+            self.model, self.data, mujoco.mjtObj.mjOBJ_XBODY, self.root_body, acc, 0
         )
         return acc[3:] + self.model.opt.gravity
 

@@ -1,0 +1,152 @@
+"""Experiment conditions: every plant, sensor and estimator switch in one frozen object.
+
+``Conditions.real()`` reproduces the paper's robot (Sect. III): noisy sensors, the paper's
+IMU-integration estimator, a CAD model that misses mass and friction, hydraulic-like torque
+lag and one control cycle of delay. ``Conditions.ideal()`` is the baseline: exact sensors with
+base motion capture, ideal actuators, no delay, no model error. ``to_dict`` / ``from_dict``
+round-trip through JSON for ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal, TypeVar
+
+from hidyn.errors import ConfigurationError
+from hidyn.sim.actuators import ActuatorConfig, HydraulicConfig, LagConfig
+from hidyn.sim.estimation import EstimatorConfig
+from hidyn.sim.plant import Block, GroundConfig, ModelErrorConfig, PlantConfig
+from hidyn.sim.sensors import (
+    EncoderConfig,
+    ForceTorqueConfig,
+    ImuConfig,
+    JointVelocityConfig,
+    MocapConfig,
+    SensorConfig,
+)
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class Conditions:
+    """All simulation conditions of one experiment.
+
+    Attributes:
+        name: Label written to the metrics.
+        plant: Physics, actuators, delay, model error, ground.
+        sensors: Sensor imperfections.
+        estimator: Base state estimator.
+    """
+
+    name: str = "custom"
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+
+    def __post_init__(self) -> None:
+        if self.estimator.kind == "mocap" and not self.sensors.mocap.enabled:
+            raise ConfigurationError("the 'mocap' estimator needs sensors.mocap.enabled=True")
+
+    @classmethod
+    def ideal(cls, **overrides: Any) -> Conditions:
+        """Exact sensors and base motion capture, ideal actuators, no delay, exact model."""
+        base = cls(
+            name="ideal",
+            plant=PlantConfig(actuator=ActuatorConfig(kind="ideal"), control_delay_ticks=0),
+            sensors=SensorConfig.ideal(mocap=True),
+            estimator=EstimatorConfig(kind="mocap"),
+        )
+        return dataclasses.replace(base, **overrides)
+
+    @classmethod
+    def real(
+        cls,
+        estimator: Literal["imu_integration", "leg_imu"] = "imu_integration",
+        actuator: Literal["lag", "hydraulic"] = "hydraulic",
+        seed: int = 0,
+        **overrides: Any,
+    ) -> Conditions:
+        """The paper's robot: noise, simple estimation, CAD model error, torque lag, 1-tick delay.
+
+        Args:
+            estimator: ``"imu_integration"`` (the paper's) or ``"leg_imu"`` (fused).
+            actuator: ``"hydraulic"`` (Eq. 15 loop) or ``"lag"`` (first-order lag + delay).
+            seed: Sensor noise seed.
+            **overrides: Fields of :class:`Conditions` to replace.
+        """
+        base = cls(
+            name=f"real-{estimator}-{actuator}",
+            plant=PlantConfig(
+                substeps=2,
+                control_delay_ticks=1,
+                actuator=ActuatorConfig(kind=actuator, lag=LagConfig(), hydraulic=HydraulicConfig()),
+                model_error=ModelErrorConfig(
+                    base_added_mass=2.0, joint_damping=0.2, joint_friction=0.5
+                ),
+            ),
+            sensors=SensorConfig(seed=seed),
+            estimator=EstimatorConfig(kind=estimator),
+        )
+        return dataclasses.replace(base, **overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON dictionary of every setting (tuples as lists)."""
+        return _jsonable(dataclasses.asdict(self))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Conditions:
+        """Inverse of :meth:`to_dict`.
+
+        Raises:
+            ConfigurationError: Unknown keys.
+        """
+        return _build(cls, data)
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+_NESTED: dict[tuple[type, str], type] = {
+    (Conditions, "plant"): PlantConfig,
+    (Conditions, "sensors"): SensorConfig,
+    (Conditions, "estimator"): EstimatorConfig,
+    (PlantConfig, "actuator"): ActuatorConfig,
+    (PlantConfig, "model_error"): ModelErrorConfig,
+    (PlantConfig, "ground"): GroundConfig,
+    (ActuatorConfig, "lag"): LagConfig,
+    (ActuatorConfig, "hydraulic"): HydraulicConfig,
+    (SensorConfig, "encoders"): EncoderConfig,
+    (SensorConfig, "joint_velocity"): JointVelocityConfig,
+    (SensorConfig, "imu"): ImuConfig,
+    (SensorConfig, "force_torque"): ForceTorqueConfig,
+    (SensorConfig, "mocap"): MocapConfig,
+}
+
+
+def _build(kind: type[T], data: dict[str, Any]) -> T:
+    names = {f.name for f in dataclasses.fields(kind)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigurationError(f"{kind.__name__} has no fields {unknown}; fields are {sorted(names)}")
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        nested = _NESTED.get((kind, key))
+        if nested is not None:
+            kwargs[key] = _build(nested, value)
+        elif kind is GroundConfig and key == "blocks":
+            kwargs[key] = tuple(Block(tuple(b["center"]), tuple(b["size"]), b["height"]) for b in value)
+        elif isinstance(value, list):
+            kwargs[key] = tuple(value)
+        else:
+            kwargs[key] = value
+    return kind(**kwargs)
+
+
+__all__ = ["Conditions"]

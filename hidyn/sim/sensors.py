@@ -1,0 +1,339 @@
+"""What the real robot tells the controller: encoders, joint velocities, pelvis IMU, foot F/T.
+
+:class:`Sensors` reads a :class:`hidyn.sim.plant.Plant` once per control tick and returns a
+:class:`SensorReadings`; this is all a controller and a state estimator may see. Each sensor's
+imperfections can be switched off (``noisy=False``) for an ideal reading. Defaults resemble the
+paper's hydraulic robot (Sect. III-A): joint position sensors, velocities by finite differences
+and low-pass filtering, a pelvis IMU, 6-axis force sensors in the feet, commands at 1 kHz.
+
+Noise is drawn from one seeded :class:`numpy.random.Generator`, so runs are repeatable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+from hidyn.errors import ConfigurationError
+from hidyn.sim.plant import Plant
+from hidyn.sim.state_mapping import quat_wxyz_to_xyzw
+
+
+def _positive(owner: str, **values: float) -> None:
+    for name, value in values.items():
+        if value < 0:
+            raise ConfigurationError(f"{owner}.{name} must be >= 0, got {value}")
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """Joint position sensors.
+
+    Attributes:
+        noisy: Apply quantisation and noise.
+        resolution: Quantisation step [rad].
+        noise_std: White noise standard deviation [rad].
+    """
+
+    noisy: bool = True
+    resolution: float = 2.0 * np.pi / 2**16
+    noise_std: float = 5.0e-5
+
+    def __post_init__(self) -> None:
+        _positive("EncoderConfig", resolution=self.resolution, noise_std=self.noise_std)
+
+
+@dataclass(frozen=True)
+class JointVelocityConfig:
+    """Joint velocity estimation.
+
+    Attributes:
+        source: ``"finite_difference"`` (of the encoder readings, then a first-order low-pass)
+            or ``"tachometer"`` (MuJoCo's joint velocity: ideal).
+        cutoff_frequency: Low-pass cut-off [Hz]; 0 for no filter.
+    """
+
+    source: Literal["finite_difference", "tachometer"] = "finite_difference"
+    cutoff_frequency: float = 50.0
+
+    def __post_init__(self) -> None:
+        if self.source not in ("finite_difference", "tachometer"):
+            raise ConfigurationError(f"unknown joint velocity source {self.source!r}")
+        _positive("JointVelocityConfig", cutoff_frequency=self.cutoff_frequency)
+
+
+@dataclass(frozen=True)
+class ImuConfig:
+    """Pelvis IMU (gyroscope, accelerometer, orientation filter output).
+
+    Attributes:
+        noisy: Apply noise and biases.
+        gyro_noise_std: Gyro white noise per sample [rad/s].
+        gyro_bias_std: Std of the constant gyro bias drawn at reset [rad/s].
+        accel_noise_std: Accelerometer white noise per sample [m/s^2].
+        accel_bias_std: Std of the constant accelerometer bias drawn at reset [m/s^2].
+        orientation_noise_std: Orientation noise per axis (rotation vector) [rad].
+    """
+
+    noisy: bool = True
+    gyro_noise_std: float = 0.005
+    gyro_bias_std: float = 0.002
+    accel_noise_std: float = 0.05
+    accel_bias_std: float = 0.02
+    orientation_noise_std: float = 0.002
+
+    def __post_init__(self) -> None:
+        _positive(
+            "ImuConfig",
+            gyro_noise_std=self.gyro_noise_std,
+            gyro_bias_std=self.gyro_bias_std,
+            accel_noise_std=self.accel_noise_std,
+            accel_bias_std=self.accel_bias_std,
+            orientation_noise_std=self.orientation_noise_std,
+        )
+
+
+@dataclass(frozen=True)
+class ForceTorqueConfig:
+    """6-axis force/torque sensor per foot.
+
+    Attributes:
+        noisy: Apply noise.
+        force_noise_std: Force noise [N].
+        torque_noise_std: Torque noise [N m].
+    """
+
+    noisy: bool = True
+    force_noise_std: float = 2.0
+    torque_noise_std: float = 0.1
+
+    def __post_init__(self) -> None:
+        _positive(
+            "ForceTorqueConfig",
+            force_noise_std=self.force_noise_std,
+            torque_noise_std=self.torque_noise_std,
+        )
+
+
+@dataclass(frozen=True)
+class MocapConfig:
+    """Motion capture of the base (a lab's ground-truth-like base pose and twist).
+
+    Attributes:
+        enabled: Provide :attr:`SensorReadings.mocap_q` and :attr:`SensorReadings.mocap_v`.
+    """
+
+    enabled: bool = False
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """All sensors of the robot.
+
+    Attributes:
+        encoders: Joint position sensors.
+        joint_velocity: Joint velocity estimation.
+        imu: Pelvis IMU.
+        force_torque: Foot F/T sensors.
+        mocap: Base motion capture.
+        seed: Seed of the noise generator.
+    """
+
+    encoders: EncoderConfig = field(default_factory=EncoderConfig)
+    joint_velocity: JointVelocityConfig = field(default_factory=JointVelocityConfig)
+    imu: ImuConfig = field(default_factory=ImuConfig)
+    force_torque: ForceTorqueConfig = field(default_factory=ForceTorqueConfig)
+    mocap: MocapConfig = field(default_factory=MocapConfig)
+    seed: int = 0
+
+    @classmethod
+    def ideal(cls, mocap: bool = True) -> SensorConfig:
+        """Noise-free sensors, exact joint velocities and (by default) base motion capture."""
+        return cls(
+            encoders=EncoderConfig(noisy=False),
+            joint_velocity=JointVelocityConfig(source="tachometer", cutoff_frequency=0.0),
+            imu=ImuConfig(noisy=False),
+            force_torque=ForceTorqueConfig(noisy=False),
+            mocap=MocapConfig(enabled=mocap),
+        )
+
+
+@dataclass(frozen=True)
+class SensorReadings:
+    """One tick of sensor data.
+
+    Joint vectors are in Pinocchio joint order (``q[7:]``, ``v[6:]``).
+
+    Attributes:
+        time: Time stamp [s].
+        joint_position: Encoder readings [rad].
+        joint_velocity: Joint velocities [rad/s].
+        joint_torque: Load-cell torques (applied over the last tick) [N m], actuated order.
+        imu_angular_velocity: Gyro, IMU frame [rad/s].
+        imu_linear_acceleration: Accelerometer specific force (acceleration minus gravity),
+            IMU frame [m/s^2]; reads about +9.81 along the up axis at rest.
+        imu_orientation: IMU frame orientation in the world, quaternion (x, y, z, w).
+        foot_wrench: Sole frame -> ground-on-foot wrench (force [N], torque [N m]) in the sole
+            frame about its origin.
+        mocap_q: Base pose (x, y, z, qx, qy, qz, qw) when motion capture is on.
+        mocap_v: Base twist (local linear [m/s], local angular [rad/s]) when motion capture is on.
+    """
+
+    time: float
+    joint_position: np.ndarray
+    joint_velocity: np.ndarray
+    joint_torque: np.ndarray
+    imu_angular_velocity: np.ndarray
+    imu_linear_acceleration: np.ndarray
+    imu_orientation: np.ndarray
+    foot_wrench: dict[str, np.ndarray]
+    mocap_q: np.ndarray | None = None
+    mocap_v: np.ndarray | None = None
+
+
+def _quat_mul_xyzw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
+def _small_rotation_xyzw(rotation_vector: np.ndarray) -> np.ndarray:
+    angle = float(np.linalg.norm(rotation_vector))
+    if angle < 1e-12:
+        return np.array([0.0, 0.0, 0.0, 1.0])
+    axis = rotation_vector / angle
+    return np.concatenate([axis * np.sin(angle / 2), [np.cos(angle / 2)]])
+
+
+class Sensors:
+    """Sensor suite reading a plant.
+
+    Args:
+        plant: The simulated robot.
+        config: Sensor options.
+
+    Call :meth:`reset` after :meth:`Plant.reset` and :meth:`read` after every
+    :meth:`Plant.step`.
+    """
+
+    def __init__(self, plant: Plant, config: SensorConfig | None = None) -> None:
+        self.plant = plant
+        self.config = config or SensorConfig()
+        mapping = plant.mapping
+        # MuJoCo qpos / qvel indices of the Pinocchio joint order (q[7:], v[6:]).
+        self._joint_q_index = mapping.q_index[7:]
+        self._joint_v_index = mapping.v_index[6:]
+        self.reset()
+
+    def reset(self) -> None:
+        """Restart the noise generator, draw new biases and restart the velocity filter."""
+        self.rng = np.random.default_rng(self.config.seed)
+        imu = self.config.imu
+        noisy = imu.noisy
+        self.gyro_bias = self.rng.normal(0.0, imu.gyro_bias_std, 3) if noisy else np.zeros(3)
+        self.accel_bias = self.rng.normal(0.0, imu.accel_bias_std, 3) if noisy else np.zeros(3)
+        self._previous_position: np.ndarray | None = None
+        self._previous_time = 0.0
+        self._velocity = np.zeros(len(self._joint_v_index))
+
+    def _encoders(self) -> np.ndarray:
+        position = self.plant.data.qpos[self._joint_q_index].copy()
+        encoders = self.config.encoders
+        if encoders.noisy:
+            position += self.rng.normal(0.0, encoders.noise_std, position.shape)
+            if encoders.resolution > 0:
+                position = np.round(position / encoders.resolution) * encoders.resolution
+        return position
+
+    def _joint_velocity(self, position: np.ndarray, time: float) -> np.ndarray:
+        config = self.config.joint_velocity
+        if config.source == "tachometer":
+            return self.plant.data.qvel[self._joint_v_index].copy()
+        if self._previous_position is None or time <= self._previous_time:
+            raw = np.zeros_like(position)
+        else:
+            raw = (position - self._previous_position) / (time - self._previous_time)
+        dt = max(time - self._previous_time, 0.0)
+        self._previous_position = position
+        self._previous_time = time
+        if config.cutoff_frequency <= 0 or dt == 0.0:
+            self._velocity = raw
+        else:
+            alpha = 1.0 - np.exp(-2.0 * np.pi * config.cutoff_frequency * dt)
+            self._velocity = self._velocity + alpha * (raw - self._velocity)
+        return self._velocity.copy()
+
+    def _imu(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        plant = self.plant
+        site = plant.imu_site
+        motion = np.zeros(6)
+        mujoco.mj_objectVelocity(plant.model, plant.data, mujoco.mjtObj.mjOBJ_SITE, site, motion, 1)
+        gyro = motion[:3].copy()
+        mujoco.mj_objectAcceleration(
+            plant.model, plant.data, mujoco.mjtObj.mjOBJ_SITE, site, motion, 1
+        )
+        accel = motion[3:].copy()  # cacc includes -gravity: specific force
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, plant.data.site_xmat[site])
+        orientation = quat_wxyz_to_xyzw(quat)
+        imu = self.config.imu
+        if imu.noisy:
+            gyro += self.gyro_bias + self.rng.normal(0.0, imu.gyro_noise_std, 3)
+            accel += self.accel_bias + self.rng.normal(0.0, imu.accel_noise_std, 3)
+            noise = _small_rotation_xyzw(self.rng.normal(0.0, imu.orientation_noise_std, 3))
+            orientation = _quat_mul_xyzw(orientation, noise)
+        return gyro, accel, orientation / np.linalg.norm(orientation)
+
+    def _force_torque(self) -> dict[str, np.ndarray]:
+        wrenches = self.plant.foot_wrenches(local=True)
+        ft = self.config.force_torque
+        if ft.noisy:
+            for frame, wrench in wrenches.items():
+                wrench[:3] += self.rng.normal(0.0, ft.force_noise_std, 3)
+                wrench[3:] += self.rng.normal(0.0, ft.torque_noise_std, 3)
+        return wrenches
+
+    def read(self) -> SensorReadings:
+        """Read every sensor at the plant's current time."""
+        time = self.plant.time
+        position = self._encoders()
+        velocity = self._joint_velocity(position, time)
+        gyro, accel, orientation = self._imu()
+        mocap_q = mocap_v = None
+        if self.config.mocap.enabled:
+            mocap_q = self.plant.true_q()[:7]
+            mocap_v = self.plant.true_v()[:6]
+        return SensorReadings(
+            time=time,
+            joint_position=position,
+            joint_velocity=velocity,
+            joint_torque=self.plant.last_applied_torque,
+            imu_angular_velocity=gyro,
+            imu_linear_acceleration=accel,
+            imu_orientation=orientation,
+            foot_wrench=self._force_torque(),
+            mocap_q=mocap_q,
+            mocap_v=mocap_v,
+        )
+
+
+__all__ = [
+    "EncoderConfig",
+    "ForceTorqueConfig",
+    "ImuConfig",
+    "JointVelocityConfig",
+    "MocapConfig",
+    "SensorConfig",
+    "SensorReadings",
+    "Sensors",
+]
