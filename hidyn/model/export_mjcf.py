@@ -8,7 +8,8 @@ simulation needs:
 * hinge joints with ``range`` and ``limited="true"``, one torque ``<motor>`` per joint with
   ``ctrlrange`` = +/- the effort limit [N m];
 * a floor plane; only the sole boxes collide, and only with the floor
-  (floor: contype=1 conaffinity=2, soles: contype=2 conaffinity=1, visuals: 0/0);
+  (soles: contype=1 conaffinity=0, floor: contype=0 conaffinity=1, visuals: 0/0;
+  the same convention as :mod:`hidyn.sim.urdf_to_mjcf`, so added ground geoms work for both);
 * every fixed (massless) link becomes a welded body of the same name holding a site of the
   same name; 6-axis ``<force>``/``<torque>`` sensors sit at the sole sites (MuJoCo reports
   the force the parent body exerts on the sole body, in the sole site frame) and an IMU
@@ -160,12 +161,12 @@ def to_mjcf(description: RobotDescription, *, timestep: float = 0.001, friction:
            f'  <option timestep="{_f(timestep)}" gravity="0 0 -9.81" integrator="{integrator}"/>',
            "  <default>",
            '    <default class="visual"><geom contype="0" conaffinity="0" group="1"/></default>',
-           f'    <default class="sole"><geom contype="2" conaffinity="1" condim="3" group="3" '
+           f'    <default class="sole"><geom contype="1" conaffinity="0" condim="3" group="3" '
            f'friction="{sole_friction}"/></default>',
            "  </default>",
            "  <worldbody>",
            '    <light name="sun" pos="0 0 3" dir="0 0 -1" directional="true"/>',
-           f'    <geom name="floor" type="plane" size="0 0 0.05" contype="1" conaffinity="2" '
+           f'    <geom name="floor" type="plane" size="0 0 0.05" contype="0" conaffinity="1" '
            f'friction="{sole_friction}" rgba="0.8 0.8 0.8 1"/>',
            *body,
            "  </worldbody>",
