@@ -17,6 +17,9 @@ What makes it fast in Python:
     and a hard row whose multiplier comes out positive is given a slack and the QP re-solved.
     At the end no hard row of the level has a positive multiplier, which is exactly the KKT
     condition of the fully slackened QP (Eq. 10-11), so the answer is the exact one;
+  * rows with positive multipliers at a level's QP optimum hold with equality on the level's
+    whole optimal set, so they join the equalities for the nullspace of the levels below, whose
+    least-squares steps then keep them without another QP;
   * active sets of the previous call warm-start each level's QP.
 """
 
@@ -26,7 +29,7 @@ import time
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.linalg import lapack, solve_triangular
+from scipy.linalg import lapack
 
 from hidyn.errors import ConfigurationError, InputShapeError, SolverError
 from hidyn.hqp.backends import QPStatus, make_backend
@@ -34,6 +37,56 @@ from hidyn.hqp.level import Level
 from hidyn.hqp.solution import HierarchySolution, LevelResult, LevelStatus
 
 _MAX_SLACK_ROUNDS = 6
+
+
+def _least_squares_rt(Rk: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Solve ``min || Rk^T s - rhs ||`` for an upper-trapezoidal (rank, p) Rk of full row rank."""
+    rank, p = Rk.shape
+    if rank == p:
+        s, info = lapack.dtrtrs(Rk, rhs, lower=0, trans=1)
+    else:
+        _lqr, s, info = lapack.dgels(np.asfortranarray(Rk.T), rhs)
+        s = s[:rank]
+    if info != 0:
+        raise SolverError(f"LAPACK least-squares solve failed (info={info})")
+    return s
+
+
+_STRICT_LOWER: dict[tuple[int, int], np.ndarray] = {}
+_dgeqp3 = lapack.dgeqp3
+_dorgqr = lapack.dorgqr
+
+
+def _kernel(M: np.ndarray, rank_tol: float):
+    """Rank-revealing QR of M^T (M is (p, z)): ``M^T Π = Q R``.
+
+    Returns (rank, Q (z, z) or None when rank = 0, R[:rank] upper trapezoidal (rank, p), the
+    permutation Π as indices).
+    """
+    p, z = M.shape
+    qr, jpvt, tau, _work, info = _dgeqp3(M.T if M.flags.c_contiguous else np.asfortranarray(M.T))
+    if info != 0:
+        raise SolverError(f"LAPACK dgeqp3 failed (info={info})")
+    diag = np.abs(qr.diagonal())
+    if diag.shape[0] == 0 or diag[0] <= 1e-300:
+        return 0, None, None, None
+    rank = int(np.count_nonzero(diag > rank_tol * max(diag[0], 1.0)))
+    Rk = qr[:rank].copy()
+    if rank > 1:
+        key = (rank, p)
+        mask = _STRICT_LOWER.get(key)
+        if mask is None:
+            mask = _STRICT_LOWER[key] = np.tril(np.ones((rank, p), dtype=bool), -1)
+        Rk[mask] = 0.0
+    if p < z:
+        qfull = np.zeros((z, z), order="F")
+        qfull[:, :p] = qr
+    else:
+        qfull = qr[:, :z].copy(order="F") if p > z else qr
+    Q, _work, info = _dorgqr(qfull, tau, overwrite_a=1)
+    if info != 0:
+        raise SolverError(f"LAPACK dorgqr failed (info={info})")
+    return rank, Q, Rk, jpvt - 1
 
 
 class HierarchicalSolver:
@@ -46,9 +99,9 @@ class HierarchicalSolver:
         feasibility_tol: absolute tolerance when checking that a least-squares step keeps every
             inequality, and when cleaning up round-off in the carried slacks.
         dual_tol: multipliers above this mark a hard row that needs a slack.
-        regularization: weight of ``||t||^2`` on the directions that do not change the level's
-            cost (the kernel of its equalities); it makes the QP strictly convex and picks the
-            smallest step among equally good ones.
+        fix_tol: relative multiplier above which a row active at a level's QP optimum is held
+            with equality for every lower level (a strongly active row is an equality on the
+            level's whole optimal set, so lower levels move in its kernel: no QP needed for them).
         strict: raise :class:`SolverError` when a level fails instead of returning the
             solution of the levels above it.
         **backend_settings: passed to the back-end constructor.
@@ -66,7 +119,7 @@ class HierarchicalSolver:
         rank_tol: float = 1e-9,
         feasibility_tol: float = 1e-9,
         dual_tol: float = 1e-9,
-        regularization: float = 1e-10,
+        fix_tol: float = 1e-7,
         strict: bool = False,
         **backend_settings,
     ) -> None:
@@ -76,7 +129,7 @@ class HierarchicalSolver:
             ("rank_tol", rank_tol),
             ("feasibility_tol", feasibility_tol),
             ("dual_tol", dual_tol),
-            ("regularization", regularization),
+            ("fix_tol", fix_tol),
         ):
             if not (np.isfinite(value) and value > 0):
                 raise ConfigurationError(f"{label} must be a positive number, got {value!r}")
@@ -85,7 +138,7 @@ class HierarchicalSolver:
         self.rank_tol = float(rank_tol)
         self.feasibility_tol = float(feasibility_tol)
         self.dual_tol = float(dual_tol)
-        self.regularization = float(regularization)
+        self.fix_tol = float(fix_tol)
         self.strict = bool(strict)
         self._identity = np.eye(self.n)
         # warm start per level index: (number of QP rows, active mask, slack mask)
@@ -159,34 +212,16 @@ class HierarchicalSolver:
 
             # --- rank-revealing QR of (B̄ Z)^T: least-squares step, rank, kernel basis
             rank = 0
-            Q = None
-            Rk = None
-            cperm = None
-            du = None
+            Q = Rk = cperm = du = None
             if p:
                 BZ = B if Z is None else B @ Z
-                qr, jpvt, tau, _work, info = lapack.dgeqp3(np.asfortranarray(BZ.T))
-                if info != 0:
-                    raise SolverError(f"level {index} ({level.name!r}): LAPACK dgeqp3 failed (info={info})")
-                kmax = min(z, p)
-                diag = np.abs(np.diagonal(qr)[:kmax])
-                if kmax and diag[0] > 1e-300:
-                    rank = int(np.count_nonzero(diag > self.rank_tol * max(diag[0], 1.0)))
-                if rank:
-                    Rk = np.triu(qr[:rank, :])  # (rank, p) in pivoted column order
-                    piv = jpvt - 1
-                    cperm = c[piv]
-                    qfull = np.zeros((z, z), order="F")
-                    qfull[:, :kmax] = qr[:, :kmax]
-                    Q, _work, info = lapack.dorgqr(qfull, tau)
-                    if info != 0:
-                        raise SolverError(f"level {index} ({level.name!r}): LAPACK dorgqr failed (info={info})")
-                    # min || Rk^T s + cperm ||  (Rk^T is p x rank with full column rank)
-                    if rank == p:
-                        s = solve_triangular(Rk[:, :rank], -cperm, trans="T", lower=False)
-                    else:
-                        s = np.linalg.lstsq(Rk.T, -cperm, rcond=None)[0]
-                    du = Q[:, :rank] @ s
+                try:
+                    rank, Q, Rk, piv = _kernel(BZ, self.rank_tol)
+                    if rank:
+                        cperm = c[piv]
+                        du = Q[:, :rank] @ _least_squares_rt(Rk, -cperm)  # type: ignore[index]
+                except SolverError as e:
+                    raise SolverError(f"level {index} ({level.name!r}): {e}") from e
             dy = None
             if du is not None:
                 dy = du if Z is None else Z @ du
@@ -206,7 +241,7 @@ class HierarchicalSolver:
             if need_qp:
                 ZQ = (Q if Z is None else Z @ Q) if Q is not None else (self._identity if Z is None else Z)
                 outcome = self._solve_level_qp(index, level, ZQ, z, rank, Rk, cperm, A_c[:mc], r_c[:mc], own0)
-                u, iterations, solves, message = outcome
+                u, iterations, solves, message, N_fixed, rank_fixed = outcome
                 if u is None:
                     status = LevelStatus.FAILED
                     if self.strict:
@@ -231,7 +266,12 @@ class HierarchicalSolver:
             r_c[mc:mc + m] = np.minimum(own, 0.0)
             mc += m
             # --- next nullspace basis: Z_r = Z_{r-1} N_r
-            if rank:
+            if status is LevelStatus.OPTIMAL_QP:
+                # rows with positive multipliers hold with equality on the whole optimal set
+                Z = ZQ[:, rank:] @ N_fixed if N_fixed is not None else ZQ[:, rank:]
+                rank += rank_fixed
+                z = Z.shape[1]
+            elif rank:
                 N = Q[:, rank:]  # type: ignore[index]
                 Z = N if Z is None else Z @ N
                 z = Z.shape[1]
@@ -258,8 +298,11 @@ class HierarchicalSolver:
         """QP of Eqs. (10)-(11) in the coordinates u = [s; t] of ZQ.
 
         Variables x = [s (rank), t (z - rank), v_S (|S|)]; objective
-        1/2 ||Rk^T s + cperm||^2 + 1/2 ||v_S||^2 + 1/2 reg ||t||^2 (half the level's cost).
-        Returns (u, iterations, solves, message); u is None on failure.
+        1/2 ||Rk^T s + cperm||^2 + 1/2 ||v_S||^2 (half the level's cost). The Hessian is singular
+        in t when rank < z; the back-end is told so (DAQP then iterates proximal steps, which
+        converge to an exact minimiser).
+        Returns (u, iterations, solves, message, N_fixed, rank_fixed); u is None on failure;
+        N_fixed is a basis (in t) of the kernel of the rows with positive multipliers.
         """
         m = level.num_inequalities
         mc = A_c.shape[0]
@@ -275,8 +318,7 @@ class HierarchicalSolver:
             # rows violated where the level would like to go (the least-squares point) need slack
             ls_u = np.zeros(z)
             if rank:
-                ls_u[:rank] = solve_triangular(Rk[:, :rank], -cperm[:rank], trans="T", lower=False) \
-                    if rank == cperm.shape[0] else np.linalg.lstsq(Rk.T, -cperm, rcond=None)[0]
+                ls_u[:rank] = _least_squares_rt(Rk, -cperm)
             slack |= (own0 + G_o @ ls_u) > self.feasibility_tol
         Hs = Rk @ Rk.T if rank else None
         fs = Rk @ cperm if rank else None
@@ -293,30 +335,36 @@ class HierarchicalSolver:
             if rank:
                 H[:rank, :rank] = Hs
                 f[:rank] = fs
-            diag = np.arange(rank, nx)
-            H[diag, diag] = self.regularization
-            H[np.arange(z, nx), np.arange(z, nx)] = 1.0
+            diag = np.arange(z, nx)
+            H[diag, diag] = 1.0
             G = np.zeros((rows, nx))
             G[:, :z] = G_u
             G[mc + idx, z + np.arange(ns)] = -1.0
-            result = self.backend.solve(H, f, G, upper, warm_active)
+            result = self.backend.solve(H, f, G, upper, warm_active, singular=rank < z)
             solves += 1
             iterations += result.iterations
             if result.status is not QPStatus.OPTIMAL or not np.isfinite(result.x).all():
                 last = f"QP {result.status.value} (back-end {self.backend.name} status {result.raw_status!r})"
                 if slack.all() or m == 0:
-                    return None, iterations, solves, last
+                    return None, iterations, solves, last, None, 0
                 slack[:] = True  # always feasible: u = 0 satisfies every carried row
                 warm_active = None
                 continue
             lam_own = result.multipliers[mc:]
             need = (~slack) & (lam_own > self.dual_tol)
             if not need.any():
-                self._warm[index] = (rows, result.multipliers > self.dual_tol, slack)
-                return result.x[:z], iterations, solves, ""
+                lam = result.multipliers
+                self._warm[index] = (rows, lam > self.dual_tol, slack)
+                fixed = lam > self.fix_tol * (1.0 + lam.max(initial=0.0))
+                N_fixed, rank_fixed = None, 0
+                if fixed.any() and rank < z:
+                    rank_fixed, Qf, _R, _piv = _kernel(np.ascontiguousarray(G_u[fixed, rank:]), self.rank_tol)
+                    if rank_fixed:
+                        N_fixed = Qf[:, rank_fixed:]  # type: ignore[index]
+                return result.x[:z], iterations, solves, "", N_fixed, rank_fixed
             slack |= need
             warm_active = result.multipliers > self.dual_tol
-        return None, iterations, solves, f"slack set did not settle after {_MAX_SLACK_ROUNDS} rounds"
+        return None, iterations, solves, f"slack set did not settle after {_MAX_SLACK_ROUNDS} rounds", None, 0
 
 
 def solve_hierarchy(

@@ -25,23 +25,27 @@ class DaqpBackend(QPBackend):
     """Calls ``daqp.solve``; warm-starts from an active-set guess through ``sense``.
 
     Args:
+        eps_prox: DAQP's proximal weight used when H is singular.
         **settings: DAQP settings (e.g. ``primal_tol``, ``dual_tol``, ``iter_limit``).
     """
 
     name = "daqp"
 
-    def __init__(self, **settings) -> None:
+    def __init__(self, eps_prox: float = 1e-2, **settings) -> None:
+        self.eps_prox = float(eps_prox)
         self.settings = {"primal_tol": 1e-9, "dual_tol": 1e-12, "iter_limit": 1000}
         self.settings.update(settings)
 
-    def solve(self, H, f, G, upper, warm_active=None) -> QPResult:
+    def solve(self, H, f, G, upper, warm_active=None, singular=False) -> QPResult:
         m = G.shape[0]
         lower = np.full(m, _LOWER)
         if warm_active is not None and warm_active.shape[0] == m and warm_active.any():
             sense = warm_active.astype(np.int32)  # 1 = active (warm start), 0 = inequality
         else:
             sense = np.zeros(m, dtype=np.int32)
-        x, _fval, flag, info = daqp.solve(H, f, G, upper, lower, sense, **self.settings)
+        x, _fval, flag, info = daqp.solve(
+            H, f, G, upper, lower, sense, eps_prox=self.eps_prox if singular else 0.0, **self.settings
+        )
         status = _STATUS.get(int(flag), QPStatus.UNKNOWN)
         lam = np.asarray(info.get("lam", np.zeros(m)), dtype=float)
         return QPResult(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import quadprog
 
-from hidyn.hqp.backends.base import QPBackend, QPResult, QPStatus
+from hidyn.hqp.backends.base import QPBackend, QPResult, QPStatus, proximal_point
 
 
 class QuadprogBackend(QPBackend):
@@ -13,7 +13,12 @@ class QuadprogBackend(QPBackend):
 
     name = "quadprog"
 
-    def solve(self, H, f, G, upper, warm_active=None) -> QPResult:
+    def solve(self, H, f, G, upper, warm_active=None, singular=False) -> QPResult:
+        if singular:
+            return proximal_point(lambda Hp, fp: self._solve(Hp, fp, G, upper), H, f)
+        return self._solve(H, f, G, upper)
+
+    def _solve(self, H, f, G, upper) -> QPResult:
         m = G.shape[0]
         try:
             # quadprog: min 1/2 x'Gx - a'x  s.t.  C'x >= b
