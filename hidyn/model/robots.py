@@ -316,9 +316,18 @@ def _resolve(relative: str, base_dir: Path, what: str, robot: str) -> Path:
                      f"(looked at {[str(c) for c in candidates]})")
 
 
-@functools.lru_cache(maxsize=16)
 def _parse_urdf_file(path: str) -> tuple[pin.Model, str]:
-    """Cached parse of a URDF file with a free flyer; callers copy the model."""
+    """Parse of a URDF file with a free flyer, cached while the file is unchanged; callers copy
+    the model."""
+    try:
+        stamp = Path(path).stat().st_mtime_ns
+    except OSError as e:
+        raise ModelError(f"URDF file {path} cannot be read: {e}") from e
+    return _parse_urdf_file_cached(path, stamp)
+
+
+@functools.lru_cache(maxsize=16)
+def _parse_urdf_file_cached(path: str, stamp: int) -> tuple[pin.Model, str]:
     try:
         text = Path(path).read_text()
     except OSError as e:
