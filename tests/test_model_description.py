@@ -10,7 +10,14 @@ import pinocchio as pin
 import pytest
 
 from hidyn.errors import ConfigurationError, ModelError
-from hidyn.model.description import Inertial, Joint, Link, RobotDescription, rpy_to_matrix, rpy_to_quat_wxyz
+from hidyn.model.description import (
+    Inertial,
+    Joint,
+    Link,
+    RobotDescription,
+    rpy_to_matrix,
+    rpy_to_quat_wxyz,
+)
 from hidyn.model.export_mjcf import to_mjcf
 from hidyn.model.export_urdf import to_urdf
 from hidyn.model.sarcos import SarcosParameters, reference_joint_positions, sarcos_description
@@ -63,7 +70,9 @@ def test_seven_actuated_joints_per_leg() -> None:
     names = [j.name for j in sarcos_description().actuated_joints]
     for side in ("left", "right"):
         assert [n for n in names if n.startswith(side)] == [
-            f"{side}_{j}" for j in ("hip_fe", "hip_aa", "hip_rot", "knee", "ankle_rot", "ankle_fe", "ankle_aa")]
+            f"{side}_{j}"
+            for j in ("hip_fe", "hip_aa", "hip_rot", "knee", "ankle_rot", "ankle_fe", "ankle_aa")
+        ]
 
 
 def test_mass_scale_scales_every_link() -> None:
@@ -85,9 +94,13 @@ def test_urdf_and_mjcf_describe_the_same_robot(sarcos: RobotDescription) -> None
     for i, name in enumerate(model.names[2:]):
         j = mj.joint(name)
         assert j.limited[0] == 1
-        np.testing.assert_allclose(j.range, [model.lowerPositionLimit[7 + i], model.upperPositionLimit[7 + i]])
+        np.testing.assert_allclose(
+            j.range, [model.lowerPositionLimit[7 + i], model.upperPositionLimit[7 + i]]
+        )
         act = mj.actuator(name)
-        np.testing.assert_allclose(act.ctrlrange, [-model.effortLimit[6 + i], model.effortLimit[6 + i]])
+        np.testing.assert_allclose(
+            act.ctrlrange, [-model.effortLimit[6 + i], model.effortLimit[6 + i]]
+        )
     for link in sarcos.links:  # body names = link names, site names = fixed-frame names
         assert mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, link.name) >= 0
         if link.inertial is None:
@@ -125,15 +138,22 @@ def test_mjcf_plant_elements() -> None:
     np.testing.assert_allclose(mj.opt.gravity, [0, 0, -9.81])
     sensors = {mj.sensor(i).name: mj.sensor_type[i] for i in range(mj.nsensor)}
     t = mujoco.mjtSensor
-    assert sensors == {"left_sole_force": t.mjSENS_FORCE, "left_sole_torque": t.mjSENS_TORQUE,
-                       "right_sole_force": t.mjSENS_FORCE, "right_sole_torque": t.mjSENS_TORQUE,
-                       "imu_gyro": t.mjSENS_GYRO, "imu_accelerometer": t.mjSENS_ACCELEROMETER,
-                       "imu_quat": t.mjSENS_FRAMEQUAT}
+    assert sensors == {
+        "left_sole_force": t.mjSENS_FORCE,
+        "left_sole_torque": t.mjSENS_TORQUE,
+        "right_sole_force": t.mjSENS_FORCE,
+        "right_sole_torque": t.mjSENS_TORQUE,
+        "imu_gyro": t.mjSENS_GYRO,
+        "imu_accelerometer": t.mjSENS_ACCELEROMETER,
+        "imu_quat": t.mjSENS_FRAMEQUAT,
+    }
     assert mj.site_bodyid[mj.site("imu").id] == mj.body("imu").id
     assert mj.body("imu").parentid[0] == mj.body("pelvis").id
     floor = mj.geom("floor")
     assert floor.friction[0] == pytest.approx(1.0)
-    colliding = [mj.geom(g).name for g in range(mj.ngeom) if mj.geom_contype[g] or mj.geom_conaffinity[g]]
+    colliding = [
+        mj.geom(g).name for g in range(mj.ngeom) if mj.geom_contype[g] or mj.geom_conaffinity[g]
+    ]
     assert sorted(colliding) == ["floor", "left_sole_box", "right_sole_box"]
 
 
@@ -155,7 +175,9 @@ def test_mjcf_reference_keyframe_stands_on_soles_only() -> None:
     for _ in range(300):  # 0.3 s, gravity compensation by holding the posture with PD
         mjd.ctrl[:] = 400.0 * (mj.key_qpos[0, 7:] - mjd.qpos[7:]) - 20.0 * mjd.qvel[6:]
         mujoco.mj_step(mj, mjd)
-    geoms = {frozenset((mj.geom(c.geom1).name, mj.geom(c.geom2).name)) for c in mjd.contact[: mjd.ncon]}
+    geoms = {
+        frozenset((mj.geom(c.geom1).name, mj.geom(c.geom2).name)) for c in mjd.contact[: mjd.ncon]
+    }
     assert geoms == {frozenset(("floor", "left_sole_box")), frozenset(("floor", "right_sole_box"))}
     assert abs(mjd.qpos[2] - z0) < 0.01  # the pelvis stayed up
     fz = sum(-mjd.sensor(f"{s}_sole_force").data[2] for s in ("left", "right"))

@@ -78,7 +78,9 @@ def test_generated_robots_ship_a_compiling_plant() -> None:
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             mj = mujoco.MjModel.from_xml_string(r.mjcf_xml)
-        assert mj.nu == r.na and [mj.joint(i).name for i in range(1, mj.njnt)] == list(r.actuated_joint_names)
+        assert mj.nu == r.na and [mj.joint(i).name for i in range(1, mj.njnt)] == list(
+            r.actuated_joint_names
+        )
         assert float(np.sum(mj.body_mass)) == pytest.approx(r.total_mass, abs=1e-12)
         key = mj.key("reference")  # Pinocchio (x, y, z, w) -> MuJoCo (w, x, y, z)
         np.testing.assert_allclose(key.qpos[:3], r.reference_q[:3])
@@ -88,7 +90,9 @@ def test_generated_robots_ship_a_compiling_plant() -> None:
 def test_overrides_for_model_error_experiments() -> None:
     heavy = load_robot("sarcos-lower-body", mass_scale=1.1)
     assert heavy.total_mass == pytest.approx(56.1, rel=1e-12)
-    longer = load_robot("sarcos-lower-body", parameters=SarcosParameters(thigh_length=0.38, leg_height=0.84))
+    longer = load_robot(
+        "sarcos-lower-body", parameters=SarcosParameters(thigh_length=0.38, leg_height=0.84)
+    )
     assert longer.reference_q[2] > load_robot("sarcos-lower-body").reference_q[2]
     toe = load_robot("sarcos-lower-body", toe_joint=True, timestep=0.002)
     mj = mujoco.MjModel.from_xml_string(toe.mjcf_xml)
@@ -111,7 +115,9 @@ def test_third_party_robots_have_declared_frames() -> None:
         r.frame_id(frame)
     assert talos.contact("left_foot") == ContactSurface("left_foot", "left_sole_link", 0.21, 0.13)
     # talos-legs: all but the legs locked at half-sitting, mass unchanged
-    assert set(legs.source["locked_joints"]) == set(talos.actuated_joint_names) - set(legs.actuated_joint_names)
+    assert set(legs.source["locked_joints"]) == set(talos.actuated_joint_names) - set(
+        legs.actuated_joint_names
+    )
     assert legs.source["locked_joints"]["arm_left_4_joint"] == pytest.approx(-0.525366)
     assert legs.total_mass == pytest.approx(talos.total_mass, abs=1e-9)
     np.testing.assert_allclose(legs.reference_q[:7], talos.reference_q[:7], atol=1e-12)
@@ -132,14 +138,20 @@ def test_meshes_resolve_and_robots_are_independent() -> None:
     assert b.model.effortLimit[6] == 100.0
     geom = a.visual_model
     assert geom.ngeoms > 0
-    meshes = [g.meshPath for g in geom.geometryObjects if g.meshPath.lower().endswith((".stl", ".dae", ".obj"))]
+    meshes = [
+        g.meshPath
+        for g in geom.geometryObjects
+        if g.meshPath.lower().endswith((".stl", ".dae", ".obj"))
+    ]
     assert meshes and all(Path(m).is_file() for m in meshes)
     assert load_robot("sarcos-full").collision_model.ngeoms == 2  # the two sole boxes
 
 
 def test_frame_id_lists_valid_frames() -> None:
     r = load_robot("sarcos-lower-body")
-    with pytest.raises(FrameNotFoundError, match=r"No frame 'left_toe'.*frames: \[.*'left_sole'") as info:
+    with pytest.raises(
+        FrameNotFoundError, match=r"No frame 'left_toe'.*frames: \[.*'left_sole'"
+    ) as info:
         r.frame_id("left_toe")
     assert isinstance(info.value, KeyError)
     with pytest.raises(FrameNotFoundError, match="no contact 'hand'"):
@@ -157,12 +169,28 @@ def _write(tmp_path: Path, spec: dict, name: str = "robot.json") -> Path:
 
 def _sarcos_json(tmp_path: Path) -> dict:
     (tmp_path / "robot.urdf").write_text(load_robot("sarcos-lower-body").urdf_xml)
-    return {"name": "my-biped", "urdf": "robot.urdf",
-            "reference_posture": {"left_knee": 0.4, "left_hip_fe": -0.2, "left_ankle_fe": -0.2,
-                                  "right_knee": 0.4, "right_hip_fe": -0.2, "right_ankle_fe": -0.2},
-            "contacts": [{"name": "left_foot", "frame": "left_sole", "length": 0.25, "width": 0.09},
-                         {"name": "right_foot", "frame": "right_sole", "length": 0.25, "width": 0.09,
-                          "toe_joint_from_tip": 0.1}]}
+    return {
+        "name": "my-biped",
+        "urdf": "robot.urdf",
+        "reference_posture": {
+            "left_knee": 0.4,
+            "left_hip_fe": -0.2,
+            "left_ankle_fe": -0.2,
+            "right_knee": 0.4,
+            "right_hip_fe": -0.2,
+            "right_ankle_fe": -0.2,
+        },
+        "contacts": [
+            {"name": "left_foot", "frame": "left_sole", "length": 0.25, "width": 0.09},
+            {
+                "name": "right_foot",
+                "frame": "right_sole",
+                "length": 0.25,
+                "width": 0.09,
+                "toe_joint_from_tip": 0.1,
+            },
+        ],
+    }
 
 
 def test_json_robot_from_temporary_file(tmp_path: Path) -> None:
@@ -182,7 +210,10 @@ def test_json_robot_copied_from_builtin_with_absolute_urdf(tmp_path: Path) -> No
 
 
 def test_unknown_robot_lists_available() -> None:
-    with pytest.raises(ModelError, match=r"Unknown robot 'atlas'; available robots: \[.*'sarcos-lower-body'.*'talos'"):
+    with pytest.raises(
+        ModelError,
+        match=r"Unknown robot 'atlas'; available robots: \[.*'sarcos-lower-body'.*'talos'",
+    ):
         load_robot("atlas")
 
 
@@ -205,7 +236,9 @@ def test_invalid_json(tmp_path: Path) -> None:
 def test_missing_urdf_file(tmp_path: Path) -> None:
     spec = _sarcos_json(tmp_path)
     spec["urdf"] = "missing_robot.urdf"
-    with pytest.raises(ModelError, match="URDF file 'missing_robot.urdf' of robot 'my-biped' does not exist"):
+    with pytest.raises(
+        ModelError, match="URDF file 'missing_robot.urdf' of robot 'my-biped' does not exist"
+    ):
         load_robot(_write(tmp_path, spec))
 
 
@@ -221,7 +254,10 @@ def test_malformed_urdf_file(tmp_path: Path) -> None:
 def test_json_missing_frame_lists_frames(tmp_path: Path) -> None:
     spec = _sarcos_json(tmp_path)
     spec["contacts"][0]["frame"] = "left_heel"
-    with pytest.raises(FrameNotFoundError, match=r"No frame 'left_heel' in robot 'my-biped'.*frames: \[.*'left_sole'"):
+    with pytest.raises(
+        FrameNotFoundError,
+        match=r"No frame 'left_heel' in robot 'my-biped'.*frames: \[.*'left_sole'",
+    ):
         load_robot(_write(tmp_path, spec))
     spec["contacts"][0].update(frame="left_heel", parent_frame="left_ankle")
     with pytest.raises(FrameNotFoundError, match=r"No frame 'left_ankle'.*'left_foot'"):

@@ -58,17 +58,35 @@ class Inertial:
     def box(mass: float, size: Vector3, com: Vector3 = (0.0, 0.0, 0.0)) -> Inertial:
         """Solid box of full extents ``size`` = (x, y, z) [m]."""
         x, y, z = size
-        return Inertial(mass, com, (mass * (y * y + z * z) / 12.0, mass * (x * x + z * z) / 12.0,
-                                    mass * (x * x + y * y) / 12.0, 0.0, 0.0, 0.0))
+        return Inertial(
+            mass,
+            com,
+            (
+                mass * (y * y + z * z) / 12.0,
+                mass * (x * x + z * z) / 12.0,
+                mass * (x * x + y * y) / 12.0,
+                0.0,
+                0.0,
+                0.0,
+            ),
+        )
 
     @staticmethod
-    def cylinder(mass: float, radius: float, length: float, axis: Literal["x", "y", "z"] = "z",
-                 com: Vector3 = (0.0, 0.0, 0.0)) -> Inertial:
+    def cylinder(
+        mass: float,
+        radius: float,
+        length: float,
+        axis: Literal["x", "y", "z"] = "z",
+        com: Vector3 = (0.0, 0.0, 0.0),
+    ) -> Inertial:
         """Solid cylinder of ``radius`` and ``length`` [m] along the link's ``axis``."""
         axial = 0.5 * mass * radius * radius
         transverse = mass * (3.0 * radius * radius + length * length) / 12.0
-        moments = {"x": (axial, transverse, transverse), "y": (transverse, axial, transverse),
-                   "z": (transverse, transverse, axial)}[axis]
+        moments = {
+            "x": (axial, transverse, transverse),
+            "y": (transverse, axial, transverse),
+            "z": (transverse, transverse, axial),
+        }[axis]
         return Inertial(mass, com, (*moments, 0.0, 0.0, 0.0))
 
 
@@ -94,10 +112,13 @@ class Geometry:
     def __post_init__(self) -> None:
         expected = {"box": 3, "capsule": 2, "cylinder": 2, "sphere": 1}
         if self.kind not in expected:
-            raise ConfigurationError(f"Unknown geometry kind {self.kind!r}; use one of {sorted(expected)}")
+            raise ConfigurationError(
+                f"Unknown geometry kind {self.kind!r}; use one of {sorted(expected)}"
+            )
         if len(self.size) != expected[self.kind] or min(self.size) <= 0.0:
             raise ConfigurationError(
-                f"{self.kind} geometry needs {expected[self.kind]} positive sizes, got {self.size}")
+                f"{self.kind} geometry needs {expected[self.kind]} positive sizes, got {self.size}"
+            )
 
 
 @dataclass(frozen=True)
@@ -157,11 +178,16 @@ class Joint:
         if self.kind == "revolute":
             if not self.lower < self.upper:
                 raise ConfigurationError(
-                    f"Joint {self.name!r}: lower limit {self.lower} must be < upper {self.upper} rad")
+                    f"Joint {self.name!r}: lower limit {self.lower} must be < upper {self.upper} rad"
+                )
             if self.effort <= 0.0 or self.velocity <= 0.0:
-                raise ConfigurationError(f"Joint {self.name!r}: effort and velocity limits must be > 0")
+                raise ConfigurationError(
+                    f"Joint {self.name!r}: effort and velocity limits must be > 0"
+                )
             if abs(np.linalg.norm(self.axis) - 1.0) > 1e-9:
-                raise ConfigurationError(f"Joint {self.name!r}: axis {self.axis} is not a unit vector")
+                raise ConfigurationError(
+                    f"Joint {self.name!r}: axis {self.axis} is not a unit vector"
+                )
 
 
 @dataclass(frozen=True)
@@ -231,7 +257,9 @@ class RobotDescription:
         for j in self.joints:
             for end in (j.parent, j.child):
                 if end not in self._by_name:
-                    raise ModelError(f"Joint {j.name!r} refers to unknown link {end!r}; links: {names}")
+                    raise ModelError(
+                        f"Joint {j.name!r} refers to unknown link {end!r}; links: {names}"
+                    )
             if j.child in children or j.child == self.root:
                 raise ModelError(f"Link {j.child!r} has more than one parent (not a tree)")
             children.add(j.child)
@@ -294,9 +322,21 @@ def rpy_to_quat_wxyz(rpy: Vector3) -> tuple[float, float, float, float]:
     """URDF roll-pitch-yaw [rad] to a unit quaternion (w, x, y, z) (MuJoCo order)."""
     r, p, y = (0.5 * a for a in rpy)
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return (float(cr * cp * cy + sr * sp * sy), float(sr * cp * cy - cr * sp * sy),
-            float(cr * sp * cy + sr * cp * sy), float(cr * cp * sy - sr * sp * cy))
+    return (
+        float(cr * cp * cy + sr * sp * sy),
+        float(sr * cp * cy - cr * sp * sy),
+        float(cr * sp * cy + sr * cp * sy),
+        float(cr * cp * sy - sr * sp * cy),
+    )
 
 
-__all__ = ["Geometry", "Inertial", "Joint", "Link", "RobotDescription", "SoleBox",
-           "rpy_to_matrix", "rpy_to_quat_wxyz"]
+__all__ = [
+    "Geometry",
+    "Inertial",
+    "Joint",
+    "Link",
+    "RobotDescription",
+    "SoleBox",
+    "rpy_to_matrix",
+    "rpy_to_quat_wxyz",
+]

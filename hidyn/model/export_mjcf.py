@@ -26,7 +26,14 @@ from collections.abc import Mapping
 from xml.sax.saxutils import quoteattr
 
 from hidyn.errors import ConfigurationError
-from hidyn.model.description import Geometry, Inertial, Joint, Link, RobotDescription, rpy_to_quat_wxyz
+from hidyn.model.description import (
+    Geometry,
+    Inertial,
+    Joint,
+    Link,
+    RobotDescription,
+    rpy_to_quat_wxyz,
+)
 
 ROOT_JOINT = "root_joint"
 
@@ -47,14 +54,20 @@ def _geom(g: Geometry, cls: str, name: str | None = None) -> str:
         attrs += ['type="sphere"', f'size="{_f(g.size[0])}"']
     else:
         attrs += [f'type="{g.kind}"', f'size="{_f(g.size[0])} {_f(0.5 * g.size[1])}"']
-    attrs += [f'pos="{_vec(g.xyz)}"', f'quat="{_vec(rpy_to_quat_wxyz(g.rpy))}"', f'rgba="{_vec(g.rgba)}"']
+    attrs += [
+        f'pos="{_vec(g.xyz)}"',
+        f'quat="{_vec(rpy_to_quat_wxyz(g.rpy))}"',
+        f'rgba="{_vec(g.rgba)}"',
+    ]
     return f"<geom {' '.join(attrs)}/>"
 
 
 def _inertial(i: Inertial) -> str:
     ixx, iyy, izz, ixy, ixz, iyz = i.inertia
-    return (f'<inertial pos="{_vec(i.com)}" mass="{_f(i.mass)}" '
-            f'fullinertia="{_vec((ixx, iyy, izz, ixy, ixz, iyz))}"/>')
+    return (
+        f'<inertial pos="{_vec(i.com)}" mass="{_f(i.mass)}" '
+        f'fullinertia="{_vec((ixx, iyy, izz, ixy, ixz, iyz))}"/>'
+    )
 
 
 class _Writer:
@@ -68,22 +81,34 @@ class _Writer:
     def emit(self, depth: int, text: str) -> None:
         self.lines.append("  " * depth + text)
 
-    def body(self, link: Link, joint: Joint | None, depth: int, root_pos: tuple[float, float, float]) -> None:
+    def body(
+        self, link: Link, joint: Joint | None, depth: int, root_pos: tuple[float, float, float]
+    ) -> None:
         if joint is None:
             self.emit(depth, f'<body name={quoteattr(link.name)} pos="{_vec(root_pos)}">')
             self.emit(depth + 1, f'<freejoint name="{ROOT_JOINT}"/>')
         else:
-            self.emit(depth, f'<body name={quoteattr(link.name)} pos="{_vec(joint.xyz)}" '
-                             f'quat="{_vec(rpy_to_quat_wxyz(joint.rpy))}">')
+            self.emit(
+                depth,
+                f'<body name={quoteattr(link.name)} pos="{_vec(joint.xyz)}" '
+                f'quat="{_vec(rpy_to_quat_wxyz(joint.rpy))}">',
+            )
             if joint.kind == "revolute":
                 self.hinges.append(joint.name)
-                self.emit(depth + 1, f'<joint name={quoteattr(joint.name)} type="hinge" axis="{_vec(joint.axis)}" '
-                                     f'range="{_f(joint.lower)} {_f(joint.upper)}" limited="true" '
-                                     f'damping="{_f(joint.damping)}" armature="{_f(joint.armature)}"/>')
+                self.emit(
+                    depth + 1,
+                    f'<joint name={quoteattr(joint.name)} type="hinge" axis="{_vec(joint.axis)}" '
+                    f'range="{_f(joint.lower)} {_f(joint.upper)}" limited="true" '
+                    f'damping="{_f(joint.damping)}" armature="{_f(joint.armature)}"/>',
+                )
         inertial = link.inertial
         if inertial is not None and self.toe_joint:
-            moved = sum(s.toe_mass for s in self.d.soles if s.toe_joint_from_tip is not None
-                        and any(j.child == s.frame and j.parent == link.name for j in self.d.joints))
+            moved = sum(
+                s.toe_mass
+                for s in self.d.soles
+                if s.toe_joint_from_tip is not None
+                and any(j.child == s.frame and j.parent == link.name for j in self.d.joints)
+            )
             if moved:
                 if moved >= inertial.mass:
                     raise ConfigurationError(f"toe_mass exceeds the mass of link {link.name!r}")
@@ -93,7 +118,9 @@ class _Writer:
         for g in link.visuals:
             self.emit(depth + 1, _geom(g, "visual"))
         if joint is None or joint.kind == "fixed":
-            self.emit(depth + 1, f'<site name={quoteattr(link.name)} size="0.01" rgba="1 0.2 0.2 0.5"/>')
+            self.emit(
+                depth + 1, f'<site name={quoteattr(link.name)} size="0.01" rgba="1 0.2 0.2 0.5"/>'
+            )
         sole = self.d.sole_on(link.name)
         if sole is not None:
             self.sole(sole, depth + 1)
@@ -104,32 +131,54 @@ class _Writer:
     def sole(self, sole, depth: int) -> None:  # type: ignore[no-untyped-def]
         t = sole.thickness
         if not (self.toe_joint and sole.toe_joint_from_tip is not None):
-            box = Geometry("box", (sole.length, sole.width, t), (0.0, 0.0, 0.5 * t), rgba=(0.2, 0.2, 0.2, 1))
+            box = Geometry(
+                "box", (sole.length, sole.width, t), (0.0, 0.0, 0.5 * t), rgba=(0.2, 0.2, 0.2, 1)
+            )
             self.emit(depth, _geom(box, "sole", f"{sole.frame}_box"))
             return
         toe = sole.toe_joint_from_tip
         if not 0.0 < toe < sole.length:
-            raise ConfigurationError(f"toe_joint_from_tip={toe} m must lie inside the sole length {sole.length} m")
+            raise ConfigurationError(
+                f"toe_joint_from_tip={toe} m must lie inside the sole length {sole.length} m"
+            )
         hinge_x = 0.5 * sole.length - toe
-        heel = Geometry("box", (sole.length - toe, sole.width, t),
-                        (0.5 * (-0.5 * sole.length + hinge_x), 0.0, 0.5 * t), rgba=(0.2, 0.2, 0.2, 1))
+        heel = Geometry(
+            "box",
+            (sole.length - toe, sole.width, t),
+            (0.5 * (-0.5 * sole.length + hinge_x), 0.0, 0.5 * t),
+            rgba=(0.2, 0.2, 0.2, 1),
+        )
         self.emit(depth, _geom(heel, "sole", f"{sole.frame}_box"))
         name = f"{sole.frame}_toe"
         self.hinges.append(f"{name}_joint")
         self.emit(depth, f'<body name={quoteattr(name)} pos="{_f(hinge_x)} 0 0">')
-        self.emit(depth + 1, f'<joint name={quoteattr(name + "_joint")} type="hinge" axis="0 1 0" '
-                             f'range="-0.5 0.5" limited="true" stiffness="{_f(sole.toe_stiffness)}" '
-                             f'damping="{_f(sole.toe_damping)}"/>')
-        self.emit(depth + 1, _inertial(Inertial.box(sole.toe_mass, (toe, sole.width, t), (0.5 * toe, 0.0, 0.5 * t))))
-        box = Geometry("box", (toe, sole.width, t), (0.5 * toe, 0.0, 0.5 * t), rgba=(0.3, 0.3, 0.3, 1))
+        self.emit(
+            depth + 1,
+            f'<joint name={quoteattr(name + "_joint")} type="hinge" axis="0 1 0" '
+            f'range="-0.5 0.5" limited="true" stiffness="{_f(sole.toe_stiffness)}" '
+            f'damping="{_f(sole.toe_damping)}"/>',
+        )
+        self.emit(
+            depth + 1,
+            _inertial(Inertial.box(sole.toe_mass, (toe, sole.width, t), (0.5 * toe, 0.0, 0.5 * t))),
+        )
+        box = Geometry(
+            "box", (toe, sole.width, t), (0.5 * toe, 0.0, 0.5 * t), rgba=(0.3, 0.3, 0.3, 1)
+        )
         self.emit(depth + 1, _geom(box, "sole", f"{name}_box"))
         self.emit(depth, "</body>")
 
 
-def to_mjcf(description: RobotDescription, *, timestep: float = 0.001, friction: float = 1.0,
-            toe_joint: bool = False, root_pos: tuple[float, float, float] = (0.0, 0.0, 1.0),
-            keyframes: Mapping[str, Mapping[str, object]] | None = None,
-            integrator: str = "implicitfast") -> str:
+def to_mjcf(
+    description: RobotDescription,
+    *,
+    timestep: float = 0.001,
+    friction: float = 1.0,
+    toe_joint: bool = False,
+    root_pos: tuple[float, float, float] = (0.0, 0.0, 1.0),
+    keyframes: Mapping[str, Mapping[str, object]] | None = None,
+    integrator: str = "implicitfast",
+) -> str:
     """The MJCF text of ``description`` on a floor.
 
     Args:
@@ -156,33 +205,43 @@ def to_mjcf(description: RobotDescription, *, timestep: float = 0.001, friction:
     w.body(description.link(description.root), None, 2, root_pos)
     body = w.lines
     sole_friction = f"{_f(friction)} 0.005 0.0001"
-    out = [f"<mujoco model={quoteattr(description.name)}>",
-           '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
-           f'  <option timestep="{_f(timestep)}" gravity="0 0 -9.81" integrator="{integrator}"/>',
-           "  <default>",
-           '    <default class="visual"><geom contype="0" conaffinity="0" group="1"/></default>',
-           f'    <default class="sole"><geom contype="1" conaffinity="0" condim="3" group="3" '
-           f'friction="{sole_friction}"/></default>',
-           "  </default>",
-           "  <worldbody>",
-           '    <light name="sun" pos="0 0 3" dir="0 0 -1" directional="true"/>',
-           f'    <geom name="floor" type="plane" size="0 0 0.05" contype="0" conaffinity="1" '
-           f'friction="{sole_friction}" rgba="0.8 0.8 0.8 1"/>',
-           *body,
-           "  </worldbody>",
-           "  <actuator>"]
+    out = [
+        f"<mujoco model={quoteattr(description.name)}>",
+        '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
+        f'  <option timestep="{_f(timestep)}" gravity="0 0 -9.81" integrator="{integrator}"/>',
+        "  <default>",
+        '    <default class="visual"><geom contype="0" conaffinity="0" group="1"/></default>',
+        (
+            f'    <default class="sole"><geom contype="1" conaffinity="0" condim="3" group="3" '
+            f'friction="{sole_friction}"/></default>'
+        ),
+        "  </default>",
+        "  <worldbody>",
+        '    <light name="sun" pos="0 0 3" dir="0 0 -1" directional="true"/>',
+        (
+            f'    <geom name="floor" type="plane" size="0 0 0.05" contype="0" conaffinity="1" '
+            f'friction="{sole_friction}" rgba="0.8 0.8 0.8 1"/>'
+        ),
+        *body,
+        "  </worldbody>",
+        "  <actuator>",
+    ]
     for j in description.actuated_joints:
-        out.append(f'    <motor name={quoteattr(j.name)} joint={quoteattr(j.name)} gear="1" '
-                   f'ctrllimited="true" ctrlrange="{_f(-j.effort)} {_f(j.effort)}"/>')
+        out.append(
+            f'    <motor name={quoteattr(j.name)} joint={quoteattr(j.name)} gear="1" '
+            f'ctrllimited="true" ctrlrange="{_f(-j.effort)} {_f(j.effort)}"/>'
+        )
     out += ["  </actuator>", "  <sensor>"]
     for s in description.soles:
         out.append(f'    <force name="{s.frame}_force" site={quoteattr(s.frame)}/>')
         out.append(f'    <torque name="{s.frame}_torque" site={quoteattr(s.frame)}/>')
     if description.imu_frame is not None:
         imu = quoteattr(description.imu_frame)
-        out += [f'    <gyro name="{description.imu_frame}_gyro" site={imu}/>',
-                f'    <accelerometer name="{description.imu_frame}_accelerometer" site={imu}/>',
-                f'    <framequat name="{description.imu_frame}_quat" objtype="site" objname={imu}/>']
+        out += [
+            f'    <gyro name="{description.imu_frame}_gyro" site={imu}/>',
+            f'    <accelerometer name="{description.imu_frame}_accelerometer" site={imu}/>',
+            f'    <framequat name="{description.imu_frame}_quat" objtype="site" objname={imu}/>',
+        ]
     out.append("  </sensor>")
     if keyframes:
         out.append("  <keyframe>")

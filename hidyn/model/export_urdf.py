@@ -34,33 +34,54 @@ def _link(link: Link, description: RobotDescription) -> list[str]:
     if link.inertial is not None:
         i = link.inertial
         ixx, iyy, izz, ixy, ixz, iyz = i.inertia
-        out += ["    <inertial>",
-                f'      <origin xyz="{_vec(i.com)}" rpy="0 0 0"/>',
-                f'      <mass value="{_f(i.mass)}"/>',
+        out += [
+            "    <inertial>",
+            f'      <origin xyz="{_vec(i.com)}" rpy="0 0 0"/>',
+            f'      <mass value="{_f(i.mass)}"/>',
+            (
                 f'      <inertia ixx="{_f(ixx)}" ixy="{_f(ixy)}" ixz="{_f(ixz)}" iyy="{_f(iyy)}" '
-                f'iyz="{_f(iyz)}" izz="{_f(izz)}"/>',
-                "    </inertial>"]
+                f'iyz="{_f(iyz)}" izz="{_f(izz)}"/>'
+            ),
+            "    </inertial>",
+        ]
     for g in link.visuals:
-        out += ["    <visual>", f'      <origin xyz="{_vec(g.xyz)}" rpy="{_vec(g.rpy)}"/>',
-                f"      <geometry>{_geometry(g)}</geometry>", "    </visual>"]
+        out += [
+            "    <visual>",
+            f'      <origin xyz="{_vec(g.xyz)}" rpy="{_vec(g.rpy)}"/>',
+            f"      <geometry>{_geometry(g)}</geometry>",
+            "    </visual>",
+        ]
     sole = description.sole_on(link.name)
     if sole is not None:
-        box = Geometry("box", (sole.length, sole.width, sole.thickness), (0.0, 0.0, 0.5 * sole.thickness))
-        out += ["    <collision>", f'      <origin xyz="{_vec(box.xyz)}" rpy="0 0 0"/>',
-                f"      <geometry>{_geometry(box)}</geometry>", "    </collision>"]
+        box = Geometry(
+            "box", (sole.length, sole.width, sole.thickness), (0.0, 0.0, 0.5 * sole.thickness)
+        )
+        out += [
+            "    <collision>",
+            f'      <origin xyz="{_vec(box.xyz)}" rpy="0 0 0"/>',
+            f"      <geometry>{_geometry(box)}</geometry>",
+            "    </collision>",
+        ]
     out.append("  </link>")
     return out
 
 
 def _joint(j: Joint) -> list[str]:
-    out = [f'  <joint name={quoteattr(j.name)} type="{j.kind}">',
-           f"    <parent link={quoteattr(j.parent)}/>", f"    <child link={quoteattr(j.child)}/>",
-           f'    <origin xyz="{_vec(j.xyz)}" rpy="{_vec(j.rpy)}"/>']
+    out = [
+        f'  <joint name={quoteattr(j.name)} type="{j.kind}">',
+        f"    <parent link={quoteattr(j.parent)}/>",
+        f"    <child link={quoteattr(j.child)}/>",
+        f'    <origin xyz="{_vec(j.xyz)}" rpy="{_vec(j.rpy)}"/>',
+    ]
     if j.kind == "revolute":
-        out += [f'    <axis xyz="{_vec(j.axis)}"/>',
+        out += [
+            f'    <axis xyz="{_vec(j.axis)}"/>',
+            (
                 f'    <limit lower="{_f(j.lower)}" upper="{_f(j.upper)}" effort="{_f(j.effort)}" '
-                f'velocity="{_f(j.velocity)}"/>',
-                f'    <dynamics damping="{_f(j.damping)}" friction="0.0"/>']
+                f'velocity="{_f(j.velocity)}"/>'
+            ),
+            f'    <dynamics damping="{_f(j.damping)}" friction="0.0"/>',
+        ]
     out.append("  </joint>")
     return out
 

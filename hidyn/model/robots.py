@@ -84,10 +84,19 @@ class Robot:
         imu_frame: The frame of the pelvis IMU, or None.
     """
 
-    def __init__(self, *, name: str, model: pin.Model, contacts: tuple[ContactSurface, ...],
-                 reference_q: np.ndarray, source: dict[str, Any], urdf_xml: str,
-                 mjcf_xml: str | None = None, description: RobotDescription | None = None,
-                 imu_frame: str | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        name: str,
+        model: pin.Model,
+        contacts: tuple[ContactSurface, ...],
+        reference_q: np.ndarray,
+        source: dict[str, Any],
+        urdf_xml: str,
+        mjcf_xml: str | None = None,
+        description: RobotDescription | None = None,
+        imu_frame: str | None = None,
+    ) -> None:
         self.name = name
         self.model = model
         self.contacts = contacts
@@ -101,7 +110,9 @@ class Robot:
         self.mjcf_xml = mjcf_xml
         self.description = description
         self.imu_frame = imu_frame
-        if not (model.nq == 7 + model.nv - 6 and model.joints[1].shortname() == "JointModelFreeFlyer"):
+        if not (
+            model.nq == 7 + model.nv - 6 and model.joints[1].shortname() == "JointModelFreeFlyer"
+        ):
             raise ModelError(f"Robot {name!r}: the model root must be a free flyer")
         if np.any(self.torque_limits <= 0.0):
             bad = [n for n, t in zip(self.actuated_joint_names, self.torque_limits) if t <= 0.0]
@@ -110,8 +121,10 @@ class Robot:
             self.frame_id(c.frame)
 
     def __repr__(self) -> str:
-        return (f"Robot(name={self.name!r}, na={self.na}, mass={self.total_mass:.3f} kg, "
-                f"contacts={[c.name for c in self.contacts]})")
+        return (
+            f"Robot(name={self.name!r}, na={self.na}, mass={self.total_mass:.3f} kg, "
+            f"contacts={[c.name for c in self.contacts]})"
+        )
 
     @property
     def na(self) -> int:
@@ -130,7 +143,9 @@ class Robot:
             FrameNotFoundError: If there is no such frame (the message lists the valid ones).
         """
         if not self.model.existFrame(name):
-            raise FrameNotFoundError(_missing_frame_message(self.model, name, f"robot {self.name!r}"))
+            raise FrameNotFoundError(
+                _missing_frame_message(self.model, name, f"robot {self.name!r}")
+            )
         return int(self.model.getFrameId(name))
 
     def contact(self, name: str) -> ContactSurface:
@@ -138,8 +153,10 @@ class Robot:
         for c in self.contacts:
             if c.name == name:
                 return c
-        raise FrameNotFoundError(f"Robot {self.name!r} has no contact {name!r}; contacts: "
-                                 f"{[c.name for c in self.contacts]}")
+        raise FrameNotFoundError(
+            f"Robot {self.name!r} has no contact {name!r}; contacts: "
+            f"{[c.name for c in self.contacts]}"
+        )
 
     def reference_joint_positions(self) -> dict[str, float]:
         """The reference posture as {actuated joint name: angle [rad]}."""
@@ -207,8 +224,10 @@ def load_robot(name_or_json_path: str | Path, **overrides: Any) -> Robot:
     json_path = DATA_DIR / f"{key}.json"
     if json_path.is_file():
         return _load_urdf_robot(_read_json(json_path), json_path.parent, overrides)
-    raise ModelError(f"Unknown robot {key!r}; available robots: {available_robots()} "
-                     f"(or pass the path of a robot JSON file)")
+    raise ModelError(
+        f"Unknown robot {key!r}; available robots: {available_robots()} "
+        f"(or pass the path of a robot JSON file)"
+    )
 
 
 def example_robot_data_dir() -> Path:
@@ -228,7 +247,9 @@ def _load_generated(name: str, overrides: dict[str, Any]) -> Robot:
     mjcf_options = {k: overrides.pop(k) for k in _MJCF_OPTIONS if k in overrides}
     parameters = overrides.pop("parameters", None) or SarcosParameters()
     if not isinstance(parameters, SarcosParameters):
-        raise ConfigurationError(f"parameters must be a SarcosParameters, got {type(parameters).__name__}")
+        raise ConfigurationError(
+            f"parameters must be a SarcosParameters, got {type(parameters).__name__}"
+        )
     if overrides:
         parameters = parameters.with_overrides(**overrides)
     full = name == "sarcos-full"
@@ -238,24 +259,47 @@ def _load_generated(name: str, overrides: dict[str, Any]) -> Robot:
     armature = {j.name: j.armature for j in description.actuated_joints}
     for jid in range(2, model.njoints):
         model.armature[model.idx_vs[jid]] = armature[model.names[jid]]
-    contacts = tuple(ContactSurface(s.name, s.frame, s.length, s.width, s.toe_joint_from_tip)
-                     for s in description.soles)
-    q_ref = _standing_configuration(model, reference_joint_positions(parameters, full=full), contacts, name)
-    source = {"kind": "generated", "model_path": name, "package_dirs": [], "locked_joints": {},
-              "added_frames": [], "parameters": {f.name: getattr(parameters, f.name) for f in fields(parameters)}}
-    return Robot(name=name, model=model, contacts=contacts, reference_q=q_ref, source=source,
-                 urdf_xml=urdf_xml, mjcf_xml=_plant_mjcf(description, q_ref, **mjcf_options),
-                 description=description, imu_frame=description.imu_frame)
+    contacts = tuple(
+        ContactSurface(s.name, s.frame, s.length, s.width, s.toe_joint_from_tip)
+        for s in description.soles
+    )
+    q_ref = _standing_configuration(
+        model, reference_joint_positions(parameters, full=full), contacts, name
+    )
+    source = {
+        "kind": "generated",
+        "model_path": name,
+        "package_dirs": [],
+        "locked_joints": {},
+        "added_frames": [],
+        "parameters": {f.name: getattr(parameters, f.name) for f in fields(parameters)},
+    }
+    return Robot(
+        name=name,
+        model=model,
+        contacts=contacts,
+        reference_q=q_ref,
+        source=source,
+        urdf_xml=urdf_xml,
+        mjcf_xml=_plant_mjcf(description, q_ref, **mjcf_options),
+        description=description,
+        imu_frame=description.imu_frame,
+    )
 
 
 def _plant_mjcf(description: RobotDescription, q_ref: np.ndarray, **options: Any) -> str:
     unknown = set(options) - set(_MJCF_OPTIONS)
     if unknown:
-        raise ConfigurationError(f"Unknown MJCF options {sorted(unknown)}; valid: {list(_MJCF_OPTIONS)}")
+        raise ConfigurationError(
+            f"Unknown MJCF options {sorted(unknown)}; valid: {list(_MJCF_OPTIONS)}"
+        )
     names = [j.name for j in description.actuated_joints]
     x, y, z, w = q_ref[3:7]
-    key = {"base_pos": tuple(q_ref[:3]), "base_quat_wxyz": (w, x, y, z),
-           "joints": dict(zip(names, map(float, q_ref[7:])))}
+    key = {
+        "base_pos": tuple(q_ref[:3]),
+        "base_quat_wxyz": (w, x, y, z),
+        "joints": dict(zip(names, map(float, q_ref[7:]))),
+    }
     return to_mjcf(description, root_pos=tuple(q_ref[:3]), keyframes={"reference": key}, **options)
 
 
@@ -288,7 +332,9 @@ def _require(spec: Mapping[str, Any], key: str, kind: type | tuple[type, ...]) -
     if key not in spec:
         raise ModelError(f"Robot JSON {where}: missing key {key!r}")
     if not isinstance(spec[key], kind):
-        raise ModelError(f"Robot JSON {where}: {key!r} must be {kind}, got {type(spec[key]).__name__}")
+        raise ModelError(
+            f"Robot JSON {where}: {key!r} must be {kind}, got {type(spec[key]).__name__}"
+        )
     return spec[key]
 
 
@@ -312,8 +358,10 @@ def _resolve(relative: str, base_dir: Path, what: str, robot: str) -> Path:
     for c in candidates:
         if c.is_file():
             return c.resolve()
-    raise ModelError(f"{what} file {relative!r} of robot {robot!r} does not exist "
-                     f"(looked at {[str(c) for c in candidates]})")
+    raise ModelError(
+        f"{what} file {relative!r} of robot {robot!r} does not exist "
+        f"(looked at {[str(c) for c in candidates]})"
+    )
 
 
 def _parse_urdf_file(path: str) -> tuple[pin.Model, str]:
@@ -350,17 +398,27 @@ def _load_urdf_robot(spec: dict[str, Any], base_dir: Path, overrides: dict[str, 
 
     package_dirs = [str(Path(base_dir / d).resolve()) for d in spec.get("package_dirs", [])]
     try:
-        package_dirs.append(str(_erd_robots_dir().parent.parent))  # for package://example-robot-data/...
+        package_dirs.append(
+            str(_erd_robots_dir().parent.parent)
+        )  # for package://example-robot-data/...
     except ModelError:
         pass
 
     joint_values: dict[str, float] = {}
     if "srdf" in spec:
-        joint_values.update(_srdf_posture(full_model, _resolve(spec["srdf"], base_dir, "SRDF", name),
-                                          str(spec.get("srdf_state", "half_sitting")), name))
+        joint_values.update(
+            _srdf_posture(
+                full_model,
+                _resolve(spec["srdf"], base_dir, "SRDF", name),
+                str(spec.get("srdf_state", "half_sitting")),
+                name,
+            )
+        )
     posture = spec.get("reference_posture", {})
     if not isinstance(posture, dict):
-        raise ModelError(f"Robot {name!r}: 'reference_posture' must map joint names to angles [rad]")
+        raise ModelError(
+            f"Robot {name!r}: 'reference_posture' must map joint names to angles [rad]"
+        )
     joint_values.update({k: float(v) for k, v in posture.items()})
     q_full = _joint_configuration(full_model, joint_values, name)
 
@@ -378,10 +436,23 @@ def _load_urdf_robot(spec: dict[str, Any], base_dir: Path, overrides: dict[str, 
     imu = spec.get("imu_frame")
     if imu is not None and not model.existFrame(imu):
         raise FrameNotFoundError(_missing_frame_message(model, imu, f"robot {name!r} (imu_frame)"))
-    source = {"kind": "urdf", "model_path": str(urdf_path), "package_dirs": package_dirs,
-              "locked_joints": locked_values, "added_frames": added, "json_path": spec.get("_json_path")}
-    return Robot(name=name, model=model, contacts=contacts, reference_q=q_ref, source=source,
-                 urdf_xml=urdf_xml, imu_frame=imu)
+    source = {
+        "kind": "urdf",
+        "model_path": str(urdf_path),
+        "package_dirs": package_dirs,
+        "locked_joints": locked_values,
+        "added_frames": added,
+        "json_path": spec.get("_json_path"),
+    }
+    return Robot(
+        name=name,
+        model=model,
+        contacts=contacts,
+        reference_q=q_ref,
+        source=source,
+        urdf_xml=urdf_xml,
+        imu_frame=imu,
+    )
 
 
 def _srdf_posture(model: pin.Model, srdf: Path, state: str, robot: str) -> dict[str, float]:
@@ -391,10 +462,16 @@ def _srdf_posture(model: pin.Model, srdf: Path, state: str, robot: str) -> dict[
     except Exception as e:
         raise ModelError(f"SRDF file {srdf} of robot {robot!r} is malformed: {e}") from e
     if state not in scratch.referenceConfigurations:
-        raise ModelError(f"SRDF file {srdf} has no group_state {state!r}; it has "
-                         f"{sorted(scratch.referenceConfigurations.keys())}")
+        raise ModelError(
+            f"SRDF file {srdf} has no group_state {state!r}; it has "
+            f"{sorted(scratch.referenceConfigurations.keys())}"
+        )
     q = scratch.referenceConfigurations[state]
-    return {model.names[j]: float(q[model.idx_qs[j]]) for j in range(2, model.njoints) if model.nqs[j] == 1}
+    return {
+        model.names[j]: float(q[model.idx_qs[j]])
+        for j in range(2, model.njoints)
+        if model.nqs[j] == 1
+    }
 
 
 def _joint_configuration(model: pin.Model, values: Mapping[str, float], robot: str) -> np.ndarray:
@@ -403,7 +480,9 @@ def _joint_configuration(model: pin.Model, values: Mapping[str, float], robot: s
         if joint == "root_joint":
             continue
         if not model.existJointName(joint):
-            raise FrameNotFoundError(f"Robot {robot!r} has no joint {joint!r}; joints: {list(model.names[2:])}")
+            raise FrameNotFoundError(
+                f"Robot {robot!r} has no joint {joint!r}; joints: {list(model.names[2:])}"
+            )
         jid = model.getJointId(joint)
         if model.nqs[jid] != 1:
             raise ModelError(f"Robot {robot!r}: joint {joint!r} is not a 1-DoF joint")
@@ -419,45 +498,81 @@ def _locked_joints(model: pin.Model, spec: Mapping[str, Any], robot: str) -> lis
         keep = list(spec["keep_joints"])
         unknown = [j for j in keep if j not in names]
         if unknown:
-            raise FrameNotFoundError(f"Robot {robot!r}: keep_joints {unknown} not in the URDF; joints: {names}")
+            raise FrameNotFoundError(
+                f"Robot {robot!r}: keep_joints {unknown} not in the URDF; joints: {names}"
+            )
         return [j for j in names if j not in keep]
     locked = list(spec.get("locked_joints", []))
     unknown = [j for j in locked if j not in names]
     if unknown:
-        raise FrameNotFoundError(f"Robot {robot!r}: locked_joints {unknown} not in the URDF; joints: {names}")
+        raise FrameNotFoundError(
+            f"Robot {robot!r}: locked_joints {unknown} not in the URDF; joints: {names}"
+        )
     return locked
 
 
-def _contacts(model: pin.Model, entries: list[Any], robot: str) -> tuple[tuple[ContactSurface, ...], list[dict]]:
+def _contacts(
+    model: pin.Model, entries: list[Any], robot: str
+) -> tuple[tuple[ContactSurface, ...], list[dict]]:
     contacts: list[ContactSurface] = []
     added: list[dict[str, Any]] = []
     for entry in entries:
         if not isinstance(entry, dict) or not {"name", "frame", "length", "width"} <= set(entry):
-            raise ModelError(f"Robot {robot!r}: each contact needs name, frame, length, width; got {entry}")
+            raise ModelError(
+                f"Robot {robot!r}: each contact needs name, frame, length, width; got {entry}"
+            )
         frame = str(entry["frame"])
         if "parent_frame" in entry:
             parent = str(entry["parent_frame"])
             if not model.existFrame(parent):
-                raise FrameNotFoundError(_missing_frame_message(model, parent, f"robot {robot!r} (contact {entry['name']!r})"))
+                raise FrameNotFoundError(
+                    _missing_frame_message(
+                        model, parent, f"robot {robot!r} (contact {entry['name']!r})"
+                    )
+                )
             if model.existFrame(frame):
-                raise ModelError(f"Robot {robot!r}: contact frame {frame!r} already exists; drop 'parent_frame'")
-            placement = pin.SE3(rpy_to_matrix(tuple(entry.get("rpy", (0.0, 0.0, 0.0)))),
-                                np.asarray(entry.get("xyz", (0.0, 0.0, 0.0)), dtype=float))
+                raise ModelError(
+                    f"Robot {robot!r}: contact frame {frame!r} already exists; drop 'parent_frame'"
+                )
+            placement = pin.SE3(
+                rpy_to_matrix(tuple(entry.get("rpy", (0.0, 0.0, 0.0)))),
+                np.asarray(entry.get("xyz", (0.0, 0.0, 0.0)), dtype=float),
+            )
             pid = model.getFrameId(parent)
             pf = model.frames[pid]
-            model.addFrame(pin.Frame(frame, pf.parentJoint, pid, pf.placement * placement, pin.FrameType.OP_FRAME))
-            added.append({"name": frame, "parent_frame": parent, "xyz": list(placement.translation),
-                          "rpy": list(entry.get("rpy", (0.0, 0.0, 0.0)))})
+            model.addFrame(
+                pin.Frame(
+                    frame, pf.parentJoint, pid, pf.placement * placement, pin.FrameType.OP_FRAME
+                )
+            )
+            added.append(
+                {
+                    "name": frame,
+                    "parent_frame": parent,
+                    "xyz": list(placement.translation),
+                    "rpy": list(entry.get("rpy", (0.0, 0.0, 0.0))),
+                }
+            )
         elif not model.existFrame(frame):
-            raise FrameNotFoundError(_missing_frame_message(model, frame, f"robot {robot!r} (contact {entry['name']!r})"))
+            raise FrameNotFoundError(
+                _missing_frame_message(model, frame, f"robot {robot!r} (contact {entry['name']!r})")
+            )
         length, width = float(entry["length"]), float(entry["width"])
         if length <= 0.0 or width <= 0.0:
-            raise ModelError(f"Robot {robot!r}: contact {entry['name']!r} needs positive length and width")
+            raise ModelError(
+                f"Robot {robot!r}: contact {entry['name']!r} needs positive length and width"
+            )
         toe = entry.get("toe_joint_from_tip")
-        contacts.append(ContactSurface(str(entry["name"]), frame, length, width, None if toe is None else float(toe)))
+        contacts.append(
+            ContactSurface(
+                str(entry["name"]), frame, length, width, None if toe is None else float(toe)
+            )
+        )
     names = {c.name for c in contacts}
     if not {"left_foot", "right_foot"} <= names:
-        raise ModelError(f"Robot {robot!r}: contacts must include 'left_foot' and 'right_foot', got {sorted(names)}")
+        raise ModelError(
+            f"Robot {robot!r}: contacts must include 'left_foot' and 'right_foot', got {sorted(names)}"
+        )
     return tuple(contacts), added
 
 
@@ -468,14 +583,22 @@ def _missing_frame_message(model: pin.Model, name: str, owner: str) -> str:
     return f"No frame {name!r} in {owner}; frames: {[f.name for f in model.frames]}"
 
 
-def _standing_configuration(model: pin.Model, joint_values: Mapping[str, float],
-                            contacts: tuple[ContactSurface, ...], robot: str) -> np.ndarray:
+def _standing_configuration(
+    model: pin.Model,
+    joint_values: Mapping[str, float],
+    contacts: tuple[ContactSurface, ...],
+    robot: str,
+) -> np.ndarray:
     """Upright base over the midpoint of the soles, lowest sole on z = 0; checks flatness."""
     q = _joint_configuration(model, joint_values, robot)
     lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
-    outside = [n for n, v, a, b in zip(model.names[2:], q[7:], lo, hi) if not a - 1e-12 <= v <= b + 1e-12]
+    outside = [
+        n for n, v, a, b in zip(model.names[2:], q[7:], lo, hi) if not a - 1e-12 <= v <= b + 1e-12
+    ]
     if outside:
-        raise ModelError(f"Robot {robot!r}: reference posture violates the limits of joints {outside}")
+        raise ModelError(
+            f"Robot {robot!r}: reference posture violates the limits of joints {outside}"
+        )
     data = model.createData()
     pin.framesForwardKinematics(model, data, q)
     feet = [c for c in contacts if c.name in ("left_foot", "right_foot")]
@@ -485,8 +608,10 @@ def _standing_configuration(model: pin.Model, joint_values: Mapping[str, float],
     heights = [p.translation[2] for p in placements]
     tilts = [float(np.arccos(np.clip(p.rotation[2, 2], -1.0, 1.0))) for p in placements]
     if max(tilts) > 1e-6 or max(heights) - min(heights) > 1e-6:
-        raise ModelError(f"Robot {robot!r}: the reference posture does not put the soles flat on the ground "
-                         f"(tilts {tilts} rad, heights {heights} m); adjust 'reference_posture'")
+        raise ModelError(
+            f"Robot {robot!r}: the reference posture does not put the soles flat on the ground "
+            f"(tilts {tilts} rad, heights {heights} m); adjust 'reference_posture'"
+        )
     return q
 
 
@@ -497,7 +622,9 @@ def _geometry_model(robot: Robot, kind: pin.GeometryType) -> pin.GeometryModel:
             return pin.buildGeomFromUrdfString(robot.model, robot.urdf_xml, kind)
         full_model, _ = _parse_urdf_file(src["model_path"])
         full_model = full_model.copy()
-        geom = pin.buildGeomFromUrdf(full_model, src["model_path"], kind, package_dirs=src["package_dirs"])
+        geom = pin.buildGeomFromUrdf(
+            full_model, src["model_path"], kind, package_dirs=src["package_dirs"]
+        )
     except Exception as e:
         raise ModelError(f"Cannot load the {kind} geometry of {robot.name!r}: {e}") from e
     if src["locked_joints"]:

@@ -98,7 +98,8 @@ class SarcosParameters:
         if self.ankle_height <= 2.0 * self.sole_thickness:
             raise ConfigurationError(
                 f"leg_height {self.leg_height} m leaves no room for the ankle below thigh "
-                f"{self.thigh_length} m + shank {self.shank_length} m")
+                f"{self.thigh_length} m + shank {self.shank_length} m"
+            )
         if self.mass_scale <= 0.0:
             raise ConfigurationError(f"mass_scale must be > 0, got {self.mass_scale}")
         if not 0.0 < self.toe_joint_from_tip < self.sole_length:
@@ -114,7 +115,8 @@ class SarcosParameters:
         unknown = set(overrides) - set(self.__dataclass_fields__)
         if unknown:
             raise ConfigurationError(
-                f"Unknown Sarcos parameters {sorted(unknown)}; valid: {sorted(self.__dataclass_fields__)}")
+                f"Unknown Sarcos parameters {sorted(unknown)}; valid: {sorted(self.__dataclass_fields__)}"
+            )
         return replace(self, **overrides)
 
 
@@ -131,47 +133,150 @@ def _leg(side: str, p: SarcosParameters) -> tuple[list[Link], list[Joint], SoleB
     xc = p.sole_center_ahead_of_ankle
     foot_h = 3.0 * p.sole_thickness
     links = [
-        Link(f"{n['hip_fe']}_link", Inertial.cylinder(p.hip_fe_mass, 0.05, 0.08, "y"),
-             (Geometry("cylinder", (0.05, 0.08), rpy=(1.5708, 0, 0), rgba=_DARK),)),
-        Link(f"{n['hip_aa']}_link", Inertial.cylinder(p.hip_aa_mass, 0.05, 0.08, "x"),
-             (Geometry("cylinder", (0.05, 0.08), rpy=(0, 1.5708, 0), rgba=_DARK),)),
-        Link(f"{side}_thigh", Inertial.cylinder(p.thigh_mass, 0.06, L1, "z", (0.0, 0.0, -0.4 * L1)),
-             (Geometry("capsule", (0.05, L1 - 0.1), (0.0, 0.0, -0.5 * L1), rgba=_METAL),)),
-        Link(f"{side}_shank", Inertial.cylinder(p.shank_mass, 0.045, L2, "z", (0.0, 0.0, -0.4 * L2)),
-             (Geometry("capsule", (0.04, L2 - 0.1), (0.0, 0.0, -0.5 * L2), rgba=_METAL),)),
-        Link(f"{n['ankle_rot']}_link", Inertial.cylinder(p.ankle_rot_mass, 0.04, 0.05, "z"),
-             (Geometry("cylinder", (0.04, 0.05), rgba=_DARK),)),
-        Link(f"{n['ankle_fe']}_link", Inertial.cylinder(p.ankle_fe_mass, 0.035, 0.07, "y"),
-             (Geometry("cylinder", (0.035, 0.07), rpy=(1.5708, 0, 0), rgba=_DARK),)),
-        Link(f"{side}_foot",
-             Inertial.box(p.foot_mass, (p.sole_length, p.sole_width, foot_h), (xc, 0.0, -h_a + 0.5 * foot_h)),
-             (Geometry("box", (p.sole_length, p.sole_width, 2.0 * p.sole_thickness),
-                       (xc, 0.0, -h_a + 2.0 * p.sole_thickness), rgba=_METAL),
-              Geometry("cylinder", (0.03, h_a - 2.0 * p.sole_thickness),
-                       (0.0, 0.0, -0.5 * (h_a - 2.0 * p.sole_thickness)), rgba=_METAL))),
+        Link(
+            f"{n['hip_fe']}_link",
+            Inertial.cylinder(p.hip_fe_mass, 0.05, 0.08, "y"),
+            (Geometry("cylinder", (0.05, 0.08), rpy=(1.5708, 0, 0), rgba=_DARK),),
+        ),
+        Link(
+            f"{n['hip_aa']}_link",
+            Inertial.cylinder(p.hip_aa_mass, 0.05, 0.08, "x"),
+            (Geometry("cylinder", (0.05, 0.08), rpy=(0, 1.5708, 0), rgba=_DARK),),
+        ),
+        Link(
+            f"{side}_thigh",
+            Inertial.cylinder(p.thigh_mass, 0.06, L1, "z", (0.0, 0.0, -0.4 * L1)),
+            (Geometry("capsule", (0.05, L1 - 0.1), (0.0, 0.0, -0.5 * L1), rgba=_METAL),),
+        ),
+        Link(
+            f"{side}_shank",
+            Inertial.cylinder(p.shank_mass, 0.045, L2, "z", (0.0, 0.0, -0.4 * L2)),
+            (Geometry("capsule", (0.04, L2 - 0.1), (0.0, 0.0, -0.5 * L2), rgba=_METAL),),
+        ),
+        Link(
+            f"{n['ankle_rot']}_link",
+            Inertial.cylinder(p.ankle_rot_mass, 0.04, 0.05, "z"),
+            (Geometry("cylinder", (0.04, 0.05), rgba=_DARK),),
+        ),
+        Link(
+            f"{n['ankle_fe']}_link",
+            Inertial.cylinder(p.ankle_fe_mass, 0.035, 0.07, "y"),
+            (Geometry("cylinder", (0.035, 0.07), rpy=(1.5708, 0, 0), rgba=_DARK),),
+        ),
+        Link(
+            f"{side}_foot",
+            Inertial.box(
+                p.foot_mass, (p.sole_length, p.sole_width, foot_h), (xc, 0.0, -h_a + 0.5 * foot_h)
+            ),
+            (
+                Geometry(
+                    "box",
+                    (p.sole_length, p.sole_width, 2.0 * p.sole_thickness),
+                    (xc, 0.0, -h_a + 2.0 * p.sole_thickness),
+                    rgba=_METAL,
+                ),
+                Geometry(
+                    "cylinder",
+                    (0.03, h_a - 2.0 * p.sole_thickness),
+                    (0.0, 0.0, -0.5 * (h_a - 2.0 * p.sole_thickness)),
+                    rgba=_METAL,
+                ),
+            ),
+        ),
         Link(f"{side}_sole", None),
     ]
-    hip = dict(velocity=p.leg_velocity_limit, damping=p.joint_damping, armature=p.joint_armature)
+    hip = {
+        "velocity": p.leg_velocity_limit,
+        "damping": p.joint_damping,
+        "armature": p.joint_armature,
+    }
     aa_lo, aa_hi = (-0.5, 0.8) if s > 0 else (-0.8, 0.5)
     joints = [
-        Joint(n["hip_fe"], "pelvis", f"{n['hip_fe']}_link", (0.0, s * p.hip_half_width, 0.0),
-              axis=(0, 1, 0), lower=-2.0, upper=0.6, effort=p.hip_torque, **hip),
-        Joint(n["hip_aa"], f"{n['hip_fe']}_link", f"{n['hip_aa']}_link", axis=(1, 0, 0),
-              lower=aa_lo, upper=aa_hi, effort=p.hip_torque, **hip),
-        Joint(n["hip_rot"], f"{n['hip_aa']}_link", f"{side}_thigh", axis=(0, 0, 1),
-              lower=-0.7, upper=0.7, effort=p.hip_rot_torque, **hip),
-        Joint(n["knee"], f"{side}_thigh", f"{side}_shank", (0.0, 0.0, -L1), axis=(0, 1, 0),
-              lower=0.0, upper=2.4, effort=p.knee_torque, **hip),
-        Joint(n["ankle_rot"], f"{side}_shank", f"{n['ankle_rot']}_link", (0.0, 0.0, -L2), axis=(0, 0, 1),
-              lower=-0.5, upper=0.5, effort=p.ankle_rot_torque, **hip),
-        Joint(n["ankle_fe"], f"{n['ankle_rot']}_link", f"{n['ankle_fe']}_link", axis=(0, 1, 0),
-              lower=-0.9, upper=0.7, effort=p.ankle_torque, **hip),
-        Joint(n["ankle_aa"], f"{n['ankle_fe']}_link", f"{side}_foot", axis=(1, 0, 0),
-              lower=-0.5, upper=0.5, effort=p.ankle_torque, **hip),
+        Joint(
+            n["hip_fe"],
+            "pelvis",
+            f"{n['hip_fe']}_link",
+            (0.0, s * p.hip_half_width, 0.0),
+            axis=(0, 1, 0),
+            lower=-2.0,
+            upper=0.6,
+            effort=p.hip_torque,
+            **hip,
+        ),
+        Joint(
+            n["hip_aa"],
+            f"{n['hip_fe']}_link",
+            f"{n['hip_aa']}_link",
+            axis=(1, 0, 0),
+            lower=aa_lo,
+            upper=aa_hi,
+            effort=p.hip_torque,
+            **hip,
+        ),
+        Joint(
+            n["hip_rot"],
+            f"{n['hip_aa']}_link",
+            f"{side}_thigh",
+            axis=(0, 0, 1),
+            lower=-0.7,
+            upper=0.7,
+            effort=p.hip_rot_torque,
+            **hip,
+        ),
+        Joint(
+            n["knee"],
+            f"{side}_thigh",
+            f"{side}_shank",
+            (0.0, 0.0, -L1),
+            axis=(0, 1, 0),
+            lower=0.0,
+            upper=2.4,
+            effort=p.knee_torque,
+            **hip,
+        ),
+        Joint(
+            n["ankle_rot"],
+            f"{side}_shank",
+            f"{n['ankle_rot']}_link",
+            (0.0, 0.0, -L2),
+            axis=(0, 0, 1),
+            lower=-0.5,
+            upper=0.5,
+            effort=p.ankle_rot_torque,
+            **hip,
+        ),
+        Joint(
+            n["ankle_fe"],
+            f"{n['ankle_rot']}_link",
+            f"{n['ankle_fe']}_link",
+            axis=(0, 1, 0),
+            lower=-0.9,
+            upper=0.7,
+            effort=p.ankle_torque,
+            **hip,
+        ),
+        Joint(
+            n["ankle_aa"],
+            f"{n['ankle_fe']}_link",
+            f"{side}_foot",
+            axis=(1, 0, 0),
+            lower=-0.5,
+            upper=0.5,
+            effort=p.ankle_torque,
+            **hip,
+        ),
         Joint(f"{side}_sole_joint", f"{side}_foot", f"{side}_sole", (xc, 0.0, -h_a), kind="fixed"),
     ]
-    sole = SoleBox(f"{side}_foot", f"{side}_sole", p.sole_length, p.sole_width, p.sole_thickness,
-                   p.toe_joint_from_tip, p.toe_stiffness, p.toe_damping)
+    sole = SoleBox(
+        f"{side}_foot",
+        f"{side}_sole",
+        p.sole_length,
+        p.sole_width,
+        p.sole_thickness,
+        p.toe_joint_from_tip,
+        p.toe_stiffness,
+        p.toe_damping,
+    )
     return links, joints, sole
 
 
@@ -180,29 +285,81 @@ def _arm(side: str, p: SarcosParameters) -> tuple[list[Link], list[Joint]]:
     n = {j: f"{side}_{j}" for j in ARM_JOINTS}
     La, Lf = p.upper_arm_length, p.forearm_length
     links = [
-        Link(f"{n['shoulder_fe']}_link", Inertial.cylinder(p.shoulder_link_mass, 0.04, 0.07, "y"),
-             (Geometry("cylinder", (0.04, 0.07), rpy=(1.5708, 0, 0), rgba=_DARK),)),
-        Link(f"{n['shoulder_aa']}_link", Inertial.cylinder(p.shoulder_link_mass, 0.04, 0.07, "x"),
-             (Geometry("cylinder", (0.04, 0.07), rpy=(0, 1.5708, 0), rgba=_DARK),)),
-        Link(f"{side}_upper_arm", Inertial.cylinder(p.upper_arm_mass, 0.04, La, "z", (0.0, 0.0, -0.45 * La)),
-             (Geometry("capsule", (0.035, La - 0.07), (0.0, 0.0, -0.5 * La), rgba=_METAL),)),
-        Link(f"{side}_forearm", Inertial.cylinder(p.forearm_mass, 0.035, Lf, "z", (0.0, 0.0, -0.45 * Lf)),
-             (Geometry("capsule", (0.03, Lf - 0.06), (0.0, 0.0, -0.5 * Lf), rgba=_METAL),)),
+        Link(
+            f"{n['shoulder_fe']}_link",
+            Inertial.cylinder(p.shoulder_link_mass, 0.04, 0.07, "y"),
+            (Geometry("cylinder", (0.04, 0.07), rpy=(1.5708, 0, 0), rgba=_DARK),),
+        ),
+        Link(
+            f"{n['shoulder_aa']}_link",
+            Inertial.cylinder(p.shoulder_link_mass, 0.04, 0.07, "x"),
+            (Geometry("cylinder", (0.04, 0.07), rpy=(0, 1.5708, 0), rgba=_DARK),),
+        ),
+        Link(
+            f"{side}_upper_arm",
+            Inertial.cylinder(p.upper_arm_mass, 0.04, La, "z", (0.0, 0.0, -0.45 * La)),
+            (Geometry("capsule", (0.035, La - 0.07), (0.0, 0.0, -0.5 * La), rgba=_METAL),),
+        ),
+        Link(
+            f"{side}_forearm",
+            Inertial.cylinder(p.forearm_mass, 0.035, Lf, "z", (0.0, 0.0, -0.45 * Lf)),
+            (Geometry("capsule", (0.03, Lf - 0.06), (0.0, 0.0, -0.5 * Lf), rgba=_METAL),),
+        ),
         Link(f"{side}_hand", None),
     ]
-    arm = dict(velocity=p.arm_velocity_limit, damping=p.joint_damping, armature=p.joint_armature)
+    arm = {
+        "velocity": p.arm_velocity_limit,
+        "damping": p.joint_damping,
+        "armature": p.joint_armature,
+    }
     aa_lo, aa_hi = (-0.3, 2.5) if s > 0 else (-2.5, 0.3)
     top = 0.5 * p.chest_size[2] + 0.1
     joints = [
-        Joint(n["shoulder_fe"], "chest", f"{n['shoulder_fe']}_link", (0.0, s * p.shoulder_half_width, top),
-              axis=(0, 1, 0), lower=-3.0, upper=1.0, effort=p.shoulder_torque, **arm),
-        Joint(n["shoulder_aa"], f"{n['shoulder_fe']}_link", f"{n['shoulder_aa']}_link", axis=(1, 0, 0),
-              lower=aa_lo, upper=aa_hi, effort=p.shoulder_torque, **arm),
-        Joint(n["shoulder_rot"], f"{n['shoulder_aa']}_link", f"{side}_upper_arm", axis=(0, 0, 1),
-              lower=-1.5, upper=1.5, effort=p.shoulder_torque, **arm),
-        Joint(n["elbow"], f"{side}_upper_arm", f"{side}_forearm", (0.0, 0.0, -La), axis=(0, 1, 0),
-              lower=-2.4, upper=0.0, effort=p.elbow_torque, **arm),
-        Joint(f"{side}_hand_joint", f"{side}_forearm", f"{side}_hand", (0.0, 0.0, -Lf), kind="fixed"),
+        Joint(
+            n["shoulder_fe"],
+            "chest",
+            f"{n['shoulder_fe']}_link",
+            (0.0, s * p.shoulder_half_width, top),
+            axis=(0, 1, 0),
+            lower=-3.0,
+            upper=1.0,
+            effort=p.shoulder_torque,
+            **arm,
+        ),
+        Joint(
+            n["shoulder_aa"],
+            f"{n['shoulder_fe']}_link",
+            f"{n['shoulder_aa']}_link",
+            axis=(1, 0, 0),
+            lower=aa_lo,
+            upper=aa_hi,
+            effort=p.shoulder_torque,
+            **arm,
+        ),
+        Joint(
+            n["shoulder_rot"],
+            f"{n['shoulder_aa']}_link",
+            f"{side}_upper_arm",
+            axis=(0, 0, 1),
+            lower=-1.5,
+            upper=1.5,
+            effort=p.shoulder_torque,
+            **arm,
+        ),
+        Joint(
+            n["elbow"],
+            f"{side}_upper_arm",
+            f"{side}_forearm",
+            (0.0, 0.0, -La),
+            axis=(0, 1, 0),
+            lower=-2.4,
+            upper=0.0,
+            effort=p.elbow_torque,
+            **arm,
+        ),
+        Joint(
+            f"{side}_hand_joint", f"{side}_forearm", f"{side}_hand", (0.0, 0.0, -Lf), kind="fixed"
+        ),
     ]
     return links, joints
 
@@ -215,36 +372,72 @@ def _pelvis(p: SarcosParameters, full: bool) -> tuple[list[Link], list[Joint]]:
         inertial = Inertial.box(p.pelvis_mass_full, size, centre)
     else:  # the frozen torso is part of the pelvis: taller mass distribution, CoM higher
         torso = (0.16, 0.26, 0.25)
-        visuals.append(Geometry("box", torso, (0.0, 0.0, size[2] + 0.5 * torso[2] - 0.02), rgba=_DARK))
+        visuals.append(
+            Geometry("box", torso, (0.0, 0.0, size[2] + 0.5 * torso[2] - 0.02), rgba=_DARK)
+        )
         height = size[2] + torso[2]
-        inertial = Inertial.box(p.pelvis_mass_lower_body, (size[0], size[1], height), (0.0, 0.0, 0.5 * height - 0.02))
+        inertial = Inertial.box(
+            p.pelvis_mass_lower_body, (size[0], size[1], height), (0.0, 0.0, 0.5 * height - 0.02)
+        )
     links = [Link("pelvis", inertial, tuple(visuals)), Link("imu", None)]
     joints = [Joint("imu_joint", "pelvis", "imu", (0.0, 0.0, 0.5 * size[2]), kind="fixed")]
     return links, joints
 
 
 def _torso(p: SarcosParameters) -> tuple[list[Link], list[Joint]]:
-    base = dict(velocity=p.leg_velocity_limit, effort=p.torso_torque, damping=p.joint_damping,
-                armature=p.joint_armature)
+    base = {
+        "velocity": p.leg_velocity_limit,
+        "effort": p.torso_torque,
+        "damping": p.joint_damping,
+        "armature": p.joint_armature,
+    }
     m = p.torso_joint_link_mass
     c = p.chest_size
     links = [
-        Link("torso_rot_link", Inertial.cylinder(m, 0.05, 0.06, "z"), (Geometry("cylinder", (0.05, 0.06), rgba=_DARK),)),
-        Link("torso_aa_link", Inertial.cylinder(m, 0.05, 0.06, "x"),
-             (Geometry("cylinder", (0.05, 0.06), rpy=(0, 1.5708, 0), rgba=_DARK),)),
-        Link("chest", Inertial.box(p.chest_mass, c, (0.0, 0.0, 0.5 * c[2] + 0.03)),
-             (Geometry("box", c, (0.0, 0.0, 0.5 * c[2] + 0.03), rgba=_METAL),)),
+        Link(
+            "torso_rot_link",
+            Inertial.cylinder(m, 0.05, 0.06, "z"),
+            (Geometry("cylinder", (0.05, 0.06), rgba=_DARK),),
+        ),
+        Link(
+            "torso_aa_link",
+            Inertial.cylinder(m, 0.05, 0.06, "x"),
+            (Geometry("cylinder", (0.05, 0.06), rpy=(0, 1.5708, 0), rgba=_DARK),),
+        ),
+        Link(
+            "chest",
+            Inertial.box(p.chest_mass, c, (0.0, 0.0, 0.5 * c[2] + 0.03)),
+            (Geometry("box", c, (0.0, 0.0, 0.5 * c[2] + 0.03), rgba=_METAL),),
+        ),
     ]
     joints = [
-        Joint("torso_rot", "pelvis", "torso_rot_link", (0.0, 0.0, p.pelvis_size[2]), axis=(0, 0, 1),
-              lower=-0.8, upper=0.8, **base),
-        Joint("torso_aa", "torso_rot_link", "torso_aa_link", axis=(1, 0, 0), lower=-0.4, upper=0.4, **base),
+        Joint(
+            "torso_rot",
+            "pelvis",
+            "torso_rot_link",
+            (0.0, 0.0, p.pelvis_size[2]),
+            axis=(0, 0, 1),
+            lower=-0.8,
+            upper=0.8,
+            **base,
+        ),
+        Joint(
+            "torso_aa",
+            "torso_rot_link",
+            "torso_aa_link",
+            axis=(1, 0, 0),
+            lower=-0.4,
+            upper=0.4,
+            **base,
+        ),
         Joint("torso_fe", "torso_aa_link", "chest", axis=(0, 1, 0), lower=-0.3, upper=0.9, **base),
     ]
     return links, joints
 
 
-def sarcos_description(parameters: SarcosParameters | None = None, *, full: bool = False) -> RobotDescription:
+def sarcos_description(
+    parameters: SarcosParameters | None = None, *, full: bool = False
+) -> RobotDescription:
     """The Sarcos humanoid as a :class:`RobotDescription`.
 
     Args:
@@ -273,13 +466,24 @@ def sarcos_description(parameters: SarcosParameters | None = None, *, full: bool
             links += arm_links
             joints += arm_joints
     name = "sarcos-full" if full else "sarcos-lower-body"
-    notes = ("Sarcos humanoid after Herzog et al. 2014; 7-DoF legs: hip fe/aa/rot, knee, ankle rot/fe/aa; "
-             "passive toe 0.10 m behind the tip is rigid here")
-    return RobotDescription(name, "pelvis", tuple(_links_scaled(links, p.mass_scale)), tuple(joints),
-                            tuple(soles), imu_frame="imu", notes=notes)
+    notes = (
+        "Sarcos humanoid after Herzog et al. 2014; 7-DoF legs: hip fe/aa/rot, knee, ankle rot/fe/aa; "
+        "passive toe 0.10 m behind the tip is rigid here"
+    )
+    return RobotDescription(
+        name,
+        "pelvis",
+        tuple(_links_scaled(links, p.mass_scale)),
+        tuple(joints),
+        tuple(soles),
+        imu_frame="imu",
+        notes=notes,
+    )
 
 
-def reference_joint_positions(parameters: SarcosParameters | None = None, *, full: bool = False) -> dict[str, float]:
+def reference_joint_positions(
+    parameters: SarcosParameters | None = None, *, full: bool = False
+) -> dict[str, float]:
     """The standing posture [rad]: knees slightly bent, soles parallel to the pelvis.
 
     Joints not listed are 0.
@@ -296,5 +500,11 @@ def reference_joint_positions(parameters: SarcosParameters | None = None, *, ful
     return q
 
 
-__all__ = ["ARM_JOINTS", "LEG_JOINTS", "TORSO_JOINTS", "SarcosParameters", "reference_joint_positions",
-           "sarcos_description"]
+__all__ = [
+    "ARM_JOINTS",
+    "LEG_JOINTS",
+    "TORSO_JOINTS",
+    "SarcosParameters",
+    "reference_joint_positions",
+    "sarcos_description",
+]
