@@ -12,7 +12,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from hidyn.errors import ConfigurationError, FrameNotFoundError, InputShapeError, NonFiniteInputError
+from hidyn.errors import (
+    ConfigurationError,
+    FrameNotFoundError,
+    InputShapeError,
+    NonFiniteInputError,
+)
 from hidyn.model.state import RobotState
 
 TALOS_URDF = (
@@ -32,9 +37,11 @@ def talos_legs() -> tuple[pin.Model, dict[str, str], list[str]]:
 
 def sample_humanoid() -> tuple[pin.Model, dict[str, str], list[str]]:
     model = pin.buildSampleModelHumanoid()
-    return model, {"left": "lleg_effector_body", "right": "rleg_effector_body"}, [
-        "rarm_effector_body"
-    ]
+    return (
+        model,
+        {"left": "lleg_effector_body", "right": "rleg_effector_body"},
+        ["rarm_effector_body"],
+    )
 
 
 MODELS = {"sample": sample_humanoid, "talos_legs": talos_legs}

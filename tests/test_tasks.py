@@ -6,7 +6,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from hidyn.errors import ConfigurationError, FrameNotFoundError, InputShapeError, NonFiniteInputError
+from hidyn.errors import (
+    ConfigurationError,
+    FrameNotFoundError,
+    InputShapeError,
+    NonFiniteInputError,
+)
 from hidyn.model.state import RobotState
 from hidyn.tasks import (
     Blocks,
@@ -205,7 +210,7 @@ def sole_wrench(R: np.ndarray, cop: tuple[float, float], f_s: np.ndarray, mz: fl
 
 
 def test_cop_rows_inside_and_outside_the_sole(model):
-    state, q, v = make_state(model, 5)
+    state, _, _ = make_state(model, 5)
     layout = VariableLayout.for_state(state, ["left"])
     task = CoPConstraint({"left": (0.2, 0.1)}, margin=0.01)
     rows = task.compute(state, layout)
@@ -268,7 +273,10 @@ def test_friction_pyramid_and_minimum_normal_force(model):
         ([0.0, 0.0, 10.0], True, False),
         ([0.0, 0.0, -10.0], False, False),
     ]:
-        lam = {c: sole_wrench(state.frame_placement(c).rotation, (0, 0), np.array(f_s)) for c in CONTACTS}
+        lam = {
+            c: sole_wrench(state.frame_placement(c).rotation, (0, 0), np.array(f_s))
+            for c in CONTACTS
+        }
         y = layout.compose(zero, lam)
         assert (residual(fr, y)[1].max() <= 0) == ok_friction, f_s
         assert (residual(nr, y)[1].max() <= 0) == ok_normal, f_s
@@ -347,7 +355,9 @@ def test_posture_task(model):
     np.testing.assert_allclose(residual(rows, y)[0], 0, atol=1e-12)
     # Base orientation error: a rotation about z of the reference base gives +P angle.
     q_rot = q.copy()
-    q_rot[:7] = pin.SE3ToXYZQUAT(pin.XYZQUATToSE3(q[:7]) * pin.SE3(pin.rpy.rpyToMatrix(0, 0, 0.2), np.zeros(3)))
+    q_rot[:7] = pin.SE3ToXYZQUAT(
+        pin.XYZQUATToSE3(q[:7]) * pin.SE3(pin.rpy.rpyToMatrix(0, 0, 0.2), np.zeros(3))
+    )
     task.q_ref = q_rot
     np.testing.assert_allclose(task.reference(state)[5], 10.0 * 0.2 - 2.0 * v[5], atol=1e-10)
     joints_only = PostureTask(q_ref, include_base=False, name="joints")
@@ -357,10 +367,12 @@ def test_posture_task(model):
 
 
 def test_frame_task_pd_and_drift(model):
-    state, q, v = make_state(model, 12)
+    state, _, _ = make_state(model, 12)
     layout = VariableLayout.for_state(state)
     oMf = state.frame_placement(SWING)
-    target = pin.SE3(pin.rpy.rpyToMatrix(0, 0, 0.1) @ oMf.rotation, oMf.translation + [0.02, 0, 0.1])
+    target = pin.SE3(
+        pin.rpy.rpyToMatrix(0, 0, 0.1) @ oMf.rotation, oMf.translation + [0.02, 0, 0.1]
+    )
     task = FrameTask(SWING, P=[1, 2, 3, 4, 5, 6], D=0.0, target=target)
     np.testing.assert_allclose(task.error(state), [0.02, 0, 0.1, 0, 0, 0.1], atol=1e-12)
     a = np.random.default_rng(3).normal(size=state.nv)
@@ -373,7 +385,7 @@ def test_frame_task_pd_and_drift(model):
 
 
 def test_joint_acceleration_limits_reach_the_limit_at_the_horizon(model):
-    state, q, v = make_state(model, 13)
+    state, _, _ = make_state(model, 13)
     layout = VariableLayout.for_state(state)
     task = JointAccelerationLimits(horizon=0.05, max_acceleration=1e6)
     qdd_min, qdd_max = task.bounds(state)
@@ -399,7 +411,10 @@ def test_force_regularizer_and_unloading(model):
     rows = task.compute(state, layout)
     assert rows.n_equalities == 10  # normal force free by default
     zero = np.zeros(state.nv)
-    normal_only = {c: sole_wrench(state.frame_placement(c).rotation, (0, 0), np.array([0, 0, 300.0])) for c in CONTACTS}
+    normal_only = {
+        c: sole_wrench(state.frame_placement(c).rotation, (0, 0), np.array([0, 0, 300.0]))
+        for c in CONTACTS
+    }
     np.testing.assert_allclose(residual(rows, layout.compose(zero, normal_only))[0], 0, atol=1e-10)
     task.unload("right")
     rows = task.compute(state, layout)
@@ -424,7 +439,9 @@ def test_weights_scale_rows_and_stack(model):
     np.testing.assert_allclose(r2.B, np.array([1, 2, 3])[:, None] * r1.B)
     np.testing.assert_allclose(r2.b, np.array([1, 2, 3]) * r1.b)
     task.weight = [1.0, 2.0]
-    with pytest.raises(InputShapeError, match="'com': weight has shape \\(2,\\) but the task has 3 rows"):
+    with pytest.raises(
+        InputShapeError, match="'com': weight has shape \\(2,\\) but the task has 3 rows"
+    ):
         task.compute(state, layout)
     with pytest.raises(ConfigurationError, match="'com': weight must be > 0"):
         task.weight = -1.0
@@ -455,23 +472,75 @@ def test_compute_before_update_is_an_error(model):
     "make, error, message",
     [
         (lambda: CoMTask(P=-1.0), ConfigurationError, r"task 'com': gain P must be >= 0"),
-        (lambda: CoMTask(D=[1.0, 2.0]), InputShapeError, r"task 'com': gain D must be a scalar or have shape \(3,\)"),
+        (
+            lambda: CoMTask(D=[1.0, 2.0]),
+            InputShapeError,
+            r"task 'com': gain D must be a scalar or have shape \(3,\)",
+        ),
         (lambda: MomentumTask(D=np.nan), NonFiniteInputError, r"task 'momentum': gain D holds NaN"),
-        (lambda: MomentumTask(com_des=[0, 0]), InputShapeError, r"'momentum': com_des must have shape \(3,\)"),
-        (lambda: MomentumTask(mode="dynamic"), ConfigurationError, r"mode must be 'kinematic' or 'force'"),
+        (
+            lambda: MomentumTask(com_des=[0, 0]),
+            InputShapeError,
+            r"'momentum': com_des must have shape \(3,\)",
+        ),
+        (
+            lambda: MomentumTask(mode="dynamic"),
+            ConfigurationError,
+            r"mode must be 'kinematic' or 'force'",
+        ),
         (lambda: MomentumTask(components="up"), ConfigurationError, r"components must be 'both'"),
-        (lambda: FrameTask("f", P=[1, 2, 3]), InputShapeError, r"'frame:f': gain P must be a scalar or have shape \(6,\)"),
-        (lambda: FrameTask("f", target="here"), ConfigurationError, r"target must be a pinocchio.SE3"),
-        (lambda: FrictionPyramid(mu=0.0), ConfigurationError, r"'friction_pyramid': mu must be finite and > 0"),
-        (lambda: MinimumNormalForce(f_min=-1), ConfigurationError, r"f_min must be finite and >= 0"),
-        (lambda: CoPConstraint({"l": (0.2, 0.1)}, margin=0.05), ConfigurationError, r"margin 0.05 \[m\] must be < half"),
-        (lambda: CoPConstraint({"l": (0.2,)}), InputShapeError, r"sole size of 'l' must be \(length, width\)"),
+        (
+            lambda: FrameTask("f", P=[1, 2, 3]),
+            InputShapeError,
+            r"'frame:f': gain P must be a scalar or have shape \(6,\)",
+        ),
+        (
+            lambda: FrameTask("f", target="here"),
+            ConfigurationError,
+            r"target must be a pinocchio.SE3",
+        ),
+        (
+            lambda: FrictionPyramid(mu=0.0),
+            ConfigurationError,
+            r"'friction_pyramid': mu must be finite and > 0",
+        ),
+        (
+            lambda: MinimumNormalForce(f_min=-1),
+            ConfigurationError,
+            r"f_min must be finite and >= 0",
+        ),
+        (
+            lambda: CoPConstraint({"l": (0.2, 0.1)}, margin=0.05),
+            ConfigurationError,
+            r"margin 0.05 \[m\] must be < half",
+        ),
+        (
+            lambda: CoPConstraint({"l": (0.2,)}),
+            InputShapeError,
+            r"sole size of 'l' must be \(length, width\)",
+        ),
         (lambda: ContactConstraint(damping=-1), ConfigurationError, r"gain damping must be >= 0"),
         (lambda: JointAccelerationLimits(horizon=0.0), ConfigurationError, r"horizon must be > 0"),
-        (lambda: JointAccelerationLimits(max_acceleration=np.inf), ConfigurationError, r"max_acceleration must be finite"),
-        (lambda: PostureTask(np.zeros(35)), ConfigurationError, r"'posture': q_ref has a zero base quaternion"),
-        (lambda: PostureTask(pin.neutral(pin.buildSampleModelHumanoid()), P=-2), ConfigurationError, r"'posture': gain P"),
-        (lambda: ForceRegularizer(["left"]).unload("right"), ConfigurationError, r"cannot unload 'right'"),
+        (
+            lambda: JointAccelerationLimits(max_acceleration=np.inf),
+            ConfigurationError,
+            r"max_acceleration must be finite",
+        ),
+        (
+            lambda: PostureTask(np.zeros(35)),
+            ConfigurationError,
+            r"'posture': q_ref has a zero base quaternion",
+        ),
+        (
+            lambda: PostureTask(pin.neutral(pin.buildSampleModelHumanoid()), P=-2),
+            ConfigurationError,
+            r"'posture': gain P",
+        ),
+        (
+            lambda: ForceRegularizer(["left"]).unload("right"),
+            ConfigurationError,
+            r"cannot unload 'right'",
+        ),
         (lambda: NewtonEuler(name=""), ConfigurationError, r"task name must be a non-empty string"),
     ],
 )

@@ -31,7 +31,12 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from hidyn.errors import ConfigurationError, FrameNotFoundError, InputShapeError, NonFiniteInputError
+from hidyn.errors import (
+    ConfigurationError,
+    FrameNotFoundError,
+    InputShapeError,
+    NonFiniteInputError,
+)
 
 __all__ = ["RobotState"]
 
@@ -161,9 +166,13 @@ class RobotState:
         q = np.asarray(q, dtype=float)
         v = np.asarray(v, dtype=float)
         if q.shape != (self.nq,):
-            raise InputShapeError(f"RobotState.update: q must have shape ({self.nq},), got {q.shape}")
+            raise InputShapeError(
+                f"RobotState.update: q must have shape ({self.nq},), got {q.shape}"
+            )
         if v.shape != (self.nv,):
-            raise InputShapeError(f"RobotState.update: v must have shape ({self.nv},), got {v.shape}")
+            raise InputShapeError(
+                f"RobotState.update: v must have shape ({self.nv},), got {v.shape}"
+            )
         if not np.isfinite(q).all():
             raise NonFiniteInputError(f"RobotState.update: q (size {self.nq}) holds NaN or inf")
         if not np.isfinite(v).all():

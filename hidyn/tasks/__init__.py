@@ -9,7 +9,12 @@
 """
 
 from hidyn.tasks.base import Blocks, Rows, Task, stack_rows
-from hidyn.tasks.contacts import ContactConstraint, CoPConstraint, FrictionPyramid, MinimumNormalForce
+from hidyn.tasks.contacts import (
+    ContactConstraint,
+    CoPConstraint,
+    FrictionPyramid,
+    MinimumNormalForce,
+)
 from hidyn.tasks.dynamics import FullDynamics, JointAccelerationLimits, NewtonEuler, TorqueLimits
 from hidyn.tasks.forces import ForceRegularizer
 from hidyn.tasks.layout import Formulation, VariableLayout
@@ -17,22 +22,22 @@ from hidyn.tasks.motion import CoMTask, FrameTask, MomentumTask, PostureTask
 
 __all__ = [
     "Blocks",
-    "Rows",
-    "Task",
-    "stack_rows",
-    "Formulation",
-    "VariableLayout",
-    "NewtonEuler",
-    "FullDynamics",
-    "TorqueLimits",
-    "JointAccelerationLimits",
-    "ContactConstraint",
+    "CoMTask",
     "CoPConstraint",
+    "ContactConstraint",
+    "ForceRegularizer",
+    "Formulation",
+    "FrameTask",
     "FrictionPyramid",
+    "FullDynamics",
+    "JointAccelerationLimits",
     "MinimumNormalForce",
     "MomentumTask",
-    "CoMTask",
+    "NewtonEuler",
     "PostureTask",
-    "FrameTask",
-    "ForceRegularizer",
+    "Rows",
+    "Task",
+    "TorqueLimits",
+    "VariableLayout",
+    "stack_rows",
 ]

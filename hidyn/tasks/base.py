@@ -32,10 +32,10 @@ __all__ = [
     "Blocks",
     "Rows",
     "Task",
-    "stack_rows",
-    "check_vector",
-    "check_gain",
     "active_contacts",
+    "check_gain",
+    "check_vector",
+    "stack_rows",
 ]
 
 RowKind = Literal["equality", "inequality"]
@@ -290,9 +290,7 @@ class Task(ABC):
         return f"{type(self).__name__}(name={self._name!r})"
 
 
-def active_contacts(
-    contacts: Sequence[str] | None, layout: VariableLayout
-) -> tuple[str, ...]:
+def active_contacts(contacts: Sequence[str] | None, layout: VariableLayout) -> tuple[str, ...]:
     """The contacts of a contact task that are active in the layout (None: all active)."""
     if contacts is None:
         return layout.active_contacts

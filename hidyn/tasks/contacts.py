@@ -28,7 +28,7 @@ if TYPE_CHECKING:
     from hidyn.model.state import RobotState
     from hidyn.tasks.layout import VariableLayout
 
-__all__ = ["ContactConstraint", "CoPConstraint", "FrictionPyramid", "MinimumNormalForce"]
+__all__ = ["CoPConstraint", "ContactConstraint", "FrictionPyramid", "MinimumNormalForce"]
 
 
 def _contacts_arg(owner: str, contacts: Sequence[str] | None) -> tuple[str, ...] | None:
@@ -122,7 +122,10 @@ class ContactConstraint(Task):
                 oMf = state.frame_placement(name)
                 anchor = self._anchors.setdefault(name, pin.SE3(oMf))
                 err = np.concatenate(
-                    [anchor.translation - oMf.translation, pin.log3(anchor.rotation @ oMf.rotation.T)]
+                    [
+                        anchor.translation - oMf.translation,
+                        pin.log3(anchor.rotation @ oMf.rotation.T),
+                    ]
                 )
                 c[rows] -= self._K * err
         return Blocks("equality", c=c, qdd=C)

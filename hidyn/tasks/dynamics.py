@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from hidyn.model.state import RobotState
     from hidyn.tasks.layout import VariableLayout
 
-__all__ = ["NewtonEuler", "FullDynamics", "TorqueLimits", "JointAccelerationLimits"]
+__all__ = ["FullDynamics", "JointAccelerationLimits", "NewtonEuler", "TorqueLimits"]
 
 
 class NewtonEuler(Task):
@@ -201,9 +201,7 @@ class JointAccelerationLimits(Task):
         q_min = state.joint_position_lower if self._q_min is None else self._q_min
         q_max = state.joint_position_upper if self._q_max is None else self._q_max
         if q_min.shape != (state.na,) or q_max.shape != (state.na,):
-            raise InputShapeError(
-                f"task {self.name!r}: q_min/q_max must have shape ({state.na},)"
-            )
+            raise InputShapeError(f"task {self.name!r}: q_min/q_max must have shape ({state.na},)")
         T = self._horizon
         q, v = state.q_joints, state.v_joints
         a = self._a_abs
@@ -219,4 +217,3 @@ class JointAccelerationLimits(Task):
         C[:na, 6:] = np.eye(na)
         C[na:, 6:] = -np.eye(na)
         return Blocks("inequality", c=np.concatenate([-qdd_max, qdd_min]), qdd=C)
-

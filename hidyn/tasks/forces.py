@@ -66,7 +66,9 @@ class ForceRegularizer(Task):
         if wrench_sole is None:
             self._targets.pop(contact, None)
         else:
-            self._targets[contact] = check_vector(self.name, f"target of {contact!r}", wrench_sole, 6)
+            self._targets[contact] = check_vector(
+                self.name, f"target of {contact!r}", wrench_sole, 6
+            )
 
     def unload(self, contact: str) -> None:
         """Drive the full wrench of ``contact`` to zero (unloading phase, Sect. IV-D)."""

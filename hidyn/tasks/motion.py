@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from hidyn.model.state import RobotState
     from hidyn.tasks.layout import VariableLayout
 
-__all__ = ["MomentumTask", "CoMTask", "PostureTask", "FrameTask", "skew"]
+__all__ = ["CoMTask", "FrameTask", "MomentumTask", "PostureTask", "skew"]
 
 Mode = Literal["kinematic", "force"]
 Components = Literal["both", "linear", "angular"]
@@ -35,7 +35,9 @@ def skew(x: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def _check_mode(owner: str, mode: str) -> Mode:
     if mode not in ("kinematic", "force"):
-        raise ConfigurationError(f"task {owner!r}: mode must be 'kinematic' or 'force', got {mode!r}")
+        raise ConfigurationError(
+            f"task {owner!r}: mode must be 'kinematic' or 'force', got {mode!r}"
+        )
     return mode  # type: ignore[return-value]
 
 
@@ -313,9 +315,7 @@ class CoMTask(Task):
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
         xdd_ref = self.reference(state)
         if self._mode == "kinematic":
-            return Blocks(
-                "equality", c=state.com_drift - xdd_ref, qdd=state.com_jacobian.copy()
-            )
+            return Blocks("equality", c=state.com_drift - xdd_ref, qdd=state.com_jacobian.copy())
         lam = {}
         for c in layout.active_contacts:
             block = np.zeros((3, 6))
@@ -528,11 +528,13 @@ class FrameTask(Task):
     ) -> None:
         """Placement, LWA velocity ``(6,)`` [m/s, rad/s] and acceleration ``(6,)`` targets."""
         self.target = oMf_des
-        self._v_des = np.zeros(6) if velocity is None else check_vector(
-            self.name, "velocity", velocity, 6
+        self._v_des = (
+            np.zeros(6) if velocity is None else check_vector(self.name, "velocity", velocity, 6)
         )
-        self._a_des = np.zeros(6) if acceleration is None else check_vector(
-            self.name, "acceleration", acceleration, 6
+        self._a_des = (
+            np.zeros(6)
+            if acceleration is None
+            else check_vector(self.name, "acceleration", acceleration, 6)
         )
 
     def error(self, state: RobotState) -> NDArray[np.float64]:
@@ -550,7 +552,9 @@ class FrameTask(Task):
     def reference(self, state: RobotState) -> NDArray[np.float64]:
         """``a_ref`` [m/s², rad/s²], ``(6,)``."""
         e = self.error(state)
-        return self._a_des + self._D * (self._v_des - state.frame_velocity(self.frame)) + self._P * e
+        return (
+            self._a_des + self._D * (self._v_des - state.frame_velocity(self.frame)) + self._P * e
+        )
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
         a_ref = self.reference(state)
