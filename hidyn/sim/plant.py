@@ -177,6 +177,12 @@ def _robot_spec(robot: Any, friction: float) -> mujoco.MjSpec:
     if urdf is None:
         raise ConfigurationError("robot has neither mjcf_xml nor a URDF source")
     soles = [SoleBox(c.frame, c.length, c.width) for c in robot.contacts]
+    imu_frame = getattr(robot, "imu_frame", None)
+    model = robot.model
+    if imu_frame is not None and (
+        not model.existFrame(imu_frame) or model.frames[model.getFrameId(imu_frame)].parentJoint != 1
+    ):
+        imu_frame = None  # not on the pelvis (e.g. Talos' torso IMU): use the pelvis origin
     return urdf_to_spec(
         urdf,
         robot.model,
@@ -185,6 +191,7 @@ def _robot_spec(robot: Any, friction: float) -> mujoco.MjSpec:
         list(np.asarray(robot.torque_limits, dtype=float)),
         source.get("locked_joints", {}),
         friction,
+        imu_frame=imu_frame,
     )
 
 
@@ -634,14 +641,18 @@ class Plant:
         )
 
     def imu_in_base(self) -> pin.SE3:
-        """Placement of the IMU site in the root body frame (constant)."""
-        quat = self.model.site_quat[self.imu_site]
-        if self.model.site_bodyid[self.imu_site] != self.root_body:
-            raise SimulationError("the IMU site is not on the root body")
-        return pin.SE3(
-            pin.Quaternion(*(float(x) for x in quat)).toRotationMatrix(),  # (w, x, y, z)
-            self.model.site_pos[self.imu_site].copy(),
+        """Placement of the IMU site in the root body frame (constant: the site is welded).
+
+        Raises:
+            SimulationError: The IMU site is not rigidly attached to the root body.
+        """
+        body = self.model.site_bodyid[self.imu_site]
+        if self.model.body_weldid[body] != self.model.body_weldid[self.root_body] and body != self.root_body:
+            raise SimulationError("the IMU site is not rigidly attached to the root body")
+        root = pin.SE3(
+            self.data.xmat[self.root_body].reshape(3, 3).copy(), self.data.xpos[self.root_body].copy()
         )
+        return root.inverse() * self.imu_pose()
 
     # -- health --------------------------------------------------------------------------------
     def warnings(self) -> list[str]:

@@ -174,6 +174,7 @@ def add_plant_elements(
     torque_limits: Sequence[float],
     friction: float = 1.0,
     add_freejoint: bool = True,
+    imu_frame: str | None = None,
 ) -> mujoco.MjSpec:
     """Add free joint, motors, sole boxes and sites, IMU site and floor to a robot spec.
 
@@ -188,6 +189,7 @@ def add_plant_elements(
         torque_limits: Effort limit per actuated joint [N m]; the motor ``ctrlrange``.
         friction: Sliding friction coefficient of soles and floor [-].
         add_freejoint: Add a free joint to the root body.
+        imu_frame: Pinocchio frame of the IMU (on the root body); the root origin by default.
 
     Returns:
         The same spec.
@@ -207,7 +209,13 @@ def add_plant_elements(
         raise SimulationError("the robot spec has no body")
     if add_freejoint:
         root.add_freejoint(name="root")
-    root.add_site(name=IMU_SITE, pos=[0.0, 0.0, 0.0], size=[0.01, 0.01, 0.01])
+    if imu_frame is None:
+        root.add_site(name=IMU_SITE, pos=[0.0, 0.0, 0.0], size=[0.01, 0.01, 0.01])
+    else:
+        body_name, placement = _frame_in_body(spec, model, imu_frame)
+        spec.body(body_name).add_site(
+            name=IMU_SITE, pos=placement.translation, quat=_wxyz(placement.rotation), size=[0.01] * 3
+        )
     for name, limit in zip(actuated_joints, torque_limits, strict=True):
         if spec.joint(name) is None:
             raise ConfigurationError(f"actuated joint {name!r} is not in the MuJoCo model")
@@ -256,6 +264,7 @@ def urdf_to_spec(
     torque_limits: Sequence[float],
     locked_joints: Mapping[str, float] | None = None,
     friction: float = 1.0,
+    imu_frame: str | None = None,
 ) -> mujoco.MjSpec:
     """Build the plant spec of a URDF robot.
 
@@ -267,6 +276,7 @@ def urdf_to_spec(
         torque_limits: Effort limit per actuated joint [N m].
         locked_joints: Joint name -> value of the joints welded in place.
         friction: Sole/floor friction coefficient [-].
+        imu_frame: Pinocchio frame of the IMU; the root origin by default.
 
     Returns:
         The spec (not compiled).
@@ -279,7 +289,9 @@ def urdf_to_spec(
         spec = mujoco.MjSpec.from_string(cleaned)
     except Exception as e:  # mujoco raises ValueError with the parser message
         raise SimulationError(f"MuJoCo could not parse the URDF: {e}") from e
-    return add_plant_elements(spec, model, soles, actuated_joints, torque_limits, friction)
+    return add_plant_elements(
+        spec, model, soles, actuated_joints, torque_limits, friction, imu_frame=imu_frame
+    )
 
 
 def urdf_to_mjcf(*args: object, **kwargs: object) -> str:

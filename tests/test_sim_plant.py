@@ -1,0 +1,151 @@
+"""The MuJoCo plant: landing, contacts, pushes, ground hooks, model error, warnings."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hidyn.errors import ConfigurationError, InputShapeError, NonFiniteInputError, SimulationError
+from hidyn.model.robots import load_robot
+from hidyn.sim import Block, GroundConfig, ModelErrorConfig, Plant, PlantConfig
+from hidyn.sim.urdf_to_mjcf import FLOOR_GEOM, SOLE_GEOM_SUFFIX
+
+
+@pytest.fixture(scope="module")
+def talos():  # type: ignore[no-untyped-def]
+    return load_robot("talos-legs")
+
+
+@pytest.fixture(scope="module")
+def sarcos():  # type: ignore[no-untyped-def]
+    return load_robot("sarcos-lower-body")
+
+
+def _hold_posture(plant: Plant, q_ref: np.ndarray, kp: float = 1500.0, kd: float = 30.0) -> np.ndarray:
+    """Joint PD on the true state (test scaffolding only, not a controller)."""
+    q, v = plant.true_q(), plant.true_v()
+    return kp * (q_ref[7:] - q[7:]) - kd * v[6:]
+
+
+@pytest.mark.parametrize("name", ["talos-legs", "sarcos-lower-body"])
+def test_drop_lands_on_soles_and_carries_the_weight(name: str) -> None:
+    robot = load_robot(name)
+    plant = Plant.from_robot(robot)
+    q0 = robot.reference_q.copy()
+    q0[2] += 0.03
+    plant.reset(q0)
+    for _ in range(1000):
+        plant.step(_hold_posture(plant, robot.reference_q))
+    slip_after_landing = max(plant.foot_slip().values())
+    for _ in range(500):
+        plant.step(_hold_posture(plant, robot.reference_q))
+    plant.check_warnings()
+    soles = {c.frame + SOLE_GEOM_SUFFIX for c in robot.contacts}
+    pairs = set(plant.contact_pairs())
+    assert pairs, "the robot does not touch the ground"
+    for pair in pairs:
+        assert FLOOR_GEOM in pair and (set(pair) - {FLOOR_GEOM}) <= soles, pair
+    normal = sum(plant.foot_wrench(c.frame)[2] for c in robot.contacts)
+    weight = plant.total_mass() * 9.81
+    assert normal == pytest.approx(weight, rel=0.02)
+    assert plant.true_q()[2] == pytest.approx(robot.reference_q[2], abs=0.01)
+    for c in robot.contacts:
+        cop = plant.center_of_pressure(c.frame)
+        assert cop is not None and abs(cop[0]) < c.length / 2 and abs(cop[1]) < c.width / 2
+    assert slip_after_landing < 0.01  # the impact rocks the feet a little
+    assert max(plant.foot_slip().values()) - slip_after_landing < 0.001  # no creep standing
+
+
+def test_push_gives_force_times_duration_in_zero_gravity(sarcos) -> None:  # type: ignore[no-untyped-def]
+    plant = Plant.from_robot(sarcos, PlantConfig(substeps=2))
+    plant.model.opt.gravity[:] = 0.0
+    q0 = sarcos.reference_q.copy()
+    q0[2] += 1.0  # far from the floor
+    plant.reset(q0)
+    force = np.array([30.0, -20.0, 10.0])
+    duration = 0.05
+    plant.apply_push("pelvis", force, point=[0.05, 0.0, 0.1], start=0.01, duration=duration)
+    p0 = plant.linear_momentum()
+    for _ in range(100):
+        plant.step(np.zeros(plant.n_actuated))
+    assert plant.contact_pairs() == []
+    # Semi-implicit integration conserves momentum to O(dt) while the body rotates: 0.1 %.
+    np.testing.assert_allclose(plant.linear_momentum() - p0, force * duration, rtol=2e-3, atol=2e-3)
+    plant.check_warnings()
+
+
+def test_platform_pose_moves_the_support(sarcos) -> None:  # type: ignore[no-untyped-def]
+    plant = Plant.from_robot(sarcos, PlantConfig(ground=GroundConfig(platform=True)))
+    plant.reset(sarcos.reference_q)
+    plant.set_ground_pose([0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    for _ in range(300):
+        plant.step(_hold_posture(plant, sarcos.reference_q))
+    assert {pair[0] for pair in plant.contact_pairs()} | {pair[1] for pair in plant.contact_pairs()} >= {"platform"}
+    z_before = plant.true_q()[2]
+    for k in range(300):  # raise the platform slowly by 3 cm
+        plant.set_ground_pose([0.0, 0.0, 0.03 * (k + 1) / 300], [0.0, 0.0, 0.0])
+        plant.step(_hold_posture(plant, sarcos.reference_q))
+    for _ in range(200):
+        plant.step(_hold_posture(plant, sarcos.reference_q))
+    assert plant.true_q()[2] - z_before == pytest.approx(0.03, abs=0.005)
+    plant.check_warnings()
+
+
+def test_block_under_one_foot(sarcos) -> None:  # type: ignore[no-untyped-def]
+    left = sarcos.contacts[0]
+    plant = Plant.from_robot(sarcos)
+    plant.reset(sarcos.reference_q)
+    x, y = plant.sole_pose(left.frame).translation[:2]
+    blocked = Plant.from_robot(
+        sarcos, PlantConfig(ground=GroundConfig(blocks=(Block((x, y), (0.4, 0.15), 0.05),)))
+    )
+    q0 = sarcos.reference_q.copy()
+    q0[2] += 0.06
+    blocked.reset(q0)
+    for _ in range(500):
+        blocked.step(np.zeros(blocked.n_actuated))
+    assert ("block_0", left.frame + SOLE_GEOM_SUFFIX) in blocked.contact_pairs()
+
+
+def test_model_error_changes_the_plant_not_the_model(sarcos) -> None:  # type: ignore[no-untyped-def]
+    nominal = Plant.from_robot(sarcos)
+    heavier = Plant.from_robot(
+        sarcos, PlantConfig(model_error=ModelErrorConfig(base_added_mass=2.0, joint_friction=0.5))
+    )
+    assert heavier.total_mass() == pytest.approx(nominal.total_mass() + 2.0)
+    assert nominal.total_mass() == pytest.approx(sarcos.total_mass)
+    assert np.all(heavier.model.dof_frictionloss[6:] == 0.5)
+
+
+def test_control_delay_shifts_the_command(sarcos) -> None:  # type: ignore[no-untyped-def]
+    plant = Plant.from_robot(sarcos, PlantConfig(control_delay_ticks=1))
+    plant.reset(sarcos.reference_q)
+    tau = np.full(plant.n_actuated, 5.0)
+    assert np.all(plant.step(tau) == 0.0)
+    np.testing.assert_allclose(plant.step(tau), tau)
+    np.testing.assert_allclose(plant.torque_log.desired[0], tau)
+    np.testing.assert_allclose(plant.torque_log.actual[0], 0.0)
+
+
+def test_bad_input_is_reported(sarcos) -> None:  # type: ignore[no-untyped-def]
+    plant = Plant.from_robot(sarcos)
+    with pytest.raises(InputShapeError, match="tau has shape"):
+        plant.step(np.zeros(3))
+    with pytest.raises(NonFiniteInputError, match="tau"):
+        plant.step(np.full(plant.n_actuated, np.nan))
+    with pytest.raises(ConfigurationError, match="unknown body 'nope'"):
+        plant.apply_push("nope", [1.0, 0.0, 0.0])
+    with pytest.raises(ConfigurationError, match="no platform"):
+        plant.set_ground_pose([0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    with pytest.raises(ConfigurationError, match="substeps"):
+        PlantConfig(substeps=0)
+
+
+def test_warnings_are_reported(sarcos) -> None:  # type: ignore[no-untyped-def]
+    plant = Plant.from_robot(sarcos)
+    plant.reset(sarcos.reference_q)
+    assert plant.warnings() == []
+    plant.data.warning[0].number = 2
+    assert plant.warnings() == ["mjWARN_INERTIA x2"]
+    with pytest.raises(SimulationError, match="mjWARN_INERTIA"):
+        plant.check_warnings()
