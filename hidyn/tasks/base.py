@@ -112,22 +112,31 @@ class Rows:
         weight: float | NDArray[np.float64] = 1.0,
     ) -> Rows:
         """Convert block rows through the layout, multiply by the weight, split by kind."""
-        if isinstance(blocks, Blocks):
-            blocks = [blocks]
         n = layout.n
-        eq_C, eq_c, in_C, in_c = [], [], [], []
-        for blk in blocks:
-            C, c = layout.to_matrix(blk, state)
-            (eq_C if blk.kind == "equality" else in_C).append(C)
-            (eq_c if blk.kind == "equality" else in_c).append(c)
-        B = np.vstack(eq_C) if eq_C else np.zeros((0, n))
-        b = np.concatenate(eq_c) if eq_c else np.zeros(0)
-        A = np.vstack(in_C) if in_C else np.zeros((0, n))
-        a = np.concatenate(in_c) if in_c else np.zeros(0)
+        if isinstance(blocks, Blocks):  # fast path: one kind of rows
+            C, c = layout.to_matrix(blocks, state)
+            empty_C, empty_c = np.zeros((0, n)), np.zeros(0)
+            if blocks.kind == "equality":
+                A, a, B, b = empty_C, empty_c, C, c
+            else:
+                A, a, B, b = C, c, empty_C, empty_c
+        else:
+            eq_C, eq_c, in_C, in_c = [], [], [], []
+            for blk in blocks:
+                C, c = layout.to_matrix(blk, state)
+                (eq_C if blk.kind == "equality" else in_C).append(C)
+                (eq_c if blk.kind == "equality" else in_c).append(c)
+            B = np.vstack(eq_C) if eq_C else np.zeros((0, n))
+            b = np.concatenate(eq_c) if eq_c else np.zeros(0)
+            A = np.vstack(in_C) if in_C else np.zeros((0, n))
+            a = np.concatenate(in_c) if in_c else np.zeros(0)
+        if isinstance(weight, float | int):
+            if weight != 1.0:
+                A, a, B, b = weight * A, weight * a, weight * B, weight * b
+            return cls(name=name, A=A, a=a, B=B, b=b)
         w = np.asarray(weight, dtype=float)
         if w.ndim == 0:
-            if w != 1.0:
-                A, a, B, b = w * A, w * a, w * B, w * b
+            A, a, B, b = w * A, w * a, w * B, w * b
         else:
             m_total = A.shape[0] + B.shape[0]
             if w.shape != (m_total,):

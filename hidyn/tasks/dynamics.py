@@ -84,6 +84,8 @@ class TorqueLimits(Task):
         super().__init__(name, weight)
         self._tau_max: NDArray[np.float64] | None = None
         self._tau_min: NDArray[np.float64] | None = None
+        self._cache_key: tuple[bytes, bytes] | None = None
+        self._C_tau = np.zeros((0, 0))
         self.set_limits(tau_max, tau_min)
 
     def _check(self, param: str, value: ArrayLike) -> NDArray[np.float64]:
@@ -126,13 +128,16 @@ class TorqueLimits(Task):
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
         tmin, tmax = self.bounds(state)
-        eye = np.eye(state.na)
         up = np.isfinite(tmax)
         lo = np.isfinite(tmin)
+        key = (up.tobytes(), lo.tobytes())
+        if self._cache_key != key:  # selection rows built once per set of finite bounds
+            eye = np.eye(state.na)
+            self._C_tau = np.vstack([eye[up], -eye[lo]])
+            self._cache_key = key
         # tau - tau_max <= 0 ; -tau + tau_min <= 0
-        C_tau = np.vstack([eye[up], -eye[lo]])
         c = np.concatenate([-tmax[up], tmin[lo]])
-        return Blocks("inequality", c=c, tau=C_tau)
+        return Blocks("inequality", c=c, tau=self._C_tau)
 
 
 class JointAccelerationLimits(Task):
@@ -169,6 +174,7 @@ class JointAccelerationLimits(Task):
         self.max_acceleration = max_acceleration  # type: ignore[assignment]
         self._q_min = None if q_min is None else np.array(q_min, dtype=float)
         self._q_max = None if q_max is None else np.array(q_max, dtype=float)
+        self._selection: NDArray[np.float64] | None = None
 
     @property
     def horizon(self) -> float:
@@ -205,15 +211,20 @@ class JointAccelerationLimits(Task):
         T = self._horizon
         q, v = state.q_joints, state.v_joints
         a = self._a_abs
-        with np.errstate(invalid="ignore", over="ignore"):
-            qdd_max = np.clip(2.0 * (q_max - q - v * T) / (T * T), -a, a)
-            qdd_min = np.clip(2.0 * (q_min - q - v * T) / (T * T), -a, a)
+        # Unbounded joints carry ±inf limits (RobotState), which clip to ±a_abs without warnings.
+        drift = q + v * T
+        k = 2.0 / (T * T)
+        qdd_max = np.clip(k * (q_max - drift), -a, a)
+        qdd_min = np.clip(k * (q_min - drift), -a, a)
         return qdd_min, qdd_max
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
         qdd_min, qdd_max = self.bounds(state)
         na, nv = state.na, state.nv
-        C = np.zeros((2 * na, nv))
-        C[:na, 6:] = np.eye(na)
-        C[na:, 6:] = -np.eye(na)
+        C = self._selection
+        if C is None or C.shape != (2 * na, nv):  # built once per robot
+            C = np.zeros((2 * na, nv))
+            C[:na, 6:] = np.eye(na)
+            C[na:, 6:] = -np.eye(na)
+            self._selection = C
         return Blocks("inequality", c=np.concatenate([-qdd_max, qdd_min]), qdd=C)
