@@ -547,3 +547,38 @@ def test_compute_before_update_is_an_error(model):
 def test_parameter_validation_messages(make, error, message):
     with pytest.raises(error, match=message):
         make()
+
+
+def test_table_ii_hierarchy_on_a_loaded_robot_stands_in_both_formulations():
+    """End to end with the robot loader and the cascade (skipped if either is unavailable)."""
+    robots = pytest.importorskip("hidyn.model.robots")
+    cascade = pytest.importorskip("hidyn.hqp.cascade")
+    level_mod = pytest.importorskip("hidyn.hqp.level")
+    robot = robots.load_robot("talos-legs")
+    state = RobotState(robot.model, {c.name: c.frame for c in robot.contacts})
+    q = np.array(robot.reference_q)
+    state.update(q, np.zeros(state.nv))
+    soles = {c.name: (c.length, c.width) for c in robot.contacts}
+    torques = []
+    for formulation in ("reduced", "full"):
+        layout = VariableLayout.for_state(state, formulation=formulation)
+        hierarchy = [
+            [NewtonEuler(), FullDynamics(), TorqueLimits(), ContactConstraint(),
+             CoPConstraint(soles), FrictionPyramid(), JointAccelerationLimits()],
+            [MomentumTask(), PostureTask(q), ForceRegularizer()],
+        ]  # fmt: skip
+        levels = []
+        for i, tasks in enumerate(hierarchy):
+            A, a, B, b = stack_rows([t.compute(state, layout) for t in tasks], layout.n)
+            levels.append(level_mod.Level(A=A, a=a, B=B, b=b, name=f"priority {i + 1}"))
+        y = cascade.solve_hierarchy(levels, layout.n).y
+        wrenches = layout.wrenches(y)
+        # Standing still: the feet carry the weight and the CoM barely accelerates (the
+        # momentum task trades off against the force regulariser at the same priority).
+        total_fz = sum(w[2] for w in wrenches.values())
+        assert total_fz == pytest.approx(-state.mass * state.gravity[2], rel=1e-3)
+        assert np.abs(state.com_jacobian @ layout.accelerations(y)).max() < 0.05
+        eq, _ = residual(NewtonEuler().compute(state, layout), y)
+        np.testing.assert_allclose(eq, 0, atol=1e-6)
+        torques.append(layout.torques(y, state))
+    np.testing.assert_allclose(torques[0], torques[1], atol=1e-5)
