@@ -72,7 +72,7 @@ class HydraulicConfig:
     leakage: float = 0.0
     valve_bias: float = 0.0
     kp: float = 0.012
-    ki: float = 0.1
+    ki: float = 0.02
     kd: float = 0.0
     velocity_gain: float = 1.0
     bias: float = 0.0
