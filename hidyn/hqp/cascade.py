@@ -119,7 +119,7 @@ class HierarchicalSolver:
         rank_tol: float = 1e-9,
         feasibility_tol: float = 1e-9,
         dual_tol: float = 1e-9,
-        fix_tol: float = 1e-7,
+        fix_tol: float = 1e-6,
         strict: bool = False,
         **backend_settings,
     ) -> None:
@@ -355,9 +355,14 @@ class HierarchicalSolver:
             if not need.any():
                 lam = result.multipliers
                 self._warm[index] = (rows, lam > self.dual_tol, slack)
-                fixed = lam > self.fix_tol * (1.0 + lam.max(initial=0.0))
+                # a multiplier counts as positive relative to the gradient of the level's own
+                # cost at the optimum (a level whose cost is zero fixes nothing: every feasible
+                # point is optimal, and proximal iterations leave small spurious multipliers)
+                gradient = float(np.abs(H @ result.x + f).max(initial=0.0))
+                fixed = lam > self.fix_tol * gradient
                 N_fixed, rank_fixed = None, 0
-                if fixed.any() and rank < z:
+                scale = 1.0 + float(np.abs(upper).max(initial=0.0)) + float(np.abs(f).max(initial=0.0))
+                if gradient > self.fix_tol * scale and fixed.any() and rank < z:
                     rank_fixed, Qf, _R, _piv = _kernel(np.ascontiguousarray(G_u[fixed, rank:]), self.rank_tol)
                     if rank_fixed:
                         N_fixed = Qf[:, rank_fixed:]  # type: ignore[index]

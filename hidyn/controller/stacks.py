@@ -1,0 +1,204 @@
+"""The paper's hierarchies (Tables I-IV of Herzog et al. 2014) as named stacks for any robot.
+
+Every stack puts the actuated rows of the equations of motion (Eq. 12) on top as well; they
+give rows only in the full formulation and none in the reduced one, which is exactly the
+difference the paper measures (Table I, "not required for simplified problem").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from hidyn.errors import StackError
+from hidyn.model.robots import Robot
+from hidyn.tasks import (
+    CoMTask,
+    ContactConstraint,
+    CoPConstraint,
+    ForceRegularizer,
+    FrameTask,
+    FrictionPyramid,
+    FullDynamics,
+    JointAccelerationLimits,
+    MomentumTask,
+    NewtonEuler,
+    PostureTask,
+    TorqueLimits,
+)
+from hidyn.controller.stack import Stack
+
+
+@dataclass(frozen=True)
+class StackGains:
+    """Gains and limits of the paper's stacks (defaults tuned on ``sarcos-lower-body``).
+
+    Attributes:
+        momentum_P: [1/s^2] on ``m (x_des - x_G)`` (Eq. 17).
+        momentum_D_linear, momentum_D_angular: [1/s] on the momentum error (Eq. 17).
+        com_P, com_D: CoM PD [1/s^2], [1/s] (Table III, force form Eq. 19).
+        posture_P, posture_D: joint posture PD [1/s^2], [1/s].
+        base_orientation_P, base_orientation_D: base orientation PD in the posture task.
+        swing_P, swing_D: swing-foot Cartesian PD [1/s^2], [1/s].
+        mu: friction coefficient of the pyramids.
+        cop_margin: [m] kept from every sole edge.
+        joint_limit_horizon: [s] of the acceleration limits from the joint range.
+        max_joint_acceleration: [rad/s^2] absolute bound.
+        contact_damping: [1/s] Baumgarte damping of the contact constraint (0 = Eq. 2 as is).
+        torque_limit_scale: fraction of the model's effort limits used as torque limits.
+        force_regularizer_weight: row weight of the GRF regulariser when it shares a level.
+    """
+
+    momentum_P: float = 40.0
+    momentum_D_linear: float = 12.0
+    momentum_D_angular: float = 8.0
+    com_P: float = 60.0
+    com_D: float = 15.0
+    posture_P: float = 40.0
+    posture_D: float = 10.0
+    base_orientation_P: float = 40.0
+    base_orientation_D: float = 10.0
+    swing_P: float = 200.0
+    swing_D: float = 30.0
+    mu: float = 0.6
+    cop_margin: float = 0.005
+    joint_limit_horizon: float = 0.1
+    max_joint_acceleration: float = 200.0
+    contact_damping: float = 0.0
+    torque_limit_scale: float = 1.0
+    force_regularizer_weight: float = 0.05
+    posture_weight: float = 0.1
+
+
+def _physics(stack: Stack, robot: Robot, gains: StackGains, priority: int = 1) -> None:
+    stack.add(FullDynamics(), priority)
+    stack.add(NewtonEuler(), priority)
+    stack.add(TorqueLimits(tau_max=gains.torque_limit_scale * np.asarray(robot.torque_limits)), priority)
+
+
+def _contact_tasks(stack: Stack, robot: Robot, gains: StackGains, priority: int, *,
+                   kinematic: bool = True) -> None:
+    if kinematic:
+        stack.add(ContactConstraint(damping=gains.contact_damping), priority)
+    stack.add(CoPConstraint({c.name: (c.length, c.width) for c in robot.contacts},
+                            margin=gains.cop_margin), priority)
+    stack.add(FrictionPyramid(mu=gains.mu), priority)
+
+
+def _joint_limits(stack: Stack, robot: Robot, gains: StackGains, priority: int) -> None:
+    stack.add(JointAccelerationLimits(horizon=gains.joint_limit_horizon,
+                                      max_acceleration=gains.max_joint_acceleration), priority)
+
+
+def _posture(robot: Robot, gains: StackGains, include_base: bool = True) -> PostureTask:
+    return PostureTask(np.asarray(robot.reference_q), P=gains.posture_P, D=gains.posture_D,
+                       base_P=np.r_[0.0, 0.0, 0.0, np.full(3, gains.base_orientation_P)],
+                       base_D=np.r_[0.0, 0.0, 0.0, np.full(3, gains.base_orientation_D)],
+                       include_base=include_base)
+
+
+def _momentum(gains: StackGains, mode: str = "kinematic") -> MomentumTask:
+    D = np.r_[np.full(3, gains.momentum_D_linear), np.full(3, gains.momentum_D_angular)]
+    return MomentumTask(P=gains.momentum_P, D=D, mode=mode)  # type: ignore[arg-type]
+
+
+def table2_balance(robot: Robot, gains: StackGains = StackGains()) -> Stack:
+    """Table II: double-support momentum-based balance, two priorities.
+
+    1: Newton-Euler (Eq. 13), torque limits, kinematic contacts (Eq. 2), CoPs, friction
+    pyramids, joint acceleration limits; 2: momentum PD (Eq. 17 in the kinematic form Eq. 18),
+    posture and GRF regulariser (weighted within the level).
+    """
+    stack = Stack("table2-balance", "double-support momentum balance (Table II)")
+    _physics(stack, robot, gains)
+    _contact_tasks(stack, robot, gains, 1)
+    _joint_limits(stack, robot, gains, 1)
+    stack.add(_momentum(gains, "kinematic"), 2)
+    stack.add(_posture(robot, gains), 2, weight=gains.posture_weight)
+    stack.add(ForceRegularizer(), 2, weight=gains.force_regularizer_weight)
+    return stack
+
+
+def table3_tracking(robot: Robot, gains: StackGains = StackGains()) -> Stack:
+    """Table III: CoM tracking with five priorities.
+
+    1: Newton-Euler, torque limits; 2: kinematic contacts, CoPs, friction, joint acceleration
+    limits; 3: CoM PD as a force task (Eq. 19); 4: posture (joints + base); 5: GRF regulariser.
+    """
+    stack = Stack("table3-tracking", "CoM tracking (Table III)")
+    _physics(stack, robot, gains)
+    _contact_tasks(stack, robot, gains, 2)
+    _joint_limits(stack, robot, gains, 2)
+    stack.add(CoMTask(P=gains.com_P, D=gains.com_D, mode="force"), 3)
+    stack.add(_posture(robot, gains), 4)
+    stack.add(ForceRegularizer(), 5)
+    return stack
+
+
+def table4_single_support(robot: Robot, gains: StackGains = StackGains(),
+                          swing: str | None = None) -> Stack:
+    """Table IV: balancing on one foot, four priorities.
+
+    1: Newton-Euler, torque limits; 2: CoPs, friction, joint acceleration limits;
+    3: linear and angular momentum PD, kinematic contacts, swing-foot motion (added once the
+    foot is released), joint posture; 4: GRF regulariser (also used to unload a foot).
+
+    Args:
+        swing: name of the contact that will swing (its FrameTask is created, parked on the
+            contact frame, and is added by the experiment when the contact is removed).
+    """
+    stack = Stack("table4-single-support", "single-support balance (Table IV)")
+    _physics(stack, robot, gains)
+    _contact_tasks(stack, robot, gains, 2, kinematic=False)
+    _joint_limits(stack, robot, gains, 2)
+    stack.add(_momentum(gains, "kinematic"), 3)
+    stack.add(ContactConstraint(damping=gains.contact_damping), 3)
+    stack.add(_posture(robot, gains, include_base=False), 3, weight=gains.posture_weight)
+    stack.add(ForceRegularizer(), 4)
+    if swing is not None:
+        stack.add(FrameTask(robot.contact(swing).frame, P=gains.swing_P, D=gains.swing_D,
+                            name="swing_foot"), 3)
+    return stack
+
+
+def table1_stepping(robot: Robot, gains: StackGains = StackGains(),
+                    swing: str | None = None) -> Stack:
+    """Table I: the full-humanoid stepping task used for the speed comparison.
+
+    1: Eq. 12 (full formulation only), Newton-Euler, torque limits, contacts, CoPs, friction;
+    2: joint acceleration limits; 3: CoM PD and swing foot PD; 4: posture; 5: GRF regulariser.
+    """
+    stack = Stack("table1-stepping", "full-humanoid stepping, speed comparison (Table I)")
+    _physics(stack, robot, gains)
+    _contact_tasks(stack, robot, gains, 1)
+    _joint_limits(stack, robot, gains, 2)
+    stack.add(CoMTask(P=gains.com_P, D=gains.com_D, mode="kinematic"), 3)
+    if swing is not None:
+        stack.add(FrameTask(robot.contact(swing).frame, P=gains.swing_P, D=gains.swing_D,
+                            name="swing_foot"), 3)
+    stack.add(_posture(robot, gains), 4)
+    stack.add(ForceRegularizer(), 5)
+    return stack
+
+
+STACKS: dict[str, Callable[..., Stack]] = {
+    "table1-stepping": table1_stepping,
+    "table2-balance": table2_balance,
+    "table3-tracking": table3_tracking,
+    "table4-single-support": table4_single_support,
+}
+
+
+def build_stack(name: str, robot: Robot, gains: StackGains = StackGains(), **options) -> Stack:
+    """Build the named stack for ``robot``.
+
+    Raises:
+        StackError: unknown stack name (the message lists the known ones).
+    """
+    try:
+        builder = STACKS[name]
+    except KeyError:
+        raise StackError(f"unknown stack {name!r}; known stacks: {', '.join(STACKS)}") from None
+    return builder(robot, gains, **options)
