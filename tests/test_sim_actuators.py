@@ -54,9 +54,13 @@ def test_hydraulic_loop_tracks_a_step_within_its_bandwidth() -> None:
 
 def test_piston_velocity_feedback_rejects_joint_motion() -> None:
     # Joint moving at 1 rad/s: without K x_dot the oil column is unloaded by the motion.
-    with_k = _step_response(HydraulicActuator(HydraulicConfig(ki=0.0), np.array([200.0])), 400, velocity=1.0)
+    with_k = _step_response(
+        HydraulicActuator(HydraulicConfig(ki=0.0), np.array([200.0])), 400, velocity=1.0
+    )
     without_k = _step_response(
-        HydraulicActuator(HydraulicConfig(velocity_gain=0.0, ki=0.0), np.array([200.0])), 400, velocity=1.0
+        HydraulicActuator(HydraulicConfig(velocity_gain=0.0, ki=0.0), np.array([200.0])),
+        400,
+        velocity=1.0,
     )
     assert abs(with_k[-1] - 100.0) < 0.01
     assert abs(without_k[-1] - 100.0) > 50.0  # P loop alone: error = stiffness qdot / bandwidth
@@ -70,7 +74,9 @@ def test_hydraulic_saturates_at_supply_pressure() -> None:
 
 def test_plant_logs_desired_and_actual_torque() -> None:
     robot = load_robot("sarcos-lower-body")
-    plant = Plant.from_robot(robot, PlantConfig(actuator=ActuatorConfig(kind="hydraulic"), substeps=2))
+    plant = Plant.from_robot(
+        robot, PlantConfig(actuator=ActuatorConfig(kind="hydraulic"), substeps=2)
+    )
     plant.reset(robot.reference_q)
     for _ in range(500):  # joint PD on the true state, standing (test scaffolding)
         q, v = plant.true_q(), plant.true_v()

@@ -18,7 +18,11 @@ from hidyn.sim import Block, Conditions, GroundConfig, Plant, PlantConfig, Senso
         Conditions.ideal(),
         Conditions.real(),
         Conditions.real(estimator="leg_imu", actuator="lag", seed=4),
-        Conditions(plant=PlantConfig(ground=GroundConfig(platform=True, blocks=(Block((0.1, 0.1), (0.2, 0.1), 0.05),)))),
+        Conditions(
+            plant=PlantConfig(
+                ground=GroundConfig(platform=True, blocks=(Block((0.1, 0.1), (0.2, 0.1), 0.05),))
+            )
+        ),
     ],
 )
 def test_json_round_trip(conditions: Conditions) -> None:

@@ -33,7 +33,9 @@ def recording():  # type: ignore[no-untyped-def]
     readings, true_velocity = [], []
     reading = sensors.read()
     for _ in range(1500):
-        tau = 800.0 * (robot.reference_q[7:] - reading.joint_position) - 20.0 * reading.joint_velocity
+        tau = (
+            800.0 * (robot.reference_q[7:] - reading.joint_position) - 20.0 * reading.joint_velocity
+        )
         plant.step(tau)
         reading = sensors.read()
         q, v = plant.true_q(), plant.true_v()
@@ -60,8 +62,12 @@ def test_trajectory_has_base_motion(recording) -> None:  # type: ignore[no-untyp
 def test_paper_and_fused_estimators_track_base_velocity(recording) -> None:  # type: ignore[no-untyped-def]
     robot, plant, readings, true_velocity = recording
     feet = [c.frame for c in robot.contacts]
-    paper = _velocity_errors(ImuIntegrationEstimator(robot.model, plant.imu_in_base()), robot, readings, true_velocity)
-    fused = _velocity_errors(LegImuEstimator(robot.model, feet, plant.imu_in_base()), robot, readings, true_velocity)
+    paper = _velocity_errors(
+        ImuIntegrationEstimator(robot.model, plant.imu_in_base()), robot, readings, true_velocity
+    )
+    fused = _velocity_errors(
+        LegImuEstimator(robot.model, feet, plant.imu_in_base()), robot, readings, true_velocity
+    )
     rms_paper = np.sqrt(np.mean(np.sum(paper**2, axis=1)))
     rms_fused = np.sqrt(np.mean(np.sum(fused**2, axis=1)))
     assert rms_paper < 0.03  # [m/s]; accel bias x decay time is the floor
@@ -90,7 +96,9 @@ def test_mocap_estimator_needs_mocap(recording) -> None:  # type: ignore[no-unty
 def test_factory_and_config_errors() -> None:
     robot = load_robot("sarcos-lower-body")
     feet = [c.frame for c in robot.contacts]
-    assert isinstance(make_estimator(EstimatorConfig(kind="leg_imu"), robot.model, feet), LegImuEstimator)
+    assert isinstance(
+        make_estimator(EstimatorConfig(kind="leg_imu"), robot.model, feet), LegImuEstimator
+    )
     with pytest.raises(ConfigurationError, match="unknown estimator"):
         EstimatorConfig(kind="kalman")  # type: ignore[arg-type]
     with pytest.raises(ConfigurationError, match="foot frame 'nope'"):

@@ -21,7 +21,9 @@ def sarcos():  # type: ignore[no-untyped-def]
     return load_robot("sarcos-lower-body")
 
 
-def _hold_posture(plant: Plant, q_ref: np.ndarray, kp: float = 1500.0, kd: float = 30.0) -> np.ndarray:
+def _hold_posture(
+    plant: Plant, q_ref: np.ndarray, kp: float = 1500.0, kd: float = 30.0
+) -> np.ndarray:
     """Joint PD on the true state (test scaffolding only, not a controller)."""
     q, v = plant.true_q(), plant.true_v()
     return kp * (q_ref[7:] - q[7:]) - kd * v[6:]
@@ -80,7 +82,9 @@ def test_platform_pose_moves_the_support(sarcos) -> None:  # type: ignore[no-unt
     plant.set_ground_pose([0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
     for _ in range(300):
         plant.step(_hold_posture(plant, sarcos.reference_q))
-    assert {pair[0] for pair in plant.contact_pairs()} | {pair[1] for pair in plant.contact_pairs()} >= {"platform"}
+    assert {pair[0] for pair in plant.contact_pairs()} | {
+        pair[1] for pair in plant.contact_pairs()
+    } >= {"platform"}
     z_before = plant.true_q()[2]
     for k in range(300):  # raise the platform slowly by 3 cm
         plant.set_ground_pose([0.0, 0.0, 0.03 * (k + 1) / 300], [0.0, 0.0, 0.0])

@@ -42,8 +42,12 @@ def test_noise_statistics(robot) -> None:  # type: ignore[no-untyped-def]
     force = np.array([r.foot_wrench[robot.contacts[0].frame][:3] for r in readings])
     imu = config.imu
     # Means: the constant biases drawn at reset; stds: the white noise.
-    np.testing.assert_allclose(gyro.mean(0), sensors.gyro_bias, atol=4 * imu.gyro_noise_std / np.sqrt(n))
-    np.testing.assert_allclose(accel.mean(0), sensors.accel_bias, atol=4 * imu.accel_noise_std / np.sqrt(n))
+    np.testing.assert_allclose(
+        gyro.mean(0), sensors.gyro_bias, atol=4 * imu.gyro_noise_std / np.sqrt(n)
+    )
+    np.testing.assert_allclose(
+        accel.mean(0), sensors.accel_bias, atol=4 * imu.accel_noise_std / np.sqrt(n)
+    )
     np.testing.assert_allclose(gyro.std(0), imu.gyro_noise_std, rtol=0.1)
     np.testing.assert_allclose(accel.std(0), imu.accel_noise_std, rtol=0.1)
     assert np.linalg.norm(sensors.gyro_bias) > 0

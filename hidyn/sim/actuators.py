@@ -152,7 +152,9 @@ class FirstOrderLagActuator:
 
     def update(self, tau_desired: np.ndarray, joint_velocity: np.ndarray, dt: float) -> np.ndarray:
         """Advance the delay line and the lag by one step of ``dt`` [s]; torque [N m]."""
-        tau_in = np.clip(np.asarray(tau_desired, dtype=float), -self.torque_limits, self.torque_limits)
+        tau_in = np.clip(
+            np.asarray(tau_desired, dtype=float), -self.torque_limits, self.torque_limits
+        )
         if self.config.delay_steps:
             self._queue.append(tau_in)
             tau_in = self._queue.popleft()
@@ -194,7 +196,9 @@ class HydraulicActuator:
     def update(self, tau_desired: np.ndarray, joint_velocity: np.ndarray, dt: float) -> np.ndarray:
         """Integrate valve and piston over ``dt`` [s]; return the mean torque applied [N m]."""
         c = self.config
-        tau_desired = np.clip(np.asarray(tau_desired, dtype=float), -self.torque_limits, self.torque_limits)
+        tau_desired = np.clip(
+            np.asarray(tau_desired, dtype=float), -self.torque_limits, self.torque_limits
+        )
         qdot = np.asarray(joint_velocity, dtype=float)
         h = dt / c.internal_steps
         force_max = c.max_torque_scale * self.torque_limits

@@ -81,7 +81,9 @@ class Conditions:
             plant=PlantConfig(
                 substeps=2,
                 control_delay_ticks=1,
-                actuator=ActuatorConfig(kind=actuator, lag=LagConfig(), hydraulic=HydraulicConfig()),
+                actuator=ActuatorConfig(
+                    kind=actuator, lag=LagConfig(), hydraulic=HydraulicConfig()
+                ),
                 model_error=ModelErrorConfig(
                     base_added_mass=2.0, joint_damping=0.2, joint_friction=0.5
                 ),
@@ -134,14 +136,18 @@ def _build(kind: type[T], data: dict[str, Any]) -> T:
     names = {f.name for f in dataclasses.fields(kind)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - names)
     if unknown:
-        raise ConfigurationError(f"{kind.__name__} has no fields {unknown}; fields are {sorted(names)}")
+        raise ConfigurationError(
+            f"{kind.__name__} has no fields {unknown}; fields are {sorted(names)}"
+        )
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
         nested = _NESTED.get((kind, key))
         if nested is not None:
             kwargs[key] = _build(nested, value)
         elif kind is GroundConfig and key == "blocks":
-            kwargs[key] = tuple(Block(tuple(b["center"]), tuple(b["size"]), b["height"]) for b in value)
+            kwargs[key] = tuple(
+                Block(tuple(b["center"]), tuple(b["size"]), b["height"]) for b in value
+            )
         elif isinstance(value, list):
             kwargs[key] = tuple(value)
         else:

@@ -75,7 +75,9 @@ class BaseEstimator(Protocol):
 class _ImuBase:
     """Shared parts: IMU to base conversion and joint state."""
 
-    def __init__(self, model: pin.Model, imu_in_base: pin.SE3 | None, config: EstimatorConfig) -> None:
+    def __init__(
+        self, model: pin.Model, imu_in_base: pin.SE3 | None, config: EstimatorConfig
+    ) -> None:
         if model.joints[1].shortname() != "JointModelFreeFlyer":
             raise ConfigurationError("the estimator needs a model with a free-flyer root joint")
         self.model = model
@@ -133,7 +135,10 @@ class ImuIntegrationEstimator(_ImuBase):
     """
 
     def __init__(
-        self, model: pin.Model, imu_in_base: pin.SE3 | None = None, config: EstimatorConfig | None = None
+        self,
+        model: pin.Model,
+        imu_in_base: pin.SE3 | None = None,
+        config: EstimatorConfig | None = None,
     ) -> None:
         super().__init__(model, imu_in_base, config or EstimatorConfig())
         self.reset(pin.neutral(model))
@@ -145,7 +150,9 @@ class ImuIntegrationEstimator(_ImuBase):
         config = self.config
         # dv/dt = a - v / T_decay, exact for constant a over the tick.
         decay = np.exp(-dt / config.velocity_decay_time)
-        self._world_velocity = decay * self._world_velocity + (1 - decay) * config.velocity_decay_time * acceleration
+        self._world_velocity = (
+            decay * self._world_velocity + (1 - decay) * config.velocity_decay_time * acceleration
+        )
         position = self.q[:3] + dt * self._world_velocity
         if config.position_decay_time > 0:
             pull = 1.0 - np.exp(-dt / config.position_decay_time)
@@ -248,7 +255,9 @@ class LegImuEstimator(_ImuBase):
             config = self.config
             velocity_gain = 1.0 - np.exp(-dt / config.velocity_blend_time)
             position_gain = 1.0 - np.exp(-dt / config.position_blend_time)
-            self._world_velocity += velocity_gain * (velocity_sum / weight_sum - self._world_velocity)
+            self._world_velocity += velocity_gain * (
+                velocity_sum / weight_sum - self._world_velocity
+            )
             position += position_gain * (position_sum / weight_sum - position)
         self.q[:3] = position
         self.v[:3] = rotation.T @ self._world_velocity
@@ -265,7 +274,9 @@ class MocapEstimator(_ImuBase):
     def update(self, readings: SensorReadings) -> tuple[np.ndarray, np.ndarray]:
         """Copy the motion-capture base state; raise if motion capture is off."""
         if readings.mocap_q is None or readings.mocap_v is None:
-            raise ConfigurationError("MocapEstimator needs SensorConfig(mocap=MocapConfig(enabled=True))")
+            raise ConfigurationError(
+                "MocapEstimator needs SensorConfig(mocap=MocapConfig(enabled=True))"
+            )
         self.q[:7] = readings.mocap_q
         self.v[:6] = readings.mocap_v
         self._joints(readings)

@@ -23,7 +23,7 @@ import pinocchio as pin
 from hidyn.errors import ConfigurationError, InputShapeError, NonFiniteInputError, SimulationError
 from hidyn.sim.actuators import ActuatorConfig, TorqueLog, make_actuator
 from hidyn.sim.state_mapping import StateMapping
-from hidyn.sim.urdf_to_mjcf import FLOOR_GEOM, IMU_SITE, SoleBox, add_plant_elements, urdf_to_spec
+from hidyn.sim.urdf_to_mjcf import FLOOR_GEOM, IMU_SITE, SoleBox, urdf_to_spec
 
 #: Name of the mocap body of the movable platform.
 PLATFORM_BODY = "platform"
@@ -180,7 +180,8 @@ def _robot_spec(robot: Any, friction: float) -> mujoco.MjSpec:
     imu_frame = getattr(robot, "imu_frame", None)
     model = robot.model
     if imu_frame is not None and (
-        not model.existFrame(imu_frame) or model.frames[model.getFrameId(imu_frame)].parentJoint != 1
+        not model.existFrame(imu_frame)
+        or model.frames[model.getFrameId(imu_frame)].parentJoint != 1
     ):
         imu_frame = None  # not on the pelvis (e.g. Talos' torso IMU): use the pelvis origin
     return urdf_to_spec(
@@ -356,9 +357,7 @@ class Plant:
         for i in range(self.model.nsite):
             if "imu" in self.model.site(i).name.lower():
                 return i
-        raise SimulationError(
-            f"the plant has no IMU site (named {IMU_SITE!r} or containing 'imu')"
-        )
+        raise SimulationError(f"the plant has no IMU site (named {IMU_SITE!r} or containing 'imu')")
 
     # -- simulation ----------------------------------------------------------------------------
     @property
@@ -376,7 +375,9 @@ class Plant:
         """Number of actuated joints."""
         return len(self.torque_limits)
 
-    def reset(self, q: np.ndarray, v: np.ndarray | None = None, tau: np.ndarray | None = None) -> None:
+    def reset(
+        self, q: np.ndarray, v: np.ndarray | None = None, tau: np.ndarray | None = None
+    ) -> None:
         """Put the robot in state (q, v), Pinocchio convention, at time 0.
 
         Args:
@@ -386,7 +387,9 @@ class Plant:
         """
         q = _check_vector("q", q, self.mapping.nq)
         v = np.zeros(self.mapping.nv) if v is None else _check_vector("v", v, self.mapping.nv)
-        tau = np.zeros(self.n_actuated) if tau is None else _check_vector("tau", tau, self.n_actuated)
+        tau = (
+            np.zeros(self.n_actuated) if tau is None else _check_vector("tau", tau, self.n_actuated)
+        )
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:] = self.mapping.pin_to_mj_q(q)
         self.data.qvel[:] = self.mapping.pin_to_mj_v(q, v)
@@ -478,13 +481,13 @@ class Plant:
         if duration < 0:
             raise ConfigurationError(f"duration must be >= 0, got {duration}")
         dt = self.config.physics_dt
-        start_step = self._step_count if start is None else int(round(start / dt))
+        start_step = self._step_count if start is None else round(start / dt)
         push = Push(
             body,
             _check_vector("force_world", force_world, 3).copy(),
             _check_vector("point", point, 3).copy(),
             start_step,
-            start_step + int(round(duration / dt)),
+            start_step + round(duration / dt),
         )
         self._pushes.append(push)
         return push
@@ -497,7 +500,9 @@ class Plant:
                 body = self.model.body(push.body).id
                 point = self.data.xpos[body] + self.data.xmat[body].reshape(3, 3) @ push.point
                 self.data.xfrc_applied[body, :3] += push.force
-                self.data.xfrc_applied[body, 3:] += np.cross(point - self.data.xipos[body], push.force)
+                self.data.xfrc_applied[body, 3:] += np.cross(
+                    point - self.data.xipos[body], push.force
+                )
 
     def set_ground_pose(self, pos: Sequence[float], rpy: Sequence[float]) -> None:
         """Move the platform (mocap body): top-face centre position [m] and roll-pitch-yaw [rad].
@@ -507,7 +512,11 @@ class Plant:
         Raises:
             ConfigurationError: The plant was built without a platform.
         """
-        mocap = self.model.body_mocapid[self.model.body(PLATFORM_BODY).id] if self.config.ground.platform else -1
+        mocap = (
+            self.model.body_mocapid[self.model.body(PLATFORM_BODY).id]
+            if self.config.ground.platform
+            else -1
+        )
         if mocap < 0:
             raise ConfigurationError("the plant has no platform; use GroundConfig(platform=True)")
         rotation = pin.rpy.rpyToMatrix(_check_vector("rpy", rpy, 3))
@@ -552,7 +561,9 @@ class Plant:
     def sole_pose(self, frame: str) -> pin.SE3:
         """World placement of a sole site (oMf style)."""
         site = self._site(frame)
-        return pin.SE3(self.data.site_xmat[site].reshape(3, 3).copy(), self.data.site_xpos[site].copy())
+        return pin.SE3(
+            self.data.site_xmat[site].reshape(3, 3).copy(), self.data.site_xpos[site].copy()
+        )
 
     def _site(self, frame: str) -> int:
         if frame not in self._sole_site:
@@ -618,7 +629,12 @@ class Plant:
             )
             if touching:
                 mujoco.mj_objectVelocity(
-                    self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._sole_site[frame], velocity, 0
+                    self.model,
+                    self.data,
+                    mujoco.mjtObj.mjOBJ_SITE,
+                    self._sole_site[frame],
+                    velocity,
+                    0,
                 )
                 self._slip[frame] += float(np.linalg.norm(velocity[3:5])) * dt
 
@@ -647,10 +663,14 @@ class Plant:
             SimulationError: The IMU site is not rigidly attached to the root body.
         """
         body = self.model.site_bodyid[self.imu_site]
-        if self.model.body_weldid[body] != self.model.body_weldid[self.root_body] and body != self.root_body:
+        if (
+            self.model.body_weldid[body] != self.model.body_weldid[self.root_body]
+            and body != self.root_body
+        ):
             raise SimulationError("the IMU site is not rigidly attached to the root body")
         root = pin.SE3(
-            self.data.xmat[self.root_body].reshape(3, 3).copy(), self.data.xpos[self.root_body].copy()
+            self.data.xmat[self.root_body].reshape(3, 3).copy(),
+            self.data.xpos[self.root_body].copy(),
         )
         return root.inverse() * self.imu_pose()
 
@@ -675,13 +695,12 @@ class Plant:
 
 
 __all__ = [
-    "Block",
     "FLOOR_GEOM",
+    "PLATFORM_BODY",
+    "Block",
     "GroundConfig",
     "ModelErrorConfig",
-    "PLATFORM_BODY",
     "Plant",
     "PlantConfig",
     "Push",
-    "add_plant_elements",
 ]

@@ -298,7 +298,7 @@ class Sensors:
         wrenches = self.plant.foot_wrenches(local=True)
         ft = self.config.force_torque
         if ft.noisy:
-            for frame, wrench in wrenches.items():
+            for wrench in wrenches.values():
                 wrench[:3] += self.rng.normal(0.0, ft.force_noise_std, 3)
                 wrench[3:] += self.rng.normal(0.0, ft.torque_noise_std, 3)
         return wrenches

@@ -105,7 +105,9 @@ def clean_urdf(urdf_xml: str, locked_joints: Mapping[str, float] | None = None) 
             continue
         kind = joint.get("type")
         axis_el = joint.find("axis")
-        axis = np.array([float(x) for x in (axis_el.get("xyz") if axis_el is not None else "1 0 0").split()])
+        axis = np.array(
+            [float(x) for x in (axis_el.get("xyz") if axis_el is not None else "1 0 0").split()]
+        )
         xyz, rotation = _parse_origin(joint)
         value = float(locked[name])
         if kind in ("revolute", "continuous"):
@@ -214,7 +216,10 @@ def add_plant_elements(
     else:
         body_name, placement = _frame_in_body(spec, model, imu_frame)
         spec.body(body_name).add_site(
-            name=IMU_SITE, pos=placement.translation, quat=_wxyz(placement.rotation), size=[0.01] * 3
+            name=IMU_SITE,
+            pos=placement.translation,
+            quat=_wxyz(placement.rotation),
+            size=[0.01] * 3,
         )
     for name, limit in zip(actuated_joints, torque_limits, strict=True):
         if spec.joint(name) is None:
@@ -228,7 +233,9 @@ def add_plant_elements(
         body = spec.body(body_name)
         quat = _wxyz(placement.rotation)
         body.add_site(name=sole.frame, pos=placement.translation, quat=quat, size=[0.01] * 3)
-        centre = placement.translation + placement.rotation @ np.array([0.0, 0.0, sole.thickness / 2])
+        centre = placement.translation + placement.rotation @ np.array(
+            [0.0, 0.0, sole.thickness / 2]
+        )
         body.add_geom(
             name=sole.frame + SOLE_GEOM_SUFFIX,
             type=mujoco.mjtGeom.mjGEOM_BOX,
