@@ -1,0 +1,418 @@
+"""Hand-made hierarchies with known answers for the strict-priority cascade (hidyn.hqp).
+
+Exact cases are checked to 1e-9; the Table-III-shaped cases against the independent CVXPY +
+Clarabel reference of ``tests/hqp_reference.py`` to ``1e-5 * (1 + ||data||_F)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hidyn.hqp import HierarchicalSolver, Level, LevelStatus, solve_hierarchy
+
+try:
+    from tests.hqp_reference import assert_matches_reference, reference_hierarchy, tolerance
+except ImportError:  # tests/ is not a package: pytest puts tests/ itself on sys.path
+    from hqp_reference import assert_matches_reference, reference_hierarchy, tolerance
+
+BACKENDS = ["daqp", "proxqp", "quadprog"]
+EXACT = 1e-9
+# proxqp is an augmented-Lagrangian method (eps_abs 1e-10): allow a slightly looser match
+QP_EXACT = {"daqp": 1e-8, "quadprog": 1e-8, "proxqp": 1e-6}
+
+
+def eq(B, b, **kw) -> Level:
+    return Level(B=np.atleast_2d(np.asarray(B, float)), b=np.atleast_1d(np.asarray(b, float)), **kw)
+
+
+def ineq(A, a, **kw) -> Level:
+    return Level(A=np.atleast_2d(np.asarray(A, float)), a=np.atleast_1d(np.asarray(a, float)), **kw)
+
+
+# ----------------------------------------------------------------------------- priorities
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_lower_equality_conflicting_with_higher_yields_the_higher_exactly(backend):
+    top = eq([[1.0, 0.0]], [-1.0], name="y0=1")
+    low = eq([[1.0, 0.0], [0.0, 1.0]], [-3.0, -2.0], name="y=(3,2)")
+    sol = solve_hierarchy([top, low], n=2, backend=backend)
+    assert sol.ok
+    np.testing.assert_allclose(sol.y, [1.0, 2.0], atol=EXACT)
+    np.testing.assert_allclose(sol.levels[0].w, [0.0], atol=EXACT)
+    np.testing.assert_allclose(sol.levels[1].w, [-2.0, 0.0], atol=EXACT)
+    assert sol.levels[1].cost == pytest.approx(4.0, abs=EXACT)
+    assert sol.levels[0].rank == 1 and sol.levels[0].nullspace_dim == 1
+    assert sol.levels[1].rank == 1 and sol.levels[1].nullspace_dim == 0
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_swapping_priorities_swaps_the_winner(backend):
+    a = eq([[1.0]], [-1.0])  # y = 1
+    b = eq([[1.0]], [-3.0])  # y = 3
+    np.testing.assert_allclose(solve_hierarchy([a, b], 1, backend=backend).y, [1.0], atol=EXACT)
+    np.testing.assert_allclose(solve_hierarchy([b, a], 1, backend=backend).y, [3.0], atol=EXACT)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_docstring_example_inequality_on_top_equality_below(backend):
+    top = ineq([[1.0, 0.0]], [-1.0], name="y0<=1")
+    low = eq(np.eye(2), [-3.0, -2.0], name="y=(3,2)")
+    sol = solve_hierarchy([top, low], n=2, backend=backend)
+    assert sol.ok
+    tol = QP_EXACT[backend]
+    np.testing.assert_allclose(sol.y, [1.0, 2.0], atol=tol)
+    np.testing.assert_allclose(sol.levels[0].v, [0.0], atol=tol)
+    np.testing.assert_allclose(sol.levels[1].w, [-2.0, 0.0], atol=tol)
+    assert sol.levels[0].status is LevelStatus.OPTIMAL_LEAST_SQUARES  # y = 0 already fine
+    assert sol.levels[1].status is LevelStatus.OPTIMAL_QP  # the carried row binds
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_inactive_higher_inequality_does_not_disturb_lower_level(backend):
+    top = ineq([[1.0, 0.0]], [-10.0])  # y0 <= 10, never active
+    low = eq(np.eye(2), [-3.0, -2.0])
+    sol = solve_hierarchy([top, low], n=2, backend=backend)
+    np.testing.assert_allclose(sol.y, [3.0, 2.0], atol=EXACT)
+    assert all(lv.status is LevelStatus.OPTIMAL_LEAST_SQUARES for lv in sol.levels)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_conflicting_inequalities_at_top_are_absorbed_by_slacks(backend):
+    top = ineq([[1.0], [-1.0]], [-1.0, 2.0], name="y0<=1 & y0>=2")
+    sol = solve_hierarchy([top], n=1, backend=backend)
+    assert sol.ok
+    tol = QP_EXACT[backend]
+    np.testing.assert_allclose(sol.y, [1.5], atol=tol)
+    np.testing.assert_allclose(sol.levels[0].v, [0.5, 0.5], atol=tol)
+    assert sol.levels[0].cost == pytest.approx(0.5, abs=tol)
+    assert np.all(sol.levels[0].v >= 0)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_conflicting_inequalities_keep_their_slack_for_lower_levels(backend):
+    # y0 is pinned at 1.5 by the slackened pair; y1 stays free for the level below
+    top = ineq([[1.0, 0.0], [-1.0, 0.0]], [-1.0, 2.0])
+    low = eq(np.eye(2), [-5.0, -4.0])
+    sol = solve_hierarchy([top, low], n=2, backend=backend)
+    tol = QP_EXACT[backend]
+    np.testing.assert_allclose(sol.y, [1.5, 4.0], atol=tol)
+    np.testing.assert_allclose(sol.levels[0].v, [0.5, 0.5], atol=tol)
+    np.testing.assert_allclose(sol.levels[1].w, [-3.5, 0.0], atol=tol)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_inequality_band_with_equality_target_inside_and_outside(backend):
+    band = ineq([[1.0], [-1.0]], [-1.0, -1.0])  # -1 <= y <= 1
+    inside = solve_hierarchy([band, eq([[1.0]], [-0.25])], 1, backend=backend)
+    outside = solve_hierarchy([band, eq([[1.0]], [3.0])], 1, backend=backend)  # y = -3
+    np.testing.assert_allclose(inside.y, [0.25], atol=EXACT)
+    np.testing.assert_allclose(outside.y, [-1.0], atol=QP_EXACT[backend])
+    np.testing.assert_allclose(outside.levels[1].w, [2.0], atol=QP_EXACT[backend])
+
+
+# ----------------------------------------------------------------- rank deficiency/redundancy
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_redundant_consistent_equalities(backend):
+    top = eq([[1.0, 1.0], [2.0, 2.0], [3.0, 3.0]], [-2.0, -4.0, -6.0])  # y0 + y1 = 2, 3 times
+    low = eq([[1.0, -1.0]], [0.0])  # y0 = y1
+    sol = solve_hierarchy([top, low], n=2, backend=backend)
+    np.testing.assert_allclose(sol.y, [1.0, 1.0], atol=EXACT)
+    np.testing.assert_allclose(sol.levels[0].w, np.zeros(3), atol=EXACT)
+    assert sol.levels[0].rank == 1
+    assert sol.levels[0].nullspace_dim == 1
+    assert sol.levels[1].rank == 1 and sol.levels[1].nullspace_dim == 0
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_redundant_inconsistent_equalities_least_squares(backend):
+    top = eq([[1.0, 1.0], [1.0, 1.0]], [-2.0, -4.0])  # y0 + y1 = 2 and = 4 -> 3
+    low = eq(np.eye(2), [-10.0, 0.0])  # wants y = (10, 0): only y0 - y1 is free
+    sol = solve_hierarchy([top, low], n=2, backend=backend)
+    np.testing.assert_allclose(sol.levels[0].w, [1.0, -1.0], atol=EXACT)
+    # within y0 + y1 = 3 the closest to (10, 0) is (6.5, -3.5)
+    np.testing.assert_allclose(sol.y, [6.5, -3.5], atol=EXACT)
+    np.testing.assert_allclose(sol.levels[1].w, [-3.5, -3.5], atol=EXACT)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_zero_rows_and_rank_zero_equalities(backend):
+    top = eq(np.zeros((2, 3)), [1.0, -2.0])  # 0 = -1, 0 = 2: nothing to do, residual stays
+    low = eq(np.eye(3), [-1.0, -2.0, -3.0])
+    sol = solve_hierarchy([top, low], n=3, backend=backend)
+    assert sol.ok
+    np.testing.assert_allclose(sol.levels[0].w, [1.0, -2.0], atol=EXACT)
+    assert sol.levels[0].rank == 0 and sol.levels[0].nullspace_dim == 3
+    np.testing.assert_allclose(sol.y, [1.0, 2.0, 3.0], atol=EXACT)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_rank_deficient_equalities_in_the_projected_space(backend):
+    # level 1 fixes y0; level 2 is rank 2 in R^3 but only rank 1 in the nullspace of level 1
+    top = eq([[1.0, 0.0, 0.0]], [-1.0])
+    mid = eq([[1.0, 0.0, 0.0], [0.0, 1.0, 1.0]], [-2.0, -2.0])  # y0 = 2 (conflict), y1 + y2 = 2
+    low = eq(np.eye(3), np.zeros(3))  # smallest y
+    sol = solve_hierarchy([top, mid, low], n=3, backend=backend)
+    assert sol.levels[1].rank == 1
+    assert sol.levels[1].nullspace_dim == 1
+    np.testing.assert_allclose(sol.y, [1.0, 1.0, 1.0], atol=EXACT)
+    np.testing.assert_allclose(sol.levels[1].w, [-1.0, 0.0], atol=EXACT)
+
+
+# --------------------------------------------------------------------------- empty levels
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_empty_levels_anywhere_change_nothing(backend):
+    top = ineq([[1.0, 0.0]], [-1.0])
+    low = eq(np.eye(2), [-3.0, -2.0])
+    empties = [Level(), Level(A=np.zeros((0, 2)), a=np.zeros(0)), Level(B=np.zeros((0, 2)), b=[])]
+    base = solve_hierarchy([top, low], 2, backend=backend)
+    stack = [empties[0], top, empties[1], low, empties[2]]
+    sol = solve_hierarchy(stack, 2, backend=backend)
+    assert sol.ok
+    np.testing.assert_allclose(sol.y, base.y, atol=EXACT)
+    for k in (0, 2, 4):
+        assert sol.levels[k].status is LevelStatus.EMPTY
+        assert sol.levels[k].v.shape == (0,) and sol.levels[k].w.shape == (0,)
+        assert sol.levels[k].cost == 0.0
+    assert sol.levels[0].nullspace_dim == 2
+
+
+def test_only_empty_levels_and_no_levels():
+    sol = solve_hierarchy([Level(), Level()], 3)
+    assert sol.ok
+    np.testing.assert_array_equal(sol.y, np.zeros(3))
+    assert [lv.status for lv in sol.levels] == [LevelStatus.EMPTY] * 2
+    sol = solve_hierarchy([], 3)
+    assert sol.ok and sol.levels == []
+    np.testing.assert_array_equal(sol.y, np.zeros(3))
+
+
+# --------------------------------------------------------------------------- no freedom
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_level_without_freedom_is_only_evaluated(backend):
+    top = eq(np.eye(2), [-1.0, -2.0])
+    low = Level(A=[[1.0, 1.0], [-1.0, 0.0]], a=[-1.0, 0.0], B=[[1.0, 0.0]], b=[-5.0], name="late")
+    sol = solve_hierarchy([top, low], 2, backend=backend)
+    assert sol.ok
+    assert sol.levels[0].nullspace_dim == 0
+    assert sol.levels[1].status is LevelStatus.NO_FREEDOM
+    np.testing.assert_allclose(sol.y, [1.0, 2.0], atol=EXACT)
+    np.testing.assert_allclose(sol.levels[1].w, [-4.0], atol=EXACT)  # 1 - 5
+    np.testing.assert_allclose(sol.levels[1].v, [2.0, 0.0], atol=EXACT)  # 1+2-1 = 2 > 0; -1 < 0
+    assert sol.levels[1].cost == pytest.approx(20.0)
+
+
+# ------------------------------------------------------------------------------- weights
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_equality_weights_shift_the_tradeoff(backend):
+    B, b = [[1.0], [1.0]], [0.0, -1.0]  # y = 0 and y = 1
+    even = solve_hierarchy([eq(B, b)], 1, backend=backend)
+    np.testing.assert_allclose(even.y, [0.5], atol=EXACT)
+    heavy = solve_hierarchy([eq(B, b, W=[1.0, 2.0])], 1, backend=backend)
+    np.testing.assert_allclose(heavy.y, [0.8], atol=EXACT)  # (0*1 + 1*4) / (1 + 4)
+    np.testing.assert_allclose(heavy.levels[0].w, [0.8, 2.0 * (0.8 - 1.0)], atol=EXACT)  # W(By+b)
+    full = solve_hierarchy([eq(B, b, W=np.diag([1.0, 2.0]))], 1, backend=backend)
+    np.testing.assert_allclose(full.y, heavy.y, atol=EXACT)
+    scalar = solve_hierarchy([eq(B, b, W=7.0)], 1, backend=backend)
+    np.testing.assert_allclose(scalar.y, [0.5], atol=EXACT)  # uniform weight: same minimiser
+    np.testing.assert_allclose(scalar.levels[0].w, [3.5, -3.5], atol=EXACT)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_inequality_weights_shift_the_tradeoff(backend):
+    A, a = [[1.0], [-1.0]], [-1.0, 2.0]  # y <= 1 and y >= 2
+    sol = solve_hierarchy([ineq(A, a, V=[1.0, 3.0])], 1, backend=backend)
+    tol = QP_EXACT[backend]
+    np.testing.assert_allclose(sol.y, [1.9], atol=tol)  # (1 + 9*2) / (1 + 9)
+    np.testing.assert_allclose(sol.levels[0].v, [0.9, 0.3], atol=tol)  # V-weighted slacks
+
+
+def test_weights_are_applied_at_construction():
+    lv = Level(A=[[1.0, 2.0], [3.0, 4.0]], a=[1.0, 2.0], V=[2.0, 0.5],
+               B=[[1.0, 1.0]], b=[3.0], W=np.array([[4.0]]))
+    np.testing.assert_allclose(lv.A, [[2.0, 4.0], [1.5, 2.0]])
+    np.testing.assert_allclose(lv.a, [2.0, 1.0])
+    np.testing.assert_allclose(lv.B, [[4.0, 4.0]])
+    np.testing.assert_allclose(lv.b, [12.0])
+
+
+def test_weights_do_not_break_priorities():
+    top = eq([[1.0]], [-1.0], W=1e-3)  # a tiny weight on the top level is still absolute
+    low = eq([[1.0]], [-3.0], W=1e3)
+    sol = solve_hierarchy([top, low], 1)
+    np.testing.assert_allclose(sol.y, [1.0], atol=EXACT)
+
+
+# ------------------------------------------------------------------- warm start vs cold
+def _tick_levels(rng: np.random.Generator, n: int, t: float) -> list[Level]:
+    """A fixed-structure hierarchy whose data drift with t (like a control loop)."""
+    r = np.random.default_rng(1234)
+    A1 = r.standard_normal((6, n))
+    B2 = r.standard_normal((3, n))
+    A2 = r.standard_normal((4, n))
+    B3 = np.eye(n)
+    drift = np.sin(t + np.arange(n))
+    return [
+        Level(A=A1, a=-0.3 + 0.2 * np.cos(t + np.arange(6)), name="limits"),
+        Level(B=B2, b=2.0 * np.sin(t + np.arange(3)), A=A2, a=-0.1 * np.ones(4), name="task"),
+        Level(B=B3, b=-3.0 * drift, name="posture"),
+    ]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_warm_started_repeated_solves_equal_cold_solves(backend):
+    n = 6
+    rng = np.random.default_rng(0)
+    solver = HierarchicalSolver(n, backend=backend)
+    tol = 10 * QP_EXACT[backend]
+    used_qp = False
+    for tick in range(30):
+        levels = _tick_levels(rng, n, 0.1 * tick)
+        warm = solver.solve(levels)
+        cold = solve_hierarchy(levels, n, backend=backend)
+        assert warm.ok and cold.ok
+        for lw, lc in zip(warm.levels, cold.levels):
+            assert lw.status.solved
+            np.testing.assert_allclose(lw.w, lc.w, atol=tol)
+            np.testing.assert_allclose(lw.v, lc.v, atol=tol)
+        np.testing.assert_allclose(warm.y, cold.y, atol=1e3 * tol)  # final nullspace trivial
+        used_qp |= any(lv.status is LevelStatus.OPTIMAL_QP for lv in warm.levels)
+        # solving the very same problem twice gives the same answer
+        again = solver.solve(levels)
+        np.testing.assert_allclose(again.y, warm.y, atol=1e3 * tol)
+    assert used_qp, "the drift should make some inequalities bind"
+
+
+def test_warm_solver_survives_a_different_hierarchy_in_between():
+    n = 4
+    solver = HierarchicalSolver(n)
+    levels = _tick_levels(np.random.default_rng(0), n, 0.3)
+    first = solver.solve(levels)
+    solver.solve([eq(np.eye(n), np.ones(n))])
+    second = solver.solve(levels)
+    np.testing.assert_allclose(second.y, first.y, atol=1e-7)
+
+
+# ------------------------------------------------------------------------------ deadline
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_zero_deadline_returns_deadline_status_and_finite_y(backend):
+    levels = _tick_levels(np.random.default_rng(0), 5, 0.0)
+    sol = HierarchicalSolver(5, backend=backend).solve(levels, deadline_s=0)
+    assert [lv.status for lv in sol.levels] == [LevelStatus.DEADLINE] * len(levels)
+    assert not sol.ok
+    assert sol.y.shape == (5,) and np.isfinite(sol.y).all()
+    assert sol.num_solved_levels == 0
+    for lv in sol.levels:
+        assert np.all(lv.v >= 0)
+
+
+def test_generous_deadline_solves_everything():
+    levels = _tick_levels(np.random.default_rng(0), 5, 0.0)
+    sol = HierarchicalSolver(5).solve(levels, deadline_s=60.0)
+    assert sol.ok
+    assert all(lv.status.solved for lv in sol.levels)
+
+
+# ----------------------------------------------------------------- Table III (paper) shape
+def table3_levels(seed: int, n: int = 32) -> list[Level]:
+    """Level sizes of Table III: 6 eq + 28 ineq | 12 eq + 44 ineq | 3 eq | 20 eq | 12 eq.
+
+    Level 1: dense "Newton-Euler" equalities and +/- bounds on 14 "torques" (2 x 14 ineq).
+    Level 2: dense "contact" equalities, 2 x 4 "CoP" and 2 x 4 "friction" dense rows and
+    +/- bounds on 14 "accelerations" (2 x 14). Levels 3-5: dense tasks with large targets, so
+    that many bounds bind and the last level runs out of freedom.
+    """
+    rng = np.random.default_rng(seed)
+    tau = rng.choice(n, 14, replace=False)
+    acc = rng.choice(n, 14, replace=False)
+    S_tau = np.eye(n)[tau]
+    S_acc = np.eye(n)[acc]
+    lim_tau = rng.uniform(0.5, 2.0, 14)
+    lim_acc = rng.uniform(0.5, 2.0, 14)
+    L1 = Level(
+        B=rng.standard_normal((6, n)), b=rng.standard_normal(6),
+        A=np.vstack((S_tau, -S_tau)), a=-np.concatenate((lim_tau, lim_tau)), name="newton-euler",
+    )
+    L2 = Level(
+        B=rng.standard_normal((12, n)), b=rng.standard_normal(12),
+        A=np.vstack((rng.standard_normal((16, n)), S_acc, -S_acc)),
+        a=np.concatenate((-rng.uniform(0.0, 1.0, 16), -lim_acc, -lim_acc)), name="contacts",
+    )
+    L3 = Level(B=rng.standard_normal((3, n)), b=5.0 * rng.standard_normal(3), name="cog")
+    L4 = Level(B=rng.standard_normal((20, n)), b=5.0 * rng.standard_normal(20), name="posture")
+    L5 = Level(B=rng.standard_normal((12, n)), b=rng.standard_normal(12), name="grf-reg")
+    return [L1, L2, L3, L4, L5]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 5])  # 2, 3, 5 caught wrongly fixed rows (4e9c5cc)
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_table3_shaped_hierarchy_matches_reference(seed, backend):
+    n = 32
+    levels = table3_levels(seed, n)
+    ref = reference_hierarchy(levels, n)
+    sol = solve_hierarchy(levels, n, backend=backend)
+    assert sol.ok, sol.summary()
+    assert_matches_reference(sol, ref, tolerance(levels, n))
+    dims = [lv.nullspace_dim for lv in sol.levels]
+    # 32 - 6 after level 1; strongly active bounds may shrink the nullspace further below
+    assert dims[0] == 26 and dims == sorted(dims, reverse=True) and dims[-1] == 0, dims
+    assert sol.levels[4].status is LevelStatus.NO_FREEDOM
+    assert any(lv.status is LevelStatus.OPTIMAL_QP for lv in sol.levels), "bounds should bind"
+    for k, lv in enumerate(levels):
+        assert sol.levels[k].cost == pytest.approx(ref.levels[k].cost, rel=1e-5, abs=1e-6)
+
+
+def test_table3_shaped_warm_loop_matches_cold():
+    n = 32
+    solver = HierarchicalSolver(n)
+    for seed in range(4):
+        levels = table3_levels(seed, n)
+        warm = solver.solve(levels)
+        cold = solve_hierarchy(levels, n)
+        for lw, lc in zip(warm.levels, cold.levels):
+            np.testing.assert_allclose(lw.w, lc.w, atol=1e-7)
+            np.testing.assert_allclose(lw.v, lc.v, atol=1e-7)
+
+
+# ------------------------------------------------------------------ known solver defects
+def _slack_chain(K: int = 10) -> Level:
+    """y = 0 (weight 1), y >= 1 (weight 10) and y <= 0.1 k, k = 1..K, all in one level.
+
+    At the least-squares point y = 0 only ``y >= 1`` is violated; every round of the cascade's
+    slack-on-demand loop then finds exactly one more bound ``y <= 0.1 k`` blocking, so the
+    exact answer (y = 0.95, cost 3.575, from the reference) needs about K - 1 rounds.
+    """
+    A = np.vstack([[[-1.0]], np.ones((K, 1))])
+    a = np.concatenate([[1.0], -0.1 * np.arange(1, K + 1)])
+    V = np.concatenate([[10.0], np.ones(K)])
+    return Level(A=A, a=a, V=V, B=[[1.0]], b=[0.0], name="chain")
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.xfail(strict=True, reason="cascade gives up after _MAX_SLACK_ROUNDS=6 slack rounds "
+                   "instead of falling back to the fully slackened QP: FAILED on a well-posed level")
+def test_long_slack_chain_is_solved(backend):
+    level = _slack_chain()
+    ref = reference_hierarchy([level], 1)
+    np.testing.assert_allclose(ref.y, [0.95], atol=1e-6)
+    sol = solve_hierarchy([level], 1, backend=backend)
+    assert sol.ok, sol.summary()
+    np.testing.assert_allclose(sol.y, [0.95], atol=1e-6)
+    assert_matches_reference(sol, ref, 1e-6)
+
+
+@pytest.mark.xfail(strict=True, reason="warm-start slack mask of the previous call is reused "
+                   "when the level's QP has the same total row count but a different own-row "
+                   "count: numpy broadcasting ValueError (not a HidynError)")
+def test_warm_start_survives_rows_moving_between_levels():
+    solver = HierarchicalSolver(2)
+    low1 = Level(A=[[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]], a=[1.0, 1.0, -7.0],
+                 B=[[1.0, 0.0]], b=[0.0], name="low")  # y0 <= -1 twice, y1 <= 7, wants y0 = 0
+    top1 = Level(A=[[1.0, 0.0], [0.0, 1.0]], a=[-5.0, -5.0], name="top")
+    first = solver.solve([top1, low1])
+    assert first.levels[1].status is LevelStatus.OPTIMAL_QP
+    # same total rows (2 + 3 = 3 + 2) for level 1's QP, but now 3 carried and 2 own rows
+    top2 = Level(A=[[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]], a=[-5.0, -5.0, -9.0], name="top")
+    low2 = Level(A=[[1.0, 0.0], [1.0, 0.0]], a=[1.0, 1.0], B=[[1.0, 0.0]], b=[0.0], name="low")
+    second = solver.solve([top2, low2])
+    cold = solve_hierarchy([top2, low2], 2)
+    np.testing.assert_allclose(second.y, cold.y, atol=1e-8)
