@@ -34,7 +34,7 @@ to read the weighted rows ``Ā, ā, B̄, b̄`` (raw arrays work as well, see :cl
        y_r = y_{r-1} + pinv(B_r Z_{r-1}) (-(b_r + B_r y_{r-1}))
        Z_r = Z_{r-1} (I - pinv(B_r Z_{r-1}) B_r Z_{r-1})
 
-   (``Z_r`` stays the orthogonal projector onto the common kernel, so the update lies in it).
+   (singular values of ``B_r Z_{r-1}`` below ``1e-9 * max(1, ||B_r||)`` count as zero; ``Z_r`` stays the orthogonal projector onto the common kernel, so the update lies in it).
 """
 
 from __future__ import annotations
@@ -243,6 +243,14 @@ class PinvSolution:
     nullspace_dim: int
 
 
+def _pinv(M: np.ndarray, cutoff: float) -> np.ndarray:
+    """Pseudo-inverse dropping singular values <= cutoff (ABSOLUTE: B Z is ~1e-17, not 0,
+    when the higher levels already fixed every direction B acts on)."""
+    U, s, Vt = np.linalg.svd(M, full_matrices=False)
+    keep = s > cutoff
+    return (Vt[keep].T / s[keep]) @ U[:, keep].T
+
+
 def pinv_projection(levels, n: int, rtol: float = 1e-9) -> PinvSolution:
     """Equality-only nullspace projection (see module doc); inequalities must be absent."""
     refs = [as_ref_level(lv, n) for lv in levels]
@@ -254,7 +262,7 @@ def pinv_projection(levels, n: int, rtol: float = 1e-9) -> PinvSolution:
         if lv.B.shape[0] == 0:
             continue
         BZ = lv.B @ Z
-        P = np.linalg.pinv(BZ, rtol=rtol)
+        P = _pinv(BZ, rtol * max(1.0, float(np.linalg.norm(lv.B, 2))))
         y = y + P @ (-(lv.b + lv.B @ y))
         Z = Z @ (np.eye(n) - P @ BZ)
     w = [lv.B @ y + lv.b if lv.B.shape[0] else np.zeros(0) for lv in refs]
