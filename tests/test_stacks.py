@@ -1,0 +1,175 @@
+"""The named stacks of hidyn.controller.stacks: they build for every robot and have the row
+counts of the paper's Tables I-IV (Herzog et al. 2014)."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from hidyn.controller.controller import Controller
+from hidyn.controller.stack import Stack
+from hidyn.controller.stacks import STACKS, build_stack
+from hidyn.errors import StackError
+from hidyn.model.robots import load_robot
+from hidyn.tasks import ForceRegularizer, PostureTask
+
+ROBOTS = ["sarcos-lower-body", "sarcos-full", "talos", "talos-legs", "g1"]
+
+
+@functools.cache
+def robot(name):
+    return load_robot(name)
+
+
+def counts_at_reference(stack_name, robot_name, formulation="reduced", contacts=None, **options):
+    """{priority: {task: (eq, ineq)}} and the layout size at the standing reference posture."""
+    r = robot(robot_name)
+    controller = Controller(r, build_stack(stack_name, r, **options), formulation=formulation,
+                            active_contacts=contacts)
+    controller.state.update(np.asarray(r.reference_q), np.zeros(r.model.nv))
+    table: dict[int, dict[str, tuple[int, int]]] = {}
+    for c in controller.stack.row_counts(controller.state, controller.layout):
+        table.setdefault(c.priority, {})[c.name] = (c.equalities, c.inequalities)
+    return table, controller.layout.n
+
+
+def level_totals(table):
+    return [(sum(e for e, _ in t.values()), sum(i for _, i in t.values())) for t in table.values()]
+
+
+def regulariser_rows_per_contact() -> int:
+    # The paper's tables list 6 rows per contact; hidyn leaves the normal force free by default
+    # (component weights (1, 1, 0, 1, 1, 1), "we minimize tangential contact forces",
+    # Sect. IV-C), so a contact gives one row fewer.
+    return int(np.count_nonzero(ForceRegularizer().component_weights))
+
+
+@pytest.mark.parametrize("robot_name", ROBOTS)
+@pytest.mark.parametrize("stack_name", list(STACKS))
+@pytest.mark.parametrize("formulation", ["reduced", "full"])
+def test_every_stack_builds_and_gives_rows_for_every_robot(stack_name, robot_name, formulation):
+    r = robot(robot_name)
+    table, n = counts_at_reference(stack_name, robot_name, formulation)
+    assert isinstance(build_stack(stack_name, r), Stack)
+    nv = r.model.nv
+    assert n == nv + 12 + (nv - 6 if formulation == "full" else 0)
+    level1 = table[1]
+    assert level1["newton_euler"] == (6, 0)
+    assert level1["torque_limits"] == (0, 2 * r.na)
+    assert level1["full_dynamics"] == ((r.na, 0) if formulation == "full" else (0, 0))
+
+
+def test_table2_rows_match_the_paper():
+    """Table II, 14 DoF: level 1 = 6 + 12 eq and 2x14 + 2x4 + 2x4 + 2x14 ineq; level 2 =
+    momentum 6, posture 14 + 6, GRF regulariser 2 x (6 - 1)."""
+    table, n = counts_at_reference("table2-balance", "sarcos-lower-body")
+    assert list(table) == [1, 2]
+    assert table[1] == {
+        "full_dynamics": (0, 0),
+        "newton_euler": (6, 0),
+        "torque_limits": (0, 28),
+        "contact_constraint": (12, 0),
+        "cop_constraint": (0, 8),
+        "friction_pyramid": (0, 8),
+        "joint_acceleration_limits": (0, 28),
+    }
+    assert level_totals(table)[0] == (6 + 12, 28 + 8 + 8 + 28)
+    reg = regulariser_rows_per_contact()
+    assert table[2] == {"momentum": (6, 0), "posture": (14 + 6, 0),
+                        "force_regularizer": (2 * reg, 0)}
+    assert n == 20 + 12
+
+
+def test_table3_rows_match_the_paper():
+    """Table III: 6 eq + 28 ineq | 12 eq + 44 ineq | 3 eq | 14 + 6 eq | regulariser."""
+    table, _ = counts_at_reference("table3-tracking", "sarcos-lower-body")
+    assert len(table) == 5
+    totals = level_totals(table)
+    assert totals[:4] == [(6, 28), (12, 8 + 8 + 28), (3, 0), (20, 0)]
+    assert totals[4] == (2 * regulariser_rows_per_contact(), 0)
+    assert list(table[3]) == ["com"] and list(table[4]) == ["posture"]
+    assert list(table[5]) == ["force_regularizer"]
+
+
+def test_table4_rows_match_the_paper_in_double_and_single_support():
+    """Table IV: 6 eq + 28 ineq | 2x4 + 2x4 + 2x14 ineq | momentum 6, contacts 12/6, swing
+    0/6, posture 14 | regulariser 2/1 contacts."""
+    reg = regulariser_rows_per_contact()
+    double, _ = counts_at_reference("table4-single-support", "sarcos-lower-body")
+    assert level_totals(double)[:2] == [(6, 28), (0, 8 + 8 + 28)]
+    assert double[3] == {"momentum": (6, 0), "contact_constraint": (12, 0), "posture": (14, 0)}
+    assert double[4] == {"force_regularizer": (2 * reg, 0)}
+
+    single, n = counts_at_reference("table4-single-support", "sarcos-lower-body",
+                                    contacts=("left_foot",), swing="right_foot")
+    assert level_totals(single)[:2] == [(6, 28), (0, 4 + 4 + 28)]
+    assert single[3] == {"momentum": (6, 0), "contact_constraint": (6, 0), "posture": (14, 0),
+                         "swing_foot": (6, 0)}
+    assert single[4] == {"force_regularizer": (reg, 0)}
+    assert n == 20 + 6
+
+
+def test_table4_unloading_regularises_the_full_wrench():
+    r = robot("sarcos-lower-body")
+    stack = build_stack("table4-single-support", r)
+    stack.task("force_regularizer").unload("right_foot")
+    controller = Controller(r, stack)
+    controller.state.update(np.asarray(r.reference_q), np.zeros(r.model.nv))
+    counts = {c.name: c.equalities for c in stack.row_counts(controller.state, controller.layout)}
+    assert counts["force_regularizer"] == regulariser_rows_per_contact() + 6
+
+
+@pytest.mark.parametrize("contacts", [None, ("left_foot",)])
+def test_table1_full_formulation_adds_eq12_rows_and_variables(contacts):
+    """Table I on the 25-DoF robot: the full formulation adds the 25 rows of Eq. 12 at level 1
+    and 25 variables (tau); everything else is identical."""
+    reduced, n_reduced = counts_at_reference("table1-stepping", "sarcos-full", "reduced", contacts)
+    full, n_full = counts_at_reference("table1-stepping", "sarcos-full", "full", contacts)
+    c = 2 if contacts is None else 1
+    assert n_full - n_reduced == 25
+    assert n_reduced == 31 + 6 * c
+    assert full[1]["full_dynamics"] == (25, 0) and reduced[1]["full_dynamics"] == (0, 0)
+    assert level_totals(full)[0][0] - level_totals(reduced)[0][0] == 25
+    for p in reduced:
+        for name, rows in reduced[p].items():
+            if name != "full_dynamics":
+                assert full[p][name] == rows, (p, name)
+    assert level_totals(reduced) == [
+        (6 + 6 * c, 50 + 4 * c + 4 * c),  # NE, contacts | torque limits, CoPs, friction
+        (0, 50),  # joint acceleration limits
+        (3, 0),  # CoM (no swing task in the stack unless swing= is given)
+        (25 + 6, 0),  # posture
+        (c * regulariser_rows_per_contact(), 0),
+    ]
+
+
+def test_table1_swing_foot_task_in_single_support():
+    single, _ = counts_at_reference("table1-stepping", "sarcos-full", "reduced",
+                                    ("left_foot",), swing="right_foot")
+    assert single[3] == {"com": (3, 0), "swing_foot": (6, 0)}
+
+
+def test_unknown_stack_name_lists_the_known_stacks():
+    with pytest.raises(StackError) as info:
+        build_stack("table9-dancing", robot("sarcos-lower-body"))
+    message = str(info.value)
+    assert "table9-dancing" in message
+    for name in STACKS:
+        assert name in message
+
+
+def test_duplicate_task_name_is_refused():
+    r = robot("sarcos-lower-body")
+    stack = build_stack("table3-tracking", r)
+    duplicate = PostureTask(np.asarray(r.reference_q), name="posture")
+    with pytest.raises(StackError, match="'posture' is already in the stack"):
+        stack.add(duplicate, 2)
+    assert stack.priority_of("posture") == 4
+
+
+def test_unknown_task_name_lists_the_tasks():
+    stack = build_stack("table2-balance", robot("sarcos-lower-body"))
+    with pytest.raises(StackError, match="no task 'com'.*momentum"):
+        stack.task("com")
