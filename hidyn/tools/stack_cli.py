@@ -27,12 +27,12 @@ from typing import Any
 
 import numpy as np
 
-from hidyn.controller.controller import ControlOutput, Controller
+from hidyn.controller.controller import Controller, ControlOutput
 from hidyn.controller.stacks import STACKS, build_stack
 from hidyn.errors import ConfigurationError
 from hidyn.model.robots import Robot, available_robots, load_robot
 
-__all__ = ["add_stack_parser", "run_stack_command", "solve_tick", "show_stack"]
+__all__ = ["add_stack_parser", "run_stack_command", "show_stack", "solve_tick"]
 
 
 def add_stack_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
