@@ -504,6 +504,15 @@ class Plant:
                     point - self.data.xipos[body], push.force
                 )
 
+    def push_force(self) -> np.ndarray:
+        """Sum of the external push forces acting during the last physics step [N], world."""
+        step = self._step_count - 1
+        force = np.zeros(3)
+        for push in self._pushes:
+            if push.start_step <= step < push.stop_step:
+                force += push.force
+        return force
+
     def set_ground_pose(self, pos: Sequence[float], rpy: Sequence[float]) -> None:
         """Move the platform (mocap body): top-face centre position [m] and roll-pitch-yaw [rad].
 

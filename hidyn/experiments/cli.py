@@ -1,0 +1,91 @@
+"""``hidyn run SCENARIO``: one experiment, its metrics.json and its plots."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from hidyn.experiments.scenarios import SCENARIOS, ScenarioOptions, run_scenario
+
+
+def add_run_parser(subparsers) -> None:
+    """Register ``hidyn run`` on an argparse subparsers object."""
+    p = subparsers.add_parser(
+        "run", help="run a paper experiment in MuJoCo (hidyn run --list)",
+        description="Run one of the paper's experiments (Sect. IV) in MuJoCo; writes "
+                    "DIR/metrics.json, DIR/log.npz and the plots.")
+    p.add_argument("scenario", nargs="?", help="scenario name (see --list)")
+    p.add_argument("--list", action="store_true", help="list the scenarios and exit")
+    p.add_argument("--robot", default="sarcos-lower-body")
+    p.add_argument("--controller", default="hidyn", choices=["hidyn", "baseline"])
+    p.add_argument("--conditions", default="real", choices=["real", "ideal"])
+    p.add_argument("--estimator", default="imu_integration", choices=["imu_integration", "leg_imu"],
+                   help="base estimator under real conditions (the paper's, or leg kinematics + IMU)")
+    p.add_argument("--formulation", default="reduced", choices=["reduced", "full"])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=float, help="simulated time [s]")
+    p.add_argument("--impulse", type=float, help="push impulse [N s]")
+    p.add_argument("--direction", type=float, help="push direction [deg], 0 = forward, 90 = left")
+    p.add_argument("--point", help="push point: pelvis, left_hip, right_hip, left_knee, right_knee")
+    p.add_argument("--variant", help="scenario variant (track: 0.3hz|0.25hz; board: sagittal|lateral)")
+    p.add_argument("--video", action="store_true", help="also render DIR/video.mp4 (offscreen)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument("--out", default="out/run", help="output directory")
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    return x
+
+
+def run_command(args) -> int:
+    """Execute ``hidyn run`` from parsed arguments; returns the exit code."""
+    if args.list or not args.scenario:
+        for s in SCENARIOS.values():
+            print(f"{s.name:<16} {s.description} [stack {s.stack}, {s.default_duration:g} s]")
+        return 0
+    opts = ScenarioOptions(robot=args.robot, controller=args.controller, conditions=args.conditions,
+                           estimator=args.estimator, seed=args.seed, duration=args.duration,
+                           impulse=args.impulse, direction=args.direction, point=args.point,
+                           formulation=args.formulation, variant=args.variant)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    result = run_scenario(args.scenario, opts)
+    metrics = _jsonable(result.metrics)
+    metrics["conditions_detail"] = result.loop.conditions.to_dict()
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    np.savez_compressed(out / "log.npz", **result.loop.log.arrays())
+    written = ["metrics.json", "log.npz"]
+    if not args.no_plots:
+        try:
+            from hidyn.experiments.plots import plot_result
+        except ImportError:  # pragma: no cover
+            plot_result = None
+        if plot_result is not None:
+            written += [p.name for p in plot_result(result, out)]
+    if args.video:
+        from hidyn.experiments.video import render_video
+
+        written.append(render_video(result, out / "video.mp4").name)
+    m = result.metrics
+    status = f"FELL ({m['fall_reason']})" if m["fell"] else "stood"
+    print(f"{args.scenario} on {opts.robot} with {opts.controller} under {opts.conditions} conditions: {status}")
+    for key in ("max_com_deviation_m", "recovery_time_s", "min_cop_margin_m", "max_foot_slip_m",
+                "cop_prediction_error_m", "com_rmse_m", "max_torque_jump_nm", "deadline_misses",
+                "realtime_factor"):
+        if m.get(key) is not None:
+            value = m[key]
+            print(f"  {key:<24} {value:.4g}" if isinstance(value, float) else f"  {key:<24} {value}")
+    print(f"  solve_ms                 median {m['solve_ms']['median']:.3f}  p99 {m['solve_ms']['p99']:.3f}  max {m['solve_ms']['max']:.3f}")
+    print(f"wrote {', '.join(written)} to {out}/")
+    return 0

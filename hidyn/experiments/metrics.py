@@ -1,0 +1,128 @@
+"""Scores of an experiment from its log and the plant's true state (never the estimate)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from hidyn.experiments.loop import ClosedLoop
+
+
+def detect_fall(loop: ClosedLoop) -> str:
+    """A non-empty reason when the robot has fallen (checked every tick, cheap).
+
+    Only the soles collide in the plant, so a fall is read off the true state: the pelvis
+    dropped below 70 % of its initial height, the pelvis tilted more than 45 degrees, or the
+    controller has stayed in its fallback mode for 50 ticks.
+    """
+    log = loop.log
+    if not log.base_height:
+        return ""
+    if log.base_height[-1] < 0.7 * log.base_height[0]:
+        return f"pelvis height {log.base_height[-1]:.3f} m < 70 % of {log.base_height[0]:.3f} m"
+    if loop.tick % 10 == 0:
+        quat = loop.plant.true_q()[3:7]
+        up = pin.Quaternion(quat[3], quat[0], quat[1], quat[2]).toRotationMatrix()[2, 2]
+        if up < np.cos(np.pi / 4):
+            return f"pelvis tilted by {np.degrees(np.arccos(np.clip(up, -1, 1))):.0f} degrees"
+    if len(log.mode) >= 50 and all(m == "damping" for m in log.mode[-50:]):
+        return "controller in damping fallback for 50 ticks"
+    return ""
+
+
+def _stats(x: np.ndarray) -> dict:
+    x = np.asarray(x, dtype=float)
+    return {"median": float(np.median(x) * 1e3), "p99": float(np.percentile(x, 99) * 1e3),
+            "max": float(x.max() * 1e3)} if x.size else {"median": 0.0, "p99": 0.0, "max": 0.0}
+
+
+def sole_margin(cop: np.ndarray, length: float, width: float) -> float:
+    """Distance of a CoP (sole frame, [m]) to the nearest sole edge; negative outside."""
+    return float(min(length / 2 - abs(cop[0]), width / 2 - abs(cop[1])))
+
+
+def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
+                    disturbance_end: float | None = None, switch_times: tuple[float, ...] = (),
+                    tracking_window: tuple[float, float] | None = None,
+                    settle_threshold: float = 0.005) -> dict:
+    """The metrics of metrics.json (see ``hidyn run --help``).
+
+    Args:
+        loop: the finished closed loop.
+        fell, fall_reason: outcome.
+        disturbance_end: time [s] the last disturbance ended (for the recovery time).
+        switch_times: contact-switch times [s] (for the torque jump).
+        tracking_window: (t0, t1) [s] over which ``com_rmse_m`` is computed (default: all).
+        settle_threshold: [m] CoM error under which the robot counts as recovered.
+    """
+    a = loop.log.arrays()
+    t = a["t"]
+    err = np.linalg.norm(a["com"] - a["com_des"], axis=1) if t.size else np.zeros(0)
+    # deviation from the pre-disturbance CoM (the controller's steady offset is not a deviation)
+    if disturbance_end is not None and t.size:
+        before = t < max(disturbance_end - 1e-9, t[0] + 1e-9)
+        pushes = np.flatnonzero(np.linalg.norm(a["push_force"], axis=1) > 0)
+        t_start = t[pushes[0]] if pushes.size else disturbance_end
+        ref = a["com"][(t < t_start) & (t > t_start - 0.3)].mean(axis=0) if np.any((t < t_start) & (t > t_start - 0.3)) else a["com"][0]
+        dev = np.linalg.norm(a["com"] - ref, axis=1)
+        after = t >= t_start
+        max_dev = float(dev[after].max()) if after.any() else 0.0
+        recovery = None
+        if not fell:
+            post = np.flatnonzero(t >= disturbance_end)
+            outside = post[dev[post] > settle_threshold]
+            recovery = 0.0 if outside.size == 0 else float(t[outside[-1]] - disturbance_end + loop.dt)
+            if outside.size and outside[-1] == post[-1]:
+                recovery = None  # never settled within the run
+    else:
+        max_dev = float(err.max()) if err.size else 0.0
+        recovery = None
+    # CoP margins (measured by the foot sensors) and prediction error
+    margins, pred_err = [], []
+    sole = {c.name: c for c in loop.robot.contacts}
+    for name, c in sole.items():
+        meas = a.get(f"cop_meas:{name}")
+        pred = a.get(f"cop_pred:{name}")
+        if meas is None:
+            continue
+        ok = ~np.isnan(meas[:, 0])
+        for p in meas[ok]:
+            margins.append(sole_margin(p, c.length, c.width))
+        if pred is not None:
+            both = ok & ~np.isnan(pred[:, 0])
+            if both.any():
+                pred_err.extend(np.linalg.norm(pred[both] - meas[both], axis=1).tolist())
+    window = np.ones_like(t, dtype=bool)
+    if tracking_window is not None:
+        window = (t >= tracking_window[0]) & (t <= tracking_window[1])
+    com_rmse = float(np.sqrt(np.mean(err[window] ** 2))) if window.any() else None
+    jumps = np.abs(np.diff(a["tau_des"], axis=0)).max(axis=1) if t.size > 1 else np.zeros(0)
+    switch_jump = 0.0
+    for ts in switch_times:
+        k = int(np.searchsorted(t, ts))
+        lo, hi = max(k - 3, 0), min(k + 3, jumps.size)
+        if hi > lo:
+            switch_jump = max(switch_jump, float(jumps[lo:hi].max()))
+    step = a["step_time"]
+    slip = loop.plant.foot_slip()
+    modes = {m: loop.log.mode.count(m) for m in set(loop.log.mode)}
+    sim_time = float(t[-1] + loop.dt) if t.size else 0.0
+    return {
+        "fell": bool(fell),
+        "fall_reason": fall_reason,
+        "duration_s": sim_time,
+        "max_com_deviation_m": max_dev,
+        "recovery_time_s": recovery,
+        "min_cop_margin_m": float(min(margins)) if margins else None,
+        "max_foot_slip_m": float(max(slip.values())) if slip else 0.0,
+        "cop_prediction_error_m": float(np.mean(pred_err)) if pred_err else None,
+        "com_rmse_m": com_rmse,
+        "max_torque_jump_nm": switch_jump if switch_times else None,
+        "max_torque_step_nm": float(jumps.max()) if jumps.size else 0.0,
+        "solve_ms": _stats(step),
+        "deadline_misses": int(np.count_nonzero(step > 1e-3)),
+        "realtime_factor": sim_time / loop.wall_time if loop.wall_time > 0 else None,
+        "controller_modes": modes,
+        "mean_qp_solves": float(np.mean(a["qp_solves"])) if t.size else 0.0,
+        "mujoco_warnings": loop.plant.warnings(),
+    }

@@ -1,0 +1,233 @@
+"""The paper's experiments (Sect. IV) as scenario functions.
+
+Each scenario builds a :class:`~hidyn.experiments.loop.ClosedLoop`, scripts the disturbance or
+reference, runs it with fall detection and returns a :class:`ScenarioResult` whose ``metrics``
+are what ``hidyn run`` writes to metrics.json.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hidyn.errors import ConfigurationError
+from hidyn.experiments.loop import ClosedLoop
+from hidyn.experiments.metrics import compute_metrics, detect_fall
+from hidyn.sim import Conditions
+
+
+@dataclass(frozen=True)
+class ScenarioOptions:
+    """Options shared by every scenario (the flags of ``hidyn run``).
+
+    Attributes:
+        robot: robot name.
+        controller: "hidyn" or "baseline".
+        conditions: "real" or "ideal".
+        estimator: under real conditions, "imu_integration" (the paper's) or "leg_imu".
+        seed: sensor-noise seed.
+        duration: simulated time [s] (None: the scenario's default).
+        impulse: push impulse [N s] (None: the scenario's default).
+        direction: push direction [deg], 0 = forward (+x), 90 = to the robot's left (+y).
+        point: push point: "pelvis", "left_hip", "right_hip", "left_knee", "right_knee".
+        formulation: "reduced" or "full".
+        variant: scenario-specific variant (e.g. the tracking sine, the board plane).
+    """
+
+    robot: str = "sarcos-lower-body"
+    controller: str = "hidyn"
+    conditions: str = "real"
+    estimator: str = "imu_integration"
+    seed: int = 0
+    duration: float | None = None
+    impulse: float | None = None
+    direction: float | None = None
+    point: str | None = None
+    formulation: str = "reduced"
+    variant: str | None = None
+
+    def make_conditions(self) -> Conditions:
+        if self.conditions == "ideal":
+            return Conditions.ideal()
+        if self.conditions == "real":
+            return Conditions.real(estimator=self.estimator, seed=self.seed)  # type: ignore[arg-type]
+        raise ConfigurationError(f"unknown conditions {self.conditions!r}; use 'real' or 'ideal'")
+
+
+@dataclass
+class ScenarioResult:
+    """What a scenario returns: metrics, the loop (with its log), and its timeline."""
+
+    name: str
+    options: ScenarioOptions
+    metrics: dict
+    loop: ClosedLoop
+    events: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A named experiment."""
+
+    name: str
+    description: str
+    run: Callable[[ScenarioOptions], ScenarioResult]
+    default_duration: float
+    stack: str
+
+
+SCENARIOS: dict[str, Scenario] = {}
+
+
+def scenario(name: str, description: str, default_duration: float, stack: str):
+    """Register a scenario function under ``name``."""
+
+    def register(fn: Callable[[ScenarioOptions], ScenarioResult]):
+        SCENARIOS[name] = Scenario(name, description, fn, default_duration, stack)
+        return fn
+
+    return register
+
+
+def get_scenario(name: str) -> Scenario:
+    """The scenario called ``name``.
+
+    Raises:
+        ConfigurationError: unknown name (the message lists the scenarios).
+    """
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise ConfigurationError(f"unknown scenario {name!r}; scenarios: {', '.join(SCENARIOS)}") from None
+
+
+# ------------------------------------------------------------------------ helpers
+_POINT_KEYWORDS = {
+    "hip": ("hip", "leg_{side}_1", "thigh"),
+    "knee": ("shank", "knee", "leg_{side}_4", "tibia"),
+}
+
+
+def push_body(loop: ClosedLoop, point: str) -> str:
+    """MuJoCo body for a named push point ("pelvis", "left_hip", "right_knee", ...).
+
+    Raises:
+        ConfigurationError: unknown point or no matching body (lists the bodies).
+    """
+    bodies = loop.plant.body_names()
+    if point in ("pelvis", "base"):
+        return loop.plant.model.body(loop.plant.root_body).name
+    if point in bodies:
+        return point
+    try:
+        side, part = point.split("_", 1)
+        keywords = _POINT_KEYWORDS[part]
+    except (ValueError, KeyError):
+        raise ConfigurationError(
+            f"unknown push point {point!r}; use pelvis, left_hip, right_hip, left_knee, right_knee "
+            f"or a body name: {bodies}") from None
+    for key in keywords:
+        key = key.format(side=side)
+        for body in bodies:
+            if key in body and (side in body):
+                return body
+    raise ConfigurationError(f"no body for push point {point!r} on {loop.robot.name}; bodies: {bodies}")
+
+
+def make_loop(opts: ScenarioOptions, stack: str, **kwargs) -> ClosedLoop:
+    """The closed loop of a scenario, reset and ready to run."""
+    loop = ClosedLoop(opts.robot, opts.make_conditions(), controller=opts.controller, stack=stack,
+                      formulation=opts.formulation, **kwargs)
+    loop.reset()
+    return loop
+
+
+def run_phases(loop: ClosedLoop, duration: float) -> tuple[bool, str]:
+    """Run with fall detection; returns (fell, reason)."""
+    reason = loop.run(duration, stop=detect_fall)
+    return bool(reason), reason
+
+
+# ---------------------------------------------------------------------- scenarios
+@scenario("push", "double support, impulsive push at a point and direction (Sect. IV-B, Fig. 4)",
+          4.0, "table2-balance")
+def push(opts: ScenarioOptions) -> ScenarioResult:
+    """Stand 1 s, push impulsively for 0.1 s, recover (Sect. IV-B, Fig. 4)."""
+    loop = make_loop(opts, SCENARIOS["push"].stack)
+    impulse = 8.0 if opts.impulse is None else opts.impulse
+    direction = np.radians(0.0 if opts.direction is None else opts.direction)
+    body = push_body(loop, opts.point or "pelvis")
+    t_push, width = 1.0, 0.1
+    force = impulse / width * np.array([np.cos(direction), np.sin(direction), 0.0])
+    loop.plant.apply_push(body, force, start=t_push, duration=width)
+    duration = opts.duration or SCENARIOS["push"].default_duration
+    fell, reason = run_phases(loop, duration)
+    metrics = compute_metrics(loop, fell, reason, disturbance_end=t_push + width)
+    metrics.update(impulse_ns=impulse, direction_deg=float(np.degrees(direction)), push_body=body)
+    return ScenarioResult("push", opts, metrics, loop, {"push": (t_push, t_push + width)})
+
+
+@scenario("constant-push", "double support, a constant force for 2 s (Sect. IV-B)", 5.0,
+          "table2-balance")
+def constant_push(opts: ScenarioOptions) -> ScenarioResult:
+    """A steady push that the robot must lean into compliantly, then release."""
+    loop = make_loop(opts, SCENARIOS["constant-push"].stack)
+    magnitude = 40.0 if opts.impulse is None else opts.impulse / 2.0  # impulse over the 2 s
+    direction = np.radians(0.0 if opts.direction is None else opts.direction)
+    body = push_body(loop, opts.point or "pelvis")
+    force = magnitude * np.array([np.cos(direction), np.sin(direction), 0.0])
+    loop.plant.apply_push(body, force, start=1.0, duration=2.0)
+    fell, reason = run_phases(loop, opts.duration or SCENARIOS["constant-push"].default_duration)
+    metrics = compute_metrics(loop, fell, reason, disturbance_end=3.0)
+    metrics.update(force_n=magnitude, direction_deg=float(np.degrees(direction)), push_body=body)
+    return ScenarioResult("constant-push", opts, metrics, loop, {"push": (1.0, 3.0)})
+
+
+TRACKING_VARIANTS = {
+    # name: (frequency [Hz], amplitude forward [m], amplitude vertical [m], paper RMSE [m])
+    "0.3hz": (0.3, 0.02, 0.03, 0.0058),
+    "0.25hz": (0.25, 0.0, 0.06, 0.0094),
+}
+
+
+@scenario("track", "CoM tracking of a sine (Sect. IV-C, Table III, Fig. 6); --variant 0.3hz|0.25hz",
+          8.0, "table3-tracking")
+def track(opts: ScenarioOptions) -> ScenarioResult:
+    """Track x = A_x sin(wt), z = A_z sin(wt) around the standing CoM (Fig. 6)."""
+    variant = opts.variant or "0.3hz"
+    try:
+        freq, ax, az, paper_rmse = TRACKING_VARIANTS[variant]
+    except KeyError:
+        raise ConfigurationError(f"unknown tracking variant {variant!r}; use {list(TRACKING_VARIANTS)}") from None
+    loop = make_loop(opts, SCENARIOS["track"].stack)
+    base = loop.com_offset.copy()
+    w = 2 * np.pi * freq
+    t_start = 1.0
+
+    def reference(lp: ClosedLoop, t: float) -> None:
+        s = max(t - t_start, 0.0)
+        ramp = min(s / 1.0, 1.0)  # fade the amplitude in over 1 s so the start is smooth
+        amp = np.array([ax, 0.0, az]) * ramp
+        lp.set_com_target(base + amp * np.sin(w * s), amp * w * np.cos(w * s),
+                          -amp * w * w * np.sin(w * s))
+
+    loop.on_tick.append(reference)
+    duration = opts.duration or SCENARIOS["track"].default_duration
+    fell, reason = run_phases(loop, duration)
+    metrics = compute_metrics(loop, fell, reason, tracking_window=(t_start + 1.0, duration))
+    metrics.update(variant=variant, frequency_hz=freq, amplitude_m=[ax, 0.0, az],
+                   paper_com_rmse_m=paper_rmse)
+    return ScenarioResult("track", opts, metrics, loop, {"tracking": (t_start, duration)})
+
+
+def run_scenario(name: str, opts: ScenarioOptions | None = None, **options) -> ScenarioResult:
+    """Run the scenario called ``name`` with ``opts`` (or keyword options)."""
+    opts = dataclasses.replace(opts or ScenarioOptions(), **options)
+    result = get_scenario(name).run(opts)
+    result.metrics = {"scenario": name, "robot": opts.robot, "controller": opts.controller,
+                      "seed": opts.seed, "conditions": opts.conditions,
+                      "formulation": opts.formulation, **result.metrics}
+    return result
