@@ -416,3 +416,20 @@ def test_warm_start_survives_rows_moving_between_levels():
     second = solver.solve([top2, low2])
     cold = solve_hierarchy([top2, low2], 2)
     np.testing.assert_allclose(second.y, cold.y, atol=1e-8)
+
+
+@pytest.mark.xfail(strict=True, reason="rows of a higher level held with equality (slackened "
+                   "pair) stay in lower QPs as ~1e-17 rows with zero bound on both sides; "
+                   "ProxQP then reports PRIMAL_INFEASIBLE for a feasible QP (u = 0 is feasible) "
+                   "and an equality-only level has no fallback: FAILED")
+def test_proxqp_level_below_a_slackened_pair():
+    top = Level(A=[[1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]], a=[0.0, 1.0, -0.2], name="top")
+    low = Level(B=[[1.0, -1.0]], b=[-1.0], name="low")  # y0 + y1 = 0.5 (slacks), y0 - y1 <= 0.2
+    for backend in ("daqp", "quadprog"):  # these get it right
+        good = solve_hierarchy([top, low], 2, backend=backend)
+        np.testing.assert_allclose(good.y, [0.35, 0.15], atol=1e-8)
+    sol = solve_hierarchy([top, low], 2, backend="proxqp")
+    assert sol.ok, sol.summary()
+    np.testing.assert_allclose(sol.y, [0.35, 0.15], atol=1e-6)
+    np.testing.assert_allclose(sol.levels[0].v, [0.5, 0.5, 0.0], atol=1e-6)
+    np.testing.assert_allclose(sol.levels[1].w, [-0.8], atol=1e-6)
