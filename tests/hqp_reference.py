@@ -45,13 +45,13 @@ from dataclasses import dataclass
 import cvxpy as cp
 import numpy as np
 
-CLARABEL_OPTIONS = dict(
-    tol_gap_abs=1e-10,
-    tol_gap_rel=1e-10,
-    tol_feas=1e-10,
-    tol_ktratio=1e-8,
-    max_iter=500,
-)
+CLARABEL_OPTIONS = {
+    "tol_gap_abs": 1e-10,
+    "tol_gap_rel": 1e-10,
+    "tol_feas": 1e-10,
+    "tol_ktratio": 1e-8,
+    "max_iter": 500,
+}
 
 
 @dataclass

@@ -80,7 +80,7 @@ def test_one_dimensional_matrix_is_rejected():
 
 @pytest.mark.parametrize("what,rows", [("V", 2), ("W", 3)])
 def test_weight_of_wrong_shape(what, rows):
-    kwargs = dict(A=np.ones((2, 2)), a=np.ones(2), B=np.ones((3, 2)), b=np.ones(3), name="wt")
+    kwargs = {"A": np.ones((2, 2)), "a": np.ones(2), "B": np.ones((3, 2)), "b": np.ones(3), "name": "wt"}
     kwargs[what] = np.ones(rows + 1)
     with pytest.raises(InputShapeError, match=rf"'wt'.*{what} has {rows + 1} weights for {rows} rows"):
         Level(**kwargs)
@@ -115,8 +115,8 @@ def test_empty_level_of_other_width_fits_any_n():
 
 # ----------------------------------------------------------------------------- non-finite
 def _arrays():
-    return dict(A=np.ones((2, 3)), a=np.ones(2), B=np.ones((1, 3)), b=np.ones(1),
-                V=np.ones(2), W=np.ones(1))
+    return {"A": np.ones((2, 3)), "a": np.ones(2), "B": np.ones((1, 3)), "b": np.ones(1),
+                "V": np.ones(2), "W": np.ones(1)}
 
 
 @pytest.mark.parametrize("what", ["A", "a", "B", "b", "V", "W"])

@@ -80,7 +80,7 @@ def level_specs(draw, n: int):
         if draw(st.booleans()):
             p = draw(st.integers(1, n))
     weighted = draw(st.booleans())
-    return dict(kind=kind, p=p, m=m, rank=rank, pairs=pairs, weighted=weighted)
+    return {"kind": kind, "p": p, "m": m, "rank": rank, "pairs": pairs, "weighted": weighted}
 
 
 @st.composite
@@ -92,8 +92,8 @@ def hierarchies(draw, max_levels: int = 8, max_n: int = 12, equality_only: bool 
         for _ in range(count):
             p = draw(st.integers(0, n + 2))
             rank = draw(st.one_of(st.none(), st.integers(0, max(0, min(p, n) - 1))))
-            specs.append(dict(kind="eq", p=p, m=0, rank=rank, pairs=0,
-                              weighted=draw(st.booleans())))
+            specs.append({"kind": "eq", "p": p, "m": 0, "rank": rank, "pairs": 0,
+                              "weighted": draw(st.booleans())})
     else:
         specs = [draw(level_specs(n)) for _ in range(count)]
     seed = draw(st.integers(0, 2**31 - 1))
