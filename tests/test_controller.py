@@ -130,8 +130,6 @@ def test_torques_within_limits(robot_name, formulation, stack_name):
         assert np.all(np.abs(out.tau) <= np.asarray(r.torque_limits) * (1 + 1e-9) + 1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="DAQP back-end stops at its iteration limit on a level "
-                   "where proxqp and quadprog find the optimum (a torque limit becomes active)")
 @pytest.mark.parametrize("stack_name, formulation", [("table1-stepping", "full"),
                                                      ("table3-tracking", "full"),
                                                      ("table4-single-support", "reduced")])

@@ -388,8 +388,6 @@ def _slack_chain(K: int = 10) -> Level:
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-@pytest.mark.xfail(strict=True, reason="cascade gives up after _MAX_SLACK_ROUNDS=6 slack rounds "
-                   "instead of falling back to the fully slackened QP: FAILED on a well-posed level")
 def test_long_slack_chain_is_solved(backend):
     level = _slack_chain()
     ref = reference_hierarchy([level], 1)
@@ -400,9 +398,6 @@ def test_long_slack_chain_is_solved(backend):
     assert_matches_reference(sol, ref, 1e-6)
 
 
-@pytest.mark.xfail(strict=True, reason="warm-start slack mask of the previous call is reused "
-                   "when the level's QP has the same total row count but a different own-row "
-                   "count: numpy broadcasting ValueError (not a HidynError)")
 def test_warm_start_survives_rows_moving_between_levels():
     solver = HierarchicalSolver(2)
     low1 = Level(A=[[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]], a=[1.0, 1.0, -7.0],
@@ -418,10 +413,6 @@ def test_warm_start_survives_rows_moving_between_levels():
     np.testing.assert_allclose(second.y, cold.y, atol=1e-8)
 
 
-@pytest.mark.xfail(strict=True, reason="rows of a higher level held with equality (slackened "
-                   "pair) stay in lower QPs as ~1e-17 rows with zero bound on both sides; "
-                   "ProxQP then reports PRIMAL_INFEASIBLE for a feasible QP (u = 0 is feasible) "
-                   "and an equality-only level has no fallback: FAILED")
 def test_proxqp_level_below_a_slackened_pair():
     top = Level(A=[[1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]], a=[0.0, 1.0, -0.2], name="top")
     low = Level(B=[[1.0, -1.0]], b=[-1.0], name="low")  # y0 + y1 = 0.5 (slacks), y0 - y1 <= 0.2

@@ -213,7 +213,7 @@ def _failing_stack():
                                     QPStatus.ITERATION_LIMIT])
 def test_failing_backend_keeps_higher_levels(status):
     fake = FakeBackend(status)
-    sol = solve_hierarchy(_failing_stack(), 2, backend=fake)
+    sol = solve_hierarchy(_failing_stack(), 2, backend=fake, fallback=None)
     assert fake.calls >= 1
     assert [lv.status for lv in sol.levels] == [
         LevelStatus.OPTIMAL_LEAST_SQUARES, LevelStatus.FAILED, LevelStatus.NOT_SOLVED]
@@ -230,7 +230,8 @@ def test_failing_backend_keeps_higher_levels(status):
 
 
 def test_backend_returning_non_finite_x_counts_as_failure():
-    sol = solve_hierarchy(_failing_stack(), 2, backend=FakeBackend(QPStatus.OPTIMAL, np.nan))
+    sol = solve_hierarchy(_failing_stack(), 2, backend=FakeBackend(QPStatus.OPTIMAL, np.nan),
+                          fallback=None)
     assert sol.levels[1].status is LevelStatus.FAILED
     assert sol.levels[2].status is LevelStatus.NOT_SOLVED
     assert not sol.ok and np.isfinite(sol.y).all()
@@ -239,7 +240,8 @@ def test_backend_returning_non_finite_x_counts_as_failure():
 @pytest.mark.parametrize("status", [QPStatus.FAILED, QPStatus.UNKNOWN])
 def test_failing_backend_with_strict_raises(status):
     with pytest.raises(SolverError) as e:
-        solve_hierarchy(_failing_stack(), 2, backend=FakeBackend(status), strict=True)
+        solve_hierarchy(_failing_stack(), 2, backend=FakeBackend(status), strict=True,
+                        fallback=None)
     msg = str(e.value)
     assert "level 1" in msg and "'mid'" in msg and "fake-code-42" in msg
 
@@ -247,7 +249,7 @@ def test_failing_backend_with_strict_raises(status):
 def test_failure_at_the_top_level_returns_zero_y():
     top = Level(A=np.array([[1.0], [-1.0]]), a=[-1.0, 2.0], name="clash")
     sol = solve_hierarchy([top, Level(B=np.eye(1), b=[0.0])], 1,
-                          backend=FakeBackend(QPStatus.FAILED))
+                          backend=FakeBackend(QPStatus.FAILED), fallback=None)
     assert [lv.status for lv in sol.levels] == [LevelStatus.FAILED, LevelStatus.NOT_SOLVED]
     np.testing.assert_array_equal(sol.y, [0.0])
 
@@ -257,3 +259,18 @@ def test_failing_backend_not_called_when_least_squares_suffices():
     sol = solve_hierarchy([Level(B=np.eye(2), b=[1.0, 2.0])], 2, backend=fake)
     assert sol.ok and fake.calls == 0
     np.testing.assert_allclose(sol.y, [-1.0, -2.0])
+
+
+def test_fallback_backend_rescues_a_failing_level():
+    """With the default fallback (ProxQP), a level whose main back-end fails is still solved."""
+    fake = FakeBackend(QPStatus.FAILED)
+    sol = solve_hierarchy(_failing_stack(), 2, backend=fake)
+    assert fake.calls >= 1
+    assert sol.ok, sol.summary()
+    ref = solve_hierarchy(_failing_stack(), 2, backend="daqp")
+    np.testing.assert_allclose(sol.y, ref.y, atol=1e-6)
+
+
+def test_negative_weights_are_rejected():
+    with pytest.raises(HidynError, match="negative"):
+        Level(A=np.eye(2), a=np.zeros(2), V=[1.0, -1.0], name="flip")

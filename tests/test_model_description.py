@@ -159,7 +159,8 @@ def test_mjcf_plant_elements() -> None:
 
 def test_mjcf_reference_keyframe_stands_on_soles_only() -> None:
     """At the reference posture only the sole boxes touch the floor, with the robot's weight."""
-    p = SarcosParameters()
+    # a shallow crouch that the plain joint PD below can hold
+    p = SarcosParameters(reference_hip_fe=-0.25, reference_knee=0.5, reference_ankle_fe=-0.25)
     d = sarcos_description(p)
     model = pin_model(d)
     q = pin.neutral(model)

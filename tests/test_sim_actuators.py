@@ -73,7 +73,9 @@ def test_hydraulic_saturates_at_supply_pressure() -> None:
 
 
 def test_plant_logs_desired_and_actual_torque() -> None:
-    robot = load_robot("sarcos-lower-body")
+    # a shallow crouch that a plain joint PD holds
+    robot = load_robot("sarcos-lower-body", reference_hip_fe=-0.25, reference_knee=0.5,
+                       reference_ankle_fe=-0.25)
     plant = Plant.from_robot(
         robot, PlantConfig(actuator=ActuatorConfig(kind="hydraulic"), substeps=2)
     )

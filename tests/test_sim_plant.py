@@ -29,9 +29,14 @@ def _hold_posture(
     return kp * (q_ref[7:] - q[7:]) - kd * v[6:]
 
 
+# a shallow crouch that a plain joint PD can hold (the default crouch is deeper, for the
+# paper's 6 cm vertical CoM tracking, and needs a whole-body controller)
+SHALLOW = {"reference_hip_fe": -0.25, "reference_knee": 0.5, "reference_ankle_fe": -0.25}
+
+
 @pytest.mark.parametrize("name", ["talos-legs", "sarcos-lower-body"])
 def test_drop_lands_on_soles_and_carries_the_weight(name: str) -> None:
-    robot = load_robot(name)
+    robot = load_robot(name, **(SHALLOW if name.startswith("sarcos") else {}))
     plant = Plant.from_robot(robot)
     q0 = robot.reference_q.copy()
     q0[2] += 0.03

@@ -31,7 +31,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.linalg import lapack
 
-from hidyn.errors import ConfigurationError, InputShapeError, SolverError
+from hidyn.errors import BackendNotAvailableError, ConfigurationError, InputShapeError, SolverError
 from hidyn.hqp.backends import QPStatus, make_backend
 from hidyn.hqp.level import Level
 from hidyn.hqp.solution import HierarchySolution, LevelResult, LevelStatus
@@ -104,6 +104,8 @@ class HierarchicalSolver:
             level's whole optimal set, so lower levels move in its kernel: no QP needed for them).
         strict: raise :class:`SolverError` when a level fails instead of returning the
             solution of the levels above it.
+        fallback: back-end tried when the main one fails on a level's QP even cold and fully
+            slackened (None: no fallback; the default "proxqp" is used when installed).
         **backend_settings: passed to the back-end constructor.
 
     Raises:
@@ -121,6 +123,7 @@ class HierarchicalSolver:
         dual_tol: float = 1e-9,
         fix_tol: float = 1e-6,
         strict: bool = False,
+        fallback: str | None = "proxqp",
         **backend_settings,
     ) -> None:
         if not isinstance(n, (int, np.integer)) or n < 0:
@@ -140,9 +143,15 @@ class HierarchicalSolver:
         self.dual_tol = float(dual_tol)
         self.fix_tol = float(fix_tol)
         self.strict = bool(strict)
+        self.fallback = None
+        if fallback is not None and fallback != getattr(self.backend, "name", None):
+            try:
+                self.fallback = make_backend(fallback)
+            except BackendNotAvailableError:
+                self.fallback = None
         self._identity = np.eye(self.n)
         # warm start per level index: (number of QP rows, active mask, slack mask)
-        self._warm: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
+        self._warm: dict[int, tuple[tuple[int, int], np.ndarray, np.ndarray]] = {}
         self._carried_A = np.zeros((0, self.n))
         self._carried_r = np.zeros(0)
 
@@ -246,8 +255,10 @@ class HierarchicalSolver:
                     status = LevelStatus.FAILED
                     if self.strict:
                         raise SolverError(f"level {index} ({level.name!r}): {message}")
-                    results.append(self._unsolved(level, status, y, message=message,
-                                                  time_s=time.perf_counter() - t_level))
+                    failed = self._unsolved(level, status, y, message=message,
+                                            time_s=time.perf_counter() - t_level)
+                    failed.qp_solves, failed.qp_iterations = solves, iterations
+                    results.append(failed)
                     stopped = LevelStatus.NOT_SOLVED
                     continue
                 dy = ZQ @ u
@@ -305,12 +316,19 @@ class HierarchicalSolver:
         N_fixed is a basis (in t) of the kernel of the rows with positive multipliers.
         """
         m = level.num_inequalities
-        mc = A_c.shape[0]
-        G_c = A_c @ ZQ if mc else np.zeros((0, z))
+        G_c = A_c @ ZQ if A_c.shape[0] else np.zeros((0, z))
+        r_c = r_c
+        if G_c.shape[0]:
+            # carried rows that the remaining freedom cannot change (e.g. a conflicting pair
+            # fixed above, now ~1e-17 rows) hold at u = 0 already: leave them out of the QP
+            movable = np.abs(G_c).max(axis=1) > 1e-12 * (1.0 + np.abs(A_c).max(axis=1))
+            if not movable.all():
+                G_c, r_c = G_c[movable], r_c[movable]
+        mc = G_c.shape[0]
         G_o = level.A @ ZQ if m else np.zeros((0, z))
         rows = mc + m
         warm = self._warm.get(index)
-        if warm is not None and warm[0] == rows:
+        if warm is not None and warm[0] == (mc, m):
             warm_active, slack = warm[1], warm[2].copy()
         else:
             warm_active, slack = None, np.zeros(m, dtype=bool)
@@ -326,7 +344,11 @@ class HierarchicalSolver:
         G_u = np.vstack((G_c, G_o)) if mc and m else (G_c if mc else G_o)
         iterations = solves = 0
         last = ""
-        for _round in range(_MAX_SLACK_ROUNDS + 1):
+        backend = self.backend
+        fallback_used = False
+        for _round in range(_MAX_SLACK_ROUNDS + 4):
+            if _round == _MAX_SLACK_ROUNDS:
+                slack[:] = True  # the slack set did not settle: take the fully slackened QP
             idx = np.flatnonzero(slack)
             ns = idx.shape[0]
             nx = z + ns
@@ -340,21 +362,27 @@ class HierarchicalSolver:
             G = np.zeros((rows, nx))
             G[:, :z] = G_u
             G[mc + idx, z + np.arange(ns)] = -1.0
-            result = self.backend.solve(H, f, G, upper, warm_active, singular=rank < z)
+            result = backend.solve(H, f, G, upper, warm_active, singular=rank < z)
             solves += 1
             iterations += result.iterations
             if result.status is not QPStatus.OPTIMAL or not np.isfinite(result.x).all():
                 last = f"QP {result.status.value} (back-end {self.backend.name} status {result.raw_status!r})"
+                if warm_active is not None:  # a bad warm start: try once more cold
+                    warm_active = None
+                    continue
                 if slack.all() or m == 0:
+                    if self.fallback is not None and not fallback_used:
+                        fallback_used = True
+                        backend = self.fallback
+                        continue
                     return None, iterations, solves, last, None, 0
                 slack[:] = True  # always feasible: u = 0 satisfies every carried row
-                warm_active = None
                 continue
             lam_own = result.multipliers[mc:]
             need = (~slack) & (lam_own > self.dual_tol)
             if not need.any():
                 lam = result.multipliers
-                self._warm[index] = (rows, lam > self.dual_tol, slack)
+                self._warm[index] = ((mc, m), lam > self.dual_tol, slack)
                 # a multiplier counts as positive relative to the gradient of the level's own
                 # cost at the optimum (a level whose cost is zero fixes nothing: every feasible
                 # point is optimal, and proximal iterations leave small spurious multipliers)

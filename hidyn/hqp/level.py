@@ -11,15 +11,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hidyn.errors import InputShapeError, NonFiniteInputError
+from hidyn.errors import ConfigurationError, InputShapeError, NonFiniteInputError
 
 _EMPTY = np.zeros(0)
+
+
+def _as_float(value, what: str, owner: str) -> np.ndarray:
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise InputShapeError(f"{owner}: {what} is not a numeric array ({e})") from e
 
 
 def _as_matrix(value, what: str, owner: str) -> np.ndarray | None:
     if value is None:
         return None
-    arr = np.asarray(value, dtype=float)
+    arr = _as_float(value, what, owner)
     if arr.ndim == 1 and arr.size == 0:
         arr = arr.reshape(0, 0)
     if arr.ndim != 2:
@@ -30,7 +37,7 @@ def _as_matrix(value, what: str, owner: str) -> np.ndarray | None:
 def _as_vector(value, what: str, owner: str) -> np.ndarray | None:
     if value is None:
         return None
-    arr = np.asarray(value, dtype=float)
+    arr = _as_float(value, what, owner)
     if arr.ndim == 2 and 1 in arr.shape:
         arr = arr.reshape(-1)
     if arr.ndim != 1:
@@ -49,7 +56,7 @@ def _check_finite(arr: np.ndarray, what: str, owner: str) -> None:
 def _weighted(M: np.ndarray, m: np.ndarray, weight, what: str, owner: str):
     if weight is None:
         return M, m
-    w = np.asarray(weight, dtype=float)
+    w = _as_float(weight, what, owner)
     rows = M.shape[0]
     if w.ndim == 0:
         w = np.full(rows, float(w))
@@ -59,6 +66,8 @@ def _weighted(M: np.ndarray, m: np.ndarray, weight, what: str, owner: str):
                 f"{owner}: {what} has {w.shape[0]} weights for {rows} rows"
             )
         _check_finite(w, what, owner)
+        if (w < 0).any():
+            raise ConfigurationError(f"{owner}: {what} has negative weights (they would flip rows)")
         return M * w[:, None], m * w
     if w.shape != (rows, rows):
         raise InputShapeError(f"{owner}: {what} must be ({rows},) or ({rows}, {rows}), got {w.shape}")

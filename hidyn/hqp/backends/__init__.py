@@ -15,7 +15,7 @@ from hidyn.hqp.backends.base import QPBackend, QPResult, QPStatus
 #: name -> (module, class, pip requirement that brings it)
 BACKENDS: dict[str, tuple[str, str, str]] = {
     "daqp": ("hidyn.hqp.backends.daqp_backend", "DaqpBackend", "daqp"),
-    "proxqp": ("hidyn.hqp.backends.proxqp_backend", "ProxqpBackend", "proxsuite  (or: pip install 'hidyn[proxqp]')"),
+    "proxqp": ("hidyn.hqp.backends.proxqp_backend", "ProxqpBackend", "proxsuite"),
     "quadprog": ("hidyn.hqp.backends.quadprog_backend", "QuadprogBackend", "quadprog  (or: pip install 'hidyn[quadprog]')"),
 }
 

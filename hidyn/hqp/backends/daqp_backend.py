@@ -33,7 +33,7 @@ class DaqpBackend(QPBackend):
 
     def __init__(self, eps_prox: float = 1e-2, **settings) -> None:
         self.eps_prox = float(eps_prox)
-        self.settings = {"primal_tol": 1e-9, "dual_tol": 1e-12, "iter_limit": 1000, "eta_prox": 1e-12}
+        self.settings = {"primal_tol": 1e-9, "dual_tol": 1e-12, "iter_limit": 5000, "eta_prox": 1e-12}
         self.settings.update(settings)
 
     def solve(self, H, f, G, upper, warm_active=None, singular=False) -> QPResult:
