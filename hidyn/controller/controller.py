@@ -19,7 +19,7 @@ from hidyn.hqp import HierarchicalSolver, HierarchySolution
 from hidyn.model.robots import Robot
 from hidyn.model.state import RobotState
 from hidyn.tasks.layout import Formulation, VariableLayout
-from hidyn.tasks.motion import FrameTask
+from hidyn.tasks.motion import CoMTask, FrameTask, MomentumTask
 from hidyn.controller.stack import Stack
 
 
@@ -32,13 +32,15 @@ class SafetyConfig:
         damping: [N m s/rad] joint damping gain of the fallback mode after that.
         max_unit_quaternion_error: tolerated | ||quat|| - 1 | of the base orientation.
         min_solved_levels: the command is used only if at least this many leading levels
-            were solved (1 = physics must hold).
+            were solved. None (default): every level up to the one holding the balance task
+            (momentum or CoM), since a command that only satisfies physics does not hold the
+            robot up; 1 = physics alone is enough.
     """
 
     hold_ticks: int = 5
     damping: float = 5.0
     max_unit_quaternion_error: float = 1e-3
-    min_solved_levels: int = 1
+    min_solved_levels: int | None = None
 
 
 @dataclass
@@ -176,7 +178,7 @@ class Controller:
         except HidynError as e:
             return self._fallback(f"{type(e).__name__}: {e}", v, t0)
         solved = sol.num_solved_levels
-        if solved < min(self.safety.min_solved_levels, len(sol.levels)):
+        if solved < min(self._required_levels(), len(sol.levels)):
             failed = sol.levels[solved]
             return self._fallback(f"level {solved + 1} ({failed.name}) {failed.status.value}: "
                                   f"{failed.message}", v, t0, sol)
@@ -211,6 +213,14 @@ class Controller:
         return np.array([-m[1] / f[2], m[0] / f[2]])
 
     # --------------------------------------------------------------- internals
+    def _required_levels(self) -> int:
+        if self.safety.min_solved_levels is not None:
+            return self.safety.min_solved_levels
+        for rank, group in enumerate(self.stack.priorities(), start=1):
+            if any(isinstance(t, (MomentumTask, CoMTask)) for t in group):
+                return rank
+        return 1
+
     def _check_input(self, q, v) -> str:
         model = self.robot.model
         try:
