@@ -39,6 +39,8 @@ class StackGains:
         momentum_P: [1/s^2] on ``m (x_des - x_G)`` (Eq. 17).
         momentum_D_linear, momentum_D_angular: [1/s] on the momentum error (Eq. 17).
         com_P, com_D: CoM PD [1/s^2], [1/s] (Table III, force form Eq. 19).
+        com_I, momentum_I: integral gains [1/s^3] on the CoM error of the CoM and momentum
+            tasks (0 = the paper's PD); they remove the sag that unmodelled mass causes.
         posture_P, posture_D: joint posture PD [1/s^2], [1/s].
         base_orientation_P, base_orientation_D: base orientation PD in the posture task.
         swing_P, swing_D: swing-foot Cartesian PD [1/s^2], [1/s].
@@ -56,6 +58,8 @@ class StackGains:
     momentum_D_angular: float = 8.0
     com_P: float = 60.0
     com_D: float = 15.0
+    com_I: float = 150.0
+    momentum_I: float = 100.0
     posture_P: float = 40.0
     posture_D: float = 10.0
     base_orientation_P: float = 40.0
@@ -101,7 +105,7 @@ def _posture(robot: Robot, gains: StackGains, include_base: bool = True) -> Post
 
 def _momentum(gains: StackGains, mode: str = "kinematic") -> MomentumTask:
     D = np.r_[np.full(3, gains.momentum_D_linear), np.full(3, gains.momentum_D_angular)]
-    return MomentumTask(P=gains.momentum_P, D=D, mode=mode)  # type: ignore[arg-type]
+    return MomentumTask(P=gains.momentum_P, D=D, mode=mode, I=gains.momentum_I)  # type: ignore[arg-type]
 
 
 def table2_balance(robot: Robot, gains: StackGains = StackGains()) -> Stack:
@@ -131,7 +135,7 @@ def table3_tracking(robot: Robot, gains: StackGains = StackGains()) -> Stack:
     _physics(stack, robot, gains)
     _contact_tasks(stack, robot, gains, 2)
     _joint_limits(stack, robot, gains, 2)
-    stack.add(CoMTask(P=gains.com_P, D=gains.com_D, mode="force"), 3)
+    stack.add(CoMTask(P=gains.com_P, D=gains.com_D, mode="force", I=gains.com_I), 3)
     stack.add(_posture(robot, gains), 4)
     stack.add(ForceRegularizer(), 5)
     return stack
@@ -174,7 +178,7 @@ def table1_stepping(robot: Robot, gains: StackGains = StackGains(),
     _physics(stack, robot, gains)
     _contact_tasks(stack, robot, gains, 1)
     _joint_limits(stack, robot, gains, 2)
-    stack.add(CoMTask(P=gains.com_P, D=gains.com_D, mode="kinematic"), 3)
+    stack.add(CoMTask(P=gains.com_P, D=gains.com_D, mode="kinematic", I=gains.com_I), 3)
     if swing is not None:
         stack.add(FrameTask(robot.contact(swing).frame, P=gains.swing_P, D=gains.swing_D,
                             name="swing_foot"), 3)

@@ -44,7 +44,7 @@ def sole_margin(cop: np.ndarray, length: float, width: float) -> float:
 def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
                     disturbance_end: float | None = None, switch_times: tuple[float, ...] = (),
                     tracking_window: tuple[float, float] | None = None,
-                    settle_threshold: float = 0.005) -> dict:
+                    settle_threshold: float = 0.01) -> dict:
     """The metrics of metrics.json (see ``hidyn run --help``).
 
     Args:

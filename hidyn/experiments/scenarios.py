@@ -205,19 +205,24 @@ def track(opts: ScenarioOptions) -> ScenarioResult:
     loop = make_loop(opts, SCENARIOS["track"].stack)
     base = loop.com_offset.copy()
     w = 2 * np.pi * freq
-    t_start = 1.0
+    t_start, ramp_time = 1.0, 1.0
+    amplitude = np.array([ax, 0.0, az])
+
+    def position(s: float) -> np.ndarray:
+        # the amplitude fades in smoothly (C1) over ramp_time so the start is not a jump
+        x = min(max(s / ramp_time, 0.0), 1.0)
+        ramp = x * x * (3.0 - 2.0 * x)
+        return base + amplitude * ramp * np.sin(w * max(s, 0.0))
 
     def reference(lp: ClosedLoop, t: float) -> None:
-        s = max(t - t_start, 0.0)
-        ramp = min(s / 1.0, 1.0)  # fade the amplitude in over 1 s so the start is smooth
-        amp = np.array([ax, 0.0, az]) * ramp
-        lp.set_com_target(base + amp * np.sin(w * s), amp * w * np.cos(w * s),
-                          -amp * w * w * np.sin(w * s))
+        s, h = t - t_start, 1e-4
+        p0, pp, pm = position(s), position(s + h), position(s - h)
+        lp.set_com_target(p0, (pp - pm) / (2 * h), (pp - 2 * p0 + pm) / (h * h))
 
     loop.on_tick.append(reference)
     duration = opts.duration or SCENARIOS["track"].default_duration
     fell, reason = run_phases(loop, duration)
-    metrics = compute_metrics(loop, fell, reason, tracking_window=(t_start + 1.0, duration))
+    metrics = compute_metrics(loop, fell, reason, tracking_window=(t_start + ramp_time, duration))
     metrics.update(variant=variant, frequency_hz=freq, amplitude_m=[ax, 0.0, az],
                    paper_com_rmse_m=paper_rmse)
     return ScenarioResult("track", opts, metrics, loop, {"tracking": (t_start, duration)})

@@ -90,9 +90,9 @@ class SarcosParameters:
     arm_velocity_limit: float = 8.0
     joint_damping: float = 0.0
     joint_armature: float = 0.0
-    reference_hip_fe: float = -0.45
-    reference_knee: float = 0.9
-    reference_ankle_fe: float = -0.45
+    reference_hip_fe: float = -0.6
+    reference_knee: float = 1.2
+    reference_ankle_fe: float = -0.6
 
     def __post_init__(self) -> None:
         if self.ankle_height <= 2.0 * self.sole_thickness:
@@ -484,7 +484,7 @@ def sarcos_description(
 def reference_joint_positions(
     parameters: SarcosParameters | None = None, *, full: bool = False
 ) -> dict[str, float]:
-    """The standing posture [rad]: knees bent by 0.9 rad (room for the paper's 6 cm vertical CoM
+    """The standing posture [rad]: knees bent by 1.2 rad (room for the paper's 6 cm vertical CoM
     tracking, Sect. IV-C), soles parallel to the pelvis.
 
     Joints not listed are 0.

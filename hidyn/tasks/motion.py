@@ -63,6 +63,29 @@ def momentum_rate_from_wrenches(
     return lam, gravity_wrench
 
 
+class _Integral:
+    """Clamped integral of a 3-D error, advanced once per compute: returns ``I * ∫ e dt``."""
+
+    def __init__(self, owner: str, gain: float | ArrayLike, limit: float, dt: float) -> None:
+        self.gain = check_gain(owner, "I", gain, 3)
+        if not (np.isfinite(limit) and limit >= 0):
+            raise ConfigurationError(f"task {owner!r}: integral_limit must be >= 0, got {limit}")
+        if not (np.isfinite(dt) and dt > 0):
+            raise ConfigurationError(f"task {owner!r}: dt must be > 0 [s], got {dt}")
+        self.limit, self.dt = float(limit), float(dt)
+        self.value = np.zeros(3)
+
+    def update(self, error: NDArray[np.float64]) -> NDArray[np.float64]:
+        if not self.gain.any():
+            return np.zeros(3)
+        self.value = np.clip(self.value + error * self.dt, -self.limit, self.limit)
+        return self.gain * self.value
+
+    def reset(self) -> None:
+        """Forget the accumulated error."""
+        self.value[:] = 0.0
+
+
 class MomentumTask(Task):
     """PD control of the centroidal momentum, Eq. 17, realised by Eq. 18 or Eq. 19.
 
@@ -95,12 +118,16 @@ class MomentumTask(Task):
         hdot_des: ArrayLike | None = None,
         name: str = "momentum",
         weight: float | ArrayLike = 1.0,
+        I: float | ArrayLike = 0.0,  # noqa: E741
+        integral_limit: float = 0.02,
+        dt: float = 0.001,
     ) -> None:
         super().__init__(name, weight)
         self.mode = mode
         self.components = components
         self.P = P  # type: ignore[assignment]
         self.D = D  # type: ignore[assignment]
+        self.integral = _Integral(self.name, I, integral_limit, dt)
         self._com_des: NDArray[np.float64] | None = None
         if com_des is not None:
             self.com_des = com_des  # type: ignore[assignment]
@@ -179,7 +206,8 @@ class MomentumTask(Task):
         if self._com_des is None:
             self._com_des = state.com.copy()
         hdot = self._D * (self._h_des - state.centroidal_momentum) + self._hdot_des
-        hdot[:3] += self._P * state.mass * (self._com_des - state.com)
+        error = self._com_des - state.com
+        hdot[:3] += state.mass * (self._P * error + self.integral.update(error))
         return hdot
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
@@ -213,6 +241,10 @@ class CoMTask(Task):
         com_des: desired CoM [m]; None: the CoM at the first compute.
         vcom_des: desired CoM velocity [m/s] (default 0).
         acom_des: feed-forward CoM acceleration [m/s²] (default 0).
+        I: integral gain [1/s³] on the CoM error (0: the paper's PD), which removes the steady
+            sag that unmodelled mass causes; the integral is clamped to ``integral_limit``.
+        integral_limit: bound on each component of the error integral [m s].
+        dt: control period [s] (the integral advances by dt at each compute).
         name: task name. weight: row weight.
     """
 
@@ -226,11 +258,15 @@ class CoMTask(Task):
         acom_des: ArrayLike | None = None,
         name: str = "com",
         weight: float | ArrayLike = 1.0,
+        I: float | ArrayLike = 0.0,  # noqa: E741
+        integral_limit: float = 0.02,
+        dt: float = 0.001,
     ) -> None:
         super().__init__(name, weight)
         self.mode = mode
         self.P = P  # type: ignore[assignment]
         self.D = D  # type: ignore[assignment]
+        self.integral = _Integral(self.name, I, integral_limit, dt)
         self._com_des: NDArray[np.float64] | None = None
         if com_des is not None:
             self.com_des = com_des  # type: ignore[assignment]
@@ -306,10 +342,12 @@ class CoMTask(Task):
         """``ẍ_ref`` [m/s²], ``(3,)``."""
         if self._com_des is None:
             self._com_des = state.com.copy()
+        error = self._com_des - state.com
         return (
             self._acom_des
             + self._D * (self._vcom_des - state.com_velocity)
-            + self._P * (self._com_des - state.com)
+            + self._P * error
+            + self.integral.update(error)
         )
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
