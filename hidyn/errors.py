@@ -56,15 +56,15 @@ class SimulationError(HidynError):
 
 
 __all__ = [
+    "BackendNotAvailableError",
+    "ConfigurationError",
+    "FrameNotFoundError",
     "HidynError",
     "InputShapeError",
-    "NonFiniteInputError",
-    "ConfigurationError",
-    "UnknownBackendError",
-    "BackendNotAvailableError",
-    "SolverError",
     "ModelError",
-    "FrameNotFoundError",
-    "StackError",
+    "NonFiniteInputError",
     "SimulationError",
+    "SolverError",
+    "StackError",
+    "UnknownBackendError",
 ]

@@ -15,7 +15,6 @@ from hidyn.experiments.scenarios import run_scenario
 from hidyn.experiments.video import (
     VideoRecorder,
     recorder_of,
-    recording,
     render_recording,
     render_video,
 )
@@ -26,8 +25,7 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 @pytest.fixture(scope="module")
 def push_result():
     """A short push run (push at 1.0-1.1 s), recorded for the video."""
-    with recording(fps=20):
-        return run_scenario("push", duration=1.5)
+    return run_scenario("push", duration=1.5, record_video=True)
 
 
 def check_png(path, min_size=(400, 250)) -> None:
@@ -129,7 +127,7 @@ def test_single_support_from_active_contacts():
 
 def test_video_renders_headless(push_result, tmp_path):
     recorder = recorder_of(push_result.loop)
-    assert recorder is not None and len(recorder) == pytest.approx(1.5 * 20, abs=2)
+    assert recorder is not None and len(recorder) == pytest.approx(1.5 * recorder.fps, abs=2)
     try:
         path = render_video(push_result, tmp_path / "video.mp4", fps=20, width=320, height=240)
     except SimulationError as e:  # pragma: no cover -- a machine without EGL or OSMesa

@@ -1,7 +1,17 @@
-"""Stacks of tasks by priority and the whole-body controller."""
+"""Stacks of tasks by priority, the whole-body controller, and the paper's baseline."""
 
-from hidyn.controller.controller import ControlOutput, Controller, SafetyConfig
+from hidyn.controller.baseline import BaselineController
+from hidyn.controller.controller import Controller, ControlOutput, SafetyConfig
 from hidyn.controller.stack import Stack
 from hidyn.controller.stacks import STACKS, StackGains, build_stack
 
-__all__ = ["ControlOutput", "Controller", "SafetyConfig", "STACKS", "Stack", "StackGains", "build_stack"]
+__all__ = [
+    "STACKS",
+    "BaselineController",
+    "ControlOutput",
+    "Controller",
+    "SafetyConfig",
+    "Stack",
+    "StackGains",
+    "build_stack",
+]

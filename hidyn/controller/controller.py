@@ -14,13 +14,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hidyn.controller.stack import Stack
 from hidyn.errors import ConfigurationError, HidynError
 from hidyn.hqp import HierarchicalSolver, HierarchySolution
 from hidyn.model.robots import Robot
 from hidyn.model.state import RobotState
 from hidyn.tasks.layout import Formulation, VariableLayout
 from hidyn.tasks.motion import CoMTask, FrameTask, MomentumTask
-from hidyn.controller.stack import Stack
 
 
 @dataclass(frozen=True)

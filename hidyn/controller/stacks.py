@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hidyn.controller.stack import Stack
 from hidyn.errors import StackError
 from hidyn.model.robots import Robot
 from hidyn.tasks import (
@@ -28,7 +29,6 @@ from hidyn.tasks import (
     PostureTask,
     TorqueLimits,
 )
-from hidyn.controller.stack import Stack
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
@@ -57,22 +56,22 @@ def run_command(args) -> int:
     opts = ScenarioOptions(robot=args.robot, controller=args.controller, conditions=args.conditions,
                            estimator=args.estimator, seed=args.seed, duration=args.duration,
                            impulse=args.impulse, direction=args.direction, point=args.point,
-                           formulation=args.formulation, variant=args.variant)
+                           formulation=args.formulation, variant=args.variant,
+                           record_video=args.video)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     result = run_scenario(args.scenario, opts)
     metrics = _jsonable(result.metrics)
     metrics["conditions_detail"] = result.loop.conditions.to_dict()
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    np.savez_compressed(out / "log.npz", **result.loop.log.arrays())
+    from hidyn.experiments.plots import extra_arrays
+
+    np.savez_compressed(out / "log.npz", **result.loop.log.arrays(), **extra_arrays(result))
     written = ["metrics.json", "log.npz"]
     if not args.no_plots:
-        try:
-            from hidyn.experiments.plots import plot_result
-        except ImportError:  # pragma: no cover
-            plot_result = None
-        if plot_result is not None:
-            written += [p.name for p in plot_result(result, out)]
+        from hidyn.experiments.plots import plot_result
+
+        written += [p.name for p in plot_result(result, out)]
     if args.video:
         from hidyn.experiments.video import render_video
 

@@ -211,7 +211,7 @@ class ClosedLoop:
     def run(self, duration: float, stop: Callable[[ClosedLoop], str] | None = None) -> str:
         """Run for ``duration`` [s]; returns a non-empty reason if ``stop`` ended it early."""
         start = time.perf_counter()
-        ticks = int(round(duration / self.dt))
+        ticks = round(duration / self.dt)
         reason = ""
         try:
             for _ in range(ticks):

@@ -44,13 +44,15 @@ def sole_margin(cop: np.ndarray, length: float, width: float) -> float:
 def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
                     disturbance_end: float | None = None, switch_times: tuple[float, ...] = (),
                     tracking_window: tuple[float, float] | None = None,
-                    settle_threshold: float = 0.01) -> dict:
+                    settle_threshold: float = 0.01, disturbance_start: float | None = None) -> dict:
     """The metrics of metrics.json (see ``hidyn run --help``).
 
     Args:
         loop: the finished closed loop.
         fell, fall_reason: outcome.
         disturbance_end: time [s] the last disturbance ended (for the recovery time).
+        disturbance_start: time [s] the disturbance began (default: the first push, else
+            ``disturbance_end``); the CoM over the 0.3 s before it is the reference.
         switch_times: contact-switch times [s] (for the torque jump).
         tracking_window: (t0, t1) [s] over which ``com_rmse_m`` is computed (default: all).
         settle_threshold: [m] CoM error under which the robot counts as recovered.
@@ -60,10 +62,13 @@ def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
     err = np.linalg.norm(a["com"] - a["com_des"], axis=1) if t.size else np.zeros(0)
     # deviation from the pre-disturbance CoM (the controller's steady offset is not a deviation)
     if disturbance_end is not None and t.size:
-        before = t < max(disturbance_end - 1e-9, t[0] + 1e-9)
         pushes = np.flatnonzero(np.linalg.norm(a["push_force"], axis=1) > 0)
-        t_start = t[pushes[0]] if pushes.size else disturbance_end
-        ref = a["com"][(t < t_start) & (t > t_start - 0.3)].mean(axis=0) if np.any((t < t_start) & (t > t_start - 0.3)) else a["com"][0]
+        if disturbance_start is not None:
+            t_start = disturbance_start
+        else:
+            t_start = t[pushes[0]] if pushes.size else disturbance_end
+        window = (t < t_start) & (t > t_start - 0.3)
+        ref = a["com"][window].mean(axis=0) if window.any() else a["com"][0]
         dev = np.linalg.norm(a["com"] - ref, axis=1)
         after = t >= t_start
         max_dev = float(dev[after].max()) if after.any() else 0.0

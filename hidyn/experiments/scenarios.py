@@ -35,6 +35,7 @@ class ScenarioOptions:
         point: push point: "pelvis", "left_hip", "right_hip", "left_knee", "right_knee".
         formulation: "reduced" or "full".
         variant: scenario-specific variant (e.g. the tracking sine, the board plane).
+        record_video: keep the plant states at 30 fps for :func:`hidyn.experiments.video.render_video`.
     """
 
     robot: str = "sarcos-lower-body"
@@ -48,6 +49,7 @@ class ScenarioOptions:
     point: str | None = None
     formulation: str = "reduced"
     variant: str | None = None
+    record_video: bool = False
 
     def make_conditions(self) -> Conditions:
         if self.conditions == "ideal":
@@ -142,6 +144,10 @@ def make_loop(opts: ScenarioOptions, stack: str, **kwargs) -> ClosedLoop:
     loop = ClosedLoop(opts.robot, opts.make_conditions(), controller=opts.controller, stack=stack,
                       formulation=opts.formulation, **kwargs)
     loop.reset()
+    if opts.record_video:
+        from hidyn.experiments.video import VideoRecorder
+
+        VideoRecorder.attach(loop).capture()
     return loop
 
 

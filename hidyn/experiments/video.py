@@ -4,7 +4,7 @@ The tick log keeps no MuJoCo state, so a run is filmed while it runs: a :class:`
 hooked into the loop stores the plant's ``qpos``, mocap poses and push forces at the video rate,
 and :func:`render_video` turns those states into an MP4 afterwards::
 
-    with recording(fps=30):                 # every loop reset inside gets a recorder
+    result = run_scenario("push", record_video=True)  # scenarios attach a recorder
         result = run_scenario("push")
     render_video(result, "out/video.mp4")
 
@@ -17,13 +17,12 @@ OSMesa, else a :class:`~hidyn.errors.SimulationError` that says what is missing.
 
 from __future__ import annotations
 
-import contextlib
+import dataclasses
 import os
 import subprocess
 import sys
 import tempfile
 import weakref
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -102,30 +101,13 @@ def recorder_of(loop) -> VideoRecorder | None:
     return _RECORDERS.get(loop)
 
 
-@contextlib.contextmanager
-def recording(fps: float = 30.0) -> Iterator[None]:
-    """Attach a :class:`VideoRecorder` to every loop reset inside the block."""
-    from hidyn.experiments.loop import ClosedLoop
-
-    original = ClosedLoop.reset
-
-    def reset_and_record(self) -> None:
-        original(self)
-        VideoRecorder.attach(self, fps).capture()
-
-    ClosedLoop.reset = reset_and_record  # type: ignore[method-assign]
-    try:
-        yield
-    finally:
-        ClosedLoop.reset = original  # type: ignore[method-assign]
-
-
 def render_video(result, path: str | Path, fps: float = 30.0, width: int = 640,
                  height: int = 480) -> Path:
     """Render a run to ``path`` (MP4; a GIF beside it if no ffmpeg) with a pelvis-tracking camera.
 
-    Uses the recorder attached to ``result.loop``; a run that was not recorded is run again,
-    identically (same options and seed), under :func:`recording`.
+    Uses the recorder attached to ``result.loop`` (scenarios attach one when run with
+    ``record_video=True``); a run that was not recorded is run again, identically (same
+    options and seed), with recording on.
 
     Args:
         result: a :class:`~hidyn.experiments.scenarios.ScenarioResult`.
@@ -144,8 +126,7 @@ def render_video(result, path: str | Path, fps: float = 30.0, width: int = 640,
     if recorder is None or len(recorder) == 0:
         from hidyn.experiments.scenarios import run_scenario
 
-        with recording(fps):
-            rerun = run_scenario(result.name, result.options)
+        rerun = run_scenario(result.name, dataclasses.replace(result.options, record_video=True))
         recorder = recorder_of(rerun.loop)
         if recorder is None:
             raise SimulationError(f"scenario {result.name!r} ran without a loop reset to record")

@@ -317,7 +317,6 @@ class HierarchicalSolver:
         """
         m = level.num_inequalities
         G_c = A_c @ ZQ if A_c.shape[0] else np.zeros((0, z))
-        r_c = r_c
         if G_c.shape[0]:
             # carried rows that the remaining freedom cannot change (e.g. a conflicting pair
             # fixed above, now ~1e-17 rows) hold at u = 0 already: leave them out of the QP

@@ -118,7 +118,7 @@ class MomentumTask(Task):
         hdot_des: ArrayLike | None = None,
         name: str = "momentum",
         weight: float | ArrayLike = 1.0,
-        I: float | ArrayLike = 0.0,  # noqa: E741
+        I: float | ArrayLike = 0.0,
         integral_limit: float = 0.02,
         dt: float = 0.001,
     ) -> None:
@@ -258,7 +258,7 @@ class CoMTask(Task):
         acom_des: ArrayLike | None = None,
         name: str = "com",
         weight: float | ArrayLike = 1.0,
-        I: float | ArrayLike = 0.0,  # noqa: E741
+        I: float | ArrayLike = 0.0,
         integral_limit: float = 0.02,
         dt: float = 0.001,
     ) -> None:
