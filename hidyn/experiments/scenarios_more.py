@@ -471,7 +471,8 @@ def single_support(opts: ScenarioOptions) -> ScenarioResult:
 def stepping(opts: ScenarioOptions) -> ScenarioResult:
     """One step of the right foot (Sect. IV-A), for the solve-time series of Fig. 3.
 
-    0-1.5 s CoM to the left sole; 1.5-2 s unload the right foot; 2 s remove its contact;
+    0-1.5 s CoM over the left sole (1 cm inwards); 1.5-2 s unload the right foot (swing task
+    added, parked) and centre the CoM on the sole; 2 s remove the right contact;
     2-3.2 s swing it 5 cm up and 10 cm forward and down (aiming 2 mm into the floor), re-add
     the contact when its F/T sensor reads a load (release the unloading, drop the swing task);
     then CoM back to the middle of the feet over 1.5 s.
@@ -482,35 +483,42 @@ def stepping(opts: ScenarioOptions) -> ScenarioResult:
     duration = opts.duration or SCENARIOS["stepping"].default_duration
     stance, swing = "left_foot", "right_foot"
     t_shift, t_switch, t_swing1 = 1.5, 2.0, 3.2
-    offset0 = loop.com_offset.copy()
-    shift = _sole_position(loop, stance) - loop.support_center()
-    shift[2] = 0.0
+    offset0 = loop.controller.state.com - _sole_position(loop, stance)
+    mid0 = loop.com_offset.copy()  # the CoM over the middle of the feet
+    inward = np.sign(_sole_position(loop, swing)[1] - _sole_position(loop, stance)[1]) * 0.01
+    over = np.array([offset0[0], inward, offset0[2]])
+    centred = np.array([offset0[0], 0.0, offset0[2]])
     step = np.array([0.10, 0.0, 0.0])
     lift = 0.05
     state: dict = {"phase": "double", "swing": None, "sole0": None, "t_touch": None,
-                   "back_from": None, "t_back": None}
+                   "back_from": None}
 
     def script(lp: ClosedLoop, t: float) -> None:
         phase = state["phase"]
         if phase == "double":
             s, ds, dds = min_jerk(t, 0.0, t_shift)
-            lp.set_com_target(offset0 + s * shift, ds * shift, dds * shift)
+            d = over - offset0
+            _com_over(lp, stance, offset0 + s * d, ds * d, dds * d)
             if t >= t_shift:
                 _unload(lp, swing)
+                state["swing"] = _add_swing_task(lp, swing, priority=3)
+                state["sole0"] = pin.SE3(state["swing"].target)
                 state["phase"] = "unload"
-        elif phase == "unload" and t >= t_switch:
-            _switch_contacts(lp, (stance,))
-            state["swing"] = _add_swing_task(lp, swing, priority=3)
-            state["sole0"] = pin.SE3(state["swing"].target)
-            state["phase"] = "swing"
+        elif phase == "unload":
+            s, ds, dds = min_jerk(t, t_shift, t_switch)
+            d = centred - over
+            _com_over(lp, stance, over + s * d, ds * d, dds * d)
+            if t >= t_switch:
+                _switch_contacts(lp, (stance,))
+                state["phase"] = "swing"
         if state["phase"] == "swing":
+            _com_over(lp, stance, centred)
             s, ds, dds = min_jerk(t, t_switch, t_swing1)
             # forward: minimum jerk; height: 16 s^2 (1 - s)^2 bump, landing 2 mm deep
             h = 16 * s**2 * (1 - s) ** 2
             dh = 32 * s * (1 - s) * (1 - 2 * s)
             ddh = 32 * (1 - 6 * s + 6 * s**2)
-            sink = -0.002 * s
-            z, dz = lift * h + sink, lift * dh * ds - 0.002 * ds
+            z, dz = lift * h - 0.002 * s, lift * dh * ds - 0.002 * ds
             ddz = lift * (ddh * ds**2 + dh * dds) - 0.002 * dds
             target = pin.SE3(state["sole0"])
             target.translation = state["sole0"].translation + s * step + np.array([0, 0, z])
@@ -518,7 +526,7 @@ def stepping(opts: ScenarioOptions) -> ScenarioResult:
             acc = np.r_[dds * step + np.array([0, 0, ddz]), np.zeros(3)]
             state["swing"].set_target(target, vel, acc)
             loaded = swing in (lp.log.cop_meas[-1] if lp.log.cop_meas else {})
-            if (t > 0.5 * (t_switch + t_swing1) and loaded) or t >= t_swing1 + 0.3:
+            if (t >= t_swing1 and loaded) or t >= t_swing1 + 0.3:
                 _remove_swing_task(lp)
                 _switch_contacts(lp, (stance, swing))
                 _release(lp, swing)
@@ -528,7 +536,7 @@ def stepping(opts: ScenarioOptions) -> ScenarioResult:
         if state["phase"] == "back":
             t0 = state["t_touch"] + 0.2
             s, ds, dds = min_jerk(t, t0, t0 + 1.5)
-            d = offset0 - state["back_from"]
+            d = mid0 - state["back_from"]
             lp.set_com_target(state["back_from"] + s * d, ds * d, dds * d)
 
     loop.on_tick.append(script)
