@@ -16,6 +16,7 @@ import pytest
 import hidyn.experiments.scenarios_more  # noqa: F401  (registers the scenarios)
 from hidyn.experiments.scenarios import ScenarioOptions, get_scenario, run_scenario
 
+
 def assert_stood(m: dict, slip: float = 0.01) -> None:
     assert not m["fell"], m["fall_reason"]
     assert m["mujoco_warnings"] == []

@@ -87,7 +87,7 @@ def _half_sine_push(loop: ClosedLoop, body: str, impulse: float, direction_deg: 
     """
     width = np.pi * impulse / (2.0 * peak)
     dt = loop.plant.config.physics_dt
-    n = max(1, min(segments, int(round(width / dt))))
+    n = max(1, min(segments, round(width / dt)))
     edges = start + width * np.arange(n + 1) / n
     u = np.array([np.cos(np.radians(direction_deg)), np.sin(np.radians(direction_deg)), 0.0])
     # each segment carries the impulse of its slice of the half sine
