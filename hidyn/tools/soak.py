@@ -1,0 +1,246 @@
+"""Soak run: long simulated standing with random pushes inside the envelope and random faults.
+
+Run: ``hidyn soak [--sim-time 3600] [--seed 0] [--segment 60] [--json]``
+(or ``python -m hidyn.tools.soak``).
+
+The run is a sequence of segments (default 60 s each) of the ``table2-balance`` stack on the
+Sarcos lower body under real conditions (noise, IMU-integration estimation, hydraulic lag,
+1-tick delay, CAD model error). Each segment draws its own faults (:mod:`hidyn.sim.faults`):
+the plant's masses x U(0.9, 1.04) (see MASS_RANGE), sometimes 2 extra ticks of delay, and at random times
+sensor dropouts (frozen or NaN), F/T spikes, IMU bias steps and a saturated joint; and pelvis
+pushes of 2-8 N s (over 0.1 s) in random horizontal directions every 3-6 s. A fall ends the
+segment early (and is counted); the next one starts standing.
+
+Reported: falls, ticks with a non-finite command, commands beyond the torque limits, deadline
+misses (controller cycles over 1 ms of wall time), cascades cut by the time budget, the max
+cycle time, the controller's modes, and the simulated/wall time ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from hidyn.hqp import LevelStatus
+from hidyn.sim.faults import (
+    FaultConfig,
+    ForceSpike,
+    ImuBiasStep,
+    SensorDropout,
+    TorqueSaturation,
+    apply_faults,
+)
+
+#: joints that may be saturated, with their low limit [N m]
+SATURABLE = {"left_hip_aa": 10.0, "right_hip_aa": 10.0, "left_hip_rot": 5.0,
+             "right_ankle_aa": 5.0, "left_ankle_fe": 30.0}
+
+
+#: plant mass factor range of the soak. Real conditions already add 2 kg (4 %) to the pelvis;
+#: a further +10 % makes the Sarcos lower body sag and fall within ~3 s of standing (measured),
+#: so the envelope the soak exercises is -10 % .. +4 % on top of the conditions' own error.
+MASS_RANGE = (0.9, 1.04)
+
+
+def random_faults(rng: np.random.Generator, duration: float, feet: list[str],
+                  rate: float = 1 / 10.0, mass_range: tuple[float, float] = MASS_RANGE) -> FaultConfig:
+    """Random faults over a segment of ``duration`` [s], about ``rate`` timed faults per second.
+
+    Args:
+        rng: the generator.
+        duration: [s].
+        feet: sole frames a F/T spike may hit.
+        rate: [1/s].
+        mass_range: (low, high) factor on the plant's masses.
+    """
+    count = int(rng.poisson(rate * duration))
+    dropouts, spikes, biases, saturations = [], [], [], []
+    for _ in range(count):
+        start = float(rng.uniform(1.0, max(duration - 0.5, 1.5)))
+        kind = int(rng.integers(0, 4))
+        if kind == 0:
+            dropouts.append(SensorDropout(start, int(rng.integers(1, 16)),
+                                          "freeze" if rng.random() < 0.5 else "nan"))
+        elif kind == 1:
+            force = (rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(-400, 400))
+            torque = tuple(rng.uniform(-15, 15, 3))
+            foot = None if rng.random() < 0.3 else feet[int(rng.integers(0, len(feet)))]
+            spikes.append(ForceSpike(start, int(rng.integers(1, 6)), force, torque, foot))
+        elif kind == 2:
+            biases.append(ImuBiasStep(start, tuple(rng.uniform(-0.01, 0.01, 3)),
+                                      tuple(rng.uniform(-0.1, 0.1, 3)), float(rng.uniform(1.0, 10.0))))
+        else:
+            joint = list(SATURABLE)[int(rng.integers(0, len(SATURABLE)))]
+            saturations.append(TorqueSaturation(joint, SATURABLE[joint], start, float(rng.uniform(0.5, 5.0))))
+    return FaultConfig(dropouts=tuple(dropouts), force_spikes=tuple(spikes), imu_bias_steps=tuple(biases),
+                       saturations=tuple(saturations),
+                       extra_delay_ticks=2 if rng.random() < 0.25 else 0,
+                       mass_scale=float(rng.uniform(*mass_range)))
+
+
+@dataclass
+class SoakReport:
+    """Figures of a soak run."""
+
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    seed: int = 0
+    segments: int = 0
+    falls: int = 0
+    fall_reasons: list[str] = field(default_factory=list)
+    pushes: int = 0
+    faults: int = 0
+    nan_commands: int = 0
+    torque_limit_violations: int = 0
+    deadline_misses: int = 0  # controller cycles over 1 ms
+    budget_cuts: int = 0  # cascades that returned DEADLINE levels
+    max_cycle_time_ms: float = 0.0
+    p99_cycle_time_ms: float = 0.0
+    median_cycle_time_ms: float = 0.0
+    modes: dict[str, int] = field(default_factory=dict)
+    guard_substituted_ticks: int = 0
+    exceptions: list[str] = field(default_factory=list)
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else 0.0
+
+
+def run_segment(report: SoakReport, rng: np.random.Generator, duration: float, seed: int,
+                time_budget_s: float | None, cycle_times: list[np.ndarray], verbose: bool) -> None:
+    """One segment: a fresh standing robot, its faults and pushes; adds to ``report``."""
+    from hidyn.experiments.metrics import detect_fall
+    from hidyn.experiments.scenarios import ScenarioOptions, make_loop, push_body
+
+    loop = make_loop(ScenarioOptions(seed=seed), "table2-balance")
+    faults = random_faults(rng, duration, [c.frame for c in loop.robot.contacts])
+    installed = apply_faults(loop, faults)
+    loop.controller.time_budget_s = time_budget_s
+    body = push_body(loop, "pelvis")
+    t, pushes, push_times = float(rng.uniform(1.0, 3.0)), 0, []
+    while t < duration - 0.2:
+        impulse, angle = float(rng.uniform(2.0, 8.0)), float(rng.uniform(0, 2 * np.pi))
+        force = impulse / 0.1 * np.array([np.cos(angle), np.sin(angle), 0.0])
+        loop.plant.apply_push(body, force, start=t, duration=0.1)
+        pushes += 1
+        push_times.append(t)
+        t += float(rng.uniform(3.0, 6.0))
+    cuts = [0]
+
+    def count_cuts(lp, _t) -> None:
+        out = lp.last_output
+        if out is not None and out.solution is not None and any(
+                lv.status is LevelStatus.DEADLINE for lv in out.solution.levels):
+            cuts[0] += 1
+
+    loop.on_tick.append(count_cuts)
+    try:
+        reason = loop.run(duration, stop=detect_fall)
+    except Exception as e:  # noqa: BLE001 - a soak reports whatever escapes, it must not die
+        reason = ""
+        report.exceptions.append(f"segment {report.segments}: {type(e).__name__}: {e}")
+    a = loop.log.arrays()
+    tau = a["tau_des"]
+    limits = np.asarray(loop.robot.torque_limits)
+    finite = np.isfinite(tau).all(axis=1) if tau.size else np.zeros(0, bool)
+    report.segments += 1
+    report.sim_time_s += float(a["t"].size * loop.dt)
+    report.wall_time_s += loop.wall_time
+    report.pushes += sum(1 for start in push_times if start < a["t"].size * loop.dt)
+    report.faults += len(faults.describe())
+    report.nan_commands += int(np.count_nonzero(~finite))
+    if tau.size:
+        report.torque_limit_violations += int(np.count_nonzero(
+            (np.abs(np.where(np.isfinite(tau), tau, 0.0)) > limits + 1e-6).any(axis=1)))
+    step = a["step_time"]
+    cycle_times.append(step)
+    report.deadline_misses += int(np.count_nonzero(step > 1e-3))
+    report.budget_cuts += cuts[0]
+    if step.size:
+        report.max_cycle_time_ms = max(report.max_cycle_time_ms, float(step.max() * 1e3))
+    for mode in set(loop.log.mode):
+        report.modes[mode] = report.modes.get(mode, 0) + loop.log.mode.count(mode)
+    if installed.guard is not None:
+        report.guard_substituted_ticks += installed.guard.substituted_ticks
+    if reason:
+        report.falls += 1
+        report.fall_reasons.append(f"segment {report.segments - 1} at {a['t'][-1]:.2f} s: {reason}"
+                                   f" (faults: {'; '.join(faults.describe())})")
+    if verbose:
+        print(f"segment {report.segments - 1}: {a['t'].size * loop.dt:.1f} s, {pushes} pushes, "
+              f"{'FELL: ' + reason if reason else 'stood'}; faults: {'; '.join(faults.describe())}",
+              file=sys.stderr, flush=True)
+
+
+def run(sim_time: float = 3600.0, seed: int = 0, segment: float = 60.0,
+        time_budget_s: float | None = None, verbose: bool = False) -> SoakReport:
+    """Soak for ``sim_time`` [s] of simulated time in segments of ``segment`` [s]."""
+    rng = np.random.default_rng(seed)
+    report = SoakReport(seed=seed)
+    cycle_times: list[np.ndarray] = []
+    k = 0
+    while report.sim_time_s < sim_time - 1e-9:
+        duration = min(segment, sim_time - report.sim_time_s)
+        run_segment(report, rng, max(duration, 1.0), seed + k, time_budget_s, cycle_times, verbose)
+        k += 1
+    if cycle_times:
+        all_times = np.concatenate(cycle_times) * 1e3
+        if all_times.size:
+            report.median_cycle_time_ms = float(np.median(all_times))
+            report.p99_cycle_time_ms = float(np.percentile(all_times, 99))
+    return report
+
+
+def format_report(r: SoakReport) -> str:
+    """The human-readable summary printed by ``hidyn soak``."""
+    ticks = sum(r.modes.values())
+    return "\n".join([
+        f"soak: {r.sim_time_s:.1f} s simulated in {r.wall_time_s:.1f} s wall "
+        f"(x{r.realtime_factor:.2f} real time; 1 h simulated takes {3600 / max(r.realtime_factor, 1e-9) / 3600:.2f} h), "
+        f"{r.segments} segments, seed {r.seed}",
+        f"  pushes {r.pushes} (2-8 N s at the pelvis), faults {r.faults}",
+        f"  falls                    {r.falls}",
+        f"  non-finite commands      {r.nan_commands}",
+        f"  beyond torque limits     {r.torque_limit_violations}",
+        f"  deadline misses (>1 ms)  {r.deadline_misses} of {ticks} cycles "
+        f"({100 * r.deadline_misses / max(ticks, 1):.2f} %)",
+        f"  cut by the time budget   {r.budget_cuts}",
+        f"  cycle time [ms]          median {r.median_cycle_time_ms:.3f}  p99 {r.p99_cycle_time_ms:.3f}"
+        f"  max {r.max_cycle_time_ms:.3f}",
+        f"  modes                    {dict(sorted(r.modes.items()))}",
+        f"  guard substitutions      {r.guard_substituted_ticks}",
+        f"  exceptions               {len(r.exceptions)}",
+    ] + [f"  fall: {reason}" for reason in r.fall_reasons] + [f"  exception: {e}" for e in r.exceptions])
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``hidyn soak``: returns 0 when nothing fell, went non-finite, or escaped; else 1."""
+    parser = argparse.ArgumentParser(prog="hidyn soak", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sim-time", type=float, default=3600.0, help="simulated time [s] (default 3600)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--segment", type=float, default=60.0, help="segment length [s] (default 60)")
+    parser.add_argument("--time-budget-ms", type=float, default=None,
+                        help="per-cycle budget of the cascade [ms] (default: none)")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    parser.add_argument("--verbose", action="store_true", help="one line per segment on stderr")
+    args = parser.parse_args(argv)
+    if args.sim_time <= 0 or args.segment < 1.0:
+        parser.error("--sim-time must be > 0 and --segment >= 1")
+    budget = None if args.time_budget_ms is None else args.time_budget_ms * 1e-3
+    report = run(args.sim_time, args.seed, args.segment, budget, args.verbose)
+    if args.json:
+        print(json.dumps({**asdict(report), "realtime_factor": report.realtime_factor}, indent=2))
+    else:
+        print(format_report(report))
+    bad = report.falls or report.nan_commands or report.torque_limit_violations or report.exceptions
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
