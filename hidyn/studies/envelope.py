@@ -1,0 +1,346 @@
+"""The balance envelope: largest survived push impulse per direction, next to the LIP bound.
+
+Capture-point bound (linear inverted pendulum, Pratt et al. 2006): with the CoM at height
+``z`` over the ground and ``omega = sqrt(g / z)``, the instantaneous capture point is
+``xi = x + v / omega``. An impulse ``J`` [N s] on the resting robot of mass ``m`` changes the
+CoM velocity by ``J / m``, so the robot can stop without stepping only while ``xi`` stays in
+the support polygon::
+
+    J_max(u) = m omega d(u)
+
+with ``d(u)`` the distance from the CoM ground projection to the polygon edge along the unit
+direction ``u``. The polygon is the convex hull of the sole corners of the active contacts.
+
+The measured envelope is a bisection on the impulse per direction; each bisection step is one
+independent episode (see :mod:`hidyn.studies.sweep`), so rounds of steps run in parallel over
+directions and controllers, and finished episodes are found again in the result store.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
+
+from hidyn.errors import ConfigurationError
+from hidyn.model.robots import Robot
+
+GRAVITY = 9.81  # [m/s^2]
+
+
+# ----------------------------------------------------------------- geometry
+def convex_hull(points: ArrayLike) -> NDArray[np.float64]:
+    """Convex hull of 2-D points, counter-clockwise, no repeated end point (monotone chain).
+
+    Raises:
+        ConfigurationError: fewer than 3 points not all on one line.
+    """
+    pts = np.unique(np.asarray(points, dtype=float)[:, :2], axis=0)
+    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
+
+    def cross(o, a, b) -> float:
+        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+    lower: list = []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(p)
+    upper: list = []
+    for p in pts[::-1]:
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(p)
+    hull = np.array(lower[:-1] + upper[:-1])
+    if hull.shape[0] < 3:
+        raise ConfigurationError(f"support polygon is degenerate: {pts.tolist()}")
+    return hull
+
+
+def exit_distance(point: ArrayLike, direction_deg: float, polygon: ArrayLike) -> float:
+    """Distance [m] from ``point`` along ``direction_deg`` to the edge of a convex polygon.
+
+    Args:
+        point: (2,) a point inside the polygon [m].
+        direction_deg: ray direction [deg], 0 = +x, 90 = +y.
+        polygon: (k, 2) vertices, counter-clockwise.
+
+    Returns:
+        The distance; 0 if the point is outside or on the edge.
+    """
+    p = np.asarray(point, dtype=float)[:2]
+    u = np.array([np.cos(np.radians(direction_deg)), np.sin(np.radians(direction_deg))])
+    poly = np.asarray(polygon, dtype=float)
+    best = np.inf
+    for k in range(poly.shape[0]):
+        a, b = poly[k], poly[(k + 1) % poly.shape[0]]
+        edge = b - a
+        normal = np.array([edge[1], -edge[0]])  # outward for a counter-clockwise polygon
+        inside = float(normal @ (a - p))  # >= 0 when p is on the inner side
+        if inside < 0:
+            return 0.0
+        rate = float(normal @ u)
+        if rate > 1e-12:
+            best = min(best, inside / rate)
+    return float(best)
+
+
+# -------------------------------------------------------------------- bound
+@dataclass(frozen=True)
+class LIPBound:
+    """Capture-point bound of a resting robot.
+
+    Attributes:
+        mass: [kg] total mass of the model.
+        com_height: [m] CoM height over the support.
+        com_xy: (2,) CoM ground projection [m].
+        polygon: (k, 2) support polygon, counter-clockwise [m].
+        gravity: [m/s^2].
+    """
+
+    mass: float
+    com_height: float
+    com_xy: tuple[float, float]
+    polygon: tuple[tuple[float, float], ...]
+    gravity: float = GRAVITY
+
+    def __post_init__(self) -> None:
+        if self.mass <= 0 or self.com_height <= 0 or self.gravity <= 0:
+            raise ConfigurationError(f"LIP bound needs mass, CoM height and gravity > 0, got "
+                                     f"{self.mass}, {self.com_height}, {self.gravity}")
+
+    @property
+    def omega(self) -> float:
+        """LIP natural frequency sqrt(g / z) [1/s]."""
+        return float(np.sqrt(self.gravity / self.com_height))
+
+    def distance(self, direction_deg: float) -> float:
+        """d(u) [m]: CoM projection to the polygon edge along the direction."""
+        return exit_distance(self.com_xy, direction_deg, self.polygon)
+
+    def impulse(self, direction_deg: float) -> float:
+        """J_max = m omega d(u) [N s]."""
+        return self.mass * self.omega * self.distance(direction_deg)
+
+
+def capture_point_bound(mass: float, com_height: float, com_xy: ArrayLike,
+                        polygon: ArrayLike, direction_deg: float,
+                        gravity: float = GRAVITY) -> float:
+    """J_max [N s] = m sqrt(g / z) d(direction) for a CoM at rest (see the module doc)."""
+    poly = tuple(map(tuple, convex_hull(polygon)))
+    xy = np.asarray(com_xy, dtype=float)
+    return LIPBound(float(mass), float(com_height), (float(xy[0]), float(xy[1])), poly,
+                    gravity).impulse(direction_deg)
+
+
+def support_polygon(robot: Robot, q: ArrayLike, contacts: Sequence[str]) -> NDArray[np.float64]:
+    """Convex hull (k, 2) of the sole corners of ``contacts`` at configuration ``q`` [m]."""
+    model = robot.model
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, np.asarray(q, dtype=float))
+    corners = []
+    for name in contacts:
+        c = robot.contact(name)
+        oMf = data.oMf[model.getFrameId(c.frame)]
+        corners.extend((oMf.rotation @ p + oMf.translation) for p in c.corners())
+    return convex_hull(np.array(corners))
+
+
+def model_bound(robot: Robot, support: str = "double", q: ArrayLike | None = None,
+                stance: str = "left_foot") -> LIPBound:
+    """The LIP bound of the robot model in its reference posture.
+
+    Args:
+        robot: the controller's model (mass from it, not from the plant).
+        support: "double" (both soles; CoM where the reference posture puts it) or "single"
+            (the ``stance`` sole; CoM over the sole centre laterally, as the single-support
+            scenario places it, at the reference fore-aft offset).
+        q: configuration (default: the robot's reference posture).
+
+    Raises:
+        ConfigurationError: unknown support.
+    """
+    q = np.asarray(robot.reference_q if q is None else q, dtype=float)
+    model = robot.model
+    data = model.createData()
+    com = pin.centerOfMass(model, data, q)
+    pin.framesForwardKinematics(model, data, q)
+    if support == "double":
+        contacts = [c.name for c in robot.contacts]
+    elif support == "single":
+        contacts = [stance]
+    else:
+        raise ConfigurationError(f"support must be 'double' or 'single', got {support!r}")
+    soles = [data.oMf[model.getFrameId(robot.contact(c).frame)].translation for c in contacts]
+    ground = float(np.mean([s[2] for s in soles]))
+    xy = com[:2].copy()
+    if support == "single":
+        xy[1] = soles[0][1]
+    poly = support_polygon(robot, q, contacts)
+    return LIPBound(float(robot.total_mass), float(com[2] - ground), (float(xy[0]), float(xy[1])),
+                    tuple(map(tuple, poly)))
+
+
+def directions(n: int) -> list[float]:
+    """``n`` directions [deg] evenly spaced from 0 (forward), counter-clockwise."""
+    if n < 1:
+        raise ConfigurationError(f"need at least one direction, got {n}")
+    return [float(360.0 * k / n) for k in range(n)]
+
+
+# ---------------------------------------------------------------- bisection
+@dataclass(frozen=True)
+class Bisection:
+    """Bisection of the largest survived impulse on [lo, hi] [N s] in ``steps`` steps."""
+
+    lo: float = 0.0
+    hi: float = 40.0
+    steps: int = 6
+
+    def trials(self, outcomes: Sequence[bool]) -> tuple[list[float], float, float]:
+        """Impulses tested given the survival ``outcomes`` so far, and the bracket.
+
+        Returns:
+            (impulses tested or to test next, lo, hi): the list has one more entry than
+            ``outcomes`` while steps remain; ``lo`` is the largest impulse known survived.
+        """
+        lo, hi = self.lo, self.hi
+        tested = []
+        for k in range(self.steps):
+            mid = 0.5 * (lo + hi)
+            tested.append(round(mid, 6))
+            if k >= len(outcomes):
+                break
+            if outcomes[k]:
+                lo = mid
+            else:
+                hi = mid
+        return tested, lo, hi
+
+
+# ----------------------------------------------------------------- envelope
+@dataclass(frozen=True)
+class EnvelopeConfig:
+    """What an envelope run measures.
+
+    Attributes:
+        controllers: controller keys (see :data:`hidyn.studies.sweep.CONTROLLERS`).
+        support: "double" or "single".
+        n_directions: directions evenly spaced from 0 (forward).
+        bisection: impulse bracket and steps.
+        duration: simulated time of each episode [s] (None: 3 s double, 7 s single).
+        point: push point.
+        seed: sensor-noise seed.
+        robot: robot name.
+    """
+
+    controllers: tuple[str, ...] = ("hidyn", "baseline", "tsid-like")
+    support: str = "double"
+    n_directions: int = 8
+    bisection: Bisection = Bisection(0.0, 60.0, 6)
+    duration: float | None = None
+    point: str = "pelvis"
+    seed: int = 0
+    robot: str = "sarcos-lower-body"
+
+    @classmethod
+    def quick(cls, **overrides) -> EnvelopeConfig:
+        """4 directions, 3 bisection steps, short runs."""
+        base = cls(n_directions=4, bisection=Bisection(0.0, 60.0, 3))
+        base = dataclasses.replace(base, **overrides)
+        if base.duration is None:
+            base = dataclasses.replace(base, duration=2.0 if base.support == "double" else 6.0)
+        return base
+
+    @property
+    def episode_duration(self) -> float:
+        if self.duration is not None:
+            return self.duration
+        return 3.0 if self.support == "double" else 7.0
+
+
+def _episode(cfg: EnvelopeConfig, controller: str, direction: float, impulse: float):
+    from hidyn.studies.sweep import Episode
+
+    return Episode(sweep="envelope", controller=controller, support=cfg.support,
+                   direction_deg=direction, impulse_ns=impulse, point=cfg.point, seed=cfg.seed,
+                   duration=cfg.episode_duration, robot=cfg.robot)
+
+
+def _chain(cfg: EnvelopeConfig, controller: str, direction: float, done: dict):
+    """Replay one bisection chain from stored results: (outcomes, next episode or None)."""
+    outcomes: list[bool] = []
+    while True:
+        tested, _, _ = cfg.bisection.trials(outcomes)
+        if len(tested) == len(outcomes):
+            return outcomes, None
+        episode = _episode(cfg, controller, direction, tested[len(outcomes)])
+        row = done.get(episode.id)
+        if row is None:
+            return outcomes, episode
+        outcomes.append(not row["fell"] and not row["error"])
+
+
+def run_envelope(cfg: EnvelopeConfig, store, backend, progress: bool = True) -> list[dict]:
+    """Bisect the envelope of every controller, rounds of one episode per chain.
+
+    Args:
+        cfg: what to measure.
+        store: :class:`hidyn.studies.sweep.ResultStore` (finished episodes are reused).
+        backend: :class:`hidyn.studies.sweep.Backend`.
+
+    Returns:
+        One entry per (controller, direction): controller, support, direction_deg,
+        max_impulse_ns (largest survived), bracket_ns, bound_ns, ratio_to_bound, tested.
+    """
+    from hidyn.model.robots import load_robot
+    from hidyn.studies.sweep import controller_label, run_episodes
+
+    dirs = directions(cfg.n_directions)
+    chains = [(c, d) for c in cfg.controllers for d in dirs]
+    for rnd in range(cfg.bisection.steps):
+        done = store.by_id()
+        todo = [e for c, d in chains if (e := _chain(cfg, c, d, done)[1]) is not None]
+        if not todo:
+            break
+        run_episodes(todo, store, backend, progress=progress,
+                     desc=f"envelope round {rnd + 1}/{cfg.bisection.steps}")
+    bound = model_bound(load_robot(cfg.robot), cfg.support)
+    done = store.by_id()
+    out = []
+    for c, d in chains:
+        outcomes, _ = _chain(cfg, c, d, done)
+        tested, lo, hi = cfg.bisection.trials(outcomes)
+        j_bound = bound.impulse(d)
+        out.append({"controller": c, "controller_label": controller_label(c),
+                    "support": cfg.support, "direction_deg": d, "max_impulse_ns": lo,
+                    "bracket_ns": [lo, hi], "bound_ns": j_bound,
+                    "ratio_to_bound": lo / j_bound if j_bound > 0 else None,
+                    "tested": [{"impulse_ns": j, "survived": s} for j, s in zip(tested, outcomes)]})
+    return out
+
+
+def envelope_document(entries: list[dict], cfg: EnvelopeConfig,
+                      previous: dict | None = None) -> dict:
+    """envelope.json: the entries (merged over earlier runs by controller, support and
+    direction) and the bound's model quantities."""
+    from hidyn.model.robots import load_robot
+
+    merged = {(e["controller"], e["support"], e["direction_deg"]): e
+              for e in (previous or {}).get("directions", [])}
+    merged.update({(e["controller"], e["support"], e["direction_deg"]): e for e in entries})
+    bounds = dict((previous or {}).get("bounds", {}))
+    b = model_bound(load_robot(cfg.robot), cfg.support)
+    bounds[cfg.support] = {"mass_kg": b.mass, "com_height_m": b.com_height, "omega_1_s": b.omega,
+                           "com_xy_m": list(b.com_xy), "polygon_m": [list(p) for p in b.polygon],
+                           "formula": "J_max = m sqrt(g / z_com) d(direction)"}
+    return {"robot": cfg.robot, "point": cfg.point, "seed": cfg.seed,
+            "bisection": {"lo_ns": cfg.bisection.lo, "hi_ns": cfg.bisection.hi,
+                          "steps": cfg.bisection.steps},
+            "bounds": bounds,
+            "directions": sorted(merged.values(), key=lambda e: (e["support"], e["controller"],
+                                                                 e["direction_deg"]))}

@@ -1,0 +1,253 @@
+"""Fig. 3 again: per-cycle solve time of the Table I stepping motion, reduced vs full.
+
+The closed loop runs the ``stepping`` scenario's motion on ``sarcos-full`` with the reduced
+formulation (Sect. II-C) driving the robot. At every tick a second controller in the full
+formulation (Eq. 12 kept as an equality, 25 more rows and variables on the Sarcos) solves the
+very same problem: the same estimated (q, v), the same contact set and a copy of the same task
+stack with the same targets. Its command is not applied, so both series are timed on one state
+sequence. The plot follows Fig. 3: single-support intervals shaded, the maxima as dotted lines.
+
+The stepping script itself is the one of :func:`hidyn.experiments.scenarios_more.stepping`,
+driven here step by step (the scenario runs its loop to the end, with no place for a second
+controller), through the same public pieces: the force regulariser's ``unload``,
+``set_active_contacts`` and a swing-foot :class:`~hidyn.tasks.FrameTask`.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from hidyn.controller import Controller
+from hidyn.controller.stacks import StackGains
+from hidyn.experiments.loop import ClosedLoop
+from hidyn.experiments.metrics import detect_fall
+from hidyn.sim import Conditions
+from hidyn.tasks import FrameTask
+
+
+@dataclass
+class Fig3Result:
+    """Per-tick solve times [s] of both formulations on the same states."""
+
+    t: np.ndarray
+    reduced_solve: np.ndarray
+    full_solve: np.ndarray
+    reduced_total: np.ndarray
+    full_total: np.ndarray
+    reduced_cpu: np.ndarray
+    full_cpu: np.ndarray
+    single_support: list[tuple[float, float]] = field(default_factory=list)
+    fell: bool = False
+    fall_reason: str = ""
+    variables: dict = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        """Medians, p99s and maxima [ms] and the full/reduced ratios."""
+        out: dict = {"ticks": int(self.t.size), "fell": self.fell, "fall_reason": self.fall_reason,
+                     "single_support_s": [list(iv) for iv in self.single_support],
+                     "variables": self.variables}
+        for name, x in (("reduced_solve", self.reduced_solve), ("full_solve", self.full_solve),
+                        ("reduced_total", self.reduced_total), ("full_total", self.full_total),
+                        ("reduced_cpu", self.reduced_cpu), ("full_cpu", self.full_cpu)):
+            out[f"{name}_ms"] = {"median": float(np.median(x) * 1e3),
+                                 "p99": float(np.percentile(x, 99) * 1e3),
+                                 "max": float(x.max() * 1e3)}
+        for stat in ("median", "p99", "max"):
+            out[f"ratio_full_over_reduced_{stat}"] = (out["full_solve_ms"][stat]
+                                                       / out["reduced_solve_ms"][stat])
+            out[f"cpu_ratio_full_over_reduced_{stat}"] = (out["full_cpu_ms"][stat]
+                                                           / out["reduced_cpu_ms"][stat])
+        out["reduction_of_max_percent"] = 100.0 * (1 - 1 / out["ratio_full_over_reduced_max"])
+        out["cpu_reduction_of_max_percent"] = 100.0 * (1 - 1 / out["cpu_ratio_full_over_reduced_max"])
+        return out
+
+
+def _min_jerk(t: float, t0: float, t1: float) -> tuple[float, float, float]:
+    from hidyn.experiments.scenarios_more import min_jerk
+
+    return min_jerk(t, t0, t1)
+
+
+class _SteppingScript:
+    """The stepping scenario's timeline (see :func:`hidyn.experiments.scenarios_more.stepping`)."""
+
+    def __init__(self, loop: ClosedLoop, stance: str = "left_foot", swing: str = "right_foot") -> None:
+        self.loop, self.stance, self.swing = loop, stance, swing
+        self.t_shift, self.t_switch, self.t_swing1 = 1.5, 2.0, 3.2
+        self.offset0 = loop.controller.state.com - self._sole(stance)
+        self.mid0 = loop.com_offset.copy()
+        inward = np.sign(self._sole(swing)[1] - self._sole(stance)[1]) * 0.01
+        self.over = np.array([self.offset0[0], inward, self.offset0[2]])
+        self.centred = np.array([self.offset0[0], 0.0, self.offset0[2]])
+        self.phase = "double"
+        self.swing_task: FrameTask | None = None
+        self.sole0: pin.SE3 | None = None
+        self.t_touch: float | None = None
+        self.back_from: np.ndarray | None = None
+
+    def _sole(self, contact: str) -> np.ndarray:
+        state = self.loop.controller.state
+        return state.frame_placement(state.contact_frame(contact)).translation.copy()
+
+    def _com_over(self, offset, vel=None, acc=None) -> None:
+        target = self._sole(self.stance) + offset
+        self.loop.set_com_target(target - self.loop.support_center(), vel, acc)
+
+    def _switch(self, contacts: tuple[str, ...]) -> None:
+        target = self.loop.support_center() + self.loop.com_offset
+        self.loop.controller.set_active_contacts(contacts)
+        self.loop.com_offset = target - self.loop.support_center()
+
+    def __call__(self, lp: ClosedLoop, t: float) -> None:
+        stack = lp.stack
+        if self.phase == "double":
+            s, ds, dds = _min_jerk(t, 0.0, self.t_shift)
+            d = self.over - self.offset0
+            self._com_over(self.offset0 + s * d, ds * d, dds * d)
+            if t >= self.t_shift:
+                stack.task("force_regularizer").unload(self.swing)  # type: ignore[attr-defined]
+                gains = StackGains()
+                task = FrameTask(lp.robot.contact(self.swing).frame, P=gains.swing_P,
+                                 D=gains.swing_D, name="swing_foot")
+                stack.add(task, 3)
+                state = lp.controller.state
+                task.set_target(pin.SE3(state.frame_placement(task.frame)))
+                self.swing_task, self.sole0 = task, pin.SE3(task.target)
+                self.phase = "unload"
+        elif self.phase == "unload":
+            s, ds, dds = _min_jerk(t, self.t_shift, self.t_switch)
+            d = self.centred - self.over
+            self._com_over(self.over + s * d, ds * d, dds * d)
+            if t >= self.t_switch:
+                self._switch((self.stance,))
+                self.phase = "swing"
+        if self.phase == "swing":
+            self._com_over(self.centred)
+            s, ds, dds = _min_jerk(t, self.t_switch, self.t_swing1)
+            step, lift = np.array([0.10, 0.0, 0.0]), 0.05
+            h = 16 * s**2 * (1 - s) ** 2
+            dh = 32 * s * (1 - s) * (1 - 2 * s)
+            ddh = 32 * (1 - 6 * s + 6 * s**2)
+            z, dz = lift * h - 0.002 * s, lift * dh * ds - 0.002 * ds
+            ddz = lift * (ddh * ds**2 + dh * dds) - 0.002 * dds
+            target = pin.SE3(self.sole0)
+            target.translation = self.sole0.translation + s * step + np.array([0, 0, z])
+            self.swing_task.set_target(target, np.r_[ds * step + np.array([0, 0, dz]), np.zeros(3)],
+                                       np.r_[dds * step + np.array([0, 0, ddz]), np.zeros(3)])
+            loaded = self.swing in (lp.log.cop_meas[-1] if lp.log.cop_meas else {})
+            if (t >= self.t_swing1 and loaded) or t >= self.t_swing1 + 0.3:
+                stack.remove("swing_foot")
+                self._switch((self.stance, self.swing))
+                stack.task("force_regularizer").release(self.swing)  # type: ignore[attr-defined]
+                self.t_touch, self.back_from = t, lp.com_offset.copy()
+                self.phase = "back"
+        if self.phase == "back":
+            t0 = self.t_touch + 0.2
+            s, ds, dds = _min_jerk(t, t0, t0 + 1.5)
+            d = self.mid0 - self.back_from
+            lp.set_com_target(self.back_from + s * d, ds * d, dds * d)
+
+
+class _Shadow:
+    """At the start of tick k+1, solve tick k's problem again in one formulation (not applied).
+
+    The driving controller's state holds tick k's estimate (q, v) and its stack tick k's
+    targets; the shadow gets a deep copy of that stack (so integral terms are not advanced
+    twice) and the same contact set, and keeps its own warm start. Two shadows, reduced and
+    full, make the comparison symmetric. Besides the solve time the controller reports
+    (wall clock), the whole step is timed in thread CPU time, which a busy machine's
+    preemptions do not inflate.
+    """
+
+    def __init__(self, loop: ClosedLoop, formulation: str) -> None:
+        self.loop = loop
+        self.ctrl = Controller(loop.robot, copy.deepcopy(loop.stack), formulation=formulation)  # type: ignore[arg-type]
+        self.t: list[float] = []
+        self.solve: list[float] = []
+        self.total: list[float] = []
+        self.cpu: list[float] = []
+        self.variables: dict = {}
+
+    def __call__(self, lp: ClosedLoop, t: float) -> None:
+        if lp.last_output is None:
+            return
+        state = lp.controller.state
+        self.ctrl.stack = copy.deepcopy(lp.stack)
+        self.ctrl.set_active_contacts(lp.controller.active_contacts)
+        q, v = state.q.copy(), state.v.copy()
+        c0 = time.thread_time()
+        t0 = time.perf_counter()
+        out = self.ctrl.step(q, v, t - lp.dt)
+        total = time.perf_counter() - t0
+        self.cpu.append(time.thread_time() - c0)
+        self.t.append(t - lp.dt)
+        self.solve.append(out.timings.get("solve", total))
+        self.total.append(out.timings.get("total", total))
+        self.variables[f"{len(lp.controller.active_contacts)} contacts"] = self.ctrl.layout.n
+
+
+def run_fig3(duration: float = 6.0, conditions: str = "real", seed: int = 0,
+             robot: str = "sarcos-full") -> Fig3Result:
+    """Run the stepping motion with the reduced controller and the full one as a shadow."""
+    cond = Conditions.ideal() if conditions == "ideal" else Conditions.real(seed=seed)
+    loop = ClosedLoop(robot, cond, controller="hidyn", stack="table1-stepping",
+                      formulation="reduced")
+    loop.reset()
+    reduced, full = _Shadow(loop, "reduced"), _Shadow(loop, "full")
+    script = _SteppingScript(loop)
+    loop.on_tick += [reduced, full, script]  # shadows first: they redo the previous tick
+    reason = ""
+    for _ in range(round(duration / loop.dt)):
+        loop.step()
+        reason = detect_fall(loop)
+        if reason:
+            break
+    reduced(loop, loop.tick * loop.dt)  # the last tick
+    full(loop, loop.tick * loop.dt)
+    t = np.asarray(full.t)
+    end = float(t[-1]) if t.size else 0.0
+    single_end = script.t_touch if script.t_touch is not None else end
+    single = [(script.t_switch, single_end)] if end > script.t_switch else []
+    variables = {k: {"reduced": n, "full": full.variables[k]} for k, n in reduced.variables.items()}
+    return Fig3Result(t=t, reduced_solve=np.asarray(reduced.solve),
+                      full_solve=np.asarray(full.solve),
+                      reduced_total=np.asarray(reduced.total), full_total=np.asarray(full.total),
+                      reduced_cpu=np.asarray(reduced.cpu), full_cpu=np.asarray(full.cpu),
+                      single_support=single, fell=bool(reason),
+                      fall_reason=reason, variables=variables)
+
+
+def plot_fig3(result: Fig3Result, path: str | Path) -> Path:
+    """Fig. 3: controller CPU time per cycle, reduced (red) and full (blue), maxima dotted."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    for t0, t1 in result.single_support:
+        ax.axvspan(t0, t1, color="0.85", label="single support")
+    ax.plot(result.t, result.full_cpu * 1e3, color="tab:blue", lw=0.6, label="full EoM (Eq. 12)")
+    ax.plot(result.t, result.reduced_cpu * 1e3, color="tab:red", lw=0.6,
+            label="reduced (Sect. II-C)")
+    ax.axhline(result.full_cpu.max() * 1e3, color="tab:blue", ls=":")
+    ax.axhline(result.reduced_cpu.max() * 1e3, color="tab:red", ls=":")
+    s = result.summary()
+    ax.set_title(f"Table I stepping on sarcos-full: max full / reduced = "
+                 f"{s['cpu_ratio_full_over_reduced_max']:.2f}, median "
+                 f"{s['cpu_ratio_full_over_reduced_median']:.2f}", fontsize=9)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("controller step, CPU time [ms]")
+    ax.legend(loc="upper left", fontsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path

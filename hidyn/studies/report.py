@@ -1,0 +1,208 @@
+"""``hidyn report DIR``: one Markdown page from a study directory.
+
+Reads what is there: ``envelope.json`` (table and polar plot per support phase, next to the
+capture-point bound), ``results.parquet`` (per-controller outcome and per-cycle timing tables
+of every episode), ``fig3.json`` / ``fig3.png`` (reduced vs full solve time). Writes
+``DIR/report.md`` and the plots it links (``envelope_<support>.png``).
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from hidyn.errors import ConfigurationError
+
+
+def plot_envelope(doc: dict, support: str, path: Path) -> Path | None:
+    """Polar plot of the survived impulse per direction and controller, and the LIP bound."""
+    entries = [e for e in doc.get("directions", []) if e["support"] == support]
+    if not entries:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(5.2, 5.2))
+    ax = fig.add_subplot(projection="polar")
+    by_controller: dict[str, list[dict]] = defaultdict(list)
+    for e in entries:
+        by_controller[e["controller"]].append(e)
+
+    def closed(values):
+        return np.r_[values, values[:1]]
+
+    first = max(by_controller.values(), key=len)
+    first = sorted(first, key=lambda e: e["direction_deg"])
+    theta = np.radians([e["direction_deg"] for e in first])
+    dense = np.radians(np.arange(0.0, 360.0, 2.0))
+    from hidyn.model.robots import load_robot
+    from hidyn.studies.envelope import model_bound
+
+    try:
+        bound = model_bound(load_robot(doc["robot"]), support)
+        ax.plot(closed(dense), closed([bound.impulse(np.degrees(t)) for t in dense]), "k--",
+                lw=1.0, label="LIP capture-point bound")
+    except Exception:  # noqa: BLE001 - the stored per-direction bound is drawn instead
+        ax.plot(closed(theta), closed([e["bound_ns"] for e in first]), "k--", lw=1.0,
+                label="LIP capture-point bound")
+    for controller, rows in sorted(by_controller.items()):
+        rows = sorted(rows, key=lambda e: e["direction_deg"])
+        th = np.radians([e["direction_deg"] for e in rows])
+        ax.plot(closed(th), closed([e["max_impulse_ns"] for e in rows]), marker="o", ms=3,
+                label=rows[0].get("controller_label", controller))
+    ax.set_title(f"largest survived impulse [N s], {support} support\n0 deg = forward, "
+                 "90 deg = left", fontsize=9)
+    ax.legend(loc="lower left", bbox_to_anchor=(-0.15, -0.22), fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def _fmt(x, digits: int = 3) -> str:
+    if x is None or (isinstance(x, float) and not np.isfinite(x)):
+        return "–"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}"
+    return str(x)
+
+
+def _envelope_section(doc: dict, out: Path) -> list[str]:
+    lines = ["## Balance envelope", "",
+             ("Largest push impulse survived per direction (bisection; pelvis push, 0.1 s), "
+              "next to the linear-inverted-pendulum capture-point bound J_max = m ω d "
+              "(ω = sqrt(g / z_com), d = CoM projection to the support-polygon edge)."), ""]
+    b = doc.get("bisection", {})
+    lines.append(f"Bisection on [{b.get('lo_ns')}, {b.get('hi_ns')}] N s in {b.get('steps')} "
+                 f"steps: resolution {((b.get('hi_ns') or 0) - (b.get('lo_ns') or 0)) / 2 ** (b.get('steps') or 1):.2f} N s.")
+    lines.append("")
+    for support, bound in sorted(doc.get("bounds", {}).items()):
+        lines.append(f"Bound model ({support} support): m = {bound['mass_kg']:.1f} kg, "
+                     f"z_com = {bound['com_height_m']:.3f} m, ω = {bound['omega_1_s']:.2f} 1/s.")
+    lines.append("")
+    supports = sorted({e["support"] for e in doc.get("directions", [])})
+    for support in supports:
+        entries = [e for e in doc["directions"] if e["support"] == support]
+        controllers = sorted({e["controller"] for e in entries})
+        labels = {e["controller"]: e.get("controller_label", e["controller"]) for e in entries}
+        dirs = sorted({e["direction_deg"] for e in entries})
+        table = {(e["controller"], e["direction_deg"]): e for e in entries}
+        lines += [f"### {support} support", "",
+                  "| direction [deg] | bound [N s] | " + " | ".join(
+                      f"{labels[c]} [N s] (ratio)" for c in controllers) + " |",
+                  "|---:|---:|" + "---:|" * len(controllers)]
+        for d in dirs:
+            cells = []
+            bound_ns = None
+            for c in controllers:
+                e = table.get((c, d))
+                if e is None:
+                    cells.append("–")
+                    continue
+                bound_ns = e["bound_ns"]
+                cells.append(f"{e['max_impulse_ns']:.1f} ({_fmt(e.get('ratio_to_bound'), 2)})")
+            lines.append(f"| {d:g} | {_fmt(bound_ns)} | " + " | ".join(cells) + " |")
+        means = []
+        for c in controllers:
+            r = [table[(c, d)].get("ratio_to_bound") for d in dirs if (c, d) in table]
+            r = [x for x in r if x is not None]
+            means.append(f"{np.mean(r):.2f}" if r else "–")
+        lines.append("| mean ratio | | " + " | ".join(means) + " |")
+        lines.append("")
+        png = plot_envelope(doc, support, out / f"envelope_{support}.png")
+        if png is not None:
+            lines += [f"![envelope {support}]({png.name})", ""]
+    return lines
+
+
+def _results_section(rows: list[dict]) -> list[str]:
+    lines = ["## Episodes", "", f"{len(rows)} episodes in results.parquet.", ""]
+    commits = sorted({r.get("git_commit") or "?" for r in rows})
+    lines.append(f"git commit(s): {', '.join(c[:12] for c in commits)}; "
+                 f"hidyn {rows[0].get('version_hidyn')}, pin {rows[0].get('version_pin')}, "
+                 f"mujoco {rows[0].get('version_mujoco')}.")
+    lines += ["", ("| sweep | controller | support | episodes | fell | mean max CoM dev. [m] | "
+                   "solve median [ms] | solve p99 [ms] | solve max [ms] |"),
+              "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[(r["sweep"], r.get("controller_label") or r["controller"], r["support"])].append(r)
+    for (sweep, label, support), rs in sorted(groups.items()):
+        ok = [r for r in rs if not r.get("error")]
+        fell = sum(bool(r["fell"]) for r in ok)
+        dev = [r["max_com_deviation_m"] for r in ok if r.get("max_com_deviation_m") is not None]
+
+        def stat(key, fn, ok=ok):
+            xs = [r[key] for r in ok if r.get(key) is not None]
+            return f"{fn(xs):.3f}" if xs else "–"
+
+        lines.append(f"| {sweep} | {label} | {support} | {len(rs)} | {fell} | "
+                     f"{np.mean(dev) if dev else float('nan'):.4f} | "
+                     f"{stat('solve_ms_median', np.median)} | {stat('solve_ms_p99', np.median)} | "
+                     f"{stat('solve_ms_max', np.max)} |")
+    errors = [r for r in rows if r.get("error")]
+    if errors:
+        lines += ["", f"{len(errors)} episodes ended in an error, e.g. `{errors[0]['error']}`."]
+    lines.append("")
+    return lines
+
+
+def _fig3_section(doc: dict, out: Path) -> list[str]:
+    lines = ["## Fig. 3: solve time, reduced vs full formulation", "",
+             ("Table I stepping motion on sarcos-full; both formulations re-solve the driving "
+              "(reduced) controller's problem on the same estimated states every tick, neither "
+              "applied. CPU time (thread clock) of the whole controller step, and the "
+              "wall-clock QP solve time the controller reports."), "",
+             "| | median [ms] | p99 [ms] | max [ms] |", "|---|---:|---:|---:|"]
+    for key, name in (("reduced_cpu_ms", "reduced, step CPU"), ("full_cpu_ms", "full, step CPU"),
+                      ("reduced_solve_ms", "reduced, solve wall"),
+                      ("full_solve_ms", "full, solve wall")):
+        r = doc[key]
+        lines.append(f"| {name} | {r['median']:.3f} | {r['p99']:.3f} | {r['max']:.3f} |")
+    for prefix, name in (("cpu_ratio", "full / reduced, CPU"), ("ratio", "full / reduced, wall")):
+        lines.append(f"| {name} | {doc[prefix + '_full_over_reduced_median']:.2f} | "
+                     f"{doc[prefix + '_full_over_reduced_p99']:.2f} | "
+                     f"{doc[prefix + '_full_over_reduced_max']:.2f} |")
+    lines += ["", (f"Variables: {json.dumps(doc.get('variables', {}))}. Paper: max 5 ms / "
+                   "3 ms (about 40 % less with the reduction)."), ""]
+    if doc.get("fell"):
+        lines += [(f"The robot fell during this run ({doc.get('fall_reason')}); timings up to "
+                   "the fall."), ""]
+    if (out / "fig3.png").exists():
+        lines += ["![Fig. 3](fig3.png)", ""]
+    return lines
+
+
+def write_report(directory: str | Path) -> Path:
+    """Write DIR/report.md from whatever results DIR holds.
+
+    Raises:
+        ConfigurationError: DIR holds none of envelope.json, results.parquet, fig3.json.
+    """
+    out = Path(directory)
+    lines = [f"# hidyn study report: {out.name}", ""]
+    found = False
+    if (out / "fig3.json").exists():
+        lines += _fig3_section(json.loads((out / "fig3.json").read_text()), out)
+        found = True
+    if (out / "envelope.json").exists():
+        lines += _envelope_section(json.loads((out / "envelope.json").read_text()), out)
+        found = True
+    if (out / "results.parquet").exists():
+        from hidyn.studies.sweep import ResultStore
+
+        rows = ResultStore(out / "results.parquet").rows()
+        if rows:
+            lines += _results_section(rows)
+            found = True
+    if not found:
+        raise ConfigurationError(f"{out} holds no envelope.json, results.parquet or fig3.json; "
+                                 "run 'hidyn sweep ...' with --out there first")
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path

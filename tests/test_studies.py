@@ -1,0 +1,237 @@
+"""Tests of hidyn.studies: the capture-point bound, bisection, sweeps, back-ends, resume, report."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hidyn.errors import ConfigurationError
+from hidyn.studies.envelope import (
+    Bisection,
+    EnvelopeConfig,
+    LIPBound,
+    capture_point_bound,
+    convex_hull,
+    envelope_document,
+    exit_distance,
+    model_bound,
+    run_envelope,
+)
+from hidyn.studies.sweep import (
+    Backend,
+    Episode,
+    LocalBackend,
+    ResultStore,
+    compare_rows,
+    grid,
+    run_episode,
+    run_episodes,
+)
+
+pytest.importorskip("pyarrow", reason="the result store needs pyarrow (hidyn[studies])")
+
+SQUARE = [(0.1, 0.1), (-0.1, 0.1), (-0.1, -0.1), (0.1, -0.1)]
+
+
+# ------------------------------------------------------------------- bound
+def test_bound_square_polygon_com_at_centre():
+    # omega = 4 1/s: z = g / 16; d = 0.1 m along the axes, 0.1 sqrt(2) m along the diagonals
+    z = 9.81 / 16.0
+    assert capture_point_bound(10.0, z, (0.0, 0.0), SQUARE, 0.0) == pytest.approx(4.0)
+    assert capture_point_bound(10.0, z, (0.0, 0.0), SQUARE, 90.0) == pytest.approx(4.0)
+    assert capture_point_bound(10.0, z, (0.0, 0.0), SQUARE, 45.0) == pytest.approx(4.0 * np.sqrt(2))
+    assert capture_point_bound(10.0, z, (0.0, 0.0), SQUARE, 180.0) == pytest.approx(4.0)
+
+
+def test_bound_off_centre_and_outside():
+    poly = convex_hull(SQUARE + [(0.0, 0.0), (0.05, -0.02)])  # interior points are dropped
+    assert poly.shape == (4, 2)
+    assert exit_distance((0.05, 0.0), 0.0, poly) == pytest.approx(0.05)
+    assert exit_distance((0.05, 0.0), 180.0, poly) == pytest.approx(0.15)
+    assert exit_distance((0.2, 0.0), 0.0, poly) == 0.0
+
+
+def test_bound_rejects_bad_input():
+    with pytest.raises(ConfigurationError, match="degenerate"):
+        convex_hull([(0, 0), (1, 0), (2, 0)])
+    with pytest.raises(ConfigurationError, match="mass, CoM height"):
+        LIPBound(0.0, 0.5, (0.0, 0.0), tuple(SQUARE))
+
+
+def test_model_bound_of_the_sarcos_lower_body():
+    from hidyn.model.robots import load_robot
+
+    robot = load_robot("sarcos-lower-body")
+    double, single = model_bound(robot, "double"), model_bound(robot, "single")
+    assert double.mass == pytest.approx(robot.total_mass)
+    assert double.omega == pytest.approx(np.sqrt(9.81 / double.com_height))
+    # both soles give a wider polygon sideways than one sole
+    assert double.impulse(90.0) > single.impulse(90.0) > 0
+    assert double.impulse(90.0) == pytest.approx(double.impulse(270.0), rel=1e-6)
+
+
+# --------------------------------------------------------------- bisection
+def test_bisection_trials():
+    b = Bisection(0.0, 40.0, 3)
+    assert b.trials([]) == ([20.0], 0.0, 40.0)
+    assert b.trials([True]) == ([20.0, 30.0], 20.0, 40.0)
+    tested, lo, hi = b.trials([True, False, True])
+    assert tested == [20.0, 30.0, 25.0] and (lo, hi) == (25.0, 30.0)
+
+
+class ThresholdBackend(Backend):
+    """Synthetic episodes: the robot falls above ``threshold(direction)``; counts runs."""
+
+    name = "threshold"
+
+    def __init__(self, threshold) -> None:
+        self.threshold = threshold
+        self.ran: list[dict] = []
+
+    def imap(self, params):
+        for p in params:
+            self.ran.append(p)
+            e = Episode(**p)
+            yield {"episode_id": e.id, **p, "fell": p["impulse_ns"] > self.threshold(e),
+                   "error": "", "max_com_deviation_m": 0.01, "solve_ms_median": 0.1,
+                   "solve_ms_p99": 0.2, "solve_ms_max": 0.3, "controller_label": p["controller"],
+                   "git_commit": "test", "version_hidyn": "0", "version_pin": "0",
+                   "version_mujoco": "0"}
+
+
+def test_envelope_bisection_finds_threshold_and_resumes(tmp_path):
+    cfg = EnvelopeConfig(controllers=("hidyn", "baseline"), n_directions=4,
+                         bisection=Bisection(0.0, 40.0, 6), duration=1.0)
+    thresholds = {"hidyn": 17.0, "baseline": 9.0}
+    backend = ThresholdBackend(lambda e: thresholds[e.controller] + e.direction_deg / 90.0)
+    store = ResultStore(tmp_path / "results.parquet")
+    entries = run_envelope(cfg, store, backend, progress=False)
+    assert len(backend.ran) == 2 * 4 * 6
+    for e in entries:
+        true = thresholds[e["controller"]] + e["direction_deg"] / 90.0
+        lo, hi = e["bracket_ns"]
+        assert lo <= true <= hi and hi - lo == pytest.approx(40.0 / 2**6)
+        assert e["max_impulse_ns"] == lo and e["bound_ns"] > 0
+    # resume: nothing left to run; two more steps run only the new episodes
+    again = ThresholdBackend(backend.threshold)
+    assert run_envelope(cfg, store, again, progress=False) == entries
+    assert again.ran == []
+    finer = EnvelopeConfig(controllers=cfg.controllers, n_directions=4,
+                           bisection=Bisection(0.0, 40.0, 8), duration=1.0)
+    run_envelope(finer, store, again, progress=False)
+    assert len(again.ran) == 2 * 4 * 2
+    doc = envelope_document(entries, cfg)
+    keys = {"direction_deg", "max_impulse_ns", "bound_ns"}
+    assert all(keys <= set(d) for d in doc["directions"]) and len(doc["directions"]) == 8
+    # the report turns it into one page with the table and the polar plot
+    (tmp_path / "envelope.json").write_text(json.dumps(doc))
+    from hidyn.studies.report import write_report
+
+    text = write_report(tmp_path).read_text()
+    assert "| direction [deg] | bound [N s] |" in text and "envelope_double.png" in text
+    assert (tmp_path / "envelope_double.png").stat().st_size > 0
+
+
+# ------------------------------------------------------------------ sweeps
+TINY = [Episode(sweep="test", controller="hidyn", impulse_ns=5.0, duration=0.15, seed=1),
+        Episode(sweep="test", controller="tsid-like", direction_deg=90.0, impulse_ns=5.0,
+                duration=0.15, seed=2)]
+
+
+def test_episode_validation_messages():
+    with pytest.raises(ConfigurationError, match="unknown controller 'tsid'"):
+        Episode(controller="tsid")
+    with pytest.raises(ConfigurationError, match="double-support"):
+        Episode(controller="tsid-like", support="single")
+    with pytest.raises(ConfigurationError, match="unknown sweep axes"):
+        grid(speed=[1.0])
+    assert len(grid(direction_deg=[0, 90], seed=[0, 1, 2])) == 6
+    assert Episode(seed=1).id != Episode(seed=2).id == Episode(seed=2).id
+
+
+@pytest.fixture(scope="module")
+def local_rows(tmp_path_factory):
+    store = ResultStore(tmp_path_factory.mktemp("local") / "results.parquet")
+    with LocalBackend(workers=2) as backend:
+        rows = run_episodes(TINY, store, backend, progress=False)
+    return store, rows
+
+
+def test_local_pool_is_deterministic_and_resumes(local_rows):
+    store, rows = local_rows
+    assert [r["episode_id"] for r in rows] == [e.id for e in TINY]
+    assert all(r["error"] == "" and r["fell"] is False for r in rows)
+    assert rows[0]["git_commit"] and rows[0]["version_pin"] and rows[0]["seed"] == 1
+    assert rows[1]["controller_label"].startswith("tsid-like (hidyn weighted 2-level)")
+    # the same episode in this process gives the same row
+    assert compare_rows([run_episode(TINY[0].to_dict())], rows[:1]) == []
+    # resuming runs nothing
+    counting = ThresholdBackend(lambda e: 0.0)
+    again = run_episodes(TINY, store, counting, progress=False)
+    assert counting.ran == [] and compare_rows(again, rows) == []
+    assert len(store.rows()) == 2
+
+
+def test_ray_backend_gives_identical_results(local_rows, tmp_path):
+    pytest.importorskip("ray", reason="Ray is not installed (pip install 'hidyn[ray]')")
+    from hidyn.studies.sweep import RayBackend
+
+    _, rows = local_rows
+    store = ResultStore(tmp_path / "results.parquet")
+    with RayBackend(workers=2) as backend:
+        ray_rows = run_episodes(TINY, store, backend, progress=False)
+    assert compare_rows(ray_rows, rows) == []
+
+
+def test_missing_ray_names_the_extra(monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_ray(name, *args, **kwargs):
+        if name == "ray":
+            raise ImportError("no ray")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_ray)
+    from hidyn.studies.sweep import MissingExtraError, make_backend
+
+    with pytest.raises(MissingExtraError, match=r"hidyn\[ray\]"):
+        make_backend("ray")
+
+
+def test_tsid_like_stack_is_two_weighted_levels():
+    from hidyn.model.robots import load_robot
+    from hidyn.studies.tsid_peer import tsid_like_controller
+
+    robot = load_robot("sarcos-lower-body")
+    ctrl = tsid_like_controller(robot)
+    groups = ctrl.stack.priorities()
+    assert len(groups) == 2
+    assert {t.name for t in groups[1]} == {"com", "posture", "force_regularizer"}
+    out = ctrl.step(robot.reference_q, np.zeros(robot.model.nv))
+    assert out.mode == "ok" and np.isfinite(out.tau).all()
+    fz = sum(w[2] for w in out.wrenches.values())
+    assert fz == pytest.approx(robot.total_mass * 9.81, rel=0.05)
+
+
+def test_cli_parses_the_contract(tmp_path):
+    import argparse
+
+    from hidyn.studies.cli import add_parser
+
+    parser = argparse.ArgumentParser(prog="hidyn")
+    add_parser(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["sweep", "envelope", "--controller", "hidyn", "--support", "single",
+                              "--directions", "8", "--backend", "ray", "--quick", "--out",
+                              str(tmp_path)])
+    assert (args.sweep_kind, args.controller, args.support, args.directions, args.backend,
+            args.quick) == ("envelope", ["hidyn"], "single", 8, "ray", True)
+    args = parser.parse_args(["report", str(tmp_path)])
+    assert args.studies_command == "report"
+    from hidyn.studies.cli import run_command
+
+    with pytest.raises(ConfigurationError, match="holds no envelope.json"):
+        run_command(args)
