@@ -66,9 +66,6 @@ def test_baseline_falls_where_hidyn_stands():
     assert baseline["fell"], baseline
 
 
-@pytest.mark.xfail(strict=True, reason="hidyn falls 60 ms after the 40 N push is released "
-                   "(t = 3.06 s, pelvis tilt 45 deg, CoP margin 2 cm until then; the baseline "
-                   "stands): under investigation, see the scenarios report")
 def test_constant_push():
     m = run_scenario("constant-push", duration=3.5).metrics
     assert_stood(m)
@@ -94,9 +91,6 @@ def test_platform():
     assert_stood(m)
 
 
-@pytest.mark.xfail(strict=True, reason="MuJoCo's soft pyramidal friction lets the feet creep "
-                   "down the tilted board (~1.6 cm/s at 9.5 deg); noslip_iterations or an "
-                   "elliptic cone with impratio in the plant removes it")
 def test_board_sagittal():
     m = run_scenario("board", variant="sagittal", duration=4.0).metrics
     assert_stood(m)

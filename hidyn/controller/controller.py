@@ -144,7 +144,8 @@ class Controller:
         if names not in self._layouts:
             layout = VariableLayout(self.robot.model.nv, names, self.formulation)
             self._layouts[names] = layout
-            self._solvers[names] = HierarchicalSolver(layout.n, backend=self.backend)
+            self._solvers[names] = HierarchicalSolver(layout.n, backend=self.backend,
+                                                      start_from_previous=True)
         self._active = names
 
     @property

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hidyn.errors import ConfigurationError, StackError
+from hidyn.errors import ConfigurationError, InputShapeError, StackError
 from hidyn.hqp import Level
 from hidyn.model.state import RobotState
 from hidyn.tasks.base import Rows, Task, stack_rows
@@ -28,6 +28,32 @@ class TaskRowCount:
     kind: str
     equalities: int
     inequalities: int
+
+
+def _apply_weight(task: Task, start: dict, end: dict, A, a, B, b) -> None:
+    """Multiply a task's rows (equalities first, then inequalities) by its weight (Eqs. 6-7)."""
+    w = task.weight
+    if isinstance(w, float) and w == 1.0:
+        return
+    eq = slice(start["equality"], end["equality"])
+    ineq = slice(start["inequality"], end["inequality"])
+    if isinstance(w, float):
+        if w != 1.0:
+            B[eq] *= w
+            b[eq] *= w
+            A[ineq] *= w
+            a[ineq] *= w
+        return
+    w = np.asarray(w)
+    k = eq.stop - eq.start
+    if w.shape != (k + ineq.stop - ineq.start,):
+        raise InputShapeError(
+            f"task {task.name!r}: weight has shape {w.shape} but the task has "
+            f"{k + ineq.stop - ineq.start} rows ({k} equalities then {ineq.stop - ineq.start} inequalities)")
+    B[eq] *= w[:k, None]
+    b[eq] *= w[:k]
+    A[ineq] *= w[k:, None]
+    a[ineq] *= w[k:]
 
 
 class Stack:
@@ -117,13 +143,44 @@ class Stack:
         return [[task.compute(state, layout) for task in group] for group in self.priorities()]
 
     def build_levels(self, state: RobotState, layout: VariableLayout) -> list[Level]:
-        """The hierarchy of this tick: one :class:`Level` per priority (Eqs. 3-4)."""
+        """The hierarchy of this tick: one :class:`Level` per priority (Eqs. 3-4).
+
+        Each task's blocks are written straight into the level's matrices (one allocation per
+        level and kind), weighted in place; equal to stacking ``task.compute`` rows.
+        """
+        if not state.is_updated:
+            raise ConfigurationError("Stack.build_levels: RobotState.update(q, v) must come first")
+        n = layout.n
         levels = []
-        for group in self.priorities():
-            rows = [task.compute(state, layout) for task in group]
-            A, a, B, b = stack_rows(rows, layout.n)
-            levels.append(Level(A=A, a=a, B=B, b=b, name="+".join(t.name for t in group)))
+        for group, name in zip(self.priorities(), self._level_names(), strict=True):
+            parts = []  # (task, blocks, weight)
+            sizes = {"equality": 0, "inequality": 0}
+            for task in group:
+                blocks = task.compute_blocks(state, layout)
+                if not isinstance(blocks, (list, tuple)):
+                    blocks = (blocks,)
+                for blk in blocks:
+                    sizes[blk.kind] += blk.c.shape[0]
+                parts.append((task, blocks))
+            B = np.zeros((sizes["equality"], n))
+            b = np.zeros(sizes["equality"])
+            A = np.zeros((sizes["inequality"], n))
+            a = np.zeros(sizes["inequality"])
+            rows = {"equality": 0, "inequality": 0}
+            for task, blocks in parts:
+                start = dict(rows)
+                for blk in blocks:
+                    C, cvec = (B, b) if blk.kind == "equality" else (A, a)
+                    r0 = rows[blk.kind]
+                    r1 = r0 + blk.c.shape[0]
+                    layout.write_rows(blk, state, C[r0:r1], cvec[r0:r1])
+                    rows[blk.kind] = r1
+                _apply_weight(task, start, rows, A, a, B, b)
+            levels.append(Level.trusted(A, a, B, b, name))
         return levels
+
+    def _level_names(self) -> list[str]:
+        return ["+".join(t.name for t in group) for group in self.priorities()]
 
     def row_counts(self, state: RobotState, layout: VariableLayout) -> list[TaskRowCount]:
         """How many rows each task gives in this state, in priority order."""

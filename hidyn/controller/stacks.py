@@ -51,6 +51,7 @@ class StackGains:
         contact_damping: [1/s] Baumgarte damping of the contact constraint (0 = Eq. 2 as is).
         torque_limit_scale: fraction of the model's effort limits used as torque limits.
         force_regularizer_weight: row weight of the GRF regulariser when it shares a level.
+        contact_weight: row weight of the contact constraint when it shares a level (Table IV).
     """
 
     momentum_P: float = 40.0
@@ -73,6 +74,7 @@ class StackGains:
     contact_damping: float = 0.0
     torque_limit_scale: float = 1.0
     force_regularizer_weight: float = 0.05
+    contact_weight: float = 10.0
     posture_weight: float = 0.1
 
 
@@ -158,7 +160,8 @@ def table4_single_support(robot: Robot, gains: StackGains = StackGains(),
     _contact_tasks(stack, robot, gains, 2, kinematic=False)
     _joint_limits(stack, robot, gains, 2)
     stack.add(_momentum(gains, "kinematic"), 3)
-    stack.add(ContactConstraint(damping=gains.contact_damping), 3)
+    # weighted above the momentum task within the level, so the loaded foot does not roll
+    stack.add(ContactConstraint(damping=gains.contact_damping), 3, weight=gains.contact_weight)
     stack.add(_posture(robot, gains, include_base=False), 3, weight=gains.posture_weight)
     stack.add(ForceRegularizer(), 4)
     if swing is not None:

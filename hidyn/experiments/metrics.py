@@ -102,12 +102,15 @@ def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
         window = (t >= tracking_window[0]) & (t <= tracking_window[1])
     com_rmse = float(np.sqrt(np.mean(err[window] ** 2))) if window.any() else None
     jumps = np.abs(np.diff(a["tau_des"], axis=0)).max(axis=1) if t.size > 1 else np.zeros(0)
+    # torque continuity at a contact switch: the change of the mean command over the 5 ticks
+    # after against the 5 before (sensor noise moves single ticks by several N m)
     switch_jump = 0.0
     for ts in switch_times:
         k = int(np.searchsorted(t, ts))
-        lo, hi = max(k - 3, 0), min(k + 3, jumps.size)
-        if hi > lo:
-            switch_jump = max(switch_jump, float(jumps[lo:hi].max()))
+        if k >= 5 and k + 5 <= t.size:
+            before = a["tau_des"][k - 5:k].mean(axis=0)
+            after = a["tau_des"][k:k + 5].mean(axis=0)
+            switch_jump = max(switch_jump, float(np.abs(after - before).max()))
     step = a["step_time"]
     slip = loop.plant.foot_slip()
     modes = {m: loop.log.mode.count(m) for m in set(loop.log.mode)}

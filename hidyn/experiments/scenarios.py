@@ -242,3 +242,7 @@ def run_scenario(name: str, opts: ScenarioOptions | None = None, **options) -> S
                       "seed": opts.seed, "conditions": opts.conditions,
                       "formulation": opts.formulation, **result.metrics}
     return result
+
+
+# more of the paper's scenarios (block, platform, board, single-support, stepping) register on import
+import hidyn.experiments.scenarios_more  # noqa: E402,F401

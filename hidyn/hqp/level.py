@@ -143,6 +143,26 @@ class Level:
         object.__setattr__(self, "b", b)
         object.__setattr__(self, "n", int(n))
 
+    @classmethod
+    def trusted(cls, A: np.ndarray, a: np.ndarray, B: np.ndarray, b: np.ndarray,
+                name: str = "") -> Level:
+        """A level from arrays already of the right shapes and dtype, without re-validation.
+
+        For producers that guarantee shapes themselves (the controller's stack assembly, once
+        per tick); only finiteness is checked, with one call per array.
+
+        Raises:
+            NonFiniteInputError: NaN or inf anywhere.
+        """
+        owner = f"level {name!r}" if name else "level"
+        for arr, what in ((A, "A"), (a, "a"), (B, "B"), (b, "b")):
+            _check_finite(arr, what, owner)
+        level = object.__new__(cls)
+        for key, value in (("A", A), ("a", a), ("B", B), ("b", b), ("V", None), ("W", None),
+                           ("name", name), ("n", int(A.shape[1]))):
+            object.__setattr__(level, key, value)
+        return level
+
     @property
     def num_inequalities(self) -> int:
         """Number of inequality rows m."""

@@ -510,10 +510,6 @@ class CommandGuard:
         tau = np.asarray(out.tau, dtype=float)
         if tau.shape != self.limits.shape or not np.isfinite(tau).all():
             return "non-finite or wrongly shaped torques"
-        over = np.flatnonzero(np.abs(tau) > self.limits * (1 + 1e-9))
-        if over.size:
-            names = [self.controller.robot.actuated_joint_names[k] for k in over]
-            return f"torques beyond the limits at {names}"
         sol = out.solution
         if out.mode in ("ok", "degraded") and sol is not None:
             for k, level in enumerate(sol.levels[:self.hard_levels]):
@@ -521,6 +517,10 @@ class CommandGuard:
                 if slack > self.slack_tol:
                     return (f"level {k + 1} ({level.name}) infeasible: slack {slack:.3g} > "
                             f"{self.slack_tol:g} (contradictory or infeasible hard constraints)")
+        over = np.flatnonzero(np.abs(tau) > self.limits * (1 + 1e-9))
+        if over.size:
+            names = [self.controller.robot.actuated_joint_names[k] for k in over]
+            return f"torques beyond the limits at {names}"
         return ""
 
     def step(self, q, v, t: float = 0.0):

@@ -105,6 +105,8 @@ class PlantConfig:
         ground: Floor, platform, blocks.
         log_torques: Keep a :class:`TorqueLog` of desired vs applied torque.
         contact_threshold: Normal force above which a foot counts as in contact [N].
+        noslip_iterations: MuJoCo's no-slip solver iterations (0 = off); the default 5 removes the
+            creep of feet standing on a slope that MuJoCo's soft friction otherwise shows.
     """
 
     control_dt: float = 0.001
@@ -116,6 +118,7 @@ class PlantConfig:
     ground: GroundConfig = field(default_factory=GroundConfig)
     log_torques: bool = True
     contact_threshold: float = 5.0
+    noslip_iterations: int = 5
 
     def __post_init__(self) -> None:
         if not 0 < self.control_dt <= 0.001 + 1e-12:
@@ -226,6 +229,7 @@ class Plant:
         self._add_ground(spec)
         self._apply_model_error(spec, actuated_joint_names)
         spec.option.timestep = self.config.physics_dt
+        spec.option.noslip_iterations = self.config.noslip_iterations
         spec.option.integrator = {
             "euler": mujoco.mjtIntegrator.mjINT_EULER,
             "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,

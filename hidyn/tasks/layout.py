@@ -207,6 +207,28 @@ class VariableLayout:
                     C[:, s] -= C_tau @ state.frame_jacobian(contact)[:, 6:].T
         return C, c
 
+    def write_rows(
+        self, blocks: Blocks, state: RobotState, C: NDArray[np.float64], c: NDArray[np.float64]
+    ) -> None:
+        """:meth:`to_matrix` into preallocated, zeroed views ``C`` (m, n) and ``c`` (m,)."""
+        if blocks.c.shape[0] == 0:
+            return
+        c[:] = blocks.c
+        if blocks.qdd is not None:
+            C[:, self.qdd] = blocks.qdd
+        if blocks.lam is not None:
+            for contact, block in blocks.lam.items():
+                C[:, self.contact_slice(contact)] += block
+        if blocks.tau is not None:
+            if self.tau is not None:
+                C[:, self.tau] = blocks.tau
+            else:  # Eq. 14
+                C_tau = blocks.tau
+                C[:, self.qdd] += C_tau @ state.M[6:, :]
+                c += C_tau @ state.h[6:]
+                for contact, s in self._contact_slices.items():
+                    C[:, s] -= C_tau @ state.frame_jacobian(contact)[:, 6:].T
+
     def __repr__(self) -> str:
         return (
             f"VariableLayout(formulation={self.formulation!r}, nv={self.nv}, "

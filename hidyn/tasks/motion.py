@@ -64,7 +64,12 @@ def momentum_rate_from_wrenches(
 
 
 class _Integral:
-    """Clamped integral of a 3-D error, advanced once per compute: returns ``I * ∫ e dt``."""
+    """Clamped integral action on a 3-D error, advanced once per compute.
+
+    Returns ``I * ∫ e dt`` [m/s²], each component clamped to ``±limit`` [m/s²] (anti-windup:
+    the integral only has to cancel a small steady bias such as unmodelled mass, and must not
+    store up a large push).
+    """
 
     def __init__(self, owner: str, gain: float | ArrayLike, limit: float, dt: float) -> None:
         self.gain = check_gain(owner, "I", gain, 3)
@@ -73,13 +78,13 @@ class _Integral:
         if not (np.isfinite(dt) and dt > 0):
             raise ConfigurationError(f"task {owner!r}: dt must be > 0 [s], got {dt}")
         self.limit, self.dt = float(limit), float(dt)
-        self.value = np.zeros(3)
+        self.value = np.zeros(3)  # I * integral [m/s²]
 
     def update(self, error: NDArray[np.float64]) -> NDArray[np.float64]:
         if not self.gain.any():
             return np.zeros(3)
-        self.value = np.clip(self.value + error * self.dt, -self.limit, self.limit)
-        return self.gain * self.value
+        self.value = np.clip(self.value + self.gain * error * self.dt, -self.limit, self.limit)
+        return self.value.copy()
 
     def reset(self) -> None:
         """Forget the accumulated error."""
@@ -119,7 +124,7 @@ class MomentumTask(Task):
         name: str = "momentum",
         weight: float | ArrayLike = 1.0,
         I: float | ArrayLike = 0.0,
-        integral_limit: float = 0.02,
+        integral_limit: float = 0.5,
         dt: float = 0.001,
     ) -> None:
         super().__init__(name, weight)
@@ -242,8 +247,8 @@ class CoMTask(Task):
         vcom_des: desired CoM velocity [m/s] (default 0).
         acom_des: feed-forward CoM acceleration [m/s²] (default 0).
         I: integral gain [1/s³] on the CoM error (0: the paper's PD), which removes the steady
-            sag that unmodelled mass causes; the integral is clamped to ``integral_limit``.
-        integral_limit: bound on each component of the error integral [m s].
+            sag that unmodelled mass causes.
+        integral_limit: bound on each component of the integral term [m/s²] (anti-windup).
         dt: control period [s] (the integral advances by dt at each compute).
         name: task name. weight: row weight.
     """
@@ -259,7 +264,7 @@ class CoMTask(Task):
         name: str = "com",
         weight: float | ArrayLike = 1.0,
         I: float | ArrayLike = 0.0,
-        integral_limit: float = 0.02,
+        integral_limit: float = 0.5,
         dt: float = 0.001,
     ) -> None:
         super().__init__(name, weight)

@@ -21,8 +21,12 @@ def run(ticks: int = 3000, backend: str = "daqp", seed: int = 0, active_joints: 
     """Time both cascades on the same drifting sequence; returns the figures as a dict."""
     problem = Table3LikeProblem(seed=seed, active_joints=active_joints)
     sequence = [problem.levels() for _ in range(ticks)]
-    solver = HierarchicalSolver(problem.n, backend=backend)
-    fast = TimingStats.from_samples(f"hidyn cascade ({backend})", time_calls(solver.solve, sequence))
+    solver = HierarchicalSolver(problem.n, backend=backend, start_from_previous=True)
+    fast = TimingStats.from_samples(f"hidyn cascade ({backend}, from last tick)",
+                                    time_calls(solver.solve, sequence))
+    cold_solver = HierarchicalSolver(problem.n, backend=backend)
+    cold = TimingStats.from_samples(f"hidyn cascade ({backend}, from y = 0)",
+                                    time_calls(cold_solver.solve, sequence))
     naive_n = min(ticks, 1000)
     naive = TimingStats.from_samples(
         "straightforward cascade (np SVD + DAQP)",
@@ -32,7 +36,7 @@ def run(ticks: int = 3000, backend: str = "daqp", seed: int = 0, active_joints: 
     err = 0.0
     qps = []
     for levels in sequence[:: max(1, ticks // 50)]:
-        sol = solver.solve(levels)
+        sol = cold_solver.solve(levels)
         qps.append(sol.qp_solves)
         err = max(err, float(np.abs(sol.y - solve_hierarchy_naive(levels, problem.n)).max()))
     inequalities = sum(lv.num_inequalities for lv in sequence[0])
@@ -45,7 +49,8 @@ def run(ticks: int = 3000, backend: str = "daqp", seed: int = 0, active_joints: 
         "ratio_p99": naive.p99 / fast.p99,
         "max_abs_difference_y": err,
         "mean_qp_solves_per_tick": float(np.mean(qps)),
-        "_rows": [fast.row(), naive.row()],
+        "hidyn_from_zero": cold.as_dict(),
+        "_rows": [fast.row(), cold.row(), naive.row()],
     }
 
 

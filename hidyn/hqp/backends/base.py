@@ -44,7 +44,9 @@ class QPBackend:
     active set (from the previous control tick); back-ends that cannot use it ignore it.
     ``singular`` tells that H is only positive semi-definite (the cascade's QPs are singular in
     the directions that do not change a level's cost); back-ends that need a definite H then
-    iterate proximal-point steps, which converge to an exact minimiser.
+    iterate proximal-point steps, which converge to an exact minimiser. ``x_start`` is an
+    optional primal guess (back-ends that cannot use it ignore it); adapters written before it
+    existed should accept ``**kwargs``.
     """
 
     name = "base"

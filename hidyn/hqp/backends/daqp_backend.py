@@ -36,15 +36,17 @@ class DaqpBackend(QPBackend):
         self.settings = {"primal_tol": 1e-9, "dual_tol": 1e-12, "iter_limit": 5000, "eta_prox": 1e-12}
         self.settings.update(settings)
 
-    def solve(self, H, f, G, upper, warm_active=None, singular=False) -> QPResult:
+    def solve(self, H, f, G, upper, warm_active=None, singular=False, x_start=None) -> QPResult:
         m = G.shape[0]
         lower = np.full(m, _LOWER)
         if warm_active is not None and warm_active.shape[0] == m and warm_active.any():
             sense = warm_active.astype(np.int32)  # 1 = active (warm start), 0 = inequality
         else:
             sense = np.zeros(m, dtype=np.int32)
+        extra = {} if x_start is None else {"primal_start": np.asarray(x_start, dtype=float)}
         x, _fval, flag, info = daqp.solve(
-            H, f, G, upper, lower, sense, eps_prox=self.eps_prox if singular else 0.0, **self.settings
+            H, f, G, upper, lower, sense, eps_prox=self.eps_prox if singular else 0.0,
+            **self.settings, **extra
         )
         status = _STATUS.get(int(flag), QPStatus.UNKNOWN)
         lam = np.asarray(info.get("lam", np.zeros(m)), dtype=float)

@@ -22,7 +22,7 @@ class ProxqpBackend(QPBackend):
         self.eps_abs = eps_abs
         self.max_iter = max_iter
 
-    def solve(self, H, f, G, upper, warm_active=None, singular=False) -> QPResult:
+    def solve(self, H, f, G, upper, warm_active=None, singular=False, x_start=None) -> QPResult:
         m = G.shape[0]
         results = proxqp.dense.solve(
             H, f, None, None, G, np.full(m, -1e20), upper,

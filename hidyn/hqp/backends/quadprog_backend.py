@@ -13,7 +13,7 @@ class QuadprogBackend(QPBackend):
 
     name = "quadprog"
 
-    def solve(self, H, f, G, upper, warm_active=None, singular=False) -> QPResult:
+    def solve(self, H, f, G, upper, warm_active=None, singular=False, x_start=None) -> QPResult:
         if singular:
             return proximal_point(lambda Hp, fp: self._solve(Hp, fp, G, upper), H, f)
         return self._solve(H, f, G, upper)
