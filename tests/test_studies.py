@@ -235,3 +235,19 @@ def test_cli_parses_the_contract(tmp_path):
 
     with pytest.raises(ConfigurationError, match="holds no envelope.json"):
         run_command(args)
+
+
+def test_fig3_times_both_formulations_on_the_same_ticks(tmp_path):
+    from hidyn.studies.fig3 import plot_fig3, run_fig3
+
+    result = run_fig3(duration=0.05)
+    n = result.t.size
+    assert n == 50 and result.reduced_cpu.shape == result.full_cpu.shape == (n,)
+    assert (result.reduced_cpu > 0).all() and (result.full_cpu > 0).all()
+    assert result.reduced_ok.all() and result.full_ok.all()
+    # Eq. 12 keeps 25 more variables (the torques) on the 25-DoF Sarcos, as in Table I
+    sizes = result.variables["2 contacts"]
+    assert sizes["full"] - sizes["reduced"] == 25
+    summary = result.summary()
+    assert summary["single_support_s"] == [] and summary["cpu_ratio_full_over_reduced_max"] > 0
+    assert plot_fig3(result, tmp_path / "fig3.png").stat().st_size > 0

@@ -150,10 +150,11 @@ def _fig3(args) -> int:
     summary = result.summary()
     (out / "fig3.json").write_text(json.dumps(summary, indent=1))
     np.savez_compressed(out / "fig3.npz", t=result.t, reduced_solve=result.reduced_solve,
-                        full_solve=result.full_solve, reduced_cpu=result.reduced_cpu,
+                        full_solve=result.full_solve, reduced_ok=result.reduced_ok,
+                        full_ok=result.full_ok, reduced_cpu=result.reduced_cpu,
                         full_cpu=result.full_cpu)
     plot_fig3(result, out / "fig3.png")
-    print(f"full / reduced, controller CPU time: median "
+    print(f"full / reduced, cascade solve CPU time: median "
           f"{summary['cpu_ratio_full_over_reduced_median']:.2f}, max "
           f"{summary['cpu_ratio_full_over_reduced_max']:.2f} "
           f"({summary['cpu_reduction_of_max_percent']:.0f} % less worst case with the reduction)")

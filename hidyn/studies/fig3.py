@@ -27,19 +27,21 @@ from hidyn.controller import Controller
 from hidyn.controller.stacks import StackGains
 from hidyn.experiments.loop import ClosedLoop
 from hidyn.experiments.metrics import detect_fall
+from hidyn.hqp import HierarchicalSolver
 from hidyn.sim import Conditions
 from hidyn.tasks import FrameTask
 
 
 @dataclass
 class Fig3Result:
-    """Per-tick solve times [s] of both formulations on the same states."""
+    """Per-tick cascade solve times [s] (wall and thread CPU) of both formulations on the
+    same states, and whether each solve reached every level."""
 
     t: np.ndarray
     reduced_solve: np.ndarray
     full_solve: np.ndarray
-    reduced_total: np.ndarray
-    full_total: np.ndarray
+    reduced_ok: np.ndarray
+    full_ok: np.ndarray
     reduced_cpu: np.ndarray
     full_cpu: np.ndarray
     single_support: list[tuple[float, float]] = field(default_factory=list)
@@ -53,7 +55,6 @@ class Fig3Result:
                      "single_support_s": [list(iv) for iv in self.single_support],
                      "variables": self.variables}
         for name, x in (("reduced_solve", self.reduced_solve), ("full_solve", self.full_solve),
-                        ("reduced_total", self.reduced_total), ("full_total", self.full_total),
                         ("reduced_cpu", self.reduced_cpu), ("full_cpu", self.full_cpu)):
             out[f"{name}_ms"] = {"median": float(np.median(x) * 1e3),
                                  "p99": float(np.percentile(x, 99) * 1e3),
@@ -63,6 +64,8 @@ class Fig3Result:
                                                        / out["reduced_solve_ms"][stat])
             out[f"cpu_ratio_full_over_reduced_{stat}"] = (out["full_cpu_ms"][stat]
                                                            / out["reduced_cpu_ms"][stat])
+        out["all_levels_solved_fraction"] = {"reduced": float(np.mean(self.reduced_ok)),
+                                              "full": float(np.mean(self.full_ok))}
         out["reduction_of_max_percent"] = 100.0 * (1 - 1 / out["ratio_full_over_reduced_max"])
         out["cpu_reduction_of_max_percent"] = 100.0 * (1 - 1 / out["cpu_ratio_full_over_reduced_max"])
         return out
@@ -158,38 +161,46 @@ class _Shadow:
     """At the start of tick k+1, solve tick k's problem again in one formulation (not applied).
 
     The driving controller's state holds tick k's estimate (q, v) and its stack tick k's
-    targets; the shadow gets a deep copy of that stack (so integral terms are not advanced
-    twice) and the same contact set, and keeps its own warm start. Two shadows, reduced and
-    full, make the comparison symmetric. Besides the solve time the controller reports
-    (wall clock), the whole step is timed in thread CPU time, which a busy machine's
-    preemptions do not inflate.
+    targets. The shadow builds the hierarchy from a deep copy of that stack (so integral terms
+    are not advanced twice) for the same contact set, in its own formulation, and solves it
+    with its own warm-started cascade, as :meth:`Controller.step` does. The solve is timed in
+    wall-clock time and in thread CPU time, which the preemptions of a busy machine do not
+    inflate (run with ``OMP_NUM_THREADS=1`` so that BLAS stays on the timed thread).
     """
 
-    def __init__(self, loop: ClosedLoop, formulation: str) -> None:
+    def __init__(self, loop: ClosedLoop, formulation: str, backend: str = "daqp") -> None:
         self.loop = loop
         self.ctrl = Controller(loop.robot, copy.deepcopy(loop.stack), formulation=formulation)  # type: ignore[arg-type]
+        self.backend = backend
+        self._solvers: dict[tuple[str, ...], HierarchicalSolver] = {}
         self.t: list[float] = []
         self.solve: list[float] = []
-        self.total: list[float] = []
         self.cpu: list[float] = []
+        self.ok: list[bool] = []
         self.variables: dict = {}
 
     def __call__(self, lp: ClosedLoop, t: float) -> None:
         if lp.last_output is None:
             return
         state = lp.controller.state
-        self.ctrl.stack = copy.deepcopy(lp.stack)
-        self.ctrl.set_active_contacts(lp.controller.active_contacts)
-        q, v = state.q.copy(), state.v.copy()
+        contacts = tuple(lp.controller.active_contacts)
+        self.ctrl.set_active_contacts(contacts)
+        stack = copy.deepcopy(lp.stack)
+        self.ctrl.state.update(state.q.copy(), state.v.copy())
+        layout = self.ctrl.layout
+        levels = stack.build_levels(self.ctrl.state, layout)
+        solver = self._solvers.get(contacts)
+        if solver is None:
+            solver = HierarchicalSolver(layout.n, backend=self.backend, start_from_previous=True)
+            self._solvers[contacts] = solver
         c0 = time.thread_time()
         t0 = time.perf_counter()
-        out = self.ctrl.step(q, v, t - lp.dt)
-        total = time.perf_counter() - t0
+        sol = solver.solve(levels)
+        self.solve.append(time.perf_counter() - t0)
         self.cpu.append(time.thread_time() - c0)
         self.t.append(t - lp.dt)
-        self.solve.append(out.timings.get("solve", total))
-        self.total.append(out.timings.get("total", total))
-        self.variables[f"{len(lp.controller.active_contacts)} contacts"] = self.ctrl.layout.n
+        self.ok.append(bool(sol.ok))
+        self.variables[f"{len(contacts)} contacts"] = layout.n
 
 
 def run_fig3(duration: float = 6.0, conditions: str = "real", seed: int = 0,
@@ -217,14 +228,14 @@ def run_fig3(duration: float = 6.0, conditions: str = "real", seed: int = 0,
     variables = {k: {"reduced": n, "full": full.variables[k]} for k, n in reduced.variables.items()}
     return Fig3Result(t=t, reduced_solve=np.asarray(reduced.solve),
                       full_solve=np.asarray(full.solve),
-                      reduced_total=np.asarray(reduced.total), full_total=np.asarray(full.total),
+                      reduced_ok=np.asarray(reduced.ok), full_ok=np.asarray(full.ok),
                       reduced_cpu=np.asarray(reduced.cpu), full_cpu=np.asarray(full.cpu),
                       single_support=single, fell=bool(reason),
                       fall_reason=reason, variables=variables)
 
 
 def plot_fig3(result: Fig3Result, path: str | Path) -> Path:
-    """Fig. 3: controller CPU time per cycle, reduced (red) and full (blue), maxima dotted."""
+    """Fig. 3: cascade solve CPU time per cycle, reduced (red) and full (blue), maxima dotted."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -243,7 +254,7 @@ def plot_fig3(result: Fig3Result, path: str | Path) -> Path:
                  f"{s['cpu_ratio_full_over_reduced_max']:.2f}, median "
                  f"{s['cpu_ratio_full_over_reduced_median']:.2f}", fontsize=9)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("controller step, CPU time [ms]")
+    ax.set_ylabel("cascade solve, CPU time [ms]")
     ax.legend(loc="upper left", fontsize=7)
     fig.tight_layout()
     path = Path(path)

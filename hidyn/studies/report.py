@@ -156,10 +156,9 @@ def _fig3_section(doc: dict, out: Path) -> list[str]:
     lines = ["## Fig. 3: solve time, reduced vs full formulation", "",
              ("Table I stepping motion on sarcos-full; both formulations re-solve the driving "
               "(reduced) controller's problem on the same estimated states every tick, neither "
-              "applied. CPU time (thread clock) of the whole controller step, and the "
-              "wall-clock QP solve time the controller reports."), "",
+              "applied. Cascade solve time in thread CPU time and in wall-clock time."), "",
              "| | median [ms] | p99 [ms] | max [ms] |", "|---|---:|---:|---:|"]
-    for key, name in (("reduced_cpu_ms", "reduced, step CPU"), ("full_cpu_ms", "full, step CPU"),
+    for key, name in (("reduced_cpu_ms", "reduced, solve CPU"), ("full_cpu_ms", "full, solve CPU"),
                       ("reduced_solve_ms", "reduced, solve wall"),
                       ("full_solve_ms", "full, solve wall")):
         r = doc[key]
