@@ -55,7 +55,7 @@ def test_joints_beyond_their_limits_never_raise_and_the_guard_keeps_torques_boun
     assert (np.abs(out.tau) <= sarcos.torque_limits).all()
     # the raw controller answers "ok" with torques beyond the limits here (level 1 slackened):
     # the guard reports it and falls back to the safe command
-    assert out.mode in ("hold", "damping") and "beyond the limits" in out.message
+    assert out.mode in ("hold", "damping") and "level 1" in out.message and "infeasible" in out.message
 
 
 def test_infeasible_first_level_is_reported_and_gives_the_safe_command(sarcos):
@@ -73,6 +73,9 @@ def test_contact_lost_without_being_removed_is_flagged_and_torques_stay_bounded(
     loop = make_loop(ScenarioOptions(), "table2-balance")
     monitor = ContactMonitor(loop.sensors, loop)
     loop.sensors = monitor
+    # the raw controller then commands torques beyond the limits (its level 1 is infeasible
+    # with a foot that does not stay put): the command guard replaces them by the safe command
+    loop.controller = CommandGuard(loop.controller)
     loop.reset()
     foot = loop.robot.contacts[0]
     body = loop.plant.model.body(loop.plant.model.site_bodyid[loop.plant._site(foot.frame)]).name
