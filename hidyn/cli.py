@@ -4,6 +4,8 @@ Subcommands:
   hidyn run SCENARIO ...        a paper experiment in MuJoCo (``hidyn run --list``)
   hidyn stack show|solve ...    a stack in the paper's table form / one control tick as JSON
   hidyn bench hqp|controller    timing benchmarks (median, p99, max)
+  hidyn fuzz | soak             long reliability runs (not part of the test suite)
+  hidyn sweep | report          studies: balance envelope, grids, one-page report
   hidyn robots                  the robots that ship or come from example-robot-data
 """
 
@@ -47,6 +49,14 @@ def main(argv: list[str] | None = None) -> int:
         add_run_parser = None
     if add_run_parser is not None:
         add_run_parser(sub)
+    # these commands forward their own options to their parsers
+    forwarded = {"fuzz": "hidyn.tools.fuzz", "soak": "hidyn.tools.soak"}
+    if argv[:1] and argv[0] in forwarded:
+        import importlib
+
+        return importlib.import_module(forwarded[argv[0]]).main(argv[1:])
+    sub.add_parser("fuzz", help="fuzz the cascade against the reference (hidyn fuzz --help)")
+    sub.add_parser("soak", help="long closed-loop run with pushes and faults (hidyn soak --help)")
     # "bench" forwards its own options to the benchmark's parser
     if argv[:1] == ["bench"] and len(argv) >= 2:
         what, rest = argv[1], argv[2:]

@@ -31,6 +31,7 @@ class SafetyConfig:
         hold_ticks: ticks during which the last valid torques are repeated.
         damping: [N m s/rad] joint damping gain of the fallback mode after that.
         max_unit_quaternion_error: tolerated | ||quat|| - 1 | of the base orientation.
+        physics_tolerance: largest residual of level 1 (physics) still reported as "ok".
         min_solved_levels: the command is used only if at least this many leading levels
             were solved. None (default): every level up to the one holding the balance task
             (momentum or CoM), since a command that only satisfies physics does not hold the
@@ -39,6 +40,7 @@ class SafetyConfig:
 
     hold_ticks: int = 5
     damping: float = 5.0
+    physics_tolerance: float = 1e-6
     max_unit_quaternion_error: float = 1e-3
     min_solved_levels: int | None = None
 
@@ -192,6 +194,21 @@ class Controller:
             bad = sol.levels[solved]
             mode = "degraded"
             message = f"levels from {solved + 1} ({bad.name}) not solved: {bad.status.value} {bad.message}".strip()
+        # physics first: a slackened top level (e.g. joints beyond their limits, a lost
+        # contact) means the plan is not consistent; the torques are clipped and it is said
+        top = sol.levels[0] if sol.levels else None
+        if top is not None:
+            residual = max(float(np.abs(top.w).max(initial=0.0)), float(top.v.max(initial=0.0)))
+            if residual > self.safety.physics_tolerance:
+                mode = "degraded"
+                message = (f"level 1 ({top.name}) not satisfiable: residual {residual:.3g}; "
+                           + message).strip("; ")
+        limits = self.robot.torque_limits
+        if (np.abs(tau) > limits * (1 + 1e-9) + 1e-9).any():
+            over = np.flatnonzero(np.abs(tau) > limits * (1 + 1e-9) + 1e-9)
+            tau = np.clip(tau, -limits, limits)
+            mode = "degraded"
+            message = (message + f"; torques clipped at joints {over.tolist()}").strip("; ")
         wrenches = layout.wrenches(y)
         self._last_tau = tau
         self._has_valid = True

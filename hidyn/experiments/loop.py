@@ -21,9 +21,10 @@ import pinocchio as pin
 
 from hidyn.controller import Controller, build_stack
 from hidyn.controller.controller import ControlOutput
-from hidyn.errors import ConfigurationError, SimulationError
+from hidyn.errors import ConfigurationError, HidynError, SimulationError
 from hidyn.model.robots import Robot, load_robot
 from hidyn.sim import Conditions, Plant, PlantConfig, Sensors, make_estimator
+from hidyn.sim.faults import GuardedSensors
 from hidyn.tasks import CoMTask, MomentumTask
 
 #: controllers selectable by name
@@ -96,7 +97,9 @@ class ClosedLoop:
         self.robot = load_robot(robot) if isinstance(robot, str) else robot
         self.conditions = conditions or Conditions.real()
         self.plant = Plant.from_robot(self.robot, plant_config or self.conditions.plant)
-        self.sensors = Sensors(self.plant, self.conditions.sensors)
+        # a real robot's drivers sanity-check their readings: invalid values are bridged with
+        # the last valid ones for a few ticks (hidyn.sim.faults.GuardedSensors)
+        self.sensors = GuardedSensors(Sensors(self.plant, self.conditions.sensors))
         self.estimator = make_estimator(self.conditions.estimator, self.robot.model,
                                         [c.frame for c in self.robot.contacts], self.plant.imu_in_base())
         self.controller_kind = controller
@@ -119,6 +122,9 @@ class ClosedLoop:
         self._pin_data = self.robot.model.createData()
         self.on_tick: list[Callable[[ClosedLoop, float], None]] = []
         self.wall_time = 0.0
+        self.estimator_faults = 0
+        self.last_estimator_problem = ""
+        self._last_estimate = (self.q0.copy(), np.zeros(self.robot.model.nv))
         self._target_bias: np.ndarray | None = None
 
     # ------------------------------------------------------------------ set-up
@@ -197,7 +203,7 @@ class ClosedLoop:
         for hook in self.on_tick:
             hook(self, t)
         readings = self.sensors.read()
-        q, v = self.estimator.update(readings)
+        q, v = self._estimate(readings)
         com_des = self._apply_com_target()
         t0 = time.perf_counter()
         out = self.controller.step(q, v, t)
@@ -207,6 +213,23 @@ class ClosedLoop:
         self._record(t, out, readings, com_des, step_time, applied)
         self.tick += 1
         return out
+
+    def _estimate(self, readings) -> tuple[np.ndarray, np.ndarray]:
+        """The estimator's (q, v); a failed or non-finite update keeps the last estimate and
+        restarts the estimator from it, so one bad reading cannot poison it for good."""
+        try:
+            q, v = self.estimator.update(readings)
+            if np.isfinite(q).all() and np.isfinite(v).all():
+                self._last_estimate = (q, v)
+                return q, v
+            problem = "non-finite estimate"
+        except HidynError as e:
+            problem = f"{type(e).__name__}: {e}"
+        self.estimator_faults += 1
+        self.last_estimator_problem = problem
+        q, v = self._last_estimate
+        self.estimator.reset(q, v)
+        return q.copy(), v.copy()
 
     def run(self, duration: float, stop: Callable[[ClosedLoop], str] | None = None) -> str:
         """Run for ``duration`` [s]; returns a non-empty reason if ``stop`` ended it early."""

@@ -385,6 +385,7 @@ class HierarchicalSolver:
         backend = self.backend
         fallback_used = guessed = False
         x_start = None
+        regularized = None
         for _round in range(_MAX_SLACK_ROUNDS + 4):
             if _round == _MAX_SLACK_ROUNDS:
                 slack[:] = True  # the slack set did not settle: take the fully slackened QP
@@ -416,12 +417,17 @@ class HierarchicalSolver:
                 if guess.status is QPStatus.OPTIMAL:
                     warm_active = guess.multipliers > self.dual_tol
                     x_start = guess.x
+                    regularized = guess
             if x_start is not None and _accepts(backend, "x_start"):
                 result = backend.solve(H, f, G, upper, warm_active, singular=singular,
                                        x_start=x_start)
             else:
                 result = backend.solve(H, f, G, upper, warm_active, singular=singular)
             x_start = None
+            if result.status is not QPStatus.OPTIMAL and regularized is not None:
+                # the exact proximal polish did not converge within its budget: the
+                # regularised optimum (1e-8 relative weight on cost-free directions) stands in
+                result, regularized = regularized, None
             solves += 1
             iterations += result.iterations
             if result.status is not QPStatus.OPTIMAL or not np.isfinite(result.x).all():

@@ -308,7 +308,7 @@ def run_envelope(cfg: EnvelopeConfig, store, backend, progress: bool = True) -> 
         if not todo:
             break
         run_episodes(todo, store, backend, progress=progress,
-                     desc=f"envelope round {rnd + 1}/{cfg.bisection.steps}")
+                     desc=f"envelope batch {rnd + 1} (at most {cfg.bisection.steps})")
     bound = model_bound(load_robot(cfg.robot), cfg.support)
     done = store.by_id()
     out = []

@@ -64,6 +64,23 @@ class Fig3Result:
                                                        / out["reduced_solve_ms"][stat])
             out[f"cpu_ratio_full_over_reduced_{stat}"] = (out["full_cpu_ms"][stat]
                                                            / out["reduced_cpu_ms"][stat])
+        single = np.zeros(self.t.shape, dtype=bool)
+        for t0, t1 in self.single_support:
+            single |= (self.t >= t0) & (self.t < t1)
+        first_switch = self.single_support[0][0] if self.single_support else np.inf
+        phases = {"initial_double_support": self.t < first_switch, "single_support": single,
+                  "double_support_all": ~single}
+        out["phases_cpu_ms"] = {}
+        for phase, mask in phases.items():
+            if not mask.any():
+                continue
+            r, f = self.reduced_cpu[mask] * 1e3, self.full_cpu[mask] * 1e3
+            out["phases_cpu_ms"][phase] = {
+                "ticks": int(mask.sum()),
+                "reduced": {"median": float(np.median(r)), "max": float(r.max())},
+                "full": {"median": float(np.median(f)), "max": float(f.max())},
+                "ratio_median": float(np.median(f) / np.median(r)),
+                "ratio_max": float(f.max() / r.max())}
         out["all_levels_solved_fraction"] = {"reduced": float(np.mean(self.reduced_ok)),
                                               "full": float(np.mean(self.full_ok))}
         out["reduction_of_max_percent"] = 100.0 * (1 - 1 / out["ratio_full_over_reduced_max"])

@@ -169,6 +169,16 @@ def _fig3_section(doc: dict, out: Path) -> list[str]:
                      f"{doc[prefix + '_full_over_reduced_max']:.2f} |")
     lines += ["", (f"Variables: {json.dumps(doc.get('variables', {}))}. Paper: max 5 ms / "
                    "3 ms (about 40 % less with the reduction)."), ""]
+    phases = doc.get("phases_cpu_ms", {})
+    if phases:
+        lines += [("| phase (solve CPU) | ticks | reduced median / max [ms] | "
+                   "full median / max [ms] | ratio median / max |"), "|---|---:|---:|---:|---:|"]
+        for phase, p in phases.items():
+            lines.append(f"| {phase} | {p['ticks']} | {p['reduced']['median']:.3f} / "
+                         f"{p['reduced']['max']:.3f} | {p['full']['median']:.3f} / "
+                         f"{p['full']['max']:.3f} | {p['ratio_median']:.2f} / "
+                         f"{p['ratio_max']:.2f} |")
+        lines.append("")
     if doc.get("fell"):
         lines += [(f"The robot fell during this run ({doc.get('fall_reason')}); timings up to "
                    "the fall."), ""]

@@ -26,13 +26,15 @@ class DaqpBackend(QPBackend):
 
     Args:
         eps_prox: DAQP's proximal weight used when H is singular.
+        polish_iterations: iteration limit when started from a primal guess.
         **settings: DAQP settings (e.g. ``primal_tol``, ``dual_tol``, ``iter_limit``).
     """
 
     name = "daqp"
 
-    def __init__(self, eps_prox: float = 1e-2, **settings) -> None:
+    def __init__(self, eps_prox: float = 1e-2, polish_iterations: int = 300, **settings) -> None:
         self.eps_prox = float(eps_prox)
+        self.polish_iterations = int(polish_iterations)
         self.settings = {"primal_tol": 1e-9, "dual_tol": 1e-12, "iter_limit": 5000, "eta_prox": 1e-12}
         self.settings.update(settings)
 
@@ -43,10 +45,13 @@ class DaqpBackend(QPBackend):
             sense = warm_active.astype(np.int32)  # 1 = active (warm start), 0 = inequality
         else:
             sense = np.zeros(m, dtype=np.int32)
-        extra = {} if x_start is None else {"primal_start": np.asarray(x_start, dtype=float)}
+        extra = {}
+        if x_start is not None:  # a polish from a good guess: bounded effort
+            extra = {"primal_start": np.asarray(x_start, dtype=float),
+                     "iter_limit": min(self.settings.get("iter_limit", 5000), self.polish_iterations)}
         x, _fval, flag, info = daqp.solve(
             H, f, G, upper, lower, sense, eps_prox=self.eps_prox if singular else 0.0,
-            **self.settings, **extra
+            **{**self.settings, **extra}
         )
         status = _STATUS.get(int(flag), QPStatus.UNKNOWN)
         lam = np.asarray(info.get("lam", np.zeros(m)), dtype=float)
