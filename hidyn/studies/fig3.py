@@ -272,6 +272,7 @@ def plot_fig3(result: Fig3Result, path: str | Path) -> Path:
                  f"{s['cpu_ratio_full_over_reduced_median']:.2f}", fontsize=9)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("cascade solve, CPU time [ms]")
+    ax.set_yscale("log")
     ax.legend(loc="upper left", fontsize=7)
     fig.tight_layout()
     path = Path(path)
