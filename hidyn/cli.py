@@ -50,13 +50,15 @@ def main(argv: list[str] | None = None) -> int:
     if add_run_parser is not None:
         add_run_parser(sub)
     # these commands forward their own options to their parsers
-    forwarded = {"fuzz": "hidyn.tools.fuzz", "soak": "hidyn.tools.soak"}
+    forwarded = {"fuzz": "hidyn.tools.fuzz", "soak": "hidyn.tools.soak",
+                 "compare": "hidyn.tools.compare"}
     if argv[:1] and argv[0] in forwarded:
         import importlib
 
         return importlib.import_module(forwarded[argv[0]]).main(argv[1:])
     sub.add_parser("fuzz", help="fuzz the cascade against the reference (hidyn fuzz --help)")
     sub.add_parser("soak", help="long closed-loop run with pushes and faults (hidyn soak --help)")
+    sub.add_parser("compare", help="every scenario for hidyn and the baseline, one table")
     # "bench" forwards its own options to the benchmark's parser
     if argv[:1] == ["bench"] and len(argv) >= 2:
         what, rest = argv[1], argv[2:]

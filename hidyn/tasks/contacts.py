@@ -197,13 +197,13 @@ class CoPConstraint(Task):
         length, width = self._sizes[contact]
         X = length / 2 - self._margin
         Y = width / 2 - self._margin
-        ex, ey, ez = R[:, 0], R[:, 1], R[:, 2]
-        rows = np.zeros((4, 6))
-        rows[0, :3], rows[0, 3:] = -X * ez, -ey
-        rows[1, :3], rows[1, 3:] = -X * ez, ey
-        rows[2, :3], rows[2, 3:] = -Y * ez, ex
-        rows[3, :3], rows[3, 3:] = -Y * ez, -ex
-        return rows
+        # rows on the sole-frame wrench [f_s; m_s], then rotated: f_s = R^T f, m_s = R^T m
+        local = np.array([[0.0, 0.0, -X, 0.0, -1.0, 0.0],
+                          [0.0, 0.0, -X, 0.0, 1.0, 0.0],
+                          [0.0, 0.0, -Y, 1.0, 0.0, 0.0],
+                          [0.0, 0.0, -Y, -1.0, 0.0, 0.0]])
+        Rt = R.T
+        return np.hstack((local[:, :3] @ Rt, local[:, 3:] @ Rt))
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
         contacts = [c for c in layout.active_contacts if c in self._sizes]
@@ -259,12 +259,10 @@ class FrictionPyramid(Task):
 
     def pyramid_rows(self, R: NDArray[np.float64]) -> NDArray[np.float64]:
         """The ``(4, 6)`` rows on an LWA wrench for a sole rotation ``R``."""
-        ex, ey, ez = R[:, 0], R[:, 1], R[:, 2]
+        mu = self._mu
+        local = np.array([[1.0, 0.0, -mu], [-1.0, 0.0, -mu], [0.0, 1.0, -mu], [0.0, -1.0, -mu]])
         rows = np.zeros((4, 6))
-        rows[0, :3] = ex - self._mu * ez
-        rows[1, :3] = -ex - self._mu * ez
-        rows[2, :3] = ey - self._mu * ez
-        rows[3, :3] = -ey - self._mu * ez
+        rows[:, :3] = local @ R.T  # on f, with f_s = R^T f
         return rows
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
