@@ -27,7 +27,7 @@ def plot_envelope(doc: dict, support: str, path: Path) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig = plt.figure(figsize=(5.2, 5.2))
+    fig = plt.figure(figsize=(5.2, 6.0))
     ax = fig.add_subplot(projection="polar")
     by_controller: dict[str, list[dict]] = defaultdict(list)
     for e in entries:
@@ -57,7 +57,7 @@ def plot_envelope(doc: dict, support: str, path: Path) -> Path | None:
                 label=rows[0].get("controller_label", controller))
     ax.set_title(f"largest survived impulse [N s], {support} support\n0 deg = forward, "
                  "90 deg = left", fontsize=9)
-    ax.legend(loc="lower left", bbox_to_anchor=(-0.15, -0.22), fontsize=7)
+    ax.legend(loc="upper left", bbox_to_anchor=(-0.1, -0.08), fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
@@ -74,7 +74,8 @@ def _fmt(x, digits: int = 3) -> str:
 
 def _envelope_section(doc: dict, out: Path) -> list[str]:
     lines = ["## Balance envelope", "",
-             ("Largest push impulse survived per direction (bisection; pelvis push, 0.1 s), "
+             ("Largest push impulse survived per direction (bisection; double support: 0.1 s "
+              "push, single support: half-sine push of 150 N peak), "
               "next to the linear-inverted-pendulum capture-point bound J_max = m ω d "
               "(ω = sqrt(g / z_com), d = CoM projection to the support-polygon edge)."), ""]
     b = doc.get("bisection", {})
