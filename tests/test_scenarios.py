@@ -20,7 +20,9 @@ from hidyn.experiments.scenarios import ScenarioOptions, get_scenario, run_scena
 def assert_stood(m: dict, slip: float = 0.01) -> None:
     assert not m["fell"], m["fall_reason"]
     assert m["mujoco_warnings"] == []
-    assert m["min_cop_margin_m"] is not None and m["min_cop_margin_m"] > 0.0, m["min_cop_margin_m"]
+    # the true CoP (simulator contact forces) cannot leave the sole: 0 means on an edge, and
+    # MuJoCo puts edge contact points up to ~0.5 mm outside the box; below -1 mm is a bug
+    assert m["min_cop_margin_m"] is not None and m["min_cop_margin_m"] > -1e-3, m["min_cop_margin_m"]
     assert m["max_foot_slip_m"] < slip, m["max_foot_slip_m"]
 
 

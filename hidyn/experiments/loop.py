@@ -46,6 +46,7 @@ class TickLog:
     tau_applied: list = field(default_factory=list)
     cop_pred: list = field(default_factory=list)       # {contact: (2,)} sole frame [m]
     cop_meas: list = field(default_factory=list)       # from the foot F/T sensors
+    cop_true: list = field(default_factory=list)       # from the simulator's contact forces
     active: list = field(default_factory=list)         # active contacts
     push_force: list = field(default_factory=list)     # [N] world
     step_time: list = field(default_factory=list)      # controller wall time [s]
@@ -60,6 +61,7 @@ class TickLog:
             out[key] = np.asarray(getattr(self, key), dtype=float)
         feet = sorted({k for d in self.cop_meas for k in d} | {k for d in self.cop_pred for k in d})
         for foot in feet:
+            out[f"cop_true:{foot}"] = np.array([d.get(foot, (np.nan, np.nan)) for d in self.cop_true], float)
             out[f"cop_pred:{foot}"] = np.array([d.get(foot, (np.nan, np.nan)) for d in self.cop_pred], float)
             out[f"cop_meas:{foot}"] = np.array([d.get(foot, (np.nan, np.nan)) for d in self.cop_meas], float)
         return out
@@ -272,11 +274,19 @@ class ClosedLoop:
         log.tau_applied.append(np.asarray(applied).copy())
         log.cop_pred.append({c: p.copy() for c, p in out.cop.items()})
         meas = {}
+        # a CoP is measured only on a foot carrying load (5 % of the weight): on an unloading
+        # foot the F/T noise divided by a few newtons is no centre of pressure
+        loaded = max(self.plant.config.contact_threshold, 0.05 * self.robot.total_mass * 9.81)
         for contact in self.robot.contacts:
             w = readings.foot_wrench.get(contact.frame)
-            if w is not None and w[2] > self.plant.config.contact_threshold:
+            if w is not None and w[2] > loaded:
                 meas[contact.name] = np.array([-w[4] / w[2], w[3] / w[2]])
         log.cop_meas.append(meas)
+        true = {}
+        for contact in self.robot.contacts:
+            if self.plant.foot_wrench(contact.frame, local=True)[2] > loaded:
+                true[contact.name] = self.plant.center_of_pressure(contact.frame)
+        log.cop_true.append(true)
         log.active.append(tuple(self.controller.active_contacts))
         log.push_force.append(self.plant.push_force())
         log.step_time.append(step_time)

@@ -88,11 +88,15 @@ def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
     for name, c in sole.items():
         meas = a.get(f"cop_meas:{name}")
         pred = a.get(f"cop_pred:{name}")
+        true = a.get(f"cop_true:{name}")
         if meas is None:
             continue
         ok = ~np.isnan(meas[:, 0])
-        for p in meas[ok]:
-            margins.append(sole_margin(p, c.length, c.width))
+        # the margin is physical (simulator contact forces; 0 = the foot tips on an edge), the
+        # prediction error is the paper's (controller's CoP against the foot F/T sensors)
+        if true is not None:
+            for p in true[~np.isnan(true[:, 0])]:
+                margins.append(sole_margin(p, c.length, c.width))
         if pred is not None:
             both = ok & ~np.isnan(pred[:, 0])
             if both.any():
