@@ -125,6 +125,7 @@ def test_envelope_bisection_finds_threshold_and_resumes(tmp_path):
     doc = envelope_document(entries, cfg)
     keys = {"direction_deg", "max_impulse_ns", "bound_ns"}
     assert all(keys <= set(d) for d in doc["directions"]) and len(doc["directions"]) == 8
+    assert doc["bisection_by_support"]["double"]["steps"] == 6
     # the report turns it into one page with the table and the polar plot
     (tmp_path / "envelope.json").write_text(json.dumps(doc))
     from hidyn.studies.report import write_report

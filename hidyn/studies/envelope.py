@@ -338,9 +338,12 @@ def envelope_document(entries: list[dict], cfg: EnvelopeConfig,
     bounds[cfg.support] = {"mass_kg": b.mass, "com_height_m": b.com_height, "omega_1_s": b.omega,
                            "com_xy_m": list(b.com_xy), "polygon_m": [list(p) for p in b.polygon],
                            "formula": "J_max = m sqrt(g / z_com) d(direction)"}
+    bisections = dict((previous or {}).get("bisection_by_support", {}))
+    bisections[cfg.support] = {"lo_ns": cfg.bisection.lo, "hi_ns": cfg.bisection.hi,
+                               "steps": cfg.bisection.steps,
+                               "episode_duration_s": cfg.episode_duration}
     return {"robot": cfg.robot, "point": cfg.point, "seed": cfg.seed,
-            "bisection": {"lo_ns": cfg.bisection.lo, "hi_ns": cfg.bisection.hi,
-                          "steps": cfg.bisection.steps},
+            "bisection_by_support": bisections,
             "bounds": bounds,
             "directions": sorted(merged.values(), key=lambda e: (e["support"], e["controller"],
                                                                  e["direction_deg"]))}

@@ -78,9 +78,11 @@ def _envelope_section(doc: dict, out: Path) -> list[str]:
               "push, single support: half-sine push of 150 N peak), "
               "next to the linear-inverted-pendulum capture-point bound J_max = m ω d "
               "(ω = sqrt(g / z_com), d = CoM projection to the support-polygon edge)."), ""]
-    b = doc.get("bisection", {})
-    lines.append(f"Bisection on [{b.get('lo_ns')}, {b.get('hi_ns')}] N s in {b.get('steps')} "
-                 f"steps: resolution {((b.get('hi_ns') or 0) - (b.get('lo_ns') or 0)) / 2 ** (b.get('steps') or 1):.2f} N s.")
+    for support, b in sorted(doc.get("bisection_by_support", {}).items()):
+        resolution = (b["hi_ns"] - b["lo_ns"]) / 2 ** b["steps"]
+        lines.append(f"{support} support: bisection on [{b['lo_ns']}, {b['hi_ns']}] N s in "
+                     f"{b['steps']} steps (resolution {resolution:.2f} N s), "
+                     f"{b.get('episode_duration_s')} s per episode.")
     lines.append("")
     for support, bound in sorted(doc.get("bounds", {}).items()):
         lines.append(f"Bound model ({support} support): m = {bound['mass_kg']:.1f} kg, "
