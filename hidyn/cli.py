@@ -49,6 +49,9 @@ def main(argv: list[str] | None = None) -> int:
         add_run_parser = None
     if add_run_parser is not None:
         add_run_parser(sub)
+    from hidyn.studies.cli import add_parser as add_studies_parser  # "sweep" and "report"
+
+    add_studies_parser(sub)
     # these commands forward their own options to their parsers
     forwarded = {"fuzz": "hidyn.tools.fuzz", "soak": "hidyn.tools.soak",
                  "compare": "hidyn.tools.compare"}
@@ -81,6 +84,10 @@ def main(argv: list[str] | None = None) -> int:
             from hidyn.experiments.cli import run_command
 
             return run_command(args)
+        if args.command in ("sweep", "report"):
+            from hidyn.studies.cli import run_command as studies_command
+
+            return studies_command(args)
     except HidynError as e:
         print(f"hidyn: error: {e}", file=sys.stderr)
         return 2
