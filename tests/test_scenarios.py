@@ -109,14 +109,29 @@ def test_single_support_switch_and_push():
     assert m["recovery_time_s"] is not None
 
 
-@pytest.mark.xfail(strict=True, reason="falls ~0.5 s after re-adding the right contact: the "
-                   "swing foot lands short and tilted (gravity sag of the swing task at "
-                   "priority 3) and the cascade then takes 80-140 ms per tick (holds)")
+@pytest.mark.xfail(strict=True, reason="real conditions: falls ~1 s after touch-down. The "
+                   "landed foot does not take its share of the load as the CoM moves back: with "
+                   "no angular-momentum task in Table I the posture task at priority 4 fixes the "
+                   "centroidal moment, so only internal forces are left at priority 5 and the "
+                   "planned load of the landed foot flips between 0 and 350 N (ideal conditions "
+                   "pass, reduced and full)")
 def test_stepping():
     m = run_scenario("stepping").metrics
     assert not m["fell"], m["fall_reason"]
     assert m["touchdown_s"] is not None
+    assert m["swing_foot_in_contact_end"]
     assert m["mujoco_warnings"] == []
+
+
+@pytest.mark.parametrize("formulation", ["reduced", "full"])
+def test_stepping_ideal_conditions(formulation):
+    m = run_scenario("stepping", conditions="ideal", formulation=formulation).metrics
+    assert not m["fell"], m["fall_reason"]
+    assert m["mujoco_warnings"] == []
+    assert m["swing_normal_force_at_liftoff_n"] < 15.0
+    assert m["touchdown_s"] is not None and m["swing_foot_in_contact_end"]
+    assert abs(m["step_length_m"] - 0.10) < 0.02, m["step_length_m"]
+    assert m["max_foot_slip_m"] < 0.01, m["max_foot_slip_m"]
 
 
 @pytest.mark.parametrize("name", ["block", "platform", "board", "single-support", "stepping"])

@@ -8,7 +8,7 @@ difference the paper measures (Table I, "not required for simplified problem").
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -52,6 +52,9 @@ class StackGains:
         torque_limit_scale: fraction of the model's effort limits used as torque limits.
         force_regularizer_weight: row weight of the GRF regulariser when it shares a level.
         contact_weight: row weight of the contact constraint when it shares a level (Table IV).
+        stepping_contact_damping: [1/s] Baumgarte damping of the contact constraint in the
+            Table I stepping stack, used when ``contact_damping`` is 0: a lightly loaded foot
+            that starts to slide (Eq. 2 only zeroes its acceleration) is brought back to rest.
     """
 
     momentum_P: float = 40.0
@@ -76,6 +79,7 @@ class StackGains:
     force_regularizer_weight: float = 0.05
     contact_weight: float = 10.0
     posture_weight: float = 0.1
+    stepping_contact_damping: float = 20.0
 
 
 def _physics(stack: Stack, robot: Robot, gains: StackGains, priority: int = 1) -> None:
@@ -176,9 +180,15 @@ def table1_stepping(robot: Robot, gains: StackGains = StackGains(),
 
     1: Eq. 12 (full formulation only), Newton-Euler, torque limits, contacts, CoPs, friction;
     2: joint acceleration limits; 3: CoM PD and swing foot PD; 4: posture; 5: GRF regulariser.
+
+    The contact constraint is damped (``gains.stepping_contact_damping`` unless
+    ``gains.contact_damping`` is set): the foot about to be unloaded carries little normal
+    force and, with Eq. 2 as is, keeps any velocity it picks up.
     """
     stack = Stack("table1-stepping", "full-humanoid stepping, speed comparison (Table I)")
     _physics(stack, robot, gains)
+    if gains.contact_damping == 0.0:
+        gains = replace(gains, contact_damping=gains.stepping_contact_damping)
     _contact_tasks(stack, robot, gains, 1)
     _joint_limits(stack, robot, gains, 2)
     stack.add(CoMTask(P=gains.com_P, D=gains.com_D, mode="kinematic", I=gains.com_I), 3)
