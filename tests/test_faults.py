@@ -72,21 +72,19 @@ def test_robot_keeps_balance_under_fault(name):
         assert np.abs(np.asarray(loop.log.tau_applied)[:, 1]).max() <= 5.0 + 1e-9
 
 
-def test_unguarded_nan_dropout_gives_hold_then_damping_never_an_exception():
-    # without the guard the NaN readings reach the estimator and the controller: it holds the
-    # last torques for hold_ticks, then damps. The IMU-integration estimator never recovers
-    # from a NaN (its integrated state stays NaN), so the robot ends in the damping mode.
+def test_unguarded_nan_dropout_is_caught_by_the_loop_never_an_exception():
+    # without the guard the NaN readings reach the estimator; the loop keeps the last valid
+    # estimate and restarts the estimator from it, so the controller never sees a NaN and
+    # the estimator is not poisoned for good (the IMU-integration state would stay NaN)
     loop, installed, reason = _run(FaultConfig(dropouts=SensorDropout(0.3, 3, "nan"), guard=False),
                                    duration=0.45)
     assert installed.guard is None
-    modes = loop.log.mode
-    first_bad = modes.index("hold")
-    hold = loop.controller.safety.hold_ticks
-    assert modes[first_bad:first_bad + hold] == ["hold"] * hold
-    assert modes[first_bad + hold] == "damping"
-    assert "NaN" in loop.last_output.message
+    assert loop.estimator_faults >= 3
+    assert "non-finite" in loop.last_estimator_problem or "NaN" in loop.last_estimator_problem
+    assert set(loop.log.mode) <= {"ok", "degraded"}
+    assert np.isfinite(loop.estimator.q).all() and np.isfinite(loop.estimator.v).all()
     _assert_safe_torques(loop)
-    assert reason in ("", "controller in damping fallback for 50 ticks")
+    assert reason == ""
 
 
 def test_guard_gives_up_after_its_hold_and_passes_the_fault_on():
@@ -95,7 +93,8 @@ def test_guard_gives_up_after_its_hold_and_passes_the_fault_on():
     assert installed.guard.substituted_ticks == 4
     assert installed.guard.passed_invalid_ticks > 0
     assert "NaN" in installed.guard.last_problem
-    assert {"hold", "damping"} & set(loop.log.mode)
+    # what the guard passes on is then caught by the loop's estimate check
+    assert loop.estimator_faults > 0
     _assert_safe_torques(loop)
 
 

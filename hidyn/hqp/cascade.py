@@ -392,6 +392,7 @@ class HierarchicalSolver:
             idx = np.flatnonzero(slack)
             ns = idx.shape[0]
             nx = z + ns
+            regularized = None  # a regularised optimum stands in only for this round's QP
             H = np.zeros((nx, nx))
             f = np.zeros(nx)
             if rank:

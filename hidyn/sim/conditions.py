@@ -28,6 +28,12 @@ from hidyn.sim.sensors import (
 
 T = TypeVar("T")
 
+#: MuJoCo no-slip iterations of the presets: without them feet standing on a slope or under a
+#: steady push creep by cm/s through MuJoCo's soft friction (measured 16 mm in 5 s under a 40 N
+#: push, 1.6 cm/s on a 9.5 degree board); 5 iterations bring that below 1 mm. (A stiff joint-PD
+#: hold of the shallow-crouched robot chatters with it, so the plain PlantConfig keeps 0.)
+_NOSLIP = 5
+
 
 @dataclass(frozen=True)
 class Conditions:
@@ -54,7 +60,8 @@ class Conditions:
         """Exact sensors and base motion capture, ideal actuators, no delay, exact model."""
         base = cls(
             name="ideal",
-            plant=PlantConfig(actuator=ActuatorConfig(kind="ideal"), control_delay_ticks=0),
+            plant=PlantConfig(actuator=ActuatorConfig(kind="ideal"), control_delay_ticks=0,
+                              noslip_iterations=_NOSLIP),
             sensors=SensorConfig.ideal(mocap=True),
             estimator=EstimatorConfig(kind="mocap"),
         )
@@ -80,6 +87,7 @@ class Conditions:
             name=f"real-{estimator}-{actuator}",
             plant=PlantConfig(
                 substeps=2,
+                noslip_iterations=_NOSLIP,
                 control_delay_ticks=1,
                 actuator=ActuatorConfig(
                     kind=actuator, lag=LagConfig(), hydraulic=HydraulicConfig()

@@ -105,7 +105,8 @@ class PlantConfig:
         ground: Floor, platform, blocks.
         log_torques: Keep a :class:`TorqueLog` of desired vs applied torque.
         contact_threshold: Normal force above which a foot counts as in contact [N].
-        noslip_iterations: MuJoCo's no-slip solver iterations (0 = off); the default 5 removes the
+        noslip_iterations: MuJoCo's no-slip solver iterations (0 = off); a few (the experiments'
+            presets use 5) remove the
             creep of feet standing on a slope that MuJoCo's soft friction otherwise shows.
     """
 
@@ -118,7 +119,7 @@ class PlantConfig:
     ground: GroundConfig = field(default_factory=GroundConfig)
     log_torques: bool = True
     contact_threshold: float = 5.0
-    noslip_iterations: int = 5
+    noslip_iterations: int = 0
 
     def __post_init__(self) -> None:
         if not 0 < self.control_dt <= 0.001 + 1e-12:
