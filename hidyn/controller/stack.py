@@ -15,7 +15,7 @@ import numpy as np
 from hidyn.errors import ConfigurationError, InputShapeError, StackError
 from hidyn.hqp import Level
 from hidyn.model.state import RobotState
-from hidyn.tasks.base import Rows, Task, stack_rows
+from hidyn.tasks.base import Rows, Task
 from hidyn.tasks.layout import VariableLayout
 
 

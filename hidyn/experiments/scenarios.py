@@ -245,4 +245,4 @@ def run_scenario(name: str, opts: ScenarioOptions | None = None, **options) -> S
 
 
 # more of the paper's scenarios (block, platform, board, single-support, stepping) register on import
-import hidyn.experiments.scenarios_more  # noqa: E402,F401
+import hidyn.experiments.scenarios_more  # noqa: F401

@@ -188,23 +188,8 @@ class VariableLayout:
         """
         m = blocks.c.shape[0]
         C = np.zeros((m, self.n))
-        c = blocks.c.astype(float, copy=True)
-        if m == 0:
-            return C, c
-        if blocks.qdd is not None:
-            C[:, self.qdd] = blocks.qdd
-        if blocks.lam is not None:
-            for contact, block in blocks.lam.items():
-                C[:, self.contact_slice(contact)] += block
-        if blocks.tau is not None:
-            if self.tau is not None:
-                C[:, self.tau] = blocks.tau
-            else:  # Eq. 14
-                C_tau = blocks.tau
-                C[:, self.qdd] += C_tau @ state.M[6:, :]
-                c += C_tau @ state.h[6:]
-                for contact, s in self._contact_slices.items():
-                    C[:, s] -= C_tau @ state.frame_jacobian(contact)[:, 6:].T
+        c = np.zeros(m)
+        self.write_rows(blocks, state, C, c)
         return C, c
 
     def write_rows(
