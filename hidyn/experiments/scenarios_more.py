@@ -10,6 +10,7 @@ is added to its motion stage as a soft task.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 import pinocchio as pin
@@ -516,26 +517,12 @@ def _planned_normal_force(loop: ClosedLoop, contact: str) -> float | None:
     return float((R.T @ out.wrenches[contact][:3])[2])
 
 
-@scenario("stepping", "the Table I stepping motion on sarcos-full: double -> single -> double "
-          "support, right foot 10 cm forward (Sect. IV-A, Fig. 3)", 6.0, "table1-stepping")
-def stepping(opts: ScenarioOptions) -> ScenarioResult:
-    """One step of the right foot (Sect. IV-A), for the solve-time series of Fig. 3.
+def stepping_script(loop: ClosedLoop) -> tuple[Callable[[ClosedLoop, float], None], dict]:
+    """The stepping motion's tick script for a loop on a Table I stack, and its state.
 
-    0-1.5 s CoM over the left sole (1 cm inwards), the right foot's moments kept small by a
-    regulariser of their own; from 1.5 s unload the right foot (the GRF regulariser drives its
-    whole wrench to zero) and, once its planned normal force is below 2 % of the weight (within
-    0.1-0.5 s), remove the right contact and add the swing-foot task parked at the foot's pose
-    of that moment; centre the CoM on the sole over 0.5 s and swing the foot 5 cm up and 10 cm
-    forward and down over 1.2 s (aiming 2 mm into the floor, then lower at 5 cm/s); re-add the
-    contact when its F/T sensor reads a load (release the unloading, drop the swing task, keep
-    the moments of the landed foot small at first); then CoM back to the middle of the feet
-    over 1.5 s. The swing target is kept relative to the stance sole (the estimated base
-    drifts).
+    See :func:`stepping` for the timeline. ``state`` records ``t_lift`` and ``t_touch`` [s]
+    (None until they happen) and ``fz_switch`` [N], the planned normal force at lift-off.
     """
-    robot = "sarcos-full" if opts.robot == "sarcos-lower-body" else opts.robot
-    opts = dataclasses.replace(opts, robot=robot)
-    loop = _loop(opts, SCENARIOS["stepping"].stack, robot=robot)
-    duration = opts.duration or SCENARIOS["stepping"].default_duration
     stance, swing = "left_foot", "right_foot"
     t_shift, centre_time, swing_time, back_time = 1.5, 0.5, 1.2, 1.5
     offset0 = loop.controller.state.com - _sole_position(loop, stance)
@@ -621,6 +608,31 @@ def stepping(opts: ScenarioOptions) -> ScenarioResult:
             elif lp.stack is not None and "swing_moments" in lp.stack:
                 lp.stack.task("swing_moments").weight = 1.0 + (STEP_SWING_MOMENT_WEIGHT - 1.0) * (1.0 - s)
 
+    return script, state
+
+
+@scenario("stepping", "the Table I stepping motion on sarcos-full: double -> single -> double "
+          "support, right foot 10 cm forward (Sect. IV-A, Fig. 3)", 6.0, "table1-stepping")
+def stepping(opts: ScenarioOptions) -> ScenarioResult:
+    """One step of the right foot (Sect. IV-A), for the solve-time series of Fig. 3.
+
+    0-1.5 s CoM over the left sole (1 cm inwards), the right foot's moments kept small by a
+    regulariser of their own; from 1.5 s unload the right foot (the GRF regulariser drives its
+    whole wrench to zero) and, once its planned normal force is below 2 % of the weight (within
+    0.1-0.5 s), remove the right contact and add the swing-foot task parked at the foot's pose
+    of that moment; centre the CoM on the sole over 0.5 s and swing the foot 5 cm up and 10 cm
+    forward and down over 1.2 s (aiming 2 mm into the floor, then lower at 5 cm/s); re-add the
+    contact when its F/T sensor reads a load (release the unloading, drop the swing task, keep
+    the moments of the landed foot small at first); then CoM back to the middle of the feet
+    over 1.5 s. The swing target is kept relative to the stance sole (the estimated base
+    drifts).
+    """
+    robot = "sarcos-full" if opts.robot == "sarcos-lower-body" else opts.robot
+    opts = dataclasses.replace(opts, robot=robot)
+    loop = _loop(opts, SCENARIOS["stepping"].stack, robot=robot)
+    duration = opts.duration or SCENARIOS["stepping"].default_duration
+    swing = "right_foot"
+    script, state = stepping_script(loop)
     loop.on_tick.append(script)
     fell, reason = run_phases(loop, duration)
     t_lift, t_touch = state["t_lift"], state["t_touch"]

@@ -21,15 +21,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 
 from hidyn.controller import Controller
-from hidyn.controller.stacks import StackGains
 from hidyn.experiments.loop import ClosedLoop
 from hidyn.experiments.metrics import detect_fall
+from hidyn.experiments.scenarios_more import stepping_script
 from hidyn.hqp import HierarchicalSolver
 from hidyn.sim import Conditions
-from hidyn.tasks import FrameTask
 
 
 @dataclass
@@ -88,92 +86,6 @@ class Fig3Result:
         return out
 
 
-def _min_jerk(t: float, t0: float, t1: float) -> tuple[float, float, float]:
-    from hidyn.experiments.scenarios_more import min_jerk
-
-    return min_jerk(t, t0, t1)
-
-
-class _SteppingScript:
-    """The stepping scenario's timeline (see :func:`hidyn.experiments.scenarios_more.stepping`)."""
-
-    def __init__(self, loop: ClosedLoop, stance: str = "left_foot", swing: str = "right_foot") -> None:
-        self.loop, self.stance, self.swing = loop, stance, swing
-        self.t_shift, self.t_switch, self.t_swing1 = 1.5, 2.0, 3.2
-        self.offset0 = loop.controller.state.com - self._sole(stance)
-        self.mid0 = loop.com_offset.copy()
-        inward = np.sign(self._sole(swing)[1] - self._sole(stance)[1]) * 0.01
-        self.over = np.array([self.offset0[0], inward, self.offset0[2]])
-        self.centred = np.array([self.offset0[0], 0.0, self.offset0[2]])
-        self.phase = "double"
-        self.swing_task: FrameTask | None = None
-        self.sole0: pin.SE3 | None = None
-        self.t_touch: float | None = None
-        self.back_from: np.ndarray | None = None
-
-    def _sole(self, contact: str) -> np.ndarray:
-        state = self.loop.controller.state
-        return state.frame_placement(state.contact_frame(contact)).translation.copy()
-
-    def _com_over(self, offset, vel=None, acc=None) -> None:
-        target = self._sole(self.stance) + offset
-        self.loop.set_com_target(target - self.loop.support_center(), vel, acc)
-
-    def _switch(self, contacts: tuple[str, ...]) -> None:
-        target = self.loop.support_center() + self.loop.com_offset
-        self.loop.controller.set_active_contacts(contacts)
-        self.loop.com_offset = target - self.loop.support_center()
-
-    def __call__(self, lp: ClosedLoop, t: float) -> None:
-        stack = lp.stack
-        if self.phase == "double":
-            s, ds, dds = _min_jerk(t, 0.0, self.t_shift)
-            d = self.over - self.offset0
-            self._com_over(self.offset0 + s * d, ds * d, dds * d)
-            if t >= self.t_shift:
-                stack.task("force_regularizer").unload(self.swing)  # type: ignore[attr-defined]
-                gains = StackGains()
-                task = FrameTask(lp.robot.contact(self.swing).frame, P=gains.swing_P,
-                                 D=gains.swing_D, name="swing_foot")
-                stack.add(task, 3)
-                state = lp.controller.state
-                task.set_target(pin.SE3(state.frame_placement(task.frame)))
-                self.swing_task, self.sole0 = task, pin.SE3(task.target)
-                self.phase = "unload"
-        elif self.phase == "unload":
-            s, ds, dds = _min_jerk(t, self.t_shift, self.t_switch)
-            d = self.centred - self.over
-            self._com_over(self.over + s * d, ds * d, dds * d)
-            if t >= self.t_switch:
-                self._switch((self.stance,))
-                self.phase = "swing"
-        if self.phase == "swing":
-            self._com_over(self.centred)
-            s, ds, dds = _min_jerk(t, self.t_switch, self.t_swing1)
-            step, lift = np.array([0.10, 0.0, 0.0]), 0.05
-            h = 16 * s**2 * (1 - s) ** 2
-            dh = 32 * s * (1 - s) * (1 - 2 * s)
-            ddh = 32 * (1 - 6 * s + 6 * s**2)
-            z, dz = lift * h - 0.002 * s, lift * dh * ds - 0.002 * ds
-            ddz = lift * (ddh * ds**2 + dh * dds) - 0.002 * dds
-            target = pin.SE3(self.sole0)
-            target.translation = self.sole0.translation + s * step + np.array([0, 0, z])
-            self.swing_task.set_target(target, np.r_[ds * step + np.array([0, 0, dz]), np.zeros(3)],
-                                       np.r_[dds * step + np.array([0, 0, ddz]), np.zeros(3)])
-            loaded = self.swing in (lp.log.cop_meas[-1] if lp.log.cop_meas else {})
-            if (t >= self.t_swing1 and loaded) or t >= self.t_swing1 + 0.3:
-                stack.remove("swing_foot")
-                self._switch((self.stance, self.swing))
-                stack.task("force_regularizer").release(self.swing)  # type: ignore[attr-defined]
-                self.t_touch, self.back_from = t, lp.com_offset.copy()
-                self.phase = "back"
-        if self.phase == "back":
-            t0 = self.t_touch + 0.2
-            s, ds, dds = _min_jerk(t, t0, t0 + 1.5)
-            d = self.mid0 - self.back_from
-            lp.set_com_target(self.back_from + s * d, ds * d, dds * d)
-
-
 class _Shadow:
     """At the start of tick k+1, solve tick k's problem again in one formulation (not applied).
 
@@ -228,7 +140,7 @@ def run_fig3(duration: float = 6.0, conditions: str = "real", seed: int = 0,
                       formulation="reduced")
     loop.reset()
     reduced, full = _Shadow(loop, "reduced"), _Shadow(loop, "full")
-    script = _SteppingScript(loop)
+    script, steps = stepping_script(loop)  # the registered scenario's motion
     loop.on_tick += [reduced, full, script]  # shadows first: they redo the previous tick
     reason = ""
     for _ in range(round(duration / loop.dt)):
@@ -240,8 +152,8 @@ def run_fig3(duration: float = 6.0, conditions: str = "real", seed: int = 0,
     full(loop, loop.tick * loop.dt)
     t = np.asarray(full.t)
     end = float(t[-1]) if t.size else 0.0
-    single_end = script.t_touch if script.t_touch is not None else end
-    single = [(script.t_switch, single_end)] if end > script.t_switch else []
+    t_lift, t_touch = steps["t_lift"], steps["t_touch"]
+    single = [(t_lift, t_touch if t_touch is not None else end)] if t_lift is not None else []
     variables = {k: {"reduced": n, "full": full.variables[k]} for k, n in reduced.variables.items()}
     return Fig3Result(t=t, reduced_solve=np.asarray(reduced.solve),
                       full_solve=np.asarray(full.solve),
