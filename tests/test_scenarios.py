@@ -109,18 +109,15 @@ def test_single_support_switch_and_push():
     assert m["recovery_time_s"] is not None
 
 
-@pytest.mark.xfail(strict=True, reason="real conditions: falls ~1 s after touch-down. The "
-                   "landed foot does not take its share of the load as the CoM moves back: with "
-                   "no angular-momentum task in Table I the posture task at priority 4 fixes the "
-                   "centroidal moment, so only internal forces are left at priority 5 and the "
-                   "planned load of the landed foot flips between 0 and 350 N (ideal conditions "
-                   "pass, reduced and full)")
 def test_stepping():
+    """Table I motion under real conditions: double -> single -> double support, 10 cm step."""
     m = run_scenario("stepping").metrics
     assert not m["fell"], m["fall_reason"]
     assert m["touchdown_s"] is not None
     assert m["swing_foot_in_contact_end"]
     assert m["mujoco_warnings"] == []
+    assert abs(m["step_length_m"] - 0.10) < 0.02, m["step_length_m"]
+    assert m["max_foot_slip_m"] < 0.01, m["max_foot_slip_m"]
 
 
 @pytest.mark.parametrize("formulation", ["reduced", "full"])

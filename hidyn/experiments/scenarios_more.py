@@ -30,7 +30,7 @@ from hidyn.experiments.scenarios import (
 from hidyn.model.robots import Robot, load_robot
 from hidyn.sim import Conditions
 from hidyn.sim.plant import Block, GroundConfig
-from hidyn.tasks import FrameTask
+from hidyn.tasks import MomentumTask, FrameTask
 
 __all__ = ["block_posture", "min_jerk"]
 
@@ -517,6 +517,10 @@ def _planned_normal_force(loop: ClosedLoop, contact: str) -> float | None:
     return float((R.T @ out.wrenches[contact][:3])[2])
 
 
+#: [1/s] damping of the centroidal angular momentum added to Table I for the stepping motion
+STEP_ANGULAR_MOMENTUM_D = 8.0
+
+
 def stepping_script(loop: ClosedLoop) -> tuple[Callable[[ClosedLoop, float], None], dict]:
     """The stepping motion's tick script for a loop on a Table I stack, and its state.
 
@@ -534,6 +538,12 @@ def stepping_script(loop: ClosedLoop) -> tuple[Callable[[ClosedLoop, float], Non
     lift = 0.05
     unloaded_force = STEP_UNLOADED_FRACTION * loop.controller.state.mass * 9.81
     _add_swing_moment_regularizer(loop, swing)
+    if loop.stack is not None and "angular_momentum" not in loop.stack:
+        # Table I regulates no angular momentum; with arms and torso under real conditions the
+        # sensor noise then reaches the CoPs through the full-rank posture level. Damping the
+        # centroidal angular momentum at the CoM's priority keeps the landed foot loaded.
+        loop.stack.add(MomentumTask(P=0.0, D=STEP_ANGULAR_MOMENTUM_D, components="angular",
+                                    name="angular_momentum"), 3)
     state: dict = {"phase": "double", "swing": None, "sole0": None, "t_lift": None,
                    "t_touch": None, "back_from": None, "fz_switch": None,
                    "stance0": None}
