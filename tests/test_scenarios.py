@@ -136,3 +136,16 @@ def test_baseline_runs(name):
     m = run_scenario(name, controller="baseline", duration=1.0).metrics
     assert m["duration_s"] > 0.5
     assert get_scenario(name).name == name
+
+
+def test_faults_option_injects_and_reports_them():
+    m = run_scenario("push", faults="dropout-nan,imu-bias,ft-spike", duration=2.5).metrics
+    assert not m["fell"], m["fall_reason"]
+    assert len(m["faults"]) == 3 and any("nan" in f for f in m["faults"])
+
+
+def test_unknown_fault_is_a_clear_error():
+    from hidyn.errors import ConfigurationError
+
+    with pytest.raises(ConfigurationError, match="unknown faults .*'wobble'.*dropout"):
+        run_scenario("push", faults="wobble", duration=0.1)

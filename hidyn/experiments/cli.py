@@ -30,6 +30,8 @@ def add_run_parser(subparsers) -> None:
     p.add_argument("--direction", type=float, help="push direction [deg], 0 = forward, 90 = left")
     p.add_argument("--point", help="push point: pelvis, left_hip, right_hip, left_knee, right_knee")
     p.add_argument("--variant", help="scenario variant (track: 0.3hz|0.25hz; board: sagittal|lateral)")
+    p.add_argument("--faults", default="", help="comma-separated faults from t = 1 s: dropout, "
+                   "dropout-nan, ft-spike, imu-bias, saturation, delay, mass+10, mass-10, random")
     p.add_argument("--video", action="store_true", help="also render DIR/video.mp4 (offscreen)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--out", default="out/run", help="output directory")
@@ -57,7 +59,7 @@ def run_command(args) -> int:
                            estimator=args.estimator, seed=args.seed, duration=args.duration,
                            impulse=args.impulse, direction=args.direction, point=args.point,
                            formulation=args.formulation, variant=args.variant,
-                           record_video=args.video)
+                           record_video=args.video, faults=args.faults)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     result = run_scenario(args.scenario, opts)

@@ -124,6 +124,7 @@ class ClosedLoop:
         self._pin_data = self.robot.model.createData()
         self.on_tick: list[Callable[[ClosedLoop, float], None]] = []
         self.wall_time = 0.0
+        self.faults = None  # the injected FaultConfig, if any (hidyn.sim.faults)
         self.estimator_faults = 0
         self.last_estimator_problem = ""
         self._last_estimate = (self.q0.copy(), np.zeros(self.robot.model.nv))

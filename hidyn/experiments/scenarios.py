@@ -36,6 +36,8 @@ class ScenarioOptions:
         formulation: "reduced" or "full".
         variant: scenario-specific variant (e.g. the tracking sine, the board plane).
         record_video: keep the plant states at 30 fps for :func:`hidyn.experiments.video.render_video`.
+        faults: comma-separated faults injected from t = 1 s (:data:`FAULTS`), e.g.
+            ``"dropout-nan,imu-bias"``; ``"random"`` draws them as the soak run does.
     """
 
     robot: str = "sarcos-lower-body"
@@ -50,6 +52,7 @@ class ScenarioOptions:
     formulation: str = "reduced"
     variant: str | None = None
     record_video: bool = False
+    faults: str = ""
 
     def make_conditions(self) -> Conditions:
         if self.conditions == "ideal":
@@ -139,11 +142,73 @@ def push_body(loop: ClosedLoop, point: str) -> str:
     raise ConfigurationError(f"no body for push point {point!r} on {loop.robot.name}; bodies: {bodies}")
 
 
+#: the faults ``--faults`` can name (hidyn.sim.faults), each starting at t = 1 s
+FAULTS = ("dropout", "dropout-nan", "ft-spike", "imu-bias", "saturation", "delay", "mass+10",
+          "mass-10", "random")
+
+
+def fault_config(opts: ScenarioOptions, loop: ClosedLoop):
+    """The :class:`~hidyn.sim.faults.FaultConfig` named by ``opts.faults`` (None if none).
+
+    Raises:
+        ConfigurationError: an unknown fault name (the message lists them).
+    """
+    from hidyn.sim.faults import (
+        FaultConfig,
+        ForceSpike,
+        ImuBiasStep,
+        SensorDropout,
+        TorqueSaturation,
+    )
+
+    names = [n.strip() for n in opts.faults.split(",") if n.strip()]
+    if not names:
+        return None
+    unknown = [n for n in names if n not in FAULTS]
+    if unknown:
+        raise ConfigurationError(f"unknown faults {unknown}; faults: {', '.join(FAULTS)}")
+    if "random" in names:
+        from hidyn.tools.soak import random_faults
+
+        rng = np.random.default_rng(opts.seed)
+        duration = opts.duration or 10.0
+        return random_faults(rng, duration, [c.frame for c in loop.robot.contacts])
+    joints = loop.robot.actuated_joint_names
+    weak = next((j for j in joints if "ankle" in j), joints[0])
+    kwargs: dict = {}
+    if "dropout" in names or "dropout-nan" in names:
+        kwargs["dropouts"] = tuple(
+            SensorDropout(start=1.0, ticks=10, mode=m)
+            for m, n in (("freeze", "dropout"), ("nan", "dropout-nan")) if n in names)
+    if "ft-spike" in names:
+        kwargs["force_spikes"] = (ForceSpike(start=1.0),)
+    if "imu-bias" in names:
+        kwargs["imu_bias_steps"] = (ImuBiasStep(start=1.0),)
+    if "saturation" in names:
+        kwargs["saturations"] = (TorqueSaturation(joint=weak, limit=10.0, start=1.0),)
+    if "delay" in names:
+        kwargs["extra_delay_ticks"] = 2
+    if "mass+10" in names or "mass-10" in names:
+        kwargs["mass_scale"] = 1.1 if "mass+10" in names else 0.9
+    return FaultConfig(**kwargs)
+
+
+def install_faults(loop: ClosedLoop, opts: ScenarioOptions) -> None:
+    """Inject ``opts.faults`` into a freshly reset loop (before any push is scheduled)."""
+    config = fault_config(opts, loop)
+    if config is not None:
+        from hidyn.sim.faults import apply_faults
+
+        apply_faults(loop, config)
+        loop.faults = config
+
+
 def make_loop(opts: ScenarioOptions, stack: str, **kwargs) -> ClosedLoop:
-    """The closed loop of a scenario, reset and ready to run."""
+    """The closed loop of a scenario, reset and ready to run (with its faults, if any)."""
     loop = ClosedLoop(opts.robot, opts.make_conditions(), controller=opts.controller, stack=stack,
                       formulation=opts.formulation, **kwargs)
     loop.reset()
+    install_faults(loop, opts)
     if opts.record_video:
         from hidyn.experiments.video import VideoRecorder
 
@@ -238,6 +303,8 @@ def run_scenario(name: str, opts: ScenarioOptions | None = None, **options) -> S
     """Run the scenario called ``name`` with ``opts`` (or keyword options)."""
     opts = dataclasses.replace(opts or ScenarioOptions(), **options)
     result = get_scenario(name).run(opts)
+    faults = getattr(result.loop, "faults", None)
+    result.metrics["faults"] = faults.describe() if faults is not None else []
     result.metrics = {"scenario": name, "robot": opts.robot, "controller": opts.controller,
                       "seed": opts.seed, "conditions": opts.conditions,
                       "formulation": opts.formulation, **result.metrics}

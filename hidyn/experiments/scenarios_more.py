@@ -22,6 +22,7 @@ from hidyn.experiments.scenarios import (
     SCENARIOS,
     ScenarioOptions,
     ScenarioResult,
+    install_faults,
     make_loop,
     push_body,
     run_phases,
@@ -30,7 +31,7 @@ from hidyn.experiments.scenarios import (
 from hidyn.model.robots import Robot, load_robot
 from hidyn.sim import Conditions
 from hidyn.sim.plant import Block, GroundConfig
-from hidyn.tasks import MomentumTask, FrameTask
+from hidyn.tasks import FrameTask, MomentumTask
 
 __all__ = ["block_posture", "min_jerk"]
 
@@ -69,6 +70,7 @@ def _loop(opts: ScenarioOptions, stack: str, ground: GroundConfig | None = None,
     if q0 is not None:
         _set_posture_reference(loop, q0)
     loop.reset()
+    install_faults(loop, opts)
     return loop
 
 
