@@ -285,8 +285,9 @@ class ClosedLoop:
         log.cop_meas.append(meas)
         true = {}
         for contact in self.robot.contacts:
-            if self.plant.foot_wrench(contact.frame, local=True)[2] > loaded:
-                true[contact.name] = self.plant.center_of_pressure(contact.frame)
+            w = self.plant.foot_wrench(contact.frame, local=True)  # sole frame, about its origin
+            if w[2] > loaded:
+                true[contact.name] = np.array([-w[4] / w[2], w[3] / w[2]])
         log.cop_true.append(true)
         log.active.append(tuple(self.controller.active_contacts))
         log.push_force.append(self.plant.push_force())
