@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -44,6 +45,11 @@ SATURABLE = {"left_hip_aa": 10.0, "right_hip_aa": 10.0, "left_hip_rot": 5.0,
 #: a further +10 % makes the Sarcos lower body sag and fall within ~3 s of standing (measured),
 #: so the envelope the soak exercises is -10 % .. +4 % on top of the conditions' own error.
 MASS_RANGE = (0.9, 1.04)
+
+#: push impulse range [N s], duration [s] and interval between pushes [s]
+PUSH_RANGE_NS = (2.0, 8.0)
+PUSH_DURATION_S = 0.1
+PUSH_INTERVAL_S = (3.0, 6.0)
 
 
 def random_faults(rng: np.random.Generator, duration: float, feet: list[str],
@@ -104,31 +110,62 @@ class SoakReport:
     modes: dict[str, int] = field(default_factory=dict)
     guard_substituted_ticks: int = 0
     exceptions: list[str] = field(default_factory=list)
+    workers: int = 1
+    elapsed_wall_s: float = 0.0  # the whole run, all workers together
 
     @property
     def realtime_factor(self) -> float:
         return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else 0.0
 
 
-def run_segment(report: SoakReport, rng: np.random.Generator, duration: float, seed: int,
-                time_budget_s: float | None, cycle_times: list[np.ndarray], verbose: bool) -> None:
-    """One segment: a fresh standing robot, its faults and pushes; adds to ``report``."""
+@dataclass
+class SegmentResult:
+    """What one segment measured (picklable, so segments can run in worker processes)."""
+
+    index: int
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    pushes: int = 0
+    faults: int = 0
+    nan_commands: int = 0
+    torque_limit_violations: int = 0
+    deadline_misses: int = 0
+    budget_cuts: int = 0
+    modes: dict[str, int] = field(default_factory=dict)
+    guard_substituted_ticks: int = 0
+    fall: str = ""
+    exception: str = ""
+    cycle_times_s: np.ndarray | None = None
+    summary: str = ""
+
+
+def segment_rng(seed: int, index: int) -> np.random.Generator:
+    """The generator of segment ``index``: independent of the other segments and of the order
+    (or the process) in which segments run."""
+    return np.random.default_rng([seed, index])
+
+
+def run_segment(index: int, seed: int, duration: float,
+                time_budget_s: float | None = None) -> SegmentResult:
+    """Segment ``index`` of the soak of ``seed``: a fresh standing robot, its faults and pushes."""
     from hidyn.experiments.metrics import detect_fall
     from hidyn.experiments.scenarios import ScenarioOptions, make_loop, push_body
 
-    loop = make_loop(ScenarioOptions(seed=seed), "table2-balance")
+    rng = segment_rng(seed, index)
+    result = SegmentResult(index)
+    loop = make_loop(ScenarioOptions(seed=seed * 100_003 + index), "table2-balance")
     faults = random_faults(rng, duration, [c.frame for c in loop.robot.contacts])
     installed = apply_faults(loop, faults)
     loop.controller.time_budget_s = time_budget_s
     body = push_body(loop, "pelvis")
-    t, pushes, push_times = float(rng.uniform(1.0, 3.0)), 0, []
+    pushes: list[tuple[float, float, float]] = []  # (start [s], impulse [N s], direction [deg])
+    t = float(rng.uniform(1.0, 3.0))
     while t < duration - 0.2:
-        impulse, angle = float(rng.uniform(2.0, 8.0)), float(rng.uniform(0, 2 * np.pi))
-        force = impulse / 0.1 * np.array([np.cos(angle), np.sin(angle), 0.0])
-        loop.plant.apply_push(body, force, start=t, duration=0.1)
-        pushes += 1
-        push_times.append(t)
-        t += float(rng.uniform(3.0, 6.0))
+        impulse, angle = float(rng.uniform(*PUSH_RANGE_NS)), float(rng.uniform(0, 2 * np.pi))
+        force = impulse / PUSH_DURATION_S * np.array([np.cos(angle), np.sin(angle), 0.0])
+        loop.plant.apply_push(body, force, start=t, duration=PUSH_DURATION_S)
+        pushes.append((t, impulse, float(np.degrees(angle))))
+        t += float(rng.uniform(*PUSH_INTERVAL_S))
     cuts = [0]
 
     def count_cuts(lp, _t) -> None:
@@ -138,60 +175,106 @@ def run_segment(report: SoakReport, rng: np.random.Generator, duration: float, s
             cuts[0] += 1
 
     loop.on_tick.append(count_cuts)
+    reason = ""
     try:
         reason = loop.run(duration, stop=detect_fall)
     except Exception as e:  # noqa: BLE001 - a soak reports whatever escapes, it must not die
-        reason = ""
-        report.exceptions.append(f"segment {report.segments}: {type(e).__name__}: {e}")
+        result.exception = f"segment {index}: {type(e).__name__}: {e}"
     a = loop.log.arrays()
     tau = a["tau_des"]
     limits = np.asarray(loop.robot.torque_limits)
     finite = np.isfinite(tau).all(axis=1) if tau.size else np.zeros(0, bool)
-    report.segments += 1
-    report.sim_time_s += float(a["t"].size * loop.dt)
-    report.wall_time_s += loop.wall_time
-    report.pushes += sum(1 for start in push_times if start < a["t"].size * loop.dt)
-    report.faults += len(faults.describe())
-    report.nan_commands += int(np.count_nonzero(~finite))
+    end = float(a["t"].size * loop.dt)
+    result.sim_time_s = end
+    result.wall_time_s = loop.wall_time
+    result.pushes = sum(1 for start, _, _ in pushes if start < end)
+    result.faults = len(faults.describe())
+    result.nan_commands = int(np.count_nonzero(~finite))
     if tau.size:
-        report.torque_limit_violations += int(np.count_nonzero(
+        result.torque_limit_violations = int(np.count_nonzero(
             (np.abs(np.where(np.isfinite(tau), tau, 0.0)) > limits + 1e-6).any(axis=1)))
-    step = a["step_time"]
-    cycle_times.append(step)
-    report.deadline_misses += int(np.count_nonzero(step > 1e-3))
-    report.budget_cuts += cuts[0]
-    if step.size:
-        report.max_cycle_time_ms = max(report.max_cycle_time_ms, float(step.max() * 1e3))
+    step = np.asarray(a["step_time"], dtype=float)
+    result.cycle_times_s = step
+    result.deadline_misses = int(np.count_nonzero(step > 1e-3))
+    result.budget_cuts = cuts[0]
     for mode in set(loop.log.mode):
-        report.modes[mode] = report.modes.get(mode, 0) + loop.log.mode.count(mode)
+        result.modes[mode] = loop.log.mode.count(mode)
     if installed.guard is not None:
-        report.guard_substituted_ticks += installed.guard.substituted_ticks
+        result.guard_substituted_ticks = installed.guard.substituted_ticks
+    fault_text = "; ".join(faults.describe())
     if reason:
+        before = [p for p in pushes if p[0] <= end]
+        last = (f"; last push {before[-1][1]:.1f} N s towards {before[-1][2]:.0f} deg at "
+                f"{before[-1][0]:.2f} s" if before else "; no push yet")
+        result.fall = f"segment {index} at {end:.2f} s: {reason}{last} (faults: {fault_text})"
+    result.summary = (f"segment {index}: {end:.1f} s, {result.pushes} pushes, "
+                      f"{'FELL: ' + reason if reason else 'stood'}; faults: {fault_text}")
+    return result
+
+
+def _add(report: SoakReport, r: SegmentResult) -> None:
+    report.segments += 1
+    report.sim_time_s += r.sim_time_s
+    report.wall_time_s += r.wall_time_s
+    report.pushes += r.pushes
+    report.faults += r.faults
+    report.nan_commands += r.nan_commands
+    report.torque_limit_violations += r.torque_limit_violations
+    report.deadline_misses += r.deadline_misses
+    report.budget_cuts += r.budget_cuts
+    if r.cycle_times_s is not None and r.cycle_times_s.size:
+        report.max_cycle_time_ms = max(report.max_cycle_time_ms, float(r.cycle_times_s.max() * 1e3))
+    for mode, n in r.modes.items():
+        report.modes[mode] = report.modes.get(mode, 0) + n
+    report.guard_substituted_ticks += r.guard_substituted_ticks
+    if r.fall:
         report.falls += 1
-        report.fall_reasons.append(f"segment {report.segments - 1} at {a['t'][-1]:.2f} s: {reason}"
-                                   f" (faults: {'; '.join(faults.describe())})")
-    if verbose:
-        print(f"segment {report.segments - 1}: {a['t'].size * loop.dt:.1f} s, {pushes} pushes, "
-              f"{'FELL: ' + reason if reason else 'stood'}; faults: {'; '.join(faults.describe())}",
-              file=sys.stderr, flush=True)
+        report.fall_reasons.append(r.fall)
+    if r.exception:
+        report.exceptions.append(r.exception)
+
+
+def _segment_task(args: tuple) -> SegmentResult:
+    return run_segment(*args)
 
 
 def run(sim_time: float = 3600.0, seed: int = 0, segment: float = 60.0,
-        time_budget_s: float | None = None, verbose: bool = False) -> SoakReport:
-    """Soak for ``sim_time`` [s] of simulated time in segments of ``segment`` [s]."""
-    rng = np.random.default_rng(seed)
-    report = SoakReport(seed=seed)
-    cycle_times: list[np.ndarray] = []
-    k = 0
-    while report.sim_time_s < sim_time - 1e-9:
-        duration = min(segment, sim_time - report.sim_time_s)
-        run_segment(report, rng, max(duration, 1.0), seed + k, time_budget_s, cycle_times, verbose)
-        k += 1
-    if cycle_times:
-        all_times = np.concatenate(cycle_times) * 1e3
-        if all_times.size:
-            report.median_cycle_time_ms = float(np.median(all_times))
-            report.p99_cycle_time_ms = float(np.percentile(all_times, 99))
+        time_budget_s: float | None = None, verbose: bool = False, workers: int = 1) -> SoakReport:
+    """Soak for ``sim_time`` [s] of planned simulated time in segments of ``segment`` [s].
+
+    The segments are planned up front (``ceil(sim_time / segment)`` of them); a fall ends its
+    segment early, so the simulated time reported can be shorter than planned. With
+    ``workers > 1`` the segments run in that many processes; the figures do not depend on
+    ``workers`` (each segment has its own generator), except the cycle times, which do
+    when the processes compete for cores.
+    """
+    count = max(1, int(np.ceil(sim_time / segment - 1e-9)))
+    durations = [max(min(segment, sim_time - k * segment), 1.0) for k in range(count)]
+    tasks = [(k, seed, durations[k], time_budget_s) for k in range(count)]
+    report = SoakReport(seed=seed, workers=workers)
+    results: list[SegmentResult] = []
+    start = time.perf_counter()
+    if workers <= 1:
+        for task in tasks:
+            results.append(_segment_task(task))
+            if verbose:
+                print(results[-1].summary, file=sys.stderr, flush=True)
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            for result in pool.map(_segment_task, tasks):
+                results.append(result)
+                if verbose:
+                    print(result.summary, file=sys.stderr, flush=True)
+    report.elapsed_wall_s = time.perf_counter() - start
+    for result in results:
+        _add(report, result)
+    all_times = [r.cycle_times_s for r in results if r.cycle_times_s is not None and r.cycle_times_s.size]
+    if all_times:
+        times_ms = np.concatenate(all_times) * 1e3
+        report.median_cycle_time_ms = float(np.median(times_ms))
+        report.p99_cycle_time_ms = float(np.percentile(times_ms, 99))
     return report
 
 
@@ -201,8 +284,8 @@ def format_report(r: SoakReport) -> str:
     return "\n".join([
         f"soak: {r.sim_time_s:.1f} s simulated in {r.wall_time_s:.1f} s wall "
         f"(x{r.realtime_factor:.2f} real time; 1 h simulated takes {3600 / max(r.realtime_factor, 1e-9) / 3600:.2f} h), "
-        f"{r.segments} segments, seed {r.seed}",
-        f"  pushes {r.pushes} (2-8 N s at the pelvis), faults {r.faults}",
+        f"{r.segments} segments, seed {r.seed}, {r.workers} worker(s), {r.elapsed_wall_s:.0f} s elapsed",
+        f"  pushes {r.pushes} ({PUSH_RANGE_NS[0]:g}-{PUSH_RANGE_NS[1]:g} N s at the pelvis), faults {r.faults}",
         f"  falls                    {r.falls}",
         f"  non-finite commands      {r.nan_commands}",
         f"  beyond torque limits     {r.torque_limit_violations}",
@@ -226,13 +309,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--segment", type=float, default=60.0, help="segment length [s] (default 60)")
     parser.add_argument("--time-budget-ms", type=float, default=None,
                         help="per-cycle budget of the cascade [ms] (default: none)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="segments run in this many processes (default 1; the figures do not "
+                             "depend on it, the cycle times do)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     parser.add_argument("--verbose", action="store_true", help="one line per segment on stderr")
     args = parser.parse_args(argv)
     if args.sim_time <= 0 or args.segment < 1.0:
         parser.error("--sim-time must be > 0 and --segment >= 1")
+    if args.workers < 1:
+        parser.error("--workers must be >= 1")
     budget = None if args.time_budget_ms is None else args.time_budget_ms * 1e-3
-    report = run(args.sim_time, args.seed, args.segment, budget, args.verbose)
+    report = run(args.sim_time, args.seed, args.segment, budget, args.verbose, args.workers)
     if args.json:
         print(json.dumps({**asdict(report), "realtime_factor": report.realtime_factor}, indent=2))
     else:
