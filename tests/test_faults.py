@@ -3,8 +3,7 @@
 Each run stands 1.0 s with the fault from 0.3 s; the robot must keep its balance (no fall, CoM
 within 3 cm of where it started), every commanded torque must stay finite and within the
 limits, the controller's modes are reported and no MuJoCo warning is raised.
-(+10 % plant mass is outside the envelope under real conditions, which already add 2 kg to the
-pelvis: the robot sags and falls after about 3 s; the soak uses -10 % .. +4 %.)
+Real conditions already add 2 kg to the pelvis; +10 % plant mass comes on top of that.
 """
 
 from __future__ import annotations
@@ -35,7 +34,7 @@ FAULTS = {
     "torque_saturated_joint": FaultConfig(saturations=TorqueSaturation("left_hip_aa", 5.0, 0.3)),
     "two_cycle_delay": FaultConfig(extra_delay_ticks=2),
     "mass_minus_10pct": FaultConfig(mass_scale=0.9),
-    "mass_plus_4pct": FaultConfig(mass_scale=1.04),
+    "mass_plus_10pct": FaultConfig(mass_scale=1.1),
 }
 
 
@@ -70,6 +69,19 @@ def test_robot_keeps_balance_under_fault(name):
     if FAULTS[name].saturations:
         assert installed.saturated == {"left_hip_aa": 5.0}
         assert np.abs(np.asarray(loop.log.tau_applied)[:, 1]).max() <= 5.0 + 1e-9
+
+
+@pytest.mark.parametrize("mass_scale", [1.0, 1.1])
+def test_pelvis_stays_upright_under_unmodelled_load(mass_scale):
+    # regression: with the posture's base rows at the joint rows' weight 0.1 the angular-momentum
+    # rows of the same level vetoed the slow correction; the unmodelled 2 kg on the pelvis
+    # tipped it back by 14 degrees in 3 s (26 in 10 s) and pushes then tipped it over
+    loop, _, reason = _run(FaultConfig(mass_scale=mass_scale), duration=3.0)
+    assert reason == "", reason
+    x, y = loop.plant.true_q()[3:5]  # Pinocchio quaternion (x, y, z, w)
+    tilt = np.degrees(np.arccos(np.clip(1 - 2 * (x * x + y * y), -1, 1)))  # of the pelvis z axis
+    assert tilt < 4.0, f"pelvis tilted by {tilt:.1f} degrees"
+    _assert_safe_torques(loop)
 
 
 def test_unguarded_nan_dropout_is_caught_by_the_loop_never_an_exception():

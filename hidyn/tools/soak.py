@@ -1,12 +1,14 @@
 """Soak run: long simulated standing with random pushes inside the envelope and random faults.
 
-Run: ``hidyn soak [--sim-time 3600] [--seed 0] [--segment 60] [--json]``
-(or ``python -m hidyn.tools.soak``).
+Run: ``hidyn soak [--sim-time 3600] [--seed 0] [--segment 60] [--workers 2] [--json] [--out FILE]``
+(or ``python -m hidyn.tools.soak``). The segments are independent (each has its own random
+generator, from the seed and its index), so ``--workers N`` runs them in N processes with the
+same falls, faults and pushes; only the cycle times change when processes share cores.
 
 The run is a sequence of segments (default 60 s each) of the ``table2-balance`` stack on the
 Sarcos lower body under real conditions (noise, IMU-integration estimation, hydraulic lag,
 1-tick delay, CAD model error). Each segment draws its own faults (:mod:`hidyn.sim.faults`):
-the plant's masses x U(0.9, 1.04) (see MASS_RANGE), sometimes 2 extra ticks of delay, and at random times
+the plant's masses x U(0.9, 1.1) (MASS_RANGE), sometimes 2 extra ticks of delay, and at random times
 sensor dropouts (frozen or NaN), F/T spikes, IMU bias steps and a saturated joint; and pelvis
 pushes of 2-8 N s (over 0.1 s) in random horizontal directions every 3-6 s. A fall ends the
 segment early (and is counted); the next one starts standing.
@@ -41,10 +43,9 @@ SATURABLE = {"left_hip_aa": 10.0, "right_hip_aa": 10.0, "left_hip_rot": 5.0,
              "right_ankle_aa": 5.0, "left_ankle_fe": 30.0}
 
 
-#: plant mass factor range of the soak. Real conditions already add 2 kg (4 %) to the pelvis;
-#: a further +10 % makes the Sarcos lower body sag and fall within ~3 s of standing (measured),
-#: so the envelope the soak exercises is -10 % .. +4 % on top of the conditions' own error.
-MASS_RANGE = (0.9, 1.04)
+#: plant mass factor range of the soak, the +/-10 % model error, on top of the 2 kg (4 %) that
+#: real conditions already add to the pelvis.
+MASS_RANGE = (0.9, 1.1)
 
 #: push impulse range [N s], duration [s] and interval between pushes [s]
 PUSH_RANGE_NS = (2.0, 8.0)
@@ -313,6 +314,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="segments run in this many processes (default 1; the figures do not "
                              "depend on it, the cycle times do)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    parser.add_argument("--out", default=None, help="also write the figures as JSON to this file")
     parser.add_argument("--verbose", action="store_true", help="one line per segment on stderr")
     args = parser.parse_args(argv)
     if args.sim_time <= 0 or args.segment < 1.0:
@@ -321,8 +323,14 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--workers must be >= 1")
     budget = None if args.time_budget_ms is None else args.time_budget_ms * 1e-3
     report = run(args.sim_time, args.seed, args.segment, budget, args.verbose, args.workers)
+    figures = json.dumps({**asdict(report), "realtime_factor": report.realtime_factor}, indent=2)
+    if args.out:
+        from pathlib import Path
+
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(figures + "\n")
     if args.json:
-        print(json.dumps({**asdict(report), "realtime_factor": report.realtime_factor}, indent=2))
+        print(figures)
     else:
         print(format_report(report))
     bad = report.falls or report.nan_commands or report.torque_limit_violations or report.exceptions
