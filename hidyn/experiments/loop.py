@@ -50,6 +50,7 @@ class TickLog:
     active: list = field(default_factory=list)         # active contacts
     push_force: list = field(default_factory=list)     # [N] world
     step_time: list = field(default_factory=list)      # controller wall time [s]
+    step_cpu_time: list = field(default_factory=list)  # controller thread CPU time [s]
     mode: list = field(default_factory=list)
     qp_solves: list = field(default_factory=list)
 
@@ -57,7 +58,7 @@ class TickLog:
         """The numeric series as arrays (CoPs per foot as (T, 2) with NaN where absent)."""
         out = {}
         for key in ("t", "com", "com_des", "com_est", "com_vel", "momentum", "base_height",
-                    "tau_des", "tau_applied", "push_force", "step_time", "qp_solves"):
+                    "tau_des", "tau_applied", "push_force", "step_time", "step_cpu_time", "qp_solves"):
             out[key] = np.asarray(getattr(self, key), dtype=float)
         feet = sorted({k for d in self.cop_meas for k in d} | {k for d in self.cop_pred for k in d})
         for foot in feet:
@@ -208,9 +209,10 @@ class ClosedLoop:
         readings = self.sensors.read()
         q, v = self._estimate(readings)
         com_des = self._apply_com_target()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         out = self.controller.step(q, v, t)
         step_time = time.perf_counter() - t0
+        self.log.step_cpu_time.append(time.thread_time() - c0)  # what preemption does not inflate
         applied = self.plant.step(out.tau)
         self.last_output = out
         self._record(t, out, readings, com_des, step_time, applied)

@@ -108,6 +108,12 @@ class SoakReport:
     max_cycle_time_ms: float = 0.0
     p99_cycle_time_ms: float = 0.0
     median_cycle_time_ms: float = 0.0
+    # the same from the controller thread's CPU time: what preemption by other processes
+    # does not inflate (the wall-time figures above include it on a shared machine)
+    max_cycle_cpu_time_ms: float = 0.0
+    p99_cycle_cpu_time_ms: float = 0.0
+    median_cycle_cpu_time_ms: float = 0.0
+    cpu_deadline_misses: int = 0  # cycles over 1 ms of CPU time
     modes: dict[str, int] = field(default_factory=dict)
     guard_substituted_ticks: int = 0
     exceptions: list[str] = field(default_factory=list)
@@ -137,6 +143,7 @@ class SegmentResult:
     fall: str = ""
     exception: str = ""
     cycle_times_s: np.ndarray | None = None
+    cycle_cpu_times_s: np.ndarray | None = None
     summary: str = ""
 
 
@@ -196,6 +203,7 @@ def run_segment(index: int, seed: int, duration: float,
             (np.abs(np.where(np.isfinite(tau), tau, 0.0)) > limits + 1e-6).any(axis=1)))
     step = np.asarray(a["step_time"], dtype=float)
     result.cycle_times_s = step
+    result.cycle_cpu_times_s = np.asarray(a["step_cpu_time"], dtype=float)
     result.deadline_misses = int(np.count_nonzero(step > 1e-3))
     result.budget_cuts = cuts[0]
     for mode in set(loop.log.mode):
@@ -225,6 +233,10 @@ def _add(report: SoakReport, r: SegmentResult) -> None:
     report.budget_cuts += r.budget_cuts
     if r.cycle_times_s is not None and r.cycle_times_s.size:
         report.max_cycle_time_ms = max(report.max_cycle_time_ms, float(r.cycle_times_s.max() * 1e3))
+    if r.cycle_cpu_times_s is not None and r.cycle_cpu_times_s.size:
+        report.max_cycle_cpu_time_ms = max(report.max_cycle_cpu_time_ms,
+                                           float(r.cycle_cpu_times_s.max() * 1e3))
+        report.cpu_deadline_misses += int(np.count_nonzero(r.cycle_cpu_times_s > 1e-3))
     for mode, n in r.modes.items():
         report.modes[mode] = report.modes.get(mode, 0) + n
     report.guard_substituted_ticks += r.guard_substituted_ticks
@@ -276,6 +288,12 @@ def run(sim_time: float = 3600.0, seed: int = 0, segment: float = 60.0,
         times_ms = np.concatenate(all_times) * 1e3
         report.median_cycle_time_ms = float(np.median(times_ms))
         report.p99_cycle_time_ms = float(np.percentile(times_ms, 99))
+    cpu_times = [r.cycle_cpu_times_s for r in results
+                 if r.cycle_cpu_times_s is not None and r.cycle_cpu_times_s.size]
+    if cpu_times:
+        cpu_ms = np.concatenate(cpu_times) * 1e3
+        report.median_cycle_cpu_time_ms = float(np.median(cpu_ms))
+        report.p99_cycle_cpu_time_ms = float(np.percentile(cpu_ms, 99))
     return report
 
 
@@ -294,7 +312,9 @@ def format_report(r: SoakReport) -> str:
         f"({100 * r.deadline_misses / max(ticks, 1):.2f} %)",
         f"  cut by the time budget   {r.budget_cuts}",
         f"  cycle time [ms]          median {r.median_cycle_time_ms:.3f}  p99 {r.p99_cycle_time_ms:.3f}"
-        f"  max {r.max_cycle_time_ms:.3f}",
+        f"  max {r.max_cycle_time_ms:.3f} (wall)",
+        f"  cycle CPU time [ms]      median {r.median_cycle_cpu_time_ms:.3f}  p99 {r.p99_cycle_cpu_time_ms:.3f}"
+        f"  max {r.max_cycle_cpu_time_ms:.3f}; over 1 ms: {r.cpu_deadline_misses}",
         f"  modes                    {dict(sorted(r.modes.items()))}",
         f"  guard substitutions      {r.guard_substituted_ticks}",
         f"  exceptions               {len(r.exceptions)}",
