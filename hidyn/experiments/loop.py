@@ -12,6 +12,7 @@ its feet, not a world position it cannot observe.
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,6 +27,9 @@ from hidyn.model.robots import Robot, load_robot
 from hidyn.sim import Conditions, Plant, PlantConfig, Sensors, make_estimator
 from hidyn.sim.faults import GuardedSensors
 from hidyn.tasks import CoMTask, MomentumTask
+
+#: ticks between moves of the tracked objects (the log) out of the garbage collector's reach
+_GC_FREEZE_TICKS = 1000
 
 #: controllers selectable by name
 CONTROLLERS = ("hidyn", "baseline")
@@ -242,7 +246,11 @@ class ClosedLoop:
         ticks = round(duration / self.dt)
         reason = ""
         try:
-            for _ in range(ticks):
+            for k in range(ticks):
+                if k % _GC_FREEZE_TICKS == 0:
+                    # the log grows by a few tracked objects per tick; full collections over
+                    # it stalled a tick for ~30 ms of CPU time after a minute of logging
+                    gc.freeze()
                 self.step()
                 if stop is not None:
                     reason = stop(self)
@@ -250,6 +258,8 @@ class ClosedLoop:
                         break
         except SimulationError as e:
             reason = f"simulation error: {e}"
+        finally:
+            gc.unfreeze()  # back to the collector: nothing outlives the run uncollected
         self.wall_time += time.perf_counter() - start
         return reason
 
