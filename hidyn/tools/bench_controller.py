@@ -86,8 +86,8 @@ def bench_one(stack_name: str, robot: Robot, formulation: str, sequence) -> dict
             continue
         totals.append(elapsed)
         modes[out.mode] = modes.get(out.mode, 0) + 1
-        for key in parts:
-            parts[key].append(out.timings.get(key, np.nan))
+        for key, series in parts.items():
+            series.append(out.timings.get(key, np.nan))
         if out.solution is not None:
             qp_solves += out.solution.qp_solves
     n = max(1, len(totals))
@@ -120,10 +120,10 @@ def _ms(x: float) -> str:
 
 
 def report(results: list[dict]) -> str:
-    lines = ["[ms] per tick; model / tasks / solve are medians of ControlOutput.timings; "
-             "n = QP variables",
-             f"{'configuration':<50} {'n':>3} {'median':>8} {'p99':>8} {'max':>8}   "
-             f"{'model':>7} {'tasks':>7} {'solve':>7}  QPs/tick  modes"]
+    lines = [("[ms] per tick; model / tasks / solve are medians of ControlOutput.timings; "
+             "n = QP variables"),
+             (f"{'configuration':<50} {'n':>3} {'median':>8} {'p99':>8} {'max':>8}   "
+             f"{'model':>7} {'tasks':>7} {'solve':>7}  QPs/tick  modes")]
     for r in results:
         s, sp = r["total"], r["split"]
         lines.append(

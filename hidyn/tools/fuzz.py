@@ -294,11 +294,11 @@ def format_report(report: FuzzReport) -> str:
         f"  tolerance        {r.rel_tol:g} * (1 + ||data||_F), max-abs on (w, v) per level",
         f"  failures         {r.failures}  (exception, level not solved or non-finite y)",
         f"  invariants       {r.invariant_violations} violations",
-        f"  vs naive cascade {r.naive_mismatches} mismatches / {r.naive_checked} checked"
+        (f"  vs naive cascade {r.naive_mismatches} mismatches / {r.naive_checked} checked"
         f" ({r.naive_unavailable} where the naive cascade failed, {r.naive_wrong} where it was wrong"
-        f" by the CVXPY reference); max error {r.max_error_naive:.3e}",
-        f"  vs CVXPY ref.    {r.reference_mismatches} mismatches / {r.reference_checked} checked"
-        f" ({r.reference_unavailable} unavailable); max error {r.max_error_reference:.3e}",
+        f" by the CVXPY reference); max error {r.max_error_naive:.3e}"),
+        (f"  vs CVXPY ref.    {r.reference_mismatches} mismatches / {r.reference_checked} checked"
+        f" ({r.reference_unavailable} unavailable); max error {r.max_error_reference:.3e}"),
         f"  max error / (1 + ||data||)  {r.max_relative_error:.3e}",
         f"  mismatches total {r.mismatches}",
     ]

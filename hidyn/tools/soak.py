@@ -301,20 +301,20 @@ def format_report(r: SoakReport) -> str:
     """The human-readable summary printed by ``hidyn soak``."""
     ticks = sum(r.modes.values())
     return "\n".join([
-        f"soak: {r.sim_time_s:.1f} s simulated in {r.wall_time_s:.1f} s wall "
+        (f"soak: {r.sim_time_s:.1f} s simulated in {r.wall_time_s:.1f} s wall "
         f"(x{r.realtime_factor:.2f} real time; 1 h simulated takes {3600 / max(r.realtime_factor, 1e-9) / 3600:.2f} h), "
-        f"{r.segments} segments, seed {r.seed}, {r.workers} worker(s), {r.elapsed_wall_s:.0f} s elapsed",
+        f"{r.segments} segments, seed {r.seed}, {r.workers} worker(s), {r.elapsed_wall_s:.0f} s elapsed"),
         f"  pushes {r.pushes} ({PUSH_RANGE_NS[0]:g}-{PUSH_RANGE_NS[1]:g} N s at the pelvis), faults {r.faults}",
         f"  falls                    {r.falls}",
         f"  non-finite commands      {r.nan_commands}",
         f"  beyond torque limits     {r.torque_limit_violations}",
-        f"  deadline misses (>1 ms)  {r.deadline_misses} of {ticks} cycles "
-        f"({100 * r.deadline_misses / max(ticks, 1):.2f} %)",
+        (f"  deadline misses (>1 ms)  {r.deadline_misses} of {ticks} cycles "
+        f"({100 * r.deadline_misses / max(ticks, 1):.2f} %)"),
         f"  cut by the time budget   {r.budget_cuts}",
-        f"  cycle time [ms]          median {r.median_cycle_time_ms:.3f}  p99 {r.p99_cycle_time_ms:.3f}"
-        f"  max {r.max_cycle_time_ms:.3f} (wall)",
-        f"  cycle CPU time [ms]      median {r.median_cycle_cpu_time_ms:.3f}  p99 {r.p99_cycle_cpu_time_ms:.3f}"
-        f"  max {r.max_cycle_cpu_time_ms:.3f}; over 1 ms: {r.cpu_deadline_misses}",
+        (f"  cycle time [ms]          median {r.median_cycle_time_ms:.3f}  p99 {r.p99_cycle_time_ms:.3f}"
+        f"  max {r.max_cycle_time_ms:.3f} (wall)"),
+        (f"  cycle CPU time [ms]      median {r.median_cycle_cpu_time_ms:.3f}  p99 {r.p99_cycle_cpu_time_ms:.3f}"
+        f"  max {r.max_cycle_cpu_time_ms:.3f}; over 1 ms: {r.cpu_deadline_misses}"),
         f"  modes                    {dict(sorted(r.modes.items()))}",
         f"  guard substitutions      {r.guard_substituted_ticks}",
         f"  exceptions               {len(r.exceptions)}",
