@@ -53,7 +53,8 @@ def test_segment_results_add_up_in_the_report():
     result = soak.SegmentResult(0, sim_time_s=1.0, pushes=1, fall="segment 0 at 1.00 s: x",
                                 cycle_times_s=np.array([1e-4, 2e-3]), modes={"ok": 2})
     soak._add(report, result)
-    assert report.falls == 1 and report.deadline_misses == 0  # misses come from the segment
+    assert report.falls == 1 and report.fall_reasons == [result.fall]
+    assert report.deadline_misses == 1  # the 2 ms cycle
     assert report.max_cycle_time_ms == pytest.approx(2.0)
 
 

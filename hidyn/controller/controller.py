@@ -198,14 +198,14 @@ class Controller:
         # contact) means the plan is not consistent; the torques are clipped and it is said
         top = sol.levels[0] if sol.levels else None
         if top is not None:
-            residual = max(float(np.abs(top.w).max(initial=0.0)), float(top.v.max(initial=0.0)))
+            residual = top.max_residual
             if residual > self.safety.physics_tolerance:
                 mode = "degraded"
                 message = (f"level 1 ({top.name}) not satisfiable: residual {residual:.3g}; "
                            + message).strip("; ")
         limits = self.robot.torque_limits
-        if (np.abs(tau) > limits * (1 + 1e-9) + 1e-9).any():
-            over = np.flatnonzero(np.abs(tau) > limits * (1 + 1e-9) + 1e-9)
+        over = np.flatnonzero(np.abs(tau) > limits * (1 + 1e-9) + 1e-9)
+        if over.size:
             tau = np.clip(tau, -limits, limits)
             mode = "degraded"
             message = (message + f"; torques clipped at joints {over.tolist()}").strip("; ")

@@ -12,10 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hidyn.errors import ConfigurationError, InputShapeError, StackError
+from hidyn.errors import ConfigurationError, StackError
 from hidyn.hqp import Level
 from hidyn.model.state import RobotState
-from hidyn.tasks.base import Rows, Task
+from hidyn.tasks.base import Rows, Task, apply_row_weight
 from hidyn.tasks.layout import VariableLayout
 
 
@@ -28,32 +28,6 @@ class TaskRowCount:
     kind: str
     equalities: int
     inequalities: int
-
-
-def _apply_weight(task: Task, start: dict, end: dict, A, a, B, b) -> None:
-    """Multiply a task's rows (equalities first, then inequalities) by its weight (Eqs. 6-7)."""
-    w = task.weight
-    if isinstance(w, float) and w == 1.0:
-        return
-    eq = slice(start["equality"], end["equality"])
-    ineq = slice(start["inequality"], end["inequality"])
-    if isinstance(w, float):
-        if w != 1.0:
-            B[eq] *= w
-            b[eq] *= w
-            A[ineq] *= w
-            a[ineq] *= w
-        return
-    w = np.asarray(w)
-    k = eq.stop - eq.start
-    if w.shape != (k + ineq.stop - ineq.start,):
-        raise InputShapeError(
-            f"task {task.name!r}: weight has shape {w.shape} but the task has "
-            f"{k + ineq.stop - ineq.start} rows ({k} equalities then {ineq.stop - ineq.start} inequalities)")
-    B[eq] *= w[:k, None]
-    b[eq] *= w[:k]
-    A[ineq] *= w[k:, None]
-    a[ineq] *= w[k:]
 
 
 class Stack:
@@ -175,7 +149,9 @@ class Stack:
                     r1 = r0 + blk.c.shape[0]
                     layout.write_rows(blk, state, C[r0:r1], cvec[r0:r1])
                     rows[blk.kind] = r1
-                _apply_weight(task, start, rows, A, a, B, b)
+                eq = slice(start["equality"], rows["equality"])
+                ineq = slice(start["inequality"], rows["inequality"])
+                apply_row_weight(task.name, task.weight, A[ineq], a[ineq], B[eq], b[eq])
             levels.append(Level.trusted(A, a, B, b, name))
         return levels
 

@@ -48,10 +48,10 @@ class StackGains:
         base_orientation_P, base_orientation_D: base orientation PD in the posture task.
         base_orientation_weight: row weight of the posture task's three base-orientation rows
             where the posture shares a level with the momentum task (Tables II, IV); its joint
-            and base-position rows keep ``posture_weight``. With all posture rows at 0.1 the angular-momentum rows
-            (weight 1) veto the slow pelvis rotation the posture asks for, and an unmodelled
-            2 kg on the pelvis tipped it back by 26 degrees in 10 s of quiet standing
-            (measured under real conditions; 0.1 degrees with this weight at 1).
+            and base-position rows keep ``posture_weight``. With all posture rows at 0.1 the
+            angular-momentum rows (weight 1) veto the slow pelvis rotation the posture asks
+            for, and an unmodelled 2 kg on the pelvis tipped it back by 26 degrees in 10 s of
+            quiet standing (measured under real conditions; 0.1 degrees with this weight at 1).
         swing_P, swing_D: swing-foot Cartesian PD [1/s^2], [1/s].
         mu: friction coefficient of the pyramids.
         cop_margin: [m] kept from every sole edge.
@@ -93,7 +93,6 @@ class StackGains:
     tracking_com_P: float = 150.0
     tracking_com_D: float = 25.0
     tracking_com_I: float = 200.0
-
 
 
 def _physics(stack: Stack, robot: Robot, gains: StackGains, priority: int = 1) -> None:

@@ -215,11 +215,11 @@ class ClosedLoop:
         com_des = self._apply_com_target()
         t0, c0 = time.perf_counter(), time.thread_time()
         out = self.controller.step(q, v, t)
-        step_time = time.perf_counter() - t0
-        self.log.step_cpu_time.append(time.thread_time() - c0)  # what preemption does not inflate
+        # wall time, and thread CPU time (which preemption by other processes does not inflate)
+        times = (time.perf_counter() - t0, time.thread_time() - c0)
         applied = self.plant.step(out.tau)
         self.last_output = out
-        self._record(t, out, readings, com_des, step_time, applied)
+        self._record(t, out, readings, com_des, times, applied)
         self.tick += 1
         return out
 
@@ -263,7 +263,7 @@ class ClosedLoop:
         self.wall_time += time.perf_counter() - start
         return reason
 
-    def _record(self, t, out, readings, com_des, step_time, applied) -> None:
+    def _record(self, t, out, readings, com_des, times, applied) -> None:
         log = self.log
         q_true, v_true = self.plant.true_q(), self.plant.true_v()
         pin.computeCentroidalMomentum(self.robot.model, self._pin_data, q_true, v_true)
@@ -303,6 +303,7 @@ class ClosedLoop:
         log.cop_true.append(true)
         log.active.append(tuple(self.controller.active_contacts))
         log.push_force.append(self.plant.push_force())
-        log.step_time.append(step_time)
+        log.step_time.append(times[0])
+        log.step_cpu_time.append(times[1])
         log.mode.append(out.mode)
         log.qp_solves.append(out.solution.qp_solves if out.solution is not None else 0)

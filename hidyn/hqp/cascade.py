@@ -65,6 +65,8 @@ def _accepts(backend, keyword: str) -> bool:
         _ACCEPTS[key] = keyword in params or any(
             p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
     return _ACCEPTS[key]
+
+
 _dgeqp3 = lapack.dgeqp3
 _dorgqr = lapack.dorgqr
 

@@ -72,6 +72,11 @@ class LevelResult:
         """The level's objective ``||v||^2 + ||w||^2`` (Eq. 5)."""
         return float(self.v @ self.v + self.w @ self.w)
 
+    @property
+    def max_residual(self) -> float:
+        """Largest slack of the level, ``max(|w|, v)`` (0 when it holds exactly)."""
+        return max(float(np.abs(self.w).max(initial=0.0)), float(self.v.max(initial=0.0)))
+
 
 @dataclass
 class HierarchySolution:

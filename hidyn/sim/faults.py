@@ -513,7 +513,7 @@ class CommandGuard:
         sol = out.solution
         if out.mode in ("ok", "degraded") and sol is not None:
             for k, level in enumerate(sol.levels[:self.hard_levels]):
-                slack = max(float(np.abs(level.w).max(initial=0.0)), float(level.v.max(initial=0.0)))
+                slack = level.max_residual
                 if slack > self.slack_tol:
                     return (f"level {k + 1} ({level.name}) infeasible: slack {slack:.3g} > "
                             f"{self.slack_tol:g} (contradictory or infeasible hard constraints)")
@@ -594,6 +594,8 @@ def apply_faults(loop: ClosedLoop, faults: FaultConfig) -> InstalledFaults:
     if faults.extra_delay_ticks or faults.mass_scale != 1.0:
         loop.plant = Plant.from_robot(loop.robot, faulty_plant_config(loop.plant.config, faults))
         loop.sensors = Sensors(loop.plant, loop.conditions.sensors)
+    elif isinstance(loop.sensors, GuardedSensors):
+        loop.sensors = loop.sensors.inner  # the loop's own guard: the faults go beneath one guard
     faulty = FaultySensors(loop.sensors, faults, loop.dt)
     guard = GuardedSensors(faulty, faults.guard_hold_ticks) if faults.guard else None
     loop.sensors = guard if guard is not None else faulty

@@ -33,6 +33,7 @@ __all__ = [
     "Rows",
     "Task",
     "active_contacts",
+    "apply_row_weight",
     "check_gain",
     "check_vector",
     "stack_rows",
@@ -130,24 +131,36 @@ class Rows:
             b = np.concatenate(eq_c) if eq_c else np.zeros(0)
             A = np.vstack(in_C) if in_C else np.zeros((0, n))
             a = np.concatenate(in_c) if in_c else np.zeros(0)
-        if isinstance(weight, float | int):
-            if weight != 1.0:
-                A, a, B, b = weight * A, weight * a, weight * B, weight * b
-            return cls(name=name, A=A, a=a, B=B, b=b)
-        w = np.asarray(weight, dtype=float)
-        if w.ndim == 0:
-            A, a, B, b = w * A, w * a, w * B, w * b
-        else:
-            m_total = A.shape[0] + B.shape[0]
-            if w.shape != (m_total,):
-                raise InputShapeError(
-                    f"task {name!r}: weight has shape {w.shape} but the task has {m_total} rows "
-                    f"({B.shape[0]} equalities then {A.shape[0]} inequalities)"
-                )
-            wB, wA = w[: B.shape[0]], w[B.shape[0] :]
-            B, b = wB[:, None] * B, wB * b
-            A, a = wA[:, None] * A, wA * a
+        apply_row_weight(name, weight, A, a, B, b)
         return cls(name=name, A=A, a=a, B=B, b=b)
+
+
+def apply_row_weight(name: str, weight: float | NDArray[np.float64], A: NDArray[np.float64],
+                     a: NDArray[np.float64], B: NDArray[np.float64], b: NDArray[np.float64]) -> None:
+    """Multiply a task's rows by its weight (the ``V``/``W`` of Eqs. 6-7), in place.
+
+    ``weight`` is a scalar or one value per row, equalities (``B``, ``b``) first, then
+    inequalities (``A``, ``a``).
+
+    Raises:
+        InputShapeError: a per-row weight whose length is not the task's row count.
+    """
+    w = np.asarray(weight, dtype=float)
+    if w.ndim == 0:
+        if w != 1.0:
+            for M in (A, a, B, b):
+                M *= w
+        return
+    k = B.shape[0]
+    if w.shape != (k + A.shape[0],):
+        raise InputShapeError(
+            f"task {name!r}: weight has shape {w.shape} but the task has {k + A.shape[0]} rows "
+            f"({k} equalities then {A.shape[0]} inequalities)"
+        )
+    B *= w[:k, None]
+    b *= w[:k]
+    A *= w[k:, None]
+    a *= w[k:]
 
 
 def stack_rows(

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 
 from hidyn.errors import HidynError
 from hidyn.experiments.scenarios import SCENARIOS, run_scenario
@@ -52,18 +51,17 @@ def main(argv: list[str] | None = None) -> int:
     rows, everything = [], {}
     for name in args.scenarios.split(","):
         for controller in args.controllers.split(","):
-            start = time.perf_counter()
             try:
                 m = run_scenario(name, controller=controller, conditions=args.conditions,
                                  seed=args.seed, duration=2.0 if args.quick else None).metrics
             except HidynError as e:
                 m = {"error": str(e)}
             everything[f"{name}/{controller}"] = m
-            rows.append((name, controller, m, time.perf_counter() - start))
+            rows.append((name, controller, m))
     header = "| scenario | controller | " + " | ".join(c[1] for c in COLUMNS) + " |"
     print(header)
     print("|" + "---|" * (len(COLUMNS) + 2))
-    for name, controller, m, _wall in rows:
+    for name, controller, m in rows:
         if "error" in m:
             print(f"| {name} | {controller} | error: {m['error']} |")
             continue

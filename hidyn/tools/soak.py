@@ -136,7 +136,6 @@ class SegmentResult:
     faults: int = 0
     nan_commands: int = 0
     torque_limit_violations: int = 0
-    deadline_misses: int = 0
     budget_cuts: int = 0
     modes: dict[str, int] = field(default_factory=dict)
     guard_substituted_ticks: int = 0
@@ -201,10 +200,8 @@ def run_segment(index: int, seed: int, duration: float,
     if tau.size:
         result.torque_limit_violations = int(np.count_nonzero(
             (np.abs(np.where(np.isfinite(tau), tau, 0.0)) > limits + 1e-6).any(axis=1)))
-    step = np.asarray(a["step_time"], dtype=float)
-    result.cycle_times_s = step
+    result.cycle_times_s = np.asarray(a["step_time"], dtype=float)
     result.cycle_cpu_times_s = np.asarray(a["step_cpu_time"], dtype=float)
-    result.deadline_misses = int(np.count_nonzero(step > 1e-3))
     result.budget_cuts = cuts[0]
     for mode in set(loop.log.mode):
         result.modes[mode] = loop.log.mode.count(mode)
@@ -229,10 +226,10 @@ def _add(report: SoakReport, r: SegmentResult) -> None:
     report.faults += r.faults
     report.nan_commands += r.nan_commands
     report.torque_limit_violations += r.torque_limit_violations
-    report.deadline_misses += r.deadline_misses
     report.budget_cuts += r.budget_cuts
     if r.cycle_times_s is not None and r.cycle_times_s.size:
         report.max_cycle_time_ms = max(report.max_cycle_time_ms, float(r.cycle_times_s.max() * 1e3))
+        report.deadline_misses += int(np.count_nonzero(r.cycle_times_s > 1e-3))
     if r.cycle_cpu_times_s is not None and r.cycle_cpu_times_s.size:
         report.max_cycle_cpu_time_ms = max(report.max_cycle_cpu_time_ms,
                                            float(r.cycle_cpu_times_s.max() * 1e3))
