@@ -33,11 +33,71 @@ import numpy as np
 from scipy.linalg import lapack
 
 from hidyn.errors import BackendNotAvailableError, ConfigurationError, InputShapeError, SolverError
+from hidyn.hqp import kernels as _kernels
 from hidyn.hqp.backends import QPStatus, make_backend
 from hidyn.hqp.level import Level
 from hidyn.hqp.solution import HierarchySolution, LevelResult, LevelStatus
 
 _MAX_SLACK_ROUNDS = 6
+_STATUS = {_kernels.EMPTY: LevelStatus.EMPTY, _kernels.NO_FREEDOM: LevelStatus.NO_FREEDOM,
+           _kernels.LEAST_SQUARES: LevelStatus.OPTIMAL_LEAST_SQUARES}
+
+
+class PackedLevels:
+    """Every level's weighted rows in one matrix per kind, level after level.
+
+    Level k's inequalities ``Ā_k y + ā_k <= 0`` are rows ``ineq_offsets[k]:ineq_offsets[k+1]``
+    of ``A``/``a`` and its equalities rows ``eq_offsets[k]:eq_offsets[k+1]`` of ``B``/``b``, so
+    the inequalities carried from the levels above level k (Eq. 9) are the rows before
+    ``ineq_offsets[k]``. Built from :class:`Level` s by :meth:`from_levels`, or written in place
+    by a producer that owns the buffers (the controller's stack assembly).
+
+    Args:
+        A, a, B, b: C-contiguous float arrays, n columns, rows of all levels.
+        ineq_offsets, eq_offsets: (levels + 1,) int64 row offsets.
+        names: one name per level.
+    """
+
+    def __init__(self, A: np.ndarray, a: np.ndarray, B: np.ndarray, b: np.ndarray,
+                 ineq_offsets: np.ndarray, eq_offsets: np.ndarray, names: Sequence[str]) -> None:
+        self.A, self.a, self.B, self.b = A, a, B, b
+        self.ineq_offsets = ineq_offsets
+        self.eq_offsets = eq_offsets
+        self.names = list(names)
+        self.n = int(A.shape[1])
+        self.num_levels = len(self.names)
+        self.num_inequalities = int(ineq_offsets[-1]) if self.num_levels else 0
+        self.num_equalities = int(eq_offsets[-1]) if self.num_levels else 0
+        eq_sizes = np.diff(eq_offsets)
+        self.max_equalities = int(eq_sizes.max()) if eq_sizes.size else 0
+
+    @classmethod
+    def from_levels(cls, levels: Sequence[Level], n: int) -> PackedLevels:
+        """Copy the (already weighted) rows of ``levels`` into packed matrices."""
+        io = np.zeros(len(levels) + 1, dtype=np.int64)
+        eo = np.zeros(len(levels) + 1, dtype=np.int64)
+        for k, level in enumerate(levels):
+            io[k + 1] = io[k] + level.num_inequalities
+            eo[k + 1] = eo[k] + level.num_equalities
+        A = np.zeros((int(io[-1]), n))
+        a = np.zeros(int(io[-1]))
+        B = np.zeros((int(eo[-1]), n))
+        b = np.zeros(int(eo[-1]))
+        for k, level in enumerate(levels):
+            if level.num_inequalities:
+                A[io[k]:io[k + 1]] = level.A
+                a[io[k]:io[k + 1]] = level.a
+            if level.num_equalities:
+                B[eo[k]:eo[k + 1]] = level.B
+                b[eo[k]:eo[k + 1]] = level.b
+        return cls(A, a, B, b, io, eo, [level.name for level in levels])
+
+    def level(self, k: int) -> Level:
+        """Level k as a :class:`Level` over views of the packed rows."""
+        i0, i1 = self.ineq_offsets[k], self.ineq_offsets[k + 1]
+        e0, e1 = self.eq_offsets[k], self.eq_offsets[k + 1]
+        return Level.trusted(self.A[i0:i1], self.a[i0:i1], self.B[e0:e1], self.b[e0:e1],
+                             self.names[k])
 
 
 def _least_squares_rt(Rk: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -175,8 +235,11 @@ class HierarchicalSolver:
         self._identity = np.eye(self.n)
         # warm start per level index: (number of QP rows, active mask, slack mask)
         self._warm: dict[int, tuple[tuple[int, int], np.ndarray, np.ndarray]] = {}
-        self._carried_A = np.zeros((0, self.n))
-        self._carried_r = np.zeros(0)
+        #: seconds spent at construction compiling or loading the compiled kernels (first
+        #: solver of a process only)
+        self.setup_time_s = _kernels.warm_up()
+        self._workspace = _kernels.Workspace(self.n, 0)
+        self._tol = np.array([self.rank_tol, self.feasibility_tol])
         self.start_from_previous = bool(start_from_previous)
         self._last_y: np.ndarray | None = None
 
@@ -203,17 +266,33 @@ class HierarchicalSolver:
             SolverError: only with ``strict=True``, when a level's QP fails.
         """
         start = time.perf_counter()
-        n = self.n
         for index, level in enumerate(levels):
             if not isinstance(level, Level):
                 raise InputShapeError(f"level {index}: expected a hqp.Level, got {type(level).__name__}")
-            level.check_width(n, index)
-        total_rows = sum(level.num_inequalities for level in levels)
-        if self._carried_A.shape[0] < total_rows:
-            self._carried_A = np.zeros((total_rows, n))
-            self._carried_r = np.zeros(total_rows)
-        A_c, r_c = self._carried_A, self._carried_r  # rows Ā_j, residual Ā_j y + ā_j - v*_j <= 0
-        mc = 0
+            level.check_width(self.n, index)
+        return self.solve_packed(PackedLevels.from_levels(levels, self.n), deadline_s, y_start,
+                                 start=start)
+
+    def solve_packed(self, packed: PackedLevels, deadline_s: float | None = None,
+                     y_start: np.ndarray | None = None, *, start: float | None = None,
+                     cut_at: int | None = None) -> HierarchySolution:
+        """Solve levels already packed in one matrix per kind (the controller's fast path).
+
+        Args:
+            packed: the weighted rows of every level (:class:`PackedLevels`, n columns).
+            deadline_s, y_start: as in :meth:`solve`.
+            start: ``time.perf_counter()`` the deadline counts from (default: now).
+            cut_at: levels from this index on are not attempted (status DEADLINE): the
+                caller ran out of time while assembling them.
+        """
+        if start is None:
+            start = time.perf_counter()
+        n = self.n
+        if packed.n != n:
+            raise InputShapeError(f"packed levels have {packed.n} columns, the problem has n = {n}")
+        K = packed.num_levels
+        ws = self._workspace
+        ws.ensure_rows(packed.max_equalities)
         if y_start is None and self.start_from_previous and self._last_y is not None:
             y_start = self._last_y
         if y_start is None:
@@ -222,115 +301,123 @@ class HierarchicalSolver:
             y = np.array(y_start, dtype=float).reshape(-1)
             if y.shape != (n,) or not np.isfinite(y).all():
                 raise InputShapeError(f"y_start must be a finite ({n},) vector, got shape {y.shape}")
-        Z: np.ndarray | None = None  # None means the identity (nothing fixed yet)
-        z = n
-        results: list[LevelResult] = []
-        stopped: LevelStatus | None = None
-
-        for index, level in enumerate(levels):
-            t_level = time.perf_counter()
-            m, p = level.num_inequalities, level.num_equalities
-            if stopped is not None:
-                results.append(self._unsolved(level, stopped, y))
-                continue
-            if deadline_s is not None and t_level - start > deadline_s:
+        ws.zstate[0] = n
+        ws.zstate[1] = 1
+        r_c = np.zeros(packed.num_inequalities)
+        own_all = np.zeros(packed.num_inequalities)
+        w_all = np.zeros(packed.num_equalities)
+        status = np.zeros(K, dtype=np.int64)
+        ranks = np.zeros(K, dtype=np.int64)
+        zdims = np.zeros(K, dtype=np.int64)
+        times = np.zeros(K)
+        outcome: list = [None] * K  # (LevelStatus, iterations, solves, message) of QP levels
+        A_all, a_all, B_all, b_all = packed.A, packed.a, packed.B, packed.b
+        io, eo = packed.ineq_offsets, packed.eq_offsets
+        last = K if cut_at is None else min(int(cut_at), K)
+        stopped: LevelStatus | None = None if last == K else LevelStatus.DEADLINE
+        k = 0
+        while k < last:
+            t_k = time.perf_counter()
+            if deadline_s is not None and t_k - start > deadline_s:
                 stopped = LevelStatus.DEADLINE
-                results.append(self._unsolved(level, stopped, y))
-                continue
-            if m == 0 and p == 0:
-                results.append(
-                    LevelResult(level.name, LevelStatus.EMPTY, np.zeros(0), np.zeros(0),
-                                np.zeros(0, bool), 0, z)
-                )
-                continue
-            A, a, B, b = level.A, level.a, level.B, level.b
-            own0 = A @ y + a if m else np.zeros(0)
-            c = B @ y + b if p else np.zeros(0)
-            if z == 0:
-                v = np.maximum(own0, 0.0)
-                results.append(
-                    LevelResult(level.name, LevelStatus.NO_FREEDOM, v, c, own0 >= -self.feasibility_tol,
-                                0, 0, time_s=time.perf_counter() - t_level)
-                )
-                A_c[mc:mc + m] = A
-                r_c[mc:mc + m] = np.minimum(own0, 0.0)
-                mc += m
-                continue
-
-            # --- rank-revealing QR of (B̄ Z)^T: least-squares step, rank, kernel basis
-            rank = 0
-            Q = Rk = cperm = du = None
-            if p:
-                BZ = B if Z is None else B @ Z
-                try:
-                    rank, Q, Rk, piv = _kernel(BZ, self.rank_tol)
-                    if rank:
-                        cperm = c[piv]
-                        du = Q[:, :rank] @ _least_squares_rt(Rk, -cperm)  # type: ignore[index]
-                except SolverError as e:
-                    raise SolverError(f"level {index} ({level.name!r}): {e}") from e
-            dy = None
-            if du is not None:
-                dy = du if Z is None else Z @ du
-            # --- does the least-squares step keep every inequality?
-            need_qp = False
-            own = own0
-            if m:
-                own = own0 + A @ dy if dy is not None else own0
-                need_qp = bool((own > self.feasibility_tol).any())
-            if mc and not need_qp and dy is not None:
-                r_try = r_c[:mc] + A_c[:mc] @ dy
-                need_qp = bool((r_try > self.feasibility_tol).any())
-
-            status = LevelStatus.OPTIMAL_LEAST_SQUARES
-            iterations = solves = 0
-            message = ""
-            if need_qp:
-                ZQ = (Q if Z is None else Z @ Q) if Q is not None else (self._identity if Z is None else Z)
-                outcome = self._solve_level_qp(index, level, ZQ, z, rank, Rk, cperm, A_c[:mc], r_c[:mc], own0)
-                u, iterations, solves, message, N_fixed, rank_fixed = outcome
-                if u is None:
-                    status = LevelStatus.FAILED
-                    if self.strict:
-                        raise SolverError(f"level {index} ({level.name!r}): {message}")
-                    failed = self._unsolved(level, status, y, message=message,
-                                            time_s=time.perf_counter() - t_level)
-                    failed.qp_solves, failed.qp_iterations = solves, iterations
-                    results.append(failed)
-                    stopped = LevelStatus.NOT_SOLVED
-                    continue
-                dy = ZQ @ u
-                status = LevelStatus.OPTIMAL_QP
-            if dy is not None:
-                y += dy
-                if mc:
-                    r_c[:mc] += A_c[:mc] @ dy
-                    np.minimum(r_c[:mc], 0.0, out=r_c[:mc])  # round-off within tolerance
-                own = own0 + A @ dy if m else own0
-                if p:
-                    c = c + B @ dy
-            v = np.maximum(own, 0.0) if m else np.zeros(0)
-            # --- carry this level's inequalities with their optimal slack (Eq. 9)
-            A_c[mc:mc + m] = A
-            r_c[mc:mc + m] = np.minimum(own, 0.0)
-            mc += m
-            # --- next nullspace basis: Z_r = Z_{r-1} N_r
-            if status is LevelStatus.OPTIMAL_QP:
-                # rows with positive multipliers hold with equality on the whole optimal set
-                Z = ZQ[:, rank:] @ N_fixed if N_fixed is not None else ZQ[:, rank:]
-                rank += rank_fixed
-                z = Z.shape[1]
-            elif rank:
-                N = Q[:, rank:]  # type: ignore[index]
-                Z = N if Z is None else Z @ N
-                z = Z.shape[1]
-            results.append(
-                LevelResult(level.name, status, v, c, own >= -self.feasibility_tol, rank, z,
-                            iterations, solves, time.perf_counter() - t_level, message)
-            )
+                last = k
+                break
+            nxt = _kernels.run_levels(A_all, a_all, B_all, b_all, io, eo, k, y, ws.Z, ws.zstate,
+                                      r_c, self._tol, status, ranks, zdims, own_all, w_all,
+                                      ws.qflat, ws.Rk, ws.cperm, ws.qp_rank, ws.work, ws.ints,
+                                      ws.jpvt, ws.tau)
+            t_done = time.perf_counter()
+            done = (nxt if nxt >= 0 else -1 - nxt)
+            done = min(done, last)
+            if done > k:  # levels solved in one compiled pass share its time
+                times[k:done] = (t_done - t_k) / (done - k)
+            if nxt < 0:
+                raise SolverError(f"level {done} ({packed.names[done]!r}): LAPACK QR failed")
+            if nxt >= last:
+                k = last
+                break
+            k = nxt
+            # --- level k needs a QP (Eqs. 10-11)
+            t_qp = time.perf_counter()
+            if deadline_s is not None and t_qp - start > deadline_s:
+                stopped = LevelStatus.DEADLINE
+                last = k
+                break
+            level = packed.level(k)
+            z = int(ws.zstate[0])
+            rank = int(ws.qp_rank[0])
+            Q = ws.qflat[:z * z].reshape(z, z).T if ws.qp_rank[1] else None
+            identity = ws.zstate[1] == 1
+            Zk = None if identity else ws.Z[:, :z]
+            p = level.num_equalities
+            Rk = ws.Rk[:rank, :p] if rank else None
+            cperm = ws.cperm[:p].copy() if rank else None
+            if Q is not None:
+                ZQ = Q.copy() if Zk is None else Zk @ Q
+            else:
+                ZQ = self._identity if Zk is None else Zk.copy()
+            mc = int(io[k])
+            own0 = own_all[io[k]:io[k + 1]].copy()
+            result = self._solve_level_qp(k, level, ZQ, z, rank, Rk, cperm, A_all[:mc], r_c[:mc], own0)
+            u, iterations, solves, message, N_fixed, rank_fixed = result
+            if u is None:
+                if self.strict:
+                    raise SolverError(f"level {k} ({level.name!r}): {message}")
+                outcome[k] = (LevelStatus.FAILED, iterations, solves, message)
+                times[k] = time.perf_counter() - t_qp
+                stopped = LevelStatus.NOT_SOLVED
+                last = k
+                break
+            dy = ZQ @ u
+            y += dy
+            if mc:
+                r_c[:mc] += A_all[:mc] @ dy
+                np.minimum(r_c[:mc], 0.0, out=r_c[:mc])  # round-off within tolerance
+            own = own0 + level.A @ dy
+            own_all[io[k]:io[k + 1]] = own
+            w_all[eo[k]:eo[k + 1]] = level.B @ y + level.b
+            r_c[io[k]:io[k + 1]] = np.minimum(own, 0.0)
+            # rows with positive multipliers hold with equality on the whole optimal set
+            Znew = ZQ[:, rank:] @ N_fixed if N_fixed is not None else ZQ[:, rank:]
+            z_new = Znew.shape[1]
+            ws.Z[:, :z_new] = Znew
+            ws.zstate[0] = z_new
+            ws.zstate[1] = 0
+            ranks[k] = rank + rank_fixed
+            zdims[k] = z_new
+            outcome[k] = (LevelStatus.OPTIMAL_QP, iterations, solves, "")
+            times[k] = time.perf_counter() - t_qp
+            k += 1
 
         if not np.isfinite(y).all():  # pragma: no cover - guarded by input checks
             raise SolverError("the cascade produced a non-finite solution")
+        results: list[LevelResult] = []
+        feas = self.feasibility_tol
+        for j in range(K):
+            i0, i1, e0, e1 = io[j], io[j + 1], eo[j], eo[j + 1]
+            name = packed.names[j]
+            if j >= last:
+                if outcome[j] is not None:  # the failed level
+                    st, iterations, solves, message = outcome[j]
+                    res = self._unsolved(packed.level(j), st, y, message=message, time_s=times[j])
+                    res.qp_solves, res.qp_iterations = solves, iterations
+                else:
+                    res = self._unsolved(packed.level(j), stopped or LevelStatus.NOT_SOLVED, y)
+                results.append(res)
+                continue
+            own = own_all[i0:i1]
+            code = status[j]
+            if outcome[j] is not None:
+                st, iterations, solves, message = outcome[j]
+            else:
+                st, iterations, solves, message = _STATUS[int(code)], 0, 0, ""
+            if st is LevelStatus.EMPTY:
+                results.append(LevelResult(name, st, np.zeros(0), np.zeros(0), np.zeros(0, bool),
+                                           0, int(zdims[j])))
+                continue
+            results.append(LevelResult(name, st, np.maximum(own, 0.0), w_all[e0:e1].copy(), own >= -feas,
+                                       int(ranks[j]), int(zdims[j]), iterations, solves,
+                                       float(times[j]), message))
         if all(r.status.solved for r in results):
             self._last_y = y.copy()
         return HierarchySolution(y=y, levels=results, time_s=time.perf_counter() - start,

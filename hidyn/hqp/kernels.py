@@ -1,0 +1,332 @@
+"""Compiled kernels of the cascade (numba): the least-squares path of Sect. II-B, level after level.
+
+One call runs every level whose least-squares step keeps all inequalities (the common case in a
+control loop) and stops at the first level that needs a QP; :mod:`hidyn.hqp.cascade` then solves
+that level's QP with a back-end (DAQP) and calls again from the next level. Per level the kernel
+does what the Python cascade did with ~25 numpy/LAPACK calls:
+
+* ``own0 = Ā y + ā``, ``c = B̄ y + b̄`` (Eqs. 6-7 at the current y);
+* a rank-revealing QR of ``(B̄ Z)^T`` (LAPACK ``dgeqp3`` + ``dorgqr`` from SciPy's
+  ``cython_lapack``, called through their addresses): the least-squares step, the rank and the
+  kernel basis ``N`` at once;
+* the feasibility check of the step against the level's own and every carried inequality
+  (Eq. 9), the update of y, of the carried residuals and of ``Z <- Z N``.
+
+The levels sit packed in one matrix per kind (:class:`hidyn.hqp.cascade.PackedLevels`): the
+inequalities of the levels above level k are simply the rows before ``ineq_offsets[k]``, so the
+carried rows of Eq. 9 are never copied.
+
+Compiled once per machine (``cache=True``, on first use; a few seconds) and loaded from the cache
+afterwards; :func:`warm_up` does it at solver construction, never inside a control loop.
+"""
+
+from __future__ import annotations
+
+import time
+
+import llvmlite.binding as llvm
+import numba as nb
+import numpy as np
+from numba import types
+from numba.extending import get_cython_function_address, intrinsic
+
+# LAPACK from SciPy, linked by symbol name so that the compiled code can be cached on disk.
+_INT_P = types.CPointer(types.int32)
+_DBL_P = types.CPointer(types.float64)
+for _name in ("dgeqp3", "dorgqr"):
+    llvm.add_symbol(f"hidyn_{_name}", get_cython_function_address("scipy.linalg.cython_lapack", _name))
+_dgeqp3 = types.ExternalFunction(
+    "hidyn_dgeqp3", types.void(_INT_P, _INT_P, _DBL_P, _INT_P, _INT_P, _DBL_P, _DBL_P, _INT_P, _INT_P))
+_dorgqr = types.ExternalFunction(
+    "hidyn_dorgqr", types.void(_INT_P, _INT_P, _INT_P, _DBL_P, _INT_P, _DBL_P, _DBL_P, _INT_P, _INT_P))
+
+# level status codes written by the kernel (mapped to LevelStatus in cascade.py)
+EMPTY, NO_FREEDOM, LEAST_SQUARES = 1, 2, 3
+
+
+@intrinsic
+def _ptr(typingctx, arr):
+    """Pointer to the first element of an array (for the LAPACK calls)."""
+    if isinstance(arr, types.Array):
+        def codegen(context, builder, signature, args):
+            return context.make_array(arr)(context, builder, args[0]).data
+        return types.CPointer(arr.dtype)(arr), codegen
+    return None
+
+
+@nb.njit(cache=True, nogil=True)
+def weigh_rows(M, m, weight, out_M, out_m):
+    """``out_M = diag(weight) M``, ``out_m = weight * m`` (the V/W of Eq. 5), row by row."""
+    rows, cols = M.shape
+    for i in range(rows):
+        w = weight[i]
+        out_m[i] = w * m[i]
+        for j in range(cols):
+            out_M[i, j] = w * M[i, j]
+
+
+@nb.njit(cache=True, nogil=True)
+def _pivoted_qr(BZ, qflat, Rk, cperm, c, rank_tol, work, ints, jpvt, tau):
+    """Rank-revealing QR of ``(BZ)^T``: ``BZ^T Π = Q R`` for a C-ordered (p, z) BZ.
+
+    BZ is overwritten (as the Fortran (z, p) matrix ``BZ^T``). Writes ``Q^T`` into
+    ``qflat[:z*z]`` as a C-ordered (z, z) matrix (row j = column j of Q), ``R[:rank]`` into ``Rk[:rank, :p]`` and ``c[Π]``
+    into ``cperm[:p]``. Returns the rank, -2 for a zero matrix (rank 0, Q not computed), or -1
+    when LAPACK reports an error.
+    """
+    p, z = BZ.shape
+    jpvt[:p] = 0
+    ints[0] = z
+    ints[1] = p
+    ints[2] = z
+    ints[3] = work.shape[0]
+    ints[4] = 0
+    _dgeqp3(_ptr(ints[0:]), _ptr(ints[1:]), _ptr(BZ), _ptr(ints[2:]), _ptr(jpvt), _ptr(tau),
+            _ptr(work), _ptr(ints[3:]), _ptr(ints[4:]))
+    if ints[4] != 0:
+        return -1
+    k = min(z, p)
+    d0 = abs(BZ[0, 0])
+    if d0 <= 1e-300:
+        return -2  # a zero matrix: rank 0, no Q computed
+    threshold = rank_tol * max(d0, 1.0)
+    rank = 0
+    for i in range(k):
+        if abs(BZ[i, i]) > threshold:
+            rank += 1
+    for i in range(rank):  # R[i, j] is BZ[j, i] (column-major storage of BZ^T)
+        for j in range(p):
+            Rk[i, j] = BZ[j, i] if j >= i else 0.0
+    for j in range(p):
+        cperm[j] = c[jpvt[j] - 1]
+    # Q from the reflectors (the first k columns of the factored matrix), stored as a
+    # contiguous Fortran (z, z) matrix in qflat: row j of qT is column j of Q
+    qT = qflat[:z * z].reshape((z, z))
+    for j in range(z):
+        for i in range(z):
+            qT[j, i] = BZ[j, i] if j < k else 0.0
+    ints[0] = z
+    ints[1] = z
+    ints[2] = k
+    ints[3] = z
+    ints[5] = work.shape[0]
+    ints[4] = 0
+    _dorgqr(_ptr(ints[0:]), _ptr(ints[1:]), _ptr(ints[2:]), _ptr(qT), _ptr(ints[3:]), _ptr(tau),
+            _ptr(work), _ptr(ints[5:]), _ptr(ints[4:]))
+    if ints[4] != 0:
+        return -1
+    return rank
+
+
+@nb.njit(cache=True, nogil=True)
+def least_squares_rt(Rk, rank, p, rhs, out):
+    """``min || Rk^T s - rhs ||`` for an upper-trapezoidal (rank, p) Rk of full row rank."""
+    if rank == p:  # Rk^T is lower triangular: forward substitution
+        for i in range(rank):
+            acc = rhs[i]
+            for j in range(i):
+                acc -= Rk[j, i] * out[j]
+            out[i] = acc / Rk[i, i]
+    else:
+        RkT = np.ascontiguousarray(Rk[:rank, :p].T)
+        s = np.linalg.lstsq(RkT, rhs[:p].copy(), -1.0)[0]
+        out[:rank] = s
+
+
+@nb.njit(cache=True, nogil=True)
+def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, Z, zstate, r_c, tol,
+               status, ranks, zdims, own_all, w_all, qflat, Rk, cperm, qp_rank,
+               work, ints, jpvt, tau):
+    """The least-squares cascade from level ``first`` on; returns the level that needs a QP.
+
+    Args:
+        Aw, aw, Bw, bw: the weighted rows of every level, packed (level k's inequalities are rows
+            ``ineq_offsets[k]:ineq_offsets[k+1]``, its equalities ``eq_offsets[k]:...``).
+        y: (n,) current solution, updated in place.
+        Z: (n, n) buffer whose first ``zstate[0]`` columns are the nullspace basis; ``zstate[1]``
+            is 1 while it is still the identity.
+        r_c: residuals ``Ā_j y + ā_j - v*_j <= 0`` of the inequalities above (Eq. 9), updated.
+        tol: ``[rank_tol, feasibility_tol]``.
+        status, ranks, zdims: per-level outputs (status codes EMPTY, NO_FREEDOM, LEAST_SQUARES).
+        own_all, w_all: ``Ā y + ā`` per inequality row and ``B̄ y + b̄`` per equality row at the
+            level's solution (for a level that needs a QP: at the start of the level).
+            rank, for the QP in coordinates ``u`` of ``Z Q``.
+        work, ints, jpvt, tau: LAPACK workspaces.
+
+    Returns:
+        The index of the first level whose least-squares step breaks an inequality (its QP is
+        to be solved by the caller), the number of levels when every level is done, or
+        ``-1 - k`` when LAPACK failed on level k.
+    """
+    n = y.shape[0]
+    levels = ineq_offsets.shape[0] - 1
+    rank_tol = tol[0]
+    feas = tol[1]
+    dy = np.zeros(n)
+    k = first
+    while k < levels:
+        i0 = ineq_offsets[k]
+        i1 = ineq_offsets[k + 1]
+        e0 = eq_offsets[k]
+        e1 = eq_offsets[k + 1]
+        m = i1 - i0
+        p = e1 - e0
+        z = zstate[0]
+        identity = zstate[1] == 1
+        if m == 0 and p == 0:
+            status[k] = EMPTY
+            ranks[k] = 0
+            zdims[k] = z
+            k += 1
+            continue
+        A = Aw[i0:i1]
+        B = Bw[e0:e1]
+        own0 = A @ y + aw[i0:i1]
+        c = B @ y + bw[e0:e1]
+        if z == 0:
+            status[k] = NO_FREEDOM
+            ranks[k] = 0
+            zdims[k] = 0
+            own_all[i0:i1] = own0
+            w_all[e0:e1] = c
+            for i in range(m):
+                r_c[i0 + i] = min(own0[i], 0.0)
+            k += 1
+            continue
+        rank = 0
+        moved = False
+        have_q = False
+        if p:
+            if identity:
+                BZ = B.copy()
+            else:
+                BZ = B @ Z[:, :z]
+            rank = _pivoted_qr(BZ, qflat, Rk, cperm, c, rank_tol, work, ints, jpvt, tau)
+            if rank == -1:
+                return -1 - k
+            have_q = rank >= 0
+            rank = max(rank, 0)
+            if rank:
+                s = np.empty(rank)
+                least_squares_rt(Rk, rank, p, -cperm, s)
+                qT = qflat[:z * z].reshape((z, z))
+                du = qT[:rank].T @ s
+                if identity:
+                    dy[:] = du
+                else:
+                    dy[:] = Z[:, :z] @ du
+                moved = True
+        need_qp = False
+        if m and moved:
+            own = own0 + A @ dy
+            for i in range(m):
+                if own[i] > feas:
+                    need_qp = True
+                    break
+        elif m:
+            for i in range(m):
+                if own0[i] > feas:
+                    need_qp = True
+                    break
+        if not need_qp and moved and i0 > 0:
+            r_try = r_c[:i0] + Aw[:i0] @ dy
+            for i in range(i0):
+                if r_try[i] > feas:
+                    need_qp = True
+                    break
+        if need_qp:
+            own_all[i0:i1] = own0
+            w_all[e0:e1] = c
+            qp_rank[0] = rank
+            qp_rank[1] = 1 if have_q else 0
+            return k
+        if moved:
+            y += dy
+            if i0 > 0:
+                r_c[:i0] += Aw[:i0] @ dy
+                for i in range(i0):
+                    if r_c[i] > 0.0:
+                        r_c[i] = 0.0  # round-off within tolerance
+            own = own0 + A @ dy
+            c = c + B @ dy
+        else:
+            own = own0
+        own_all[i0:i1] = own
+        w_all[e0:e1] = c
+        for i in range(m):
+            r_c[i0 + i] = min(own[i], 0.0)
+        if rank:
+            qT = qflat[:z * z].reshape((z, z))
+            N = np.ascontiguousarray(qT[rank:].T)  # (z, z - rank): Q[:, rank:]
+            if identity:
+                Z[:, :z - rank] = N
+                zstate[1] = 0
+            else:
+                Z[:, :z - rank] = Z[:, :z] @ N
+            zstate[0] = z - rank
+        status[k] = LEAST_SQUARES
+        ranks[k] = rank
+        zdims[k] = zstate[0]
+        k += 1
+    return levels
+
+
+class Workspace:
+    """Buffers of the kernels for problems of ``n`` variables and at most ``rows`` rows per level."""
+
+    def __init__(self, n: int, rows: int) -> None:
+        self.n = n
+        self.rows = -1
+        self.Z = np.zeros((n, n))
+        self.qflat = np.zeros(max(n * n, 1))
+        self.zstate = np.zeros(2, dtype=np.int64)
+        self.tol = np.zeros(2)
+        self.qp_rank = np.zeros(2, dtype=np.int64)
+        self.ints = np.zeros(6, dtype=np.int32)
+        self.tau = np.zeros(max(n, 1))
+        self.ensure_rows(rows)
+
+    def ensure_rows(self, rows: int) -> None:
+        """Grow the row-sized buffers to hold levels of ``rows`` equalities."""
+        if rows <= self.rows:
+            return
+        self.rows = rows
+        n = self.n
+        self.Rk = np.zeros((max(n, 1), max(rows, 1)))
+        self.cperm = np.zeros(max(rows, 1))
+        self.jpvt = np.zeros(max(rows, 1), dtype=np.int32)
+        self.work = np.zeros(64 * (max(rows, n) + 1))
+
+
+_WARM_S: float | None = None
+
+
+def warm_up() -> float:
+    """Compile (first time on a machine) or load the kernels, and run them once.
+
+    Returns the seconds this took in this process (0 after the first call).
+    """
+    global _WARM_S
+    if _WARM_S is not None:
+        return 0.0
+    start = time.perf_counter()
+    n = 3
+    ws = Workspace(n, 2)
+    A = np.array([[1.0, 0.0, 0.0]])
+    B = np.array([[1.0, 1.0, 0.0], [0.0, 1.0, 1.0]])
+    Aw, Bw = np.empty_like(A), np.empty_like(B)
+    aw, bw = np.empty(1), np.empty(2)
+    weigh_rows(A, np.array([-1.0]), np.ones(1), Aw, aw)
+    weigh_rows(B, np.array([-3.0, -2.0]), np.ones(2), Bw, bw)
+    offsets_a = np.array([0, 1, 1], dtype=np.int64)
+    offsets_b = np.array([0, 0, 2], dtype=np.int64)
+    ws.zstate[:] = (n, 1)
+    ws.tol[:] = (1e-9, 1e-9)
+    status = np.zeros(2, dtype=np.int64)
+    run_levels(Aw, aw, Bw, bw, offsets_a, offsets_b, 0, np.zeros(n), ws.Z, ws.zstate,
+               np.zeros(1), ws.tol, status, np.zeros(2, dtype=np.int64),
+               np.zeros(2, dtype=np.int64), np.zeros(1), np.zeros(2), ws.qflat, ws.Rk,
+               ws.cperm, ws.qp_rank, ws.work, ws.ints, ws.jpvt, ws.tau)
+    least_squares_rt(np.array([[1.0, 0.0], [0.0, 0.0]]), 1, 2, np.ones(2), np.zeros(2))
+    _WARM_S = time.perf_counter() - start
+    return _WARM_S
