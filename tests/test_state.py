@@ -215,4 +215,6 @@ def test_configuration_error_is_pinocchio_difference():
     state.update(q, v)
     q_ref, _, _ = random_state(model, 7)
     e = state.configuration_error(q_ref)
-    np.testing.assert_allclose(pin.integrate(model, q, e), q_ref, atol=1e-10)
+    # q_ref and -q_ref (quaternion sign) are the same configuration: compare on the manifold
+    np.testing.assert_allclose(pin.difference(model, pin.integrate(model, q, e), q_ref), 0,
+                               atol=1e-10)

@@ -9,6 +9,7 @@ ticks, then joint damping), reported in :class:`ControlOutput`.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -86,8 +87,10 @@ class Controller:
         formulation: "reduced" (Sect. II-C, default) or "full" (Eq. 12 kept as an equality).
         backend: QP back-end of the cascade.
         active_contacts: contacts in contact at start (default: all of the robot's).
-        time_budget_s: per-tick budget for the cascade [s]; levels not started when it runs
-            out are skipped (reported, the command satisfies the levels solved).
+        time_budget_s: per-tick budget [s] counted from the start of :meth:`step` (state
+            update, row assembly and cascade); levels not assembled or not started when it
+            runs out are skipped (reported as DEADLINE, mode "degraded"; the command
+            satisfies the levels solved). Checked between levels: one level's QP can overrun.
         safety: fallback behaviour.
 
     Raises:
@@ -121,6 +124,9 @@ class Controller:
         self._active: tuple[str, ...] = ()
         self.set_active_contacts(active_contacts if active_contacts is not None
                                  else tuple(c.name for c in robot.contacts))
+        self._required_for: tuple = (None, 1)  # (stack groups, levels a command needs)
+        self._limits = np.asarray(robot.torque_limits, dtype=float)
+        self._limits_tolerance = self._limits * (1 + 1e-9) + 1e-9
         self._last_tau = np.zeros(self.na)
         self._has_valid = False
         self._bad_ticks = 0
@@ -171,12 +177,15 @@ class Controller:
         if problem:
             return self._fallback(problem, v, t0)
         try:
-            self.state.update(q, v)
+            self.state.update(q, v, checked=True)
             t1 = time.perf_counter()
             layout = self.layout
-            levels = self.stack.build_levels(self.state, layout)
+            budget = self.time_budget_s
+            packed, complete = self.stack.assemble(
+                self.state, layout, None if budget is None else t0 + budget)
             t2 = time.perf_counter()
-            sol = self._solvers[self._active].solve(levels, deadline_s=self.time_budget_s)
+            sol = self._solvers[self._active].solve_packed(
+                packed, deadline_s=budget, start=t0, cut_at=complete)
             t3 = time.perf_counter()
         except HidynError as e:
             return self._fallback(f"{type(e).__name__}: {e}", v, t0)
@@ -203,9 +212,11 @@ class Controller:
                 mode = "degraded"
                 message = (f"level 1 ({top.name}) not satisfiable: residual {residual:.3g}; "
                            + message).strip("; ")
-        limits = self.robot.torque_limits
-        over = np.flatnonzero(np.abs(tau) > limits * (1 + 1e-9) + 1e-9)
-        if over.size:
+        limits = self._limits
+        excess = np.abs(tau)
+        excess -= self._limits_tolerance
+        if excess.max() > 0.0:
+            over = np.flatnonzero(excess > 0.0)
             tau = np.clip(tau, -limits, limits)
             mode = "degraded"
             message = (message + f"; torques clipped at joints {over.tolist()}").strip("; ")
@@ -223,24 +234,36 @@ class Controller:
 
     def cop_in_sole(self, contact: str, wrench: np.ndarray) -> np.ndarray:
         """Centre of pressure [m] in the sole frame of a LOCAL_WORLD_ALIGNED wrench at the sole."""
-        R = self.state.frame_placement(self.state.contact_frame(contact)).rotation
-        f = R.T @ wrench[:3]
-        m = R.T @ wrench[3:]
-        if f[2] <= 1e-9:
+        f0, f1, fz, mx, my, mz = (self.state.wrench_to_sole(contact) @ wrench).tolist()
+        if fz <= 1e-9:
             return np.full(2, np.nan)
-        return np.array([-m[1] / f[2], m[0] / f[2]])
+        return np.array([-my / fz, mx / fz])
 
     # --------------------------------------------------------------- internals
     def _required_levels(self) -> int:
         if self.safety.min_solved_levels is not None:
             return self.safety.min_solved_levels
-        for rank, group in enumerate(self.stack.priorities(), start=1):
-            if any(isinstance(t, (MomentumTask, CoMTask)) for t in group):
-                return rank
-        return 1
+        groups = self.stack._groups
+        if groups is None or groups is not self._required_for[0]:
+            groups = self.stack.priorities() and self.stack._groups
+            required = 1
+            for rank, group in enumerate(groups or (), start=1):
+                if any(isinstance(t, (MomentumTask, CoMTask)) for t in group):
+                    required = rank
+                    break
+            self._required_for = (groups, required)
+        return self._required_for[1]
 
     def _check_input(self, q, v) -> str:
         model = self.robot.model
+        if (type(q) is np.ndarray and type(v) is np.ndarray and q.dtype == np.float64
+                and v.dtype == np.float64 and q.shape == (model.nq,) and v.shape == (model.nv,)):
+            # the common case in two reductions: finite sums mean finite entries (or values
+            # beyond 1e308, which the detailed check below then reports)
+            quat = q[3:7]
+            if math.isfinite(float(q.sum()) + float(v.sum())):
+                if abs(math.sqrt(float(quat @ quat)) - 1.0) <= self.safety.max_unit_quaternion_error:
+                    return ""
         try:
             q = np.asarray(q, dtype=float)
             v = np.asarray(v, dtype=float)

@@ -12,11 +12,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hidyn.errors import ConfigurationError, StackError
+import time
+
+from hidyn.errors import ConfigurationError, InputShapeError, StackError
 from hidyn.hqp import Level
+from hidyn.hqp.cascade import PackedLevels
+from hidyn.hqp.kernels import weigh_rows
 from hidyn.model.state import RobotState
-from hidyn.tasks.base import Rows, Task, apply_row_weight
+from hidyn.tasks.base import RowCountChanged, Rows, Task
 from hidyn.tasks.layout import VariableLayout
+
+
+_MAX_PLANS = 16  # plans kept per stack (one per contact set in a controller)
 
 
 @dataclass(frozen=True)
@@ -43,6 +50,8 @@ class Stack:
         self.description = description
         self._priority: dict[str, int] = {}
         self._tasks: dict[str, Task] = {}
+        self._groups: list[list[Task]] | None = None  # priorities(), cached until an edit
+        self._plans: dict[int, _Plan] = {}  # per layout (id)
 
     # ----------------------------------------------------------------- editing
     def add(self, task: Task, priority: int, weight: float | np.ndarray | None = None) -> Task:
@@ -64,6 +73,7 @@ class Stack:
             task.weight = weight
         self._tasks[task.name] = task
         self._priority[task.name] = int(priority)
+        self._edited()
         return task
 
     def remove(self, name: str) -> Task:
@@ -75,7 +85,12 @@ class Stack:
         task = self.task(name)
         del self._tasks[name]
         del self._priority[name]
+        self._edited()
         return task
+
+    def _edited(self) -> None:
+        self._groups = None
+        self._plans.clear()
 
     def task(self, name: str) -> Task:
         """The task called ``name``.
@@ -108,8 +123,11 @@ class Stack:
 
     def priorities(self) -> list[list[Task]]:
         """Tasks per priority, highest first; empty priorities in between are dropped."""
-        order = sorted(set(self._priority.values()))
-        return [[t for n, t in self._tasks.items() if self._priority[n] == p] for p in order]
+        if self._groups is None:
+            order = sorted(set(self._priority.values()))
+            self._groups = [[t for n, t in self._tasks.items() if self._priority[n] == p]
+                            for p in order]
+        return [list(group) for group in self._groups]
 
     # ---------------------------------------------------------------- per tick
     def compute_rows(self, state: RobotState, layout: VariableLayout) -> list[list[Rows]]:
@@ -117,43 +135,49 @@ class Stack:
         return [[task.compute(state, layout) for task in group] for group in self.priorities()]
 
     def build_levels(self, state: RobotState, layout: VariableLayout) -> list[Level]:
-        """The hierarchy of this tick: one :class:`Level` per priority (Eqs. 3-4).
+        """The hierarchy of this tick: one :class:`Level` per priority (Eqs. 3-4), weighted.
 
-        Each task's blocks are written straight into the level's matrices (one allocation per
-        level and kind), weighted in place; equal to stacking ``task.compute`` rows.
+        Equal to stacking every task's ``compute`` rows; the arrays are this call's own
+        (the controller's hot path uses :meth:`assemble`, which reuses its buffers).
+        """
+        packed, _cut = self.assemble(state, layout)
+        return [Level.trusted(lv.A.copy(), lv.a.copy(), lv.B.copy(), lv.b.copy(), lv.name)
+                for lv in (packed.level(k) for k in range(packed.num_levels))]
+
+    def assemble(self, state: RobotState, layout: VariableLayout,
+                 deadline: float | None = None) -> tuple[PackedLevels, int]:
+        """Write this tick's rows of every level into the stack's preallocated matrices.
+
+        Each task has a fixed row range per layout (the plan, made when the contact set, the
+        stack or a task's structure changes); it writes only its changing entries, and the
+        row weights are applied in one compiled pass.
+
+        Args:
+            state: the updated robot state.
+            layout: the variable layout of the active contacts.
+            deadline: ``time.perf_counter()`` value after which no further level is
+                assembled (the levels before are complete).
+
+        Returns:
+            ``(packed levels, number of complete levels)``; the packed matrices are reused
+            by the next call.
+
+        Raises:
+            ConfigurationError: the state has not been updated.
         """
         if not state.is_updated:
-            raise ConfigurationError("Stack.build_levels: RobotState.update(q, v) must come first")
-        n = layout.n
-        levels = []
-        for group, name in zip(self.priorities(), self._level_names(), strict=True):
-            parts = []  # (task, blocks, weight)
-            sizes = {"equality": 0, "inequality": 0}
-            for task in group:
-                blocks = task.compute_blocks(state, layout)
-                if not isinstance(blocks, (list, tuple)):
-                    blocks = (blocks,)
-                for blk in blocks:
-                    sizes[blk.kind] += blk.c.shape[0]
-                parts.append((task, blocks))
-            B = np.zeros((sizes["equality"], n))
-            b = np.zeros(sizes["equality"])
-            A = np.zeros((sizes["inequality"], n))
-            a = np.zeros(sizes["inequality"])
-            rows = {"equality": 0, "inequality": 0}
-            for task, blocks in parts:
-                start = dict(rows)
-                for blk in blocks:
-                    C, cvec = (B, b) if blk.kind == "equality" else (A, a)
-                    r0 = rows[blk.kind]
-                    r1 = r0 + blk.c.shape[0]
-                    layout.write_rows(blk, state, C[r0:r1], cvec[r0:r1])
-                    rows[blk.kind] = r1
-                eq = slice(start["equality"], rows["equality"])
-                ineq = slice(start["inequality"], rows["inequality"])
-                apply_row_weight(task.name, task.weight, A[ineq], a[ineq], B[eq], b[eq])
-            levels.append(Level.trusted(A, a, B, b, name))
-        return levels
+            raise ConfigurationError("Stack.assemble: RobotState.update(q, v) must come first")
+        plan = self._plans.get(id(layout))
+        if plan is None or plan.layout is not layout or plan.structure_epoch != Task.structure_epoch:
+            if len(self._plans) >= _MAX_PLANS:  # callers that make a layout per call
+                self._plans.clear()
+            plan = self._plans[id(layout)] = _Plan(self.priorities(), state, layout)
+        try:
+            complete = plan.write(state, layout, deadline)
+        except RowCountChanged:
+            plan = self._plans[id(layout)] = _Plan(self.priorities(), state, layout)
+            complete = plan.write(state, layout, deadline)
+        return plan.packed, complete
 
     def _level_names(self) -> list[str]:
         return ["+".join(t.name for t in group) for group in self.priorities()]
@@ -184,3 +208,80 @@ class Stack:
         lines.append(f"DoFs: {state.na}   variables: {layout.n} ({layout.formulation} formulation, "
                      f"contacts: {', '.join(layout.active_contacts) or 'none'})")
         return "\n".join(lines)
+
+
+class _Plan:
+    """Row ranges, constant entries and row weights of every task for one layout.
+
+    Raw (unweighted) rows live in ``A_raw``/``B_raw``; tasks write into views of them.
+    ``weigh_rows`` (compiled) copies them, times the per-row weights, into the packed
+    matrices the cascade reads.
+    """
+
+    def __init__(self, groups: list[list[Task]], state: RobotState, layout: VariableLayout) -> None:
+        self.layout = layout
+        self.structure_epoch = Task.structure_epoch
+        n = layout.n
+        counts = [[task.row_counts(state, layout) for task in group] for group in groups]
+        n_eq = sum(e for group in counts for e, _ in group)
+        n_in = sum(i for group in counts for _, i in group)
+        self.B_raw, self.b_raw = np.zeros((n_eq, n)), np.zeros(n_eq)
+        self.A_raw, self.a_raw = np.zeros((n_in, n)), np.zeros(n_in)
+        self.wB, self.wA = np.ones(n_eq), np.ones(n_in)
+        B, b = np.zeros((n_eq, n)), np.zeros(n_eq)
+        A, a = np.zeros((n_in, n)), np.zeros(n_in)
+        io = np.zeros(len(groups) + 1, dtype=np.int64)
+        eo = np.zeros(len(groups) + 1, dtype=np.int64)
+        # per level: [(task, B, b, A, a views, what prepare_rows returned, eq and ineq slices)]
+        self.levels: list[list[tuple]] = []
+        re = ri = 0
+        for k, (group, group_counts) in enumerate(zip(groups, counts, strict=True)):
+            entries = []
+            for task, (ne, ni) in zip(group, group_counts, strict=True):
+                se, si = slice(re, re + ne), slice(ri, ri + ni)
+                views = (self.B_raw[se], self.b_raw[se], self.A_raw[si], self.a_raw[si])
+                prepared = task.prepare_rows(state, layout, *views)
+                entries.append((task, *views, prepared, se, si))
+                re += ne
+                ri += ni
+            self.levels.append(entries)
+            io[k + 1], eo[k + 1] = ri, re
+        self.weight_epoch = -1
+        self.packed = PackedLevels(A, a, B, b, io, eo,
+                                   ["+".join(t.name for t in group) for group in groups])
+
+    def _refresh_weights(self) -> None:
+        """Per-row weights from the tasks (equalities first, then inequalities, per task)."""
+        for entries in self.levels:
+            for task, _B, _b, _A, _a, _prepared, se, si in entries:
+                w = np.asarray(task.weight, dtype=float)
+                ne = se.stop - se.start
+                if w.ndim == 0:
+                    self.wB[se] = w
+                    self.wA[si] = w
+                    continue
+                if w.shape != (ne + si.stop - si.start,):
+                    raise InputShapeError(
+                        f"task {task.name!r}: weight has shape {w.shape} but the task has "
+                        f"{ne + si.stop - si.start} rows ({ne} equalities then "
+                        f"{si.stop - si.start} inequalities)")
+                self.wB[se] = w[:ne]
+                self.wA[si] = w[ne:]
+        self.weight_epoch = Task.weight_epoch
+
+    def write(self, state: RobotState, layout: VariableLayout, deadline: float | None) -> int:
+        """Write every level's rows; returns how many levels are complete (all unless the
+        deadline passed)."""
+        if self.weight_epoch != Task.weight_epoch:
+            self._refresh_weights()
+        complete = 0
+        for entries in self.levels:
+            for task, B, b, A, a, prepared, _se, _si in entries:
+                task.write_rows(state, layout, B, b, A, a, prepared)
+            complete += 1
+            if deadline is not None and complete < len(self.levels) and time.perf_counter() > deadline:
+                break
+        packed = self.packed
+        weigh_rows(self.A_raw, self.a_raw, self.wA, packed.A, packed.a)
+        weigh_rows(self.B_raw, self.b_raw, self.wB, packed.B, packed.b)
+        return complete

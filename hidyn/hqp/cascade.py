@@ -294,8 +294,8 @@ class HierarchicalSolver:
         ws = self._workspace
         ws.ensure_rows(packed.max_equalities)
         if y_start is None and self.start_from_previous and self._last_y is not None:
-            y_start = self._last_y
-        if y_start is None:
+            y = self._last_y.copy()  # finite: kept only from solved ticks
+        elif y_start is None:
             y = np.zeros(n)
         else:
             y = np.array(y_start, dtype=float).reshape(-1)
@@ -303,13 +303,8 @@ class HierarchicalSolver:
                 raise InputShapeError(f"y_start must be a finite ({n},) vector, got shape {y.shape}")
         ws.zstate[0] = n
         ws.zstate[1] = 1
-        r_c = np.zeros(packed.num_inequalities)
-        own_all = np.zeros(packed.num_inequalities)
-        w_all = np.zeros(packed.num_equalities)
-        status = np.zeros(K, dtype=np.int64)
-        ranks = np.zeros(K, dtype=np.int64)
-        zdims = np.zeros(K, dtype=np.int64)
-        times = np.zeros(K)
+        r_c, own_all, w_all, status, ranks, zdims, times = ws.scratch(
+            K, packed.num_inequalities, packed.num_equalities)
         outcome: list = [None] * K  # (LevelStatus, iterations, solves, message) of QP levels
         A_all, a_all, B_all, b_all = packed.A, packed.a, packed.B, packed.b
         io, eo = packed.ineq_offsets, packed.eq_offsets
@@ -322,7 +317,7 @@ class HierarchicalSolver:
                 stopped = LevelStatus.DEADLINE
                 last = k
                 break
-            nxt = _kernels.run_levels(A_all, a_all, B_all, b_all, io, eo, k, y, ws.Z, ws.zstate,
+            nxt = _kernels.run_levels(A_all, a_all, B_all, b_all, io, eo, k, y, ws.zflat, ws.zstate,
                                       r_c, self._tol, status, ranks, zdims, own_all, w_all,
                                       ws.qflat, ws.Rk, ws.cperm, ws.qp_rank, ws.work, ws.ints,
                                       ws.jpvt, ws.tau)
@@ -348,7 +343,7 @@ class HierarchicalSolver:
             rank = int(ws.qp_rank[0])
             Q = ws.qflat[:z * z].reshape(z, z).T if ws.qp_rank[1] else None
             identity = ws.zstate[1] == 1
-            Zk = None if identity else ws.Z[:, :z]
+            Zk = None if identity else ws.basis()
             p = level.num_equalities
             Rk = ws.Rk[:rank, :p] if rank else None
             cperm = ws.cperm[:p].copy() if rank else None
@@ -380,7 +375,7 @@ class HierarchicalSolver:
             # rows with positive multipliers hold with equality on the whole optimal set
             Znew = ZQ[:, rank:] @ N_fixed if N_fixed is not None else ZQ[:, rank:]
             z_new = Znew.shape[1]
-            ws.Z[:, :z_new] = Znew
+            ws.zflat[: n * z_new] = Znew.ravel()
             ws.zstate[0] = z_new
             ws.zstate[1] = 0
             ranks[k] = rank + rank_fixed

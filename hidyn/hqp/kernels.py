@@ -33,12 +33,16 @@ from numba.extending import get_cython_function_address, intrinsic
 # LAPACK from SciPy, linked by symbol name so that the compiled code can be cached on disk.
 _INT_P = types.CPointer(types.int32)
 _DBL_P = types.CPointer(types.float64)
-for _name in ("dgeqp3", "dorgqr"):
+_CHR_P = types.CPointer(types.int8)
+for _name in ("dgeqp3", "dorgqr", "dgels"):
     llvm.add_symbol(f"hidyn_{_name}", get_cython_function_address("scipy.linalg.cython_lapack", _name))
 _dgeqp3 = types.ExternalFunction(
     "hidyn_dgeqp3", types.void(_INT_P, _INT_P, _DBL_P, _INT_P, _INT_P, _DBL_P, _DBL_P, _INT_P, _INT_P))
 _dorgqr = types.ExternalFunction(
     "hidyn_dorgqr", types.void(_INT_P, _INT_P, _INT_P, _DBL_P, _INT_P, _DBL_P, _DBL_P, _INT_P, _INT_P))
+_dgels = types.ExternalFunction(
+    "hidyn_dgels",
+    types.void(_CHR_P, _INT_P, _INT_P, _INT_P, _DBL_P, _INT_P, _DBL_P, _INT_P, _DBL_P, _INT_P, _INT_P))
 
 # level status codes written by the kernel (mapped to LevelStatus in cascade.py)
 EMPTY, NO_FREEDOM, LEAST_SQUARES = 1, 2, 3
@@ -127,14 +131,29 @@ def least_squares_rt(Rk, rank, p, rhs, out):
             for j in range(i):
                 acc -= Rk[j, i] * out[j]
             out[i] = acc / Rk[i, i]
-    else:
-        RkT = np.ascontiguousarray(Rk[:rank, :p].T)
-        s = np.linalg.lstsq(RkT, rhs[:p].copy(), -1.0)[0]
-        out[:rank] = s
+    else:  # LAPACK dgels (QR) on Rk^T, (p, rank) of full column rank
+        RkT = np.empty((rank, p))  # C (rank, p) = Fortran (p, rank) Rk^T
+        RkT[:, :] = Rk[:rank, :p]
+        x = rhs[:p].copy()
+        lwork = 64 * (p + rank + 1)
+        work = np.empty(lwork)
+        ints = np.empty(6, dtype=np.int32)
+        ints[0] = p
+        ints[1] = rank
+        ints[2] = 1
+        ints[3] = p
+        ints[4] = lwork
+        ints[5] = 0
+        trans = np.empty(1, dtype=np.int8)
+        trans[0] = 78  # 'N'
+        _dgels(_ptr(trans), _ptr(ints[0:]), _ptr(ints[1:]), _ptr(ints[2:]), _ptr(RkT),
+               _ptr(ints[0:]), _ptr(x), _ptr(ints[3:]), _ptr(work), _ptr(ints[4:]),
+               _ptr(ints[5:]))
+        out[:rank] = x[:rank]
 
 
 @nb.njit(cache=True, nogil=True)
-def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, Z, zstate, r_c, tol,
+def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate, r_c, tol,
                status, ranks, zdims, own_all, w_all, qflat, Rk, cperm, qp_rank,
                work, ints, jpvt, tau):
     """The least-squares cascade from level ``first`` on; returns the level that needs a QP.
@@ -143,8 +162,8 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, Z, zstate, r_
         Aw, aw, Bw, bw: the weighted rows of every level, packed (level k's inequalities are rows
             ``ineq_offsets[k]:ineq_offsets[k+1]``, its equalities ``eq_offsets[k]:...``).
         y: (n,) current solution, updated in place.
-        Z: (n, n) buffer whose first ``zstate[0]`` columns are the nullspace basis; ``zstate[1]``
-            is 1 while it is still the identity.
+        zflat: (n * n,) buffer holding the nullspace basis ``Z`` as a C (n, zstate[0]) matrix;
+            ``zstate[1]`` is 1 while Z is still the identity (zflat then unused).
         r_c: residuals ``Ā_j y + ā_j - v*_j <= 0`` of the inequalities above (Eq. 9), updated.
         tol: ``[rank_tol, feasibility_tol]``.
         status, ranks, zdims: per-level outputs (status codes EMPTY, NO_FREEDOM, LEAST_SQUARES).
@@ -181,6 +200,7 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, Z, zstate, r_
             continue
         A = Aw[i0:i1]
         B = Bw[e0:e1]
+        Zk = zflat[: n * z].reshape((n, z))  # the nullspace basis, contiguous
         own0 = A @ y + aw[i0:i1]
         c = B @ y + bw[e0:e1]
         if z == 0:
@@ -200,7 +220,7 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, Z, zstate, r_
             if identity:
                 BZ = B.copy()
             else:
-                BZ = B @ Z[:, :z]
+                BZ = B @ Zk
             rank = _pivoted_qr(BZ, qflat, Rk, cperm, c, rank_tol, work, ints, jpvt, tau)
             if rank == -1:
                 return -1 - k
@@ -214,7 +234,7 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, Z, zstate, r_
                 if identity:
                     dy[:] = du
                 else:
-                    dy[:] = Z[:, :z] @ du
+                    dy[:] = Zk @ du
                 moved = True
         need_qp = False
         if m and moved:
@@ -259,10 +279,10 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, Z, zstate, r_
             qT = qflat[:z * z].reshape((z, z))
             N = np.ascontiguousarray(qT[rank:].T)  # (z, z - rank): Q[:, rank:]
             if identity:
-                Z[:, :z - rank] = N
+                zflat[: n * (z - rank)] = N.ravel()
                 zstate[1] = 0
             else:
-                Z[:, :z - rank] = Z[:, :z] @ N
+                zflat[: n * (z - rank)] = (Zk @ N).ravel()
             zstate[0] = z - rank
         status[k] = LEAST_SQUARES
         ranks[k] = rank
@@ -277,14 +297,32 @@ class Workspace:
     def __init__(self, n: int, rows: int) -> None:
         self.n = n
         self.rows = -1
-        self.Z = np.zeros((n, n))
+        self.zflat = np.zeros(max(n * n, 1))
         self.qflat = np.zeros(max(n * n, 1))
         self.zstate = np.zeros(2, dtype=np.int64)
         self.tol = np.zeros(2)
         self.qp_rank = np.zeros(2, dtype=np.int64)
         self.ints = np.zeros(6, dtype=np.int32)
         self.tau = np.zeros(max(n, 1))
+        self._scratch_key: tuple[int, int, int] | None = None
+        self._scratch: tuple = ()
         self.ensure_rows(rows)
+
+    def scratch(self, levels: int, inequalities: int, equalities: int) -> tuple:
+        """Per-solve buffers (reused while the sizes stay): carried residuals, ``Ā y + ā`` and
+        ``B̄ y + b̄`` per row, and per level status, rank, nullspace dimension and time."""
+        key = (levels, inequalities, equalities)
+        if self._scratch_key != key:
+            self._scratch_key = key
+            self._scratch = (np.zeros(inequalities), np.zeros(inequalities), np.zeros(equalities),
+                             np.zeros(levels, dtype=np.int64), np.zeros(levels, dtype=np.int64),
+                             np.zeros(levels, dtype=np.int64), np.zeros(levels))
+        return self._scratch
+
+    def basis(self) -> np.ndarray:
+        """The current nullspace basis Z, (n, z), a view (valid until the next kernel call)."""
+        n, z = self.n, int(self.zstate[0])
+        return self.zflat[: n * z].reshape(n, z)
 
     def ensure_rows(self, rows: int) -> None:
         """Grow the row-sized buffers to hold levels of ``rows`` equalities."""
@@ -323,7 +361,7 @@ def warm_up() -> float:
     ws.zstate[:] = (n, 1)
     ws.tol[:] = (1e-9, 1e-9)
     status = np.zeros(2, dtype=np.int64)
-    run_levels(Aw, aw, Bw, bw, offsets_a, offsets_b, 0, np.zeros(n), ws.Z, ws.zstate,
+    run_levels(Aw, aw, Bw, bw, offsets_a, offsets_b, 0, np.zeros(n), ws.zflat, ws.zstate,
                np.zeros(1), ws.tol, status, np.zeros(2, dtype=np.int64),
                np.zeros(2, dtype=np.int64), np.zeros(1), np.zeros(2), ws.qflat, ws.Rk,
                ws.cperm, ws.qp_rank, ws.work, ws.ints, ws.jpvt, ws.tau)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
+import numba as nb
 import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
@@ -38,7 +39,18 @@ from hidyn.errors import (
     NonFiniteInputError,
 )
 
-__all__ = ["RobotState"]
+__all__ = ["RobotState", "symmetrize_upper"]
+
+
+@nb.njit(cache=True, nogil=True)
+def symmetrize_upper(upper, out):
+    """``out`` = the symmetric matrix whose upper triangle is that of ``upper`` (CRBA's M)."""
+    n = upper.shape[0]
+    for i in range(n):
+        for j in range(i, n):
+            x = upper[i, j]
+            out[i, j] = x
+            out[j, i] = x
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _UNBOUNDED = 1e30  # |limit| above this is treated as "no limit" (URDFs use 1.8e308)
@@ -119,7 +131,6 @@ class RobotState:
         self._a0 = np.zeros(nv)
         self._M = np.zeros((nv, nv))
         self._h = np.zeros(nv)
-        self._lower = np.tril_indices(nv, -1)
         self._J = {f: np.zeros((6, nv)) for f in frame_names}
         self._drift = {f: np.zeros(6) for f in frame_names}
         self._vel = {f: np.zeros(6) for f in frame_names}
@@ -133,6 +144,13 @@ class RobotState:
         self._hg = np.zeros(6)
         self._updated = False
         self._ticks = 0
+        # views of Pinocchio's own storage (eigenpy shares the memory; read after each update)
+        self._data_M = self.data.M
+        self._data_nle = self.data.nle
+        self._data_Jcom = self.data.Jcom
+        self._data_Ag = self.data.Ag
+        # blockdiag(R^T, R^T) per contact frame: LWA wrench [f; m] -> sole-frame wrench
+        self._wrench_rotation = {f: np.zeros((6, 6)) for f in contacts.values()}
 
         self.mass: float = float(pin.computeTotalMass(model))
         self.gravity: NDArray[np.float64] = np.array(model.gravity.linear, dtype=float)
@@ -150,7 +168,7 @@ class RobotState:
         self.torque_limits: NDArray[np.float64] = _finite_limits(model.effortLimit[6:], 1.0)
 
     # ----------------------------------------------------------------------------- update
-    def update(self, q: NDArray[np.float64], v: NDArray[np.float64]) -> None:
+    def update(self, q: NDArray[np.float64], v: NDArray[np.float64], checked: bool = False) -> None:
         """Compute every quantity of this tick for configuration ``q`` and velocity ``v``.
 
         Args:
@@ -158,11 +176,18 @@ class RobotState:
                 joint positions [rad]).
             v: generalised velocity, shape ``(nv,)`` (base linear [m/s] and angular [rad/s]
                 velocity in the LOCAL base frame, joint velocities [rad/s]).
+            checked: the caller has already checked that q and v are finite float arrays of
+                the right shapes (the controller does, once per tick).
 
         Raises:
             InputShapeError: ``q`` or ``v`` has the wrong shape.
             NonFiniteInputError: ``q`` or ``v`` holds NaN or inf.
         """
+        if not checked:
+            self._check(q, v)
+        self._compute(np.asarray(q, dtype=float), np.asarray(v, dtype=float))
+
+    def _check(self, q, v) -> None:
         q = np.asarray(q, dtype=float)
         v = np.asarray(v, dtype=float)
         if q.shape != (self.nq,):
@@ -178,17 +203,16 @@ class RobotState:
         if not np.isfinite(v).all():
             raise NonFiniteInputError(f"RobotState.update: v (size {self.nv}) holds NaN or inf")
 
+    def _compute(self, q: NDArray[np.float64], v: NDArray[np.float64]) -> None:
         model, data = self.model, self.data
         np.copyto(self._q, q)
         np.copyto(self._v, v)
         # M, h = N (Eq. 1), joint Jacobians, CoM, its Jacobian, H_G and h_G (Eq. 16).
         pin.computeAllTerms(model, data, q, v)
-        M = self._M
-        np.copyto(M, data.M)
-        M[self._lower] = M.T[self._lower]  # make sure both triangles are filled
-        np.copyto(self._h, data.nle)
-        np.copyto(self._Jcom, data.Jcom)
-        np.copyto(self._Ag, data.Ag)
+        symmetrize_upper(self._data_M, self._M)  # CRBA fills the upper triangle only
+        np.copyto(self._h, self._data_nle)
+        np.copyto(self._Jcom, self._data_Jcom)
+        np.copyto(self._Ag, self._data_Ag)
         np.copyto(self._hg, data.hg.vector)
         np.copyto(self._com, data.com[0])
         np.copyto(self._vcom, data.vcom[0])
@@ -199,13 +223,19 @@ class RobotState:
         np.copyto(self._Ag_drift, dhg)
         np.divide(dhg[:3], self.mass, out=self._com_drift)  # m ẍ_G = ḣ_lin
         for name, fid in self._frame_ids.items():
-            self._oMf[name] = pin.updateFramePlacement(model, data, fid)
-            np.copyto(self._J[name], pin.getFrameJacobian(model, data, fid, _LWA))
+            oMf = self._oMf[name] = pin.updateFramePlacement(model, data, fid)
+            J = self._J[name]
+            np.copyto(J, pin.getFrameJacobian(model, data, fid, _LWA))
             np.copyto(
                 self._drift[name],
                 pin.getFrameClassicalAcceleration(model, data, fid, _LWA).vector,
             )
-            np.dot(self._J[name], v, out=self._vel[name])
+            np.dot(J, v, out=self._vel[name])
+            rot = self._wrench_rotation.get(name)
+            if rot is not None:
+                Rt = oMf.rotation.T
+                rot[:3, :3] = Rt
+                rot[3:, 3:] = Rt
         self._updated = True
         self._ticks += 1
 
@@ -310,6 +340,20 @@ class RobotState:
     def frame_velocity(self, frame: str) -> NDArray[np.float64]:
         """Spatial velocity ``J v`` of the frame, LWA ([m/s] linear, [rad/s] angular), ``(6,)``."""
         return self._vel[self._frame(frame)]
+
+    def wrench_to_sole(self, contact: str) -> NDArray[np.float64]:
+        """``blockdiag(R^T, R^T)`` ``(6, 6)`` with ``R = oMf.rotation`` of a contact frame: maps
+        an LWA wrench ``[f; m]`` to the sole-frame wrench ``[f_s; m_s]``.
+
+        Raises:
+            FrameNotFoundError: not a contact (or contact frame).
+        """
+        try:
+            return self._wrench_rotation[self._frame(contact)]
+        except KeyError:
+            raise FrameNotFoundError(
+                f"RobotState: {contact!r} is not a contact; contacts: {list(self.contact_names)}"
+            ) from None
 
     def frame_placement(self, frame: str) -> pin.SE3:
         """Placement ``oMf`` of the frame in the world."""

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hidyn.errors import ConfigurationError, InputShapeError, NonFiniteInputError
+from hidyn.errors import ConfigurationError, HidynError, InputShapeError, NonFiniteInputError
 
 if TYPE_CHECKING:
     from hidyn.model.state import RobotState
@@ -30,6 +30,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "Blocks",
+    "RowCountChanged",
     "Rows",
     "Task",
     "active_contacts",
@@ -247,16 +248,33 @@ def check_gain(owner: str, param: str, value: ArrayLike, size: int) -> NDArray[n
     return arr
 
 
+class RowCountChanged(HidynError):
+    """A task's rows no longer fit the rows reserved for it (the stack re-plans)."""
+
+
 class Task(ABC):
     """A named control objective or constraint producing affine rows each tick.
 
     Subclasses implement :meth:`compute_blocks`; :meth:`compute` converts the blocks through
     the layout and applies the weight.
 
+    The controller's hot path does not go through blocks: a stack reserves a fixed row range
+    per task (:meth:`row_counts`, once per contact set), lets the task write its constant
+    entries once (:meth:`prepare_rows`) and then only its changing entries each tick
+    (:meth:`write_rows`), unweighted, straight into the level matrices. The default
+    implementations derive all three from :meth:`compute_blocks`, so a task written in
+    Python with blocks only works unchanged (just slower). A task whose row count or
+    constant entries change calls :meth:`_structure_changed`.
+
     Args:
         name: unique name of the task in a stack (used to retarget / remove it).
         weight: scalar or per-row weight (``V``/``W`` of Eqs. 6-7), > 0.
     """
+
+    #: incremented whenever any task's row count or constant rows change (stacks re-plan)
+    structure_epoch: int = 0
+    #: incremented whenever any task's weight changes (stacks refresh their row weights)
+    weight_epoch: int = 0
 
     def __init__(self, name: str, weight: float | ArrayLike = 1.0) -> None:
         if not isinstance(name, str) or not name:
@@ -287,6 +305,58 @@ class Task(ABC):
         if (arr <= 0).any():
             raise ConfigurationError(f"task {self._name!r}: weight must be > 0, got {arr}")
         self._weight = float(arr) if arr.ndim == 0 else arr
+        Task.weight_epoch += 1
+
+    @staticmethod
+    def _structure_changed() -> None:
+        """Tell stacks that some task's row count or constant rows changed."""
+        Task.structure_epoch += 1
+
+    # ----------------------------------------------------------- fast assembly
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        """``(equalities, inequalities)`` the task gives for this layout (fixed until
+        :meth:`_structure_changed`)."""
+        blocks = self.compute_blocks(state, layout)
+        if isinstance(blocks, Blocks):
+            blocks = (blocks,)
+        eq = sum(blk.m for blk in blocks if blk.kind == "equality")
+        return eq, sum(blk.m for blk in blocks if blk.kind != "equality")
+
+    def prepare_rows(self, state: RobotState, layout: VariableLayout, B: NDArray[np.float64],
+                     b: NDArray[np.float64], A: NDArray[np.float64], a: NDArray[np.float64]):
+        """Write the entries that do not change from tick to tick into zeroed views (once per
+        contact set and stack plan); returns what :meth:`write_rows` needs for this plan (kept
+        by the plan, since one task may serve several contact sets). Default: nothing."""
+        return None
+
+    def write_rows(self, state: RobotState, layout: VariableLayout, B: NDArray[np.float64],
+                   b: NDArray[np.float64], A: NDArray[np.float64], a: NDArray[np.float64],
+                   prepared=None) -> None:
+        """Write this tick's unweighted rows ``B y + b = 0``, ``A y + a <= 0`` into the views
+        reserved for the task (entries written by :meth:`prepare_rows` are kept).
+
+        Default: from :meth:`compute_blocks` through the layout (every entry rewritten).
+        ``prepared`` is what :meth:`prepare_rows` returned for this plan.
+
+        Raises:
+            RowCountChanged: the blocks do not fill the reserved rows.
+        """
+        blocks = self.compute_blocks(state, layout)
+        if isinstance(blocks, Blocks):
+            blocks = (blocks,)
+        for M in (B, b, A, a):
+            M[...] = 0.0
+        used = {"equality": 0, "inequality": 0}
+        for blk in blocks:
+            C, c = (B, b) if blk.kind == "equality" else (A, a)
+            r0 = used[blk.kind]
+            r1 = r0 + blk.m
+            if r1 > C.shape[0]:
+                raise RowCountChanged(f"task {self._name!r}: more {blk.kind} rows than planned")
+            layout.write_rows(blk, state, C[r0:r1], c[r0:r1])
+            used[blk.kind] = r1
+        if used["equality"] != B.shape[0] or used["inequality"] != A.shape[0]:
+            raise RowCountChanged(f"task {self._name!r}: fewer rows than planned")
 
     @abstractmethod
     def compute_blocks(

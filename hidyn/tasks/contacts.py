@@ -130,6 +130,27 @@ class ContactConstraint(Task):
                 c[rows] -= self._K * err
         return Blocks("equality", c=c, qdd=C)
 
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        return 6 * len(active_contacts(self._contacts, layout)), 0
+
+    def prepare_rows(self, state, layout, B, b, A, a):
+        return active_contacts(self._contacts, layout)
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        if self._K.any():  # the anchored variant: rare, through the blocks
+            Task.write_rows(self, state, layout, B, b, A, a)
+            return
+        nv = state.nv
+        damped = bool(self._D.any())
+        for i, name in enumerate(prepared):
+            r = slice(6 * i, 6 * i + 6)
+            B[r, :nv] = state.frame_jacobian(name)
+            if damped:
+                np.multiply(self._D, state.frame_velocity(name), out=b[r])
+                b[r] += state.frame_drift(name)
+            else:
+                b[r] = state.frame_drift(name)
+
 
 class CoPConstraint(Task):
     """Centre of pressure inside the rectangular sole (4 inequalities per active contact).
@@ -191,6 +212,7 @@ class CoPConstraint(Task):
                 f"dimension ({smallest / 2} m)"
             )
         self._margin = margin
+        self._structure_changed()
 
     def sole_rows(self, contact: str, R: NDArray[np.float64]) -> NDArray[np.float64]:
         """The ``(4, 6)`` rows on the LWA wrench of ``contact`` for a sole rotation ``R``."""
@@ -209,6 +231,18 @@ class CoPConstraint(Task):
         contacts = [c for c in layout.active_contacts if c in self._sizes]
         lam = {c: self.sole_rows(c, state.frame_placement(c).rotation) for c in contacts}
         return Blocks("inequality", c=np.zeros(4 * len(contacts)), lam=_stack_per_contact(lam))
+
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        return 0, 4 * sum(1 for c in layout.active_contacts if c in self._sizes)
+
+    def prepare_rows(self, state, layout, B, b, A, a):
+        # (contact, its slice in y, its rows on the sole-frame wrench)
+        return [(c, s, self.sole_rows(c, np.eye(3))) for c, s in layout.contact_slices
+                if c in self._sizes]
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        for i, (c, s, local) in enumerate(prepared):  # rows on R^T-rotated wrenches
+            np.matmul(local, state.wrench_to_sole(c), out=A[4 * i : 4 * i + 4, s])
 
 
 def _stack_per_contact(blocks: dict[str, NDArray[np.float64]]) -> dict[str, NDArray[np.float64]]:
@@ -256,6 +290,7 @@ class FrictionPyramid(Task):
     @mu.setter
     def mu(self, value: float) -> None:
         self._mu = _positive(self.name, "mu", value, strict=True)
+        self._structure_changed()
 
     def pyramid_rows(self, R: NDArray[np.float64]) -> NDArray[np.float64]:
         """The ``(4, 6)`` rows on an LWA wrench for a sole rotation ``R``."""
@@ -269,6 +304,18 @@ class FrictionPyramid(Task):
         contacts = active_contacts(self._contacts, layout)
         lam = {c: self.pyramid_rows(state.frame_placement(c).rotation) for c in contacts}
         return Blocks("inequality", c=np.zeros(4 * len(contacts)), lam=_stack_per_contact(lam))
+
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        return 0, 4 * len(active_contacts(self._contacts, layout))
+
+    def prepare_rows(self, state, layout, B, b, A, a):
+        local = self.pyramid_rows(np.eye(3))
+        return [(c, layout.contact_slice(c), local)
+                for c in active_contacts(self._contacts, layout)]
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        for i, (c, s, local) in enumerate(prepared):
+            np.matmul(local, state.wrench_to_sole(c), out=A[4 * i : 4 * i + 4, s])
 
 
 class MinimumNormalForce(Task):

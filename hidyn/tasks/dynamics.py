@@ -36,6 +36,15 @@ class NewtonEuler(Task):
         lam = {c: -state.frame_jacobian(c)[:, :6].T for c in layout.active_contacts}
         return Blocks("equality", c=state.h[:6].copy(), qdd=state.M[:6, :].copy(), lam=lam)
 
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        return 6, 0
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        B[:, : state.nv] = state.M[:6]
+        for c, s in layout.contact_slices:
+            np.negative(state.frame_jacobian(c)[:, :6].T, out=B[:, s])
+        b[:] = state.h[:6]
+
 
 class FullDynamics(Task):
     """Actuated rows of the equations of motion, Eq. 12 (``na`` equalities, full layout only).
@@ -58,6 +67,21 @@ class FullDynamics(Task):
             lam=lam,
             tau=-np.eye(state.na),
         )
+
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        return (state.na if layout.is_full else 0), 0
+
+    def prepare_rows(self, state, layout, B, b, A, a):
+        if layout.is_full:
+            B[:, layout.tau] = -np.eye(state.na)
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        if not layout.is_full:
+            return
+        B[:, : state.nv] = state.M[6:]
+        for c, s in layout.contact_slices:
+            np.negative(state.frame_jacobian(c)[:, 6:].T, out=B[:, s])
+        b[:] = state.h[6:]
 
 
 class TorqueLimits(Task):
@@ -114,6 +138,7 @@ class TorqueLimits(Task):
         elif tmin is not None and tmax is None:
             raise ConfigurationError(f"task {self.name!r}: tau_min given without tau_max")
         self._tau_max, self._tau_min = tmax, tmin
+        self._structure_changed()
 
     def bounds(self, state: RobotState) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(tau_min, tau_max)`` [N·m] used for ``state``."""
@@ -138,6 +163,48 @@ class TorqueLimits(Task):
         # tau - tau_max <= 0 ; -tau + tau_min <= 0
         c = np.concatenate([-tmax[up], tmin[lo]])
         return Blocks("inequality", c=c, tau=self._C_tau)
+
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        tmin, tmax = self.bounds(state)
+        return 0, int(np.isfinite(tmax).sum() + np.isfinite(tmin).sum())
+
+    def prepare_rows(self, state, layout, B, b, A, a):
+        tmin, tmax = self.bounds(state)
+        up, lo = np.isfinite(tmax), np.isfinite(tmin)
+        nu = int(up.sum())
+        rows = np.concatenate([np.flatnonzero(up), np.flatnonzero(lo)])  # tau_j of each row
+        bound = np.concatenate([-tmax[up], tmin[lo]])
+        if layout.is_full:  # constant rows: selection of tau, -tau_max / tau_min
+            eye = np.eye(state.na)
+            A[:, layout.tau] = np.vstack([eye[up], -eye[lo]])
+            a[:] = bound
+        return rows, bool(up.all() and lo.all()), nu, bound
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        if layout.is_full:
+            return
+        # Eq. 14 substituted: tau = M_u qdd + h_u - J_u^T lambda, rows +-tau_j
+        rows, all_finite, nu, bound = prepared
+        nv = state.nv
+        Mu, hu = state.M[6:], state.h[6:]
+        if all_finite:
+            A[:nu, :nv] = Mu
+            np.negative(Mu, out=A[nu:, :nv])
+            for c, s in layout.contact_slices:
+                JuT = state.frame_jacobian(c)[:, 6:].T
+                np.negative(JuT, out=A[:nu, s])
+                A[nu:, s] = JuT
+            np.add(hu, bound[:nu], out=a[:nu])
+            np.subtract(bound[nu:], hu, out=a[nu:])
+            return
+        A[:nu, :nv] = Mu[rows[:nu]]
+        A[nu:, :nv] = -Mu[rows[nu:]]
+        for c, s in layout.contact_slices:
+            JuT = state.frame_jacobian(c)[:, 6:].T
+            A[:nu, s] = -JuT[rows[:nu]]
+            A[nu:, s] = JuT[rows[nu:]]
+        a[:nu] = hu[rows[:nu]] + bound[:nu]
+        a[nu:] = bound[nu:] - hu[rows[nu:]]
 
 
 class JointAccelerationLimits(Task):
@@ -228,3 +295,17 @@ class JointAccelerationLimits(Task):
             C[na:, 6:] = -np.eye(na)
             self._selection = C
         return Blocks("inequality", c=np.concatenate([-qdd_max, qdd_min]), qdd=C)
+
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        return 0, 2 * state.na
+
+    def prepare_rows(self, state, layout, B, b, A, a):
+        na, nv = state.na, state.nv
+        A[:na, 6:nv] = np.eye(na)
+        A[na:, 6:nv] = -np.eye(na)
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        qdd_min, qdd_max = self.bounds(state)
+        na = state.na
+        np.negative(qdd_max, out=a[:na])
+        a[na:] = qdd_min

@@ -60,6 +60,7 @@ class ForceRegularizer(Task):
     @component_weights.setter
     def component_weights(self, value: ArrayLike) -> None:
         self._w = check_gain(self.name, "component_weights", value, 6)
+        self._structure_changed()
 
     def set_target(self, contact: str, wrench_sole: ArrayLike | None) -> None:
         """Target wrench ``[f_s; m_s]`` [N, N·m] in the sole frame (None: back to zero)."""
@@ -77,11 +78,15 @@ class ForceRegularizer(Task):
                 f"task {self.name!r}: cannot unload {contact!r}, it is not one of "
                 f"{list(self._contacts)}"
             )
-        self._unloading.add(contact)
+        if contact not in self._unloading:
+            self._unloading.add(contact)
+            self._structure_changed()
 
     def release(self, contact: str) -> None:
         """Return ``contact`` from unloading to plain regularisation."""
-        self._unloading.discard(contact)
+        if contact in self._unloading:
+            self._unloading.discard(contact)
+            self._structure_changed()
 
     @property
     def unloading(self) -> frozenset[str]:
@@ -117,3 +122,31 @@ class ForceRegularizer(Task):
             lam[c] = block
             r += rows.shape[0]
         return Blocks("equality", c=cvec, lam=lam)
+
+    def _weights_of(self, contact: str) -> NDArray[np.float64]:
+        return np.ones(6) if contact in self._unloading else self._w
+
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        contacts = active_contacts(self._contacts, layout)
+        return int(sum(np.count_nonzero(self._weights_of(c)) for c in contacts)), 0
+
+    def prepare_rows(self, state, layout, B, b, A, a):
+        # (contact, slice in y, row range, component selection scaled by the weights)
+        planned = []
+        r = 0
+        for c in active_contacts(self._contacts, layout):
+            w = self._weights_of(c)
+            select = np.diag(w)[w > 0]
+            rows = slice(r, r + select.shape[0])
+            planned.append((c, layout.contact_slice(c), rows, select))
+            r = rows.stop
+        return planned
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        for c, s, rows, select in prepared:
+            np.matmul(select, state.wrench_to_sole(c), out=B[rows, s])
+            target = None if c in self._unloading else self._targets.get(c)
+            if target is None:
+                b[rows] = 0.0
+            else:
+                b[rows] = -(self._w * target)[self._w > 0]

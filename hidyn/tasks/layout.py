@@ -75,6 +75,8 @@ class VariableLayout:
         self._contact_slices = {
             c: slice(self.nv + 6 * i, self.nv + 6 * (i + 1)) for i, c in enumerate(contacts)
         }
+        #: ``((contact, slice of its wrench in y), ...)`` in the order of ``active_contacts``
+        self.contact_slices: tuple[tuple[str, slice], ...] = tuple(self._contact_slices.items())
         if formulation == "full":
             self.tau: slice | None = slice(self.nv + self.n_lambda, 2 * self.nv - 6 + self.n_lambda)
             self.n: int = 2 * self.nv - 6 + self.n_lambda

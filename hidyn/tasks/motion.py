@@ -147,6 +147,7 @@ class MomentumTask(Task):
     @mode.setter
     def mode(self, value: Mode) -> None:
         self._mode = _check_mode(self.name, value)
+        self._structure_changed()
 
     @property
     def components(self) -> Components:
@@ -160,6 +161,7 @@ class MomentumTask(Task):
                 f"task {self.name!r}: components must be 'both', 'linear' or 'angular', got {value!r}"
             )
         self._components = value
+        self._structure_changed()
 
     @property
     def P(self) -> NDArray[np.float64]:
@@ -231,6 +233,35 @@ class MomentumTask(Task):
             lam={c: G[rows] for c, G in lam.items()},
         )
 
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        rows = _COMPONENT_ROWS[self._components]
+        return rows.stop - rows.start, 0
+
+    def prepare_rows(self, state, layout, B, b, A, a):
+        rows = _COMPONENT_ROWS[self._components]
+        if self._mode == "force":  # the identity blocks of G_c (Eq. 19)
+            for _c, s in layout.contact_slices:
+                B[:, s] = np.eye(6)[rows]
+        return rows
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        rows = prepared
+        hdot_ref = self.reference(state)
+        if self._mode == "kinematic":  # Eq. 18
+            B[:, : state.nv] = state.centroidal_momentum_matrix[rows]
+            np.subtract(state.centroidal_drift[rows], hdot_ref[rows], out=b)
+            return
+        # Eq. 19: rows of sum_c G_c lambda_c + [m g; 0] - hdot_ref; G_c's lower-left block is
+        # [x_c - x_G]x, on the forces
+        xG = state.com
+        for c, s in layout.contact_slices:
+            if rows.stop > 3:
+                S = skew(state.frame_placement(c).translation - xG)
+                B[3 - rows.start :, s.start : s.start + 3] = S
+        b[:] = -hdot_ref[rows]
+        if rows.start == 0:
+            b[:3] += state.mass * state.gravity
+
 
 class CoMTask(Task):
     """PD control of the centre of mass (3 equalities).
@@ -286,6 +317,7 @@ class CoMTask(Task):
     @mode.setter
     def mode(self, value: Mode) -> None:
         self._mode = _check_mode(self.name, value)
+        self._structure_changed()
 
     @property
     def P(self) -> NDArray[np.float64]:
@@ -366,6 +398,23 @@ class CoMTask(Task):
             lam[c] = block
         return Blocks("equality", c=state.mass * (state.gravity - xdd_ref), lam=lam)
 
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        return 3, 0
+
+    def prepare_rows(self, state, layout, B, b, A, a):
+        if self._mode == "force":  # sum of the contact forces
+            for _c, s in layout.contact_slices:
+                B[:, s.start : s.start + 3] = np.eye(3)
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        xdd_ref = self.reference(state)
+        if self._mode == "kinematic":
+            B[:, : state.nv] = state.com_jacobian
+            np.subtract(state.com_drift, xdd_ref, out=b)
+        else:
+            np.subtract(state.gravity, xdd_ref, out=b)
+            b *= state.mass
+
 
 class PostureTask(Task):
     """PD posture regulariser on the joints and the floating base (``na`` + 6 equalities).
@@ -406,9 +455,19 @@ class PostureTask(Task):
         d0 = float(np.mean(self._D)) if na else 0.0
         self.base_P = [0, 0, 0, p0, p0, p0] if base_P is None else base_P  # type: ignore[assignment]
         self.base_D = [0, 0, 0, d0, d0, d0] if base_D is None else base_D  # type: ignore[assignment]
-        self.include_base = bool(include_base)
+        self.include_base = include_base
         self._v_ref = np.zeros(na + 6)
         self._a_ref = np.zeros(na + 6)
+
+    @property
+    def include_base(self) -> bool:
+        """Whether the 6 base rows are part of the task."""
+        return self._include_base
+
+    @include_base.setter
+    def include_base(self, value: bool) -> None:
+        self._include_base = bool(value)
+        self._structure_changed()
 
     @property
     def na(self) -> int:
@@ -495,6 +554,17 @@ class PostureTask(Task):
         qdd_ref = self.reference(state)
         rows = slice(0, state.nv) if self.include_base else slice(6, state.nv)
         return Blocks("equality", c=-qdd_ref[rows], qdd=np.eye(state.nv)[rows])
+
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        return (state.nv if self._include_base else state.na), 0
+
+    def prepare_rows(self, state, layout, B, b, A, a):
+        rows = slice(0, state.nv) if self._include_base else slice(6, state.nv)
+        B[:, : state.nv] = np.eye(state.nv)[rows]
+        return rows
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        np.negative(self.reference(state)[prepared], out=b)
 
 
 class FrameTask(Task):
@@ -606,3 +676,11 @@ class FrameTask(Task):
             c=state.frame_drift(self.frame) - a_ref,
             qdd=state.frame_jacobian(self.frame).copy(),
         )
+
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        return 6, 0
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        a_ref = self.reference(state)
+        B[:, : state.nv] = state.frame_jacobian(self.frame)
+        np.subtract(state.frame_drift(self.frame), a_ref, out=b)

@@ -1,0 +1,163 @@
+"""The stack's fast assembly (fixed row ranges, constant entries written once, tasks writing
+straight into the level matrices) gives exactly the rows of stacking every task's ``compute``
+(the reference path through blocks and the layout), in both formulations, across contact
+switches, structure and weight changes, and with tasks written with blocks only."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from hidyn.controller.controller import Controller
+from hidyn.controller.stacks import STACKS, StackGains, build_stack
+from hidyn.model.robots import load_robot
+from hidyn.tasks import Blocks, CoMTask, MomentumTask, Task, stack_rows
+
+# integral terms advance at every reference evaluation: compare without them
+GAINS = StackGains(com_I=0.0, momentum_I=0.0, tracking_com_I=0.0)
+
+
+@functools.cache
+def robot(name):
+    return load_robot(name)
+
+
+def random_state(r, rng, scale=0.2):
+    """A configuration away from the reference (tilted feet included) and a velocity."""
+    q = pin.integrate(r.model, np.asarray(r.reference_q), scale * rng.normal(size=r.model.nv))
+    return q, scale * rng.normal(size=r.model.nv)
+
+
+def reference_levels(stack, state, layout):
+    """Per priority (A, a, B, b) from every task's compute() rows (weighted)."""
+    return [stack_rows([t.compute(state, layout) for t in group], layout.n)
+            for group in stack.priorities()]
+
+
+def assert_assembly_matches(stack, state, layout):
+    packed, complete = stack.assemble(state, layout)
+    assert complete == packed.num_levels
+    reference = reference_levels(stack, state, layout)
+    assert packed.num_levels == len(reference)
+    for k, (A, a, B, b) in enumerate(reference):
+        level = packed.level(k)
+        for got, want, what in ((level.A, A, "A"), (level.a, a, "a"), (level.B, B, "B"),
+                                (level.b, b, "b")):
+            assert got.shape == want.shape, f"level {k} {what}: {got.shape} vs {want.shape}"
+            np.testing.assert_allclose(got, want, atol=1e-12, rtol=1e-12,
+                                       err_msg=f"level {k} ({level.name}) {what}")
+
+
+@pytest.mark.parametrize("formulation", ["reduced", "full"])
+@pytest.mark.parametrize("stack_name", list(STACKS))
+def test_fast_assembly_equals_the_tasks_rows(stack_name, formulation):
+    r = robot("sarcos-full" if stack_name == "table1-stepping" else "sarcos-lower-body")
+    options = {"swing": r.contacts[1].name} if stack_name in ("table1-stepping",
+                                                              "table4-single-support") else {}
+    ctrl = Controller(r, build_stack(stack_name, r, GAINS, **options), formulation=formulation)
+    rng = np.random.default_rng(3)
+    both = tuple(c.name for c in r.contacts)
+    for contacts in (both, both[:1], both):  # a switch to one foot and back reuses the plan
+        ctrl.set_active_contacts(contacts)
+        for _ in range(3):
+            q, v = random_state(r, rng)
+            ctrl.state.update(q, v)
+            assert_assembly_matches(ctrl.stack, ctrl.state, ctrl.layout)
+
+
+def test_structure_and_weight_changes_replan():
+    r = robot("sarcos-lower-body")
+    ctrl = Controller(r, build_stack("table2-balance", r, GAINS))
+    stack, state = ctrl.stack, ctrl.state
+    rng = np.random.default_rng(4)
+    state.update(*random_state(r, rng))
+    assert_assembly_matches(stack, state, ctrl.layout)
+    foot = r.contacts[0].name
+    regulariser = stack.task("force_regularizer")
+    regulariser.unload(foot)  # more rows for the unloaded foot
+    regulariser.set_target(r.contacts[1].name, [1.0, -2.0, 300.0, 0.5, 0.1, 0.0])
+    assert_assembly_matches(stack, state, ctrl.layout)
+    limits = stack.task("torque_limits")
+    tmax = np.asarray(r.torque_limits, dtype=float).copy()
+    tmax[[1, 4]] = np.inf  # no rows for unbounded joints
+    limits.set_limits(tmax)
+    stack.task("momentum").weight = 3.0
+    stack.task("posture").weight = np.linspace(0.1, 1.0, r.model.nv)
+    stack.task("friction_pyramid").mu = 0.4
+    stack.task("cop_constraint").margin = 0.01
+    for formulation in ("reduced", "full"):
+        ctrl2 = Controller(r, stack, formulation=formulation)
+        for _ in range(2):
+            ctrl2.state.update(*random_state(r, rng))
+            assert_assembly_matches(stack, ctrl2.state, ctrl2.layout)
+    regulariser.release(foot)
+    assert_assembly_matches(stack, state, ctrl.layout)
+
+
+def test_momentum_and_com_in_both_forms():
+    r = robot("sarcos-lower-body")
+    rng = np.random.default_rng(5)
+    for make in (lambda: MomentumTask(mode="force"),
+                 lambda: MomentumTask(mode="force", components="angular"),
+                 lambda: MomentumTask(mode="kinematic", components="linear"),
+                 lambda: CoMTask(mode="kinematic"), lambda: CoMTask(mode="force")):
+        stack = build_stack("table2-balance", r, GAINS)
+        stack.remove("momentum")
+        stack.add(make(), 2)
+        ctrl = Controller(r, stack)
+        ctrl.state.update(*random_state(r, rng))
+        assert_assembly_matches(stack, ctrl.state, ctrl.layout)
+
+
+class _PushLeftHand(Task):
+    """A user task written with blocks only (the generic, slower path)."""
+
+    def __init__(self, rows: int = 2) -> None:
+        super().__init__("user_task", weight=0.5)
+        self.rows = rows
+
+    def compute_blocks(self, state, layout):
+        qdd = np.zeros((self.rows, state.nv))
+        qdd[:, 6 : 6 + self.rows] = np.eye(self.rows)
+        eq = Blocks("equality", c=np.arange(self.rows, dtype=float), qdd=qdd)
+        tau = np.zeros((1, state.na))
+        tau[0, 0] = 1.0
+        ineq = Blocks("inequality", c=np.array([-50.0]), tau=tau)
+        return [eq, ineq]
+
+
+def test_a_python_task_with_blocks_only_and_a_changing_row_count():
+    r = robot("sarcos-lower-body")
+    stack = build_stack("table2-balance", r, GAINS)
+    user = _PushLeftHand()
+    stack.add(user, 2)
+    for formulation in ("reduced", "full"):
+        ctrl = Controller(r, stack, formulation=formulation)
+        rng = np.random.default_rng(6)
+        ctrl.state.update(*random_state(r, rng))
+        assert_assembly_matches(stack, ctrl.state, ctrl.layout)
+        user.rows = 3  # the task did not say so: the plan notices and is rebuilt
+        ctrl.state.update(*random_state(r, rng))
+        assert_assembly_matches(stack, ctrl.state, ctrl.layout)
+        user.rows = 2
+
+
+def test_controller_command_equals_the_one_from_the_reference_rows():
+    """The torques of Controller.step come from the cascade on exactly the reference rows."""
+    from hidyn.hqp import HierarchicalSolver, Level
+
+    r = robot("sarcos-lower-body")
+    ctrl = Controller(r, build_stack("table3-tracking", r, GAINS))
+    rng = np.random.default_rng(7)
+    q, v = random_state(r, rng, scale=0.05)
+    out = ctrl.step(q, v)
+    assert out.mode in ("ok", "degraded")
+    levels = [Level(A=A, a=a, B=B, b=b) for A, a, B, b in
+              reference_levels(ctrl.stack, ctrl.state, ctrl.layout)]
+    y = HierarchicalSolver(ctrl.layout.n).solve(levels).y
+    tau = ctrl.layout.torques(y, ctrl.state)
+    np.testing.assert_allclose(out.tau, np.clip(tau, -r.torque_limits, r.torque_limits),
+                               atol=1e-6)
