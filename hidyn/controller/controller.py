@@ -20,6 +20,7 @@ from hidyn.errors import ConfigurationError, HidynError
 from hidyn.hqp import HierarchicalSolver, HierarchySolution
 from hidyn.model.robots import Robot
 from hidyn.model.state import RobotState
+from hidyn.tasks import kernels as task_kernels
 from hidyn.tasks.layout import Formulation, VariableLayout
 from hidyn.tasks.motion import CoMTask, FrameTask, MomentumTask
 
@@ -119,6 +120,8 @@ class Controller:
         self.state = RobotState(robot.model, {c.name: c.frame for c in robot.contacts},
                                 frames=extra_frames)
         self.na = robot.model.nv - 6
+        start = time.perf_counter()
+        task_kernels.warm_up()  # compiled row kernels: loaded (or compiled) here, not in step
         self._layouts: dict[tuple[str, ...], VariableLayout] = {}
         self._solvers: dict[tuple[str, ...], HierarchicalSolver] = {}
         self._active: tuple[str, ...] = ()
@@ -127,6 +130,9 @@ class Controller:
         self._required_for: tuple = (None, 1)  # (stack groups, levels a command needs)
         self._limits = np.asarray(robot.torque_limits, dtype=float)
         self._limits_tolerance = self._limits * (1 + 1e-9) + 1e-9
+        #: seconds spent at construction loading (first time on a machine: compiling) the
+        #: compiled kernels of the row assembly and the cascade
+        self.setup_time_s = time.perf_counter() - start
         self._last_tau = np.zeros(self.na)
         self._has_valid = False
         self._bad_ticks = 0

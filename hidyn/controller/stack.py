@@ -19,6 +19,7 @@ from hidyn.hqp import Level
 from hidyn.hqp.cascade import PackedLevels
 from hidyn.hqp.kernels import weigh_rows
 from hidyn.model.state import RobotState
+from hidyn.tasks import kernels as task_kernels
 from hidyn.tasks.base import RowCountChanged, Rows, Task
 from hidyn.tasks.layout import VariableLayout
 
@@ -219,6 +220,7 @@ class _Plan:
     """
 
     def __init__(self, groups: list[list[Task]], state: RobotState, layout: VariableLayout) -> None:
+        task_kernels.warm_up()  # loaded at Controller construction already; a no-op then
         self.layout = layout
         self.structure_epoch = Task.structure_epoch
         n = layout.n

@@ -131,9 +131,15 @@ class RobotState:
         self._a0 = np.zeros(nv)
         self._M = np.zeros((nv, nv))
         self._h = np.zeros(nv)
-        self._J = {f: np.zeros((6, nv)) for f in frame_names}
-        self._drift = {f: np.zeros(6) for f in frame_names}
-        self._vel = {f: np.zeros(6) for f in frame_names}
+        # per frame (contact frames first), stacked so compiled row kernels take them at once
+        nf = len(frame_names)
+        self._J_all = np.zeros((nf, 6, nv))
+        self._drift_all = np.zeros((nf, 6))
+        self._vel_all = np.zeros((nf, 6))
+        self._J = {f: self._J_all[i] for i, f in enumerate(frame_names)}
+        self._drift = {f: self._drift_all[i] for i, f in enumerate(frame_names)}
+        self._vel = {f: self._vel_all[i] for i, f in enumerate(frame_names)}
+        self._frame_index = {f: i for i, f in enumerate(frame_names)}
         self._oMf = {f: pin.SE3.Identity() for f in frame_names}
         self._com = np.zeros(3)
         self._vcom = np.zeros(3)
@@ -150,7 +156,11 @@ class RobotState:
         self._data_Jcom = self.data.Jcom
         self._data_Ag = self.data.Ag
         # blockdiag(R^T, R^T) per contact frame: LWA wrench [f; m] -> sole-frame wrench
-        self._wrench_rotation = {f: np.zeros((6, 6)) for f in contacts.values()}
+        symmetrize_upper(self._M, self._M)  # compiled (or loaded) here, not in update()
+        self._n_contact_frames = len(set(contacts.values()))
+        self._W_all = np.zeros((self._n_contact_frames, 6, 6))
+        self._wrench_rotation = {f: self._W_all[i] for i, f in enumerate(frame_names)
+                                 if i < self._n_contact_frames}
 
         self.mass: float = float(pin.computeTotalMass(model))
         self.gravity: NDArray[np.float64] = np.array(model.gravity.linear, dtype=float)
@@ -354,6 +364,22 @@ class RobotState:
             raise FrameNotFoundError(
                 f"RobotState: {contact!r} is not a contact; contacts: {list(self.contact_names)}"
             ) from None
+
+    def contact_index(self, contact: str) -> int:
+        """Index of a contact's frame in the stacked arrays (:attr:`stacked`).
+
+        Raises:
+            FrameNotFoundError: unknown contact.
+        """
+        return self._frame_index[self.contact_frame(contact)]
+
+    @property
+    def stacked(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+                               NDArray[np.float64]]:
+        """``(J (nf, 6, nv), J̇ v (nf, 6), J v (nf, 6), wrench_to_sole (nc, 6, 6))`` of every
+        registered frame (contact frames first, see :meth:`contact_index`), updated in place
+        at each :meth:`update`: for compiled row kernels."""
+        return self._J_all, self._drift_all, self._vel_all, self._W_all
 
     def frame_placement(self, frame: str) -> pin.SE3:
         """Placement ``oMf`` of the frame in the world."""

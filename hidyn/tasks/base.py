@@ -37,6 +37,7 @@ __all__ = [
     "apply_row_weight",
     "check_gain",
     "check_vector",
+    "contact_columns",
     "stack_rows",
 ]
 
@@ -380,6 +381,15 @@ class Task(ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self._name!r})"
+
+
+def contact_columns(state: RobotState, contacts: Sequence[str],
+                    layout: VariableLayout) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``(frames, cols)`` for the row kernels: each contact's index in the state's stacked
+    arrays and the first column of its wrench in y."""
+    frames = np.array([state.contact_index(c) for c in contacts], dtype=np.int64)
+    cols = np.array([layout.contact_slice(c).start for c in contacts], dtype=np.int64)
+    return frames, cols
 
 
 def active_contacts(contacts: Sequence[str] | None, layout: VariableLayout) -> tuple[str, ...]:

@@ -22,7 +22,8 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from hidyn.errors import ConfigurationError, InputShapeError
-from hidyn.tasks.base import Blocks, Task, active_contacts, check_gain
+from hidyn.tasks import kernels
+from hidyn.tasks.base import Blocks, Task, active_contacts, check_gain, contact_columns
 
 if TYPE_CHECKING:
     from hidyn.model.state import RobotState
@@ -134,22 +135,14 @@ class ContactConstraint(Task):
         return 6 * len(active_contacts(self._contacts, layout)), 0
 
     def prepare_rows(self, state, layout, B, b, A, a):
-        return active_contacts(self._contacts, layout)
+        return contact_columns(state, active_contacts(self._contacts, layout), layout)[0]
 
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
         if self._K.any():  # the anchored variant: rare, through the blocks
             Task.write_rows(self, state, layout, B, b, A, a)
             return
-        nv = state.nv
-        damped = bool(self._D.any())
-        for i, name in enumerate(prepared):
-            r = slice(6 * i, 6 * i + 6)
-            B[r, :nv] = state.frame_jacobian(name)
-            if damped:
-                np.multiply(self._D, state.frame_velocity(name), out=b[r])
-                b[r] += state.frame_drift(name)
-            else:
-                b[r] = state.frame_drift(name)
+        J, drift, vel, _W = state.stacked
+        kernels.contact_rows(J, drift, vel, prepared, self._D, B, b)
 
 
 class CoPConstraint(Task):
@@ -236,13 +229,14 @@ class CoPConstraint(Task):
         return 0, 4 * sum(1 for c in layout.active_contacts if c in self._sizes)
 
     def prepare_rows(self, state, layout, B, b, A, a):
-        # (contact, its slice in y, its rows on the sole-frame wrench)
-        return [(c, s, self.sole_rows(c, np.eye(3))) for c, s in layout.contact_slices
-                if c in self._sizes]
+        # per contact its rows on the sole-frame wrench, rotated by blockdiag(R^T, R^T) per tick
+        contacts = [c for c in layout.active_contacts if c in self._sizes]
+        local = np.array([self.sole_rows(c, np.eye(3)) for c in contacts]).reshape(-1, 4, 6)
+        return (local, *contact_columns(state, contacts, layout))
 
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
-        for i, (c, s, local) in enumerate(prepared):  # rows on R^T-rotated wrenches
-            np.matmul(local, state.wrench_to_sole(c), out=A[4 * i : 4 * i + 4, s])
+        local, frames, cols = prepared
+        kernels.sole_rows(local, state.stacked[3], frames, cols, A)
 
 
 def _stack_per_contact(blocks: dict[str, NDArray[np.float64]]) -> dict[str, NDArray[np.float64]]:
@@ -309,13 +303,13 @@ class FrictionPyramid(Task):
         return 0, 4 * len(active_contacts(self._contacts, layout))
 
     def prepare_rows(self, state, layout, B, b, A, a):
-        local = self.pyramid_rows(np.eye(3))
-        return [(c, layout.contact_slice(c), local)
-                for c in active_contacts(self._contacts, layout)]
+        contacts = active_contacts(self._contacts, layout)
+        local = np.array([self.pyramid_rows(np.eye(3))] * len(contacts)).reshape(-1, 4, 6)
+        return (local, *contact_columns(state, contacts, layout))
 
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
-        for i, (c, s, local) in enumerate(prepared):
-            np.matmul(local, state.wrench_to_sole(c), out=A[4 * i : 4 * i + 4, s])
+        local, frames, cols = prepared
+        kernels.sole_rows(local, state.stacked[3], frames, cols, A)
 
 
 class MinimumNormalForce(Task):

@@ -13,7 +13,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hidyn.errors import ConfigurationError, InputShapeError
-from hidyn.tasks.base import Blocks, Task
+from hidyn.tasks import kernels
+from hidyn.tasks.base import Blocks, Task, contact_columns
 
 if TYPE_CHECKING:
     from hidyn.model.state import RobotState
@@ -39,11 +40,12 @@ class NewtonEuler(Task):
     def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
         return 6, 0
 
+    def prepare_rows(self, state, layout, B, b, A, a):
+        return contact_columns(state, layout.active_contacts, layout)
+
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
-        B[:, : state.nv] = state.M[:6]
-        for c, s in layout.contact_slices:
-            np.negative(state.frame_jacobian(c)[:, :6].T, out=B[:, s])
-        b[:] = state.h[:6]
+        frames, cols = prepared
+        kernels.newton_euler_rows(state.M, state.h, state.stacked[0], frames, cols, B, b)
 
 
 class FullDynamics(Task):
@@ -178,33 +180,16 @@ class TorqueLimits(Task):
             eye = np.eye(state.na)
             A[:, layout.tau] = np.vstack([eye[up], -eye[lo]])
             a[:] = bound
-        return rows, bool(up.all() and lo.all()), nu, bound
+        frames, cols = contact_columns(state, layout.active_contacts, layout)
+        return rows.astype(np.int64), nu, bound, frames, cols
 
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
         if layout.is_full:
             return
         # Eq. 14 substituted: tau = M_u qdd + h_u - J_u^T lambda, rows +-tau_j
-        rows, all_finite, nu, bound = prepared
-        nv = state.nv
-        Mu, hu = state.M[6:], state.h[6:]
-        if all_finite:
-            A[:nu, :nv] = Mu
-            np.negative(Mu, out=A[nu:, :nv])
-            for c, s in layout.contact_slices:
-                JuT = state.frame_jacobian(c)[:, 6:].T
-                np.negative(JuT, out=A[:nu, s])
-                A[nu:, s] = JuT
-            np.add(hu, bound[:nu], out=a[:nu])
-            np.subtract(bound[nu:], hu, out=a[nu:])
-            return
-        A[:nu, :nv] = Mu[rows[:nu]]
-        A[nu:, :nv] = -Mu[rows[nu:]]
-        for c, s in layout.contact_slices:
-            JuT = state.frame_jacobian(c)[:, 6:].T
-            A[:nu, s] = -JuT[rows[:nu]]
-            A[nu:, s] = JuT[rows[nu:]]
-        a[:nu] = hu[rows[:nu]] + bound[:nu]
-        a[nu:] = bound[nu:] - hu[rows[nu:]]
+        joints, nu, bound, frames, cols = prepared
+        kernels.torque_limit_rows(state.M, state.h, state.stacked[0], frames, cols, joints, nu,
+                                  bound, A, a)
 
 
 class JointAccelerationLimits(Task):
@@ -268,6 +253,7 @@ class JointAccelerationLimits(Task):
                 f"task {self.name!r}: max_acceleration must be finite and > 0 [rad/s²], got {arr}"
             )
         self._a_abs = arr
+        self._structure_changed()
 
     def bounds(self, state: RobotState) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(qdd_min, qdd_max)`` [rad/s²] for the current state, ``(na,)`` each."""
@@ -275,15 +261,18 @@ class JointAccelerationLimits(Task):
         q_max = state.joint_position_upper if self._q_max is None else self._q_max
         if q_min.shape != (state.na,) or q_max.shape != (state.na,):
             raise InputShapeError(f"task {self.name!r}: q_min/q_max must have shape ({state.na},)")
-        T = self._horizon
-        q, v = state.q_joints, state.v_joints
+        # Unbounded joints carry ±inf limits (RobotState), which clip to ±a_abs.
+        rows = np.empty(2 * state.na)
+        kernels.joint_acceleration_rows(state.q_joints, state.v_joints,
+                                        np.ascontiguousarray(q_min, dtype=float),
+                                        np.ascontiguousarray(q_max, dtype=float),
+                                        self._horizon, self._per_joint(state.na), rows)
+        return rows[state.na:], -rows[: state.na]
+
+    def _per_joint(self, na: int) -> NDArray[np.float64]:
+        """``a_abs`` as an ``(na,)`` array."""
         a = self._a_abs
-        # Unbounded joints carry ±inf limits (RobotState), which clip to ±a_abs without warnings.
-        drift = q + v * T
-        k = 2.0 / (T * T)
-        qdd_max = np.clip(k * (q_max - drift), -a, a)
-        qdd_min = np.clip(k * (q_min - drift), -a, a)
-        return qdd_min, qdd_max
+        return np.full(na, float(a)) if a.ndim == 0 else a
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
         qdd_min, qdd_max = self.bounds(state)
@@ -303,9 +292,14 @@ class JointAccelerationLimits(Task):
         na, nv = state.na, state.nv
         A[:na, 6:nv] = np.eye(na)
         A[na:, 6:nv] = -np.eye(na)
+        q_min = state.joint_position_lower if self._q_min is None else self._q_min
+        q_max = state.joint_position_upper if self._q_max is None else self._q_max
+        if q_min.shape != (na,) or q_max.shape != (na,):
+            raise InputShapeError(f"task {self.name!r}: q_min/q_max must have shape ({na},)")
+        return (np.ascontiguousarray(q_min, dtype=float), np.ascontiguousarray(q_max, dtype=float),
+                self._per_joint(na))
 
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
-        qdd_min, qdd_max = self.bounds(state)
-        na = state.na
-        np.negative(qdd_max, out=a[:na])
-        a[na:] = qdd_min
+        q_min, q_max, a_abs = prepared
+        kernels.joint_acceleration_rows(state.q_joints, state.v_joints, q_min, q_max,
+                                        self._horizon, a_abs, a)

@@ -14,6 +14,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from hidyn.errors import ConfigurationError, InputShapeError
+from hidyn.tasks import kernels
 from hidyn.tasks.base import Blocks, Task, check_gain, check_vector
 
 if TYPE_CHECKING:
@@ -83,7 +84,8 @@ class _Integral:
     def update(self, error: NDArray[np.float64]) -> NDArray[np.float64]:
         if not self.gain.any():
             return np.zeros(3)
-        self.value = np.clip(self.value + self.gain * error * self.dt, -self.limit, self.limit)
+        kernels.advance_integral(self.value, self.gain, np.ascontiguousarray(error, dtype=float),
+                                 self.dt, self.limit)
         return self.value.copy()
 
     def reset(self) -> None:
@@ -212,9 +214,12 @@ class MomentumTask(Task):
         """``ḣ_ref`` of Eq. 17 [N, N·m], ``(6,)``."""
         if self._com_des is None:
             self._com_des = state.com.copy()
-        hdot = self._D * (self._h_des - state.centroidal_momentum) + self._hdot_des
-        error = self._com_des - state.com
-        hdot[:3] += state.mass * (self._P * error + self.integral.update(error))
+        hdot = np.empty(6)
+        integral = self.integral
+        kernels.momentum_rate_reference(self._D, self._h_des, state.centroidal_momentum,
+                                        self._hdot_des, self._com_des, state.com, state.mass,
+                                        self._P, integral.gain, integral.value, integral.limit,
+                                        integral.dt, hdot)
         return hdot
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
@@ -379,13 +384,13 @@ class CoMTask(Task):
         """``ẍ_ref`` [m/s²], ``(3,)``."""
         if self._com_des is None:
             self._com_des = state.com.copy()
-        error = self._com_des - state.com
-        return (
-            self._acom_des
-            + self._D * (self._vcom_des - state.com_velocity)
-            + self._P * error
-            + self.integral.update(error)
-        )
+        xdd = np.empty(3)
+        integral = self.integral
+        kernels.com_acceleration_reference(self._acom_des, self._D, self._vcom_des,
+                                           state.com_velocity, self._P, self._com_des, state.com,
+                                           integral.gain, integral.value, integral.limit,
+                                           integral.dt, xdd)
+        return xdd
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
         xdd_ref = self.reference(state)

@@ -1,0 +1,165 @@
+"""Compiled row kernels (numba) for the built-in tasks' per-tick entries.
+
+Each kernel writes one task's changing entries straight into the views the stack reserved for
+it (see :meth:`hidyn.tasks.base.Task.write_rows`), reading the robot state's stacked per-contact
+arrays (:attr:`hidyn.model.state.RobotState.stacked`). Contacts are passed as two int arrays:
+``frames[k]``, the index of active contact k in those arrays, and ``cols[k]``, the first column
+of its wrench in y. Compiled once per machine (``cache=True``) and loaded at stack planning,
+never inside the control loop (:func:`warm_up`).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(cache=True, nogil=True)
+def newton_euler_rows(M, h, J, frames, cols, B, b):
+    """Eq. 13: ``M[:6] qdd + h[:6] - sum_c J_c[:, :6]^T lambda_c`` (6 rows)."""
+    nv = M.shape[0]
+    for i in range(6):
+        for j in range(nv):
+            B[i, j] = M[i, j]
+        b[i] = h[i]
+    for k in range(frames.shape[0]):
+        f, c0 = frames[k], cols[k]
+        for i in range(6):
+            for r in range(6):
+                B[i, c0 + r] = -J[f, r, i]
+
+
+@nb.njit(cache=True, nogil=True)
+def torque_limit_rows(M, h, J, frames, cols, joints, upper, bound, A, a):
+    """Torque limits with Eq. 14 substituted: row i is ``s_i (tau_j - tau_lim)`` with
+    ``tau = M_u qdd + h_u - J_u^T lambda``, ``j = joints[i]``, ``s_i = +1`` for the ``upper``
+    first rows and -1 after; ``bound`` holds ``-tau_max`` / ``tau_min``."""
+    nv = M.shape[0]
+    rows = joints.shape[0]
+    for i in range(rows):
+        j = 6 + joints[i]
+        sign = 1.0 if i < upper else -1.0
+        for col in range(nv):
+            A[i, col] = sign * M[j, col]
+        a[i] = sign * h[j] + bound[i]
+        for k in range(frames.shape[0]):
+            f, c0 = frames[k], cols[k]
+            for r in range(6):
+                A[i, c0 + r] = -sign * J[f, r, j]
+
+
+@nb.njit(cache=True, nogil=True)
+def contact_rows(J, drift, vel, frames, D, B, b):
+    """Eq. 2 with damping: ``J_c qdd + J̇_c v + D ⊙ J_c v`` (6 rows per contact)."""
+    nv = J.shape[2]
+    for k in range(frames.shape[0]):
+        f = frames[k]
+        for r in range(6):
+            for col in range(nv):
+                B[6 * k + r, col] = J[f, r, col]
+            b[6 * k + r] = drift[f, r] + D[r] * vel[f, r]
+
+
+@nb.njit(cache=True, nogil=True)
+def sole_rows(local, W, frames, cols, A):
+    """Rows ``local_k @ W_c`` on each contact's wrench (rows on the sole-frame wrench rotated to
+    LWA), ``local`` (contacts, rows, 6) and ``W`` the stacked ``blockdiag(R^T, R^T)``."""
+    rows = local.shape[1]
+    for k in range(frames.shape[0]):
+        f, c0 = frames[k], cols[k]
+        for i in range(rows):
+            for j in range(6):
+                acc = 0.0
+                for r in range(6):
+                    acc += local[k, i, r] * W[f, r, j]
+                A[rows * k + i, c0 + j] = acc
+
+
+@nb.njit(cache=True, nogil=True)
+def joint_acceleration_rows(q, v, q_min, q_max, horizon, a_abs, a):
+    """``a = [-qdd_max; qdd_min]`` with ``qdd_lim = clip(2 (q_lim - q - v T) / T², ±a_abs)``."""
+    na = q.shape[0]
+    k = 2.0 / (horizon * horizon)
+    for j in range(na):
+        drift = q[j] + v[j] * horizon
+        hi = min(max(k * (q_max[j] - drift), -a_abs[j]), a_abs[j])
+        lo = min(max(k * (q_min[j] - drift), -a_abs[j]), a_abs[j])
+        a[j] = -hi
+        a[na + j] = lo
+
+
+@nb.njit(cache=True, nogil=True)
+def advance_integral(value, gain, error, dt, limit):
+    """Clamped integral ``value = clip(value + gain * error * dt, ±limit)`` in place."""
+    for i in range(value.shape[0]):
+        value[i] = min(max(value[i] + gain[i] * error[i] * dt, -limit), limit)
+
+
+@nb.njit(cache=True, nogil=True)
+def momentum_rate_reference(D, h_des, h, hdot_des, com_des, com, mass, P, I, integral, limit, dt,
+                            out):
+    """Eq. 17: ``ḣ_ref = [m (P ⊙ e + I ∫e); 0] + D ⊙ (h_des - h) + ḣ_des``, ``e = x_des - x_G``
+    (the integral advanced by one tick)."""
+    for i in range(6):
+        out[i] = D[i] * (h_des[i] - h[i]) + hdot_des[i]
+    use_integral = False
+    for i in range(3):
+        if I[i] != 0.0:
+            use_integral = True
+    for i in range(3):
+        e = com_des[i] - com[i]
+        if use_integral:
+            integral[i] = min(max(integral[i] + I[i] * e * dt, -limit), limit)
+        out[i] += mass * (P[i] * e + (integral[i] if use_integral else 0.0))
+
+
+@nb.njit(cache=True, nogil=True)
+def com_acceleration_reference(acom_des, D, vcom_des, vcom, P, com_des, com, I, integral, limit,
+                               dt, out):
+    """``ẍ_ref = ẍ_des + D ⊙ (ẋ_des - ẋ_G) + P ⊙ e + I ∫e`` (integral advanced by one tick)."""
+    use_integral = False
+    for i in range(3):
+        if I[i] != 0.0:
+            use_integral = True
+    for i in range(3):
+        e = com_des[i] - com[i]
+        if use_integral:
+            integral[i] = min(max(integral[i] + I[i] * e * dt, -limit), limit)
+        out[i] = acom_des[i] + D[i] * (vcom_des[i] - vcom[i]) + P[i] * e
+        if use_integral:
+            out[i] += integral[i]
+
+
+_WARM_S: float | None = None
+
+
+def warm_up() -> float:
+    """Compile (first time on a machine) or load every kernel; returns the seconds it took in
+    this process (0 after the first call)."""
+    global _WARM_S
+    if _WARM_S is not None:
+        return 0.0
+    start = time.perf_counter()
+    nv, na = 8, 2
+    M, h = np.eye(nv), np.zeros(nv)
+    J, drift, vel = np.zeros((1, 6, nv)), np.zeros((1, 6)), np.zeros((1, 6))
+    frames, cols = np.zeros(1, dtype=np.int64), np.full(1, nv, dtype=np.int64)
+    B, b = np.zeros((6, nv + 6)), np.zeros(6)
+    newton_euler_rows(M, h, J, frames, cols, B, b)
+    A, a = np.zeros((2 * na, nv + 6)), np.zeros(2 * na)
+    torque_limit_rows(M, h, J, frames, cols, np.array([0, 1, 0, 1], dtype=np.int64), 2,
+                      np.zeros(4), A, a)
+    contact_rows(J, drift, vel, frames, np.zeros(6), B, b)
+    sole_rows(np.zeros((1, 4, 6)), np.zeros((1, 6, 6)), frames, cols, A)
+    joint_acceleration_rows(np.zeros(na), np.zeros(na), -np.ones(na), np.ones(na), 0.1,
+                            np.ones(na), a)
+    advance_integral(np.zeros(3), np.ones(3), np.zeros(3), 1e-3, 1.0)
+    three, six = np.zeros(3), np.zeros(6)
+    momentum_rate_reference(six, six, six, six, three, three, 1.0, three, three, np.zeros(3), 1.0,
+                            1e-3, np.zeros(6))
+    com_acceleration_reference(three, three, three, three, three, three, three, three,
+                               np.zeros(3), 1.0, 1e-3, np.zeros(3))
+    _WARM_S = time.perf_counter() - start
+    return _WARM_S
