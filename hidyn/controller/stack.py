@@ -14,7 +14,7 @@ import numpy as np
 
 import time
 
-from hidyn.errors import ConfigurationError, InputShapeError, StackError
+from hidyn.errors import ConfigurationError, InputShapeError, NonFiniteInputError, StackError
 from hidyn.hqp import Level
 from hidyn.hqp.cascade import PackedLevels
 from hidyn.hqp.kernels import weigh_rows
@@ -284,6 +284,18 @@ class _Plan:
             if deadline is not None and complete < len(self.levels) and time.perf_counter() > deadline:
                 break
         packed = self.packed
-        weigh_rows(self.A_raw, self.a_raw, self.wA, packed.A, packed.a)
-        weigh_rows(self.B_raw, self.b_raw, self.wB, packed.B, packed.b)
+        bad_in = weigh_rows(self.A_raw, self.a_raw, self.wA, packed.A, packed.a)
+        bad_eq = weigh_rows(self.B_raw, self.b_raw, self.wB, packed.B, packed.b)
+        if bad_in >= 0 or bad_eq >= 0:
+            raise NonFiniteInputError(self._describe_row(bad_eq, bad_in))
         return complete
+
+    def _describe_row(self, bad_eq: int, bad_in: int) -> str:
+        """Which task wrote the first non-finite row."""
+        for entries in self.levels:
+            for task, _B, _b, _A, _a, _prepared, se, si in entries:
+                for row, rows, kind in ((bad_eq, se, "equality"), (bad_in, si, "inequality")):
+                    if rows.start <= row < rows.stop:
+                        return (f"task {task.name!r} produced NaN or inf in its {kind} row "
+                                f"{row - rows.start}")
+        return "the stack produced NaN or inf"  # pragma: no cover

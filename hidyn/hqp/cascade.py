@@ -50,7 +50,8 @@ class PackedLevels:
     of ``A``/``a`` and its equalities rows ``eq_offsets[k]:eq_offsets[k+1]`` of ``B``/``b``, so
     the inequalities carried from the levels above level k (Eq. 9) are the rows before
     ``ineq_offsets[k]``. Built from :class:`Level` s by :meth:`from_levels`, or written in place
-    by a producer that owns the buffers (the controller's stack assembly).
+    by a producer that owns the buffers (the controller's stack assembly), which guarantees
+    finite entries.
 
     Args:
         A, a, B, b: C-contiguous float arrays, n columns, rows of all levels.
@@ -96,8 +97,8 @@ class PackedLevels:
         """Level k as a :class:`Level` over views of the packed rows."""
         i0, i1 = self.ineq_offsets[k], self.ineq_offsets[k + 1]
         e0, e1 = self.eq_offsets[k], self.eq_offsets[k + 1]
-        return Level.trusted(self.A[i0:i1], self.a[i0:i1], self.B[e0:e1], self.b[e0:e1],
-                             self.names[k])
+        return Level._view(self.A[i0:i1], self.a[i0:i1], self.B[e0:e1], self.b[e0:e1],
+                           self.names[k])
 
 
 def _least_squares_rt(Rk: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -303,7 +304,7 @@ class HierarchicalSolver:
                 raise InputShapeError(f"y_start must be a finite ({n},) vector, got shape {y.shape}")
         ws.zstate[0] = n
         ws.zstate[1] = 1
-        r_c, own_all, w_all, status, ranks, zdims, times = ws.scratch(
+        r_c, own_all, w_all, status, ranks, zdims, times, residuals = ws.scratch(
             K, packed.num_inequalities, packed.num_equalities)
         outcome: list = [None] * K  # (LevelStatus, iterations, solves, message) of QP levels
         A_all, a_all, B_all, b_all = packed.A, packed.a, packed.B, packed.b
@@ -388,6 +389,7 @@ class HierarchicalSolver:
             raise SolverError("the cascade produced a non-finite solution")
         results: list[LevelResult] = []
         feas = self.feasibility_tol
+        _kernels.level_residuals(own_all, w_all, io, eo, last, residuals)
         for j in range(K):
             i0, i1, e0, e1 = io[j], io[j + 1], eo[j], eo[j + 1]
             name = packed.names[j]
@@ -412,7 +414,7 @@ class HierarchicalSolver:
                 continue
             results.append(LevelResult(name, st, np.maximum(own, 0.0), w_all[e0:e1].copy(), own >= -feas,
                                        int(ranks[j]), int(zdims[j]), iterations, solves,
-                                       float(times[j]), message))
+                                       float(times[j]), message, float(residuals[j])))
         if all(r.status.solved for r in results):
             self._last_y = y.copy()
         return HierarchySolution(y=y, levels=results, time_s=time.perf_counter() - start,

@@ -60,13 +60,23 @@ def _ptr(typingctx, arr):
 
 @nb.njit(cache=True, nogil=True)
 def weigh_rows(M, m, weight, out_M, out_m):
-    """``out_M = diag(weight) M``, ``out_m = weight * m`` (the V/W of Eq. 5), row by row."""
+    """``out_M = diag(weight) M``, ``out_m = weight * m`` (the V/W of Eq. 5), row by row.
+
+    Returns the first row holding NaN or inf, or -1 when every entry is finite.
+    """
     rows, cols = M.shape
+    bad = -1
     for i in range(rows):
         w = weight[i]
-        out_m[i] = w * m[i]
+        acc = w * m[i]
+        out_m[i] = acc
         for j in range(cols):
-            out_M[i, j] = w * M[i, j]
+            x = w * M[i, j]
+            out_M[i, j] = x
+            acc += x
+        if bad < 0 and not np.isfinite(acc):
+            bad = i
+    return bad
 
 
 @nb.njit(cache=True, nogil=True)
@@ -291,6 +301,18 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
     return levels
 
 
+@nb.njit(cache=True, nogil=True)
+def level_residuals(own_all, w_all, ineq_offsets, eq_offsets, last, out):
+    """``out[k] = max(|B̄ y + b̄|, max(Ā y + ā, 0))`` of each level k < last."""
+    for k in range(last):
+        r = 0.0
+        for i in range(eq_offsets[k], eq_offsets[k + 1]):
+            r = max(r, abs(w_all[i]))
+        for i in range(ineq_offsets[k], ineq_offsets[k + 1]):
+            r = max(r, own_all[i])
+        out[k] = r
+
+
 class Workspace:
     """Buffers of the kernels for problems of ``n`` variables and at most ``rows`` rows per level."""
 
@@ -310,13 +332,14 @@ class Workspace:
 
     def scratch(self, levels: int, inequalities: int, equalities: int) -> tuple:
         """Per-solve buffers (reused while the sizes stay): carried residuals, ``Ā y + ā`` and
-        ``B̄ y + b̄`` per row, and per level status, rank, nullspace dimension and time."""
+        ``B̄ y + b̄`` per row, and per level status, rank, nullspace dimension, time and largest
+        residual."""
         key = (levels, inequalities, equalities)
         if self._scratch_key != key:
             self._scratch_key = key
             self._scratch = (np.zeros(inequalities), np.zeros(inequalities), np.zeros(equalities),
                              np.zeros(levels, dtype=np.int64), np.zeros(levels, dtype=np.int64),
-                             np.zeros(levels, dtype=np.int64), np.zeros(levels))
+                             np.zeros(levels, dtype=np.int64), np.zeros(levels), np.zeros(levels))
         return self._scratch
 
     def basis(self) -> np.ndarray:
@@ -366,5 +389,6 @@ def warm_up() -> float:
                np.zeros(2, dtype=np.int64), np.zeros(1), np.zeros(2), ws.qflat, ws.Rk,
                ws.cperm, ws.qp_rank, ws.work, ws.ints, ws.jpvt, ws.tau)
     least_squares_rt(np.array([[1.0, 0.0], [0.0, 0.0]]), 1, 2, np.ones(2), np.zeros(2))
+    level_residuals(np.zeros(1), np.zeros(2), offsets_a, offsets_b, 2, np.zeros(2))
     _WARM_S = time.perf_counter() - start
     return _WARM_S

@@ -163,6 +163,15 @@ class Level:
             object.__setattr__(level, key, value)
         return level
 
+    @classmethod
+    def _view(cls, A: np.ndarray, a: np.ndarray, B: np.ndarray, b: np.ndarray, name: str) -> Level:
+        """A level over arrays the caller guarantees (shapes, dtype, finite): no checks."""
+        level = object.__new__(cls)
+        for key, value in (("A", A), ("a", a), ("B", B), ("b", b), ("V", None), ("W", None),
+                           ("name", name), ("n", int(A.shape[1]))):
+            object.__setattr__(level, key, value)
+        return level
+
     @property
     def num_inequalities(self) -> int:
         """Number of inequality rows m."""

@@ -29,12 +29,11 @@ class LevelStatus(enum.Enum):
     @property
     def solved(self) -> bool:
         """True when the level's rows were optimised (or evaluated) at the returned y."""
-        return self in (
-            LevelStatus.OPTIMAL_LEAST_SQUARES,
-            LevelStatus.OPTIMAL_QP,
-            LevelStatus.NO_FREEDOM,
-            LevelStatus.EMPTY,
-        )
+        return self in _SOLVED
+
+
+_SOLVED = frozenset({LevelStatus.OPTIMAL_LEAST_SQUARES, LevelStatus.OPTIMAL_QP,
+                     LevelStatus.NO_FREEDOM, LevelStatus.EMPTY})
 
 
 @dataclass
@@ -66,6 +65,8 @@ class LevelResult:
     qp_solves: int = 0
     time_s: float = 0.0
     message: str = ""
+    #: ``max(|w|, v)`` when the producer computed it already (see :attr:`max_residual`)
+    residual: float | None = None
 
     @property
     def cost(self) -> float:
@@ -75,6 +76,8 @@ class LevelResult:
     @property
     def max_residual(self) -> float:
         """Largest slack of the level, ``max(|w|, v)`` (0 when it holds exactly)."""
+        if self.residual is not None:
+            return self.residual
         return max(float(np.abs(self.w).max(initial=0.0)), float(self.v.max(initial=0.0)))
 
 

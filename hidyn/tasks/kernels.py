@@ -51,6 +51,21 @@ def torque_limit_rows(M, h, J, frames, cols, joints, upper, bound, A, a):
 
 
 @nb.njit(cache=True, nogil=True)
+def eq14_torques(M, h, J, frames, cols, y, out):
+    """Eq. 14: ``tau = M_u qdd + h_u - sum_c J_{c,u}^T lambda_c`` for a reduced-layout y."""
+    nv = M.shape[0]
+    for j in range(6, nv):
+        acc = h[j]
+        for col in range(nv):
+            acc += M[j, col] * y[col]
+        for k in range(frames.shape[0]):
+            f, c0 = frames[k], cols[k]
+            for r in range(6):
+                acc -= J[f, r, j] * y[c0 + r]
+        out[j - 6] = acc
+
+
+@nb.njit(cache=True, nogil=True)
 def contact_rows(J, drift, vel, frames, D, B, b):
     """Eq. 2 with damping: ``J_c qdd + J̇_c v + D ⊙ J_c v`` (6 rows per contact)."""
     nv = J.shape[2]
@@ -152,6 +167,7 @@ def warm_up() -> float:
     torque_limit_rows(M, h, J, frames, cols, np.array([0, 1, 0, 1], dtype=np.int64), 2,
                       np.zeros(4), A, a)
     contact_rows(J, drift, vel, frames, np.zeros(6), B, b)
+    eq14_torques(M, h, J, frames, cols, np.zeros(nv + 6), np.zeros(na))
     sole_rows(np.zeros((1, 4, 6)), np.zeros((1, 6, 6)), frames, cols, A)
     joint_acceleration_rows(np.zeros(na), np.zeros(na), -np.ones(na), np.ones(na), 0.1,
                             np.ones(na), a)

@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hidyn.errors import ConfigurationError, InputShapeError
+from hidyn.tasks import kernels
 
 if TYPE_CHECKING:
     from hidyn.model.state import RobotState
@@ -77,6 +78,7 @@ class VariableLayout:
         }
         #: ``((contact, slice of its wrench in y), ...)`` in the order of ``active_contacts``
         self.contact_slices: tuple[tuple[str, slice], ...] = tuple(self._contact_slices.items())
+        self._torque_index: tuple | None = None  # (state, frames, cols) for the Eq. 14 kernel
         if formulation == "full":
             self.tau: slice | None = slice(self.nv + self.n_lambda, 2 * self.nv - 6 + self.n_lambda)
             self.n: int = 2 * self.nv - 6 + self.n_lambda
@@ -149,9 +151,14 @@ class VariableLayout:
         y = self._check_y(y)
         if self.tau is not None:
             return y[self.tau].copy()
-        tau = state.M[6:, :] @ y[self.qdd] + state.h[6:]
-        for c, s in self._contact_slices.items():
-            tau -= state.frame_jacobian(c)[:, 6:].T @ y[s]
+        index = self._torque_index
+        if index is None or index[0] is not state:
+            frames = np.array([state.contact_index(c) for c in self.active_contacts], dtype=np.int64)
+            cols = np.array([s.start for _c, s in self.contact_slices], dtype=np.int64)
+            index = self._torque_index = (state, frames, cols)
+        tau = np.empty(self.na)
+        kernels.eq14_torques(state.M, state.h, state.stacked[0], index[1], index[2],
+                             np.ascontiguousarray(y), tau)
         return tau
 
     def compose(
