@@ -7,9 +7,12 @@ its optimal slack, ``Ā_j y + ā_j <= v*_j`` (Eq. 9). Since the objective is str
 inequalities, so the next nullspace basis is ``Z_r = Z_{r-1} N_r`` with ``N_r`` a basis of the
 kernel of ``B̄_r Z_{r-1}`` (an incremental update: only the small projected matrix is decomposed).
 
-What makes it fast in Python:
-  * one rank-revealing QR (LAPACK ``dgeqp3`` + ``dorgqr``, called directly) per level gives the
-    least-squares step, the rank and the next nullspace basis at once;
+What makes it fast:
+  * the least-squares path is compiled (:mod:`hidyn.hqp.kernels`, numba): one call runs every
+    level until one needs a QP; per level one rank-revealing QR (LAPACK ``dgeqp3`` +
+    ``dorgqr``) gives the least-squares step, the rank and the next nullspace basis at once;
+    the QP data of a level (Eqs. 10-11) is built by compiled kernels too, and only the QP
+    itself is a call into the back-end (DAQP);
   * a level whose least-squares step already satisfies every carried and own inequality is
     optimal without any QP (the common case inside a balance controller);
   * otherwise the QP carries slack variables only for the rows that need one: rows violated at
@@ -30,7 +33,6 @@ import time
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.linalg import lapack
 
 from hidyn.errors import BackendNotAvailableError, ConfigurationError, InputShapeError, SolverError
 from hidyn.hqp import kernels as _kernels
@@ -101,20 +103,6 @@ class PackedLevels:
                            self.names[k])
 
 
-def _least_squares_rt(Rk: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """Solve ``min || Rk^T s - rhs ||`` for an upper-trapezoidal (rank, p) Rk of full row rank."""
-    rank, p = Rk.shape
-    if rank == p:
-        s, info = lapack.dtrtrs(Rk, rhs, lower=0, trans=1)
-    else:
-        _lqr, s, info = lapack.dgels(np.asfortranarray(Rk.T), rhs)
-        s = s[:rank]
-    if info != 0:
-        raise SolverError(f"LAPACK least-squares solve failed (info={info})")
-    return s
-
-
-_STRICT_LOWER: dict[tuple[int, int], np.ndarray] = {}
 _ACCEPTS: dict[tuple[type, str], bool] = {}
 
 
@@ -126,42 +114,6 @@ def _accepts(backend, keyword: str) -> bool:
         _ACCEPTS[key] = keyword in params or any(
             p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
     return _ACCEPTS[key]
-
-
-_dgeqp3 = lapack.dgeqp3
-_dorgqr = lapack.dorgqr
-
-
-def _kernel(M: np.ndarray, rank_tol: float):
-    """Rank-revealing QR of M^T (M is (p, z)): ``M^T Π = Q R``.
-
-    Returns (rank, Q (z, z) or None when rank = 0, R[:rank] upper trapezoidal (rank, p), the
-    permutation Π as indices).
-    """
-    p, z = M.shape
-    qr, jpvt, tau, _work, info = _dgeqp3(M.T if M.flags.c_contiguous else np.asfortranarray(M.T))
-    if info != 0:
-        raise SolverError(f"LAPACK dgeqp3 failed (info={info})")
-    diag = np.abs(qr.diagonal())
-    if diag.shape[0] == 0 or diag[0] <= 1e-300:
-        return 0, None, None, None
-    rank = int(np.count_nonzero(diag > rank_tol * max(diag[0], 1.0)))
-    Rk = qr[:rank].copy()
-    if rank > 1:
-        key = (rank, p)
-        mask = _STRICT_LOWER.get(key)
-        if mask is None:
-            mask = _STRICT_LOWER[key] = np.tril(np.ones((rank, p), dtype=bool), -1)
-        Rk[mask] = 0.0
-    if p < z:
-        qfull = np.zeros((z, z), order="F")
-        qfull[:, :p] = qr
-    else:
-        qfull = qr[:, :z].copy(order="F") if p > z else qr
-    Q, _work, info = _dorgqr(qfull, tau, overwrite_a=1)
-    if info != 0:
-        raise SolverError(f"LAPACK dorgqr failed (info={info})")
-    return rank, Q, Rk, jpvt - 1
 
 
 class HierarchicalSolver:
@@ -440,32 +392,19 @@ class HierarchicalSolver:
         N_fixed is a basis (in t) of the kernel of the rows with positive multipliers.
         """
         m = level.num_inequalities
-        G_c = A_c @ ZQ if A_c.shape[0] else np.zeros((0, z))
-        if G_c.shape[0]:
-            # carried rows that the remaining freedom cannot change (e.g. a conflicting pair
-            # fixed above, now ~1e-17 rows) hold at u = 0 already: leave them out of the QP
-            movable = np.abs(G_c).max(axis=1) > 1e-12 * (1.0 + np.abs(A_c).max(axis=1))
-            if not movable.all():
-                G_c, r_c = G_c[movable], r_c[movable]
-        mc = G_c.shape[0]
-        G_o = level.A @ ZQ if m else np.zeros((0, z))
-        rows = mc + m
         warm = self._warm.get(index)
+        slack = np.zeros(m, dtype=bool)
+        Rk_c = np.ascontiguousarray(Rk) if rank else np.zeros((0, level.num_equalities))
+        cperm_c = cperm if rank else np.zeros(level.num_equalities)
+        G_u, upper, Hs, fs, mc = _kernels.qp_prepare(
+            np.ascontiguousarray(ZQ), A_c, r_c, level.A, own0, rank, Rk_c, cperm_c,
+            self.feasibility_tol, slack)
         if warm is not None and warm[0] == (mc, m):
-            warm_active, slack = warm[1], warm[2].copy()
+            warm_active = warm[1]
+            slack |= warm[2]
         else:
-            warm_active, slack = None, np.zeros(m, dtype=bool)
-        if m:
-            # rows violated where the level would like to go (the least-squares point) need slack
-            ls_u = np.zeros(z)
-            if rank:
-                ls_u[:rank] = _least_squares_rt(Rk, -cperm)
-            slack |= (own0 + G_o @ ls_u) > self.feasibility_tol
-        Hs = Rk @ Rk.T if rank else None
-        fs = Rk @ cperm if rank else None
+            warm_active = None
         scale_H = max(1.0, float(Hs.diagonal().max())) if rank else 1.0
-        upper = np.concatenate((-r_c, -own0))
-        G_u = np.vstack((G_c, G_o)) if mc and m else (G_c if mc else G_o)
         iterations = solves = 0
         last = ""
         backend = self.backend
@@ -475,20 +414,8 @@ class HierarchicalSolver:
         for _round in range(_MAX_SLACK_ROUNDS + 4):
             if _round == _MAX_SLACK_ROUNDS:
                 slack[:] = True  # the slack set did not settle: take the fully slackened QP
-            idx = np.flatnonzero(slack)
-            ns = idx.shape[0]
-            nx = z + ns
             regularized = None  # a regularised optimum stands in only for this round's QP
-            H = np.zeros((nx, nx))
-            f = np.zeros(nx)
-            if rank:
-                H[:rank, :rank] = Hs
-                f[:rank] = fs
-            diag = np.arange(z, nx)
-            H[diag, diag] = 1.0
-            G = np.zeros((rows, nx))
-            G[:, :z] = G_u
-            G[mc + idx, z + np.arange(ns)] = -1.0
+            H, f, G = _kernels.qp_matrices(G_u, Hs, fs, slack, z, mc)
             singular = rank < z
             if singular and warm_active is None and not guessed:
                 guessed = True
@@ -543,9 +470,9 @@ class HierarchicalSolver:
                 N_fixed, rank_fixed = None, 0
                 scale = 1.0 + float(np.abs(upper).max(initial=0.0)) + float(np.abs(f).max(initial=0.0))
                 if gradient > self.fix_tol * scale and fixed.any() and rank < z:
-                    rank_fixed, Qf, _R, _piv = _kernel(np.ascontiguousarray(G_u[fixed, rank:]), self.rank_tol)
+                    rank_fixed, N = _kernels.fixed_rows_kernel(G_u, fixed, rank, self.rank_tol)
                     if rank_fixed:
-                        N_fixed = Qf[:, rank_fixed:]  # type: ignore[index]
+                        N_fixed = N
                 return result.x[:z], iterations, solves, "", N_fixed, rank_fixed
             slack |= need
             warm_active = result.multipliers > self.dual_tol

@@ -313,6 +313,120 @@ def level_residuals(own_all, w_all, ineq_offsets, eq_offsets, last, out):
         out[k] = r
 
 
+@nb.njit(cache=True, nogil=True)
+def qp_prepare(ZQ, A_c, r_c, A_own, own0, rank, Rk, cperm, feas, slack):
+    """The data of a level's QP (Eqs. 10-11) in the coordinates u of ``Z Q``.
+
+    Carried rows ``A_c`` that the remaining freedom cannot move (``|A_c Z Q| ~ 0``: they hold at
+    u = 0 already) are left out. Own rows violated at the least-squares point are marked in
+    ``slack`` (in place). Returns ``(G_u, upper, Hs, fs, mc)``: the rows ``G_u u <= upper``
+    (carried first, then own), ``Hs = Rk Rk^T``, ``fs = Rk c[Π]`` and the number of carried rows
+    kept.
+    """
+    z = ZQ.shape[1]
+    m = A_own.shape[0]
+    mc0 = A_c.shape[0]
+    G_c = A_c @ ZQ if mc0 else np.zeros((0, z))
+    keep = np.zeros(mc0, dtype=np.bool_)
+    mc = 0
+    for i in range(mc0):
+        g = 0.0
+        for j in range(z):
+            g = max(g, abs(G_c[i, j]))
+        a = 0.0
+        for j in range(A_c.shape[1]):
+            a = max(a, abs(A_c[i, j]))
+        if g > 1e-12 * (1.0 + a):
+            keep[i] = True
+            mc += 1
+    G_u = np.empty((mc + m, z))
+    upper = np.empty(mc + m)
+    r = 0
+    for i in range(mc0):
+        if keep[i]:
+            G_u[r] = G_c[i]
+            upper[r] = -r_c[i]
+            r += 1
+    if m:
+        G_o = A_own @ ZQ
+        G_u[mc:] = G_o
+        upper[mc:] = -own0
+        ls_u = np.zeros(z)
+        if rank:
+            s = np.empty(rank)
+            least_squares_rt(Rk, rank, Rk.shape[1], -cperm, s)
+            ls_u[:rank] = s
+        at_ls = own0 + G_o @ ls_u
+        for i in range(m):
+            if at_ls[i] > feas:
+                slack[i] = True
+    if rank:
+        Rr = np.ascontiguousarray(Rk[:rank])
+        Hs = Rr @ Rr.T
+        fs = Rr @ cperm
+    else:
+        Hs = np.zeros((0, 0))
+        fs = np.zeros(0)
+    return G_u, upper, Hs, fs, mc
+
+
+@nb.njit(cache=True, nogil=True)
+def qp_matrices(G_u, Hs, fs, slack, z, mc):
+    """``(H, f, G)`` of the QP over ``x = [u (z); v_S]``: ``1/2 ||Rk^T s + c||^2 + 1/2 ||v_S||^2``
+    with a slack variable for every own row marked in ``slack``."""
+    rank = Hs.shape[0]
+    ns = 0
+    for i in range(slack.shape[0]):
+        if slack[i]:
+            ns += 1
+    nx = z + ns
+    H = np.zeros((nx, nx))
+    f = np.zeros(nx)
+    H[:rank, :rank] = Hs
+    f[:rank] = fs
+    for i in range(z, nx):
+        H[i, i] = 1.0
+    rows = G_u.shape[0]
+    G = np.zeros((rows, nx))
+    G[:, :z] = G_u
+    col = z
+    for i in range(slack.shape[0]):
+        if slack[i]:
+            G[mc + i, col] = -1.0
+            col += 1
+    return H, f, G
+
+
+@nb.njit(cache=True, nogil=True)
+def fixed_rows_kernel(G_u, fixed, rank, rank_tol):
+    """Rank and kernel basis (in the coordinates t after the first ``rank``) of the rows of
+    ``G_u`` with positive multipliers: they hold with equality on the level's optimal set."""
+    z = G_u.shape[1]
+    nt = z - rank
+    p = 0
+    for i in range(fixed.shape[0]):
+        if fixed[i]:
+            p += 1
+    BZ = np.empty((p, nt))
+    r = 0
+    for i in range(fixed.shape[0]):
+        if fixed[i]:
+            BZ[r] = G_u[i, rank:]
+            r += 1
+    qflat = np.empty(max(nt * nt, 1))
+    Rk = np.empty((max(nt, 1), max(p, 1)))
+    cperm = np.empty(max(p, 1))
+    work = np.empty(64 * (max(p, nt) + 1))
+    ints = np.empty(6, dtype=np.int32)
+    jpvt = np.empty(max(p, 1), dtype=np.int32)
+    tau = np.empty(max(nt, 1))
+    kr = _pivoted_qr(BZ, qflat, Rk, cperm, np.zeros(max(p, 1)), rank_tol, work, ints, jpvt, tau)
+    if kr <= 0:  # -1 (LAPACK error) is reported as rank 0: no rows fixed, still exact
+        return 0, np.zeros((nt, 0))
+    qT = qflat[: nt * nt].reshape((nt, nt))
+    return kr, np.ascontiguousarray(qT[kr:].T)
+
+
 class Workspace:
     """Buffers of the kernels for problems of ``n`` variables and at most ``rows`` rows per level."""
 
@@ -390,5 +504,10 @@ def warm_up() -> float:
                ws.cperm, ws.qp_rank, ws.work, ws.ints, ws.jpvt, ws.tau)
     least_squares_rt(np.array([[1.0, 0.0], [0.0, 0.0]]), 1, 2, np.ones(2), np.zeros(2))
     level_residuals(np.zeros(1), np.zeros(2), offsets_a, offsets_b, 2, np.zeros(2))
+    slack = np.zeros(1, dtype=np.bool_)
+    G_u, upper, Hs, fs, mc = qp_prepare(np.eye(n), A, np.zeros(1), A, np.zeros(1), 1,
+                                        np.ones((1, 1)), np.ones(1), 1e-9, slack)
+    qp_matrices(G_u, Hs, fs, slack, n, mc)
+    fixed_rows_kernel(G_u, np.ones(G_u.shape[0], dtype=np.bool_), 1, 1e-9)
     _WARM_S = time.perf_counter() - start
     return _WARM_S
