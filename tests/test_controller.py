@@ -7,6 +7,7 @@ frame Jacobians), not through the controller's own RobotState.
 from __future__ import annotations
 
 import functools
+import time
 
 import numpy as np
 import pinocchio as pin
@@ -16,6 +17,7 @@ from hidyn.controller.controller import Controller
 from hidyn.controller.stacks import STACKS, build_stack
 from hidyn.hqp.solution import LevelStatus
 from hidyn.model.robots import load_robot
+from hidyn.tasks import ForceRegularizer, PostureTask
 
 ROBOTS = ["sarcos-lower-body", "talos-legs", "g1"]
 FORMULATIONS = ["reduced", "full"]
@@ -339,3 +341,61 @@ def test_unknown_contact_is_refused_with_the_valid_ones():
     with pytest.raises(ConfigurationError, match="left_hand.*left_foot"):
         controller.set_active_contacts(("left_hand",))
     assert controller.active_contacts == ("left_foot", "right_foot")
+
+
+class _Clock:
+    """A fake ``time.perf_counter`` that only advances when a slow task runs."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+class _SlowPosture(PostureTask):
+    """A posture task that takes ``cost`` seconds of the fake clock to write its rows."""
+
+    def __init__(self, q_ref, clock: _Clock, cost: float) -> None:
+        super().__init__(q_ref, name="slow_posture")
+        self.clock, self.cost = clock, cost
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None):
+        self.clock.now += self.cost
+        super().write_rows(state, layout, B, b, A, a, prepared)
+
+
+class _CountingRegularizer(ForceRegularizer):
+    def __init__(self) -> None:
+        super().__init__()
+        self.writes = 0
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None):
+        self.writes += 1
+        super().write_rows(state, layout, B, b, A, a, prepared)
+
+
+def test_time_budget_bounds_row_assembly(monkeypatch):
+    """The budget counts from the start of the tick and is checked between the levels of the
+    row assembly too: once a slow task has used it up, the levels below are not assembled,
+    nothing further is solved (status DEADLINE), and the controller answers with its defined
+    fallback (the last valid torques)."""
+    r = robot("sarcos-lower-body")
+    q, v = np.asarray(r.reference_q), np.zeros(r.model.nv)
+    clock = _Clock()
+    stack = build_stack("table3-tracking", r)  # 5 levels: physics, contacts, CoM, posture, GRF
+    stack.remove("posture")
+    stack.add(_SlowPosture(q, clock, cost=1.0), 4)
+    stack.remove("force_regularizer")
+    counting = stack.add(_CountingRegularizer(), 5)
+    controller = Controller(r, stack, time_budget_s=0.5)
+    monkeypatch.setattr(time, "perf_counter", clock)
+    controller.time_budget_s = None
+    good = controller.step(q, v)
+    assert good.mode == "ok" and counting.writes == 1
+    controller.time_budget_s = 0.5
+    out = controller.step(q, v)
+    assert counting.writes == 1  # level 5 was not assembled after the slow level 4
+    assert [lv.status for lv in out.solution.levels] == [LevelStatus.DEADLINE] * 5
+    assert out.mode == "hold" and "deadline" in out.message
+    np.testing.assert_array_equal(out.tau, good.tau)
