@@ -39,7 +39,17 @@ from hidyn.errors import (
     NonFiniteInputError,
 )
 
-__all__ = ["RobotState", "symmetrize_upper"]
+__all__ = ["RobotState", "symmetrize_upper", "wrench_rotation"]
+
+
+@nb.njit(cache=True, nogil=True)
+def wrench_rotation(R, out):
+    """``out = blockdiag(R^T, R^T)`` (6, 6): an LWA wrench ``[f; m]`` to the frame of R."""
+    for i in range(3):
+        for j in range(3):
+            x = R[j, i]
+            out[i, j] = x
+            out[3 + i, 3 + j] = x
 
 
 @nb.njit(cache=True, nogil=True)
@@ -155,8 +165,10 @@ class RobotState:
         self._data_nle = self.data.nle
         self._data_Jcom = self.data.Jcom
         self._data_Ag = self.data.Ag
+        self._data_com = self.data.com[0]
         # blockdiag(R^T, R^T) per contact frame: LWA wrench [f; m] -> sole-frame wrench
         symmetrize_upper(self._M, self._M)  # compiled (or loaded) here, not in update()
+        wrench_rotation(np.eye(3), np.zeros((6, 6)))
         self._n_contact_frames = len(set(contacts.values()))
         self._W_all = np.zeros((self._n_contact_frames, 6, 6))
         self._wrench_rotation = {f: self._W_all[i] for i, f in enumerate(frame_names)
@@ -223,9 +235,9 @@ class RobotState:
         np.copyto(self._h, self._data_nle)
         np.copyto(self._Jcom, self._data_Jcom)
         np.copyto(self._Ag, self._data_Ag)
-        np.copyto(self._hg, data.hg.vector)
-        np.copyto(self._com, data.com[0])
-        np.copyto(self._vcom, data.vcom[0])
+        np.dot(self._Ag, v, out=self._hg)  # h_G = H_G v (Eq. 16), as Pinocchio's data.hg
+        np.copyto(self._com, self._data_com)
+        np.divide(self._hg[:3], self.mass, out=self._vcom)  # m ẋ_G = h_lin
         # Second-order kinematics at qdd = 0 (computeAllTerms leaves gravity in data.a) and the
         # momentum rate at qdd = 0, which is Ḣ_G v (Eq. 18).
         pin.computeCentroidalMomentumTimeVariation(model, data, q, v, self._a0)
@@ -243,9 +255,7 @@ class RobotState:
             np.dot(J, v, out=self._vel[name])
             rot = self._wrench_rotation.get(name)
             if rot is not None:
-                Rt = oMf.rotation.T
-                rot[:3, :3] = Rt
-                rot[3:, 3:] = Rt
+                wrench_rotation(oMf.rotation, rot)
         self._updated = True
         self._ticks += 1
 
