@@ -340,8 +340,11 @@ class HierarchicalSolver:
         if not np.isfinite(y).all():  # pragma: no cover - guarded by input checks
             raise SolverError("the cascade produced a non-finite solution")
         results: list[LevelResult] = []
-        feas = self.feasibility_tol
         _kernels.level_residuals(own_all, w_all, io, eo, last, residuals)
+        # this solve's own arrays (the scratch buffers are reused); levels take views of them
+        v_out = np.maximum(own_all, 0.0)
+        w_out = w_all.copy()
+        active_out = own_all >= -self.feasibility_tol
         for j in range(K):
             i0, i1, e0, e1 = io[j], io[j + 1], eo[j], eo[j + 1]
             name = packed.names[j]
@@ -354,7 +357,6 @@ class HierarchicalSolver:
                     res = self._unsolved(packed.level(j), stopped or LevelStatus.NOT_SOLVED, y)
                 results.append(res)
                 continue
-            own = own_all[i0:i1]
             code = status[j]
             if outcome[j] is not None:
                 st, iterations, solves, message = outcome[j]
@@ -364,7 +366,7 @@ class HierarchicalSolver:
                 results.append(LevelResult(name, st, np.zeros(0), np.zeros(0), np.zeros(0, bool),
                                            0, int(zdims[j])))
                 continue
-            results.append(LevelResult(name, st, np.maximum(own, 0.0), w_all[e0:e1].copy(), own >= -feas,
+            results.append(LevelResult(name, st, v_out[i0:i1], w_out[e0:e1], active_out[i0:i1],
                                        int(ranks[j]), int(zdims[j]), iterations, solves,
                                        float(times[j]), message, float(residuals[j])))
         if all(r.status.solved for r in results):

@@ -20,7 +20,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hidyn.errors import ConfigurationError
-from hidyn.tasks.base import Blocks, Task, active_contacts, check_gain, check_vector
+from hidyn.tasks import kernels
+from hidyn.tasks.base import (
+    Blocks,
+    Task,
+    active_contacts,
+    check_gain,
+    check_vector,
+    contact_columns,
+)
 
 if TYPE_CHECKING:
     from hidyn.model.state import RobotState
@@ -131,21 +139,27 @@ class ForceRegularizer(Task):
         return int(sum(np.count_nonzero(self._weights_of(c)) for c in contacts)), 0
 
     def prepare_rows(self, state, layout, B, b, A, a):
-        # (contact, slice in y, row range, component selection scaled by the weights)
-        planned = []
+        # per contact: the components kept, scaled by their weights, and the row range
+        contacts = active_contacts(self._contacts, layout)
+        select = np.zeros((len(contacts), 6, 6))
+        counts = np.zeros(len(contacts), dtype=np.int64)
+        ranges = []
         r = 0
-        for c in active_contacts(self._contacts, layout):
+        for k, c in enumerate(contacts):
             w = self._weights_of(c)
-            select = np.diag(w)[w > 0]
-            rows = slice(r, r + select.shape[0])
-            planned.append((c, layout.contact_slice(c), rows, select))
-            r = rows.stop
-        return planned
+            rows = np.diag(w)[w > 0]
+            select[k, : rows.shape[0]] = rows
+            counts[k] = rows.shape[0]
+            ranges.append((c, slice(r, r + rows.shape[0])))
+            r += rows.shape[0]
+        return (select, counts, *contact_columns(state, contacts, layout), ranges)
 
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
-        for c, s, rows, select in prepared:
-            np.matmul(select, state.wrench_to_sole(c), out=B[rows, s])
-            target = None if c in self._unloading else self._targets.get(c)
+        select, counts, frames, cols, ranges = prepared
+        kernels.selected_rotated_rows(select, counts, state.stacked[3], frames, cols, B)
+        targets = self._targets
+        for c, rows in ranges:
+            target = None if (not targets or c in self._unloading) else targets.get(c)
             if target is None:
                 b[rows] = 0.0
             else:

@@ -106,6 +106,29 @@ def joint_acceleration_rows(q, v, q_min, q_max, horizon, a_abs, a):
 
 
 @nb.njit(cache=True, nogil=True)
+def posture_reference(e, P, D, v_ref, v, a_ref, out):
+    """``qdd_ref = P ⊙ e + D ⊙ (v_ref - v) + a_ref`` over the whole tangent space."""
+    for i in range(e.shape[0]):
+        out[i] = P[i] * e[i] + D[i] * (v_ref[i] - v[i]) + a_ref[i]
+
+
+@nb.njit(cache=True, nogil=True)
+def selected_rotated_rows(select, counts, W, frames, cols, B):
+    """Per contact k the first ``counts[k]`` rows of ``select[k] @ W_c`` on its wrench columns,
+    stacked (the force regulariser: weighted components of the sole-frame wrench)."""
+    r0 = 0
+    for k in range(frames.shape[0]):
+        f, c0 = frames[k], cols[k]
+        for i in range(counts[k]):
+            for j in range(6):
+                acc = 0.0
+                for r in range(6):
+                    acc += select[k, i, r] * W[f, r, j]
+                B[r0 + i, c0 + j] = acc
+        r0 += counts[k]
+
+
+@nb.njit(cache=True, nogil=True)
 def advance_integral(value, gain, error, dt, limit):
     """Clamped integral ``value = clip(value + gain * error * dt, ±limit)`` in place."""
     for i in range(value.shape[0]):
@@ -172,6 +195,10 @@ def warm_up() -> float:
     joint_acceleration_rows(np.zeros(na), np.zeros(na), -np.ones(na), np.ones(na), 0.1,
                             np.ones(na), a)
     advance_integral(np.zeros(3), np.ones(3), np.zeros(3), 1e-3, 1.0)
+    posture_reference(np.zeros(nv), np.ones(nv), np.ones(nv), np.zeros(nv), np.zeros(nv),
+                      np.zeros(nv), np.zeros(nv))
+    selected_rotated_rows(np.zeros((1, 6, 6)), np.full(1, 6, dtype=np.int64), np.zeros((1, 6, 6)),
+                          frames, cols, np.zeros((6, nv + 6)))
     three, six = np.zeros(3), np.zeros(6)
     momentum_rate_reference(six, six, six, six, three, three, 1.0, three, three, np.zeros(3), 1.0,
                             1e-3, np.zeros(6))

@@ -516,6 +516,7 @@ class PostureTask(Task):
     @P.setter
     def P(self, value: float | ArrayLike) -> None:
         self._P = check_gain(self.name, "P", value, self.na)
+        self._gains = None
 
     @property
     def D(self) -> NDArray[np.float64]:
@@ -525,6 +526,7 @@ class PostureTask(Task):
     @D.setter
     def D(self, value: float | ArrayLike) -> None:
         self._D = check_gain(self.name, "D", value, self.na)
+        self._gains = None
 
     @property
     def base_P(self) -> NDArray[np.float64]:
@@ -534,6 +536,7 @@ class PostureTask(Task):
     @base_P.setter
     def base_P(self, value: float | ArrayLike) -> None:
         self._base_P = check_gain(self.name, "base_P", value, 6)
+        self._gains = None
 
     @property
     def base_D(self) -> NDArray[np.float64]:
@@ -543,6 +546,7 @@ class PostureTask(Task):
     @base_D.setter
     def base_D(self, value: float | ArrayLike) -> None:
         self._base_D = check_gain(self.name, "base_D", value, 6)
+        self._gains = None
 
     def reference(self, state: RobotState) -> NDArray[np.float64]:
         """Reference acceleration ``(nv,)`` [m/s², rad/s²]."""
@@ -551,9 +555,13 @@ class PostureTask(Task):
                 f"task {self.name!r}: q_ref has size {self._q_ref.shape[0]}, the robot nq={state.nq}"
             )
         e = state.configuration_error(self._q_ref)
-        P = np.concatenate([self._base_P, self._P])
-        D = np.concatenate([self._base_D, self._D])
-        return P * e + D * (self._v_ref - state.v) + self._a_ref
+        if self._gains is None:  # [base; joints], rebuilt after a gain change
+            self._gains = (np.concatenate([self._base_P, self._P]),
+                           np.concatenate([self._base_D, self._D]))
+        out = np.empty(state.nv)
+        kernels.posture_reference(e, self._gains[0], self._gains[1], self._v_ref, state.v,
+                                  self._a_ref, out)
+        return out
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
         qdd_ref = self.reference(state)
