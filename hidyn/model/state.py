@@ -167,8 +167,9 @@ class RobotState:
         self._data_Ag = self.data.Ag
         self._data_com = self.data.com[0]
         # blockdiag(R^T, R^T) per contact frame: LWA wrench [f; m] -> sole-frame wrench
-        symmetrize_upper(self._M, self._M)  # compiled (or loaded) here, not in update()
-        wrench_rotation(np.eye(3), np.zeros((6, 6)))
+        # compiled (or loaded) here for the very array types update() passes, not in update()
+        symmetrize_upper(self._data_M, self._M)
+        wrench_rotation(pin.SE3.Identity().rotation, np.zeros((6, 6)))
         self._n_contact_frames = len(set(contacts.values()))
         self._W_all = np.zeros((self._n_contact_frames, 6, 6))
         self._wrench_rotation = {f: self._W_all[i] for i, f in enumerate(frame_names)
