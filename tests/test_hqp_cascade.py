@@ -262,7 +262,8 @@ def _tick_levels(rng: np.random.Generator, n: int, t: float) -> list[Level]:
 def test_warm_started_repeated_solves_equal_cold_solves(backend):
     n = 6
     rng = np.random.default_rng(0)
-    solver = HierarchicalSolver(n, backend=backend)
+    # the warm QP path against the default (pinned steps first, cold)
+    solver = HierarchicalSolver(n, backend=backend, pinned_steps=False)
     tol = 10 * QP_EXACT[backend]
     used_qp = False
     for tick in range(30):
@@ -356,7 +357,8 @@ def test_table3_shaped_hierarchy_matches_reference(seed, backend):
     # 32 - 6 after level 1; strongly active bounds may shrink the nullspace further below
     assert dims[0] == 26 and dims == sorted(dims, reverse=True) and dims[-1] == 0, dims
     assert sol.levels[4].status is LevelStatus.NO_FREEDOM
-    assert any(lv.status is LevelStatus.OPTIMAL_QP for lv in sol.levels), "bounds should bind"
+    assert any(lv.status in (LevelStatus.OPTIMAL_QP, LevelStatus.OPTIMAL_PINNED)
+               for lv in sol.levels), "bounds should bind"
     for k, lv in enumerate(levels):
         assert sol.levels[k].cost == pytest.approx(ref.levels[k].cost, rel=1e-5, abs=1e-6)
 
@@ -399,7 +401,7 @@ def test_long_slack_chain_is_solved(backend):
 
 
 def test_warm_start_survives_rows_moving_between_levels():
-    solver = HierarchicalSolver(2)
+    solver = HierarchicalSolver(2, pinned_steps=False)  # the QP path's warm start
     low1 = Level(A=[[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]], a=[1.0, 1.0, -7.0],
                  B=[[1.0, 0.0]], b=[0.0], name="low")  # y0 <= -1 twice, y1 <= 7, wants y0 = 0
     top1 = Level(A=[[1.0, 0.0], [0.0, 1.0]], a=[-5.0, -5.0], name="top")
@@ -424,3 +426,21 @@ def test_proxqp_level_below_a_slackened_pair():
     np.testing.assert_allclose(sol.y, [0.35, 0.15], atol=1e-6)
     np.testing.assert_allclose(sol.levels[0].v, [0.5, 0.5, 0.0], atol=1e-6)
     np.testing.assert_allclose(sol.levels[1].w, [-0.8], atol=1e-6)
+
+
+def test_a_zero_cost_level_whose_step_breaks_a_carried_row_is_pinned_without_a_qp():
+    """y0 + y1 = 2 below y0 <= 0.5: the least-squares step (1, 1) breaks the bound; held at it,
+    (0.5, 1.5) meets the equality exactly, the optimum (cost 0) without a QP."""
+    top = Level(A=[[1.0, 0.0]], a=[-0.5], name="y0 <= 0.5")
+    low = Level(B=[[1.0, 1.0]], b=[-2.0], name="y0 + y1 = 2")
+    sol = solve_hierarchy([top, low], 2)
+    assert sol.levels[1].status is LevelStatus.OPTIMAL_PINNED and sol.levels[1].qp_solves == 0
+    np.testing.assert_allclose(sol.y, [0.5, 1.5], atol=1e-12)
+    np.testing.assert_allclose(sol.levels[1].w, [0.0], atol=1e-12)
+    assert sol.levels[1].nullspace_dim == 1  # the bound is not held for lower levels
+    qp = HierarchicalSolver(2, pinned_steps=False).solve([top, low])
+    assert qp.levels[1].status is LevelStatus.OPTIMAL_QP
+    np.testing.assert_allclose(qp.levels[1].w, [0.0], atol=1e-9)
+    # a level that keeps a residual goes to the QP
+    low3 = Level(B=[[1.0, 0.0]], b=[-2.0], name="y0 = 2")
+    assert solve_hierarchy([top, low3], 2).levels[1].status is LevelStatus.OPTIMAL_QP

@@ -146,8 +146,8 @@ def build_levels(n: int, specs, seed: int, integer: bool) -> list[Level]:
     return levels
 
 
-def _solve(levels, n, backend="daqp"):
-    sol = solve_hierarchy(levels, n, backend=backend)
+def _solve(levels, n, backend="daqp", **options):
+    sol = solve_hierarchy(levels, n, backend=backend, **options)
     assert sol.ok, sol.summary()
     assert np.isfinite(sol.y).all()
     return sol
@@ -212,7 +212,7 @@ def test_appending_a_lower_level_never_changes_higher_levels(case, data):
 def test_all_backends_agree(case):
     n, levels, _specs = case
     tol = tolerance(levels, n)
-    sols = {be: _solve(levels, n, be) for be in BACKENDS}
+    sols = {be: _solve(levels, n, be, pinned_steps=False) for be in BACKENDS}  # every QP
     base = sols["daqp"]
     for be, sol in sols.items():
         for j, (a, b) in enumerate(zip(sol.levels, base.levels)):
@@ -238,6 +238,19 @@ def test_equality_only_stacks_match_pseudo_inverse_projection(case):
         else:
             # y is not unique, but the cascade (like the pinv recursion) takes minimum-norm steps
             np.testing.assert_allclose(sol.y, ref.y, atol=tol, err_msg=f"{backend}: min-norm y")
+
+
+@settings(CI, max_examples=150 * _SCALE)
+@given(hierarchies())
+def test_pinned_steps_agree_with_qps(case):
+    """Levels taken by a pinned least-squares step have the (w, v) of their QP."""
+    n, levels, _specs = case
+    tol = tolerance(levels, n)
+    pinned = _solve(levels, n)
+    qps = _solve(levels, n, pinned_steps=False)
+    for k, (a, b) in enumerate(zip(pinned.levels, qps.levels)):
+        np.testing.assert_allclose(a.w, b.w, atol=tol, err_msg=f"level {k} w")
+        np.testing.assert_allclose(a.v, b.v, atol=tol, err_msg=f"level {k} v")
 
 
 @settings(CI, max_examples=120 * _SCALE)

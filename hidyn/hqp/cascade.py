@@ -14,7 +14,10 @@ What makes it fast:
     the QP data of a level (Eqs. 10-11) is built by compiled kernels too, and only the QP
     itself is a call into the back-end (DAQP);
   * a level whose least-squares step already satisfies every carried and own inequality is
-    optimal without any QP (the common case inside a balance controller);
+    optimal without any QP (the common case inside a balance controller); when it breaks some,
+    the step with those rows held at their bounds is tried next, and taken when it breaks
+    nothing else and leaves the level's cost at 0 (the physics level of a standing robot
+    whose last solution sat on a friction, CoP or torque bound): still no QP;
   * otherwise the QP carries slack variables only for the rows that need one: rows violated at
     the least-squares step (or relaxed at the previous tick) get slacks, the others start hard,
     and a hard row whose multiplier comes out positive is given a slack and the QP re-solved.
@@ -42,7 +45,8 @@ from hidyn.hqp.solution import HierarchySolution, LevelResult, LevelStatus
 
 _MAX_SLACK_ROUNDS = 6
 _STATUS = {_kernels.EMPTY: LevelStatus.EMPTY, _kernels.NO_FREEDOM: LevelStatus.NO_FREEDOM,
-           _kernels.LEAST_SQUARES: LevelStatus.OPTIMAL_LEAST_SQUARES}
+           _kernels.LEAST_SQUARES: LevelStatus.OPTIMAL_LEAST_SQUARES,
+           _kernels.PINNED: LevelStatus.OPTIMAL_PINNED}
 
 
 class PackedLevels:
@@ -136,6 +140,10 @@ class HierarchicalSolver:
             solution of the levels above it.
         start_from_previous: start each solve from the previous solution (see ``y_start`` of
             :meth:`solve`); meant for control loops, where problems change little per tick.
+        pinned_steps: when a level's least-squares step breaks inequalities, first try the
+            same step with those rows held at their bounds, and take it without a QP when it
+            breaks nothing else and the level's equalities hold exactly (cost 0: optimal;
+            status OPTIMAL_PINNED); False: always a QP.
         fallback: back-end tried when the main one fails on a level's QP even cold and fully
             slackened (None: no fallback; the default "proxqp" is used when installed).
         **backend_settings: passed to the back-end constructor.
@@ -158,6 +166,7 @@ class HierarchicalSolver:
         strict: bool = False,
         fallback: str | None = "proxqp",
         start_from_previous: bool = False,
+        pinned_steps: bool = True,
         **backend_settings,
     ) -> None:
         if not isinstance(n, (int, np.integer)) or n < 0:
@@ -192,7 +201,9 @@ class HierarchicalSolver:
         #: solver of a process only)
         self.setup_time_s = _kernels.warm_up()
         self._workspace = _kernels.Workspace(self.n, 0)
-        self._tol = np.array([self.rank_tol, self.feasibility_tol])
+        self.pinned_steps = bool(pinned_steps)
+        self._tol = np.array([self.rank_tol, self.feasibility_tol,
+                              1.0 if self.pinned_steps else 0.0])
         self.start_from_previous = bool(start_from_previous)
         self._last_y: np.ndarray | None = None
 

@@ -45,7 +45,7 @@ _dgels = types.ExternalFunction(
     types.void(_CHR_P, _INT_P, _INT_P, _INT_P, _DBL_P, _INT_P, _DBL_P, _INT_P, _DBL_P, _INT_P, _INT_P))
 
 # level status codes written by the kernel (mapped to LevelStatus in cascade.py)
-EMPTY, NO_FREEDOM, LEAST_SQUARES = 1, 2, 3
+EMPTY, NO_FREEDOM, LEAST_SQUARES, PINNED = 1, 2, 3, 4
 
 
 @intrinsic
@@ -163,6 +163,133 @@ def least_squares_rt(Rk, rank, p, rhs, out):
 
 
 @nb.njit(cache=True, nogil=True)
+def _qr_of_rows(M, rank_tol):
+    """Rank-revealing QR of ``M^T`` for a (rows, z) M: ``(rank, Q^T (z, z), R (rank, rows),
+    perm)``; rank -1 when LAPACK fails. M is not modified."""
+    p, z = M.shape
+    if p == 0 or z == 0:
+        return 0, np.eye(z), np.zeros((max(z, 1), max(p, 1))), np.arange(p)
+    BZ = M.copy()
+    qflat = np.empty(max(z * z, 1))
+    Rk = np.zeros((max(z, 1), max(p, 1)))
+    cperm = np.empty(max(p, 1))
+    index = np.arange(p).astype(np.float64)
+    work = np.empty(64 * (max(p, z) + 1))
+    ints = np.empty(6, dtype=np.int32)
+    jpvt = np.empty(max(p, 1), dtype=np.int32)
+    tau = np.empty(max(z, 1))
+    rank = _pivoted_qr(BZ, qflat, Rk, cperm, index, rank_tol, work, ints, jpvt, tau)
+    perm = np.empty(p, dtype=np.int64)
+    if rank == -2:  # a zero matrix: Q = I
+        qT = np.eye(z)
+        for j in range(p):
+            perm[j] = j
+        return 0, qT, Rk, perm
+    for j in range(p):
+        perm[j] = int(cperm[j])
+    qT = qflat[: z * z].reshape((z, z)).copy()
+    return rank, qT, Rk, perm
+
+
+@nb.njit(cache=True, nogil=True)
+def pinned_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy_try, rank_tol, feas):
+    """The level's optimum by least squares with the inequalities it would break held at their
+    bounds (a primal active-set step), when that needs no QP to certify.
+
+    Rows of ``Aw[:i1]`` (carried ones first, residual ``r_c``; then the level's own, residual
+    ``own0``) that the plain least-squares step ``dy_try`` breaks are pinned (``A_S Z du`` puts
+    them on their bound), the least-squares step is taken in the nullspace of the pinned rows,
+    and newly broken rows are pinned too (up to 4 rounds). The result is the level's optimum
+    when it breaks no row and the level's equalities then hold exactly: its cost is 0, the
+    least possible, with every inequality kept (no slack). A level that keeps a residual is
+    left to the QP (certifying it by the pinned rows' multipliers is not done here).
+
+    Returns ``(ok, du (z,), N (z, z'), rank)``: the step in the coordinates of Z, the next
+    nullspace basis in those coordinates (the kernel of the level's equalities: a level of
+    zero cost holds no inequality as an equality for the levels below, as in the QP path) and
+    the equalities' rank; ``ok`` False means a QP is needed.
+    """
+    n = Aw.shape[1]
+    z = n if identity else Zk.shape[1]
+    p = B.shape[0]
+    BZ = B.copy() if identity else B @ Zk
+    d = np.empty(i1)
+    d[:i0] = r_c[:i0]
+    d[i0:i1] = own0
+    pinned = np.zeros(i1, dtype=np.bool_)
+    viol = d + Aw[:i1] @ dy_try
+    for i in range(i1):
+        if viol[i] > feas:
+            pinned[i] = True
+    empty = np.zeros((z, 0))
+    du = np.zeros(z)
+    C = np.zeros((0, z))
+    rs = 0
+    qC = np.eye(z)
+    RC = np.zeros((1, 1))
+    permC = np.zeros(0, dtype=np.int64)
+    S = np.zeros(0, dtype=np.int64)
+    settled = False
+    for _round in range(4):
+        S = np.flatnonzero(pinned)
+        s = S.shape[0]
+        AS = np.empty((s, n))
+        for j in range(s):
+            AS[j] = Aw[S[j]]
+        C = AS.copy() if identity else AS @ Zk
+        rs, qC, RC, permC = _qr_of_rows(C, rank_tol)
+        if rs < 0 or rs < s:  # dependent pinned rows: multipliers not unique, leave it to a QP
+            return False, du, empty, 0
+        rhs = np.empty(s)
+        for j in range(s):
+            rhs[j] = -d[S[permC[j]]]
+        s1 = np.empty(rs)
+        least_squares_rt(RC, rs, s, rhs, s1)
+        du_p = qC[:rs].T @ s1
+        NC = np.ascontiguousarray(qC[rs:].T)  # (z, z - rs)
+        du = du_p.copy()
+        if p and z - rs > 0:
+            M2 = BZ @ NC
+            c2 = c + BZ @ du_p
+            r2, q2, R2, perm2 = _qr_of_rows(M2, rank_tol)
+            if r2 < 0:
+                return False, du, empty, 0
+            if r2 > 0:
+                rhs2 = np.empty(p)
+                for j in range(p):
+                    rhs2[j] = -c2[perm2[j]]
+                s2 = np.empty(r2)
+                least_squares_rt(R2, r2, p, rhs2, s2)
+                du += NC @ (q2[:r2].T @ s2)
+        dy = du.copy() if identity else Zk @ du
+        check = d + Aw[:i1] @ dy
+        grew = False
+        for i in range(i1):
+            if check[i] > feas and not pinned[i]:
+                pinned[i] = True
+                grew = True
+        if not grew:
+            settled = True
+            break
+    if not settled:
+        return False, du, empty, 0
+    r = BZ @ du + c
+    scale = 1.0
+    for j in range(p):
+        scale = max(scale, abs(c[j]))
+    for j in range(p):
+        if abs(r[j]) > feas * scale:  # the level's equalities do not hold: needs the QP
+            return False, du, empty, 0
+    # cost 0: optimal; a level whose cost is zero fixes no inequality (as in the QP path)
+    if p == 0:
+        return True, du, np.eye(z), 0
+    rank, qE, _R, _perm = _qr_of_rows(BZ, rank_tol)
+    if rank < 0:
+        return False, du, empty, 0
+    return True, du, np.ascontiguousarray(qE[rank:].T), rank
+
+
+@nb.njit(cache=True, nogil=True)
 def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate, r_c, tol,
                status, ranks, zdims, own_all, w_all, qflat, Rk, cperm, qp_rank,
                work, ints, jpvt, tau):
@@ -175,7 +302,7 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
         zflat: (n * n,) buffer holding the nullspace basis ``Z`` as a C (n, zstate[0]) matrix;
             ``zstate[1]`` is 1 while Z is still the identity (zflat then unused).
         r_c: residuals ``Ā_j y + ā_j - v*_j <= 0`` of the inequalities above (Eq. 9), updated.
-        tol: ``[rank_tol, feasibility_tol]``.
+        tol: ``[rank_tol, feasibility_tol, pinned steps (1 or 0)]``.
         status, ranks, zdims: per-level outputs (status codes EMPTY, NO_FREEDOM, LEAST_SQUARES).
         own_all, w_all: ``Ā y + ā`` per inequality row and ``B̄ y + b̄`` per equality row at the
             level's solution (for a level that needs a QP: at the start of the level).
@@ -265,11 +392,45 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
                     need_qp = True
                     break
         if need_qp:
-            own_all[i0:i1] = own0
-            w_all[e0:e1] = c
-            qp_rank[0] = rank
-            qp_rank[1] = 1 if have_q else 0
-            return k
+            if not moved:
+                dy[:] = 0.0
+            ok = False
+            du_pin = np.zeros(z)
+            N_pin = np.zeros((z, 0))
+            rank_pin = 0
+            if tol[2] > 0.0:
+                ok, du_pin, N_pin, rank_pin = pinned_step(
+                    Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy, rank_tol, feas)
+            if not ok:
+                own_all[i0:i1] = own0
+                w_all[e0:e1] = c
+                qp_rank[0] = rank
+                qp_rank[1] = 1 if have_q else 0
+                return k
+            dy[:] = du_pin if identity else Zk @ du_pin
+            y += dy
+            if i0 > 0:
+                r_c[:i0] += Aw[:i0] @ dy
+                for i in range(i0):
+                    if r_c[i] > 0.0:
+                        r_c[i] = 0.0  # round-off within tolerance (pinned rows sit at 0)
+            own = own0 + A @ dy
+            own_all[i0:i1] = own
+            w_all[e0:e1] = c + B @ dy
+            for i in range(m):
+                r_c[i0 + i] = min(own[i], 0.0)
+            z_new = N_pin.shape[1]
+            if identity:
+                zflat[: n * z_new] = N_pin.ravel()
+            else:
+                zflat[: n * z_new] = (Zk @ N_pin).ravel()
+            zstate[0] = z_new
+            zstate[1] = 0
+            status[k] = PINNED
+            ranks[k] = rank_pin
+            zdims[k] = z_new
+            k += 1
+            continue
         if moved:
             y += dy
             if i0 > 0:
@@ -436,7 +597,7 @@ class Workspace:
         self.zflat = np.zeros(max(n * n, 1))
         self.qflat = np.zeros(max(n * n, 1))
         self.zstate = np.zeros(2, dtype=np.int64)
-        self.tol = np.zeros(2)
+        self.tol = np.zeros(3)
         self.qp_rank = np.zeros(2, dtype=np.int64)
         self.ints = np.zeros(6, dtype=np.int32)
         self.tau = np.zeros(max(n, 1))
@@ -496,7 +657,7 @@ def warm_up() -> float:
     offsets_a = np.array([0, 1, 1], dtype=np.int64)
     offsets_b = np.array([0, 0, 2], dtype=np.int64)
     ws.zstate[:] = (n, 1)
-    ws.tol[:] = (1e-9, 1e-9)
+    ws.tol[:] = (1e-9, 1e-9, 1.0)
     status = np.zeros(2, dtype=np.int64)
     run_levels(Aw, aw, Bw, bw, offsets_a, offsets_b, 0, np.zeros(n), ws.zflat, ws.zstate,
                np.zeros(1), ws.tol, status, np.zeros(2, dtype=np.int64),

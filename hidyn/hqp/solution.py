@@ -13,6 +13,9 @@ class LevelStatus(enum.Enum):
 
     #: the least-squares step met every carried and own inequality: no QP was needed
     OPTIMAL_LEAST_SQUARES = "optimal_least_squares"
+    #: the least-squares step broke inequalities; the same step with those rows held at their
+    #: bounds broke none and met the level's equalities exactly (cost 0: optimal, no QP)
+    OPTIMAL_PINNED = "optimal_pinned"
     #: solved by a QP of the back-end
     OPTIMAL_QP = "optimal_qp"
     #: the higher levels left no freedom; the level was only evaluated
@@ -32,8 +35,8 @@ class LevelStatus(enum.Enum):
         return self in _SOLVED
 
 
-_SOLVED = frozenset({LevelStatus.OPTIMAL_LEAST_SQUARES, LevelStatus.OPTIMAL_QP,
-                     LevelStatus.NO_FREEDOM, LevelStatus.EMPTY})
+_SOLVED = frozenset({LevelStatus.OPTIMAL_LEAST_SQUARES, LevelStatus.OPTIMAL_PINNED,
+                     LevelStatus.OPTIMAL_QP, LevelStatus.NO_FREEDOM, LevelStatus.EMPTY})
 
 
 @dataclass
