@@ -441,6 +441,23 @@ def test_a_zero_cost_level_whose_step_breaks_a_carried_row_is_pinned_without_a_q
     qp = HierarchicalSolver(2, pinned_steps=False).solve([top, low])
     assert qp.levels[1].status is LevelStatus.OPTIMAL_QP
     np.testing.assert_allclose(qp.levels[1].w, [0.0], atol=1e-9)
-    # a level that keeps a residual goes to the QP
-    low3 = Level(B=[[1.0, 0.0]], b=[-2.0], name="y0 = 2")
-    assert solve_hierarchy([top, low3], 2).levels[1].status is LevelStatus.OPTIMAL_QP
+
+
+
+def test_a_pinned_step_with_a_residual_is_certified_by_its_multipliers():
+    """y0 = 2 and y0 - y1 = 0 below y0 <= 0.5: held at the bound (multiplier > 0, certified);
+    the bound then holds with equality for the levels below."""
+    top = Level(A=[[1.0, 0.0]], a=[-0.5], name="y0 <= 0.5")
+    low = Level(B=[[1.0, 0.0], [0.0, 1.0]], b=[-2.0, 0.0], name="y = (2, 0)")
+    below = Level(B=[[1.0, 0.0]], b=[-5.0], name="y0 = 5, blocked")
+    sol = solve_hierarchy([top, low, below], 2)
+    assert sol.levels[1].status is LevelStatus.OPTIMAL_PINNED and sol.levels[1].qp_solves == 0
+    np.testing.assert_allclose(sol.y, [0.5, 0.0], atol=1e-12)
+    np.testing.assert_allclose(sol.levels[1].w, [-1.5, 0.0], atol=1e-12)
+    qp = HierarchicalSolver(2, pinned_steps=False).solve([top, low, below])
+    for a, b in zip(sol.levels, qp.levels):
+        np.testing.assert_allclose(a.w, b.w, atol=1e-8)
+        np.testing.assert_allclose(a.v, b.v, atol=1e-8)
+    # an own inequality the level pushes against goes to the QP (it would take a slack)
+    own = Level(A=[[1.0, 0.0]], a=[-0.5], B=[[1.0, 0.0]], b=[-2.0], name="y0 <= 0.5, y0 = 2")
+    assert solve_hierarchy([own], 2).levels[0].status is LevelStatus.OPTIMAL_QP

@@ -16,8 +16,8 @@ What makes it fast:
   * a level whose least-squares step already satisfies every carried and own inequality is
     optimal without any QP (the common case inside a balance controller); when it breaks some,
     the step with those rows held at their bounds is tried next, and taken when it breaks
-    nothing else and leaves the level's cost at 0 (the physics level of a standing robot
-    whose last solution sat on a friction, CoP or torque bound): still no QP;
+    nothing else and the KKT conditions certify it (a level cost of 0, or the held rows'
+    multipliers of the right sign): a primal active-set step, still no QP;
   * otherwise the QP carries slack variables only for the rows that need one: rows violated at
     the least-squares step (or relaxed at the previous tick) get slacks, the others start hard,
     and a hard row whose multiplier comes out positive is given a slack and the QP re-solved.
@@ -142,8 +142,9 @@ class HierarchicalSolver:
             :meth:`solve`); meant for control loops, where problems change little per tick.
         pinned_steps: when a level's least-squares step breaks inequalities, first try the
             same step with those rows held at their bounds, and take it without a QP when it
-            breaks nothing else and the level's equalities hold exactly (cost 0: optimal;
-            status OPTIMAL_PINNED); False: always a QP.
+            breaks nothing else and is certified optimal (the level's cost is 0, or the held
+            rows' multipliers satisfy the KKT conditions; status OPTIMAL_PINNED); False:
+            always a QP.
         fallback: back-end tried when the main one fails on a level's QP even cold and fully
             slackened (None: no fallback; the default "proxqp" is used when installed).
         **backend_settings: passed to the back-end constructor.
@@ -203,7 +204,7 @@ class HierarchicalSolver:
         self._workspace = _kernels.Workspace(self.n, 0)
         self.pinned_steps = bool(pinned_steps)
         self._tol = np.array([self.rank_tol, self.feasibility_tol,
-                              1.0 if self.pinned_steps else 0.0])
+                              1.0 if self.pinned_steps else 0.0, self.dual_tol, self.fix_tol])
         self.start_from_previous = bool(start_from_previous)
         self._last_y: np.ndarray | None = None
 

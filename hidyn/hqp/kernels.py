@@ -192,7 +192,8 @@ def _qr_of_rows(M, rank_tol):
 
 
 @nb.njit(cache=True, nogil=True)
-def pinned_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy_try, rank_tol, feas):
+def pinned_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy_try, rank_tol, feas, dual_tol,
+                fix_tol):
     """The level's optimum by least squares with the inequalities it would break held at their
     bounds (a primal active-set step), when that needs no QP to certify.
 
@@ -200,14 +201,16 @@ def pinned_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy_try, rank_tol, fea
     ``own0``) that the plain least-squares step ``dy_try`` breaks are pinned (``A_S Z du`` puts
     them on their bound), the least-squares step is taken in the nullspace of the pinned rows,
     and newly broken rows are pinned too (up to 4 rounds). The result is the level's optimum
-    when it breaks no row and the level's equalities then hold exactly: its cost is 0, the
-    least possible, with every inequality kept (no slack). A level that keeps a residual is
-    left to the QP (certifying it by the pinned rows' multipliers is not done here).
+    when it breaks no row and either the level's equalities hold exactly (cost 0, the least
+    possible, every inequality kept) or the pinned rows' multipliers certify the KKT conditions
+    of Eqs. 10-11: carried rows >= 0; own rows 0 (pushing back, the QP would give the row a
+    slack; pulling away, it should not be held). Otherwise (or with dependent pinned rows) a QP
+    is needed.
 
     Returns ``(ok, du (z,), N (z, z'), rank)``: the step in the coordinates of Z, the next
-    nullspace basis in those coordinates (the kernel of the level's equalities: a level of
-    zero cost holds no inequality as an equality for the levels below, as in the QP path) and
-    the equalities' rank; ``ok`` False means a QP is needed.
+    nullspace basis in those coordinates (the kernel of the level's equalities and of the pinned
+    rows with positive multipliers, which hold with equality on the level's optimal set, as in
+    the QP path) and its rank; ``ok`` False means a QP is needed.
     """
     n = Aw.shape[1]
     z = n if identity else Zk.shape[1]
@@ -277,13 +280,53 @@ def pinned_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy_try, rank_tol, fea
     scale = 1.0
     for j in range(p):
         scale = max(scale, abs(c[j]))
+    worst = 0.0
     for j in range(p):
-        if abs(r[j]) > feas * scale:  # the level's equalities do not hold: needs the QP
-            return False, du, empty, 0
-    # cost 0: optimal; a level whose cost is zero fixes no inequality (as in the QP path)
-    if p == 0:
+        worst = max(worst, abs(r[j]))
+    s = S.shape[0]
+    fixed = np.zeros(s, dtype=np.bool_)
+    if worst > feas * scale:  # cost > 0: certify with the pinned rows' multipliers
+        g = BZ.T @ r  # gradient of 1/2 ||BZ du + c||^2 in the coordinates of Z
+        gmax = 0.0
+        for j in range(z):
+            gmax = max(gmax, abs(g[j]))
+        qg = qC[:rs] @ g
+        lam_p = np.empty(rs)  # stationarity g + C^T λ = 0: R (Π^T λ) = -Q^T g
+        for i in range(rs - 1, -1, -1):
+            acc = -qg[i]
+            for j in range(i + 1, rs):
+                acc -= RC[i, j] * lam_p[j]
+            lam_p[i] = acc / RC[i, i]
+        tol = dual_tol * (1.0 + gmax)
+        # a multiplier counts as positive relative to the gradient of the level's cost, and
+        # only where that gradient is not round-off (as in the QP path)
+        fscale = 1.0 + max(np.abs(d).max(), np.abs(BZ.T @ c).max())
+        fix = gmax > fix_tol * fscale
+        for j in range(rs):
+            row = S[permC[j]]
+            lam = lam_p[j]
+            # an own row held at its bound must be indifferent to it: pushing back (> 0), the
+            # QP would give it a slack; pulling away (< 0), it should not be held at all
+            if row >= i0 and abs(lam) > tol:
+                return False, du, empty, 0
+            if row < i0 and lam < -tol:  # a carried row that the level would leave
+                return False, du, empty, 0
+            if fix and lam > fix_tol * gmax:
+                fixed[permC[j]] = True
+    nf = 0
+    for j in range(s):
+        if fixed[j]:
+            nf += 1
+    if p + nf == 0:
         return True, du, np.eye(z), 0
-    rank, qE, _R, _perm = _qr_of_rows(BZ, rank_tol)
+    E = np.empty((p + nf, z))  # the kernel of the equalities and of the rows held for below
+    E[:p] = BZ
+    f = p
+    for j in range(s):
+        if fixed[j]:
+            E[f] = C[j]
+            f += 1
+    rank, qE, _R, _perm = _qr_of_rows(E, rank_tol)
     if rank < 0:
         return False, du, empty, 0
     return True, du, np.ascontiguousarray(qE[rank:].T), rank
@@ -302,7 +345,7 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
         zflat: (n * n,) buffer holding the nullspace basis ``Z`` as a C (n, zstate[0]) matrix;
             ``zstate[1]`` is 1 while Z is still the identity (zflat then unused).
         r_c: residuals ``Ā_j y + ā_j - v*_j <= 0`` of the inequalities above (Eq. 9), updated.
-        tol: ``[rank_tol, feasibility_tol, pinned steps (1 or 0)]``.
+        tol: ``[rank_tol, feasibility_tol, pinned steps (1 or 0), dual_tol, fix_tol]``.
         status, ranks, zdims: per-level outputs (status codes EMPTY, NO_FREEDOM, LEAST_SQUARES).
         own_all, w_all: ``Ā y + ā`` per inequality row and ``B̄ y + b̄`` per equality row at the
             level's solution (for a level that needs a QP: at the start of the level).
@@ -400,7 +443,8 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
             rank_pin = 0
             if tol[2] > 0.0:
                 ok, du_pin, N_pin, rank_pin = pinned_step(
-                    Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy, rank_tol, feas)
+                    Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy, rank_tol, feas, tol[3],
+                    tol[4])
             if not ok:
                 own_all[i0:i1] = own0
                 w_all[e0:e1] = c
@@ -597,7 +641,7 @@ class Workspace:
         self.zflat = np.zeros(max(n * n, 1))
         self.qflat = np.zeros(max(n * n, 1))
         self.zstate = np.zeros(2, dtype=np.int64)
-        self.tol = np.zeros(3)
+        self.tol = np.zeros(5)
         self.qp_rank = np.zeros(2, dtype=np.int64)
         self.ints = np.zeros(6, dtype=np.int32)
         self.tau = np.zeros(max(n, 1))
@@ -657,7 +701,7 @@ def warm_up() -> float:
     offsets_a = np.array([0, 1, 1], dtype=np.int64)
     offsets_b = np.array([0, 0, 2], dtype=np.int64)
     ws.zstate[:] = (n, 1)
-    ws.tol[:] = (1e-9, 1e-9, 1.0)
+    ws.tol[:] = (1e-9, 1e-9, 1.0, 1e-9, 1e-6)
     status = np.zeros(2, dtype=np.int64)
     run_levels(Aw, aw, Bw, bw, offsets_a, offsets_b, 0, np.zeros(n), ws.zflat, ws.zstate,
                np.zeros(1), ws.tol, status, np.zeros(2, dtype=np.int64),

@@ -38,12 +38,19 @@ WARMUP = 20
 
 
 def state_sequence(robot: Robot, ticks: int, seed: int = 0):
-    """(t, q, v, com_des) per tick: slow sinusoids around the reference posture."""
+    """(t, q, v, com_des) per tick: slow sinusoids around the reference posture (kept inside
+    the joints' position limits)."""
     rng = np.random.default_rng(seed)
     model = robot.model
     na = robot.na
-    q_ref = np.asarray(robot.reference_q)
+    q_ref = np.array(robot.reference_q, dtype=float)
     amp = np.r_[np.full(3, 0.002), np.full(3, 0.01), np.full(na, 0.02)]  # [m], [rad]
+    # joints whose reference sits on a position limit (Talos' grippers) oscillate next to it,
+    # not beyond: a state past a limit is not one a controller meets on a robot
+    lower, upper = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
+    margin = amp[6:] + 1e-3
+    inside = upper - lower > 2 * margin
+    q_ref[7:] = np.where(inside, np.clip(q_ref[7:], lower + margin, upper - margin), q_ref[7:])
     freq = rng.uniform(0.5, 1.3, model.nv)  # [Hz]
     phase = rng.uniform(0, 2 * np.pi, model.nv)
     com0 = pin.centerOfMass(model, model.createData(), q_ref).copy()
