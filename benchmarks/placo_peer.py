@@ -493,12 +493,14 @@ def bench_robot(robot_name: str, *, ticks: int, block: int, warmup: int, seed: i
             "median": h["wall"]["median_us"] / p["wall"]["median_us"],
             "p99": h["wall"]["p99_us"] / p["wall"]["p99_us"],
             "max": h["wall"]["max_us"] / p["wall"]["max_us"],
-            "cpu_median": h["cpu"]["median_us"] / p["cpu"]["median_us"]}
+            "cpu_median": h["cpu"]["median_us"] / p["cpu"]["median_us"],
+            "cpu_p99": h["cpu"]["p99_us"] / p["cpu"]["p99_us"]}
         diff = np.abs(taus["hidyn"] - taus["placo"]).max(axis=1)
         result["sanity"] = {"tick0_max_abs_tau_diff": float(diff[0]),
                             "tick0_max_abs_tau": float(np.abs(taus["hidyn"][0]).max()),
                             "median_max_abs_tau_diff": float(np.nanmedian(diff)),
-                            "max_abs_tau_diff": float(np.nanmax(diff))}
+                            "max_abs_tau_diff": float(np.nanmax(diff)),
+                            "max_abs_tau_diff_per_tick": diff.tolist()}
     result["mapping"] = spec | {"q_ref": None}
     return result
 
@@ -517,7 +519,7 @@ def report(results: list[dict], header: str) -> str:
         if "hidyn_over_placo" in r:
             x = r["hidyn_over_placo"]
             lines.append(f"{'':<18} {'hidyn/placo':<12} {'':>7} {x['median']:8.2f} "
-                         f"{x['p99']:8.2f} {x['max']:8.2f}   {x['cpu_median']:7.2f}")
+                         f"{x['p99']:8.2f} {x['max']:8.2f}   {x['cpu_median']:7.2f} {x['cpu_p99']:7.2f}")
             s = r["sanity"]
             lines.append(f"{'':<18} sanity: tick 0 max |tau_hidyn - tau_placo| = "
                          f"{s['tick0_max_abs_tau_diff']:.2f} N m (max |tau_hidyn| "
