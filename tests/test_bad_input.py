@@ -11,10 +11,10 @@ import pytest
 
 from hidyn.controller import Controller, build_stack
 from hidyn.errors import ConfigurationError, SimulationError
+from hidyn.experiments.monitors import CommandGuard, ContactMonitor
 from hidyn.experiments.scenarios import ScenarioOptions, make_loop
 from hidyn.model.robots import load_robot
 from hidyn.sim import Plant
-from hidyn.sim.faults import CommandGuard, ContactMonitor
 from hidyn.tasks.contacts import MinimumNormalForce
 
 

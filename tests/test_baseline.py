@@ -166,13 +166,18 @@ def test_posture_reference_is_settable(robot, ctrl):
 def test_constructor_validates(robot):
     with pytest.raises(ConfigurationError, match="formulation"):
         BaselineController(robot, "exact")
+    # options it cannot honour are refused, not silently ignored
+    with pytest.raises(ConfigurationError, match="formulation must be 'reduced', got 'full'"):
+        BaselineController(robot, "full")
+    with pytest.raises(ConfigurationError, match="time_budget_s must be None"):
+        BaselineController(robot, time_budget_s=1e-3)
     with pytest.raises(ConfigurationError, match="DAQP"):
         BaselineController(robot, backend="quadprog")
     with pytest.raises(ConfigurationError, match="unknown contacts"):
         BaselineController(robot, active_contacts=("hand",))
     with pytest.raises(ConfigurationError, match="torque_weight"):
         BaselineController(robot, config=BaselineConfig(torque_weight=0.0))
-    assert BaselineController(robot, "full").formulation == "full"
+    assert BaselineController(robot).formulation == "reduced"
 
 
 def test_stands_and_tracks_a_small_com_shift_in_simulation(robot):

@@ -1,4 +1,4 @@
-"""Faults of hidyn.sim.faults in short closed-loop runs (Sarcos lower body, real conditions).
+"""Faults of hidyn.sim.faults (installed by hidyn.experiments.wiring) in short closed-loop runs (Sarcos lower body, real conditions).
 
 Each run stands 1.0 s with the fault from 0.3 s; the robot must keep its balance (no fall, CoM
 within 3 cm of where it started), every commanded torque must stay finite and within the
@@ -14,15 +14,15 @@ import pytest
 from hidyn.errors import ConfigurationError, FrameNotFoundError, HidynError
 from hidyn.experiments.metrics import detect_fall
 from hidyn.experiments.scenarios import ScenarioOptions, make_loop
+from hidyn.experiments.wiring import apply_faults
 from hidyn.sim.faults import (
     FaultConfig,
     ForceSpike,
-    GuardedSensors,
     ImuBiasStep,
     SensorDropout,
     TorqueSaturation,
-    apply_faults,
 )
+from hidyn.sim.sensor_guard import GuardedSensors
 
 MODES = {"ok", "degraded", "hold", "damping"}
 

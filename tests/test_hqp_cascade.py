@@ -1,7 +1,7 @@
 """Hand-made hierarchies with known answers for the strict-priority cascade (hidyn.hqp).
 
 Exact cases are checked to 1e-9; the Table-III-shaped cases against the independent CVXPY +
-Clarabel reference of ``tests/hqp_reference.py`` to ``1e-5 * (1 + ||data||_F)``.
+Clarabel reference of :mod:`hidyn.testing.hqp_reference` to ``1e-5 * (1 + ||data||_F)``.
 """
 
 from __future__ import annotations
@@ -10,11 +10,7 @@ import numpy as np
 import pytest
 
 from hidyn.hqp import HierarchicalSolver, Level, LevelStatus, solve_hierarchy
-
-try:
-    from tests.hqp_reference import assert_matches_reference, reference_hierarchy, tolerance
-except ImportError:  # tests/ is not a package: pytest puts tests/ itself on sys.path
-    from hqp_reference import assert_matches_reference, reference_hierarchy, tolerance
+from hidyn.testing.hqp_reference import assert_matches_reference, reference_hierarchy, tolerance
 
 BACKENDS = ["daqp", "proxqp", "quadprog"]
 EXACT = 1e-9

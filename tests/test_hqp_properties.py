@@ -21,23 +21,13 @@ from hypothesis import HealthCheck, given, note, reject, settings
 from hypothesis import strategies as st
 
 from hidyn.hqp import Level, LevelStatus, solve_hierarchy
-
-try:
-    from tests.hqp_reference import (
-        ReferenceError,
-        assert_matches_reference,
-        pinv_projection,
-        reference_hierarchy,
-        tolerance,
-    )
-except ImportError:  # tests/ is not a package: pytest puts tests/ itself on sys.path
-    from hqp_reference import (
-        ReferenceError,
-        assert_matches_reference,
-        pinv_projection,
-        reference_hierarchy,
-        tolerance,
-    )
+from hidyn.testing.hqp_reference import (
+    ReferenceError,
+    assert_matches_reference,
+    pinv_projection,
+    reference_hierarchy,
+    tolerance,
+)
 
 BACKENDS = ["daqp", "proxqp", "quadprog"]
 

@@ -11,7 +11,7 @@ from PIL import Image
 from hidyn.errors import SimulationError
 from hidyn.experiments import plots
 from hidyn.experiments.plots import RunData, Sole, extra_arrays, plot_log, plot_result, plot_run
-from hidyn.experiments.scenarios import run_scenario
+from hidyn.experiments.registry import run_scenario
 from hidyn.experiments.video import (
     VideoRecorder,
     recorder_of,

@@ -1,7 +1,7 @@
 """Short versions of the paper's experiments under real conditions: the physical outcome.
 
 Each test runs a scenario of :mod:`hidyn.experiments.scenarios` (and
-:mod:`hidyn.experiments.scenarios_more`) for a few simulated seconds and asserts what the
+:mod:`hidyn.experiments.scenarios_more`, both listed in :mod:`hidyn.experiments.registry`) for a few simulated seconds and asserts what the
 paper reports: the robot stands, the CoPs measured by the foot F/T sensors stay inside the
 soles, the feet do not slip, MuJoCo does not warn; plus the scenario's own number (tracking
 RMSE, torque jump at a contact switch, the baseline falling where the hierarchy stands).
@@ -13,8 +13,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-import hidyn.experiments.scenarios_more  # noqa: F401  (registers the scenarios)
-from hidyn.experiments.scenarios import ScenarioOptions, get_scenario, run_scenario
+from hidyn.experiments.registry import get_scenario, run_scenario
+from hidyn.experiments.scenarios import ScenarioOptions
 
 
 def assert_stood(m: dict, slip: float = 0.01) -> None:

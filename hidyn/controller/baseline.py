@@ -121,18 +121,21 @@ class BaselineController(Controller):
 
     Args:
         robot: the robot model (:func:`hidyn.model.robots.load_robot`).
-        formulation: accepted for interface compatibility and ignored (the baseline solves for
-            ``qdd`` first, then for the wrenches; there is no joint QP to formulate).
+        formulation: must be ``"reduced"``: the baseline eliminates the torques as the reduced
+            formulation does (wrenches from the floating-base rows, Eq. 13; torques from the
+            actuated rows, Eq. 14); there is no full formulation of it.
         backend: must be ``"daqp"`` (the force QP calls DAQP directly).
         active_contacts: contacts in contact at start (default: all of the robot's).
-        time_budget_s: accepted for interface compatibility; both stages always run.
+        time_budget_s: must be None: both stages always run, the baseline has no budget to
+            honour.
         safety: fallback behaviour, as for the hierarchical controller.
         gains: PD gains, friction coefficient, CoP margin and torque-limit scale, shared with
             the hierarchical stacks so that both controllers are compared at equal gains.
         config: the baseline's weights (default :class:`BaselineConfig()`).
 
     Raises:
-        ConfigurationError: unknown formulation, contact or backend, or a bad weight.
+        ConfigurationError: a formulation other than "reduced", a time budget, an unknown
+            contact or backend, or a bad weight.
     """
 
     def __init__(
@@ -147,9 +150,15 @@ class BaselineController(Controller):
         gains: StackGains = _DEFAULT_GAINS,
         config: BaselineConfig | None = None,
     ) -> None:
-        if formulation not in ("reduced", "full"):
+        if formulation != "reduced":
             raise ConfigurationError(
-                f"formulation must be 'reduced' or 'full', got {formulation!r}"
+                "BaselineController solves the reduced formulation only (Eq. 13 for the "
+                f"wrenches, Eq. 14 for the torques): formulation must be 'reduced', got {formulation!r}"
+            )
+        if time_budget_s is not None:
+            raise ConfigurationError(
+                "BaselineController has no time budget (both stages always run): "
+                f"time_budget_s must be None, got {time_budget_s!r}"
             )
         if backend != "daqp":
             raise ConfigurationError(
@@ -195,7 +204,6 @@ class BaselineController(Controller):
             time_budget_s,
             safety,
         )
-        self.formulation = formulation
         self.last_diagnostics: BaselineDiagnostics | None = None
 
     # ----------------------------------------------------------------- targets

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hidyn.experiments.scenarios import SCENARIOS, ScenarioOptions, run_scenario
+from hidyn.experiments.registry import SCENARIOS, run_scenario
+from hidyn.experiments.scenarios import ScenarioOptions
 
 
 def add_run_parser(subparsers) -> None:

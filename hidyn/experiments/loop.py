@@ -25,7 +25,7 @@ from hidyn.controller.controller import ControlOutput
 from hidyn.errors import ConfigurationError, HidynError, SimulationError
 from hidyn.model.robots import Robot, load_robot
 from hidyn.sim import Conditions, Plant, PlantConfig, Sensors, make_estimator
-from hidyn.sim.faults import GuardedSensors
+from hidyn.sim.sensor_guard import GuardedSensors
 from hidyn.tasks import CoMTask, MomentumTask
 
 #: ticks between moves of the tracked objects (the log) out of the garbage collector's reach
@@ -105,7 +105,7 @@ class ClosedLoop:
         self.conditions = conditions or Conditions.real()
         self.plant = Plant.from_robot(self.robot, plant_config or self.conditions.plant)
         # a real robot's drivers sanity-check their readings: invalid values are bridged with
-        # the last valid ones for a few ticks (hidyn.sim.faults.GuardedSensors)
+        # the last valid ones for a few ticks (hidyn.sim.sensor_guard.GuardedSensors)
         self.sensors = GuardedSensors(Sensors(self.plant, self.conditions.sensors))
         self.estimator = make_estimator(self.conditions.estimator, self.robot.model,
                                         [c.frame for c in self.robot.contacts], self.plant.imu_in_base())
@@ -117,7 +117,7 @@ class ClosedLoop:
             from hidyn.controller.baseline import BaselineController
 
             self.stack = None
-            self.controller = BaselineController(self.robot)
+            self.controller = BaselineController(self.robot, formulation=formulation)  # type: ignore[arg-type]
         self.q0 = np.array(self.robot.reference_q if q0 is None else q0, dtype=float)
         self.log = TickLog()
         self.dt = self.plant.config.control_dt

@@ -7,7 +7,6 @@ are what ``hidyn run`` writes to metrics.json.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -16,7 +15,18 @@ import numpy as np
 from hidyn.errors import ConfigurationError
 from hidyn.experiments.loop import ClosedLoop
 from hidyn.experiments.metrics import compute_metrics, detect_fall
+from hidyn.experiments.video import VideoRecorder
+from hidyn.experiments.wiring import apply_faults
 from hidyn.sim import Conditions
+from hidyn.sim.faults import (
+    FaultConfig,
+    ForceSpike,
+    ImuBiasStep,
+    SensorDropout,
+    TorqueSaturation,
+    random_faults,
+    saturable_joints,
+)
 
 
 @dataclass(frozen=True)
@@ -84,29 +94,20 @@ class Scenario:
     stack: str
 
 
+#: the scenarios declared so far by their family modules (``@scenario``); the table of every
+#: scenario, with the families listed, is :data:`hidyn.experiments.registry.SCENARIOS`
 SCENARIOS: dict[str, Scenario] = {}
 
 
 def scenario(name: str, description: str, default_duration: float, stack: str):
-    """Register a scenario function under ``name``."""
+    """Declare a scenario function under ``name`` (its family module must be listed in
+    :data:`hidyn.experiments.registry.FAMILIES` to be run by name)."""
 
     def register(fn: Callable[[ScenarioOptions], ScenarioResult]):
         SCENARIOS[name] = Scenario(name, description, fn, default_duration, stack)
         return fn
 
     return register
-
-
-def get_scenario(name: str) -> Scenario:
-    """The scenario called ``name``.
-
-    Raises:
-        ConfigurationError: unknown name (the message lists the scenarios).
-    """
-    try:
-        return SCENARIOS[name]
-    except KeyError:
-        raise ConfigurationError(f"unknown scenario {name!r}; scenarios: {', '.join(SCENARIOS)}") from None
 
 
 # ------------------------------------------------------------------------ helpers
@@ -153,14 +154,6 @@ def fault_config(opts: ScenarioOptions, loop: ClosedLoop):
     Raises:
         ConfigurationError: an unknown fault name (the message lists them).
     """
-    from hidyn.sim.faults import (
-        FaultConfig,
-        ForceSpike,
-        ImuBiasStep,
-        SensorDropout,
-        TorqueSaturation,
-    )
-
     names = [n.strip() for n in opts.faults.split(",") if n.strip()]
     if not names:
         return None
@@ -168,11 +161,11 @@ def fault_config(opts: ScenarioOptions, loop: ClosedLoop):
     if unknown:
         raise ConfigurationError(f"unknown faults {unknown}; faults: {', '.join(FAULTS)}")
     if "random" in names:
-        from hidyn.tools.soak import random_faults
-
         rng = np.random.default_rng(opts.seed)
         duration = opts.duration or 10.0
-        return random_faults(rng, duration, [c.frame for c in loop.robot.contacts])
+        robot = loop.robot
+        return random_faults(rng, duration, [c.frame for c in robot.contacts],
+                             saturable=saturable_joints(robot.actuated_joint_names, robot.torque_limits))
     joints = loop.robot.actuated_joint_names
     weak = next((j for j in joints if "ankle" in j), joints[0])
     kwargs: dict = {}
@@ -197,23 +190,25 @@ def install_faults(loop: ClosedLoop, opts: ScenarioOptions) -> None:
     """Inject ``opts.faults`` into a freshly reset loop (before any push is scheduled)."""
     config = fault_config(opts, loop)
     if config is not None:
-        from hidyn.sim.faults import apply_faults
-
         apply_faults(loop, config)
         loop.faults = config
+
+
+def prepare_loop(loop: ClosedLoop, opts: ScenarioOptions) -> ClosedLoop:
+    """Reset a scenario's loop and install what ``opts`` asks for: its faults, and a video
+    recorder when ``opts.record_video``. Every scenario's loop goes through here."""
+    loop.reset()
+    install_faults(loop, opts)
+    if opts.record_video:
+        VideoRecorder.attach(loop).capture()
+    return loop
 
 
 def make_loop(opts: ScenarioOptions, stack: str, **kwargs) -> ClosedLoop:
     """The closed loop of a scenario, reset and ready to run (with its faults, if any)."""
     loop = ClosedLoop(opts.robot, opts.make_conditions(), controller=opts.controller, stack=stack,
                       formulation=opts.formulation, **kwargs)
-    loop.reset()
-    install_faults(loop, opts)
-    if opts.record_video:
-        from hidyn.experiments.video import VideoRecorder
-
-        VideoRecorder.attach(loop).capture()
-    return loop
+    return prepare_loop(loop, opts)
 
 
 def run_phases(loop: ClosedLoop, duration: float) -> tuple[bool, str]:
@@ -297,19 +292,3 @@ def track(opts: ScenarioOptions) -> ScenarioResult:
     metrics.update(variant=variant, frequency_hz=freq, amplitude_m=[ax, 0.0, az],
                    paper_com_rmse_m=paper_rmse)
     return ScenarioResult("track", opts, metrics, loop, {"tracking": (t_start, duration)})
-
-
-def run_scenario(name: str, opts: ScenarioOptions | None = None, **options) -> ScenarioResult:
-    """Run the scenario called ``name`` with ``opts`` (or keyword options)."""
-    opts = dataclasses.replace(opts or ScenarioOptions(), **options)
-    result = get_scenario(name).run(opts)
-    faults = getattr(result.loop, "faults", None)
-    result.metrics["faults"] = faults.describe() if faults is not None else []
-    result.metrics = {"scenario": name, "robot": opts.robot, "controller": opts.controller,
-                      "seed": opts.seed, "conditions": opts.conditions,
-                      "formulation": opts.formulation, **result.metrics}
-    return result
-
-
-# more of the paper's scenarios (block, platform, board, single-support, stepping) register on import
-import hidyn.experiments.scenarios_more  # noqa: F401

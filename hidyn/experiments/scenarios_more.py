@@ -1,7 +1,7 @@
 """More of the paper's experiments (Sect. IV-A, IV-B, IV-D): block, platform, board,
 single support and stepping.
 
-Registered in :data:`hidyn.experiments.scenarios.SCENARIOS` on import, like the scenarios of
+A scenario family listed in :data:`hidyn.experiments.registry.FAMILIES`, like
 :mod:`hidyn.experiments.scenarios`. Every scenario runs with both controllers: for the
 baseline (which has no force regulariser) unloading a foot is skipped and the swing-foot task
 is added to its motion stage as a soft task.
@@ -22,8 +22,8 @@ from hidyn.experiments.scenarios import (
     SCENARIOS,
     ScenarioOptions,
     ScenarioResult,
-    install_faults,
     make_loop,
+    prepare_loop,
     push_body,
     run_phases,
     scenario,
@@ -69,9 +69,7 @@ def _loop(opts: ScenarioOptions, stack: str, ground: GroundConfig | None = None,
                       formulation=opts.formulation, q0=q0)
     if q0 is not None:
         _set_posture_reference(loop, q0)
-    loop.reset()
-    install_faults(loop, opts)
-    return loop
+    return prepare_loop(loop, opts)
 
 
 def _set_posture_reference(loop: ClosedLoop, q_ref: np.ndarray) -> None:

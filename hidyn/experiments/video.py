@@ -5,7 +5,6 @@ hooked into the loop stores the plant's ``qpos``, mocap poses and push forces at
 and :func:`render_video` turns those states into an MP4 afterwards::
 
     result = run_scenario("push", record_video=True)  # scenarios attach a recorder
-        result = run_scenario("push")
     render_video(result, "out/video.mp4")
 
 or, for a loop you build yourself, ``VideoRecorder.attach(loop)`` before running it.
@@ -17,7 +16,6 @@ OSMesa, else a :class:`~hidyn.errors.SimulationError` that says what is missing.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import subprocess
 import sys
@@ -105,9 +103,8 @@ def render_video(result, path: str | Path, fps: float = 30.0, width: int = 640,
                  height: int = 480) -> Path:
     """Render a run to ``path`` (MP4; a GIF beside it if no ffmpeg) with a pelvis-tracking camera.
 
-    Uses the recorder attached to ``result.loop`` (scenarios attach one when run with
-    ``record_video=True``); a run that was not recorded is run again, identically (same
-    options and seed), with recording on.
+    Uses the recorder attached to ``result.loop`` (every scenario attaches one when run with
+    ``record_video=True``, ``hidyn run --video``); a run is never re-run to film it.
 
     Args:
         result: a :class:`~hidyn.experiments.scenarios.ScenarioResult`.
@@ -120,16 +117,14 @@ def render_video(result, path: str | Path, fps: float = 30.0, width: int = 640,
         The file written.
 
     Raises:
-        SimulationError: no GL backend can render offscreen (the message gives each error).
+        SimulationError: the run was not recorded, or no GL backend can render offscreen (the
+            message gives each error).
     """
     recorder = recorder_of(result.loop)
     if recorder is None or len(recorder) == 0:
-        from hidyn.experiments.scenarios import run_scenario
-
-        rerun = run_scenario(result.name, dataclasses.replace(result.options, record_video=True))
-        recorder = recorder_of(rerun.loop)
-        if recorder is None:
-            raise SimulationError(f"scenario {result.name!r} ran without a loop reset to record")
+        raise SimulationError(
+            f"run {result.name!r} was not recorded: run it with record_video=True "
+            "(hidyn run --video), or VideoRecorder.attach(loop) before running a loop of your own")
     return render_recording(recorder, path, fps=recorder.fps, width=width, height=height)
 
 

@@ -162,8 +162,7 @@ def _run_double(episode: Episode) -> dict:
 
 
 def _run_single(episode: Episode) -> dict:
-    import hidyn.experiments.scenarios_more  # noqa: F401  (registers "single-support")
-    from hidyn.experiments.scenarios import run_scenario
+    from hidyn.experiments.registry import run_scenario
 
     result = run_scenario("single-support", robot=episode.robot, controller=episode.controller,
                           seed=episode.seed, duration=episode.duration,

@@ -1,6 +1,6 @@
 """Every scenario for several controllers side by side: ``hidyn compare [--quick] [--out F]``.
 
-Runs each scenario of :data:`hidyn.experiments.scenarios.SCENARIOS` under the same conditions
+Runs each scenario of :data:`hidyn.experiments.registry.SCENARIOS` under the same conditions
 and seed for each controller and prints one Markdown table of the headline metrics (and
 writes the full metrics as JSON with ``--out``). A long run: minutes, not part of the tests.
 """
@@ -11,7 +11,7 @@ import argparse
 import json
 
 from hidyn.errors import HidynError
-from hidyn.experiments.scenarios import SCENARIOS, run_scenario
+from hidyn.experiments.registry import SCENARIOS, run_scenario
 
 COLUMNS = (
     ("fell", "fell", "{}"),

@@ -14,7 +14,8 @@ small-integer data, the latter for exact ties and dependent rows). Each case is 
 * **naive** (every case): the per-level ``(w, v)`` equal those of the straightforward cascade
   :func:`hidyn.hqp.naive.solve_hierarchy_naive` (SVD + one DAQP QP per level);
 * **reference** (every k-th case): the per-level ``(w, v)`` equal those of the full-space
-  CVXPY/Clarabel reference of ``tests/hqp_reference.py`` (needs a source checkout and cvxpy).
+  CVXPY/Clarabel reference of :mod:`hidyn.testing.hqp_reference` (needs cvxpy: the
+  ``reference`` extra).
 
 A mismatch is a max-abs difference above ``rel * (1 + ||all weighted data||_F)`` (default
 ``rel = 1e-5``, the tolerance of ``tests/test_hqp_properties.py``). Cases where the naive
@@ -28,7 +29,6 @@ import json
 import sys
 import time
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -144,15 +144,11 @@ def slack_error(got: list[tuple[np.ndarray, np.ndarray]],
 
 
 def _load_reference():
-    """``reference_hierarchy`` of tests/hqp_reference.py, or None outside a source checkout."""
-    tests = Path(__file__).resolve().parents[2] / "tests"
-    if not (tests / "hqp_reference.py").exists():
-        return None, None
-    if str(tests) not in sys.path:
-        sys.path.insert(0, str(tests))
+    """``reference_hierarchy`` and its error of :mod:`hidyn.testing.hqp_reference`, or
+    (None, None) without CVXPY (``pip install hidyn[reference]``)."""
     try:
-        from hqp_reference import ReferenceError as RefError  # type: ignore[import-not-found]
-        from hqp_reference import reference_hierarchy  # type: ignore[import-not-found]
+        from hidyn.testing.hqp_reference import ReferenceError as RefError
+        from hidyn.testing.hqp_reference import reference_hierarchy
     except ImportError:  # cvxpy missing
         return None, None
     return reference_hierarchy, RefError

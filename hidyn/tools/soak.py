@@ -7,8 +7,9 @@ same falls, faults and pushes; only the cycle times change when processes share 
 
 The run is a sequence of segments (default 60 s each) of the ``table2-balance`` stack on the
 Sarcos lower body under real conditions (noise, IMU-integration estimation, hydraulic lag,
-1-tick delay, CAD model error). Each segment draws its own faults (:mod:`hidyn.sim.faults`):
-the plant's masses x U(0.9, 1.1) (MASS_RANGE), sometimes 2 extra ticks of delay, and at random times
+1-tick delay, CAD model error). Each segment draws its own faults
+(:func:`hidyn.sim.faults.random_faults`): the plant's masses x U(0.9, 1.1) (MASS_RANGE), sometimes
+2 extra ticks of delay, and at random times
 sensor dropouts (frozen or NaN), F/T spikes, IMU bias steps and a saturated joint; and pelvis
 pushes of 2-8 N s (over 0.1 s) in random horizontal directions every 3-6 s. A fall ends the
 segment early (and is counted); the next one starts standing.
@@ -28,65 +29,19 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from hidyn.experiments.wiring import apply_faults
 from hidyn.hqp import LevelStatus
-from hidyn.sim.faults import (
-    FaultConfig,
-    ForceSpike,
-    ImuBiasStep,
-    SensorDropout,
-    TorqueSaturation,
-    apply_faults,
+from hidyn.sim.faults import (  # noqa: F401 -- MASS_RANGE, SATURABLE: re-exported names
+    MASS_RANGE,
+    SATURABLE,
+    random_faults,
+    saturable_joints,
 )
-
-#: joints that may be saturated, with their low limit [N m]
-SATURABLE = {"left_hip_aa": 10.0, "right_hip_aa": 10.0, "left_hip_rot": 5.0,
-             "right_ankle_aa": 5.0, "left_ankle_fe": 30.0}
-
-
-#: plant mass factor range of the soak, the +/-10 % model error, on top of the 2 kg (4 %) that
-#: real conditions already add to the pelvis.
-MASS_RANGE = (0.9, 1.1)
 
 #: push impulse range [N s], duration [s] and interval between pushes [s]
 PUSH_RANGE_NS = (2.0, 8.0)
 PUSH_DURATION_S = 0.1
 PUSH_INTERVAL_S = (3.0, 6.0)
-
-
-def random_faults(rng: np.random.Generator, duration: float, feet: list[str],
-                  rate: float = 1 / 10.0, mass_range: tuple[float, float] = MASS_RANGE) -> FaultConfig:
-    """Random faults over a segment of ``duration`` [s], about ``rate`` timed faults per second.
-
-    Args:
-        rng: the generator.
-        duration: [s].
-        feet: sole frames a F/T spike may hit.
-        rate: [1/s].
-        mass_range: (low, high) factor on the plant's masses.
-    """
-    count = int(rng.poisson(rate * duration))
-    dropouts, spikes, biases, saturations = [], [], [], []
-    for _ in range(count):
-        start = float(rng.uniform(1.0, max(duration - 0.5, 1.5)))
-        kind = int(rng.integers(0, 4))
-        if kind == 0:
-            dropouts.append(SensorDropout(start, int(rng.integers(1, 16)),
-                                          "freeze" if rng.random() < 0.5 else "nan"))
-        elif kind == 1:
-            force = (rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(-400, 400))
-            torque = tuple(rng.uniform(-15, 15, 3))
-            foot = None if rng.random() < 0.3 else feet[int(rng.integers(0, len(feet)))]
-            spikes.append(ForceSpike(start, int(rng.integers(1, 6)), force, torque, foot))
-        elif kind == 2:
-            biases.append(ImuBiasStep(start, tuple(rng.uniform(-0.01, 0.01, 3)),
-                                      tuple(rng.uniform(-0.1, 0.1, 3)), float(rng.uniform(1.0, 10.0))))
-        else:
-            joint = list(SATURABLE)[int(rng.integers(0, len(SATURABLE)))]
-            saturations.append(TorqueSaturation(joint, SATURABLE[joint], start, float(rng.uniform(0.5, 5.0))))
-    return FaultConfig(dropouts=tuple(dropouts), force_spikes=tuple(spikes), imu_bias_steps=tuple(biases),
-                       saturations=tuple(saturations),
-                       extra_delay_ticks=2 if rng.random() < 0.25 else 0,
-                       mass_scale=float(rng.uniform(*mass_range)))
 
 
 @dataclass
@@ -161,7 +116,9 @@ def run_segment(index: int, seed: int, duration: float,
     rng = segment_rng(seed, index)
     result = SegmentResult(index)
     loop = make_loop(ScenarioOptions(seed=seed * 100_003 + index), "table2-balance")
-    faults = random_faults(rng, duration, [c.frame for c in loop.robot.contacts])
+    faults = random_faults(rng, duration, [c.frame for c in loop.robot.contacts],
+                           saturable=saturable_joints(loop.robot.actuated_joint_names,
+                                                      loop.robot.torque_limits))
     installed = apply_faults(loop, faults)
     loop.controller.time_budget_s = time_budget_s
     body = push_body(loop, "pelvis")

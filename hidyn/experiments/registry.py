@@ -1,0 +1,58 @@
+"""The table of every scenario that ``hidyn run`` knows, filled from the listed families.
+
+A family is a module whose scenario functions are declared with
+:func:`hidyn.experiments.scenarios.scenario`; :data:`FAMILIES` lists them, in the order of
+``hidyn run --list``. Adding a family means adding its module here: nothing registers by being
+imported at the bottom of another module.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from hidyn.errors import ConfigurationError
+from hidyn.experiments import scenarios, scenarios_more
+from hidyn.experiments.scenarios import Scenario, ScenarioOptions, ScenarioResult
+
+#: the scenario families: the paper's push and tracking experiments, then block, platform,
+#: board, single support and stepping
+FAMILIES = (scenarios, scenarios_more)
+
+
+def _family_scenarios(family) -> list[Scenario]:
+    return [s for s in scenarios.SCENARIOS.values() if s.run.__module__ == family.__name__]
+
+
+#: every scenario by name, family by family
+SCENARIOS: dict[str, Scenario] = {s.name: s for family in FAMILIES for s in _family_scenarios(family)}
+
+
+def get_scenario(name: str) -> Scenario:
+    """The scenario called ``name``.
+
+    Raises:
+        ConfigurationError: unknown name (the message lists the scenarios).
+    """
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise ConfigurationError(f"unknown scenario {name!r}; scenarios: {', '.join(SCENARIOS)}") from None
+
+
+def run_scenario(name: str, opts: ScenarioOptions | None = None, **options) -> ScenarioResult:
+    """Run the scenario called ``name`` with ``opts`` (or keyword options).
+
+    The metrics start with what the run was: scenario, robot, controller, seed, conditions and
+    the formulation the controller actually solved (not merely the one asked for).
+    """
+    opts = dataclasses.replace(opts or ScenarioOptions(), **options)
+    result = get_scenario(name).run(opts)
+    faults = getattr(result.loop, "faults", None)
+    result.metrics["faults"] = faults.describe() if faults is not None else []
+    result.metrics = {"scenario": name, "robot": opts.robot, "controller": opts.controller,
+                      "seed": opts.seed, "conditions": opts.conditions,
+                      "formulation": result.loop.controller.formulation, **result.metrics}
+    return result
+
+
+__all__ = ["FAMILIES", "SCENARIOS", "get_scenario", "run_scenario"]
