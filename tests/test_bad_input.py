@@ -88,3 +88,35 @@ def test_contact_lost_without_being_removed_is_flagged_and_torques_stay_bounded(
     assert 0.2 < event.time < 0.3 and event.planned_normal_force > 50 and event.measured_normal_force < 5
     tau = loop.log.arrays()["tau_des"]
     assert np.isfinite(tau).all() and (np.abs(tau) <= loop.robot.torque_limits + 1e-9).all()
+
+
+@pytest.mark.parametrize("argv, option, problem", [
+    (["run", "push", "--impulse", "nan"], "--impulse", "'nan' is not a finite number"),
+    (["run", "push", "--direction", "inf"], "--direction", "'inf' is not a finite number"),
+    (["run", "push", "--duration", "-1"], "--duration", "'-1' is not > 0"),
+    (["run", "push", "--seed", "-2"], "--seed", "'-2' is not >= 0"),
+    (["fuzz", "--rel-tol", "nan"], "--rel-tol", "'nan' is not a finite number"),
+    (["fuzz", "--cases", "ten"], "--cases", "'ten' is not an integer"),
+    (["compare", "--seed", "-1"], "--seed", "'-1' is not >= 0"),
+    (["sweep", "envelope", "--max-impulse", "nan", "--out", "x"], "--max-impulse", "'nan' is not a finite"),
+])
+def test_numeric_cli_options_are_refused_naming_the_option(argv, option, problem, capsys):
+    """A bad number is refused where the option is read (``hidyn run push --impulse nan`` used
+    to answer "force_world holds non-finite values")."""
+    from hidyn.cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 2
+    assert f"argument {option}: {problem}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("impulse", float("nan"), "ScenarioOptions.impulse must be a finite number, got nan"),
+    ("direction", float("inf"), "ScenarioOptions.direction must be a finite number"),
+    ("duration", 0.0, r"ScenarioOptions.duration must be > 0 \[s\], got 0.0"),
+    ("seed", -1, "ScenarioOptions.seed must be an integer >= 0, got -1"),
+])
+def test_scenario_options_name_the_bad_option(field, value, message):
+    with pytest.raises(ConfigurationError, match=message):
+        ScenarioOptions(**{field: value})

@@ -8,19 +8,24 @@ Real conditions already add 2 kg to the pelvis; +10 % plant mass comes on top of
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
 from hidyn.errors import ConfigurationError, FrameNotFoundError, HidynError
 from hidyn.experiments.metrics import detect_fall
-from hidyn.experiments.scenarios import ScenarioOptions, make_loop
+from hidyn.experiments.scenarios import ScenarioOptions, fault_config, make_loop
 from hidyn.experiments.wiring import apply_faults
+from hidyn.model.robots import load_robot
 from hidyn.sim.faults import (
+    SATURABLE,
     FaultConfig,
     ForceSpike,
     ImuBiasStep,
     SensorDropout,
     TorqueSaturation,
+    saturable_joints,
 )
 from hidyn.sim.sensor_guard import GuardedSensors
 
@@ -185,3 +190,29 @@ def test_unknown_saturated_joint_or_foot_lists_the_valid_names():
         apply_faults(loop, FaultConfig(saturations=TorqueSaturation("left_elbow")))
     with pytest.raises(HidynError, match=r"no sole frame 'left_toe'; sole frames: \["):
         apply_faults(loop, FaultConfig(force_spikes=ForceSpike(foot="left_toe")))
+
+
+def test_random_faults_saturate_the_robots_own_joints():
+    """``--faults random`` on a robot that is not a Sarcos: every drawn saturation names one of
+    its actuated joints (it used to draw from a Sarcos table, and installing it raised)."""
+    robot = load_robot("talos-legs")
+    drawn = []
+    for seed in range(20):
+        opts = ScenarioOptions(robot="talos-legs", faults="random", seed=seed, duration=60.0)
+        drawn += [s.joint for s in fault_config(opts, SimpleNamespace(robot=robot)).saturations]
+    assert drawn, "no seed drew a saturation"
+    assert set(drawn) <= set(robot.actuated_joint_names), drawn
+    limits = dict(zip(robot.actuated_joint_names, robot.torque_limits, strict=True))
+    sarcos = load_robot("sarcos-lower-body")
+    assert saturable_joints(sarcos.actuated_joint_names, sarcos.torque_limits) == SATURABLE
+    for joint, limit in saturable_joints(robot.actuated_joint_names, robot.torque_limits).items():
+        assert limit == pytest.approx(0.1 * limits[joint])
+
+
+def test_random_faults_install_on_another_robot():
+    seed = next(s for s in range(50) if fault_config(
+        ScenarioOptions(robot="talos-legs", faults="random", seed=s, duration=3.0),
+        SimpleNamespace(robot=load_robot("talos-legs"))).saturations)
+    loop = make_loop(ScenarioOptions(robot="talos-legs", faults="random", seed=seed, duration=3.0),
+                     "table2-balance")
+    assert loop.faults is not None and loop.faults.saturations

@@ -148,3 +148,11 @@ def test_video_errors(push_result, tmp_path):
         VideoRecorder(push_result.loop.plant, fps=0)
     with pytest.raises(SimulationError, match="nothing recorded"):
         render_recording(VideoRecorder(push_result.loop.plant), tmp_path / "v.mp4")
+
+
+def test_render_video_never_reruns_an_unrecorded_run(tmp_path):
+    """An unrecorded run is refused with the way to record it (it used to be run again)."""
+    result = run_scenario("push", duration=0.05)
+    with pytest.raises(SimulationError, match="not recorded: run it with record_video=True"):
+        render_video(result, tmp_path / "video.mp4")
+    assert not any(tmp_path.iterdir())

@@ -149,3 +149,39 @@ def test_unknown_fault_is_a_clear_error():
 
     with pytest.raises(ConfigurationError, match="unknown faults .*'wobble'.*dropout"):
         run_scenario("push", faults="wobble", duration=0.1)
+
+
+@pytest.mark.parametrize("name", ["push", "block", "platform", "board", "single-support", "stepping"])
+def test_video_option_records_every_scenario(name):
+    """``--video`` (record_video) films every scenario, also those whose loop has its own ground,
+    robot or posture (block, platform, board, stepping ignored it)."""
+    from hidyn.experiments.video import recorder_of
+
+    result = run_scenario(name, record_video=True, duration=0.2)
+    recorder = recorder_of(result.loop)
+    assert recorder is not None, f"{name} ran without a video recorder"
+    assert len(recorder) == pytest.approx(0.2 * recorder.fps, abs=2)
+
+
+def test_metrics_report_the_formulation_the_controller_solved():
+    """metrics.json says which formulation ran; the baseline refuses one it cannot solve
+    (it used to run, and the metrics said "full")."""
+    from hidyn.errors import ConfigurationError
+
+    with pytest.raises(ConfigurationError, match="formulation must be 'reduced', got 'full'"):
+        run_scenario("push", controller="baseline", formulation="full", duration=0.05)
+    full = run_scenario("push", formulation="full", duration=0.05)
+    assert full.metrics["formulation"] == full.loop.controller.formulation == "full"
+    baseline = run_scenario("push", controller="baseline", duration=0.05)
+    assert baseline.metrics["formulation"] == "reduced"
+
+
+def test_task_integrals_use_the_loop_control_period():
+    """The CoM/momentum integral advances by the loop's control period, not a 1 ms default."""
+    from hidyn.experiments.scenarios import make_loop
+    from hidyn.sim import PlantConfig
+
+    loop = make_loop(ScenarioOptions(conditions="ideal"), "table2-balance",
+                     plant_config=PlantConfig(control_dt=0.0005))
+    integrals = [t.integral for t in loop.stack if getattr(t, "integral", None) is not None]
+    assert integrals and all(i.dt == loop.dt == 0.0005 for i in integrals)

@@ -25,6 +25,8 @@ def test_segment_reports_safe_commands_and_its_pushes():
     assert result.exception == ""
     assert result.sim_time_s == pytest.approx(2.0, abs=2e-3)
     assert result.nan_commands == 0 and result.torque_limit_violations == 0
+    # no command reached a limit either: "0 beyond the limits" is not the clipping's doing
+    assert result.clipped_commands == 0 and set(result.modes) == {"ok"}, result.modes
     assert sum(result.modes.values()) == result.cycle_times_s.size == 2000
     cpu, wall = result.cycle_cpu_times_s, result.cycle_times_s
     assert cpu.shape == wall.shape and (cpu > 0).all()
@@ -39,8 +41,8 @@ def test_workers_do_not_change_the_figures():
     serial = soak.run(sim_time=3.0, seed=2, segment=1.5, workers=1)
     parallel = soak.run(sim_time=3.0, seed=2, segment=1.5, workers=2)
     for name in ("segments", "sim_time_s", "falls", "fall_reasons", "pushes", "faults",
-                 "nan_commands", "torque_limit_violations", "modes", "guard_substituted_ticks",
-                 "exceptions"):
+                 "nan_commands", "torque_limit_violations", "clipped_commands", "modes",
+                 "guard_substituted_ticks", "exceptions"):
         assert getattr(serial, name) == getattr(parallel, name), name
     assert serial.segments == 2 and serial.sim_time_s == pytest.approx(3.0, abs=4e-3)
     assert parallel.workers == 2 and parallel.elapsed_wall_s > 0
@@ -51,17 +53,21 @@ def test_workers_do_not_change_the_figures():
 def test_segment_results_add_up_in_the_report():
     report = soak.SoakReport()
     result = soak.SegmentResult(0, sim_time_s=1.0, pushes=1, fall="segment 0 at 1.00 s: x",
-                                cycle_times_s=np.array([1e-4, 2e-3]), modes={"ok": 2})
+                                cycle_times_s=np.array([1e-4, 2e-3]), modes={"ok": 2},
+                                clipped_commands=3)
     soak._add(report, result)
+    assert report.clipped_commands == 3 and "at a limit (clipped)     3" in soak.format_report(report)
     assert report.falls == 1 and report.fall_reasons == [result.fall]
     assert report.deadline_misses == 1  # the 2 ms cycle
     assert report.max_cycle_time_ms == pytest.approx(2.0)
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--sim-time", "0"], "--sim-time must be > 0"),
+    (["--sim-time", "0"], "argument --sim-time: '0' is not > 0"),
+    (["--sim-time", "nan"], "argument --sim-time: 'nan' is not a finite number"),
     (["--segment", "0.5"], "--segment >= 1"),
-    (["--workers", "0"], "--workers must be >= 1"),
+    (["--workers", "0"], "argument --workers: '0' is not >= 1"),
+    (["--seed", "-1"], "argument --seed: '-1' is not >= 0"),
 ])
 def test_bad_arguments_are_refused(argv, message, capsys):
     with pytest.raises(SystemExit):

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hidyn.experiments.argtypes import finite_float, nonnegative_int, positive_float
 from hidyn.experiments.registry import SCENARIOS, run_scenario
 from hidyn.experiments.scenarios import ScenarioOptions
 
@@ -25,10 +26,10 @@ def add_run_parser(subparsers) -> None:
     p.add_argument("--estimator", default="imu_integration", choices=["imu_integration", "leg_imu"],
                    help="base estimator under real conditions (the paper's, or leg kinematics + IMU)")
     p.add_argument("--formulation", default="reduced", choices=["reduced", "full"])
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--duration", type=float, help="simulated time [s]")
-    p.add_argument("--impulse", type=float, help="push impulse [N s]")
-    p.add_argument("--direction", type=float, help="push direction [deg], 0 = forward, 90 = left")
+    p.add_argument("--seed", type=nonnegative_int, default=0)
+    p.add_argument("--duration", type=positive_float, help="simulated time [s]")
+    p.add_argument("--impulse", type=finite_float, help="push impulse [N s]")
+    p.add_argument("--direction", type=finite_float, help="push direction [deg], 0 = forward, 90 = left")
     p.add_argument("--point", help="push point: pelvis, left_hip, right_hip, left_knee, right_knee")
     p.add_argument("--variant", help="scenario variant (track: 0.3hz|0.25hz; board: sagittal|lateral)")
     p.add_argument("--faults", default="", help="comma-separated faults from t = 1 s: dropout, "

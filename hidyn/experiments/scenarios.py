@@ -7,6 +7,7 @@ are what ``hidyn run`` writes to metrics.json.
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -63,6 +64,16 @@ class ScenarioOptions:
     variant: str | None = None
     record_video: bool = False
     faults: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("duration", "impulse", "direction"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, numbers.Real) and np.isfinite(value)):
+                raise ConfigurationError(f"ScenarioOptions.{name} must be a finite number, got {value!r}")
+        if self.duration is not None and self.duration <= 0:
+            raise ConfigurationError(f"ScenarioOptions.duration must be > 0 [s], got {self.duration!r}")
+        if not (isinstance(self.seed, numbers.Integral) and self.seed >= 0):
+            raise ConfigurationError(f"ScenarioOptions.seed must be an integer >= 0, got {self.seed!r}")
 
     def make_conditions(self) -> Conditions:
         if self.conditions == "ideal":
@@ -194,9 +205,24 @@ def install_faults(loop: ClosedLoop, opts: ScenarioOptions) -> None:
         loop.faults = config
 
 
+def use_control_period(loop: ClosedLoop) -> None:
+    """Give every task with an error integral (CoM, momentum) the loop's control period.
+
+    The tasks integrate with the ``dt`` they were built with (a default of 1 ms); the loop's
+    period is the plant's ``control_dt``, which may be shorter.
+    """
+    stack = getattr(loop.controller, "stack", None)
+    for task in () if stack is None else stack:
+        integral = getattr(task, "integral", None)
+        if integral is not None and hasattr(integral, "dt"):
+            integral.dt = float(loop.dt)
+
+
 def prepare_loop(loop: ClosedLoop, opts: ScenarioOptions) -> ClosedLoop:
     """Reset a scenario's loop and install what ``opts`` asks for: its faults, and a video
-    recorder when ``opts.record_video``. Every scenario's loop goes through here."""
+    recorder when ``opts.record_video``; the tasks' integrals get the loop's control period.
+    Every scenario's loop goes through here."""
+    use_control_period(loop)
     loop.reset()
     install_faults(loop, opts)
     if opts.record_video:

@@ -23,6 +23,7 @@ import sys
 from pathlib import Path
 
 from hidyn.errors import ConfigurationError, HidynError
+from hidyn.experiments.argtypes import nonnegative_int, positive_float, positive_int
 
 
 def _floats(text: str) -> list[float]:
@@ -44,7 +45,7 @@ def _backend_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", default="local", choices=["local", "ray"],
                    help="local process pool (default) or a Ray cluster")
     p.add_argument("--address", help="Ray cluster address (default: start a local one)")
-    p.add_argument("--workers", type=int, help="local processes / Ray CPUs (default: all cores)")
+    p.add_argument("--workers", type=positive_int, help="local processes / Ray CPUs (default: all cores)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--out", required=True, help="output directory")
 
@@ -60,12 +61,12 @@ def add_parser(subparsers) -> None:
     env.add_argument("--controller", action="append", choices=["hidyn", "baseline", "tsid-like"],
                      help="controller (repeat for several; default: all three)")
     env.add_argument("--support", default="double", choices=["double", "single"])
-    env.add_argument("--directions", type=int, help="number of directions (default 8, quick 4)")
-    env.add_argument("--steps", type=int, help="bisection steps (default 6, quick 3)")
-    env.add_argument("--max-impulse", type=float, default=60.0, help="bisection upper end [N s]")
-    env.add_argument("--duration", type=float, help="simulated time per episode [s]")
+    env.add_argument("--directions", type=positive_int, help="number of directions (default 8, quick 4)")
+    env.add_argument("--steps", type=positive_int, help="bisection steps (default 6, quick 3)")
+    env.add_argument("--max-impulse", type=positive_float, default=60.0, help="bisection upper end [N s]")
+    env.add_argument("--duration", type=positive_float, help="simulated time per episode [s]")
     env.add_argument("--point", default="pelvis")
-    env.add_argument("--seed", type=int, default=0)
+    env.add_argument("--seed", type=nonnegative_int, default=0)
     env.add_argument("--robot", default="sarcos-lower-body")
     env.add_argument("--quick", action="store_true", help="4 directions, 3 steps, short runs")
     _backend_options(env)
@@ -78,13 +79,13 @@ def add_parser(subparsers) -> None:
     grid.add_argument("--model-errors", type=_floats, default=[0.0],
                       help="relative plant mass errors, e.g. 0,0.1")
     grid.add_argument("--seeds", type=_ints, default=[0])
-    grid.add_argument("--duration", type=float, default=3.0)
+    grid.add_argument("--duration", type=positive_float, default=3.0)
     grid.add_argument("--robot", default="sarcos-lower-body")
     _backend_options(grid)
     fig3 = kinds.add_parser("fig3", help="Fig. 3: reduced vs full solve time, Table I stepping")
-    fig3.add_argument("--duration", type=float, default=6.0)
+    fig3.add_argument("--duration", type=positive_float, default=6.0)
     fig3.add_argument("--conditions", default="real", choices=["real", "ideal"])
-    fig3.add_argument("--seed", type=int, default=0)
+    fig3.add_argument("--seed", type=nonnegative_int, default=0)
     fig3.add_argument("--out", required=True)
     report = subparsers.add_parser("report", help="one Markdown page from a study directory")
     report.set_defaults(studies_command="report")

@@ -11,6 +11,7 @@ import argparse
 import json
 
 from hidyn.errors import HidynError
+from hidyn.experiments.argtypes import nonnegative_int
 from hidyn.experiments.registry import SCENARIOS, run_scenario
 
 COLUMNS = (
@@ -44,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--controllers", default="hidyn,baseline")
     parser.add_argument("--scenarios", default=",".join(SCENARIOS))
     parser.add_argument("--conditions", default="real", choices=["real", "ideal"])
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=nonnegative_int, default=0)
     parser.add_argument("--quick", action="store_true", help="2 s per scenario")
     parser.add_argument("--out", help="write all metrics to this JSON file")
     args = parser.parse_args(argv)

@@ -33,6 +33,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from hidyn.errors import HidynError
+from hidyn.experiments.argtypes import nonnegative_int, positive_float, positive_int
 from hidyn.hqp import HierarchicalSolver, Level
 
 KINDS = ("eq", "ineq", "mixed", "empty", "infeasible_pairs", "rank_deficient_eq")
@@ -307,14 +308,14 @@ def main(argv: list[str] | None = None) -> int:
     """``hidyn fuzz``: returns 0 when there was no failure and no mismatch, else 1."""
     parser = argparse.ArgumentParser(prog="hidyn fuzz", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--cases", type=int, default=10_000, help="random hierarchies (default 10000)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--reference-every", type=int, default=10,
+    parser.add_argument("--cases", type=nonnegative_int, default=10_000, help="random hierarchies (default 10000)")
+    parser.add_argument("--seed", type=nonnegative_int, default=0)
+    parser.add_argument("--reference-every", type=nonnegative_int, default=10,
                         help="compare with the CVXPY reference every k-th case (0: never; default 10)")
     parser.add_argument("--backend", default="daqp")
-    parser.add_argument("--rel-tol", type=float, default=1e-5)
-    parser.add_argument("--max-levels", type=int, default=6)
-    parser.add_argument("--max-n", type=int, default=8)
+    parser.add_argument("--rel-tol", type=positive_float, default=1e-5)
+    parser.add_argument("--max-levels", type=positive_int, default=6)
+    parser.add_argument("--max-n", type=positive_int, default=8)
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args(argv)
     if args.cases < 0 or args.reference_every < 0 or args.max_n < 1 or args.max_levels < 1:

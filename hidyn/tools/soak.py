@@ -14,7 +14,8 @@ sensor dropouts (frozen or NaN), F/T spikes, IMU bias steps and a saturated join
 pushes of 2-8 N s (over 0.1 s) in random horizontal directions every 3-6 s. A fall ends the
 segment early (and is counted); the next one starts standing.
 
-Reported: falls, ticks with a non-finite command, commands beyond the torque limits, deadline
+Reported: falls, ticks with a non-finite command, commands beyond the torque limits and
+commands at a limit (the controller clips what goes beyond, so both are counted), deadline
 misses (controller cycles over 1 ms of wall time), cascades cut by the time budget, the max
 cycle time, the controller's modes, and the simulated/wall time ratio.
 """
@@ -29,6 +30,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from hidyn.experiments.argtypes import nonnegative_int, positive_float, positive_int
 from hidyn.experiments.wiring import apply_faults
 from hidyn.hqp import LevelStatus
 from hidyn.sim.faults import (  # noqa: F401 -- MASS_RANGE, SATURABLE: re-exported names
@@ -58,6 +60,9 @@ class SoakReport:
     faults: int = 0
     nan_commands: int = 0
     torque_limit_violations: int = 0
+    # commands with a torque at its limit: the controller clips what the cascade asked beyond
+    # the limits (and says so); the count says how often "0 beyond the limits" was clipping
+    clipped_commands: int = 0
     deadline_misses: int = 0  # controller cycles over 1 ms
     budget_cuts: int = 0  # cascades that returned DEADLINE levels
     max_cycle_time_ms: float = 0.0
@@ -91,6 +96,7 @@ class SegmentResult:
     faults: int = 0
     nan_commands: int = 0
     torque_limit_violations: int = 0
+    clipped_commands: int = 0
     budget_cuts: int = 0
     modes: dict[str, int] = field(default_factory=dict)
     guard_substituted_ticks: int = 0
@@ -157,6 +163,8 @@ def run_segment(index: int, seed: int, duration: float,
     if tau.size:
         result.torque_limit_violations = int(np.count_nonzero(
             (np.abs(np.where(np.isfinite(tau), tau, 0.0)) > limits + 1e-6).any(axis=1)))
+        result.clipped_commands = int(np.count_nonzero(
+            (np.abs(np.where(np.isfinite(tau), tau, 0.0)) >= limits * (1 - 1e-9)).any(axis=1)))
     result.cycle_times_s = np.asarray(a["step_time"], dtype=float)
     result.cycle_cpu_times_s = np.asarray(a["step_cpu_time"], dtype=float)
     result.budget_cuts = cuts[0]
@@ -183,6 +191,7 @@ def _add(report: SoakReport, r: SegmentResult) -> None:
     report.faults += r.faults
     report.nan_commands += r.nan_commands
     report.torque_limit_violations += r.torque_limit_violations
+    report.clipped_commands += r.clipped_commands
     report.budget_cuts += r.budget_cuts
     if r.cycle_times_s is not None and r.cycle_times_s.size:
         report.max_cycle_time_ms = max(report.max_cycle_time_ms, float(r.cycle_times_s.max() * 1e3))
@@ -262,6 +271,7 @@ def format_report(r: SoakReport) -> str:
         f"  falls                    {r.falls}",
         f"  non-finite commands      {r.nan_commands}",
         f"  beyond torque limits     {r.torque_limit_violations}",
+        f"  at a limit (clipped)     {r.clipped_commands}",
         (f"  deadline misses (>1 ms)  {r.deadline_misses} of {ticks} cycles "
         f"({100 * r.deadline_misses / max(ticks, 1):.2f} %)"),
         f"  cut by the time budget   {r.budget_cuts}",
@@ -279,12 +289,12 @@ def main(argv: list[str] | None = None) -> int:
     """``hidyn soak``: returns 0 when nothing fell, went non-finite, or escaped; else 1."""
     parser = argparse.ArgumentParser(prog="hidyn soak", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sim-time", type=float, default=3600.0, help="simulated time [s] (default 3600)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--segment", type=float, default=60.0, help="segment length [s] (default 60)")
-    parser.add_argument("--time-budget-ms", type=float, default=None,
+    parser.add_argument("--sim-time", type=positive_float, default=3600.0, help="simulated time [s] (default 3600)")
+    parser.add_argument("--seed", type=nonnegative_int, default=0)
+    parser.add_argument("--segment", type=positive_float, default=60.0, help="segment length [s] (default 60)")
+    parser.add_argument("--time-budget-ms", type=positive_float, default=None,
                         help="per-cycle budget of the cascade [ms] (default: none)")
-    parser.add_argument("--workers", type=int, default=1,
+    parser.add_argument("--workers", type=positive_int, default=1,
                         help="segments run in this many processes (default 1; the figures do not "
                              "depend on it, the cycle times do)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
