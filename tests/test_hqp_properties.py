@@ -143,13 +143,6 @@ def _solve(levels, n, backend="daqp"):
     return sol
 
 
-def _reference(levels, n):
-    try:
-        return reference_hierarchy(levels, n)
-    except ReferenceError:
-        reject()
-
-
 def _check_invariants(sol, levels, tol):
     for k, (lv, res) in enumerate(zip(levels, sol.levels)):
         assert np.all(res.v >= 0), f"level {k}: negative slack"
@@ -169,17 +162,36 @@ def _check_invariants(sol, levels, tol):
 
 
 # ---------------------------------------------------------------------------- properties
-@settings(CI, max_examples=210 * _SCALE)
-@given(hierarchies())
-def test_matches_full_space_reference(case):
-    n, levels, specs = case
-    note(f"n={n} specs={specs}")
-    tol = tolerance(levels, n)
-    sol = _solve(levels, n)
-    note(sol.summary())
-    ref = _reference(levels, n)
-    assert_matches_reference(sol, ref, tol)
-    _check_invariants(sol, levels, tol)
+def test_matches_full_space_reference():
+    """The cascade's per-level slacks equal the full-space reference's on random hierarchies.
+
+    Cases the reference itself cannot solve are rejected, not judged; they are counted, and the
+    test asks that nearly all of the drawn cases were judged (a reference that fails on many
+    would otherwise pass the property by judging almost nothing).
+    """
+    counts = {"judged": 0, "reference_failed": 0}
+    examples = 210 * _SCALE
+
+    @settings(CI, max_examples=examples)
+    @given(hierarchies())
+    def check(case):
+        n, levels, specs = case
+        note(f"n={n} specs={specs}")
+        tol = tolerance(levels, n)
+        sol = _solve(levels, n)
+        note(sol.summary())
+        try:
+            ref = reference_hierarchy(levels, n)
+        except ReferenceError:
+            counts["reference_failed"] += 1
+            reject()
+        counts["judged"] += 1
+        assert_matches_reference(sol, ref, tol)
+        _check_invariants(sol, levels, tol)
+
+    check()
+    assert counts["judged"] >= 0.95 * examples, counts
+    assert counts["reference_failed"] <= 0.05 * counts["judged"], counts
 
 
 @settings(CI, max_examples=180 * _SCALE)

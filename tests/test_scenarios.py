@@ -59,13 +59,30 @@ def test_push_stands_and_estimator_velocity_error_is_bounded():
     assert max(errors) < 0.1, max(errors)
 
 
-def test_baseline_falls_where_hidyn_stands():
-    """12 N s forward at the pelvis (Sect. IV-B: the baseline [8] fell, the hierarchy did not)."""
-    hidyn = run_scenario("push", impulse=12.0, direction=0.0, duration=2.5).metrics
+@pytest.mark.parametrize("seed", [0, 1])
+def test_baseline_falls_where_hidyn_stands(seed):
+    """12 N s forward at the pelvis (Sect. IV-B: the baseline [8] fell, the hierarchy did not),
+    for more than one noise seed; other directions: the slow test below."""
+    hidyn = run_scenario("push", impulse=12.0, direction=0.0, duration=2.5, seed=seed).metrics
     baseline = run_scenario("push", controller="baseline", impulse=12.0, direction=0.0,
-                            duration=2.5).metrics
+                            duration=2.5, seed=seed).metrics
     assert_stood(hidyn)
     assert baseline["fell"], baseline
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("direction", [-30.0, 0.0, 30.0])
+def test_12ns_push_by_direction_and_seed(seed, direction):
+    """The README's claim in full: at 12 N s hidyn stands at 0 and +-30 deg for every seed; the
+    baseline falls forward for every seed (at +-30 deg it is at its threshold: it fell for
+    seed 2 only, which is not asserted)."""
+    hidyn = run_scenario("push", impulse=12.0, direction=direction, duration=2.5, seed=seed).metrics
+    assert_stood(hidyn)
+    if direction == 0.0:
+        baseline = run_scenario("push", controller="baseline", impulse=12.0, direction=direction,
+                                duration=2.5, seed=seed).metrics
+        assert baseline["fell"], baseline
 
 
 def test_constant_push():
@@ -131,11 +148,28 @@ def test_stepping_ideal_conditions(formulation):
     assert m["max_foot_slip_m"] < 0.01, m["max_foot_slip_m"]
 
 
-@pytest.mark.parametrize("name", ["block", "platform", "board", "single-support", "stepping"])
-def test_baseline_runs(name):
-    m = run_scenario(name, controller="baseline", duration=1.0).metrics
-    assert m["duration_s"] > 0.5
+@pytest.mark.parametrize("name, duration, stance", [
+    ("block", 2.0, None),  # the push comes at 0.5 s
+    ("platform", 2.0, None),  # the platform moves from 1 s
+    ("board", 2.0, None),  # the board tilts from 1 s
+    ("single-support", 3.5, ("left_foot",)),  # the right contact is removed at 3 s
+    ("stepping", 2.5, ("left_foot",)),  # the right foot lifts at ~1.6 s
+])
+def test_baseline_runs_every_scenario_and_stands(name, duration, stance):
+    """The baseline through each scenario's disturbance or contact switch: it stands, its CoP
+    stays in the soles, its commands are finite and it followed the scenario's contact plan."""
+    result = run_scenario(name, controller="baseline", duration=duration)
+    m = result.metrics
     assert get_scenario(name).name == name
+    assert m["duration_s"] == pytest.approx(duration, abs=2e-3)
+    # in single support the baseline's stance foot creeps (17-19 mm measured, README table):
+    # 3 cm tells creeping from a foot that slides away
+    assert_stood(m, slip=0.03)
+    tau = result.loop.log.arrays()["tau_des"]
+    assert np.isfinite(tau).all()
+    assert set(result.loop.log.mode) <= {"ok", "degraded"}, set(result.loop.log.mode)
+    if stance is not None:
+        assert result.loop.controller.active_contacts == stance
 
 
 def test_faults_option_injects_and_reports_them():
