@@ -1,4 +1,5 @@
-"""Faults of hidyn.sim.faults (installed by hidyn.experiments.wiring) in short closed-loop runs (Sarcos lower body, real conditions).
+"""Faults of hidyn.sim.faults (installed by hidyn.experiments.wiring) in short closed-loop runs
+(Sarcos lower body, real conditions).
 
 Each run stands 1.0 s with the fault from 0.3 s; the robot must keep its balance (no fall, CoM
 within 3 cm of where it started), every commanded torque must stay finite and within the

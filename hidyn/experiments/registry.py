@@ -24,7 +24,9 @@ def _family_scenarios(family) -> list[Scenario]:
 
 
 #: every scenario by name, family by family
-SCENARIOS: dict[str, Scenario] = {s.name: s for family in FAMILIES for s in _family_scenarios(family)}
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s for family in FAMILIES for s in _family_scenarios(family)
+}
 
 
 def get_scenario(name: str) -> Scenario:
@@ -36,7 +38,8 @@ def get_scenario(name: str) -> Scenario:
     try:
         return SCENARIOS[name]
     except KeyError:
-        raise ConfigurationError(f"unknown scenario {name!r}; scenarios: {', '.join(SCENARIOS)}") from None
+        raise ConfigurationError(
+            f"unknown scenario {name!r}; scenarios: {', '.join(SCENARIOS)}") from None
 
 
 def run_scenario(name: str, opts: ScenarioOptions | None = None, **options) -> ScenarioResult:

@@ -69,11 +69,14 @@ class ScenarioOptions:
         for name in ("duration", "impulse", "direction"):
             value = getattr(self, name)
             if value is not None and not (isinstance(value, numbers.Real) and np.isfinite(value)):
-                raise ConfigurationError(f"ScenarioOptions.{name} must be a finite number, got {value!r}")
+                raise ConfigurationError(
+                    f"ScenarioOptions.{name} must be a finite number, got {value!r}")
         if self.duration is not None and self.duration <= 0:
-            raise ConfigurationError(f"ScenarioOptions.duration must be > 0 [s], got {self.duration!r}")
+            raise ConfigurationError(
+                f"ScenarioOptions.duration must be > 0 [s], got {self.duration!r}")
         if not (isinstance(self.seed, numbers.Integral) and self.seed >= 0):
-            raise ConfigurationError(f"ScenarioOptions.seed must be an integer >= 0, got {self.seed!r}")
+            raise ConfigurationError(
+                f"ScenarioOptions.seed must be an integer >= 0, got {self.seed!r}")
 
     def make_conditions(self) -> Conditions:
         if self.conditions == "ideal":
@@ -176,7 +179,8 @@ def fault_config(opts: ScenarioOptions, loop: ClosedLoop):
         duration = opts.duration or 10.0
         robot = loop.robot
         return random_faults(rng, duration, [c.frame for c in robot.contacts],
-                             saturable=saturable_joints(robot.actuated_joint_names, robot.torque_limits))
+                             saturable=saturable_joints(robot.actuated_joint_names,
+                                                        robot.torque_limits))
     joints = loop.robot.actuated_joint_names
     weak = next((j for j in joints if "ankle" in j), joints[0])
     kwargs: dict = {}
