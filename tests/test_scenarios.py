@@ -1,10 +1,12 @@
 """Short versions of the paper's experiments under real conditions: the physical outcome.
 
 Each test runs a scenario of :mod:`hidyn.experiments.scenarios` (and
-:mod:`hidyn.experiments.scenarios_more`) for a few simulated seconds and asserts what the
-paper reports: the robot stands, the CoPs measured by the foot F/T sensors stay inside the
-soles, the feet do not slip, MuJoCo does not warn; plus the scenario's own number (tracking
-RMSE, torque jump at a contact switch, the baseline falling where the hierarchy stands).
+:mod:`hidyn.experiments.scenarios_more`; both listed in :mod:`hidyn.experiments.registry`) for
+a few simulated seconds and asserts what the paper reports: the robot stands, the CoPs
+measured by the foot F/T sensors stay inside the soles, the feet do not slip, MuJoCo does not
+warn; plus the scenario's own number (tracking RMSE, torque jump at a contact switch, the
+baseline falling where the hierarchy stands). ``-m slow`` adds the push claim over seeds and
+directions.
 """
 
 from __future__ import annotations
@@ -13,8 +15,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-import hidyn.experiments.scenarios_more  # noqa: F401  (registers the scenarios)
-from hidyn.experiments.scenarios import ScenarioOptions, get_scenario, run_scenario
+from hidyn.experiments.registry import get_scenario, run_scenario
+from hidyn.experiments.scenarios import ScenarioOptions
 
 
 def assert_stood(m: dict, slip: float = 0.01) -> None:
@@ -59,13 +61,31 @@ def test_push_stands_and_estimator_velocity_error_is_bounded():
     assert max(errors) < 0.1, max(errors)
 
 
-def test_baseline_falls_where_hidyn_stands():
-    """12 N s forward at the pelvis (Sect. IV-B: the baseline [8] fell, the hierarchy did not)."""
-    hidyn = run_scenario("push", impulse=12.0, direction=0.0, duration=2.5).metrics
+@pytest.mark.parametrize("seed", [0, 1])
+def test_baseline_falls_where_hidyn_stands(seed):
+    """12 N s forward at the pelvis (Sect. IV-B: the baseline [8] fell, the hierarchy did not),
+    for more than one noise seed; other directions: the slow test below."""
+    hidyn = run_scenario("push", impulse=12.0, direction=0.0, duration=2.5, seed=seed).metrics
     baseline = run_scenario("push", controller="baseline", impulse=12.0, direction=0.0,
-                            duration=2.5).metrics
+                            duration=2.5, seed=seed).metrics
     assert_stood(hidyn)
     assert baseline["fell"], baseline
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("direction", [-30.0, 0.0, 30.0])
+def test_12ns_push_by_direction_and_seed(seed, direction):
+    """The README's claim in full: at 12 N s hidyn stands (does not fall, CoP in the soles) at 0
+    and +-30 deg for every seed; the baseline falls forward for every seed (at +-30 deg it is at
+    its threshold: it fell for seed 2 only, which is not asserted). At +-30 deg a foot of hidyn's
+    slides by 2.1-2.2 cm (measured), so the 1 cm slip bound of the other tests is not asserted."""
+    hidyn = run_scenario("push", impulse=12.0, direction=direction, duration=2.5, seed=seed).metrics
+    assert_stood(hidyn, slip=float("inf"))
+    if direction == 0.0:
+        baseline = run_scenario("push", controller="baseline", impulse=12.0, direction=direction,
+                                duration=2.5, seed=seed).metrics
+        assert baseline["fell"], baseline
 
 
 def test_constant_push():
@@ -103,10 +123,15 @@ def test_single_support_switch_and_push():
     m = run_scenario("single-support").metrics
     assert not m["fell"], m["fall_reason"]
     assert m["mujoco_warnings"] == []
-    # measured 10.3 N m under real conditions (sensor noise gives 4-6 N m per tick anyway,
-    # p99 13 N m); 3.5 N m under ideal conditions; the paper's goal is < 1 N m
-    assert m["max_torque_jump_nm"] < 15.0, m["max_torque_jump_nm"]
     assert m["recovery_time_s"] is not None
+    # the paper's point (Sect. IV-D): unloading the foot before the contact is removed keeps the
+    # torques continuous at the switch; the baseline cannot unload it and jumps. Measured (real
+    # conditions, seeds 0/1/2): hidyn 8.6/7.8/4.8 N m, baseline 32.4/20.2/28.1 N m. Sensor
+    # noise alone gives 4-6 N m per tick: the paper's < 1 N m is out of reach under real
+    # conditions.
+    baseline = run_scenario("single-support", controller="baseline").metrics
+    assert m["max_torque_jump_nm"] < 0.5 * baseline["max_torque_jump_nm"], (
+        m["max_torque_jump_nm"], baseline["max_torque_jump_nm"])
 
 
 def test_stepping():
@@ -131,11 +156,28 @@ def test_stepping_ideal_conditions(formulation):
     assert m["max_foot_slip_m"] < 0.01, m["max_foot_slip_m"]
 
 
-@pytest.mark.parametrize("name", ["block", "platform", "board", "single-support", "stepping"])
-def test_baseline_runs(name):
-    m = run_scenario(name, controller="baseline", duration=1.0).metrics
-    assert m["duration_s"] > 0.5
+@pytest.mark.parametrize("name, duration, stance", [
+    ("block", 2.0, None),  # the push comes at 0.5 s
+    ("platform", 2.0, None),  # the platform moves from 1 s
+    ("board", 2.0, None),  # the board tilts from 1 s
+    ("single-support", 3.5, ("left_foot",)),  # the right contact is removed at 3 s
+    ("stepping", 2.5, ("left_foot",)),  # the right foot lifts at ~1.6 s
+])
+def test_baseline_runs_every_scenario_and_stands(name, duration, stance):
+    """The baseline through each scenario's disturbance or contact switch: it stands, its CoP
+    stays in the soles, its commands are finite and it followed the scenario's contact plan."""
+    result = run_scenario(name, controller="baseline", duration=duration)
+    m = result.metrics
     assert get_scenario(name).name == name
+    assert m["duration_s"] == pytest.approx(duration, abs=2e-3)
+    # in single support the baseline's stance foot creeps (17-19 mm measured, README table):
+    # 3 cm tells creeping from a foot that slides away
+    assert_stood(m, slip=0.03)
+    tau = result.loop.log.arrays()["tau_des"]
+    assert np.isfinite(tau).all()
+    assert set(result.loop.log.mode) <= {"ok", "degraded"}, set(result.loop.log.mode)
+    if stance is not None:
+        assert result.loop.controller.active_contacts == stance
 
 
 def test_faults_option_injects_and_reports_them():
@@ -149,3 +191,39 @@ def test_unknown_fault_is_a_clear_error():
 
     with pytest.raises(ConfigurationError, match="unknown faults .*'wobble'.*dropout"):
         run_scenario("push", faults="wobble", duration=0.1)
+
+
+@pytest.mark.parametrize("name", ["push", "block", "platform", "board", "single-support", "stepping"])
+def test_video_option_records_every_scenario(name):
+    """``--video`` (record_video) films every scenario, also those whose loop has its own ground,
+    robot or posture (block, platform, board, stepping ignored it)."""
+    from hidyn.experiments.video import recorder_of
+
+    result = run_scenario(name, record_video=True, duration=0.2)
+    recorder = recorder_of(result.loop)
+    assert recorder is not None, f"{name} ran without a video recorder"
+    assert len(recorder) == pytest.approx(0.2 * recorder.fps, abs=2)
+
+
+def test_metrics_report_the_formulation_the_controller_solved():
+    """metrics.json says which formulation ran; the baseline refuses one it cannot solve
+    (it used to run, and the metrics said "full")."""
+    from hidyn.errors import ConfigurationError
+
+    with pytest.raises(ConfigurationError, match="formulation must be 'reduced', got 'full'"):
+        run_scenario("push", controller="baseline", formulation="full", duration=0.05)
+    full = run_scenario("push", formulation="full", duration=0.05)
+    assert full.metrics["formulation"] == full.loop.controller.formulation == "full"
+    baseline = run_scenario("push", controller="baseline", duration=0.05)
+    assert baseline.metrics["formulation"] == "reduced"
+
+
+def test_task_integrals_use_the_loop_control_period():
+    """The CoM/momentum integral advances by the loop's control period, not a 1 ms default."""
+    from hidyn.experiments.scenarios import make_loop
+    from hidyn.sim import PlantConfig
+
+    loop = make_loop(ScenarioOptions(conditions="ideal"), "table2-balance",
+                     plant_config=PlantConfig(control_dt=0.0005))
+    integrals = [t.integral for t in loop.stack if getattr(t, "integral", None) is not None]
+    assert integrals and all(i.dt == loop.dt == 0.0005 for i in integrals)

@@ -7,7 +7,7 @@ are what ``hidyn run`` writes to metrics.json.
 
 from __future__ import annotations
 
-import dataclasses
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -16,7 +16,18 @@ import numpy as np
 from hidyn.errors import ConfigurationError
 from hidyn.experiments.loop import ClosedLoop
 from hidyn.experiments.metrics import compute_metrics, detect_fall
+from hidyn.experiments.video import VideoRecorder
+from hidyn.experiments.wiring import apply_faults
 from hidyn.sim import Conditions
+from hidyn.sim.faults import (
+    FaultConfig,
+    ForceSpike,
+    ImuBiasStep,
+    SensorDropout,
+    TorqueSaturation,
+    random_faults,
+    saturable_joints,
+)
 
 
 @dataclass(frozen=True)
@@ -54,6 +65,19 @@ class ScenarioOptions:
     record_video: bool = False
     faults: str = ""
 
+    def __post_init__(self) -> None:
+        for name in ("duration", "impulse", "direction"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, numbers.Real) and np.isfinite(value)):
+                raise ConfigurationError(
+                    f"ScenarioOptions.{name} must be a finite number, got {value!r}")
+        if self.duration is not None and self.duration <= 0:
+            raise ConfigurationError(
+                f"ScenarioOptions.duration must be > 0 [s], got {self.duration!r}")
+        if not (isinstance(self.seed, numbers.Integral) and self.seed >= 0):
+            raise ConfigurationError(
+                f"ScenarioOptions.seed must be an integer >= 0, got {self.seed!r}")
+
     def make_conditions(self) -> Conditions:
         if self.conditions == "ideal":
             return Conditions.ideal()
@@ -84,29 +108,20 @@ class Scenario:
     stack: str
 
 
+#: the scenarios declared so far by their family modules (``@scenario``); the table of every
+#: scenario, with the families listed, is :data:`hidyn.experiments.registry.SCENARIOS`
 SCENARIOS: dict[str, Scenario] = {}
 
 
 def scenario(name: str, description: str, default_duration: float, stack: str):
-    """Register a scenario function under ``name``."""
+    """Declare a scenario function under ``name`` (its family module must be listed in
+    :data:`hidyn.experiments.registry.FAMILIES` to be run by name)."""
 
     def register(fn: Callable[[ScenarioOptions], ScenarioResult]):
         SCENARIOS[name] = Scenario(name, description, fn, default_duration, stack)
         return fn
 
     return register
-
-
-def get_scenario(name: str) -> Scenario:
-    """The scenario called ``name``.
-
-    Raises:
-        ConfigurationError: unknown name (the message lists the scenarios).
-    """
-    try:
-        return SCENARIOS[name]
-    except KeyError:
-        raise ConfigurationError(f"unknown scenario {name!r}; scenarios: {', '.join(SCENARIOS)}") from None
 
 
 # ------------------------------------------------------------------------ helpers
@@ -153,14 +168,6 @@ def fault_config(opts: ScenarioOptions, loop: ClosedLoop):
     Raises:
         ConfigurationError: an unknown fault name (the message lists them).
     """
-    from hidyn.sim.faults import (
-        FaultConfig,
-        ForceSpike,
-        ImuBiasStep,
-        SensorDropout,
-        TorqueSaturation,
-    )
-
     names = [n.strip() for n in opts.faults.split(",") if n.strip()]
     if not names:
         return None
@@ -168,11 +175,12 @@ def fault_config(opts: ScenarioOptions, loop: ClosedLoop):
     if unknown:
         raise ConfigurationError(f"unknown faults {unknown}; faults: {', '.join(FAULTS)}")
     if "random" in names:
-        from hidyn.tools.soak import random_faults
-
         rng = np.random.default_rng(opts.seed)
         duration = opts.duration or 10.0
-        return random_faults(rng, duration, [c.frame for c in loop.robot.contacts])
+        robot = loop.robot
+        return random_faults(rng, duration, [c.frame for c in robot.contacts],
+                             saturable=saturable_joints(robot.actuated_joint_names,
+                                                        robot.torque_limits))
     joints = loop.robot.actuated_joint_names
     weak = next((j for j in joints if "ankle" in j), joints[0])
     kwargs: dict = {}
@@ -197,23 +205,40 @@ def install_faults(loop: ClosedLoop, opts: ScenarioOptions) -> None:
     """Inject ``opts.faults`` into a freshly reset loop (before any push is scheduled)."""
     config = fault_config(opts, loop)
     if config is not None:
-        from hidyn.sim.faults import apply_faults
-
         apply_faults(loop, config)
         loop.faults = config
+
+
+def use_control_period(loop: ClosedLoop) -> None:
+    """Give every task with an error integral (CoM, momentum) the loop's control period.
+
+    The tasks integrate with the ``dt`` they were built with (a default of 1 ms); the loop's
+    period is the plant's ``control_dt``, which may be shorter.
+    """
+    stack = getattr(loop.controller, "stack", None)
+    for task in () if stack is None else stack:
+        integral = getattr(task, "integral", None)
+        if integral is not None and hasattr(integral, "dt"):
+            integral.dt = float(loop.dt)
+
+
+def prepare_loop(loop: ClosedLoop, opts: ScenarioOptions) -> ClosedLoop:
+    """Reset a scenario's loop and install what ``opts`` asks for: its faults, and a video
+    recorder when ``opts.record_video``; the tasks' integrals get the loop's control period.
+    Every scenario's loop goes through here."""
+    use_control_period(loop)
+    loop.reset()
+    install_faults(loop, opts)
+    if opts.record_video:
+        VideoRecorder.attach(loop).capture()
+    return loop
 
 
 def make_loop(opts: ScenarioOptions, stack: str, **kwargs) -> ClosedLoop:
     """The closed loop of a scenario, reset and ready to run (with its faults, if any)."""
     loop = ClosedLoop(opts.robot, opts.make_conditions(), controller=opts.controller, stack=stack,
                       formulation=opts.formulation, **kwargs)
-    loop.reset()
-    install_faults(loop, opts)
-    if opts.record_video:
-        from hidyn.experiments.video import VideoRecorder
-
-        VideoRecorder.attach(loop).capture()
-    return loop
+    return prepare_loop(loop, opts)
 
 
 def run_phases(loop: ClosedLoop, duration: float) -> tuple[bool, str]:
@@ -297,19 +322,3 @@ def track(opts: ScenarioOptions) -> ScenarioResult:
     metrics.update(variant=variant, frequency_hz=freq, amplitude_m=[ax, 0.0, az],
                    paper_com_rmse_m=paper_rmse)
     return ScenarioResult("track", opts, metrics, loop, {"tracking": (t_start, duration)})
-
-
-def run_scenario(name: str, opts: ScenarioOptions | None = None, **options) -> ScenarioResult:
-    """Run the scenario called ``name`` with ``opts`` (or keyword options)."""
-    opts = dataclasses.replace(opts or ScenarioOptions(), **options)
-    result = get_scenario(name).run(opts)
-    faults = getattr(result.loop, "faults", None)
-    result.metrics["faults"] = faults.describe() if faults is not None else []
-    result.metrics = {"scenario": name, "robot": opts.robot, "controller": opts.controller,
-                      "seed": opts.seed, "conditions": opts.conditions,
-                      "formulation": opts.formulation, **result.metrics}
-    return result
-
-
-# more of the paper's scenarios (block, platform, board, single-support, stepping) register on import
-import hidyn.experiments.scenarios_more  # noqa: F401

@@ -1,6 +1,6 @@
 """Every scenario for several controllers side by side: ``hidyn compare [--quick] [--out F]``.
 
-Runs each scenario of :data:`hidyn.experiments.scenarios.SCENARIOS` under the same conditions
+Runs each scenario of :data:`hidyn.experiments.registry.SCENARIOS` under the same conditions
 and seed for each controller and prints one Markdown table of the headline metrics (and
 writes the full metrics as JSON with ``--out``). A long run: minutes, not part of the tests.
 """
@@ -11,7 +11,8 @@ import argparse
 import json
 
 from hidyn.errors import HidynError
-from hidyn.experiments.scenarios import SCENARIOS, run_scenario
+from hidyn.experiments.argtypes import nonnegative_int
+from hidyn.experiments.registry import SCENARIOS, run_scenario
 
 COLUMNS = (
     ("fell", "fell", "{}"),
@@ -44,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--controllers", default="hidyn,baseline")
     parser.add_argument("--scenarios", default=",".join(SCENARIOS))
     parser.add_argument("--conditions", default="real", choices=["real", "ideal"])
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=nonnegative_int, default=0)
     parser.add_argument("--quick", action="store_true", help="2 s per scenario")
     parser.add_argument("--out", help="write all metrics to this JSON file")
     args = parser.parse_args(argv)

@@ -14,7 +14,8 @@ small-integer data, the latter for exact ties and dependent rows). Each case is 
 * **naive** (every case): the per-level ``(w, v)`` equal those of the straightforward cascade
   :func:`hidyn.hqp.naive.solve_hierarchy_naive` (SVD + one DAQP QP per level);
 * **reference** (every k-th case): the per-level ``(w, v)`` equal those of the full-space
-  CVXPY/Clarabel reference of ``tests/hqp_reference.py`` (needs a source checkout and cvxpy).
+  CVXPY/Clarabel reference of :mod:`hidyn.testing.hqp_reference` (needs cvxpy: the
+  ``reference`` extra).
 
 A mismatch is a max-abs difference above ``rel * (1 + ||all weighted data||_F)`` (default
 ``rel = 1e-5``, the tolerance of ``tests/test_hqp_properties.py``). Cases where the naive
@@ -28,11 +29,11 @@ import json
 import sys
 import time
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from hidyn.errors import HidynError
+from hidyn.experiments.argtypes import nonnegative_int, positive_float, positive_int
 from hidyn.hqp import HierarchicalSolver, Level
 
 KINDS = ("eq", "ineq", "mixed", "empty", "infeasible_pairs", "rank_deficient_eq")
@@ -144,15 +145,11 @@ def slack_error(got: list[tuple[np.ndarray, np.ndarray]],
 
 
 def _load_reference():
-    """``reference_hierarchy`` of tests/hqp_reference.py, or None outside a source checkout."""
-    tests = Path(__file__).resolve().parents[2] / "tests"
-    if not (tests / "hqp_reference.py").exists():
-        return None, None
-    if str(tests) not in sys.path:
-        sys.path.insert(0, str(tests))
+    """``reference_hierarchy`` and its error of :mod:`hidyn.testing.hqp_reference`, or
+    (None, None) without CVXPY (``pip install hidyn[reference]``)."""
     try:
-        from hqp_reference import ReferenceError as RefError  # type: ignore[import-not-found]
-        from hqp_reference import reference_hierarchy  # type: ignore[import-not-found]
+        from hidyn.testing.hqp_reference import ReferenceError as RefError
+        from hidyn.testing.hqp_reference import reference_hierarchy
     except ImportError:  # cvxpy missing
         return None, None
     return reference_hierarchy, RefError
@@ -311,14 +308,14 @@ def main(argv: list[str] | None = None) -> int:
     """``hidyn fuzz``: returns 0 when there was no failure and no mismatch, else 1."""
     parser = argparse.ArgumentParser(prog="hidyn fuzz", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--cases", type=int, default=10_000, help="random hierarchies (default 10000)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--reference-every", type=int, default=10,
+    parser.add_argument("--cases", type=nonnegative_int, default=10_000, help="random hierarchies (default 10000)")
+    parser.add_argument("--seed", type=nonnegative_int, default=0)
+    parser.add_argument("--reference-every", type=nonnegative_int, default=10,
                         help="compare with the CVXPY reference every k-th case (0: never; default 10)")
     parser.add_argument("--backend", default="daqp")
-    parser.add_argument("--rel-tol", type=float, default=1e-5)
-    parser.add_argument("--max-levels", type=int, default=6)
-    parser.add_argument("--max-n", type=int, default=8)
+    parser.add_argument("--rel-tol", type=positive_float, default=1e-5)
+    parser.add_argument("--max-levels", type=positive_int, default=6)
+    parser.add_argument("--max-n", type=positive_int, default=8)
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args(argv)
     if args.cases < 0 or args.reference_every < 0 or args.max_n < 1 or args.max_levels < 1:
