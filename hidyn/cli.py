@@ -7,6 +7,7 @@ Subcommands:
   hidyn fuzz | soak             long reliability runs (not part of the test suite)
   hidyn sweep | report          studies: balance envelope, grids, one-page report
   hidyn robots                  the robots that ship or come from example-robot-data
+  hidyn sim-server | control    a simulated robot driver; the controller against it at 1 kHz
 """
 
 from __future__ import annotations
@@ -49,6 +50,9 @@ def main(argv: list[str] | None = None) -> int:
         add_run_parser = None
     if add_run_parser is not None:
         add_run_parser(sub)
+    from hidyn.experiments.robot_cli import add_robot_parsers  # "sim-server" and "control"
+
+    add_robot_parsers(sub)
     from hidyn.studies.cli import add_parser as add_studies_parser  # "sweep" and "report"
 
     add_studies_parser(sub)
@@ -84,6 +88,11 @@ def main(argv: list[str] | None = None) -> int:
             from hidyn.experiments.cli import run_command
 
             return run_command(args)
+        if args.command in ("sim-server", "control"):
+            from hidyn.experiments import robot_cli
+
+            return (robot_cli.sim_server_command if args.command == "sim-server"
+                    else robot_cli.control_command)(args)
         if args.command in ("sweep", "report"):
             from hidyn.studies.cli import run_command as studies_command
 

@@ -12,10 +12,8 @@ its feet, not a world position it cannot observe.
 
 from __future__ import annotations
 
-import gc
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -26,63 +24,199 @@ from hidyn.errors import ConfigurationError, HidynError, SimulationError
 from hidyn.model.robots import Robot, load_robot
 from hidyn.sim import Conditions, Plant, PlantConfig, Sensors, make_estimator
 from hidyn.sim.faults import GuardedSensors
+from hidyn.sim.robot_io import InProcessRobot
 from hidyn.tasks import CoMTask, MomentumTask
-
-#: ticks between moves of the tracked objects (the log) out of the garbage collector's reach
-_GC_FREEZE_TICKS = 1000
 
 #: controllers selectable by name
 CONTROLLERS = ("hidyn", "baseline")
 
 
-@dataclass
-class TickLog:
-    """Per-tick records, as lists while running and arrays after :meth:`finish`."""
+class _Column(Sequence):
+    """Read-only view of the filled rows of one preallocated log array (indexable like the
+    lists the log used to hold; ``np.asarray`` gives the rows without a copy)."""
 
-    t: list = field(default_factory=list)
-    com: list = field(default_factory=list)            # true CoM [m]
-    com_des: list = field(default_factory=list)        # desired CoM in the world [m]
-    com_est: list = field(default_factory=list)        # the controller's CoM [m]
-    com_vel: list = field(default_factory=list)        # true CoM velocity [m/s]
-    momentum: list = field(default_factory=list)       # true centroidal momentum [N s, N m s]
-    base_height: list = field(default_factory=list)
-    tau_des: list = field(default_factory=list)
-    tau_applied: list = field(default_factory=list)
-    cop_pred: list = field(default_factory=list)       # {contact: (2,)} sole frame [m]
-    cop_meas: list = field(default_factory=list)       # from the foot F/T sensors
-    cop_true: list = field(default_factory=list)       # from the simulator's contact forces
-    active: list = field(default_factory=list)         # active contacts
-    push_force: list = field(default_factory=list)     # [N] world
-    step_time: list = field(default_factory=list)      # controller wall time [s]
-    step_cpu_time: list = field(default_factory=list)  # controller thread CPU time [s]
-    mode: list = field(default_factory=list)
-    qp_solves: list = field(default_factory=list)
+    __slots__ = ("_data", "_n")
+
+    def __init__(self, data: np.ndarray, n: int) -> None:
+        self._data, self._n = data, n
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, index):
+        return self._data[: self._n][index]
+
+    def __array__(self, dtype=None, copy=None):
+        return np.asarray(self._data[: self._n], dtype=dtype)
+
+
+class _Modes(Sequence):
+    """The controller modes per tick, stored as small integer codes."""
+
+    __slots__ = ("_codes", "_n", "_names")
+
+    def __init__(self, codes: np.ndarray, names: list[str], n: int) -> None:
+        self._codes, self._names, self._n = codes, names, n
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, index):
+        codes = self._codes[: self._n][index]
+        if isinstance(index, slice):
+            return [self._names[c] for c in codes]
+        return self._names[codes]
+
+    def count(self, value) -> int:
+        if value not in self._names:
+            return 0
+        return int(np.count_nonzero(self._codes[: self._n] == self._names.index(value)))
+
+
+class _PerContact(Sequence):
+    """Per-tick {contact: value} views of a (T, contacts, ...) array (NaN rows are absent)."""
+
+    __slots__ = ("_data", "_n", "_names")
+
+    def __init__(self, data: np.ndarray, names: tuple[str, ...], n: int) -> None:
+        self._data, self._names, self._n = data, names, n
+
+    def __len__(self) -> int:
+        return self._n
+
+    def _row(self, k: int):
+        row = self._data[k]
+        if row.dtype == bool:
+            return tuple(name for name, on in zip(self._names, row) if on)
+        return {name: row[j].copy() for j, name in enumerate(self._names) if not np.isnan(row[j, 0])}
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return [self._row(k) for k in range(self._n)[index]]
+        return self._row(range(self._n)[index])
+
+
+#: the numeric series of the log and their width (None: a scalar per tick; "na": one per joint)
+_SERIES: dict[str, int | str | None] = {
+    "t": None, "com": 3, "com_des": 3, "com_est": 3, "com_vel": 3, "momentum": 6,
+    "base_height": None, "tau_des": "na", "tau_applied": "na", "push_force": 3,
+    "step_time": None, "step_cpu_time": None, "qp_solves": None,
+}
+
+
+class TickLog:
+    """Per-tick records in arrays preallocated for the run (nothing grows inside the loop).
+
+    :meth:`ClosedLoop.run` reserves the rows of its ticks before the first one, so no array
+    is allocated and no object the garbage collector tracks is created by the log while the
+    loop runs; a tick recorded beyond the reserve (``ClosedLoop.step`` called on its own)
+    doubles the capacity. The series read like the lists they replace (``log.t[-1]``,
+    ``len(log.mode)``, ``log.mode.count("ok")``, ``np.asarray(log.tau_des)``); CoPs per
+    contact in the sole frame [m] (NaN where absent), the true CoM [m] and momentum
+    [N s, N m s], the desired CoM in the world [m], the controller's CoM [m], the controller's
+    wall and thread CPU times [s].
+
+    Args:
+        contacts: the robot's contact names (the columns of the CoPs and the active flags).
+        na: number of actuated joints.
+        capacity: rows allocated up front.
+    """
+
+    def __init__(self, contacts: Sequence[str], na: int, capacity: int = 0) -> None:
+        self.contacts = tuple(contacts)
+        self.na = int(na)
+        self.n = 0
+        self._capacity = 0
+        self._data: dict[str, np.ndarray] = {}
+        self._mode_names: list[str] = []
+        self._cop_seen = np.zeros(len(self.contacts), dtype=bool)  # in a prediction or a measurement
+        self._allocate(max(int(capacity), 1))
+
+    def _allocate(self, capacity: int) -> None:
+        nc = len(self.contacts)
+        shapes: dict[str, tuple[tuple[int, ...], object, object]] = {}
+        for key, width in _SERIES.items():
+            cols = () if width is None else ((self.na if width == "na" else width),)
+            shapes[key] = ((capacity, *cols), float, 0.0)
+        for key in ("cop_pred", "cop_meas", "cop_true"):
+            shapes[key] = ((capacity, nc, 2), float, np.nan)
+        shapes["active"] = ((capacity, nc), bool, False)
+        shapes["mode"] = ((capacity,), np.int16, 0)
+        for key, (shape, dtype, fill) in shapes.items():
+            new = np.full(shape, fill, dtype=dtype)
+            if key in self._data:
+                new[: self.n] = self._data[key][: self.n]
+            self._data[key] = new
+        self._capacity = capacity
+
+    def reserve(self, rows: int) -> None:
+        """Make room for ``rows`` more ticks (call before a loop, not inside it)."""
+        if self.n + rows > self._capacity:
+            self._allocate(self.n + rows)
+
+    def next_row(self) -> int:
+        """The index of the row to fill for a new tick (doubling the capacity when full)."""
+        if self.n == self._capacity:
+            self._allocate(2 * self._capacity)
+        self.n += 1
+        return self.n - 1
+
+    def array(self, key: str) -> np.ndarray:
+        """The full preallocated array of one series (rows beyond :attr:`n` are unused)."""
+        return self._data[key]
+
+    def mode_code(self, mode: str) -> int:
+        """The integer code of a controller mode (a new mode gets the next code)."""
+        try:
+            return self._mode_names.index(mode)
+        except ValueError:
+            self._mode_names.append(mode)
+            return len(self._mode_names) - 1
+
+    def mark_cop(self, contact_index: int) -> None:
+        self._cop_seen[contact_index] = True
+
+    def __getattr__(self, key: str):
+        data = self.__dict__.get("_data")
+        if data is None or key not in data:
+            raise AttributeError(key)
+        if key == "mode":
+            return _Modes(data["mode"], self._mode_names, self.n)
+        if key in ("cop_pred", "cop_meas", "cop_true", "active"):
+            return _PerContact(data[key], self.contacts, self.n)
+        return _Column(data[key], self.n)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The numeric series as arrays (CoPs per foot as (T, 2) with NaN where absent)."""
+        n = self.n
         out = {}
-        for key in ("t", "com", "com_des", "com_est", "com_vel", "momentum", "base_height",
-                    "tau_des", "tau_applied", "push_force", "step_time", "step_cpu_time", "qp_solves"):
-            out[key] = np.asarray(getattr(self, key), dtype=float)
-        feet = sorted({k for d in self.cop_meas for k in d} | {k for d in self.cop_pred for k in d})
-        for foot in feet:
-            out[f"cop_true:{foot}"] = np.array([d.get(foot, (np.nan, np.nan)) for d in self.cop_true], float)
-            out[f"cop_pred:{foot}"] = np.array([d.get(foot, (np.nan, np.nan)) for d in self.cop_pred], float)
-            out[f"cop_meas:{foot}"] = np.array([d.get(foot, (np.nan, np.nan)) for d in self.cop_meas], float)
+        for key in _SERIES:
+            out[key] = self._data[key][:n].copy() if n else np.zeros(0)
+        for j in np.argsort(self.contacts):
+            if not self._cop_seen[j]:
+                continue
+            foot = self.contacts[j]
+            for key in ("cop_true", "cop_pred", "cop_meas"):
+                out[f"{key}:{foot}"] = self._data[key][:n, j].copy()
         return out
 
 
-class ClosedLoop:
-    """One robot in MuJoCo under given conditions, driven by one controller.
+class ControlSide:
+    """What runs on the controller's computer: the estimator, the controller and the CoM
+    target kept relative to the support; it sees sensor readings only.
+
+    Used by :class:`ClosedLoop` (plant in the same process) and by
+    :class:`hidyn.experiments.realtime.WallClockRunner` (a robot driver behind
+    :class:`hidyn.sim.robot_io.RobotInterface`).
 
     Args:
         robot: robot name (or a Robot) for the controller's model.
-        conditions: plant, sensor and estimator conditions.
+        conditions: the estimator's conditions (``conditions.estimator``).
         controller: "hidyn" or "baseline".
         stack: stack name for the hidyn controller.
-        plant_config: overrides the conditions' plant config (e.g. to add a platform or block).
         formulation: "reduced" or "full".
         q0: initial configuration (default: the robot's reference posture).
+        imu_in_base: placement of the IMU in the base frame (the robot's description).
 
     Raises:
         ConfigurationError: unknown controller.
@@ -94,21 +228,18 @@ class ClosedLoop:
         conditions: Conditions | None = None,
         controller: str = "hidyn",
         stack: str = "table2-balance",
-        plant_config: PlantConfig | None = None,
         formulation: str = "reduced",
         q0: np.ndarray | None = None,
         stack_options: dict | None = None,
+        imu_in_base: pin.SE3 | None = None,
     ) -> None:
         if controller not in CONTROLLERS:
             raise ConfigurationError(f"unknown controller {controller!r}; use one of {CONTROLLERS}")
         self.robot = load_robot(robot) if isinstance(robot, str) else robot
         self.conditions = conditions or Conditions.real()
-        self.plant = Plant.from_robot(self.robot, plant_config or self.conditions.plant)
-        # a real robot's drivers sanity-check their readings: invalid values are bridged with
-        # the last valid ones for a few ticks (hidyn.sim.faults.GuardedSensors)
-        self.sensors = GuardedSensors(Sensors(self.plant, self.conditions.sensors))
         self.estimator = make_estimator(self.conditions.estimator, self.robot.model,
-                                        [c.frame for c in self.robot.contacts], self.plant.imu_in_base())
+                                        [c.frame for c in self.robot.contacts],
+                                        pin.SE3.Identity() if imu_in_base is None else imu_in_base)
         self.controller_kind = controller
         if controller == "hidyn":
             self.stack = build_stack(stack, self.robot, **(stack_options or {}))
@@ -119,35 +250,37 @@ class ClosedLoop:
             self.stack = None
             self.controller = BaselineController(self.robot)
         self.q0 = np.array(self.robot.reference_q if q0 is None else q0, dtype=float)
-        self.log = TickLog()
-        self.dt = self.plant.config.control_dt
-        self.tick = 0
         self.com_offset: np.ndarray | None = None  # desired CoM - support centre [m]
         self.com_velocity_des = np.zeros(3)
         self.com_acceleration_des = np.zeros(3)
         self.last_output: ControlOutput | None = None
-        self._pin_data = self.robot.model.createData()
-        self.on_tick: list[Callable[[ClosedLoop, float], None]] = []
-        self.wall_time = 0.0
-        self.faults = None  # the injected FaultConfig, if any (hidyn.sim.faults)
         self.estimator_faults = 0
         self.last_estimator_problem = ""
         self._last_estimate = (self.q0.copy(), np.zeros(self.robot.model.nv))
-        self._target_bias: np.ndarray | None = None
+        self._contact_index = {c.name: j for j, c in enumerate(self.robot.contacts)}
+        #: the plant's contact threshold [N] (a floor for the loaded-foot threshold)
+        self.contact_threshold = 0.0
 
-    # ------------------------------------------------------------------ set-up
-    def reset(self) -> None:
-        """Put the robot at q0, start the actuators at the controller's standing torques."""
-        self.plant.reset(self.q0)
-        self.sensors.reset()
-        self.estimator.reset(self.q0)
-        v0 = np.zeros(self.robot.model.nv)
-        out = self.controller.step(self.q0, v0, 0.0)
+    def start(self, q0: np.ndarray) -> ControlOutput:
+        """The standing command at ``q0`` (one controller step at rest); sets the CoM target
+        relative to the support from it and restarts the estimator at ``q0``."""
+        self.estimator.reset(q0)
+        out = self.controller.step(q0, np.zeros(self.robot.model.nv), 0.0)
         self.com_offset = self.controller.state.com - self.support_center()
-        self.plant.reset(self.q0, tau=out.tau)
-        self.sensors.reset()
-        self.estimator.reset(self.q0)
-        self.tick = 0
+        self.estimator.reset(q0)
+        self._last_estimate = (np.array(q0, dtype=float), np.zeros(self.robot.model.nv))
+        return out
+
+    def control(self, readings, t: float) -> tuple[ControlOutput, np.ndarray, tuple[float, float]]:
+        """One controller tick from sensor readings: (output, desired CoM [m], (wall, CPU) [s])."""
+        q, v = self._estimate(readings)
+        com_des = self._apply_com_target()
+        t0, c0 = time.perf_counter(), time.thread_time()
+        out = self.controller.step(q, v, t)
+        # wall time, and thread CPU time (which preemption by other processes does not inflate)
+        times = (time.perf_counter() - t0, time.thread_time() - c0)
+        self.last_output = out
+        return out, com_des, times
 
     def support_center(self) -> np.ndarray:
         """Centre of the active contact frames in the controller's (estimated) kinematics [m]."""
@@ -204,25 +337,6 @@ class ClosedLoop:
             self.controller.com_des = com_des
         return com_des
 
-    # -------------------------------------------------------------------- loop
-    def step(self) -> ControlOutput:
-        """One control tick."""
-        t = self.tick * self.dt
-        for hook in self.on_tick:
-            hook(self, t)
-        readings = self.sensors.read()
-        q, v = self._estimate(readings)
-        com_des = self._apply_com_target()
-        t0, c0 = time.perf_counter(), time.thread_time()
-        out = self.controller.step(q, v, t)
-        # wall time, and thread CPU time (which preemption by other processes does not inflate)
-        times = (time.perf_counter() - t0, time.thread_time() - c0)
-        applied = self.plant.step(out.tau)
-        self.last_output = out
-        self._record(t, out, readings, com_des, times, applied)
-        self.tick += 1
-        return out
-
     def _estimate(self, readings) -> tuple[np.ndarray, np.ndarray]:
         """The estimator's (q, v); a failed or non-finite update keeps the last estimate and
         restarts the estimator from it, so one bad reading cannot poison it for good."""
@@ -240,17 +354,148 @@ class ClosedLoop:
         self.estimator.reset(q, v)
         return q.copy(), v.copy()
 
+    def loaded_threshold(self) -> float:
+        """Normal force [N] above which a foot's CoP counts as measured (5 % of the weight).
+
+        On an unloading foot the F/T noise divided by a few newtons is no centre of pressure.
+        """
+        return max(self.contact_threshold, 0.05 * self.robot.total_mass * 9.81)
+
+    def record_control(self, log: TickLog, t: float, out: ControlOutput, readings,
+                       times: tuple[float, float]) -> int:
+        """Fill the controller's side of a new log row (no allocation); returns the row."""
+        k = log.next_row()
+        log.array("t")[k] = t
+        log.array("com_est")[k] = self.controller.state.com
+        log.array("tau_des")[k] = out.tau
+        index = self._contact_index
+        cop_pred = log.array("cop_pred")[k]
+        for c, p in out.cop.items():
+            j = index[c]
+            cop_pred[j] = p
+            log.mark_cop(j)
+        cop_meas = log.array("cop_meas")[k]
+        loaded = self.loaded_threshold()
+        for j, contact in enumerate(self.robot.contacts):
+            w = readings.foot_wrench.get(contact.frame)
+            if w is not None and w[2] > loaded:
+                cop_meas[j, 0] = -w[4] / w[2]
+                cop_meas[j, 1] = w[3] / w[2]
+                log.mark_cop(j)
+        active = log.array("active")[k]
+        for c in self.controller.active_contacts:
+            active[index[c]] = True
+        log.array("step_time")[k] = times[0]
+        log.array("step_cpu_time")[k] = times[1]
+        log.array("mode")[k] = log.mode_code(out.mode)
+        log.array("qp_solves")[k] = out.solution.qp_solves if out.solution is not None else 0
+        return k
+
+
+class ClosedLoop(ControlSide):
+    """One robot in MuJoCo under given conditions, driven by one controller.
+
+    The plant is reached through :class:`hidyn.sim.robot_io.InProcessRobot` (``self.io``), the
+    robot interface a driver in another process implements too; ``plant`` and ``sensors`` are
+    its plant and sensor chain (fault injectors replace them).
+
+    Args:
+        robot: robot name (or a Robot) for the controller's model.
+        conditions: plant, sensor and estimator conditions.
+        controller: "hidyn" or "baseline".
+        stack: stack name for the hidyn controller.
+        plant_config: overrides the conditions' plant config (e.g. to add a platform or block).
+        formulation: "reduced" or "full".
+        q0: initial configuration (default: the robot's reference posture).
+
+    Raises:
+        ConfigurationError: unknown controller.
+    """
+
+    def __init__(
+        self,
+        robot: str | Robot = "sarcos-lower-body",
+        conditions: Conditions | None = None,
+        controller: str = "hidyn",
+        stack: str = "table2-balance",
+        plant_config: PlantConfig | None = None,
+        formulation: str = "reduced",
+        q0: np.ndarray | None = None,
+        stack_options: dict | None = None,
+    ) -> None:
+        self.io = InProcessRobot()
+        robot = load_robot(robot) if isinstance(robot, str) else robot
+        conditions = conditions or Conditions.real()
+        self.plant = Plant.from_robot(robot, plant_config or conditions.plant)
+        # a real robot's drivers sanity-check their readings: invalid values are bridged with
+        # the last valid ones for a few ticks (hidyn.sim.faults.GuardedSensors)
+        self.sensors = GuardedSensors(Sensors(self.plant, conditions.sensors))
+        super().__init__(robot, conditions, controller, stack, formulation, q0, stack_options,
+                         self.plant.imu_in_base())
+        self.contact_threshold = self.plant.config.contact_threshold
+        self.log = TickLog([c.name for c in self.robot.contacts], self.robot.na)
+        self.dt = self.plant.config.control_dt
+        self.tick = 0
+        self._pin_data = self.robot.model.createData()
+        self.on_tick: list[Callable[[ClosedLoop, float], None]] = []
+        self.wall_time = 0.0
+        self.faults = None  # the injected FaultConfig, if any (hidyn.sim.faults)
+        self._target_bias: np.ndarray | None = None
+
+    @property
+    def plant(self) -> Plant:
+        """The MuJoCo plant (the truth: read for logging and scoring only)."""
+        return self.io.plant
+
+    @plant.setter
+    def plant(self, plant: Plant) -> None:
+        self.io.plant = plant
+
+    @property
+    def sensors(self):
+        """The sensor chain the controller reads (``read() -> SensorReadings``)."""
+        return self.io.sensors
+
+    @sensors.setter
+    def sensors(self, sensors) -> None:
+        self.io.sensors = sensors
+
+    # ------------------------------------------------------------------ set-up
+    def reset(self) -> None:
+        """Put the robot at q0, start the actuators at the controller's standing torques."""
+        self.plant.reset(self.q0)
+        self.sensors.reset()
+        out = self.start(self.q0)
+        self.plant.reset(self.q0, tau=out.tau)
+        self.sensors.reset()
+        self.estimator.reset(self.q0)
+        self.tick = 0
+
+    # -------------------------------------------------------------------- loop
+    def step(self) -> ControlOutput:
+        """One control tick."""
+        t = self.tick * self.dt
+        for hook in self.on_tick:
+            hook(self, t)
+        sample = self.io.read()
+        out, com_des, times = self.control(sample.readings, t)
+        self.io.write(out.tau, sample.seq)
+        self._record(t, out, sample.readings, com_des, times, self.io.applied)
+        self.tick += 1
+        return out
+
     def run(self, duration: float, stop: Callable[[ClosedLoop], str] | None = None) -> str:
-        """Run for ``duration`` [s]; returns a non-empty reason if ``stop`` ended it early."""
+        """Run for ``duration`` [s]; returns a non-empty reason if ``stop`` ended it early.
+
+        The log's rows for the run are allocated before the first tick: the loop itself
+        allocates no log storage and leaves no growing set of objects to the garbage collector.
+        """
         start = time.perf_counter()
         ticks = round(duration / self.dt)
+        self.log.reserve(ticks)
         reason = ""
         try:
-            for k in range(ticks):
-                if k % _GC_FREEZE_TICKS == 0:
-                    # the log grows by a few tracked objects per tick; full collections over
-                    # it stalled a tick for ~30 ms of CPU time after a minute of logging
-                    gc.freeze()
+            for _ in range(ticks):
                 self.step()
                 if stop is not None:
                     reason = stop(self)
@@ -258,52 +503,35 @@ class ClosedLoop:
                         break
         except SimulationError as e:
             reason = f"simulation error: {e}"
-        finally:
-            gc.unfreeze()  # back to the collector: nothing outlives the run uncollected
         self.wall_time += time.perf_counter() - start
         return reason
 
     def _record(self, t, out, readings, com_des, times, applied) -> None:
         log = self.log
-        q_true, v_true = self.plant.true_q(), self.plant.true_v()
+        k = self.record_control(log, t, out, readings, times)
+        plant = self.plant
+        q_true, v_true = plant.true_q(), plant.true_v()
         pin.computeCentroidalMomentum(self.robot.model, self._pin_data, q_true, v_true)
-        log.t.append(t)
-        log.com.append(self.plant.com().copy())
-        log.com_vel.append(self.plant.com_velocity().copy())
-        log.momentum.append(np.array(self._pin_data.hg.vector))
+        log.array("com")[k] = plant.com()
+        log.array("com_vel")[k] = plant.com_velocity()
+        log.array("momentum")[k] = self._pin_data.hg.vector
         # the target as the plant sees it: the true support centre plus the commanded offset
         # Expressed from the true feet, and anchored at the true CoM of the first tick: the
         # controller's model misses mass (model error), so its idea of where the CoM sits over
         # the feet is off by a constant; the desired *motion* is what is scored.
-        soles = [self.plant.sole_pose(self.robot.contact(c).frame).translation
+        soles = [plant.sole_pose(self.robot.contact(c).frame).translation
                  for c in self.controller.active_contacts]
         target = (np.mean(soles, axis=0) + self.com_offset) if soles else com_des.copy()
         if self._target_bias is None:
-            self._target_bias = self.plant.com() - target
-        log.com_des.append(target + self._target_bias)
-        log.com_est.append(self.controller.state.com.copy())
-        log.base_height.append(q_true[2])
-        log.tau_des.append(out.tau.copy())
-        log.tau_applied.append(np.asarray(applied).copy())
-        log.cop_pred.append({c: p.copy() for c, p in out.cop.items()})
-        meas = {}
-        # a CoP is measured only on a foot carrying load (5 % of the weight): on an unloading
-        # foot the F/T noise divided by a few newtons is no centre of pressure
-        loaded = max(self.plant.config.contact_threshold, 0.05 * self.robot.total_mass * 9.81)
-        for contact in self.robot.contacts:
-            w = readings.foot_wrench.get(contact.frame)
-            if w is not None and w[2] > loaded:
-                meas[contact.name] = np.array([-w[4] / w[2], w[3] / w[2]])
-        log.cop_meas.append(meas)
-        true = {}
-        for contact in self.robot.contacts:
-            w = self.plant.foot_wrench(contact.frame, local=True)  # sole frame, about its origin
+            self._target_bias = plant.com() - target
+        log.array("com_des")[k] = target + self._target_bias
+        log.array("base_height")[k] = q_true[2]
+        log.array("tau_applied")[k] = applied
+        cop_true = log.array("cop_true")[k]
+        loaded = self.loaded_threshold()
+        for j, contact in enumerate(self.robot.contacts):
+            w = plant.foot_wrench(contact.frame, local=True)  # sole frame, about its origin
             if w[2] > loaded:
-                true[contact.name] = np.array([-w[4] / w[2], w[3] / w[2]])
-        log.cop_true.append(true)
-        log.active.append(tuple(self.controller.active_contacts))
-        log.push_force.append(self.plant.push_force())
-        log.step_time.append(times[0])
-        log.step_cpu_time.append(times[1])
-        log.mode.append(out.mode)
-        log.qp_solves.append(out.solution.qp_solves if out.solution is not None else 0)
+                cop_true[j, 0] = -w[4] / w[2]
+                cop_true[j, 1] = w[3] / w[2]
+        log.array("push_force")[k] = plant.push_force()

@@ -1,0 +1,208 @@
+"""``hidyn sim-server`` and ``hidyn control``: a simulated robot driver in its own process and
+the controller against it at 1 kHz wall clock, over shared memory on one host."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from hidyn.errors import ConfigurationError
+
+DEFAULT_ENDPOINT = "shm://hidyn"
+
+
+def add_robot_parsers(subparsers) -> None:
+    """Register ``sim-server`` and ``control`` on an argparse subparsers object."""
+    s = subparsers.add_parser(
+        "sim-server", help="a simulated robot driver (MuJoCo in real time at 1 kHz)",
+        description="Run the robot stand-in until stopped (Ctrl-C): MuJoCo stepped at 1 kHz wall "
+                    "clock, sensor readings published and the newest torque command applied over "
+                    "shared memory; no fresh command for --watchdog-ms -> joint damping.")
+    s.add_argument("--robot", default="sarcos-lower-body")
+    s.add_argument("--conditions", default="real", choices=["real", "ideal"])
+    s.add_argument("--scenario", default="stand", choices=["stand", "push"],
+                   help="disturbances: none, or the push of `hidyn run push` 1 s after the start")
+    s.add_argument("--impulse", type=float, help="push impulse [N s] (default 8)")
+    s.add_argument("--direction", type=float, help="push direction [deg] (default 0, forward)")
+    s.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="shm://NAME (default %(default)s)")
+    s.add_argument("--watchdog-ms", type=float, default=20.0)
+    s.add_argument("--damping", type=float, default=40.0, help="watchdog damping [N m s/rad]")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--duration", type=float, help="stop after this wall time [s] (default: never)")
+    s.add_argument("--viewer", action="store_true", help="MuJoCo's passive viewer (needs a display)")
+    c = subparsers.add_parser(
+        "control", help="the controller against a robot driver at 1 kHz wall clock",
+        description="Run the controller against the driver at --endpoint (e.g. `hidyn sim-server`) "
+                    "at 1 kHz wall clock for --duration s; writes DIR/metrics.json and DIR/log.npz.")
+    c.add_argument("--robot", default="sarcos-lower-body")
+    c.add_argument("--stack", default="table2-balance")
+    c.add_argument("--controller", default="hidyn", choices=["hidyn", "baseline"])
+    c.add_argument("--conditions", default="real", choices=["real", "ideal"],
+                   help="the estimator's conditions (must match the server's sensors)")
+    c.add_argument("--endpoint", default=DEFAULT_ENDPOINT)
+    c.add_argument("--duration", type=float, required=True, help="wall time [s]")
+    c.add_argument("--out", required=True, help="output directory")
+    c.add_argument("--timeout", type=float, default=30.0, help="wait for the driver [s]")
+    c.add_argument("--rerun", metavar="FILE.rrd", help="also write a rerun recording")
+
+
+def _conditions(name: str, seed: int = 0):
+    from hidyn.sim import Conditions
+
+    return Conditions.ideal() if name == "ideal" else Conditions.real(seed=seed)
+
+
+def sim_server_command(args) -> int:
+    """Execute ``hidyn sim-server``; returns the exit code."""
+    from hidyn.model.robots import load_robot
+    from hidyn.sim.sim_server import ServerConfig, SimServer, server_pushes
+
+    robot = load_robot(args.robot)
+    pushes = server_pushes(args.scenario, robot.total_mass, args.impulse, args.direction)
+    config = ServerConfig(endpoint=args.endpoint, watchdog_ms=args.watchdog_ms,
+                          damping=args.damping, pushes=pushes)
+    server = SimServer(robot, _conditions(args.conditions, args.seed), config)
+    viewer = None
+    if args.viewer:
+        viewer = open_viewer(server.plant)
+        server.on_tick = lambda srv: viewer.sync() if srv.tick % 33 == 0 else None
+    print(f"sim-server: {robot.name} ({args.conditions}, scenario {args.scenario}) at "
+          f"{args.endpoint}, 1 kHz, watchdog {args.watchdog_ms:g} ms; Ctrl-C to stop", flush=True)
+    try:
+        counters = server.serve(args.duration, handle_signals=True)
+    finally:
+        if viewer is not None:
+            viewer.close()
+    print("sim-server stopped: " + ", ".join(f"{k} {v}" for k, v in counters.items()), flush=True)
+    return 0
+
+
+def open_viewer(plant):
+    """MuJoCo's passive viewer on a plant (``sync()`` it to redraw).
+
+    Raises:
+        ConfigurationError: no display (set DISPLAY, or run without --viewer).
+    """
+    import os
+
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise ConfigurationError("--viewer needs a display (DISPLAY or WAYLAND_DISPLAY is unset)")
+    import mujoco.viewer
+
+    try:
+        return mujoco.viewer.launch_passive(plant.model, plant.data)
+    except Exception as e:  # GLFW without a usable display
+        raise ConfigurationError(f"cannot open the MuJoCo viewer: {e}") from e
+
+
+def _stats_ms(x: np.ndarray) -> dict:
+    x = np.asarray(x, dtype=float)
+    if not x.size:
+        return {"median": None, "p99": None, "max": None}
+    return {"median": float(np.median(x) / 1e6), "p99": float(np.percentile(x, 99) / 1e6),
+            "max": float(x.max() / 1e6)}
+
+
+class _RemoteLoop:
+    """What :func:`hidyn.experiments.metrics.compute_metrics` reads of a loop, from a remote run."""
+
+    def __init__(self, robot, log, dt, wall_time, slip: dict[str, float]) -> None:
+        self.robot, self.log, self.dt, self.wall_time = robot, log, dt, wall_time
+        self.plant = self
+        self._slip = slip
+
+    def foot_slip(self) -> dict[str, float]:
+        return self._slip
+
+    def warnings(self) -> list[str]:
+        return []
+
+
+def remote_metrics(report, robot, dt: float) -> dict:
+    """metrics.json of a wall-clock run: the runner's counters and timings, the driver's
+    counters, and the balance metrics of ``hidyn run`` computed from the driver's truth."""
+    from hidyn.experiments.metrics import compute_metrics
+
+    c = report.counters
+    period = report.period_ns.astype(float)
+    jitter = np.abs(period - dt * 1e9)
+    a = report.log.arrays()
+    fell, reason = False, ""
+    h = a["base_height"]
+    h = h[np.isfinite(h)] if h.size else h
+    if h.size and h.min() < 0.7 * h[0]:
+        fell, reason = True, f"pelvis height {h.min():.3f} m < 70 % of {h[0]:.3f} m"
+    slip = {}
+    truth = getattr(report, "last_truth", None)
+    if truth is not None:
+        slip = {c.frame: float(s) for c, s in zip(robot.contacts, truth.slip)}
+    pushes = np.flatnonzero(np.linalg.norm(a["push_force"], axis=1) > 0) if a["t"].size else []
+    disturbance_end = float(a["t"][pushes[-1]]) if len(pushes) else None
+    balance = compute_metrics(_RemoteLoop(robot, report.log, dt, report.wall_time, slip), fell,
+                              reason, disturbance_end=disturbance_end)
+    balance.pop("mujoco_warnings", None)
+    balance.pop("realtime_factor", None)
+    out = {
+        "fell": fell, "fall_reason": reason,
+        "ticks": c["ticks"], "control_ticks": c["control_ticks"], "overruns": c["overruns"],
+        "overrun_fraction": c["overruns"] / max(c["ticks"], 1),
+        "period_jitter_p99_ms": float(np.percentile(jitter, 99) / 1e6) if jitter.size else None,
+        "period_ms": _stats_ms(period),
+        "round_trip_p99_ms": _stats_ms(report.round_trip_ns)["p99"],
+        "round_trip_ms": _stats_ms(report.round_trip_ns),
+        "read_age_ms": _stats_ms(report.read_age_ns),
+        "stale_readings": c["stale_readings"],
+        "watchdog_trips": int(report.driver.get("watchdog_trips", 0)),
+        "counters": c, "driver": report.driver, "events": report.events,
+        "wall_time_s": report.wall_time,
+    }
+    for key, value in balance.items():
+        out.setdefault(key, value)
+    return out
+
+
+def control_command(args) -> int:
+    """Execute ``hidyn control``; returns the exit code."""
+    from hidyn.experiments.loop import ControlSide
+    from hidyn.experiments.realtime import RunnerConfig, WallClockRunner
+    from hidyn.model.robots import load_robot
+    from hidyn.sim.shm import Layout, RemoteRobot, TruthTap
+
+    robot = load_robot(args.robot)
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    nj = robot.model.nq - 7
+    layout = Layout(nj=nj, na=robot.na, nc=len(robot.contacts))
+    io = RemoteRobot(args.endpoint, robot.name, tuple(c.frame for c in robot.contacts), layout,
+                     timeout_s=args.timeout)
+    try:
+        control = ControlSide(robot, _conditions(args.conditions), controller=args.controller,
+                              stack=args.stack, imu_in_base=io.imu_in_base)
+        t0, period = io.grid
+        config = RunnerConfig(duration=args.duration, period_ms=period / 1e6)
+        runner = WallClockRunner(control, io, config, truth=TruthTap(io), grid=(t0, period))
+        print(f"control: {robot.name} with {args.controller} ({args.stack}) at {args.endpoint}, "
+              f"{1e9 / period:.0f} Hz for {args.duration:g} s", flush=True)
+        report = runner.run()
+        report.last_truth = getattr(runner, "last_truth", None)
+    finally:
+        io.close()
+    metrics = remote_metrics(report, robot, period / 1e9)
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
+    np.savez_compressed(out_dir / "log.npz", **report.log.arrays(),
+                        period_ns=report.period_ns, round_trip_ns=report.round_trip_ns)
+    written = ["metrics.json", "log.npz"]
+    if args.rerun:
+        from hidyn.experiments.recording import record_log
+
+        record_log(Path(args.rerun), robot, report.log)
+        written.append(args.rerun)
+    status = f"FELL ({metrics['fall_reason']})" if metrics["fell"] else "stood"
+    print(f"{status}; ticks {metrics['ticks']}, overruns {metrics['overruns']}, stale "
+          f"{metrics['stale_readings']}, watchdog trips {metrics['watchdog_trips']}, jitter p99 "
+          f"{metrics['period_jitter_p99_ms']:.3f} ms, round trip p99 "
+          f"{metrics['round_trip_p99_ms']:.3f} ms")
+    print(f"wrote {', '.join(written)} to {out_dir}/")
+    return 0

@@ -1,0 +1,83 @@
+"""The robot interface: what a controller needs from a robot's driver, and the in-process plant.
+
+A controller talks to a robot through two calls, as to a real robot's driver:
+
+- :meth:`RobotInterface.read` returns the latest :class:`Sample`: the sensor readings, the
+  robot's sample counter ``seq`` and the host clock ``stamp_ns`` at which it was taken;
+- :meth:`RobotInterface.write` sends the joint torques computed from sample ``seq``.
+
+Implementations: :class:`InProcessRobot` (the MuJoCo plant stepped by the caller, as in
+:class:`hidyn.experiments.loop.ClosedLoop`) and :class:`hidyn.sim.shm.RemoteRobot` (a driver in
+another process, e.g. ``hidyn sim-server``, over shared memory). A driver of one's own robot
+implements the same two methods (see the README, "Running against a robot driver").
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+
+from hidyn.sim.sensors import SensorReadings
+
+
+class Sample(NamedTuple):
+    """One sample of the robot's sensors.
+
+    Attributes:
+        readings: the sensor readings (``readings.time`` is the robot's own clock [s]).
+        seq: the robot's sample counter, +1 per robot tick (-1: no sample yet).
+        stamp_ns: host monotonic clock (``time.perf_counter_ns``) when the sample was taken [ns].
+    """
+
+    readings: SensorReadings | None
+    seq: int
+    stamp_ns: int
+
+
+@runtime_checkable
+class RobotInterface(Protocol):
+    """A robot's driver as the controller sees it.
+
+    ``read`` must not block for longer than a fraction of a control period and returns the
+    latest sample (the same one again if nothing new arrived: the caller counts it as stale);
+    ``write`` must not block and sends one command (a driver applies the latest one it got).
+    """
+
+    def read(self) -> Sample:
+        """The latest sensor sample."""
+        ...
+
+    def write(self, tau: np.ndarray, seq: int) -> None:
+        """Send desired joint torques [N m] (actuated order) computed from sample ``seq``."""
+        ...
+
+
+class InProcessRobot:
+    """The MuJoCo plant and its sensors in the caller's process: ``write`` steps the plant by
+    one control period (so the next ``read`` sees its result).
+
+    Args:
+        plant: the plant (:class:`hidyn.sim.plant.Plant`).
+        sensors: anything with ``read() -> SensorReadings`` (e.g. :class:`hidyn.sim.Sensors`,
+            possibly wrapped by fault injectors and guards).
+
+    Attributes:
+        applied: torque applied over the last period [N m] (the plant's return of ``step``).
+    """
+
+    def __init__(self, plant=None, sensors=None) -> None:
+        self.plant = plant
+        self.sensors = sensors
+        self.applied: np.ndarray | None = None
+
+    def read(self) -> Sample:
+        readings = self.sensors.read()
+        return Sample(readings, self.plant.tick, time.perf_counter_ns())
+
+    def write(self, tau: np.ndarray, seq: int = -1) -> None:
+        self.applied = self.plant.step(tau)
+
+
+__all__ = ["InProcessRobot", "RobotInterface", "Sample"]

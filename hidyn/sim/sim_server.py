@@ -1,0 +1,289 @@
+"""A simulated robot behind a driver: MuJoCo stepped in real time, in its own process.
+
+:class:`SimServer` behaves like a torque-controlled robot's driver. Every tick of its 1 kHz
+wall-clock grid it applies the newest torque command, steps the plant by one control period,
+and publishes the sensor readings the controller sees in :class:`hidyn.experiments.loop.ClosedLoop`
+(same :class:`~hidyn.sim.sensors.Sensors` and conditions) and, apart, the true state for
+evaluation. It starts *waiting* (the robot hangs at its reference posture, readings published,
+physics paused) until the first command, which becomes the actuators' initial torque, as
+``ClosedLoop.reset`` does. A watchdog switches to joint damping (``tau = -D qdot``) when no
+fresh command has come for ``watchdog_ms``; fresh commands resume torque control. Each trip is
+counted and published. ``hidyn sim-server`` runs one.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from hidyn.errors import ConfigurationError, SimulationError
+from hidyn.sim.conditions import Conditions
+from hidyn.sim.plant import Plant
+from hidyn.sim.sensors import Sensors
+from hidyn.sim.shm import (
+    MODE_DAMPING,
+    MODE_RUNNING,
+    MODE_WAITING,
+    Layout,
+    ShmDriverEnd,
+    pack_readings,
+    truth_slices,
+)
+
+
+@dataclass(frozen=True)
+class PushEvent:
+    """A push the server applies, on the robot's clock after the first command.
+
+    Attributes:
+        start: robot time [s].
+        force: world force [N].
+        duration: [s].
+        body: MuJoCo body (None: the root body, i.e. the pelvis).
+    """
+
+    start: float
+    force: tuple[float, float, float]
+    duration: float = 0.1
+    body: str | None = None
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """Options of the simulated driver.
+
+    Attributes:
+        endpoint: ``shm://NAME``.
+        watchdog_ms: no fresh command for this long -> joint damping [ms].
+        damping: joint damping gain in the watchdog's safe mode [N m s/rad].
+        pushes: disturbances (the scenario's).
+        spin_ns: the last part of each period waited by spinning, not sleeping [ns].
+    """
+
+    endpoint: str = "shm://hidyn"
+    watchdog_ms: float = 20.0
+    damping: float = 40.0
+    pushes: tuple[PushEvent, ...] = field(default_factory=tuple)
+    spin_ns: int = 300_000
+
+    def __post_init__(self) -> None:
+        if self.watchdog_ms <= 0:
+            raise ConfigurationError(f"watchdog_ms must be > 0, got {self.watchdog_ms}")
+        if self.damping < 0:
+            raise ConfigurationError(f"damping must be >= 0, got {self.damping}")
+
+
+class SimServer:
+    """The simulated robot driver.
+
+    Args:
+        robot: a :class:`hidyn.model.robots.Robot` (its MuJoCo plant is built here).
+        conditions: plant and sensor conditions (``Conditions.real()`` by default).
+        config: driver options.
+        on_tick: optional ``f(server)`` called after each published tick (e.g. a viewer sync).
+
+    Attributes:
+        counters: watchdog_trips, overruns (ticks started more than a period late), ticks,
+            commands (received), damping_ticks, stale_commands (answering an older sample
+            than one already received).
+    """
+
+    def __init__(self, robot, conditions: Conditions | None = None,
+                 config: ServerConfig | None = None,
+                 on_tick: Callable[[SimServer], None] | None = None) -> None:
+        self.robot = robot
+        self.conditions = conditions or Conditions.real()
+        self.config = config or ServerConfig()
+        self.plant = Plant.from_robot(robot, self.conditions.plant)
+        self.sensors = Sensors(self.plant, self.conditions.sensors)
+        self.frames = tuple(c.frame for c in robot.contacts)
+        self.q0 = np.array(robot.reference_q, dtype=float)
+        self.period_ns = round(self.plant.config.control_dt * 1e9)
+        self.plant.reset(self.q0)
+        self.sensors.reset()
+        nj = len(self.sensors.read().joint_position)
+        self.layout = Layout(nj=nj, na=self.plant.n_actuated, nc=len(self.frames))
+        self.end = ShmDriverEnd(self.config.endpoint, robot.name, self.layout,
+                                self.plant.imu_in_base(), self.period_ns)
+        self.on_tick = on_tick
+        self.mode = MODE_WAITING
+        self.tick = 0
+        self.counters = {"watchdog_trips": 0, "overruns": 0, "ticks": 0, "commands": 0,
+                         "damping_ticks": 0, "stale_commands": 0}
+        self._sample = np.zeros(self.layout.sample_size)
+        self._truth = np.zeros(self.layout.truth_size)
+        self._slices = truth_slices(self.layout)
+        self._tau = np.zeros(self.layout.na)
+        self._last_command_ns = 0
+        self._last_answered = -1
+        self._published_ns: dict[int, int] = {}
+        self._round_trip_ns = float("nan")
+        self._pin_data = robot.model.createData()
+        self._stop = False
+
+    # ---------------------------------------------------------------- commands
+    def _take_command(self, now: int) -> None:
+        cmd = self.end.poll_command()
+        if cmd is None:
+            return
+        self.counters["commands"] += 1
+        answered, damp = int(cmd[0]), cmd[2] > 0.5
+        if damp:
+            # the controller asks for the safe mode: damping until its next torque command
+            self._last_command_ns = 0
+            return
+        if answered < self._last_answered:
+            self.counters["stale_commands"] += 1
+            return
+        sent = self._published_ns.get(answered)
+        if sent is not None:
+            self._round_trip_ns = float(now - sent)
+        self._last_answered = answered
+        tau = cmd[3:]
+        if not np.all(np.isfinite(tau)):
+            self.counters["stale_commands"] += 1
+            return
+        if self.mode == MODE_WAITING:
+            # lower the robot with the actuators at the first command (as ClosedLoop.reset)
+            self.plant.reset(self.q0, tau=tau)
+            self.sensors.reset()
+            for p in self.config.pushes:
+                body = p.body or self.plant.model.body(self.plant.root_body).name
+                self.plant.apply_push(body, p.force, start=p.start, duration=p.duration)
+        self._tau[:] = tau
+        self._last_command_ns = now
+
+    # -------------------------------------------------------------------- tick
+    def _tau_to_apply(self, now: int) -> np.ndarray:
+        fresh = now - self._last_command_ns <= self.config.watchdog_ms * 1e6
+        if self.mode == MODE_WAITING:
+            if self._last_command_ns:
+                self.mode = MODE_RUNNING
+            return self._tau
+        if fresh and self._last_command_ns:
+            self.mode = MODE_RUNNING
+            return self._tau
+        if self.mode != MODE_DAMPING:
+            self.counters["watchdog_trips"] += 1
+            self.mode = MODE_DAMPING
+        self.counters["damping_ticks"] += 1
+        v = self.plant.mapping.actuated_velocity(self.plant.data.qvel)
+        return -self.config.damping * v
+
+    def step(self, now: int) -> None:
+        """One driver tick at host time ``now`` [ns]: command, physics, publish."""
+        self._take_command(now)
+        tau = self._tau_to_apply(now)
+        if self.mode != MODE_WAITING:
+            try:
+                self.plant.step(tau)
+            except SimulationError:
+                # a diverged plant: start over waiting at the reference posture
+                self.plant.reset(self.q0)
+                self.sensors.reset()
+                self.mode = MODE_WAITING
+                self._last_command_ns = 0
+        self.tick += 1
+        self.counters["ticks"] += 1
+        readings = self.sensors.read()
+        stamp = time.perf_counter_ns()
+        pack_readings(self._sample, self.tick, stamp, readings, self.frames)
+        self.end.publish_sample(self._sample)
+        self._published_ns[self.tick] = stamp
+        self._published_ns.pop(self.tick - 1000, None)
+        self._publish_truth()
+
+    def _publish_truth(self) -> None:
+        a, s, plant = self._truth, self._slices, self.plant
+        q, v = plant.true_q(), plant.true_v()
+        pin.computeCentroidalMomentum(self.robot.model, self._pin_data, q, v)
+        a[s["seq"]] = self.tick
+        a[s["time"]] = plant.time
+        a[s["mode"]] = self.mode
+        a[s["com"]] = plant.com()
+        a[s["com_vel"]] = plant.com_velocity()
+        a[s["momentum"]] = self._pin_data.hg.vector
+        a[s["base_q"]] = q[:7]
+        a[s["tau_applied"]] = plant.last_applied_torque
+        a[s["push_force"]] = plant.push_force()
+        loaded = max(plant.config.contact_threshold, 0.05 * self.robot.total_mass * 9.81)
+        cop = a[s["cop"]].reshape(-1, 2)
+        soles = a[s["soles"]].reshape(-1, 3)
+        slip = plant.foot_slip()
+        for j, frame in enumerate(self.frames):
+            w = plant.foot_wrench(frame, local=True)
+            cop[j] = (-w[4] / w[2], w[3] / w[2]) if w[2] > loaded else (np.nan, np.nan)
+            soles[j] = plant.sole_pose(frame).translation
+            a[s["slip"].start + j] = slip[frame]
+        c = self.counters
+        a[s["counters"]] = (c["watchdog_trips"], c["overruns"], c["ticks"], c["commands"],
+                            c["damping_ticks"], c["stale_commands"])
+        a[s["round_trip_ns"]] = self._round_trip_ns
+        self.end.publish_truth(a)
+
+    # --------------------------------------------------------------------- run
+    def stop(self, *_args) -> None:
+        """Ask :meth:`serve` to return after the current tick (also a signal handler)."""
+        self._stop = True
+
+    def serve(self, duration: float | None = None, handle_signals: bool = False) -> dict:
+        """Run the 1 kHz grid until :meth:`stop` (or SIGINT/SIGTERM with ``handle_signals``)
+        or for ``duration`` [s] of wall time; returns the counters. Closes the endpoint."""
+        if handle_signals:
+            signal.signal(signal.SIGTERM, self.stop)
+            signal.signal(signal.SIGINT, self.stop)
+        period, spin = self.period_ns, self.config.spin_ns
+        t0 = time.perf_counter_ns()
+        self.end.set_grid(t0)
+        end = None if duration is None else t0 + int(duration * 1e9)
+        k = 0
+        try:
+            while not self._stop and (end is None or t0 + k * period < end):
+                target = t0 + k * period
+                now = time.perf_counter_ns()
+                if now > target + period:
+                    # more than a period late: count it and skip the missed grid points
+                    self.counters["overruns"] += 1
+                    k = (now - t0) // period
+                    target = t0 + k * period
+                while True:  # sleep most of the wait, spin the rest; poll commands meanwhile
+                    now = time.perf_counter_ns()
+                    if now >= target:
+                        break
+                    if target - now > spin:
+                        time.sleep((target - now - spin) / 1e9)
+                self.step(now)
+                if self.on_tick is not None:
+                    self.on_tick(self)
+                k += 1
+        finally:
+            self.end.close()
+        return dict(self.counters)
+
+
+def server_pushes(scenario: str, robot_mass: float, impulse: float | None = None,
+                  direction_deg: float | None = None) -> tuple[PushEvent, ...]:
+    """The disturbances of a scenario the server can play: ``stand`` (none) or ``push`` (as
+    ``hidyn run push``: 8 N s at the pelvis over 0.1 s, 1 s after the start).
+
+    Raises:
+        ConfigurationError: another scenario.
+    """
+    if scenario == "stand":
+        return ()
+    if scenario == "push":
+        impulse = 8.0 if impulse is None else impulse
+        d = np.radians(0.0 if direction_deg is None else direction_deg)
+        f = impulse / 0.1
+        return (PushEvent(1.0, (f * np.cos(d), f * np.sin(d), 0.0), 0.1),)
+    raise ConfigurationError(f"the sim server plays the scenarios stand and push, not {scenario!r}")
+
+
+SERVER_SCENARIOS: Sequence[str] = ("stand", "push")
+
+__all__ = ["SERVER_SCENARIOS", "PushEvent", "ServerConfig", "SimServer", "server_pushes"]

@@ -1,0 +1,261 @@
+"""The robot interface, the shared-memory driver (``hidyn sim-server``) and the wall-clock
+runner (``hidyn control``), with the faults at the process boundary.
+
+Every run is short (1-3 s of wall time) and bounded: the server subprocess has its own
+``--duration`` and is killed at teardown; the runner stops after its duration whatever the
+link does. No timing is asserted (the machine is shared): only that each fault was seen,
+counted, and survived (the robot still stands in the server's truth).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hidyn.errors import ConfigurationError
+from hidyn.experiments.loop import ClosedLoop, ControlSide, TickLog
+from hidyn.experiments.realtime import FaultyLink, RunnerConfig, WallClockRunner
+from hidyn.model.robots import load_robot
+from hidyn.sim import Conditions
+from hidyn.sim.robot_io import InProcessRobot, RobotInterface
+from hidyn.sim.shm import (
+    Layout,
+    RemoteRobot,
+    TransportError,
+    TruthTap,
+    pack_readings,
+    segment_name,
+    unpack_readings,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_robot("sarcos-lower-body")
+
+
+def _layout(robot) -> Layout:
+    return Layout(nj=robot.model.nq - 7, na=robot.na, nc=len(robot.contacts))
+
+
+def _frames(robot) -> tuple[str, ...]:
+    return tuple(c.frame for c in robot.contacts)
+
+
+class Server:
+    """``hidyn sim-server`` in a subprocess on a fresh endpoint."""
+
+    def __init__(self, endpoint: str, *extra: str, duration: float = 40.0) -> None:
+        self.endpoint = endpoint
+        env = dict(os.environ, PYTHONPATH=str(ROOT))
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "hidyn.cli", "sim-server", "--endpoint", endpoint,
+             "--duration", str(duration), *extra],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(timeout=10)
+
+    def stop(self) -> str:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        out, _ = self.proc.communicate(timeout=20)
+        return out
+
+
+@pytest.fixture
+def endpoint():
+    name = f"shm://test-{uuid.uuid4().hex[:10]}"
+    yield name
+    try:  # a killed server leaves its segment behind
+        from multiprocessing import shared_memory
+
+        shm = shared_memory.SharedMemory(name=segment_name(name))
+        shm.close()
+        shm.unlink()
+    except FileNotFoundError:
+        pass
+
+
+@pytest.fixture
+def server(endpoint):
+    srv = Server(endpoint, "--watchdog-ms", "20")
+    yield srv
+    srv.kill()
+
+
+def _connect(robot, endpoint) -> RemoteRobot:
+    return RemoteRobot(endpoint, robot.name, _frames(robot), _layout(robot), timeout_s=60.0)
+
+
+def _runner(robot, io, duration: float) -> WallClockRunner:
+    control = ControlSide(robot, Conditions.real(), imu_in_base=io.imu_in_base)
+    inner = io.inner if isinstance(io, FaultyLink) else io
+    return WallClockRunner(control, io, RunnerConfig(duration=duration), truth=TruthTap(inner),
+                           grid=inner.grid)
+
+
+def _stands(report) -> bool:
+    h = report.log.arrays()["base_height"]
+    h = h[np.isfinite(h)]
+    return bool(h.size) and h.min() > 0.7 * h[0]
+
+
+# ------------------------------------------------------------------- the preallocated log
+def test_tick_log_rows_read_like_lists_and_grow():
+    log = TickLog(["left_foot", "right_foot"], na=3, capacity=2)
+    for k in range(5):  # beyond the capacity: doubles
+        row = log.next_row()
+        log.array("t")[row] = 0.001 * k
+        log.array("mode")[row] = log.mode_code("ok" if k < 4 else "damping")
+        log.array("cop_meas")[row, 1] = (0.01, -0.02)
+        log.mark_cop(1)
+    assert len(log.t) == 5 and log.t[-1] == pytest.approx(0.004) and log.t[0] == 0.0
+    assert log.mode[-2:] == ["ok", "damping"] and log.mode.count("ok") == 4
+    assert set(log.mode) == {"ok", "damping"}
+    assert log.cop_meas[0].keys() == {"right_foot"}
+    a = log.arrays()
+    assert a["tau_des"].shape == (5, 3) and a["cop_meas:right_foot"].shape == (5, 2)
+    assert "cop_meas:left_foot" not in a  # never predicted nor measured, as before
+    with pytest.raises(AttributeError):
+        _ = log.not_a_series
+
+
+def test_closed_loop_log_creates_no_tracked_objects_per_tick():
+    """The log of a run holds arrays only: the objects the garbage collector tracks do not
+    grow with the number of ticks (the list log added three dicts per tick)."""
+    import gc
+
+    loop = ClosedLoop("sarcos-lower-body", Conditions.ideal())
+    loop.reset()
+    loop.run(0.05)
+    gc.collect()
+    before = len(gc.get_objects())
+    loop.run(0.3)
+    gc.collect()
+    grown = len(gc.get_objects()) - before
+    assert grown < 30, f"{grown} tracked objects more after 300 ticks"
+    assert len(loop.log.t) == 350 and isinstance(loop.io, RobotInterface)
+    assert isinstance(loop.io, InProcessRobot)
+
+
+# ------------------------------------------------------------------------- the transport
+def test_readings_pack_and_unpack_exactly(robot):
+    loop = ClosedLoop(robot, Conditions.real())
+    loop.reset()
+    r = loop.sensors.read()
+    layout = _layout(robot)
+    flat = np.zeros(layout.sample_size)
+    pack_readings(flat, 17, 123456789, r, _frames(robot))
+    sample = unpack_readings(flat, layout, _frames(robot))
+    assert sample.seq == 17 and sample.stamp_ns == 123456789
+    for name in ("joint_position", "joint_velocity", "joint_torque", "imu_angular_velocity",
+                 "imu_linear_acceleration", "imu_orientation"):
+        np.testing.assert_array_equal(getattr(sample.readings, name), getattr(r, name))
+    for f in _frames(robot):
+        np.testing.assert_array_equal(sample.readings.foot_wrench[f], r.foot_wrench[f])
+    assert sample.readings.time == r.time and sample.readings.mocap_q is None
+
+
+def test_bad_endpoint_and_absent_driver_are_clear_errors(robot, endpoint):
+    with pytest.raises(ConfigurationError, match="only shm://NAME"):
+        segment_name("zenoh://robot")
+    with pytest.raises(TransportError, match="hidyn sim-server"):
+        RemoteRobot(endpoint, robot.name, _frames(robot), _layout(robot), timeout_s=0.1)
+
+
+# ------------------------------------------------------------------ against the server
+def test_control_command_writes_the_metrics(server, tmp_path):
+    from hidyn.cli import main
+
+    out = tmp_path / "run"
+    rrd = tmp_path / "run.rrd"
+    code = main(["control", "--endpoint", server.endpoint, "--duration", "1.5", "--out", str(out),
+                 "--timeout", "60"] + (["--rerun", str(rrd)] if _has_rerun() else []))
+    assert code == 0
+    m = json.loads((out / "metrics.json").read_text())
+    for key in ("fell", "ticks", "overruns", "period_jitter_p99_ms", "round_trip_p99_ms",
+                "stale_readings", "watchdog_trips", "max_com_deviation_m", "min_cop_margin_m",
+                "solve_ms"):
+        assert key in m, key
+    assert m["ticks"] > 0 and m["control_ticks"] > 0 and m["driver"]["commands"] > 0
+    assert m["fell"] is False
+    log = np.load(out / "log.npz")
+    assert log["tau_des"].shape[1] == load_robot("sarcos-lower-body").na
+    text = server.stop()
+    assert "sim-server stopped" in text
+
+
+def _has_rerun() -> bool:
+    try:
+        import rerun  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def test_reading_faults_are_counted_and_survived(robot, server):
+    io = FaultyLink(_connect(robot, server.endpoint), late=(100, 20), duplicate=(200, 10),
+                    reorder=(300, 20), drop=(400, 40))
+    report = _runner(robot, io, 2.0).run()
+    c = report.counters
+    assert all(n > 0 for n in io.injected.values()), (io.injected, c, report.driver)
+    assert c["late_readings"] > 0
+    assert c["duplicate_readings"] > 0 and c["stale_readings"] >= c["duplicate_readings"]
+    assert c["out_of_order_readings"] > 0
+    assert c["missing_readings"] > 0
+    assert c["link_losses"] >= 1  # 30 reads without a fresh sample > 20 ms
+    assert _stands(report)
+
+
+def test_controller_stopped_and_restarted(robot, server):
+    io = _connect(robot, server.endpoint)
+    first = _runner(robot, io, 1.0).run()
+    assert first.counters["control_ticks"] > 0
+    time.sleep(0.3)  # no controller: the watchdog holds the robot in damping
+    tap = TruthTap(io)
+    during = tap.read()
+    assert during is not None and during.mode == 2  # damping
+    second = _runner(robot, io, 1.0).run()  # a new controller (fresh estimator) takes over
+    trips = second.driver["watchdog_trips"]
+    assert trips >= 1
+    assert second.counters["control_ticks"] > 0 and _stands(second)
+
+
+def test_server_restarted(robot, endpoint):
+    first = Server(endpoint, duration=40.0)
+    try:
+        io = _connect(robot, endpoint)
+        runner = _runner(robot, io, 6.0)
+        result = {}
+        thread = threading.Thread(target=lambda: result.update(report=runner.run()))
+        thread.start()
+        time.sleep(0.8)
+        first.kill()
+        second = Server(endpoint, duration=40.0)
+        thread.join(timeout=120)
+        assert not thread.is_alive()
+        report = result["report"]
+        c = report.counters
+        assert c["link_losses"] >= 1, report.events
+        assert c["driver_restarts"] == 1 and c["controller_restarts"] == 1, report.events
+        assert report.driver["commands"] > 0  # the new driver got the commands
+        second.stop()
+    finally:
+        first.kill()
+        if "second" in locals():
+            second.kill()
