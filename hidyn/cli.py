@@ -3,7 +3,7 @@
 Subcommands:
   hidyn run SCENARIO ...        a paper experiment in MuJoCo (``hidyn run --list``)
   hidyn stack show|solve ...    a stack in the paper's table form / one control tick as JSON
-  hidyn bench hqp|controller    timing benchmarks (median, p99, max)
+  hidyn bench hqp|controller|transport  timing benchmarks (median, p99, max)
   hidyn fuzz | soak             long reliability runs (not part of the test suite)
   hidyn sweep | report          studies: balance envelope, grids, one-page report
   hidyn robots                  the robots that ship or come from example-robot-data
@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command")
     bench = sub.add_parser("bench", help="timing benchmarks")
-    bench.add_argument("what", choices=["hqp", "controller"])
+    bench.add_argument("what", choices=["hqp", "controller", "transport"])
     bench.add_argument("rest", nargs=argparse.REMAINDER)
     sub.add_parser("robots", help="list the available robots")
     try:
@@ -73,8 +73,10 @@ def main(argv: list[str] | None = None) -> int:
             from hidyn.tools.bench_hqp import main as bench_main
         elif what == "controller":
             from hidyn.tools.bench_controller import main as bench_main
+        elif what == "transport":
+            from hidyn.tools.bench_transport import main as bench_main
         else:
-            parser.error(f"unknown benchmark {what!r} (hqp, controller)")
+            parser.error(f"unknown benchmark {what!r} (hqp, controller, transport)")
         return bench_main(rest)
     args = parser.parse_args(argv)
     try:

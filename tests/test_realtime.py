@@ -196,6 +196,11 @@ def test_control_command_writes_the_metrics(server, tmp_path):
     assert m["fell"] is False
     log = np.load(out / "log.npz")
     assert log["tau_des"].shape[1] == load_robot("sarcos-lower-body").na
+    if _has_rerun():
+        from hidyn.experiments.recording import read_back
+
+        rows = read_back(rrd)
+        assert rows.get("/world/com", 0) > 0 and rows.get("/tau/measured/left_knee", 0) > 0
     text = server.stop()
     assert "sim-server stopped" in text
 
@@ -259,3 +264,31 @@ def test_server_restarted(robot, endpoint):
         first.kill()
         if "second" in locals():
             second.kill()
+
+
+# ------------------------------------------------------------------- watching a run
+def test_rerun_recording_of_a_closed_loop_reads_back(tmp_path):
+    pytest.importorskip("rerun")
+    from hidyn.experiments.recording import attach, read_back
+
+    loop = ClosedLoop("sarcos-lower-body", Conditions.ideal())
+    loop.reset()
+    recorder = attach(loop, tmp_path / "run.rrd")
+    loop.run(0.05)
+    recorder.close()
+    rows = read_back(tmp_path / "run.rrd")
+    ticks = 49  # each tick records the one before
+    for entity in ("/world/robot/links", "/world/com", "/world/com_target", "/world/cop/planned",
+                   "/world/cop/measured", "/world/wrenches", "/momentum/lz", "/solver/level0",
+                   "/tau/desired/left_knee", "/tau/measured/left_knee", "/wrench/left_foot/fz"):
+        assert rows.get(entity) == ticks, (entity, rows.get(entity))
+
+
+def test_viewer_without_a_display_is_a_clear_error(monkeypatch, endpoint, tmp_path):
+    from hidyn.cli import main
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["sim-server", "--endpoint", endpoint, "--viewer", "--duration", "0.1"]) == 2
+    assert main(["run", "push", "--viewer", "--duration", "0.01", "--no-plots",
+                 "--out", str(tmp_path)]) == 2

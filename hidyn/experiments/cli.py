@@ -33,6 +33,8 @@ def add_run_parser(subparsers) -> None:
     p.add_argument("--faults", default="", help="comma-separated faults from t = 1 s: dropout, "
                    "dropout-nan, ft-spike, imu-bias, saturation, delay, mass+10, mass-10, random")
     p.add_argument("--video", action="store_true", help="also render DIR/video.mp4 (offscreen)")
+    p.add_argument("--rerun", metavar="FILE.rrd", help="also write a rerun recording")
+    p.add_argument("--viewer", action="store_true", help="MuJoCo's interactive viewer (needs a display)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--out", default="out/run", help="output directory")
 
@@ -59,17 +61,20 @@ def run_command(args) -> int:
                            estimator=args.estimator, seed=args.seed, duration=args.duration,
                            impulse=args.impulse, direction=args.direction, point=args.point,
                            formulation=args.formulation, variant=args.variant,
-                           record_video=args.video, faults=args.faults)
+                           record_video=args.video, faults=args.faults, rerun=args.rerun,
+                           viewer=args.viewer)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     result = run_scenario(args.scenario, opts)
+    if result.loop.recorder is not None:
+        result.loop.recorder.close()
     metrics = _jsonable(result.metrics)
     metrics["conditions_detail"] = result.loop.conditions.to_dict()
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     from hidyn.experiments.plots import extra_arrays
 
     np.savez_compressed(out / "log.npz", **result.loop.log.arrays(), **extra_arrays(result))
-    written = ["metrics.json", "log.npz"]
+    written = ["metrics.json", "log.npz"] + ([args.rerun] if args.rerun else [])
     if not args.no_plots:
         from hidyn.experiments.plots import plot_result
 

@@ -440,6 +440,7 @@ class ClosedLoop(ControlSide):
         self.on_tick: list[Callable[[ClosedLoop, float], None]] = []
         self.wall_time = 0.0
         self.faults = None  # the injected FaultConfig, if any (hidyn.sim.faults)
+        self.recorder = None  # a rerun recorder (hidyn.experiments.recording), if any
         self._target_bias: np.ndarray | None = None
 
     @property

@@ -23,6 +23,7 @@ The driver's truth (:class:`~hidyn.sim.shm.TruthTap`) is logged for the metrics 
 
 from __future__ import annotations
 
+import os
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -187,10 +188,13 @@ class WallClockRunner:
         config: runner options.
         truth: optional truth source (``read() -> Truth | None``) logged for metrics only.
         grid: (t0_ns, period_ns) of the driver's tick grid, to align the runner's ticks.
+        recorder: optional :class:`~hidyn.experiments.recording.RerunRecorder` (the robot is
+            drawn at the controller's estimate, the CoM and momentum are the driver's truth).
     """
 
     def __init__(self, control: ControlSide, io: RobotInterface, config: RunnerConfig,
-                 truth=None, grid: tuple[int, int] | None = None) -> None:
+                 truth=None, grid: tuple[int, int] | None = None, recorder=None) -> None:
+        self.recorder = recorder
         self.control = control
         self.io = io
         self.config = config
@@ -249,10 +253,13 @@ class WallClockRunner:
                     break
                 if target - now > spin:
                     time.sleep((target - now - spin) / 1e9)
+                else:
+                    os.sched_yield()  # spin, but let a starved peer run on a loaded machine
             starts[k] = now
             counters["ticks"] += 1
             sample = self.io.read()
             while sample.seq <= last_seq and time.perf_counter_ns() < target + wait:
+                os.sched_yield()
                 sample = self.io.read()
             changes = getattr(self.io, "epoch_changes", 0)
             if changes != epoch_changes:
@@ -353,6 +360,11 @@ class WallClockRunner:
             self._target_bias = truth.com - target
         log.array("com_des")[k] = target + self._target_bias
         self.last_truth = truth
+        if self.recorder is not None:
+            cop = {c: log.array("cop_meas")[k, j] for j, c in enumerate(log.contacts)
+                   if not np.isnan(log.array("cop_meas")[k, j, 0])}
+            self.recorder.log(readings.time, control.controller.state.q, truth.com,
+                              log.array("com_des")[k], out, cop, truth.momentum, truth.tau_applied)
 
 
 __all__ = ["COUNTERS", "FaultyLink", "RunReport", "RunnerConfig", "WallClockRunner",

@@ -46,6 +46,8 @@ def add_robot_parsers(subparsers) -> None:
     c.add_argument("--out", required=True, help="output directory")
     c.add_argument("--timeout", type=float, default=30.0, help="wait for the driver [s]")
     c.add_argument("--rerun", metavar="FILE.rrd", help="also write a rerun recording")
+    c.add_argument("--rerun-every", type=int, default=10,
+                   help="record one control tick in N (logging costs time in the loop)")
 
 
 def _conditions(name: str, seed: int = 0):
@@ -66,7 +68,11 @@ def sim_server_command(args) -> int:
     server = SimServer(robot, _conditions(args.conditions, args.seed), config)
     viewer = None
     if args.viewer:
-        viewer = open_viewer(server.plant)
+        try:
+            viewer = open_viewer(server.plant)
+        except ConfigurationError:
+            server.end.close()
+            raise
         server.on_tick = lambda srv: viewer.sync() if srv.tick % 33 == 0 else None
     print(f"sim-server: {robot.name} ({args.conditions}, scenario {args.scenario}) at "
           f"{args.endpoint}, 1 kHz, watchdog {args.watchdog_ms:g} ms; Ctrl-C to stop", flush=True)
@@ -95,6 +101,23 @@ def open_viewer(plant):
         return mujoco.viewer.launch_passive(plant.model, plant.data)
     except Exception as e:  # GLFW without a usable display
         raise ConfigurationError(f"cannot open the MuJoCo viewer: {e}") from e
+
+
+def attach_viewer(loop, every: int = 33):
+    """Show a :class:`~hidyn.experiments.loop.ClosedLoop` in MuJoCo's passive viewer, redrawn
+    every ``every`` ticks (``hidyn run --viewer``); the window closes with the process.
+
+    Raises:
+        ConfigurationError: no display.
+    """
+    viewer = open_viewer(loop.plant)
+
+    def hook(lp, _t: float) -> None:
+        if lp.tick % every == 0 and viewer.is_running():
+            viewer.sync()
+
+    loop.on_tick.append(hook)
+    return viewer
 
 
 def _stats_ms(x: np.ndarray) -> dict:
@@ -177,27 +200,32 @@ def control_command(args) -> int:
     layout = Layout(nj=nj, na=robot.na, nc=len(robot.contacts))
     io = RemoteRobot(args.endpoint, robot.name, tuple(c.frame for c in robot.contacts), layout,
                      timeout_s=args.timeout)
+    recorder = None
     try:
         control = ControlSide(robot, _conditions(args.conditions), controller=args.controller,
                               stack=args.stack, imu_in_base=io.imu_in_base)
         t0, period = io.grid
         config = RunnerConfig(duration=args.duration, period_ms=period / 1e6)
-        runner = WallClockRunner(control, io, config, truth=TruthTap(io), grid=(t0, period))
+        if args.rerun:
+            from hidyn.experiments.recording import RerunRecorder
+
+            recorder = RerunRecorder(args.rerun, robot, every=args.rerun_every)
+        runner = WallClockRunner(control, io, config, truth=TruthTap(io), grid=(t0, period),
+                                 recorder=recorder)
         print(f"control: {robot.name} with {args.controller} ({args.stack}) at {args.endpoint}, "
               f"{1e9 / period:.0f} Hz for {args.duration:g} s", flush=True)
         report = runner.run()
         report.last_truth = getattr(runner, "last_truth", None)
     finally:
         io.close()
+        if recorder is not None:
+            recorder.close()
     metrics = remote_metrics(report, robot, period / 1e9)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
     np.savez_compressed(out_dir / "log.npz", **report.log.arrays(),
                         period_ns=report.period_ns, round_trip_ns=report.round_trip_ns)
     written = ["metrics.json", "log.npz"]
     if args.rerun:
-        from hidyn.experiments.recording import record_log
-
-        record_log(Path(args.rerun), robot, report.log)
         written.append(args.rerun)
     status = f"FELL ({metrics['fall_reason']})" if metrics["fell"] else "stood"
     print(f"{status}; ticks {metrics['ticks']}, overruns {metrics['overruns']}, stale "

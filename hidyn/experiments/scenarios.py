@@ -36,6 +36,8 @@ class ScenarioOptions:
         formulation: "reduced" or "full".
         variant: scenario-specific variant (e.g. the tracking sine, the board plane).
         record_video: keep the plant states at 30 fps for :func:`hidyn.experiments.video.render_video`.
+        rerun: write a rerun recording to this .rrd file (:mod:`hidyn.experiments.recording`).
+        viewer: show the run in MuJoCo's interactive viewer (needs a display).
         faults: comma-separated faults injected from t = 1 s (:data:`FAULTS`), e.g.
             ``"dropout-nan,imu-bias"``; ``"random"`` draws them as the soak run does.
     """
@@ -52,6 +54,8 @@ class ScenarioOptions:
     formulation: str = "reduced"
     variant: str | None = None
     record_video: bool = False
+    rerun: str | None = None
+    viewer: bool = False
     faults: str = ""
 
     def make_conditions(self) -> Conditions:
@@ -209,6 +213,14 @@ def make_loop(opts: ScenarioOptions, stack: str, **kwargs) -> ClosedLoop:
                       formulation=opts.formulation, **kwargs)
     loop.reset()
     install_faults(loop, opts)
+    if opts.rerun:
+        from hidyn.experiments.recording import attach
+
+        loop.recorder = attach(loop, opts.rerun)
+    if opts.viewer:
+        from hidyn.experiments.robot_cli import attach_viewer
+
+        attach_viewer(loop)
     if opts.record_video:
         from hidyn.experiments.video import VideoRecorder
 

@@ -13,6 +13,7 @@ counted and published. ``hidyn sim-server`` runs one.
 
 from __future__ import annotations
 
+import os
 import signal
 import time
 from collections.abc import Callable, Sequence
@@ -257,6 +258,8 @@ class SimServer:
                         break
                     if target - now > spin:
                         time.sleep((target - now - spin) / 1e9)
+                    else:
+                        os.sched_yield()  # spin, but let a starved peer run on a loaded machine
                 self.step(now)
                 if self.on_tick is not None:
                     self.on_tick(self)
