@@ -8,7 +8,10 @@ runs the estimator and controller (:class:`~hidyn.experiments.loop.ControlSide`)
 sample and writes the torques. Nothing in the loop raises or blocks unboundedly; every
 irregularity is counted:
 
-- ``overruns``: ticks whose command was written after the driver's next grid point;
+- ``ticks``: grid points of the run (``duration`` times the rate), of which ``control_ticks``
+  ran the controller on a fresh sample;
+- ``overruns``: ticks whose command was written after the driver's next grid point, or never
+  (``skipped_ticks``: the loop was more than a period late and skipped grid points);
 - ``stale_readings``: ticks without a fresh sample (the last command is held), of which
   ``duplicate_readings`` saw a sample already used and ``out_of_order_readings`` an older one;
 - ``missing_readings``: samples never seen (gaps in the driver's sequence);
@@ -64,7 +67,7 @@ class RunnerConfig:
             raise ConfigurationError("phase_ms + wait_ms must lie in [0, period_ms)")
 
 
-COUNTERS = ("ticks", "control_ticks", "overruns", "stale_readings", "duplicate_readings",
+COUNTERS = ("ticks", "control_ticks", "overruns", "skipped_ticks", "stale_readings", "duplicate_readings",
             "out_of_order_readings", "missing_readings", "late_readings", "link_losses",
             "driver_restarts", "controller_restarts")
 
@@ -195,6 +198,7 @@ class WallClockRunner:
     def __init__(self, control: ControlSide, io: RobotInterface, config: RunnerConfig,
                  truth=None, grid: tuple[int, int] | None = None, recorder=None) -> None:
         self.recorder = recorder
+        self.last_truth = None
         self.control = control
         self.io = io
         self.config = config
@@ -242,7 +246,8 @@ class WallClockRunner:
             now = time.perf_counter_ns()
             if now > target + period:  # fell behind by more than a period: skip grid points
                 skipped = (now - target) // period
-                counters["overruns"] += int(skipped)
+                counters["overruns"] += int(skipped)  # their commands were never sent
+                counters["skipped_ticks"] += int(skipped)
                 k = min(k + int(skipped), n_ticks)
                 if k >= n_ticks:
                     break
@@ -316,6 +321,7 @@ class WallClockRunner:
             self._count_overrun(counters, target, phase, period, written)
             self._record(log, readings, out, com_des, times)
             k += 1
+        counters["ticks"] += counters["skipped_ticks"]
         damp = getattr(self.io, "damp", None)
         if damp is not None:
             damp()  # hand the robot over to its safe mode
@@ -342,6 +348,8 @@ class WallClockRunner:
         control = self.control
         k = control.record_control(log, readings.time, out, readings, times)
         truth = self.truth.read() if self.truth is not None else None
+        if truth is None:  # a torn read (the driver writing): the last one stands in
+            truth = self.last_truth
         if truth is None:
             log.array("com")[k] = np.nan
             log.array("base_height")[k] = np.nan
