@@ -214,9 +214,11 @@ def _has_rerun() -> bool:
 
 
 def test_reading_faults_are_counted_and_survived(robot, server):
-    io = FaultyLink(_connect(robot, server.endpoint), late=(100, 20), duplicate=(200, 10),
-                    reorder=(300, 20), drop=(400, 40))
-    report = _runner(robot, io, 2.0).run()
+    io = FaultyLink(_connect(robot, server.endpoint), late=(30, 10), duplicate=(60, 10),
+                    reorder=(90, 10), drop=(120, 40))
+    # until every window has passed (the driver's pace depends on the machine's load)
+    report = _runner(robot, io, 15.0).run(
+        stop=lambda: io.first_seq is not None and io.history[-1].seq > io.first_seq + 200)
     c = report.counters
     assert all(n > 0 for n in io.injected.values()), (io.injected, c, report.driver)
     assert c["late_readings"] > 0
@@ -245,9 +247,17 @@ def test_server_restarted(robot, endpoint):
     first = Server(endpoint, duration=40.0)
     try:
         io = _connect(robot, endpoint)
-        runner = _runner(robot, io, 6.0)
+        runner = _runner(robot, io, 30.0)
+        after: list[int] = []
+
+        def stop() -> bool:  # 200 control ticks on the new driver
+            c = runner.counters
+            if c["driver_restarts"] and not after:
+                after.append(c["control_ticks"])
+            return bool(after) and c["control_ticks"] > after[0] + 200
+
         result = {}
-        thread = threading.Thread(target=lambda: result.update(report=runner.run()))
+        thread = threading.Thread(target=lambda: result.update(report=runner.run(stop)))
         thread.start()
         time.sleep(0.8)
         first.kill()

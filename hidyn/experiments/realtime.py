@@ -29,6 +29,7 @@ from __future__ import annotations
 import os
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -214,8 +215,9 @@ class WallClockRunner:
         self._target_bias = None
         return out.tau
 
-    def run(self) -> RunReport:
-        """Run for ``config.duration`` of wall time; never raises from inside the loop."""
+    def run(self, stop: Callable[[], bool] | None = None) -> RunReport:
+        """Run for ``config.duration`` of wall time, or until ``stop()`` (checked after each
+        tick) is true; never raises from inside the loop."""
         cfg = self.config
         period = round(cfg.period_ms * 1e6)
         if self.grid is not None and self.grid[1] > 0:
@@ -223,7 +225,7 @@ class WallClockRunner:
         n_ticks = round(cfg.duration * 1e9 / period)
         phase, wait, spin = int(cfg.phase_ms * 1e6), int(cfg.wait_ms * 1e6), cfg.spin_ns
         link_loss = int(cfg.link_loss_ms * 1e6)
-        counters = dict.fromkeys(COUNTERS, 0)
+        counters = self.counters = dict.fromkeys(COUNTERS, 0)  # live, for ``stop``
         starts = np.zeros(n_ticks, dtype=np.int64)
         round_trip = np.full(n_ticks, np.nan)
         read_age = np.full(n_ticks, np.nan)
@@ -321,6 +323,8 @@ class WallClockRunner:
             self._count_overrun(counters, target, phase, period, written)
             self._record(log, readings, out, com_des, times)
             k += 1
+            if stop is not None and stop():
+                break
         counters["ticks"] += counters["skipped_ticks"]
         damp = getattr(self.io, "damp", None)
         if damp is not None:
