@@ -214,8 +214,8 @@ def _has_rerun() -> bool:
 
 
 def test_reading_faults_are_counted_and_survived(robot, server):
-    io = FaultyLink(_connect(robot, server.endpoint), late=(30, 10), duplicate=(60, 10),
-                    reorder=(90, 10), drop=(120, 40))
+    io = FaultyLink(_connect(robot, server.endpoint), late=(30, 20), duplicate=(60, 20),
+                    reorder=(90, 20), drop=(120, 40))
     # until every window has passed (the driver's pace depends on the machine's load)
     report = _runner(robot, io, 15.0).run(
         stop=lambda: io.first_seq is not None and io.history[-1].seq > io.first_seq + 200)

@@ -101,8 +101,9 @@ class FaultyLink:
     Args:
         inner: the link.
         late: (first seq, length): samples arrive ``delay`` samples late.
-        duplicate: (first seq, length): on every other sample the previous one is delivered.
-        reorder: (first seq, length): on every other sample the one before the last is delivered.
+        duplicate: (first seq, length): for every other new sample the previous one is delivered.
+        reorder: (first seq, length): for every other new sample the one before the last is
+            delivered.
         drop: (first seq, length): no sample arrives (the last delivered one stays).
         delay: samples of delay for ``late``.
 
@@ -120,6 +121,7 @@ class FaultyLink:
         self.delivered = Sample(None, -1, 0)
         self.injected = dict.fromkeys(self.windows, 0)
         self.first_seq: int | None = None
+        self.arrivals = 0  # new samples seen (every other one is duplicated or reordered)
 
     def _on(self, name: str, seq: int) -> bool:
         w = self.windows[name]
@@ -133,17 +135,18 @@ class FaultyLink:
             self.first_seq = sample.seq
         if not self.history or sample.seq != self.history[-1].seq:
             self.history.append(sample)
-        seq, out = sample.seq, sample
+            self.arrivals += 1
+        seq, out, odd = sample.seq, sample, self.arrivals % 2
         if self._on("drop", seq):
             self.injected["drop"] += 1
             out = self.delivered
-        elif self._on("duplicate", seq) and seq % 2:
+        elif self._on("duplicate", seq) and odd:
             self.injected["duplicate"] += 1
             out = self.delivered
         elif self._on("late", seq) and len(self.history) > self.delay:
             self.injected["late"] += 1
             out = self.history[-1 - self.delay]
-        elif self._on("reorder", seq) and seq % 2 and len(self.history) >= 3:
+        elif self._on("reorder", seq) and odd and len(self.history) >= 3:
             self.injected["reorder"] += 1
             out = self.history[-3]
         self.delivered = out
