@@ -302,3 +302,16 @@ def test_viewer_without_a_display_is_a_clear_error(monkeypatch, endpoint, tmp_pa
     assert main(["sim-server", "--endpoint", endpoint, "--viewer", "--duration", "0.1"]) == 2
     assert main(["run", "push", "--viewer", "--duration", "0.01", "--no-plots",
                  "--out", str(tmp_path)]) == 2
+
+
+def test_initial_configuration_from_one_sample(robot):
+    """Joints from the encoders, base orientation from the IMU, height from the soles: at the
+    reference posture it gives the reference configuration back (within sensor noise)."""
+    from hidyn.experiments.realtime import initial_configuration
+
+    loop = ClosedLoop(robot, Conditions.ideal())
+    loop.reset()
+    q = initial_configuration(robot, loop.sensors.read(), loop.plant.imu_in_base())
+    np.testing.assert_allclose(q[7:], loop.q0[7:], atol=1e-3)
+    np.testing.assert_allclose(np.abs(q[3:7] @ loop.q0[3:7]), 1.0, atol=1e-5)
+    assert abs(q[2] - loop.q0[2]) < 1e-3

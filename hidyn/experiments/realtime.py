@@ -184,6 +184,7 @@ class RunReport:
     events: list[tuple[float, str]] = field(default_factory=list)
     driver: dict[str, float] = field(default_factory=dict)
     wall_time: float = 0.0
+    min_base_up: float = 1.0  # lowest z of the pelvis's up axis in the driver's truth
 
 
 class WallClockRunner:
@@ -203,6 +204,7 @@ class WallClockRunner:
                  truth=None, grid: tuple[int, int] | None = None, recorder=None) -> None:
         self.recorder = recorder
         self.last_truth = None
+        self.min_base_up = 1.0
         self.control = control
         self.io = io
         self.config = config
@@ -335,7 +337,8 @@ class WallClockRunner:
         wall = (time.perf_counter_ns() - wall0) / 1e9
         used = starts[starts > 0]
         report = RunReport(counters, np.diff(used), round_trip[~np.isnan(round_trip)],
-                           read_age[~np.isnan(read_age)], log, events, wall_time=wall)
+                           read_age[~np.isnan(read_age)], log, events, wall_time=wall,
+                           min_base_up=self.min_base_up)
         if self.truth is not None:
             last = self.truth.read()
             if last is not None:
@@ -365,6 +368,8 @@ class WallClockRunner:
         log.array("com_vel")[k] = truth.com_vel
         log.array("momentum")[k] = truth.momentum
         log.array("base_height")[k] = truth.base_q[2]
+        qx, qy = truth.base_q[3], truth.base_q[4]  # (x, y, z, w): R[2, 2] = 1 - 2 (x^2 + y^2)
+        self.min_base_up = min(self.min_base_up, 1.0 - 2.0 * (qx * qx + qy * qy))
         log.array("tau_applied")[k] = truth.tau_applied
         log.array("push_force")[k] = truth.push_force
         log.array("cop_true")[k] = truth.cop

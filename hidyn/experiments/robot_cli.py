@@ -157,6 +157,9 @@ def remote_metrics(report, robot, dt: float) -> dict:
     h = h[np.isfinite(h)] if h.size else h
     if h.size and h.min() < 0.7 * h[0]:
         fell, reason = True, f"pelvis height {h.min():.3f} m < 70 % of {h[0]:.3f} m"
+    elif report.min_base_up < np.cos(np.pi / 4):  # as hidyn run's detect_fall
+        tilt = np.degrees(np.arccos(np.clip(report.min_base_up, -1.0, 1.0)))
+        fell, reason = True, f"pelvis tilted by {tilt:.0f} degrees"
     slip = {}
     truth = getattr(report, "last_truth", None)
     if truth is not None:
