@@ -252,7 +252,7 @@ class WallClockRunner:
             target = t0 + k * period
             now = time.perf_counter_ns()
             if now > target + period:  # fell behind by more than a period: skip grid points
-                skipped = (now - target) // period
+                skipped = min((now - target) // period, n_ticks - k)
                 counters["overruns"] += int(skipped)  # their commands were never sent
                 counters["skipped_ticks"] += int(skipped)
                 k = min(k + int(skipped), n_ticks)
