@@ -229,18 +229,36 @@ def test_reading_faults_are_counted_and_survived(robot, server):
     assert _stands(report)
 
 
-def test_controller_stopped_and_restarted(robot, server):
+def test_controller_stopped_and_restarted(robot, server, tmp_path):
+    """A controller process killed mid-run (no hand-over): the watchdog holds the robot in
+    damping; a new controller takes over and the robot stands."""
     io = _connect(robot, server.endpoint)
-    first = _runner(robot, io, 1.0).run()
-    assert first.counters["control_ticks"] > 0
-    time.sleep(0.3)  # no controller: the watchdog holds the robot in damping
     tap = TruthTap(io)
+    standby = _runner(robot, io, 1.0)  # built beforehand: the robot waits in damping only briefly
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    first = subprocess.Popen([sys.executable, "-m", "hidyn.cli", "control", "--endpoint",
+                              server.endpoint, "--duration", "60", "--out", str(tmp_path / "c1")],
+                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # until the first controller drives the robot
+            truth = tap.read()
+            if truth is not None and truth.mode == 1 and truth.counters[3] > 300:
+                break
+            time.sleep(0.05)
+        else:
+            pytest.fail("the first controller never took over")
+    finally:
+        first.kill()
+        first.wait(timeout=10)
+    time.sleep(0.3)
     during = tap.read()
-    assert during is not None and during.mode == 2  # damping
-    second = _runner(robot, io, 1.0).run()  # a new controller (fresh estimator) takes over
-    trips = second.driver["watchdog_trips"]
-    assert trips >= 1
-    assert second.counters["control_ticks"] > 0 and _stands(second)
+    assert during is not None and during.mode == 2, during  # damping
+    assert during.counters[0] >= 1, during.counters  # a watchdog trip
+    second = standby.run()  # a new controller (fresh estimator) takes over
+    assert second.counters["control_ticks"] > 0, second.counters
+    assert _stands(second), second.log.arrays()["base_height"][[0, -1]]
+    assert second.driver["commands"] > during.counters[3], (second.driver, during.counters)
 
 
 def test_server_restarted(robot, endpoint):

@@ -38,6 +38,7 @@ import pinocchio as pin
 from hidyn.errors import ConfigurationError
 from hidyn.experiments.loop import ControlSide, TickLog
 from hidyn.sim.robot_io import RobotInterface, Sample
+from hidyn.sim.shm import DRIVER_COUNTERS
 
 
 @dataclass(frozen=True)
@@ -331,6 +332,7 @@ class WallClockRunner:
             if stop is not None and stop():
                 break
         counters["ticks"] += counters["skipped_ticks"]
+        last = self.truth.read() if self.truth is not None else None  # before the hand-over
         damp = getattr(self.io, "damp", None)
         if damp is not None:
             damp()  # hand the robot over to its safe mode
@@ -339,13 +341,9 @@ class WallClockRunner:
         report = RunReport(counters, np.diff(used), round_trip[~np.isnan(round_trip)],
                            read_age[~np.isnan(read_age)], log, events, wall_time=wall,
                            min_base_up=self.min_base_up)
-        if self.truth is not None:
-            last = self.truth.read()
-            if last is not None:
-                names = ("watchdog_trips", "overruns", "ticks", "commands", "damping_ticks",
-                         "stale_commands")
-                report.driver = {n: float(v) for n, v in zip(names, last.counters)}
-                report.driver["last_round_trip_ns"] = last.round_trip_ns
+        if last is not None:
+            report.driver = {n: float(v) for n, v in zip(DRIVER_COUNTERS, last.counters)}
+            report.driver["last_round_trip_ns"] = last.round_trip_ns
         return report
 
     @staticmethod

@@ -42,6 +42,9 @@ _NAME_BYTES = 64
 #: driver modes published in the truth block
 MODE_WAITING, MODE_RUNNING, MODE_DAMPING = 0, 1, 2
 MODE_NAMES = {MODE_WAITING: "waiting", MODE_RUNNING: "running", MODE_DAMPING: "damping"}
+#: the driver's counters in the truth block, in order
+DRIVER_COUNTERS = ("watchdog_trips", "overruns", "ticks", "commands", "damping_ticks",
+                   "stale_commands", "damp_requests")
 
 
 class TransportError(HidynError):
@@ -82,9 +85,9 @@ class Layout:
     @property
     def truth_size(self) -> int:
         # seq, time, mode, com, com_vel, momentum, base q, tau applied, push, cop, soles, slip,
-        # counters (watchdog trips, overruns, ticks, commands, damping ticks, late commands),
-        # last round trip [ns]
-        return 3 + 3 + 3 + 6 + 7 + self.na + 3 + 2 * self.nc + 3 * self.nc + self.nc + 6 + 1
+        # the driver's counters (DRIVER_COUNTERS), last round trip [ns]
+        return (3 + 3 + 3 + 6 + 7 + self.na + 3 + 2 * self.nc + 3 * self.nc + self.nc
+                + len(DRIVER_COUNTERS) + 1)
 
     @property
     def command_size(self) -> int:
@@ -430,7 +433,7 @@ class Truth:
     cop: np.ndarray      # (nc, 2) sole frame, NaN where unloaded [m]
     soles: np.ndarray    # (nc, 3) world [m]
     slip: np.ndarray     # (nc,) accumulated foot slip [m]
-    counters: np.ndarray  # watchdog trips, overruns, ticks, commands, damping ticks, late commands
+    counters: np.ndarray  # DRIVER_COUNTERS
     round_trip_ns: float
 
 
@@ -438,7 +441,8 @@ def truth_slices(layout: Layout) -> dict[str, slice]:
     """Where each field sits in the truth block."""
     sizes = [("seq", 1), ("time", 1), ("mode", 1), ("com", 3), ("com_vel", 3), ("momentum", 6),
              ("base_q", 7), ("tau_applied", layout.na), ("push_force", 3), ("cop", 2 * layout.nc),
-             ("soles", 3 * layout.nc), ("slip", layout.nc), ("counters", 6), ("round_trip_ns", 1)]
+             ("soles", 3 * layout.nc), ("slip", layout.nc), ("counters", len(DRIVER_COUNTERS)),
+             ("round_trip_ns", 1)]
     out, i = {}, 0
     for key, n in sizes:
         out[key] = slice(i, i + n)
@@ -470,6 +474,7 @@ class TruthTap:
 
 
 __all__ = [
+    "DRIVER_COUNTERS",
     "MODE_NAMES",
     "Layout",
     "RemoteRobot",

@@ -27,6 +27,7 @@ from hidyn.sim.conditions import Conditions
 from hidyn.sim.plant import Plant
 from hidyn.sim.sensors import Sensors
 from hidyn.sim.shm import (
+    DRIVER_COUNTERS,
     MODE_DAMPING,
     MODE_RUNNING,
     MODE_WAITING,
@@ -91,7 +92,8 @@ class SimServer:
     Attributes:
         counters: watchdog_trips, overruns (ticks started more than a period late), ticks,
             commands (received), damping_ticks, stale_commands (answering an older sample
-            than one already received).
+            than one already received, or not finite), damp_requests (the controller asked
+            for the safe mode: damping without a watchdog trip).
     """
 
     def __init__(self, robot, conditions: Conditions | None = None,
@@ -114,8 +116,8 @@ class SimServer:
         self.on_tick = on_tick
         self.mode = MODE_WAITING
         self.tick = 0
-        self.counters = {"watchdog_trips": 0, "overruns": 0, "ticks": 0, "commands": 0,
-                         "damping_ticks": 0, "stale_commands": 0}
+        self.counters = dict.fromkeys(DRIVER_COUNTERS, 0)
+        self._damp_requested = False
         self._sample = np.zeros(self.layout.sample_size)
         self._truth = np.zeros(self.layout.truth_size)
         self._slices = truth_slices(self.layout)
@@ -136,7 +138,9 @@ class SimServer:
         answered, damp = int(cmd[0]), cmd[2] > 0.5
         if damp:
             # the controller asks for the safe mode: damping until its next torque command
-            self._last_command_ns = 0
+            if not self._damp_requested:
+                self.counters["damp_requests"] += 1
+            self._damp_requested = True
             return
         if answered < self._last_answered:
             self.counters["stale_commands"] += 1
@@ -158,6 +162,7 @@ class SimServer:
                 self.plant.apply_push(body, p.force, start=p.start, duration=p.duration)
         self._tau[:] = tau
         self._last_command_ns = now
+        self._damp_requested = False
 
     # -------------------------------------------------------------------- tick
     def _tau_to_apply(self, now: int) -> np.ndarray:
@@ -166,10 +171,10 @@ class SimServer:
             if self._last_command_ns:
                 self.mode = MODE_RUNNING
             return self._tau
-        if fresh and self._last_command_ns:
+        if fresh and self._last_command_ns and not self._damp_requested:
             self.mode = MODE_RUNNING
             return self._tau
-        if self.mode != MODE_DAMPING:
+        if self.mode != MODE_DAMPING and not self._damp_requested:
             self.counters["watchdog_trips"] += 1
             self.mode = MODE_DAMPING
         self.counters["damping_ticks"] += 1
@@ -222,8 +227,7 @@ class SimServer:
             soles[j] = plant.sole_pose(frame).translation
             a[s["slip"].start + j] = slip[frame]
         c = self.counters
-        a[s["counters"]] = (c["watchdog_trips"], c["overruns"], c["ticks"], c["commands"],
-                            c["damping_ticks"], c["stale_commands"])
+        a[s["counters"]] = [c[name] for name in DRIVER_COUNTERS]
         a[s["round_trip_ns"]] = self._round_trip_ns
         self.end.publish_truth(a)
 
