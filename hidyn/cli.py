@@ -3,10 +3,11 @@
 Subcommands:
   hidyn run SCENARIO ...        a paper experiment in MuJoCo (``hidyn run --list``)
   hidyn stack show|solve ...    a stack in the paper's table form / one control tick as JSON
-  hidyn bench hqp|controller    timing benchmarks (median, p99, max)
+  hidyn bench hqp|controller|transport  timing benchmarks (median, p99, max)
   hidyn fuzz | soak             long reliability runs (not part of the test suite)
   hidyn sweep | report          studies: balance envelope, grids, one-page report
   hidyn robots                  the robots that ship or come from example-robot-data
+  hidyn sim-server | control    a simulated robot driver; the controller against it at 1 kHz
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command")
     bench = sub.add_parser("bench", help="timing benchmarks")
-    bench.add_argument("what", choices=["hqp", "controller"])
+    bench.add_argument("what", choices=["hqp", "controller", "transport"])
     bench.add_argument("rest", nargs=argparse.REMAINDER)
     sub.add_parser("robots", help="list the available robots")
     try:
@@ -49,6 +50,9 @@ def main(argv: list[str] | None = None) -> int:
         add_run_parser = None
     if add_run_parser is not None:
         add_run_parser(sub)
+    from hidyn.experiments.robot_cli import add_robot_parsers  # "sim-server" and "control"
+
+    add_robot_parsers(sub)
     from hidyn.studies.cli import add_parser as add_studies_parser  # "sweep" and "report"
 
     add_studies_parser(sub)
@@ -69,8 +73,10 @@ def main(argv: list[str] | None = None) -> int:
             from hidyn.tools.bench_hqp import main as bench_main
         elif what == "controller":
             from hidyn.tools.bench_controller import main as bench_main
+        elif what == "transport":
+            from hidyn.tools.bench_transport import main as bench_main
         else:
-            parser.error(f"unknown benchmark {what!r} (hqp, controller)")
+            parser.error(f"unknown benchmark {what!r} (hqp, controller, transport)")
         return bench_main(rest)
     args = parser.parse_args(argv)
     try:
@@ -84,6 +90,11 @@ def main(argv: list[str] | None = None) -> int:
             from hidyn.experiments.cli import run_command
 
             return run_command(args)
+        if args.command in ("sim-server", "control"):
+            from hidyn.experiments import robot_cli
+
+            return (robot_cli.sim_server_command if args.command == "sim-server"
+                    else robot_cli.control_command)(args)
         if args.command in ("sweep", "report"):
             from hidyn.studies.cli import run_command as studies_command
 

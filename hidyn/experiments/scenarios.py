@@ -47,6 +47,8 @@ class ScenarioOptions:
         formulation: "reduced" or "full".
         variant: scenario-specific variant (e.g. the tracking sine, the board plane).
         record_video: keep the plant states at 30 fps for :func:`hidyn.experiments.video.render_video`.
+        rerun: write a rerun recording to this .rrd file (:mod:`hidyn.experiments.recording`).
+        viewer: show the run in MuJoCo's interactive viewer (needs a display).
         faults: comma-separated faults injected from t = 1 s (:data:`FAULTS`), e.g.
             ``"dropout-nan,imu-bias"``; ``"random"`` draws them as the soak run does.
     """
@@ -63,6 +65,8 @@ class ScenarioOptions:
     formulation: str = "reduced"
     variant: str | None = None
     record_video: bool = False
+    rerun: str | None = None
+    viewer: bool = False
     faults: str = ""
 
     def __post_init__(self) -> None:
@@ -223,12 +227,21 @@ def use_control_period(loop: ClosedLoop) -> None:
 
 
 def prepare_loop(loop: ClosedLoop, opts: ScenarioOptions) -> ClosedLoop:
-    """Reset a scenario's loop and install what ``opts`` asks for: its faults, and a video
-    recorder when ``opts.record_video``; the tasks' integrals get the loop's control period.
+    """Reset a scenario's loop and install what ``opts`` asks for: its faults, a rerun
+    recording (``opts.rerun``), MuJoCo's viewer (``opts.viewer``) and a video recorder
+    (``opts.record_video``); the tasks' integrals get the loop's control period.
     Every scenario's loop goes through here."""
     use_control_period(loop)
     loop.reset()
     install_faults(loop, opts)
+    if opts.rerun:
+        from hidyn.experiments.recording import attach
+
+        loop.recorder = attach(loop, opts.rerun)
+    if opts.viewer:
+        from hidyn.experiments.robot_cli import attach_viewer
+
+        attach_viewer(loop)
     if opts.record_video:
         VideoRecorder.attach(loop).capture()
     return loop
