@@ -60,7 +60,8 @@ def test_docstring_example_inequality_on_top_equality_below(backend):
     np.testing.assert_allclose(sol.levels[0].v, [0.0], atol=tol)
     np.testing.assert_allclose(sol.levels[1].w, [-2.0, 0.0], atol=tol)
     assert sol.levels[0].status is LevelStatus.OPTIMAL_LEAST_SQUARES  # y = 0 already fine
-    assert sol.levels[1].status is LevelStatus.OPTIMAL_QP  # the carried row binds
+    # the carried row binds: held at its bound, certified by its multiplier, no QP
+    assert sol.levels[1].status is LevelStatus.OPTIMAL_PINNED
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
