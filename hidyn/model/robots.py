@@ -12,7 +12,10 @@ Two kinds of robots:
   ``hidyn/model/data/`` names the URDF (relative to example-robot-data's ``robots`` folder, to
   the JSON file's folder, or absolute), an optional SRDF posture, the contact frames (adding a
   sole frame under a given parent frame when the URDF has none), the sole sizes, posture values
-  and joints to lock. See ``g1.json`` for every key.
+  and joints to lock. See ``g1.json`` for every key. ``"inertia_fix"`` (``"none"``,
+  ``"mujoco"``, ``"hidyn"``) says what to do with link inertias the simulator rejects (see
+  :mod:`hidyn.model.urdf_inertia`); with ``"hidyn"`` the repairs are in
+  ``robot.source["inertia_repairs"]``.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from hidyn.model.description import RobotDescription, rpy_to_matrix
 from hidyn.model.export_mjcf import to_mjcf
 from hidyn.model.export_urdf import to_urdf
 from hidyn.model.sarcos import SarcosParameters, reference_joint_positions, sarcos_description
+from hidyn.model.urdf_inertia import INERTIA_FIX_MODES, repair_inertias
 
 DATA_DIR = Path(__file__).with_name("data")
 GENERATED_ROBOTS = ("sarcos-lower-body", "sarcos-full")
@@ -364,36 +368,52 @@ def _resolve(relative: str, base_dir: Path, what: str, robot: str) -> Path:
     )
 
 
-def _parse_urdf_file(path: str) -> tuple[pin.Model, str]:
+def _parse_urdf_file(path: str, repair: bool = False) -> tuple[pin.Model, str, tuple]:
     """Parse of a URDF file with a free flyer, cached while the file is unchanged; callers copy
-    the model."""
+    the model. With ``repair``, the inertias MuJoCo rejects are repaired first; returns
+    (model, URDF text, the :class:`~hidyn.model.urdf_inertia.InertiaRepair` tuple)."""
     try:
         stamp = Path(path).stat().st_mtime_ns
     except OSError as e:
         raise ModelError(f"URDF file {path} cannot be read: {e}") from e
-    return _parse_urdf_file_cached(path, stamp)
+    return _parse_urdf_file_cached(path, stamp, repair)
 
 
 @functools.lru_cache(maxsize=16)
-def _parse_urdf_file_cached(path: str, stamp: int) -> tuple[pin.Model, str]:
+def _parse_urdf_file_cached(path: str, stamp: int, repair: bool) -> tuple[pin.Model, str, tuple]:
     try:
         text = Path(path).read_text()
     except OSError as e:
         raise ModelError(f"URDF file {path} cannot be read: {e}") from e
+    repairs: tuple = ()
+    if repair:
+        try:
+            text, fixes = repair_inertias(text)
+        except ModelError as e:
+            raise ModelError(f"URDF file {path}: {e}") from e
+        repairs = tuple(fixes)
     try:
         model = pin.buildModelFromXML(text, pin.JointModelFreeFlyer())
     except Exception as e:  # Pinocchio raises plain ValueError/RuntimeError
         raise ModelError(f"URDF file {path} is malformed: {e}") from e
     if model.njoints < 3:
         raise ModelError(f"URDF file {path} has no movable joint")
-    return model, text
+    return model, text, repairs
 
 
 def _load_urdf_robot(spec: dict[str, Any], base_dir: Path, overrides: dict[str, Any]) -> Robot:
     spec = {**spec, **overrides}
     name = str(spec.get("name"))
     urdf_path = _resolve(_require(spec, "urdf", str), base_dir, "URDF", name)
-    cached_model, urdf_xml = _parse_urdf_file(str(urdf_path))
+    inertia_fix = spec.get("inertia_fix", "none")
+    if inertia_fix not in INERTIA_FIX_MODES:
+        raise ModelError(
+            f"Robot {name!r}: 'inertia_fix' must be one of {list(INERTIA_FIX_MODES)}, "
+            f"got {inertia_fix!r}"
+        )
+    cached_model, urdf_xml, repairs = _parse_urdf_file(
+        str(urdf_path), repair=inertia_fix == "hidyn"
+    )
     full_model = cached_model.copy()
 
     package_dirs = [str(Path(base_dir / d).resolve()) for d in spec.get("package_dirs", [])]
@@ -443,6 +463,8 @@ def _load_urdf_robot(spec: dict[str, Any], base_dir: Path, overrides: dict[str, 
         "locked_joints": locked_values,
         "added_frames": added,
         "json_path": spec.get("_json_path"),
+        "inertia_fix": inertia_fix,
+        "inertia_repairs": [r.to_dict() for r in repairs],
     }
     return Robot(
         name=name,
@@ -620,7 +642,7 @@ def _geometry_model(robot: Robot, kind: pin.GeometryType) -> pin.GeometryModel:
     try:
         if src["kind"] == "generated":
             return pin.buildGeomFromUrdfString(robot.model, robot.urdf_xml, kind)
-        full_model, _ = _parse_urdf_file(src["model_path"])
+        full_model, _, _ = _parse_urdf_file(src["model_path"])
         full_model = full_model.copy()
         geom = pin.buildGeomFromUrdf(
             full_model, src["model_path"], kind, package_dirs=src["package_dirs"]

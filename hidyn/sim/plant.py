@@ -197,7 +197,25 @@ def _robot_spec(robot: Any, friction: float) -> mujoco.MjSpec:
         source.get("locked_joints", {}),
         friction,
         imu_frame=imu_frame,
+        inertia_fix=source.get("inertia_fix", "none"),
+        robot_name=str(getattr(robot, "name", "robot")),
     )
+
+
+def _welded_bodies(root: Any) -> list[tuple[Any, np.ndarray]]:
+    """The root body and its descendants attached without joints, each with its orientation in
+    the root frame (root first)."""
+    bodies, frontier = [], [(root, np.eye(3))]
+    while frontier:
+        body, rotation = frontier.pop()
+        bodies.append((body, rotation))
+        for child in body.bodies:
+            if not child.joints:
+                quat = np.asarray(child.quat, dtype=float)
+                local = np.zeros(9)
+                mujoco.mju_quat2Mat(local, quat / np.linalg.norm(quat))
+                frontier.append((child, rotation @ local.reshape(3, 3)))
+    return bodies
 
 
 class Plant:
@@ -339,15 +357,25 @@ class Plant:
             body.mass = body.mass * error.mass_scale
             body.inertia = np.asarray(body.inertia) * error.mass_scale
             body.fullinertia = np.asarray(body.fullinertia) * error.mass_scale
-        if error.base_added_mass and root is not None:
-            if root.mass <= 0:
-                raise ConfigurationError("cannot add mass to a massless root body")
-            scale = 1.0 + error.base_added_mass / root.mass
-            root.mass = root.mass * scale
-            root.inertia = np.asarray(root.inertia) * scale
-            root.fullinertia = np.asarray(root.fullinertia) * scale
-        if any(error.base_com_offset) and root is not None:
-            root.ipos = np.asarray(root.ipos) + np.asarray(error.base_com_offset)
+        # the base is the root body; a URDF's massless root link carries its mass in the bodies
+        # welded to it (as in Pinocchio's root inertia): then those take the added mass
+        base = [] if root is None else [(root, np.eye(3))]
+        if root is not None and root.mass <= 0:
+            base = [(b, r) for b, r in _welded_bodies(root) if b.mass > 0]
+        if (error.base_added_mass or any(error.base_com_offset)) and not base:
+            raise ConfigurationError(
+                f"cannot add mass to the base: the root body {getattr(root, 'name', None)!r} and "
+                "the bodies welded to it have no mass"
+            )
+        if error.base_added_mass:
+            scale = 1.0 + error.base_added_mass / sum(b.mass for b, _ in base)
+            for body, _ in base:
+                body.mass = body.mass * scale
+                body.inertia = np.asarray(body.inertia) * scale
+                body.fullinertia = np.asarray(body.fullinertia) * scale
+        if any(error.base_com_offset):
+            for body, rotation in base:  # each CoM shifted by the offset (root frame)
+                body.ipos = np.asarray(body.ipos) + rotation.T @ np.asarray(error.base_com_offset)
         for name in actuated:
             joint = spec.joint(name)
             if joint is None:

@@ -13,6 +13,10 @@ The plant is the robot as MuJoCo simulates it for hidyn's experiments:
 * an ``imu`` site at the root body origin,
 * a floor plane with friction.
 
+Link inertias that MuJoCo's compiler rejects (not positive definite, ``A + B < C``, massless
+moving links) stop :func:`urdf_to_spec` with a message naming the links and the robot JSON's
+``"inertia_fix"`` key (see :mod:`hidyn.model.urdf_inertia`), instead of MuJoCo's own.
+
 URDF joint friction and damping are dropped: the plant's passive joint friction is a model error
 switched on by :class:`hidyn.sim.conditions.Conditions`, not a silent default.
 """
@@ -27,7 +31,8 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from hidyn.errors import ConfigurationError, SimulationError
+from hidyn.errors import ConfigurationError, ModelError, SimulationError
+from hidyn.model.urdf_inertia import INERTIA_FIX_MODES, inertia_error_message, inertia_problems
 
 #: Name of the floor geom added to every plant.
 FLOOR_GEOM = "floor"
@@ -35,6 +40,9 @@ FLOOR_GEOM = "floor"
 IMU_SITE = "imu"
 #: Suffix of the sole box geoms: ``<frame>_box``.
 SOLE_GEOM_SUFFIX = "_box"
+#: Lower bounds MuJoCo puts on body masses [kg] and inertias [kg m^2] with ``inertia_fix="mujoco"``.
+MUJOCO_BOUND_MASS = 1e-3
+MUJOCO_BOUND_INERTIA = 1e-8
 
 
 @dataclass(frozen=True)
@@ -70,13 +78,19 @@ def _parse_origin(joint: ET.Element) -> tuple[np.ndarray, np.ndarray]:
     return xyz, pin.rpy.rpyToMatrix(rpy)
 
 
-def clean_urdf(urdf_xml: str, locked_joints: Mapping[str, float] | None = None) -> str:
+def clean_urdf(
+    urdf_xml: str,
+    locked_joints: Mapping[str, float] | None = None,
+    balance_inertia: bool = False,
+) -> str:
     """Strip geometry and joint dynamics from a URDF and weld its locked joints.
 
     Args:
         urdf_xml: The URDF text.
         locked_joints: Joint name -> value [rad or m] for the joints to weld; their value is folded
             into the joint origin so the welded child sits where Pinocchio's reduced model puts it.
+        balance_inertia: Let MuJoCo balance the inertias that violate ``A + B >= C`` and bound
+            masses and inertias from below (:data:`MUJOCO_BOUND_MASS`, ...).
 
     Returns:
         The URDF text with a ``<mujoco><compiler .../></mujoco>`` extension for MuJoCo.
@@ -129,17 +143,17 @@ def clean_urdf(urdf_xml: str, locked_joints: Mapping[str, float] | None = None) 
     if unknown:
         raise ConfigurationError(f"locked joints {unknown} are not in the URDF")
     extension = ET.SubElement(root, "mujoco")
-    ET.SubElement(
-        extension,
-        "compiler",
-        {
-            "discardvisual": "true",
-            "fusestatic": "false",
-            "balanceinertia": "false",
-            "strippath": "false",
-            "angle": "radian",
-        },
-    )
+    compiler = {
+        "discardvisual": "true",
+        "fusestatic": "false",
+        "balanceinertia": "true" if balance_inertia else "false",
+        "strippath": "false",
+        "angle": "radian",
+    }
+    if balance_inertia:
+        compiler["boundmass"] = repr(MUJOCO_BOUND_MASS)
+        compiler["boundinertia"] = repr(MUJOCO_BOUND_INERTIA)
+    ET.SubElement(extension, "compiler", compiler)
     return ET.tostring(root, encoding="unicode")
 
 
@@ -272,6 +286,8 @@ def urdf_to_spec(
     locked_joints: Mapping[str, float] | None = None,
     friction: float = 1.0,
     imu_frame: str | None = None,
+    inertia_fix: str = "none",
+    robot_name: str = "robot",
 ) -> mujoco.MjSpec:
     """Build the plant spec of a URDF robot.
 
@@ -284,14 +300,30 @@ def urdf_to_spec(
         locked_joints: Joint name -> value of the joints welded in place.
         friction: Sole/floor friction coefficient [-].
         imu_frame: Pinocchio frame of the IMU; the root origin by default.
+        inertia_fix: The robot JSON's ``"inertia_fix"``: ``"none"`` (invalid inertias raise),
+            ``"mujoco"`` (MuJoCo balances them) or ``"hidyn"`` (``urdf_xml`` is already repaired).
+        robot_name: For the messages.
 
     Returns:
         The spec (not compiled).
 
     Raises:
+        ModelError: Link inertias MuJoCo rejects (the message names the links and the fix).
         SimulationError: MuJoCo cannot parse the cleaned URDF.
     """
-    cleaned = clean_urdf(urdf_xml, locked_joints)
+    if inertia_fix not in INERTIA_FIX_MODES:
+        raise ConfigurationError(
+            f"inertia_fix must be one of {list(INERTIA_FIX_MODES)}, got {inertia_fix!r}"
+        )
+    cleaned = clean_urdf(urdf_xml, locked_joints, balance_inertia=inertia_fix == "mujoco")
+    problems = inertia_problems(cleaned)
+    if inertia_fix == "mujoco":  # balanceinertia repairs A + B < C and the bounds the massless
+        problems = [p for p in problems if p.kind == "not positive definite"]
+    if problems:
+        message = inertia_error_message(robot_name, problems)
+        if inertia_fix == "mujoco":
+            message += "; MuJoCo's balanceinertia cannot repair a tensor that is not positive definite"
+        raise ModelError(message)
     try:
         spec = mujoco.MjSpec.from_string(cleaned)
     except Exception as e:  # mujoco raises ValueError with the parser message
