@@ -61,8 +61,8 @@ def run_command(args) -> int:
                            formulation=args.formulation, variant=args.variant,
                            record_video=args.video, faults=args.faults)
     out = Path(args.out)
+    result = run_scenario(args.scenario, opts)  # bad options raise before anything is written
     out.mkdir(parents=True, exist_ok=True)
-    result = run_scenario(args.scenario, opts)
     metrics = _jsonable(result.metrics)
     metrics["conditions_detail"] = result.loop.conditions.to_dict()
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
@@ -77,10 +77,24 @@ def run_command(args) -> int:
     if args.video:
         from hidyn.experiments.video import render_video
 
-        written.append(render_video(result, out / "video.mp4").name)
+        import warnings
+
+        from hidyn.experiments.video import MISSING_VIDEO_EXTRA
+
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="an MP4 needs")
+            video = render_video(result, out / "video.mp4")
+        written.append(video.name)
+        if video.suffix != ".mp4":
+            print(f"note: {MISSING_VIDEO_EXTRA}")
     m = result.metrics
-    status = f"FELL ({m['fall_reason']})" if m["fell"] else "stood"
-    print(f"{args.scenario} on {opts.robot} with {opts.controller} under {opts.conditions} conditions: {status}")
+    if m["fell"]:
+        status = f"FELL at t = {m['fall_time_s']:.2f} s ({m['fall_reason']})"
+    else:
+        status = "stood" + (f", degraded: {'; '.join(m['health'])}" if m.get("health") else "")
+    print(f"{args.scenario} on {m['robot']} with {opts.controller} under {opts.conditions} conditions: {status}")
+    for repair in result.loop.robot.source.get("inertia_repairs", []):
+        print(f"  inertia repaired (inertia_fix hidyn): {repair['link']}: {repair['kind']}")
     for key in ("max_com_deviation_m", "recovery_time_s", "min_cop_margin_m", "max_foot_slip_m",
                 "cop_prediction_error_m", "com_rmse_m", "max_torque_jump_nm", "deadline_misses",
                 "realtime_factor"):
@@ -88,5 +102,11 @@ def run_command(args) -> int:
             value = m[key]
             print(f"  {key:<24} {value:.4g}" if isinstance(value, float) else f"  {key:<24} {value}")
     print(f"  solve_ms                 median {m['solve_ms']['median']:.3f}  p99 {m['solve_ms']['p99']:.3f}  max {m['solve_ms']['max']:.3f}")
+    step = m["torque_step_nm"]
+    print(f"  torque_step_nm           median {step['median']:.3g}  p99 {step['p99']:.3g}  max {step['max']:.3g}  (tick to tick, worst joint)")
+    saturated = m["torque_saturation"]["joints"]
+    if saturated:
+        print(f"  torque_saturation        {100 * m['torque_saturation']['fraction']:.0f} % of ticks: "
+              + ", ".join(f"{j} from {v['first_s']:.2f} s" for j, v in list(saturated.items())[:6]))
     print(f"wrote {', '.join(written)} to {out}/")
     return 0

@@ -36,9 +36,63 @@ def _stats(x: np.ndarray) -> dict:
             "max": float(x.max() * 1e3)} if x.size else {"median": 0.0, "p99": 0.0, "max": 0.0}
 
 
+#: [m] how far outside the sole a CoP from the simulator's contact forces can read while the
+#: foot tips on an edge: MuJoCo puts the contact points half a penetration depth off the sole
+#: plane, where the friction forces add a moment (measured: 0.03-0.1 mm). Within it the margin is 0.
+EDGE_TOLERANCE = 2e-4
+#: [-] a joint whose |desired torque| reaches this fraction of its limit sits on the limit
+SATURATION_FRACTION = 0.999
+#: [-] fraction of ticks over the deadline above which a run is not "ok"
+DEADLINE_MISS_FRACTION = 0.01
+
+
 def sole_margin(cop: np.ndarray, length: float, width: float) -> float:
-    """Distance of a CoP (sole frame, [m]) to the nearest sole edge; negative outside."""
-    return float(min(length / 2 - abs(cop[0]), width / 2 - abs(cop[1])))
+    """Distance of a CoP (sole frame, [m]) to the nearest sole edge; negative outside.
+
+    A CoP less than :data:`EDGE_TOLERANCE` outside reads 0 (the foot on an edge).
+    """
+    margin = float(min(length / 2 - abs(cop[0]), width / 2 - abs(cop[1])))
+    return 0.0 if -EDGE_TOLERANCE < margin <= 0.0 else margin
+
+
+def torque_saturation(tau: np.ndarray, t: np.ndarray, limits: np.ndarray,
+                      names: tuple[str, ...]) -> dict:
+    """Joints whose desired torque sits on its limit.
+
+    Returns:
+        ``{"fraction": share of ticks with any joint on its limit, "joints": {name: {"first_s",
+        "fraction"}}}`` (joints never on their limit are left out).
+    """
+    if not t.size:
+        return {"fraction": 0.0, "joints": {}}
+    on = np.abs(tau) >= SATURATION_FRACTION * np.asarray(limits)[None, :]
+    joints = {}
+    for j in np.flatnonzero(on.any(axis=0)):
+        ticks = np.flatnonzero(on[:, j])
+        joints[names[j]] = {"first_s": float(t[ticks[0]]), "fraction": float(ticks.size / t.size)}
+    return {"fraction": float(on.any(axis=1).mean()), "joints": joints}
+
+
+def run_health(metrics: dict) -> list[str]:
+    """What makes a run that stood not "ok": missed deadlines, torques on their limits,
+    fallback modes, MuJoCo warnings (empty when none)."""
+    issues = []
+    ticks = max(sum(metrics.get("controller_modes", {}).values()), 1)
+    misses = metrics.get("deadline_misses", 0)
+    if misses / ticks > DEADLINE_MISS_FRACTION:
+        issues.append(f"{100 * misses / ticks:.0f} % of ticks over the 1 ms deadline "
+                      f"(max {metrics['solve_ms']['max']:.1f} ms)")
+    saturated = metrics.get("torque_saturation", {}).get("joints", {})
+    if saturated:
+        first = min(v["first_s"] for v in saturated.values())
+        issues.append(f"{len(saturated)} joint(s) on their torque limits from t = {first:.2f} s "
+                      f"({', '.join(sorted(saturated)[:4])}{', ...' if len(saturated) > 4 else ''})")
+    other = {m: n for m, n in metrics.get("controller_modes", {}).items() if m != "ok"}
+    if other:
+        issues.append("controller modes " + ", ".join(f"{m} x{n}" for m, n in sorted(other.items())))
+    if metrics.get("mujoco_warnings"):
+        issues.append(f"MuJoCo warnings {metrics['mujoco_warnings']}")
+    return issues
 
 
 def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
@@ -71,7 +125,8 @@ def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
         ref = a["com"][window].mean(axis=0) if window.any() else a["com"][0]
         dev = np.linalg.norm(a["com"] - ref, axis=1)
         after = t >= t_start
-        max_dev = float(dev[after].max()) if after.any() else 0.0
+        # a run that fell (or ended) before the disturbance: its deviation up to the end
+        max_dev = float(dev[after].max()) if after.any() else float(dev.max())
         recovery = None
         if not fell:
             post = np.flatnonzero(t >= disturbance_end)
@@ -105,23 +160,28 @@ def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
     if tracking_window is not None:
         window = (t >= tracking_window[0]) & (t <= tracking_window[1])
     com_rmse = float(np.sqrt(np.mean(err[window] ** 2))) if window.any() else None
+    # tick-to-tick change of the command, worst joint per tick [N m]
     jumps = np.abs(np.diff(a["tau_des"], axis=0)).max(axis=1) if t.size > 1 else np.zeros(0)
     # torque continuity at a contact switch: the change of the mean command over the 5 ticks
-    # after against the 5 before (sensor noise moves single ticks by several N m)
-    switch_jump = 0.0
+    # after against the 5 before (sensor noise moves single ticks by several N m); None when
+    # the run ended (fell) before any switch it was to score
+    switch_jump = None
     for ts in switch_times:
         k = int(np.searchsorted(t, ts))
         if k >= 5 and k + 5 <= t.size:
             before = a["tau_des"][k - 5:k].mean(axis=0)
             after = a["tau_des"][k:k + 5].mean(axis=0)
-            switch_jump = max(switch_jump, float(np.abs(after - before).max()))
+            switch_jump = max(switch_jump or 0.0, float(np.abs(after - before).max()))
     step = a["step_time"]
     slip = loop.plant.foot_slip()
     modes = {m: loop.log.mode.count(m) for m in set(loop.log.mode)}
     sim_time = float(t[-1] + loop.dt) if t.size else 0.0
-    return {
+    saturation = torque_saturation(a["tau_des"], t, loop.robot.torque_limits,
+                                   tuple(loop.robot.actuated_joint_names))
+    metrics = {
         "fell": bool(fell),
         "fall_reason": fall_reason,
+        "fall_time_s": sim_time if fell else None,
         "duration_s": sim_time,
         "max_com_deviation_m": max_dev,
         "recovery_time_s": recovery,
@@ -129,8 +189,10 @@ def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
         "max_foot_slip_m": float(max(slip.values())) if slip else 0.0,
         "cop_prediction_error_m": float(np.mean(pred_err)) if pred_err else None,
         "com_rmse_m": com_rmse,
-        "max_torque_jump_nm": switch_jump if switch_times else None,
+        "max_torque_jump_nm": switch_jump,
         "max_torque_step_nm": float(jumps.max()) if jumps.size else 0.0,
+        "torque_step_nm": {k: v / 1e3 for k, v in _stats(jumps).items()},
+        "torque_saturation": saturation,
         "solve_ms": _stats(step),
         "deadline_misses": int(np.count_nonzero(step > 1e-3)),
         "realtime_factor": sim_time / loop.wall_time if loop.wall_time > 0 else None,
@@ -138,3 +200,6 @@ def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
         "mean_qp_solves": float(np.mean(a["qp_solves"])) if t.size else 0.0,
         "mujoco_warnings": loop.plant.warnings(),
     }
+    metrics["health"] = run_health(metrics)
+    metrics["status"] = "fell" if fell else ("degraded" if metrics["health"] else "ok")
+    return metrics

@@ -10,7 +10,10 @@ Figures, each drawn where it applies to the scenario:
 * ``fig4_momentum_cop.png`` -- CoG, linear and angular momentum, and the CoP in each sole
   (Figs. 4 and 5).
 * ``fig6_tracking.png`` -- CoM position and velocity tracking with the RMSE (Fig. 6), "track".
-* ``fig7_push_force_com.png`` -- CoM and push-force magnitude (Fig. 7), push scenarios.
+* ``fig7_push_force_com.png`` -- CoM and push-force magnitude (Fig. 7), runs where a push was
+  applied (titled with the impulse applied, and the planned one when the run ended first).
+
+A run that fell is marked in every time plot (a vertical line at the fall, with the reason).
 * ``solve_time.png`` -- controller time per tick against the 1 ms deadline (as Fig. 3).
 
 Colours follow Figs. 6 and 7: actual in solid lines, desired dashed.
@@ -154,7 +157,8 @@ def run_data_from_files(npz_path: str | Path, metrics_path: str | Path | None = 
     for k in [k for k in arrays if k.startswith("sole:")]:
         del arrays[k]
     if (not joint_names or not soles) and metrics.get("robot"):
-        joint_names, soles = _robot_info(metrics["robot"], joint_names, soles)
+        joint_names, soles = _robot_info(metrics.get("robot_source", metrics["robot"]),
+                                         joint_names, soles)
     return RunData(scenario, arrays, events, joint_names, soles, metrics)
 
 
@@ -204,9 +208,16 @@ def is_tracking(run: RunData) -> bool:
 
 
 def is_push(run: RunData) -> bool:
-    """Whether Fig. 7 applies: a push (in double or single support) or any pushed run."""
-    pushed = "push_force" in run.arrays and np.any(np.abs(run.arrays["push_force"]) > 0)
-    return "push" in run.events or "push" in run.scenario or "single_support" in run.events or bool(pushed)
+    """Whether Fig. 7 applies: a push force was applied during the run (a planned push that the
+    run did not reach, e.g. after a fall, or a run without one, draws no Fig. 7)."""
+    return "push_force" in run.arrays and bool(np.any(np.abs(run.arrays["push_force"]) > 0))
+
+
+def applied_impulse(run: RunData) -> float:
+    """The impulse of the logged push force [N s] (per-tick samples times the tick)."""
+    force = np.linalg.norm(run.arrays["push_force"], axis=1)
+    dt = float(np.median(np.diff(run.t))) if len(run.t) > 1 else 0.0
+    return float(force.sum() * dt)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -237,8 +248,20 @@ def single_support_intervals(run: RunData) -> list[tuple[float, float]]:
     return [(t[a], t[min(b, len(t) - 1)]) for a, b in zip(edges[::2], edges[1::2])]
 
 
+def mark_fall(ax: Axes, run: RunData, label: bool = True) -> None:
+    """A vertical line at the fall (the end of a run that fell) with its reason."""
+    if not run.metrics.get("fell") or not len(run.t):
+        return
+    t_fall = run.metrics.get("fall_time_s") or float(run.t[-1])
+    reason = run.metrics.get("fall_reason", "")
+    text = f"fell at {t_fall:.2f} s" + (f" ({reason})" if reason else "")
+    ax.axvline(min(t_fall, float(run.t[-1])), color="k", lw=2.0, label=text if label else None)
+
+
 def shade_events(ax: Axes, run: RunData, label: bool = True) -> None:
-    """Shade the run's event intervals (push, board motion, single support), mark instants."""
+    """Shade the run's event intervals (push, board motion, single support), mark instants and
+    the fall."""
+    mark_fall(ax, run, label)
     events = dict(run.events)
     if "single_support" not in events:
         derived = single_support_intervals(run)
@@ -430,9 +453,14 @@ def fig7_push_force_com(run: RunData) -> Figure:
     bottom.legend(loc="upper right", fontsize=8)
     for ax in (top, bottom):
         _finish_time_axis(ax, run)
-    impulse = float(np.trapezoid(force, t))
+    impulse = applied_impulse(run)
+    planned = run.metrics.get("impulse_ns")
+    plan = (f" of the planned {planned:.1f} N s"
+            if isinstance(planned, (int, float)) and abs(planned - impulse) > 0.05 * max(planned, 1e-9)
+            else "")
+    fell = f", fell at {run.metrics['fall_time_s']:.2f} s" if run.metrics.get("fell") else ""
     fig.suptitle(f"CoM under a push ({run.scenario}): peak {force.max():.0f} N, "
-                 f"impulse {impulse:.1f} N s")
+                 f"applied impulse {impulse:.1f} N s{plan}{fell}")
     fig.tight_layout()
     return fig
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hidyn.errors import ConfigurationError
+from hidyn.errors import ConfigurationError, HidynError
 from hidyn.experiments.loop import ClosedLoop
 from hidyn.experiments.metrics import compute_metrics, detect_fall
 from hidyn.sim import Conditions
@@ -110,36 +110,44 @@ def get_scenario(name: str) -> Scenario:
 
 
 # ------------------------------------------------------------------------ helpers
-_POINT_KEYWORDS = {
-    "hip": ("hip", "leg_{side}_1", "thigh"),
-    "knee": ("shank", "knee", "leg_{side}_4", "tibia"),
-}
+#: the named push points (:meth:`hidyn.model.robots.Robot.push_points`)
+PUSH_POINTS = ("pelvis", "left_hip", "right_hip", "left_knee", "right_knee")
+
+
+def robot_bodies(loop: ClosedLoop) -> list[str]:
+    """The MuJoCo bodies of the robot (not the world, the platform or other scene bodies)."""
+    model = loop.plant.model
+    root = loop.plant.root_body
+    return [model.body(i).name for i in range(model.nbody) if model.body_rootid[i] == root]
 
 
 def push_body(loop: ClosedLoop, point: str) -> str:
-    """MuJoCo body for a named push point ("pelvis", "left_hip", "right_knee", ...).
+    """MuJoCo body for a push point: a named one (:data:`PUSH_POINTS`, found by its role in the
+    kinematic tree whatever the robot's link names; ``base`` = ``pelvis``) or a body of the
+    robot.
 
     Raises:
-        ConfigurationError: unknown point or no matching body (lists the bodies).
+        ConfigurationError: unknown point, ``world`` or a body that is not on the robot (the
+            message lists the valid points).
     """
-    bodies = loop.plant.body_names()
-    if point in ("pelvis", "base"):
-        return loop.plant.model.body(loop.plant.root_body).name
+    bodies = robot_bodies(loop)
+    if point == "base":
+        point = "pelvis"
+    if point in PUSH_POINTS:
+        try:
+            body = loop.robot.push_points()[point]
+        except HidynError as e:
+            raise ConfigurationError(f"push point {point!r} on {loop.robot.name}: {e}") from e
+        if body in bodies:
+            return body
+        raise ConfigurationError(
+            f"push point {point!r} of {loop.robot.name} is link {body!r}, which the plant does "
+            f"not have; bodies: {bodies}")
     if point in bodies:
         return point
-    try:
-        side, part = point.split("_", 1)
-        keywords = _POINT_KEYWORDS[part]
-    except (ValueError, KeyError):
-        raise ConfigurationError(
-            f"unknown push point {point!r}; use pelvis, left_hip, right_hip, left_knee, right_knee "
-            f"or a body name: {bodies}") from None
-    for key in keywords:
-        key = key.format(side=side)
-        for body in bodies:
-            if key in body and (side in body):
-                return body
-    raise ConfigurationError(f"no body for push point {point!r} on {loop.robot.name}; bodies: {bodies}")
+    raise ConfigurationError(
+        f"unknown push point {point!r} on {loop.robot.name} (not a body of the robot); use "
+        f"{', '.join(PUSH_POINTS)} or a body name: {bodies}")
 
 
 #: the faults ``--faults`` can name (hidyn.sim.faults), each starting at t = 1 s
@@ -305,7 +313,9 @@ def run_scenario(name: str, opts: ScenarioOptions | None = None, **options) -> S
     result = get_scenario(name).run(opts)
     faults = getattr(result.loop, "faults", None)
     result.metrics["faults"] = faults.describe() if faults is not None else []
-    result.metrics = {"scenario": name, "robot": opts.robot, "controller": opts.controller,
+    robot = result.loop.robot
+    where = {} if robot.name == opts.robot else {"robot_source": str(opts.robot)}
+    result.metrics = {"scenario": name, "robot": robot.name, **where, "controller": opts.controller,
                       "seed": opts.seed, "conditions": opts.conditions,
                       "formulation": opts.formulation, **result.metrics}
     return result

@@ -22,6 +22,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import warnings
 import weakref
 from pathlib import Path
 
@@ -101,9 +102,22 @@ def recorder_of(loop) -> VideoRecorder | None:
     return _RECORDERS.get(loop)
 
 
+#: What to install for MP4 output (without it the video is a GIF through Pillow).
+MISSING_VIDEO_EXTRA = ("an MP4 needs imageio and imageio-ffmpeg, which are not installed: "
+                       "pip install 'hidyn[video]'; wrote a GIF instead")
+
+
+def mp4_available() -> bool:
+    """Whether imageio and its ffmpeg binary (the ``video`` extra) are installed."""
+    import importlib.util
+
+    return all(importlib.util.find_spec(m) is not None for m in ("imageio", "imageio_ffmpeg"))
+
+
 def render_video(result, path: str | Path, fps: float = 30.0, width: int = 640,
                  height: int = 480) -> Path:
-    """Render a run to ``path`` (MP4; a GIF beside it if no ffmpeg) with a pelvis-tracking camera.
+    """Render a run to ``path`` (MP4; a GIF beside it, with a warning naming the ``video`` extra,
+    if imageio-ffmpeg is missing) with a pelvis-tracking camera.
 
     Uses the recorder attached to ``result.loop`` (scenarios attach one when run with
     ``record_video=True``); a run that was not recorded is run again, identically (same
@@ -158,6 +172,8 @@ def render_recording(recorder: VideoRecorder, path: str | Path, fps: float = 30.
         for backend in _backends():
             done = _run_worker(backend, model_file, job, path)
             if isinstance(done, Path):
+                if done.suffix != path.suffix:
+                    warnings.warn(MISSING_VIDEO_EXTRA, stacklevel=2)
                 return done
             errors.append(f"MUJOCO_GL={backend}: {done}")
     raise SimulationError("no OpenGL backend could render offscreen (install libegl1 for EGL or "

@@ -179,6 +179,50 @@ class Robot:
             raise ModelError(f"Robot {self.name!r} comes from a URDF; it has no generated MJCF")
         return _plant_mjcf(self.description, self.reference_q, **options)
 
+    def push_points(self) -> dict[str, str]:
+        """The links of the named push points, found by their role in the kinematic tree.
+
+        ``pelvis`` is the root link; for each leg (the joint chain from the root to the
+        ``left_foot`` / ``right_foot`` sole), the knee is the chain joint farthest from both the
+        hip (the chain's first joint) and the sole in the reference posture, ``<side>_knee`` the
+        link below it (the shank) and ``<side>_hip`` the link below the last hip joint (the
+        thigh). Names do not matter (``LEFT_THIGH``, ``leg_left_3_link``, ``left_thigh``).
+
+        Returns:
+            {"pelvis", "left_hip", "right_hip", "left_knee", "right_knee": URDF link name}.
+
+        Raises:
+            ModelError: A leg with fewer than 3 joints between the root and the sole.
+        """
+        model = self.model
+        data = model.createData()
+        pin.framesForwardKinematics(model, data, self.reference_q)
+        points = {"pelvis": _child_link(model, 1)}
+        for side in ("left", "right"):
+            frame = self.frame_id(self.contact(f"{side}_foot").frame)
+            chain = []
+            joint = model.frames[frame].parentJoint
+            while joint > 1:
+                chain.insert(0, joint)
+                joint = model.parents[joint]
+            if len(chain) < 3:
+                raise ModelError(
+                    f"Robot {self.name!r}: the {side} leg has {len(chain)} joints between the "
+                    f"root and the sole ({[model.names[j] for j in chain]}); a hip and a knee "
+                    "need at least 3"
+                )
+            hip = data.oMi[chain[0]].translation
+            sole = data.oMf[frame].translation
+            spread = [
+                min(np.linalg.norm(data.oMi[j].translation - hip),
+                    np.linalg.norm(data.oMi[j].translation - sole))
+                for j in chain
+            ]
+            knee = 1 + int(np.argmax(spread[1:]))  # a knee below at least one hip joint
+            points[f"{side}_hip"] = _child_link(model, chain[knee - 1])
+            points[f"{side}_knee"] = _child_link(model, chain[knee])
+        return points
+
     @functools.cached_property
     def collision_model(self) -> pin.GeometryModel:
         """Collision geometry (loaded on first access)."""
@@ -599,6 +643,14 @@ def _contacts(
 
 
 # --------------------------------------------------------------------------- shared helpers
+
+
+def _child_link(model: pin.Model, joint: int) -> str:
+    """The URDF link a joint moves (its first BODY frame)."""
+    for frame in model.frames:
+        if frame.parentJoint == joint and frame.type == pin.FrameType.BODY:
+            return str(frame.name)
+    raise ModelError(f"joint {model.names[joint]!r} moves no link")
 
 
 def _missing_frame_message(model: pin.Model, name: str, owner: str) -> str:
