@@ -148,3 +148,17 @@ def test_video_errors(push_result, tmp_path):
         VideoRecorder(push_result.loop.plant, fps=0)
     with pytest.raises(SimulationError, match="nothing recorded"):
         render_recording(VideoRecorder(push_result.loop.plant), tmp_path / "v.mp4")
+
+
+def test_gif_fallback_names_the_video_extra(push_result, tmp_path, monkeypatch):
+    from hidyn.experiments import video
+
+    def fake_worker(backend, model_file, job, out):  # the child found no imageio-ffmpeg
+        gif = out.with_suffix(".gif")
+        gif.write_bytes(b"GIF89a")
+        return gif
+
+    monkeypatch.setattr(video, "_run_worker", fake_worker)
+    with pytest.warns(UserWarning, match=r"pip install 'hidyn\[video\]'; wrote a GIF instead"):
+        path = render_recording(recorder_of(push_result.loop), tmp_path / "video.mp4")
+    assert path.suffix == ".gif"

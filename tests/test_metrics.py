@@ -1,0 +1,208 @@
+"""Tests of hidyn.experiments.metrics (fall, margins, smoothness, health), the push points by
+role (hidyn.model.robots.Robot.push_points, hidyn.experiments.scenarios.push_body), the fall and
+push marks of the figures and the ``hidyn run`` summary."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from hidyn.cli import main
+from hidyn.errors import ConfigurationError
+from hidyn.experiments import plots
+from hidyn.experiments.loop import TickLog
+from hidyn.experiments.metrics import (
+    EDGE_TOLERANCE,
+    compute_metrics,
+    run_health,
+    sole_margin,
+    torque_saturation,
+)
+from hidyn.experiments.plots import RunData, Sole
+from hidyn.experiments.scenarios import PUSH_POINTS, push_body
+from hidyn.model import load_robot
+from hidyn.sim import GroundConfig, Plant, PlantConfig
+
+ALEXANDER_JSON = Path(__file__).resolve().parents[1] / "examples" / "robots" / "alexander.json"
+DT = 0.001
+
+
+def _fake_loop(n: int, com: np.ndarray, tau: np.ndarray, limits: np.ndarray,
+               step_time: float = 4e-4, modes: list[str] | None = None) -> SimpleNamespace:
+    """A finished loop as compute_metrics reads it (log, robot, plant), without simulating."""
+    log = TickLog()
+    for k in range(n):
+        log.t.append(k * DT)
+        log.com.append(com[k])
+        log.com_des.append(com[0])
+        log.com_est.append(com[k])
+        log.com_vel.append(np.zeros(3))
+        log.momentum.append(np.zeros(6))
+        log.base_height.append(0.9)
+        log.tau_des.append(tau[k])
+        log.tau_applied.append(tau[k])
+        log.cop_pred.append({"left_foot": np.zeros(2)})
+        log.cop_meas.append({"left_foot": np.zeros(2)})
+        log.cop_true.append({"left_foot": np.array([0.125 + 3e-5, 0.0])})  # on the toe edge
+        log.active.append(("left_foot",))
+        log.push_force.append(np.zeros(3))
+        log.step_time.append(step_time)
+        log.step_cpu_time.append(step_time)
+        log.mode.append((modes or ["ok"] * n)[k])
+        log.qp_solves.append(1)
+    robot = SimpleNamespace(
+        contacts=(SimpleNamespace(name="left_foot", length=0.25, width=0.09),),
+        torque_limits=limits, actuated_joint_names=tuple(f"j{i}" for i in range(len(limits))))
+    plant = SimpleNamespace(foot_slip=lambda: {"left_sole": 0.0}, warnings=lambda: [])
+    return SimpleNamespace(log=log, robot=robot, plant=plant, dt=DT, wall_time=1.0)
+
+
+def test_a_fall_before_the_push_reports_its_deviation_time_and_no_switch_jump() -> None:
+    n = 500  # fell at 0.5 s, the push was planned at 1.0-1.1 s and the switch at 1.2 s
+    com = np.zeros((n, 3))
+    com[:, 0] = np.linspace(0.0, 0.05, n)
+    loop = _fake_loop(n, com, np.zeros((n, 2)), np.array([10.0, 10.0]))
+    m = compute_metrics(loop, True, "pelvis tilted", disturbance_end=1.1, switch_times=(1.2,))
+    assert m["fell"] and m["status"] == "fell"
+    assert m["fall_time_s"] == pytest.approx(0.5)
+    assert m["max_com_deviation_m"] == pytest.approx(0.05)  # not 0.0
+    assert m["max_torque_jump_nm"] is None  # the switch was never reached: not measured
+    assert m["min_cop_margin_m"] == 0.0  # 0.03 mm outside the sole is the foot on its edge
+
+
+def test_torque_steps_saturation_and_deadlines_make_a_standing_run_degraded() -> None:
+    n = 200
+    tau = np.zeros((n, 2))
+    tau[1::2, 0] = 3.0  # chatter: 3 N m every tick on joint 0
+    tau[100:, 1] = 10.0  # joint 1 on its limit from t = 0.1 s
+    loop = _fake_loop(n, np.zeros((n, 3)), tau, np.array([10.0, 10.0]), step_time=2e-3)
+    m = compute_metrics(loop, False, "")
+    assert m["torque_step_nm"]["median"] == pytest.approx(3.0)
+    assert m["torque_step_nm"]["max"] == pytest.approx(10.0)
+    assert m["torque_saturation"]["joints"] == {"j1": {"first_s": pytest.approx(0.1),
+                                                       "fraction": pytest.approx(0.5)}}
+    assert m["status"] == "degraded"
+    assert any("100 % of ticks over the 1 ms deadline" in h for h in m["health"])
+    assert any("1 joint(s) on their torque limits from t = 0.10 s (j1)" in h for h in m["health"])
+
+
+def test_a_clean_run_is_ok() -> None:
+    n = 100
+    loop = _fake_loop(n, np.zeros((n, 3)), np.ones((n, 2)), np.array([10.0, 10.0]))
+    m = compute_metrics(loop, False, "")
+    assert m["health"] == [] and m["status"] == "ok"
+    assert run_health({**m, "controller_modes": {"ok": 90, "damping": 10}}) == [
+        "controller modes damping x10"]
+
+
+def test_sole_margin_edge_tolerance() -> None:
+    assert sole_margin(np.array([0.0, 0.0]), 0.2, 0.1) == pytest.approx(0.05)
+    assert sole_margin(np.array([0.1 + 0.5 * EDGE_TOLERANCE, 0.0]), 0.2, 0.1) == 0.0
+    assert sole_margin(np.array([0.1 + 2 * EDGE_TOLERANCE, 0.0]), 0.2, 0.1) < 0.0
+    assert str(sole_margin(np.array([0.1 + 1e-5, 0.0]), 0.2, 0.1)) == "0.0"  # never "-0.0"
+
+
+def test_torque_saturation_of_no_ticks() -> None:
+    assert torque_saturation(np.zeros((0, 2)), np.zeros(0), np.ones(2), ("a", "b")) == {
+        "fraction": 0.0, "joints": {}}
+
+
+# --------------------------------------------------------------------------- push points
+
+
+EXPECTED_POINTS = {
+    "sarcos-lower-body": {"pelvis": "pelvis", "left_hip": "left_thigh", "left_knee": "left_shank",
+                          "right_hip": "right_thigh", "right_knee": "right_shank"},
+    "talos-legs": {"pelvis": "base_link", "left_hip": "leg_left_3_link",
+                   "left_knee": "leg_left_4_link", "right_hip": "leg_right_3_link",
+                   "right_knee": "leg_right_4_link"},
+    "g1": {"pelvis": "pelvis", "left_hip": "left_hip_yaw_link", "left_knee": "left_knee_link",
+           "right_hip": "right_hip_yaw_link", "right_knee": "right_knee_link"},
+    str(ALEXANDER_JSON): {"pelvis": "PELVIS_LINK", "left_hip": "LEFT_THIGH",
+                          "left_knee": "LEFT_SHIN", "right_hip": "RIGHT_THIGH",
+                          "right_knee": "RIGHT_SHIN"},
+}
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED_POINTS))
+def test_push_points_by_role_whatever_the_naming(name: str) -> None:
+    robot = load_robot(name)
+    assert robot.push_points() == EXPECTED_POINTS[name]
+    loop = SimpleNamespace(robot=robot, plant=Plant.from_robot(robot))
+    for point in PUSH_POINTS:
+        assert push_body(loop, point) == EXPECTED_POINTS[name][point]
+
+
+def test_push_point_rejects_world_scene_bodies_and_unknown_names() -> None:
+    robot = load_robot("sarcos-lower-body")
+    plant = Plant.from_robot(robot, PlantConfig(ground=GroundConfig(platform=True)))
+    loop = SimpleNamespace(robot=robot, plant=plant)
+    assert push_body(loop, "left_foot") == "left_foot"  # any body of the robot
+    for bad in ("world", "platform", "left_elbow"):
+        with pytest.raises(ConfigurationError, match=rf"unknown push point '{bad}' on "
+                           r"sarcos-lower-body \(not a body of the robot\); use pelvis, "
+                           r"left_hip, .*'left_shank'"):
+            push_body(loop, bad)
+
+
+def test_bad_point_writes_nothing(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "run"
+    code = main(["run", "push", "--point", "world", "--duration", "0.05", "--out", str(out)])
+    assert code != 0
+    assert "unknown push point 'world'" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_run_summary_names_the_robot_and_reports_smoothness(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "run"
+    code = main(["run", "push", "--robot", str(ALEXANDER_JSON), "--duration", "0.3",
+                 "--no-plots", "--out", str(out)])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert text.startswith("push on alexander with hidyn under real conditions: stood")
+    assert "torque_step_nm           median" in text
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["robot"] == "alexander" and m["robot_source"] == str(ALEXANDER_JSON)
+    assert set(m["torque_step_nm"]) == {"median", "p99", "max"}
+    assert m["status"] in ("ok", "degraded") and isinstance(m["health"], list)
+    if m["status"] == "degraded":  # e.g. deadline misses on a loaded machine: said, not hidden
+        assert "degraded: " in text.splitlines()[0]
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def _run_data(push: bool, fell: bool) -> RunData:
+    t = np.arange(0.0, 2.0, DT)
+    n = len(t)
+    force = np.zeros((n, 3))
+    if push:
+        force[(t >= 1.0) & (t < 1.1), 0] = 50.0  # 5 N s
+    arrays = {"t": t, "com": np.zeros((n, 3)), "com_des": np.zeros((n, 3)),
+              "push_force": force, "step_time": np.full(n, 4e-4)}
+    metrics = {"impulse_ns": 8.0, "fell": fell, "fall_reason": "pelvis tilted by 50 degrees",
+               "fall_time_s": 2.0 if fell else None}
+    return RunData("single-support", arrays, {"push": (1.0, 1.1)}, (),
+                   (Sole("left_foot", 0.2, 0.1),), metrics)
+
+
+def test_fig7_only_with_an_applied_push_titled_with_its_impulse() -> None:
+    assert not plots.is_push(_run_data(push=False, fell=True))  # planned, never applied
+    run = _run_data(push=True, fell=True)
+    assert plots.is_push(run)
+    assert plots.applied_impulse(run) == pytest.approx(5.0)
+    title = plots.fig7_push_force_com(run).texts[0].get_text()
+    assert "applied impulse 5.0 N s of the planned 8.0 N s, fell at 2.00 s" in title
+
+
+def test_figures_mark_the_fall() -> None:
+    fig = plots.solve_time(_run_data(push=False, fell=True))
+    labels = [line.get_label() for line in fig.axes[0].lines]
+    assert "fell at 2.00 s (pelvis tilted by 50 degrees)" in labels
+    fig = plots.solve_time(_run_data(push=False, fell=False))
+    assert not any(str(line.get_label()).startswith("fell") for line in fig.axes[0].lines)
