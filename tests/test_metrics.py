@@ -57,7 +57,7 @@ def _fake_loop(n: int, com: np.ndarray, tau: np.ndarray, limits: np.ndarray,
     robot = SimpleNamespace(
         contacts=(SimpleNamespace(name="left_foot", length=0.25, width=0.09),),
         torque_limits=limits, actuated_joint_names=tuple(f"j{i}" for i in range(len(limits))))
-    plant = SimpleNamespace(foot_slip=lambda: {"left_sole": 0.0}, warnings=lambda: [])
+    plant = SimpleNamespace(foot_slip=lambda: {"left_sole": 0.0}, warnings=list)
     return SimpleNamespace(log=log, robot=robot, plant=plant, dt=DT, wall_time=1.0)
 
 

@@ -84,13 +84,17 @@ def _one_link_urdf(inertial: str, joint: str = "revolute") -> str:
     ("inertial", "kind"),
     [
         (
-            '<inertial><mass value="1"/><inertia ixx="0.1" iyy="0.1" izz="0.3" ixy="0" ixz="0" '
-            'iyz="0"/></inertial>',
+            (
+                '<inertial><mass value="1"/><inertia ixx="0.1" iyy="0.1" izz="0.3" ixy="0" '
+                'ixz="0" iyz="0"/></inertial>'
+            ),
             "triangle inequality",
         ),
         (
-            '<inertial><mass value="1"/><inertia ixx="0.1" iyy="0.1" izz="0.1" ixy="0.2" ixz="0" '
-            'iyz="0"/></inertial>',
+            (
+                '<inertial><mass value="1"/><inertia ixx="0.1" iyy="0.1" izz="0.1" ixy="0.2" '
+                'ixz="0" iyz="0"/></inertial>'
+            ),
             "not positive definite",
         ),
         ("", "massless moving link"),

@@ -28,7 +28,8 @@ def add_run_parser(subparsers) -> None:
     p.add_argument("--duration", type=float, help="simulated time [s]")
     p.add_argument("--impulse", type=float, help="push impulse [N s]")
     p.add_argument("--direction", type=float, help="push direction [deg], 0 = forward, 90 = left")
-    p.add_argument("--point", help="push point: pelvis, left_hip, right_hip, left_knee, right_knee")
+    p.add_argument("--point", help="push point: pelvis, left_hip, right_hip, left_knee, right_knee "
+                   "(found by their role in the kinematic tree) or a body of the robot")
     p.add_argument("--variant", help="scenario variant (track: 0.3hz|0.25hz; board: sagittal|lateral)")
     p.add_argument("--faults", default="", help="comma-separated faults from t = 1 s: dropout, "
                    "dropout-nan, ft-spike, imu-bias, saturation, delay, mass+10, mass-10, random")
@@ -75,11 +76,9 @@ def run_command(args) -> int:
 
         written += [p.name for p in plot_result(result, out)]
     if args.video:
-        from hidyn.experiments.video import render_video
-
         import warnings
 
-        from hidyn.experiments.video import MISSING_VIDEO_EXTRA
+        from hidyn.experiments.video import MISSING_VIDEO_EXTRA, render_video
 
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="an MP4 needs")

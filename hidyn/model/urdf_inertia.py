@@ -83,7 +83,7 @@ class InertiaRepair:
 
     def describe(self) -> str:
         """One line for a report."""
-        fmt = lambda m: "(" + ", ".join(f"{x:.3g}" for x in m) + ")"  # noqa: E731
+        fmt = lambda m: "(" + ", ".join(f"{x:.3g}" for x in m) + ")"
         mass = (
             f", mass {self.mass_before:.3g} -> {self.mass_after:.3g} kg"
             if self.mass_after != self.mass_before
@@ -171,7 +171,7 @@ def _tree(root: ET.Element) -> tuple[dict[str, ET.Element], dict[str, list[tuple
 def _moving_groups(root: ET.Element) -> list[tuple[str, list[tuple[str, pin.SE3]]]]:
     """Each moving link (a root, or the child of a non-fixed joint) with the links welded to it
     by fixed joints and their placements in it."""
-    links, children, roots = _tree(root)
+    _, children, roots = _tree(root)
     groups = []
     stack = list(roots)
     while stack:
