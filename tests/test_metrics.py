@@ -206,3 +206,12 @@ def test_figures_mark_the_fall() -> None:
     assert "fell at 2.00 s (pelvis tilted by 50 degrees)" in labels
     fig = plots.solve_time(_run_data(push=False, fell=False))
     assert not any(str(line.get_label()).startswith("fell") for line in fig.axes[0].lines)
+
+
+def test_events_after_the_fall_are_not_drawn() -> None:
+    run = _run_data(push=False, fell=True)
+    run.metrics["fall_time_s"] = 0.5
+    run.arrays = {k: v[:500] for k, v in run.arrays.items()}  # fell at 0.5 s, push at 1.0 s
+    labels = [str(h.get_label()) for h in plots.solve_time(run).axes[0].get_children()]
+    assert not any(label == "push" for label in labels)
+    assert any(label.startswith("fell at 0.50 s") for label in labels)

@@ -267,12 +267,15 @@ def shade_events(ax: Axes, run: RunData, label: bool = True) -> None:
         derived = single_support_intervals(run)
         if derived:
             events["single_support"] = derived
+    end = float(run.t[-1]) if len(run.t) else np.inf
     for kind, value in events.items():
         color, text = EVENT_STYLE.get(kind, ("tab:purple", kind.replace("_", " ")))
         if color is None:
             continue
         first = label
         for item in _intervals(value):
+            if (item[0] if isinstance(item, tuple) else item) > end:
+                continue  # planned after the run ended (e.g. after a fall): not drawn
             lab = text if first else None
             if isinstance(item, tuple):
                 ax.axvspan(item[0], item[1], color=color, alpha=0.25, lw=0, label=lab)
@@ -282,7 +285,9 @@ def shade_events(ax: Axes, run: RunData, label: bool = True) -> None:
 
 
 def _finish_time_axis(ax: Axes, run: RunData) -> None:
-    ax.set_xlim(run.t[0], run.t[-1])
+    # a run that fell ends on its fall line: leave room to see it
+    room = 0.02 * (run.t[-1] - run.t[0]) if run.metrics.get("fell") else 0.0
+    ax.set_xlim(run.t[0], run.t[-1] + room)
     ax.grid(alpha=0.3)
 
 
