@@ -83,7 +83,9 @@ class InertiaRepair:
 
     def describe(self) -> str:
         """One line for a report."""
-        fmt = lambda m: "(" + ", ".join(f"{x:.3g}" for x in m) + ")"
+        def fmt(moments: tuple[float, float, float]) -> str:
+            return "(" + ", ".join(f"{x:.3g}" for x in moments) + ")"
+
         mass = (
             f", mass {self.mass_before:.3g} -> {self.mass_after:.3g} kg"
             if self.mass_after != self.mass_before
