@@ -215,3 +215,14 @@ def test_events_after_the_fall_are_not_drawn() -> None:
     labels = [str(h.get_label()) for h in plots.solve_time(run).axes[0].get_children()]
     assert not any(label == "push" for label in labels)
     assert any(label.startswith("fell at 0.50 s") for label in labels)
+
+
+@pytest.mark.parametrize(("name", "expected"), [
+    ("talos-legs", ("leg_left_3_joint", "leg_left_4_joint", "leg_left_5_joint", "leg_left_6_joint")),
+    ("g1", ("left_hip_pitch_joint", "left_knee_joint", "left_ankle_pitch_joint",
+            "left_ankle_roll_joint")),
+    (str(ALEXANDER_JSON), ("LEFT_HIP_Y", "LEFT_KNEE_Y", "LEFT_ANKLE_Y", "LEFT_ANKLE_X")),
+])
+def test_leg_joints_by_role(name: str, expected: tuple[str, ...]) -> None:
+    roles = load_robot(name).leg_joints("left")
+    assert tuple(roles[r] for r in ("hip_pitch", "knee", "ankle_pitch", "ankle_roll")) == expected

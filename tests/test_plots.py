@@ -162,3 +162,12 @@ def test_gif_fallback_names_the_video_extra(push_result, tmp_path, monkeypatch):
     with pytest.warns(UserWarning, match=r"pip install 'hidyn\[video\]'; wrote a GIF instead"):
         path = render_recording(recorder_of(push_result.loop), tmp_path / "video.mp4")
     assert path.suffix == ".gif"
+
+
+def test_fig2_joints_by_role_whatever_the_naming():
+    names = ("LEFT_HIP_X", "LEFT_HIP_Z", "LEFT_HIP_Y", "LEFT_KNEE_Y", "LEFT_ANKLE_Y", "LEFT_ANKLE_X")
+    roles = {"hip_pitch": "LEFT_HIP_Y", "knee": "LEFT_KNEE_Y", "ankle_pitch": "LEFT_ANKLE_Y",
+             "ankle_roll": "LEFT_ANKLE_X"}
+    chosen = plots.fig2_joints(names, len(names), roles)
+    assert [i for _, i in chosen] == [2, 3, 4, 5]
+    assert chosen[0][0] == "left hip flexion/extension (LEFT_HIP_Y)"

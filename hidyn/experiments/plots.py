@@ -36,9 +36,17 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from hidyn.errors import ConfigurationError
+from hidyn.errors import ConfigurationError, HidynError
 
-#: the four joints of Fig. 2 as name substrings (any one matches), with a subplot title each
+#: the roles of the four joints of Fig. 2 (:meth:`hidyn.model.robots.Robot.leg_joints`), titled
+FIG2_ROLES = (
+    ("hip_pitch", "hip flexion/extension"),
+    ("knee", "knee"),
+    ("ankle_pitch", "ankle flexion/extension"),
+    ("ankle_roll", "ankle abduction/adduction"),
+)
+#: the four joints of Fig. 2 as name substrings (any one matches), with a subplot title each,
+#: for runs saved without the roles
 FIG2_JOINTS = (
     ("hip flexion/extension", ("hip_fe", "hip_pitch", "leg_left_3")),
     ("knee", ("knee", "leg_left_4")),
@@ -81,6 +89,7 @@ class RunData:
     joint_names: tuple[str, ...] = ()
     soles: tuple[Sole, ...] = ()
     metrics: dict[str, Any] = field(default_factory=dict)
+    leg_joints: dict[str, str] = field(default_factory=dict)  # left-leg role -> joint name
 
     @property
     def t(self) -> np.ndarray:
@@ -101,20 +110,29 @@ def extra_arrays(result) -> dict[str, np.ndarray]:
     """Arrays to save in ``log.npz`` beside ``loop.log.arrays()`` so :func:`plot_log` can redraw.
 
     Keys: ``joint_names`` (str), ``events`` (JSON str), ``scenario`` (str), ``sole:<contact>``
-    ([length, width, toe_joint_from_tip or NaN] [m]) and ``active:<contact>`` (1.0 while the
-    controller holds that contact, per tick). All load without ``allow_pickle``.
+    ([length, width, toe_joint_from_tip or NaN] [m]), ``active:<contact>`` (1.0 while the
+    controller holds that contact, per tick) and ``leg_joints`` (JSON str: the left leg's joints
+    by role). All load without ``allow_pickle``.
     """
     robot = result.loop.robot
     out: dict[str, np.ndarray] = {
         "joint_names": np.array(robot.actuated_joint_names, dtype=str),
         "events": np.array(json.dumps(_jsonable_events(result.events))),
         "scenario": np.array(result.name),
+        "leg_joints": np.array(json.dumps(_leg_joints(robot))),
     }
     for c in robot.contacts:
         toe = np.nan if c.toe_joint_from_tip is None else c.toe_joint_from_tip
         out[f"sole:{c.name}"] = np.array([c.length, c.width, toe], dtype=float)
         out[f"active:{c.name}"] = np.array([c.name in a for a in result.loop.log.active], dtype=float)
     return out
+
+
+def _leg_joints(robot) -> dict[str, str]:
+    try:
+        return robot.leg_joints("left")
+    except HidynError:  # e.g. a leg too short for a knee: Fig. 2 picks joints by name
+        return {}
 
 
 def _jsonable_events(events: dict) -> dict:
@@ -131,7 +149,8 @@ def run_data_from_result(result) -> RunData:
     robot = result.loop.robot
     soles = tuple(Sole(c.name, c.length, c.width, c.toe_joint_from_tip) for c in robot.contacts)
     return RunData(result.name, result.loop.log.arrays(), dict(result.events),
-                   tuple(robot.actuated_joint_names), soles, dict(result.metrics))
+                   tuple(robot.actuated_joint_names), soles, dict(result.metrics),
+                   _leg_joints(robot))
 
 
 def run_data_from_files(npz_path: str | Path, metrics_path: str | Path | None = None) -> RunData:
@@ -150,6 +169,7 @@ def run_data_from_files(npz_path: str | Path, metrics_path: str | Path | None = 
     metrics = json.loads(Path(metrics_path).read_text()) if metrics_path else {}
     scenario = str(arrays.pop("scenario", metrics.get("scenario", "")))
     events = json.loads(str(arrays.pop("events"))) if "events" in arrays else {}
+    leg_joints = json.loads(str(arrays.pop("leg_joints"))) if "leg_joints" in arrays else {}
     joint_names = tuple(str(n) for n in arrays.pop("joint_names", ()))
     soles = tuple(Sole(k.split(":", 1)[1], float(v[0]), float(v[1]),
                        None if np.isnan(v[2]) else float(v[2]))
@@ -159,7 +179,7 @@ def run_data_from_files(npz_path: str | Path, metrics_path: str | Path | None = 
     if (not joint_names or not soles) and metrics.get("robot"):
         joint_names, soles = _robot_info(metrics.get("robot_source", metrics["robot"]),
                                          joint_names, soles)
-    return RunData(scenario, arrays, events, joint_names, soles, metrics)
+    return RunData(scenario, arrays, events, joint_names, soles, metrics, leg_joints)
 
 
 def _robot_info(name: str, joint_names, soles):
@@ -291,9 +311,15 @@ def _finish_time_axis(ax: Axes, run: RunData) -> None:
     ax.grid(alpha=0.3)
 
 
-def fig2_joints(joint_names: tuple[str, ...], n_tau: int) -> list[tuple[str, int]]:
-    """(title, index) of the Fig. 2 joints of the left leg, or the first 4 left-leg joints."""
+def fig2_joints(joint_names: tuple[str, ...], n_tau: int,
+                leg_joints: dict[str, str] | None = None) -> list[tuple[str, int]]:
+    """(title, index) of the Fig. 2 joints of the left leg: by role when ``leg_joints`` (role ->
+    name) has the four, else by name, else the first 4 left-leg joints."""
     names = joint_names or tuple(f"joint {i}" for i in range(n_tau))
+    roles = leg_joints or {}
+    if all(roles.get(role) in names for role, _ in FIG2_ROLES):
+        return [(f"left {title} ({roles[role]})", names.index(roles[role]))
+                for role, title in FIG2_ROLES]
     left = [i for i, n in enumerate(names) if "left" in n.lower()]
     chosen = []
     for title, keys in FIG2_JOINTS:
@@ -310,7 +336,7 @@ def fig2_joints(joint_names: tuple[str, ...], n_tau: int) -> list[tuple[str, int
 def fig2_torque_tracking(run: RunData) -> Figure:
     """Fig. 2: desired vs actuator torque of the left hip, knee and ankle joints."""
     tau_des, tau = run.arrays["tau_des"], run.arrays["tau_applied"]
-    joints = fig2_joints(run.joint_names, tau_des.shape[1])
+    joints = fig2_joints(run.joint_names, tau_des.shape[1], run.leg_joints)
     fig, axes = plt.subplots(len(joints), 1, sharex=True, figsize=(8, 2.0 * len(joints) + 0.8),
                              squeeze=False)
     for ax, (title, i) in zip(axes[:, 0], joints):

@@ -195,33 +195,76 @@ class Robot:
             ModelError: A leg with fewer than 3 joints between the root and the sole.
         """
         model = self.model
-        data = model.createData()
-        pin.framesForwardKinematics(model, data, self.reference_q)
         points = {"pelvis": _child_link(model, 1)}
         for side in ("left", "right"):
-            frame = self.frame_id(self.contact(f"{side}_foot").frame)
-            chain = []
-            joint = model.frames[frame].parentJoint
-            while joint > 1:
-                chain.insert(0, joint)
-                joint = model.parents[joint]
-            if len(chain) < 3:
-                raise ModelError(
-                    f"Robot {self.name!r}: the {side} leg has {len(chain)} joints between the "
-                    f"root and the sole ({[model.names[j] for j in chain]}); a hip and a knee "
-                    "need at least 3"
-                )
-            hip = data.oMi[chain[0]].translation
-            sole = data.oMf[frame].translation
-            spread = [
-                min(np.linalg.norm(data.oMi[j].translation - hip),
-                    np.linalg.norm(data.oMi[j].translation - sole))
-                for j in chain
-            ]
-            knee = 1 + int(np.argmax(spread[1:]))  # a knee below at least one hip joint
+            chain, knee, _ = self._leg_chain(side)
             points[f"{side}_hip"] = _child_link(model, chain[knee - 1])
             points[f"{side}_knee"] = _child_link(model, chain[knee])
         return points
+
+    def leg_joints(self, side: str = "left") -> dict[str, str]:
+        """The hip, knee and ankle joints of one leg by role (see :meth:`push_points`).
+
+        ``hip_pitch`` / ``ankle_pitch`` are the hip / ankle joints (before / after the knee)
+        whose axis is closest to the lateral axis in the reference posture, ``ankle_roll`` the
+        ankle joint closest to the forward axis.
+
+        Returns:
+            {"hip_pitch", "knee", "ankle_pitch", "ankle_roll": joint name} (a role the leg has
+            no joint for is left out).
+        """
+        chain, knee, axes = self._leg_chain(side)
+        names = self.model.names
+
+        def closest(joints: list[int], axis: int) -> str | None:
+            if not joints:
+                return None
+            return str(names[max(joints, key=lambda j: abs(axes[j][axis]))])
+
+        hips, ankles = chain[:knee], chain[knee + 1:]
+        roles = {"hip_pitch": closest(hips, 1), "knee": str(names[chain[knee]]),
+                 "ankle_pitch": closest(ankles, 1)}
+        roll = closest([j for j in ankles if str(names[j]) != roles["ankle_pitch"]], 0)
+        roles["ankle_roll"] = roll
+        return {k: v for k, v in roles.items() if v is not None}
+
+    def _leg_chain(self, side: str) -> tuple[list[int], int, dict[int, np.ndarray]]:
+        """(joint ids from the root to the sole of ``side``, index of the knee in it, world
+        axis of each 1-DoF joint in the reference posture)."""
+        model = self.model
+        data = model.createData()
+        pin.framesForwardKinematics(model, data, self.reference_q)
+        frame = self.frame_id(self.contact(f"{side}_foot").frame)
+        chain = []
+        joint = model.frames[frame].parentJoint
+        while joint > 1:
+            chain.insert(0, joint)
+            joint = model.parents[joint]
+        if len(chain) < 3:
+            raise ModelError(
+                f"Robot {self.name!r}: the {side} leg has {len(chain)} joints between the "
+                f"root and the sole ({[model.names[j] for j in chain]}); a hip and a knee "
+                "need at least 3"
+            )
+        hip = data.oMi[chain[0]].translation
+        sole = data.oMf[frame].translation
+        spread = [
+            min(np.linalg.norm(data.oMi[j].translation - hip),
+                np.linalg.norm(data.oMi[j].translation - sole))
+            for j in chain
+        ]
+        knee = 1 + int(np.argmax(spread[1:]))  # a knee below at least one hip joint
+        axes = {}
+        for j in chain:
+            motion = model.joints[j].shortname()
+            local = {"X": np.array([1.0, 0, 0]), "Y": np.array([0, 1.0, 0]),
+                     "Z": np.array([0, 0, 1.0])}.get(motion[-1], None)
+            if motion.startswith("JointModelRevoluteUnaligned"):
+                local = np.asarray(model.joints[j].extract().axis, dtype=float)
+            elif local is None or not motion.startswith("JointModelR"):
+                local = np.zeros(3)
+            axes[j] = data.oMi[j].rotation @ local
+        return chain, knee, axes
 
     @functools.cached_property
     def collision_model(self) -> pin.GeometryModel:
