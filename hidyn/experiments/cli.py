@@ -105,7 +105,7 @@ def run_command(args) -> int:
     print(f"  torque_step_nm           median {step['median']:.3g}  p99 {step['p99']:.3g}  max {step['max']:.3g}  (tick to tick, worst joint)")
     saturated = m["torque_saturation"]["joints"]
     if saturated:
-        print(f"  torque_saturation        {100 * m['torque_saturation']['fraction']:.0f} % of ticks: "
+        print(f"  torque_saturation        {100 * m['torque_saturation']['fraction']:.2g} % of ticks: "
               + ", ".join(f"{j} from {v['first_s']:.2f} s" for j, v in list(saturated.items())[:6]))
     print(f"wrote {', '.join(written)} to {out}/")
     return 0
