@@ -10,7 +10,10 @@ Figures, each drawn where it applies to the scenario:
 * ``fig4_momentum_cop.png`` -- CoG, linear and angular momentum, and the CoP in each sole
   (Figs. 4 and 5).
 * ``fig6_tracking.png`` -- CoM position and velocity tracking with the RMSE (Fig. 6), "track".
-* ``fig7_push_force_com.png`` -- CoM and push-force magnitude (Fig. 7), push scenarios.
+* ``fig7_push_force_com.png`` -- CoM and push-force magnitude (Fig. 7), runs where a push was
+  applied (titled with the impulse applied, and the planned one when the run ended first).
+
+A run that fell is marked in every time plot (a vertical line at the fall, with the reason).
 * ``solve_time.png`` -- controller time per tick against the 1 ms deadline (as Fig. 3).
 
 Colours follow Figs. 6 and 7: actual in solid lines, desired dashed.
@@ -33,9 +36,17 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from hidyn.errors import ConfigurationError
+from hidyn.errors import ConfigurationError, HidynError
 
-#: the four joints of Fig. 2 as name substrings (any one matches), with a subplot title each
+#: the roles of the four joints of Fig. 2 (:meth:`hidyn.model.robots.Robot.leg_joints`), titled
+FIG2_ROLES = (
+    ("hip_pitch", "hip flexion/extension"),
+    ("knee", "knee"),
+    ("ankle_pitch", "ankle flexion/extension"),
+    ("ankle_roll", "ankle abduction/adduction"),
+)
+#: the four joints of Fig. 2 as name substrings (any one matches), with a subplot title each,
+#: for runs saved without the roles
 FIG2_JOINTS = (
     ("hip flexion/extension", ("hip_fe", "hip_pitch", "leg_left_3")),
     ("knee", ("knee", "leg_left_4")),
@@ -78,6 +89,7 @@ class RunData:
     joint_names: tuple[str, ...] = ()
     soles: tuple[Sole, ...] = ()
     metrics: dict[str, Any] = field(default_factory=dict)
+    leg_joints: dict[str, str] = field(default_factory=dict)  # left-leg role -> joint name
 
     @property
     def t(self) -> np.ndarray:
@@ -98,20 +110,29 @@ def extra_arrays(result) -> dict[str, np.ndarray]:
     """Arrays to save in ``log.npz`` beside ``loop.log.arrays()`` so :func:`plot_log` can redraw.
 
     Keys: ``joint_names`` (str), ``events`` (JSON str), ``scenario`` (str), ``sole:<contact>``
-    ([length, width, toe_joint_from_tip or NaN] [m]) and ``active:<contact>`` (1.0 while the
-    controller holds that contact, per tick). All load without ``allow_pickle``.
+    ([length, width, toe_joint_from_tip or NaN] [m]), ``active:<contact>`` (1.0 while the
+    controller holds that contact, per tick) and ``leg_joints`` (JSON str: the left leg's joints
+    by role). All load without ``allow_pickle``.
     """
     robot = result.loop.robot
     out: dict[str, np.ndarray] = {
         "joint_names": np.array(robot.actuated_joint_names, dtype=str),
         "events": np.array(json.dumps(_jsonable_events(result.events))),
         "scenario": np.array(result.name),
+        "leg_joints": np.array(json.dumps(_leg_joints(robot))),
     }
     for c in robot.contacts:
         toe = np.nan if c.toe_joint_from_tip is None else c.toe_joint_from_tip
         out[f"sole:{c.name}"] = np.array([c.length, c.width, toe], dtype=float)
         out[f"active:{c.name}"] = np.array([c.name in a for a in result.loop.log.active], dtype=float)
     return out
+
+
+def _leg_joints(robot) -> dict[str, str]:
+    try:
+        return robot.leg_joints("left")
+    except HidynError:  # e.g. a leg too short for a knee: Fig. 2 picks joints by name
+        return {}
 
 
 def _jsonable_events(events: dict) -> dict:
@@ -128,7 +149,8 @@ def run_data_from_result(result) -> RunData:
     robot = result.loop.robot
     soles = tuple(Sole(c.name, c.length, c.width, c.toe_joint_from_tip) for c in robot.contacts)
     return RunData(result.name, result.loop.log.arrays(), dict(result.events),
-                   tuple(robot.actuated_joint_names), soles, dict(result.metrics))
+                   tuple(robot.actuated_joint_names), soles, dict(result.metrics),
+                   _leg_joints(robot))
 
 
 def run_data_from_files(npz_path: str | Path, metrics_path: str | Path | None = None) -> RunData:
@@ -147,6 +169,7 @@ def run_data_from_files(npz_path: str | Path, metrics_path: str | Path | None = 
     metrics = json.loads(Path(metrics_path).read_text()) if metrics_path else {}
     scenario = str(arrays.pop("scenario", metrics.get("scenario", "")))
     events = json.loads(str(arrays.pop("events"))) if "events" in arrays else {}
+    leg_joints = json.loads(str(arrays.pop("leg_joints"))) if "leg_joints" in arrays else {}
     joint_names = tuple(str(n) for n in arrays.pop("joint_names", ()))
     soles = tuple(Sole(k.split(":", 1)[1], float(v[0]), float(v[1]),
                        None if np.isnan(v[2]) else float(v[2]))
@@ -154,8 +177,9 @@ def run_data_from_files(npz_path: str | Path, metrics_path: str | Path | None = 
     for k in [k for k in arrays if k.startswith("sole:")]:
         del arrays[k]
     if (not joint_names or not soles) and metrics.get("robot"):
-        joint_names, soles = _robot_info(metrics["robot"], joint_names, soles)
-    return RunData(scenario, arrays, events, joint_names, soles, metrics)
+        joint_names, soles = _robot_info(metrics.get("robot_source", metrics["robot"]),
+                                         joint_names, soles)
+    return RunData(scenario, arrays, events, joint_names, soles, metrics, leg_joints)
 
 
 def _robot_info(name: str, joint_names, soles):
@@ -204,9 +228,16 @@ def is_tracking(run: RunData) -> bool:
 
 
 def is_push(run: RunData) -> bool:
-    """Whether Fig. 7 applies: a push (in double or single support) or any pushed run."""
-    pushed = "push_force" in run.arrays and np.any(np.abs(run.arrays["push_force"]) > 0)
-    return "push" in run.events or "push" in run.scenario or "single_support" in run.events or bool(pushed)
+    """Whether Fig. 7 applies: a push force was applied during the run (a planned push that the
+    run did not reach, e.g. after a fall, or a run without one, draws no Fig. 7)."""
+    return "push_force" in run.arrays and bool(np.any(np.abs(run.arrays["push_force"]) > 0))
+
+
+def applied_impulse(run: RunData) -> float:
+    """The impulse of the logged push force [N s] (per-tick samples times the tick)."""
+    force = np.linalg.norm(run.arrays["push_force"], axis=1)
+    dt = float(np.median(np.diff(run.t))) if len(run.t) > 1 else 0.0
+    return float(force.sum() * dt)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -237,19 +268,34 @@ def single_support_intervals(run: RunData) -> list[tuple[float, float]]:
     return [(t[a], t[min(b, len(t) - 1)]) for a, b in zip(edges[::2], edges[1::2])]
 
 
+def mark_fall(ax: Axes, run: RunData, label: bool = True) -> None:
+    """A vertical line at the fall (the end of a run that fell) with its reason."""
+    if not run.metrics.get("fell") or not len(run.t):
+        return
+    t_fall = run.metrics.get("fall_time_s") or float(run.t[-1])
+    reason = run.metrics.get("fall_reason", "")
+    text = f"fell at {t_fall:.2f} s" + (f" ({reason})" if reason else "")
+    ax.axvline(min(t_fall, float(run.t[-1])), color="k", lw=2.0, label=text if label else None)
+
+
 def shade_events(ax: Axes, run: RunData, label: bool = True) -> None:
-    """Shade the run's event intervals (push, board motion, single support), mark instants."""
+    """Shade the run's event intervals (push, board motion, single support), mark instants and
+    the fall."""
+    mark_fall(ax, run, label)
     events = dict(run.events)
     if "single_support" not in events:
         derived = single_support_intervals(run)
         if derived:
             events["single_support"] = derived
+    end = float(run.t[-1]) if len(run.t) else np.inf
     for kind, value in events.items():
         color, text = EVENT_STYLE.get(kind, ("tab:purple", kind.replace("_", " ")))
         if color is None:
             continue
         first = label
         for item in _intervals(value):
+            if (item[0] if isinstance(item, tuple) else item) > end:
+                continue  # planned after the run ended (e.g. after a fall): not drawn
             lab = text if first else None
             if isinstance(item, tuple):
                 ax.axvspan(item[0], item[1], color=color, alpha=0.25, lw=0, label=lab)
@@ -259,13 +305,21 @@ def shade_events(ax: Axes, run: RunData, label: bool = True) -> None:
 
 
 def _finish_time_axis(ax: Axes, run: RunData) -> None:
-    ax.set_xlim(run.t[0], run.t[-1])
+    # a run that fell ends on its fall line: leave room to see it
+    room = 0.02 * (run.t[-1] - run.t[0]) if run.metrics.get("fell") else 0.0
+    ax.set_xlim(run.t[0], run.t[-1] + room)
     ax.grid(alpha=0.3)
 
 
-def fig2_joints(joint_names: tuple[str, ...], n_tau: int) -> list[tuple[str, int]]:
-    """(title, index) of the Fig. 2 joints of the left leg, or the first 4 left-leg joints."""
+def fig2_joints(joint_names: tuple[str, ...], n_tau: int,
+                leg_joints: dict[str, str] | None = None) -> list[tuple[str, int]]:
+    """(title, index) of the Fig. 2 joints of the left leg: by role when ``leg_joints`` (role ->
+    name) has the four, else by name, else the first 4 left-leg joints."""
     names = joint_names or tuple(f"joint {i}" for i in range(n_tau))
+    roles = leg_joints or {}
+    if all(roles.get(role) in names for role, _ in FIG2_ROLES):
+        return [(f"left {title} ({roles[role]})", names.index(roles[role]))
+                for role, title in FIG2_ROLES]
     left = [i for i, n in enumerate(names) if "left" in n.lower()]
     chosen = []
     for title, keys in FIG2_JOINTS:
@@ -282,7 +336,7 @@ def fig2_joints(joint_names: tuple[str, ...], n_tau: int) -> list[tuple[str, int
 def fig2_torque_tracking(run: RunData) -> Figure:
     """Fig. 2: desired vs actuator torque of the left hip, knee and ankle joints."""
     tau_des, tau = run.arrays["tau_des"], run.arrays["tau_applied"]
-    joints = fig2_joints(run.joint_names, tau_des.shape[1])
+    joints = fig2_joints(run.joint_names, tau_des.shape[1], run.leg_joints)
     fig, axes = plt.subplots(len(joints), 1, sharex=True, figsize=(8, 2.0 * len(joints) + 0.8),
                              squeeze=False)
     for ax, (title, i) in zip(axes[:, 0], joints):
@@ -430,9 +484,14 @@ def fig7_push_force_com(run: RunData) -> Figure:
     bottom.legend(loc="upper right", fontsize=8)
     for ax in (top, bottom):
         _finish_time_axis(ax, run)
-    impulse = float(np.trapezoid(force, t))
+    impulse = applied_impulse(run)
+    planned = run.metrics.get("impulse_ns")
+    plan = (f" of the planned {planned:.1f} N s"
+            if isinstance(planned, (int, float)) and abs(planned - impulse) > 0.05 * max(planned, 1e-9)
+            else "")
+    fell = f", fell at {run.metrics['fall_time_s']:.2f} s" if run.metrics.get("fell") else ""
     fig.suptitle(f"CoM under a push ({run.scenario}): peak {force.max():.0f} N, "
-                 f"impulse {impulse:.1f} N s")
+                 f"applied impulse {impulse:.1f} N s{plan}{fell}")
     fig.tight_layout()
     return fig
 

@@ -52,7 +52,9 @@ def run_scenario(name: str, opts: ScenarioOptions | None = None, **options) -> S
     result = get_scenario(name).run(opts)
     faults = getattr(result.loop, "faults", None)
     result.metrics["faults"] = faults.describe() if faults is not None else []
-    result.metrics = {"scenario": name, "robot": opts.robot, "controller": opts.controller,
+    robot = result.loop.robot
+    where = {} if robot.name == opts.robot else {"robot_source": str(opts.robot)}
+    result.metrics = {"scenario": name, "robot": robot.name, **where, "controller": opts.controller,
                       "seed": opts.seed, "conditions": opts.conditions,
                       "formulation": result.loop.controller.formulation, **result.metrics}
     return result

@@ -12,7 +12,10 @@ Two kinds of robots:
   ``hidyn/model/data/`` names the URDF (relative to example-robot-data's ``robots`` folder, to
   the JSON file's folder, or absolute), an optional SRDF posture, the contact frames (adding a
   sole frame under a given parent frame when the URDF has none), the sole sizes, posture values
-  and joints to lock. See ``g1.json`` for every key.
+  and joints to lock. See ``g1.json`` for every key. ``"inertia_fix"`` (``"none"``,
+  ``"mujoco"``, ``"hidyn"``) says what to do with link inertias the simulator rejects (see
+  :mod:`hidyn.model.urdf_inertia`); with ``"hidyn"`` the repairs are in
+  ``robot.source["inertia_repairs"]``.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from hidyn.model.description import RobotDescription, rpy_to_matrix
 from hidyn.model.export_mjcf import to_mjcf
 from hidyn.model.export_urdf import to_urdf
 from hidyn.model.sarcos import SarcosParameters, reference_joint_positions, sarcos_description
+from hidyn.model.urdf_inertia import INERTIA_FIX_MODES, repair_inertias
 
 DATA_DIR = Path(__file__).with_name("data")
 GENERATED_ROBOTS = ("sarcos-lower-body", "sarcos-full")
@@ -174,6 +178,93 @@ class Robot:
         if self.description is None:
             raise ModelError(f"Robot {self.name!r} comes from a URDF; it has no generated MJCF")
         return _plant_mjcf(self.description, self.reference_q, **options)
+
+    def push_points(self) -> dict[str, str]:
+        """The links of the named push points, found by their role in the kinematic tree.
+
+        ``pelvis`` is the root link; for each leg (the joint chain from the root to the
+        ``left_foot`` / ``right_foot`` sole), the knee is the chain joint farthest from both the
+        hip (the chain's first joint) and the sole in the reference posture, ``<side>_knee`` the
+        link below it (the shank) and ``<side>_hip`` the link below the last hip joint (the
+        thigh). Names do not matter (``LEFT_THIGH``, ``leg_left_3_link``, ``left_thigh``).
+
+        Returns:
+            {"pelvis", "left_hip", "right_hip", "left_knee", "right_knee": URDF link name}.
+
+        Raises:
+            ModelError: A leg with fewer than 3 joints between the root and the sole.
+        """
+        model = self.model
+        points = {"pelvis": _child_link(model, 1)}
+        for side in ("left", "right"):
+            chain, knee, _ = self._leg_chain(side)
+            points[f"{side}_hip"] = _child_link(model, chain[knee - 1])
+            points[f"{side}_knee"] = _child_link(model, chain[knee])
+        return points
+
+    def leg_joints(self, side: str = "left") -> dict[str, str]:
+        """The hip, knee and ankle joints of one leg by role (see :meth:`push_points`).
+
+        ``hip_pitch`` / ``ankle_pitch`` are the hip / ankle joints (before / after the knee)
+        whose axis is closest to the lateral axis in the reference posture, ``ankle_roll`` the
+        ankle joint closest to the forward axis.
+
+        Returns:
+            {"hip_pitch", "knee", "ankle_pitch", "ankle_roll": joint name} (a role the leg has
+            no joint for is left out).
+        """
+        chain, knee, axes = self._leg_chain(side)
+        names = self.model.names
+
+        def closest(joints: list[int], axis: int) -> str | None:
+            if not joints:
+                return None
+            return str(names[max(joints, key=lambda j: abs(axes[j][axis]))])
+
+        hips, ankles = chain[:knee], chain[knee + 1:]
+        roles = {"hip_pitch": closest(hips, 1), "knee": str(names[chain[knee]]),
+                 "ankle_pitch": closest(ankles, 1)}
+        roll = closest([j for j in ankles if str(names[j]) != roles["ankle_pitch"]], 0)
+        roles["ankle_roll"] = roll
+        return {k: v for k, v in roles.items() if v is not None}
+
+    def _leg_chain(self, side: str) -> tuple[list[int], int, dict[int, np.ndarray]]:
+        """(joint ids from the root to the sole of ``side``, index of the knee in it, world
+        axis of each 1-DoF joint in the reference posture)."""
+        model = self.model
+        data = model.createData()
+        pin.framesForwardKinematics(model, data, self.reference_q)
+        frame = self.frame_id(self.contact(f"{side}_foot").frame)
+        chain = []
+        joint = model.frames[frame].parentJoint
+        while joint > 1:
+            chain.insert(0, joint)
+            joint = model.parents[joint]
+        if len(chain) < 3:
+            raise ModelError(
+                f"Robot {self.name!r}: the {side} leg has {len(chain)} joints between the "
+                f"root and the sole ({[model.names[j] for j in chain]}); a hip and a knee "
+                "need at least 3"
+            )
+        hip = data.oMi[chain[0]].translation
+        sole = data.oMf[frame].translation
+        spread = [
+            min(np.linalg.norm(data.oMi[j].translation - hip),
+                np.linalg.norm(data.oMi[j].translation - sole))
+            for j in chain
+        ]
+        knee = 1 + int(np.argmax(spread[1:]))  # a knee below at least one hip joint
+        axes = {}
+        for j in chain:
+            motion = model.joints[j].shortname()
+            local = {"X": np.array([1.0, 0, 0]), "Y": np.array([0, 1.0, 0]),
+                     "Z": np.array([0, 0, 1.0])}.get(motion[-1], None)
+            if motion.startswith("JointModelRevoluteUnaligned"):
+                local = np.asarray(model.joints[j].extract().axis, dtype=float)
+            elif local is None or not motion.startswith("JointModelR"):
+                local = np.zeros(3)
+            axes[j] = data.oMi[j].rotation @ local
+        return chain, knee, axes
 
     @functools.cached_property
     def collision_model(self) -> pin.GeometryModel:
@@ -364,36 +455,52 @@ def _resolve(relative: str, base_dir: Path, what: str, robot: str) -> Path:
     )
 
 
-def _parse_urdf_file(path: str) -> tuple[pin.Model, str]:
+def _parse_urdf_file(path: str, repair: bool = False) -> tuple[pin.Model, str, tuple]:
     """Parse of a URDF file with a free flyer, cached while the file is unchanged; callers copy
-    the model."""
+    the model. With ``repair``, the inertias MuJoCo rejects are repaired first; returns
+    (model, URDF text, the :class:`~hidyn.model.urdf_inertia.InertiaRepair` tuple)."""
     try:
         stamp = Path(path).stat().st_mtime_ns
     except OSError as e:
         raise ModelError(f"URDF file {path} cannot be read: {e}") from e
-    return _parse_urdf_file_cached(path, stamp)
+    return _parse_urdf_file_cached(path, stamp, repair)
 
 
 @functools.lru_cache(maxsize=16)
-def _parse_urdf_file_cached(path: str, stamp: int) -> tuple[pin.Model, str]:
+def _parse_urdf_file_cached(path: str, stamp: int, repair: bool) -> tuple[pin.Model, str, tuple]:
     try:
         text = Path(path).read_text()
     except OSError as e:
         raise ModelError(f"URDF file {path} cannot be read: {e}") from e
+    repairs: tuple = ()
+    if repair:
+        try:
+            text, fixes = repair_inertias(text)
+        except ModelError as e:
+            raise ModelError(f"URDF file {path}: {e}") from e
+        repairs = tuple(fixes)
     try:
         model = pin.buildModelFromXML(text, pin.JointModelFreeFlyer())
     except Exception as e:  # Pinocchio raises plain ValueError/RuntimeError
         raise ModelError(f"URDF file {path} is malformed: {e}") from e
     if model.njoints < 3:
         raise ModelError(f"URDF file {path} has no movable joint")
-    return model, text
+    return model, text, repairs
 
 
 def _load_urdf_robot(spec: dict[str, Any], base_dir: Path, overrides: dict[str, Any]) -> Robot:
     spec = {**spec, **overrides}
     name = str(spec.get("name"))
     urdf_path = _resolve(_require(spec, "urdf", str), base_dir, "URDF", name)
-    cached_model, urdf_xml = _parse_urdf_file(str(urdf_path))
+    inertia_fix = spec.get("inertia_fix", "none")
+    if inertia_fix not in INERTIA_FIX_MODES:
+        raise ModelError(
+            f"Robot {name!r}: 'inertia_fix' must be one of {list(INERTIA_FIX_MODES)}, "
+            f"got {inertia_fix!r}"
+        )
+    cached_model, urdf_xml, repairs = _parse_urdf_file(
+        str(urdf_path), repair=inertia_fix == "hidyn"
+    )
     full_model = cached_model.copy()
 
     package_dirs = [str(Path(base_dir / d).resolve()) for d in spec.get("package_dirs", [])]
@@ -443,6 +550,8 @@ def _load_urdf_robot(spec: dict[str, Any], base_dir: Path, overrides: dict[str, 
         "locked_joints": locked_values,
         "added_frames": added,
         "json_path": spec.get("_json_path"),
+        "inertia_fix": inertia_fix,
+        "inertia_repairs": [r.to_dict() for r in repairs],
     }
     return Robot(
         name=name,
@@ -579,6 +688,14 @@ def _contacts(
 # --------------------------------------------------------------------------- shared helpers
 
 
+def _child_link(model: pin.Model, joint: int) -> str:
+    """The URDF link a joint moves (its first BODY frame)."""
+    for frame in model.frames:
+        if frame.parentJoint == joint and frame.type == pin.FrameType.BODY:
+            return str(frame.name)
+    raise ModelError(f"joint {model.names[joint]!r} moves no link")
+
+
 def _missing_frame_message(model: pin.Model, name: str, owner: str) -> str:
     return f"No frame {name!r} in {owner}; frames: {[f.name for f in model.frames]}"
 
@@ -620,7 +737,7 @@ def _geometry_model(robot: Robot, kind: pin.GeometryType) -> pin.GeometryModel:
     try:
         if src["kind"] == "generated":
             return pin.buildGeomFromUrdfString(robot.model, robot.urdf_xml, kind)
-        full_model, _ = _parse_urdf_file(src["model_path"])
+        full_model, _, _ = _parse_urdf_file(src["model_path"])
         full_model = full_model.copy()
         geom = pin.buildGeomFromUrdf(
             full_model, src["model_path"], kind, package_dirs=src["package_dirs"]
