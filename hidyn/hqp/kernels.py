@@ -34,12 +34,17 @@ from numba.extending import get_cython_function_address, intrinsic
 _INT_P = types.CPointer(types.int32)
 _DBL_P = types.CPointer(types.float64)
 _CHR_P = types.CPointer(types.int8)
-for _name in ("dgeqp3", "dorgqr", "dgels"):
+for _name in ("dgeqp3", "dorgqr", "dgels", "dgeqrf", "dormqr"):
     llvm.add_symbol(f"hidyn_{_name}", get_cython_function_address("scipy.linalg.cython_lapack", _name))
 _dgeqp3 = types.ExternalFunction(
     "hidyn_dgeqp3", types.void(_INT_P, _INT_P, _DBL_P, _INT_P, _INT_P, _DBL_P, _DBL_P, _INT_P, _INT_P))
 _dorgqr = types.ExternalFunction(
     "hidyn_dorgqr", types.void(_INT_P, _INT_P, _INT_P, _DBL_P, _INT_P, _DBL_P, _DBL_P, _INT_P, _INT_P))
+_dgeqrf = types.ExternalFunction(
+    "hidyn_dgeqrf", types.void(_INT_P, _INT_P, _DBL_P, _INT_P, _DBL_P, _DBL_P, _INT_P, _INT_P))
+_dormqr = types.ExternalFunction(
+    "hidyn_dormqr", types.void(_CHR_P, _CHR_P, _INT_P, _INT_P, _INT_P, _DBL_P, _INT_P, _DBL_P,
+                               _DBL_P, _INT_P, _DBL_P, _INT_P, _INT_P))
 _dgels = types.ExternalFunction(
     "hidyn_dgels",
     types.void(_CHR_P, _INT_P, _INT_P, _INT_P, _DBL_P, _INT_P, _DBL_P, _INT_P, _DBL_P, _INT_P, _INT_P))
@@ -56,6 +61,109 @@ def _ptr(typingctx, arr):
             return context.make_array(arr)(context, builder, args[0]).data
         return types.CPointer(arr.dtype)(arr), codegen
     return None
+
+
+#: a non-pivoted QR is trusted for the rank (full) only when its smallest pivot is at least this
+#: fraction of the largest: far above rank_tol, so it never decides a rank the pivoted QR
+#: (dgeqp3) would decide otherwise on a well-conditioned matrix; below it, dgeqp3 decides
+_FAST_QR_PIVOT_RATIO = 1e-6
+
+
+@nb.njit(cache=True, nogil=True)
+def _full_rank_qr(BZ, qflat, Rk, cperm, c, work, ints, tau):
+    """Non-pivoted QR (``dgeqrf``, about 3x cheaper than ``dgeqp3`` here) of ``(BZ)^T`` for a
+    (p, z) BZ with p <= z, accepted when the rows are clearly independent: then the outputs
+    are those of :func:`_pivoted_qr` with the identity permutation and rank p. Returns p, or
+    -3 (rank not clear: use the pivoted QR on a fresh copy; BZ is overwritten)."""
+    p, z = BZ.shape
+    ints[0] = z
+    ints[1] = p
+    ints[2] = z
+    ints[3] = work.shape[0]
+    ints[4] = 0
+    _dgeqrf(_ptr(ints[0:]), _ptr(ints[1:]), _ptr(BZ), _ptr(ints[2:]), _ptr(tau), _ptr(work),
+            _ptr(ints[3:]), _ptr(ints[4:]))
+    if ints[4] != 0:
+        return -3
+    big = 0.0
+    small = np.inf
+    for i in range(p):
+        d = abs(BZ[i, i])
+        big = max(big, d)
+        small = min(small, d)
+    if not small > _FAST_QR_PIVOT_RATIO * max(big, 1.0):
+        return -3
+    for i in range(p):
+        for j in range(p):
+            Rk[i, j] = BZ[j, i] if j >= i else 0.0
+        cperm[i] = c[i]
+    qT = qflat[:z * z].reshape((z, z))
+    for j in range(z):
+        for i in range(z):
+            qT[j, i] = BZ[j, i] if j < p else 0.0
+    ints[0] = z
+    ints[1] = z
+    ints[2] = p
+    ints[3] = z
+    ints[5] = work.shape[0]
+    ints[4] = 0
+    _dorgqr(_ptr(ints[0:]), _ptr(ints[1:]), _ptr(ints[2:]), _ptr(qT), _ptr(ints[3:]), _ptr(tau),
+            _ptr(work), _ptr(ints[5:]), _ptr(ints[4:]))
+    if ints[4] != 0:
+        return -3
+    return p
+
+
+@nb.njit(cache=True, nogil=True)
+def _tall_full_rank_step(BZ, c, work, ints, tau, du):
+    """For a (p, z) BZ with p > z of clearly full column rank: the least-squares step
+    ``du = argmin ||BZ du + c||`` by a QR of BZ itself (``dgeqrf`` + ``dormqr``, no Q formed);
+    the nullspace is then empty. Returns False when the rank is not clear."""
+    p, z = BZ.shape
+    T = np.empty((z, p))  # C (z, p) = Fortran (p, z) BZ
+    for i in range(p):
+        for j in range(z):
+            T[j, i] = BZ[i, j]
+    ints[0] = p
+    ints[1] = z
+    ints[2] = p
+    ints[3] = work.shape[0]
+    ints[4] = 0
+    _dgeqrf(_ptr(ints[0:]), _ptr(ints[1:]), _ptr(T), _ptr(ints[2:]), _ptr(tau), _ptr(work),
+            _ptr(ints[3:]), _ptr(ints[4:]))
+    if ints[4] != 0:
+        return False
+    big = 0.0
+    small = np.inf
+    for i in range(z):
+        d = abs(T[i, i])
+        big = max(big, d)
+        small = min(small, d)
+    if not small > _FAST_QR_PIVOT_RATIO * max(big, 1.0):
+        return False
+    x = np.empty(p)
+    for i in range(p):
+        x[i] = -c[i]
+    chars = np.empty(2, dtype=np.int8)
+    chars[0] = 76  # 'L'
+    chars[1] = 84  # 'T'
+    ints[0] = p
+    ints[1] = 1
+    ints[2] = z
+    ints[3] = p
+    ints[5] = work.shape[0]
+    ints[4] = 0
+    _dormqr(_ptr(chars[0:]), _ptr(chars[1:]), _ptr(ints[0:]), _ptr(ints[1:]), _ptr(ints[2:]),
+            _ptr(T), _ptr(ints[0:]), _ptr(tau), _ptr(x), _ptr(ints[3:]), _ptr(work),
+            _ptr(ints[5:]), _ptr(ints[4:]))
+    if ints[4] != 0:
+        return False
+    for i in range(z - 1, -1, -1):  # R du = (Q^T (-c))[:z], R[i, j] = T[j, i]
+        acc = x[i]
+        for j in range(i + 1, z):
+            acc -= T[j, i] * du[j]
+        du[i] = acc / T[i, i]
+    return True
 
 
 @nb.njit(cache=True, nogil=True)
@@ -401,12 +509,30 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
                 BZ = B.copy()
             else:
                 BZ = B @ Zk
-            rank = _pivoted_qr(BZ, qflat, Rk, cperm, c, rank_tol, work, ints, jpvt, tau)
-            if rank == -1:
-                return -1 - k
-            have_q = rank >= 0
-            rank = max(rank, 0)
-            if rank:
+            tall_done = False
+            if p > z:  # e.g. a posture level in a small nullspace: LS by a QR of BZ itself
+                du = np.empty(z)
+                tall_done = _tall_full_rank_step(BZ, c, work, ints, tau, du)
+                if tall_done:
+                    rank = z
+                    if identity:
+                        dy[:] = du
+                    else:
+                        dy[:] = Zk @ du
+                    moved = True
+            if not tall_done:
+                BZ0 = BZ.copy()
+                rank = -3
+                if p <= z:
+                    rank = _full_rank_qr(BZ, qflat, Rk, cperm, c, work, ints, tau)
+                if rank == -3:
+                    rank = _pivoted_qr(BZ0, qflat, Rk, cperm, c, rank_tol, work, ints, jpvt,
+                                       tau)
+                if rank == -1:
+                    return -1 - k
+                have_q = rank >= 0
+                rank = max(rank, 0)
+            if rank and not tall_done:
                 s = np.empty(rank)
                 least_squares_rt(Rk, rank, p, -cperm, s)
                 qT = qflat[:z * z].reshape((z, z))
@@ -446,6 +572,14 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
                     Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy, rank_tol, feas, tol[3],
                     tol[4])
             if not ok:
+                if p and not have_q:  # the QP needs the pivoted QR of (B̄ Z)^T
+                    BZ = B.copy() if identity else B @ Zk
+                    rank = _pivoted_qr(BZ, qflat, Rk, cperm, c, rank_tol, work, ints, jpvt,
+                                       tau)
+                    if rank == -1:
+                        return -1 - k
+                    have_q = rank >= 0
+                    rank = max(rank, 0)
                 own_all[i0:i1] = own0
                 w_all[e0:e1] = c
                 qp_rank[0] = rank
