@@ -79,19 +79,22 @@ def bench_one(stack_name: str, robot: Robot, formulation: str, sequence) -> dict
     """Time Controller.step over the sequence; returns the statistics and the modes seen."""
     controller = Controller(robot, build_stack(stack_name, robot), formulation=formulation)  # type: ignore[arg-type]
     task = _com_task(controller)
-    totals, parts = [], {"model": [], "tasks": [], "solve": []}
+    totals, cpu, parts = [], [], {"model": [], "tasks": [], "solve": []}
     modes: dict[str, int] = {}
     qp_solves = 0
-    clock = time.perf_counter
+    clock, cpu_clock = time.perf_counter, time.thread_time
     for k, (t, q, v, com_des) in enumerate(sequence):
         if task is not None:
             task.com_des = com_des
+        c0 = cpu_clock()
         t0 = clock()
         out = controller.step(q, v, t)
         elapsed = clock() - t0
+        cpu_elapsed = cpu_clock() - c0
         if k < WARMUP:
             continue
         totals.append(elapsed)
+        cpu.append(cpu_elapsed)
         modes[out.mode] = modes.get(out.mode, 0) + 1
         for key, series in parts.items():
             series.append(out.timings.get(key, np.nan))
@@ -100,10 +103,12 @@ def bench_one(stack_name: str, robot: Robot, formulation: str, sequence) -> dict
     n = max(1, len(totals))
     label = f"{stack_name} {robot.name} {formulation}"
     stats = TimingStats.from_samples(label, totals)
+    cpu_stats = TimingStats.from_samples(label + " (thread CPU)", cpu)
     split = {key: TimingStats.from_samples(key, [x for x in vals if np.isfinite(x)] or [np.nan])
              for key, vals in parts.items()}
     return {"stack": stack_name, "robot": robot.name, "formulation": formulation,
-            "n": controller.layout.n, "total": stats, "split": split, "modes": modes,
+            "n": controller.layout.n, "total": stats, "cpu": cpu_stats, "split": split,
+            "modes": modes, "setup_s": controller.setup_time_s,
             "qp_solves_per_tick": qp_solves / n}
 
 
@@ -127,15 +132,18 @@ def _ms(x: float) -> str:
 
 
 def report(results: list[dict]) -> str:
-    lines = [("[ms] per tick; model / tasks / solve are medians of ControlOutput.timings; "
-             "n = QP variables"),
-             (f"{'configuration':<50} {'n':>3} {'median':>8} {'p99':>8} {'max':>8}   "
-             f"{'model':>7} {'tasks':>7} {'solve':>7}  QPs/tick  modes")]
+    lines = [("[ms] per tick (wall; cpu = thread CPU time, which preemption on a shared machine "
+              "does not inflate); model / tasks / solve are medians of ControlOutput.timings; "
+              "n = QP variables"),
+             (f"{'configuration':<50} {'n':>3} {'median':>8} {'p99':>8} {'max':>8} "
+              f"{'cpu med':>8} {'cpu p99':>8} {'cpu max':>8}   "
+              f"{'model':>7} {'tasks':>7} {'solve':>7}  QPs/tick  modes")]
     for r in results:
-        s, sp = r["total"], r["split"]
+        s, c, sp = r["total"], r["cpu"], r["split"]
         lines.append(
             f"{r['stack'] + ' ' + r['robot'] + ' ' + r['formulation']:<50} {r['n']:>3} "
-            f"{_ms(s.median)} {_ms(s.p99)} {_ms(s.max)}   {_ms(sp['model'].median)[1:]} "
+            f"{_ms(s.median)} {_ms(s.p99)} {_ms(s.max)} {_ms(c.median)} {_ms(c.p99)} "
+            f"{_ms(c.max)}   {_ms(sp['model'].median)[1:]} "
             f"{_ms(sp['tasks'].median)[1:]} {_ms(sp['solve'].median)[1:]}  "
             f"{r['qp_solves_per_tick']:8.2f}  "
             + ", ".join(f"{m} {c}" for m, c in sorted(r["modes"].items())))
@@ -155,7 +163,8 @@ def as_json(results: list[dict]) -> dict:
     for r in results:
         out["configurations"].append({
             "stack": r["stack"], "robot": r["robot"], "formulation": r["formulation"],
-            "variables": r["n"], "total": r["total"].as_dict(),
+            "variables": r["n"], "total": r["total"].as_dict(), "cpu": r["cpu"].as_dict(),
+            "setup_s": r["setup_s"],
             "split": {k: v.as_dict() for k, v in r["split"].items()},
             "modes": r["modes"], "qp_solves_per_tick": r["qp_solves_per_tick"]})
     ratios = {}
