@@ -20,7 +20,8 @@ from typing import Literal, Protocol
 
 import numpy as np
 
-from hidyn.errors import ConfigurationError
+from hidyn.errors import ConfigurationError, InputShapeError
+from hidyn.sim import kernels
 
 
 @dataclass(frozen=True)
@@ -142,6 +143,7 @@ class FirstOrderLagActuator:
     def __init__(self, config: LagConfig, torque_limits: np.ndarray) -> None:
         self.config = config
         self.torque_limits = np.asarray(torque_limits, dtype=float)
+        self._gain = (float("nan"), 0.0)  # (dt, lag gain over dt)
         self.reset(np.zeros_like(self.torque_limits))
 
     def reset(self, tau: np.ndarray) -> None:
@@ -159,7 +161,9 @@ class FirstOrderLagActuator:
             self._queue.append(tau_in)
             tau_in = self._queue.popleft()
         if self.config.time_constant > 0:
-            self._tau += (1.0 - np.exp(-dt / self.config.time_constant)) * (tau_in - self._tau)
+            if self._gain[0] != dt:
+                self._gain = (dt, 1.0 - np.exp(-dt / self.config.time_constant))
+            self._tau += self._gain[1] * (tau_in - self._tau)
         else:
             self._tau = tau_in.copy()
         return self._tau.copy()
@@ -176,6 +180,9 @@ class HydraulicActuator:
     def __init__(self, config: HydraulicConfig, torque_limits: np.ndarray) -> None:
         self.config = config
         self.torque_limits = np.asarray(torque_limits, dtype=float)
+        # the kernel's scalar arguments for (config, dt): (dt, sub-steps, parameter array)
+        self._args: tuple = (None, (float("nan"),))
+        kernels.warm_up()
         self.reset(np.zeros_like(self.torque_limits))
 
     def reset(self, tau: np.ndarray) -> None:
@@ -194,7 +201,38 @@ class HydraulicActuator:
         return self._force.copy()
 
     def update(self, tau_desired: np.ndarray, joint_velocity: np.ndarray, dt: float) -> np.ndarray:
-        """Integrate valve and piston over ``dt`` [s]; return the mean torque applied [N m]."""
+        """Integrate valve and piston over ``dt`` [s]; return the mean torque applied [N m].
+
+        One compiled pass over joints and sub-steps (:func:`hidyn.sim.kernels.hydraulic_update`,
+        the arithmetic of :meth:`update_reference` in the same order).
+        """
+        key, args = self._args
+        if key is not self.config or args[0] != dt:
+            c = self.config
+            h = dt / c.internal_steps
+            spool_gain = 1.0 - np.exp(-h / c.valve_time_constant)
+            params = [h, spool_gain, c.kp, c.ki, c.kd, c.velocity_gain, c.bias, c.valve_bias,
+                      c.max_flow, c.stiffness, c.leakage, c.max_torque_scale]
+            args = (dt, int(c.internal_steps), np.array(params, dtype=float))
+            self._args = (c, args)
+        tau_desired = np.ascontiguousarray(tau_desired, dtype=float)
+        qdot = np.ascontiguousarray(joint_velocity, dtype=float)
+        mean_force = np.empty_like(self._force)
+        if tau_desired.shape != mean_force.shape or qdot.shape != mean_force.shape:
+            raise InputShapeError(
+                f"tau_desired {tau_desired.shape} and joint_velocity {qdot.shape} must both "
+                f"have shape {mean_force.shape}"
+            )
+        kernels.hydraulic_update(
+            tau_desired, qdot, self.torque_limits, self._force, self._flow, self._integral,
+            self._previous_error, mean_force, *args[1:]
+        )
+        return mean_force
+
+    def update_reference(
+        self, tau_desired: np.ndarray, joint_velocity: np.ndarray, dt: float
+    ) -> np.ndarray:
+        """:meth:`update` written in numpy, one array operation at a time (tests compare)."""
         c = self.config
         tau_desired = np.clip(
             np.asarray(tau_desired, dtype=float), -self.torque_limits, self.torque_limits

@@ -11,6 +11,7 @@ Physics runs at ``control_dt / substeps``; every physics step the actuator model
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -21,6 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from hidyn.errors import ConfigurationError, InputShapeError, NonFiniteInputError, SimulationError
+from hidyn.sim import kernels
 from hidyn.sim.actuators import ActuatorConfig, TorqueLog, make_actuator
 from hidyn.sim.state_mapping import StateMapping
 from hidyn.sim.urdf_to_mjcf import FLOOR_GEOM, IMU_SITE, SoleBox, urdf_to_spec
@@ -217,6 +219,10 @@ class Plant:
         SimulationError: The spec does not compile or lacks a required element.
     """
 
+    #: Reuse the last forward pass's position and velocity stages in the first physics step of
+    #: a tick (``mj_step2``); False runs plain ``mj_step`` (tests compare the two).
+    _reuse_stages = True
+
     def __init__(
         self,
         spec: mujoco.MjSpec,
@@ -274,6 +280,7 @@ class Plant:
         self._step_count = 0
         self._slip = {f: 0.0 for f in self.sole_frames}
         self._last_applied = np.zeros(len(self.torque_limits))
+        self._init_tick_tables()
         self.reset(pin.neutral(pin_model))
 
     @classmethod
@@ -410,6 +417,60 @@ class Plant:
     def _refresh(self) -> None:
         mujoco.mj_forward(self.model, self.data)
         mujoco.mj_rnePostConstraint(self.model, self.data)
+        self._refresh_count += 1  # invalidates the cached foot wrenches
+        self._forwarded = self._stage_inputs()
+
+    def _init_tick_tables(self) -> None:
+        """Index tables and buffers of the per-tick functions, built once; loads the kernels."""
+        kernels.warm_up()
+        model = self.model
+        #: foot k (sole_frames order) x geom -> the geom is one of that foot's colliding geoms
+        self._foot_member = np.zeros((len(self.sole_frames), model.ngeom), dtype=np.bool_)
+        for k, frame in enumerate(self.sole_frames):
+            self._foot_member[k, sorted(self._foot_geoms[frame])] = True
+        self._sole_index = {frame: k for k, frame in enumerate(self.sole_frames)}
+        self._sole_sites = np.array([self._sole_site[f] for f in self.sole_frames], dtype=np.int64)
+        self._contact_force = np.zeros((0, 6))
+        self._contact_force_rows: list[np.ndarray] = []
+        self._wrench_world = np.zeros((len(self.sole_frames), 6))
+        self._wrench_local = np.zeros((len(self.sole_frames), 6))
+        self._wrench_key: tuple[int, np.ndarray] | None = None
+        self._refresh_count = 0
+        self._forwarded: tuple[bytes, ...] | None = None
+        self._site_velocity = np.zeros(6)
+        self._body_id: dict[str, int] = {}
+        self._tau_dof_index = self.mapping.tau_dof_index
+        self._ctrl_index = self.mapping.ctrl_index
+        self._ctrl_covers_all = len(np.unique(self._ctrl_index)) == model.nu
+
+    def _stage_inputs(self) -> tuple[bytes, ...]:
+        """What MuJoCo's position and velocity stages read from mjData (the model aside)."""
+        d = self.data
+        return (d.qpos.tobytes(), d.qvel.tobytes(), d.mocap_pos.tobytes(),
+                d.mocap_quat.tobytes(), d.eq_active.tobytes())
+
+    def _physics_step(self, first: bool) -> None:
+        """One ``mj_step``. The first of a control period reuses the position and velocity
+        stages of the forward pass :meth:`_refresh` ran on this very state (``mj_step2``, as
+        after ``mj_step1``: only ctrl and the applied forces changed since), which gives the
+        same result as ``mj_step`` to the last bit."""
+        m, d = self.model, self.data
+        if (
+            first
+            and self._reuse_stages
+            and self._forwarded is not None
+            and m.opt.integrator in (mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+                                     mujoco.mjtIntegrator.mjINT_EULER)
+            and mujoco.get_mjcb_control() is None
+        ):
+            mujoco.mj_checkPos(m, d)  # mj_step's checks (they reset a bad state)
+            mujoco.mj_checkVel(m, d)
+            if self._stage_inputs() == self._forwarded:
+                self._forwarded = None
+                mujoco.mj_step2(m, d)
+                return
+        self._forwarded = None
+        mujoco.mj_step(m, d)
 
     def step(self, tau: np.ndarray) -> np.ndarray:
         """Apply desired joint torques for one control period.
@@ -425,27 +486,36 @@ class Plant:
             NonFiniteInputError: ``tau`` holds NaN or inf.
             SimulationError: The simulation diverged (non-finite state).
         """
-        tau = _check_vector("tau", tau, self.n_actuated)
-        self._commands.append(tau.copy())
+        n = self.n_actuated
+        command_in = np.asarray(tau, dtype=float)
+        if command_in.shape != (n,) or not np.isfinite(command_in).all():
+            command_in = _check_vector("tau", tau, n)  # raises with the reason
+        self._commands.append(command_in.copy())
         command = self._commands.popleft()
+        substeps = self.config.substeps
         dt = self.config.physics_dt
-        applied_sum = np.zeros(self.n_actuated)
-        for _ in range(self.config.substeps):
-            joint_velocity = self.mapping.actuated_velocity(self.data.qvel)
-            applied = self._actuator.update(command, joint_velocity, dt)
-            applied = np.clip(applied, -self.torque_limits, self.torque_limits)
-            self.data.ctrl[:] = self.mapping.tau_to_ctrl(applied)
+        data = self.data
+        qvel = data.qvel
+        ctrl = data.ctrl
+        limits = self.torque_limits
+        applied_sum = np.zeros(n)
+        for k in range(substeps):
+            applied = self._actuator.update(command, qvel[self._tau_dof_index], dt)
+            applied = np.clip(applied, -limits, limits)
+            if not self._ctrl_covers_all:
+                ctrl[:] = 0.0
+            ctrl[self._ctrl_index] = applied
             self._apply_pushes()
-            mujoco.mj_step(self.model, self.data)
+            self._physics_step(k == 0)
             self._step_count += 1
             self._accumulate_slip(dt)
             applied_sum += applied
         self._refresh()
-        if not (np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel))):
+        if not (np.isfinite(data.qpos).all() and np.isfinite(qvel).all()):
             raise SimulationError(f"simulation diverged at t = {self.time:.4f} s")
-        self._last_applied = applied_sum / self.config.substeps
+        self._last_applied = applied_sum / substeps
         if self.config.log_torques:
-            self.torque_log.append(self.time, tau, self._last_applied)
+            self.torque_log.append(self.time, command_in, self._last_applied)
         return self._last_applied.copy()
 
     @property
@@ -502,7 +572,9 @@ class Plant:
         step = self._step_count
         for push in self._pushes:
             if push.start_step <= step < push.stop_step:
-                body = self.model.body(push.body).id
+                body = self._body_id.get(push.body)
+                if body is None:
+                    body = self._body_id[push.body] = self.model.body(push.body).id
                 point = self.data.xpos[body] + self.data.xmat[body].reshape(3, 3) @ push.point
                 self.data.xfrc_applied[body, :3] += push.force
                 self.data.xfrc_applied[body, 3:] += np.cross(
@@ -594,33 +666,57 @@ class Plant:
         Returns:
             (force [N], torque [N m]), shape (6,).
         """
-        site = self._site(frame)
-        geoms = self._foot_geoms[frame]
-        origin = self.data.site_xpos[site]
-        force_w = np.zeros(3)
-        torque_w = np.zeros(3)
-        f6 = np.zeros(6)
-        for i in range(self.data.ncon):
-            contact = self.data.contact[i]
-            if contact.geom1 in geoms:
-                sign = -1.0
-            elif contact.geom2 in geoms:
-                sign = 1.0
-            else:
-                continue
-            mujoco.mj_contactForce(self.model, self.data, i, f6)
-            axes = contact.frame.reshape(3, 3)  # rows: normal (geom1 -> geom2), tangents
-            force = sign * axes.T @ f6[:3]
-            force_w += force
-            torque_w += np.cross(contact.pos - origin, force) + sign * axes.T @ f6[3:]
-        if local:
-            rotation = self.data.site_xmat[site].reshape(3, 3)
-            return np.concatenate([rotation.T @ force_w, rotation.T @ torque_w])
-        return np.concatenate([force_w, torque_w])
+        self._site(frame)  # a clear error for an unknown sole
+        world, sole = self._contact_wrenches()
+        return (sole if local else world)[self._sole_index[frame]].copy()
 
     def foot_wrenches(self, local: bool = False) -> dict[str, np.ndarray]:
         """:meth:`foot_wrench` for every sole."""
-        return {f: self.foot_wrench(f, local) for f in self.sole_frames}
+        world, sole = self._contact_wrenches()
+        wrenches = sole if local else world
+        return {f: wrenches[k].copy() for k, f in enumerate(self.sole_frames)}
+
+    def _contact_wrenches(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every sole's wrench, (nsoles, 6) in world and in sole axes (views of the cache).
+
+        One pass over the contacts: ``mj_contactForce`` per contact, then
+        :func:`hidyn.sim.kernels.contact_wrenches` (the per-point formula
+        ``sum_c (p_c - o) x f_c + t_c`` of each foot's contacts). Computed once per plant
+        state: reused until the next step or reset, unless the constraint forces changed
+        (someone ran MuJoCo on ``data`` directly).
+        """
+        m, d = self.model, self.data
+        key = self._wrench_key
+        if key is not None and key[0] == self._refresh_count and np.array_equal(
+            key[1], d.efc_force
+        ):
+            return self._wrench_world, self._wrench_local
+        ncon = d.ncon
+        if ncon == 0:
+            self._wrench_world[:] = 0.0
+            self._wrench_local[:] = 0.0
+        else:
+            if ncon > len(self._contact_force_rows):
+                self._contact_force = np.zeros((2 * ncon, 6))
+                self._contact_force_rows = list(self._contact_force)
+            rows = self._contact_force_rows
+            for i in range(ncon):
+                mujoco.mj_contactForce(m, d, i, rows[i])
+            contact = d.contact
+            kernels.contact_wrenches(
+                np.ascontiguousarray(contact.geom, dtype=np.int64),
+                self._foot_member,
+                np.ascontiguousarray(contact.frame),
+                np.ascontiguousarray(contact.pos),
+                self._contact_force[:ncon],
+                self._sole_sites,
+                d.site_xpos,
+                d.site_xmat,
+                self._wrench_world,
+                self._wrench_local,
+            )
+        self._wrench_key = (self._refresh_count, d.efc_force.copy())
+        return self._wrench_world, self._wrench_local
 
     def center_of_pressure(self, frame: str) -> np.ndarray | None:
         """Centre of pressure of one foot in its sole frame (x, y) [m]; None without contact."""
@@ -634,23 +730,19 @@ class Plant:
         return bool(self.foot_wrench(frame, local=True)[2] > self.config.contact_threshold)
 
     def _accumulate_slip(self, dt: float) -> None:
-        velocity = np.zeros(6)
-        for frame in self.sole_frames:
-            touching = any(
-                self.data.contact[i].geom1 in self._foot_geoms[frame]
-                or self.data.contact[i].geom2 in self._foot_geoms[frame]
-                for i in range(self.data.ncon)
-            )
-            if touching:
+        d = self.data
+        if d.ncon == 0:
+            return
+        touching = self._foot_member[:, d.contact.geom].any(axis=(1, 2))
+        velocity = self._site_velocity
+        for k, frame in enumerate(self.sole_frames):
+            if touching[k]:
                 mujoco.mj_objectVelocity(
-                    self.model,
-                    self.data,
-                    mujoco.mjtObj.mjOBJ_SITE,
-                    self._sole_site[frame],
-                    velocity,
-                    0,
+                    self.model, d, mujoco.mjtObj.mjOBJ_SITE, self._sole_site[frame], velocity, 0
                 )
-                self._slip[frame] += float(np.linalg.norm(velocity[3:5])) * dt
+                horizontal = velocity[3:5]
+                # = np.linalg.norm(horizontal), which is sqrt(x . x)
+                self._slip[frame] += math.sqrt(horizontal.dot(horizontal)) * dt
 
     def foot_slip(self) -> dict[str, float]:
         """Horizontal distance each sole travelled while touching the ground since reset [m]."""

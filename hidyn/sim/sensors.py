@@ -11,6 +11,7 @@ Noise is drawn from one seeded :class:`numpy.random.Generator`, so runs are repe
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -195,8 +196,8 @@ class SensorReadings:
 
 
 def _quat_mul_xyzw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
+    ax, ay, az, aw = a.tolist()  # Python floats: the same IEEE products, without numpy scalars
+    bx, by, bz, bw = b.tolist()
     return np.array(
         [
             aw * bx + ax * bw + ay * bz - az * by,
@@ -245,14 +246,49 @@ class Sensors:
         self._previous_position: np.ndarray | None = None
         self._previous_time = 0.0
         self._velocity = np.zeros(len(self._joint_v_index))
+        self._plan_noise()
 
-    def _encoders(self) -> np.ndarray:
-        position = self.plant.data.qpos[self._joint_q_index].copy()
+    def _plan_noise(self) -> None:
+        """Where each sensor's white noise sits in the one standard-normal draw per reading.
+
+        :meth:`read` draws all of a tick's noise at once, in the order the sensors read
+        (encoders, gyro, accelerometer, orientation, then force and torque of each foot):
+        ``normal(0, s, n)`` is ``s * standard_normal(n)`` and a generator's variates come in
+        sequence, so the readings are those of one draw per sensor, to the last bit.
+        """
+        c = self.config
+        size = 0
+        self._encoder_noise = self._imu_noise = self._wrench_noise = slice(0, 0)
+        if c.encoders.noisy:
+            self._encoder_noise = slice(size, size + len(self._joint_q_index))
+            size += len(self._joint_q_index)
+        if c.imu.noisy:
+            self._imu_noise = slice(size, size + 9)
+            size += 9
+        if c.force_torque.noisy:
+            feet = len(self.plant.sole_frames)
+            self._wrench_noise = slice(size, size + 6 * feet)
+            size += 6 * feet
+            ft = c.force_torque
+            self._wrench_scale = np.array([ft.force_noise_std] * 3 + [ft.torque_noise_std] * 3)
+        self._noise = np.zeros(size)
+        self._motion = np.zeros(6)
+        self._quat = np.zeros(4)
+        self._alpha = (float("nan"), 0.0)  # (dt, low-pass gain over dt)
+
+    def _encoders(self, noise: np.ndarray | None = None) -> np.ndarray:
+        position = self.plant.data.qpos[self._joint_q_index]  # a new array
         encoders = self.config.encoders
         if encoders.noisy:
-            position += self.rng.normal(0.0, encoders.noise_std, position.shape)
+            if noise is None:
+                noise = self.rng.normal(0.0, encoders.noise_std, position.shape)
+            else:
+                noise = encoders.noise_std * noise
+            position += noise
             if encoders.resolution > 0:
-                position = np.round(position / encoders.resolution) * encoders.resolution
+                np.divide(position, encoders.resolution, out=position)
+                np.round(position, out=position)
+                np.multiply(position, encoders.resolution, out=position)
         return position
 
     def _joint_velocity(self, position: np.ndarray, time: float) -> np.ndarray:
@@ -269,46 +305,64 @@ class Sensors:
         if config.cutoff_frequency <= 0 or dt == 0.0:
             self._velocity = raw
         else:
-            alpha = 1.0 - np.exp(-2.0 * np.pi * config.cutoff_frequency * dt)
+            if self._alpha[0] != dt:
+                self._alpha = (dt, 1.0 - np.exp(-2.0 * np.pi * config.cutoff_frequency * dt))
+            alpha = self._alpha[1]
             self._velocity = self._velocity + alpha * (raw - self._velocity)
         return self._velocity.copy()
 
-    def _imu(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _imu(self, noise: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         plant = self.plant
         site = plant.imu_site
-        motion = np.zeros(6)
+        motion = self._motion
         mujoco.mj_objectVelocity(plant.model, plant.data, mujoco.mjtObj.mjOBJ_SITE, site, motion, 1)
         gyro = motion[:3].copy()
         mujoco.mj_objectAcceleration(
             plant.model, plant.data, mujoco.mjtObj.mjOBJ_SITE, site, motion, 1
         )
         accel = motion[3:].copy()  # cacc includes -gravity: specific force
-        quat = np.zeros(4)
+        quat = self._quat
         mujoco.mju_mat2Quat(quat, plant.data.site_xmat[site])
         orientation = quat_wxyz_to_xyzw(quat)
         imu = self.config.imu
         if imu.noisy:
-            gyro += self.gyro_bias + self.rng.normal(0.0, imu.gyro_noise_std, 3)
-            accel += self.accel_bias + self.rng.normal(0.0, imu.accel_noise_std, 3)
-            noise = _small_rotation_xyzw(self.rng.normal(0.0, imu.orientation_noise_std, 3))
-            orientation = _quat_mul_xyzw(orientation, noise)
-        return gyro, accel, orientation / np.linalg.norm(orientation)
+            if noise is None:
+                gyro_noise = self.rng.normal(0.0, imu.gyro_noise_std, 3)
+                accel_noise = self.rng.normal(0.0, imu.accel_noise_std, 3)
+                rotation_noise = self.rng.normal(0.0, imu.orientation_noise_std, 3)
+            else:
+                gyro_noise = imu.gyro_noise_std * noise[0:3]
+                accel_noise = imu.accel_noise_std * noise[3:6]
+                rotation_noise = imu.orientation_noise_std * noise[6:9]
+            gyro += self.gyro_bias + gyro_noise
+            accel += self.accel_bias + accel_noise
+            orientation = _quat_mul_xyzw(orientation, _small_rotation_xyzw(rotation_noise))
+        # np.linalg.norm of a vector is sqrt(x . x)
+        return gyro, accel, orientation / math.sqrt(orientation.dot(orientation))
 
-    def _force_torque(self) -> dict[str, np.ndarray]:
+    def _force_torque(self, noise: np.ndarray | None = None) -> dict[str, np.ndarray]:
         wrenches = self.plant.foot_wrenches(local=True)
         ft = self.config.force_torque
         if ft.noisy:
-            for wrench in wrenches.values():
-                wrench[:3] += self.rng.normal(0.0, ft.force_noise_std, 3)
-                wrench[3:] += self.rng.normal(0.0, ft.torque_noise_std, 3)
+            if noise is None:
+                for wrench in wrenches.values():
+                    wrench[:3] += self.rng.normal(0.0, ft.force_noise_std, 3)
+                    wrench[3:] += self.rng.normal(0.0, ft.torque_noise_std, 3)
+            else:
+                scaled = noise.reshape(-1, 6) * self._wrench_scale
+                for k, wrench in enumerate(wrenches.values()):
+                    wrench += scaled[k]
         return wrenches
 
     def read(self) -> SensorReadings:
         """Read every sensor at the plant's current time."""
         time = self.plant.time
-        position = self._encoders()
+        noise = self._noise
+        if noise.size:
+            self.rng.standard_normal(out=noise)
+        position = self._encoders(noise[self._encoder_noise])
         velocity = self._joint_velocity(position, time)
-        gyro, accel, orientation = self._imu()
+        gyro, accel, orientation = self._imu(noise[self._imu_noise])
         mocap_q = mocap_v = None
         if self.config.mocap.enabled:
             mocap_q = self.plant.true_q()[:7]
@@ -321,7 +375,7 @@ class Sensors:
             imu_angular_velocity=gyro,
             imu_linear_acceleration=accel,
             imu_orientation=orientation,
-            foot_wrench=self._force_torque(),
+            foot_wrench=self._force_torque(noise[self._wrench_noise]),
             mocap_q=mocap_q,
             mocap_v=mocap_v,
         )

@@ -1,0 +1,218 @@
+"""The fast per-tick simulation paths against their straightforward references.
+
+Contact wrenches (compiled, one pass, cached per state) against the per-point formula the plant
+used before; the first physics step of a tick (``mj_step2`` on the last forward pass) against
+plain ``mj_step``; the compiled hydraulic actuator against its numpy version; the sensor
+readings (one noise draw per tick) against one draw per sensor, for a fixed seed.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from hidyn.model.robots import load_robot
+from hidyn.sim import Conditions, GroundConfig, Plant, SensorConfig, Sensors
+from hidyn.sim.actuators import HydraulicActuator, HydraulicConfig
+from hidyn.sim.sensors import _quat_mul_xyzw, _small_rotation_xyzw
+from hidyn.sim.state_mapping import quat_wxyz_to_xyzw
+
+SHALLOW = {"reference_hip_fe": -0.25, "reference_knee": 0.5, "reference_ankle_fe": -0.25}
+
+
+@pytest.fixture(scope="module")
+def sarcos():  # type: ignore[no-untyped-def]
+    return load_robot("sarcos-lower-body", **SHALLOW)
+
+
+def _hold(plant: Plant, q_ref: np.ndarray) -> np.ndarray:
+    """Joint PD on the true state (test scaffolding, not a controller)."""
+    q, v = plant.true_q(), plant.true_v()
+    return 1500.0 * (q_ref[7:] - q[7:]) - 30.0 * v[6:]
+
+
+def _reference_foot_wrench(plant: Plant, frame: str, local: bool) -> np.ndarray:
+    """The plant's former per-contact-point loop, kept as the reference."""
+    site = plant._sole_site[frame]
+    geoms = plant._foot_geoms[frame]
+    origin = plant.data.site_xpos[site]
+    force_w, torque_w, f6 = np.zeros(3), np.zeros(3), np.zeros(6)
+    for i in range(plant.data.ncon):
+        contact = plant.data.contact[i]
+        if contact.geom1 in geoms:
+            sign = -1.0
+        elif contact.geom2 in geoms:
+            sign = 1.0
+        else:
+            continue
+        mujoco.mj_contactForce(plant.model, plant.data, i, f6)
+        axes = contact.frame.reshape(3, 3)
+        force = sign * axes.T @ f6[:3]
+        force_w += force
+        torque_w += np.cross(contact.pos - origin, force) + sign * axes.T @ f6[3:]
+    if local:
+        rotation = plant.data.site_xmat[site].reshape(3, 3)
+        return np.concatenate([rotation.T @ force_w, rotation.T @ torque_w])
+    return np.concatenate([force_w, torque_w])
+
+
+def _check_wrenches(plant: Plant) -> float:
+    """Compare every sole's wrench with the reference; returns the largest normal force."""
+    largest = 0.0
+    for local in (False, True):
+        fast = plant.foot_wrenches(local)
+        for frame in plant.sole_frames:
+            expected = _reference_foot_wrench(plant, frame, local)
+            scale = max(1.0, float(np.abs(expected).max()))
+            np.testing.assert_allclose(fast[frame], expected, rtol=0, atol=1e-12 * scale)
+            np.testing.assert_allclose(plant.foot_wrench(frame, local), expected, rtol=0,
+                                       atol=1e-12 * scale)
+            largest = max(largest, abs(expected[2]))
+    return largest
+
+
+@pytest.mark.parametrize("ground", ["floor", "platform"])
+def test_contact_wrenches_match_the_per_point_formula(sarcos, ground: str) -> None:  # type: ignore[no-untyped-def]
+    # the platform's contacts are condim 6: torsional and rolling torques in the contact frame
+    config = Conditions.real().plant
+    if ground == "platform":
+        config = type(config)(**{**config.__dict__, "ground": GroundConfig(platform=True)})
+    plant = Plant.from_robot(sarcos, config)
+    q0 = sarcos.reference_q.copy()
+    q0[2] += 0.02  # drop onto the ground: landing, sliding, standing
+    plant.reset(q0)
+    plant.apply_push("pelvis" if "pelvis" in plant.body_names() else plant.body_names()[1],
+                     [60.0, 40.0, 0.0], start=0.15, duration=0.1)
+    loaded = 0
+    for tick in range(400):
+        plant.step(_hold(plant, sarcos.reference_q))
+        if ground == "platform" and tick >= 200:
+            plant.set_ground_pose([0.0, 0.0, 0.0], [0.0, 0.002 * (tick - 200) / 200, 0.0])
+        if tick % 20 == 0:
+            loaded += _check_wrenches(plant) > 50.0
+    assert loaded > 10  # the states compared carried the robot's weight
+    assert plant.data.ncon > 2
+    plant.check_warnings()
+
+
+def test_wrench_cache_follows_the_state(sarcos) -> None:  # type: ignore[no-untyped-def]
+    plant = Plant.from_robot(sarcos)
+    plant.reset(sarcos.reference_q)
+    for _ in range(50):
+        plant.step(_hold(plant, sarcos.reference_q))
+    before = plant.foot_wrenches()
+    # someone moves the robot and runs MuJoCo on the plant's data directly
+    plant.data.qpos[2] -= 0.002
+    mujoco.mj_forward(plant.model, plant.data)
+    _check_wrenches(plant)
+    assert any(not np.allclose(before[f], plant.foot_wrench(f)) for f in plant.sole_frames)
+    plant.reset(sarcos.reference_q + np.r_[0.0, 0.0, 1.0, np.zeros(sarcos.model.nq - 3)])
+    for frame in plant.sole_frames:  # in the air after the reset
+        np.testing.assert_array_equal(plant.foot_wrench(frame), np.zeros(6))
+
+
+def test_first_substep_reuse_is_mj_step_to_the_last_bit(sarcos) -> None:  # type: ignore[no-untyped-def]
+    config = Conditions.real().plant  # hydraulic actuators, 2 substeps, noslip, delay
+    config = type(config)(**{**config.__dict__, "ground": GroundConfig(platform=True)})
+    plants = [Plant.from_robot(sarcos, config) for _ in range(2)]
+    plants[1]._reuse_stages = False
+    for plant in plants:
+        plant.reset(sarcos.reference_q)
+        plant.apply_push(plant.body_names()[1], [80.0, -30.0, 0.0], start=0.1, duration=0.1)
+    for tick in range(300):
+        tau = _hold(plants[1], sarcos.reference_q)
+        for plant in plants:
+            if tick >= 150:  # a moving ground between ticks: the stages must be recomputed
+                plant.set_ground_pose([0.0, 0.0, 0.0], [0.0, 0.003 * (tick - 150) / 150, 0.0])
+            plant.step(tau)
+        a, b = plants[0].data, plants[1].data
+        np.testing.assert_array_equal(a.qpos, b.qpos)
+        np.testing.assert_array_equal(a.qvel, b.qvel)
+        np.testing.assert_array_equal(a.qacc_warmstart, b.qacc_warmstart)
+        np.testing.assert_array_equal(a.efc_force, b.efc_force)
+    assert plants[0].data.ncon > 2
+    np.testing.assert_array_equal(plants[0].torque_log.actual, plants[1].torque_log.actual)
+    assert plants[0].foot_slip() == plants[1].foot_slip()
+    plants[0].check_warnings()
+
+
+@pytest.mark.parametrize(
+    "config",
+    [HydraulicConfig(), HydraulicConfig(kd=0.001, leakage=0.5, valve_bias=0.3, bias=-0.1,
+                                        max_flow=0.5, internal_steps=4)],
+)
+def test_compiled_hydraulic_actuator_matches_numpy(config: HydraulicConfig) -> None:
+    rng = np.random.default_rng(4)
+    limits = rng.uniform(20.0, 150.0, 12)
+    fast, reference = HydraulicActuator(config, limits), HydraulicActuator(config, limits)
+    tau0 = rng.normal(0.0, 40.0, 12)
+    fast.reset(tau0)
+    reference.reset(tau0)
+    saturated = 0
+    for _ in range(2000):
+        tau, qdot = rng.normal(0.0, 120.0, 12), rng.normal(0.0, 2.0, 12)
+        out, expected = fast.update(tau, qdot, 5e-4), reference.update_reference(tau, qdot, 5e-4)
+        np.testing.assert_array_equal(out, expected)
+        np.testing.assert_array_equal(fast.force, reference.force)
+        saturated += int(np.any(np.abs(fast.force) >= config.max_torque_scale * limits))
+    assert saturated > 0  # the force bound was active in some steps
+    with pytest.raises(Exception, match="shape"):
+        fast.update(np.zeros(11), np.zeros(12), 5e-4)
+
+
+class _ReferenceSensors(Sensors):
+    """The former reading code: one draw per sensor, the per-point wrench formula."""
+
+    def read(self):  # type: ignore[no-untyped-def]
+        plant, rng = self.plant, self.rng
+        encoders = self.config.encoders
+        position = plant.data.qpos[self._joint_q_index].copy()
+        position += rng.normal(0.0, encoders.noise_std, position.shape)
+        position = np.round(position / encoders.resolution) * encoders.resolution
+        velocity = self._joint_velocity(position, plant.time)
+        motion = np.zeros(6)
+        site = plant.imu_site
+        mujoco.mj_objectVelocity(plant.model, plant.data, mujoco.mjtObj.mjOBJ_SITE, site, motion, 1)
+        gyro = motion[:3].copy()
+        mujoco.mj_objectAcceleration(plant.model, plant.data, mujoco.mjtObj.mjOBJ_SITE, site,
+                                     motion, 1)
+        accel = motion[3:].copy()
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, plant.data.site_xmat[site])
+        orientation = quat_wxyz_to_xyzw(quat)
+        imu = self.config.imu
+        gyro += self.gyro_bias + rng.normal(0.0, imu.gyro_noise_std, 3)
+        accel += self.accel_bias + rng.normal(0.0, imu.accel_noise_std, 3)
+        noise = _small_rotation_xyzw(rng.normal(0.0, imu.orientation_noise_std, 3))
+        orientation = _quat_mul_xyzw(orientation, noise)
+        ft = self.config.force_torque
+        wrenches = {f: _reference_foot_wrench(plant, f, True) for f in plant.sole_frames}
+        for wrench in wrenches.values():
+            wrench[:3] += rng.normal(0.0, ft.force_noise_std, 3)
+            wrench[3:] += rng.normal(0.0, ft.torque_noise_std, 3)
+        return (position, velocity, gyro, accel, orientation / np.linalg.norm(orientation),
+                wrenches)
+
+
+def test_sensor_readings_unchanged_for_a_fixed_seed(sarcos) -> None:  # type: ignore[no-untyped-def]
+    plant = Plant.from_robot(sarcos, Conditions.real().plant)
+    plant.reset(sarcos.reference_q)
+    config = SensorConfig(seed=11)
+    sensors, reference = Sensors(plant, config), _ReferenceSensors(plant, config)
+    np.testing.assert_array_equal(sensors.gyro_bias, reference.gyro_bias)
+    np.testing.assert_array_equal(sensors.accel_bias, reference.accel_bias)
+    for _ in range(200):
+        plant.step(_hold(plant, sarcos.reference_q))
+        r = sensors.read()
+        position, velocity, gyro, accel, orientation, wrenches = reference.read()
+        np.testing.assert_array_equal(r.joint_position, position)
+        np.testing.assert_array_equal(r.joint_velocity, velocity)
+        np.testing.assert_array_equal(r.imu_angular_velocity, gyro)
+        np.testing.assert_array_equal(r.imu_linear_acceleration, accel)
+        np.testing.assert_array_equal(r.imu_orientation, orientation)
+        for frame, wrench in wrenches.items():  # the wrench itself agrees to round-off
+            np.testing.assert_allclose(r.foot_wrench[frame], wrench, rtol=0, atol=1e-9)
+    # both generators consumed the same variates
+    assert sensors.rng.standard_normal() == reference.rng.standard_normal()
+    assert max(abs(w[2]) for w in r.foot_wrench.values()) > 50.0
