@@ -8,6 +8,7 @@ add about 0.2-1 us to every timed call.
 
     PYTHONPATH=$PWD python benchmarks/sim_tick.py --duration 2
     PYTHONPATH=$PWD python benchmarks/sim_tick.py --scenario push --conditions ideal
+    PYTHONPATH=$PWD python benchmarks/sim_tick.py --duration 3 --whole
 """
 
 from __future__ import annotations
@@ -98,17 +99,33 @@ def main() -> None:
     parser.add_argument("--conditions", default="real", choices=("real", "ideal"))
     parser.add_argument("--robot", default="sarcos-lower-body")
     parser.add_argument("--no-mujoco", action="store_true", help="do not time MuJoCo calls")
+    parser.add_argument("--whole", action="store_true",
+                        help="time only the whole run (no wrappers inside the tick): realtime "
+                             "factor on wall time (as metrics.json) and on thread CPU time")
     args = parser.parse_args()
     timers = Timers()
     make_loop = scenarios.make_loop
+    whole: dict[str, float] = {}
 
     def timed_make_loop(*a, **k):
         loop = make_loop(*a, **k)
-        install(loop, timers)
+        if not args.whole:
+            install(loop, timers)
+            return loop
+        run = loop.run
+
+        def timed_run(*ra, **rk):
+            c0, w0 = time.thread_time(), time.perf_counter()
+            out = run(*ra, **rk)
+            whole["cpu"] = whole.get("cpu", 0.0) + time.thread_time() - c0
+            whole["wall"] = whole.get("wall", 0.0) + time.perf_counter() - w0
+            return out
+
+        loop.run = timed_run
         return loop
 
     scenarios.make_loop = timed_make_loop
-    if not args.no_mujoco:
+    if not args.no_mujoco and not args.whole:
         for name in _MUJOCO_CALLS:
             if hasattr(mujoco, name):
                 setattr(mujoco, name, timers.wrap(f"  mujoco.{name}", getattr(mujoco, name)))
@@ -117,9 +134,16 @@ def main() -> None:
                                                          conditions=args.conditions))
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
     ticks = len(result.loop.log.t)
-    print(f"{args.scenario} on {args.robot}, {args.conditions} conditions, {ticks} ticks: "
-          f"{result.metrics.get('fell', '?')=}; scenario cpu {cpu:.2f} s, wall {wall:.2f} s")
-    print(timers.report(ticks))
+    print(f"{args.scenario} on {args.robot}, {args.conditions} conditions, {ticks} ticks, "
+          f"fell {result.metrics.get('fell')}; scenario cpu {cpu:.2f} s, wall {wall:.2f} s")
+    if args.whole:
+        sim_time = ticks * result.loop.dt
+        print(f"realtime_factor {result.metrics['realtime_factor']:.3f} (wall), "
+              f"{sim_time / whole['cpu']:.3f} (thread CPU); per tick {whole['cpu'] / ticks * 1e6:.1f} us "
+              f"CPU, {whole['wall'] / ticks * 1e6:.1f} us wall; deadline_misses "
+              f"{result.metrics['deadline_misses']}")
+    else:
+        print(timers.report(ticks))
 
 
 if __name__ == "__main__":

@@ -216,3 +216,12 @@ def test_sensor_readings_unchanged_for_a_fixed_seed(sarcos) -> None:  # type: ig
     # both generators consumed the same variates
     assert sensors.rng.standard_normal() == reference.rng.standard_normal()
     assert max(abs(w[2]) for w in r.foot_wrench.values()) > 50.0
+
+
+def test_cross3_is_numpy_cross() -> None:
+    from hidyn.sim.kernels import cross3
+
+    rng = np.random.default_rng(5)
+    for _ in range(2000):
+        a, b = rng.normal(size=(2, 3)) * 10.0 ** rng.uniform(-4, 4, (2, 1))
+        np.testing.assert_array_equal(cross3(a, b), np.cross(a, b))

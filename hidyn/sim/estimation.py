@@ -22,6 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from hidyn.errors import ConfigurationError, InputShapeError
+from hidyn.sim.kernels import cross3
 from hidyn.sim.sensors import SensorReadings
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
@@ -112,7 +113,7 @@ class _ImuBase:
         # Move the acceleration from the IMU to the base origin (angular acceleration neglected).
         offset = rotation @ self.imu_in_base.translation
         omega_world = rotation @ omega
-        acceleration -= np.cross(omega_world, np.cross(omega_world, offset))
+        acceleration -= cross3(omega_world, cross3(omega_world, offset))
         return rotation, omega, acceleration
 
     def _dt(self, readings: SensorReadings) -> float:

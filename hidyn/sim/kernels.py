@@ -116,6 +116,14 @@ def contact_wrenches(geom, member, frame, pos, forces, sites, site_xpos, site_xm
             local[foot, 3 * half + 2] = R[2] * x + R[5] * y + R[8] * z
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of two 3-vectors with its arithmetic (``a1 b2 - a2 b1``, ...), without its
+    ~10 us of per-call array handling."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 _WARM_S: float | None = None
 
 
@@ -139,4 +147,4 @@ def warm_up() -> float:
     return _WARM_S
 
 
-__all__ = ["contact_wrenches", "hydraulic_update", "warm_up"]
+__all__ = ["contact_wrenches", "cross3", "hydraulic_update", "warm_up"]

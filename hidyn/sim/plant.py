@@ -30,6 +30,10 @@ from hidyn.sim.urdf_to_mjcf import FLOOR_GEOM, IMU_SITE, SoleBox, urdf_to_spec
 #: Name of the mocap body of the movable platform.
 PLATFORM_BODY = "platform"
 
+#: Integrators whose ``mj_step`` is ``mj_step1`` + ``mj_step2`` (RK4's is not).
+_STEP2_INTEGRATORS = (int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST),
+                      int(mujoco.mjtIntegrator.mjINT_EULER))
+
 
 @dataclass(frozen=True)
 class ModelErrorConfig:
@@ -459,8 +463,7 @@ class Plant:
             first
             and self._reuse_stages
             and self._forwarded is not None
-            and m.opt.integrator in (mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
-                                     mujoco.mjtIntegrator.mjINT_EULER)
+            and m.opt.integrator in _STEP2_INTEGRATORS
             and mujoco.get_mjcb_control() is None
         ):
             mujoco.mj_checkPos(m, d)  # mj_step's checks (they reset a bad state)
@@ -577,7 +580,7 @@ class Plant:
                     body = self._body_id[push.body] = self.model.body(push.body).id
                 point = self.data.xpos[body] + self.data.xmat[body].reshape(3, 3) @ push.point
                 self.data.xfrc_applied[body, :3] += push.force
-                self.data.xfrc_applied[body, 3:] += np.cross(
+                self.data.xfrc_applied[body, 3:] += kernels.cross3(
                     point - self.data.xipos[body], push.force
                 )
 
@@ -733,10 +736,10 @@ class Plant:
         d = self.data
         if d.ncon == 0:
             return
-        touching = self._foot_member[:, d.contact.geom].any(axis=(1, 2))
+        touched = set(d.contact.geom.ravel().tolist())
         velocity = self._site_velocity
-        for k, frame in enumerate(self.sole_frames):
-            if touching[k]:
+        for frame in self.sole_frames:
+            if not self._foot_geoms[frame].isdisjoint(touched):
                 mujoco.mj_objectVelocity(
                     self.model, d, mujoco.mjtObj.mjOBJ_SITE, self._sole_site[frame], velocity, 0
                 )

@@ -209,11 +209,13 @@ def _quat_mul_xyzw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _small_rotation_xyzw(rotation_vector: np.ndarray) -> np.ndarray:
-    angle = float(np.linalg.norm(rotation_vector))
+    angle = math.sqrt(rotation_vector.dot(rotation_vector))  # = np.linalg.norm
     if angle < 1e-12:
         return np.array([0.0, 0.0, 0.0, 1.0])
-    axis = rotation_vector / angle
-    return np.concatenate([axis * np.sin(angle / 2), [np.cos(angle / 2)]])
+    quat = np.empty(4)
+    np.multiply(rotation_vector / angle, np.sin(angle / 2), out=quat[:3])
+    quat[3] = np.cos(angle / 2)
+    return quat
 
 
 class Sensors:
