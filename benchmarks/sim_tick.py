@@ -54,8 +54,8 @@ class Timers:
             setattr(obj, attr, self.wrap(name, getattr(obj, attr)))
 
     def report(self, ticks: int) -> str:
-        rows = [f"{'part':32s} {'calls/tick':>10s} {'cpu med':>8s} {'p99':>8s} {'max':>9s} "
-                f"{'wall med':>9s} {'cpu/tick':>9s}   [us]"]
+        rows = [(f"{'part':32s} {'calls/tick':>10s} {'cpu med':>8s} {'p99':>8s} {'max':>9s} "
+                 f"{'wall med':>9s} {'cpu/tick':>9s}   [us]")]
         for name, cpu in self.cpu.items():
             if not cpu:
                 continue

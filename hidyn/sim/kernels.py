@@ -15,6 +15,7 @@ and loaded at plant construction by :func:`warm_up`, never inside the control lo
 
 from __future__ import annotations
 
+import math
 import time
 
 import numba as nb
@@ -24,8 +25,8 @@ import numpy as np
 @nb.njit(cache=True, nogil=True, inline="always")
 def _clip(x: float, lo: float, hi: float) -> float:
     """``np.clip`` of one value: ``min(max(x, lo), hi)`` with numpy's NaN and zero handling."""
-    a = x if (x != x or x > lo) else lo
-    return a if (a != a or a < hi) else hi
+    a = x if (math.isnan(x) or x > lo) else lo
+    return a if (math.isnan(a) or a < hi) else hi
 
 
 @nb.njit(cache=True, nogil=True)

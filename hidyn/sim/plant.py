@@ -454,10 +454,16 @@ class Plant:
                 d.mocap_quat.tobytes(), d.eq_active.tobytes())
 
     def _physics_step(self, first: bool) -> None:
-        """One ``mj_step``. The first of a control period reuses the position and velocity
-        stages of the forward pass :meth:`_refresh` ran on this very state (``mj_step2``, as
-        after ``mj_step1``: only ctrl and the applied forces changed since), which gives the
-        same result as ``mj_step`` to the last bit."""
+        """One ``mj_step``.
+
+        The first of a control period reuses the position and velocity stages of the forward
+        pass :meth:`_refresh` ran on this very state (``mj_step2``, as after ``mj_step1``: only
+        ctrl and the applied forces changed since), which gives the same result as ``mj_step``
+        to the last bit. It checks that qpos, qvel, the mocap poses and the active equalities
+        are those of that pass; edits of the *model* between two ticks (say
+        ``model.opt.gravity``) are not checked: they act from the next full pass, one physics
+        step later (set ``_reuse_stages = False`` to always run ``mj_step``).
+        """
         m, d = self.model, self.data
         if (
             first
