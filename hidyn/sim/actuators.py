@@ -269,43 +269,51 @@ def make_actuator(config: ActuatorConfig, torque_limits: np.ndarray) -> Actuator
 class TorqueLog:
     """Records desired and actual joint torques per control tick (paper Fig. 2).
 
+    Rows are written into one preallocated array that doubles when full, so a tick appends
+    without allocating.
+
     Args:
         joint_names: Names of the columns.
+        capacity: Rows allocated up front.
     """
 
-    def __init__(self, joint_names: tuple[str, ...]) -> None:
+    def __init__(self, joint_names: tuple[str, ...], capacity: int = 4096) -> None:
         self.joint_names = joint_names
-        self._time: list[float] = []
-        self._desired: list[np.ndarray] = []
-        self._actual: list[np.ndarray] = []
+        self._rows = np.zeros((max(int(capacity), 1), 1 + 2 * len(joint_names)))
+        self._n = 0
 
     def append(self, time: float, desired: np.ndarray, actual: np.ndarray) -> None:
         """Add one row: time [s], desired and actual torque [N m]."""
-        self._time.append(float(time))
-        self._desired.append(np.array(desired, dtype=float))
-        self._actual.append(np.array(actual, dtype=float))
+        if self._n == len(self._rows):
+            self._rows = np.concatenate([self._rows, np.zeros_like(self._rows)])
+        row = self._rows[self._n]
+        n = len(self.joint_names)
+        row[0] = time
+        row[1 : 1 + n] = desired
+        row[1 + n :] = actual
+        self._n += 1
 
     def __len__(self) -> int:
-        return len(self._time)
+        return self._n
 
     @property
     def time(self) -> np.ndarray:
         """Times [s], shape (N,)."""
-        return np.array(self._time)
+        return self._rows[: self._n, 0].copy()
 
     @property
     def desired(self) -> np.ndarray:
         """Desired torques [N m], shape (N, n_joints)."""
-        return np.array(self._desired).reshape(len(self), len(self.joint_names))
+        return self._rows[: self._n, 1 : 1 + len(self.joint_names)].copy()
 
     @property
     def actual(self) -> np.ndarray:
         """Actual (applied, mean over the tick) torques [N m], shape (N, n_joints)."""
-        return np.array(self._actual).reshape(len(self), len(self.joint_names))
+        return self._rows[: self._n, 1 + len(self.joint_names) :].copy()
 
     def rms_error(self) -> np.ndarray:
         """RMS of actual - desired per joint [N m]."""
-        if not self._time:
+        if not self._n:
             return np.zeros(len(self.joint_names))
         return np.sqrt(np.mean((self.actual - self.desired) ** 2, axis=0))
 
