@@ -30,10 +30,6 @@ from hidyn.sim.urdf_to_mjcf import FLOOR_GEOM, IMU_SITE, SoleBox, urdf_to_spec
 #: Name of the mocap body of the movable platform.
 PLATFORM_BODY = "platform"
 
-#: Integrators whose ``mj_step`` is ``mj_step1`` + ``mj_step2`` (RK4's is not).
-_STEP2_INTEGRATORS = (int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST),
-                      int(mujoco.mjtIntegrator.mjINT_EULER))
-
 
 @dataclass(frozen=True)
 class ModelErrorConfig:
@@ -226,6 +222,9 @@ class Plant:
     #: Reuse the last forward pass's position and velocity stages in the first physics step of
     #: a tick (``mj_step2``); False runs plain ``mj_step`` (tests compare the two).
     _reuse_stages = True
+    #: Integrators whose ``mj_step`` is ``mj_step1`` + ``mj_step2`` (RK4's is not).
+    _STEP2_INTEGRATORS = (int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST),
+                          int(mujoco.mjtIntegrator.mjINT_EULER))
 
     def __init__(
         self,
@@ -469,7 +468,7 @@ class Plant:
             first
             and self._reuse_stages
             and self._forwarded is not None
-            and m.opt.integrator in _STEP2_INTEGRATORS
+            and m.opt.integrator in self._STEP2_INTEGRATORS
             and mujoco.get_mjcb_control() is None
         ):
             mujoco.mj_checkPos(m, d)  # mj_step's checks (they reset a bad state)
