@@ -240,7 +240,7 @@ class Controller:
 
     def cop_in_sole(self, contact: str, wrench: np.ndarray) -> np.ndarray:
         """Centre of pressure [m] in the sole frame of a LOCAL_WORLD_ALIGNED wrench at the sole."""
-        f0, f1, fz, mx, my, mz = (self.state.wrench_to_sole(contact) @ wrench).tolist()
+        _fx, _fy, fz, mx, my, _mz = (self.state.wrench_to_sole(contact) @ wrench).tolist()
         if fz <= 1e-9:
             return np.full(2, np.nan)
         return np.array([-my / fz, mx / fz])
@@ -267,9 +267,10 @@ class Controller:
             # the common case in two reductions: finite sums mean finite entries (or values
             # beyond 1e308, which the detailed check below then reports)
             quat = q[3:7]
-            if math.isfinite(float(q.sum()) + float(v.sum())):
-                if abs(math.sqrt(float(quat @ quat)) - 1.0) <= self.safety.max_unit_quaternion_error:
-                    return ""
+            if (math.isfinite(float(q.sum()) + float(v.sum()))
+                    and abs(math.sqrt(float(quat @ quat)) - 1.0)
+                    <= self.safety.max_unit_quaternion_error):
+                return ""
         try:
             q = np.asarray(q, dtype=float)
             v = np.asarray(v, dtype=float)

@@ -7,12 +7,11 @@ reweighted or removed while running.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
-
-import time
 
 from hidyn.errors import ConfigurationError, InputShapeError, NonFiniteInputError, StackError
 from hidyn.hqp import Level
@@ -22,7 +21,6 @@ from hidyn.model.state import RobotState
 from hidyn.tasks import kernels as task_kernels
 from hidyn.tasks.base import RowCountChanged, Rows, Task
 from hidyn.tasks.layout import VariableLayout
-
 
 _MAX_PLANS = 16  # plans kept per stack (one per contact set in a controller)
 

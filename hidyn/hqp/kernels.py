@@ -590,8 +590,7 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
             if i0 > 0:
                 r_c[:i0] += Aw[:i0] @ dy
                 for i in range(i0):
-                    if r_c[i] > 0.0:
-                        r_c[i] = 0.0  # round-off within tolerance (pinned rows sit at 0)
+                    r_c[i] = min(r_c[i], 0.0)  # round-off within tolerance (pinned rows sit at 0)
             own = own0 + A @ dy
             own_all[i0:i1] = own
             w_all[e0:e1] = c + B @ dy
@@ -614,8 +613,7 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
             if i0 > 0:
                 r_c[:i0] += Aw[:i0] @ dy
                 for i in range(i0):
-                    if r_c[i] > 0.0:
-                        r_c[i] = 0.0  # round-off within tolerance
+                    r_c[i] = min(r_c[i], 0.0)  # round-off within tolerance
             own = own0 + A @ dy
             c = c + B @ dy
         else:
@@ -844,7 +842,7 @@ def warm_up() -> float:
     least_squares_rt(np.array([[1.0, 0.0], [0.0, 0.0]]), 1, 2, np.ones(2), np.zeros(2))
     level_residuals(np.zeros(1), np.zeros(2), offsets_a, offsets_b, 2, np.zeros(2))
     slack = np.zeros(1, dtype=np.bool_)
-    G_u, upper, Hs, fs, mc = qp_prepare(np.eye(n), A, np.zeros(1), A, np.zeros(1), 1,
+    G_u, _upper, Hs, fs, mc = qp_prepare(np.eye(n), A, np.zeros(1), A, np.zeros(1), 1,
                                         np.ones((1, 1)), np.ones(1), 1e-9, slack)
     qp_matrices(G_u, Hs, fs, slack, n, mc)
     fixed_rows_kernel(G_u, np.ones(G_u.shape[0], dtype=np.bool_), 1, 1e-9)

@@ -17,16 +17,16 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hidyn.errors import ConfigurationError, HidynError, InputShapeError, NonFiniteInputError
+from hidyn.tasks.layout import Blocks, VariableLayout
 
 if TYPE_CHECKING:
     from hidyn.model.state import RobotState
-    from hidyn.tasks.layout import VariableLayout
 
 __all__ = [
     "Blocks",
@@ -40,38 +40,6 @@ __all__ = [
     "contact_columns",
     "stack_rows",
 ]
-
-RowKind = Literal["equality", "inequality"]
-
-
-@dataclass(slots=True)
-class Blocks:
-    """Rows written on the physical variables: ``C_qdd qdd + sum_c C_lam[c] lambda_c + C_tau tau + c``.
-
-    Attributes:
-        kind: ``"equality"`` (``... = 0``) or ``"inequality"`` (``... <= 0``).
-        c: constant term, ``(m,)``.
-        qdd: coefficient of ``qdd``, ``(m, nv)`` or None.
-        lam: coefficients of the wrenches, ``{contact name: (m, 6)}`` or None.
-        tau: coefficient of ``tau``, ``(m, na)`` or None.
-    """
-
-    kind: RowKind
-    c: NDArray[np.float64]
-    qdd: NDArray[np.float64] | None = None
-    lam: dict[str, NDArray[np.float64]] | None = None
-    tau: NDArray[np.float64] | None = None
-
-    @property
-    def m(self) -> int:
-        """Number of rows."""
-        return int(self.c.shape[0])
-
-    @classmethod
-    def empty(cls, kind: RowKind = "equality") -> Blocks:
-        """No rows."""
-        return cls(kind=kind, c=np.zeros(0))
-
 
 @dataclass(frozen=True, slots=True)
 class Rows:
@@ -328,7 +296,7 @@ class Task(ABC):
         """Write the entries that do not change from tick to tick into zeroed views (once per
         contact set and stack plan); returns what :meth:`write_rows` needs for this plan (kept
         by the plan, since one task may serve several contact sets). Default: nothing."""
-        return None
+        return
 
     def write_rows(self, state: RobotState, layout: VariableLayout, B: NDArray[np.float64],
                    b: NDArray[np.float64], A: NDArray[np.float64], a: NDArray[np.float64],

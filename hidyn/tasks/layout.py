@@ -20,6 +20,7 @@ Tasks are written once, as blocks ``C_qdd qdd + sum_c C_lam[c] lambda_c + C_tau 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -30,11 +31,40 @@ from hidyn.tasks import kernels
 
 if TYPE_CHECKING:
     from hidyn.model.state import RobotState
-    from hidyn.tasks.base import Blocks
 
-__all__ = ["Formulation", "VariableLayout"]
+__all__ = ["Blocks", "Formulation", "RowKind", "VariableLayout"]
 
 Formulation = Literal["reduced", "full"]
+RowKind = Literal["equality", "inequality"]
+
+
+@dataclass(slots=True)
+class Blocks:
+    """Rows written on the physical variables: ``C_qdd qdd + sum_c C_lam[c] lambda_c + C_tau tau + c``.
+
+    Attributes:
+        kind: ``"equality"`` (``... = 0``) or ``"inequality"`` (``... <= 0``).
+        c: constant term, ``(m,)``.
+        qdd: coefficient of ``qdd``, ``(m, nv)`` or None.
+        lam: coefficients of the wrenches, ``{contact name: (m, 6)}`` or None.
+        tau: coefficient of ``tau``, ``(m, na)`` or None.
+    """
+
+    kind: RowKind
+    c: NDArray[np.float64]
+    qdd: NDArray[np.float64] | None = None
+    lam: dict[str, NDArray[np.float64]] | None = None
+    tau: NDArray[np.float64] | None = None
+
+    @property
+    def m(self) -> int:
+        """Number of rows."""
+        return int(self.c.shape[0])
+
+    @classmethod
+    def empty(cls, kind: RowKind = "equality") -> Blocks:
+        """No rows."""
+        return cls(kind=kind, c=np.zeros(0))
 
 
 class VariableLayout:
