@@ -44,6 +44,8 @@ from hidyn.hqp.level import Level
 from hidyn.hqp.solution import HierarchySolution, LevelResult, LevelStatus
 
 _MAX_SLACK_ROUNDS = 6
+#: iteration bound of a warm-started proximal solve of a singular level QP
+_WARM_SINGULAR_ITERATIONS = 150
 _STATUS = {_kernels.EMPTY: LevelStatus.EMPTY, _kernels.NO_FREEDOM: LevelStatus.NO_FREEDOM,
            _kernels.LEAST_SQUARES: LevelStatus.OPTIMAL_LEAST_SQUARES,
            _kernels.PINNED: LevelStatus.OPTIMAL_PINNED}
@@ -449,6 +451,12 @@ class HierarchicalSolver:
             if x_start is not None and _accepts(backend, "x_start"):
                 result = backend.solve(H, f, G, upper, warm_active, singular=singular,
                                        x_start=x_start)
+            elif singular and warm_active is not None and _accepts(backend, "max_iterations"):
+                # proximal iterations from last tick's active set, bounded: when they stall
+                # (measured: 5000 iterations, 30 ms, on stepping QPs after touch-down) the
+                # cold route below (regularised guess, then a bounded polish) takes over
+                result = backend.solve(H, f, G, upper, warm_active, singular=True,
+                                       max_iterations=_WARM_SINGULAR_ITERATIONS)
             else:
                 result = backend.solve(H, f, G, upper, warm_active, singular=singular)
             x_start = None

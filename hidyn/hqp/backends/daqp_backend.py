@@ -28,6 +28,7 @@ class DaqpBackend(QPBackend):
         eps_prox: DAQP's proximal weight used when H is singular (1e-3: measured twice as fast
             as 1e-2 on the controller's singular level QPs, objective within 2e-10).
         polish_iterations: iteration limit when started from a primal guess.
+        (``solve(max_iterations=)`` bounds one call's iterations further.)
         **settings: DAQP settings (e.g. ``primal_tol``, ``dual_tol``, ``iter_limit``).
     """
 
@@ -40,7 +41,8 @@ class DaqpBackend(QPBackend):
         self.settings.update(settings)
         self._lower = np.zeros(0)  # -inf lower bounds, grown to the largest m seen
 
-    def solve(self, H, f, G, upper, warm_active=None, singular=False, x_start=None) -> QPResult:
+    def solve(self, H, f, G, upper, warm_active=None, singular=False, x_start=None,
+              max_iterations=None) -> QPResult:
         m = G.shape[0]
         if self._lower.shape[0] < m:
             self._lower = np.full(m, _LOWER)
@@ -53,6 +55,9 @@ class DaqpBackend(QPBackend):
         if x_start is not None:  # a polish from a good guess: bounded effort
             settings = {**settings, "primal_start": np.asarray(x_start, dtype=float),
                         "iter_limit": min(settings.get("iter_limit", 5000), self.polish_iterations)}
+        if max_iterations is not None:
+            settings = {**settings, "iter_limit": min(settings.get("iter_limit", 5000),
+                                                      int(max_iterations))}
         x, _fval, flag, info = daqp.solve(
             H, f, G, upper, lower, sense, eps_prox=self.eps_prox if singular else 0.0, **settings
         )
