@@ -141,8 +141,8 @@ def test_solve_json_rebuilds_the_model_and_eq1_holds(tmp_path, capsys, robot_nam
     assert {c["contact"] for c in record["contacts"]} == {"left_foot", "right_foot"}
     robot = load_robot(robot_name)
     assert {c["frame"] for c in record["contacts"]} == {c.frame for c in robot.contacts}
-    assert all(lv["status"] in ("optimal_least_squares", "optimal_qp", "empty", "no_freedom")
-               for lv in record["levels"])
+    assert all(lv["status"] in ("optimal_least_squares", "optimal_pinned", "optimal_qp", "empty",
+                                "no_freedom") for lv in record["levels"])
     assert {"name", "status", "cost", "rank"} <= set(record["levels"][0])
     assert {"model", "tasks", "solve", "total"} <= set(record["timings"])
     np.testing.assert_array_equal(record["q"], robot.reference_q)

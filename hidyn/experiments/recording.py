@@ -19,7 +19,7 @@ from hidyn.errors import ConfigurationError
 
 #: level status -> the number logged
 STATUS_CODE = {"failed": 0, "no_freedom": 1, "empty": 1, "optimal_least_squares": 2,
-               "optimal_qp": 3}
+               "optimal_pinned": 2, "optimal_qp": 3}
 #: arrow length per newton [m/N]
 FORCE_SCALE = 1.0 / 600.0
 
