@@ -63,7 +63,13 @@ def add_parser(subparsers) -> None:
     env.add_argument("--directions", type=int, help="number of directions (default 8, quick 4)")
     env.add_argument("--steps", type=int, help="bisection steps (default 6, quick 3)")
     env.add_argument("--max-impulse", type=float, default=60.0, help="bisection upper end [N s]")
-    env.add_argument("--duration", type=float, help="simulated time per episode [s]")
+    env.add_argument("--duration", type=float,
+                     help="longest simulated time per episode [s] (default 6 double, 9.5 single)")
+    env.add_argument("--rest-hold", type=float, default=2.0,
+                     help="rest after the push that survival needs [s] (default 2)")
+    env.add_argument("--monotone-check", type=_floats,
+                     help="fractions of the largest survived impulse re-run to check "
+                          "monotonicity (default 0.5,0.8; quick: none; '' for none)")
     env.add_argument("--point", default="pelvis")
     env.add_argument("--seed", type=int, default=0)
     env.add_argument("--robot", default="sarcos-lower-body")
@@ -107,7 +113,9 @@ def _envelope(args) -> int:
                          n_directions=args.directions or base.n_directions,
                          bisection=Bisection(0.0, args.max_impulse, steps),
                          duration=args.duration or base.duration, point=args.point,
-                         seed=args.seed, robot=args.robot)
+                         seed=args.seed, robot=args.robot, rest_hold=args.rest_hold,
+                         monotone_check=tuple(base.monotone_check if args.monotone_check is None
+                                              else args.monotone_check))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     store = ResultStore(out / "results.parquet")
@@ -116,10 +124,12 @@ def _envelope(args) -> int:
     path = out / "envelope.json"
     previous = json.loads(path.read_text()) if path.exists() else None
     path.write_text(json.dumps(envelope_document(entries, cfg, previous), indent=1))
-    print(f"{'controller':<36}{'dir [deg]':>10}{'max [N s]':>11}{'bound [N s]':>13}{'ratio':>7}")
+    print(f"{'controller':<36}{'dir [deg]':>10}{'max [N s]':>11}{'bound [N s]':>13}{'ratio':>7}"
+          f"  monotone")
     for e in entries:
         print(f"{e['controller_label']:<36}{e['direction_deg']:>10.0f}{e['max_impulse_ns']:>11.2f}"
-              f"{e['bound_ns']:>13.2f}{(e['ratio_to_bound'] or 0):>7.2f}")
+              f"{e['bound_ns']:>13.2f}{(e['ratio_to_bound'] or 0):>7.2f}  "
+              f"{'yes' if e['monotone'] else 'no, falls at ' + str(e['not_monotone_at'])}")
     print(f"wrote {path} and {store.path}")
     return 0
 

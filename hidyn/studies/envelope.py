@@ -14,6 +14,14 @@ direction ``u``. The polygon is the convex hull of the sole corners of the activ
 The measured envelope is a bisection on the impulse per direction; each bisection step is one
 independent episode (see :mod:`hidyn.studies.sweep`), so rounds of steps run in parallel over
 directions and controllers, and finished episodes are found again in the result store.
+
+Survival (:class:`RestCriteria`, :class:`RestMonitor`): an episode survives only if, after the
+push has ended, the robot comes back to rest (CoM speed, base angular speed, pelvis tilt, soles
+flat and down, all read from the plant's true state) and stays at rest for ``hold`` seconds
+without interruption. Not having fallen when the episode ends is not enough: a robot still
+tipping slowly when a short episode ends used to count as survived. An episode that never
+reaches such a rest window within its duration is not survived. Episodes stop as soon as the
+verdict is certain (rest held, or fallen), so the duration is only an upper bound.
 """
 
 from __future__ import annotations
@@ -192,6 +200,139 @@ def directions(n: int) -> list[float]:
     return [float(360.0 * k / n) for k in range(n)]
 
 
+# ----------------------------------------------------------------- survival
+@dataclass(frozen=True)
+class RestCriteria:
+    """When a pushed robot counts as back at rest, and when it has certainly fallen.
+
+    All quantities are the plant's true state (never the estimate).
+
+    Attributes:
+        com_speed: [m/s] CoM speed below which the robot is at rest.
+        base_angular_speed: [rad/s] pelvis angular speed below which it is at rest.
+        pelvis_tilt_deg: [deg] pelvis tilt from upright allowed at rest.
+        sole_tilt_deg: [deg] tilt of every sole in ``soles`` allowed at rest (feet flat).
+        sole_lift: [m] rise of every sole over its height at the start allowed at rest.
+        hold: [s] the rest must last this long, uninterrupted, after the push has ended.
+        fail_pelvis_tilt_deg, fail_sole_tilt_deg, fail_sole_lift: beyond any of these the
+            robot has fallen for a balance without stepping (the episode stops there: a
+            foot tipped over 15 degrees or a pelvis over 25 degrees never came back to rest
+            in any run we watched, and the tumbling after it costs most of the run's time).
+    """
+
+    com_speed: float = 0.02
+    base_angular_speed: float = 0.05
+    pelvis_tilt_deg: float = 10.0
+    sole_tilt_deg: float = 2.0
+    sole_lift: float = 0.005
+    hold: float = 2.0
+    fail_pelvis_tilt_deg: float = 25.0
+    fail_sole_tilt_deg: float = 15.0
+    fail_sole_lift: float = 0.05
+
+    def __post_init__(self) -> None:
+        values = dataclasses.asdict(self)
+        bad = {k: v for k, v in values.items() if not (np.isfinite(v) and v > 0)}
+        if bad:
+            raise ConfigurationError(f"rest criteria must be finite and > 0, got {bad}")
+
+
+def _tilt_deg(rotation: NDArray[np.float64]) -> float:
+    return float(np.degrees(np.arccos(np.clip(rotation[2, 2], -1.0, 1.0))))
+
+
+class RestMonitor:
+    """Judges survival tick by tick from a loop's plant (a ``stop`` callback of ``loop.run``).
+
+    Args:
+        loop: a reset :class:`~hidyn.experiments.loop.ClosedLoop` (duck-typed: ``plant``,
+            ``tick``, ``dt``).
+        soles: sole frames that must stay flat and down (the supporting feet).
+        after: [s] the end of the disturbance; the rest window cannot start before it.
+        criteria: thresholds.
+        stop_when_survived: end the run as soon as the rest has held for ``criteria.hold``.
+
+    Attributes:
+        survived: the rest held for ``hold`` seconds after ``after`` (final once True).
+        failed: a reason once the robot has fallen (beyond the fail thresholds).
+        rest_since: [s] start of the current rest window (None when not at rest).
+        survived_at: [s] time the verdict "survived" was reached.
+    """
+
+    def __init__(self, loop, soles: Sequence[str], after: float,
+                 criteria: RestCriteria = RestCriteria(), stop_when_survived: bool = True) -> None:
+        if not soles:
+            raise ConfigurationError("the rest monitor needs at least one sole frame")
+        self.loop = loop
+        self.soles = tuple(soles)
+        self.after = float(after)
+        self.criteria = criteria
+        self.stop_when_survived = stop_when_survived
+        self.sole_height0 = {f: float(loop.plant.sole_pose(f).translation[2]) for f in self.soles}
+        self.rest_since: float | None = None
+        self.survived = False
+        self.survived_at: float | None = None
+        self.failed = ""
+        self.last_time = 0.0
+        self._cos_fail_pelvis = np.cos(np.radians(criteria.fail_pelvis_tilt_deg))
+
+    def _sample(self) -> tuple[bool, str]:
+        """(at rest now, fall reason or "")."""
+        c, plant = self.criteria, self.loop.plant
+        q, v = plant.true_q(), plant.true_v()
+        rot = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
+        pelvis = _tilt_deg(rot)
+        if pelvis > c.fail_pelvis_tilt_deg:
+            return False, f"pelvis tilted by {pelvis:.0f} degrees (> {c.fail_pelvis_tilt_deg:g})"
+        rest = pelvis <= c.pelvis_tilt_deg
+        for f in self.soles:
+            pose = plant.sole_pose(f)
+            tilt, lift = _tilt_deg(pose.rotation), float(pose.translation[2]) - self.sole_height0[f]
+            if tilt > c.fail_sole_tilt_deg:
+                return False, f"sole {f} tipped by {tilt:.0f} degrees (> {c.fail_sole_tilt_deg:g})"
+            if lift > c.fail_sole_lift:
+                return False, f"sole {f} lifted by {lift * 100:.0f} cm (> {c.fail_sole_lift * 100:g})"
+            rest = rest and tilt <= c.sole_tilt_deg and lift <= c.sole_lift
+        if rest:
+            rest = (float(np.linalg.norm(v[3:6])) <= c.base_angular_speed
+                    and float(np.linalg.norm(plant.com_velocity())) <= c.com_speed)
+        return rest, ""
+
+    def __call__(self, loop=None) -> str:
+        """Update with the tick just run; a non-empty string ends the run (fell or survived)."""
+        t = self.loop.tick * self.loop.dt  # time at the end of the tick just run
+        self.last_time = t
+        if self.survived or self.failed:
+            return "at rest" if self.survived and self.stop_when_survived else self.failed
+        rest, fail = self._sample()
+        if fail:
+            self.failed = fail
+            return fail
+        if not rest:
+            self.rest_since = None
+            return ""
+        if self.rest_since is None:
+            self.rest_since = t
+        if t - max(self.rest_since, self.after) >= self.criteria.hold - 1e-9:
+            self.survived, self.survived_at = True, t
+            return "at rest" if self.stop_when_survived else ""
+        return ""
+
+    def verdict(self) -> dict:
+        """The judgement as plain fields of a result row."""
+        if self.survived:
+            text = (f"at rest from {max(self.rest_since or 0.0, self.after):.2f} s for "
+                    f"{self.criteria.hold:g} s")
+        elif self.failed:
+            text = f"fell: {self.failed}"
+        else:
+            text = (f"not at rest for {self.criteria.hold:g} s by {self.last_time:.2f} s"
+                    + (f" (at rest since {self.rest_since:.2f} s)" if self.rest_since is not None
+                       else ""))
+        return {"survived": bool(self.survived and not self.failed), "judgement": text,
+                "rest_since_s": self.rest_since if self.survived else None}
+
+
 # ---------------------------------------------------------------- bisection
 @dataclass(frozen=True)
 class Bisection:
@@ -232,10 +373,16 @@ class EnvelopeConfig:
         support: "double" or "single".
         n_directions: directions evenly spaced from 0 (forward).
         bisection: impulse bracket and steps.
-        duration: simulated time of each episode [s] (None: 3 s double, 7 s single).
+        duration: longest simulated time of an episode [s] (None: 6 s double, 9.5 s single);
+            episodes stop once judged, and one not back at rest for ``rest_hold`` seconds
+            by then is not survived.
         point: push point.
         seed: sensor-noise seed.
         robot: robot name.
+        rest_hold: [s] uninterrupted rest after the push that survival needs.
+        monotone_check: after the bisection, impulses ``f * largest survived`` are run for
+            each ``f`` here; a fall there means survival is not monotone in the impulse in
+            that direction and the entry says so (``monotone`` False, ``not_monotone_at``).
     """
 
     controllers: tuple[str, ...] = ("hidyn", "baseline", "tsid-like")
@@ -246,21 +393,30 @@ class EnvelopeConfig:
     point: str = "pelvis"
     seed: int = 0
     robot: str = "sarcos-lower-body"
+    rest_hold: float = 2.0
+    monotone_check: tuple[float, ...] = (0.5, 0.8)
+
+    def __post_init__(self) -> None:
+        if any(not 0.0 < f < 1.0 for f in self.monotone_check):
+            raise ConfigurationError(f"monotone_check fractions must lie in (0, 1), got "
+                                     f"{self.monotone_check}")
 
     @classmethod
     def quick(cls, **overrides) -> EnvelopeConfig:
-        """4 directions, 3 bisection steps, short runs."""
-        base = cls(n_directions=4, bisection=Bisection(0.0, 60.0, 3))
-        base = dataclasses.replace(base, **overrides)
-        if base.duration is None:
-            base = dataclasses.replace(base, duration=2.0 if base.support == "double" else 6.0)
-        return base
+        """4 directions, 3 bisection steps, no monotonicity check."""
+        base = cls(n_directions=4, bisection=Bisection(0.0, 60.0, 3), monotone_check=())
+        return dataclasses.replace(base, **overrides)
 
     @property
     def episode_duration(self) -> float:
         if self.duration is not None:
             return self.duration
-        return 3.0 if self.support == "double" else 7.0
+        return 6.0 if self.support == "double" else 9.5
+
+    @property
+    def resolution(self) -> float:
+        """Width [N s] of the final bisection bracket."""
+        return (self.bisection.hi - self.bisection.lo) / 2 ** self.bisection.steps
 
 
 def _episode(cfg: EnvelopeConfig, controller: str, direction: float, impulse: float):
@@ -268,7 +424,12 @@ def _episode(cfg: EnvelopeConfig, controller: str, direction: float, impulse: fl
 
     return Episode(sweep="envelope", controller=controller, support=cfg.support,
                    direction_deg=direction, impulse_ns=impulse, point=cfg.point, seed=cfg.seed,
-                   duration=cfg.episode_duration, robot=cfg.robot)
+                   duration=cfg.episode_duration, robot=cfg.robot, rest_hold=cfg.rest_hold)
+
+
+def survived(row: dict) -> bool:
+    """The verdict of a result row (rows from before the rest judgement have none: False)."""
+    return bool(row.get("survived")) and not row.get("error")
 
 
 def _chain(cfg: EnvelopeConfig, controller: str, direction: float, done: dict):
@@ -282,11 +443,19 @@ def _chain(cfg: EnvelopeConfig, controller: str, direction: float, done: dict):
         row = done.get(episode.id)
         if row is None:
             return outcomes, episode
-        outcomes.append(not row["fell"] and not row["error"])
+        outcomes.append(survived(row))
+
+
+def _checks(cfg: EnvelopeConfig, controller: str, direction: float, lo: float) -> list:
+    """The monotonicity-check episodes below the largest survived impulse ``lo``."""
+    if lo <= 0:
+        return []
+    return [_episode(cfg, controller, direction, round(f * lo, 6)) for f in cfg.monotone_check]
 
 
 def run_envelope(cfg: EnvelopeConfig, store, backend, progress: bool = True) -> list[dict]:
-    """Bisect the envelope of every controller, rounds of one episode per chain.
+    """Bisect the envelope of every controller, rounds of one episode per chain, then run
+    the monotonicity checks of every chain in one more round.
 
     Args:
         cfg: what to measure.
@@ -295,7 +464,8 @@ def run_envelope(cfg: EnvelopeConfig, store, backend, progress: bool = True) -> 
 
     Returns:
         One entry per (controller, direction): controller, support, direction_deg,
-        max_impulse_ns (largest survived), bracket_ns, bound_ns, ratio_to_bound, tested.
+        max_impulse_ns (largest survived), bracket_ns, bound_ns, ratio_to_bound, tested
+        (impulse, survived, judgement), monotone, not_monotone_at.
     """
     from hidyn.model.robots import load_robot
     from hidyn.studies.sweep import controller_label, run_episodes
@@ -309,18 +479,29 @@ def run_envelope(cfg: EnvelopeConfig, store, backend, progress: bool = True) -> 
             break
         run_episodes(todo, store, backend, progress=progress,
                      desc=f"envelope batch {rnd + 1} (at most {cfg.bisection.steps})")
+    done = store.by_id()
+    checks = [e for c, d in chains
+              for e in _checks(cfg, c, d, cfg.bisection.trials(_chain(cfg, c, d, done)[0])[1])]
+    if checks:
+        run_episodes(checks, store, backend, progress=progress, desc="envelope monotonicity")
     bound = model_bound(load_robot(cfg.robot), cfg.support)
     done = store.by_id()
     out = []
     for c, d in chains:
         outcomes, _ = _chain(cfg, c, d, done)
         tested, lo, hi = cfg.bisection.trials(outcomes)
+        rows = [done[_episode(cfg, c, d, j).id] for j in tested[:len(outcomes)]]
+        check_rows = [done[e.id] for e in _checks(cfg, c, d, lo) if e.id in done]
         j_bound = bound.impulse(d)
         out.append({"controller": c, "controller_label": controller_label(c),
                     "support": cfg.support, "direction_deg": d, "max_impulse_ns": lo,
-                    "bracket_ns": [lo, hi], "bound_ns": j_bound,
+                    "bracket_ns": [lo, hi], "resolution_ns": cfg.resolution,
+                    "bound_ns": j_bound,
                     "ratio_to_bound": lo / j_bound if j_bound > 0 else None,
-                    "tested": [{"impulse_ns": j, "survived": s} for j, s in zip(tested, outcomes)]})
+                    "tested": [{"impulse_ns": r["impulse_ns"], "survived": survived(r),
+                                "judgement": r.get("judgement")} for r in rows + check_rows],
+                    "monotone": all(survived(r) for r in check_rows),
+                    "not_monotone_at": [r["impulse_ns"] for r in check_rows if not survived(r)]})
     return out
 
 
@@ -340,8 +521,13 @@ def envelope_document(entries: list[dict], cfg: EnvelopeConfig,
                            "formula": "J_max = m sqrt(g / z_com) d(direction)"}
     bisections = dict((previous or {}).get("bisection_by_support", {}))
     bisections[cfg.support] = {"lo_ns": cfg.bisection.lo, "hi_ns": cfg.bisection.hi,
-                               "steps": cfg.bisection.steps,
-                               "episode_duration_s": cfg.episode_duration}
+                               "steps": cfg.bisection.steps, "resolution_ns": cfg.resolution,
+                               "episode_duration_s": cfg.episode_duration,
+                               "rest_hold_s": cfg.rest_hold,
+                               "survival": "back at rest (true state: CoM speed, base angular "
+                                           "speed, pelvis tilt, soles flat and down) for "
+                                           f"{cfg.rest_hold:g} s after the push",
+                               "monotone_check": list(cfg.monotone_check)}
     return {"robot": cfg.robot, "point": cfg.point, "seed": cfg.seed,
             "bisection_by_support": bisections,
             "bounds": bounds,

@@ -75,8 +75,10 @@ class Episode:
             plant's masses and inertias are scaled by ``1 + model_error``, on top of the real
             conditions' added base mass and joint friction).
         seed: sensor-noise seed.
-        duration: simulated time [s].
+        duration: simulated time [s] (at most: envelope episodes stop once judged).
         robot: robot name.
+        rest_hold: [s] the robot must be back at rest this long after the push to survive
+            (:class:`hidyn.studies.envelope.RestCriteria`).
     """
 
     sweep: str = "grid"
@@ -89,6 +91,7 @@ class Episode:
     seed: int = 0
     duration: float = 3.0
     robot: str = "sarcos-lower-body"
+    rest_hold: float = 2.0
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
@@ -101,9 +104,11 @@ class Episode:
         if self.support == "single" and self.model_error != 0.0:
             raise ConfigurationError("single-support episodes run the 'single-support' scenario "
                                      "under its real conditions; model_error must be 0")
-        if self.impulse_ns < 0 or self.duration <= 0 or self.model_error <= -1:
+        if (self.impulse_ns < 0 or self.duration <= 0 or self.model_error <= -1
+                or not self.rest_hold > 0):
             raise ConfigurationError(f"bad episode: impulse {self.impulse_ns} N s, duration "
-                                     f"{self.duration} s, model error {self.model_error}")
+                                     f"{self.duration} s, model error {self.model_error}, "
+                                     f"rest hold {self.rest_hold} s")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -145,8 +150,11 @@ def make_loop(episode: Episode):
 
 
 def _run_double(episode: Episode) -> dict:
-    from hidyn.experiments.metrics import compute_metrics
-    from hidyn.experiments.scenarios import push_body, run_phases
+    """The push episode, judged by :class:`~hidyn.studies.envelope.RestMonitor`; envelope
+    episodes stop as soon as the verdict is certain."""
+    from hidyn.experiments.metrics import compute_metrics, detect_fall
+    from hidyn.experiments.scenarios import push_body
+    from hidyn.studies.envelope import RestCriteria, RestMonitor
 
     loop = make_loop(episode)
     body = push_body(loop, episode.point)
@@ -155,10 +163,42 @@ def _run_double(episode: Episode) -> dict:
     if episode.impulse_ns > 0:
         loop.plant.apply_push(body, episode.impulse_ns / PUSH_WIDTH * u, start=PUSH_START,
                               duration=PUSH_WIDTH)
-    fell, reason = run_phases(loop, episode.duration)
-    metrics = compute_metrics(loop, fell, reason, disturbance_end=PUSH_START + PUSH_WIDTH)
+    monitor = RestMonitor(loop, [c.frame for c in loop.robot.contacts], PUSH_START + PUSH_WIDTH,
+                          RestCriteria(hold=episode.rest_hold),
+                          stop_when_survived=episode.sweep == "envelope")
+
+    def stop(lp) -> str:
+        return detect_fall(lp) or monitor(lp)
+
+    reason = loop.run(episode.duration, stop=stop)
+    fell = bool(reason) and not monitor.survived
+    metrics = compute_metrics(loop, fell, reason if fell else "",
+                              disturbance_end=PUSH_START + PUSH_WIDTH)
     metrics["push_body"] = body
+    verdict = monitor.verdict()
+    if fell and not monitor.failed:
+        verdict.update(survived=False, judgement=f"fell: {reason}")
+    metrics.update(verdict)
     return metrics
+
+
+def judge_log(loop, after: float, hold: float, com_speed: float = 0.02) -> dict:
+    """Survival judged after the run from the log alone (CoM speed, true): at rest for the
+    last ``hold`` seconds, which must all lie after ``after``. Weaker than the tick-by-tick
+    :class:`~hidyn.studies.envelope.RestMonitor` (no pelvis or sole check) and used only where
+    the run is not built here (the single-support scenario)."""
+    t = np.asarray(loop.log.t, dtype=float)
+    if t.size == 0:
+        return {"survived": False, "judgement": "no ticks", "rest_since_s": None}
+    end = float(t[-1] + loop.dt)
+    speed = np.linalg.norm(np.asarray(loop.log.com_vel, dtype=float), axis=1)
+    moving = np.flatnonzero((speed > com_speed) | (t < after))
+    since = float(t[moving[-1]] + loop.dt) if moving.size else float(t[0])
+    ok = end - since >= hold - 1e-9
+    text = (f"CoM at rest from {since:.2f} s to the end ({end:.2f} s)" if ok
+            else f"CoM not at rest for {hold:g} s by {end:.2f} s")
+    return {"survived": bool(ok), "judgement": text + " (judged on the log)",
+            "rest_since_s": since if ok else None}
 
 
 def _run_single(episode: Episode) -> dict:
@@ -169,10 +209,17 @@ def _run_single(episode: Episode) -> dict:
                           seed=episode.seed, duration=episode.duration,
                           impulse=episode.impulse_ns, direction=episode.direction_deg,
                           point=episode.point)
-    return result.metrics
+    metrics = result.metrics
+    after = result.events.get("push", (0.0, 0.0))[1]
+    if metrics.get("fell"):
+        metrics.update(survived=False, judgement=f"fell: {metrics.get('fall_reason')}",
+                       rest_since_s=None)
+    else:
+        metrics.update(judge_log(result.loop, after, episode.rest_hold))
+    return metrics
 
 
-_METRICS = ("fell", "fall_reason", "duration_s", "max_com_deviation_m", "recovery_time_s",
+_METRICS = ("survived", "judgement", "rest_since_s", "fell", "fall_reason", "duration_s", "max_com_deviation_m", "recovery_time_s",
             "min_cop_margin_m", "max_foot_slip_m", "cop_prediction_error_m", "max_torque_step_nm",
             "deadline_misses", "realtime_factor", "mean_qp_solves", "push_body")
 
@@ -191,7 +238,7 @@ def run_episode(params: dict) -> dict:
         metrics = _run_double(episode) if episode.support == "double" else _run_single(episode)
         error = ""
     except HidynError as e:
-        metrics, error = {}, f"{type(e).__name__}: {e}"
+        metrics, error = {"survived": False}, f"{type(e).__name__}: {e}"
     for key in _METRICS:
         value = metrics.get(key)
         row[key] = value.item() if isinstance(value, np.generic) else value
