@@ -17,6 +17,8 @@ from hidyn.studies.envelope import (
     envelope_document,
     exit_distance,
     model_bound,
+    RestCriteria,
+    RestMonitor,
     run_envelope,
 )
 from hidyn.studies.sweep import (
@@ -94,8 +96,10 @@ class ThresholdBackend(Backend):
         for p in params:
             self.ran.append(p)
             e = Episode(**p)
-            yield {"episode_id": e.id, **p, "fell": p["impulse_ns"] > self.threshold(e),
-                   "error": "", "max_com_deviation_m": 0.01, "solve_ms_median": 0.1,
+            fell = bool(self.threshold(e) < p["impulse_ns"]) if not callable(
+                getattr(self, "falls", None)) else self.falls(e)
+            yield {"episode_id": e.id, **p, "fell": fell, "survived": not fell,
+                   "judgement": "synthetic", "error": "", "max_com_deviation_m": 0.01, "solve_ms_median": 0.1,
                    "solve_ms_p99": 0.2, "solve_ms_max": 0.3, "controller_label": p["controller"],
                    "git_commit": "test", "version_hidyn": "0", "version_pin": "0",
                    "version_mujoco": "0"}
@@ -103,7 +107,7 @@ class ThresholdBackend(Backend):
 
 def test_envelope_bisection_finds_threshold_and_resumes(tmp_path):
     cfg = EnvelopeConfig(controllers=("hidyn", "baseline"), n_directions=4,
-                         bisection=Bisection(0.0, 40.0, 6), duration=1.0)
+                         bisection=Bisection(0.0, 40.0, 6), duration=1.0, monotone_check=())
     thresholds = {"hidyn": 17.0, "baseline": 9.0}
     backend = ThresholdBackend(lambda e: thresholds[e.controller] + e.direction_deg / 90.0)
     store = ResultStore(tmp_path / "results.parquet")
@@ -119,7 +123,7 @@ def test_envelope_bisection_finds_threshold_and_resumes(tmp_path):
     assert run_envelope(cfg, store, again, progress=False) == entries
     assert again.ran == []
     finer = EnvelopeConfig(controllers=cfg.controllers, n_directions=4,
-                           bisection=Bisection(0.0, 40.0, 8), duration=1.0)
+                           bisection=Bisection(0.0, 40.0, 8), duration=1.0, monotone_check=())
     run_envelope(finer, store, again, progress=False)
     assert len(again.ran) == 2 * 4 * 2
     doc = envelope_document(entries, cfg)
@@ -133,6 +137,111 @@ def test_envelope_bisection_finds_threshold_and_resumes(tmp_path):
     text = write_report(tmp_path).read_text()
     assert "| direction [deg] | bound [N s] |" in text and "envelope_double.png" in text
     assert (tmp_path / "envelope_double.png").stat().st_size > 0
+
+
+def test_envelope_reports_where_survival_is_not_monotone(tmp_path):
+    cfg = EnvelopeConfig(controllers=("hidyn",), n_directions=2, bisection=Bisection(0.0, 40.0, 4),
+                         duration=1.0, monotone_check=(0.5, 0.8))
+    backend = ThresholdBackend(lambda e: 30.0)
+    # direction 180: a window of falls at 14-16 N s below the survived 20 and 30 N s
+    backend.falls = lambda e: e.impulse_ns > 30.0 or (e.direction_deg == 180.0
+                                                      and 14.0 <= e.impulse_ns <= 16.0)
+    entries = run_envelope(cfg, ResultStore(tmp_path / "r.parquet"), backend, progress=False)
+    by_dir = {e["direction_deg"]: e for e in entries}
+    assert by_dir[0.0]["monotone"] and by_dir[0.0]["not_monotone_at"] == []
+    assert by_dir[0.0]["max_impulse_ns"] == 30.0 and by_dir[0.0]["resolution_ns"] == 2.5
+    assert not by_dir[180.0]["monotone"]
+    assert by_dir[180.0]["not_monotone_at"] == [15.0]  # 0.5 x 30; 0.8 x 30 = 24 survives
+    assert len(backend.ran) == 2 * (4 + 2)
+    with pytest.raises(ConfigurationError, match="monotone_check"):
+        EnvelopeConfig(monotone_check=(1.5,))
+
+
+# ------------------------------------------------------------------ survival
+class _Pose:
+    def __init__(self, tilt_deg: float = 0.0, z: float = 0.0) -> None:
+        a = np.radians(tilt_deg)
+        self.rotation = np.array([[1.0, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+        self.translation = np.array([0.0, 0.0, z])
+
+
+class _FakePlant:
+    """Scripted true state: CoM speed, base angular speed, sole tilt and height."""
+
+    def __init__(self) -> None:
+        self.speed, self.omega, self.sole_tilt, self.sole_z = 0.0, 0.0, 0.0, 0.0
+
+    def true_q(self):
+        return np.r_[0.0, 0.0, 0.8, 0.0, 0.0, 0.0, 1.0]
+
+    def true_v(self):
+        return np.r_[0.0, 0.0, 0.0, self.omega, 0.0, 0.0]
+
+    def com_velocity(self):
+        return np.array([self.speed, 0.0, 0.0])
+
+    def sole_pose(self, frame):
+        return _Pose(self.sole_tilt, self.sole_z)
+
+
+class _FakeLoop:
+    def __init__(self) -> None:
+        self.plant, self.tick, self.dt = _FakePlant(), 0, 0.01
+
+
+def _run(monitor, loop, seconds, **state):
+    reason = ""
+    for _ in range(round(seconds / loop.dt)):
+        for k, v in state.items():
+            setattr(loop.plant, k, v)
+        loop.tick += 1
+        reason = monitor() or reason
+        if reason:
+            break
+    return reason
+
+
+def test_rest_monitor_needs_the_whole_hold_after_the_push():
+    loop = _FakeLoop()
+    monitor = RestMonitor(loop, ["sole"], after=1.0, criteria=RestCriteria(hold=2.0))
+    # at rest before the push ends does not count: the window starts at the push end
+    assert _run(monitor, loop, 1.5) == ""
+    # moving again at 1.5 s resets the window (slow tipping: 0.05 m/s is not rest)
+    assert _run(monitor, loop, 0.5, speed=0.05) == ""
+    assert not monitor.survived and monitor.rest_since is None
+    assert _run(monitor, loop, 1.9, speed=0.0) == ""
+    assert not monitor.survived
+    assert "not at rest for 2 s by 3.90 s (at rest since 2.01 s)" in monitor.verdict()["judgement"]
+    assert _run(monitor, loop, 0.2) == "at rest"
+    assert monitor.survived and monitor.survived_at == pytest.approx(4.01)  # rest from 2.01 s
+    assert monitor.verdict()["survived"] is True
+
+
+def test_rest_monitor_feet_flat_and_falls():
+    loop = _FakeLoop()
+    monitor = RestMonitor(loop, ["sole"], after=0.0, criteria=RestCriteria(hold=0.5))
+    # a sole tipped by 5 degrees is not rest, a spinning pelvis is not rest
+    assert _run(monitor, loop, 1.0, sole_tilt=5.0) == ""
+    assert _run(monitor, loop, 1.0, sole_tilt=0.0, omega=0.2) == ""
+    assert not monitor.survived
+    assert "tipped by 20 degrees" in _run(monitor, loop, 0.1, omega=0.0, sole_tilt=20.0)
+    v = monitor.verdict()
+    assert v["survived"] is False and v["judgement"].startswith("fell: sole sole tipped")
+    lifted = RestMonitor(_FakeLoop(), ["sole"], after=0.0)
+    assert "lifted by 6 cm" in _run(lifted, lifted.loop, 0.1, sole_z=0.06)
+    with pytest.raises(ConfigurationError, match="rest criteria"):
+        RestCriteria(hold=0.0)
+    with pytest.raises(ConfigurationError, match="at least one sole"):
+        RestMonitor(_FakeLoop(), [], after=0.0)
+
+
+def test_envelope_episode_stops_once_at_rest():
+    # no push: back at rest right after the (empty) push window, verdict after 0.3 s of rest
+    row = run_episode(Episode(sweep="envelope", controller="baseline", impulse_ns=0.0,
+                              duration=3.0, rest_hold=0.3).to_dict())
+    assert row["error"] == "" and row["survived"] is True and row["fell"] is False
+    assert row["duration_s"] == pytest.approx(1.4, abs=0.01)
+    assert row["judgement"] == "at rest from 1.10 s for 0.3 s"
 
 
 # ------------------------------------------------------------------ sweeps
@@ -164,6 +273,8 @@ def test_local_pool_is_deterministic_and_resumes(local_rows):
     store, rows = local_rows
     assert [r["episode_id"] for r in rows] == [e.id for e in TINY]
     assert all(r["error"] == "" and r["fell"] is False for r in rows)
+    # standing for 0.15 s is not surviving a push: the rest must hold 2 s after it
+    assert all(r["survived"] is False and "not at rest" in r["judgement"] for r in rows)
     assert rows[0]["git_commit"] and rows[0]["version_pin"] and rows[0]["seed"] == 1
     assert rows[1]["controller_label"].startswith("tsid-like (hidyn weighted 2-level)")
     # the same episode in this process gives the same row

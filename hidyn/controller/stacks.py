@@ -12,6 +12,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from hidyn.controller.balance import BALANCE_LAWS, BalanceDesign, DesignedMomentumTask
 from hidyn.controller.stack import Stack
 from hidyn.errors import StackError
 from hidyn.model.robots import Robot
@@ -64,6 +65,12 @@ class StackGains:
         stepping_contact_damping: [1/s] Baumgarte damping of the contact constraint in the
             Table I stepping stack, used when ``contact_damping`` is 0: a lightly loaded foot
             that starts to slide (Eq. 2 only zeroes its acceleration) is brought back to rest.
+        balance: the momentum feedback of the balance stacks (Tables II, IV): "pd" (the
+            paper's Eq. 17 with the gains above), "dcm" (capture-point feedback) or "lqr"
+            (LQR on the linearised centroidal dynamics of the current support), see
+            :mod:`hidyn.controller.balance`; the vertical rows keep the PD.
+        balance_design: the scales and gains of the "dcm" and "lqr" laws (its ``law`` is
+            replaced by ``balance``).
     """
 
     momentum_P: float = 40.0
@@ -93,6 +100,12 @@ class StackGains:
     tracking_com_P: float = 150.0
     tracking_com_D: float = 25.0
     tracking_com_I: float = 200.0
+    balance: str = "pd"
+    balance_design: BalanceDesign = BalanceDesign()
+
+    def __post_init__(self) -> None:
+        if self.balance not in BALANCE_LAWS:
+            raise StackError(f"unknown balance law {self.balance!r}; use one of {BALANCE_LAWS}")
 
 
 def _physics(stack: Stack, robot: Robot, gains: StackGains, priority: int = 1) -> None:
@@ -129,9 +142,13 @@ def _posture_weight(robot: Robot, gains: StackGains) -> np.ndarray:
     return weight
 
 
-def _momentum(gains: StackGains, mode: str = "kinematic") -> MomentumTask:
+def _momentum(gains: StackGains, mode: str = "kinematic", robot: Robot | None = None) -> MomentumTask:
     D = np.r_[np.full(3, gains.momentum_D_linear), np.full(3, gains.momentum_D_angular)]
-    return MomentumTask(P=gains.momentum_P, D=D, mode=mode, I=gains.momentum_I)  # type: ignore[arg-type]
+    if gains.balance == "pd" or robot is None:
+        return MomentumTask(P=gains.momentum_P, D=D, mode=mode, I=gains.momentum_I)  # type: ignore[arg-type]
+    design = replace(gains.balance_design, law=gains.balance)
+    return DesignedMomentumTask({c.name: (c.length, c.width) for c in robot.contacts}, design,
+                                P=gains.momentum_P, D=D, mode=mode, I=gains.momentum_I)
 
 
 def table2_balance(robot: Robot, gains: StackGains = StackGains()) -> Stack:
@@ -145,7 +162,7 @@ def table2_balance(robot: Robot, gains: StackGains = StackGains()) -> Stack:
     _physics(stack, robot, gains)
     _contact_tasks(stack, robot, gains, 1)
     _joint_limits(stack, robot, gains, 1)
-    stack.add(_momentum(gains, "kinematic"), 2)
+    stack.add(_momentum(gains, "kinematic", robot), 2)
     stack.add(_posture(robot, gains), 2, weight=_posture_weight(robot, gains))
     stack.add(ForceRegularizer(), 2, weight=gains.force_regularizer_weight)
     return stack
@@ -185,7 +202,7 @@ def table4_single_support(robot: Robot, gains: StackGains = StackGains(),
     _physics(stack, robot, gains)
     _contact_tasks(stack, robot, gains, 2, kinematic=False)
     _joint_limits(stack, robot, gains, 2)
-    stack.add(_momentum(gains, "kinematic"), 3)
+    stack.add(_momentum(gains, "kinematic", robot), 3)
     # weighted above the momentum task within the level, so the loaded foot does not roll
     stack.add(ContactConstraint(damping=gains.contact_damping), 3, weight=gains.contact_weight)
     # the paper's joint posture plus the base orientation (see base_orientation_weight): with

@@ -57,7 +57,8 @@ def add_parser(subparsers) -> None:
     sweep.set_defaults(studies_command="sweep")
     kinds = sweep.add_subparsers(dest="sweep_kind", required=True)
     env = kinds.add_parser("envelope", help="largest survived impulse per direction (bisection)")
-    env.add_argument("--controller", action="append", choices=["hidyn", "baseline", "tsid-like"],
+    env.add_argument("--controller", action="append",
+                     choices=["hidyn", "baseline", "tsid-like", "hidyn-dcm", "hidyn-lqr"],
                      help="controller (repeat for several; default: all three)")
     env.add_argument("--support", default="double", choices=["double", "single"])
     env.add_argument("--directions", type=int, help="number of directions (default 8, quick 4)")

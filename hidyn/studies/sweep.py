@@ -35,7 +35,9 @@ import numpy as np
 
 from hidyn.errors import ConfigurationError, HidynError
 
-CONTROLLERS = ("hidyn", "baseline", "tsid-like")
+CONTROLLERS = ("hidyn", "baseline", "tsid-like", "hidyn-dcm", "hidyn-lqr")
+#: hidyn with a designed momentum feedback (StackGains.balance), by controller key
+DESIGNED = {"hidyn-dcm": "dcm", "hidyn-lqr": "lqr"}
 SUPPORTS = ("double", "single")
 #: push of the double-support episodes: start [s] and width [s] (as the "push" scenario)
 PUSH_START, PUSH_WIDTH = 1.0, 0.1
@@ -55,7 +57,9 @@ def controller_label(key: str) -> str:
         from hidyn.studies.tsid_peer import LABEL
 
         return LABEL
-    return {"baseline": "baseline [8] (ID + force optimisation)"}.get(key, key)
+    return {"baseline": "baseline [8] (ID + force optimisation)",
+            "hidyn-dcm": "hidyn, capture-point feedback",
+            "hidyn-lqr": "hidyn, LQR momentum feedback"}.get(key, key)
 
 
 # ------------------------------------------------------------------- episode
@@ -65,7 +69,8 @@ class Episode:
 
     Attributes:
         sweep: name of the sweep the episode belongs to ("envelope", "grid", ...).
-        controller: "hidyn", "baseline" or "tsid-like".
+        controller: "hidyn", "baseline", "tsid-like", or hidyn with a designed momentum
+            feedback, "hidyn-dcm" / "hidyn-lqr" (:data:`DESIGNED`, double support only).
         support: "double" (the "push" scenario, push at 1 s for 0.1 s) or "single" (the
             "single-support" scenario, half-sine push at 5 s).
         direction_deg: [deg], 0 = forward, 90 = left.
@@ -101,6 +106,9 @@ class Episode:
         if self.support == "single" and self.controller == "tsid-like":
             raise ConfigurationError("the tsid-like peer is TSID's double-support biped balance "
                                      "set-up; run it with support='double'")
+        if self.support == "single" and self.controller in DESIGNED:
+            raise ConfigurationError(f"{self.controller!r} runs the double-support push only "
+                                     "(the single-support scenario takes 'hidyn' or 'baseline')")
         if self.support == "single" and self.model_error != 0.0:
             raise ConfigurationError("single-support episodes run the 'single-support' scenario "
                                      "under its real conditions; model_error must be 0")
@@ -139,7 +147,13 @@ def make_loop(episode: Episode):
     from hidyn.experiments.loop import ClosedLoop
 
     kind = "baseline" if episode.controller == "baseline" else "hidyn"
-    loop = ClosedLoop(episode.robot, _conditions(episode), controller=kind, stack="table2-balance")
+    options = None
+    if episode.controller in DESIGNED:
+        from hidyn.controller.stacks import StackGains
+
+        options = {"gains": StackGains(balance=DESIGNED[episode.controller])}
+    loop = ClosedLoop(episode.robot, _conditions(episode), controller=kind, stack="table2-balance",
+                      stack_options=options)
     if episode.controller == "tsid-like":
         from hidyn.studies.tsid_peer import tsid_like_controller
 

@@ -1,0 +1,253 @@
+"""Designed momentum feedback: capture-point (DCM) and LQR laws on the linearised centroidal
+dynamics, with the support's CoP limits and angular momentum as a resource.
+
+The paper's momentum task (Eq. 17) is a hand-tuned PD: ``ḣ_ref = [m P (x_des - x); 0] +
+D (h_des - h)``. Its demand does not know the support: under a large push it asks for more
+horizontal force than the CoPs can give, and the level-2 least-squares compromise with the
+angular-momentum and posture rows decides how much of it is realised. The laws here design the
+horizontal rows from the linearised centroidal dynamics of the current support instead, so that
+the demand is feasible by construction, and use angular momentum when the CoPs saturate.
+
+Model, per horizontal axis (``x`` with the pitch momentum ``l = L_y``, ``y`` with ``l = -L_x``)::
+
+    e' = v,   v' = a,   l' = tau,   p - x = -(z a + tau / m) / g              (centroidal, Eq. 19)
+
+with ``e = x - x_des`` [m], ``v`` the CoM velocity error [m/s], ``a`` the CoM acceleration
+[m/s^2], ``tau`` the rate of the angular momentum [N m], ``z`` the CoM height over the soles
+and ``p`` the (net) CoP. With ``tau = 0`` this is the linear inverted pendulum,
+``a = omega^2 (x - p)``, ``omega = sqrt(g / z)``.
+
+Laws (:class:`BalanceDesign`, ``law``):
+    ``"dcm"``: capture-point feedback (Englsberger et al. 2015): the divergent component
+        ``xi = x + v / omega`` converges at rate ``k``: the CMP is ``r = xi + (k / omega)
+        (xi - xi_des)``, so ``a = omega^2 (x - r) = -k omega e - (omega + k) v``; ``tau =
+        -D_l l``.
+    ``"lqr"``: infinite-horizon LQR on the model above (the design of Herzog et al., Auton.
+        Robots 2016, on the linearised centroidal dynamics) with Bryson weights: the CoP
+        excursion from the support centre is penalised at the support's half-extent along the
+        axis, so the gains are recomputed when the support changes (double / single) and are
+        softer where the support is narrow; ``tau`` and ``l`` are penalised at
+        ``max_angular_rate`` and ``max_angular_momentum`` (the hip strategy is part of the
+        design: the law couples ``tau`` to the CoM error).
+
+Limits (both laws, each tick): the CoP that ``(a, tau)`` implies is kept inside the support
+box (the active soles' corners, less ``cop_margin``): when it would leave it, the CoP is put on
+the edge and ``tau`` takes the rest of the demand (angular momentum as a resource, bounded by
+``max_angular_rate``), and what ``tau`` cannot take is removed from ``a``. The vertical row keeps
+the paper's PD.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hidyn.errors import ConfigurationError
+from hidyn.tasks import MomentumTask
+
+if TYPE_CHECKING:
+    from hidyn.model.state import RobotState
+    from hidyn.tasks.base import Blocks
+    from hidyn.tasks.layout import VariableLayout
+
+__all__ = ["BALANCE_LAWS", "BalanceDesign", "DesignedMomentumTask", "lqr_axis_gains"]
+
+#: the momentum feedback laws by name ("pd" is the paper's Eq. 17, :class:`MomentumTask`)
+BALANCE_LAWS = ("pd", "dcm", "lqr")
+
+
+@dataclass(frozen=True)
+class BalanceDesign:
+    """How the horizontal momentum feedback is designed.
+
+    Attributes:
+        law: "dcm" or "lqr" (see the module doc).
+        dcm_gain: ``k`` [1/s], convergence rate of the capture point (law "dcm").
+        angular_damping: ``D_l`` [1/s] on the angular momentum (law "dcm"; the z row for both).
+        max_com_error: [m] Bryson scale of the CoM error (law "lqr").
+        max_com_velocity: [m/s] Bryson scale of the CoM velocity error (law "lqr").
+        max_angular_momentum: [N m s] Bryson scale of the angular momentum (law "lqr").
+        max_angular_rate: [N m] bound on ``tau`` when the CoP saturates, and its Bryson
+            scale (law "lqr").
+        max_acceleration: [m/s^2] Bryson scale of the CoM acceleration (law "lqr"; a small
+            regulariser: the CoP term carries the real cost).
+        cop_margin: [m] kept from the support box edges.
+        hip_strategy: use angular momentum when the CoP saturates (False: only ``a`` is cut).
+    """
+
+    law: str = "lqr"
+    dcm_gain: float = 9.0
+    angular_damping: float = 8.0
+    max_com_error: float = 0.02
+    max_com_velocity: float = 0.1
+    max_angular_momentum: float = 1.0
+    max_angular_rate: float = 10.0
+    max_acceleration: float = 20.0
+    cop_margin: float = 0.005
+    hip_strategy: bool = True
+
+    def __post_init__(self) -> None:
+        if self.law not in ("dcm", "lqr"):
+            raise ConfigurationError(f"balance law must be 'dcm' or 'lqr', got {self.law!r}")
+        positive = {k: getattr(self, k) for k in (
+            "dcm_gain", "angular_damping", "max_com_error", "max_com_velocity",
+            "max_angular_momentum", "max_angular_rate", "max_acceleration")}
+        bad = {k: v for k, v in positive.items() if not (np.isfinite(v) and v > 0)}
+        if bad:
+            raise ConfigurationError(f"balance design values must be finite and > 0, got {bad}")
+        if not (np.isfinite(self.cop_margin) and self.cop_margin >= 0):
+            raise ConfigurationError(f"cop_margin must be >= 0 [m], got {self.cop_margin}")
+
+
+def lqr_axis_gains(mass: float, com_height: float, half_extent: float, design: BalanceDesign,
+                   gravity: float = 9.81) -> NDArray[np.float64]:
+    """LQR gain ``K`` (2, 3) of one horizontal axis: ``[a, tau] = -K [e, v, l]``.
+
+    Args:
+        mass: [kg]. com_height: ``z`` [m]. half_extent: [m] CoP excursion scale (the
+            support's half-extent along the axis). design: the Bryson scales.
+
+    Raises:
+        ConfigurationError: non-positive mass, height or extent.
+    """
+    from scipy.linalg import solve_continuous_are
+
+    if not (mass > 0 and com_height > 0 and half_extent > 0):
+        raise ConfigurationError(f"LQR design needs mass, CoM height and support extent > 0, "
+                                 f"got {mass}, {com_height}, {half_extent}")
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    B = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    Q = np.diag([design.max_com_error ** -2, design.max_com_velocity ** -2,
+                 design.max_angular_momentum ** -2])
+    R = np.diag([design.max_acceleration ** -2, design.max_angular_rate ** -2])
+    # CoP excursion from the support centre: dp = e - (z / g) a - tau / (m g)
+    C = np.array([[1.0, 0.0, 0.0]])
+    D = np.array([[-com_height / gravity, -1.0 / (mass * gravity)]])
+    W = half_extent ** -2
+    Q = Q + W * C.T @ C
+    R = R + W * D.T @ D
+    N = W * C.T @ D
+    P = solve_continuous_are(A, B, Q, R, s=N)
+    return np.linalg.solve(R, B.T @ P + N.T)
+
+
+class DesignedMomentumTask(MomentumTask):
+    """The momentum task with designed horizontal rows (:class:`BalanceDesign`).
+
+    Same rows, targets and modes as :class:`~hidyn.tasks.MomentumTask` (``com_des``, ``h_des``,
+    ``hdot_des`` are set the same way); only ``ḣ_ref`` differs: the horizontal linear rows and
+    the two horizontal angular rows come from the law, the vertical rows keep the PD (and the
+    integral, which removes the sag of unmodelled mass, acts on all three axes as before).
+
+    Args:
+        sole_sizes: ``{contact: (length, width)}`` [m] of the soles, centred on the contact
+            frames (the support box is built from the active ones).
+        design: the law and its scales.
+        P, D, I, mode, name, weight: as :class:`~hidyn.tasks.MomentumTask` (P and D act on
+            the vertical rows and, for D, on the angular z row).
+    """
+
+    def __init__(self, sole_sizes: Mapping[str, tuple[float, float]],
+                 design: BalanceDesign = BalanceDesign(), **kwargs) -> None:
+        super().__init__(**kwargs)
+        if not sole_sizes:
+            raise ConfigurationError(f"task {self.name!r}: needs the sole sizes of the contacts")
+        self.sole_sizes = {c: (float(s[0]), float(s[1])) for c, s in sole_sizes.items()}
+        self.design = design
+        self._active: tuple[str, ...] = ()
+        self._gain_key: tuple | None = None
+        self._K: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self.gain_updates = 0  # how many times the gains were recomputed
+        self.last_cop: NDArray[np.float64] | None = None  # (2,) net CoP the demand implies
+        self.last_saturated = False
+
+    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
+        self._active = tuple(layout.active_contacts)
+        return super().compute_blocks(state, layout)
+
+    # --------------------------------------------------------------- support
+    def support_box(self, state: RobotState) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                                      float]:
+        """(lower (2,), upper (2,), sole height) of the active soles' corners [m], world axes,
+        less the margin; None-free: raises nothing, an empty support gives the CoM's point."""
+        corners, heights = [], []
+        for c in self._active:
+            size = self.sole_sizes.get(c)
+            if size is None:
+                continue
+            oMf = state.frame_placement(c)
+            hx, hy = 0.5 * size[0], 0.5 * size[1]
+            for sx, sy in ((hx, hy), (hx, -hy), (-hx, hy), (-hx, -hy)):
+                corners.append(oMf.rotation @ np.array([sx, sy, 0.0]) + oMf.translation)
+            heights.append(oMf.translation[2])
+        if not corners:
+            xy = state.com[:2].copy()
+            return xy, xy.copy(), float(state.com[2]) - 0.5
+        pts = np.array(corners)
+        m = self.design.cop_margin
+        lo, hi = pts[:, :2].min(axis=0) + m, pts[:, :2].max(axis=0) - m
+        mid = 0.5 * (lo + hi)
+        return np.minimum(lo, mid), np.maximum(hi, mid), float(np.mean(heights))
+
+    def _gains(self, mass: float, z: float, lo, hi) -> tuple:
+        """Per-axis LQR gains, recomputed only when the support changes (its contacts, or its
+        extent or the CoM height by more than 1 cm), never per tick."""
+        half = np.maximum(0.5 * (hi - lo), 0.01)
+        key = (self._active, round(z, 2), *np.round(half, 2))
+        if key != self._gain_key:
+            self._K = tuple(lqr_axis_gains(mass, z, float(h), self.design) for h in half)
+            self._gain_key = key
+            self.gain_updates += 1
+        return self._K
+
+    # ------------------------------------------------------------ reference
+    def reference(self, state: RobotState) -> NDArray[np.float64]:
+        """``ḣ_ref`` [N, N·m], ``(6,)``: the PD of Eq. 17 with designed horizontal rows."""
+        hdot = super().reference(state)  # PD + integral + feed-forward (z rows kept from it)
+        d, m = self.design, state.mass
+        g = float(np.linalg.norm(state.gravity))
+        lo, hi, sole_z = self.support_box(state)
+        x = state.com
+        z = max(float(x[2]) - sole_z, 0.05)
+        h = state.centroidal_momentum
+        e = x[:2] - self.com_des[:2]  # type: ignore[index]
+        v = (h[:2] - self.h_des[:2]) / m
+        # the angular momentum paired with each axis: x <-> L_y, y <-> -L_x
+        l = np.array([h[4] - self.h_des[4], -(h[3] - self.h_des[3])])
+        if d.law == "lqr":
+            K = self._gains(m, z, lo, hi)
+            u = [-(K[k] @ np.array([e[k], v[k], l[k]])) for k in range(2)]
+            a, tau = np.array([u[0][0], u[1][0]]), np.array([u[0][1], u[1][1]])
+        else:
+            omega = np.sqrt(g / z)
+            a = -d.dcm_gain * omega * e - (omega + d.dcm_gain) * v
+            tau = -d.angular_damping * l
+        # feed-forward and integral of the base task on the horizontal rows
+        a = a + (self.hdot_des[:2] / m) + self.integral.value[:2]
+        a, tau, cop, saturated = self._limit(a, tau, x[:2], z, m, g, lo, hi)
+        self.last_cop, self.last_saturated = cop, saturated
+        hdot[:2] = m * a
+        hdot[4] = tau[0] + self.hdot_des[4]
+        hdot[3] = -tau[1] + self.hdot_des[3]
+        return hdot
+
+    def _limit(self, a, tau, xy, z, m, g, lo, hi):
+        """Keep the implied CoP in [lo, hi]: edge CoP, the rest to tau (bounded), then to a."""
+        cop = xy - (z * a + tau / m) / g
+        clipped = np.clip(cop, lo, hi)
+        saturated = bool(np.any(clipped != cop))
+        if saturated:
+            d = self.design
+            if d.hip_strategy:
+                tau = np.clip(m * (g * (xy - clipped) - z * a), -d.max_angular_rate,
+                              d.max_angular_rate)
+            else:
+                tau = np.where(clipped != cop, 0.0, tau)
+            a = (g * (xy - clipped) - tau / m) / z
+            cop = clipped
+        return a, tau, cop, saturated
+

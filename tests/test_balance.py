@@ -1,0 +1,117 @@
+"""The designed momentum feedback of hidyn.controller.balance: LQR and capture-point laws on the
+linearised centroidal dynamics, the support's CoP limits, gains recomputed on support change."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hidyn.controller.balance import BalanceDesign, DesignedMomentumTask, lqr_axis_gains
+from hidyn.controller.controller import Controller
+from hidyn.controller.stacks import StackGains, build_stack
+from hidyn.errors import ConfigurationError, StackError
+from hidyn.model.robots import load_robot
+from hidyn.tasks import MomentumTask
+
+A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+B = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+
+
+@pytest.fixture(scope="module")
+def sarcos():
+    return load_robot("sarcos-lower-body")
+
+
+def test_lqr_gains_stabilise_and_soften_on_a_narrow_support():
+    design = BalanceDesign()
+    wide = lqr_axis_gains(51.0, 0.53, 0.12, design)
+    narrow = lqr_axis_gains(51.0, 0.53, 0.04, design)
+    for K in (wide, narrow):
+        assert K.shape == (2, 3)
+        assert np.linalg.eigvals(A - B @ K).real.max() < -1.0
+    # CoM stiffness and damping of the acceleration row: positive, lower where the CoP has
+    # less room; the angular row leans on angular momentum more where the CoP has less room
+    assert wide[0, 0] > narrow[0, 0] > 0 and wide[0, 1] > narrow[0, 1] > 0
+    assert -narrow[1, 0] > -wide[1, 0] > 0
+    with pytest.raises(ConfigurationError, match="support extent"):
+        lqr_axis_gains(51.0, 0.53, 0.0, design)
+    with pytest.raises(ConfigurationError, match="balance law"):
+        BalanceDesign(law="mpc")
+    with pytest.raises(ConfigurationError, match="finite and > 0"):
+        BalanceDesign(max_com_error=0.0)
+    with pytest.raises(StackError, match="unknown balance law 'lq'"):
+        StackGains(balance="lq")
+
+
+def test_dcm_law_is_capture_point_feedback():
+    # a = -k omega e - (omega + k) v: the capture point xi = x + v / omega decays at rate k
+    omega, k = 4.3, 9.0
+    e, v = 0.01, 0.1
+    a = -k * omega * e - (omega + k) * v
+    xi, xi_dot = e + v / omega, v + a / omega
+    assert xi_dot == pytest.approx(-k * xi)
+
+
+def _controller(robot, law, contacts=None):
+    stack = build_stack("table4-single-support", robot, StackGains(balance=law))
+    return Controller(robot, stack, active_contacts=contacts)
+
+
+@pytest.mark.parametrize("law", ["dcm", "lqr"])
+def test_designed_task_replaces_the_pd_and_stands(sarcos, law):
+    ctrl = _controller(sarcos, law)
+    task = ctrl.stack.task("momentum")
+    assert isinstance(task, DesignedMomentumTask) and task.design.law == law
+    assert type(build_stack("table2-balance", sarcos).task("momentum")) is MomentumTask
+    out = ctrl.step(np.asarray(sarcos.reference_q), np.zeros(sarcos.model.nv))
+    assert out.mode == "ok" and np.isfinite(out.tau).all()
+    fz = sum(w[2] for w in out.wrenches.values())
+    assert fz == pytest.approx(sarcos.total_mass * 9.81, rel=0.05)
+    assert not task.last_saturated
+
+
+def test_push_demand_keeps_the_cop_in_the_support_and_uses_angular_momentum(sarcos):
+    ctrl = _controller(sarcos, "lqr")
+    task = ctrl.stack.task("momentum")
+    q, v = np.asarray(sarcos.reference_q), np.zeros(sarcos.model.nv)
+    ctrl.step(q, v)
+    lo, hi, _ = task.support_box(ctrl.state)
+    assert task.gain_updates == 1
+    # a backward push: 0.5 m/s of base velocity
+    v_push = v.copy()
+    v_push[0] = -0.5
+    ctrl.state.update(q, v_push)
+    hdot = task.reference(ctrl.state)
+    assert task.last_saturated
+    assert lo[0] - 1e-9 <= task.last_cop[0] <= hi[0] + 1e-9
+    assert task.last_cop[0] == pytest.approx(lo[0])  # the CoP on the heel edge
+    # forward force beyond the LIP's with the CoP on the edge: the hip strategy adds it
+    m, g = ctrl.state.mass, 9.81
+    z = ctrl.state.com[2] - ctrl.state.frame_placement("left_foot").translation[2]
+    lip = m * g * (ctrl.state.com[0] - lo[0]) / z
+    assert hdot[0] > lip and abs(hdot[4]) == pytest.approx(task.design.max_angular_rate)
+    # without it, exactly the LIP force with the CoP on the edge
+    ctrl2 = Controller(sarcos, build_stack("table4-single-support", sarcos, StackGains(
+        balance="lqr", balance_design=BalanceDesign(hip_strategy=False))))
+    ctrl2.step(q, v)
+    ctrl2.state.update(q, v_push)
+    task2 = ctrl2.stack.task("momentum")
+    hdot2 = task2.reference(ctrl2.state)
+    assert hdot2[0] == pytest.approx(lip, rel=1e-6) and hdot2[4] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_gains_are_recomputed_when_the_support_changes(sarcos):
+    ctrl = _controller(sarcos, "lqr")
+    task = ctrl.stack.task("momentum")
+    q, v = np.asarray(sarcos.reference_q), np.zeros(sarcos.model.nv)
+    for _ in range(3):
+        ctrl.step(q, v)
+    assert task.gain_updates == 1
+    double_K = task._K
+    ctrl.set_active_contacts(("left_foot",))
+    ctrl.step(q, v)
+    assert task.gain_updates == 2
+    lo, hi, _ = task.support_box(ctrl.state)
+    assert hi[1] - lo[1] < 0.1  # one sole wide
+    # laterally the single-support gains are softer (the CoP has less room)
+    assert task._K[1][0, 0] < double_K[1][0, 0]
