@@ -82,7 +82,9 @@ def _envelope_section(doc: dict, out: Path) -> list[str]:
         resolution = (b["hi_ns"] - b["lo_ns"]) / 2 ** b["steps"]
         lines.append(f"{support} support: bisection on [{b['lo_ns']}, {b['hi_ns']}] N s in "
                      f"{b['steps']} steps (resolution {resolution:.2f} N s), "
-                     f"{b.get('episode_duration_s')} s per episode.")
+                     f"{b.get('episode_duration_s')} s per episode at most.")
+        if b.get("survival"):
+            lines.append(f"Survived = {b['survival']} (episodes stop once judged).")
     lines.append("")
     for support, bound in sorted(doc.get("bounds", {}).items()):
         lines.append(f"Bound model ({support} support): m = {bound['mass_kg']:.1f} kg, "
@@ -108,7 +110,10 @@ def _envelope_section(doc: dict, out: Path) -> list[str]:
                     cells.append("–")
                     continue
                 bound_ns = e["bound_ns"]
-                cells.append(f"{e['max_impulse_ns']:.1f} ({_fmt(e.get('ratio_to_bound'), 2)})")
+                flag = "" if e.get("monotone", True) else (
+                    f" †falls at {', '.join(f'{j:g}' for j in e.get('not_monotone_at', []))}")
+                cells.append(f"{e['max_impulse_ns']:.1f} ({_fmt(e.get('ratio_to_bound'), 2)})"
+                             + flag)
             lines.append(f"| {d:g} | {_fmt(bound_ns)} | " + " | ".join(cells) + " |")
         means = []
         for c in controllers:
@@ -116,6 +121,10 @@ def _envelope_section(doc: dict, out: Path) -> list[str]:
             r = [x for x in r if x is not None]
             means.append(f"{np.mean(r):.2f}" if r else "–")
         lines.append("| mean ratio | | " + " | ".join(means) + " |")
+        if any(not e.get("monotone", True) for e in entries):
+            lines.append("")
+            lines.append("† survival is not monotone in the impulse there: a smaller impulse "
+                         "(the monotonicity check) fell.")
         lines.append("")
         png = plot_envelope(doc, support, out / f"envelope_{support}.png")
         if png is not None:
