@@ -12,13 +12,13 @@ from hidyn.studies.envelope import (
     Bisection,
     EnvelopeConfig,
     LIPBound,
+    RestCriteria,
+    RestMonitor,
     capture_point_bound,
     convex_hull,
     envelope_document,
     exit_distance,
     model_bound,
-    RestCriteria,
-    RestMonitor,
     run_envelope,
 )
 from hidyn.studies.sweep import (

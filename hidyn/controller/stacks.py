@@ -8,7 +8,7 @@ difference the paper measures (Table I, "not required for simplified problem").
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -101,7 +101,7 @@ class StackGains:
     tracking_com_D: float = 25.0
     tracking_com_I: float = 200.0
     balance: str = "pd"
-    balance_design: BalanceDesign = BalanceDesign()
+    balance_design: BalanceDesign = field(default_factory=BalanceDesign)
 
     def __post_init__(self) -> None:
         if self.balance not in BALANCE_LAWS:

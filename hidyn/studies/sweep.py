@@ -83,7 +83,7 @@ class Episode:
         duration: simulated time [s] (at most: envelope episodes stop once judged).
         robot: robot name.
         rest_hold: [s] the robot must be back at rest this long after the push to survive
-            (:class:`hidyn.studies.envelope.RestCriteria`).
+            (:class:`hidyn.studies.survival.RestCriteria`).
     """
 
     sweep: str = "grid"
@@ -164,11 +164,11 @@ def make_loop(episode: Episode):
 
 
 def _run_double(episode: Episode) -> dict:
-    """The push episode, judged by :class:`~hidyn.studies.envelope.RestMonitor`; envelope
+    """The push episode, judged by :class:`~hidyn.studies.survival.RestMonitor`; envelope
     episodes stop as soon as the verdict is certain."""
     from hidyn.experiments.metrics import compute_metrics, detect_fall
     from hidyn.experiments.scenarios import push_body
-    from hidyn.studies.envelope import RestCriteria, RestMonitor
+    from hidyn.studies.survival import RestCriteria, RestMonitor
 
     loop = make_loop(episode)
     body = push_body(loop, episode.point)
@@ -199,7 +199,7 @@ def _run_double(episode: Episode) -> dict:
 def judge_log(loop, after: float, hold: float, com_speed: float = 0.02) -> dict:
     """Survival judged after the run from the log alone (CoM speed, true): at rest for the
     last ``hold`` seconds, which must all lie after ``after``. Weaker than the tick-by-tick
-    :class:`~hidyn.studies.envelope.RestMonitor` (no pelvis or sole check) and used only where
+    :class:`~hidyn.studies.survival.RestMonitor` (no pelvis or sole check) and used only where
     the run is not built here (the single-support scenario)."""
     t = np.asarray(loop.log.t, dtype=float)
     if t.size == 0:
