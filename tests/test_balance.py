@@ -115,3 +115,23 @@ def test_gains_are_recomputed_when_the_support_changes(sarcos):
     assert hi[1] - lo[1] < 0.1  # one sole wide
     # laterally the single-support gains are softer (the CoP has less room)
     assert task._K[1][0, 0] < double_K[1][0, 0]
+
+
+def test_hip_strategy_stops_at_the_angular_momentum_bound(sarcos):
+    task = _controller(sarcos, "lqr").stack.task("momentum")
+    d = task.design
+    lo, hi = np.array([-0.1, -0.1]), np.array([0.1, 0.1])
+    xy, z, m, g = np.zeros(2), 0.5, 50.0, 9.81
+    a = np.array([-5.0, 0.0])  # needs the CoP 0.25 m ahead: saturated along x
+    for l_x, expect_tau in ((0.0, True), (0.9 * d.max_angular_momentum, True),
+                            (-2.0 * d.max_angular_momentum, True),  # tau brings it back
+                            (d.max_angular_momentum, False)):
+        a_out, tau, cop, saturated = task._limit(a, np.zeros(2), np.array([l_x, 0.0]), xy, z, m,
+                                                 g, lo, hi)
+        assert saturated and cop[0] == pytest.approx(hi[0])
+        if expect_tau:
+            assert tau[0] == pytest.approx(d.max_angular_rate)
+        else:  # the body already turns at the bound: no more of it, the CoM demand is cut
+            assert tau[0] == 0.0 and a_out[0] == pytest.approx(-g * hi[0] / z)
+        assert cop[0] == pytest.approx(xy[0] - (z * a_out[0] + tau[0] / m) / g)
+        assert tau[1] == 0.0 and a_out[1] == pytest.approx(0.0)

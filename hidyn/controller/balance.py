@@ -73,21 +73,25 @@ class BalanceDesign:
         max_angular_momentum: [N m s] Bryson scale of the angular momentum (law "lqr").
         max_angular_rate: [N m] bound on ``tau`` when the CoP saturates, and its Bryson
             scale (law "lqr").
+        max_angular_momentum also bounds the hip strategy: once ``|l|`` reaches it, the
+            saturated CoP gets no more ``tau`` of the same sign (the body would keep rotating).
         max_acceleration: [m/s^2] Bryson scale of the CoM acceleration (law "lqr"; a small
             regulariser: the CoP term carries the real cost).
-        cop_margin: [m] kept from the support box edges.
+        cop_margin: [m] kept from the support box edges by the demand (the CoP constraint of
+            level 1 keeps its own, smaller margin: the realised CoP overshoots the planned one
+            under real conditions, and a sole on its edge tips).
         hip_strategy: use angular momentum when the CoP saturates (False: only ``a`` is cut).
     """
 
     law: str = "lqr"
     dcm_gain: float = 9.0
     angular_damping: float = 8.0
-    max_com_error: float = 0.02
+    max_com_error: float = 0.04
     max_com_velocity: float = 0.1
     max_angular_momentum: float = 1.0
     max_angular_rate: float = 10.0
     max_acceleration: float = 20.0
-    cop_margin: float = 0.005
+    cop_margin: float = 0.01
     hip_strategy: bool = True
 
     def __post_init__(self) -> None:
@@ -228,25 +232,29 @@ class DesignedMomentumTask(MomentumTask):
             tau = -d.angular_damping * l
         # feed-forward and integral of the base task on the horizontal rows
         a = a + (self.hdot_des[:2] / m) + self.integral.value[:2]
-        a, tau, cop, saturated = self._limit(a, tau, x[:2], z, m, g, lo, hi)
+        a, tau, cop, saturated = self._limit(a, tau, l, x[:2], z, m, g, lo, hi)
         self.last_cop, self.last_saturated = cop, saturated
         hdot[:2] = m * a
         hdot[4] = tau[0] + self.hdot_des[4]
         hdot[3] = -tau[1] + self.hdot_des[3]
         return hdot
 
-    def _limit(self, a, tau, xy, z, m, g, lo, hi):
-        """Keep the implied CoP in [lo, hi]: edge CoP, the rest to tau (bounded), then to a."""
+    def _limit(self, a, tau, l, xy, z, m, g, lo, hi):
+        """Keep the implied CoP in [lo, hi]: edge CoP, the rest to tau (bounded in rate and
+        in accumulated angular momentum ``l``), then to a."""
         cop = xy - (z * a + tau / m) / g
         clipped = np.clip(cop, lo, hi)
-        saturated = bool(np.any(clipped != cop))
+        hit = clipped != cop
+        saturated = bool(np.any(hit))
         if saturated:
             d = self.design
             if d.hip_strategy:
-                tau = np.clip(m * (g * (xy - clipped) - z * a), -d.max_angular_rate,
+                hip = np.clip(m * (g * (xy - clipped) - z * a), -d.max_angular_rate,
                               d.max_angular_rate)
+                full = (np.abs(l) >= d.max_angular_momentum) & (hip * l > 0)
+                tau = np.where(hit, np.where(full, 0.0, hip), tau)
             else:
-                tau = np.where(clipped != cop, 0.0, tau)
+                tau = np.where(hit, 0.0, tau)
             a = (g * (xy - clipped) - tau / m) / z
             cop = clipped
         return a, tau, cop, saturated
