@@ -121,7 +121,7 @@ def test_envelope_bisection_finds_threshold_and_resumes(tmp_path):
     # resume: nothing left to run; two more steps run only the new episodes
     again = ThresholdBackend(backend.threshold)
     assert run_envelope(cfg, store, again, progress=False) == entries
-    assert again.ran == []
+    assert again.ran == [] and all(e["monotone"] is None for e in entries)  # unchecked
     finer = EnvelopeConfig(controllers=cfg.controllers, n_directions=4,
                            bisection=Bisection(0.0, 40.0, 8), duration=1.0, monotone_check=())
     run_envelope(finer, store, again, progress=False)
@@ -150,7 +150,7 @@ def test_envelope_reports_where_survival_is_not_monotone(tmp_path):
     by_dir = {e["direction_deg"]: e for e in entries}
     assert by_dir[0.0]["monotone"] and by_dir[0.0]["not_monotone_at"] == []
     assert by_dir[0.0]["max_impulse_ns"] == 30.0 and by_dir[0.0]["resolution_ns"] == 2.5
-    assert not by_dir[180.0]["monotone"]
+    assert by_dir[180.0]["monotone"] is False
     assert by_dir[180.0]["not_monotone_at"] == [15.0]  # 0.5 x 30; 0.8 x 30 = 24 survives
     assert len(backend.ran) == 2 * (4 + 2)
     with pytest.raises(ConfigurationError, match="monotone_check"):
@@ -363,3 +363,18 @@ def test_fig3_times_both_formulations_on_the_same_ticks(tmp_path):
     summary = result.summary()
     assert summary["single_support_s"] == [] and summary["cpu_ratio_full_over_reduced_max"] > 0
     assert plot_fig3(result, tmp_path / "fig3.png").stat().st_size > 0
+
+
+def test_judge_log_needs_the_hold_after_the_push():
+    from types import SimpleNamespace
+
+    from hidyn.studies.sweep import judge_log
+
+    t = np.arange(0.0, 8.0, 0.01)
+    speed = np.where((t > 5.0) & (t < 5.6), 0.3, 0.001)
+    log = SimpleNamespace(t=list(t), com_vel=[np.array([s, 0.0, 0.0]) for s in speed])
+    loop = SimpleNamespace(log=log, dt=0.01)
+    ok = judge_log(loop, after=5.1, hold=2.0)
+    assert ok["survived"] and ok["rest_since_s"] == pytest.approx(5.6)
+    assert not judge_log(loop, after=5.1, hold=2.5)["survived"]  # 2.4 s of rest only
+    assert not judge_log(loop, after=6.5, hold=2.0)["survived"]  # the push ended too late

@@ -98,6 +98,12 @@ def add_parser(subparsers) -> None:
     report.add_argument("dir", help="directory written by 'hidyn sweep'")
 
 
+def _monotone(entry: dict) -> str:
+    if entry["monotone"] is None:
+        return "unchecked"
+    return "yes" if entry["monotone"] else f"no, falls at {entry['not_monotone_at']}"
+
+
 def _envelope(args) -> int:
     from hidyn.studies.envelope import Bisection, EnvelopeConfig, envelope_document, run_envelope
     from hidyn.studies.sweep import ResultStore, make_backend
@@ -130,7 +136,7 @@ def _envelope(args) -> int:
     for e in entries:
         print(f"{e['controller_label']:<36}{e['direction_deg']:>10.0f}{e['max_impulse_ns']:>11.2f}"
               f"{e['bound_ns']:>13.2f}{(e['ratio_to_bound'] or 0):>7.2f}  "
-              f"{'yes' if e['monotone'] else 'no, falls at ' + str(e['not_monotone_at'])}")
+              f"{_monotone(e)}")
     print(f"wrote {path} and {store.path}")
     return 0
 

@@ -337,7 +337,7 @@ def run_envelope(cfg: EnvelopeConfig, store, backend, progress: bool = True) -> 
     Returns:
         One entry per (controller, direction): controller, support, direction_deg,
         max_impulse_ns (largest survived), bracket_ns, bound_ns, ratio_to_bound, tested
-        (impulse, survived, judgement), monotone, not_monotone_at.
+        (impulse, survived, judgement), monotone (None when unchecked), not_monotone_at.
     """
     from hidyn.model.robots import load_robot
     from hidyn.studies.sweep import controller_label, run_episodes
@@ -372,7 +372,7 @@ def run_envelope(cfg: EnvelopeConfig, store, backend, progress: bool = True) -> 
                     "ratio_to_bound": lo / j_bound if j_bound > 0 else None,
                     "tested": [{"impulse_ns": r["impulse_ns"], "survived": survived(r),
                                 "judgement": r.get("judgement")} for r in rows + check_rows],
-                    "monotone": all(survived(r) for r in check_rows),
+                    "monotone": all(survived(r) for r in check_rows) if check_rows else None,
                     "not_monotone_at": [r["impulse_ns"] for r in check_rows if not survived(r)]})
     return out
 

@@ -110,7 +110,7 @@ def _envelope_section(doc: dict, out: Path) -> list[str]:
                     cells.append("–")
                     continue
                 bound_ns = e["bound_ns"]
-                flag = "" if e.get("monotone", True) else (
+                flag = "" if e.get("monotone", True) is not False else (
                     f" †falls at {', '.join(f'{j:g}' for j in e.get('not_monotone_at', []))}")
                 cells.append(f"{e['max_impulse_ns']:.1f} ({_fmt(e.get('ratio_to_bound'), 2)})"
                              + flag)
@@ -121,7 +121,7 @@ def _envelope_section(doc: dict, out: Path) -> list[str]:
             r = [x for x in r if x is not None]
             means.append(f"{np.mean(r):.2f}" if r else "–")
         lines.append("| mean ratio | | " + " | ".join(means) + " |")
-        if any(not e.get("monotone", True) for e in entries):
+        if any(e.get("monotone", True) is False for e in entries):
             lines.append("")
             lines.append("† survival is not monotone in the impulse there: a smaller impulse "
                          "(the monotonicity check) fell.")
@@ -138,22 +138,25 @@ def _results_section(rows: list[dict]) -> list[str]:
     lines.append(f"git commit(s): {', '.join(c[:12] for c in commits)}; "
                  f"hidyn {rows[0].get('version_hidyn')}, pin {rows[0].get('version_pin')}, "
                  f"mujoco {rows[0].get('version_mujoco')}.")
-    lines += ["", ("| sweep | controller | support | episodes | fell | mean max CoM dev. [m] | "
-                   "solve median [ms] | solve p99 [ms] | solve max [ms] |"),
-              "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+    lines += ["", ("| sweep | controller | support | episodes | fell | survived | "
+                   "mean max CoM dev. [m] | solve median [ms] | solve p99 [ms] | solve max [ms] |"),
+              "|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in rows:
         groups[(r["sweep"], r.get("controller_label") or r["controller"], r["support"])].append(r)
     for (sweep, label, support), rs in sorted(groups.items()):
         ok = [r for r in rs if not r.get("error")]
         fell = sum(bool(r["fell"]) for r in ok)
+        # back at rest for the hold after the push (rows from before the judgement: "–")
+        judged = [r for r in ok if r.get("survived") is not None]
+        alive = str(sum(bool(r["survived"]) for r in judged)) if judged else "–"
         dev = [r["max_com_deviation_m"] for r in ok if r.get("max_com_deviation_m") is not None]
 
         def stat(key, fn, ok=ok):
             xs = [r[key] for r in ok if r.get(key) is not None]
             return f"{fn(xs):.3f}" if xs else "–"
 
-        lines.append(f"| {sweep} | {label} | {support} | {len(rs)} | {fell} | "
+        lines.append(f"| {sweep} | {label} | {support} | {len(rs)} | {fell} | {alive} | "
                      f"{np.mean(dev) if dev else float('nan'):.4f} | "
                      f"{stat('solve_ms_median', np.median)} | {stat('solve_ms_p99', np.median)} | "
                      f"{stat('solve_ms_max', np.max)} |")
