@@ -81,6 +81,9 @@ class BalanceDesign:
             level 1 keeps its own, smaller margin: the realised CoP overshoots the planned one
             under real conditions, and a sole on its edge tips).
         hip_strategy: use angular momentum when the CoP saturates (False: only ``a`` is cut).
+        cop_region: where the demand may put the net CoP: "box" (the support box less the
+            margin) or "diamond" (the box with its corners cut, ``|dx| / X + |dy| / Y <= 1``
+            about the box centre: a net CoP in a box corner loads one sole corner alone).
     """
 
     law: str = "lqr"
@@ -93,6 +96,7 @@ class BalanceDesign:
     max_acceleration: float = 20.0
     cop_margin: float = 0.01
     hip_strategy: bool = True
+    cop_region: str = "box"
 
     def __post_init__(self) -> None:
         if self.law not in ("dcm", "lqr"):
@@ -103,6 +107,9 @@ class BalanceDesign:
         bad = {k: v for k, v in positive.items() if not (np.isfinite(v) and v > 0)}
         if bad:
             raise ConfigurationError(f"balance design values must be finite and > 0, got {bad}")
+        if self.cop_region not in ("box", "diamond"):
+            raise ConfigurationError(f"cop_region must be 'box' or 'diamond', got "
+                                     f"{self.cop_region!r}")
         if not (np.isfinite(self.cop_margin) and self.cop_margin >= 0):
             raise ConfigurationError(f"cop_margin must be >= 0 [m], got {self.cop_margin}")
 
@@ -244,7 +251,12 @@ class DesignedMomentumTask(MomentumTask):
         in accumulated angular momentum ``l``), then to a."""
         cop = xy - (z * a + tau / m) / g
         clipped = np.clip(cop, lo, hi)
-        hit = clipped != cop
+        if self.design.cop_region == "diamond":
+            mid, half = 0.5 * (lo + hi), np.maximum(0.5 * (hi - lo), 1e-6)
+            size = float(np.sum(np.abs(clipped - mid) / half))
+            if size > 1.0:
+                clipped = mid + (clipped - mid) / size
+        hit = np.abs(clipped - cop) > 1e-12
         saturated = bool(np.any(hit))
         if saturated:
             d = self.design

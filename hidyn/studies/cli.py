@@ -58,7 +58,8 @@ def add_parser(subparsers) -> None:
     kinds = sweep.add_subparsers(dest="sweep_kind", required=True)
     env = kinds.add_parser("envelope", help="largest survived impulse per direction (bisection)")
     env.add_argument("--controller", action="append",
-                     choices=["hidyn", "baseline", "tsid-like", "hidyn-dcm", "hidyn-lqr"],
+                     choices=["hidyn", "baseline", "tsid-like", "hidyn-dcm", "hidyn-lqr",
+                              "hidyn-lqr-diamond"],
                      help="controller (repeat for several; default: all three)")
     env.add_argument("--support", default="double", choices=["double", "single"])
     env.add_argument("--directions", type=int, help="number of directions (default 8, quick 4)")

@@ -35,9 +35,11 @@ import numpy as np
 
 from hidyn.errors import ConfigurationError, HidynError
 
-CONTROLLERS = ("hidyn", "baseline", "tsid-like", "hidyn-dcm", "hidyn-lqr")
-#: hidyn with a designed momentum feedback (StackGains.balance), by controller key
-DESIGNED = {"hidyn-dcm": "dcm", "hidyn-lqr": "lqr"}
+CONTROLLERS = ("hidyn", "baseline", "tsid-like", "hidyn-dcm", "hidyn-lqr", "hidyn-lqr-diamond")
+#: hidyn with a designed momentum feedback (StackGains.balance and the design's CoP region),
+#: by controller key
+DESIGNED = {"hidyn-dcm": ("dcm", "box"), "hidyn-lqr": ("lqr", "box"),
+            "hidyn-lqr-diamond": ("lqr", "diamond")}
 SUPPORTS = ("double", "single")
 #: push of the double-support episodes: start [s] and width [s] (as the "push" scenario)
 PUSH_START, PUSH_WIDTH = 1.0, 0.1
@@ -59,7 +61,8 @@ def controller_label(key: str) -> str:
         return LABEL
     return {"baseline": "baseline [8] (ID + force optimisation)",
             "hidyn-dcm": "hidyn, capture-point feedback",
-            "hidyn-lqr": "hidyn, LQR momentum feedback"}.get(key, key)
+            "hidyn-lqr": "hidyn, LQR momentum feedback",
+            "hidyn-lqr-diamond": "hidyn, LQR, CoP corners cut"}.get(key, key)
 
 
 # ------------------------------------------------------------------- episode
@@ -70,7 +73,8 @@ class Episode:
     Attributes:
         sweep: name of the sweep the episode belongs to ("envelope", "grid", ...).
         controller: "hidyn", "baseline", "tsid-like", or hidyn with a designed momentum
-            feedback, "hidyn-dcm" / "hidyn-lqr" (:data:`DESIGNED`, double support only).
+            feedback, "hidyn-dcm" / "hidyn-lqr" / "hidyn-lqr-diamond" (:data:`DESIGNED`,
+            double support only).
         support: "double" (the "push" scenario, push at 1 s for 0.1 s) or "single" (the
             "single-support" scenario, half-sine push at 5 s).
         direction_deg: [deg], 0 = forward, 90 = left.
@@ -149,9 +153,12 @@ def make_loop(episode: Episode):
     kind = "baseline" if episode.controller == "baseline" else "hidyn"
     options = None
     if episode.controller in DESIGNED:
+        from hidyn.controller.balance import BalanceDesign
         from hidyn.controller.stacks import StackGains
 
-        options = {"gains": StackGains(balance=DESIGNED[episode.controller])}
+        law, region = DESIGNED[episode.controller]
+        options = {"gains": StackGains(balance=law,
+                                       balance_design=BalanceDesign(cop_region=region))}
     loop = ClosedLoop(episode.robot, _conditions(episode), controller=kind, stack="table2-balance",
                       stack_options=options)
     if episode.controller == "tsid-like":
