@@ -135,3 +135,33 @@ def test_hip_strategy_stops_at_the_angular_momentum_bound(sarcos):
             assert tau[0] == 0.0 and a_out[0] == pytest.approx(-g * hi[0] / z)
         assert cop[0] == pytest.approx(xy[0] - (z * a_out[0] + tau[0] / m) / g)
         assert tau[1] == 0.0 and a_out[1] == pytest.approx(0.0)
+
+
+def test_diamond_region_cuts_the_support_corners(sarcos):
+    ctrl = Controller(sarcos, build_stack("table4-single-support", sarcos, StackGains(
+        balance="lqr", balance_design=BalanceDesign(cop_region="diamond"))))
+    task = ctrl.stack.task("momentum")
+    lo, hi = np.array([-0.1, -0.2]), np.array([0.1, 0.2])
+    xy, z, m, g = np.zeros(2), 0.5, 50.0, 9.81
+    # a diagonal demand: the box would put the CoP in its corner (0.1, 0.2)
+    _, _, cop, saturated = task._limit(np.array([-10.0, -20.0]), np.zeros(2), np.zeros(2),
+                                       xy, z, m, g, lo, hi)
+    assert saturated
+    assert abs(cop[0]) / 0.1 + abs(cop[1]) / 0.2 == pytest.approx(1.0)
+    # along an axis the diamond reaches the box edge
+    _, _, cop_x, _ = task._limit(np.array([-30.0, 0.0]), np.zeros(2), np.zeros(2), xy, z, m, g,
+                                 lo, hi)
+    assert cop_x == pytest.approx([0.1, 0.0])
+    with pytest.raises(ConfigurationError, match="cop_region"):
+        BalanceDesign(cop_region="disc")
+
+
+def test_sweep_keys_of_the_designed_feedback():
+    from hidyn.studies.sweep import Episode, make_loop
+
+    loop = make_loop(Episode(controller="hidyn-lqr-diamond"))
+    task = loop.stack.task("momentum")
+    assert isinstance(task, DesignedMomentumTask)
+    assert (task.design.law, task.design.cop_region) == ("lqr", "diamond")
+    with pytest.raises(ConfigurationError, match="double-support push only"):
+        Episode(controller="hidyn-lqr", support="single")
