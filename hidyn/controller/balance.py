@@ -81,9 +81,11 @@ class BalanceDesign:
             level 1 keeps its own, smaller margin: the realised CoP overshoots the planned one
             under real conditions, and a sole on its edge tips).
         hip_strategy: use angular momentum when the CoP saturates (False: only ``a`` is cut).
-        cop_region: where the demand may put the net CoP: "box" (the support box less the
-            margin) or "diamond" (the box with its corners cut, ``|dx| / X + |dy| / Y <= 1``
-            about the box centre: a net CoP in a box corner loads one sole corner alone).
+        cop_region: where the demand may put the net CoP: "diamond" (default: the support box
+            with its corners cut, ``|dx| / X + |dy| / Y <= 1`` about the box centre) or "box"
+            (the support box less the margin). A net CoP in a box corner loads one sole
+            corner alone, which tipped under diagonal pushes: measured envelope, diagonals,
+            12-16.5 N s with "box" against 16.5-22.5 N s with "diamond" (README).
     """
 
     law: str = "lqr"
@@ -96,7 +98,7 @@ class BalanceDesign:
     max_acceleration: float = 20.0
     cop_margin: float = 0.01
     hip_strategy: bool = True
-    cop_region: str = "box"
+    cop_region: str = "diamond"
 
     def __post_init__(self) -> None:
         if self.law not in ("dcm", "lqr"):
