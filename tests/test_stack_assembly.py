@@ -161,3 +161,20 @@ def test_controller_command_equals_the_one_from_the_reference_rows():
     tau = ctrl.layout.torques(y, ctrl.state)
     np.testing.assert_allclose(out.tau, np.clip(tau, -r.torque_limits, r.torque_limits),
                                atol=1e-6)
+
+
+@pytest.mark.parametrize("balance", ["dcm", "lqr"])
+def test_designed_momentum_feedback_through_the_fast_path(balance):
+    """The designed momentum task (hidyn.controller.balance) writes the same rows through the
+    plan as through its blocks, in double and single support (its support is the layout's)."""
+    from dataclasses import replace
+
+    r = robot("sarcos-lower-body")
+    gains = replace(GAINS, balance=balance)
+    ctrl = Controller(r, build_stack("table2-balance", r, gains))
+    rng = np.random.default_rng(8)
+    both = tuple(c.name for c in r.contacts)
+    for contacts in (both, both[:1]):
+        ctrl.set_active_contacts(contacts)
+        ctrl.state.update(*random_state(r, rng, scale=0.05))
+        assert_assembly_matches(ctrl.stack, ctrl.state, ctrl.layout)

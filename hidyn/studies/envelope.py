@@ -14,6 +14,14 @@ direction ``u``. The polygon is the convex hull of the sole corners of the activ
 The measured envelope is a bisection on the impulse per direction; each bisection step is one
 independent episode (see :mod:`hidyn.studies.sweep`), so rounds of steps run in parallel over
 directions and controllers, and finished episodes are found again in the result store.
+
+Survival (:class:`~hidyn.studies.survival.RestCriteria`, ``RestMonitor``): an episode survives only if, after the
+push has ended, the robot comes back to rest (CoM speed, base angular speed, pelvis tilt, soles
+flat and down, all read from the plant's true state) and stays at rest for ``hold`` seconds
+without interruption. Not having fallen when the episode ends is not enough: a robot still
+tipping slowly when a short episode ends used to count as survived. An episode that never
+reaches such a rest window within its duration is not survived. Episodes stop as soon as the
+verdict is certain (rest held, or fallen), so the duration is only an upper bound.
 """
 
 from __future__ import annotations
@@ -28,6 +36,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from hidyn.errors import ConfigurationError
 from hidyn.model.robots import Robot
+from hidyn.studies.survival import RestCriteria, RestMonitor
+
+__all__ = ["Bisection", "EnvelopeConfig", "LIPBound", "RestCriteria", "RestMonitor",
+           "capture_point_bound", "convex_hull", "directions", "envelope_document",
+           "exit_distance", "model_bound", "run_envelope", "support_polygon", "survived"]
 
 GRAVITY = 9.81  # [m/s^2]
 
@@ -232,10 +245,16 @@ class EnvelopeConfig:
         support: "double" or "single".
         n_directions: directions evenly spaced from 0 (forward).
         bisection: impulse bracket and steps.
-        duration: simulated time of each episode [s] (None: 3 s double, 7 s single).
+        duration: longest simulated time of an episode [s] (None: 6 s double, 9.5 s single);
+            episodes stop once judged, and one not back at rest for ``rest_hold`` seconds
+            by then is not survived.
         point: push point.
         seed: sensor-noise seed.
         robot: robot name.
+        rest_hold: [s] uninterrupted rest after the push that survival needs.
+        monotone_check: after the bisection, impulses ``f * largest survived`` are run for
+            each ``f`` here; a fall there means survival is not monotone in the impulse in
+            that direction and the entry says so (``monotone`` False, ``not_monotone_at``).
     """
 
     controllers: tuple[str, ...] = ("hidyn", "baseline", "tsid-like")
@@ -246,21 +265,30 @@ class EnvelopeConfig:
     point: str = "pelvis"
     seed: int = 0
     robot: str = "sarcos-lower-body"
+    rest_hold: float = 2.0
+    monotone_check: tuple[float, ...] = (0.5, 0.8)
+
+    def __post_init__(self) -> None:
+        if any(not 0.0 < f < 1.0 for f in self.monotone_check):
+            raise ConfigurationError(f"monotone_check fractions must lie in (0, 1), got "
+                                     f"{self.monotone_check}")
 
     @classmethod
     def quick(cls, **overrides) -> EnvelopeConfig:
-        """4 directions, 3 bisection steps, short runs."""
-        base = cls(n_directions=4, bisection=Bisection(0.0, 60.0, 3))
-        base = dataclasses.replace(base, **overrides)
-        if base.duration is None:
-            base = dataclasses.replace(base, duration=2.0 if base.support == "double" else 6.0)
-        return base
+        """4 directions, 3 bisection steps, no monotonicity check."""
+        base = cls(n_directions=4, bisection=Bisection(0.0, 60.0, 3), monotone_check=())
+        return dataclasses.replace(base, **overrides)
 
     @property
     def episode_duration(self) -> float:
         if self.duration is not None:
             return self.duration
-        return 3.0 if self.support == "double" else 7.0
+        return 6.0 if self.support == "double" else 9.5
+
+    @property
+    def resolution(self) -> float:
+        """Width [N s] of the final bisection bracket."""
+        return (self.bisection.hi - self.bisection.lo) / 2 ** self.bisection.steps
 
 
 def _episode(cfg: EnvelopeConfig, controller: str, direction: float, impulse: float):
@@ -268,7 +296,12 @@ def _episode(cfg: EnvelopeConfig, controller: str, direction: float, impulse: fl
 
     return Episode(sweep="envelope", controller=controller, support=cfg.support,
                    direction_deg=direction, impulse_ns=impulse, point=cfg.point, seed=cfg.seed,
-                   duration=cfg.episode_duration, robot=cfg.robot)
+                   duration=cfg.episode_duration, robot=cfg.robot, rest_hold=cfg.rest_hold)
+
+
+def survived(row: dict) -> bool:
+    """The verdict of a result row (rows from before the rest judgement have none: False)."""
+    return bool(row.get("survived")) and not row.get("error")
 
 
 def _chain(cfg: EnvelopeConfig, controller: str, direction: float, done: dict):
@@ -282,11 +315,19 @@ def _chain(cfg: EnvelopeConfig, controller: str, direction: float, done: dict):
         row = done.get(episode.id)
         if row is None:
             return outcomes, episode
-        outcomes.append(not row["fell"] and not row["error"])
+        outcomes.append(survived(row))
+
+
+def _checks(cfg: EnvelopeConfig, controller: str, direction: float, lo: float) -> list:
+    """The monotonicity-check episodes below the largest survived impulse ``lo``."""
+    if lo <= 0:
+        return []
+    return [_episode(cfg, controller, direction, round(f * lo, 6)) for f in cfg.monotone_check]
 
 
 def run_envelope(cfg: EnvelopeConfig, store, backend, progress: bool = True) -> list[dict]:
-    """Bisect the envelope of every controller, rounds of one episode per chain.
+    """Bisect the envelope of every controller, rounds of one episode per chain, then run
+    the monotonicity checks of every chain in one more round.
 
     Args:
         cfg: what to measure.
@@ -295,7 +336,8 @@ def run_envelope(cfg: EnvelopeConfig, store, backend, progress: bool = True) -> 
 
     Returns:
         One entry per (controller, direction): controller, support, direction_deg,
-        max_impulse_ns (largest survived), bracket_ns, bound_ns, ratio_to_bound, tested.
+        max_impulse_ns (largest survived), bracket_ns, bound_ns, ratio_to_bound, tested
+        (impulse, survived, judgement), monotone (None when unchecked), not_monotone_at.
     """
     from hidyn.model.robots import load_robot
     from hidyn.studies.sweep import controller_label, run_episodes
@@ -309,18 +351,29 @@ def run_envelope(cfg: EnvelopeConfig, store, backend, progress: bool = True) -> 
             break
         run_episodes(todo, store, backend, progress=progress,
                      desc=f"envelope batch {rnd + 1} (at most {cfg.bisection.steps})")
+    done = store.by_id()
+    checks = [e for c, d in chains
+              for e in _checks(cfg, c, d, cfg.bisection.trials(_chain(cfg, c, d, done)[0])[1])]
+    if checks:
+        run_episodes(checks, store, backend, progress=progress, desc="envelope monotonicity")
     bound = model_bound(load_robot(cfg.robot), cfg.support)
     done = store.by_id()
     out = []
     for c, d in chains:
         outcomes, _ = _chain(cfg, c, d, done)
         tested, lo, hi = cfg.bisection.trials(outcomes)
+        rows = [done[_episode(cfg, c, d, j).id] for j in tested[:len(outcomes)]]
+        check_rows = [done[e.id] for e in _checks(cfg, c, d, lo) if e.id in done]
         j_bound = bound.impulse(d)
         out.append({"controller": c, "controller_label": controller_label(c),
                     "support": cfg.support, "direction_deg": d, "max_impulse_ns": lo,
-                    "bracket_ns": [lo, hi], "bound_ns": j_bound,
+                    "bracket_ns": [lo, hi], "resolution_ns": cfg.resolution,
+                    "bound_ns": j_bound,
                     "ratio_to_bound": lo / j_bound if j_bound > 0 else None,
-                    "tested": [{"impulse_ns": j, "survived": s} for j, s in zip(tested, outcomes)]})
+                    "tested": [{"impulse_ns": r["impulse_ns"], "survived": survived(r),
+                                "judgement": r.get("judgement")} for r in rows + check_rows],
+                    "monotone": all(survived(r) for r in check_rows) if check_rows else None,
+                    "not_monotone_at": [r["impulse_ns"] for r in check_rows if not survived(r)]})
     return out
 
 
@@ -340,8 +393,13 @@ def envelope_document(entries: list[dict], cfg: EnvelopeConfig,
                            "formula": "J_max = m sqrt(g / z_com) d(direction)"}
     bisections = dict((previous or {}).get("bisection_by_support", {}))
     bisections[cfg.support] = {"lo_ns": cfg.bisection.lo, "hi_ns": cfg.bisection.hi,
-                               "steps": cfg.bisection.steps,
-                               "episode_duration_s": cfg.episode_duration}
+                               "steps": cfg.bisection.steps, "resolution_ns": cfg.resolution,
+                               "episode_duration_s": cfg.episode_duration,
+                               "rest_hold_s": cfg.rest_hold,
+                               "survival": "back at rest (true state: CoM speed, base angular "
+                                           "speed, pelvis tilt, soles flat and down) for "
+                                           f"{cfg.rest_hold:g} s after the push",
+                               "monotone_check": list(cfg.monotone_check)}
     return {"robot": cfg.robot, "point": cfg.point, "seed": cfg.seed,
             "bisection_by_support": bisections,
             "bounds": bounds,
