@@ -161,6 +161,19 @@ class Controller:
             self._solvers[names] = HierarchicalSolver(layout.n, backend=self.backend,
                                                       start_from_previous=True)
         self._active = names
+        self._prepare_plan()
+
+    def _prepare_plan(self) -> None:
+        """Plan the stack's rows for the current contact set now, not in the next tick (at the
+        last state, or the reference posture before the first tick); a task that cannot be
+        planned yet is planned at the tick instead."""
+        state = self.state
+        if not state.is_updated:
+            state.update(np.asarray(self.robot.reference_q, dtype=float), np.zeros(state.nv))
+        try:
+            self.stack.prepare(state, self.layout)
+        except HidynError:
+            pass  # planned (and reported) by the tick that needs it
 
     @property
     def layout(self) -> VariableLayout:

@@ -143,6 +143,22 @@ class Stack:
         return [Level.trusted(lv.A.copy(), lv.a.copy(), lv.B.copy(), lv.b.copy(), lv.name)
                 for lv in (packed.level(k) for k in range(packed.num_levels))]
 
+    def prepare(self, state: RobotState, layout: VariableLayout) -> None:
+        """Make the plan of ``layout`` now (row ranges, constant entries), so that the first
+        :meth:`assemble` for it does not (a controller calls this at construction and when
+        the contact set changes, outside its ticks). Writes no rows."""
+        if not state.is_updated:
+            raise ConfigurationError("Stack.prepare: RobotState.update(q, v) must come first")
+        self._plan_for(state, layout)
+
+    def _plan_for(self, state: RobotState, layout: VariableLayout) -> _Plan:
+        plan = self._plans.get(id(layout))
+        if plan is None or plan.layout is not layout or plan.structure_epoch != Task.structure_epoch:
+            if len(self._plans) >= _MAX_PLANS:  # callers that make a layout per call
+                self._plans.clear()
+            plan = self._plans[id(layout)] = _Plan(self.priorities(), state, layout)
+        return plan
+
     def assemble(self, state: RobotState, layout: VariableLayout,
                  deadline: float | None = None) -> tuple[PackedLevels, int]:
         """Write this tick's rows of every level into the stack's preallocated matrices.
@@ -166,11 +182,7 @@ class Stack:
         """
         if not state.is_updated:
             raise ConfigurationError("Stack.assemble: RobotState.update(q, v) must come first")
-        plan = self._plans.get(id(layout))
-        if plan is None or plan.layout is not layout or plan.structure_epoch != Task.structure_epoch:
-            if len(self._plans) >= _MAX_PLANS:  # callers that make a layout per call
-                self._plans.clear()
-            plan = self._plans[id(layout)] = _Plan(self.priorities(), state, layout)
+        plan = self._plan_for(state, layout)
         try:
             complete = plan.write(state, layout, deadline)
         except RowCountChanged:
