@@ -63,6 +63,26 @@ def _ptr(typingctx, arr):
     return None
 
 
+@nb.njit(cache=True, nogil=True)
+def _form_q(BZ, qflat, z, k, tau, work, ints):
+    """Q (z, z) from the first k reflectors of a factored Fortran (z, p) ``BZ^T`` (LAPACK
+    ``dorgqr``), stored as a C (z, z) matrix in ``qflat``: row j is column j of Q. Returns
+    LAPACK's info."""
+    qT = qflat[:z * z].reshape((z, z))
+    for j in range(z):
+        for i in range(z):
+            qT[j, i] = BZ[j, i] if j < k else 0.0
+    ints[0] = z
+    ints[1] = z
+    ints[2] = k
+    ints[3] = z
+    ints[5] = work.shape[0]
+    ints[4] = 0
+    _dorgqr(_ptr(ints[0:]), _ptr(ints[1:]), _ptr(ints[2:]), _ptr(qT), _ptr(ints[3:]), _ptr(tau),
+            _ptr(work), _ptr(ints[5:]), _ptr(ints[4:]))
+    return ints[4]
+
+
 #: a non-pivoted QR is trusted for the rank (full) only when its smallest pivot is at least this
 #: fraction of the largest: far above rank_tol, so it never decides a rank the pivoted QR
 #: (dgeqp3) would decide otherwise on a well-conditioned matrix; below it, dgeqp3 decides
@@ -97,19 +117,7 @@ def _full_rank_qr(BZ, qflat, Rk, cperm, c, work, ints, tau):
         for j in range(p):
             Rk[i, j] = BZ[j, i] if j >= i else 0.0
         cperm[i] = c[i]
-    qT = qflat[:z * z].reshape((z, z))
-    for j in range(z):
-        for i in range(z):
-            qT[j, i] = BZ[j, i] if j < p else 0.0
-    ints[0] = z
-    ints[1] = z
-    ints[2] = p
-    ints[3] = z
-    ints[5] = work.shape[0]
-    ints[4] = 0
-    _dorgqr(_ptr(ints[0:]), _ptr(ints[1:]), _ptr(ints[2:]), _ptr(qT), _ptr(ints[3:]), _ptr(tau),
-            _ptr(work), _ptr(ints[5:]), _ptr(ints[4:]))
-    if ints[4] != 0:
+    if _form_q(BZ, qflat, z, p, tau, work, ints) != 0:
         return -3
     return p
 
@@ -221,21 +229,7 @@ def _pivoted_qr(BZ, qflat, Rk, cperm, c, rank_tol, work, ints, jpvt, tau):
             Rk[i, j] = BZ[j, i] if j >= i else 0.0
     for j in range(p):
         cperm[j] = c[jpvt[j] - 1]
-    # Q from the reflectors (the first k columns of the factored matrix), stored as a
-    # contiguous Fortran (z, z) matrix in qflat: row j of qT is column j of Q
-    qT = qflat[:z * z].reshape((z, z))
-    for j in range(z):
-        for i in range(z):
-            qT[j, i] = BZ[j, i] if j < k else 0.0
-    ints[0] = z
-    ints[1] = z
-    ints[2] = k
-    ints[3] = z
-    ints[5] = work.shape[0]
-    ints[4] = 0
-    _dorgqr(_ptr(ints[0:]), _ptr(ints[1:]), _ptr(ints[2:]), _ptr(qT), _ptr(ints[3:]), _ptr(tau),
-            _ptr(work), _ptr(ints[5:]), _ptr(ints[4:]))
-    if ints[4] != 0:
+    if _form_q(BZ, qflat, z, k, tau, work, ints) != 0:
         return -1
     return rank
 
