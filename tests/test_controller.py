@@ -399,3 +399,19 @@ def test_time_budget_bounds_row_assembly(monkeypatch):
     assert [lv.status for lv in out.solution.levels] == [LevelStatus.DEADLINE] * 5
     assert out.mode == "hold" and "deadline" in out.message
     np.testing.assert_array_equal(out.tau, good.tau)
+
+
+def test_damping_fallback_stays_within_the_torque_limits_and_the_tick_time_is_returned():
+    r = robot("sarcos-lower-body")
+    controller = Controller(r, build_stack("table2-balance", r))
+    q = np.array(r.reference_q)
+    v = np.r_[np.zeros(6), np.full(r.na, 1e4)]  # absurd joint speeds ...
+    q[3:7] = [0.0, 0.0, 0.0, 2.0]  # ... and an invalid quaternion: no valid tick yet -> damping
+    out = controller.step(q, v, t=1.25)
+    assert out.mode == "damping"
+    limits = np.asarray(r.torque_limits)
+    assert (np.abs(out.tau) <= limits + 1e-12).all()
+    np.testing.assert_allclose(np.abs(out.tau), limits)  # saturated at every joint
+    assert out.t == 1.25
+    good = controller.step(np.array(r.reference_q), np.zeros(r.model.nv), t=1.251)
+    assert good.mode == "ok" and good.t == 1.251

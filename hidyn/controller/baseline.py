@@ -232,10 +232,11 @@ class BaselineController(Controller):
         Args:
             q: (nq,) configuration, Pinocchio conventions.
             v: (nv,) velocity (base in the base frame, joints).
-            t: time [s] (for time-varying references set by the caller).
+            t: the tick's time [s]; returned as ``ControlOutput.t``.
         """
         t0 = time.perf_counter()
         self.ticks += 1
+        self.last_time = float(t)
         problem = self._check_input(q, v)
         if problem:
             return self._fallback(problem, v, t0)
@@ -285,6 +286,7 @@ class BaselineController(Controller):
             wrenches=wrenches,
             cop={c: self.cop_in_sole(c, w) for c, w in wrenches.items()},
             timings={"model": t1 - t0, "tasks": t2 - t1, "solve": t3 - t2, "total": t4 - t0},
+            t=self.last_time,
         )
 
     # ---------------------------------------------------------------- stage 1

@@ -63,6 +63,7 @@ class ControlOutput:
         cop: {contact: (2,)} planned centre of pressure in the sole frame [m].
         solution: the cascade's per-level result.
         timings: seconds spent in "model", "tasks", "solve", "total".
+        t: the time given to :meth:`Controller.step` [s].
     """
 
     tau: np.ndarray
@@ -73,6 +74,7 @@ class ControlOutput:
     cop: dict[str, np.ndarray] = field(default_factory=dict)
     solution: HierarchySolution | None = None
     timings: dict[str, float] = field(default_factory=dict)
+    t: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -134,6 +136,7 @@ class Controller:
         #: compiled kernels of the row assembly and the cascade
         self.setup_time_s = time.perf_counter() - start
         self._last_tau = np.zeros(self.na)
+        self.last_time = 0.0
         self._has_valid = False
         self._bad_ticks = 0
         self.ticks = 0
@@ -188,10 +191,12 @@ class Controller:
             q: (nq,) configuration, Pinocchio conventions (base position, quaternion x,y,z,w,
                 joints).
             v: (nv,) velocity (base linear and angular in the base frame, joints).
-            t: time [s] (for time-varying references set by the caller).
+            t: the tick's time [s]; returned as ``ControlOutput.t`` for the caller's records
+                (the tasks take their references from the caller, set before the tick).
         """
         t0 = time.perf_counter()
         self.ticks += 1
+        self.last_time = float(t)
         problem = self._check_input(q, v)
         if problem:
             return self._fallback(problem, v, t0)
@@ -249,6 +254,7 @@ class Controller:
             wrenches=wrenches, cop={c: self.cop_in_sole(c, w) for c, w in wrenches.items()},
             solution=sol,
             timings={"model": t1 - t0, "tasks": t2 - t1, "solve": t3 - t2, "total": t4 - t0},
+            t=self.last_time,
         )
 
     def cop_in_sole(self, contact: str, wrench: np.ndarray) -> np.ndarray:
@@ -309,6 +315,7 @@ class Controller:
         else:
             vj = np.asarray(v, dtype=float).reshape(-1)[6:] if np.size(v) == self.robot.model.nv else np.zeros(self.na)
             vj = np.where(np.isfinite(vj), vj, 0.0)
-            tau, mode = -self.safety.damping * vj, "damping"
+            # joint damping, within the torque limits like every other command
+            tau, mode = np.clip(-self.safety.damping * vj, -self._limits, self._limits), "damping"
         return ControlOutput(tau=tau, mode=mode, message=message, solution=sol,
-                             timings={"total": time.perf_counter() - t0})
+                             timings={"total": time.perf_counter() - t0}, t=self.last_time)

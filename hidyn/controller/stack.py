@@ -1,8 +1,10 @@
 """A stack of tasks by strict priority, turned into :class:`hidyn.hqp.Level` s each tick.
 
-Priority and weight are set where a task is added (as in TSID's ``addMotionTask(task, weight,
-level)``), not inside the task; tasks are named so they can be looked up, retargeted,
-reweighted or removed while running.
+Priority and weight are given where a task is added (as in TSID's ``addMotionTask(task, weight,
+level)``): the stack keeps the priority, and ``Stack.add(weight=)`` sets the task's own
+``weight`` (so a task reweighted later, ``stack.task(name).weight = w``, takes effect at the
+next tick). Tasks are named so they can be looked up, retargeted, reweighted or removed while
+running.
 """
 
 from __future__ import annotations
