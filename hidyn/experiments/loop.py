@@ -285,9 +285,13 @@ class ControlSide:
     def support_center(self) -> np.ndarray:
         """Centre of the active contact frames in the controller's (estimated) kinematics [m]."""
         state = self.controller.state
-        points = [state.frame_placement(state.contact_frame(c)).translation
-                  for c in self.controller.active_contacts]
-        return np.mean(points, axis=0) if points else state.com.copy()
+        contacts = self.controller.active_contacts
+        if not contacts:
+            return state.com.copy()
+        total = np.zeros(3)
+        for c in contacts:  # a plain sum: np.mean of a few small arrays costs ~10 us a call
+            total += state.frame_placement(state.contact_frame(c)).translation
+        return total / len(contacts)
 
     def support_velocity(self) -> np.ndarray:
         """Linear velocity of the support centre in the controller's estimate [m/s].
@@ -298,8 +302,11 @@ class ControlSide:
         angular momentum about the CoM).
         """
         state = self.controller.state
-        vels = [state.frame_velocity(state.contact_frame(c))[:3] for c in self.controller.active_contacts]
-        return np.mean(vels, axis=0) if vels else np.zeros(3)
+        contacts = self.controller.active_contacts
+        total = np.zeros(3)
+        for c in contacts:
+            total += state.frame_velocity(state.contact_frame(c))[:3]
+        return total / len(contacts) if contacts else total
 
     def balance_task(self):
         """The task that carries the CoM target (momentum or CoM task), or None."""
@@ -522,7 +529,13 @@ class ClosedLoop(ControlSide):
         # the feet is off by a constant; the desired *motion* is what is scored.
         soles = [plant.sole_pose(self.robot.contact(c).frame).translation
                  for c in self.controller.active_contacts]
-        target = (np.mean(soles, axis=0) + self.com_offset) if soles else com_des.copy()
+        if soles:
+            centre = np.zeros(3)
+            for p in soles:
+                centre += p
+            target = centre / len(soles) + self.com_offset
+        else:
+            target = com_des.copy()
         if self._target_bias is None:
             self._target_bias = plant.com() - target
         log.array("com_des")[k] = target + self._target_bias
