@@ -136,38 +136,43 @@ def advance_integral(value, gain, error, dt, limit):
 
 
 @nb.njit(cache=True, nogil=True)
+def _com_error_and_integral(com_des, com, I, integral, limit, dt):
+    """``e = x_des - x_G`` (3,); the clamped integral advanced by one tick when any ``I`` is
+    non-zero (:func:`advance_integral`)."""
+    e = np.empty(3)
+    for i in range(3):
+        e[i] = com_des[i] - com[i]
+    if I[0] != 0.0 or I[1] != 0.0 or I[2] != 0.0:
+        advance_integral(integral, I, e, dt, limit)
+    return e
+
+
+@nb.njit(cache=True, nogil=True)
+def integral_term(I, integral, i):
+    """Component i of the integral action (0 when every gain is zero: the paper's PD)."""
+    return integral[i] if (I[0] != 0.0 or I[1] != 0.0 or I[2] != 0.0) else 0.0
+
+
+@nb.njit(cache=True, nogil=True)
 def momentum_rate_reference(D, h_des, h, hdot_des, com_des, com, mass, P, I, integral, limit, dt,
                             out):
     """Eq. 17: ``ḣ_ref = [m (P ⊙ e + I ∫e); 0] + D ⊙ (h_des - h) + ḣ_des``, ``e = x_des - x_G``
     (the integral advanced by one tick)."""
     for i in range(6):
         out[i] = D[i] * (h_des[i] - h[i]) + hdot_des[i]
-    use_integral = False
+    e = _com_error_and_integral(com_des, com, I, integral, limit, dt)
     for i in range(3):
-        if I[i] != 0.0:
-            use_integral = True
-    for i in range(3):
-        e = com_des[i] - com[i]
-        if use_integral:
-            integral[i] = min(max(integral[i] + I[i] * e * dt, -limit), limit)
-        out[i] += mass * (P[i] * e + (integral[i] if use_integral else 0.0))
+        out[i] += mass * (P[i] * e[i] + integral_term(I, integral, i))
 
 
 @nb.njit(cache=True, nogil=True)
 def com_acceleration_reference(acom_des, D, vcom_des, vcom, P, com_des, com, I, integral, limit,
                                dt, out):
     """``ẍ_ref = ẍ_des + D ⊙ (ẋ_des - ẋ_G) + P ⊙ e + I ∫e`` (integral advanced by one tick)."""
-    use_integral = False
+    e = _com_error_and_integral(com_des, com, I, integral, limit, dt)
     for i in range(3):
-        if I[i] != 0.0:
-            use_integral = True
-    for i in range(3):
-        e = com_des[i] - com[i]
-        if use_integral:
-            integral[i] = min(max(integral[i] + I[i] * e * dt, -limit), limit)
-        out[i] = acom_des[i] + D[i] * (vcom_des[i] - vcom[i]) + P[i] * e
-        if use_integral:
-            out[i] += integral[i]
+        out[i] = acom_des[i] + D[i] * (vcom_des[i] - vcom[i]) + P[i] * e[i]
+        out[i] += integral_term(I, integral, i)
 
 
 _WARM_S: float | None = None
