@@ -37,7 +37,7 @@ import pinocchio as pin
 
 from hidyn.errors import ConfigurationError
 from hidyn.experiments.loop import ControlSide, TickLog
-from hidyn.sim.robot_io import RobotInterface, Sample
+from hidyn.sim.robot_io import RobotInterface, Sample, wait_until
 from hidyn.sim.shm import DRIVER_COUNTERS
 
 
@@ -260,14 +260,7 @@ class WallClockRunner:
                 if k >= n_ticks:
                     break
                 target = t0 + k * period
-            while True:
-                now = time.perf_counter_ns()
-                if now >= target:
-                    break
-                if target - now > spin:
-                    time.sleep((target - now - spin) / 1e9)
-                else:
-                    os.sched_yield()  # spin, but let a starved peer run on a loaded machine
+            now = wait_until(target, spin)
             starts[k] = now
             counters["ticks"] += 1
             sample = self.io.read()

@@ -90,28 +90,36 @@ _FAST_QR_PIVOT_RATIO = 1e-6
 
 
 @nb.njit(cache=True, nogil=True)
+def _clear_qr(F, m, n, tau, work, ints):
+    """Non-pivoted QR (``dgeqrf``) in place of the Fortran (m, n) matrix stored in the C array
+    F (lda m, n <= m); True when it succeeded and its pivots are clearly non-zero (smallest at
+    least ``_FAST_QR_PIVOT_RATIO`` of the largest), i.e. the columns are independent."""
+    ints[0] = m
+    ints[1] = n
+    ints[2] = m
+    ints[3] = work.shape[0]
+    ints[4] = 0
+    _dgeqrf(_ptr(ints[0:]), _ptr(ints[1:]), _ptr(F), _ptr(ints[2:]), _ptr(tau), _ptr(work),
+            _ptr(ints[3:]), _ptr(ints[4:]))
+    if ints[4] != 0:
+        return False
+    big = 0.0
+    small = np.inf
+    for i in range(n):
+        d = abs(F[i, i])  # R[i, i] = F(i, i), stored at [i, i] of the C array either way
+        big = max(big, d)
+        small = min(small, d)
+    return small > _FAST_QR_PIVOT_RATIO * max(big, 1.0)
+
+
+@nb.njit(cache=True, nogil=True)
 def _full_rank_qr(BZ, qflat, Rk, cperm, c, work, ints, tau):
     """Non-pivoted QR (``dgeqrf``, about 3x cheaper than ``dgeqp3`` here) of ``(BZ)^T`` for a
     (p, z) BZ with p <= z, accepted when the rows are clearly independent: then the outputs
     are those of :func:`_pivoted_qr` with the identity permutation and rank p. Returns p, or
     -3 (rank not clear: use the pivoted QR on a fresh copy; BZ is overwritten)."""
     p, z = BZ.shape
-    ints[0] = z
-    ints[1] = p
-    ints[2] = z
-    ints[3] = work.shape[0]
-    ints[4] = 0
-    _dgeqrf(_ptr(ints[0:]), _ptr(ints[1:]), _ptr(BZ), _ptr(ints[2:]), _ptr(tau), _ptr(work),
-            _ptr(ints[3:]), _ptr(ints[4:]))
-    if ints[4] != 0:
-        return -3
-    big = 0.0
-    small = np.inf
-    for i in range(p):
-        d = abs(BZ[i, i])
-        big = max(big, d)
-        small = min(small, d)
-    if not small > _FAST_QR_PIVOT_RATIO * max(big, 1.0):
+    if not _clear_qr(BZ, z, p, tau, work, ints):
         return -3
     for i in range(p):
         for j in range(p):
@@ -132,22 +140,7 @@ def _tall_full_rank_step(BZ, c, work, ints, tau, du):
     for i in range(p):
         for j in range(z):
             T[j, i] = BZ[i, j]
-    ints[0] = p
-    ints[1] = z
-    ints[2] = p
-    ints[3] = work.shape[0]
-    ints[4] = 0
-    _dgeqrf(_ptr(ints[0:]), _ptr(ints[1:]), _ptr(T), _ptr(ints[2:]), _ptr(tau), _ptr(work),
-            _ptr(ints[3:]), _ptr(ints[4:]))
-    if ints[4] != 0:
-        return False
-    big = 0.0
-    small = np.inf
-    for i in range(z):
-        d = abs(T[i, i])
-        big = max(big, d)
-        small = min(small, d)
-    if not small > _FAST_QR_PIVOT_RATIO * max(big, 1.0):
+    if not _clear_qr(T, p, z, tau, work, ints):
         return False
     x = np.empty(p)
     for i in range(p):

@@ -14,6 +14,7 @@ implements the same two methods (see the README, "Running against a robot driver
 
 from __future__ import annotations
 
+import os
 import time
 from typing import NamedTuple, Protocol, runtime_checkable
 
@@ -79,5 +80,18 @@ class InProcessRobot:
     def write(self, tau: np.ndarray, seq: int = -1) -> None:
         self.applied = self.plant.step(tau)
 
+def wait_until(target_ns: int, spin_ns: int) -> int:
+    """Wait for ``time.perf_counter_ns()`` to reach ``target_ns``: sleep most of the wait, then
+    spin the last ``spin_ns`` yielding the CPU (a starved peer on a loaded machine still runs).
+    Returns the time reached [ns]."""
+    while True:
+        now = time.perf_counter_ns()
+        if now >= target_ns:
+            return now
+        if target_ns - now > spin_ns:
+            time.sleep((target_ns - now - spin_ns) / 1e9)
+        else:
+            os.sched_yield()
 
-__all__ = ["InProcessRobot", "RobotInterface", "Sample"]
+
+__all__ = ["InProcessRobot", "RobotInterface", "Sample", "wait_until"]

@@ -13,7 +13,6 @@ counted and published. ``hidyn sim-server`` runs one.
 
 from __future__ import annotations
 
-import os
 import signal
 import time
 from collections.abc import Callable, Sequence
@@ -25,6 +24,7 @@ import pinocchio as pin
 from hidyn.errors import ConfigurationError, SimulationError
 from hidyn.sim.conditions import Conditions
 from hidyn.sim.plant import Plant
+from hidyn.sim.robot_io import wait_until
 from hidyn.sim.sensors import Sensors
 from hidyn.sim.shm import (
     DRIVER_COUNTERS,
@@ -256,14 +256,7 @@ class SimServer:
                     self.counters["overruns"] += 1
                     k = (now - t0) // period
                     target = t0 + k * period
-                while True:  # sleep most of the wait, spin the rest; poll commands meanwhile
-                    now = time.perf_counter_ns()
-                    if now >= target:
-                        break
-                    if target - now > spin:
-                        time.sleep((target - now - spin) / 1e9)
-                    else:
-                        os.sched_yield()  # spin, but let a starved peer run on a loaded machine
+                now = wait_until(target, spin)
                 self.step(now)
                 if self.on_tick is not None:
                     self.on_tick(self)
