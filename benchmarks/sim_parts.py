@@ -18,7 +18,8 @@ import time
 import mujoco
 import numpy as np
 
-from hidyn.experiments.scenarios import SCENARIOS, ScenarioOptions, make_loop
+from hidyn.experiments.registry import SCENARIOS
+from hidyn.experiments.scenarios import ScenarioOptions, make_loop
 
 
 def _snapshot(obj) -> dict:

@@ -1,7 +1,7 @@
 """Short versions of the paper's experiments under real conditions: the physical outcome.
 
-Each test runs a scenario of :mod:`hidyn.experiments.scenarios` (and
-:mod:`hidyn.experiments.scenarios_more`; both listed in :mod:`hidyn.experiments.registry`) for
+Each test runs a scenario of :mod:`hidyn.experiments.scenarios` (one module per family,
+listed in :mod:`hidyn.experiments.registry`) for
 a few simulated seconds and asserts what the paper reports: the robot stands, the CoPs
 measured by the foot F/T sensors stay inside the soles, the feet do not slip, MuJoCo does not
 warn; plus the scenario's own number (tracking RMSE, torque jump at a contact switch, the

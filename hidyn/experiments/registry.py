@@ -1,7 +1,7 @@
 """The table of every scenario that ``hidyn run`` knows, filled from the listed families.
 
 A family is a module whose scenario functions are declared with
-:func:`hidyn.experiments.scenarios.scenario`; :data:`FAMILIES` lists them, in the order of
+:func:`hidyn.experiments.scenarios.base.scenario`; :data:`FAMILIES` lists them, in the order of
 ``hidyn run --list``. Adding a family means adding its module here: nothing registers by being
 imported at the bottom of another module.
 """
@@ -11,16 +11,24 @@ from __future__ import annotations
 import dataclasses
 
 from hidyn.errors import ConfigurationError
-from hidyn.experiments import scenarios, scenarios_more
-from hidyn.experiments.scenarios import Scenario, ScenarioOptions, ScenarioResult
+from hidyn.experiments.scenarios import (
+    base,
+    block,
+    moving_ground,
+    push,
+    single_support,
+    stepping,
+    tracking,
+)
+from hidyn.experiments.scenarios.base import Scenario, ScenarioOptions, ScenarioResult
 
-#: the scenario families: the paper's push and tracking experiments, then block, platform,
-#: board, single support and stepping
-FAMILIES = (scenarios, scenarios_more)
+#: the scenario families, in the order of ``hidyn run --list``: the paper's pushes and CoM
+#: tracking, then the block, the platform and the board, single support and stepping
+FAMILIES = (push, tracking, block, moving_ground, single_support, stepping)
 
 
 def _family_scenarios(family) -> list[Scenario]:
-    return [s for s in scenarios.SCENARIOS.values() if s.run.__module__ == family.__name__]
+    return [s for s in base.SCENARIOS.values() if s.run.__module__ == family.__name__]
 
 
 #: every scenario by name, family by family

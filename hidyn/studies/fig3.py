@@ -7,7 +7,7 @@ very same problem: the same estimated (q, v), the same contact set and a copy of
 stack with the same targets. Its command is not applied, so both series are timed on one state
 sequence. The plot follows Fig. 3: single-support intervals shaded, the maxima as dotted lines.
 
-The stepping script itself is the one of :func:`hidyn.experiments.scenarios_more.stepping`,
+The stepping script itself is the one of :func:`hidyn.experiments.scenarios.stepping.stepping`,
 driven here step by step (the scenario runs its loop to the end, with no place for a second
 controller), through the same public pieces: the force regulariser's ``unload``,
 ``set_active_contacts`` and a swing-foot :class:`~hidyn.tasks.FrameTask`.
@@ -25,7 +25,7 @@ import numpy as np
 from hidyn.controller import Controller
 from hidyn.experiments.loop import ClosedLoop
 from hidyn.experiments.metrics import detect_fall
-from hidyn.experiments.scenarios_more import stepping_script
+from hidyn.experiments.scenarios.stepping import stepping_script
 from hidyn.hqp import HierarchicalSolver
 from hidyn.sim import Conditions
 

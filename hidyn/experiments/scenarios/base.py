@@ -1,8 +1,6 @@
-"""The paper's experiments (Sect. IV) as scenario functions.
-
-Each scenario builds a :class:`~hidyn.experiments.loop.ClosedLoop`, scripts the disturbance or
-reference, runs it with fall detection and returns a :class:`ScenarioResult` whose ``metrics``
-are what ``hidyn run`` writes to metrics.json.
+"""What every scenario shares: the options of ``hidyn run``, the result, the
+``@scenario`` declaration, and building, preparing and running a scenario's closed loop
+(faults, recordings, viewer, video, push points).
 """
 
 from __future__ import annotations
@@ -15,7 +13,7 @@ import numpy as np
 
 from hidyn.errors import ConfigurationError, HidynError
 from hidyn.experiments.loop import ClosedLoop
-from hidyn.experiments.metrics import compute_metrics, detect_fall
+from hidyn.experiments.metrics import detect_fall
 from hidyn.experiments.video import VideoRecorder
 from hidyn.experiments.wiring import apply_faults
 from hidyn.sim import Conditions
@@ -268,78 +266,3 @@ def run_phases(loop: ClosedLoop, duration: float) -> tuple[bool, str]:
     return bool(reason), reason
 
 
-# ---------------------------------------------------------------------- scenarios
-@scenario("push", "double support, impulsive push at a point and direction (Sect. IV-B, Fig. 4)",
-          4.0, "table2-balance")
-def push(opts: ScenarioOptions) -> ScenarioResult:
-    """Stand 1 s, push impulsively for 0.1 s, recover (Sect. IV-B, Fig. 4)."""
-    loop = make_loop(opts, SCENARIOS["push"].stack)
-    impulse = 8.0 if opts.impulse is None else opts.impulse
-    direction = np.radians(0.0 if opts.direction is None else opts.direction)
-    body = push_body(loop, opts.point or "pelvis")
-    t_push, width = 1.0, 0.1
-    force = impulse / width * np.array([np.cos(direction), np.sin(direction), 0.0])
-    loop.plant.apply_push(body, force, start=t_push, duration=width)
-    duration = opts.duration or SCENARIOS["push"].default_duration
-    fell, reason = run_phases(loop, duration)
-    metrics = compute_metrics(loop, fell, reason, disturbance_end=t_push + width)
-    metrics.update(impulse_ns=impulse, direction_deg=float(np.degrees(direction)), push_body=body)
-    return ScenarioResult("push", opts, metrics, loop, {"push": (t_push, t_push + width)})
-
-
-@scenario("constant-push", "double support, a constant force for 2 s (Sect. IV-B)", 5.0,
-          "table2-balance")
-def constant_push(opts: ScenarioOptions) -> ScenarioResult:
-    """A steady push that the robot must lean into compliantly, then release."""
-    loop = make_loop(opts, SCENARIOS["constant-push"].stack)
-    magnitude = 40.0 if opts.impulse is None else opts.impulse / 2.0  # impulse over the 2 s
-    direction = np.radians(0.0 if opts.direction is None else opts.direction)
-    body = push_body(loop, opts.point or "pelvis")
-    force = magnitude * np.array([np.cos(direction), np.sin(direction), 0.0])
-    loop.plant.apply_push(body, force, start=1.0, duration=2.0)
-    fell, reason = run_phases(loop, opts.duration or SCENARIOS["constant-push"].default_duration)
-    metrics = compute_metrics(loop, fell, reason, disturbance_end=3.0)
-    metrics.update(force_n=magnitude, direction_deg=float(np.degrees(direction)), push_body=body)
-    return ScenarioResult("constant-push", opts, metrics, loop, {"push": (1.0, 3.0)})
-
-
-TRACKING_VARIANTS = {
-    # name: (frequency [Hz], amplitude forward [m], amplitude vertical [m], paper RMSE [m])
-    "0.3hz": (0.3, 0.02, 0.03, 0.0058),
-    "0.25hz": (0.25, 0.0, 0.06, 0.0094),
-}
-
-
-@scenario("track", "CoM tracking of a sine (Sect. IV-C, Table III, Fig. 6); --variant 0.3hz|0.25hz",
-          8.0, "table3-tracking")
-def track(opts: ScenarioOptions) -> ScenarioResult:
-    """Track x = A_x sin(wt), z = A_z sin(wt) around the standing CoM (Fig. 6)."""
-    variant = opts.variant or "0.3hz"
-    try:
-        freq, ax, az, paper_rmse = TRACKING_VARIANTS[variant]
-    except KeyError:
-        raise ConfigurationError(f"unknown tracking variant {variant!r}; use {list(TRACKING_VARIANTS)}") from None
-    loop = make_loop(opts, SCENARIOS["track"].stack)
-    base = loop.com_offset.copy()
-    w = 2 * np.pi * freq
-    t_start, ramp_time = 1.0, 1.0
-    amplitude = np.array([ax, 0.0, az])
-
-    def position(s: float) -> np.ndarray:
-        # the amplitude fades in smoothly (C1) over ramp_time so the start is not a jump
-        x = min(max(s / ramp_time, 0.0), 1.0)
-        ramp = x * x * (3.0 - 2.0 * x)
-        return base + amplitude * ramp * np.sin(w * max(s, 0.0))
-
-    def reference(lp: ClosedLoop, t: float) -> None:
-        s, h = t - t_start, 1e-4
-        p0, pp, pm = position(s), position(s + h), position(s - h)
-        lp.set_com_target(p0, (pp - pm) / (2 * h), (pp - 2 * p0 + pm) / (h * h))
-
-    loop.on_tick.append(reference)
-    duration = opts.duration or SCENARIOS["track"].default_duration
-    fell, reason = run_phases(loop, duration)
-    metrics = compute_metrics(loop, fell, reason, tracking_window=(t_start + ramp_time, duration))
-    metrics.update(variant=variant, frequency_hz=freq, amplitude_m=[ax, 0.0, az],
-                   paper_com_rmse_m=paper_rmse)
-    return ScenarioResult("track", opts, metrics, loop, {"tracking": (t_start, duration)})

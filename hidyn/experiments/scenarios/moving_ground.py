@@ -1,0 +1,147 @@
+"""Double support on moving ground (Sect. IV-B, Fig. 5): a platform moved in x, y and yaw,
+and a balance board tilting in one plane."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from hidyn.errors import ConfigurationError
+from hidyn.experiments.loop import ClosedLoop
+from hidyn.experiments.metrics import compute_metrics
+from hidyn.experiments.scenarios.base import (
+    SCENARIOS,
+    ScenarioOptions,
+    ScenarioResult,
+    run_phases,
+    scenario,
+)
+from hidyn.experiments.scenarios.phases import (
+    min_jerk,
+    scenario_loop,
+)
+from hidyn.sim.plant import GroundConfig
+
+
+def platform_pose(t: float, amplitude: float = 0.03, yaw_deg: float = 5.0,
+                  frequency: float = 1.0, start: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Platform trajectory: 2 s of x, 2 s of y, 2 s of yaw, 2 s of all three, each a sine of
+    ``frequency`` [Hz] faded in and out over 0.25 s; (position [m], rpy [rad])."""
+    pos, rpy = np.zeros(3), np.zeros(3)
+    s = t - start
+    if s <= 0 or s >= 8.0:
+        return pos, rpy
+    phase, local = int(s // 2.0), s % 2.0
+    fade = min(min_jerk(local, 0.0, 0.25)[0], 1.0 - min_jerk(local, 1.75, 2.0)[0])
+    wave = fade * np.sin(2 * np.pi * frequency * local)
+    if phase in (0, 3):
+        pos[0] = amplitude * wave
+    if phase in (1, 3):
+        pos[1] = amplitude * (wave if phase == 1 else fade * np.cos(2 * np.pi * frequency * local))
+    if phase in (2, 3):
+        rpy[2] = np.radians(yaw_deg) * wave
+    return pos, rpy
+
+
+@scenario("platform", "double support on a platform moved by +-3 cm in x and y and turned by "
+          "+-5 deg about z at 1 Hz with fast direction changes (Sect. IV-B)", 10.0,
+          "table2-balance")
+def platform(opts: ScenarioOptions) -> ScenarioResult:
+    """The rolling platform: translations and yaw with direction switches, then rest."""
+    loop = scenario_loop(opts, SCENARIOS["platform"].stack, ground=GroundConfig(platform=True))
+    duration = opts.duration or SCENARIOS["platform"].default_duration
+    soles0 = {c.name: loop.plant.sole_pose(c.frame) for c in loop.robot.contacts}
+    drift = {name: 0.0 for name in soles0}
+
+    def move(lp: ClosedLoop, t: float) -> None:
+        pos, rpy = platform_pose(t)
+        lp.plant.set_ground_pose(pos, rpy)
+        # where each sole is on the platform, against where it started on it
+        oMp = pin.SE3(pin.rpy.rpyToMatrix(rpy), pos)
+        for c in lp.robot.contacts:
+            on_platform = oMp.actInv(lp.plant.sole_pose(c.frame)).translation
+            drift[c.name] = max(drift[c.name], float(np.linalg.norm(
+                on_platform[:2] - soles0[c.name].translation[:2])))
+
+    loop.on_tick.append(move)
+    fell, reason = run_phases(loop, duration)
+    end = min(duration, 9.0)
+    metrics = compute_metrics(loop, fell, reason, disturbance_end=end)
+    metrics.update(platform_amplitude_m=0.03, platform_yaw_deg=5.0, platform_frequency_hz=1.0,
+                   max_foot_drift_on_platform_m=max(drift.values()))
+    return ScenarioResult("platform", opts, metrics, loop,
+                          {"platform_x": (1.0, 3.0), "platform_y": (3.0, 5.0),
+                           "platform_yaw": (5.0, 7.0), "platform_all": (7.0, 9.0)})
+
+
+def board_angle(t: float, amplitude_deg: float, rate_deg_s: float, start: float = 1.0,
+                hold: float = 1.0) -> tuple[float, float]:
+    """Board tilt: 0 -> +A, hold, -> -A, hold, -> 0, each move minimum-jerk with average rate
+    ``rate_deg_s``; (angle [rad], rate [rad/s])."""
+    A = np.radians(amplitude_deg)
+    rate = np.radians(rate_deg_s)
+    waypoints = [(0.0, A), (A, -A), (-A, 0.0)]
+    t0 = start
+    for a0, a1 in waypoints:
+        t1 = t0 + abs(a1 - a0) / rate
+        if t < t1:
+            s, ds, _ = min_jerk(t, t0, t1)
+            return a0 + (a1 - a0) * s, (a1 - a0) * ds
+        t0 = t1 + hold
+        if t < t0:
+            return a1, 0.0
+    return 0.0, 0.0
+
+
+def board_duration(amplitude_deg: float, rate_deg_s: float, start: float = 1.0,
+                   hold: float = 1.0) -> float:
+    """End time [s] of :func:`board_angle`'s motion."""
+    return start + 4 * amplitude_deg / rate_deg_s + 3 * hold
+
+
+BOARD_VARIANTS = ("sagittal", "lateral")
+
+
+@scenario("board", "balance board tilting over [-9.5, 9.5] deg at 10 deg/s (Sect. IV-B, Fig. 5); "
+          "--variant sagittal|lateral[:AMPLITUDE_DEG[:RATE_DEG_S]]", 10.0, "table2-balance")
+def board(opts: ScenarioOptions) -> ScenarioResult:
+    """The balance board: the ground tilts about the line under the ankles (pitch when
+    sagittal, roll when lateral), up, hold, down to the opposite slope, hold, back to level."""
+    parts = (opts.variant or "sagittal").split(":")
+    plane = parts[0]
+    if plane not in BOARD_VARIANTS:
+        raise ConfigurationError(f"unknown board variant {plane!r}; use {BOARD_VARIANTS} "
+                                 "optionally followed by :AMPLITUDE_DEG[:RATE_DEG_S]")
+    amplitude = float(parts[1]) if len(parts) > 1 else 9.5
+    rate = float(parts[2]) if len(parts) > 2 else 10.0
+    if not (0 < amplitude <= 30 and rate > 0):
+        raise ConfigurationError(f"board amplitude must be in (0, 30] deg and rate > 0, got "
+                                 f"{amplitude}, {rate}")
+    loop = scenario_loop(opts, SCENARIOS["board"].stack, ground=GroundConfig(platform=True))
+    motion_end = board_duration(amplitude, rate)
+    duration = opts.duration or max(SCENARIOS["board"].default_duration, motion_end + 1.5)
+    soles = [loop.plant.sole_pose(c.frame).translation for c in loop.robot.contacts]
+    pivot = np.mean(soles, axis=0)  # the line under the ankles passes here
+    axis = 1 if plane == "sagittal" else 0  # pitch about y, roll about x
+    tilt = {"max_deg": 0.0}
+
+    def move(lp: ClosedLoop, t: float) -> None:
+        angle, _ = board_angle(t, amplitude, rate)
+        rpy = np.zeros(3)
+        rpy[axis] = angle
+        R = pin.rpy.rpyToMatrix(rpy)
+        lp.plant.set_ground_pose(pivot - R @ pivot, rpy)
+        # the soles' tilt away from the board (feet flat on it?)
+        for c in lp.robot.contacts:
+            n = lp.plant.sole_pose(c.frame).rotation[:, 2]
+            tilt["max_deg"] = max(tilt["max_deg"], float(np.degrees(np.arccos(
+                np.clip(n @ R[:, 2], -1.0, 1.0)))))
+
+    loop.on_tick.append(move)
+    fell, reason = run_phases(loop, duration)
+    metrics = compute_metrics(loop, fell, reason, disturbance_end=motion_end)
+    metrics.update(plane=plane, amplitude_deg=amplitude, rate_deg_s=rate,
+                   max_sole_tilt_from_board_deg=tilt["max_deg"])
+    return ScenarioResult("board", opts, metrics, loop, {"board_moving": (1.0, motion_end)})
+
+

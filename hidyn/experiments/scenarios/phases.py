@@ -1,0 +1,177 @@
+"""Building blocks of the contact-phase scenarios: a loop on moving ground, minimum-jerk
+shifts of the CoM, unloading and releasing a contact, the swing-foot task, single-support
+pushes and per-phase statistics.
+
+Every scenario runs with both controllers: for the baseline (which has no force regulariser)
+unloading a foot is skipped and the swing-foot task is added to its motion stage as a soft task.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pinocchio as pin
+
+from hidyn.experiments.loop import ClosedLoop
+from hidyn.experiments.scenarios.base import (
+    ScenarioOptions,
+    make_loop,
+    prepare_loop,
+)
+from hidyn.sim import Conditions
+from hidyn.sim.plant import GroundConfig
+from hidyn.tasks import FrameTask
+
+#: peak force of the single-support pushes [N] (Sect. IV-D: "peak forces up to 150N")
+PUSH_PEAK_FORCE = 150.0
+
+
+# ------------------------------------------------------------------------ helpers
+def min_jerk(t: float, t0: float, t1: float) -> tuple[float, float, float]:
+    """Minimum-jerk blend from 0 to 1 over [t0, t1]: (s, ds/dt [1/s], d2s/dt2 [1/s^2])."""
+    if t <= t0:
+        return 0.0, 0.0, 0.0
+    if t >= t1:
+        return 1.0, 0.0, 0.0
+    T = t1 - t0
+    x = (t - t0) / T
+    s = x**3 * (10 - 15 * x + 6 * x**2)
+    ds = 30 * x**2 * (1 - x) ** 2 / T
+    dds = 60 * x * (1 - x) * (1 - 2 * x) / T**2
+    return s, ds, dds
+
+
+def conditions_with_ground(opts: ScenarioOptions, ground: GroundConfig) -> Conditions:
+    cond = opts.make_conditions()
+    return dataclasses.replace(cond, plant=dataclasses.replace(cond.plant, ground=ground))
+
+
+def scenario_loop(opts: ScenarioOptions, stack: str, ground: GroundConfig | None = None,
+          robot: str | None = None, q0: np.ndarray | None = None) -> ClosedLoop:
+    """The closed loop of a scenario (optionally with a ground feature), reset."""
+    if ground is None and robot is None and q0 is None:
+        return make_loop(opts, stack)
+    cond = opts.make_conditions() if ground is None else conditions_with_ground(opts, ground)
+    loop = ClosedLoop(robot or opts.robot, cond, controller=opts.controller, stack=stack,
+                      formulation=opts.formulation, q0=q0)
+    if q0 is not None:
+        set_posture_reference(loop, q0)
+    return prepare_loop(loop, opts)
+
+
+def set_posture_reference(loop: ClosedLoop, q_ref: np.ndarray) -> None:
+    if loop.stack is not None:
+        loop.stack.task("posture").q_ref = q_ref  # type: ignore[attr-defined]
+    else:
+        loop.controller.posture_reference = q_ref  # type: ignore[attr-defined]
+
+
+def half_sine_push(loop: ClosedLoop, body: str, impulse: float, direction_deg: float,
+                    start: float, peak: float = PUSH_PEAK_FORCE,
+                    segments: int = 12) -> tuple[float, float]:
+    """A stick push: a half-sine force of ``peak`` [N] carrying ``impulse`` [N s].
+
+    Its width is ``pi impulse / (2 peak)`` (5.8 N s at 150 N: 61 ms). Returns (start, end) [s].
+    """
+    width = np.pi * impulse / (2.0 * peak)
+    dt = loop.plant.config.physics_dt
+    n = max(1, min(segments, round(width / dt)))
+    edges = start + width * np.arange(n + 1) / n
+    u = np.array([np.cos(np.radians(direction_deg)), np.sin(np.radians(direction_deg)), 0.0])
+    # each segment carries the impulse of its slice of the half sine
+    cum = impulse * (1 - np.cos(np.pi * (edges - start) / width)) / 2
+    for k in range(n):
+        seg_dt = round((edges[k + 1] - edges[k]) / dt) * dt
+        if seg_dt <= 0:
+            continue
+        force = (cum[k + 1] - cum[k]) / seg_dt * u
+        loop.plant.apply_push(body, force, start=edges[k], duration=seg_dt)
+    return float(start), float(edges[-1])
+
+
+def sole_position(loop: ClosedLoop, contact: str) -> np.ndarray:
+    state = loop.controller.state
+    return state.frame_placement(state.contact_frame(contact)).translation.copy()
+
+
+def switch_contacts(loop: ClosedLoop, contacts: tuple[str, ...]) -> None:
+    """Change the contact set keeping the world CoM target where it is."""
+    target = loop.support_center() + loop.com_offset
+    loop.controller.set_active_contacts(contacts)
+    loop.com_offset = target - loop.support_center()
+
+
+def com_over(loop: ClosedLoop, stance: str, offset: np.ndarray,
+              velocity: np.ndarray | None = None,
+              acceleration: np.ndarray | None = None) -> None:
+    """Desired CoM = the stance sole + ``offset`` [m] (the controller's kinematics).
+
+    While a foot is being unloaded it is still an active contact but carries no load and may
+    leave the ground slightly; a target relative to the centre of the active contacts would
+    follow it, so single-support targets are kept relative to the stance sole.
+    """
+    target = sole_position(loop, stance) + offset
+    loop.set_com_target(target - loop.support_center(), velocity, acceleration)
+
+
+def unload(loop: ClosedLoop, contact: str) -> bool:
+    """Unload a contact with the GRF regulariser (hidyn only); False if there is none."""
+    if loop.stack is None or "force_regularizer" not in loop.stack:
+        return False
+    loop.stack.task("force_regularizer").unload(contact)  # type: ignore[attr-defined]
+    return True
+
+
+def release(loop: ClosedLoop, contact: str) -> None:
+    if loop.stack is not None and "force_regularizer" in loop.stack:
+        loop.stack.task("force_regularizer").release(contact)  # type: ignore[attr-defined]
+
+
+def add_swing_task(loop: ClosedLoop, contact: str, priority: int = 3,
+                    weight: float = 1.0) -> FrameTask:
+    """The swing-foot task on a contact's sole, parked where the sole is now.
+
+    Added to the hidyn stack at ``priority``; for the baseline, to its motion stage (soft, with
+    the CoM and posture).
+    """
+    from hidyn.controller.stacks import StackGains
+
+    gains = StackGains()
+    frame = loop.robot.contact(contact).frame
+    stack = loop.stack if loop.stack is not None else loop.controller.stack
+    if "swing_foot" in stack:
+        task = stack.task("swing_foot")
+    else:
+        task = FrameTask(frame, P=gains.swing_P, D=gains.swing_D, name="swing_foot")
+        stack.add(task, priority if loop.stack is not None else 2, weight=weight)
+    state = loop.controller.state
+    task.set_target(pin.SE3(state.frame_placement(frame)))  # type: ignore[attr-defined]
+    return task  # type: ignore[return-value]
+
+
+def remove_swing_task(loop: ClosedLoop) -> None:
+    stack = loop.stack if loop.stack is not None else loop.controller.stack
+    if "swing_foot" in stack:
+        stack.remove("swing_foot")
+
+
+def phase_stats(loop: ClosedLoop, single: list[tuple[float, float]]) -> dict:
+    """Controller time [ms] (median, p99, max) in double and single support."""
+    a = loop.log.arrays()
+    t, step = a["t"], a["step_time"]
+    in_single = np.zeros_like(t, dtype=bool)
+    for t0, t1 in single:
+        in_single |= (t >= t0) & (t < t1)
+
+    def stats(x):
+        if not x.size:
+            return None
+        return {"median": float(np.median(x) * 1e3), "p99": float(np.percentile(x, 99) * 1e3),
+                "max": float(x.max() * 1e3)}
+
+    return {"solve_ms_double_support": stats(step[~in_single]),
+            "solve_ms_single_support": stats(step[in_single])}
+
+
+# ------------------------------------------------------------------ block posture
