@@ -270,7 +270,7 @@ class HierarchicalSolver:
                 raise InputShapeError(f"y_start must be a finite ({n},) vector, got shape {y.shape}")
         ws.zstate[0] = n
         ws.zstate[1] = 1
-        r_c, own_all, w_all, status, ranks, zdims, times, residuals = ws.scratch(
+        r_c, own_all, w_all, status, ranks, zdims, times, residuals, held = ws.scratch(
             K, packed.num_inequalities, packed.num_equalities)
         outcome: list = [None] * K  # (LevelStatus, iterations, solves, message) of QP levels
         A_all, a_all, B_all, b_all = packed.A, packed.a, packed.B, packed.b
@@ -287,7 +287,7 @@ class HierarchicalSolver:
             nxt = _kernels.run_levels(A_all, a_all, B_all, b_all, io, eo, k, y, ws.zflat, ws.zstate,
                                       r_c, self._tol, status, ranks, zdims, own_all, w_all,
                                       ws.qflat, ws.Rk, ws.cperm, ws.qp_rank, ws.work, ws.ints,
-                                      ws.jpvt, ws.tau)
+                                      ws.jpvt, ws.tau, held)
             t_done = time.perf_counter()
             done = (nxt if nxt >= 0 else -1 - nxt)
             done = min(done, last)
@@ -348,6 +348,9 @@ class HierarchicalSolver:
             ranks[k] = rank + rank_fixed
             zdims[k] = z_new
             outcome[k] = (LevelStatus.OPTIMAL_QP, iterations, solves, "")
+            warm = self._warm.get(k)
+            if warm is not None and warm[1].shape[0] <= held.shape[1]:
+                held[k, :warm[1].shape[0]] = warm[1]  # next tick's first guess of held rows
             times[k] = time.perf_counter() - t_qp
             k += 1
 

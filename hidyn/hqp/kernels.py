@@ -287,134 +287,17 @@ def _qr_of_rows(M, rank_tol):
 
 
 @nb.njit(cache=True, nogil=True)
-def pinned_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy_try, rank_tol, feas, dual_tol,
-                fix_tol):
-    """The level's optimum by least squares with the inequalities it would break held at their
-    bounds (a primal active-set step), when that needs no QP to certify.
-
-    Rows of ``Aw[:i1]`` (carried ones first, residual ``r_c``; then the level's own, residual
-    ``own0``) that the plain least-squares step ``dy_try`` breaks are pinned (``A_S Z du`` puts
-    them on their bound), the least-squares step is taken in the nullspace of the pinned rows,
-    and newly broken rows are pinned too (up to 4 rounds). The result is the level's optimum
-    when it breaks no row and either the level's equalities hold exactly (cost 0, the least
-    possible, every inequality kept) or the pinned rows' multipliers certify the KKT conditions
-    of Eqs. 10-11: carried rows >= 0; own rows 0 (pushing back, the QP would give the row a
-    slack; pulling away, it should not be held). Otherwise (or with dependent pinned rows) a QP
-    is needed.
-
-    Returns ``(ok, du (z,), N (z, z'), rank)``: the step in the coordinates of Z, the next
-    nullspace basis in those coordinates (the kernel of the level's equalities and of the pinned
-    rows with positive multipliers, which hold with equality on the level's optimal set, as in
-    the QP path) and its rank; ``ok`` False means a QP is needed.
-    """
-    n = Aw.shape[1]
-    z = n if identity else Zk.shape[1]
-    p = B.shape[0]
-    BZ = B.copy() if identity else B @ Zk
-    d = np.empty(i1)
-    d[:i0] = r_c[:i0]
-    d[i0:i1] = own0
-    pinned = np.zeros(i1, dtype=np.bool_)
-    viol = d + Aw[:i1] @ dy_try
-    for i in range(i1):
-        if viol[i] > feas:
-            pinned[i] = True
-    empty = np.zeros((z, 0))
-    du = np.zeros(z)
-    C = np.zeros((0, z))
-    rs = 0
-    qC = np.eye(z)
-    RC = np.zeros((1, 1))
-    permC = np.zeros(0, dtype=np.int64)
-    S = np.zeros(0, dtype=np.int64)
-    settled = False
-    for _round in range(4):
-        S = np.flatnonzero(pinned)
-        s = S.shape[0]
-        AS = np.empty((s, n))
-        for j in range(s):
-            AS[j] = Aw[S[j]]
-        C = AS.copy() if identity else AS @ Zk
-        rs, qC, RC, permC = _qr_of_rows(C, rank_tol)
-        if rs < 0 or rs < s:  # dependent pinned rows: multipliers not unique, leave it to a QP
-            return False, du, empty, 0
-        rhs = np.empty(s)
-        for j in range(s):
-            rhs[j] = -d[S[permC[j]]]
-        s1 = np.empty(rs)
-        least_squares_rt(RC, rs, s, rhs, s1)
-        du_p = qC[:rs].T @ s1
-        NC = np.ascontiguousarray(qC[rs:].T)  # (z, z - rs)
-        du = du_p.copy()
-        if p and z - rs > 0:
-            M2 = BZ @ NC
-            c2 = c + BZ @ du_p
-            r2, q2, R2, perm2 = _qr_of_rows(M2, rank_tol)
-            if r2 < 0:
-                return False, du, empty, 0
-            if r2 > 0:
-                rhs2 = np.empty(p)
-                for j in range(p):
-                    rhs2[j] = -c2[perm2[j]]
-                s2 = np.empty(r2)
-                least_squares_rt(R2, r2, p, rhs2, s2)
-                du += NC @ (q2[:r2].T @ s2)
-        dy = du.copy() if identity else Zk @ du
-        check = d + Aw[:i1] @ dy
-        grew = False
-        for i in range(i1):
-            if check[i] > feas and not pinned[i]:
-                pinned[i] = True
-                grew = True
-        if not grew:
-            settled = True
-            break
-    if not settled:
-        return False, du, empty, 0
-    r = BZ @ du + c
-    scale = 1.0
-    for j in range(p):
-        scale = max(scale, abs(c[j]))
-    worst = 0.0
-    for j in range(p):
-        worst = max(worst, abs(r[j]))
-    s = S.shape[0]
-    fixed = np.zeros(s, dtype=np.bool_)
-    if worst > feas * scale:  # cost > 0: certify with the pinned rows' multipliers
-        g = BZ.T @ r  # gradient of 1/2 ||BZ du + c||^2 in the coordinates of Z
-        gmax = 0.0
-        for j in range(z):
-            gmax = max(gmax, abs(g[j]))
-        qg = qC[:rs] @ g
-        lam_p = np.empty(rs)  # stationarity g + C^T λ = 0: R (Π^T λ) = -Q^T g
-        for i in range(rs - 1, -1, -1):
-            acc = -qg[i]
-            for j in range(i + 1, rs):
-                acc -= RC[i, j] * lam_p[j]
-            lam_p[i] = acc / RC[i, i]
-        tol = dual_tol * (1.0 + gmax)
-        # a multiplier counts as positive relative to the gradient of the level's cost, and
-        # only where that gradient is not round-off (as in the QP path)
-        fscale = 1.0 + max(np.abs(d).max(), np.abs(BZ.T @ c).max())
-        fix = gmax > fix_tol * fscale
-        for j in range(rs):
-            row = S[permC[j]]
-            lam = lam_p[j]
-            # an own row held at its bound must be indifferent to it: pushing back (> 0), the
-            # QP would give it a slack; pulling away (< 0), it should not be held at all
-            if row >= i0 and abs(lam) > tol:
-                return False, du, empty, 0
-            if row < i0 and lam < -tol:  # a carried row that the level would leave
-                return False, du, empty, 0
-            if fix and lam > fix_tol * gmax:
-                fixed[permC[j]] = True
+def _kernel_with(BZ, C, fixed, s, z, rank_tol):
+    """A basis (z, z') of the kernel of BZ and of the rows ``C[j]`` with ``fixed[j]`` (j < s),
+    and the rank of those rows together: ``(ok, N, rank)``."""
+    p = BZ.shape[0]
     nf = 0
     for j in range(s):
         if fixed[j]:
             nf += 1
     if p + nf == 0:
-        return True, du, np.eye(z), 0
-    E = np.empty((p + nf, z))  # the kernel of the equalities and of the rows held for below
+        return True, np.eye(z), 0
+    E = np.empty((p + nf, z))
     E[:p] = BZ
     f = p
     for j in range(s):
@@ -423,14 +306,419 @@ def pinned_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy_try, rank_tol, fea
             f += 1
     rank, qE, _R, _perm = _qr_of_rows(E, rank_tol)
     if rank < 0:
-        return False, du, empty, 0
-    return True, du, np.ascontiguousarray(qE[rank:].T), rank
+        return False, np.zeros((z, 0)), 0
+    return True, np.ascontiguousarray(qE[rank:].T), rank
+
+
+@nb.njit(cache=True, nogil=True)
+def _hh_qr(A, rank_tol):
+    """Householder QR with column pivoting of a small (m, k) matrix: ``A P = Q R``.
+
+    For the few-row problems of the active-set steps, where a LAPACK call costs more than
+    the arithmetic. Stops at the numerical rank (``|R_ii| <= rank_tol max(|R_00|, 1)``).
+    Returns ``(rank, F, tau, perm)``: R on and above the diagonal of F's first ``rank`` rows,
+    the reflectors ``H_i = I - tau_i v_i v_i^T`` (``v_i = [1; F[i+1:, i]]``) below it,
+    ``Q = H_0 ... H_{rank-1}``, and ``perm`` (column j of ``A P`` is column ``perm[j]`` of A).
+    """
+    m, k = A.shape
+    F = A.copy()
+    tau = np.zeros(max(k, 1))
+    perm = np.arange(k)
+    rank = 0
+    d0 = 0.0
+    for i in range(min(m, k)):
+        best = i
+        bn = -1.0
+        for j in range(i, k):
+            acc = 0.0
+            for r in range(i, m):
+                acc += F[r, j] * F[r, j]
+            if acc > bn:
+                bn = acc
+                best = j
+        if best != i:
+            for r in range(m):
+                tmp = F[r, i]
+                F[r, i] = F[r, best]
+                F[r, best] = tmp
+            tmp_p = perm[i]
+            perm[i] = perm[best]
+            perm[best] = tmp_p
+        alpha = np.sqrt(bn)
+        if i == 0:
+            d0 = alpha
+        if alpha <= 1e-300 or alpha <= rank_tol * max(d0, 1.0):
+            break
+        rank += 1
+        x0 = F[i, i]
+        beta = -alpha if x0 >= 0.0 else alpha
+        v0 = x0 - beta
+        for r in range(i + 1, m):
+            F[r, i] /= v0
+        t = (beta - x0) / beta
+        tau[i] = t
+        F[i, i] = beta
+        for j in range(i + 1, k):
+            acc = F[i, j]
+            for r in range(i + 1, m):
+                acc += F[r, i] * F[r, j]
+            acc *= t
+            F[i, j] -= acc
+            for r in range(i + 1, m):
+                F[r, j] -= acc * F[r, i]
+    return rank, F, tau, perm
+
+
+@nb.njit(cache=True, nogil=True)
+def _hh_apply(F, tau, r, x, transpose):
+    """``x <- Q x`` (or ``Q^T x``) in place, Q of :func:`_hh_qr` with its first r reflectors."""
+    m = F.shape[0]
+    for step in range(r):
+        i = step if transpose else r - 1 - step
+        acc = x[i]
+        for j in range(i + 1, m):
+            acc += F[j, i] * x[j]
+        acc *= tau[i]
+        x[i] -= acc
+        for j in range(i + 1, m):
+            x[j] -= acc * F[j, i]
+
+
+@nb.njit(cache=True, nogil=True)
+def _constrained_least_squares(BZ, c, C, t, rank_tol):
+    """The minimum-norm minimiser of ``||BZ du + c||`` subject to ``C du = t``.
+
+    Through the nullspace of C (a QR of C^T): a particular solution of the constraint, then the
+    least-squares step in its nullspace. Returns ``(ok, du, FC, tauC, permC)`` with the QR of
+    C^T for the multipliers; ``ok`` False when C's rows are dependent.
+    """
+    p, z = BZ.shape
+    s = C.shape[0]
+    du = np.zeros(z)
+    if s:
+        rs, FC, tauC, permC = _hh_qr(np.ascontiguousarray(C.T), rank_tol)
+        if rs < s:
+            return False, du, FC, tauC, permC
+        for i in range(s):  # R^T w = P^T t (R upper triangular, s x s)
+            acc = t[permC[i]]
+            for j in range(i):
+                acc -= FC[j, i] * du[j]
+            du[i] = acc / FC[i, i]
+        _hh_apply(FC, tauC, s, du, False)
+    else:
+        FC = np.zeros((z, 1))
+        tauC = np.zeros(1)
+        permC = np.zeros(0, dtype=np.int64)
+    if p == 0 or z - s == 0:
+        return True, du, FC, tauC, permC
+    r = BZ @ du + c
+    BQ = BZ.copy()  # rows of BZ Q
+    row = np.empty(z)
+    for i in range(p):
+        row[:] = BZ[i]
+        _hh_apply(FC, tauC, s, row, True)
+        BQ[i] = row
+    r2, F2, tau2, perm2 = _hh_qr(np.ascontiguousarray(BQ[:, s:].T), rank_tol)
+    if r2 == 0:
+        return True, du, FC, tauC, permC
+    # BQ[:, s:] = P2 R2^T Q2^T: u = argmin ||R2^T u + P2^T r|| (full column rank)
+    u = np.empty(r2)
+    if r2 == p:
+        for j in range(p):
+            acc = -r[perm2[j]]
+            for i in range(j):
+                acc -= F2[i, j] * u[i]
+            u[j] = acc / F2[j, j]
+    else:
+        RT = np.zeros((p, r2))
+        for i in range(r2):
+            for j in range(i, p):
+                RT[j, i] = F2[i, j]
+        r3, F3, tau3, perm3 = _hh_qr(RT, 0.0)
+        rhs = np.empty(p)
+        for j in range(p):
+            rhs[j] = -r[perm2[j]]
+        _hh_apply(F3, tau3, r3, rhs, True)
+        sol = np.empty(r2)
+        for i in range(r3 - 1, -1, -1):
+            acc = rhs[i]
+            for j in range(i + 1, r3):
+                acc -= F3[i, j] * sol[j]
+            sol[i] = acc / F3[i, i]
+        for j in range(r2):
+            u[perm3[j]] = sol[j] if j < r3 else 0.0
+    w = np.zeros(z - s)
+    w[:r2] = u
+    _hh_apply(F2, tau2, r2, w, False)
+    full = np.zeros(z)
+    full[s:] = w
+    _hh_apply(FC, tauC, s, full, False)
+    du += full
+    return True, du, FC, tauC, permC
+
+
+@nb.njit(cache=True, nogil=True)
+def _multipliers(FC, tauC, permC, s, g):
+    """Multipliers of the rows C (QR of C^T from :func:`_constrained_least_squares`) at a
+    minimiser on them: ``g + C^T lam = 0``; returns lam in the order of C's rows."""
+    qg = g.copy()
+    _hh_apply(FC, tauC, s, qg, True)
+    lp = np.empty(s)
+    for i in range(s - 1, -1, -1):
+        acc = -qg[i]
+        for j in range(i + 1, s):
+            acc -= FC[i, j] * lp[j]
+        lp[i] = acc / FC[i, i]
+    lam = np.empty(s)
+    for j in range(s):
+        lam[permC[j]] = lp[j]
+    return lam
+
+
+@nb.njit(cache=True, nogil=True)
+def _kernel_with(BZ, C, fixed, s, z, rank_tol):
+    """A basis (z, z') of the kernel of BZ and of the rows ``C[j]`` with ``fixed[j]`` (j < s),
+    and the rank of those rows together: ``(ok, N, rank)``."""
+    p = BZ.shape[0]
+    nf = 0
+    for j in range(s):
+        if fixed[j]:
+            nf += 1
+    if p + nf == 0:
+        return True, np.eye(z), 0
+    E = np.empty((p + nf, z))
+    E[:p] = BZ
+    f = p
+    for j in range(s):
+        if fixed[j]:
+            E[f] = C[j]
+            f += 1
+    rank, qE, _R, _perm = _qr_of_rows(E, rank_tol)
+    if rank < 0:
+        return False, np.zeros((z, 0)), 0
+    return True, np.ascontiguousarray(qE[rank:].T), rank
+
+
+@nb.njit(cache=True, nogil=True)
+def _certify(BZ, c, du, d, C, rows, s, i0, FC, tauC, permC, feas, dual_tol, fix_tol,
+             rank_tol, prefer_drop):
+    """KKT check at a minimiser ``du`` of the cost on the held rows ``C`` (global indices
+    ``rows``): returns ``(verdict, N, rank)`` with verdict 1 = optimal (N: the next nullspace
+    basis), 0 = a QP is needed, ``-2 - j`` = held row j should leave (``prefer_drop``: the most
+    negative multiplier of a carried or own row pulling away; otherwise such a row gives 0)."""
+    z = BZ.shape[1]
+    p = BZ.shape[0]
+    empty = np.zeros((z, 0))
+    r = BZ @ du + c
+    scale = 1.0
+    for j in range(p):
+        scale = max(scale, abs(c[j]))
+    worst = 0.0
+    for j in range(p):
+        worst = max(worst, abs(r[j]))
+    fixed = np.zeros(max(s, 1), dtype=np.bool_)
+    if worst <= feas * scale or s == 0:
+        # cost 0 (every feasible point is optimal) or no row held: nothing fixed below
+        ok, N, rank = _kernel_with(BZ, C, fixed, 0, z, rank_tol)
+        return (1 if ok else 0), N, rank
+    g = BZ.T @ r  # gradient of 1/2 ||BZ du + c||^2 in the coordinates of Z
+    gmax = 0.0
+    for j in range(z):
+        gmax = max(gmax, abs(g[j]))
+    lam = _multipliers(FC, tauC, permC, s, g)
+    tol = dual_tol * (1.0 + gmax)
+    drop = -1
+    most = -tol
+    for j in range(s):
+        # an own row held at its bound must be indifferent to it: pushing back (> 0), the QP
+        # would give it a slack; pulling away (< 0), it should not be held at all; a carried
+        # row with a negative multiplier is one the level would leave
+        if rows[j] >= i0 and lam[j] > tol:
+            return 0, empty, 0
+        if lam[j] < most:
+            most = lam[j]
+            drop = j
+    if drop >= 0:
+        return (-2 - drop) if prefer_drop else 0, empty, 0
+    # a multiplier counts as positive relative to the gradient of the level's cost, and only
+    # where that gradient is not round-off (as in the QP path)
+    fscale = 1.0 + max(np.abs(d).max(), np.abs(BZ.T @ c).max())
+    if gmax > fix_tol * fscale:
+        for j in range(s):
+            if lam[j] > fix_tol * gmax:
+                fixed[j] = True
+    ok, N, rank = _kernel_with(BZ, C, fixed, s, z, rank_tol)
+    return (1 if ok else 0), N, rank
+
+
+@nb.njit(cache=True, nogil=True)
+def _active_set_step(Aw, i0, i1, d, Zk, identity, BZ, c, rank_tol, feas, dual_tol, fix_tol,
+                     max_iterations, inW):
+    """The level's optimum by a primal active-set method, from a feasible start.
+
+    ``min 1/2 ||BZ du + c||^2`` subject to ``d + Aw[:i1] Z du <= 0`` (every row feasible at
+    ``du = 0``, within ``feas``): from ``du = 0`` and an empty working set, each iteration takes
+    the minimum-norm least-squares step in the nullspace of the working set's rows, cut at the
+    first row it would break (that row joins the set); at the minimiser of a working set the
+    rows' multipliers decide: a row with a negative multiplier leaves the set (the most
+    negative first); an own row pushing back means the QP would give it a slack, so the caller
+    solves the QP. The result satisfies the KKT conditions of Eqs. 10-11 with every own slack
+    0, which is what the QP path returns.
+
+    Returns ``(ok, du (z,), N (z, z'), rank)`` as :func:`pinned_step`; ``ok`` False (the QP
+    path decides) when the working set's rows become dependent, an own row pushes back, or
+    the iterations run out. ``inW`` (i1,) becomes the working set.
+    """
+    z = BZ.shape[1]
+    empty = np.zeros((z, 0))
+    du = np.zeros(z)
+    v = d.copy()  # row values d + A Z du
+    cap = min(i1, z) + 1
+    Crows = np.empty((cap, z))  # the working set's rows in the coordinates of Z
+    W = np.empty(cap, dtype=np.int64)
+    inW[:] = False
+    s = 0
+    zeros = np.zeros(cap)
+    for _it in range(max_iterations):
+        ok, step, FC, tauC, permC = _constrained_least_squares(BZ, c + BZ @ du, Crows[:s],
+                                                               zeros[:s], rank_tol)
+        if not ok:  # dependent rows: multipliers not unique
+            return False, du, empty, 0
+        size = 0.0
+        for j in range(z):
+            size = max(size, abs(step[j]))
+        if size > 1e-13 * (1.0 + np.abs(du).max()):
+            dstep = step if identity else Zk @ step
+            a = Aw[:i1] @ dstep
+            alpha = 1.0
+            block = -1
+            for i in range(i1):
+                if not inW[i] and a[i] > 0.0:
+                    room = -v[i]
+                    room = max(room, 0.0)
+                    t = room / a[i]
+                    if t < alpha:
+                        alpha = t
+                        block = i
+            du += alpha * step
+            v += alpha * a
+            if block >= 0:
+                if s + 1 > cap - 1 or s + 1 > z:
+                    return False, du, empty, 0
+                if identity:
+                    Crows[s] = Aw[block]
+                else:
+                    Crows[s] = Aw[block] @ Zk
+                W[s] = block
+                inW[block] = True
+                s += 1
+                continue
+            ok, step, FC, tauC, permC = _constrained_least_squares(
+                BZ, c + BZ @ du, Crows[:s], zeros[:s], rank_tol)
+            if not ok:
+                return False, du, empty, 0
+        verdict, N, rank = _certify(BZ, c, du, d, Crows[:s], W[:s], s, i0, FC, tauC, permC,
+                                    feas, dual_tol, fix_tol, rank_tol, True)
+        if verdict == 1:
+            return True, du, N, rank
+        if verdict == 0:
+            return False, du, empty, 0
+        drop = -2 - verdict  # leave the row the cost pulls away from most
+        inW[W[drop]] = False
+        for j in range(drop, s - 1):
+            W[j] = W[j + 1]
+            Crows[j] = Crows[j + 1]
+        s -= 1
+    return False, du, empty, 0
+
+
+@nb.njit(cache=True, nogil=True)
+def pinned_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy_try, rank_tol, feas, dual_tol,
+                fix_tol, held):
+    """The level's optimum by least squares with inequalities held at their bounds (an
+    active-set step), when that needs no QP to certify.
+
+    First a guess: the rows held at this level's optimum in the last solve (``held``) and the
+    rows the plain least-squares step ``dy_try`` breaks are held at their bounds
+    (:func:`_held_rows_step`). If the KKT conditions do not certify it and every row is
+    feasible at the start, a primal active-set method from the start (:func:`_active_set_step`).
+    ``held[:i1]`` becomes the rows held at the optimum found (all False when none is).
+
+    Returns ``(ok, du (z,), N (z, z'), rank)``: the step in the coordinates of Z, the next
+    nullspace basis in those coordinates (the kernel of the level's equalities and of the held
+    rows with positive multipliers, which hold with equality on the level's optimal set, as in
+    the QP path) and its rank; ``ok`` False means a QP is needed.
+    """
+    z = Aw.shape[1] if identity else Zk.shape[1]
+    p = B.shape[0]
+    BZ = B.copy() if identity else B @ Zk
+    d = np.empty(i1)
+    d[:i0] = r_c[:i0]
+    d[i0:i1] = own0
+    pinned = np.zeros(i1, dtype=np.bool_)
+    viol = d + Aw[:i1] @ dy_try
+    for i in range(i1):
+        if viol[i] > feas or held[i]:
+            pinned[i] = True
+    ok, du, N, rank = _held_rows_step(Aw, i0, i1, d, Zk, identity, BZ, c, pinned, rank_tol,
+                                      feas, dual_tol, fix_tol)
+    if not ok and p:
+        feasible_start = True
+        for i in range(i0, i1):
+            if own0[i - i0] > feas:
+                feasible_start = False
+                break
+        if feasible_start:
+            ok, du, N, rank = _active_set_step(Aw, i0, i1, d, Zk, identity, BZ, c, rank_tol,
+                                               feas, dual_tol, fix_tol, 2 * z + 10, pinned)
+    for i in range(i1):
+        held[i] = ok and pinned[i]
+    return ok, du, N, rank
+
+
+@nb.njit(cache=True, nogil=True)
+def _held_rows_step(Aw, i0, i1, d, Zk, identity, BZ, c, pinned, rank_tol, feas, dual_tol,
+                    fix_tol):
+    """The least-squares step with the rows ``pinned`` held at their bounds (``A_S Z du`` puts
+    them on it), in the nullspace of the held rows; rows it breaks are held too (up to 4
+    rounds; ``pinned`` is updated). The level's optimum when it breaks no row and either the
+    level's equalities hold exactly (cost 0, the least possible, every inequality kept) or the
+    held rows' multipliers certify the KKT conditions of Eqs. 10-11: carried rows >= 0; own
+    rows 0 (pushing back, the QP would give the row a slack; pulling away, it should not be
+    held). Returns ``(ok, du, N, rank)`` as :func:`pinned_step`."""
+    n = Aw.shape[1]
+    z = BZ.shape[1]
+    empty = np.zeros((z, 0))
+    for _round in range(4):
+        S = np.flatnonzero(pinned)
+        s = S.shape[0]
+        AS = np.empty((s, n))
+        rhs = np.empty(s)
+        for j in range(s):
+            AS[j] = Aw[S[j]]
+            rhs[j] = -d[S[j]]
+        C = AS.copy() if identity else AS @ Zk
+        ok, du, FC, tauC, permC = _constrained_least_squares(BZ, c, C, rhs, rank_tol)
+        if not ok:  # dependent held rows: multipliers not unique, leave it to a QP
+            return False, du, empty, 0
+        dy = du.copy() if identity else Zk @ du
+        check = d + Aw[:i1] @ dy
+        grew = False
+        for i in range(i1):
+            if check[i] > feas and not pinned[i]:
+                pinned[i] = True
+                grew = True
+        if not grew:
+            verdict, N, rank = _certify(BZ, c, du, d, C, S, s, i0, FC, tauC, permC, feas,
+                                        dual_tol, fix_tol, rank_tol, False)
+            return verdict == 1, du, N, rank
+    return False, np.zeros(z), empty, 0
 
 
 @nb.njit(cache=True, nogil=True)
 def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate, r_c, tol,
                status, ranks, zdims, own_all, w_all, qflat, Rk, cperm, qp_rank,
-               work, ints, jpvt, tau):
+               work, ints, jpvt, tau, held):
     """The least-squares cascade from level ``first`` on; returns the level that needs a QP.
 
     Args:
@@ -446,6 +734,8 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
             level's solution (for a level that needs a QP: at the start of the level).
             rank, for the QP in coordinates ``u`` of ``Z Q``.
         work, ints, jpvt, tau: LAPACK workspaces.
+        held: (levels, rows) the inequality rows held at each level's optimum in the last
+            solve (:func:`pinned_step`'s first guess), updated.
 
     Returns:
         The index of the first level whose least-squares step breaks an inequality (its QP is
@@ -557,7 +847,7 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
             if tol[2] > 0.0:
                 ok, du_pin, N_pin, rank_pin = pinned_step(
                     Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy, rank_tol, feas, tol[3],
-                    tol[4])
+                    tol[4], held[k])
             if not ok:
                 if p and not have_q:  # the QP needs the pivoted QR of (B̄ Z)^T
                     BZ = B.copy() if identity else B @ Zk
@@ -770,14 +1060,15 @@ class Workspace:
 
     def scratch(self, levels: int, inequalities: int, equalities: int) -> tuple:
         """Per-solve buffers (reused while the sizes stay): carried residuals, ``Ā y + ā`` and
-        ``B̄ y + b̄`` per row, and per level status, rank, nullspace dimension, time and largest
-        residual."""
+        ``B̄ y + b̄`` per row, per level status, rank, nullspace dimension, time and largest
+        residual, and the rows held at each level's optimum (kept from solve to solve)."""
         key = (levels, inequalities, equalities)
         if self._scratch_key != key:
             self._scratch_key = key
             self._scratch = (np.zeros(inequalities), np.zeros(inequalities), np.zeros(equalities),
                              np.zeros(levels, dtype=np.int64), np.zeros(levels, dtype=np.int64),
-                             np.zeros(levels, dtype=np.int64), np.zeros(levels), np.zeros(levels))
+                             np.zeros(levels, dtype=np.int64), np.zeros(levels), np.zeros(levels),
+                             np.zeros((levels, max(inequalities, 1)), dtype=np.bool_))
         return self._scratch
 
     def basis(self) -> np.ndarray:
@@ -825,7 +1116,8 @@ def warm_up() -> float:
     run_levels(Aw, aw, Bw, bw, offsets_a, offsets_b, 0, np.zeros(n), ws.zflat, ws.zstate,
                np.zeros(1), ws.tol, status, np.zeros(2, dtype=np.int64),
                np.zeros(2, dtype=np.int64), np.zeros(1), np.zeros(2), ws.qflat, ws.Rk,
-               ws.cperm, ws.qp_rank, ws.work, ws.ints, ws.jpvt, ws.tau)
+               ws.cperm, ws.qp_rank, ws.work, ws.ints, ws.jpvt, ws.tau,
+               np.zeros((2, 1), dtype=np.bool_))
     least_squares_rt(np.array([[1.0, 0.0], [0.0, 0.0]]), 1, 2, np.ones(2), np.zeros(2))
     level_residuals(np.zeros(1), np.zeros(2), offsets_a, offsets_b, 2, np.zeros(2))
     slack = np.zeros(1, dtype=np.bool_)
