@@ -214,7 +214,7 @@ class Controller:
         except HidynError as e:
             return self._fallback(f"{type(e).__name__}: {e}", v, t0)
         solved = sol.num_solved_levels
-        if solved < min(self._required_levels(), len(sol.levels)):
+        if not sol.ok and solved < min(self._required_levels(), sol.num_levels):
             failed = sol.levels[solved]
             return self._fallback(f"level {solved + 1} ({failed.name}) {failed.status.value}: "
                                   f"{failed.message}", v, t0, sol)
@@ -229,13 +229,12 @@ class Controller:
             message = f"levels from {solved + 1} ({bad.name}) not solved: {bad.status.value} {bad.message}".strip()
         # physics first: a slackened top level (e.g. joints beyond their limits, a lost
         # contact) means the plan is not consistent; the torques are clipped and it is said
-        top = sol.levels[0] if sol.levels else None
-        if top is not None:
-            residual = top.max_residual
+        if packed.num_levels:
+            residual = sol.level_residual(0)
             if residual > self.safety.physics_tolerance:
                 mode = "degraded"
-                message = (f"level 1 ({top.name}) not satisfiable: residual {residual:.3g}; "
-                           + message).strip("; ")
+                message = (f"level 1 ({sol.levels[0].name}) not satisfiable: residual "
+                           f"{residual:.3g}; " + message).strip("; ")
         limits = self._limits
         excess = np.abs(tau)
         excess -= self._limits_tolerance

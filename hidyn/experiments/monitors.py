@@ -147,9 +147,10 @@ class CommandGuard:
             return "non-finite or wrongly shaped torques"
         sol = out.solution
         if out.mode in ("ok", "degraded") and sol is not None:
-            for k, level in enumerate(sol.levels[:self.hard_levels]):
-                slack = level.max_residual
+            for k in range(min(self.hard_levels, sol.num_levels)):
+                slack = sol.level_residual(k)
                 if slack > self.slack_tol:
+                    level = sol.levels[k]
                     return (f"level {k + 1} ({level.name}) infeasible: slack {slack:.3g} > "
                             f"{self.slack_tol:g} (contradictory or infeasible hard constraints)")
         over = np.flatnonzero(np.abs(tau) > self.limits * (1 + 1e-9))

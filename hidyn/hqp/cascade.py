@@ -41,7 +41,7 @@ from hidyn.errors import BackendNotAvailableError, ConfigurationError, InputShap
 from hidyn.hqp import kernels as _kernels
 from hidyn.hqp.backends import QPStatus, make_backend
 from hidyn.hqp.level import Level
-from hidyn.hqp.solution import HierarchySolution, LevelResult, LevelStatus
+from hidyn.hqp.solution import HierarchySolution, LevelResult, LevelStatus, PackedSolution
 
 _MAX_SLACK_ROUNDS = 6
 #: iteration bound of a warm-started proximal solve of a singular level QP
@@ -356,8 +356,31 @@ class HierarchicalSolver:
 
         if not np.isfinite(y).all():  # pragma: no cover - guarded by input checks
             raise SolverError("the cascade produced a non-finite solution")
-        results: list[LevelResult] = []
         _kernels.level_residuals(own_all, w_all, io, eo, last, residuals)
+        if last == K:  # every level solved: the level results are built when first read
+            self._last_y = y.copy()
+            packed_out = (own_all.copy(), w_all.copy(), status.copy(), ranks.copy(),
+                          zdims.copy(), times.copy(), residuals.copy())
+            qp_solves = 0
+            for entry in outcome:
+                if entry is not None:
+                    qp_solves += entry[2]
+            return PackedSolution(
+                y, lambda: self._level_results(packed, K, last, y, outcome, stopped, *packed_out),
+                qp_solves, packed_out[6], time.perf_counter() - start, self.backend.name)
+        results = self._level_results(packed, K, last, y, outcome, stopped, own_all, w_all,
+                                      status, ranks, zdims, times, residuals)
+        if all(r.status.solved for r in results):
+            self._last_y = y.copy()
+        return HierarchySolution(y=y, levels=results, time_s=time.perf_counter() - start,
+                                 backend=self.backend.name)
+
+    def _level_results(self, packed: PackedLevels, K: int, last: int, y: np.ndarray, outcome,
+                       stopped, own_all, w_all, status, ranks, zdims, times,
+                       residuals) -> list[LevelResult]:
+        """One :class:`LevelResult` per level of a packed solve."""
+        io, eo = packed.ineq_offsets, packed.eq_offsets
+        results: list[LevelResult] = []
         # this solve's own arrays (the scratch buffers are reused); levels take views of them
         v_out = np.maximum(own_all, 0.0)
         w_out = w_all.copy()
@@ -386,10 +409,7 @@ class HierarchicalSolver:
             results.append(LevelResult(name, st, v_out[i0:i1], w_out[e0:e1], active_out[i0:i1],
                                        int(ranks[j]), int(zdims[j]), iterations, solves,
                                        float(times[j]), message, float(residuals[j])))
-        if all(r.status.solved for r in results):
-            self._last_y = y.copy()
-        return HierarchySolution(y=y, levels=results, time_s=time.perf_counter() - start,
-                                 backend=self.backend.name)
+        return results
 
     # ---------------------------------------------------------------- internals
     def _unsolved(self, level: Level, status: LevelStatus, y: np.ndarray, message: str = "",

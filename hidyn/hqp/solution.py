@@ -121,6 +121,16 @@ class HierarchySolution:
         """Total QPs solved over all levels."""
         return sum(level.qp_solves for level in self.levels)
 
+    @property
+    def num_levels(self) -> int:
+        """``len(levels)``."""
+        return len(self.levels)
+
+    def level_residual(self, k: int) -> float:
+        """``levels[k].max_residual`` (without building the level results where the solver
+        keeps them packed)."""
+        return self.levels[k].max_residual
+
     def summary(self) -> str:
         """One line per level: name, status, cost, rank, QPs, time."""
         lines = [f"hierarchy: {len(self.levels)} levels, {self.time_s * 1e6:.1f} us, backend {self.backend}"]
@@ -131,3 +141,67 @@ class HierarchySolution:
                 f"  {lv.time_s * 1e6:7.1f} us" + (f"  ({lv.message})" if lv.message else "")
             )
         return "\n".join(lines)
+
+
+class PackedSolution(HierarchySolution):
+    """A :class:`HierarchySolution` whose every level was solved, with the per-level results
+    built only when :attr:`levels` is first read (a control tick reads ``y``, :attr:`ok`, the
+    QP count and the top level's residual: building the level objects would cost more than
+    the least-squares cascade of a small stack).
+
+    Args:
+        y: (n,) solution.
+        build: ``build() -> list[LevelResult]``, called once, on first access.
+        qp_solves: total QPs of the solve.
+        residuals: (K,) ``max_residual`` per level.
+        time_s: wall time of the solve [s]. backend: the QP back-end's name.
+    """
+
+    def __init__(self, y: np.ndarray, build, qp_solves: int, residuals: np.ndarray,
+                 time_s: float, backend: str) -> None:
+        self.y = y
+        self.time_s = time_s
+        self.backend = backend
+        self._build = build
+        self._levels: list[LevelResult] | None = None
+        self._qp_solves = qp_solves
+        self._residuals = residuals
+
+    @property  # type: ignore[override]
+    def levels(self) -> list[LevelResult]:
+        if self._levels is None:
+            self._levels = self._build()
+        return self._levels
+
+    @levels.setter
+    def levels(self, value: list[LevelResult]) -> None:
+        self._levels = value
+
+    @property
+    def ok(self) -> bool:
+        return True
+
+    @property
+    def num_solved_levels(self) -> int:
+        return int(self._residuals.shape[0])
+
+    @property
+    def num_levels(self) -> int:
+        return int(self._residuals.shape[0])
+
+    @property
+    def qp_solves(self) -> int:
+        return self._qp_solves
+
+    def level_residual(self, k: int) -> float:
+        return float(self._residuals[k])
+
+    def __repr__(self) -> str:
+        return (f"PackedSolution(y={self.y!r}, levels={self.levels!r}, time_s={self.time_s!r}, "
+                f"backend={self.backend!r})")
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, HierarchySolution):
+            return NotImplemented
+        return (self.y is other.y or np.array_equal(self.y, other.y)) and \
+            self.levels == other.levels and self.backend == other.backend
