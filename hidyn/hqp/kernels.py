@@ -310,6 +310,44 @@ def _kernel_with(BZ, C, fixed, s, z, rank_tol):
     return True, np.ascontiguousarray(qE[rank:].T), rank
 
 
+#: above this many entries :func:`_hh_qr` calls LAPACK's dgeqp3 (the loops win below it)
+_HH_LAPACK_SIZE = 400
+
+
+@nb.njit(cache=True, nogil=True)
+def _hh_qr_lapack(A, rank_tol):
+    """:func:`_hh_qr` by LAPACK's dgeqp3 (same compact form: R above, reflectors below)."""
+    m, k = A.shape
+    buf = np.ascontiguousarray(A.T)  # C (k, m) = Fortran (m, k) A
+    tau = np.zeros(max(k, 1))
+    jpvt = np.zeros(max(k, 1), dtype=np.int32)
+    work = np.empty(64 * (max(m, k) + 1))
+    ints = np.empty(5, dtype=np.int32)
+    ints[0] = m
+    ints[1] = k
+    ints[2] = m
+    ints[3] = work.shape[0]
+    ints[4] = 0
+    _dgeqp3(_ptr(ints[0:]), _ptr(ints[1:]), _ptr(buf), _ptr(ints[2:]), _ptr(jpvt), _ptr(tau),
+            _ptr(work), _ptr(ints[3:]), _ptr(ints[4:]))
+    F = np.ascontiguousarray(buf.T)
+    perm = np.empty(k, dtype=np.int64)
+    for j in range(k):
+        perm[j] = jpvt[j] - 1
+    if ints[4] != 0:
+        return 0, F, tau, perm
+    rank = 0
+    d0 = abs(F[0, 0]) if min(m, k) > 0 else 0.0
+    if d0 > 1e-300:
+        threshold = rank_tol * max(d0, 1.0)
+        for i in range(min(m, k)):
+            if abs(F[i, i]) > threshold:
+                rank += 1
+            else:
+                break
+    return rank, F, tau, perm
+
+
 @nb.njit(cache=True, nogil=True)
 def _hh_qr(A, rank_tol):
     """Householder QR with column pivoting of a small (m, k) matrix: ``A P = Q R``.
@@ -321,6 +359,8 @@ def _hh_qr(A, rank_tol):
     ``Q = H_0 ... H_{rank-1}``, and ``perm`` (column j of ``A P`` is column ``perm[j]`` of A).
     """
     m, k = A.shape
+    if m * k > _HH_LAPACK_SIZE:
+        return _hh_qr_lapack(A, rank_tol)
     F = A.copy()
     tau = np.zeros(max(k, 1))
     perm = np.arange(k)
