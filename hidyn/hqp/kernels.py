@@ -756,6 +756,58 @@ def _held_rows_step(Aw, i0, i1, d, Zk, identity, BZ, c, pinned, rank_tol, feas, 
 
 
 @nb.njit(cache=True, nogil=True)
+def held_guess_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, rank_tol, feas, dual_tol,
+                    fix_tol, held):
+    """The level's optimum with last solve's held rows (``held``) held again, without a
+    least-squares step first: :func:`_held_rows_step` from those rows and the rows broken at
+    the start. Returns ``(ok, du, N, rank)`` as :func:`pinned_step`; ``held`` is updated only
+    when ``ok``."""
+    z = Aw.shape[1] if identity else Zk.shape[1]
+    BZ = B.copy() if identity else B @ Zk
+    d = np.empty(i1)
+    d[:i0] = r_c[:i0]
+    d[i0:i1] = own0
+    pinned = np.zeros(i1, dtype=np.bool_)
+    for i in range(i1):
+        pinned[i] = held[i] or d[i] > feas
+    ok, du, N, rank = _held_rows_step(Aw, i0, i1, d, Zk, identity, BZ, c, pinned, rank_tol,
+                                      feas, dual_tol, fix_tol)
+    if ok:
+        for i in range(i1):
+            held[i] = pinned[i]
+    else:
+        du = np.zeros(z)
+    return ok, du, N, rank
+
+
+@nb.njit(cache=True, nogil=True)
+def _take_pinned(Aw, A, B, i0, i1, e0, e1, y, dy, du, N, Zk, identity, r_c, own0, c, own_all,
+                 w_all, zflat, zstate):
+    """Apply a pinned step ``du`` (coordinates of Z) and the next basis ``Z N``."""
+    n = y.shape[0]
+    m = i1 - i0
+    dy[:] = du if identity else Zk @ du
+    y += dy
+    if i0 > 0:
+        r_c[:i0] += Aw[:i0] @ dy
+        for i in range(i0):
+            r_c[i] = min(r_c[i], 0.0)  # round-off within tolerance (pinned rows sit at 0)
+    own = own0 + A @ dy
+    own_all[i0:i1] = own
+    w_all[e0:e1] = c + B @ dy
+    for i in range(m):
+        r_c[i0 + i] = min(own[i], 0.0)
+    z_new = N.shape[1]
+    if identity:
+        zflat[: n * z_new] = N.ravel()
+    else:
+        zflat[: n * z_new] = (Zk @ N).ravel()
+    zstate[0] = z_new
+    zstate[1] = 0
+    return z_new
+
+
+@nb.njit(cache=True, nogil=True)
 def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate, r_c, tol,
                status, ranks, zdims, own_all, w_all, qflat, Rk, cperm, qp_rank,
                work, ints, jpvt, tau, held):
@@ -818,6 +870,24 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
                 r_c[i0 + i] = min(own0[i], 0.0)
             k += 1
             continue
+        if tol[2] > 0.0 and p:
+            guess = False
+            for i in range(i1):
+                if held[k, i]:
+                    guess = True
+                    break
+            if guess:  # rows were held here in the last solve: try holding them first
+                ok, du_pin, N_pin, rank_pin = held_guess_step(
+                    Aw, i0, i1, r_c, own0, Zk, identity, B, c, rank_tol, feas, tol[3], tol[4],
+                    held[k])
+                if ok:
+                    z_new = _take_pinned(Aw, A, B, i0, i1, e0, e1, y, dy, du_pin, N_pin, Zk,
+                                         identity, r_c, own0, c, own_all, w_all, zflat, zstate)
+                    status[k] = PINNED
+                    ranks[k] = rank_pin
+                    zdims[k] = z_new
+                    k += 1
+                    continue
         rank = 0
         moved = False
         have_q = False
@@ -902,24 +972,8 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
                 qp_rank[0] = rank
                 qp_rank[1] = 1 if have_q else 0
                 return k
-            dy[:] = du_pin if identity else Zk @ du_pin
-            y += dy
-            if i0 > 0:
-                r_c[:i0] += Aw[:i0] @ dy
-                for i in range(i0):
-                    r_c[i] = min(r_c[i], 0.0)  # round-off within tolerance (pinned rows sit at 0)
-            own = own0 + A @ dy
-            own_all[i0:i1] = own
-            w_all[e0:e1] = c + B @ dy
-            for i in range(m):
-                r_c[i0 + i] = min(own[i], 0.0)
-            z_new = N_pin.shape[1]
-            if identity:
-                zflat[: n * z_new] = N_pin.ravel()
-            else:
-                zflat[: n * z_new] = (Zk @ N_pin).ravel()
-            zstate[0] = z_new
-            zstate[1] = 0
+            z_new = _take_pinned(Aw, A, B, i0, i1, e0, e1, y, dy, du_pin, N_pin, Zk, identity,
+                                 r_c, own0, c, own_all, w_all, zflat, zstate)
             status[k] = PINNED
             ranks[k] = rank_pin
             zdims[k] = z_new
