@@ -50,7 +50,7 @@ from hidyn.controller.controller import Controller, ControlOutput, SafetyConfig
 from hidyn.controller.stack import Stack
 from hidyn.controller.stacks import StackGains
 from hidyn.errors import ConfigurationError, HidynError
-from hidyn.model.robots import Robot
+from hidyn.model.robot import Robot
 from hidyn.tasks import CoMTask, ContactConstraint, CoPConstraint, FrictionPyramid, PostureTask
 from hidyn.tasks.base import stack_rows
 from hidyn.tasks.layout import Formulation

@@ -18,7 +18,7 @@ import numpy as np
 from hidyn.controller.stack import Stack
 from hidyn.errors import ConfigurationError, HidynError
 from hidyn.hqp import HierarchicalSolver, HierarchySolution
-from hidyn.model.robots import Robot
+from hidyn.model.robot import Robot
 from hidyn.model.state import RobotState
 from hidyn.tasks import kernels as task_kernels
 from hidyn.tasks.layout import Formulation, VariableLayout

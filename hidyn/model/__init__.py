@@ -1,7 +1,8 @@
 """hidyn.model: robot descriptions and models.
 
-* :func:`load_robot` / :func:`available_robots` / :class:`Robot` / :class:`ContactSurface`:
-  the public entry point (``hidyn.model.robots``);
+* :func:`load_robot` / :func:`available_robots` (:mod:`hidyn.model.loading`), :class:`Robot`
+  (:mod:`hidyn.model.robot`), :class:`ContactSurface` (:mod:`hidyn.model.contact_surface`): the
+  public entry point (also under ``hidyn.model.robots``);
 * :mod:`hidyn.model.description`: the parametric link/joint tree, exported by
   :mod:`hidyn.model.export_urdf` (controller model) and :mod:`hidyn.model.export_mjcf` (plant);
 * :mod:`hidyn.model.sarcos`: the paper's Sarcos humanoid from :class:`SarcosParameters`;
@@ -9,7 +10,9 @@
 * :mod:`hidyn.model.state`: the per-tick dynamics state.
 """
 
-from hidyn.model.robots import ContactSurface, Robot, available_robots, load_robot
+from hidyn.model.contact_surface import ContactSurface
+from hidyn.model.loading import available_robots, load_robot
+from hidyn.model.robot import Robot
 from hidyn.model.sarcos import SarcosParameters
 
 __all__ = ["ContactSurface", "Robot", "SarcosParameters", "available_robots", "load_robot"]

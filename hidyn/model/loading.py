@@ -1,6 +1,6 @@
 """Loading robots: the public entry point of :mod:`hidyn.model`.
 
-``load_robot(name)`` returns a :class:`Robot`: a Pinocchio model with a free-flyer root, the
+``load_robot(name)`` returns a :class:`~hidyn.model.robot.Robot`: a Pinocchio model with a free-flyer root, the
 sole contact surfaces, a standing reference posture with both soles flat on z = 0, the torque
 limits, and (for generated robots) the MuJoCo plant MJCF of the same robot.
 
@@ -24,7 +24,7 @@ import functools
 import json
 import sys
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -32,249 +32,17 @@ import numpy as np
 import pinocchio as pin
 
 from hidyn.errors import ConfigurationError, FrameNotFoundError, ModelError
-from hidyn.model.description import RobotDescription, rpy_to_matrix
-from hidyn.model.export_mjcf import to_mjcf
+from hidyn.model.contact_surface import ContactSurface
+from hidyn.model.description import rpy_to_matrix
 from hidyn.model.export_urdf import to_urdf
+from hidyn.model.robot import MJCF_OPTIONS, Robot, missing_frame_message, plant_mjcf
 from hidyn.model.sarcos import SarcosParameters, reference_joint_positions, sarcos_description
-from hidyn.model.urdf_inertia import INERTIA_FIX_MODES, repair_inertias
+from hidyn.model.urdf_cache import parse_urdf_file
+from hidyn.model.urdf_inertia import INERTIA_FIX_MODES
 
 DATA_DIR = Path(__file__).with_name("data")
 GENERATED_ROBOTS = ("sarcos-lower-body", "sarcos-full")
 _FLAT_TOLERANCE = 1e-9  # [rad] tilt and [m] height mismatch allowed for the reference soles
-_MJCF_OPTIONS = ("timestep", "friction", "toe_joint", "integrator")
-
-
-@dataclass(frozen=True)
-class ContactSurface:
-    """A rectangular sole.
-
-    Attributes:
-        name: Contact name, ``"left_foot"`` or ``"right_foot"``.
-        frame: Pinocchio operational frame at the sole centre, on the sole plane, z = sole normal.
-        length: Sole extent along the frame's x [m].
-        width: Sole extent along the frame's y [m].
-        toe_joint_from_tip: Distance of a passive toe joint from the front tip [m] (0.10 for
-            the Sarcos), or None.
-    """
-
-    name: str
-    frame: str
-    length: float
-    width: float
-    toe_joint_from_tip: float | None = None
-
-    def corners(self) -> np.ndarray:
-        """The four sole corners in the sole frame [m], shape (4, 3), counter-clockwise."""
-        hx, hy = 0.5 * self.length, 0.5 * self.width
-        return np.array([[hx, hy, 0.0], [-hx, hy, 0.0], [-hx, -hy, 0.0], [hx, -hy, 0.0]])
-
-
-class Robot:
-    """A robot model ready for control: Pinocchio model, contacts, reference posture, limits.
-
-    Attributes:
-        name: Robot name.
-        model: Pinocchio model with a free-flyer root (nq = 7 + na, nv = 6 + na).
-        contacts: The sole contact surfaces (at least ``left_foot`` and ``right_foot``).
-        reference_q: Standing configuration (nq,), quaternion (x, y, z, w), soles flat on z = 0.
-        actuated_joint_names: Actuated joints in Pinocchio order (``model.names[2:]``).
-        torque_limits: Torque limit per actuated joint (na,) [N m], > 0.
-        source: How to rebuild ``model``: ``kind`` ("generated" | "urdf"), ``model_path``
-            (URDF file, or the generated robot's name), ``package_dirs``, ``locked_joints``
-            ({name: value [rad]}), ``added_frames`` and, for generated robots, ``parameters``.
-        urdf_xml: The URDF text the model was built from.
-        mjcf_xml: The MuJoCo plant (generated robots only, else None).
-        description: The parametric description (generated robots only, else None).
-        imu_frame: The frame of the pelvis IMU, or None.
-    """
-
-    def __init__(
-        self,
-        *,
-        name: str,
-        model: pin.Model,
-        contacts: tuple[ContactSurface, ...],
-        reference_q: np.ndarray,
-        source: dict[str, Any],
-        urdf_xml: str,
-        mjcf_xml: str | None = None,
-        description: RobotDescription | None = None,
-        imu_frame: str | None = None,
-    ) -> None:
-        self.name = name
-        self.model = model
-        self.contacts = contacts
-        self.reference_q = np.asarray(reference_q, dtype=float).copy()
-        self.reference_q.setflags(write=False)
-        self.actuated_joint_names: tuple[str, ...] = tuple(model.names[2:])
-        self.torque_limits = np.asarray(model.effortLimit[6:], dtype=float).copy()
-        self.torque_limits.setflags(write=False)
-        self.source = source
-        self.urdf_xml = urdf_xml
-        self.mjcf_xml = mjcf_xml
-        self.description = description
-        self.imu_frame = imu_frame
-        if not (
-            model.nq == 7 + model.nv - 6 and model.joints[1].shortname() == "JointModelFreeFlyer"
-        ):
-            raise ModelError(f"Robot {name!r}: the model root must be a free flyer")
-        if np.any(self.torque_limits <= 0.0):
-            bad = [n for n, t in zip(self.actuated_joint_names, self.torque_limits) if t <= 0.0]
-            raise ModelError(f"Robot {name!r}: joints {bad} have no positive effort limit")
-        for c in contacts:
-            self.frame_id(c.frame)
-
-    def __repr__(self) -> str:
-        return (
-            f"Robot(name={self.name!r}, na={self.na}, mass={self.total_mass:.3f} kg, "
-            f"contacts={[c.name for c in self.contacts]})"
-        )
-
-    @property
-    def na(self) -> int:
-        """Number of actuated joints."""
-        return self.model.nv - 6
-
-    @property
-    def total_mass(self) -> float:
-        """Total mass [kg]."""
-        return float(pin.computeTotalMass(self.model))
-
-    def frame_id(self, name: str) -> int:
-        """Index of the Pinocchio frame ``name``.
-
-        Raises:
-            FrameNotFoundError: If there is no such frame (the message lists the valid ones).
-        """
-        if not self.model.existFrame(name):
-            raise FrameNotFoundError(
-                _missing_frame_message(self.model, name, f"robot {self.name!r}")
-            )
-        return int(self.model.getFrameId(name))
-
-    def contact(self, name: str) -> ContactSurface:
-        """The contact surface called ``name`` (e.g. ``"left_foot"``)."""
-        for c in self.contacts:
-            if c.name == name:
-                return c
-        raise FrameNotFoundError(
-            f"Robot {self.name!r} has no contact {name!r}; contacts: "
-            f"{[c.name for c in self.contacts]}"
-        )
-
-    def reference_joint_positions(self) -> dict[str, float]:
-        """The reference posture as {actuated joint name: angle [rad]}."""
-        return dict(zip(self.actuated_joint_names, map(float, self.reference_q[7:])))
-
-    def mjcf(self, **options: Any) -> str:
-        """The plant MJCF with other options (generated robots only).
-
-        Args:
-            **options: ``timestep`` [s], ``friction``, ``toe_joint`` (bool), ``integrator``.
-
-        Raises:
-            ModelError: For a URDF robot (convert its URDF with the simulation layer instead).
-        """
-        if self.description is None:
-            raise ModelError(f"Robot {self.name!r} comes from a URDF; it has no generated MJCF")
-        return _plant_mjcf(self.description, self.reference_q, **options)
-
-    def push_points(self) -> dict[str, str]:
-        """The links of the named push points, found by their role in the kinematic tree.
-
-        ``pelvis`` is the root link; for each leg (the joint chain from the root to the
-        ``left_foot`` / ``right_foot`` sole), the knee is the chain joint farthest from both the
-        hip (the chain's first joint) and the sole in the reference posture, ``<side>_knee`` the
-        link below it (the shank) and ``<side>_hip`` the link below the last hip joint (the
-        thigh). Names do not matter (``LEFT_THIGH``, ``leg_left_3_link``, ``left_thigh``).
-
-        Returns:
-            {"pelvis", "left_hip", "right_hip", "left_knee", "right_knee": URDF link name}.
-
-        Raises:
-            ModelError: A leg with fewer than 3 joints between the root and the sole.
-        """
-        model = self.model
-        points = {"pelvis": _child_link(model, 1)}
-        for side in ("left", "right"):
-            chain, knee, _ = self._leg_chain(side)
-            points[f"{side}_hip"] = _child_link(model, chain[knee - 1])
-            points[f"{side}_knee"] = _child_link(model, chain[knee])
-        return points
-
-    def leg_joints(self, side: str = "left") -> dict[str, str]:
-        """The hip, knee and ankle joints of one leg by role (see :meth:`push_points`).
-
-        ``hip_pitch`` / ``ankle_pitch`` are the hip / ankle joints (before / after the knee)
-        whose axis is closest to the lateral axis in the reference posture, ``ankle_roll`` the
-        ankle joint closest to the forward axis.
-
-        Returns:
-            {"hip_pitch", "knee", "ankle_pitch", "ankle_roll": joint name} (a role the leg has
-            no joint for is left out).
-        """
-        chain, knee, axes = self._leg_chain(side)
-        names = self.model.names
-
-        def closest(joints: list[int], axis: int) -> str | None:
-            if not joints:
-                return None
-            return str(names[max(joints, key=lambda j: abs(axes[j][axis]))])
-
-        hips, ankles = chain[:knee], chain[knee + 1:]
-        roles = {"hip_pitch": closest(hips, 1), "knee": str(names[chain[knee]]),
-                 "ankle_pitch": closest(ankles, 1)}
-        roll = closest([j for j in ankles if str(names[j]) != roles["ankle_pitch"]], 0)
-        roles["ankle_roll"] = roll
-        return {k: v for k, v in roles.items() if v is not None}
-
-    def _leg_chain(self, side: str) -> tuple[list[int], int, dict[int, np.ndarray]]:
-        """(joint ids from the root to the sole of ``side``, index of the knee in it, world
-        axis of each 1-DoF joint in the reference posture)."""
-        model = self.model
-        data = model.createData()
-        pin.framesForwardKinematics(model, data, self.reference_q)
-        frame = self.frame_id(self.contact(f"{side}_foot").frame)
-        chain = []
-        joint = model.frames[frame].parentJoint
-        while joint > 1:
-            chain.insert(0, joint)
-            joint = model.parents[joint]
-        if len(chain) < 3:
-            raise ModelError(
-                f"Robot {self.name!r}: the {side} leg has {len(chain)} joints between the "
-                f"root and the sole ({[model.names[j] for j in chain]}); a hip and a knee "
-                "need at least 3"
-            )
-        hip = data.oMi[chain[0]].translation
-        sole = data.oMf[frame].translation
-        spread = [
-            min(np.linalg.norm(data.oMi[j].translation - hip),
-                np.linalg.norm(data.oMi[j].translation - sole))
-            for j in chain
-        ]
-        knee = 1 + int(np.argmax(spread[1:]))  # a knee below at least one hip joint
-        axes = {}
-        for j in chain:
-            motion = model.joints[j].shortname()
-            local = {"X": np.array([1.0, 0, 0]), "Y": np.array([0, 1.0, 0]),
-                     "Z": np.array([0, 0, 1.0])}.get(motion[-1], None)
-            if motion.startswith("JointModelRevoluteUnaligned"):
-                local = np.asarray(model.joints[j].extract().axis, dtype=float)
-            elif local is None or not motion.startswith("JointModelR"):
-                local = np.zeros(3)
-            axes[j] = data.oMi[j].rotation @ local
-        return chain, knee, axes
-
-    @functools.cached_property
-    def collision_model(self) -> pin.GeometryModel:
-        """Collision geometry (loaded on first access)."""
-        return _geometry_model(self, pin.GeometryType.COLLISION)
-
-    @functools.cached_property
-    def visual_model(self) -> pin.GeometryModel:
-        """Visual geometry (loaded on first access; meshes resolve through ``package_dirs``)."""
-        return _geometry_model(self, pin.GeometryType.VISUAL)
 
 
 # --------------------------------------------------------------------------- public functions
@@ -335,7 +103,7 @@ def example_robot_data_dir() -> Path:
 
 def _load_generated(name: str, overrides: dict[str, Any]) -> Robot:
     overrides = dict(overrides)
-    mjcf_options = {k: overrides.pop(k) for k in _MJCF_OPTIONS if k in overrides}
+    mjcf_options = {k: overrides.pop(k) for k in MJCF_OPTIONS if k in overrides}
     parameters = overrides.pop("parameters", None) or SarcosParameters()
     if not isinstance(parameters, SarcosParameters):
         raise ConfigurationError(
@@ -372,26 +140,10 @@ def _load_generated(name: str, overrides: dict[str, Any]) -> Robot:
         reference_q=q_ref,
         source=source,
         urdf_xml=urdf_xml,
-        mjcf_xml=_plant_mjcf(description, q_ref, **mjcf_options),
+        mjcf_xml=plant_mjcf(description, q_ref, **mjcf_options),
         description=description,
         imu_frame=description.imu_frame,
     )
-
-
-def _plant_mjcf(description: RobotDescription, q_ref: np.ndarray, **options: Any) -> str:
-    unknown = set(options) - set(_MJCF_OPTIONS)
-    if unknown:
-        raise ConfigurationError(
-            f"Unknown MJCF options {sorted(unknown)}; valid: {list(_MJCF_OPTIONS)}"
-        )
-    names = [j.name for j in description.actuated_joints]
-    x, y, z, w = q_ref[3:7]
-    key = {
-        "base_pos": tuple(q_ref[:3]),
-        "base_quat_wxyz": (w, x, y, z),
-        "joints": dict(zip(names, map(float, q_ref[7:]))),
-    }
-    return to_mjcf(description, root_pos=tuple(q_ref[:3]), keyframes={"reference": key}, **options)
 
 
 def _model_from_urdf_string(urdf_xml: str, name: str) -> pin.Model:
@@ -455,39 +207,6 @@ def _resolve(relative: str, base_dir: Path, what: str, robot: str) -> Path:
     )
 
 
-def _parse_urdf_file(path: str, repair: bool = False) -> tuple[pin.Model, str, tuple]:
-    """Parse of a URDF file with a free flyer, cached while the file is unchanged; callers copy
-    the model. With ``repair``, the inertias MuJoCo rejects are repaired first; returns
-    (model, URDF text, the :class:`~hidyn.model.urdf_inertia.InertiaRepair` tuple)."""
-    try:
-        stamp = Path(path).stat().st_mtime_ns
-    except OSError as e:
-        raise ModelError(f"URDF file {path} cannot be read: {e}") from e
-    return _parse_urdf_file_cached(path, stamp, repair)
-
-
-@functools.lru_cache(maxsize=16)
-def _parse_urdf_file_cached(path: str, stamp: int, repair: bool) -> tuple[pin.Model, str, tuple]:
-    try:
-        text = Path(path).read_text()
-    except OSError as e:
-        raise ModelError(f"URDF file {path} cannot be read: {e}") from e
-    repairs: tuple = ()
-    if repair:
-        try:
-            text, fixes = repair_inertias(text)
-        except ModelError as e:
-            raise ModelError(f"URDF file {path}: {e}") from e
-        repairs = tuple(fixes)
-    try:
-        model = pin.buildModelFromXML(text, pin.JointModelFreeFlyer())
-    except Exception as e:  # Pinocchio raises plain ValueError/RuntimeError
-        raise ModelError(f"URDF file {path} is malformed: {e}") from e
-    if model.njoints < 3:
-        raise ModelError(f"URDF file {path} has no movable joint")
-    return model, text, repairs
-
-
 def _load_urdf_robot(spec: dict[str, Any], base_dir: Path, overrides: dict[str, Any]) -> Robot:
     spec = {**spec, **overrides}
     name = str(spec.get("name"))
@@ -498,7 +217,7 @@ def _load_urdf_robot(spec: dict[str, Any], base_dir: Path, overrides: dict[str, 
             f"Robot {name!r}: 'inertia_fix' must be one of {list(INERTIA_FIX_MODES)}, "
             f"got {inertia_fix!r}"
         )
-    cached_model, urdf_xml, repairs = _parse_urdf_file(
+    cached_model, urdf_xml, repairs = parse_urdf_file(
         str(urdf_path), repair=inertia_fix == "hidyn"
     )
     full_model = cached_model.copy()
@@ -542,7 +261,7 @@ def _load_urdf_robot(spec: dict[str, Any], base_dir: Path, overrides: dict[str, 
     q_ref = _standing_configuration(model, kept, contacts, name)
     imu = spec.get("imu_frame")
     if imu is not None and not model.existFrame(imu):
-        raise FrameNotFoundError(_missing_frame_message(model, imu, f"robot {name!r} (imu_frame)"))
+        raise FrameNotFoundError(missing_frame_message(model, imu, f"robot {name!r} (imu_frame)"))
     source = {
         "kind": "urdf",
         "model_path": str(urdf_path),
@@ -635,7 +354,7 @@ def _contacts(
             parent = str(entry["parent_frame"])
             if not model.existFrame(parent):
                 raise FrameNotFoundError(
-                    _missing_frame_message(
+                    missing_frame_message(
                         model, parent, f"robot {robot!r} (contact {entry['name']!r})"
                     )
                 )
@@ -664,7 +383,7 @@ def _contacts(
             )
         elif not model.existFrame(frame):
             raise FrameNotFoundError(
-                _missing_frame_message(model, frame, f"robot {robot!r} (contact {entry['name']!r})")
+                missing_frame_message(model, frame, f"robot {robot!r} (contact {entry['name']!r})")
             )
         length, width = float(entry["length"]), float(entry["width"])
         if length <= 0.0 or width <= 0.0:
@@ -686,18 +405,6 @@ def _contacts(
 
 
 # --------------------------------------------------------------------------- shared helpers
-
-
-def _child_link(model: pin.Model, joint: int) -> str:
-    """The URDF link a joint moves (its first BODY frame)."""
-    for frame in model.frames:
-        if frame.parentJoint == joint and frame.type == pin.FrameType.BODY:
-            return str(frame.name)
-    raise ModelError(f"joint {model.names[joint]!r} moves no link")
-
-
-def _missing_frame_message(model: pin.Model, name: str, owner: str) -> str:
-    return f"No frame {name!r} in {owner}; frames: {[f.name for f in model.frames]}"
 
 
 def _standing_configuration(
@@ -732,25 +439,12 @@ def _standing_configuration(
     return q
 
 
-def _geometry_model(robot: Robot, kind: pin.GeometryType) -> pin.GeometryModel:
-    src = robot.source
-    try:
-        if src["kind"] == "generated":
-            return pin.buildGeomFromUrdfString(robot.model, robot.urdf_xml, kind)
-        full_model, _, _ = _parse_urdf_file(src["model_path"])
-        full_model = full_model.copy()
-        geom = pin.buildGeomFromUrdf(
-            full_model, src["model_path"], kind, package_dirs=src["package_dirs"]
-        )
-    except Exception as e:
-        raise ModelError(f"Cannot load the {kind} geometry of {robot.name!r}: {e}") from e
-    if src["locked_joints"]:
-        q = pin.neutral(full_model)
-        for j, v in src["locked_joints"].items():
-            q[full_model.idx_qs[full_model.getJointId(j)]] = v
-        ids = [full_model.getJointId(j) for j in src["locked_joints"]]
-        _, geom = pin.buildReducedModel(full_model, geom, ids, q)
-    return geom
-
-
-__all__ = ["ContactSurface", "Robot", "available_robots", "example_robot_data_dir", "load_robot"]
+__all__ = [
+    "DATA_DIR",
+    "GENERATED_ROBOTS",
+    "ContactSurface",
+    "Robot",
+    "available_robots",
+    "example_robot_data_dir",
+    "load_robot",
+]
