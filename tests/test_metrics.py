@@ -22,9 +22,10 @@ from hidyn.experiments.metrics import (
     sole_margin,
     torque_saturation,
 )
-from hidyn.experiments.plots import RunData, Sole
+from hidyn.experiments.plots import RunData
 from hidyn.experiments.scenarios import PUSH_POINTS, push_body
 from hidyn.model import load_robot
+from hidyn.model.contact_surface import ContactSurface
 from hidyn.sim import GroundConfig, Plant, PlantConfig
 
 ALEXANDER_JSON = Path(__file__).resolve().parents[1] / "examples" / "robots" / "alexander.json"
@@ -183,7 +184,7 @@ def _run_data(push: bool, fell: bool) -> RunData:
     metrics = {"impulse_ns": 8.0, "fell": fell, "fall_reason": "pelvis tilted by 50 degrees",
                "fall_time_s": 2.0 if fell else None}
     return RunData("single-support", arrays, {"push": (1.0, 1.1)}, (),
-                   (Sole("left_foot", 0.2, 0.1),), metrics)
+                   (ContactSurface("left_foot", "", 0.2, 0.1),), metrics)
 
 
 def test_fig7_only_with_an_applied_push_titled_with_its_impulse() -> None:

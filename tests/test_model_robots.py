@@ -65,6 +65,7 @@ def test_sarcos_lower_body_specification() -> None:
     assert r.total_mass == pytest.approx(51.0, abs=1e-9)
     for c in r.contacts:
         assert (c.length, c.width, c.toe_joint_from_tip) == (0.25, 0.09, 0.10)
+    assert r.contacts == r.description.soles  # one sole type: the description's soles are the contacts
     assert 0.65 < r.reference_q[2] < 0.82  # 0.82 m legs, knees bent (room for 6 cm CoM motion)
     ref = r.reference_joint_positions()
     assert (ref["left_hip_fe"], ref["left_knee"], ref["left_ankle_fe"]) == (-0.6, 1.2, -0.6)

@@ -10,7 +10,7 @@ from PIL import Image
 
 from hidyn.errors import SimulationError
 from hidyn.experiments import plots
-from hidyn.experiments.plots import RunData, Sole, extra_arrays, plot_log, plot_result, plot_run
+from hidyn.experiments.plots import RunData, extra_arrays, plot_log, plot_result, plot_run
 from hidyn.experiments.registry import run_scenario
 from hidyn.experiments.video import (
     VideoRecorder,
@@ -18,6 +18,7 @@ from hidyn.experiments.video import (
     render_recording,
     render_video,
 )
+from hidyn.model.contact_surface import ContactSurface
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -53,7 +54,8 @@ def synthetic_track_run() -> RunData:
               "cop_pred:left_foot": cop, "cop_meas:left_foot": cop,
               "cop_pred:right_foot": cop, "cop_meas:right_foot": np.where(right[:, None] > 0, cop, np.nan),
               "active:left_foot": left, "active:right_foot": right}
-    soles = (Sole("left_foot", 0.25, 0.09, 0.10), Sole("right_foot", 0.25, 0.09, 0.10))
+    soles = tuple(ContactSurface(f"{side}_foot", "", 0.25, 0.09, toe_joint_from_tip=0.10)
+                  for side in ("left", "right"))
     names = ("left_a", "left_b", "right_a", "right_b")
     return RunData("track", arrays, {"tracking": (0.5, 3.0), "switch": 1.0}, names, soles,
                    {"com_rmse_m": 0.002})
@@ -97,7 +99,9 @@ def test_plot_log_without_extras_loads_the_robot(push_result, tmp_path):
     metrics.write_text(json.dumps(push_result.metrics, default=float))
     run = plots.run_data_from_files(npz, metrics)
     assert run.joint_names == push_result.loop.robot.actuated_joint_names
-    assert run.sole("left_foot") == Sole("left_foot", 0.25, 0.09, 0.10)
+    sole = run.sole("left_foot")
+    assert (sole.name, sole.length, sole.width, sole.toe_joint_from_tip) == (
+        "left_foot", 0.25, 0.09, 0.10)
     assert plots.is_push(run)  # from the logged push force, without the events
 
 

@@ -37,6 +37,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from hidyn.errors import ConfigurationError, HidynError
+from hidyn.model.contact_surface import ContactSurface
 
 #: the roles of the four joints of Fig. 2 (:meth:`hidyn.model.robots.Robot.leg_joints`), titled
 FIG2_ROLES = (
@@ -69,16 +70,6 @@ DESIRED = {"color": "tab:green", "lw": 1.2, "ls": "--"}
 DPI = 110
 
 
-@dataclass(frozen=True)
-class Sole:
-    """A sole outline for the CoP panels: extents [m] and the toe joint from the tip [m]."""
-
-    name: str
-    length: float
-    width: float
-    toe_joint_from_tip: float | None = None
-
-
 @dataclass
 class RunData:
     """What the figures need from a run, however it was obtained."""
@@ -87,7 +78,7 @@ class RunData:
     arrays: dict[str, np.ndarray]
     events: dict[str, Any] = field(default_factory=dict)
     joint_names: tuple[str, ...] = ()
-    soles: tuple[Sole, ...] = ()
+    soles: tuple[ContactSurface, ...] = ()  # the sole outlines of the CoP panels
     metrics: dict[str, Any] = field(default_factory=dict)
     leg_joints: dict[str, str] = field(default_factory=dict)  # left-leg role -> joint name
 
@@ -101,7 +92,7 @@ class RunData:
         logged = sorted({k.split(":", 1)[1] for k in self.arrays if k.startswith("cop_")})
         return [n for n in names if n in logged] + [n for n in logged if n not in names]
 
-    def sole(self, name: str) -> Sole | None:
+    def sole(self, name: str) -> ContactSurface | None:
         return next((s for s in self.soles if s.name == name), None)
 
 
@@ -147,7 +138,7 @@ def _jsonable_events(events: dict) -> dict:
 def run_data_from_result(result) -> RunData:
     """:class:`RunData` of a :class:`~hidyn.experiments.scenarios.ScenarioResult`."""
     robot = result.loop.robot
-    soles = tuple(Sole(c.name, c.length, c.width, c.toe_joint_from_tip) for c in robot.contacts)
+    soles = tuple(robot.contacts)
     return RunData(result.name, result.loop.log.arrays(), dict(result.events),
                    tuple(robot.actuated_joint_names), soles, dict(result.metrics),
                    _leg_joints(robot))
@@ -171,8 +162,8 @@ def run_data_from_files(npz_path: str | Path, metrics_path: str | Path | None = 
     events = json.loads(str(arrays.pop("events"))) if "events" in arrays else {}
     leg_joints = json.loads(str(arrays.pop("leg_joints"))) if "leg_joints" in arrays else {}
     joint_names = tuple(str(n) for n in arrays.pop("joint_names", ()))
-    soles = tuple(Sole(k.split(":", 1)[1], float(v[0]), float(v[1]),
-                       None if np.isnan(v[2]) else float(v[2]))
+    soles = tuple(ContactSurface(k.split(":", 1)[1], "", float(v[0]), float(v[1]),
+                                 toe_joint_from_tip=None if np.isnan(v[2]) else float(v[2]))
                   for k, v in list(arrays.items()) if k.startswith("sole:"))
     for k in [k for k in arrays if k.startswith("sole:")]:
         del arrays[k]
@@ -190,8 +181,7 @@ def _robot_info(name: str, joint_names, soles):
     except Exception:  # noqa: BLE001 -- the figures still draw, with generic names and no soles
         return joint_names, soles
     return (joint_names or tuple(robot.actuated_joint_names),
-            soles or tuple(Sole(c.name, c.length, c.width, c.toe_joint_from_tip)
-                           for c in robot.contacts))
+            soles or tuple(robot.contacts))
 
 
 # --------------------------------------------------------------------------- entry points

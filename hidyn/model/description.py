@@ -18,6 +18,7 @@ from typing import Literal
 import numpy as np
 
 from hidyn.errors import ConfigurationError, ModelError
+from hidyn.model.contact_surface import ContactSurface
 
 Vector3 = tuple[float, float, float]
 GeometryKind = Literal["box", "capsule", "cylinder", "sphere"]
@@ -191,36 +192,6 @@ class Joint:
 
 
 @dataclass(frozen=True)
-class SoleBox:
-    """A rectangular foot sole: the only geometry that touches the floor.
-
-    The sole frame (a fixed link named ``frame``) sits at the sole centre, on the sole plane,
-    with z = outward sole normal (up when standing) and x forward.
-
-    Attributes:
-        name: Contact name, e.g. ``"left_foot"``.
-        frame: Name of the fixed sole link/frame/site, e.g. ``"left_sole"``.
-        length: Extent along the sole frame's x [m].
-        width: Extent along the sole frame's y [m].
-        thickness: Height of the contact box above the sole plane [m].
-        toe_joint_from_tip: Distance of the passive toe hinge from the front tip [m], or None.
-        toe_stiffness: Toe hinge stiffness [N m/rad] (MJCF only, with ``toe_joint=True``).
-        toe_damping: Toe hinge damping [N m s/rad] (MJCF only).
-        toe_mass: Mass [kg] moved from the foot into the toe body when the toe is articulated.
-    """
-
-    name: str
-    frame: str
-    length: float
-    width: float
-    thickness: float = 0.02
-    toe_joint_from_tip: float | None = None
-    toe_stiffness: float = 2000.0
-    toe_damping: float = 5.0
-    toe_mass: float = 0.05
-
-
-@dataclass(frozen=True)
 class RobotDescription:
     """A whole robot: a tree of links rooted at ``root`` (which gets the floating base).
 
@@ -238,7 +209,7 @@ class RobotDescription:
     root: str
     links: tuple[Link, ...]
     joints: tuple[Joint, ...]
-    soles: tuple[SoleBox, ...] = ()
+    soles: tuple[ContactSurface, ...] = ()
     imu_frame: str | None = None
     notes: str = ""
     _by_name: dict[str, Link] = field(init=False, repr=False, compare=False)
@@ -284,7 +255,7 @@ class RobotDescription:
         visits them, so both exporters produce the same joint order)."""
         return sorted((j for j in self.joints if j.parent == link), key=lambda j: j.name)
 
-    def sole_on(self, link: str) -> SoleBox | None:
+    def sole_on(self, link: str) -> ContactSurface | None:
         """The sole whose frame is ``link``, if any."""
         return next((s for s in self.soles if s.frame == link), None)
 
@@ -336,7 +307,6 @@ __all__ = [
     "Joint",
     "Link",
     "RobotDescription",
-    "SoleBox",
     "rpy_to_matrix",
     "rpy_to_quat_wxyz",
 ]

@@ -118,10 +118,7 @@ def _load_generated(name: str, overrides: dict[str, Any]) -> Robot:
     armature = {j.name: j.armature for j in description.actuated_joints}
     for jid in range(2, model.njoints):
         model.armature[model.idx_vs[jid]] = armature[model.names[jid]]
-    contacts = tuple(
-        ContactSurface(s.name, s.frame, s.length, s.width, s.toe_joint_from_tip)
-        for s in description.soles
-    )
+    contacts = description.soles
     q_ref = _standing_configuration(
         model, reference_joint_positions(parameters, full=full), contacts, name
     )
@@ -393,7 +390,8 @@ def _contacts(
         toe = entry.get("toe_joint_from_tip")
         contacts.append(
             ContactSurface(
-                str(entry["name"]), frame, length, width, None if toe is None else float(toe)
+                str(entry["name"]), frame, length, width,
+                toe_joint_from_tip=None if toe is None else float(toe),
             )
         )
     names = {c.name for c in contacts}

@@ -19,8 +19,9 @@ Design choices (the paper gives only totals):
 * Signs: a negative ``hip_fe`` swings the thigh forward, a positive ``knee`` bends the knee
   (foot backwards), so hip + knee + ankle = 0 keeps the sole parallel to the pelvis.
 * The passive, stiff toe joint 0.10 m behind the tip of the foot is rigid for the controller:
-  it is not in the URDF; it is recorded as ``SoleBox.toe_joint_from_tip`` (and in
-  :class:`~hidyn.model.robots.ContactSurface`) and articulated in the MJCF only on request.
+  it is not in the URDF; it is recorded as the sole's
+  :attr:`~hidyn.model.contact_surface.ContactSurface.toe_joint_from_tip` and articulated in the
+  MJCF only on request.
 * Inertias come from box/cylinder formulas of each link's nominal shape.
 """
 
@@ -29,7 +30,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from hidyn.errors import ConfigurationError
-from hidyn.model.description import Geometry, Inertial, Joint, Link, RobotDescription, SoleBox
+from hidyn.model.contact_surface import ContactSurface
+from hidyn.model.description import Geometry, Inertial, Joint, Link, RobotDescription
 
 LEG_JOINTS = ("hip_fe", "hip_aa", "hip_rot", "knee", "ankle_rot", "ankle_fe", "ankle_aa")
 TORSO_JOINTS = ("torso_rot", "torso_aa", "torso_fe")
@@ -126,7 +128,7 @@ def _links_scaled(links: list[Link], scale: float) -> list[Link]:
     return [replace(lk, inertial=lk.inertial.scaled(scale)) if lk.inertial else lk for lk in links]
 
 
-def _leg(side: str, p: SarcosParameters) -> tuple[list[Link], list[Joint], SoleBox]:
+def _leg(side: str, p: SarcosParameters) -> tuple[list[Link], list[Joint], ContactSurface]:
     s = 1.0 if side == "left" else -1.0
     n = {j: f"{side}_{j}" for j in LEG_JOINTS}
     h_a, L1, L2 = p.ankle_height, p.thigh_length, p.shank_length
@@ -267,15 +269,15 @@ def _leg(side: str, p: SarcosParameters) -> tuple[list[Link], list[Joint], SoleB
         ),
         Joint(f"{side}_sole_joint", f"{side}_foot", f"{side}_sole", (xc, 0.0, -h_a), kind="fixed"),
     ]
-    sole = SoleBox(
+    sole = ContactSurface(
         f"{side}_foot",
         f"{side}_sole",
         p.sole_length,
         p.sole_width,
-        p.sole_thickness,
-        p.toe_joint_from_tip,
-        p.toe_stiffness,
-        p.toe_damping,
+        thickness=p.sole_thickness,
+        toe_joint_from_tip=p.toe_joint_from_tip,
+        toe_stiffness=p.toe_stiffness,
+        toe_damping=p.toe_damping,
     )
     return links, joints, sole
 

@@ -46,7 +46,7 @@ from hidyn.sim.sensors import (
     Sensors,
 )
 from hidyn.sim.state_mapping import StateMapping
-from hidyn.sim.urdf_to_mjcf import SoleBox, urdf_to_mjcf, urdf_to_spec
+from hidyn.sim.urdf_to_mjcf import urdf_to_mjcf, urdf_to_spec
 
 __all__ = [
     "ActuatorConfig",
@@ -74,7 +74,6 @@ __all__ = [
     "SensorConfig",
     "SensorReadings",
     "Sensors",
-    "SoleBox",
     "StateMapping",
     "TorqueLog",
     "make_actuator",

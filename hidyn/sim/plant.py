@@ -25,7 +25,7 @@ from hidyn.errors import ConfigurationError, InputShapeError, NonFiniteInputErro
 from hidyn.sim import kernels
 from hidyn.sim.actuators import ActuatorConfig, TorqueLog, make_actuator
 from hidyn.sim.state_mapping import StateMapping
-from hidyn.sim.urdf_to_mjcf import FLOOR_GEOM, IMU_SITE, SoleBox, urdf_to_spec
+from hidyn.sim.urdf_to_mjcf import FLOOR_GEOM, IMU_SITE, urdf_to_spec
 
 #: Name of the mocap body of the movable platform.
 PLATFORM_BODY = "platform"
@@ -182,7 +182,7 @@ def _robot_spec(robot: Any, friction: float) -> mujoco.MjSpec:
             urdf = f.read()
     if urdf is None:
         raise ConfigurationError("robot has neither mjcf_xml nor a URDF source")
-    soles = [SoleBox(c.frame, c.length, c.width) for c in robot.contacts]
+    soles = list(robot.contacts)
     imu_frame = getattr(robot, "imu_frame", None)
     model = robot.model
     if imu_frame is not None and (

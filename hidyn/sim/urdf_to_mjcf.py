@@ -25,13 +25,13 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 import pinocchio as pin
 
 from hidyn.errors import ConfigurationError, ModelError, SimulationError
+from hidyn.model.contact_surface import ContactSurface
 from hidyn.model.urdf_inertia import INERTIA_FIX_MODES, inertia_error_message, inertia_problems
 
 #: Name of the floor geom added to every plant.
@@ -43,25 +43,6 @@ SOLE_GEOM_SUFFIX = "_box"
 #: Lower bounds MuJoCo puts on body masses [kg] and inertias [kg m^2] with ``inertia_fix="mujoco"``.
 MUJOCO_BOUND_MASS = 1e-3
 MUJOCO_BOUND_INERTIA = 1e-8
-
-
-@dataclass(frozen=True)
-class SoleBox:
-    """A rectangular sole the robot stands on.
-
-    Attributes:
-        frame: Pinocchio frame name of the sole (its origin is the centre of the sole surface,
-            z axis pointing out of the foot, x forward).
-        length: Sole length along the frame x axis [m].
-        width: Sole width along the frame y axis [m].
-        thickness: Box thickness [m]; the box lies above the frame origin (inside the foot)
-            so that its bottom face is the sole surface.
-    """
-
-    frame: str
-    length: float
-    width: float
-    thickness: float = 0.01
 
 
 def _rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -185,7 +166,7 @@ def _wxyz(rotation: np.ndarray) -> np.ndarray:
 def add_plant_elements(
     spec: mujoco.MjSpec,
     model: pin.Model,
-    soles: Sequence[SoleBox],
+    soles: Sequence[ContactSurface],
     actuated_joints: Sequence[str],
     torque_limits: Sequence[float],
     friction: float = 1.0,
@@ -280,7 +261,7 @@ def add_plant_elements(
 def urdf_to_spec(
     urdf_xml: str,
     model: pin.Model,
-    soles: Sequence[SoleBox],
+    soles: Sequence[ContactSurface],
     actuated_joints: Sequence[str],
     torque_limits: Sequence[float],
     locked_joints: Mapping[str, float] | None = None,
@@ -344,7 +325,6 @@ __all__ = [
     "FLOOR_GEOM",
     "IMU_SITE",
     "SOLE_GEOM_SUFFIX",
-    "SoleBox",
     "add_plant_elements",
     "clean_urdf",
     "urdf_to_mjcf",
