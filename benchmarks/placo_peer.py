@@ -145,7 +145,7 @@ def placo_mapping(robot, gains=None) -> dict[str, Any]:
     """
     import pinocchio as pin
 
-    from hidyn.controller.stacks import StackGains
+    from hidyn.controller.paper_stacks import StackGains
 
     gains = gains or StackGains()
     model = robot.model
@@ -208,7 +208,7 @@ class _Worker:
         t0 = time.perf_counter()
         import hidyn
         from hidyn.controller.controller import Controller
-        from hidyn.controller.stacks import build_stack
+        from hidyn.controller.paper_stacks import build_stack
         from hidyn.model.robots import load_robot
         import_s = time.perf_counter() - t0
 

@@ -8,7 +8,7 @@ import pytest
 
 from hidyn.controller.balance import BalanceDesign, DesignedMomentumTask, lqr_axis_gains
 from hidyn.controller.controller import Controller
-from hidyn.controller.stacks import StackGains, build_stack
+from hidyn.controller.paper_stacks import StackGains, build_stack
 from hidyn.errors import ConfigurationError, StackError
 from hidyn.model.robots import load_robot
 from hidyn.tasks import MomentumTask

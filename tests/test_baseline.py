@@ -7,7 +7,7 @@ import pytest
 
 from hidyn.controller.baseline import BaselineConfig, BaselineController
 from hidyn.controller.controller import ControlOutput
-from hidyn.controller.stacks import StackGains
+from hidyn.controller.paper_stacks import StackGains
 from hidyn.errors import ConfigurationError
 from hidyn.model.robots import load_robot
 

@@ -14,7 +14,7 @@ import pinocchio as pin
 import pytest
 
 from hidyn.controller.controller import Controller
-from hidyn.controller.stacks import STACKS, build_stack
+from hidyn.controller.paper_stacks import STACKS, build_stack
 from hidyn.hqp.solution import LevelStatus
 from hidyn.model.robots import load_robot
 from hidyn.tasks import ForceRegularizer, PostureTask

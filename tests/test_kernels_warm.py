@@ -10,7 +10,7 @@ import hidyn.hqp.kernels as hqp_kernels
 import hidyn.model.state as state_module
 import hidyn.tasks.kernels as task_kernels
 from hidyn.controller.controller import Controller
-from hidyn.controller.stacks import build_stack
+from hidyn.controller.paper_stacks import build_stack
 from hidyn.hqp import HierarchicalSolver, Level, LevelStatus
 from hidyn.model.robots import load_robot
 from hidyn.tools.bench_controller import state_sequence

@@ -43,7 +43,7 @@ def test_schedule_interleaves_a_b_b_a_after_warmup():
 
 
 def test_mapping_uses_hidyn_gains_and_relative_weights():
-    from hidyn.controller.stacks import StackGains
+    from hidyn.controller.paper_stacks import StackGains
     from hidyn.model.robots import load_robot
 
     robot = load_robot("sarcos-lower-body")

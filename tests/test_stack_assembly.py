@@ -12,7 +12,7 @@ import pinocchio as pin
 import pytest
 
 from hidyn.controller.controller import Controller
-from hidyn.controller.stacks import STACKS, StackGains, build_stack
+from hidyn.controller.paper_stacks import STACKS, StackGains, build_stack
 from hidyn.model.robots import load_robot
 from hidyn.tasks import Blocks, CoMTask, MomentumTask, Task, stack_rows
 

@@ -10,7 +10,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from hidyn.controller.stacks import STACKS
+from hidyn.controller.paper_stacks import STACKS
 from hidyn.errors import ConfigurationError, HidynError
 from hidyn.model.robots import load_robot
 from hidyn.tools.stack_cli import add_stack_parser, run_stack_command

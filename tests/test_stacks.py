@@ -1,4 +1,4 @@
-"""The named stacks of hidyn.controller.stacks: they build for every robot and have the row
+"""The named stacks of hidyn.controller.paper_stacks: they build for every robot and have the row
 counts of the paper's Tables I-IV (Herzog et al. 2014)."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from hidyn.controller.controller import Controller
+from hidyn.controller.paper_stacks import STACKS, build_stack
 from hidyn.controller.stack import Stack
-from hidyn.controller.stacks import STACKS, build_stack
 from hidyn.errors import StackError
 from hidyn.model.robots import load_robot
 from hidyn.tasks import ForceRegularizer, PostureTask

@@ -2,8 +2,8 @@
 
 from hidyn.controller.baseline import BaselineController
 from hidyn.controller.controller import Controller, ControlOutput, SafetyConfig
+from hidyn.controller.paper_stacks import STACKS, StackGains, build_stack
 from hidyn.controller.stack import Stack
-from hidyn.controller.stacks import STACKS, StackGains, build_stack
 
 __all__ = [
     "STACKS",

@@ -47,8 +47,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hidyn.controller.controller import Controller, ControlOutput, SafetyConfig
+from hidyn.controller.paper_stacks import StackGains
 from hidyn.controller.stack import Stack
-from hidyn.controller.stacks import StackGains
 from hidyn.errors import ConfigurationError, HidynError
 from hidyn.model.robot import Robot
 from hidyn.tasks import CoMTask, ContactConstraint, CoPConstraint, FrictionPyramid, PostureTask

@@ -86,7 +86,7 @@ class Controller:
 
     Args:
         robot: the robot model (:func:`hidyn.model.robots.load_robot`).
-        stack: the task stack (:func:`hidyn.controller.stacks.build_stack`).
+        stack: the task stack (:func:`hidyn.controller.paper_stacks.build_stack`).
         formulation: "reduced" (Sect. II-C, default) or "full" (Eq. 12 kept as an equality).
         backend: QP back-end of the cascade.
         active_contacts: contacts in contact at start (default: all of the robot's).

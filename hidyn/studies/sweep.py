@@ -154,7 +154,7 @@ def make_loop(episode: Episode):
     options = None
     if episode.controller in DESIGNED:
         from hidyn.controller.balance import BalanceDesign
-        from hidyn.controller.stacks import StackGains
+        from hidyn.controller.paper_stacks import StackGains
 
         law, region = DESIGNED[episode.controller]
         options = {"gains": StackGains(balance=law,

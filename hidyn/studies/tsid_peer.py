@@ -16,8 +16,8 @@ TSID's ``InverseDynamicsFormulationAccForce`` for the biped balance demo has two
 
 TSID's weights multiply squared residuals; hidyn's multiply rows, so the row weights are the
 square roots of the documented ``w_com = 1``, ``w_posture = 1e-3``, ``w_forceRef = 1e-5``. The
-PD gains are hidyn's (:class:`~hidyn.controller.stacks.StackGains`) so that all controllers are
-compared at equal gains; like TSID, the CoM task has no integral action.
+PD gains are hidyn's (:class:`~hidyn.controller.paper_stacks.StackGains`) so that all
+controllers are compared at equal gains; like TSID, the CoM task has no integral action.
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from hidyn.controller import Controller
+from hidyn.controller.paper_stacks import StackGains
 from hidyn.controller.stack import Stack
-from hidyn.controller.stacks import StackGains
 from hidyn.model.robots import Robot
 from hidyn.tasks import (
     CoMTask,

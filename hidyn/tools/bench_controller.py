@@ -22,7 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from hidyn.controller.controller import Controller
-from hidyn.controller.stacks import build_stack
+from hidyn.controller.paper_stacks import build_stack
 from hidyn.model.robots import Robot, load_robot
 from hidyn.tools.timing import TimingStats
 

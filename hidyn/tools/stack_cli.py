@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from hidyn.controller.controller import Controller, ControlOutput
-from hidyn.controller.stacks import STACKS, build_stack
+from hidyn.controller.paper_stacks import STACKS, build_stack
 from hidyn.errors import ConfigurationError
 from hidyn.model.robots import Robot, available_robots, load_robot
 

@@ -135,7 +135,7 @@ def add_swing_task(loop: ClosedLoop, contact: str, priority: int = 3,
     Added to the hidyn stack at ``priority``; for the baseline, to its motion stage (soft, with
     the CoM and posture).
     """
-    from hidyn.controller.stacks import StackGains
+    from hidyn.controller.paper_stacks import StackGains
 
     gains = StackGains()
     frame = loop.robot.contact(contact).frame
