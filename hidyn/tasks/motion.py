@@ -93,7 +93,77 @@ class _Integral:
         self.value[:] = 0.0
 
 
-class MomentumTask(Task):
+class _Gain:
+    """A task gain: a scalar or ``size``-vector, finite, >= 0 (validated when set), read as a
+    ``(size,)`` array. Stored as ``_<name>``, the attribute the row kernels read."""
+
+    def __init__(self, size: int, doc: str) -> None:
+        self.size, self.__doc__ = size, doc
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name, self.attr = name, "_" + name
+
+    def __get__(self, task: Task | None, owner: type | None = None) -> NDArray[np.float64]:
+        if task is None:
+            return self  # type: ignore[return-value]  # the descriptor itself, for help()
+        return getattr(task, self.attr)  # type: ignore[no-any-return]
+
+    def __set__(self, task: Task, value: float | ArrayLike) -> None:
+        setattr(task, self.attr, check_gain(task.name, self.name, value, self.size))
+
+
+class _Target(_Gain):
+    """A task target: a finite ``size``-vector (validated when set)."""
+
+    def __set__(self, task: Task, value: ArrayLike) -> None:
+        setattr(task, self.attr, check_vector(task.name, self.name, value, self.size))
+
+
+class _CoMFeedback(Task):
+    """What :class:`MomentumTask` and :class:`CoMTask` share: the realisation ``mode``, the CoM
+    gain ``P``, the desired CoM (captured at the first compute when not set) and the clamped
+    integral on the CoM error."""
+
+    P = _Gain(3, "CoM position gain [1/s²], ``(3,)``.")
+    com_des = _Target(3, "Desired CoM [m] (None until set or captured).")
+
+    def __init__(
+        self,
+        name: str,
+        weight: float | ArrayLike,
+        mode: Mode,
+        P: float | ArrayLike,
+        D: float | ArrayLike,
+        com_des: ArrayLike | None,
+        I: float | ArrayLike,
+        integral_limit: float,
+        dt: float,
+    ) -> None:
+        super().__init__(name, weight)
+        self.mode = mode
+        self.P = P
+        self.D = D  # type: ignore[attr-defined]  # the derivative gain, sized by each task
+        self.integral = _Integral(self.name, I, integral_limit, dt)
+        self._com_des: NDArray[np.float64] | None = None
+        if com_des is not None:
+            self.com_des = com_des
+
+    @property
+    def mode(self) -> Mode:
+        """``"kinematic"`` (Eq. 18; the CoM task: ``J_com`` rows) or ``"force"`` (Eq. 19)."""
+        return self._mode
+
+    @mode.setter
+    def mode(self, value: Mode) -> None:
+        self._mode = _check_mode(self.name, value)
+        self._structure_changed()
+
+    def _capture_com_des(self, state: RobotState) -> None:
+        if self._com_des is None:
+            self._com_des = state.com.copy()
+
+
+class MomentumTask(_CoMFeedback):
     """PD control of the centroidal momentum, Eq. 17, realised by Eq. 18 or Eq. 19.
 
     ``ḣ_ref = [P ⊙ m (x_G,des - x_G); 0] + D ⊙ (h_des - h) + ḣ_des`` (Eq. 17), then either
@@ -114,6 +184,10 @@ class MomentumTask(Task):
         name: task name. weight: row weight.
     """
 
+    D = _Gain(6, "Momentum gain [1/s], ``(6,)``.")
+    h_des = _Target(6, "Desired centroidal momentum, ``(6,)``.")
+    hdot_des = _Target(6, "Feed-forward momentum rate, ``(6,)``.")
+
     def __init__(
         self,
         P: float | ArrayLike = 25.0,
@@ -129,27 +203,10 @@ class MomentumTask(Task):
         integral_limit: float = 0.5,
         dt: float = 0.001,
     ) -> None:
-        super().__init__(name, weight)
-        self.mode = mode
+        super().__init__(name, weight, mode, P, D, com_des, I, integral_limit, dt)
         self.components = components
-        self.P = P  # type: ignore[assignment]
-        self.D = D  # type: ignore[assignment]
-        self.integral = _Integral(self.name, I, integral_limit, dt)
-        self._com_des: NDArray[np.float64] | None = None
-        if com_des is not None:
-            self.com_des = com_des  # type: ignore[assignment]
-        self.h_des = np.zeros(6) if h_des is None else h_des  # type: ignore[assignment]
-        self.hdot_des = np.zeros(6) if hdot_des is None else hdot_des  # type: ignore[assignment]
-
-    @property
-    def mode(self) -> Mode:
-        """``"kinematic"`` (Eq. 18) or ``"force"`` (Eq. 19)."""
-        return self._mode
-
-    @mode.setter
-    def mode(self, value: Mode) -> None:
-        self._mode = _check_mode(self.name, value)
-        self._structure_changed()
+        self.h_des = np.zeros(6) if h_des is None else h_des
+        self.hdot_des = np.zeros(6) if hdot_des is None else hdot_des
 
     @property
     def components(self) -> Components:
@@ -165,55 +222,9 @@ class MomentumTask(Task):
         self._components = value
         self._structure_changed()
 
-    @property
-    def P(self) -> NDArray[np.float64]:
-        """CoM position gain [1/s²], ``(3,)``."""
-        return self._P
-
-    @P.setter
-    def P(self, value: float | ArrayLike) -> None:
-        self._P = check_gain(self.name, "P", value, 3)
-
-    @property
-    def D(self) -> NDArray[np.float64]:
-        """Momentum gain [1/s], ``(6,)``."""
-        return self._D
-
-    @D.setter
-    def D(self, value: float | ArrayLike) -> None:
-        self._D = check_gain(self.name, "D", value, 6)
-
-    @property
-    def com_des(self) -> NDArray[np.float64] | None:
-        """Desired CoM [m] (None until set or captured)."""
-        return self._com_des
-
-    @com_des.setter
-    def com_des(self, value: ArrayLike) -> None:
-        self._com_des = check_vector(self.name, "com_des", value, 3)
-
-    @property
-    def h_des(self) -> NDArray[np.float64]:
-        """Desired centroidal momentum, ``(6,)``."""
-        return self._h_des
-
-    @h_des.setter
-    def h_des(self, value: ArrayLike) -> None:
-        self._h_des = check_vector(self.name, "h_des", value, 6)
-
-    @property
-    def hdot_des(self) -> NDArray[np.float64]:
-        """Feed-forward momentum rate, ``(6,)``."""
-        return self._hdot_des
-
-    @hdot_des.setter
-    def hdot_des(self, value: ArrayLike) -> None:
-        self._hdot_des = check_vector(self.name, "hdot_des", value, 6)
-
     def reference(self, state: RobotState) -> NDArray[np.float64]:
         """``ḣ_ref`` of Eq. 17 [N, N·m], ``(6,)``."""
-        if self._com_des is None:
-            self._com_des = state.com.copy()
+        self._capture_com_des(state)
         hdot = np.empty(6)
         integral = self.integral
         kernels.momentum_rate_reference(self._D, self._h_des, state.centroidal_momentum,
@@ -268,7 +279,7 @@ class MomentumTask(Task):
             b[:3] += state.mass * state.gravity
 
 
-class CoMTask(Task):
+class CoMTask(_CoMFeedback):
     """PD control of the centre of mass (3 equalities).
 
     ``ẍ_ref = ẍ_des + D ⊙ (ẋ_des - ẋ_G) + P ⊙ (x_des - x_G)``, realised either as
@@ -289,6 +300,10 @@ class CoMTask(Task):
         name: task name. weight: row weight.
     """
 
+    D = _Gain(3, "Velocity gain [1/s], ``(3,)``.")
+    vcom_des = _Target(3, "Desired CoM velocity [m/s].")
+    acom_des = _Target(3, "Feed-forward CoM acceleration [m/s²].")
+
     def __init__(
         self,
         P: float | ArrayLike = 25.0,
@@ -303,71 +318,9 @@ class CoMTask(Task):
         integral_limit: float = 0.5,
         dt: float = 0.001,
     ) -> None:
-        super().__init__(name, weight)
-        self.mode = mode
-        self.P = P  # type: ignore[assignment]
-        self.D = D  # type: ignore[assignment]
-        self.integral = _Integral(self.name, I, integral_limit, dt)
-        self._com_des: NDArray[np.float64] | None = None
-        if com_des is not None:
-            self.com_des = com_des  # type: ignore[assignment]
-        self.vcom_des = np.zeros(3) if vcom_des is None else vcom_des  # type: ignore[assignment]
-        self.acom_des = np.zeros(3) if acom_des is None else acom_des  # type: ignore[assignment]
-
-    @property
-    def mode(self) -> Mode:
-        """``"force"`` or ``"kinematic"``."""
-        return self._mode
-
-    @mode.setter
-    def mode(self, value: Mode) -> None:
-        self._mode = _check_mode(self.name, value)
-        self._structure_changed()
-
-    @property
-    def P(self) -> NDArray[np.float64]:
-        """Position gain [1/s²], ``(3,)``."""
-        return self._P
-
-    @P.setter
-    def P(self, value: float | ArrayLike) -> None:
-        self._P = check_gain(self.name, "P", value, 3)
-
-    @property
-    def D(self) -> NDArray[np.float64]:
-        """Velocity gain [1/s], ``(3,)``."""
-        return self._D
-
-    @D.setter
-    def D(self, value: float | ArrayLike) -> None:
-        self._D = check_gain(self.name, "D", value, 3)
-
-    @property
-    def com_des(self) -> NDArray[np.float64] | None:
-        """Desired CoM [m]."""
-        return self._com_des
-
-    @com_des.setter
-    def com_des(self, value: ArrayLike) -> None:
-        self._com_des = check_vector(self.name, "com_des", value, 3)
-
-    @property
-    def vcom_des(self) -> NDArray[np.float64]:
-        """Desired CoM velocity [m/s]."""
-        return self._vcom_des
-
-    @vcom_des.setter
-    def vcom_des(self, value: ArrayLike) -> None:
-        self._vcom_des = check_vector(self.name, "vcom_des", value, 3)
-
-    @property
-    def acom_des(self) -> NDArray[np.float64]:
-        """Feed-forward CoM acceleration [m/s²]."""
-        return self._acom_des
-
-    @acom_des.setter
-    def acom_des(self, value: ArrayLike) -> None:
-        self._acom_des = check_vector(self.name, "acom_des", value, 3)
+        super().__init__(name, weight, mode, P, D, com_des, I, integral_limit, dt)
+        self.vcom_des = np.zeros(3) if vcom_des is None else vcom_des
+        self.acom_des = np.zeros(3) if acom_des is None else acom_des
 
     def set_target(
         self,
@@ -376,14 +329,13 @@ class CoMTask(Task):
         acceleration: ArrayLike | None = None,
     ) -> None:
         """Set position [m], velocity [m/s] and acceleration [m/s²] targets at once."""
-        self.com_des = com  # type: ignore[assignment]
-        self.vcom_des = np.zeros(3) if velocity is None else velocity  # type: ignore[assignment]
-        self.acom_des = np.zeros(3) if acceleration is None else acceleration  # type: ignore[assignment]
+        self.com_des = com
+        self.vcom_des = np.zeros(3) if velocity is None else velocity
+        self.acom_des = np.zeros(3) if acceleration is None else acceleration
 
     def reference(self, state: RobotState) -> NDArray[np.float64]:
         """``ẍ_ref`` [m/s²], ``(3,)``."""
-        if self._com_des is None:
-            self._com_des = state.com.copy()
+        self._capture_com_des(state)
         xdd = np.empty(3)
         integral = self.integral
         kernels.com_acceleration_reference(self._acom_des, self._D, self._vcom_des,
@@ -594,6 +546,9 @@ class FrameTask(Task):
         name: task name (default ``"frame:<frame>"``). weight: row weight.
     """
 
+    P = _Gain(6, "Placement gain [1/s²], ``(6,)``.")
+    D = _Gain(6, "Velocity gain [1/s], ``(6,)``.")
+
     def __init__(
         self,
         frame: str,
@@ -605,31 +560,13 @@ class FrameTask(Task):
     ) -> None:
         super().__init__(f"frame:{frame}" if name is None else name, weight)
         self.frame = str(frame)
-        self.P = P  # type: ignore[assignment]
-        self.D = D  # type: ignore[assignment]
+        self.P = P
+        self.D = D
         self._target: pin.SE3 | None = None
         if target is not None:
             self.target = target
         self._v_des = np.zeros(6)
         self._a_des = np.zeros(6)
-
-    @property
-    def P(self) -> NDArray[np.float64]:
-        """Placement gain [1/s²], ``(6,)``."""
-        return self._P
-
-    @P.setter
-    def P(self, value: float | ArrayLike) -> None:
-        self._P = check_gain(self.name, "P", value, 6)
-
-    @property
-    def D(self) -> NDArray[np.float64]:
-        """Velocity gain [1/s], ``(6,)``."""
-        return self._D
-
-    @D.setter
-    def D(self, value: float | ArrayLike) -> None:
-        self._D = check_gain(self.name, "D", value, 6)
 
     @property
     def target(self) -> pin.SE3 | None:
