@@ -1,8 +1,10 @@
 """Stacks of tasks by priority, the whole-body controller, and the paper's baseline."""
 
 from hidyn.controller.baseline import BaselineController
-from hidyn.controller.controller import Controller, ControlOutput, SafetyConfig
+from hidyn.controller.controller import Controller
+from hidyn.controller.output import ControlOutput
 from hidyn.controller.paper_stacks import STACKS, StackGains, build_stack
+from hidyn.controller.safety import SafeCommand, SafetyConfig
 from hidyn.controller.stack import Stack
 
 __all__ = [
@@ -10,6 +12,7 @@ __all__ = [
     "BaselineController",
     "ControlOutput",
     "Controller",
+    "SafeCommand",
     "SafetyConfig",
     "Stack",
     "StackGains",

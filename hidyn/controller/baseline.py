@@ -46,14 +46,16 @@ import daqp
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hidyn.controller.controller import Controller, ControlOutput, SafetyConfig
+from hidyn.controller.output import ControlOutput, centre_of_pressure
 from hidyn.controller.paper_stacks import StackGains
+from hidyn.controller.safety import SafeCommand, SafetyConfig
 from hidyn.controller.stack import Stack
 from hidyn.errors import ConfigurationError, HidynError
 from hidyn.model.robot import Robot
+from hidyn.model.state import RobotState
 from hidyn.tasks import CoMTask, ContactConstraint, CoPConstraint, FrictionPyramid, PostureTask
 from hidyn.tasks.base import stack_rows
-from hidyn.tasks.layout import Formulation
+from hidyn.tasks.layout import Formulation, VariableLayout
 
 __all__ = ["BaselineConfig", "BaselineController", "BaselineDiagnostics"]
 
@@ -108,12 +110,14 @@ class BaselineDiagnostics:
     clipped_joints: tuple[str, ...]
 
 
-class BaselineController(Controller):
+class BaselineController:
     """Inverse dynamics with contact-force optimisation (Righetti & Schaal 2012), no hierarchy.
 
-    Same interface as :class:`~hidyn.controller.controller.Controller`: :meth:`step` returns a
-    :class:`~hidyn.controller.controller.ControlOutput` and never raises, contacts are switched
-    with :meth:`set_active_contacts`, the per-tick model is :attr:`state`. Its targets live in
+    Same interface as :class:`~hidyn.controller.controller.Controller`, and the same
+    safe-command policy (:class:`~hidyn.controller.safety.SafeCommand`, :attr:`safe_command`):
+    :meth:`step` returns a :class:`~hidyn.controller.output.ControlOutput` and never raises,
+    contacts are switched with :meth:`set_active_contacts`, the per-tick model is
+    :attr:`state`. Its targets live in
     :attr:`stack` as named tasks (``"com"``: :class:`~hidyn.tasks.CoMTask` in kinematic mode,
     ``"posture"``: :class:`~hidyn.tasks.PostureTask`, ``"contact_constraint"``), so they are
     retargeted and reweighted as in the hierarchical stacks; :attr:`com_des` and
@@ -128,7 +132,9 @@ class BaselineController(Controller):
         active_contacts: contacts in contact at start (default: all of the robot's).
         time_budget_s: must be None: both stages always run, the baseline has no budget to
             honour.
-        safety: fallback behaviour, as for the hierarchical controller.
+        safety: fallback behaviour, as for the hierarchical controller (the fallback's damping
+            and the clipping use the baseline's torque limits, ``gains.torque_limit_scale``
+            times the model's).
         gains: PD gains, friction coefficient, CoP margin and torque-limit scale, shared with
             the hierarchical stacks so that both controllers are compared at equal gains.
         config: the baseline's weights (default :class:`BaselineConfig()`).
@@ -195,16 +201,51 @@ class BaselineController(Controller):
             {c.name: (c.length, c.width) for c in robot.contacts}, margin=gains.cop_margin
         )
         self._friction = FrictionPyramid(mu=gains.mu)
-        super().__init__(
-            robot,
-            _motion_stack(robot, gains, config),
-            "reduced",
-            "daqp",
-            active_contacts,
-            time_budget_s,
-            safety,
-        )
+        self.robot = robot
+        self.stack = _motion_stack(robot, gains, config)
+        self.formulation: Formulation = "reduced"
+        self.backend = backend
+        self.time_budget_s = time_budget_s
+        self.safety = safety
+        self.state = RobotState(robot.model, {c.name: c.frame for c in robot.contacts})
+        self.na = na
+        #: input check, clipping and the hold-then-damping fallback (as the Controller's)
+        self.safe_command = SafeCommand(safety, robot.model, self._tau_max,
+                                        robot.actuated_joint_names)
+        self.setup_time_s = 0.0  # nothing compiled to load
+        self._layouts: dict[tuple[str, ...], VariableLayout] = {}
+        self._active: tuple[str, ...] = ()
+        self.set_active_contacts(active_contacts if active_contacts is not None
+                                 else tuple(c.name for c in robot.contacts))
+        self.last_time = 0.0
+        self.ticks = 0
         self.last_diagnostics: BaselineDiagnostics | None = None
+
+    # ---------------------------------------------------------------- contacts
+    @property
+    def active_contacts(self) -> tuple[str, ...]:
+        """Contacts whose wrenches are variables this tick."""
+        return self._active
+
+    def set_active_contacts(self, names) -> None:  # type: ignore[no-untyped-def]
+        """Change the contact set (e.g. remove a foot after unloading it).
+
+        Raises:
+            ConfigurationError: a name that is not one of the robot's contacts.
+        """
+        names = self.robot.check_contact_names(names)
+        if names not in self._layouts:
+            self._layouts[names] = VariableLayout(self.robot.model.nv, names, "reduced")
+        self._active = names
+
+    @property
+    def layout(self) -> VariableLayout:
+        """The variable layout of the current contact set."""
+        return self._layouts[self._active]
+
+    def cop_in_sole(self, contact: str, wrench: np.ndarray) -> np.ndarray:
+        """Centre of pressure [m] in the sole frame of a LOCAL_WORLD_ALIGNED wrench at the sole."""
+        return centre_of_pressure(self.state, contact, wrench)
 
     # ----------------------------------------------------------------- targets
     @property
@@ -237,9 +278,10 @@ class BaselineController(Controller):
         t0 = time.perf_counter()
         self.ticks += 1
         self.last_time = float(t)
-        problem = self._check_input(q, v)
+        safe = self.safe_command
+        problem = safe.check_input(q, v)
         if problem:
-            return self._fallback(problem, v, t0)
+            return safe.fallback(problem, v, t0, self.last_time)
         try:
             self.state.update(q, v)
             t1 = time.perf_counter()
@@ -248,9 +290,10 @@ class BaselineController(Controller):
             lam, tau, flag, iterations, feasible, ne_residual = self._distribute_forces(qdd)
             t3 = time.perf_counter()
         except (HidynError, np.linalg.LinAlgError, ValueError) as e:
-            return self._fallback(f"{type(e).__name__}: {e}", v, t0)
+            return safe.fallback(f"{type(e).__name__}: {e}", v, t0, self.last_time)
         if not (np.isfinite(tau).all() and np.isfinite(lam).all() and np.isfinite(qdd).all()):
-            return self._fallback("non-finite accelerations, wrenches or torques", v, t0)
+            return safe.fallback("non-finite accelerations, wrenches or torques", v, t0,
+                                 self.last_time)
 
         messages = []
         if not feasible:
@@ -258,13 +301,9 @@ class BaselineController(Controller):
                 f"no admissible wrench realises the desired motion (DAQP exit "
                 f"{flag}); closest one taken, Eq. 13 residual {ne_residual:.3g}"
             )
-        clipped = np.abs(tau) > self._tau_max
-        if clipped.any():
-            tau = np.clip(tau, -self._tau_max, self._tau_max)
-            names = tuple(self.robot.actuated_joint_names[i] for i in np.flatnonzero(clipped))
-            messages.append(f"torques clipped at {list(names)}")
-        else:
-            names = ()
+        tau, names, clipped = safe.clip(tau)
+        if clipped:
+            messages.append(clipped)
         self.last_diagnostics = BaselineDiagnostics(
             exit_flag=flag,
             iterations=iterations,
@@ -273,9 +312,7 @@ class BaselineController(Controller):
             contact_residual=contact_residual,
             clipped_joints=names,
         )
-        self._last_tau = tau
-        self._has_valid = True
-        self._bad_ticks = 0
+        safe.accept(tau)
         wrenches = {c: lam[6 * i : 6 * i + 6].copy() for i, c in enumerate(self._active)}
         t4 = time.perf_counter()
         return ControlOutput(

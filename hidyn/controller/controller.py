@@ -9,12 +9,12 @@ ticks, then joint damping), reported in :class:`ControlOutput`.
 
 from __future__ import annotations
 
-import math
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
+from hidyn.controller.output import ControlOutput, centre_of_pressure
+from hidyn.controller.safety import SafeCommand, SafetyConfig
 from hidyn.controller.stack import Stack
 from hidyn.errors import ConfigurationError, HidynError
 from hidyn.hqp import HierarchicalSolver, HierarchySolution
@@ -23,62 +23,6 @@ from hidyn.model.state import RobotState
 from hidyn.tasks import kernels as task_kernels
 from hidyn.tasks.layout import Formulation, VariableLayout
 from hidyn.tasks.motion import CoMTask, FrameTask, MomentumTask
-
-
-@dataclass(frozen=True)
-class SafetyConfig:
-    """What the controller does when a tick cannot produce a valid command.
-
-    Attributes:
-        hold_ticks: ticks during which the last valid torques are repeated.
-        damping: [N m s/rad] joint damping gain of the fallback mode after that.
-        max_unit_quaternion_error: tolerated | ||quat|| - 1 | of the base orientation.
-        physics_tolerance: largest residual of level 1 (physics) still reported as "ok".
-        min_solved_levels: the command is used only if at least this many leading levels
-            were solved. None (default): every level up to the one holding the balance task
-            (momentum or CoM), since a command that only satisfies physics does not hold the
-            robot up; 1 = physics alone is enough.
-    """
-
-    hold_ticks: int = 5
-    damping: float = 5.0
-    physics_tolerance: float = 1e-6
-    max_unit_quaternion_error: float = 1e-3
-    min_solved_levels: int | None = None
-
-
-@dataclass
-class ControlOutput:
-    """One tick's command and diagnostics.
-
-    Attributes:
-        tau: (na,) joint torques to apply [N m], Pinocchio's actuated-joint order.
-        mode: "ok" (every level solved), "degraded" (lower levels failed or cut by the
-            deadline; the command satisfies the solved ones), "hold" (last valid torques
-            repeated) or "damping" (fallback).
-        message: what went wrong, if anything.
-        qdd: (nv,) planned accelerations (None in hold/damping).
-        wrenches: {contact: (6,) [f; m]} planned contact wrenches, LOCAL_WORLD_ALIGNED at the
-            contact frame [N, N m].
-        cop: {contact: (2,)} planned centre of pressure in the sole frame [m].
-        solution: the cascade's per-level result.
-        timings: seconds spent in "model", "tasks", "solve", "total".
-        t: the time given to :meth:`Controller.step` [s].
-    """
-
-    tau: np.ndarray
-    mode: str = "ok"
-    message: str = ""
-    qdd: np.ndarray | None = None
-    wrenches: dict[str, np.ndarray] = field(default_factory=dict)
-    cop: dict[str, np.ndarray] = field(default_factory=dict)
-    solution: HierarchySolution | None = None
-    timings: dict[str, float] = field(default_factory=dict)
-    t: float = 0.0
-
-    @property
-    def ok(self) -> bool:
-        return self.mode == "ok"
 
 
 class Controller:
@@ -94,7 +38,7 @@ class Controller:
             update, row assembly and cascade); levels not assembled or not started when it
             runs out are skipped (reported as DEADLINE, mode "degraded"; the command
             satisfies the levels solved). Checked between levels: one level's QP can overrun.
-        safety: fallback behaviour.
+        safety: fallback behaviour (the policy: :attr:`safe_command`).
 
     Raises:
         ConfigurationError: unknown formulation or contact.
@@ -108,7 +52,7 @@ class Controller:
         backend: str = "daqp",
         active_contacts: tuple[str, ...] | None = None,
         time_budget_s: float | None = None,
-        safety: SafetyConfig = SafetyConfig(),
+        safety: SafetyConfig = SafetyConfig(),  # noqa: B008 -- frozen, never mutated
     ) -> None:
         if formulation not in ("reduced", "full"):
             raise ConfigurationError(f"formulation must be 'reduced' or 'full', got {formulation!r}")
@@ -130,15 +74,13 @@ class Controller:
         self.set_active_contacts(active_contacts if active_contacts is not None
                                  else tuple(c.name for c in robot.contacts))
         self._required_for: tuple = (None, 1)  # (stack groups, levels a command needs)
-        self._limits = np.asarray(robot.torque_limits, dtype=float)
-        self._limits_tolerance = self._limits * (1 + 1e-9) + 1e-9
+        #: input check, clipping and the hold-then-damping fallback
+        self.safe_command = SafeCommand(safety, robot.model, robot.torque_limits,
+                                        robot.actuated_joint_names)
         #: seconds spent at construction loading (first time on a machine: compiling) the
         #: compiled kernels of the row assembly and the cascade
         self.setup_time_s = time.perf_counter() - start
-        self._last_tau = np.zeros(self.na)
         self.last_time = 0.0
-        self._has_valid = False
-        self._bad_ticks = 0
         self.ticks = 0
 
     # ---------------------------------------------------------------- contacts
@@ -153,11 +95,7 @@ class Controller:
         Raises:
             ConfigurationError: a name that is not one of the robot's contacts.
         """
-        names = tuple(names)
-        known = [c.name for c in self.robot.contacts]
-        unknown = [n for n in names if n not in known]
-        if unknown:
-            raise ConfigurationError(f"unknown contacts {unknown}; the robot's contacts: {known}")
+        names = self.robot.check_contact_names(names)
         if names not in self._layouts:
             layout = VariableLayout(self.robot.model.nv, names, self.formulation)
             self._layouts[names] = layout
@@ -197,7 +135,7 @@ class Controller:
         t0 = time.perf_counter()
         self.ticks += 1
         self.last_time = float(t)
-        problem = self._check_input(q, v)
+        problem = self.safe_command.check_input(q, v)
         if problem:
             return self._fallback(problem, v, t0)
         try:
@@ -236,18 +174,12 @@ class Controller:
                 mode = "degraded"
                 message = (f"level 1 ({top.name}) not satisfiable: residual {residual:.3g}; "
                            + message).strip("; ")
-        limits = self._limits
-        excess = np.abs(tau)
-        excess -= self._limits_tolerance
-        if excess.max() > 0.0:
-            over = np.flatnonzero(excess > 0.0)
-            tau = np.clip(tau, -limits, limits)
+        tau, _, clipped = self.safe_command.clip(tau)
+        if clipped:
             mode = "degraded"
-            message = (message + f"; torques clipped at joints {over.tolist()}").strip("; ")
+            message = (message + "; " + clipped).strip("; ")
         wrenches = layout.wrenches(y)
-        self._last_tau = tau
-        self._has_valid = True
-        self._bad_ticks = 0
+        self.safe_command.accept(tau)
         t4 = time.perf_counter()
         return ControlOutput(
             tau=tau, mode=mode, message=message, qdd=layout.accelerations(y).copy(),
@@ -259,10 +191,7 @@ class Controller:
 
     def cop_in_sole(self, contact: str, wrench: np.ndarray) -> np.ndarray:
         """Centre of pressure [m] in the sole frame of a LOCAL_WORLD_ALIGNED wrench at the sole."""
-        _fx, _fy, fz, mx, my, _mz = (self.state.wrench_to_sole(contact) @ wrench).tolist()
-        if fz <= 1e-9:
-            return np.full(2, np.nan)
-        return np.array([-my / fz, mx / fz])
+        return centre_of_pressure(self.state, contact, wrench)
 
     # --------------------------------------------------------------- internals
     def _required_levels(self) -> int:
@@ -279,43 +208,8 @@ class Controller:
             self._required_for = (groups, required)
         return self._required_for[1]
 
-    def _check_input(self, q, v) -> str:
-        model = self.robot.model
-        if (type(q) is np.ndarray and type(v) is np.ndarray and q.dtype == np.float64
-                and v.dtype == np.float64 and q.shape == (model.nq,) and v.shape == (model.nv,)):
-            # the common case in two reductions: finite sums mean finite entries (or values
-            # beyond 1e308, which the detailed check below then reports)
-            quat = q[3:7]
-            if (math.isfinite(float(q.sum()) + float(v.sum()))
-                    and abs(math.sqrt(float(quat @ quat)) - 1.0)
-                    <= self.safety.max_unit_quaternion_error):
-                return ""
-        try:
-            q = np.asarray(q, dtype=float)
-            v = np.asarray(v, dtype=float)
-        except (TypeError, ValueError):
-            return "q or v is not numeric"
-        if q.shape != (model.nq,):
-            return f"q has shape {q.shape}, expected ({model.nq},)"
-        if v.shape != (model.nv,):
-            return f"v has shape {v.shape}, expected ({model.nv},)"
-        if not np.isfinite(q).all():
-            return f"q holds NaN or inf at {np.flatnonzero(~np.isfinite(q)).tolist()}"
-        if not np.isfinite(v).all():
-            return f"v holds NaN or inf at {np.flatnonzero(~np.isfinite(v)).tolist()}"
-        norm = float(np.linalg.norm(q[3:7]))
-        if abs(norm - 1.0) > self.safety.max_unit_quaternion_error:
-            return f"base quaternion is not unit (norm {norm:.6f})"
-        return ""
-
     def _fallback(self, message: str, v, t0: float, sol: HierarchySolution | None = None) -> ControlOutput:
-        self._bad_ticks += 1
-        if self._has_valid and self._bad_ticks <= self.safety.hold_ticks:
-            tau, mode = self._last_tau.copy(), "hold"
-        else:
-            vj = np.asarray(v, dtype=float).reshape(-1)[6:] if np.size(v) == self.robot.model.nv else np.zeros(self.na)
-            vj = np.where(np.isfinite(vj), vj, 0.0)
-            # joint damping, within the torque limits like every other command
-            tau, mode = np.clip(-self.safety.damping * vj, -self._limits, self._limits), "damping"
-        return ControlOutput(tau=tau, mode=mode, message=message, solution=sol,
-                             timings={"total": time.perf_counter() - t0}, t=self.last_time)
+        return self.safe_command.fallback(message, v, t0, self.last_time, sol)
+
+
+__all__ = ["ControlOutput", "Controller", "SafetyConfig"]

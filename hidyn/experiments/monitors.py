@@ -9,11 +9,13 @@ constraints (an infeasible first level, torques beyond the limits) into the safe
 from __future__ import annotations
 
 import dataclasses
+import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from hidyn.controller.safety import SafeCommand, SafetyConfig
 from hidyn.sim.faults import check_nonnegative
 from hidyn.sim.sensors import SensorReadings
 
@@ -129,12 +131,15 @@ class CommandGuard:
         self.controller = controller
         self.hard_levels = int(hard_levels)
         self.slack_tol = float(slack_tol)
-        safety = getattr(controller, "safety", None)
-        self.hold_ticks = int(hold_ticks if hold_ticks is not None else getattr(safety, "hold_ticks", 5))
-        self.damping = float(damping if damping is not None else getattr(safety, "damping", 5.0))
-        self.limits = np.asarray(controller.robot.torque_limits, dtype=float)
-        self._last_tau: np.ndarray | None = None
-        self._bad = 0
+        safety = getattr(controller, "safety", None) or SafetyConfig()
+        self.hold_ticks = int(hold_ticks if hold_ticks is not None else safety.hold_ticks)
+        self.damping = float(damping if damping is not None else safety.damping)
+        robot = controller.robot
+        self.limits = np.asarray(robot.torque_limits, dtype=float)
+        # the controllers' own safe-command policy, with the guard's hold and damping
+        self._safe = SafeCommand(dataclasses.replace(safety, hold_ticks=self.hold_ticks,
+                                                     damping=self.damping),
+                                 robot.model, self.limits, robot.actuated_joint_names)
         self.trips = 0
 
     def __getattr__(self, name: str):
@@ -163,20 +168,12 @@ class CommandGuard:
         problem = self.problem(out)
         if not problem:
             if out.mode in ("ok", "degraded"):
-                self._last_tau = np.asarray(out.tau, dtype=float).copy()
-                self._bad = 0
+                self._safe.accept(np.asarray(out.tau, dtype=float).copy())
             return out
         self.trips += 1
-        self._bad += 1
-        if self._last_tau is not None and self._bad <= self.hold_ticks:
-            tau, mode = self._last_tau.copy(), "hold"
-        else:
-            vj = np.asarray(v, dtype=float).reshape(-1)
-            vj = vj[6:] if vj.size == self.limits.size + 6 else np.zeros(self.limits.size)
-            tau = np.clip(-self.damping * np.where(np.isfinite(vj), vj, 0.0), -self.limits, self.limits)
-            mode = "damping"
         message = f"command guard: {problem}" + (f"; {out.message}" if out.message else "")
-        return dataclasses.replace(out, tau=tau, mode=mode, message=message, qdd=None,
+        safe = self._safe.fallback(message, v, time.perf_counter(), out.t)
+        return dataclasses.replace(out, tau=safe.tau, mode=safe.mode, message=message, qdd=None,
                                    wrenches={}, cop={})
 
 

@@ -115,6 +115,19 @@ class Robot:
             f"{[c.name for c in self.contacts]}"
         )
 
+    def check_contact_names(self, names) -> tuple[str, ...]:  # type: ignore[no-untyped-def]
+        """``names`` as a tuple, each one of the robot's contacts.
+
+        Raises:
+            ConfigurationError: a name that is not one of the robot's contacts.
+        """
+        names = tuple(names)
+        known = [c.name for c in self.contacts]
+        unknown = [n for n in names if n not in known]
+        if unknown:
+            raise ConfigurationError(f"unknown contacts {unknown}; the robot's contacts: {known}")
+        return names
+
     def reference_joint_positions(self) -> dict[str, float]:
         """The reference posture as {actuated joint name: angle [rad]}."""
         return dict(zip(self.actuated_joint_names, map(float, self.reference_q[7:])))
