@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from hidyn.controller import BaselineController, Controller, build_stack
+from hidyn.controller.output import ControlMode
 from hidyn.controller.safety import SafeCommand, SafetyConfig
 from hidyn.experiments.monitors import CommandGuard
 from hidyn.model.robots import load_robot
@@ -66,3 +67,13 @@ def test_every_controller_owns_the_policy_by_composition(robot):
         assert isinstance(owner.safe_command, SafeCommand)
         assert owner.safe_command.config is owner.safety
     assert isinstance(guard._safe, SafeCommand) and guard._safe.config.hold_ticks == 5
+
+
+def test_modes_are_an_enum_equal_to_their_strings(robot):
+    ctrl = Controller(robot, build_stack("table2-balance", robot))
+    out = ctrl.step(robot.reference_q.copy(), np.zeros(robot.model.nv))
+    assert out.mode is ControlMode.OK and out.mode == "ok" and out.ok
+    assert f"{out.mode}" == "ok" and {out.mode} == {"ok"}
+    bad = ctrl.step(np.full(robot.model.nq, np.nan), np.zeros(robot.model.nv))
+    assert bad.mode is ControlMode.HOLD and bad.mode in ("hold", "damping")
+    assert ControlMode("damping") is ControlMode.DAMPING

@@ -46,7 +46,7 @@ import daqp
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hidyn.controller.output import ControlOutput, centre_of_pressure
+from hidyn.controller.output import ControlMode, ControlOutput, centre_of_pressure
 from hidyn.controller.paper_stacks import StackGains
 from hidyn.controller.safety import SafeCommand, SafetyConfig
 from hidyn.controller.stack import Stack
@@ -317,7 +317,7 @@ class BaselineController:
         t4 = time.perf_counter()
         return ControlOutput(
             tau=tau,
-            mode="degraded" if messages else "ok",
+            mode=ControlMode.DEGRADED if messages else ControlMode.OK,
             message="; ".join(messages),
             qdd=qdd,
             wrenches=wrenches,

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from hidyn.controller.output import ControlOutput, centre_of_pressure
+from hidyn.controller.output import ControlMode, ControlOutput, centre_of_pressure
 from hidyn.controller.safety import SafeCommand, SafetyConfig
 from hidyn.controller.stack import Stack
 from hidyn.errors import ConfigurationError, HidynError
@@ -160,10 +160,10 @@ class Controller:
         tau = layout.torques(y, self.state)
         if not np.isfinite(tau).all():
             return self._fallback("non-finite torques", v, t0, sol)
-        mode, message = "ok", ""
+        mode, message = ControlMode.OK, ""
         if not sol.ok:
             bad = sol.levels[solved]
-            mode = "degraded"
+            mode = ControlMode.DEGRADED
             message = f"levels from {solved + 1} ({bad.name}) not solved: {bad.status.value} {bad.message}".strip()
         # physics first: a slackened top level (e.g. joints beyond their limits, a lost
         # contact) means the plan is not consistent; the torques are clipped and it is said
@@ -171,12 +171,12 @@ class Controller:
         if top is not None:
             residual = top.max_residual
             if residual > self.safety.physics_tolerance:
-                mode = "degraded"
+                mode = ControlMode.DEGRADED
                 message = (f"level 1 ({top.name}) not satisfiable: residual {residual:.3g}; "
                            + message).strip("; ")
         tau, _, clipped = self.safe_command.clip(tau)
         if clipped:
-            mode = "degraded"
+            mode = ControlMode.DEGRADED
             message = (message + "; " + clipped).strip("; ")
         wrenches = layout.wrenches(y)
         self.safe_command.accept(tau)
@@ -212,4 +212,4 @@ class Controller:
         return self.safe_command.fallback(message, v, t0, self.last_time, sol)
 
 
-__all__ = ["ControlOutput", "Controller", "SafetyConfig"]
+__all__ = ["ControlMode", "ControlOutput", "Controller", "SafetyConfig"]

@@ -3,6 +3,7 @@ diagnostics), shared by every controller of :mod:`hidyn.controller`."""
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -11,15 +12,30 @@ from hidyn.hqp import HierarchySolution
 from hidyn.model.state import RobotState
 
 
+class ControlMode(enum.StrEnum):
+    """How a tick's command was made (a ``str`` Enum: ``ControlMode.OK == "ok"``, and it
+    prints, formats and serialises as its value)."""
+
+    #: every level solved
+    OK = "ok"
+    #: lower levels failed or cut by the deadline, a slackened physics level or clipped
+    #: torques; the command satisfies the solved levels
+    DEGRADED = "degraded"
+    #: the last valid torques repeated (safe command of the first bad ticks)
+    HOLD = "hold"
+    #: joint damping (safe command after the hold)
+    DAMPING = "damping"
+
+
 @dataclass
 class ControlOutput:
     """One tick's command and diagnostics.
 
     Attributes:
         tau: (na,) joint torques to apply [N m], Pinocchio's actuated-joint order.
-        mode: "ok" (every level solved), "degraded" (lower levels failed or cut by the
-            deadline; the command satisfies the solved ones), "hold" (last valid torques
-            repeated) or "damping" (fallback).
+        mode: a :class:`ControlMode` (equal to its string): "ok" (every level solved),
+            "degraded" (lower levels failed or cut by the deadline; the command satisfies the
+            solved ones), "hold" (last valid torques repeated) or "damping" (fallback).
         message: what went wrong, if anything.
         qdd: (nv,) planned accelerations (None in hold/damping).
         wrenches: {contact: (6,) [f; m]} planned contact wrenches, LOCAL_WORLD_ALIGNED at the
@@ -31,7 +47,7 @@ class ControlOutput:
     """
 
     tau: np.ndarray
-    mode: str = "ok"
+    mode: ControlMode = ControlMode.OK
     message: str = ""
     qdd: np.ndarray | None = None
     wrenches: dict[str, np.ndarray] = field(default_factory=dict)
@@ -42,7 +58,7 @@ class ControlOutput:
 
     @property
     def ok(self) -> bool:
-        return self.mode == "ok"
+        return self.mode == ControlMode.OK
 
 
 def centre_of_pressure(state: RobotState, contact: str, wrench: np.ndarray) -> np.ndarray:
@@ -54,4 +70,4 @@ def centre_of_pressure(state: RobotState, contact: str, wrench: np.ndarray) -> n
     return np.array([-my / fz, mx / fz])
 
 
-__all__ = ["ControlOutput", "centre_of_pressure"]
+__all__ = ["ControlMode", "ControlOutput", "centre_of_pressure"]

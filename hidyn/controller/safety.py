@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from hidyn.controller.output import ControlOutput
+from hidyn.controller.output import ControlMode, ControlOutput
 from hidyn.hqp import HierarchySolution
 
 
@@ -145,13 +145,13 @@ class SafeCommand:
         """
         self.bad_ticks += 1
         if self.has_valid and self.bad_ticks <= self.config.hold_ticks:
-            tau, mode = self.last_tau.copy(), "hold"
+            tau, mode = self.last_tau.copy(), ControlMode.HOLD
         else:
             vj = (np.asarray(v, dtype=float).reshape(-1)[6:] if np.size(v) == self.model.nv
                   else np.zeros(self.na))
             vj = np.where(np.isfinite(vj), vj, 0.0)
             tau = np.clip(-self.config.damping * vj, -self.limits, self.limits)
-            mode = "damping"
+            mode = ControlMode.DAMPING
         return ControlOutput(tau=tau, mode=mode, message=message, solution=solution,
                              timings={"total": time.perf_counter() - t0}, t=t)
 
