@@ -1,6 +1,8 @@
 """Shipped test helpers: independent references that the tests and ``hidyn fuzz`` compare with.
 
 :mod:`hidyn.testing.hqp_reference` is the full-space CVXPY/Clarabel reference of the cascade
-(needs the ``reference`` extra: ``pip install hidyn[reference]``). Nothing is imported here, so
+(needs the ``reference`` extra: ``pip install hidyn[reference]``);
+:mod:`hidyn.testing.naive_cascade` the straightforward cascade (SVD + one DAQP QP per level)
+that ``hidyn bench hqp`` and ``hidyn fuzz`` compare with. Nothing is imported here, so
 ``import hidyn.testing`` does not need CVXPY.
 """

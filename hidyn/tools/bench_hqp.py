@@ -12,7 +12,7 @@ import json
 import numpy as np
 
 from hidyn.hqp import HierarchicalSolver
-from hidyn.hqp.naive import solve_hierarchy_naive
+from hidyn.testing.naive_cascade import solve_hierarchy_naive
 from hidyn.tools.synthetic import Table3LikeProblem
 from hidyn.tools.timing import HEADER, TimingStats, time_calls
 

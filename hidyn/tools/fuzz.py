@@ -12,7 +12,7 @@ small-integer data, the latter for exact ties and dependent rows). Each case is 
 * **invariants**: every level's slacks ``(w, v)`` are the ones at the final y (Eqs. 6-7) and
   ``v >= 0``;
 * **naive** (every case): the per-level ``(w, v)`` equal those of the straightforward cascade
-  :func:`hidyn.hqp.naive.solve_hierarchy_naive` (SVD + one DAQP QP per level);
+  :func:`hidyn.testing.naive_cascade.solve_hierarchy_naive` (SVD + one DAQP QP per level);
 * **reference** (every k-th case): the per-level ``(w, v)`` equal those of the full-space
   CVXPY/Clarabel reference of :mod:`hidyn.testing.hqp_reference` (needs cvxpy: the
   ``reference`` extra).
@@ -196,7 +196,7 @@ def run(cases: int = 10_000, seed: int = 0, reference_every: int = 10, backend: 
         max_levels, max_n: size of the hierarchies.
     """
     reference, ref_error = _load_reference() if reference_every else (None, None)
-    from hidyn.hqp.naive import solve_hierarchy_naive
+    from hidyn.testing.naive_cascade import solve_hierarchy_naive
 
     report = FuzzReport(seed=seed, backend=backend, rel_tol=rel_tol)
     start = time.perf_counter()
