@@ -438,11 +438,5 @@ def _standing_configuration(
 
 
 __all__ = [
-    "DATA_DIR",
-    "GENERATED_ROBOTS",
-    "ContactSurface",
-    "Robot",
-    "available_robots",
-    "example_robot_data_dir",
-    "load_robot",
+    "DATA_DIR", "GENERATED_ROBOTS", "available_robots", "example_robot_data_dir", "load_robot",
 ]
