@@ -181,7 +181,8 @@ def add_plant_elements(
     Args:
         spec: Robot spec (bodies, joints, inertias), modified in place.
         model: Pinocchio model of the same robot (for the sole frame placements).
-        soles: Sole boxes to add.
+        soles: The contact surfaces; each gets a box (length x width, thickness above the
+            sole plane, inside the foot) whose bottom face is the sole.
         actuated_joints: Joint names that get a motor (actuator named like the joint).
         torque_limits: Effort limit per actuated joint [N m]; the motor ``ctrlrange``.
         friction: Sliding friction coefficient of soles and floor [-].
@@ -275,7 +276,7 @@ def urdf_to_spec(
     Args:
         urdf_xml: URDF text.
         model: Pinocchio model of the robot with free flyer and locked joints removed.
-        soles: Sole contact boxes.
+        soles: The contact surfaces (sole boxes, see :func:`add_plant_elements`).
         actuated_joints: Names of the joints that get a motor.
         torque_limits: Effort limit per actuated joint [N m].
         locked_joints: Joint name -> value of the joints welded in place.
