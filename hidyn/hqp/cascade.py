@@ -349,7 +349,8 @@ class HierarchicalSolver:
             zdims[k] = z_new
             outcome[k] = (LevelStatus.OPTIMAL_QP, iterations, solves, "")
             warm = self._warm.get(k)
-            if warm is not None and warm[1].shape[0] <= held.shape[1]:
+            if (warm is not None and warm[1].shape[0] <= held.shape[1]
+                    and np.abs(level.B @ y + level.b).max(initial=0.0) > self.feasibility_tol):
                 held[k, :warm[1].shape[0]] = warm[1]  # next tick's first guess of held rows
             times[k] = time.perf_counter() - t_qp
             k += 1

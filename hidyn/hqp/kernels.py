@@ -673,6 +673,22 @@ def _active_set_step(Aw, i0, i1, d, Zk, identity, BZ, c, rank_tol, feas, dual_to
 
 
 @nb.njit(cache=True, nogil=True)
+def _zero_cost(BZ, c, du, feas):
+    """True when ``BZ du + c`` vanishes (within ``feas``, relative to ``c``): the level is met
+    exactly, and holding rows was a matter of feasibility, not of the cost."""
+    p = BZ.shape[0]
+    if p == 0:
+        return True
+    r = BZ @ du + c
+    scale = 1.0
+    worst = 0.0
+    for j in range(p):
+        scale = max(scale, abs(c[j]))
+        worst = max(worst, abs(r[j]))
+    return worst <= feas * scale
+
+
+@nb.njit(cache=True, nogil=True)
 def pinned_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy_try, rank_tol, feas, dual_tol,
                 fix_tol, held):
     """The level's optimum by least squares with inequalities held at their bounds (an
@@ -682,7 +698,8 @@ def pinned_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy_try, rank_tol, fea
     rows the plain least-squares step ``dy_try`` breaks are held at their bounds
     (:func:`_held_rows_step`). If the KKT conditions do not certify it and every row is
     feasible at the start, a primal active-set method from the start (:func:`_active_set_step`).
-    ``held[:i1]`` becomes the rows held at the optimum found (all False when none is).
+    ``held[:i1]`` becomes the rows held at the optimum found (all False when none is, or when
+    the level's cost is 0 there: rows held only for feasibility are not guessed again).
 
     Returns ``(ok, du (z,), N (z, z'), rank)``: the step in the coordinates of Z, the next
     nullspace basis in those coordinates (the kernel of the level's equalities and of the held
@@ -711,8 +728,11 @@ def pinned_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy_try, rank_tol, fea
         if feasible_start:
             ok, du, N, rank = _active_set_step(Aw, i0, i1, d, Zk, identity, BZ, c, rank_tol,
                                                feas, dual_tol, fix_tol, 2 * z + 10, pinned)
+    # rows held for the cost are tried first next time; rows held only to stay feasible are
+    # not (the least-squares step usually needs none of them then)
+    keep = ok and not _zero_cost(BZ, c, du, feas)
     for i in range(i1):
-        held[i] = ok and pinned[i]
+        held[i] = keep and pinned[i]
     return ok, du, N, rank
 
 
@@ -760,8 +780,8 @@ def held_guess_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, rank_tol, feas, d
                     fix_tol, held):
     """The level's optimum with last solve's held rows (``held``) held again, without a
     least-squares step first: :func:`_held_rows_step` from those rows and the rows broken at
-    the start. Returns ``(ok, du, N, rank)`` as :func:`pinned_step`; ``held`` is updated only
-    when ``ok``."""
+    the start. Returns ``(ok, du, N, rank)`` as :func:`pinned_step`; ``held`` becomes the rows
+    held at the optimum (cleared when the guess fails or the cost is 0)."""
     z = Aw.shape[1] if identity else Zk.shape[1]
     BZ = B.copy() if identity else B @ Zk
     d = np.empty(i1)
@@ -772,10 +792,10 @@ def held_guess_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, rank_tol, feas, d
         pinned[i] = held[i] or d[i] > feas
     ok, du, N, rank = _held_rows_step(Aw, i0, i1, d, Zk, identity, BZ, c, pinned, rank_tol,
                                       feas, dual_tol, fix_tol)
-    if ok:
-        for i in range(i1):
-            held[i] = pinned[i]
-    else:
+    keep = ok and not _zero_cost(BZ, c, du, feas)
+    for i in range(i1):  # a wrong guess is dropped: the least-squares step guesses next
+        held[i] = keep and pinned[i]
+    if not ok:
         du = np.zeros(z)
     return ok, du, N, rank
 
@@ -1005,6 +1025,7 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
         status[k] = LEAST_SQUARES
         ranks[k] = rank
         zdims[k] = zstate[0]
+        held[k, :] = False  # nothing held: the next solve starts with the least-squares step
         k += 1
     return levels
 
