@@ -415,3 +415,17 @@ def test_damping_fallback_stays_within_the_torque_limits_and_the_tick_time_is_re
     assert out.t == 1.25
     good = controller.step(np.array(r.reference_q), np.zeros(r.model.nv), t=1.251)
     assert good.mode == "ok" and good.t == 1.251
+
+
+def test_output_cops_are_the_sole_frame_cops_of_the_wrenches():
+    """ControlOutput.cop (one compiled pass over the contacts) equals cop_in_sole per contact."""
+    robot = load_robot("sarcos-lower-body")
+    controller = Controller(robot, build_stack("table2-balance", robot))
+    q = np.array(robot.reference_q, dtype=float)
+    q[7:] += 0.01
+    out = controller.step(q, np.full(robot.model.nv, 0.05))
+    assert set(out.cop) == set(out.wrenches)
+    for contact, wrench in out.wrenches.items():
+        np.testing.assert_allclose(out.cop[contact], controller.cop_in_sole(contact, wrench),
+                                   rtol=1e-12, atol=1e-15)
+        assert np.isfinite(out.cop[contact]).all()

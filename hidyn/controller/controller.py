@@ -182,7 +182,7 @@ class Controller:
         t4 = time.perf_counter()
         return ControlOutput(
             tau=tau, mode=mode, message=message, qdd=layout.accelerations(y).copy(),
-            wrenches=wrenches, cop={c: self.cop_in_sole(c, w) for c, w in wrenches.items()},
+            wrenches=wrenches, cop=layout.cops(y, self.state),
             solution=sol,
             timings={"model": t1 - t0, "tasks": t2 - t1, "solve": t3 - t2, "total": t4 - t0},
             t=self.last_time,

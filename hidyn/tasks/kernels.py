@@ -66,6 +66,32 @@ def eq14_torques(M, h, J, frames, cols, y, out):
 
 
 @nb.njit(cache=True, nogil=True)
+def sole_cops(W, frames, cols, y, out):
+    """Centre of pressure [m] in each sole frame of the contact wrenches in ``y``.
+
+    ``W`` the stacked ``blockdiag(R^T, R^T)`` (LWA -> sole frame); with the sole-frame wrench
+    ``[f; m]``: ``p = (-m_y / f_z, m_x / f_z)``, NaN where ``f_z <= 1e-9`` (an unloaded
+    contact). ``out`` (contacts, 2).
+    """
+    for k in range(frames.shape[0]):
+        f, c0 = frames[k], cols[k]
+        fz = 0.0
+        mx = 0.0
+        my = 0.0
+        for col in range(6):
+            w = y[c0 + col]
+            fz += W[f, 2, col] * w
+            mx += W[f, 3, col] * w
+            my += W[f, 4, col] * w
+        if fz <= 1e-9:
+            out[k, 0] = np.nan
+            out[k, 1] = np.nan
+        else:
+            out[k, 0] = -my / fz
+            out[k, 1] = mx / fz
+
+
+@nb.njit(cache=True, nogil=True)
 def contact_rows(J, drift, vel, frames, D, B, b):
     """Eq. 2 with damping: ``J_c qdd + J̇_c v + D ⊙ J_c v`` (6 rows per contact)."""
     nv = J.shape[2]
@@ -196,6 +222,7 @@ def warm_up() -> float:
                       np.zeros(4), A, a)
     contact_rows(J, drift, vel, frames, np.zeros(6), B, b)
     eq14_torques(M, h, J, frames, cols, np.zeros(nv + 6), np.zeros(na))
+    sole_cops(np.zeros((1, 6, 6)), frames, cols, np.zeros(nv + 6), np.zeros((frames.shape[0], 2)))
     sole_rows(np.zeros((1, 4, 6)), np.zeros((1, 6, 6)), frames, cols, A)
     joint_acceleration_rows(np.zeros(na), np.zeros(na), -np.ones(na), np.ones(na), 0.1,
                             np.ones(na), a)

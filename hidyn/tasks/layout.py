@@ -108,7 +108,7 @@ class VariableLayout:
         }
         #: ``((contact, slice of its wrench in y), ...)`` in the order of ``active_contacts``
         self.contact_slices: tuple[tuple[str, slice], ...] = tuple(self._contact_slices.items())
-        self._torque_index: tuple | None = None  # (state, frames, cols) for the Eq. 14 kernel
+        self._torque_index: tuple | None = None  # (state, frames, cols) for the Eq. 14 and CoP kernels
         if formulation == "full":
             self.tau: slice | None = slice(self.nv + self.n_lambda, 2 * self.nv - 6 + self.n_lambda)
             self.n: int = 2 * self.nv - 6 + self.n_lambda
@@ -181,16 +181,31 @@ class VariableLayout:
         y = self._check_y(y)
         if self.tau is not None:
             return y[self.tau].copy()
-        index = self._torque_index
-        if index is None or index[0] is not state:
-            frames = np.array([state.contact_index(c) for c in self.active_contacts], dtype=np.int64)
-            cols = np.array([s.start for _c, s in self.contact_slices], dtype=np.int64)
-            index = self._torque_index = (state, frames, cols)
+        index = self._contact_index(state)
         tau = np.empty(self.na)
         kernels.eq14_torques(state.M, state.h, state.stacked[0], index[1], index[2],
                              np.ascontiguousarray(y), tau)
         return tau
 
+
+    def cops(self, y: NDArray[np.float64], state: RobotState) -> dict[str, NDArray[np.float64]]:
+        """Centre of pressure [m] in each active contact's sole frame, ``{contact: (2,)}``
+        (NaN for an unloaded contact), from the wrenches of a solution ``y``."""
+        y = self._check_y(y)
+        _state, frames, cols = self._contact_index(state)
+        out = np.empty((frames.shape[0], 2))
+        kernels.sole_cops(state.stacked[3], frames, cols, np.ascontiguousarray(y), out)
+        return {c: out[k] for k, c in enumerate(self.active_contacts)}
+
+    def _contact_index(self, state: RobotState) -> tuple:
+        """(state, the contacts' indices in the state's stacked arrays, their wrench columns
+        in y), kept while the state is the same object."""
+        index = self._torque_index
+        if index is None or index[0] is not state:
+            frames = np.array([state.contact_index(c) for c in self.active_contacts], dtype=np.int64)
+            cols = np.array([s.start for _c, s in self.contact_slices], dtype=np.int64)
+            index = self._torque_index = (state, frames, cols)
+        return index
     def compose(
         self,
         qdd: NDArray[np.float64],
