@@ -75,6 +75,7 @@ class SafeCommand:
                  joint_names: Sequence[str]) -> None:
         self.config = config
         self.model = model
+        self._shapes = ((model.nq,), (model.nv,))  # read once: Pinocchio attributes are slow
         self.limits = np.asarray(limits, dtype=float)
         self._limits_tolerance = self.limits * (1 + 1e-9) + 1e-9
         self.joint_names = tuple(joint_names)
@@ -85,9 +86,9 @@ class SafeCommand:
 
     def check_input(self, q, v) -> str:
         """Why (q, v) cannot be used ("" when it can): shape, NaN/inf, non-unit quaternion."""
-        model = self.model
+        q_shape, v_shape = self._shapes
         if (type(q) is np.ndarray and type(v) is np.ndarray and q.dtype == np.float64
-                and v.dtype == np.float64 and q.shape == (model.nq,) and v.shape == (model.nv,)):
+                and v.dtype == np.float64 and q.shape == q_shape and v.shape == v_shape):
             # the common case in two reductions: finite sums mean finite entries (or values
             # beyond 1e308, which the detailed check below then reports)
             quat = q[3:7]
@@ -95,6 +96,7 @@ class SafeCommand:
                     and abs(math.sqrt(float(quat @ quat)) - 1.0)
                     <= self.config.max_unit_quaternion_error):
                 return ""
+        model = self.model
         try:
             q = np.asarray(q, dtype=float)
             v = np.asarray(v, dtype=float)
