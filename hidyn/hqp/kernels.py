@@ -619,6 +619,9 @@ def _active_set_step(Aw, i0, i1, d, Zk, identity, BZ, c, rank_tol, feas, dual_to
     inW[:] = False
     s = 0
     zeros = np.zeros(cap)
+    rownorm = np.empty(i1)
+    for i in range(i1):
+        rownorm[i] = np.sqrt(Aw[i] @ Aw[i])
     for _it in range(max_iterations):
         ok, step, FC, tauC, permC = _constrained_least_squares(BZ, c + BZ @ du, Crows[:s],
                                                                zeros[:s], rank_tol)
@@ -630,10 +633,13 @@ def _active_set_step(Aw, i0, i1, d, Zk, identity, BZ, c, rank_tol, feas, dual_to
         if size > 1e-13 * (1.0 + np.abs(du).max()):
             dstep = step if identity else Zk @ step
             a = Aw[:i1] @ dstep
+            dnorm = np.sqrt(dstep @ dstep)
             alpha = 1.0
             block = -1
             for i in range(i1):
-                if not inW[i] and a[i] > 0.0:
+                # a row the step does not move (beyond round-off) cannot block it: this keeps
+                # rows that depend on the working set's out of it
+                if not inW[i] and a[i] > 1e-10 * rownorm[i] * dnorm:
                     room = -v[i]
                     room = max(room, 0.0)
                     t = room / a[i]
