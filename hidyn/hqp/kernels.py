@@ -286,30 +286,6 @@ def _qr_of_rows(M, rank_tol):
     return rank, qT, Rk, perm
 
 
-@nb.njit(cache=True, nogil=True)
-def _kernel_with(BZ, C, fixed, s, z, rank_tol):
-    """A basis (z, z') of the kernel of BZ and of the rows ``C[j]`` with ``fixed[j]`` (j < s),
-    and the rank of those rows together: ``(ok, N, rank)``."""
-    p = BZ.shape[0]
-    nf = 0
-    for j in range(s):
-        if fixed[j]:
-            nf += 1
-    if p + nf == 0:
-        return True, np.eye(z), 0
-    E = np.empty((p + nf, z))
-    E[:p] = BZ
-    f = p
-    for j in range(s):
-        if fixed[j]:
-            E[f] = C[j]
-            f += 1
-    rank, qE, _R, _perm = _qr_of_rows(E, rank_tol)
-    if rank < 0:
-        return False, np.zeros((z, 0)), 0
-    return True, np.ascontiguousarray(qE[rank:].T), rank
-
-
 #: above this many entries :func:`_hh_qr` calls LAPACK's dgeqp3 (the loops win below it)
 _HH_LAPACK_SIZE = 400
 
