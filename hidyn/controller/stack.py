@@ -248,6 +248,7 @@ class _Plan:
         eo = np.zeros(len(groups) + 1, dtype=np.int64)
         # per level: [(task, B, b, A, a views, what prepare_rows returned, eq and ineq slices)]
         self.levels: list[list[tuple]] = []
+        self.calls: list[list[tuple]] = []
         re = ri = 0
         for k, (group, group_counts) in enumerate(zip(groups, counts, strict=True)):
             entries = []
@@ -259,6 +260,9 @@ class _Plan:
                 re += ne
                 ri += ni
             self.levels.append(entries)
+            # what write() calls per tick: the tasks that have rows here, bound once
+            self.calls.append([(entry[0].write_rows, entry[1:6]) for entry in entries
+                               if entry[6].stop > entry[6].start or entry[7].stop > entry[7].start])
             io[k + 1], eo[k + 1] = ri, re
         self.weight_epoch = -1
         self.packed = PackedLevels(A, a, B, b, io, eo,
@@ -289,9 +293,9 @@ class _Plan:
         if self.weight_epoch != Task.weight_epoch:
             self._refresh_weights()
         complete = 0
-        for entries in self.levels:
-            for task, B, b, A, a, prepared, _se, _si in entries:
-                task.write_rows(state, layout, B, b, A, a, prepared)
+        for calls in self.calls:
+            for write_rows, (B, b, A, a, prepared) in calls:
+                write_rows(state, layout, B, b, A, a, prepared)
             complete += 1
             if deadline is not None and complete < len(self.levels) and time.perf_counter() > deadline:
                 break
