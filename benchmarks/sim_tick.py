@@ -21,7 +21,8 @@ import mujoco
 import numpy as np
 
 from hidyn.experiments import scenarios
-from hidyn.experiments.scenarios import ScenarioOptions, run_scenario
+from hidyn.experiments.registry import run_scenario
+from hidyn.experiments.scenarios import ScenarioOptions
 
 _MUJOCO_CALLS = ("mj_step", "mj_forward", "mj_forwardSkip", "mj_implicit", "mj_Euler",
                  "mj_RungeKutta", "mj_contactForce", "mj_rnePostConstraint")
