@@ -24,10 +24,10 @@ import numpy as np
 
 def _segment(args: tuple) -> dict:
     index, seed, duration, threshold = args
-    from hidyn.experiments import scenarios
+    from hidyn.experiments.loop import ClosedLoop
     from hidyn.tools import soak
 
-    make_loop = scenarios.make_loop
+    reset = ClosedLoop.reset
     # every per-tick figure goes into arrays allocated before the run: the instrument itself
     # creates no object the garbage collector tracks (a list of tuples would trigger it)
     capacity = int(round(duration * 1000)) + 10
@@ -49,8 +49,11 @@ def _segment(args: tuple) -> dict:
             rec["gc_generation"][k] = max(rec["gc_generation"][k], info["generation"])
             state["gcs"] += 1
 
-    def patched(*a, **k):
-        loop = make_loop(*a, **k)
+    def patched(loop) -> None:  # ClosedLoop.reset: every scenario's loop is reset once
+        reset(loop)
+        if "instrumented" in state:
+            return
+        state["instrumented"] = True
         controller_step = loop.controller.step
         loop_step = loop.step
         contacts = [c.name for c in loop.robot.contacts]
@@ -91,15 +94,14 @@ def _segment(args: tuple) -> dict:
 
         loop.controller.step = timed_controller
         loop.step = timed_loop_step
-        return loop
 
-    scenarios.make_loop = patched
+    ClosedLoop.reset = patched
     gc.callbacks.append(on_gc)
     try:
         result = soak.run_segment(index, seed, duration)
     finally:
         gc.callbacks.remove(on_gc)
-        scenarios.make_loop = make_loop
+        ClosedLoop.reset = reset
     n = min(state["tick"] + 1, capacity)
     data = {name: rec[name][:n] for name in columns}
     slow = np.flatnonzero(data["controller_cpu"] > threshold)

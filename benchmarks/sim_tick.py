@@ -20,7 +20,7 @@ import time
 import mujoco
 import numpy as np
 
-from hidyn.experiments import scenarios
+from hidyn.experiments.loop import ClosedLoop
 from hidyn.experiments.registry import run_scenario
 from hidyn.experiments.scenarios import ScenarioOptions
 
@@ -105,14 +105,18 @@ def main() -> None:
                              "factor on wall time (as metrics.json) and on thread CPU time")
     args = parser.parse_args()
     timers = Timers()
-    make_loop = scenarios.make_loop
+    reset = ClosedLoop.reset
     whole: dict[str, float] = {}
+    installed: set[int] = set()
 
-    def timed_make_loop(*a, **k):
-        loop = make_loop(*a, **k)
+    def timed_reset(loop) -> None:  # every scenario's loop is reset before it runs
+        reset(loop)
+        if id(loop) in installed:
+            return
+        installed.add(id(loop))
         if not args.whole:
             install(loop, timers)
-            return loop
+            return
         run = loop.run
 
         def timed_run(*ra, **rk):
@@ -123,9 +127,8 @@ def main() -> None:
             return out
 
         loop.run = timed_run
-        return loop
 
-    scenarios.make_loop = timed_make_loop
+    ClosedLoop.reset = timed_reset
     if not args.no_mujoco and not args.whole:
         for name in _MUJOCO_CALLS:
             if hasattr(mujoco, name):

@@ -6,6 +6,11 @@
 * :func:`contact_wrenches` - the wrench of the ground on every foot about its sole origin, from
   the contact-frame forces MuJoCo's ``mj_contactForce`` returns, in world and sole axes, in one
   pass over the contacts.
+* :func:`clip_to_ctrl` - the applied torque of one physics step clipped to the limits, written
+  to MuJoCo's ``ctrl`` and summed over the control period.
+* :func:`touching_feet` - which feet have a geom in one of the current contacts.
+* :func:`encoders` and :func:`low_pass_velocity` - the encoder readings (noise, quantisation)
+  and the filtered finite-difference joint velocities of :class:`hidyn.sim.sensors.Sensors`.
 
 Each kernel repeats the arithmetic of the numpy code it replaces operation by operation (same
 order, same clipping, no fused multiply-add), so the results agree with it to the last bit or to
@@ -117,6 +122,57 @@ def contact_wrenches(geom, member, frame, pos, forces, sites, site_xpos, site_xm
             local[foot, 3 * half + 2] = R[2] * x + R[5] * y + R[8] * z
 
 
+@nb.njit(cache=True, nogil=True)
+def clip_to_ctrl(applied, limits, ctrl, ctrl_index, out, total):
+    """``out = np.clip(applied, -limits, limits)``, ``ctrl[ctrl_index] = out`` and
+    ``total += out`` (one physics step of :meth:`hidyn.sim.plant.Plant.step`)."""
+    for j in range(applied.shape[0]):
+        limit = limits[j]
+        a = _clip(applied[j], -limit, limit)
+        out[j] = a
+        ctrl[ctrl_index[j]] = a
+        total[j] += a
+
+
+@nb.njit(cache=True, nogil=True)
+def touching_feet(geom, member, out):
+    """``out[foot]``: one of the foot's geoms (``member[foot]``) is in a contact of ``geom``
+    ((ncon, 2) geom1 and geom2 of each contact)."""
+    out[:] = False
+    for k in range(geom.shape[0]):
+        g1, g2 = geom[k, 0], geom[k, 1]
+        for foot in range(member.shape[0]):
+            if member[foot, g1] or member[foot, g2]:
+                out[foot] = True
+
+
+@nb.njit(cache=True, nogil=True)
+def encoders(qpos, index, noise, noise_std, resolution, out):
+    """Encoder readings: ``qpos[index]``, plus ``noise_std * noise`` (if ``noise`` is not empty),
+    quantised to ``resolution`` (if > 0) as ``rint(x / resolution) * resolution``."""
+    noisy = noise.shape[0] > 0
+    for i in range(index.shape[0]):
+        x = qpos[index[i]]
+        if noisy:
+            x += noise_std * noise[i]
+        if resolution > 0:
+            x = np.rint(x / resolution) * resolution
+        out[i] = x
+
+
+@nb.njit(cache=True, nogil=True)
+def low_pass_velocity(position, previous, dt, alpha, velocity):
+    """Finite difference ``(position - previous) / dt`` (0 where ``dt`` <= 0), then the first-order
+    low-pass ``velocity += alpha * (raw - velocity)`` in place (``alpha`` < 0: no filter, the
+    raw difference)."""
+    for i in range(position.shape[0]):
+        raw = (position[i] - previous[i]) / dt if dt > 0 else 0.0
+        if alpha < 0:
+            velocity[i] = raw
+        else:
+            velocity[i] = velocity[i] + alpha * (raw - velocity[i])
+
+
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``np.cross`` of two 3-vectors with its arithmetic (``a1 b2 - a2 b1``, ...), without its
     ~10 us of per-call array handling."""
@@ -144,8 +200,15 @@ def warm_up() -> float:
                      np.eye(3).reshape(1, 9), np.zeros((1, 3)), np.zeros((1, 6)),
                      np.zeros(n, dtype=np.int64), np.zeros((n, 3)),
                      np.tile(np.eye(3).reshape(1, 9), (n, 1)), np.zeros((n, 6)), np.zeros((n, 6)))
+    clip_to_ctrl(np.zeros(n), np.ones(n), np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n),
+                 np.zeros(n))
+    touching_feet(np.zeros((1, 2), dtype=np.int32), np.zeros((n, 2), dtype=np.bool_),
+                  np.zeros(n, dtype=np.bool_))
+    encoders(np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n), 1e-3, 1e-4, np.zeros(n))
+    low_pass_velocity(np.zeros(n), np.zeros(n), 1e-3, 0.5, np.zeros(n))
     _WARM_S = time.perf_counter() - start
     return _WARM_S
 
 
-__all__ = ["contact_wrenches", "cross3", "hydraulic_update", "warm_up"]
+__all__ = ["clip_to_ctrl", "contact_wrenches", "cross3", "encoders", "hydraulic_update",
+           "low_pass_velocity", "touching_feet", "warm_up"]

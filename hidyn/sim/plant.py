@@ -465,14 +465,18 @@ class Plant:
         self._contact_force_rows: list[np.ndarray] = []
         self._wrench_world = np.zeros((len(self.sole_frames), 6))
         self._wrench_local = np.zeros((len(self.sole_frames), 6))
-        self._wrench_key: tuple[int, np.ndarray] | None = None
+        self._wrench_key: tuple[int, bytes] | None = None
         self._refresh_count = 0
         self._forwarded: tuple[bytes, ...] | None = None
         self._site_velocity = np.zeros(6)
         self._body_id: dict[str, int] = {}
         self._tau_dof_index = self.mapping.tau_dof_index
-        self._ctrl_index = self.mapping.ctrl_index
+        self._ctrl_index = np.ascontiguousarray(self.mapping.ctrl_index, dtype=np.int64)
         self._ctrl_covers_all = len(np.unique(self._ctrl_index)) == model.nu
+        self.torque_limits = np.ascontiguousarray(self.torque_limits, dtype=float)
+        self._applied_step = np.zeros(len(self.torque_limits))  # one physics step, clipped
+        self._applied_total = np.zeros(len(self.torque_limits))  # summed over the period
+        self._touching = np.zeros(len(self.sole_frames), dtype=np.bool_)
 
     def _stage_inputs(self) -> tuple[bytes, ...]:
         """What MuJoCo's position and velocity stages read from mjData (the model aside)."""
@@ -522,9 +526,10 @@ class Plant:
             NonFiniteInputError: ``tau`` holds NaN or inf.
             SimulationError: The simulation diverged (non-finite state).
         """
-        n = self.n_actuated
+        n = len(self.torque_limits)
         command_in = np.asarray(tau, dtype=float)
-        if command_in.shape != (n,) or not np.isfinite(command_in).all():
+        # a finite x . x means finite entries (beyond 1e154 the detailed check decides)
+        if command_in.shape != (n,) or not math.isfinite(command_in.dot(command_in)):
             command_in = _check_vector("tau", tau, n)  # raises with the reason
         self._commands.append(command_in.copy())
         command = self._commands.popleft()
@@ -533,25 +538,29 @@ class Plant:
         data = self.data
         qvel = data.qvel
         ctrl = data.ctrl
-        limits = self.torque_limits
-        applied_sum = np.zeros(n)
+        total, clipped = self._applied_total, self._applied_step
+        total[:] = 0.0
+        update = self._actuator.update
         for k in range(substeps):
-            applied = self._actuator.update(command, qvel[self._tau_dof_index], dt)
-            applied = np.clip(applied, -limits, limits)
+            applied = np.ascontiguousarray(update(command, qvel[self._tau_dof_index], dt),
+                                           dtype=float)
             if not self._ctrl_covers_all:
                 ctrl[:] = 0.0
-            ctrl[self._ctrl_index] = applied
+            # clip to the limits, write ctrl, add to the period's sum: one compiled pass
+            kernels.clip_to_ctrl(applied, self.torque_limits, ctrl, self._ctrl_index, clipped,
+                                 total)
             self._apply_pushes()
             self._physics_step(k == 0)
             self._step_count += 1
             self._accumulate_slip(dt)
-            applied_sum += applied
         self._refresh()
-        if not (np.isfinite(data.qpos).all() and np.isfinite(qvel).all()):
+        qpos = data.qpos
+        if not math.isfinite(qpos.dot(qpos) + qvel.dot(qvel)) and not (
+                np.isfinite(qpos).all() and np.isfinite(qvel).all()):
             raise SimulationError(f"simulation diverged at t = {self.time:.4f} s")
-        self._last_applied = applied_sum / substeps
+        self._last_applied = total / substeps
         if self.config.log_torques:
-            self.torque_log.append(self.time, command_in, self._last_applied)
+            self.torque_log.append(float(data.time), command_in, self._last_applied)
         return self._last_applied.copy()
 
     @property
@@ -712,6 +721,16 @@ class Plant:
         wrenches = sole if local else world
         return {f: wrenches[k].copy() for k, f in enumerate(self.sole_frames)}
 
+    def sole_wrench_array(self, local: bool = False) -> np.ndarray:
+        """:meth:`foot_wrench` of every sole as one ``(len(sole_frames), 6)`` array (a copy)."""
+        world, sole = self._contact_wrenches()
+        return (sole if local else world).copy()
+
+    def sole_positions(self) -> np.ndarray:
+        """World positions of the sole sites [m], ``(len(sole_frames), 3)`` (a copy); row k is
+        ``sole_pose(sole_frames[k]).translation``."""
+        return self.data.site_xpos[self._sole_sites]
+
     def _contact_wrenches(self) -> tuple[np.ndarray, np.ndarray]:
         """Every sole's wrench, (nsoles, 6) in world and in sole axes (views of the cache).
 
@@ -723,9 +742,8 @@ class Plant:
         """
         m, d = self.model, self.data
         key = self._wrench_key
-        if key is not None and key[0] == self._refresh_count and np.array_equal(
-            key[1], d.efc_force
-        ):
+        efc_force = d.efc_force.tobytes()  # bit for bit: any change recomputes
+        if key is not None and key[0] == self._refresh_count and key[1] == efc_force:
             return self._wrench_world, self._wrench_local
         ncon = d.ncon
         if ncon == 0:
@@ -751,7 +769,7 @@ class Plant:
                 self._wrench_world,
                 self._wrench_local,
             )
-        self._wrench_key = (self._refresh_count, d.efc_force.copy())
+        self._wrench_key = (self._refresh_count, efc_force)
         return self._wrench_world, self._wrench_local
 
     def center_of_pressure(self, frame: str) -> np.ndarray | None:
@@ -769,10 +787,12 @@ class Plant:
         d = self.data
         if d.ncon == 0:
             return
-        touched = set(d.contact.geom.ravel().tolist())
+        touching = self._touching
+        kernels.touching_feet(np.ascontiguousarray(d.contact.geom, dtype=np.int32),
+                              self._foot_member, touching)
         velocity = self._site_velocity
-        for frame in self.sole_frames:
-            if not self._foot_geoms[frame].isdisjoint(touched):
+        for k, frame in enumerate(self.sole_frames):
+            if touching[k]:
                 mujoco.mj_objectVelocity(
                     self.model, d, mujoco.mjtObj.mjOBJ_SITE, self._sole_site[frame], velocity, 0
                 )

@@ -19,8 +19,8 @@ import mujoco
 import numpy as np
 
 from hidyn.errors import ConfigurationError
+from hidyn.sim import kernels
 from hidyn.sim.plant import Plant
-from hidyn.sim.state_mapping import quat_wxyz_to_xyzw
 
 
 def _positive(owner: str, **values: float) -> None:
@@ -195,6 +195,10 @@ class SensorReadings:
     mocap_v: np.ndarray | None = None
 
 
+#: MuJoCo's (w, x, y, z) indices of Pinocchio's (x, y, z, w)
+_WXYZ_TO_XYZW = np.array([1, 2, 3, 0])
+
+
 def _quat_mul_xyzw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ax, ay, az, aw = a.tolist()  # Python floats: the same IEEE products, without numpy scalars
     bx, by, bz, bw = b.tolist()
@@ -234,8 +238,9 @@ class Sensors:
         self.config = config or SensorConfig()
         mapping = plant.mapping
         # MuJoCo qpos / qvel indices of the Pinocchio joint order (q[7:], v[6:]).
-        self._joint_q_index = mapping.q_index[7:]
+        self._joint_q_index = np.ascontiguousarray(mapping.q_index[7:], dtype=np.int64)
         self._joint_v_index = mapping.v_index[6:]
+        kernels.warm_up()
         self.reset()
 
     def reset(self) -> None:
@@ -274,58 +279,63 @@ class Sensors:
             ft = c.force_torque
             self._wrench_scale = np.array([ft.force_noise_std] * 3 + [ft.torque_noise_std] * 3)
         self._noise = np.zeros(size)
+        self._no_noise = np.zeros(0)
         self._motion = np.zeros(6)
         self._quat = np.zeros(4)
         self._alpha = (float("nan"), 0.0)  # (dt, low-pass gain over dt)
 
     def _encoders(self, noise: np.ndarray | None = None) -> np.ndarray:
-        position = self.plant.data.qpos[self._joint_q_index]  # a new array
+        """Encoder readings: noise (``noise`` holds this tick's standard-normal draws, else they
+        are drawn here) and quantisation, in one compiled pass (:func:`kernels.encoders`)."""
         encoders = self.config.encoders
-        if encoders.noisy:
-            if noise is None:
-                noise = self.rng.normal(0.0, encoders.noise_std, position.shape)
-            else:
-                noise = encoders.noise_std * noise
-            position += noise
-            if encoders.resolution > 0:
-                np.divide(position, encoders.resolution, out=position)
-                np.round(position, out=position)
-                np.multiply(position, encoders.resolution, out=position)
+        position = np.empty(len(self._joint_q_index))
+        if not encoders.noisy:
+            kernels.encoders(self.plant.data.qpos, self._joint_q_index, self._no_noise, 0.0, 0.0,
+                             position)
+            return position
+        scale = float(encoders.noise_std)
+        if noise is None:
+            noise, scale = self.rng.normal(0.0, encoders.noise_std, len(position)), 1.0
+        kernels.encoders(self.plant.data.qpos, self._joint_q_index,
+                         np.ascontiguousarray(noise, dtype=float), scale,
+                         float(encoders.resolution), position)
         return position
 
     def _joint_velocity(self, position: np.ndarray, time: float) -> np.ndarray:
         config = self.config.joint_velocity
         if config.source == "tachometer":
             return self.plant.data.qvel[self._joint_v_index].copy()
-        if self._previous_position is None or time <= self._previous_time:
-            raw = np.zeros_like(position)
+        previous = self._previous_position
+        if previous is None or time <= self._previous_time:
+            previous, step = position, 0.0  # no difference yet: a zero raw velocity
         else:
-            raw = (position - self._previous_position) / (time - self._previous_time)
+            step = time - self._previous_time
         dt = max(time - self._previous_time, 0.0)
         self._previous_position = position
         self._previous_time = time
         if config.cutoff_frequency <= 0 or dt == 0.0:
-            self._velocity = raw
+            alpha = -1.0  # the raw difference
+            self._velocity = np.empty_like(position)
         else:
             if self._alpha[0] != dt:
                 self._alpha = (dt, 1.0 - np.exp(-2.0 * np.pi * config.cutoff_frequency * dt))
-            alpha = self._alpha[1]
-            self._velocity = self._velocity + alpha * (raw - self._velocity)
+            alpha = float(self._alpha[1])
+            self._velocity = self._velocity.copy()
+        kernels.low_pass_velocity(position, previous, step, alpha, self._velocity)
         return self._velocity.copy()
 
     def _imu(self, noise: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         plant = self.plant
         site = plant.imu_site
         motion = self._motion
-        mujoco.mj_objectVelocity(plant.model, plant.data, mujoco.mjtObj.mjOBJ_SITE, site, motion, 1)
+        model, data = plant.model, plant.data
+        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, site, motion, 1)
         gyro = motion[:3].copy()
-        mujoco.mj_objectAcceleration(
-            plant.model, plant.data, mujoco.mjtObj.mjOBJ_SITE, site, motion, 1
-        )
+        mujoco.mj_objectAcceleration(model, data, mujoco.mjtObj.mjOBJ_SITE, site, motion, 1)
         accel = motion[3:].copy()  # cacc includes -gravity: specific force
         quat = self._quat
-        mujoco.mju_mat2Quat(quat, plant.data.site_xmat[site])
-        orientation = quat_wxyz_to_xyzw(quat)
+        mujoco.mju_mat2Quat(quat, data.site_xmat[site])
+        orientation = quat[_WXYZ_TO_XYZW]  # (w, x, y, z) -> (x, y, z, w), a new array
         imu = self.config.imu
         if imu.noisy:
             if noise is None:
@@ -343,8 +353,14 @@ class Sensors:
         return gyro, accel, orientation / math.sqrt(orientation.dot(orientation))
 
     def _force_torque(self, noise: np.ndarray | None = None) -> dict[str, np.ndarray]:
-        wrenches = self.plant.foot_wrenches(local=True)
         ft = self.config.force_torque
+        plant = self.plant
+        if ft.noisy and noise is not None and hasattr(plant, "sole_wrench_array"):
+            # all feet at once: one (feet, 6) array, a row per foot (the readings' own array)
+            wrenches = plant.sole_wrench_array(local=True)
+            wrenches += noise.reshape(-1, 6) * self._wrench_scale
+            return dict(zip(plant.sole_frames, wrenches))
+        wrenches = plant.foot_wrenches(local=True)
         if ft.noisy:
             if noise is None:
                 for wrench in wrenches.values():
