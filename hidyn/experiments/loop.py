@@ -12,6 +12,7 @@ its feet, not a world position it cannot observe.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 
@@ -130,7 +131,36 @@ class TickLog:
         self._data: dict[str, np.ndarray] = {}
         self._mode_names: list[str] = []
         self._cop_seen = np.zeros(len(self.contacts), dtype=bool)  # in a prediction or a measurement
+        self._inputs: dict[str, int] = {}  # raw series that deferred ones are computed from
+        self._deferred: dict[str, tuple[tuple[str, ...], Callable[..., np.ndarray]]] = {}
+        self._computed: dict[str, int] = {}  # deferred series: rows computed so far
         self._allocate(max(int(capacity), 1))
+
+    def defer(self, key: str, inputs: dict[str, int],
+              compute: Callable[..., np.ndarray]) -> None:
+        """Compute series ``key`` from raw per-tick series only when it is read.
+
+        The loop then writes the raw series ``inputs`` (name: width; e.g. the plant's qpos and
+        qvel) and no longer ``key``; reading ``key`` (as an attribute, :meth:`array` or
+        :meth:`arrays`) first fills its rows not computed yet with ``compute(*raw rows)``, the
+        same function of the same numbers as in the tick, so the values are those the tick
+        would have written. Call before the first tick.
+        """
+        if self.n:
+            raise ConfigurationError(f"defer {key!r} before the first tick (the log has {self.n})")
+        if key not in _SERIES:
+            raise ConfigurationError(f"unknown series {key!r}; series are {list(_SERIES)}")
+        self._inputs.update({name: int(width) for name, width in inputs.items()})
+        self._deferred[key] = (tuple(inputs), compute)
+        self._computed[key] = 0
+        self._allocate(self._capacity)
+
+    def _compute(self, key: str) -> None:
+        names, compute = self._deferred[key]
+        out, inputs = self._data[key], [self._data[name] for name in names]
+        for k in range(self._computed[key], self.n):
+            out[k] = compute(*(x[k] for x in inputs))
+        self._computed[key] = self.n
 
     def _allocate(self, capacity: int) -> None:
         nc = len(self.contacts)
@@ -138,6 +168,8 @@ class TickLog:
         for key, width in _SERIES.items():
             cols = () if width is None else ((self.na if width == "na" else width),)
             shapes[key] = ((capacity, *cols), float, 0.0)
+        for key, width in self._inputs.items():
+            shapes[key] = ((capacity, width), float, 0.0)
         for key in ("cop_pred", "cop_meas", "cop_true"):
             shapes[key] = ((capacity, nc, 2), float, np.nan)
         shapes["active"] = ((capacity, nc), bool, False)
@@ -163,7 +195,20 @@ class TickLog:
 
     def array(self, key: str) -> np.ndarray:
         """The full preallocated array of one series (rows beyond :attr:`n` are unused)."""
+        if key in self._deferred and self._computed[key] < self.n:
+            self._compute(key)
         return self._data[key]
+
+    def ends_with_mode(self, mode: str, ticks: int) -> bool:
+        """Whether the last ``ticks`` ticks (at least that many logged) all had ``mode``."""
+        n = self.n
+        if n < ticks or mode not in self._mode_names:
+            return False
+        codes = self._data["mode"]
+        code = self._mode_names.index(mode)
+        if codes[n - 1] != code:  # the common case, in one comparison
+            return False
+        return bool((codes[n - ticks: n] == code).all())
 
     def mode_code(self, mode: str) -> int:
         """The integer code of a controller mode (a new mode gets the next code)."""
@@ -182,6 +227,8 @@ class TickLog:
             raise AttributeError(key)
         if key == "mode":
             return _Modes(data["mode"], self._mode_names, self.n)
+        if key in self._deferred and self._computed[key] < self.n:
+            self._compute(key)
         if key in ("cop_pred", "cop_meas", "cop_true", "active"):
             return _PerContact(data[key], self.contacts, self.n)
         return _Column(data[key], self.n)
@@ -190,6 +237,8 @@ class TickLog:
         """The numeric series as arrays (CoPs per foot as (T, 2) with NaN where absent)."""
         n = self.n
         out = {}
+        for key in self._deferred:
+            self.array(key)
         for key in _SERIES:
             out[key] = self._data[key][:n].copy() if n else np.zeros(0)
         for j in np.argsort(self.contacts):
@@ -349,7 +398,8 @@ class ControlSide:
         restarts the estimator from it, so one bad reading cannot poison it for good."""
         try:
             q, v = self.estimator.update(readings)
-            if np.isfinite(q).all() and np.isfinite(v).all():
+            # x . x + y . y is finite exactly when every entry is (or overflowed: look closer)
+            if math.isfinite(q.dot(q) + v.dot(v)) or (np.isfinite(q).all() and np.isfinite(v).all()):
                 self._last_estimate = (q, v)
                 return q, v
             problem = "non-finite estimate"
@@ -369,8 +419,11 @@ class ControlSide:
         return max(self.contact_threshold, 0.05 * self.robot.total_mass * 9.81)
 
     def record_control(self, log: TickLog, t: float, out: ControlOutput, readings,
-                       times: tuple[float, float]) -> int:
-        """Fill the controller's side of a new log row (no allocation); returns the row."""
+                       times: tuple[float, float], loaded: float | None = None) -> int:
+        """Fill the controller's side of a new log row (no allocation); returns the row.
+
+        ``loaded``: :meth:`loaded_threshold`, if the caller has it already.
+        """
         k = log.next_row()
         log.array("t")[k] = t
         log.array("com_est")[k] = self.controller.state.com
@@ -382,7 +435,8 @@ class ControlSide:
             cop_pred[j] = p
             log.mark_cop(j)
         cop_meas = log.array("cop_meas")[k]
-        loaded = self.loaded_threshold()
+        if loaded is None:
+            loaded = self.loaded_threshold()
         for j, contact in enumerate(self.robot.contacts):
             w = readings.foot_wrench.get(contact.frame)
             if w is not None and w[2] > loaded:
@@ -441,6 +495,11 @@ class ClosedLoop(ControlSide):
                          self.plant.imu_in_base())
         self.contact_threshold = self.plant.config.contact_threshold
         self.log = TickLog([c.name for c in self.robot.contacts], self.robot.na)
+        # the true centroidal momentum (plots only) is computed from the logged plant state
+        # when the log is read, not in the tick (:meth:`TickLog.defer`)
+        self.log.defer("momentum", {"plant_qpos": self.plant.model.nq,
+                                    "plant_qvel": self.plant.model.nv}, self._true_momentum)
+        self._sole_rows: tuple[object, dict[str, int]] | None = None  # (plant, contact -> row)
         self.dt = self.plant.config.control_dt
         self.tick = 0
         self._pin_data = self.robot.model.createData()
@@ -514,38 +573,70 @@ class ClosedLoop(ControlSide):
         self.wall_time += time.perf_counter() - start
         return reason
 
+    def _true_momentum(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        """The plant's centroidal momentum [N s, N m s] at MuJoCo state (qpos, qvel)."""
+        mapping = self.plant.mapping
+        pin.computeCentroidalMomentum(self.robot.model, self._pin_data, mapping.mj_to_pin_q(qpos),
+                                      mapping.mj_to_pin_v(qpos, qvel))
+        return self._pin_data.hg.vector
+
+    def _contact_rows(self, plant) -> dict[str, int] | None:
+        """Robot contact name -> row of ``plant.sole_positions()`` (None: the plant has none)."""
+        if self._sole_rows is None or self._sole_rows[0] is not plant:
+            rows = None
+            if hasattr(plant, "sole_positions") and hasattr(plant, "sole_wrench_array"):
+                frames = list(plant.sole_frames)
+                rows = {c.name: frames.index(c.frame) for c in self.robot.contacts
+                        if c.frame in frames}
+            self._sole_rows = (plant, rows)
+        return self._sole_rows[1]
+
     def _record(self, t, out, readings, com_des, times, applied) -> None:
         log = self.log
-        k = self.record_control(log, t, out, readings, times)
+        loaded = self.loaded_threshold()
+        k = self.record_control(log, t, out, readings, times, loaded)
         plant = self.plant
-        q_true, v_true = plant.true_q(), plant.true_v()
-        pin.computeCentroidalMomentum(self.robot.model, self._pin_data, q_true, v_true)
+        data = plant.data
+        qpos = data.qpos
+        log.array("plant_qpos")[k] = qpos
+        log.array("plant_qvel")[k] = data.qvel
         log.array("com")[k] = plant.com()
         log.array("com_vel")[k] = plant.com_velocity()
-        log.array("momentum")[k] = self._pin_data.hg.vector
         # the target as the plant sees it: the true support centre plus the commanded offset
         # Expressed from the true feet, and anchored at the true CoM of the first tick: the
         # controller's model misses mass (model error), so its idea of where the CoM sits over
         # the feet is off by a constant; the desired *motion* is what is scored.
-        soles = [plant.sole_pose(self.robot.contact(c).frame).translation
-                 for c in self.controller.active_contacts]
-        if soles:
+        rows = self._contact_rows(plant)
+        active = self.controller.active_contacts
+        if active:
             centre = np.zeros(3)
-            for p in soles:
-                centre += p
-            target = centre / len(soles) + self.com_offset
+            if rows is not None and all(c in rows for c in active):
+                soles = plant.sole_positions()
+                for c in active:
+                    centre += soles[rows[c]]
+            else:
+                for c in active:
+                    centre += plant.sole_pose(self.robot.contact(c).frame).translation
+            target = centre / len(active) + self.com_offset
         else:
             target = com_des.copy()
         if self._target_bias is None:
             self._target_bias = plant.com() - target
         log.array("com_des")[k] = target + self._target_bias
-        log.array("base_height")[k] = q_true[2]
+        log.array("base_height")[k] = qpos[2]  # = true_q()[2]: the base height is qpos[2]
         log.array("tau_applied")[k] = applied
         cop_true = log.array("cop_true")[k]
-        loaded = self.loaded_threshold()
-        for j, contact in enumerate(self.robot.contacts):
-            w = plant.foot_wrench(contact.frame, local=True)  # sole frame, about its origin
-            if w[2] > loaded:
-                cop_true[j, 0] = -w[4] / w[2]
-                cop_true[j, 1] = w[3] / w[2]
+        if rows is not None and len(rows) == len(self.robot.contacts):
+            wrenches = plant.sole_wrench_array(local=True)  # sole frames, about their origins
+            for j, contact in enumerate(self.robot.contacts):
+                w = wrenches[rows[contact.name]]
+                if w[2] > loaded:
+                    cop_true[j, 0] = -w[4] / w[2]
+                    cop_true[j, 1] = w[3] / w[2]
+        else:
+            for j, contact in enumerate(self.robot.contacts):
+                w = plant.foot_wrench(contact.frame, local=True)  # sole frame, about its origin
+                if w[2] > loaded:
+                    cop_true[j, 0] = -w[4] / w[2]
+                    cop_true[j, 1] = w[3] / w[2]
         log.array("push_force")[k] = plant.push_force()

@@ -16,18 +16,23 @@ def detect_fall(loop: ClosedLoop) -> str:
     controller has stayed in its fallback mode for 50 ticks.
     """
     log = loop.log
-    if not log.base_height:
+    n = log.n
+    if not n:
         return ""
-    if log.base_height[-1] < 0.7 * log.base_height[0]:
-        return f"pelvis height {log.base_height[-1]:.3f} m < 70 % of {log.base_height[0]:.3f} m"
+    height = log.array("base_height")
+    if height[n - 1] < 0.7 * height[0]:
+        return f"pelvis height {height[n - 1]:.3f} m < 70 % of {height[0]:.3f} m"
     if loop.tick % 10 == 0:
         quat = loop.plant.true_q()[3:7]
         up = pin.Quaternion(quat[3], quat[0], quat[1], quat[2]).toRotationMatrix()[2, 2]
-        if up < np.cos(np.pi / 4):
+        if up < _COS_45:
             return f"pelvis tilted by {np.degrees(np.arccos(np.clip(up, -1, 1))):.0f} degrees"
-    if len(log.mode) >= 50 and all(m == "damping" for m in log.mode[-50:]):
+    if log.ends_with_mode("damping", 50):
         return "controller in damping fallback for 50 ticks"
     return ""
+
+
+_COS_45 = float(np.cos(np.pi / 4))
 
 
 def _stats(x: np.ndarray) -> dict:

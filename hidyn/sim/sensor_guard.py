@@ -9,6 +9,7 @@ A real robot's drivers sanity-check their readings; :class:`GuardedSensors` does
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -80,8 +81,64 @@ class GuardedSensors:
             return f"imu_orientation is not a unit quaternion (norm {np.linalg.norm(arr):.4f})"
         return ""
 
+    def _valid_reading(self, raw) -> SensorReadings | None:
+        """The guarded reading when every field of ``raw`` is valid (the common case), checked
+        with a few scalar operations per field; None when anything needs a closer look (then
+        :meth:`read` checks field by field). Changes nothing unless it returns a reading."""
+        if type(raw) is not SensorReadings or (self._time is not None and raw.time <= self._time):
+            return None
+        valid = self._valid
+        orientation = None
+        for name in _VECTOR_FIELDS:
+            value = getattr(raw, name)
+            if value is None:
+                if name in valid:
+                    return None
+                continue
+            if type(value) is not np.ndarray or value.dtype != np.float64 or value.ndim != 1:
+                return None
+            ref = valid.get(name)
+            if ref is not None and value.shape != ref.shape:
+                return None
+            # x . x is finite exactly when every entry is (or overflowed: the detailed check)
+            squared = value.dot(value)
+            if not math.isfinite(squared):
+                return None
+            if name == "imu_orientation":
+                norm = math.sqrt(squared)  # = np.linalg.norm
+                if abs(norm - 1.0) > self.quaternion_tolerance:
+                    return None
+                orientation = value / norm
+        wrenches = raw.foot_wrench
+        valid_wrench = self._valid_wrench
+        if valid_wrench and (len(wrenches) != len(valid_wrench)
+                             or any(frame not in valid_wrench for frame in wrenches)):
+            return None
+        for w in wrenches.values():
+            if (type(w) is not np.ndarray or w.dtype != np.float64 or w.shape != (6,)
+                    or not math.isfinite(w.dot(w))):
+                return None
+        # all valid: remember them and pass the reading on (the orientation renormalised)
+        for name in _VECTOR_FIELDS:
+            value = orientation if name == "imu_orientation" else getattr(raw, name)
+            if value is not None:
+                valid[name] = value.copy()
+        for frame, w in wrenches.items():
+            valid_wrench[frame] = w.copy()
+        self._time = raw.time
+        self.problem = ""
+        self._run = 0
+        return SensorReadings(
+            raw.time, raw.joint_position, raw.joint_velocity, raw.joint_torque,
+            raw.imu_angular_velocity, raw.imu_linear_acceleration,
+            raw.imu_orientation if orientation is None else orientation, dict(wrenches),
+            raw.mocap_q, raw.mocap_v)
+
     def read(self) -> SensorReadings:
         raw = self.inner.read()
+        reading = self._valid_reading(raw)
+        if reading is not None:
+            return reading
         problems: list[str] = []
         fixed: dict = {}
         for name in _VECTOR_FIELDS:
