@@ -309,6 +309,7 @@ class ControlSide:
         self._contact_index = {c.name: j for j, c in enumerate(self.robot.contacts)}
         #: the plant's contact threshold [N] (a floor for the loaded-foot threshold)
         self.contact_threshold = 0.0
+        self._carries_com: dict[type, bool] = {}
 
     def start(self, q0: np.ndarray) -> ControlOutput:
         """The standing command at ``q0`` (one controller step at rest); sets the CoM target
@@ -361,8 +362,12 @@ class ControlSide:
         """The task that carries the CoM target (momentum or CoM task), or None."""
         if self.stack is None:
             return None
+        carries = self._carries_com  # task type -> whether it carries the CoM target
         for task in self.stack:
-            if isinstance(task, (MomentumTask, CoMTask)):
+            kind = carries.get(type(task))
+            if kind is None:
+                kind = carries[type(task)] = isinstance(task, (MomentumTask, CoMTask))
+            if kind:
                 return task
         return None
 

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from hidyn.errors import ConfigurationError
-from hidyn.sim.sensors import SensorReadings
+from hidyn.sim.sensors import SensorReadings, make_readings
 
 _VECTOR_FIELDS = ("joint_position", "joint_velocity", "joint_torque", "imu_angular_velocity",
                   "imu_linear_acceleration", "imu_orientation", "mocap_q", "mocap_v")
@@ -128,7 +128,7 @@ class GuardedSensors:
         self._time = raw.time
         self.problem = ""
         self._run = 0
-        return SensorReadings(
+        return make_readings(
             raw.time, raw.joint_position, raw.joint_velocity, raw.joint_torque,
             raw.imu_angular_velocity, raw.imu_linear_acceleration,
             raw.imu_orientation if orientation is None else orientation, dict(wrenches),

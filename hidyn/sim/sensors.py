@@ -216,10 +216,24 @@ def _small_rotation_xyzw(rotation_vector: np.ndarray) -> np.ndarray:
     angle = math.sqrt(rotation_vector.dot(rotation_vector))  # = np.linalg.norm
     if angle < 1e-12:
         return np.array([0.0, 0.0, 0.0, 1.0])
-    quat = np.empty(4)
-    np.multiply(rotation_vector / angle, np.sin(angle / 2), out=quat[:3])
-    quat[3] = np.cos(angle / 2)
-    return quat
+    s = float(np.sin(angle / 2))  # numpy's sin and cos, as before (not math's)
+    x, y, z = rotation_vector.tolist()  # (v / angle) * sin(angle / 2), entry by entry
+    return np.array([x / angle * s, y / angle * s, z / angle * s, float(np.cos(angle / 2))])
+
+
+def make_readings(time, joint_position, joint_velocity, joint_torque, imu_angular_velocity,
+                  imu_linear_acceleration, imu_orientation, foot_wrench, mocap_q=None,
+                  mocap_v=None) -> SensorReadings:
+    """``SensorReadings(...)`` with the fields in their order, built without the frozen
+    dataclass's per-field ``object.__setattr__`` (~4 us a reading; this takes ~1 us).
+    The fields are taken as given (as the constructor does)."""
+    readings = object.__new__(SensorReadings)
+    readings.__dict__.update(
+        time=time, joint_position=joint_position, joint_velocity=joint_velocity,
+        joint_torque=joint_torque, imu_angular_velocity=imu_angular_velocity,
+        imu_linear_acceleration=imu_linear_acceleration, imu_orientation=imu_orientation,
+        foot_wrench=foot_wrench, mocap_q=mocap_q, mocap_v=mocap_v)
+    return readings
 
 
 class Sensors:
@@ -385,18 +399,9 @@ class Sensors:
         if self.config.mocap.enabled:
             mocap_q = self.plant.true_q()[:7]
             mocap_v = self.plant.true_v()[:6]
-        return SensorReadings(
-            time=time,
-            joint_position=position,
-            joint_velocity=velocity,
-            joint_torque=self.plant.last_applied_torque,
-            imu_angular_velocity=gyro,
-            imu_linear_acceleration=accel,
-            imu_orientation=orientation,
-            foot_wrench=self._force_torque(noise[self._wrench_noise]),
-            mocap_q=mocap_q,
-            mocap_v=mocap_v,
-        )
+        return make_readings(time, position, velocity, self.plant.last_applied_torque, gyro,
+                             accel, orientation, self._force_torque(noise[self._wrench_noise]),
+                             mocap_q, mocap_v)
 
 
 __all__ = [
@@ -408,4 +413,5 @@ __all__ = [
     "SensorConfig",
     "SensorReadings",
     "Sensors",
+    "make_readings",
 ]
