@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import resource
 import time
 from concurrent.futures import ProcessPoolExecutor
 
@@ -32,7 +33,7 @@ def _segment(args: tuple) -> dict:
     # creates no object the garbage collector tracks (a list of tuples would trigger it)
     capacity = int(round(duration * 1000)) + 10
     columns = ("controller_cpu", "model", "tasks", "solve", "total", "qps", "tick_cpu",
-               "gc_us", "gc_generation", "changed", "mode")
+               "gc_us", "gc_generation", "changed", "mode", "switches")
     rec = {name: np.full(capacity, np.nan) for name in columns}
     rec["gc_generation"][:] = -1
     rec["gc_us"][:] = 0.0
@@ -59,13 +60,17 @@ def _segment(args: tuple) -> dict:
         contacts = [c.name for c in loop.robot.contacts]
 
         def timed_controller(q, v, t=0.0):
+            u0 = resource.getrusage(resource.RUSAGE_THREAD)
             c0 = time.thread_time_ns()
             out = controller_step(q, v, t)
             cpu = time.thread_time_ns() - c0
+            u1 = resource.getrusage(resource.RUSAGE_THREAD)
             k = state["tick"]
             if k >= capacity:
                 return out
             rec["controller_cpu"][k] = cpu / 1e3
+            # context switches during the step: the thread lost its core (preemption)
+            rec["switches"][k] = (u1.ru_nivcsw - u0.ru_nivcsw) + (u1.ru_nvcsw - u0.ru_nvcsw)
             timings = out.timings or {}
             for name in ("model", "tasks", "solve", "total"):
                 rec[name][k] = 1e6 * timings.get(name, np.nan)
@@ -116,6 +121,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--threshold", type=float, default=1000.0, help="[us] of CPU time")
+    parser.add_argument("--show", type=int, default=40, help="slow ticks listed per segment")
     args = parser.parse_args()
     count = max(1, int(np.ceil(args.sim_time / args.segment - 1e-9)))
     tasks = [(k, args.seed, max(min(args.segment, args.sim_time - k * args.segment), 1.0),
@@ -138,18 +144,29 @@ def main() -> None:
     print(f"controller ticks over {args.threshold:.0f} us of CPU: "
           f"{sum(len(r['slow']) for r in results)}  (wall-time columns: the controller's own "
           f"timings; cpu: thread CPU)")
+    slow_all = [(r, k) for r in results for k in r["slow"]]
+    switched = sum(1 for r, k in slow_all if r["data"]["switches"][k] > 0)
+    with_qp = sum(1 for r, k in slow_all if r["data"]["qps"][k] > 0)
+    changed = sum(1 for r, k in slow_all if r["data"]["changed"][k])
+    with_gc = sum(1 for r, k in slow_all if r["data"]["gc_generation"][k] >= 0)
+    burst = sum(1 for r, k in slow_all
+                if np.count_nonzero(np.abs(r["slow"] - k) <= 5) > 1)  # another slow tick near
+    print(f"of those: {switched} with a context switch inside the controller step, {with_qp} "
+          f"with a QP solve, {changed} on a contact change, {with_gc} with a garbage "
+          f"collection, {burst} within 5 ticks of another slow tick")
     print(f"{'seg':>3s} {'tick':>6s} {'cpu':>7s} {'model':>7s} {'tasks':>7s} {'solve':>7s} "
-          f"{'total':>7s} {'qps':>4s} {'mode':>9s} {'contacts':>9s} {'tick cpu':>8s} {'gc us':>6s}")
+          f"{'total':>7s} {'qps':>4s} {'mode':>9s} {'contacts':>9s} {'tick cpu':>8s} {'csw':>4s} "
+          f"{'gc us':>6s}")
     for r in results:
         d = r["data"]
-        for k in r["slow"]:
+        for k in r["slow"][: args.show]:
             mode = r["modes"][int(d["mode"][k])] if np.isfinite(d["mode"][k]) else "?"
             gc_text = (f"{d['gc_us'][k]:6.0f} (gen {int(d['gc_generation'][k])})"
                        if d["gc_generation"][k] >= 0 else "")
             print(f"{r['index']:3d} {k:6d} {d['controller_cpu'][k]:7.0f} {d['model'][k]:7.0f} "
                   f"{d['tasks'][k]:7.0f} {d['solve'][k]:7.0f} {d['total'][k]:7.0f} "
                   f"{int(d['qps'][k]):4d} {mode:>9s} {'changed' if d['changed'][k] else '':>9s} "
-                  f"{d['tick_cpu'][k]:8.0f} {gc_text}")
+                  f"{d['tick_cpu'][k]:8.0f} {int(d['switches'][k]):4d} {gc_text}")
     n_gc = sum(r["collections"] for r in results)
     gc_us = np.concatenate([r["data"]["gc_us"] for r in results])
     print(f"garbage collections inside the loop: {n_gc} (longest tick total {gc_us.max():.0f} us)")
