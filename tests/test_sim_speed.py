@@ -225,3 +225,141 @@ def test_cross3_is_numpy_cross() -> None:
     for _ in range(2000):
         a, b = rng.normal(size=(2, 3)) * 10.0 ** rng.uniform(-4, 4, (2, 1))
         np.testing.assert_array_equal(cross3(a, b), np.cross(a, b))
+
+
+def test_clip_to_ctrl_is_numpy_clip_scatter_and_sum() -> None:
+    from hidyn.sim.kernels import clip_to_ctrl
+
+    rng = np.random.default_rng(6)
+    limits = rng.uniform(1.0, 100.0, 9)
+    order = rng.permutation(12)[:9].astype(np.int64)
+    total, expected_total = np.zeros(9), np.zeros(9)
+    for _ in range(200):
+        applied = rng.normal(0.0, 80.0, 9)
+        applied[rng.integers(9)] = rng.choice([np.nan, np.inf, -np.inf, -0.0])
+        ctrl, expected_ctrl, out = np.zeros(12), np.zeros(12), np.empty(9)
+        clip_to_ctrl(applied, limits, ctrl, order, out, total)
+        clipped = np.clip(applied, -limits, limits)
+        expected_ctrl[order] = clipped
+        expected_total += clipped
+        np.testing.assert_array_equal(out, clipped)
+        np.testing.assert_array_equal(ctrl, expected_ctrl)
+        np.testing.assert_array_equal(total, expected_total)
+
+
+def test_encoder_and_velocity_kernels_are_the_numpy_formulas() -> None:
+    from hidyn.sim.kernels import encoders, low_pass_velocity
+
+    rng = np.random.default_rng(7)
+    qpos = rng.normal(0.0, 1.0, 20)
+    index = rng.permutation(20)[:12].astype(np.int64)
+    resolution, std = 2.0 * np.pi / 2**16, 5e-5
+    previous = None
+    velocity = np.zeros(12)
+    for _ in range(100):
+        qpos += rng.normal(0.0, 1e-3, 20)
+        noise = rng.standard_normal(12)
+        out = np.empty(12)
+        encoders(qpos, index, noise, std, resolution, out)
+        expected = qpos[index] + std * noise
+        expected = np.round(expected / resolution) * resolution
+        np.testing.assert_array_equal(out, expected)
+        clean = np.empty(12)
+        encoders(qpos, index, np.zeros(0), 0.0, 0.0, clean)
+        np.testing.assert_array_equal(clean, qpos[index])
+        if previous is not None:
+            alpha = 1.0 - np.exp(-2.0 * np.pi * 50.0 * 1e-3)
+            expected_velocity = velocity + alpha * ((out - previous) / 1e-3 - velocity)
+            low_pass_velocity(out, previous, 1e-3, alpha, velocity)
+            np.testing.assert_array_equal(velocity, expected_velocity)
+            raw = np.empty(12)
+            low_pass_velocity(out, previous, 1e-3, -1.0, raw)
+            np.testing.assert_array_equal(raw, (out - previous) / 1e-3)
+        previous = out
+
+
+def test_touching_feet_is_the_set_of_contact_geoms() -> None:
+    from hidyn.sim.kernels import touching_feet
+
+    rng = np.random.default_rng(8)
+    member = np.zeros((2, 30), dtype=np.bool_)
+    member[0, [3, 4, 5]] = True
+    member[1, [10, 11]] = True
+    out = np.zeros(2, dtype=np.bool_)
+    for _ in range(300):
+        geom = rng.integers(0, 30, (int(rng.integers(0, 6)), 2)).astype(np.int32)
+        touching_feet(geom, member, out)
+        touched = set(geom.ravel().tolist())
+        assert out.tolist() == [bool(touched & {3, 4, 5}), bool(touched & {10, 11})]
+
+
+def test_guard_fast_path_is_the_field_by_field_check(sarcos) -> None:  # type: ignore[no-untyped-def]
+    import dataclasses
+
+    from hidyn.sim.sensor_guard import GuardedSensors
+
+    plant = Plant.from_robot(sarcos, Conditions.real().plant)
+    plant.reset(sarcos.reference_q)
+
+    class Faulty:  # clean readings with a bad field now and then
+        def __init__(self) -> None:
+            self.inner, self.tick = Sensors(plant, SensorConfig(seed=3)), 0
+
+        def reset(self) -> None:
+            self.inner.reset()
+
+        def read(self):  # type: ignore[no-untyped-def]
+            r = self.inner.read()
+            self.tick += 1
+            if self.tick % 37 == 5:
+                r = dataclasses.replace(r, joint_velocity=np.full_like(r.joint_velocity, np.nan))
+            elif self.tick % 37 == 11:
+                r = dataclasses.replace(r, imu_orientation=2.0 * r.imu_orientation)
+            elif self.tick % 37 == 17:
+                r = dataclasses.replace(r, foot_wrench={k: w[:3] for k, w in r.foot_wrench.items()})
+            elif self.tick % 37 == 23:
+                r = dataclasses.replace(r, time=r.time - 0.01)  # stale
+            return r
+
+    fast = GuardedSensors(Faulty(), hold_ticks=2)
+    slow = GuardedSensors(Faulty(), hold_ticks=2)
+    slow._valid_reading = lambda raw: None  # every reading takes the field-by-field check
+    fast_hits = 0
+    for _ in range(300):
+        plant.step(_hold(plant, sarcos.reference_q))
+        a, b = fast.read(), slow.read()
+        fast_hits += fast.problem == ""
+        for field in dataclasses.fields(a):
+            x, y = getattr(a, field.name), getattr(b, field.name)
+            if isinstance(x, dict):
+                assert x.keys() == y.keys()
+                for k in x:
+                    np.testing.assert_array_equal(x[k], y[k])
+            elif isinstance(x, np.ndarray):
+                np.testing.assert_array_equal(x, y)
+            else:
+                assert x == y, field.name
+        assert (fast.problem, fast.last_problem, fast.substituted_ticks, fast.stale_ticks,
+                fast.passed_invalid_ticks) == (slow.problem, slow.last_problem,
+                                               slow.substituted_ticks, slow.stale_ticks,
+                                               slow.passed_invalid_ticks)
+    assert fast.substituted_ticks > 10 and fast_hits > 250
+
+
+def test_closed_loop_compiles_no_sim_kernel() -> None:
+    import numba
+
+    import hidyn.sim.kernels as sim_kernels
+    from hidyn.experiments.loop import ClosedLoop
+
+    def signatures() -> dict[str, int]:
+        return {name: len(f.overloads) for name in dir(sim_kernels)
+                if isinstance(f := getattr(sim_kernels, name), numba.core.registry.CPUDispatcher)}
+
+    loop = ClosedLoop("sarcos-lower-body", Conditions.real())
+    loop.reset()
+    before = signatures()
+    loop.plant.apply_push("pelvis", [60.0, 0.0, 0.0], start=0.05, duration=0.05)
+    loop.run(0.15)
+    assert signatures() == before
+    assert set(before) >= {"clip_to_ctrl", "touching_feet", "encoders", "low_pass_velocity"}
