@@ -48,27 +48,29 @@ def hydraulic_update(tau_desired, qdot, limits, force, flow, integral, previous_
         params[4], params[5]
     bias, valve_bias, max_flow, stiffness, leakage, max_torque_scale = params[6], params[7], \
         params[8], params[9], params[10], params[11]
-    for j in range(force.shape[0]):
-        limit = limits[j]
-        desired = _clip(tau_desired[j], -limit, limit)
-        velocity = qdot[j]
-        force_max = max_torque_scale * limit
-        f, s, integ, previous = force[j], flow[j], integral[j], previous_error[j]
-        mean = 0.0
-        for _ in range(steps):
+    # sub-steps outside, joints inside: the joints' chains are independent, so the CPU overlaps
+    # them (each joint's arithmetic is the same sequence as joint by joint)
+    n = force.shape[0]
+    for j in range(n):
+        out[j] = 0.0
+    for _ in range(steps):
+        for j in range(n):
+            limit = limits[j]
+            desired = _clip(tau_desired[j], -limit, limit)
+            velocity = qdot[j]
+            force_max = max_torque_scale * limit
+            f, s = force[j], flow[j]
             error = desired - f
-            integ += error * h
-            derivative = (error - previous) / h
-            previous = error
+            integ = integral[j] + error * h
+            derivative = (error - previous_error[j]) / h
             command = kp * error + ki * integ + kd * derivative
             command += velocity_gain * velocity + bias  # Eq. (15)
             command = _clip(command + valve_bias, -max_flow, max_flow)
             s += spool_gain * (command - s)
             force_rate = stiffness * (s - velocity) - leakage * f
             f = _clip(f + h * force_rate, -force_max, force_max)
-            mean += f / steps
-        force[j], flow[j], integral[j], previous_error[j] = f, s, integ, previous
-        out[j] = mean
+            force[j], flow[j], integral[j], previous_error[j] = f, s, integ, error
+            out[j] += f / steps
 
 
 @nb.njit(cache=True, nogil=True)
