@@ -31,7 +31,7 @@ def _segment(args: tuple) -> dict:
     reset = ClosedLoop.reset
     # every per-tick figure goes into arrays allocated before the run: the instrument itself
     # creates no object the garbage collector tracks (a list of tuples would trigger it)
-    capacity = int(round(duration * 1000)) + 10
+    capacity = round(duration * 1000) + 10
     columns = ("controller_cpu", "model", "tasks", "solve", "total", "qps", "tick_cpu",
                "gc_us", "gc_generation", "changed", "mode", "switches")
     rec = {name: np.full(capacity, np.nan) for name in columns}
