@@ -68,3 +68,34 @@ def test_closed_loop_log_is_the_true_state() -> None:
     np.testing.assert_array_equal(a[f"cop_true:{loop.robot.contacts[0].name}"],
                                   np.array(expected_cop))
     assert np.abs(a["momentum"][-1, :3]).max() > 0.1  # the push moved it
+
+
+def test_closed_loop_leaves_nothing_to_the_garbage_collector() -> None:
+    import gc
+
+    loop = ClosedLoop("sarcos-lower-body", Conditions.real())
+    loop.reset()
+    loop.plant.apply_push("pelvis", [60.0, 0.0, 0.0], start=0.1, duration=0.1)
+    loop.run(0.05)  # first ticks: lazily built caches
+    collections = []
+
+    def on_gc(phase: str, info: dict) -> None:
+        if phase == "start":
+            collections.append(info["generation"])
+
+    def tracked_growth(duration: float) -> int:
+        gc.collect()
+        before = gc.get_count()[0]
+        gc.callbacks.append(on_gc)
+        try:
+            loop.run(duration)  # the log's rows are allocated before the first tick
+        finally:
+            gc.callbacks.remove(on_gc)
+        return gc.get_count()[0] - before
+
+    short, long = tracked_growth(0.1), tracked_growth(0.5)
+    # no collection ran, and the objects the collector tracks do not grow with the ticks (what
+    # is left is a constant of the run itself): one per tick would mean a collection every
+    # 700 ticks
+    assert collections == []
+    assert long - short < 40, (short, long)
