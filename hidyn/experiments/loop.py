@@ -193,6 +193,12 @@ class TickLog:
         self.n += 1
         return self.n - 1
 
+    def columns(self) -> dict[str, np.ndarray]:
+        """Every series' full preallocated array by name, to write a tick's row into: valid
+        until the next :meth:`next_row` that grows the log; a deferred series' rows are not
+        computed here (read those with :meth:`array`)."""
+        return self._data
+
     def array(self, key: str) -> np.ndarray:
         """The full preallocated array of one series (rows beyond :attr:`n` are unused)."""
         if key in self._deferred and self._computed[key] < self.n:
@@ -430,16 +436,17 @@ class ControlSide:
         ``loaded``: :meth:`loaded_threshold`, if the caller has it already.
         """
         k = log.next_row()
-        log.array("t")[k] = t
-        log.array("com_est")[k] = self.controller.state.com
-        log.array("tau_des")[k] = out.tau
+        a = log.columns()
+        a["t"][k] = t
+        a["com_est"][k] = self.controller.state.com
+        a["tau_des"][k] = out.tau
         index = self._contact_index
-        cop_pred = log.array("cop_pred")[k]
+        cop_pred = a["cop_pred"][k]
         for c, p in out.cop.items():
             j = index[c]
             cop_pred[j] = p
             log.mark_cop(j)
-        cop_meas = log.array("cop_meas")[k]
+        cop_meas = a["cop_meas"][k]
         if loaded is None:
             loaded = self.loaded_threshold()
         for j, contact in enumerate(self.robot.contacts):
@@ -448,13 +455,13 @@ class ControlSide:
                 cop_meas[j, 0] = -w[4] / w[2]
                 cop_meas[j, 1] = w[3] / w[2]
                 log.mark_cop(j)
-        active = log.array("active")[k]
+        active = a["active"][k]
         for c in self.controller.active_contacts:
             active[index[c]] = True
-        log.array("step_time")[k] = times[0]
-        log.array("step_cpu_time")[k] = times[1]
-        log.array("mode")[k] = log.mode_code(out.mode)
-        log.array("qp_solves")[k] = out.solution.qp_solves if out.solution is not None else 0
+        a["step_time"][k] = times[0]
+        a["step_cpu_time"][k] = times[1]
+        a["mode"][k] = log.mode_code(out.mode)
+        a["qp_solves"][k] = out.solution.qp_solves if out.solution is not None else 0
         return k
 
 
@@ -600,13 +607,14 @@ class ClosedLoop(ControlSide):
         log = self.log
         loaded = self.loaded_threshold()
         k = self.record_control(log, t, out, readings, times, loaded)
+        a = log.columns()
         plant = self.plant
         data = plant.data
         qpos = data.qpos
-        log.array("plant_qpos")[k] = qpos
-        log.array("plant_qvel")[k] = data.qvel
-        log.array("com")[k] = plant.com()
-        log.array("com_vel")[k] = plant.com_velocity()
+        a["plant_qpos"][k] = qpos
+        a["plant_qvel"][k] = data.qvel
+        a["com"][k] = plant.com()
+        a["com_vel"][k] = plant.com_velocity()
         # the target as the plant sees it: the true support centre plus the commanded offset
         # Expressed from the true feet, and anchored at the true CoM of the first tick: the
         # controller's model misses mass (model error), so its idea of where the CoM sits over
@@ -627,10 +635,10 @@ class ClosedLoop(ControlSide):
             target = com_des.copy()
         if self._target_bias is None:
             self._target_bias = plant.com() - target
-        log.array("com_des")[k] = target + self._target_bias
-        log.array("base_height")[k] = qpos[2]  # = true_q()[2]: the base height is qpos[2]
-        log.array("tau_applied")[k] = applied
-        cop_true = log.array("cop_true")[k]
+        a["com_des"][k] = target + self._target_bias
+        a["base_height"][k] = qpos[2]  # = true_q()[2]: the base height is qpos[2]
+        a["tau_applied"][k] = applied
+        cop_true = a["cop_true"][k]
         if rows is not None and len(rows) == len(self.robot.contacts):
             wrenches = plant.sole_wrench_array(local=True)  # sole frames, about their origins
             for j, contact in enumerate(self.robot.contacts):
@@ -644,4 +652,4 @@ class ClosedLoop(ControlSide):
                 if w[2] > loaded:
                     cop_true[j, 0] = -w[4] / w[2]
                     cop_true[j, 1] = w[3] / w[2]
-        log.array("push_force")[k] = plant.push_force()
+        a["push_force"][k] = plant.push_force()
