@@ -363,3 +363,15 @@ def test_closed_loop_compiles_no_sim_kernel() -> None:
     loop.run(0.15)
     assert signatures() == before
     assert set(before) >= {"clip_to_ctrl", "touching_feet", "encoders", "low_pass_velocity"}
+
+
+def test_noise_rotation_is_the_product_of_the_two_quaternions() -> None:
+    from hidyn.sim.sensors import _rotate_xyzw
+
+    rng = np.random.default_rng(9)
+    for k in range(3000):
+        quat = rng.normal(size=4)
+        quat /= np.linalg.norm(quat)
+        rotation = rng.normal(0.0, 0.002, 3) if k % 100 else np.zeros(3)
+        np.testing.assert_array_equal(_rotate_xyzw(quat, rotation),
+                                      _quat_mul_xyzw(quat, _small_rotation_xyzw(rotation)))

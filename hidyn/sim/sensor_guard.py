@@ -89,12 +89,14 @@ class GuardedSensors:
             return None
         valid = self._valid
         orientation = None
+        present = []
         for name in _VECTOR_FIELDS:
             value = getattr(raw, name)
             if value is None:
                 if name in valid:
                     return None
                 continue
+            present.append((name, value))
             if type(value) is not np.ndarray or value.dtype != np.float64 or value.ndim != 1:
                 return None
             ref = valid.get(name)
@@ -109,6 +111,7 @@ class GuardedSensors:
                 if abs(norm - 1.0) > self.quaternion_tolerance:
                     return None
                 orientation = value / norm
+                present[-1] = (name, orientation)
         wrenches = raw.foot_wrench
         valid_wrench = self._valid_wrench
         if valid_wrench and (len(wrenches) != len(valid_wrench)
@@ -119,10 +122,8 @@ class GuardedSensors:
                     or not math.isfinite(w.dot(w))):
                 return None
         # all valid: remember them and pass the reading on (the orientation renormalised)
-        for name in _VECTOR_FIELDS:
-            value = orientation if name == "imu_orientation" else getattr(raw, name)
-            if value is not None:
-                valid[name] = value.copy()
+        for name, value in present:
+            valid[name] = value.copy()
         for frame, w in wrenches.items():
             valid_wrench[frame] = w.copy()
         self._time = raw.time

@@ -221,6 +221,28 @@ def _small_rotation_xyzw(rotation_vector: np.ndarray) -> np.ndarray:
     return np.array([x / angle * s, y / angle * s, z / angle * s, float(np.cos(angle / 2))])
 
 
+def _rotate_xyzw(quat: np.ndarray, rotation_vector: np.ndarray) -> np.ndarray:
+    """``_quat_mul_xyzw(quat, _small_rotation_xyzw(rotation_vector))`` in Python floats, with
+    the same operations in the same order (one array, not three)."""
+    angle = math.sqrt(rotation_vector.dot(rotation_vector))  # = np.linalg.norm
+    ax, ay, az, aw = quat.tolist()
+    if angle < 1e-12:
+        bx = by = bz = 0.0
+        bw = 1.0
+    else:
+        s = float(np.sin(angle / 2))
+        x, y, z = rotation_vector.tolist()
+        bx, by, bz, bw = x / angle * s, y / angle * s, z / angle * s, float(np.cos(angle / 2))
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
 def make_readings(time, joint_position, joint_velocity, joint_torque, imu_angular_velocity,
                   imu_linear_acceleration, imu_orientation, foot_wrench, mocap_q=None,
                   mocap_v=None) -> SensorReadings:
@@ -362,7 +384,7 @@ class Sensors:
                 rotation_noise = imu.orientation_noise_std * noise[6:9]
             gyro += self.gyro_bias + gyro_noise
             accel += self.accel_bias + accel_noise
-            orientation = _quat_mul_xyzw(orientation, _small_rotation_xyzw(rotation_noise))
+            orientation = _rotate_xyzw(orientation, rotation_noise)
         # np.linalg.norm of a vector is sqrt(x . x)
         return gyro, accel, orientation / math.sqrt(orientation.dot(orientation))
 
