@@ -43,6 +43,9 @@ def time_state(loop, times: dict, repeat: int) -> None:
     actuator_state, estimator_state = _snapshot(actuator), _snapshot(est)
     rng_state = sensors.rng.bit_generator.state
     filter_state = (sensors._previous_position, sensors._previous_time, sensors._velocity)
+    # the guard's last valid reading and time (else the repeated reading is stale for it)
+    guard_state = {k: (dict(v) if isinstance(v, dict) else v) for k, v in vars(guard).items()
+                   if k != "inner"} if guard is not sensors else {}
 
     def restore() -> None:
         mujoco.mj_copyData(d, m, saved)
@@ -53,6 +56,8 @@ def time_state(loop, times: dict, repeat: int) -> None:
         _restore(est, estimator_state)
         sensors.rng.bit_generator.state = rng_state
         sensors._previous_position, sensors._previous_time, sensors._velocity = filter_state
+        for k, v in guard_state.items():
+            setattr(guard, k, dict(v) if isinstance(v, dict) else v)
         if hasattr(plant, "_refresh_count"):  # a state the plant has not seen: nothing cached
             plant._refresh_count += 1
             plant._forwarded = plant._stage_inputs()

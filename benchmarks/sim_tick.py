@@ -24,7 +24,7 @@ from hidyn.experiments.loop import ClosedLoop
 from hidyn.experiments.registry import run_scenario
 from hidyn.experiments.scenarios import ScenarioOptions
 
-_MUJOCO_CALLS = ("mj_step", "mj_forward", "mj_forwardSkip", "mj_implicit", "mj_Euler",
+_MUJOCO_CALLS = ("mj_step", "mj_step2", "mj_forward", "mj_forwardSkip", "mj_implicit", "mj_Euler",
                  "mj_RungeKutta", "mj_contactForce", "mj_rnePostConstraint")
 
 
