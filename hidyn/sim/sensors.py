@@ -19,8 +19,8 @@ import mujoco
 import numpy as np
 
 from hidyn.errors import ConfigurationError
+from hidyn.sim import kernels
 from hidyn.sim.plant import Plant
-from hidyn.sim.state_mapping import quat_wxyz_to_xyzw
 
 
 def _positive(owner: str, **values: float) -> None:
@@ -195,6 +195,10 @@ class SensorReadings:
     mocap_v: np.ndarray | None = None
 
 
+#: MuJoCo's (w, x, y, z) indices of Pinocchio's (x, y, z, w)
+_WXYZ_TO_XYZW = np.array([1, 2, 3, 0])
+
+
 def _quat_mul_xyzw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ax, ay, az, aw = a.tolist()  # Python floats: the same IEEE products, without numpy scalars
     bx, by, bz, bw = b.tolist()
@@ -212,10 +216,46 @@ def _small_rotation_xyzw(rotation_vector: np.ndarray) -> np.ndarray:
     angle = math.sqrt(rotation_vector.dot(rotation_vector))  # = np.linalg.norm
     if angle < 1e-12:
         return np.array([0.0, 0.0, 0.0, 1.0])
-    quat = np.empty(4)
-    np.multiply(rotation_vector / angle, np.sin(angle / 2), out=quat[:3])
-    quat[3] = np.cos(angle / 2)
-    return quat
+    s = float(np.sin(angle / 2))  # numpy's sin and cos, as before (not math's)
+    x, y, z = rotation_vector.tolist()  # (v / angle) * sin(angle / 2), entry by entry
+    return np.array([x / angle * s, y / angle * s, z / angle * s, float(np.cos(angle / 2))])
+
+
+def _rotate_xyzw(quat: np.ndarray, rotation_vector: np.ndarray) -> np.ndarray:
+    """``_quat_mul_xyzw(quat, _small_rotation_xyzw(rotation_vector))`` in Python floats, with
+    the same operations in the same order (one array, not three)."""
+    angle = math.sqrt(rotation_vector.dot(rotation_vector))  # = np.linalg.norm
+    ax, ay, az, aw = quat.tolist()
+    if angle < 1e-12:
+        bx = by = bz = 0.0
+        bw = 1.0
+    else:
+        s = float(np.sin(angle / 2))
+        x, y, z = rotation_vector.tolist()
+        bx, by, bz, bw = x / angle * s, y / angle * s, z / angle * s, float(np.cos(angle / 2))
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
+def make_readings(time, joint_position, joint_velocity, joint_torque, imu_angular_velocity,
+                  imu_linear_acceleration, imu_orientation, foot_wrench, mocap_q=None,
+                  mocap_v=None) -> SensorReadings:
+    """``SensorReadings(...)`` with the fields in their order, built without the frozen
+    dataclass's per-field ``object.__setattr__`` (~4 us a reading; this takes ~1 us).
+    The fields are taken as given (as the constructor does)."""
+    readings = object.__new__(SensorReadings)
+    readings.__dict__.update(
+        time=time, joint_position=joint_position, joint_velocity=joint_velocity,
+        joint_torque=joint_torque, imu_angular_velocity=imu_angular_velocity,
+        imu_linear_acceleration=imu_linear_acceleration, imu_orientation=imu_orientation,
+        foot_wrench=foot_wrench, mocap_q=mocap_q, mocap_v=mocap_v)
+    return readings
 
 
 class Sensors:
@@ -234,8 +274,9 @@ class Sensors:
         self.config = config or SensorConfig()
         mapping = plant.mapping
         # MuJoCo qpos / qvel indices of the Pinocchio joint order (q[7:], v[6:]).
-        self._joint_q_index = mapping.q_index[7:]
+        self._joint_q_index = np.ascontiguousarray(mapping.q_index[7:], dtype=np.int64)
         self._joint_v_index = mapping.v_index[6:]
+        kernels.warm_up()
         self.reset()
 
     def reset(self) -> None:
@@ -274,58 +315,63 @@ class Sensors:
             ft = c.force_torque
             self._wrench_scale = np.array([ft.force_noise_std] * 3 + [ft.torque_noise_std] * 3)
         self._noise = np.zeros(size)
+        self._no_noise = np.zeros(0)
         self._motion = np.zeros(6)
         self._quat = np.zeros(4)
         self._alpha = (float("nan"), 0.0)  # (dt, low-pass gain over dt)
 
     def _encoders(self, noise: np.ndarray | None = None) -> np.ndarray:
-        position = self.plant.data.qpos[self._joint_q_index]  # a new array
+        """Encoder readings: noise (``noise`` holds this tick's standard-normal draws, else they
+        are drawn here) and quantisation, in one compiled pass (:func:`kernels.encoders`)."""
         encoders = self.config.encoders
-        if encoders.noisy:
-            if noise is None:
-                noise = self.rng.normal(0.0, encoders.noise_std, position.shape)
-            else:
-                noise = encoders.noise_std * noise
-            position += noise
-            if encoders.resolution > 0:
-                np.divide(position, encoders.resolution, out=position)
-                np.round(position, out=position)
-                np.multiply(position, encoders.resolution, out=position)
+        position = np.empty(len(self._joint_q_index))
+        if not encoders.noisy:
+            kernels.encoders(self.plant.data.qpos, self._joint_q_index, self._no_noise, 0.0, 0.0,
+                             position)
+            return position
+        scale = float(encoders.noise_std)
+        if noise is None:
+            noise, scale = self.rng.normal(0.0, encoders.noise_std, len(position)), 1.0
+        kernels.encoders(self.plant.data.qpos, self._joint_q_index,
+                         np.ascontiguousarray(noise, dtype=float), scale,
+                         float(encoders.resolution), position)
         return position
 
     def _joint_velocity(self, position: np.ndarray, time: float) -> np.ndarray:
         config = self.config.joint_velocity
         if config.source == "tachometer":
             return self.plant.data.qvel[self._joint_v_index].copy()
-        if self._previous_position is None or time <= self._previous_time:
-            raw = np.zeros_like(position)
+        previous = self._previous_position
+        if previous is None or time <= self._previous_time:
+            previous, step = position, 0.0  # no difference yet: a zero raw velocity
         else:
-            raw = (position - self._previous_position) / (time - self._previous_time)
+            step = time - self._previous_time
         dt = max(time - self._previous_time, 0.0)
         self._previous_position = position
         self._previous_time = time
         if config.cutoff_frequency <= 0 or dt == 0.0:
-            self._velocity = raw
+            alpha = -1.0  # the raw difference
+            self._velocity = np.empty_like(position)
         else:
             if self._alpha[0] != dt:
                 self._alpha = (dt, 1.0 - np.exp(-2.0 * np.pi * config.cutoff_frequency * dt))
-            alpha = self._alpha[1]
-            self._velocity = self._velocity + alpha * (raw - self._velocity)
+            alpha = float(self._alpha[1])
+            self._velocity = self._velocity.copy()
+        kernels.low_pass_velocity(position, previous, step, alpha, self._velocity)
         return self._velocity.copy()
 
     def _imu(self, noise: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         plant = self.plant
         site = plant.imu_site
         motion = self._motion
-        mujoco.mj_objectVelocity(plant.model, plant.data, mujoco.mjtObj.mjOBJ_SITE, site, motion, 1)
+        model, data = plant.model, plant.data
+        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, site, motion, 1)
         gyro = motion[:3].copy()
-        mujoco.mj_objectAcceleration(
-            plant.model, plant.data, mujoco.mjtObj.mjOBJ_SITE, site, motion, 1
-        )
+        mujoco.mj_objectAcceleration(model, data, mujoco.mjtObj.mjOBJ_SITE, site, motion, 1)
         accel = motion[3:].copy()  # cacc includes -gravity: specific force
         quat = self._quat
-        mujoco.mju_mat2Quat(quat, plant.data.site_xmat[site])
-        orientation = quat_wxyz_to_xyzw(quat)
+        mujoco.mju_mat2Quat(quat, data.site_xmat[site])
+        orientation = quat[_WXYZ_TO_XYZW]  # (w, x, y, z) -> (x, y, z, w), a new array
         imu = self.config.imu
         if imu.noisy:
             if noise is None:
@@ -338,13 +384,19 @@ class Sensors:
                 rotation_noise = imu.orientation_noise_std * noise[6:9]
             gyro += self.gyro_bias + gyro_noise
             accel += self.accel_bias + accel_noise
-            orientation = _quat_mul_xyzw(orientation, _small_rotation_xyzw(rotation_noise))
+            orientation = _rotate_xyzw(orientation, rotation_noise)
         # np.linalg.norm of a vector is sqrt(x . x)
         return gyro, accel, orientation / math.sqrt(orientation.dot(orientation))
 
     def _force_torque(self, noise: np.ndarray | None = None) -> dict[str, np.ndarray]:
-        wrenches = self.plant.foot_wrenches(local=True)
         ft = self.config.force_torque
+        plant = self.plant
+        if ft.noisy and noise is not None and hasattr(plant, "sole_wrench_array"):
+            # all feet at once: one (feet, 6) array, a row per foot (the readings' own array)
+            wrenches = plant.sole_wrench_array(local=True)
+            wrenches += noise.reshape(-1, 6) * self._wrench_scale
+            return dict(zip(plant.sole_frames, wrenches))
+        wrenches = plant.foot_wrenches(local=True)
         if ft.noisy:
             if noise is None:
                 for wrench in wrenches.values():
@@ -369,18 +421,9 @@ class Sensors:
         if self.config.mocap.enabled:
             mocap_q = self.plant.true_q()[:7]
             mocap_v = self.plant.true_v()[:6]
-        return SensorReadings(
-            time=time,
-            joint_position=position,
-            joint_velocity=velocity,
-            joint_torque=self.plant.last_applied_torque,
-            imu_angular_velocity=gyro,
-            imu_linear_acceleration=accel,
-            imu_orientation=orientation,
-            foot_wrench=self._force_torque(noise[self._wrench_noise]),
-            mocap_q=mocap_q,
-            mocap_v=mocap_v,
-        )
+        return make_readings(time, position, velocity, self.plant.last_applied_torque, gyro,
+                             accel, orientation, self._force_torque(noise[self._wrench_noise]),
+                             mocap_q, mocap_v)
 
 
 __all__ = [
@@ -392,4 +435,5 @@ __all__ = [
     "SensorConfig",
     "SensorReadings",
     "Sensors",
+    "make_readings",
 ]
