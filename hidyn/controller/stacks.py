@@ -7,10 +7,12 @@ difference the paper measures (Table I, "not required for simplified problem").
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import pinocchio as pin
 
 from hidyn.controller.balance import BALANCE_LAWS, BalanceDesign, DesignedMomentumTask
 from hidyn.controller.stack import Stack
@@ -32,9 +34,82 @@ from hidyn.tasks import (
 )
 
 
+#: the robot the defaults of :class:`StackGains` were tuned on, and what :func:`robot_scale`
+#: measures of it (a test checks these against the model)
+REFERENCE_ROBOT = "sarcos-lower-body"
+#: [m] CoM height above the soles of ``sarcos-lower-body`` in its reference posture
+REFERENCE_COM_HEIGHT = 0.53154554
+#: [1/s^2] the smallest joint authority (effort limit / own inertia) of ``sarcos-lower-body``
+REFERENCE_JOINT_AUTHORITY = 61.59895
+#: [m] the smallest sole extent (length or width) of ``sarcos-lower-body``
+REFERENCE_SOLE_EXTENT = 0.09
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class RobotScale:
+    """What :meth:`StackGains.for_robot` scales the gains by, measured on the robot's model in
+    its reference posture.
+
+    Attributes:
+        robot: the robot's name.
+        mass: [kg] total mass.
+        com_height: [m] CoM height above the mean height of the soles.
+        natural_frequency: [1/s] of the linear inverted pendulum, ``sqrt(g / com_height)``.
+        time_scale: ``natural_frequency`` over the reference robot's: balance gains are scaled
+            as ``P * s^2``, ``D * s``, ``I * s^3`` (the same closed-loop response, and the same
+            CoP excursion per CoM error, in units of the pendulum's time constant).
+        joint_authority: [1/s^2] per actuated joint, its effort limit over its own inertia
+            (the diagonal of the joint-space mass matrix): the acceleration the joint can give
+            itself.
+        sole_extent: [m] the smallest length or width of the robot's soles.
+    """
+
+    robot: str
+    mass: float
+    com_height: float
+    natural_frequency: float
+    time_scale: float
+    joint_authority: tuple[float, ...]
+    sole_extent: float
+
+
+def robot_scale(robot: Robot) -> RobotScale:
+    """The robot's CoM height, pendulum frequency, joint authority and sole size
+    (:class:`RobotScale`), from its model at the reference posture.
+
+    Raises:
+        StackError: a robot whose CoM is not above its soles, or without contacts.
+    """
+    if not robot.contacts:
+        raise StackError(f"robot {robot.name!r} has no contact surfaces to scale the gains by")
+    model = robot.model
+    data = model.createData()
+    q = np.asarray(robot.reference_q, dtype=float)
+    com = pin.centerOfMass(model, data, q)
+    pin.framesForwardKinematics(model, data, q)
+    sole_z = np.mean([data.oMf[robot.frame_id(c.frame)].translation[2] for c in robot.contacts])
+    height = float(com[2] - sole_z)
+    if not height > 0.05:
+        raise StackError(f"robot {robot.name!r}: the CoM is {height:.3f} m above the soles in "
+                         "the reference posture; cannot scale the gains (is the posture upright?)")
+    mass_matrix = pin.crba(model, data, q)
+    inertia = np.diag(mass_matrix)[6:]
+    limits = np.asarray(robot.torque_limits, dtype=float)
+    authority = limits / np.maximum(inertia, 1e-9)
+    omega = math.sqrt(GRAVITY / height)
+    return RobotScale(robot=robot.name, mass=float(robot.total_mass), com_height=height,
+                      natural_frequency=omega,
+                      # to 1e-6: the reference robot gets its gains exactly
+                      time_scale=round(omega / math.sqrt(GRAVITY / REFERENCE_COM_HEIGHT), 6),
+                      joint_authority=tuple(float(a) for a in authority),
+                      sole_extent=float(min(min(c.length, c.width) for c in robot.contacts)))
+
+
 @dataclass(frozen=True)
 class StackGains:
-    """Gains and limits of the paper's stacks (defaults tuned on ``sarcos-lower-body``).
+    """Gains and limits of the paper's stacks (defaults tuned on ``sarcos-lower-body``; use
+    :meth:`for_robot` for any robot, which the stacks do by default).
 
     Attributes:
         momentum_P: [1/s^2] on ``m (x_des - x_G)`` (Eq. 17).
@@ -45,7 +120,8 @@ class StackGains:
         tracking_com_P, tracking_com_D, tracking_com_I: the CoM task's gains in Table III
             (tracking): stiffer than com_P/D/I, which the stepping motion needs softer
             (measured under real conditions: RMSE 2.6 -> 1.7 mm at 0.3 Hz).
-        posture_P, posture_D: joint posture PD [1/s^2], [1/s].
+        posture_P, posture_D: joint posture PD [1/s^2], [1/s]: one value for every joint or
+            one per actuated joint (:meth:`for_robot` lowers them on weak joints).
         base_orientation_P, base_orientation_D: base orientation PD in the posture task.
         base_orientation_weight: row weight of the posture task's three base-orientation rows
             where the posture shares a level with the momentum task (Tables II, IV); its joint
@@ -80,8 +156,8 @@ class StackGains:
     com_D: float = 15.0
     com_I: float = 150.0
     momentum_I: float = 100.0
-    posture_P: float = 40.0
-    posture_D: float = 10.0
+    posture_P: float | tuple[float, ...] = 40.0
+    posture_D: float | tuple[float, ...] = 10.0
     base_orientation_P: float = 40.0
     base_orientation_D: float = 10.0
     swing_P: float = 200.0
@@ -107,6 +183,56 @@ class StackGains:
         if self.balance not in BALANCE_LAWS:
             raise StackError(f"unknown balance law {self.balance!r}; use one of {BALANCE_LAWS}")
 
+    @classmethod
+    def for_robot(cls, robot: Robot, **overrides) -> StackGains:
+        """The defaults scaled from ``sarcos-lower-body`` (where they were tuned) to ``robot``.
+
+        * Balance (momentum, CoM and tracking CoM gains): the same response in units of the
+          linear inverted pendulum's time constant, ``s = sqrt(g/h) / sqrt(g/h_ref)``:
+          ``P * s^2``, ``D * s`` (the damping ratios kept), ``I * s^3``. ``P / omega^2``, the
+          CoP excursion per metre of CoM error, is then the same on every robot.
+        * Posture: each joint's P lowered by its authority (effort limit / own inertia)
+          relative to the weakest joint of the reference robot, never raised; D from the
+          reference damping ratio (``D = 2 zeta sqrt(P)``). A weak joint (a 22 N m shoulder
+          carrying a 1.3 kg m^2 arm) is not asked for what it cannot give.
+        * CoP margin: the same fraction of the smallest sole extent.
+
+        On ``sarcos-lower-body`` this gives the defaults exactly. Keyword ``overrides`` replace fields afterwards.
+
+        Raises:
+            StackError: see :func:`robot_scale`; an unknown field in ``overrides``.
+        """
+        base = cls()
+        scale = robot_scale(robot)
+        s = scale.time_scale
+        authority = np.asarray(scale.joint_authority)
+        ratio = np.minimum(1.0, authority / REFERENCE_JOINT_AUTHORITY)
+        P0, D0 = float(base.posture_P), float(base.posture_D)  # type: ignore[arg-type]
+        zeta = D0 / (2.0 * math.sqrt(P0))
+        posture_P = P0 * ratio
+        posture_D = 2.0 * zeta * np.sqrt(posture_P)
+        scaled = dict(
+            momentum_P=base.momentum_P * s**2,
+            momentum_D_linear=base.momentum_D_linear * s,
+            momentum_D_angular=base.momentum_D_angular * s,
+            momentum_I=base.momentum_I * s**3,
+            com_P=base.com_P * s**2, com_D=base.com_D * s, com_I=base.com_I * s**3,
+            tracking_com_P=base.tracking_com_P * s**2, tracking_com_D=base.tracking_com_D * s,
+            tracking_com_I=base.tracking_com_I * s**3,
+            posture_P=P0 if np.all(ratio == 1.0) else tuple(float(p) for p in posture_P),
+            posture_D=D0 if np.all(ratio == 1.0) else tuple(float(d) for d in posture_D),
+            cop_margin=base.cop_margin * scale.sole_extent / REFERENCE_SOLE_EXTENT,
+        )
+        unknown = set(overrides) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise StackError(f"unknown StackGains fields {sorted(unknown)}")
+        return replace(base, **{**scaled, **overrides})
+
+
+def _gains(robot: Robot, gains: StackGains | None) -> StackGains:
+    """``gains``, or the defaults scaled to ``robot`` (:meth:`StackGains.for_robot`)."""
+    return StackGains.for_robot(robot) if gains is None else gains
+
 
 def _physics(stack: Stack, robot: Robot, gains: StackGains, priority: int = 1) -> None:
     stack.add(FullDynamics(), priority)
@@ -129,7 +255,8 @@ def _joint_limits(stack: Stack, robot: Robot, gains: StackGains, priority: int) 
 
 
 def _posture(robot: Robot, gains: StackGains, include_base: bool = True) -> PostureTask:
-    return PostureTask(np.asarray(robot.reference_q), P=gains.posture_P, D=gains.posture_D,
+    return PostureTask(np.asarray(robot.reference_q), P=np.asarray(gains.posture_P),
+                       D=np.asarray(gains.posture_D),
                        base_P=np.r_[0.0, 0.0, 0.0, np.full(3, gains.base_orientation_P)],
                        base_D=np.r_[0.0, 0.0, 0.0, np.full(3, gains.base_orientation_D)],
                        include_base=include_base)
@@ -151,13 +278,14 @@ def _momentum(gains: StackGains, mode: str = "kinematic", robot: Robot | None = 
                                 P=gains.momentum_P, D=D, mode=mode, I=gains.momentum_I)
 
 
-def table2_balance(robot: Robot, gains: StackGains = StackGains()) -> Stack:
+def table2_balance(robot: Robot, gains: StackGains | None = None) -> Stack:
     """Table II: double-support momentum-based balance, two priorities.
 
     1: Newton-Euler (Eq. 13), torque limits, kinematic contacts (Eq. 2), CoPs, friction
     pyramids, joint acceleration limits; 2: momentum PD (Eq. 17 in the kinematic form Eq. 18),
     posture and GRF regulariser (weighted within the level).
     """
+    gains = _gains(robot, gains)
     stack = Stack("table2-balance", "double-support momentum balance (Table II)")
     _physics(stack, robot, gains)
     _contact_tasks(stack, robot, gains, 1)
@@ -168,12 +296,13 @@ def table2_balance(robot: Robot, gains: StackGains = StackGains()) -> Stack:
     return stack
 
 
-def table3_tracking(robot: Robot, gains: StackGains = StackGains()) -> Stack:
+def table3_tracking(robot: Robot, gains: StackGains | None = None) -> Stack:
     """Table III: CoM tracking with five priorities.
 
     1: Newton-Euler, torque limits; 2: kinematic contacts, CoPs, friction, joint acceleration
     limits; 3: CoM PD as a force task (Eq. 19); 4: posture (joints + base); 5: GRF regulariser.
     """
+    gains = _gains(robot, gains)
     stack = Stack("table3-tracking", "CoM tracking (Table III)")
     _physics(stack, robot, gains)
     _contact_tasks(stack, robot, gains, 2)
@@ -185,7 +314,7 @@ def table3_tracking(robot: Robot, gains: StackGains = StackGains()) -> Stack:
     return stack
 
 
-def table4_single_support(robot: Robot, gains: StackGains = StackGains(),
+def table4_single_support(robot: Robot, gains: StackGains | None = None,
                           swing: str | None = None) -> Stack:
     """Table IV: balancing on one foot, four priorities.
 
@@ -198,6 +327,7 @@ def table4_single_support(robot: Robot, gains: StackGains = StackGains(),
         swing: name of the contact that will swing (its FrameTask is created, parked on the
             contact frame, and is added by the experiment when the contact is removed).
     """
+    gains = _gains(robot, gains)
     stack = Stack("table4-single-support", "single-support balance (Table IV)")
     _physics(stack, robot, gains)
     _contact_tasks(stack, robot, gains, 2, kinematic=False)
@@ -215,7 +345,7 @@ def table4_single_support(robot: Robot, gains: StackGains = StackGains(),
     return stack
 
 
-def table1_stepping(robot: Robot, gains: StackGains = StackGains(),
+def table1_stepping(robot: Robot, gains: StackGains | None = None,
                     swing: str | None = None) -> Stack:
     """Table I: the full-humanoid stepping task used for the speed comparison.
 
@@ -226,6 +356,7 @@ def table1_stepping(robot: Robot, gains: StackGains = StackGains(),
     ``gains.contact_damping`` is set): the foot about to be unloaded carries little normal
     force and, with Eq. 2 as is, keeps any velocity it picks up.
     """
+    gains = _gains(robot, gains)
     stack = Stack("table1-stepping", "full-humanoid stepping, speed comparison (Table I)")
     _physics(stack, robot, gains)
     if gains.contact_damping == 0.0:
@@ -249,8 +380,9 @@ STACKS: dict[str, Callable[..., Stack]] = {
 }
 
 
-def build_stack(name: str, robot: Robot, gains: StackGains = StackGains(), **options) -> Stack:
-    """Build the named stack for ``robot``.
+def build_stack(name: str, robot: Robot, gains: StackGains | None = None, **options) -> Stack:
+    """Build the named stack for ``robot``, with ``gains`` (default: the defaults scaled to
+    the robot, :meth:`StackGains.for_robot`).
 
     Raises:
         StackError: unknown stack name (the message lists the known ones).
