@@ -43,6 +43,10 @@ REFERENCE_COM_HEIGHT = 0.53154554
 REFERENCE_JOINT_AUTHORITY = 61.59895
 #: [m] the smallest sole extent (length or width) of ``sarcos-lower-body``
 REFERENCE_SOLE_EXTENT = 0.09
+#: [m] the sole length of ``sarcos-lower-body``
+REFERENCE_SOLE_LENGTH = 0.25
+#: [m] the CoP margin of the defaults (``StackGains.cop_margin``) on ``sarcos-lower-body``
+REFERENCE_COP_MARGIN = 0.005
 GRAVITY = 9.81
 
 
@@ -56,9 +60,16 @@ class RobotScale:
         mass: [kg] total mass.
         com_height: [m] CoM height above the mean height of the soles.
         natural_frequency: [1/s] of the linear inverted pendulum, ``sqrt(g / com_height)``.
-        time_scale: ``natural_frequency`` over the reference robot's: balance gains are scaled
-            as ``P * s^2``, ``D * s``, ``I * s^3`` (the same closed-loop response, and the same
-            CoP excursion per CoM error, in units of the pendulum's time constant).
+        time_scale: ``natural_frequency`` over the reference robot's (the same closed-loop
+            response, and the same CoP excursion per CoM error, in units of the pendulum's
+            time constant).
+        sole_scale: the soles' usable half-length (half the shortest sole length less the
+            scaled CoP margin) over the reference robot's, at most 1: the room the CoP has to
+            act in.
+        balance_scale: ``time_scale * sole_scale`` = ``k``; the balance gains are scaled as
+            ``P * k^2``, ``D * k``, ``I * k^3`` (the damping ratios kept). A CoM error, or
+            velocity noise, then asks for the same fraction of the sole as on the reference
+            robot; a robot with shorter soles gets a proportionally slower balance loop.
         joint_authority: [1/s^2] per actuated joint, its effort limit over its own inertia
             (the diagonal of the joint-space mass matrix): the acceleration the joint can give
             itself.
@@ -70,6 +81,8 @@ class RobotScale:
     com_height: float
     natural_frequency: float
     time_scale: float
+    sole_scale: float
+    balance_scale: float
     joint_authority: tuple[float, ...]
     sole_extent: float
 
@@ -98,12 +111,16 @@ def robot_scale(robot: Robot) -> RobotScale:
     limits = np.asarray(robot.torque_limits, dtype=float)
     authority = limits / np.maximum(inertia, 1e-9)
     omega = math.sqrt(GRAVITY / height)
+    extent = float(min(min(c.length, c.width) for c in robot.contacts))
+    margin = REFERENCE_COP_MARGIN * extent / REFERENCE_SOLE_EXTENT
+    half_length = 0.5 * min(c.length for c in robot.contacts) - margin
+    # to 1e-6: the reference robot gets its gains exactly
+    time_scale = round(omega / math.sqrt(GRAVITY / REFERENCE_COM_HEIGHT), 6)
+    sole_scale = round(min(1.0, half_length / (0.5 * REFERENCE_SOLE_LENGTH - REFERENCE_COP_MARGIN)), 6)
     return RobotScale(robot=robot.name, mass=float(robot.total_mass), com_height=height,
-                      natural_frequency=omega,
-                      # to 1e-6: the reference robot gets its gains exactly
-                      time_scale=round(omega / math.sqrt(GRAVITY / REFERENCE_COM_HEIGHT), 6),
-                      joint_authority=tuple(float(a) for a in authority),
-                      sole_extent=float(min(min(c.length, c.width) for c in robot.contacts)))
+                      natural_frequency=omega, time_scale=time_scale, sole_scale=sole_scale,
+                      balance_scale=time_scale * sole_scale,
+                      joint_authority=tuple(float(a) for a in authority), sole_extent=extent)
 
 
 @dataclass(frozen=True)
@@ -187,10 +204,12 @@ class StackGains:
     def for_robot(cls, robot: Robot, **overrides) -> StackGains:
         """The defaults scaled from ``sarcos-lower-body`` (where they were tuned) to ``robot``.
 
-        * Balance (momentum, CoM and tracking CoM gains): the same response in units of the
-          linear inverted pendulum's time constant, ``s = sqrt(g/h) / sqrt(g/h_ref)``:
-          ``P * s^2``, ``D * s`` (the damping ratios kept), ``I * s^3``. ``P / omega^2``, the
-          CoP excursion per metre of CoM error, is then the same on every robot.
+        * Balance (momentum, CoM and tracking CoM gains): ``P * k^2``, ``D * k`` (the damping
+          ratios kept), ``I * k^3`` with ``k`` = the pendulum frequency ``sqrt(g/h)`` over the
+          reference's times the usable sole half-length over the reference's (at most 1),
+          :attr:`RobotScale.balance_scale`. ``P / (omega^2 L)``, the share of the sole a metre
+          of CoM error asks of the CoP, is then the same on every robot (up to ``k``'s sole
+          factor squared against linear: shorter soles get the softer loop).
         * Posture: each joint's P lowered by its authority (effort limit / own inertia)
           relative to the weakest joint of the reference robot, never raised; D from the
           reference damping ratio (``D = 2 zeta sqrt(P)``). A weak joint (a 22 N m shoulder
@@ -204,7 +223,7 @@ class StackGains:
         """
         base = cls()
         scale = robot_scale(robot)
-        s = scale.time_scale
+        s = scale.balance_scale
         authority = np.asarray(scale.joint_authority)
         ratio = np.minimum(1.0, authority / REFERENCE_JOINT_AUTHORITY)
         P0, D0 = float(base.posture_P), float(base.posture_D)  # type: ignore[arg-type]
