@@ -10,7 +10,8 @@ import pytest
 
 from hidyn.controller.controller import Controller
 from hidyn.controller.stack import Stack
-from hidyn.controller.stacks import STACKS, build_stack
+from hidyn.controller import stacks
+from hidyn.controller.stacks import STACKS, StackGains, build_stack, robot_scale
 from hidyn.errors import StackError
 from hidyn.model.robots import load_robot
 from hidyn.tasks import ForceRegularizer, PostureTask
@@ -174,3 +175,71 @@ def test_unknown_task_name_lists_the_tasks():
     stack = build_stack("table2-balance", robot("sarcos-lower-body"))
     with pytest.raises(StackError, match="no task 'com'.*momentum"):
         stack.task("com")
+
+
+# ------------------------------------------------------------- gains scaled to the robot
+def test_gains_for_the_reference_robot_are_the_defaults():
+    """sarcos-lower-body keeps the gains it was tuned with, exactly (its figures do not move),
+    and the reference constants are what its model measures."""
+    r = robot("sarcos-lower-body")
+    assert StackGains.for_robot(r) == StackGains()
+    scale = robot_scale(r)
+    assert scale.com_height == pytest.approx(stacks.REFERENCE_COM_HEIGHT, rel=1e-6)
+    assert min(scale.joint_authority) == pytest.approx(stacks.REFERENCE_JOINT_AUTHORITY, rel=1e-6)
+    assert min(scale.joint_authority) >= stacks.REFERENCE_JOINT_AUTHORITY
+    assert scale.sole_extent == stacks.REFERENCE_SOLE_EXTENT
+    assert scale.time_scale == scale.sole_scale == scale.balance_scale == 1.0
+
+
+def damping_ratio(P, D):
+    return np.asarray(D) / (2.0 * np.sqrt(np.asarray(P)))
+
+
+@pytest.mark.parametrize("robot_name", ["sarcos-full", "talos", "g1"])
+def test_gains_follow_the_pendulum_and_the_sole(robot_name):
+    r = robot(robot_name)
+    g, d, scale = StackGains.for_robot(r), StackGains(), robot_scale(r)
+    # a higher CoM (slower pendulum) and shorter soles: a slower balance loop, same damping
+    assert scale.com_height > stacks.REFERENCE_COM_HEIGHT
+    k = scale.balance_scale
+    assert k == pytest.approx(np.sqrt(stacks.REFERENCE_COM_HEIGHT / scale.com_height)
+                              * scale.sole_scale, rel=1e-5)
+    assert 0.3 < k < 1.0
+    assert g.momentum_P == pytest.approx(d.momentum_P * k**2)
+    assert g.momentum_I == pytest.approx(d.momentum_I * k**3)
+    for P, D, P0, D0 in ((g.momentum_P, g.momentum_D_linear, d.momentum_P, d.momentum_D_linear),
+                         (g.com_P, g.com_D, d.com_P, d.com_D),
+                         (g.tracking_com_P, g.tracking_com_D, d.tracking_com_P, d.tracking_com_D)):
+        assert damping_ratio(P, D) == pytest.approx(damping_ratio(P0, D0))
+    # the CoP margin: the same share of the smallest sole extent
+    assert g.cop_margin / scale.sole_extent == pytest.approx(d.cop_margin / stacks.REFERENCE_SOLE_EXTENT)
+
+
+def test_posture_gains_are_lowered_on_weak_joints_only():
+    """Talos's arms (22 N m shoulders moving 1.3 kg m^2) get softer posture gains, never stiffer
+    ones, with the damping ratio of the defaults; its legs keep them."""
+    r = robot("talos")
+    g, d, scale = StackGains.for_robot(r), StackGains(), robot_scale(r)
+    P, D = np.asarray(g.posture_P), np.asarray(g.posture_D)
+    assert P.shape == (r.na,) and np.all(P <= d.posture_P) and np.all(P > 0)
+    weak = np.asarray(scale.joint_authority) < stacks.REFERENCE_JOINT_AUTHORITY
+    names = np.asarray(r.actuated_joint_names)
+    assert any("arm" in n for n in names[weak])
+    assert np.all(P[~weak] == d.posture_P) and np.all(P[weak] < d.posture_P)
+    assert damping_ratio(P, D) == pytest.approx(damping_ratio(d.posture_P, d.posture_D))
+
+
+def test_stacks_use_the_robot_scaled_gains_by_default():
+    r = robot("talos-legs")
+    g = StackGains.for_robot(r)
+    momentum = build_stack("table2-balance", r).task("momentum")
+    assert momentum.P == pytest.approx(g.momentum_P) and g.momentum_P < StackGains().momentum_P
+    given = build_stack("table2-balance", r, StackGains()).task("momentum")
+    assert given.P == pytest.approx(StackGains().momentum_P)
+
+
+def test_for_robot_overrides_and_bad_fields():
+    r = robot("g1")
+    assert StackGains.for_robot(r, mu=0.4).mu == 0.4
+    with pytest.raises(StackError, match=r"unknown StackGains fields \['momentum_p'\]"):
+        StackGains.for_robot(r, momentum_p=1.0)

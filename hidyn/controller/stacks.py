@@ -33,7 +33,6 @@ from hidyn.tasks import (
     TorqueLimits,
 )
 
-
 #: the robot the defaults of :class:`StackGains` were tuned on, and what :func:`robot_scale`
 #: measures of it (a test checks these against the model)
 REFERENCE_ROBOT = "sarcos-lower-body"
@@ -230,18 +229,19 @@ class StackGains:
         zeta = D0 / (2.0 * math.sqrt(P0))
         posture_P = P0 * ratio
         posture_D = 2.0 * zeta * np.sqrt(posture_P)
-        scaled = dict(
-            momentum_P=base.momentum_P * s**2,
-            momentum_D_linear=base.momentum_D_linear * s,
-            momentum_D_angular=base.momentum_D_angular * s,
-            momentum_I=base.momentum_I * s**3,
-            com_P=base.com_P * s**2, com_D=base.com_D * s, com_I=base.com_I * s**3,
-            tracking_com_P=base.tracking_com_P * s**2, tracking_com_D=base.tracking_com_D * s,
-            tracking_com_I=base.tracking_com_I * s**3,
-            posture_P=P0 if np.all(ratio == 1.0) else tuple(float(p) for p in posture_P),
-            posture_D=D0 if np.all(ratio == 1.0) else tuple(float(d) for d in posture_D),
-            cop_margin=base.cop_margin * scale.sole_extent / REFERENCE_SOLE_EXTENT,
-        )
+        scaled = {
+            "momentum_P": base.momentum_P * s**2,
+            "momentum_D_linear": base.momentum_D_linear * s,
+            "momentum_D_angular": base.momentum_D_angular * s,
+            "momentum_I": base.momentum_I * s**3,
+            "com_P": base.com_P * s**2, "com_D": base.com_D * s, "com_I": base.com_I * s**3,
+            "tracking_com_P": base.tracking_com_P * s**2,
+            "tracking_com_D": base.tracking_com_D * s,
+            "tracking_com_I": base.tracking_com_I * s**3,
+            "posture_P": P0 if np.all(ratio == 1.0) else tuple(float(p) for p in posture_P),
+            "posture_D": D0 if np.all(ratio == 1.0) else tuple(float(d) for d in posture_D),
+            "cop_margin": base.cop_margin * scale.sole_extent / REFERENCE_SOLE_EXTENT,
+        }
         unknown = set(overrides) - set(cls.__dataclass_fields__)
         if unknown:
             raise StackError(f"unknown StackGains fields {sorted(unknown)}")

@@ -25,6 +25,11 @@ from hidyn.tasks import FrameTask
 
 #: peak force of the single-support pushes [N] (Sect. IV-D: "peak forces up to 150N")
 PUSH_PEAK_FORCE = 150.0
+#: [N] the constant push of ``constant-push`` (40 N on sarcos-lower-body) ...
+CONSTANT_PUSH_FORCE = 40.0
+#: ... capped at this share of the robot's static push capacity (:func:`static_push_capacity`;
+#: sarcos-lower-body's is 72 N forward at the pelvis, so it keeps its 40 N)
+CONSTANT_PUSH_SHARE = 0.56
 
 
 # ------------------------------------------------------------------------ helpers
@@ -88,6 +93,41 @@ def half_sine_push(loop: ClosedLoop, body: str, impulse: float, direction_deg: f
         force = (cum[k + 1] - cum[k]) / seg_dt * u
         loop.plant.apply_push(body, force, start=edges[k], duration=seg_dt)
     return float(start), float(edges[-1])
+
+
+def static_push_capacity(loop: ClosedLoop, body: str, direction_deg: float) -> float:
+    """The largest steady horizontal force [N] at ``body`` in ``direction_deg`` that the robot
+    standing at its CoM now can carry without leaning: its weight times the distance from the
+    CoM to the edge of the support polygon (the soles less the CoP margin) along the push,
+    over the height of the push point above the soles (the controller's model and estimate).
+    """
+    state = loop.controller.state
+    u = np.array([np.cos(np.radians(direction_deg)), np.sin(np.radians(direction_deg))])
+    stack = loop.stack
+    margin = (float(stack.task("cop_constraint").margin)  # type: ignore[attr-defined]
+              if stack is not None and "cop_constraint" in stack else 0.0)
+    reach, heights = -np.inf, []
+    for contact in loop.controller.active_contacts:
+        surface = loop.robot.contact(contact)
+        oMs = state.frame_placement(state.contact_frame(contact))
+        hx, hy = 0.5 * surface.length - margin, 0.5 * surface.width - margin
+        for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+            corner = oMs.translation + oMs.rotation @ np.array([sx * hx, sy * hy, 0.0])
+            reach = max(reach, float(u @ (corner[:2] - state.com[:2])))
+        heights.append(oMs.translation[2])
+    data = loop.robot.model.createData()
+    pin.framesForwardKinematics(loop.robot.model, data, state.q)
+    height = data.oMf[loop.robot.model.getFrameId(body)].translation[2] - float(np.mean(heights))
+    return max(reach, 0.0) * state.mass * 9.81 / max(height, 1e-3)
+
+
+def constant_push_force(loop: ClosedLoop, body: str, direction_deg: float) -> float:
+    """The default force of ``constant-push`` [N]: :data:`CONSTANT_PUSH_FORCE`, at most
+    :data:`CONSTANT_PUSH_SHARE` of the robot's :func:`static_push_capacity` (a 40 N push at the
+    pelvis of a 33-49 kg robot on 17-18 cm soles asks for its whole capacity: no controller
+    holds it without leaning or stepping)."""
+    return float(min(CONSTANT_PUSH_FORCE,
+                     CONSTANT_PUSH_SHARE * static_push_capacity(loop, body, direction_deg)))
 
 
 def sole_position(loop: ClosedLoop, contact: str) -> np.ndarray:

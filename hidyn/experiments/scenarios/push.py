@@ -15,6 +15,7 @@ from hidyn.experiments.scenarios.base import (
     run_phases,
     scenario,
 )
+from hidyn.experiments.scenarios.phases import constant_push_force
 
 
 # ---------------------------------------------------------------------- scenarios
@@ -41,9 +42,11 @@ def push(opts: ScenarioOptions) -> ScenarioResult:
 def constant_push(opts: ScenarioOptions) -> ScenarioResult:
     """A steady push that the robot must lean into compliantly, then release."""
     loop = make_loop(opts, SCENARIOS["constant-push"].stack)
-    magnitude = 40.0 if opts.impulse is None else opts.impulse / 2.0  # impulse over the 2 s
     direction = np.radians(0.0 if opts.direction is None else opts.direction)
     body = push_body(loop, opts.point or "pelvis")
+    # 40 N, less on a robot that cannot carry 40 N standing (phases.constant_push_force)
+    magnitude = (constant_push_force(loop, body, float(np.degrees(direction)))
+                 if opts.impulse is None else opts.impulse / 2.0)  # impulse over the 2 s
     force = magnitude * np.array([np.cos(direction), np.sin(direction), 0.0])
     loop.plant.apply_push(body, force, start=1.0, duration=2.0)
     fell, reason = run_phases(loop, opts.duration or SCENARIOS["constant-push"].default_duration)

@@ -1,0 +1,82 @@
+"""Every shipped robot through every balance scenario under real conditions, short runs: it
+stands (no fall, the true CoPs inside the soles, no foot sliding away, no MuJoCo warning) and
+its commands are smooth (the median tick-to-tick torque change is a small share of its largest
+torque limit), with the gains scaled to the robot (:meth:`StackGains.for_robot`).
+
+The full matrix is ``-m slow`` (about half an hour on 2 loaded cores: the full-body robots on
+example-robot-data URDFs run at 0.05-0.5x real time); a small subset of robots the other test
+modules do not run through the scenarios stays in the default suite. ``hidyn compare --robot R``
+prints the same runs at the scenarios' own durations as the README's per-robot table.
+
+Known failures are ``xfail(strict=True)`` with what was measured: the day one of them stands,
+the test fails and says so.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hidyn.experiments.registry import run_scenario
+from hidyn.model.robots import load_robot
+
+ALEXANDER_JSON = str(Path(__file__).resolve().parents[1] / "examples" / "robots" / "alexander.json")
+
+#: the shipped robots, and a robot described only by a user's JSON file next to an
+#: example-robot-data URDF
+ROBOTS = ("sarcos-lower-body", "sarcos-full", "talos", "talos-legs", "g1", ALEXANDER_JSON)
+
+#: [s] each scenario for long enough to take its disturbance or contact switch: the push at
+#: 1-1.1 s, the constant push from 1 s (2 s long), the sine from 1 s (ramped over 1 s), the
+#: block's push at 0.75 s, the platform and the board moving from 1 s, the single-support
+#: switch at 3 s and the lift over 3.2-4.2 s
+DURATIONS = {
+    "push": 2.0,
+    "constant-push": 3.5,
+    "track": 4.0,
+    "block": 2.5,
+    "platform": 2.5,
+    "board": 2.5,
+    "single-support": 4.5,
+}
+
+#: (robot, scenario): what was measured (real conditions, seed 0, the durations above)
+KNOWN_FAILURES: dict[tuple[str, str], str] = {}
+
+#: run in the default suite: robots the rest of the tests do not take through the scenarios
+QUICK = {("talos-legs", "push"), ("talos-legs", "single-support")}
+
+#: the median tick-to-tick torque change of the worst joint, against the robot's largest
+#: torque limit (measured: 1-9 %; Talos in track was 17 % with the Sarcos gains)
+MAX_MEDIAN_TORQUE_STEP = 0.10
+
+
+def _label(robot: str) -> str:
+    return Path(robot).stem if robot.endswith(".json") else robot
+
+
+def _cases():
+    for robot in ROBOTS:
+        for scenario in DURATIONS:
+            key = (_label(robot), scenario)
+            marks = [] if key in QUICK else [pytest.mark.slow]
+            if key in KNOWN_FAILURES:
+                marks.append(pytest.mark.xfail(strict=True, reason=KNOWN_FAILURES[key]))
+            yield pytest.param(robot, scenario, marks=marks, id=f"{key[0]}-{scenario}")
+
+
+@pytest.mark.parametrize("robot, scenario", list(_cases()))
+def test_robot_stands_in_scenario(robot: str, scenario: str) -> None:
+    m = run_scenario(scenario, robot=robot, duration=DURATIONS[scenario]).metrics
+    assert not m["fell"], f"fell at {m['fall_time_s']} s: {m['fall_reason']}"
+    assert m["mujoco_warnings"] == []
+    # 0 = on an edge (MuJoCo puts edge contacts up to ~0.5 mm outside); below -1 mm is a bug
+    assert m["min_cop_margin_m"] is not None and m["min_cop_margin_m"] > -1e-3, m["min_cop_margin_m"]
+    assert m["max_foot_slip_m"] < 0.02, m["max_foot_slip_m"]
+    largest = float(np.max(load_robot(robot).torque_limits))
+    step = m["torque_step_nm"]["median"]
+    assert step < MAX_MEDIAN_TORQUE_STEP * largest, (step, largest)
+    if scenario == "single-support":
+        assert not m["swing_foot_in_contact_end"]
