@@ -80,3 +80,18 @@ def test_robot_stands_in_scenario(robot: str, scenario: str) -> None:
     assert step < MAX_MEDIAN_TORQUE_STEP * largest, (step, largest)
     if scenario == "single-support":
         assert not m["swing_foot_in_contact_end"]
+
+
+def test_compare_gives_the_table_of_a_robot(capsys) -> None:
+    """``hidyn compare --robot R``: one row per scenario naming the robot (its name, not the
+    JSON path), a fall shown with its time, a bad robot as an error row (the others still run)."""
+    from hidyn.tools.compare import main, table
+
+    assert main(["--robot", f"{ALEXANDER_JSON},no-such-robot", "--controllers", "hidyn",
+                 "--scenarios", "push", "--duration", "0.2"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("| robot | scenario | controller | stood |")
+    assert out[2].startswith("| alexander | push | hidyn | yes |")
+    assert out[3].startswith("| no-such-robot | push | hidyn | error: ")
+    fell = table([("g1", "push", "hidyn", {"fell": True, "fall_time_s": 1.87, "duration_s": 1.87})])
+    assert fell[2].startswith("| g1 | push | hidyn | **fell** at 1.87 s |")
