@@ -95,12 +95,16 @@ def half_sine_push(loop: ClosedLoop, body: str, impulse: float, direction_deg: f
     return float(start), float(edges[-1])
 
 
-def static_push_capacity(loop: ClosedLoop, body: str, direction_deg: float) -> float:
-    """The largest steady horizontal force [N] at ``body`` in ``direction_deg`` that the robot
-    standing at its CoM now can carry without leaning: its weight times the distance from the
-    CoM to the edge of the support polygon (the soles less the CoP margin) along the push,
-    over the height of the push point above the soles (the controller's model and estimate).
-    """
+#: [N s] the push of ``push`` (8 N s on sarcos-lower-body, Sect. IV-B) ...
+PUSH_IMPULSE = 8.0
+#: ... capped at this share of the robot's capture-point bound (:func:`capture_bound`;
+#: sarcos-lower-body's is 22.0 N s forward, so it keeps its 8 N s)
+PUSH_SHARE = 0.37
+
+
+def _support_reach(loop: ClosedLoop, direction_deg: float) -> tuple[float, float]:
+    """(distance [m] from the CoM to the edge of the support polygon along the direction, the
+    soles less the CoP margin; mean sole height [m]), in the controller's estimate."""
     state = loop.controller.state
     u = np.array([np.cos(np.radians(direction_deg)), np.sin(np.radians(direction_deg))])
     stack = loop.stack
@@ -115,10 +119,38 @@ def static_push_capacity(loop: ClosedLoop, body: str, direction_deg: float) -> f
             corner = oMs.translation + oMs.rotation @ np.array([sx * hx, sy * hy, 0.0])
             reach = max(reach, float(u @ (corner[:2] - state.com[:2])))
         heights.append(oMs.translation[2])
+    return max(reach, 0.0), float(np.mean(heights))
+
+
+def capture_bound(loop: ClosedLoop, direction_deg: float) -> float:
+    """The linear inverted pendulum's bound on an impulsive push [N s] in ``direction_deg``:
+    the largest CoM velocity whose capture point ``x + v / omega`` stays in the support polygon
+    (:func:`_support_reach`), times the mass; ``omega = sqrt(g / h)`` at the CoM height now."""
+    state = loop.controller.state
+    reach, sole_z = _support_reach(loop, direction_deg)
+    omega = np.sqrt(9.81 / max(float(state.com[2]) - sole_z, 1e-3))
+    return float(state.mass * omega * reach)
+
+
+def push_impulse(loop: ClosedLoop, direction_deg: float) -> float:
+    """The default impulse of ``push`` [N s]: :data:`PUSH_IMPULSE`, at most :data:`PUSH_SHARE`
+    of the robot's :func:`capture_bound` (8 N s is 36 % of sarcos-lower-body's bound and 71 %
+    of g1's, which falls under it even under ideal conditions)."""
+    return float(min(PUSH_IMPULSE, PUSH_SHARE * capture_bound(loop, direction_deg)))
+
+
+def static_push_capacity(loop: ClosedLoop, body: str, direction_deg: float) -> float:
+    """The largest steady horizontal force [N] at ``body`` in ``direction_deg`` that the robot
+    standing at its CoM now can carry without leaning: its weight times the distance from the
+    CoM to the edge of the support polygon (the soles less the CoP margin) along the push,
+    over the height of the push point above the soles (the controller's model and estimate).
+    """
+    state = loop.controller.state
+    reach, sole_z = _support_reach(loop, direction_deg)
     data = loop.robot.model.createData()
     pin.framesForwardKinematics(loop.robot.model, data, state.q)
-    height = data.oMf[loop.robot.model.getFrameId(body)].translation[2] - float(np.mean(heights))
-    return max(reach, 0.0) * state.mass * 9.81 / max(height, 1e-3)
+    height = data.oMf[loop.robot.model.getFrameId(body)].translation[2] - sole_z
+    return reach * state.mass * 9.81 / max(height, 1e-3)
 
 
 def constant_push_force(loop: ClosedLoop, body: str, direction_deg: float) -> float:

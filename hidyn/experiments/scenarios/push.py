@@ -15,7 +15,7 @@ from hidyn.experiments.scenarios.base import (
     run_phases,
     scenario,
 )
-from hidyn.experiments.scenarios.phases import constant_push_force
+from hidyn.experiments.scenarios.phases import constant_push_force, push_impulse
 
 
 # ---------------------------------------------------------------------- scenarios
@@ -24,8 +24,10 @@ from hidyn.experiments.scenarios.phases import constant_push_force
 def push(opts: ScenarioOptions) -> ScenarioResult:
     """Stand 1 s, push impulsively for 0.1 s, recover (Sect. IV-B, Fig. 4)."""
     loop = make_loop(opts, SCENARIOS["push"].stack)
-    impulse = 8.0 if opts.impulse is None else opts.impulse
     direction = np.radians(0.0 if opts.direction is None else opts.direction)
+    # 8 N s, less on a robot whose capture-point bound is small (phases.push_impulse)
+    impulse = (push_impulse(loop, float(np.degrees(direction))) if opts.impulse is None
+               else opts.impulse)
     body = push_body(loop, opts.point or "pelvis")
     t_push, width = 1.0, 0.1
     force = impulse / width * np.array([np.cos(direction), np.sin(direction), 0.0])
