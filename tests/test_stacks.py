@@ -8,9 +8,9 @@ import functools
 import numpy as np
 import pytest
 
+from hidyn.controller import stacks
 from hidyn.controller.controller import Controller
 from hidyn.controller.stack import Stack
-from hidyn.controller import stacks
 from hidyn.controller.stacks import STACKS, StackGains, build_stack, robot_scale
 from hidyn.errors import StackError
 from hidyn.model.robots import load_robot
