@@ -209,7 +209,7 @@ def add_swing_task(loop: ClosedLoop, contact: str, priority: int = 3,
     """
     from hidyn.controller.stacks import StackGains
 
-    gains = StackGains.for_robot(loop.robot)
+    gains = StackGains()
     frame = loop.robot.contact(contact).frame
     stack = loop.stack if loop.stack is not None else loop.controller.stack
     if "swing_foot" in stack:
