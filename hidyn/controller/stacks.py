@@ -66,9 +66,8 @@ class RobotScale:
             scaled CoP margin) over the reference robot's, at most 1: the room the CoP has to
             act in.
         balance_scale: ``time_scale * sole_scale`` = ``k``; the balance gains are scaled as
-            ``P * k^2``, ``D * k``, ``I * k^3`` (the damping ratios kept). A CoM error, or
-            velocity noise, then asks for the same fraction of the sole as on the reference
-            robot; a robot with shorter soles gets a proportionally slower balance loop.
+            ``P * k^2``, ``D * k``, ``I * k^3`` (the damping ratios kept): the reference's loop
+            in units of the pendulum's time constant, slowed by ``sole_scale`` on shorter soles.
         joint_authority: [1/s^2] per actuated joint, its effort limit over its own inertia
             (the diagonal of the joint-space mass matrix): the acceleration the joint can give
             itself.
@@ -206,16 +205,19 @@ class StackGains:
         * Balance (momentum, CoM and tracking CoM gains): ``P * k^2``, ``D * k`` (the damping
           ratios kept), ``I * k^3`` with ``k`` = the pendulum frequency ``sqrt(g/h)`` over the
           reference's times the usable sole half-length over the reference's (at most 1),
-          :attr:`RobotScale.balance_scale`. ``P / (omega^2 L)``, the share of the sole a metre
-          of CoM error asks of the CoP, is then the same on every robot (up to ``k``'s sole
-          factor squared against linear: shorter soles get the softer loop).
+          :attr:`RobotScale.balance_scale`. ``P / omega^2``, the CoP excursion a metre of CoM
+          error asks for, is then the reference's times ``sole_scale^2``: on shorter soles a
+          CoM error, or velocity noise, asks for a smaller share of the sole (measured: the
+          pendulum scaling alone left alexander falling in track at 2.07 s; with the sole
+          factor it stands, and g1 gets through its single-support unloading).
         * Posture: each joint's P lowered by its authority (effort limit / own inertia)
           relative to the weakest joint of the reference robot, never raised; D from the
           reference damping ratio (``D = 2 zeta sqrt(P)``). A weak joint (a 22 N m shoulder
           carrying a 1.3 kg m^2 arm) is not asked for what it cannot give.
         * CoP margin: the same fraction of the smallest sole extent.
 
-        On ``sarcos-lower-body`` this gives the defaults exactly. Keyword ``overrides`` replace fields afterwards.
+        On ``sarcos-lower-body`` this gives the defaults exactly. Keyword ``overrides``
+        replace fields afterwards.
 
         Raises:
             StackError: see :func:`robot_scale`; an unknown field in ``overrides``.
