@@ -25,6 +25,11 @@ from hidyn.tasks import FrameTask
 
 #: peak force of the single-support pushes [N] (Sect. IV-D: "peak forces up to 150N")
 PUSH_PEAK_FORCE = 150.0
+#: [N] the constant push of ``constant-push`` (40 N on sarcos-lower-body) ...
+CONSTANT_PUSH_FORCE = 40.0
+#: ... capped at this share of the robot's static push capacity (:func:`static_push_capacity`;
+#: sarcos-lower-body's is 72 N forward at the pelvis, so it keeps its 40 N)
+CONSTANT_PUSH_SHARE = 0.56
 
 
 # ------------------------------------------------------------------------ helpers
@@ -88,6 +93,73 @@ def half_sine_push(loop: ClosedLoop, body: str, impulse: float, direction_deg: f
         force = (cum[k + 1] - cum[k]) / seg_dt * u
         loop.plant.apply_push(body, force, start=edges[k], duration=seg_dt)
     return float(start), float(edges[-1])
+
+
+#: [N s] the push of ``push`` (8 N s on sarcos-lower-body, Sect. IV-B) ...
+PUSH_IMPULSE = 8.0
+#: ... capped at this share of the robot's capture-point bound (:func:`capture_bound`;
+#: sarcos-lower-body's is 22.0 N s forward, so it keeps its 8 N s)
+PUSH_SHARE = 0.37
+
+
+def _support_reach(loop: ClosedLoop, direction_deg: float) -> tuple[float, float]:
+    """(distance [m] from the CoM to the edge of the support polygon along the direction, the
+    soles less the CoP margin; mean sole height [m]), in the controller's estimate."""
+    state = loop.controller.state
+    u = np.array([np.cos(np.radians(direction_deg)), np.sin(np.radians(direction_deg))])
+    stack = loop.stack
+    margin = (float(stack.task("cop_constraint").margin)  # type: ignore[attr-defined]
+              if stack is not None and "cop_constraint" in stack else 0.0)
+    reach, heights = -np.inf, []
+    for contact in loop.controller.active_contacts:
+        surface = loop.robot.contact(contact)
+        oMs = state.frame_placement(state.contact_frame(contact))
+        hx, hy = 0.5 * surface.length - margin, 0.5 * surface.width - margin
+        for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+            corner = oMs.translation + oMs.rotation @ np.array([sx * hx, sy * hy, 0.0])
+            reach = max(reach, float(u @ (corner[:2] - state.com[:2])))
+        heights.append(oMs.translation[2])
+    return max(reach, 0.0), float(np.mean(heights))
+
+
+def capture_bound(loop: ClosedLoop, direction_deg: float) -> float:
+    """The linear inverted pendulum's bound on an impulsive push [N s] in ``direction_deg``:
+    the largest CoM velocity whose capture point ``x + v / omega`` stays in the support polygon
+    (:func:`_support_reach`), times the mass; ``omega = sqrt(g / h)`` at the CoM height now."""
+    state = loop.controller.state
+    reach, sole_z = _support_reach(loop, direction_deg)
+    omega = np.sqrt(9.81 / max(float(state.com[2]) - sole_z, 1e-3))
+    return float(state.mass * omega * reach)
+
+
+def push_impulse(loop: ClosedLoop, direction_deg: float) -> float:
+    """The default impulse of ``push`` [N s]: :data:`PUSH_IMPULSE`, at most :data:`PUSH_SHARE`
+    of the robot's :func:`capture_bound` (8 N s is 36 % of sarcos-lower-body's bound and 71 %
+    of g1's, which falls under it even under ideal conditions)."""
+    return float(min(PUSH_IMPULSE, PUSH_SHARE * capture_bound(loop, direction_deg)))
+
+
+def static_push_capacity(loop: ClosedLoop, body: str, direction_deg: float) -> float:
+    """The largest steady horizontal force [N] at ``body`` in ``direction_deg`` that the robot
+    standing at its CoM now can carry without leaning: its weight times the distance from the
+    CoM to the edge of the support polygon (the soles less the CoP margin) along the push,
+    over the height of the push point above the soles (the controller's model and estimate).
+    """
+    state = loop.controller.state
+    reach, sole_z = _support_reach(loop, direction_deg)
+    data = loop.robot.model.createData()
+    pin.framesForwardKinematics(loop.robot.model, data, state.q)
+    height = data.oMf[loop.robot.model.getFrameId(body)].translation[2] - sole_z
+    return reach * state.mass * 9.81 / max(height, 1e-3)
+
+
+def constant_push_force(loop: ClosedLoop, body: str, direction_deg: float) -> float:
+    """The default force of ``constant-push`` [N]: :data:`CONSTANT_PUSH_FORCE`, at most
+    :data:`CONSTANT_PUSH_SHARE` of the robot's :func:`static_push_capacity` (a 40 N push at the
+    pelvis of a 33-49 kg robot on 17-18 cm soles asks for its whole capacity: no controller
+    holds it without leaning or stepping)."""
+    return float(min(CONSTANT_PUSH_FORCE,
+                     CONSTANT_PUSH_SHARE * static_push_capacity(loop, body, direction_deg)))
 
 
 def sole_position(loop: ClosedLoop, contact: str) -> np.ndarray:
