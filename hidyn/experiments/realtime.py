@@ -1,31 +1,41 @@
 """The controller at 1 kHz wall clock against a robot driver (``hidyn control``).
 
-:class:`WallClockRunner` keeps its own tick grid on the host monotonic clock
-(``time.perf_counter_ns``; sleep most of the wait, spin the last ``spin_ns``), aligned ``phase``
-after the driver's grid when the driver publishes one. Each tick it reads the newest sample
-through a :class:`~hidyn.sim.robot_io.RobotInterface`, waits up to ``wait`` for a new one,
-runs the estimator and controller (:class:`~hidyn.experiments.loop.ControlSide`) on a fresh
-sample and writes the torques. Nothing in the loop raises or blocks unboundedly; every
-irregularity is counted:
+:class:`WallClockRunner` follows the driver's tick grid on the host monotonic clock
+(``time.perf_counter_ns``) when the driver publishes one (its own 1 kHz grid otherwise). The
+driver publishes sample ``k`` at grid point ``G_k`` and applies the newest command at every grid
+point, so the command answering sample ``k`` is due at ``G_{k+1}``, its *apply point* (one
+period of latency by design). Each tick the runner wakes ``lead_ms`` before ``G_k`` (sleep, then
+spin the last ``spin_ns``), spins on the link until sample ``k`` arrives (at most until
+``G_k + wait_ms``), runs the estimator and controller
+(:class:`~hidyn.experiments.loop.ControlSide`) at once and writes the torques; logging comes
+after the write. Nothing in the loop raises or blocks unboundedly; every irregularity is
+counted:
 
 - ``ticks``: grid points of the run (``duration`` times the rate), of which ``control_ticks``
   ran the controller on a fresh sample;
-- ``overruns``: ticks whose command was written after the driver's next grid point, or never
-  (``skipped_ticks``: the loop was more than a period late and skipped grid points);
-- ``stale_readings``: ticks without a fresh sample (the last command is held), of which
-  ``duplicate_readings`` saw a sample already used and ``out_of_order_readings`` an older one;
+- ``overruns``: ticks whose command came after its apply point (the driver's grid point after
+  the sample's publication), plus ``skipped_ticks`` (the loop was more than a period late and
+  skipped grid points: their commands were never sent). The driver counts the same thing from
+  its side (``late_commands``: grid points at which the newest command did not answer the last
+  sample);
+- ``stale_readings``: ticks without a fresh sample by ``G_k + wait_ms`` (the last command is
+  held), of which ``duplicate_readings`` saw a sample already used and
+  ``out_of_order_readings`` an older one;
 - ``missing_readings``: samples never seen (gaps in the driver's sequence);
 - ``late_readings``: fresh samples older than one period when read;
 - ``link_losses``: no fresh sample for ``link_loss_ms``: the runner asks the driver for its
   safe mode (damping) until samples come back;
 - ``driver_restarts``: the driver's epoch changed (a restarted driver): the controller starts
-  over from the new driver's first sample (``controller_restarts``).
+  over from the new driver's first sample (``controller_restarts``);
+- ``gc_collections``: garbage collections during the loop (their longest pause is in the
+  report).
 
 The driver's truth (:class:`~hidyn.sim.shm.TruthTap`) is logged for the metrics only.
 """
 
 from __future__ import annotations
 
+import gc
 import os
 import time
 from collections import deque
@@ -37,7 +47,7 @@ import pinocchio as pin
 
 from hidyn.errors import ConfigurationError
 from hidyn.experiments.loop import ControlSide, TickLog
-from hidyn.sim.robot_io import RobotInterface, Sample, wait_until
+from hidyn.sim.robot_io import RobotInterface, Sample, realtime_setup, wait_until
 from hidyn.sim.shm import DRIVER_COUNTERS
 
 
@@ -48,30 +58,46 @@ class RunnerConfig:
     Attributes:
         duration: wall time to run [s].
         period_ms: tick period [ms] (the driver's, when it publishes one).
-        phase_ms: tick offset after the driver's grid point [ms].
-        wait_ms: how long a tick waits for a fresh sample [ms].
+        lead_ms: wake this long before the driver's grid point, to be polling when the sample
+            comes [ms].
+        wait_ms: wait for the tick's sample until this long after the grid point [ms].
         link_loss_ms: no fresh sample for this long -> safe mode and report [ms].
         spin_ns: the last part of each wait spun rather than slept [ns].
+        cpu: pin the controller to this CPU (None: the OS chooses).
+        rt_priority: SCHED_FIFO priority (None: the normal scheduler); see
+            :func:`hidyn.sim.robot_io.realtime_setup`.
+        gc_freeze: move every object alive before the loop out of the garbage collector's
+            generations (``gc.freeze``), so the collections that the controller's per-tick
+            allocations trigger do not scan the models and solvers (the collector stays on).
     """
 
     duration: float = 10.0
     period_ms: float = 1.0
-    phase_ms: float = 0.2
-    wait_ms: float = 0.3
+    lead_ms: float = 0.05
+    wait_ms: float = 0.5
     link_loss_ms: float = 20.0
-    spin_ns: int = 300_000
+    spin_ns: int = 200_000
+    cpu: int | None = None
+    rt_priority: int | None = None
+    gc_freeze: bool = True
 
     def __post_init__(self) -> None:
         if self.duration <= 0 or self.period_ms <= 0:
             raise ConfigurationError(f"duration and period_ms must be > 0, got {self.duration}, "
                                      f"{self.period_ms}")
-        if not 0 <= self.phase_ms + self.wait_ms < self.period_ms:
-            raise ConfigurationError("phase_ms + wait_ms must lie in [0, period_ms)")
+        if self.lead_ms < 0 or self.wait_ms < 0 or self.lead_ms + self.wait_ms >= self.period_ms:
+            raise ConfigurationError(
+                f"lead_ms ({self.lead_ms}) and wait_ms ({self.wait_ms}) must be >= 0 with a sum "
+                f"below period_ms ({self.period_ms})")
 
 
 COUNTERS = ("ticks", "control_ticks", "overruns", "skipped_ticks", "stale_readings", "duplicate_readings",
             "out_of_order_readings", "missing_readings", "late_readings", "link_losses",
-            "driver_restarts", "controller_restarts")
+            "driver_restarts", "controller_restarts", "gc_collections")
+#: per-tick instants the runner keeps (host monotonic clock [ns], 0 where none): wake-up,
+#: fresh sample seen, the sample's publication stamp, command write started and returned,
+#: the command's apply point, tick done (logging included)
+TIMELINE = ("wake", "seen", "stamp", "write", "written", "apply", "done")
 
 
 def initial_configuration(robot, readings, imu_in_base: pin.SE3) -> np.ndarray:
@@ -169,12 +195,19 @@ class RunReport:
 
     Attributes:
         counters: see the module docstring.
-        period_ns: intervals between consecutive tick starts [ns].
-        round_trip_ns: per fresh sample, driver publish -> command written [ns] (includes the
-            controller's computation); ``transport_ns`` excludes it (sample age at read plus
-            the command's trip measured by the driver, when the link provides it).
+        period_ns: the control period: intervals between the instants the controller started
+            on a fresh sample, at consecutive grid points [ns] (jitter = |interval - period|).
+        round_trip_ns: per fresh sample, the time in the link both ways [ns]: publication ->
+            sample seen by the controller, plus the command's write call (a shared-memory
+            command is visible to the driver when the call returns). The controller's
+            computation is in ``compute_ns``, publication -> command written in
+            ``sample_to_command_ns``.
+        read_age_ns: per fresh sample, publication -> seen [ns].
         log: the controller's and the truth's series, as in ``ClosedLoop.log``.
         events: (wall time [s], message) of link losses, restarts.
+        timeline: per tick, the instants of :data:`TIMELINE` [ns] (0 where none).
+        gc_max_ns: the longest garbage collection during the loop [ns].
+        realtime: what :func:`~hidyn.sim.robot_io.realtime_setup` applied.
     """
 
     counters: dict[str, int]
@@ -186,6 +219,40 @@ class RunReport:
     driver: dict[str, float] = field(default_factory=dict)
     wall_time: float = 0.0
     min_base_up: float = 1.0  # lowest z of the pelvis's up axis in the driver's truth
+    timeline: dict[str, np.ndarray] = field(default_factory=dict)
+    gc_max_ns: int = 0
+    realtime: dict[str, object] = field(default_factory=dict)
+
+    def _fresh(self) -> np.ndarray:
+        return self.timeline["written"] > 0
+
+    @property
+    def compute_ns(self) -> np.ndarray:
+        """Per fresh sample: seen -> command write started (estimator and controller) [ns]."""
+        t = self.timeline
+        f = self._fresh()
+        return t["write"][f] - t["seen"][f]
+
+    @property
+    def sample_to_command_ns(self) -> np.ndarray:
+        """Per fresh sample: publication -> command written [ns] (link and controller)."""
+        t = self.timeline
+        f = self._fresh()
+        return t["written"][f] - t["stamp"][f]
+
+    @property
+    def slack_ns(self) -> np.ndarray:
+        """Per fresh sample: command written -> its apply point [ns] (negative: an overrun)."""
+        t = self.timeline
+        f = self._fresh()
+        return t["apply"][f] - t["written"][f]
+
+    @property
+    def tick_busy_ns(self) -> np.ndarray:
+        """Per fresh sample: seen -> tick done, logging included [ns]."""
+        t = self.timeline
+        f = self._fresh() & (self.timeline["done"] > 0)
+        return t["done"][f] - t["seen"][f]
 
 
 class WallClockRunner:
@@ -229,121 +296,156 @@ class WallClockRunner:
         if self.grid is not None and self.grid[1] > 0:
             period = self.grid[1]
         n_ticks = round(cfg.duration * 1e9 / period)
-        phase, wait, spin = int(cfg.phase_ms * 1e6), int(cfg.wait_ms * 1e6), cfg.spin_ns
+        lead, wait, spin = int(cfg.lead_ms * 1e6), int(cfg.wait_ms * 1e6), cfg.spin_ns
         link_loss = int(cfg.link_loss_ms * 1e6)
         counters = self.counters = dict.fromkeys(COUNTERS, 0)  # live, for ``stop``
-        starts = np.zeros(n_ticks, dtype=np.int64)
-        round_trip = np.full(n_ticks, np.nan)
-        read_age = np.full(n_ticks, np.nan)
+        line = np.zeros((len(TIMELINE), n_ticks), dtype=np.int64)
+        wake_, seen_, stamp_, write_, written_, _apply, done_ = line
         log = TickLog([c.name for c in self.robot.contacts], self.robot.na, capacity=n_ticks)
         events: list[tuple[float, str]] = []
+        realtime = realtime_setup(cfg.cpu, cfg.rt_priority)
         now = time.perf_counter_ns()
-        if self.grid is not None and self.grid[0] > 0:
-            # the first grid point (+ phase) of the driver's grid after now
-            t0 = self.grid[0] + phase + ((now - self.grid[0]) // period + 1) * period
+        grid0 = self.grid[0] if self.grid is not None and self.grid[0] > 0 else 0
+        if grid0:
+            # the driver's first grid point at least one period from now
+            k0 = (now - grid0) // period + 2
         else:
-            t0 = now
+            grid0, k0 = now, 2
         wall0 = now
         last_seq, last_fresh_ns, started, lost = -1, now, False, False
         epoch_changes = getattr(self.io, "epoch_changes", 0)
+        damp = getattr(self.io, "damp", None)
         hold: np.ndarray | None = None
         hold_seq = -1
-        k = 0
-        while k < n_ticks:
-            target = t0 + k * period
-            now = time.perf_counter_ns()
-            if now > target + period:  # fell behind by more than a period: skip grid points
-                skipped = min((now - target) // period, n_ticks - k)
-                counters["overruns"] += int(skipped)  # their commands were never sent
-                counters["skipped_ticks"] += int(skipped)
-                k = min(k + int(skipped), n_ticks)
-                if k >= n_ticks:
-                    break
-                target = t0 + k * period
-            now = wait_until(target, spin)
-            starts[k] = now
-            counters["ticks"] += 1
-            sample = self.io.read()
-            while sample.seq <= last_seq and time.perf_counter_ns() < target + wait:
-                os.sched_yield()
+        gc_state = [0, 0, 0]  # collections, start of the current one, longest [ns]
+
+        def on_gc(phase: str, _info) -> None:
+            t = time.perf_counter_ns()
+            if phase == "start":
+                gc_state[1] = t
+            else:
+                gc_state[0] += 1
+                gc_state[2] = max(gc_state[2], t - gc_state[1])
+
+        if cfg.gc_freeze:
+            gc.collect()
+            gc.freeze()
+        gc.callbacks.append(on_gc)
+        i = 0
+        try:
+            while i < n_ticks:
+                grid_point = grid0 + (k0 + i) * period
+                now = time.perf_counter_ns()
+                if now > grid_point + period:  # more than a period late: skip grid points
+                    skipped = min((now - grid_point) // period, n_ticks - i)
+                    counters["overruns"] += int(skipped)  # their commands were never sent
+                    counters["skipped_ticks"] += int(skipped)
+                    i += int(skipped)
+                    if i >= n_ticks:
+                        break
+                    grid_point = grid0 + (k0 + i) * period
+                wake_[i] = wait_until(grid_point - lead, spin)
+                counters["ticks"] += 1
+                # this grid point's sample: newer than the last one used and published from
+                # the grid point on (a newer one published before it is a period old: used
+                # only if none comes by the deadline)
                 sample = self.io.read()
-            changes = getattr(self.io, "epoch_changes", 0)
-            if changes != epoch_changes:
-                epoch_changes = changes
-                counters["driver_restarts"] += 1
-                events.append(((now - wall0) / 1e9, "driver restarted (new epoch)"))
-                last_seq, started = -1, False
-            fresh = sample.readings is not None and sample.seq > last_seq
-            if not fresh:
-                counters["stale_readings"] += 1
-                if sample.readings is not None and sample.seq == last_seq:
-                    counters["duplicate_readings"] += 1
-                elif sample.readings is not None and sample.seq < last_seq:
-                    counters["out_of_order_readings"] += 1
-                silent = time.perf_counter_ns() - last_fresh_ns
-                if silent > link_loss and not lost:
-                    lost = True
-                    counters["link_losses"] += 1
-                    events.append(((now - wall0) / 1e9,
-                                   f"no fresh sample for {silent / 1e6:.0f} ms: safe mode requested"))
-                if lost:
-                    damp = getattr(self.io, "damp", None)
-                    if damp is not None:
-                        damp()
-                elif hold is not None:
-                    self.io.write(hold, hold_seq)  # hold the last command
-                self._count_overrun(counters, target, phase, period)
-                k += 1
-                continue
-            if last_seq >= 0 and sample.seq > last_seq + 1:
-                counters["missing_readings"] += sample.seq - last_seq - 1
-            age = time.perf_counter_ns() - sample.stamp_ns
-            read_age[k] = age
-            if age > period:
-                counters["late_readings"] += 1
-            last_seq, last_fresh_ns = sample.seq, time.perf_counter_ns()
-            readings = sample.readings
-            if lost:
-                # the estimator integrates over the gap (its dt comes from the robot's clock)
-                events.append(((now - wall0) / 1e9, "fresh samples again: torque control resumed"))
-                lost = False
-            if not started:
-                if counters["control_ticks"]:
-                    counters["controller_restarts"] += 1
-                    events.append(((now - wall0) / 1e9, "controller restarted on the new driver"))
-                self._restart_control(readings)
-                started = True
-            out, com_des, times = self.control.control(readings, readings.time)
-            self.io.write(out.tau, sample.seq)
-            written = time.perf_counter_ns()
-            round_trip[k] = written - sample.stamp_ns
-            hold, hold_seq = out.tau, sample.seq
-            counters["control_ticks"] += 1
-            self._count_overrun(counters, target, phase, period, written)
-            self._record(log, readings, out, com_des, times)
-            k += 1
-            if stop is not None and stop():
-                break
+                due = grid_point - lead
+                while ((sample.seq <= last_seq or sample.stamp_ns < due)
+                       and time.perf_counter_ns() < grid_point + wait):
+                    os.sched_yield()
+                    sample = self.io.read()
+                seen = time.perf_counter_ns()
+                changes = getattr(self.io, "epoch_changes", 0)
+                if changes != epoch_changes:
+                    epoch_changes = changes
+                    counters["driver_restarts"] += 1
+                    events.append(((seen - wall0) / 1e9, "driver restarted (new epoch)"))
+                    last_seq, started = -1, False
+                if sample.readings is None or sample.seq <= last_seq:
+                    counters["stale_readings"] += 1
+                    if sample.readings is not None and sample.seq == last_seq:
+                        counters["duplicate_readings"] += 1
+                    elif sample.readings is not None and sample.seq < last_seq:
+                        counters["out_of_order_readings"] += 1
+                    silent = seen - last_fresh_ns
+                    if silent > link_loss and not lost:
+                        lost = True
+                        counters["link_losses"] += 1
+                        message = f"no fresh sample for {silent / 1e6:.0f} ms: safe mode requested"
+                        events.append(((seen - wall0) / 1e9, message))
+                    if lost:
+                        if damp is not None:
+                            damp()
+                    elif hold is not None:
+                        self.io.write(hold, hold_seq)  # hold the last command
+                else:
+                    self._fresh_tick(i, sample, seen, last_seq, period, grid0, grid_point, line,
+                                     log, events, wall0, lost, started)
+                    last_seq, last_fresh_ns, lost, started = sample.seq, seen, False, True
+                    hold, hold_seq = self.control.last_output.tau, sample.seq
+                    done_[i] = time.perf_counter_ns()
+                i += 1
+                if stop is not None and stop():
+                    break
+        finally:
+            gc.callbacks.remove(on_gc)
+            if cfg.gc_freeze:
+                gc.unfreeze()
+        counters["gc_collections"] = gc_state[0]
         counters["ticks"] += counters["skipped_ticks"]
         last = self.truth.read() if self.truth is not None else None  # before the hand-over
-        damp = getattr(self.io, "damp", None)
         if damp is not None:
             damp()  # hand the robot over to its safe mode
         wall = (time.perf_counter_ns() - wall0) / 1e9
-        used = starts[starts > 0]
-        report = RunReport(counters, np.diff(used), round_trip[~np.isnan(round_trip)],
-                           read_age[~np.isnan(read_age)], log, events, wall_time=wall,
-                           min_base_up=self.min_base_up)
+        seen_at = seen_[:i]
+        both = (seen_at[1:] > 0) & (seen_at[:-1] > 0)
+        fresh = written_ > 0
+        report = RunReport(
+            counters, (seen_at[1:] - seen_at[:-1])[both],
+            (seen_ - stamp_ + written_ - write_)[fresh], (seen_ - stamp_)[fresh], log, events,
+            wall_time=wall, min_base_up=self.min_base_up,
+            timeline={name: line[j, :i].copy() for j, name in enumerate(TIMELINE)},
+            gc_max_ns=gc_state[2], realtime=realtime)
         if last is not None:
             report.driver = {n: float(v) for n, v in zip(DRIVER_COUNTERS, last.counters)}
             report.driver["last_round_trip_ns"] = last.round_trip_ns
         return report
 
-    @staticmethod
-    def _count_overrun(counters, target, phase, period, written=None) -> None:
-        written = time.perf_counter_ns() if written is None else written
-        if written > target - phase + period:  # after the driver's next grid point
+    def _fresh_tick(self, i, sample, seen, last_seq, period, grid0, grid_point, line, log,
+                    events, wall0, lost, started) -> None:
+        """Control on a fresh sample: estimate, control, write, then log (after the write)."""
+        counters = self.counters
+        if last_seq >= 0 and sample.seq > last_seq + 1:
+            counters["missing_readings"] += sample.seq - last_seq - 1
+        if seen - sample.stamp_ns > period:
+            counters["late_readings"] += 1
+        readings = sample.readings
+        if lost:
+            # the estimator integrates over the gap (its dt comes from the robot's clock)
+            events.append(((seen - wall0) / 1e9, "fresh samples again: torque control resumed"))
+        if not started:
+            if counters["control_ticks"]:
+                counters["controller_restarts"] += 1
+                events.append(((seen - wall0) / 1e9, "controller restarted on the new driver"))
+            self._restart_control(readings)
+        out, com_des, times = self.control.control(readings, readings.time)
+        write = time.perf_counter_ns()
+        self.io.write(out.tau, sample.seq)
+        written = time.perf_counter_ns()
+        # the apply point: the driver's first grid point after the sample's publication (the
+        # runner's next grid point when the link's stamp is not on this host's clock)
+        stamp = sample.stamp_ns
+        if grid0 < stamp <= grid_point + period:
+            apply = grid0 + ((stamp - grid0) // period + 1) * period
+        else:
+            apply = grid_point + period
+        line[1, i], line[2, i], line[3, i], line[4, i], line[5, i] = (seen, stamp, write,
+                                                                     written, apply)
+        counters["control_ticks"] += 1
+        if written > apply:
             counters["overruns"] += 1
+        self._record(log, readings, out, com_des, times)
 
     def _record(self, log: TickLog, readings, out, com_des, times) -> None:
         control = self.control
@@ -378,5 +480,5 @@ class WallClockRunner:
                               log.array("com_des")[k], out, cop, truth.momentum, truth.tau_applied)
 
 
-__all__ = ["COUNTERS", "FaultyLink", "RunReport", "RunnerConfig", "WallClockRunner",
+__all__ = ["COUNTERS", "TIMELINE", "FaultyLink", "RunReport", "RunnerConfig", "WallClockRunner",
            "initial_configuration"]

@@ -32,6 +32,7 @@ def add_robot_parsers(subparsers) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--duration", type=float, help="stop after this wall time [s] (default: never)")
     s.add_argument("--viewer", action="store_true", help="MuJoCo's passive viewer (needs a display)")
+    _add_realtime_options(s)
     c = subparsers.add_parser(
         "control", help="the controller against a robot driver at 1 kHz wall clock",
         description="Run the controller against the driver at --endpoint (e.g. `hidyn sim-server`) "
@@ -48,6 +49,15 @@ def add_robot_parsers(subparsers) -> None:
     c.add_argument("--rerun", metavar="FILE.rrd", help="also write a rerun recording")
     c.add_argument("--rerun-every", type=int, default=10,
                    help="record one control tick in N (logging costs time in the loop)")
+    _add_realtime_options(c)
+
+
+def _add_realtime_options(p) -> None:
+    p.add_argument("--cpu", type=int, help="pin the process to this CPU (e.g. 0 for the "
+                   "server, 1 for the controller on a 2-core machine)")
+    p.add_argument("--rt-priority", type=int, metavar="P",
+                   help="run under SCHED_FIFO at priority P (1-99; needs root or CAP_SYS_NICE; "
+                        "takes the CPU from every normal process when it wants it)")
 
 
 def _conditions(name: str, seed: int = 0):
@@ -64,7 +74,8 @@ def sim_server_command(args) -> int:
     robot = load_robot(args.robot)
     pushes = server_pushes(args.scenario, robot.total_mass, args.impulse, args.direction)
     config = ServerConfig(endpoint=args.endpoint, watchdog_ms=args.watchdog_ms,
-                          damping=args.damping, pushes=pushes)
+                          damping=args.damping, pushes=pushes, cpu=args.cpu,
+                          rt_priority=args.rt_priority)
     server = SimServer(robot, _conditions(args.conditions, args.seed), config)
     viewer = None
     if args.viewer:
@@ -82,6 +93,11 @@ def sim_server_command(args) -> int:
         if viewer is not None:
             viewer.close()
     print("sim-server stopped: " + ", ".join(f"{k} {v}" for k, v in counters.items()), flush=True)
+    print("sim-server tick [ms] (median / p99 / max): " + "; ".join(
+        f"{name} {st['median']:.3f} / {st['p99']:.3f} / {st['max']:.3f}"
+        for name, st in server.timing_stats().items() if st), flush=True)
+    if getattr(server, "realtime", None):
+        print(f"sim-server real-time setup: {server.realtime}", flush=True)
     return 0
 
 
@@ -151,6 +167,9 @@ def remote_metrics(report, robot, dt: float) -> dict:
     c = report.counters
     period = report.period_ns.astype(float)
     jitter = np.abs(period - dt * 1e9)
+    wake = report.timeline["wake"] if report.timeline else np.zeros(0, dtype=np.int64)
+    wake = wake[wake > 0].astype(float)
+    wake_jitter = np.abs(np.diff(wake) - dt * 1e9)
     a = report.log.arrays()
     fell, reason = False, ""
     h = a["base_height"]
@@ -174,13 +193,23 @@ def remote_metrics(report, robot, dt: float) -> dict:
         "fell": fell, "fall_reason": reason,
         "ticks": c["ticks"], "control_ticks": c["control_ticks"], "overruns": c["overruns"],
         "overrun_fraction": c["overruns"] / max(c["ticks"], 1),
+        "late_commands_at_driver": int(report.driver.get("late_commands", 0)),
         "period_jitter_p99_ms": float(np.percentile(jitter, 99) / 1e6) if jitter.size else None,
+        "period_jitter_ms": _stats_ms(jitter),
         "period_ms": _stats_ms(period),
+        "wake_jitter_ms": _stats_ms(wake_jitter),
         "round_trip_p99_ms": _stats_ms(report.round_trip_ns)["p99"],
         "round_trip_ms": _stats_ms(report.round_trip_ns),
         "read_age_ms": _stats_ms(report.read_age_ns),
+        "compute_ms": _stats_ms(report.compute_ns),
+        "sample_to_command_ms": _stats_ms(report.sample_to_command_ns),
+        "slack_to_apply_point_ms": _stats_ms(report.slack_ns),
+        "tick_busy_ms": _stats_ms(report.tick_busy_ns),
         "stale_readings": c["stale_readings"],
         "watchdog_trips": int(report.driver.get("watchdog_trips", 0)),
+        "gc_collections": c.get("gc_collections", 0),
+        "gc_max_ms": report.gc_max_ns / 1e6,
+        "realtime_setup": report.realtime,
         "counters": c, "driver": report.driver, "events": report.events,
         "wall_time_s": report.wall_time,
     }
@@ -208,7 +237,8 @@ def control_command(args) -> int:
         control = ControlSide(robot, _conditions(args.conditions), controller=args.controller,
                               stack=args.stack, imu_in_base=io.imu_in_base)
         t0, period = io.grid
-        config = RunnerConfig(duration=args.duration, period_ms=period / 1e6)
+        config = RunnerConfig(duration=args.duration, period_ms=period / 1e6, cpu=args.cpu,
+                              rt_priority=args.rt_priority)
         if args.rerun:
             from hidyn.experiments.recording import RerunRecorder
 
@@ -226,14 +256,22 @@ def control_command(args) -> int:
     metrics = remote_metrics(report, robot, period / 1e9)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
     np.savez_compressed(out_dir / "log.npz", **report.log.arrays(),
-                        period_ns=report.period_ns, round_trip_ns=report.round_trip_ns)
+                        period_ns=report.period_ns, round_trip_ns=report.round_trip_ns,
+                        **{f"timeline_{k}": v for k, v in report.timeline.items()})
     written = ["metrics.json", "log.npz"]
     if args.rerun:
         written.append(args.rerun)
     status = f"FELL ({metrics['fall_reason']})" if metrics["fell"] else "stood"
-    print(f"{status}; ticks {metrics['ticks']}, overruns {metrics['overruns']}, stale "
+    def ms(key: str) -> str:
+        st = metrics[key]
+        return "-" if st["median"] is None else f"{st['median']:.3f} / {st['p99']:.3f}"
+
+    jitter = metrics["period_jitter_p99_ms"]
+    print(f"{status}; ticks {metrics['ticks']}, overruns {metrics['overruns']} (driver: "
+          f"{metrics['late_commands_at_driver']} late commands), stale "
           f"{metrics['stale_readings']}, watchdog trips {metrics['watchdog_trips']}, jitter p99 "
-          f"{metrics['period_jitter_p99_ms']:.3f} ms, round trip p99 "
-          f"{metrics['round_trip_p99_ms']:.3f} ms")
+          f"{'-' if jitter is None else f'{jitter:.3f}'} ms; median / p99 [ms]: round trip "
+          f"{ms('round_trip_ms')}, compute {ms('compute_ms')}, sample -> command "
+          f"{ms('sample_to_command_ms')}, slack to the apply point {ms('slack_to_apply_point_ms')}")
     print(f"wrote {', '.join(written)} to {out_dir}/")
     return 0

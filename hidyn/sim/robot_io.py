@@ -80,6 +80,46 @@ class InProcessRobot:
     def write(self, tau: np.ndarray, seq: int = -1) -> None:
         self.applied = self.plant.step(tau)
 
+def realtime_setup(cpu: int | None = None, rt_priority: int | None = None,
+                   timer_slack_ns: int | None = 1000) -> dict[str, object]:
+    """Prepare this process for a wall-clock loop, as far as the OS allows; never raises.
+
+    Args:
+        cpu: pin the process to this CPU (``os.sched_setaffinity``); None: leave it.
+        rt_priority: run under ``SCHED_FIFO`` at this priority (1-99; needs the right to, e.g.
+            root or ``CAP_SYS_NICE``); None: the normal scheduler. A FIFO loop preempts every
+            normal process on its CPU, so on a shared machine it takes its CPU time first.
+        timer_slack_ns: the kernel's timer slack for this thread (Linux ``prctl``): the default
+            50 us lets ``time.sleep`` wake up to 50 us late; None: leave it.
+
+    Returns:
+        what was applied, and why not where it failed (for the run's metrics).
+    """
+    applied: dict[str, object] = {}
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            applied["cpu"] = cpu
+        except (AttributeError, OSError, ValueError) as e:
+            applied["cpu"] = f"not pinned: {e}"
+    if rt_priority is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+            applied["rt_priority"] = rt_priority
+        except (AttributeError, OSError, ValueError) as e:
+            applied["rt_priority"] = f"normal scheduler: {e}"
+    if timer_slack_ns is not None:
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            if libc.prctl(29, int(timer_slack_ns), 0, 0, 0) == 0:  # PR_SET_TIMERSLACK
+                applied["timer_slack_ns"] = int(timer_slack_ns)
+        except (AttributeError, OSError):
+            pass
+    return applied
+
+
 def wait_until(target_ns: int, spin_ns: int) -> int:
     """Wait for ``time.perf_counter_ns()`` to reach ``target_ns``: sleep most of the wait, then
     spin the last ``spin_ns`` yielding the CPU (a starved peer on a loaded machine still runs).
@@ -94,4 +134,4 @@ def wait_until(target_ns: int, spin_ns: int) -> int:
             os.sched_yield()
 
 
-__all__ = ["InProcessRobot", "RobotInterface", "Sample", "wait_until"]
+__all__ = ["InProcessRobot", "RobotInterface", "Sample", "realtime_setup", "wait_until"]

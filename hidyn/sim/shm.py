@@ -34,7 +34,7 @@ from hidyn.sim.robot_io import Sample
 from hidyn.sim.sensors import SensorReadings
 
 MAGIC = 0x6869_6479_6E31  # "hidyn1"
-VERSION = 1
+VERSION = 2  # 2: the late_commands counter; samples published at the grid point
 _HEADER_INTS = 16
 _HEADER_FLOATS = 8
 _NAME_BYTES = 64
@@ -44,7 +44,7 @@ MODE_WAITING, MODE_RUNNING, MODE_DAMPING = 0, 1, 2
 MODE_NAMES = {MODE_WAITING: "waiting", MODE_RUNNING: "running", MODE_DAMPING: "damping"}
 #: the driver's counters in the truth block, in order
 DRIVER_COUNTERS = ("watchdog_trips", "overruns", "ticks", "commands", "damping_ticks",
-                   "stale_commands", "damp_requests")
+                   "stale_commands", "damp_requests", "late_commands")
 
 
 class TransportError(HidynError):
@@ -349,6 +349,11 @@ class RemoteRobot:
         if int(ints[0]) != MAGIC or int(ints[7]) == 0:  # not initialised yet
             seg.close()
             return False
+        if int(ints[1]) != VERSION:
+            version = int(ints[1])
+            seg.close()
+            raise TransportError(f"the driver at {self.name} speaks layout version {version}, "
+                                 f"this controller {VERSION}: run both from the same hidyn")
         name = bytes(seg.name_bytes).rstrip(b"\0").decode()
         sizes = (int(ints[2]), int(ints[3]), int(ints[4]))
         if name != self.robot_name or sizes != (self.layout.nj, self.layout.na, self.layout.nc):

@@ -1,10 +1,15 @@
 """A simulated robot behind a driver: MuJoCo stepped in real time, in its own process.
 
-:class:`SimServer` behaves like a torque-controlled robot's driver. Every tick of its 1 kHz
-wall-clock grid it applies the newest torque command, steps the plant by one control period,
-and publishes the sensor readings the controller sees in :class:`hidyn.experiments.loop.ClosedLoop`
-(same :class:`~hidyn.sim.sensors.Sensors` and conditions) and, apart, the true state for
-evaluation. It starts *waiting* (the robot hangs at its reference posture, readings published,
+:class:`SimServer` behaves like a torque-controlled robot's driver. At every point of its 1 kHz
+wall-clock grid it takes the newest torque command, publishes the sensor readings of the
+current state (the readings the controller sees in :class:`hidyn.experiments.loop.ClosedLoop`,
+same :class:`~hidyn.sim.sensors.Sensors` and conditions) and, apart, the true state for
+evaluation, both prepared during the previous period, then steps the plant by one control
+period with that command and prepares the next readings. Publishing at the grid point costs a
+copy (a few microseconds), so the controller gets almost the whole period to answer; a command
+answering sample ``k`` (published at grid point ``k``) is applied from grid point ``k + 1`` on:
+one period of latency by design, as a robot's driver that samples and applies on the same clock.
+A command that arrives after that apply point is late (``late_commands``). It starts *waiting* (the robot hangs at its reference posture, readings published,
 physics paused) until the first command, which becomes the actuators' initial torque, as
 ``ClosedLoop.reset`` does. A watchdog switches to joint damping (``tau = -D qdot``) when no
 fresh command has come for ``watchdog_ms``; fresh commands resume torque control. Each trip is
@@ -24,7 +29,7 @@ import pinocchio as pin
 from hidyn.errors import ConfigurationError, SimulationError
 from hidyn.sim.conditions import Conditions
 from hidyn.sim.plant import Plant
-from hidyn.sim.robot_io import wait_until
+from hidyn.sim.robot_io import realtime_setup, wait_until
 from hidyn.sim.sensors import Sensors
 from hidyn.sim.shm import (
     DRIVER_COUNTERS,
@@ -65,13 +70,18 @@ class ServerConfig:
         damping: joint damping gain in the watchdog's safe mode [N m s/rad].
         pushes: disturbances (the scenario's).
         spin_ns: the last part of each period waited by spinning, not sleeping [ns].
+        cpu: pin the server to this CPU (None: the OS chooses).
+        rt_priority: SCHED_FIFO priority (None: the normal scheduler); see
+            :func:`hidyn.sim.robot_io.realtime_setup`.
     """
 
     endpoint: str = "shm://hidyn"
     watchdog_ms: float = 20.0
     damping: float = 40.0
     pushes: tuple[PushEvent, ...] = field(default_factory=tuple)
-    spin_ns: int = 300_000
+    spin_ns: int = 200_000
+    cpu: int | None = None
+    rt_priority: int | None = None
 
     def __post_init__(self) -> None:
         if self.watchdog_ms <= 0:
@@ -90,10 +100,15 @@ class SimServer:
         on_tick: optional ``f(server)`` called after each published tick (e.g. a viewer sync).
 
     Attributes:
-        counters: watchdog_trips, overruns (ticks started more than a period late), ticks,
-            commands (received), damping_ticks, stale_commands (answering an older sample
-            than one already received, or not finite), damp_requests (the controller asked
-            for the safe mode: damping without a watchdog trip).
+        counters: watchdog_trips, overruns (ticks started more than a period late: the grid
+            points missed are skipped), ticks, commands (received), damping_ticks,
+            stale_commands (answering an older sample than one already received, or not
+            finite), damp_requests (the controller asked for the safe mode: damping without a
+            watchdog trip), late_commands (grid points, under torque control, at which the
+            newest command did not answer the sample published at the previous grid point:
+            the controller missed its apply point and the older command is applied again).
+        timings: per-tick durations of the last :data:`TIMING_TICKS` ticks [ns] (rows:
+            :data:`TIMING_NAMES`), see :meth:`timing_stats`.
     """
 
     def __init__(self, robot, conditions: Conditions | None = None,
@@ -121,13 +136,18 @@ class SimServer:
         self._sample = np.zeros(self.layout.sample_size)
         self._truth = np.zeros(self.layout.truth_size)
         self._slices = truth_slices(self.layout)
+        self._counters_at = self._slices["counters"].start
         self._tau = np.zeros(self.layout.na)
         self._last_command_ns = 0
         self._last_answered = -1
-        self._published_ns: dict[int, int] = {}
+        self._stamps = np.zeros(_STAMPS, dtype=np.int64)  # publish stamp of sample seq % _STAMPS
         self._round_trip_ns = float("nan")
         self._pin_data = robot.model.createData()
+        self._loaded = max(self.plant.config.contact_threshold, 0.05 * robot.total_mass * 9.81)
+        self._root_body = self.plant.model.body(self.plant.root_body).name
+        self.timings = np.zeros((len(TIMING_NAMES), TIMING_TICKS), dtype=np.int64)
         self._stop = False
+        self._prepare()
 
     # ---------------------------------------------------------------- commands
     def _take_command(self, now: int) -> None:
@@ -145,9 +165,9 @@ class SimServer:
         if answered < self._last_answered:
             self.counters["stale_commands"] += 1
             return
-        sent = self._published_ns.get(answered)
-        if sent is not None:
-            self._round_trip_ns = float(now - sent)
+        if 0 < answered <= self.tick and self.tick - answered < _STAMPS:
+            # the answered sample's publication -> this grid point (where it is applied)
+            self._round_trip_ns = float(now - self._stamps[answered % _STAMPS])
         self._last_answered = answered
         tau = cmd[3:]
         if not np.all(np.isfinite(tau)):
@@ -158,7 +178,7 @@ class SimServer:
             self.plant.reset(self.q0, tau=tau)
             self.sensors.reset()
             for p in self.config.pushes:
-                body = p.body or self.plant.model.body(self.plant.root_body).name
+                body = p.body or self._root_body
                 self.plant.apply_push(body, p.force, start=p.start, duration=p.duration)
         self._tau[:] = tau
         self._last_command_ns = now
@@ -182,8 +202,22 @@ class SimServer:
         return -self.config.damping * v
 
     def step(self, now: int) -> None:
-        """One driver tick at host time ``now`` [ns]: command, physics, publish."""
+        """One driver tick at grid point ``now`` [ns]: take the newest command, publish the
+        prepared sample and truth, step the physics with the command, prepare the next ones."""
+        timings, row = self.timings, self.tick % TIMING_TICKS
+        running = self.mode == MODE_RUNNING and not self._damp_requested
         self._take_command(now)
+        if running and self._last_answered < self.tick:
+            self.counters["late_commands"] += 1  # the answer to the last sample missed this point
+        self.tick += 1
+        self.counters["ticks"] += 1
+        stamp = time.perf_counter_ns()
+        sample = self._sample
+        sample[0], sample[1] = self.tick, stamp
+        self.end.publish_sample(sample)
+        self._stamps[self.tick % _STAMPS] = stamp
+        self._publish_truth()
+        published = time.perf_counter_ns()
         tau = self._tau_to_apply(now)
         if self.mode != MODE_WAITING:
             try:
@@ -194,30 +228,35 @@ class SimServer:
                 self.sensors.reset()
                 self.mode = MODE_WAITING
                 self._last_command_ns = 0
-        self.tick += 1
-        self.counters["ticks"] += 1
-        readings = self.sensors.read()
-        stamp = time.perf_counter_ns()
-        pack_readings(self._sample, self.tick, stamp, readings, self.frames)
-        self.end.publish_sample(self._sample)
-        self._published_ns[self.tick] = stamp
-        self._published_ns.pop(self.tick - 1000, None)
-        self._publish_truth()
+        stepped = time.perf_counter_ns()
+        sensed = self._prepare()
+        done = time.perf_counter_ns()
+        timings[0, row] = published - now
+        timings[1, row] = stepped - published
+        timings[2, row] = sensed - stepped
+        timings[3, row] = done - sensed
+        timings[4, row] = done - now
 
-    def _publish_truth(self) -> None:
+    def _prepare(self) -> int:
+        """Read the sensors into the next sample and the true state into the next truth record
+        (published at the next grid point); returns the time between the two [ns]."""
+        pack_readings(self._sample, self.tick + 1, 0, self.sensors.read(), self.frames)
+        sensed = time.perf_counter_ns()
+        self._prepare_truth()
+        return sensed
+
+    def _prepare_truth(self) -> None:
         a, s, plant = self._truth, self._slices, self.plant
         q, v = plant.true_q(), plant.true_v()
         pin.computeCentroidalMomentum(self.robot.model, self._pin_data, q, v)
-        a[s["seq"]] = self.tick
         a[s["time"]] = plant.time
-        a[s["mode"]] = self.mode
         a[s["com"]] = plant.com()
         a[s["com_vel"]] = plant.com_velocity()
         a[s["momentum"]] = self._pin_data.hg.vector
         a[s["base_q"]] = q[:7]
         a[s["tau_applied"]] = plant.last_applied_torque
         a[s["push_force"]] = plant.push_force()
-        loaded = max(plant.config.contact_threshold, 0.05 * self.robot.total_mass * 9.81)
+        loaded = self._loaded
         cop = a[s["cop"]].reshape(-1, 2)
         soles = a[s["soles"]].reshape(-1, 3)
         slip = plant.foot_slip()
@@ -226,10 +265,31 @@ class SimServer:
             cop[j] = (-w[4] / w[2], w[3] / w[2]) if w[2] > loaded else (np.nan, np.nan)
             soles[j] = plant.sole_pose(frame).translation
             a[s["slip"].start + j] = slip[frame]
-        c = self.counters
-        a[s["counters"]] = [c[name] for name in DRIVER_COUNTERS]
+
+    def _publish_truth(self) -> None:
+        """Publish the prepared truth record with the sample's seq, the mode and counters."""
+        a, s, c, i = self._truth, self._slices, self.counters, self._counters_at
+        a[s["seq"]] = self.tick
+        a[s["mode"]] = self.mode
+        for name in DRIVER_COUNTERS:
+            a[i] = c[name]
+            i += 1
         a[s["round_trip_ns"]] = self._round_trip_ns
         self.end.publish_truth(a)
+
+    def timing_stats(self) -> dict[str, dict[str, float]]:
+        """Median, p99 and max [ms] of each per-tick duration over the last ticks (at most
+        :data:`TIMING_TICKS`): ``publish`` (grid point -> sample and truth published),
+        ``physics`` (the plant's step), ``sensors`` (readings of the next sample),
+        ``truth`` (the true state for the metrics), ``busy`` (the whole tick) and ``late``
+        (grid point -> the tick's start)."""
+        n = min(self.tick, TIMING_TICKS)
+        out = {}
+        for j, name in enumerate(TIMING_NAMES):
+            x = self.timings[j, :n].astype(float) / 1e6
+            out[name] = ({"median": float(np.median(x)), "p99": float(np.percentile(x, 99)),
+                          "max": float(x.max())} if n else {})
+        return out
 
     # --------------------------------------------------------------------- run
     def stop(self, *_args) -> None:
@@ -242,7 +302,9 @@ class SimServer:
         if handle_signals:
             signal.signal(signal.SIGTERM, self.stop)
             signal.signal(signal.SIGINT, self.stop)
+        self.realtime = realtime_setup(self.config.cpu, self.config.rt_priority)
         period, spin = self.period_ns, self.config.spin_ns
+        late_row = TIMING_NAMES.index("late")
         t0 = time.perf_counter_ns()
         self.end.set_grid(t0)
         end = None if duration is None else t0 + int(duration * 1e9)
@@ -257,6 +319,7 @@ class SimServer:
                     k = (now - t0) // period
                     target = t0 + k * period
                 now = wait_until(target, spin)
+                self.timings[late_row, self.tick % TIMING_TICKS] = now - target
                 self.step(now)
                 if self.on_tick is not None:
                     self.on_tick(self)
@@ -286,4 +349,11 @@ def server_pushes(scenario: str, robot_mass: float, impulse: float | None = None
 
 SERVER_SCENARIOS: Sequence[str] = ("stand", "push")
 
-__all__ = ["SERVER_SCENARIOS", "PushEvent", "ServerConfig", "SimServer", "server_pushes"]
+#: per-tick durations the server keeps (rows of :attr:`SimServer.timings`)
+TIMING_NAMES = ("publish", "physics", "sensors", "truth", "busy", "late")
+#: how many ticks of timings are kept (a ring)
+TIMING_TICKS = 1 << 16
+_STAMPS = 1024  # publish stamps kept, to time the commands that answer them
+
+__all__ = ["SERVER_SCENARIOS", "TIMING_NAMES", "TIMING_TICKS", "PushEvent", "ServerConfig",
+           "SimServer", "server_pushes"]
