@@ -4,7 +4,9 @@
 (``time.perf_counter_ns``) when the driver publishes one (its own 1 kHz grid otherwise). The
 driver publishes sample ``k`` at grid point ``G_k`` and applies the newest command at every grid
 point, so the command answering sample ``k`` is due at ``G_{k+1}``, its *apply point* (one
-period of latency by design). Each tick the runner wakes ``lead_ms`` before ``G_k`` (sleep, then
+period of latency by design). A driver without a grid on this host's clock (another host, or a
+driver of one's own: ``grid=None``) is followed by its samples: the next grid point is expected
+one period after the last sample's arrival stamp. Each tick the runner wakes ``lead_ms`` before ``G_k`` (sleep, then
 spin the last ``spin_ns``), spins on the link until sample ``k`` arrives (at most until
 ``G_k + wait_ms``), runs the estimator and controller
 (:class:`~hidyn.experiments.loop.ControlSide`) at once and writes the torques; logging comes
@@ -306,11 +308,9 @@ class WallClockRunner:
         realtime = realtime_setup(cfg.cpu, cfg.rt_priority)
         now = time.perf_counter_ns()
         grid0 = self.grid[0] if self.grid is not None and self.grid[0] > 0 else 0
-        if grid0:
-            # the driver's first grid point at least one period from now
-            k0 = (now - grid0) // period + 2
-        else:
-            grid0, k0 = now, 2
+        follow = not grid0  # no grid on this host's clock: follow the samples' stamps
+        # the driver's first grid point at least one period from now
+        grid_point = grid0 + ((now - grid0) // period + 2) * period if grid0 else now + period
         wall0 = now
         last_seq, last_fresh_ns, started, lost = -1, now, False, False
         epoch_changes = getattr(self.io, "epoch_changes", 0)
@@ -334,7 +334,6 @@ class WallClockRunner:
         i = 0
         try:
             while i < n_ticks:
-                grid_point = grid0 + (k0 + i) * period
                 now = time.perf_counter_ns()
                 if now > grid_point + period:  # more than a period late: skip grid points
                     skipped = min((now - grid_point) // period, n_ticks - i)
@@ -343,7 +342,7 @@ class WallClockRunner:
                     i += int(skipped)
                     if i >= n_ticks:
                         break
-                    grid_point = grid0 + (k0 + i) * period
+                    grid_point += int(skipped) * period
                 wake_[i] = wait_until(grid_point - lead, spin)
                 counters["ticks"] += 1
                 # this grid point's sample: newer than the last one used and published from
@@ -380,12 +379,15 @@ class WallClockRunner:
                     elif hold is not None:
                         self.io.write(hold, hold_seq)  # hold the last command
                 else:
-                    self._fresh_tick(i, sample, seen, last_seq, period, grid0, grid_point, line,
-                                     log, events, wall0, lost, started)
+                    self._fresh_tick(i, sample, seen, last_seq, period, 0 if follow else grid0,
+                                     grid_point, line, log, events, wall0, lost, started)
+                    if follow and abs(sample.stamp_ns - grid_point) < period:
+                        grid_point = sample.stamp_ns  # the driver's clock, as its samples show it
                     last_seq, last_fresh_ns, lost, started = sample.seq, seen, False, True
                     hold, hold_seq = self.control.last_output.tau, sample.seq
                     done_[i] = time.perf_counter_ns()
                 i += 1
+                grid_point += period
                 if stop is not None and stop():
                     break
         finally:
@@ -436,8 +438,10 @@ class WallClockRunner:
         # the apply point: the driver's first grid point after the sample's publication (the
         # runner's next grid point when the link's stamp is not on this host's clock)
         stamp = sample.stamp_ns
-        if grid0 < stamp <= grid_point + period:
+        if grid0 and grid0 < stamp <= grid_point + period:
             apply = grid0 + ((stamp - grid0) // period + 1) * period
+        elif not grid0 and abs(stamp - grid_point) < period:
+            apply = stamp + period  # following the samples: the next one's arrival
         else:
             apply = grid_point + period
         line[1, i], line[2, i], line[3, i], line[4, i], line[5, i] = (seen, stamp, write,

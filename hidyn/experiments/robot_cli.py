@@ -26,7 +26,9 @@ def add_robot_parsers(subparsers) -> None:
                    help="disturbances: none, or the push of `hidyn run push` 1 s after the start")
     s.add_argument("--impulse", type=float, help="push impulse [N s] (default 8)")
     s.add_argument("--direction", type=float, help="push direction [deg] (default 0, forward)")
-    s.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="shm://NAME (default %(default)s)")
+    s.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
+                   help="shm://NAME (this host) or zenoh://KEY[?listen=tcp/0.0.0.0:7447] "
+                        "(default %(default)s)")
     s.add_argument("--watchdog-ms", type=float, default=20.0)
     s.add_argument("--damping", type=float, default=40.0, help="watchdog damping [N m s/rad]")
     s.add_argument("--seed", type=int, default=0)
@@ -42,7 +44,8 @@ def add_robot_parsers(subparsers) -> None:
     c.add_argument("--controller", default="hidyn", choices=["hidyn", "baseline"])
     c.add_argument("--conditions", default="real", choices=["real", "ideal"],
                    help="the estimator's conditions (must match the server's sensors)")
-    c.add_argument("--endpoint", default=DEFAULT_ENDPOINT)
+    c.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
+                   help="shm://NAME or zenoh://KEY[?connect=tcp/HOST:7447] (default %(default)s)")
     c.add_argument("--duration", type=float, required=True, help="wall time [s]")
     c.add_argument("--out", required=True, help="output directory")
     c.add_argument("--timeout", type=float, default=30.0, help="wait for the driver [s]")
@@ -223,37 +226,44 @@ def control_command(args) -> int:
     from hidyn.experiments.loop import ControlSide
     from hidyn.experiments.realtime import RunnerConfig, WallClockRunner
     from hidyn.model.robots import load_robot
-    from hidyn.sim.shm import Layout, RemoteRobot, TruthTap
+    from hidyn.sim.links import connect
+    from hidyn.sim.shm import Layout, TruthTap
 
     robot = load_robot(args.robot)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     nj = robot.model.nq - 7
     layout = Layout(nj=nj, na=robot.na, nc=len(robot.contacts))
-    io = RemoteRobot(args.endpoint, robot.name, tuple(c.frame for c in robot.contacts), layout,
-                     timeout_s=args.timeout)
+    io = connect(args.endpoint, robot.name, tuple(c.frame for c in robot.contacts), layout,
+                 timeout_s=args.timeout)
     recorder = None
     try:
         control = ControlSide(robot, _conditions(args.conditions), controller=args.controller,
                               stack=args.stack, imu_in_base=io.imu_in_base)
-        t0, period = io.grid
+        grid = io.grid  # None over zenoh: the runner follows the samples
+        period = grid[1] if grid is not None else round(io.info["period_ns"])
         config = RunnerConfig(duration=args.duration, period_ms=period / 1e6, cpu=args.cpu,
                               rt_priority=args.rt_priority)
         if args.rerun:
             from hidyn.experiments.recording import RerunRecorder
 
             recorder = RerunRecorder(args.rerun, robot, every=args.rerun_every)
-        runner = WallClockRunner(control, io, config, truth=TruthTap(io), grid=(t0, period),
+        runner = WallClockRunner(control, io, config, truth=TruthTap(io), grid=grid,
                                  recorder=recorder)
         print(f"control: {robot.name} with {args.controller} ({args.stack}) at {args.endpoint}, "
               f"{1e9 / period:.0f} Hz for {args.duration:g} s", flush=True)
         report = runner.run()
         report.last_truth = getattr(runner, "last_truth", None)
+        delays = getattr(io, "delays_ns", None)  # zenoh: arrival - the driver's stamp
+        if delays is not None:
+            delays = delays[:min(io.samples_received, delays.size)]
     finally:
         io.close()
         if recorder is not None:
             recorder.close()
     metrics = remote_metrics(report, robot, period / 1e9)
+    if delays is not None:  # meaningful when both ends share the host's clock
+        metrics["sample_delay_same_host_ms"] = _stats_ms(delays)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
     np.savez_compressed(out_dir / "log.npz", **report.log.arrays(),
                         period_ns=report.period_ns, round_trip_ns=report.round_trip_ns,

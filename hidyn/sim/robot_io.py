@@ -15,6 +15,7 @@ implements the same two methods (see the README, "Running against a robot driver
 from __future__ import annotations
 
 import os
+import threading
 import time
 from typing import NamedTuple, Protocol, runtime_checkable
 
@@ -85,9 +86,12 @@ def realtime_setup(cpu: int | None = None, rt_priority: int | None = None,
     """Prepare this process for a wall-clock loop, as far as the OS allows; never raises.
 
     Args:
-        cpu: pin the process to this CPU (``os.sched_setaffinity``); None: leave it.
-        rt_priority: run under ``SCHED_FIFO`` at this priority (1-99; needs the right to, e.g.
-            root or ``CAP_SYS_NICE``); None: the normal scheduler. A FIFO loop preempts every
+        cpu: pin every thread of the process to this CPU (``os.sched_setaffinity``); None:
+            leave it.
+        rt_priority: run the calling thread under ``SCHED_FIFO`` at this priority and the
+            process's other threads (a link library's sending and receiving threads) one above
+            (1-99; needs the right to, e.g. root or ``CAP_SYS_NICE``); None: the normal
+            scheduler. A FIFO loop preempts every
             normal process on its CPU, so on a shared machine it takes its CPU time first.
         timer_slack_ns: the kernel's timer slack for this thread (Linux ``prctl``): the default
             50 us lets ``time.sleep`` wake up to 50 us late; None: leave it.
@@ -96,15 +100,24 @@ def realtime_setup(cpu: int | None = None, rt_priority: int | None = None,
         what was applied, and why not where it failed (for the run's metrics).
     """
     applied: dict[str, object] = {}
+    try:  # every thread of the process (a link library's receiving threads too), on Linux
+        threads = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        threads = [0]
     if cpu is not None:
         try:
-            os.sched_setaffinity(0, {cpu})
+            for tid in threads:
+                os.sched_setaffinity(tid, {cpu})
             applied["cpu"] = cpu
         except (AttributeError, OSError, ValueError) as e:
             applied["cpu"] = f"not pinned: {e}"
     if rt_priority is not None:
+        me = threading.get_native_id()
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+            for tid in threads:
+                # the other threads (a link library's) one above: they preempt the loop at once
+                prio = rt_priority if tid in (0, me) else min(rt_priority + 1, 99)
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
             applied["rt_priority"] = rt_priority
         except (AttributeError, OSError, ValueError) as e:
             applied["rt_priority"] = f"normal scheduler: {e}"

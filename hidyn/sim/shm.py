@@ -62,8 +62,8 @@ def segment_name(endpoint: str) -> str:
         scheme, name = endpoint.split("://", 1)
         if scheme != "shm":
             raise ConfigurationError(
-                f"endpoint {endpoint!r}: only shm://NAME (shared memory on this host) is "
-                "implemented (see the README for the measured alternatives)")
+                f"endpoint {endpoint!r}: use shm://NAME (shared memory on this host) or "
+                "zenoh://KEY (eclipse-zenoh, another host too)")
     if not name or "/" in name:
         raise ConfigurationError(f"endpoint {endpoint!r}: the name must be non-empty, without '/'")
     return f"hidyn-{name}"
@@ -416,6 +416,14 @@ class RemoteRobot:
         c[3:] = 0.0
         self.seg.command.write(c)  # type: ignore[union-attr]
 
+    def read_truth(self) -> np.ndarray | None:
+        """The driver's truth block (for metrics only; a view, valid until the next call), or
+        None (no segment, or a torn read)."""
+        seg = self.seg
+        if seg is None or seg.truth.read() < 0:
+            return None
+        return seg.truth.copy
+
     def close(self) -> None:
         if self.seg is not None:
             self.seg.close()
@@ -459,18 +467,19 @@ class TruthTap:
     """Reads the driver's truth block (for logging and metrics, never for control).
 
     Args:
-        robot: the :class:`RemoteRobot` whose segment to read.
+        robot: the controller's end of the link (:class:`RemoteRobot`, or anything with
+            ``layout`` and ``read_truth() -> array | None``).
     """
 
-    def __init__(self, robot: RemoteRobot) -> None:
+    def __init__(self, robot) -> None:
         self.robot = robot
         self.slices = truth_slices(robot.layout)
 
     def read(self) -> Truth | None:
-        seg = self.robot.seg
-        if seg is None or seg.truth.read() < 0:
+        a = self.robot.read_truth()
+        if a is None:
             return None
-        a, s, nc = seg.truth.copy, self.slices, self.robot.layout.nc
+        s, nc = self.slices, self.robot.layout.nc
         return Truth(int(a[0]), float(a[1]), int(a[2]), a[s["com"]].copy(), a[s["com_vel"]].copy(),
                      a[s["momentum"]].copy(), a[s["base_q"]].copy(), a[s["tau_applied"]].copy(),
                      a[s["push_force"]].copy(), a[s["cop"]].reshape(nc, 2).copy(),

@@ -28,6 +28,7 @@ import pinocchio as pin
 
 from hidyn.errors import ConfigurationError, SimulationError
 from hidyn.sim.conditions import Conditions
+from hidyn.sim.links import driver_end
 from hidyn.sim.plant import Plant
 from hidyn.sim.robot_io import realtime_setup, wait_until
 from hidyn.sim.sensors import Sensors
@@ -37,7 +38,6 @@ from hidyn.sim.shm import (
     MODE_RUNNING,
     MODE_WAITING,
     Layout,
-    ShmDriverEnd,
     pack_readings,
     truth_slices,
 )
@@ -65,7 +65,8 @@ class ServerConfig:
     """Options of the simulated driver.
 
     Attributes:
-        endpoint: ``shm://NAME``.
+        endpoint: ``shm://NAME`` (this host) or ``zenoh://KEY[?listen=...]`` (see
+            :mod:`hidyn.sim.zenoh_link`).
         watchdog_ms: no fresh command for this long -> joint damping [ms].
         damping: joint damping gain in the watchdog's safe mode [N m s/rad].
         pushes: disturbances (the scenario's).
@@ -126,8 +127,8 @@ class SimServer:
         self.sensors.reset()
         nj = len(self.sensors.read().joint_position)
         self.layout = Layout(nj=nj, na=self.plant.n_actuated, nc=len(self.frames))
-        self.end = ShmDriverEnd(self.config.endpoint, robot.name, self.layout,
-                                self.plant.imu_in_base(), self.period_ns)
+        self.end = driver_end(self.config.endpoint, robot.name, self.layout,
+                              self.plant.imu_in_base(), self.period_ns)
         self.on_tick = on_tick
         self.mode = MODE_WAITING
         self.tick = 0
@@ -169,6 +170,8 @@ class SimServer:
             # the answered sample's publication -> this grid point (where it is applied)
             self._round_trip_ns = float(now - self._stamps[answered % _STAMPS])
         self._last_answered = answered
+        # the command's write (the controller's clock: meaningful on one host) -> taken here
+        self.timings[_COMMAND_AGE, self.tick % TIMING_TICKS] = now - int(cmd[1])
         tau = cmd[3:]
         if not np.all(np.isfinite(tau)):
             self.counters["stale_commands"] += 1
@@ -206,6 +209,7 @@ class SimServer:
         prepared sample and truth, step the physics with the command, prepare the next ones."""
         timings, row = self.timings, self.tick % TIMING_TICKS
         running = self.mode == MODE_RUNNING and not self._damp_requested
+        timings[_COMMAND_AGE, row] = 0
         self._take_command(now)
         if running and self._last_answered < self.tick:
             self.counters["late_commands"] += 1  # the answer to the last sample missed this point
@@ -281,14 +285,17 @@ class SimServer:
         """Median, p99 and max [ms] of each per-tick duration over the last ticks (at most
         :data:`TIMING_TICKS`): ``publish`` (grid point -> sample and truth published),
         ``physics`` (the plant's step), ``sensors`` (readings of the next sample),
-        ``truth`` (the true state for the metrics), ``busy`` (the whole tick) and ``late``
-        (grid point -> the tick's start)."""
+        ``truth`` (the true state for the metrics), ``busy`` (the whole tick), ``late``
+        (grid point -> the tick's start) and ``command_age`` (a new command's write on the
+        controller's clock -> taken at a grid point; over ticks that took one)."""
         n = min(self.tick, TIMING_TICKS)
         out = {}
         for j, name in enumerate(TIMING_NAMES):
             x = self.timings[j, :n].astype(float) / 1e6
+            if name == "command_age":
+                x = x[x != 0]
             out[name] = ({"median": float(np.median(x)), "p99": float(np.percentile(x, 99)),
-                          "max": float(x.max())} if n else {})
+                          "max": float(x.max())} if x.size else {})
         return out
 
     # --------------------------------------------------------------------- run
@@ -350,9 +357,10 @@ def server_pushes(scenario: str, robot_mass: float, impulse: float | None = None
 SERVER_SCENARIOS: Sequence[str] = ("stand", "push")
 
 #: per-tick durations the server keeps (rows of :attr:`SimServer.timings`)
-TIMING_NAMES = ("publish", "physics", "sensors", "truth", "busy", "late")
+TIMING_NAMES = ("publish", "physics", "sensors", "truth", "busy", "late", "command_age")
 #: how many ticks of timings are kept (a ring)
 TIMING_TICKS = 1 << 16
+_COMMAND_AGE = TIMING_NAMES.index("command_age")
 _STAMPS = 1024  # publish stamps kept, to time the commands that answer them
 
 __all__ = ["SERVER_SCENARIOS", "TIMING_NAMES", "TIMING_TICKS", "PushEvent", "ServerConfig",
