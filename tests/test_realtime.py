@@ -172,8 +172,8 @@ def test_readings_pack_and_unpack_exactly(robot):
 
 
 def test_bad_endpoint_and_absent_driver_are_clear_errors(robot, endpoint):
-    with pytest.raises(ConfigurationError, match="only shm://NAME"):
-        segment_name("zenoh://robot")
+    with pytest.raises(ConfigurationError, match="shm://NAME .* or zenoh://KEY"):
+        segment_name("tcp://robot")
     with pytest.raises(TransportError, match="hidyn sim-server"):
         RemoteRobot(endpoint, robot.name, _frames(robot), _layout(robot), timeout_s=0.1)
 
@@ -190,9 +190,20 @@ def test_control_command_writes_the_metrics(server, tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     for key in ("fell", "ticks", "overruns", "period_jitter_p99_ms", "round_trip_p99_ms",
                 "stale_readings", "watchdog_trips", "max_com_deviation_m", "min_cop_margin_m",
-                "solve_ms"):
+                "solve_ms", "late_commands_at_driver", "compute_ms", "sample_to_command_ms",
+                "slack_to_apply_point_ms", "gc_collections"):
         assert key in m, key
     assert m["ticks"] > 0 and m["control_ticks"] > 0 and m["driver"]["commands"] > 0
+    # the timeline is consistent: each command written after its sample was seen, and the
+    # runner's overruns are the commands written after their apply point (plus skipped ticks)
+    line = np.load(out / "log.npz")
+    written, apply, seen = line["timeline_written"], line["timeline_apply"], line["timeline_seen"]
+    stamp = line["timeline_stamp"]
+    fresh = written > 0
+    assert fresh.sum() == m["control_ticks"]
+    assert np.all(written[fresh] >= seen[fresh]) and np.all(seen[fresh] >= stamp[fresh])
+    assert np.all((apply[fresh] > stamp[fresh]) & (apply[fresh] <= stamp[fresh] + 1_000_000))
+    assert m["overruns"] == int((written[fresh] > apply[fresh]).sum()) + m["counters"]["skipped_ticks"]
     assert m["fell"] is False
     log = np.load(out / "log.npz")
     assert log["tau_des"].shape[1] == load_robot("sarcos-lower-body").na
@@ -292,6 +303,97 @@ def test_server_restarted(robot, endpoint):
         first.kill()
         if "second" in locals():
             second.kill()
+
+
+def test_driver_applies_each_answer_at_the_next_grid_point_and_counts_late_ones(robot, endpoint):
+    """The driver's timeline without a wall clock (``step`` called by hand): sample k is
+    published at grid point k, its answer is applied from grid point k + 1 on, and a grid point
+    at which the newest command does not answer the last sample counts a late command."""
+    from hidyn.sim.sim_server import ServerConfig, SimServer
+
+    server = SimServer(robot, Conditions.ideal(), ServerConfig(endpoint=endpoint))
+    t = time.perf_counter_ns()
+    server.end.set_grid(t)  # what serve() does before its first tick
+    io = _connect(robot, endpoint)
+    try:
+        server.step(t)
+        first = io.read()
+        assert first.seq == 1 and server.mode == 0  # waiting for the first command
+        tau = ControlSide(robot, Conditions.ideal()).start(np.array(robot.reference_q)).tau
+        io.write(tau, first.seq)
+        for k in range(2, 6):  # a controller that answers every sample in time
+            server.step(t + k * 1_000_000)
+            sample = io.read()
+            assert sample.seq == k and server.mode == 1
+            io.write(tau, sample.seq)
+        assert server.counters["late_commands"] == 0
+        np.testing.assert_allclose(server._tau, tau)
+        server.step(t + 6_000_000)  # applies the answer to 5; nothing answers 6:
+        server.step(t + 7_000_000)
+        server.step(t + 8_000_000)
+        assert server.counters["late_commands"] == 2
+        assert server.counters["commands"] == 5
+        assert server.timing_stats()["physics"]["max"] > 0
+    finally:
+        io.close()
+        server.end.close()
+
+
+def test_realtime_setup_never_raises():
+    from hidyn.sim.robot_io import realtime_setup
+
+    applied = realtime_setup(cpu=10_000, timer_slack_ns=None)
+    assert str(applied["cpu"]).startswith("not pinned")
+    assert realtime_setup() in ({"timer_slack_ns": 1000}, {})
+
+
+def test_zenoh_endpoints_parse_and_refuse_bad_ones():
+    from hidyn.sim.zenoh_link import parse_endpoint
+
+    key, params = parse_endpoint("zenoh://lab/robot?connect=tcp/10.0.0.2:7447,tcp/10.0.0.3:7447")
+    assert key == "lab/robot" and params["connect"] == ["tcp/10.0.0.2:7447", "tcp/10.0.0.3:7447"]
+    assert parse_endpoint("zenoh/lab")[0] == "lab"
+    with pytest.raises(ConfigurationError, match="unknown parameters"):
+        parse_endpoint("zenoh://lab?peer=x")
+    with pytest.raises(ConfigurationError, match="wildcards"):
+        parse_endpoint("zenoh://lab/*")
+
+
+def test_control_over_zenoh(robot):
+    """The driver and the controller over Zenoh (TCP on the loopback, no scouting: the way
+    two hosts are set up), short: the robot is driven and stands; a controller for another
+    robot is refused with a clear error."""
+    pytest.importorskip("zenoh")
+    import socket
+
+    from hidyn.sim.links import connect
+    from hidyn.sim.zenoh_link import ZenohRobot
+
+    with socket.socket() as sock:  # a free port
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    key = f"hidyn-test/{uuid.uuid4().hex[:8]}"
+    srv = Server(f"zenoh://{key}?listen=tcp/127.0.0.1:{port}", "--watchdog-ms", "20")
+    try:
+        io = connect(f"zenoh://{key}?connect=tcp/127.0.0.1:{port}", robot.name, _frames(robot),
+                     _layout(robot), timeout_s=60.0)
+        assert isinstance(io, ZenohRobot) and io.grid is None
+        try:
+            control = ControlSide(robot, Conditions.real(), imu_in_base=io.imu_in_base)
+            runner = WallClockRunner(control, io, RunnerConfig(duration=1.5), truth=TruthTap(io))
+            report = runner.run()
+        finally:
+            io.close()
+        c = report.counters
+        assert c["control_ticks"] > 100, c
+        assert report.driver["commands"] > 0, report.driver
+        assert _stands(report)
+        with pytest.raises(TransportError, match="runs 'sarcos-lower-body'"):
+            ZenohRobot(f"zenoh://{key}?connect=tcp/127.0.0.1:{port}", "other-robot",
+                       _frames(robot), _layout(robot), timeout_s=30.0)
+        assert "sim-server stopped" in srv.stop()
+    finally:
+        srv.kill()
 
 
 # ------------------------------------------------------------------- watching a run

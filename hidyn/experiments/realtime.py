@@ -438,7 +438,7 @@ class WallClockRunner:
         # the apply point: the driver's first grid point after the sample's publication (the
         # runner's next grid point when the link's stamp is not on this host's clock)
         stamp = sample.stamp_ns
-        if grid0 and grid0 < stamp <= grid_point + period:
+        if grid0 and grid0 < stamp <= seen:
             apply = grid0 + ((stamp - grid0) // period + 1) * period
         elif not grid0 and abs(stamp - grid_point) < period:
             apply = stamp + period  # following the samples: the next one's arrival
