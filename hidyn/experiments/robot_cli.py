@@ -99,8 +99,8 @@ def sim_server_command(args) -> int:
     print("sim-server tick [ms] (median / p99 / max): " + "; ".join(
         f"{name} {st['median']:.3f} / {st['p99']:.3f} / {st['max']:.3f}"
         for name, st in server.timing_stats().items() if st), flush=True)
-    if getattr(server, "realtime", None):
-        print(f"sim-server real-time setup: {server.realtime}", flush=True)
+    print(f"sim-server real-time setup: {getattr(server, 'realtime', {})}; garbage collections "
+          f"in the loop: {server.gc_collections}", flush=True)
     return 0
 
 

@@ -18,6 +18,7 @@ counted and published. ``hidyn sim-server`` runs one.
 
 from __future__ import annotations
 
+import gc
 import signal
 import time
 from collections.abc import Callable, Sequence
@@ -147,6 +148,7 @@ class SimServer:
         self._loaded = max(self.plant.config.contact_threshold, 0.05 * robot.total_mass * 9.81)
         self._root_body = self.plant.model.body(self.plant.root_body).name
         self.timings = np.zeros((len(TIMING_NAMES), TIMING_TICKS), dtype=np.int64)
+        self.gc_collections = 0  # garbage collections inside serve()
         self._stop = False
         self._prepare()
 
@@ -310,6 +312,9 @@ class SimServer:
             signal.signal(signal.SIGTERM, self.stop)
             signal.signal(signal.SIGINT, self.stop)
         self.realtime = realtime_setup(self.config.cpu, self.config.rt_priority)
+        gc.collect()
+        gc.freeze()  # what lives now is never scanned by the collections the loop may trigger
+        collections = sum(g["collections"] for g in gc.get_stats())
         period, spin = self.period_ns, self.config.spin_ns
         late_row = TIMING_NAMES.index("late")
         t0 = time.perf_counter_ns()
@@ -332,6 +337,8 @@ class SimServer:
                     self.on_tick(self)
                 k += 1
         finally:
+            self.gc_collections = sum(g["collections"] for g in gc.get_stats()) - collections
+            gc.unfreeze()
             self.end.close()
         return dict(self.counters)
 
