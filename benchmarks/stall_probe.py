@@ -1,0 +1,63 @@
+"""How late a 1 kHz loop that does nothing of hidyn's wakes up on this machine.
+
+``python benchmarks/stall_probe.py [--cpu 1] [--rt-priority 50] [--seconds 30] [--busy-ms 0.4]``:
+the wait of ``hidyn control`` and ``hidyn sim-server`` (sleep, then spin the last 0.2 ms, 1 us
+timer slack) and ``--busy-ms`` of spinning per 1 ms tick, on one CPU, under the same scheduling
+options; prints how many wake-ups were late by more than 0.1 and 1 ms, the longest, and the
+CPU's steal time (``/proc/stat``: time the hypervisor ran something else) over the run. What
+this loop sees, the real loops cannot do better than.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from hidyn.sim.robot_io import realtime_setup, wait_until
+
+
+def steal_ms(cpu: int | None) -> int:
+    """Steal time of one CPU (or all) so far [ms]; 0 where /proc/stat is not there."""
+    name = "cpu" if cpu is None else f"cpu{cpu}"
+    try:
+        with open("/proc/stat") as f:
+            for line in f:
+                fields = line.split()
+                if fields[0] == name:
+                    return int(fields[8]) * 10  # USER_HZ = 100
+    except OSError:
+        pass
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--cpu", type=int)
+    p.add_argument("--rt-priority", type=int)
+    p.add_argument("--seconds", type=float, default=30.0)
+    p.add_argument("--busy-ms", type=float, default=0.4)
+    args = p.parse_args(argv)
+    applied = realtime_setup(args.cpu, args.rt_priority)
+    period, busy = 1_000_000, int(args.busy_ms * 1e6)
+    n = int(args.seconds * 1000)
+    late = np.zeros(n, dtype=np.int64)
+    steal0 = steal_ms(args.cpu)
+    t = time.perf_counter_ns()
+    for k in range(n):
+        target = t + (k + 1) * period
+        now = wait_until(target, 200_000)
+        late[k] = now - target
+        end = now + busy
+        while time.perf_counter_ns() < end:
+            pass
+    ms = late / 1e6
+    print(f"{n} ticks ({applied}): wake-ups late > 0.1 ms {(ms > 0.1).sum()}, > 1 ms "
+          f"{(ms > 1).sum()}; median {np.median(ms):.4f}, p99 {np.percentile(ms, 99):.4f}, max "
+          f"{ms.max():.2f} ms; steal {steal_ms(args.cpu) - steal0} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
