@@ -306,6 +306,9 @@ class WallClockRunner:
         log = TickLog([c.name for c in self.robot.contacts], self.robot.na, capacity=n_ticks)
         events: list[tuple[float, str]] = []
         realtime = realtime_setup(cfg.cpu, cfg.rt_priority)
+        if cfg.gc_freeze:  # before the first grid point is chosen: a full collection is slow
+            gc.collect()
+            gc.freeze()
         now = time.perf_counter_ns()
         grid0 = self.grid[0] if self.grid is not None and self.grid[0] > 0 else 0
         follow = not grid0  # no grid on this host's clock: follow the samples' stamps
@@ -327,9 +330,6 @@ class WallClockRunner:
                 gc_state[0] += 1
                 gc_state[2] = max(gc_state[2], t - gc_state[1])
 
-        if cfg.gc_freeze:
-            gc.collect()
-            gc.freeze()
         gc.callbacks.append(on_gc)
         i = 0
         try:
