@@ -97,7 +97,8 @@ def realtime_setup(cpu: int | None = None, rt_priority: int | None = None,
             50 us lets ``time.sleep`` wake up to 50 us late; None: leave it.
 
     Returns:
-        what was applied, and why not where it failed (for the run's metrics).
+        what was applied, and why not where it failed (for the run's metrics). The process
+        keeps these settings after the loop (threads started later inherit them).
     """
     applied: dict[str, object] = {}
     try:  # every thread of the process (a link library's receiving threads too), on Linux
