@@ -339,6 +339,46 @@ def test_driver_applies_each_answer_at_the_next_grid_point_and_counts_late_ones(
         server.end.close()
 
 
+class _GridLink:
+    """A driver on a 1 kHz grid of this host's clock, in process: sample k is published at
+    grid point k (the same readings, a new seq); every write is recorded with the newest
+    sample at that time."""
+
+    def __init__(self, readings) -> None:
+        self.period = 1_000_000
+        self.t0 = time.perf_counter_ns()
+        self.grid = (self.t0, self.period)
+        self.readings = readings
+        self.writes: list[tuple[int, int]] = []
+
+    def newest(self) -> int:
+        return (time.perf_counter_ns() - self.t0) // self.period
+
+    def read(self):
+        from hidyn.sim.robot_io import Sample
+
+        k = self.newest()
+        return Sample(self.readings, int(k), self.t0 + k * self.period)
+
+    def write(self, tau, seq) -> None:
+        self.writes.append((seq, self.newest()))
+
+
+def test_every_command_after_its_apply_point_is_an_overrun(robot):
+    """Whatever the load: a command that answers sample k but is written after grid point
+    k + 1 (a newer sample already out) is counted, as an overrun of a fresh tick or as the
+    held command of a stale one."""
+    loop = ClosedLoop(robot, Conditions.ideal())
+    loop.reset()
+    link = _GridLink(loop.sensors.read())
+    control = ControlSide(robot, Conditions.ideal(), imu_in_base=loop.plant.imu_in_base())
+    report = WallClockRunner(control, link, RunnerConfig(duration=0.4), grid=link.grid).run()
+    c = report.counters
+    late = sum(1 for answered, newest in link.writes if answered < newest)
+    assert c["control_ticks"] > 0 and len(link.writes) >= c["control_ticks"]
+    assert late <= c["overruns"] - c["skipped_ticks"] + c["stale_readings"], (late, c)
+
+
 def test_realtime_setup_never_raises():
     from hidyn.sim.robot_io import realtime_setup
 
