@@ -6,11 +6,12 @@ current state (the readings the controller sees in :class:`hidyn.experiments.loo
 same :class:`~hidyn.sim.sensors.Sensors` and conditions) and, apart, the true state for
 evaluation, both prepared during the previous period, then steps the plant by one control
 period with that command and prepares the next readings. Publishing at the grid point costs a
-copy (a few microseconds), so the controller gets almost the whole period to answer; a command
+copy (~0.05 ms with the truth record), so the controller gets almost the whole period; a command
 answering sample ``k`` (published at grid point ``k``) is applied from grid point ``k + 1`` on:
 one period of latency by design, as a robot's driver that samples and applies on the same clock.
-A command that arrives after that apply point is late (``late_commands``). It starts *waiting* (the robot hangs at its reference posture, readings published,
-physics paused) until the first command, which becomes the actuators' initial torque, as
+A command that arrives after that apply point is late (``late_commands``). It starts
+*waiting* (the robot hangs at its reference posture, readings published, physics paused) until
+the first command, which becomes the actuators' initial torque, as
 ``ClosedLoop.reset`` does. A watchdog switches to joint damping (``tau = -D qdot``) when no
 fresh command has come for ``watchdog_ms``; fresh commands resume torque control. Each trip is
 counted and published. ``hidyn sim-server`` runs one.
