@@ -265,7 +265,9 @@ class WallClockRunner:
         io: the robot's driver (``read``, ``write``; ``damp`` if it has a safe mode).
         config: runner options.
         truth: optional truth source (``read() -> Truth | None``) logged for metrics only.
-        grid: (t0_ns, period_ns) of the driver's tick grid, to align the runner's ticks.
+        grid: (t0_ns, period_ns) of the driver's tick grid on this host's ``perf_counter_ns``
+            clock, to align the runner's ticks (default: ``io.grid`` if the link has one;
+            None: follow the samples).
         recorder: optional :class:`~hidyn.experiments.recording.RerunRecorder` (the robot is
             drawn at the controller's estimate, the CoM and momentum are the driver's truth).
     """
@@ -279,7 +281,7 @@ class WallClockRunner:
         self.io = io
         self.config = config
         self.truth = truth
-        self.grid = grid
+        self.grid = grid if grid is not None else getattr(io, "grid", None)
         self.robot = control.robot
         self.imu_in_base = getattr(io, "imu_in_base", pin.SE3.Identity())
         self._target_bias: np.ndarray | None = None
