@@ -283,7 +283,8 @@ def control_command(args) -> int:
           f"{'-' if jitter is None else f'{jitter:.3f}'} ms; median / p99 [ms]: round trip "
           f"{ms('round_trip_ms')}, compute {ms('compute_ms')}, sample -> command "
           f"{ms('sample_to_command_ms')}, slack to the apply point {ms('slack_to_apply_point_ms')}")
-    if metrics["overrun_fraction"] > 0.01 and "rt_priority" not in metrics["realtime_setup"]:
+    if (metrics["overrun_fraction"] > 0.01
+            and not isinstance(metrics["realtime_setup"].get("rt_priority"), int)):
         print("hint: a loaded machine wakes normal processes late; run both ends with --cpu N "
               "--rt-priority 50 (see the README, 'Running against a robot driver')")
     print(f"wrote {', '.join(written)} to {out_dir}/")
