@@ -15,6 +15,7 @@ implements the same two methods (see the README, "Running against a robot driver
 from __future__ import annotations
 
 import os
+import threading
 import time
 from typing import NamedTuple, Protocol, runtime_checkable
 
@@ -80,6 +81,59 @@ class InProcessRobot:
     def write(self, tau: np.ndarray, seq: int = -1) -> None:
         self.applied = self.plant.step(tau)
 
+def realtime_setup(cpu: int | None = None, rt_priority: int | None = None,
+                   timer_slack_ns: int | None = 1000) -> dict[str, object]:
+    """Prepare this process for a wall-clock loop, as far as the OS allows; never raises.
+
+    Args:
+        cpu: pin every thread of the process to this CPU (``os.sched_setaffinity``); None:
+            leave it.
+        rt_priority: run the calling thread under ``SCHED_FIFO`` at this priority and the
+            process's other threads (a link library's sending and receiving threads) one above
+            (1-99; needs the right to, e.g. root or ``CAP_SYS_NICE``); None: the normal
+            scheduler. A FIFO loop preempts every
+            normal process on its CPU, so on a shared machine it takes its CPU time first.
+        timer_slack_ns: the kernel's timer slack for this thread (Linux ``prctl``): the default
+            50 us lets ``time.sleep`` wake up to 50 us late; None: leave it.
+
+    Returns:
+        what was applied, and why not where it failed (for the run's metrics). The process
+        keeps these settings after the loop (threads started later inherit them).
+    """
+    applied: dict[str, object] = {}
+    try:  # every thread of the process (a link library's receiving threads too), on Linux
+        threads = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        threads = [0]
+    if cpu is not None:
+        try:
+            for tid in threads:
+                os.sched_setaffinity(tid, {cpu})
+            applied["cpu"] = cpu
+        except (AttributeError, OSError, ValueError) as e:
+            applied["cpu"] = f"not pinned: {e}"
+    if rt_priority is not None:
+        me = threading.get_native_id()
+        try:
+            for tid in threads:
+                # the other threads (a link library's) one above: they preempt the loop at once
+                prio = rt_priority if tid in (0, me) else min(rt_priority + 1, 99)
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
+            applied["rt_priority"] = rt_priority
+        except (AttributeError, OSError, ValueError) as e:
+            applied["rt_priority"] = f"normal scheduler: {e}"
+    if timer_slack_ns is not None:
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            if libc.prctl(29, int(timer_slack_ns), 0, 0, 0) == 0:  # PR_SET_TIMERSLACK
+                applied["timer_slack_ns"] = int(timer_slack_ns)
+        except (AttributeError, OSError):
+            pass
+    return applied
+
+
 def wait_until(target_ns: int, spin_ns: int) -> int:
     """Wait for ``time.perf_counter_ns()`` to reach ``target_ns``: sleep most of the wait, then
     spin the last ``spin_ns`` yielding the CPU (a starved peer on a loaded machine still runs).
@@ -94,4 +148,4 @@ def wait_until(target_ns: int, spin_ns: int) -> int:
             os.sched_yield()
 
 
-__all__ = ["InProcessRobot", "RobotInterface", "Sample", "wait_until"]
+__all__ = ["InProcessRobot", "RobotInterface", "Sample", "realtime_setup", "wait_until"]

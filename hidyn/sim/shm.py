@@ -34,7 +34,7 @@ from hidyn.sim.robot_io import Sample
 from hidyn.sim.sensors import SensorReadings
 
 MAGIC = 0x6869_6479_6E31  # "hidyn1"
-VERSION = 1
+VERSION = 2  # 2: the late_commands counter; samples published at the grid point
 _HEADER_INTS = 16
 _HEADER_FLOATS = 8
 _NAME_BYTES = 64
@@ -44,7 +44,7 @@ MODE_WAITING, MODE_RUNNING, MODE_DAMPING = 0, 1, 2
 MODE_NAMES = {MODE_WAITING: "waiting", MODE_RUNNING: "running", MODE_DAMPING: "damping"}
 #: the driver's counters in the truth block, in order
 DRIVER_COUNTERS = ("watchdog_trips", "overruns", "ticks", "commands", "damping_ticks",
-                   "stale_commands", "damp_requests")
+                   "stale_commands", "damp_requests", "late_commands")
 
 
 class TransportError(HidynError):
@@ -62,8 +62,8 @@ def segment_name(endpoint: str) -> str:
         scheme, name = endpoint.split("://", 1)
         if scheme != "shm":
             raise ConfigurationError(
-                f"endpoint {endpoint!r}: only shm://NAME (shared memory on this host) is "
-                "implemented (see the README for the measured alternatives)")
+                f"endpoint {endpoint!r}: use shm://NAME (shared memory on this host) or "
+                "zenoh://KEY (eclipse-zenoh, another host too)")
     if not name or "/" in name:
         raise ConfigurationError(f"endpoint {endpoint!r}: the name must be non-empty, without '/'")
     return f"hidyn-{name}"
@@ -349,6 +349,11 @@ class RemoteRobot:
         if int(ints[0]) != MAGIC or int(ints[7]) == 0:  # not initialised yet
             seg.close()
             return False
+        if int(ints[1]) != VERSION:
+            version = int(ints[1])
+            seg.close()
+            raise TransportError(f"the driver at {self.name} speaks layout version {version}, "
+                                 f"this controller {VERSION}: run both from the same hidyn")
         name = bytes(seg.name_bytes).rstrip(b"\0").decode()
         sizes = (int(ints[2]), int(ints[3]), int(ints[4]))
         if name != self.robot_name or sizes != (self.layout.nj, self.layout.na, self.layout.nc):
@@ -411,6 +416,14 @@ class RemoteRobot:
         c[3:] = 0.0
         self.seg.command.write(c)  # type: ignore[union-attr]
 
+    def read_truth(self) -> np.ndarray | None:
+        """The driver's truth block (for metrics only; a view, valid until the next call), or
+        None (no segment, or a torn read)."""
+        seg = self.seg
+        if seg is None or seg.truth.read() < 0:
+            return None
+        return seg.truth.copy
+
     def close(self) -> None:
         if self.seg is not None:
             self.seg.close()
@@ -454,18 +467,19 @@ class TruthTap:
     """Reads the driver's truth block (for logging and metrics, never for control).
 
     Args:
-        robot: the :class:`RemoteRobot` whose segment to read.
+        robot: the controller's end of the link (:class:`RemoteRobot`, or anything with
+            ``layout`` and ``read_truth() -> array | None``).
     """
 
-    def __init__(self, robot: RemoteRobot) -> None:
+    def __init__(self, robot) -> None:
         self.robot = robot
         self.slices = truth_slices(robot.layout)
 
     def read(self) -> Truth | None:
-        seg = self.robot.seg
-        if seg is None or seg.truth.read() < 0:
+        a = self.robot.read_truth()
+        if a is None:
             return None
-        a, s, nc = seg.truth.copy, self.slices, self.robot.layout.nc
+        s, nc = self.slices, self.robot.layout.nc
         return Truth(int(a[0]), float(a[1]), int(a[2]), a[s["com"]].copy(), a[s["com_vel"]].copy(),
                      a[s["momentum"]].copy(), a[s["base_q"]].copy(), a[s["tau_applied"]].copy(),
                      a[s["push_force"]].copy(), a[s["cop"]].reshape(nc, 2).copy(),
