@@ -169,7 +169,7 @@ def run_segment(index: int, seed: int, duration: float,
     result.cycle_cpu_times_s = np.asarray(a["step_cpu_time"], dtype=float)
     result.budget_cuts = cuts[0]
     for mode in set(loop.log.mode):
-        result.modes[mode] = loop.log.mode.count(mode)
+        result.modes[str(mode)] = loop.log.mode.count(mode)
     if installed.guard is not None:
         result.guard_substituted_ticks = installed.guard.substituted_ticks
     fault_text = "; ".join(faults.describe())
