@@ -274,3 +274,26 @@ def test_fallback_backend_rescues_a_failing_level():
 def test_negative_weights_are_rejected():
     with pytest.raises(HidynError, match="negative"):
         Level(A=np.eye(2), a=np.zeros(2), V=[1.0, -1.0], name="flip")
+
+
+def test_a_failing_fallback_is_named_in_the_message():
+    """When the fallback back-end fails too, the level's message names the fallback (it used
+    to name the main back-end with the fallback's exit code)."""
+    from hidyn.hqp.cascade import HierarchicalSolver
+
+    solver = HierarchicalSolver(2, backend=FakeBackend(QPStatus.FAILED), fallback=None)
+
+    class Fallback(FakeBackend):
+        name = "fake-fallback"
+
+        def solve(self, H, f, G, upper, warm_active=None, **kwargs) -> QPResult:
+            self.calls += 1
+            return QPResult(x=np.zeros(H.shape[0]), status=QPStatus.ITERATION_LIMIT,
+                            raw_status="fallback-code-7", multipliers=np.zeros(G.shape[0]))
+
+    solver.fallback = Fallback(QPStatus.ITERATION_LIMIT)
+    sol = solver.solve(_failing_stack())
+    assert solver.fallback.calls >= 1
+    assert sol.levels[1].status is LevelStatus.FAILED
+    assert "fake-fallback" in sol.levels[1].message
+    assert "fallback-code-7" in sol.levels[1].message

@@ -491,7 +491,7 @@ class HierarchicalSolver:
             solves += 1
             iterations += result.iterations
             if result.status is not QPStatus.OPTIMAL or not np.isfinite(result.x).all():
-                last = f"QP {result.status.value} (back-end {self.backend.name} status {result.raw_status!r})"
+                last = f"QP {result.status.value} (back-end {backend.name} status {result.raw_status!r})"
                 if warm_active is not None:  # a bad warm start: try once more cold
                     warm_active = None
                     continue
