@@ -280,6 +280,8 @@ class ControlSide:
         # wall time, and thread CPU time (which preemption by other processes does not inflate)
         times = (time.perf_counter() - t0, time.thread_time() - c0)
         self.last_output = out
+        # the planned accelerations drive the estimator's joint observer, if it has one
+        self.estimator.set_planned_acceleration(out.qdd)
         return out, com_des, times
 
     def support_center(self) -> np.ndarray:

@@ -77,6 +77,9 @@ class Conditions:
     ) -> Conditions:
         """The paper's robot: noise, simple estimation, CAD model error, torque lag, 1-tick delay.
 
+        The estimator's noise filters are on (:meth:`EstimatorConfig.filtered`); for the raw
+        readings, ``dataclasses.replace(Conditions.real(), estimator=EstimatorConfig(kind=...))``.
+
         Args:
             estimator: ``"imu_integration"`` (the paper's) or ``"leg_imu"`` (fused).
             actuator: ``"hydraulic"`` (Eq. 15 loop) or ``"lag"`` (first-order lag + delay).
@@ -97,7 +100,7 @@ class Conditions:
                 ),
             ),
             sensors=SensorConfig(seed=seed),
-            estimator=EstimatorConfig(kind=estimator),
+            estimator=EstimatorConfig.filtered(kind=estimator),
         )
         return dataclasses.replace(base, **overrides)
 

@@ -10,6 +10,12 @@ the base):
 * :class:`LegImuEstimator` - stance-leg kinematics (feet loaded per the F/T sensors are assumed
   stationary) fused with the IMU acceleration by a complementary filter.
 * :class:`MocapEstimator` - passes the motion-capture base state through (ideal conditions).
+
+Joint velocities are the sensor's (finite differences, low-pass) unless
+``EstimatorConfig.joint_velocity = "observer"``: then :class:`JointObserver`, a steady-state
+Kalman filter per joint on the encoder positions, driven by the controller's planned joint
+accelerations when it is given them (:meth:`set_planned_acceleration`), gives them with less
+noise for the same lag.
 """
 
 from __future__ import annotations
@@ -42,6 +48,19 @@ class EstimatorConfig:
             IMU integration dominates above ``1 / (2 pi T)``, leg kinematics below.
         position_blend_time: Same for the base position [s].
         contact_force_threshold: Normal force above which a foot is taken as stationary [N].
+        joint_velocity: ``"sensor"`` (the readings' velocities) or ``"observer"``
+            (:class:`JointObserver` on the encoder positions).
+        observer_acceleration_std: The observer's process noise: how far the joints'
+            accelerations may stray from the planned ones per tick [rad/s^2].
+        observer_position_std: The encoders' noise the observer assumes [rad].
+        orientation_blend_time: Complementary filter of the base orientation [s]: the gyro
+            integrated, pulled towards the IMU's orientation with this time constant (its
+            white noise filtered, a gyro bias turned into an offset of ``bias * T``); 0 uses
+            the IMU's orientation as it is (the paper's).
+        angular_velocity_blend_time: Time constant [s] of a first-order filter of the gyro's
+            base angular velocity, predicted with the controller's planned base angular
+            acceleration (:meth:`set_planned_acceleration`; without it, a plain low-pass of
+            that lag); 0 uses the gyro as it is.
     """
 
     kind: Literal["imu_integration", "leg_imu", "mocap"] = "imu_integration"
@@ -50,12 +69,41 @@ class EstimatorConfig:
     velocity_blend_time: float = 0.02
     position_blend_time: float = 0.05
     contact_force_threshold: float = 30.0
+    joint_velocity: Literal["sensor", "observer"] = "sensor"
+    observer_acceleration_std: float = 30.0
+    observer_position_std: float = 6.0e-5
+    orientation_blend_time: float = 0.0
+    angular_velocity_blend_time: float = 0.0
+
+    @classmethod
+    def filtered(cls, kind: Literal["imu_integration", "leg_imu"] = "imu_integration",
+                 **overrides) -> EstimatorConfig:
+        """An estimator with the noise filters on (the real conditions' default): the joint
+        observer, the orientation complementary filter (50 ms) and the angular-velocity
+        filter (10 ms); ``EstimatorConfig(kind=...)`` is the unfiltered (paper's) one.
+
+        Measured (``Conditions.real()``, 2 s of quiet standing, sarcos-lower-body): the
+        knee's tick-to-tick desired torque noise from 3.9 to 0.4 N m (std).
+        """
+        values = dict(kind=kind, joint_velocity="observer", observer_acceleration_std=3.0,
+                      orientation_blend_time=0.05, angular_velocity_blend_time=0.01)
+        values.update(overrides)
+        return cls(**values)  # type: ignore[arg-type]
 
     def __post_init__(self) -> None:
         if self.kind not in ("imu_integration", "leg_imu", "mocap"):
             raise ConfigurationError(
                 f"unknown estimator {self.kind!r}; use 'imu_integration', 'leg_imu' or 'mocap'"
             )
+        if self.joint_velocity not in ("sensor", "observer"):
+            raise ConfigurationError(
+                f"unknown joint_velocity {self.joint_velocity!r}; use 'sensor' or 'observer'")
+        for name in ("orientation_blend_time", "angular_velocity_blend_time"):
+            if not getattr(self, name) >= 0:
+                raise ConfigurationError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("observer_acceleration_std", "observer_position_std"):
+            if not getattr(self, name) > 0:
+                raise ConfigurationError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("velocity_decay_time", "velocity_blend_time", "position_blend_time"):
             if getattr(self, name) <= 0:
                 raise ConfigurationError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -71,6 +119,79 @@ class BaseEstimator(Protocol):
 
     def update(self, readings: SensorReadings) -> tuple[np.ndarray, np.ndarray]:
         """Take one tick of readings; return the estimated (q, v)."""
+
+    def set_planned_acceleration(self, qdd: np.ndarray | None) -> None:
+        """The controller's planned accelerations for the coming tick (None: none)."""
+
+
+class JointObserver:
+    """Joint positions and velocities from the encoders by a steady-state Kalman filter.
+
+    Per joint the state ``(q, v)`` follows ``q+ = q + dt v + dt^2/2 u``, ``v+ = v + dt u``
+    with ``u`` the planned acceleration (0 when none is given) and a white acceleration error
+    of ``acceleration_std``; the encoder reading (noise ``position_std``) corrects it with the
+    stationary Kalman gain (computed once per period ``dt``). Against finite differences and a
+    low-pass this filters the encoder noise and quantisation while the planned acceleration
+    carries the motion through, so the velocity lags less for the same noise.
+
+    Args:
+        n: number of joints.
+        acceleration_std: process noise [rad/s^2].
+        position_std: measurement noise [rad].
+    """
+
+    def __init__(self, n: int, acceleration_std: float, position_std: float) -> None:
+        self.n = int(n)
+        self.acceleration_std = float(acceleration_std)
+        self.position_std = float(position_std)
+        self.q = np.zeros(self.n)
+        self.v = np.zeros(self.n)
+        self.u = np.zeros(self.n)
+        self._started = False
+        self._gain: tuple[float, float, float] = (float("nan"), 0.0, 0.0)  # (dt, kq, kv)
+
+    def reset(self, q: np.ndarray, v: np.ndarray) -> None:
+        """Start at joint positions ``q`` [rad] and velocities ``v`` [rad/s]."""
+        self.q = np.array(q, dtype=float)
+        self.v = np.array(v, dtype=float)
+        self.u = np.zeros(self.n)
+        self._started = True
+
+    def gains(self, dt: float) -> tuple[float, float]:
+        """The stationary Kalman gains ``(k_q, k_v)`` of period ``dt`` [s]."""
+        if self._gain[0] != dt:
+            F = np.array([[1.0, dt], [0.0, 1.0]])
+            G = np.array([0.5 * dt * dt, dt])
+            Q = np.outer(G, G) * self.acceleration_std**2
+            R = self.position_std**2
+            P = np.diag([R, (self.position_std / dt) ** 2])
+            K = np.zeros(2)
+            for _ in range(5000):  # the Riccati recursion converges in a few hundred steps
+                P = F @ P @ F.T + Q
+                K_new = P[:, 0] / (P[0, 0] + R)
+                P = P - np.outer(K_new, P[0, :])
+                if np.allclose(K_new, K, rtol=1e-12, atol=0.0):
+                    break
+                K = K_new
+            self._gain = (dt, float(K_new[0]), float(K_new[1]))
+        return self._gain[1], self._gain[2]
+
+    def update(self, position: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Take one encoder reading [rad] after ``dt`` [s]; returns (q, v) (views)."""
+        if not self._started or dt <= 0.0:
+            if not self._started:
+                self.q = np.array(position, dtype=float)
+                self.v = np.zeros(self.n)
+                self._started = True
+            return self.q, self.v
+        kq, kv = self.gains(dt)
+        u = self.u
+        q_pred = self.q + dt * self.v + (0.5 * dt * dt) * u
+        v_pred = self.v + dt * u
+        residual = position - q_pred
+        self.q = q_pred + kq * residual
+        self.v = v_pred + kv * residual
+        return self.q, self.v
 
 
 class _ImuBase:
@@ -88,6 +209,14 @@ class _ImuBase:
         self.q = pin.neutral(model)
         self.v = np.zeros(model.nv)
         self._time: float | None = None
+        self._last_dt = 0.0
+        self._imu_rotation: np.ndarray | None = None
+        self._omega: np.ndarray | None = None
+        self._planned_angular = np.zeros(3)
+        self.joint_observer = (
+            JointObserver(model.nv - 6, config.observer_acceleration_std,
+                          config.observer_position_std)
+            if config.joint_velocity == "observer" else None)
 
     def reset(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
         """Start from a known state (Pinocchio convention)."""
@@ -99,16 +228,27 @@ class _ImuBase:
         if self.v.shape != (self.model.nv,):
             raise InputShapeError(f"v has shape {self.v.shape}, expected ({self.model.nv},)")
         self._time = None
+        self._imu_rotation = None
+        self._omega = None
+        self._planned_angular = np.zeros(3)
         self._initial_position = self.q[:3].copy()
+        if self.joint_observer is not None:
+            self.joint_observer.reset(self.q[7:], self.v[6:])
         rotation = pin.Quaternion(self.q[3:7]).toRotationMatrix()
         self._world_velocity = rotation @ self.v[:3]
 
     def _imu_to_base(self, readings: SensorReadings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Base rotation, local angular velocity and world origin acceleration from the IMU."""
         rotation_imu = pin.Quaternion(np.asarray(readings.imu_orientation)).toRotationMatrix()
+        blend = self.config.orientation_blend_time
+        if blend > 0:
+            rotation_imu = self._blend_orientation(rotation_imu, readings, blend)
         rotation_bi = self.imu_in_base.rotation
         rotation = rotation_imu @ rotation_bi.T
         omega = rotation_bi @ readings.imu_angular_velocity
+        blend = self.config.angular_velocity_blend_time
+        if blend > 0:
+            omega = self._blend_angular_velocity(omega, blend)
         acceleration = rotation_imu @ readings.imu_linear_acceleration + GRAVITY
         # Move the acceleration from the IMU to the base origin (angular acceleration neglected).
         offset = rotation @ self.imu_in_base.translation
@@ -116,14 +256,64 @@ class _ImuBase:
         acceleration -= cross3(omega_world, cross3(omega_world, offset))
         return rotation, omega, acceleration
 
+    def _blend_orientation(self, measured: np.ndarray, readings: SensorReadings,
+                           blend: float) -> np.ndarray:
+        """The IMU orientation through the complementary filter (gyro integrated, pulled
+        towards the measured orientation with time constant ``blend``)."""
+        previous = self._imu_rotation
+        dt = self._last_dt  # the tick's period (_dt runs first)
+        if previous is None:
+            self._imu_rotation = measured
+            return measured
+        predicted = previous @ pin.exp3(np.asarray(readings.imu_angular_velocity) * dt)
+        gain = 1.0 - np.exp(-dt / blend)
+        rotation = predicted @ pin.exp3(gain * pin.log3(predicted.T @ measured))
+        self._imu_rotation = rotation
+        return rotation
+
+    def _blend_angular_velocity(self, measured: np.ndarray, blend: float) -> np.ndarray:
+        """The base angular velocity through the planned-acceleration-driven filter."""
+        previous = self._omega
+        dt = self._last_dt
+        if previous is None or dt <= 0.0:
+            self._omega = measured.copy()
+            return measured
+        gain = 1.0 - np.exp(-dt / blend)
+        predicted = previous + dt * self._planned_angular
+        self._omega = predicted + gain * (measured - predicted)
+        return self._omega.copy()
+
     def _dt(self, readings: SensorReadings) -> float:
         dt = 0.0 if self._time is None else readings.time - self._time
         self._time = readings.time
-        return max(dt, 0.0)
+        self._last_dt = max(dt, 0.0)
+        return self._last_dt
+
+    def set_planned_acceleration(self, qdd: np.ndarray | None) -> None:
+        """The controller's planned accelerations ``(nv,)`` for the coming tick (None: none),
+        which drive the joint observer's and the angular-velocity filter's predictions."""
+        valid = qdd is not None and np.shape(qdd) == (self.model.nv,)
+        self._planned_angular = (np.array(qdd[3:6], dtype=float) if valid else np.zeros(3))
+        if not np.isfinite(self._planned_angular).all():
+            self._planned_angular = np.zeros(3)
+        observer = self.joint_observer
+        if observer is None:
+            return
+        if not valid:
+            observer.u[:] = 0.0
+        else:
+            observer.u[:] = qdd[6:]
+            if not np.isfinite(observer.u).all():
+                observer.u[:] = 0.0
 
     def _joints(self, readings: SensorReadings) -> None:
         self.q[7:] = readings.joint_position
-        self.v[6:] = readings.joint_velocity
+        if self.joint_observer is None:
+            self.v[6:] = readings.joint_velocity
+        else:
+            _, velocity = self.joint_observer.update(
+                np.asarray(readings.joint_position, dtype=float), self._last_dt)
+            self.v[6:] = velocity
 
 
 class ImuIntegrationEstimator(_ImuBase):
@@ -278,6 +468,7 @@ class MocapEstimator(_ImuBase):
             raise ConfigurationError(
                 "MocapEstimator needs SensorConfig(mocap=MocapConfig(enabled=True))"
             )
+        self._dt(readings)
         self.q[:7] = readings.mocap_q
         self.v[:6] = readings.mocap_v
         self._joints(readings)
@@ -302,6 +493,7 @@ __all__ = [
     "BaseEstimator",
     "EstimatorConfig",
     "ImuIntegrationEstimator",
+    "JointObserver",
     "LegImuEstimator",
     "MocapEstimator",
     "make_estimator",

@@ -9,6 +9,11 @@ components of zero weight produce no row.
 :meth:`ForceRegularizer.unload` switches one contact to the unloading mode of the single-support
 experiment (Sect. IV-D): its full wrench is driven to zero (6 rows, unit weights), so that
 removing the contact afterwards does not make the torques jump.
+
+:class:`NormalForceBound` caps the normal force of chosen contacts with a hard inequality
+(``f_{s,z} <= f_max``); placed with the contact constraints (CoPs, friction), a cap ramped to
+zero before a contact is removed leaves that contact with no wrench at all at the switch
+(the CoP and friction rows scale with the normal force), whatever the tasks below want.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ if TYPE_CHECKING:
     from hidyn.model.state import RobotState
     from hidyn.tasks.layout import VariableLayout
 
-__all__ = ["ForceRegularizer"]
+__all__ = ["ForceRegularizer", "NormalForceBound"]
 
 
 class ForceRegularizer(Task):
@@ -164,3 +169,70 @@ class ForceRegularizer(Task):
                 b[rows] = 0.0
             else:
                 b[rows] = -(self._w * target)[self._w > 0]
+
+
+class NormalForceBound(Task):
+    """Upper bounds on the normal force of chosen contacts: ``f_{s,z} - f_max <= 0``.
+
+    One inequality per active contact that has a bound (``f_{s,z} = n^T f``, ``n`` the sole
+    normal in the world). With the friction pyramid and the CoP rows at the same priority, a
+    bound of 0 removes the whole wrench of that contact; ramping the bound down over an
+    unloading phase makes the removal of the contact continuous (Sect. IV-D).
+
+    Args:
+        name: task name. weight: row weight.
+    """
+
+    def __init__(self, name: str = "normal_force_bound", weight: float | ArrayLike = 1.0) -> None:
+        super().__init__(name, weight)
+        self._bounds: dict[str, float] = {}
+
+    @property
+    def bounds(self) -> dict[str, float]:
+        """``{contact: f_max [N]}`` of the bounded contacts."""
+        return dict(self._bounds)
+
+    def set_bound(self, contact: str, f_max: float | None) -> None:
+        """Cap the normal force of ``contact`` at ``f_max`` [N] (>= 0); None removes the cap.
+
+        Raises:
+            ConfigurationError: a negative or non-finite bound.
+        """
+        if f_max is None:
+            if contact in self._bounds:
+                del self._bounds[contact]
+                self._structure_changed()
+            return
+        value = float(f_max)
+        if not np.isfinite(value) or value < 0.0:
+            raise ConfigurationError(
+                f"task {self.name!r}: the normal-force bound of {contact!r} must be a finite "
+                f"number >= 0 [N], got {f_max!r}")
+        if contact not in self._bounds:
+            self._structure_changed()
+        self._bounds[contact] = value
+
+    def _active(self, layout: VariableLayout) -> list[str]:
+        return [c for c in self._bounds if layout.is_active(c)]
+
+    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
+        contacts = self._active(layout)
+        lam: dict[str, NDArray[np.float64]] = {}
+        for r, c in enumerate(contacts):
+            block = np.zeros((len(contacts), 6))
+            block[r, :3] = state.frame_placement(c).rotation[:, 2]
+            lam[c] = block
+        c_vec = -np.array([self._bounds[c] for c in contacts], dtype=float)
+        return Blocks("inequality", c=c_vec, lam=lam)
+
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        return 0, len(self._active(layout))
+
+    def prepare_rows(self, state, layout, B, b, A, a):
+        return [(c, layout.contact_slice(c).start) for c in self._active(layout)]
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        bounds = self._bounds
+        for r, (c, col) in enumerate(prepared):
+            A[r, col:col + 3] = state.frame_placement(c).rotation[:, 2]
+            a[r] = -bounds.get(c, 0.0)

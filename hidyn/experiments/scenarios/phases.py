@@ -21,7 +21,7 @@ from hidyn.experiments.scenarios.base import (
 )
 from hidyn.sim import Conditions
 from hidyn.sim.plant import GroundConfig
-from hidyn.tasks import FrameTask
+from hidyn.tasks import FrameTask, NormalForceBound
 
 #: peak force of the single-support pushes [N] (Sect. IV-D: "peak forces up to 150N")
 PUSH_PEAK_FORCE = 150.0
@@ -96,10 +96,12 @@ def sole_position(loop: ClosedLoop, contact: str) -> np.ndarray:
 
 
 def switch_contacts(loop: ClosedLoop, contacts: tuple[str, ...]) -> None:
-    """Change the contact set keeping the world CoM target where it is."""
+    """Change the contact set keeping the world CoM target (and its velocity) where it is."""
     target = loop.support_center() + loop.com_offset
+    velocity = loop.support_velocity() + loop.com_velocity_des  # and its velocity
     loop.controller.set_active_contacts(contacts)
     loop.com_offset = target - loop.support_center()
+    loop.com_velocity_des = velocity - loop.support_velocity()
 
 
 def com_over(loop: ClosedLoop, stance: str, offset: np.ndarray,
@@ -112,7 +114,14 @@ def com_over(loop: ClosedLoop, stance: str, offset: np.ndarray,
     follow it, so single-support targets are kept relative to the stance sole.
     """
     target = sole_position(loop, stance) + offset
-    loop.set_com_target(target - loop.support_center(), velocity, acceleration)
+    # the velocity likewise relative to the stance sole: the support velocity the loop adds
+    # would carry half the unloaded foot's velocity (which jumps out of it at the switch)
+    state = loop.controller.state
+    stance_velocity = state.frame_velocity(state.contact_frame(stance))[:3]
+    relative = stance_velocity - loop.support_velocity()
+    if velocity is not None:
+        relative = relative + velocity
+    loop.set_com_target(target - loop.support_center(), relative, acceleration)
 
 
 def unload(loop: ClosedLoop, contact: str) -> bool:
@@ -121,6 +130,48 @@ def unload(loop: ClosedLoop, contact: str) -> bool:
         return False
     loop.stack.task("force_regularizer").unload(contact)  # type: ignore[attr-defined]
     return True
+
+
+def bound_normal_force(loop: ClosedLoop, contact: str, f_max: float | None) -> bool:
+    """Cap a contact's planned normal force at ``f_max`` [N] (None: no cap) with a hard
+    :class:`~hidyn.tasks.NormalForceBound` at the priority of the CoP constraints (added on
+    first use; hidyn only). Ramped to 0 before a contact is removed, it leaves that contact
+    no wrench at the switch. False without a stack."""
+    if loop.stack is None or "cop_constraint" not in loop.stack:
+        return False
+    if "normal_force_bound" not in loop.stack:
+        if f_max is None:
+            return True
+        loop.stack.add(NormalForceBound(), loop.stack.priority_of("cop_constraint"))
+    loop.stack.task("normal_force_bound").set_bound(contact, f_max)  # type: ignore[attr-defined]
+    return True
+
+
+def fade_contact(loop: ClosedLoop, contact: str, scale: float, base_weight: float) -> None:
+    """Scale the contact constraint's rows of one contact to ``scale`` (> 0) of
+    ``base_weight`` (the others keep it), so that the swing-foot task takes over that foot
+    before the contact is removed (hidyn only; ``scale`` 1 restores a scalar weight)."""
+    if loop.stack is None or "contact_constraint" not in loop.stack:
+        return
+    task = loop.stack.task("contact_constraint")
+    if scale >= 1.0:
+        task.weight = base_weight
+        return
+    contacts = loop.controller.active_contacts
+    weight = np.full(6 * len(contacts), float(base_weight))
+    j = contacts.index(contact)
+    weight[6 * j:6 * j + 6] = max(scale, 1e-4) * base_weight
+    task.weight = weight
+
+
+def planned_normal_force(loop: ClosedLoop, contact: str) -> float | None:
+    """The last command's planned normal force on a contact [N] (None if none)."""
+    out = loop.last_output
+    w = None if out is None else out.wrenches.get(contact)
+    if w is None:
+        return None
+    state = loop.controller.state
+    return float(state.frame_placement(state.contact_frame(contact)).rotation[:, 2] @ w[:3])
 
 
 def release(loop: ClosedLoop, contact: str) -> None:

@@ -19,14 +19,21 @@ from hidyn.experiments.scenarios.base import (
 from hidyn.experiments.scenarios.phases import (
     PUSH_PEAK_FORCE,
     add_swing_task,
+    bound_normal_force,
     com_over,
+    fade_contact,
     half_sine_push,
     min_jerk,
+    planned_normal_force,
     scenario_loop,
     sole_position,
     switch_contacts,
     unload,
 )
+
+
+#: [s] the unloading foot's normal-force cap reaches 0 this long before the contact is removed
+UNLOAD_LEAD = 0.2
 
 
 @scenario("single-support", "CoM over the left foot, unload and lift the right foot 10 cm, "
@@ -54,7 +61,8 @@ def single_support(opts: ScenarioOptions) -> ScenarioResult:
     direction = 180.0 if opts.direction is None else opts.direction
     body = push_body(loop, opts.point or "pelvis")
     push = half_sine_push(loop, body, impulse, direction, t_push) if impulse > 0 else None
-    state: dict = {"unloaded": False, "switched": False, "swing": None, "sole0": None}
+    state: dict = {"unloaded": False, "switched": False, "swing": None, "sole0": None,
+                   "fz0": None, "w_contact": None, "reparked": False}
 
     def script(lp: ClosedLoop, t: float) -> None:
         if t <= t_shift:
@@ -73,9 +81,31 @@ def single_support(opts: ScenarioOptions) -> ScenarioResult:
             task = add_swing_task(lp, swing)
             state["swing"] = task
             state["sole0"] = pin.SE3(task.target)
+            # the normal force is capped from its planned value down to 0 (UNLOAD_LEAD s
+            # before the switch): the contact carries no wrench when it is removed
+            state["fz0"] = max(planned_normal_force(lp, swing) or 0.0, 0.0)
+        if state["fz0"] is not None and not state["switched"]:
+            s_cap = min_jerk(t, t_unload, t_switch - UNLOAD_LEAD)[0]
+            bound_normal_force(lp, swing, (1.0 - s_cap) * state["fz0"])
+            if state["w_contact"] is None and lp.stack is not None:
+                state["w_contact"] = float(np.max(lp.stack.task("contact_constraint").weight))
+            if state["w_contact"] is not None:
+                # then the swing-foot task takes the unloaded foot over from its contact rows
+                s_fade = min_jerk(t, t_switch - UNLOAD_LEAD, t_switch - 0.02)[0]
+                if s_fade > 0.0 and not state["reparked"]:
+                    # the unloaded foot hovers where the contact rows held it: park the
+                    # swing task there (its lift starts from it)
+                    state["reparked"] = True
+                    state["sole0"] = pin.SE3(lp.controller.state.frame_placement(
+                        lp.robot.contact(swing).frame))
+                if s_fade > 0.0:
+                    fade_contact(lp, swing, 1.0 - s_fade, state["w_contact"])
         if t >= t_switch and not state["switched"]:
             state["switched"] = True
             switch_contacts(lp, (stance,))
+            bound_normal_force(lp, swing, None)
+            if state["w_contact"] is not None:
+                fade_contact(lp, swing, 1.0, state["w_contact"])
         if state["swing"] is not None:
             s, ds, dds = min_jerk(t, t_lift0, t_lift1)
             up = np.array([0.0, 0.0, 0.10])
