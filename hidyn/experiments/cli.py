@@ -96,11 +96,15 @@ def run_command(args) -> int:
     m = result.metrics
     if m["fell"]:
         status = f"FELL at t = {m['fall_time_s']:.2f} s ({m['fall_reason']})"
+    elif m.get("survived") is False:  # scenarios judged by the rest rule (push)
+        status = f"NOT BACK AT REST ({m['judgement']})"
     else:
         status = "stood" + (f", degraded: {'; '.join(m['health'])}" if m.get("health") else "")
     print(f"{args.scenario} on {m['robot']} with {opts.controller} under {opts.conditions} conditions: {status}")
     for repair in result.loop.robot.source.get("inertia_repairs", []):
         print(f"  inertia repaired (inertia_fix hidyn): {repair['link']}: {repair['kind']}")
+    if m.get("judgement"):
+        print(f"  {'judgement':<24} {m['judgement']}")
     for key in ("max_com_deviation_m", "recovery_time_s", "min_cop_margin_m", "max_foot_slip_m",
                 "cop_prediction_error_m", "com_rmse_m", "max_torque_jump_nm", "deadline_misses",
                 "realtime_factor"):

@@ -53,14 +53,16 @@ class EstimatorConfig:
         observer_acceleration_std: The observer's process noise: how far the joints'
             accelerations may stray from the planned ones per tick [rad/s^2].
         observer_position_std: The encoders' noise the observer assumes [rad].
+        use_planned_acceleration: Drive the joint observer's prediction with the
+            controller's planned accelerations (False: zero, a plain kinematic filter).
         orientation_blend_time: Complementary filter of the base orientation [s]: the gyro
             integrated, pulled towards the IMU's orientation with this time constant (its
             white noise filtered, a gyro bias turned into an offset of ``bias * T``); 0 uses
             the IMU's orientation as it is (the paper's).
-        angular_velocity_blend_time: Time constant [s] of a first-order filter of the gyro's
-            base angular velocity, predicted with the controller's planned base angular
-            acceleration (:meth:`set_planned_acceleration`; without it, a plain low-pass of
-            that lag); 0 uses the gyro as it is.
+        angular_velocity_blend_time: Time constant [s] of a first-order low-pass of the
+            gyro's base angular velocity (it lags by about that much); 0 uses the gyro as it
+            is. (Predicting it with the planned base acceleration was measured worse than the
+            raw gyro: the plan's base acceleration is not the robot's.)
     """
 
     kind: Literal["imu_integration", "leg_imu", "mocap"] = "imu_integration"
@@ -72,6 +74,7 @@ class EstimatorConfig:
     joint_velocity: Literal["sensor", "observer"] = "sensor"
     observer_acceleration_std: float = 30.0
     observer_position_std: float = 6.0e-5
+    use_planned_acceleration: bool = True
     orientation_blend_time: float = 0.0
     angular_velocity_blend_time: float = 0.0
 
@@ -212,7 +215,6 @@ class _ImuBase:
         self._last_dt = 0.0
         self._imu_rotation: np.ndarray | None = None
         self._omega: np.ndarray | None = None
-        self._planned_angular = np.zeros(3)
         self.joint_observer = (
             JointObserver(model.nv - 6, config.observer_acceleration_std,
                           config.observer_position_std)
@@ -230,7 +232,6 @@ class _ImuBase:
         self._time = None
         self._imu_rotation = None
         self._omega = None
-        self._planned_angular = np.zeros(3)
         self._initial_position = self.q[:3].copy()
         if self.joint_observer is not None:
             self.joint_observer.reset(self.q[7:], self.v[6:])
@@ -272,15 +273,14 @@ class _ImuBase:
         return rotation
 
     def _blend_angular_velocity(self, measured: np.ndarray, blend: float) -> np.ndarray:
-        """The base angular velocity through the planned-acceleration-driven filter."""
+        """The base angular velocity through the first-order low-pass."""
         previous = self._omega
         dt = self._last_dt
         if previous is None or dt <= 0.0:
             self._omega = measured.copy()
             return measured
         gain = 1.0 - np.exp(-dt / blend)
-        predicted = previous + dt * self._planned_angular
-        self._omega = predicted + gain * (measured - predicted)
+        self._omega = previous + gain * (measured - previous)
         return self._omega.copy()
 
     def _dt(self, readings: SensorReadings) -> float:
@@ -291,11 +291,9 @@ class _ImuBase:
 
     def set_planned_acceleration(self, qdd: np.ndarray | None) -> None:
         """The controller's planned accelerations ``(nv,)`` for the coming tick (None: none),
-        which drive the joint observer's and the angular-velocity filter's predictions."""
-        valid = qdd is not None and np.shape(qdd) == (self.model.nv,)
-        self._planned_angular = (np.array(qdd[3:6], dtype=float) if valid else np.zeros(3))
-        if not np.isfinite(self._planned_angular).all():
-            self._planned_angular = np.zeros(3)
+        which drive the joint observer's prediction (ignored without one)."""
+        valid = (qdd is not None and np.shape(qdd) == (self.model.nv,)
+                 and self.config.use_planned_acceleration)
         observer = self.joint_observer
         if observer is None:
             return

@@ -27,8 +27,13 @@ from hidyn.sim.actuators import ActuatorConfig, TorqueLog, make_actuator
 from hidyn.sim.state_mapping import StateMapping
 from hidyn.sim.urdf_to_mjcf import FLOOR_GEOM, IMU_SITE, SoleBox, urdf_to_spec
 
-#: Name of the mocap body of the movable platform.
+#: Name of the body of the movable platform.
 PLATFORM_BODY = "platform"
+#: The platform's joints in order (axis, kind): its pose is T(x, y, z) Rz Ry Rx.
+PLATFORM_JOINTS = ((0, "slide"), (1, "slide"), (2, "slide"), (2, "hinge"), (1, "hinge"),
+                   (0, "hinge"))
+#: [kg, kg m^2] armature of the platform's joints
+PLATFORM_ARMATURE = 1.0e7
 
 
 @dataclass(frozen=True)
@@ -77,9 +82,11 @@ class GroundConfig:
     """What the feet stand on.
 
     Attributes:
-        platform: Add a mocap body ``platform`` carrying a box whose top face is at its origin;
-            move or tilt it with :meth:`Plant.set_ground_pose`. The floor is then lowered by
-            ``floor_drop``.
+        platform: Add a body ``platform`` carrying a box whose top face is at its origin, on
+            six driven joints (slides x, y, z, then hinges z, y, x: roll-pitch-yaw about its
+            origin); move or tilt it with :meth:`Plant.set_ground_pose`, which sets the joints'
+            positions and velocities, so that friction carries the feet with it. The floor is
+            then lowered by ``floor_drop``.
         platform_size: (length, width, thickness) of the platform box [m].
         floor_drop: How far the floor is below z = 0 when the platform is present [m].
         blocks: Static boxes on the floor.
@@ -271,6 +278,15 @@ class Plant:
         self.data = mujoco.MjData(self.model)
         self.pin_model = pin_model
         self.mapping = StateMapping(self.model, pin_model, actuated_joint_names)
+        self._platform_q = self._platform_v = None
+        self._platform_body = -1
+        self._platform_velocity = np.zeros(6)
+        if self.config.ground.platform:
+            joints = [self.model.joint(f"{PLATFORM_BODY}_{kind}_{'xyz'[axis]}").id
+                      for axis, kind in PLATFORM_JOINTS]
+            self._platform_q = self.model.jnt_qposadr[joints].copy()
+            self._platform_v = self.model.jnt_dofadr[joints].copy()
+            self._platform_body = int(self.model.body(PLATFORM_BODY).id)
         self.torque_limits = np.asarray(torque_limits, dtype=float)
         if self.torque_limits.shape != (len(self.mapping.actuated_joint_names),):
             raise ConfigurationError("one torque limit per actuated joint is required")
@@ -330,7 +346,15 @@ class Plant:
             for geom in spec.worldbody.geoms:
                 if geom.type == mujoco.mjtGeom.mjGEOM_PLANE:
                     geom.pos = [geom.pos[0], geom.pos[1], geom.pos[2] - ground.floor_drop]
-            body = spec.worldbody.add_body(name=PLATFORM_BODY, mocap=True)
+            body = spec.worldbody.add_body(name=PLATFORM_BODY, gravcomp=1.0, mass=100.0,
+                                           inertia=[10.0, 10.0, 10.0], explicitinertial=True)
+            # driven joints (their state is set every tick): a huge armature keeps the robot's
+            # reaction from changing their velocity within a tick (< 1e-5 m/s)
+            for axis, kind in PLATFORM_JOINTS:
+                body.add_joint(name=f"{PLATFORM_BODY}_{kind}_{'xyz'[axis]}",
+                               type=mujoco.mjtJoint.mjJNT_SLIDE if kind == "slide"
+                               else mujoco.mjtJoint.mjJNT_HINGE,
+                               axis=np.eye(3)[axis].tolist(), armature=PLATFORM_ARMATURE)
             length, width, thickness = ground.platform_size
             body.add_geom(
                 name=PLATFORM_BODY,
@@ -626,25 +650,35 @@ class Plant:
                 force += push.force
         return force
 
-    def set_ground_pose(self, pos: Sequence[float], rpy: Sequence[float]) -> None:
-        """Move the platform (mocap body): top-face centre position [m] and roll-pitch-yaw [rad].
-
-        The platform is teleported (a mocap body has no velocity): move it slowly.
+    def set_ground_pose(self, pos: Sequence[float], rpy: Sequence[float],
+                        velocity: Sequence[float] | None = None,
+                        rpy_rate: Sequence[float] | None = None) -> None:
+        """Drive the platform: top-face centre position [m] and roll-pitch-yaw [rad], with
+        their rates [m/s], [rad/s] (None: zero) - the platform's joint positions and
+        velocities, so the feet standing on it move with it through friction.
 
         Raises:
             ConfigurationError: The plant was built without a platform.
         """
-        mocap = (
-            self.model.body_mocapid[self.model.body(PLATFORM_BODY).id]
-            if self.config.ground.platform
-            else -1
-        )
-        if mocap < 0:
+        if self._platform_q is None:
             raise ConfigurationError("the plant has no platform; use GroundConfig(platform=True)")
-        rotation = pin.rpy.rpyToMatrix(_check_vector("rpy", rpy, 3))
-        x, y, z, w = pin.Quaternion(rotation).coeffs()
-        self.data.mocap_pos[mocap] = _check_vector("pos", pos, 3)
-        self.data.mocap_quat[mocap] = [w, x, y, z]
+        pose = np.r_[_check_vector("pos", pos, 3), _check_vector("rpy", rpy, 3)[::-1]]
+        rates = np.zeros(6)
+        if velocity is not None:
+            rates[:3] = _check_vector("velocity", velocity, 3)
+        if rpy_rate is not None:
+            rates[3:] = _check_vector("rpy_rate", rpy_rate, 3)[::-1]
+        self.data.qpos[self._platform_q] = pose
+        self.data.qvel[self._platform_v] = rates
+
+    def ground_velocity_at(self, point: np.ndarray) -> np.ndarray:
+        """World linear velocity [m/s] of the platform at a world point (zero without one)."""
+        if self._platform_q is None:
+            return np.zeros(3)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_XBODY,
+                                 self._platform_body, self._platform_velocity, 0)
+        w, v = self._platform_velocity[:3], self._platform_velocity[3:]
+        return v + np.cross(w, np.asarray(point) - self.data.xpos[self._platform_body])
 
     # -- true state (metrics only) -------------------------------------------------------------
     def true_q(self) -> np.ndarray:
@@ -777,6 +811,9 @@ class Plant:
                     self.model, d, mujoco.mjtObj.mjOBJ_SITE, self._sole_site[frame], velocity, 0
                 )
                 horizontal = velocity[3:5]
+                if self._platform_q is not None:  # relative to the ground under the foot
+                    horizontal = horizontal - self.ground_velocity_at(
+                        d.site_xpos[self._sole_site[frame]])[:2]
                 # = np.linalg.norm(horizontal), which is sqrt(x . x)
                 self._slip[frame] += math.sqrt(horizontal.dot(horizontal)) * dt
 
@@ -839,6 +876,7 @@ class Plant:
 __all__ = [
     "FLOOR_GEOM",
     "PLATFORM_BODY",
+    "PLATFORM_JOINTS",
     "Block",
     "GroundConfig",
     "ModelErrorConfig",

@@ -8,6 +8,9 @@ Conventions:
 * Pinocchio free flyer: ``q[0:3]`` position, ``q[3:7]`` quaternion (x, y, z, w);
   ``v[0:3]`` linear and ``v[3:6]`` angular velocity, both in the LOCAL base frame.
 * Joints are matched by name; the orders of the two models may differ.
+* MuJoCo joints that are not the robot's (not in the free joint's body tree, e.g. a driven
+  platform) are skipped: the robot's ``qpos``/``qvel`` entries are picked out by index, and
+  converting back leaves the other entries at zero (or as they are, given ``out``).
 
 With ``T(q)`` the velocity map (``qvel = T v``), the dynamics map as ``M_pin = T' M_mj T`` and
 ``h_pin = T' (h_mj + M_mj dT/dt v)``.
@@ -96,10 +99,22 @@ class StateMapping:
             mj_joint = mj_model.joint(name)
             q_index[joint.idx_q] = mj_model.jnt_qposadr[mj_joint.id]
             v_index[joint.idx_v] = mj_model.jnt_dofadr[mj_joint.id]
-        if self.mj_nv != self.nv or self.mj_nq != self.nq:
+        root = mj_model.jnt_bodyid[0]
+        robot_joints = [j for j in range(mj_model.njnt)
+                        if mj_model.body_rootid[mj_model.jnt_bodyid[j]] == mj_model.body_rootid[root]]
+        robot_nq = sum(7 if mj_model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE else
+                       4 if mj_model.jnt_type[j] == mujoco.mjtJoint.mjJNT_BALL else 1
+                       for j in robot_joints)
+        robot_nv = sum(6 if mj_model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE else
+                       3 if mj_model.jnt_type[j] == mujoco.mjtJoint.mjJNT_BALL else 1
+                       for j in robot_joints)
+        if robot_nv != self.nv or robot_nq != self.nq:
             raise ConfigurationError(
-                f"MuJoCo has nq={self.mj_nq}, nv={self.mj_nv}; Pinocchio has nq={self.nq}, nv={self.nv}"
-            )
+                f"the MuJoCo robot has nq={robot_nq}, nv={robot_nv}; Pinocchio has nq={self.nq}, "
+                f"nv={self.nv}")
+        #: MuJoCo joints that are not the robot's (skipped), by name
+        self.other_joints = tuple(mj_model.joint(j).name for j in range(mj_model.njnt)
+                                  if j not in robot_joints)
         #: Pinocchio q index -> MuJoCo qpos index.
         self.q_index = q_index
         #: Pinocchio v index -> MuJoCo qvel index.
@@ -148,9 +163,10 @@ class StateMapping:
 
     # -- velocity ------------------------------------------------------------------------------
     def velocity_transform(self, q: np.ndarray) -> np.ndarray:
-        """The matrix ``T`` with ``qvel = T v`` at Pinocchio configuration ``q`` [nv x nv]."""
+        """The matrix ``T`` with ``qvel = T v`` at Pinocchio configuration ``q`` [mj_nv x nv]
+        (rows of joints that are not the robot's are zero)."""
         q = _check("q", q, self.nq)
-        T = np.zeros((self.nv, self.nv))
+        T = np.zeros((self.mj_nv, self.nv))
         T[0:3, 0:3] = pin.Quaternion(q[3:7] / np.linalg.norm(q[3:7])).toRotationMatrix()
         T[3:6, 3:6] = np.eye(3)
         T[self.v_index[6:], np.arange(6, self.nv)] = 1.0

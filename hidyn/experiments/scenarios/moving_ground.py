@@ -1,5 +1,11 @@
 """Double support on moving ground (Sect. IV-B, Fig. 5): a platform moved in x, y and yaw,
-and a balance board tilting in one plane."""
+and a balance board tilting in one plane.
+
+Both are the plant's platform body on driven joints (:meth:`hidyn.sim.plant.Plant.set_ground_pose`
+with the pose's rates), so friction carries the feet; ``max_foot_drift_on_platform_m`` /
+``max_foot_drift_on_board_m`` are how far a sole moved on the moving surface, and
+``max_foot_slip_m`` is the distance the soles slid relative to it.
+"""
 
 from __future__ import annotations
 
@@ -43,6 +49,16 @@ def platform_pose(t: float, amplitude: float = 0.03, yaw_deg: float = 5.0,
     return pos, rpy
 
 
+def drive_ground(loop: ClosedLoop, pose, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Set the platform at ``pose(t)`` -> (position [m], rpy [rad]) moving at its mean rate
+    over the coming tick, so that the physics carries it to ``pose(t + dt)`` (and the feet
+    with it, through friction). Returns the pose at ``t``."""
+    pos, rpy = pose(t)
+    pos1, rpy1 = pose(t + loop.dt)
+    loop.plant.set_ground_pose(pos, rpy, (pos1 - pos) / loop.dt, (rpy1 - rpy) / loop.dt)
+    return pos, rpy
+
+
 @scenario("platform", "double support on a platform moved by +-3 cm in x and y and turned by "
           "+-5 deg about z at 1 Hz with fast direction changes (Sect. IV-B)", 10.0,
           "table2-balance")
@@ -54,8 +70,7 @@ def platform(opts: ScenarioOptions) -> ScenarioResult:
     drift = {name: 0.0 for name in soles0}
 
     def move(lp: ClosedLoop, t: float) -> None:
-        pos, rpy = platform_pose(t)
-        lp.plant.set_ground_pose(pos, rpy)
+        pos, rpy = drive_ground(lp, platform_pose, t)
         # where each sole is on the platform, against where it started on it
         oMp = pin.SE3(pin.rpy.rpyToMatrix(rpy), pos)
         for c in lp.robot.contacts:
@@ -125,12 +140,22 @@ def board(opts: ScenarioOptions) -> ScenarioResult:
     axis = 1 if plane == "sagittal" else 0  # pitch about y, roll about x
     tilt = {"max_deg": 0.0}
 
-    def move(lp: ClosedLoop, t: float) -> None:
-        angle, _ = board_angle(t, amplitude, rate)
+    def pose(t: float) -> tuple[np.ndarray, np.ndarray]:
         rpy = np.zeros(3)
-        rpy[axis] = angle
+        rpy[axis] = board_angle(t, amplitude, rate)[0]
+        return pivot - pin.rpy.rpyToMatrix(rpy) @ pivot, rpy
+
+    soles0 = {c.name: loop.plant.sole_pose(c.frame) for c in loop.robot.contacts}
+    drift = {name: 0.0 for name in soles0}
+
+    def move(lp: ClosedLoop, t: float) -> None:
+        pos, rpy = drive_ground(lp, pose, t)
         R = pin.rpy.rpyToMatrix(rpy)
-        lp.plant.set_ground_pose(pivot - R @ pivot, rpy)
+        oMb = pin.SE3(R, pos)
+        for c in lp.robot.contacts:  # where each sole is on the board, against the start
+            on_board = oMb.actInv(lp.plant.sole_pose(c.frame)).translation
+            drift[c.name] = max(drift[c.name], float(np.linalg.norm(
+                on_board[:2] - soles0[c.name].translation[:2])))
         # the soles' tilt away from the board (feet flat on it?)
         for c in lp.robot.contacts:
             n = lp.plant.sole_pose(c.frame).rotation[:, 2]
@@ -141,7 +166,8 @@ def board(opts: ScenarioOptions) -> ScenarioResult:
     fell, reason = run_phases(loop, duration)
     metrics = compute_metrics(loop, fell, reason, disturbance_end=motion_end)
     metrics.update(plane=plane, amplitude_deg=amplitude, rate_deg_s=rate,
-                   max_sole_tilt_from_board_deg=tilt["max_deg"])
+                   max_sole_tilt_from_board_deg=tilt["max_deg"],
+                   max_foot_drift_on_board_m=max(drift.values()))
     return ScenarioResult("board", opts, metrics, loop, {"board_moving": (1.0, motion_end)})
 
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from hidyn.experiments.metrics import compute_metrics
+from hidyn.experiments.metrics import compute_metrics, detect_fall
+from hidyn.experiments.rest import RestCriteria, RestMonitor
 from hidyn.experiments.scenarios.base import (
     SCENARIOS,
     ScenarioOptions,
@@ -18,10 +19,17 @@ from hidyn.experiments.scenarios.base import (
 
 
 # ---------------------------------------------------------------------- scenarios
-@scenario("push", "double support, impulsive push at a point and direction (Sect. IV-B, Fig. 4)",
-          4.0, "table2-balance")
+@scenario("push", "double support, impulsive push at a point and direction, judged by the "
+          "robot coming back to rest for 2 s (Sect. IV-B, Fig. 4)", 5.0, "table2-balance")
 def push(opts: ScenarioOptions) -> ScenarioResult:
-    """Stand 1 s, push impulsively for 0.1 s, recover (Sect. IV-B, Fig. 4)."""
+    """Stand 1 s, push impulsively for 0.1 s, recover (Sect. IV-B, Fig. 4).
+
+    Survival is the envelope's rule (:class:`~hidyn.experiments.rest.RestMonitor`, true
+    state): back at rest (CoM and pelvis still, pelvis upright, soles flat and down) for an
+    uninterrupted 2 s after the push, within the run; the default 5 s leaves 1.9 s to come to
+    rest. A run that tips a sole over 15 degrees or the pelvis over 25 degrees has fallen and
+    stops there. Metrics: ``survived``, ``judgement``, ``rest_since_s``.
+    """
     loop = make_loop(opts, SCENARIOS["push"].stack)
     impulse = 8.0 if opts.impulse is None else opts.impulse
     direction = np.radians(0.0 if opts.direction is None else opts.direction)
@@ -30,9 +38,25 @@ def push(opts: ScenarioOptions) -> ScenarioResult:
     force = impulse / width * np.array([np.cos(direction), np.sin(direction), 0.0])
     loop.plant.apply_push(body, force, start=t_push, duration=width)
     duration = opts.duration or SCENARIOS["push"].default_duration
-    fell, reason = run_phases(loop, duration)
+    monitor = RestMonitor(loop, [c.frame for c in loop.robot.contacts], t_push + width,
+                          RestCriteria(), stop_when_survived=False)
+
+    def stop(lp) -> str:
+        return detect_fall(lp) or monitor(lp)
+
+    reason = loop.run(duration, stop=stop)
+    fell = bool(reason)
     metrics = compute_metrics(loop, fell, reason, disturbance_end=t_push + width)
     metrics.update(impulse_ns=impulse, direction_deg=float(np.degrees(direction)), push_body=body)
+    verdict = monitor.verdict()
+    if fell and verdict["survived"]:  # pragma: no cover - a fall ends the rest for good
+        verdict["survived"] = False
+    if fell and not monitor.failed:
+        verdict["judgement"] = f"fell: {reason}"
+    metrics.update(verdict)
+    if not fell and not verdict["survived"]:
+        metrics["status"] = "not at rest"
+        metrics["health"] = [*metrics["health"], verdict["judgement"]]
     return ScenarioResult("push", opts, metrics, loop, {"push": (t_push, t_push + width)})
 
 
