@@ -23,6 +23,7 @@ from hidyn.controller.controller import ControlOutput
 from hidyn.errors import ConfigurationError, HidynError, SimulationError
 from hidyn.model.robots import Robot, load_robot
 from hidyn.sim import Conditions, Plant, PlantConfig, Sensors, make_estimator
+from hidyn.sim.estimation import LoadCalibration
 from hidyn.sim.robot_io import InProcessRobot
 from hidyn.sim.sensor_guard import GuardedSensors
 from hidyn.tasks import CoMTask, MomentumTask
@@ -258,6 +259,9 @@ class ControlSide:
         self.last_estimator_problem = ""
         self._last_estimate = (self.q0.copy(), np.zeros(self.robot.model.nv))
         self._contact_index = {c.name: j for j, c in enumerate(self.robot.contacts)}
+        # an unmodelled weight, estimated at the start and fed forward (hidyn.sim.estimation)
+        self.load = LoadCalibration(self.robot.total_mass,
+                                    self.conditions.estimator.load_calibration_time)
         #: the plant's contact threshold [N] (a floor for the loaded-foot threshold)
         self.contact_threshold = 0.0
 
@@ -269,11 +273,17 @@ class ControlSide:
         self.com_offset = self.controller.state.com - self.support_center()
         self.estimator.reset(q0)
         self._last_estimate = (np.array(q0, dtype=float), np.zeros(self.robot.model.nv))
+        self.load.reset()
         return out
 
     def control(self, readings, t: float) -> tuple[ControlOutput, np.ndarray, tuple[float, float]]:
         """One controller tick from sensor readings: (output, desired CoM [m], (wall, CPU) [s])."""
         q, v = self._estimate(readings)
+        if self.load.duration > 0 and self.controller.state.is_updated:
+            state = self.controller.state
+            self.load.update(readings, {c.frame: state.frame_placement(c.name).rotation
+                                        for c in self.robot.contacts
+                                        if c.name in self.controller.active_contacts})
         com_des = self._apply_com_target()
         t0, c0 = time.perf_counter(), time.thread_time()
         out = self.controller.step(q, v, t)
@@ -337,6 +347,7 @@ class ControlSide:
             task.h_des = h_des
             hdot = np.zeros(6)
             hdot[:3] = self.controller.state.mass * self.com_acceleration_des
+            hdot[2] += self.load.force  # the unmodelled weight (0 unless calibrated)
             task.hdot_des = hdot
         elif isinstance(task, CoMTask):
             task.com_des = com_des

@@ -59,6 +59,9 @@ class EstimatorConfig:
             integrated, pulled towards the IMU's orientation with this time constant (its
             white noise filtered, a gyro bias turned into an offset of ``bias * T``); 0 uses
             the IMU's orientation as it is (the paper's).
+        load_calibration_time: [s] from the start during which the controller side estimates
+            an unmodelled weight from the F/T sensors and the IMU (:class:`LoadCalibration`)
+            and compensates it; 0 = off.
         angular_velocity_blend_time: Time constant [s] of a first-order low-pass of the
             gyro's base angular velocity (it lags by about that much); 0 uses the gyro as it
             is. (Predicting it with the planned base acceleration was measured worse than the
@@ -77,19 +80,22 @@ class EstimatorConfig:
     use_planned_acceleration: bool = True
     orientation_blend_time: float = 0.0
     angular_velocity_blend_time: float = 0.0
+    load_calibration_time: float = 0.0
 
     @classmethod
     def filtered(cls, kind: Literal["imu_integration", "leg_imu"] = "imu_integration",
                  **overrides) -> EstimatorConfig:
         """An estimator with the noise filters on (the real conditions' default): the joint
-        observer, the orientation complementary filter (50 ms) and the angular-velocity
-        filter (10 ms); ``EstimatorConfig(kind=...)`` is the unfiltered (paper's) one.
+        observer, the orientation complementary filter (50 ms), the angular-velocity
+        filter (10 ms) and the load calibration of the first 0.5 s;
+        ``EstimatorConfig(kind=...)`` is the unfiltered (paper's) one.
 
         Measured (``Conditions.real()``, 2 s of quiet standing, sarcos-lower-body): the
         knee's tick-to-tick desired torque noise from 3.9 to 0.4 N m (std).
         """
         values = dict(kind=kind, joint_velocity="observer", observer_acceleration_std=3.0,
-                      orientation_blend_time=0.05, angular_velocity_blend_time=0.01)
+                      orientation_blend_time=0.05, angular_velocity_blend_time=0.01,
+                      load_calibration_time=0.5)
         values.update(overrides)
         return cls(**values)  # type: ignore[arg-type]
 
@@ -101,7 +107,8 @@ class EstimatorConfig:
         if self.joint_velocity not in ("sensor", "observer"):
             raise ConfigurationError(
                 f"unknown joint_velocity {self.joint_velocity!r}; use 'sensor' or 'observer'")
-        for name in ("orientation_blend_time", "angular_velocity_blend_time"):
+        for name in ("orientation_blend_time", "angular_velocity_blend_time",
+                     "load_calibration_time"):
             if not getattr(self, name) >= 0:
                 raise ConfigurationError(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("observer_acceleration_std", "observer_position_std"):
@@ -473,6 +480,70 @@ class MocapEstimator(_ImuBase):
         return self.q.copy(), self.v.copy()
 
 
+class LoadCalibration:
+    """The robot's unmodelled weight from its foot F/T sensors and IMU, at the start of a run.
+
+    While the robot stands, the measured vertical contact force exceeds what the model's mass
+    needs by ``d = F_z - m_model (g + a_z)`` (``a_z`` the IMU's vertical acceleration of the
+    base, standing in for the CoM's): an unmodelled load (``d = dm g``). For the first
+    ``duration`` seconds ``d`` is low-passed with time constant ``time_constant``, then it
+    is frozen; the controller side adds it to the desired rate of vertical momentum, so the
+    CoM does not sag under the load while an integral would still be winding up.
+
+    Args:
+        mass: the model's total mass [kg].
+        duration: [s] calibration time from the start (0: off, ``force`` stays 0).
+        time_constant: [s] of the low-pass while calibrating.
+        min_force_fraction: the feet must carry this fraction of the model's weight for a
+            sample to count.
+    """
+
+    def __init__(self, mass: float, duration: float, time_constant: float = 0.02,
+                 min_force_fraction: float = 0.5) -> None:
+        if duration < 0 or time_constant <= 0:
+            raise ConfigurationError(
+                f"LoadCalibration needs duration >= 0 and time_constant > 0, got {duration}, "
+                f"{time_constant}")
+        self.mass = float(mass)
+        self.duration = float(duration)
+        self.time_constant = float(time_constant)
+        self.min_force_fraction = float(min_force_fraction)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the estimate (a new run)."""
+        #: [N] the unmodelled vertical load (positive: heavier than the model)
+        self.force = 0.0
+        self._start: float | None = None
+        self._last: float | None = None
+
+    def update(self, readings: SensorReadings, sole_rotations: dict[str, np.ndarray]) -> float:
+        """Take one tick of readings; ``sole_rotations`` maps each F/T frame to its world
+        rotation (the controller's kinematics). Returns :attr:`force` [N]."""
+        if self.duration <= 0:
+            return self.force
+        t = readings.time
+        if self._start is None:
+            self._start = t
+        if t - self._start > self.duration:
+            return self.force
+        fz = 0.0
+        for frame, rotation in sole_rotations.items():
+            wrench = readings.foot_wrench.get(frame)
+            if wrench is not None:
+                fz += float(rotation[2] @ np.asarray(wrench[:3]))
+        rotation_imu = pin.Quaternion(np.asarray(readings.imu_orientation)).toRotationMatrix()
+        a_z = float(rotation_imu[2] @ readings.imu_linear_acceleration) + GRAVITY[2]
+        dt = 0.0 if self._last is None else max(t - self._last, 0.0)
+        self._last = t
+        if not (np.isfinite(fz) and np.isfinite(a_z)) or fz < self.min_force_fraction * self.mass * 9.81:
+            return self.force
+        sample = fz - self.mass * (-GRAVITY[2] + a_z)
+        if dt > 0:
+            self.force += (1.0 - np.exp(-dt / self.time_constant)) * (sample - self.force)
+        return self.force
+
+
 def make_estimator(
     config: EstimatorConfig,
     model: pin.Model,
@@ -492,6 +563,7 @@ __all__ = [
     "EstimatorConfig",
     "ImuIntegrationEstimator",
     "JointObserver",
+    "LoadCalibration",
     "LegImuEstimator",
     "MocapEstimator",
     "make_estimator",

@@ -49,6 +49,12 @@ def platform_pose(t: float, amplitude: float = 0.03, yaw_deg: float = 5.0,
     return pos, rpy
 
 
+#: the moving ground of both scenarios: the platform body, with hard friction (elliptic cones,
+#: impratio 50): MuJoCo's soft pyramidal friction lets feet creep down a 15 degree board at
+#: 3.4 cm/s, which the no-slip iterations do not remove
+MOVING_GROUND = GroundConfig(platform=True, friction_cone="elliptic", impratio=50.0)
+
+
 def drive_ground(loop: ClosedLoop, pose, t: float) -> tuple[np.ndarray, np.ndarray]:
     """Set the platform at ``pose(t)`` -> (position [m], rpy [rad]) moving at its mean rate
     over the coming tick, so that the physics carries it to ``pose(t + dt)`` (and the feet
@@ -64,7 +70,7 @@ def drive_ground(loop: ClosedLoop, pose, t: float) -> tuple[np.ndarray, np.ndarr
           "table2-balance")
 def platform(opts: ScenarioOptions) -> ScenarioResult:
     """The rolling platform: translations and yaw with direction switches, then rest."""
-    loop = scenario_loop(opts, SCENARIOS["platform"].stack, ground=GroundConfig(platform=True))
+    loop = scenario_loop(opts, SCENARIOS["platform"].stack, ground=MOVING_GROUND)
     duration = opts.duration or SCENARIOS["platform"].default_duration
     soles0 = {c.name: loop.plant.sole_pose(c.frame) for c in loop.robot.contacts}
     drift = {name: 0.0 for name in soles0}
@@ -132,7 +138,7 @@ def board(opts: ScenarioOptions) -> ScenarioResult:
     if not (0 < amplitude <= 30 and rate > 0):
         raise ConfigurationError(f"board amplitude must be in (0, 30] deg and rate > 0, got "
                                  f"{amplitude}, {rate}")
-    loop = scenario_loop(opts, SCENARIOS["board"].stack, ground=GroundConfig(platform=True))
+    loop = scenario_loop(opts, SCENARIOS["board"].stack, ground=MOVING_GROUND)
     motion_end = board_duration(amplitude, rate)
     duration = opts.duration or max(SCENARIOS["board"].default_duration, motion_end + 1.5)
     soles = [loop.plant.sole_pose(c.frame).translation for c in loop.robot.contacts]
