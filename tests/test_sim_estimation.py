@@ -103,3 +103,87 @@ def test_factory_and_config_errors() -> None:
         EstimatorConfig(kind="kalman")  # type: ignore[arg-type]
     with pytest.raises(ConfigurationError, match="foot frame 'nope'"):
         LegImuEstimator(robot.model, ["nope"])
+
+
+# ------------------------------------------------------------- noise filters
+def test_joint_observer_follows_a_ramp_and_filters_encoder_noise() -> None:
+    from hidyn.sim.estimation import JointObserver
+
+    rng = np.random.default_rng(0)
+    dt, n = 1e-3, 3000
+    t = np.arange(n) * dt
+    true_q = 0.2 * t  # a constant velocity of 0.2 rad/s
+    measured = true_q + rng.normal(0.0, 6e-5, n)
+    observer = JointObserver(1, acceleration_std=3.0, position_std=6e-5)
+    observer.reset(measured[:1], np.zeros(1))
+    velocity = np.array([observer.update(measured[k:k + 1], dt)[1][0] for k in range(1, n)])
+    finite_difference = np.diff(measured) / dt
+    settled = slice(500, None)
+    assert abs(velocity[settled].mean() - 0.2) < 2e-3
+    # the stationary Kalman gain filters the encoder noise far below finite differences
+    assert velocity[settled].std() < 0.1 * finite_difference[settled].std()
+    kq, kv = observer.gains(dt)
+    assert 0 < kq < 1 and kv > 0
+    # the planned acceleration drives the prediction: with the right input the observer
+    # follows an accelerating joint without the lag it has without it
+    accel = 5.0
+    true_q = 0.5 * accel * t**2
+    lagging, driven = JointObserver(1, 3.0, 6e-5), JointObserver(1, 3.0, 6e-5)
+    for obs in (lagging, driven):
+        obs.reset(true_q[:1], np.zeros(1))
+    driven.u[:] = accel
+    for k in range(1, n):
+        v_lag = lagging.update(true_q[k:k + 1], dt)[1][0]
+        v_drv = driven.update(true_q[k:k + 1], dt)[1][0]
+    assert abs(v_drv - accel * t[-1]) < 1e-6 < abs(v_lag - accel * t[-1])
+
+
+def test_filtered_estimator_is_what_real_conditions_use(recording) -> None:  # type: ignore[no-untyped-def]
+    robot, _plant, readings, true_velocity = recording
+    config = Conditions.real().estimator
+    assert config == EstimatorConfig.filtered() and config.joint_velocity == "observer"
+    estimator = make_estimator(config, robot.model, [c.frame for c in robot.contacts])
+    estimator.set_planned_acceleration(np.zeros(robot.model.nv))  # the loop's call
+    estimator.set_planned_acceleration(None)
+    errors = _velocity_errors(estimator, robot, readings, true_velocity)
+    assert np.isfinite(errors).all()
+    estimator.reset(robot.reference_q)
+    q, v = estimator.update(readings[0])
+    assert np.isfinite(q).all() and np.isfinite(v).all()
+
+
+def test_load_calibration_finds_an_unmodelled_weight() -> None:
+    from hidyn.sim.estimation import LoadCalibration
+    from hidyn.sim.sensors import SensorReadings
+
+    mass, extra = 60.0, 2.0
+    calibration = LoadCalibration(mass, duration=0.5, time_constant=0.02)
+    identity = np.eye(3)
+
+    def reading(t: float) -> SensorReadings:
+        half = np.array([0.0, 0.0, (mass + extra) * 9.81 / 2, 0.0, 0.0, 0.0])
+        return SensorReadings(time=t, joint_position=np.zeros(1), joint_velocity=np.zeros(1),
+                              joint_torque=np.zeros(1), imu_angular_velocity=np.zeros(3),
+                              imu_linear_acceleration=np.array([0.0, 0.0, 9.81]),
+                              imu_orientation=np.array([0.0, 0.0, 0.0, 1.0]),
+                              foot_wrench={"l": half, "r": half.copy()})
+
+    for k in range(400):
+        calibration.update(reading(k * 1e-3), {"l": identity, "r": identity})
+    assert calibration.force == pytest.approx(extra * 9.81, rel=1e-3)
+    frozen = calibration.force
+    calibration.update(reading(0.9), {"l": identity})  # after the calibration: frozen
+    assert calibration.force == frozen
+    calibration.reset()
+    assert calibration.force == 0.0
+    with pytest.raises(ConfigurationError, match="LoadCalibration"):
+        LoadCalibration(mass, duration=-1.0)
+
+
+def test_filter_config_errors() -> None:
+    with pytest.raises(ConfigurationError, match="joint_velocity"):
+        EstimatorConfig(joint_velocity="kalman")  # type: ignore[arg-type]
+    with pytest.raises(ConfigurationError, match="observer_acceleration_std"):
+        EstimatorConfig(observer_acceleration_std=0.0)
+    with pytest.raises(ConfigurationError, match="orientation_blend_time"):
+        EstimatorConfig(orientation_blend_time=-1.0)

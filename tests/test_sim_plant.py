@@ -158,3 +158,40 @@ def test_warnings_are_reported(sarcos) -> None:  # type: ignore[no-untyped-def]
     assert plant.warnings() == ["mjWARN_INERTIA x2"]
     with pytest.raises(SimulationError, match="mjWARN_INERTIA"):
         plant.check_warnings()
+
+
+def test_driven_platform_carries_the_feet(sarcos) -> None:  # type: ignore[no-untyped-def]
+    """The platform is a body on six driven joints (not a teleported mocap body): moved at
+    5 cm/s after an acceleration, friction carries the standing robot along (no slip)."""
+    plant = Plant.from_robot(sarcos, PlantConfig(ground=GroundConfig(platform=True),
+                                                 substeps=2, noslip_iterations=5))
+    assert len(plant.mapping.other_joints) == 6  # the platform's, skipped by the mapping
+    plant.reset(sarcos.reference_q)
+    for _ in range(300):
+        plant.step(_hold_posture(plant, sarcos.reference_q))
+    frame = sarcos.contacts[0].frame
+    start = plant.sole_pose(frame).translation.copy()
+    slip0 = plant.foot_slip()[frame]
+    for k in range(400):  # 0.1 s at 0.5 m/s^2, then 0.3 s at 5 cm/s
+        t = k * 1e-3
+        if t < 0.1:
+            pos, vel, acc = 0.25 * t**2, 0.5 * t, 0.5
+        else:
+            pos, vel, acc = 0.0025 + 0.05 * (t - 0.1), 0.05, 0.0
+        plant.set_ground_pose([pos, 0.0, 0.0], [0.0, 0.0, 0.0], [vel, 0.0, 0.0], None,
+                              [acc, 0.0, 0.0])
+        plant.step(_hold_posture(plant, sarcos.reference_q))
+    moved = plant.sole_pose(frame).translation - start
+    platform = plant.data.qpos[plant._platform_q[0]]
+    assert moved[0] == pytest.approx(platform, abs=5e-4)
+    assert plant.foot_slip()[frame] - slip0 < 1e-3
+    np.testing.assert_allclose(plant.ground_velocity_at(plant.sole_pose(frame).translation),
+                               [0.05, 0.0, 0.0], atol=1e-4)
+    plant.check_warnings()
+
+
+def test_ground_config_errors() -> None:
+    with pytest.raises(ConfigurationError, match="friction_cone"):
+        GroundConfig(friction_cone="round")  # type: ignore[arg-type]
+    with pytest.raises(ConfigurationError, match="impratio"):
+        GroundConfig(impratio=0.0)

@@ -81,3 +81,24 @@ def test_bad_shapes_are_reported(plant: Plant) -> None:
         plant.mapping.pin_to_mj_q(np.zeros(3))
     with pytest.raises(InputShapeError, match="tau"):
         plant.mapping.tau_to_ctrl(np.zeros(plant.n_actuated + 1))
+
+
+def test_joints_that_are_not_the_robots_are_skipped() -> None:
+    from hidyn.sim.plant import GroundConfig, PlantConfig
+
+    robot = load_robot("sarcos-lower-body")
+    plant = Plant.from_robot(robot, PlantConfig(ground=GroundConfig(platform=True)))
+    mapping = plant.mapping
+    assert mapping.mj_nq == mapping.nq + 6 and mapping.mj_nv == mapping.nv + 6
+    assert len(mapping.other_joints) == 6 and all("platform" in n for n in mapping.other_joints)
+    rng = np.random.default_rng(4)
+    q = pin.randomConfiguration(robot.model, -np.ones(robot.model.nq), np.ones(robot.model.nq))
+    v = rng.standard_normal(robot.model.nv)
+    qpos, qvel = mapping.pin_to_mj_q(q), mapping.pin_to_mj_v(q, v)
+    qpos[plant._platform_q] = 0.3  # the platform's state does not leak into the robot's
+    qvel[plant._platform_v] = -2.0
+    np.testing.assert_allclose(mapping.mj_to_pin_q(qpos), q, atol=1e-12)
+    np.testing.assert_allclose(mapping.mj_to_pin_v(qpos, qvel), v, atol=1e-12)
+    T = mapping.velocity_transform(q)
+    assert T.shape == (mapping.mj_nv, mapping.nv)
+    np.testing.assert_allclose(T @ v, mapping.pin_to_mj_v(q, v), atol=1e-12)

@@ -26,6 +26,7 @@ from hidyn.tasks import (
     MinimumNormalForce,
     MomentumTask,
     NewtonEuler,
+    NormalForceBound,
     PostureTask,
     Rows,
     TorqueLimits,
@@ -90,7 +91,14 @@ def all_tasks(model):
         PostureTask(pin.neutral(model)),
         FrameTask(SWING, P=[10, 20, 30, 1, 2, 3], D=4.0),
         ForceRegularizer(),
+        _bounded(),
     ]
+
+
+def _bounded() -> NormalForceBound:
+    task = NormalForceBound()
+    task.set_bound("right", 40.0)
+    return task
 
 
 # --------------------------------------------------------------------------- layout
@@ -582,3 +590,34 @@ def test_table_ii_hierarchy_on_a_loaded_robot_stands_in_both_formulations():
         np.testing.assert_allclose(eq, 0, atol=1e-6)
         torques.append(layout.torques(y, state))
     np.testing.assert_allclose(torques[0], torques[1], atol=1e-5)
+
+
+def test_normal_force_bound_caps_the_normal_force(model):
+    from hidyn.controller.stack import Stack
+
+    state, _, _ = make_state(model, 5)
+    layout = VariableLayout.for_state(state)
+    task = NormalForceBound()
+    assert task.compute(state, layout).n_inequalities == 0  # no bound, no row
+    task.set_bound("right", 50.0)
+    rows = task.compute(state, layout)
+    assert rows.n_inequalities == 1 and task.bounds == {"right": 50.0}
+    zero = np.zeros(state.nv)
+    for fz, sign in ((30.0, -1.0), (80.0, 1.0)):
+        lam = {c: sole_wrench(state.frame_placement(c).rotation, (0, 0), np.array([0, 0, fz]))
+               for c in CONTACTS}
+        ineq = residual(rows, layout.compose(zero, lam))[1]
+        np.testing.assert_allclose(ineq, [fz - 50.0])
+        assert np.sign(ineq[0]) == sign
+    # the stack's fast path writes the same rows, and follows a bound changed between ticks
+    stack = Stack()
+    stack.add(task, 1)
+    task.set_bound("right", 10.0)
+    level = stack.build_levels(state, layout)[0]
+    ref = task.compute(state, layout)
+    np.testing.assert_allclose(level.A, ref.A, atol=1e-12)
+    np.testing.assert_allclose(level.a, ref.a, atol=1e-12)
+    task.set_bound("right", None)
+    assert task.compute(state, layout).n_inequalities == 0
+    with pytest.raises(ConfigurationError, match="must be a finite number >= 0"):
+        task.set_bound("left", -1.0)

@@ -306,6 +306,11 @@ class Plant:
             self._platform_q = self.model.jnt_qposadr[joints].copy()
             self._platform_v = self.model.jnt_dofadr[joints].copy()
             self._platform_body = int(self.model.body(PLATFORM_BODY).id)
+            # the joints' inertia (armature + the body's mass or inertia about the axis; the
+            # body's centre of mass is at its origin)
+            body_inertia = np.r_[np.full(3, self.model.body_mass[self._platform_body]),
+                                 self.model.body_inertia[self._platform_body][::-1]]
+            self._platform_inertia = self.model.dof_armature[self._platform_v] + body_inertia
         self.torque_limits = np.asarray(torque_limits, dtype=float)
         if self.torque_limits.shape != (len(self.mapping.actuated_joint_names),):
             raise ConfigurationError("one torque limit per actuated joint is required")
@@ -671,10 +676,16 @@ class Plant:
 
     def set_ground_pose(self, pos: Sequence[float], rpy: Sequence[float],
                         velocity: Sequence[float] | None = None,
-                        rpy_rate: Sequence[float] | None = None) -> None:
+                        rpy_rate: Sequence[float] | None = None,
+                        acceleration: Sequence[float] | None = None,
+                        rpy_acceleration: Sequence[float] | None = None) -> None:
         """Drive the platform: top-face centre position [m] and roll-pitch-yaw [rad], with
-        their rates [m/s], [rad/s] (None: zero) - the platform's joint positions and
-        velocities, so the feet standing on it move with it through friction.
+        their rates [m/s], [rad/s] and second derivatives [m/s^2], [rad/s^2] (None: zero).
+
+        Sets the platform's joint positions and velocities, and the joint forces that give it
+        the acceleration until the next call: the contact solver then accelerates the feet
+        with it in the same step (friction carries them; a velocity set tick by tick alone is
+        followed only with the contact's time constant).
 
         Raises:
             ConfigurationError: The plant was built without a platform.
@@ -682,13 +693,18 @@ class Plant:
         if self._platform_q is None:
             raise ConfigurationError("the plant has no platform; use GroundConfig(platform=True)")
         pose = np.r_[_check_vector("pos", pos, 3), _check_vector("rpy", rpy, 3)[::-1]]
-        rates = np.zeros(6)
+        rates, accelerations = np.zeros(6), np.zeros(6)
         if velocity is not None:
             rates[:3] = _check_vector("velocity", velocity, 3)
         if rpy_rate is not None:
             rates[3:] = _check_vector("rpy_rate", rpy_rate, 3)[::-1]
+        if acceleration is not None:
+            accelerations[:3] = _check_vector("acceleration", acceleration, 3)
+        if rpy_acceleration is not None:
+            accelerations[3:] = _check_vector("rpy_acceleration", rpy_acceleration, 3)[::-1]
         self.data.qpos[self._platform_q] = pose
         self.data.qvel[self._platform_v] = rates
+        self.data.qfrc_applied[self._platform_v] = self._platform_inertia * accelerations
 
     def ground_velocity_at(self, point: np.ndarray) -> np.ndarray:
         """World linear velocity [m/s] of the platform at a world point (zero without one)."""

@@ -57,12 +57,44 @@ MOVING_GROUND = GroundConfig(platform=True, friction_cone="elliptic", impratio=5
 
 def drive_ground(loop: ClosedLoop, pose, t: float) -> tuple[np.ndarray, np.ndarray]:
     """Set the platform at ``pose(t)`` -> (position [m], rpy [rad]) moving at its mean rate
-    over the coming tick, so that the physics carries it to ``pose(t + dt)`` (and the feet
-    with it, through friction). Returns the pose at ``t``."""
-    pos, rpy = pose(t)
-    pos1, rpy1 = pose(t + loop.dt)
-    loop.plant.set_ground_pose(pos, rpy, (pos1 - pos) / loop.dt, (rpy1 - rpy) / loop.dt)
+    over the coming tick and accelerating as the pose does (finite differences over the next
+    two ticks), so that the physics carries it, and the feet with it, along the trajectory.
+    Returns the pose at ``t``."""
+    dt = loop.dt
+    (pos, rpy), (pos1, rpy1), (pos2, rpy2) = pose(t), pose(t + dt), pose(t + 2 * dt)
+    v, w = (pos1 - pos) / dt, (rpy1 - rpy) / dt
+    loop.plant.set_ground_pose(pos, rpy, v, w, ((pos2 - pos1) / dt - v) / dt,
+                               ((rpy2 - rpy1) / dt - w) / dt)
     return pos, rpy
+
+
+def _support_yaw(loop: ClosedLoop) -> float:
+    """Mean yaw of the soles in the controller's kinematics [rad]."""
+    state = loop.controller.state
+    yaws = [np.arctan2(*state.frame_placement(c.name).rotation[[1, 0], 0])
+            for c in loop.robot.contacts]
+    return float(np.arctan2(np.mean(np.sin(yaws)), np.mean(np.cos(yaws))))
+
+
+def follow_support_yaw(loop: ClosedLoop):
+    """A tick hook turning the posture's base-orientation reference with the feet about the
+    vertical (hidyn stacks only): held to a world yaw, the pelvis would fight a platform
+    that turns the feet, and the feet would twist on it."""
+    stack = loop.stack
+    if stack is None or "posture" not in stack:
+        return lambda lp, t: None
+    task = stack.task("posture")
+    q_ref0 = np.array(task.q_ref, dtype=float)  # type: ignore[attr-defined]
+    R0 = pin.Quaternion(q_ref0[6], q_ref0[3], q_ref0[4], q_ref0[5]).toRotationMatrix()
+    yaw0 = _support_yaw(loop)
+
+    def hook(lp: ClosedLoop, t: float) -> None:
+        q_ref = q_ref0.copy()
+        R = pin.rpy.rpyToMatrix(0.0, 0.0, _support_yaw(lp) - yaw0) @ R0
+        q_ref[3:7] = pin.Quaternion(R).coeffs()
+        task.q_ref = q_ref  # type: ignore[attr-defined]
+
+    return hook
 
 
 @scenario("platform", "double support on a platform moved by +-3 cm in x and y and turned by "
@@ -85,6 +117,7 @@ def platform(opts: ScenarioOptions) -> ScenarioResult:
                 on_platform[:2] - soles0[c.name].translation[:2])))
 
     loop.on_tick.append(move)
+    loop.on_tick.append(follow_support_yaw(loop))
     fell, reason = run_phases(loop, duration)
     end = min(duration, 9.0)
     metrics = compute_metrics(loop, fell, reason, disturbance_end=end)
