@@ -61,6 +61,17 @@ def test_push_stands_and_estimator_velocity_error_is_bounded():
     assert max(errors) < 0.1, max(errors)
 
 
+def test_push_is_judged_by_the_rest_rule():
+    """``hidyn run push`` survives only if the robot comes back to rest for 2 s after the push
+    (the envelope's rule), not if it has merely not fallen when the run ends."""
+    m = run_scenario("push").metrics  # 8 N s forward, the default 5 s
+    assert_stood(m)
+    assert m["survived"], m["judgement"]
+    assert 1.1 <= m["rest_since_s"] <= 3.0
+    short = run_scenario("push", duration=2.0).metrics  # no 2 s of rest after 1.1 s fit in
+    assert not short["fell"] and not short["survived"] and short["status"] == "not at rest"
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_baseline_falls_where_hidyn_stands(seed):
     """12 N s forward at the pelvis (Sect. IV-B: the baseline [8] fell, the hierarchy did not),
@@ -125,10 +136,11 @@ def test_single_support_switch_and_push():
     assert m["mujoco_warnings"] == []
     assert m["recovery_time_s"] is not None
     # the paper's point (Sect. IV-D): unloading the foot before the contact is removed keeps the
-    # torques continuous at the switch; the baseline cannot unload it and jumps. Measured (real
-    # conditions, seeds 0/1/2): hidyn 8.6/7.8/4.8 N m, baseline 32.4/20.2/28.1 N m. Sensor
-    # noise alone gives 4-6 N m per tick: the paper's < 1 N m is out of reach under real
-    # conditions.
+    # torques continuous at the switch; the baseline cannot unload it and jumps. The normal
+    # force is capped down to 0, the contact rows fade into the swing task and the CoM target's
+    # velocity is the stance sole's, and the estimator's filters take the sensor noise off the
+    # command: measured (real conditions, seed 0) 0.48 N m, was 8.6 N m.
+    assert m["max_torque_jump_nm"] < 1.0, m["max_torque_jump_nm"]
     baseline = run_scenario("single-support", controller="baseline").metrics
     assert m["max_torque_jump_nm"] < 0.5 * baseline["max_torque_jump_nm"], (
         m["max_torque_jump_nm"], baseline["max_torque_jump_nm"])

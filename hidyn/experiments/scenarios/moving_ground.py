@@ -9,6 +9,8 @@ with the pose's rates), so friction carries the feet; ``max_foot_drift_on_platfo
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pinocchio as pin
 
@@ -19,13 +21,16 @@ from hidyn.experiments.scenarios.base import (
     SCENARIOS,
     ScenarioOptions,
     ScenarioResult,
+    prepare_loop,
     run_phases,
     scenario,
 )
 from hidyn.experiments.scenarios.phases import (
+    conditions_with_ground,
     min_jerk,
     scenario_loop,
 )
+from hidyn.sim.estimation import EstimatorConfig
 from hidyn.sim.plant import GroundConfig
 
 
@@ -97,12 +102,29 @@ def follow_support_yaw(loop: ClosedLoop):
     return hook
 
 
+def _platform_loop(opts: ScenarioOptions) -> ClosedLoop:
+    """The platform's loop: under real conditions with the estimator's raw readings.
+
+    The filters of :meth:`~hidyn.sim.estimation.EstimatorConfig.filtered` predict the joints
+    with the planned accelerations, which know nothing of the platform accelerating the feet
+    (up to ~3 m/s^2 here): with them the robot fell in the last phase (8.5-9.4 s, every
+    variant measured), with the raw readings it stands.
+    """
+    cond = conditions_with_ground(opts, MOVING_GROUND)
+    if opts.conditions == "real":
+        cond = dataclasses.replace(cond, estimator=EstimatorConfig(
+            kind=cond.estimator.kind, load_calibration_time=cond.estimator.load_calibration_time))
+    loop = ClosedLoop(opts.robot, cond, controller=opts.controller,
+                      stack=SCENARIOS["platform"].stack, formulation=opts.formulation)
+    return prepare_loop(loop, opts)
+
+
 @scenario("platform", "double support on a platform moved by +-3 cm in x and y and turned by "
           "+-5 deg about z at 1 Hz with fast direction changes (Sect. IV-B)", 10.0,
           "table2-balance")
 def platform(opts: ScenarioOptions) -> ScenarioResult:
     """The rolling platform: translations and yaw with direction switches, then rest."""
-    loop = scenario_loop(opts, SCENARIOS["platform"].stack, ground=MOVING_GROUND)
+    loop = _platform_loop(opts)
     duration = opts.duration or SCENARIOS["platform"].default_duration
     soles0 = {c.name: loop.plant.sole_pose(c.frame) for c in loop.robot.contacts}
     drift = {name: 0.0 for name in soles0}
