@@ -54,11 +54,6 @@ def run(estimator: EstimatorConfig) -> dict:
     quiet = (t > 1.0) & (t < 2.0)
     lift = (t > 3.2) & (t < 4.2)
     moving = np.argsort(np.abs(true[lift]).max(axis=0))[-3:]  # the three fastest joints
-    lags = []
-    for j in moving:
-        e, v = est[lift, j], true[lift, j]
-        scores = [np.dot(e[k:], v[: len(v) - k]) for k in range(0, 40)]
-        lags.append(int(np.argmax(scores)))
     # the rms error over the lift expressed as a lag: the delay d [ms] at which the true
     # velocity itself, delayed by d, is off by as much
     v_lift = true[:, moving]
@@ -74,7 +69,6 @@ def run(estimator: EstimatorConfig) -> dict:
         "noise_rad_s": float((est[quiet] - true[quiet]).std()),
         "base_angular_rms_rad_s": float(np.sqrt(np.mean(gyro_err[quiet] ** 2))),
         "base_angular_lift_rms_rad_s": float(np.sqrt(np.mean(gyro_err[lift] ** 2))),
-        "lift_lag_ms": float(np.median(lags)) * 1e3 * result.loop.dt,
         "lift_rms_rad_s": rms,
         "equivalent_lag_ms": equivalent * 1e3 * result.loop.dt,
         "knee_tau_noise_nm": float(np.max(np.diff(tau_q[:, knee], axis=0).std(axis=0) / np.sqrt(2))),
