@@ -28,7 +28,8 @@ def push(opts: ScenarioOptions) -> ScenarioResult:
     state): back at rest (CoM and pelvis still, pelvis upright, soles flat and down) for an
     uninterrupted 2 s after the push, within the run; the default 5 s leaves 1.9 s to come to
     rest. A run that tips a sole over 15 degrees or the pelvis over 25 degrees has fallen and
-    stops there. Metrics: ``survived``, ``judgement``, ``rest_since_s``.
+    stops there. Metrics: ``survived`` (None for a run that ends before the push does),
+    ``judgement``, ``rest_since_s``.
     """
     loop = make_loop(opts, SCENARIOS["push"].stack)
     impulse = 8.0 if opts.impulse is None else opts.impulse
@@ -49,12 +50,13 @@ def push(opts: ScenarioOptions) -> ScenarioResult:
     metrics = compute_metrics(loop, fell, reason, disturbance_end=t_push + width)
     metrics.update(impulse_ns=impulse, direction_deg=float(np.degrees(direction)), push_body=body)
     verdict = monitor.verdict()
-    if fell and verdict["survived"]:  # pragma: no cover - a fall ends the rest for good
-        verdict["survived"] = False
     if fell and not monitor.failed:
         verdict["judgement"] = f"fell: {reason}"
+    if not fell and metrics["duration_s"] < t_push + width - 1e-9:  # nothing to judge yet
+        verdict = {"survived": None, "judgement": "the run ended before the push did",
+                   "rest_since_s": None}
     metrics.update(verdict)
-    if not fell and not verdict["survived"]:
+    if not fell and verdict["survived"] is False:
         metrics["status"] = "not at rest"
         metrics["health"] = [*metrics["health"], verdict["judgement"]]
     return ScenarioResult("push", opts, metrics, loop, {"push": (t_push, t_push + width)})
