@@ -40,7 +40,7 @@ def test_push_stands_and_estimator_velocity_error_is_bounded():
         R = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
         errors.append(np.linalg.norm(R_est @ v_est[:3] - R @ v[:3]))
 
-    from hidyn.experiments import scenarios as sc
+    from hidyn.experiments.scenarios import push as sc  # where the push scenario finds it
 
     opts = ScenarioOptions(duration=2.5)
     real_make_loop = sc.make_loop
