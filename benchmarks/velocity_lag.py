@@ -59,7 +59,7 @@ def run(estimator: EstimatorConfig) -> dict:
     v_lift = true[:, moving]
     idx = np.flatnonzero(lift)
     rms = float(np.sqrt(np.mean((est[lift][:, moving] - true[lift][:, moving]) ** 2)))
-    delayed = [float(np.sqrt(np.mean((v_lift[idx - d] - v_lift[idx]) ** 2))) for d in range(0, 60)]
+    delayed = [float(np.sqrt(np.mean((v_lift[idx - d] - v_lift[idx]) ** 2))) for d in range(60)]
     equivalent = int(np.searchsorted(np.maximum.accumulate(delayed), rms))
     tau = np.asarray(result.loop.log.tau_des)
     names = result.loop.robot.actuated_joint_names

@@ -93,9 +93,9 @@ class EstimatorConfig:
         Measured (``Conditions.real()``, 2 s of quiet standing, sarcos-lower-body): the
         knee's tick-to-tick desired torque noise from 3.9 to 0.4 N m (std).
         """
-        values = dict(kind=kind, joint_velocity="observer", observer_acceleration_std=3.0,
-                      orientation_blend_time=0.05, angular_velocity_blend_time=0.01,
-                      load_calibration_time=0.5)
+        values = {"kind": kind, "joint_velocity": "observer", "observer_acceleration_std": 3.0,
+                  "orientation_blend_time": 0.05, "angular_velocity_blend_time": 0.01,
+                  "load_calibration_time": 0.5}
         values.update(overrides)
         return cls(**values)  # type: ignore[arg-type]
 
@@ -563,8 +563,8 @@ __all__ = [
     "EstimatorConfig",
     "ImuIntegrationEstimator",
     "JointObserver",
-    "LoadCalibration",
     "LegImuEstimator",
+    "LoadCalibration",
     "MocapEstimator",
     "make_estimator",
 ]

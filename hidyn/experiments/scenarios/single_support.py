@@ -31,7 +31,6 @@ from hidyn.experiments.scenarios.phases import (
     unload,
 )
 
-
 #: [s] the unloading foot's normal-force cap reaches 0 this long before the contact is removed
 UNLOAD_LEAD = 0.2
 
