@@ -34,7 +34,7 @@ def test_presets_differ_where_the_paper_says() -> None:
     real, ideal = Conditions.real(), Conditions.ideal()
     assert real.plant.control_delay_ticks == 1 and ideal.plant.control_delay_ticks == 0
     assert real.plant.actuator.kind == "hydraulic" and ideal.plant.actuator.kind == "ideal"
-    assert real.estimator.kind == "imu_integration" and ideal.estimator.kind == "mocap"
+    assert real.estimator.kind == "leg_imu" and ideal.estimator.kind == "mocap"
     assert real.sensors.imu.noisy and not ideal.sensors.imu.noisy
     assert real.plant.model_error.base_added_mass > 0
 

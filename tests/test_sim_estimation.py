@@ -141,7 +141,7 @@ def test_joint_observer_follows_a_ramp_and_filters_encoder_noise() -> None:
 def test_filtered_estimator_is_what_real_conditions_use(recording) -> None:  # type: ignore[no-untyped-def]
     robot, _plant, readings, true_velocity = recording
     config = Conditions.real().estimator
-    assert config == EstimatorConfig.filtered() and config.joint_velocity == "observer"
+    assert config == EstimatorConfig.filtered("leg_imu") and config.joint_velocity == "observer"
     estimator = make_estimator(config, robot.model, [c.frame for c in robot.contacts])
     estimator.set_planned_acceleration(np.zeros(robot.model.nv))  # the loop's call
     estimator.set_planned_acceleration(None)

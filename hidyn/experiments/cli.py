@@ -23,8 +23,9 @@ def add_run_parser(subparsers) -> None:
     p.add_argument("--robot", default="sarcos-lower-body")
     p.add_argument("--controller", default="hidyn", choices=["hidyn", "baseline"])
     p.add_argument("--conditions", default="real", choices=["real", "ideal"])
-    p.add_argument("--estimator", default="imu_integration", choices=["imu_integration", "leg_imu"],
-                   help="base estimator under real conditions (the paper's, or leg kinematics + IMU)")
+    p.add_argument("--estimator", default="leg_imu", choices=["imu_integration", "leg_imu"],
+                   help="base estimator under real conditions (imu_integration: the paper's; "
+                        "leg_imu: leg kinematics + IMU, the default)")
     p.add_argument("--formulation", default="reduced", choices=["reduced", "full"])
     p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--duration", type=positive_float, help="simulated time [s]")

@@ -36,7 +36,8 @@ class ScenarioOptions:
         robot: robot name.
         controller: "hidyn" or "baseline".
         conditions: "real" or "ideal".
-        estimator: under real conditions, "imu_integration" (the paper's) or "leg_imu".
+        estimator: under real conditions, "leg_imu" (leg kinematics + IMU, the default) or
+            "imu_integration" (the paper's).
         seed: sensor-noise seed.
         duration: simulated time [s] (None: the scenario's default).
         impulse: push impulse [N s] (None: the scenario's default).
@@ -54,7 +55,7 @@ class ScenarioOptions:
     robot: str = "sarcos-lower-body"
     controller: str = "hidyn"
     conditions: str = "real"
-    estimator: str = "imu_integration"
+    estimator: str = "leg_imu"
     seed: int = 0
     duration: float | None = None
     impulse: float | None = None
