@@ -139,7 +139,7 @@ def test_single_support_switch_and_push():
     # torques continuous at the switch; the baseline cannot unload it and jumps. The normal
     # force is capped down to 0, the contact rows fade into the swing task and the CoM target's
     # velocity is the stance sole's, and the estimator's filters take the sensor noise off the
-    # command: measured (real conditions, seed 0) 0.48 N m, was 8.6 N m.
+    # command: measured (real conditions, seeds 0/1/2) 0.28/0.52/0.85 N m, was 8.6/7.8/4.8.
     assert m["max_torque_jump_nm"] < 1.0, m["max_torque_jump_nm"]
     baseline = run_scenario("single-support", controller="baseline").metrics
     assert m["max_torque_jump_nm"] < 0.5 * baseline["max_torque_jump_nm"], (
