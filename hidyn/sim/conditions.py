@@ -70,15 +70,20 @@ class Conditions:
     @classmethod
     def real(
         cls,
-        estimator: Literal["imu_integration", "leg_imu"] = "imu_integration",
+        estimator: Literal["imu_integration", "leg_imu"] = "leg_imu",
         actuator: Literal["lag", "hydraulic"] = "hydraulic",
         seed: int = 0,
         **overrides: Any,
     ) -> Conditions:
         """The paper's robot: noise, simple estimation, CAD model error, torque lag, 1-tick delay.
 
+        The estimator's noise filters are on (:meth:`EstimatorConfig.filtered`); for the raw
+        readings, ``dataclasses.replace(Conditions.real(), estimator=EstimatorConfig(kind=...))``.
+
         Args:
-            estimator: ``"imu_integration"`` (the paper's) or ``"leg_imu"`` (fused).
+            estimator: ``"leg_imu"`` (leg kinematics + IMU, the default: its world CoM
+                estimate drifts 0.2 mm in 60 s of quiet standing against 382 mm for the
+                paper's) or ``"imu_integration"`` (the paper's, Sect. III-C).
             actuator: ``"hydraulic"`` (Eq. 15 loop) or ``"lag"`` (first-order lag + delay).
             seed: Sensor noise seed.
             **overrides: Fields of :class:`Conditions` to replace.
@@ -97,7 +102,7 @@ class Conditions:
                 ),
             ),
             sensors=SensorConfig(seed=seed),
-            estimator=EstimatorConfig(kind=estimator),
+            estimator=EstimatorConfig.filtered(kind=estimator),
         )
         return dataclasses.replace(base, **overrides)
 

@@ -1,7 +1,15 @@
 """Double support on moving ground (Sect. IV-B, Fig. 5): a platform moved in x, y and yaw,
-and a balance board tilting in one plane."""
+and a balance board tilting in one plane.
+
+Both are the plant's platform body on driven joints (:meth:`hidyn.sim.plant.Plant.set_ground_pose`
+with the pose's rates), so friction carries the feet; ``max_foot_drift_on_platform_m`` /
+``max_foot_drift_on_board_m`` are how far a sole moved on the moving surface, and
+``max_foot_slip_m`` is the distance the soles slid relative to it.
+"""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pinocchio as pin
@@ -13,13 +21,16 @@ from hidyn.experiments.scenarios.base import (
     SCENARIOS,
     ScenarioOptions,
     ScenarioResult,
+    prepare_loop,
     run_phases,
     scenario,
 )
 from hidyn.experiments.scenarios.phases import (
+    conditions_with_ground,
     min_jerk,
     scenario_loop,
 )
+from hidyn.sim.estimation import EstimatorConfig
 from hidyn.sim.plant import GroundConfig
 
 
@@ -43,19 +54,83 @@ def platform_pose(t: float, amplitude: float = 0.03, yaw_deg: float = 5.0,
     return pos, rpy
 
 
+#: the moving ground of both scenarios: the platform body, with hard friction (elliptic cones,
+#: impratio 50): MuJoCo's soft pyramidal friction lets feet creep down a 15 degree board at
+#: 3.4 cm/s, which the no-slip iterations do not remove
+MOVING_GROUND = GroundConfig(platform=True, friction_cone="elliptic", impratio=50.0)
+
+
+def drive_ground(loop: ClosedLoop, pose, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Set the platform at ``pose(t)`` -> (position [m], rpy [rad]) moving at its mean rate
+    over the coming tick and accelerating as the pose does (finite differences over the next
+    two ticks), so that the physics carries it, and the feet with it, along the trajectory.
+    Returns the pose at ``t``."""
+    dt = loop.dt
+    (pos, rpy), (pos1, rpy1), (pos2, rpy2) = pose(t), pose(t + dt), pose(t + 2 * dt)
+    v, w = (pos1 - pos) / dt, (rpy1 - rpy) / dt
+    loop.plant.set_ground_pose(pos, rpy, v, w, ((pos2 - pos1) / dt - v) / dt,
+                               ((rpy2 - rpy1) / dt - w) / dt)
+    return pos, rpy
+
+
+def _support_yaw(loop: ClosedLoop) -> float:
+    """Mean yaw of the soles in the controller's kinematics [rad]."""
+    state = loop.controller.state
+    yaws = [np.arctan2(*state.frame_placement(c.name).rotation[[1, 0], 0])
+            for c in loop.robot.contacts]
+    return float(np.arctan2(np.mean(np.sin(yaws)), np.mean(np.cos(yaws))))
+
+
+def follow_support_yaw(loop: ClosedLoop):
+    """A tick hook turning the posture's base-orientation reference with the feet about the
+    vertical (hidyn stacks only): held to a world yaw, the pelvis would fight a platform
+    that turns the feet, and the feet would twist on it."""
+    stack = loop.stack
+    if stack is None or "posture" not in stack:
+        return lambda lp, t: None
+    task = stack.task("posture")
+    q_ref0 = np.array(task.q_ref, dtype=float)  # type: ignore[attr-defined]
+    R0 = pin.Quaternion(q_ref0[6], q_ref0[3], q_ref0[4], q_ref0[5]).toRotationMatrix()
+    yaw0 = _support_yaw(loop)
+
+    def hook(lp: ClosedLoop, t: float) -> None:
+        q_ref = q_ref0.copy()
+        R = pin.rpy.rpyToMatrix(0.0, 0.0, _support_yaw(lp) - yaw0) @ R0
+        q_ref[3:7] = pin.Quaternion(R).coeffs()
+        task.q_ref = q_ref  # type: ignore[attr-defined]
+
+    return hook
+
+
+def _platform_loop(opts: ScenarioOptions) -> ClosedLoop:
+    """The platform's loop: under real conditions with the estimator's raw readings.
+
+    The filters of :meth:`~hidyn.sim.estimation.EstimatorConfig.filtered` predict the joints
+    with the planned accelerations, which know nothing of the platform accelerating the feet
+    (up to ~3 m/s^2 here): with them the robot fell in the last phase (8.5-9.4 s, every
+    variant measured), with the raw readings it stands.
+    """
+    cond = conditions_with_ground(opts, MOVING_GROUND)
+    if opts.conditions == "real":
+        cond = dataclasses.replace(cond, estimator=EstimatorConfig(
+            kind=cond.estimator.kind, load_calibration_time=cond.estimator.load_calibration_time))
+    loop = ClosedLoop(opts.robot, cond, controller=opts.controller,
+                      stack=SCENARIOS["platform"].stack, formulation=opts.formulation)
+    return prepare_loop(loop, opts)
+
+
 @scenario("platform", "double support on a platform moved by +-3 cm in x and y and turned by "
           "+-5 deg about z at 1 Hz with fast direction changes (Sect. IV-B)", 10.0,
           "table2-balance")
 def platform(opts: ScenarioOptions) -> ScenarioResult:
     """The rolling platform: translations and yaw with direction switches, then rest."""
-    loop = scenario_loop(opts, SCENARIOS["platform"].stack, ground=GroundConfig(platform=True))
+    loop = _platform_loop(opts)
     duration = opts.duration or SCENARIOS["platform"].default_duration
     soles0 = {c.name: loop.plant.sole_pose(c.frame) for c in loop.robot.contacts}
     drift = {name: 0.0 for name in soles0}
 
     def move(lp: ClosedLoop, t: float) -> None:
-        pos, rpy = platform_pose(t)
-        lp.plant.set_ground_pose(pos, rpy)
+        pos, rpy = drive_ground(lp, platform_pose, t)
         # where each sole is on the platform, against where it started on it
         oMp = pin.SE3(pin.rpy.rpyToMatrix(rpy), pos)
         for c in lp.robot.contacts:
@@ -64,6 +139,7 @@ def platform(opts: ScenarioOptions) -> ScenarioResult:
                 on_platform[:2] - soles0[c.name].translation[:2])))
 
     loop.on_tick.append(move)
+    loop.on_tick.append(follow_support_yaw(loop))
     fell, reason = run_phases(loop, duration)
     end = min(duration, 9.0)
     metrics = compute_metrics(loop, fell, reason, disturbance_end=end)
@@ -117,7 +193,7 @@ def board(opts: ScenarioOptions) -> ScenarioResult:
     if not (0 < amplitude <= 30 and rate > 0):
         raise ConfigurationError(f"board amplitude must be in (0, 30] deg and rate > 0, got "
                                  f"{amplitude}, {rate}")
-    loop = scenario_loop(opts, SCENARIOS["board"].stack, ground=GroundConfig(platform=True))
+    loop = scenario_loop(opts, SCENARIOS["board"].stack, ground=MOVING_GROUND)
     motion_end = board_duration(amplitude, rate)
     duration = opts.duration or max(SCENARIOS["board"].default_duration, motion_end + 1.5)
     soles = [loop.plant.sole_pose(c.frame).translation for c in loop.robot.contacts]
@@ -125,12 +201,22 @@ def board(opts: ScenarioOptions) -> ScenarioResult:
     axis = 1 if plane == "sagittal" else 0  # pitch about y, roll about x
     tilt = {"max_deg": 0.0}
 
-    def move(lp: ClosedLoop, t: float) -> None:
-        angle, _ = board_angle(t, amplitude, rate)
+    def pose(t: float) -> tuple[np.ndarray, np.ndarray]:
         rpy = np.zeros(3)
-        rpy[axis] = angle
+        rpy[axis] = board_angle(t, amplitude, rate)[0]
+        return pivot - pin.rpy.rpyToMatrix(rpy) @ pivot, rpy
+
+    soles0 = {c.name: loop.plant.sole_pose(c.frame) for c in loop.robot.contacts}
+    drift = {name: 0.0 for name in soles0}
+
+    def move(lp: ClosedLoop, t: float) -> None:
+        pos, rpy = drive_ground(lp, pose, t)
         R = pin.rpy.rpyToMatrix(rpy)
-        lp.plant.set_ground_pose(pivot - R @ pivot, rpy)
+        oMb = pin.SE3(R, pos)
+        for c in lp.robot.contacts:  # where each sole is on the board, against the start
+            on_board = oMb.actInv(lp.plant.sole_pose(c.frame)).translation
+            drift[c.name] = max(drift[c.name], float(np.linalg.norm(
+                on_board[:2] - soles0[c.name].translation[:2])))
         # the soles' tilt away from the board (feet flat on it?)
         for c in lp.robot.contacts:
             n = lp.plant.sole_pose(c.frame).rotation[:, 2]
@@ -141,7 +227,8 @@ def board(opts: ScenarioOptions) -> ScenarioResult:
     fell, reason = run_phases(loop, duration)
     metrics = compute_metrics(loop, fell, reason, disturbance_end=motion_end)
     metrics.update(plane=plane, amplitude_deg=amplitude, rate_deg_s=rate,
-                   max_sole_tilt_from_board_deg=tilt["max_deg"])
+                   max_sole_tilt_from_board_deg=tilt["max_deg"],
+                   max_foot_drift_on_board_m=max(drift.values()))
     return ScenarioResult("board", opts, metrics, loop, {"board_moving": (1.0, motion_end)})
 
 
