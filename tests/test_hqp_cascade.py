@@ -458,3 +458,43 @@ def test_a_pinned_step_with_a_residual_is_certified_by_its_multipliers():
     # an own inequality the level pushes against goes to the QP (it would take a slack)
     own = Level(A=[[1.0, 0.0]], a=[-0.5], B=[[1.0, 0.0]], b=[-2.0], name="y0 <= 0.5, y0 = 2")
     assert solve_hierarchy([own], 2).levels[0].status is LevelStatus.OPTIMAL_QP
+
+
+def _drop_case():
+    """Level 1 holds y0 <= 1 and y0 + y1 <= 1.5; level 2 asks for y = (2, 2). The plain
+    least-squares step breaks both rows, but holding both gives y0's row a negative multiplier:
+    the optimum (0.75, 0.75) holds only the sum."""
+    top = Level(A=np.array([[1.0, 0.0], [1.0, 1.0]]), a=np.array([-1.0, -1.5]), name="limits")
+    low = Level(B=np.eye(2), b=np.array([-2.0, -2.0]), name="target")
+    return [top, low]
+
+
+def test_active_set_step_releases_a_row_the_cost_pulls_away_from():
+    """The compiled active-set step solves the level without a QP and matches the QP path."""
+    solver = HierarchicalSolver(2)
+    sol = solver.solve(_drop_case())
+    assert sol.ok, sol.summary()
+    assert sol.levels[1].status is LevelStatus.OPTIMAL_PINNED
+    assert sol.qp_solves == 0
+    np.testing.assert_allclose(sol.y, [0.75, 0.75], atol=1e-9)
+    qp = solve_hierarchy(_drop_case(), 2, pinned_steps=False)
+    assert qp.levels[1].status is LevelStatus.OPTIMAL_QP
+    np.testing.assert_allclose(sol.y, qp.y, atol=1e-6)
+    np.testing.assert_allclose(sol.levels[0].v, 0.0, atol=1e-12)  # the limits hold
+    assert_matches_reference(sol, reference_hierarchy(_drop_case(), 2), tolerance(_drop_case(), 2))
+
+
+def test_held_rows_of_the_last_solve_are_guessed_and_still_certified():
+    """A second solve starts from the rows held in the first (the guess), with the same
+    answer; when the problem changes so that the guess is wrong, the answer is still the
+    optimum (the guess is checked, not trusted)."""
+    solver = HierarchicalSolver(2, start_from_previous=False)
+    first = solver.solve(_drop_case())
+    again = solver.solve(_drop_case())
+    np.testing.assert_allclose(again.y, first.y, atol=1e-12)
+    assert again.levels[1].status is LevelStatus.OPTIMAL_PINNED
+    moved = _drop_case()
+    moved[1] = Level(B=np.eye(2), b=np.array([-2.0, 0.5]), name="target")  # y = (2, -0.5)
+    sol = solver.solve(moved)  # now only y0 <= 1 binds: (1, -0.5)
+    np.testing.assert_allclose(sol.y, [1.0, -0.5], atol=1e-9)
+    np.testing.assert_allclose(sol.y, solve_hierarchy(moved, 2, pinned_steps=False).y, atol=1e-6)
