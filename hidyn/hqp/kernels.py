@@ -516,6 +516,22 @@ def _kernel_with(BZ, C, fixed, s, z, rank_tol):
 
 
 @nb.njit(cache=True, nogil=True)
+def _zero_cost(BZ, c, du, feas):
+    """True when ``BZ du + c`` vanishes (within ``feas``, relative to ``c``): the level is met
+    exactly, and holding rows was a matter of feasibility, not of the cost."""
+    p = BZ.shape[0]
+    if p == 0:
+        return True
+    r = BZ @ du + c
+    scale = 1.0
+    worst = 0.0
+    for j in range(p):
+        scale = max(scale, abs(c[j]))
+        worst = max(worst, abs(r[j]))
+    return worst <= feas * scale
+
+
+@nb.njit(cache=True, nogil=True)
 def _certify(BZ, c, du, d, C, rows, s, i0, FC, tauC, permC, feas, dual_tol, fix_tol,
              rank_tol, prefer_drop):
     """KKT check at a minimiser ``du`` of the cost on the held rows ``C`` (global indices
@@ -523,21 +539,13 @@ def _certify(BZ, c, du, d, C, rows, s, i0, FC, tauC, permC, feas, dual_tol, fix_
     basis), 0 = a QP is needed, ``-2 - j`` = held row j should leave (``prefer_drop``: the most
     negative multiplier of a carried or own row pulling away; otherwise such a row gives 0)."""
     z = BZ.shape[1]
-    p = BZ.shape[0]
     empty = np.zeros((z, 0))
-    r = BZ @ du + c
-    scale = 1.0
-    for j in range(p):
-        scale = max(scale, abs(c[j]))
-    worst = 0.0
-    for j in range(p):
-        worst = max(worst, abs(r[j]))
     fixed = np.zeros(max(s, 1), dtype=np.bool_)
-    if worst <= feas * scale or s == 0:
+    if s == 0 or _zero_cost(BZ, c, du, feas):
         # cost 0 (every feasible point is optimal) or no row held: nothing fixed below
         ok, N, rank = _kernel_with(BZ, C, fixed, 0, z, rank_tol)
         return (1 if ok else 0), N, rank
-    g = BZ.T @ r  # gradient of 1/2 ||BZ du + c||^2 in the coordinates of Z
+    g = BZ.T @ (BZ @ du + c)  # gradient of 1/2 ||BZ du + c||^2 in the coordinates of Z
     gmax = 0.0
     for j in range(z):
         gmax = max(gmax, abs(g[j]))
@@ -652,22 +660,6 @@ def _active_set_step(Aw, i0, i1, d, Zk, identity, BZ, c, rank_tol, feas, dual_to
             Crows[j] = Crows[j + 1]
         s -= 1
     return False, du, empty, 0
-
-
-@nb.njit(cache=True, nogil=True)
-def _zero_cost(BZ, c, du, feas):
-    """True when ``BZ du + c`` vanishes (within ``feas``, relative to ``c``): the level is met
-    exactly, and holding rows was a matter of feasibility, not of the cost."""
-    p = BZ.shape[0]
-    if p == 0:
-        return True
-    r = BZ @ du + c
-    scale = 1.0
-    worst = 0.0
-    for j in range(p):
-        scale = max(scale, abs(c[j]))
-        worst = max(worst, abs(r[j]))
-    return worst <= feas * scale
 
 
 @nb.njit(cache=True, nogil=True)
