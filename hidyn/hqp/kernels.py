@@ -189,6 +189,21 @@ def weigh_rows(M, m, weight, out_M, out_m):
 
 
 @nb.njit(cache=True, nogil=True)
+def _geqp3(F, m, k, jpvt, tau, work, ints):
+    """LAPACK dgeqp3 in place on the Fortran (m, k) matrix a C-ordered (k, m) ``F`` holds (its
+    transpose), all columns free; returns LAPACK's info (0 = success)."""
+    jpvt[:k] = 0
+    ints[0] = m
+    ints[1] = k
+    ints[2] = m
+    ints[3] = work.shape[0]
+    ints[4] = 0
+    _dgeqp3(_ptr(ints[0:]), _ptr(ints[1:]), _ptr(F), _ptr(ints[2:]), _ptr(jpvt), _ptr(tau),
+            _ptr(work), _ptr(ints[3:]), _ptr(ints[4:]))
+    return ints[4]
+
+
+@nb.njit(cache=True, nogil=True)
 def _pivoted_qr(BZ, qflat, Rk, cperm, c, rank_tol, work, ints, jpvt, tau):
     """Rank-revealing QR of ``(BZ)^T``: ``BZ^T Π = Q R`` for a C-ordered (p, z) BZ.
 
@@ -198,15 +213,7 @@ def _pivoted_qr(BZ, qflat, Rk, cperm, c, rank_tol, work, ints, jpvt, tau):
     when LAPACK reports an error.
     """
     p, z = BZ.shape
-    jpvt[:p] = 0
-    ints[0] = z
-    ints[1] = p
-    ints[2] = z
-    ints[3] = work.shape[0]
-    ints[4] = 0
-    _dgeqp3(_ptr(ints[0:]), _ptr(ints[1:]), _ptr(BZ), _ptr(ints[2:]), _ptr(jpvt), _ptr(tau),
-            _ptr(work), _ptr(ints[3:]), _ptr(ints[4:]))
-    if ints[4] != 0:
+    if _geqp3(BZ, z, p, jpvt, tau, work, ints) != 0:
         return -1
     k = min(z, p)
     d0 = abs(BZ[0, 0])
@@ -299,18 +306,12 @@ def _hh_qr_lapack(A, rank_tol):
     jpvt = np.zeros(max(k, 1), dtype=np.int32)
     work = np.empty(64 * (max(m, k) + 1))
     ints = np.empty(5, dtype=np.int32)
-    ints[0] = m
-    ints[1] = k
-    ints[2] = m
-    ints[3] = work.shape[0]
-    ints[4] = 0
-    _dgeqp3(_ptr(ints[0:]), _ptr(ints[1:]), _ptr(buf), _ptr(ints[2:]), _ptr(jpvt), _ptr(tau),
-            _ptr(work), _ptr(ints[3:]), _ptr(ints[4:]))
+    info = _geqp3(buf, m, k, jpvt, tau, work, ints)
     F = np.ascontiguousarray(buf.T)
     perm = np.empty(k, dtype=np.int64)
     for j in range(k):
         perm[j] = jpvt[j] - 1
-    if ints[4] != 0:
+    if info != 0:
         return 0, F, tau, perm
     rank = 0
     d0 = abs(F[0, 0]) if min(m, k) > 0 else 0.0
