@@ -187,3 +187,17 @@ def test_filter_config_errors() -> None:
         EstimatorConfig(observer_acceleration_std=0.0)
     with pytest.raises(ConfigurationError, match="orientation_blend_time"):
         EstimatorConfig(orientation_blend_time=-1.0)
+
+
+def test_joint_observer_gains_are_computed_once_per_period():
+    """Tick-to-tick time differences differ in their last bits; the ~2 ms Riccati recursion
+    must not run again for them (it did: 14 times in 2000 ticks of a push run)."""
+    from hidyn.sim.estimation import JointObserver
+
+    observer = JointObserver(2, acceleration_std=3.0, position_std=6e-5)
+    first = observer.gains(0.001)
+    cached = observer._gain
+    for dt in (0.0009999999999998899, 0.0009999999999999454, 0.001000000000000334):
+        assert observer.gains(dt) == first
+        assert observer._gain is cached  # not recomputed
+    assert observer.gains(0.002) != first  # another period gets its own gains

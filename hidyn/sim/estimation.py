@@ -168,7 +168,10 @@ class JointObserver:
         self._started = True
 
     def gains(self, dt: float) -> tuple[float, float]:
-        """The stationary Kalman gains ``(k_q, k_v)`` of period ``dt`` [s]."""
+        """The stationary Kalman gains ``(k_q, k_v)`` of period ``dt`` [s], computed once per
+        period to the nanosecond (tick-to-tick time differences differ in their last bits, and
+        the Riccati recursion costs ~2 ms: it must not run again for those)."""
+        dt = round(dt * 1e9) / 1e9
         if self._gain[0] != dt:
             F = np.array([[1.0, dt], [0.0, 1.0]])
             G = np.array([0.5 * dt * dt, dt])
