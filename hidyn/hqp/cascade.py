@@ -15,9 +15,11 @@ What makes it fast:
     itself is a call into the back-end (DAQP);
   * a level whose least-squares step already satisfies every carried and own inequality is
     optimal without any QP (the common case inside a balance controller); when it breaks some,
-    the step with those rows held at their bounds is tried next, and taken when it breaks
-    nothing else and the KKT conditions certify it (a level cost of 0, or the held rows'
-    multipliers of the right sign): a primal active-set step, still no QP;
+    a step with rows held at their bounds is tried (first the rows held at that level in the
+    last solve, then those the step broke, then, from a feasible start, a primal active-set
+    method that adds blocking rows and releases rows with negative multipliers), taken when
+    it breaks nothing and the KKT conditions certify it (a level cost of 0, or the held rows'
+    multipliers of the right sign): still no QP;
   * otherwise the QP carries slack variables only for the rows that need one: rows violated at
     the least-squares step (or relaxed at the previous tick) get slacks, the others start hard,
     and a hard row whose multiplier comes out positive is given a slack and the QP re-solved.

@@ -13,8 +13,9 @@ class LevelStatus(enum.Enum):
 
     #: the least-squares step met every carried and own inequality: no QP was needed
     OPTIMAL_LEAST_SQUARES = "optimal_least_squares"
-    #: the least-squares step broke inequalities; the same step with those rows held at their
-    #: bounds broke none and was certified optimal by the KKT conditions (no QP)
+    #: the least-squares step broke inequalities; a step with rows held at their bounds (the
+    #: rows held in the last solve, those the step broke, or a primal active-set method's
+    #: working set) broke none and was certified optimal by the KKT conditions (no QP)
     OPTIMAL_PINNED = "optimal_pinned"
     #: solved by a QP of the back-end
     OPTIMAL_QP = "optimal_qp"
