@@ -83,6 +83,41 @@ def test_dynamics_terms_match_pinocchio(robot):
     assert state.na == model.nv - 6 and state.is_updated and state.ticks == 1
 
 
+def test_frame_terms_match_pinocchio_frame_algorithms(robot):
+    """The compiled frame pass gives what getFrameJacobian / getFrameClassicalAcceleration /
+    oMf give (LOCAL_WORLD_ALIGNED), on several random states of one RobotState, and the
+    placements are snapshots that a later update does not change."""
+    model, contacts, frames = robot
+    state = RobotState(model, contacts, frames)
+    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    kept = None
+    for seed in range(4):
+        q, v, _ = random_state(model, 10 + seed)
+        state.update(q, v)
+        data = model.createData()
+        pin.forwardKinematics(model, data, q, v, np.zeros(model.nv))
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        for frame in state.frame_names:
+            fid = model.getFrameId(frame)
+            J = pin.getFrameJacobian(model, data, fid, lwa)
+            np.testing.assert_allclose(state.frame_jacobian(frame), J, atol=1e-12)
+            np.testing.assert_allclose(state.frame_velocity(frame), J @ v, atol=1e-12)
+            acc = pin.getFrameClassicalAcceleration(model, data, fid, lwa).vector
+            np.testing.assert_allclose(state.frame_drift(frame), acc, atol=1e-11)
+            np.testing.assert_allclose(state.frame_placement(frame).homogeneous,
+                                       data.oMf[fid].homogeneous, atol=1e-14)
+        for name, frame in contacts.items():
+            R = data.oMf[model.getFrameId(frame)].rotation
+            W = np.zeros((6, 6))
+            W[:3, :3] = W[3:, 3:] = R.T
+            np.testing.assert_allclose(state.wrench_to_sole(name), W, atol=1e-14)
+        if kept is None:
+            kept = (state.frame_placement(state.frame_names[0]),
+                    state.frame_placement(state.frame_names[0]).homogeneous.copy())
+    np.testing.assert_array_equal(kept[0].homogeneous, kept[1])
+
+
 def test_frame_jacobian_and_drift_by_finite_differences(robot):
     model, contacts, frames = robot
     state = RobotState(model, contacts, frames)

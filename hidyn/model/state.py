@@ -62,6 +62,103 @@ def symmetrize_upper(upper, out):
             out[i, j] = x
             out[j, i] = x
 
+@nb.njit(cache=True, nogil=True)
+def _cross_into(a, b, out):
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@nb.njit(cache=True, nogil=True)
+def _state_terms(data_M, M, data_nle, h, data_Ag, Ag, data_Jcom, Jcom, v, hg, data_com, com,
+                 vcom, dhg, Ag_drift, com_drift, mass, J_world, joint_R, joint_v, joint_a,
+                 frame_R, frame_p, frame_offset, supports, J_all, drift_all, vel_all, W_all):
+    """Everything :meth:`RobotState.update` derives from Pinocchio's ``data`` after
+    ``computeAllTerms``, ``computeCentroidalMomentumTimeVariation`` (at ``qdd = 0``) and
+    ``updateFramePlacements``, in one compiled pass.
+
+    * ``M`` symmetric from CRBA's upper triangle, ``h``, ``H_G``, ``J_com``, ``x_G`` copied;
+      ``h_G = H_G v`` (Eq. 16), ``ẋ_G = h_lin / m``, ``Ḣ_G v`` (Eq. 18), ``ẍ_G`` at qdd = 0.
+    * per registered frame f on joint i (world placement ``oR_i``; frame origin ``iP_f`` in
+      the joint frame; world frame origin ``p_f``): the LWA Jacobian from Pinocchio's WORLD
+      joint Jacobians (``J_lin - [p_f]x J_ang`` on the columns of the joints supporting i,
+      as ``getFrameJacobian``), ``J v``, and the classical acceleration at qdd = 0
+      (``oR_i (a_i + α_i x iP_f) + ω x v_f``, as ``getFrameClassicalAcceleration``); for the
+      first ``W_all.shape[0]`` frames (the contacts) ``blockdiag(R_f^T, R_f^T)``.
+    """
+    n = M.shape[0]
+    for i in range(n):
+        h[i] = data_nle[i]
+        for j in range(i, n):
+            x = data_M[i, j]
+            M[i, j] = x
+            M[j, i] = x
+    for r in range(6):
+        acc = 0.0
+        for j in range(n):
+            x = data_Ag[r, j]
+            Ag[r, j] = x
+            acc += x * v[j]
+        hg[r] = acc
+        Ag_drift[r] = dhg[r]
+    for r in range(3):
+        for j in range(n):
+            Jcom[r, j] = data_Jcom[r, j]
+        com[r] = data_com[r]
+        vcom[r] = hg[r] / mass
+        com_drift[r] = dhg[r] / mass
+    tmp = np.empty(3)
+    loc = np.empty(3)
+    for f in range(J_all.shape[0]):
+        R = joint_R[f]
+        p = frame_p[f]
+        off = frame_offset[f]
+        J = J_all[f]
+        for j in range(n):
+            if supports[f, j]:
+                wx = J_world[3, j]
+                wy = J_world[4, j]
+                wz = J_world[5, j]
+                J[0, j] = J_world[0, j] - (p[1] * wz - p[2] * wy)
+                J[1, j] = J_world[1, j] - (p[2] * wx - p[0] * wz)
+                J[2, j] = J_world[2, j] - (p[0] * wy - p[1] * wx)
+                J[3, j] = wx
+                J[4, j] = wy
+                J[5, j] = wz
+            else:
+                for r in range(6):
+                    J[r, j] = 0.0
+        vel = vel_all[f]
+        for r in range(6):
+            acc = 0.0
+            for j in range(n):
+                acc += J[r, j] * v[j]
+            vel[r] = acc
+        # classical acceleration of the frame origin at qdd = 0, world axes
+        vj = joint_v[f]
+        aj = joint_a[f]
+        _cross_into(aj[3:], off, tmp)
+        for r in range(3):
+            loc[r] = aj[r] + tmp[r]
+        d = drift_all[f]
+        for r in range(3):
+            d[r] = R[r, 0] * loc[0] + R[r, 1] * loc[1] + R[r, 2] * loc[2]
+            d[3 + r] = R[r, 0] * aj[3] + R[r, 1] * aj[4] + R[r, 2] * aj[5]
+        _cross_into(vj[3:], off, tmp)
+        for r in range(3):
+            loc[r] = vj[r] + tmp[r]
+        vw = np.empty(3)
+        ww = np.empty(3)
+        for r in range(3):
+            vw[r] = R[r, 0] * loc[0] + R[r, 1] * loc[1] + R[r, 2] * loc[2]
+            ww[r] = R[r, 0] * vj[3] + R[r, 1] * vj[4] + R[r, 2] * vj[5]
+        _cross_into(ww, vw, tmp)
+        for r in range(3):
+            d[r] += tmp[r]
+    for f in range(W_all.shape[0]):
+        wrench_rotation(frame_R[f], W_all[f])
+
+
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _UNBOUNDED = 1e30  # |limit| above this is treated as "no limit" (URDFs use 1.8e308)
 
@@ -150,7 +247,7 @@ class RobotState:
         self._drift = {f: self._drift_all[i] for i, f in enumerate(frame_names)}
         self._vel = {f: self._vel_all[i] for i, f in enumerate(frame_names)}
         self._frame_index = {f: i for i, f in enumerate(frame_names)}
-        self._oMf = {f: pin.SE3.Identity() for f in frame_names}
+        self._oMf: dict[str, pin.SE3] = {}  # this tick's placements, made when first read
         self._com = np.zeros(3)
         self._vcom = np.zeros(3)
         self._Jcom = np.zeros((3, nv))
@@ -166,16 +263,44 @@ class RobotState:
         self._data_Jcom = self.data.Jcom
         self._data_Ag = self.data.Ag
         self._data_com = self.data.com[0]
+        self._data_dhg = self.data.dhg.vector
+        self._data_J = self.data.J
+        data = self.data
+        fids = [self._frame_ids[f] for f in frame_names]
+        joints = [model.frames[fid].parentJoint for fid in fids]
+        # per frame: its joint's world rotation, local velocity and acceleration, the frame's
+        # world placement (all views of data, live), its origin in the joint frame, the
+        # columns of the joints supporting it
+        self._joint_R = tuple(data.oMi[j].rotation for j in joints)
+        self._joint_v = tuple(data.v[j].vector for j in joints)
+        self._joint_a = tuple(data.a[j].vector for j in joints)
+        self._frame_R = tuple(data.oMf[fid].rotation for fid in fids)
+        self._frame_p = tuple(data.oMf[fid].translation for fid in fids)
+        self._frame_offset = np.array([model.frames[fid].placement.translation for fid in fids],
+                                      dtype=float).reshape(len(fids), 3)
+        self._supports = np.zeros((len(fids), nv), dtype=np.bool_)
+        for f, j in enumerate(joints):
+            for s in model.supports[j]:
+                if s > 0:
+                    i0 = model.joints[s].idx_v
+                    self._supports[f, i0:i0 + model.joints[s].nv] = True
         # blockdiag(R^T, R^T) per contact frame: LWA wrench [f; m] -> sole-frame wrench
         # compiled (or loaded) here for the very array types update() passes, not in update()
-        symmetrize_upper(self._data_M, self._M)
-        wrench_rotation(pin.SE3.Identity().rotation, np.zeros((6, 6)))
         self._n_contact_frames = len(set(contacts.values()))
         self._W_all = np.zeros((self._n_contact_frames, 6, 6))
         self._wrench_rotation = {f: self._W_all[i] for i, f in enumerate(frame_names)
                                  if i < self._n_contact_frames}
 
         self.mass: float = float(pin.computeTotalMass(model))
+        # the compiled pass loaded (or compiled) here for these very array types, not in update()
+        self._terms_args = (
+            self._data_M, self._M, self._data_nle, self._h, self._data_Ag, self._Ag,
+            self._data_Jcom, self._Jcom, self._v, self._hg, self._data_com, self._com,
+            self._vcom, self._data_dhg, self._Ag_drift, self._com_drift, self.mass,
+            self._data_J, self._joint_R, self._joint_v, self._joint_a, self._frame_R,
+            self._frame_p, self._frame_offset, self._supports, self._J_all, self._drift_all,
+            self._vel_all, self._W_all)
+        _state_terms(*self._terms_args)
         self.gravity: NDArray[np.float64] = np.array(model.gravity.linear, dtype=float)
 
         # Limits of the actuated joints (ordered like q[7:] and v[6:]).
@@ -230,33 +355,14 @@ class RobotState:
         model, data = self.model, self.data
         np.copyto(self._q, q)
         np.copyto(self._v, v)
-        # M, h = N (Eq. 1), joint Jacobians, CoM, its Jacobian, H_G and h_G (Eq. 16).
+        # M, h = N (Eq. 1), joint Jacobians, CoM, its Jacobian and H_G (Eq. 16).
         pin.computeAllTerms(model, data, q, v)
-        symmetrize_upper(self._data_M, self._M)  # CRBA fills the upper triangle only
-        np.copyto(self._h, self._data_nle)
-        np.copyto(self._Jcom, self._data_Jcom)
-        np.copyto(self._Ag, self._data_Ag)
-        np.dot(self._Ag, v, out=self._hg)  # h_G = H_G v (Eq. 16), as Pinocchio's data.hg
-        np.copyto(self._com, self._data_com)
-        np.divide(self._hg[:3], self.mass, out=self._vcom)  # m ẋ_G = h_lin
         # Second-order kinematics at qdd = 0 (computeAllTerms leaves gravity in data.a) and the
-        # momentum rate at qdd = 0, which is Ḣ_G v (Eq. 18).
+        # momentum rate at qdd = 0, which is Ḣ_G v (Eq. 18); then the frames' placements.
         pin.computeCentroidalMomentumTimeVariation(model, data, q, v, self._a0)
-        dhg = data.dhg.vector
-        np.copyto(self._Ag_drift, dhg)
-        np.divide(dhg[:3], self.mass, out=self._com_drift)  # m ẍ_G = ḣ_lin
-        for name, fid in self._frame_ids.items():
-            oMf = self._oMf[name] = pin.updateFramePlacement(model, data, fid)
-            J = self._J[name]
-            np.copyto(J, pin.getFrameJacobian(model, data, fid, _LWA))
-            np.copyto(
-                self._drift[name],
-                pin.getFrameClassicalAcceleration(model, data, fid, _LWA).vector,
-            )
-            np.dot(J, v, out=self._vel[name])
-            rot = self._wrench_rotation.get(name)
-            if rot is not None:
-                wrench_rotation(oMf.rotation, rot)
+        pin.updateFramePlacements(model, data)
+        _state_terms(*self._terms_args)
+        self._oMf.clear()
         self._updated = True
         self._ticks += 1
 
@@ -393,8 +499,14 @@ class RobotState:
         return self._J_all, self._drift_all, self._vel_all, self._W_all
 
     def frame_placement(self, frame: str) -> pin.SE3:
-        """Placement ``oMf`` of the frame in the world."""
-        return self._oMf[self._frame(frame)]
+        """Placement ``oMf`` of the frame in the world at the last update (a copy: the next
+        update does not change it)."""
+        name = self._frame(frame)
+        oMf = self._oMf.get(name)
+        if oMf is None:
+            i = self._frame_index[name]
+            oMf = self._oMf[name] = pin.SE3(self._frame_R[i], self._frame_p[i])
+        return oMf
 
     def contact_frame(self, contact: str) -> str:
         """Frame name of a contact.
