@@ -157,8 +157,15 @@ class Controller:
             return self._fallback(f"level {solved + 1} ({failed.name}) {failed.status.value}: "
                                   f"{failed.message}", v, t0, sol)
         y = sol.y
-        tau = layout.torques(y, self.state)
-        if not np.isfinite(tau).all():
+        if layout.tau is None:  # Eq. 14, qdd and the CoPs in one compiled pass
+            tau, qdd, cop_rows, beyond = layout.reduced_outputs(
+                y, self.state, self.safe_command.clip_bound)
+            cops = {c: cop_rows[k] for k, c in enumerate(layout.active_contacts)}
+        else:
+            tau = layout.torques(y, self.state)
+            beyond = 0 if np.isfinite(tau).all() else -1
+            qdd, cops = layout.accelerations(y).copy(), layout.cops(y, self.state)
+        if beyond < 0:
             return self._fallback("non-finite torques", v, t0, sol)
         mode, message = ControlMode.OK, ""
         if not sol.ok:
@@ -173,16 +180,16 @@ class Controller:
                 mode = ControlMode.DEGRADED
                 message = (f"level 1 ({sol.levels[0].name}) not satisfiable: residual "
                            f"{residual:.3g}; " + message).strip("; ")
-        tau, _, clipped = self.safe_command.clip(tau)
-        if clipped:
-            mode = ControlMode.DEGRADED
-            message = (message + "; " + clipped).strip("; ")
-        wrenches = layout.wrenches(y)
+        if beyond or layout.tau is not None:
+            tau, _, clipped = self.safe_command.clip(tau)
+            if clipped:
+                mode = ControlMode.DEGRADED
+                message = (message + "; " + clipped).strip("; ")
+        wrenches = {c: y[s] for c, s in layout.contact_slices}
         self.safe_command.accept(tau)
         t4 = time.perf_counter()
         return ControlOutput(
-            tau=tau, mode=mode, message=message, qdd=layout.accelerations(y).copy(),
-            wrenches=wrenches, cop=layout.cops(y, self.state),
+            tau=tau, mode=mode, message=message, qdd=qdd, wrenches=wrenches, cop=cops,
             solution=sol,
             timings={"model": t1 - t0, "tasks": t2 - t1, "solve": t3 - t2, "total": t4 - t0},
             t=self.last_time,

@@ -115,6 +115,12 @@ class SafeCommand:
             return f"base quaternion is not unit (norm {norm:.6f})"
         return ""
 
+    @property
+    def clip_bound(self) -> np.ndarray:
+        """``|tau|`` above which :meth:`clip` clips a joint [N·m], ``(na,)`` (the limits plus
+        1e-9 relative and absolute)."""
+        return self._limits_tolerance
+
     def clip(self, tau: np.ndarray) -> Clipped:
         """``tau`` within the torque limits (beyond them by more than 1e-9 relative: clipped),
         with the clipped joints and the message naming them."""

@@ -92,6 +92,26 @@ def sole_cops(W, frames, cols, y, out):
 
 
 @nb.njit(cache=True, nogil=True)
+def reduced_outputs(M, h, J, W, frames, cols, y, bound, tau, qdd, cops):
+    """A reduced-layout solution's outputs in one pass: Eq. 14's torques into ``tau``, ``qdd``
+    (``y[:nv]``) and the soles' CoPs (:func:`sole_cops`) into ``cops``. Returns -1 when a
+    torque is not finite, else how many torques exceed ``bound`` in magnitude."""
+    nv = M.shape[0]
+    eq14_torques(M, h, J, frames, cols, y, tau)
+    for i in range(nv):
+        qdd[i] = y[i]
+    sole_cops(W, frames, cols, y, cops)
+    beyond = 0
+    for j in range(tau.shape[0]):
+        x = tau[j]
+        if not np.isfinite(x):
+            return -1
+        if abs(x) > bound[j]:
+            beyond += 1
+    return beyond
+
+
+@nb.njit(cache=True, nogil=True)
 def contact_rows(J, drift, vel, frames, D, B, b):
     """Eq. 2 with damping: ``J_c qdd + J̇_c v + D ⊙ J_c v`` (6 rows per contact)."""
     nv = J.shape[2]
@@ -223,6 +243,8 @@ def warm_up() -> float:
     contact_rows(J, drift, vel, frames, np.zeros(6), B, b)
     eq14_torques(M, h, J, frames, cols, np.zeros(nv + 6), np.zeros(na))
     sole_cops(np.zeros((1, 6, 6)), frames, cols, np.zeros(nv + 6), np.zeros((frames.shape[0], 2)))
+    reduced_outputs(M, h, J, np.zeros((1, 6, 6)), frames, cols, np.zeros(nv + 6), np.ones(na),
+                    np.zeros(na), np.zeros(nv), np.zeros((1, 2)))
     sole_rows(np.zeros((1, 4, 6)), np.zeros((1, 6, 6)), frames, cols, A)
     joint_acceleration_rows(np.zeros(na), np.zeros(na), -np.ones(na), np.ones(na), 0.1,
                             np.ones(na), a)

@@ -197,6 +197,29 @@ class VariableLayout:
         kernels.sole_cops(state.stacked[3], frames, cols, np.ascontiguousarray(y), out)
         return {c: out[k] for k, c in enumerate(self.active_contacts)}
 
+    def reduced_outputs(self, y: NDArray[np.float64], state: RobotState,
+                        bound: NDArray[np.float64]) -> tuple[NDArray[np.float64],
+                                                             NDArray[np.float64],
+                                                             NDArray[np.float64], int]:
+        """The controller's per-tick outputs of a reduced-layout ``y`` in one compiled pass:
+        ``(tau (na,) by Eq. 14, qdd (nv,) (a copy), CoPs (contacts, 2) as in :meth:`cops`,
+        beyond)`` where ``beyond`` is -1 if a torque is not finite, else the number of
+        torques with ``|tau| > bound``.
+
+        Raises:
+            ConfigurationError: the full formulation (its torques are in ``y``).
+        """
+        if self.tau is not None:
+            raise ConfigurationError("VariableLayout.reduced_outputs: the layout is the full one")
+        y = self._check_y(y)
+        _state, frames, cols = self._contact_index(state)
+        tau, qdd = np.empty(self.na), np.empty(self.nv)
+        cops = np.empty((frames.shape[0], 2))
+        J, _drift, _vel, W = state.stacked
+        beyond = kernels.reduced_outputs(state.M, state.h, J, W, frames, cols,
+                                         np.ascontiguousarray(y), bound, tau, qdd, cops)
+        return tau, qdd, cops, int(beyond)
+
     def _contact_index(self, state: RobotState) -> tuple:
         """(state, the contacts' indices in the state's stacked arrays, their wrench columns
         in y), kept while the state is the same object."""
