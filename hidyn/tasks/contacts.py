@@ -96,7 +96,10 @@ class ContactConstraint(Task):
 
     @stiffness.setter
     def stiffness(self, value: float | ArrayLike) -> None:
-        self._K = check_gain(self.name, "stiffness", value, 6)
+        K = check_gain(self.name, "stiffness", value, 6).copy()
+        K.flags.writeable = False  # set through this property only: the tick reads _anchored
+        self._K = K
+        self._anchored = bool(K.any())
 
     def set_anchor(self, contact: str, oMf: pin.SE3) -> None:
         """Placement the contact frame is pulled back to by the stiffness term."""
@@ -138,7 +141,7 @@ class ContactConstraint(Task):
         return contact_columns(state, active_contacts(self._contacts, layout), layout)[0]
 
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
-        if self._K.any():  # the anchored variant: rare, through the blocks
+        if self._anchored:  # the anchored variant: rare, through the blocks
             Task.write_rows(self, state, layout, B, b, A, a)
             return
         J, drift, vel, _W = state.stacked

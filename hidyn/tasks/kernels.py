@@ -221,6 +221,31 @@ def com_acceleration_reference(acom_des, D, vcom_des, vcom, P, com_des, com, I, 
         out[i] += integral_term(I, integral, i)
 
 
+@nb.njit(cache=True, nogil=True)
+def kinematic_momentum_rows(D, h_des, h, hdot_des, com_des, com, mass, P, I, integral, limit,
+                            dt, Ag, drift, r0, B, b):
+    """Eq. 18 rows ``r0 : r0 + len(b)`` of ``H_G qdd + Ḣ_G v - ḣ_ref = 0`` with ``ḣ_ref`` of
+    Eq. 17 (:func:`momentum_rate_reference`, the integral advanced by one tick): ``B[:, :nv]``
+    and ``b``."""
+    hdot = np.empty(6)
+    momentum_rate_reference(D, h_des, h, hdot_des, com_des, com, mass, P, I, integral, limit,
+                            dt, hdot)
+    nv = Ag.shape[1]
+    for i in range(b.shape[0]):
+        r = r0 + i
+        for j in range(nv):
+            B[i, j] = Ag[r, j]
+        b[i] = drift[r] - hdot[r]
+
+
+@nb.njit(cache=True, nogil=True)
+def posture_rows(e, P, D, v_ref, v, a_ref, r0, b):
+    """``b = -qdd_ref[r0 : r0 + len(b)]`` with ``qdd_ref`` of :func:`posture_reference`."""
+    for i in range(b.shape[0]):
+        r = r0 + i
+        b[i] = -(P[r] * e[r] + D[r] * (v_ref[r] - v[r]) + a_ref[r])
+
+
 _WARM_S: float | None = None
 
 
@@ -256,6 +281,10 @@ def warm_up() -> float:
     three, six = np.zeros(3), np.zeros(6)
     momentum_rate_reference(six, six, six, six, three, three, 1.0, three, three, np.zeros(3), 1.0,
                             1e-3, np.zeros(6))
+    kinematic_momentum_rows(six, six, six, six, three, three, 1.0, three, three, np.zeros(3), 1.0,
+                            1e-3, np.zeros((6, nv)), six, 0, np.zeros((6, nv + 6)), np.zeros(6))
+    posture_rows(np.zeros(nv), np.ones(nv), np.ones(nv), np.zeros(nv), np.zeros(nv),
+                 np.zeros(nv), 0, np.zeros(nv))
     com_acceleration_reference(three, three, three, three, three, three, three, three,
                                np.zeros(3), 1.0, 1e-3, np.zeros(3))
     _WARM_S = time.perf_counter() - start

@@ -262,6 +262,16 @@ class MomentumTask(_CoMFeedback):
 
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
         rows = prepared
+        if self._mode == "kinematic" and type(self).reference is MomentumTask.reference:
+            # Eq. 18 with Eq. 17 in one compiled pass (a subclass's own reference: below)
+            self._capture_com_des(state)
+            integral = self.integral
+            kernels.kinematic_momentum_rows(
+                self._D, self._h_des, state.centroidal_momentum, self._hdot_des, self._com_des,
+                state.com, state.mass, self._P, integral.gain, integral.value, integral.limit,
+                integral.dt, state.centroidal_momentum_matrix, state.centroidal_drift,
+                rows.start, B, b)
+            return
         hdot_ref = self.reference(state)
         if self._mode == "kinematic":  # Eq. 18
             B[:, : state.nv] = state.centroidal_momentum_matrix[rows]
@@ -529,7 +539,14 @@ class PostureTask(Task):
         return rows
 
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
-        np.negative(self.reference(state)[prepared], out=b)
+        if (type(self).reference is not PostureTask.reference or self._gains is None
+                or state.nq != self._q_ref.shape[0]):
+            # a subclass's own reference, the first tick after a gain change, a wrong q_ref
+            np.negative(self.reference(state)[prepared], out=b)
+            return
+        kernels.posture_rows(state.configuration_error(self._q_ref), self._gains[0],
+                             self._gains[1], self._v_ref, state.v, self._a_ref,
+                             prepared.start, b)
 
 
 class FrameTask(Task):
