@@ -159,7 +159,7 @@ class Controller:
         y = sol.y
         if layout.tau is None:  # Eq. 14, qdd and the CoPs in one compiled pass
             tau, qdd, cop_rows, beyond = layout.reduced_outputs(
-                y, self.state, self.safe_command.clip_bound)
+                y, self.state, self.safe_command.clip_bound, checked=True)
             cops = {c: cop_rows[k] for k, c in enumerate(layout.active_contacts)}
         else:
             tau = layout.torques(y, self.state)

@@ -18,11 +18,25 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numba as nb
 import numpy as np
 import pinocchio as pin
 
 from hidyn.controller.output import ControlMode, ControlOutput
 from hidyn.hqp import HierarchySolution
+
+
+@nb.njit(cache=True, nogil=True)
+def usable_state(q, v, quaternion_tolerance):
+    """True when every entry of q and v is finite and ``| |q[3:7]| - 1 | <= tolerance``."""
+    for x in q:
+        if not np.isfinite(x):
+            return False
+    for x in v:
+        if not np.isfinite(x):
+            return False
+    n2 = q[3] * q[3] + q[4] * q[4] + q[5] * q[5] + q[6] * q[6]
+    return abs(np.sqrt(n2) - 1.0) <= quaternion_tolerance
 
 
 @dataclass(frozen=True)
@@ -76,6 +90,8 @@ class SafeCommand:
         self.config = config
         self.model = model
         self._shapes = ((model.nq,), (model.nv,))  # read once: Pinocchio attributes are slow
+        self._quaternion_tolerance = float(config.max_unit_quaternion_error)
+        usable_state(np.zeros(model.nq), np.zeros(model.nv), 0.0)  # compiled (or loaded) here
         self.limits = np.asarray(limits, dtype=float)
         self._limits_tolerance = self.limits * (1 + 1e-9) + 1e-9
         self.joint_names = tuple(joint_names)
@@ -88,13 +104,11 @@ class SafeCommand:
         """Why (q, v) cannot be used ("" when it can): shape, NaN/inf, non-unit quaternion."""
         q_shape, v_shape = self._shapes
         if (type(q) is np.ndarray and type(v) is np.ndarray and q.dtype == np.float64
-                and v.dtype == np.float64 and q.shape == q_shape and v.shape == v_shape):
-            # the common case in two reductions: finite sums mean finite entries (or values
-            # beyond 1e308, which the detailed check below then reports)
-            quat = q[3:7]
-            if (math.isfinite(float(q.sum()) + float(v.sum()))
-                    and abs(math.sqrt(float(quat @ quat)) - 1.0)
-                    <= self.config.max_unit_quaternion_error):
+                and v.dtype == np.float64 and q.shape == q_shape and v.shape == v_shape
+                and q.flags.c_contiguous and v.flags.c_contiguous):
+            # the common case, compiled (for exactly these array types: nothing compiles in a
+            # tick): finite entries and a unit quaternion
+            if usable_state(q, v, self._quaternion_tolerance):
                 return ""
         model = self.model
         try:

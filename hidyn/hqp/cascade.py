@@ -34,6 +34,7 @@ What makes it fast:
 from __future__ import annotations
 
 import inspect
+import math
 import time
 from collections.abc import Sequence
 
@@ -261,7 +262,8 @@ class HierarchicalSolver:
             raise InputShapeError(f"packed levels have {packed.n} columns, the problem has n = {n}")
         K = packed.num_levels
         ws = self._workspace
-        ws.ensure_rows(packed.max_equalities)
+        if packed.max_equalities > ws.rows:
+            ws.ensure_rows(packed.max_equalities)
         if y_start is None and self.start_from_previous and self._last_y is not None:
             y = self._last_y.copy()  # finite: kept only from solved ticks
         elif y_start is None:
@@ -272,14 +274,15 @@ class HierarchicalSolver:
                 raise InputShapeError(f"y_start must be a finite ({n},) vector, got shape {y.shape}")
         ws.zstate[0] = n
         ws.zstate[1] = 1
-        r_c, own_all, w_all, status, ranks, zdims, times, residuals, held = ws.scratch(
-            K, packed.num_inequalities, packed.num_equalities)
+        r_c, own_all, w_all, status, ranks, zdims, times, residuals, held, floats, ints = \
+            ws.scratch(K, packed.num_inequalities, packed.num_equalities)
         outcome: list = [None] * K  # (LevelStatus, iterations, solves, message) of QP levels
         A_all, a_all, B_all, b_all = packed.A, packed.a, packed.B, packed.b
         io, eo = packed.ineq_offsets, packed.eq_offsets
         last = K if cut_at is None else min(int(cut_at), K)
         stopped: LevelStatus | None = None if last == K else LevelStatus.DEADLINE
         k = 0
+        residuals_done = False
         while k < last:
             t_k = time.perf_counter()
             if deadline_s is not None and t_k - start > deadline_s:
@@ -289,15 +292,19 @@ class HierarchicalSolver:
             nxt = _kernels.run_levels(A_all, a_all, B_all, b_all, io, eo, k, y, ws.zflat, ws.zstate,
                                       r_c, self._tol, status, ranks, zdims, own_all, w_all,
                                       ws.qflat, ws.Rk, ws.cperm, ws.qp_rank, ws.work, ws.ints,
-                                      ws.jpvt, ws.tau, held)
+                                      ws.jpvt, ws.tau, held, residuals)
             t_done = time.perf_counter()
             done = (nxt if nxt >= 0 else -1 - nxt)
             done = min(done, last)
             if done > k:  # levels solved in one compiled pass share its time
-                times[k:done] = (t_done - t_k) / (done - k)
+                if done - k == K:
+                    times.fill((t_done - t_k) / K)
+                else:
+                    times[k:done] = (t_done - t_k) / (done - k)
             if nxt < 0:
                 raise SolverError(f"level {done} ({packed.names[done]!r}): LAPACK QR failed")
             if nxt >= last:
+                residuals_done = nxt == K  # the kernel wrote them, finishing every level
                 k = last
                 break
             k = nxt
@@ -357,20 +364,23 @@ class HierarchicalSolver:
             times[k] = time.perf_counter() - t_qp
             k += 1
 
-        if not np.isfinite(y).all():  # pragma: no cover - guarded by input checks
-            raise SolverError("the cascade produced a non-finite solution")
-        _kernels.level_residuals(own_all, w_all, io, eo, last, residuals)
+        if not math.isfinite(y @ y) and not np.isfinite(y).all():  # pragma: no cover
+            raise SolverError("the cascade produced a non-finite solution")  # input checks guard
+        if not residuals_done or last < K:
+            _kernels.level_residuals(own_all, w_all, io, eo, last, residuals)
         if last == K:  # every level solved: the level results are built when first read
             self._last_y = y.copy()
-            packed_out = (own_all.copy(), w_all.copy(), status.copy(), ranks.copy(),
-                          zdims.copy(), times.copy(), residuals.copy())
+            kept = (floats.copy(), ints.copy(), K, packed.num_inequalities,
+                    packed.num_equalities)
             qp_solves = 0
             for entry in outcome:
                 if entry is not None:
                     qp_solves += entry[2]
             return PackedSolution(
-                y, lambda: self._level_results(packed, K, last, y, outcome, stopped, *packed_out),
-                qp_solves, packed_out[6], time.perf_counter() - start, self.backend.name)
+                y, lambda: self._level_results(packed, K, last, y, outcome, stopped,
+                                               *ws.split_results(*kept)),
+                qp_solves, kept[0][-K:] if K else kept[0][:0], time.perf_counter() - start,
+                self.backend.name)
         results = self._level_results(packed, K, last, y, outcome, stopped, own_all, w_all,
                                       status, ranks, zdims, times, residuals)
         if all(r.status.solved for r in results):

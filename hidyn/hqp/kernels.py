@@ -805,7 +805,7 @@ def _take_pinned(Aw, A, B, i0, i1, e0, e1, y, dy, du, N, Zk, identity, r_c, own0
 @nb.njit(cache=True, nogil=True)
 def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate, r_c, tol,
                status, ranks, zdims, own_all, w_all, qflat, Rk, cperm, qp_rank,
-               work, ints, jpvt, tau, held):
+               work, ints, jpvt, tau, held, residuals):
     """The least-squares cascade from level ``first`` on; returns the level that needs a QP.
 
     Args:
@@ -823,6 +823,8 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
         work, ints, jpvt, tau: LAPACK workspaces.
         held: (levels, rows) the inequality rows held at each level's optimum in the last
             solve (:func:`pinned_step`'s first guess), updated.
+        residuals: (levels,) each level's largest residual (:func:`level_residuals`), written
+            when every level is done.
 
     Returns:
         The index of the first level whose least-squares step breaks an inequality (its QP is
@@ -1002,6 +1004,7 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
         zdims[k] = zstate[0]
         held[k, :] = False  # nothing held: the next solve starts with the least-squares step
         k += 1
+    level_residuals(own_all, w_all, ineq_offsets, eq_offsets, levels, residuals)
     return levels
 
 
@@ -1155,11 +1158,24 @@ class Workspace:
         key = (levels, inequalities, equalities)
         if self._scratch_key != key:
             self._scratch_key = key
-            self._scratch = (np.zeros(inequalities), np.zeros(inequalities), np.zeros(equalities),
-                             np.zeros(levels, dtype=np.int64), np.zeros(levels, dtype=np.int64),
-                             np.zeros(levels, dtype=np.int64), np.zeros(levels), np.zeros(levels),
-                             np.zeros((levels, max(inequalities, 1)), dtype=np.bool_))
+            # the per-level results live in one float and one int buffer (a solve's results
+            # are kept by copying those two)
+            m, p, K = inequalities, equalities, levels
+            floats = np.zeros(m + p + 2 * K)
+            ints = np.zeros(3 * K, dtype=np.int64)
+            self._scratch = (np.zeros(m), floats[:m], floats[m:m + p], ints[:K], ints[K:2 * K],
+                             ints[2 * K:], floats[m + p:m + p + K], floats[m + p + K:],
+                             np.zeros((K, max(m, 1)), dtype=np.bool_), floats, ints)
         return self._scratch
+
+    @staticmethod
+    def split_results(floats: np.ndarray, ints: np.ndarray, levels: int, inequalities: int,
+                      equalities: int) -> tuple:
+        """``(own_all, w_all, status, ranks, zdims, times, residuals)`` views of copies of the
+        two result buffers of :meth:`scratch`."""
+        m, p, K = inequalities, equalities, levels
+        return (floats[:m], floats[m:m + p], ints[:K], ints[K:2 * K], ints[2 * K:],
+                floats[m + p:m + p + K], floats[m + p + K:])
 
     def basis(self) -> np.ndarray:
         """The current nullspace basis Z, (n, z), a view (valid until the next kernel call)."""
@@ -1207,7 +1223,7 @@ def warm_up() -> float:
                np.zeros(1), ws.tol, status, np.zeros(2, dtype=np.int64),
                np.zeros(2, dtype=np.int64), np.zeros(1), np.zeros(2), ws.qflat, ws.Rk,
                ws.cperm, ws.qp_rank, ws.work, ws.ints, ws.jpvt, ws.tau,
-               np.zeros((2, 1), dtype=np.bool_))
+               np.zeros((2, 1), dtype=np.bool_), np.zeros(2))
     least_squares_rt(np.array([[1.0, 0.0], [0.0, 0.0]]), 1, 2, np.ones(2), np.zeros(2))
     level_residuals(np.zeros(1), np.zeros(2), offsets_a, offsets_b, 2, np.zeros(2))
     slack = np.zeros(1, dtype=np.bool_)

@@ -198,26 +198,29 @@ class VariableLayout:
         return {c: out[k] for k, c in enumerate(self.active_contacts)}
 
     def reduced_outputs(self, y: NDArray[np.float64], state: RobotState,
-                        bound: NDArray[np.float64]) -> tuple[NDArray[np.float64],
-                                                             NDArray[np.float64],
-                                                             NDArray[np.float64], int]:
+                        bound: NDArray[np.float64], checked: bool = False
+                        ) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                   NDArray[np.float64], int]:
         """The controller's per-tick outputs of a reduced-layout ``y`` in one compiled pass:
         ``(tau (na,) by Eq. 14, qdd (nv,) (a copy), CoPs (contacts, 2) as in :meth:`cops`,
         beyond)`` where ``beyond`` is -1 if a torque is not finite, else the number of
-        torques with ``|tau| > bound``.
+        torques with ``|tau| > bound``. ``checked``: the caller knows ``y`` is a C-contiguous
+        ``(n,)`` float array and the layout the reduced one (no checks then).
 
         Raises:
             ConfigurationError: the full formulation (its torques are in ``y``).
         """
-        if self.tau is not None:
-            raise ConfigurationError("VariableLayout.reduced_outputs: the layout is the full one")
-        y = self._check_y(y)
+        if not checked:  # the controller passes its cascade's own (n,) float array
+            if self.tau is not None:
+                raise ConfigurationError(
+                    "VariableLayout.reduced_outputs: the layout is the full one")
+            y = np.ascontiguousarray(self._check_y(y))
         _state, frames, cols = self._contact_index(state)
         tau, qdd = np.empty(self.na), np.empty(self.nv)
         cops = np.empty((frames.shape[0], 2))
         J, _drift, _vel, W = state.stacked
-        beyond = kernels.reduced_outputs(state.M, state.h, J, W, frames, cols,
-                                         np.ascontiguousarray(y), bound, tau, qdd, cops)
+        beyond = kernels.reduced_outputs(state.M, state.h, J, W, frames, cols, y, bound, tau,
+                                         qdd, cops)
         return tau, qdd, cops, int(beyond)
 
     def _contact_index(self, state: RobotState) -> tuple:
