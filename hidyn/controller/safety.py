@@ -12,7 +12,6 @@ hierarchical :class:`~hidyn.controller.controller.Controller` and the
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -103,13 +102,13 @@ class SafeCommand:
     def check_input(self, q, v) -> str:
         """Why (q, v) cannot be used ("" when it can): shape, NaN/inf, non-unit quaternion."""
         q_shape, v_shape = self._shapes
+        # the common case, compiled (for exactly these array types: nothing compiles in a
+        # tick): finite entries and a unit quaternion
         if (type(q) is np.ndarray and type(v) is np.ndarray and q.dtype == np.float64
                 and v.dtype == np.float64 and q.shape == q_shape and v.shape == v_shape
-                and q.flags.c_contiguous and v.flags.c_contiguous):
-            # the common case, compiled (for exactly these array types: nothing compiles in a
-            # tick): finite entries and a unit quaternion
-            if usable_state(q, v, self._quaternion_tolerance):
-                return ""
+                and q.flags.c_contiguous and v.flags.c_contiguous
+                and usable_state(q, v, self._quaternion_tolerance)):
+            return ""
         model = self.model
         try:
             q = np.asarray(q, dtype=float)
