@@ -33,7 +33,10 @@ def test_json_round_trip(conditions: Conditions) -> None:
 def test_presets_differ_where_the_paper_says() -> None:
     real, ideal = Conditions.real(), Conditions.ideal()
     assert real.plant.control_delay_ticks == 1 and ideal.plant.control_delay_ticks == 0
-    assert real.plant.actuator.kind == "hydraulic" and ideal.plant.actuator.kind == "ideal"
+    # the robot's own actuators: hydraulic on Sarcos (tests/test_robot_actuators.py)
+    assert real.plant.actuator.kind == "robot" and ideal.plant.actuator.kind == "ideal"
+    sarcos = load_robot("sarcos-lower-body")
+    assert real.for_robot(sarcos).plant.actuator.kind == "hydraulic"
     assert real.estimator.kind == "leg_imu" and ideal.estimator.kind == "mocap"
     assert real.sensors.imu.noisy and not ideal.sensors.imu.noisy
     assert real.plant.model_error.base_added_mass > 0

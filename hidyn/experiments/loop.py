@@ -511,7 +511,7 @@ class ClosedLoop(ControlSide):
     ) -> None:
         self.io = InProcessRobot()
         robot = load_robot(robot) if isinstance(robot, str) else robot
-        conditions = conditions or Conditions.real()
+        conditions = (conditions or Conditions.real()).for_robot(robot)  # the robot's actuators
         self.plant = Plant.from_robot(robot, plant_config or conditions.plant)
         # a real robot's drivers sanity-check their readings: invalid values are bridged with
         # the last valid ones for a few ticks (hidyn.sim.sensor_guard.GuardedSensors)

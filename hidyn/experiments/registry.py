@@ -53,8 +53,8 @@ def get_scenario(name: str) -> Scenario:
 def run_scenario(name: str, opts: ScenarioOptions | None = None, **options) -> ScenarioResult:
     """Run the scenario called ``name`` with ``opts`` (or keyword options).
 
-    The metrics start with what the run was: scenario, robot, controller, seed, conditions and
-    the formulation the controller actually solved (not merely the one asked for).
+    The metrics start with what the run was: scenario, robot, controller, seed, conditions, the
+    actuator model the plant ran (the robot's own under real conditions) and the formulation the controller actually solved (not merely the one asked for).
     """
     opts = dataclasses.replace(opts or ScenarioOptions(), **options)
     result = get_scenario(name).run(opts)
@@ -64,6 +64,7 @@ def run_scenario(name: str, opts: ScenarioOptions | None = None, **options) -> S
     where = {} if robot.name == opts.robot else {"robot_source": str(opts.robot)}
     result.metrics = {"scenario": name, "robot": robot.name, **where, "controller": opts.controller,
                       "seed": opts.seed, "conditions": opts.conditions,
+                      "actuator": result.loop.plant.config.actuator.describe(),
                       "formulation": result.loop.controller.formulation, **result.metrics}
     return result
 

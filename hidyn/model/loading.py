@@ -15,7 +15,10 @@ Two kinds of robots:
   and joints to lock. See ``g1.json`` for every key. ``"inertia_fix"`` (``"none"``,
   ``"mujoco"``, ``"hidyn"``) says what to do with link inertias the simulator rejects (see
   :mod:`hidyn.model.urdf_inertia`); with ``"hidyn"`` the repairs are in
-  ``robot.source["inertia_repairs"]``.
+  ``robot.source["inertia_repairs"]``. ``"actuator"`` (``{"kind": "electric",
+  "bandwidth_hz": 1000, "delay_steps": 1}`` or ``{"kind": "hydraulic"}``) names the robot's own
+  actuators, the plant's model under real conditions (:class:`~hidyn.model.robot.ActuatorSpec`;
+  default electric).
 """
 
 from __future__ import annotations
@@ -35,7 +38,14 @@ from hidyn.errors import ConfigurationError, FrameNotFoundError, ModelError
 from hidyn.model.contact_surface import ContactSurface
 from hidyn.model.description import rpy_to_matrix
 from hidyn.model.export_urdf import to_urdf
-from hidyn.model.robot import MJCF_OPTIONS, Robot, missing_frame_message, plant_mjcf
+from hidyn.model.robot import (
+    ACTUATOR_PARAMETERS,
+    MJCF_OPTIONS,
+    ActuatorSpec,
+    Robot,
+    missing_frame_message,
+    plant_mjcf,
+)
 from hidyn.model.sarcos import SarcosParameters, reference_joint_positions, sarcos_description
 from hidyn.model.urdf_cache import parse_urdf_file
 from hidyn.model.urdf_inertia import INERTIA_FIX_MODES
@@ -277,7 +287,22 @@ def _load_urdf_robot(spec: dict[str, Any], base_dir: Path, overrides: dict[str, 
         source=source,
         urdf_xml=urdf_xml,
         imu_frame=imu,
+        actuator=_actuator(spec, name),
     )
+
+
+def _actuator(spec: Mapping[str, Any], robot: str) -> ActuatorSpec:
+    """The JSON's ``"actuator"`` (default: electric at the default bandwidth)."""
+    value = spec.get("actuator", {"kind": "electric"})
+    if not isinstance(value, dict) or not isinstance(value.get("kind"), str):
+        raise ModelError(
+            f"Robot {robot!r}: 'actuator' must be an object with a 'kind' "
+            f"({list(ACTUATOR_PARAMETERS)}) and its parameters, got {value!r}"
+        )
+    try:
+        return ActuatorSpec(value["kind"], {k: v for k, v in value.items() if k != "kind"})
+    except ConfigurationError as e:
+        raise ModelError(f"Robot {robot!r}: 'actuator': {e}") from e
 
 
 def _srdf_posture(model: pin.Model, srdf: Path, state: str, robot: str) -> dict[str, float]:

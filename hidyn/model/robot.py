@@ -7,6 +7,7 @@ Robots are made by :func:`hidyn.model.loading.load_robot`.
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -20,6 +21,65 @@ from hidyn.model.urdf_cache import parse_urdf_file
 
 #: The options of :meth:`Robot.mjcf` (and of the generated robots' loader).
 MJCF_OPTIONS = ("timestep", "friction", "toe_joint", "integrator")
+
+
+#: the parameters each actuator kind of :class:`ActuatorSpec` takes (those of
+#: :class:`hidyn.sim.actuators.ElectricConfig`; the hydraulic model keeps its Sarcos tuning)
+ACTUATOR_PARAMETERS: dict[str, tuple[str, ...]] = {
+    "electric": ("bandwidth_hz", "delay_steps"),
+    "hydraulic": (),
+}
+
+
+@dataclass(frozen=True)
+class ActuatorSpec:
+    """The robot's own actuators, as the plant models them under real conditions
+    (:meth:`hidyn.sim.actuators.ActuatorConfig.for_robot`); the torque limits are the model's.
+
+    Attributes:
+        kind: ``"electric"`` (a motor's current loop: a first-order lag of ``bandwidth_hz``
+            after ``delay_steps`` physics steps) or ``"hydraulic"`` (the paper's valve and
+            piston with the torque loop of Eq. 15, tuned for Sarcos).
+        parameters: The kind's parameters (:data:`ACTUATOR_PARAMETERS`) that differ from
+            the defaults, e.g. ``{"bandwidth_hz": 500.0}``.
+
+    Raises:
+        ConfigurationError: an unknown kind or parameter, a parameter that is not a
+            positive number.
+    """
+
+    kind: str
+    parameters: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.kind not in ACTUATOR_PARAMETERS:
+            raise ConfigurationError(
+                f"actuator kind {self.kind!r} is unknown; use one of {list(ACTUATOR_PARAMETERS)}"
+            )
+        allowed = ACTUATOR_PARAMETERS[self.kind]
+        unknown = sorted(set(self.parameters) - set(allowed))
+        if unknown:
+            raise ConfigurationError(
+                f"{self.kind} actuators have no parameters {unknown}; they take {list(allowed)}"
+            )
+        for key, value in self.parameters.items():
+            ok = isinstance(value, int | float) and not isinstance(value, bool) and value >= 0
+            if not ok or (key == "bandwidth_hz" and value <= 0):
+                raise ConfigurationError(
+                    f"{self.kind} actuator parameter {key!r} must be a positive number, "
+                    f"got {value!r}"
+                )
+            if key == "delay_steps" and int(value) != value:
+                raise ConfigurationError(f"delay_steps must be a whole number, got {value!r}")
+
+    @classmethod
+    def default_for(cls, source_kind: str) -> ActuatorSpec:
+        """Hydraulic for the generated Sarcos models, electric for URDF robots."""
+        return cls("hydraulic" if source_kind == "generated" else "electric")
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"kind": ..., **parameters}``."""
+        return {"kind": self.kind, **self.parameters}
 
 
 class Robot:
@@ -39,6 +99,8 @@ class Robot:
         mjcf_xml: The MuJoCo plant (generated robots only, else None).
         description: The parametric description (generated robots only, else None).
         imu_frame: The frame of the pelvis IMU, or None.
+        actuator: The robot's own actuators (:class:`ActuatorSpec`; by default hydraulic for
+            the generated Sarcos models, electric for URDF robots).
     """
 
     def __init__(
@@ -53,6 +115,7 @@ class Robot:
         mjcf_xml: str | None = None,
         description: RobotDescription | None = None,
         imu_frame: str | None = None,
+        actuator: ActuatorSpec | None = None,
     ) -> None:
         self.name = name
         self.model = model
@@ -67,6 +130,7 @@ class Robot:
         self.mjcf_xml = mjcf_xml
         self.description = description
         self.imu_frame = imu_frame
+        self.actuator = actuator or ActuatorSpec.default_for(str(source.get("kind", "urdf")))
         if not (
             model.nq == 7 + model.nv - 6 and model.joints[1].shortname() == "JointModelFreeFlyer"
         ):
@@ -301,4 +365,12 @@ def _geometry_model(robot: Robot, kind: pin.GeometryType) -> pin.GeometryModel:
     return geom
 
 
-__all__ = ["MJCF_OPTIONS", "ContactSurface", "Robot", "missing_frame_message", "plant_mjcf"]
+__all__ = [
+    "ACTUATOR_PARAMETERS",
+    "MJCF_OPTIONS",
+    "ActuatorSpec",
+    "ContactSurface",
+    "Robot",
+    "missing_frame_message",
+    "plant_mjcf",
+]

@@ -11,10 +11,11 @@ from hidyn.model.loading import (
     example_robot_data_dir,
     load_robot,
 )
-from hidyn.model.robot import Robot
+from hidyn.model.robot import ActuatorSpec, Robot
 
 __all__ = [
     "DATA_DIR",
+    "ActuatorSpec",
     "GENERATED_ROBOTS",
     "ContactSurface",
     "Robot",

@@ -5,18 +5,28 @@ vector of actuated joints:
 
 * :class:`IdealActuator` - applies the desired torque.
 * :class:`FirstOrderLagActuator` - pure delay followed by a first-order lag.
+* :class:`ElectricActuator` - an electric motor's torque: the drive's current loop as a
+  first-order lag of its bandwidth after a pure delay, clipped at the joint's torque limit.
 * :class:`HydraulicActuator` - the paper's low-level torque loop (Herzog et al. 2014, Eq. 15):
   ``v = PID(F_des, F) + K x_dot_piston + d`` driving a flow-control valve and a piston whose
-  force builds up from the valve flow minus the flow taken by the piston motion.
+  force builds up from the valve flow minus the flow taken by the piston motion. Its gains are
+  tuned for Sarcos' joints: on the light joints of an electric robot (G1's wrists) the oil
+  column's resonance is beyond the physics rate.
+
+``ActuatorConfig(kind="robot")`` (the default of :meth:`hidyn.sim.Conditions.real`) stands for
+the robot's own actuators (:attr:`hidyn.model.robot.Robot.actuator`: hydraulic on the
+Sarcos models, electric on URDF robots unless their JSON says otherwise), resolved by
+:meth:`ActuatorConfig.for_robot` when the plant is built from the robot.
 
 :class:`TorqueLog` records desired vs actual torque (the paper's Fig. 2).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Literal, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
@@ -41,6 +51,36 @@ class LagConfig:
             raise ConfigurationError(f"time_constant must be >= 0, got {self.time_constant}")
         if self.delay_steps < 0:
             raise ConfigurationError(f"delay_steps must be >= 0, got {self.delay_steps}")
+
+
+@dataclass(frozen=True)
+class ElectricConfig:
+    """An electric joint drive's torque: delay, then the current loop's first-order lag.
+
+    A motor's torque is its current times the torque constant (times the gear ratio); the
+    drive's current loop follows the command like a first-order lag of time constant
+    ``1 / (2 pi bandwidth_hz)``. The torque is clipped at the joint's torque limit (the
+    drive's current limit: the URDF's effort).
+
+    Attributes:
+        bandwidth_hz: Current-loop (torque) bandwidth [Hz], > 0 (FOC drives of legged robots:
+            about 1 kHz).
+        delay_steps: Pure delay [physics steps] (the drive's PWM / bus), >= 0.
+    """
+
+    bandwidth_hz: float = 1000.0
+    delay_steps: int = 1
+
+    def __post_init__(self) -> None:
+        if not self.bandwidth_hz > 0:
+            raise ConfigurationError(f"bandwidth_hz must be > 0, got {self.bandwidth_hz}")
+        if self.delay_steps < 0:
+            raise ConfigurationError(f"delay_steps must be >= 0, got {self.delay_steps}")
+
+    @property
+    def time_constant(self) -> float:
+        """The current loop's time constant [s]."""
+        return 1.0 / (2.0 * np.pi * self.bandwidth_hz)
 
 
 @dataclass(frozen=True)
@@ -93,20 +133,53 @@ class ActuatorConfig:
     """Which actuator model the plant uses.
 
     Attributes:
-        kind: ``"ideal"``, ``"lag"`` or ``"hydraulic"``.
+        kind: ``"ideal"``, ``"lag"``, ``"electric"``, ``"hydraulic"``, or ``"robot"``: the
+            robot's own (:meth:`for_robot`).
         lag: Parameters of the lag model.
         hydraulic: Parameters of the hydraulic model.
+        electric: Parameters of the electric model.
     """
 
-    kind: Literal["ideal", "lag", "hydraulic"] = "ideal"
+    kind: Literal["ideal", "lag", "electric", "hydraulic", "robot"] = "ideal"
     lag: LagConfig = field(default_factory=LagConfig)
     hydraulic: HydraulicConfig = field(default_factory=HydraulicConfig)
+    electric: ElectricConfig = field(default_factory=ElectricConfig)
 
     def __post_init__(self) -> None:
-        if self.kind not in ("ideal", "lag", "hydraulic"):
+        if self.kind not in ACTUATOR_KINDS:
             raise ConfigurationError(
-                f"unknown actuator kind {self.kind!r}; use 'ideal', 'lag' or 'hydraulic'"
+                f"unknown actuator kind {self.kind!r}; use one of {list(ACTUATOR_KINDS)}"
             )
+
+    def for_robot(self, robot: Any) -> ActuatorConfig:
+        """Kind ``"robot"`` replaced by the robot's own actuators (``robot.actuator``, a
+        :class:`hidyn.model.robot.ActuatorSpec`: ``kind`` and its parameters); any other kind
+        is returned as it is. A hydraulic robot gets this config's :attr:`hydraulic`."""
+        if self.kind != "robot":
+            return self
+        spec = getattr(robot, "actuator", None)
+        if spec is None:
+            raise ConfigurationError(
+                f"actuator kind 'robot' needs a robot with an 'actuator' attribute, got "
+                f"{type(robot).__name__}"
+            )
+        if spec.kind == "electric":
+            return dataclasses.replace(self, kind="electric",
+                                       electric=ElectricConfig(**dict(spec.parameters)))
+        if spec.kind == "hydraulic":
+            return dataclasses.replace(self, kind="hydraulic")
+        return dataclasses.replace(self, kind=spec.kind)
+
+    def describe(self) -> dict[str, Any]:
+        """The model in use and its parameters (for metrics), e.g.
+        ``{"kind": "electric", "bandwidth_hz": 1000.0, "delay_steps": 1}``."""
+        params = {"lag": self.lag, "hydraulic": self.hydraulic, "electric": self.electric}
+        chosen = params.get(self.kind)
+        return {"kind": self.kind, **(dataclasses.asdict(chosen) if chosen is not None else {})}
+
+
+#: the actuator kinds of :class:`ActuatorConfig`
+ACTUATOR_KINDS = ("ideal", "lag", "electric", "hydraulic", "robot")
 
 
 class Actuator(Protocol):
@@ -167,6 +240,16 @@ class FirstOrderLagActuator:
         else:
             self._tau = tau_in.copy()
         return self._tau.copy()
+
+
+class ElectricActuator(FirstOrderLagActuator):
+    """An electric drive (:class:`ElectricConfig`): the command clipped at the torque limit,
+    delayed by ``delay_steps`` physics steps, through the current loop's first-order lag."""
+
+    def __init__(self, config: ElectricConfig, torque_limits: np.ndarray) -> None:
+        self.electric = config
+        super().__init__(LagConfig(time_constant=config.time_constant,
+                                   delay_steps=config.delay_steps), torque_limits)
 
 
 class HydraulicActuator:
@@ -261,8 +344,15 @@ def make_actuator(config: ActuatorConfig, torque_limits: np.ndarray) -> Actuator
     """Build the actuator model named by ``config.kind``."""
     if config.kind == "lag":
         return FirstOrderLagActuator(config.lag, torque_limits)
+    if config.kind == "electric":
+        return ElectricActuator(config.electric, torque_limits)
     if config.kind == "hydraulic":
         return HydraulicActuator(config.hydraulic, torque_limits)
+    if config.kind == "robot":
+        raise ConfigurationError(
+            "actuator kind 'robot' stands for the robot's own actuators: resolve it with "
+            "ActuatorConfig.for_robot(robot) (Plant.from_robot does) before building the plant"
+        )
     return IdealActuator(torque_limits)
 
 
@@ -319,8 +409,11 @@ class TorqueLog:
 
 
 __all__ = [
+    "ACTUATOR_KINDS",
     "Actuator",
     "ActuatorConfig",
+    "ElectricActuator",
+    "ElectricConfig",
     "FirstOrderLagActuator",
     "HydraulicActuator",
     "HydraulicConfig",

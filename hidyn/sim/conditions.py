@@ -1,8 +1,9 @@
 """Experiment conditions: every plant, sensor and estimator switch in one frozen object.
 
 ``Conditions.real()`` reproduces the paper's robot (Sect. III): noisy sensors, the paper's
-IMU-integration estimator, a CAD model that misses mass and friction, hydraulic-like torque
-lag and one control cycle of delay. ``Conditions.ideal()`` is the baseline: exact sensors with
+IMU-integration estimator, a CAD model that misses mass and friction, the robot's own actuators
+(hydraulic on the Sarcos models, an electric drive's current loop on URDF robots:
+:meth:`Conditions.for_robot`) and one control cycle of delay. ``Conditions.ideal()`` is the baseline: exact sensors with
 base motion capture, ideal actuators, no delay, no model error. ``to_dict`` / ``from_dict``
 round-trip through JSON for ``metrics.json``.
 """
@@ -14,7 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, TypeVar
 
 from hidyn.errors import ConfigurationError
-from hidyn.sim.actuators import ActuatorConfig, HydraulicConfig, LagConfig
+from hidyn.sim.actuators import ActuatorConfig, ElectricConfig, HydraulicConfig, LagConfig
 from hidyn.sim.estimation import EstimatorConfig
 from hidyn.sim.plant import Block, GroundConfig, ModelErrorConfig, PlantConfig
 from hidyn.sim.sensors import (
@@ -71,7 +72,7 @@ class Conditions:
     def real(
         cls,
         estimator: Literal["imu_integration", "leg_imu"] = "leg_imu",
-        actuator: Literal["lag", "hydraulic"] = "hydraulic",
+        actuator: Literal["robot", "electric", "lag", "hydraulic"] = "robot",
         seed: int = 0,
         **overrides: Any,
     ) -> Conditions:
@@ -84,7 +85,10 @@ class Conditions:
             estimator: ``"leg_imu"`` (leg kinematics + IMU, the default: its world CoM
                 estimate drifts 0.2 mm in 60 s of quiet standing against 382 mm for the
                 paper's) or ``"imu_integration"`` (the paper's, Sect. III-C).
-            actuator: ``"hydraulic"`` (Eq. 15 loop) or ``"lag"`` (first-order lag + delay).
+            actuator: ``"robot"`` (the robot's own, the default: ``robot.actuator``, resolved
+                by :meth:`for_robot` when the plant is built), ``"hydraulic"`` (Eq. 15 loop,
+                tuned for Sarcos), ``"electric"`` (a drive's current loop) or ``"lag"``
+                (first-order lag + delay).
             seed: Sensor noise seed.
             **overrides: Fields of :class:`Conditions` to replace.
         """
@@ -95,7 +99,8 @@ class Conditions:
                 noslip_iterations=_NOSLIP,
                 control_delay_ticks=1,
                 actuator=ActuatorConfig(
-                    kind=actuator, lag=LagConfig(), hydraulic=HydraulicConfig()
+                    kind=actuator, lag=LagConfig(), hydraulic=HydraulicConfig(),
+                    electric=ElectricConfig(),
                 ),
                 model_error=ModelErrorConfig(
                     base_added_mass=2.0, joint_damping=0.2, joint_friction=0.5
@@ -105,6 +110,19 @@ class Conditions:
             estimator=EstimatorConfig.filtered(kind=estimator),
         )
         return dataclasses.replace(base, **overrides)
+
+    def for_robot(self, robot: Any) -> Conditions:
+        """These conditions with actuator kind ``"robot"`` replaced by the robot's own
+        (:meth:`ActuatorConfig.for_robot`), the name saying which (``real-leg_imu-electric``);
+        unchanged for any other kind."""
+        actuator = self.plant.actuator.for_robot(robot)
+        if actuator is self.plant.actuator:
+            return self
+        name = self.name
+        if name.endswith("-robot"):
+            name = name[: -len("robot")] + actuator.kind
+        return dataclasses.replace(self, name=name,
+                                   plant=dataclasses.replace(self.plant, actuator=actuator))
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON dictionary of every setting (tuples as lists)."""
@@ -137,6 +155,7 @@ _NESTED: dict[tuple[type, str], type] = {
     (PlantConfig, "ground"): GroundConfig,
     (ActuatorConfig, "lag"): LagConfig,
     (ActuatorConfig, "hydraulic"): HydraulicConfig,
+    (ActuatorConfig, "electric"): ElectricConfig,
     (SensorConfig, "encoders"): EncoderConfig,
     (SensorConfig, "joint_velocity"): JointVelocityConfig,
     (SensorConfig, "imu"): ImuConfig,

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import mujoco
@@ -352,6 +352,8 @@ class Plant:
         ``robot.source["model_path"]``) with ``robot.source["locked_joints"]`` welded.
         """
         config = config or PlantConfig()
+        # actuator kind "robot": the robot's own actuators (hydraulic Sarcos, electric URDF robots)
+        config = replace(config, actuator=config.actuator.for_robot(robot))
         spec = _robot_spec(robot, config.ground.friction)
         return cls(
             spec,

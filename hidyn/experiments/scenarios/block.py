@@ -16,6 +16,7 @@ from hidyn.experiments.scenarios.base import (
     scenario,
 )
 from hidyn.experiments.scenarios.phases import (
+    push_impulse,
     scenario_loop,
 )
 from hidyn.model.robots import Robot, load_robot
@@ -94,8 +95,9 @@ def block(opts: ScenarioOptions) -> ScenarioResult:
                                         height=height),))
     loop = scenario_loop(opts, SCENARIOS["block"].stack, ground=ground, robot=robot, q0=q0)
     duration = opts.duration or SCENARIOS["block"].default_duration
-    impulse = 8.0 if opts.impulse is None else opts.impulse
     direction = 0.0 if opts.direction is None else opts.direction
+    # 8 N s as in ``push``, less on a robot whose capture-point bound is small
+    impulse = push_impulse(loop, direction) if opts.impulse is None else opts.impulse
     body = push_body(loop, opts.point or "pelvis")
     t_push, width = duration / 2 - 0.5, 0.1
     u = np.array([np.cos(np.radians(direction)), np.sin(np.radians(direction)), 0.0])
