@@ -48,13 +48,6 @@ KNOWN_FAILURES: dict[tuple[str, str], str] = {
                               "with the Sarcos gains): Table III's strict CoM level under noise",
     ("sarcos-full", "single-support"): "the stance foot creeps 28.8 mm (29.5 mm before the "
                                        "gains were scaled)",
-    ("g1", "constant-push"): "a foot slides 137 mm under the 21 N push (falls at 3.65 s in the "
-                             "5 s run)",
-    ("g1", "track"): "falls at 1.67 s: the planned CoPs jump to the sole corners within 10 ms "
-                     "at 1.39 s (stands under ideal conditions)",
-    ("g1", "block"): "falls at 0.40 s, before the push (also under ideal conditions, at 1.13 s)",
-    ("g1", "board"): "falls at 1.51 s (stands 3 s with the 'lag' actuator instead of the "
-                     "Sarcos-tuned hydraulic torque loop)",
 }
 
 #: run in the default suite: robots the rest of the tests do not take through the scenarios

@@ -258,6 +258,26 @@ class Robot:
         roles["ankle_roll"] = roll
         return {k: v for k, v in roles.items() if v is not None}
 
+    def leg_extension_headroom(self) -> float:
+        """How far [m] the hips can rise over the soles from the reference posture: per leg,
+        the thigh plus the shank (hip to knee to ankle joint, :meth:`push_points`' roles) less
+        the hip-to-ankle distance now, the smaller of both legs (a bound: the knee's range may
+        stop it short of straight). 0.126 m on the Sarcos models, 0.064 m on Talos, 0.037 m
+        on G1."""
+        model = self.model
+        data = model.createData()
+        pin.framesForwardKinematics(model, data, self.reference_q)
+        room = []
+        for side in ("left", "right"):
+            chain, knee, _ = self._leg_chain(side)
+            if knee + 1 >= len(chain):
+                raise ModelError(f"Robot {self.name!r}: the {side} leg has no joint below its "
+                                 f"knee {model.names[chain[knee]]!r}")
+            hip, mid, ankle = (data.oMi[chain[i]].translation for i in (0, knee, knee + 1))
+            room.append(float(np.linalg.norm(mid - hip) + np.linalg.norm(ankle - mid)
+                              - np.linalg.norm(ankle - hip)))
+        return min(room)
+
     def _leg_chain(self, side: str) -> tuple[list[int], int, dict[int, np.ndarray]]:
         """(joint ids from the root to the sole of ``side``, index of the knee in it, world
         axis of each 1-DoF joint in the reference posture)."""

@@ -22,6 +22,11 @@ TRACKING_VARIANTS = {
     "0.25hz": (0.25, 0.0, 0.06, 0.0094),
 }
 
+#: [m] sarcos-lower-body's :meth:`~hidyn.model.robot.Robot.leg_extension_headroom` (0.1258)
+#: rounded down: a robot with less gets the vertical amplitude scaled by its share of it (G1
+#: 0.30: 3 cm -> 8.9 mm; Talos 0.51; Alexander 0.90), the Sarcos models keep the paper's
+SARCOS_LEG_HEADROOM = 0.125
+
 
 @scenario("track", "CoM tracking of a sine (Sect. IV-C, Table III, Fig. 6); --variant 0.3hz|0.25hz",
           8.0, "table3-tracking")
@@ -33,6 +38,9 @@ def track(opts: ScenarioOptions) -> ScenarioResult:
     except KeyError:
         raise ConfigurationError(f"unknown tracking variant {variant!r}; use {list(TRACKING_VARIANTS)}") from None
     loop = make_loop(opts, SCENARIOS["track"].stack)
+    # the vertical amplitude scaled to the room the legs have to straighten (G1: 3 cm is more
+    # than its CoM can rise; the Sarcos models keep the paper's)
+    az *= min(1.0, loop.robot.leg_extension_headroom() / SARCOS_LEG_HEADROOM)
     base = loop.com_offset.copy()
     w = 2 * np.pi * freq
     t_start, ramp_time = 1.0, 1.0
