@@ -64,7 +64,6 @@ _DAQP_LOWER_INF = -1e30
 _DAQP_OK = (1, 2)  # optimal, soft optimal
 _DAQP_SETTINGS = {"primal_tol": 1e-9, "dual_tol": 1e-12, "iter_limit": 1000}
 _DEFAULT_SAFETY = SafetyConfig()
-_DEFAULT_GAINS = StackGains()
 
 
 @dataclass(frozen=True)
@@ -136,7 +135,9 @@ class BaselineController:
             and the clipping use the baseline's torque limits, ``gains.torque_limit_scale``
             times the model's).
         gains: PD gains, friction coefficient, CoP margin and torque-limit scale, shared with
-            the hierarchical stacks so that both controllers are compared at equal gains.
+            the hierarchical stacks so that both controllers are compared at equal gains
+            (default: :meth:`StackGains.for_robot`, the hierarchical stacks' default; on
+            ``sarcos-lower-body`` that is ``StackGains()``).
         config: the baseline's weights (default :class:`BaselineConfig()`).
 
     Raises:
@@ -153,7 +154,7 @@ class BaselineController:
         time_budget_s: float | None = None,
         safety: SafetyConfig = _DEFAULT_SAFETY,
         *,
-        gains: StackGains = _DEFAULT_GAINS,
+        gains: StackGains | None = None,
         config: BaselineConfig | None = None,
     ) -> None:
         if formulation != "reduced":
@@ -171,6 +172,7 @@ class BaselineController:
                 f"BaselineController solves its force QP with DAQP only, got backend {backend!r}"
             )
         config = BaselineConfig() if config is None else config
+        gains = StackGains.for_robot(robot) if gains is None else gains
         na = robot.model.nv - 6
         try:
             w_tau = np.broadcast_to(np.asarray(config.torque_weight, dtype=float), (na,)).copy()

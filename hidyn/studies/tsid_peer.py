@@ -16,8 +16,8 @@ TSID's ``InverseDynamicsFormulationAccForce`` for the biped balance demo has two
 
 TSID's weights multiply squared residuals; hidyn's multiply rows, so the row weights are the
 square roots of the documented ``w_com = 1``, ``w_posture = 1e-3``, ``w_forceRef = 1e-5``. The
-PD gains are hidyn's (:class:`~hidyn.controller.paper_stacks.StackGains`) so that all
-controllers are compared at equal gains; like TSID, the CoM task has no integral action.
+PD gains are hidyn's (:meth:`~hidyn.controller.paper_stacks.StackGains.for_robot`, the
+hierarchical stacks' default) so that all controllers are compared at equal gains; like TSID, the CoM task has no integral action.
 """
 
 from __future__ import annotations
@@ -65,13 +65,14 @@ class TsidWeights:
     f_min: float = 5.0
 
 
-_GAINS = StackGains()
 _WEIGHTS = TsidWeights()
 
 
-def tsid_like_stack(robot: Robot, gains: StackGains = _GAINS,
+def tsid_like_stack(robot: Robot, gains: StackGains | None = None,
                     weights: TsidWeights = _WEIGHTS) -> Stack:
-    """The two-level weighted stack of TSID's biped balance set-up (see the module doc)."""
+    """The two-level weighted stack of TSID's biped balance set-up (see the module doc);
+    ``gains`` default to :meth:`StackGains.for_robot`."""
+    gains = StackGains.for_robot(robot) if gains is None else gains
     stack = Stack("tsid-like", LABEL)
     stack.add(NewtonEuler(), 1)
     stack.add(TorqueLimits(tau_max=gains.torque_limit_scale * np.asarray(robot.torque_limits)), 1)
@@ -89,7 +90,7 @@ def tsid_like_stack(robot: Robot, gains: StackGains = _GAINS,
     return stack
 
 
-def tsid_like_controller(robot: Robot, gains: StackGains = _GAINS,
+def tsid_like_controller(robot: Robot, gains: StackGains | None = None,
                          weights: TsidWeights = _WEIGHTS) -> Controller:
     """A :class:`~hidyn.controller.Controller` on :func:`tsid_like_stack` (reduced form,
     which is also what TSID solves: dynamics through the floating-base rows only)."""
