@@ -43,12 +43,13 @@ DURATIONS = {
 }
 
 #: (robot, scenario): what was measured (real conditions, seed 0, the durations above)
-KNOWN_FAILURES: dict[tuple[str, str], str] = {
-    ("sarcos-full", "track"): "chatter: median torque step 22.1 N m (11 % of 200 N m; 24.3 "
-                              "with the Sarcos gains): Table III's strict CoM level under noise",
-    ("sarcos-full", "single-support"): "the stance foot creeps 28.8 mm (29.5 mm before the "
-                                       "gains were scaled)",
-}
+KNOWN_FAILURES: dict[tuple[str, str], str] = {}
+# none left (issue 14): g1 falling in block, board and constant-push was the Sarcos-tuned
+# hydraulic torque loop applied to its electric drives (the robot's own actuators now:
+# hidyn.model.robot.ActuatorSpec); in track, a 3 cm vertical sine beyond the 2.7 cm its CoM
+# can rise (the amplitude is scaled to the legs' headroom now); g1's block push was the
+# uncapped 8 N s. sarcos-full's track chatter (22.1 N m) and single-support creep (28.8 mm)
+# already passed at this branch's base (517877d: 2.0 N m, 14.8 mm).
 
 #: run in the default suite: robots the rest of the tests do not take through the scenarios
 QUICK = {("talos-legs", "push"), ("talos-legs", "single-support")}
