@@ -15,8 +15,8 @@ from hidyn.model.robot import ActuatorSpec, Robot
 
 __all__ = [
     "DATA_DIR",
-    "ActuatorSpec",
     "GENERATED_ROBOTS",
+    "ActuatorSpec",
     "ContactSurface",
     "Robot",
     "available_robots",
