@@ -1,10 +1,12 @@
 """Every shipped robot through every balance scenario under real conditions, short runs: it
 stands (no fall, the true CoPs inside the soles, no foot sliding away, no MuJoCo warning) and
 its commands are smooth (the median tick-to-tick torque change is a small share of its largest
-torque limit), with the gains scaled to the robot (:meth:`StackGains.for_robot`).
+torque limit), with the gains scaled to the robot (:meth:`StackGains.for_robot`) and the
+robot's own actuators (``robot.actuator``: hydraulic on the Sarcos models, electric on the URDF
+robots).
 
-The full matrix is ``-m slow`` (about half an hour on 2 loaded cores: the full-body robots on
-example-robot-data URDFs run at 0.05-0.5x real time); a small subset of robots the other test
+The full matrix is ``-m slow`` (about 9 minutes on 2 loaded cores: the full-body robots on
+example-robot-data URDFs run at 0.05-1x real time); a small subset of robots the other test
 modules do not run through the scenarios stays in the default suite. ``hidyn compare --robot R``
 prints the same runs at the scenarios' own durations as the README's per-robot table.
 
@@ -31,7 +33,9 @@ ROBOTS = ("sarcos-lower-body", "sarcos-full", "talos", "talos-legs", "g1", ALEXA
 #: [s] each scenario for long enough to take its disturbance or contact switch: the push at
 #: 1-1.1 s, the constant push from 1 s (2 s long), the sine from 1 s (ramped over 1 s), the
 #: block's push at 0.75 s, the platform and the board moving from 1 s, the single-support
-#: switch at 3 s and the lift over 3.2-4.2 s
+#: switch at 3 s and the lift over 3.2-4.2 s. The platform's 2.5 s are its x phase only: in
+#: its last phase (7-9 s: x, y and yaw at once) every robot but sarcos-lower-body falls or
+#: slides (``hidyn compare --robot R --scenarios platform``; README, per-robot table)
 DURATIONS = {
     "push": 2.0,
     "constant-push": 3.5,
