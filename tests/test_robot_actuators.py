@@ -96,3 +96,22 @@ def test_the_metrics_name_the_actuator_model() -> None:
     assert m["actuator"]["kind"] == "hydraulic"
     m = run_scenario("push", duration=0.05, conditions="ideal").metrics
     assert m["actuator"] == {"kind": "ideal"}
+
+
+def test_the_sarcos_sized_track_and_block_are_scaled_to_the_robot() -> None:
+    """The tracking sine's vertical amplitude by the legs' headroom over Sarcos' (g1's CoM
+    cannot rise 3 cm), the block's push capped like ``push``'s; the Sarcos models keep the
+    paper's 3 cm and 8 N s."""
+    from hidyn.experiments.registry import run_scenario
+    from hidyn.experiments.scenarios.tracking import SARCOS_LEG_HEADROOM
+
+    sarcos, g1 = load_robot("sarcos-lower-body"), load_robot("g1")
+    assert sarcos.leg_extension_headroom() >= SARCOS_LEG_HEADROOM
+    assert load_robot("sarcos-full").leg_extension_headroom() >= SARCOS_LEG_HEADROOM
+    room = g1.leg_extension_headroom()
+    assert 0.03 < room < 0.045
+    assert run_scenario("track", duration=0.02).metrics["amplitude_m"] == [0.02, 0.0, 0.03]
+    m = run_scenario("track", robot="g1", duration=0.02).metrics
+    assert m["amplitude_m"][2] == pytest.approx(0.03 * room / SARCOS_LEG_HEADROOM)
+    assert run_scenario("block", duration=0.02).metrics["impulse_ns"] == 8.0
+    assert 3.0 < run_scenario("block", robot="g1", duration=0.02).metrics["impulse_ns"] < 5.0
