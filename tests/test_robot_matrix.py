@@ -1,10 +1,12 @@
 """Every shipped robot through every balance scenario under real conditions, short runs: it
 stands (no fall, the true CoPs inside the soles, no foot sliding away, no MuJoCo warning) and
 its commands are smooth (the median tick-to-tick torque change is a small share of its largest
-torque limit), with the gains scaled to the robot (:meth:`StackGains.for_robot`).
+torque limit), with the gains scaled to the robot (:meth:`StackGains.for_robot`) and the
+robot's own actuators (``robot.actuator``: hydraulic on the Sarcos models, electric on the URDF
+robots).
 
-The full matrix is ``-m slow`` (about half an hour on 2 loaded cores: the full-body robots on
-example-robot-data URDFs run at 0.05-0.5x real time); a small subset of robots the other test
+The full matrix is ``-m slow`` (about 9 minutes on 2 loaded cores: the full-body robots on
+example-robot-data URDFs run at 0.05-1x real time); a small subset of robots the other test
 modules do not run through the scenarios stays in the default suite. ``hidyn compare --robot R``
 prints the same runs at the scenarios' own durations as the README's per-robot table.
 
@@ -31,7 +33,9 @@ ROBOTS = ("sarcos-lower-body", "sarcos-full", "talos", "talos-legs", "g1", ALEXA
 #: [s] each scenario for long enough to take its disturbance or contact switch: the push at
 #: 1-1.1 s, the constant push from 1 s (2 s long), the sine from 1 s (ramped over 1 s), the
 #: block's push at 0.75 s, the platform and the board moving from 1 s, the single-support
-#: switch at 3 s and the lift over 3.2-4.2 s
+#: switch at 3 s and the lift over 3.2-4.2 s. The platform's 2.5 s are its x phase only: in
+#: its last phase (7-9 s: x, y and yaw at once) every robot but sarcos-lower-body falls or
+#: slides (``hidyn compare --robot R --scenarios platform``; README, per-robot table)
 DURATIONS = {
     "push": 2.0,
     "constant-push": 3.5,
@@ -43,19 +47,13 @@ DURATIONS = {
 }
 
 #: (robot, scenario): what was measured (real conditions, seed 0, the durations above)
-KNOWN_FAILURES: dict[tuple[str, str], str] = {
-    ("sarcos-full", "track"): "chatter: median torque step 22.1 N m (11 % of 200 N m; 24.3 "
-                              "with the Sarcos gains): Table III's strict CoM level under noise",
-    ("sarcos-full", "single-support"): "the stance foot creeps 28.8 mm (29.5 mm before the "
-                                       "gains were scaled)",
-    ("g1", "constant-push"): "a foot slides 137 mm under the 21 N push (falls at 3.65 s in the "
-                             "5 s run)",
-    ("g1", "track"): "falls at 1.67 s: the planned CoPs jump to the sole corners within 10 ms "
-                     "at 1.39 s (stands under ideal conditions)",
-    ("g1", "block"): "falls at 0.40 s, before the push (also under ideal conditions, at 1.13 s)",
-    ("g1", "board"): "falls at 1.51 s (stands 3 s with the 'lag' actuator instead of the "
-                     "Sarcos-tuned hydraulic torque loop)",
-}
+KNOWN_FAILURES: dict[tuple[str, str], str] = {}
+# none left (issue 14): g1 falling in block, board and constant-push was the Sarcos-tuned
+# hydraulic torque loop applied to its electric drives (the robot's own actuators now:
+# hidyn.model.robot.ActuatorSpec); in track, a 3 cm vertical sine beyond the 2.7 cm its CoM
+# can rise (the amplitude is scaled to the legs' headroom now); g1's block push was the
+# uncapped 8 N s. sarcos-full's track chatter (22.1 N m) and single-support creep (28.8 mm)
+# already passed at this branch's base (517877d: 2.0 N m, 14.8 mm).
 
 #: run in the default suite: robots the rest of the tests do not take through the scenarios
 QUICK = {("talos-legs", "push"), ("talos-legs", "single-support")}
