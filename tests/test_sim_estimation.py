@@ -201,3 +201,81 @@ def test_joint_observer_gains_are_computed_once_per_period():
         assert observer.gains(dt) == first
         assert observer._gain is cached  # not recomputed
     assert observer.gains(0.002) != first  # another period gets its own gains
+
+
+# ------------------------------------------------- compiled kernels vs the numpy reference
+@pytest.mark.parametrize("kind,filtered", [("leg_imu", True), ("imu_integration", True),
+                                           ("leg_imu", False), ("imu_integration", False)])
+def test_compiled_estimators_match_the_numpy_reference(recording, kind, filtered) -> None:  # type: ignore[no-untyped-def]
+    """The estimators' arithmetic in kernels (IMU filters, joint observer, leg fusion) gives
+    the former numpy implementation's (q, v) to round-off, tick by tick, through a reset."""
+    import reference_estimation as reference
+
+    robot, plant, readings, _ = recording
+    feet = [c.frame for c in robot.contacts]
+    config = (EstimatorConfig.filtered(kind, position_decay_time=2.0) if filtered
+              else EstimatorConfig(kind=kind, position_decay_time=2.0))
+    imu = plant.imu_in_base()
+    if kind == "leg_imu":
+        fast = LegImuEstimator(robot.model, feet, imu, config)
+        slow = reference.LegImuEstimator(robot.model, feet, imu, config)
+    else:
+        fast = ImuIntegrationEstimator(robot.model, imu, config)
+        slow = reference.ImuIntegrationEstimator(robot.model, imu, config)
+    rng = np.random.default_rng(3)
+    for estimator in (fast, slow):
+        estimator.reset(robot.reference_q)
+    for k, reading in enumerate(readings):
+        if k == 900:  # a restart mid-run (the loop's recovery from a bad estimate)
+            q_restart, v_restart = slow.q.copy(), slow.v.copy()
+            fast.reset(q_restart, v_restart)
+            slow.reset(q_restart, v_restart)
+        qdd = None if k % 7 == 3 else rng.normal(0.0, 2.0, robot.model.nv)
+        fast.set_planned_acceleration(qdd)
+        slow.set_planned_acceleration(qdd)
+        q_fast, v_fast = fast.update(reading)
+        q_slow, v_slow = slow.update(reading)
+        np.testing.assert_allclose(q_fast, q_slow, rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(v_fast, v_slow, rtol=0.0, atol=1e-12)
+    if kind == "leg_imu":
+        assert fast.stance_feet(readings[-1]) == slow.stance_feet(readings[-1])
+
+
+def test_rotation_kernels_match_pinocchio() -> None:
+    from hidyn.sim import kernels
+
+    rng = np.random.default_rng(5)
+    out3, out33, out4 = np.zeros(3), np.zeros((3, 3)), np.zeros(4)
+    for k in range(3000):
+        # small (the filters' corrections), tiny (the Taylor branches), large and near pi
+        scale = (1e-3, 1e-6, 1.0, 1e-9)[k % 4]
+        w = rng.normal(0.0, scale, 3)
+        if k % 50 == 0:
+            w = w / np.linalg.norm(w) * (np.pi - rng.uniform(0.0, 1e-3))
+        kernels.exp3(w[0], w[1], w[2], out33)
+        R = pin.exp3(w)
+        np.testing.assert_allclose(out33, R, rtol=0.0, atol=1e-15)
+        kernels.log3(R, out3)
+        np.testing.assert_allclose(out3, pin.log3(R), rtol=0.0, atol=1e-13)
+        quat = pin.Quaternion(R)
+        kernels.matrix_to_quat(R, out4)
+        np.testing.assert_allclose(out4, quat.coeffs(), rtol=0.0, atol=1e-15)
+        x, y, z, s = quat.coeffs()
+        kernels.quat_to_matrix(x, y, z, s, out33)
+        np.testing.assert_allclose(out33, quat.toRotationMatrix(), rtol=0.0, atol=1e-15)
+
+
+def test_estimators_refuse_imu_readings_of_the_wrong_size(recording) -> None:  # type: ignore[no-untyped-def]
+    import dataclasses
+
+    from hidyn.errors import InputShapeError
+
+    robot, plant, readings, _ = recording
+    estimator = LegImuEstimator(robot.model, [c.frame for c in robot.contacts], plant.imu_in_base(),
+                                EstimatorConfig.filtered("leg_imu"))
+    estimator.reset(robot.reference_q)
+    estimator.update(readings[0])
+    with pytest.raises(InputShapeError, match="IMU"):
+        estimator.update(dataclasses.replace(readings[1], imu_angular_velocity=np.zeros(2)))
+    with pytest.raises(InputShapeError, match="joint positions"):
+        estimator.update(dataclasses.replace(readings[1], joint_position=np.zeros(3)))

@@ -362,7 +362,8 @@ def test_closed_loop_compiles_no_sim_kernel() -> None:
     loop.plant.apply_push("pelvis", [60.0, 0.0, 0.0], start=0.05, duration=0.05)
     loop.run(0.15)
     assert signatures() == before
-    assert set(before) >= {"clip_to_ctrl", "touching_feet", "encoders", "low_pass_velocity"}
+    assert set(before) >= {"clip_to_ctrl", "touching_feet", "encoders", "low_pass_velocity",
+                           "imu_to_base", "observer_update", "leg_imu_fuse"}
 
 
 def test_noise_rotation_is_the_product_of_the_two_quaternions() -> None:

@@ -28,7 +28,7 @@ import numpy as np
 import pinocchio as pin
 
 from hidyn.errors import ConfigurationError, InputShapeError
-from hidyn.sim.kernels import cross3
+from hidyn.sim import kernels
 from hidyn.sim.sensors import SensorReadings
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
@@ -190,20 +190,23 @@ class JointObserver:
         return self._gain[1], self._gain[2]
 
     def update(self, position: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Take one encoder reading [rad] after ``dt`` [s]; returns (q, v) (views)."""
+        """Take one encoder reading [rad] after ``dt`` [s]; returns (q, v) (the observer's
+        arrays, updated in place by :func:`hidyn.sim.kernels.observer_update`).
+
+        Raises:
+            InputShapeError: ``position`` is not one reading per joint.
+        """
+        position = np.ascontiguousarray(position, dtype=float)
+        if position.shape != (self.n,):
+            raise InputShapeError(f"joint positions have shape {position.shape}, expected ({self.n},)")
         if not self._started or dt <= 0.0:
             if not self._started:
-                self.q = np.array(position, dtype=float)
+                self.q = position.copy()
                 self.v = np.zeros(self.n)
                 self._started = True
             return self.q, self.v
         kq, kv = self.gains(dt)
-        u = self.u
-        q_pred = self.q + dt * self.v + (0.5 * dt * dt) * u
-        v_pred = self.v + dt * u
-        residual = position - q_pred
-        self.q = q_pred + kq * residual
-        self.v = v_pred + kv * residual
+        kernels.observer_update(position, float(dt), kq, kv, self.q, self.v, self.u)
         return self.q, self.v
 
 
@@ -223,8 +226,14 @@ class _ImuBase:
         self.v = np.zeros(model.nv)
         self._time: float | None = None
         self._last_dt = 0.0
-        self._imu_rotation: np.ndarray | None = None
-        self._omega: np.ndarray | None = None
+        # the filters' states (orientation, angular velocity) and whether they hold one yet
+        self._imu_rotation = np.eye(3)
+        self._omega = np.zeros(3)
+        self._filter_started = np.zeros(2, dtype=np.bool_)
+        self._rotation = np.eye(3)  # this tick's base rotation and origin acceleration
+        self._acceleration = np.zeros(3)
+        self._rotation_bi = np.ascontiguousarray(self.imu_in_base.rotation, dtype=float)
+        self._offset_bi = np.ascontiguousarray(self.imu_in_base.translation, dtype=float)
         self.joint_observer = (
             JointObserver(model.nv - 6, config.observer_acceleration_std,
                           config.observer_position_std)
@@ -240,58 +249,41 @@ class _ImuBase:
         if self.v.shape != (self.model.nv,):
             raise InputShapeError(f"v has shape {self.v.shape}, expected ({self.model.nv},)")
         self._time = None
-        self._imu_rotation = None
-        self._omega = None
+        self._filter_started[:] = False
         self._initial_position = self.q[:3].copy()
         if self.joint_observer is not None:
             self.joint_observer.reset(self.q[7:], self.v[6:])
         rotation = pin.Quaternion(self.q[3:7]).toRotationMatrix()
-        self._world_velocity = rotation @ self.v[:3]
+        self._world_velocity = np.ascontiguousarray(rotation @ self.v[:3])
 
     def _imu_to_base(self, readings: SensorReadings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Base rotation, local angular velocity and world origin acceleration from the IMU."""
-        rotation_imu = pin.Quaternion(np.asarray(readings.imu_orientation)).toRotationMatrix()
-        blend = self.config.orientation_blend_time
-        if blend > 0:
-            rotation_imu = self._blend_orientation(rotation_imu, readings, blend)
-        rotation_bi = self.imu_in_base.rotation
-        rotation = rotation_imu @ rotation_bi.T
-        omega = rotation_bi @ readings.imu_angular_velocity
-        blend = self.config.angular_velocity_blend_time
-        if blend > 0:
-            omega = self._blend_angular_velocity(omega, blend)
-        acceleration = rotation_imu @ readings.imu_linear_acceleration + GRAVITY
-        # Move the acceleration from the IMU to the base origin (angular acceleration neglected).
-        offset = rotation @ self.imu_in_base.translation
-        omega_world = rotation @ omega
-        acceleration -= cross3(omega_world, cross3(omega_world, offset))
-        return rotation, omega, acceleration
+        """Base rotation, local angular velocity and world origin acceleration from the IMU
+        (the filters of ``orientation_blend_time`` and ``angular_velocity_blend_time`` in
+        one compiled pass, :func:`hidyn.sim.kernels.imu_to_base`); also writes ``q[3:7]``
+        and ``v[3:6]``. The arrays returned are the estimator's, overwritten next tick.
 
-    def _blend_orientation(self, measured: np.ndarray, readings: SensorReadings,
-                           blend: float) -> np.ndarray:
-        """The IMU orientation through the complementary filter (gyro integrated, pulled
-        towards the measured orientation with time constant ``blend``)."""
-        previous = self._imu_rotation
-        dt = self._last_dt  # the tick's period (_dt runs first)
-        if previous is None:
-            self._imu_rotation = measured
-            return measured
-        predicted = previous @ pin.exp3(np.asarray(readings.imu_angular_velocity) * dt)
-        gain = 1.0 - np.exp(-dt / blend)
-        rotation = predicted @ pin.exp3(gain * pin.log3(predicted.T @ measured))
-        self._imu_rotation = rotation
-        return rotation
+        The complementary filter of the orientation integrates the gyro over the tick from the
+        last filtered orientation, ``R_pred = R_prev exp3(w dt)``, and pulls it towards the
+        measured one, ``R_pred exp3(g log3(R_pred^T R_meas))`` with ``g = 1 - exp(-dt / T)``;
+        the angular velocity is low-passed with ``omega += g (omega_meas - omega)``.
 
-    def _blend_angular_velocity(self, measured: np.ndarray, blend: float) -> np.ndarray:
-        """The base angular velocity through the first-order low-pass."""
-        previous = self._omega
-        dt = self._last_dt
-        if previous is None or dt <= 0.0:
-            self._omega = measured.copy()
-            return measured
-        gain = 1.0 - np.exp(-dt / blend)
-        self._omega = previous + gain * (measured - previous)
-        return self._omega.copy()
+        Raises:
+            InputShapeError: an IMU field of the wrong size.
+        """
+        quat = np.ascontiguousarray(readings.imu_orientation, dtype=float)
+        gyro = np.ascontiguousarray(readings.imu_angular_velocity, dtype=float)
+        accel = np.ascontiguousarray(readings.imu_linear_acceleration, dtype=float)
+        if quat.shape != (4,) or gyro.shape != (3,) or accel.shape != (3,):
+            raise InputShapeError(
+                f"IMU readings have shapes {quat.shape}, {gyro.shape}, {accel.shape}; expected "
+                "(4,), (3,), (3,)")
+        config = self.config
+        kernels.imu_to_base(quat, gyro, accel, self._last_dt, self._rotation_bi, self._offset_bi,
+                            float(config.orientation_blend_time),
+                            float(config.angular_velocity_blend_time),
+                            self._imu_rotation, self._omega, self._filter_started, self.q,
+                            self.v, self._rotation, self._acceleration)
+        return self._rotation, self.v[3:6], self._acceleration
 
     def _dt(self, readings: SensorReadings) -> float:
         dt = 0.0 if self._time is None else readings.time - self._time
@@ -315,7 +307,11 @@ class _ImuBase:
                 observer.u[:] = 0.0
 
     def _joints(self, readings: SensorReadings) -> None:
-        self.q[7:] = readings.joint_position
+        position = readings.joint_position
+        if np.shape(position) != (self.model.nq - 7,):
+            raise InputShapeError(f"joint positions have shape {np.shape(position)}, expected "
+                                  f"({self.model.nq - 7},)")
+        self.q[7:] = position
         if self.joint_observer is None:
             self.v[6:] = readings.joint_velocity
         else:
@@ -345,7 +341,7 @@ class ImuIntegrationEstimator(_ImuBase):
     def update(self, readings: SensorReadings) -> tuple[np.ndarray, np.ndarray]:
         """Integrate one tick; return (q, v) (copies)."""
         dt = self._dt(readings)
-        rotation, omega, acceleration = self._imu_to_base(readings)
+        rotation, _, acceleration = self._imu_to_base(readings)  # and q[3:7], v[3:6]
         config = self.config
         # dv/dt = a - v / T_decay, exact for constant a over the tick.
         decay = np.exp(-dt / config.velocity_decay_time)
@@ -357,9 +353,7 @@ class ImuIntegrationEstimator(_ImuBase):
             pull = 1.0 - np.exp(-dt / config.position_decay_time)
             position += pull * (self._initial_position - position)
         self.q[:3] = position
-        self.q[3:7] = pin.Quaternion(rotation).coeffs()
         self.v[:3] = rotation.T @ self._world_velocity
-        self.v[3:6] = omega
         self._joints(readings)
         return self.q.copy(), self.v.copy()
 
@@ -397,12 +391,23 @@ class LegImuEstimator(_ImuBase):
                     f"foot frame {frame!r} is not in the model; frames are {[f.name for f in model.frames]}"
                 )
         self._foot_ids = {f: model.getFrameId(f) for f in self.foot_frames}
+        nfeet = len(self.foot_frames)
+        # per foot: in stance, normal force [N], foot - base [m] and foot velocity with the
+        # base at rest [m/s] (world axes), anchor [m] and whether it holds one
+        self._stance = np.zeros(nfeet, dtype=np.bool_)
+        self._weights = np.zeros(nfeet)
+        self._offsets = np.zeros((nfeet, 3))
+        self._foot_velocity = np.zeros((nfeet, 3))
+        self._anchor_position = np.zeros((nfeet, 3))
+        self._anchored = np.zeros(nfeet, dtype=np.bool_)
+        self._q_kin = np.zeros(model.nq)
+        self._v_joint = np.zeros(model.nv)
         self.reset(pin.neutral(model))
 
     def reset(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
         """Start from a known state; feet anchors are re-taken at the next contact."""
         super().reset(q, v)
-        self._anchors: dict[str, np.ndarray] = {}
+        self._anchored[:] = False
 
     def stance_feet(self, readings: SensorReadings) -> list[str]:
         """Feet loaded above the contact threshold."""
@@ -414,52 +419,50 @@ class LegImuEstimator(_ImuBase):
         ]
 
     def update(self, readings: SensorReadings) -> tuple[np.ndarray, np.ndarray]:
-        """Fuse one tick; return (q, v) (copies)."""
+        """Fuse one tick; return (q, v) (copies).
+
+        The IMU predicts the world velocity (``+ dt a``) and position; every foot loaded above
+        ``contact_force_threshold`` gives the base velocity ``-v_foot`` (the foot's velocity
+        with the base's linear velocity at zero, world axes: the foot is taken as stationary)
+        and the base position ``anchor - (foot - base)`` (the anchor is where the foot was when
+        it touched down); their means weighted by the normal forces pull the prediction with
+        ``velocity_blend_time`` and ``position_blend_time``. One forward-kinematics pass of
+        Pinocchio (placements and velocities), the frame placements of the stance feet only,
+        and the arithmetic in :func:`hidyn.sim.kernels.leg_imu_fuse`.
+        """
         dt = self._dt(readings)
-        rotation, omega, acceleration = self._imu_to_base(readings)
-        self.q[3:7] = pin.Quaternion(rotation).coeffs()
+        rotation, _, acceleration = self._imu_to_base(readings)  # and q[3:7], v[3:6]
         self._joints(readings)
-        self.v[3:6] = omega
-        # Predict with the IMU.
-        self._world_velocity = self._world_velocity + dt * acceleration
-        position = self.q[:3] + dt * self._world_velocity
-        stance = self.stance_feet(readings)
-        for frame in list(self._anchors):
-            if frame not in stance:
-                del self._anchors[frame]
-        if stance:
+        wrenches = readings.foot_wrench
+        threshold = self.config.contact_force_threshold
+        stance, weights = self._stance, self._weights
+        any_stance = False
+        for k, frame in enumerate(self.foot_frames):
+            wrench = wrenches.get(frame)
+            on = wrench is not None and wrench[2] > threshold
+            stance[k] = on
+            if on:
+                weights[k] = float(wrench[2])
+                any_stance = True
+        if any_stance:
             model, data = self.model, self.data
-            q_kin = self.q.copy()
+            q_kin, v_joint = self._q_kin, self._v_joint
+            q_kin[:] = self.q
             q_kin[:3] = 0.0
-            pin.forwardKinematics(model, data, q_kin)
-            pin.updateFramePlacements(model, data)
-            velocity_sum = np.zeros(3)
-            position_sum = np.zeros(3)
-            weight_sum = 0.0
-            v_joint = self.v.copy()
+            v_joint[:] = self.v
             v_joint[:3] = 0.0
-            for frame in stance:
-                frame_id = self._foot_ids[frame]
-                J = pin.computeFrameJacobian(model, data, q_kin, frame_id, pin.LOCAL_WORLD_ALIGNED)
-                # Foot linear velocity = R v_lin + (rest): zero when stationary.
-                rest = J[:3] @ v_joint
-                base_velocity_world = -rest  # J[:3, :3] = R, so R v_lin = -rest
-                foot_offset = data.oMf[frame_id].translation  # foot - base, world axes
-                if frame not in self._anchors:
-                    self._anchors[frame] = position + foot_offset
-                weight = float(readings.foot_wrench[frame][2])
-                velocity_sum += weight * base_velocity_world
-                position_sum += weight * (self._anchors[frame] - foot_offset)
-                weight_sum += weight
-            config = self.config
-            velocity_gain = 1.0 - np.exp(-dt / config.velocity_blend_time)
-            position_gain = 1.0 - np.exp(-dt / config.position_blend_time)
-            self._world_velocity += velocity_gain * (
-                velocity_sum / weight_sum - self._world_velocity
-            )
-            position += position_gain * (position_sum / weight_sum - position)
-        self.q[:3] = position
-        self.v[:3] = rotation.T @ self._world_velocity
+            pin.forwardKinematics(model, data, q_kin, v_joint)
+            for k, frame in enumerate(self.foot_frames):
+                if stance[k]:
+                    frame_id = self._foot_ids[frame]
+                    self._offsets[k] = pin.updateFramePlacement(model, data, frame_id).translation
+                    self._foot_velocity[k] = pin.getFrameVelocity(
+                        model, data, frame_id, pin.LOCAL_WORLD_ALIGNED).linear
+        config = self.config
+        kernels.leg_imu_fuse(float(dt), acceleration, rotation, stance, weights, self._offsets,
+                             self._foot_velocity, self._anchor_position, self._anchored,
+                             self._world_velocity, self.q, self.v,
+                             float(config.velocity_blend_time), float(config.position_blend_time))
         return self.q.copy(), self.v.copy()
 
 

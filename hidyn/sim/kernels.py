@@ -175,6 +175,282 @@ def low_pass_velocity(position, previous, dt, alpha, velocity):
             velocity[i] = velocity[i] + alpha * (raw - velocity[i])
 
 
+# -- state estimation (hidyn.sim.estimation) ------------------------------------------------
+#: Pinocchio's TaylorSeriesExpansion<double>::precision<2>() and <3>(): eps^(1/3), eps^(1/4)
+_PREC2 = float(np.finfo(float).eps ** (1.0 / 3.0))
+_PREC3 = float(np.finfo(float).eps ** (1.0 / 4.0))
+_EPS = float(np.finfo(float).eps)
+
+
+@nb.njit(cache=True, nogil=True)
+def quat_to_matrix(x, y, z, w, out):
+    """Eigen's ``Quaternion(w, x, y, z).toRotationMatrix()`` (what ``pin.Quaternion`` gives) of a
+    unit quaternion, into the 3x3 ``out``."""
+    tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
+    twx, twy, twz = tx * w, ty * w, tz * w
+    txx, txy, txz = tx * x, ty * x, tz * x
+    tyy, tyz, tzz = ty * y, tz * y, tz * z
+    out[0, 0] = 1.0 - (tyy + tzz)
+    out[0, 1] = txy - twz
+    out[0, 2] = txz + twy
+    out[1, 0] = txy + twz
+    out[1, 1] = 1.0 - (txx + tzz)
+    out[1, 2] = tyz - twx
+    out[2, 0] = txz - twy
+    out[2, 1] = tyz + twx
+    out[2, 2] = 1.0 - (txx + tyy)
+
+
+@nb.njit(cache=True, nogil=True)
+def matrix_to_quat(R, out):
+    """Eigen's ``Quaternion(R)`` as (x, y, z, w) into ``out`` (``pin.Quaternion(R).coeffs()``)."""
+    t = R[0, 0] + R[1, 1] + R[2, 2]
+    if t > 0.0:
+        t = math.sqrt(t + 1.0)
+        out[3] = 0.5 * t
+        t = 0.5 / t
+        out[0] = (R[2, 1] - R[1, 2]) * t
+        out[1] = (R[0, 2] - R[2, 0]) * t
+        out[2] = (R[1, 0] - R[0, 1]) * t
+    else:
+        i = 0
+        if R[1, 1] > R[0, 0]:
+            i = 1
+        if R[2, 2] > R[i, i]:
+            i = 2
+        j = (i + 1) % 3
+        k = (j + 1) % 3
+        t = math.sqrt(R[i, i] - R[j, j] - R[k, k] + 1.0)
+        out[i] = 0.5 * t
+        t = 0.5 / t
+        out[3] = (R[k, j] - R[j, k]) * t
+        out[j] = (R[j, i] + R[i, j]) * t
+        out[k] = (R[k, i] + R[i, k]) * t
+
+
+@nb.njit(cache=True, nogil=True)
+def exp3(v0, v1, v2, out):
+    """Pinocchio's ``exp3`` (``pinocchio/src/spatial/explog.hxx``, the same branches and
+    formulas) of the rotation vector (v0, v1, v2) into the 3x3 ``out``."""
+    t2 = (v0 * v0 + v1 * v1 + v2 * v2) + _EPS * _EPS
+    t = math.sqrt(t2)
+    st, ct = math.sin(t), math.cos(t)
+    if t > _PREC3:
+        a_vxvx, a_vx = (1.0 - ct) / t2, st / t
+    else:
+        a_vxvx, a_vx = 0.5 - t2 / 24.0, 1.0 - t2 / 6.0
+        ct = 1.0 - t2 / 2.0
+    v = (v0, v1, v2)
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = a_vxvx * v[r] * v[c]
+    out[0, 1] -= a_vx * v2
+    out[1, 0] += a_vx * v2
+    out[0, 2] += a_vx * v1
+    out[2, 0] -= a_vx * v1
+    out[1, 2] -= a_vx * v0
+    out[2, 1] += a_vx * v0
+    for r in range(3):
+        out[r, r] += ct
+
+
+@nb.njit(cache=True, nogil=True)
+def _theta_axis(i0, val, R, axis):
+    """Pinocchio's ``internal::compute_theta_axis<i0>``; returns the angle, writes the axis."""
+    i1, i2 = (i0 + 1) % 3, (i0 + 2) % 3
+    s = math.sqrt(val + _EPS + _EPS * _EPS) * (1.0 if R[i2, i1] >= R[i1, i2] else -1.0)
+    axis[i0] = s / 2.0
+    axis[i1] = 1.0 / (2.0 * s) * (R[i1, i0] + R[i0, i1])
+    axis[i2] = 1.0 / (2.0 * s) * (R[i2, i0] + R[i0, i2])
+    w = 1.0 / (2.0 * s) * (R[i2, i1] - R[i1, i2])
+    norm = math.sqrt(axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2])
+    angle = 2.0 * math.atan2(norm, w)
+    for k in range(3):
+        axis[k] /= norm
+    return angle
+
+
+@nb.njit(cache=True, nogil=True)
+def log3(R, out):
+    """Pinocchio's ``log3`` (``log3_impl`` of ``pinocchio/src/spatial/log.hxx``: the matrix
+    renormalised, the same branches near 0 and pi) of the 3x3 rotation ``R`` into ``out``."""
+    Rn = np.empty((3, 3))
+    n0 = math.sqrt(R[0, 0] * R[0, 0] + R[1, 0] * R[1, 0] + R[2, 0] * R[2, 0])
+    n1 = math.sqrt(R[0, 1] * R[0, 1] + R[1, 1] * R[1, 1] + R[2, 1] * R[2, 1])
+    for r in range(3):
+        Rn[r, 0] = R[r, 0] / n0
+        Rn[r, 1] = R[r, 1] / n1
+    # col2 = col0 x col1, then col0 = col1 x col2
+    Rn[0, 2] = Rn[1, 0] * Rn[2, 1] - Rn[2, 0] * Rn[1, 1]
+    Rn[1, 2] = Rn[2, 0] * Rn[0, 1] - Rn[0, 0] * Rn[2, 1]
+    Rn[2, 2] = Rn[0, 0] * Rn[1, 1] - Rn[1, 0] * Rn[0, 1]
+    c0 = Rn[1, 1] * Rn[2, 2] - Rn[2, 1] * Rn[1, 2]
+    c1 = Rn[2, 1] * Rn[0, 2] - Rn[0, 1] * Rn[2, 2]
+    c2 = Rn[0, 1] * Rn[1, 2] - Rn[1, 1] * Rn[0, 2]
+    Rn[0, 0], Rn[1, 0], Rn[2, 0] = c0, c1, c2
+    tr = Rn[0, 0] + Rn[1, 1] + Rn[2, 2]
+    cos_value = (tr - 1.0) / 2.0
+    prec = _PREC2
+    if cos_value >= -1.0 + prec:
+        acos_expansion = math.sqrt(2.0 * (1.0 - cos_value) + _EPS * _EPS)
+        if tr <= 3.0 - prec:
+            theta = math.acos(cos_value) if tr >= -1.0 + prec else math.pi - acos_expansion
+        else:
+            theta = acos_expansion
+        a0 = 0.5 * (Rn[2, 1] - Rn[1, 2])
+        a1 = 0.5 * (Rn[0, 2] - Rn[2, 0])
+        a2 = 0.5 * (Rn[1, 0] - Rn[0, 1])
+        if theta >= prec:
+            t = theta / math.sin(theta)
+        else:
+            n2 = a0 * a0 + a1 * a1 + a2 * a2
+            t = 1.0 + n2 / 6.0 + n2 * n2 * 3.0 / 40.0
+        out[0], out[1], out[2] = t * a0, t * a1, t * a2
+        return
+    val = np.empty(3)
+    for k in range(3):
+        val[k] = 2.0 * Rn[k, k] - tr + 1.0
+    i0 = (0 if val[0] >= val[2] else 2) if val[0] >= val[1] else (1 if val[1] >= val[2] else 2)
+    axis = np.empty(3)
+    theta = _theta_axis(i0, val[i0], Rn, axis)
+    for k in range(3):
+        out[k] = theta * axis[k]
+
+
+@nb.njit(cache=True, nogil=True)
+def _matmul3(A, B, out):
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = A[r, 0] * B[0, c] + A[r, 1] * B[1, c] + A[r, 2] * B[2, c]
+
+
+@nb.njit(cache=True, nogil=True)
+def imu_to_base(quat, gyro, accel, dt, rotation_bi, offset_bi, orientation_blend,
+                angular_blend, state_rotation, state_omega, state_flags, q, v, rotation,
+                acceleration):
+    """The IMU readings turned into the base state of :class:`hidyn.sim.estimation._ImuBase`.
+
+    The IMU orientation ``quat`` (x, y, z, w) as a matrix; with ``orientation_blend`` > 0
+    through the complementary filter (the gyro integrated from ``state_rotation``,
+    ``exp3``, pulled towards the measurement by ``exp3(gain log3(predicted^T measured))``);
+    the base rotation ``R_imu R_bi^T``, the base angular velocity ``R_bi gyro`` (low-passed
+    from ``state_omega`` with ``angular_blend`` > 0) and the base origin's world acceleration
+    (``R_imu accel + g`` less the centripetal term of the IMU offset). ``state_flags``:
+    (a previous filtered orientation, a previous angular velocity) exist. Writes ``q[3:7]``
+    (the base quaternion), ``v[3:6]``, ``rotation`` (3x3) and ``acceleration`` (3).
+    """
+    measured = np.empty((3, 3))
+    quat_to_matrix(quat[0], quat[1], quat[2], quat[3], measured)
+    if orientation_blend > 0:
+        if not state_flags[0]:
+            state_rotation[:, :] = measured
+            state_flags[0] = True
+        else:
+            step = np.empty((3, 3))
+            predicted = np.empty((3, 3))
+            exp3(gyro[0] * dt, gyro[1] * dt, gyro[2] * dt, step)
+            _matmul3(state_rotation, step, predicted)
+            gain = 1.0 - math.exp(-dt / orientation_blend)
+            error = np.empty((3, 3))
+            _matmul3(predicted.T, measured, error)
+            w = np.empty(3)
+            log3(error, w)
+            exp3(gain * w[0], gain * w[1], gain * w[2], step)
+            _matmul3(predicted, step, measured)
+            state_rotation[:, :] = measured
+    # rotation = R_imu R_bi^T
+    _matmul3(measured, rotation_bi.T, rotation)
+    om = np.empty(3)
+    for r in range(3):
+        om[r] = rotation_bi[r, 0] * gyro[0] + rotation_bi[r, 1] * gyro[1] + rotation_bi[r, 2] * gyro[2]
+    if angular_blend > 0:
+        if not state_flags[1] or dt <= 0.0:
+            state_omega[:] = om
+            state_flags[1] = True
+        else:
+            gain = 1.0 - math.exp(-dt / angular_blend)
+            for r in range(3):
+                state_omega[r] = state_omega[r] + gain * (om[r] - state_omega[r])
+                om[r] = state_omega[r]
+    offset = np.empty(3)
+    ow = np.empty(3)
+    for r in range(3):
+        acceleration[r] = (measured[r, 0] * accel[0] + measured[r, 1] * accel[1]
+                           + measured[r, 2] * accel[2]) - (9.81 if r == 2 else 0.0)
+        offset[r] = (rotation[r, 0] * offset_bi[0] + rotation[r, 1] * offset_bi[1]
+                     + rotation[r, 2] * offset_bi[2])
+        ow[r] = rotation[r, 0] * om[0] + rotation[r, 1] * om[1] + rotation[r, 2] * om[2]
+    # acceleration -= ow x (ow x offset)
+    c0 = ow[1] * offset[2] - ow[2] * offset[1]
+    c1 = ow[2] * offset[0] - ow[0] * offset[2]
+    c2 = ow[0] * offset[1] - ow[1] * offset[0]
+    acceleration[0] -= ow[1] * c2 - ow[2] * c1
+    acceleration[1] -= ow[2] * c0 - ow[0] * c2
+    acceleration[2] -= ow[0] * c1 - ow[1] * c0
+    quat_out = np.empty(4)
+    matrix_to_quat(rotation, quat_out)
+    for k in range(4):
+        q[3 + k] = quat_out[k]
+    for k in range(3):
+        v[3 + k] = om[k]
+
+
+@nb.njit(cache=True, nogil=True)
+def observer_update(position, dt, kq, kv, q, v, u):
+    """One step of :class:`hidyn.sim.estimation.JointObserver` in place: the prediction
+    ``q + dt v + dt^2/2 u``, ``v + dt u`` corrected by the encoder residual with the gains."""
+    half = 0.5 * dt * dt
+    for i in range(q.shape[0]):
+        q_pred = q[i] + dt * v[i] + half * u[i]
+        v_pred = v[i] + dt * u[i]
+        residual = position[i] - q_pred
+        q[i] = q_pred + kq * residual
+        v[i] = v_pred + kv * residual
+
+
+@nb.njit(cache=True, nogil=True)
+def leg_imu_fuse(dt, acceleration, rotation, stance, weights, offsets, foot_velocity, anchors,
+                 anchored, world_velocity, q, v, velocity_blend, position_blend):
+    """The rest of :meth:`hidyn.sim.estimation.LegImuEstimator.update` after the IMU and the
+    joints: the IMU prediction of the world velocity and position, then, with feet in
+    ``stance``, the complementary filter towards the legs' kinematics (each stance foot's
+    ``offsets`` = foot - base and its ``foot_velocity`` with the base at rest, world axes, and
+    its anchor, taken where it touched down), weighted by the feet's normal forces. Feet not in
+    stance lose their anchors. Writes ``q[:3]``, ``v[:3]`` and ``world_velocity``."""
+    position = np.empty(3)
+    for r in range(3):
+        world_velocity[r] = world_velocity[r] + dt * acceleration[r]
+        position[r] = q[r] + dt * world_velocity[r]
+    velocity_sum = np.zeros(3)
+    position_sum = np.zeros(3)
+    weight_sum = 0.0
+    any_stance = False
+    for k in range(stance.shape[0]):
+        if not stance[k]:
+            anchored[k] = False
+            continue
+        any_stance = True
+        if not anchored[k]:
+            for r in range(3):
+                anchors[k, r] = position[r] + offsets[k, r]
+            anchored[k] = True
+        weight = weights[k]
+        for r in range(3):
+            velocity_sum[r] += weight * (-foot_velocity[k, r])
+            position_sum[r] += weight * (anchors[k, r] - offsets[k, r])
+        weight_sum += weight
+    if any_stance:
+        velocity_gain = 1.0 - math.exp(-dt / velocity_blend)
+        position_gain = 1.0 - math.exp(-dt / position_blend)
+        for r in range(3):
+            world_velocity[r] += velocity_gain * (velocity_sum[r] / weight_sum - world_velocity[r])
+            position[r] += position_gain * (position_sum[r] / weight_sum - position[r])
+    for r in range(3):
+        q[r] = position[r]
+        v[r] = (rotation[0, r] * world_velocity[0] + rotation[1, r] * world_velocity[1]
+                + rotation[2, r] * world_velocity[2])
+
+
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``np.cross`` of two 3-vectors with its arithmetic (``a1 b2 - a2 b1``, ...), without its
     ~10 us of per-call array handling."""
@@ -208,9 +484,20 @@ def warm_up() -> float:
                   np.zeros(n, dtype=np.bool_))
     encoders(np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n), 1e-3, 1e-4, np.zeros(n))
     low_pass_velocity(np.zeros(n), np.zeros(n), 1e-3, 0.5, np.zeros(n))
+    eye, flags = np.eye(3), np.zeros(2, dtype=np.bool_)
+    for _ in range(2):  # both branches of the filters
+        imu_to_base(np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3), 1e-3, eye,
+                    np.zeros(3), 0.05, 0.01, np.eye(3), np.zeros(3), flags, np.zeros(7 + n),
+                    np.zeros(6 + n), np.zeros((3, 3)), np.zeros(3))
+    log3(np.array([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]), np.zeros(3))
+    observer_update(np.zeros(n), 1e-3, 0.5, 10.0, np.zeros(n), np.zeros(n), np.zeros(n))
+    leg_imu_fuse(1e-3, np.zeros(3), eye, np.ones(n, dtype=np.bool_), np.ones(n), np.zeros((n, 3)),
+                 np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, dtype=np.bool_), np.zeros(3),
+                 np.zeros(7 + n), np.zeros(6 + n), 0.02, 0.05)
     _WARM_S = time.perf_counter() - start
     return _WARM_S
 
 
-__all__ = ["clip_to_ctrl", "contact_wrenches", "cross3", "encoders", "hydraulic_update",
-           "low_pass_velocity", "touching_feet", "warm_up"]
+__all__ = ["clip_to_ctrl", "contact_wrenches", "cross3", "encoders", "exp3", "hydraulic_update",
+           "imu_to_base", "leg_imu_fuse", "log3", "low_pass_velocity", "matrix_to_quat",
+           "observer_update", "quat_to_matrix", "touching_feet", "warm_up"]
