@@ -319,6 +319,7 @@ class ControlSide:
                                     self.conditions.estimator.load_calibration_time)
         #: the plant's contact threshold [N] (a floor for the loaded-foot threshold)
         self.contact_threshold = 0.0
+        self._five_percent_weight = 0.05 * self.robot.total_mass * 9.81  # [N]
         self._carries_com: dict[type, bool] = {}
 
     def start(self, q0: np.ndarray) -> ControlOutput:
@@ -440,7 +441,7 @@ class ControlSide:
 
         On an unloading foot the F/T noise divided by a few newtons is no centre of pressure.
         """
-        return max(self.contact_threshold, 0.05 * self.robot.total_mass * 9.81)
+        return max(self.contact_threshold, self._five_percent_weight)
 
     def record_control(self, log: TickLog, t: float, out: ControlOutput, readings,
                        times: tuple[float, float], loaded: float | None = None) -> int:

@@ -8,6 +8,7 @@ re-exports it.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -57,7 +58,8 @@ class RestCriteria:
 
 
 def _tilt_deg(rotation: NDArray[np.float64]) -> float:
-    return float(np.degrees(np.arccos(np.clip(rotation[2, 2], -1.0, 1.0))))
+    # = np.degrees(np.arccos(np.clip(r22, -1, 1))) without np.clip's ~3 us on a scalar
+    return math.degrees(float(np.arccos(min(max(rotation[2, 2], -1.0), 1.0))))
 
 
 class RestMonitor:

@@ -353,7 +353,7 @@ class ImuIntegrationEstimator(_ImuBase):
             pull = 1.0 - np.exp(-dt / config.position_decay_time)
             position += pull * (self._initial_position - position)
         self.q[:3] = position
-        self.v[:3] = rotation.T @ self._world_velocity
+        kernels.transpose_times(rotation, self._world_velocity, self.v[:3])  # = rotation.T @ w
         self._joints(readings)
         return self.q.copy(), self.v.copy()
 

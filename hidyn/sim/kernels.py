@@ -25,6 +25,9 @@ import time
 
 import numba as nb
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
@@ -173,6 +176,29 @@ def low_pass_velocity(position, previous, dt, alpha, velocity):
             velocity[i] = raw
         else:
             velocity[i] = velocity[i] + alpha * (raw - velocity[i])
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """``a * b + c`` rounded once (LLVM's ``llvm.fma.f64``)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        double = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [double],
+                                              ir.FunctionType(double, [double] * 3))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@nb.njit(cache=True, nogil=True)
+def transpose_times(R, x, out):
+    """``out = R^T x`` for a 3x3 ``R`` with the fused multiply-adds of numpy's product on this
+    machine (OpenBLAS' ``dgemv``: ``fma(R[2,i], x2, fma(R[1,i], x1, R[0,i] x0))``), so the
+    numbers are numpy's to the last bit (tested against ``R.T @ x``) at ~0.3 us instead of ~5."""
+    for i in range(3):
+        out[i] = _fma(R[2, i], x[2], _fma(R[1, i], x[1], R[0, i] * x[0]))
 
 
 # -- state estimation (hidyn.sim.estimation) ------------------------------------------------
@@ -484,6 +510,7 @@ def warm_up() -> float:
                   np.zeros(n, dtype=np.bool_))
     encoders(np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n), 1e-3, 1e-4, np.zeros(n))
     low_pass_velocity(np.zeros(n), np.zeros(n), 1e-3, 0.5, np.zeros(n))
+    transpose_times(np.eye(3), np.zeros(3), np.zeros(3))
     eye, flags = np.eye(3), np.zeros(2, dtype=np.bool_)
     for _ in range(2):  # both branches of the filters
         imu_to_base(np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3), 1e-3, eye,
@@ -500,4 +527,4 @@ def warm_up() -> float:
 
 __all__ = ["clip_to_ctrl", "contact_wrenches", "cross3", "encoders", "exp3", "hydraulic_update",
            "imu_to_base", "leg_imu_fuse", "log3", "low_pass_velocity", "matrix_to_quat",
-           "observer_update", "quat_to_matrix", "touching_feet", "warm_up"]
+           "observer_update", "quat_to_matrix", "touching_feet", "transpose_times", "warm_up"]

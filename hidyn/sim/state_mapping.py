@@ -18,6 +18,7 @@ With ``T(q)`` the velocity map (``qvel = T v``), the dynamics map as ``M_pin = T
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import mujoco
@@ -25,6 +26,7 @@ import numpy as np
 import pinocchio as pin
 
 from hidyn.errors import ConfigurationError, InputShapeError
+from hidyn.sim import kernels
 
 
 def _check(name: str, x: np.ndarray, size: int) -> np.ndarray:
@@ -42,6 +44,10 @@ def quat_wxyz_to_xyzw(quat: np.ndarray) -> np.ndarray:
 def quat_xyzw_to_wxyz(quat: np.ndarray) -> np.ndarray:
     """Reorder a quaternion from Pinocchio (x, y, z, w) to MuJoCo (w, x, y, z)."""
     return np.array([quat[3], quat[0], quat[1], quat[2]])
+
+
+#: qpos indices of a free joint's quaternion (w, x, y, z) in Pinocchio's order (x, y, z, w)
+_XYZW_OF_WXYZ = np.array([4, 5, 6, 3])
 
 
 def _base_rotation_from_wxyz(quat_wxyz: np.ndarray) -> np.ndarray:
@@ -142,14 +148,18 @@ class StateMapping:
         self.ctrl_index = np.array(ctrl_index, dtype=int)
         #: tau index -> MuJoCo qvel index of the joint.
         self.tau_dof_index = v_index[self.tau_v_index]
+        self._rotation = np.zeros(9)  # mj_to_pin_v's base rotation and velocity buffers
+        self._linear = np.zeros(3)
 
     # -- configuration -------------------------------------------------------------------------
     def mj_to_pin_q(self, qpos: np.ndarray) -> np.ndarray:
         """MuJoCo ``qpos`` -> Pinocchio ``q`` (quaternion reordered and normalised)."""
-        qpos = _check("qpos", qpos, self.mj_nq)
-        q = qpos[self.q_index].copy()
-        quat = quat_wxyz_to_xyzw(qpos[3:7])
-        q[3:7] = quat / np.linalg.norm(quat)
+        if type(qpos) is not np.ndarray or qpos.dtype != np.float64 or qpos.shape != (self.mj_nq,):
+            qpos = _check("qpos", qpos, self.mj_nq)
+        q = qpos[self.q_index]  # a new array
+        quat = qpos[_XYZW_OF_WXYZ]  # (x, y, z, w), a new array
+        # np.linalg.norm of a vector is sqrt(x . x)
+        q[3:7] = quat / math.sqrt(quat.dot(quat))
         return q
 
     def pin_to_mj_q(self, q: np.ndarray) -> np.ndarray:
@@ -174,10 +184,17 @@ class StateMapping:
 
     def mj_to_pin_v(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         """MuJoCo ``qvel`` at ``qpos`` -> Pinocchio ``v`` (base linear velocity to local)."""
-        qpos = _check("qpos", qpos, self.mj_nq)
-        qvel = _check("qvel", qvel, self.mj_nv)
-        v = qvel[self.v_index].copy()
-        v[0:3] = _base_rotation_from_wxyz(qpos[3:7]).T @ qvel[0:3]
+        if type(qpos) is not np.ndarray or qpos.dtype != np.float64 or qpos.shape != (self.mj_nq,):
+            qpos = _check("qpos", qpos, self.mj_nq)
+        if type(qvel) is not np.ndarray or qvel.dtype != np.float64 or qvel.shape != (self.mj_nv,):
+            qvel = _check("qvel", qvel, self.mj_nv)
+        v = qvel[self.v_index]  # a new array
+        quat = qpos[3:7]
+        rotation = self._rotation
+        mujoco.mju_quat2Mat(rotation, quat / math.sqrt(quat.dot(quat)))  # = _base_rotation_from_wxyz
+        # = rotation.reshape(3, 3).T @ qvel[0:3], bit for bit, without numpy's ~5 us per product
+        kernels.transpose_times(rotation.reshape(3, 3), qvel[0:3], self._linear)
+        v[0:3] = self._linear
         return v
 
     def pin_to_mj_v(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
