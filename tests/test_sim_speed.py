@@ -376,3 +376,27 @@ def test_noise_rotation_is_the_product_of_the_two_quaternions() -> None:
         rotation = rng.normal(0.0, 0.002, 3) if k % 100 else np.zeros(3)
         np.testing.assert_array_equal(_rotate_xyzw(quat, rotation),
                                       _quat_mul_xyzw(quat, _small_rotation_xyzw(rotation)))
+
+
+@pytest.mark.parametrize("cone", ["pyramidal", "elliptic"])
+def test_contact_forces_are_mj_contact_force_to_the_last_bit(sarcos, cone: str) -> None:  # type: ignore[no-untyped-def]
+    # floor contacts (condim 3) and the platform's (condim 6), both friction cones
+    config = Conditions.real().plant
+    config = type(config)(**{**config.__dict__,
+                             "ground": GroundConfig(platform=True, friction_cone=cone)})
+    plant = Plant.from_robot(sarcos, config)
+    q0 = sarcos.reference_q.copy()
+    q0[2] += 0.01
+    plant.reset(q0)
+    plant.apply_push(plant.body_names()[1], [60.0, 40.0, 0.0], start=0.1, duration=0.1)
+    expected, compared, dims = np.zeros(6), 0, set()
+    for tick in range(250):
+        plant.step(_hold(plant, sarcos.reference_q))
+        plant.foot_wrenches()  # computes the contact forces of this state
+        for i in range(plant.data.ncon):
+            mujoco.mj_contactForce(plant.model, plant.data, i, expected)
+            np.testing.assert_array_equal(plant._contact_force[i], expected)
+            compared += 1
+        dims.update(int(x) for x in plant.data.contact.dim)
+    assert compared > 500 and plant.data.ncon > 2
+    assert 6 in dims  # the platform's contacts: torsional and rolling friction too

@@ -127,6 +127,39 @@ def contact_wrenches(geom, member, frame, pos, forces, sites, site_xpos, site_xm
             local[foot, 3 * half + 2] = R[2] * x + R[5] * y + R[8] * z
 
 
+#: the fields of MuJoCo's contact list are strided views of its structs (or contiguous ones
+#: for a single contact): one signature of any layout, so no call compiles another
+@nb.njit(["void(float64[::1], int32[:], float64[:, :], int32[:], boolean, float64[:, ::1])"],
+         cache=True, nogil=True)
+def contact_forces(efc_force, efc_address, friction, dim, pyramidal, out):
+    """MuJoCo's ``mj_contactForce`` for every contact at once: row ``i`` of ``out`` gets contact
+    ``i``'s force and torque in its contact frame, decoded from its constraint forces
+    (``efc_force[efc_address[i]:]``) as ``mju_decodePyramid`` does for pyramidal cones
+    (normal = the sum of the pyramid's edge forces, tangential ``k`` = (edge 2k - edge 2k+1)
+    times ``friction[i, k]``) or copied for elliptic ones; zero past ``dim[i]`` and for a
+    contact without constraint rows (``efc_address < 0``). The same operations in the same
+    order as MuJoCo's C code (tested bit for bit against ``mj_contactForce``)."""
+    for i in range(out.shape[0]):
+        for k in range(6):
+            out[i, k] = 0.0
+        adr = efc_address[i]
+        if adr < 0:
+            continue
+        n = dim[i]
+        if not pyramidal:
+            for k in range(n):
+                out[i, k] = efc_force[adr + k]
+        elif n == 1:
+            out[i, 0] = efc_force[adr]
+        else:
+            normal = 0.0
+            for k in range(2 * (n - 1)):
+                normal += efc_force[adr + k]
+            out[i, 0] = normal
+            for k in range(n - 1):
+                out[i, k + 1] = (efc_force[adr + 2 * k] - efc_force[adr + 2 * k + 1]) * friction[i, k]
+
+
 @nb.njit(cache=True, nogil=True)
 def clip_to_ctrl(applied, limits, ctrl, ctrl_index, out, total):
     """``out = np.clip(applied, -limits, limits)``, ``ctrl[ctrl_index] = out`` and
@@ -139,7 +172,7 @@ def clip_to_ctrl(applied, limits, ctrl, ctrl_index, out, total):
         total[j] += a
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(["void(int32[:, :], boolean[:, ::1], boolean[::1])"], cache=True, nogil=True)
 def touching_feet(geom, member, out):
     """``out[foot]``: one of the foot's geoms (``member[foot]``) is in a contact of ``geom``
     ((ncon, 2) geom1 and geom2 of each contact)."""
@@ -504,6 +537,10 @@ def warm_up() -> float:
                      np.eye(3).reshape(1, 9), np.zeros((1, 3)), np.zeros((1, 6)),
                      np.zeros(n, dtype=np.int64), np.zeros((n, 3)),
                      np.tile(np.eye(3).reshape(1, 9), (n, 1)), np.zeros((n, 6)), np.zeros((n, 6)))
+    ints, fields = np.zeros((2, 4), dtype=np.int32), np.zeros((2, 8))
+    for pyramidal in (True, False):
+        contact_forces(np.zeros(4), ints[:, 0], fields[:, 1:6], ints[:, 1], pyramidal,
+                       np.zeros((2, 6)))
     clip_to_ctrl(np.zeros(n), np.ones(n), np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n),
                  np.zeros(n))
     touching_feet(np.zeros((1, 2), dtype=np.int32), np.zeros((n, 2), dtype=np.bool_),
@@ -525,6 +562,6 @@ def warm_up() -> float:
     return _WARM_S
 
 
-__all__ = ["clip_to_ctrl", "contact_wrenches", "cross3", "encoders", "exp3", "hydraulic_update",
+__all__ = ["clip_to_ctrl", "contact_forces", "contact_wrenches", "cross3", "encoders", "exp3", "hydraulic_update",
            "imu_to_base", "leg_imu_fuse", "log3", "low_pass_velocity", "matrix_to_quat",
            "observer_update", "quat_to_matrix", "touching_feet", "transpose_times", "warm_up"]

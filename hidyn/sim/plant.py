@@ -34,6 +34,7 @@ PLATFORM_JOINTS = ((0, "slide"), (1, "slide"), (2, "slide"), (2, "hinge"), (1, "
                    (0, "hinge"))
 #: [kg, kg m^2] armature of the platform's joints
 PLATFORM_ARMATURE = 1.0e7
+_PYRAMIDAL = int(mujoco.mjtCone.mjCONE_PYRAMIDAL)
 
 
 @dataclass(frozen=True)
@@ -510,7 +511,6 @@ class Plant:
         self._sole_index = {frame: k for k, frame in enumerate(self.sole_frames)}
         self._sole_sites = np.array([self._sole_site[f] for f in self.sole_frames], dtype=np.int64)
         self._contact_force = np.zeros((0, 6))
-        self._contact_force_rows: list[np.ndarray] = []
         self._wrench_world = np.zeros((len(self.sole_frames), 6))
         self._wrench_local = np.zeros((len(self.sole_frames), 6))
         self._wrench_key: tuple[int, bytes] | None = None
@@ -803,7 +803,8 @@ class Plant:
     def _contact_wrenches(self) -> tuple[np.ndarray, np.ndarray]:
         """Every sole's wrench, (nsoles, 6) in world and in sole axes (views of the cache).
 
-        One pass over the contacts: ``mj_contactForce`` per contact, then
+        One pass over the contacts: their contact-frame forces (MuJoCo's ``mj_contactForce``,
+        :func:`hidyn.sim.kernels.contact_forces`), then
         :func:`hidyn.sim.kernels.contact_wrenches` (the per-point formula
         ``sum_c (p_c - o) x f_c + t_c`` of each foot's contacts). Computed once per plant
         state: reused until the next step or reset, unless the constraint forces changed
@@ -819,19 +820,19 @@ class Plant:
             self._wrench_world[:] = 0.0
             self._wrench_local[:] = 0.0
         else:
-            if ncon > len(self._contact_force_rows):
+            if ncon > len(self._contact_force):
                 self._contact_force = np.zeros((2 * ncon, 6))
-                self._contact_force_rows = list(self._contact_force)
-            rows = self._contact_force_rows
-            for i in range(ncon):
-                mujoco.mj_contactForce(m, d, i, rows[i])
             contact = d.contact
+            forces = self._contact_force[:ncon]
+            # = mj_contactForce(m, d, i, forces[i]) for every contact, in one compiled pass
+            kernels.contact_forces(d.efc_force, contact.efc_address, contact.friction,
+                                   contact.dim, int(m.opt.cone) == _PYRAMIDAL, forces)
             kernels.contact_wrenches(
                 np.ascontiguousarray(contact.geom, dtype=np.int64),
                 self._foot_member,
                 np.ascontiguousarray(contact.frame),
                 np.ascontiguousarray(contact.pos),
-                self._contact_force[:ncon],
+                forces,
                 self._sole_sites,
                 d.site_xpos,
                 d.site_xmat,
@@ -857,8 +858,7 @@ class Plant:
         if d.ncon == 0:
             return
         touching = self._touching
-        kernels.touching_feet(np.ascontiguousarray(d.contact.geom, dtype=np.int32),
-                              self._foot_member, touching)
+        kernels.touching_feet(d.contact.geom, self._foot_member, touching)  # a strided view
         velocity = self._site_velocity
         for k, frame in enumerate(self.sole_frames):
             if touching[k]:
