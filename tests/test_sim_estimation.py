@@ -172,8 +172,11 @@ def test_load_calibration_finds_an_unmodelled_weight() -> None:
         calibration.update(reading(k * 1e-3), {"l": identity, "r": identity})
     assert calibration.force == pytest.approx(extra * 9.81, rel=1e-3)
     frozen = calibration.force
+    assert not calibration.finished(0.5) and calibration.finished(0.5001)
     calibration.update(reading(0.9), {"l": identity})  # after the calibration: frozen
     assert calibration.force == frozen
+    assert LoadCalibration(mass, duration=0.0).finished(0.0)
+    assert not LoadCalibration(mass, duration=0.5).finished(3.0)  # not started yet
     calibration.reset()
     assert calibration.force == 0.0
     with pytest.raises(ConfigurationError, match="LoadCalibration"):

@@ -336,7 +336,7 @@ class ControlSide:
     def control(self, readings, t: float) -> tuple[ControlOutput, np.ndarray, tuple[float, float]]:
         """One controller tick from sensor readings: (output, desired CoM [m], (wall, CPU) [s])."""
         q, v = self._estimate(readings)
-        if self.load.duration > 0 and self.controller.state.is_updated:
+        if not self.load.finished(readings.time) and self.controller.state.is_updated:
             state = self.controller.state
             self.load.update(readings, {c.frame: state.frame_placement(c.name).rotation
                                         for c in self.robot.contacts

@@ -523,6 +523,11 @@ class LoadCalibration:
         self._start: float | None = None
         self._last: float | None = None
 
+    def finished(self, t: float) -> bool:
+        """Whether the calibration is over at time ``t`` [s] (or off): :meth:`update` would
+        return :attr:`force` unchanged, so a caller may skip building its arguments."""
+        return self.duration <= 0 or (self._start is not None and t - self._start > self.duration)
+
     def update(self, readings: SensorReadings, sole_rotations: dict[str, np.ndarray]) -> float:
         """Take one tick of readings; ``sole_rotations`` maps each F/T frame to its world
         rotation (the controller's kinematics). Returns :attr:`force` [N]."""
