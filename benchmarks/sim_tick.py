@@ -4,7 +4,8 @@ Runs the scenario as ``hidyn run`` does and times every part of the tick with wr
 installed on the loop's objects: thread CPU time (which preemption by other processes on a
 loaded machine does not inflate) and wall time, median / p99 / max in microseconds per call.
 Parts nest (``plant.step`` includes ``actuator.update`` and the MuJoCo calls); the wrappers
-add about 0.2-1 us to every timed call.
+add about 0.2-1 us to every timed call. ``stop (scenario)`` is the scenario's per-tick stop
+callback (fall detection, rest monitor): outside the tick, inside the run's wall time.
 
     PYTHONPATH=$PWD python benchmarks/sim_tick.py --duration 2
     PYTHONPATH=$PWD python benchmarks/sim_tick.py --scenario push --conditions ideal
@@ -91,6 +92,14 @@ def install(loop, timers: Timers) -> None:
     timers.on(plant, "foot_wrench", "plant.foot_wrench")
     for part in ("true_q", "true_v", "com_velocity", "sole_pose", "push_force"):
         timers.on(plant, part, f"plant.{part}")
+    # the scenario's stop callback (fall detection, rest monitor) runs after every tick, in the
+    # loop's wall time but outside ClosedLoop.step
+    run = loop.run
+
+    def run_with_timed_stop(duration, stop=None):
+        return run(duration, stop=None if stop is None else timers.wrap("stop (scenario)", stop))
+
+    loop.run = run_with_timed_stop
 
 
 def main() -> None:

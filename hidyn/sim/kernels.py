@@ -234,6 +234,47 @@ def transpose_times(R, x, out):
         out[i] = _fma(R[2, i], x[2], _fma(R[1, i], x[1], R[0, i] * x[0]))
 
 
+@nb.njit(cache=True, nogil=True)
+def imu_reading(velocity, acceleration, quat_wxyz, gyro_bias, accel_bias, noise, noisy, gyro_std,
+                accel_std, orientation_std, gyro, accel, orientation):
+    """The pelvis IMU's reading of :class:`hidyn.sim.sensors.Sensors` from MuJoCo's site motion
+    (``velocity[:3]``: ``mj_objectVelocity``'s local angular velocity, ``acceleration[3:]``:
+    ``mj_objectAcceleration``'s local linear one) and orientation (w, x, y, z).
+
+    With ``noisy``: gyro and accelerometer plus bias plus ``std * noise[0:3]`` / ``[3:6]``, the
+    orientation (x, y, z, w) times the small rotation of ``orientation_std * noise[6:9]``;
+    then the quaternion normalised. Python's operations in their order (``_rotate_xyzw``), the
+    norms with the fused multiply-adds of numpy's ``dot`` on this machine, so the readings are
+    the former numpy code's to the last bit (tested).
+    """
+    for i in range(3):
+        g, a = velocity[i], acceleration[3 + i]
+        if noisy:
+            g = g + (gyro_bias[i] + gyro_std * noise[i])
+            a = a + (accel_bias[i] + accel_std * noise[3 + i])
+        gyro[i], accel[i] = g, a
+    ax, ay, az, aw = quat_wxyz[1], quat_wxyz[2], quat_wxyz[3], quat_wxyz[0]
+    if noisy:
+        x, y, z = (orientation_std * noise[6], orientation_std * noise[7],
+                   orientation_std * noise[8])
+        angle = math.sqrt(_fma(z, z, _fma(y, y, _fma(x, x, 0.0))))
+        if angle < 1e-12:
+            bx = by = bz = 0.0
+            bw = 1.0
+        else:
+            sine = math.sin(angle / 2)
+            bx, by, bz, bw = x / angle * sine, y / angle * sine, z / angle * sine, math.cos(angle / 2)
+        ox = aw * bx + ax * bw + ay * bz - az * by
+        oy = aw * by - ax * bz + ay * bw + az * bx
+        oz = aw * bz + ax * by - ay * bx + az * bw
+        ow = aw * bw - ax * bx - ay * by - az * bz
+    else:
+        ox, oy, oz, ow = ax, ay, az, aw
+    norm = math.sqrt(_fma(ow, ow, _fma(oz, oz, _fma(oy, oy, _fma(ox, ox, 0.0)))))
+    orientation[0], orientation[1], orientation[2], orientation[3] = (
+        ox / norm, oy / norm, oz / norm, ow / norm)
+
+
 # -- state estimation (hidyn.sim.estimation) ------------------------------------------------
 #: Pinocchio's TaylorSeriesExpansion<double>::precision<2>() and <3>(): eps^(1/3), eps^(1/4)
 _PREC2 = float(np.finfo(float).eps ** (1.0 / 3.0))
@@ -548,6 +589,10 @@ def warm_up() -> float:
     encoders(np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n), 1e-3, 1e-4, np.zeros(n))
     low_pass_velocity(np.zeros(n), np.zeros(n), 1e-3, 0.5, np.zeros(n))
     transpose_times(np.eye(3), np.zeros(3), np.zeros(3))
+    for noisy in (True, False):
+        imu_reading(np.zeros(6), np.zeros(6), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3),
+                    np.zeros(3), np.zeros(9), noisy, 0.1, 0.1, 0.1, np.zeros(3), np.zeros(3),
+                    np.zeros(4))
     eye, flags = np.eye(3), np.zeros(2, dtype=np.bool_)
     for _ in range(2):  # both branches of the filters
         imu_to_base(np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3), 1e-3, eye,
@@ -563,5 +608,5 @@ def warm_up() -> float:
 
 
 __all__ = ["clip_to_ctrl", "contact_forces", "contact_wrenches", "cross3", "encoders", "exp3", "hydraulic_update",
-           "imu_to_base", "leg_imu_fuse", "log3", "low_pass_velocity", "matrix_to_quat",
+           "imu_reading", "imu_to_base", "leg_imu_fuse", "log3", "low_pass_velocity", "matrix_to_quat",
            "observer_update", "quat_to_matrix", "touching_feet", "transpose_times", "warm_up"]

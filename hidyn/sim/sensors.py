@@ -195,6 +195,8 @@ class SensorReadings:
     mocap_v: np.ndarray | None = None
 
 
+_SITE = mujoco.mjtObj.mjOBJ_SITE
+
 #: MuJoCo's (w, x, y, z) indices of Pinocchio's (x, y, z, w)
 _WXYZ_TO_XYZW = np.array([1, 2, 3, 0])
 
@@ -317,6 +319,7 @@ class Sensors:
         self._noise = np.zeros(size)
         self._no_noise = np.zeros(0)
         self._motion = np.zeros(6)
+        self._motion_acc = np.zeros(6)
         self._quat = np.zeros(4)
         self._alpha = (float("nan"), 0.0)  # (dt, low-pass gain over dt)
 
@@ -361,32 +364,31 @@ class Sensors:
         return self._velocity.copy()
 
     def _imu(self, noise: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Gyro, accelerometer and orientation (x, y, z, w) of the IMU site: MuJoCo's local
+        site velocity and acceleration, with bias and noise (``noise`` holds this tick's
+        standard-normal draws, else they are drawn here), in one compiled pass
+        (:func:`kernels.imu_reading`)."""
         plant = self.plant
         site = plant.imu_site
-        motion = self._motion
         model, data = plant.model, plant.data
-        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, site, motion, 1)
-        gyro = motion[:3].copy()
-        mujoco.mj_objectAcceleration(model, data, mujoco.mjtObj.mjOBJ_SITE, site, motion, 1)
-        accel = motion[3:].copy()  # cacc includes -gravity: specific force
-        quat = self._quat
+        velocity, acceleration, quat = self._motion, self._motion_acc, self._quat
+        mujoco.mj_objectVelocity(model, data, _SITE, site, velocity, 1)
+        mujoco.mj_objectAcceleration(model, data, _SITE, site, acceleration, 1)  # specific force
         mujoco.mju_mat2Quat(quat, data.site_xmat[site])
-        orientation = quat[_WXYZ_TO_XYZW]  # (w, x, y, z) -> (x, y, z, w), a new array
         imu = self.config.imu
-        if imu.noisy:
-            if noise is None:
-                gyro_noise = self.rng.normal(0.0, imu.gyro_noise_std, 3)
-                accel_noise = self.rng.normal(0.0, imu.accel_noise_std, 3)
-                rotation_noise = self.rng.normal(0.0, imu.orientation_noise_std, 3)
-            else:
-                gyro_noise = imu.gyro_noise_std * noise[0:3]
-                accel_noise = imu.accel_noise_std * noise[3:6]
-                rotation_noise = imu.orientation_noise_std * noise[6:9]
-            gyro += self.gyro_bias + gyro_noise
-            accel += self.accel_bias + accel_noise
-            orientation = _rotate_xyzw(orientation, rotation_noise)
-        # np.linalg.norm of a vector is sqrt(x . x)
-        return gyro, accel, orientation / math.sqrt(orientation.dot(orientation))
+        if imu.noisy and noise is None:
+            noise = np.concatenate([self.rng.normal(0.0, imu.gyro_noise_std, 3),
+                                    self.rng.normal(0.0, imu.accel_noise_std, 3),
+                                    self.rng.normal(0.0, imu.orientation_noise_std, 3)])
+            stds = (1.0, 1.0, 1.0)  # drawn at their scales
+        else:
+            stds = (imu.gyro_noise_std, imu.accel_noise_std, imu.orientation_noise_std)
+        gyro, accel, orientation = np.empty(3), np.empty(3), np.empty(4)
+        kernels.imu_reading(velocity, acceleration, quat, self.gyro_bias, self.accel_bias,
+                            self._no_noise if noise is None else noise, imu.noisy,
+                            float(stds[0]), float(stds[1]), float(stds[2]), gyro, accel,
+                            orientation)
+        return gyro, accel, orientation
 
     def _force_torque(self, noise: np.ndarray | None = None) -> dict[str, np.ndarray]:
         ft = self.config.force_torque
