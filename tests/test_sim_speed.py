@@ -400,3 +400,20 @@ def test_contact_forces_are_mj_contact_force_to_the_last_bit(sarcos, cone: str) 
         dims.update(int(x) for x in plant.data.contact.dim)
     assert compared > 500 and plant.data.ncon > 2
     assert 6 in dims  # the platform's contacts: torsional and rolling friction too
+
+
+def test_transpose_times_is_numpy_product() -> None:
+    from hidyn.sim.kernels import transpose_times
+
+    rng = np.random.default_rng(12)
+    out = np.zeros(3)
+    exact = 0
+    for _ in range(5000):
+        R, x = rng.normal(size=(3, 3)), rng.normal(size=3) * rng.uniform(1e-3, 1e3)
+        transpose_times(R, x, out)
+        expected = R.T @ x
+        np.testing.assert_allclose(out, expected, rtol=0.0, atol=4e-16 * np.abs(R).max() * np.abs(x).sum())
+        exact += bool(np.array_equal(out, expected))
+    # the same fused multiply-adds as numpy's (OpenBLAS') product: bit for bit on x86-64 with
+    # FMA (all 5000 here); a BLAS summing in another order still agrees to round-off
+    assert exact > 0

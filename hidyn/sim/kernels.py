@@ -10,11 +10,20 @@
   to MuJoCo's ``ctrl`` and summed over the control period.
 * :func:`touching_feet` - which feet have a geom in one of the current contacts.
 * :func:`encoders` and :func:`low_pass_velocity` - the encoder readings (noise, quantisation)
-  and the filtered finite-difference joint velocities of :class:`hidyn.sim.sensors.Sensors`.
+  and the filtered finite-difference joint velocities of :class:`hidyn.sim.sensors.Sensors`;
+  :func:`imu_reading` - its IMU reading (bias, noise, noise rotation, normalisation).
+* :func:`contact_forces` - MuJoCo's ``mj_contactForce`` for all contacts in one pass.
+* :func:`transpose_times` - ``R^T x`` of a 3x3 matrix as numpy computes it.
+* :func:`imu_to_base`, :func:`observer_update`, :func:`leg_imu_fuse` (with :func:`exp3`,
+  :func:`log3`, :func:`quat_to_matrix`, :func:`matrix_to_quat`: Pinocchio's formulas) - the
+  arithmetic of the estimators of :mod:`hidyn.sim.estimation`.
 
 Each kernel repeats the arithmetic of the numpy code it replaces operation by operation (same
-order, same clipping, no fused multiply-add), so the results agree with it to the last bit or to
-round-off where numpy used BLAS for a 3x3 product. Compiled once per machine (``cache=True``)
+order, same clipping, no fused multiply-add unless numpy's own product or dot used one: then the
+same fused multiply-adds, :func:`_fma`), so the results agree with it to the last bit on the
+machine this was measured on (x86-64, OpenBLAS, AVX-512), except the estimators' kernels:
+those agree with the former numpy code to round-off (~1e-15; numpy's ``exp`` and its
+products of larger matrices are not repeated bit for bit). Compiled once per machine (``cache=True``)
 and loaded at plant construction by :func:`warm_up`, never inside the control loop.
 """
 
