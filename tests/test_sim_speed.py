@@ -346,7 +346,10 @@ def test_guard_fast_path_is_the_field_by_field_check(sarcos) -> None:  # type: i
     assert fast.substituted_ticks > 10 and fast_hits > 250
 
 
-def test_closed_loop_compiles_no_sim_kernel() -> None:
+@pytest.mark.parametrize("conditions", ["real", "ideal", "imu_integration", "platform"])
+def test_closed_loop_compiles_no_sim_kernel(conditions: str) -> None:
+    import dataclasses
+
     import numba
 
     import hidyn.sim.kernels as sim_kernels
@@ -356,7 +359,14 @@ def test_closed_loop_compiles_no_sim_kernel() -> None:
         return {name: len(f.overloads) for name in dir(sim_kernels)
                 if isinstance(f := getattr(sim_kernels, name), numba.core.registry.CPUDispatcher)}
 
-    loop = ClosedLoop("sarcos-lower-body", Conditions.real())
+    chosen = {"real": Conditions.real(), "ideal": Conditions.ideal(),
+              "imu_integration": Conditions.real(estimator="imu_integration"),
+              "platform": Conditions.real()}[conditions]
+    plant_config = None
+    if conditions == "platform":  # condim-6 contacts, elliptic cones
+        plant_config = dataclasses.replace(
+            chosen.plant, ground=GroundConfig(platform=True, friction_cone="elliptic"))
+    loop = ClosedLoop("sarcos-lower-body", chosen, plant_config=plant_config)
     loop.reset()
     before = signatures()
     loop.plant.apply_push("pelvis", [60.0, 0.0, 0.0], start=0.05, duration=0.05)
