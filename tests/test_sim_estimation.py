@@ -282,3 +282,22 @@ def test_estimators_refuse_imu_readings_of_the_wrong_size(recording) -> None:  #
         estimator.update(dataclasses.replace(readings[1], imu_angular_velocity=np.zeros(2)))
     with pytest.raises(InputShapeError, match="joint positions"):
         estimator.update(dataclasses.replace(readings[1], joint_position=np.zeros(3)))
+
+
+def test_non_finite_planned_accelerations_are_ignored() -> None:
+    robot = load_robot("sarcos-lower-body")
+    estimator = LegImuEstimator(robot.model, [c.frame for c in robot.contacts],
+                                config=EstimatorConfig.filtered("leg_imu"))
+    qdd = np.full(robot.model.nv, 0.5)
+    estimator.set_planned_acceleration(qdd)
+    assert (estimator.joint_observer.u == 0.5).all()
+    for bad in (np.nan, np.inf):
+        qdd[9] = bad
+        estimator.set_planned_acceleration(qdd)
+        assert (estimator.joint_observer.u == 0.0).all()
+    qdd[9] = 1e200  # finite, though its square overflows: kept
+    with np.errstate(over="ignore"):
+        estimator.set_planned_acceleration(qdd)
+    assert estimator.joint_observer.u[3] == 1e200
+    estimator.set_planned_acceleration(np.zeros(3))  # wrong size: none
+    assert (estimator.joint_observer.u == 0.0).all()

@@ -20,6 +20,7 @@ noise for the same lag.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
@@ -294,17 +295,19 @@ class _ImuBase:
     def set_planned_acceleration(self, qdd: np.ndarray | None) -> None:
         """The controller's planned accelerations ``(nv,)`` for the coming tick (None: none),
         which drive the joint observer's prediction (ignored without one)."""
-        valid = (qdd is not None and np.shape(qdd) == (self.model.nv,)
-                 and self.config.use_planned_acceleration)
         observer = self.joint_observer
         if observer is None:
             return
+        valid = (qdd is not None and np.shape(qdd) == (self.model.nv,)
+                 and self.config.use_planned_acceleration)
+        u = observer.u
         if not valid:
-            observer.u[:] = 0.0
+            u[:] = 0.0
         else:
-            observer.u[:] = qdd[6:]
-            if not np.isfinite(observer.u).all():
-                observer.u[:] = 0.0
+            u[:] = qdd[6:]
+            # u . u is finite exactly when every entry is (or overflowed: look closer)
+            if not math.isfinite(u.dot(u)) and not np.isfinite(u).all():
+                u[:] = 0.0
 
     def _joints(self, readings: SensorReadings) -> None:
         position = readings.joint_position
