@@ -427,3 +427,32 @@ def test_transpose_times_is_numpy_product() -> None:
     # the same fused multiply-adds as numpy's (OpenBLAS') product: bit for bit on x86-64 with
     # FMA (all 5000 here); a BLAS summing in another order still agrees to round-off
     assert exact > 0
+
+
+def test_slip_kernel_is_the_per_foot_site_velocity(sarcos) -> None:  # type: ignore[no-untyped-def]
+    import math
+
+    plant = Plant.from_robot(sarcos, Conditions.real().plant)
+    q0 = sarcos.reference_q.copy()
+    q0[2] += 0.01  # drop: landing, sliding, standing
+    plant.reset(q0)
+    plant.apply_push(plant.body_names()[1], [90.0, 60.0, 0.0], start=0.1, duration=0.15)
+    expected = np.zeros(len(plant.sole_frames))
+    velocity = np.zeros(6)
+    for _ in range(300):
+        before = plant._slip.copy()
+        plant.step(_hold(plant, sarcos.reference_q))
+        assert (plant._slip >= before).all()
+    # a direct replay of the last physics step with mj_objectVelocity
+    plant._slip[:] = 0.0
+    plant._accumulate_slip(1e-3)
+    d = plant.data
+    for k, frame in enumerate(plant.sole_frames):
+        if plant._touching[k]:
+            mujoco.mj_objectVelocity(plant.model, d, mujoco.mjtObj.mjOBJ_SITE,
+                                     plant._sole_site[frame], velocity, 0)
+            h = velocity[3:5]
+            expected[k] = math.sqrt(h.dot(h)) * 1e-3
+    assert plant._touching.any()
+    np.testing.assert_allclose(plant._slip, expected, rtol=1e-15, atol=0.0)
+    assert max(plant.foot_slip().values()) == float(plant._slip.max())

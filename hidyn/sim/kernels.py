@@ -39,6 +39,20 @@ from numba import types
 from numba.extending import intrinsic
 
 
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """``a * b + c`` rounded once (LLVM's ``llvm.fma.f64``)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        double = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [double],
+                                              ir.FunctionType(double, [double] * 3))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
 @nb.njit(cache=True, nogil=True, inline="always")
 def _clip(x: float, lo: float, hi: float) -> float:
     """``np.clip`` of one value: ``min(max(x, lo), hi)`` with numpy's NaN and zero handling."""
@@ -193,6 +207,35 @@ def touching_feet(geom, member, out):
                 out[foot] = True
 
 
+_SLIP_SIGNATURE = ("void(int32[:, :], boolean[:, ::1], boolean[::1], float64[:, ::1], "
+                   "float64[:, ::1], float64[:, ::1], int64[::1], int64[::1], int64[::1], "
+                   "float64, float64[::1])")
+
+
+@nb.njit([_SLIP_SIGNATURE], cache=True, nogil=True)
+def accumulate_slip(geom, member, touching, cvel, site_xpos, subtree_com, sites, site_body,
+                    body_root, dt, slip):
+    """One physics step of :meth:`hidyn.sim.plant.Plant.foot_slip` on a fixed ground: for each
+    foot touching the ground (:func:`touching_feet`) ``slip += |v_xy| dt`` with ``v`` its sole
+    site's world linear velocity, MuJoCo's ``mj_objectVelocity`` (``cvel`` of the site's body
+    moved from its tree's centre of mass to the site: ``v - (p - c) x w``, the same operations;
+    tested bit for bit) and the norm as numpy's ``dot`` computes it."""
+    touching_feet(geom, member, touching)
+    for k in range(sites.shape[0]):
+        if not touching[k]:
+            continue
+        site = sites[k]
+        body = site_body[site]
+        root = body_root[body]
+        w = cvel[body]
+        d0 = site_xpos[site, 0] - subtree_com[root, 0]
+        d1 = site_xpos[site, 1] - subtree_com[root, 1]
+        d2 = site_xpos[site, 2] - subtree_com[root, 2]
+        vx = w[3] - (d1 * w[2] - d2 * w[1])
+        vy = w[4] - (d2 * w[0] - d0 * w[2])
+        slip[k] += math.sqrt(_fma(vy, vy, _fma(vx, vx, 0.0))) * dt
+
+
 @nb.njit(cache=True, nogil=True)
 def encoders(qpos, index, noise, noise_std, resolution, out):
     """Encoder readings: ``qpos[index]``, plus ``noise_std * noise`` (if ``noise`` is not empty),
@@ -218,20 +261,6 @@ def low_pass_velocity(position, previous, dt, alpha, velocity):
             velocity[i] = raw
         else:
             velocity[i] = velocity[i] + alpha * (raw - velocity[i])
-
-
-@intrinsic
-def _fma(typingctx, a, b, c):
-    """``a * b + c`` rounded once (LLVM's ``llvm.fma.f64``)."""
-    sig = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        double = ir.DoubleType()
-        fn = builder.module.declare_intrinsic("llvm.fma", [double],
-                                              ir.FunctionType(double, [double] * 3))
-        return builder.call(fn, args)
-
-    return sig, codegen
 
 
 @nb.njit(cache=True, nogil=True)
@@ -616,6 +645,7 @@ def warm_up() -> float:
     return _WARM_S
 
 
-__all__ = ["clip_to_ctrl", "contact_forces", "contact_wrenches", "cross3", "encoders", "exp3", "hydraulic_update",
-           "imu_reading", "imu_to_base", "leg_imu_fuse", "log3", "low_pass_velocity", "matrix_to_quat",
-           "observer_update", "quat_to_matrix", "touching_feet", "transpose_times", "warm_up"]
+__all__ = ["accumulate_slip", "clip_to_ctrl", "contact_forces", "contact_wrenches", "cross3",
+           "encoders", "exp3", "hydraulic_update", "imu_reading", "imu_to_base", "leg_imu_fuse",
+           "log3", "low_pass_velocity", "matrix_to_quat", "observer_update", "quat_to_matrix",
+           "touching_feet", "transpose_times", "warm_up"]

@@ -340,7 +340,7 @@ class Plant:
         self._pushes: list[Push] = []
         self._commands: deque[np.ndarray] = deque()
         self._step_count = 0
-        self._slip = {f: 0.0 for f in self.sole_frames}
+        self._slip = np.zeros(len(self.sole_frames))
         self._last_applied = np.zeros(len(self.torque_limits))
         self._init_tick_tables()
         self.reset(pin.neutral(pin_model))
@@ -489,7 +489,7 @@ class Plant:
         self._commands = deque([tau.copy()] * self.config.control_delay_ticks)
         self._pushes = []
         self._step_count = 0
-        self._slip = {f: 0.0 for f in self.sole_frames}
+        self._slip = np.zeros(len(self.sole_frames))
         self._last_applied = np.clip(tau, -self.torque_limits, self.torque_limits)
         self.torque_log = TorqueLog(self.mapping.actuated_joint_names)
         self._refresh()
@@ -525,6 +525,8 @@ class Plant:
         self._applied_step = np.zeros(len(self.torque_limits))  # one physics step, clipped
         self._applied_total = np.zeros(len(self.torque_limits))  # summed over the period
         self._touching = np.zeros(len(self.sole_frames), dtype=np.bool_)
+        self._site_body = np.ascontiguousarray(model.site_bodyid, dtype=np.int64)
+        self._body_root = np.ascontiguousarray(model.body_rootid, dtype=np.int64)
 
     def _stage_inputs(self) -> tuple[bytes, ...]:
         """What MuJoCo's position and velocity stages read from mjData (the model aside)."""
@@ -857,6 +859,11 @@ class Plant:
         d = self.data
         if d.ncon == 0:
             return
+        if self._platform_q is None:  # one compiled pass (kernels.accumulate_slip)
+            kernels.accumulate_slip(d.contact.geom, self._foot_member, self._touching, d.cvel,
+                                    d.site_xpos, d.subtree_com, self._sole_sites,
+                                    self._site_body, self._body_root, float(dt), self._slip)
+            return
         touching = self._touching
         kernels.touching_feet(d.contact.geom, self._foot_member, touching)  # a strided view
         velocity = self._site_velocity
@@ -865,16 +872,15 @@ class Plant:
                 mujoco.mj_objectVelocity(
                     self.model, d, mujoco.mjtObj.mjOBJ_SITE, self._sole_site[frame], velocity, 0
                 )
-                horizontal = velocity[3:5]
-                if self._platform_q is not None:  # relative to the ground under the foot
-                    horizontal = horizontal - self.ground_velocity_at(
-                        d.site_xpos[self._sole_site[frame]])[:2]
+                # relative to the ground under the foot
+                horizontal = velocity[3:5] - self.ground_velocity_at(
+                    d.site_xpos[self._sole_site[frame]])[:2]
                 # = np.linalg.norm(horizontal), which is sqrt(x . x)
-                self._slip[frame] += math.sqrt(horizontal.dot(horizontal)) * dt
+                self._slip[k] += math.sqrt(horizontal.dot(horizontal)) * dt
 
     def foot_slip(self) -> dict[str, float]:
         """Horizontal distance each sole travelled while touching the ground since reset [m]."""
-        return dict(self._slip)
+        return {f: float(self._slip[k]) for k, f in enumerate(self.sole_frames)}
 
     def contact_pairs(self) -> list[tuple[str, str]]:
         """Names of the geom pairs in contact now."""
