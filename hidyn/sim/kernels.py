@@ -99,12 +99,18 @@ def hydraulic_update(tau_desired, qdot, limits, force, flow, integral, previous_
             out[j] += f / steps
 
 
-@nb.njit(cache=True, nogil=True)
+_WRENCH_SIGNATURE = ("void(int32[:, :], boolean[:, ::1], float64[:, :], float64[:, :], "
+                     "float64[:, ::1], int64[::1], float64[:, ::1], float64[:, ::1], "
+                     "float64[:, ::1], float64[:, ::1])")
+
+
+@nb.njit([_WRENCH_SIGNATURE], cache=True, nogil=True)
 def contact_wrenches(geom, member, frame, pos, forces, sites, site_xpos, site_xmat, world, local):
     """Ground-on-foot wrench per foot about its sole origin.
 
     Args:
-        geom: (ncon, 2) geom1 and geom2 of each contact.
+        geom: (ncon, 2) geom1 and geom2 of each contact (this and ``frame``, ``pos`` may be
+            MuJoCo's strided views of its contact structs).
         member: (nfeet, ngeom) whether a geom is one of a foot's colliding geoms.
         frame: (ncon, 9) contact frames, rows normal (geom1 -> geom2) and tangents.
         pos: (ncon, 3) contact points [m], world.
@@ -612,10 +618,6 @@ def warm_up() -> float:
     params = np.array([1e-4, 0.1, 0.01, 0.02, 0.0, 1.0, 0.0, 0.0, 10.0, 2e4, 0.0, 1.2])
     hydraulic_update(z, z, np.ones(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
                      np.zeros(n), 10, params)
-    contact_wrenches(np.zeros((1, 2), dtype=np.int64), np.zeros((n, 2), dtype=np.bool_),
-                     np.eye(3).reshape(1, 9), np.zeros((1, 3)), np.zeros((1, 6)),
-                     np.zeros(n, dtype=np.int64), np.zeros((n, 3)),
-                     np.tile(np.eye(3).reshape(1, 9), (n, 1)), np.zeros((n, 6)), np.zeros((n, 6)))
     ints, fields = np.zeros((2, 4), dtype=np.int32), np.zeros((2, 8))
     for pyramidal in (True, False):
         contact_forces(np.zeros(4), ints[:, 0], fields[:, 1:6], ints[:, 1], pyramidal,

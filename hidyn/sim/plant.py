@@ -830,10 +830,10 @@ class Plant:
             kernels.contact_forces(d.efc_force, contact.efc_address, contact.friction,
                                    contact.dim, int(m.opt.cone) == _PYRAMIDAL, forces)
             kernels.contact_wrenches(
-                np.ascontiguousarray(contact.geom, dtype=np.int64),
+                contact.geom,  # strided views of MuJoCo's contact structs, no copies
                 self._foot_member,
-                np.ascontiguousarray(contact.frame),
-                np.ascontiguousarray(contact.pos),
+                contact.frame,
+                contact.pos,
                 forces,
                 self._sole_sites,
                 d.site_xpos,
