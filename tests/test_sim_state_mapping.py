@@ -102,3 +102,28 @@ def test_joints_that_are_not_the_robots_are_skipped() -> None:
     T = mapping.velocity_transform(q)
     assert T.shape == (mapping.mj_nv, mapping.nv)
     np.testing.assert_allclose(T @ v, mapping.pin_to_mj_v(q, v), atol=1e-12)
+
+
+def test_mj_to_pin_q_is_the_reorder_and_numpy_norm() -> None:
+    """The compiled conversion (kernels.mj_to_pin_q) against the numpy formula it replaced."""
+    from hidyn.model.robots import load_robot
+    from hidyn.sim import Conditions, Plant
+
+    robot = load_robot("sarcos-lower-body")
+    mapping = Plant.from_robot(robot, Conditions.real().plant).mapping
+    rng = np.random.default_rng(2)
+    exact = 0
+    for k in range(2000):
+        qpos = rng.normal(size=mapping.mj_nq)
+        if k % 2:
+            qpos[3:7] /= np.linalg.norm(qpos[3:7])
+        expected = qpos[mapping.q_index].copy()
+        quat = np.array([qpos[4], qpos[5], qpos[6], qpos[3]])
+        expected[3:7] = quat / np.linalg.norm(quat)
+        q = mapping.mj_to_pin_q(qpos)
+        np.testing.assert_allclose(q, expected, rtol=4e-16, atol=0.0)
+        exact += bool(np.array_equal(q, expected))
+        # a strided or list input takes the checked path to the same numbers
+        np.testing.assert_array_equal(mapping.mj_to_pin_q(list(qpos)), q)
+        np.testing.assert_array_equal(mapping.mj_to_pin_q(np.repeat(qpos, 2)[::2]), q)
+    assert exact > 0  # bit for bit where numpy's dot uses the same fused multiply-adds (x86-64)

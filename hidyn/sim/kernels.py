@@ -319,6 +319,18 @@ def imu_reading(velocity, acceleration, quat_wxyz, gyro_bias, accel_bias, noise,
         ox / norm, oy / norm, oz / norm, ow / norm)
 
 
+@nb.njit(cache=True, nogil=True)
+def mj_to_pin_q(qpos, q_index, out):
+    """:meth:`hidyn.sim.state_mapping.StateMapping.mj_to_pin_q`: ``out = qpos[q_index]`` with
+    the free joint's quaternion (w, x, y, z) reordered to (x, y, z, w) and normalised (its
+    norm as numpy's ``dot`` computes it)."""
+    for i in range(q_index.shape[0]):
+        out[i] = qpos[q_index[i]]
+    x, y, z, w = qpos[4], qpos[5], qpos[6], qpos[3]
+    norm = math.sqrt(_fma(w, w, _fma(z, z, _fma(y, y, _fma(x, x, 0.0)))))
+    out[3], out[4], out[5], out[6] = x / norm, y / norm, z / norm, w / norm
+
+
 # -- state estimation (hidyn.sim.estimation) ------------------------------------------------
 #: Pinocchio's TaylorSeriesExpansion<double>::precision<2>() and <3>(): eps^(1/3), eps^(1/4)
 _PREC2 = float(np.finfo(float).eps ** (1.0 / 3.0))
@@ -629,6 +641,7 @@ def warm_up() -> float:
     encoders(np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n), 1e-3, 1e-4, np.zeros(n))
     low_pass_velocity(np.zeros(n), np.zeros(n), 1e-3, 0.5, np.zeros(n))
     transpose_times(np.eye(3), np.zeros(3), np.zeros(3))
+    mj_to_pin_q(np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]), np.arange(7), np.zeros(7))
     for noisy in (True, False):
         imu_reading(np.zeros(6), np.zeros(6), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3),
                     np.zeros(3), np.zeros(9), noisy, 0.1, 0.1, 0.1, np.zeros(3), np.zeros(3),
@@ -649,5 +662,5 @@ def warm_up() -> float:
 
 __all__ = ["accumulate_slip", "clip_to_ctrl", "contact_forces", "contact_wrenches", "cross3",
            "encoders", "exp3", "hydraulic_update", "imu_reading", "imu_to_base", "leg_imu_fuse",
-           "log3", "low_pass_velocity", "matrix_to_quat", "observer_update", "quat_to_matrix",
-           "touching_feet", "transpose_times", "warm_up"]
+           "log3", "low_pass_velocity", "matrix_to_quat", "mj_to_pin_q", "observer_update",
+           "quat_to_matrix", "touching_feet", "transpose_times", "warm_up"]

@@ -763,9 +763,8 @@ class Plant:
     def sole_pose(self, frame: str) -> pin.SE3:
         """World placement of a sole site (oMf style)."""
         site = self._site(frame)
-        return pin.SE3(
-            self.data.site_xmat[site].reshape(3, 3).copy(), self.data.site_xpos[site].copy()
-        )
+        d = self.data
+        return pin.SE3(d.site_xmat[site].reshape(3, 3), d.site_xpos[site])  # SE3 copies them
 
     def _site(self, frame: str) -> int:
         if frame not in self._sole_site:

@@ -46,10 +46,6 @@ def quat_xyzw_to_wxyz(quat: np.ndarray) -> np.ndarray:
     return np.array([quat[3], quat[0], quat[1], quat[2]])
 
 
-#: qpos indices of a free joint's quaternion (w, x, y, z) in Pinocchio's order (x, y, z, w)
-_XYZW_OF_WXYZ = np.array([4, 5, 6, 3])
-
-
 def _base_rotation_from_wxyz(quat_wxyz: np.ndarray) -> np.ndarray:
     rotation = np.zeros(9)
     mujoco.mju_quat2Mat(rotation, np.asarray(quat_wxyz, dtype=float) / np.linalg.norm(quat_wxyz))
@@ -148,18 +144,19 @@ class StateMapping:
         self.ctrl_index = np.array(ctrl_index, dtype=int)
         #: tau index -> MuJoCo qvel index of the joint.
         self.tau_dof_index = v_index[self.tau_v_index]
+        self._q_index = np.ascontiguousarray(q_index, dtype=np.int64)
         self._rotation = np.zeros(9)  # mj_to_pin_v's base rotation and velocity buffers
         self._linear = np.zeros(3)
 
     # -- configuration -------------------------------------------------------------------------
     def mj_to_pin_q(self, qpos: np.ndarray) -> np.ndarray:
         """MuJoCo ``qpos`` -> Pinocchio ``q`` (quaternion reordered and normalised)."""
-        if type(qpos) is not np.ndarray or qpos.dtype != np.float64 or qpos.shape != (self.mj_nq,):
-            qpos = _check("qpos", qpos, self.mj_nq)
-        q = qpos[self.q_index]  # a new array
-        quat = qpos[_XYZW_OF_WXYZ]  # (x, y, z, w), a new array
-        # np.linalg.norm of a vector is sqrt(x . x)
-        q[3:7] = quat / math.sqrt(quat.dot(quat))
+        if (type(qpos) is not np.ndarray or qpos.dtype != np.float64 or qpos.shape != (self.mj_nq,)
+                or not qpos.flags.c_contiguous):
+            qpos = np.ascontiguousarray(_check("qpos", qpos, self.mj_nq))
+        q = np.empty(self.nq)
+        # qpos[q_index], the quaternion reordered and divided by np.linalg.norm, bit for bit
+        kernels.mj_to_pin_q(qpos, self._q_index, q)
         return q
 
     def pin_to_mj_q(self, q: np.ndarray) -> np.ndarray:
