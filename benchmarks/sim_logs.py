@@ -1,0 +1,95 @@
+"""Every log array and the metrics of a few closed-loop runs, saved and compared bit for bit.
+
+A change meant to leave the simulation's physics alone must leave these unchanged: run
+``dump`` on the tree before and after (``PYTHONPATH`` picks the tree) and ``compare`` the two
+files. The cases: ``push`` (real conditions, 2 s), ``push`` ideal (1.5 s), ``push`` with the
+paper's estimator (1.5 s), ``push`` with random faults (2 s), ``track`` (1 s), ``stepping``
+(2 s), ``push`` with the baseline controller (1 s). The metrics compared leave out timing
+(``realtime_factor``, ``deadline_misses``, ``solve_ms_*``, ...) and what is derived from it
+(``health``, ``status``); the logs leave out the controller's step times.
+
+    PYTHONPATH=/path/to/old python benchmarks/sim_logs.py dump /tmp/old.npz
+    PYTHONPATH=$PWD python benchmarks/sim_logs.py dump /tmp/new.npz
+    python benchmarks/sim_logs.py compare /tmp/old.npz /tmp/new.npz
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+CASES = [("push", {"duration": 2.0}), ("push", {"duration": 1.5, "conditions": "ideal"}),
+         ("push", {"duration": 1.5, "estimator": "imu_integration"}),
+         ("push", {"duration": 2.0, "faults": "random"}),
+         ("track", {"duration": 1.0}), ("stepping", {"duration": 2.0}),
+         ("push", {"duration": 1.0, "controller": "baseline"})]
+_TIMING = {"realtime_factor", "deadline_misses", "wall_s", "finished_at", "setup_s", "health",
+           "status"}
+
+
+def _timing(key: str) -> bool:
+    return key in _TIMING or "time" in key or "_ms" in key
+
+
+def dump(path: str) -> None:
+    from hidyn.experiments.registry import run_scenario
+    from hidyn.experiments.scenarios import ScenarioOptions
+
+    arrays, metrics = {}, {}
+    for name, options in CASES:
+        tag = name + "-" + "-".join(f"{k}={v}" for k, v in options.items())
+        result = run_scenario(name, ScenarioOptions(**options))
+        metrics[tag] = {k: v for k, v in result.metrics.items() if not _timing(k)}
+        for key, value in result.loop.log.arrays().items():
+            if key not in ("step_time", "step_cpu_time"):
+                arrays[f"{tag}/{key}"] = np.asarray(value)
+        print(tag, "ticks", result.loop.log.n, flush=True)
+    np.savez(path, **arrays)
+    with open(path + ".json", "w", encoding="utf-8") as f:
+        json.dump(metrics, f, default=str, indent=1, sort_keys=True)
+
+
+def compare(old: str, new: str) -> int:
+    a, b = np.load(old), np.load(new)
+    with open(old + ".json", encoding="utf-8") as f:
+        metrics_a = json.load(f)
+    with open(new + ".json", encoding="utf-8") as f:
+        metrics_b = json.load(f)
+    differing, worst = 0, 0.0
+    for key in sorted(set(a.files) | set(b.files)):
+        if key not in a.files or key not in b.files or a[key].shape != b[key].shape:
+            print(f"missing or reshaped: {key}")
+            differing += 1
+        elif not np.array_equal(a[key], b[key], equal_nan=True):
+            diff = float(np.nanmax(np.abs(a[key].astype(float) - b[key].astype(float))))
+            print(f"differs: {key} (max abs {diff:.3g})")
+            differing, worst = differing + 1, max(worst, diff)
+    for tag in sorted(set(metrics_a) | set(metrics_b)):
+        x, y = metrics_a.get(tag, {}), metrics_b.get(tag, {})
+        for key in sorted(set(x) | set(y)):
+            if x.get(key) != y.get(key):
+                print(f"metric differs: {tag} {key}: {x.get(key)} vs {y.get(key)}")
+                differing += 1
+    print(f"{len(a.files)} log arrays and the metrics of {len(metrics_a)} runs: {differing} "
+          f"differ (largest log difference {worst:.3g})")
+    return 1 if differing else 0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    sub.add_parser("dump").add_argument("path")
+    cmp = sub.add_parser("compare")
+    cmp.add_argument("old")
+    cmp.add_argument("new")
+    args = parser.parse_args()
+    if args.command == "dump":
+        dump(args.path)
+    else:
+        raise SystemExit(compare(args.old, args.new))
+
+
+if __name__ == "__main__":
+    main()
