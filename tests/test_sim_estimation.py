@@ -301,3 +301,32 @@ def test_non_finite_planned_accelerations_are_ignored() -> None:
     assert estimator.joint_observer.u[3] == 1e200
     estimator.set_planned_acceleration(np.zeros(3))  # wrong size: none
     assert (estimator.joint_observer.u == 0.0).all()
+
+
+def test_read_only_readings_compile_no_kernel(recording) -> None:  # type: ignore[no-untyped-def]
+    import dataclasses
+
+    import numba
+
+    import hidyn.sim.kernels as sim_kernels
+
+    robot, plant, readings, _ = recording
+    estimator = LegImuEstimator(robot.model, [c.frame for c in robot.contacts], plant.imu_in_base(),
+                                EstimatorConfig.filtered("leg_imu"))
+    estimator.reset(robot.reference_q)
+    estimator.update(readings[0])
+
+    def signatures() -> dict[str, int]:
+        return {name: len(f.overloads) for name in dir(sim_kernels)
+                if isinstance(f := getattr(sim_kernels, name), numba.core.registry.CPUDispatcher)}
+
+    before = signatures()
+    fields = {}
+    for name in ("joint_position", "imu_orientation", "imu_angular_velocity",
+                 "imu_linear_acceleration"):
+        value = getattr(readings[1], name).copy()
+        value.setflags(write=False)  # e.g. np.frombuffer of a received message
+        fields[name] = value
+    q, v = estimator.update(dataclasses.replace(readings[1], **fields))
+    assert np.isfinite(q).all() and np.isfinite(v).all()
+    assert signatures() == before

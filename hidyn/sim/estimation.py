@@ -35,6 +35,13 @@ from hidyn.sim.sensors import SensorReadings
 GRAVITY = np.array([0.0, 0.0, -9.81])
 
 
+def _kernel_input(x) -> np.ndarray:
+    """``x`` as the contiguous, writeable float array the compiled kernels were built for (a
+    read-only array would make numba compile another version, inside the loop)."""
+    a = np.ascontiguousarray(x, dtype=float)
+    return a if a.flags.writeable else a.copy()
+
+
 @dataclass(frozen=True)
 class EstimatorConfig:
     """Which base estimator to use and its parameters.
@@ -197,7 +204,7 @@ class JointObserver:
         Raises:
             InputShapeError: ``position`` is not one reading per joint.
         """
-        position = np.ascontiguousarray(position, dtype=float)
+        position = _kernel_input(position)
         if position.shape != (self.n,):
             raise InputShapeError(f"joint positions have shape {position.shape}, expected ({self.n},)")
         if not self._started or dt <= 0.0:
@@ -271,9 +278,9 @@ class _ImuBase:
         Raises:
             InputShapeError: an IMU field of the wrong size.
         """
-        quat = np.ascontiguousarray(readings.imu_orientation, dtype=float)
-        gyro = np.ascontiguousarray(readings.imu_angular_velocity, dtype=float)
-        accel = np.ascontiguousarray(readings.imu_linear_acceleration, dtype=float)
+        quat = _kernel_input(readings.imu_orientation)
+        gyro = _kernel_input(readings.imu_angular_velocity)
+        accel = _kernel_input(readings.imu_linear_acceleration)
         if quat.shape != (4,) or gyro.shape != (3,) or accel.shape != (3,):
             raise InputShapeError(
                 f"IMU readings have shapes {quat.shape}, {gyro.shape}, {accel.shape}; expected "
