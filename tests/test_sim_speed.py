@@ -346,7 +346,10 @@ def test_guard_fast_path_is_the_field_by_field_check(sarcos) -> None:  # type: i
     assert fast.substituted_ticks > 10 and fast_hits > 250
 
 
-def test_closed_loop_compiles_no_sim_kernel() -> None:
+@pytest.mark.parametrize("conditions", ["real", "ideal", "imu_integration", "platform"])
+def test_closed_loop_compiles_no_sim_kernel(conditions: str) -> None:
+    import dataclasses
+
     import numba
 
     import hidyn.sim.kernels as sim_kernels
@@ -356,13 +359,21 @@ def test_closed_loop_compiles_no_sim_kernel() -> None:
         return {name: len(f.overloads) for name in dir(sim_kernels)
                 if isinstance(f := getattr(sim_kernels, name), numba.core.registry.CPUDispatcher)}
 
-    loop = ClosedLoop("sarcos-lower-body", Conditions.real())
+    chosen = {"real": Conditions.real(), "ideal": Conditions.ideal(),
+              "imu_integration": Conditions.real(estimator="imu_integration"),
+              "platform": Conditions.real()}[conditions]
+    plant_config = None
+    if conditions == "platform":  # condim-6 contacts, elliptic cones
+        plant_config = dataclasses.replace(
+            chosen.plant, ground=GroundConfig(platform=True, friction_cone="elliptic"))
+    loop = ClosedLoop("sarcos-lower-body", chosen, plant_config=plant_config)
     loop.reset()
     before = signatures()
     loop.plant.apply_push("pelvis", [60.0, 0.0, 0.0], start=0.05, duration=0.05)
     loop.run(0.15)
     assert signatures() == before
-    assert set(before) >= {"clip_to_ctrl", "touching_feet", "encoders", "low_pass_velocity"}
+    assert set(before) >= {"clip_to_ctrl", "touching_feet", "encoders", "low_pass_velocity",
+                           "imu_to_base", "observer_update", "leg_imu_fuse"}
 
 
 def test_noise_rotation_is_the_product_of_the_two_quaternions() -> None:
@@ -375,3 +386,73 @@ def test_noise_rotation_is_the_product_of_the_two_quaternions() -> None:
         rotation = rng.normal(0.0, 0.002, 3) if k % 100 else np.zeros(3)
         np.testing.assert_array_equal(_rotate_xyzw(quat, rotation),
                                       _quat_mul_xyzw(quat, _small_rotation_xyzw(rotation)))
+
+
+@pytest.mark.parametrize("cone", ["pyramidal", "elliptic"])
+def test_contact_forces_are_mj_contact_force_to_the_last_bit(sarcos, cone: str) -> None:  # type: ignore[no-untyped-def]
+    # floor contacts (condim 3) and the platform's (condim 6), both friction cones
+    config = Conditions.real().plant
+    config = type(config)(**{**config.__dict__,
+                             "ground": GroundConfig(platform=True, friction_cone=cone)})
+    plant = Plant.from_robot(sarcos, config)
+    q0 = sarcos.reference_q.copy()
+    q0[2] += 0.01
+    plant.reset(q0)
+    plant.apply_push(plant.body_names()[1], [60.0, 40.0, 0.0], start=0.1, duration=0.1)
+    expected, compared, dims = np.zeros(6), 0, set()
+    for tick in range(250):
+        plant.step(_hold(plant, sarcos.reference_q))
+        plant.foot_wrenches()  # computes the contact forces of this state
+        for i in range(plant.data.ncon):
+            mujoco.mj_contactForce(plant.model, plant.data, i, expected)
+            np.testing.assert_array_equal(plant._contact_force[i], expected)
+            compared += 1
+        dims.update(int(x) for x in plant.data.contact.dim)
+    assert compared > 500 and plant.data.ncon > 2
+    assert 6 in dims  # the platform's contacts: torsional and rolling friction too
+
+
+def test_transpose_times_is_numpy_product() -> None:
+    from hidyn.sim.kernels import transpose_times
+
+    rng = np.random.default_rng(12)
+    out = np.zeros(3)
+    exact = 0
+    for _ in range(5000):
+        R, x = rng.normal(size=(3, 3)), rng.normal(size=3) * rng.uniform(1e-3, 1e3)
+        transpose_times(R, x, out)
+        expected = R.T @ x
+        np.testing.assert_allclose(out, expected, rtol=0.0, atol=4e-16 * np.abs(R).max() * np.abs(x).sum())
+        exact += bool(np.array_equal(out, expected))
+    # the same fused multiply-adds as numpy's (OpenBLAS') product: bit for bit on x86-64 with
+    # FMA (all 5000 here); a BLAS summing in another order still agrees to round-off
+    assert exact > 0
+
+
+def test_slip_kernel_is_the_per_foot_site_velocity(sarcos) -> None:  # type: ignore[no-untyped-def]
+    import math
+
+    plant = Plant.from_robot(sarcos, Conditions.real().plant)
+    q0 = sarcos.reference_q.copy()
+    q0[2] += 0.01  # drop: landing, sliding, standing
+    plant.reset(q0)
+    plant.apply_push(plant.body_names()[1], [90.0, 60.0, 0.0], start=0.1, duration=0.15)
+    expected = np.zeros(len(plant.sole_frames))
+    velocity = np.zeros(6)
+    for _ in range(300):
+        before = plant._slip.copy()
+        plant.step(_hold(plant, sarcos.reference_q))
+        assert (plant._slip >= before).all()
+    # a direct replay of the last physics step with mj_objectVelocity
+    plant._slip[:] = 0.0
+    plant._accumulate_slip(1e-3)
+    d = plant.data
+    for k, frame in enumerate(plant.sole_frames):
+        if plant._touching[k]:
+            mujoco.mj_objectVelocity(plant.model, d, mujoco.mjtObj.mjOBJ_SITE,
+                                     plant._sole_site[frame], velocity, 0)
+            h = velocity[3:5]
+            expected[k] = math.sqrt(h.dot(h)) * 1e-3
+    assert plant._touching.any()
+    np.testing.assert_allclose(plant._slip, expected, rtol=1e-15, atol=0.0)
+    assert max(plant.foot_slip().values()) == float(plant._slip.max())

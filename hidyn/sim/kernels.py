@@ -10,11 +10,20 @@
   to MuJoCo's ``ctrl`` and summed over the control period.
 * :func:`touching_feet` - which feet have a geom in one of the current contacts.
 * :func:`encoders` and :func:`low_pass_velocity` - the encoder readings (noise, quantisation)
-  and the filtered finite-difference joint velocities of :class:`hidyn.sim.sensors.Sensors`.
+  and the filtered finite-difference joint velocities of :class:`hidyn.sim.sensors.Sensors`;
+  :func:`imu_reading` - its IMU reading (bias, noise, noise rotation, normalisation).
+* :func:`contact_forces` - MuJoCo's ``mj_contactForce`` for all contacts in one pass.
+* :func:`transpose_times` - ``R^T x`` of a 3x3 matrix as numpy computes it.
+* :func:`imu_to_base`, :func:`observer_update`, :func:`leg_imu_fuse` (with :func:`exp3`,
+  :func:`log3`, :func:`quat_to_matrix`, :func:`matrix_to_quat`: Pinocchio's formulas) - the
+  arithmetic of the estimators of :mod:`hidyn.sim.estimation`.
 
 Each kernel repeats the arithmetic of the numpy code it replaces operation by operation (same
-order, same clipping, no fused multiply-add), so the results agree with it to the last bit or to
-round-off where numpy used BLAS for a 3x3 product. Compiled once per machine (``cache=True``)
+order, same clipping, no fused multiply-add unless numpy's own product or dot used one: then the
+same fused multiply-adds, :func:`_fma`), so the results agree with it to the last bit on the
+machine this was measured on (x86-64, OpenBLAS, AVX-512), except the estimators' kernels:
+those agree with the former numpy code to round-off (~1e-15; numpy's ``exp`` and its
+products of larger matrices are not repeated bit for bit). Compiled once per machine (``cache=True``)
 and loaded at plant construction by :func:`warm_up`, never inside the control loop.
 """
 
@@ -25,6 +34,23 @@ import time
 
 import numba as nb
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """``a * b + c`` rounded once (LLVM's ``llvm.fma.f64``)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        double = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [double],
+                                              ir.FunctionType(double, [double] * 3))
+        return builder.call(fn, args)
+
+    return sig, codegen
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
@@ -73,12 +99,18 @@ def hydraulic_update(tau_desired, qdot, limits, force, flow, integral, previous_
             out[j] += f / steps
 
 
-@nb.njit(cache=True, nogil=True)
+_WRENCH_SIGNATURE = ("void(int32[:, :], boolean[:, ::1], float64[:, :], float64[:, :], "
+                     "float64[:, ::1], int64[::1], float64[:, ::1], float64[:, ::1], "
+                     "float64[:, ::1], float64[:, ::1])")
+
+
+@nb.njit([_WRENCH_SIGNATURE], cache=True, nogil=True)
 def contact_wrenches(geom, member, frame, pos, forces, sites, site_xpos, site_xmat, world, local):
     """Ground-on-foot wrench per foot about its sole origin.
 
     Args:
-        geom: (ncon, 2) geom1 and geom2 of each contact.
+        geom: (ncon, 2) geom1 and geom2 of each contact (this and ``frame``, ``pos`` may be
+            MuJoCo's strided views of its contact structs).
         member: (nfeet, ngeom) whether a geom is one of a foot's colliding geoms.
         frame: (ncon, 9) contact frames, rows normal (geom1 -> geom2) and tangents.
         pos: (ncon, 3) contact points [m], world.
@@ -124,6 +156,39 @@ def contact_wrenches(geom, member, frame, pos, forces, sites, site_xpos, site_xm
             local[foot, 3 * half + 2] = R[2] * x + R[5] * y + R[8] * z
 
 
+#: the fields of MuJoCo's contact list are strided views of its structs (or contiguous ones
+#: for a single contact): one signature of any layout, so no call compiles another
+@nb.njit(["void(float64[::1], int32[:], float64[:, :], int32[:], boolean, float64[:, ::1])"],
+         cache=True, nogil=True)
+def contact_forces(efc_force, efc_address, friction, dim, pyramidal, out):
+    """MuJoCo's ``mj_contactForce`` for every contact at once: row ``i`` of ``out`` gets contact
+    ``i``'s force and torque in its contact frame, decoded from its constraint forces
+    (``efc_force[efc_address[i]:]``) as ``mju_decodePyramid`` does for pyramidal cones
+    (normal = the sum of the pyramid's edge forces, tangential ``k`` = (edge 2k - edge 2k+1)
+    times ``friction[i, k]``) or copied for elliptic ones; zero past ``dim[i]`` and for a
+    contact without constraint rows (``efc_address < 0``). The same operations in the same
+    order as MuJoCo's C code (tested bit for bit against ``mj_contactForce``)."""
+    for i in range(out.shape[0]):
+        for k in range(6):
+            out[i, k] = 0.0
+        adr = efc_address[i]
+        if adr < 0:
+            continue
+        n = dim[i]
+        if not pyramidal:
+            for k in range(n):
+                out[i, k] = efc_force[adr + k]
+        elif n == 1:
+            out[i, 0] = efc_force[adr]
+        else:
+            normal = 0.0
+            for k in range(2 * (n - 1)):
+                normal += efc_force[adr + k]
+            out[i, 0] = normal
+            for k in range(n - 1):
+                out[i, k + 1] = (efc_force[adr + 2 * k] - efc_force[adr + 2 * k + 1]) * friction[i, k]
+
+
 @nb.njit(cache=True, nogil=True)
 def clip_to_ctrl(applied, limits, ctrl, ctrl_index, out, total):
     """``out = np.clip(applied, -limits, limits)``, ``ctrl[ctrl_index] = out`` and
@@ -136,7 +201,7 @@ def clip_to_ctrl(applied, limits, ctrl, ctrl_index, out, total):
         total[j] += a
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(["void(int32[:, :], boolean[:, ::1], boolean[::1])"], cache=True, nogil=True)
 def touching_feet(geom, member, out):
     """``out[foot]``: one of the foot's geoms (``member[foot]``) is in a contact of ``geom``
     ((ncon, 2) geom1 and geom2 of each contact)."""
@@ -146,6 +211,35 @@ def touching_feet(geom, member, out):
         for foot in range(member.shape[0]):
             if member[foot, g1] or member[foot, g2]:
                 out[foot] = True
+
+
+_SLIP_SIGNATURE = ("void(int32[:, :], boolean[:, ::1], boolean[::1], float64[:, ::1], "
+                   "float64[:, ::1], float64[:, ::1], int64[::1], int64[::1], int64[::1], "
+                   "float64, float64[::1])")
+
+
+@nb.njit([_SLIP_SIGNATURE], cache=True, nogil=True)
+def accumulate_slip(geom, member, touching, cvel, site_xpos, subtree_com, sites, site_body,
+                    body_root, dt, slip):
+    """One physics step of :meth:`hidyn.sim.plant.Plant.foot_slip` on a fixed ground: for each
+    foot touching the ground (:func:`touching_feet`) ``slip += |v_xy| dt`` with ``v`` its sole
+    site's world linear velocity, MuJoCo's ``mj_objectVelocity`` (``cvel`` of the site's body
+    moved from its tree's centre of mass to the site: ``v - (p - c) x w``, the same operations;
+    tested bit for bit) and the norm as numpy's ``dot`` computes it."""
+    touching_feet(geom, member, touching)
+    for k in range(sites.shape[0]):
+        if not touching[k]:
+            continue
+        site = sites[k]
+        body = site_body[site]
+        root = body_root[body]
+        w = cvel[body]
+        d0 = site_xpos[site, 0] - subtree_com[root, 0]
+        d1 = site_xpos[site, 1] - subtree_com[root, 1]
+        d2 = site_xpos[site, 2] - subtree_com[root, 2]
+        vx = w[3] - (d1 * w[2] - d2 * w[1])
+        vy = w[4] - (d2 * w[0] - d0 * w[2])
+        slip[k] += math.sqrt(_fma(vy, vy, _fma(vx, vx, 0.0))) * dt
 
 
 @nb.njit(cache=True, nogil=True)
@@ -175,6 +269,344 @@ def low_pass_velocity(position, previous, dt, alpha, velocity):
             velocity[i] = velocity[i] + alpha * (raw - velocity[i])
 
 
+@nb.njit(cache=True, nogil=True)
+def transpose_times(R, x, out):
+    """``out = R^T x`` for a 3x3 ``R`` with the fused multiply-adds of numpy's product on this
+    machine (OpenBLAS' ``dgemv``: ``fma(R[2,i], x2, fma(R[1,i], x1, R[0,i] x0))``), so the
+    numbers are numpy's to the last bit (tested against ``R.T @ x``) at ~0.3 us instead of ~5."""
+    for i in range(3):
+        out[i] = _fma(R[2, i], x[2], _fma(R[1, i], x[1], R[0, i] * x[0]))
+
+
+@nb.njit(cache=True, nogil=True)
+def imu_reading(velocity, acceleration, quat_wxyz, gyro_bias, accel_bias, noise, noisy, gyro_std,
+                accel_std, orientation_std, gyro, accel, orientation):
+    """The pelvis IMU's reading of :class:`hidyn.sim.sensors.Sensors` from MuJoCo's site motion
+    (``velocity[:3]``: ``mj_objectVelocity``'s local angular velocity, ``acceleration[3:]``:
+    ``mj_objectAcceleration``'s local linear one) and orientation (w, x, y, z).
+
+    With ``noisy``: gyro and accelerometer plus bias plus ``std * noise[0:3]`` / ``[3:6]``, the
+    orientation (x, y, z, w) times the small rotation of ``orientation_std * noise[6:9]``;
+    then the quaternion normalised. Python's operations in their order (``_rotate_xyzw``), the
+    norms with the fused multiply-adds of numpy's ``dot`` on this machine, so the readings are
+    the former numpy code's to the last bit (tested).
+    """
+    for i in range(3):
+        g, a = velocity[i], acceleration[3 + i]
+        if noisy:
+            g = g + (gyro_bias[i] + gyro_std * noise[i])
+            a = a + (accel_bias[i] + accel_std * noise[3 + i])
+        gyro[i], accel[i] = g, a
+    ax, ay, az, aw = quat_wxyz[1], quat_wxyz[2], quat_wxyz[3], quat_wxyz[0]
+    if noisy:
+        x, y, z = (orientation_std * noise[6], orientation_std * noise[7],
+                   orientation_std * noise[8])
+        angle = math.sqrt(_fma(z, z, _fma(y, y, _fma(x, x, 0.0))))
+        if angle < 1e-12:
+            bx = by = bz = 0.0
+            bw = 1.0
+        else:
+            sine = math.sin(angle / 2)
+            bx, by, bz, bw = x / angle * sine, y / angle * sine, z / angle * sine, math.cos(angle / 2)
+        ox = aw * bx + ax * bw + ay * bz - az * by
+        oy = aw * by - ax * bz + ay * bw + az * bx
+        oz = aw * bz + ax * by - ay * bx + az * bw
+        ow = aw * bw - ax * bx - ay * by - az * bz
+    else:
+        ox, oy, oz, ow = ax, ay, az, aw
+    norm = math.sqrt(_fma(ow, ow, _fma(oz, oz, _fma(oy, oy, _fma(ox, ox, 0.0)))))
+    orientation[0], orientation[1], orientation[2], orientation[3] = (
+        ox / norm, oy / norm, oz / norm, ow / norm)
+
+
+@nb.njit(cache=True, nogil=True)
+def mj_to_pin_q(qpos, q_index, out):
+    """:meth:`hidyn.sim.state_mapping.StateMapping.mj_to_pin_q`: ``out = qpos[q_index]`` with
+    the free joint's quaternion (w, x, y, z) reordered to (x, y, z, w) and normalised (its
+    norm as numpy's ``dot`` computes it)."""
+    for i in range(q_index.shape[0]):
+        out[i] = qpos[q_index[i]]
+    x, y, z, w = qpos[4], qpos[5], qpos[6], qpos[3]
+    norm = math.sqrt(_fma(w, w, _fma(z, z, _fma(y, y, _fma(x, x, 0.0)))))
+    out[3], out[4], out[5], out[6] = x / norm, y / norm, z / norm, w / norm
+
+
+# -- state estimation (hidyn.sim.estimation) ------------------------------------------------
+#: Pinocchio's TaylorSeriesExpansion<double>::precision<2>() and <3>(): eps^(1/3), eps^(1/4)
+_PREC2 = float(np.finfo(float).eps ** (1.0 / 3.0))
+_PREC3 = float(np.finfo(float).eps ** (1.0 / 4.0))
+_EPS = float(np.finfo(float).eps)
+
+
+@nb.njit(cache=True, nogil=True)
+def quat_to_matrix(x, y, z, w, out):
+    """Eigen's ``Quaternion(w, x, y, z).toRotationMatrix()`` (what ``pin.Quaternion`` gives) of a
+    unit quaternion, into the 3x3 ``out``."""
+    tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
+    twx, twy, twz = tx * w, ty * w, tz * w
+    txx, txy, txz = tx * x, ty * x, tz * x
+    tyy, tyz, tzz = ty * y, tz * y, tz * z
+    out[0, 0] = 1.0 - (tyy + tzz)
+    out[0, 1] = txy - twz
+    out[0, 2] = txz + twy
+    out[1, 0] = txy + twz
+    out[1, 1] = 1.0 - (txx + tzz)
+    out[1, 2] = tyz - twx
+    out[2, 0] = txz - twy
+    out[2, 1] = tyz + twx
+    out[2, 2] = 1.0 - (txx + tyy)
+
+
+@nb.njit(cache=True, nogil=True)
+def matrix_to_quat(R, out):
+    """Eigen's ``Quaternion(R)`` as (x, y, z, w) into ``out`` (``pin.Quaternion(R).coeffs()``)."""
+    t = R[0, 0] + R[1, 1] + R[2, 2]
+    if t > 0.0:
+        t = math.sqrt(t + 1.0)
+        out[3] = 0.5 * t
+        t = 0.5 / t
+        out[0] = (R[2, 1] - R[1, 2]) * t
+        out[1] = (R[0, 2] - R[2, 0]) * t
+        out[2] = (R[1, 0] - R[0, 1]) * t
+    else:
+        i = 0
+        if R[1, 1] > R[0, 0]:
+            i = 1
+        if R[2, 2] > R[i, i]:
+            i = 2
+        j = (i + 1) % 3
+        k = (j + 1) % 3
+        t = math.sqrt(R[i, i] - R[j, j] - R[k, k] + 1.0)
+        out[i] = 0.5 * t
+        t = 0.5 / t
+        out[3] = (R[k, j] - R[j, k]) * t
+        out[j] = (R[j, i] + R[i, j]) * t
+        out[k] = (R[k, i] + R[i, k]) * t
+
+
+@nb.njit(cache=True, nogil=True)
+def exp3(v0, v1, v2, out):
+    """Pinocchio's ``exp3`` (``pinocchio/src/spatial/explog.hxx``, the same branches and
+    formulas) of the rotation vector (v0, v1, v2) into the 3x3 ``out``."""
+    t2 = (v0 * v0 + v1 * v1 + v2 * v2) + _EPS * _EPS
+    t = math.sqrt(t2)
+    st, ct = math.sin(t), math.cos(t)
+    if t > _PREC3:
+        a_vxvx, a_vx = (1.0 - ct) / t2, st / t
+    else:
+        a_vxvx, a_vx = 0.5 - t2 / 24.0, 1.0 - t2 / 6.0
+        ct = 1.0 - t2 / 2.0
+    v = (v0, v1, v2)
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = a_vxvx * v[r] * v[c]
+    out[0, 1] -= a_vx * v2
+    out[1, 0] += a_vx * v2
+    out[0, 2] += a_vx * v1
+    out[2, 0] -= a_vx * v1
+    out[1, 2] -= a_vx * v0
+    out[2, 1] += a_vx * v0
+    for r in range(3):
+        out[r, r] += ct
+
+
+@nb.njit(cache=True, nogil=True)
+def _theta_axis(i0, val, R, axis):
+    """Pinocchio's ``internal::compute_theta_axis<i0>``; returns the angle, writes the axis."""
+    i1, i2 = (i0 + 1) % 3, (i0 + 2) % 3
+    s = math.sqrt(val + _EPS + _EPS * _EPS) * (1.0 if R[i2, i1] >= R[i1, i2] else -1.0)
+    axis[i0] = s / 2.0
+    axis[i1] = 1.0 / (2.0 * s) * (R[i1, i0] + R[i0, i1])
+    axis[i2] = 1.0 / (2.0 * s) * (R[i2, i0] + R[i0, i2])
+    w = 1.0 / (2.0 * s) * (R[i2, i1] - R[i1, i2])
+    norm = math.sqrt(axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2])
+    angle = 2.0 * math.atan2(norm, w)
+    for k in range(3):
+        axis[k] /= norm
+    return angle
+
+
+@nb.njit(cache=True, nogil=True)
+def log3(R, out):
+    """Pinocchio's ``log3`` (``log3_impl`` of ``pinocchio/src/spatial/log.hxx``: the matrix
+    renormalised, the same branches near 0 and pi) of the 3x3 rotation ``R`` into ``out``."""
+    Rn = np.empty((3, 3))
+    n0 = math.sqrt(R[0, 0] * R[0, 0] + R[1, 0] * R[1, 0] + R[2, 0] * R[2, 0])
+    n1 = math.sqrt(R[0, 1] * R[0, 1] + R[1, 1] * R[1, 1] + R[2, 1] * R[2, 1])
+    for r in range(3):
+        Rn[r, 0] = R[r, 0] / n0
+        Rn[r, 1] = R[r, 1] / n1
+    # col2 = col0 x col1, then col0 = col1 x col2
+    Rn[0, 2] = Rn[1, 0] * Rn[2, 1] - Rn[2, 0] * Rn[1, 1]
+    Rn[1, 2] = Rn[2, 0] * Rn[0, 1] - Rn[0, 0] * Rn[2, 1]
+    Rn[2, 2] = Rn[0, 0] * Rn[1, 1] - Rn[1, 0] * Rn[0, 1]
+    c0 = Rn[1, 1] * Rn[2, 2] - Rn[2, 1] * Rn[1, 2]
+    c1 = Rn[2, 1] * Rn[0, 2] - Rn[0, 1] * Rn[2, 2]
+    c2 = Rn[0, 1] * Rn[1, 2] - Rn[1, 1] * Rn[0, 2]
+    Rn[0, 0], Rn[1, 0], Rn[2, 0] = c0, c1, c2
+    tr = Rn[0, 0] + Rn[1, 1] + Rn[2, 2]
+    cos_value = (tr - 1.0) / 2.0
+    prec = _PREC2
+    if cos_value >= -1.0 + prec:
+        acos_expansion = math.sqrt(2.0 * (1.0 - cos_value) + _EPS * _EPS)
+        if tr <= 3.0 - prec:
+            theta = math.acos(cos_value) if tr >= -1.0 + prec else math.pi - acos_expansion
+        else:
+            theta = acos_expansion
+        a0 = 0.5 * (Rn[2, 1] - Rn[1, 2])
+        a1 = 0.5 * (Rn[0, 2] - Rn[2, 0])
+        a2 = 0.5 * (Rn[1, 0] - Rn[0, 1])
+        if theta >= prec:
+            t = theta / math.sin(theta)
+        else:
+            n2 = a0 * a0 + a1 * a1 + a2 * a2
+            t = 1.0 + n2 / 6.0 + n2 * n2 * 3.0 / 40.0
+        out[0], out[1], out[2] = t * a0, t * a1, t * a2
+        return
+    val = np.empty(3)
+    for k in range(3):
+        val[k] = 2.0 * Rn[k, k] - tr + 1.0
+    i0 = (0 if val[0] >= val[2] else 2) if val[0] >= val[1] else (1 if val[1] >= val[2] else 2)
+    axis = np.empty(3)
+    theta = _theta_axis(i0, val[i0], Rn, axis)
+    for k in range(3):
+        out[k] = theta * axis[k]
+
+
+@nb.njit(cache=True, nogil=True)
+def _matmul3(A, B, out):
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = A[r, 0] * B[0, c] + A[r, 1] * B[1, c] + A[r, 2] * B[2, c]
+
+
+@nb.njit(cache=True, nogil=True)
+def imu_to_base(quat, gyro, accel, dt, rotation_bi, offset_bi, orientation_blend,
+                angular_blend, state_rotation, state_omega, state_flags, q, v, rotation,
+                acceleration):
+    """The IMU readings turned into the base state of :class:`hidyn.sim.estimation._ImuBase`.
+
+    The IMU orientation ``quat`` (x, y, z, w) as a matrix; with ``orientation_blend`` > 0
+    through the complementary filter (the gyro integrated from ``state_rotation``,
+    ``exp3``, pulled towards the measurement by ``exp3(gain log3(predicted^T measured))``);
+    the base rotation ``R_imu R_bi^T``, the base angular velocity ``R_bi gyro`` (low-passed
+    from ``state_omega`` with ``angular_blend`` > 0) and the base origin's world acceleration
+    (``R_imu accel + g`` less the centripetal term of the IMU offset). ``state_flags``:
+    (a previous filtered orientation, a previous angular velocity) exist. Writes ``q[3:7]``
+    (the base quaternion), ``v[3:6]``, ``rotation`` (3x3) and ``acceleration`` (3).
+    """
+    measured = np.empty((3, 3))
+    quat_to_matrix(quat[0], quat[1], quat[2], quat[3], measured)
+    if orientation_blend > 0:
+        if not state_flags[0]:
+            state_rotation[:, :] = measured
+            state_flags[0] = True
+        else:
+            step = np.empty((3, 3))
+            predicted = np.empty((3, 3))
+            exp3(gyro[0] * dt, gyro[1] * dt, gyro[2] * dt, step)
+            _matmul3(state_rotation, step, predicted)
+            gain = 1.0 - math.exp(-dt / orientation_blend)
+            error = np.empty((3, 3))
+            _matmul3(predicted.T, measured, error)
+            w = np.empty(3)
+            log3(error, w)
+            exp3(gain * w[0], gain * w[1], gain * w[2], step)
+            _matmul3(predicted, step, measured)
+            state_rotation[:, :] = measured
+    # rotation = R_imu R_bi^T
+    _matmul3(measured, rotation_bi.T, rotation)
+    om = np.empty(3)
+    for r in range(3):
+        om[r] = rotation_bi[r, 0] * gyro[0] + rotation_bi[r, 1] * gyro[1] + rotation_bi[r, 2] * gyro[2]
+    if angular_blend > 0:
+        if not state_flags[1] or dt <= 0.0:
+            state_omega[:] = om
+            state_flags[1] = True
+        else:
+            gain = 1.0 - math.exp(-dt / angular_blend)
+            for r in range(3):
+                state_omega[r] = state_omega[r] + gain * (om[r] - state_omega[r])
+                om[r] = state_omega[r]
+    offset = np.empty(3)
+    ow = np.empty(3)
+    for r in range(3):
+        acceleration[r] = (measured[r, 0] * accel[0] + measured[r, 1] * accel[1]
+                           + measured[r, 2] * accel[2]) - (9.81 if r == 2 else 0.0)
+        offset[r] = (rotation[r, 0] * offset_bi[0] + rotation[r, 1] * offset_bi[1]
+                     + rotation[r, 2] * offset_bi[2])
+        ow[r] = rotation[r, 0] * om[0] + rotation[r, 1] * om[1] + rotation[r, 2] * om[2]
+    # acceleration -= ow x (ow x offset)
+    c0 = ow[1] * offset[2] - ow[2] * offset[1]
+    c1 = ow[2] * offset[0] - ow[0] * offset[2]
+    c2 = ow[0] * offset[1] - ow[1] * offset[0]
+    acceleration[0] -= ow[1] * c2 - ow[2] * c1
+    acceleration[1] -= ow[2] * c0 - ow[0] * c2
+    acceleration[2] -= ow[0] * c1 - ow[1] * c0
+    quat_out = np.empty(4)
+    matrix_to_quat(rotation, quat_out)
+    for k in range(4):
+        q[3 + k] = quat_out[k]
+    for k in range(3):
+        v[3 + k] = om[k]
+
+
+@nb.njit(cache=True, nogil=True)
+def observer_update(position, dt, kq, kv, q, v, u):
+    """One step of :class:`hidyn.sim.estimation.JointObserver` in place: the prediction
+    ``q + dt v + dt^2/2 u``, ``v + dt u`` corrected by the encoder residual with the gains."""
+    half = 0.5 * dt * dt
+    for i in range(q.shape[0]):
+        q_pred = q[i] + dt * v[i] + half * u[i]
+        v_pred = v[i] + dt * u[i]
+        residual = position[i] - q_pred
+        q[i] = q_pred + kq * residual
+        v[i] = v_pred + kv * residual
+
+
+@nb.njit(cache=True, nogil=True)
+def leg_imu_fuse(dt, acceleration, rotation, stance, weights, offsets, foot_velocity, anchors,
+                 anchored, world_velocity, q, v, velocity_blend, position_blend):
+    """The rest of :meth:`hidyn.sim.estimation.LegImuEstimator.update` after the IMU and the
+    joints: the IMU prediction of the world velocity and position, then, with feet in
+    ``stance``, the complementary filter towards the legs' kinematics (each stance foot's
+    ``offsets`` = foot - base and its ``foot_velocity`` with the base at rest, world axes, and
+    its anchor, taken where it touched down), weighted by the feet's normal forces. Feet not in
+    stance lose their anchors. Writes ``q[:3]``, ``v[:3]`` and ``world_velocity``."""
+    position = np.empty(3)
+    for r in range(3):
+        world_velocity[r] = world_velocity[r] + dt * acceleration[r]
+        position[r] = q[r] + dt * world_velocity[r]
+    velocity_sum = np.zeros(3)
+    position_sum = np.zeros(3)
+    weight_sum = 0.0
+    any_stance = False
+    for k in range(stance.shape[0]):
+        if not stance[k]:
+            anchored[k] = False
+            continue
+        any_stance = True
+        if not anchored[k]:
+            for r in range(3):
+                anchors[k, r] = position[r] + offsets[k, r]
+            anchored[k] = True
+        weight = weights[k]
+        for r in range(3):
+            velocity_sum[r] += weight * (-foot_velocity[k, r])
+            position_sum[r] += weight * (anchors[k, r] - offsets[k, r])
+        weight_sum += weight
+    if any_stance:
+        velocity_gain = 1.0 - math.exp(-dt / velocity_blend)
+        position_gain = 1.0 - math.exp(-dt / position_blend)
+        for r in range(3):
+            world_velocity[r] += velocity_gain * (velocity_sum[r] / weight_sum - world_velocity[r])
+            position[r] += position_gain * (position_sum[r] / weight_sum - position[r])
+    for r in range(3):
+        q[r] = position[r]
+        v[r] = (rotation[0, r] * world_velocity[0] + rotation[1, r] * world_velocity[1]
+                + rotation[2, r] * world_velocity[2])
+
+
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``np.cross`` of two 3-vectors with its arithmetic (``a1 b2 - a2 b1``, ...), without its
     ~10 us of per-call array handling."""
@@ -198,19 +630,37 @@ def warm_up() -> float:
     params = np.array([1e-4, 0.1, 0.01, 0.02, 0.0, 1.0, 0.0, 0.0, 10.0, 2e4, 0.0, 1.2])
     hydraulic_update(z, z, np.ones(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
                      np.zeros(n), 10, params)
-    contact_wrenches(np.zeros((1, 2), dtype=np.int64), np.zeros((n, 2), dtype=np.bool_),
-                     np.eye(3).reshape(1, 9), np.zeros((1, 3)), np.zeros((1, 6)),
-                     np.zeros(n, dtype=np.int64), np.zeros((n, 3)),
-                     np.tile(np.eye(3).reshape(1, 9), (n, 1)), np.zeros((n, 6)), np.zeros((n, 6)))
+    ints, fields = np.zeros((2, 4), dtype=np.int32), np.zeros((2, 8))
+    for pyramidal in (True, False):
+        contact_forces(np.zeros(4), ints[:, 0], fields[:, 1:6], ints[:, 1], pyramidal,
+                       np.zeros((2, 6)))
     clip_to_ctrl(np.zeros(n), np.ones(n), np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n),
                  np.zeros(n))
     touching_feet(np.zeros((1, 2), dtype=np.int32), np.zeros((n, 2), dtype=np.bool_),
                   np.zeros(n, dtype=np.bool_))
     encoders(np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n), 1e-3, 1e-4, np.zeros(n))
     low_pass_velocity(np.zeros(n), np.zeros(n), 1e-3, 0.5, np.zeros(n))
+    transpose_times(np.eye(3), np.zeros(3), np.zeros(3))
+    mj_to_pin_q(np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]), np.arange(7), np.zeros(7))
+    for noisy in (True, False):
+        imu_reading(np.zeros(6), np.zeros(6), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3),
+                    np.zeros(3), np.zeros(9), noisy, 0.1, 0.1, 0.1, np.zeros(3), np.zeros(3),
+                    np.zeros(4))
+    eye, flags = np.eye(3), np.zeros(2, dtype=np.bool_)
+    for _ in range(2):  # both branches of the filters
+        imu_to_base(np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3), 1e-3, eye,
+                    np.zeros(3), 0.05, 0.01, np.eye(3), np.zeros(3), flags, np.zeros(7 + n),
+                    np.zeros(6 + n), np.zeros((3, 3)), np.zeros(3))
+    log3(np.array([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]), np.zeros(3))
+    observer_update(np.zeros(n), 1e-3, 0.5, 10.0, np.zeros(n), np.zeros(n), np.zeros(n))
+    leg_imu_fuse(1e-3, np.zeros(3), eye, np.ones(n, dtype=np.bool_), np.ones(n), np.zeros((n, 3)),
+                 np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, dtype=np.bool_), np.zeros(3),
+                 np.zeros(7 + n), np.zeros(6 + n), 0.02, 0.05)
     _WARM_S = time.perf_counter() - start
     return _WARM_S
 
 
-__all__ = ["clip_to_ctrl", "contact_wrenches", "cross3", "encoders", "hydraulic_update",
-           "low_pass_velocity", "touching_feet", "warm_up"]
+__all__ = ["accumulate_slip", "clip_to_ctrl", "contact_forces", "contact_wrenches", "cross3",
+           "encoders", "exp3", "hydraulic_update", "imu_reading", "imu_to_base", "leg_imu_fuse",
+           "log3", "low_pass_velocity", "matrix_to_quat", "mj_to_pin_q", "observer_update",
+           "quat_to_matrix", "touching_feet", "transpose_times", "warm_up"]

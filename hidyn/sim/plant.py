@@ -34,6 +34,7 @@ PLATFORM_JOINTS = ((0, "slide"), (1, "slide"), (2, "slide"), (2, "hinge"), (1, "
                    (0, "hinge"))
 #: [kg, kg m^2] armature of the platform's joints
 PLATFORM_ARMATURE = 1.0e7
+_PYRAMIDAL = int(mujoco.mjtCone.mjCONE_PYRAMIDAL)
 
 
 @dataclass(frozen=True)
@@ -339,7 +340,7 @@ class Plant:
         self._pushes: list[Push] = []
         self._commands: deque[np.ndarray] = deque()
         self._step_count = 0
-        self._slip = {f: 0.0 for f in self.sole_frames}
+        self._slip = np.zeros(len(self.sole_frames))
         self._last_applied = np.zeros(len(self.torque_limits))
         self._init_tick_tables()
         self.reset(pin.neutral(pin_model))
@@ -490,7 +491,7 @@ class Plant:
         self._commands = deque([tau.copy()] * self.config.control_delay_ticks)
         self._pushes = []
         self._step_count = 0
-        self._slip = {f: 0.0 for f in self.sole_frames}
+        self._slip = np.zeros(len(self.sole_frames))
         self._last_applied = np.clip(tau, -self.torque_limits, self.torque_limits)
         self.torque_log = TorqueLog(self.mapping.actuated_joint_names)
         self._refresh()
@@ -512,7 +513,6 @@ class Plant:
         self._sole_index = {frame: k for k, frame in enumerate(self.sole_frames)}
         self._sole_sites = np.array([self._sole_site[f] for f in self.sole_frames], dtype=np.int64)
         self._contact_force = np.zeros((0, 6))
-        self._contact_force_rows: list[np.ndarray] = []
         self._wrench_world = np.zeros((len(self.sole_frames), 6))
         self._wrench_local = np.zeros((len(self.sole_frames), 6))
         self._wrench_key: tuple[int, bytes] | None = None
@@ -527,6 +527,8 @@ class Plant:
         self._applied_step = np.zeros(len(self.torque_limits))  # one physics step, clipped
         self._applied_total = np.zeros(len(self.torque_limits))  # summed over the period
         self._touching = np.zeros(len(self.sole_frames), dtype=np.bool_)
+        self._site_body = np.ascontiguousarray(model.site_bodyid, dtype=np.int64)
+        self._body_root = np.ascontiguousarray(model.body_rootid, dtype=np.int64)
 
     def _stage_inputs(self) -> tuple[bytes, ...]:
         """What MuJoCo's position and velocity stages read from mjData (the model aside)."""
@@ -763,9 +765,8 @@ class Plant:
     def sole_pose(self, frame: str) -> pin.SE3:
         """World placement of a sole site (oMf style)."""
         site = self._site(frame)
-        return pin.SE3(
-            self.data.site_xmat[site].reshape(3, 3).copy(), self.data.site_xpos[site].copy()
-        )
+        d = self.data
+        return pin.SE3(d.site_xmat[site].reshape(3, 3), d.site_xpos[site])  # SE3 copies them
 
     def _site(self, frame: str) -> int:
         if frame not in self._sole_site:
@@ -805,7 +806,8 @@ class Plant:
     def _contact_wrenches(self) -> tuple[np.ndarray, np.ndarray]:
         """Every sole's wrench, (nsoles, 6) in world and in sole axes (views of the cache).
 
-        One pass over the contacts: ``mj_contactForce`` per contact, then
+        One pass over the contacts: their contact-frame forces (MuJoCo's ``mj_contactForce``,
+        :func:`hidyn.sim.kernels.contact_forces`), then
         :func:`hidyn.sim.kernels.contact_wrenches` (the per-point formula
         ``sum_c (p_c - o) x f_c + t_c`` of each foot's contacts). Computed once per plant
         state: reused until the next step or reset, unless the constraint forces changed
@@ -821,19 +823,19 @@ class Plant:
             self._wrench_world[:] = 0.0
             self._wrench_local[:] = 0.0
         else:
-            if ncon > len(self._contact_force_rows):
+            if ncon > len(self._contact_force):
                 self._contact_force = np.zeros((2 * ncon, 6))
-                self._contact_force_rows = list(self._contact_force)
-            rows = self._contact_force_rows
-            for i in range(ncon):
-                mujoco.mj_contactForce(m, d, i, rows[i])
             contact = d.contact
+            forces = self._contact_force[:ncon]
+            # = mj_contactForce(m, d, i, forces[i]) for every contact, in one compiled pass
+            kernels.contact_forces(d.efc_force, contact.efc_address, contact.friction,
+                                   contact.dim, int(m.opt.cone) == _PYRAMIDAL, forces)
             kernels.contact_wrenches(
-                np.ascontiguousarray(contact.geom, dtype=np.int64),
+                contact.geom,  # strided views of MuJoCo's contact structs, no copies
                 self._foot_member,
-                np.ascontiguousarray(contact.frame),
-                np.ascontiguousarray(contact.pos),
-                self._contact_force[:ncon],
+                contact.frame,
+                contact.pos,
+                forces,
                 self._sole_sites,
                 d.site_xpos,
                 d.site_xmat,
@@ -858,25 +860,28 @@ class Plant:
         d = self.data
         if d.ncon == 0:
             return
+        if self._platform_q is None:  # one compiled pass (kernels.accumulate_slip)
+            kernels.accumulate_slip(d.contact.geom, self._foot_member, self._touching, d.cvel,
+                                    d.site_xpos, d.subtree_com, self._sole_sites,
+                                    self._site_body, self._body_root, float(dt), self._slip)
+            return
         touching = self._touching
-        kernels.touching_feet(np.ascontiguousarray(d.contact.geom, dtype=np.int32),
-                              self._foot_member, touching)
+        kernels.touching_feet(d.contact.geom, self._foot_member, touching)  # a strided view
         velocity = self._site_velocity
         for k, frame in enumerate(self.sole_frames):
             if touching[k]:
                 mujoco.mj_objectVelocity(
                     self.model, d, mujoco.mjtObj.mjOBJ_SITE, self._sole_site[frame], velocity, 0
                 )
-                horizontal = velocity[3:5]
-                if self._platform_q is not None:  # relative to the ground under the foot
-                    horizontal = horizontal - self.ground_velocity_at(
-                        d.site_xpos[self._sole_site[frame]])[:2]
+                # relative to the ground under the foot
+                horizontal = velocity[3:5] - self.ground_velocity_at(
+                    d.site_xpos[self._sole_site[frame]])[:2]
                 # = np.linalg.norm(horizontal), which is sqrt(x . x)
-                self._slip[frame] += math.sqrt(horizontal.dot(horizontal)) * dt
+                self._slip[k] += math.sqrt(horizontal.dot(horizontal)) * dt
 
     def foot_slip(self) -> dict[str, float]:
         """Horizontal distance each sole travelled while touching the ground since reset [m]."""
-        return dict(self._slip)
+        return {f: float(self._slip[k]) for k, f in enumerate(self.sole_frames)}
 
     def contact_pairs(self) -> list[tuple[str, str]]:
         """Names of the geom pairs in contact now."""
