@@ -13,7 +13,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 from numpy.typing import NDArray
 
 from hidyn.errors import ConfigurationError
@@ -101,8 +100,10 @@ class RestMonitor:
         """(at rest now, fall reason or "")."""
         c, plant = self.criteria, self.loop.plant
         q, v = plant.true_q(), plant.true_v()
-        rot = pin.Quaternion(q[6], q[3], q[4], q[5]).toRotationMatrix()
-        pelvis = _tilt_deg(rot)
+        # the pelvis's R[2, 2] from its unit quaternion (x, y, z, w) = q[3:7], as Eigen's
+        # toRotationMatrix computes it: 1 - (2x x + 2y y)
+        x, y = float(q[3]), float(q[4])
+        pelvis = math.degrees(math.acos(min(max(1.0 - ((x + x) * x + (y + y) * y), -1.0), 1.0)))
         if pelvis > c.fail_pelvis_tilt_deg:
             return False, f"pelvis tilted by {pelvis:.0f} degrees (> {c.fail_pelvis_tilt_deg:g})"
         rest = pelvis <= c.pelvis_tilt_deg
@@ -114,9 +115,11 @@ class RestMonitor:
             if lift > c.fail_sole_lift:
                 return False, f"sole {f} lifted by {lift * 100:.0f} cm (> {c.fail_sole_lift * 100:g})"
             rest = rest and tilt <= c.sole_tilt_deg and lift <= c.sole_lift
-        if rest:
-            rest = (float(np.linalg.norm(v[3:6])) <= c.base_angular_speed
-                    and float(np.linalg.norm(plant.com_velocity())) <= c.com_speed)
+        if rest:  # (speeds compared squared: no square roots)
+            wx, wy, wz = float(v[3]), float(v[4]), float(v[5])
+            vc = plant.com_velocity()
+            rest = (wx * wx + wy * wy + wz * wz <= c.base_angular_speed ** 2
+                    and float(vc @ vc) <= c.com_speed ** 2)
         return rest, ""
 
     def __call__(self, loop=None) -> str:
