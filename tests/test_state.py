@@ -107,6 +107,8 @@ def test_frame_terms_match_pinocchio_frame_algorithms(robot):
             np.testing.assert_allclose(state.frame_drift(frame), acc, atol=1e-11)
             np.testing.assert_allclose(state.frame_placement(frame).homogeneous,
                                        data.oMf[fid].homogeneous, atol=1e-14)
+            np.testing.assert_array_equal(state.frame_translation(frame),
+                                          state.frame_placement(frame).translation)
         for name, frame in contacts.items():
             R = data.oMf[model.getFrameId(frame)].rotation
             W = np.zeros((6, 6))

@@ -359,7 +359,7 @@ class ControlSide:
             return state.com.copy()
         total = np.zeros(3)
         for c in contacts:  # a plain sum: np.mean of a few small arrays costs ~10 us a call
-            total += state.frame_placement(state.contact_frame(c)).translation
+            total += state.frame_translation(c)
         return total / len(contacts)
 
     def support_velocity(self) -> np.ndarray:

@@ -508,6 +508,14 @@ class RobotState:
             oMf = self._oMf[name] = pin.SE3(self._frame_R[i], self._frame_p[i])
         return oMf
 
+    def frame_translation(self, frame: str) -> NDArray[np.float64]:
+        """World position [m] of a registered frame (or contact name), ``(3,)``: a read-only
+        view updated in place by each :meth:`update` (``frame_placement(f).translation``
+        without making the placement)."""
+        view = self._frame_p[self._frame_index[self._frame(frame)]].view()
+        view.flags.writeable = False
+        return view
+
     def contact_frame(self, contact: str) -> str:
         """Frame name of a contact.
 
