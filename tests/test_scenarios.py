@@ -155,6 +155,13 @@ def test_stepping():
     assert m["mujoco_warnings"] == []
     assert abs(m["step_length_m"] - 0.10) < 0.02, m["step_length_m"]
     assert m["max_foot_slip_m"] < 0.01, m["max_foot_slip_m"]
+    # both switches ramped (normal-force cap down before lift-off, swing errors blended out
+    # and the cap let up after touch-down): measured seeds 0/1/2, lift-off 1.17/1.45/2.28,
+    # touch-down 0.68/0.66/0.88 N m, was 1.29 and 7.53 (seed 0). The 5-tick means move by
+    # 0.9-1.9 N m (median) at times without a switch under real conditions: lift-off is at
+    # that floor, touch-down is held to 1.5 N m, the max of both to 3
+    assert m["torque_jump_touchdown_nm"] < 1.5, m["torque_jump_touchdown_nm"]
+    assert m["max_torque_jump_nm"] < 3.0, m["max_torque_jump_nm"]
 
 
 @pytest.mark.parametrize("formulation", ["reduced", "full"])
@@ -164,6 +171,10 @@ def test_stepping_ideal_conditions(formulation):
     assert m["mujoco_warnings"] == []
     assert m["swing_normal_force_at_liftoff_n"] < 15.0
     assert m["touchdown_s"] is not None and m["swing_foot_in_contact_end"]
+    # without sensor noise both switches are continuous: measured (reduced) lift-off 0.33,
+    # touch-down 0.45 N m, was 0.59 and 8.63 (the contact rows replaced a swing PD that still
+    # pulled the foot down, and the landed foot took its share of the load in one tick)
+    assert m["max_torque_jump_nm"] < 1.0, m["max_torque_jump_nm"]
     assert abs(m["step_length_m"] - 0.10) < 0.02, m["step_length_m"]
     assert m["max_foot_slip_m"] < 0.01, m["max_foot_slip_m"]
 

@@ -20,6 +20,7 @@ from hidyn.experiments.scenarios.base import (
 )
 from hidyn.experiments.scenarios.phases import (
     add_swing_task,
+    bound_normal_force,
     com_over,
     min_jerk,
     phase_stats,
@@ -78,6 +79,20 @@ def _planned_normal_force(loop: ClosedLoop, contact: str) -> float | None:
     return float((R.T @ out.wrenches[contact][:3])[2])
 
 
+#: [s] the swing foot's normal-force cap (:func:`~hidyn.experiments.scenarios.phases.
+#: bound_normal_force`) goes from its planned force to 0 over this long from the start of the
+#: unloading (the contact is removed when it is at 0, STEP_MIN_UNLOAD at the earliest) ...
+STEP_UNLOAD_RAMP = 0.25
+#: ... and, after touch-down, from 0 up to the robot's weight over this long (the regulariser's
+#: share is reached about half-way; the cap is then dropped): the landed contact takes its load
+#: continuously instead of in one tick
+STEP_LOAD_RAMP = 0.4
+#: [s] between the touch-down's detection (the F/T reads a load) and the contact's addition,
+#: the swing task's position and velocity errors are blended out: at the detection it still
+#: pulls the foot down (its PD sags 1 cm under model error: ~2 m/s^2), and the contact rows that
+#: replace it ask for the opposite (their damping): 7 N m on the torso in one tick
+STEP_TOUCH_BLEND = 0.05
+
 #: [1/s] damping of the centroidal angular momentum added to Table I for the stepping motion
 STEP_ANGULAR_MOMENTUM_D = 8.0
 
@@ -107,7 +122,8 @@ def stepping_script(loop: ClosedLoop) -> tuple[Callable[[ClosedLoop, float], Non
                                     name="angular_momentum"), 3)
     state: dict = {"phase": "double", "swing": None, "sole0": None, "t_lift": None,
                    "t_touch": None, "back_from": None, "fz_switch": None,
-                   "stance0": None}
+                   "stance0": None, "fz0": None, "t_detect": None, "touch_target": None}
+    weight = loop.controller.state.mass * 9.81
 
     def script(lp: ClosedLoop, t: float) -> None:
         phase = state["phase"]
@@ -117,14 +133,20 @@ def stepping_script(loop: ClosedLoop) -> tuple[Callable[[ClosedLoop, float], Non
             com_over(lp, stance, offset0 + s * d, ds * d, dds * d)
         if phase == "double" and t >= t_shift:
             unload(lp, swing)
+            fz = _planned_normal_force(lp, swing)
+            state["fz0"] = max(fz or 0.0, 0.0)
             state["phase"] = "unload"
         elif phase == "unload":
+            # the cap takes the swing foot's normal force down to 0 continuously (hidyn only)
+            s_cap = min_jerk(t, t_shift, t_shift + STEP_UNLOAD_RAMP)[0]
+            capped = bound_normal_force(lp, swing, (1.0 - s_cap) * state["fz0"])
             fz = _planned_normal_force(lp, swing)
-            unloaded = fz is not None and fz < unloaded_force
+            unloaded = fz is not None and fz < unloaded_force and (not capped or s_cap >= 1.0)
             if (t >= t_shift + STEP_MIN_UNLOAD and (unloaded or lp.stack is None)) \
                     or t >= t_shift + STEP_MAX_UNLOAD:
                 state["fz_switch"] = fz
                 switch_contacts(lp, (stance,))
+                bound_normal_force(lp, swing, None)
                 _remove_swing_moment_regularizer(lp)
                 # parked where the foot is now, so the task starts where the contact left it
                 state["swing"] = add_swing_task(lp, swing, priority=3)
@@ -161,14 +183,35 @@ def stepping_script(loop: ClosedLoop) -> tuple[Callable[[ClosedLoop, float], Non
             state["swing"].set_target(to_world * target, rot @ vel, rot @ acc)
             loaded = swing in (lp.log.cop_meas[-1] if lp.log.cop_meas else {})
             if (t >= t_land and loaded) or t >= t_land + STEP_PROBE_TIMEOUT:
+                # touched: the swing task's demand is let down to a plain velocity damping
+                # (like the contact rows' Baumgarte term) before the contact replaces it
+                state["t_detect"] = t
+                state["touch_target"] = (to_world * target, rot @ vel)
+                state["phase"] = "touch"
+        if state["phase"] == "touch":
+            t0 = state["t_detect"]
+            s, _, _ = min_jerk(t, t0, t0 + STEP_TOUCH_BLEND)
+            target0, vel0 = state["touch_target"]
+            now = lp.controller.state.frame_placement(lp.robot.contact(swing).frame)
+            # (the ground flattens the foot: the orientation error is blended out as well)
+            target = pin.SE3(now.rotation @ pin.exp3((1.0 - s) * pin.log3(
+                now.rotation.T @ target0.rotation)),
+                now.translation + (1.0 - s) * (target0.translation - now.translation))
+            state["swing"].set_target(target, (1.0 - s) * vel0, np.zeros(6))
+            if t >= t0 + STEP_TOUCH_BLEND or lp.stack is None:
                 remove_swing_task(lp)
                 switch_contacts(lp, (stance, swing))
+                # the landed foot's normal force starts at 0 (what it was planned as in the
+                # air) and is let up over STEP_LOAD_RAMP
+                bound_normal_force(lp, swing, 0.0)
                 release(lp, swing)
                 _add_swing_moment_regularizer(lp, swing)
                 state["t_touch"] = t
                 state["back_from"] = lp.com_offset.copy()
                 state["phase"] = "back"
         if state["phase"] == "back":
+            s_load = min_jerk(t, state["t_touch"], state["t_touch"] + STEP_LOAD_RAMP)[0]
+            bound_normal_force(lp, swing, None if s_load >= 1.0 else s_load * weight)
             t0 = state["t_touch"] + 0.2
             s, ds, dds = min_jerk(t, t0, t0 + back_time)
             d = mid0 - state["back_from"]
@@ -189,14 +232,17 @@ def stepping(opts: ScenarioOptions) -> ScenarioResult:
 
     0-1.5 s CoM over the left sole (1 cm inwards), the right foot's moments kept small by a
     regulariser of their own; from 1.5 s unload the right foot (the GRF regulariser drives its
-    whole wrench to zero) and, once its planned normal force is below 2 % of the weight (within
-    0.1-0.5 s), remove the right contact and add the swing-foot task parked at the foot's pose
-    of that moment; centre the CoM on the sole over 0.5 s and swing the foot 5 cm up and 10 cm
-    forward and down over 1.2 s (aiming 2 mm into the floor, then lower at 5 cm/s); re-add the
-    contact when its F/T sensor reads a load (release the unloading, drop the swing task, keep
-    the moments of the landed foot small at first); then CoM back to the middle of the feet
-    over 1.5 s. The swing target is kept relative to the stance sole (the estimated base
-    drifts).
+    whole wrench to zero, and a cap on its normal force goes from its planned value to 0 over
+    0.25 s) and, once its planned normal force is below 2 % of the weight and the cap at 0
+    (within 0.1-0.5 s), remove the right contact and add the swing-foot task parked at the
+    foot's pose of that moment; centre the CoM on the sole over 0.5 s and swing the foot 5 cm
+    up and 10 cm forward and down over 1.2 s (aiming 2 mm into the floor, then lower at
+    5 cm/s); when its F/T sensor reads a load, blend the swing task's errors out over 50 ms,
+    then re-add the contact with its normal force capped from 0 up to the weight over 0.4 s
+    (release the unloading, drop the swing task, keep the moments of the landed foot small at
+    first); then CoM back to the middle of the feet over 1.5 s. The swing target is kept
+    relative to the stance sole (the estimated base drifts). hidyn only: the baseline switches
+    at once (it has no force cap).
     """
     robot = "sarcos-full" if opts.robot == "sarcos-lower-body" else opts.robot
     opts = dataclasses.replace(opts, robot=robot)
@@ -209,6 +255,10 @@ def stepping(opts: ScenarioOptions) -> ScenarioResult:
     t_lift, t_touch = state["t_lift"], state["t_touch"]
     switches = tuple(t for t in (t_lift, t_touch) if t is not None)
     metrics = compute_metrics(loop, fell, reason, switch_times=switches)
+    # each switch's torque jump on its own (the max of both is max_torque_jump_nm)
+    for key, ts in (("torque_jump_liftoff_nm", t_lift), ("torque_jump_touchdown_nm", t_touch)):
+        metrics[key] = (compute_metrics(loop, fell, reason, switch_times=(ts,))
+                        ["max_torque_jump_nm"] if ts is not None else None)
     sole = loop.plant.sole_pose(loop.robot.contact(swing).frame).translation
     start = loop.log.t[0] if loop.log.t else 0.0
     single = (t_lift, t_touch if t_touch is not None else duration) if t_lift is not None else None
