@@ -120,8 +120,24 @@ def test_block():
 
 
 def test_platform():
-    m = run_scenario("platform", duration=4.0).metrics
+    """Through the x and y phases (the y phase unloaded a foot): told the platform's motion, the
+    robot holds its CoM still in the world and the feet stay put on the platform. Measured
+    (5 s) 1.9 mm, blind (the paper's setting, the old default) ~20 mm; the full 10 s run: the
+    slow test below."""
+    m = run_scenario("platform", duration=5.0).metrics
     assert_stood(m)
+    assert m["platform_variant"] == "told"
+    assert m["max_foot_slip_m"] < 0.005, m["max_foot_slip_m"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["told", "compliant"])
+def test_platform_full_run_slip(variant):
+    """The whole platform run (x, y, yaw, all three): slip < 5 mm (issue 11). Measured
+    told 3.79 mm (seeds 0/1/2: 3.79/3.80/3.79), compliant 4.65 mm; blind 62.5 mm."""
+    m = run_scenario("platform", variant=variant).metrics
+    assert_stood(m)
+    assert m["max_foot_slip_m"] < 0.005, m["max_foot_slip_m"]
 
 
 def test_board_sagittal():

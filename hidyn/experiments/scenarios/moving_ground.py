@@ -102,35 +102,90 @@ def follow_support_yaw(loop: ClosedLoop):
     return hook
 
 
+#: the platform's variants: ``told`` (default) the robot is told the platform's motion and holds
+#: its CoM still in the world; ``blind`` the paper's setting (nothing told, the Table II gains);
+#: ``compliant`` blind with soft horizontal momentum gains (:data:`COMPLIANT_GAINS`)
+PLATFORM_VARIANTS = ("told", "blind", "compliant")
+#: (P [1/s^2], D [1/s]) of the horizontal momentum rows in the ``compliant`` variant: the CoM's
+#: response to the feet's motion has its corner at ~0.5 Hz, so the 1 Hz platform moves the feet
+#: under a CoM that mostly stays. Blind with the Table II gains (40, 12: ~1 Hz, the CoM follows
+#: the feet by 1.13 of their motion) the CoPs reach the sole edges and one foot unloads.
+#: Measured slip (seeds 0/1/2): 4.65/4.71/4.56 mm; narrow: (7, 5) 16 mm, (15, 8) 9.8 mm
+COMPLIANT_GAINS = (10.0, 6.0)
+
+
+def _platform_variant(opts: ScenarioOptions) -> str:
+    variant = opts.variant or "told"
+    if variant not in PLATFORM_VARIANTS:
+        raise ConfigurationError(f"unknown platform variant {variant!r}; use one of "
+                                 f"{PLATFORM_VARIANTS}")
+    return variant
+
+
 def _platform_loop(opts: ScenarioOptions) -> ClosedLoop:
-    """The platform's loop: under real conditions with the estimator's raw readings.
+    """The platform's loop; blind, under real conditions, with the estimator's raw readings.
 
     The filters of :meth:`~hidyn.sim.estimation.EstimatorConfig.filtered` predict the joints
-    with the planned accelerations, which know nothing of the platform accelerating the feet
-    (up to ~3 m/s^2 here): with them the robot fell in the last phase (8.5-9.4 s, every
-    variant measured), with the raw readings it stands.
+    with the planned accelerations. Blind, the plan knows nothing of the platform accelerating
+    the feet (up to ~3 m/s^2 here): with the filters the robot fell in the last phase (8.5-9.4
+    s, every blind variant measured), with the raw readings it stands. Told, the plan moves the
+    CoM relative to the feet as it really moves, and the filters are kept.
     """
+    variant = _platform_variant(opts)
     cond = conditions_with_ground(opts, MOVING_GROUND)
-    if opts.conditions == "real":
+    if opts.conditions == "real" and variant != "told":
         cond = dataclasses.replace(cond, estimator=EstimatorConfig(
             kind=cond.estimator.kind, load_calibration_time=cond.estimator.load_calibration_time))
     loop = ClosedLoop(opts.robot, cond, controller=opts.controller,
                       stack=SCENARIOS["platform"].stack, formulation=opts.formulation)
+    if variant == "compliant" and loop.stack is not None:
+        task = loop.stack.task("momentum")
+        P, D = COMPLIANT_GAINS
+        task.P = np.r_[P, P, np.broadcast_to(task.P, 3)[2]]  # type: ignore[attr-defined]
+        gains = np.array(np.broadcast_to(task.D, 6), dtype=float)  # type: ignore[attr-defined]
+        gains[:2] = D
+        task.D = gains  # type: ignore[attr-defined]
     return prepare_loop(loop, opts)
 
 
 @scenario("platform", "double support on a platform moved by +-3 cm in x and y and turned by "
-          "+-5 deg about z at 1 Hz with fast direction changes (Sect. IV-B)", 10.0,
-          "table2-balance")
+          "+-5 deg about z at 1 Hz with fast direction changes (Sect. IV-B); "
+          "--variant told|blind|compliant", 10.0, "table2-balance")
 def platform(opts: ScenarioOptions) -> ScenarioResult:
-    """The rolling platform: translations and yaw with direction switches, then rest."""
+    """The rolling platform: translations and yaw with direction switches, then rest.
+
+    Variants (:data:`PLATFORM_VARIANTS`): ``told`` (default), the robot is told the platform's
+    motion, as a robot on a vehicle reads the vehicle's odometry: the CoM target is held still
+    in the world (relative to the feet, which the estimate holds still, it moves back by what
+    the platform carried the support centre, and the CoM acceleration fed forward is the
+    world's, 0), so the feet move under a CoM that needs no horizontal force; ``blind``, the
+    paper's setting: the CoM target is fixed relative to the feet, and following them at 1 Hz
+    takes CoPs on the sole edges (the feed-forward of the platform's acceleration into the
+    momentum rate, with that target, asks for it at once: fell at ~8 s); ``compliant``, blind
+    with soft horizontal momentum gains (:data:`COMPLIANT_GAINS`).
+    """
     loop = _platform_loop(opts)
     duration = opts.duration or SCENARIOS["platform"].default_duration
     soles0 = {c.name: loop.plant.sole_pose(c.frame) for c in loop.robot.contacts}
     drift = {name: 0.0 for name in soles0}
+    told = _platform_variant(opts) == "told"
+    centre0 = np.mean([s.translation for s in soles0.values()], axis=0)
+    offset0 = loop.com_offset.copy()
+
+    def carried(t: float) -> np.ndarray:
+        """How far the platform has carried the support centre at ``t`` [m]."""
+        pos, rpy = platform_pose(t)
+        return pos + pin.rpy.rpyToMatrix(rpy) @ centre0 - centre0
 
     def move(lp: ClosedLoop, t: float) -> None:
         pos, rpy = drive_ground(lp, platform_pose, t)
+        if told:
+            # the CoM target held still in the world while the platform carries the feet:
+            # relative to the feet (the estimate's frame) it moves back by what the platform
+            # moved them, and the world CoM acceleration asked for is 0 (no horizontal force)
+            d, d1 = carried(t), carried(t + lp.dt)
+            shift = np.array([1.0, 1.0, 0.0])
+            lp.set_com_target(offset0 - shift * d, -shift * (d1 - d) / lp.dt, np.zeros(3))
         # where each sole is on the platform, against where it started on it
         oMp = pin.SE3(pin.rpy.rpyToMatrix(rpy), pos)
         for c in lp.robot.contacts:
@@ -143,7 +198,7 @@ def platform(opts: ScenarioOptions) -> ScenarioResult:
     fell, reason = run_phases(loop, duration)
     end = min(duration, 9.0)
     metrics = compute_metrics(loop, fell, reason, disturbance_end=end)
-    metrics.update(platform_amplitude_m=0.03, platform_yaw_deg=5.0, platform_frequency_hz=1.0,
+    metrics.update(platform_variant=_platform_variant(opts), platform_amplitude_m=0.03, platform_yaw_deg=5.0, platform_frequency_hz=1.0,
                    max_foot_drift_on_platform_m=max(drift.values()))
     return ScenarioResult("platform", opts, metrics, loop,
                           {"platform_x": (1.0, 3.0), "platform_y": (3.0, 5.0),
