@@ -86,6 +86,9 @@ class BalanceDesign:
             (the support box less the margin). A net CoP in a box corner loads one sole
             corner alone, which tipped under diagonal pushes: measured envelope, diagonals,
             12-16.5 N s with "box" against 16.5-22.5 N s with "diamond" (README).
+        corner_cut: the "diamond" region's size, ``|dx| / X + |dy| / Y <= corner_cut`` inside
+            the box (1: the diamond through the edge midpoints; 2: no cut, the box). Between,
+            an octagon: the corners cut less, the CoP reaches further along the diagonals.
     """
 
     law: str = "lqr"
@@ -99,6 +102,7 @@ class BalanceDesign:
     cop_margin: float = 0.01
     hip_strategy: bool = True
     cop_region: str = "diamond"
+    corner_cut: float = 1.0
 
     def __post_init__(self) -> None:
         if self.law not in ("dcm", "lqr"):
@@ -112,6 +116,8 @@ class BalanceDesign:
         if self.cop_region not in ("box", "diamond"):
             raise ConfigurationError(f"cop_region must be 'box' or 'diamond', got "
                                      f"{self.cop_region!r}")
+        if not (np.isfinite(self.corner_cut) and 1.0 <= self.corner_cut <= 2.0):
+            raise ConfigurationError(f"corner_cut must be in [1, 2], got {self.corner_cut}")
         if not (np.isfinite(self.cop_margin) and self.cop_margin >= 0):
             raise ConfigurationError(f"cop_margin must be >= 0 [m], got {self.cop_margin}")
 
@@ -260,7 +266,7 @@ class DesignedMomentumTask(MomentumTask):
         clipped = np.clip(cop, lo, hi)
         if self.design.cop_region == "diamond":
             mid, half = 0.5 * (lo + hi), np.maximum(0.5 * (hi - lo), 1e-6)
-            size = float(np.sum(np.abs(clipped - mid) / half))
+            size = float(np.sum(np.abs(clipped - mid) / half)) / self.design.corner_cut
             if size > 1.0:
                 clipped = mid + (clipped - mid) / size
         hit = np.abs(clipped - cop) > 1e-12
