@@ -139,7 +139,7 @@ def test_hip_strategy_stops_at_the_angular_momentum_bound(sarcos):
 
 def test_diamond_region_cuts_the_support_corners(sarcos):
     ctrl = Controller(sarcos, build_stack("table4-single-support", sarcos, StackGains(
-        balance="lqr", balance_design=BalanceDesign(cop_region="diamond"))))
+        balance="lqr", balance_design=BalanceDesign(cop_region="diamond", corner_cut=1.0))))
     task = ctrl.stack.task("momentum")
     lo, hi = np.array([-0.1, -0.2]), np.array([0.1, 0.2])
     xy, z, m, g = np.zeros(2), 0.5, 50.0, 9.81
@@ -154,6 +154,28 @@ def test_diamond_region_cuts_the_support_corners(sarcos):
     assert cop_x == pytest.approx([0.1, 0.0])
     with pytest.raises(ConfigurationError, match="cop_region"):
         BalanceDesign(cop_region="disc")
+
+
+def test_corner_cut_sizes_the_diamond_between_diamond_and_box(sarcos):
+    """``corner_cut`` c: the region ``|dx| / X + |dy| / Y <= c`` inside the box (an octagon for
+    1 < c < 2): a diagonal demand reaches further than the diamond's, never past the box."""
+    lo, hi = np.array([-0.1, -0.2]), np.array([0.1, 0.2])
+    xy, z, m, g = np.zeros(2), 0.5, 50.0, 9.81
+    reach = {}
+    for c in (1.0, 1.5, 2.0):
+        ctrl = Controller(sarcos, build_stack("table4-single-support", sarcos, StackGains(
+            balance="lqr", balance_design=BalanceDesign(cop_region="diamond", corner_cut=c))))
+        task = ctrl.stack.task("momentum")
+        _, _, cop, saturated = task._limit(np.array([-10.0, -20.0]), np.zeros(2), np.zeros(2),
+                                           xy, z, m, g, lo, hi)
+        assert saturated
+        assert abs(cop[0]) / 0.1 + abs(cop[1]) / 0.2 == pytest.approx(c)
+        assert np.all(np.abs(cop) <= hi + 1e-12)
+        reach[c] = float(np.linalg.norm(cop))
+    assert reach[1.0] < reach[1.5] < reach[2.0]
+    for bad in (0.5, 2.5, float("nan")):
+        with pytest.raises(ConfigurationError, match="corner_cut"):
+            BalanceDesign(corner_cut=bad)
 
 
 def test_sweep_keys_of_the_designed_feedback():

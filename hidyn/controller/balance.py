@@ -89,6 +89,9 @@ class BalanceDesign:
         corner_cut: the "diamond" region's size, ``|dx| / X + |dy| / Y <= corner_cut`` inside
             the box (1: the diamond through the edge midpoints; 2: no cut, the box). Between,
             an octagon: the corners cut less, the CoP reaches further along the diagonals.
+            Default 1.7: envelope (3 seeds, median) at 45/315 deg 16.5 -> 19.5 N s against the
+            diamond (1), 135/225/180 one step (1.5 N s) lower, the mean ratio to the bound
+            0.68 -> 0.69 (README); one seed at 45 deg: 1.0 16, 1.4 18, 1.7 19, 1.85 15 N s.
     """
 
     law: str = "lqr"
@@ -102,7 +105,7 @@ class BalanceDesign:
     cop_margin: float = 0.01
     hip_strategy: bool = True
     cop_region: str = "diamond"
-    corner_cut: float = 1.0
+    corner_cut: float = 1.7
 
     def __post_init__(self) -> None:
         if self.law not in ("dcm", "lqr"):
