@@ -79,7 +79,10 @@ class BalanceDesign:
             regulariser: the CoP term carries the real cost).
         cop_margin: [m] kept from the support box edges by the demand (the CoP constraint of
             level 1 keeps its own, smaller margin: the realised CoP overshoots the planned one
-            under real conditions, and a sole on its edge tips).
+            under real conditions, and a sole on its edge tips). 0.02 (was 0.01): envelope
+            (3 seeds, median, octagon region) 0 deg 19.5 -> 21, 135 deg 22.5 -> 27, 225 deg
+            22.5 -> 24, 180 deg 27 -> 25.5 N s, the others unchanged; one seed, 45/135 deg:
+            0.005 16/20, 0.01 19/24, 0.015 18/24, 0.02 21/24, 0.03 20/27 N s.
         hip_strategy: use angular momentum when the CoP saturates (False: only ``a`` is cut).
         cop_region: where the demand may put the net CoP: "diamond" (default: the support box
             with its corners cut, ``|dx| / X + |dy| / Y <= 1`` about the box centre) or "box"
@@ -91,7 +94,8 @@ class BalanceDesign:
             an octagon: the corners cut less, the CoP reaches further along the diagonals.
             Default 1.7: envelope (3 seeds, median) at 45/315 deg 16.5 -> 19.5 N s against the
             diamond (1), 135/225/180 one step (1.5 N s) lower, the mean ratio to the bound
-            0.68 -> 0.69 (README); one seed at 45 deg: 1.0 16, 1.4 18, 1.7 19, 1.85 15 N s.
+            0.68 -> 0.69 (with cop_margin 0.01); one seed at 45 deg: 1.0 16, 1.4 18, 1.7 19,
+            1.85 15 N s. With cop_margin 0.02 (the default since): mean ratio 0.71 (README).
     """
 
     law: str = "lqr"
@@ -102,7 +106,7 @@ class BalanceDesign:
     max_angular_momentum: float = 1.0
     max_angular_rate: float = 10.0
     max_acceleration: float = 20.0
-    cop_margin: float = 0.01
+    cop_margin: float = 0.02
     hip_strategy: bool = True
     cop_region: str = "diamond"
     corner_cut: float = 1.7
