@@ -79,13 +79,23 @@ class BalanceDesign:
             regulariser: the CoP term carries the real cost).
         cop_margin: [m] kept from the support box edges by the demand (the CoP constraint of
             level 1 keeps its own, smaller margin: the realised CoP overshoots the planned one
-            under real conditions, and a sole on its edge tips).
+            under real conditions, and a sole on its edge tips). 0.02 (was 0.01): envelope
+            (3 seeds, median, octagon region) 0 deg 19.5 -> 21, 135 deg 22.5 -> 27, 225 deg
+            22.5 -> 24, 180 deg 27 -> 25.5 N s, the others unchanged; one seed, 45/135 deg:
+            0.005 16/20, 0.01 19/24, 0.015 18/24, 0.02 21/24, 0.03 20/27 N s.
         hip_strategy: use angular momentum when the CoP saturates (False: only ``a`` is cut).
         cop_region: where the demand may put the net CoP: "diamond" (default: the support box
             with its corners cut, ``|dx| / X + |dy| / Y <= 1`` about the box centre) or "box"
             (the support box less the margin). A net CoP in a box corner loads one sole
             corner alone, which tipped under diagonal pushes: measured envelope, diagonals,
             12-16.5 N s with "box" against 16.5-22.5 N s with "diamond" (README).
+        corner_cut: the "diamond" region's size, ``|dx| / X + |dy| / Y <= corner_cut`` inside
+            the box (1: the diamond through the edge midpoints; 2: no cut, the box). Between,
+            an octagon: the corners cut less, the CoP reaches further along the diagonals.
+            Default 1.7: envelope (3 seeds, median) at 45/315 deg 16.5 -> 19.5 N s against the
+            diamond (1), 135/225/180 one step (1.5 N s) lower, the mean ratio to the bound
+            0.68 -> 0.69 (with cop_margin 0.01); one seed at 45 deg: 1.0 16, 1.4 18, 1.7 19,
+            1.85 15 N s. With cop_margin 0.02 (the default since): mean ratio 0.71 (README).
     """
 
     law: str = "lqr"
@@ -96,9 +106,10 @@ class BalanceDesign:
     max_angular_momentum: float = 1.0
     max_angular_rate: float = 10.0
     max_acceleration: float = 20.0
-    cop_margin: float = 0.01
+    cop_margin: float = 0.02
     hip_strategy: bool = True
     cop_region: str = "diamond"
+    corner_cut: float = 1.7
 
     def __post_init__(self) -> None:
         if self.law not in ("dcm", "lqr"):
@@ -112,6 +123,8 @@ class BalanceDesign:
         if self.cop_region not in ("box", "diamond"):
             raise ConfigurationError(f"cop_region must be 'box' or 'diamond', got "
                                      f"{self.cop_region!r}")
+        if not (np.isfinite(self.corner_cut) and 1.0 <= self.corner_cut <= 2.0):
+            raise ConfigurationError(f"corner_cut must be in [1, 2], got {self.corner_cut}")
         if not (np.isfinite(self.cop_margin) and self.cop_margin >= 0):
             raise ConfigurationError(f"cop_margin must be >= 0 [m], got {self.cop_margin}")
 
@@ -260,7 +273,7 @@ class DesignedMomentumTask(MomentumTask):
         clipped = np.clip(cop, lo, hi)
         if self.design.cop_region == "diamond":
             mid, half = 0.5 * (lo + hi), np.maximum(0.5 * (hi - lo), 1e-6)
-            size = float(np.sum(np.abs(clipped - mid) / half))
+            size = float(np.sum(np.abs(clipped - mid) / half)) / self.design.corner_cut
             if size > 1.0:
                 clipped = mid + (clipped - mid) / size
         hit = np.abs(clipped - cop) > 1e-12
