@@ -339,6 +339,20 @@ def test_driver_applies_each_answer_at_the_next_grid_point_and_counts_late_ones(
         server.end.close()
 
 
+def test_sim_server_resolves_the_robots_own_actuators(robot, endpoint):
+    """Like the closed loop, the server's default (real) conditions take the robot's own
+    actuator model: "robot" is never left unresolved (sarcos-lower-body: hydraulic)."""
+    from hidyn.sim.sim_server import ServerConfig, SimServer
+
+    server = SimServer(robot, None, ServerConfig(endpoint=endpoint))
+    try:
+        assert Conditions.real().plant.actuator.kind == "robot"
+        assert server.conditions.plant.actuator.kind == robot.actuator.kind == "hydraulic"
+        assert server.conditions.name.endswith("hydraulic")
+    finally:
+        server.end.close()
+
+
 class _GridLink:
     """A driver on a 1 kHz grid of this host's clock, in process: sample k is published at
     grid point k (the same readings, a new seq); every write is recorded with the newest

@@ -118,7 +118,8 @@ class SimServer:
                  config: ServerConfig | None = None,
                  on_tick: Callable[[SimServer], None] | None = None) -> None:
         self.robot = robot
-        self.conditions = conditions or Conditions.real()
+        # the robot's own actuators where the conditions say "robot" (as ClosedLoop does)
+        self.conditions = (conditions or Conditions.real()).for_robot(robot)
         self.config = config or ServerConfig()
         self.plant = Plant.from_robot(robot, self.conditions.plant)
         self.sensors = Sensors(self.plant, self.conditions.sensors)
