@@ -194,6 +194,7 @@ def test_control_command_writes_the_metrics(server, tmp_path):
                 "slack_to_apply_point_ms", "gc_collections"):
         assert key in m, key
     assert m["ticks"] > 0 and m["control_ticks"] > 0 and m["driver"]["commands"] > 0
+    assert m["time_budget_ms"] == 0.8  # the default budget of the hidyn controller
     # the timeline is consistent: each command written after its sample was seen, and the
     # runner's overruns are the commands written after their apply point (plus skipped ticks)
     line = np.load(out / "log.npz")

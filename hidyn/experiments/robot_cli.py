@@ -49,6 +49,10 @@ def add_robot_parsers(subparsers) -> None:
     c.add_argument("--duration", type=float, required=True, help="wall time [s]")
     c.add_argument("--out", required=True, help="output directory")
     c.add_argument("--timeout", type=float, default=30.0, help="wait for the driver [s]")
+    c.add_argument("--time-budget-ms", type=float, default=0.8,
+                   help="hidyn's per-tick budget [ms] (Controller.time_budget_s): levels not "
+                        "started when it runs out are skipped and the command satisfies those "
+                        "solved (mode degraded); 0: none (default %(default)s)")
     c.add_argument("--rerun", metavar="FILE.rrd", help="also write a rerun recording")
     c.add_argument("--rerun-every", type=int, default=10,
                    help="record one control tick in N (logging costs time in the loop)")
@@ -229,6 +233,10 @@ def control_command(args) -> int:
     from hidyn.sim.links import connect
     from hidyn.sim.shm import Layout, TruthTap
 
+    if not args.time_budget_ms >= 0:
+        raise ConfigurationError(
+            f"--time-budget-ms must be >= 0 (0: no budget), got {args.time_budget_ms}")
+
     robot = load_robot(args.robot)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -240,6 +248,8 @@ def control_command(args) -> int:
     try:
         control = ControlSide(robot, _conditions(args.conditions), controller=args.controller,
                               stack=args.stack, imu_in_base=io.imu_in_base)
+        if args.controller == "hidyn" and args.time_budget_ms > 0:
+            control.controller.time_budget_s = args.time_budget_ms * 1e-3
         grid = io.grid  # None over zenoh: the runner follows the samples
         period = grid[1] if grid is not None else round(io.info["period_ns"])
         config = RunnerConfig(duration=args.duration, period_ms=period / 1e6, cpu=args.cpu,
@@ -262,6 +272,8 @@ def control_command(args) -> int:
         if recorder is not None:
             recorder.close()
     metrics = remote_metrics(report, robot, period / 1e9)
+    metrics["time_budget_ms"] = (args.time_budget_ms if args.controller == "hidyn"
+                                 and args.time_budget_ms > 0 else None)
     if delays is not None:  # meaningful when both ends share the host's clock
         metrics["sample_delay_same_host_ms"] = _stats_ms(delays)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
