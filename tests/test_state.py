@@ -245,6 +245,14 @@ def test_construction_errors():
         state.contact_frame("nope")
 
 
+def test_a_massless_model_is_refused_with_a_clear_error():
+    model = pin.buildSampleModelHumanoid()
+    for inertia in model.inertias:
+        inertia.mass = 0.0
+    with pytest.raises(ConfigurationError, match="total mass"):
+        RobotState(model, {"left": "lleg_effector_body"})
+
+
 def test_configuration_error_is_pinocchio_difference():
     model, contacts, frames = sample_humanoid()
     state = RobotState(model, contacts, frames)

@@ -292,6 +292,10 @@ class RobotState:
                                  if i < self._n_contact_frames}
 
         self.mass: float = float(pin.computeTotalMass(model))
+        if not self.mass > 0.0:
+            raise ConfigurationError(
+                f"RobotState: the model's total mass is {self.mass} kg; a floating-base robot "
+                "needs mass (check the URDF's inertial tags)")
         # the compiled pass loaded (or compiled) here for these very array types, not in update()
         self._terms_args = (
             self._data_M, self._M, self._data_nle, self._h, self._data_Ag, self._Ag,
