@@ -297,10 +297,7 @@ class HierarchicalSolver:
             done = (nxt if nxt >= 0 else -1 - nxt)
             done = min(done, last)
             if done > k:  # levels solved in one compiled pass share its time
-                if done - k == K:
-                    times.fill((t_done - t_k) / K)
-                else:
-                    times[k:done] = (t_done - t_k) / (done - k)
+                times[k:done] = (t_done - t_k) / (done - k)
             if nxt < 0:
                 raise SolverError(f"level {done} ({packed.names[done]!r}): LAPACK QR failed")
             if nxt >= last:

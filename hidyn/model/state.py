@@ -109,6 +109,8 @@ def _state_terms(data_M, M, data_nle, h, data_Ag, Ag, data_Jcom, Jcom, v, hg, da
         com_drift[r] = dhg[r] / mass
     tmp = np.empty(3)
     loc = np.empty(3)
+    vw = np.empty(3)
+    ww = np.empty(3)
     for f in range(J_all.shape[0]):
         R = joint_R[f]
         p = frame_p[f]
@@ -147,8 +149,6 @@ def _state_terms(data_M, M, data_nle, h, data_Ag, Ag, data_Jcom, Jcom, v, hg, da
         _cross_into(vj[3:], off, tmp)
         for r in range(3):
             loc[r] = vj[r] + tmp[r]
-        vw = np.empty(3)
-        ww = np.empty(3)
         for r in range(3):
             vw[r] = R[r, 0] * loc[0] + R[r, 1] * loc[1] + R[r, 2] * loc[2]
             ww[r] = R[r, 0] * vj[3] + R[r, 1] * vj[4] + R[r, 2] * vj[5]
