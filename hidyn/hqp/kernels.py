@@ -402,43 +402,16 @@ def _hh_apply(F, tau, r, x, transpose):
 
 
 @nb.njit(cache=True, nogil=True)
-def _constrained_least_squares(BZ, c, C, t, rank_tol):
-    """The minimum-norm minimiser of ``||BZ du + c||`` subject to ``C du = t``.
-
-    Through the nullspace of C (a QR of C^T): a particular solution of the constraint, then the
-    least-squares step in its nullspace. Returns ``(ok, du, FC, tauC, permC)`` with the QR of
-    C^T for the multipliers; ``ok`` False when C's rows are dependent.
-    """
-    p, z = BZ.shape
-    s = C.shape[0]
-    du = np.zeros(z)
-    if s:
-        rs, FC, tauC, permC = _hh_qr(np.ascontiguousarray(C.T), rank_tol)
-        if rs < s:
-            return False, du, FC, tauC, permC
-        for i in range(s):  # R^T w = P^T t (R upper triangular, s x s)
-            acc = t[permC[i]]
-            for j in range(i):
-                acc -= FC[j, i] * du[j]
-            du[i] = acc / FC[i, i]
-        _hh_apply(FC, tauC, s, du, False)
-    else:
-        FC = np.zeros((z, 1))
-        tauC = np.zeros(1)
-        permC = np.zeros(0, dtype=np.int64)
-    if p == 0 or z - s == 0:
-        return True, du, FC, tauC, permC
-    r = BZ @ du + c
-    BQ = BZ.copy()  # rows of BZ Q
-    row = np.empty(z)
-    for i in range(p):
-        row[:] = BZ[i]
-        _hh_apply(FC, tauC, s, row, True)
-        BQ[i] = row
+def _wide_least_squares(BQ, r, s, du, FC, tauC, permC, rank_tol):
+    """The nullspace part of :func:`_constrained_least_squares` when ``BQ[:, s:]`` has fewer
+    rows than columns: a QR of its transpose, ``BQ[:, s:] = P2 R2^T Q2^T`` (then the kernel is
+    ``Q2[:, r2:]``), and a QR of R2^T only when R2 is rank-deficient."""
+    p, z = BQ.shape
     r2, F2, tau2, perm2 = _hh_qr(np.ascontiguousarray(BQ[:, s:].T), rank_tol)
+    ident = np.arange(z - s)
     if r2 == 0:
-        return True, du, FC, tauC, permC
-    # BQ[:, s:] = P2 R2^T Q2^T: u = argmin ||R2^T u + P2^T r|| (full column rank)
+        return True, du, FC, tauC, permC, 0, F2, tau2, ident
+    # u = argmin ||R2^T u + P2^T r|| (full column rank)
     u = np.empty(r2)
     if r2 == p:
         for j in range(p):
@@ -471,7 +444,84 @@ def _constrained_least_squares(BZ, c, C, t, rank_tol):
     full[s:] = w
     _hh_apply(FC, tauC, s, full, False)
     du += full
-    return True, du, FC, tauC, permC
+    return True, du, FC, tauC, permC, r2, F2, tau2, ident
+
+
+@nb.njit(cache=True, nogil=True)
+def _constrained_least_squares(BZ, c, C, t, rank_tol):
+    """The minimum-norm minimiser of ``||BZ du + c||`` subject to ``C du = t``.
+
+    Through the nullspace of C (a QR of C^T): a particular solution of the constraint, then the
+    least-squares step in its nullspace (a pivoted QR of ``BZ Q_C[:, s:]``, and when that is
+    rank-deficient a QR of its R^T for the minimum norm). Returns ``(ok, du, FC, tauC, permC,
+    r2, F2, tau2, perm2)``: the QR of C^T for the multipliers; the rank r2 of ``BZ Q_C[:, s:]``
+    and what spans its kernel, ``P2 Q3[:, r2:]`` (reflectors F2, tau2 of Q3; column
+    permutation perm2), for the nullspace of both (:func:`_joint_kernel`); ``ok`` False when
+    C's rows are dependent.
+    """
+    p, z = BZ.shape
+    s = C.shape[0]
+    du = np.zeros(z)
+    F2 = np.zeros((max(z - s, 1), 1))
+    tau2 = np.zeros(1)
+    perm2 = np.arange(max(z - s, 0))
+    if s:
+        rs, FC, tauC, permC = _hh_qr(np.ascontiguousarray(C.T), rank_tol)
+        if rs < s:
+            return False, du, FC, tauC, permC, 0, F2, tau2, perm2
+        for i in range(s):  # R^T w = P^T t (R upper triangular, s x s)
+            acc = t[permC[i]]
+            for j in range(i):
+                acc -= FC[j, i] * du[j]
+            du[i] = acc / FC[i, i]
+        _hh_apply(FC, tauC, s, du, False)
+    else:
+        FC = np.zeros((z, 1))
+        tauC = np.zeros(1)
+        permC = np.zeros(0, dtype=np.int64)
+    if p == 0 or z - s == 0:
+        return True, du, FC, tauC, permC, 0, F2, tau2, perm2
+    r = BZ @ du + c
+    BQ = BZ.copy()  # rows of BZ Q
+    row = np.empty(z)
+    for i in range(p):
+        row[:] = BZ[i]
+        _hh_apply(FC, tauC, s, row, True)
+        BQ[i] = row
+    zs = z - s
+    if p < zs:
+        return _wide_least_squares(BQ, r, s, du, FC, tauC, permC, rank_tol)
+    # tall: BQ[:, s:] P = Q [R1; 0] (pivoted QR, R1 (rt, zs) of full row rank)
+    rt, Ft, taut, permt = _hh_qr(np.ascontiguousarray(BQ[:, s:]), rank_tol)
+    if rt == 0:
+        return True, du, FC, tauC, permC, 0, F2, tau2, permt
+    rhs = -r
+    _hh_apply(Ft, taut, rt, rhs, True)  # R1 P^T w = (Q^T (-r))[:rt]
+    y = np.zeros(zs)
+    if rt == zs:  # full column rank (the usual, tall case): R1 is square, the kernel empty
+        for i in range(zs - 1, -1, -1):
+            acc = rhs[i]
+            for j in range(i + 1, zs):
+                acc -= Ft[i, j] * y[j]
+            y[i] = acc / Ft[i, i]
+    else:  # the minimum-norm y: R1^T P3 = Q3 R3, y = Q3 [R3^-T P3^T b; 0]; kernel Q3[:, rt:]
+        R1T = np.zeros((zs, rt))
+        for i in range(rt):
+            for j in range(i, zs):
+                R1T[j, i] = Ft[i, j]
+        r3, F2, tau2, perm3 = _hh_qr(R1T, 0.0)
+        for i in range(r3):
+            acc = rhs[perm3[i]]
+            for j in range(i):
+                acc -= F2[j, i] * y[j]
+            y[i] = acc / F2[i, i]
+        _hh_apply(F2, tau2, r3, y, False)
+    full = np.zeros(z)
+    for j in range(zs):
+        full[s + permt[j]] = y[j]
+    _hh_apply(FC, tauC, s, full, False)
+    du += full
+    return True, du, FC, tauC, permC, rt, F2, tau2, permt
 
 
 @nb.njit(cache=True, nogil=True)
@@ -517,6 +567,26 @@ def _kernel_with(BZ, C, fixed, s, z, rank_tol):
 
 
 @nb.njit(cache=True, nogil=True)
+def _joint_kernel(FC, tauC, s, r2, F2, tau2, perm2, z):
+    """A basis (z, z - s - r2) of the kernel of both C and BZ from the factors of
+    :func:`_constrained_least_squares`: ``Q_C [0; P2 Q3[:, r2:]]``, no new factorisation."""
+    zn = z - s - r2
+    N = np.zeros((z, max(zn, 0)))
+    y = np.empty(z - s)
+    col = np.empty(z)
+    for j in range(zn):
+        y[:] = 0.0
+        y[r2 + j] = 1.0
+        _hh_apply(F2, tau2, r2, y, False)
+        col[:s] = 0.0
+        for i in range(z - s):
+            col[s + perm2[i]] = y[i]
+        _hh_apply(FC, tauC, s, col, False)
+        N[:, j] = col
+    return N
+
+
+@nb.njit(cache=True, nogil=True)
 def _zero_cost(BZ, c, du, feas):
     """True when ``BZ du + c`` vanishes (within ``feas``, relative to ``c``): the level is met
     exactly, and holding rows was a matter of feasibility, not of the cost."""
@@ -533,17 +603,21 @@ def _zero_cost(BZ, c, du, feas):
 
 
 @nb.njit(cache=True, nogil=True)
-def _certify(BZ, c, du, d, C, rows, s, i0, FC, tauC, permC, feas, dual_tol, fix_tol,
-             rank_tol, prefer_drop):
+def _certify(BZ, c, du, d, C, rows, s, i0, FC, tauC, permC, r2, F2, tau2, perm2, qB, rank_B,
+             feas, dual_tol, fix_tol, rank_tol, prefer_drop):
     """KKT check at a minimiser ``du`` of the cost on the held rows ``C`` (global indices
     ``rows``): returns ``(verdict, N, rank)`` with verdict 1 = optimal (N: the next nullspace
     basis), 0 = a QP is needed, ``-2 - j`` = held row j should leave (``prefer_drop``: the most
-    negative multiplier of a carried or own row pulling away; otherwise such a row gives 0)."""
+    negative multiplier of a carried or own row pulling away; otherwise such a row gives 0).
+    ``qB`` (z, z), ``rank_B``: Q^T of the QR of BZ^T and BZ's rank when the caller has them
+    (``rank_B`` -1 when not): the kernel of BZ alone is then ``qB[rank_B:].T``."""
     z = BZ.shape[1]
     empty = np.zeros((z, 0))
     fixed = np.zeros(max(s, 1), dtype=np.bool_)
     if s == 0 or _zero_cost(BZ, c, du, feas):
         # cost 0 (every feasible point is optimal) or no row held: nothing fixed below
+        if rank_B >= 0:
+            return 1, np.ascontiguousarray(qB[rank_B:].T), rank_B
         ok, N, rank = _kernel_with(BZ, C, fixed, 0, z, rank_tol)
         return (1 if ok else 0), N, rank
     g = BZ.T @ (BZ @ du + c)  # gradient of 1/2 ||BZ du + c||^2 in the coordinates of Z
@@ -568,17 +642,21 @@ def _certify(BZ, c, du, d, C, rows, s, i0, FC, tauC, permC, feas, dual_tol, fix_
     # a multiplier counts as positive relative to the gradient of the level's cost, and only
     # where that gradient is not round-off (as in the QP path)
     fscale = 1.0 + max(np.abs(d).max(), np.abs(BZ.T @ c).max())
+    nfixed = 0
     if gmax > fix_tol * fscale:
         for j in range(s):
             if lam[j] > fix_tol * gmax:
                 fixed[j] = True
+                nfixed += 1
+    if nfixed == s:  # every held row fixed: the kernel from the step's own factors
+        return 1, _joint_kernel(FC, tauC, s, r2, F2, tau2, perm2, z), s + r2
     ok, N, rank = _kernel_with(BZ, C, fixed, s, z, rank_tol)
     return (1 if ok else 0), N, rank
 
 
 @nb.njit(cache=True, nogil=True)
-def _active_set_step(Aw, i0, i1, d, Zk, identity, BZ, c, rank_tol, feas, dual_tol, fix_tol,
-                     max_iterations, inW):
+def _active_set_step(Aw, i0, i1, d, Zk, identity, BZ, c, qB, rank_B, rank_tol, feas, dual_tol,
+                     fix_tol, max_iterations, inW):
     """The level's optimum by a primal active-set method, from a feasible start.
 
     ``min 1/2 ||BZ du + c||^2`` subject to ``d + Aw[:i1] Z du <= 0`` (every row feasible at
@@ -607,18 +685,19 @@ def _active_set_step(Aw, i0, i1, d, Zk, identity, BZ, c, rank_tol, feas, dual_to
     rownorm = np.empty(i1)
     for i in range(i1):
         rownorm[i] = np.sqrt(Aw[i] @ Aw[i])
+    # the rows in the coordinates of Z, once (Z has orthonormal columns: |Z step| = |step|)
+    AZ = Aw[:i1].copy() if identity else Aw[:i1] @ Zk
     for _it in range(max_iterations):
-        ok, step, FC, tauC, permC = _constrained_least_squares(BZ, c + BZ @ du, Crows[:s],
-                                                               zeros[:s], rank_tol)
+        ok, step, FC, tauC, permC, r2, F2, tau2, perm2 = _constrained_least_squares(
+            BZ, c + BZ @ du, Crows[:s], zeros[:s], rank_tol)
         if not ok:  # dependent rows: multipliers not unique
             return False, du, empty, 0
         size = 0.0
         for j in range(z):
             size = max(size, abs(step[j]))
         if size > 1e-13 * (1.0 + np.abs(du).max()):
-            dstep = step if identity else Zk @ step
-            a = Aw[:i1] @ dstep
-            dnorm = np.sqrt(dstep @ dstep)
+            a = AZ @ step
+            dnorm = np.sqrt(step @ step)
             alpha = 1.0
             block = -1
             for i in range(i1):
@@ -636,20 +715,16 @@ def _active_set_step(Aw, i0, i1, d, Zk, identity, BZ, c, rank_tol, feas, dual_to
             if block >= 0:
                 if s + 1 > cap - 1 or s + 1 > z:
                     return False, du, empty, 0
-                if identity:
-                    Crows[s] = Aw[block]
-                else:
-                    Crows[s] = Aw[block] @ Zk
+                Crows[s] = AZ[block]
                 W[s] = block
                 inW[block] = True
                 s += 1
                 continue
-            ok, step, FC, tauC, permC = _constrained_least_squares(
-                BZ, c + BZ @ du, Crows[:s], zeros[:s], rank_tol)
-            if not ok:
-                return False, du, empty, 0
+            # the full step reached the working set's minimiser: its factors (of the same
+            # rows) serve the multipliers and the kernel
         verdict, N, rank = _certify(BZ, c, du, d, Crows[:s], W[:s], s, i0, FC, tauC, permC,
-                                    feas, dual_tol, fix_tol, rank_tol, True)
+                                    r2, F2, tau2, perm2, qB, rank_B, feas, dual_tol,
+                                    fix_tol, rank_tol, True)
         if verdict == 1:
             return True, du, N, rank
         if verdict == 0:
@@ -665,7 +740,7 @@ def _active_set_step(Aw, i0, i1, d, Zk, identity, BZ, c, rank_tol, feas, dual_to
 
 @nb.njit(cache=True, nogil=True)
 def pinned_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy_try, rank_tol, feas, dual_tol,
-                fix_tol, held):
+                fix_tol, held, qB, rank_B):
     """The level's optimum by least squares with inequalities held at their bounds (an
     active-set step), when that needs no QP to certify.
 
@@ -679,7 +754,8 @@ def pinned_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy_try, rank_tol, fea
     Returns ``(ok, du (z,), N (z, z'), rank)``: the step in the coordinates of Z, the next
     nullspace basis in those coordinates (the kernel of the level's equalities and of the held
     rows with positive multipliers, which hold with equality on the level's optimal set, as in
-    the QP path) and its rank; ``ok`` False means a QP is needed.
+    the QP path) and its rank; ``ok`` False means a QP is needed. ``qB``, ``rank_B``: the
+    least-squares step's QR of ``(B Z)^T`` (Q^T and rank; -1: none), as :func:`_certify`.
     """
     z = Aw.shape[1] if identity else Zk.shape[1]
     p = B.shape[0]
@@ -692,8 +768,8 @@ def pinned_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy_try, rank_tol, fea
     for i in range(i1):
         if viol[i] > feas or held[i]:
             pinned[i] = True
-    ok, du, N, rank = _held_rows_step(Aw, i0, i1, d, Zk, identity, BZ, c, pinned, rank_tol,
-                                      feas, dual_tol, fix_tol)
+    ok, du, N, rank = _held_rows_step(Aw, i0, i1, d, Zk, identity, BZ, c, pinned, qB, rank_B,
+                                      rank_tol, feas, dual_tol, fix_tol)
     if not ok and p:
         feasible_start = True
         for i in range(i0, i1):
@@ -701,8 +777,9 @@ def pinned_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy_try, rank_tol, fea
                 feasible_start = False
                 break
         if feasible_start:
-            ok, du, N, rank = _active_set_step(Aw, i0, i1, d, Zk, identity, BZ, c, rank_tol,
-                                               feas, dual_tol, fix_tol, 2 * z + 10, pinned)
+            ok, du, N, rank = _active_set_step(Aw, i0, i1, d, Zk, identity, BZ, c, qB, rank_B,
+                                               rank_tol, feas, dual_tol, fix_tol, 2 * z + 10,
+                                               pinned)
     # rows held for the cost are tried first next time; rows held only to stay feasible are
     # not (the least-squares step usually needs none of them then)
     keep = ok and not _zero_cost(BZ, c, du, feas)
@@ -712,8 +789,8 @@ def pinned_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy_try, rank_tol, fea
 
 
 @nb.njit(cache=True, nogil=True)
-def _held_rows_step(Aw, i0, i1, d, Zk, identity, BZ, c, pinned, rank_tol, feas, dual_tol,
-                    fix_tol):
+def _held_rows_step(Aw, i0, i1, d, Zk, identity, BZ, c, pinned, qB, rank_B, rank_tol, feas,
+                    dual_tol, fix_tol):
     """The least-squares step with the rows ``pinned`` held at their bounds (``A_S Z du`` puts
     them on it), in the nullspace of the held rows; rows it breaks are held too (up to 4
     rounds; ``pinned`` is updated). The level's optimum when it breaks no row and either the
@@ -733,7 +810,8 @@ def _held_rows_step(Aw, i0, i1, d, Zk, identity, BZ, c, pinned, rank_tol, feas, 
             AS[j] = Aw[S[j]]
             rhs[j] = -d[S[j]]
         C = AS.copy() if identity else AS @ Zk
-        ok, du, FC, tauC, permC = _constrained_least_squares(BZ, c, C, rhs, rank_tol)
+        ok, du, FC, tauC, permC, r2, F2, tau2, perm2 = _constrained_least_squares(
+            BZ, c, C, rhs, rank_tol)
         if not ok:  # dependent held rows: multipliers not unique, leave it to a QP
             return False, du, empty, 0
         dy = du.copy() if identity else Zk @ du
@@ -744,8 +822,9 @@ def _held_rows_step(Aw, i0, i1, d, Zk, identity, BZ, c, pinned, rank_tol, feas, 
                 pinned[i] = True
                 grew = True
         if not grew:
-            verdict, N, rank = _certify(BZ, c, du, d, C, S, s, i0, FC, tauC, permC, feas,
-                                        dual_tol, fix_tol, rank_tol, False)
+            verdict, N, rank = _certify(BZ, c, du, d, C, S, s, i0, FC, tauC, permC, r2, F2,
+                                        tau2, perm2, qB, rank_B, feas, dual_tol, fix_tol,
+                                        rank_tol, False)
             return verdict == 1, du, N, rank
     return False, np.zeros(z), empty, 0
 
@@ -765,8 +844,8 @@ def held_guess_step(Aw, i0, i1, r_c, own0, Zk, identity, B, c, rank_tol, feas, d
     pinned = np.zeros(i1, dtype=np.bool_)
     for i in range(i1):
         pinned[i] = held[i] or d[i] > feas
-    ok, du, N, rank = _held_rows_step(Aw, i0, i1, d, Zk, identity, BZ, c, pinned, rank_tol,
-                                      feas, dual_tol, fix_tol)
+    ok, du, N, rank = _held_rows_step(Aw, i0, i1, d, Zk, identity, BZ, c, pinned,
+                                      np.zeros((z, z)), -1, rank_tol, feas, dual_tol, fix_tol)
     keep = ok and not _zero_cost(BZ, c, du, feas)
     for i in range(i1):  # a wrong guess is dropped: the least-squares step guesses next
         held[i] = keep and pinned[i]
@@ -888,6 +967,7 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
         rank = 0
         moved = False
         have_q = False
+        tall_done = False
         if p:
             if identity:
                 BZ = B.copy()
@@ -952,9 +1032,16 @@ def run_levels(Aw, aw, Bw, bw, ineq_offsets, eq_offsets, first, y, zflat, zstate
             N_pin = np.zeros((z, 0))
             rank_pin = 0
             if tol[2] > 0.0:
+                # the least-squares step's factors give the kernel of B Z (for a level whose
+                # cost turns out 0): Q of its QR, or none when B Z has full column rank
+                rank_B = -1
+                if p and have_q:
+                    rank_B = rank
+                elif p and tall_done:
+                    rank_B = z
                 ok, du_pin, N_pin, rank_pin = pinned_step(
                     Aw, i0, i1, r_c, own0, Zk, identity, B, c, dy, rank_tol, feas, tol[3],
-                    tol[4], held[k])
+                    tol[4], held[k], qflat[:z * z].reshape((z, z)), rank_B)
             if not ok:
                 if p and not have_q:  # the QP needs the pivoted QR of (B̄ Z)^T
                     BZ = B.copy() if identity else B @ Zk
