@@ -83,6 +83,30 @@ def test_dynamics_terms_match_pinocchio(robot):
     assert state.na == model.nv - 6 and state.is_updated and state.ticks == 1
 
 
+def test_centroidal_terms_match_pinocchio(robot):
+    """H_G, J_com, x_G, h_G and Ḣ_G v, which the state derives from CRBA's base rows and h,
+    equal Pinocchio's own centroidal algorithms on several random states of one RobotState."""
+    model, contacts, frames = robot
+    state = RobotState(model, contacts, frames)
+    for seed in range(4):
+        q, v, _ = random_state(model, 20 + seed)
+        q[:3] = np.random.default_rng(seed).normal(size=3)  # the base away from the origin
+        state.update(q, v)
+        data = model.createData()
+        pin.computeAllTerms(model, data, q, v)
+        scale = 1.0 + np.abs(data.Ag).max()
+        np.testing.assert_allclose(state.centroidal_momentum_matrix, data.Ag, atol=1e-12 * scale)
+        np.testing.assert_allclose(state.com_jacobian, data.Jcom, atol=1e-12 * scale)
+        np.testing.assert_allclose(state.com, data.com[0], atol=1e-13)
+        np.testing.assert_allclose(state.centroidal_momentum, data.hg.vector, atol=1e-11 * scale)
+        pin.computeCentroidalMomentumTimeVariation(model, data, q, v, np.zeros(model.nv))
+        drift = data.dhg.vector
+        np.testing.assert_allclose(state.centroidal_drift, drift,
+                                   atol=1e-11 * (1.0 + np.abs(drift).max()))
+        np.testing.assert_allclose(state.com_drift, drift[:3] / state.mass,
+                                   atol=1e-11 * (1.0 + np.abs(drift).max()))
+
+
 def test_frame_terms_match_pinocchio_frame_algorithms(robot):
     """The compiled frame pass gives what getFrameJacobian / getFrameClassicalAcceleration /
     oMf give (LOCAL_WORLD_ALIGNED), on several random states of one RobotState, and the

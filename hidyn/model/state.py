@@ -70,15 +70,20 @@ def _cross_into(a, b, out):
 
 
 @nb.njit(cache=True, nogil=True)
-def _state_terms(data_M, M, data_nle, h, data_Ag, Ag, data_Jcom, Jcom, v, hg, data_com, com,
-                 vcom, dhg, Ag_drift, com_drift, mass, J_world, joint_R, joint_v, joint_a,
+def _state_terms(data_M, M, data_nle, h, Ag, Jcom, v, hg, data_com, com, vcom, Ag_drift,
+                 com_drift, mass, gravity, base_R, base_p, J_world, joint_R, joint_v, joint_a,
                  frame_R, frame_p, frame_offset, supports, J_all, drift_all, vel_all, W_all):
-    """Everything :meth:`RobotState.update` derives from Pinocchio's ``data`` after
-    ``computeAllTerms``, ``computeCentroidalMomentumTimeVariation`` (at ``qdd = 0``) and
+    """Everything :meth:`RobotState.update` derives from Pinocchio's ``data`` after ``crba``
+    (WORLD convention: M's upper triangle, the WORLD joint Jacobians, the world placements and
+    the composite inertia, whose lever is the CoM), ``nonLinearEffects`` (h, the joints'
+    velocities and their accelerations at qdd = 0 with gravity, ``a_gf``) and
     ``updateFramePlacements``, in one compiled pass.
 
-    * ``M`` symmetric from CRBA's upper triangle, ``h``, ``H_G``, ``J_com``, ``x_G`` copied;
-      ``h_G = H_G v`` (Eq. 16), ``ẋ_G = h_lin / m``, ``Ḣ_G v`` (Eq. 18), ``ẍ_G`` at qdd = 0.
+    * ``M`` symmetric, ``h``, ``x_G`` copied; the centroidal momentum matrix from the base
+      rows, ``H_G = X_G^* M_1`` (``X_G^*`` the base-to-CoM force transform, world axes),
+      ``J_com = H_G,lin / m``, ``h_G = H_G v`` (Eq. 16), ``ẋ_G = h_lin / m``; the momentum
+      rate at qdd = 0, ``Ḣ_G v = X_G^* h_1 + (m g, 0)`` (Eq. 18: the base rows of Eq. 1 are
+      the net external wrench), and ``ẍ_G`` at qdd = 0.
     * per registered frame f on joint i (world placement ``oR_i``; frame origin ``iP_f`` in
       the joint frame; world frame origin ``p_f``): the LWA Jacobian from Pinocchio's WORLD
       joint Jacobians (``J_lin - [p_f]x J_ang`` on the columns of the joints supporting i,
@@ -93,24 +98,40 @@ def _state_terms(data_M, M, data_nle, h, data_Ag, Ag, data_Jcom, Jcom, v, hg, da
             x = data_M[i, j]
             M[i, j] = x
             M[j, i] = x
-    for r in range(6):
-        acc = 0.0
-        for j in range(n):
-            x = data_Ag[r, j]
-            Ag[r, j] = x
-            acc += x * v[j]
-        hg[r] = acc
-        Ag_drift[r] = dhg[r]
-    for r in range(3):
-        for j in range(n):
-            Jcom[r, j] = data_Jcom[r, j]
-        com[r] = data_com[r]
-        vcom[r] = hg[r] / mass
-        com_drift[r] = dhg[r] / mass
     tmp = np.empty(3)
     loc = np.empty(3)
     vw = np.empty(3)
     ww = np.empty(3)
+    for r in range(3):
+        com[r] = data_com[r]
+        loc[r] = base_p[r] - com[r]  # base origin relative to the CoM
+    # H_G = X_G^* M_1 column by column, and X_G^* h_1: f = R f_1, n = R n_1 + (p - c) x f
+    for j in range(n + 1):
+        for r in range(3):
+            if j < n:
+                vw[r] = base_R[r, 0] * M[0, j] + base_R[r, 1] * M[1, j] + base_R[r, 2] * M[2, j]
+                ww[r] = base_R[r, 0] * M[3, j] + base_R[r, 1] * M[4, j] + base_R[r, 2] * M[5, j]
+            else:
+                vw[r] = base_R[r, 0] * h[0] + base_R[r, 1] * h[1] + base_R[r, 2] * h[2]
+                ww[r] = base_R[r, 0] * h[3] + base_R[r, 1] * h[4] + base_R[r, 2] * h[5]
+        _cross_into(loc, vw, tmp)
+        if j < n:
+            for r in range(3):
+                Ag[r, j] = vw[r]
+                Ag[3 + r, j] = ww[r] + tmp[r]
+                Jcom[r, j] = vw[r] / mass
+        else:
+            for r in range(3):
+                Ag_drift[r] = vw[r] + mass * gravity[r]
+                Ag_drift[3 + r] = ww[r] + tmp[r]
+    for r in range(6):
+        acc = 0.0
+        for j in range(n):
+            acc += Ag[r, j] * v[j]
+        hg[r] = acc
+    for r in range(3):
+        vcom[r] = hg[r] / mass
+        com_drift[r] = Ag_drift[r] / mass
     for f in range(J_all.shape[0]):
         R = joint_R[f]
         p = frame_p[f]
@@ -136,12 +157,14 @@ def _state_terms(data_M, M, data_nle, h, data_Ag, Ag, data_Jcom, Jcom, v, hg, da
             for j in range(n):
                 acc += J[r, j] * v[j]
             vel[r] = acc
-        # classical acceleration of the frame origin at qdd = 0, world axes
+        # classical acceleration of the frame origin at qdd = 0, world axes (a_gf holds the
+        # root's -g as well: (R^T (-g), 0) in the joint frame, taken off here)
         vj = joint_v[f]
         aj = joint_a[f]
         _cross_into(aj[3:], off, tmp)
         for r in range(3):
-            loc[r] = aj[r] + tmp[r]
+            loc[r] = (aj[r] + tmp[r] + R[0, r] * gravity[0] + R[1, r] * gravity[1]
+                      + R[2, r] * gravity[2])
         d = drift_all[f]
         for r in range(3):
             d[r] = R[r, 0] * loc[0] + R[r, 1] * loc[1] + R[r, 2] * loc[2]
@@ -160,6 +183,7 @@ def _state_terms(data_M, M, data_nle, h, data_Ag, Ag, data_Jcom, Jcom, v, hg, da
 
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+_WORLD = pin.Convention.WORLD
 _UNBOUNDED = 1e30  # |limit| above this is treated as "no limit" (URDFs use 1.8e308)
 
 
@@ -235,7 +259,6 @@ class RobotState:
         nv = self.nv
         self._q = pin.neutral(model)
         self._v = np.zeros(nv)
-        self._a0 = np.zeros(nv)
         self._M = np.zeros((nv, nv))
         self._h = np.zeros(nv)
         # per frame (contact frames first), stacked so compiled row kernels take them at once
@@ -260,12 +283,11 @@ class RobotState:
         # views of Pinocchio's own storage (eigenpy shares the memory; read after each update)
         self._data_M = self.data.M
         self._data_nle = self.data.nle
-        self._data_Jcom = self.data.Jcom
-        self._data_Ag = self.data.Ag
-        self._data_com = self.data.com[0]
-        self._data_dhg = self.data.dhg.vector
+        self._data_com = self.data.oYcrb[0].lever  # the whole tree's composite inertia (crba)
         self._data_J = self.data.J
         data = self.data
+        self._base_R = data.oMi[1].rotation
+        self._base_p = data.oMi[1].translation
         fids = [self._frame_ids[f] for f in frame_names]
         joints = [model.frames[fid].parentJoint for fid in fids]
         # per frame: its joint's world rotation, local velocity and acceleration, the frame's
@@ -273,7 +295,7 @@ class RobotState:
         # columns of the joints supporting it
         self._joint_R = tuple(data.oMi[j].rotation for j in joints)
         self._joint_v = tuple(data.v[j].vector for j in joints)
-        self._joint_a = tuple(data.a[j].vector for j in joints)
+        self._joint_a = tuple(data.a_gf[j].vector for j in joints)
         self._frame_R = tuple(data.oMf[fid].rotation for fid in fids)
         self._frame_p = tuple(data.oMf[fid].translation for fid in fids)
         self._frame_offset = np.array([model.frames[fid].placement.translation for fid in fids],
@@ -297,10 +319,11 @@ class RobotState:
                 f"RobotState: the model's total mass is {self.mass} kg; a floating-base robot "
                 "needs mass (check the URDF's inertial tags)")
         # the compiled pass loaded (or compiled) here for these very array types, not in update()
+        self._gravity = np.array(model.gravity.linear, dtype=float)
         self._terms_args = (
-            self._data_M, self._M, self._data_nle, self._h, self._data_Ag, self._Ag,
-            self._data_Jcom, self._Jcom, self._v, self._hg, self._data_com, self._com,
-            self._vcom, self._data_dhg, self._Ag_drift, self._com_drift, self.mass,
+            self._data_M, self._M, self._data_nle, self._h, self._Ag, self._Jcom, self._v,
+            self._hg, self._data_com, self._com, self._vcom, self._Ag_drift, self._com_drift,
+            self.mass, self._gravity, self._base_R, self._base_p,
             self._data_J, self._joint_R, self._joint_v, self._joint_a, self._frame_R,
             self._frame_p, self._frame_offset, self._supports, self._J_all, self._drift_all,
             self._vel_all, self._W_all)
@@ -359,11 +382,12 @@ class RobotState:
         model, data = self.model, self.data
         np.copyto(self._q, q)
         np.copyto(self._v, v)
-        # M, h = N (Eq. 1), joint Jacobians, CoM, its Jacobian and H_G (Eq. 16).
-        pin.computeAllTerms(model, data, q, v)
-        # Second-order kinematics at qdd = 0 (computeAllTerms leaves gravity in data.a) and the
-        # momentum rate at qdd = 0, which is Ḣ_G v (Eq. 18); then the frames' placements.
-        pin.computeCentroidalMomentumTimeVariation(model, data, q, v, self._a0)
+        # M (Eq. 1), the WORLD joint Jacobians, the placements and the CoM (the composite
+        # inertia's lever); h = N and the joints' velocities and accelerations at qdd = 0; the
+        # frames' placements. H_G, J_com and Ḣ_G v follow from M and h (_state_terms), which
+        # takes half the time of computeAllTerms + computeCentroidalMomentumTimeVariation.
+        pin.crba(model, data, q, _WORLD)
+        pin.nonLinearEffects(model, data, q, v)
         pin.updateFramePlacements(model, data)
         _state_terms(*self._terms_args)
         self._oMf.clear()
