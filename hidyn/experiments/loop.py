@@ -187,6 +187,21 @@ class TickLog:
         if self.n + rows > self._capacity:
             self._allocate(self.n + rows)
 
+    def share_memory(self) -> None:
+        """Move every array into one anonymous shared mapping, which a process forked
+        afterwards writes into too (:mod:`hidyn.experiments.parallel`: each side its columns).
+        The next growth of the log moves it back to private memory."""
+        import mmap
+
+        sizes = {key: a.nbytes for key, a in self._data.items()}
+        buffer = mmap.mmap(-1, max(sum(-(-n // 64) * 64 for n in sizes.values()), 1))
+        offset = 0
+        for key, a in self._data.items():
+            shared = np.frombuffer(buffer, a.dtype, a.size, offset).reshape(a.shape)
+            shared[...] = a
+            self._data[key] = shared
+            offset += -(-sizes[key] // 64) * 64
+
     def next_row(self) -> int:
         """The index of the row to fill for a new tick (doubling the capacity when full)."""
         if self.n == self._capacity:
@@ -534,6 +549,11 @@ class ClosedLoop(ControlSide):
         self.faults = None  # the injected FaultConfig, if any (hidyn.sim.faults)
         self.recorder = None  # a rerun recorder (hidyn.experiments.recording), if any
         self._target_bias: np.ndarray | None = None
+        #: processes ``run`` uses by default (1 or 2, see :meth:`run`)
+        self.processes = 1
+        #: processes the last ``run`` used, and why not 2 when 2 were asked for ("" if they were)
+        self.processes_used = 1
+        self.parallel_fallback = ""
 
     @property
     def plant(self) -> Plant:
@@ -577,16 +597,43 @@ class ClosedLoop(ControlSide):
         self.tick += 1
         return out
 
-    def run(self, duration: float, stop: Callable[[ClosedLoop], str] | None = None) -> str:
+    def run(self, duration: float, stop: Callable[[ClosedLoop], str] | None = None,
+            processes: int | None = None) -> str:
         """Run for ``duration`` [s]; returns a non-empty reason if ``stop`` ended it early.
 
         The log's rows for the run are allocated before the first tick: the loop itself
         allocates no log storage and leaves no growing set of objects to the garbage collector.
+
+        Args:
+            processes: 2 runs the plant side and the controller side of each tick in two
+                processes at once (:mod:`hidyn.experiments.parallel`; the same results bit
+                for bit), or serially with the reason in :attr:`parallel_fallback` where that
+                cannot be exact; 1: serially. None: :attr:`processes`.
+
+        Raises:
+            ConfigurationError: ``processes`` is not 1 or 2.
+            SimulationError: in two processes, the plant's process died or hung.
         """
         start = time.perf_counter()
+        processes = self.processes if processes is None else processes
+        if processes not in (1, 2):
+            raise ConfigurationError(f"processes must be 1 or 2, got {processes!r}")
         ticks = round(duration / self.dt)
         self.log.reserve(ticks)
         reason = ""
+        if processes == 2:
+            from hidyn.experiments import parallel
+
+            self.parallel_fallback = parallel.fallback_reason(self, stop)
+            if not self.parallel_fallback:
+                self.processes_used = 2
+                try:
+                    return parallel.run_parallel(self, ticks, stop)
+                finally:
+                    self.wall_time += time.perf_counter() - start
+        else:
+            self.parallel_fallback = ""
+        self.processes_used = 1
         try:
             for _ in range(ticks):
                 self.step()

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from hidyn.experiments.metrics import compute_metrics, detect_fall
+from hidyn.experiments.parallel import plant_side
 from hidyn.experiments.rest import RestCriteria, RestMonitor
 from hidyn.experiments.scenarios.base import (
     SCENARIOS,
@@ -45,6 +46,7 @@ def push(opts: ScenarioOptions) -> ScenarioResult:
     monitor = RestMonitor(loop, [c.frame for c in loop.robot.contacts], t_push + width,
                           RestCriteria(), stop_when_survived=False)
 
+    @plant_side  # the true state and the log only: the parallel loop may run it with the plant
     def stop(lp) -> str:
         return detect_fall(lp) or monitor(lp)
 

@@ -1,0 +1,720 @@
+"""The closed loop in two processes: the plant side and the controller side of a tick overlap.
+
+Under real conditions the plant applies each command one control period late
+(``PlantConfig.control_delay_ticks >= 1``): within tick k the plant's step (which applies
+u_{k-1}) and the controller's step (which computes u_k from the sample s_k) do not depend on each
+other. :func:`run_parallel` runs them at the same time in two processes forked from the set-up
+loop, so both start from the same objects and nothing is compiled again:
+
+- the parent runs the controller side (estimator, CoM target, controller, its log columns);
+- the child runs the plant side (MuJoCo, actuators, sensors, the plant's log columns, the
+  stop condition on the true state).
+
+Per tick they exchange one small row each way through anonymous shared memory (spin-waiting
+on sequence counters, yielding the CPU): the parent sends u_k, the controller's contacts and its
+CoM offset; the child sends s_{k+1} once the stop condition has let tick k pass. The log's
+arrays are shared, each side writing its own columns. At the end the child sends the plant
+side's state (MuJoCo's data, the actuators, the sensors and their noise generator, the stop
+condition's state) and the parent writes it into its own objects, so after ``run()`` the loop is
+where a serial run leaves it, bit for bit (``tests/test_parallel_loop.py``).
+
+What cannot be split exactly falls back to the serial loop, with the reason
+(:func:`fallback_reason`): a command applied in its own tick (ideal conditions), ``on_tick``
+hooks (they may touch both sides), fault injectors, a rerun recording, a stop condition not
+declared to read only the plant and the log (:func:`plant_side`).
+"""
+
+from __future__ import annotations
+
+import collections
+import copy
+import dataclasses
+import enum
+import io
+import math
+import mmap
+import os
+import pickle
+import select
+import signal
+import time
+import traceback
+import types
+from collections.abc import Callable
+
+import mujoco
+import numpy as np
+
+from hidyn.errors import SimulationError
+from hidyn.experiments.metrics import detect_fall
+from hidyn.sim import Plant
+from hidyn.sim.robot_io import InProcessRobot
+
+__all__ = ["fallback_reason", "plant_side", "run_parallel"]
+
+#: [s] longest wait for the other side before the run is abandoned (a loaded machine stalls
+#: a process for a few tens of milliseconds at most; a dead or hung worker is caught here)
+TIMEOUT_S = 30.0
+
+_PLANT_SIDE_STOPS: set = {detect_fall}
+
+
+def plant_side(fn: Callable) -> Callable:
+    """Declare a stop condition that reads only the plant, ``loop.tick``/``loop.dt`` and the
+    log (no controller state), so the parallel loop may evaluate it in the plant's process."""
+    fn.hidyn_plant_side = True  # type: ignore[attr-defined]
+    return fn
+
+
+def _is_plant_side(stop) -> bool:
+    return stop is None or stop in _PLANT_SIDE_STOPS or getattr(stop, "hidyn_plant_side", False)
+
+
+def fallback_reason(loop, stop) -> str:
+    """Why ``loop.run(..., processes=2)`` must run serially ("" when it can run in parallel)."""
+    if not hasattr(os, "fork"):
+        return "os.fork is not available on this platform"
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    if cpus < 2:
+        return "one CPU available to this process"
+    if type(loop.io) is not InProcessRobot or not isinstance(loop.plant, Plant):
+        return "the plant is not the in-process MuJoCo plant"
+    if loop.plant.config.control_delay_ticks < 1:
+        return ("the plant applies each command in its own tick (control_delay_ticks = 0): "
+                "the plant's and the controller's steps are not independent")
+    if loop.on_tick:
+        return f"on_tick hooks ({len(loop.on_tick)}) may touch both sides"
+    if loop.faults is not None:
+        return "fault injectors"
+    if loop.recorder is not None:
+        return "a rerun recording reads both sides every tick"
+    if not _is_plant_side(stop):
+        return (f"the stop condition {getattr(stop, '__qualname__', stop)!r} is not declared "
+                "to read only the plant and the log (hidyn.experiments.parallel.plant_side)")
+    return ""
+
+
+# ------------------------------------------------------------------ state of the plant side
+_LEAVES = (int, float, complex, str, bytes, bool, type(None), type, types.ModuleType,
+           types.BuiltinFunctionType, types.BuiltinMethodType, slice, range, np.dtype,
+           np.generic, enum.Enum, mujoco.MjModel, mujoco.MjSpec)
+
+
+class _Unsupported(Exception):
+    pass
+
+
+class _StateSync:
+    """The mutable objects reachable from some roots, whose state one process sends and
+    another, forked from the same image, writes back into its own copies of them.
+
+    Objects are matched by identity: both processes hold the objects found before the fork at
+    the same addresses (kept alive by :attr:`objects`). ``stop_at`` objects (the loop, its log,
+    the controller side) are referred to, never synchronised; compiled leaves (MuJoCo's model,
+    Pinocchio's objects, numba functions) are taken as constant during a run.
+    """
+
+    def __init__(self, roots, stop_at) -> None:
+        self.objects: list = []
+        self.index: dict[int, int] = {}
+        self.external: dict[int, object] = {id(o): o for o in stop_at}
+        for root in roots:
+            self._walk(root, type(root).__name__)
+
+    def _walk(self, o, path: str) -> None:
+        stack = [(o, path)]
+        while stack:
+            o, path = stack.pop()
+            key = id(o)
+            if key in self.index or key in self.external:
+                continue
+            if isinstance(o, _LEAVES) or type(o).__module__.split(".")[0] in ("numba", "pinocchio"):
+                self.external[key] = o
+                continue
+            if isinstance(o, (tuple, frozenset)):
+                self.external[key] = o  # immutable: its members are what may change
+                stack.extend((x, f"{path}[{i}]") for i, x in enumerate(o))
+                continue
+            if isinstance(o, types.FunctionType):
+                self.external[key] = o
+                stack.extend((c, f"{path}.<cell>") for c in (o.__closure__ or ()))
+                continue
+            if isinstance(o, types.MethodType):
+                self.external[key] = o
+                stack.append((o.__self__, f"{path}.__self__"))
+                continue
+            self.index[key] = len(self.objects)
+            self.objects.append(o)
+            if isinstance(o, (np.ndarray, mujoco.MjData, np.random.Generator)):
+                continue
+            if isinstance(o, types.CellType):
+                stack.append((o.cell_contents, f"{path}.cell_contents"))
+            elif isinstance(o, (list, collections.deque, set)):
+                stack.extend((x, f"{path}[{i}]") for i, x in enumerate(o))
+            elif isinstance(o, dict):
+                stack.extend((x, f"{path}[{k!r}]") for k, x in o.items())
+            else:
+                state = getattr(o, "__dict__", None)
+                slots = _slots(type(o))
+                if state is None and not slots:
+                    raise _Unsupported(f"{path}: cannot synchronise a {type(o).__qualname__}")
+                for k, x in (state or {}).items():
+                    stack.append((x, f"{path}.{k}"))
+                for s in slots:
+                    if hasattr(o, s):
+                        stack.append((getattr(o, s), f"{path}.{s}"))
+
+    def capture(self) -> list:
+        """Every object's state (new objects they refer to are included by value)."""
+        states = []
+        for o in self.objects:
+            if isinstance(o, np.ndarray):
+                states.append(o.copy())
+            elif isinstance(o, mujoco.MjData):
+                states.append(copy.copy(o))
+            elif isinstance(o, np.random.Generator):
+                states.append(o.bit_generator.state)
+            elif isinstance(o, types.CellType):
+                states.append(o.cell_contents)
+            elif isinstance(o, (list, collections.deque, set)):
+                states.append(list(o))
+            elif isinstance(o, dict):
+                states.append(list(o.items()))
+            else:
+                state = dict(getattr(o, "__dict__", {}))
+                state.update({s: getattr(o, s) for s in _slots(type(o)) if hasattr(o, s)})
+                states.append(state)
+        return states
+
+    def dumps(self, value) -> bytes:
+        buffer = io.BytesIO()
+        pickler = pickle.Pickler(buffer, protocol=pickle.HIGHEST_PROTOCOL)
+        index, objects, external = self.index, self.objects, self.external
+
+        def persistent_id(obj):
+            key = id(obj)
+            i = index.get(key)
+            if i is not None and objects[i] is obj:
+                return ("s", i)
+            if external.get(key) is obj and not isinstance(obj, (int, float, str, bytes, bool)):
+                return ("x", key)
+            return None
+
+        pickler.persistent_id = persistent_id  # type: ignore[method-assign]
+        pickler.dump(value)
+        return buffer.getvalue()
+
+    def loads(self, data: bytes):
+        unpickler = pickle.Unpickler(io.BytesIO(data))
+        objects, external = self.objects, self.external
+
+        def persistent_load(pid):
+            kind, key = pid
+            return objects[key] if kind == "s" else external[key]
+
+        unpickler.persistent_load = persistent_load  # type: ignore[method-assign]
+        return unpickler.load()
+
+    def apply(self, states: list) -> None:
+        """Write states captured in the other process into this process's objects."""
+        for o, state in zip(self.objects, states, strict=True):
+            if isinstance(o, np.ndarray):
+                if o.flags.writeable:
+                    o[...] = state
+            elif isinstance(o, mujoco.MjData):
+                mujoco.mj_copyData(o, o.model, state)
+            elif isinstance(o, np.random.Generator):
+                o.bit_generator.state = state
+            elif isinstance(o, types.CellType):
+                o.cell_contents = state
+            elif isinstance(o, list):
+                o[:] = state
+            elif isinstance(o, (collections.deque, set)):
+                o.clear()
+                o.extend(state) if isinstance(o, collections.deque) else o.update(state)
+            elif isinstance(o, dict):
+                o.clear()
+                o.update(state)
+            else:
+                slots = _slots(type(o))
+                if hasattr(o, "__dict__"):
+                    o.__dict__.clear()
+                for k, v in state.items():
+                    if k in slots:
+                        object.__setattr__(o, k, v)
+                    else:
+                        o.__dict__[k] = v
+
+
+def _slots(cls) -> tuple[str, ...]:
+    return tuple(s for c in cls.__mro__ for s in getattr(c, "__slots__", ())
+                 if s not in ("__dict__", "__weakref__"))
+
+
+# ------------------------------------------------------------------ the exchange
+class _Readings:
+    """Sensor readings packed into a flat float row and back (a layout per set of fields)."""
+
+    def __init__(self) -> None:
+        self.layouts: list[tuple] = []
+        self._key_to_version: dict = {}
+
+    @staticmethod
+    def key(r) -> tuple:
+        return (type(r), tuple(r.foot_wrench), r.mocap_q is None, r.mocap_v is None)
+
+    def layout_of(self, r) -> tuple:
+        fields, offset = [], 0
+        for f in dataclasses.fields(r):
+            value = getattr(r, f.name)
+            if value is None:
+                fields.append((f.name, "none", None, 0, 0))
+            elif isinstance(value, dict):
+                parts = []
+                for k, w in value.items():
+                    w = np.asarray(w)
+                    parts.append((k, w.shape, w.dtype, offset))
+                    offset += w.size
+                fields.append((f.name, "dict", parts, 0, 0))
+            elif isinstance(value, np.ndarray):
+                fields.append((f.name, "array", (value.shape, value.dtype), offset, value.size))
+                offset += value.size
+            elif isinstance(value, (float, int, np.floating)):
+                fields.append((f.name, "scalar", type(value), offset, 1))
+                offset += 1
+            else:
+                raise SimulationError(f"parallel loop: cannot pass readings.{f.name} "
+                                      f"({type(value).__name__})")
+        extra = set(vars(r)) - {f.name for f in dataclasses.fields(r)}
+        if extra:
+            raise SimulationError(f"parallel loop: readings carry attributes {sorted(extra)}")
+        return (type(r), tuple(fields), offset)
+
+    def pack(self, r, out: np.ndarray) -> int:
+        """Write ``r`` into ``out``; returns its layout version (new layouts are appended)."""
+        key = self.key(r)
+        version = self._key_to_version.get(key)
+        if version is None:
+            version = self._key_to_version[key] = len(self.layouts)
+            self.layouts.append(self.layout_of(r))
+        _, fields, _ = self.layouts[version]
+        for name, kind, spec, offset, size in fields:
+            if kind == "array":
+                out[offset: offset + size] = getattr(r, name).ravel()
+            elif kind == "scalar":
+                out[offset] = getattr(r, name)
+            elif kind == "dict":
+                d = getattr(r, name)
+                for k, shape, _dtype, off in spec:
+                    w = d[k]
+                    out[off: off + w.size] = np.ravel(w)
+        return version
+
+    @staticmethod
+    def unpacker(layout: tuple) -> Callable[[np.ndarray], object]:
+        """A function of the flat row giving the readings back (fresh arrays, as the sensors
+        make them: each its own contiguous float64 copy)."""
+        cls, fields, _ = layout
+        plain, none, scalars, reshaped, dicts = [], [], [], [], []
+        for name, kind, spec, offset, size in fields:
+            if kind == "none":
+                none.append(name)
+            elif kind == "array":
+                shape, dtype = spec
+                if dtype == np.float64 and len(shape) == 1:
+                    plain.append((name, offset, offset + size))
+                else:
+                    reshaped.append((name, offset, offset + size, shape, dtype))
+            elif kind == "scalar":
+                scalars.append((name, offset, spec))
+            else:
+                dicts.append((name, [(k, off, off + int(np.prod(shape)), shape, dtype)
+                                     for k, shape, dtype, off in spec]))
+
+        def unpack(flat: np.ndarray):
+            values = {name: flat[a:b].copy() for name, a, b in plain}
+            for name in none:
+                values[name] = None
+            for name, offset, kind in scalars:
+                values[name] = kind(flat[offset])
+            for name, a, b, shape, dtype in reshaped:
+                values[name] = flat[a:b].astype(dtype).reshape(shape)
+            for name, parts in dicts:
+                values[name] = {k: (flat[a:b].copy() if dtype == np.float64 and len(shape) == 1
+                                    else flat[a:b].astype(dtype).reshape(shape))
+                                for k, a, b, shape, dtype in parts}
+            return cls(**values)
+
+        return unpack
+
+
+# counters (int64) of the shared block
+_SAMPLES, _COMMANDS, _VERSION, _LAYOUT, _MODE, _MODE_NAME_LEN, _NACTIVE, _ACTIVE = range(8)
+_MAX_LAYOUT_BYTES = 1 << 16
+
+
+class _Shared:
+    """One anonymous shared mapping (inherited by a forked child): counters, the sample row,
+    the command row, a mode name and the readings' layouts."""
+
+    def __init__(self, nc: int, na: int, sample_size: int) -> None:
+        self.nc, self.na = nc, na
+        n_ints = _ACTIVE + nc
+        n_floats = sample_size + na + 6
+        size = 8 * (n_ints + n_floats) + 64 + _MAX_LAYOUT_BYTES
+        self._map = mmap.mmap(-1, size)  # MAP_SHARED | MAP_ANONYMOUS
+        self.ints = np.frombuffer(self._map, np.int64, n_ints, 0)
+        floats = np.frombuffer(self._map, np.float64, n_floats, 8 * n_ints)
+        self.sample = floats[:sample_size]
+        self.tau = floats[sample_size: sample_size + na]
+        self.com_offset = floats[sample_size + na: sample_size + na + 3]
+        self.com_des = floats[sample_size + na + 3:]
+        base = 8 * (n_ints + n_floats)
+        self.mode_name = np.frombuffer(self._map, np.uint8, 64, base)
+        self.layouts = np.frombuffer(self._map, np.uint8, _MAX_LAYOUT_BYTES, base + 64)
+        self.samples = _Signal(self.ints, _SAMPLES)  # plant -> controller
+        self.commands = _Signal(self.ints, _COMMANDS)  # controller -> plant
+
+    def close(self) -> None:
+        os.close(self.samples.fd)
+        os.close(self.commands.fd)
+
+
+#: [s] how long a waiting side spins before it sleeps on its eventfd (a sleeper woken by the
+#: other side preempts the CPU-bound processes of a loaded machine; a spinner does not)
+SPIN_S = 30e-6
+
+
+class _Signal:
+    """A counter in shared memory plus an eventfd to sleep on until it reaches a value."""
+
+    def __init__(self, ints: np.ndarray, slot: int) -> None:
+        self.ints, self.slot = ints, slot
+        self.fd = os.eventfd(0, os.EFD_NONBLOCK)
+
+    def post(self, value: int) -> None:
+        self.ints[self.slot] = value
+        os.eventfd_write(self.fd, 1)
+
+    def wait(self, value: int, alive: Callable[[], str]) -> None:
+        """Until the counter reaches ``value``; raises on a dead or hung peer."""
+        ints, slot = self.ints, self.slot
+        if ints[slot] >= value:
+            return
+        clock = time.perf_counter
+        spin_end = clock() + SPIN_S
+        while clock() < spin_end:
+            if ints[slot] >= value:
+                return
+        deadline = time.monotonic() + TIMEOUT_S
+        while ints[slot] < value:
+            ready, _, _ = select.select([self.fd], [], [], 0.2)
+            if ready:
+                try:
+                    os.eventfd_read(self.fd)  # resets it; the counter says what happened
+                except BlockingIOError:
+                    pass
+                continue
+            problem = alive()
+            if problem:
+                raise SimulationError(f"parallel loop: {problem}")
+            if time.monotonic() > deadline:
+                raise SimulationError(f"parallel loop: no answer from the other process in "
+                                      f"{TIMEOUT_S:g} s")
+
+
+# ------------------------------------------------------------------ the run
+def run_parallel(loop, ticks: int, stop) -> str:
+    """Run ``ticks`` ticks of ``loop`` (a reset :class:`~hidyn.experiments.loop.ClosedLoop`)
+    with the plant side in a forked process; returns the stop reason as ``ClosedLoop.run``.
+
+    Call only when :func:`fallback_reason` is empty; the log must have room for ``ticks``.
+
+    Raises:
+        SimulationError: the plant's process died, hung for :data:`TIMEOUT_S`, or failed.
+    """
+    sync = _StateSync([loop.io, stop], _stop_at(loop))
+    log = loop.log
+    log.share_memory()
+    readings_io = _Readings()
+    # the sample's size: the readings' arrays as they are now (sizes do not change in a run)
+    sample_size = 64 + 6 * len(loop.plant.sole_frames) + 4 * loop.robot.model.nv
+    shared = _Shared(len(loop.robot.contacts), loop.robot.na, sample_size)
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the plant's process
+        os.close(read_fd)
+        code = 0
+        try:
+            _plant_process(loop, ticks, stop, sync, shared, readings_io, write_fd)
+        except BaseException:  # noqa: BLE001 - everything goes to the parent
+            code = 1
+        finally:
+            os._exit(code)
+    os.close(write_fd)
+    try:
+        return _control_process(loop, ticks, sync, shared, pid, read_fd)
+    finally:
+        os.close(read_fd)
+        _reap(pid)
+        shared.close()
+
+
+def _stop_at(loop) -> list:
+    """The objects the plant side refers to but does not own."""
+    side = [loop, loop.log, loop.robot, loop.controller, loop.estimator, loop.load,
+            loop.conditions, loop.on_tick]
+    return side + ([loop.stack] if loop.stack is not None else [])
+
+
+def _reap(pid: int) -> None:
+    try:
+        done, _ = os.waitpid(pid, os.WNOHANG)
+        if done == 0:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+    except ChildProcessError:
+        pass
+
+
+def _send(fd: int, payload: bytes) -> None:
+    view = memoryview(len(payload).to_bytes(8, "little") + payload)
+    while view:
+        view = view[os.write(fd, view):]
+
+
+def _receive(fd: int, alive: Callable[[], str]) -> bytes:
+    chunks, need, header = [], None, b""
+    deadline = time.monotonic() + TIMEOUT_S
+    while True:
+        ready, _, _ = select.select([fd], [], [], 0.1)
+        if not ready:
+            if time.monotonic() > deadline:
+                raise SimulationError(f"parallel loop: the plant process sent no state in "
+                                      f"{TIMEOUT_S:g} s")
+            problem = alive()
+            if problem:
+                raise SimulationError(f"parallel loop: {problem}")
+            continue
+        chunk = os.read(fd, 1 << 20)
+        if not chunk:
+            raise SimulationError("parallel loop: the plant process closed its pipe early")
+        if need is None:
+            header += chunk
+            if len(header) < 8:
+                continue
+            need, chunk = int.from_bytes(header[:8], "little"), header[8:]
+        chunks.append(chunk)
+        need -= len(chunk)
+        if need <= 0:
+            return b"".join(chunks)
+
+
+def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd) -> None:
+    """The plant side: step, sense, log the plant's columns, check the stop condition."""
+    ints = shared.ints
+    parent = os.getppid()
+
+    def alive() -> str:
+        return "" if os.getppid() == parent else "the controller's process ended"
+
+    outcome: dict = {"status": "done", "reason": "", "error": ""}
+    try:
+        plant, sensors, log = loop.plant, loop.sensors, loop.log
+        a = log.columns()
+        contacts = loop.robot.contacts
+        rows = loop._contact_rows(plant)
+        loaded = loop.loaded_threshold()
+        commands = plant._commands  # the delay line: the command appended last is u_k
+        torque_log = plant.torque_log if plant.config.log_torques else None
+        placeholder = np.array(commands[-1])
+        layouts_sent = 0
+
+        def publish(readings, k: int) -> None:
+            nonlocal layouts_sent
+            version = readings_io.pack(readings, shared.sample)
+            if version >= layouts_sent:
+                blob = pickle.dumps(readings_io.layouts)
+                if len(blob) > _MAX_LAYOUT_BYTES:
+                    raise SimulationError("parallel loop: the readings' layout is too large")
+                shared.layouts[:len(blob)] = np.frombuffer(blob, np.uint8)
+                layouts_sent = len(readings_io.layouts)
+                ints[_LAYOUT] = (layouts_sent << 32) | len(blob)
+            ints[_VERSION] = version  # the layout of this sample (< 0: the plant side ended)
+            shared.samples.post(k + 1)
+
+        publish(sensors.read(), 0)
+        mode_names = log._mode_names
+        clock = time.perf_counter
+        spent = np.zeros(5)  # [s] step + plant columns, wait, target + stop, sense + send, all
+        for k in range(ticks):
+            t0 = clock()
+            try:
+                applied = plant.step(placeholder)
+            except SimulationError as e:
+                outcome.update(status="error", reason=f"simulation error: {e}")
+                break
+            loop.io.applied = applied
+            row = log.next_row()
+            _record_plant(loop, plant, a, row, rows, contacts, loaded, applied)
+            t1 = clock()
+            shared.commands.wait(k + 1, alive)
+            t2 = clock()
+            # the controller's row k is in the shared log; its command joins the delay line
+            tau = shared.tau
+            commands[-1][:] = tau
+            placeholder[:] = tau
+            if torque_log is not None:
+                torque_log._rows[torque_log._n - 1, 1: 1 + len(tau)] = tau
+            code = int(ints[_MODE])
+            if code >= len(mode_names):
+                mode_names.append(bytes(shared.mode_name[: ints[_MODE_NAME_LEN]]).decode())
+            active = [contacts[j].name for j in ints[_ACTIVE: _ACTIVE + ints[_NACTIVE]]]
+            _record_target(loop, plant, a, row, rows, active, shared)
+            loop.tick += 1
+            if stop is not None:
+                reason = stop(loop)
+                if reason:
+                    outcome.update(status="stopped", reason=reason)
+                    break
+            t3 = clock()
+            if k + 1 < ticks:
+                publish(sensors.read(), k + 1)
+            t4 = clock()
+            spent += (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)
+        outcome["seconds"] = dict(zip(("step_and_log", "wait", "target_and_stop", "sense_and_send",
+                                       "total"), spent.tolist()))
+    except BaseException as e:  # noqa: BLE001
+        outcome.update(status="failed", error="".join(traceback.format_exception(e)))
+    try:
+        extra = (loop.tick, loop._target_bias, loop._sole_rows)
+        payload = sync.dumps((outcome, sync.capture(), extra))
+    except BaseException as e:  # noqa: BLE001
+        outcome.update(status="failed", error="".join(traceback.format_exception(e)))
+        payload = pickle.dumps((outcome, None, None))
+    ints[_VERSION] = -1
+    shared.samples.post(1 << 62)  # wake the parent
+    _send(fd, payload)
+
+
+def _record_plant(loop, plant, a, k, rows, contacts, loaded, applied) -> None:
+    """The plant's columns of log row ``k`` (as ``ClosedLoop._record`` writes them)."""
+    data = plant.data
+    qpos = data.qpos
+    a["plant_qpos"][k] = qpos
+    a["plant_qvel"][k] = data.qvel
+    a["com"][k] = plant.com()
+    a["com_vel"][k] = plant.com_velocity()
+    a["base_height"][k] = qpos[2]
+    a["tau_applied"][k] = applied
+    cop_true = a["cop_true"][k]
+    if rows is not None and len(rows) == len(contacts):
+        wrenches = plant.sole_wrench_array(local=True)
+        for j, contact in enumerate(contacts):
+            w = wrenches[rows[contact.name]]
+            if w[2] > loaded:
+                cop_true[j, 0] = -w[4] / w[2]
+                cop_true[j, 1] = w[3] / w[2]
+    else:
+        for j, contact in enumerate(contacts):
+            w = plant.foot_wrench(contact.frame, local=True)
+            if w[2] > loaded:
+                cop_true[j, 0] = -w[4] / w[2]
+                cop_true[j, 1] = w[3] / w[2]
+    a["push_force"][k] = plant.push_force()
+
+
+def _record_target(loop, plant, a, k, rows, active, shared) -> None:
+    """The scored CoM target of row ``k``: the true support centre plus the commanded offset."""
+    if active:
+        centre = np.zeros(3)
+        if rows is not None and all(c in rows for c in active):
+            soles = plant.sole_positions()
+            for c in active:
+                centre += soles[rows[c]]
+        else:
+            for c in active:
+                centre += plant.sole_pose(loop.robot.contact(c).frame).translation
+        target = centre / len(active) + shared.com_offset
+    else:
+        target = shared.com_des.copy()
+    if loop._target_bias is None:
+        loop._target_bias = plant.com() - target
+    a["com_des"][k] = target + loop._target_bias
+
+
+def _control_process(loop, ticks, sync, shared, pid, fd) -> str:
+    """The controller side, in the parent; then the plant side's state written back."""
+    ints = shared.ints
+    log = loop.log
+    index = {c.name: j for j, c in enumerate(loop.robot.contacts)}
+    loaded = loop.loaded_threshold()
+    layouts: list = []
+    tick0, dt = loop.tick, loop.dt
+
+    def alive() -> str:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        return "" if done == 0 else f"the plant process ended (wait status {status})"
+
+    last_row = None  # (row, cop marks, mode names) of the tick in flight, to undo on an error
+    clock = time.perf_counter
+    spent = np.zeros(4)  # [s] wait, receive, control + its columns + send, all
+    for k in range(ticks):
+        t0 = clock()
+        shared.samples.wait(k + 1, alive)
+        t1 = clock()
+        if ints[_VERSION] < 0:  # the plant side ended (stopped, failed or at an error)
+            break
+        if (ints[_LAYOUT] >> 32) > len(layouts):
+            size = int(ints[_LAYOUT] & 0xFFFFFFFF)
+            layouts = [_Readings.unpacker(layout)
+                       for layout in pickle.loads(bytes(shared.layouts[:size]))]
+        readings = layouts[int(ints[_VERSION])](shared.sample)
+        t = (tick0 + k) * dt
+        t2 = clock()
+        out, com_des, times = loop.control(readings, t)
+        tau = out.tau
+        if not math.isfinite(float(np.dot(tau, tau))):
+            raise SimulationError(
+                f"parallel loop: non-finite command at t = {t:.3f} s; the serial loop stops "
+                "before the plant's step, which the plant's process has taken already: rerun "
+                "with processes=1")
+        last_row = (log.n, log._cop_seen.copy(), len(log._mode_names))
+        loop.record_control(log, t, out, readings, times, loaded)
+        code = int(log.columns()["mode"][log.n - 1])
+        if len(log._mode_names) > last_row[2]:  # a new mode: the plant side learns its name
+            name = log._mode_names[code].encode()[:64]
+            shared.mode_name[: len(name)] = np.frombuffer(name, np.uint8)
+            ints[_MODE_NAME_LEN] = len(name)
+        ints[_MODE] = code
+        active = [index[c] for c in loop.controller.active_contacts]
+        ints[_ACTIVE: _ACTIVE + len(active)] = active
+        ints[_NACTIVE] = len(active)
+        shared.tau[:] = tau
+        shared.com_offset[:] = loop.com_offset
+        shared.com_des[:] = com_des
+        shared.commands.post(k + 1)
+        t3 = clock()
+        spent += (t1 - t0, t2 - t1, t3 - t2, t3 - t0)
+    outcome, states, extra = sync.loads(_receive(fd, alive))
+    loop.parallel_seconds = {
+        "controller": dict(zip(("wait", "receive", "control_and_send", "total"), spent.tolist())),
+        "plant": outcome.get("seconds", {})}
+    if outcome["status"] == "failed":
+        raise SimulationError(f"parallel loop: the plant process failed:\n{outcome['error']}")
+    sync.apply(states)
+    loop.tick, loop._target_bias, loop._sole_rows = extra
+    if outcome["status"] == "error" and last_row is not None and log.n > last_row[0]:
+        _undo_row(log, *last_row)  # the serial loop records no row for a failed plant step
+    return outcome["reason"]
+
+
+def _undo_row(log, row: int, cop_seen: np.ndarray, modes: int) -> None:
+    for key, array in log.columns().items():
+        array[row] = np.nan if key.startswith("cop_") else 0
+    log.n = row
+    log._cop_seen[:] = cop_seen
+    del log._mode_names[modes:]
