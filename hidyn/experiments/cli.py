@@ -40,6 +40,10 @@ def add_run_parser(subparsers) -> None:
     p.add_argument("--video", action="store_true", help="also render DIR/video.mp4 (offscreen)")
     p.add_argument("--rerun", metavar="FILE.rrd", help="also write a rerun recording")
     p.add_argument("--viewer", action="store_true", help="MuJoCo's interactive viewer (needs a display)")
+    p.add_argument("--processes", type=int, choices=[1, 2], default=1,
+                   help="2: the plant and the controller of each tick in two processes at once "
+                        "(the same results bit for bit; serial, with the reason in metrics.json, "
+                        "where that cannot be exact, e.g. --conditions ideal)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--out", default="out/run", help="output directory")
 
@@ -67,7 +71,7 @@ def run_command(args) -> int:
                            impulse=args.impulse, direction=args.direction, point=args.point,
                            formulation=args.formulation, variant=args.variant,
                            record_video=args.video, faults=args.faults, rerun=args.rerun,
-                           viewer=args.viewer)
+                           viewer=args.viewer, processes=args.processes)
     out = Path(args.out)
     result = run_scenario(args.scenario, opts)  # bad options raise before anything is written
     out.mkdir(parents=True, exist_ok=True)
@@ -75,6 +79,8 @@ def run_command(args) -> int:
         result.loop.recorder.close()
     metrics = _jsonable(result.metrics)
     metrics["conditions_detail"] = result.loop.conditions.to_dict()
+    metrics["processes"] = result.loop.processes_used
+    metrics["parallel_fallback"] = result.loop.parallel_fallback
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     from hidyn.experiments.plots import extra_arrays
 
@@ -113,6 +119,8 @@ def run_command(args) -> int:
         if m.get(key) is not None:
             value = m[key]
             print(f"  {key:<24} {value:.4g}" if isinstance(value, float) else f"  {key:<24} {value}")
+    if result.loop.parallel_fallback:
+        print(f"  processes                1 ({result.loop.parallel_fallback})")
     print(f"  solve_ms                 median {m['solve_ms']['median']:.3f}  p99 {m['solve_ms']['p99']:.3f}  max {m['solve_ms']['max']:.3f}")
     step = m["torque_step_nm"]
     print(f"  torque_step_nm           median {step['median']:.3g}  p99 {step['p99']:.3g}  max {step['max']:.3g}  (tick to tick, worst joint)")

@@ -138,6 +138,12 @@ class _StateSync:
                 self.external[key] = o  # immutable: its members are what may change
                 stack.extend((x, f"{path}[{i}]") for i, x in enumerate(o))
                 continue
+            params = getattr(type(o), "__dataclass_params__", None)
+            if params is not None and params.frozen:  # a frozen configuration
+                self.external[key] = o
+                stack.extend((getattr(o, f.name), f"{path}.{f.name}")
+                             for f in dataclasses.fields(o))
+                continue
             if isinstance(o, types.FunctionType):
                 self.external[key] = o
                 stack.extend((c, f"{path}.<cell>") for c in (o.__closure__ or ()))
@@ -383,6 +389,10 @@ class _Shared:
         os.close(self.commands.fd)
 
 
+#: read the next sample while the controller computes (undone when the stop condition ends
+#: the run), rather than after the stop condition
+SPECULATIVE_READ = True
+
 #: [s] how long a waiting side spins before it sleeps on its eventfd (a sleeper woken by the
 #: other side preempts the CPU-bound processes of a loaded machine; a spinner does not)
 SPIN_S = 30e-6
@@ -532,10 +542,15 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd) -> None:
         torque_log = plant.torque_log if plant.config.log_torques else None
         placeholder = np.array(commands[-1])
         layouts_sent = 0
+        staging = np.zeros_like(shared.sample)
+        prepare = getattr(stop, "prepare", None)
+        # the next sample is read while the controller computes; a stop undoes that read
+        sensors_state = _StateSync([sensors], [*_stop_at(loop), plant, plant.data]) \
+            if SPECULATIVE_READ else None
 
-        def publish(readings, k: int) -> None:
+        def sense(out: np.ndarray) -> int:
             nonlocal layouts_sent
-            version = readings_io.pack(readings, shared.sample)
+            version = readings_io.pack(sensors.read(), out)
             if version >= layouts_sent:
                 blob = pickle.dumps(readings_io.layouts)
                 if len(blob) > _MAX_LAYOUT_BYTES:
@@ -543,13 +558,17 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd) -> None:
                 shared.layouts[:len(blob)] = np.frombuffer(blob, np.uint8)
                 layouts_sent = len(readings_io.layouts)
                 ints[_LAYOUT] = (layouts_sent << 32) | len(blob)
+            return version
+
+        def publish(version: int, k: int) -> None:
             ints[_VERSION] = version  # the layout of this sample (< 0: the plant side ended)
             shared.samples.post(k + 1)
 
-        publish(sensors.read(), 0)
+        publish(sense(shared.sample), 0)
         mode_names = log._mode_names
         clock = time.perf_counter
-        spent = np.zeros(5)  # [s] step + plant columns, wait, target + stop, sense + send, all
+        # [s] step + plant columns, prepared stop + read ahead, wait, target + stop + send
+        spent = np.zeros(5)
         for k in range(ticks):
             t0 = clock()
             try:
@@ -561,8 +580,15 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd) -> None:
             row = log.next_row()
             _record_plant(loop, plant, a, row, rows, contacts, loaded, applied)
             t1 = clock()
-            shared.commands.wait(k + 1, alive)
+            if prepare is not None:
+                prepare(loop)
+            last = k + 1 == ticks
+            if sensors_state is not None and not last:
+                before = sensors_state.capture()
+                version = sense(staging)
             t2 = clock()
+            shared.commands.wait(k + 1, alive)
+            t3 = clock()
             # the controller's row k is in the shared log; its command joins the delay line
             tau = shared.tau
             commands[-1][:] = tau
@@ -579,14 +605,19 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd) -> None:
                 reason = stop(loop)
                 if reason:
                     outcome.update(status="stopped", reason=reason)
+                    if sensors_state is not None and not last:
+                        sensors_state.apply(before)  # the serial loop reads no further sample
                     break
-            t3 = clock()
-            if k + 1 < ticks:
-                publish(sensors.read(), k + 1)
+            if not last:
+                if sensors_state is not None:
+                    shared.sample[:] = staging
+                else:
+                    version = sense(shared.sample)
+                publish(version, k + 1)
             t4 = clock()
             spent += (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)
-        outcome["seconds"] = dict(zip(("step_and_log", "wait", "target_and_stop", "sense_and_send",
-                                       "total"), spent.tolist()))
+        outcome["seconds"] = dict(zip(("step_and_log", "ahead", "wait", "stop_and_send", "total"),
+                                      spent.tolist()))
     except BaseException as e:  # noqa: BLE001
         outcome.update(status="failed", error="".join(traceback.format_exception(e)))
     try:

@@ -95,6 +95,13 @@ class RestMonitor:
         self.failed = ""
         self.last_time = 0.0
         self._cos_fail_pelvis = np.cos(np.radians(criteria.fail_pelvis_tilt_deg))
+        self._prepared: tuple[int, tuple[bool, str]] | None = None  # (plant tick, _sample())
+
+    def prepare(self, loop=None) -> None:
+        """Sample the true state of the tick just run ahead of the call that judges it (the
+        same numbers: the parallel loop does it while the controller computes)."""
+        if not (self.survived or self.failed):
+            self._prepared = (self.loop.plant.tick, self._sample())
 
     def _sample(self) -> tuple[bool, str]:
         """(at rest now, fall reason or "")."""
@@ -128,7 +135,9 @@ class RestMonitor:
         self.last_time = t
         if self.survived or self.failed:
             return "at rest" if self.survived and self.stop_when_survived else self.failed
-        rest, fail = self._sample()
+        prepared, self._prepared = self._prepared, None
+        rest, fail = (prepared[1] if prepared is not None and prepared[0] == self.loop.plant.tick
+                      else self._sample())
         if fail:
             self.failed = fail
             return fail

@@ -50,6 +50,9 @@ class ScenarioOptions:
         viewer: show the run in MuJoCo's interactive viewer (needs a display).
         faults: comma-separated faults injected from t = 1 s (:data:`FAULTS`), e.g.
             ``"dropout-nan,imu-bias"``; ``"random"`` draws them as the soak run does.
+        processes: 2 runs the plant and the controller of each tick in two processes at once
+            where that gives the serial loop's results exactly, else serially (the reason in
+            ``loop.parallel_fallback``); 1: serially (:meth:`ClosedLoop.run`).
     """
 
     robot: str = "sarcos-lower-body"
@@ -67,8 +70,12 @@ class ScenarioOptions:
     rerun: str | None = None
     viewer: bool = False
     faults: str = ""
+    processes: int = 1
 
     def __post_init__(self) -> None:
+        if self.processes not in (1, 2):
+            raise ConfigurationError(
+                f"ScenarioOptions.processes must be 1 or 2, got {self.processes!r}")
         for name in ("duration", "impulse", "direction"):
             value = getattr(self, name)
             if value is not None and not (isinstance(value, numbers.Real) and np.isfinite(value)):
@@ -239,6 +246,7 @@ def prepare_loop(loop: ClosedLoop, opts: ScenarioOptions) -> ClosedLoop:
     (``opts.record_video``); the tasks' integrals get the loop's control period.
     Every scenario's loop goes through here."""
     use_control_period(loop)
+    loop.processes = opts.processes
     loop.reset()
     install_faults(loop, opts)
     if opts.rerun:

@@ -50,6 +50,8 @@ def push(opts: ScenarioOptions) -> ScenarioResult:
     def stop(lp) -> str:
         return detect_fall(lp) or monitor(lp)
 
+    stop.prepare = monitor.prepare  # type: ignore[attr-defined]
+
     reason = loop.run(duration, stop=stop)
     fell = bool(reason)
     metrics = compute_metrics(loop, fell, reason, disturbance_end=t_push + width)

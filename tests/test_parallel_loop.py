@@ -1,0 +1,191 @@
+"""Tests of hidyn.experiments.parallel: the two-process loop gives the serial loop's results bit
+for bit, leaves the loop in the serial loop's state, falls back with a reason where it cannot
+be exact, and never hangs on a dead or stuck plant process."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import pytest
+
+from hidyn.errors import ConfigurationError, SimulationError
+from hidyn.experiments import parallel
+from hidyn.experiments.loop import ClosedLoop
+from hidyn.experiments.parallel import plant_side
+from hidyn.experiments.registry import run_scenario
+from hidyn.experiments.scenarios import ScenarioOptions
+from hidyn.sim import Conditions
+
+_TIMING = ("step_time", "step_cpu_time")
+
+
+def _state(loop: ClosedLoop) -> dict[str, object]:
+    """What a run leaves behind that metrics, figures, the CLI or a next run read."""
+    plant, log = loop.plant, loop.log
+    state: dict[str, object] = {f"log/{k}": v for k, v in log.arrays().items() if k not in _TIMING}
+    inner = loop.sensors.inner
+    state.update({
+        "log.n": log.n, "modes": list(log.mode), "tick": loop.tick,
+        "qpos": plant.data.qpos.copy(), "qvel": plant.data.qvel.copy(),
+        "act": plant.data.act.copy(), "time": plant.data.time,
+        "warmstart": plant.data.qacc_warmstart.copy(), "slip": plant.foot_slip(),
+        "steps": plant.tick, "commands": np.array(list(plant._commands)),
+        "torque_desired": plant.torque_log.desired, "torque_actual": plant.torque_log.actual,
+        "applied": loop.io.applied.copy(), "readings": _flat(loop.sensors.read()),
+        "rng": str(inner.rng.bit_generator.state), "tau": loop.last_output.tau.copy(),
+        "estimator_faults": loop.estimator_faults, "target_bias": loop._target_bias.copy(),
+    })
+    return state
+
+
+def _flat(readings) -> np.ndarray:
+    wrenches = [readings.foot_wrench[k] for k in sorted(readings.foot_wrench)]
+    return np.concatenate([[readings.time], readings.joint_position, readings.joint_velocity,
+                           readings.joint_torque, readings.imu_angular_velocity,
+                           readings.imu_linear_acceleration, readings.imu_orientation, *wrenches])
+
+
+def _assert_same(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    differing = [k for k in a if not (np.array_equal(a[k], b[k], equal_nan=True)
+                                      if isinstance(a[k], np.ndarray) else a[k] == b[k])]
+    assert not differing, f"differ: {differing}"
+
+
+def test_push_in_two_processes_is_the_serial_run_bit_for_bit() -> None:
+    # 1.3 s: standing, the push (1.0-1.1 s) and the start of the recovery
+    results = [run_scenario("push", ScenarioOptions(duration=1.3, processes=p)) for p in (1, 2)]
+    serial, two = results
+    assert (serial.loop.processes_used, two.loop.processes_used) == (1, 2)
+    assert two.loop.parallel_fallback == ""
+    assert two.loop.log.n == 1300
+    timing = {"realtime_factor", "deadline_misses", "wall_s", "setup_s", "health", "status"}
+    m1, m2 = ({k: v for k, v in r.metrics.items() if k not in timing and "time" not in k
+               and "_ms" not in k} for r in results)
+    assert m1 == m2
+    # the controller's own timings are in the log (not the pipeline's)
+    step = np.asarray(two.loop.log.step_time)
+    assert step.shape == (1300,) and (step > 0).all() and float(np.median(step)) < 0.05
+    # a one-tick shift of either side (say u_k applied at k instead of k + 1) changes these
+    _assert_same(_state(serial.loop), _state(two.loop))
+
+
+def test_a_stop_mid_run_and_a_second_run_match_the_serial_loop() -> None:
+    @plant_side
+    def stop(lp) -> str:
+        return "enough" if lp.tick == 137 else ""
+
+    loops = []
+    for processes in (1, 2):
+        loop = ClosedLoop("sarcos-lower-body", Conditions.real())
+        loop.reset()
+        loop.plant.apply_push("pelvis", [80.0, 0.0, 0.0], start=0.05, duration=0.05)
+        assert loop.run(0.3, stop=stop, processes=processes) == "enough"
+        assert loop.tick == 137 and loop.log.n == 137
+        # the sensors read ahead in the plant's process is undone: the next run goes on alike
+        assert loop.run(0.05, processes=processes) == ""
+        loops.append(loop)
+    assert loops[1].processes_used == 2
+    _assert_same(_state(loops[0]), _state(loops[1]))
+
+
+def test_a_failed_plant_step_ends_both_runs_alike() -> None:
+    loops, reasons = [], []
+    for processes in (1, 2):
+        loop = ClosedLoop("sarcos-lower-body", Conditions.real())
+        loop.reset()
+        step = loop.plant.step
+
+        def failing(tau, step=step, plant=loop.plant):  # type: ignore[no-untyped-def]
+            if plant.tick == 60:
+                raise SimulationError("simulation diverged (test)")
+            return step(tau)
+
+        loop.plant.step = failing
+        reasons.append(loop.run(0.2, processes=processes))
+        del loop.plant.step  # (the instance attribute; the state comparison reads the sensors)
+        loops.append(loop)
+    assert reasons[0] == reasons[1] == "simulation error: simulation diverged (test)"
+    assert loops[1].processes_used == 2 and loops[1].log.n == 60 and loops[1].tick == 60
+    _assert_same(_state(loops[0]), _state(loops[1]))
+
+
+@pytest.mark.parametrize(("setup", "reason"), [
+    ("ideal", "control_delay_ticks = 0"),
+    ("hook", "on_tick hooks"),
+    ("stop", "not declared"),
+])
+def test_what_cannot_be_exact_runs_serially_with_the_reason(setup: str, reason: str) -> None:
+    conditions = Conditions.ideal() if setup == "ideal" else Conditions.real()
+    loop = ClosedLoop("sarcos-lower-body", conditions)
+    loop.reset()
+    if setup == "hook":
+        loop.on_tick.append(lambda lp, t: None)
+    stop = (lambda lp: "") if setup == "stop" else None
+    assert loop.run(0.01, stop=stop, processes=2) == ""
+    assert loop.processes_used == 1 and reason in loop.parallel_fallback
+    assert loop.log.n == 10
+    with pytest.raises(ConfigurationError, match="processes must be 1 or 2, got 3"):
+        loop.run(0.01, processes=3)
+
+
+def test_metrics_json_says_how_many_processes_ran(tmp_path) -> None:
+    import json
+
+    from hidyn.cli import main
+
+    assert main(["run", "push", "--duration", "0.05", "--processes", "2", "--no-plots",
+                 "--out", str(tmp_path / "two")]) == 0
+    assert main(["run", "push", "--duration", "0.05", "--processes", "2", "--conditions",
+                 "ideal", "--no-plots", "--out", str(tmp_path / "ideal")]) == 0
+    two = json.loads((tmp_path / "two" / "metrics.json").read_text())
+    ideal = json.loads((tmp_path / "ideal" / "metrics.json").read_text())
+    assert two["processes"] == 2 and two["parallel_fallback"] == ""
+    assert ideal["processes"] == 1 and "control_delay_ticks = 0" in ideal["parallel_fallback"]
+
+
+def test_a_dead_plant_process_raises_instead_of_hanging() -> None:
+    @plant_side
+    def die(lp) -> str:
+        if lp.tick == 20:
+            os._exit(3)  # in the plant's process
+        return ""
+
+    loop = ClosedLoop("sarcos-lower-body", Conditions.real())
+    loop.reset()
+    start = time.monotonic()
+    with pytest.raises(SimulationError, match="the plant process ended"):
+        loop.run(0.1, stop=die, processes=2)
+    assert time.monotonic() - start < 10.0
+
+
+def test_a_hung_plant_process_times_out(monkeypatch) -> None:
+    monkeypatch.setattr(parallel, "TIMEOUT_S", 1.0)
+
+    @plant_side
+    def hang(lp) -> str:
+        if lp.tick == 20:
+            time.sleep(60.0)
+        return ""
+
+    loop = ClosedLoop("sarcos-lower-body", Conditions.real())
+    loop.reset()
+    start = time.monotonic()
+    with pytest.raises(SimulationError, match="no answer from the other process in 1 s"):
+        loop.run(0.1, stop=hang, processes=2)
+    assert time.monotonic() - start < 10.0
+
+
+def test_an_exception_in_the_plant_process_is_reported() -> None:
+    @plant_side
+    def broken(lp) -> str:
+        if lp.tick == 5:
+            raise ValueError("a bug in a stop condition")
+        return ""
+
+    loop = ClosedLoop("sarcos-lower-body", Conditions.real())
+    loop.reset()
+    with pytest.raises(SimulationError, match="(?s)plant process failed.*a bug in a stop"):
+        loop.run(0.05, stop=broken, processes=2)
