@@ -11,6 +11,7 @@ paper's estimator (1.5 s), ``push`` with random faults (2 s), ``track`` (1 s), `
     PYTHONPATH=/path/to/old python benchmarks/sim_logs.py dump /tmp/old.npz
     PYTHONPATH=$PWD python benchmarks/sim_logs.py dump /tmp/new.npz
     python benchmarks/sim_logs.py compare /tmp/old.npz /tmp/new.npz
+    PYTHONPATH=$PWD python benchmarks/sim_logs.py dump --processes 2 /tmp/two.npz
 """
 
 from __future__ import annotations
@@ -33,19 +34,20 @@ def _timing(key: str) -> bool:
     return key in _TIMING or "time" in key or "_ms" in key
 
 
-def dump(path: str) -> None:
+def dump(path: str, processes: int = 1) -> None:
     from hidyn.experiments.registry import run_scenario
     from hidyn.experiments.scenarios import ScenarioOptions
 
     arrays, metrics = {}, {}
     for name, options in CASES:
         tag = name + "-" + "-".join(f"{k}={v}" for k, v in options.items())
-        result = run_scenario(name, ScenarioOptions(**options))
+        result = run_scenario(name, ScenarioOptions(**options, processes=processes))
         metrics[tag] = {k: v for k, v in result.metrics.items() if not _timing(k)}
         for key, value in result.loop.log.arrays().items():
             if key not in ("step_time", "step_cpu_time"):
                 arrays[f"{tag}/{key}"] = np.asarray(value)
-        print(tag, "ticks", result.loop.log.n, flush=True)
+        print(tag, "ticks", result.loop.log.n, "processes", result.loop.processes_used,
+              result.loop.parallel_fallback, flush=True)
     np.savez(path, **arrays)
     with open(path + ".json", "w", encoding="utf-8") as f:
         json.dump(metrics, f, default=str, indent=1, sort_keys=True)
@@ -80,13 +82,16 @@ def compare(old: str, new: str) -> int:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    sub.add_parser("dump").add_argument("path")
+    dumper = sub.add_parser("dump")
+    dumper.add_argument("path")
+    dumper.add_argument("--processes", type=int, choices=(1, 2), default=1,
+                        help="2: the two-process loop where it applies (the others fall back)")
     cmp = sub.add_parser("compare")
     cmp.add_argument("old")
     cmp.add_argument("new")
     args = parser.parse_args()
     if args.command == "dump":
-        dump(args.path)
+        dump(args.path, args.processes)
     else:
         raise SystemExit(compare(args.old, args.new))
 

@@ -40,7 +40,7 @@ def time_state(loop, times: dict, repeat: int) -> None:
     tau = loop.last_output.tau
     saved = mujoco.MjData(m)
     mujoco.mj_copyData(saved, m, d)
-    plant_state = (plant._step_count, dict(plant._slip), list(plant._commands))
+    plant_state = (plant._step_count, plant._slip.copy(), [c.copy() for c in plant._commands])
     actuator_state, estimator_state = _snapshot(actuator), _snapshot(est)
     rng_state = sensors.rng.bit_generator.state
     filter_state = (sensors._previous_position, sensors._previous_time, sensors._velocity)
@@ -50,9 +50,9 @@ def time_state(loop, times: dict, repeat: int) -> None:
 
     def restore() -> None:
         mujoco.mj_copyData(d, m, saved)
-        plant._step_count, plant._slip = plant_state[0], dict(plant_state[1])
+        plant._step_count, plant._slip = plant_state[0], plant_state[1].copy()
         plant._commands.clear()
-        plant._commands.extend(plant_state[2])
+        plant._commands.extend(c.copy() for c in plant_state[2])
         _restore(actuator, actuator_state)
         _restore(est, estimator_state)
         sensors.rng.bit_generator.state = rng_state

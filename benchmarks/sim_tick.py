@@ -10,6 +10,11 @@ callback (fall detection, rest monitor): outside the tick, inside the run's wall
     PYTHONPATH=$PWD python benchmarks/sim_tick.py --duration 2
     PYTHONPATH=$PWD python benchmarks/sim_tick.py --scenario push --conditions ideal
     PYTHONPATH=$PWD python benchmarks/sim_tick.py --duration 3 --whole
+    PYTHONPATH=$PWD python benchmarks/sim_tick.py --duration 5 --processes 2
+
+``--processes 2`` runs the two-process loop (:mod:`hidyn.experiments.parallel`, no wrappers:
+they would time the parent only) and prints each side's wall time per tick, mean over the
+run, split into its parts and its waits for the other side.
 """
 
 from __future__ import annotations
@@ -112,7 +117,16 @@ def main() -> None:
     parser.add_argument("--whole", action="store_true",
                         help="time only the whole run (no wrappers inside the tick): realtime "
                              "factor on wall time (as metrics.json) and on thread CPU time")
+    parser.add_argument("--processes", type=int, choices=(1, 2), default=1,
+                        help="2: the two-process loop, each side's split (implies --whole)")
+    parser.add_argument("--cpu", action="store_true",
+                        help="with --processes 2: each side's split in thread CPU time")
     args = parser.parse_args()
+    args.whole = args.whole or args.processes == 2
+    if args.cpu:
+        from hidyn.experiments import parallel
+
+        parallel.CPU_CLOCK = True
     timers = Timers()
     reset = ClosedLoop.reset
     whole: dict[str, float] = {}
@@ -144,7 +158,8 @@ def main() -> None:
                 setattr(mujoco, name, timers.wrap(f"  mujoco.{name}", getattr(mujoco, name)))
     c0, w0 = time.process_time(), time.perf_counter()
     result = run_scenario(args.scenario, ScenarioOptions(robot=args.robot, duration=args.duration,
-                                                         conditions=args.conditions))
+                                                         conditions=args.conditions,
+                                                         processes=args.processes))
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
     ticks = len(result.loop.log.t)
     print(f"{args.scenario} on {args.robot}, {args.conditions} conditions, {ticks} ticks, "
@@ -155,6 +170,14 @@ def main() -> None:
               f"{sim_time / whole['cpu']:.3f} (thread CPU); per tick {whole['cpu'] / ticks * 1e6:.1f} us "
               f"CPU, {whole['wall'] / ticks * 1e6:.1f} us wall; deadline_misses "
               f"{result.metrics['deadline_misses']}")
+        seconds = getattr(result.loop, "parallel_seconds", None)
+        if args.processes == 2 and result.loop.processes_used == 2 and seconds:
+            for side, parts in seconds.items():
+                print(f"  {side + ' side':17s} " + "  ".join(
+                    f"{k} {v / ticks * 1e6:.1f}" for k, v in parts.items())
+                      + f"  [us/tick, {'thread CPU' if args.cpu else 'wall'}]")
+        elif args.processes == 2:
+            print(f"  serial: {result.loop.parallel_fallback}")
     else:
         print(timers.report(ticks))
 

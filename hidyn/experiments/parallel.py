@@ -56,6 +56,22 @@ __all__ = ["fallback_reason", "plant_side", "run_parallel"]
 #: a process for a few tens of milliseconds at most; a dead or hung worker is caught here)
 TIMEOUT_S = 30.0
 
+#: [s] how long a waiting side spins before it sleeps on its eventfd (a sleeper woken by the
+#: other side preempts the CPU-bound processes of a loaded machine; a spinner does not)
+SPIN_S = 30e-6
+
+#: read the next sample while the controller computes (undone when the stop condition ends
+#: the run), rather than after the stop condition
+SPECULATIVE_READ = True
+
+#: pin the two processes to two different CPUs of the caller's set (a process woken on the
+#: other's CPU would otherwise preempt it on a loaded machine)
+PIN = os.environ.get("HIDYN_PARALLEL_PIN", "1") != "0"
+
+#: the per-side split (``loop.parallel_seconds``) in thread CPU time, not wall time (a
+#: benchmark's choice: the CPU clock costs a system call per reading)
+CPU_CLOCK = False
+
 _PLANT_SIDE_STOPS: set = {detect_fall}
 
 
@@ -389,14 +405,6 @@ class _Shared:
         os.close(self.commands.fd)
 
 
-#: read the next sample while the controller computes (undone when the stop condition ends
-#: the run), rather than after the stop condition
-SPECULATIVE_READ = True
-
-#: [s] how long a waiting side spins before it sleeps on its eventfd (a sleeper woken by the
-#: other side preempts the CPU-bound processes of a loaded machine; a spinner does not)
-SPIN_S = 30e-6
-
 
 class _Signal:
     """A counter in shared memory plus an eventfd to sleep on until it reaches a value."""
@@ -454,11 +462,14 @@ def run_parallel(loop, ticks: int, stop) -> str:
     sample_size = 64 + 6 * len(loop.plant.sole_frames) + 4 * loop.robot.model.nv
     shared = _Shared(len(loop.robot.contacts), loop.robot.na, sample_size)
     read_fd, write_fd = os.pipe()
+    cpus = _cpus()
     pid = os.fork()
     if pid == 0:  # the plant's process
         os.close(read_fd)
         code = 0
         try:
+            if PIN and len(cpus) >= 2:
+                os.sched_setaffinity(0, {cpus[1]})
             _plant_process(loop, ticks, stop, sync, shared, readings_io, write_fd)
         except BaseException:  # noqa: BLE001 - everything goes to the parent
             code = 1
@@ -466,11 +477,22 @@ def run_parallel(loop, ticks: int, stop) -> str:
             os._exit(code)
     os.close(write_fd)
     try:
+        if PIN and len(cpus) >= 2:
+            os.sched_setaffinity(0, {cpus[0]})
         return _control_process(loop, ticks, sync, shared, pid, read_fd)
     finally:
+        if PIN and len(cpus) >= 2:
+            os.sched_setaffinity(0, cpus)
         os.close(read_fd)
         _reap(pid)
         shared.close()
+
+
+def _cpus() -> list[int]:
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return []
 
 
 def _stop_at(loop) -> list:
@@ -566,7 +588,7 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd) -> None:
 
         publish(sense(shared.sample), 0)
         mode_names = log._mode_names
-        clock = time.perf_counter
+        clock = time.thread_time if CPU_CLOCK else time.perf_counter
         # [s] step + plant columns, prepared stop + read ahead, wait, target + stop + send
         spent = np.zeros(5)
         for k in range(ticks):
@@ -691,7 +713,7 @@ def _control_process(loop, ticks, sync, shared, pid, fd) -> str:
         return "" if done == 0 else f"the plant process ended (wait status {status})"
 
     last_row = None  # (row, cop marks, mode names) of the tick in flight, to undo on an error
-    clock = time.perf_counter
+    clock = time.thread_time if CPU_CLOCK else time.perf_counter
     spent = np.zeros(4)  # [s] wait, receive, control + its columns + send, all
     for k in range(ticks):
         t0 = clock()
