@@ -12,8 +12,7 @@ import pytest
 
 from hidyn.errors import ConfigurationError, SimulationError
 from hidyn.experiments import parallel
-from hidyn.experiments.loop import ClosedLoop
-from hidyn.experiments.parallel import plant_side
+from hidyn.experiments.loop import ClosedLoop, plant_side
 from hidyn.experiments.registry import run_scenario
 from hidyn.experiments.scenarios import ScenarioOptions
 from hidyn.sim import Conditions

@@ -33,6 +33,15 @@ from hidyn.tasks import CoMTask, MomentumTask
 CONTROLLERS = ("hidyn", "baseline")
 
 
+def plant_side(stop: Callable) -> Callable:
+    """Declare that a stop condition of :meth:`ClosedLoop.run` reads only the plant, the log,
+    ``loop.tick`` and ``loop.dt`` (no controller state), so the two-process loop may evaluate
+    it with the plant (:mod:`hidyn.experiments.parallel`). An optional ``stop.prepare(loop)``,
+    called there right after the plant's step, may compute ahead what the call will read."""
+    stop.hidyn_plant_side = True  # type: ignore[attr-defined]
+    return stop
+
+
 class _Column(Sequence):
     """Read-only view of the filled rows of one preallocated log array (indexable like the
     lists the log used to hold; ``np.asarray`` gives the rows without a copy)."""

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from hidyn.experiments.loop import ClosedLoop
+from hidyn.experiments.loop import ClosedLoop, plant_side
 
 
+@plant_side  # the true state and the log's base height and modes
 def detect_fall(loop: ClosedLoop) -> str:
     """A non-empty reason when the robot has fallen (checked every tick, cheap).
 

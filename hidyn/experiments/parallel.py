@@ -21,7 +21,8 @@ where a serial run leaves it, bit for bit (``tests/test_parallel_loop.py``).
 What cannot be split exactly falls back to the serial loop, with the reason
 (:func:`fallback_reason`): a command applied in its own tick (ideal conditions), ``on_tick``
 hooks (they may touch both sides), fault injectors, a rerun recording, a stop condition not
-declared to read only the plant and the log (:func:`plant_side`).
+declared to read only the plant and the log
+(:func:`hidyn.experiments.loop.plant_side`).
 """
 
 from __future__ import annotations
@@ -47,11 +48,10 @@ import mujoco
 import numpy as np
 
 from hidyn.errors import SimulationError
-from hidyn.experiments.metrics import detect_fall
 from hidyn.sim import Plant
 from hidyn.sim.robot_io import InProcessRobot
 
-__all__ = ["fallback_reason", "plant_side", "run_parallel"]
+__all__ = ["fallback_reason", "run_parallel"]
 
 #: [s] longest wait for the other side before the run is abandoned (a loaded machine stalls
 #: a process for a few tens of milliseconds at most; a dead or hung worker is caught here)
@@ -77,18 +77,8 @@ SLICE_NS = int(os.environ.get("HIDYN_PARALLEL_SLICE_NS", "100000"))
 #: benchmark's choice: the CPU clock costs a system call per reading)
 CPU_CLOCK = False
 
-_PLANT_SIDE_STOPS: set = {detect_fall}
-
-
-def plant_side(fn: Callable) -> Callable:
-    """Declare a stop condition that reads only the plant, ``loop.tick``/``loop.dt`` and the
-    log (no controller state), so the parallel loop may evaluate it in the plant's process."""
-    fn.hidyn_plant_side = True  # type: ignore[attr-defined]
-    return fn
-
-
 def _is_plant_side(stop) -> bool:
-    return stop is None or stop in _PLANT_SIDE_STOPS or getattr(stop, "hidyn_plant_side", False)
+    return stop is None or getattr(stop, "hidyn_plant_side", False)
 
 
 def fallback_reason(loop, stop) -> str:
@@ -114,7 +104,7 @@ def fallback_reason(loop, stop) -> str:
         return "a rerun recording reads both sides every tick"
     if not _is_plant_side(stop):
         return (f"the stop condition {getattr(stop, '__qualname__', stop)!r} is not declared "
-                "to read only the plant and the log (hidyn.experiments.parallel.plant_side)")
+                "to read only the plant and the log (hidyn.experiments.loop.plant_side)")
     return ""
 
 

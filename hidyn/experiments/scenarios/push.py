@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from hidyn.experiments.loop import plant_side
 from hidyn.experiments.metrics import compute_metrics, detect_fall
-from hidyn.experiments.parallel import plant_side
 from hidyn.experiments.rest import RestCriteria, RestMonitor
 from hidyn.experiments.scenarios.base import (
     SCENARIOS,
