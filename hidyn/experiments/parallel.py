@@ -57,9 +57,10 @@ __all__ = ["fallback_reason", "run_parallel"]
 #: a process for a few tens of milliseconds at most; a dead or hung worker is caught here)
 TIMEOUT_S = 30.0
 
-#: [s] how long a waiting side spins before it sleeps on its eventfd (a sleeper woken by the
-#: other side preempts the CPU-bound processes of a loaded machine; a spinner does not)
-SPIN_S = 30e-6
+#: [s] how long a waiting side spins before it sleeps on its eventfd: spinning sees the other
+#: side's row at once (waking a sleeper costs tens of us on a VM), sleeping leaves the CPU to
+#: the other processes of a loaded machine
+SPIN_S = float(os.environ.get("HIDYN_PARALLEL_SPIN_US", "200")) * 1e-6
 
 #: read the next sample while the controller computes (undone when the stop condition ends
 #: the run), rather than after the stop condition
