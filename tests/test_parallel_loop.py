@@ -88,6 +88,14 @@ def test_a_stop_mid_run_and_a_second_run_match_the_serial_loop() -> None:
         loops.append(loop)
     assert loops[1].processes_used == 2
     _assert_same(_state(loops[0]), _state(loops[1]))
+    loop = loops[1]
+
+    def marks() -> tuple:
+        return (loop.tick, loop.log.n, loop.plant.data.time,
+                str(loop.sensors.inner.rng.bit_generator.state))
+
+    before = marks()
+    assert loop.run(0.0, processes=2) == "" and marks() == before  # no tick: nothing read
 
 
 def test_a_failed_plant_step_ends_both_runs_alike() -> None:

@@ -634,7 +634,7 @@ class ClosedLoop(ControlSide):
             from hidyn.experiments import parallel
 
             self.parallel_fallback = parallel.fallback_reason(self, stop)
-            if not self.parallel_fallback:
+            if not self.parallel_fallback and ticks > 0:
                 self.processes_used = 2
                 try:
                     return parallel.run_parallel(self, ticks, stop)
