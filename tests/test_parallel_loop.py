@@ -123,6 +123,7 @@ def test_a_failed_plant_step_ends_both_runs_alike() -> None:
     ("ideal", "control_delay_ticks = 0"),
     ("hook", "on_tick hooks"),
     ("stop", "not declared"),
+    ("object", "cannot send back the state of a lock"),
 ])
 def test_what_cannot_be_exact_runs_serially_with_the_reason(setup: str, reason: str) -> None:
     conditions = Conditions.ideal() if setup == "ideal" else Conditions.real()
@@ -130,6 +131,10 @@ def test_what_cannot_be_exact_runs_serially_with_the_reason(setup: str, reason: 
     loop.reset()
     if setup == "hook":
         loop.on_tick.append(lambda lp, t: None)
+    if setup == "object":
+        import threading
+
+        loop.plant.lock = threading.Lock()  # nothing a forked process can send back
     stop = (lambda lp: "") if setup == "stop" else None
     assert loop.run(0.01, stop=stop, processes=2) == ""
     assert loop.processes_used == 1 and reason in loop.parallel_fallback

@@ -638,8 +638,11 @@ class ClosedLoop(ControlSide):
                 self.processes_used = 2
                 try:
                     return parallel.run_parallel(self, ticks, stop)
+                except parallel.CannotSplit as e:
+                    self.parallel_fallback = str(e)
                 finally:
                     self.wall_time += time.perf_counter() - start
+                start = time.perf_counter()
         else:
             self.parallel_fallback = ""
         self.processes_used = 1

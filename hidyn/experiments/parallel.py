@@ -37,8 +37,10 @@ import math
 import mmap
 import os
 import pickle
+import platform
 import select
 import signal
+import sys
 import time
 import traceback
 import types
@@ -51,7 +53,7 @@ from hidyn.errors import SimulationError
 from hidyn.sim import Plant
 from hidyn.sim.robot_io import InProcessRobot
 
-__all__ = ["fallback_reason", "run_parallel"]
+__all__ = ["CannotSplit", "fallback_reason", "run_parallel"]
 
 #: [s] longest wait for the other side before the run is abandoned (a loaded machine stalls
 #: a process for a few tens of milliseconds at most; a dead or hung worker is caught here)
@@ -115,8 +117,9 @@ _LEAVES = (int, float, complex, str, bytes, bool, type(None), type, types.Module
            np.generic, enum.Enum, mujoco.MjModel, mujoco.MjSpec)
 
 
-class _Unsupported(Exception):
-    pass
+class CannotSplit(Exception):
+    """The plant side holds an object whose state cannot be sent back (the loop runs
+    serially; the message says which)."""
 
 
 class _StateSync:
@@ -178,7 +181,7 @@ class _StateSync:
                 state = getattr(o, "__dict__", None)
                 slots = _slots(type(o))
                 if state is None and not slots:
-                    raise _Unsupported(f"{path}: cannot synchronise a {type(o).__qualname__}")
+                    raise CannotSplit(f"{path}: cannot send back the state of a {type(o).__qualname__}")
                 for k, x in (state or {}).items():
                     stack.append((x, f"{path}.{k}"))
                 for s in slots:
@@ -448,6 +451,7 @@ def run_parallel(loop, ticks: int, stop) -> str:
     Call only when :func:`fallback_reason` is empty; the log must have room for ``ticks``.
 
     Raises:
+        CannotSplit: before anything ran (the caller runs serially instead).
         SimulationError: the plant's process died, hung for :data:`TIMEOUT_S`, or failed.
     """
     sync = _StateSync([loop.io, stop], _stop_at(loop))
@@ -465,7 +469,7 @@ def run_parallel(loop, ticks: int, stop) -> str:
         code = 0
         try:
             if PIN and len(cpus) >= 2:
-                os.sched_setaffinity(0, {cpus[1]})
+                _pin(cpus[1])
             _set_slice(SLICE_NS)
             _plant_process(loop, ticks, stop, sync, shared, readings_io, write_fd)
         except BaseException:  # noqa: BLE001 - everything goes to the parent
@@ -473,16 +477,16 @@ def run_parallel(loop, ticks: int, stop) -> str:
         finally:
             os._exit(code)
     os.close(write_fd)
+    slice_ns = None
     try:
         if PIN and len(cpus) >= 2:
-            os.sched_setaffinity(0, {cpus[0]})
+            _pin(cpus[0])
         slice_ns = _set_slice(SLICE_NS)
         return _control_process(loop, ticks, sync, shared, pid, read_fd)
     finally:
         if PIN and len(cpus) >= 2:
-            os.sched_setaffinity(0, cpus)
-        if SLICE_NS:
-            _set_slice(slice_ns)
+            _pin(*cpus)
+        _set_slice(slice_ns)
         os.close(read_fd)
         _reap(pid)
         shared.close()
@@ -500,8 +504,8 @@ def _set_slice(slice_ns: int | None) -> int | None:
     EEVDF: ``sched_attr.sched_runtime`` of a normal task; a shorter slice gets an earlier
     deadline, so a side woken by the other runs sooner; its share of the CPU is unchanged).
     Returns the previous slice (None: not supported or not asked; nothing changed)."""
-    if not slice_ns or not hasattr(os, "sched_getaffinity"):
-        return None
+    if not slice_ns or platform.machine() != "x86_64" or not sys.platform.startswith("linux"):
+        return None  # (the system call numbers below are x86-64 Linux's)
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         attr = _SchedAttr(size=ctypes.sizeof(_SchedAttr))
@@ -516,6 +520,13 @@ def _set_slice(slice_ns: int | None) -> int | None:
         return previous
     except (AttributeError, OSError):
         return None
+
+
+def _pin(*cpus: int) -> None:
+    try:
+        os.sched_setaffinity(0, set(cpus))
+    except OSError:
+        pass
 
 
 def _cpus() -> list[int]:
