@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import collections
 import copy
-import ctypes
 import dataclasses
 import enum
 import io
@@ -37,10 +36,8 @@ import math
 import mmap
 import os
 import pickle
-import platform
 import select
 import signal
-import sys
 import time
 import traceback
 import types
@@ -68,13 +65,10 @@ SPIN_S = float(os.environ.get("HIDYN_PARALLEL_SPIN_US", "200")) * 1e-6
 #: the run), rather than after the stop condition
 SPECULATIVE_READ = True
 
-#: pin the two processes to two different CPUs of the caller's set (a process woken on the
-#: other's CPU would otherwise preempt it on a loaded machine)
+#: pin the two processes to two different CPUs of the caller's set (measured on the loaded
+#: machine: the controller's tick ~340 us of CPU pinned, ~580 us when the two processes
+#: migrate; HIDYN_PARALLEL_PIN=0: not)
 PIN = os.environ.get("HIDYN_PARALLEL_PIN", "1") != "0"
-
-#: [ns] the time slice both processes ask the scheduler for during the run (see _set_slice;
-#: 0: the default)
-SLICE_NS = int(os.environ.get("HIDYN_PARALLEL_SLICE_NS", "100000"))
 
 #: the per-side split (``loop.parallel_seconds``) in thread CPU time, not wall time (a
 #: benchmark's choice: the CPU clock costs a system call per reading)
@@ -470,56 +464,22 @@ def run_parallel(loop, ticks: int, stop) -> str:
         try:
             if PIN and len(cpus) >= 2:
                 _pin(cpus[1])
-            _set_slice(SLICE_NS)
             _plant_process(loop, ticks, stop, sync, shared, readings_io, write_fd)
         except BaseException:  # noqa: BLE001 - everything goes to the parent
             code = 1
         finally:
             os._exit(code)
     os.close(write_fd)
-    slice_ns = None
     try:
         if PIN and len(cpus) >= 2:
             _pin(cpus[0])
-        slice_ns = _set_slice(SLICE_NS)
         return _control_process(loop, ticks, sync, shared, pid, read_fd)
     finally:
         if PIN and len(cpus) >= 2:
             _pin(*cpus)
-        _set_slice(slice_ns)
         os.close(read_fd)
         _reap(pid)
         shared.close()
-
-
-class _SchedAttr(ctypes.Structure):
-    _fields_ = [("size", ctypes.c_uint32), ("sched_policy", ctypes.c_uint32),
-                ("sched_flags", ctypes.c_uint64), ("sched_nice", ctypes.c_int32),
-                ("sched_priority", ctypes.c_uint32), ("sched_runtime", ctypes.c_uint64),
-                ("sched_deadline", ctypes.c_uint64), ("sched_period", ctypes.c_uint64)]
-
-
-def _set_slice(slice_ns: int | None) -> int | None:
-    """Ask the scheduler for time slices of ``slice_ns`` for the calling thread (Linux >= 6.12
-    EEVDF: ``sched_attr.sched_runtime`` of a normal task; a shorter slice gets an earlier
-    deadline, so a side woken by the other runs sooner; its share of the CPU is unchanged).
-    Returns the previous slice (None: not supported or not asked; nothing changed)."""
-    if not slice_ns or platform.machine() != "x86_64" or not sys.platform.startswith("linux"):
-        return None  # (the system call numbers below are x86-64 Linux's)
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        attr = _SchedAttr(size=ctypes.sizeof(_SchedAttr))
-        if libc.syscall(315, 0, ctypes.byref(attr), ctypes.sizeof(attr), 0) != 0:  # get
-            return None
-        if attr.sched_policy != 0:  # not SCHED_OTHER: leave a real-time setting alone
-            return None
-        previous = int(attr.sched_runtime)
-        attr.sched_runtime = int(slice_ns)
-        if libc.syscall(314, 0, ctypes.byref(attr), 0) != 0:  # sched_setattr
-            return None
-        return previous
-    except (AttributeError, OSError):
-        return None
 
 
 def _pin(*cpus: int) -> None:
