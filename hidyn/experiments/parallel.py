@@ -8,12 +8,15 @@ loop, so both start from the same objects and nothing is compiled again:
 
 - the parent runs the controller side (estimator, CoM target, controller, its log columns);
 - the child runs the plant side (MuJoCo, actuators, sensors, the plant's log columns, the
-  stop condition on the true state).
+  stop condition on the true state). While the controller computes u_k, it steps the plant,
+  logs, calls the stop condition's ``prepare`` (if any) and reads s_{k+1} ahead (the read is
+  undone if the stop condition then ends the run: the serial loop would not have read it).
 
-Per tick they exchange one small row each way through anonymous shared memory (spin-waiting
-on sequence counters, yielding the CPU): the parent sends u_k, the controller's contacts and its
-CoM offset; the child sends s_{k+1} once the stop condition has let tick k pass. The log's
-arrays are shared, each side writing its own columns. At the end the child sends the plant
+Per tick they exchange one small row each way through anonymous shared memory (a sequence
+counter each way, spun on for up to :data:`SPIN_S`, then slept on through an eventfd): the
+parent sends u_k, the controller's contacts, mode and CoM offset; the child sends s_{k+1} once
+the stop condition has let tick k pass. The log's arrays are shared, each side writing its own
+columns. The two processes are pinned to two CPUs (:data:`PIN`). At the end the child sends the plant
 side's state (MuJoCo's data, the actuators, the sensors and their noise generator, the stop
 condition's state) and the parent writes it into its own objects, so after ``run()`` the loop is
 where a serial run leaves it, bit for bit (``tests/test_parallel_loop.py``).
@@ -74,14 +77,15 @@ PIN = os.environ.get("HIDYN_PARALLEL_PIN", "1") != "0"
 #: benchmark's choice: the CPU clock costs a system call per reading)
 CPU_CLOCK = False
 
+
 def _is_plant_side(stop) -> bool:
     return stop is None or getattr(stop, "hidyn_plant_side", False)
 
 
 def fallback_reason(loop, stop) -> str:
     """Why ``loop.run(..., processes=2)`` must run serially ("" when it can run in parallel)."""
-    if not hasattr(os, "fork"):
-        return "os.fork is not available on this platform"
+    if not (hasattr(os, "fork") and hasattr(os, "eventfd")):
+        return "os.fork and os.eventfd are not available on this platform"
     try:
         cpus = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
@@ -396,7 +400,6 @@ class _Shared:
     def close(self) -> None:
         os.close(self.samples.fd)
         os.close(self.commands.fd)
-
 
 
 class _Signal:
