@@ -84,14 +84,21 @@ def test_table2_rows_match_the_paper():
 
 
 def test_table3_rows_match_the_paper():
-    """Table III: 6 eq + 28 ineq | 12 eq + 44 ineq | 3 eq | 14 + 6 eq | regulariser."""
-    table, _ = counts_at_reference("table3-tracking", "sarcos-lower-body")
-    assert len(table) == 5
-    totals = level_totals(table)
-    assert totals[:4] == [(6, 28), (12, 8 + 8 + 28), (3, 0), (20, 0)]
-    assert totals[4] == (2 * regulariser_rows_per_contact(), 0)
-    assert list(table[3]) == ["com"] and list(table[4]) == ["posture"]
-    assert list(table[5]) == ["force_regularizer"]
+    """Table III: 6 eq + 28 ineq | 12 eq + 44 ineq | 3 eq | 14 + 6 eq | regulariser (hidyn
+    adds a lightly weighted copy of the regulariser to the posture level, see
+    StackGains.internal_force_weight; weight 0 gives the table as printed)."""
+    reg = regulariser_rows_per_contact()
+    for options, posture_level in (({}, {"posture": (20, 0), "internal_force_regularizer": (6, 0)}),
+                                   ({"internal_force_weight": 0.0}, {"posture": (20, 0)})):
+        r = robot("sarcos-lower-body")
+        gains = StackGains.for_robot(r, **options)
+        table, _ = counts_at_reference("table3-tracking", "sarcos-lower-body", gains=gains)
+        assert len(table) == 5
+        totals = level_totals(table)
+        assert totals[:3] == [(6, 28), (12, 8 + 8 + 28), (3, 0)]
+        assert totals[4] == (2 * reg, 0)
+        assert list(table[3]) == ["com"] and table[4] == posture_level
+        assert list(table[5]) == ["force_regularizer"]
 
 
 def test_table4_rows_match_the_paper_in_double_and_single_support():

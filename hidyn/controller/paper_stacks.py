@@ -26,6 +26,7 @@ from hidyn.tasks import (
     FrameTask,
     FrictionPyramid,
     FullDynamics,
+    InternalForceRegularizer,
     JointAccelerationLimits,
     MomentumTask,
     NewtonEuler,
@@ -152,6 +153,20 @@ class StackGains:
         contact_damping: [1/s] Baumgarte damping of the contact constraint (0 = Eq. 2 as is).
         torque_limit_scale: fraction of the model's effort limits used as torque limits.
         force_regularizer_weight: row weight of the GRF regulariser when it shares a level.
+        internal_force_weight: row weight of the internal-force regulariser
+            (:class:`~hidyn.tasks.InternalForceRegularizer`) in the posture level of Table III
+            (0: none, the table as printed). The posture rows see only ``qdd``, but the level's
+            feasible set depends on the wrenches through the torque limits (Eq. 14), CoP and
+            friction rows carried from above: once the posture is held back by them, its
+            exact optimum buys a 4e-4 relative gain with the internal force between the feet
+            (a vertex of the internal-force polytope: the feet pulling apart at the friction
+            limit), that vertex changes from tick to tick, and the GRF regulariser below has
+            no freedom left to undo it (measured on g1 track seed 2: 90 N lateral squeeze
+            flipping sign, torques jumping 114 N m per tick, fell at 2.5 s;
+            tests/test_internal_force.py). The rows are the GRF regulariser's optimality
+            condition in the internal directions: they cost nothing where the posture holds no
+            such row (the internal force is then the one level 5 would pick) and make the
+            level's optimum unique and continuous in the data where it does.
         contact_weight: row weight of the contact constraint when it shares a level (Table IV).
         stepping_contact_damping: [1/s] Baumgarte damping of the contact constraint in the
             Table I stepping stack, used when ``contact_damping`` is 0: a lightly loaded foot
@@ -184,6 +199,7 @@ class StackGains:
     contact_damping: float = 0.0
     torque_limit_scale: float = 1.0
     force_regularizer_weight: float = 0.05
+    internal_force_weight: float = 0.05
     contact_weight: float = 10.0
     posture_weight: float = 0.1
     base_orientation_weight: float = 1.0
@@ -321,7 +337,10 @@ def table3_tracking(robot: Robot, gains: StackGains | None = None) -> Stack:
     """Table III: CoM tracking with five priorities.
 
     1: Newton-Euler, torque limits; 2: kinematic contacts, CoPs, friction, joint acceleration
-    limits; 3: CoM PD as a force task (Eq. 19); 4: posture (joints + base); 5: GRF regulariser.
+    limits; 3: CoM PD as a force task (Eq. 19); 4: posture (joints + base) and the
+    internal-force regulariser (``gains.internal_force_weight``: the GRF regulariser's choice
+    of the internal forces, which keeps the level's optimum unique in them, see
+    :class:`StackGains`); 5: GRF regulariser.
     """
     gains = _gains(robot, gains)
     stack = Stack("table3-tracking", "CoM tracking (Table III)")
@@ -331,6 +350,8 @@ def table3_tracking(robot: Robot, gains: StackGains | None = None) -> Stack:
     stack.add(CoMTask(P=gains.tracking_com_P, D=gains.tracking_com_D, mode="force",
                       I=gains.tracking_com_I), 3)
     stack.add(_posture(robot, gains), 4)
+    if gains.internal_force_weight > 0.0:
+        stack.add(InternalForceRegularizer(), 4, weight=gains.internal_force_weight)
     stack.add(ForceRegularizer(), 5)
     return stack
 

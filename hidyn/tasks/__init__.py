@@ -16,7 +16,7 @@ from hidyn.tasks.contacts import (
     MinimumNormalForce,
 )
 from hidyn.tasks.dynamics import FullDynamics, JointAccelerationLimits, NewtonEuler, TorqueLimits
-from hidyn.tasks.forces import ForceRegularizer, NormalForceBound
+from hidyn.tasks.forces import ForceRegularizer, InternalForceRegularizer, NormalForceBound
 from hidyn.tasks.layout import Formulation, VariableLayout
 from hidyn.tasks.motion import CoMTask, FrameTask, MomentumTask, PostureTask
 
@@ -26,6 +26,7 @@ __all__ = [
     "CoPConstraint",
     "ContactConstraint",
     "ForceRegularizer",
+    "InternalForceRegularizer",
     "Formulation",
     "FrameTask",
     "FrictionPyramid",

@@ -39,7 +39,7 @@ if TYPE_CHECKING:
     from hidyn.model.state import RobotState
     from hidyn.tasks.layout import VariableLayout
 
-__all__ = ["ForceRegularizer", "NormalForceBound"]
+__all__ = ["ForceRegularizer", "InternalForceRegularizer", "NormalForceBound"]
 
 
 class ForceRegularizer(Task):
@@ -169,6 +169,84 @@ class ForceRegularizer(Task):
                 b[rows] = 0.0
             else:
                 b[rows] = -(self._w * target)[self._w > 0]
+
+
+class InternalForceRegularizer(ForceRegularizer):
+    """The GRF regulariser's choice of the internal forces, as rows that leave everything
+    else free: ``U^T (R lambda - t) = 0``.
+
+    With ``R lambda - t`` the rows of :class:`ForceRegularizer` (same component weights and
+    targets), ``V`` an orthonormal basis of the internal forces (the wrenches of the active
+    contacts with no net wrench about a common point: the kernel of the grasp map) and ``U``
+    an orthonormal basis of the range of ``R V``, the rows are ``U^T (R lambda - t)``: the
+    regulariser's optimality condition in the internal directions. For any net wrench they
+    hold exactly for the internal force the regulariser would pick, so they cost nothing the
+    other tasks of their level see; they only make the level's optimum unique in the internal
+    forces. A level whose own rows see only ``qdd`` (a posture) but whose feasible set depends
+    on the wrenches (torque limits by Eq. 14, CoP and friction rows carried from above)
+    otherwise picks any vertex of the internal-force polytope for the least gain.
+
+    ``6 (c - 1)`` rows for ``c`` active contacts (directions the regulariser does not see
+    give zero rows); none with one contact.
+
+    Args:
+        contacts, component_weights, name, weight: as :class:`ForceRegularizer`.
+    """
+
+    def __init__(
+        self,
+        contacts: Sequence[str] | None = None,
+        component_weights: ArrayLike = (1.0, 1.0, 0.0, 1.0, 1.0, 1.0),
+        name: str = "internal_force_regularizer",
+        weight: float | ArrayLike = 1.0,
+    ) -> None:
+        super().__init__(contacts, component_weights, name, weight)
+
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        return 6 * max(len(active_contacts(self._contacts, layout)) - 1, 0), 0
+
+    def _rows(self, state: RobotState, contacts: Sequence[str]
+              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(U^T R, -U^T t)``: (6 (c - 1), 6 c) and (6 (c - 1),), the wrench columns of the
+        contacts in order (:func:`hidyn.tasks.kernels.internal_force_rows`)."""
+        k = len(contacts)
+        weights, targets = self._per_contact(contacts)
+        frames = np.array([state.contact_index(c) for c in contacts], dtype=np.int64)
+        points = np.array([state.frame_translation(c) for c in contacts])
+        rows, const = np.zeros((6 * (k - 1), 6 * k)), np.zeros(6 * (k - 1))
+        kernels.internal_force_rows(weights, targets, state.stacked[3], frames, points,
+                                    6 * np.arange(k, dtype=np.int64), rows, const)
+        return rows, const
+
+    def _per_contact(self, contacts: Sequence[str]
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Component weights and targets, ``(c, 6)`` each."""
+        weights = np.array([self._weights_of(c) for c in contacts])
+        targets = np.array([np.zeros(6) if c in self._unloading
+                            else self._targets.get(c, np.zeros(6)) for c in contacts])
+        return weights, targets
+
+    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
+        contacts = active_contacts(self._contacts, layout)
+        if len(contacts) < 2:
+            return Blocks("equality", c=np.zeros(0), lam={c: np.zeros((0, 6)) for c in contacts})
+        rows, const = self._rows(state, contacts)
+        lam = {c: rows[:, 6 * j:6 * j + 6].copy() for j, c in enumerate(contacts)}
+        return Blocks("equality", c=const, lam=lam)
+
+    def prepare_rows(self, state, layout, B, b, A, a):
+        contacts = active_contacts(self._contacts, layout)
+        frames, cols = contact_columns(state, contacts, layout)
+        return contacts, frames, cols
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        contacts, frames, cols = prepared
+        if len(contacts) < 2:
+            return
+        weights, targets = self._per_contact(contacts)  # targets may change between ticks
+        points = np.array([state.frame_translation(c) for c in contacts])
+        kernels.internal_force_rows(weights, targets, state.stacked[3], frames, points, cols,
+                                    B, b)
 
 
 class NormalForceBound(Task):

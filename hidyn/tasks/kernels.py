@@ -175,6 +175,65 @@ def selected_rotated_rows(select, counts, W, frames, cols, B):
 
 
 @nb.njit(cache=True, nogil=True)
+def internal_force_rows(weights, targets, W, frames, points, cols, B, b):
+    """Rows ``U^T (R lambda - t)`` of :class:`hidyn.tasks.InternalForceRegularizer` into B
+    (6 (k - 1), n) at each contact's wrench columns ``cols`` (other columns untouched) and b.
+
+    ``R_j = diag(weights[j]) W[frames[j]]`` (the GRF regulariser's rows of contact j),
+    ``t_j = weights[j] * targets[j]``; the internal forces are spanned, for j = 1..k-1, by
+    ``lambda_j = e``, ``lambda_0 = -[[I, 0], [[p_j - p_0]x, I]] e``; ``U`` is an orthonormal
+    basis of R times them (modified Gram-Schmidt, twice; a column left with less than 1e-9 of
+    its norm is a direction R does not see and gives a zero row).
+    """
+    k = frames.shape[0]
+    d = 6 * (k - 1)
+    R = np.empty((k, 6, 6))
+    for j in range(k):
+        for r in range(6):
+            for c in range(6):
+                R[j, r, c] = weights[j, r] * W[frames[j], r, c]
+    M = np.zeros((6 * k, d))
+    T = np.empty((6, 6))
+    for j in range(1, k):
+        x = points[j, 0] - points[0, 0]
+        y = points[j, 1] - points[0, 1]
+        z = points[j, 2] - points[0, 2]
+        for r in range(6):
+            for c in range(6):
+                T[r, c] = 1.0 if r == c else 0.0
+        T[3, 1], T[3, 2] = -z, y
+        T[4, 0], T[4, 2] = z, -x
+        T[5, 0], T[5, 1] = -y, x
+        c0 = 6 * (j - 1)
+        M[:6, c0:c0 + 6] = -(R[0] @ T)
+        M[6 * j:6 * j + 6, c0:c0 + 6] = R[j]
+    U = np.ascontiguousarray(M.T)  # row i: column i of M, orthonormalised in place
+    for c in range(d):
+        norm0 = np.sqrt(U[c] @ U[c])
+        for _ in range(2):
+            for e in range(c):
+                U[c] -= (U[e] @ U[c]) * U[e]
+        norm = np.sqrt(U[c] @ U[c])
+        if norm > 1e-9 * max(norm0, 1e-300):
+            U[c] /= norm
+        else:
+            U[c] = 0.0
+    for i in range(d):
+        acc = 0.0
+        for j in range(k):
+            for r in range(6):
+                acc -= U[i, 6 * j + r] * weights[j, r] * targets[j, r]
+        b[i] = acc
+    for j in range(k):
+        for i in range(d):
+            for c in range(6):
+                acc = 0.0
+                for r in range(6):
+                    acc += U[i, 6 * j + r] * R[j, r, c]
+                B[i, cols[j] + c] = acc
+
+
+@nb.njit(cache=True, nogil=True)
 def advance_integral(value, gain, error, dt, limit):
     """Clamped integral ``value = clip(value + gain * error * dt, ±limit)`` in place."""
     for i in range(value.shape[0]):
@@ -274,6 +333,9 @@ def warm_up() -> float:
     joint_acceleration_rows(np.zeros(na), np.zeros(na), -np.ones(na), np.ones(na), 0.1,
                             np.ones(na), a)
     advance_integral(np.zeros(3), np.ones(3), np.zeros(3), 1e-3, 1.0)
+    internal_force_rows(np.ones((2, 6)), np.zeros((2, 6)), np.zeros((2, 6, 6)),
+                        np.array([0, 1], dtype=np.int64), np.zeros((2, 3)),
+                        np.array([0, 6], dtype=np.int64), np.zeros((6, 12)), np.zeros(6))
     posture_reference(np.zeros(nv), np.ones(nv), np.ones(nv), np.zeros(nv), np.zeros(nv),
                       np.zeros(nv), np.zeros(nv))
     selected_rotated_rows(np.zeros((1, 6, 6)), np.full(1, 6, dtype=np.int64), np.zeros((1, 6, 6)),
