@@ -15,6 +15,7 @@ by a fresh controller): it is the level's optimum, not a path of the solver.
 from __future__ import annotations
 
 import functools
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -71,7 +72,7 @@ def test_without_it_the_posture_level_squeezes_the_feet():
     assert left > 50 and right < -50
     assert max(abs(f) for f in lateral(out["2_184"])) < 5  # released in between
     assert out["2_182"].solution.levels[4].status.value == "no_freedom"
-    jumps = [np.abs(out[b].tau - out[a].tau).max() for a, b in zip(TICKS, TICKS[1:])]
+    jumps = [np.abs(out[b].tau - out[a].tau).max() for a, b in itertools.pairwise(TICKS)]
     assert max(jumps) > 50
 
 
@@ -80,7 +81,7 @@ def test_the_internal_force_regulariser_keeps_the_internal_force_small_and_smoot
     for t in TICKS:
         left, right = lateral(out[t])
         assert abs(left) < 10 and abs(right) < 10, t
-    jumps = [np.abs(out[b].tau - out[a].tau).max() for a, b in zip(TICKS, TICKS[1:])]
+    jumps = [np.abs(out[b].tau - out[a].tau).max() for a, b in itertools.pairwise(TICKS)]
     assert max(jumps) < 10  # [N m] per tick (without the regulariser: 114)
 
 
