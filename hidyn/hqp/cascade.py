@@ -531,6 +531,7 @@ class HierarchicalSolver:
                 return result.x[:z], iterations, solves, "", N_fixed, rank_fixed
             slack |= need
             warm_active = result.multipliers > self.dual_tol
+            guessed = False  # a new QP: if its warm start fails, the regularised guess first
         return None, iterations, solves, f"slack set did not settle after {_MAX_SLACK_ROUNDS} rounds", None, 0
 
 

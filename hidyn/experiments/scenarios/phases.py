@@ -260,12 +260,12 @@ def add_swing_task(loop: ClosedLoop, contact: str, priority: int = 3,
     """
     from hidyn.controller.paper_stacks import StackGains
 
-    gains = StackGains()
     frame = loop.robot.contact(contact).frame
     stack = loop.stack if loop.stack is not None else loop.controller.stack
     if "swing_foot" in stack:
         task = stack.task("swing_foot")
     else:
+        gains = StackGains.for_robot(loop.robot)  # the gains the paper's stacks use
         task = FrameTask(frame, P=gains.swing_P, D=gains.swing_D, name="swing_foot")
         stack.add(task, priority if loop.stack is not None else 2, weight=weight)
     state = loop.controller.state

@@ -25,8 +25,13 @@ class DaqpBackend(QPBackend):
     """Calls ``daqp.solve``; warm-starts from an active-set guess through ``sense``.
 
     Args:
-        eps_prox: DAQP's proximal weight used when H is singular (1e-3: measured twice as fast
-            as 1e-2 on the controller's singular level QPs, objective within 2e-10).
+        eps_prox: DAQP's proximal weight used when H is singular, relative to the largest
+            diagonal entry of H (at least 1): the proximal steps converge at a rate set by
+            this weight against the curvature of the problem. Measured on the 19 singular level
+            QPs of a falling g1 (track seed 2, 2.204-2.209 s; H's diagonal at most ~2):
+            absolute 1e-3 took 13789 iterations (12 calls at their limits, up to 5000
+            iterations, 100-300 ms), 1e-5 took 609 (none at a limit, at most 77), the
+            objective within 1e-11 relative of a converged solve.
         polish_iterations: iteration limit when started from a primal guess.
         (``solve(max_iterations=)`` bounds one call's iterations further.)
         **settings: DAQP settings (e.g. ``primal_tol``, ``dual_tol``, ``iter_limit``).
@@ -34,7 +39,7 @@ class DaqpBackend(QPBackend):
 
     name = "daqp"
 
-    def __init__(self, eps_prox: float = 1e-3, polish_iterations: int = 300, **settings) -> None:
+    def __init__(self, eps_prox: float = 1e-5, polish_iterations: int = 300, **settings) -> None:
         self.eps_prox = float(eps_prox)
         self.polish_iterations = int(polish_iterations)
         self.settings = {"primal_tol": 1e-9, "dual_tol": 1e-12, "iter_limit": 5000, "eta_prox": 1e-12}
@@ -58,9 +63,11 @@ class DaqpBackend(QPBackend):
         if max_iterations is not None:
             settings = {**settings, "iter_limit": min(settings.get("iter_limit", 5000),
                                                       int(max_iterations))}
-        x, _fval, flag, info = daqp.solve(
-            H, f, G, upper, lower, sense, eps_prox=self.eps_prox if singular else 0.0, **settings
-        )
+        eps = 0.0
+        if singular:
+            diag = H.diagonal()
+            eps = self.eps_prox * max(1.0, float(diag.max())) if diag.size else self.eps_prox
+        x, _fval, flag, info = daqp.solve(H, f, G, upper, lower, sense, eps_prox=eps, **settings)
         status = _STATUS.get(int(flag), QPStatus.UNKNOWN)
         lam = np.asarray(info.get("lam", np.zeros(m)), dtype=float)
         return QPResult(
