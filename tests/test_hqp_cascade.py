@@ -341,6 +341,40 @@ def table3_levels(seed: int, n: int = 32) -> list[Level]:
     return [L1, L2, L3, L4, L5]
 
 
+def test_a_singular_level_qp_past_the_budget_takes_the_regularised_optimum(monkeypatch):
+    """Past the caller's budget a singular level QP is not polished by proximal iterations: the
+    regularised optimum (1e-8 relative weight on the cost-free directions) stands in, and the
+    levels' slacks are those of the exact solve within the property tests' tolerance."""
+    from hidyn.hqp import cascade
+    from hidyn.hqp.backends import daqp_backend
+
+    levels = table3_levels(2)  # level 2 needs a singular QP: regularised guess, then polish
+    exact = HierarchicalSolver(32).solve(levels)
+    singular_calls = []
+    solve = daqp_backend.DaqpBackend.solve
+
+    def spy(self, H, f, G, upper, warm_active=None, singular=False, **kwargs):
+        singular_calls.append(singular)
+        return solve(self, H, f, G, upper, warm_active, singular, **kwargs)
+
+    monkeypatch.setattr(daqp_backend.DaqpBackend, "solve", spy)
+    HierarchicalSolver(32).solve(levels)
+    assert singular_calls == [False, True]  # the guess, then the exact polish
+    level_qp = cascade.HierarchicalSolver._solve_level_qp
+    monkeypatch.setattr(cascade.HierarchicalSolver, "_solve_level_qp",
+                        lambda self, *args, deadline_at=None: level_qp(self, *args,
+                                                                       deadline_at=-np.inf))
+    singular_calls.clear()
+    late = HierarchicalSolver(32).solve(levels, deadline_s=60.0)
+    assert singular_calls and not any(singular_calls)  # regularised solves only
+    assert late.ok and late.levels[1].status is LevelStatus.OPTIMAL_QP
+    scale = 1.0 + sum(np.linalg.norm(lv.B) + np.linalg.norm(lv.A) + np.linalg.norm(lv.b)
+                      + np.linalg.norm(lv.a) for lv in levels)
+    for got, want in zip(late.levels, exact.levels, strict=True):
+        assert np.abs(got.w - want.w).max(initial=0.0) < 1e-5 * scale
+        assert np.abs(got.v - want.v).max(initial=0.0) < 1e-5 * scale
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 5])  # 2, 3, 5 caught wrongly fixed rows (4e9c5cc)
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_table3_shaped_hierarchy_matches_reference(seed, backend):

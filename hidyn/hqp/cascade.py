@@ -326,7 +326,9 @@ class HierarchicalSolver:
                 ZQ = self._identity if Zk is None else Zk.copy()
             mc = int(io[k])
             own0 = own_all[io[k]:io[k + 1]].copy()
-            result = self._solve_level_qp(k, level, ZQ, z, rank, Rk, cperm, A_all[:mc], r_c[:mc], own0)
+            result = self._solve_level_qp(
+                k, level, ZQ, z, rank, Rk, cperm, A_all[:mc], r_c[:mc], own0,
+                deadline_at=None if deadline_s is None else start + deadline_s)
             u, iterations, solves, message, N_fixed, rank_fixed = result
             if u is None:
                 if self.strict:
@@ -430,13 +432,17 @@ class HierarchicalSolver:
         return LevelResult(level.name, status, np.maximum(own, 0.0), w, own >= 0, 0, 0,
                            time_s=time_s, message=message)
 
-    def _solve_level_qp(self, index, level, ZQ, z, rank, Rk, cperm, A_c, r_c, own0):
+    def _solve_level_qp(self, index, level, ZQ, z, rank, Rk, cperm, A_c, r_c, own0,
+                        deadline_at=None):
         """QP of Eqs. (10)-(11) in the coordinates u = [s; t] of ZQ.
 
         Variables x = [s (rank), t (z - rank), v_S (|S|)]; objective
         1/2 ||Rk^T s + cperm||^2 + 1/2 ||v_S||^2 (half the level's cost). The Hessian is singular
         in t when rank < z; the back-end is told so (DAQP then iterates proximal steps, which
         converge to an exact minimiser), starting from the active set of a regularised copy.
+        Past ``deadline_at`` (a ``time.perf_counter()`` value: the caller's budget) a singular
+        QP is not polished: the regularised copy's optimum (1e-8 relative weight on the
+        directions the cost does not see) stands in, as it does when a polish fails.
         Returns (u, iterations, solves, message, N_fixed, rank_fixed); u is None on failure;
         N_fixed is a basis (in t) of the kernel of the rows with positive multipliers.
         """
@@ -466,7 +472,8 @@ class HierarchicalSolver:
             regularized = None  # a regularised optimum stands in only for this round's QP
             H, f, G = _kernels.qp_matrices(G_u, Hs, fs, slack, z, mc)
             singular = rank < z
-            if singular and warm_active is None and not guessed:
+            late = deadline_at is not None and time.perf_counter() > deadline_at
+            if singular and (warm_active is None or late) and not guessed:
                 guessed = True
                 # No active set to start from: find one on a slightly regularised copy (the
                 # directions the cost does not see get a tiny weight; a dual active-set solver
@@ -475,13 +482,15 @@ class HierarchicalSolver:
                 Hreg = H.copy()
                 free = np.arange(rank, z)
                 Hreg[free, free] = self.regularization * scale_H
-                guess = backend.solve(Hreg, f, G, upper, None)
+                guess = backend.solve(Hreg, f, G, upper, warm_active)
                 iterations += guess.iterations
                 if guess.status is QPStatus.OPTIMAL:
                     warm_active = guess.multipliers > self.dual_tol
                     x_start = guess.x
                     regularized = guess
-            if x_start is not None and _accepts(backend, "x_start"):
+            if late and regularized is not None:  # over budget: no exact polish
+                result, regularized = regularized, None
+            elif x_start is not None and _accepts(backend, "x_start"):
                 result = backend.solve(H, f, G, upper, warm_active, singular=singular,
                                        x_start=x_start)
             elif singular and warm_active is not None and _accepts(backend, "max_iterations"):
