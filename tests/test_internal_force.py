@@ -116,6 +116,15 @@ def test_the_rows_vanish_at_the_regularisers_choice_and_see_no_net_wrench():
     contacts = layout.active_contacts
     rows, const = task._rows(controller.state, contacts)
     assert rows.shape == (6, 12) and np.all(const == 0.0)
+    # the stack's compiled rows are the task's own (weighted by its weight)
+    packed, _ = controller.stack.assemble(controller.state, layout, None)
+    level = packed.level(3)
+    nv = r.model.nv
+    cols_y = np.r_[[np.arange(layout.contact_slice(c).start, layout.contact_slice(c).stop)
+                    for c in contacts]].ravel()
+    np.testing.assert_allclose(level.B[nv:][:, cols_y], task.weight * rows, atol=1e-12)
+    np.testing.assert_allclose(task.compute(controller.state, layout).B[:, cols_y],
+                               task.weight * rows, atol=1e-12)
     regulariser = controller.stack.task("force_regularizer").compute(controller.state, layout)
     cols = np.r_[[np.arange(layout.contact_slice(c).start, layout.contact_slice(c).stop)
                   for c in contacts]].ravel()
