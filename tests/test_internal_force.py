@@ -155,3 +155,27 @@ def test_a_zero_weight_gives_table3_as_printed():
     assert "internal_force_regularizer" not in stack
     default = build_stack("table3-tracking", r)
     assert default.priority_of("internal_force_regularizer") == default.priority_of("posture")
+
+
+def test_the_compiled_rows_follow_each_tick_and_each_state():
+    """The stack's rows are this tick's (the task keeps live views of the state's frame
+    positions) and those of the state passed (a stack assembled for another RobotState is
+    re-planned, not read through the first state's views)."""
+    r = g1()
+    first = Controller(r, build_stack("table3-tracking", r))
+    second = Controller(r, first.stack)  # the same stack, another state
+    task = first.stack.task("internal_force_regularizer")
+    stored = ticks()
+    nv = r.model.nv
+    for controller, name in ((first, "2_182"), (first, "2_184"), (second, "2_186"),
+                             (first, "2_181")):
+        s = stored[name]
+        controller.state.update(s["q"], s["v"])
+        layout = controller.layout
+        contacts = layout.active_contacts
+        packed, _ = controller.stack.assemble(controller.state, layout, None)
+        rows, _ = task._rows(controller.state, contacts)
+        cols = np.r_[[np.arange(layout.contact_slice(c).start, layout.contact_slice(c).stop)
+                      for c in contacts]].ravel()
+        np.testing.assert_allclose(packed.level(3).B[nv:][:, cols], task.weight * rows,
+                                   atol=1e-12)

@@ -155,7 +155,8 @@ class Stack:
 
     def _plan_for(self, state: RobotState, layout: VariableLayout) -> _Plan:
         plan = self._plans.get(id(layout))
-        if plan is None or plan.layout is not layout or plan.structure_epoch != Task.structure_epoch:
+        if (plan is None or plan.layout is not layout or plan.state is not state
+                or plan.structure_epoch != Task.structure_epoch):
             if len(self._plans) >= _MAX_PLANS:  # callers that make a layout per call
                 self._plans.clear()
             plan = self._plans[id(layout)] = _Plan(self.priorities(), state, layout)
@@ -234,6 +235,7 @@ class _Plan:
     def __init__(self, groups: list[list[Task]], state: RobotState, layout: VariableLayout) -> None:
         task_kernels.warm_up()  # loaded at Controller construction already; a no-op then
         self.layout = layout
+        self.state = state  # tasks may keep live views of this state's arrays
         self.structure_epoch = Task.structure_epoch
         n = layout.n
         counts = [[task.row_counts(state, layout) for task in group] for group in groups]

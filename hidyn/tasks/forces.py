@@ -237,14 +237,21 @@ class InternalForceRegularizer(ForceRegularizer):
     def prepare_rows(self, state, layout, B, b, A, a):
         contacts = active_contacts(self._contacts, layout)
         frames, cols = contact_columns(state, contacts, layout)
-        return contacts, frames, cols
+        # the weights change only with the structure (unload, release, component weights)
+        weights, targets = self._per_contact(contacts)
+        points = np.zeros((len(contacts), 3))
+        views = tuple(state.frame_translation(c) for c in contacts)  # live, read-only
+        return contacts, frames, cols, weights, targets, points, views, [bool(self._targets)]
 
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
-        contacts, frames, cols = prepared
+        contacts, frames, cols, weights, targets, points, views, had_targets = prepared
         if len(contacts) < 2:
             return
-        weights, targets = self._per_contact(contacts)  # targets may change between ticks
-        points = np.array([state.frame_translation(c) for c in contacts])
+        if self._targets or had_targets[0]:  # targets may change between ticks
+            targets[:] = self._per_contact(contacts)[1]
+            had_targets[0] = bool(self._targets)
+        for j, view in enumerate(views):
+            points[j] = view
         kernels.internal_force_rows(weights, targets, state.stacked[3], frames, points, cols,
                                     B, b)
 

@@ -205,19 +205,37 @@ def internal_force_rows(weights, targets, W, frames, points, cols, B, b):
         T[4, 0], T[4, 2] = z, -x
         T[5, 0], T[5, 1] = -y, x
         c0 = 6 * (j - 1)
-        M[:6, c0:c0 + 6] = -(R[0] @ T)
-        M[6 * j:6 * j + 6, c0:c0 + 6] = R[j]
+        for r in range(6):
+            for c in range(6):
+                acc = 0.0
+                for m in range(6):
+                    acc += R[0, r, m] * T[m, c]
+                M[r, c0 + c] = -acc
+                M[6 * j + r, c0 + c] = R[j, r, c]
     U = np.ascontiguousarray(M.T)  # row i: column i of M, orthonormalised in place
+    L = 6 * k
     for c in range(d):
-        norm0 = np.sqrt(U[c] @ U[c])
+        norm0 = 0.0
+        for t in range(L):
+            norm0 += U[c, t] * U[c, t]
+        norm0 = np.sqrt(norm0)
         for _ in range(2):
             for e in range(c):
-                U[c] -= (U[e] @ U[c]) * U[e]
-        norm = np.sqrt(U[c] @ U[c])
+                dot = 0.0
+                for t in range(L):
+                    dot += U[e, t] * U[c, t]
+                for t in range(L):
+                    U[c, t] -= dot * U[e, t]
+        norm = 0.0
+        for t in range(L):
+            norm += U[c, t] * U[c, t]
+        norm = np.sqrt(norm)
         if norm > 1e-9 * max(norm0, 1e-300):
-            U[c] /= norm
+            for t in range(L):
+                U[c, t] /= norm
         else:
-            U[c] = 0.0
+            for t in range(L):
+                U[c, t] = 0.0
     for i in range(d):
         acc = 0.0
         for j in range(k):
