@@ -134,6 +134,7 @@ class _StateSync:
         self.objects: list = []
         self.index: dict[int, int] = {}
         self.external: dict[int, object] = {id(o): o for o in stop_at}
+        self._capturers: list[Callable[[], object]] | None = None
         for root in roots:
             self._walk(root, type(root).__name__)
 
@@ -188,25 +189,9 @@ class _StateSync:
 
     def capture(self) -> list:
         """Every object's state (new objects they refer to are included by value)."""
-        states = []
-        for o in self.objects:
-            if isinstance(o, np.ndarray):
-                states.append(o.copy())
-            elif isinstance(o, mujoco.MjData):
-                states.append(copy.copy(o))
-            elif isinstance(o, np.random.Generator):
-                states.append(o.bit_generator.state)
-            elif isinstance(o, types.CellType):
-                states.append(o.cell_contents)
-            elif isinstance(o, (list, collections.deque, set)):
-                states.append(list(o))
-            elif isinstance(o, dict):
-                states.append(list(o.items()))
-            else:
-                state = dict(getattr(o, "__dict__", {}))
-                state.update({s: getattr(o, s) for s in _slots(type(o)) if hasattr(o, s)})
-                states.append(state)
-        return states
+        if self._capturers is None:  # one function per object, chosen once
+            self._capturers = [_capturer(o) for o in self.objects]
+        return [capture() for capture in self._capturers]
 
     def dumps(self, value) -> bytes:
         buffer = io.BytesIO()
@@ -266,6 +251,33 @@ class _StateSync:
                         object.__setattr__(o, k, v)
                     else:
                         o.__dict__[k] = v
+
+
+def _capturer(o) -> Callable[[], object]:
+    """A function giving ``o``'s state now, as :meth:`_StateSync.apply` takes it back."""
+    if isinstance(o, np.ndarray):
+        return o.copy
+    if isinstance(o, mujoco.MjData):
+        return lambda: copy.copy(o)
+    if isinstance(o, np.random.Generator):
+        bit_generator = o.bit_generator
+        return lambda: bit_generator.state
+    if isinstance(o, types.CellType):
+        return lambda: o.cell_contents
+    if isinstance(o, (list, collections.deque, set)):
+        return lambda: list(o)
+    if isinstance(o, dict):
+        return lambda: list(o.items())
+    slots = _slots(type(o))
+    if not slots:
+        return lambda: dict(o.__dict__)
+
+    def state() -> dict:
+        values = dict(getattr(o, "__dict__", {}))
+        values.update({s: getattr(o, s) for s in slots if hasattr(o, s)})
+        return values
+
+    return state
 
 
 def _slots(cls) -> tuple[str, ...]:
@@ -562,6 +574,7 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd) -> None:
         plant, sensors, log = loop.plant, loop.sensors, loop.log
         a = log.columns()
         contacts = loop.robot.contacts
+        names = [c.name for c in contacts]
         rows = loop._contact_rows(plant)
         loaded = loop.loaded_threshold()
         commands = plant._commands  # the delay line: the command appended last is u_k
@@ -594,7 +607,7 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd) -> None:
         mode_names = log._mode_names
         clock = time.thread_time if CPU_CLOCK else time.perf_counter
         # [s] step + plant columns, prepared stop + read ahead, wait, target + stop + send
-        spent = np.zeros(5)
+        spent = [0.0] * 5
         for k in range(ticks):
             t0 = clock()
             try:
@@ -624,7 +637,7 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd) -> None:
             code = int(ints[_MODE])
             if code >= len(mode_names):
                 mode_names.append(bytes(shared.mode_name[: ints[_MODE_NAME_LEN]]).decode())
-            active = [contacts[j].name for j in ints[_ACTIVE: _ACTIVE + ints[_NACTIVE]]]
+            active = [names[j] for j in ints[_ACTIVE: _ACTIVE + ints[_NACTIVE]].tolist()]
             _record_target(loop, plant, a, row, rows, active, shared)
             loop.tick += 1
             if stop is not None:
@@ -641,9 +654,13 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd) -> None:
                     version = sense(shared.sample)
                 publish(version, k + 1)
             t4 = clock()
-            spent += (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)
+            spent[0] += t1 - t0
+            spent[1] += t2 - t1
+            spent[2] += t3 - t2
+            spent[3] += t4 - t3
+            spent[4] += t4 - t0
         outcome["seconds"] = dict(zip(("step_and_log", "ahead", "wait", "stop_and_send", "total"),
-                                      spent.tolist()))
+                                      spent))
     except BaseException as e:  # noqa: BLE001
         outcome.update(status="failed", error="".join(traceback.format_exception(e)))
     try:
@@ -718,7 +735,7 @@ def _control_process(loop, ticks, sync, shared, pid, fd) -> str:
 
     last_row = None  # (row, cop marks, mode names) of the tick in flight, to undo on an error
     clock = time.thread_time if CPU_CLOCK else time.perf_counter
-    spent = np.zeros(4)  # [s] wait, receive, control + its columns + send, all
+    spent = [0.0] * 4  # [s] wait, receive, control + its columns + send, all
     for k in range(ticks):
         t0 = clock()
         shared.samples.wait(k + 1, alive)
@@ -755,10 +772,13 @@ def _control_process(loop, ticks, sync, shared, pid, fd) -> str:
         shared.com_des[:] = com_des
         shared.commands.post(k + 1)
         t3 = clock()
-        spent += (t1 - t0, t2 - t1, t3 - t2, t3 - t0)
+        spent[0] += t1 - t0
+        spent[1] += t2 - t1
+        spent[2] += t3 - t2
+        spent[3] += t3 - t0
     outcome, states, extra = sync.loads(_receive(fd, alive))
     loop.parallel_seconds = {
-        "controller": dict(zip(("wait", "receive", "control_and_send", "total"), spent.tolist())),
+        "controller": dict(zip(("wait", "receive", "control_and_send", "total"), spent)),
         "plant": outcome.get("seconds", {})}
     if outcome["status"] == "failed":
         raise SimulationError(f"parallel loop: the plant process failed:\n{outcome['error']}")
