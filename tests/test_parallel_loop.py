@@ -71,6 +71,13 @@ def test_push_in_two_processes_is_the_serial_run_bit_for_bit() -> None:
     _assert_same(_state(serial.loop), _state(two.loop))
 
 
+def test_tracking_with_its_controller_side_hook_in_two_processes_is_the_serial_run() -> None:
+    # the CoM reference hook runs with the controller; 1.6 s: the sine has started at 1 s
+    results = [run_scenario("track", ScenarioOptions(duration=1.6, processes=p)) for p in (1, 2)]
+    assert [r.loop.processes_used for r in results] == [1, 2]
+    _assert_same(_state(results[0].loop), _state(results[1].loop))
+
+
 def test_a_stop_mid_run_and_a_second_run_match_the_serial_loop() -> None:
     @plant_side
     def stop(lp) -> str:

@@ -42,6 +42,14 @@ def plant_side(stop: Callable) -> Callable:
     return stop
 
 
+def controller_side(hook: Callable) -> Callable:
+    """Declare that an ``on_tick`` hook touches only the controller side (e.g. a CoM target
+    through :meth:`ControlSide.set_com_target`), so the two-process loop may run it with the
+    controller, before the tick's control step (:mod:`hidyn.experiments.parallel`)."""
+    hook.hidyn_side = "controller"  # type: ignore[attr-defined]
+    return hook
+
+
 class _Column(Sequence):
     """Read-only view of the filled rows of one preallocated log array (indexable like the
     lists the log used to hold; ``np.asarray`` gives the rows without a copy)."""

@@ -23,7 +23,8 @@ where a serial run leaves it, bit for bit (``tests/test_parallel_loop.py``).
 
 What cannot be split exactly falls back to the serial loop, with the reason
 (:func:`fallback_reason`): a command applied in its own tick (ideal conditions), ``on_tick``
-hooks (they may touch both sides), fault injectors, a rerun recording, a stop condition not
+hooks not declared :func:`~hidyn.experiments.loop.controller_side` (they may touch both sides;
+declared ones run with the controller), fault injectors, a rerun recording, a stop condition not
 declared to read only the plant and the log
 (:func:`hidyn.experiments.loop.plant_side`).
 """
@@ -97,8 +98,10 @@ def fallback_reason(loop, stop) -> str:
     if loop.plant.config.control_delay_ticks < 1:
         return ("the plant applies each command in its own tick (control_delay_ticks = 0): "
                 "the plant's and the controller's steps are not independent")
-    if loop.on_tick:
-        return f"on_tick hooks ({len(loop.on_tick)}) may touch both sides"
+    hooks = [h for h in loop.on_tick if getattr(h, "hidyn_side", None) != "controller"]
+    if hooks:
+        return (f"on_tick hooks ({len(hooks)}) may touch both sides (declare one that touches "
+                "the controller only with hidyn.experiments.loop.controller_side)")
     if loop.faults is not None:
         return "fault injectors"
     if loop.recorder is not None:
@@ -728,6 +731,7 @@ def _control_process(loop, ticks, sync, shared, pid, fd) -> str:
     loaded = loop.loaded_threshold()
     layouts: list = []
     tick0, dt = loop.tick, loop.dt
+    hooks = list(loop.on_tick)  # all declared controller_side (fallback_reason)
 
     def alive() -> str:
         done, status = os.waitpid(pid, os.WNOHANG)
@@ -749,6 +753,8 @@ def _control_process(loop, ticks, sync, shared, pid, fd) -> str:
         readings = layouts[int(ints[_VERSION])](shared.sample)
         t = (tick0 + k) * dt
         t2 = clock()
+        for hook in hooks:  # controller-side hooks, as ClosedLoop.step runs them
+            hook(loop, t)
         out, com_des, times = loop.control(readings, t)
         tau = out.tau
         if not math.isfinite(float(np.dot(tau, tau))):

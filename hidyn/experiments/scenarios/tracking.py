@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from hidyn.errors import ConfigurationError
-from hidyn.experiments.loop import ClosedLoop
+from hidyn.experiments.loop import ClosedLoop, controller_side
 from hidyn.experiments.metrics import compute_metrics
 from hidyn.experiments.scenarios.base import (
     SCENARIOS,
@@ -52,6 +52,7 @@ def track(opts: ScenarioOptions) -> ScenarioResult:
         ramp = x * x * (3.0 - 2.0 * x)
         return base + amplitude * ramp * np.sin(w * max(s, 0.0))
 
+    @controller_side  # the CoM target only: the two-process loop runs it with the controller
     def reference(lp: ClosedLoop, t: float) -> None:
         s, h = t - t_start, 1e-4
         p0, pp, pm = position(s), position(s + h), position(s - h)
