@@ -84,6 +84,9 @@ class BalanceDesign:
             22.5 -> 24, 180 deg 27 -> 25.5 N s, the others unchanged; one seed, 45/135 deg:
             0.005 16/20, 0.01 19/24, 0.015 18/24, 0.02 21/24, 0.03 20/27 N s.
         hip_strategy: use angular momentum when the CoP saturates (False: only ``a`` is cut).
+        contact_damping: [1/s] Baumgarte damping of the contact constraint in the
+            double-support balance stack (Table II) with this feedback (0: Eq. 2 as is): a
+            sole that starts to roll on its edge is braked.
         cop_region: where the demand may put the net CoP: "diamond" (default: the support box
             with its corners cut, ``|dx| / X + |dy| / Y <= 1`` about the box centre) or "box"
             (the support box less the margin). A net CoP in a box corner loads one sole
@@ -110,6 +113,7 @@ class BalanceDesign:
     hip_strategy: bool = True
     cop_region: str = "diamond"
     corner_cut: float = 1.7
+    contact_damping: float = 0.0
 
     def __post_init__(self) -> None:
         if self.law not in ("dcm", "lqr"):
@@ -127,6 +131,9 @@ class BalanceDesign:
             raise ConfigurationError(f"corner_cut must be in [1, 2], got {self.corner_cut}")
         if not (np.isfinite(self.cop_margin) and self.cop_margin >= 0):
             raise ConfigurationError(f"cop_margin must be >= 0 [m], got {self.cop_margin}")
+        if not (np.isfinite(self.contact_damping) and self.contact_damping >= 0):
+            raise ConfigurationError(f"contact_damping must be >= 0 [1/s], got "
+                                     f"{self.contact_damping}")
 
 
 def lqr_axis_gains(mass: float, com_height: float, half_extent: float, design: BalanceDesign,
@@ -290,4 +297,5 @@ class DesignedMomentumTask(MomentumTask):
             a = (g * (xy - clipped) - tau / m) / z
             cop = clipped
         return a, tau, cop, saturated
+
 

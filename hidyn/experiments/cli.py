@@ -23,6 +23,9 @@ def add_run_parser(subparsers) -> None:
     p.add_argument("--robot", default="sarcos-lower-body")
     p.add_argument("--controller", default="hidyn", choices=["hidyn", "baseline"])
     p.add_argument("--conditions", default="real", choices=["real", "ideal"])
+    p.add_argument("--balance", default="pd", choices=["pd", "dcm", "lqr"],
+                   help="hidyn's momentum feedback: pd (the paper's Eq. 17, default), dcm "
+                        "(capture point) or lqr (the sweeps' hidyn-lqr-diamond)")
     p.add_argument("--estimator", default="leg_imu", choices=["imu_integration", "leg_imu"],
                    help="base estimator under real conditions (imu_integration: the paper's; "
                         "leg_imu: leg kinematics + IMU, the default)")
@@ -67,7 +70,7 @@ def run_command(args) -> int:
                            impulse=args.impulse, direction=args.direction, point=args.point,
                            formulation=args.formulation, variant=args.variant,
                            record_video=args.video, faults=args.faults, rerun=args.rerun,
-                           viewer=args.viewer)
+                           viewer=args.viewer, balance=args.balance)
     out = Path(args.out)
     result = run_scenario(args.scenario, opts)  # bad options raise before anything is written
     out.mkdir(parents=True, exist_ok=True)

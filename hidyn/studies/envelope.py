@@ -11,6 +11,18 @@ the support polygon::
 with ``d(u)`` the distance from the CoM ground projection to the polygon edge along the unit
 direction ``u``. The polygon is the convex hull of the sole corners of the active contacts.
 
+Flywheel bound (Pratt et al. 2006, Sect. IV): a body that can be spun against the rest (here
+the robot's root body, the pelvis with its mass above the hips, turned by the hip joints) moves
+the centroidal moment pivot ``tau / (m g)`` beyond the CoP while it turns. Spun bang-bang with
+``+tau_max`` for ``T1`` and ``-tau_max`` for ``T1`` (it ends at rest, turned by its angle
+limit ``theta_max = tau_max T1^2 / I``), it moves the capture limit out by::
+
+    Delta(u) = tau_max / (m g) (1 - exp(-omega T1))^2,    T1 = sqrt(I(u) theta_max / tau_max)
+
+with ``I(u)`` its inertia about the horizontal axis normal to ``u`` through its pivot;
+``J_fw(u) = m omega (d(u) + Delta(u))``. As ``tau_max`` grows, ``Delta -> I theta_max / (m z)``:
+the angle limit, not the torque, bounds what a flywheel adds.
+
 The measured envelope is a bisection on the impulse per direction; each bisection step is one
 independent episode (see :mod:`hidyn.studies.sweep`), so rounds of steps run in parallel over
 directions and controllers, and finished episodes are found again in the result store.
@@ -38,9 +50,10 @@ from hidyn.errors import ConfigurationError
 from hidyn.model.robots import Robot
 from hidyn.studies.survival import RestCriteria, RestMonitor
 
-__all__ = ["Bisection", "EnvelopeConfig", "LIPBound", "RestCriteria", "RestMonitor",
+__all__ = ["Bisection", "EnvelopeConfig", "Flywheel", "LIPBound", "RestCriteria", "RestMonitor",
            "capture_point_bound", "convex_hull", "directions", "envelope_document",
-           "exit_distance", "model_bound", "run_envelope", "support_polygon", "survived"]
+           "exit_distance", "model_bound", "root_flywheel", "run_envelope", "support_polygon",
+           "survived"]
 
 GRAVITY = 9.81  # [m/s^2]
 
@@ -104,6 +117,36 @@ def exit_distance(point: ArrayLike, direction_deg: float, polygon: ArrayLike) ->
 
 # -------------------------------------------------------------------- bound
 @dataclass(frozen=True)
+class Flywheel:
+    """A body spun against the rest of the robot to change its angular momentum.
+
+    Attributes:
+        inertia: (3, 3) rotational inertia [kg m^2] about its pivot, world axes.
+        torque: [N m] largest torque that spins it.
+        angle: [rad] largest angle it may turn.
+    """
+
+    inertia: tuple[tuple[float, float, float], ...]
+    torque: float
+    angle: float
+
+    def __post_init__(self) -> None:
+        inertia = np.asarray(self.inertia, dtype=float)
+        if inertia.shape != (3, 3) or not np.all(np.isfinite(inertia)):
+            raise ConfigurationError(f"flywheel inertia must be a finite (3, 3) matrix, got "
+                                     f"{self.inertia}")
+        if not (self.torque > 0 and self.angle > 0):
+            raise ConfigurationError(f"flywheel torque and angle must be > 0, got "
+                                     f"{self.torque}, {self.angle}")
+
+    def axis_inertia(self, direction_deg: float) -> float:
+        """``I(u)`` [kg m^2] about the horizontal axis normal to the push direction ``u``."""
+        t = np.radians(direction_deg)
+        axis = np.array([-np.sin(t), np.cos(t), 0.0])  # z x u
+        return float(axis @ np.asarray(self.inertia, dtype=float) @ axis)
+
+
+@dataclass(frozen=True)
 class LIPBound:
     """Capture-point bound of a resting robot.
 
@@ -113,6 +156,7 @@ class LIPBound:
         com_xy: (2,) CoM ground projection [m].
         polygon: (k, 2) support polygon, counter-clockwise [m].
         gravity: [m/s^2].
+        flywheel: the body that can be spun for :meth:`flywheel_impulse` (None: none).
     """
 
     mass: float
@@ -120,6 +164,7 @@ class LIPBound:
     com_xy: tuple[float, float]
     polygon: tuple[tuple[float, float], ...]
     gravity: float = GRAVITY
+    flywheel: Flywheel | None = None
 
     def __post_init__(self) -> None:
         if self.mass <= 0 or self.com_height <= 0 or self.gravity <= 0:
@@ -138,6 +183,26 @@ class LIPBound:
     def impulse(self, direction_deg: float) -> float:
         """J_max = m omega d(u) [N s]."""
         return self.mass * self.omega * self.distance(direction_deg)
+
+    def flywheel_extension(self, direction_deg: float) -> float:
+        """Delta(u) [m], how far the flywheel moves the capture limit (0 without one)."""
+        fw = self.flywheel
+        if fw is None:
+            return 0.0
+        inertia = fw.axis_inertia(direction_deg)
+        if inertia <= 0:
+            return 0.0
+        t1 = float(np.sqrt(inertia * fw.angle / fw.torque))
+        return fw.torque / (self.mass * self.gravity) * (1.0 - np.exp(-self.omega * t1)) ** 2
+
+    def flywheel_impulse(self, direction_deg: float) -> float | None:
+        """J_fw = m omega (d(u) + Delta(u)) [N s]; None without a flywheel."""
+        if self.flywheel is None:
+            return None
+        d = self.distance(direction_deg)
+        if d <= 0:
+            return 0.0
+        return self.mass * self.omega * (d + self.flywheel_extension(direction_deg))
 
 
 def capture_point_bound(mass: float, com_height: float, com_xy: ArrayLike,
@@ -163,6 +228,38 @@ def support_polygon(robot: Robot, q: ArrayLike, contacts: Sequence[str]) -> NDAr
     return convex_hull(np.array(corners))
 
 
+#: the flywheel's angle limit [deg] of :func:`model_bound`: the root body may turn this far
+#: while it is spun (the rest judgement wants it back within 10 degrees, a fall is 25)
+FLYWHEEL_ANGLE_DEG = 20.0
+
+
+def root_flywheel(robot: Robot, q: ArrayLike | None = None,
+                  angle_deg: float = FLYWHEEL_ANGLE_DEG) -> Flywheel | None:
+    """The robot's root body as a flywheel: its inertia about the midpoint of the joints that
+    carry it (the hips), world axes; torque the sum of those joints' limits.
+
+    Returns:
+        None when the root body has no mass or no actuated joint attached to it.
+    """
+    model = robot.model
+    q = np.asarray(robot.reference_q if q is None else q, dtype=float)
+    data = model.createData()
+    pin.forwardKinematics(model, data, q)
+    children = [j for j in range(2, model.njoints) if model.parents[j] == 1]
+    body = model.inertias[1]
+    if not children or body.mass <= 0:
+        return None
+    oMroot = data.oMi[1]
+    pivot = np.mean([data.oMi[j].translation for j in children], axis=0)
+    com = oMroot.act(body.lever)
+    rot = oMroot.rotation
+    r = com - pivot
+    inertia = rot @ body.inertia @ rot.T + body.mass * (float(r @ r) * np.eye(3) - np.outer(r, r))
+    limits = np.asarray(robot.torque_limits, dtype=float)
+    torque = float(sum(limits[model.idx_vs[j] - 6] for j in children))
+    return Flywheel(tuple(map(tuple, inertia)), torque, float(np.radians(angle_deg)))
+
+
 def model_bound(robot: Robot, support: str = "double", q: ArrayLike | None = None,
                 stance: str = "left_foot") -> LIPBound:
     """The LIP bound of the robot model in its reference posture.
@@ -173,6 +270,9 @@ def model_bound(robot: Robot, support: str = "double", q: ArrayLike | None = Non
             (the ``stance`` sole; CoM over the sole centre laterally, as the single-support
             scenario places it, at the reference fore-aft offset).
         q: configuration (default: the robot's reference posture).
+
+    The bound carries the root body as its flywheel (:func:`root_flywheel`) for
+    :meth:`LIPBound.flywheel_impulse`.
 
     Raises:
         ConfigurationError: unknown support.
@@ -195,7 +295,7 @@ def model_bound(robot: Robot, support: str = "double", q: ArrayLike | None = Non
         xy[1] = soles[0][1]
     poly = support_polygon(robot, q, contacts)
     return LIPBound(float(robot.total_mass), float(com[2] - ground), (float(xy[0]), float(xy[1])),
-                    tuple(map(tuple, poly)))
+                    tuple(map(tuple, poly)), flywheel=root_flywheel(robot, q))
 
 
 def directions(n: int) -> list[float]:
@@ -370,6 +470,7 @@ def run_envelope(cfg: EnvelopeConfig, store, backend, progress: bool = True) -> 
                     "bracket_ns": [lo, hi], "resolution_ns": cfg.resolution,
                     "bound_ns": j_bound,
                     "ratio_to_bound": lo / j_bound if j_bound > 0 else None,
+                    "flywheel_bound_ns": bound.flywheel_impulse(d),
                     "tested": [{"impulse_ns": r["impulse_ns"], "survived": survived(r),
                                 "judgement": r.get("judgement")} for r in rows + check_rows],
                     "monotone": all(survived(r) for r in check_rows) if check_rows else None,
@@ -391,6 +492,13 @@ def envelope_document(entries: list[dict], cfg: EnvelopeConfig,
     bounds[cfg.support] = {"mass_kg": b.mass, "com_height_m": b.com_height, "omega_1_s": b.omega,
                            "com_xy_m": list(b.com_xy), "polygon_m": [list(p) for p in b.polygon],
                            "formula": "J_max = m sqrt(g / z_com) d(direction)"}
+    if b.flywheel is not None:
+        fw = b.flywheel
+        bounds[cfg.support]["flywheel"] = {
+            "body": "root", "inertia_kg_m2": [list(r) for r in fw.inertia],
+            "torque_nm": fw.torque, "angle_rad": fw.angle,
+            "formula": "J_fw = m omega (d + tau / (m g) (1 - exp(-omega T1))^2), "
+                       "T1 = sqrt(I theta / tau)"}
     bisections = dict((previous or {}).get("bisection_by_support", {}))
     bisections[cfg.support] = {"lo_ns": cfg.bisection.lo, "hi_ns": cfg.bisection.hi,
                                "steps": cfg.bisection.steps, "resolution_ns": cfg.resolution,

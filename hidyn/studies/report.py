@@ -89,6 +89,12 @@ def _envelope_section(doc: dict, out: Path) -> list[str]:
     for support, bound in sorted(doc.get("bounds", {}).items()):
         lines.append(f"Bound model ({support} support): m = {bound['mass_kg']:.1f} kg, "
                      f"z_com = {bound['com_height_m']:.3f} m, ω = {bound['omega_1_s']:.2f} 1/s.")
+        fw = bound.get("flywheel")
+        if fw:
+            lines.append(f"Flywheel bound ({support} support, Pratt et al. 2006): the {fw['body']} "
+                         f"body spun by up to {fw['torque_nm']:.0f} N m through at most "
+                         f"{np.degrees(fw['angle_rad']):.0f} deg adds "
+                         "Δ = τ / (m g) (1 - exp(-ω T1))², T1 = sqrt(I θ / τ), to d.")
     lines.append("")
     supports = sorted({e["support"] for e in doc.get("directions", [])})
     for support in supports:
@@ -98,29 +104,31 @@ def _envelope_section(doc: dict, out: Path) -> list[str]:
         dirs = sorted({e["direction_deg"] for e in entries})
         table = {(e["controller"], e["direction_deg"]): e for e in entries}
         lines += [f"### {support} support", "",
-                  "| direction [deg] | bound [N s] | " + " | ".join(
+                  "| direction [deg] | bound [N s] | flywheel bound [N s] | " + " | ".join(
                       f"{labels[c]} [N s] (ratio)" for c in controllers) + " |",
-                  "|---:|---:|" + "---:|" * len(controllers)]
+                  "|---:|---:|---:|" + "---:|" * len(controllers)]
         for d in dirs:
             cells = []
-            bound_ns = None
+            bound_ns = flywheel_ns = None
             for c in controllers:
                 e = table.get((c, d))
                 if e is None:
                     cells.append("–")
                     continue
                 bound_ns = e["bound_ns"]
+                flywheel_ns = e.get("flywheel_bound_ns")
                 flag = "" if e.get("monotone", True) is not False else (
                     f" †falls at {', '.join(f'{j:g}' for j in e.get('not_monotone_at', []))}")
                 cells.append(f"{e['max_impulse_ns']:.1f} ({_fmt(e.get('ratio_to_bound'), 2)})"
                              + flag)
-            lines.append(f"| {d:g} | {_fmt(bound_ns)} | " + " | ".join(cells) + " |")
+            lines.append(f"| {d:g} | {_fmt(bound_ns)} | {_fmt(flywheel_ns)} | "
+                         + " | ".join(cells) + " |")
         means = []
         for c in controllers:
             r = [table[(c, d)].get("ratio_to_bound") for d in dirs if (c, d) in table]
             r = [x for x in r if x is not None]
             means.append(f"{np.mean(r):.2f}" if r else "–")
-        lines.append("| mean ratio | | " + " | ".join(means) + " |")
+        lines.append("| mean ratio | | | " + " | ".join(means) + " |")
         if any(e.get("monotone", True) is False for e in entries):
             lines.append("")
             lines.append("† survival is not monotone in the impulse there: a smaller impulse "

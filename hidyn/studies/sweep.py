@@ -40,6 +40,8 @@ CONTROLLERS = ("hidyn", "baseline", "tsid-like", "hidyn-dcm", "hidyn-lqr", "hidy
 #: by controller key
 DESIGNED = {"hidyn-dcm": ("dcm", "box"), "hidyn-lqr": ("lqr", "box"),
             "hidyn-lqr-diamond": ("lqr", "diamond")}
+#: designed controllers the single-support scenario runs, as its ``balance`` option
+SINGLE_SUPPORT_BALANCE = {"hidyn-lqr-diamond": "lqr"}
 SUPPORTS = ("double", "single")
 #: push of the double-support episodes: start [s] and width [s] (as the "push" scenario)
 PUSH_START, PUSH_WIDTH = 1.0, 0.1
@@ -110,9 +112,11 @@ class Episode:
         if self.support == "single" and self.controller == "tsid-like":
             raise ConfigurationError("the tsid-like peer is TSID's double-support biped balance "
                                      "set-up; run it with support='double'")
-        if self.support == "single" and self.controller in DESIGNED:
+        if self.support == "single" and self.controller in DESIGNED and \
+                self.controller not in SINGLE_SUPPORT_BALANCE:
             raise ConfigurationError(f"{self.controller!r} runs the double-support push only "
-                                     "(the single-support scenario takes 'hidyn' or 'baseline')")
+                                     "(the single-support scenario takes 'hidyn', 'baseline' "
+                                     f"or {', '.join(map(repr, SINGLE_SUPPORT_BALANCE))})")
         if self.support == "single" and self.model_error != 0.0:
             raise ConfigurationError("single-support episodes run the 'single-support' scenario "
                                      "under its real conditions; model_error must be 0")
@@ -225,10 +229,12 @@ def judge_log(loop, after: float, hold: float, com_speed: float = 0.02) -> dict:
 def _run_single(episode: Episode) -> dict:
     from hidyn.experiments.registry import run_scenario
 
-    result = run_scenario("single-support", robot=episode.robot, controller=episode.controller,
+    balance = SINGLE_SUPPORT_BALANCE.get(episode.controller)
+    result = run_scenario("single-support", robot=episode.robot,
+                          controller="hidyn" if balance else episode.controller,
                           seed=episode.seed, duration=episode.duration,
                           impulse=episode.impulse_ns, direction=episode.direction_deg,
-                          point=episode.point)
+                          point=episode.point, balance=balance or "pd")
     metrics = result.metrics
     after = result.events.get("push", (0.0, 0.0))[1]
     if metrics.get("fell"):

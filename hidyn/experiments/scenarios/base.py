@@ -50,6 +50,9 @@ class ScenarioOptions:
         viewer: show the run in MuJoCo's interactive viewer (needs a display).
         faults: comma-separated faults injected from t = 1 s (:data:`FAULTS`), e.g.
             ``"dropout-nan,imu-bias"``; ``"random"`` draws them as the soak run does.
+        balance: the hidyn controller's momentum feedback, "pd" (the paper's Eq. 17, the
+            default), "dcm" or "lqr" (:mod:`hidyn.controller.balance`; "lqr" is the sweeps'
+            ``hidyn-lqr-diamond``).
     """
 
     robot: str = "sarcos-lower-body"
@@ -67,8 +70,14 @@ class ScenarioOptions:
     rerun: str | None = None
     viewer: bool = False
     faults: str = ""
+    balance: str = "pd"
 
     def __post_init__(self) -> None:
+        from hidyn.controller.balance import BALANCE_LAWS
+
+        if self.balance not in BALANCE_LAWS:
+            raise ConfigurationError(f"ScenarioOptions.balance must be one of {BALANCE_LAWS}, "
+                                     f"got {self.balance!r}")
         for name in ("duration", "impulse", "direction"):
             value = getattr(self, name)
             if value is not None and not (isinstance(value, numbers.Real) and np.isfinite(value)):
@@ -80,6 +89,18 @@ class ScenarioOptions:
         if not (isinstance(self.seed, numbers.Integral) and self.seed >= 0):
             raise ConfigurationError(
                 f"ScenarioOptions.seed must be an integer >= 0, got {self.seed!r}")
+
+    def stack_options(self, robot=None) -> dict | None:
+        """The hidyn stack's options for :attr:`balance` (None: the stack's defaults) on
+        ``robot`` (a :class:`~hidyn.model.robots.Robot` or a name; default :attr:`robot`)."""
+        if self.balance == "pd":
+            return None
+        from hidyn.controller.paper_stacks import StackGains
+        from hidyn.model.robots import load_robot
+
+        robot = self.robot if robot is None else robot
+        robot = load_robot(robot) if isinstance(robot, str) else robot
+        return {"gains": StackGains.for_robot(robot, balance=self.balance)}
 
     def make_conditions(self) -> Conditions:
         if self.conditions == "ideal":
@@ -257,7 +278,7 @@ def prepare_loop(loop: ClosedLoop, opts: ScenarioOptions) -> ClosedLoop:
 def make_loop(opts: ScenarioOptions, stack: str, **kwargs) -> ClosedLoop:
     """The closed loop of a scenario, reset and ready to run (with its faults, if any)."""
     loop = ClosedLoop(opts.robot, opts.make_conditions(), controller=opts.controller, stack=stack,
-                      formulation=opts.formulation, **kwargs)
+                      formulation=opts.formulation, stack_options=opts.stack_options(), **kwargs)
     return prepare_loop(loop, opts)
 
 

@@ -137,7 +137,8 @@ def _platform_loop(opts: ScenarioOptions) -> ClosedLoop:
         cond = dataclasses.replace(cond, estimator=EstimatorConfig(
             kind=cond.estimator.kind, load_calibration_time=cond.estimator.load_calibration_time))
     loop = ClosedLoop(opts.robot, cond, controller=opts.controller,
-                      stack=SCENARIOS["platform"].stack, formulation=opts.formulation)
+                      stack=SCENARIOS["platform"].stack, formulation=opts.formulation,
+                      stack_options=opts.stack_options())
     if variant == "compliant" and loop.stack is not None:
         task = loop.stack.task("momentum")
         P, D = COMPLIANT_GAINS

@@ -59,7 +59,7 @@ def scenario_loop(opts: ScenarioOptions, stack: str, ground: GroundConfig | None
         return make_loop(opts, stack)
     cond = opts.make_conditions() if ground is None else conditions_with_ground(opts, ground)
     loop = ClosedLoop(robot or opts.robot, cond, controller=opts.controller, stack=stack,
-                      formulation=opts.formulation, q0=q0)
+                      formulation=opts.formulation, q0=q0, stack_options=opts.stack_options(robot))
     if q0 is not None:
         set_posture_reference(loop, q0)
     return prepare_loop(loop, opts)
