@@ -52,8 +52,9 @@ def test_dcm_law_is_capture_point_feedback():
     assert xi_dot == pytest.approx(-k * xi)
 
 
-def _controller(robot, law, contacts=None):
-    stack = build_stack("table4-single-support", robot, StackGains(balance=law))
+def _controller(robot, law, contacts=None, **design):
+    stack = build_stack("table4-single-support", robot, StackGains(
+        balance=law, balance_design=BalanceDesign(**design)))
     return Controller(robot, stack, active_contacts=contacts)
 
 
@@ -71,7 +72,8 @@ def test_designed_task_replaces_the_pd_and_stands(sarcos, law):
 
 
 def test_push_demand_keeps_the_cop_in_the_support_and_uses_angular_momentum(sarcos):
-    ctrl = _controller(sarcos, "lqr")
+    assert not BalanceDesign().hip_strategy  # off by default (see its doc)
+    ctrl = _controller(sarcos, "lqr", hip_strategy=True)
     task = ctrl.stack.task("momentum")
     q, v = np.asarray(sarcos.reference_q), np.zeros(sarcos.model.nv)
     ctrl.step(q, v)
@@ -118,7 +120,7 @@ def test_gains_are_recomputed_when_the_support_changes(sarcos):
 
 
 def test_hip_strategy_stops_at_the_angular_momentum_bound(sarcos):
-    task = _controller(sarcos, "lqr").stack.task("momentum")
+    task = _controller(sarcos, "lqr", hip_strategy=True).stack.task("momentum")
     d = task.design
     lo, hi = np.array([-0.1, -0.1]), np.array([0.1, 0.1])
     xy, z, m, g = np.zeros(2), 0.5, 50.0, 9.81

@@ -84,21 +84,12 @@ class BalanceDesign:
             22.5 -> 24, 180 deg 27 -> 25.5 N s, the others unchanged; one seed, 45/135 deg:
             0.005 16/20, 0.01 19/24, 0.015 18/24, 0.02 21/24, 0.03 20/27 N s.
         hip_strategy: use angular momentum when the CoP saturates (False: only ``a`` is cut).
-        contact_damping: [1/s] Baumgarte damping of the contact constraint in the
-            double-support balance stack (Table II) with this feedback (0: Eq. 2 as is): a
-            sole that starts to roll on its edge is braked.
-        cop_region: where the demand may put the net CoP: "diamond" (default: the support box
-            with its corners cut, ``|dx| / X + |dy| / Y <= 1`` about the box centre) or "box"
-            (the support box less the margin). A net CoP in a box corner loads one sole
-            corner alone, which tipped under diagonal pushes: measured envelope, diagonals,
-            12-16.5 N s with "box" against 16.5-22.5 N s with "diamond" (README).
-        corner_cut: the "diamond" region's size, ``|dx| / X + |dy| / Y <= corner_cut`` inside
-            the box (1: the diamond through the edge midpoints; 2: no cut, the box). Between,
-            an octagon: the corners cut less, the CoP reaches further along the diagonals.
-            Default 1.7: envelope (3 seeds, median) at 45/315 deg 16.5 -> 19.5 N s against the
-            diamond (1), 135/225/180 one step (1.5 N s) lower, the mean ratio to the bound
-            0.68 -> 0.69 (with cop_margin 0.01); one seed at 45 deg: 1.0 16, 1.4 18, 1.7 19,
-            1.85 15 N s. With cop_margin 0.02 (the default since): mean ratio 0.71 (README).
+            Off by default: in the double-support stack the QP does not realise the demanded
+            ``tau`` (the posture and base-orientation rows share its level) and puts the sole
+            CoPs on their limits instead, where a loaded sole rolls on its edge (7 degrees
+            in 0.15 s at 24 N s, 45 deg) and its rolling corrupts the leg-kinematics velocity
+            estimate (25-30 % low). Envelope (3 seeds, median, 4 steps on [12, 36] N s) at
+            45 / 90 deg: 19.5 / 22.5 N s with it, 24 / 24 N s without.
     """
 
     law: str = "lqr"
@@ -110,10 +101,9 @@ class BalanceDesign:
     max_angular_rate: float = 10.0
     max_acceleration: float = 20.0
     cop_margin: float = 0.02
-    hip_strategy: bool = True
+    hip_strategy: bool = False
     cop_region: str = "diamond"
     corner_cut: float = 1.7
-    contact_damping: float = 0.0
 
     def __post_init__(self) -> None:
         if self.law not in ("dcm", "lqr"):
@@ -131,9 +121,6 @@ class BalanceDesign:
             raise ConfigurationError(f"corner_cut must be in [1, 2], got {self.corner_cut}")
         if not (np.isfinite(self.cop_margin) and self.cop_margin >= 0):
             raise ConfigurationError(f"cop_margin must be >= 0 [m], got {self.cop_margin}")
-        if not (np.isfinite(self.contact_damping) and self.contact_damping >= 0):
-            raise ConfigurationError(f"contact_damping must be >= 0 [1/s], got "
-                                     f"{self.contact_damping}")
 
 
 def lqr_axis_gains(mass: float, com_height: float, half_extent: float, design: BalanceDesign,

@@ -305,15 +305,10 @@ def table2_balance(robot: Robot, gains: StackGains | None = None) -> Stack:
     1: Newton-Euler (Eq. 13), torque limits, kinematic contacts (Eq. 2), CoPs, friction
     pyramids, joint acceleration limits; 2: momentum PD (Eq. 17 in the kinematic form Eq. 18),
     posture and GRF regulariser (weighted within the level).
-
-    With a designed momentum feedback (``gains.balance`` not "pd") the contact constraint is
-    damped by ``gains.balance_design.contact_damping`` unless ``gains.contact_damping`` is set.
     """
     gains = _gains(robot, gains)
     stack = Stack("table2-balance", "double-support momentum balance (Table II)")
     _physics(stack, robot, gains)
-    if gains.balance != "pd" and gains.contact_damping == 0.0:
-        gains = replace(gains, contact_damping=gains.balance_design.contact_damping)
     _contact_tasks(stack, robot, gains, 1)
     _joint_limits(stack, robot, gains, 1)
     stack.add(_momentum(gains, "kinematic", robot), 2)
