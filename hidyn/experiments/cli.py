@@ -77,6 +77,7 @@ def run_command(args) -> int:
     if result.loop.recorder is not None:
         result.loop.recorder.close()
     metrics = _jsonable(result.metrics)
+    metrics["balance"] = opts.balance
     metrics["conditions_detail"] = result.loop.conditions.to_dict()
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     from hidyn.experiments.plots import extra_arrays
@@ -105,7 +106,8 @@ def run_command(args) -> int:
         status = f"NOT BACK AT REST ({m['judgement']})"
     else:
         status = "stood" + (f", degraded: {'; '.join(m['health'])}" if m.get("health") else "")
-    print(f"{args.scenario} on {m['robot']} with {opts.controller} under {opts.conditions} conditions: {status}")
+    who = opts.controller + (f" ({opts.balance} balance)" if opts.balance != "pd" else "")
+    print(f"{args.scenario} on {m['robot']} with {who} under {opts.conditions} conditions: {status}")
     for repair in result.loop.robot.source.get("inertia_repairs", []):
         print(f"  inertia repaired (inertia_fix hidyn): {repair['link']}: {repair['kind']}")
     if m.get("judgement"):
