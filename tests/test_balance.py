@@ -189,3 +189,20 @@ def test_sweep_keys_of_the_designed_feedback():
     assert (task.design.law, task.design.cop_region) == ("lqr", "diamond")
     with pytest.raises(ConfigurationError, match="double-support push only"):
         Episode(controller="hidyn-lqr", support="single")
+
+
+def test_cop_margin_is_capped_by_the_support_extent(sarcos):
+    q, v = np.asarray(sarcos.reference_q), np.zeros(sarcos.model.nv)
+    ctrl = _controller(sarcos, "lqr")
+    ctrl.step(q, v)
+    task = ctrl.stack.task("momentum")
+    lo, hi, _ = task.support_box(ctrl.state)
+    # both soles: 0.25 x 0.27 m, the full 2 cm margin on both axes
+    assert hi - lo == pytest.approx([0.25 - 0.04, 0.27 - 0.04], abs=1e-9)
+    ctrl.set_active_contacts(("left_foot",))
+    ctrl.step(q, v)
+    lo, hi, _ = task.support_box(ctrl.state)
+    # one sole, 0.25 x 0.09 m: 2 cm along it, 20 % of the 4.5 cm half-width across it
+    assert hi - lo == pytest.approx([0.25 - 0.04, 0.09 - 2 * 0.009], abs=1e-9)
+    with pytest.raises(ConfigurationError, match="cop_margin_fraction"):
+        BalanceDesign(cop_margin_fraction=1.0)

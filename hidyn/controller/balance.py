@@ -83,6 +83,11 @@ class BalanceDesign:
             (3 seeds, median, octagon region) 0 deg 19.5 -> 21, 135 deg 22.5 -> 27, 225 deg
             22.5 -> 24, 180 deg 27 -> 25.5 N s, the others unchanged; one seed, 45/135 deg:
             0.005 16/20, 0.01 19/24, 0.015 18/24, 0.02 21/24, 0.03 20/27 N s.
+        cop_margin_fraction: the margin along an axis is at most this fraction of the
+            support's half-extent along it: both soles (12.5 / 13.5 cm) keep ``cop_margin``,
+            one sole's 4.5 cm half-width keeps 9 mm, not 2 cm. Single-support envelope (seed
+            0, 4 steps on [0, 16] N s) at 90 / 270 deg: margin 0.02 4 / 6 N s, 0.008 7 / 8,
+            0.004 8 / 9 (the paper's PD: 11 / 13).
         hip_strategy: use angular momentum when the CoP saturates (False: only ``a`` is cut).
             Off by default: in the double-support stack the QP does not realise the demanded
             ``tau`` (the posture and base-orientation rows share its level) and puts the sole
@@ -101,6 +106,7 @@ class BalanceDesign:
     max_angular_rate: float = 10.0
     max_acceleration: float = 20.0
     cop_margin: float = 0.02
+    cop_margin_fraction: float = 0.2
     hip_strategy: bool = False
     cop_region: str = "diamond"
     corner_cut: float = 1.7
@@ -119,6 +125,9 @@ class BalanceDesign:
                                      f"{self.cop_region!r}")
         if not (np.isfinite(self.corner_cut) and 1.0 <= self.corner_cut <= 2.0):
             raise ConfigurationError(f"corner_cut must be in [1, 2], got {self.corner_cut}")
+        if not (np.isfinite(self.cop_margin_fraction) and 0 <= self.cop_margin_fraction < 1):
+            raise ConfigurationError(f"cop_margin_fraction must be in [0, 1), got "
+                                     f"{self.cop_margin_fraction}")
         if not (np.isfinite(self.cop_margin) and self.cop_margin >= 0):
             raise ConfigurationError(f"cop_margin must be >= 0 [m], got {self.cop_margin}")
 
@@ -213,8 +222,10 @@ class DesignedMomentumTask(MomentumTask):
             xy = state.com[:2].copy()
             return xy, xy.copy(), float(state.com[2]) - 0.5
         pts = np.array(corners)
-        m = self.design.cop_margin
-        lo, hi = pts[:, :2].min(axis=0) + m, pts[:, :2].max(axis=0) - m
+        lo, hi = pts[:, :2].min(axis=0), pts[:, :2].max(axis=0)
+        # per axis: cop_margin, at most cop_margin_fraction of the half-extent
+        m = np.minimum(self.design.cop_margin, self.design.cop_margin_fraction * 0.5 * (hi - lo))
+        lo, hi = lo + m, hi - m
         mid = 0.5 * (lo + hi)
         return np.minimum(lo, mid), np.maximum(hi, mid), float(np.mean(heights))
 
