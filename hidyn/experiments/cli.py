@@ -23,6 +23,9 @@ def add_run_parser(subparsers) -> None:
     p.add_argument("--robot", default="sarcos-lower-body")
     p.add_argument("--controller", default="hidyn", choices=["hidyn", "baseline"])
     p.add_argument("--conditions", default="real", choices=["real", "ideal"])
+    p.add_argument("--balance", default="pd", choices=["pd", "dcm", "lqr"],
+                   help="hidyn's momentum feedback: pd (the paper's Eq. 17, default), dcm "
+                        "(capture point) or lqr (the sweeps' hidyn-lqr-diamond)")
     p.add_argument("--estimator", default="leg_imu", choices=["imu_integration", "leg_imu"],
                    help="base estimator under real conditions (imu_integration: the paper's; "
                         "leg_imu: leg kinematics + IMU, the default)")
@@ -71,13 +74,15 @@ def run_command(args) -> int:
                            impulse=args.impulse, direction=args.direction, point=args.point,
                            formulation=args.formulation, variant=args.variant,
                            record_video=args.video, faults=args.faults, rerun=args.rerun,
-                           viewer=args.viewer, processes=args.processes)
+                           viewer=args.viewer, processes=args.processes,
+                           balance=args.balance)
     out = Path(args.out)
     result = run_scenario(args.scenario, opts)  # bad options raise before anything is written
     out.mkdir(parents=True, exist_ok=True)
     if result.loop.recorder is not None:
         result.loop.recorder.close()
     metrics = _jsonable(result.metrics)
+    metrics["balance"] = opts.balance
     metrics["conditions_detail"] = result.loop.conditions.to_dict()
     metrics["processes"] = result.loop.processes_used
     metrics["parallel_fallback"] = result.loop.parallel_fallback
@@ -108,7 +113,8 @@ def run_command(args) -> int:
         status = f"NOT BACK AT REST ({m['judgement']})"
     else:
         status = "stood" + (f", degraded: {'; '.join(m['health'])}" if m.get("health") else "")
-    print(f"{args.scenario} on {m['robot']} with {opts.controller} under {opts.conditions} conditions: {status}")
+    who = opts.controller + (f" ({opts.balance} balance)" if opts.balance != "pd" else "")
+    print(f"{args.scenario} on {m['robot']} with {who} under {opts.conditions} conditions: {status}")
     for repair in result.loop.robot.source.get("inertia_repairs", []):
         print(f"  inertia repaired (inertia_fix hidyn): {repair['link']}: {repair['kind']}")
     if m.get("judgement"):
