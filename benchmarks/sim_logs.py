@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 
 import numpy as np
 
@@ -53,11 +54,21 @@ def dump(path: str, processes: int = 1) -> None:
         json.dump(metrics, f, default=str, indent=1, sort_keys=True)
 
 
+def _dump_files(path: str) -> tuple[str, str]:
+    """The ``.npz`` and ``.json`` of a dump given with or without the ``.npz`` suffix."""
+    npz = path if path.endswith(".npz") else path + ".npz"
+    for meta in (path + ".json", npz[:-4] + ".json"):
+        if os.path.exists(meta):
+            return npz, meta
+    return npz, path + ".json"
+
+
 def compare(old: str, new: str) -> int:
-    a, b = np.load(old), np.load(new)
-    with open(old + ".json", encoding="utf-8") as f:
+    (old_npz, old_json), (new_npz, new_json) = _dump_files(old), _dump_files(new)
+    a, b = np.load(old_npz), np.load(new_npz)
+    with open(old_json, encoding="utf-8") as f:
         metrics_a = json.load(f)
-    with open(new + ".json", encoding="utf-8") as f:
+    with open(new_json, encoding="utf-8") as f:
         metrics_b = json.load(f)
     differing, worst = 0, 0.0
     for key in sorted(set(a.files) | set(b.files)):

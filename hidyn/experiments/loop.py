@@ -22,6 +22,7 @@ import pinocchio as pin
 from hidyn.controller import Controller, build_stack
 from hidyn.controller.controller import ControlOutput
 from hidyn.errors import ConfigurationError, HidynError, SimulationError
+from hidyn.experiments.log_rows import record_com_target, record_plant_row
 from hidyn.model.robots import Robot, load_robot
 from hidyn.sim import Conditions, Plant, PlantConfig, Sensors, make_estimator
 from hidyn.sim.estimation import LoadCalibration
@@ -690,47 +691,8 @@ class ClosedLoop(ControlSide):
         k = self.record_control(log, t, out, readings, times, loaded)
         a = log.columns()
         plant = self.plant
-        data = plant.data
-        qpos = data.qpos
-        a["plant_qpos"][k] = qpos
-        a["plant_qvel"][k] = data.qvel
-        a["com"][k] = plant.com()
-        a["com_vel"][k] = plant.com_velocity()
-        # the target as the plant sees it: the true support centre plus the commanded offset
-        # Expressed from the true feet, and anchored at the true CoM of the first tick: the
-        # controller's model misses mass (model error), so its idea of where the CoM sits over
-        # the feet is off by a constant; the desired *motion* is what is scored.
         rows = self._contact_rows(plant)
-        active = self.controller.active_contacts
-        if active:
-            centre = np.zeros(3)
-            if rows is not None and all(c in rows for c in active):
-                soles = plant.sole_positions()
-                for c in active:
-                    centre += soles[rows[c]]
-            else:
-                for c in active:
-                    centre += plant.sole_pose(self.robot.contact(c).frame).translation
-            target = centre / len(active) + self.com_offset
-        else:
-            target = com_des.copy()
-        if self._target_bias is None:
-            self._target_bias = plant.com() - target
-        a["com_des"][k] = target + self._target_bias
-        a["base_height"][k] = qpos[2]  # = true_q()[2]: the base height is qpos[2]
-        a["tau_applied"][k] = applied
-        cop_true = a["cop_true"][k]
-        if rows is not None and len(rows) == len(self.robot.contacts):
-            wrenches = plant.sole_wrench_array(local=True)  # sole frames, about their origins
-            for j, contact in enumerate(self.robot.contacts):
-                w = wrenches[rows[contact.name]]
-                if w[2] > loaded:
-                    cop_true[j, 0] = -w[4] / w[2]
-                    cop_true[j, 1] = w[3] / w[2]
-        else:
-            for j, contact in enumerate(self.robot.contacts):
-                w = plant.foot_wrench(contact.frame, local=True)  # sole frame, about its origin
-                if w[2] > loaded:
-                    cop_true[j, 0] = -w[4] / w[2]
-                    cop_true[j, 1] = w[3] / w[2]
-        a["push_force"][k] = plant.push_force()
+        record_plant_row(plant, a, k, rows, self.robot.contacts, loaded, applied)
+        record_com_target(self, plant, a, k, rows, self.controller.active_contacts,
+                          self.com_offset, com_des)
+

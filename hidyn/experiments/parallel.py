@@ -51,6 +51,7 @@ import mujoco
 import numpy as np
 
 from hidyn.errors import SimulationError
+from hidyn.experiments.log_rows import record_com_target, record_plant_row
 from hidyn.sim import Plant
 from hidyn.sim.robot_io import InProcessRobot
 
@@ -620,7 +621,7 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd) -> None:
                 break
             loop.io.applied = applied
             row = log.next_row()
-            _record_plant(loop, plant, a, row, rows, contacts, loaded, applied)
+            record_plant_row(plant, a, row, rows, contacts, loaded, applied)
             t1 = clock()
             if prepare is not None:
                 prepare(loop)
@@ -641,7 +642,8 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd) -> None:
             if code >= len(mode_names):
                 mode_names.append(bytes(shared.mode_name[: ints[_MODE_NAME_LEN]]).decode())
             active = [names[j] for j in ints[_ACTIVE: _ACTIVE + ints[_NACTIVE]].tolist()]
-            _record_target(loop, plant, a, row, rows, active, shared)
+            record_com_target(loop, plant, a, row, rows, active, shared.com_offset,
+                              shared.com_des)
             loop.tick += 1
             if stop is not None:
                 reason = stop(loop)
@@ -675,52 +677,6 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd) -> None:
     ints[_VERSION] = -1
     shared.samples.post(1 << 62)  # wake the parent
     _send(fd, payload)
-
-
-def _record_plant(loop, plant, a, k, rows, contacts, loaded, applied) -> None:
-    """The plant's columns of log row ``k`` (as ``ClosedLoop._record`` writes them)."""
-    data = plant.data
-    qpos = data.qpos
-    a["plant_qpos"][k] = qpos
-    a["plant_qvel"][k] = data.qvel
-    a["com"][k] = plant.com()
-    a["com_vel"][k] = plant.com_velocity()
-    a["base_height"][k] = qpos[2]
-    a["tau_applied"][k] = applied
-    cop_true = a["cop_true"][k]
-    if rows is not None and len(rows) == len(contacts):
-        wrenches = plant.sole_wrench_array(local=True)
-        for j, contact in enumerate(contacts):
-            w = wrenches[rows[contact.name]]
-            if w[2] > loaded:
-                cop_true[j, 0] = -w[4] / w[2]
-                cop_true[j, 1] = w[3] / w[2]
-    else:
-        for j, contact in enumerate(contacts):
-            w = plant.foot_wrench(contact.frame, local=True)
-            if w[2] > loaded:
-                cop_true[j, 0] = -w[4] / w[2]
-                cop_true[j, 1] = w[3] / w[2]
-    a["push_force"][k] = plant.push_force()
-
-
-def _record_target(loop, plant, a, k, rows, active, shared) -> None:
-    """The scored CoM target of row ``k``: the true support centre plus the commanded offset."""
-    if active:
-        centre = np.zeros(3)
-        if rows is not None and all(c in rows for c in active):
-            soles = plant.sole_positions()
-            for c in active:
-                centre += soles[rows[c]]
-        else:
-            for c in active:
-                centre += plant.sole_pose(loop.robot.contact(c).frame).translation
-        target = centre / len(active) + shared.com_offset
-    else:
-        target = shared.com_des.copy()
-    if loop._target_bias is None:
-        loop._target_bias = plant.com() - target
-    a["com_des"][k] = target + loop._target_bias
 
 
 def _control_process(loop, ticks, sync, shared, pid, fd) -> str:
