@@ -362,6 +362,9 @@ class ControlSide:
         out = self.controller.step(q0, np.zeros(self.robot.model.nv), 0.0)
         self.com_offset = self.controller.state.com - self.support_center()
         self.estimator.reset(q0)
+        prepare = getattr(self.estimator, "prepare", None)  # the period's constants, not in tick 1
+        if prepare is not None:
+            prepare(self.dt)
         self._last_estimate = (np.array(q0, dtype=float), np.zeros(self.robot.model.nv))
         self.load.reset()
         return out

@@ -52,6 +52,7 @@ import numpy as np
 
 from hidyn.errors import SimulationError
 from hidyn.experiments.log_rows import record_com_target, record_plant_row
+from hidyn.experiments.prefault import break_copy_on_write
 from hidyn.sim import Plant
 from hidyn.sim.robot_io import InProcessRobot
 
@@ -74,6 +75,11 @@ SPECULATIVE_READ = True
 #: machine: the controller's tick ~340 us of CPU pinned, ~580 us when the two processes
 #: migrate; HIDYN_PARALLEL_PIN=0: not)
 PIN = os.environ.get("HIDYN_PARALLEL_PIN", "1") != "0"
+
+#: break both processes' copy-on-write pages right after the fork, before tick 0
+#: (:mod:`hidyn.experiments.prefault`: tick 0 took 539 page faults and 0.9-1.8 ms of CPU
+#: without; HIDYN_PARALLEL_PREFAULT=0: not)
+PREFAULT = os.environ.get("HIDYN_PARALLEL_PREFAULT", "1") != "0"
 
 #: the per-side split (``loop.parallel_seconds``) in thread CPU time, not wall time (a
 #: benchmark's choice: the CPU clock costs a system call per reading)
@@ -483,7 +489,8 @@ def run_parallel(loop, ticks: int, stop) -> str:
         try:
             if PIN and len(cpus) >= 2:
                 _pin(cpus[1])
-            _plant_process(loop, ticks, stop, sync, shared, readings_io, write_fd)
+            prefault = break_copy_on_write() if PREFAULT else (0, 0.0, "off")
+            _plant_process(loop, ticks, stop, sync, shared, readings_io, write_fd, prefault)
         except BaseException:  # noqa: BLE001 - everything goes to the parent
             code = 1
         finally:
@@ -492,13 +499,19 @@ def run_parallel(loop, ticks: int, stop) -> str:
     try:
         if PIN and len(cpus) >= 2:
             _pin(cpus[0])
-        return _control_process(loop, ticks, sync, shared, pid, read_fd)
+        prefault = break_copy_on_write() if PREFAULT else (0, 0.0, "off")
+        return _control_process(loop, ticks, sync, shared, pid, read_fd, prefault)
     finally:
         if PIN and len(cpus) >= 2:
             _pin(*cpus)
         os.close(read_fd)
         _reap(pid)
         shared.close()
+
+
+def _prefault_report(prefault: tuple[int, float, str]) -> dict:
+    copied, seconds, reason = prefault
+    return {"bytes": copied, "seconds": seconds, "reason": reason}
 
 
 def _pin(*cpus: int) -> None:
@@ -565,7 +578,7 @@ def _receive(fd: int, alive: Callable[[], str]) -> bytes:
             return b"".join(chunks)
 
 
-def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd) -> None:
+def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault) -> None:
     """The plant side: step, sense, log the plant's columns, check the stop condition."""
     ints = shared.ints
     parent = os.getppid()
@@ -573,7 +586,8 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd) -> None:
     def alive() -> str:
         return "" if os.getppid() == parent else "the controller's process ended"
 
-    outcome: dict = {"status": "done", "reason": "", "error": ""}
+    outcome: dict = {"status": "done", "reason": "", "error": "",
+                     "prefault": _prefault_report(prefault)}
     try:
         plant, sensors, log = loop.plant, loop.sensors, loop.log
         a = log.columns()
@@ -679,7 +693,7 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd) -> None:
     _send(fd, payload)
 
 
-def _control_process(loop, ticks, sync, shared, pid, fd) -> str:
+def _control_process(loop, ticks, sync, shared, pid, fd, prefault) -> str:
     """The controller side, in the parent; then the plant side's state written back."""
     ints = shared.ints
     log = loop.log
@@ -741,7 +755,9 @@ def _control_process(loop, ticks, sync, shared, pid, fd) -> str:
     outcome, states, extra = sync.loads(_receive(fd, alive))
     loop.parallel_seconds = {
         "controller": dict(zip(("wait", "receive", "control_and_send", "total"), spent)),
-        "plant": outcome.get("seconds", {})}
+        "plant": outcome.get("seconds", {}),
+        "prefault": {"controller": _prefault_report(prefault),
+                     "plant": outcome.get("prefault", {})}}
     if outcome["status"] == "failed":
         raise SimulationError(f"parallel loop: the plant process failed:\n{outcome['error']}")
     sync.apply(states)

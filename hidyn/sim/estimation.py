@@ -264,6 +264,12 @@ class _ImuBase:
         rotation = pin.Quaternion(self.q[3:7]).toRotationMatrix()
         self._world_velocity = np.ascontiguousarray(rotation @ self.v[:3])
 
+    def prepare(self, dt: float) -> None:
+        """Compute before a loop of period ``dt`` [s] what depends on it: the joint observer's
+        Kalman gains (a Riccati recursion of ~1-2 ms that the first tick would otherwise run)."""
+        if self.joint_observer is not None and dt > 0:
+            self.joint_observer.gains(dt)
+
     def _imu_to_base(self, readings: SensorReadings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Base rotation, local angular velocity and world origin acceleration from the IMU
         (the filters of ``orientation_blend_time`` and ``angular_velocity_blend_time`` in
