@@ -178,3 +178,36 @@ def test_designed_momentum_feedback_through_the_fast_path(balance):
         ctrl.set_active_contacts(contacts)
         ctrl.state.update(*random_state(r, rng, scale=0.05))
         assert_assembly_matches(ctrl.stack, ctrl.state, ctrl.layout)
+
+
+def test_constant_input_writers_run_in_the_fused_call_and_follow_their_setters():
+    """Table II's six writers with plan-long inputs run in the plan's one compiled call; a
+    setter that replaces an array they read (damping, horizon) makes the stack re-plan, and a
+    subclass with its own writer keeps it."""
+    from hidyn.tasks.contacts import ContactConstraint
+
+    r = robot("sarcos-lower-body")
+    ctrl = Controller(r, build_stack("table2-balance", r, GAINS))
+    stack, state = ctrl.stack, ctrl.state
+    rng = np.random.default_rng(5)
+    state.update(*random_state(r, rng))
+    assert_assembly_matches(stack, state, ctrl.layout)
+    plan = stack._plan_for(state, ctrl.layout)
+    python_writers = {w.__self__.name for calls in plan.calls for w, _ in calls}
+    assert python_writers == {"momentum", "posture", "force_regularizer"}
+    assert len(plan.fused) == 6
+    stack.task("contact_constraint").damping = 7.0
+    state.update(*random_state(r, rng))
+    assert_assembly_matches(stack, state, ctrl.layout)  # fails on a stale address or value
+    stack.task("joint_acceleration_limits").horizon = 0.05
+    state.update(*random_state(r, rng))
+    assert_assembly_matches(stack, state, ctrl.layout)
+
+    class OwnWriter(ContactConstraint):
+        def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+            ContactConstraint.write_rows(self, state, layout, B, b, A, a, prepared)
+
+    task = stack.task("contact_constraint")
+    assert task.fused_rows(state, ctrl.layout, None, None, None, None, None) is not None
+    own = OwnWriter(task.contacts if hasattr(task, "contacts") else None)
+    assert own.fused_rows(state, ctrl.layout, None, None, None, None, None) is None

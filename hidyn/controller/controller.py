@@ -20,6 +20,7 @@ from hidyn.errors import ConfigurationError, HidynError
 from hidyn.hqp import HierarchicalSolver, HierarchySolution
 from hidyn.model.robot import Robot
 from hidyn.model.state import RobotState
+from hidyn.tasks import fused_rows
 from hidyn.tasks import kernels as task_kernels
 from hidyn.tasks.layout import Formulation, VariableLayout
 from hidyn.tasks.motion import CoMTask, FrameTask, MomentumTask
@@ -68,6 +69,7 @@ class Controller:
         self.na = robot.model.nv - 6
         start = time.perf_counter()
         task_kernels.warm_up()  # compiled row kernels: loaded (or compiled) here, not in step
+        fused_rows.warm_up()  # the stack's one call to them
         self._layouts: dict[tuple[str, ...], VariableLayout] = {}
         self._solvers: dict[tuple[str, ...], HierarchicalSolver] = {}
         self._active: tuple[str, ...] = ()

@@ -18,10 +18,10 @@ import numpy as np
 from hidyn.errors import ConfigurationError, InputShapeError, NonFiniteInputError, StackError
 from hidyn.hqp import Level
 from hidyn.hqp.cascade import PackedLevels
-from hidyn.hqp.kernels import weigh_rows
 from hidyn.model.state import RobotState
+from hidyn.tasks import fused_rows
 from hidyn.tasks import kernels as task_kernels
-from hidyn.tasks.base import RowCountChanged, Rows, Task
+from hidyn.tasks.base import CONSTANT_ROWS, RowCountChanged, Rows, Task
 from hidyn.tasks.layout import VariableLayout
 
 _MAX_PLANS = 16  # plans kept per stack (one per contact set in a controller)
@@ -227,13 +227,17 @@ class Stack:
 class _Plan:
     """Row ranges, constant entries and row weights of every task for one layout.
 
-    Raw (unweighted) rows live in ``A_raw``/``B_raw``; tasks write into views of them.
-    ``weigh_rows`` (compiled) copies them, times the per-row weights, into the packed
-    matrices the cascade reads.
+    Raw (unweighted) rows live in ``A_raw``/``B_raw``; tasks write into views of them. The
+    writers of the built-in tasks whose inputs live as long as the plan run inside one
+    compiled call (:mod:`hidyn.tasks.fused_rows`, ``Task.fused_rows``), after the others'
+    ``write_rows``; the same call copies the raw rows, times the per-row weights, into the
+    packed matrices the cascade reads.
     """
 
     def __init__(self, groups: list[list[Task]], state: RobotState, layout: VariableLayout) -> None:
         task_kernels.warm_up()  # loaded at Controller construction already; a no-op then
+        fused_rows.warm_up()
+        self.fused = fused_rows.FusedRows()
         self.layout = layout
         self.state = state  # tasks may keep live views of this state's arrays
         self.structure_epoch = Task.structure_epoch
@@ -262,9 +266,17 @@ class _Plan:
                 re += ne
                 ri += ni
             self.levels.append(entries)
-            # what write() calls per tick: the tasks that have rows here, bound once
-            self.calls.append([(entry[0].write_rows, entry[1:6]) for entry in entries
-                               if entry[6].stop > entry[6].start or entry[7].stop > entry[7].start])
+            # what write() calls per tick: the tasks that have rows here, bound once, unless
+            # their writer runs in the fused call (or has nothing to write per tick)
+            calls = []
+            for entry in entries:
+                if entry[6].stop == entry[6].start and entry[7].stop == entry[7].start:
+                    continue
+                form = entry[0].fused_rows(state, layout, *entry[1:6])
+                if form is CONSTANT_ROWS or (form is not None and self.fused.add(*form)):
+                    continue
+                calls.append((entry[0].write_rows, entry[1:6]))
+            self.calls.append(calls)
             io[k + 1], eo[k + 1] = ri, re
         self.weight_epoch = -1
         self.packed = PackedLevels(A, a, B, b, io, eo,
@@ -302,8 +314,8 @@ class _Plan:
             if deadline is not None and complete < len(self.levels) and time.perf_counter() > deadline:
                 break
         packed = self.packed
-        bad_in = weigh_rows(self.A_raw, self.a_raw, self.wA, packed.A, packed.a)
-        bad_eq = weigh_rows(self.B_raw, self.b_raw, self.wB, packed.B, packed.b)
+        bad_in, bad_eq = self.fused.run(self.A_raw, self.a_raw, self.wA, packed.A, packed.a,
+                                        self.B_raw, self.b_raw, self.wB, packed.B, packed.b)
         if bad_in >= 0 or bad_eq >= 0:
             raise NonFiniteInputError(self._describe_row(bad_eq, bad_in))
         return complete

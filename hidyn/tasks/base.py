@@ -291,6 +291,14 @@ class Task(ABC):
         eq = sum(blk.m for blk in blocks if blk.kind == "equality")
         return eq, sum(blk.m for blk in blocks if blk.kind != "equality")
 
+    def fused_rows(self, state: RobotState, layout: VariableLayout, B, b, A, a, prepared):
+        """How the stack may run :meth:`write_rows` inside its one compiled call
+        (:mod:`hidyn.tasks.fused_rows`): ``(op code, arrays, scalars)``, with arrays that live as
+        long as the plan (a setter that replaces one calls :meth:`_structure_changed`);
+        :data:`CONSTANT_ROWS` when the rows do not change from tick to tick; None (the
+        default): the stack calls :meth:`write_rows`."""
+        return
+
     def prepare_rows(self, state: RobotState, layout: VariableLayout, B: NDArray[np.float64],
                      b: NDArray[np.float64], A: NDArray[np.float64], a: NDArray[np.float64]):
         """Write the entries that do not change from tick to tick into zeroed views (once per
@@ -349,6 +357,10 @@ class Task(ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self._name!r})"
+
+
+#: :meth:`Task.fused_rows`' answer for a task whose rows are all written by prepare_rows
+CONSTANT_ROWS = (0, (), ())
 
 
 def contact_columns(state: RobotState, contacts: Sequence[str],

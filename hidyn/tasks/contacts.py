@@ -22,6 +22,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from hidyn.errors import ConfigurationError, InputShapeError
+from hidyn.tasks import fused_rows as fused
 from hidyn.tasks import kernels
 from hidyn.tasks.base import Blocks, Task, active_contacts, check_gain, contact_columns
 
@@ -88,6 +89,7 @@ class ContactConstraint(Task):
     @damping.setter
     def damping(self, value: float | ArrayLike) -> None:
         self._D = check_gain(self.name, "damping", value, 6)
+        self._structure_changed()  # a stack's compiled plan holds the array
 
     @property
     def stiffness(self) -> NDArray[np.float64]:
@@ -100,6 +102,7 @@ class ContactConstraint(Task):
         K.flags.writeable = False  # set through this property only: the tick reads _anchored
         self._K = K
         self._anchored = bool(K.any())
+        self._structure_changed()  # anchored rows are written in Python, the others compiled
 
     def set_anchor(self, contact: str, oMf: pin.SE3) -> None:
         """Placement the contact frame is pulled back to by the stiffness term."""
@@ -146,6 +149,12 @@ class ContactConstraint(Task):
             return
         J, drift, vel, _W = state.stacked
         kernels.contact_rows(J, drift, vel, prepared, self._D, B, b)
+
+    def fused_rows(self, state, layout, B, b, A, a, prepared):
+        if self._anchored or type(self).write_rows is not ContactConstraint.write_rows:
+            return None
+        J, drift, vel, _W = state.stacked
+        return fused.CONTACT, (J, drift, vel, prepared, self._D, B, b), ()
 
 
 class CoPConstraint(Task):
@@ -241,6 +250,17 @@ class CoPConstraint(Task):
         local, frames, cols = prepared
         kernels.sole_rows(local, state.stacked[3], frames, cols, A)
 
+    def fused_rows(self, state, layout, B, b, A, a, prepared):
+        return _fused_sole_rows(self, CoPConstraint, state, A, prepared)
+
+
+def _fused_sole_rows(task, owner, state, A, prepared):
+    """The sole-row kernel's fused form, unless a subclass of ``owner`` has its own writer."""
+    if type(task).write_rows is not owner.write_rows:
+        return None
+    local, frames, cols = prepared
+    return fused.SOLE, (local, state.stacked[3], frames, cols, A), ()
+
 
 def _stack_per_contact(blocks: dict[str, NDArray[np.float64]]) -> dict[str, NDArray[np.float64]]:
     """Place each contact's rows in its own row range (block-diagonal over contacts)."""
@@ -313,6 +333,9 @@ class FrictionPyramid(Task):
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
         local, frames, cols = prepared
         kernels.sole_rows(local, state.stacked[3], frames, cols, A)
+
+    def fused_rows(self, state, layout, B, b, A, a, prepared):
+        return _fused_sole_rows(self, FrictionPyramid, state, A, prepared)
 
 
 class MinimumNormalForce(Task):

@@ -13,8 +13,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hidyn.errors import ConfigurationError, InputShapeError
+from hidyn.tasks import fused_rows as fused
 from hidyn.tasks import kernels
-from hidyn.tasks.base import Blocks, Task, contact_columns
+from hidyn.tasks.base import CONSTANT_ROWS, Blocks, Task, contact_columns
 
 if TYPE_CHECKING:
     from hidyn.model.state import RobotState
@@ -46,6 +47,12 @@ class NewtonEuler(Task):
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
         frames, cols = prepared
         kernels.newton_euler_rows(state.M, state.h, state.stacked[0], frames, cols, B, b)
+
+    def fused_rows(self, state, layout, B, b, A, a, prepared):
+        if type(self).write_rows is not NewtonEuler.write_rows:
+            return None
+        frames, cols = prepared
+        return fused.NEWTON_EULER, (state.M, state.h, state.stacked[0], frames, cols, B, b), ()
 
 
 class FullDynamics(Task):
@@ -191,6 +198,15 @@ class TorqueLimits(Task):
         kernels.torque_limit_rows(state.M, state.h, state.stacked[0], frames, cols, joints, nu,
                                   bound, A, a)
 
+    def fused_rows(self, state, layout, B, b, A, a, prepared):
+        if type(self).write_rows is not TorqueLimits.write_rows:
+            return None
+        if layout.is_full:
+            return CONSTANT_ROWS
+        joints, nu, bound, frames, cols = prepared
+        return (fused.TORQUE_LIMITS,
+                (state.M, state.h, state.stacked[0], frames, cols, joints, bound, A, a), (nu,))
+
 
 class JointAccelerationLimits(Task):
     """Joint accelerations bounded by the distance to the position limits (``2 na`` inequalities).
@@ -239,6 +255,7 @@ class JointAccelerationLimits(Task):
         if not np.isfinite(value) or value <= 0:
             raise ConfigurationError(f"task {self.name!r}: horizon must be > 0 [s], got {value}")
         self._horizon = value
+        self._structure_changed()  # a stack's compiled plan holds it
 
     @property
     def max_acceleration(self) -> NDArray[np.float64]:
@@ -303,3 +320,10 @@ class JointAccelerationLimits(Task):
         q_min, q_max, a_abs = prepared
         kernels.joint_acceleration_rows(state.q_joints, state.v_joints, q_min, q_max,
                                         self._horizon, a_abs, a)
+
+    def fused_rows(self, state, layout, B, b, A, a, prepared):
+        if type(self).write_rows is not JointAccelerationLimits.write_rows:
+            return None
+        q_min, q_max, a_abs = prepared
+        return (fused.JOINT_ACCELERATION,
+                (state.q_joints, state.v_joints, q_min, q_max, a_abs, a), (self._horizon,))

@@ -1,0 +1,213 @@
+"""The constant-input row writers of a stack plan and its row weighting in one compiled call.
+
+Most built-in tasks write their rows from arrays that live as long as the plan: the robot
+state's buffers (M, h, the stacked contact Jacobians, drifts and rotations, q and v), the
+task's prepared arrays (contact indices, bounds, sole rows) and the plan's row views. Called
+one by one, each writer costs a Python method call and a numba dispatch that unboxes its 7-10
+arrays (~55 ns each): 1-2 us a task for a few hundred flops (measured on sarcos-lower-body,
+Table II: six such writers 8.4 us, the two weighting passes 2 us more).
+
+A :class:`FusedRows` holds, per writer, the op code of its kernel (the kernels of
+:mod:`hidyn.tasks.kernels`, unchanged) and the addresses and shapes of its arrays, so one
+compiled call (:func:`fused_rows`) rebuilds the arrays in place (``numba.carray``) and runs
+every writer, then weighs the raw rows into the packed matrices (:func:`~hidyn.hqp.kernels.
+weigh_rows`). The plan keeps a reference to every array whose address it holds; a task whose
+arrays could be replaced by a setter declares the change with ``Task._structure_changed``
+(the stack then re-plans), so an address never outlives its array. Only C-contiguous float64
+and int64 arrays are taken; anything else keeps its own writer.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numba as nb
+import numpy as np
+from numba.core import types
+from numba.extending import intrinsic
+
+from hidyn.hqp.kernels import weigh_rows
+from hidyn.tasks import kernels
+
+__all__ = [
+    "CONTACT",
+    "JOINT_ACCELERATION",
+    "NEWTON_EULER",
+    "SOLE",
+    "TORQUE_LIMITS",
+    "FusedRows",
+    "fused_rows",
+    "warm_up",
+]
+
+#: op codes: the kernel each fused writer runs, with its arrays in this order
+NEWTON_EULER = 1  # M, h, J, frames, cols, B, b
+TORQUE_LIMITS = 2  # M, h, J, frames, cols, joints, bound, A, a; scalar: upper
+CONTACT = 3  # J, drift, vel, frames, D, B, b
+SOLE = 4  # local, W, frames, cols, A
+JOINT_ACCELERATION = 5  # q, v, q_min, q_max, a_abs, a; scalar: horizon
+
+_ARITY = {NEWTON_EULER: (7, 0), TORQUE_LIMITS: (9, 1), CONTACT: (7, 0), SOLE: (5, 0),
+          JOINT_ACCELERATION: (6, 1)}
+
+
+@intrinsic
+def _float_pointer(typingctx, address):
+    """The int64 ``address`` as a ``float64*`` (the plan keeps its array alive)."""
+    if not isinstance(address, types.Integer):
+        return None
+    signature = types.CPointer(types.float64)(address)
+
+    def codegen(context, builder, sig, args):
+        return builder.inttoptr(args[0], context.get_value_type(sig.return_type))
+
+    return signature, codegen
+
+
+@intrinsic
+def _int_pointer(typingctx, address):
+    """The int64 ``address`` as an ``int64*``."""
+    if not isinstance(address, types.Integer):
+        return None
+    signature = types.CPointer(types.int64)(address)
+
+    def codegen(context, builder, sig, args):
+        return builder.inttoptr(args[0], context.get_value_type(sig.return_type))
+
+    return signature, codegen
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _f1(addr, dims, i):
+    return nb.carray(_float_pointer(addr[i]), (dims[i, 0],))
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _f2(addr, dims, i):
+    return nb.carray(_float_pointer(addr[i]), (dims[i, 0], dims[i, 1]))
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _f3(addr, dims, i):
+    return nb.carray(_float_pointer(addr[i]), (dims[i, 0], dims[i, 1], dims[i, 2]))
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _i1(addr, dims, i):
+    return nb.carray(_int_pointer(addr[i]), (dims[i, 0],))
+
+
+@nb.njit(cache=True, nogil=True)
+def fused_rows(ops, addr, dims, scalars, A_raw, a_raw, wA, A, a, B_raw, b_raw, wB, B, b):
+    """Run every fused writer (``ops[k] = (code, first array, first scalar)``, the arrays'
+    ``addr``/``dims``), then weigh the raw rows: ``A = diag(wA) A_raw`` and the others.
+
+    Returns ``(first non-finite inequality row, first non-finite equality row)``, -1 each
+    when every entry is finite (as :func:`~hidyn.hqp.kernels.weigh_rows`).
+    """
+    for k in range(ops.shape[0]):
+        code, i, s = ops[k, 0], ops[k, 1], ops[k, 2]
+        if code == NEWTON_EULER:
+            kernels.newton_euler_rows(_f2(addr, dims, i), _f1(addr, dims, i + 1),
+                                      _f3(addr, dims, i + 2), _i1(addr, dims, i + 3),
+                                      _i1(addr, dims, i + 4), _f2(addr, dims, i + 5),
+                                      _f1(addr, dims, i + 6))
+        elif code == TORQUE_LIMITS:
+            kernels.torque_limit_rows(_f2(addr, dims, i), _f1(addr, dims, i + 1),
+                                      _f3(addr, dims, i + 2), _i1(addr, dims, i + 3),
+                                      _i1(addr, dims, i + 4), _i1(addr, dims, i + 5),
+                                      int(scalars[s]), _f1(addr, dims, i + 6),
+                                      _f2(addr, dims, i + 7), _f1(addr, dims, i + 8))
+        elif code == CONTACT:
+            kernels.contact_rows(_f3(addr, dims, i), _f2(addr, dims, i + 1),
+                                 _f2(addr, dims, i + 2), _i1(addr, dims, i + 3),
+                                 _f1(addr, dims, i + 4), _f2(addr, dims, i + 5),
+                                 _f1(addr, dims, i + 6))
+        elif code == SOLE:
+            kernels.sole_rows(_f3(addr, dims, i), _f3(addr, dims, i + 1), _i1(addr, dims, i + 2),
+                              _i1(addr, dims, i + 3), _f2(addr, dims, i + 4))
+        elif code == JOINT_ACCELERATION:
+            kernels.joint_acceleration_rows(_f1(addr, dims, i), _f1(addr, dims, i + 1),
+                                            _f1(addr, dims, i + 2), _f1(addr, dims, i + 3),
+                                            scalars[s], _f1(addr, dims, i + 4),
+                                            _f1(addr, dims, i + 5))
+    bad_in = weigh_rows(A_raw, a_raw, wA, A, a)
+    bad_eq = weigh_rows(B_raw, b_raw, wB, B, b)
+    return bad_in, bad_eq
+
+
+class FusedRows:
+    """The fused writers of one stack plan: op codes, array addresses and shapes, scalars,
+    and a reference to every array (so no address outlives its array)."""
+
+    def __init__(self) -> None:
+        self._ops: list[tuple[int, int, int]] = []
+        self._arrays: list[np.ndarray] = []
+        self._scalars: list[float] = []
+        self.ops = np.zeros((0, 3), dtype=np.int64)
+        self.addr = np.zeros(0, dtype=np.int64)
+        self.dims = np.zeros((0, 3), dtype=np.int64)
+        self.scalars = np.zeros(0)
+
+    def __len__(self) -> int:
+        return len(self._ops)
+
+    @staticmethod
+    def takes(arrays: Sequence[np.ndarray]) -> bool:
+        """Whether every array can be addressed: C-contiguous float64 or int64, at most 3-D."""
+        return all(isinstance(x, np.ndarray) and x.dtype in (np.float64, np.int64)
+                   and x.flags.c_contiguous and 1 <= x.ndim <= 3 for x in arrays)
+
+    def add(self, code: int, arrays: Sequence[np.ndarray], scalars: Sequence[float] = ()) -> bool:
+        """Add one writer; False (nothing added) when an array cannot be addressed."""
+        n_arrays, n_scalars = _ARITY[code]
+        if len(arrays) != n_arrays or len(scalars) != n_scalars:
+            raise ValueError(f"op {code} takes {n_arrays} arrays and {n_scalars} scalars, got "
+                             f"{len(arrays)} and {len(scalars)}")
+        if not self.takes(arrays):
+            return False
+        self._ops.append((code, len(self._arrays), len(self._scalars)))
+        self._arrays.extend(arrays)
+        self._scalars.extend(float(s) for s in scalars)
+        self.ops = np.array(self._ops, dtype=np.int64).reshape(-1, 3)
+        self.addr = np.array([x.ctypes.data for x in self._arrays], dtype=np.int64)
+        self.dims = np.array([tuple(x.shape) + (1,) * (3 - x.ndim) for x in self._arrays],
+                             dtype=np.int64).reshape(-1, 3)
+        self.scalars = np.array(self._scalars, dtype=float)
+        return True
+
+    def run(self, A_raw, a_raw, wA, A, a, B_raw, b_raw, wB, B, b) -> tuple[int, int]:
+        """Write every fused writer's rows, then weigh all raw rows (see :func:`fused_rows`)."""
+        return fused_rows(self.ops, self.addr, self.dims, self.scalars, A_raw, a_raw, wA, A, a,
+                          B_raw, b_raw, wB, B, b)
+
+
+_WARM_S: float | None = None
+
+
+def warm_up() -> float:
+    """Compile (first time on a machine) or load :func:`fused_rows` and run it on every op;
+    returns the seconds it took in this process (0 after the first call)."""
+    global _WARM_S
+    if _WARM_S is not None:
+        return 0.0
+    start = time.perf_counter()
+    nv, na = 8, 2
+    M, h = np.eye(nv), np.zeros(nv)
+    J, drift, vel = np.zeros((1, 6, nv)), np.zeros((1, 6)), np.zeros((1, 6))
+    frames, cols = np.zeros(1, dtype=np.int64), np.full(1, nv, dtype=np.int64)
+    B, b = np.zeros((12, nv + 6)), np.zeros(12)
+    A, a = np.zeros((2 * na + 4, nv + 6)), np.zeros(2 * na + 4)
+    fused = FusedRows()
+    fused.add(NEWTON_EULER, (M, h, J, frames, cols, B[:6], b[:6]))
+    fused.add(TORQUE_LIMITS, (M, h, J, frames, cols, np.array([0, 1, 0, 1], dtype=np.int64),
+                              np.zeros(4), A[:4], a[:4]), (2,))
+    fused.add(CONTACT, (J, drift, vel, frames, np.zeros(6), B[6:], b[6:]))
+    fused.add(SOLE, (np.zeros((1, 4, 6)), np.zeros((1, 6, 6)), frames, cols, A[4:]))
+    fused.add(JOINT_ACCELERATION, (np.zeros(na), np.zeros(na), -np.ones(na), np.ones(na),
+                                   np.ones(na), a[:4]), (0.1,))
+    fused.run(A, a, np.ones(len(a)), np.zeros_like(A), np.zeros_like(a), B, b, np.ones(len(b)),
+              np.zeros_like(B), np.zeros_like(b))
+    _WARM_S = time.perf_counter() - start
+    return _WARM_S
