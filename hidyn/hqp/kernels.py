@@ -168,27 +168,6 @@ def _tall_full_rank_step(BZ, c, work, ints, tau, du):
 
 
 @nb.njit(cache=True, nogil=True)
-def weigh_rows(M, m, weight, out_M, out_m):
-    """``out_M = diag(weight) M``, ``out_m = weight * m`` (the V/W of Eq. 5), row by row.
-
-    Returns the first row holding NaN or inf, or -1 when every entry is finite.
-    """
-    rows, cols = M.shape
-    bad = -1
-    for i in range(rows):
-        w = weight[i]
-        acc = w * m[i]
-        out_m[i] = acc
-        for j in range(cols):
-            x = w * M[i, j]
-            out_M[i, j] = x
-            acc += x
-        if bad < 0 and not np.isfinite(acc):
-            bad = i
-    return bad
-
-
-@nb.njit(cache=True, nogil=True)
 def _geqp3(F, m, k, jpvt, tau, work, ints):
     """LAPACK dgeqp3 in place on the Fortran (m, k) matrix a C-ordered (k, m) ``F`` holds (its
     transpose), all columns free; returns LAPACK's info (0 = success)."""
@@ -1297,10 +1276,8 @@ def warm_up() -> float:
     ws = Workspace(n, 2)
     A = np.array([[1.0, 0.0, 0.0]])
     B = np.array([[1.0, 1.0, 0.0], [0.0, 1.0, 1.0]])
-    Aw, Bw = np.empty_like(A), np.empty_like(B)
-    aw, bw = np.empty(1), np.empty(2)
-    weigh_rows(A, np.array([-1.0]), np.ones(1), Aw, aw)
-    weigh_rows(B, np.array([-3.0, -2.0]), np.ones(2), Bw, bw)
+    Aw, Bw = A.copy(), B.copy()
+    aw, bw = np.array([-1.0]), np.array([-3.0, -2.0])
     offsets_a = np.array([0, 1, 1], dtype=np.int64)
     offsets_b = np.array([0, 0, 2], dtype=np.int64)
     ws.zstate[:] = (n, 1)

@@ -10,7 +10,7 @@ Table II: six such writers 8.4 us, the two weighting passes 2 us more).
 A :class:`FusedRows` holds, per writer, the op code of its kernel (the kernels of
 :mod:`hidyn.tasks.kernels`, unchanged) and the addresses and shapes of its arrays, so one
 compiled call (:func:`fused_rows`) rebuilds the arrays in place (``numba.carray``) and runs
-every writer, then weighs the raw rows into the packed matrices (:func:`~hidyn.hqp.kernels.
+every writer, then weighs the raw rows into the packed matrices (:func:`~hidyn.tasks.kernels.
 weigh_rows`). The plan keeps a reference to every array whose address it holds; a task whose
 arrays could be replaced by a setter declares the change with ``Task._structure_changed``
 (the stack then re-plans), so an address never outlives its array. Only C-contiguous float64
@@ -27,7 +27,6 @@ import numpy as np
 from numba.core import types
 from numba.extending import intrinsic
 
-from hidyn.hqp.kernels import weigh_rows
 from hidyn.tasks import kernels
 
 __all__ = [
@@ -104,7 +103,7 @@ def fused_rows(ops, addr, dims, scalars, A_raw, a_raw, wA, A, a, B_raw, b_raw, w
     ``addr``/``dims``), then weigh the raw rows: ``A = diag(wA) A_raw`` and the others.
 
     Returns ``(first non-finite inequality row, first non-finite equality row)``, -1 each
-    when every entry is finite (as :func:`~hidyn.hqp.kernels.weigh_rows`).
+    when every entry is finite (as :func:`~hidyn.tasks.kernels.weigh_rows`).
     """
     for k in range(ops.shape[0]):
         code, i, s = ops[k, 0], ops[k, 1], ops[k, 2]
@@ -132,8 +131,8 @@ def fused_rows(ops, addr, dims, scalars, A_raw, a_raw, wA, A, a, B_raw, b_raw, w
                                             _f1(addr, dims, i + 2), _f1(addr, dims, i + 3),
                                             scalars[s], _f1(addr, dims, i + 4),
                                             _f1(addr, dims, i + 5))
-    bad_in = weigh_rows(A_raw, a_raw, wA, A, a)
-    bad_eq = weigh_rows(B_raw, b_raw, wB, B, b)
+    bad_in = kernels.weigh_rows(A_raw, a_raw, wA, A, a)
+    bad_eq = kernels.weigh_rows(B_raw, b_raw, wB, B, b)
     return bad_in, bad_eq
 
 

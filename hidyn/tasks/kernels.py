@@ -326,6 +326,27 @@ def posture_rows(e, P, D, v_ref, v, a_ref, r0, b):
 _WARM_S: float | None = None
 
 
+@nb.njit(cache=True, nogil=True)
+def weigh_rows(M, m, weight, out_M, out_m):
+    """``out_M = diag(weight) M``, ``out_m = weight * m`` (the V/W of Eq. 5), row by row.
+
+    Returns the first row holding NaN or inf, or -1 when every entry is finite.
+    """
+    rows, cols = M.shape
+    bad = -1
+    for i in range(rows):
+        w = weight[i]
+        acc = w * m[i]
+        out_m[i] = acc
+        for j in range(cols):
+            x = w * M[i, j]
+            out_M[i, j] = x
+            acc += x
+        if bad < 0 and not np.isfinite(acc):
+            bad = i
+    return bad
+
+
 def warm_up() -> float:
     """Compile (first time on a machine) or load every kernel; returns the seconds it took in
     this process (0 after the first call)."""
@@ -367,5 +388,6 @@ def warm_up() -> float:
                  np.zeros(nv), 0, np.zeros(nv))
     com_acceleration_reference(three, three, three, three, three, three, three, three,
                                np.zeros(3), 1.0, 1e-3, np.zeros(3))
+    weigh_rows(A, a, np.ones(a.shape[0]), np.empty_like(A), np.empty_like(a))
     _WARM_S = time.perf_counter() - start
     return _WARM_S
