@@ -14,6 +14,7 @@ scalar or one value per row) multiplies its rows.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -182,6 +183,11 @@ def check_vector(
     Raises:
         InputShapeError: wrong shape. NonFiniteInputError: NaN or inf.
     """
+    if (type(value) is np.ndarray and value.dtype == np.float64 and value.ndim == 1
+            and (size is None or value.shape[0] == size)):
+        arr = value.copy()  # the per-tick case (a target set every tick): 0.5 us, not 1.8
+        if math.isfinite(arr.dot(arr)):  # finite exactly when every entry is (or overflowed)
+            return arr
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as e:
