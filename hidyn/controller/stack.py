@@ -273,7 +273,11 @@ class _Plan:
                 if entry[6].stop == entry[6].start and entry[7].stop == entry[7].start:
                     continue
                 form = entry[0].fused_rows(state, layout, *entry[1:6])
-                if form is CONSTANT_ROWS or (form is not None and self.fused.add(*form)):
+                if form is CONSTANT_ROWS:
+                    continue
+                if form is not None and self.fused.add(*form[:3]):
+                    if len(form) > 3 and form[3] is not None:  # the part left to Python
+                        calls.append((form[3], entry[1:6]))
                     continue
                 calls.append((entry[0].write_rows, entry[1:6]))
             self.calls.append(calls)

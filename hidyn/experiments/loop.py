@@ -355,16 +355,19 @@ class ControlSide:
         self._five_percent_weight = 0.05 * self.robot.total_mass * 9.81  # [N]
         self._carries_com: dict[type, bool] = {}
 
-    def start(self, q0: np.ndarray) -> ControlOutput:
+    def start(self, q0: np.ndarray, dt: float | None = None) -> ControlOutput:
         """The standing command at ``q0`` (one controller step at rest); sets the CoM target
-        relative to the support from it and restarts the estimator at ``q0``."""
+        relative to the support from it and restarts the estimator at ``q0``; with the loop's
+        period ``dt`` [s] (default: this loop's ``dt``, if it has one) the estimator computes
+        what depends on the period now, not in the first tick."""
         self.estimator.reset(q0)
         out = self.controller.step(q0, np.zeros(self.robot.model.nv), 0.0)
         self.com_offset = self.controller.state.com - self.support_center()
         self.estimator.reset(q0)
+        dt = getattr(self, "dt", None) if dt is None else dt
         prepare = getattr(self.estimator, "prepare", None)  # the period's constants, not in tick 1
-        if prepare is not None:
-            prepare(self.dt)
+        if prepare is not None and dt is not None:
+            prepare(dt)
         self._last_estimate = (np.array(q0, dtype=float), np.zeros(self.robot.model.nv))
         self.load.reset()
         return out

@@ -288,7 +288,7 @@ class WallClockRunner:
 
     def _restart_control(self, readings) -> np.ndarray:
         q0 = initial_configuration(self.robot, readings, self.imu_in_base)
-        out = self.control.start(q0)
+        out = self.control.start(q0, dt=self.config.period_ms * 1e-3)
         self._target_bias = None
         return out.tau
 

@@ -300,9 +300,11 @@ class Task(ABC):
     def fused_rows(self, state: RobotState, layout: VariableLayout, B, b, A, a, prepared):
         """How the stack may run :meth:`write_rows` inside its one compiled call
         (:mod:`hidyn.tasks.fused_rows`): ``(op code, arrays, scalars)``, with arrays that live as
-        long as the plan (a setter that replaces one calls :meth:`_structure_changed`);
-        :data:`CONSTANT_ROWS` when the rows do not change from tick to tick; None (the
-        default): the stack calls :meth:`write_rows`."""
+        long as the plan (a setter that replaces one calls :meth:`_structure_changed`), and
+        optionally a fourth item: a writer with :meth:`write_rows`' signature for what the
+        compiled kernel does not write, called each tick before it; :data:`CONSTANT_ROWS` when
+        the rows do not change from tick to tick; None (the default): the stack calls
+        :meth:`write_rows`."""
         return
 
     def prepare_rows(self, state: RobotState, layout: VariableLayout, B: NDArray[np.float64],

@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hidyn.errors import ConfigurationError
+from hidyn.tasks import fused_rows as fused
 from hidyn.tasks import kernels
 from hidyn.tasks.base import (
     Blocks,
@@ -157,18 +158,34 @@ class ForceRegularizer(Task):
             counts[k] = rows.shape[0]
             ranges.append((c, slice(r, r + rows.shape[0])))
             r += rows.shape[0]
-        return (select, counts, *contact_columns(state, contacts, layout), ranges)
+        # the last item: whether b may hold a target's rows (b is zero from the plan's start)
+        return (select, counts, *contact_columns(state, contacts, layout), ranges, [False])
 
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
-        select, counts, frames, cols, ranges = prepared
+        select, counts, frames, cols, _ranges, _written = prepared
         kernels.selected_rotated_rows(select, counts, state.stacked[3], frames, cols, B)
+        self._write_targets(state, layout, B, b, A, a, prepared)
+
+    def fused_rows(self, state, layout, B, b, A, a, prepared):
+        if type(self).write_rows is not ForceRegularizer.write_rows:
+            return None
+        select, counts, frames, cols, _ranges, _written = prepared
+        return (fused.SELECTED_ROTATED, (select, counts, state.stacked[3], frames, cols, B), (),
+                self._write_targets)
+
+    def _write_targets(self, state, layout, B, b, A, a, prepared) -> None:
+        """The target rows of b: ``-w * target`` per contact with a target, else 0."""
+        ranges, written = prepared[4], prepared[5]
         targets = self._targets
+        if not targets and not written[0]:
+            return  # no target now nor at the last tick: b is still zero
         for c, rows in ranges:
             target = None if (not targets or c in self._unloading) else targets.get(c)
             if target is None:
                 b[rows] = 0.0
             else:
                 b[rows] = -(self._w * target)[self._w > 0]
+        written[0] = bool(targets)
 
 
 class InternalForceRegularizer(ForceRegularizer):

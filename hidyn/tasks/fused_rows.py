@@ -33,6 +33,7 @@ __all__ = [
     "CONTACT",
     "JOINT_ACCELERATION",
     "NEWTON_EULER",
+    "SELECTED_ROTATED",
     "SOLE",
     "TORQUE_LIMITS",
     "FusedRows",
@@ -46,9 +47,10 @@ TORQUE_LIMITS = 2  # M, h, J, frames, cols, joints, bound, A, a; scalar: upper
 CONTACT = 3  # J, drift, vel, frames, D, B, b
 SOLE = 4  # local, W, frames, cols, A
 JOINT_ACCELERATION = 5  # q, v, q_min, q_max, a_abs, a; scalar: horizon
+SELECTED_ROTATED = 6  # select, counts, W, frames, cols, B
 
 _ARITY = {NEWTON_EULER: (7, 0), TORQUE_LIMITS: (9, 1), CONTACT: (7, 0), SOLE: (5, 0),
-          JOINT_ACCELERATION: (6, 1)}
+          JOINT_ACCELERATION: (6, 1), SELECTED_ROTATED: (6, 0)}
 
 
 @intrinsic
@@ -131,6 +133,10 @@ def fused_rows(ops, addr, dims, scalars, A_raw, a_raw, wA, A, a, B_raw, b_raw, w
                                             _f1(addr, dims, i + 2), _f1(addr, dims, i + 3),
                                             scalars[s], _f1(addr, dims, i + 4),
                                             _f1(addr, dims, i + 5))
+        elif code == SELECTED_ROTATED:
+            kernels.selected_rotated_rows(_f3(addr, dims, i), _i1(addr, dims, i + 1),
+                                          _f3(addr, dims, i + 2), _i1(addr, dims, i + 3),
+                                          _i1(addr, dims, i + 4), _f2(addr, dims, i + 5))
     bad_in = kernels.weigh_rows(A_raw, a_raw, wA, A, a)
     bad_eq = kernels.weigh_rows(B_raw, b_raw, wB, B, b)
     return bad_in, bad_eq
@@ -206,6 +212,8 @@ def warm_up() -> float:
     fused.add(SOLE, (np.zeros((1, 4, 6)), np.zeros((1, 6, 6)), frames, cols, A[4:]))
     fused.add(JOINT_ACCELERATION, (np.zeros(na), np.zeros(na), -np.ones(na), np.ones(na),
                                    np.ones(na), a[:4]), (0.1,))
+    fused.add(SELECTED_ROTATED, (np.zeros((1, 6, 6)), np.full(1, 6, dtype=np.int64),
+                                 np.zeros((1, 6, 6)), frames, cols, B[6:]))
     fused.run(A, a, np.ones(len(a)), np.zeros_like(A), np.zeros_like(a), B, b, np.ones(len(b)),
               np.zeros_like(B), np.zeros_like(b))
     _WARM_S = time.perf_counter() - start
