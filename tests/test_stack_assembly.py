@@ -194,13 +194,18 @@ def test_constant_input_writers_run_in_the_fused_call_and_follow_their_setters()
     assert_assembly_matches(stack, state, ctrl.layout)
     plan = stack._plan_for(state, ctrl.layout)
     python_writers = {w.__self__.name for calls in plan.calls for w, _ in calls}
-    assert python_writers == {"momentum", "posture", "force_regularizer"}
-    assert len(plan.fused) == 7  # the force regulariser's target rows stay in Python
+    assert python_writers == {"posture", "force_regularizer"}
+    assert len(plan.fused) == 8  # the force regulariser's target rows stay in Python
     stack.task("contact_constraint").damping = 7.0
     state.update(*random_state(r, rng))
     assert_assembly_matches(stack, state, ctrl.layout)  # fails on a stale address or value
     stack.task("joint_acceleration_limits").horizon = 0.05
     state.update(*random_state(r, rng))
+    assert_assembly_matches(stack, state, ctrl.layout)
+    momentum = stack.task("momentum")  # targets set between ticks reach the compiled plan
+    momentum.com_des = state.com + np.array([0.01, -0.02, 0.005])
+    momentum.h_des = np.arange(6.0)
+    momentum.D = 3.0
     assert_assembly_matches(stack, state, ctrl.layout)
     regulariser = stack.task("force_regularizer")  # its target rows: written, then zero again
     regulariser.set_target(r.contacts[0].name, [1.0, -2.0, 300.0, 0.5, 0.1, 0.0])

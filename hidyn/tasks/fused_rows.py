@@ -32,6 +32,7 @@ from hidyn.tasks import kernels
 __all__ = [
     "CONTACT",
     "JOINT_ACCELERATION",
+    "KINEMATIC_MOMENTUM",
     "NEWTON_EULER",
     "SELECTED_ROTATED",
     "SOLE",
@@ -48,9 +49,13 @@ CONTACT = 3  # J, drift, vel, frames, D, B, b
 SOLE = 4  # local, W, frames, cols, A
 JOINT_ACCELERATION = 5  # q, v, q_min, q_max, a_abs, a; scalar: horizon
 SELECTED_ROTATED = 6  # select, counts, W, frames, cols, B
+#: D, h_des, h, hdot_des, com_des, com, P, I, integral, [limit, dt], Ag, drift, B, b;
+#: scalars: mass, first row
+KINEMATIC_MOMENTUM = 7
 
 _ARITY = {NEWTON_EULER: (7, 0), TORQUE_LIMITS: (9, 1), CONTACT: (7, 0), SOLE: (5, 0),
-          JOINT_ACCELERATION: (6, 1), SELECTED_ROTATED: (6, 0)}
+          JOINT_ACCELERATION: (6, 1), SELECTED_ROTATED: (6, 0),
+          KINEMATIC_MOMENTUM: (14, 2)}
 
 
 @intrinsic
@@ -137,6 +142,15 @@ def fused_rows(ops, addr, dims, scalars, A_raw, a_raw, wA, A, a, B_raw, b_raw, w
             kernels.selected_rotated_rows(_f3(addr, dims, i), _i1(addr, dims, i + 1),
                                           _f3(addr, dims, i + 2), _i1(addr, dims, i + 3),
                                           _i1(addr, dims, i + 4), _f2(addr, dims, i + 5))
+        elif code == KINEMATIC_MOMENTUM:
+            limit_dt = _f1(addr, dims, i + 9)
+            kernels.kinematic_momentum_rows(
+                _f1(addr, dims, i), _f1(addr, dims, i + 1), _f1(addr, dims, i + 2),
+                _f1(addr, dims, i + 3), _f1(addr, dims, i + 4), _f1(addr, dims, i + 5),
+                scalars[s], _f1(addr, dims, i + 6), _f1(addr, dims, i + 7),
+                _f1(addr, dims, i + 8), limit_dt[0], limit_dt[1], _f2(addr, dims, i + 10),
+                _f1(addr, dims, i + 11), int(scalars[s + 1]), _f2(addr, dims, i + 12),
+                _f1(addr, dims, i + 13))
     bad_in = kernels.weigh_rows(A_raw, a_raw, wA, A, a)
     bad_eq = kernels.weigh_rows(B_raw, b_raw, wB, B, b)
     return bad_in, bad_eq
@@ -214,6 +228,10 @@ def warm_up() -> float:
                                    np.ones(na), a[:4]), (0.1,))
     fused.add(SELECTED_ROTATED, (np.zeros((1, 6, 6)), np.full(1, 6, dtype=np.int64),
                                  np.zeros((1, 6, 6)), frames, cols, B[6:]))
+    six, three = np.zeros(6), np.zeros(3)
+    fused.add(KINEMATIC_MOMENTUM, (six, six, six, six, three, three, three, three, np.zeros(3),
+                                   np.array([1.0, 1e-3]), np.zeros((6, nv)), six, B[6:],
+                                   b[6:]), (1.0, 0))
     fused.run(A, a, np.ones(len(a)), np.zeros_like(A), np.zeros_like(a), B, b, np.ones(len(b)),
               np.zeros_like(B), np.zeros_like(b))
     _WARM_S = time.perf_counter() - start

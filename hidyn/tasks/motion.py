@@ -14,6 +14,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from hidyn.errors import ConfigurationError, InputShapeError
+from hidyn.tasks import fused_rows as fused
 from hidyn.tasks import kernels
 from hidyn.tasks.base import Blocks, Task, check_gain, check_vector
 
@@ -78,8 +79,27 @@ class _Integral:
             raise ConfigurationError(f"task {owner!r}: integral_limit must be >= 0, got {limit}")
         if not (np.isfinite(dt) and dt > 0):
             raise ConfigurationError(f"task {owner!r}: dt must be > 0 [s], got {dt}")
-        self.limit, self.dt = float(limit), float(dt)
+        #: ``[limit, dt]``, one array (a stack's compiled plan reads it by address)
+        self.limit_dt = np.array([float(limit), float(dt)])
         self.value = np.zeros(3)  # I * integral [m/s²]
+
+    @property
+    def limit(self) -> float:
+        """Clamp of each component [m/s²]."""
+        return float(self.limit_dt[0])
+
+    @limit.setter
+    def limit(self, value: float) -> None:
+        self.limit_dt[0] = float(value)
+
+    @property
+    def dt(self) -> float:
+        """Integration step [s]."""
+        return float(self.limit_dt[1])
+
+    @dt.setter
+    def dt(self, value: float) -> None:
+        self.limit_dt[1] = float(value)
 
     def update(self, error: NDArray[np.float64]) -> NDArray[np.float64]:
         if not self.gain.any():
@@ -95,7 +115,9 @@ class _Integral:
 
 class _Gain:
     """A task gain: a scalar or ``size``-vector, finite, >= 0 (validated when set), read as a
-    ``(size,)`` array. Stored as ``_<name>``, the attribute the row kernels read."""
+    ``(size,)`` array. Stored as ``_<name>``, the attribute the row kernels read; once set, a
+    new value is copied into that same array (a stack's compiled plan reads it by address), so
+    an array read from the attribute follows later settings."""
 
     def __init__(self, size: int, doc: str) -> None:
         self.size, self.__doc__ = size, doc
@@ -109,14 +131,22 @@ class _Gain:
         return getattr(task, self.attr)  # type: ignore[no-any-return]
 
     def __set__(self, task: Task, value: float | ArrayLike) -> None:
-        setattr(task, self.attr, check_gain(task.name, self.name, value, self.size))
+        self._store(task, check_gain(task.name, self.name, value, self.size))
+
+    def _store(self, task: Task, checked: NDArray[np.float64]) -> None:
+        current = task.__dict__.get(self.attr)
+        if isinstance(current, np.ndarray) and current.shape == checked.shape:
+            np.copyto(current, checked)
+        else:
+            setattr(task, self.attr, checked)
 
 
 class _Target(_Gain):
-    """A task target: a finite ``size``-vector (validated when set)."""
+    """A task target: a finite ``size``-vector (validated when set, copied into the same array
+    as a gain is)."""
 
     def __set__(self, task: Task, value: ArrayLike) -> None:
-        setattr(task, self.attr, check_vector(task.name, self.name, value, self.size))
+        self._store(task, check_vector(task.name, self.name, value, self.size))
 
 
 class _CoMFeedback(Task):
@@ -259,6 +289,18 @@ class MomentumTask(_CoMFeedback):
             for _c, s in layout.contact_slices:
                 B[:, s] = np.eye(6)[rows]
         return rows
+
+    def fused_rows(self, state, layout, B, b, A, a, prepared):
+        if (self._mode != "kinematic" or type(self).reference is not MomentumTask.reference
+                or type(self).write_rows is not MomentumTask.write_rows):
+            return None
+        self._capture_com_des(state)  # now, not at the first write: the plan holds its address
+        integral = self.integral
+        return (fused.KINEMATIC_MOMENTUM,
+                (self._D, self._h_des, state.centroidal_momentum, self._hdot_des, self._com_des,
+                 state.com, self._P, integral.gain, integral.value, integral.limit_dt,
+                 state.centroidal_momentum_matrix, state.centroidal_drift, B, b),
+                (state.mass, prepared.start))
 
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
         rows = prepared
