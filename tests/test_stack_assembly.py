@@ -194,8 +194,8 @@ def test_constant_input_writers_run_in_the_fused_call_and_follow_their_setters()
     assert_assembly_matches(stack, state, ctrl.layout)
     plan = stack._plan_for(state, ctrl.layout)
     python_writers = {w.__self__.name for calls in plan.calls for w, _ in calls}
-    assert python_writers == {"posture", "force_regularizer"}
-    assert len(plan.fused) == 8  # the force regulariser's target rows stay in Python
+    assert python_writers == {"force_regularizer"}
+    assert len(plan.fused) == 9  # the force regulariser's target rows stay in Python
     stack.task("contact_constraint").damping = 7.0
     state.update(*random_state(r, rng))
     assert_assembly_matches(stack, state, ctrl.layout)  # fails on a stale address or value
@@ -206,6 +206,12 @@ def test_constant_input_writers_run_in_the_fused_call_and_follow_their_setters()
     momentum.com_des = state.com + np.array([0.01, -0.02, 0.005])
     momentum.h_des = np.arange(6.0)
     momentum.D = 3.0
+    assert_assembly_matches(stack, state, ctrl.layout)
+    posture = stack.task("posture")
+    q_ref = pin.integrate(r.model, np.asarray(r.reference_q), 0.1 * rng.normal(size=r.model.nv))
+    posture.q_ref = q_ref
+    posture.set_velocity_reference(rng.normal(size=r.model.nv), rng.normal(size=r.model.nv))
+    posture.P, posture.base_D = 50.0, 3.0
     assert_assembly_matches(stack, state, ctrl.layout)
     regulariser = stack.task("force_regularizer")  # its target rows: written, then zero again
     regulariser.set_target(r.contacts[0].name, [1.0, -2.0, 300.0, 0.5, 0.1, 0.0])

@@ -38,6 +38,8 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
+from hidyn.model.lie import exp3, log3, matrix_to_quat, quat_to_matrix
+
 
 @intrinsic
 def _fma(typingctx, a, b, c):
@@ -333,146 +335,6 @@ def mj_to_pin_q(qpos, q_index, out):
 
 # -- state estimation (hidyn.sim.estimation) ------------------------------------------------
 #: Pinocchio's TaylorSeriesExpansion<double>::precision<2>() and <3>(): eps^(1/3), eps^(1/4)
-_PREC2 = float(np.finfo(float).eps ** (1.0 / 3.0))
-_PREC3 = float(np.finfo(float).eps ** (1.0 / 4.0))
-_EPS = float(np.finfo(float).eps)
-
-
-@nb.njit(cache=True, nogil=True)
-def quat_to_matrix(x, y, z, w, out):
-    """Eigen's ``Quaternion(w, x, y, z).toRotationMatrix()`` (what ``pin.Quaternion`` gives) of a
-    unit quaternion, into the 3x3 ``out``."""
-    tx, ty, tz = 2.0 * x, 2.0 * y, 2.0 * z
-    twx, twy, twz = tx * w, ty * w, tz * w
-    txx, txy, txz = tx * x, ty * x, tz * x
-    tyy, tyz, tzz = ty * y, tz * y, tz * z
-    out[0, 0] = 1.0 - (tyy + tzz)
-    out[0, 1] = txy - twz
-    out[0, 2] = txz + twy
-    out[1, 0] = txy + twz
-    out[1, 1] = 1.0 - (txx + tzz)
-    out[1, 2] = tyz - twx
-    out[2, 0] = txz - twy
-    out[2, 1] = tyz + twx
-    out[2, 2] = 1.0 - (txx + tyy)
-
-
-@nb.njit(cache=True, nogil=True)
-def matrix_to_quat(R, out):
-    """Eigen's ``Quaternion(R)`` as (x, y, z, w) into ``out`` (``pin.Quaternion(R).coeffs()``)."""
-    t = R[0, 0] + R[1, 1] + R[2, 2]
-    if t > 0.0:
-        t = math.sqrt(t + 1.0)
-        out[3] = 0.5 * t
-        t = 0.5 / t
-        out[0] = (R[2, 1] - R[1, 2]) * t
-        out[1] = (R[0, 2] - R[2, 0]) * t
-        out[2] = (R[1, 0] - R[0, 1]) * t
-    else:
-        i = 0
-        if R[1, 1] > R[0, 0]:
-            i = 1
-        if R[2, 2] > R[i, i]:
-            i = 2
-        j = (i + 1) % 3
-        k = (j + 1) % 3
-        t = math.sqrt(R[i, i] - R[j, j] - R[k, k] + 1.0)
-        out[i] = 0.5 * t
-        t = 0.5 / t
-        out[3] = (R[k, j] - R[j, k]) * t
-        out[j] = (R[j, i] + R[i, j]) * t
-        out[k] = (R[k, i] + R[i, k]) * t
-
-
-@nb.njit(cache=True, nogil=True)
-def exp3(v0, v1, v2, out):
-    """Pinocchio's ``exp3`` (``pinocchio/src/spatial/explog.hxx``, the same branches and
-    formulas) of the rotation vector (v0, v1, v2) into the 3x3 ``out``."""
-    t2 = (v0 * v0 + v1 * v1 + v2 * v2) + _EPS * _EPS
-    t = math.sqrt(t2)
-    st, ct = math.sin(t), math.cos(t)
-    if t > _PREC3:
-        a_vxvx, a_vx = (1.0 - ct) / t2, st / t
-    else:
-        a_vxvx, a_vx = 0.5 - t2 / 24.0, 1.0 - t2 / 6.0
-        ct = 1.0 - t2 / 2.0
-    v = (v0, v1, v2)
-    for r in range(3):
-        for c in range(3):
-            out[r, c] = a_vxvx * v[r] * v[c]
-    out[0, 1] -= a_vx * v2
-    out[1, 0] += a_vx * v2
-    out[0, 2] += a_vx * v1
-    out[2, 0] -= a_vx * v1
-    out[1, 2] -= a_vx * v0
-    out[2, 1] += a_vx * v0
-    for r in range(3):
-        out[r, r] += ct
-
-
-@nb.njit(cache=True, nogil=True)
-def _theta_axis(i0, val, R, axis):
-    """Pinocchio's ``internal::compute_theta_axis<i0>``; returns the angle, writes the axis."""
-    i1, i2 = (i0 + 1) % 3, (i0 + 2) % 3
-    s = math.sqrt(val + _EPS + _EPS * _EPS) * (1.0 if R[i2, i1] >= R[i1, i2] else -1.0)
-    axis[i0] = s / 2.0
-    axis[i1] = 1.0 / (2.0 * s) * (R[i1, i0] + R[i0, i1])
-    axis[i2] = 1.0 / (2.0 * s) * (R[i2, i0] + R[i0, i2])
-    w = 1.0 / (2.0 * s) * (R[i2, i1] - R[i1, i2])
-    norm = math.sqrt(axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2])
-    angle = 2.0 * math.atan2(norm, w)
-    for k in range(3):
-        axis[k] /= norm
-    return angle
-
-
-@nb.njit(cache=True, nogil=True)
-def log3(R, out):
-    """Pinocchio's ``log3`` (``log3_impl`` of ``pinocchio/src/spatial/log.hxx``: the matrix
-    renormalised, the same branches near 0 and pi) of the 3x3 rotation ``R`` into ``out``."""
-    Rn = np.empty((3, 3))
-    n0 = math.sqrt(R[0, 0] * R[0, 0] + R[1, 0] * R[1, 0] + R[2, 0] * R[2, 0])
-    n1 = math.sqrt(R[0, 1] * R[0, 1] + R[1, 1] * R[1, 1] + R[2, 1] * R[2, 1])
-    for r in range(3):
-        Rn[r, 0] = R[r, 0] / n0
-        Rn[r, 1] = R[r, 1] / n1
-    # col2 = col0 x col1, then col0 = col1 x col2
-    Rn[0, 2] = Rn[1, 0] * Rn[2, 1] - Rn[2, 0] * Rn[1, 1]
-    Rn[1, 2] = Rn[2, 0] * Rn[0, 1] - Rn[0, 0] * Rn[2, 1]
-    Rn[2, 2] = Rn[0, 0] * Rn[1, 1] - Rn[1, 0] * Rn[0, 1]
-    c0 = Rn[1, 1] * Rn[2, 2] - Rn[2, 1] * Rn[1, 2]
-    c1 = Rn[2, 1] * Rn[0, 2] - Rn[0, 1] * Rn[2, 2]
-    c2 = Rn[0, 1] * Rn[1, 2] - Rn[1, 1] * Rn[0, 2]
-    Rn[0, 0], Rn[1, 0], Rn[2, 0] = c0, c1, c2
-    tr = Rn[0, 0] + Rn[1, 1] + Rn[2, 2]
-    cos_value = (tr - 1.0) / 2.0
-    prec = _PREC2
-    if cos_value >= -1.0 + prec:
-        acos_expansion = math.sqrt(2.0 * (1.0 - cos_value) + _EPS * _EPS)
-        if tr <= 3.0 - prec:
-            theta = math.acos(cos_value) if tr >= -1.0 + prec else math.pi - acos_expansion
-        else:
-            theta = acos_expansion
-        a0 = 0.5 * (Rn[2, 1] - Rn[1, 2])
-        a1 = 0.5 * (Rn[0, 2] - Rn[2, 0])
-        a2 = 0.5 * (Rn[1, 0] - Rn[0, 1])
-        if theta >= prec:
-            t = theta / math.sin(theta)
-        else:
-            n2 = a0 * a0 + a1 * a1 + a2 * a2
-            t = 1.0 + n2 / 6.0 + n2 * n2 * 3.0 / 40.0
-        out[0], out[1], out[2] = t * a0, t * a1, t * a2
-        return
-    val = np.empty(3)
-    for k in range(3):
-        val[k] = 2.0 * Rn[k, k] - tr + 1.0
-    i0 = (0 if val[0] >= val[2] else 2) if val[0] >= val[1] else (1 if val[1] >= val[2] else 2)
-    axis = np.empty(3)
-    theta = _theta_axis(i0, val[i0], Rn, axis)
-    for k in range(3):
-        out[k] = theta * axis[k]
-
-
 @nb.njit(cache=True, nogil=True)
 def _matmul3(A, B, out):
     for r in range(3):

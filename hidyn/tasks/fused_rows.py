@@ -27,6 +27,7 @@ import numpy as np
 from numba.core import types
 from numba.extending import intrinsic
 
+from hidyn.model.lie import free_flyer_difference
 from hidyn.tasks import kernels
 
 __all__ = [
@@ -34,6 +35,7 @@ __all__ = [
     "JOINT_ACCELERATION",
     "KINEMATIC_MOMENTUM",
     "NEWTON_EULER",
+    "POSTURE",
     "SELECTED_ROTATED",
     "SOLE",
     "TORQUE_LIMITS",
@@ -52,10 +54,11 @@ SELECTED_ROTATED = 6  # select, counts, W, frames, cols, B
 #: D, h_des, h, hdot_des, com_des, com, P, I, integral, [limit, dt], Ag, drift, B, b;
 #: scalars: mass, first row
 KINEMATIC_MOMENTUM = 7
+POSTURE = 8  # q, q_ref, gains (2, nv), v_ref, v, a_ref, error (scratch), b; scalar: first row
 
 _ARITY = {NEWTON_EULER: (7, 0), TORQUE_LIMITS: (9, 1), CONTACT: (7, 0), SOLE: (5, 0),
           JOINT_ACCELERATION: (6, 1), SELECTED_ROTATED: (6, 0),
-          KINEMATIC_MOMENTUM: (14, 2)}
+          KINEMATIC_MOMENTUM: (14, 2), POSTURE: (8, 1)}
 
 
 @intrinsic
@@ -151,6 +154,13 @@ def fused_rows(ops, addr, dims, scalars, A_raw, a_raw, wA, A, a, B_raw, b_raw, w
                 _f1(addr, dims, i + 8), limit_dt[0], limit_dt[1], _f2(addr, dims, i + 10),
                 _f1(addr, dims, i + 11), int(scalars[s + 1]), _f2(addr, dims, i + 12),
                 _f1(addr, dims, i + 13))
+        elif code == POSTURE:
+            error = _f1(addr, dims, i + 6)
+            free_flyer_difference(_f1(addr, dims, i), _f1(addr, dims, i + 1), error)
+            gains = _f2(addr, dims, i + 2)
+            kernels.posture_rows(error, gains[0], gains[1], _f1(addr, dims, i + 3),
+                                 _f1(addr, dims, i + 4), _f1(addr, dims, i + 5),
+                                 int(scalars[s]), _f1(addr, dims, i + 7))
     bad_in = kernels.weigh_rows(A_raw, a_raw, wA, A, a)
     bad_eq = kernels.weigh_rows(B_raw, b_raw, wB, B, b)
     return bad_in, bad_eq
@@ -232,6 +242,9 @@ def warm_up() -> float:
     fused.add(KINEMATIC_MOMENTUM, (six, six, six, six, three, three, three, three, np.zeros(3),
                                    np.array([1.0, 1e-3]), np.zeros((6, nv)), six, B[6:],
                                    b[6:]), (1.0, 0))
+    q = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+    fused.add(POSTURE, (q, q.copy(), np.ones((2, nv)), np.zeros(nv), np.zeros(nv), np.zeros(nv),
+                        np.zeros(nv), b[:nv]), (0,))
     fused.run(A, a, np.ones(len(a)), np.zeros_like(A), np.zeros_like(a), B, b, np.ones(len(b)),
               np.zeros_like(B), np.zeros_like(b))
     _WARM_S = time.perf_counter() - start

@@ -504,13 +504,18 @@ class PostureTask(Task):
         if norm < 1e-9:
             raise ConfigurationError(f"task {self.name!r}: q_ref has a zero base quaternion")
         q[3:7] /= norm
-        self._q_ref = q
+        if hasattr(self, "_q_ref"):  # into the same array: a stack's compiled plan reads it
+            np.copyto(self._q_ref, q)
+        else:
+            self._q_ref = q
 
     def set_velocity_reference(self, v_ref: ArrayLike, a_ref: ArrayLike | None = None) -> None:
         """Reference velocity ``(nv,)`` and feed-forward acceleration ``(nv,)`` (default 0)."""
         nv = self.na + 6
-        self._v_ref = check_vector(self.name, "v_ref", v_ref, nv)
-        self._a_ref = np.zeros(nv) if a_ref is None else check_vector(self.name, "a_ref", a_ref, nv)
+        v_ref = check_vector(self.name, "v_ref", v_ref, nv)
+        a_ref = np.zeros(nv) if a_ref is None else check_vector(self.name, "a_ref", a_ref, nv)
+        np.copyto(self._v_ref, v_ref)  # into the same arrays: a compiled plan reads them
+        np.copyto(self._a_ref, a_ref)
 
     @property
     def P(self) -> NDArray[np.float64]:
@@ -520,7 +525,7 @@ class PostureTask(Task):
     @P.setter
     def P(self, value: float | ArrayLike) -> None:
         self._P = check_gain(self.name, "P", value, self.na)
-        self._gains = None
+        self._update_gains()
 
     @property
     def D(self) -> NDArray[np.float64]:
@@ -530,7 +535,7 @@ class PostureTask(Task):
     @D.setter
     def D(self, value: float | ArrayLike) -> None:
         self._D = check_gain(self.name, "D", value, self.na)
-        self._gains = None
+        self._update_gains()
 
     @property
     def base_P(self) -> NDArray[np.float64]:
@@ -540,7 +545,7 @@ class PostureTask(Task):
     @base_P.setter
     def base_P(self, value: float | ArrayLike) -> None:
         self._base_P = check_gain(self.name, "base_P", value, 6)
-        self._gains = None
+        self._update_gains()
 
     @property
     def base_D(self) -> NDArray[np.float64]:
@@ -550,7 +555,30 @@ class PostureTask(Task):
     @base_D.setter
     def base_D(self, value: float | ArrayLike) -> None:
         self._base_D = check_gain(self.name, "base_D", value, 6)
-        self._gains = None
+        self._update_gains()
+
+    def _update_gains(self) -> None:
+        """``[base; joints]`` position and velocity gains, rows of one ``(2, nv)`` array
+        written in place (a stack's compiled plan reads it), once all four gains are set."""
+        parts = [getattr(self, k, None) for k in ("_base_P", "_P", "_base_D", "_D")]
+        if any(x is None for x in parts):
+            self._gains = None
+            return
+        rows = getattr(self, "_gain_rows", None)
+        if rows is None:
+            rows = self._gain_rows = np.empty((2, 6 + self.na))
+        rows[0, :6], rows[0, 6:], rows[1, :6], rows[1, 6:] = parts
+        self._gains = (rows[0], rows[1])
+
+    def fused_rows(self, state, layout, B, b, A, a, prepared):
+        if (type(self).reference is not PostureTask.reference
+                or type(self).write_rows is not PostureTask.write_rows or self._gains is None
+                or state.nq != self._q_ref.shape[0] or not _one_coordinate_joints(state.model)):
+            return None
+        error = np.zeros(state.nv)  # q_ref - q, written by the compiled call
+        return (fused.POSTURE,
+                (state.q, self._q_ref, self._gain_rows, self._v_ref, state.v, self._a_ref, error,
+                 b), (prepared.start,))
 
     def reference(self, state: RobotState) -> NDArray[np.float64]:
         """Reference acceleration ``(nv,)`` [m/s², rad/s²]."""
@@ -589,6 +617,14 @@ class PostureTask(Task):
         kernels.posture_rows(state.configuration_error(self._q_ref), self._gains[0],
                              self._gains[1], self._v_ref, state.v, self._a_ref,
                              prepared.start, b)
+
+
+def _one_coordinate_joints(model) -> bool:
+    """Whether ``pin.difference`` on ``model`` is :func:`hidyn.model.lie.free_flyer_difference`:
+    a free-flyer root and joints of one coordinate each (revolute, prismatic; not unbounded)."""
+    joints = model.joints
+    return (model.njoints >= 2 and joints[1].shortname() == "JointModelFreeFlyer"
+            and all(joints[j].nq == 1 and joints[j].nv == 1 for j in range(2, model.njoints)))
 
 
 class FrameTask(Task):
