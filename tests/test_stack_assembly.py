@@ -227,3 +227,18 @@ def test_constant_input_writers_run_in_the_fused_call_and_follow_their_setters()
     assert task.fused_rows(state, ctrl.layout, None, None, None, None, None) is not None
     own = OwnWriter(task.contacts if hasattr(task, "contacts") else None)
     assert own.fused_rows(state, ctrl.layout, None, None, None, None, None) is None
+
+
+def test_table3_internal_force_rows_are_fused_and_follow_the_contact_points():
+    r = robot("sarcos-lower-body")
+    ctrl = Controller(r, build_stack("table3-tracking", r, GAINS))
+    stack, state = ctrl.stack, ctrl.state
+    rng = np.random.default_rng(6)
+    state.update(*random_state(r, rng))
+    assert_assembly_matches(stack, state, ctrl.layout)
+    plan = stack._plan_for(state, ctrl.layout)
+    writers = {w.__self__.name: w.__name__ for calls in plan.calls for w, _ in calls}
+    assert writers["internal_force_regularizer"] == "_refresh_targets", writers
+    for _ in range(3):  # new contact points each time: read live by the compiled call
+        state.update(*random_state(r, rng))
+        assert_assembly_matches(stack, state, ctrl.layout)

@@ -28,6 +28,7 @@ from hidyn.errors import ConfigurationError
 from hidyn.tasks import fused_rows as fused
 from hidyn.tasks import kernels
 from hidyn.tasks.base import (
+    CONSTANT_ROWS,
     Blocks,
     Task,
     active_contacts,
@@ -261,16 +262,35 @@ class InternalForceRegularizer(ForceRegularizer):
         return contacts, frames, cols, weights, targets, points, views, [bool(self._targets)]
 
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
-        contacts, frames, cols, weights, targets, points, views, had_targets = prepared
+        contacts, frames, cols, weights, targets, points, views, _had_targets = prepared
         if len(contacts) < 2:
             return
-        if self._targets or had_targets[0]:  # targets may change between ticks
-            targets[:] = self._per_contact(contacts)[1]
-            had_targets[0] = bool(self._targets)
+        self._refresh_targets(state, layout, B, b, A, a, prepared)
         for j, view in enumerate(views):
             points[j] = view
         kernels.internal_force_rows(weights, targets, state.stacked[3], frames, points, cols,
                                     B, b)
+
+    def fused_rows(self, state, layout, B, b, A, a, prepared):
+        contacts, frames, cols, weights, targets, points, views, _had_targets = prepared
+        if type(self).write_rows is not InternalForceRegularizer.write_rows:
+            return None
+        if len(contacts) < 2:
+            return CONSTANT_ROWS
+        if not all(fused.FusedRows.takes((view,)) for view in views):
+            return None
+        addresses = np.array([view.ctypes.data for view in views], dtype=np.int64)
+        # the plan keeps `views` alive through `prepared`; the kernel reads the live points
+        return (fused.INTERNAL_FORCE,
+                (weights, targets, state.stacked[3], frames, addresses, points, cols, B, b), (),
+                self._refresh_targets)
+
+    def _refresh_targets(self, state, layout, B, b, A, a, prepared) -> None:
+        """The per-contact targets, re-read while a target is set (and once after)."""
+        contacts, _f, _c, _w, targets, _p, _v, had_targets = prepared
+        if self._targets or had_targets[0]:  # targets may change between ticks
+            targets[:] = self._per_contact(contacts)[1]
+            had_targets[0] = bool(self._targets)
 
 
 class NormalForceBound(Task):

@@ -31,7 +31,9 @@ from hidyn.model.lie import free_flyer_difference
 from hidyn.tasks import kernels
 
 __all__ = [
+    "COM",
     "CONTACT",
+    "INTERNAL_FORCE",
     "JOINT_ACCELERATION",
     "KINEMATIC_MOMENTUM",
     "NEWTON_EULER",
@@ -55,10 +57,16 @@ SELECTED_ROTATED = 6  # select, counts, W, frames, cols, B
 #: scalars: mass, first row
 KINEMATIC_MOMENTUM = 7
 POSTURE = 8  # q, q_ref, gains (2, nv), v_ref, v, a_ref, error (scratch), b; scalar: first row
+#: weights, targets, W, frames, the contact points' addresses, points (scratch), cols, B, b
+INTERNAL_FORCE = 9
+#: acom_des, D, vcom_des, vcom, P, com_des, com, I, integral, [limit, dt], J_com, drift, g, B, b;
+#: scalars: mass, kinematic (1) or force (0)
+COM = 10
 
 _ARITY = {NEWTON_EULER: (7, 0), TORQUE_LIMITS: (9, 1), CONTACT: (7, 0), SOLE: (5, 0),
           JOINT_ACCELERATION: (6, 1), SELECTED_ROTATED: (6, 0),
-          KINEMATIC_MOMENTUM: (14, 2), POSTURE: (8, 1)}
+          KINEMATIC_MOMENTUM: (14, 2), POSTURE: (8, 1),
+          INTERNAL_FORCE: (9, 0), COM: (15, 2)}
 
 
 @intrinsic
@@ -161,6 +169,25 @@ def fused_rows(ops, addr, dims, scalars, A_raw, a_raw, wA, A, a, B_raw, b_raw, w
             kernels.posture_rows(error, gains[0], gains[1], _f1(addr, dims, i + 3),
                                  _f1(addr, dims, i + 4), _f1(addr, dims, i + 5),
                                  int(scalars[s]), _f1(addr, dims, i + 7))
+        elif code == INTERNAL_FORCE:
+            points, where = _f2(addr, dims, i + 5), _i1(addr, dims, i + 4)
+            for j in range(points.shape[0]):  # the live contact points (read-only views)
+                point = nb.carray(_float_pointer(where[j]), (3,))
+                for r in range(3):
+                    points[j, r] = point[r]
+            kernels.internal_force_rows(_f2(addr, dims, i), _f2(addr, dims, i + 1),
+                                        _f3(addr, dims, i + 2), _i1(addr, dims, i + 3), points,
+                                        _i1(addr, dims, i + 6), _f2(addr, dims, i + 7),
+                                        _f1(addr, dims, i + 8))
+        elif code == COM:
+            limit_dt = _f1(addr, dims, i + 9)
+            kernels.com_rows(
+                _f1(addr, dims, i), _f1(addr, dims, i + 1), _f1(addr, dims, i + 2),
+                _f1(addr, dims, i + 3), _f1(addr, dims, i + 4), _f1(addr, dims, i + 5),
+                _f1(addr, dims, i + 6), _f1(addr, dims, i + 7), _f1(addr, dims, i + 8),
+                limit_dt[0], limit_dt[1], scalars[s + 1] > 0.0, _f2(addr, dims, i + 10),
+                _f1(addr, dims, i + 11), scalars[s], _f1(addr, dims, i + 12),
+                _f2(addr, dims, i + 13), _f1(addr, dims, i + 14))
     bad_in = kernels.weigh_rows(A_raw, a_raw, wA, A, a)
     bad_eq = kernels.weigh_rows(B_raw, b_raw, wB, B, b)
     return bad_in, bad_eq
@@ -245,6 +272,17 @@ def warm_up() -> float:
     q = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0])
     fused.add(POSTURE, (q, q.copy(), np.ones((2, nv)), np.zeros(nv), np.zeros(nv), np.zeros(nv),
                         np.zeros(nv), b[:nv]), (0,))
+    live = np.zeros((2, 3))
+    fused.add(INTERNAL_FORCE, (np.ones((2, 6)), np.zeros((2, 6)), np.zeros((2, 6, 6)),
+                               np.array([0, 1], dtype=np.int64),
+                               np.array([live[0].ctypes.data, live[1].ctypes.data],
+                                        dtype=np.int64), np.zeros((2, 3)),
+                               np.array([0, 6], dtype=np.int64), np.zeros((6, 12)),
+                               np.zeros(6)))
+    for kinematic in (1.0, 0.0):
+        fused.add(COM, (three, three, three, three, three, three, three, three, np.zeros(3),
+                        np.array([1.0, 1e-3]), np.zeros((3, nv)), three, three, B[:3], b[:3]),
+                  (1.0, kinematic))
     fused.run(A, a, np.ones(len(a)), np.zeros_like(A), np.zeros_like(a), B, b, np.ones(len(b)),
               np.zeros_like(B), np.zeros_like(b))
     _WARM_S = time.perf_counter() - start

@@ -299,6 +299,26 @@ def com_acceleration_reference(acom_des, D, vcom_des, vcom, P, com_des, com, I, 
 
 
 @nb.njit(cache=True, nogil=True)
+def com_rows(acom_des, D, vcom_des, vcom, P, com_des, com, I, integral, limit, dt, kinematic,
+             Jcom, drift, mass, gravity, B, b):
+    """The CoM task's rows with ``ẍ_ref`` of :func:`com_acceleration_reference`: kinematic,
+    ``B[:, :nv] = J_com``, ``b = J̇_com v - ẍ_ref``; force (Eq. 19's linear rows, the contact
+    columns constant), ``b = m (g - ẍ_ref)``."""
+    xdd = np.empty(3)
+    com_acceleration_reference(acom_des, D, vcom_des, vcom, P, com_des, com, I, integral, limit,
+                               dt, xdd)
+    if kinematic:
+        nv = Jcom.shape[1]
+        for i in range(3):
+            for j in range(nv):
+                B[i, j] = Jcom[i, j]
+            b[i] = drift[i] - xdd[i]
+    else:
+        for i in range(3):
+            b[i] = (gravity[i] - xdd[i]) * mass
+
+
+@nb.njit(cache=True, nogil=True)
 def kinematic_momentum_rows(D, h_des, h, hdot_des, com_des, com, mass, P, I, integral, limit,
                             dt, Ag, drift, r0, B, b):
     """Eq. 18 rows ``r0 : r0 + len(b)`` of ``H_G qdd + Ḣ_G v - ḣ_ref = 0`` with ``ḣ_ref`` of

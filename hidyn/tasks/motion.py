@@ -415,6 +415,18 @@ class CoMTask(_CoMFeedback):
             for _c, s in layout.contact_slices:
                 B[:, s.start : s.start + 3] = np.eye(3)
 
+    def fused_rows(self, state, layout, B, b, A, a, prepared):
+        if (type(self).reference is not CoMTask.reference
+                or type(self).write_rows is not CoMTask.write_rows):
+            return None
+        self._capture_com_des(state)  # now, not at the first write: the plan holds its address
+        integral = self.integral
+        return (fused.COM,
+                (self._acom_des, self._D, self._vcom_des, state.com_velocity, self._P,
+                 self._com_des, state.com, integral.gain, integral.value, integral.limit_dt,
+                 state.com_jacobian, state.com_drift, state.gravity, B, b),
+                (state.mass, float(self._mode == "kinematic")))
+
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
         xdd_ref = self.reference(state)
         if self._mode == "kinematic":
