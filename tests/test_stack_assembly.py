@@ -242,3 +242,24 @@ def test_table3_internal_force_rows_are_fused_and_follow_the_contact_points():
     for _ in range(3):  # new contact points each time: read live by the compiled call
         state.update(*random_state(r, rng))
         assert_assembly_matches(stack, state, ctrl.layout)
+
+
+def test_table1_swing_foot_rows_are_fused_and_follow_its_targets():
+    r = robot("sarcos-full")
+    swing = r.contacts[1].name
+    ctrl = Controller(r, build_stack("table1-stepping", r, GAINS, swing=swing))
+    stack, state = ctrl.stack, ctrl.state
+    rng = np.random.default_rng(7)
+    state.update(*random_state(r, rng))
+    assert_assembly_matches(stack, state, ctrl.layout)  # the target captured at the plan
+    plan = stack._plan_for(state, ctrl.layout)
+    writers = {w.__self__.name for calls in plan.calls for w, _ in calls}
+    frame_tasks = [t for t in stack if type(t).__name__ == "FrameTask"]
+    assert frame_tasks and not writers & {t.name for t in frame_tasks}
+    task = frame_tasks[0]
+    for _ in range(2):
+        target = pin.SE3(pin.exp3(0.3 * rng.normal(size=3)), rng.normal(size=3))
+        task.set_target(target, rng.normal(size=6), rng.normal(size=6))
+        state.update(*random_state(r, rng))
+        assert_assembly_matches(stack, state, ctrl.layout)
+        assert task.target.isApprox(target)

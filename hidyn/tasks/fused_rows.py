@@ -33,6 +33,7 @@ from hidyn.tasks import kernels
 __all__ = [
     "COM",
     "CONTACT",
+    "FRAME",
     "INTERNAL_FORCE",
     "JOINT_ACCELERATION",
     "KINEMATIC_MOMENTUM",
@@ -62,11 +63,13 @@ INTERNAL_FORCE = 9
 #: acom_des, D, vcom_des, vcom, P, com_des, com, I, integral, [limit, dt], J_com, drift, g, B, b;
 #: scalars: mass, kinematic (1) or force (0)
 COM = 10
+#: target p, target R, p, R^T, J_all, drift_all, vel_all, P, D, v_des, a_des, B, b; scalar: frame
+FRAME = 11
 
 _ARITY = {NEWTON_EULER: (7, 0), TORQUE_LIMITS: (9, 1), CONTACT: (7, 0), SOLE: (5, 0),
           JOINT_ACCELERATION: (6, 1), SELECTED_ROTATED: (6, 0),
           KINEMATIC_MOMENTUM: (14, 2), POSTURE: (8, 1),
-          INTERNAL_FORCE: (9, 0), COM: (15, 2)}
+          INTERNAL_FORCE: (9, 0), COM: (15, 2), FRAME: (13, 1)}
 
 
 @intrinsic
@@ -188,6 +191,13 @@ def fused_rows(ops, addr, dims, scalars, A_raw, a_raw, wA, A, a, B_raw, b_raw, w
                 limit_dt[0], limit_dt[1], scalars[s + 1] > 0.0, _f2(addr, dims, i + 10),
                 _f1(addr, dims, i + 11), scalars[s], _f1(addr, dims, i + 12),
                 _f2(addr, dims, i + 13), _f1(addr, dims, i + 14))
+        elif code == FRAME:
+            kernels.frame_rows(
+                _f1(addr, dims, i), _f2(addr, dims, i + 1), _f1(addr, dims, i + 2),
+                _f2(addr, dims, i + 3), _f3(addr, dims, i + 4), _f2(addr, dims, i + 5),
+                _f2(addr, dims, i + 6), int(scalars[s]), _f1(addr, dims, i + 7),
+                _f1(addr, dims, i + 8), _f1(addr, dims, i + 9), _f1(addr, dims, i + 10),
+                _f2(addr, dims, i + 11), _f1(addr, dims, i + 12))
     bad_in = kernels.weigh_rows(A_raw, a_raw, wA, A, a)
     bad_eq = kernels.weigh_rows(B_raw, b_raw, wB, B, b)
     return bad_in, bad_eq
@@ -283,6 +293,8 @@ def warm_up() -> float:
         fused.add(COM, (three, three, three, three, three, three, three, three, np.zeros(3),
                         np.array([1.0, 1e-3]), np.zeros((3, nv)), three, three, B[:3], b[:3]),
                   (1.0, kinematic))
+    fused.add(FRAME, (three, np.eye(3), three, np.eye(3), J, drift, vel, six, six, six, six,
+                      B[:6], b[:6]), (0,))
     fused.run(A, a, np.ones(len(a)), np.zeros_like(A), np.zeros_like(a), B, b, np.ones(len(b)),
               np.zeros_like(B), np.zeros_like(b))
     _WARM_S = time.perf_counter() - start

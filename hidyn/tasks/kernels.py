@@ -15,6 +15,8 @@ import time
 import numba as nb
 import numpy as np
 
+from hidyn.model.lie import log3
+
 
 @nb.njit(cache=True, nogil=True)
 def newton_euler_rows(M, h, J, frames, cols, B, b):
@@ -296,6 +298,30 @@ def com_acceleration_reference(acom_des, D, vcom_des, vcom, P, com_des, com, I, 
     for i in range(3):
         out[i] = acom_des[i] + D[i] * (vcom_des[i] - vcom[i]) + P[i] * e[i]
         out[i] += integral_term(I, integral, i)
+
+
+@nb.njit(cache=True, nogil=True)
+def frame_rows(target_p, target_R, p, Rt, J_all, drift_all, vel_all, f, P, D, v_des, a_des, B,
+               b):
+    """The frame task's rows: ``B[:, :nv] = J_f``, ``b = J̇_f v - a_ref`` with ``a_ref = a_des
+    + D ⊙ (v_des - V) + P ⊙ [p_des - p; log3(R_des R^T)]`` (``Rt`` is ``R^T``, C-ordered)."""
+    M = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += target_R[i, k] * Rt[k, j]
+            M[i, j] = acc
+    e = np.empty(6)
+    for i in range(3):
+        e[i] = target_p[i] - p[i]
+    log3(M, e[3:])
+    nv = J_all.shape[2]
+    for r in range(6):
+        for j in range(nv):
+            B[r, j] = J_all[f, r, j]
+        a_ref = a_des[r] + D[r] * (v_des[r] - vel_all[f, r]) + P[r] * e[r]
+        b[r] = drift_all[f, r] - a_ref
 
 
 @nb.njit(cache=True, nogil=True)

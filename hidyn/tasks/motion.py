@@ -669,7 +669,10 @@ class FrameTask(Task):
         self.frame = str(frame)
         self.P = P
         self.D = D
-        self._target: pin.SE3 | None = None
+        # the target placement as two arrays, written in place (a compiled plan reads them)
+        self._target_p = np.zeros(3)
+        self._target_R = np.eye(3)
+        self._has_target = False
         if target is not None:
             self.target = target
         self._v_des = np.zeros(6)
@@ -677,8 +680,8 @@ class FrameTask(Task):
 
     @property
     def target(self) -> pin.SE3 | None:
-        """Desired placement ``oMf_des``."""
-        return self._target
+        """Desired placement ``oMf_des`` (a copy; None until set or captured)."""
+        return pin.SE3(self._target_R, self._target_p) if self._has_target else None
 
     @target.setter
     def target(self, value: pin.SE3) -> None:
@@ -688,7 +691,9 @@ class FrameTask(Task):
             )
         if not (np.isfinite(value.translation).all() and np.isfinite(value.rotation).all()):
             raise ConfigurationError(f"task {self.name!r}: target holds NaN or inf")
-        self._target = pin.SE3(value)
+        self._target_p[:] = value.translation
+        self._target_R[:] = value.rotation
+        self._has_target = True
 
     def set_target(
         self,
@@ -698,24 +703,24 @@ class FrameTask(Task):
     ) -> None:
         """Placement, LWA velocity ``(6,)`` [m/s, rad/s] and acceleration ``(6,)`` targets."""
         self.target = oMf_des
-        self._v_des = (
-            np.zeros(6) if velocity is None else check_vector(self.name, "velocity", velocity, 6)
-        )
-        self._a_des = (
-            np.zeros(6)
-            if acceleration is None
-            else check_vector(self.name, "acceleration", acceleration, 6)
-        )
+        v_des = np.zeros(6) if velocity is None else check_vector(self.name, "velocity", velocity, 6)
+        a_des = (np.zeros(6) if acceleration is None
+                 else check_vector(self.name, "acceleration", acceleration, 6))
+        np.copyto(self._v_des, v_des)  # into the same arrays: a compiled plan reads them
+        np.copyto(self._a_des, a_des)
+
+    def _capture_target(self, state: RobotState) -> None:
+        if not self._has_target:
+            self.target = state.frame_placement(self.frame)
 
     def error(self, state: RobotState) -> NDArray[np.float64]:
         """``[p_des - p; log3(R_des R^T)]`` [m, rad] (world axes), ``(6,)``."""
         oMf = state.frame_placement(self.frame)
-        if self._target is None:
-            self._target = pin.SE3(oMf)
+        self._capture_target(state)
         return np.concatenate(
             [
-                self._target.translation - oMf.translation,
-                pin.log3(self._target.rotation @ oMf.rotation.T),
+                self._target_p - oMf.translation,
+                pin.log3(self._target_R @ oMf.rotation.T),
             ]
         )
 
@@ -736,6 +741,19 @@ class FrameTask(Task):
 
     def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
         return 6, 0
+
+    def fused_rows(self, state, layout, B, b, A, a, prepared):
+        if (type(self).reference is not FrameTask.reference
+                or type(self).error is not FrameTask.error
+                or type(self).write_rows is not FrameTask.write_rows):
+            return None
+        self._capture_target(state)  # now, not at the first write: the plan holds its address
+        i = state._frame_index[state._frame(self.frame)]
+        J_all, drift_all, vel_all, _W = state.stacked
+        # Pinocchio's rotation views are column-major: their transpose is C-ordered (R^T)
+        return (fused.FRAME,
+                (self._target_p, self._target_R, state._frame_p[i], state._frame_R[i].T, J_all,
+                 drift_all, vel_all, self._P, self._D, self._v_des, self._a_des, B, b), (i,))
 
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
         a_ref = self.reference(state)
