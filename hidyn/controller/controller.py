@@ -162,7 +162,7 @@ class Controller:
         if layout.tau is None:  # Eq. 14, qdd and the CoPs in one compiled pass
             tau, qdd, cop_rows, beyond = layout.reduced_outputs(
                 y, self.state, self.safe_command.clip_bound, checked=True)
-            cops = {c: cop_rows[k] for k, c in enumerate(layout.active_contacts)}
+            cops = dict(zip(layout.active_contacts, cop_rows, strict=True))
         else:
             tau = layout.torques(y, self.state)
             beyond = 0 if np.isfinite(tau).all() else -1

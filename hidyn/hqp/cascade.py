@@ -297,7 +297,9 @@ class HierarchicalSolver:
             done = (nxt if nxt >= 0 else -1 - nxt)
             done = min(done, last)
             if done > k:  # levels solved in one compiled pass share its time
-                times[k:done] = (t_done - t_k) / (done - k)
+                share = (t_done - t_k) / (done - k)
+                for j in range(k, done):  # (a numpy slice assignment costs 1 us more)
+                    times[j] = share
             if nxt < 0:
                 raise SolverError(f"level {done} ({packed.names[done]!r}): LAPACK QR failed")
             if nxt >= last:
@@ -363,7 +365,7 @@ class HierarchicalSolver:
             times[k] = time.perf_counter() - t_qp
             k += 1
 
-        if not math.isfinite(y @ y) and not np.isfinite(y).all():  # pragma: no cover
+        if not math.isfinite(y.dot(y)) and not np.isfinite(y).all():  # pragma: no cover
             raise SolverError("the cascade produced a non-finite solution")  # input checks guard
         if not residuals_done or last < K:
             _kernels.level_residuals(own_all, w_all, io, eo, last, residuals)

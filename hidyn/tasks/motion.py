@@ -7,6 +7,7 @@ settable at any time; they are validated in the setters.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -146,6 +147,12 @@ class _Target(_Gain):
     as a gain is)."""
 
     def __set__(self, task: Task, value: ArrayLike) -> None:
+        current = task.__dict__.get(self.attr)
+        if (type(value) is np.ndarray and value.dtype == np.float64
+                and isinstance(current, np.ndarray) and value.shape == current.shape
+                and math.isfinite(value.dot(value))):  # the per-tick case, validated: 0.6 us
+            np.copyto(current, value)
+            return
         self._store(task, check_vector(task.name, self.name, value, self.size))
 
 
