@@ -208,3 +208,20 @@ def test_an_exception_in_the_plant_process_is_reported() -> None:
     loop.reset()
     with pytest.raises(SimulationError, match="(?s)plant process failed.*a bug in a stop"):
         loop.run(0.05, stop=broken, processes=2)
+
+
+def test_auto_picks_two_processes_only_on_idle_cpus(monkeypatch, tmp_path) -> None:
+    import json
+
+    from hidyn.cli import main
+
+    idle = parallel.idle_cpus(0.05)
+    assert idle is None or 0.0 <= idle <= len(os.sched_getaffinity(0)) + 1e-9
+    monkeypatch.setattr(parallel, "idle_cpus", lambda sample_s=0.1: 1.9)
+    assert parallel.auto_processes()[0] == (2 if hasattr(os, "eventfd") else 1)
+    monkeypatch.setattr(parallel, "idle_cpus", lambda sample_s=0.1: 0.8)
+    n, reason = parallel.auto_processes()
+    assert n == 1 and "0.8" in reason
+    assert main(["run", "push", "--duration", "0.05", "--no-plots", "--out", str(tmp_path)]) == 0
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["processes"] == 1 and metrics["processes_choice"].startswith("auto: 0.8")

@@ -43,12 +43,20 @@ def add_run_parser(subparsers) -> None:
     p.add_argument("--video", action="store_true", help="also render DIR/video.mp4 (offscreen)")
     p.add_argument("--rerun", metavar="FILE.rrd", help="also write a rerun recording")
     p.add_argument("--viewer", action="store_true", help="MuJoCo's interactive viewer (needs a display)")
-    p.add_argument("--processes", type=int, choices=[1, 2], default=1,
+    p.add_argument("--processes", choices=["1", "2", "auto"], default="auto",
                    help="2: the plant and the controller of each tick in two processes at once "
                         "(the same results bit for bit; serial, with the reason in metrics.json, "
-                        "where that cannot be exact, e.g. --conditions ideal)")
+                        "where that cannot be exact, e.g. --conditions ideal); auto (default): "
+                        "2 when two CPUs are idle, else 1 (two processes on busy cores are "
+                        "slower than one)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--out", default="out/run", help="output directory")
+
+
+def _auto_processes() -> tuple[int, str]:
+    from hidyn.experiments.parallel import auto_processes
+
+    return auto_processes()
 
 
 def _jsonable(x):
@@ -69,12 +77,14 @@ def run_command(args) -> int:
         for s in SCENARIOS.values():
             print(f"{s.name:<16} {s.description} [stack {s.stack}, {s.default_duration:g} s]")
         return 0
+    processes, chosen = (int(args.processes), "") if args.processes != "auto" else \
+        _auto_processes()
     opts = ScenarioOptions(robot=args.robot, controller=args.controller, conditions=args.conditions,
                            estimator=args.estimator, seed=args.seed, duration=args.duration,
                            impulse=args.impulse, direction=args.direction, point=args.point,
                            formulation=args.formulation, variant=args.variant,
                            record_video=args.video, faults=args.faults, rerun=args.rerun,
-                           viewer=args.viewer, processes=args.processes,
+                           viewer=args.viewer, processes=processes,
                            balance=args.balance)
     out = Path(args.out)
     result = run_scenario(args.scenario, opts)  # bad options raise before anything is written
@@ -85,6 +95,7 @@ def run_command(args) -> int:
     metrics["balance"] = opts.balance
     metrics["conditions_detail"] = result.loop.conditions.to_dict()
     metrics["processes"] = result.loop.processes_used
+    metrics["processes_choice"] = chosen or f"--processes {args.processes}"
     metrics["parallel_fallback"] = result.loop.parallel_fallback
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     from hidyn.experiments.plots import extra_arrays
@@ -127,6 +138,8 @@ def run_command(args) -> int:
             print(f"  {key:<24} {value:.4g}" if isinstance(value, float) else f"  {key:<24} {value}")
     if result.loop.parallel_fallback:
         print(f"  processes                1 ({result.loop.parallel_fallback})")
+    elif chosen:
+        print(f"  processes                {result.loop.processes_used} ({chosen})")
     print(f"  solve_ms                 median {m['solve_ms']['median']:.3f}  p99 {m['solve_ms']['p99']:.3f}  max {m['solve_ms']['max']:.3f}")
     step = m["torque_step_nm"]
     print(f"  torque_step_nm           median {step['median']:.3g}  p99 {step['p99']:.3g}  max {step['max']:.3g}  (tick to tick, worst joint)")

@@ -56,7 +56,7 @@ from hidyn.experiments.prefault import break_copy_on_write
 from hidyn.sim import Plant
 from hidyn.sim.robot_io import InProcessRobot
 
-__all__ = ["CannotSplit", "fallback_reason", "run_parallel"]
+__all__ = ["CannotSplit", "auto_processes", "fallback_reason", "idle_cpus", "run_parallel"]
 
 #: [s] longest wait for the other side before the run is abandoned (a loaded machine stalls
 #: a process for a few tens of milliseconds at most; a dead or hung worker is caught here)
@@ -512,6 +512,57 @@ def run_parallel(loop, ticks: int, stop) -> str:
 def _prefault_report(prefault: tuple[int, float, str]) -> dict:
     copied, seconds, reason = prefault
     return {"bytes": copied, "seconds": seconds, "reason": reason}
+
+
+def idle_cpus(sample_s: float = 0.1) -> float | None:
+    """How many of this process's CPUs were idle over the next ``sample_s`` [s] (the sum of
+    their idle fractions, ``/proc/stat``); None where that cannot be read."""
+    cpus = _cpus()
+    if not cpus:
+        return None
+
+    def read() -> dict[int, tuple[int, int]]:
+        out = {}
+        with open("/proc/stat") as stat:
+            for line in stat:
+                name, *fields = line.split()
+                if name.startswith("cpu") and name[3:].isdigit() and int(name[3:]) in cpus:
+                    ticks = [int(x) for x in fields]
+                    out[int(name[3:])] = (ticks[3] + ticks[4], sum(ticks))  # idle + iowait
+        return out
+
+    try:
+        before = read()
+        time.sleep(sample_s)
+        after = read()
+    except (OSError, ValueError, IndexError):
+        return None
+    idle = 0.0
+    for cpu, (idle1, total1) in after.items():
+        idle0, total0 = before.get(cpu, (idle1, total1))
+        if total1 > total0:
+            idle += (idle1 - idle0) / (total1 - total0)
+    return idle
+
+
+#: idle CPUs [count] the two-process loop needs to be chosen by ``processes="auto"``: measured,
+#: two processes on cores busy with other work ran slower than one (realtime factor 1.03-1.10
+#: and 64-125 missed deadlines, against 1.4-2.2 serial), on two free cores 3.7 (serial 2.2)
+AUTO_IDLE_CPUS = 1.6
+
+
+def auto_processes(sample_s: float = 0.1) -> tuple[int, str]:
+    """2 when two of this process's CPUs are idle (:data:`AUTO_IDLE_CPUS`), else 1; with the
+    reason, for the report."""
+    if not (hasattr(os, "fork") and hasattr(os, "eventfd")):
+        return 1, "auto: os.fork and os.eventfd are not available"
+    idle = idle_cpus(sample_s)
+    if idle is None:
+        return 1, "auto: the CPU load cannot be read"
+    n = len(_cpus())
+    if idle >= AUTO_IDLE_CPUS:
+        return 2, f"auto: {idle:.1f} of {n} CPUs idle"
+    return 1, f"auto: {idle:.1f} of {n} CPUs idle, two processes need {AUTO_IDLE_CPUS:g}"
 
 
 def _pin(*cpus: int) -> None:
