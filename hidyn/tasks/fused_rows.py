@@ -72,30 +72,26 @@ _ARITY = {NEWTON_EULER: (7, 0), TORQUE_LIMITS: (9, 1), CONTACT: (7, 0), SOLE: (5
           INTERNAL_FORCE: (9, 0), COM: (15, 2), FRAME: (13, 1)}
 
 
-@intrinsic
-def _float_pointer(typingctx, address):
-    """The int64 ``address`` as a ``float64*`` (the plan keeps its array alive)."""
-    if not isinstance(address, types.Integer):
-        return None
-    signature = types.CPointer(types.float64)(address)
+def _pointer_to(element):
+    """An intrinsic that takes an int64 address as an ``element*`` (the plan keeps the array
+    at that address alive)."""
 
-    def codegen(context, builder, sig, args):
-        return builder.inttoptr(args[0], context.get_value_type(sig.return_type))
+    @intrinsic
+    def as_pointer(typingctx, address):
+        if not isinstance(address, types.Integer):
+            return None
+        signature = types.CPointer(element)(address)
 
-    return signature, codegen
+        def codegen(context, builder, sig, args):
+            return builder.inttoptr(args[0], context.get_value_type(sig.return_type))
+
+        return signature, codegen
+
+    return as_pointer
 
 
-@intrinsic
-def _int_pointer(typingctx, address):
-    """The int64 ``address`` as an ``int64*``."""
-    if not isinstance(address, types.Integer):
-        return None
-    signature = types.CPointer(types.int64)(address)
-
-    def codegen(context, builder, sig, args):
-        return builder.inttoptr(args[0], context.get_value_type(sig.return_type))
-
-    return signature, codegen
+_float_pointer = _pointer_to(types.float64)
+_int_pointer = _pointer_to(types.int64)
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
@@ -260,9 +256,7 @@ def warm_up() -> float:
         return 0.0
     start = time.perf_counter()
     nv, na = 8, 2
-    M, h = np.eye(nv), np.zeros(nv)
-    J, drift, vel = np.zeros((1, 6, nv)), np.zeros((1, 6)), np.zeros((1, 6))
-    frames, cols = np.zeros(1, dtype=np.int64), np.full(1, nv, dtype=np.int64)
+    M, h, J, drift, vel, frames, cols = kernels.warm_up_inputs(nv)
     B, b = np.zeros((12, nv + 6)), np.zeros(12)
     A, a = np.zeros((2 * na + 4, nv + 6)), np.zeros(2 * na + 4)
     fused = FusedRows()

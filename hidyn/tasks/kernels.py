@@ -393,6 +393,13 @@ def weigh_rows(M, m, weight, out_M, out_m):
     return bad
 
 
+def warm_up_inputs(nv: int) -> tuple:
+    """``(M, h, J, drift, vel, frames, cols)`` of one contact on an ``nv``-DoF model: small
+    arrays of the types the control loop passes, to load (or compile) the kernels with."""
+    return (np.eye(nv), np.zeros(nv), np.zeros((1, 6, nv)), np.zeros((1, 6)), np.zeros((1, 6)),
+            np.zeros(1, dtype=np.int64), np.full(1, nv, dtype=np.int64))
+
+
 def warm_up() -> float:
     """Compile (first time on a machine) or load every kernel; returns the seconds it took in
     this process (0 after the first call)."""
@@ -401,9 +408,7 @@ def warm_up() -> float:
         return 0.0
     start = time.perf_counter()
     nv, na = 8, 2
-    M, h = np.eye(nv), np.zeros(nv)
-    J, drift, vel = np.zeros((1, 6, nv)), np.zeros((1, 6)), np.zeros((1, 6))
-    frames, cols = np.zeros(1, dtype=np.int64), np.full(1, nv, dtype=np.int64)
+    M, h, J, drift, vel, frames, cols = warm_up_inputs(nv)
     B, b = np.zeros((6, nv + 6)), np.zeros(6)
     newton_euler_rows(M, h, J, frames, cols, B, b)
     A, a = np.zeros((2 * na, nv + 6)), np.zeros(2 * na)
