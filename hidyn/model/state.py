@@ -38,6 +38,15 @@ from hidyn.errors import (
     InputShapeError,
     NonFiniteInputError,
 )
+from hidyn.model.addresses import (
+    address_table,
+    array1,
+    array2,
+    array3,
+    float_pointer,
+    fortran_array2,
+    uint8_array2,
+)
 
 __all__ = ["RobotState", "symmetrize_upper", "wrench_rotation"]
 
@@ -90,6 +99,9 @@ def _state_terms(data_M, M, data_nle, h, Ag, Jcom, v, hg, data_com, com, vcom, A
       as ``getFrameJacobian``), ``J v``, and the classical acceleration at qdd = 0
       (``oR_i (a_i + α_i x iP_f) + ω x v_f``, as ``getFrameClassicalAcceleration``); for the
       first ``W_all.shape[0]`` frames (the contacts) ``blockdiag(R_f^T, R_f^T)``.
+
+    ``joint_R``, ``joint_v``, ``joint_a``, ``frame_R``, ``frame_p`` hold, per frame, the
+    addresses of Pinocchio's live views (rotations column-major); ``supports`` is uint8.
     """
     n = M.shape[0]
     for i in range(n):
@@ -133,8 +145,8 @@ def _state_terms(data_M, M, data_nle, h, Ag, Jcom, v, hg, data_com, com, vcom, A
         vcom[r] = hg[r] / mass
         com_drift[r] = Ag_drift[r] / mass
     for f in range(J_all.shape[0]):
-        R = joint_R[f]
-        p = frame_p[f]
+        R = nb.farray(float_pointer(joint_R[f]), (3, 3))  # the frames' live views of data
+        p = nb.carray(float_pointer(frame_p[f]), (3,))
         off = frame_offset[f]
         J = J_all[f]
         for j in range(n):
@@ -159,8 +171,8 @@ def _state_terms(data_M, M, data_nle, h, Ag, Jcom, v, hg, data_com, com, vcom, A
             vel[r] = acc
         # classical acceleration of the frame origin at qdd = 0, world axes (a_gf holds the
         # root's -g as well: (R^T (-g), 0) in the joint frame, taken off here)
-        vj = joint_v[f]
-        aj = joint_a[f]
+        vj = nb.carray(float_pointer(joint_v[f]), (6,))
+        aj = nb.carray(float_pointer(joint_a[f]), (6,))
         _cross_into(aj[3:], off, tmp)
         for r in range(3):
             loc[r] = (aj[r] + tmp[r] + R[0, r] * gravity[0] + R[1, r] * gravity[1]
@@ -179,7 +191,23 @@ def _state_terms(data_M, M, data_nle, h, Ag, Jcom, v, hg, data_com, com, vcom, A
         for r in range(3):
             d[r] += tmp[r]
     for f in range(W_all.shape[0]):
-        wrench_rotation(frame_R[f], W_all[f])
+        wrench_rotation(nb.farray(float_pointer(frame_R[f]), (3, 3)), W_all[f])
+
+
+@nb.njit(cache=True, nogil=True)
+def _state_terms_at(addr, dims, frames, mass):
+    """:func:`_state_terms` on the arrays of an address table (:meth:`RobotState.__init__`
+    builds it; :mod:`hidyn.model.addresses`): one call unboxes three arrays, not 34."""
+    _state_terms(fortran_array2(addr, dims, 0), array2(addr, dims, 1), array1(addr, dims, 2),
+                 array1(addr, dims, 3), array2(addr, dims, 4), array2(addr, dims, 5),
+                 array1(addr, dims, 6), array1(addr, dims, 7), array1(addr, dims, 8),
+                 array1(addr, dims, 9), array1(addr, dims, 10), array1(addr, dims, 11),
+                 array1(addr, dims, 12), mass, array1(addr, dims, 13),
+                 fortran_array2(addr, dims, 14), array1(addr, dims, 15),
+                 fortran_array2(addr, dims, 16), frames[0], frames[1], frames[2], frames[3],
+                 frames[4], array2(addr, dims, 17), uint8_array2(addr, dims, 18),
+                 array3(addr, dims, 19), array2(addr, dims, 20), array2(addr, dims, 21),
+                 array3(addr, dims, 22))
 
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -300,12 +328,12 @@ class RobotState:
         self._frame_p = tuple(data.oMf[fid].translation for fid in fids)
         self._frame_offset = np.array([model.frames[fid].placement.translation for fid in fids],
                                       dtype=float).reshape(len(fids), 3)
-        self._supports = np.zeros((len(fids), nv), dtype=np.bool_)
+        self._supports = np.zeros((len(fids), nv), dtype=np.uint8)
         for f, j in enumerate(joints):
             for s in model.supports[j]:
                 if s > 0:
                     i0 = model.joints[s].idx_v
-                    self._supports[f, i0:i0 + model.joints[s].nv] = True
+                    self._supports[f, i0:i0 + model.joints[s].nv] = 1
         # blockdiag(R^T, R^T) per contact frame: LWA wrench [f; m] -> sole-frame wrench
         # compiled (or loaded) here for the very array types update() passes, not in update()
         self._n_contact_frames = len(set(contacts.values()))
@@ -320,14 +348,26 @@ class RobotState:
                 "needs mass (check the URDF's inertial tags)")
         # the compiled pass loaded (or compiled) here for these very array types, not in update()
         self._gravity = np.array(model.gravity.linear, dtype=float)
-        self._terms_args = (
+        # the compiled pass's arrays by address (hidyn.model.addresses): this state's buffers
+        # and views of Pinocchio's data, which live as long as the state (kept referenced here)
+        self._terms_arrays = (
             self._data_M, self._M, self._data_nle, self._h, self._Ag, self._Jcom, self._v,
             self._hg, self._data_com, self._com, self._vcom, self._Ag_drift, self._com_drift,
-            self.mass, self._gravity, self._base_R, self._base_p,
-            self._data_J, self._joint_R, self._joint_v, self._joint_a, self._frame_R,
-            self._frame_p, self._frame_offset, self._supports, self._J_all, self._drift_all,
-            self._vel_all, self._W_all)
-        _state_terms(*self._terms_args)
+            self._gravity, self._base_R, self._base_p, self._data_J, self._frame_offset,
+            self._supports, self._J_all, self._drift_all, self._vel_all, self._W_all)
+        column_major = {0, 14, 16}  # Eigen's M, the base rotation, the joint Jacobians
+        self._terms_addr, self._terms_dims = address_table(
+            self._terms_arrays, [k in column_major for k in range(len(self._terms_arrays))])
+        per_frame = (self._joint_R, self._joint_v, self._joint_a, self._frame_R, self._frame_p)
+        for views, order in zip(per_frame, ("F", "C", "C", "F", "C"), strict=True):
+            for x in views:
+                if not (x.dtype == np.float64 and x.flags[f"{order}_CONTIGUOUS"]):
+                    raise ConfigurationError(
+                        "RobotState: Pinocchio's data views have an unexpected memory layout")
+        self._terms_frames = np.array([[x.ctypes.data for x in views] for views in per_frame],
+                                      dtype=np.int64).reshape(5, len(fids))
+        self._terms_args = (self._terms_addr, self._terms_dims, self._terms_frames, self.mass)
+        _state_terms_at(*self._terms_args)
         self.gravity: NDArray[np.float64] = np.array(model.gravity.linear, dtype=float)
 
         # Limits of the actuated joints (ordered like q[7:] and v[6:]).
@@ -389,7 +429,7 @@ class RobotState:
         pin.crba(model, data, q, _WORLD)
         pin.nonLinearEffects(model, data, q, v)
         pin.updateFramePlacements(model, data)
-        _state_terms(*self._terms_args)
+        _state_terms_at(*self._terms_args)
         self._oMf.clear()
         self._updated = True
         self._ticks += 1

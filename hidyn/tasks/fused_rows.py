@@ -24,9 +24,8 @@ from collections.abc import Sequence
 
 import numba as nb
 import numpy as np
-from numba.core import types
-from numba.extending import intrinsic
 
+from hidyn.model.addresses import address_table, array1, array2, array3, float_pointer, int_array1
 from hidyn.model.lie import free_flyer_difference
 from hidyn.tasks import kernels
 
@@ -72,48 +71,6 @@ _ARITY = {NEWTON_EULER: (7, 0), TORQUE_LIMITS: (9, 1), CONTACT: (7, 0), SOLE: (5
           INTERNAL_FORCE: (9, 0), COM: (15, 2), FRAME: (13, 1)}
 
 
-def _pointer_to(element):
-    """An intrinsic that takes an int64 address as an ``element*`` (the plan keeps the array
-    at that address alive)."""
-
-    @intrinsic
-    def as_pointer(typingctx, address):
-        if not isinstance(address, types.Integer):
-            return None
-        signature = types.CPointer(element)(address)
-
-        def codegen(context, builder, sig, args):
-            return builder.inttoptr(args[0], context.get_value_type(sig.return_type))
-
-        return signature, codegen
-
-    return as_pointer
-
-
-_float_pointer = _pointer_to(types.float64)
-_int_pointer = _pointer_to(types.int64)
-
-
-@nb.njit(cache=True, nogil=True, inline="always")
-def _f1(addr, dims, i):
-    return nb.carray(_float_pointer(addr[i]), (dims[i, 0],))
-
-
-@nb.njit(cache=True, nogil=True, inline="always")
-def _f2(addr, dims, i):
-    return nb.carray(_float_pointer(addr[i]), (dims[i, 0], dims[i, 1]))
-
-
-@nb.njit(cache=True, nogil=True, inline="always")
-def _f3(addr, dims, i):
-    return nb.carray(_float_pointer(addr[i]), (dims[i, 0], dims[i, 1], dims[i, 2]))
-
-
-@nb.njit(cache=True, nogil=True, inline="always")
-def _i1(addr, dims, i):
-    return nb.carray(_int_pointer(addr[i]), (dims[i, 0],))
-
-
 @nb.njit(cache=True, nogil=True)
 def fused_rows(ops, addr, dims, scalars, A_raw, a_raw, wA, A, a, B_raw, b_raw, wB, B, b):
     """Run every fused writer (``ops[k] = (code, first array, first scalar)``, the arrays'
@@ -125,75 +82,75 @@ def fused_rows(ops, addr, dims, scalars, A_raw, a_raw, wA, A, a, B_raw, b_raw, w
     for k in range(ops.shape[0]):
         code, i, s = ops[k, 0], ops[k, 1], ops[k, 2]
         if code == NEWTON_EULER:
-            kernels.newton_euler_rows(_f2(addr, dims, i), _f1(addr, dims, i + 1),
-                                      _f3(addr, dims, i + 2), _i1(addr, dims, i + 3),
-                                      _i1(addr, dims, i + 4), _f2(addr, dims, i + 5),
-                                      _f1(addr, dims, i + 6))
+            kernels.newton_euler_rows(array2(addr, dims, i), array1(addr, dims, i + 1),
+                                      array3(addr, dims, i + 2), int_array1(addr, dims, i + 3),
+                                      int_array1(addr, dims, i + 4), array2(addr, dims, i + 5),
+                                      array1(addr, dims, i + 6))
         elif code == TORQUE_LIMITS:
-            kernels.torque_limit_rows(_f2(addr, dims, i), _f1(addr, dims, i + 1),
-                                      _f3(addr, dims, i + 2), _i1(addr, dims, i + 3),
-                                      _i1(addr, dims, i + 4), _i1(addr, dims, i + 5),
-                                      int(scalars[s]), _f1(addr, dims, i + 6),
-                                      _f2(addr, dims, i + 7), _f1(addr, dims, i + 8))
+            kernels.torque_limit_rows(array2(addr, dims, i), array1(addr, dims, i + 1),
+                                      array3(addr, dims, i + 2), int_array1(addr, dims, i + 3),
+                                      int_array1(addr, dims, i + 4), int_array1(addr, dims, i + 5),
+                                      int(scalars[s]), array1(addr, dims, i + 6),
+                                      array2(addr, dims, i + 7), array1(addr, dims, i + 8))
         elif code == CONTACT:
-            kernels.contact_rows(_f3(addr, dims, i), _f2(addr, dims, i + 1),
-                                 _f2(addr, dims, i + 2), _i1(addr, dims, i + 3),
-                                 _f1(addr, dims, i + 4), _f2(addr, dims, i + 5),
-                                 _f1(addr, dims, i + 6))
+            kernels.contact_rows(array3(addr, dims, i), array2(addr, dims, i + 1),
+                                 array2(addr, dims, i + 2), int_array1(addr, dims, i + 3),
+                                 array1(addr, dims, i + 4), array2(addr, dims, i + 5),
+                                 array1(addr, dims, i + 6))
         elif code == SOLE:
-            kernels.sole_rows(_f3(addr, dims, i), _f3(addr, dims, i + 1), _i1(addr, dims, i + 2),
-                              _i1(addr, dims, i + 3), _f2(addr, dims, i + 4))
+            kernels.sole_rows(array3(addr, dims, i), array3(addr, dims, i + 1), int_array1(addr, dims, i + 2),
+                              int_array1(addr, dims, i + 3), array2(addr, dims, i + 4))
         elif code == JOINT_ACCELERATION:
-            kernels.joint_acceleration_rows(_f1(addr, dims, i), _f1(addr, dims, i + 1),
-                                            _f1(addr, dims, i + 2), _f1(addr, dims, i + 3),
-                                            scalars[s], _f1(addr, dims, i + 4),
-                                            _f1(addr, dims, i + 5))
+            kernels.joint_acceleration_rows(array1(addr, dims, i), array1(addr, dims, i + 1),
+                                            array1(addr, dims, i + 2), array1(addr, dims, i + 3),
+                                            scalars[s], array1(addr, dims, i + 4),
+                                            array1(addr, dims, i + 5))
         elif code == SELECTED_ROTATED:
-            kernels.selected_rotated_rows(_f3(addr, dims, i), _i1(addr, dims, i + 1),
-                                          _f3(addr, dims, i + 2), _i1(addr, dims, i + 3),
-                                          _i1(addr, dims, i + 4), _f2(addr, dims, i + 5))
+            kernels.selected_rotated_rows(array3(addr, dims, i), int_array1(addr, dims, i + 1),
+                                          array3(addr, dims, i + 2), int_array1(addr, dims, i + 3),
+                                          int_array1(addr, dims, i + 4), array2(addr, dims, i + 5))
         elif code == KINEMATIC_MOMENTUM:
-            limit_dt = _f1(addr, dims, i + 9)
+            limit_dt = array1(addr, dims, i + 9)
             kernels.kinematic_momentum_rows(
-                _f1(addr, dims, i), _f1(addr, dims, i + 1), _f1(addr, dims, i + 2),
-                _f1(addr, dims, i + 3), _f1(addr, dims, i + 4), _f1(addr, dims, i + 5),
-                scalars[s], _f1(addr, dims, i + 6), _f1(addr, dims, i + 7),
-                _f1(addr, dims, i + 8), limit_dt[0], limit_dt[1], _f2(addr, dims, i + 10),
-                _f1(addr, dims, i + 11), int(scalars[s + 1]), _f2(addr, dims, i + 12),
-                _f1(addr, dims, i + 13))
+                array1(addr, dims, i), array1(addr, dims, i + 1), array1(addr, dims, i + 2),
+                array1(addr, dims, i + 3), array1(addr, dims, i + 4), array1(addr, dims, i + 5),
+                scalars[s], array1(addr, dims, i + 6), array1(addr, dims, i + 7),
+                array1(addr, dims, i + 8), limit_dt[0], limit_dt[1], array2(addr, dims, i + 10),
+                array1(addr, dims, i + 11), int(scalars[s + 1]), array2(addr, dims, i + 12),
+                array1(addr, dims, i + 13))
         elif code == POSTURE:
-            error = _f1(addr, dims, i + 6)
-            free_flyer_difference(_f1(addr, dims, i), _f1(addr, dims, i + 1), error)
-            gains = _f2(addr, dims, i + 2)
-            kernels.posture_rows(error, gains[0], gains[1], _f1(addr, dims, i + 3),
-                                 _f1(addr, dims, i + 4), _f1(addr, dims, i + 5),
-                                 int(scalars[s]), _f1(addr, dims, i + 7))
+            error = array1(addr, dims, i + 6)
+            free_flyer_difference(array1(addr, dims, i), array1(addr, dims, i + 1), error)
+            gains = array2(addr, dims, i + 2)
+            kernels.posture_rows(error, gains[0], gains[1], array1(addr, dims, i + 3),
+                                 array1(addr, dims, i + 4), array1(addr, dims, i + 5),
+                                 int(scalars[s]), array1(addr, dims, i + 7))
         elif code == INTERNAL_FORCE:
-            points, where = _f2(addr, dims, i + 5), _i1(addr, dims, i + 4)
+            points, where = array2(addr, dims, i + 5), int_array1(addr, dims, i + 4)
             for j in range(points.shape[0]):  # the live contact points (read-only views)
-                point = nb.carray(_float_pointer(where[j]), (3,))
+                point = nb.carray(float_pointer(where[j]), (3,))
                 for r in range(3):
                     points[j, r] = point[r]
-            kernels.internal_force_rows(_f2(addr, dims, i), _f2(addr, dims, i + 1),
-                                        _f3(addr, dims, i + 2), _i1(addr, dims, i + 3), points,
-                                        _i1(addr, dims, i + 6), _f2(addr, dims, i + 7),
-                                        _f1(addr, dims, i + 8))
+            kernels.internal_force_rows(array2(addr, dims, i), array2(addr, dims, i + 1),
+                                        array3(addr, dims, i + 2), int_array1(addr, dims, i + 3), points,
+                                        int_array1(addr, dims, i + 6), array2(addr, dims, i + 7),
+                                        array1(addr, dims, i + 8))
         elif code == COM:
-            limit_dt = _f1(addr, dims, i + 9)
+            limit_dt = array1(addr, dims, i + 9)
             kernels.com_rows(
-                _f1(addr, dims, i), _f1(addr, dims, i + 1), _f1(addr, dims, i + 2),
-                _f1(addr, dims, i + 3), _f1(addr, dims, i + 4), _f1(addr, dims, i + 5),
-                _f1(addr, dims, i + 6), _f1(addr, dims, i + 7), _f1(addr, dims, i + 8),
-                limit_dt[0], limit_dt[1], scalars[s + 1] > 0.0, _f2(addr, dims, i + 10),
-                _f1(addr, dims, i + 11), scalars[s], _f1(addr, dims, i + 12),
-                _f2(addr, dims, i + 13), _f1(addr, dims, i + 14))
+                array1(addr, dims, i), array1(addr, dims, i + 1), array1(addr, dims, i + 2),
+                array1(addr, dims, i + 3), array1(addr, dims, i + 4), array1(addr, dims, i + 5),
+                array1(addr, dims, i + 6), array1(addr, dims, i + 7), array1(addr, dims, i + 8),
+                limit_dt[0], limit_dt[1], scalars[s + 1] > 0.0, array2(addr, dims, i + 10),
+                array1(addr, dims, i + 11), scalars[s], array1(addr, dims, i + 12),
+                array2(addr, dims, i + 13), array1(addr, dims, i + 14))
         elif code == FRAME:
             kernels.frame_rows(
-                _f1(addr, dims, i), _f2(addr, dims, i + 1), _f1(addr, dims, i + 2),
-                _f2(addr, dims, i + 3), _f3(addr, dims, i + 4), _f2(addr, dims, i + 5),
-                _f2(addr, dims, i + 6), int(scalars[s]), _f1(addr, dims, i + 7),
-                _f1(addr, dims, i + 8), _f1(addr, dims, i + 9), _f1(addr, dims, i + 10),
-                _f2(addr, dims, i + 11), _f1(addr, dims, i + 12))
+                array1(addr, dims, i), array2(addr, dims, i + 1), array1(addr, dims, i + 2),
+                array2(addr, dims, i + 3), array3(addr, dims, i + 4), array2(addr, dims, i + 5),
+                array2(addr, dims, i + 6), int(scalars[s]), array1(addr, dims, i + 7),
+                array1(addr, dims, i + 8), array1(addr, dims, i + 9), array1(addr, dims, i + 10),
+                array2(addr, dims, i + 11), array1(addr, dims, i + 12))
     bad_in = kernels.weigh_rows(A_raw, a_raw, wA, A, a)
     bad_eq = kernels.weigh_rows(B_raw, b_raw, wB, B, b)
     return bad_in, bad_eq
@@ -233,9 +190,7 @@ class FusedRows:
         self._arrays.extend(arrays)
         self._scalars.extend(float(s) for s in scalars)
         self.ops = np.array(self._ops, dtype=np.int64).reshape(-1, 3)
-        self.addr = np.array([x.ctypes.data for x in self._arrays], dtype=np.int64)
-        self.dims = np.array([tuple(x.shape) + (1,) * (3 - x.ndim) for x in self._arrays],
-                             dtype=np.int64).reshape(-1, 3)
+        self.addr, self.dims = address_table(self._arrays)
         self.scalars = np.array(self._scalars, dtype=float)
         return True
 
