@@ -179,3 +179,48 @@ def test_the_compiled_rows_follow_each_tick_and_each_state():
                       for c in contacts]].ravel()
         np.testing.assert_allclose(packed.level(3).B[nv:][:, cols], task.weight * rows,
                                    atol=1e-12)
+
+
+def test_the_internal_rows_follow_the_stacks_regulariser_targets_and_unloading():
+    """Table III's internal-force rows follow its GRF regulariser: a target or an unloaded
+    foot set on either task reaches both (they cannot disagree on the internal forces)."""
+    import pinocchio as pin
+
+    from hidyn.controller.controller import Controller
+    from hidyn.controller.paper_stacks import build_stack
+    from hidyn.model.robots import load_robot
+    from hidyn.tasks import InternalForceRegularizer, stack_rows
+
+    robot = load_robot("sarcos-lower-body")
+    ctrl = Controller(robot, build_stack("table3-tracking", robot))
+    stack = ctrl.stack
+    internal, regulariser = stack.task("internal_force_regularizer"), stack.task("force_regularizer")
+    assert isinstance(internal, InternalForceRegularizer)
+    foot = robot.contacts[0].name
+    rng = np.random.default_rng(2)
+    q = pin.integrate(robot.model, np.asarray(robot.reference_q), 0.05 * rng.normal(size=robot.model.nv))
+    ctrl.state.update(q, 0.05 * rng.normal(size=robot.model.nv))
+
+    def internal_rows():
+        packed, _ = stack.assemble(ctrl.state, ctrl.layout)
+        level = [k for k, names in enumerate(packed.names) if "internal_force" in names][0]
+        return packed.level(level).B.copy(), packed.level(level).b.copy()
+
+    B0, b0 = internal_rows()
+    regulariser.set_target(foot, [5.0, -3.0, 200.0, 1.0, 0.5, 0.0])
+    assert internal._targets is regulariser._targets
+    B1, b1 = internal_rows()
+    assert not np.allclose(b0, b1)  # the target reached the internal rows
+    _, _, B_ref, b_ref = stack_rows([internal.compute(ctrl.state, ctrl.layout)], ctrl.layout.n)
+    rows = slice(B1.shape[0] - B_ref.shape[0], B1.shape[0])  # the level's last task
+    np.testing.assert_allclose(B1[rows], B_ref, atol=1e-12)
+    np.testing.assert_allclose(b1[rows], b_ref, atol=1e-12)
+    internal.unload(foot)  # acts on the regulariser
+    assert regulariser.unloading == {foot}
+    B2, _ = internal_rows()
+    assert not np.allclose(B1, B2)
+    regulariser.release(foot)
+    regulariser.set_target(foot, None)
+    B3, b3 = internal_rows()
+    np.testing.assert_allclose(B3, B0, atol=1e-12)
+    np.testing.assert_allclose(b3, b0, atol=1e-12)

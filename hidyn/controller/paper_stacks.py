@@ -350,9 +350,11 @@ def table3_tracking(robot: Robot, gains: StackGains | None = None) -> Stack:
     stack.add(CoMTask(P=gains.tracking_com_P, D=gains.tracking_com_D, mode="force",
                       I=gains.tracking_com_I), 3)
     stack.add(_posture(robot, gains), 4)
-    if gains.internal_force_weight > 0.0:
-        stack.add(InternalForceRegularizer(), 4, weight=gains.internal_force_weight)
-    stack.add(ForceRegularizer(), 5)
+    regulariser = ForceRegularizer()
+    if gains.internal_force_weight > 0.0:  # the level-5 regulariser's choice, its targets
+        stack.add(InternalForceRegularizer(follow=regulariser), 4,
+                  weight=gains.internal_force_weight)
+    stack.add(regulariser, 5)
     return stack
 
 

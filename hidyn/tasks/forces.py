@@ -209,6 +209,10 @@ class InternalForceRegularizer(ForceRegularizer):
 
     Args:
         contacts, component_weights, name, weight: as :class:`ForceRegularizer`.
+        follow: the stack's :class:`ForceRegularizer` whose choice these rows give: its
+            contacts, component weights, targets and unloaded contacts are used (and
+            ``set_target``/``unload``/``release`` here act on it), so the two cannot disagree;
+            ``contacts`` and ``component_weights`` are then ignored. None: its own.
     """
 
     def __init__(
@@ -217,8 +221,40 @@ class InternalForceRegularizer(ForceRegularizer):
         component_weights: ArrayLike = (1.0, 1.0, 0.0, 1.0, 1.0, 1.0),
         name: str = "internal_force_regularizer",
         weight: float | ArrayLike = 1.0,
+        follow: ForceRegularizer | None = None,
     ) -> None:
+        if follow is not None and not isinstance(follow, ForceRegularizer):
+            raise ConfigurationError(f"task {name!r}: follow must be a ForceRegularizer, got "
+                                     f"{type(follow).__name__}")
+        self._source = follow
         super().__init__(contacts, component_weights, name, weight)
+        if follow is not None:  # the same target and unloading stores, read through
+            self._contacts = follow._contacts
+            self._targets = follow._targets
+            self._unloading = follow._unloading
+
+    @property
+    def component_weights(self) -> NDArray[np.float64]:
+        """Weights of the sole-frame wrench components (the followed regulariser's)."""
+        return self._w if self._source is None else self._source.component_weights
+
+    @component_weights.setter
+    def component_weights(self, value: ArrayLike) -> None:
+        ForceRegularizer.component_weights.fset(self, value)  # type: ignore[attr-defined]
+
+    def _weights_of(self, contact: str) -> NDArray[np.float64]:
+        return (ForceRegularizer._weights_of(self, contact) if self._source is None
+                else self._source._weights_of(contact))
+
+    def set_target(self, contact: str, wrench_sole: ArrayLike | None) -> None:
+        owner = self if self._source is None else self._source
+        ForceRegularizer.set_target(owner, contact, wrench_sole)
+
+    def unload(self, contact: str) -> None:
+        ForceRegularizer.unload(self if self._source is None else self._source, contact)
+
+    def release(self, contact: str) -> None:
+        ForceRegularizer.release(self if self._source is None else self._source, contact)
 
     def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
         return 6 * max(len(active_contacts(self._contacts, layout)) - 1, 0), 0
