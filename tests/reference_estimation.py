@@ -33,22 +33,45 @@ class JointObserver:
         position_std: measurement noise [rad].
     """
 
-    def __init__(self, n: int, acceleration_std: float, position_std: float) -> None:
+    def __init__(self, n: int, acceleration_std: float, position_std: float,
+                 gate: float = 0.0, fast_acceleration_std: float = 30.0,
+                 fast_hold: float = 0.05) -> None:
         self.n = int(n)
         self.acceleration_std = float(acceleration_std)
         self.position_std = float(position_std)
+        self.gate, self.fast_acceleration_std = float(gate), float(fast_acceleration_std)
+        self.fast_hold = float(fast_hold)
         self.q = np.zeros(self.n)
         self.v = np.zeros(self.n)
         self.u = np.zeros(self.n)
+        self.fast = np.zeros(self.n, dtype=int)
         self._started = False
-        self._gain: tuple[float, float, float] = (float("nan"), 0.0, 0.0)  # (dt, kq, kv)
+        self._gain: tuple = (float("nan"), 0.0, 0.0)  # (dt, kq, kv, fast kq, kv, gate, hold)
 
     def reset(self, q: np.ndarray, v: np.ndarray) -> None:
         """Start at joint positions ``q`` [rad] and velocities ``v`` [rad/s]."""
         self.q = np.array(q, dtype=float)
         self.v = np.array(v, dtype=float)
         self.u = np.zeros(self.n)
+        self.fast = np.zeros(self.n, dtype=int)
         self._started = True
+
+    def _stationary(self, dt: float, acceleration_std: float) -> tuple[float, float, float]:
+        F = np.array([[1.0, dt], [0.0, 1.0]])
+        G = np.array([0.5 * dt * dt, dt])
+        Q = np.outer(G, G) * acceleration_std**2
+        R = self.position_std**2
+        P = np.diag([R, (self.position_std / dt) ** 2])
+        K = np.zeros(2)
+        for _ in range(5000):  # the Riccati recursion converges in a few hundred steps
+            P = F @ P @ F.T + Q
+            innovation = P[0, 0] + R
+            K_new = P[:, 0] / innovation
+            P = P - np.outer(K_new, P[0, :])
+            if np.allclose(K_new, K, rtol=1e-12, atol=0.0):
+                break
+            K = K_new
+        return float(K_new[0]), float(K_new[1]), float(np.sqrt(innovation))
 
     def gains(self, dt: float) -> tuple[float, float]:
         """The stationary Kalman gains ``(k_q, k_v)`` of period ``dt`` [s], computed once per
@@ -56,20 +79,10 @@ class JointObserver:
         the Riccati recursion costs ~2 ms: it must not run again for those)."""
         dt = round(dt * 1e9) / 1e9
         if self._gain[0] != dt:
-            F = np.array([[1.0, dt], [0.0, 1.0]])
-            G = np.array([0.5 * dt * dt, dt])
-            Q = np.outer(G, G) * self.acceleration_std**2
-            R = self.position_std**2
-            P = np.diag([R, (self.position_std / dt) ** 2])
-            K = np.zeros(2)
-            for _ in range(5000):  # the Riccati recursion converges in a few hundred steps
-                P = F @ P @ F.T + Q
-                K_new = P[:, 0] / (P[0, 0] + R)
-                P = P - np.outer(K_new, P[0, :])
-                if np.allclose(K_new, K, rtol=1e-12, atol=0.0):
-                    break
-                K = K_new
-            self._gain = (dt, float(K_new[0]), float(K_new[1]))
+            kq, kv, innovation = self._stationary(dt, self.acceleration_std)
+            kq_fast, kv_fast, _ = self._stationary(dt, self.fast_acceleration_std)
+            self._gain = (dt, kq, kv, kq_fast, kv_fast, self.gate * innovation,
+                          max(1, round(self.fast_hold / dt)))
         return self._gain[1], self._gain[2]
 
     def update(self, position: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -85,6 +98,12 @@ class JointObserver:
         q_pred = self.q + dt * self.v + (0.5 * dt * dt) * u
         v_pred = self.v + dt * u
         residual = position - q_pred
+        if self.gate > 0:  # the innovation gate: fast gains for a while after a large residual
+            _, _, _, kq_fast, kv_fast, gate, hold = self._gain
+            self.fast = np.where(np.abs(residual) > gate, hold, self.fast)
+            on = self.fast > 0
+            self.fast = np.where(on, self.fast - 1, self.fast)
+            kq, kv = np.where(on, kq_fast, kq), np.where(on, kv_fast, kv)
         self.q = q_pred + kq * residual
         self.v = v_pred + kv * residual
         return self.q, self.v
@@ -110,7 +129,8 @@ class _ImuBase:
         self._omega: np.ndarray | None = None
         self.joint_observer = (
             JointObserver(model.nv - 6, config.observer_acceleration_std,
-                          config.observer_position_std)
+                          config.observer_position_std, config.observer_gate,
+                          config.observer_fast_acceleration_std, config.observer_fast_hold)
             if config.joint_velocity == "observer" else None)
 
     def reset(self, q: np.ndarray, v: np.ndarray | None = None) -> None:

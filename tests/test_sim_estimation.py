@@ -138,6 +138,35 @@ def test_joint_observer_follows_a_ramp_and_filters_encoder_noise() -> None:
     assert abs(v_drv - accel * t[-1]) < 1e-6 < abs(v_lag - accel * t[-1])
 
 
+def test_joint_observer_gate_follows_an_unplanned_acceleration_and_not_the_noise() -> None:
+    """An acceleration the plan does not know (a push) opens the innovation gate: the velocity
+    lags far less than with the slow gains alone; encoder noise alone opens it (almost) never."""
+    from hidyn.sim.estimation import JointObserver
+
+    rng = np.random.default_rng(1)
+    dt, n = 1e-3, 2000
+    t = np.arange(n) * dt
+    noise = rng.normal(0.0, 6e-5, n)
+    quiet = JointObserver(1, 3.0, 6e-5, gate=4.5)
+    quiet.reset(noise[:1], np.zeros(1))
+    opened = 0
+    for k in range(1, n):
+        quiet.update(noise[k:k + 1], dt)
+        opened += int(quiet.fast[0] > 0)
+    assert opened < 0.01 * n
+    accel = 20.0  # rad/s^2 for 0.1 s, unplanned
+    true_q = 0.5 * accel * np.minimum(t, 0.1) ** 2 + accel * 0.1 * np.maximum(t - 0.1, 0.0)
+    slow, gated = JointObserver(1, 3.0, 6e-5), JointObserver(1, 3.0, 6e-5, gate=4.5)
+    for obs in (slow, gated):
+        obs.reset(true_q[:1], np.zeros(1))
+    for k in range(1, 100):
+        v_slow = slow.update(true_q[k:k + 1], dt)[1][0]
+        v_gated = gated.update(true_q[k:k + 1], dt)[1][0]
+    true_v = accel * t[99]
+    assert abs(v_gated - true_v) < 0.3 * abs(v_slow - true_v)
+    assert gated.fast[0] > 0 and slow.fast[0] == 0
+
+
 def test_filtered_estimator_is_what_real_conditions_use(recording) -> None:  # type: ignore[no-untyped-def]
     robot, _plant, readings, true_velocity = recording
     config = Conditions.real().estimator

@@ -74,6 +74,12 @@ class EstimatorConfig:
             gyro's base angular velocity (it lags by about that much); 0 uses the gyro as it
             is. (Predicting it with the planned base acceleration was measured worse than the
             raw gyro: the plan's base acceleration is not the robot's.)
+        observer_gate: [standard deviations of the encoder innovation] beyond which a joint's
+            observer takes the gains of ``observer_fast_acceleration_std`` [rad/s^2] for
+            ``observer_fast_hold`` [s] (:class:`JointObserver`; 0: never). The planned
+            accelerations do not know an external push: with the slow gains alone the CoM
+            velocity from leg kinematics was 0.79 of the true one in the 0.3 s after a 21 N s
+            forward push (seed 0), and the LQR balance fell one bisection step earlier.
     """
 
     kind: Literal["imu_integration", "leg_imu", "mocap"] = "imu_integration"
@@ -89,6 +95,9 @@ class EstimatorConfig:
     orientation_blend_time: float = 0.0
     angular_velocity_blend_time: float = 0.0
     load_calibration_time: float = 0.0
+    observer_gate: float = 0.0
+    observer_fast_acceleration_std: float = 30.0
+    observer_fast_hold: float = 0.05
 
     @classmethod
     def filtered(cls, kind: Literal["imu_integration", "leg_imu"] = "imu_integration",
@@ -99,10 +108,14 @@ class EstimatorConfig:
         ``EstimatorConfig(kind=...)`` is the unfiltered (paper's) one.
 
         Measured (``Conditions.real()``, 2 s of quiet standing, sarcos-lower-body): the
-        knee's tick-to-tick desired torque noise from 3.9 to 0.4 N m (std).
+        knee's tick-to-tick desired torque noise from 3.9 to 0.4 N m (std). The observer's
+        innovation gate (4.5 standard deviations, fast gains of 30 rad/s^2 for 50 ms) costs
+        nothing there (knee 0.53 N m without it, 0.52 with it, seed 0, Table II, 0.5-2 s;
+        a gate of 4: 0.65, of 3: 1.6 N m) and gives the CoM velocity 0.86-0.87 of the true one
+        in the 0.3 s after a push (0.78-0.79 without it; 21 N s forward, 25.5 N s left).
         """
         values = {"kind": kind, "joint_velocity": "observer", "observer_acceleration_std": 3.0,
-                  "orientation_blend_time": 0.05, "angular_velocity_blend_time": 0.01,
+                  "observer_gate": 4.5, "orientation_blend_time": 0.05, "angular_velocity_blend_time": 0.01,
                   "load_calibration_time": 0.5}
         values.update(overrides)
         return cls(**values)  # type: ignore[arg-type]
@@ -119,7 +132,11 @@ class EstimatorConfig:
                      "load_calibration_time"):
             if not getattr(self, name) >= 0:
                 raise ConfigurationError(f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("observer_acceleration_std", "observer_position_std"):
+        for name in ("observer_gate", "observer_fast_hold"):
+            if not getattr(self, name) >= 0:
+                raise ConfigurationError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("observer_acceleration_std", "observer_position_std",
+                     "observer_fast_acceleration_std"):
             if not getattr(self, name) > 0:
                 raise ConfigurationError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("velocity_decay_time", "velocity_blend_time", "position_blend_time"):
@@ -152,28 +169,64 @@ class JointObserver:
     low-pass this filters the encoder noise and quantisation while the planned acceleration
     carries the motion through, so the velocity lags less for the same noise.
 
+    With ``gate`` > 0 the filter adapts to accelerations the plan does not know (an external
+    push): a joint whose encoder residual exceeds ``gate`` standard deviations of the filter's
+    innovation takes the gains of ``fast_acceleration_std`` for ``fast_hold`` seconds.
+
     Args:
         n: number of joints.
         acceleration_std: process noise [rad/s^2].
         position_std: measurement noise [rad].
+        gate: innovation gate [standard deviations] (0: never switch).
+        fast_acceleration_std: process noise while a joint is switched [rad/s^2].
+        fast_hold: [s] a switched joint keeps the fast gains after its last residual beyond
+            the gate.
     """
 
-    def __init__(self, n: int, acceleration_std: float, position_std: float) -> None:
+    def __init__(self, n: int, acceleration_std: float, position_std: float,
+                 gate: float = 0.0, fast_acceleration_std: float = 30.0,
+                 fast_hold: float = 0.05) -> None:
         self.n = int(n)
         self.acceleration_std = float(acceleration_std)
         self.position_std = float(position_std)
+        self.gate = float(gate)
+        self.fast_acceleration_std = float(fast_acceleration_std)
+        self.fast_hold = float(fast_hold)
         self.q = np.zeros(self.n)
         self.v = np.zeros(self.n)
         self.u = np.zeros(self.n)
+        self.fast = np.zeros(self.n, dtype=np.int64)  # ticks left on the fast gains, per joint
         self._started = False
         self._gain: tuple[float, float, float] = (float("nan"), 0.0, 0.0)  # (dt, kq, kv)
+        # (dt, kq, kv, residual gate [rad], hold [ticks]) of the fast gains
+        self._fast_gain: tuple[float, float, float, float, int] = (float("nan"), 0.0, 0.0, 0.0, 0)
 
     def reset(self, q: np.ndarray, v: np.ndarray) -> None:
         """Start at joint positions ``q`` [rad] and velocities ``v`` [rad/s]."""
         self.q = np.array(q, dtype=float)
         self.v = np.array(v, dtype=float)
         self.u = np.zeros(self.n)
+        self.fast[:] = 0
         self._started = True
+
+    def _stationary(self, dt: float, acceleration_std: float) -> tuple[float, float, float]:
+        """``(k_q, k_v, innovation std [rad])`` of the stationary filter of period ``dt``."""
+        F = np.array([[1.0, dt], [0.0, 1.0]])
+        G = np.array([0.5 * dt * dt, dt])
+        Q = np.outer(G, G) * acceleration_std**2
+        R = self.position_std**2
+        P = np.diag([R, (self.position_std / dt) ** 2])
+        K = np.zeros(2)
+        innovation = R
+        for _ in range(5000):  # the Riccati recursion converges in a few hundred steps
+            P = F @ P @ F.T + Q
+            innovation = P[0, 0] + R
+            K_new = P[:, 0] / innovation
+            P = P - np.outer(K_new, P[0, :])
+            if np.allclose(K_new, K, rtol=1e-12, atol=0.0):
+                break
+            K = K_new
+        return float(K_new[0]), float(K_new[1]), float(np.sqrt(innovation))
 
     def gains(self, dt: float) -> tuple[float, float]:
         """The stationary Kalman gains ``(k_q, k_v)`` of period ``dt`` [s], computed once per
@@ -181,20 +234,12 @@ class JointObserver:
         the Riccati recursion costs ~2 ms: it must not run again for those)."""
         dt = round(dt * 1e9) / 1e9
         if self._gain[0] != dt:
-            F = np.array([[1.0, dt], [0.0, 1.0]])
-            G = np.array([0.5 * dt * dt, dt])
-            Q = np.outer(G, G) * self.acceleration_std**2
-            R = self.position_std**2
-            P = np.diag([R, (self.position_std / dt) ** 2])
-            K = np.zeros(2)
-            for _ in range(5000):  # the Riccati recursion converges in a few hundred steps
-                P = F @ P @ F.T + Q
-                K_new = P[:, 0] / (P[0, 0] + R)
-                P = P - np.outer(K_new, P[0, :])
-                if np.allclose(K_new, K, rtol=1e-12, atol=0.0):
-                    break
-                K = K_new
-            self._gain = (dt, float(K_new[0]), float(K_new[1]))
+            kq, kv, innovation = self._stationary(dt, self.acceleration_std)
+            self._gain = (dt, kq, kv)
+            if self.gate > 0:
+                kq_fast, kv_fast, _ = self._stationary(dt, self.fast_acceleration_std)
+                self._fast_gain = (dt, kq_fast, kv_fast, self.gate * innovation,
+                                   max(1, round(self.fast_hold / dt)))
         return self._gain[1], self._gain[2]
 
     def update(self, position: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -214,7 +259,12 @@ class JointObserver:
                 self._started = True
             return self.q, self.v
         kq, kv = self.gains(dt)
-        kernels.observer_update(position, float(dt), kq, kv, self.q, self.v, self.u)
+        if self.gate > 0:
+            _, kq_fast, kv_fast, gate, hold = self._fast_gain
+            kernels.observer_update_gated(position, float(dt), kq, kv, kq_fast, kv_fast, gate,
+                                          hold, self.fast, self.q, self.v, self.u)
+        else:
+            kernels.observer_update(position, float(dt), kq, kv, self.q, self.v, self.u)
         return self.q, self.v
 
 
@@ -244,7 +294,8 @@ class _ImuBase:
         self._offset_bi = np.ascontiguousarray(self.imu_in_base.translation, dtype=float)
         self.joint_observer = (
             JointObserver(model.nv - 6, config.observer_acceleration_std,
-                          config.observer_position_std)
+                          config.observer_position_std, config.observer_gate,
+                          config.observer_fast_acceleration_std, config.observer_fast_hold)
             if config.joint_velocity == "observer" else None)
 
     def reset(self, q: np.ndarray, v: np.ndarray | None = None) -> None:

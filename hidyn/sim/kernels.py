@@ -14,8 +14,8 @@
   :func:`imu_reading` - its IMU reading (bias, noise, noise rotation, normalisation).
 * :func:`contact_forces` - MuJoCo's ``mj_contactForce`` for all contacts in one pass.
 * :func:`transpose_times` - ``R^T x`` of a 3x3 matrix as numpy computes it.
-* :func:`imu_to_base`, :func:`observer_update`, :func:`leg_imu_fuse` (with :func:`exp3`,
-  :func:`log3`, :func:`quat_to_matrix`, :func:`matrix_to_quat`: Pinocchio's formulas) - the
+* :func:`imu_to_base`, :func:`observer_update`, :func:`observer_update_gated`,
+  :func:`leg_imu_fuse` (with :func:`exp3`, :func:`log3`, :func:`quat_to_matrix`, :func:`matrix_to_quat`: Pinocchio's formulas) - the
   arithmetic of the estimators of :mod:`hidyn.sim.estimation`.
 
 Each kernel repeats the arithmetic of the numpy code it replaces operation by operation (same
@@ -565,6 +565,27 @@ def observer_update(position, dt, kq, kv, q, v, u):
 
 
 @nb.njit(cache=True, nogil=True)
+def observer_update_gated(position, dt, kq, kv, kq_fast, kv_fast, gate, hold, fast, q, v, u):
+    """:func:`observer_update` with an innovation gate: a joint whose encoder residual exceeds
+    ``gate`` [rad] takes the gains ``kq_fast``, ``kv_fast`` for the next ``hold`` ticks
+    (``fast``: the ticks left per joint, updated in place)."""
+    half = 0.5 * dt * dt
+    for i in range(q.shape[0]):
+        q_pred = q[i] + dt * v[i] + half * u[i]
+        v_pred = v[i] + dt * u[i]
+        residual = position[i] - q_pred
+        if abs(residual) > gate:
+            fast[i] = hold
+        if fast[i] > 0:
+            fast[i] -= 1
+            q[i] = q_pred + kq_fast * residual
+            v[i] = v_pred + kv_fast * residual
+        else:
+            q[i] = q_pred + kq * residual
+            v[i] = v_pred + kv * residual
+
+
+@nb.njit(cache=True, nogil=True)
 def leg_imu_fuse(dt, acceleration, rotation, stance, weights, offsets, foot_velocity, anchors,
                  anchored, world_velocity, q, v, velocity_blend, position_blend):
     """The rest of :meth:`hidyn.sim.estimation.LegImuEstimator.update` after the IMU and the
@@ -653,6 +674,8 @@ def warm_up() -> float:
                     np.zeros(6 + n), np.zeros((3, 3)), np.zeros(3))
     log3(np.array([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]), np.zeros(3))
     observer_update(np.zeros(n), 1e-3, 0.5, 10.0, np.zeros(n), np.zeros(n), np.zeros(n))
+    observer_update_gated(np.zeros(n), 1e-3, 0.5, 10.0, 0.6, 300.0, 1e-4, 50,
+                          np.zeros(n, dtype=np.int64), np.zeros(n), np.zeros(n), np.zeros(n))
     leg_imu_fuse(1e-3, np.zeros(3), eye, np.ones(n, dtype=np.bool_), np.ones(n), np.zeros((n, 3)),
                  np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, dtype=np.bool_), np.zeros(3),
                  np.zeros(7 + n), np.zeros(6 + n), 0.02, 0.05)
@@ -663,4 +686,5 @@ def warm_up() -> float:
 __all__ = ["accumulate_slip", "clip_to_ctrl", "contact_forces", "contact_wrenches", "cross3",
            "encoders", "exp3", "hydraulic_update", "imu_reading", "imu_to_base", "leg_imu_fuse",
            "log3", "low_pass_velocity", "matrix_to_quat", "mj_to_pin_q", "observer_update",
+           "observer_update_gated",
            "quat_to_matrix", "touching_feet", "transpose_times", "warm_up"]
