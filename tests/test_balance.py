@@ -206,3 +206,50 @@ def test_cop_margin_is_capped_by_the_support_extent(sarcos):
     assert hi - lo == pytest.approx([0.25 - 0.04, 0.09 - 2 * 0.009], abs=1e-9)
     with pytest.raises(ConfigurationError, match="cop_margin_fraction"):
         BalanceDesign(cop_margin_fraction=1.0)
+
+
+def test_distribution_shares_the_wrench_by_where_the_demanded_cop_lies(sarcos):
+    """The designed demand's CoP also sets the soles' wrench targets: a CoP near one sole puts
+    the load on it with its CoP inside (not both soles' CoPs on their edges), the targets sum
+    to the net force and realise the CoP, and the Table II stack's regulariser tracks them."""
+    gains = StackGains(balance="lqr", balance_design=BalanceDesign(distribute=True))
+    stack = build_stack("table2-balance", sarcos, gains)
+    ctrl = Controller(sarcos, stack)
+    task = stack.task("momentum")
+    assert task.regularizer is stack.task("force_regularizer")
+    q, v = np.asarray(sarcos.reference_q), np.zeros(sarcos.model.nv)
+    ctrl.step(q, v)
+    m, g = ctrl.state.mass, 9.81
+    force = np.array([0.0, -80.0, m * g])
+    left = ctrl.state.frame_placement("left_foot").translation[:2]
+    right = ctrl.state.frame_placement("right_foot").translation[:2]
+    for cop in (np.array([0.09, left[1] + 0.02]), np.array([0.0, 0.5 * (left[1] + right[1])]),
+                np.array([-0.05, right[1] + 0.03])):
+        targets = task.distribution(ctrl.state, cop, force)
+        total = sum(ctrl.state.frame_placement(c).rotation @ w[:3] for c, w in targets.items())
+        np.testing.assert_allclose(total, force, atol=1e-9)
+        # the targets' net CoP (world) is the demanded one when it lies inside the soles' reach
+        moment = np.zeros(2)
+        for c, w in targets.items():
+            P = ctrl.state.frame_placement(c)
+            local = np.array([-w[4] / w[2], w[3] / w[2], 0.0])
+            moment += w[2] * (P.rotation @ local + P.translation)[:2]
+        near = min(abs(cop[1] - left[1]), abs(cop[1] - right[1])) < 0.04
+        if not near:
+            np.testing.assert_allclose(moment / force[2], cop, atol=1e-9)
+        for c, w in targets.items():  # every sole CoP kept inside its sole less the margin
+            length, width = task.sole_sizes[c]
+            assert abs(w[4] / w[2]) <= 0.5 * length - task.design.distribution_margin + 1e-12
+            assert abs(w[3] / w[2]) <= 0.5 * width - task.design.distribution_margin + 1e-12
+    # a CoP over the left sole: the left sole takes all but the least share
+    targets = task.distribution(ctrl.state, np.array([0.09, left[1]]), force)
+    assert targets["left_foot"][2] == pytest.approx((1 - task.design.min_load_share) * m * g)
+    # laterally near its centre (the other sole's least share moves it 2 cm), off its edge
+    assert abs(targets["left_foot"][3] / targets["left_foot"][2]) < 0.021
+    # the regulariser takes them as its targets in the stack's tick
+    ctrl.step(q, v)
+    assert set(stack.task("force_regularizer")._targets) == {"left_foot", "right_foot"}
+    plain = build_stack("table2-balance", sarcos, StackGains(balance="lqr"))  # off by default
+    assert plain.task("momentum").regularizer is None
+    with pytest.raises(ConfigurationError, match="min_load_share"):
+        BalanceDesign(min_load_share=0.5)

@@ -47,7 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hidyn.errors import ConfigurationError
-from hidyn.tasks import MomentumTask
+from hidyn.tasks import ForceRegularizer, MomentumTask
 
 if TYPE_CHECKING:
     from hidyn.model.state import RobotState
@@ -95,6 +95,22 @@ class BalanceDesign:
             in 0.15 s at 24 N s, 45 deg) and its rolling corrupts the leg-kinematics velocity
             estimate (25-30 % low). Envelope (3 seeds, median, 4 steps on [12, 36] N s) at
             45 / 90 deg: 19.5 / 22.5 N s with it, 24 / 24 N s without.
+        cop_region: "box" (the support box less the margin) or "diamond" (its corners cut
+            to ``|dx| / X + |dy| / Y <= corner_cut``).
+        corner_cut: see ``cop_region``.
+        distribute: the demanded CoP also designs how the wrench is shared between the soles
+            (:meth:`DesignedMomentumTask.distribution`), as targets of the GRF regulariser
+            (the stack builder connects it, :func:`hidyn.controller.paper_stacks.table2_balance`).
+            Without targets the regulariser (tangential forces and sole moments at weight 1,
+            the normal forces free) realises a CoP near one sole by keeping load on the other
+            sole and putting both CoPs on their edges: at 90 deg, 27 N s, the loaded sole's
+            CoP sat on its outer edge limit with 480 N while the other kept 40 N at its
+            friction limit; the loaded sole rolled (4-6 deg) and the robot fell. With the
+            targets the loaded sole carries the weight with its CoP inside and the robot
+            stands (seed 0).
+        min_load_share: the least share of the vertical force the distribution gives each
+            sole in double support (a sole with none is not held on the ground).
+        distribution_margin: [m] the distribution's sole CoPs keep this from the sole edges.
     """
 
     law: str = "lqr"
@@ -110,6 +126,9 @@ class BalanceDesign:
     hip_strategy: bool = False
     cop_region: str = "diamond"
     corner_cut: float = 1.7
+    distribute: bool = False
+    min_load_share: float = 0.1
+    distribution_margin: float = 0.01
 
     def __post_init__(self) -> None:
         if self.law not in ("dcm", "lqr"):
@@ -130,6 +149,12 @@ class BalanceDesign:
                                      f"{self.cop_margin_fraction}")
         if not (np.isfinite(self.cop_margin) and self.cop_margin >= 0):
             raise ConfigurationError(f"cop_margin must be >= 0 [m], got {self.cop_margin}")
+        if not (np.isfinite(self.min_load_share) and 0 <= self.min_load_share < 0.5):
+            raise ConfigurationError(f"min_load_share must be in [0, 0.5), got "
+                                     f"{self.min_load_share}")
+        if not (np.isfinite(self.distribution_margin) and self.distribution_margin >= 0):
+            raise ConfigurationError(f"distribution_margin must be >= 0 [m], got "
+                                     f"{self.distribution_margin}")
 
 
 def lqr_axis_gains(mass: float, com_height: float, half_extent: float, design: BalanceDesign,
@@ -193,6 +218,8 @@ class DesignedMomentumTask(MomentumTask):
         self.gain_updates = 0  # how many times the gains were recomputed
         self.last_cop: NDArray[np.float64] | None = None  # (2,) net CoP the demand implies
         self.last_saturated = False
+        #: the GRF regulariser that takes :meth:`distribution` as its targets (None: none)
+        self.regularizer: ForceRegularizer | None = None
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
         self._active = tuple(layout.active_contacts)
@@ -269,7 +296,54 @@ class DesignedMomentumTask(MomentumTask):
         hdot[:2] = m * a
         hdot[4] = tau[0] + self.hdot_des[4]
         hdot[3] = -tau[1] + self.hdot_des[3]
+        if d.distribute and self.regularizer is not None:
+            force = hdot[:3].copy()
+            force[2] += m * g
+            for c, wrench in self.distribution(state, cop, force).items():
+                self.regularizer.set_target(c, wrench)
         return hdot
+
+    def distribution(self, state: RobotState, cop: NDArray[np.float64],
+                     force: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
+        """Sole wrenches ``{contact: [f_s; m_s]}`` (sole frames, about their origins) that
+        realise the net ``force`` [N] (world) with its CoP at ``cop`` (2,) [m].
+
+        The vertical force is shared by where the CoP lies along the segment between the two
+        soles (its projection; each sole keeps at least ``min_load_share``), the tangential
+        force in the same shares, and each sole's CoP is its centre plus its share of the CoP's
+        offset from that segment (in proportion to its load), kept ``distribution_margin``
+        inside the sole. One sole takes all of it.
+        """
+        d = self.design
+        active = [c for c in self._active if c in self.sole_sizes]
+        if not active or len(active) > 2:
+            return {}
+        placements = [state.frame_placement(c) for c in active]
+        centres = [P.translation[:2] for P in placements]
+        if len(active) == 2:
+            span = centres[0] - centres[1]
+            s = float((cop - centres[1]) @ span / max(float(span @ span), 1e-12))
+            s = min(max(s, d.min_load_share), 1.0 - d.min_load_share)
+            shares = (s, 1.0 - s)
+            offset = cop - (s * centres[0] + (1.0 - s) * centres[1])
+        else:
+            shares = (1.0,)
+            offset = cop - centres[0]
+        out = {}
+        spread = sum(share * share for share in shares)
+        for c, P, share in zip(active, placements, shares):
+            R = P.rotation
+            length, width = self.sole_sizes[c]
+            # the CoP's offset from the segment, taken by the soles in proportion to their
+            # loads (sum share_i offset_i = offset): a lightly loaded sole keeps its CoP near
+            # its centre, where it does not tip
+            local = (share / spread) * (R.T @ np.array([offset[0], offset[1], 0.0]))
+            hx = max(0.5 * length - d.distribution_margin, 0.0)
+            hy = max(0.5 * width - d.distribution_margin, 0.0)
+            px, py = min(max(local[0], -hx), hx), min(max(local[1], -hy), hy)
+            f = R.T @ (share * force)
+            out[c] = np.array([f[0], f[1], f[2], f[2] * py, -f[2] * px, 0.0])
+        return out
 
     def _limit(self, a, tau, l, xy, z, m, g, lo, hi):
         """Keep the implied CoP in [lo, hi]: edge CoP, the rest to tau (bounded in rate and

@@ -327,9 +327,17 @@ def table2_balance(robot: Robot, gains: StackGains | None = None) -> Stack:
     _physics(stack, robot, gains)
     _contact_tasks(stack, robot, gains, 1)
     _joint_limits(stack, robot, gains, 1)
-    stack.add(_momentum(gains, "kinematic", robot), 2)
+    momentum = _momentum(gains, "kinematic", robot)
+    stack.add(momentum, 2)
     stack.add(_posture(robot, gains), 2, weight=_posture_weight(robot, gains))
-    stack.add(ForceRegularizer(), 2, weight=gains.force_regularizer_weight)
+    if isinstance(momentum, DesignedMomentumTask) and momentum.design.distribute:
+        # the designed demand shares the wrench between the soles: the regulariser tracks
+        # its targets, normal forces included (DesignedMomentumTask.distribution)
+        regularizer = ForceRegularizer(component_weights=np.ones(6))
+        momentum.regularizer = regularizer
+    else:
+        regularizer = ForceRegularizer()
+    stack.add(regularizer, 2, weight=gains.force_regularizer_weight)
     return stack
 
 

@@ -60,12 +60,15 @@ def add_parser(subparsers) -> None:
     env = kinds.add_parser("envelope", help="largest survived impulse per direction (bisection)")
     env.add_argument("--controller", action="append",
                      choices=["hidyn", "baseline", "tsid-like", "hidyn-dcm", "hidyn-lqr",
-                              "hidyn-lqr-diamond"],
+                              "hidyn-lqr-diamond", "hidyn-lqr-split"],
                      help="controller (repeat for several; default: all three)")
     env.add_argument("--support", default="double", choices=["double", "single"])
     env.add_argument("--directions", type=positive_int, help="number of directions (default 8, quick 4)")
     env.add_argument("--steps", type=positive_int, help="bisection steps (default 6, quick 3)")
     env.add_argument("--max-impulse", type=positive_float, default=60.0, help="bisection upper end [N s]")
+    env.add_argument("--min-impulse", type=float, default=0.0,
+                     help="bisection lower end [N s] (default 0; an impulse taken as survived: "
+                          "the report gives it if every step falls)")
     env.add_argument("--duration", type=positive_float,
                      help="longest simulated time per episode [s] (default 6 double, 9.5 single)")
     env.add_argument("--rest-hold", type=positive_float, default=2.0,
@@ -118,9 +121,12 @@ def _envelope(args) -> int:
     base = EnvelopeConfig.quick(support=args.support) if args.quick else EnvelopeConfig(
         support=args.support)
     steps = args.steps or base.bisection.steps
+    if not 0.0 <= args.min_impulse < args.max_impulse:
+        raise ConfigurationError(f"need 0 <= --min-impulse < --max-impulse, got "
+                                 f"{args.min_impulse}, {args.max_impulse}")
     cfg = EnvelopeConfig(controllers=controllers, support=args.support,
                          n_directions=args.directions or base.n_directions,
-                         bisection=Bisection(0.0, args.max_impulse, steps),
+                         bisection=Bisection(args.min_impulse, args.max_impulse, steps),
                          duration=args.duration or base.duration, point=args.point,
                          seed=args.seed, robot=args.robot, rest_hold=args.rest_hold,
                          monotone_check=tuple(base.monotone_check if args.monotone_check is None

@@ -35,11 +35,13 @@ import numpy as np
 
 from hidyn.errors import ConfigurationError, HidynError
 
-CONTROLLERS = ("hidyn", "baseline", "tsid-like", "hidyn-dcm", "hidyn-lqr", "hidyn-lqr-diamond")
-#: hidyn with a designed momentum feedback (StackGains.balance and the design's CoP region),
-#: by controller key
-DESIGNED = {"hidyn-dcm": ("dcm", "box"), "hidyn-lqr": ("lqr", "box"),
-            "hidyn-lqr-diamond": ("lqr", "diamond")}
+CONTROLLERS = ("hidyn", "baseline", "tsid-like", "hidyn-dcm", "hidyn-lqr", "hidyn-lqr-diamond",
+               "hidyn-lqr-split")
+#: hidyn with a designed momentum feedback (StackGains.balance, the design's CoP region and
+#: whether the demanded CoP also shares the wrench between the soles), by controller key
+DESIGNED = {"hidyn-dcm": ("dcm", "box", False), "hidyn-lqr": ("lqr", "box", False),
+            "hidyn-lqr-diamond": ("lqr", "diamond", False),
+            "hidyn-lqr-split": ("lqr", "diamond", True)}
 #: designed controllers the single-support scenario runs, as its ``balance`` option
 SINGLE_SUPPORT_BALANCE = {"hidyn-lqr-diamond": "lqr"}
 SUPPORTS = ("double", "single")
@@ -64,7 +66,8 @@ def controller_label(key: str) -> str:
     return {"baseline": "baseline [8] (ID + force optimisation)",
             "hidyn-dcm": "hidyn, capture-point feedback",
             "hidyn-lqr": "hidyn, LQR momentum feedback",
-            "hidyn-lqr-diamond": "hidyn, LQR, CoP corners cut"}.get(key, key)
+            "hidyn-lqr-diamond": "hidyn, LQR, CoP corners cut",
+            "hidyn-lqr-split": "hidyn, LQR, CoP corners cut, load split"}.get(key, key)
 
 
 # ------------------------------------------------------------------- episode
@@ -75,8 +78,8 @@ class Episode:
     Attributes:
         sweep: name of the sweep the episode belongs to ("envelope", "grid", ...).
         controller: "hidyn", "baseline", "tsid-like", or hidyn with a designed momentum
-            feedback, "hidyn-dcm" / "hidyn-lqr" / "hidyn-lqr-diamond" (:data:`DESIGNED`,
-            double support only).
+            feedback, "hidyn-dcm" / "hidyn-lqr" / "hidyn-lqr-diamond" / "hidyn-lqr-split"
+            (:data:`DESIGNED`, double support only).
         support: "double" (the "push" scenario, push at 1 s for 0.1 s) or "single" (the
             "single-support" scenario, half-sine push at 5 s).
         direction_deg: [deg], 0 = forward, 90 = left.
@@ -160,9 +163,9 @@ def make_loop(episode: Episode):
         from hidyn.controller.balance import BalanceDesign
         from hidyn.controller.paper_stacks import StackGains
 
-        law, region = DESIGNED[episode.controller]
-        options = {"gains": StackGains(balance=law,
-                                       balance_design=BalanceDesign(cop_region=region))}
+        law, region, split = DESIGNED[episode.controller]
+        options = {"gains": StackGains(balance=law, balance_design=BalanceDesign(
+            cop_region=region, distribute=split))}
     loop = ClosedLoop(episode.robot, _conditions(episode), controller=kind, stack="table2-balance",
                       stack_options=options)
     if episode.controller == "tsid-like":
