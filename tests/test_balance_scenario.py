@@ -32,3 +32,26 @@ def test_single_support_sweep_takes_the_lqr_feedback():
     Episode(controller="hidyn-lqr-diamond", support="single")
     with pytest.raises(ConfigurationError, match="hidyn-lqr-diamond"):
         Episode(controller="hidyn-dcm", support="single")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+def test_lqr_split_envelope_reaches_the_bound_where_claimed(seed):
+    """The envelope claim of the LQR with the load split (README, issue 11), episode by
+    episode: forward, backward and to both sides it comes back to rest from a push of 0.9 of
+    the capture-point bound (rounded up to the sweep's 0.5 N s), and the baseline falls at
+    1 / 1.5 of that impulse (hidyn >= 1.5x the baseline). ~2 min."""
+    import math
+
+    from hidyn.model.robots import load_robot
+    from hidyn.studies.envelope import model_bound
+    from hidyn.studies.sweep import Episode, run_episode
+
+    bound = model_bound(load_robot("sarcos-lower-body"), "double")
+    for direction in (0.0, 90.0, 180.0, 270.0):
+        impulse = math.ceil(2 * 0.9 * bound.impulse(direction)) / 2
+        rows = {c: run_episode(Episode(sweep="envelope", controller=c, direction_deg=direction,
+                                       impulse_ns=j, seed=seed, duration=6.0).to_dict())
+                for c, j in (("hidyn-lqr-split", impulse), ("baseline", impulse / 1.5))}
+        assert rows["hidyn-lqr-split"]["survived"], (direction, rows["hidyn-lqr-split"])
+        assert not rows["baseline"]["survived"], (direction, rows["baseline"])

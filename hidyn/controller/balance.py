@@ -107,9 +107,14 @@ class BalanceDesign:
             CoP sat on its outer edge limit with 480 N while the other kept 40 N at its
             friction limit; the loaded sole rolled (4-6 deg) and the robot fell. With the
             targets the loaded sole carries the weight with its CoP inside and the robot
-            stands (seed 0).
+            stands (seed 0). Envelope (3 seeds, median, 0.5 N s; ``hidyn-lqr-split`` against
+            ``hidyn-lqr-diamond``): 0 / 90 / 180 / 270 deg 21 / 27 / 31 / 27 N s (0.91-0.98 of
+            the capture-point bound) against 21 / 26 / 31 / 26, but the diagonals 45 / 135 deg
+            25 / 22.5 against 24 / 26.5 (the loaded sole holds its CoP near toe or heel and
+            the other, at its least share, lifts and tips): off by default.
         min_load_share: the least share of the vertical force the distribution gives each
-            sole in double support (a sole with none is not held on the ground).
+            sole in double support (a sole with none is not held on the ground; 0.05 lifted
+            the unloaded sole at 45 deg from 15 N s on, seed 0).
         distribution_margin: [m] the distribution's sole CoPs keep this from the sole edges.
     """
 
