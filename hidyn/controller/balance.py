@@ -109,8 +109,8 @@ class BalanceDesign:
             targets the loaded sole carries the weight with its CoP inside and the robot
             stands (seed 0). Envelope (3 seeds, median, 0.5 N s; ``hidyn-lqr-split`` against
             ``hidyn-lqr-diamond``): 0 / 90 / 180 / 270 deg 21 / 27 / 31 / 27 N s (0.91-0.98 of
-            the capture-point bound) against 21 / 26 / 31 / 26, but the diagonals 45 / 135 deg
-            25 / 22.5 against 24 / 26.5 (the loaded sole holds its CoP near toe or heel and
+            the capture-point bound) against 21 / 26 / 30.5 / 26, but the diagonals 45 / 135
+            deg 25 / 22.5 against 24 / 26 (the loaded sole holds its CoP near toe or heel and
             the other, at its least share, lifts and tips): off by default.
         min_load_share: the least share of the vertical force the distribution gives each
             sole in double support (a sole with none is not held on the ground; 0.05 lifted
