@@ -109,15 +109,18 @@ class EstimatorConfig:
 
         Measured (``Conditions.real()``, 2 s of quiet standing, sarcos-lower-body): the
         knee's tick-to-tick desired torque noise from 3.9 to 0.4 N m (std). The observer's
-        innovation gate (6 standard deviations, fast gains of 30 rad/s^2 for 50 ms) costs
-        nothing there (knee 0.53 N m with or without it, seed 0, Table II, 0.5-2 s; a gate of
+        innovation gate (``observer_gate``, off here; 6 standard deviations in the envelope
+        sweep's double-support episodes, :data:`hidyn.studies.sweep.ENVELOPE_OBSERVER_GATE`)
+        costs nothing there (knee 0.53 N m with or without it, seed 0, Table II, 0.5-2 s; a gate of
         4: 0.65, of 3: 1.6 N m) and gives the CoM velocity 0.86-0.87 of the true one in the
         0.3 s after a push (0.78-0.79 without it; 21 N s forward, 26 N s left). A gate of 4.5
         did as well there but raised the single-support scenario's torque jump at the
-        contact switch from 0.28 to 1.31 N m (seed 0); 6: 0.26, 5: 0.70.
+        contact switch from 0.28 to 1.31 N m (seed 0; 6: 0.26, 5: 0.70); 6 raised it for
+        seed 2 from 0.85 to 1.08 N m and the stepping scenario's touch-down jump from 0.68
+        to 1.86 N m (seed 0; the impact opens the gate): off by default.
         """
         values = {"kind": kind, "joint_velocity": "observer", "observer_acceleration_std": 3.0,
-                  "observer_gate": 6.0, "orientation_blend_time": 0.05,
+                  "orientation_blend_time": 0.05,
                   "angular_velocity_blend_time": 0.01, "load_calibration_time": 0.5}
         values.update(overrides)
         return cls(**values)  # type: ignore[arg-type]

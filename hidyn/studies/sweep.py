@@ -142,10 +142,20 @@ class Episode:
         return hashlib.sha1(blob).hexdigest()[:16]
 
 
+#: the joint observer's innovation gate [sd] of the double-support episodes' estimator
+#: (:class:`hidyn.sim.estimation.EstimatorConfig` ``observer_gate``; off in
+#: ``Conditions.real()``, where it costs the stepping touch-down's torque continuity). With it
+#: the CoM velocity 0.3 s after a push is 0.86-0.87 of the true one, not 0.78-0.79, and the
+#: LQR's envelope forward and sideways one to two 0.5 N s steps larger (README, issue 11).
+ENVELOPE_OBSERVER_GATE = 6.0
+
+
 def _conditions(episode: Episode):
     from hidyn.sim import Conditions
 
     cond = Conditions.real(seed=episode.seed)
+    cond = dataclasses.replace(cond, estimator=dataclasses.replace(
+        cond.estimator, observer_gate=ENVELOPE_OBSERVER_GATE))
     if episode.model_error:
         plant = cond.plant
         error = dataclasses.replace(plant.model_error, mass_scale=1.0 + episode.model_error)
