@@ -203,7 +203,7 @@ def test_the_internal_rows_follow_the_stacks_regulariser_targets_and_unloading()
 
     def internal_rows():
         packed, _ = stack.assemble(ctrl.state, ctrl.layout)
-        level = [k for k, names in enumerate(packed.names) if "internal_force" in names][0]
+        level = next(k for k, names in enumerate(packed.names) if "internal_force" in names)
         return packed.level(level).B.copy(), packed.level(level).b.copy()
 
     B0, b0 = internal_rows()
