@@ -356,16 +356,16 @@ class RobotState:
             self._gravity, self._base_R, self._base_p, self._data_J, self._frame_offset,
             self._supports, self._J_all, self._drift_all, self._vel_all, self._W_all)
         column_major = {0, 14, 16}  # Eigen's M, the base rotation, the joint Jacobians
-        self._terms_addr, self._terms_dims = address_table(
-            self._terms_arrays, [k in column_major for k in range(len(self._terms_arrays))])
-        per_frame = (self._joint_R, self._joint_v, self._joint_a, self._frame_R, self._frame_p)
-        for views, order in zip(per_frame, ("F", "C", "C", "F", "C"), strict=True):
-            for x in views:
-                if not (x.dtype == np.float64 and x.flags[f"{order}_CONTIGUOUS"]):
-                    raise ConfigurationError(
-                        "RobotState: Pinocchio's data views have an unexpected memory layout")
-        self._terms_frames = np.array([[x.ctypes.data for x in views] for views in per_frame],
-                                      dtype=np.int64).reshape(5, len(fids))
+        per_frame = ((self._joint_R, True), (self._joint_v, False), (self._joint_a, False),
+                     (self._frame_R, True), (self._frame_p, False))
+        try:
+            self._terms_addr, self._terms_dims = address_table(
+                self._terms_arrays, [k in column_major for k in range(len(self._terms_arrays))])
+            frame_addr = [address_table(views, [fortran] * len(views))[0]
+                          for views, fortran in per_frame]
+        except ValueError as e:
+            raise ConfigurationError(f"RobotState: Pinocchio's data views: {e}") from e
+        self._terms_frames = np.array(frame_addr, dtype=np.int64).reshape(5, len(fids))
         self._terms_args = (self._terms_addr, self._terms_dims, self._terms_frames, self.mass)
         _state_terms_at(*self._terms_args)
         self.gravity: NDArray[np.float64] = np.array(model.gravity.linear, dtype=float)
@@ -575,6 +575,21 @@ class RobotState:
             i = self._frame_index[name]
             oMf = self._oMf[name] = pin.SE3(self._frame_R[i], self._frame_p[i])
         return oMf
+
+    def frame_index(self, frame: str) -> int:
+        """Index of a registered frame (or contact name) in the stacked arrays (:attr:`stacked`).
+
+        Raises:
+            FrameNotFoundError: the frame was not registered at construction.
+        """
+        return self._frame_index[self._frame(frame)]
+
+    def frame_rotation(self, frame: str) -> NDArray[np.float64]:
+        """World rotation of a registered frame (or contact name), ``(3, 3)``: a read-only view
+        of Pinocchio's (column-major) storage, updated in place by each :meth:`update`."""
+        view = self._frame_R[self.frame_index(frame)].view()
+        view.flags.writeable = False
+        return view
 
     def frame_translation(self, frame: str) -> NDArray[np.float64]:
         """World position [m] of a registered frame (or contact name), ``(3,)``: a read-only

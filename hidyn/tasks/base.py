@@ -169,7 +169,8 @@ def stack_rows(
 
 # ------------------------------------------------------------------------ validation
 def check_vector(
-    owner: str, param: str, value: ArrayLike, size: int | None = None, *, allow_scalar: bool = False
+    owner: str, param: str, value: ArrayLike, size: int | None = None, *, allow_scalar: bool = False,
+    out: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """Validate a finite vector parameter and return it as a float array (copy).
 
@@ -179,15 +180,20 @@ def check_vector(
         value: the value.
         size: required length (None: any 1-D length).
         allow_scalar: broadcast a scalar to ``size``.
+        out: an array of the validated shape to copy the value into (and return); nothing is
+            written when the value is rejected.
 
     Raises:
         InputShapeError: wrong shape. NonFiniteInputError: NaN or inf.
     """
     if (type(value) is np.ndarray and value.dtype == np.float64 and value.ndim == 1
-            and (size is None or value.shape[0] == size)):
-        arr = value.copy()  # the per-tick case (a target set every tick): 0.5 us, not 1.8
-        if math.isfinite(arr.dot(arr)):  # finite exactly when every entry is (or overflowed)
-            return arr
+            and (size is None or value.shape[0] == size)
+            and math.isfinite(value.dot(value))):  # finite exactly when every entry is
+        # the per-tick case (a target set every tick): 0.5 us, not 1.8
+        if out is not None and out.shape == value.shape:
+            np.copyto(out, value)
+            return out
+        return value.copy()
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as e:
@@ -199,6 +205,9 @@ def check_vector(
         raise InputShapeError(f"task {owner!r}: {param} must have shape {want}, got {arr.shape}")
     if not np.isfinite(arr).all():
         raise NonFiniteInputError(f"task {owner!r}: {param} holds NaN or inf: {arr}")
+    if out is not None and out.shape == arr.shape:
+        np.copyto(out, arr)
+        return out
     return arr
 
 

@@ -1,4 +1,4 @@
-"""The constant-input row writers of a stack plan and its row weighting in one compiled call.
+"""The built-in tasks' row writers of a stack plan and its row weighting in one compiled call.
 
 Most built-in tasks write their rows from arrays that live as long as the plan: the robot
 state's buffers (M, h, the stacked contact Jacobians, drifts and rotations, q and v), the
@@ -98,8 +98,9 @@ def fused_rows(ops, addr, dims, scalars, A_raw, a_raw, wA, A, a, B_raw, b_raw, w
                                  array1(addr, dims, i + 4), array2(addr, dims, i + 5),
                                  array1(addr, dims, i + 6))
         elif code == SOLE:
-            kernels.sole_rows(array3(addr, dims, i), array3(addr, dims, i + 1), int_array1(addr, dims, i + 2),
-                              int_array1(addr, dims, i + 3), array2(addr, dims, i + 4))
+            kernels.sole_rows(array3(addr, dims, i), array3(addr, dims, i + 1),
+                              int_array1(addr, dims, i + 2), int_array1(addr, dims, i + 3),
+                              array2(addr, dims, i + 4))
         elif code == JOINT_ACCELERATION:
             kernels.joint_acceleration_rows(array1(addr, dims, i), array1(addr, dims, i + 1),
                                             array1(addr, dims, i + 2), array1(addr, dims, i + 3),
@@ -132,9 +133,9 @@ def fused_rows(ops, addr, dims, scalars, A_raw, a_raw, wA, A, a, B_raw, b_raw, w
                 for r in range(3):
                     points[j, r] = point[r]
             kernels.internal_force_rows(array2(addr, dims, i), array2(addr, dims, i + 1),
-                                        array3(addr, dims, i + 2), int_array1(addr, dims, i + 3), points,
-                                        int_array1(addr, dims, i + 6), array2(addr, dims, i + 7),
-                                        array1(addr, dims, i + 8))
+                                        array3(addr, dims, i + 2), int_array1(addr, dims, i + 3),
+                                        points, int_array1(addr, dims, i + 6),
+                                        array2(addr, dims, i + 7), array1(addr, dims, i + 8))
         elif code == COM:
             limit_dt = array1(addr, dims, i + 9)
             kernels.com_rows(
@@ -174,9 +175,13 @@ class FusedRows:
 
     @staticmethod
     def takes(arrays: Sequence[np.ndarray]) -> bool:
-        """Whether every array can be addressed: C-contiguous float64 or int64, at most 3-D."""
-        return all(isinstance(x, np.ndarray) and x.dtype in (np.float64, np.int64)
-                   and x.flags.c_contiguous and 1 <= x.ndim <= 3 for x in arrays)
+        """Whether every array can be addressed (:func:`~hidyn.model.addresses.address_table`:
+        C-ordered, 1-3 dimensions, float64 or int64)."""
+        try:
+            address_table(arrays)
+        except ValueError:
+            return False
+        return True
 
     def add(self, code: int, arrays: Sequence[np.ndarray], scalars: Sequence[float] = ()) -> bool:
         """Add one writer; False (nothing added) when an array cannot be addressed."""

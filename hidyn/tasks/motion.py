@@ -7,7 +7,6 @@ settable at any time; they are validated in the setters.
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -147,13 +146,11 @@ class _Target(_Gain):
     as a gain is)."""
 
     def __set__(self, task: Task, value: ArrayLike) -> None:
-        current = task.__dict__.get(self.attr)
-        if (type(value) is np.ndarray and value.dtype == np.float64
-                and isinstance(current, np.ndarray) and value.shape == current.shape
-                and math.isfinite(value.dot(value))):  # the per-tick case, validated: 0.6 us
-            np.copyto(current, value)
-            return
-        self._store(task, check_vector(task.name, self.name, value, self.size))
+        current = task.__dict__.get(self.attr)  # validated straight into it: 0.6 us a target
+        checked = check_vector(task.name, self.name, value, self.size,
+                               out=current if isinstance(current, np.ndarray) else None)
+        if checked is not current:
+            setattr(task, self.attr, checked)
 
 
 class _CoMFeedback(Task):
@@ -755,12 +752,13 @@ class FrameTask(Task):
                 or type(self).write_rows is not FrameTask.write_rows):
             return None
         self._capture_target(state)  # now, not at the first write: the plan holds its address
-        i = state._frame_index[state._frame(self.frame)]
         J_all, drift_all, vel_all, _W = state.stacked
-        # Pinocchio's rotation views are column-major: their transpose is C-ordered (R^T)
+        # the frame's live placement views; the rotation is column-major: its transpose, R^T,
+        # is C-ordered
         return (fused.FRAME,
-                (self._target_p, self._target_R, state._frame_p[i], state._frame_R[i].T, J_all,
-                 drift_all, vel_all, self._P, self._D, self._v_des, self._a_des, B, b), (i,))
+                (self._target_p, self._target_R, state.frame_translation(self.frame),
+                 state.frame_rotation(self.frame).T, J_all, drift_all, vel_all, self._P, self._D,
+                 self._v_des, self._a_des, B, b), (state.frame_index(self.frame),))
 
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
         a_ref = self.reference(state)
