@@ -173,6 +173,9 @@ def main() -> None:
         seconds = getattr(result.loop, "parallel_seconds", None)
         if args.processes == 2 and result.loop.processes_used == 2 and seconds:
             for side, parts in seconds.items():
+                if side == "prefault":  # copy-on-write pages broken after the fork, per side
+                    print(f"  prefault          {parts}")
+                    continue
                 print(f"  {side + ' side':17s} " + "  ".join(
                     f"{k} {v / ticks * 1e6:.1f}" for k, v in parts.items())
                       + f"  [us/tick, {'thread CPU' if args.cpu else 'wall'}]")

@@ -13,7 +13,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from hidyn.errors import ConfigurationError
 
@@ -56,11 +55,6 @@ class RestCriteria:
             raise ConfigurationError(f"rest criteria must be finite and > 0, got {bad}")
 
 
-def _tilt_deg(rotation: NDArray[np.float64]) -> float:
-    # = np.degrees(np.arccos(np.clip(r22, -1, 1))) without np.clip's ~3 us on a scalar
-    return math.degrees(float(np.arccos(min(max(rotation[2, 2], -1.0), 1.0))))
-
-
 class RestMonitor:
     """Judges survival tick by tick from a loop's plant (a ``stop`` callback of ``loop.run``).
 
@@ -96,6 +90,9 @@ class RestMonitor:
         self.last_time = 0.0
         self._cos_fail_pelvis = np.cos(np.radians(criteria.fail_pelvis_tilt_deg))
         self._prepared: tuple[int, tuple[bool, str]] | None = None  # (plant tick, _sample())
+        self._sites: tuple[object, np.ndarray | None] = (None, None)  # (plant, its sole sites)
+        self._quantities = np.zeros(2 + 2 * len(self.soles))
+        self._heights0 = np.array([self.sole_height0[f] for f in self.soles])
 
     def prepare(self, loop=None) -> None:
         """Sample the true state of the tick just run ahead of the call that judges it (the
@@ -103,29 +100,51 @@ class RestMonitor:
         if not (self.survived or self.failed):
             self._prepared = (self.loop.plant.tick, self._sample())
 
-    def _sample(self) -> tuple[bool, str]:
-        """(at rest now, fall reason or "")."""
-        c, plant = self.criteria, self.loop.plant
+    def _read(self, plant) -> np.ndarray:
+        """[pelvis R[2, 2], pelvis angular speed squared, then (R[2, 2], height) per sole]."""
+        out = self._quantities
+        # a MuJoCo plant gives them in one compiled pass; another plant (a test's scripted
+        # one) through true_q, true_v and sole_pose
+        if self._sites[0] is not plant:
+            fast = hasattr(plant, "rest_quantities") and hasattr(plant, "sole_sites")
+            self._sites = (plant, plant.sole_sites(self.soles) if fast else None)
+        sites = self._sites[1]
+        if sites is not None:
+            return plant.rest_quantities(sites, out)
         q, v = plant.true_q(), plant.true_v()
         # the pelvis's R[2, 2] from its unit quaternion (x, y, z, w) = q[3:7], as Eigen's
         # toRotationMatrix computes it: 1 - (2x x + 2y y)
         x, y = float(q[3]), float(q[4])
-        pelvis = math.degrees(math.acos(min(max(1.0 - ((x + x) * x + (y + y) * y), -1.0), 1.0)))
+        out[0] = 1.0 - ((x + x) * x + (y + y) * y)
+        wx, wy, wz = float(v[3]), float(v[4]), float(v[5])
+        out[1] = wx * wx + wy * wy + wz * wz
+        for k, f in enumerate(self.soles):
+            pose = plant.sole_pose(f)
+            out[2 + 2 * k] = pose.rotation[2, 2]
+            out[3 + 2 * k] = pose.translation[2]
+        return out
+
+    def _sample(self) -> tuple[bool, str]:
+        """(at rest now, fall reason or "")."""
+        c, plant = self.criteria, self.loop.plant
+        r = self._read(plant)
+        pelvis = math.degrees(math.acos(min(max(float(r[0]), -1.0), 1.0)))
         if pelvis > c.fail_pelvis_tilt_deg:
             return False, f"pelvis tilted by {pelvis:.0f} degrees (> {c.fail_pelvis_tilt_deg:g})"
         rest = pelvis <= c.pelvis_tilt_deg
-        for f in self.soles:
-            pose = plant.sole_pose(f)
-            tilt, lift = _tilt_deg(pose.rotation), float(pose.translation[2]) - self.sole_height0[f]
+        heights0 = self._heights0
+        for k, f in enumerate(self.soles):
+            # = np.degrees(np.arccos(np.clip(r22, -1, 1))) without np.clip's ~3 us on a scalar
+            tilt = math.degrees(float(np.arccos(min(max(float(r[2 + 2 * k]), -1.0), 1.0))))
+            lift = float(r[3 + 2 * k]) - float(heights0[k])
             if tilt > c.fail_sole_tilt_deg:
                 return False, f"sole {f} tipped by {tilt:.0f} degrees (> {c.fail_sole_tilt_deg:g})"
             if lift > c.fail_sole_lift:
                 return False, f"sole {f} lifted by {lift * 100:.0f} cm (> {c.fail_sole_lift * 100:g})"
             rest = rest and tilt <= c.sole_tilt_deg and lift <= c.sole_lift
         if rest:  # (speeds compared squared: no square roots)
-            wx, wy, wz = float(v[3]), float(v[4]), float(v[5])
             vc = plant.com_velocity()
-            rest = (wx * wx + wy * wy + wz * wz <= c.base_angular_speed ** 2
+            rest = (float(r[1]) <= c.base_angular_speed ** 2
                     and float(vc @ vc) <= c.com_speed ** 2)
         return rest, ""
 

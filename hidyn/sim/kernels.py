@@ -333,6 +333,24 @@ def mj_to_pin_q(qpos, q_index, out):
     out[3], out[4], out[5], out[6] = x / norm, y / norm, z / norm, w / norm
 
 
+@nb.njit(cache=True, nogil=True)
+def rest_quantities(qpos, qvel, site_xmat, site_xpos, sites, out):
+    """What :class:`hidyn.experiments.rest.RestMonitor` judges, from the free joint and the sole
+    sites: ``out[0]`` the pelvis's R[2, 2] (its quaternion normalised as
+    :func:`mj_to_pin_q` does, then Eigen's ``1 - (2x x + 2y y)``), ``out[1]`` its squared
+    angular speed [rad^2/s^2] (body axes, ``qvel[3:6]``), then per site k ``out[2 + 2k]`` its
+    R[2, 2] and ``out[3 + 2k]`` its height [m]."""
+    x, y, z, w = qpos[4], qpos[5], qpos[6], qpos[3]
+    norm = math.sqrt(_fma(w, w, _fma(z, z, _fma(y, y, _fma(x, x, 0.0)))))
+    x, y = x / norm, y / norm
+    out[0] = 1.0 - ((x + x) * x + (y + y) * y)
+    wx, wy, wz = qvel[3], qvel[4], qvel[5]
+    out[1] = wx * wx + wy * wy + wz * wz
+    for k in range(sites.shape[0]):
+        out[2 + 2 * k] = site_xmat[sites[k], 8]
+        out[3 + 2 * k] = site_xpos[sites[k], 2]
+
+
 # -- state estimation (hidyn.sim.estimation) ------------------------------------------------
 #: Pinocchio's TaylorSeriesExpansion<double>::precision<2>() and <3>(): eps^(1/3), eps^(1/4)
 @nb.njit(cache=True, nogil=True)
@@ -525,6 +543,8 @@ def warm_up() -> float:
     low_pass_velocity(np.zeros(n), np.zeros(n), 1e-3, 0.5, np.zeros(n))
     transpose_times(np.eye(3), np.zeros(3), np.zeros(3))
     mj_to_pin_q(np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]), np.arange(7), np.zeros(7))
+    rest_quantities(np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]), np.zeros(6), np.zeros((1, 9)),
+                    np.zeros((1, 3)), np.zeros(1, dtype=np.int64), np.zeros(4))
     for noisy in (True, False):
         imu_reading(np.zeros(6), np.zeros(6), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3),
                     np.zeros(3), np.zeros(9), noisy, 0.1, 0.1, 0.1, np.zeros(3), np.zeros(3),
@@ -549,4 +569,4 @@ __all__ = ["accumulate_slip", "clip_to_ctrl", "contact_forces", "contact_wrenche
            "encoders", "exp3", "hydraulic_update", "imu_reading", "imu_to_base", "leg_imu_fuse",
            "log3", "low_pass_velocity", "matrix_to_quat", "mj_to_pin_q", "observer_update",
            "observer_update_gated",
-           "quat_to_matrix", "touching_feet", "transpose_times", "warm_up"]
+           "quat_to_matrix", "rest_quantities", "touching_feet", "transpose_times", "warm_up"]

@@ -768,6 +768,20 @@ class Plant:
         d = self.data
         return pin.SE3(d.site_xmat[site].reshape(3, 3), d.site_xpos[site])  # SE3 copies them
 
+    def sole_sites(self, frames: Sequence[str]) -> np.ndarray:
+        """MuJoCo site ids of sole frames (for :meth:`rest_quantities`)."""
+        return np.array([self._site(f) for f in frames], dtype=np.int64)
+
+    def rest_quantities(self, sites: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """The true pelvis and soles as a rest judgement reads them, in one compiled pass
+        (:func:`hidyn.sim.kernels.rest_quantities`): ``out[0]`` the pelvis's R[2, 2] (the
+        cosine of its tilt), ``out[1]`` its squared angular speed [rad^2/s^2], then per sole
+        site (:meth:`sole_sites`) its R[2, 2] and its height [m]; ``out`` has
+        ``2 + 2 len(sites)`` entries. Returns ``out``."""
+        d = self.data
+        kernels.rest_quantities(d.qpos, d.qvel, d.site_xmat, d.site_xpos, sites, out)
+        return out
+
     def _site(self, frame: str) -> int:
         if frame not in self._sole_site:
             raise ConfigurationError(f"unknown sole {frame!r}; soles are {list(self.sole_frames)}")
