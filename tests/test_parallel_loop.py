@@ -24,7 +24,13 @@ def _state(loop: ClosedLoop) -> dict[str, object]:
     """What a run leaves behind that metrics, figures, the CLI or a next run read."""
     plant, log = loop.plant, loop.log
     state: dict[str, object] = {f"log/{k}": v for k, v in log.arrays().items() if k not in _TIMING}
-    inner = loop.sensors.inner
+    guard = loop.sensors
+    inner = guard.inner
+    # the guard runs in the controller's process: its last valid reading and time must be
+    # the serial loop's (read before the reading below moves them on)
+    state.update({f"guard/{k}": v.copy() for k, v in guard._valid.items()})
+    state.update({f"guard/{k}": v.copy() for k, v in guard._valid_wrench.items()})
+    state["guard/time"] = guard._time
     state.update({
         "log.n": log.n, "modes": list(log.mode), "tick": loop.tick,
         "qpos": plant.data.qpos.copy(), "qvel": plant.data.qvel.copy(),

@@ -6,9 +6,10 @@ u_{k-1}) and the controller's step (which computes u_k from the sample s_k) do n
 other. :func:`run_parallel` runs them at the same time in two processes forked from the set-up
 loop, so both start from the same objects and nothing is compiled again:
 
-- the parent runs the controller side (estimator, CoM target, controller, its log columns);
-- the child runs the plant side (MuJoCo, actuators, sensors, the plant's log columns, the
-  stop condition on the true state). While the controller computes u_k, it steps the plant,
+- the parent runs the controller side (the sensor guard, as a robot's driver checks its
+  readings, estimator, CoM target, controller, its log columns);
+- the child runs the plant side (MuJoCo, actuators, sensors (raw readings), the plant's log
+  columns, the stop condition on the true state). While the controller computes u_k, it steps the plant,
   logs, calls the stop condition's ``prepare`` (if any) and reads s_{k+1} ahead (the read is
   undone if the stop condition then ends the run: the serial loop would not have read it).
 
@@ -55,6 +56,7 @@ from hidyn.experiments.log_rows import record_com_target, record_plant_row
 from hidyn.experiments.prefault import break_copy_on_write
 from hidyn.sim import Plant
 from hidyn.sim.robot_io import InProcessRobot
+from hidyn.sim.sensor_guard import GuardedSensors
 
 __all__ = ["CannotSplit", "auto_processes", "fallback_reason", "idle_cpus", "run_parallel"]
 
@@ -473,7 +475,11 @@ def run_parallel(loop, ticks: int, stop) -> str:
         CannotSplit: before anything ran (the caller runs serially instead).
         SimulationError: the plant's process died, hung for :data:`TIMEOUT_S`, or failed.
     """
-    sync = _StateSync([loop.io, stop], _stop_at(loop))
+    # the readings are guarded where the controller reads them, as a robot's driver does:
+    # the plant's process sends the raw readings (the guard's state stays in this process)
+    guard = loop.sensors if type(loop.sensors) is GuardedSensors else None
+    sync = (_StateSync([loop.io, stop], _stop_at(loop)) if guard is None
+            else _StateSync([loop.io, stop, guard.inner], [*_stop_at(loop), guard]))
     log = loop.log
     log.share_memory()
     readings_io = _Readings()
@@ -490,7 +496,8 @@ def run_parallel(loop, ticks: int, stop) -> str:
             if PIN and len(cpus) >= 2:
                 _pin(cpus[1])
             prefault = break_copy_on_write() if PREFAULT else (0, 0.0, "off")
-            _plant_process(loop, ticks, stop, sync, shared, readings_io, write_fd, prefault)
+            _plant_process(loop, ticks, stop, sync, shared, readings_io, write_fd, prefault,
+                           loop.sensors if guard is None else guard.inner)
         except BaseException:  # noqa: BLE001 - everything goes to the parent
             code = 1
         finally:
@@ -500,7 +507,7 @@ def run_parallel(loop, ticks: int, stop) -> str:
         if PIN and len(cpus) >= 2:
             _pin(cpus[0])
         prefault = break_copy_on_write() if PREFAULT else (0, 0.0, "off")
-        return _control_process(loop, ticks, sync, shared, pid, read_fd, prefault)
+        return _control_process(loop, ticks, sync, shared, pid, read_fd, prefault, guard)
     finally:
         if PIN and len(cpus) >= 2:
             _pin(*cpus)
@@ -629,8 +636,9 @@ def _receive(fd: int, alive: Callable[[], str]) -> bytes:
             return b"".join(chunks)
 
 
-def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault) -> None:
-    """The plant side: step, sense, log the plant's columns, check the stop condition."""
+def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, sensors) -> None:
+    """The plant side: step, sense (``sensors``: the loop's sensors, or what its guard
+    wraps), log the plant's columns, check the stop condition."""
     ints = shared.ints
     parent = os.getppid()
 
@@ -640,7 +648,7 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault) -
     outcome: dict = {"status": "done", "reason": "", "error": "",
                      "prefault": _prefault_report(prefault)}
     try:
-        plant, sensors, log = loop.plant, loop.sensors, loop.log
+        plant, log = loop.plant, loop.log
         a = log.columns()
         contacts = loop.robot.contacts
         names = [c.name for c in contacts]
@@ -744,8 +752,9 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault) -
     _send(fd, payload)
 
 
-def _control_process(loop, ticks, sync, shared, pid, fd, prefault) -> str:
-    """The controller side, in the parent; then the plant side's state written back."""
+def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard) -> str:
+    """The controller side, in the parent (``guard``: the sensor guard the raw readings go
+    through, or None); then the plant side's state written back."""
     ints = shared.ints
     log = loop.log
     index = {c.name: j for j, c in enumerate(loop.robot.contacts)}
@@ -772,6 +781,8 @@ def _control_process(loop, ticks, sync, shared, pid, fd, prefault) -> str:
             layouts = [_Readings.unpacker(layout)
                        for layout in pickle.loads(bytes(shared.layouts[:size]))]
         readings = layouts[int(ints[_VERSION])](shared.sample)
+        if guard is not None:
+            readings = guard.guard(readings)
         t = (tick0 + k) * dt
         t2 = clock()
         for hook in hooks:  # controller-side hooks, as ClosedLoop.step runs them

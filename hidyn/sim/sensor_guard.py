@@ -136,7 +136,11 @@ class GuardedSensors:
             raw.mocap_q, raw.mocap_v)
 
     def read(self) -> SensorReadings:
-        raw = self.inner.read()
+        return self.guard(self.inner.read())
+
+    def guard(self, raw) -> SensorReadings:
+        """The guarded reading of one raw reading of ``inner`` (what :meth:`read` returns; a
+        driver in another process calls this on the readings it receives)."""
         reading = self._valid_reading(raw)
         if reading is not None:
             return reading
