@@ -56,3 +56,48 @@ def test_estimator_prepare_computes_the_observer_gains_of_the_period():
     estimator.prepare(1e-3)
     assert observer._gain[0] == 1e-3
     assert observer.gains(1e-3 + 1e-15) == observer._gain[1:]  # the same period: no recursion
+
+
+def _frames(block: np.ndarray) -> np.ndarray:
+    """Page frame numbers of the block's pages (zeros without CAP_SYS_ADMIN)."""
+    page = os.sysconf("SC_PAGE_SIZE")
+    start = block.ctypes.data // page
+    count = -(-(block.ctypes.data + block.nbytes) // page) - start
+    with open("/proc/self/pagemap", "rb") as pagemap:
+        pagemap.seek(start * 8)
+        entries = np.frombuffer(pagemap.read(count * 8), dtype=np.uint64)
+    return entries & np.uint64((1 << 55) - 1)
+
+
+@linux_fork
+def test_after_the_partner_copied_the_pages_stay_where_they_are():
+    # the two-process loop's order: the child copies the shared pages, then the parent makes
+    # its pages (exclusive now) writable again without copying them
+    block = np.arange(float(4 << 20 // 8))
+    frames = _frames(block)
+    page = os.sysconf("SC_PAGE_SIZE")
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        code = 1
+        try:
+            copied, _, reason = break_copy_on_write()
+            os.write(write_fd, f"{copied} {reason!r}".encode())
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(write_fd)
+    message = os.read(read_fd, 4096).decode()
+    os.close(read_fd)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0, message
+    if "failed" in message:
+        pytest.skip(f"MADV_POPULATE_WRITE unsupported here: {message}")
+    lo, hi = block.ctypes.data, block.ctypes.data + block.nbytes
+    shared = sum(min(a + n, hi) - max(a, lo) for a, n in _shared_runs(page) if a < hi and a + n > lo)
+    assert shared <= 2 * page  # the child took copies: the block is this process's alone
+    populated, _, reason = break_copy_on_write(exclusive=True)
+    assert reason == "" and populated >= block.nbytes
+    assert (block == np.arange(float(block.size))).all()
+    if frames.any():  # readable with CAP_SYS_ADMIN only: the same physical pages, no copy
+        assert (_frames(block) == frames).all()

@@ -78,7 +78,8 @@ SPECULATIVE_READ = True
 #: migrate; HIDYN_PARALLEL_PIN=0: not)
 PIN = os.environ.get("HIDYN_PARALLEL_PIN", "1") != "0"
 
-#: break both processes' copy-on-write pages right after the fork, before tick 0
+#: break the copy-on-write pages after the fork, before tick 0 (the plant's process copies, then
+#: the controller's makes its own pages writable again)
 #: (:mod:`hidyn.experiments.prefault`: tick 0 took 539 page faults and 0.9-1.8 ms of CPU
 #: without; HIDYN_PARALLEL_PREFAULT=0: not)
 PREFAULT = os.environ.get("HIDYN_PARALLEL_PREFAULT", "1") != "0"
@@ -506,7 +507,11 @@ def run_parallel(loop, ticks: int, stop) -> str:
     try:
         if PIN and len(cpus) >= 2:
             _pin(cpus[0])
-        prefault = break_copy_on_write() if PREFAULT else (0, 0.0, "off")
+        # after the child's: it copies the shared pages, this process keeps its own (and its
+        # caches) and only makes them writable again, once the first sample says the child is done
+        def prefault() -> tuple[int, float, str]:
+            return break_copy_on_write(exclusive=True) if PREFAULT else (0, 0.0, "off")
+
         return _control_process(loop, ticks, sync, shared, pid, read_fd, prefault, guard)
     finally:
         if PIN and len(cpus) >= 2:
@@ -754,7 +759,8 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, s
 
 def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard) -> str:
     """The controller side, in the parent (``guard``: the sensor guard the raw readings go
-    through, or None); then the plant side's state written back."""
+    through, or None; ``prefault()`` runs once the first sample is in); then the plant side's
+    state written back."""
     ints = shared.ints
     log = loop.log
     index = {c.name: j for j, c in enumerate(loop.robot.contacts)}
@@ -770,9 +776,13 @@ def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard) -> str
     last_row = None  # (row, cop marks, mode names) of the tick in flight, to undo on an error
     clock = time.thread_time if CPU_CLOCK else time.perf_counter
     spent = [0.0] * 4  # [s] wait, receive, control + its columns + send, all
+    prefaulted = (0, 0.0, "no tick")
     for k in range(ticks):
         t0 = clock()
         shared.samples.wait(k + 1, alive)
+        if k == 0:
+            prefaulted = prefault()
+            t0 = clock()
         t1 = clock()
         if ints[_VERSION] < 0:  # the plant side ended (stopped, failed or at an error)
             break
@@ -818,7 +828,7 @@ def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard) -> str
     loop.parallel_seconds = {
         "controller": dict(zip(("wait", "receive", "control_and_send", "total"), spent)),
         "plant": outcome.get("seconds", {}),
-        "prefault": {"controller": _prefault_report(prefault),
+        "prefault": {"controller": _prefault_report(prefaulted),
                      "plant": outcome.get("prefault", {})}}
     if outcome["status"] == "failed":
         raise SimulationError(f"parallel loop: the plant process failed:\n{outcome['error']}")

@@ -33,9 +33,9 @@ _PRESENT = np.uint64(1 << 63)
 _EXCLUSIVE = np.uint64(1 << 56)
 
 
-def _shared_runs(page: int) -> list[tuple[int, int]]:
+def _shared_runs(page: int, exclusive: bool = False) -> list[tuple[int, int]]:
     """(address, length) of the runs of present, not exclusively mapped pages in this
-    process's private writable mappings."""
+    process's private writable mappings (``exclusive``: the present pages, exclusive or not)."""
     runs: list[tuple[int, int]] = []
     with open("/proc/self/maps") as maps, open("/proc/self/pagemap", "rb") as pagemap:
         for line in maps:
@@ -46,7 +46,8 @@ def _shared_runs(page: int) -> list[tuple[int, int]]:
             pages = (hi - lo) // page
             pagemap.seek(lo // page * 8)
             entries = np.frombuffer(pagemap.read(pages * 8), dtype=np.uint64)
-            shared = np.flatnonzero(((entries & _PRESENT) != 0) & ((entries & _EXCLUSIVE) == 0))
+            present = (entries & _PRESENT) != 0
+            shared = np.flatnonzero(present if exclusive else present & ((entries & _EXCLUSIVE) == 0))
             if shared.size == 0:
                 continue
             breaks = np.flatnonzero(np.diff(shared) != 1)
@@ -57,8 +58,14 @@ def _shared_runs(page: int) -> list[tuple[int, int]]:
     return runs
 
 
-def break_copy_on_write() -> tuple[int, float, str]:
+def break_copy_on_write(exclusive: bool = False) -> tuple[int, float, str]:
     """Write-fault this process's shared copy-on-write pages now (call right after a fork).
+
+    Args:
+        exclusive: write-fault the exclusively mapped present pages too. Call it so in the
+            process whose fork partner has broken its copy-on-write pages already: those pages
+            are then this process's alone, still write-protected, and the write fault only
+            makes them writable again (no copy: the data and the caches stay as they were).
 
     Returns:
         ``(bytes copied, seconds taken, reason)``; ``reason`` is empty when it worked, else
@@ -69,7 +76,7 @@ def break_copy_on_write() -> tuple[int, float, str]:
         return 0, 0.0, f"not on Linux ({sys.platform})"
     try:
         page = os.sysconf("SC_PAGE_SIZE")
-        runs = _shared_runs(page)
+        runs = _shared_runs(page, exclusive)
         libc = ctypes.CDLL(None, use_errno=True)
         madvise = libc.madvise
         madvise.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
