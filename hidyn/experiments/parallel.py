@@ -305,6 +305,34 @@ class _Readings:
     def __init__(self) -> None:
         self.layouts: list[tuple] = []
         self._key_to_version: dict = {}
+        self._packers: list = []
+
+    @staticmethod
+    def _packer(layout: tuple) -> Callable[[object, np.ndarray], bool] | None:
+        """A fast writer for a layout of float scalars and 1-D float64 arrays only: the
+        slices written in one loop; None for another layout. It returns True (written)."""
+        _, fields, _ = layout
+        scalars, slices = [], []
+        for name, kind, spec, offset, size in fields:
+            if kind == "scalar":
+                scalars.append((name, offset))
+            elif kind == "array" and spec[1] == np.float64 and len(spec[0]) == 1:
+                slices.append((name, None, offset, offset + size))
+            elif kind == "dict" and all(dtype == np.float64 and len(shape) == 1
+                                        for _, shape, dtype, _ in spec):
+                slices.extend((name, k, o, o + shape[0]) for k, shape, _, o in spec)
+            elif kind != "none":
+                return None
+
+        def pack(r, out: np.ndarray) -> bool:
+            for name, offset in scalars:
+                out[offset] = getattr(r, name)
+            for name, k, a, b in slices:
+                value = getattr(r, name)
+                out[a:b] = value if k is None else value[k]
+            return True
+
+        return pack
 
     @staticmethod
     def key(r) -> tuple:
@@ -344,6 +372,10 @@ class _Readings:
         if version is None:
             version = self._key_to_version[key] = len(self.layouts)
             self.layouts.append(self.layout_of(r))
+            self._packers.append(self._packer(self.layouts[version]))
+        packer = self._packers[version]
+        if packer is not None and packer(r, out):
+            return version
         _, fields, _ = self.layouts[version]
         for name, kind, spec, offset, size in fields:
             if kind == "array":
@@ -377,6 +409,30 @@ class _Readings:
             else:
                 dicts.append((name, [(k, off, off + int(np.prod(shape)), shape, dtype)
                                      for k, shape, dtype, off in spec]))
+
+        fresh = not reshaped and all(dtype == np.float64 and len(shape) == 1
+                                     for _, parts in dicts for _, _, _, shape, dtype in parts)
+        size = max([b for _, _, b in plain] + [o + 1 for _, o, _ in scalars]
+                   + [b for _, parts in dicts for _, _, b, _, _ in parts] + [0])
+
+        def unpack_views(flat: np.ndarray):
+            # one copy of the row, the arrays views of it (each contiguous float64, of no
+            # other reading), built as hidyn.sim.sensors.make_readings does
+            row = flat[:size].copy()
+            values = {name: row[a:b] for name, a, b in plain}
+            for name in none:
+                values[name] = None
+            for name, offset, kind in scalars:
+                values[name] = kind(row[offset])
+            for name, parts in dicts:
+                values[name] = {k: row[a:b] for k, a, b, _, _ in parts}
+            readings = object.__new__(cls)
+            readings.__dict__.update(values)
+            return readings
+
+        if fresh and dataclasses.is_dataclass(cls) and not hasattr(cls, "__post_init__") \
+                and not hasattr(cls, "__slots__"):
+            return unpack_views
 
         def unpack(flat: np.ndarray):
             values = {name: flat[a:b].copy() for name, a, b in plain}

@@ -265,6 +265,7 @@ class HydraulicActuator:
         self.torque_limits = np.asarray(torque_limits, dtype=float)
         # the kernel's scalar arguments for (config, dt): (dt, sub-steps, parameter array)
         self._args: tuple = (None, (float("nan"),))
+        self._mean = np.zeros(len(self.torque_limits))  # update_to_ctrl's mean torque
         kernels.warm_up()
         self.reset(np.zeros_like(self.torque_limits))
 
@@ -283,12 +284,8 @@ class HydraulicActuator:
         """Current actuator torque (load-cell reading) [N m]."""
         return self._force.copy()
 
-    def update(self, tau_desired: np.ndarray, joint_velocity: np.ndarray, dt: float) -> np.ndarray:
-        """Integrate valve and piston over ``dt`` [s]; return the mean torque applied [N m].
-
-        One compiled pass over joints and sub-steps (:func:`hidyn.sim.kernels.hydraulic_update`,
-        the arithmetic of :meth:`update_reference` in the same order).
-        """
+    def _kernel_args(self, dt: float) -> tuple:
+        """(dt, sub-steps, parameter array) of the kernels for the current config and ``dt``."""
         key, args = self._args
         if key is not self.config or args[0] != dt:
             c = self.config
@@ -298,6 +295,28 @@ class HydraulicActuator:
                       c.max_flow, c.stiffness, c.leakage, c.max_torque_scale]
             args = (dt, int(c.internal_steps), np.array(params, dtype=float))
             self._args = (c, args)
+        return args
+
+    def update_to_ctrl(self, tau_desired: np.ndarray, qvel: np.ndarray, dof_index: np.ndarray,
+                       dt: float, limits: np.ndarray, ctrl: np.ndarray, ctrl_index: np.ndarray,
+                       clipped: np.ndarray, total: np.ndarray) -> None:
+        """:meth:`update` on the joint velocities ``qvel[dof_index]`` and the plant's step
+        after it in one compiled pass (:func:`hidyn.sim.kernels.hydraulic_to_ctrl`): the mean
+        torque clipped to ``limits`` into ``clipped``, written to ``ctrl[ctrl_index]`` and
+        added to ``total``. ``tau_desired``: contiguous float64 of the joints' count."""
+        args = self._kernel_args(dt)
+        kernels.hydraulic_to_ctrl(
+            tau_desired, qvel, dof_index, self.torque_limits, self._force, self._flow,
+            self._integral, self._previous_error, self._mean, args[1], args[2], limits, ctrl,
+            ctrl_index, clipped, total)
+
+    def update(self, tau_desired: np.ndarray, joint_velocity: np.ndarray, dt: float) -> np.ndarray:
+        """Integrate valve and piston over ``dt`` [s]; return the mean torque applied [N m].
+
+        One compiled pass over joints and sub-steps (:func:`hidyn.sim.kernels.hydraulic_update`,
+        the arithmetic of :meth:`update_reference` in the same order).
+        """
+        args = self._kernel_args(dt)
         tau_desired = np.ascontiguousarray(tau_desired, dtype=float)
         qdot = np.ascontiguousarray(joint_velocity, dtype=float)
         mean_force = np.empty_like(self._force)

@@ -101,6 +101,20 @@ def hydraulic_update(tau_desired, qdot, limits, force, flow, integral, previous_
             out[j] += f / steps
 
 
+@nb.njit(cache=True, nogil=True)
+def hydraulic_to_ctrl(tau_desired, qvel, dof_index, actuator_limits, force, flow, integral,
+                      previous_error, mean, steps, params, limits, ctrl, ctrl_index, clipped,
+                      total):
+    """One physics step of a hydraulic plant in one pass: :func:`hydraulic_update` on the
+    joint velocities ``qvel[dof_index]`` (into ``mean``), then :func:`clip_to_ctrl`."""
+    qdot = np.empty(dof_index.shape[0])
+    for j in range(dof_index.shape[0]):
+        qdot[j] = qvel[dof_index[j]]
+    hydraulic_update(tau_desired, qdot, actuator_limits, force, flow, integral, previous_error,
+                     mean, steps, params)
+    clip_to_ctrl(mean, limits, ctrl, ctrl_index, clipped, total)
+
+
 _WRENCH_SIGNATURE = ("void(int32[:, :], boolean[:, ::1], float64[:, :], float64[:, :], "
                      "float64[:, ::1], int64[::1], float64[:, ::1], float64[:, ::1], "
                      "float64[:, ::1], float64[:, ::1])")
@@ -537,6 +551,9 @@ def warm_up() -> float:
                        np.zeros((2, 6)))
     clip_to_ctrl(np.zeros(n), np.ones(n), np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n),
                  np.zeros(n))
+    hydraulic_to_ctrl(z, np.zeros(n + 1), np.arange(n), np.ones(n), np.zeros(n), np.zeros(n),
+                      np.zeros(n), np.zeros(n), np.zeros(n), 10, params, np.ones(n), np.zeros(n),
+                      np.zeros(n, dtype=np.int64), np.zeros(n), np.zeros(n))
     touching_feet(np.zeros((1, 2), dtype=np.int32), np.zeros((n, 2), dtype=np.bool_),
                   np.zeros(n, dtype=np.bool_))
     encoders(np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros(n), 1e-3, 1e-4, np.zeros(n))
@@ -566,7 +583,7 @@ def warm_up() -> float:
 
 
 __all__ = ["accumulate_slip", "clip_to_ctrl", "contact_forces", "contact_wrenches", "cross3",
-           "encoders", "exp3", "hydraulic_update", "imu_reading", "imu_to_base", "leg_imu_fuse",
+           "encoders", "exp3", "hydraulic_to_ctrl", "hydraulic_update", "imu_reading", "imu_to_base", "leg_imu_fuse",
            "log3", "low_pass_velocity", "matrix_to_quat", "mj_to_pin_q", "observer_update",
            "observer_update_gated",
            "quat_to_matrix", "rest_quantities", "touching_feet", "transpose_times", "warm_up"]

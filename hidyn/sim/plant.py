@@ -593,14 +593,20 @@ class Plant:
         total, clipped = self._applied_total, self._applied_step
         total[:] = 0.0
         update = self._actuator.update
+        # the actuator, the clipping, ctrl and the period's sum in one compiled pass, if the
+        # actuator has one (the hydraulic one); else the actuator, then one pass for the rest
+        fused = getattr(self._actuator, "update_to_ctrl", None) if self._ctrl_covers_all else None
         for k in range(substeps):
-            applied = np.ascontiguousarray(update(command, qvel[self._tau_dof_index], dt),
-                                           dtype=float)
-            if not self._ctrl_covers_all:
-                ctrl[:] = 0.0
-            # clip to the limits, write ctrl, add to the period's sum: one compiled pass
-            kernels.clip_to_ctrl(applied, self.torque_limits, ctrl, self._ctrl_index, clipped,
-                                 total)
+            if fused is not None:
+                fused(command, qvel, self._tau_dof_index, dt, self.torque_limits, ctrl,
+                      self._ctrl_index, clipped, total)
+            else:
+                applied = np.ascontiguousarray(update(command, qvel[self._tau_dof_index], dt),
+                                               dtype=float)
+                if not self._ctrl_covers_all:
+                    ctrl[:] = 0.0
+                kernels.clip_to_ctrl(applied, self.torque_limits, ctrl, self._ctrl_index,
+                                     clipped, total)
             self._apply_pushes()
             self._physics_step(k == 0)
             self._step_count += 1
