@@ -352,9 +352,13 @@ def test_cli_parses_the_contract(tmp_path):
 def test_fig3_times_both_formulations_on_the_same_ticks(tmp_path):
     from hidyn.studies.fig3 import plot_fig3, run_fig3
 
-    result = run_fig3(duration=0.05)
+    result = run_fig3(duration=0.05, repeats=2)
     n = result.t.size
     assert n == 50 and result.reduced_cpu.shape == result.full_cpu.shape == (n,)
+    # the fastest of the repeats is at most the first solve of each tick
+    assert result.reduced_cpu_best is not None and result.full_cpu_best is not None
+    assert (result.reduced_cpu_best <= result.reduced_cpu).all()
+    assert (result.full_cpu_best <= result.full_cpu).all()
     assert (result.reduced_cpu > 0).all() and (result.full_cpu > 0).all()
     assert result.reduced_ok.all() and result.full_ok.all()
     # Eq. 12 keeps 25 more variables (the torques) on the 25-DoF Sarcos, as in Table I
@@ -362,6 +366,7 @@ def test_fig3_times_both_formulations_on_the_same_ticks(tmp_path):
     assert sizes["full"] - sizes["reduced"] == 25
     summary = result.summary()
     assert summary["single_support_s"] == [] and summary["cpu_ratio_full_over_reduced_max"] > 0
+    assert summary["repeats"] == 2 and summary["best_cpu_ratio_full_over_reduced_max"] > 0
     assert plot_fig3(result, tmp_path / "fig3.png").stat().st_size > 0
 
 

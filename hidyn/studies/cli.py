@@ -97,6 +97,9 @@ def add_parser(subparsers) -> None:
     fig3.add_argument("--duration", type=positive_float, default=6.0)
     fig3.add_argument("--conditions", default="real", choices=["real", "ideal"])
     fig3.add_argument("--seed", type=nonnegative_int, default=0)
+    fig3.add_argument("--repeats", type=positive_int, default=3,
+                      help="solves per tick and formulation; the *_best series keep the "
+                           "fastest (default 3; 1: one solve, as a controller does)")
     fig3.add_argument("--out", required=True)
     report = subparsers.add_parser("report", help="one Markdown page from a study directory")
     report.set_defaults(studies_command="report")
@@ -171,18 +174,27 @@ def _fig3(args) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    result = run_fig3(args.duration, args.conditions, args.seed)
+    result = run_fig3(args.duration, args.conditions, args.seed, repeats=args.repeats)
     summary = result.summary()
     (out / "fig3.json").write_text(json.dumps(summary, indent=1))
+    best = ({} if result.reduced_cpu_best is None else
+            {"reduced_cpu_best": result.reduced_cpu_best, "full_cpu_best": result.full_cpu_best})
     np.savez_compressed(out / "fig3.npz", t=result.t, reduced_solve=result.reduced_solve,
                         full_solve=result.full_solve, reduced_ok=result.reduced_ok,
                         full_ok=result.full_ok, reduced_cpu=result.reduced_cpu,
-                        full_cpu=result.full_cpu)
+                        full_cpu=result.full_cpu, **best)
     plot_fig3(result, out / "fig3.png")
     print(f"full / reduced, cascade solve CPU time: median "
           f"{summary['cpu_ratio_full_over_reduced_median']:.2f}, max "
           f"{summary['cpu_ratio_full_over_reduced_max']:.2f} "
-          f"({summary['cpu_reduction_of_max_percent']:.0f} % less worst case with the reduction)")
+          f"({summary['cpu_reduction_of_max_percent']:.0f} % less worst case with the reduction)"
+          f"; reduced worst tick {summary['reduced_cpu_ms']['max']:.3f} ms")
+    if "reduced_cpu_best_ms" in summary:
+        print(f"fastest of {result.repeats} solves per tick: median "
+              f"{summary['best_cpu_ratio_full_over_reduced_median']:.2f}, max "
+              f"{summary['best_cpu_ratio_full_over_reduced_max']:.2f}; reduced worst tick "
+              f"{summary['reduced_cpu_best_ms']['max']:.3f} ms, full "
+              f"{summary['full_cpu_best_ms']['max']:.3f} ms")
     print(f"wrote fig3.json, fig3.npz, fig3.png to {out}/")
     return 0
 

@@ -7,6 +7,12 @@ very same problem: the same estimated (q, v), the same contact set and a copy of
 stack with the same targets. Its command is not applied, so both series are timed on one state
 sequence. The plot follows Fig. 3: single-support intervals shaded, the maxima as dotted lines.
 
+With ``repeats`` R > 1 each tick's problem is solved R times, the first R - 1 on copies of the
+cascade as it stood before the tick (the same warm start and held rows), the last on the cascade
+itself, and each series also keeps the fastest of the R (``*_best``): a solve the machine
+preempted or slowed does not set that series' maximum, the problem's own worst tick does
+(the paper timed on a real-time system). The plain series are the first solve of each tick.
+
 The stepping script itself is the one of :func:`hidyn.experiments.scenarios.stepping.stepping`,
 driven here step by step (the scenario runs its loop to the end, with no place for a second
 controller), through the same public pieces: the force regulariser's ``unload``,
@@ -43,6 +49,9 @@ class Fig3Result:
     reduced_cpu: np.ndarray
     full_cpu: np.ndarray
     single_support: list[tuple[float, float]] = field(default_factory=list)
+    reduced_cpu_best: np.ndarray | None = None
+    full_cpu_best: np.ndarray | None = None
+    repeats: int = 1
     fell: bool = False
     fall_reason: str = ""
     variables: dict = field(default_factory=dict)
@@ -51,9 +60,13 @@ class Fig3Result:
         """Medians, p99s and maxima [ms] and the full/reduced ratios."""
         out: dict = {"ticks": int(self.t.size), "fell": self.fell, "fall_reason": self.fall_reason,
                      "single_support_s": [list(iv) for iv in self.single_support],
-                     "variables": self.variables}
-        for name, x in (("reduced_solve", self.reduced_solve), ("full_solve", self.full_solve),
-                        ("reduced_cpu", self.reduced_cpu), ("full_cpu", self.full_cpu)):
+                     "variables": self.variables, "repeats": self.repeats}
+        series = [("reduced_solve", self.reduced_solve), ("full_solve", self.full_solve),
+                  ("reduced_cpu", self.reduced_cpu), ("full_cpu", self.full_cpu)]
+        if self.reduced_cpu_best is not None and self.full_cpu_best is not None:
+            series += [("reduced_cpu_best", self.reduced_cpu_best),
+                       ("full_cpu_best", self.full_cpu_best)]
+        for name, x in series:
             out[f"{name}_ms"] = {"median": float(np.median(x) * 1e3),
                                  "p99": float(np.percentile(x, 99) * 1e3),
                                  "max": float(x.max() * 1e3)}
@@ -62,6 +75,9 @@ class Fig3Result:
                                                        / out["reduced_solve_ms"][stat])
             out[f"cpu_ratio_full_over_reduced_{stat}"] = (out["full_cpu_ms"][stat]
                                                            / out["reduced_cpu_ms"][stat])
+            if "reduced_cpu_best_ms" in out:
+                out[f"best_cpu_ratio_full_over_reduced_{stat}"] = (
+                    out["full_cpu_best_ms"][stat] / out["reduced_cpu_best_ms"][stat])
         single = np.zeros(self.t.shape, dtype=bool)
         for t0, t1 in self.single_support:
             single |= (self.t >= t0) & (self.t < t1)
@@ -97,8 +113,11 @@ class _Shadow:
     inflate (run with ``OMP_NUM_THREADS=1`` so that BLAS stays on the timed thread).
     """
 
-    def __init__(self, loop: ClosedLoop, formulation: str, backend: str = "daqp") -> None:
+    def __init__(self, loop: ClosedLoop, formulation: str, backend: str = "daqp",
+                 repeats: int = 1) -> None:
         self.loop = loop
+        self.repeats = max(int(repeats), 1)
+        self.best: list[float] = []  # [s] CPU, the fastest of the tick's repeats
         self.ctrl = Controller(loop.robot, copy.deepcopy(loop.stack), formulation=formulation)  # type: ignore[arg-type]
         self.backend = backend
         self._solvers: dict[tuple[str, ...], HierarchicalSolver] = {}
@@ -122,24 +141,31 @@ class _Shadow:
         if solver is None:
             solver = HierarchicalSolver(layout.n, backend=self.backend, start_from_previous=True)
             self._solvers[contacts] = solver
-        c0 = time.thread_time()
-        t0 = time.perf_counter()
-        sol = solver.solve(levels)
-        self.solve.append(time.perf_counter() - t0)
-        self.cpu.append(time.thread_time() - c0)
+        cpus, walls = [], []
+        for r in range(self.repeats):  # copies of the cascade first, the cascade itself last
+            s = solver if r == self.repeats - 1 else copy.deepcopy(solver)
+            c0 = time.thread_time()
+            t0 = time.perf_counter()
+            sol = s.solve(levels)
+            walls.append(time.perf_counter() - t0)
+            cpus.append(time.thread_time() - c0)
+        self.solve.append(walls[0])
+        self.cpu.append(cpus[0])
+        self.best.append(min(cpus))
         self.t.append(t - lp.dt)
         self.ok.append(bool(sol.ok))
         self.variables[f"{len(contacts)} contacts"] = layout.n
 
 
 def run_fig3(duration: float = 6.0, conditions: str = "real", seed: int = 0,
-             robot: str = "sarcos-full") -> Fig3Result:
-    """Run the stepping motion with the reduced controller and the full one as a shadow."""
+             robot: str = "sarcos-full", repeats: int = 1) -> Fig3Result:
+    """Run the stepping motion with the reduced controller and the full one as a shadow
+    (``repeats``: solves per tick and formulation, see the module's docstring)."""
     cond = Conditions.ideal() if conditions == "ideal" else Conditions.real(seed=seed)
     loop = ClosedLoop(robot, cond, controller="hidyn", stack="table1-stepping",
                       formulation="reduced")
     loop.reset()
-    reduced, full = _Shadow(loop, "reduced"), _Shadow(loop, "full")
+    reduced, full = _Shadow(loop, "reduced", repeats=repeats), _Shadow(loop, "full", repeats=repeats)
     script, steps = stepping_script(loop)  # the registered scenario's motion
     loop.on_tick += [reduced, full, script]  # shadows first: they redo the previous tick
     reason = ""
@@ -160,7 +186,10 @@ def run_fig3(duration: float = 6.0, conditions: str = "real", seed: int = 0,
                       reduced_ok=np.asarray(reduced.ok), full_ok=np.asarray(full.ok),
                       reduced_cpu=np.asarray(reduced.cpu), full_cpu=np.asarray(full.cpu),
                       single_support=single, fell=bool(reason),
-                      fall_reason=reason, variables=variables)
+                      fall_reason=reason, variables=variables,
+                      reduced_cpu_best=np.asarray(reduced.best) if repeats > 1 else None,
+                      full_cpu_best=np.asarray(full.best) if repeats > 1 else None,
+                      repeats=max(int(repeats), 1))
 
 
 def plot_fig3(result: Fig3Result, path: str | Path) -> Path:
@@ -179,9 +208,15 @@ def plot_fig3(result: Fig3Result, path: str | Path) -> Path:
     ax.axhline(result.full_cpu.max() * 1e3, color="tab:blue", ls=":")
     ax.axhline(result.reduced_cpu.max() * 1e3, color="tab:red", ls=":")
     s = result.summary()
-    ax.set_title(f"Table I stepping on sarcos-full: max full / reduced = "
-                 f"{s['cpu_ratio_full_over_reduced_max']:.2f}, median "
-                 f"{s['cpu_ratio_full_over_reduced_median']:.2f}", fontsize=9)
+    title = (f"Table I stepping on sarcos-full: max full / reduced = "
+             f"{s['cpu_ratio_full_over_reduced_max']:.2f}, median "
+             f"{s['cpu_ratio_full_over_reduced_median']:.2f}")
+    if result.reduced_cpu_best is not None and result.full_cpu_best is not None:
+        ax.axhline(result.full_cpu_best.max() * 1e3, color="tab:blue", ls="--", lw=0.8)
+        ax.axhline(result.reduced_cpu_best.max() * 1e3, color="tab:red", ls="--", lw=0.8)
+        title += (f"; fastest of {result.repeats} (dashed maxima): max "
+                  f"{s['best_cpu_ratio_full_over_reduced_max']:.2f}")
+    ax.set_title(title, fontsize=8)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("cascade solve, CPU time [ms]")
     ax.set_yscale("log")
