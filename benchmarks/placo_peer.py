@@ -358,12 +358,15 @@ def worker_main(kind: str) -> int:
 class _Peer:
     """Parent side of one worker process."""
 
-    def __init__(self, name: str, python: str | Path, env: dict[str, str]) -> None:
+    def __init__(self, name: str, python: str | Path, env: dict[str, str],
+                 cpu: int | None = None) -> None:
         self.name = name
         cmd = [str(python), str(Path(__file__).resolve()), "--worker", name]
         try:
             self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                          text=True, bufsize=1, env=env, cwd=PROJECT_ROOT)
+            if cpu is not None:  # (its threads inherit the affinity)
+                os.sched_setaffinity(self.proc.pid, {cpu})
         except OSError as e:
             raise PeerError(f"cannot start the {name} worker ({cmd[0]}): {e}") from e
 
@@ -434,8 +437,9 @@ def _stats(samples_s) -> dict[str, float]:
 
 def bench_robot(robot_name: str, *, ticks: int, block: int, warmup: int, seed: int,
                 placo_venv: Path | None, hidyn_path: Path | None,
-                hidyn_python: str = sys.executable) -> dict:
-    """Both workers on one robot; per-controller timing statistics and the sanity figures."""
+                hidyn_python: str = sys.executable, pin_cpu: int | None = None) -> dict:
+    """Both workers on one robot; per-controller timing statistics and the sanity figures
+    (``pin_cpu``: both workers pinned to that CPU, else where the scheduler puts them)."""
     from hidyn.model.robots import load_robot
     from hidyn.tools.bench_controller import state_sequence
 
@@ -452,9 +456,9 @@ def bench_robot(robot_name: str, *, ticks: int, block: int, warmup: int, seed: i
         urdf_path.write_text(_strip_geometry(robot.urdf_xml))
         peers: dict[str, _Peer] = {}
         try:
-            peers["hidyn"] = _Peer("hidyn", hidyn_python, _hidyn_env(hidyn_path))
+            peers["hidyn"] = _Peer("hidyn", hidyn_python, _hidyn_env(hidyn_path), pin_cpu)
             if placo_venv is not None:
-                peers["placo"] = _Peer("placo", placo_python(placo_venv), _placo_env())
+                peers["placo"] = _Peer("placo", placo_python(placo_venv), _placo_env(), pin_cpu)
             setup = {n: p.call("setup", spec=spec, sequence=str(seq_path),
                                urdf_path=str(urdf_path)) for n, p in peers.items()}
             wall: dict[str, list[float]] = {n: [] for n in names}
@@ -534,6 +538,19 @@ def _default_hidyn_path() -> Path:
     return Path(hidyn.__file__).resolve().parent.parent
 
 
+def _choose_cpu(value: str) -> int | None:
+    """The CPU both workers are pinned to: ``auto`` (the last this process may use), ``none``
+    (not pinned) or a number in this process's affinity set."""
+    if value == "none" or not hasattr(os, "sched_getaffinity"):
+        return None
+    allowed = sorted(os.sched_getaffinity(0))
+    if value == "auto":
+        return allowed[-1]
+    if not value.isdigit() or int(value) not in allowed:
+        raise ValueError(f"--cpu must be 'auto', 'none' or one of {allowed}, got {value!r}")
+    return int(value)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="placo_peer.py", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -552,6 +569,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--setup", action="store_true",
                         help=f"create the placo venv (python3 -m venv DIR && DIR/bin/pip "
                              f"install placo=={PLACO_VERSION}) and exit")
+    parser.add_argument("--cpu", default="auto",
+                        help="pin both workers to this CPU, so that other load on the machine "
+                             "falls on both alike ('auto': the last CPU this process may use; "
+                             "'none': no pinning)")
     parser.add_argument("--worker", choices=("hidyn", "placo"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker:
@@ -566,12 +587,17 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     hidyn_path = args.hidyn_path or _default_hidyn_path()
     placo_venv = None if args.hidyn_only else venv
+    try:
+        cpu = _choose_cpu(args.cpu)
+    except ValueError as e:
+        parser.error(str(e))
     results = []
     try:
         for name in args.robots:
             results.append(bench_robot(name, ticks=args.ticks, block=args.block,
                                        warmup=args.warmup, seed=args.seed,
-                                       placo_venv=placo_venv, hidyn_path=hidyn_path))
+                                       placo_venv=placo_venv, hidyn_path=hidyn_path,
+                                       pin_cpu=cpu))
     except PeerError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -584,13 +610,14 @@ def main(argv: list[str] | None = None) -> int:
               + f"\n{args.ticks} timed ticks per controller after {args.warmup} warm-up ticks, "
               f"{blocks} blocks of {args.block}"
               + ("" if placo_venv is None else ", interleaved A B B A (A = hidyn, B = placo)")
+              + ("; both on CPU " + str(cpu) if cpu is not None else "; not pinned")
               + f"; wall = perf_counter, cpu = thread_time; "
               f"{'/'.join(THREAD_VARIABLES[:2])}={_thread_env({})['OMP_NUM_THREADS']}")
     print(report(results, header))
     if args.json:
         doc = {"stack": STACK, "placo_version": PLACO_VERSION, "ticks": args.ticks,
                "block": args.block, "warmup": args.warmup, "seed": args.seed,
-               "order": "A B B A" if placo_venv else "A", "robots": results}
+               "order": "A B B A" if placo_venv else "A", "cpu": cpu, "robots": results}
         Path(args.json).write_text(json.dumps(doc, indent=1))
         print(f"wrote {args.json}")
     return 0
