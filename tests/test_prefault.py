@@ -14,19 +14,14 @@ linux_fork = pytest.mark.skipif(not (sys.platform.startswith("linux") and hasatt
                                 reason="needs Linux and os.fork")
 
 
-@linux_fork
-def test_break_copy_on_write_leaves_no_shared_page_after_a_fork():
-    block = np.ones(4 << 20 // 8)  # 4 MB written before the fork: shared after it
+def _in_forked_child(work) -> str:
+    """Fork; the child runs ``work()`` and sends back the string it returns."""
     read_fd, write_fd = os.pipe()
     pid = os.fork()
     if pid == 0:
         code = 1
         try:
-            page = os.sysconf("SC_PAGE_SIZE")
-            before = sum(n for _, n in _shared_runs(page))
-            copied, seconds, reason = break_copy_on_write()
-            after = sum(n for _, n in _shared_runs(page))
-            os.write(write_fd, f"{before} {copied} {after} {seconds} {reason!r}".encode())
+            os.write(write_fd, work().encode())
             code = 0
         finally:
             os._exit(code)
@@ -35,7 +30,21 @@ def test_break_copy_on_write_leaves_no_shared_page_after_a_fork():
     os.close(read_fd)
     _, status = os.waitpid(pid, 0)
     assert os.waitstatus_to_exitcode(status) == 0, message
-    before, copied, after, seconds, reason = message.split(" ", 4)
+    return message
+
+
+@linux_fork
+def test_break_copy_on_write_leaves_no_shared_page_after_a_fork():
+    block = np.ones(4 << 20 // 8)  # 4 MB written before the fork: shared after it
+
+    def child() -> str:
+        page = os.sysconf("SC_PAGE_SIZE")
+        before = sum(n for _, n in _shared_runs(page))
+        copied, seconds, reason = break_copy_on_write()
+        after = sum(n for _, n in _shared_runs(page))
+        return f"{before} {copied} {after} {seconds} {reason!r}"
+
+    before, copied, after, seconds, reason = _in_forked_child(child).split(" ", 4)
     if "failed" in reason:  # a kernel before 5.14: nothing to check but the report
         pytest.skip(f"MADV_POPULATE_WRITE unsupported here: {reason}")
     assert int(before) >= block.nbytes  # the block at least was shared
@@ -76,21 +85,12 @@ def test_after_the_partner_copied_the_pages_stay_where_they_are():
     block = np.arange(float(4 << 20 // 8))
     frames = _frames(block)
     page = os.sysconf("SC_PAGE_SIZE")
-    read_fd, write_fd = os.pipe()
-    pid = os.fork()
-    if pid == 0:
-        code = 1
-        try:
-            copied, _, reason = break_copy_on_write()
-            os.write(write_fd, f"{copied} {reason!r}".encode())
-            code = 0
-        finally:
-            os._exit(code)
-    os.close(write_fd)
-    message = os.read(read_fd, 4096).decode()
-    os.close(read_fd)
-    _, status = os.waitpid(pid, 0)
-    assert os.waitstatus_to_exitcode(status) == 0, message
+
+    def child() -> str:
+        copied, _, reason = break_copy_on_write()
+        return f"{copied} {reason!r}"
+
+    message = _in_forked_child(child)
     if "failed" in message:
         pytest.skip(f"MADV_POPULATE_WRITE unsupported here: {message}")
     lo, hi = block.ctypes.data, block.ctypes.data + block.nbytes
