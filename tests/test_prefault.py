@@ -35,7 +35,7 @@ def _in_forked_child(work) -> str:
 
 @linux_fork
 def test_break_copy_on_write_leaves_no_shared_page_after_a_fork():
-    block = np.ones(4 << 20 // 8)  # 4 MB written before the fork: shared after it
+    block = np.ones((4 << 20) // 8)  # 4 MB written before the fork: shared after it
 
     def child() -> str:
         page = os.sysconf("SC_PAGE_SIZE")
@@ -82,7 +82,7 @@ def _frames(block: np.ndarray) -> np.ndarray:
 def test_after_the_partner_copied_the_pages_stay_where_they_are():
     # the two-process loop's order: the child copies the shared pages, then the parent makes
     # its pages (exclusive now) writable again without copying them
-    block = np.arange(float(4 << 20 // 8))
+    block = np.arange(float((4 << 20) // 8))  # 4 MB, pages of its own
     frames = _frames(block)
     page = os.sysconf("SC_PAGE_SIZE")
 
