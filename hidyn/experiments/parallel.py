@@ -308,9 +308,9 @@ class _Readings:
         self._packers: list = []
 
     @staticmethod
-    def _packer(layout: tuple) -> Callable[[object, np.ndarray], bool] | None:
-        """A fast writer for a layout of float scalars and 1-D float64 arrays only: the
-        slices written in one loop; None for another layout. It returns True (written)."""
+    def _packer(layout: tuple) -> Callable[[object, np.ndarray], None] | None:
+        """A fast writer for a layout of float scalars and 1-D float64 arrays only (the
+        sensors' readings): the slices written in one loop; None for another layout."""
         _, fields, _ = layout
         scalars, slices = [], []
         for name, kind, spec, offset, size in fields:
@@ -324,13 +324,12 @@ class _Readings:
             elif kind != "none":
                 return None
 
-        def pack(r, out: np.ndarray) -> bool:
+        def pack(r, out: np.ndarray) -> None:
             for name, offset in scalars:
                 out[offset] = getattr(r, name)
             for name, k, a, b in slices:
                 value = getattr(r, name)
                 out[a:b] = value if k is None else value[k]
-            return True
 
         return pack
 
@@ -374,7 +373,8 @@ class _Readings:
             self.layouts.append(self.layout_of(r))
             self._packers.append(self._packer(self.layouts[version]))
         packer = self._packers[version]
-        if packer is not None and packer(r, out):
+        if packer is not None:
+            packer(r, out)
             return version
         _, fields, _ = self.layouts[version]
         for name, kind, spec, offset, size in fields:
