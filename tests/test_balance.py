@@ -119,6 +119,52 @@ def test_gains_are_recomputed_when_the_support_changes(sarcos):
     assert task._K[1][0, 0] < double_K[1][0, 0]
 
 
+def test_single_support_switches_to_its_own_design(sarcos):
+    """On one sole the task runs ``BalanceDesign.single_support`` (the hip strategy, with a
+    larger angular-momentum bound and rate), back on two soles the design as given; the gains
+    follow the design."""
+    ctrl = _controller(sarcos, "lqr")
+    task = ctrl.stack.task("momentum")
+    q, v = np.asarray(sarcos.reference_q), np.zeros(sarcos.model.nv)
+    ctrl.step(q, v)
+    assert task.active_design is task.design and not task.active_design.hip_strategy
+    double_K = task._K
+    ctrl.set_active_contacts(("left_foot",))
+    ctrl.step(q, v)
+    single = task.active_design
+    assert single.hip_strategy and single.max_angular_rate == 30.0
+    assert single.max_angular_momentum == 4.0 and single.single_support == ()
+    lo, hi, _ = task.support_box(ctrl.state)
+    z = ctrl.state.com[2] - ctrl.state.frame_placement("left_foot").translation[2]
+    half = np.maximum(0.5 * (hi - lo), 0.01)
+    np.testing.assert_allclose(task._K[1], lqr_axis_gains(ctrl.state.mass, float(z),
+                                                          float(half[1]), single), rtol=1e-3)
+    # a sideways push on one sole: the CoP on the sole's edge and the rest to angular momentum
+    # at the single-support rate, even with the angular momentum the push gave (2 N m s)
+    v_push = v.copy()
+    v_push[1] = 0.4
+    ctrl.state.update(q, v_push)
+    l_x = ctrl.state.centroidal_momentum[3]
+    h_des = np.array(task.h_des, dtype=float)
+    h_des[3] = l_x + 2.0  # the pushed body's angular momentum: -2 N m s about x
+    task.h_des = h_des
+    hdot = task.reference(ctrl.state)
+    assert task.last_saturated and task.last_cop[1] == pytest.approx(hi[1])
+    assert hdot[3] == pytest.approx(-single.max_angular_rate)
+    ctrl.set_active_contacts(("left_foot", "right_foot"))
+    ctrl.step(q, v)
+    assert task.active_design is task.design
+    np.testing.assert_allclose(task._K[1], double_K[1])
+    # one design for every support when single_support is empty
+    assert BalanceDesign(single_support=()).for_support(1) == BalanceDesign(single_support=())
+    with pytest.raises(ConfigurationError, match="unknown or fixed design fields"):
+        BalanceDesign(single_support=(("law", "dcm"),))
+    with pytest.raises(ConfigurationError, match="corner_cut"):
+        BalanceDesign(single_support=(("corner_cut", 5.0),))
+    with pytest.raises(ConfigurationError, match="pairs"):
+        BalanceDesign(single_support=("hip_strategy",))
+
+
 def test_hip_strategy_stops_at_the_angular_momentum_bound(sarcos):
     task = _controller(sarcos, "lqr", hip_strategy=True).stack.task("momentum")
     d = task.design

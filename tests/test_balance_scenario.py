@@ -55,3 +55,24 @@ def test_lqr_split_envelope_reaches_the_bound_where_claimed(seed):
                 for c, j in (("hidyn-lqr-split", impulse), ("baseline", impulse / 1.5))}
         assert rows["hidyn-lqr-split"]["survived"], (direction, rows["hidyn-lqr-split"])
         assert not rows["baseline"]["survived"], (direction, rows["baseline"])
+
+
+@pytest.mark.slow
+def test_lqr_single_support_envelope_reaches_the_bound_in_every_direction():
+    """The single-support claim of the LQR (README, issue 11; its own design on one sole,
+    ``BalanceDesign.single_support``), episode by episode: in all 8 directions it comes back to
+    rest from a half-sine push of 0.9 of the single-support capture-point bound (rounded up to
+    0.5 N s), seed 0; the double-support design reached 7 N s of the 9 needed at 90 deg. ~4 min."""
+    import math
+
+    from hidyn.model.robots import load_robot
+    from hidyn.studies.envelope import model_bound
+    from hidyn.studies.sweep import Episode, run_episode
+
+    bound = model_bound(load_robot("sarcos-lower-body"), "single")
+    for direction in range(0, 360, 45):
+        impulse = math.ceil(2 * 0.9 * bound.impulse(direction)) / 2
+        row = run_episode(Episode(sweep="envelope", controller="hidyn-lqr-diamond",
+                                  support="single", direction_deg=float(direction),
+                                  impulse_ns=impulse, seed=0, duration=9.5).to_dict())
+        assert row["survived"], (direction, impulse, row["judgement"])

@@ -40,7 +40,7 @@ the paper's PD.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -116,6 +116,19 @@ class BalanceDesign:
             sole in double support (a sole with none is not held on the ground; 0.05 lifted
             the unloaded sole at 45 deg from 15 N s on, seed 0).
         distribution_margin: [m] the distribution's sole CoPs keep this from the sole edges.
+        single_support: ``((field, value), ...)``: the fields this design replaces while one
+            sole carries the robot (:meth:`for_support`; the task switches designs, and
+            recomputes its gains, when the support changes). Default: the hip strategy on,
+            with its angular-momentum bound 4 N m s (not 1) and its rate 30 N m (not 10).
+            On one foot the double-support design (hip strategy off) put the CoP on the
+            sole's edge at once but left the angular momentum the push itself gives (the
+            pelvis is pushed above the CoM: about 1 N m s at 9 N s, 90 deg) where it was, and
+            the robot tipped over the edge; the paper's PD, whose demand exceeds the CoP, got
+            from the QP 20 N m of angular-momentum rate (up to 3.3 N m s) and stood at 11 N s.
+            With a 1 N m s bound the hip strategy is spent by the push alone. Single-support
+            envelope (seed 0, ``hidyn-lqr-diamond``) at 45 / 90 deg: 10 / 7 N s without,
+            16.25 / 11.1 N s with these overrides (the PD 16 / 11). Empty: one design for
+            every support.
     """
 
     law: str = "lqr"
@@ -134,8 +147,21 @@ class BalanceDesign:
     distribute: bool = False
     min_load_share: float = 0.1
     distribution_margin: float = 0.01
+    single_support: tuple[tuple[str, object], ...] = (
+        ("hip_strategy", True), ("max_angular_momentum", 4.0), ("max_angular_rate", 30.0))
 
     def __post_init__(self) -> None:
+        pairs = tuple(self.single_support)
+        if not all(isinstance(p, tuple) and len(p) == 2 for p in pairs):
+            raise ConfigurationError(f"single_support must be (field, value) pairs, got "
+                                     f"{self.single_support!r}")
+        unknown = sorted({k for k, _ in pairs} - (set(self.__dataclass_fields__)
+                                                  - {"law", "single_support"}))
+        if unknown:
+            raise ConfigurationError(f"single_support names unknown or fixed design fields "
+                                     f"{unknown}")
+        if pairs:
+            self.for_support(1)  # validates the single-support design
         if self.law not in ("dcm", "lqr"):
             raise ConfigurationError(f"balance law must be 'dcm' or 'lqr', got {self.law!r}")
         positive = {k: getattr(self, k) for k in (
@@ -160,6 +186,14 @@ class BalanceDesign:
         if not (np.isfinite(self.distribution_margin) and self.distribution_margin >= 0):
             raise ConfigurationError(f"distribution_margin must be >= 0 [m], got "
                                      f"{self.distribution_margin}")
+
+
+    def for_support(self, soles: int) -> BalanceDesign:
+        """The design used while ``soles`` soles are active: this one, or for one sole with
+        :attr:`single_support` applied."""
+        if soles != 1 or not self.single_support:
+            return self
+        return replace(self, **dict(self.single_support), single_support=())
 
 
 def lqr_axis_gains(mass: float, com_height: float, half_extent: float, design: BalanceDesign,
@@ -218,6 +252,7 @@ class DesignedMomentumTask(MomentumTask):
         self.sole_sizes = {c: (float(s[0]), float(s[1])) for c, s in sole_sizes.items()}
         self.design = design
         self._active: tuple[str, ...] = ()
+        self._designs: dict[int, BalanceDesign] = {}
         self._gain_key: tuple | None = None
         self._K: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self.gain_updates = 0  # how many times the gains were recomputed
@@ -236,6 +271,15 @@ class DesignedMomentumTask(MomentumTask):
         super().write_rows(state, layout, B, b, A, a, prepared)
 
     # --------------------------------------------------------------- support
+    @property
+    def active_design(self) -> BalanceDesign:
+        """The design of the current support (:meth:`BalanceDesign.for_support`)."""
+        n = sum(c in self.sole_sizes for c in self._active)
+        design = self._designs.get(n)
+        if design is None:
+            design = self._designs[n] = self.design.for_support(n)
+        return design
+
     def support_box(self, state: RobotState) -> tuple[NDArray[np.float64], NDArray[np.float64],
                                                       float]:
         """(lower (2,), upper (2,), sole height) of the active soles' corners [m], world axes,
@@ -256,7 +300,8 @@ class DesignedMomentumTask(MomentumTask):
         pts = np.array(corners)
         lo, hi = pts[:, :2].min(axis=0), pts[:, :2].max(axis=0)
         # per axis: cop_margin, at most cop_margin_fraction of the half-extent
-        m = np.minimum(self.design.cop_margin, self.design.cop_margin_fraction * 0.5 * (hi - lo))
+        d = self.active_design
+        m = np.minimum(d.cop_margin, d.cop_margin_fraction * 0.5 * (hi - lo))
         lo, hi = lo + m, hi - m
         mid = 0.5 * (lo + hi)
         return np.minimum(lo, mid), np.maximum(hi, mid), float(np.mean(heights))
@@ -267,7 +312,8 @@ class DesignedMomentumTask(MomentumTask):
         half = np.maximum(0.5 * (hi - lo), 0.01)
         key = (self._active, round(z, 2), *np.round(half, 2))
         if key != self._gain_key:
-            self._K = tuple(lqr_axis_gains(mass, z, float(h), self.design) for h in half)
+            self._K = tuple(lqr_axis_gains(mass, z, float(h), self.active_design)
+                            for h in half)
             self._gain_key = key
             self.gain_updates += 1
         return self._K
@@ -276,7 +322,7 @@ class DesignedMomentumTask(MomentumTask):
     def reference(self, state: RobotState) -> NDArray[np.float64]:
         """``ḣ_ref`` [N, N·m], ``(6,)``: the PD of Eq. 17 with designed horizontal rows."""
         hdot = super().reference(state)  # PD + integral + feed-forward (z rows kept from it)
-        d, m = self.design, state.mass
+        d, m = self.active_design, state.mass
         g = float(np.linalg.norm(state.gravity))
         lo, hi, sole_z = self.support_box(state)
         x = state.com
@@ -319,7 +365,7 @@ class DesignedMomentumTask(MomentumTask):
         offset from that segment (in proportion to its load), kept ``distribution_margin``
         inside the sole. One sole takes all of it.
         """
-        d = self.design
+        d = self.active_design
         active = [c for c in self._active if c in self.sole_sizes]
         if not active or len(active) > 2:
             return {}
@@ -355,15 +401,15 @@ class DesignedMomentumTask(MomentumTask):
         in accumulated angular momentum ``l``), then to a."""
         cop = xy - (z * a + tau / m) / g
         clipped = np.clip(cop, lo, hi)
-        if self.design.cop_region == "diamond":
+        d = self.active_design
+        if d.cop_region == "diamond":
             mid, half = 0.5 * (lo + hi), np.maximum(0.5 * (hi - lo), 1e-6)
-            size = float(np.sum(np.abs(clipped - mid) / half)) / self.design.corner_cut
+            size = float(np.sum(np.abs(clipped - mid) / half)) / d.corner_cut
             if size > 1.0:
                 clipped = mid + (clipped - mid) / size
         hit = np.abs(clipped - cop) > 1e-12
         saturated = bool(np.any(hit))
         if saturated:
-            d = self.design
             if d.hip_strategy:
                 hip = np.clip(m * (g * (xy - clipped) - z * a), -d.max_angular_rate,
                               d.max_angular_rate)
