@@ -165,6 +165,34 @@ def test_single_support_switches_to_its_own_design(sarcos):
         BalanceDesign(single_support=("hip_strategy",))
 
 
+def test_gains_ramp_to_the_new_support_after_a_contact_change(sarcos):
+    """After the contacts change, the gains in use go linearly from the old support's to the
+    new one's over ``gain_ramp`` (the torque stays continuous at a contact removal)."""
+    ctrl = _controller(sarcos, "lqr")
+    task = ctrl.stack.task("momentum")
+    q, v = np.asarray(sarcos.reference_q), np.zeros(sarcos.model.nv)
+    ctrl.step(q, v)
+    old = task._K
+    ctrl.set_active_contacts(("left_foot",))
+    ctrl.step(q, v)
+    new, start = task._K, ctrl.state.ticks
+    assert not np.allclose(old[1], new[1])
+    np.testing.assert_allclose(task._ramped(start)[1], old[1])
+    steps = round(task.active_design.gain_ramp / task.integral.dt)
+    np.testing.assert_allclose(task._ramped(start + steps // 2)[1], 0.5 * (old[1] + new[1]))
+    np.testing.assert_allclose(task._ramped(start + steps)[1], new[1])
+    assert task._ramp is None  # the ramp is over
+    # without a ramp the new gains act at once
+    ctrl2 = _controller(sarcos, "lqr", gain_ramp=0.0)
+    task2 = ctrl2.stack.task("momentum")
+    ctrl2.step(q, v)
+    ctrl2.set_active_contacts(("left_foot",))
+    ctrl2.step(q, v)
+    np.testing.assert_allclose(task2._ramped(ctrl2.state.ticks)[1], new[1])
+    with pytest.raises(ConfigurationError, match="gain_ramp"):
+        BalanceDesign(gain_ramp=-1.0)
+
+
 def test_hip_strategy_stops_at_the_angular_momentum_bound(sarcos):
     task = _controller(sarcos, "lqr", hip_strategy=True).stack.task("momentum")
     d = task.design

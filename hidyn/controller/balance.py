@@ -129,6 +129,10 @@ class BalanceDesign:
             envelope (seed 0, ``hidyn-lqr-diamond``) at 45 / 90 deg: 10 / 7 N s without,
             16.25 / 11.1 N s with these overrides (the PD 16 / 11). Empty: one design for
             every support.
+        gain_ramp: [s] when the active contacts change, the gains go linearly from the ones
+            in use to the new support's over this time (0: at once). The single-support design
+            switched in one tick raised the torque jump at the contact removal (mean of 5 ticks
+            after vs before, ``hidyn run single-support --balance lqr``) from 1.20 to 3.29 N m.
     """
 
     law: str = "lqr"
@@ -147,6 +151,7 @@ class BalanceDesign:
     distribute: bool = False
     min_load_share: float = 0.1
     distribution_margin: float = 0.01
+    gain_ramp: float = 0.3
     single_support: tuple[tuple[str, object], ...] = (
         ("hip_strategy", True), ("max_angular_momentum", 4.0), ("max_angular_rate", 30.0))
 
@@ -183,6 +188,8 @@ class BalanceDesign:
         if not (np.isfinite(self.min_load_share) and 0 <= self.min_load_share < 0.5):
             raise ConfigurationError(f"min_load_share must be in [0, 0.5), got "
                                      f"{self.min_load_share}")
+        if not (np.isfinite(self.gain_ramp) and self.gain_ramp >= 0):
+            raise ConfigurationError(f"gain_ramp must be >= 0 [s], got {self.gain_ramp}")
         if not (np.isfinite(self.distribution_margin) and self.distribution_margin >= 0):
             raise ConfigurationError(f"distribution_margin must be >= 0 [m], got "
                                      f"{self.distribution_margin}")
@@ -255,6 +262,8 @@ class DesignedMomentumTask(MomentumTask):
         self._designs: dict[int, BalanceDesign] = {}
         self._gain_key: tuple | None = None
         self._K: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        #: (gains at the start of the ramp, tick it started) after a contact change, or None
+        self._ramp: tuple[tuple, int] | None = None
         self.gain_updates = 0  # how many times the gains were recomputed
         self.last_cop: NDArray[np.float64] | None = None  # (2,) net CoP the demand implies
         self.last_saturated = False
@@ -306,17 +315,34 @@ class DesignedMomentumTask(MomentumTask):
         mid = 0.5 * (lo + hi)
         return np.minimum(lo, mid), np.maximum(hi, mid), float(np.mean(heights))
 
-    def _gains(self, mass: float, z: float, lo, hi) -> tuple:
+    def _gains(self, mass: float, z: float, lo, hi, tick: int = 0) -> tuple:
         """Per-axis LQR gains, recomputed only when the support changes (its contacts, or its
-        extent or the CoM height by more than 1 cm), never per tick."""
+        extent or the CoM height by more than 1 cm), never per tick; after a change of the
+        contacts ramped from the gains in use over ``gain_ramp`` (``tick``: the state's
+        tick count)."""
         half = np.maximum(0.5 * (hi - lo), 0.01)
         key = (self._active, round(z, 2), *np.round(half, 2))
         if key != self._gain_key:
-            self._K = tuple(lqr_axis_gains(mass, z, float(h), self.active_design)
-                            for h in half)
+            design = self.active_design
+            if (self._K is not None and self._gain_key is not None
+                    and key[0] != self._gain_key[0] and design.gain_ramp > 0):
+                self._ramp = (self._ramped(tick), tick)
+            self._K = tuple(lqr_axis_gains(mass, z, float(h), design) for h in half)
             self._gain_key = key
             self.gain_updates += 1
-        return self._K
+        return self._ramped(tick)
+
+    def _ramped(self, tick: int) -> tuple:
+        """The gains in use at ``tick``: the support's, or on the way to them."""
+        if self._ramp is None:
+            return self._K  # type: ignore[return-value]
+        start_K, start = self._ramp
+        s = (tick - start) * self.integral.dt / self.active_design.gain_ramp
+        if s >= 1.0:
+            self._ramp = None
+            return self._K  # type: ignore[return-value]
+        s = max(s, 0.0)
+        return tuple((1.0 - s) * a + s * b for a, b in zip(start_K, self._K))
 
     # ------------------------------------------------------------ reference
     def reference(self, state: RobotState) -> NDArray[np.float64]:
@@ -333,7 +359,7 @@ class DesignedMomentumTask(MomentumTask):
         # the angular momentum paired with each axis: x <-> L_y, y <-> -L_x
         l = np.array([h[4] - self.h_des[4], -(h[3] - self.h_des[3])])
         if d.law == "lqr":
-            K = self._gains(m, z, lo, hi)
+            K = self._gains(m, z, lo, hi, state.ticks)
             u = [-(K[k] @ np.array([e[k], v[k], l[k]])) for k in range(2)]
             a, tau = np.array([u[0][0], u[1][0]]), np.array([u[0][1], u[1][1]])
         else:
