@@ -9,6 +9,14 @@ direction (the largest survived impulse and the smallest fallen one)::
     python benchmarks/balance_probe.py --controller hidyn-lqr-split --directions 45,135 \\
         --min-impulse 20 --max-impulse 34 --resolution 1.8 --design corner_cut=2.0
 
+``--trace J`` runs one episode of ``J`` N s in the first direction instead and prints, every
+``--every`` ticks from the push on, the true CoM (relative to the first sole) and its
+velocity, the estimated velocity, the centroidal angular momentum, the CoP the designed
+demand asks for (relative to the first sole), each sole's normal force, true CoP (sole frame)
+and tilt [deg]::
+
+    python benchmarks/balance_probe.py --controller hidyn-lqr-split --directions 45 --trace 26
+
 ``--design`` replaces fields of the design the controller key gives (the double-support one;
 on one sole :attr:`BalanceDesign.single_support` still applies on top). Nothing is stored.
 """
@@ -47,6 +55,75 @@ def _patch_design(overrides: dict) -> None:
     stacks._momentum = momentum
 
 
+def _trace_hook(rows: list):
+    import numpy as np
+
+    def hook(loop, t: float) -> None:
+        state, plant = loop.controller.state, loop.plant
+        try:
+            task = loop.stack.task("momentum")
+        except Exception:  # noqa: BLE001 - a controller without the task
+            task = None
+        sole0 = plant.sole_pose(loop.robot.contacts[0].frame).translation[:2]
+        soles = []
+        for contact in loop.robot.contacts:
+            w = plant.foot_wrench(contact.frame, local=True)
+            cop = [-w[4] / w[2], w[3] / w[2]] if w[2] > 10 else [np.nan, np.nan]
+            tilt = np.degrees(np.arccos(min(1.0, plant.sole_pose(contact.frame).rotation[2, 2])))
+            soles.append(f"{w[2]:4.0f} N ({cop[0]:+.3f}, {cop[1]:+.3f}) {tilt:4.1f} deg")
+        demand = getattr(task, "last_cop", None)
+        h = state.centroidal_momentum
+        text = (f"{t:.3f} com-sole0 {np.round(plant.com()[:2] - sole0, 3)} "
+                f"v {np.round(plant.com_velocity()[:2], 3)} "
+                f"v_est {np.round(h[:2] / state.mass, 3)} L {np.round(h[3:5], 2)} "
+                f"demand-sole0 "
+                f"{None if demand is None else np.round(demand - sole0, 3)} "
+                f"soles {' | '.join(soles)}")
+        rows.append((t, text))
+
+    return hook
+
+
+def _trace(args, duration: float) -> None:
+    """One episode with its tick log (see the module doc)."""
+    from hidyn.studies import sweep
+
+    direction = float(args.directions.split(",")[0])
+    rows: list = []
+    hook = _trace_hook(rows)
+    if args.support == "double":
+        make = sweep.make_loop
+
+        def make_loop(episode):
+            loop = make(episode)
+            loop.on_tick.append(hook)
+            return loop
+
+        sweep.make_loop = make_loop
+        t0 = sweep.PUSH_START
+    else:
+        import hidyn.experiments.scenarios.single_support as scenario
+
+        build = scenario.scenario_loop
+
+        def scenario_loop(opts, stack):
+            loop = build(opts, stack)
+            loop.on_tick.append(hook)
+            return loop
+
+        scenario.scenario_loop = scenario_loop
+        t0 = 5.0
+    row = sweep.run_episode(sweep.Episode(sweep="envelope", controller=args.controller,
+                                          support=args.support, direction_deg=direction,
+                                          impulse_ns=args.trace, seed=args.seed,
+                                          duration=duration).to_dict())
+    for k, (t, text) in enumerate(r for r in rows if r[0] >= t0 - 0.05):
+        if k % args.every == 0:
+            print(text)
+    print(f"{direction:g} deg {args.trace:g} N s: "
+          f"{'survived' if row['survived'] else 'fell'} ({row['judgement']})")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -59,6 +136,8 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=float, help="[s] (default 6 double, 9.5 single)")
     p.add_argument("--design", default="", help="BalanceDesign fields, e.g. corner_cut=2.0")
+    p.add_argument("--trace", type=float, help="one episode of this impulse [N s], its log")
+    p.add_argument("--every", type=int, default=20, help="--trace: print every N ticks")
     args = p.parse_args()
     overrides = _overrides(args.design)
     if overrides:
@@ -70,6 +149,9 @@ def main() -> None:
     from hidyn.studies.sweep import Episode, run_episode
 
     duration = args.duration or (9.5 if args.support == "single" else 6.0)
+    if args.trace is not None:
+        _trace(args, duration)
+        return
     for direction in (float(d) for d in args.directions.split(",")):
         lo, hi, start = args.min_impulse, args.max_impulse, time.perf_counter()
         while hi - lo > args.resolution + 1e-9:

@@ -193,6 +193,22 @@ def test_gains_ramp_to_the_new_support_after_a_contact_change(sarcos):
         BalanceDesign(gain_ramp=-1.0)
 
 
+def test_saturated_angular_damping_takes_back_the_angular_momentum(sarcos):
+    """Hip strategy off: a saturated axis gets ``tau = -k l`` (bounded), the unsaturated one
+    keeps the law's, and the CoP stays where the limit put it."""
+    lo, hi = np.array([-0.1, -0.1]), np.array([0.1, 0.1])
+    xy, z, m, g = np.zeros(2), 0.5, 50.0, 9.81
+    a, tau0, l = np.array([-5.0, 0.0]), np.array([0.3, 0.2]), np.array([2.0, 1.0])
+    for k, expect in ((0.0, 0.0), (4.0, -8.0), (100.0, -10.0)):
+        task = _controller(sarcos, "lqr", saturated_angular_damping=k).stack.task("momentum")
+        a_out, tau, cop, saturated = task._limit(a, tau0, l, xy, z, m, g, lo, hi)
+        assert saturated and cop[0] == pytest.approx(hi[0])
+        assert tau[0] == pytest.approx(expect) and tau[1] == pytest.approx(0.2)
+        assert cop[0] == pytest.approx(xy[0] - (z * a_out[0] + tau[0] / m) / g)
+    with pytest.raises(ConfigurationError, match="saturated_angular_damping"):
+        BalanceDesign(saturated_angular_damping=-1.0)
+
+
 def test_hip_strategy_stops_at_the_angular_momentum_bound(sarcos):
     task = _controller(sarcos, "lqr", hip_strategy=True).stack.task("momentum")
     d = task.design

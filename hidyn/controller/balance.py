@@ -129,6 +129,12 @@ class BalanceDesign:
             envelope (seed 0, ``hidyn-lqr-diamond``) at 45 / 90 deg: 10 / 7 N s without,
             16.25 / 11.1 N s with these overrides (the PD 16 / 11). Empty: one design for
             every support.
+        saturated_angular_damping: [1/s] with the hip strategy off, the angular-momentum rate
+            while the CoP saturates is ``-k l`` (bounded by ``max_angular_rate``), not 0: it
+            takes back the angular momentum a push above the CoM gives, at the cost of CoP room
+            for the CoM. Off (0) by default: envelope probes (seed 0, README) octagon 135 deg
+            25.25 -> 27 N s at 4/s, 45 deg 23.25 either way, the split at 45 deg falls at 24.5
+            N s (25 without).
         gain_ramp: [s] when the active contacts change, the gains go linearly from the ones
             in use to the new support's over this time (0: at once). The single-support design
             switched in one tick raised the torque jump at the contact removal (mean of 5 ticks
@@ -151,6 +157,7 @@ class BalanceDesign:
     distribute: bool = False
     min_load_share: float = 0.1
     distribution_margin: float = 0.01
+    saturated_angular_damping: float = 0.0
     gain_ramp: float = 0.3
     single_support: tuple[tuple[str, object], ...] = (
         ("hip_strategy", True), ("max_angular_momentum", 4.0), ("max_angular_rate", 30.0))
@@ -188,6 +195,10 @@ class BalanceDesign:
         if not (np.isfinite(self.min_load_share) and 0 <= self.min_load_share < 0.5):
             raise ConfigurationError(f"min_load_share must be in [0, 0.5), got "
                                      f"{self.min_load_share}")
+        if not (np.isfinite(self.saturated_angular_damping)
+                and self.saturated_angular_damping >= 0):
+            raise ConfigurationError(f"saturated_angular_damping must be >= 0 [1/s], got "
+                                     f"{self.saturated_angular_damping}")
         if not (np.isfinite(self.gain_ramp) and self.gain_ramp >= 0):
             raise ConfigurationError(f"gain_ramp must be >= 0 [s], got {self.gain_ramp}")
         if not (np.isfinite(self.distribution_margin) and self.distribution_margin >= 0):
@@ -442,7 +453,9 @@ class DesignedMomentumTask(MomentumTask):
                 full = (np.abs(l) >= d.max_angular_momentum) & (hip * l > 0)
                 tau = np.where(hit, np.where(full, 0.0, hip), tau)
             else:
-                tau = np.where(hit, 0.0, tau)
+                damp = np.clip(-d.saturated_angular_damping * l, -d.max_angular_rate,
+                               d.max_angular_rate)
+                tau = np.where(hit, damp, tau)
             a = (g * (xy - clipped) - tau / m) / z
             cop = clipped
         return a, tau, cop, saturated
