@@ -62,7 +62,7 @@ def test_lqr_single_support_envelope_reaches_the_bound_in_every_direction():
     """The single-support claim of the LQR (README, issue 11; its own design on one sole,
     ``BalanceDesign.single_support``), episode by episode: in all 8 directions it comes back to
     rest from a half-sine push of 0.9 of the single-support capture-point bound (rounded up to
-    0.5 N s), seed 0; the double-support design reached 7 N s of the 9 needed at 90 deg. ~4 min."""
+    0.5 N s), seed 0; the double-support design reached 7 N s of the 9 needed at 90 deg. 2-4 min."""
     import math
 
     from hidyn.model.robots import load_robot

@@ -126,9 +126,10 @@ class BalanceDesign:
             the robot tipped over the edge; the paper's PD, whose demand exceeds the CoP, got
             from the QP 20 N m of angular-momentum rate (up to 3.3 N m s) and stood at 11 N s.
             With a 1 N m s bound the hip strategy is spent by the push alone. Single-support
-            envelope (seed 0, ``hidyn-lqr-diamond``) at 45 / 90 deg: 10 / 7 N s without,
-            16.25 / 11.1 N s with these overrides (the PD 16 / 11). Empty: one design for
-            every support.
+            envelope (``hidyn-lqr-diamond``, seeds 0-2 alike, 1 N s, 0-315 deg):
+            31/17/11/17/31/18/12/18 N s with these overrides, 24/10/7/10/31/12/8/11 without
+            (the PD 31/16/11/16/31/18/13/19; the bound 23.1/13.9/9.9/13.9/31.7/13.9/9.9/13.9).
+            Empty: one design for every support.
         saturated_angular_damping: [1/s] with the hip strategy off, the angular-momentum rate
             while the CoP saturates is ``-k l`` (bounded by ``max_angular_rate``), not 0: it
             takes back the angular momentum a push above the CoM gives, at the cost of CoP room
