@@ -133,9 +133,9 @@ class BalanceDesign:
         saturated_angular_damping: [1/s] with the hip strategy off, the angular-momentum rate
             while the CoP saturates is ``-k l`` (bounded by ``max_angular_rate``), not 0: it
             takes back the angular momentum a push above the CoM gives, at the cost of CoP room
-            for the CoM. Off (0) by default: envelope probes (seed 0, README) octagon 135 deg
-            25.25 -> 27 N s at 4/s, 45 deg 23.25 either way, the split at 45 deg falls at 24.5
-            N s (25 without).
+            for the CoM. Off (0) by default: envelope (octagon, seed 0, 0.5 N s, README) at
+            4/s 19/23/24.5/27/28.5/27/24.5/23.5 N s (0-315 deg) against
+            21/24/26/26/30.5/26/26/25 without: the back diagonals +1, the rest 1-2 N s less.
         gain_ramp: [s] when the active contacts change, the gains go linearly from the ones
             in use to the new support's over this time (0: at once). The single-support design
             switched in one tick raised the torque jump at the contact removal (mean of 5 ticks
