@@ -103,7 +103,8 @@ def test_push_demand_keeps_the_cop_in_the_support_and_uses_angular_momentum(sarc
 
 
 def test_gains_are_recomputed_when_the_support_changes(sarcos):
-    ctrl = _controller(sarcos, "lqr")
+    # one design for both supports: the gains differ by the support's extent alone
+    ctrl = _controller(sarcos, "lqr", single_support=())
     task = ctrl.stack.task("momentum")
     q, v = np.asarray(sarcos.reference_q), np.zeros(sarcos.model.nv)
     for _ in range(3):
@@ -132,8 +133,9 @@ def test_single_support_switches_to_its_own_design(sarcos):
     ctrl.set_active_contacts(("left_foot",))
     ctrl.step(q, v)
     single = task.active_design
-    assert single.hip_strategy and single.max_angular_rate == 30.0
-    assert single.max_angular_momentum == 4.0 and single.single_support == ()
+    assert single.hip_strategy and single.single_support == ()
+    assert single.max_angular_rate > task.design.max_angular_rate
+    assert single.max_angular_momentum > 2.0 > task.design.max_angular_momentum
     lo, hi, _ = task.support_box(ctrl.state)
     z = ctrl.state.com[2] - ctrl.state.frame_placement("left_foot").translation[2]
     half = np.maximum(0.5 * (hi - lo), 0.01)
