@@ -103,7 +103,8 @@ def test_push_demand_keeps_the_cop_in_the_support_and_uses_angular_momentum(sarc
 
 
 def test_gains_are_recomputed_when_the_support_changes(sarcos):
-    ctrl = _controller(sarcos, "lqr")
+    # one design for both supports: the gains differ by the support's extent alone
+    ctrl = _controller(sarcos, "lqr", single_support=())
     task = ctrl.stack.task("momentum")
     q, v = np.asarray(sarcos.reference_q), np.zeros(sarcos.model.nv)
     for _ in range(3):
@@ -117,6 +118,97 @@ def test_gains_are_recomputed_when_the_support_changes(sarcos):
     assert hi[1] - lo[1] < 0.1  # one sole wide
     # laterally the single-support gains are softer (the CoP has less room)
     assert task._K[1][0, 0] < double_K[1][0, 0]
+
+
+def test_single_support_switches_to_its_own_design(sarcos):
+    """On one sole the task runs ``BalanceDesign.single_support`` (the hip strategy, with a
+    larger angular-momentum bound and rate), back on two soles the design as given; the gains
+    follow the design."""
+    ctrl = _controller(sarcos, "lqr")
+    task = ctrl.stack.task("momentum")
+    q, v = np.asarray(sarcos.reference_q), np.zeros(sarcos.model.nv)
+    ctrl.step(q, v)
+    assert task.active_design is task.design and not task.active_design.hip_strategy
+    double_K = task._K
+    ctrl.set_active_contacts(("left_foot",))
+    ctrl.step(q, v)
+    single = task.active_design
+    assert single.hip_strategy and single.single_support == ()
+    assert single.max_angular_rate > task.design.max_angular_rate
+    assert single.max_angular_momentum > 2.0 > task.design.max_angular_momentum
+    lo, hi, _ = task.support_box(ctrl.state)
+    z = ctrl.state.com[2] - ctrl.state.frame_placement("left_foot").translation[2]
+    half = np.maximum(0.5 * (hi - lo), 0.01)
+    np.testing.assert_allclose(task._K[1], lqr_axis_gains(ctrl.state.mass, float(z),
+                                                          float(half[1]), single), rtol=1e-3)
+    # a sideways push on one sole: the CoP on the sole's edge and the rest to angular momentum
+    # at the single-support rate, even with the angular momentum the push gave (2 N m s)
+    v_push = v.copy()
+    v_push[1] = 0.4
+    ctrl.state.update(q, v_push)
+    l_x = ctrl.state.centroidal_momentum[3]
+    h_des = np.array(task.h_des, dtype=float)
+    h_des[3] = l_x + 2.0  # the pushed body's angular momentum: -2 N m s about x
+    task.h_des = h_des
+    hdot = task.reference(ctrl.state)
+    assert task.last_saturated and task.last_cop[1] == pytest.approx(hi[1])
+    assert hdot[3] == pytest.approx(-single.max_angular_rate)
+    ctrl.set_active_contacts(("left_foot", "right_foot"))
+    ctrl.step(q, v)
+    assert task.active_design is task.design
+    np.testing.assert_allclose(task._K[1], double_K[1])
+    # one design for every support when single_support is empty
+    assert BalanceDesign(single_support=()).for_support(1) == BalanceDesign(single_support=())
+    with pytest.raises(ConfigurationError, match="unknown or fixed design fields"):
+        BalanceDesign(single_support=(("law", "dcm"),))
+    with pytest.raises(ConfigurationError, match="corner_cut"):
+        BalanceDesign(single_support=(("corner_cut", 5.0),))
+    with pytest.raises(ConfigurationError, match="pairs"):
+        BalanceDesign(single_support=("hip_strategy",))
+
+
+def test_gains_ramp_to_the_new_support_after_a_contact_change(sarcos):
+    """After the contacts change, the gains in use go linearly from the old support's to the
+    new one's over ``gain_ramp`` (the torque stays continuous at a contact removal)."""
+    ctrl = _controller(sarcos, "lqr")
+    task = ctrl.stack.task("momentum")
+    q, v = np.asarray(sarcos.reference_q), np.zeros(sarcos.model.nv)
+    ctrl.step(q, v)
+    old = task._K
+    ctrl.set_active_contacts(("left_foot",))
+    ctrl.step(q, v)
+    new, start = task._K, ctrl.state.ticks
+    assert not np.allclose(old[1], new[1])
+    np.testing.assert_allclose(task._ramped(start)[1], old[1])
+    steps = round(task.active_design.gain_ramp / task.integral.dt)
+    np.testing.assert_allclose(task._ramped(start + steps // 2)[1], 0.5 * (old[1] + new[1]))
+    np.testing.assert_allclose(task._ramped(start + steps)[1], new[1])
+    assert task._ramp is None  # the ramp is over
+    # without a ramp the new gains act at once
+    ctrl2 = _controller(sarcos, "lqr", gain_ramp=0.0)
+    task2 = ctrl2.stack.task("momentum")
+    ctrl2.step(q, v)
+    ctrl2.set_active_contacts(("left_foot",))
+    ctrl2.step(q, v)
+    np.testing.assert_allclose(task2._ramped(ctrl2.state.ticks)[1], new[1])
+    with pytest.raises(ConfigurationError, match="gain_ramp"):
+        BalanceDesign(gain_ramp=-1.0)
+
+
+def test_saturated_angular_damping_takes_back_the_angular_momentum(sarcos):
+    """Hip strategy off: a saturated axis gets ``tau = -k l`` (bounded), the unsaturated one
+    keeps the law's, and the CoP stays where the limit put it."""
+    lo, hi = np.array([-0.1, -0.1]), np.array([0.1, 0.1])
+    xy, z, m, g = np.zeros(2), 0.5, 50.0, 9.81
+    a, tau0, l = np.array([-5.0, 0.0]), np.array([0.3, 0.2]), np.array([2.0, 1.0])
+    for k, expect in ((0.0, 0.0), (4.0, -8.0), (100.0, -10.0)):
+        task = _controller(sarcos, "lqr", saturated_angular_damping=k).stack.task("momentum")
+        a_out, tau, cop, saturated = task._limit(a, tau0, l, xy, z, m, g, lo, hi)
+        assert saturated and cop[0] == pytest.approx(hi[0])
+        assert tau[0] == pytest.approx(expect) and tau[1] == pytest.approx(0.2)
+        assert cop[0] == pytest.approx(xy[0] - (z * a_out[0] + tau[0] / m) / g)
+    with pytest.raises(ConfigurationError, match="saturated_angular_damping"):
+        BalanceDesign(saturated_angular_damping=-1.0)
 
 
 def test_hip_strategy_stops_at_the_angular_momentum_bound(sarcos):

@@ -1,0 +1,173 @@
+"""Probe the balance envelope of a designed momentum feedback in chosen directions.
+
+A bisection on the push impulse per direction, one episode at a time (the envelope sweep's
+episodes, :func:`hidyn.studies.sweep.run_episode`, judged the same way), with fields of the
+LQR's :class:`~hidyn.controller.balance.BalanceDesign` replaced: for quick, targeted runs
+before a full ``hidyn sweep envelope``. It prints every episode and one ``RESULT`` line per
+direction (the largest survived impulse and the smallest fallen one)::
+
+    python benchmarks/balance_probe.py --controller hidyn-lqr-split --directions 45,135 \\
+        --min-impulse 20 --max-impulse 34 --resolution 1.8 --design corner_cut=2.0
+
+``--trace J`` runs one episode of ``J`` N s in the first direction instead and prints, every
+``--every`` ticks from the push on, the true CoM (relative to the first sole) and its
+velocity, the estimated velocity, the centroidal angular momentum, the CoP the designed
+demand asks for (relative to the first sole), each sole's normal force, true CoP (sole frame)
+and tilt [deg]::
+
+    python benchmarks/balance_probe.py --controller hidyn-lqr-split --directions 45 --trace 26
+
+``--design`` replaces fields of the design the controller key gives (the double-support one;
+on one sole :attr:`BalanceDesign.single_support` still applies on top). Nothing is stored.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import time
+
+
+def _overrides(text: str) -> dict:
+    out = {}
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        key, _, value = item.partition("=")
+        try:
+            out[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            out[key] = value
+    return out
+
+
+def _patch_design(overrides: dict) -> None:
+    """Make the stacks build the designed momentum task with ``overrides``."""
+    import hidyn.controller.paper_stacks as stacks
+
+    build = stacks._momentum
+
+    def momentum(gains, mode="kinematic", robot=None):
+        if gains.balance != "pd":
+            gains = dataclasses.replace(gains, balance_design=dataclasses.replace(
+                gains.balance_design, **overrides))
+        return build(gains, mode, robot)
+
+    stacks._momentum = momentum
+
+
+def _trace_hook(rows: list):
+    import numpy as np
+
+    def hook(loop, t: float) -> None:
+        state, plant = loop.controller.state, loop.plant
+        try:
+            task = loop.stack.task("momentum")
+        except Exception:  # noqa: BLE001 - a controller without the task
+            task = None
+        sole0 = plant.sole_pose(loop.robot.contacts[0].frame).translation[:2]
+        soles = []
+        for contact in loop.robot.contacts:
+            w = plant.foot_wrench(contact.frame, local=True)
+            cop = [-w[4] / w[2], w[3] / w[2]] if w[2] > 10 else [np.nan, np.nan]
+            tilt = np.degrees(np.arccos(min(1.0, plant.sole_pose(contact.frame).rotation[2, 2])))
+            soles.append(f"{w[2]:4.0f} N ({cop[0]:+.3f}, {cop[1]:+.3f}) {tilt:4.1f} deg")
+        demand = getattr(task, "last_cop", None)
+        h = state.centroidal_momentum
+        text = (f"{t:.3f} com-sole0 {np.round(plant.com()[:2] - sole0, 3)} "
+                f"v {np.round(plant.com_velocity()[:2], 3)} "
+                f"v_est {np.round(h[:2] / state.mass, 3)} L {np.round(h[3:5], 2)} "
+                f"demand-sole0 "
+                f"{None if demand is None else np.round(demand - sole0, 3)} "
+                f"soles {' | '.join(soles)}")
+        rows.append((t, text))
+
+    return hook
+
+
+def _trace(args, duration: float) -> None:
+    """One episode with its tick log (see the module doc)."""
+    from hidyn.studies import sweep
+
+    direction = float(args.directions.split(",")[0])
+    rows: list = []
+    hook = _trace_hook(rows)
+    if args.support == "double":
+        make = sweep.make_loop
+
+        def make_loop(episode):
+            loop = make(episode)
+            loop.on_tick.append(hook)
+            return loop
+
+        sweep.make_loop = make_loop
+        t0 = sweep.PUSH_START
+    else:
+        import hidyn.experiments.scenarios.single_support as scenario
+
+        build = scenario.scenario_loop
+
+        def scenario_loop(opts, stack):
+            loop = build(opts, stack)
+            loop.on_tick.append(hook)
+            return loop
+
+        scenario.scenario_loop = scenario_loop
+        t0 = 5.0
+    row = sweep.run_episode(sweep.Episode(sweep="envelope", controller=args.controller,
+                                          support=args.support, direction_deg=direction,
+                                          impulse_ns=args.trace, seed=args.seed,
+                                          duration=duration).to_dict())
+    for k, (t, text) in enumerate(r for r in rows if r[0] >= t0 - 0.05):
+        if k % args.every == 0:
+            print(text)
+    print(f"{direction:g} deg {args.trace:g} N s: "
+          f"{'survived' if row['survived'] else 'fell'} ({row['judgement']})")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--controller", default="hidyn-lqr-diamond")
+    p.add_argument("--support", default="double", choices=["double", "single"])
+    p.add_argument("--directions", default="45", help="comma-separated [deg]")
+    p.add_argument("--min-impulse", type=float, default=0.0, help="taken as survived [N s]")
+    p.add_argument("--max-impulse", type=float, default=32.0, help="taken as fallen [N s]")
+    p.add_argument("--resolution", type=float, default=1.0, help="stop below this [N s]")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=float, help="[s] (default 6 double, 9.5 single)")
+    p.add_argument("--design", default="", help="BalanceDesign fields, e.g. corner_cut=2.0")
+    p.add_argument("--trace", type=float, help="one episode of this impulse [N s], its log")
+    p.add_argument("--every", type=int, default=20, help="--trace: print every N ticks")
+    args = p.parse_args()
+    overrides = _overrides(args.design)
+    if overrides:
+        from hidyn.controller.balance import BalanceDesign
+
+        BalanceDesign(**overrides)  # fails here on a bad field or value
+        _patch_design(overrides)
+        print(f"design overrides {overrides}", flush=True)
+    from hidyn.studies.sweep import Episode, run_episode
+
+    duration = args.duration or (9.5 if args.support == "single" else 6.0)
+    if args.trace is not None:
+        _trace(args, duration)
+        return
+    for direction in (float(d) for d in args.directions.split(",")):
+        lo, hi, start = args.min_impulse, args.max_impulse, time.perf_counter()
+        while hi - lo > args.resolution + 1e-9:
+            impulse = 0.5 * (lo + hi)
+            row = run_episode(Episode(sweep="envelope", controller=args.controller,
+                                      support=args.support, direction_deg=direction,
+                                      impulse_ns=impulse, seed=args.seed,
+                                      duration=duration).to_dict())
+            survived = bool(row["survived"])
+            print(f"  {direction:g} deg {impulse:.2f} N s: "
+                  f"{'survived' if survived else 'fell'} ({row['judgement']}) {row['error']}",
+                  flush=True)
+            lo, hi = (impulse, hi) if survived else (lo, impulse)
+        print(f"RESULT {args.controller} {args.support} {direction:g} deg: survived {lo:.2f} "
+              f"N s, fell {hi:.2f} N s [{time.perf_counter() - start:.0f} s]", flush=True)
+
+
+if __name__ == "__main__":
+    main()
