@@ -112,3 +112,23 @@ def test_bad_config_is_reported() -> None:
         EncoderConfig(noise_std=-1.0)
     with pytest.raises(ConfigurationError, match="gyro_bias_std"):
         ImuConfig(gyro_bias_std=-0.1)
+
+
+def _flat(r) -> np.ndarray:  # type: ignore[no-untyped-def]
+    return np.concatenate([[r.time], r.joint_position, r.joint_velocity, r.imu_angular_velocity,
+                           r.imu_linear_acceleration, r.imu_orientation,
+                           *[r.foot_wrench[k] for k in sorted(r.foot_wrench)]])
+
+
+def test_restore_undoes_the_reads_since_the_snapshot(robot) -> None:  # type: ignore[no-untyped-def]
+    # the two-process loop reads a sample ahead and undoes it when the run stops there
+    plant = _floating_still(robot)
+    sensors = Sensors(plant, SensorConfig(seed=5))
+    for _ in range(3):
+        plant.step(np.zeros(plant.n_actuated))
+        sensors.read()
+    snapshot = sensors.snapshot()
+    first = _flat(sensors.read())
+    sensors.read()  # noise drawn, the velocity filter moved on
+    sensors.restore(snapshot)
+    assert np.array_equal(_flat(sensors.read()), first)

@@ -266,6 +266,13 @@ class _StateSync:
                         o.__dict__[k] = v
 
 
+class _OwnSnapshot:
+    """:class:`_StateSync`'s ``capture``/``apply`` by an object's own ``snapshot``/``restore``."""
+
+    def __init__(self, o) -> None:
+        self.capture, self.apply = o.snapshot, o.restore
+
+
 def _capturer(o) -> Callable[[], object]:
     """A function giving ``o``'s state now, as :meth:`_StateSync.apply` takes it back."""
     if isinstance(o, np.ndarray):
@@ -722,8 +729,11 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, s
         staging = np.zeros_like(shared.sample)
         prepare = getattr(stop, "prepare", None)
         # the next sample is read while the controller computes; a stop undoes that read
-        sensors_state = _StateSync([sensors], [*_stop_at(loop), plant, plant.data]) \
-            if SPECULATIVE_READ else None
+        # (the sensors' own snapshot where they have one: ~2 us instead of ~5 a tick)
+        own = hasattr(sensors, "snapshot") and hasattr(sensors, "restore")
+        sensors_state = (None if not SPECULATIVE_READ else
+                         _OwnSnapshot(sensors) if own else
+                         _StateSync([sensors], [*_stop_at(loop), plant, plant.data]))
 
         def sense(out: np.ndarray) -> int:
             nonlocal layouts_sent

@@ -410,6 +410,24 @@ class Sensors:
                     wrench += scaled[k]
         return wrenches
 
+    def snapshot(self) -> tuple:
+        """What :meth:`read` changes, to undo a read with :meth:`restore` (the noise
+        generator's state, the velocity filter's, and the contents of the per-read buffers;
+        the arrays a read replaces are kept by reference)."""
+        return (self.rng.bit_generator.state, self._previous_position, self._previous_time,
+                self._velocity, self._alpha, self._noise.copy(), self._motion.copy(),
+                self._motion_acc.copy(), self._quat.copy())
+
+    def restore(self, snapshot: tuple) -> None:
+        """Undo the reads since :meth:`snapshot` gave ``snapshot``."""
+        (state, self._previous_position, self._previous_time, self._velocity, self._alpha,
+         noise, motion, motion_acc, quat) = snapshot
+        self.rng.bit_generator.state = state
+        self._noise[...] = noise
+        self._motion[...] = motion
+        self._motion_acc[...] = motion_acc
+        self._quat[...] = quat
+
     def read(self) -> SensorReadings:
         """Read every sensor at the plant's current time."""
         time = self.plant.time
