@@ -355,10 +355,12 @@ def test_fig3_times_both_formulations_on_the_same_ticks(tmp_path):
     result = run_fig3(duration=0.05, repeats=2)
     n = result.t.size
     assert n == 50 and result.reduced_cpu.shape == result.full_cpu.shape == (n,)
-    # the fastest of the repeats is at most the first solve of each tick
+    # the repeats ran: the second solve of a tick (warm caches) is faster than its first
+    # somewhere in the 50 ticks, so the fastest differs from the first
     assert result.reduced_cpu_best is not None and result.full_cpu_best is not None
-    assert (result.reduced_cpu_best <= result.reduced_cpu).all()
-    assert (result.full_cpu_best <= result.full_cpu).all()
+    assert result.reduced_cpu_best.shape == result.full_cpu_best.shape == (n,)
+    assert (result.reduced_cpu_best < result.reduced_cpu).any()
+    assert (result.full_cpu_best < result.full_cpu).any()
     assert (result.reduced_cpu > 0).all() and (result.full_cpu > 0).all()
     assert result.reduced_ok.all() and result.full_ok.all()
     # Eq. 12 keeps 25 more variables (the torques) on the 25-DoF Sarcos, as in Table I

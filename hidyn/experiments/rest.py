@@ -88,11 +88,9 @@ class RestMonitor:
         self.survived_at: float | None = None
         self.failed = ""
         self.last_time = 0.0
-        self._cos_fail_pelvis = np.cos(np.radians(criteria.fail_pelvis_tilt_deg))
         self._prepared: tuple[int, tuple[bool, str]] | None = None  # (plant tick, _sample())
         self._sites: tuple[object, np.ndarray | None] = (None, None)  # (plant, its sole sites)
         self._quantities = np.zeros(2 + 2 * len(self.soles))
-        self._heights0 = np.array([self.sole_height0[f] for f in self.soles])
 
     def prepare(self, loop=None) -> None:
         """Sample the true state of the tick just run ahead of the call that judges it (the
@@ -132,11 +130,10 @@ class RestMonitor:
         if pelvis > c.fail_pelvis_tilt_deg:
             return False, f"pelvis tilted by {pelvis:.0f} degrees (> {c.fail_pelvis_tilt_deg:g})"
         rest = pelvis <= c.pelvis_tilt_deg
-        heights0 = self._heights0
         for k, f in enumerate(self.soles):
             # = np.degrees(np.arccos(np.clip(r22, -1, 1))) without np.clip's ~3 us on a scalar
             tilt = math.degrees(float(np.arccos(min(max(float(r[2 + 2 * k]), -1.0), 1.0))))
-            lift = float(r[3 + 2 * k]) - float(heights0[k])
+            lift = float(r[3 + 2 * k]) - self.sole_height0[f]
             if tilt > c.fail_sole_tilt_deg:
                 return False, f"sole {f} tipped by {tilt:.0f} degrees (> {c.fail_sole_tilt_deg:g})"
             if lift > c.fail_sole_lift:
