@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import numpy as np
 from hidyn.experiments.argtypes import finite_float, nonnegative_int, positive_float
 from hidyn.experiments.registry import SCENARIOS, run_scenario
 from hidyn.experiments.scenarios import ScenarioOptions
+from hidyn.experiments.scheduling import DEFAULT_RT_PRIORITY
 
 
 def add_run_parser(subparsers) -> None:
@@ -49,8 +51,27 @@ def add_run_parser(subparsers) -> None:
                         "where that cannot be exact, e.g. --conditions ideal); auto (default): "
                         "2 when two CPUs are idle, else 1 (two processes on busy cores are "
                         "slower than one)")
+    p.add_argument("--rt-priority", type=_rt_priority, default="auto", metavar="auto|none|P",
+                   help="run the loop under SCHED_FIFO at priority P (1-99; needs root or "
+                        "CAP_SYS_NICE, else the normal scheduler with the reason printed), as a "
+                        "robot's control loop runs; auto (default): FIFO at priority "
+                        f"{DEFAULT_RT_PRIORITY} when the run has two processes (two idle CPUs), "
+                        "else the normal scheduler (a FIFO loop takes its CPU from every normal "
+                        "process); none: the normal scheduler")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--out", default="out/run", help="output directory")
+
+
+def _rt_priority(text: str) -> int | str | None:
+    if text in ("auto", "none"):
+        return None if text == "none" else text
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not auto, none or an integer") from None
+    if not 1 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"{text!r} is not in 1-99")
+    return value
 
 
 def _auto_processes() -> tuple[int, str]:
@@ -79,13 +100,16 @@ def run_command(args) -> int:
         return 0
     processes, chosen = (int(args.processes), "") if args.processes != "auto" else \
         _auto_processes()
+    rt_priority = args.rt_priority
+    if rt_priority == "auto":
+        rt_priority = DEFAULT_RT_PRIORITY if processes == 2 else None
     opts = ScenarioOptions(robot=args.robot, controller=args.controller, conditions=args.conditions,
                            estimator=args.estimator, seed=args.seed, duration=args.duration,
                            impulse=args.impulse, direction=args.direction, point=args.point,
                            formulation=args.formulation, variant=args.variant,
                            record_video=args.video, faults=args.faults, rerun=args.rerun,
                            viewer=args.viewer, processes=processes,
-                           balance=args.balance)
+                           balance=args.balance, rt_priority=rt_priority)
     out = Path(args.out)
     result = run_scenario(args.scenario, opts)  # bad options raise before anything is written
     out.mkdir(parents=True, exist_ok=True)
@@ -97,6 +121,7 @@ def run_command(args) -> int:
     metrics["processes"] = result.loop.processes_used
     metrics["processes_choice"] = chosen or f"--processes {args.processes}"
     metrics["parallel_fallback"] = result.loop.parallel_fallback
+    metrics["scheduler"] = result.loop.scheduler_used
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     from hidyn.experiments.plots import extra_arrays
 
@@ -140,6 +165,9 @@ def run_command(args) -> int:
         print(f"  processes                1 ({result.loop.parallel_fallback})")
     elif chosen:
         print(f"  processes                {result.loop.processes_used} ({chosen})")
+    schedulers = sorted(set(result.loop.scheduler_used.values()))
+    if schedulers:
+        print(f"  scheduler                {'; '.join(schedulers)}")
     print(f"  solve_ms                 median {m['solve_ms']['median']:.3f}  p99 {m['solve_ms']['p99']:.3f}  max {m['solve_ms']['max']:.3f}")
     step = m["torque_step_nm"]
     print(f"  torque_step_nm           median {step['median']:.3g}  p99 {step['p99']:.3g}  max {step['max']:.3g}  (tick to tick, worst joint)")

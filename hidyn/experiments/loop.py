@@ -23,6 +23,7 @@ from hidyn.controller import Controller, build_stack
 from hidyn.controller.controller import ControlOutput
 from hidyn.errors import ConfigurationError, HidynError, SimulationError
 from hidyn.experiments.log_rows import record_com_target, record_plant_row
+from hidyn.experiments.scheduling import FifoScheduling
 from hidyn.model.robots import Robot, load_robot
 from hidyn.sim import Conditions, Plant, PlantConfig, Sensors, make_estimator
 from hidyn.sim.estimation import LoadCalibration
@@ -578,6 +579,11 @@ class ClosedLoop(ControlSide):
         #: processes the last ``run`` used, and why not 2 when 2 were asked for ("" if they were)
         self.processes_used = 1
         self.parallel_fallback = ""
+        #: ``SCHED_FIFO`` priority ``run`` puts the loop's process(es) under (1-99; None: the
+        #: normal scheduler; :mod:`hidyn.experiments.scheduling`)
+        self.rt_priority: int | None = None
+        #: the scheduler the last ``run`` used, per process ("SCHED_FIFO P" or why not)
+        self.scheduler_used: dict[str, str] = {}
 
     @property
     def plant(self) -> Plant:
@@ -633,6 +639,9 @@ class ClosedLoop(ControlSide):
                 processes at once (:mod:`hidyn.experiments.parallel`; the same results bit
                 for bit), or serially with the reason in :attr:`parallel_fallback` where that
                 cannot be exact; 1: serially. None: :attr:`processes`.
+                Under :attr:`rt_priority` each process runs under ``SCHED_FIFO``
+                (:class:`~hidyn.experiments.scheduling.FifoScheduling`; what it got in
+                :attr:`scheduler_used`).
 
         Raises:
             ConfigurationError: ``processes`` is not 1 or 2.
@@ -661,15 +670,18 @@ class ClosedLoop(ControlSide):
         else:
             self.parallel_fallback = ""
         self.processes_used = 1
-        try:
-            for _ in range(ticks):
-                self.step()
-                if stop is not None:
-                    reason = stop(self)
-                    if reason:
-                        break
-        except SimulationError as e:
-            reason = f"simulation error: {e}"
+        with FifoScheduling(self.rt_priority) as fifo:
+            try:
+                for _ in range(ticks):
+                    self.step()
+                    if stop is not None:
+                        reason = stop(self)
+                        if reason:
+                            break
+                    fifo.release()
+            except SimulationError as e:
+                reason = f"simulation error: {e}"
+        self.scheduler_used = {"loop": fifo.applied}
         self.wall_time += time.perf_counter() - start
         return reason
 

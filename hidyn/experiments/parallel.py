@@ -14,10 +14,12 @@ loop, so both start from the same objects and nothing is compiled again:
   undone if the stop condition then ends the run: the serial loop would not have read it).
 
 Per tick they exchange one small row each way through anonymous shared memory (a sequence
-counter each way, spun on for up to :data:`SPIN_S`, then slept on through an eventfd): the
-parent sends u_k, the controller's contacts, mode and CoM offset; the child sends s_{k+1} once
-the stop condition has let tick k pass. The log's arrays are shared, each side writing its own
-columns. The two processes are pinned to two CPUs (:data:`PIN`). At the end the child sends the plant
+counter each way, spun on for up to :data:`SPIN_S` (:data:`RT_SPIN_S` under ``SCHED_FIFO``),
+then slept on through an eventfd): the parent sends u_k, the controller's contacts, mode and
+CoM offset; the child sends s_{k+1} once the stop condition has let tick k pass. The log's
+arrays are shared, each side writing its own columns. The two processes are pinned to two CPUs
+(:data:`PIN`), each under ``SCHED_FIFO`` at ``loop.rt_priority`` if set
+(:mod:`hidyn.experiments.scheduling`). At the end the child sends the plant
 side's state (MuJoCo's data, the actuators, the sensors and their noise generator, the stop
 condition's state) and the parent writes it into its own objects, so after ``run()`` the loop is
 where a serial run leaves it, bit for bit (``tests/test_parallel_loop.py``).
@@ -54,6 +56,7 @@ import numpy as np
 from hidyn.errors import SimulationError
 from hidyn.experiments.log_rows import record_com_target, record_plant_row
 from hidyn.experiments.prefault import break_copy_on_write
+from hidyn.experiments.scheduling import FifoScheduling
 from hidyn.sim import Plant
 from hidyn.sim.robot_io import InProcessRobot
 from hidyn.sim.sensor_guard import GuardedSensors
@@ -68,6 +71,12 @@ TIMEOUT_S = 30.0
 #: side's row at once (waking a sleeper costs tens of us on a VM), sleeping leaves the CPU to
 #: the other processes of a loaded machine
 SPIN_S = float(os.environ.get("HIDYN_PARALLEL_SPIN_US", "200")) * 1e-6
+
+#: [s] the same under ``SCHED_FIFO`` (``loop.rt_priority``): a FIFO side that spins starves the
+#: normal tasks of its CPU, which the kernel then serves in one block (measured, 12 s runs at
+#: FIFO 10: a 200 us spin stalled a tick 2.6 and 29 ms, a 50 us one 2.1 ms, a 20 us one never
+#: in two runs, max 0.52-0.61 ms; :mod:`hidyn.experiments.scheduling`)
+RT_SPIN_S = float(os.environ.get("HIDYN_PARALLEL_RT_SPIN_US", "20")) * 1e-6
 
 #: read the next sample while the controller computes (undone when the stop condition ends
 #: the run), rather than after the stop condition
@@ -496,6 +505,7 @@ class _Signal:
     def __init__(self, ints: np.ndarray, slot: int) -> None:
         self.ints, self.slot = ints, slot
         self.fd = os.eventfd(0, os.EFD_NONBLOCK)
+        self.spin_s = SPIN_S  # [s] spun before sleeping (the waiting process sets its own)
 
     def post(self, value: int) -> None:
         self.ints[self.slot] = value
@@ -507,7 +517,7 @@ class _Signal:
         if ints[slot] >= value:
             return
         clock = time.perf_counter
-        spin_end = clock() + SPIN_S
+        spin_end = clock() + self.spin_s
         while clock() < spin_end:
             if ints[slot] >= value:
                 return
@@ -559,9 +569,12 @@ def run_parallel(loop, ticks: int, stop) -> str:
         try:
             if PIN and len(cpus) >= 2:
                 _pin(cpus[1])
-            prefault = break_copy_on_write() if PREFAULT else (0, 0.0, "off")
-            _plant_process(loop, ticks, stop, sync, shared, readings_io, write_fd, prefault,
-                           loop.sensors if guard is None else guard.inner)
+            with FifoScheduling(loop.rt_priority) as fifo:
+                if fifo.active:
+                    shared.commands.spin_s = RT_SPIN_S
+                prefault = break_copy_on_write() if PREFAULT else (0, 0.0, "off")
+                _plant_process(loop, ticks, stop, sync, shared, readings_io, write_fd, prefault,
+                               loop.sensors if guard is None else guard.inner, fifo)
         except BaseException:  # noqa: BLE001 - everything goes to the parent
             code = 1
         finally:
@@ -575,7 +588,11 @@ def run_parallel(loop, ticks: int, stop) -> str:
         def prefault() -> tuple[int, float, str]:
             return break_copy_on_write(exclusive=True) if PREFAULT else (0, 0.0, "off")
 
-        return _control_process(loop, ticks, sync, shared, pid, read_fd, prefault, guard)
+        with FifoScheduling(loop.rt_priority) as fifo:
+            if fifo.active:
+                shared.samples.spin_s = RT_SPIN_S
+            return _control_process(loop, ticks, sync, shared, pid, read_fd, prefault, guard,
+                                    fifo)
     finally:
         if PIN and len(cpus) >= 2:
             _pin(*cpus)
@@ -704,9 +721,11 @@ def _receive(fd: int, alive: Callable[[], str]) -> bytes:
             return b"".join(chunks)
 
 
-def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, sensors) -> None:
+def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, sensors,
+                   fifo) -> None:
     """The plant side: step, sense (``sensors``: the loop's sensors, or what its guard
-    wraps), log the plant's columns, check the stop condition."""
+    wraps), log the plant's columns, check the stop condition (``fifo``: the process's
+    :class:`FifoScheduling`, released between ticks)."""
     ints = shared.ints
     parent = os.getppid()
 
@@ -714,7 +733,7 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, s
         return "" if os.getppid() == parent else "the controller's process ended"
 
     outcome: dict = {"status": "done", "reason": "", "error": "",
-                     "prefault": _prefault_report(prefault)}
+                     "prefault": _prefault_report(prefault), "scheduler": fifo.applied}
     try:
         plant, log = loop.plant, loop.log
         a = log.columns()
@@ -773,6 +792,7 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, s
             if sensors_state is not None and not last:
                 before = sensors_state.capture()
                 version = sense(staging)
+            fifo.release()
             t2 = clock()
             shared.commands.wait(k + 1, alive)
             t3 = clock()
@@ -823,10 +843,11 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, s
     _send(fd, payload)
 
 
-def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard) -> str:
+def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard, fifo) -> str:
     """The controller side, in the parent (``guard``: the sensor guard the raw readings go
-    through, or None; ``prefault()`` runs once the first sample is in); then the plant side's
-    state written back."""
+    through, or None; ``prefault()`` runs once the first sample is in; ``fifo``: the
+    process's :class:`FifoScheduling`, released between ticks); then the plant side's state
+    written back."""
     ints = shared.ints
     log = loop.log
     index = {c.name: j for j, c in enumerate(loop.robot.contacts)}
@@ -844,6 +865,7 @@ def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard) -> str
     spent = [0.0] * 4  # [s] wait, receive, control + its columns + send, all
     prefaulted = (0, 0.0, "no tick")
     for k in range(ticks):
+        fifo.release()
         t0 = clock()
         shared.samples.wait(k + 1, alive)
         if k == 0:
@@ -896,6 +918,8 @@ def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard) -> str
         "plant": outcome.get("seconds", {}),
         "prefault": {"controller": _prefault_report(prefaulted),
                      "plant": outcome.get("prefault", {})}}
+    loop.scheduler_used = {"controller": fifo.applied,
+                           "plant": outcome.get("scheduler", "unknown")}
     if outcome["status"] == "failed":
         raise SimulationError(f"parallel loop: the plant process failed:\n{outcome['error']}")
     sync.apply(states)

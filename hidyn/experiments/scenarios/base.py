@@ -56,6 +56,9 @@ class ScenarioOptions:
         balance: the hidyn controller's momentum feedback, "pd" (the paper's Eq. 17, the
             default), "dcm" or "lqr" (:mod:`hidyn.controller.balance`; "lqr" is the sweeps'
             ``hidyn-lqr-diamond``).
+        rt_priority: run the loop's process(es) under ``SCHED_FIFO`` at this priority (1-99;
+            :mod:`hidyn.experiments.scheduling`; where the process may not, the normal
+            scheduler, the reason in ``loop.scheduler_used``); None: the normal scheduler.
     """
 
     robot: str = "sarcos-lower-body"
@@ -75,6 +78,7 @@ class ScenarioOptions:
     faults: str = ""
     processes: int = 1
     balance: str = "pd"
+    rt_priority: int | None = None
 
     def __post_init__(self) -> None:
         from hidyn.controller.balance import BALANCE_LAWS
@@ -82,6 +86,11 @@ class ScenarioOptions:
         if self.processes not in (1, 2):
             raise ConfigurationError(
                 f"ScenarioOptions.processes must be 1 or 2, got {self.processes!r}")
+        if self.rt_priority is not None and not (
+                isinstance(self.rt_priority, numbers.Integral) and 1 <= self.rt_priority <= 99):
+            raise ConfigurationError(
+                f"ScenarioOptions.rt_priority must be an integer in 1-99 or None, got "
+                f"{self.rt_priority!r}")
         if self.balance not in BALANCE_LAWS:
             raise ConfigurationError(f"ScenarioOptions.balance must be one of {BALANCE_LAWS}, "
                                      f"got {self.balance!r}")
@@ -268,6 +277,7 @@ def prepare_loop(loop: ClosedLoop, opts: ScenarioOptions) -> ClosedLoop:
     Every scenario's loop goes through here."""
     use_control_period(loop)
     loop.processes = opts.processes
+    loop.rt_priority = opts.rt_priority
     loop.reset()
     install_faults(loop, opts)
     if opts.rerun:
