@@ -5,6 +5,7 @@ release sleep between ticks, and the options that ask for it."""
 from __future__ import annotations
 
 import os
+import time
 
 import numpy as np
 import pytest
@@ -63,7 +64,20 @@ def test_release_sleeps_once_a_period(monkeypatch) -> None:
         monkeypatch.setattr(scheduling, "RELEASE_PERIOD_S", 0.0)
         fifo.release()
         fifo.release()
-    assert fifo.releases == 2
+    assert fifo.releases == 2 and fifo.slept >= 2 * scheduling.RELEASE_SLEEP_S
+
+
+@pytest.mark.skipif(not FIFO, reason="this process may not use SCHED_FIFO")
+def test_a_busy_loop_leaves_its_idle_share(monkeypatch) -> None:
+    monkeypatch.setattr(scheduling, "RELEASE_PERIOD_S", 0.05)
+    with FifoScheduling(1) as fifo:
+        end = time.perf_counter() + 0.06
+        while time.perf_counter() < end:  # busy, as a serial loop is
+            pass
+        fifo.release()
+    # ~6 % of the 60 ms, less what other tasks took from the thread meanwhile
+    assert fifo.releases == 1
+    assert 0.5 * scheduling.IDLE_SHARE * 0.06 <= fifo.slept <= 2 * scheduling.IDLE_SHARE * 0.06
 
 
 @pytest.mark.skipif(not FIFO, reason="this process may not use SCHED_FIFO")

@@ -1,19 +1,23 @@
 """The closed loop under the real-time scheduler (``SCHED_FIFO``), as a robot's control loop runs.
 
-A control loop on a normal scheduler is preempted by whatever else the machine runs: on this
-project's 2-core VM, the two-process ``hidyn run push`` missed the 1 ms deadline in 1-3 of 4000
-ticks (1.3-4.2 ms of wall time at 0.2-0.4 ms of CPU: the tick was not running), with
-``chrt -f 10`` in 0-1. Robot frameworks run their loop under ``SCHED_FIFO`` where they may
-(ros2_control's controller manager asks for priority 50 and warns if it cannot).
+A control loop on the normal scheduler is preempted by whatever else the machine runs: on this
+project's 2-core VM the two-process ``hidyn run push`` missed the 1 ms deadline in 1-3 of 4000
+ticks on an idle machine (1.3-4.2 ms of wall time at 0.2-0.4 ms of CPU: the tick was not
+running), and in 3-73 with another session's job on the machine. Robot frameworks run their
+loop under ``SCHED_FIFO`` where they may (ros2_control's controller manager asks for priority
+50 and warns if it cannot).
 
-One thing more is needed under FIFO. A FIFO task that never blocks starves the normal tasks
-of its CPU, per-CPU kernel work included (the 1 s ``vmstat`` update); the kernel then gives them
-their reserved share (``sched_rt_runtime_us``, 50 ms a second) in one block: measured, a 12 s
-FIFO run of the two-process loop stalled 46-47 ms twice, at 1.1 s intervals. So a FIFO loop
-sleeps :data:`RELEASE_SLEEP_S` once every :data:`RELEASE_PERIOD_S`, between ticks (outside the
-timed control step), and the starved work runs then.
+One thing more is needed under FIFO. A FIFO task that never sleeps starves the normal tasks of
+its CPU, per-CPU kernel work included; the kernel then serves them their reserve
+(``sched_rt_runtime_us``: 50 ms a second) in one block. Measured: 12 s FIFO runs of the
+two-process loop stalled 46-47 ms twice at 1.1 s intervals, and serial FIFO runs under load
+52-414 ms. So a FIFO loop calls :meth:`FifoScheduling.release` between ticks (outside the
+timed control step): every :data:`RELEASE_PERIOD_S` it sleeps what its thread's CPU time left
+short of :data:`IDLE_SHARE` of the period, at least :data:`RELEASE_SLEEP_S`; the starved work
+runs then, in pieces the loop chooses. A loop that waits on something (the two-process loop
+waits on the other side) sleeps enough by itself and pays only the short sleep.
 
-:class:`FifoScheduling` does both for the calling thread, and never raises: where the process may
+:class:`FifoScheduling` does this for the calling thread and never raises: where the process may
 not use FIFO (it needs root or ``CAP_SYS_NICE``) or the platform lacks it, the loop runs on the
 normal scheduler and :attr:`FifoScheduling.applied` says why.
 """
@@ -33,8 +37,12 @@ DEFAULT_RT_PRIORITY = 10
 #: about 0.95 s without one)
 RELEASE_PERIOD_S = 0.1
 
-#: [s] the sleep that leaves the CPU to the normal tasks starved meanwhile
+#: [s] the least sleep that leaves the CPU to the normal tasks starved meanwhile
 RELEASE_SLEEP_S = 20e-6
+
+#: the share of each :data:`RELEASE_PERIOD_S` left to other tasks (sleeping, or preempted): at
+#: least the kernel's reserve for normal tasks (5 %), so that it never has to take it in a block
+IDLE_SHARE = 0.06
 
 
 class FifoScheduling:
@@ -59,10 +67,11 @@ class FifoScheduling:
         #: what was applied: "SCHED_FIFO P", "normal scheduler" (no priority asked for) or
         #: "normal scheduler: <why FIFO could not be used>"
         self.applied = "normal scheduler"
-        #: sleeps :meth:`release` took
+        #: sleeps :meth:`release` took, and their total [s]
         self.releases = 0
+        self.slept = 0.0
         self._saved: tuple[int, os.sched_param] | None = None
-        self._last = 0.0
+        self._last = self._cpu = 0.0
 
     def __enter__(self) -> Self:
         if self.priority is None:
@@ -76,18 +85,25 @@ class FifoScheduling:
             return self
         self.active = True
         self.applied = f"SCHED_FIFO {int(self.priority)}"
-        self._last = time.perf_counter()
+        self._last, self._cpu = time.perf_counter(), time.thread_time()
         return self
 
     def release(self) -> None:
-        """Sleep :data:`RELEASE_SLEEP_S` if the last sleep is :data:`RELEASE_PERIOD_S` ago."""
+        """Once every :data:`RELEASE_PERIOD_S`: sleep what the thread's CPU time since the last
+        release leaves short of :data:`IDLE_SHARE` of the period, at least
+        :data:`RELEASE_SLEEP_S` (a loop that waits on something already sleeps enough)."""
         if not self.active:
             return
         now = time.perf_counter()
-        if now - self._last >= RELEASE_PERIOD_S:
-            time.sleep(RELEASE_SLEEP_S)
+        period = now - self._last
+        if period >= RELEASE_PERIOD_S:
+            cpu = time.thread_time()
+            idle = period - (cpu - self._cpu)
+            sleep = max(IDLE_SHARE * period - idle, RELEASE_SLEEP_S)
+            time.sleep(sleep)
             self.releases += 1
-            self._last = time.perf_counter()
+            self.slept += sleep
+            self._last, self._cpu = time.perf_counter(), time.thread_time()
 
     def __exit__(self, *exc) -> None:
         if self.active and self._saved is not None:
