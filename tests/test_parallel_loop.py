@@ -169,6 +169,11 @@ def test_metrics_json_says_how_many_processes_ran(tmp_path) -> None:
     ideal = json.loads((tmp_path / "ideal" / "metrics.json").read_text())
     assert two["processes"] == 2 and two["parallel_fallback"] == ""
     assert ideal["processes"] == 1 and "control_delay_ticks = 0" in ideal["parallel_fallback"]
+    # --rt-priority auto: FIFO 10 for both processes (or why not), none for the serial run
+    assert two["scheduler"].keys() == {"controller", "plant"}
+    for applied in two["scheduler"].values():
+        assert applied == "SCHED_FIFO 10" or applied.startswith("normal scheduler: ")
+    assert ideal["scheduler"] == {"loop": "normal scheduler"}
 
 
 def test_a_dead_plant_process_raises_instead_of_hanging() -> None:
