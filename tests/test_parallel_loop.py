@@ -169,11 +169,12 @@ def test_metrics_json_says_how_many_processes_ran(tmp_path) -> None:
     ideal = json.loads((tmp_path / "ideal" / "metrics.json").read_text())
     assert two["processes"] == 2 and two["parallel_fallback"] == ""
     assert ideal["processes"] == 1 and "control_delay_ticks = 0" in ideal["parallel_fallback"]
-    # --rt-priority auto: FIFO 10 for both processes (or why not), none for the serial run
+    # --rt-priority auto with two processes asked for: FIFO 10 (or why not), in each process,
+    # and in the serial loop it fell back to
     assert two["scheduler"].keys() == {"controller", "plant"}
-    for applied in two["scheduler"].values():
+    assert ideal["scheduler"].keys() == {"loop"}
+    for applied in [*two["scheduler"].values(), ideal["scheduler"]["loop"]]:
         assert applied == "SCHED_FIFO 10" or applied.startswith("normal scheduler: ")
-    assert ideal["scheduler"] == {"loop": "normal scheduler"}
 
 
 def test_a_dead_plant_process_raises_instead_of_hanging() -> None:
@@ -236,3 +237,4 @@ def test_auto_picks_two_processes_only_on_idle_cpus(monkeypatch, tmp_path) -> No
     assert main(["run", "push", "--duration", "0.05", "--no-plots", "--out", str(tmp_path)]) == 0
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["processes"] == 1 and metrics["processes_choice"].startswith("auto: 0.8")
+    assert metrics["scheduler"] == {"loop": "normal scheduler"}  # auto: no FIFO on busy CPUs

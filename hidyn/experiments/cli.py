@@ -55,9 +55,9 @@ def add_run_parser(subparsers) -> None:
                    help="run the loop under SCHED_FIFO at priority P (1-99; needs root or "
                         "CAP_SYS_NICE, else the normal scheduler with the reason printed), as a "
                         "robot's control loop runs; auto (default): FIFO at priority "
-                        f"{DEFAULT_RT_PRIORITY} when the run has two processes (two idle CPUs), "
-                        "else the normal scheduler (a FIFO loop takes its CPU from every normal "
-                        "process); none: the normal scheduler")
+                        f"{DEFAULT_RT_PRIORITY} when two processes are asked for (--processes 2, or auto "
+                        "found two idle CPUs), else the normal scheduler (a FIFO loop takes its "
+                        "CPU from every normal process); none: the normal scheduler")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--out", default="out/run", help="output directory")
 
