@@ -9,6 +9,10 @@ direction (the largest survived impulse and the smallest fallen one)::
     python benchmarks/balance_probe.py --controller hidyn-lqr-split --directions 45,135 \\
         --min-impulse 20 --max-impulse 34 --resolution 1.8 --design corner_cut=2.0
 
+``--scan`` runs every impulse from ``--min-impulse`` plus one ``--resolution`` to
+``--max-impulse`` instead (for survival that is not monotone in the impulse) and reports the
+largest survived, the first fallen and the pattern (``+`` survived, ``-`` fell).
+
 ``--trace J`` runs one episode of ``J`` N s in the first direction instead and prints, every
 ``--every`` ticks from the push on, the true CoM (relative to the first sole) and its
 velocity, the estimated velocity, the centroidal angular momentum, the CoP the designed
@@ -18,7 +22,15 @@ and tilt [deg]::
     python benchmarks/balance_probe.py --controller hidyn-lqr-split --directions 45 --trace 26
 
 ``--design`` replaces fields of the design the controller key gives (the double-support one;
-on one sole :attr:`BalanceDesign.single_support` still applies on top). Nothing is stored.
+on one sole :attr:`BalanceDesign.single_support` still applies on top).
+
+``--conditions real|ideal`` (double support) starts from the envelope sweep's real conditions
+(:func:`hidyn.studies.sweep.make_loop`'s) or from ``Conditions.ideal()``; ``--without A,B``
+removes components of the real ones, one at a time or together (:data:`WITHOUT`)::
+
+    python benchmarks/balance_probe.py --directions 45,90,135 --without estimator
+
+Nothing is stored.
 """
 
 from __future__ import annotations
@@ -53,6 +65,76 @@ def _patch_design(overrides: dict) -> None:
         return build(gains, mode, robot)
 
     stacks._momentum = momentum
+
+
+def _no_noise(c):
+    s = c.sensors
+    return dataclasses.replace(c, sensors=dataclasses.replace(
+        s, encoders=dataclasses.replace(s.encoders, noisy=False),
+        imu=dataclasses.replace(s.imu, noisy=False),
+        force_torque=dataclasses.replace(s.force_torque, noisy=False)))
+
+
+def _true_base(c):
+    from hidyn.sim.sensors import MocapConfig
+
+    return dataclasses.replace(
+        c, sensors=dataclasses.replace(c.sensors, mocap=MocapConfig(enabled=True)),
+        estimator=dataclasses.replace(c.estimator, kind="mocap"))
+
+
+def _true_joints(c):
+    from hidyn.sim.sensors import JointVelocityConfig
+
+    return dataclasses.replace(
+        c, sensors=dataclasses.replace(c.sensors, joint_velocity=JointVelocityConfig(
+            source="tachometer", cutoff_frequency=0.0)),
+        estimator=dataclasses.replace(c.estimator, joint_velocity="sensor"))
+
+
+def _plant(**fields):
+    return lambda c: dataclasses.replace(c, plant=dataclasses.replace(c.plant, **fields))
+
+
+#: the components ``--without`` removes from the real conditions: what replaces each
+WITHOUT = {
+    # encoders, IMU and F/T without noise, biases and quantisation (the filters stay)
+    "noise": _no_noise,
+    # the base pose and twist from motion capture (exact) instead of leg kinematics + IMU
+    "base": _true_base,
+    # exact joint velocities (MuJoCo's) instead of the joint observer on the encoders
+    "joints": _true_joints,
+    # both: the estimator's output is the true state (up to encoder noise)
+    "estimator": lambda c: _true_joints(_true_base(c)),
+    # the desired torque applied as it is (no hydraulic torque loop)
+    "actuator": lambda c: _plant(actuator=dataclasses.replace(c.plant.actuator,
+                                                              kind="ideal"))(c),
+    # no control cycle of delay
+    "delay": _plant(control_delay_ticks=0),
+    # the plant is the controller's model (no added base mass, joint damping or friction)
+    "model": lambda c: _plant(model_error=type(c.plant.model_error)())(c),
+    # of the model error, the added base mass only / the joints' damping and friction only
+    "mass": lambda c: _plant(model_error=dataclasses.replace(c.plant.model_error,
+                                                             base_added_mass=0.0))(c),
+    "friction": lambda c: _plant(model_error=dataclasses.replace(
+        c.plant.model_error, joint_damping=0.0, joint_friction=0.0))(c),
+}
+
+
+def _patch_conditions(name: str, without: list[str]) -> None:
+    """Make the double-support episodes run under ``name`` conditions less ``without``."""
+    from hidyn.sim import Conditions
+    from hidyn.studies import sweep
+
+    real = sweep._conditions
+
+    def conditions(episode):
+        cond = Conditions.ideal() if name == "ideal" else real(episode)
+        for component in without:
+            cond = WITHOUT[component](cond)
+        return cond
+
+    sweep._conditions = conditions
 
 
 def _trace_hook(rows: list):
@@ -136,9 +218,25 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=float, help="[s] (default 6 double, 9.5 single)")
     p.add_argument("--design", default="", help="BalanceDesign fields, e.g. corner_cut=2.0")
+    p.add_argument("--scan", action="store_true",
+                   help="every impulse from min + resolution to max instead of a bisection")
     p.add_argument("--trace", type=float, help="one episode of this impulse [N s], its log")
     p.add_argument("--every", type=int, default=20, help="--trace: print every N ticks")
+    p.add_argument("--conditions", default="real", choices=["real", "ideal"],
+                   help="double support: the envelope's real conditions or Conditions.ideal()")
+    p.add_argument("--without", default="",
+                   help=f"real components to remove, comma-separated: {', '.join(WITHOUT)}")
     args = p.parse_args()
+    without = [w for w in (s.strip() for s in args.without.split(",")) if w]
+    unknown = sorted(set(without) - set(WITHOUT))
+    if unknown or (without and args.conditions == "ideal"):
+        p.error(f"--without takes {', '.join(WITHOUT)} with --conditions real; got {without}")
+    if (without or args.conditions != "real") and args.support != "double":
+        p.error("--conditions and --without apply to double support only")
+    if without or args.conditions != "real":
+        _patch_conditions(args.conditions, without)
+        print(f"conditions {args.conditions}{' without ' + ', '.join(without) if without else ''}",
+              flush=True)
     overrides = _overrides(args.design)
     if overrides:
         from hidyn.controller.balance import BalanceDesign
@@ -153,21 +251,36 @@ def main() -> None:
         _trace(args, duration)
         return
     for direction in (float(d) for d in args.directions.split(",")):
-        lo, hi, start = args.min_impulse, args.max_impulse, time.perf_counter()
-        while hi - lo > args.resolution + 1e-9:
-            impulse = 0.5 * (lo + hi)
+        start = time.perf_counter()
+
+        def survives(impulse: float, direction: float = direction) -> bool:
             row = run_episode(Episode(sweep="envelope", controller=args.controller,
                                       support=args.support, direction_deg=direction,
                                       impulse_ns=impulse, seed=args.seed,
                                       duration=duration).to_dict())
-            survived = bool(row["survived"])
             print(f"  {direction:g} deg {impulse:.2f} N s: "
-                  f"{'survived' if survived else 'fell'} ({row['judgement']}) {row['error']}",
-                  flush=True)
-            lo, hi = (impulse, hi) if survived else (lo, impulse)
+                  f"{'survived' if row['survived'] else 'fell'} ({row['judgement']}) "
+                  f"{row['error']}", flush=True)
+            return bool(row["survived"])
+
+        if args.scan:
+            steps = round((args.max_impulse - args.min_impulse) / args.resolution)
+            grid = [args.min_impulse + k * args.resolution for k in range(1, steps + 1)]
+            alive = [survives(impulse) for impulse in grid]
+            first_fall = next((i for i, a in zip(grid, alive, strict=True) if not a), None)
+            best = max((i for i, a in zip(grid, alive, strict=True) if a),
+                       default=args.min_impulse)
+            print(f"RESULT {args.controller} {args.support} {direction:g} deg: largest survived "
+                  f"{best:.2f} N s, first fall {first_fall} N s, survived "
+                  f"{''.join('+' if a else '-' for a in alive)} "
+                  f"[{time.perf_counter() - start:.0f} s]", flush=True)
+            continue
+        lo, hi = args.min_impulse, args.max_impulse
+        while hi - lo > args.resolution + 1e-9:
+            impulse = 0.5 * (lo + hi)
+            lo, hi = (impulse, hi) if survives(impulse) else (lo, impulse)
         print(f"RESULT {args.controller} {args.support} {direction:g} deg: survived {lo:.2f} "
               f"N s, fell {hi:.2f} N s [{time.perf_counter() - start:.0f} s]", flush=True)
-
 
 if __name__ == "__main__":
     main()
