@@ -21,6 +21,8 @@ and tilt [deg]::
 
     python benchmarks/balance_probe.py --controller hidyn-lqr-split --directions 45 --trace 26
 
+``--gains`` likewise replaces fields of the designed controllers'
+:class:`~hidyn.controller.paper_stacks.StackGains` (e.g. ``contact_damping=10``).
 ``--design`` replaces fields of the design the controller key gives (the double-support one;
 on one sole :attr:`BalanceDesign.single_support` still applies on top).
 
@@ -42,8 +44,15 @@ import time
 
 
 def _overrides(text: str) -> dict:
+    """``"a=1,b=(1, 2)"`` -> ``{"a": 1, "b": (1, 2)}`` (commas inside brackets kept)."""
+    items, depth, start = [], 0, 0
+    for k, ch in enumerate(text + ","):
+        depth += (ch in "([{") - (ch in ")]}")
+        if ch == "," and depth == 0:
+            items.append(text[start:k])
+            start = k + 1
     out = {}
-    for item in filter(None, (s.strip() for s in text.split(","))):
+    for item in filter(None, (s.strip() for s in items)):
         key, _, value = item.partition("=")
         try:
             out[key] = ast.literal_eval(value)
@@ -137,6 +146,19 @@ def _patch_conditions(name: str, without: list[str]) -> None:
     sweep._conditions = conditions
 
 
+def _patch_gains(overrides: dict) -> None:
+    """Make the envelope's designed controllers build their stack with ``overrides`` of
+    :class:`~hidyn.controller.paper_stacks.StackGains`."""
+    import hidyn.controller.paper_stacks as stacks
+
+    gains = stacks.StackGains
+
+    def patched(**fields):
+        return gains(**{**fields, **overrides})
+
+    stacks.StackGains = patched  # read by hidyn.studies.sweep.make_loop at each episode
+
+
 def _trace_hook(rows: list):
     import numpy as np
 
@@ -220,6 +242,8 @@ def main() -> None:
     p.add_argument("--design", default="", help="BalanceDesign fields, e.g. corner_cut=2.0")
     p.add_argument("--scan", action="store_true",
                    help="every impulse from min + resolution to max instead of a bisection")
+    p.add_argument("--gains", default="",
+                   help="StackGains fields of the designed controllers, e.g. contact_damping=10")
     p.add_argument("--trace", type=float, help="one episode of this impulse [N s], its log")
     p.add_argument("--every", type=int, default=20, help="--trace: print every N ticks")
     p.add_argument("--conditions", default="real", choices=["real", "ideal"],
@@ -244,6 +268,13 @@ def main() -> None:
         BalanceDesign(**overrides)  # fails here on a bad field or value
         _patch_design(overrides)
         print(f"design overrides {overrides}", flush=True)
+    gains = _overrides(args.gains)
+    if gains:
+        from hidyn.controller.paper_stacks import StackGains
+
+        StackGains(**gains)  # fails here on a bad field or value
+        _patch_gains(gains)
+        print(f"gains overrides {gains}", flush=True)
     from hidyn.studies.sweep import Episode, run_episode
 
     duration = args.duration or (9.5 if args.support == "single" else 6.0)
