@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from hidyn.controller import paper_stacks
+from hidyn.controller.balance import BalanceDesign
 from hidyn.controller.controller import Controller
 from hidyn.controller.paper_stacks import STACKS, StackGains, build_stack, robot_scale
 from hidyn.controller.stack import Stack
@@ -250,3 +251,20 @@ def test_for_robot_overrides_and_bad_fields():
     assert StackGains.for_robot(r, mu=0.4).mu == 0.4
     with pytest.raises(StackError, match=r"unknown StackGains fields \['momentum_p'\]"):
         StackGains.for_robot(r, momentum_p=1.0)
+
+
+def test_table2_damps_the_contacts_with_a_designed_feedback_without_load_split_only():
+    r = robot("sarcos-lower-body")
+
+    def damping(**fields):
+        stack = build_stack("table2-balance", r, StackGains(**fields))
+        return stack.task("contact_constraint").damping
+
+    assert np.all(damping() == 0.0)  # the paper's PD: Eq. 2 as is
+    for law in ("lqr", "dcm"):
+        assert np.all(damping(balance=law) == StackGains().designed_contact_damping)
+    assert StackGains().designed_contact_damping > 0.0
+    assert np.all(damping(balance="lqr", designed_contact_damping=3.0) == 3.0)
+    assert np.all(damping(balance="lqr", contact_damping=5.0) == 5.0)  # set: it wins
+    assert np.all(damping(contact_damping=5.0) == 5.0)
+    assert np.all(damping(balance="lqr", balance_design=BalanceDesign(distribute=True)) == 0.0)

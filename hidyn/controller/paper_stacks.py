@@ -171,6 +171,18 @@ class StackGains:
         stepping_contact_damping: [1/s] Baumgarte damping of the contact constraint in the
             Table I stepping stack, used when ``contact_damping`` is 0: a lightly loaded foot
             that starts to slide (Eq. 2 only zeroes its acceleration) is brought back to rest.
+        designed_contact_damping: [1/s] Baumgarte damping of the contact constraint in the
+            Table II balance stack with a designed momentum feedback (``balance`` "dcm" or
+            "lqr") that does not split the load (``balance_design.distribute`` False), used
+            when ``contact_damping`` is 0 (the paper's PD keeps Eq. 2 as is). Eq. 2 only
+            zeroes a sole's acceleration: a sole that starts to roll on its edge, or tips
+            once unloaded, keeps the velocity it picked up. Under real conditions the plant's
+            joint friction and damping slowed that (without them the octagon LQR's envelope
+            at 45 deg fell from 24 to 17 N s, seed 0); with 10/s it went from
+            24/26/26/25 to 26/30.5/30/26 N s at 45/135/225/315 deg, 0.5 N s less at 0, 90
+            and 270 deg (README, "Balance envelope"). The load split keeps Eq. 2: with the
+            damping its forward envelope was 20.5 instead of 21 N s (seed 0), below its
+            claim of 0.9 of the bound.
         balance: the momentum feedback of the balance stacks (Tables II, IV): "pd" (the
             paper's Eq. 17 with the gains above), "dcm" (capture-point feedback) or "lqr"
             (LQR on the linearised centroidal dynamics of the current support), see
@@ -204,6 +216,7 @@ class StackGains:
     posture_weight: float = 0.1
     base_orientation_weight: float = 1.0
     stepping_contact_damping: float = 20.0
+    designed_contact_damping: float = 10.0
     tracking_com_P: float = 150.0
     tracking_com_D: float = 25.0
     tracking_com_I: float = 200.0
@@ -321,10 +334,16 @@ def table2_balance(robot: Robot, gains: StackGains | None = None) -> Stack:
     1: Newton-Euler (Eq. 13), torque limits, kinematic contacts (Eq. 2), CoPs, friction
     pyramids, joint acceleration limits; 2: momentum PD (Eq. 17 in the kinematic form Eq. 18),
     posture and GRF regulariser (weighted within the level).
+
+    With a designed momentum feedback (``gains.balance`` not "pd") the contact constraint is
+    damped (``gains.designed_contact_damping`` unless ``gains.contact_damping`` is set).
     """
     gains = _gains(robot, gains)
     stack = Stack("table2-balance", "double-support momentum balance (Table II)")
     _physics(stack, robot, gains)
+    if (gains.balance != "pd" and not gains.balance_design.distribute
+            and gains.contact_damping == 0.0):
+        gains = replace(gains, contact_damping=gains.designed_contact_damping)
     _contact_tasks(stack, robot, gains, 1)
     _joint_limits(stack, robot, gains, 1)
     momentum = _momentum(gains, "kinematic", robot)
