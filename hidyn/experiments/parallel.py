@@ -14,13 +14,12 @@ loop, so both start from the same objects and nothing is compiled again:
   undone if the stop condition then ends the run: the serial loop would not have read it).
 
 Per tick they exchange one small row each way through anonymous shared memory (a sequence
-counter each way, spun on for up to :data:`SPIN_S` (:data:`RT_SPIN_S` under ``SCHED_FIFO``),
-then slept on through an eventfd): the parent sends u_k, the controller's contacts, mode and
-CoM offset; the child sends s_{k+1} once the stop condition has let tick k pass. The log's
-arrays are shared, each side writing its own columns. The two processes are pinned to two CPUs
-(:data:`PIN`), each under ``SCHED_FIFO`` at ``loop.rt_priority`` if set
-(:mod:`hidyn.experiments.scheduling`). At the end the child sends the plant
-side's state (MuJoCo's data, the actuators, the sensors and their noise generator, the stop
+counter each way, spun on for up to :data:`SPIN_S`, then slept on through an eventfd): the
+parent sends u_k, the controller's contacts, mode and CoM offset; the child sends s_{k+1} once
+the stop condition has let tick k pass. The log's arrays are shared, each side writing its own
+columns. The two processes are pinned to two CPUs (:data:`PIN`), each under ``SCHED_FIFO`` at
+``loop.rt_priority`` if set (:mod:`hidyn.experiments.scheduling`). At the end the child sends
+the plant side's state (MuJoCo's data, the actuators, the sensors and their noise generator, the stop
 condition's state) and the parent writes it into its own objects, so after ``run()`` the loop is
 where a serial run leaves it, bit for bit (``tests/test_parallel_loop.py``).
 
@@ -72,11 +71,6 @@ TIMEOUT_S = 30.0
 #: the other processes of a loaded machine
 SPIN_S = float(os.environ.get("HIDYN_PARALLEL_SPIN_US", "200")) * 1e-6
 
-#: [s] the same under ``SCHED_FIFO`` (``loop.rt_priority``): a FIFO side that spins starves the
-#: normal tasks of its CPU, which the kernel then serves in one block (measured, 12 s runs at
-#: FIFO 10: a 200 us spin stalled a tick 2.6 and 29 ms, a 50 us one 2.1 ms, a 20 us one never
-#: in two runs, max 0.52-0.61 ms; :mod:`hidyn.experiments.scheduling`)
-RT_SPIN_S = float(os.environ.get("HIDYN_PARALLEL_RT_SPIN_US", "20")) * 1e-6
 
 #: read the next sample while the controller computes (undone when the stop condition ends
 #: the run), rather than after the stop condition
@@ -505,7 +499,6 @@ class _Signal:
     def __init__(self, ints: np.ndarray, slot: int) -> None:
         self.ints, self.slot = ints, slot
         self.fd = os.eventfd(0, os.EFD_NONBLOCK)
-        self.spin_s = SPIN_S  # [s] spun before sleeping (the waiting process sets its own)
 
     def post(self, value: int) -> None:
         self.ints[self.slot] = value
@@ -517,7 +510,7 @@ class _Signal:
         if ints[slot] >= value:
             return
         clock = time.perf_counter
-        spin_end = clock() + self.spin_s
+        spin_end = clock() + SPIN_S
         while clock() < spin_end:
             if ints[slot] >= value:
                 return
@@ -570,8 +563,6 @@ def run_parallel(loop, ticks: int, stop) -> str:
             if PIN and len(cpus) >= 2:
                 _pin(cpus[1])
             with FifoScheduling(loop.rt_priority) as fifo:
-                if fifo.active:
-                    shared.commands.spin_s = RT_SPIN_S
                 prefault = break_copy_on_write() if PREFAULT else (0, 0.0, "off")
                 _plant_process(loop, ticks, stop, sync, shared, readings_io, write_fd, prefault,
                                loop.sensors if guard is None else guard.inner, fifo)
@@ -589,8 +580,6 @@ def run_parallel(loop, ticks: int, stop) -> str:
             return break_copy_on_write(exclusive=True) if PREFAULT else (0, 0.0, "off")
 
         with FifoScheduling(loop.rt_priority) as fifo:
-            if fifo.active:
-                shared.samples.spin_s = RT_SPIN_S
             return _control_process(loop, ticks, sync, shared, pid, read_fd, prefault, guard,
                                     fifo)
     finally:
