@@ -15,10 +15,12 @@ two-process loop stalled 46-47 ms twice at 1.1 s intervals, and serial FIFO runs
 timed control step): every :data:`RELEASE_PERIOD_S` it sleeps what its thread's CPU time left
 short of :data:`IDLE_SHARE` of the period, at least :data:`RELEASE_SLEEP_S`; the starved work
 runs then, in pieces the loop chooses. With it, on the same machine (``hidyn run push
---processes 2``, 4 and 12 s): 0 deadline misses in each of 21 runs, idle or with two CPU-bound
-processes on the machine (realtime factor 3.2-4.2; on the normal scheduler 1-2 misses idle,
-209 and 688 with the two processes, realtime factor 1.4-1.5); the idle share costs the
-two-process loop ~10 % of its speed on an idle machine (3.5-3.7 against 4.0-4.2 in 4 s runs).
+--processes 2``, 4 and 12 s, spins of 20-200 us): 0 deadline misses in 30 runs, 24 on an idle
+machine and 6 with two CPU-bound processes on it (realtime factor 3.1-4.2; on the normal
+scheduler 1-2 misses a run idle, 209 and 688 with the two processes, realtime factor 1.4-1.5);
+the idle share costs the two-process loop ~10 % of its speed on an idle machine (3.5-3.7
+against 4.0-4.2 in 4 s runs). Serial FIFO runs under another session's load still missed 0-11
+ticks, each with as much CPU time as wall time (not preemptions).
 
 :class:`FifoScheduling` does this for the calling thread and never raises: where the process may
 not use FIFO (it needs root or ``CAP_SYS_NICE``) or the platform lacks it, the loop runs on the
