@@ -111,6 +111,12 @@ def run_command(args) -> int:
                            viewer=args.viewer, processes=processes,
                            balance=args.balance, rt_priority=rt_priority)
     out = Path(args.out)
+    from hidyn.experiments.kernel_cache import compile_apart, uncached_kernels
+
+    if processes == 2 and uncached_kernels():  # the fork would copy the compiler's memory
+        print("compiling hidyn's kernels once for this machine, in a separate process "
+              "(about a minute)")
+        compile_apart(args.scenario, opts)
     result = run_scenario(args.scenario, opts)  # bad options raise before anything is written
     out.mkdir(parents=True, exist_ok=True)
     if result.loop.recorder is not None:
