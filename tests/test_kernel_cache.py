@@ -35,9 +35,6 @@ def test_compile_apart_runs_two_serial_ticks_in_a_child(monkeypatch) -> None:
 
     monkeypatch.setattr(subprocess, "run", fake_run)
     opts = ScenarioOptions(processes=2, rt_priority=10, impulse=12.0, seed=3)
-    monkeypatch.setattr(kernel_cache, "uncached_kernels", list)
-    assert kernel_cache.compile_apart("push", opts) == 0.0 and calls == []
-    monkeypatch.setattr(kernel_cache, "uncached_kernels", lambda: ["hidyn.x:y"])
     assert kernel_cache.compile_apart("push", opts) >= 0.0
     (name, child), = calls
     assert name == "push" and (child.duration, child.processes, child.rt_priority) == (0.002, 1, None)

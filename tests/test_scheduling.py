@@ -97,7 +97,7 @@ def test_a_fifo_run_gives_the_normal_runs_results(processes) -> None:
         assert np.array_equal(a[key], b[key], equal_nan=a[key].dtype.kind == "f"), key
 
 
-@pytest.mark.parametrize("bad", [0, 100, 2.5, "10"])
+@pytest.mark.parametrize("bad", [0, 100, 2.5, "10", True])
 def test_scenario_options_refuse_a_bad_priority(bad) -> None:
     with pytest.raises(ConfigurationError, match="rt_priority"):
         ScenarioOptions(rt_priority=bad)

@@ -54,12 +54,10 @@ def uncached_kernels() -> list[str] | None:
 
 
 def compile_apart(scenario: str, opts, timeout_s: float = 900.0) -> float:
-    """If kernels are uncached, run two ticks of ``scenario`` with ``opts`` (serially, no
-    video, recording or viewer) in a child process, which compiles and caches what the run
-    needs; returns the seconds that took (0.0 when nothing was uncached). Never raises: a
+    """Run two ticks of ``scenario`` with ``opts`` (serially, no video, recording or viewer)
+    in a child process, which compiles and caches the kernels the run needs (call it when
+    :func:`uncached_kernels` lists some); returns the seconds that took. Never raises: a
     failed child leaves the compile to the run itself (which reports any error)."""
-    if not uncached_kernels():
-        return 0.0
     import dataclasses
 
     child_opts = dataclasses.replace(opts, duration=0.002, processes=1, record_video=False,

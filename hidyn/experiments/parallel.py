@@ -71,7 +71,6 @@ TIMEOUT_S = 30.0
 #: the other processes of a loaded machine
 SPIN_S = float(os.environ.get("HIDYN_PARALLEL_SPIN_US", "200")) * 1e-6
 
-
 #: read the next sample while the controller computes (undone when the stop condition ends
 #: the run), rather than after the stop condition
 SPECULATIVE_READ = True

@@ -87,7 +87,8 @@ class ScenarioOptions:
             raise ConfigurationError(
                 f"ScenarioOptions.processes must be 1 or 2, got {self.processes!r}")
         if self.rt_priority is not None and not (
-                isinstance(self.rt_priority, numbers.Integral) and 1 <= self.rt_priority <= 99):
+                isinstance(self.rt_priority, numbers.Integral)
+                and not isinstance(self.rt_priority, bool) and 1 <= self.rt_priority <= 99):
             raise ConfigurationError(
                 f"ScenarioOptions.rt_priority must be an integer in 1-99 or None, got "
                 f"{self.rt_priority!r}")
