@@ -35,11 +35,12 @@ from typing import Self
 
 __all__ = ["DEFAULT_RT_PRIORITY", "FifoScheduling"]
 
-#: the CLI's default FIFO priority: low among real-time tasks (the kernel's own run at 50-99)
+#: the CLI's default FIFO priority: low among real-time tasks (the kernel's migration threads
+#: here run at 99)
 DEFAULT_RT_PRIORITY = 10
 
-#: [s] longest run of a FIFO loop without a sleep (the kernel's deferred fair share starts after
-#: about 0.95 s without one)
+#: [s] longest run of a FIFO loop without a sleep (without one, the measured stalls came at
+#: 1.1 s intervals)
 RELEASE_PERIOD_S = 0.1
 
 #: [s] the least sleep that leaves the CPU to the normal tasks starved meanwhile
@@ -75,7 +76,7 @@ class FifoScheduling:
         #: sleeps :meth:`release` took, and their total [s]
         self.releases = 0
         self.slept = 0.0
-        self._saved: tuple[int, os.sched_param] | None = None
+        self._saved: tuple[int, os.sched_param] | None = None  # while active
         self._last = self._cpu = 0.0
 
     def __enter__(self) -> Self:
@@ -85,7 +86,6 @@ class FifoScheduling:
             self._saved = (os.sched_getscheduler(0), os.sched_getparam(0))
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(self.priority)))
         except (AttributeError, OSError, ValueError, TypeError) as e:
-            self._saved = None
             self.applied = f"normal scheduler: {e}"
             return self
         self.active = True
@@ -111,8 +111,8 @@ class FifoScheduling:
             self._last, self._cpu = time.perf_counter(), time.thread_time()
 
     def __exit__(self, *exc) -> None:
-        if self.active and self._saved is not None:
-            policy, param = self._saved
+        if self.active:
+            policy, param = self._saved  # type: ignore[misc]
             try:
                 os.sched_setscheduler(0, policy, param)
             except OSError:
