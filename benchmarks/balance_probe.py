@@ -175,6 +175,13 @@ def _trace_hook(rows: list):
             cop = [-w[4] / w[2], w[3] / w[2]] if w[2] > 10 else [np.nan, np.nan]
             tilt = np.degrees(np.arccos(min(1.0, plant.sole_pose(contact.frame).rotation[2, 2])))
             soles.append(f"{w[2]:4.0f} N ({cop[0]:+.3f}, {cop[1]:+.3f}) {tilt:4.1f} deg")
+        out = loop.last_output
+        planned = []
+        for contact in loop.robot.contacts:
+            w = None if out is None else out.wrenches.get(contact.name)
+            cop = None if out is None else out.cop.get(contact.name)
+            planned.append("-" if w is None else
+                           f"{w[2]:4.0f} N ({cop[0]:+.3f}, {cop[1]:+.3f})")
         demand = getattr(task, "last_cop", None)
         h = state.centroidal_momentum
         text = (f"{t:.3f} com-sole0 {np.round(plant.com()[:2] - sole0, 3)} "
@@ -182,7 +189,7 @@ def _trace_hook(rows: list):
                 f"v_est {np.round(h[:2] / state.mass, 3)} L {np.round(h[3:5], 2)} "
                 f"demand-sole0 "
                 f"{None if demand is None else np.round(demand - sole0, 3)} "
-                f"soles {' | '.join(soles)}")
+                f"soles {' | '.join(soles)} planned {' | '.join(planned)}")
         rows.append((t, text))
 
     return hook

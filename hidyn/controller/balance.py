@@ -35,6 +35,16 @@ box (the active soles' corners, less ``cop_margin``): when it would leave it, th
 the edge and ``tau`` takes the rest of the demand (angular momentum as a resource, bounded by
 ``max_angular_rate``), and what ``tau`` cannot take is removed from ``a``. The vertical row keeps
 the paper's PD.
+
+Sharing (double support, :attr:`BalanceDesign.centre_cops`): the demand fixes the net wrench;
+how it is shared between the soles is the GRF regulariser's choice. Its plain rows (sole
+moments and tangential forces at one weight) spread a toe or heel moment over both soles, so the
+lightly loaded sole took ~100 N with its CoP on an edge and the loaded one was pushed to its
+own edge to balance it, where it rolled. The task therefore scales each sole's regulariser rows
+by the inverse of the load the demand gives it (:meth:`DesignedMomentumTask.expected_loads`)
+and its moment rows by the sole's half-extents: the regulariser then weighs each sole's CoP
+offset (as a fraction of the sole) and its friction use alike, whatever its load; a minimum
+normal force keeps the light sole on the ground (``min_normal_force``).
 """
 
 from __future__ import annotations
@@ -47,7 +57,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hidyn.errors import ConfigurationError
-from hidyn.tasks import ForceRegularizer, MomentumTask
+from hidyn.tasks import ForceRegularizer, MinimumNormalForce, MomentumTask
 
 if TYPE_CHECKING:
     from hidyn.model.state import RobotState
@@ -136,6 +146,21 @@ class BalanceDesign:
             for the CoM. Off (0) by default: envelope (octagon, seed 0, 0.5 N s, README) at
             4/s 19/23/24.5/27/28.5/27/24.5/23.5 N s (0-315 deg) against
             21/24/26/26/30.5/26/26/25 without: the back diagonals +1, the rest 1-2 N s less.
+        centre_cops: in double support, scale the connected GRF regulariser's rows of each
+            sole by ``(m g / 2) / f_i`` (``f_i`` its load by :meth:`DesignedMomentumTask.
+            expected_loads`, at least ``min_normal_force``), its ``m_x`` / ``m_z`` rows also by
+            ``L / W`` / ``(L / 2) / hypot(L / 2, W / 2)`` (the module doc, "Sharing"). Envelope
+            (seed 0, 1 N s, with ``min_normal_force`` 40 and ``corner_cut`` 1.9) 0/45/90/135/
+            180/270 deg 20/27/26/36/30/26 N s against 20.5/26/25.5/30/30.5/25.5 (seeds 0-2)
+            without (``corner_cut`` 1.7): the loaded sole stays flat (4.5 deg at most at
+            45 deg, 26 N s, against 7) and the octagon can take more of the corners. No effect
+            with ``distribute`` (its targets share the wrench) or on one sole.
+        min_normal_force: [N] in double support, the least normal force of each sole (a hard
+            :class:`~hidyn.tasks.MinimumNormalForce` at level 1 the stack builder connects;
+            the scenarios exempt a contact they unload or cap). Without it the scaled
+            regulariser leaves the light sole at 0 N, where model error lifts it (11 deg at
+            45 deg, 24 N s): 135 deg 32 against 36 N s with 40 N (seed 0, ``corner_cut``
+            1.85), 80 N 32.
         gain_ramp: [s] when the active contacts change, the gains go linearly from the ones
             in use to the new support's over this time (0: at once). The single-support design
             switched in one tick raised the torque jump at the contact removal (mean of 5 ticks
@@ -154,12 +179,14 @@ class BalanceDesign:
     cop_margin_fraction: float = 0.2
     hip_strategy: bool = False
     cop_region: str = "diamond"
-    corner_cut: float = 1.7
+    corner_cut: float = 1.9
     distribute: bool = False
     min_load_share: float = 0.1
     distribution_margin: float = 0.01
     saturated_angular_damping: float = 0.0
     gain_ramp: float = 0.3
+    centre_cops: bool = True
+    min_normal_force: float = 40.0
     single_support: tuple[tuple[str, object], ...] = (
         ("hip_strategy", True), ("max_angular_momentum", 4.0), ("max_angular_rate", 30.0))
 
@@ -193,6 +220,9 @@ class BalanceDesign:
                                      f"{self.cop_margin_fraction}")
         if not (np.isfinite(self.cop_margin) and self.cop_margin >= 0):
             raise ConfigurationError(f"cop_margin must be >= 0 [m], got {self.cop_margin}")
+        if not (np.isfinite(self.min_normal_force) and self.min_normal_force >= 0):
+            raise ConfigurationError(f"min_normal_force must be >= 0 [N], got "
+                                     f"{self.min_normal_force}")
         if not (np.isfinite(self.min_load_share) and 0 <= self.min_load_share < 0.5):
             raise ConfigurationError(f"min_load_share must be in [0, 0.5), got "
                                      f"{self.min_load_share}")
@@ -279,8 +309,12 @@ class DesignedMomentumTask(MomentumTask):
         self.gain_updates = 0  # how many times the gains were recomputed
         self.last_cop: NDArray[np.float64] | None = None  # (2,) net CoP the demand implies
         self.last_saturated = False
-        #: the GRF regulariser that takes :meth:`distribution` as its targets (None: none)
+        #: the GRF regulariser that takes :meth:`distribution` as its targets, or its row
+        #: scales (``centre_cops``) (None: none)
         self.regularizer: ForceRegularizer | None = None
+        #: the level-1 minimum normal force whose ``f_min`` the design sets (None: none)
+        self.min_force: MinimumNormalForce | None = None
+        self._scaled: tuple[str, ...] = ()  # contacts whose regulariser rows are scaled
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
         self._active = tuple(layout.active_contacts)
@@ -385,12 +419,63 @@ class DesignedMomentumTask(MomentumTask):
         hdot[:2] = m * a
         hdot[4] = tau[0] + self.hdot_des[4]
         hdot[3] = -tau[1] + self.hdot_des[3]
-        if d.distribute and self.regularizer is not None:
+        two = sum(c in self.sole_sizes for c in self._active) == 2
+        if self.regularizer is not None:
             force = hdot[:3].copy()
             force[2] += m * g
-            for c, wrench in self.distribution(state, cop, force).items():
-                self.regularizer.set_target(c, wrench)
+            if d.distribute:
+                for c, wrench in self.distribution(state, cop, force).items():
+                    self.regularizer.set_target(c, wrench)
+            else:
+                self._scale_regularizer(state, cop, float(force[2]), d, two)
+        if self.min_force is not None:
+            self.min_force.f_min = d.min_normal_force if two else 0.0
         return hdot
+
+    def expected_loads(self, state: RobotState, cop: NDArray[np.float64],
+                       normal_force: float) -> dict[str, float]:
+        """``{sole: f_z}`` [N]: ``normal_force`` shared by where ``cop`` (2,) lies along the
+        segment between the two active soles' centres (its projection; each keeps at least
+        ``min_load_share``); one sole takes all of it."""
+        active, _placements, shares, _offset = self._shares(state, cop)
+        return {c: share * normal_force for c, share in zip(active, shares)}
+
+    def _shares(self, state: RobotState, cop: NDArray[np.float64]) -> tuple:
+        """(active soles, their placements, load shares, the CoP's offset from the segment
+        between them) for :meth:`expected_loads` and :meth:`distribution`."""
+        d = self.active_design
+        active = [c for c in self._active if c in self.sole_sizes]
+        if not active or len(active) > 2:
+            return [], [], (), np.zeros(2)
+        placements = [state.frame_placement(c) for c in active]
+        centres = [P.translation[:2] for P in placements]
+        if len(active) == 2:
+            span = centres[0] - centres[1]
+            s = float((cop - centres[1]) @ span / max(float(span @ span), 1e-12))
+            s = min(max(s, d.min_load_share), 1.0 - d.min_load_share)
+            return active, placements, (s, 1.0 - s), cop - (s * centres[0]
+                                                              + (1.0 - s) * centres[1])
+        return active, placements, (1.0,), cop - centres[0]
+
+    def _scale_regularizer(self, state: RobotState, cop: NDArray[np.float64],
+                           normal_force: float, d: BalanceDesign, two: bool) -> None:
+        """The regulariser's row scales of ``centre_cops`` (cleared off double support)."""
+        reg = self.regularizer
+        if not (d.centre_cops and two):
+            for c in self._scaled:
+                reg.set_scale(c, None)  # type: ignore[union-attr]
+            self._scaled = ()
+            return
+        loads = self.expected_loads(state, cop, normal_force)
+        floor = max(d.min_normal_force, 0.02 * abs(normal_force), 1.0)
+        reference = 0.5 * abs(normal_force) if normal_force else 1.0
+        for c, f in loads.items():
+            length, width = self.sole_sizes[c]
+            t = reference / max(f, floor)
+            diagonal = np.hypot(0.5 * length, 0.5 * width)
+            reg.set_scale(c, np.array([t, t, t, t * length / max(width, 1e-6), t,  # type: ignore[union-attr]
+                                       t * 0.5 * length / max(diagonal, 1e-6)]))
+        self._scaled = tuple(loads)
 
     def distribution(self, state: RobotState, cop: NDArray[np.float64],
                      force: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
@@ -404,20 +489,9 @@ class DesignedMomentumTask(MomentumTask):
         inside the sole. One sole takes all of it.
         """
         d = self.active_design
-        active = [c for c in self._active if c in self.sole_sizes]
-        if not active or len(active) > 2:
+        active, placements, shares, offset = self._shares(state, cop)
+        if not active:
             return {}
-        placements = [state.frame_placement(c) for c in active]
-        centres = [P.translation[:2] for P in placements]
-        if len(active) == 2:
-            span = centres[0] - centres[1]
-            s = float((cop - centres[1]) @ span / max(float(span @ span), 1e-12))
-            s = min(max(s, d.min_load_share), 1.0 - d.min_load_share)
-            shares = (s, 1.0 - s)
-            offset = cop - (s * centres[0] + (1.0 - s) * centres[1])
-        else:
-            shares = (1.0,)
-            offset = cop - centres[0]
         out = {}
         spread = sum(share * share for share in shares)
         for c, P, share in zip(active, placements, shares):

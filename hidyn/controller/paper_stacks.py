@@ -28,6 +28,7 @@ from hidyn.tasks import (
     FullDynamics,
     InternalForceRegularizer,
     JointAccelerationLimits,
+    MinimumNormalForce,
     MomentumTask,
     NewtonEuler,
     PostureTask,
@@ -353,9 +354,15 @@ def table2_balance(robot: Robot, gains: StackGains | None = None) -> Stack:
         # the designed demand shares the wrench between the soles: the regulariser tracks
         # its targets, normal forces included (DesignedMomentumTask.distribution)
         regularizer = ForceRegularizer(component_weights=np.ones(6))
-        momentum.regularizer = regularizer
     else:
         regularizer = ForceRegularizer()
+    if isinstance(momentum, DesignedMomentumTask):
+        # the design scales the regulariser's rows by the soles' loads (centre_cops) and
+        # keeps the light sole loaded in double support (min_normal_force)
+        momentum.regularizer = regularizer
+        if momentum.design.min_normal_force > 0.0 and not momentum.design.distribute:
+            momentum.min_force = MinimumNormalForce(0.0)
+            stack.add(momentum.min_force, 1)
     stack.add(regularizer, 2, weight=gains.force_regularizer_weight)
     return stack
 

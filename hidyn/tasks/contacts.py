@@ -342,7 +342,9 @@ class MinimumNormalForce(Task):
     """Normal force at least ``f_min``: ``f_min - f_{s,z} <= 0`` (1 inequality per contact).
 
     Note: a positive ``f_min`` conflicts with unloading a contact to zero force
-    (:meth:`hidyn.tasks.forces.ForceRegularizer.unload`) if placed at a higher priority.
+    (:meth:`hidyn.tasks.forces.ForceRegularizer.unload`) or capping it
+    (:class:`hidyn.tasks.forces.NormalForceBound`) if placed at the same or a higher priority: :meth:`exempt`
+    the contact for that time (its row becomes ``-f_{s,z} <= 0``; the row count stays).
 
     Args:
         f_min: minimum normal force [N], >= 0.
@@ -360,6 +362,19 @@ class MinimumNormalForce(Task):
         super().__init__(name, weight)
         self._contacts = _contacts_arg(name, contacts)
         self.f_min = f_min
+        self._exempt: set[str] = set()
+
+    def exempt(self, contact: str, exempt: bool = True) -> None:
+        """Take ``contact`` out of the minimum (True) or put it back (False)."""
+        if exempt:
+            self._exempt.add(contact)
+        else:
+            self._exempt.discard(contact)
+
+    @property
+    def exempted(self) -> frozenset[str]:
+        """Contacts the minimum does not apply to now."""
+        return frozenset(self._exempt)
 
     @property
     def f_min(self) -> float:
@@ -377,6 +392,5 @@ class MinimumNormalForce(Task):
             row = np.zeros((1, 6))
             row[0, :3] = -state.frame_placement(c).rotation[:, 2]
             lam[c] = row
-        return Blocks(
-            "inequality", c=np.full(len(contacts), self._f_min), lam=_stack_per_contact(lam)
-        )
+        c = np.array([0.0 if name in self._exempt else self._f_min for name in contacts])
+        return Blocks("inequality", c=c, lam=_stack_per_contact(lam))

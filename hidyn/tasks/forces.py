@@ -66,6 +66,7 @@ class ForceRegularizer(Task):
         self.component_weights = component_weights  # type: ignore[assignment]
         self._targets: dict[str, NDArray[np.float64]] = {}
         self._unloading: set[str] = set()
+        self._scales: dict[str, NDArray[np.float64]] = {}
 
     @property
     def component_weights(self) -> NDArray[np.float64]:
@@ -85,6 +86,25 @@ class ForceRegularizer(Task):
             self._targets[contact] = check_vector(
                 self.name, f"target of {contact!r}", wrench_sole, 6
             )
+
+    def set_scale(self, contact: str, factors: ArrayLike | None) -> None:
+        """Multiply the component weights of ``contact``'s rows (and its target's) by
+        ``factors`` (6,), > 0, from the next tick on, without re-planning the stack (None:
+        back to 1). Not applied while the contact is unloaded, nor by an
+        :class:`InternalForceRegularizer` that follows this one."""
+        if factors is None:
+            self._scales.pop(contact, None)
+            return
+        f = check_gain(self.name, f"scale of {contact!r}", factors, 6)
+        if not (f > 0).all():
+            raise ConfigurationError(f"task {self.name!r}: scale of {contact!r} must be > 0, "
+                                     f"got {f}")
+        self._scales[contact] = f
+
+    def _scaled_weights(self, contact: str) -> NDArray[np.float64]:
+        w = self._weights_of(contact)
+        scale = None if contact in self._unloading else self._scales.get(contact)
+        return w if scale is None else w * scale
 
     def unload(self, contact: str) -> None:
         """Drive the full wrench of ``contact`` to zero (unloading phase, Sect. IV-D)."""
@@ -117,7 +137,7 @@ class ForceRegularizer(Task):
                 w = np.ones(6)
                 target = np.zeros(6)
             else:
-                w = self._w
+                w = self._scaled_weights(c)
                 target = self._targets.get(c, np.zeros(6))
             keep = w > 0
             R = state.frame_placement(c).rotation
@@ -159,20 +179,39 @@ class ForceRegularizer(Task):
             counts[k] = rows.shape[0]
             ranges.append((c, slice(r, r + rows.shape[0])))
             r += rows.shape[0]
-        # the last item: whether b may hold a target's rows (b is zero from the plan's start)
-        return (select, counts, *contact_columns(state, contacts, layout), ranges, [False])
+        # then: whether b may hold a target's rows (b is zero from the plan's start), the
+        # unscaled selection and whether it may hold scaled rows (set_scale)
+        return (select, counts, *contact_columns(state, contacts, layout), ranges, [False],
+                select.copy(), [False])
 
     def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
-        select, counts, frames, cols, _ranges, _written = prepared
+        select, counts, frames, cols = prepared[:4]
+        self._write_scaled(state, layout, B, b, A, a, prepared)
         kernels.selected_rotated_rows(select, counts, state.stacked[3], frames, cols, B)
-        self._write_targets(state, layout, B, b, A, a, prepared)
 
     def fused_rows(self, state, layout, B, b, A, a, prepared):
         if type(self).write_rows is not ForceRegularizer.write_rows:
             return None
-        select, counts, frames, cols, _ranges, _written = prepared
+        select, counts, frames, cols = prepared[:4]
         return (fused.SELECTED_ROTATED, (select, counts, state.stacked[3], frames, cols, B), (),
-                self._write_targets)
+                self._write_scaled)
+
+    def _write_scaled(self, state, layout, B, b, A, a, prepared) -> None:
+        """Before the rows: the per-contact scales in the selection (set_scale), then the
+        target rows of b."""
+        select, counts, ranges, base, scaled = prepared[0], prepared[1], prepared[4], \
+            prepared[6], prepared[7]
+        scales = self._scales
+        if scales or scaled[0]:
+            for k, (c, _rows) in enumerate(ranges):
+                scale = None if c in self._unloading else scales.get(c)
+                n = counts[k]
+                if scale is None:
+                    select[k, :n] = base[k, :n]
+                else:
+                    select[k, :n] = base[k, :n] * scale[self._w > 0][:, None]
+            scaled[0] = bool(scales)
+        self._write_targets(state, layout, B, b, A, a, prepared)
 
     def _write_targets(self, state, layout, B, b, A, a, prepared) -> None:
         """The target rows of b: ``-w * target`` per contact with a target, else 0."""
@@ -185,7 +224,8 @@ class ForceRegularizer(Task):
             if target is None:
                 b[rows] = 0.0
             else:
-                b[rows] = -(self._w * target)[self._w > 0]
+                w = self._scaled_weights(c)
+                b[rows] = -(w * target)[self._w > 0]
         written[0] = bool(targets)
 
 

@@ -201,7 +201,15 @@ def unload(loop: ClosedLoop, contact: str) -> bool:
     if loop.stack is None or "force_regularizer" not in loop.stack:
         return False
     loop.stack.task("force_regularizer").unload(contact)  # type: ignore[attr-defined]
+    _exempt_from_minimum(loop, contact, True)
     return True
+
+
+def _exempt_from_minimum(loop: ClosedLoop, contact: str, exempt: bool) -> None:
+    """Take a contact out of (or back into) a designed stack's minimum normal force, which
+    would otherwise hold up the load being taken off it."""
+    if loop.stack is not None and "minimum_normal_force" in loop.stack:
+        loop.stack.task("minimum_normal_force").exempt(contact, exempt)  # type: ignore[attr-defined]
 
 
 def bound_normal_force(loop: ClosedLoop, contact: str, f_max: float | None) -> bool:
@@ -211,6 +219,7 @@ def bound_normal_force(loop: ClosedLoop, contact: str, f_max: float | None) -> b
     no wrench at the switch. False without a stack."""
     if loop.stack is None or "cop_constraint" not in loop.stack:
         return False
+    _exempt_from_minimum(loop, contact, f_max is not None)
     if "normal_force_bound" not in loop.stack:
         if f_max is None:
             return True
