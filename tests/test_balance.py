@@ -342,6 +342,69 @@ def test_distribution_shares_the_wrench_by_where_the_demanded_cop_lies(sarcos):
     ctrl.step(q, v)
     assert set(stack.task("force_regularizer")._targets) == {"left_foot", "right_foot"}
     plain = build_stack("table2-balance", sarcos, StackGains(balance="lqr"))  # off by default
-    assert plain.task("momentum").regularizer is None
+    plain_ctrl = Controller(sarcos, plain)
+    plain_ctrl.step(q, v)
+    assert plain.task("momentum").regularizer is plain.task("force_regularizer")
+    assert not plain.task("force_regularizer")._targets  # scales (centre_cops), no targets
     with pytest.raises(ConfigurationError, match="min_load_share"):
         BalanceDesign(min_load_share=0.5)
+
+
+def test_centre_cops_scales_the_regulariser_by_the_soles_loads(sarcos):
+    """``centre_cops``: in double support the designed task scales each sole's regulariser rows
+    by the inverse of the load the demand gives it (the light sole's rows weigh more), its
+    roll and yaw rows by the sole's shape; the level-1 minimum normal force holds the light
+    sole at ``min_normal_force``; on one sole both are off. The plan follows: with a demand over
+    the left sole the left sole's planned CoP stays off its edge, where the unscaled
+    regulariser put it."""
+    from hidyn.model.state import RobotState  # noqa: F401 - the task's type
+    q, v = np.asarray(sarcos.reference_q), np.zeros(sarcos.model.nv)
+
+    def planned(design):
+        stack = build_stack("table2-balance", sarcos,
+                            StackGains(balance="lqr", balance_design=design))
+        ctrl = Controller(sarcos, stack)
+        task = stack.task("momentum")
+        ctrl.step(q, v)
+        # a feed-forward acceleration whose CoP is 6 cm ahead of the right sole's centre,
+        # over its centre line: inside the sole, away from its edges
+        state = ctrl.state
+        sole = state.frame_placement("right_foot").translation
+        z = state.com[2] - sole[2]
+        cop = np.array([sole[0] + 0.06, sole[1]])
+        task.hdot_des = np.r_[state.mass * 9.81 * (state.com[:2] - cop) / z, np.zeros(4)]
+        out = None
+        for _ in range(3):
+            out = ctrl.step(q, v)
+        return stack, task, ctrl, out
+
+    stack, task, ctrl, out = planned(BalanceDesign())
+    reg = stack.task("force_regularizer")
+    minimum = stack.task("minimum_normal_force")
+    assert stack.priority_of("minimum_normal_force") == 1
+    assert minimum.f_min == task.design.min_normal_force > 0 and minimum.min_contacts == 2
+    loads = task.expected_loads(ctrl.state, task.last_cop, ctrl.state.mass * 9.81)
+    heavy, light = sorted(loads, key=loads.get, reverse=True)
+    assert loads[heavy] > 4 * loads[light]
+    scale = reg._scales
+    assert scale[light][0] > 3 * scale[heavy][0]
+    length, width = task.sole_sizes[heavy]
+    np.testing.assert_allclose(scale[heavy][3] / scale[heavy][4], length / width)
+    assert out.wrenches[light][2] >= task.design.min_normal_force - 1e-6
+    _s, _t, _c, plain = planned(BalanceDesign(centre_cops=False, min_normal_force=0.0))
+    margin = StackGains().cop_margin
+    limits = np.array([0.5 * length - margin, 0.5 * width - margin])
+    # the plain rows put the light sole's CoP on its corner (its limits in both axes) and the
+    # heavy sole's further out; the scaled ones keep the light sole's near its centre
+    np.testing.assert_allclose(np.abs(plain.cop[light]), limits, atol=1e-3)
+    assert np.all(np.abs(out.cop[light]) < 0.25 * limits)
+    assert abs(out.cop[heavy][1]) < abs(plain.cop[heavy][1]) - 0.005
+    # one sole: the scales cleared, no minimum
+    ctrl.set_active_contacts(("left_foot",))
+    ctrl.step(q, v)
+    ctrl.step(q, v)
+    assert not reg._scales
+    rows = minimum.compute(ctrl.state, ctrl.layout)
+    np.testing.assert_allclose(rows.a, 0.0)  # one sole: no minimum
+    with pytest.raises(ConfigurationError, match="min_normal_force"):
+        BalanceDesign(min_normal_force=-1.0)

@@ -57,7 +57,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hidyn.errors import ConfigurationError
-from hidyn.tasks import ForceRegularizer, MinimumNormalForce, MomentumTask
+from hidyn.tasks import ForceRegularizer, MomentumTask
 
 if TYPE_CHECKING:
     from hidyn.model.state import RobotState
@@ -156,8 +156,8 @@ class BalanceDesign:
             45 deg, 26 N s, against 7) and the octagon can take more of the corners. No effect
             with ``distribute`` (its targets share the wrench) or on one sole.
         min_normal_force: [N] in double support, the least normal force of each sole (a hard
-            :class:`~hidyn.tasks.MinimumNormalForce` at level 1 the stack builder connects;
-            the scenarios exempt a contact they unload or cap). Without it the scaled
+            :class:`~hidyn.tasks.MinimumNormalForce` at level 1 that the stack builder adds,
+            ``min_contacts=2``; the scenarios exempt a contact they unload or cap). Without it the scaled
             regulariser leaves the light sole at 0 N, where model error lifts it (11 deg at
             45 deg, 24 N s): 135 deg 32 against 36 N s with 40 N (seed 0, ``corner_cut``
             1.85), 80 N 32.
@@ -312,8 +312,6 @@ class DesignedMomentumTask(MomentumTask):
         #: the GRF regulariser that takes :meth:`distribution` as its targets, or its row
         #: scales (``centre_cops``) (None: none)
         self.regularizer: ForceRegularizer | None = None
-        #: the level-1 minimum normal force whose ``f_min`` the design sets (None: none)
-        self.min_force: MinimumNormalForce | None = None
         self._scaled: tuple[str, ...] = ()  # contacts whose regulariser rows are scaled
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
@@ -428,8 +426,6 @@ class DesignedMomentumTask(MomentumTask):
                     self.regularizer.set_target(c, wrench)
             else:
                 self._scale_regularizer(state, cop, float(force[2]), d, two)
-        if self.min_force is not None:
-            self.min_force.f_min = d.min_normal_force if two else 0.0
         return hdot
 
     def expected_loads(self, state: RobotState, cop: NDArray[np.float64],

@@ -361,8 +361,7 @@ def table2_balance(robot: Robot, gains: StackGains | None = None) -> Stack:
         # keeps the light sole loaded in double support (min_normal_force)
         momentum.regularizer = regularizer
         if momentum.design.min_normal_force > 0.0 and not momentum.design.distribute:
-            momentum.min_force = MinimumNormalForce(0.0)
-            stack.add(momentum.min_force, 1)
+            stack.add(MinimumNormalForce(momentum.design.min_normal_force, min_contacts=2), 1)
     stack.add(regularizer, 2, weight=gains.force_regularizer_weight)
     return stack
 

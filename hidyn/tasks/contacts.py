@@ -350,6 +350,8 @@ class MinimumNormalForce(Task):
         f_min: minimum normal force [N], >= 0.
         contacts: contact names (None: every active contact).
         name: task name. weight: row weight.
+        min_contacts: the minimum applies only while at least this many of the contacts are
+            active (2: in double support only; with fewer every row is ``-f_{s,z} <= 0``).
     """
 
     def __init__(
@@ -358,10 +360,16 @@ class MinimumNormalForce(Task):
         contacts: Sequence[str] | None = None,
         name: str = "minimum_normal_force",
         weight: float | ArrayLike = 1.0,
+        min_contacts: int = 1,
     ) -> None:
         super().__init__(name, weight)
         self._contacts = _contacts_arg(name, contacts)
         self.f_min = f_min
+        if isinstance(min_contacts, bool) or not isinstance(min_contacts, int) \
+                or min_contacts < 1:
+            raise ConfigurationError(f"task {name!r}: min_contacts must be an int >= 1, got "
+                                     f"{min_contacts!r}")
+        self.min_contacts = min_contacts
         self._exempt: set[str] = set()
 
     def exempt(self, contact: str, exempt: bool = True) -> None:
@@ -392,5 +400,6 @@ class MinimumNormalForce(Task):
             row = np.zeros((1, 6))
             row[0, :3] = -state.frame_placement(c).rotation[:, 2]
             lam[c] = row
-        c = np.array([0.0 if name in self._exempt else self._f_min for name in contacts])
+        f_min = self._f_min if len(contacts) >= self.min_contacts else 0.0
+        c = np.array([0.0 if name in self._exempt else f_min for name in contacts])
         return Blocks("inequality", c=c, lam=_stack_per_contact(lam))
