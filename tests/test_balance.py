@@ -289,15 +289,22 @@ def test_cop_margin_is_capped_by_the_support_extent(sarcos):
     ctrl.step(q, v)
     task = ctrl.stack.task("momentum")
     lo, hi, _ = task.support_box(ctrl.state)
-    # both soles: 0.25 x 0.27 m, the full 2 cm margin on both axes
-    assert hi - lo == pytest.approx([0.25 - 0.04, 0.27 - 0.04], abs=1e-9)
+    corners = np.array([ctrl.state.frame_placement(c).translation[:2] for c in
+                        ("left_foot", "right_foot")])
+    # both soles: 0.25 x 0.27 m, the full 2 cm margin on both axes but 1 cm at the toes
+    assert hi - lo == pytest.approx([0.25 - 0.03, 0.27 - 0.04], abs=1e-9)
+    assert hi[0] == pytest.approx(corners[:, 0].max() + 0.125 - task.design.toe_margin)
+    assert lo[0] == pytest.approx(corners[:, 0].min() - 0.125 + task.design.cop_margin)
     ctrl.set_active_contacts(("left_foot",))
     ctrl.step(q, v)
     lo, hi, _ = task.support_box(ctrl.state)
-    # one sole, 0.25 x 0.09 m: 2 cm along it, 20 % of the 4.5 cm half-width across it
+    # one sole, 0.25 x 0.09 m: 2 cm along it (the single-support design's toe margin too),
+    # 20 % of the 4.5 cm half-width across it
     assert hi - lo == pytest.approx([0.25 - 0.04, 0.09 - 2 * 0.009], abs=1e-9)
     with pytest.raises(ConfigurationError, match="cop_margin_fraction"):
         BalanceDesign(cop_margin_fraction=1.0)
+    with pytest.raises(ConfigurationError, match="toe_margin"):
+        BalanceDesign(toe_margin=-0.01)
 
 
 def test_distribution_shares_the_wrench_by_where_the_demanded_cop_lies(sarcos):

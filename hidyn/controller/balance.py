@@ -93,6 +93,13 @@ class BalanceDesign:
             (3 seeds, median, octagon region) 0 deg 19.5 -> 21, 135 deg 22.5 -> 27, 225 deg
             22.5 -> 24, 180 deg 27 -> 25.5 N s, the others unchanged; one seed, 45/135 deg:
             0.005 16/20, 0.01 19/24, 0.015 18/24, 0.02 21/24, 0.03 20/27 N s.
+        toe_margin: [m] the demand's margin at the support box's +x edge (the toes: the robot
+            faces +x in every scenario) instead of ``cop_margin``. The loaded sole holds its CoP
+            nearer the toe edge than the heel or the outer edge without tipping: envelope (seed
+            0, 0.5 N s) with ``cop_margin`` 0.01 on every edge 0/45/90/135/180 deg
+            23.1/30.5/26.1/30.6/32.0 N s, 0.02 20.8/27.4/26.5/36.6/30.4, 0.01 at the toes and
+            0.02 elsewhere 23.1/30.5/26.5/36.75/30.5 (0.01 at the toes and 0.015 at the sides:
+            90 deg 26.9, 135 deg 35.4).
         cop_margin_fraction: the margin along an axis is at most this fraction of the
             support's half-extent along it: both soles (12.5 / 13.5 cm) keep ``cop_margin``,
             one sole's 4.5 cm half-width keeps 9 mm, not 2 cm. Single-support envelope (seed
@@ -129,7 +136,9 @@ class BalanceDesign:
         single_support: ``((field, value), ...)``: the fields this design replaces while one
             sole carries the robot (:meth:`for_support`; the task switches designs, and
             recomputes its gains, when the support changes). Default: the hip strategy on,
-            with its angular-momentum bound 4 N m s (not 1) and its rate 30 N m (not 10).
+            with its angular-momentum bound 4 N m s (not 1) and its rate 30 N m (not 10),
+            and the toe margin of the other edges (``toe_margin`` 0.02: its single-support
+            envelope below was measured so).
             On one foot the double-support design (hip strategy off) put the CoP on the
             sole's edge at once but left the angular momentum the push itself gives (the
             pelvis is pushed above the CoM: about 1 N m s at 9 N s, 90 deg) where it was, and
@@ -177,6 +186,7 @@ class BalanceDesign:
     max_acceleration: float = 20.0
     cop_margin: float = 0.02
     cop_margin_fraction: float = 0.2
+    toe_margin: float = 0.01
     hip_strategy: bool = False
     cop_region: str = "diamond"
     corner_cut: float = 1.9
@@ -188,7 +198,8 @@ class BalanceDesign:
     centre_cops: bool = True
     min_normal_force: float = 40.0
     single_support: tuple[tuple[str, object], ...] = (
-        ("hip_strategy", True), ("max_angular_momentum", 4.0), ("max_angular_rate", 30.0))
+        ("hip_strategy", True), ("max_angular_momentum", 4.0), ("max_angular_rate", 30.0),
+        ("toe_margin", 0.02))
 
     def __post_init__(self) -> None:
         pairs = tuple(self.single_support)
@@ -220,6 +231,8 @@ class BalanceDesign:
                                      f"{self.cop_margin_fraction}")
         if not (np.isfinite(self.cop_margin) and self.cop_margin >= 0):
             raise ConfigurationError(f"cop_margin must be >= 0 [m], got {self.cop_margin}")
+        if not (np.isfinite(self.toe_margin) and self.toe_margin >= 0):
+            raise ConfigurationError(f"toe_margin must be >= 0 [m], got {self.toe_margin}")
         if not (np.isfinite(self.min_normal_force) and self.min_normal_force >= 0):
             raise ConfigurationError(f"min_normal_force must be >= 0 [N], got "
                                      f"{self.min_normal_force}")
@@ -352,10 +365,12 @@ class DesignedMomentumTask(MomentumTask):
             return xy, xy.copy(), float(state.com[2]) - 0.5
         pts = np.array(corners)
         lo, hi = pts[:, :2].min(axis=0), pts[:, :2].max(axis=0)
-        # per axis: cop_margin, at most cop_margin_fraction of the half-extent
+        # per edge: cop_margin (toe_margin at the +x edge), at most cop_margin_fraction of the
+        # half-extent along the axis
         d = self.active_design
-        m = np.minimum(d.cop_margin, d.cop_margin_fraction * 0.5 * (hi - lo))
-        lo, hi = lo + m, hi - m
+        cap = d.cop_margin_fraction * 0.5 * (hi - lo)
+        lo = lo + np.minimum(d.cop_margin, cap)
+        hi = hi - np.minimum(np.array([d.toe_margin, d.cop_margin]), cap)
         mid = 0.5 * (lo + hi)
         return np.minimum(lo, mid), np.maximum(hi, mid), float(np.mean(heights))
 
