@@ -114,7 +114,8 @@ class BalanceDesign:
             45 / 90 deg: 19.5 / 22.5 N s with it, 24 / 24 N s without.
         cop_region: "box" (the support box less the margin) or "diamond" (its corners cut
             to ``|dx| / X + |dy| / Y <= corner_cut``).
-        corner_cut: see ``cop_region``.
+        corner_cut: see ``cop_region``. 1.9 (was 1.7) with ``centre_cops``: seed 0, 1 N s,
+            45 / 135 deg 26 / 36 N s at 1.85, 27 / 36 at 1.9, 28.75 / 29 at 2 (the box).
         distribute: the demanded CoP also designs how the wrench is shared between the soles
             (:meth:`DesignedMomentumTask.distribution`), as targets of the GRF regulariser
             (the stack builder connects it, :func:`hidyn.controller.paper_stacks.table2_balance`).
@@ -158,12 +159,14 @@ class BalanceDesign:
         centre_cops: in double support, scale the connected GRF regulariser's rows of each
             sole by ``(m g / 2) / f_i`` (``f_i`` its load by :meth:`DesignedMomentumTask.
             expected_loads`, at least ``min_normal_force``), its ``m_x`` / ``m_z`` rows also by
-            ``L / W`` / ``(L / 2) / hypot(L / 2, W / 2)`` (the module doc, "Sharing"). Envelope
-            (seed 0, 1 N s, with ``min_normal_force`` 40 and ``corner_cut`` 1.9) 0/45/90/135/
-            180/270 deg 20/27/26/36/30/26 N s against 20.5/26/25.5/30/30.5/25.5 (seeds 0-2)
-            without (``corner_cut`` 1.7): the loaded sole stays flat (4.5 deg at most at
-            45 deg, 26 N s, against 7) and the octagon can take more of the corners. No effect
-            with ``distribute`` (its targets share the wrench) or on one sole.
+            ``L / W`` / ``(L / 2) / hypot(L / 2, W / 2)`` (the module doc, "Sharing"). With
+            ``min_normal_force`` 40, ``corner_cut`` 1.9 and ``toe_margin`` 0.01 the envelope
+            (seeds 0-2, median, 0.44 N s) is 23.0/30.4/26.5/37.0/30.4/37.0/26.5/30.4 N s at
+            0..315 deg, against 20.5/26/25.5/30.5/30.5/30/25.5/25.5 without the three (0.5 N
+            s); the loaded sole stays flatter (4.5 deg at most at 45 deg, 26 N s, against 7).
+            Alone (seed 0, 1 N s, ``corner_cut`` 1.9, the minimum): 0/45/90/135/180/270 deg
+            20/27/26/36/30/26 N s. No effect with ``distribute`` (its targets share the
+            wrench) or on one sole.
         min_normal_force: [N] in double support, the least normal force of each sole (a hard
             :class:`~hidyn.tasks.MinimumNormalForce` at level 1 that the stack builder adds,
             ``min_contacts=2``; the scenarios exempt a contact they unload or cap). Without it the scaled
