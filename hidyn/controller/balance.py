@@ -115,7 +115,9 @@ class BalanceDesign:
         cop_region: "box" (the support box less the margin) or "diamond" (its corners cut
             to ``|dx| / X + |dy| / Y <= corner_cut``).
         corner_cut: see ``cop_region``. 1.9 (was 1.7) with ``centre_cops``: seed 0, 1 N s,
-            45 / 135 deg 26 / 36 N s at 1.85, 27 / 36 at 1.9, 28.75 / 29 at 2 (the box).
+            2 cm margin, 45 / 135 deg 27 / 36 N s at 1.9; with a first version that took the
+            loads from the last tick's plan (27 / 36 at 1.9 too) 26 / 36 at 1.85 and
+            28.75 / 29 at 2 (the box).
         distribute: the demanded CoP also designs how the wrench is shared between the soles
             (:meth:`DesignedMomentumTask.distribution`), as targets of the GRF regulariser
             (the stack builder connects it, :func:`hidyn.controller.paper_stacks.table2_balance`).
