@@ -95,11 +95,11 @@ class BalanceDesign:
             0.005 16/20, 0.01 19/24, 0.015 18/24, 0.02 21/24, 0.03 20/27 N s.
         toe_margin: [m] the demand's margin at the support box's +x edge (the toes: the robot
             faces +x in every scenario) instead of ``cop_margin``. The loaded sole holds its CoP
-            nearer the toe edge than the heel or the outer edge without tipping: envelope (seed
-            0, 0.5 N s) with ``cop_margin`` 0.01 on every edge 0/45/90/135/180 deg
-            23.1/30.5/26.1/30.6/32.0 N s, 0.02 20.8/27.4/26.5/36.6/30.4, 0.01 at the toes and
-            0.02 elsewhere 23.1/30.5/26.5/36.75/30.5 (0.01 at the toes and 0.015 at the sides:
-            90 deg 26.9, 135 deg 35.4).
+            nearer the toe edge than the heel or the outer edge without tipping: envelope
+            (seed 0, 0.44 N s) at 0/45/90/135/180 deg with 2 cm everywhere 20.8/27.4/26.5/36.6/
+            30.4 N s, with 1 cm at the toes 23.0/30.4/26.5/36.6/30.4; probes (0.5 N s) with 1 cm
+            at the toes and heels: 135 deg 28.4 (the heel corner tips); 1 cm at the toes and
+            1.5 cm at the heels and sides: 90 deg 26.9, 135 deg 35.4.
         cop_margin_fraction: the margin along an axis is at most this fraction of the
             support's half-extent along it: both soles (12.5 / 13.5 cm) keep ``cop_margin``,
             one sole's 4.5 cm half-width keeps 9 mm, not 2 cm. Single-support envelope (seed
