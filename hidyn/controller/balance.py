@@ -475,23 +475,31 @@ class DesignedMomentumTask(MomentumTask):
 
     def _scale_regularizer(self, state: RobotState, cop: NDArray[np.float64],
                            normal_force: float, d: BalanceDesign, two: bool) -> None:
-        """The regulariser's row scales of ``centre_cops`` (cleared off double support)."""
+        """The regulariser's row scales of ``centre_cops`` (cleared off double support);
+        :meth:`expected_loads` in plain floats (every tick)."""
         reg = self.regularizer
         if not (d.centre_cops and two):
             for c in self._scaled:
                 reg.set_scale(c, None)  # type: ignore[union-attr]
             self._scaled = ()
             return
-        loads = self.expected_loads(state, cop, normal_force)
-        floor = max(d.min_normal_force, 0.02 * abs(normal_force), 1.0)
-        reference = 0.5 * abs(normal_force) if normal_force else 1.0
-        for c, f in loads.items():
+        first, second = [c for c in self._active if c in self.sole_sizes]
+        p0 = state.frame_placement(first).translation
+        p1 = state.frame_placement(second).translation
+        sx, sy = float(p0[0] - p1[0]), float(p0[1] - p1[1])
+        share = (((float(cop[0]) - float(p1[0])) * sx + (float(cop[1]) - float(p1[1])) * sy)
+                 / max(sx * sx + sy * sy, 1e-12))
+        share = min(max(share, d.min_load_share), 1.0 - d.min_load_share)
+        fz = abs(normal_force)
+        floor = max(d.min_normal_force, 0.02 * fz, 1.0)
+        reference = 0.5 * fz if fz > 0.0 else 1.0
+        for c, load in ((first, share * fz), (second, (1.0 - share) * fz)):
             length, width = self.sole_sizes[c]
-            t = reference / max(f, floor)
-            diagonal = np.hypot(0.5 * length, 0.5 * width)
-            reg.set_scale(c, np.array([t, t, t, t * length / max(width, 1e-6), t,  # type: ignore[union-attr]
-                                       t * 0.5 * length / max(diagonal, 1e-6)]))
-        self._scaled = tuple(loads)
+            t = reference / max(load, floor)
+            half_diagonal = 0.5 * (length * length + width * width) ** 0.5
+            reg.set_scale(c, (t, t, t, t * length / max(width, 1e-6), t,  # type: ignore[union-attr]
+                              t * 0.5 * length / max(half_diagonal, 1e-6)))
+        self._scaled = (first, second)
 
     def distribution(self, state: RobotState, cop: NDArray[np.float64],
                      force: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:

@@ -400,6 +400,33 @@ class MinimumNormalForce(Task):
             row = np.zeros((1, 6))
             row[0, :3] = -state.frame_placement(c).rotation[:, 2]
             lam[c] = row
+        return Blocks("inequality", c=self._constants(contacts), lam=_stack_per_contact(lam))
+
+    def _constants(self, contacts: Sequence[str]) -> NDArray[np.float64]:
+        """The rows' constants: ``f_min`` per contact, 0 where exempt or too few contacts."""
         f_min = self._f_min if len(contacts) >= self.min_contacts else 0.0
-        c = np.array([0.0 if name in self._exempt else f_min for name in contacts])
-        return Blocks("inequality", c=c, lam=_stack_per_contact(lam))
+        return np.array([0.0 if name in self._exempt else f_min for name in contacts])
+
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        return 0, len(active_contacts(self._contacts, layout))
+
+    def prepare_rows(self, state, layout, B, b, A, a):
+        contacts = active_contacts(self._contacts, layout)
+        local = np.zeros((len(contacts), 1, 6))
+        local[:, 0, 2] = -1.0  # -f_{s,z}, rotated to the LWA wrench by the kernel
+        return (local, *contact_columns(state, contacts, layout), contacts)
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        local, frames, cols, _contacts = prepared
+        kernels.sole_rows(local, state.stacked[3], frames, cols, A)
+        self._write_constants(state, layout, B, b, A, a, prepared)
+
+    def fused_rows(self, state, layout, B, b, A, a, prepared):
+        if type(self).write_rows is not MinimumNormalForce.write_rows:
+            return None
+        local, frames, cols, _contacts = prepared
+        return fused.SOLE, (local, state.stacked[3], frames, cols, A), (), self._write_constants
+
+    def _write_constants(self, state, layout, B, b, A, a, prepared) -> None:
+        """``f_min`` (or 0) per row: it changes with exemptions and ``f_min`` between ticks."""
+        a[:] = self._constants(prepared[3])

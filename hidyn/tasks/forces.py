@@ -18,6 +18,8 @@ zero before a contact is removed leaves that contact with no wrench at all at th
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -95,11 +97,11 @@ class ForceRegularizer(Task):
         if factors is None:
             self._scales.pop(contact, None)
             return
-        f = check_gain(self.name, f"scale of {contact!r}", factors, 6)
-        if not (f > 0).all():
-            raise ConfigurationError(f"task {self.name!r}: scale of {contact!r} must be > 0, "
-                                     f"got {f}")
-        self._scales[contact] = f
+        values = [float(x) for x in np.ravel(factors)]  # called every tick: a light check
+        if len(values) != 6 or not all(0.0 < x < math.inf for x in values):
+            raise ConfigurationError(f"task {self.name!r}: scale of {contact!r} must be 6 "
+                                     f"finite values > 0, got {factors!r}")
+        self._scales[contact] = np.array(values)
 
     def _scaled_weights(self, contact: str) -> NDArray[np.float64]:
         w = self._weights_of(contact)
@@ -203,13 +205,14 @@ class ForceRegularizer(Task):
             prepared[6], prepared[7]
         scales = self._scales
         if scales or scaled[0]:
+            keep = self._w > 0
             for k, (c, _rows) in enumerate(ranges):
                 scale = None if c in self._unloading else scales.get(c)
                 n = counts[k]
                 if scale is None:
                     select[k, :n] = base[k, :n]
                 else:
-                    select[k, :n] = base[k, :n] * scale[self._w > 0][:, None]
+                    np.multiply(base[k, :n], scale[keep][:, None], out=select[k, :n])
             scaled[0] = bool(scales)
         self._write_targets(state, layout, B, b, A, a, prepared)
 
