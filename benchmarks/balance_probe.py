@@ -17,7 +17,7 @@ largest survived, the first fallen and the pattern (``+`` survived, ``-`` fell).
 ``--every`` ticks from the push on, the true CoM (relative to the first sole) and its
 velocity, the estimated velocity, the centroidal angular momentum, the CoP the designed
 demand asks for (relative to the first sole), each sole's normal force, true CoP (sole frame)
-and tilt [deg]::
+and tilt [deg], then ("planned") each sole's normal force and CoP in the controller's plan::
 
     python benchmarks/balance_probe.py --controller hidyn-lqr-split --directions 45 --trace 26
 
