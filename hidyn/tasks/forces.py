@@ -19,7 +19,6 @@ zero before a contact is removed leaves that contact with no wrench at all at th
 from __future__ import annotations
 
 import math
-
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
