@@ -436,6 +436,55 @@ def test_force_regularizer_and_unloading(model):
     assert task.compute(state, layout).n_equalities == 12  # Table II: 2 x 6 eq
 
 
+def test_force_regularizer_scales_its_rows_per_contact(model):
+    """``set_scale``: a contact's rows (and its target's) times its factors, the other's
+    unchanged; not while the contact is unloaded; None restores; bad factors refused."""
+    state, _, _ = make_state(model, 14)
+    layout = VariableLayout.for_state(state)
+    task = ForceRegularizer()
+    plain = task.compute(state, layout)
+    factors = np.array([2.0, 3.0, 5.0, 7.0, 11.0, 13.0])
+    task.set_scale("left", factors)
+    scaled = task.compute(state, layout)
+    keep = factors[task.component_weights > 0]
+    np.testing.assert_allclose(scaled.B[:5], keep[:, None] * plain.B[:5])
+    np.testing.assert_allclose(scaled.B[5:], plain.B[5:])
+    task.set_target("left", np.arange(6.0))
+    with_target = task.compute(state, layout)
+    np.testing.assert_allclose(with_target.b[:5], -(keep * np.arange(6.0)[[0, 1, 3, 4, 5]]))
+    task.set_target("left", None)
+    task.unload("left")
+    np.testing.assert_allclose(task.compute(state, layout).B[:6, :],
+                               ForceRegularizer(component_weights=np.ones(6)).compute(
+                                   state, layout).B[:6, :])
+    task.release("left")
+    task.set_scale("left", None)
+    np.testing.assert_allclose(task.compute(state, layout).B, plain.B)
+    for bad in ([1.0] * 5, [1.0, 1.0, 1.0, 0.0, 1.0, 1.0], [np.nan] * 6):
+        with pytest.raises(ConfigurationError, match="scale of 'left'"):
+            task.set_scale("left", bad)
+
+
+def test_minimum_normal_force_exemptions_and_contact_count(model):
+    """``exempt`` zeroes one contact's minimum, ``min_contacts`` every minimum below that many
+    active contacts; the rows stay."""
+    state, _, _ = make_state(model, 14)
+    layout = VariableLayout.for_state(state)
+    task = MinimumNormalForce(30.0, min_contacts=2)
+    rows = task.compute(state, layout)
+    assert rows.n_inequalities == 2
+    np.testing.assert_allclose(rows.a, [30.0, 30.0])
+    task.exempt("right")
+    np.testing.assert_allclose(task.compute(state, layout).a, [30.0, 0.0])
+    assert task.exempted == {"right"}
+    task.exempt("right", False)
+    one = VariableLayout.for_state(state, active_contacts=("left",))
+    np.testing.assert_allclose(task.compute(state, one).a, [0.0])
+    assert MinimumNormalForce(30.0).compute(state, one).a.tolist() == [30.0]
+    with pytest.raises(ConfigurationError, match="min_contacts"):
+        MinimumNormalForce(1.0, min_contacts=0)
+
+
 # ------------------------------------------------------------- rows, weights, stacking
 def test_weights_scale_rows_and_stack(model):
     state, _, _ = make_state(model, 15)
