@@ -166,15 +166,17 @@ class BalanceDesign:
             (seeds 0-2, median, 0.44 N s) is 23.0/30.4/26.5/37.0/30.4/37.0/26.5/30.4 N s at
             0..315 deg, against 20.5/26/25.5/30.5/30.5/30/25.5/25.5 without the three (0.5 N
             s); the loaded sole stays flatter (4.5 deg at most at 45 deg, 26 N s, against 7).
-            Alone (seed 0, 1 N s, ``corner_cut`` 1.9, the minimum): 0/45/90/135/180/270 deg
-            20/27/26/36/30/26 N s. No effect with ``distribute`` (its targets share the
+            With ``corner_cut`` 1.9 and the minimum only (seed 0, 1 N s; 0/90/180/270 deg
+            measured with a first version that took the loads from the last tick's plan):
+            0/45/90/135/180/270 deg 20/27/26/36/30/26 N s. No effect with ``distribute`` (its targets share the
             wrench) or on one sole.
         min_normal_force: [N] in double support, the least normal force of each sole (a hard
             :class:`~hidyn.tasks.MinimumNormalForce` at level 1 that the stack builder adds,
             ``min_contacts=2``; the scenarios exempt a contact they unload or cap). Without it the scaled
             regulariser leaves the light sole at 0 N, where model error lifts it (11 deg at
-            45 deg, 24 N s): 135 deg 32 against 36 N s with 40 N (seed 0, ``corner_cut``
-            1.85), 80 N 32.
+            45 deg, 24 N s). Seed 0, 1 N s, a first version that took the loads from the last
+            tick's plan: 135 deg 32 N s without the minimum, 36 with 40 N (``corner_cut``
+            1.85); 80 N 32 (``corner_cut`` 1.7, where 40 N gave 34).
         gain_ramp: [s] when the active contacts change, the gains go linearly from the ones
             in use to the new support's over this time (0: at once). The single-support design
             switched in one tick raised the torque jump at the contact removal (mean of 5 ticks
@@ -452,13 +454,28 @@ class DesignedMomentumTask(MomentumTask):
                        normal_force: float) -> dict[str, float]:
         """``{sole: f_z}`` [N]: ``normal_force`` shared by where ``cop`` (2,) lies along the
         segment between the two active soles' centres (its projection; each keeps at least
-        ``min_load_share``); one sole takes all of it."""
-        active, _placements, shares, _offset = self._shares(state, cop)
-        return {c: share * normal_force for c, share in zip(active, shares)}
+        ``min_load_share``); one sole takes all of it. What ``centre_cops`` scales by."""
+        soles = [c for c in self._active if c in self.sole_sizes]
+        if len(soles) != 2:
+            return {soles[0]: normal_force} if len(soles) == 1 else {}
+        share = self._load_share(state, cop, soles[0], soles[1])
+        return {soles[0]: share * normal_force, soles[1]: (1.0 - share) * normal_force}
+
+    def _load_share(self, state: RobotState, cop: NDArray[np.float64], first: str,
+                    second: str) -> float:
+        """The first sole's share of the load (:meth:`expected_loads`), in plain floats: it
+        runs every tick."""
+        d = self.active_design
+        p0 = state.frame_placement(first).translation
+        p1 = state.frame_placement(second).translation
+        sx, sy = float(p0[0] - p1[0]), float(p0[1] - p1[1])
+        share = (((float(cop[0]) - float(p1[0])) * sx + (float(cop[1]) - float(p1[1])) * sy)
+                 / max(sx * sx + sy * sy, 1e-12))
+        return min(max(share, d.min_load_share), 1.0 - d.min_load_share)
 
     def _shares(self, state: RobotState, cop: NDArray[np.float64]) -> tuple:
         """(active soles, their placements, load shares, the CoP's offset from the segment
-        between them) for :meth:`expected_loads` and :meth:`distribution`."""
+        between them) for :meth:`distribution`."""
         d = self.active_design
         active = [c for c in self._active if c in self.sole_sizes]
         if not active or len(active) > 2:
@@ -475,8 +492,7 @@ class DesignedMomentumTask(MomentumTask):
 
     def _scale_regularizer(self, state: RobotState, cop: NDArray[np.float64],
                            normal_force: float, d: BalanceDesign, two: bool) -> None:
-        """The regulariser's row scales of ``centre_cops`` (cleared off double support);
-        :meth:`expected_loads` in plain floats (every tick)."""
+        """The regulariser's row scales of ``centre_cops`` (cleared off double support)."""
         reg = self.regularizer
         if not (d.centre_cops and two):
             for c in self._scaled:
@@ -484,12 +500,7 @@ class DesignedMomentumTask(MomentumTask):
             self._scaled = ()
             return
         first, second = [c for c in self._active if c in self.sole_sizes]
-        p0 = state.frame_placement(first).translation
-        p1 = state.frame_placement(second).translation
-        sx, sy = float(p0[0] - p1[0]), float(p0[1] - p1[1])
-        share = (((float(cop[0]) - float(p1[0])) * sx + (float(cop[1]) - float(p1[1])) * sy)
-                 / max(sx * sx + sy * sy, 1e-12))
-        share = min(max(share, d.min_load_share), 1.0 - d.min_load_share)
+        share = self._load_share(state, cop, first, second)
         fz = abs(normal_force)
         floor = max(d.min_normal_force, 0.02 * fz, 1.0)
         reference = 0.5 * fz if fz > 0.0 else 1.0
