@@ -364,7 +364,6 @@ def test_centre_cops_scales_the_regulariser_by_the_soles_loads(sarcos):
     sole at ``min_normal_force``; on one sole both are off. The plan follows: with a demand over
     the left sole the left sole's planned CoP stays off its edge, where the unscaled
     regulariser put it."""
-    from hidyn.model.state import RobotState  # noqa: F401 - the task's type
     q, v = np.asarray(sarcos.reference_q), np.zeros(sarcos.model.nv)
 
     def planned(design):

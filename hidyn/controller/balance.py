@@ -98,8 +98,8 @@ class BalanceDesign:
             nearer the toe edge than the heel or the outer edge without tipping: envelope
             (seed 0, 0.44 N s) at 0/45/90/135/180 deg with 2 cm everywhere 20.8/27.4/26.5/36.6/
             30.4 N s, with 1 cm at the toes 23.0/30.4/26.5/36.6/30.4; probes (0.5 N s) with 1 cm
-            at the toes and heels: 135 deg 28.4 (the heel corner tips); 1 cm at the toes and
-            1.5 cm at the heels and sides: 90 deg 26.9, 135 deg 35.4.
+            at the toes and heels: 135 deg 28.4 (the heel corner tips); 1 cm at the toes, 2 cm
+            at the heels and 1.5 cm at the sides: 90 deg 26.9, 135 deg 35.4.
         cop_margin_fraction: the margin along an axis is at most this fraction of the
             support's half-extent along it: both soles (12.5 / 13.5 cm) keep ``cop_margin``,
             one sole's 4.5 cm half-width keeps 9 mm, not 2 cm. Single-support envelope (seed
@@ -165,17 +165,21 @@ class BalanceDesign:
             ``min_normal_force`` 40, ``corner_cut`` 1.9 and ``toe_margin`` 0.01 the envelope
             (seeds 0-2, median, 0.44 N s) is 23.0/30.4/26.5/37.0/30.4/37.0/26.5/30.4 N s at
             0..315 deg, against 20.5/26/25.5/30.5/30.5/30/25.5/25.5 without the three (0.5 N
-            s); the loaded sole stays flatter (4.5 deg at most at 45 deg, 26 N s, against 7).
+            s). At 45 deg, 26 N s, with ``corner_cut`` 1.7 and a 2 cm toe margin the loaded
+            sole rolls 4.5 deg at most and the light one 0.5 (the tree before: 6.9 and 4.6);
+            the shipped cut and toe margin spend that room on the CoP: the loaded sole rolls
+            10.6 deg, the light one 1.0, and the robot is at rest sooner (2.21 s against 2.88).
             With ``corner_cut`` 1.9 and the minimum only (seed 0, 1 N s; 0/90/180/270 deg
             measured with a first version that took the loads from the last tick's plan):
             0/45/90/135/180/270 deg 20/27/26/36/30/26 N s. No effect with ``distribute`` (its targets share the
             wrench) or on one sole.
         min_normal_force: [N] in double support, the least normal force of each sole (a hard
             :class:`~hidyn.tasks.MinimumNormalForce` at level 1 that the stack builder adds,
-            ``min_contacts=2``; the scenarios exempt a contact they unload or cap). Without it the scaled
-            regulariser leaves the light sole at 0 N, where model error lifts it (11 deg at
-            45 deg, 24 N s). Seed 0, 1 N s, a first version that took the loads from the last
-            tick's plan: 135 deg 32 N s without the minimum, 36 with 40 N (``corner_cut``
+            ``min_contacts=2``; the scenarios exempt a contact they unload or cap). Without it
+            the scaled regulariser plans 2-3 N on the light sole, on its corner (45 deg, 24 N
+            s); envelope (seed 0, 0.5 N s) at 45/90/135 deg 26.5/26.0/34.1 N s without it
+            against 30.4/26.5/37.0 with 40 N. A first version that took the loads from the
+            last tick's plan (seed 0, 1 N s): 135 deg 32 without, 36 with 40 N (``corner_cut``
             1.85); 80 N 32 (``corner_cut`` 1.7, where 40 N gave 34).
         gain_ramp: [s] when the active contacts change, the gains go linearly from the ones
             in use to the new support's over this time (0: at once). The single-support design
@@ -473,23 +477,6 @@ class DesignedMomentumTask(MomentumTask):
                  / max(sx * sx + sy * sy, 1e-12))
         return min(max(share, d.min_load_share), 1.0 - d.min_load_share)
 
-    def _shares(self, state: RobotState, cop: NDArray[np.float64]) -> tuple:
-        """(active soles, their placements, load shares, the CoP's offset from the segment
-        between them) for :meth:`distribution`."""
-        d = self.active_design
-        active = [c for c in self._active if c in self.sole_sizes]
-        if not active or len(active) > 2:
-            return [], [], (), np.zeros(2)
-        placements = [state.frame_placement(c) for c in active]
-        centres = [P.translation[:2] for P in placements]
-        if len(active) == 2:
-            span = centres[0] - centres[1]
-            s = float((cop - centres[1]) @ span / max(float(span @ span), 1e-12))
-            s = min(max(s, d.min_load_share), 1.0 - d.min_load_share)
-            return active, placements, (s, 1.0 - s), cop - (s * centres[0]
-                                                              + (1.0 - s) * centres[1])
-        return active, placements, (1.0,), cop - centres[0]
-
     def _scale_regularizer(self, state: RobotState, cop: NDArray[np.float64],
                            normal_force: float, d: BalanceDesign, two: bool) -> None:
         """The regulariser's row scales of ``centre_cops`` (cleared off double support)."""
@@ -524,9 +511,20 @@ class DesignedMomentumTask(MomentumTask):
         inside the sole. One sole takes all of it.
         """
         d = self.active_design
-        active, placements, shares, offset = self._shares(state, cop)
-        if not active:
+        active = [c for c in self._active if c in self.sole_sizes]
+        if not active or len(active) > 2:
             return {}
+        placements = [state.frame_placement(c) for c in active]
+        centres = [P.translation[:2] for P in placements]
+        if len(active) == 2:
+            span = centres[0] - centres[1]
+            s = float((cop - centres[1]) @ span / max(float(span @ span), 1e-12))
+            s = min(max(s, d.min_load_share), 1.0 - d.min_load_share)
+            shares = (s, 1.0 - s)
+            offset = cop - (s * centres[0] + (1.0 - s) * centres[1])
+        else:
+            shares = (1.0,)
+            offset = cop - centres[0]
         out = {}
         spread = sum(share * share for share in shares)
         for c, P, share in zip(active, placements, shares):

@@ -90,8 +90,9 @@ class ForceRegularizer(Task):
 
     def set_scale(self, contact: str, factors: ArrayLike | None) -> None:
         """Multiply the component weights of ``contact``'s rows (and its target's) by
-        ``factors`` (6,), > 0, from the next tick on, without re-planning the stack (None:
-        back to 1). Not applied while the contact is unloaded, nor by an
+        ``factors`` (6,), > 0, from the next time its rows are written (a task earlier in the
+        same level may set them within the tick), without re-planning the stack (None: back
+        to 1). Not applied while the contact is unloaded, nor by an
         :class:`InternalForceRegularizer` that follows this one."""
         if factors is None:
             self._scales.pop(contact, None)
