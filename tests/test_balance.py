@@ -291,10 +291,15 @@ def test_cop_margin_is_capped_by_the_support_extent(sarcos):
     lo, hi, _ = task.support_box(ctrl.state)
     corners = np.array([ctrl.state.frame_placement(c).translation[:2] for c in
                         ("left_foot", "right_foot")])
-    # both soles: 0.25 x 0.27 m, the full 2 cm margin on both axes but 1 cm at the toes
-    assert hi - lo == pytest.approx([0.25 - 0.03, 0.27 - 0.04], abs=1e-9)
-    assert hi[0] == pytest.approx(corners[:, 0].max() + 0.125 - task.design.toe_margin)
-    assert lo[0] == pytest.approx(corners[:, 0].min() - 0.125 + task.design.cop_margin)
+    # both soles: 0.25 x 0.27 m, the full 2 cm margin at the heels, 1 cm at the toes and
+    # 1.7 cm at the sides
+    d = task.design
+    assert (d.cop_margin, d.toe_margin, d.side_margin) == (0.02, 0.01, 0.017)
+    assert hi - lo == pytest.approx([0.25 - 0.03, 0.27 - 0.034], abs=1e-9)
+    assert hi[0] == pytest.approx(corners[:, 0].max() + 0.125 - d.toe_margin)
+    assert lo[0] == pytest.approx(corners[:, 0].min() - 0.125 + d.cop_margin)
+    assert hi[1] == pytest.approx(corners[:, 1].max() + 0.045 - d.side_margin)
+    assert lo[1] == pytest.approx(corners[:, 1].min() - 0.045 + d.side_margin)
     ctrl.set_active_contacts(("left_foot",))
     ctrl.step(q, v)
     lo, hi, _ = task.support_box(ctrl.state)
@@ -305,6 +310,12 @@ def test_cop_margin_is_capped_by_the_support_extent(sarcos):
         BalanceDesign(cop_margin_fraction=1.0)
     with pytest.raises(ConfigurationError, match="toe_margin"):
         BalanceDesign(toe_margin=-0.01)
+    for bad in (-0.01, float("nan")):
+        with pytest.raises(ConfigurationError, match="side_margin"):
+            BalanceDesign(side_margin=bad)
+    # None: the sides keep cop_margin (the single-support design, capped as above)
+    assert BalanceDesign().for_support(1).side_margin is None
+    assert BalanceDesign().for_support(1).corner_cut == 1.9
 
 
 def test_distribution_shares_the_wrench_by_where_the_demanded_cop_lies(sarcos):
@@ -398,7 +409,7 @@ def test_centre_cops_scales_the_regulariser_by_the_soles_loads(sarcos):
     np.testing.assert_allclose(scale[heavy][3] / scale[heavy][4], length / width)
     assert out.wrenches[light][2] >= task.design.min_normal_force - 1e-6
     _s, _t, _c, plain = planned(BalanceDesign(centre_cops=False, min_normal_force=0.0))
-    margin = StackGains().cop_margin
+    margin = StackGains().designed_cop_margin  # the designed stack's CoP constraint
     limits = np.array([0.5 * length - margin, 0.5 * width - margin])
     # the plain rows put the light sole's CoP on its corner (its limits in both axes) and the
     # heavy sole's further out; the scaled ones keep the light sole's near its centre

@@ -80,13 +80,12 @@ def test_lqr_single_support_envelope_reaches_the_bound_in_every_direction():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
-def test_lqr_octagon_envelope_claims_in_six_directions(seed):
+def test_lqr_octagon_envelope_claims_in_eight_directions(seed):
     """The double-support envelope of the LQR octagon (README, issue 11; the soles' shares by
-    their loads, ``BalanceDesign.centre_cops``), episode by episode: it comes back to rest from
-    0.9 of the capture-point bound (rounded up to 0.5 N s) forward, backward and on both
-    forward diagonals, from 0.87-0.88 of it sideways and on the back diagonal (the claimed
-    0.885-0.896 there, rounded down), and falls 2 N s above the measured envelope sideways and
-    backward-diagonal; the baseline falls at 1 / 1.5 of each impulse. ~3 min."""
+    their loads, ``BalanceDesign.centre_cops``, and the side margin), episode by episode: it
+    comes back to rest from 0.9 of the capture-point bound (rounded up to 0.01 N s) in each of
+    the eight directions, and falls 2 N s above the measured envelope sideways and on the back
+    diagonals; the baseline falls at 1 / 1.5 of each impulse. ~3 min."""
     import math
 
     from hidyn.model.robots import load_robot
@@ -100,10 +99,9 @@ def test_lqr_octagon_envelope_claims_in_six_directions(seed):
                                    direction_deg=direction, impulse_ns=impulse, seed=seed,
                                    duration=6.0).to_dict())["survived"]
 
-    for direction, ratio in ((0.0, 0.9), (45.0, 0.9), (180.0, 0.9), (315.0, 0.9),
-                             (90.0, 0.87), (135.0, 0.87)):
-        impulse = math.ceil(2 * ratio * bound.impulse(direction)) / 2
+    for direction in (0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0):
+        impulse = math.ceil(100 * 0.9 * bound.impulse(direction)) / 100
         assert survived("hidyn-lqr-diamond", direction, impulse), (direction, impulse)
         assert not survived("baseline", direction, impulse / 1.5), (direction, impulse)
-    for direction, measured in ((90.0, 26.5), (135.0, 37.0)):
+    for direction, measured in ((90.0, 27.4), (135.0, 37.9), (225.0, 37.9)):
         assert not survived("hidyn-lqr-diamond", direction, measured + 2.0), direction

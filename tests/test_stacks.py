@@ -268,3 +268,22 @@ def test_table2_damps_the_contacts_with_a_designed_feedback_without_load_split_o
     assert np.all(damping(balance="lqr", contact_damping=5.0) == 5.0)  # set: it wins
     assert np.all(damping(contact_damping=5.0) == 5.0)
     assert np.all(damping(balance="lqr", balance_design=BalanceDesign(distribute=True)) == 0.0)
+
+
+def test_table2_cop_margin_with_a_designed_feedback_without_load_split_only():
+    r = robot("sarcos-lower-body")
+
+    def margin(**fields):
+        return build_stack("table2-balance", r, StackGains(**fields)).task("cop_constraint").margin
+
+    gains = StackGains()
+    assert gains.designed_cop_margin < gains.cop_margin
+    assert margin() == gains.cop_margin  # the paper's PD keeps its margin
+    for law in ("lqr", "dcm"):
+        assert margin(balance=law) == gains.designed_cop_margin
+    assert margin(balance="lqr", designed_cop_margin=0.004) == 0.004
+    assert margin(balance="lqr", balance_design=BalanceDesign(distribute=True)) == gains.cop_margin
+    # scaled with the soles like cop_margin
+    g1 = StackGains.for_robot(robot("g1"))
+    assert g1.designed_cop_margin / g1.cop_margin == pytest.approx(
+        gains.designed_cop_margin / gains.cop_margin)

@@ -117,7 +117,7 @@ class BalanceDesign:
         corner_cut: see ``cop_region``. 1.9 (was 1.7) with ``centre_cops``: seed 0, 1 N s,
             2 cm margin, 45 / 135 deg 27 / 36 N s at 1.9; with a first version that took the
             loads from the last tick's plan (27 / 36 at 1.9 too) 26 / 36 at 1.85 and
-            28.75 / 29 at 2 (the box).
+            28.75 / 29 at 2 (the box). 1.88 with ``side_margin`` (below).
         distribute: the demanded CoP also designs how the wrench is shared between the soles
             (:meth:`DesignedMomentumTask.distribution`), as targets of the GRF regulariser
             (the stack builder connects it, :func:`hidyn.controller.paper_stacks.table2_balance`).
@@ -141,7 +141,8 @@ class BalanceDesign:
             recomputes its gains, when the support changes). Default: the hip strategy on,
             with its angular-momentum bound 4 N m s (not 1) and its rate 30 N m (not 10),
             and the toe margin of the other edges (``toe_margin`` 0.02: its single-support
-            envelope below was measured so).
+            envelope below was measured so), and the side margin and corner cut of that
+            envelope's design (``side_margin`` None, ``corner_cut`` 1.9).
             On one foot the double-support design (hip strategy off) put the CoP on the
             sole's edge at once but left the angular momentum the push itself gives (the
             pelvis is pushed above the CoM: about 1 N m s at 9 N s, 90 deg) where it was, and
@@ -180,7 +181,24 @@ class BalanceDesign:
             s); envelope (seed 0, 0.5 N s) at 45/90/135 deg 26.5/26.0/34.1 N s without it
             against 30.4/26.5/37.0 with 40 N. A first version that took the loads from the
             last tick's plan (seed 0, 1 N s): 135 deg 32 without, 36 with 40 N (``corner_cut``
-            1.85); 80 N 32 (``corner_cut`` 1.7, where 40 N gave 34).
+            1.85); 80 N 32 (``corner_cut`` 1.7, where 40 N gave 34). 35 N (was 40): sideways
+            and on the back diagonals the light sole's minimum at 0.18 m pulls the net CoP
+            inward while the loaded sole's CoP is on its limit. Envelope (0.44 N s, the design
+            before ``side_margin`` and ``StackGains.designed_cop_margin``), 0..315 deg: 40 N
+            23.0/30.4/26.5/37.0/30.4/37.0/26.5/30.4 N s (median of seeds 0-2); 35 N
+            23.0/30.4/26.9/37.4/30.4/37.4/26.9/30.4 (seeds 0-2 alike but one step more at 315
+            deg in seed 1 and 180 deg in seed 2); 30 N (seed 0) 45 deg 26.1, the rest as 35 N.
+        side_margin: [m] the demand's margin at the support box's +-y edges (the soles' outer
+            edges in double support) instead of ``cop_margin`` (None: ``cop_margin``; capped by
+            ``cop_margin_fraction`` like the others, so one sole keeps its 9 mm). With the
+            minimum at 35 N and the plan's CoP margin at 3 mm (``StackGains.
+            designed_cop_margin``) the loaded sole can hold a net CoP nearer its outer edge
+            than 2 cm; a smaller side margin also widens the octagon's corners, where the heel
+            corner tips, so the cut goes with it (1.88). Envelope (0.44 N s, 0..315 deg,
+            seed 0): 1.7 cm and cut 1.88 23.0/30.4/27.4/37.9/30.4/37.9/27.4/30.4 N s (seeds 1
+            and 2 alike but 180 deg 30.9 in seed 2); 1.5 cm and cut 1.85 23.0/30.0/27.8/37.9/
+            30.4/37.9/27.8/30.0; probes at 135 deg (seed 0, 0.22 N s): 2 cm and cut 1.9 37.7,
+            1.5 cm and cut 1.9 falls at 37.5, 1.5 cm and cut 1.8 falls at 37.5.
         gain_ramp: [s] when the active contacts change, the gains go linearly from the ones
             in use to the new support's over this time (0: at once). The single-support design
             switched in one tick raised the torque jump at the contact removal (mean of 5 ticks
@@ -200,17 +218,18 @@ class BalanceDesign:
     toe_margin: float = 0.01
     hip_strategy: bool = False
     cop_region: str = "diamond"
-    corner_cut: float = 1.9
+    corner_cut: float = 1.88
     distribute: bool = False
     min_load_share: float = 0.1
     distribution_margin: float = 0.01
     saturated_angular_damping: float = 0.0
     gain_ramp: float = 0.3
     centre_cops: bool = True
-    min_normal_force: float = 40.0
+    min_normal_force: float = 35.0
+    side_margin: float | None = 0.017
     single_support: tuple[tuple[str, object], ...] = (
         ("hip_strategy", True), ("max_angular_momentum", 4.0), ("max_angular_rate", 30.0),
-        ("toe_margin", 0.02))
+        ("toe_margin", 0.02), ("side_margin", None), ("corner_cut", 1.9))
 
     def __post_init__(self) -> None:
         pairs = tuple(self.single_support)
@@ -244,6 +263,10 @@ class BalanceDesign:
             raise ConfigurationError(f"cop_margin must be >= 0 [m], got {self.cop_margin}")
         if not (np.isfinite(self.toe_margin) and self.toe_margin >= 0):
             raise ConfigurationError(f"toe_margin must be >= 0 [m], got {self.toe_margin}")
+        if self.side_margin is not None and not (np.isfinite(self.side_margin)
+                                                 and self.side_margin >= 0):
+            raise ConfigurationError(f"side_margin must be >= 0 [m] or None, got "
+                                     f"{self.side_margin}")
         if not (np.isfinite(self.min_normal_force) and self.min_normal_force >= 0):
             raise ConfigurationError(f"min_normal_force must be >= 0 [N], got "
                                      f"{self.min_normal_force}")
@@ -376,12 +399,13 @@ class DesignedMomentumTask(MomentumTask):
             return xy, xy.copy(), float(state.com[2]) - 0.5
         pts = np.array(corners)
         lo, hi = pts[:, :2].min(axis=0), pts[:, :2].max(axis=0)
-        # per edge: cop_margin (toe_margin at the +x edge), at most cop_margin_fraction of the
-        # half-extent along the axis
+        # per edge: cop_margin (toe_margin at the +x edge, side_margin at the +-y edges), at
+        # most cop_margin_fraction of the half-extent along the axis
         d = self.active_design
         cap = d.cop_margin_fraction * 0.5 * (hi - lo)
-        lo = lo + np.minimum(d.cop_margin, cap)
-        hi = hi - np.minimum(np.array([d.toe_margin, d.cop_margin]), cap)
+        side = d.cop_margin if d.side_margin is None else d.side_margin
+        lo = lo + np.minimum(np.array([d.cop_margin, side]), cap)
+        hi = hi - np.minimum(np.array([d.toe_margin, side]), cap)
         mid = 0.5 * (lo + hi)
         return np.minimum(lo, mid), np.maximum(hi, mid), float(np.mean(heights))
 

@@ -184,6 +184,15 @@ class StackGains:
             and 270 deg (README, "Balance envelope"). The load split keeps Eq. 2: with the
             damping its forward envelope was 20.5 instead of 21 N s (seed 0), below its
             claim of 0.9 of the bound.
+        designed_cop_margin: [m] the CoP constraint's margin from the sole edges (level 1) in
+            the same stack as ``designed_contact_damping`` (a designed feedback without the
+            split), instead of ``cop_margin``: the designed demand keeps its own, larger
+            margins (:class:`~hidyn.controller.balance.BalanceDesign`), so the plan may put
+            a loaded sole's CoP nearer its edge than the demand asks when the light sole's
+            minimum normal force pulls the net CoP inward. Octagon LQR envelope (seeds 0-2
+            alike, 0.44 N s, with the design's side margin 1.7 cm and corner cut 1.88): 0.003
+            gives 37.9 N s at 135 / 225 deg; probes (seed 0, 0.22 N s, the design before those
+            two): 135 deg 37.7 at 0.002 / 0.003, 37.5 at 0.004 / 0.005, 37.3 at 0.006.
         balance: the momentum feedback of the balance stacks (Tables II, IV): "pd" (the
             paper's Eq. 17 with the gains above), "dcm" (capture-point feedback) or "lqr"
             (LQR on the linearised centroidal dynamics of the current support), see
@@ -218,6 +227,7 @@ class StackGains:
     base_orientation_weight: float = 1.0
     stepping_contact_damping: float = 20.0
     designed_contact_damping: float = 10.0
+    designed_cop_margin: float = 0.003
     tracking_com_P: float = 150.0
     tracking_com_D: float = 25.0
     tracking_com_I: float = 200.0
@@ -273,6 +283,8 @@ class StackGains:
             "posture_P": P0 if np.all(ratio == 1.0) else tuple(float(p) for p in posture_P),
             "posture_D": D0 if np.all(ratio == 1.0) else tuple(float(d) for d in posture_D),
             "cop_margin": base.cop_margin * scale.sole_extent / REFERENCE_SOLE_EXTENT,
+            "designed_cop_margin": (base.designed_cop_margin * scale.sole_extent
+                                    / REFERENCE_SOLE_EXTENT),
         }
         unknown = set(overrides) - set(cls.__dataclass_fields__)
         if unknown:
@@ -336,15 +348,18 @@ def table2_balance(robot: Robot, gains: StackGains | None = None) -> Stack:
     pyramids, joint acceleration limits; 2: momentum PD (Eq. 17 in the kinematic form Eq. 18),
     posture and GRF regulariser (weighted within the level).
 
-    With a designed momentum feedback (``gains.balance`` not "pd") the contact constraint is
-    damped (``gains.designed_contact_damping`` unless ``gains.contact_damping`` is set).
+    With a designed momentum feedback (``gains.balance`` not "pd") that does not split the
+    load, the contact constraint is damped (``gains.designed_contact_damping`` unless
+    ``gains.contact_damping`` is set) and the soles' CoPs keep ``gains.designed_cop_margin``
+    from their edges instead of ``gains.cop_margin``.
     """
     gains = _gains(robot, gains)
     stack = Stack("table2-balance", "double-support momentum balance (Table II)")
     _physics(stack, robot, gains)
-    if (gains.balance != "pd" and not gains.balance_design.distribute
-            and gains.contact_damping == 0.0):
-        gains = replace(gains, contact_damping=gains.designed_contact_damping)
+    if gains.balance != "pd" and not gains.balance_design.distribute:
+        gains = replace(gains, cop_margin=gains.designed_cop_margin)
+        if gains.contact_damping == 0.0:
+            gains = replace(gains, contact_damping=gains.designed_contact_damping)
     _contact_tasks(stack, robot, gains, 1)
     _joint_limits(stack, robot, gains, 1)
     momentum = _momentum(gains, "kinematic", robot)
