@@ -26,6 +26,26 @@ def test_scenario_balance_option():
         ScenarioOptions(balance="mpc")
 
 
+def test_the_minimum_normal_force_follows_unloading_and_caps():
+    """A designed stack's minimum leaves out a contact while it is unloaded or capped, and
+    takes it back once neither holds (whatever the order of the calls)."""
+    from hidyn.experiments.scenarios.phases import bound_normal_force, release, unload
+
+    loop = make_loop(ScenarioOptions(balance="lqr"), "table2-balance")
+    minimum = loop.stack.task("minimum_normal_force")
+    assert unload(loop, "right_foot") and minimum.exempted == {"right_foot"}
+    assert bound_normal_force(loop, "right_foot", 50.0)
+    assert bound_normal_force(loop, "right_foot", None)
+    assert minimum.exempted == {"right_foot"}  # still unloaded
+    release(loop, "right_foot")
+    assert minimum.exempted == frozenset()
+    bound_normal_force(loop, "left_foot", 80.0)
+    release(loop, "left_foot")  # not unloaded, but capped
+    assert minimum.exempted == {"left_foot"}
+    bound_normal_force(loop, "left_foot", None)
+    assert minimum.exempted == frozenset()
+
+
 def test_single_support_sweep_takes_the_lqr_feedback():
     from hidyn.studies.sweep import Episode
 

@@ -201,15 +201,22 @@ def unload(loop: ClosedLoop, contact: str) -> bool:
     if loop.stack is None or "force_regularizer" not in loop.stack:
         return False
     loop.stack.task("force_regularizer").unload(contact)  # type: ignore[attr-defined]
-    _exempt_from_minimum(loop, contact, True)
+    _sync_minimum(loop, contact)
     return True
 
 
-def _exempt_from_minimum(loop: ClosedLoop, contact: str, exempt: bool) -> None:
-    """Take a contact out of (or back into) a designed stack's minimum normal force, which
-    would otherwise hold up the load being taken off it."""
-    if loop.stack is not None and "minimum_normal_force" in loop.stack:
-        loop.stack.task("minimum_normal_force").exempt(contact, exempt)  # type: ignore[attr-defined]
+def _sync_minimum(loop: ClosedLoop, contact: str) -> None:
+    """Take a contact out of a designed stack's minimum normal force (which would hold up the
+    load being taken off it) while the GRF regulariser unloads it or its normal force is
+    capped, and back into it once neither holds."""
+    stack = loop.stack
+    if stack is None or "minimum_normal_force" not in stack:
+        return
+    unloading = ("force_regularizer" in stack
+                 and contact in stack.task("force_regularizer").unloading)  # type: ignore[attr-defined]
+    capped = ("normal_force_bound" in stack
+              and contact in stack.task("normal_force_bound").bounds)  # type: ignore[attr-defined]
+    stack.task("minimum_normal_force").exempt(contact, unloading or capped)  # type: ignore[attr-defined]
 
 
 def bound_normal_force(loop: ClosedLoop, contact: str, f_max: float | None) -> bool:
@@ -219,12 +226,13 @@ def bound_normal_force(loop: ClosedLoop, contact: str, f_max: float | None) -> b
     no wrench at the switch. False without a stack."""
     if loop.stack is None or "cop_constraint" not in loop.stack:
         return False
-    _exempt_from_minimum(loop, contact, f_max is not None)
     if "normal_force_bound" not in loop.stack:
         if f_max is None:
+            _sync_minimum(loop, contact)
             return True
         loop.stack.add(NormalForceBound(), loop.stack.priority_of("cop_constraint"))
     loop.stack.task("normal_force_bound").set_bound(contact, f_max)  # type: ignore[attr-defined]
+    _sync_minimum(loop, contact)
     return True
 
 
@@ -256,8 +264,11 @@ def planned_normal_force(loop: ClosedLoop, contact: str) -> float | None:
 
 
 def release(loop: ClosedLoop, contact: str) -> None:
+    """Return a contact from unloading to plain regularisation (and, once it is not capped,
+    into a designed stack's minimum normal force)."""
     if loop.stack is not None and "force_regularizer" in loop.stack:
         loop.stack.task("force_regularizer").release(contact)  # type: ignore[attr-defined]
+        _sync_minimum(loop, contact)
 
 
 def add_swing_task(loop: ClosedLoop, contact: str, priority: int = 3,
