@@ -4,7 +4,8 @@ A change meant to leave the simulation's physics alone must leave these unchange
 ``dump`` on the tree before and after (``PYTHONPATH`` picks the tree) and ``compare`` the two
 files. The cases: ``push`` (real conditions, 2 s), ``push`` ideal (1.5 s), ``push`` with the
 paper's estimator (1.5 s), ``push`` with random faults (2 s), ``track`` (1 s), ``stepping``
-(2 s), ``push`` with the baseline controller (1 s). The metrics compared leave out timing
+(2 s), ``push`` with the baseline controller (1 s); with ``--cases designed`` the designed
+feedbacks' runs instead (:data:`DESIGNED_CASES`). The metrics compared leave out timing
 (``realtime_factor``, ``deadline_misses``, ``solve_ms_*``, ...) and what is derived from it
 (``health``, ``status``); the logs leave out the controller's step times.
 
@@ -27,6 +28,14 @@ CASES = [("push", {"duration": 2.0}), ("push", {"duration": 1.5, "conditions": "
          ("push", {"duration": 2.0, "faults": "random"}),
          ("track", {"duration": 1.0}), ("stepping", {"duration": 2.0}),
          ("push", {"duration": 1.0, "controller": "baseline"})]
+#: ``--cases designed``: the designed momentum feedbacks (``--balance lqr|dcm``), a push near
+#: the back-diagonal envelope, the board and the switch to one foot
+DESIGNED_CASES = [("push", {"duration": 3.0, "balance": "lqr"}),
+                  ("push", {"duration": 3.0, "balance": "lqr", "impulse": 36.0,
+                            "direction": 135.0}),
+                  ("push", {"duration": 2.0, "balance": "dcm"}),
+                  ("board", {"duration": 2.0, "balance": "lqr"}),
+                  ("single-support", {"duration": 7.0, "balance": "lqr"})]
 _TIMING = {"realtime_factor", "deadline_misses", "wall_s", "finished_at", "setup_s", "health",
            "status"}
 
@@ -35,12 +44,12 @@ def _timing(key: str) -> bool:
     return key in _TIMING or "time" in key or "_ms" in key
 
 
-def dump(path: str, processes: int = 1) -> None:
+def dump(path: str, processes: int = 1, cases: str = "default") -> None:
     from hidyn.experiments.registry import run_scenario
     from hidyn.experiments.scenarios import ScenarioOptions
 
     arrays, metrics = {}, {}
-    for name, options in CASES:
+    for name, options in (DESIGNED_CASES if cases == "designed" else CASES):
         tag = name + "-" + "-".join(f"{k}={v}" for k, v in options.items())
         result = run_scenario(name, ScenarioOptions(**options, processes=processes))
         metrics[tag] = {k: v for k, v in result.metrics.items() if not _timing(k)}
@@ -97,12 +106,14 @@ def main() -> None:
     dumper.add_argument("path")
     dumper.add_argument("--processes", type=int, choices=(1, 2), default=1,
                         help="2: the two-process loop where it applies (the others fall back)")
+    dumper.add_argument("--cases", choices=("default", "designed"), default="default",
+                        help="designed: the designed feedbacks' runs (DESIGNED_CASES)")
     cmp = sub.add_parser("compare")
     cmp.add_argument("old")
     cmp.add_argument("new")
     args = parser.parse_args()
     if args.command == "dump":
-        dump(args.path, args.processes)
+        dump(args.path, args.processes, args.cases)
     else:
         raise SystemExit(compare(args.old, args.new))
 
