@@ -49,6 +49,7 @@ normal force keeps the light sole on the ground (``min_normal_force``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
@@ -360,6 +361,8 @@ class DesignedMomentumTask(MomentumTask):
         #: scales (``centre_cops``) (None: none)
         self.regularizer: ForceRegularizer | None = None
         self._scaled: tuple[str, ...] = ()  # contacts whose regulariser rows are scaled
+        #: {contact: (3, 4)} the sole's corners in its frame (support_box)
+        self._corner_offsets: dict[str, NDArray[np.float64]] = {}
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
         self._active = tuple(layout.active_contacts)
@@ -384,30 +387,42 @@ class DesignedMomentumTask(MomentumTask):
                                                       float]:
         """(lower (2,), upper (2,), sole height) of the active soles' corners [m], world axes,
         less the margin; None-free: raises nothing, an empty support gives the CoM's point."""
-        corners, heights = [], []
+        # one product per sole for its four corners, the rest in plain floats (every tick)
+        xmin = ymin = math.inf
+        xmax = ymax = -math.inf
+        heights: list[float] = []
         for c in self._active:
-            size = self.sole_sizes.get(c)
-            if size is None:
-                continue
+            offsets = self._corner_offsets.get(c)
+            if offsets is None:
+                size = self.sole_sizes.get(c)
+                if size is None:
+                    continue
+                hx, hy = 0.5 * size[0], 0.5 * size[1]
+                offsets = self._corner_offsets[c] = np.array(
+                    [[hx, hx, -hx, -hx], [hy, -hy, hy, -hy], [0.0, 0.0, 0.0, 0.0]])
             oMf = state.frame_placement(c)
-            hx, hy = 0.5 * size[0], 0.5 * size[1]
-            for sx, sy in ((hx, hy), (hx, -hy), (-hx, hy), (-hx, -hy)):
-                corners.append(oMf.rotation @ np.array([sx, sy, 0.0]) + oMf.translation)
-            heights.append(oMf.translation[2])
-        if not corners:
+            p = oMf.translation
+            xs, ys, _z = (oMf.rotation @ offsets + p[:, None]).tolist()
+            xmin, xmax = min(xmin, *xs), max(xmax, *xs)
+            ymin, ymax = min(ymin, *ys), max(ymax, *ys)
+            heights.append(float(p[2]))
+        if not heights:
             xy = state.com[:2].copy()
             return xy, xy.copy(), float(state.com[2]) - 0.5
-        pts = np.array(corners)
-        lo, hi = pts[:, :2].min(axis=0), pts[:, :2].max(axis=0)
         # per edge: cop_margin (toe_margin at the +x edge, side_margin at the +-y edges), at
         # most cop_margin_fraction of the half-extent along the axis
         d = self.active_design
-        cap = d.cop_margin_fraction * 0.5 * (hi - lo)
+        fraction = d.cop_margin_fraction * 0.5
+        cap_x, cap_y = fraction * (xmax - xmin), fraction * (ymax - ymin)
         side = d.cop_margin if d.side_margin is None else d.side_margin
-        lo = lo + np.minimum(np.array([d.cop_margin, side]), cap)
-        hi = hi - np.minimum(np.array([d.toe_margin, side]), cap)
-        mid = 0.5 * (lo + hi)
-        return np.minimum(lo, mid), np.maximum(hi, mid), float(np.mean(heights))
+        lo_x, lo_y = xmin + min(d.cop_margin, cap_x), ymin + min(side, cap_y)
+        hi_x, hi_y = xmax - min(d.toe_margin, cap_x), ymax - min(side, cap_y)
+        mid_x, mid_y = 0.5 * (lo_x + hi_x), 0.5 * (lo_y + hi_y)
+        total = heights[0]
+        for height in heights[1:]:
+            total = total + height
+        return (np.array([min(lo_x, mid_x), min(lo_y, mid_y)]),
+                np.array([max(hi_x, mid_x), max(hi_y, mid_y)]), total / len(heights))
 
     def _gains(self, mass: float, z: float, lo, hi, tick: int = 0) -> tuple:
         """Per-axis LQR gains, recomputed only when the support changes (its contacts, or its
@@ -568,28 +583,35 @@ class DesignedMomentumTask(MomentumTask):
     def _limit(self, a, tau, l, xy, z, m, g, lo, hi):
         """Keep the implied CoP in [lo, hi]: edge CoP, the rest to tau (bounded in rate and
         in accumulated angular momentum ``l``), then to a."""
-        cop = xy - (z * a + tau / m) / g
-        clipped = np.clip(cop, lo, hi)
+        # per axis in plain floats (it runs every tick), the same operations as on arrays
         d = self.active_design
+        a_, tau_ = [float(a[0]), float(a[1])], [float(tau[0]), float(tau[1])]
+        xy_, l_ = (float(xy[0]), float(xy[1])), (float(l[0]), float(l[1]))
+        lo_, hi_ = (float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1]))
+        cop = [xy_[k] - (z * a_[k] + tau_[k] / m) / g for k in range(2)]
+        clipped = [min(max(cop[k], lo_[k]), hi_[k]) for k in range(2)]
         if d.cop_region == "diamond":
-            mid, half = 0.5 * (lo + hi), np.maximum(0.5 * (hi - lo), 1e-6)
-            size = float(np.sum(np.abs(clipped - mid) / half)) / d.corner_cut
+            mid = [0.5 * (lo_[k] + hi_[k]) for k in range(2)]
+            half = [max(0.5 * (hi_[k] - lo_[k]), 1e-6) for k in range(2)]
+            size = (abs(clipped[0] - mid[0]) / half[0]
+                    + abs(clipped[1] - mid[1]) / half[1]) / d.corner_cut
             if size > 1.0:
-                clipped = mid + (clipped - mid) / size
-        hit = np.abs(clipped - cop) > 1e-12
-        saturated = bool(np.any(hit))
+                clipped = [mid[k] + (clipped[k] - mid[k]) / size for k in range(2)]
+        hit = [abs(clipped[k] - cop[k]) > 1e-12 for k in range(2)]
+        saturated = hit[0] or hit[1]
         if saturated:
-            if d.hip_strategy:
-                hip = np.clip(m * (g * (xy - clipped) - z * a), -d.max_angular_rate,
-                              d.max_angular_rate)
-                full = (np.abs(l) >= d.max_angular_momentum) & (hip * l > 0)
-                tau = np.where(hit, np.where(full, 0.0, hip), tau)
-            else:
-                damp = np.clip(-d.saturated_angular_damping * l, -d.max_angular_rate,
-                               d.max_angular_rate)
-                tau = np.where(hit, damp, tau)
-            a = (g * (xy - clipped) - tau / m) / z
+            rate = d.max_angular_rate
+            for k in range(2):
+                if not hit[k]:
+                    continue
+                if d.hip_strategy:
+                    hip = min(max(m * (g * (xy_[k] - clipped[k]) - z * a_[k]), -rate), rate)
+                    full = abs(l_[k]) >= d.max_angular_momentum and hip * l_[k] > 0
+                    tau_[k] = 0.0 if full else hip
+                else:
+                    tau_[k] = min(max(-d.saturated_angular_damping * l_[k], -rate), rate)
+            a_ = [(g * (xy_[k] - clipped[k]) - tau_[k] / m) / z for k in range(2)]
             cop = clipped
-        return a, tau, cop, saturated
+        return np.array(a_), np.array(tau_), np.array(cop), saturated
 
 
