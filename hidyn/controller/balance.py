@@ -418,11 +418,8 @@ class DesignedMomentumTask(MomentumTask):
         lo_x, lo_y = xmin + min(d.cop_margin, cap_x), ymin + min(side, cap_y)
         hi_x, hi_y = xmax - min(d.toe_margin, cap_x), ymax - min(side, cap_y)
         mid_x, mid_y = 0.5 * (lo_x + hi_x), 0.5 * (lo_y + hi_y)
-        total = heights[0]
-        for height in heights[1:]:
-            total = total + height
         return (np.array([min(lo_x, mid_x), min(lo_y, mid_y)]),
-                np.array([max(hi_x, mid_x), max(hi_y, mid_y)]), total / len(heights))
+                np.array([max(hi_x, mid_x), max(hi_y, mid_y)]), sum(heights) / len(heights))
 
     def _gains(self, mass: float, z: float, lo, hi, tick: int = 0) -> tuple:
         """Per-axis LQR gains, recomputed only when the support changes (its contacts, or its

@@ -191,7 +191,7 @@ class StackGains:
             a loaded sole's CoP nearer its edge than the demand asks when the light sole's
             minimum normal force pulls the net CoP inward. Octagon LQR envelope (seeds 0-2
             alike, 0.44 N s, with the design's side margin 1.7 cm and corner cut 1.88): 0.003
-            gives 37.9 N s at 135 / 225 deg; probes (seed 0, 0.22 N s, the design before those
+            gives 37.9 N s at 135 / 225 deg; probes (seed 0, 0.22-0.25 N s, the design before those
             two): 135 deg 37.7 at 0.002 / 0.003, 37.5 at 0.004 / 0.005, 37.3 at 0.006.
         balance: the momentum feedback of the balance stacks (Tables II, IV): "pd" (the
             paper's Eq. 17 with the gains above), "dcm" (capture-point feedback) or "lqr"

@@ -226,12 +226,10 @@ def bound_normal_force(loop: ClosedLoop, contact: str, f_max: float | None) -> b
     no wrench at the switch. False without a stack."""
     if loop.stack is None or "cop_constraint" not in loop.stack:
         return False
-    if "normal_force_bound" not in loop.stack:
-        if f_max is None:
-            _sync_minimum(loop, contact)
-            return True
-        loop.stack.add(NormalForceBound(), loop.stack.priority_of("cop_constraint"))
-    loop.stack.task("normal_force_bound").set_bound(contact, f_max)  # type: ignore[attr-defined]
+    if "normal_force_bound" in loop.stack or f_max is not None:
+        if "normal_force_bound" not in loop.stack:
+            loop.stack.add(NormalForceBound(), loop.stack.priority_of("cop_constraint"))
+        loop.stack.task("normal_force_bound").set_bound(contact, f_max)  # type: ignore[attr-defined]
     _sync_minimum(loop, contact)
     return True
 
