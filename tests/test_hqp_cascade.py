@@ -6,11 +6,19 @@ Clarabel reference of :mod:`hidyn.testing.hqp_reference` to ``1e-5 * (1 + ||data
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from hidyn.hqp import HierarchicalSolver, Level, LevelStatus, solve_hierarchy
-from hidyn.testing.hqp_reference import assert_matches_reference, reference_hierarchy, tolerance
+from hidyn.testing.hqp_reference import (
+    assert_matches_reference,
+    judge_against_reference,
+    optimality_gaps,
+    reference_hierarchy,
+    tolerance,
+)
 
 BACKENDS = ["daqp", "proxqp", "quadprog"]
 EXACT = 1e-9
@@ -390,8 +398,57 @@ def test_table3_shaped_hierarchy_matches_reference(seed, backend):
     assert sol.levels[4].status is LevelStatus.NO_FREEDOM
     assert any(lv.status in (LevelStatus.OPTIMAL_QP, LevelStatus.OPTIMAL_PINNED)
                for lv in sol.levels), "bounds should bind"
-    for k, lv in enumerate(levels):
-        assert sol.levels[k].cost == pytest.approx(ref.levels[k].cost, rel=1e-5, abs=1e-6)
+    assert judge_against_reference(sol, ref, levels, n) == ""
+
+
+def test_loose_reference_is_judged_by_feasibility_first():
+    """A reference relaxed by 1e-5 buys level 2 cost by breaking level 1's optimal set: the
+    judge names the reference's error instead of failing the cascade, and still fails a
+    cascade point that is beaten by a feasible one."""
+    n = 32
+    levels = table3_levels(0, n)
+    sol = solve_hierarchy(levels, n)
+    loose = reference_hierarchy(levels, n, abs_tol=1e-6)
+    note = judge_against_reference(sol, loose, levels, n)
+    assert note.startswith("level 2") and "reference's error" in note, note
+    # levels 2 and 3 swapped: a lexicographic optimum of another problem
+    swapped = solve_hierarchy([levels[0], levels[1], levels[3], levels[2], levels[4]], n)
+    gaps = optimality_gaps(levels, n, swapped.y)
+    assert gaps[2] > 1e-2, gaps
+    with pytest.raises(AssertionError, match="not optimal"):
+        judge_against_reference(swapped, reference_hierarchy(levels, n), levels, n)
+
+
+def _shared_case() -> list[Level]:
+    """The degenerate case of ``tests/data/degenerate_held_rows.npz``: 11 variables, 5 levels;
+    levels 0 and 1 hold a contradictory pair of inequalities each, level 2 two equalities."""
+    data = np.load(Path(__file__).parent / "data" / "degenerate_held_rows.npz")
+    n = int(data["n"])
+    def rows(key, width):
+        return data[key] if key in data.files else np.zeros(width)
+
+    return [Level(A=rows(f"A{k}", (0, n)), a=rows(f"a{k}", 0), B=rows(f"B{k}", (0, n)),
+                  b=rows(f"b{k}", 0), name=f"level {k}") for k in range(5)]
+
+
+@pytest.mark.parametrize("pinned", [True, False])
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_held_rows_of_a_degenerate_case_are_fixed_only_where_certified(backend, pinned):
+    """Level 2's two equalities leave three of five directions, and four held rows of levels
+    0-1 bind with multipliers 0.02-2.8 (relative to a gradient of 1.8): the optimal set of
+    levels 0-2 is one point and levels 3-4 have no freedom. The certificate confirms every
+    level optimal over the optimal sets above it; a reference that reaches a lower level-3
+    cost can do so only by breaking levels 0-2 (a 1e-8 relaxation of them buys 1.8e-4)."""
+    levels = _shared_case()
+    n = 11
+    sol = solve_hierarchy(levels, n, backend=backend, pinned_steps=pinned)
+    assert sol.ok, sol.summary()
+    assert [lv.nullspace_dim for lv in sol.levels[:3]] == [9, 5, 0]
+    gaps = optimality_gaps(levels, n, sol.y)
+    assert all(gap < 1e-9 * (1.0 + lv.cost) for gap, lv in zip(gaps, sol.levels)), gaps
+    np.testing.assert_allclose([lv.cost for lv in sol.levels],
+                               [2.0, 2.0, 1.3187748707, 44.834924873, 104.81506183], rtol=1e-8)
+    assert judge_against_reference(sol, reference_hierarchy(levels, n), levels, n) == ""
 
 
 def test_table3_shaped_warm_loop_matches_cold():

@@ -158,6 +158,18 @@ def _solve_level(lv: RefLevel, y, y_prev: np.ndarray, E: np.ndarray,
     return np.asarray(y.value, dtype=float).copy(), prob.status, duals
 
 
+def _meets_carried(y_new: np.ndarray, y_prev: np.ndarray, E: np.ndarray,
+                   ineq_rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+                   tol: float) -> bool:
+    """Whether ``y_new`` keeps the higher levels' optimal sets within ``tol`` (a solver answer
+    flagged inaccurate is used when it does: a looser relaxation would let the level buy cost
+    by breaking them)."""
+    if E.shape[0] and np.abs(E @ (y_new - y_prev)).max() > tol:
+        return False
+    return all((A_j @ y_new + a_j - v_j).max(initial=-np.inf) <= tol
+               for A_j, a_j, v_j in ineq_rows)
+
+
 #: a carried inequality whose multiplier exceeds this (relative to 1 + the largest) is an
 #: implicit equality of the optimal set and joins the exact equality constraints
 FIX_DUAL_REL = 1e-3
@@ -176,8 +188,9 @@ def reference_hierarchy(levels, n: int, abs_tol: float = 1e-9) -> RefSolution:
         with y_prev the previous level's optimal point. This is always consistent (y_prev
         satisfies it: no round-off infeasibility, even for redundant or rank-deficient stacks);
       * the remaining inequalities: ``A_j y + a_j <= v_j* + tol`` with
-        ``tol = abs_tol * (1 + max |data|)`` (default abs_tol = 1e-9). On an infeasible or
-        inaccurate answer the level is retried with tol x10, x100, x1000.
+        ``tol = abs_tol * (1 + max |data|)`` (default abs_tol = 1e-9). When the solver finds no
+        answer that keeps them within 2 tol (also one it flags inaccurate), the level is
+        retried with tol x10, x100, x1000.
     A lower level can exploit the relaxation by at most (its multipliers) x tol in cost, which
     is what bounds the accuracy of this reference (about 1e-7 on the Table-III-like tests).
     """
@@ -196,10 +209,10 @@ def reference_hierarchy(levels, n: int, abs_tol: float = 1e-9) -> RefSolution:
             continue
         best = None
         for factor in (1.0, 10.0, 100.0, 1000.0):
-            out = _solve_level(lv, y, y_val, E, ineq_rows, abs_tol * scale * factor)
-            if out[0] is not None and (best is None or best[1] != cp.OPTIMAL):
-                best = out if best is None or out[1] == cp.OPTIMAL else best
-            if out[0] is not None and out[1] == cp.OPTIMAL:
+            tol = abs_tol * scale * factor
+            out = _solve_level(lv, y, y_val, E, ineq_rows, tol)
+            if out[0] is not None and _meets_carried(out[0], y_val, E, ineq_rows, 2.0 * tol):
+                best = out  # the tightest relaxation whose answer keeps the higher levels
                 break
         if best is None:
             raise ReferenceError(out[1])
@@ -287,3 +300,117 @@ def assert_matches_reference(sol, ref: RefSolution, tol: float, upto: int | None
         np.testing.assert_allclose(
             got.v, want.v, rtol=0, atol=tol, err_msg=f"level {k}: v differs from the reference"
         )
+
+
+def optimality_gaps(levels, n: int, y: np.ndarray, feasibility_tol: float = 1e-10,
+                    radius: float | None = None) -> list[float]:
+    """An independent certificate of a lexicographic solution ``y``: per level, how much its
+    cost could still fall over the optimal sets of the levels above it.
+
+    Level k's cost as a function of y is ``f_k(y) = ||max(0, A_k y + a_k)||^2 + ||B_k y + b_k||^2``
+    (convex, continuously differentiable). The optimal set of the levels above, described by
+    the slacks of ``y`` itself, is the polyhedron
+    ``P = {x: A_j x + a_j <= max(0, A_j y + a_j), B_j x + b_j = B_j y + b_j, j < k}``, and
+    ``y`` minimises ``f_k`` over ``P`` exactly when no point of ``P`` descends along the
+    gradient: ``min_{x in P} grad f_k(y)^T (x - y) = 0`` (first-order condition of a convex
+    function over a polyhedron). The linear programme is solved by HiGHS' simplex over ``P``
+    intersected with the box ``|x - y|_inf <= radius`` (default ``1 + |y|_inf``: a solver's
+    round-off along an unbounded direction of ``P`` gives a small gap, not an unbounded one);
+    nothing of the cascade is used. Since ``f_k(x) >= f_k(y) + grad^T (x - y)``, the gap bounds
+    what any point of ``P`` in the box can gain on level k.
+
+    Returns:
+        One gap per level (>= 0 up to the LP's tolerance when ``y`` is lexicographically optimal).
+    """
+    from scipy.optimize import linprog
+
+    refs = [as_ref_level(lv, n) for lv in levels]
+    y = np.asarray(y, dtype=float)
+    A_ub: list[np.ndarray] = []
+    b_ub: list[np.ndarray] = []
+    A_eq: list[np.ndarray] = []
+    b_eq: list[np.ndarray] = []
+    gaps: list[float] = []
+    if radius is None:
+        radius = 1.0 + float(np.abs(y).max(initial=0.0))
+    box = [(yi - radius, yi + radius) for yi in y]
+    for lv in refs:
+        own = lv.A @ y + lv.a
+        w = lv.B @ y + lv.b
+        gradient = 2.0 * (lv.A.T @ np.maximum(own, 0.0) + lv.B.T @ w)
+        if not np.any(gradient):
+            gaps.append(0.0)
+        else:
+            res = linprog(
+                gradient,
+                A_ub=np.vstack(A_ub) if A_ub else None, b_ub=np.concatenate(b_ub) if b_ub else None,
+                A_eq=np.vstack(A_eq) if A_eq else None, b_eq=np.concatenate(b_eq) if b_eq else None,
+                bounds=box, method="highs",
+                options={"primal_feasibility_tolerance": feasibility_tol,
+                         "dual_feasibility_tolerance": feasibility_tol})
+            if res.status != 0:
+                raise ReferenceError(f"certificate LP failed: {res.message}")
+            else:
+                gaps.append(max(0.0, float(gradient @ (y - res.x))))
+        if lv.A.shape[0]:
+            A_ub.append(lv.A)
+            b_ub.append(np.maximum(own, 0.0) - lv.a)
+        if lv.B.shape[0]:
+            A_eq.append(lv.B)
+            b_eq.append(w - lv.b)
+    return gaps
+
+
+def held_set_violation(levels, n: int, x: np.ndarray, y: np.ndarray, upto: int) -> float:
+    """How far ``x`` breaks the optimal sets of levels ``0..upto-1`` as described by the
+    slacks of ``y``: the largest ``A_j x + a_j - max(0, A_j y + a_j)`` and
+    ``|B_j (x - y)|`` over those levels."""
+    worst = 0.0
+    for lv in (as_ref_level(level, n) for level in levels[:upto]):
+        if lv.A.shape[0]:
+            worst = max(worst, float((lv.A @ x + lv.a - np.maximum(lv.A @ y + lv.a, 0.0)).max()))
+        if lv.B.shape[0]:
+            worst = max(worst, float(np.abs(lv.B @ (x - y)).max()))
+    return worst
+
+
+def judge_against_reference(sol, ref: RefSolution, levels, n: int, rel: float = 1e-5,
+                            abs_tol: float = 1e-6, feasibility_tol: float | None = None) -> str:
+    """Compare a cascade solution with the reference, feasibility first.
+
+    The cascade's solution must be certified (:func:`optimality_gaps` within the comparison
+    tolerance at every level). At the first level whose costs differ by more than
+    ``rel * cost + abs_tol``: a lower cost on the reference's side that breaks the optimal
+    set of a higher level (as the cascade's certified solution describes it) by more than
+    ``feasibility_tol`` is the reference's error, and so is a higher one; a lower cost on the
+    reference's side that keeps the higher levels fails the comparison.
+
+    Returns:
+        "" when every level agrees, else a note of the reference's error.
+
+    Raises:
+        AssertionError: the cascade's solution is not certified, or a feasible reference point
+            beats it.
+    """
+    if feasibility_tol is None:
+        feasibility_tol = 1e-9 * (1.0 + max([level_scale(as_ref_level(lv, n)) for lv in levels]
+                                            or [0.0]))
+    gaps = optimality_gaps(levels, n, sol.y)
+    for k, gap in enumerate(gaps):
+        bound = rel * sol.levels[k].cost + abs_tol
+        assert gap <= bound, (f"level {k}: the cascade's point is not optimal over the higher "
+                              f"levels' optimal sets (a descent of {gap:.3g} > {bound:.3g})")
+    for k, level in enumerate(ref.levels):
+        got, want = sol.levels[k].cost, level.cost
+        if abs(got - want) <= rel * max(abs(got), abs(want)) + abs_tol:
+            continue
+        breach = held_set_violation(levels, n, ref.y, sol.y, k)
+        if want < got:
+            assert breach > feasibility_tol, (
+                f"level {k}: the reference's cost {want:.9g} beats the cascade's {got:.9g} at a "
+                f"point that keeps the higher levels (within {breach:.3g})")
+            return (f"level {k}: the reference's lower cost {want:.9g} (cascade {got:.9g}) breaks "
+                    f"a higher level's optimal set by {breach:.3g}: the reference's error")
+        return (f"level {k}: the reference's cost {want:.9g} is above the cascade's certified "
+                f"{got:.9g}: the reference's error")
+    return ""
