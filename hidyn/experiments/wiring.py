@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 from hidyn.errors import FrameNotFoundError
 from hidyn.experiments.loop import ClosedLoop
-from hidyn.sim.faults import FaultConfig, FaultySensors, faulty_plant_config
+from hidyn.sim.faults import FaultConfig, FaultySensors, active, faulty_plant_config
 from hidyn.sim.plant import Plant
 from hidyn.sim.sensor_guard import GuardedSensors
 from hidyn.sim.sensors import Sensors
@@ -75,7 +75,7 @@ def apply_faults(loop: ClosedLoop, faults: FaultConfig) -> InstalledFaults:
             limits[:] = nominal
             installed.saturated.clear()
             for s in faults.saturations:
-                if t >= s.start and (s.duration is None or t < s.start + s.duration):
+                if active(s.start, s.duration, t, lp.dt):
                     k = index[s.joint]
                     limits[k] = min(limits[k], s.limit)
                     installed.saturated[s.joint] = float(limits[k])

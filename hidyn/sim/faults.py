@@ -186,8 +186,9 @@ class FaultConfig:
         out += [f"F/T spike {s.force} N on {s.foot or 'both feet'} for {s.ticks} ticks at {s.start:.3f} s"
                 for s in self.force_spikes]
         out += [f"IMU bias step gyro {b.gyro} rad/s accel {b.accel} m/s^2 at {b.start:.3f} s"
-                for b in self.imu_bias_steps]
-        out += [f"{s.joint} saturated at {s.limit:.1f} N m from {s.start:.3f} s" for s in self.saturations]
+                + _lasting(b.duration) for b in self.imu_bias_steps]
+        out += [f"{s.joint} saturated at {s.limit:.1f} N m from {s.start:.3f} s" + _lasting(s.duration)
+                for s in self.saturations]
         if self.extra_delay_ticks:
             out.append(f"{self.extra_delay_ticks} extra ticks of delay")
         if self.mass_scale != 1.0:
@@ -195,8 +196,19 @@ class FaultConfig:
         return out
 
 
+def _lasting(duration: float | None) -> str:
+    return "" if duration is None else f" for {duration:.3f} s"
+
+
 def _window(start: float, ticks: int, time: float, dt: float) -> bool:
     return start - 0.5 * dt <= time < start + (ticks - 0.5) * dt
+
+
+def active(start: float, duration: float | None, time: float, dt: float) -> bool:
+    """Whether a fault from ``start`` lasting ``duration`` [s] (None: to the end) is on at
+    ``time`` [s]: ``round(duration / dt)`` ticks of period ``dt`` [s] from the tick at
+    ``start``, whatever the rounding of the time stamps (half a tick either way)."""
+    return start - 0.5 * dt <= time and (duration is None or time < start + duration - 0.5 * dt)
 
 
 class FaultySensors:
@@ -234,7 +246,7 @@ class FaultySensors:
         gyro = np.zeros(3)
         accel = np.zeros(3)
         for b in self.faults.imu_bias_steps:
-            if t >= b.start - 0.5 * self.dt and (b.duration is None or t < b.start + b.duration):
+            if active(b.start, b.duration, t, self.dt):
                 gyro += b.gyro
                 accel += b.accel
         wrenches = readings.foot_wrench
@@ -364,6 +376,7 @@ __all__ = [
     "ImuBiasStep",
     "SensorDropout",
     "TorqueSaturation",
+    "active",
     "check_nonnegative",
     "faulty_plant_config",
     "random_faults",
