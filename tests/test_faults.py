@@ -367,6 +367,10 @@ def test_pelvis_stays_upright_under_unmodelled_load(mass_scale):
     # rows of the same level vetoed the slow correction; the unmodelled 2 kg on the pelvis
     # tipped it back by 14 degrees in 3 s (26 in 10 s) and pushes then tipped it over
     run = _run(FaultConfig(mass_scale=mass_scale), duration=3.0)
+    # the plant: the controller's model (the CAD masses) times the factor, plus the 2 kg
+    added = run.loop.plant.config.model_error.base_added_mass
+    assert run.loop.plant.model.body_mass.sum() - added == pytest.approx(
+        mass_scale * run.loop.robot.total_mass, rel=1e-12)
     x, y = run.loop.plant.true_q()[3:5]  # Pinocchio quaternion (x, y, z, w)
     tilt = np.degrees(np.arccos(np.clip(1 - 2 * (x * x + y * y), -1, 1)))  # of the pelvis z axis
     assert tilt < 4.0, f"pelvis tilted by {tilt:.1f} degrees"
