@@ -262,7 +262,7 @@ def test_force_spikes_appear_in_the_readings_at_the_stated_ticks_and_feet():
     # the controller's estimator weighs the legs by the measured normal forces, nothing more:
     # the command changes from the spike's first tick, by little, in the normal mode
     assert _first_difference(run.log("tau_des"), clean.log("tau_des")) == K0
-    assert np.abs(run.log("tau_des") - clean.log("tau_des")).max() < 1.0
+    assert np.abs(run.log("tau_des") - clean.log("tau_des")).max() < 0.1  # [N m] (0.009 as run)
     assert set(run.loop.log.mode) == OK
     _assert_stands(run)
 
@@ -304,7 +304,8 @@ def test_saturated_joints_apply_at_most_their_limit_while_the_controller_asks_fo
         assert applied[begin:end, k].max() <= s.limit + 1e-9
         assert applied[begin - 1, k] > s.limit  # not before
         assert commanded[begin:end, k].max() > s.limit + 1.0  # the controller is not told
-    assert applied[K0 + 100, names.index("left_ankle_fe")] > 5.0  # and not after
+    after = applied[K0 + 100:K0 + 120, names.index("left_ankle_fe")]
+    assert after[0] > 5.0 and after.max() > 6.0  # and not after
     assert run.installed.saturated == {"right_ankle_fe": 8.0}
     limits = np.asarray(run.loop.robot.torque_limits, dtype=float)
     np.testing.assert_array_equal(run.loop.controller.safe_command.limits, limits)
