@@ -4,6 +4,7 @@ linearised centroidal dynamics, the support's CoP limits, gains recomputed on su
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from hidyn.controller.balance import BalanceDesign, DesignedMomentumTask, lqr_axis_gains
@@ -43,13 +44,138 @@ def test_lqr_gains_stabilise_and_soften_on_a_narrow_support():
         StackGains(balance="lq")
 
 
-def test_dcm_law_is_capture_point_feedback():
-    # a = -k omega e - (omega + k) v: the capture point xi = x + v / omega decays at rate k
-    omega, k = 4.3, 9.0
-    e, v = 0.01, 0.1
-    a = -k * omega * e - (omega + k) * v
-    xi, xi_dot = e + v / omega, v + a / omega
-    assert xi_dot == pytest.approx(-k * xi)
+def _true_state(robot, q, v):
+    """CoM [m], CoM velocity [m/s], centroidal momentum [kg m/s; kg m^2/s] at the CoM (world
+    axes) and the soles' mean height [m], from pinocchio directly (not hidyn's state)."""
+    model = robot.model
+    data = model.createData()
+    pin.centerOfMass(model, data, q, v)
+    hg = pin.computeCentroidalMomentum(model, data, q, v)
+    pin.framesForwardKinematics(model, data, q)
+    sole_z = np.mean([data.oMf[model.getFrameId(c.frame)].translation[2]
+                      for c in robot.contacts])
+    return data.com[0].copy(), data.vcom[0].copy(), np.r_[hg.linear, hg.angular], sole_z
+
+
+def _care_gain(A, B, Q, R, N):
+    """LQR gain of ``x' = A x + B u`` with cost ``x'Qx + u'Ru + 2 x'N u``, from the stable
+    invariant subspace of the Hamiltonian matrix (not a Riccati solver)."""
+    Ri = np.linalg.inv(R)
+    A_ = A - B @ Ri @ N.T
+    Q_ = Q - N @ Ri @ N.T
+    H = np.block([[A_, -B @ Ri @ B.T], [-Q_, -A_.T]])
+    w, V = np.linalg.eig(H)
+    stable = V[:, w.real < 0]
+    n = A.shape[0]
+    assert stable.shape[1] == n
+    P = np.real(stable[n:] @ np.linalg.inv(stable[:n]))
+    return Ri @ (B.T @ P + N.T)
+
+
+def _independent_lqr_gain(m, z, half, d, g=9.81):
+    """The gain of the model the module doc states, built from the Bryson scales as one output
+    vector ``y = [e/s_e, v/s_v, l/s_l, a/s_a, tau/s_tau, (p - c)/half]`` (cost ``|y|^2``)."""
+    # y = Cy [e, v, l] + Dy [a, tau]; the CoP excursion p - c = e - (z a + tau / m) / g
+    Cy = np.zeros((6, 3))
+    Dy = np.zeros((6, 2))
+    Cy[0, 0], Cy[1, 1], Cy[2, 2] = 1 / d.max_com_error, 1 / d.max_com_velocity, \
+        1 / d.max_angular_momentum
+    Dy[3, 0], Dy[4, 1] = 1 / d.max_acceleration, 1 / d.max_angular_rate
+    Cy[5, 0] = 1 / half
+    Dy[5] = [-z / (g * half), -1 / (m * g * half)]
+    return _care_gain(A, B, Cy.T @ Cy, Dy.T @ Dy, Cy.T @ Dy)
+
+
+def _support_half_extents(robot, q, design):
+    """[m] (2,) half-extents of the box around both soles' corners less the design's heel, toe
+    and side margins (the CoP excursion scales of the double-support LQR)."""
+    model, data = robot.model, robot.model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    soles = [data.oMf[model.getFrameId(c.frame)] for c in robot.contacts]
+    corners = np.array([P.act(np.array([sx * c.length / 2, sy * c.width / 2, 0.0]))[:2]
+                        for P, c in zip(soles, robot.contacts) for sx in (-1, 1)
+                        for sy in (-1, 1)])
+    extent = corners.max(axis=0) - corners.min(axis=0)
+    return 0.5 * (extent - [design.cop_margin + design.toe_margin, 2 * design.side_margin])
+
+
+def _pushed(robot, seed, scale):
+    """The reference posture moving: a random generalised velocity (base and joints)."""
+    rng = np.random.default_rng(seed)
+    return np.asarray(robot.reference_q), scale * rng.normal(size=robot.model.nv)
+
+
+def _law_task(robot, law):
+    # no integral (it would advance at every evaluation): the law's output alone
+    stack = build_stack("table2-balance", robot, StackGains(balance=law, momentum_I=0.0))
+    ctrl = Controller(robot, stack)
+    q = np.asarray(robot.reference_q)
+    ctrl.step(q, np.zeros(robot.model.nv))
+    return ctrl, stack.task("momentum")
+
+
+STATES = [(1, 0.05, (0.01, -0.008)), (2, 0.05, (-0.012, 0.006)), (4, 0.05, (0.004, 0.008))]
+
+
+@pytest.mark.parametrize("seed, scale, offset", STATES)
+def test_lqr_law_away_from_rest_matches_an_independent_lqr(sarcos, seed, scale, offset):
+    """``ḣ_ref``'s horizontal rows at a moving state with a CoM error are ``-K [e, v, l]`` per
+    axis, ``K`` the LQR gain of the documented model solved here from its Bryson scales; the
+    CoP it implies is inside the support (unsaturated: the law, not the limit)."""
+    ctrl, task = _law_task(sarcos, "lqr")
+    q, v = _pushed(sarcos, seed, scale)
+    x, xdot, h, sole_z = _true_state(sarcos, q, v)
+    m = pin.computeTotalMass(sarcos.model)
+    task.com_des = x + np.array([offset[0], offset[1], 0.0])
+    h_des = np.array([0.0, 0.0, 0.0, 0.3, -0.2, 0.0])  # a momentum target away from rest too
+    task.h_des = h_des
+    ctrl.state.update(q, v)
+    hdot = task.reference(ctrl.state)
+    assert not task.last_saturated
+    half = _support_half_extents(sarcos, q, task.design)
+    e = -np.asarray(offset)
+    vel = xdot[:2] - h_des[:2] / m
+    l = np.array([h[4] - h_des[4], -(h[3] - h_des[3])])
+    assert np.abs(vel).max() > 0.01 and np.abs(l).max() > 0.05  # away from rest
+    z = x[2] - sole_z
+    for k in range(2):
+        K = _independent_lqr_gain(m, z, half[k], task.design)
+        assert np.linalg.eigvals(A - B @ K).real.max() < 0
+        a, tau = -K @ np.array([e[k], vel[k], l[k]])
+        np.testing.assert_allclose(hdot[k], m * a, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(hdot[4] if k == 0 else -hdot[3], tau, rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("seed, scale, offset", STATES)
+def test_dcm_law_away_from_rest_is_capture_point_feedback(sarcos, seed, scale, offset):
+    """The DCM law at a moving state with a CoM error: the CMP it demands is the capture-point
+    feedback ``r = xi + (k / omega) (xi - xi_des)``, ``xi = x + ẋ / omega``, computed here from
+    the robot's state (pinocchio), so that ``ḣ_lin = m omega^2 (x - r)``; the capture point
+    then decays at rate ``k``, and the angular rows damp the angular momentum at ``D_l``."""
+    ctrl, task = _law_task(sarcos, "dcm")
+    d = task.design
+    q, v = _pushed(sarcos, seed, scale)
+    x, xdot, h, sole_z = _true_state(sarcos, q, v)
+    m, g = pin.computeTotalMass(sarcos.model), 9.81
+    x_des = x[:2] + np.asarray(offset)
+    task.com_des = np.r_[x_des, x[2]]
+    h_des = np.array([0.0, 0.0, 0.0, 0.3, -0.2, 0.0])
+    task.h_des = h_des
+    ctrl.state.update(q, v)
+    hdot = task.reference(ctrl.state)
+    assert not task.last_saturated
+    omega = np.sqrt(g / (x[2] - sole_z))
+    xi, xi_des = x[:2] + xdot[:2] / omega, x_des
+    r = xi + (d.dcm_gain / omega) * (xi - xi_des)
+    assert np.abs(xdot[:2]).max() > 0.01  # away from rest
+    np.testing.assert_allclose(hdot[:2], m * omega ** 2 * (x[:2] - r), rtol=1e-6, atol=1e-6)
+    xi_dot = xdot[:2] + hdot[:2] / (m * omega)
+    np.testing.assert_allclose(xi_dot, -d.dcm_gain * (xi - xi_des), rtol=1e-6, atol=1e-8)
+    tau = -d.angular_damping * (h[3:5] - h_des[3:5])  # about x and y
+    np.testing.assert_allclose(hdot[3:5], tau, rtol=1e-6, atol=1e-6)
+    # the demanded CoP is the CMP shifted by the angular rate: p = r - [tau_y, -tau_x] / (m g)
+    np.testing.assert_allclose(task.last_cop, r - np.array([tau[1], -tau[0]]) / (m * g),
+                               atol=1e-6)
 
 
 def _controller(robot, law, contacts=None, **design):
@@ -58,17 +184,46 @@ def _controller(robot, law, contacts=None, **design):
     return Controller(robot, stack, active_contacts=contacts)
 
 
+def _expected_demand(robot, law, q, v, com_des, design):
+    """The law's horizontal force [N] at ``(q, v)`` with the CoM target ``com_des`` and no
+    momentum target, computed here (the LQR from the gains solved here, the capture point from
+    the state), for an unsaturated demand on both soles."""
+    x, xdot, h, sole_z = _true_state(robot, q, v)
+    m, g, z = pin.computeTotalMass(robot.model), 9.81, x[2] - sole_z
+    if law == "dcm":
+        omega = np.sqrt(g / z)
+        xi = x[:2] + xdot[:2] / omega
+        r = xi + (design.dcm_gain / omega) * (xi - com_des[:2])
+        return m * omega ** 2 * (x[:2] - r)
+    half = _support_half_extents(robot, q, design)
+    e = x[:2] - com_des[:2]
+    l = np.array([h[4], -h[3]])
+    return np.array([-m * (_independent_lqr_gain(m, z, half[k], design) @ [e[k], xdot[k], l[k]])[0]
+                     for k in range(2)])
+
+
 @pytest.mark.parametrize("law", ["dcm", "lqr"])
-def test_designed_task_replaces_the_pd_and_stands(sarcos, law):
-    ctrl = _controller(sarcos, law)
-    task = ctrl.stack.task("momentum")
+def test_designed_task_replaces_the_pd_and_the_stack_realises_its_demand(sarcos, law):
+    """The stacks take the designed task for ``StackGains(balance=...)``; one controller tick
+    at a moving state with a CoM error plans ground forces whose horizontal sum is the law's
+    demand computed independently (the horizontal momentum rate: the other rows of the level
+    take a little of it)."""
+    stack = build_stack("table2-balance", sarcos, StackGains(balance=law, momentum_I=0.0))
+    task = stack.task("momentum")
     assert isinstance(task, DesignedMomentumTask) and task.design.law == law
     assert type(build_stack("table2-balance", sarcos).task("momentum")) is MomentumTask
-    out = ctrl.step(np.asarray(sarcos.reference_q), np.zeros(sarcos.model.nv))
-    assert out.mode == "ok" and np.isfinite(out.tau).all()
-    fz = sum(w[2] for w in out.wrenches.values())
-    assert fz == pytest.approx(sarcos.total_mass * 9.81, rel=0.05)
-    assert not task.last_saturated
+    ctrl = Controller(sarcos, stack)
+    q, v = _pushed(sarcos, 4, 0.05)
+    ctrl.step(q, np.zeros(sarcos.model.nv))
+    com_des = ctrl.state.com + np.array([0.004, 0.008, 0.0])
+    task.com_des = com_des
+    out = ctrl.step(q, v)
+    assert out.mode == "ok" and np.isfinite(out.tau).all() and not task.last_saturated
+    force = sum(ctrl.state.frame_placement(c).rotation @ w[:3] for c, w in out.wrenches.items())
+    expected = _expected_demand(sarcos, law, q, v, com_des, task.design)
+    assert np.abs(expected).min() > 10.0  # away from rest
+    # measured 0.5-1.9 % short (both laws): the level's posture rows take that much
+    np.testing.assert_allclose(force[:2], expected, rtol=0.05)
 
 
 def test_push_demand_keeps_the_cop_in_the_support_and_uses_angular_momentum(sarcos):
