@@ -166,17 +166,32 @@ def test_controller_command_equals_the_one_from_the_reference_rows():
 @pytest.mark.parametrize("balance", ["dcm", "lqr"])
 def test_designed_momentum_feedback_through_the_fast_path(balance):
     """The designed momentum task (hidyn.controller.balance) writes the same rows through the
-    plan as through its blocks, in double and single support (its support is the layout's)."""
+    plan as through its blocks, in double and single support. Its law is checked against
+    independent computations in tests/test_balance.py; here, that the plan alone (before any
+    blocks) gives it the layout's support: the support box it limits the CoP to lies on the
+    active soles' footprint, computed here from the sole frames and sizes."""
     from dataclasses import replace
 
     r = robot("sarcos-lower-body")
     gains = replace(GAINS, balance=balance)
     ctrl = Controller(r, build_stack("table2-balance", r, gains))
+    task = ctrl.stack.task("momentum")
     rng = np.random.default_rng(8)
     both = tuple(c.name for c in r.contacts)
-    for contacts in (both, both[:1]):
+    for contacts in (both, both[:1], both):
         ctrl.set_active_contacts(contacts)
         ctrl.state.update(*random_state(r, rng, scale=0.05))
+        ctrl.stack.assemble(ctrl.state, ctrl.layout)  # the plan's path only
+        lo, hi, _ = task.support_box(ctrl.state)
+        data = r.model.createData()
+        pin.framesForwardKinematics(r.model, data, ctrl.state.q)
+        corners = np.array([
+            data.oMf[r.model.getFrameId(c.frame)].act(np.array([sx * c.length, sy * c.width,
+                                                                0.0]) / 2)[:2]
+            for c in r.contacts if c.name in contacts for sx in (-1, 1) for sy in (-1, 1)])
+        assert np.all(lo > corners.min(axis=0)) and np.all(hi < corners.max(axis=0))
+        # the margins take at most 40 % of the extent (cop_margin_fraction 0.2 on each side)
+        assert np.all(hi - lo > 0.55 * (corners.max(axis=0) - corners.min(axis=0)))
         assert_assembly_matches(ctrl.stack, ctrl.state, ctrl.layout)
 
 
