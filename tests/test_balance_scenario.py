@@ -1,5 +1,6 @@
-"""The ``balance`` option of the scenarios (the designed momentum feedback in ``hidyn run``),
-and the single-support sweep with the LQR feedback."""
+"""The ``balance`` option of the scenarios (the designed momentum feedback in ``hidyn run``):
+in closed loop, pushes the designed feedbacks survive and the paper's PD does not; the
+single-support sweep with the LQR feedback."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import pytest
 
 from hidyn.controller.balance import DesignedMomentumTask
 from hidyn.errors import ConfigurationError
+from hidyn.experiments.registry import run_scenario
 from hidyn.experiments.scenarios import ScenarioOptions
 from hidyn.experiments.scenarios.base import make_loop
 from hidyn.experiments.scenarios.phases import scenario_loop
@@ -52,6 +54,37 @@ def test_single_support_sweep_takes_the_lqr_feedback():
     Episode(controller="hidyn-lqr-diamond", support="single")
     with pytest.raises(ConfigurationError, match="hidyn-lqr-diamond"):
         Episode(controller="hidyn-dcm", support="single")
+
+
+#: (direction [deg], impulse [N s]) of pushes above the paper PD's envelope that both designed
+#: feedbacks take, forward and back-left (0.82 and 0.62 of the capture-point bound, 23.1 and
+#: 41.8 N s, ``studies.envelope.model_bound``; the PD's envelope is 15-16.5 and 18 N s, README).
+#: Chosen on seeds 0-3 (``hidyn run push``): the PD fell 0.19-0.55 s after the push ended (a
+#: pelvis past 25 deg, a sole tipped past 15 deg or lifted 5 cm), the LQR and the DCM were at
+#: rest from 2.06-2.23 s on. Seed 0 around them: the PD falls at 17 N s forward and 22 N s
+#: back-left; back-left the LQR and the DCM stand at 30 N s, forward the DCM falls at 22.5
+#: (the LQR is not at rest by 5 s there). Sideways (90 deg, 22 N s) was not robust: the LQR
+#: fell at seed 3 (a sole tipped), though it stands at 25 N s at seed 0.
+DESIGNED_PUSHES = [(0.0, 19.0), (135.0, 26.0)]
+
+
+@pytest.mark.parametrize("balance", ["pd", "lqr", "dcm"])
+@pytest.mark.parametrize("direction, impulse", DESIGNED_PUSHES)
+def test_designed_feedbacks_survive_a_push_the_paper_pd_does_not(direction, impulse, balance):
+    """``hidyn run push --balance lqr|dcm`` in MuJoCo under real conditions (seed 4, not one
+    the impulses were chosen on): forward and on a back diagonal, the designed feedbacks come
+    back to rest for the push scenario's 2 s from a push the paper's PD (the default) falls
+    from within 1 s. The run ends 0.27 s after the latest 2 s of rest of the seeds it was
+    chosen on (4.5 s; a fall stops it)."""
+    m = run_scenario("push", balance=balance, impulse=impulse, direction=direction,
+                     duration=4.5, seed=4).metrics
+    assert m["mujoco_warnings"] == []
+    if balance == "pd":
+        assert m["fell"] and not m["survived"], m["judgement"]
+        assert m["fall_time_s"] < 1.1 + 1.0, m["fall_time_s"]
+    else:
+        assert not m["fell"], m["fall_reason"]
+        assert m["survived"], m["judgement"]
 
 
 @pytest.mark.slow
