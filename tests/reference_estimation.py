@@ -1,7 +1,9 @@
 """The estimators' former numpy implementation (hidyn 0.x before the compiled kernels of
 :mod:`hidyn.sim.kernels`), kept as the reference the tests compare the compiled ones with.
 
-Copied from ``hidyn/sim/estimation.py`` as it was; not used by the library.
+Copied from ``hidyn/sim/estimation.py`` as it was (the joint observer's gains since taken
+from the library's closed form, whose reference is the Riccati recursion
+:func:`riccati_gains`); not used by the library.
 """
 
 from __future__ import annotations
@@ -12,9 +14,36 @@ import numpy as np
 import pinocchio as pin
 
 from hidyn.errors import ConfigurationError, InputShapeError
-from hidyn.sim.estimation import GRAVITY, EstimatorConfig
+from hidyn.sim.estimation import GRAVITY, EstimatorConfig, stationary_gains
 from hidyn.sim.kernels import cross3
 from hidyn.sim.sensors import SensorReadings
+
+
+def riccati_gains(dt: float, acceleration_std: float, position_std: float,
+                  max_steps: int = 1_000_000) -> tuple[float, float, float]:
+    """``(k_q, k_v, innovation std)`` of :class:`JointObserver`'s filter by its Riccati
+    recursion iterated until the gains change by less than 1e-15 (relative) per step: the
+    reference of :func:`hidyn.sim.estimation.stationary_gains`' closed form. In plain floats,
+    the covariance ``[[a, b], [b, c]]`` predicted with ``F = [[1, dt], [0, 1]]`` and the
+    piecewise-constant white acceleration ``G = (dt^2 / 2, dt)``, then corrected by a position
+    measurement; its fixed point carries a round-off of up to ~1e-11 (relative) for tracking
+    indices ~1e-4 (the closed form is exact to ~1e-16 there, checked against this recursion
+    in 40 decimal digits)."""
+    h = 0.5 * dt * dt
+    w = acceleration_std * acceleration_std
+    q00, q01, q11 = h * h * w, h * dt * w, dt * dt * w
+    r = position_std * position_std
+    a, b, c = r, 0.0, r / (dt * dt)
+    kq = kv = 0.0
+    for _ in range(max_steps):
+        a, b, c = a + dt * (2.0 * b + dt * c) + q00, b + dt * c + q01, c + q11
+        s = a + r
+        kq_new, kv_new = a / s, b / s
+        a, b, c = a - kq_new * a, b - kq_new * b, c - kv_new * b
+        if abs(kq_new - kq) <= 1e-15 * kq_new and abs(kv_new - kv) <= 1e-15 * kv_new:
+            return kq_new, kv_new, float(np.sqrt(s))
+        kq, kv = kq_new, kv_new
+    raise RuntimeError(f"the Riccati recursion did not converge in {max_steps} steps")
 
 
 class JointObserver:
@@ -56,31 +85,16 @@ class JointObserver:
         self.fast = np.zeros(self.n, dtype=int)
         self._started = True
 
-    def _stationary(self, dt: float, acceleration_std: float) -> tuple[float, float, float]:
-        F = np.array([[1.0, dt], [0.0, 1.0]])
-        G = np.array([0.5 * dt * dt, dt])
-        Q = np.outer(G, G) * acceleration_std**2
-        R = self.position_std**2
-        P = np.diag([R, (self.position_std / dt) ** 2])
-        K = np.zeros(2)
-        for _ in range(5000):  # the Riccati recursion converges in a few hundred steps
-            P = F @ P @ F.T + Q
-            innovation = P[0, 0] + R
-            K_new = P[:, 0] / innovation
-            P = P - np.outer(K_new, P[0, :])
-            if np.allclose(K_new, K, rtol=1e-12, atol=0.0):
-                break
-            K = K_new
-        return float(K_new[0]), float(K_new[1]), float(np.sqrt(innovation))
-
     def gains(self, dt: float) -> tuple[float, float]:
-        """The stationary Kalman gains ``(k_q, k_v)`` of period ``dt`` [s], computed once per
-        period to the nanosecond (tick-to-tick time differences differ in their last bits, and
-        the Riccati recursion costs ~2 ms: it must not run again for those)."""
-        dt = round(dt * 1e9) / 1e9
+        """The stationary Kalman gains ``(k_q, k_v)`` of period ``dt`` [s] (to the
+        nanosecond) by the library's closed form, as the compiled observer takes them: the
+        comparison is of the filter's arithmetic (the closed form's own reference is
+        :func:`riccati_gains`)."""
+        dt = max(round(dt * 1e9), 1) / 1e9
         if self._gain[0] != dt:
-            kq, kv, innovation = self._stationary(dt, self.acceleration_std)
-            kq_fast, kv_fast, _ = self._stationary(dt, self.fast_acceleration_std)
+            kq, kv, innovation = stationary_gains(dt, self.acceleration_std, self.position_std)
+            kq_fast, kv_fast, _ = stationary_gains(dt, self.fast_acceleration_std,
+                                                   self.position_std)
             self._gain = (dt, kq, kv, kq_fast, kv_fast, self.gate * innovation,
                           max(1, round(self.fast_hold / dt)))
         return self._gain[1], self._gain[2]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -222,8 +224,8 @@ def test_filter_config_errors() -> None:
 
 
 def test_joint_observer_gains_are_computed_once_per_period():
-    """Tick-to-tick time differences differ in their last bits; the ~2 ms Riccati recursion
-    must not run again for them (it did: 14 times in 2000 ticks of a push run)."""
+    """Tick-to-tick time differences of one nominal period differ in their last bits: they
+    get the same gains, kept from the first."""
     from hidyn.sim.estimation import JointObserver
 
     observer = JointObserver(2, acceleration_std=3.0, position_std=6e-5)
@@ -233,6 +235,124 @@ def test_joint_observer_gains_are_computed_once_per_period():
         assert observer.gains(dt) == first
         assert observer._gain is cached  # not recomputed
     assert observer.gains(0.002) != first  # another period gets its own gains
+
+
+def test_closed_form_gains_are_the_riccati_recursions_fixed_point():
+    """Kalata's alpha-beta gains (closed form) against the filter's Riccati recursion over the
+    periods and noises in use; and against the formula in 40 digits down to tracking indices
+    of 1e-12 (no cancellation for the tiny nor the large)."""
+    from decimal import Decimal, localcontext
+
+    import reference_estimation as reference
+
+    from hidyn.sim.estimation import stationary_gains
+
+    periods = [*np.geomspace(1e-4, 2e-2, 9), 1e-3, 2e-3, 1.02e-3]
+    for position_std in (6e-5, 1e-4):
+        for acceleration_std in (3.0, 30.0, 50.0):
+            for dt in periods:
+                np.testing.assert_allclose(
+                    stationary_gains(dt, acceleration_std, position_std),
+                    reference.riccati_gains(dt, acceleration_std, position_std), rtol=1e-10,
+                    atol=0.0, err_msg=f"dt {dt}, {acceleration_std}, {position_std}")
+    with localcontext() as ctx:
+        ctx.prec = 40
+        for lam in (1e-12, 1e-8, 1e-4, 1.0, 1e3, 1e6):
+            kq, kv, innovation = stationary_gains(1.0, lam, 1.0)  # dt = 1, std 1: lam itself
+            x = Decimal(lam)
+            root = (x * x + 8 * x).sqrt()
+            alpha = -(x * x + 8 * x - (x + 4) * root) / 8
+            beta = (x * x + 4 * x - x * root) / 4
+            np.testing.assert_allclose([kq, kv, innovation],
+                                       [float(alpha), float(beta), float((1 / (1 - alpha)).sqrt())],
+                                       rtol=1e-14, atol=0.0, err_msg=f"lam {lam}")
+
+
+def _interleaved_tick_costs(run_block, kinds, rounds: int = 5) -> dict:
+    """Per-tick costs [ns] of ``run_block(kind)`` (a list of per-tick costs), the kinds
+    interleaved block by block so that a loaded machine slows them alike."""
+    costs: dict = {kind: [] for kind in kinds}
+    for _ in range(rounds):
+        for kind in kinds:
+            costs[kind].extend(run_block(kind))
+    return {kind: float(np.median(c)) for kind, c in costs.items()}
+
+
+def _periods(kind: str, n: int, rng) -> np.ndarray:
+    if kind == "fixed":
+        return np.full(n, 1e-3)
+    if kind == "alternating":  # 1 ms / 2 ms
+        return np.where(np.arange(n) % 2 == 0, 1e-3, 2e-3)
+    return 1e-3 + rng.uniform(-40e-6, 40e-6, n)  # a driver's clock: jittered by tens of us
+
+
+# the per-tick cost with changing periods may exceed the fixed period's by this factor plus
+# this allowance [ns]: the gains' closed form costs a few microseconds; the Riccati recursion
+# it replaced cost milliseconds per change of the period
+_COST_FACTOR, _COST_ALLOWANCE_NS = 3.0, 50_000
+
+
+def test_joint_observer_tick_cost_does_not_depend_on_changing_periods():
+    from hidyn.sim.estimation import JointObserver
+
+    rng = np.random.default_rng(7)
+    observer = JointObserver(12, 50.0, 1e-4, gate=3.0)
+    observer.reset(np.zeros(12), np.zeros(12))
+    positions = rng.normal(0.0, 1e-4, (64, 12))
+    observer.update(positions[0], 1e-3)  # compiled kernels warm
+    clock = time.perf_counter_ns
+
+    def block(kind: str) -> list:
+        out = []
+        for k, dt in enumerate(_periods(kind, 64, rng)):
+            start = clock()
+            observer.update(positions[k], dt)
+            out.append(clock() - start)
+        return out
+
+    cost = _interleaved_tick_costs(block, ("fixed", "alternating", "jittered"))
+    for kind in ("alternating", "jittered"):
+        assert cost[kind] <= _COST_FACTOR * cost["fixed"] + _COST_ALLOWANCE_NS, cost
+    assert np.isfinite(observer.v).all()
+
+
+@pytest.mark.parametrize("gate", [0.0, 6.0])
+def test_estimator_tick_cost_does_not_depend_on_changing_periods(recording, gate) -> None:  # type: ignore[no-untyped-def]
+    """The controller's default estimator (real conditions: the fused one with the joint
+    observer), with and without the observer's gate, fed readings stamped 1 ms / 2 ms apart
+    in turn and 1 ms +- tens of microseconds apart: its median tick costs about what it does
+    at a fixed period."""
+    import dataclasses
+
+    robot, plant, readings, _ = recording
+    config = dataclasses.replace(Conditions.real().estimator, observer_gate=gate)
+    estimator = make_estimator(config, robot.model, [c.frame for c in robot.contacts],
+                               plant.imu_in_base())
+    estimator.reset(robot.reference_q)
+    estimator.prepare(1e-3)  # as the loop does
+    rng = np.random.default_rng(8)
+    planned = np.zeros(robot.model.nv)
+    for reading in readings[:5]:  # compiled kernels warm
+        estimator.update(reading)
+    clock = time.perf_counter_ns
+    state = {"time": readings[4].time, "tick": 100}
+
+    def block(kind: str) -> list:
+        out = []
+        for dt in _periods(kind, 60, rng):
+            state["time"] += dt
+            reading = dataclasses.replace(readings[state["tick"]], time=state["time"])
+            state["tick"] += 1
+            estimator.set_planned_acceleration(planned)
+            start = clock()
+            estimator.update(reading)
+            out.append(clock() - start)
+        return out
+
+    cost = _interleaved_tick_costs(block, ("fixed", "alternating", "jittered"))
+    for kind in ("alternating", "jittered"):
+        assert cost[kind] <= _COST_FACTOR * cost["fixed"] + _COST_ALLOWANCE_NS, cost
+    assert np.isfinite(estimator.v).all()
 
 
 # ------------------------------------------------- compiled kernels vs the numpy reference

@@ -164,15 +164,42 @@ class BaseEstimator(Protocol):
         """The controller's planned accelerations for the coming tick (None: none)."""
 
 
+def stationary_gains(dt: float, acceleration_std: float,
+                     position_std: float) -> tuple[float, float, float]:
+    """``(k_q, k_v, innovation std)`` of the stationary Kalman filter of :class:`JointObserver`
+    for the period ``dt`` [s], in closed form: ``k_q`` [-], ``k_v`` [1/s], the std of the
+    innovation ``q_meas - q_pred`` [rad].
+
+    The model is the double integrator with piecewise-constant white acceleration (std
+    ``acceleration_std`` [rad/s^2]) and position measurement (std ``position_std`` [rad]),
+    whose stationary gains are the alpha-beta filter of Kalata (1984): with the tracking
+    index ``lam = acceleration_std dt^2 / position_std``,
+    ``alpha = -(lam^2 + 8 lam - (lam + 4) sqrt(lam^2 + 8 lam)) / 8``,
+    ``beta = (lam^2 + 4 lam - lam sqrt(lam^2 + 8 lam)) / 4``, ``k_q = alpha``,
+    ``k_v = beta / dt`` and the innovation variance ``position_std^2 / (1 - alpha)``.
+    Evaluated without cancellation: with ``s = sqrt(lam (lam + 8))`` and
+    ``d = lam + 4 + s`` (so that ``lam + 4 - s = 16 / d``), ``alpha = 2 s / d``,
+    ``beta = 4 lam / d``, ``1 - alpha = 16 / d^2``, innovation std ``position_std d / 4``;
+    to round-off for any ``lam`` > 0, the tiny (``alpha ~ sqrt(2 lam)``) and the large
+    (``alpha -> 1``) alike. It is the fixed point of the filter's Riccati recursion (the
+    tests compare the two).
+    """
+    lam = acceleration_std * dt * dt / position_std
+    s = math.sqrt(lam * (lam + 8.0))
+    d = lam + 4.0 + s
+    return 2.0 * s / d, 4.0 * lam / (d * dt), 0.25 * position_std * d
+
+
 class JointObserver:
     """Joint positions and velocities from the encoders by a steady-state Kalman filter.
 
     Per joint the state ``(q, v)`` follows ``q+ = q + dt v + dt^2/2 u``, ``v+ = v + dt u``
     with ``u`` the planned acceleration (0 when none is given) and a white acceleration error
     of ``acceleration_std``; the encoder reading (noise ``position_std``) corrects it with the
-    stationary Kalman gain (computed once per period ``dt``). Against finite differences and a
-    low-pass this filters the encoder noise and quantisation while the planned acceleration
-    carries the motion through, so the velocity lags less for the same noise.
+    stationary Kalman gain of the period ``dt`` (in closed form, :func:`stationary_gains`).
+    Against finite differences and a low-pass this filters the encoder noise and
+    quantisation while the planned acceleration carries the motion through, so the velocity
+    lags less for the same noise.
 
     With ``gate`` > 0 the filter adapts to accelerations the plan does not know (an external
     push): a joint whose encoder residual exceeds ``gate`` standard deviations of the filter's
@@ -214,35 +241,19 @@ class JointObserver:
         self.fast[:] = 0
         self._started = True
 
-    def _stationary(self, dt: float, acceleration_std: float) -> tuple[float, float, float]:
-        """``(k_q, k_v, innovation std [rad])`` of the stationary filter of period ``dt``."""
-        F = np.array([[1.0, dt], [0.0, 1.0]])
-        G = np.array([0.5 * dt * dt, dt])
-        Q = np.outer(G, G) * acceleration_std**2
-        R = self.position_std**2
-        P = np.diag([R, (self.position_std / dt) ** 2])
-        K = np.zeros(2)
-        innovation = R
-        for _ in range(5000):  # the Riccati recursion converges in a few hundred steps
-            P = F @ P @ F.T + Q
-            innovation = P[0, 0] + R
-            K_new = P[:, 0] / innovation
-            P = P - np.outer(K_new, P[0, :])
-            if np.allclose(K_new, K, rtol=1e-12, atol=0.0):
-                break
-            K = K_new
-        return float(K_new[0]), float(K_new[1]), float(np.sqrt(innovation))
-
     def gains(self, dt: float) -> tuple[float, float]:
-        """The stationary Kalman gains ``(k_q, k_v)`` of period ``dt`` [s], computed once per
-        period to the nanosecond (tick-to-tick time differences differ in their last bits, and
-        the Riccati recursion costs ~2 ms: it must not run again for those)."""
-        dt = round(dt * 1e9) / 1e9
+        """The stationary Kalman gains ``(k_q, k_v)`` of period ``dt`` [s] in closed form
+        (:func:`stationary_gains`, a few microseconds), and with ``gate`` > 0 those of
+        ``fast_acceleration_std`` and the residual gate. The period is taken to the nanosecond
+        (tick-to-tick time differences of one nominal period differ in their last bits: they
+        get the same gains) and kept with its gains until it changes."""
+        dt = max(round(dt * 1e9), 1) / 1e9
         if self._gain[0] != dt:
-            kq, kv, innovation = self._stationary(dt, self.acceleration_std)
+            kq, kv, innovation = stationary_gains(dt, self.acceleration_std, self.position_std)
             self._gain = (dt, kq, kv)
             if self.gate > 0:
-                kq_fast, kv_fast, _ = self._stationary(dt, self.fast_acceleration_std)
+                kq_fast, kv_fast, _ = stationary_gains(dt, self.fast_acceleration_std,
+                                                       self.position_std)
                 self._fast_gain = (dt, kq_fast, kv_fast, self.gate * innovation,
                                    max(1, round(self.fast_hold / dt)))
         return self._gain[1], self._gain[2]
@@ -322,7 +333,7 @@ class _ImuBase:
 
     def prepare(self, dt: float) -> None:
         """Compute before a loop of period ``dt`` [s] what depends on it: the joint observer's
-        Kalman gains (a Riccati recursion of ~1-2 ms that the first tick would otherwise run)."""
+        Kalman gains (microseconds in closed form; the first tick finds them)."""
         if self.joint_observer is not None and dt > 0:
             self.joint_observer.gains(dt)
 
@@ -650,4 +661,5 @@ __all__ = [
     "LoadCalibration",
     "MocapEstimator",
     "make_estimator",
+    "stationary_gains",
 ]
