@@ -355,6 +355,79 @@ def test_estimator_tick_cost_does_not_depend_on_changing_periods(recording, gate
     assert np.isfinite(estimator.v).all()
 
 
+_NO_KERNEL_LOAD_IN_TICKS = r"""
+import json
+
+import numba
+import numpy as np
+
+import hidyn.sim.kernels as sim_kernels
+from hidyn.model.robots import load_robot
+from hidyn.sim import Conditions, EstimatorConfig, make_estimator
+from hidyn.sim.sensors import SensorReadings
+from hidyn.sim.shm import Layout, pack_readings, unpack_readings
+
+
+def signatures():
+    return {name: len(f.overloads) for name in dir(sim_kernels)
+            if isinstance(f := getattr(sim_kernels, name), numba.core.registry.CPUDispatcher)}
+
+
+robot = load_robot("sarcos-lower-body")
+frames = tuple(c.frame for c in robot.contacts)
+nv, nj = robot.model.nv, robot.model.nq - 7
+real = Conditions.real().estimator
+configs = [real, EstimatorConfig.filtered("leg_imu", observer_gate=6.0),
+           EstimatorConfig.filtered("imu_integration"), EstimatorConfig(kind="leg_imu"),
+           EstimatorConfig(kind="imu_integration")]
+estimators = [make_estimator(c, robot.model, frames) for c in configs]
+for e in estimators:
+    e.reset(np.asarray(robot.reference_q, dtype=float))
+before = signatures()
+layout = Layout(nj=nj, na=robot.na, nc=len(frames))
+block = np.zeros(layout.sample_size)
+rng = np.random.default_rng(0)
+for k in range(30):
+    wrench = np.array([0.0, 0.0, 400.0 if k % 10 else 10.0, 0.0, 0.0, 0.0])
+    r = SensorReadings(time=1e-3 * k + rng.uniform(0.0, 3e-5),
+                       joint_position=np.asarray(robot.reference_q[7:]) + rng.normal(0, 1e-4, nj),
+                       joint_velocity=rng.normal(0.0, 1e-2, nj), joint_torque=np.zeros(robot.na),
+                       imu_angular_velocity=rng.normal(0.0, 1e-2, 3),
+                       imu_linear_acceleration=np.array([0.0, 0.0, 9.81]),
+                       imu_orientation=np.array([0.0, 0.0, 0.0, 1.0]),
+                       foot_wrench={f: wrench for f in frames})
+    pack_readings(block, k + 1, 0, r, frames)  # as a driver publishes it, and a controller
+    readings = unpack_readings(block, layout, frames).readings  # reads it
+    for e in estimators:
+        e.set_planned_acceleration(rng.normal(0.0, 1.0, nv))
+        e.update(readings)
+print(json.dumps([before, signatures()]))
+"""
+
+
+def test_estimators_load_their_kernels_at_construction_not_in_a_tick():
+    """A controller's process has no plant to load the compiled kernels
+    (:func:`hidyn.sim.kernels.warm_up`); the estimators load theirs when they are built, so no
+    tick of theirs (readings as they come over shared memory) compiles or loads one."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(root), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    result = subprocess.run([sys.executable, "-c", _NO_KERNEL_LOAD_IN_TICKS], capture_output=True,
+                            text=True, env=env, timeout=600, check=False)
+    assert result.returncode == 0, result.stderr[-3000:]
+    before, after = json.loads(result.stdout.strip().splitlines()[-1])
+    assert after == before
+    assert all(before[name] > 0 for name in ("imu_to_base", "observer_update",
+                                             "observer_update_gated", "leg_imu_fuse",
+                                             "transpose_times"))
+
+
 # ------------------------------------------------- compiled kernels vs the numpy reference
 @pytest.mark.parametrize("kind,filtered", [("leg_imu", True), ("imu_integration", True),
                                            ("leg_imu", False), ("imu_integration", False)])
