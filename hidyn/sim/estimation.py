@@ -314,7 +314,7 @@ class _ImuBase:
                           config.observer_fast_acceleration_std, config.observer_fast_hold)
             if config.joint_velocity == "observer" else None)
         # the compiled kernels loaded here, not in the first tick: a controller's process has no
-        # plant to load them (loading them there took 0.5 s, on a loaded 2-core machine)
+        # plant to load them (in the first tick that stalled it by ~0.6 s, a loaded 2-core machine)
         kernels.warm_up()
 
     def reset(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
