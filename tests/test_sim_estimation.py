@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -222,8 +224,8 @@ def test_filter_config_errors() -> None:
 
 
 def test_joint_observer_gains_are_computed_once_per_period():
-    """Tick-to-tick time differences differ in their last bits; the ~2 ms Riccati recursion
-    must not run again for them (it did: 14 times in 2000 ticks of a push run)."""
+    """Tick-to-tick time differences of one nominal period differ in their last bits: they
+    get the same gains, kept from the first."""
     from hidyn.sim.estimation import JointObserver
 
     observer = JointObserver(2, acceleration_std=3.0, position_std=6e-5)
@@ -233,6 +235,197 @@ def test_joint_observer_gains_are_computed_once_per_period():
         assert observer.gains(dt) == first
         assert observer._gain is cached  # not recomputed
     assert observer.gains(0.002) != first  # another period gets its own gains
+
+
+def test_closed_form_gains_are_the_riccati_recursions_fixed_point():
+    """Kalata's alpha-beta gains (closed form) against the filter's Riccati recursion over the
+    periods and noises in use; and against the formula in 40 digits down to tracking indices
+    of 1e-12 (no cancellation for the tiny nor the large)."""
+    from decimal import Decimal, localcontext
+
+    import reference_estimation as reference
+
+    from hidyn.sim.estimation import stationary_gains
+
+    periods = [*np.geomspace(1e-4, 2e-2, 9), 1e-3, 2e-3, 1.02e-3]
+    for position_std in (6e-5, 1e-4):
+        for acceleration_std in (3.0, 30.0, 50.0):
+            for dt in periods:
+                np.testing.assert_allclose(
+                    stationary_gains(dt, acceleration_std, position_std),
+                    reference.riccati_gains(dt, acceleration_std, position_std), rtol=1e-10,
+                    atol=0.0, err_msg=f"dt {dt}, {acceleration_std}, {position_std}")
+    with localcontext() as ctx:
+        ctx.prec = 40
+        for lam in (1e-12, 1e-8, 1e-4, 1.0, 1e3, 1e6):
+            kq, kv, innovation = stationary_gains(1.0, lam, 1.0)  # dt = 1, std 1: lam itself
+            x = Decimal(lam)
+            root = (x * x + 8 * x).sqrt()
+            alpha = -(x * x + 8 * x - (x + 4) * root) / 8
+            beta = (x * x + 4 * x - x * root) / 4
+            np.testing.assert_allclose([kq, kv, innovation],
+                                       [float(alpha), float(beta), float((1 / (1 - alpha)).sqrt())],
+                                       rtol=1e-14, atol=0.0, err_msg=f"lam {lam}")
+
+
+def _interleaved_tick_costs(run_block, kinds, rounds: int = 5) -> dict:
+    """Per-tick costs [ns] of ``run_block(kind)`` (a list of per-tick costs), the kinds
+    interleaved block by block so that a loaded machine slows them alike."""
+    costs: dict = {kind: [] for kind in kinds}
+    for _ in range(rounds):
+        for kind in kinds:
+            costs[kind].extend(run_block(kind))
+    return {kind: float(np.median(c)) for kind, c in costs.items()}
+
+
+def _periods(kind: str, n: int, rng) -> np.ndarray:
+    if kind == "fixed":
+        return np.full(n, 1e-3)
+    if kind == "alternating":  # 1 ms / 2 ms
+        return np.where(np.arange(n) % 2 == 0, 1e-3, 2e-3)
+    return 1e-3 + rng.uniform(-40e-6, 40e-6, n)  # a driver's clock: jittered by tens of us
+
+
+# the per-tick cost with changing periods may exceed the fixed period's by this factor plus
+# this allowance [ns]: the gains' closed form costs a few microseconds; the Riccati recursion
+# it replaced cost milliseconds per change of the period
+_COST_FACTOR, _COST_ALLOWANCE_NS = 3.0, 50_000
+
+
+def test_joint_observer_tick_cost_does_not_depend_on_changing_periods():
+    from hidyn.sim.estimation import JointObserver
+
+    rng = np.random.default_rng(7)
+    observer = JointObserver(12, 50.0, 1e-4, gate=3.0)
+    observer.reset(np.zeros(12), np.zeros(12))
+    positions = rng.normal(0.0, 1e-4, (64, 12))
+    observer.update(positions[0], 1e-3)  # compiled kernels warm
+    clock = time.perf_counter_ns
+
+    def block(kind: str) -> list:
+        out = []
+        for k, dt in enumerate(_periods(kind, 64, rng)):
+            start = clock()
+            observer.update(positions[k], dt)
+            out.append(clock() - start)
+        return out
+
+    cost = _interleaved_tick_costs(block, ("fixed", "alternating", "jittered"))
+    for kind in ("alternating", "jittered"):
+        assert cost[kind] <= _COST_FACTOR * cost["fixed"] + _COST_ALLOWANCE_NS, cost
+    assert np.isfinite(observer.v).all()
+
+
+@pytest.mark.parametrize("gate", [0.0, 6.0])
+def test_estimator_tick_cost_does_not_depend_on_changing_periods(recording, gate) -> None:  # type: ignore[no-untyped-def]
+    """The controller's default estimator (real conditions: the fused one with the joint
+    observer), with and without the observer's gate, fed readings stamped 1 ms / 2 ms apart
+    in turn and 1 ms +- tens of microseconds apart: its median tick costs about what it does
+    at a fixed period."""
+    import dataclasses
+
+    robot, plant, readings, _ = recording
+    config = dataclasses.replace(Conditions.real().estimator, observer_gate=gate)
+    estimator = make_estimator(config, robot.model, [c.frame for c in robot.contacts],
+                               plant.imu_in_base())
+    estimator.reset(robot.reference_q)
+    estimator.prepare(1e-3)  # as the loop does
+    rng = np.random.default_rng(8)
+    planned = np.zeros(robot.model.nv)
+    for reading in readings[:5]:  # compiled kernels warm
+        estimator.update(reading)
+    clock = time.perf_counter_ns
+    state = {"time": readings[4].time, "tick": 100}
+
+    def block(kind: str) -> list:
+        out = []
+        for dt in _periods(kind, 60, rng):
+            state["time"] += dt
+            reading = dataclasses.replace(readings[state["tick"]], time=state["time"])
+            state["tick"] += 1
+            estimator.set_planned_acceleration(planned)
+            start = clock()
+            estimator.update(reading)
+            out.append(clock() - start)
+        return out
+
+    cost = _interleaved_tick_costs(block, ("fixed", "alternating", "jittered"))
+    for kind in ("alternating", "jittered"):
+        assert cost[kind] <= _COST_FACTOR * cost["fixed"] + _COST_ALLOWANCE_NS, cost
+    assert np.isfinite(estimator.v).all()
+
+
+_NO_KERNEL_LOAD_IN_TICKS = r"""
+import json
+
+import numba
+import numpy as np
+
+import hidyn.sim.kernels as sim_kernels
+from hidyn.model.robots import load_robot
+from hidyn.sim import Conditions, EstimatorConfig, make_estimator
+from hidyn.sim.sensors import SensorReadings
+from hidyn.sim.shm import Layout, pack_readings, unpack_readings
+
+
+def signatures():
+    return {name: len(f.overloads) for name in dir(sim_kernels)
+            if isinstance(f := getattr(sim_kernels, name), numba.core.registry.CPUDispatcher)}
+
+
+robot = load_robot("sarcos-lower-body")
+frames = tuple(c.frame for c in robot.contacts)
+nv, nj = robot.model.nv, robot.model.nq - 7
+real = Conditions.real().estimator
+configs = [real, EstimatorConfig.filtered("leg_imu", observer_gate=6.0),
+           EstimatorConfig.filtered("imu_integration"), EstimatorConfig(kind="leg_imu"),
+           EstimatorConfig(kind="imu_integration")]
+estimators = [make_estimator(c, robot.model, frames) for c in configs]
+for e in estimators:
+    e.reset(np.asarray(robot.reference_q, dtype=float))
+before = signatures()
+layout = Layout(nj=nj, na=robot.na, nc=len(frames))
+block = np.zeros(layout.sample_size)
+rng = np.random.default_rng(0)
+for k in range(30):
+    wrench = np.array([0.0, 0.0, 400.0 if k % 10 else 10.0, 0.0, 0.0, 0.0])
+    r = SensorReadings(time=1e-3 * k + rng.uniform(0.0, 3e-5),
+                       joint_position=np.asarray(robot.reference_q[7:]) + rng.normal(0, 1e-4, nj),
+                       joint_velocity=rng.normal(0.0, 1e-2, nj), joint_torque=np.zeros(robot.na),
+                       imu_angular_velocity=rng.normal(0.0, 1e-2, 3),
+                       imu_linear_acceleration=np.array([0.0, 0.0, 9.81]),
+                       imu_orientation=np.array([0.0, 0.0, 0.0, 1.0]),
+                       foot_wrench={f: wrench for f in frames})
+    pack_readings(block, k + 1, 0, r, frames)  # as a driver publishes it, and a controller
+    readings = unpack_readings(block, layout, frames).readings  # reads it
+    for e in estimators:
+        e.set_planned_acceleration(rng.normal(0.0, 1.0, nv))
+        e.update(readings)
+print(json.dumps([before, signatures()]))
+"""
+
+
+def test_estimators_load_their_kernels_at_construction_not_in_a_tick():
+    """A controller's process has no plant to load the compiled kernels
+    (:func:`hidyn.sim.kernels.warm_up`); the estimators load theirs when they are built, so no
+    tick of theirs (readings as they come over shared memory) compiles or loads one."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(root), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    result = subprocess.run([sys.executable, "-c", _NO_KERNEL_LOAD_IN_TICKS], capture_output=True,
+                            text=True, env=env, timeout=600, check=False)
+    assert result.returncode == 0, result.stderr[-3000:]
+    before, after = json.loads(result.stdout.strip().splitlines()[-1])
+    assert after == before
+    assert all(before[name] > 0 for name in ("imu_to_base", "observer_update",
+                                             "observer_update_gated", "leg_imu_fuse",
+                                             "transpose_times"))
 
 
 # ------------------------------------------------- compiled kernels vs the numpy reference
