@@ -21,9 +21,11 @@
 Each kernel repeats the arithmetic of the numpy code it replaces operation by operation (same
 order, same clipping, no fused multiply-add unless numpy's own product or dot used one: then the
 same fused multiply-adds, :func:`_fma`), so the results agree with it to the last bit on the
-machine this was measured on (x86-64, OpenBLAS, AVX-512), except the estimators' kernels:
-those agree with the former numpy code to round-off (~1e-15; numpy's ``exp`` and its
-products of larger matrices are not repeated bit for bit). Compiled once per machine (``cache=True``)
+machine this was measured on (x86-64, OpenBLAS, AVX-512); on another CPU numpy's products and
+norms may round differently (another BLAS kernel, SIMD width or summation order), and the
+kernels agree with them to a few ulps, which is what the tests check. The estimators' kernels
+agree with the former numpy code to round-off (~1e-15; numpy's ``exp`` and its products of
+larger matrices are not repeated bit for bit). Compiled once per machine (``cache=True``)
 and loaded at plant construction by :func:`warm_up`, never inside the control loop.
 """
 
@@ -183,7 +185,7 @@ def contact_forces(efc_force, efc_address, friction, dim, pyramidal, out):
     (normal = the sum of the pyramid's edge forces, tangential ``k`` = (edge 2k - edge 2k+1)
     times ``friction[i, k]``) or copied for elliptic ones; zero past ``dim[i]`` and for a
     contact without constraint rows (``efc_address < 0``). The same operations in the same
-    order as MuJoCo's C code (tested bit for bit against ``mj_contactForce``)."""
+    order as MuJoCo's C code (tested against ``mj_contactForce`` to a few ulps)."""
     for i in range(out.shape[0]):
         for k in range(6):
             out[i, k] = 0.0
@@ -241,7 +243,7 @@ def accumulate_slip(geom, member, touching, cvel, site_xpos, subtree_com, sites,
     foot touching the ground (:func:`touching_feet`) ``slip += |v_xy| dt`` with ``v`` its sole
     site's world linear velocity, MuJoCo's ``mj_objectVelocity`` (``cvel`` of the site's body
     moved from its tree's centre of mass to the site: ``v - (p - c) x w``, the same operations;
-    tested bit for bit) and the norm as numpy's ``dot`` computes it."""
+    tested against it) and the norm as numpy's ``dot`` computes it."""
     touching_feet(geom, member, touching)
     for k in range(sites.shape[0]):
         if not touching[k]:
@@ -289,7 +291,8 @@ def low_pass_velocity(position, previous, dt, alpha, velocity):
 def transpose_times(R, x, out):
     """``out = R^T x`` for a 3x3 ``R`` with the fused multiply-adds of numpy's product on this
     machine (OpenBLAS' ``dgemv``: ``fma(R[2,i], x2, fma(R[1,i], x1, R[0,i] x0))``), so the
-    numbers are numpy's to the last bit (tested against ``R.T @ x``) at ~0.3 us instead of ~5."""
+    numbers are numpy's to the last bit where its BLAS does the same (to round-off elsewhere;
+    tested against ``R.T @ x``) at ~0.3 us instead of ~5."""
     for i in range(3):
         out[i] = _fma(R[2, i], x[2], _fma(R[1, i], x[1], R[0, i] * x[0]))
 
@@ -304,8 +307,9 @@ def imu_reading(velocity, acceleration, quat_wxyz, gyro_bias, accel_bias, noise,
     With ``noisy``: gyro and accelerometer plus bias plus ``std * noise[0:3]`` / ``[3:6]``, the
     orientation (x, y, z, w) times the small rotation of ``orientation_std * noise[6:9]``;
     then the quaternion normalised. Python's operations in their order (``_rotate_xyzw``), the
-    norms with the fused multiply-adds of numpy's ``dot`` on this machine, so the readings are
-    the former numpy code's to the last bit (tested).
+    norms with the fused multiply-adds of numpy's ``dot`` on the machine it was written on, so
+    the readings are the former numpy code's to the last bit there and to a few ulps elsewhere
+    (tested).
     """
     for i in range(3):
         g, a = velocity[i], acceleration[3 + i]

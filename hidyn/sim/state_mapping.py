@@ -155,7 +155,7 @@ class StateMapping:
                 or not qpos.flags.c_contiguous):
             qpos = np.ascontiguousarray(_check("qpos", qpos, self.mj_nq))
         q = np.empty(self.nq)
-        # qpos[q_index], the quaternion reordered and divided by np.linalg.norm, bit for bit
+        # qpos[q_index], the quaternion reordered and divided by np.linalg.norm (to round-off)
         kernels.mj_to_pin_q(qpos, self._q_index, q)
         return q
 
@@ -189,7 +189,7 @@ class StateMapping:
         quat = qpos[3:7]
         rotation = self._rotation
         mujoco.mju_quat2Mat(rotation, quat / math.sqrt(quat.dot(quat)))  # = _base_rotation_from_wxyz
-        # = rotation.reshape(3, 3).T @ qvel[0:3], bit for bit, without numpy's ~5 us per product
+        # = rotation.reshape(3, 3).T @ qvel[0:3] (to round-off), without numpy's ~5 us per product
         kernels.transpose_times(rotation.reshape(3, 3), qvel[0:3], self._linear)
         v[0:3] = self._linear
         return v
