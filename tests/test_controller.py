@@ -14,7 +14,7 @@ import pinocchio as pin
 import pytest
 
 from hidyn.controller.controller import Controller
-from hidyn.controller.paper_stacks import STACKS, build_stack
+from hidyn.controller.paper_stacks import STACKS, StackGains, build_stack
 from hidyn.hqp.solution import LevelStatus
 from hidyn.model.robots import load_robot
 from hidyn.tasks import ForceRegularizer, PostureTask
@@ -129,7 +129,106 @@ def test_torques_within_limits(robot_name, formulation, stack_name):
         _, out = step(robot_name, stack_name, formulation, q, v)
         # "degraded" still satisfies level 1, which holds the torque limits in every stack
         assert out.mode in ("ok", "degraded"), out.message
-        assert np.all(np.abs(out.tau) <= np.asarray(r.torque_limits) * (1 + 1e-9) + 1e-9)
+        assert_within_limits_as_planned(r, q, v, out)
+
+
+# ------------------------------------------------------------------------ torque limits
+def assert_within_limits_as_planned(r, q, v, out, limits=None):
+    """The command is within the torque limits [N m] and is the plan's own torques: no clip
+    moved it (none reported, Eq. 1 holds with it), so the cascade itself kept the limits.
+
+    ``SafeCommand`` clips a command beyond the limits as the last safety net (a contradictory
+    first level, see test_safety); these checks hold with that clipping turned off too."""
+    limits = np.asarray(r.torque_limits if limits is None else limits, dtype=float)
+    assert out.mode in ("ok", "degraded"), out.message
+    assert "clipped" not in out.message, out.message
+    assert np.all(np.abs(out.tau) <= limits), float(np.max(np.abs(out.tau) / limits))
+    residual, h_norm = eq1_residual(r, q, v, out)
+    assert np.abs(residual).max() <= EQ1_RTOL * max(1.0, h_norm)
+    return float(np.max(np.abs(out.tau) / limits))  # the largest share of a limit used
+
+
+def _balance_task(stack):
+    return stack.task("momentum" if "momentum" in stack else "com")
+
+
+@pytest.mark.parametrize("robot_name", ROBOTS)
+@pytest.mark.parametrize("formulation", FORMULATIONS)
+def test_far_targets_and_fast_motion_keep_the_command_within_the_limits(robot_name, formulation):
+    """CoM targets 0.5 m away and a fast random motion (1 rad/s per joint, the base moving
+    and turning) drive joints onto their limits in every stack; the cascade holds them there
+    (the torque-limit rows of level 1), a torque-limit back-off inside the round-off of a
+    solve keeps them from crossing."""
+    r = robot(robot_name)
+    q = np.asarray(r.reference_q, dtype=float)
+    com = pin.centerOfMass(r.model, r.model.createData(), q).copy()
+    rng = np.random.default_rng(1)
+    fast = np.r_[0.3, -0.5, 0.0, 0.5, 0.0, 0.3, rng.standard_normal(r.na)]
+    at_limit = 0
+    for stack_name in STACKS:
+        for offset, v in (([0.5, 0.0, 0.0], None), ([0.0, 0.5, 0.0], None), (None, fast)):
+            stack = build_stack(stack_name, r)
+            controller = Controller(r, stack, formulation=formulation)
+            if offset is not None:
+                _balance_task(stack).com_des = com + offset
+            v = np.zeros(r.model.nv) if v is None else v
+            for _ in range(3):  # cold, then from the last tick's active sets
+                share = assert_within_limits_as_planned(r, q, v, controller.step(q, v))
+            at_limit += share > 1.0 - 2e-6
+    assert at_limit >= 2  # the inputs did push joints onto their limits
+
+
+@pytest.mark.parametrize("robot_name", ROBOTS)
+@pytest.mark.parametrize("stack_name", list(STACKS))
+def test_limits_scaled_to_the_standing_torques_hold_with_a_target_beyond_them(robot_name,
+                                                                            stack_name):
+    """Near-infeasible: the limits scaled down to the largest share of them standing needs
+    (the level just feasible), then a CoM target 0.1 m ahead and 0.05 m aside asks for more;
+    the command stays within the scaled limits as planned, at the limit."""
+    r = robot(robot_name)
+    q, v = np.asarray(r.reference_q, dtype=float), np.zeros(r.model.nv)
+    limits = np.asarray(r.torque_limits, dtype=float)
+    _, rest = step(robot_name, stack_name)
+    scale = float(np.max(np.abs(rest.tau) / limits))
+    assert 0.05 < scale < 1.0
+    com = pin.centerOfMass(r.model, r.model.createData(), q).copy()
+    for formulation in FORMULATIONS:
+        stack = build_stack(stack_name, r, StackGains.for_robot(r, torque_limit_scale=scale))
+        controller = Controller(r, stack, formulation=formulation)
+        shares = []
+        for k in range(4):
+            if k == 1:  # standing first, then a target beyond what the limits allow
+                _balance_task(stack).com_des = com + [0.1, 0.05, 0.0]
+            out = controller.step(q, v)
+            shares.append(assert_within_limits_as_planned(r, q, v, out, scale * limits))
+        assert max(shares) > 1.0 - 2e-6, shares  # the scaled limit was active
+
+
+def test_a_push_to_the_torque_limits_keeps_every_command_within_them():
+    """A 20 N s push on the pelvis (0.1 s) of the standing robot in the simulator drives a
+    joint onto its limit while the first level stays feasible: every command of the 0.4 s is
+    within the limits as planned."""
+    from hidyn.experiments.loop import ClosedLoop
+    from hidyn.sim import Conditions
+
+    class Recording:
+        def __init__(self, controller) -> None:
+            self.controller, self.shares = controller, []
+
+        def __getattr__(self, name):
+            return getattr(self.controller, name)
+
+        def step(self, q, v, t=0.0):
+            out = self.controller.step(q, v, t)
+            self.shares.append(assert_within_limits_as_planned(self.robot, q, v, out))
+            return out
+
+    loop = ClosedLoop("sarcos-lower-body", Conditions.real())
+    loop.controller = recording = Recording(loop.controller)
+    loop.reset()
+    loop.plant.apply_push("pelvis", [200.0, 0.0, 0.0], start=0.05, duration=0.1)
+    assert loop.run(0.4) == ""
+    assert len(recording.shares) >= 400 and max(recording.shares) > 1.0 - 2e-6
 
 
 @pytest.mark.parametrize("stack_name, formulation", [("table1-stepping", "full"),
@@ -149,9 +248,7 @@ def test_other_backends_solve_the_state_daqp_fails_on(backend):
     q, v = perturbed_state(r, seed=0, joint_std=0.03, velocity_std=0.05)
     _, out = step("talos-legs", "table4-single-support", "reduced", q, v, backend=backend)
     assert out.mode == "ok", out.message
-    assert np.all(np.abs(out.tau) <= np.asarray(r.torque_limits) * (1 + 1e-9) + 1e-9)
-    residual, h_norm = eq1_residual(r, q, v, out)
-    assert np.abs(residual).max() <= EQ1_RTOL * max(1.0, h_norm)
+    assert_within_limits_as_planned(r, q, v, out)
 
 
 @pytest.mark.parametrize("robot_name", ROBOTS)

@@ -49,6 +49,24 @@ def test_clipping_names_the_joints(robot):
     assert clipped.tau[3] == robot.torque_limits[3]
 
 
+def test_clipping_is_the_last_safety_net_of_a_contradictory_first_level(robot):
+    """3000 N on each sole of a 51 kg robot contradicts Newton-Euler in level 1: the cascade
+    solves that level with slack, its torques break the limits, and the controller returns
+    them clipped, as degraded, saying why (what the actuators would do; CommandGuard replaces
+    such a command by the safe one). A feasible level keeps the limits itself
+    (test_controller)."""
+    from hidyn.tasks.contacts import MinimumNormalForce
+
+    stack = build_stack("table2-balance", robot)
+    stack.add(MinimumNormalForce(f_min=3000.0, name="impossible_load"), priority=1)
+    out = Controller(robot, stack).step(robot.reference_q.copy(), np.zeros(robot.model.nv))
+    assert out.mode is ControlMode.DEGRADED
+    assert "level 1" in out.message and "not satisfiable" in out.message
+    assert "torques clipped at joints" in out.message
+    assert (np.abs(out.tau) <= robot.torque_limits).all()
+    assert np.isclose(np.abs(out.tau), robot.torque_limits).any()
+
+
 def test_input_check_names_the_problem(robot):
     safe = _policy(robot)
     q, v = robot.reference_q.copy(), np.zeros(robot.model.nv)

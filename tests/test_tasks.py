@@ -183,6 +183,30 @@ def test_torque_limits_through_eq14(model):
         TorqueLimits(np.ones(3)).compute(state, red)
 
 
+def test_torque_limits_back_off_keeps_the_rows_inside_the_bounds(model):
+    state, _, _ = make_state(model, 3)
+    red = VariableLayout.for_state(state)
+    qdd, lam = newton_euler_solution(state, red)
+    y = red.compose(qdd, lam)
+    tau = red.torques(y, state)
+    tmax = np.array(state.torque_limits)
+    tmax[0], tmax[1] = np.inf, 5.0
+    tmin = -tmax
+    tmin[1] = 5.0  # a torque pinned to 5 N m: the bounds meet there, not cross
+    task = TorqueLimits(tmax, tmin, back_off=1e-6)
+    lo, up = task.bounds(state)
+    assert up[0] == np.inf and lo[0] == -np.inf and lo[1] == up[1] == 5.0
+    np.testing.assert_allclose(up[2:], tmax[2:] * (1 - 1e-6), rtol=1e-15)
+    np.testing.assert_allclose(lo[2:], tmin[2:] * (1 - 1e-6), rtol=1e-15)
+    _, ineq = residual(task.compute(state, red), y)
+    finite = np.isfinite(tmax)
+    np.testing.assert_allclose(ineq, np.r_[tau[finite] - up[finite], lo[finite] - tau[finite]],
+                               atol=1e-9)
+    for bad in (-1e-9, 2e-3, np.nan):
+        with pytest.raises(ConfigurationError, match="back_off"):
+            TorqueLimits(back_off=bad)
+
+
 # ----------------------------------------------------------------------- contacts
 def test_contact_constraint_matches_finite_difference_of_frame_velocity(model):
     state, q, v = make_state(model, 4)

@@ -175,7 +175,8 @@ class Controller:
             mode = ControlMode.DEGRADED
             message = f"levels from {solved + 1} ({bad.name}) not solved: {bad.status.value} {bad.message}".strip()
         # physics first: a slackened top level (e.g. joints beyond their limits, a lost
-        # contact) means the plan is not consistent; the torques are clipped and it is said
+        # contact) means the plan is not consistent; its torques may break the limits, which
+        # that level holds otherwise: they are clipped (the last safety net) and it is said
         if packed.num_levels:
             residual = sol.level_residual(0)
             if residual > self.safety.physics_tolerance:

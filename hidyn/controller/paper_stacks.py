@@ -49,6 +49,11 @@ REFERENCE_SOLE_LENGTH = 0.25
 #: [m] the CoP margin of the defaults (``StackGains.cop_margin``) on ``sarcos-lower-body``
 REFERENCE_COP_MARGIN = 0.005
 GRAVITY = 9.81
+#: the fraction of each torque limit the stacks' torque-limit rows keep inside it
+#: (:class:`~hidyn.tasks.TorqueLimits` ``back_off``): a torque at an active limit stays within
+#: the limit the controller's command is clipped to, rather than beyond it by the cascade's
+#: round-off (a clip that would report a feasible command as degraded)
+TORQUE_LIMIT_BACK_OFF = 1e-6
 
 
 @dataclass(frozen=True)
@@ -300,7 +305,8 @@ def _gains(robot: Robot, gains: StackGains | None) -> StackGains:
 def _physics(stack: Stack, robot: Robot, gains: StackGains, priority: int = 1) -> None:
     stack.add(FullDynamics(), priority)
     stack.add(NewtonEuler(), priority)
-    stack.add(TorqueLimits(tau_max=gains.torque_limit_scale * np.asarray(robot.torque_limits)), priority)
+    stack.add(TorqueLimits(tau_max=gains.torque_limit_scale * np.asarray(robot.torque_limits),
+                           back_off=TORQUE_LIMIT_BACK_OFF), priority)
 
 
 def _contact_tasks(stack: Stack, robot: Robot, gains: StackGains, priority: int, *,

@@ -4,7 +4,13 @@ Inside the control loop nothing raises: when a tick cannot produce a valid comma
 failed solve, non-finite torques), the controller returns the safe command instead: the last
 valid torques for ``hold_ticks`` ticks, then joint damping ``-damping * v_joints``, within the
 torque limits like every other command. Valid commands are clipped to the same limits, and the
-clipped joints are reported. :class:`SafeCommand` holds that policy, its configuration
+clipped joints are reported: the last safety net, not the way the limits are kept. The
+hierarchical controller's stacks hold the torque limits in their first level (with a back-off
+inside the cascade's round-off, :data:`hidyn.controller.paper_stacks.TORQUE_LIMIT_BACK_OFF`),
+so a command whose first level is feasible is within the limits as planned; only a
+contradictory first level (solved with slack: say a lost contact still held, or a
+demand no torque within the limits can meet) yields torques beyond them, which are then
+clipped, as the actuators would saturate, and reported as degraded. :class:`SafeCommand` holds that policy, its configuration
 (:class:`SafetyConfig`) and its memory (the last valid command, the run of bad ticks); the
 hierarchical :class:`~hidyn.controller.controller.Controller` and the
 :class:`~hidyn.controller.baseline.BaselineController` each hold one (composition).

@@ -99,12 +99,23 @@ class TorqueLimits(Task):
     Written on the ``tau`` block, so the reduced layout substitutes Eq. 14 automatically.
     Joints whose limit is infinite get no row.
 
+    The cascade holds its inequalities to its numerical tolerance, so a torque at an active
+    bound can come out a little beyond it (measured: up to ~3e-9 of the limit after a lower
+    level's QP). ``back_off`` moves each finite bound inward by that fraction of its magnitude
+    (1e-6 is ~400 times the error measured), so that the torques of a feasible level stay
+    within the bounds themselves and need no clipping.
+
     Args:
         tau_max: upper bounds [N·m], ``(na,)``; None: ``state.torque_limits`` (the model's
             effort limits).
         tau_min: lower bounds [N·m], ``(na,)``; None: ``-tau_max``.
         name: task name.
         weight: scalar weight (per-row weights are not meaningful once infinite rows drop).
+        back_off: fraction of each finite bound's magnitude the rows keep inside it
+            (0: the bounds as given), in [0, 1e-3].
+
+    Raises:
+        ConfigurationError: ``back_off`` out of range.
     """
 
     def __init__(
@@ -113,8 +124,12 @@ class TorqueLimits(Task):
         tau_min: ArrayLike | None = None,
         name: str = "torque_limits",
         weight: float | ArrayLike = 1.0,
+        back_off: float = 0.0,
     ) -> None:
         super().__init__(name, weight)
+        if not 0.0 <= back_off <= 1e-3:
+            raise ConfigurationError(f"task {name!r}: back_off must be in [0, 1e-3], got {back_off!r}")
+        self.back_off = float(back_off)
         self._tau_max: NDArray[np.float64] | None = None
         self._tau_min: NDArray[np.float64] | None = None
         self._cache_key: tuple[bytes, bytes] | None = None
@@ -150,7 +165,8 @@ class TorqueLimits(Task):
         self._structure_changed()
 
     def bounds(self, state: RobotState) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(tau_min, tau_max)`` [N·m] used for ``state``."""
+        """``(tau_min, tau_max)`` [N·m] of the rows for ``state`` (moved inward by
+        :attr:`back_off`)."""
         tmax = state.torque_limits if self._tau_max is None else self._tau_max
         tmin = -tmax if self._tau_min is None else self._tau_min
         if tmax.shape != (state.na,):
@@ -158,6 +174,16 @@ class TorqueLimits(Task):
                 f"task {self.name!r}: tau_max has shape {tmax.shape}, the robot has "
                 f"na={state.na} joints"
             )
+        if self.back_off > 0.0:
+            b = self.back_off
+            lo, up = np.array(tmin, dtype=float), np.array(tmax, dtype=float)
+            finite_lo, finite_up = np.isfinite(lo), np.isfinite(up)
+            lo[finite_lo] += b * np.abs(lo[finite_lo])
+            up[finite_up] -= b * np.abs(up[finite_up])
+            crossed = lo > up  # bounds closer than the back-off (both finite): their middle
+            if crossed.any():
+                lo[crossed] = up[crossed] = 0.5 * (tmin[crossed] + tmax[crossed])
+            tmin, tmax = lo, up
         return tmin, tmax
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
