@@ -67,7 +67,8 @@ def test_a_fall_before_the_push_reports_its_deviation_time_and_no_switch_jump() 
     assert m["fall_time_s"] == pytest.approx(0.5)
     assert m["max_com_deviation_m"] == pytest.approx(0.05)  # not 0.0
     assert m["max_torque_jump_nm"] is None  # the switch was never reached: not measured
-    assert m["min_cop_margin_m"] == 0.0  # 0.03 mm outside the sole is the foot on its edge
+    assert m["min_true_cop_margin_m"] == 0.0  # 0.03 mm outside the sole is the foot on its edge
+    assert m["min_measured_cop_margin_m"] is None  # no F/T normal force logged here
 
 
 def test_torque_steps_saturation_and_deadlines_make_a_standing_run_degraded() -> None:
@@ -93,6 +94,35 @@ def test_a_clean_run_is_ok() -> None:
     assert m["health"] == [] and m["status"] == "ok"
     assert run_health({**m, "controller_modes": {"ok": 90, "damping": 10}}) == [
         "controller modes damping x10"]
+
+
+def test_measured_cop_margin_grants_the_ft_noise_and_no_more() -> None:
+    """A CoP read 10 mm beyond the toe edge: within the noise of a foot carrying 30 N, a real
+    exit under 400 N; 1 mm beyond under 400 N is noise too. The loop's log and the sensors'
+    noise get there (compute_metrics)."""
+    from hidyn.experiments.metrics import NOISE_SIGMAS, measured_sole_margins
+    from hidyn.sim import SensorConfig
+
+    force_std, torque_std = 2.0, 0.1
+    cop = np.array([[0.135, 0.0], [0.135, 0.0], [0.126, 0.0], [np.nan, np.nan], [0.0, 0.0]])
+    fz = np.array([30.0, 400.0, 400.0, np.nan, 400.0])
+    got = measured_sole_margins(cop, fz, 0.25, 0.09, force_std, torque_std)
+    std = np.sqrt(torque_std**2 + (cop[:3, 0] * force_std) ** 2) / fz[:3]
+    np.testing.assert_allclose(got[:3], [-0.01, -0.01, -0.001] + NOISE_SIGMAS * std, rtol=1e-12)
+    assert got[0] > 0.0 > got[1] and got[2] > 0.0 and got.shape == (4,)
+    assert got[3] == pytest.approx(0.045 + NOISE_SIGMAS * torque_std / 400.0)  # the side edge
+    # noise-free readings: the plain margin, 0 within the edge tolerance
+    assert measured_sole_margins(cop[:1] - [0.01 - 0.5 * EDGE_TOLERANCE, 0.0], fz[:1], 0.25,
+                                 0.09, 0.0, 0.0).tolist() == [0.0]
+
+    n = 100
+    loop = _fake_loop(n, np.zeros((n, 3)), np.ones((n, 2)), np.array([10.0, 10.0]))
+    loop.sensors = SimpleNamespace(inner=SimpleNamespace(config=SensorConfig()))
+    loop.log.array("cop_meas")[:n, 0] = (0.135, 0.0)
+    loop.log.array("cop_meas_fz")[:n, 0] = 30.0
+    assert compute_metrics(loop, False, "")["min_measured_cop_margin_m"] == pytest.approx(got[0])
+    loop.log.array("cop_meas_fz")[:n, 0] = 400.0
+    assert compute_metrics(loop, False, "")["min_measured_cop_margin_m"] == pytest.approx(got[1])
 
 
 def test_sole_margin_edge_tolerance() -> None:

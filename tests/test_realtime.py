@@ -189,7 +189,8 @@ def test_control_command_writes_the_metrics(server, tmp_path):
     assert code == 0
     m = json.loads((out / "metrics.json").read_text())
     for key in ("fell", "ticks", "overruns", "period_jitter_p99_ms", "round_trip_p99_ms",
-                "stale_readings", "watchdog_trips", "max_com_deviation_m", "min_cop_margin_m",
+                "stale_readings", "watchdog_trips", "max_com_deviation_m", "min_true_cop_margin_m",
+                "min_measured_cop_margin_m",
                 "solve_ms", "late_commands_at_driver", "compute_ms", "sample_to_command_ms",
                 "slack_to_apply_point_ms", "gc_collections"):
         assert key in m, key

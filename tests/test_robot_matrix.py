@@ -1,5 +1,6 @@
 """Every shipped robot through every balance scenario under real conditions, short runs: it
-stands (no fall, the true CoPs inside the soles, no foot sliding away, no MuJoCo warning) and
+stands (no fall, the CoPs of the controller's F/T readings inside the soles but for their
+noise, the true CoPs inside them, no foot sliding away, no MuJoCo warning) and
 its commands are smooth (the median tick-to-tick torque change is a small share of its largest
 torque limit), with the gains scaled to the robot (:meth:`StackGains.for_robot`) and the
 robot's own actuators (``robot.actuator``: hydraulic on the Sarcos models, electric on the URDF
@@ -82,8 +83,12 @@ def test_robot_stands_in_scenario(robot: str, scenario: str) -> None:
     m = run_scenario(scenario, robot=robot, duration=DURATIONS[scenario]).metrics
     assert not m["fell"], f"fell at {m['fall_time_s']} s: {m['fall_reason']}"
     assert m["mujoco_warnings"] == []
-    # 0 = on an edge (MuJoCo puts edge contacts up to ~0.5 mm outside); below -1 mm is a bug
-    assert m["min_cop_margin_m"] is not None and m["min_cop_margin_m"] > -1e-3, m["min_cop_margin_m"]
+    measured = m["min_measured_cop_margin_m"]  # the F/T readings' CoPs, 5 sigma of noise granted
+    assert measured is not None and measured >= 0.0, measured
+    # the true CoPs: 0 = on an edge (MuJoCo puts edge contacts up to ~0.5 mm outside); below
+    # -1 mm is a bug
+    true = m["min_true_cop_margin_m"]
+    assert true is not None and true > -1e-3, true
     assert m["max_foot_slip_m"] < 0.02, m["max_foot_slip_m"]
     largest = float(np.max(load_robot(robot).torque_limits))
     step = m["torque_step_nm"]["median"]

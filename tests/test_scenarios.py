@@ -3,8 +3,9 @@
 Each test runs a scenario of :mod:`hidyn.experiments.scenarios` (one module per family,
 listed in :mod:`hidyn.experiments.registry`) for
 a few simulated seconds and asserts what the paper reports: the robot stands, the CoPs
-measured by the foot F/T sensors stay inside the soles, the feet do not slip, MuJoCo does not
-warn; plus the scenario's own number (tracking RMSE, torque jump at a contact switch, the
+the controller's foot F/T readings give stay inside the soles (beyond them by no more than the
+sensors' noise explains) and so do the true ones (the simulator's contact forces), the feet do
+not slip, MuJoCo does not warn; plus the scenario's own number (tracking RMSE, torque jump at a contact switch, the
 baseline falling where the hierarchy stands). ``-m slow`` adds the push claim over seeds and
 directions.
 """
@@ -22,9 +23,14 @@ from hidyn.experiments.scenarios import ScenarioOptions
 def assert_stood(m: dict, slip: float = 0.01) -> None:
     assert not m["fell"], m["fall_reason"]
     assert m["mujoco_warnings"] == []
+    # the CoPs of the F/T readings the controller gets: inside the soles but for noise (each
+    # tick granted 5 standard deviations of the reading's CoP noise; metrics.NOISE_SIGMAS)
+    measured = m["min_measured_cop_margin_m"]
+    assert measured is not None and measured >= 0.0, measured
     # the true CoP (simulator contact forces) cannot leave the sole: 0 means on an edge, and
     # MuJoCo puts edge contact points up to ~0.5 mm outside the box; below -1 mm is a bug
-    assert m["min_cop_margin_m"] is not None and m["min_cop_margin_m"] > -1e-3, m["min_cop_margin_m"]
+    true = m["min_true_cop_margin_m"]
+    assert true is not None and true > -1e-3, true
     assert m["max_foot_slip_m"] < slip, m["max_foot_slip_m"]
 
 

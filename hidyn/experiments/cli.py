@@ -161,9 +161,9 @@ def run_command(args) -> int:
         print(f"  inertia repaired (inertia_fix hidyn): {repair['link']}: {repair['kind']}")
     if m.get("judgement"):
         print(f"  {'judgement':<24} {m['judgement']}")
-    for key in ("max_com_deviation_m", "recovery_time_s", "min_cop_margin_m", "max_foot_slip_m",
-                "cop_prediction_error_m", "com_rmse_m", "max_torque_jump_nm", "deadline_misses",
-                "realtime_factor"):
+    for key in ("max_com_deviation_m", "recovery_time_s", "min_true_cop_margin_m",
+                "min_measured_cop_margin_m", "max_foot_slip_m", "cop_prediction_error_m",
+                "com_rmse_m", "max_torque_jump_nm", "deadline_misses", "realtime_factor"):
         if m.get(key) is not None:
             value = m[key]
             print(f"  {key:<24} {value:.4g}" if isinstance(value, float) else f"  {key:<24} {value}")

@@ -133,7 +133,8 @@ class TickLog:
     loop runs; a tick recorded beyond the reserve (``ClosedLoop.step`` called on its own)
     doubles the capacity. The series read like the lists they replace (``log.t[-1]``,
     ``len(log.mode)``, ``log.mode.count("ok")``, ``np.asarray(log.tau_des)``); CoPs per
-    contact in the sole frame [m] (NaN where absent), the true CoM [m] and momentum
+    contact in the sole frame [m] (NaN where absent) and the measured normal force of each
+    measured CoP (``cop_meas_fz`` [N], the F/T reading's), the true CoM [m] and momentum
     [N s, N m s], the desired CoM in the world [m], the controller's CoM [m], the controller's
     wall and thread CPU times [s].
 
@@ -192,6 +193,7 @@ class TickLog:
             shapes[key] = ((capacity, width), float, 0.0)
         for key in ("cop_pred", "cop_meas", "cop_true"):
             shapes[key] = ((capacity, nc, 2), float, np.nan)
+        shapes["cop_meas_fz"] = ((capacity, nc), float, np.nan)
         shapes["active"] = ((capacity, nc), bool, False)
         shapes["mode"] = ((capacity,), np.int16, 0)
         for key, (shape, dtype, fill) in shapes.items():
@@ -275,7 +277,8 @@ class TickLog:
         return _Column(data[key], self.n)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The numeric series as arrays (CoPs per foot as (T, 2) with NaN where absent)."""
+        """The numeric series as arrays (CoPs per foot as (T, 2) with NaN where absent, the
+        measured CoPs' normal forces per foot as (T,))."""
         n = self.n
         out = {}
         for key in self._deferred:
@@ -286,7 +289,7 @@ class TickLog:
             if not self._cop_seen[j]:
                 continue
             foot = self.contacts[j]
-            for key in ("cop_true", "cop_pred", "cop_meas"):
+            for key in ("cop_true", "cop_pred", "cop_meas", "cop_meas_fz"):
                 out[f"{key}:{foot}"] = self._data[key][:n, j].copy()
         return out
 
@@ -500,7 +503,7 @@ class ControlSide:
             j = index[c]
             cop_pred[j] = p
             log.mark_cop(j)
-        cop_meas = a["cop_meas"][k]
+        cop_meas, cop_fz = a["cop_meas"][k], a["cop_meas_fz"][k]
         if loaded is None:
             loaded = self.loaded_threshold()
         for j, contact in enumerate(self.robot.contacts):
@@ -508,6 +511,7 @@ class ControlSide:
             if w is not None and w[2] > loaded:
                 cop_meas[j, 0] = -w[4] / w[2]
                 cop_meas[j, 1] = w[3] / w[2]
+                cop_fz[j] = w[2]
                 log.mark_cop(j)
         active = a["active"][k]
         for c in self.controller.active_contacts:

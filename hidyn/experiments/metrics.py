@@ -46,6 +46,10 @@ def _stats(x: np.ndarray) -> dict:
 #: foot tips on an edge: MuJoCo puts the contact points half a penetration depth off the sole
 #: plane, where the friction forces add a moment (measured: 0.03-0.1 mm). Within it the margin is 0.
 EDGE_TOLERANCE = 2e-4
+#: [-] standard deviations of the F/T noise a measured CoP may read beyond the sole edge (5:
+#: ~3e-7 of the ticks of a foot on its edge, so a run of thousands of ticks does not read
+#: outside by noise alone)
+NOISE_SIGMAS = 5.0
 #: [-] a joint whose |desired torque| reaches this fraction of its limit sits on the limit
 SATURATION_FRACTION = 0.999
 #: [-] fraction of ticks over the deadline above which a run is not "ok"
@@ -59,6 +63,48 @@ def sole_margin(cop: np.ndarray, length: float, width: float) -> float:
     """
     margin = float(min(length / 2 - abs(cop[0]), width / 2 - abs(cop[1])))
     return 0.0 if -EDGE_TOLERANCE < margin <= 0.0 else margin
+
+
+def measured_sole_margins(cop: np.ndarray, fz: np.ndarray, length: float, width: float,
+                          force_std: float, torque_std: float) -> np.ndarray:
+    """Margins [m] of CoPs measured by a foot's F/T sensor, less what its noise explains.
+
+    ``cop`` (T, 2) in the sole frame [m] from the reading (``-tau_y / f_z``, ``tau_x / f_z``),
+    ``fz`` (T,) its normal force [N]; NaN rows are left out. A CoP read off a noisy wrench is
+    off by ``sqrt(torque_std^2 + cop^2 force_std^2) / f_z`` (one standard deviation, first
+    order in the noise): a few millimetres on a foot carrying tens of newtons, a fraction of
+    one under the robot's weight. Each tick's margin (:func:`sole_margin`, without its edge
+    tolerance) is granted :data:`NOISE_SIGMAS` of them along the axis that sets it; a negative
+    value is a CoP beyond the sole by more than the noise explains, within
+    :data:`EDGE_TOLERANCE` of the edge it reads 0.
+    """
+    ok = ~np.isnan(cop[:, 0]) & ~np.isnan(fz)
+    cop, fz = cop[ok], fz[ok]
+    half = np.array([length / 2, width / 2])
+    margins = half[None, :] - np.abs(cop)  # (T, 2): to the toe/heel and to the side edges
+    std = np.sqrt(torque_std ** 2 + (cop * force_std) ** 2) / np.abs(fz)[:, None]
+    axis = np.argmin(margins, axis=1)
+    rows = np.arange(cop.shape[0])
+    granted = margins[rows, axis] + NOISE_SIGMAS * std[rows, axis]
+    return np.where((granted > -EDGE_TOLERANCE) & (granted <= 0.0), 0.0, granted)
+
+
+def _force_torque_noise(loop) -> tuple[float, float]:
+    """(force [N], torque [N m]) noise standard deviations of the loop's foot F/T sensors:
+    those of the sensor chain it reads, else of its conditions; (0, 0) when noise-free or
+    unknown."""
+    sensors, ft = getattr(loop, "sensors", None), None
+    for _ in range(10):  # through the guard, monitors and fault wrappers to the sensors
+        ft = getattr(getattr(sensors, "config", None), "force_torque", None)
+        if ft is not None or not hasattr(sensors, "inner"):
+            break
+        sensors = sensors.inner
+    if ft is None:
+        ft = getattr(getattr(getattr(loop, "conditions", None), "sensors", None), "force_torque",
+                     None)
+    if ft is None or not ft.noisy:
+        return 0.0, 0.0
+    return float(ft.force_noise_std), float(ft.torque_noise_std)
 
 
 def torque_saturation(tau: np.ndarray, t: np.ndarray, limits: np.ndarray,
@@ -143,21 +189,26 @@ def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
     else:
         max_dev = float(err.max()) if err.size else 0.0
         recovery = None
-    # CoP margins (measured by the foot sensors) and prediction error
-    margins, pred_err = [], []
+    # CoP margins: the true one (the simulator's contact forces, which cannot leave the
+    # sole's geometry: 0 = the foot tips on an edge) and the one the controller's F/T readings
+    # give, noise granted; the prediction error is the paper's (the controller's CoP against
+    # the foot F/T sensors)
+    margins, measured, pred_err = [], [], []
+    noise = _force_torque_noise(loop)
     sole = {c.name: c for c in loop.robot.contacts}
     for name, c in sole.items():
         meas = a.get(f"cop_meas:{name}")
         pred = a.get(f"cop_pred:{name}")
         true = a.get(f"cop_true:{name}")
+        fz = a.get(f"cop_meas_fz:{name}")
         if meas is None:
             continue
         ok = ~np.isnan(meas[:, 0])
-        # the margin is physical (simulator contact forces; 0 = the foot tips on an edge), the
-        # prediction error is the paper's (controller's CoP against the foot F/T sensors)
         if true is not None:
             for p in true[~np.isnan(true[:, 0])]:
                 margins.append(sole_margin(p, c.length, c.width))
+        if fz is not None:
+            measured.extend(measured_sole_margins(meas, fz, c.length, c.width, *noise).tolist())
         if pred is not None:
             both = ok & ~np.isnan(pred[:, 0])
             if both.any():
@@ -191,7 +242,8 @@ def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
         "duration_s": sim_time,
         "max_com_deviation_m": max_dev,
         "recovery_time_s": recovery,
-        "min_cop_margin_m": float(min(margins)) if margins else None,
+        "min_true_cop_margin_m": float(min(margins)) if margins else None,
+        "min_measured_cop_margin_m": float(min(measured)) if measured else None,
         "max_foot_slip_m": float(max(slip.values())) if slip else 0.0,
         "cop_prediction_error_m": float(np.mean(pred_err)) if pred_err else None,
         "com_rmse_m": com_rmse,

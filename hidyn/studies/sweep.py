@@ -259,7 +259,7 @@ def _run_single(episode: Episode) -> dict:
 
 
 _METRICS = ("survived", "judgement", "rest_since_s", "fell", "fall_reason", "duration_s", "max_com_deviation_m", "recovery_time_s",
-            "min_cop_margin_m", "max_foot_slip_m", "cop_prediction_error_m", "max_torque_step_nm",
+            "min_true_cop_margin_m", "min_measured_cop_margin_m", "max_foot_slip_m", "cop_prediction_error_m", "max_torque_step_nm",
             "deadline_misses", "realtime_factor", "mean_qp_solves", "push_body")
 
 
