@@ -250,7 +250,8 @@ class HierarchicalSolver:
 
         Args:
             packed: the weighted rows of every level (:class:`PackedLevels`, n columns).
-            deadline_s, y_start: as in :meth:`solve`.
+            deadline_s: as in :meth:`solve`.
+            y_start: as in :meth:`solve`.
             start: ``time.perf_counter()`` the deadline counts from (default: now).
             cut_at: levels from this index on are not attempted (status DEADLINE): the
                 caller ran out of time while assembling them.

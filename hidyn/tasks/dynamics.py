@@ -224,7 +224,8 @@ class JointAccelerationLimits(Task):
     Args:
         horizon: ``T`` [s], > 0.
         max_acceleration: ``a_abs`` [rad/s²], > 0, scalar or ``(na,)``.
-        q_min, q_max: position limits [rad], ``(na,)``; None: the model's.
+        q_min: lower position limits [rad], ``(na,)``; None: the model's.
+        q_max: upper position limits [rad], ``(na,)``; None: the model's.
         name: task name. weight: row weight.
     """
 

@@ -251,7 +251,10 @@ class InternalForceRegularizer(ForceRegularizer):
     give zero rows); none with one contact.
 
     Args:
-        contacts, component_weights, name, weight: as :class:`ForceRegularizer`.
+        contacts: as :class:`ForceRegularizer`.
+        component_weights: as :class:`ForceRegularizer`.
+        name: as :class:`ForceRegularizer`.
+        weight: as :class:`ForceRegularizer`.
         follow: the stack's :class:`ForceRegularizer` whose choice these rows give: its
             contacts, component weights, targets and unloaded contacts are used (and
             ``set_target``/``unload``/``release`` here act on it), so the two cannot disagree;

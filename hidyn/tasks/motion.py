@@ -453,9 +453,12 @@ class PostureTask(Task):
 
     Args:
         q_ref: reference configuration, ``(nq,)`` (base pose and joints).
-        P, D: joint gains [1/s²], [1/s], scalars or ``(na,)``.
-        base_P, base_D: base gains, scalars or 6-vectors ``[linear; angular]``
-            (default ``[0, 0, 0, P, P, P]`` and ``[0, 0, 0, D, D, D]`` from joint scalars).
+        P: joint stiffness gains [1/s²], scalar or ``(na,)``.
+        D: joint damping gains [1/s], scalar or ``(na,)``.
+        base_P: base stiffness gains, scalar or 6-vector ``[linear; angular]``
+            (default ``[0, 0, 0, P, P, P]`` from a joint scalar).
+        base_D: base damping gains, scalar or 6-vector ``[linear; angular]``
+            (default ``[0, 0, 0, D, D, D]`` from a joint scalar).
         include_base: add the 6 base rows (default True).
         name: task name. weight: row weight.
     """
