@@ -3,6 +3,11 @@ site_description: Hierarchical inverse dynamics (strict-priority QP cascades) fo
 repo_name: hidyn
 docs_dir: docs
 strict: true
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
 exclude_docs: |
   _hooks/
 theme:
@@ -16,8 +21,9 @@ markdown_extensions:
   - toc:
       permalink: true
   - pymdownx.superfences
-  - pymdownx.arithmatex:
-      generic: true
+  - pymdownx.snippets:
+      base_path: [.]
+      check_paths: true
 hooks:
   - docs/_hooks/cli_reference.py
 plugins:

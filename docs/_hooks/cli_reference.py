@@ -87,7 +87,7 @@ def cli_reference() -> str:
             os.environ["COLUMNS"] = old
 
 
-def on_page_markdown(markdown: str, page, config, files) -> str:  # noqa: ARG001 -- hook API
+def on_page_markdown(markdown: str, page, config, files) -> str:
     if MARKER not in markdown:
         return markdown
     return markdown.replace(MARKER, cli_reference())

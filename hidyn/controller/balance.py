@@ -337,8 +337,9 @@ class DesignedMomentumTask(MomentumTask):
         sole_sizes: ``{contact: (length, width)}`` [m] of the soles, centred on the contact
             frames (the support box is built from the active ones).
         design: the law and its scales.
-        P, D, I, mode, name, weight: as :class:`~hidyn.tasks.MomentumTask` (P and D act on
-            the vertical rows and, for D, on the angular z row).
+        **kwargs: ``P``, ``D``, ``I``, ``mode``, ``name``, ``weight`` as
+            :class:`~hidyn.tasks.MomentumTask` (P and D act on the vertical rows and, for D, on
+            the angular z row).
     """
 
     def __init__(self, sole_sizes: Mapping[str, tuple[float, float]],
