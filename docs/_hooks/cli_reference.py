@@ -12,7 +12,14 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import sys
+from pathlib import Path
 from unittest import mock
+
+#: the repository root: the CLI documented is the one of this tree, installed or not
+ROOT = Path(__file__).resolve().parents[2]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
 
 MARKER = "<!-- hidyn-cli -->"
 WIDTH = "100"  # [characters] of the help text, fixed so the page does not depend on a terminal
