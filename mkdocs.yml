@@ -26,6 +26,7 @@ markdown_extensions:
       check_paths: true
 hooks:
   - docs/_hooks/cli_reference.py
+  - docs/_hooks/sphinx_roles.py
 plugins:
   - search
   - mkdocstrings:

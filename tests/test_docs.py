@@ -39,6 +39,7 @@ def test_docs_build_strict(tmp_path):
         assert text in cli, text
     api = (site / "api" / "hqp" / "index.html").read_text()
     assert "HierarchicalSolver" in api and "solve_hierarchy" in api
+    assert ":class:<code>" not in api  # Sphinx roles rendered as code (docs/_hooks)
     stacks = (site / "stacks" / "index.html").read_text()
     assert "gains scaled to it from the paper" in stacks  # examples/custom_stack.py, as it is
 
