@@ -22,7 +22,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 MARKER = "<!-- hidyn-cli -->"
-WIDTH = "100"  # [characters] of the help text, fixed so the page does not depend on a terminal
+WIDTH = "80"  # [characters] of the help text, fixed so the page does not depend on a terminal
 
 #: subcommands that forward their options to a parser of their own: name -> (module, argv)
 FORWARDED = {
