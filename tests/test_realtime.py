@@ -3,8 +3,11 @@ runner (``hidyn control``), with the faults at the process boundary.
 
 Every run is short (1-3 s of wall time) and bounded: the server subprocess has its own
 ``--duration`` and is killed at teardown; the runner stops after its duration whatever the
-link does. No timing is asserted (the machine is shared): only that each fault was seen,
-counted, and survived (the robot still stands in the server's truth).
+link does. Nothing waits a fixed time for an event: the tests wait on the events themselves
+(the driver's truth block: :meth:`TruthTap.wait`; the runner's live counters), each with a
+timeout. No timing is asserted (the machine is shared) except the stand-by's take-over, in the
+driver's ticks (the physics' steps), with a wide margin: otherwise only that each fault was
+seen, counted, and survived (the robot still stands in the server's truth).
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from hidyn.model.robots import load_robot
 from hidyn.sim import Conditions
 from hidyn.sim.robot_io import InProcessRobot, RobotInterface
 from hidyn.sim.shm import (
+    MODE_RUNNING,
     Layout,
     RemoteRobot,
     TransportError,
@@ -41,9 +45,32 @@ from hidyn.sim.shm import (
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(scope="module", autouse=True)
+def warm_kernels():
+    """Compile (or load) the kernels of the driver's plant and sensors and of the controller
+    and its estimator in this process, into the kernel cache, before any test starts a
+    subprocess: the subprocesses then load them (seconds) instead of compiling them (minutes
+    with a cold cache, longer than any of the tests' timeouts)."""
+    loop = ClosedLoop("sarcos-lower-body", Conditions.real())
+    loop.reset()
+    loop.run(0.003)
+    ideal = ClosedLoop("sarcos-lower-body", Conditions.ideal())
+    ideal.reset()
+    ideal.run(0.003)
+
+
 @pytest.fixture(scope="module")
 def robot():
     return load_robot("sarcos-lower-body")
+
+
+def _wait(condition, timeout_s: float, what: str) -> None:
+    """Poll ``condition()`` until it holds; fail the test after ``timeout_s`` [s]."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            pytest.fail(f"{what}: not within {timeout_s:g} s")
+        time.sleep(0.002)
 
 
 def _layout(robot) -> Layout:
@@ -191,7 +218,8 @@ def test_control_command_writes_the_metrics(server, tmp_path):
     for key in ("fell", "ticks", "overruns", "period_jitter_p99_ms", "round_trip_p99_ms",
                 "stale_readings", "watchdog_trips", "max_com_deviation_m", "min_cop_margin_m",
                 "solve_ms", "late_commands_at_driver", "compute_ms", "sample_to_command_ms",
-                "slack_to_apply_point_ms", "gc_collections"):
+                "slack_to_apply_point_ms", "gc_collections", "round_trip_ms", "link_sample_ms",
+                "link_command_ms", "wake_latency_p99_ms", "wake_latency_ms", "receive_wait_ms"):
         assert key in m, key
     assert m["ticks"] > 0 and m["control_ticks"] > 0 and m["driver"]["commands"] > 0
     assert m["time_budget_ms"] == 0.8  # the default budget of the hidyn controller
@@ -205,6 +233,14 @@ def test_control_command_writes_the_metrics(server, tmp_path):
     assert np.all(written[fresh] >= seen[fresh]) and np.all(seen[fresh] >= stamp[fresh])
     assert np.all((apply[fresh] > stamp[fresh]) & (apply[fresh] <= stamp[fresh] + 1_000_000))
     assert m["overruns"] == int((written[fresh] > apply[fresh]).sum()) + m["counters"]["skipped_ticks"]
+    # the sample's age is the wait for the read plus the link's own time, apart
+    read, intended, wake = line["timeline_read"], line["timeline_intended"], line["timeline_wake"]
+    assert np.all((read[fresh] > 0) & (read[fresh] <= seen[fresh]))
+    waited = np.maximum(read[fresh] - stamp[fresh], 0)
+    np.testing.assert_array_equal(seen[fresh] - stamp[fresh],
+                                  waited + seen[fresh] - np.maximum(stamp[fresh], read[fresh]))
+    np.testing.assert_array_equal(line["wake_latency_ns"], (wake - intended)[wake > 0])
+    assert np.all(line["wake_latency_ns"] >= 0)
     assert m["fell"] is False
     log = np.load(out / "log.npz")
     assert log["tau_des"].shape[1] == load_robot("sarcos-lower-body").na
@@ -241,43 +277,81 @@ def test_reading_faults_are_counted_and_survived(robot, server):
     assert _stands(report)
 
 
+#: the stand-by's take-over bound: the driver's ticks in damping between the kill of the
+#: controller and the stand-by's first command (the watchdog's 20, then the stand-by's check
+#: and start, typically 21-30 on an idle machine; the robot stays upright for far longer)
+TAKEOVER_TICKS = 250
+
+
 def test_controller_stopped_and_restarted(robot, server, tmp_path):
     """A controller process killed mid-run (no hand-over): the watchdog holds the robot in
-    damping; a new controller takes over and the robot stands."""
+    damping; a stand-by controller, warm on the driver's grid before the kill, takes over
+    within a bounded number of the driver's ticks and the robot stands."""
     io = _connect(robot, server.endpoint)
     tap = TruthTap(io)
-    standby = _runner(robot, io, 1.0)  # built beforehand: the robot waits in damping only briefly
+    standby = _runner(robot, io, 60.0)  # built beforehand
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     first = subprocess.Popen([sys.executable, "-m", "hidyn.cli", "control", "--endpoint",
-                              server.endpoint, "--duration", "60", "--out", str(tmp_path / "c1")],
+                              server.endpoint, "--duration", "60", "--out", str(tmp_path / "c1"),
+                              "--timeout", "120"],
                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    killed: dict[str, object] = {}
+
+    def take_over() -> bool:  # the driver's watchdog tripped after the kill
+        truth = tap.read()
+        return ("truth" in killed and truth is not None and truth.counter("watchdog_trips")
+                > killed["truth"].counter("watchdog_trips"))  # type: ignore[attr-defined]
+
+    result: dict[str, object] = {}
+    abort = threading.Event()  # set when the test fails: the runner's thread ends too
+    thread = threading.Thread(daemon=True, target=lambda: result.update(report=standby.run(
+        stop=lambda: standby.counters["control_ticks"] >= 500 or abort.is_set(),
+        standby=take_over)))
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:  # until the first controller drives the robot
-            truth = tap.read()
-            if truth is not None and truth.mode == 1 and truth.counters[3] > 300:
-                break
-            time.sleep(0.05)
-        else:
-            pytest.fail("the first controller never took over")
+        tap.wait(lambda t: t.mode == MODE_RUNNING and t.counter("commands") > 300,
+                 timeout_s=120.0)  # the first controller drives the robot
+        thread.start()
+        _wait(lambda: standby.counters["standby_ticks"] > 50 or not thread.is_alive(), 60.0,
+              "the stand-by on the driver's grid")
+        assert thread.is_alive() and standby.counters["control_ticks"] == 0, standby.counters
+        killed["truth"] = tap.wait(lambda t: True, timeout_s=10.0)
+    except BaseException:
+        abort.set()
+        raise
     finally:
         first.kill()
         first.wait(timeout=10)
-    time.sleep(0.3)
-    during = tap.read()
-    assert during is not None and during.mode == 2, during  # damping
-    assert during.counters[0] >= 1, during.counters  # a watchdog trip
-    second = standby.run()  # a new controller (fresh estimator) takes over
-    assert second.counters["control_ticks"] > 0, second.counters
-    assert _stands(second), second.log.arrays()["base_height"][[0, -1]]
-    assert second.driver["commands"] > during.counters[3], (second.driver, during.counters)
+    at_kill = killed["truth"]
+    tripped = tap.wait(lambda t: t.counter("watchdog_trips") > at_kill.counter("watchdog_trips"),
+                       timeout_s=10.0)  # the watchdog trip
+    try:
+        back = tap.wait(lambda t: t.mode == MODE_RUNNING and t.counter("commands")
+                        > tripped.counter("commands"), timeout_s=30.0)  # the stand-by's commands
+    except BaseException:
+        abort.set()
+        raise
+    finally:
+        thread.join(timeout=90)
+    assert not thread.is_alive()
+    report = result["report"]
+    c = report.counters  # type: ignore[attr-defined]
+    damped = back.counter("damping_ticks") - at_kill.counter("damping_ticks")  # type: ignore
+    print(f"take-over: {damped} of the driver's ticks in damping")  # shown with -s
+    assert 0 < damped <= TAKEOVER_TICKS, (damped, c)
+    assert c["standby_ticks"] > 50 and c["control_ticks"] >= 500, c
+    assert c["controller_restarts"] == 0 and "taking over from stand-by" in str(report.events)
+    h = report.log.arrays()["base_height"]  # type: ignore[attr-defined]
+    h = h[np.isfinite(h)]
+    standing = at_kill.base_q[2]  # type: ignore[attr-defined]
+    assert h.size and h.min() > 0.9 * standing, (h.min(), standing, damped)
+    assert report.driver["commands"] > back.counter("commands"), report.driver  # type: ignore
 
 
 def test_server_restarted(robot, endpoint):
     first = Server(endpoint, duration=40.0)
     try:
         io = _connect(robot, endpoint)
-        runner = _runner(robot, io, 30.0)
+        runner = _runner(robot, io, 60.0)
         after: list[int] = []
 
         def stop() -> bool:  # 200 control ticks on the new driver
@@ -287,9 +361,11 @@ def test_server_restarted(robot, endpoint):
             return bool(after) and c["control_ticks"] > after[0] + 200
 
         result = {}
-        thread = threading.Thread(target=lambda: result.update(report=runner.run(stop)))
+        thread = threading.Thread(target=lambda: result.update(report=runner.run(stop)),
+                                  daemon=True)
         thread.start()
-        time.sleep(0.8)
+        _wait(lambda: runner.counters["control_ticks"] > 200 or not thread.is_alive(), 60.0,
+              "the controller driving the first driver")
         first.kill()
         second = Server(endpoint, duration=40.0)
         thread.join(timeout=120)
@@ -394,6 +470,56 @@ def test_every_command_after_its_apply_point_is_an_overrun(robot):
     assert late <= c["overruns"] - c["skipped_ticks"] + c["stale_readings"], (late, c)
 
 
+def test_wake_up_latency_is_reported_beside_the_round_trip_not_in_it(robot, monkeypatch):
+    """An operating system that wakes the loop 0.3 ms late (``wait_until`` patched: it returns
+    0.3 ms after its target): the lateness is in the wake-up latency and in the samples' wait
+    for the read, not in the link's round trip (a read and a write call of an in-process
+    link: microseconds)."""
+    from hidyn.experiments import realtime
+
+    def late_wait(target_ns: int, spin_ns: int) -> int:
+        while (now := time.perf_counter_ns()) < target_ns + 300_000:
+            pass
+        return now
+
+    monkeypatch.setattr(realtime, "wait_until", late_wait)
+    loop = ClosedLoop(robot, Conditions.ideal())
+    loop.reset()
+    link = _GridLink(loop.sensors.read())
+    control = ControlSide(robot, Conditions.ideal(), imu_in_base=loop.plant.imu_in_base())
+    runner = WallClockRunner(control, link, RunnerConfig(duration=20.0), grid=link.grid)
+    report = runner.run(stop=lambda: runner.counters["control_ticks"] >= 50)
+    assert report.counters["control_ticks"] >= 50, report.counters
+    assert np.median(report.wake_latency_ns) >= 300_000
+    assert np.median(report.receive_wait_ns) >= 200_000  # published 0.05 ms after the intent
+    assert np.median(report.round_trip_ns) < 100_000, np.median(report.round_trip_ns)
+    np.testing.assert_array_equal(report.read_age_ns,
+                                  report.receive_wait_ns + report.link_sample_ns)
+    np.testing.assert_array_equal(report.round_trip_ns,
+                                  report.link_sample_ns + report.link_command_ns)
+
+
+def test_standby_neither_controls_nor_writes_until_it_takes_over(robot):
+    """A stand-by runner follows the grid without a command or a safe-mode request until its
+    condition holds, then starts the controller on that tick's sample."""
+    loop = ClosedLoop(robot, Conditions.ideal())
+    loop.reset()
+    link = _GridLink(loop.sensors.read())
+    damps: list[int] = []
+    link.damp = lambda: damps.append(link.newest())  # type: ignore[attr-defined]
+    control = ControlSide(robot, Conditions.ideal(), imu_in_base=loop.plant.imu_in_base())
+    runner = WallClockRunner(control, link, RunnerConfig(duration=10.0), grid=link.grid)
+    report = runner.run(stop=lambda: runner.counters["control_ticks"] >= 30,
+                        standby=lambda: runner.counters["standby_ticks"] >= 40)
+    c = report.counters
+    assert c["standby_ticks"] >= 40 and c["control_ticks"] == 30, c
+    assert len(damps) == 1  # the hand-over at the end of the run, none in stand-by
+    first_write = min(newest for _, newest in link.writes)
+    assert first_write >= 40 and len(link.writes) >= 30, (first_write, c)
+    assert c["controller_restarts"] == 0, c
+    assert any(m == "taking over from stand-by" for _, m in report.events), report.events
+
+
 def test_realtime_setup_never_raises():
     from hidyn.sim.robot_io import realtime_setup
 
@@ -435,12 +561,13 @@ def test_control_over_zenoh(robot):
         assert isinstance(io, ZenohRobot) and io.grid is None
         try:
             control = ControlSide(robot, Conditions.real(), imu_in_base=io.imu_in_base)
-            runner = WallClockRunner(control, io, RunnerConfig(duration=1.5), truth=TruthTap(io))
-            report = runner.run()
+            runner = WallClockRunner(control, io, RunnerConfig(duration=30.0), truth=TruthTap(io))
+            # 150 control ticks, however long the machine's load makes them take
+            report = runner.run(stop=lambda: runner.counters["control_ticks"] > 150)
         finally:
             io.close()
         c = report.counters
-        assert c["control_ticks"] > 100, c
+        assert c["control_ticks"] > 150, c
         assert report.driver["commands"] > 0, report.driver
         assert _stands(report)
         with pytest.raises(TransportError, match="runs 'sarcos-lower-body'"):

@@ -30,7 +30,22 @@ counted:
 - ``driver_restarts``: the driver's epoch changed (a restarted driver): the controller starts
   over from the new driver's first sample (``controller_restarts``);
 - ``gc_collections``: garbage collections during the loop (their longest pause is in the
-  report).
+  report);
+- ``standby_ticks``: grid points spent in stand-by (see below), not in ``ticks``.
+
+A *stand-by* runner (``run(standby=...)``) is a second controller kept warm beside the one that
+drives the robot: it follows the driver's grid and samples with its garbage collector frozen,
+but neither controls nor writes (nor asks for the safe mode) until ``standby()`` returns True
+(checked once per grid point); then it starts the controller on that tick's sample, as after a
+driver restart. Its take-over costs the check's tick and one controller start, not a process
+start, an import or a compile.
+
+The time a sample spends between the processes is taken apart (:class:`RunReport`): the
+link's own time (:attr:`RunReport.round_trip_ns`: the read call that returned the sample, from
+its publication if that came later, plus the command's write call), the operating system's
+wake-up of the sleeping loop (:attr:`RunReport.wake_latency_ns`: the intended wake time -> the
+actual one) and the time a published sample waited for the loop to read
+(:attr:`RunReport.receive_wait_ns`: the wake-up's lateness, preemption, the polls' yields).
 
 The driver's truth (:class:`~hidyn.sim.shm.TruthTap`) is logged for the metrics only.
 """
@@ -93,13 +108,15 @@ class RunnerConfig:
                 f"below period_ms ({self.period_ms})")
 
 
-COUNTERS = ("ticks", "control_ticks", "overruns", "skipped_ticks", "stale_readings", "duplicate_readings",
-            "out_of_order_readings", "missing_readings", "late_readings", "link_losses",
-            "driver_restarts", "controller_restarts", "gc_collections")
-#: per-tick instants the runner keeps (host monotonic clock [ns], 0 where none): wake-up,
-#: fresh sample seen, the sample's publication stamp, command write started and returned,
-#: the command's apply point, tick done (logging included)
-TIMELINE = ("wake", "seen", "stamp", "write", "written", "apply", "done")
+COUNTERS = ("ticks", "control_ticks", "overruns", "skipped_ticks", "stale_readings",
+            "duplicate_readings", "out_of_order_readings", "missing_readings", "late_readings",
+            "link_losses", "driver_restarts", "controller_restarts", "gc_collections",
+            "standby_ticks")
+#: per-tick instants the runner keeps (host monotonic clock [ns], 0 where none): the intended
+#: wake-up (``lead_ms`` before the grid point) and the actual one, the start of the read call
+#: that returned the fresh sample and its return (seen), the sample's publication stamp,
+#: command write started and returned, the command's apply point, tick done (logging included)
+TIMELINE = ("intended", "wake", "read", "seen", "stamp", "write", "written", "apply", "done")
 
 
 def initial_configuration(robot, readings, imu_in_base: pin.SE3) -> np.ndarray:
@@ -199,12 +216,15 @@ class RunReport:
         counters: see the module docstring.
         period_ns: the control period: intervals between the instants the controller started
             on a fresh sample, at consecutive grid points [ns] (jitter = |interval - period|).
-        round_trip_ns: per fresh sample, the time in the link both ways [ns]: publication ->
-            sample seen by the controller, plus the command's write call (a shared-memory
-            command is visible to the driver when the call returns). The controller's
-            computation is in ``compute_ns``, publication -> command written in
-            ``sample_to_command_ns``.
-        read_age_ns: per fresh sample, publication -> seen [ns].
+        round_trip_ns: per fresh sample, the link's own time both ways [ns]: the sample's
+            direction (:attr:`link_sample_ns`: publication, or the start of the read call that
+            returned it if that came later, -> the read returned) plus the command's
+            (:attr:`link_command_ns`: the write call; a shared-memory command is visible to the
+            driver when it returns). The operating system's part is apart:
+            :attr:`wake_latency_ns`, :attr:`receive_wait_ns`. The controller's computation is
+            in ``compute_ns``, publication -> command written in ``sample_to_command_ns``.
+        read_age_ns: per fresh sample, publication -> seen [ns] (``receive_wait_ns`` plus
+            ``link_sample_ns``).
         log: the controller's and the truth's series, as in ``ClosedLoop.log``.
         events: (wall time [s], message) of link losses, restarts.
         timeline: per tick, the instants of :data:`TIMELINE` [ns] (0 where none).
@@ -227,6 +247,39 @@ class RunReport:
 
     def _fresh(self) -> np.ndarray:
         return self.timeline["written"] > 0
+
+    @property
+    def wake_latency_ns(self) -> np.ndarray:
+        """Per tick the loop slept for: intended wake-up -> actual [ns] (the operating system's
+        wake-up of the sleeping process, and the yields of the spin before the target)."""
+        t = self.timeline
+        woke = t["wake"] > 0
+        return t["wake"][woke] - t["intended"][woke]
+
+    @property
+    def link_sample_ns(self) -> np.ndarray:
+        """Per fresh sample, the sample's direction of the link [ns]: from its publication (or
+        from the start of the read call that returned it, when the sample was already
+        published then) to that call's return."""
+        t = self.timeline
+        f = self._fresh()
+        return t["seen"][f] - np.maximum(t["stamp"][f], t["read"][f])
+
+    @property
+    def link_command_ns(self) -> np.ndarray:
+        """Per fresh sample, the command's direction of the link: the write call [ns]."""
+        t = self.timeline
+        f = self._fresh()
+        return t["written"][f] - t["write"][f]
+
+    @property
+    def receive_wait_ns(self) -> np.ndarray:
+        """Per fresh sample: publication -> the start of the read call that returned it [ns]
+        (0 when the loop was reading already): the time the published sample waited for the
+        loop (a late wake-up, preemption, the polls' yields to other processes)."""
+        t = self.timeline
+        f = self._fresh()
+        return np.maximum(t["read"][f] - t["stamp"][f], 0)
 
     @property
     def compute_ns(self) -> np.ndarray:
@@ -285,6 +338,9 @@ class WallClockRunner:
         self.robot = control.robot
         self.imu_in_base = getattr(io, "imu_in_base", pin.SE3.Identity())
         self._target_bias: np.ndarray | None = None
+        #: the live counters of the current (or last) run (:data:`COUNTERS`), for ``stop``,
+        #: ``standby`` and a supervisor in another thread
+        self.counters: dict[str, int] = dict.fromkeys(COUNTERS, 0)
 
     def _restart_control(self, readings) -> np.ndarray:
         q0 = initial_configuration(self.robot, readings, self.imu_in_base)
@@ -292,9 +348,18 @@ class WallClockRunner:
         self._target_bias = None
         return out.tau
 
-    def run(self, stop: Callable[[], bool] | None = None) -> RunReport:
+    def run(self, stop: Callable[[], bool] | None = None,
+            standby: Callable[[], bool] | None = None) -> RunReport:
         """Run for ``config.duration`` of wall time, or until ``stop()`` (checked after each
-        tick) is true; never raises from inside the loop."""
+        tick) is true; never raises from inside the loop.
+
+        Args:
+            stop: checked after each tick; True ends the run.
+            standby: None, or the stand-by's take-over condition (see the module docstring):
+                until it returns True (checked at each grid point, after the sample's read) the
+                runner follows the driver without controlling or writing. ``duration`` counts
+                the stand-by too.
+        """
         cfg = self.config
         period = round(cfg.period_ms * 1e6)
         if self.grid is not None and self.grid[1] > 0:
@@ -304,7 +369,7 @@ class WallClockRunner:
         link_loss = int(cfg.link_loss_ms * 1e6)
         counters = self.counters = dict.fromkeys(COUNTERS, 0)  # live, for ``stop``
         line = np.zeros((len(TIMELINE), n_ticks), dtype=np.int64)
-        wake_, seen_, stamp_, write_, written_, _apply, done_ = line
+        intended_, wake_, _read, seen_, stamp_, _write, written_, _apply, done_ = line
         log = TickLog([c.name for c in self.robot.contacts], self.robot.na, capacity=n_ticks)
         events: list[tuple[float, str]] = []
         realtime = realtime_setup(cfg.cpu, cfg.rt_priority)
@@ -323,6 +388,7 @@ class WallClockRunner:
         hold: np.ndarray | None = None
         hold_seq = -1
         gc_state = [0, 0, 0]  # collections, start of the current one, longest [ns]
+        standing_by = standby is not None
 
         def on_gc(phase: str, _info) -> None:
             t = time.perf_counter_ns()
@@ -339,24 +405,46 @@ class WallClockRunner:
                 now = time.perf_counter_ns()
                 if now > grid_point + period:  # more than a period late: skip grid points
                     skipped = min((now - grid_point) // period, n_ticks - i)
-                    counters["overruns"] += int(skipped)  # their commands were never sent
-                    counters["skipped_ticks"] += int(skipped)
+                    if standing_by:
+                        counters["standby_ticks"] += int(skipped)
+                    else:
+                        counters["overruns"] += int(skipped)  # their commands were never sent
+                        counters["skipped_ticks"] += int(skipped)
                     i += int(skipped)
                     if i >= n_ticks:
                         break
                     grid_point += int(skipped) * period
-                wake_[i] = wait_until(grid_point - lead, spin)
-                counters["ticks"] += 1
+                due = grid_point - lead
+                intended_[i] = due
+                wake_[i] = wait_until(due, spin)
                 # this grid point's sample: newer than the last one used and published from
                 # the grid point on (a newer one published before it is a period old: used
                 # only if none comes by the deadline)
+                read = time.perf_counter_ns()
                 sample = self.io.read()
-                due = grid_point - lead
                 while ((sample.seq <= last_seq or sample.stamp_ns < due)
                        and time.perf_counter_ns() < grid_point + wait):
                     os.sched_yield()
+                    read = time.perf_counter_ns()
                     sample = self.io.read()
                 seen = time.perf_counter_ns()
+                if standing_by:
+                    if standby():  # type: ignore[misc]
+                        standing_by = False
+                        events.append(((seen - wall0) / 1e9, "taking over from stand-by"))
+                    else:  # follow the driver: no control, no command, no safe-mode request
+                        counters["standby_ticks"] += 1
+                        if sample.readings is not None and sample.seq > last_seq:
+                            last_seq, last_fresh_ns = sample.seq, seen
+                        if getattr(self.io, "epoch_changes", 0) != epoch_changes:
+                            epoch_changes = self.io.epoch_changes  # type: ignore[attr-defined]
+                            last_seq = -1
+                        i += 1
+                        grid_point += period
+                        if stop is not None and stop():
+                            break
+                        continue
+                counters["ticks"] += 1
                 changes = getattr(self.io, "epoch_changes", 0)
                 if changes != epoch_changes:
                     epoch_changes = changes
@@ -381,8 +469,9 @@ class WallClockRunner:
                     elif hold is not None:
                         self.io.write(hold, hold_seq)  # hold the last command
                 else:
-                    self._fresh_tick(i, sample, seen, last_seq, period, 0 if follow else grid0,
-                                     grid_point, line, log, events, wall0, lost, started)
+                    self._fresh_tick(i, sample, read, seen, last_seq, period,
+                                     0 if follow else grid0, grid_point, line, log, events, wall0,
+                                     lost, started)
                     if follow and abs(sample.stamp_ns - grid_point) < period:
                         grid_point = sample.stamp_ns  # the driver's clock, as its samples show it
                     last_seq, last_fresh_ns, lost, started = sample.seq, seen, False, True
@@ -406,18 +495,18 @@ class WallClockRunner:
         both = (seen_at[1:] > 0) & (seen_at[:-1] > 0)
         fresh = written_ > 0
         report = RunReport(
-            counters, (seen_at[1:] - seen_at[:-1])[both],
-            (seen_ - stamp_ + written_ - write_)[fresh], (seen_ - stamp_)[fresh], log, events,
-            wall_time=wall, min_base_up=self.min_base_up,
+            counters, (seen_at[1:] - seen_at[:-1])[both], np.zeros(0, dtype=np.int64),
+            (seen_ - stamp_)[fresh], log, events, wall_time=wall, min_base_up=self.min_base_up,
             timeline={name: line[j, :i].copy() for j, name in enumerate(TIMELINE)},
             gc_max_ns=gc_state[2], realtime=realtime)
+        report.round_trip_ns = report.link_sample_ns + report.link_command_ns
         if last is not None:
             report.driver = {n: float(v) for n, v in zip(DRIVER_COUNTERS, last.counters)}
             report.driver["last_round_trip_ns"] = last.round_trip_ns
         return report
 
-    def _fresh_tick(self, i, sample, seen, last_seq, period, grid0, grid_point, line, log,
-                    events, wall0, lost, started) -> None:
+    def _fresh_tick(self, i, sample, read, seen, last_seq, period, grid0, grid_point, line,
+                    log, events, wall0, lost, started) -> None:
         """Control on a fresh sample: estimate, control, write, then log (after the write)."""
         counters = self.counters
         if last_seq >= 0 and sample.seq > last_seq + 1:
@@ -446,8 +535,7 @@ class WallClockRunner:
             apply = stamp + period  # following the samples: the next one's arrival
         else:
             apply = grid_point + period
-        line[1, i], line[2, i], line[3, i], line[4, i], line[5, i] = (seen, stamp, write,
-                                                                     written, apply)
+        line[2:8, i] = (read, seen, stamp, write, written, apply)
         counters["control_ticks"] += 1
         if written > apply:
             counters["overruns"] += 1

@@ -205,8 +205,14 @@ def remote_metrics(report, robot, dt: float) -> dict:
         "period_jitter_ms": _stats_ms(jitter),
         "period_ms": _stats_ms(period),
         "wake_jitter_ms": _stats_ms(wake_jitter),
+        # the link's own time (both directions); the operating system's part beside it
         "round_trip_p99_ms": _stats_ms(report.round_trip_ns)["p99"],
         "round_trip_ms": _stats_ms(report.round_trip_ns),
+        "link_sample_ms": _stats_ms(report.link_sample_ns),
+        "link_command_ms": _stats_ms(report.link_command_ns),
+        "wake_latency_p99_ms": _stats_ms(report.wake_latency_ns)["p99"],
+        "wake_latency_ms": _stats_ms(report.wake_latency_ns),
+        "receive_wait_ms": _stats_ms(report.receive_wait_ns),
         "read_age_ms": _stats_ms(report.read_age_ns),
         "compute_ms": _stats_ms(report.compute_ns),
         "sample_to_command_ms": _stats_ms(report.sample_to_command_ns),
@@ -279,6 +285,7 @@ def control_command(args) -> int:
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=float))
     np.savez_compressed(out_dir / "log.npz", **report.log.arrays(),
                         period_ns=report.period_ns, round_trip_ns=report.round_trip_ns,
+                        wake_latency_ns=report.wake_latency_ns,
                         **{f"timeline_{k}": v for k, v in report.timeline.items()})
     written = ["metrics.json", "log.npz"]
     if args.rerun:
@@ -293,8 +300,10 @@ def control_command(args) -> int:
           f"{metrics['late_commands_at_driver']} late commands), stale "
           f"{metrics['stale_readings']}, watchdog trips {metrics['watchdog_trips']}, jitter p99 "
           f"{'-' if jitter is None else f'{jitter:.3f}'} ms; median / p99 [ms]: round trip "
-          f"{ms('round_trip_ms')}, compute {ms('compute_ms')}, sample -> command "
-          f"{ms('sample_to_command_ms')}, slack to the apply point {ms('slack_to_apply_point_ms')}")
+          f"(the link's own) {ms('round_trip_ms')}, the OS's wake-up latency "
+          f"{ms('wake_latency_ms')}, sample waiting for the read {ms('receive_wait_ms')}, "
+          f"compute {ms('compute_ms')}, sample -> command {ms('sample_to_command_ms')}, slack "
+          f"to the apply point {ms('slack_to_apply_point_ms')}")
     if (metrics["overrun_fraction"] > 0.01
             and not isinstance(metrics["realtime_setup"].get("rt_priority"), int)):
         print("hint: a loaded machine wakes normal processes late; run both ends with --cpu N "

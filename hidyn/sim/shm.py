@@ -85,7 +85,9 @@ class Layout:
     @property
     def truth_size(self) -> int:
         # seq, time, mode, com, com_vel, momentum, base q, tau applied, push, cop, soles, slip,
-        # the driver's counters (DRIVER_COUNTERS), last round trip [ns]
+        # the driver's counters (DRIVER_COUNTERS), the last answer's round trip on the driver's
+        # side [ns] (the sample's publication -> the grid point that took its answer: about a
+        # period by design, not the link's time; that is measured by the controller's end)
         return (3 + 3 + 3 + 6 + 7 + self.na + 3 + 2 * self.nc + 3 * self.nc + self.nc
                 + len(DRIVER_COUNTERS) + 1)
 
@@ -449,6 +451,18 @@ class Truth:
     counters: np.ndarray  # DRIVER_COUNTERS
     round_trip_ns: float
 
+    def counter(self, name: str) -> int:
+        """One of the driver's counters (:data:`DRIVER_COUNTERS`) by name.
+
+        Raises:
+            KeyError: not a counter's name.
+        """
+        try:
+            return int(self.counters[DRIVER_COUNTERS.index(name)])
+        except ValueError:
+            raise KeyError(f"{name!r} is not one of the driver's counters "
+                           f"{DRIVER_COUNTERS}") from None
+
 
 def truth_slices(layout: Layout) -> dict[str, slice]:
     """Where each field sits in the truth block."""
@@ -465,6 +479,12 @@ def truth_slices(layout: Layout) -> dict[str, slice]:
 
 class TruthTap:
     """Reads the driver's truth block (for logging and metrics, never for control).
+
+    The block is also how a supervisor (or a test) sees the driver's events without timing
+    them: its ``mode`` and counters change at the driver's tick where the event happened, e.g.
+    the first command of a controller (``commands`` > 0, mode running), a watchdog trip
+    (``watchdog_trips`` + 1, mode damping) and the return to torque control (mode running,
+    ``damping_ticks`` stops growing). :meth:`wait` polls it until a condition holds.
 
     Args:
         robot: the controller's end of the link (:class:`RemoteRobot`, or anything with
@@ -485,6 +505,35 @@ class TruthTap:
                      a[s["push_force"]].copy(), a[s["cop"]].reshape(nc, 2).copy(),
                      a[s["soles"]].reshape(nc, 3).copy(), a[s["slip"]].copy(),
                      a[s["counters"]].copy(), float(a[s["round_trip_ns"]][0]))
+
+    def wait(self, condition, timeout_s: float, poll_s: float = 0.002) -> Truth:
+        """Poll the truth block until ``condition(truth)`` holds; returns that record.
+
+        Args:
+            condition: ``f(Truth) -> bool``.
+            timeout_s: give up after this long [s].
+            poll_s: sleep between reads [s].
+
+        Raises:
+            TimeoutError: the condition did not hold within ``timeout_s`` (the message has the
+                last record's mode and counters).
+        """
+        deadline = time.monotonic() + timeout_s
+        last = None
+        while True:
+            truth = self.read()
+            if truth is not None:
+                last = truth
+                if condition(truth):
+                    return truth
+            if time.monotonic() > deadline:
+                state = ("no truth record" if last is None else
+                         f"mode {MODE_NAMES.get(last.mode, last.mode)}, counters "
+                         + ", ".join(f"{n} {int(v)}" for n, v in zip(DRIVER_COUNTERS,
+                                                                     last.counters)))
+                raise TimeoutError(f"the driver's condition did not hold within {timeout_s:g} s "
+                                   f"({state})")
+            time.sleep(poll_s)
 
 
 __all__ = [
