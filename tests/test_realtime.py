@@ -82,9 +82,10 @@ def _frames(robot) -> tuple[str, ...]:
 
 
 class Server:
-    """``hidyn sim-server`` in a subprocess on a fresh endpoint."""
+    """``hidyn sim-server`` in a subprocess on a fresh endpoint (killed at the test's end; its
+    ``--duration`` only bounds a leaked one)."""
 
-    def __init__(self, endpoint: str, *extra: str, duration: float = 40.0) -> None:
+    def __init__(self, endpoint: str, *extra: str, duration: float = 600.0) -> None:
         self.endpoint = endpoint
         env = dict(os.environ, PYTHONPATH=str(ROOT))
         self.proc = subprocess.Popen(
@@ -118,9 +119,14 @@ def endpoint():
         pass
 
 
+#: the tests' driver's watchdog [ms]: long enough that a controller starved by a loaded machine
+#: (two shared cores) does not trip it between its ticks; a killed controller still trips it
+WATCHDOG_MS = "200"
+
+
 @pytest.fixture
 def server(endpoint):
-    srv = Server(endpoint, "--watchdog-ms", "20")
+    srv = Server(endpoint, "--watchdog-ms", WATCHDOG_MS)
     yield srv
     srv.kill()
 
@@ -277,24 +283,32 @@ def test_reading_faults_are_counted_and_survived(robot, server):
     assert _stands(report)
 
 
-#: the stand-by's take-over bound: the driver's ticks in damping between the kill of the
-#: controller and the stand-by's first command (the watchdog's 20, then the stand-by's check
-#: and start, typically 21-30 on an idle machine; the robot stays upright for far longer)
-TAKEOVER_TICKS = 250
+#: the stand-by's take-over bound: the driver's ticks in damping between the watchdog's trip
+#: and the stand-by's first command (its check and its controller's start: 29 measured with
+#: the machine's load average at 11 on two cores; the robot sags by 5 % in 250 such ticks)
+TAKEOVER_TICKS = 150
 
 
-def test_controller_stopped_and_restarted(robot, server, tmp_path):
+def _drive(endpoint: str) -> None:
+    """A controller process's body: drive the robot at ``endpoint`` until killed."""
+    robot = load_robot("sarcos-lower-body")
+    _runner(robot, _connect(robot, endpoint), 600.0).run()
+
+
+def test_controller_stopped_and_restarted(robot, server):
     """A controller process killed mid-run (no hand-over): the watchdog holds the robot in
     damping; a stand-by controller, warm on the driver's grid before the kill, takes over
     within a bounded number of the driver's ticks and the robot stands."""
+    import multiprocessing
+
     io = _connect(robot, server.endpoint)
     tap = TruthTap(io)
     standby = _runner(robot, io, 60.0)  # built beforehand
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    first = subprocess.Popen([sys.executable, "-m", "hidyn.cli", "control", "--endpoint",
-                              server.endpoint, "--duration", "60", "--out", str(tmp_path / "c1"),
-                              "--timeout", "120"],
-                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # the first controller: a process forked from this one (no import or kernel load to wait
+    # for; `hidyn control` as a process is the metrics test's)
+    first = multiprocessing.get_context("fork").Process(target=_drive, args=(server.endpoint,),
+                                                         daemon=True)
+    first.start()
     killed: dict[str, object] = {}
 
     def take_over() -> bool:  # the driver's watchdog tripped after the kill
@@ -308,8 +322,10 @@ def test_controller_stopped_and_restarted(robot, server, tmp_path):
         stop=lambda: standby.counters["control_ticks"] >= 500 or abort.is_set(),
         standby=take_over)))
     try:
+        # the first controller drives the robot (its start: seconds, a minute on a loaded
+        # machine)
         tap.wait(lambda t: t.mode == MODE_RUNNING and t.counter("commands") > 300,
-                 timeout_s=120.0)  # the first controller drives the robot
+                 timeout_s=240.0)
         thread.start()
         _wait(lambda: standby.counters["standby_ticks"] > 50 or not thread.is_alive(), 60.0,
               "the stand-by on the driver's grid")
@@ -320,7 +336,7 @@ def test_controller_stopped_and_restarted(robot, server, tmp_path):
         raise
     finally:
         first.kill()
-        first.wait(timeout=10)
+        first.join(timeout=10)
     at_kill = killed["truth"]
     tripped = tap.wait(lambda t: t.counter("watchdog_trips") > at_kill.counter("watchdog_trips"),
                        timeout_s=10.0)  # the watchdog trip
@@ -348,7 +364,7 @@ def test_controller_stopped_and_restarted(robot, server, tmp_path):
 
 
 def test_server_restarted(robot, endpoint):
-    first = Server(endpoint, duration=40.0)
+    first = Server(endpoint)
     try:
         io = _connect(robot, endpoint)
         runner = _runner(robot, io, 60.0)
@@ -367,7 +383,7 @@ def test_server_restarted(robot, endpoint):
         _wait(lambda: runner.counters["control_ticks"] > 200 or not thread.is_alive(), 60.0,
               "the controller driving the first driver")
         first.kill()
-        second = Server(endpoint, duration=40.0)
+        second = Server(endpoint)
         thread.join(timeout=120)
         assert not thread.is_alive()
         report = result["report"]

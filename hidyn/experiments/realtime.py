@@ -34,8 +34,9 @@ counted:
 - ``standby_ticks``: grid points spent in stand-by (see below), not in ``ticks``.
 
 A *stand-by* runner (``run(standby=...)``) is a second controller kept warm beside the one that
-drives the robot: it follows the driver's grid and samples with its garbage collector frozen,
-but neither controls nor writes (nor asks for the safe mode) until ``standby()`` returns True
+drives the robot: it follows the driver's grid and samples with its garbage collector frozen
+(asleep until ``wait_ms`` after each grid point, then one read: it spins for nothing), but
+neither controls nor writes (nor asks for the safe mode) until ``standby()`` returns True
 (checked once per grid point); then it starts the controller on that tick's sample, as after a
 driver restart. Its take-over costs the check's tick and one controller start, not a process
 start, an import or a compile.
@@ -415,14 +416,16 @@ class WallClockRunner:
                         break
                     grid_point += int(skipped) * period
                 due = grid_point - lead
-                intended_[i] = due
-                wake_[i] = wait_until(due, spin)
+                # in stand-by: asleep until the sample is out, one read (no spinning: the CPU
+                # stays with the controller that drives the robot)
+                intended_[i] = grid_point + wait if standing_by else due
+                wake_[i] = wait_until(intended_[i], 0 if standing_by else spin)
                 # this grid point's sample: newer than the last one used and published from
                 # the grid point on (a newer one published before it is a period old: used
                 # only if none comes by the deadline)
                 read = time.perf_counter_ns()
                 sample = self.io.read()
-                while ((sample.seq <= last_seq or sample.stamp_ns < due)
+                while ((sample.seq <= last_seq or sample.stamp_ns < due) and not standing_by
                        and time.perf_counter_ns() < grid_point + wait):
                     os.sched_yield()
                     read = time.perf_counter_ns()
