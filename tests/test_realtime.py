@@ -296,8 +296,8 @@ def _drive(endpoint: str) -> None:
 
 
 def test_controller_stopped_and_restarted(robot, server):
-    """A controller process killed mid-run (no hand-over): the watchdog holds the robot in
-    damping; a stand-by controller, warm on the driver's grid before the kill, takes over
+    """A controller process killed mid-run (no hand-over): the driver holds the robot in
+    damping (its watchdog's); a stand-by controller, warm on the driver's grid before the kill, takes over
     within a bounded number of the driver's ticks and the robot stands."""
     import multiprocessing
 
@@ -311,10 +311,15 @@ def test_controller_stopped_and_restarted(robot, server):
     first.start()
     killed: dict[str, object] = {}
 
-    def take_over() -> bool:  # the driver's watchdog tripped after the kill
+    def damping(t) -> bool:  # since the kill (the watchdog's trip; or, when the controller
+        # was asking for the safe mode as it died, that request's damping: no trip then)
+        at_kill = killed["truth"]
+        return (t.counter("watchdog_trips") > at_kill.counter("watchdog_trips")  # type: ignore
+                or t.counter("damping_ticks") > at_kill.counter("damping_ticks"))  # type: ignore
+
+    def take_over() -> bool:  # the first controller is dead and the driver damps
         truth = tap.read()
-        return ("truth" in killed and truth is not None and truth.counter("watchdog_trips")
-                > killed["truth"].counter("watchdog_trips"))  # type: ignore[attr-defined]
+        return "dead" in killed and truth is not None and damping(truth)
 
     result: dict[str, object] = {}
     abort = threading.Event()  # set when the test fails: the runner's thread ends too
@@ -337,10 +342,10 @@ def test_controller_stopped_and_restarted(robot, server):
     finally:
         first.kill()
         first.join(timeout=10)
+    killed["dead"] = not first.is_alive()
     at_kill = killed["truth"]
-    tripped = tap.wait(lambda t: t.counter("watchdog_trips") > at_kill.counter("watchdog_trips"),
-                       timeout_s=10.0)  # the watchdog trip
     try:
+        tripped = tap.wait(damping, timeout_s=10.0)  # the driver's damping after the kill
         back = tap.wait(lambda t: t.mode == MODE_RUNNING and t.counter("commands")
                         > tripped.counter("commands"), timeout_s=30.0)  # the stand-by's commands
     except BaseException:
