@@ -15,6 +15,12 @@ the first command, which becomes the actuators' initial torque, as
 ``ClosedLoop.reset`` does. A watchdog switches to joint damping (``tau = -D qdot``) when no
 fresh command has come for ``watchdog_ms``; fresh commands resume torque control. Each trip is
 counted and published. ``hidyn sim-server`` runs one.
+
+The truth record published at every grid point carries the driver's mode and counters
+(:data:`~hidyn.sim.shm.DRIVER_COUNTERS`), updated at the tick where each event happened: the
+first command, a watchdog trip, the ticks in damping, the return to torque control. A
+supervisor (or a test) waits on those with :meth:`hidyn.sim.shm.TruthTap.wait`, never on a
+fixed time.
 """
 
 from __future__ import annotations
