@@ -245,7 +245,8 @@ def test_control_command_writes_the_metrics(server, tmp_path):
     waited = np.maximum(read[fresh] - stamp[fresh], 0)
     np.testing.assert_array_equal(seen[fresh] - stamp[fresh],
                                   waited + seen[fresh] - np.maximum(stamp[fresh], read[fresh]))
-    np.testing.assert_array_equal(line["wake_latency_ns"], (wake - intended)[wake > 0])
+    slept = (wake > 0) & (line["timeline_waited"] < intended)
+    np.testing.assert_array_equal(line["wake_latency_ns"], (wake - intended)[slept])
     assert np.all(line["wake_latency_ns"] >= 0)
     assert m["fell"] is False
     log = np.load(out / "log.npz")

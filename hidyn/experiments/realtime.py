@@ -113,11 +113,12 @@ COUNTERS = ("ticks", "control_ticks", "overruns", "skipped_ticks", "stale_readin
             "duplicate_readings", "out_of_order_readings", "missing_readings", "late_readings",
             "link_losses", "driver_restarts", "controller_restarts", "gc_collections",
             "standby_ticks")
-#: per-tick instants the runner keeps (host monotonic clock [ns], 0 where none): the intended
-#: wake-up (``lead_ms`` before the grid point) and the actual one, the start of the read call
+#: per-tick instants the runner keeps (host monotonic clock [ns], 0 where none): the start of
+#: the wait for the tick, the intended wake-up (``lead_ms`` before the grid point) and the actual one, the start of the read call
 #: that returned the fresh sample and its return (seen), the sample's publication stamp,
 #: command write started and returned, the command's apply point, tick done (logging included)
-TIMELINE = ("intended", "wake", "read", "seen", "stamp", "write", "written", "apply", "done")
+TIMELINE = ("waited", "intended", "wake", "read", "seen", "stamp", "write", "written", "apply",
+            "done")
 
 
 def initial_configuration(robot, readings, imu_in_base: pin.SE3) -> np.ndarray:
@@ -251,11 +252,13 @@ class RunReport:
 
     @property
     def wake_latency_ns(self) -> np.ndarray:
-        """Per tick the loop slept for: intended wake-up -> actual [ns] (the operating system's
-        wake-up of the sleeping process, and the yields of the spin before the target)."""
+        """Per tick the loop waited for (its wait began before the intended wake-up): intended
+        wake-up -> actual [ns], the operating system's wake-up of the sleeping process (and the
+        yields of the spin before the target). A tick that began after its intended wake-up
+        (the previous one ran late) is the loop's own lateness, not a wake-up: not here."""
         t = self.timeline
-        woke = t["wake"] > 0
-        return t["wake"][woke] - t["intended"][woke]
+        slept = (t["wake"] > 0) & (t["waited"] < t["intended"])
+        return t["wake"][slept] - t["intended"][slept]
 
     @property
     def link_sample_ns(self) -> np.ndarray:
@@ -370,7 +373,7 @@ class WallClockRunner:
         link_loss = int(cfg.link_loss_ms * 1e6)
         counters = self.counters = dict.fromkeys(COUNTERS, 0)  # live, for ``stop``
         line = np.zeros((len(TIMELINE), n_ticks), dtype=np.int64)
-        intended_, wake_, _read, seen_, stamp_, _write, written_, _apply, done_ = line
+        waited_, intended_, wake_, _read, seen_, stamp_, _write, written_, _apply, done_ = line
         log = TickLog([c.name for c in self.robot.contacts], self.robot.na, capacity=n_ticks)
         events: list[tuple[float, str]] = []
         realtime = realtime_setup(cfg.cpu, cfg.rt_priority)
@@ -419,6 +422,7 @@ class WallClockRunner:
                 # in stand-by: asleep until the sample is out, one read (no spinning: the CPU
                 # stays with the controller that drives the robot)
                 intended_[i] = grid_point + wait if standing_by else due
+                waited_[i] = time.perf_counter_ns()
                 wake_[i] = wait_until(intended_[i], 0 if standing_by else spin)
                 # this grid point's sample: newer than the last one used and published from
                 # the grid point on (a newer one published before it is a period old: used
@@ -538,7 +542,7 @@ class WallClockRunner:
             apply = stamp + period  # following the samples: the next one's arrival
         else:
             apply = grid_point + period
-        line[2:8, i] = (read, seen, stamp, write, written, apply)
+        line[3:9, i] = (read, seen, stamp, write, written, apply)
         counters["control_ticks"] += 1
         if written > apply:
             counters["overruns"] += 1
