@@ -127,7 +127,7 @@ def test_envelope_bisection_finds_threshold_and_resumes(tmp_path):
     run_envelope(finer, store, again, progress=False)
     assert len(again.ran) == 2 * 4 * 2
     doc = envelope_document(entries, cfg)
-    keys = {"direction_deg", "max_impulse_ns", "bound_ns"}
+    keys = {"direction_deg", "max_impulse_ns", "bound_ns", "step_bound_ns", "steps_bound_ns"}
     assert all(keys <= set(d) for d in doc["directions"]) and len(doc["directions"]) == 8
     assert doc["bisection_by_support"]["double"]["steps"] == 6
     # the report turns it into one page with the table and the polar plot
@@ -135,7 +135,8 @@ def test_envelope_bisection_finds_threshold_and_resumes(tmp_path):
     from hidyn.studies.report import write_report
 
     text = write_report(tmp_path).read_text()
-    assert "| direction [deg] | bound [N s] |" in text and "envelope_double.png" in text
+    assert ("| direction [deg] | B0 [N s] | B1 [N s] | B∞ [N s] |" in text
+            and "envelope_double.png" in text)
     assert (tmp_path / "envelope_double.png").stat().st_size > 0
 
 

@@ -35,6 +35,7 @@ import numpy as np
 import pinocchio as pin
 
 from hidyn.errors import ConfigurationError, FrameNotFoundError, ModelError
+from hidyn.model.capturability import robot_step_limits
 from hidyn.model.contact_surface import ContactSurface
 from hidyn.model.description import rpy_to_matrix
 from hidyn.model.export_urdf import to_urdf
@@ -72,6 +73,8 @@ def load_robot(name_or_json_path: str | Path, **overrides: Any) -> Robot:
             SarcosParameters field (e.g. ``mass_scale=1.1``) and the MJCF options
             ``timestep``, ``friction``, ``toe_joint``, ``integrator``. URDF robots: any
             top-level JSON key (e.g. ``reference_posture={...}``), replacing the file's value.
+            Both: ``step_limits`` ({name: value}, :class:`~hidyn.model.capturability.StepLimits`;
+            a JSON's ``"step_limits"`` likewise), the rest from the leg geometry.
 
     Returns:
         A new, independent :class:`Robot`.
@@ -80,7 +83,7 @@ def load_robot(name_or_json_path: str | Path, **overrides: Any) -> Robot:
         ModelError: Unknown robot, missing or malformed JSON/URDF/SRDF, or a reference
             posture that does not put the soles flat.
         FrameNotFoundError: A contact frame (or parent frame, or joint) not in the model.
-        ConfigurationError: Unknown or invalid overrides.
+        ConfigurationError: Unknown or invalid overrides or step limits.
     """
     key = str(name_or_json_path)
     if key in GENERATED_ROBOTS:
@@ -114,6 +117,7 @@ def example_robot_data_dir() -> Path:
 def _load_generated(name: str, overrides: dict[str, Any]) -> Robot:
     overrides = dict(overrides)
     mjcf_options = {k: overrides.pop(k) for k in MJCF_OPTIONS if k in overrides}
+    step_limits = overrides.pop("step_limits", None)
     parameters = overrides.pop("parameters", None) or SarcosParameters()
     if not isinstance(parameters, SarcosParameters):
         raise ConfigurationError(
@@ -140,7 +144,7 @@ def _load_generated(name: str, overrides: dict[str, Any]) -> Robot:
         "added_frames": [],
         "parameters": {f.name: getattr(parameters, f.name) for f in fields(parameters)},
     }
-    return Robot(
+    return _checked(Robot(
         name=name,
         model=model,
         contacts=contacts,
@@ -150,7 +154,8 @@ def _load_generated(name: str, overrides: dict[str, Any]) -> Robot:
         mjcf_xml=plant_mjcf(description, q_ref, **mjcf_options),
         description=description,
         imu_frame=description.imu_frame,
-    )
+        step_limits=step_limits,
+    ))
 
 
 def _model_from_urdf_string(urdf_xml: str, name: str) -> pin.Model:
@@ -279,7 +284,7 @@ def _load_urdf_robot(spec: dict[str, Any], base_dir: Path, overrides: dict[str, 
         "inertia_fix": inertia_fix,
         "inertia_repairs": [r.to_dict() for r in repairs],
     }
-    return Robot(
+    return _checked(Robot(
         name=name,
         model=model,
         contacts=contacts,
@@ -288,7 +293,14 @@ def _load_urdf_robot(spec: dict[str, Any], base_dir: Path, overrides: dict[str, 
         urdf_xml=urdf_xml,
         imu_frame=imu,
         actuator=_actuator(spec, name),
-    )
+        step_limits=spec.get("step_limits"),
+    ))
+
+
+def _checked(robot: Robot) -> Robot:
+    """``robot`` once its step limits are valid (ConfigurationError otherwise)."""
+    robot_step_limits(robot)
+    return robot
 
 
 def _actuator(spec: Mapping[str, Any], robot: str) -> ActuatorSpec:

@@ -101,6 +101,9 @@ class Robot:
         imu_frame: The frame of the pelvis IMU, or None.
         actuator: The robot's own actuators (:class:`ActuatorSpec`; by default hydraulic for
             the generated Sarcos models, electric for URDF robots).
+        step_limit_values: The step limits given for it (a robot JSON's ``"step_limits"``,
+            {name: value}); :func:`hidyn.model.capturability.robot_step_limits` completes
+            them from its leg geometry.
     """
 
     def __init__(
@@ -116,6 +119,7 @@ class Robot:
         description: RobotDescription | None = None,
         imu_frame: str | None = None,
         actuator: ActuatorSpec | None = None,
+        step_limits: dict[str, float] | None = None,
     ) -> None:
         self.name = name
         self.model = model
@@ -140,6 +144,7 @@ class Robot:
             raise ModelError(f"Robot {name!r}: joints {bad} have no positive effort limit")
         for c in contacts:
             self.frame_id(c.frame)
+        self.step_limit_values: dict[str, float] = {} if step_limits is None else step_limits
 
     def __repr__(self) -> str:
         return (

@@ -9,7 +9,11 @@ the support polygon::
     J_max(u) = m omega d(u)
 
 with ``d(u)`` the distance from the CoM ground projection to the polygon edge along the unit
-direction ``u``. The polygon is the convex hull of the sole corners of the active contacts.
+direction ``u`` (the exit distance of that ray, not the farthest corner's projection). The
+polygon is the convex hull of the sole corners of the active contacts. Next to this bound B0
+the envelope gives the stepping bounds B1 (one step) and B-infinity (any number of steps,
+Koolen et al. 2012) from the robot's step limits; all three come from
+:mod:`hidyn.model.capturability`, the one definition the scenarios use as well.
 
 Flywheel bound (Pratt et al. 2006, Sect. IV): a body that can be spun against the rest (here
 the robot's root body, the pelvis with its mass above the hips, turned by the hip joints) moves
@@ -44,9 +48,17 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from hidyn.errors import ConfigurationError
+from hidyn.model.capturability import (
+    GRAVITY,
+    CaptureBounds,
+    capture_bounds,
+    convex_hull,
+    exit_distance,
+    support_polygon,
+)
 from hidyn.model.robots import Robot
 from hidyn.studies.survival import RestCriteria, RestMonitor
 
@@ -54,66 +66,6 @@ __all__ = ["Bisection", "EnvelopeConfig", "Flywheel", "LIPBound", "RestCriteria"
            "capture_point_bound", "convex_hull", "directions", "envelope_document",
            "exit_distance", "model_bound", "root_flywheel", "run_envelope", "support_polygon",
            "survived"]
-
-GRAVITY = 9.81  # [m/s^2]
-
-
-# ----------------------------------------------------------------- geometry
-def convex_hull(points: ArrayLike) -> NDArray[np.float64]:
-    """Convex hull of 2-D points, counter-clockwise, no repeated end point (monotone chain).
-
-    Raises:
-        ConfigurationError: fewer than 3 points not all on one line.
-    """
-    pts = np.unique(np.asarray(points, dtype=float)[:, :2], axis=0)
-    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
-
-    def cross(o, a, b) -> float:
-        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
-
-    lower: list = []
-    for p in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
-            lower.pop()
-        lower.append(p)
-    upper: list = []
-    for p in pts[::-1]:
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
-            upper.pop()
-        upper.append(p)
-    hull = np.array(lower[:-1] + upper[:-1])
-    if hull.shape[0] < 3:
-        raise ConfigurationError(f"support polygon is degenerate: {pts.tolist()}")
-    return hull
-
-
-def exit_distance(point: ArrayLike, direction_deg: float, polygon: ArrayLike) -> float:
-    """Distance [m] from ``point`` along ``direction_deg`` to the edge of a convex polygon.
-
-    Args:
-        point: (2,) a point inside the polygon [m].
-        direction_deg: ray direction [deg], 0 = +x, 90 = +y.
-        polygon: (k, 2) vertices, counter-clockwise.
-
-    Returns:
-        The distance; 0 if the point is outside or on the edge.
-    """
-    p = np.asarray(point, dtype=float)[:2]
-    u = np.array([np.cos(np.radians(direction_deg)), np.sin(np.radians(direction_deg))])
-    poly = np.asarray(polygon, dtype=float)
-    best = np.inf
-    for k in range(poly.shape[0]):
-        a, b = poly[k], poly[(k + 1) % poly.shape[0]]
-        edge = b - a
-        normal = np.array([edge[1], -edge[0]])  # outward for a counter-clockwise polygon
-        inside = float(normal @ (a - p))  # >= 0 when p is on the inner side
-        if inside < 0:
-            return 0.0
-        rate = float(normal @ u)
-        if rate > 1e-12:
-            best = min(best, inside / rate)
-    return float(best)
-
 
 # -------------------------------------------------------------------- bound
 @dataclass(frozen=True)
@@ -147,8 +99,9 @@ class Flywheel:
 
 
 @dataclass(frozen=True)
-class LIPBound:
-    """Capture-point bound of a resting robot.
+class LIPBound(CaptureBounds):
+    """Capture bounds of a resting robot (:class:`~hidyn.model.capturability.CaptureBounds`:
+    B0 :meth:`impulse`, B1 and B-infinity :meth:`step_impulse`) and its flywheel bound.
 
     Attributes:
         mass: [kg] total mass of the model.
@@ -156,33 +109,11 @@ class LIPBound:
         com_xy: (2,) CoM ground projection [m].
         polygon: (k, 2) support polygon, counter-clockwise [m].
         gravity: [m/s^2].
+        soles, step_limits: for the stepping bounds (see ``CaptureBounds``).
         flywheel: the body that can be spun for :meth:`flywheel_impulse` (None: none).
     """
 
-    mass: float
-    com_height: float
-    com_xy: tuple[float, float]
-    polygon: tuple[tuple[float, float], ...]
-    gravity: float = GRAVITY
     flywheel: Flywheel | None = None
-
-    def __post_init__(self) -> None:
-        if self.mass <= 0 or self.com_height <= 0 or self.gravity <= 0:
-            raise ConfigurationError(f"LIP bound needs mass, CoM height and gravity > 0, got "
-                                     f"{self.mass}, {self.com_height}, {self.gravity}")
-
-    @property
-    def omega(self) -> float:
-        """LIP natural frequency sqrt(g / z) [1/s]."""
-        return float(np.sqrt(self.gravity / self.com_height))
-
-    def distance(self, direction_deg: float) -> float:
-        """d(u) [m]: CoM projection to the polygon edge along the direction."""
-        return exit_distance(self.com_xy, direction_deg, self.polygon)
-
-    def impulse(self, direction_deg: float) -> float:
-        """J_max = m omega d(u) [N s]."""
-        return self.mass * self.omega * self.distance(direction_deg)
 
     def flywheel_extension(self, direction_deg: float) -> float:
         """Delta(u) [m], how far the flywheel moves the capture limit (0 without one)."""
@@ -213,19 +144,6 @@ def capture_point_bound(mass: float, com_height: float, com_xy: ArrayLike,
     xy = np.asarray(com_xy, dtype=float)
     return LIPBound(float(mass), float(com_height), (float(xy[0]), float(xy[1])), poly,
                     gravity).impulse(direction_deg)
-
-
-def support_polygon(robot: Robot, q: ArrayLike, contacts: Sequence[str]) -> NDArray[np.float64]:
-    """Convex hull (k, 2) of the sole corners of ``contacts`` at configuration ``q`` [m]."""
-    model = robot.model
-    data = model.createData()
-    pin.framesForwardKinematics(model, data, np.asarray(q, dtype=float))
-    corners = []
-    for name in contacts:
-        c = robot.contact(name)
-        oMf = data.oMf[model.getFrameId(c.frame)]
-        corners.extend((oMf.rotation @ p + oMf.translation) for p in c.corners())
-    return convex_hull(np.array(corners))
 
 
 #: the flywheel's angle limit [deg] of :func:`model_bound`: the root body may turn this far
@@ -278,24 +196,21 @@ def model_bound(robot: Robot, support: str = "double", q: ArrayLike | None = Non
         ConfigurationError: unknown support.
     """
     q = np.asarray(robot.reference_q if q is None else q, dtype=float)
-    model = robot.model
-    data = model.createData()
-    com = pin.centerOfMass(model, data, q)
-    pin.framesForwardKinematics(model, data, q)
     if support == "double":
         contacts = [c.name for c in robot.contacts]
     elif support == "single":
         contacts = [stance]
     else:
         raise ConfigurationError(f"support must be 'double' or 'single', got {support!r}")
-    soles = [data.oMf[model.getFrameId(robot.contact(c).frame)].translation for c in contacts]
-    ground = float(np.mean([s[2] for s in soles]))
-    xy = com[:2].copy()
+    com_xy = None
     if support == "single":
-        xy[1] = soles[0][1]
-    poly = support_polygon(robot, q, contacts)
-    return LIPBound(float(robot.total_mass), float(com[2] - ground), (float(xy[0]), float(xy[1])),
-                    tuple(map(tuple, poly)), flywheel=root_flywheel(robot, q))
+        data = robot.model.createData()
+        com_xy = pin.centerOfMass(robot.model, data, q)[:2].copy()
+        pin.framesForwardKinematics(robot.model, data, q)
+        com_xy[1] = data.oMf[robot.frame_id(robot.contact(stance).frame)].translation[1]
+    b = capture_bounds(robot, q, contacts, com_xy=com_xy)
+    return LIPBound(**{f.name: getattr(b, f.name) for f in dataclasses.fields(b)},
+                    flywheel=root_flywheel(robot, q))
 
 
 def directions(n: int) -> list[float]:
@@ -436,7 +351,8 @@ def run_envelope(cfg: EnvelopeConfig, store, backend, progress: bool = True) -> 
 
     Returns:
         One entry per (controller, direction): controller, support, direction_deg,
-        max_impulse_ns (largest survived), bracket_ns, bound_ns, ratio_to_bound, tested
+        max_impulse_ns (largest survived), bracket_ns, bound_ns (B0), step_bound_ns (B1),
+        steps_bound_ns (B-infinity), ratio_to_bound (to B0), tested
         (impulse, survived, judgement), monotone (None when unchecked), not_monotone_at.
     """
     from hidyn.model.robots import load_robot
@@ -464,13 +380,14 @@ def run_envelope(cfg: EnvelopeConfig, store, backend, progress: bool = True) -> 
         tested, lo, hi = cfg.bisection.trials(outcomes)
         rows = [done[_episode(cfg, c, d, j).id] for j in tested[:len(outcomes)]]
         check_rows = [done[e.id] for e in _checks(cfg, c, d, lo) if e.id in done]
-        j_bound = bound.impulse(d)
+        j_bound, j_step, j_steps = bound.bounds(d)
         out.append({"controller": c, "controller_label": controller_label(c),
                     "support": cfg.support, "direction_deg": d, "max_impulse_ns": lo,
                     "bracket_ns": [lo, hi], "resolution_ns": cfg.resolution,
                     "bound_ns": j_bound,
                     "ratio_to_bound": lo / j_bound if j_bound > 0 else None,
                     "flywheel_bound_ns": bound.flywheel_impulse(d),
+                    "step_bound_ns": j_step, "steps_bound_ns": j_steps,
                     "tested": [{"impulse_ns": r["impulse_ns"], "survived": survived(r),
                                 "judgement": r.get("judgement")} for r in rows + check_rows],
                     "monotone": all(survived(r) for r in check_rows) if check_rows else None,
@@ -492,6 +409,12 @@ def envelope_document(entries: list[dict], cfg: EnvelopeConfig,
     bounds[cfg.support] = {"mass_kg": b.mass, "com_height_m": b.com_height, "omega_1_s": b.omega,
                            "com_xy_m": list(b.com_xy), "polygon_m": [list(p) for p in b.polygon],
                            "formula": "J_max = m sqrt(g / z_com) d(direction)"}
+    if b.step_limits is not None:
+        bounds[cfg.support]["step_limits"] = b.step_limits.to_dict()
+        bounds[cfg.support]["step_formula"] = (
+            "C_0 = P, C_N = (1 - e) P + e (R + C_(N-1)), e = exp(-omega dt_s) (Koolen et al. "
+            "2012); B_N = m omega (exit distance of the ray from the union of the support "
+            "polygon and C_1..C_N)")
     if b.flywheel is not None:
         fw = b.flywheel
         bounds[cfg.support]["flywheel"] = {

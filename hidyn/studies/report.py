@@ -46,10 +46,18 @@ def plot_envelope(doc: dict, support: str, path: Path) -> Path | None:
     try:
         bound = model_bound(load_robot(doc["robot"]), support)
         ax.plot(closed(dense), closed([bound.impulse(np.degrees(t)) for t in dense]), "k--",
-                lw=1.0, label="LIP capture-point bound")
-    except Exception:  # noqa: BLE001 - the stored per-direction bound is drawn instead
+                lw=1.0, label="B0: LIP capture-point bound, no step")
+        for n, style, label in ((1, "k-.", "B1: one step"), (None, "k:", "B∞: any steps")):
+            ax.plot(closed(theta), closed([bound.step_impulse(np.degrees(t), n) for t in theta]),
+                    style, lw=1.0, label=label)
+    except Exception:  # noqa: BLE001 - the stored per-direction bounds are drawn instead
         ax.plot(closed(theta), closed([e["bound_ns"] for e in first]), "k--", lw=1.0,
-                label="LIP capture-point bound")
+                label="B0: LIP capture-point bound, no step")
+        for key, style, label in (("step_bound_ns", "k-.", "B1: one step"),
+                                  ("steps_bound_ns", "k:", "B∞: any steps")):
+            if all(e.get(key) is not None for e in first):
+                ax.plot(closed(theta), closed([e[key] for e in first]), style, lw=1.0,
+                        label=label)
     for controller, rows in sorted(by_controller.items()):
         rows = sorted(rows, key=lambda e: e["direction_deg"])
         th = np.radians([e["direction_deg"] for e in rows])
@@ -72,12 +80,27 @@ def _fmt(x, digits: int = 3) -> str:
     return str(x)
 
 
+def _model_bound(doc: dict, support: str):  # type: ignore[no-untyped-def]
+    """The robot's bounds from its model (None when it cannot be loaded)."""
+    from hidyn.model.robots import load_robot
+    from hidyn.studies.envelope import model_bound
+
+    try:
+        return model_bound(load_robot(doc["robot"]), support)
+    except Exception:  # noqa: BLE001 - the table shows "–" for B1 and B∞ then
+        return None
+
+
 def _envelope_section(doc: dict, out: Path) -> list[str]:
     lines = ["## Balance envelope", "",
              ("Largest push impulse survived per direction (bisection; double support: 0.1 s "
               "push, single support: half-sine push of 150 N peak), "
-              "next to the linear-inverted-pendulum capture-point bound J_max = m ω d "
-              "(ω = sqrt(g / z_com), d = CoM projection to the support-polygon edge)."), ""]
+              "next to the linear-inverted-pendulum capture-point bounds J = m ω d "
+              "(ω = sqrt(g / z_com)): B0 without a step (d = CoM projection to the "
+              "support-polygon edge along the push), B1 with one step and B∞ with any number "
+              "of steps (d = the push ray's exit from the N-step capture regions of Koolen et "
+              "al. 2012, from the robot's step limits: the swing foot lifts at the push and "
+              "lands after the minimum step time inside the step region)."), ""]
     for support, b in sorted(doc.get("bisection_by_support", {}).items()):
         resolution = (b["hi_ns"] - b["lo_ns"]) / 2 ** b["steps"]
         lines.append(f"{support} support: bisection on [{b['lo_ns']}, {b['hi_ns']}] N s in "
@@ -89,6 +112,12 @@ def _envelope_section(doc: dict, out: Path) -> list[str]:
     for support, bound in sorted(doc.get("bounds", {}).items()):
         lines.append(f"Bound model ({support} support): m = {bound['mass_kg']:.1f} kg, "
                      f"z_com = {bound['com_height_m']:.3f} m, ω = {bound['omega_1_s']:.2f} 1/s.")
+        steps = bound.get("step_limits")
+        if steps:
+            lines.append(f"Step limits ({support} support): forward {steps['forward']:.3f} m, "
+                         f"backward {steps['backward']:.3f} m, sideways "
+                         f"{steps['min_width']:.3f}-{steps['lateral']:.3f} m between the sole "
+                         f"centres, minimum step time {steps['min_step_time']:.3f} s.")
         fw = bound.get("flywheel")
         if fw:
             lines.append(f"Flywheel bound ({support} support, Pratt et al. 2006): the {fw['body']} "
@@ -104,12 +133,13 @@ def _envelope_section(doc: dict, out: Path) -> list[str]:
         dirs = sorted({e["direction_deg"] for e in entries})
         table = {(e["controller"], e["direction_deg"]): e for e in entries}
         lines += [f"### {support} support", "",
-                  "| direction [deg] | bound [N s] | flywheel bound [N s] | " + " | ".join(
-                      f"{labels[c]} [N s] (ratio)" for c in controllers) + " |",
-                  "|---:|---:|---:|" + "---:|" * len(controllers)]
+                  "| direction [deg] | B0 [N s] | B1 [N s] | B∞ [N s] | flywheel bound [N s] | "
+                  + " | ".join(f"{labels[c]} [N s] (ratio to B0)" for c in controllers) + " |",
+                  "|---:|---:|---:|---:|---:|" + "---:|" * len(controllers)]
+        model = _model_bound(doc, support)
         for d in dirs:
             cells = []
-            bound_ns = flywheel_ns = None
+            bound_ns = flywheel_ns = step_ns = steps_ns = None
             for c in controllers:
                 e = table.get((c, d))
                 if e is None:
@@ -117,18 +147,21 @@ def _envelope_section(doc: dict, out: Path) -> list[str]:
                     continue
                 bound_ns = e["bound_ns"]
                 flywheel_ns = e.get("flywheel_bound_ns")
+                step_ns, steps_ns = e.get("step_bound_ns"), e.get("steps_bound_ns")
                 flag = "" if e.get("monotone", True) is not False else (
                     f" †falls at {', '.join(f'{j:g}' for j in e.get('not_monotone_at', []))}")
                 cells.append(f"{e['max_impulse_ns']:.1f} ({_fmt(e.get('ratio_to_bound'), 2)})"
                              + flag)
-            lines.append(f"| {d:g} | {_fmt(bound_ns)} | {_fmt(flywheel_ns)} | "
-                         + " | ".join(cells) + " |")
+            if step_ns is None and model is not None:  # a document from before B1 and B∞
+                step_ns, steps_ns = model.step_impulse(d, 1), model.step_impulse(d, None)
+            lines.append(f"| {d:g} | {_fmt(bound_ns)} | {_fmt(step_ns)} | {_fmt(steps_ns)} | "
+                         f"{_fmt(flywheel_ns)} | " + " | ".join(cells) + " |")
         means = []
         for c in controllers:
             r = [table[(c, d)].get("ratio_to_bound") for d in dirs if (c, d) in table]
             r = [x for x in r if x is not None]
             means.append(f"{np.mean(r):.2f}" if r else "–")
-        lines.append("| mean ratio | | | " + " | ".join(means) + " |")
+        lines.append("| mean ratio | | | | | " + " | ".join(means) + " |")
         if any(e.get("monotone", True) is False for e in entries):
             lines.append("")
             lines.append("† survival is not monotone in the impulse there: a smaller impulse "

@@ -19,6 +19,7 @@ from hidyn.experiments.scenarios.base import (
     make_loop,
     prepare_loop,
 )
+from hidyn.model.capturability import CaptureBounds, capture_bounds
 from hidyn.sim import Conditions
 from hidyn.sim.plant import GroundConfig
 from hidyn.tasks import FrameTask, NormalForceBound
@@ -102,34 +103,23 @@ PUSH_IMPULSE = 8.0
 PUSH_SHARE = 0.37
 
 
-def _support_reach(loop: ClosedLoop, direction_deg: float) -> tuple[float, float]:
-    """(distance [m] from the CoM to the edge of the support polygon along the direction, the
-    soles less the CoP margin; mean sole height [m]), in the controller's estimate."""
-    state = loop.controller.state
-    u = np.array([np.cos(np.radians(direction_deg)), np.sin(np.radians(direction_deg))])
+def support_bounds(loop: ClosedLoop) -> CaptureBounds:
+    """The capture bounds (:func:`hidyn.model.capturability.capture_bounds`) of the robot
+    standing as the controller estimates it now, on its active contacts, each sole less the
+    CoP constraint's margin."""
     stack = loop.stack
     margin = (float(stack.task("cop_constraint").margin)  # type: ignore[attr-defined]
               if stack is not None and "cop_constraint" in stack else 0.0)
-    reach, heights = -np.inf, []
-    for contact in loop.controller.active_contacts:
-        surface = loop.robot.contact(contact)
-        oMs = state.frame_placement(state.contact_frame(contact))
-        hx, hy = 0.5 * surface.length - margin, 0.5 * surface.width - margin
-        for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
-            corner = oMs.translation + oMs.rotation @ np.array([sx * hx, sy * hy, 0.0])
-            reach = max(reach, float(u @ (corner[:2] - state.com[:2])))
-        heights.append(oMs.translation[2])
-    return max(reach, 0.0), float(np.mean(heights))
+    return capture_bounds(loop.robot, loop.controller.state.q,
+                          list(loop.controller.active_contacts), margin=margin)
 
 
 def capture_bound(loop: ClosedLoop, direction_deg: float) -> float:
-    """The linear inverted pendulum's bound on an impulsive push [N s] in ``direction_deg``:
-    the largest CoM velocity whose capture point ``x + v / omega`` stays in the support polygon
-    (:func:`_support_reach`), times the mass; ``omega = sqrt(g / h)`` at the CoM height now."""
-    state = loop.controller.state
-    reach, sole_z = _support_reach(loop, direction_deg)
-    omega = np.sqrt(9.81 / max(float(state.com[2]) - sole_z, 1e-3))
-    return float(state.mass * omega * reach)
+    """The linear inverted pendulum's bound on an impulsive push [N s] in ``direction_deg``
+    without a step (B0 of :mod:`hidyn.model.capturability`): the largest CoM velocity whose
+    capture point ``x + v / omega`` stays in the support polygon (:func:`support_bounds`),
+    times the mass; ``omega = sqrt(g / h)`` at the CoM height now."""
+    return float(support_bounds(loop).impulse(direction_deg))
 
 
 def push_impulse(loop: ClosedLoop, direction_deg: float) -> float:
@@ -146,11 +136,13 @@ def static_push_capacity(loop: ClosedLoop, body: str, direction_deg: float) -> f
     over the height of the push point above the soles (the controller's model and estimate).
     """
     state = loop.controller.state
-    reach, sole_z = _support_reach(loop, direction_deg)
+    bounds = support_bounds(loop)
     data = loop.robot.model.createData()
+    com_z = pin.centerOfMass(loop.robot.model, data, state.q)[2]
     pin.framesForwardKinematics(loop.robot.model, data, state.q)
-    height = data.oMf[loop.robot.model.getFrameId(body)].translation[2] - sole_z
-    return reach * state.mass * 9.81 / max(height, 1e-3)
+    height = data.oMf[loop.robot.model.getFrameId(body)].translation[2] - (com_z
+                                                                           - bounds.com_height)
+    return bounds.distance(direction_deg) * bounds.mass * bounds.gravity / max(height, 1e-3)
 
 
 def constant_push_force(loop: ClosedLoop, body: str, direction_deg: float) -> float:
