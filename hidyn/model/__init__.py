@@ -7,7 +7,9 @@
   :mod:`hidyn.model.export_urdf` (controller model) and :mod:`hidyn.model.export_mjcf` (plant);
 * :mod:`hidyn.model.sarcos`: the paper's Sarcos humanoid from :class:`SarcosParameters`;
 * ``hidyn/model/data/*.json``: third-party robots from example-robot-data;
-* :mod:`hidyn.model.state`: the per-tick dynamics state.
+* :mod:`hidyn.model.state`: the per-tick dynamics state;
+* :mod:`hidyn.model.capturability`: the capture bounds on a push (no step, one step, N steps)
+  from the support polygon and the robot's step limits.
 """
 
 from hidyn.model.contact_surface import ContactSurface

@@ -50,7 +50,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from hidyn.errors import ConfigurationError
+from hidyn.errors import ConfigurationError, ModelError
 
 if TYPE_CHECKING:
     from hidyn.model.robot import Robot
@@ -220,9 +220,10 @@ class StepLimits:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_mapping(cls, values: Mapping[str, Any], base: StepLimits,
+    def from_mapping(cls, values: Mapping[str, Any], base: StepLimits | None,
                      context: str = "") -> StepLimits:
-        """``base`` with the entries of ``values`` replaced.
+        """``base`` with the entries of ``values`` replaced (``base`` None: ``values`` must
+        give them all).
 
         Raises:
             ConfigurationError: an unknown key or an invalid value (``context`` in front).
@@ -237,8 +238,12 @@ class StepLimits:
         if unknown:
             raise ConfigurationError(f"{where}unknown step limits {unknown}; known: "
                                      f"{sorted(known)}")
+        given = {k: v for k, v in values.items() if k in known}
+        if base is None and set(given) != known:
+            raise ConfigurationError(f"{where}step limits {sorted(known - set(given))} are "
+                                     "missing and cannot be derived from the legs")
         try:
-            return dataclasses.replace(base, **{k: v for k, v in values.items() if k in known})
+            return cls(**given) if base is None else dataclasses.replace(base, **given)
         except ConfigurationError as e:
             raise ConfigurationError(f"{where}{e}") from e
 
@@ -255,10 +260,20 @@ def robot_step_limits(robot: Robot) -> StepLimits:
     JSON's ``"step_limits"``), the others :func:`default_step_limits`.
 
     Raises:
-        ConfigurationError: an unknown or invalid step limit (with the robot's name).
+        ConfigurationError: an unknown or invalid step limit (with the robot's name), or
+            missing ones on a robot whose legs give no defaults (no hip-knee-ankle chain).
     """
-    return StepLimits.from_mapping(robot.step_limit_values, default_step_limits(robot),
-                                   f"Robot {robot.name!r}")
+    values = robot.step_limit_values
+    context = f"Robot {robot.name!r}"
+    names = {f.name for f in dataclasses.fields(StepLimits)}
+    if isinstance(values, Mapping) and names <= set(values):
+        return StepLimits.from_mapping(values, None, context)
+    try:
+        base = default_step_limits(robot)
+    except ModelError as e:
+        raise ConfigurationError(f"{context}: no step limits given and none from its legs "
+                                 f"({e})") from e
+    return StepLimits.from_mapping(values, base, context)
 
 
 def default_step_limits(robot: Robot) -> StepLimits:
@@ -434,7 +449,8 @@ def capture_bounds(robot: Robot, q: ArrayLike | None = None,
             first step is one of them, the other foot of the robot steps.
         com_xy: (2,) CoM ground projection to use instead of the model's at ``q`` [m].
         margin: [m] taken off each side of every sole (a CoP margin).
-        step_limits: default: the robot's (:func:`robot_step_limits`).
+        step_limits: default: the robot's (:func:`robot_step_limits`; None, without the
+            stepping bounds, for a robot whose legs give none and that was given none).
         gravity: [m/s^2].
 
     Raises:
@@ -470,7 +486,14 @@ def capture_bounds(robot: Robot, q: ArrayLike | None = None,
                 centre = soles[name][0]
                 stance.append(Sole(name, (float(centre[0]), float(centre[1])), local(name), side,
                                    local(other)))
-    limits = robot_step_limits(robot) if step_limits is None else step_limits
+    limits = step_limits
+    if limits is None:
+        try:
+            limits = robot_step_limits(robot)
+        except ConfigurationError:
+            if robot.step_limit_values:
+                raise
+            limits = None
     return CaptureBounds(float(robot.total_mass), float(com[2] - ground),
                          (float(xy[0]), float(xy[1])), tuple(map(tuple, polygon)), gravity,
                          tuple(stance), limits)

@@ -298,8 +298,9 @@ def _load_urdf_robot(spec: dict[str, Any], base_dir: Path, overrides: dict[str, 
 
 
 def _checked(robot: Robot) -> Robot:
-    """``robot`` once its step limits are valid (ConfigurationError otherwise)."""
-    robot_step_limits(robot)
+    """``robot`` once the step limits it was given are valid (ConfigurationError otherwise)."""
+    if robot.step_limit_values:
+        robot_step_limits(robot)
     return robot
 
 

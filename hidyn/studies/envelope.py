@@ -380,7 +380,8 @@ def run_envelope(cfg: EnvelopeConfig, store, backend, progress: bool = True) -> 
         tested, lo, hi = cfg.bisection.trials(outcomes)
         rows = [done[_episode(cfg, c, d, j).id] for j in tested[:len(outcomes)]]
         check_rows = [done[e.id] for e in _checks(cfg, c, d, lo) if e.id in done]
-        j_bound, j_step, j_steps = bound.bounds(d)
+        j_bound, j_step, j_steps = (bound.bounds(d) if bound.step_limits is not None
+                                    else (bound.impulse(d), None, None))
         out.append({"controller": c, "controller_label": controller_label(c),
                     "support": cfg.support, "direction_deg": d, "max_impulse_ns": lo,
                     "bracket_ns": [lo, hi], "resolution_ns": cfg.resolution,

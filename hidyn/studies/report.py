@@ -152,7 +152,7 @@ def _envelope_section(doc: dict, out: Path) -> list[str]:
                     f" †falls at {', '.join(f'{j:g}' for j in e.get('not_monotone_at', []))}")
                 cells.append(f"{e['max_impulse_ns']:.1f} ({_fmt(e.get('ratio_to_bound'), 2)})"
                              + flag)
-            if step_ns is None and model is not None:  # a document from before B1 and B∞
+            if step_ns is None and model is not None and model.step_limits is not None:  # a document from before B1 and B∞
                 step_ns, steps_ns = model.step_impulse(d, 1), model.step_impulse(d, None)
             lines.append(f"| {d:g} | {_fmt(bound_ns)} | {_fmt(step_ns)} | {_fmt(steps_ns)} | "
                          f"{_fmt(flywheel_ns)} | " + " | ".join(cells) + " |")
