@@ -117,6 +117,8 @@ def test_step_limits_are_validated_with_context():
     limits = robot_step_limits(robot)
     assert (limits.forward, limits.min_step_time) == (0.5, 0.4)
     assert limits.backward == robot_step_limits(load_robot("sarcos-lower-body")).backward
+    given = LIMITS.to_dict()
+    assert robot_step_limits(load_robot("sarcos-lower-body", step_limits=given)) == LIMITS
 
 
 @pytest.mark.parametrize("name", available_robots())
