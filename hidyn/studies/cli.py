@@ -142,11 +142,16 @@ def _envelope(args) -> int:
     path = out / "envelope.json"
     previous = json.loads(path.read_text()) if path.exists() else None
     path.write_text(json.dumps(envelope_document(entries, cfg, previous), indent=1))
-    print(f"{'controller':<36}{'dir [deg]':>10}{'max [N s]':>11}{'bound [N s]':>13}{'ratio':>7}"
-          f"  monotone")
+    print(f"{'controller':<36}{'dir [deg]':>10}{'max [N s]':>11}{'B0 [N s]':>10}{'B1 [N s]':>10}"
+          f"{'Binf [N s]':>11}{'ratio':>7}  monotone")
+
+    def ns(x) -> str:
+        return "-" if x is None else f"{x:.2f}"
+
     for e in entries:
-        print(f"{e['controller_label']:<36}{e['direction_deg']:>10.0f}{e['max_impulse_ns']:>11.2f}"
-              f"{e['bound_ns']:>13.2f}{(e['ratio_to_bound'] or 0):>7.2f}  "
+        print(f"{e['controller_label']:<36}{e['direction_deg']:>10.1f}{e['max_impulse_ns']:>11.2f}"
+              f"{e['bound_ns']:>10.2f}{ns(e.get('step_bound_ns')):>10}"
+              f"{ns(e.get('steps_bound_ns')):>11}{(e['ratio_to_bound'] or 0):>7.2f}  "
               f"{_monotone(e)}")
     print(f"wrote {path} and {store.path}")
     return 0
