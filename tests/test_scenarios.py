@@ -122,20 +122,43 @@ def test_block():
 def test_platform():
     """Through the x and y phases (the y phase unloaded a foot): told the platform's motion, the
     robot holds its CoM still in the world and the feet stay put on the platform. Measured
-    (5 s) 1.9 mm, blind (the paper's setting, the old default) ~20 mm; the full 10 s run: the
-    slow test below."""
+    (5 s) 1.9 mm; the full 10 s run: the slow test below."""
     m = run_scenario("platform", duration=5.0).metrics
     assert_stood(m)
     assert m["platform_variant"] == "told"
     assert m["max_foot_slip_m"] < 0.005, m["max_foot_slip_m"]
 
 
+def test_platform_blind_variants_pick_their_feedback():
+    """``blind`` runs the designed feedback under the default ``balance``, a law given is kept,
+    and ``blind-pd`` is the paper's PD."""
+    from hidyn.experiments.scenarios.moving_ground import BLIND_BALANCE, _platform_balance
+
+    assert BLIND_BALANCE != "pd"
+    assert _platform_balance(ScenarioOptions(variant="blind")).balance == BLIND_BALANCE
+    assert _platform_balance(ScenarioOptions(variant="blind", balance="lqr")).balance == "lqr"
+    assert _platform_balance(ScenarioOptions(variant="blind-pd")).balance == "pd"
+    assert _platform_balance(ScenarioOptions(variant="compliant")).balance == "pd"
+    assert _platform_balance(ScenarioOptions()).balance == "pd"
+
+
+def test_platform_full_run_slip_blind():
+    """Blind (nothing told, the designed feedback), the whole run, one seed: slip < 5 mm; the
+    paper's PD (``blind-pd``) slid 63.9 mm (seed 0), 53 mm of it in the last phase."""
+    m = run_scenario("platform", variant="blind").metrics
+    assert_stood(m)
+    assert m["platform_balance"] != "pd"
+    assert m["max_foot_slip_m"] < 0.005, m["max_foot_slip_m"]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("variant", ["told", "compliant"])
-def test_platform_full_run_slip(variant):
-    """The whole platform run (x, y, yaw, all three): slip < 5 mm (issue 11). Measured
-    told 3.79 mm (seeds 0/1/2: 3.79/3.80/3.79), compliant 4.65 mm; blind 62.5 mm."""
-    m = run_scenario("platform", variant=variant).metrics
+@pytest.mark.parametrize("variant,seed", [(v, s) for v in ("told", "blind", "compliant")
+                                          for s in (0, 1, 2)])
+def test_platform_full_run_slip(variant, seed):
+    """The whole platform run (x, y, yaw, all three): slip < 5 mm in every variant and seed.
+    Measured (seeds 0/1/2) told 3.79/3.80/3.79 mm, compliant 4.65/4.66/4.62 mm, blind
+    BLIND_FIGURES; blind-pd (the paper's PD) 63.9/61.4 mm and fell at 9.46 s (seed 2)."""
+    m = run_scenario("platform", variant=variant, seed=seed).metrics
     assert_stood(m)
     assert m["max_foot_slip_m"] < 0.005, m["max_foot_slip_m"]
 

@@ -39,7 +39,7 @@ def add_run_parser(subparsers) -> None:
     p.add_argument("--point", help="push point: pelvis, left_hip, right_hip, left_knee, right_knee "
                    "(found by their role in the kinematic tree) or a body of the robot")
     p.add_argument("--variant", help="scenario variant (track: 0.3hz|0.25hz; board: sagittal|lateral[:AMPLITUDE_DEG[:RATE_DEG_S]]; "
-                        "platform: told|blind|compliant)")
+                        "platform: told|blind|blind-pd|compliant)")
     p.add_argument("--faults", default="", help="comma-separated faults from t = 1 s: dropout, "
                    "dropout-nan, ft-spike, imu-bias, saturation, delay, mass+10, mass-10, random")
     p.add_argument("--video", action="store_true", help="also render DIR/video.mp4 (offscreen)")

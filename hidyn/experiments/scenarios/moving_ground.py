@@ -103,14 +103,32 @@ def follow_support_yaw(loop: ClosedLoop):
 
 
 #: the platform's variants: ``told`` (default) the robot is told the platform's motion and holds
-#: its CoM still in the world; ``blind`` the paper's setting (nothing told, the Table II gains);
-#: ``compliant`` blind with soft horizontal momentum gains (:data:`COMPLIANT_GAINS`)
-PLATFORM_VARIANTS = ("told", "blind", "compliant")
+#: its CoM still in the world; ``blind`` nothing told (the paper's setting) with the designed
+#: momentum feedback :data:`BLIND_BALANCE`; ``blind-pd`` the paper's setting as printed, nothing
+#: told and the Table II PD; ``compliant`` blind with soft horizontal PD gains
+#: (:data:`COMPLIANT_GAINS`)
+PLATFORM_VARIANTS = ("told", "blind", "blind-pd", "compliant")
+#: the momentum feedback of the ``blind`` variant when ``balance`` is the default "pd"
+#: (:mod:`hidyn.controller.balance`). Blind, the CoM target is fixed relative to the feet and
+#: the plan's frame moves with them: holding the CoM on the feet at 1 Hz asks for the
+#: platform's acceleration (up to 1.2 m/s^2), a CoP ~0.11 m from the CoM, more than the
+#: soles give. The Table II PD (40, 12: ~1 Hz, the CoM follows the feet by 1.13 of their
+#: motion) asks for it anyway: the plan's CoPs sit on their 5 mm margins, the real ones on the
+#: sole edges, the soles roll (up to 8 deg) and a sole loaded by 14-40 N slides with a
+#: friction use above 1 (measured, seed 0: 9 mm in the y phase, 53 mm in the last phase,
+#: 64 mm in all; seed 2 fell at 9.46 s). The designed law keeps its demand inside the
+#: support box less its margins and, in double support, both soles loaded by at least
+#: ``BalanceDesign.min_normal_force``.
+BLIND_BALANCE = "dcm"
+#: [N] the least normal force of each sole in double support in the ``blind`` variant (the
+#: designed stack's :class:`~hidyn.tasks.MinimumNormalForce`, 35 N by default): the platform
+#: pushes on both soles, and a sole the plan leaves with 35 N still slid (friction use above
+#: the plant's 1 at 14-40 N). Measured slip, seed 0 / 1: 35 N 6.6 / 6.5 mm; 60 N 1.5 / - mm
+BLIND_MIN_NORMAL_FORCE = 60.0
 #: (P [1/s^2], D [1/s]) of the horizontal momentum rows in the ``compliant`` variant: the CoM's
 #: response to the feet's motion has its corner at ~0.5 Hz, so the 1 Hz platform moves the feet
-#: under a CoM that mostly stays. Blind with the Table II gains (40, 12: ~1 Hz, the CoM follows
-#: the feet by 1.13 of their motion) the CoPs reach the sole edges and one foot unloads.
-#: Measured slip (seeds 0/1/2): 4.65/4.71/4.56 mm; narrow: (7, 5) 16 mm, (15, 8) 9.8 mm
+#: under a CoM that mostly stays. Measured slip (seeds 0/1/2): 4.65/4.71/4.56 mm; narrow:
+#: (7, 5) 16 mm, (15, 8) 9.8 mm
 COMPLIANT_GAINS = (10.0, 6.0)
 
 
@@ -120,6 +138,15 @@ def _platform_variant(opts: ScenarioOptions) -> str:
         raise ConfigurationError(f"unknown platform variant {variant!r}; use one of "
                                  f"{PLATFORM_VARIANTS}")
     return variant
+
+
+def _platform_balance(opts: ScenarioOptions) -> ScenarioOptions:
+    """``opts`` with the momentum feedback the variant runs: :data:`BLIND_BALANCE` for
+    ``blind`` under the default "pd" (a law given with ``balance`` is kept)."""
+    if _platform_variant(opts) == "blind" and opts.balance == "pd" \
+            and opts.controller == "hidyn":
+        return dataclasses.replace(opts, balance=BLIND_BALANCE)
+    return opts
 
 
 def _platform_loop(opts: ScenarioOptions) -> ClosedLoop:
@@ -132,6 +159,7 @@ def _platform_loop(opts: ScenarioOptions) -> ClosedLoop:
     CoM relative to the feet as it really moves, and the filters are kept.
     """
     variant = _platform_variant(opts)
+    opts = _platform_balance(opts)
     cond = conditions_with_ground(opts, MOVING_GROUND)
     if opts.conditions == "real" and variant != "told":
         cond = dataclasses.replace(cond, estimator=EstimatorConfig(
@@ -139,6 +167,8 @@ def _platform_loop(opts: ScenarioOptions) -> ClosedLoop:
     loop = ClosedLoop(opts.robot, cond, controller=opts.controller,
                       stack=SCENARIOS["platform"].stack, formulation=opts.formulation,
                       stack_options=opts.stack_options())
+    if variant == "blind" and loop.stack is not None and "minimum_normal_force" in loop.stack:
+        loop.stack.task("minimum_normal_force").f_min = BLIND_MIN_NORMAL_FORCE  # type: ignore[attr-defined]
     if variant == "compliant" and loop.stack is not None:
         task = loop.stack.task("momentum")
         P, D = COMPLIANT_GAINS
@@ -151,7 +181,7 @@ def _platform_loop(opts: ScenarioOptions) -> ClosedLoop:
 
 @scenario("platform", "double support on a platform moved by +-3 cm in x and y and turned by "
           "+-5 deg about z at 1 Hz with fast direction changes (Sect. IV-B); "
-          "--variant told|blind|compliant", 10.0, "table2-balance")
+          "--variant told|blind|blind-pd|compliant", 10.0, "table2-balance")
 def platform(opts: ScenarioOptions) -> ScenarioResult:
     """The rolling platform: translations and yaw with direction switches, then rest.
 
@@ -160,10 +190,13 @@ def platform(opts: ScenarioOptions) -> ScenarioResult:
     in the world (relative to the feet, which the estimate holds still, it moves back by what
     the platform carried the support centre, and the CoM acceleration fed forward is the
     world's, 0), so the feet move under a CoM that needs no horizontal force; ``blind``, the
-    paper's setting: the CoM target is fixed relative to the feet, and following them at 1 Hz
-    takes CoPs on the sole edges (the feed-forward of the platform's acceleration into the
-    momentum rate, with that target, asks for it at once: fell at ~8 s); ``compliant``, blind
-    with soft horizontal momentum gains (:data:`COMPLIANT_GAINS`).
+    paper's setting (nothing told): the CoM target is fixed relative to the feet, with the
+    designed momentum feedback :data:`BLIND_BALANCE` (under the default ``balance``), whose
+    demand keeps the CoPs off the sole edges and both soles loaded; ``blind-pd``, the same
+    with the paper's Table II PD, whose demand of following the feet at 1 Hz takes CoPs on
+    the sole edges (the feed-forward of the platform's acceleration into the momentum rate,
+    with that target, asks for it at once: fell at ~8 s); ``compliant``, blind with soft
+    horizontal PD gains (:data:`COMPLIANT_GAINS`).
     """
     loop = _platform_loop(opts)
     duration = opts.duration or SCENARIOS["platform"].default_duration
@@ -199,7 +232,9 @@ def platform(opts: ScenarioOptions) -> ScenarioResult:
     fell, reason = run_phases(loop, duration)
     end = min(duration, 9.0)
     metrics = compute_metrics(loop, fell, reason, disturbance_end=end)
-    metrics.update(platform_variant=_platform_variant(opts), platform_amplitude_m=0.03, platform_yaw_deg=5.0, platform_frequency_hz=1.0,
+    metrics.update(platform_variant=_platform_variant(opts),
+                   platform_balance=_platform_balance(opts).balance, platform_amplitude_m=0.03,
+                   platform_yaw_deg=5.0, platform_frequency_hz=1.0,
                    max_foot_drift_on_platform_m=max(drift.values()))
     return ScenarioResult("platform", opts, metrics, loop,
                           {"platform_x": (1.0, 3.0), "platform_y": (3.0, 5.0),
