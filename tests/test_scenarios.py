@@ -157,7 +157,7 @@ def test_platform_full_run_slip_blind():
 def test_platform_full_run_slip(variant, seed):
     """The whole platform run (x, y, yaw, all three): slip < 5 mm in every variant and seed.
     Measured (seeds 0/1/2) told 3.79/3.80/3.79 mm, compliant 4.65/4.66/4.62 mm, blind
-    BLIND_FIGURES; blind-pd (the paper's PD) 63.9/61.4 mm and fell at 9.46 s (seed 2)."""
+    1.47/1.50/1.47 mm; blind-pd (the paper's PD) 63.9/61.4 mm and fell at 9.46 s (seed 2)."""
     m = run_scenario("platform", variant=variant, seed=seed).metrics
     assert_stood(m)
     assert m["max_foot_slip_m"] < 0.005, m["max_foot_slip_m"]

@@ -122,7 +122,7 @@ def run_command(args) -> int:
     if result.loop.recorder is not None:
         result.loop.recorder.close()
     metrics = _jsonable(result.metrics)
-    metrics["balance"] = opts.balance
+    metrics["balance"] = result.options.balance  # the law run (a scenario's variant may pick one)
     metrics["conditions_detail"] = result.loop.conditions.to_dict()
     metrics["processes"] = result.loop.processes_used
     metrics["processes_choice"] = chosen or f"--processes {args.processes}"
@@ -155,7 +155,8 @@ def run_command(args) -> int:
         status = f"NOT BACK AT REST ({m['judgement']})"
     else:
         status = "stood" + (f", degraded: {'; '.join(m['health'])}" if m.get("health") else "")
-    who = opts.controller + (f" ({opts.balance} balance)" if opts.balance != "pd" else "")
+    balance = result.options.balance
+    who = opts.controller + (f" ({balance} balance)" if balance != "pd" else "")
     print(f"{args.scenario} on {m['robot']} with {who} under {opts.conditions} conditions: {status}")
     for repair in result.loop.robot.source.get("inertia_repairs", []):
         print(f"  inertia repaired (inertia_fix hidyn): {repair['link']}: {repair['kind']}")

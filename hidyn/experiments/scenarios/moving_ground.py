@@ -123,7 +123,9 @@ BLIND_BALANCE = "dcm"
 #: [N] the least normal force of each sole in double support in the ``blind`` variant (the
 #: designed stack's :class:`~hidyn.tasks.MinimumNormalForce`, 35 N by default): the platform
 #: pushes on both soles, and a sole the plan leaves with 35 N still slid (friction use above
-#: the plant's 1 at 14-40 N). Measured slip, seed 0 / 1: 35 N 6.6 / 6.5 mm; 60 N 1.5 / - mm
+#: the plant's 1 at 9-40 N in the last phase). Measured slip, seeds 0/1/2: 35 N 6.64/6.52/6.25 mm
+#: (the true CoP also 1.0-1.07 mm past a sole edge), 60 N 1.47/1.50/1.47 mm; the least sole
+#: load in the last phase went from 9 to 19 N and its friction use from 1.01 to 0.83 (seed 0)
 BLIND_MIN_NORMAL_FORCE = 60.0
 #: (P [1/s^2], D [1/s]) of the horizontal momentum rows in the ``compliant`` variant: the CoM's
 #: response to the feet's motion has its corner at ~0.5 Hz, so the 1 Hz platform moves the feet
@@ -236,7 +238,7 @@ def platform(opts: ScenarioOptions) -> ScenarioResult:
                    platform_balance=_platform_balance(opts).balance, platform_amplitude_m=0.03,
                    platform_yaw_deg=5.0, platform_frequency_hz=1.0,
                    max_foot_drift_on_platform_m=max(drift.values()))
-    return ScenarioResult("platform", opts, metrics, loop,
+    return ScenarioResult("platform", _platform_balance(opts), metrics, loop,
                           {"platform_x": (1.0, 3.0), "platform_y": (3.0, 5.0),
                            "platform_yaw": (5.0, 7.0), "platform_all": (7.0, 9.0)})
 
