@@ -118,7 +118,9 @@ PLATFORM_VARIANTS = ("told", "blind", "blind-pd", "compliant")
 #: friction use above 1 (measured, seed 0: 9 mm in the y phase, 53 mm in the last phase,
 #: 64 mm in all; seed 2 fell at 9.46 s). The designed law keeps its demand inside the
 #: support box less its margins and, in double support, both soles loaded by at least
-#: ``BalanceDesign.min_normal_force``.
+#: :data:`BLIND_MIN_NORMAL_FORCE` (the plan's CoPs still touch their 3 mm margins in the x
+#: phase, where the soles stay loaded: 0.1 mm of slip there). With the default 35 N: "dcm"
+#: 6.64 mm, "lqr" fell at 9.59 s (seed 0).
 BLIND_BALANCE = "dcm"
 #: [N] the least normal force of each sole in double support in the ``blind`` variant (the
 #: designed stack's :class:`~hidyn.tasks.MinimumNormalForce`, 35 N by default): the platform
