@@ -39,7 +39,7 @@ def add_run_parser(subparsers) -> None:
     p.add_argument("--point", help="push point: pelvis, left_hip, right_hip, left_knee, right_knee "
                    "(found by their role in the kinematic tree) or a body of the robot")
     p.add_argument("--variant", help="scenario variant (track: 0.3hz|0.25hz; board: sagittal|lateral[:AMPLITUDE_DEG[:RATE_DEG_S]]; "
-                        "platform: told|blind|compliant)")
+                        "platform: told|blind|blind-pd|compliant)")
     p.add_argument("--faults", default="", help="comma-separated faults from t = 1 s: dropout, "
                    "dropout-nan, ft-spike, imu-bias, saturation, delay, mass+10, mass-10, random")
     p.add_argument("--video", action="store_true", help="also render DIR/video.mp4 (offscreen)")
@@ -122,7 +122,7 @@ def run_command(args) -> int:
     if result.loop.recorder is not None:
         result.loop.recorder.close()
     metrics = _jsonable(result.metrics)
-    metrics["balance"] = opts.balance
+    metrics["balance"] = result.options.balance  # the law run (a scenario's variant may pick one)
     metrics["conditions_detail"] = result.loop.conditions.to_dict()
     metrics["processes"] = result.loop.processes_used
     metrics["processes_choice"] = chosen or f"--processes {args.processes}"
@@ -155,7 +155,8 @@ def run_command(args) -> int:
         status = f"NOT BACK AT REST ({m['judgement']})"
     else:
         status = "stood" + (f", degraded: {'; '.join(m['health'])}" if m.get("health") else "")
-    who = opts.controller + (f" ({opts.balance} balance)" if opts.balance != "pd" else "")
+    balance = result.options.balance
+    who = opts.controller + (f" ({balance} balance)" if balance != "pd" else "")
     print(f"{args.scenario} on {m['robot']} with {who} under {opts.conditions} conditions: {status}")
     for repair in result.loop.robot.source.get("inertia_repairs", []):
         print(f"  inertia repaired (inertia_fix hidyn): {repair['link']}: {repair['kind']}")
