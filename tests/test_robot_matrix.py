@@ -1,17 +1,23 @@
-"""Every shipped robot through every balance scenario under real conditions, short runs: it
-stands (no fall, the true CoPs inside the soles, no foot sliding away, no MuJoCo warning) and
-its commands are smooth (the median tick-to-tick torque change is a small share of its largest
-torque limit), with the gains scaled to the robot (:meth:`StackGains.for_robot`) and the
-robot's own actuators (``robot.actuator``: hydraulic on the Sarcos models, electric on the URDF
-robots).
+"""Every shipped robot through every balance scenario under real conditions, each for the
+scenario's own duration (push included: the single-support push comes at 5 s, the platform's
+last phase moves x, y and yaw at once over 7-9 s), judged by the criteria the scenario tests
+(tests/test_scenarios.py) hold sarcos-lower-body to: it stands (no fall, the true CoPs inside
+the soles, the feet slipping less than 1 cm, 5 mm on the platform, no MuJoCo warning), the push
+scenario's rest rule, the paper's CoM RMSE in track, both feet down after the block's push, the
+soles flat on the board, and in single support the push recovered, the swing foot up and the
+torques continuous at the switch. The commands are smooth (the median tick-to-tick torque change
+is a small share of the robot's largest torque limit). The gains are scaled to the robot
+(:meth:`StackGains.for_robot`), the actuators the robot's own (``robot.actuator``: hydraulic on
+the Sarcos models, electric on the URDF robots).
 
-The full matrix is ``-m slow`` (about 9 minutes on 2 loaded cores: the full-body robots on
-example-robot-data URDFs run at 0.05-1x real time); a small subset of robots the other test
-modules do not run through the scenarios stays in the default suite. ``hidyn compare --robot R``
-prints the same runs at the scenarios' own durations as the README's per-robot table.
+The full matrix is ``-m slow``: the full-body robots on example-robot-data URDFs run well below
+real time, so it dominates the slow tests' time (run them in parallel: ``pytest -m slow -n 2``).
+The robots the other test modules do not take through the scenarios stay in the default suite
+for two scenarios. ``hidyn compare --robot R`` prints the same runs as the README's per-robot
+table.
 
-Known failures are ``xfail(strict=True)`` with what was measured: the day one of them stands,
-the test fails and says so.
+Known failures are ``xfail(strict=True)`` naming what happens physically: the day one of them
+stands, the test fails and says so.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hidyn.experiments.registry import run_scenario
+from hidyn.experiments.registry import get_scenario, run_scenario
 from hidyn.model.robots import load_robot
 
 ALEXANDER_JSON = str(Path(__file__).resolve().parents[1] / "examples" / "robots" / "alexander.json")
@@ -30,30 +36,13 @@ ALEXANDER_JSON = str(Path(__file__).resolve().parents[1] / "examples" / "robots"
 #: example-robot-data URDF
 ROBOTS = ("sarcos-lower-body", "sarcos-full", "talos", "talos-legs", "g1", ALEXANDER_JSON)
 
-#: [s] each scenario for long enough to take its disturbance or contact switch: the push at
-#: 1-1.1 s, the constant push from 1 s (2 s long), the sine from 1 s (ramped over 1 s), the
-#: block's push at 0.75 s, the platform and the board moving from 1 s, the single-support
-#: switch at 3 s and the lift over 3.2-4.2 s. The platform's 2.5 s are its x phase only: in
-#: its last phase (7-9 s: x, y and yaw at once) every robot but sarcos-lower-body falls or
-#: slides (``hidyn compare --robot R --scenarios platform``; README, per-robot table)
-DURATIONS = {
-    "push": 2.0,
-    "constant-push": 3.5,
-    "track": 4.0,
-    "block": 2.5,
-    "platform": 2.5,
-    "board": 2.5,
-    "single-support": 4.5,
-}
+#: each run for the scenario's own duration [s] (the board's is its motion plus 1.5 s, at
+#: least this)
+SCENARIO_NAMES = ("push", "constant-push", "track", "block", "platform", "board",
+                  "single-support")
 
-#: (robot, scenario): what was measured (real conditions, seed 0, the durations above)
+#: (robot, scenario): what happens, measured (real conditions, seed 0, full duration)
 KNOWN_FAILURES: dict[tuple[str, str], str] = {}
-# none left (issue 14): g1 falling in block, board and constant-push was the Sarcos-tuned
-# hydraulic torque loop applied to its electric drives (the robot's own actuators now:
-# hidyn.model.robot.ActuatorSpec); in track, a 3 cm vertical sine beyond the 2.7 cm its CoM
-# can rise (the amplitude is scaled to the legs' headroom now); g1's block push was the
-# uncapped 8 N s. sarcos-full's track chatter (22.1 N m) and single-support creep (28.8 mm)
-# already passed at this branch's base (517877d: 2.0 N m, 14.8 mm).
 
 #: run in the default suite: robots the rest of the tests do not take through the scenarios
 QUICK = {("talos-legs", "push"), ("talos-legs", "single-support")}
@@ -62,6 +51,10 @@ QUICK = {("talos-legs", "push"), ("talos-legs", "single-support")}
 #: torque limit (measured: 1-9 %; Talos in track was 17 % with the Sarcos gains)
 MAX_MEDIAN_TORQUE_STEP = 0.10
 
+#: the largest torque jump at the single-support switch, against the robot's largest torque
+#: limit: the 1 N m tests/test_scenarios.py holds sarcos-lower-body (200 N m) to
+MAX_SWITCH_TORQUE_JUMP = 1.0 / 200.0
+
 
 def _label(robot: str) -> str:
     return Path(robot).stem if robot.endswith(".json") else robot
@@ -69,7 +62,7 @@ def _label(robot: str) -> str:
 
 def _cases():
     for robot in ROBOTS:
-        for scenario in DURATIONS:
+        for scenario in SCENARIO_NAMES:
             key = (_label(robot), scenario)
             marks = [] if key in QUICK else [pytest.mark.slow]
             if key in KNOWN_FAILURES:
@@ -79,17 +72,30 @@ def _cases():
 
 @pytest.mark.parametrize("robot, scenario", list(_cases()))
 def test_robot_stands_in_scenario(robot: str, scenario: str) -> None:
-    m = run_scenario(scenario, robot=robot, duration=DURATIONS[scenario]).metrics
+    m = run_scenario(scenario, robot=robot).metrics
+    assert m["duration_s"] >= get_scenario(scenario).default_duration - 2e-3, m["duration_s"]
     assert not m["fell"], f"fell at {m['fall_time_s']} s: {m['fall_reason']}"
     assert m["mujoco_warnings"] == []
     # 0 = on an edge (MuJoCo puts edge contacts up to ~0.5 mm outside); below -1 mm is a bug
     assert m["min_cop_margin_m"] is not None and m["min_cop_margin_m"] > -1e-3, m["min_cop_margin_m"]
-    assert m["max_foot_slip_m"] < 0.02, m["max_foot_slip_m"]
+    slip = 0.005 if scenario == "platform" else 0.01
+    assert m["max_foot_slip_m"] < slip, m["max_foot_slip_m"]
     largest = float(np.max(load_robot(robot).torque_limits))
     step = m["torque_step_nm"]["median"]
     assert step < MAX_MEDIAN_TORQUE_STEP * largest, (step, largest)
-    if scenario == "single-support":
+    if scenario == "push":
+        assert m["survived"], m["judgement"]
+    elif scenario == "track":
+        assert m["com_rmse_m"] <= m["paper_com_rmse_m"], m["com_rmse_m"]
+    elif scenario == "block":
+        assert all(m["feet_in_contact_end"].values()), m["feet_in_contact_end"]
+    elif scenario == "board":
+        assert m["max_sole_tilt_from_board_deg"] < 2.0, m["max_sole_tilt_from_board_deg"]
+    elif scenario == "single-support":
+        assert m["recovery_time_s"] is not None
         assert not m["swing_foot_in_contact_end"]
+        jump = m["max_torque_jump_nm"]
+        assert jump < MAX_SWITCH_TORQUE_JUMP * largest, (jump, largest)
 
 
 def test_compare_gives_the_table_of_a_robot(capsys) -> None:
