@@ -52,3 +52,11 @@ def pytest_configure(config) -> None:
     seconds = warm_kernels()
     sys.stderr.write(f"compiled hidyn's kernels before the workers started ({seconds:.0f} s; "
                      f"cold: {', '.join(cold) if cold else 'unknown'})\n")
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """On xdist workers, the slow tests first: the minute-long runs start at once and the
+    short tests fill the end, so that no worker waits for another's last long test. (Every
+    worker sorts the same collection the same way, as xdist requires.)"""
+    if hasattr(config, "workerinput"):
+        items.sort(key=lambda item: item.get_closest_marker("slow") is None)

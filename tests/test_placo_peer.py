@@ -1,5 +1,6 @@
 """Smoke test of benchmarks/placo_peer.py: the worker machinery for a few ticks (no timings
-asserted). The placo side runs only where a placo venv exists (not needed in CI)."""
+asserted). The placo side runs where a placo venv exists (``$HIDYN_PLACO_VENV`` or the default
+``.venv-placo``; CI makes one from PyPI)."""
 
 from __future__ import annotations
 
@@ -86,7 +87,7 @@ def test_hidyn_worker_runs_the_sequence_in_blocks():
 
 
 @pytest.mark.skipif(_placo_venv() is None, reason="no placo venv (python benchmarks/placo_peer.py "
-                                                  "--setup); not needed in CI")
+                                                  "--setup, or set $HIDYN_PLACO_VENV)")
 def test_placo_worker_agrees_with_hidyn_at_tick0():
     r = pp.bench_robot("sarcos-lower-body", ticks=4, block=2, warmup=1, seed=0,
                        placo_venv=_placo_venv(), hidyn_path=HIDYN_TREE)
