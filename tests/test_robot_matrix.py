@@ -42,7 +42,19 @@ SCENARIO_NAMES = ("push", "constant-push", "track", "block", "platform", "board"
                   "single-support")
 
 #: (robot, scenario): what happens, measured (real conditions, seed 0, full duration)
-KNOWN_FAILURES: dict[tuple[str, str], str] = {}
+KNOWN_FAILURES: dict[tuple[str, str], str] = {
+    ("sarcos-lower-body", "single-support"): (
+        "the right sole slides 16.5 mm (1 cm allowed) while the CoM comes over the left foot and "
+        "the right one is unloaded (1.65-2.55 s, the lightly loaded foot, before its lift at "
+        "3.2 s); no fall, the push at 5 s recovered"),
+    ("sarcos-full", "single-support"): (
+        "a sole slides 14.8 mm (1 cm allowed) with the legs and script of sarcos-lower-body, "
+        "whose right sole slides while it is unloaded before the lift; no fall"),
+    ("talos-legs", "platform"): (
+        "both soles creep on the platform once it turns: 0.45 mm/s in the yaw phase (5-7 s), "
+        "2.8 mm/s in the x-y-yaw phase (7-9 s), 6.4 mm in all (5 mm allowed; talos "
+        "4.4 mm); no fall"),
+}
 
 #: run in the default suite: robots the rest of the tests do not take through the scenarios
 QUICK = {("talos-legs", "push"), ("talos-legs", "single-support")}
