@@ -10,8 +10,9 @@ is a small share of the robot's largest torque limit). The gains are scaled to t
 (:meth:`StackGains.for_robot`), the actuators the robot's own (``robot.actuator``: hydraulic on
 the Sarcos models, electric on the URDF robots).
 
-The full matrix is ``-m slow``: the full-body robots on example-robot-data URDFs run well below
-real time, so it dominates the slow tests' time (run them in parallel: ``pytest -m slow -n 2``).
+The full matrix is ``-m slow``: 42 runs of 6.5-34 s of CPU each (measured; the 10 s platform and
+board runs the longest), about 11 CPU-minutes in all, the bulk of the slow tests' time (run them
+in parallel: ``pytest -m slow -n 2``).
 The robots the other test modules do not take through the scenarios stay in the default suite
 for two scenarios. ``hidyn compare --robot R`` prints the same runs as the README's per-robot
 table.
