@@ -60,8 +60,10 @@ MUTATIONS = (
              ("tests/test_balance.py",),
              "the designed LQR's gains halved"),
     Mutation("estimator-update", "hidyn/sim/kernels.py",
-             "        v[i] = v_pred + kv * residual\n\n\n",
-             "        v[i] = v_pred\n\n\n",
+             "        v[i] = v_pred + kv * residual\n\n\n@nb.njit(cache=True, nogil=True)\n"
+             "def observer_update_gated",
+             "        v[i] = v_pred\n\n\n@nb.njit(cache=True, nogil=True)\n"
+             "def observer_update_gated",
              ("tests/test_sim_estimation.py",),
              "the joint observer's velocity correction dropped"),
     Mutation("fall-detection", "hidyn/experiments/metrics.py",

@@ -161,6 +161,29 @@ def test_every_task_gives_the_same_residuals_in_both_formulations(model):
             np.testing.assert_allclose(x, z, atol=1e-8, err_msg=task.name)
 
 
+@pytest.mark.parametrize("formulation", ["reduced", "full"])
+def test_row_writers_match_the_blocks_at_a_moving_state(model, formulation):
+    """Each task's row writer (the compiled kernels the controller runs) gives the rows of its
+    blocks (the plain path) at a state with non-zero velocities, where drift terms count; the
+    contact constraint also without its anchor (the kernel path). Every task has weight 1, so
+    the blocks' weighted rows are the writers' unweighted ones."""
+    state, _, v = make_state(model, 6)
+    assert np.abs(v).max() > 0.1
+    layout = VariableLayout.for_state(state, formulation=formulation)
+    for task in [*all_tasks(model), ContactConstraint(damping=2.0, name="contact_kernel")]:
+        rows = task.compute(state, layout)
+        p, m = task.row_counts(state, layout)
+        B, b = np.zeros((p, layout.n)), np.zeros(p)
+        A, a = np.zeros((m, layout.n)), np.zeros(m)
+        prepared = task.prepare_rows(state, layout, B, b, A, a)
+        task.write_rows(state, layout, B, b, A, a, prepared)
+        for got, want, label in ((B, rows.B, "B"), (b, rows.b, "b"), (A, rows.A, "A"),
+                                 (a, rows.a, "a")):
+            scale = 1.0 + np.abs(want).max(initial=0.0)
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * scale,
+                                       err_msg=f"{task.name}: {label}")
+
+
 def test_torque_limits_through_eq14(model):
     state, _, _ = make_state(model, 3)
     red = VariableLayout.for_state(state)
