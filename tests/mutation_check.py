@@ -69,7 +69,7 @@ MUTATIONS = (
     Mutation("fall-detection", "hidyn/experiments/metrics.py",
              "if height[n - 1] < 0.7 * height[0]:",
              "if height[n - 1] < 0.3 * height[0]:",
-             ("tests/test_metrics.py", "tests/test_balance_scenario.py"),
+             ("tests/test_metrics.py",),
              "a fall read only below 30 % of the pelvis height instead of 70 %"),
     Mutation("rest-judgement", "hidyn/experiments/rest.py",
              "if t - max(self.rest_since, self.after) >= self.criteria.hold - 1e-9:",

@@ -18,6 +18,7 @@ from hidyn.experiments.loop import TickLog
 from hidyn.experiments.metrics import (
     EDGE_TOLERANCE,
     compute_metrics,
+    detect_fall,
     run_health,
     sole_margin,
     torque_saturation,
@@ -55,6 +56,37 @@ def _fake_loop(n: int, com: np.ndarray, tau: np.ndarray, limits: np.ndarray,
         torque_limits=limits, actuated_joint_names=tuple(f"j{i}" for i in range(len(limits))))
     plant = SimpleNamespace(foot_slip=lambda: {"left_sole": 0.0}, warnings=list)
     return SimpleNamespace(log=log, robot=robot, plant=plant, dt=DT, wall_time=1.0)
+
+
+class _FallProbe:
+    """The parts of a closed loop :func:`detect_fall` reads: the logged pelvis heights, the
+    true pelvis orientation, the tick count and the controller's modes."""
+
+    def __init__(self, heights, tilt_deg: float = 0.0, damping_ticks: int = 0) -> None:
+        self._heights = np.asarray(heights, dtype=float)
+        half = np.radians(tilt_deg) / 2  # about x: quaternion (x, y, z, w) = (sin, 0, 0, cos)
+        q = np.zeros(7)
+        q[3:7] = [np.sin(half), 0.0, 0.0, np.cos(half)]
+        self.plant = SimpleNamespace(true_q=lambda: q)
+        self.tick = 10 * len(self._heights)  # the tilt is checked every 10th tick
+        self._damping = damping_ticks
+        self.log = SimpleNamespace(n=len(self._heights), array=lambda name: self._heights,
+                                   ends_with_mode=self._ends_with_mode)
+
+    def _ends_with_mode(self, mode: str, ticks: int) -> bool:
+        return mode == "damping" and self._damping >= ticks
+
+
+def test_fall_detection_reads_the_pelvis_height_tilt_and_fallback() -> None:
+    """The documented rule, case by case: below 70 % of the initial pelvis height, a tilt over
+    45 degrees, 50 ticks in the damping fallback."""
+    assert detect_fall(_FallProbe([0.9, 0.9])) == ""
+    assert detect_fall(_FallProbe([0.9, 0.64])) == ""  # 71 %
+    assert "pelvis height" in detect_fall(_FallProbe([0.9, 0.62]))  # 69 %
+    assert detect_fall(_FallProbe([0.9, 0.9], tilt_deg=40.0)) == ""
+    assert "tilted by 50 degrees" in detect_fall(_FallProbe([0.9, 0.9], tilt_deg=50.0))
+    assert detect_fall(_FallProbe([0.9, 0.9], damping_ticks=49)) == ""
+    assert "damping" in detect_fall(_FallProbe([0.9, 0.9], damping_ticks=50))
 
 
 def test_a_fall_before_the_push_reports_its_deviation_time_and_no_switch_jump() -> None:
