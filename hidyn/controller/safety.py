@@ -10,10 +10,10 @@ inside the cascade's round-off, :data:`hidyn.controller.paper_stacks.TORQUE_LIMI
 so a command whose first level is feasible is within the limits as planned; only a
 contradictory first level (solved with slack: say a lost contact still held, or a
 demand no torque within the limits can meet) yields torques beyond them, which are then
-clipped, as the actuators would saturate, and reported as degraded. :class:`SafeCommand` holds that policy, its configuration
-(:class:`SafetyConfig`) and its memory (the last valid command, the run of bad ticks); the
-hierarchical :class:`~hidyn.controller.controller.Controller` and the
-:class:`~hidyn.controller.baseline.BaselineController` each hold one (composition).
+clipped, as the actuators would saturate, and reported as degraded. :class:`SafeCommand` holds
+that policy, its configuration (:class:`SafetyConfig`) and its memory (the last valid command,
+the run of bad ticks); the hierarchical :class:`~hidyn.controller.controller.Controller` and
+the :class:`~hidyn.controller.baseline.BaselineController` each hold one (composition).
 """
 
 from __future__ import annotations

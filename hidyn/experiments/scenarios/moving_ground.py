@@ -109,25 +109,15 @@ def follow_support_yaw(loop: ClosedLoop):
 #: (:data:`COMPLIANT_GAINS`)
 PLATFORM_VARIANTS = ("told", "blind", "blind-pd", "compliant")
 #: the momentum feedback of the ``blind`` variant when ``balance`` is the default "pd"
-#: (:mod:`hidyn.controller.balance`). Blind, the CoM target is fixed relative to the feet and
-#: the plan's frame moves with them: holding the CoM on the feet at 1 Hz asks for the
-#: platform's acceleration (up to 1.2 m/s^2), a CoP ~0.11 m from the CoM, more than the
-#: soles give. The Table II PD (40, 12: ~1 Hz, the CoM follows the feet by 1.13 of their
-#: motion) asks for it anyway: the plan's CoPs sit on their 5 mm margins, the real ones on the
-#: sole edges, the soles roll (up to 8 deg) and a sole loaded by 14-40 N slides with a
-#: friction use above 1 (measured, seed 0: 9 mm in the y phase, 53 mm in the last phase,
-#: 64 mm in all; seed 2 fell at 9.46 s). The designed law keeps its demand inside the
-#: support box less its margins and, in double support, both soles loaded by at least
-#: :data:`BLIND_MIN_NORMAL_FORCE` (the plan's CoPs still touch their 3 mm margins in the x
-#: phase, where the soles stay loaded: 0.1 mm of slip there). With the default 35 N: "dcm"
-#: 6.64 mm, "lqr" fell at 9.59 s (seed 0).
+#: (:mod:`hidyn.controller.balance`). Blind, holding the CoM on the feet at 1 Hz asks for a CoP
+#: farther from the CoM than the soles reach; the Table II PD asks for it anyway (its CoPs on
+#: the sole edges, a lightly loaded sole sliding), while the designed law keeps its demand inside
+#: the support less its margins and both soles loaded (the README gives the measured slips).
 BLIND_BALANCE = "dcm"
 #: [N] the least normal force of each sole in double support in the ``blind`` variant (the
 #: designed stack's :class:`~hidyn.tasks.MinimumNormalForce`, 35 N by default): the platform
-#: pushes on both soles, and a sole the plan leaves with 35 N still slid (friction use above
-#: the plant's 1 at 9-40 N in the last phase). Measured slip, seeds 0/1/2: 35 N 6.64/6.52/6.25 mm
-#: (the true CoP also 1.0-1.07 mm past a sole edge), 60 N 1.47/1.50/1.47 mm; the least sole
-#: load in the last phase went from 9 to 19 N and its friction use from 1.01 to 0.83 (seed 0)
+#: pushes on both soles, and a sole left with 35 N still slid in the last phase (friction use
+#: above 1)
 BLIND_MIN_NORMAL_FORCE = 60.0
 #: (P [1/s^2], D [1/s]) of the horizontal momentum rows in the ``compliant`` variant: the CoM's
 #: response to the feet's motion has its corner at ~0.5 Hz, so the 1 Hz platform moves the feet
@@ -172,7 +162,8 @@ def _platform_loop(opts: ScenarioOptions) -> ClosedLoop:
                       stack=SCENARIOS["platform"].stack, formulation=opts.formulation,
                       stack_options=opts.stack_options())
     if variant == "blind" and loop.stack is not None and "minimum_normal_force" in loop.stack:
-        loop.stack.task("minimum_normal_force").f_min = BLIND_MIN_NORMAL_FORCE  # type: ignore[attr-defined]
+        minimum = loop.stack.task("minimum_normal_force")
+        minimum.f_min = BLIND_MIN_NORMAL_FORCE  # type: ignore[attr-defined]
     if variant == "compliant" and loop.stack is not None:
         task = loop.stack.task("momentum")
         P, D = COMPLIANT_GAINS
