@@ -9,10 +9,10 @@ feedbacks' runs instead (:data:`DESIGNED_CASES`). The metrics compared leave out
 (``realtime_factor``, ``deadline_misses``, ``solve_ms_*``, ...) and what is derived from it
 (``health``, ``status``); the logs leave out the controller's step times.
 
-    PYTHONPATH=/path/to/old python benchmarks/sim_logs.py dump /tmp/old.npz
-    PYTHONPATH=$PWD python benchmarks/sim_logs.py dump /tmp/new.npz
-    python benchmarks/sim_logs.py compare /tmp/old.npz /tmp/new.npz
-    PYTHONPATH=$PWD python benchmarks/sim_logs.py dump --processes 2 /tmp/two.npz
+    PYTHONPATH=/path/to/old python benchmarks/sim_logs.py dump old.npz
+    PYTHONPATH=$PWD python benchmarks/sim_logs.py dump new.npz
+    python benchmarks/sim_logs.py compare old.npz new.npz
+    PYTHONPATH=$PWD python benchmarks/sim_logs.py dump --processes 2 two.npz
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 A control loop on the normal scheduler is preempted by whatever else the machine runs: on this
 project's 2-core VM the two-process ``hidyn run push`` missed the 1 ms deadline in 1-3 of 4000
 ticks on an idle machine (1.3-4.2 ms of wall time at 0.2-0.4 ms of CPU: the tick was not
-running), and in 3-73 with another session's job on the machine. Robot frameworks run their
+running), and in 3-73 with another job on the machine. Robot frameworks run their
 loop under ``SCHED_FIFO`` where they may (ros2_control's controller manager asks for priority
 50 and warns if it cannot).
 
@@ -19,7 +19,7 @@ runs then, in pieces the loop chooses. With it, on the same machine (``hidyn run
 machine and 6 with two CPU-bound processes on it (realtime factor 3.1-4.2; on the normal
 scheduler 1-2 misses a run idle, 209 and 688 with the two processes, realtime factor 1.4-1.5);
 the idle share costs the two-process loop ~10 % of its speed on an idle machine (3.5-3.7
-against 4.0-4.2 in 4 s runs). Serial FIFO runs under another session's load still missed 0-11
+against 4.0-4.2 in 4 s runs). Serial FIFO runs under other jobs' load still missed 0-11
 ticks, each with as much CPU time as wall time (not preemptions).
 
 :class:`FifoScheduling` does this for the calling thread and never raises: where the process may
