@@ -54,6 +54,9 @@ nav:
   - Tasks and constraints: tasks.md
   - Stacks: stacks.md
   - Robots: robots.md
+  - Experiments: experiments.md
+  - Balance: balance.md
+  - Results: results.md
   - CLI reference: cli.md
   - Robot drivers: robot-driver.md
   - Real time: realtime.md
