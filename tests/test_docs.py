@@ -14,6 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,3 +55,19 @@ def test_custom_stack_example_runs(capsys):
     # the CoM went most of the way to the target 20 mm away (measured: 2.4 mm left at 0.3 s)
     error_mm = float(re.search(r"CoM error ([0-9.]+) mm", out).group(1))
     assert error_mm < 10.0, out
+
+
+def test_readme_stack_example_runs(capsys):
+    """The README's ``Stack.add`` example, as it is in the README, builds and steps."""
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## A stack of one's own", 1)[1]
+    code = re.search(r"```python\n(.*?)```", section, re.DOTALL).group(1)
+    assert "stack.add(" in code
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102 - the README's own code
+    out = capsys.readouterr().out
+    assert "custom: CoM shift with posture and force regularisation" in out
+    assert re.search(r"^3\s+10\s+0\s+force_regularizer \(ForceRegularizer\)$", out, re.MULTILINE), out
+    assert str(namespace["out"].mode.value) == "ok", out
+    tau = namespace["out"].tau
+    assert tau.shape == (namespace["robot"].model.nv - 6,) and np.all(np.isfinite(tau)), tau
