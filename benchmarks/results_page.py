@@ -262,7 +262,8 @@ def page(m: dict, r: dict, args) -> str:
         ("The paper's figures are from the real Sarcos robot; hidyn's from MuJoCo under real "
         "conditions (sensor noise, an estimated base, +2 kg unmodelled on the pelvis, joint "
         "friction, the hydraulic torque loop of Eq. 15, one tick of delay), seed 0. The "
-        "baseline is the paper's: one weighted QP without strict priorities "
+        "baseline is the paper's: inverse dynamics for the desired motion, then the contact "
+        "forces optimised for that motion, without strict priorities "
         "(`--controller baseline`)."),
         "",
     ]
