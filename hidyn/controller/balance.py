@@ -157,7 +157,7 @@ class BalanceDesign:
         saturated_angular_damping: [1/s] with the hip strategy off, the angular-momentum rate
             while the CoP saturates is ``-k l`` (bounded by ``max_angular_rate``), not 0: it
             takes back the angular momentum a push above the CoM gives, at the cost of CoP room
-            for the CoM. Off (0) by default: envelope (octagon, seed 0, 0.5 N s, README) at
+            for the CoM. Off (0) by default: envelope (octagon, seed 0, 0.5 N s, balance_probe) at
             4/s 19/23/24.5/27/28.5/27/24.5/23.5 N s (0-315 deg) against
             21/24/26/26/30.5/26/26/25 without: the back diagonals +1, the rest 1-2 N s less.
         centre_cops: in double support, scale the connected GRF regulariser's rows of each

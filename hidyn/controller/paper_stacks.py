@@ -186,7 +186,7 @@ class StackGains:
             joint friction and damping slowed that (without them the octagon LQR's envelope
             at 45 deg fell from 24 to 17 N s, seed 0); with 10/s it went from
             24/26/26/25 to 26/30.5/30/26 N s at 45/135/225/315 deg, 0.5 N s less at 0, 90
-            and 270 deg (README, "Balance envelope"). The load split keeps Eq. 2: with the
+            and 270 deg. The load split keeps Eq. 2: with the
             damping its forward envelope was 20.5 instead of 21 N s (seed 0), below its
             claim of 0.9 of the bound.
         designed_cop_margin: [m] the CoP constraint's margin from the sole edges (level 1) in

@@ -307,6 +307,6 @@ def control_command(args) -> int:
     if (metrics["overrun_fraction"] > 0.01
             and not isinstance(metrics["realtime_setup"].get("rt_priority"), int)):
         print("hint: a loaded machine wakes normal processes late; run both ends with --cpu N "
-              "--rt-priority 50 (see the README, 'Running against a robot driver')")
+              "--rt-priority 50 (see the documentation, 'Robot drivers')")
     print(f"wrote {', '.join(written)} to {out_dir}/")
     return 0

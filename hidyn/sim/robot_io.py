@@ -9,7 +9,7 @@ A controller talks to a robot through two calls, as to a real robot's driver:
 Implementations: :class:`InProcessRobot` (the MuJoCo plant stepped by the caller, as in
 :class:`hidyn.experiments.loop.ClosedLoop`) and :class:`hidyn.sim.shm.RemoteRobot` (a driver in
 another process, e.g. ``hidyn sim-server``, over shared memory). A driver of one's own robot
-implements the same two methods (see the README, "Running against a robot driver").
+implements the same two methods (see the documentation's "Robot drivers" page).
 """
 
 from __future__ import annotations

@@ -146,7 +146,7 @@ class Episode:
 #: (:class:`hidyn.sim.estimation.EstimatorConfig` ``observer_gate``; off in
 #: ``Conditions.real()``, where it costs the stepping touch-down's torque continuity). With it
 #: the CoM velocity 0.3 s after a push is 0.86-0.87 of the true one, not 0.78-0.79, and the
-#: LQR's envelope forward and sideways one to two 0.5 N s steps larger (README).
+#: LQR's envelope forward and sideways one to two 0.5 N s steps larger.
 ENVELOPE_OBSERVER_GATE = 6.0
 
 

@@ -112,7 +112,7 @@ PLATFORM_VARIANTS = ("told", "blind", "blind-pd", "compliant")
 #: (:mod:`hidyn.controller.balance`). Blind, holding the CoM on the feet at 1 Hz asks for a CoP
 #: farther from the CoM than the soles reach; the Table II PD asks for it anyway (its CoPs on
 #: the sole edges, a lightly loaded sole sliding), while the designed law keeps its demand inside
-#: the support less its margins and both soles loaded (the README gives the measured slips).
+#: the support less its margins and both soles loaded (the documentation's Experiments page gives the measured slips).
 BLIND_BALANCE = "dcm"
 #: [N] the least normal force of each sole in double support in the ``blind`` variant (the
 #: designed stack's :class:`~hidyn.tasks.MinimumNormalForce`, 35 N by default): the platform
