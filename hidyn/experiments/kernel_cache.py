@@ -9,6 +9,12 @@ measured, a first ``hidyn run push`` held 740 MB (590 MB of it present private p
 that first run spent 1.0 s copying 586 MB before tick 0 (realtime factor 1.7-2.0 against 3.9-4.0
 for the next runs). :func:`compile_apart` runs the compile in a child process instead, which
 fills the cache and exits; the run then loads the kernels as every later run does.
+
+numba keys every cache entry by the CPU it was compiled for (LLVM's target triple, host CPU
+name and feature string) and by the function's code: a cache directory that another machine
+filled (a shared home, a copied tree, an image built elsewhere) holds entries numba does not
+load on this CPU; it compiles again. :func:`uncached_kernels` reads the cache the same way: an
+entry for another CPU is no entry.
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ import subprocess
 import sys
 import time
 
-__all__ = ["ENTRY_KERNELS", "compile_apart", "uncached_kernels"]
+__all__ = ["ENTRY_KERNELS", "cached_for_this_cpu", "compile_apart", "uncached_kernels"]
 
 #: the kernels every run of the controller and the plant calls first, "module:name": when any
 #: lacks a valid cache entry (none yet, or its module's source changed) the cache is cold.
@@ -38,15 +44,27 @@ run_scenario(name, opts)
 """
 
 
+def cached_for_this_cpu(kernel) -> bool:
+    """Whether numba's cache holds an entry of ``kernel`` (a ``cache=True`` dispatcher) that
+    it would load here: compiled for this CPU (its target triple, name and features) from the
+    kernel's current code. Raises where the cache is not laid out as this reads it."""
+    cache = kernel._cache
+    index = cache._cache_file._load_index()  # {} when missing or stale (source changed)
+    codegen = kernel.targetctx.codegen()
+    _, cpu, code = cache._index_key(None, codegen)  # (signature, CPU, code hashes)
+    return any(key[1] == cpu and key[2] == code for key in index)
+
+
 def uncached_kernels() -> list[str] | None:
-    """The kernels of :data:`ENTRY_KERNELS` without a valid cache entry, or None where that
-    cannot be told (numba's cache is not laid out as this reads it)."""
+    """The kernels of :data:`ENTRY_KERNELS` without a cache entry numba would load on this CPU
+    (:func:`cached_for_this_cpu`), or None where that cannot be told (numba's cache is not
+    laid out as this reads it)."""
     try:
         missing = []
         for entry in ENTRY_KERNELS:
             module, _, name = entry.partition(":")
             kernel = getattr(importlib.import_module(module), name)
-            if not kernel._cache._cache_file._load_index():  # {} when missing or stale
+            if not cached_for_this_cpu(kernel):
                 missing.append(entry)
         return missing
     except Exception:  # noqa: BLE001 - numba internals: unknown means "do not guess"
