@@ -22,6 +22,7 @@ from hidyn.controller.controller import Controller
 from hidyn.controller.paper_stacks import StackGains, build_stack
 from hidyn.model.robots import load_robot
 from hidyn.tools.bench_controller import state_sequence
+from hidyn.tools.machine import format_machine_header
 
 FEEDBACKS = ("pd", "lqr", "dcm")
 WARMUP = 100
@@ -56,6 +57,7 @@ def main() -> None:
                 ctrl.step(q, v, t)
                 samples[law].append(clock() - t0)
     base = float(np.median(samples["pd"]))
+    print(format_machine_header())
     print(f"Table II on {robot.name}, Controller.step per tick [us], {args.ticks} ticks each")
     print(f"{'feedback':10s} {'median':>8s} {'p99':>8s} {'max':>8s} {'median / pd':>12s}")
     for law in FEEDBACKS:

@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
 import re
 import subprocess
 import sys
@@ -303,7 +304,8 @@ class _Worker:
             return result.tau[6:], result.success, 1
 
         self.tick = tick
-        return {"import_s": import_s, "placo": version("placo"), "pin": version("pin")}
+        return {"import_s": import_s, "placo": version("placo"), "pin": version("pin"),
+                "numpy": version("numpy"), "python": platform.python_version()}
 
     # ------------------------------------------------------------------------- ticks
     def run(self, msg: dict) -> dict:
@@ -606,16 +608,28 @@ def main(argv: list[str] | None = None) -> int:
     header = (f"{STACK} tick: hidyn ({setup['hidyn']['setup']['hidyn']})"
               + ("" if placo_venv is None else
                  f" vs placo {setup['placo']['setup']['placo']} (pin "
-                 f"{setup['placo']['setup']['pin']}, {placo_venv})")
+                 f"{setup['placo']['setup']['pin']}, numpy {setup['placo']['setup']['numpy']}, "
+                 f"python {setup['placo']['setup']['python']}, {placo_venv})")
               + f"\n{args.ticks} timed ticks per controller after {args.warmup} warm-up ticks, "
               f"{blocks} blocks of {args.block}"
               + ("" if placo_venv is None else ", interleaved A B B A (A = hidyn, B = placo)")
               + ("; both on CPU " + str(cpu) if cpu is not None else "; not pinned")
               + f"; wall = perf_counter, cpu = thread_time; "
               f"{'/'.join(THREAD_VARIABLES[:2])}={_thread_env({})['OMP_NUM_THREADS']}")
+    from hidyn.tools.machine import format_machine_header, machine_header
+
+    machine = machine_header()  # this interpreter's packages: the hidyn worker's
+    print(format_machine_header(machine))
+    if placo_venv is not None:  # placo runs in its own venv, with its own packages
+        placo = setup["placo"]["setup"]
+        machine["placo_venv"] = {"path": str(placo_venv), "python": placo["python"],
+                                 "numpy": placo["numpy"], "pinocchio": placo["pin"],
+                                 "placo": placo["placo"]}
+        print("placo's venv: " + "  ".join(f"{k} {v}" for k, v in machine["placo_venv"].items()
+                                           if k != "path"))
     print(report(results, header))
     if args.json:
-        doc = {"stack": STACK, "placo_version": PLACO_VERSION, "ticks": args.ticks,
+        doc = {"machine": machine, "stack": STACK, "placo_version": PLACO_VERSION, "ticks": args.ticks,
                "block": args.block, "warmup": args.warmup, "seed": args.seed,
                "order": "A B B A" if placo_venv else "A", "cpu": cpu, "robots": results}
         Path(args.json).write_text(json.dumps(doc, indent=1))

@@ -20,6 +20,7 @@ import numpy as np
 
 from hidyn.experiments.registry import SCENARIOS
 from hidyn.experiments.scenarios import ScenarioOptions, make_loop
+from hidyn.tools.machine import format_machine_header
 
 
 def _snapshot(obj) -> dict:
@@ -103,6 +104,7 @@ def main() -> None:
         if tick % args.every == 0 and tick > 0:
             time_state(loop, times, args.repeat)
         loop.step()
+    print(format_machine_header())
     print(f"push, real conditions, sarcos-lower-body: {args.ticks} ticks, "
           f"{len(times['plant.step']) // args.repeat} states x {args.repeat} calls each")
     print(f"{'part':42s} {'median':>8s} {'p99':>8s} {'max':>8s}   [us thread CPU]")

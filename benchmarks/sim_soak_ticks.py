@@ -136,6 +136,9 @@ def main() -> None:
     ticks = sum(r["ticks"] for r in results)
     cpu = np.concatenate([r["data"]["controller_cpu"] for r in results])
     whole = np.concatenate([r["data"]["tick_cpu"] for r in results])
+    from hidyn.tools.machine import format_machine_header
+
+    print(format_machine_header())
     for r in results:
         print(r["summary"])
     print(f"{ticks} ticks; controller CPU [us] median {np.nanmedian(cpu):.0f} p99 "

@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 from hidyn.sim.robot_io import realtime_setup, wait_until
+from hidyn.tools.machine import format_machine_header
 
 
 def steal_ms(cpu: int | None) -> int:
@@ -53,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
         while time.perf_counter_ns() < end:
             pass
     ms = late / 1e6
+    print(format_machine_header())
     print(f"{n} ticks ({applied}): wake-ups late > 0.1 ms {(ms > 0.1).sum()}, > 1 ms "
           f"{(ms > 1).sum()}; median {np.median(ms):.4f}, p99 {np.percentile(ms, 99):.4f}, max "
           f"{ms.max():.2f} ms; steal {steal_ms(args.cpu) - steal0} ms")

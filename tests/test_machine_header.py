@@ -97,3 +97,16 @@ def test_the_header_is_json_and_names_this_machine() -> None:
 def test_an_unreadable_cpuinfo_falls_back(tmp_path, text: str) -> None:
     cpu = machine.cpu_info(_cpuinfo(tmp_path, text))
     assert cpu["model"] and cpu["avx2"] is None and cpu["avx512"] is None
+
+
+def test_the_bench_reports_state_the_machine(tmp_path, capsys) -> None:
+    from hidyn.cli import main
+
+    out = tmp_path / "hqp.json"
+    assert main(["bench", "hqp", "--ticks", "5", "--json", str(out)]) == 0
+    first, second = capsys.readouterr().out.splitlines()[:2]
+    assert first.startswith("machine: ") and second.startswith("packages: python ")
+    machine_json = json.loads(out.read_text())["machine"]
+    assert machine_json["cpu"] == json.loads(json.dumps(machine.cpu_info()))
+    assert machine_json["packages"] == machine.package_versions()
+

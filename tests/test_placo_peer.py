@@ -98,3 +98,18 @@ def test_placo_worker_agrees_with_hidyn_at_tick0():
     assert np.abs(tau_h - tau_p).max() < 0.25 * np.abs(tau_h).max()
     assert r["sanity"]["tick0_max_abs_tau_diff"] == pytest.approx(np.abs(tau_h - tau_p).max())
     assert "hidyn/placo" in pp.report([r], "header")
+
+
+def test_the_report_and_its_json_state_the_machine(tmp_path, capsys):
+    import json
+
+    from hidyn.tools.machine import package_versions
+
+    out = tmp_path / "peer.json"
+    assert pp.main(["--hidyn-only", "--robots", "sarcos-lower-body", "--ticks", "3", "--block",
+                    "3", "--warmup", "1", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("machine: ") and "\npackages: python " in text
+    machine = json.loads(out.read_text())["machine"]
+    assert machine["packages"] == package_versions() and machine["cpu"]["model"]
+    assert "placo_venv" not in machine  # no placo run: no placo venv to describe

@@ -24,6 +24,7 @@ import pinocchio as pin
 from hidyn.controller.controller import Controller
 from hidyn.controller.paper_stacks import build_stack
 from hidyn.model.robots import Robot, load_robot
+from hidyn.tools.machine import format_machine_header, machine_header
 from hidyn.tools.timing import TimingStats
 
 CONFIGURATIONS = (
@@ -159,7 +160,7 @@ def report(results: list[dict]) -> str:
 
 
 def as_json(results: list[dict]) -> dict:
-    out = {"configurations": []}
+    out: dict = {"machine": machine_header(), "configurations": []}
     for r in results:
         out["configurations"].append({
             "stack": r["stack"], "robot": r["robot"], "formulation": r["formulation"],
@@ -187,6 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.ticks < 1:
         parser.error("--ticks must be >= 1")
     results = run(args.ticks, args.seed)
+    print(format_machine_header())
     print(f"Controller.step, {args.ticks} ticks per configuration after {WARMUP} warm-up ticks, "
           f"backend daqp")
     print(report(results))

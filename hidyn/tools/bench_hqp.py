@@ -13,6 +13,7 @@ import numpy as np
 
 from hidyn.hqp import HierarchicalSolver
 from hidyn.testing.naive_cascade import solve_hierarchy_naive
+from hidyn.tools.machine import format_machine_header, machine_header
 from hidyn.tools.synthetic import Table3LikeProblem
 from hidyn.tools.timing import HEADER, TimingStats, time_calls
 
@@ -50,6 +51,7 @@ def run(ticks: int = 3000, backend: str = "daqp", seed: int = 0, active_joints: 
         "max_abs_difference_y": err,
         "mean_qp_solves_per_tick": float(np.mean(qps)),
         "hidyn_from_zero": cold.as_dict(),
+        "machine": machine_header(),
         "_rows": [fast.row(), cold.row(), naive.row()],
     }
 
@@ -64,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     out = run(args.ticks, args.backend, args.seed, args.active_joints)
     p = out["problem"]
+    print(format_machine_header(out["machine"]))
     print(f"Table III-shaped hierarchy: n = {p['n']}, {p['levels']} levels, equalities {p['equalities']}, "
           f"{p['inequalities']} inequality rows")
     print(HEADER)

@@ -19,6 +19,8 @@ import time
 
 import numpy as np
 
+from hidyn.tools.machine import format_machine_header
+
 PAYLOAD = 125  # float64 values: the sarcos-lower-body sample (3 + 2 * 14 + 14 + 10 + 12 + 14)
 
 
@@ -216,6 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--samples", type=int, default=5000)
     p.add_argument("--transports", default="shm,zenoh,dds")
     args = p.parse_args(argv)
+    print(format_machine_header())
     print(f"round trip of a {PAYLOAD * 8}-byte message, {args.samples} samples, parent <-> child process")
     for name in args.transports.split(","):
         try:
