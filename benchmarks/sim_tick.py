@@ -27,8 +27,10 @@ import mujoco
 import numpy as np
 
 from hidyn.experiments.loop import ClosedLoop
+from hidyn.experiments.parallel import ParallelOptions
 from hidyn.experiments.registry import run_scenario
 from hidyn.experiments.scenarios import ScenarioOptions
+from hidyn.tools.machine import format_machine_header
 
 _MUJOCO_CALLS = ("mj_step", "mj_step2", "mj_forward", "mj_forwardSkip", "mj_implicit", "mj_Euler",
                  "mj_RungeKutta", "mj_contactForce", "mj_rnePostConstraint")
@@ -123,10 +125,6 @@ def main() -> None:
                         help="with --processes 2: each side's split in thread CPU time")
     args = parser.parse_args()
     args.whole = args.whole or args.processes == 2
-    if args.cpu:
-        from hidyn.experiments import parallel
-
-        parallel.CPU_CLOCK = True
     timers = Timers()
     reset = ClosedLoop.reset
     whole: dict[str, float] = {}
@@ -159,9 +157,12 @@ def main() -> None:
     c0, w0 = time.process_time(), time.perf_counter()
     result = run_scenario(args.scenario, ScenarioOptions(robot=args.robot, duration=args.duration,
                                                          conditions=args.conditions,
-                                                         processes=args.processes))
+                                                         processes=args.processes,
+                                                         parallel=ParallelOptions(
+                                                             cpu_clock=args.cpu)))
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
     ticks = len(result.loop.log.t)
+    print(format_machine_header())
     print(f"{args.scenario} on {args.robot}, {args.conditions} conditions, {ticks} ticks, "
           f"fell {result.metrics.get('fell')}; scenario cpu {cpu:.2f} s, wall {wall:.2f} s")
     if args.whole:

@@ -4,7 +4,9 @@ be exact, and never hangs on a dead or stuck plant process."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
+import re
 import time
 
 import numpy as np
@@ -177,6 +179,72 @@ def test_metrics_json_says_how_many_processes_ran(tmp_path) -> None:
         assert applied == "SCHED_FIFO 10" or applied.startswith("normal scheduler: ")
 
 
+def test_the_run_flags_set_the_two_processes_options(tmp_path, capsys) -> None:
+    import json
+
+    from hidyn.cli import main
+
+    assert main(["run", "push", "--duration", "0.05", "--processes", "2", "--spin-us", "0",
+                 "--pin", "off", "--prefault", "off", "--no-plots", "--out", str(tmp_path)]) == 0
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["processes"] == 2
+    assert metrics["parallel_options"] == {**dataclasses.asdict(parallel.ParallelOptions()),
+                                           "spin_us": 0.0, "pin": False, "prefault": False}
+    with pytest.raises(SystemExit):
+        main(["run", "push", "--spin-us", "-5"])
+    assert "argument --spin-us: '-5' is not >= 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("options", "message"), [
+    ({"spin_us": -1.0}, "spin_us must be a finite number >= 0 [us], got -1.0"),
+    ({"spin_us": float("nan")}, "spin_us must be a finite number >= 0"),
+    ({"spin_us": "200"}, "spin_us must be a finite number >= 0 [us], got '200'"),
+    ({"timeout_s": 0.0}, "timeout_s must be a finite number > 0 [s], got 0.0"),
+    ({"pin": "yes"}, "pin must be True or False, got 'yes'"),
+    ({"prefault": 0}, "prefault must be True or False, got 0"),
+])
+def test_bad_parallel_options_are_refused_at_set_up(options: dict, message: str) -> None:
+    with pytest.raises(ConfigurationError, match=re.escape(f"ParallelOptions.{message}")):
+        parallel.ParallelOptions(**options)
+
+
+def test_parallel_options_of_the_wrong_kind_are_refused() -> None:
+    with pytest.raises(ConfigurationError, match="parallel_options must be a .*ParallelOptions, "
+                                                 "got dict"):
+        ClosedLoop("sarcos-lower-body", Conditions.real(), parallel_options={"pin": False})
+    with pytest.raises(ConfigurationError, match="ScenarioOptions.parallel must be"):
+        ScenarioOptions(parallel={"pin": False})
+    loop = ClosedLoop("sarcos-lower-body", Conditions.real())
+    loop.reset()
+    loop.parallel_options = "pin=0"
+    with pytest.raises(ConfigurationError, match="ClosedLoop.parallel_options must be .*got str"):
+        loop.run(0.01, processes=2)
+    assert loop.tick == 0
+
+
+def test_the_two_processes_options_leave_the_results_alone() -> None:
+    # every option off its default: no spin, no pinning, no prefault, the sample read after
+    # the stop condition, the split in CPU time; a stop mid-run undoes nothing then
+    @plant_side
+    def stop(lp) -> str:
+        return "enough" if lp.tick == 137 else ""
+
+    options = parallel.ParallelOptions(spin_us=0.0, pin=False, prefault=False,
+                                       speculative_read=False, cpu_clock=True)
+    loops = []
+    for processes in (1, 2):
+        loop = ClosedLoop("sarcos-lower-body", Conditions.real(), parallel_options=options)
+        loop.reset()
+        loop.plant.apply_push("pelvis", [80.0, 0.0, 0.0], start=0.05, duration=0.05)
+        assert loop.run(0.3, stop=stop, processes=processes) == "enough"
+        assert loop.run(0.05, processes=processes) == ""
+        loops.append(loop)
+    assert loops[1].processes_used == 2
+    _assert_same(_state(loops[0]), _state(loops[1]))
+    prefault = loops[1].parallel_seconds["prefault"]
+    assert prefault["controller"]["reason"] == prefault["plant"]["reason"] == "off"
+
+
 def test_a_dead_plant_process_raises_instead_of_hanging() -> None:
     @plant_side
     def die(lp) -> str:
@@ -192,16 +260,15 @@ def test_a_dead_plant_process_raises_instead_of_hanging() -> None:
     assert time.monotonic() - start < 10.0
 
 
-def test_a_hung_plant_process_times_out(monkeypatch) -> None:
-    monkeypatch.setattr(parallel, "TIMEOUT_S", 1.0)
-
+def test_a_hung_plant_process_times_out() -> None:
     @plant_side
     def hang(lp) -> str:
         if lp.tick == 20:
             time.sleep(60.0)
         return ""
 
-    loop = ClosedLoop("sarcos-lower-body", Conditions.real())
+    loop = ClosedLoop("sarcos-lower-body", Conditions.real(),
+                      parallel_options=parallel.ParallelOptions(timeout_s=1.0))
     loop.reset()
     start = time.monotonic()
     with pytest.raises(SimulationError, match="no answer from the other process in 1 s"):

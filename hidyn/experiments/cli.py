@@ -3,12 +3,19 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 
-from hidyn.experiments.argtypes import finite_float, nonnegative_int, positive_float
+from hidyn.experiments.argtypes import (
+    finite_float,
+    nonnegative_float,
+    nonnegative_int,
+    positive_float,
+)
+from hidyn.experiments.parallel import ParallelOptions
 from hidyn.experiments.registry import SCENARIOS, run_scenario
 from hidyn.experiments.scenarios import ScenarioOptions
 from hidyn.experiments.scheduling import DEFAULT_RT_PRIORITY
@@ -58,8 +65,29 @@ def add_run_parser(subparsers) -> None:
                         f"{DEFAULT_RT_PRIORITY} when two processes are asked for (--processes 2, or auto "
                         "found two idle CPUs), else the normal scheduler (a FIFO loop takes its "
                         "CPU from every normal process); none: the normal scheduler")
+    defaults = ParallelOptions()
+    p.add_argument("--spin-us", type=nonnegative_float, default=defaults.spin_us, metavar="US",
+                   help="with two processes: how long [us] a side waiting for the other spins "
+                        "before it sleeps (0: sleep at once, which leaves the CPU to other "
+                        "processes but wakes tens of us late; default %(default)g)")
+    p.add_argument("--pin", choices=["on", "off"], default=_on_off(defaults.pin),
+                   help="with two processes: pin them to two different CPUs (on) or let the "
+                        "kernel migrate them (off); default %(default)s")
+    p.add_argument("--prefault", choices=["on", "off"], default=_on_off(defaults.prefault),
+                   help="with two processes: copy the pages shared after the fork before tick 0 "
+                        "(on) or on first write during the run (off); default %(default)s")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--out", default="out/run", help="output directory")
+
+
+def _on_off(value: bool) -> str:
+    return "on" if value else "off"
+
+
+def parallel_options(args) -> ParallelOptions:
+    """The two-process loop's options from ``hidyn run``'s flags (the rest: the defaults)."""
+    return ParallelOptions(spin_us=args.spin_us, pin=args.pin == "on",
+                           prefault=args.prefault == "on")
 
 
 def _rt_priority(text: str) -> int | str | None:
@@ -109,7 +137,8 @@ def run_command(args) -> int:
                            formulation=args.formulation, variant=args.variant,
                            record_video=args.video, faults=args.faults, rerun=args.rerun,
                            viewer=args.viewer, processes=processes,
-                           balance=args.balance, rt_priority=rt_priority)
+                           balance=args.balance, rt_priority=rt_priority,
+                           parallel=parallel_options(args))
     out = Path(args.out)
     from hidyn.experiments.kernel_cache import compile_apart, uncached_kernels
 
@@ -128,6 +157,7 @@ def run_command(args) -> int:
     metrics["processes_choice"] = chosen or f"--processes {args.processes}"
     metrics["parallel_fallback"] = result.loop.parallel_fallback
     metrics["scheduler"] = result.loop.scheduler_used
+    metrics["parallel_options"] = dataclasses.asdict(result.loop.parallel_options)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     from hidyn.experiments.plots import extra_arrays
 

@@ -23,6 +23,7 @@ from hidyn.controller import Controller, build_stack
 from hidyn.controller.controller import ControlOutput
 from hidyn.errors import ConfigurationError, HidynError, SimulationError
 from hidyn.experiments.log_rows import record_com_target, record_plant_row
+from hidyn.experiments.parallel import ParallelOptions
 from hidyn.experiments.scheduling import FifoScheduling
 from hidyn.model.robots import Robot, load_robot
 from hidyn.sim import Conditions, Plant, PlantConfig, Sensors, make_estimator
@@ -523,6 +524,12 @@ class ControlSide:
         return k
 
 
+def _check_parallel_options(options, name: str = "parallel_options") -> None:
+    if options is not None and not isinstance(options, ParallelOptions):
+        raise ConfigurationError(f"{name} must be a hidyn.experiments.parallel.ParallelOptions, "
+                                 f"got {type(options).__name__} {options!r}")
+
+
 class ClosedLoop(ControlSide):
     """One robot in MuJoCo under given conditions, driven by one controller.
 
@@ -538,9 +545,12 @@ class ClosedLoop(ControlSide):
         plant_config: overrides the conditions' plant config (e.g. to add a platform or block).
         formulation: "reduced" or "full".
         q0: initial configuration (default: the robot's reference posture).
+        parallel_options: how a two-process run runs (:attr:`parallel_options`; None: the
+            defaults).
 
     Raises:
-        ConfigurationError: unknown controller.
+        ConfigurationError: unknown controller; ``parallel_options`` not a
+            :class:`~hidyn.experiments.parallel.ParallelOptions`.
     """
 
     def __init__(
@@ -553,7 +563,9 @@ class ClosedLoop(ControlSide):
         formulation: str = "reduced",
         q0: np.ndarray | None = None,
         stack_options: dict | None = None,
+        parallel_options: ParallelOptions | None = None,
     ) -> None:
+        _check_parallel_options(parallel_options)
         self.io = InProcessRobot()
         robot = load_robot(robot) if isinstance(robot, str) else robot
         conditions = (conditions or Conditions.real()).for_robot(robot)  # the robot's actuators
@@ -586,6 +598,9 @@ class ClosedLoop(ControlSide):
         #: ``SCHED_FIFO`` priority ``run`` puts the loop's process(es) under (1-99; None: the
         #: normal scheduler; :mod:`hidyn.experiments.scheduling`)
         self.rt_priority: int | None = None
+        #: how ``run`` runs two processes (spin, pinning, prefault, ...;
+        #: :class:`~hidyn.experiments.parallel.ParallelOptions`): none changes a result
+        self.parallel_options = parallel_options or ParallelOptions()
         #: the scheduler the last ``run`` used, per process ("SCHED_FIFO P" or why not)
         self.scheduler_used: dict[str, str] = {}
 
@@ -645,16 +660,18 @@ class ClosedLoop(ControlSide):
                 cannot be exact; 1: serially. None: :attr:`processes`.
                 Under :attr:`rt_priority` each process runs under ``SCHED_FIFO``
                 (:class:`~hidyn.experiments.scheduling.FifoScheduling`; what it got in
-                :attr:`scheduler_used`).
+                :attr:`scheduler_used`); the two processes as :attr:`parallel_options` says.
 
         Raises:
-            ConfigurationError: ``processes`` is not 1 or 2.
+            ConfigurationError: ``processes`` is not 1 or 2; :attr:`parallel_options` is not
+                a :class:`~hidyn.experiments.parallel.ParallelOptions`.
             SimulationError: in two processes, the plant's process died or hung.
         """
         start = time.perf_counter()
         processes = self.processes if processes is None else processes
         if processes not in (1, 2):
             raise ConfigurationError(f"processes must be 1 or 2, got {processes!r}")
+        _check_parallel_options(self.parallel_options, "ClosedLoop.parallel_options")
         ticks = round(duration / self.dt)
         self.log.reserve(ticks)
         reason = ""
@@ -665,7 +682,7 @@ class ClosedLoop(ControlSide):
             if not self.parallel_fallback and ticks > 0:
                 self.processes_used = 2
                 try:
-                    return parallel.run_parallel(self, ticks, stop)
+                    return parallel.run_parallel(self, ticks, stop, self.parallel_options)
                 except parallel.CannotSplit as e:
                     self.parallel_fallback = str(e)
                 finally:

@@ -14,10 +14,11 @@ loop, so both start from the same objects and nothing is compiled again:
   undone if the stop condition then ends the run: the serial loop would not have read it).
 
 Per tick they exchange one small row each way through anonymous shared memory (a sequence
-counter each way, spun on for up to :data:`SPIN_S`, then slept on through an eventfd): the
+counter each way, spun on for up to ``ParallelOptions.spin_us``, then slept on through an
+eventfd): the
 parent sends u_k, the controller's contacts, mode and CoM offset; the child sends s_{k+1} once
 the stop condition has let tick k pass. The log's arrays are shared, each side writing its own
-columns. The two processes are pinned to two CPUs (:data:`PIN`), each under ``SCHED_FIFO`` at
+columns. The two processes are pinned to two CPUs (``ParallelOptions.pin``), each under ``SCHED_FIFO`` at
 ``loop.rt_priority`` if set (:mod:`hidyn.experiments.scheduling`). At the end the child sends
 the plant side's state (MuJoCo's data, the actuators, the sensors and their noise generator, the stop
 condition's state) and the parent writes it into its own objects, so after ``run()`` the loop is
@@ -40,6 +41,7 @@ import enum
 import io
 import math
 import mmap
+import numbers
 import os
 import pickle
 import select
@@ -52,7 +54,7 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
-from hidyn.errors import SimulationError
+from hidyn.errors import ConfigurationError, SimulationError
 from hidyn.experiments.log_rows import record_com_target, record_plant_row
 from hidyn.experiments.prefault import break_copy_on_write
 from hidyn.experiments.scheduling import FifoScheduling
@@ -60,35 +62,65 @@ from hidyn.sim import Plant
 from hidyn.sim.robot_io import InProcessRobot
 from hidyn.sim.sensor_guard import GuardedSensors
 
-__all__ = ["CannotSplit", "auto_processes", "fallback_reason", "idle_cpus", "run_parallel"]
+__all__ = ["CannotSplit", "ParallelOptions", "auto_processes", "fallback_reason", "idle_cpus", "run_parallel"]
 
-#: [s] longest wait for the other side before the run is abandoned (a loaded machine stalls
-#: a process for a few tens of milliseconds at most; a dead or hung worker is caught here)
-TIMEOUT_S = 30.0
+@dataclasses.dataclass(frozen=True)
+class ParallelOptions:
+    """How the two-process loop runs (``ClosedLoop.parallel_options``; the flags of
+    ``hidyn run``). The defaults are the measured choices below; none of them changes a
+    result, only how fast and how steadily the two processes meet.
 
-#: [s] how long a waiting side spins before it sleeps on its eventfd: spinning sees the other
-#: side's row at once (waking a sleeper costs tens of us on a VM), sleeping leaves the CPU to
-#: the other processes of a loaded machine
-SPIN_S = float(os.environ.get("HIDYN_PARALLEL_SPIN_US", "200")) * 1e-6
+    Attributes:
+        spin_us: [us] how long a waiting side spins before it sleeps on its eventfd (>= 0):
+            spinning sees the other side's row at once (waking a sleeper costs tens of us on a
+            VM), sleeping leaves the CPU to the other processes of a loaded machine.
+        pin: pin the two processes to two different CPUs of the caller's set (measured on a
+            loaded machine: the controller's tick ~340 us of CPU pinned, ~580 us when the two
+            processes migrate).
+        prefault: break the copy-on-write pages after the fork, before tick 0 (the plant's
+            process copies, then the controller's makes its own pages writable again;
+            :mod:`hidyn.experiments.prefault`: tick 0 took 539 page faults and 0.9-1.8 ms of
+            CPU without).
+        speculative_read: read the next sample while the controller computes (undone when
+            the stop condition ends the run), rather than after the stop condition.
+        cpu_clock: measure the per-side split (``loop.parallel_seconds``) in thread CPU time,
+            not wall time (a benchmark's choice: the CPU clock costs a system call per reading).
+        timeout_s: [s] longest wait for the other side before the run is abandoned (> 0; a
+            loaded machine stalls a process for a few tens of milliseconds at most; a dead or
+            hung worker is caught here).
 
-#: read the next sample while the controller computes (undone when the stop condition ends
-#: the run), rather than after the stop condition
-SPECULATIVE_READ = True
+    Raises:
+        ConfigurationError: a value of the wrong kind or out of its range.
+    """
 
-#: pin the two processes to two different CPUs of the caller's set (measured on the loaded
-#: machine: the controller's tick ~340 us of CPU pinned, ~580 us when the two processes
-#: migrate; HIDYN_PARALLEL_PIN=0: not)
-PIN = os.environ.get("HIDYN_PARALLEL_PIN", "1") != "0"
+    spin_us: float = 200.0
+    pin: bool = True
+    prefault: bool = True
+    speculative_read: bool = True
+    cpu_clock: bool = False
+    timeout_s: float = 30.0
 
-#: break the copy-on-write pages after the fork, before tick 0 (the plant's process copies, then
-#: the controller's makes its own pages writable again)
-#: (:mod:`hidyn.experiments.prefault`: tick 0 took 539 page faults and 0.9-1.8 ms of CPU
-#: without; HIDYN_PARALLEL_PREFAULT=0: not)
-PREFAULT = os.environ.get("HIDYN_PARALLEL_PREFAULT", "1") != "0"
+    def __post_init__(self) -> None:
+        for name in ("pin", "prefault", "speculative_read", "cpu_clock"):
+            value = getattr(self, name)
+            if not isinstance(value, (bool, np.bool_)):
+                raise ConfigurationError(
+                    f"ParallelOptions.{name} must be True or False, got {value!r}")
+            object.__setattr__(self, name, bool(value))
+        for name, low, strict in (("spin_us", 0.0, False), ("timeout_s", 0.0, True)):
+            value = getattr(self, name)
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real) \
+                    or not math.isfinite(value) or (value <= low if strict else value < low):
+                unit = "[us]" if name == "spin_us" else "[s]"
+                raise ConfigurationError(
+                    f"ParallelOptions.{name} must be a finite number {'>' if strict else '>='} "
+                    f"{low:g} {unit}, got {value!r}")
+            object.__setattr__(self, name, float(value))
 
-#: the per-side split (``loop.parallel_seconds``) in thread CPU time, not wall time (a
-#: benchmark's choice: the CPU clock costs a system call per reading)
-CPU_CLOCK = False
+    @property
+    def spin_s(self) -> float:
+        """[s] :attr:`spin_us` in seconds."""
+        return self.spin_us * 1e-6
 
 
 def _is_plant_side(stop) -> bool:
@@ -469,7 +501,7 @@ class _Shared:
     """One anonymous shared mapping (inherited by a forked child): counters, the sample row,
     the command row, a mode name and the readings' layouts."""
 
-    def __init__(self, nc: int, na: int, sample_size: int) -> None:
+    def __init__(self, nc: int, na: int, sample_size: int, options: ParallelOptions) -> None:
         self.nc, self.na = nc, na
         n_ints = _ACTIVE + nc
         n_floats = sample_size + na + 6
@@ -484,8 +516,8 @@ class _Shared:
         base = 8 * (n_ints + n_floats)
         self.mode_name = np.frombuffer(self._map, np.uint8, 64, base)
         self.layouts = np.frombuffer(self._map, np.uint8, _MAX_LAYOUT_BYTES, base + 64)
-        self.samples = _Signal(self.ints, _SAMPLES)  # plant -> controller
-        self.commands = _Signal(self.ints, _COMMANDS)  # controller -> plant
+        self.samples = _Signal(self.ints, _SAMPLES, options)  # plant -> controller
+        self.commands = _Signal(self.ints, _COMMANDS, options)  # controller -> plant
 
     def close(self) -> None:
         os.close(self.samples.fd)
@@ -493,10 +525,12 @@ class _Shared:
 
 
 class _Signal:
-    """A counter in shared memory plus an eventfd to sleep on until it reaches a value."""
+    """A counter in shared memory plus an eventfd to sleep on until it reaches a value
+    (spun on for ``options.spin_us`` first, given up after ``options.timeout_s``)."""
 
-    def __init__(self, ints: np.ndarray, slot: int) -> None:
+    def __init__(self, ints: np.ndarray, slot: int, options: ParallelOptions) -> None:
         self.ints, self.slot = ints, slot
+        self.spin_s, self.timeout_s = options.spin_s, options.timeout_s
         self.fd = os.eventfd(0, os.EFD_NONBLOCK)
 
     def post(self, value: int) -> None:
@@ -509,11 +543,11 @@ class _Signal:
         if ints[slot] >= value:
             return
         clock = time.perf_counter
-        spin_end = clock() + SPIN_S
+        spin_end = clock() + self.spin_s
         while clock() < spin_end:
             if ints[slot] >= value:
                 return
-        deadline = time.monotonic() + TIMEOUT_S
+        deadline = time.monotonic() + self.timeout_s
         while ints[slot] < value:
             ready, _, _ = select.select([self.fd], [], [], 0.2)
             if ready:
@@ -527,20 +561,28 @@ class _Signal:
                 raise SimulationError(f"parallel loop: {problem}")
             if time.monotonic() > deadline:
                 raise SimulationError(f"parallel loop: no answer from the other process in "
-                                      f"{TIMEOUT_S:g} s")
+                                      f"{self.timeout_s:g} s")
 
 
 # ------------------------------------------------------------------ the run
-def run_parallel(loop, ticks: int, stop) -> str:
+def run_parallel(loop, ticks: int, stop, options: ParallelOptions | None = None) -> str:
     """Run ``ticks`` ticks of ``loop`` (a reset :class:`~hidyn.experiments.loop.ClosedLoop`)
     with the plant side in a forked process; returns the stop reason as ``ClosedLoop.run``.
 
     Call only when :func:`fallback_reason` is empty; the log must have room for ``ticks``.
+    ``options``: how the two processes run (None: ``loop.parallel_options``, or the defaults
+    where the loop has none).
 
     Raises:
+        ConfigurationError: ``options`` is not a :class:`ParallelOptions`.
         CannotSplit: before anything ran (the caller runs serially instead).
-        SimulationError: the plant's process died, hung for :data:`TIMEOUT_S`, or failed.
+        SimulationError: the plant's process died, hung for ``options.timeout_s``, or failed.
     """
+    if options is None:
+        options = getattr(loop, "parallel_options", None) or ParallelOptions()
+    if not isinstance(options, ParallelOptions):
+        raise ConfigurationError(f"the parallel loop's options must be a ParallelOptions, got "
+                                 f"{type(options).__name__} {options!r}")
     # the readings are guarded where the controller reads them, as a robot's driver does:
     # the plant's process sends the raw readings (the guard's state stays in this process)
     guard = loop.sensors if type(loop.sensors) is GuardedSensors else None
@@ -551,7 +593,7 @@ def run_parallel(loop, ticks: int, stop) -> str:
     readings_io = _Readings()
     # the sample's size: the readings' arrays as they are now (sizes do not change in a run)
     sample_size = 64 + 6 * len(loop.plant.sole_frames) + 4 * loop.robot.model.nv
-    shared = _Shared(len(loop.robot.contacts), loop.robot.na, sample_size)
+    shared = _Shared(len(loop.robot.contacts), loop.robot.na, sample_size, options)
     read_fd, write_fd = os.pipe()
     cpus = _cpus()
     pid = os.fork()
@@ -559,30 +601,30 @@ def run_parallel(loop, ticks: int, stop) -> str:
         os.close(read_fd)
         code = 0
         try:
-            if PIN and len(cpus) >= 2:
+            if options.pin and len(cpus) >= 2:
                 _pin(cpus[1])
             with FifoScheduling(loop.rt_priority) as fifo:
-                prefault = break_copy_on_write() if PREFAULT else (0, 0.0, "off")
+                prefault = break_copy_on_write() if options.prefault else (0, 0.0, "off")
                 _plant_process(loop, ticks, stop, sync, shared, readings_io, write_fd, prefault,
-                               loop.sensors if guard is None else guard.inner, fifo)
+                               loop.sensors if guard is None else guard.inner, fifo, options)
         except BaseException:  # noqa: BLE001 - everything goes to the parent
             code = 1
         finally:
             os._exit(code)
     os.close(write_fd)
     try:
-        if PIN and len(cpus) >= 2:
+        if options.pin and len(cpus) >= 2:
             _pin(cpus[0])
         # after the child's: it copies the shared pages, this process keeps its own (and its
         # caches) and only makes them writable again, once the first sample says the child is done
         def prefault() -> tuple[int, float, str]:
-            return break_copy_on_write(exclusive=True) if PREFAULT else (0, 0.0, "off")
+            return break_copy_on_write(exclusive=True) if options.prefault else (0, 0.0, "off")
 
         with FifoScheduling(loop.rt_priority) as fifo:
             return _control_process(loop, ticks, sync, shared, pid, read_fd, prefault, guard,
-                                    fifo)
+                                    fifo, options)
     finally:
-        if PIN and len(cpus) >= 2:
+        if options.pin and len(cpus) >= 2:
             _pin(*cpus)
         os.close(read_fd)
         _reap(pid)
@@ -682,15 +724,15 @@ def _send(fd: int, payload: bytes) -> None:
         view = view[os.write(fd, view):]
 
 
-def _receive(fd: int, alive: Callable[[], str]) -> bytes:
+def _receive(fd: int, alive: Callable[[], str], timeout_s: float) -> bytes:
     chunks, need, header = [], None, b""
-    deadline = time.monotonic() + TIMEOUT_S
+    deadline = time.monotonic() + timeout_s
     while True:
         ready, _, _ = select.select([fd], [], [], 0.1)
         if not ready:
             if time.monotonic() > deadline:
                 raise SimulationError(f"parallel loop: the plant process sent no state in "
-                                      f"{TIMEOUT_S:g} s")
+                                      f"{timeout_s:g} s")
             problem = alive()
             if problem:
                 raise SimulationError(f"parallel loop: {problem}")
@@ -710,7 +752,7 @@ def _receive(fd: int, alive: Callable[[], str]) -> bytes:
 
 
 def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, sensors,
-                   fifo) -> None:
+                   fifo, options: ParallelOptions) -> None:
     """The plant side: step, sense (``sensors``: the loop's sensors, or what its guard
     wraps), log the plant's columns, check the stop condition (``fifo``: the process's
     :class:`FifoScheduling`, released between ticks)."""
@@ -738,7 +780,7 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, s
         # the next sample is read while the controller computes; a stop undoes that read
         # (the sensors' own snapshot where they have one: ~2 us instead of ~5 a tick)
         own = hasattr(sensors, "snapshot") and hasattr(sensors, "restore")
-        sensors_state = (None if not SPECULATIVE_READ else
+        sensors_state = (None if not options.speculative_read else
                          _OwnSnapshot(sensors) if own else
                          _StateSync([sensors], [*_stop_at(loop), plant, plant.data]))
 
@@ -760,7 +802,7 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, s
 
         publish(sense(shared.sample), 0)
         mode_names = log._mode_names
-        clock = time.thread_time if CPU_CLOCK else time.perf_counter
+        clock = time.thread_time if options.cpu_clock else time.perf_counter
         # [s] step + plant columns, prepared stop + read ahead, wait, target + stop + send
         spent = [0.0] * 5
         for k in range(ticks):
@@ -831,7 +873,8 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, s
     _send(fd, payload)
 
 
-def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard, fifo) -> str:
+def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard, fifo,
+                     options: ParallelOptions) -> str:
     """The controller side, in the parent (``guard``: the sensor guard the raw readings go
     through, or None; ``prefault()`` runs once the first sample is in; ``fifo``: the
     process's :class:`FifoScheduling`, released between ticks); then the plant side's state
@@ -849,7 +892,7 @@ def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard, fifo) 
         return "" if done == 0 else f"the plant process ended (wait status {status})"
 
     last_row = None  # (row, cop marks, mode names) of the tick in flight, to undo on an error
-    clock = time.thread_time if CPU_CLOCK else time.perf_counter
+    clock = time.thread_time if options.cpu_clock else time.perf_counter
     spent = [0.0] * 4  # [s] wait, receive, control + its columns + send, all
     prefaulted = (0, 0.0, "no tick")
     for k in range(ticks):
@@ -900,7 +943,7 @@ def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard, fifo) 
         spent[1] += t2 - t1
         spent[2] += t3 - t2
         spent[3] += t3 - t0
-    outcome, states, extra = sync.loads(_receive(fd, alive))
+    outcome, states, extra = sync.loads(_receive(fd, alive, options.timeout_s))
     loop.parallel_seconds = {
         "controller": dict(zip(("wait", "receive", "control_and_send", "total"), spent)),
         "plant": outcome.get("seconds", {}),

@@ -14,6 +14,7 @@ import numpy as np
 from hidyn.errors import ConfigurationError, HidynError
 from hidyn.experiments.loop import ClosedLoop
 from hidyn.experiments.metrics import detect_fall
+from hidyn.experiments.parallel import ParallelOptions
 from hidyn.experiments.video import VideoRecorder
 from hidyn.experiments.wiring import apply_faults
 from hidyn.sim import Conditions
@@ -59,6 +60,8 @@ class ScenarioOptions:
         rt_priority: run the loop's process(es) under ``SCHED_FIFO`` at this priority (1-99;
             :mod:`hidyn.experiments.scheduling`; where the process may not, the normal
             scheduler, the reason in ``loop.scheduler_used``); None: the normal scheduler.
+        parallel: how two processes run (spin, pinning, prefault; ``loop.parallel_options``,
+            :class:`~hidyn.experiments.parallel.ParallelOptions`); no option changes a result.
     """
 
     robot: str = "sarcos-lower-body"
@@ -79,6 +82,7 @@ class ScenarioOptions:
     processes: int = 1
     balance: str = "pd"
     rt_priority: int | None = None
+    parallel: ParallelOptions = field(default_factory=ParallelOptions)
 
     def __post_init__(self) -> None:
         from hidyn.controller.balance import BALANCE_LAWS
@@ -92,6 +96,10 @@ class ScenarioOptions:
             raise ConfigurationError(
                 f"ScenarioOptions.rt_priority must be an integer in 1-99 or None, got "
                 f"{self.rt_priority!r}")
+        if not isinstance(self.parallel, ParallelOptions):
+            raise ConfigurationError(
+                f"ScenarioOptions.parallel must be a hidyn.experiments.parallel.ParallelOptions, "
+                f"got {type(self.parallel).__name__} {self.parallel!r}")
         if self.balance not in BALANCE_LAWS:
             raise ConfigurationError(f"ScenarioOptions.balance must be one of {BALANCE_LAWS}, "
                                      f"got {self.balance!r}")
@@ -279,6 +287,7 @@ def prepare_loop(loop: ClosedLoop, opts: ScenarioOptions) -> ClosedLoop:
     use_control_period(loop)
     loop.processes = opts.processes
     loop.rt_priority = opts.rt_priority
+    loop.parallel_options = opts.parallel
     loop.reset()
     install_faults(loop, opts)
     if opts.rerun:
