@@ -113,7 +113,22 @@ def test_a_stop_mid_run_and_a_second_run_match_the_serial_loop() -> None:
     assert loop.run(0.0, processes=2) == "" and marks() == before  # no tick: nothing read
 
 
-def test_a_failed_plant_step_ends_both_runs_alike() -> None:
+@pytest.mark.parametrize("late", [False, True])
+def test_a_failed_plant_step_ends_both_runs_alike(monkeypatch, late: bool) -> None:
+    # late: the controller starts the failed tick only after the plant side has ended (as on
+    # a loaded machine); it still computes that tick, as the serial loop does, but records no
+    # row for it
+    parent, releases = os.getpid(), [-1]  # the controller's ticks started (-1: not counted)
+    release = parallel.FifoScheduling.release
+
+    def late_release(self) -> None:
+        if os.getpid() == parent and releases[0] >= 0:  # each controller tick starts here
+            releases[0] += 1
+            if releases[0] == 61:  # tick 60: its sample published, the plant's step to fail
+                time.sleep(0.3)
+        release(self)
+
+    monkeypatch.setattr(parallel.FifoScheduling, "release", late_release)
     loops, reasons = [], []
     for processes in (1, 2):
         loop = ClosedLoop("sarcos-lower-body", Conditions.real())
@@ -126,9 +141,11 @@ def test_a_failed_plant_step_ends_both_runs_alike() -> None:
             return step(tau)
 
         loop.plant.step = failing
+        releases[0] = 0 if late and processes == 2 else -1
         reasons.append(loop.run(0.2, processes=processes))
         del loop.plant.step  # (the instance attribute; the state comparison reads the sensors)
         loops.append(loop)
+    assert releases[0] == (62 if late else -1)  # tick 61 started, found the plant side ended
     assert reasons[0] == reasons[1] == "simulation error: simulation diverged (test)"
     assert loops[1].processes_used == 2 and loops[1].log.n == 60 and loops[1].tick == 60
     _assert_same(_state(loops[0]), _state(loops[1]))

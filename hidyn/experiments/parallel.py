@@ -493,7 +493,10 @@ class _Readings:
 
 
 # counters (int64) of the shared block
-_SAMPLES, _COMMANDS, _VERSION, _LAYOUT, _MODE, _MODE_NAME_LEN, _NACTIVE, _ACTIVE = range(8)
+(_SAMPLES, _COMMANDS, _VERSION, _LAYOUT, _MODE, _MODE_NAME_LEN, _NACTIVE, _ENDED,
+ _ACTIVE) = range(9)
+#: the samples counter once the plant side has ended (``_ENDED``: the samples it published)
+_END = 1 << 62
 _MAX_LAYOUT_BYTES = 1 << 16
 
 
@@ -797,7 +800,7 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, s
             return version
 
         def publish(version: int, k: int) -> None:
-            ints[_VERSION] = version  # the layout of this sample (< 0: the plant side ended)
+            ints[_VERSION] = version  # the layout of this sample
             shared.samples.post(k + 1)
 
         publish(sense(shared.sample), 0)
@@ -810,7 +813,7 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, s
             try:
                 applied = plant.step(placeholder)
             except SimulationError as e:
-                outcome.update(status="error", reason=f"simulation error: {e}")
+                outcome.update(status="error", reason=f"simulation error: {e}", failed_tick=k)
                 break
             loop.io.applied = applied
             row = log.next_row()
@@ -868,8 +871,10 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, s
     except BaseException as e:  # noqa: BLE001
         outcome.update(status="failed", error="".join(traceback.format_exception(e)))
         payload = pickle.dumps((outcome, None, None))
-    ints[_VERSION] = -1
-    shared.samples.post(1 << 62)  # wake the parent
+    # the samples published stay readable (after a failed step, the serial loop has read
+    # that tick's sample and computed its command); then the parent is woken
+    ints[_ENDED] = ints[_SAMPLES]
+    shared.samples.post(_END)
     _send(fd, payload)
 
 
@@ -892,6 +897,7 @@ def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard, fifo,
         return "" if done == 0 else f"the plant process ended (wait status {status})"
 
     last_row = None  # (row, cop marks, mode names) of the tick in flight, to undo on an error
+    first_row = log.n
     clock = time.thread_time if options.cpu_clock else time.perf_counter
     spent = [0.0] * 4  # [s] wait, receive, control + its columns + send, all
     prefaulted = (0, 0.0, "no tick")
@@ -903,7 +909,8 @@ def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard, fifo,
             prefaulted = prefault()
             t0 = clock()
         t1 = clock()
-        if ints[_VERSION] < 0:  # the plant side ended (stopped, failed or at an error)
+        if ints[_SAMPLES] >= _END and ints[_ENDED] < k + 1:  # the plant side ended before
+            # it published this tick's sample (stopped, failed or at an error)
             break
         if (ints[_LAYOUT] >> 32) > len(layouts):
             size = int(ints[_LAYOUT] & 0xFFFFFFFF)
@@ -955,8 +962,12 @@ def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard, fifo,
         raise SimulationError(f"parallel loop: the plant process failed:\n{outcome['error']}")
     sync.apply(states)
     loop.tick, loop._target_bias, loop._sole_rows = extra
-    if outcome["status"] == "error" and last_row is not None and log.n > last_row[0]:
-        _undo_row(log, *last_row)  # the serial loop records no row for a failed plant step
+    # the serial loop records no row for the tick whose plant step failed: the controller's
+    # row of that tick is undone if it was recorded (the controller may have seen the plant
+    # side end first, its last row then the tick before, which stays)
+    if (outcome["status"] == "error" and last_row is not None
+            and last_row[0] == first_row + outcome["failed_tick"] and log.n > last_row[0]):
+        _undo_row(log, *last_row)
     return outcome["reason"]
 
 
