@@ -57,20 +57,19 @@ def test_a_bad_priority_is_reported_not_raised() -> None:
 
 
 @pytest.mark.skipif(not FIFO, reason="this process may not use SCHED_FIFO")
-def test_release_sleeps_once_a_period(monkeypatch) -> None:
+def test_release_sleeps_once_a_period() -> None:
     with FifoScheduling(1) as fifo:
         fifo.release()  # just entered: no sleep
         assert fifo.releases == 0
-        monkeypatch.setattr(scheduling, "RELEASE_PERIOD_S", 0.0)
+    with FifoScheduling(1, release_period_s=0.0) as fifo:
         fifo.release()
         fifo.release()
     assert fifo.releases == 2 and fifo.slept >= 2 * scheduling.RELEASE_SLEEP_S
 
 
 @pytest.mark.skipif(not FIFO, reason="this process may not use SCHED_FIFO")
-def test_a_busy_loop_leaves_its_idle_share(monkeypatch) -> None:
-    monkeypatch.setattr(scheduling, "RELEASE_PERIOD_S", 0.05)
-    with FifoScheduling(1) as fifo:
+def test_a_busy_loop_leaves_its_idle_share() -> None:
+    with FifoScheduling(1, release_period_s=0.05) as fifo:
         end = time.perf_counter() + 0.06
         while time.perf_counter() < end:  # busy, as a serial loop is
             pass
@@ -111,3 +110,9 @@ def test_the_cli_option() -> None:
     for bad in ("0", "100", "x"):
         with pytest.raises(argparse.ArgumentTypeError):
             _rt_priority(bad)
+
+
+@pytest.mark.parametrize("period", [-0.1, float("nan"), "0.1", True])
+def test_a_bad_release_period_is_refused_at_set_up(period) -> None:
+    with pytest.raises(ConfigurationError, match=r"release_period_s must be a finite number >= 0"):
+        FifoScheduling(1, release_period_s=period)

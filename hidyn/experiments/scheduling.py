@@ -29,9 +29,13 @@ normal scheduler and :attr:`FifoScheduling.applied` says why.
 
 from __future__ import annotations
 
+import math
+import numbers
 import os
 import time
 from typing import Self
+
+from hidyn.errors import ConfigurationError
 
 __all__ = ["DEFAULT_RT_PRIORITY", "FifoScheduling"]
 
@@ -53,10 +57,15 @@ IDLE_SHARE = 0.06
 
 class FifoScheduling:
     """The calling thread under ``SCHED_FIFO`` at ``priority`` while the context is entered,
-    with a short sleep every :data:`RELEASE_PERIOD_S` through :meth:`release`.
+    with a short sleep every ``release_period_s`` through :meth:`release`.
 
     Args:
         priority: 1-99; None: nothing changes (``release`` does nothing).
+        release_period_s: [s] longest run without a sleep (>= 0; default
+            :data:`RELEASE_PERIOD_S`).
+
+    Raises:
+        ConfigurationError: ``release_period_s`` is not a finite number >= 0.
 
     Use::
 
@@ -67,8 +76,13 @@ class FifoScheduling:
         fifo.applied  # "SCHED_FIFO 10", or why not
     """
 
-    def __init__(self, priority: int | None) -> None:
+    def __init__(self, priority: int | None, release_period_s: float = RELEASE_PERIOD_S) -> None:
+        if isinstance(release_period_s, bool) or not isinstance(release_period_s, numbers.Real) \
+                or not math.isfinite(release_period_s) or release_period_s < 0:
+            raise ConfigurationError(f"FifoScheduling.release_period_s must be a finite number "
+                                     f">= 0 [s], got {release_period_s!r}")
         self.priority = priority
+        self.release_period_s = float(release_period_s)
         self.active = False
         #: what was applied: "SCHED_FIFO P", "normal scheduler" (no priority asked for) or
         #: "normal scheduler: <why FIFO could not be used>"
@@ -94,14 +108,14 @@ class FifoScheduling:
         return self
 
     def release(self) -> None:
-        """Once every :data:`RELEASE_PERIOD_S`: sleep what the thread's CPU time since the last
+        """Once every ``release_period_s``: sleep what the thread's CPU time since the last
         release leaves short of :data:`IDLE_SHARE` of the period, at least
         :data:`RELEASE_SLEEP_S` (a loop that waits on something already sleeps enough)."""
         if not self.active:
             return
         now = time.perf_counter()
         period = now - self._last
-        if period >= RELEASE_PERIOD_S:
+        if period >= self.release_period_s:
             cpu = time.thread_time()
             idle = period - (cpu - self._cpu)
             sleep = max(IDLE_SHARE * period - idle, RELEASE_SLEEP_S)
