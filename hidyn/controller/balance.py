@@ -1,12 +1,11 @@
 """Designed momentum feedback: capture-point (DCM) and LQR laws on the linearised centroidal
 dynamics, with the support's CoP limits and angular momentum as a resource.
 
-The paper's momentum task (Eq. 17) is a hand-tuned PD: ``ḣ_ref = [m P (x_des - x); 0] +
-D (h_des - h)``. Its demand does not know the support: under a large push it asks for more
-horizontal force than the CoPs can give, and the level-2 least-squares compromise with the
-angular-momentum and posture rows decides how much of it is realised. The laws here design the
-horizontal rows from the linearised centroidal dynamics of the current support instead, so that
-the demand is feasible by construction, and use angular momentum when the CoPs saturate.
+The paper's momentum task (Eq. 17) is a hand-tuned PD, ``ḣ_ref = [m P (x_des - x); 0] +
+D (h_des - h)``, whose demand does not know the support: under a large push it asks for more
+horizontal force than the CoPs can give. The laws here design the horizontal rows from the
+linearised centroidal dynamics of the current support, so that the demand is feasible by
+construction, and use angular momentum when the CoPs saturate.
 
 Model, per horizontal axis (``x`` with the pitch momentum ``l = L_y``, ``y`` with ``l = -L_x``)::
 
@@ -22,29 +21,22 @@ Laws (:class:`BalanceDesign`, ``law``):
         ``xi = x + v / omega`` converges at rate ``k``: the CMP is ``r = xi + (k / omega)
         (xi - xi_des)``, so ``a = omega^2 (x - r) = -k omega e - (omega + k) v``; ``tau =
         -D_l l``.
-    ``"lqr"``: infinite-horizon LQR on the model above (the design of Herzog et al., Auton.
-        Robots 2016, on the linearised centroidal dynamics) with Bryson weights: the CoP
-        excursion from the support centre is penalised at the support's half-extent along the
-        axis, so the gains are recomputed when the support changes (double / single) and are
-        softer where the support is narrow; ``tau`` and ``l`` are penalised at
-        ``max_angular_rate`` and ``max_angular_momentum`` (the hip strategy is part of the
-        design: the law couples ``tau`` to the CoM error).
+    ``"lqr"``: infinite-horizon LQR on the model above (Herzog et al., Auton. Robots 2016)
+        with Bryson weights: the CoP excursion from the support centre is penalised at the
+        support's half-extent along the axis (the gains are recomputed when the support
+        changes, softer where it is narrow); ``tau`` and ``l`` at ``max_angular_rate`` and
+        ``max_angular_momentum`` (the law couples ``tau`` to the CoM error).
 
 Limits (both laws, each tick): the CoP that ``(a, tau)`` implies is kept inside the support
 box (the active soles' corners, less ``cop_margin``): when it would leave it, the CoP is put on
 the edge and ``tau`` takes the rest of the demand (angular momentum as a resource, bounded by
-``max_angular_rate``), and what ``tau`` cannot take is removed from ``a``. The vertical row keeps
-the paper's PD.
+``max_angular_rate``); what ``tau`` cannot take is removed from ``a``. Vertical row: the PD.
 
-Sharing (double support, :attr:`BalanceDesign.centre_cops`): the demand fixes the net wrench;
-how it is shared between the soles is the GRF regulariser's choice. Its plain rows (sole
-moments and tangential forces at one weight) spread a toe or heel moment over both soles, so the
-lightly loaded sole took ~100 N with its CoP on an edge and the loaded one was pushed to its
-own edge to balance it, where it rolled. The task therefore scales each sole's regulariser rows
-by the inverse of the load the demand gives it (:meth:`DesignedMomentumTask.expected_loads`)
-and its moment rows by the sole's half-extents: the regulariser then weighs each sole's CoP
-offset (as a fraction of the sole) and its friction use alike, whatever its load; a minimum
-normal force keeps the light sole on the ground (``min_normal_force``).
+Sharing (double support, :attr:`BalanceDesign.centre_cops`): the GRF regulariser's rows of each
+sole are scaled by the inverse of the load the demand gives it
+(:meth:`DesignedMomentumTask.expected_loads`), its moment rows by the sole's half-extents, so
+each sole's CoP offset (as a fraction of the sole) and friction use weigh alike whatever its
+load; ``min_normal_force`` keeps the light sole on the ground.
 """
 
 from __future__ import annotations
@@ -73,137 +65,45 @@ BALANCE_LAWS = ("pd", "dcm", "lqr")
 
 @dataclass(frozen=True)
 class BalanceDesign:
-    """How the horizontal momentum feedback is designed.
+    """How the horizontal momentum feedback is designed (the module doc: model, laws, limits,
+    sharing). The defaults were chosen from measured balance envelopes (docs/design.md).
 
     Attributes:
-        law: "dcm" or "lqr" (see the module doc).
-        dcm_gain: ``k`` [1/s], convergence rate of the capture point (law "dcm").
-        angular_damping: ``D_l`` [1/s] on the angular momentum (law "dcm"; the z row for both).
-        max_com_error: [m] Bryson scale of the CoM error (law "lqr").
-        max_com_velocity: [m/s] Bryson scale of the CoM velocity error (law "lqr").
-        max_angular_momentum: [N m s] Bryson scale of the angular momentum (law "lqr").
-        max_angular_rate: [N m] bound on ``tau`` when the CoP saturates, and its Bryson
-            scale (law "lqr").
-        max_angular_momentum also bounds the hip strategy: once ``|l|`` reaches it, the
-            saturated CoP gets no more ``tau`` of the same sign (the body would keep rotating).
-        max_acceleration: [m/s^2] Bryson scale of the CoM acceleration (law "lqr"; a small
-            regulariser: the CoP term carries the real cost).
-        cop_margin: [m] kept from the support box edges by the demand (the CoP constraint of
-            level 1 keeps its own, smaller margin: the realised CoP overshoots the planned one
-            under real conditions, and a sole on its edge tips). 0.02 (was 0.01): envelope
-            (3 seeds, median, octagon region) 0 deg 19.5 -> 21, 135 deg 22.5 -> 27, 225 deg
-            22.5 -> 24, 180 deg 27 -> 25.5 N s, the others unchanged; one seed, 45/135 deg:
-            0.005 16/20, 0.01 19/24, 0.015 18/24, 0.02 21/24, 0.03 20/27 N s.
-        toe_margin: [m] the demand's margin at the support box's +x edge (the toes: the robot
-            faces +x in every scenario) instead of ``cop_margin``. The loaded sole holds its CoP
-            nearer the toe edge than the heel or the outer edge without tipping: envelope
-            (seed 0, 0.44 N s) at 0/45/90/135/180 deg with 2 cm everywhere 20.8/27.4/26.5/36.6/
-            30.4 N s, with 1 cm at the toes 23.0/30.4/26.5/36.6/30.4; probes (0.5 N s) with 1 cm
-            at the toes and heels: 135 deg 28.4 (the heel corner tips); 1 cm at the toes, 2 cm
-            at the heels and 1.5 cm at the sides: 90 deg 26.9, 135 deg 35.4.
-        cop_margin_fraction: the margin along an axis is at most this fraction of the
-            support's half-extent along it: both soles (12.5 / 13.5 cm) keep ``cop_margin``,
-            one sole's 4.5 cm half-width keeps 9 mm, not 2 cm. Single-support envelope (seed
-            0, 4 steps on [0, 16] N s) at 90 / 270 deg: margin 0.02 4 / 6 N s, 0.008 7 / 8,
-            0.004 8 / 9 (the paper's PD: 11 / 13).
-        hip_strategy: use angular momentum when the CoP saturates (False: only ``a`` is cut).
-            Off by default: in the double-support stack the QP does not realise the demanded
-            ``tau`` (the posture and base-orientation rows share its level) and puts the sole
-            CoPs on their limits instead, where a loaded sole rolls on its edge (7 degrees
-            in 0.15 s at 24 N s, 45 deg) and its rolling corrupts the leg-kinematics velocity
-            estimate (25-30 % low). Envelope (3 seeds, median, 4 steps on [12, 36] N s) at
-            45 / 90 deg: 19.5 / 22.5 N s with it, 24 / 24 N s without.
-        cop_region: "box" (the support box less the margin) or "diamond" (its corners cut
-            to ``|dx| / X + |dy| / Y <= corner_cut``).
-        corner_cut: see ``cop_region``. 1.9 (was 1.7) with ``centre_cops``: seed 0, 1 N s,
-            2 cm margin, 45 / 135 deg 27 / 36 N s at 1.9; with a first version that took the
-            loads from the last tick's plan (27 / 36 at 1.9 too) 26 / 36 at 1.85 and
-            28.75 / 29 at 2 (the box). 1.88 with ``side_margin`` (below).
-        distribute: the demanded CoP also designs how the wrench is shared between the soles
-            (:meth:`DesignedMomentumTask.distribution`), as targets of the GRF regulariser
-            (the stack builder connects it, :func:`hidyn.controller.paper_stacks.table2_balance`).
-            Without targets the regulariser (tangential forces and sole moments at weight 1,
-            the normal forces free) realises a CoP near one sole by keeping load on the other
-            sole and putting both CoPs on their edges: at 90 deg, 27 N s, the loaded sole's
-            CoP sat on its outer edge limit with 480 N while the other kept 40 N at its
-            friction limit; the loaded sole rolled (4-6 deg) and the robot fell. With the
-            targets the loaded sole carries the weight with its CoP inside and the robot
-            stands (seed 0). Envelope (3 seeds, median, 0.5 N s; ``hidyn-lqr-split`` against
-            ``hidyn-lqr-diamond``): 0 / 90 / 180 / 270 deg 21 / 27 / 31 / 27 N s (0.91-0.98 of
-            the capture-point bound) against 21 / 26 / 30.5 / 26, but the diagonals 45 / 135
-            deg 25 / 22.5 against 24 / 26 (the loaded sole holds its CoP near toe or heel and
-            the other, at its least share, lifts and tips): off by default.
-        min_load_share: the least share of the vertical force the distribution gives each
-            sole in double support (a sole with none is not held on the ground; 0.05 lifted
-            the unloaded sole at 45 deg from 15 N s on, seed 0).
+        law: "dcm" or "lqr".
+        dcm_gain: ``k`` [1/s], convergence rate of the capture point ("dcm").
+        angular_damping: ``D_l`` [1/s] on the angular momentum ("dcm"; the z row for both).
+        max_com_error, max_com_velocity: Bryson scales ("lqr") of the CoM error [m] and of
+            its velocity error [m/s].
+        max_angular_momentum: [N m s] Bryson scale of ``l`` ("lqr") and the hip strategy's
+            bound: once ``|l|`` reaches it, a saturated CoP gets no more ``tau`` of that sign.
+        max_angular_rate: [N m] bound on ``tau`` when the CoP saturates; its Bryson scale.
+        max_acceleration: [m/s^2] Bryson scale of the CoM acceleration ("lqr"; a regulariser).
+        cop_margin: [m] kept from the support box's edges by the demand (the level-1 CoP
+            constraint keeps a smaller one: the realised CoP overshoots the planned one).
+        toe_margin, side_margin: [m] the demand's margin at the box's +x (toe) edge and at its
+            +-y edges instead of ``cop_margin`` (``side_margin`` None: ``cop_margin``).
+        cop_margin_fraction: each margin is at most this fraction of the support's
+            half-extent along its axis (one sole's 4.5 cm half-width keeps 9 mm, not 2 cm).
+        cop_region, corner_cut: "box" (the support box less the margins) or "diamond" (an
+            octagon: its corners cut to ``|dx| / X + |dy| / Y <= corner_cut``).
+        hip_strategy: give what the saturated CoP cannot take to ``tau`` (False: cut ``a``).
+        saturated_angular_damping: [1/s] with the hip strategy off, ``tau = -k l`` (bounded by
+            ``max_angular_rate``) while the CoP saturates, instead of 0.
+        distribute: the demanded CoP also sets how the wrench is shared between the soles, as
+            targets of the GRF regulariser (:meth:`DesignedMomentumTask.distribution`).
+        min_load_share: the least share of the vertical force ``distribute`` gives each sole.
         distribution_margin: [m] the distribution's sole CoPs keep this from the sole edges.
-        single_support: ``((field, value), ...)``: the fields this design replaces while one
-            sole carries the robot (:meth:`for_support`; the task switches designs, and
-            recomputes its gains, when the support changes). Default: the hip strategy on,
-            with its angular-momentum bound 4 N m s (not 1) and its rate 30 N m (not 10),
-            and the toe margin of the other edges (``toe_margin`` 0.02: its single-support
-            envelope below was measured so), and the side margin and corner cut of that
-            envelope's design (``side_margin`` None, ``corner_cut`` 1.9).
-            On one foot the double-support design (hip strategy off) put the CoP on the
-            sole's edge at once but left the angular momentum the push itself gives (the
-            pelvis is pushed above the CoM: about 1 N m s at 9 N s, 90 deg) where it was, and
-            the robot tipped over the edge; the paper's PD, whose demand exceeds the CoP, got
-            from the QP 20 N m of angular-momentum rate (up to 3.3 N m s) and stood at 11 N s.
-            With a 1 N m s bound the hip strategy is spent by the push alone. Single-support
-            envelope (``hidyn-lqr-diamond``, seeds 0-2 alike, 1 N s, 0-315 deg):
-            31/17/11/17/31/18/12/18 N s with these overrides, 24/10/7/10/31/12/8/11 without
-            (the PD 31/16/11/16/31/18/13/19; the bound 23.1/13.9/9.9/13.9/31.7/13.9/9.9/13.9).
-            Empty: one design for every support.
-        saturated_angular_damping: [1/s] with the hip strategy off, the angular-momentum rate
-            while the CoP saturates is ``-k l`` (bounded by ``max_angular_rate``), not 0: it
-            takes back the angular momentum a push above the CoM gives, at the cost of CoP room
-            for the CoM. Off (0) by default: envelope (octagon, seed 0, 0.5 N s, README) at
-            4/s 19/23/24.5/27/28.5/27/24.5/23.5 N s (0-315 deg) against
-            21/24/26/26/30.5/26/26/25 without: the back diagonals +1, the rest 1-2 N s less.
-        centre_cops: in double support, scale the connected GRF regulariser's rows of each
-            sole by ``(m g / 2) / f_i`` (``f_i`` its load by :meth:`DesignedMomentumTask.
-            expected_loads`, at least ``min_normal_force``), its ``m_x`` / ``m_z`` rows also by
-            ``L / W`` / ``(L / 2) / hypot(L / 2, W / 2)`` (the module doc, "Sharing"). With
-            ``min_normal_force`` 40, ``corner_cut`` 1.9 and ``toe_margin`` 0.01 the envelope
-            (seeds 0-2, median, 0.44 N s) is 23.0/30.4/26.5/37.0/30.4/37.0/26.5/30.4 N s at
-            0..315 deg, against 20.5/26/25.5/30.5/30.5/30/25.5/25.5 without the three (0.5 N
-            s). At 45 deg, 26 N s, with ``corner_cut`` 1.7 and a 2 cm toe margin the loaded
-            sole rolls 4.5 deg at most and the light one 0.5 (the tree before: 6.9 and 4.6);
-            the shipped cut and toe margin spend that room on the CoP: the loaded sole rolls
-            10.6 deg, the light one 1.0, and the robot is at rest sooner (2.21 s against 2.88).
-            With ``corner_cut`` 1.9 and the minimum only (seed 0, 1 N s; 0/90/180/270 deg
-            measured with a first version that took the loads from the last tick's plan):
-            0/45/90/135/180/270 deg 20/27/26/36/30/26 N s. No effect with ``distribute`` (its targets share the
-            wrench) or on one sole.
-        min_normal_force: [N] in double support, the least normal force of each sole (a hard
-            :class:`~hidyn.tasks.MinimumNormalForce` at level 1 that the stack builder adds,
-            ``min_contacts=2``; the scenarios exempt a contact they unload or cap). Without it
-            the scaled regulariser plans 2-3 N on the light sole, on its corner (45 deg, 24 N
-            s); envelope (seed 0, 0.5 N s) at 45/90/135 deg 26.5/26.0/34.1 N s without it
-            against 30.4/26.5/37.0 with 40 N. A first version that took the loads from the
-            last tick's plan (seed 0, 1 N s): 135 deg 32 without, 36 with 40 N (``corner_cut``
-            1.85); 80 N 32 (``corner_cut`` 1.7, where 40 N gave 34). 35 N (was 40): sideways
-            and on the back diagonals the light sole's minimum at 0.18 m pulls the net CoP
-            inward while the loaded sole's CoP is on its limit. Envelope (0.44 N s, the design
-            before ``side_margin`` and ``StackGains.designed_cop_margin``), 0..315 deg: 40 N
-            23.0/30.4/26.5/37.0/30.4/37.0/26.5/30.4 N s (median of seeds 0-2); 35 N
-            23.0/30.4/26.9/37.4/30.4/37.4/26.9/30.4 (seeds 0-2 alike but one step more at 315
-            deg in seed 1 and 180 deg in seed 2); 30 N (seed 0) 45 deg 26.1, the rest as 35 N.
-        side_margin: [m] the demand's margin at the support box's +-y edges (the soles' outer
-            edges in double support) instead of ``cop_margin`` (None: ``cop_margin``; capped by
-            ``cop_margin_fraction`` like the others, so one sole keeps its 9 mm). With the
-            minimum at 35 N and the plan's CoP margin at 3 mm (``StackGains.
-            designed_cop_margin``) the loaded sole can hold a net CoP nearer its outer edge
-            than 2 cm; a smaller side margin also widens the octagon's corners, where the heel
-            corner tips, so the cut goes with it (1.88). Envelope (0.44 N s, 0..315 deg,
-            seed 0): 1.7 cm and cut 1.88 23.0/30.4/27.4/37.9/30.4/37.9/27.4/30.4 N s (seeds 1
-            and 2 alike but 180 deg 30.9 in seed 2); 1.5 cm and cut 1.85 23.0/30.0/27.8/37.9/
-            30.4/37.9/27.8/30.0; probes at 135 deg (seed 0, 0.22 N s): 2 cm and cut 1.9 37.7,
-            1.5 cm and cut 1.9 falls at 37.5, 1.5 cm and cut 1.8 falls at 37.5.
-        gain_ramp: [s] when the active contacts change, the gains go linearly from the ones
-            in use to the new support's over this time (0: at once). The single-support design
-            switched in one tick raised the torque jump at the contact removal (mean of 5 ticks
-            after vs before, ``hidyn run single-support --balance lqr``) from 1.20 to 3.29 N m.
+        centre_cops: in double support, scale each sole's GRF-regulariser rows by ``(m g / 2)
+            / f_i`` (``f_i`` its expected load, at least ``min_normal_force``), its ``m_x`` /
+            ``m_z`` rows also by ``L / W`` / ``(L / 2) / hypot(L / 2, W / 2)`` (module doc,
+            "Sharing"); no effect with ``distribute`` or on one sole.
+        min_normal_force: [N] the least normal force of each sole in double support (a hard
+            :class:`~hidyn.tasks.MinimumNormalForce` at level 1, added by the stack builder).
+        single_support: ``((field, value), ...)`` that replace this design's while one sole
+            carries the robot (:meth:`for_support`; default: the hip strategy on, with larger
+            angular bounds, and that support's margins). Empty: one design for every support.
+        gain_ramp: [s] when the active contacts change, the gains go linearly from the ones in
+            use to the new support's over this time (0: at once).
     """
 
     law: str = "lqr"

@@ -130,8 +130,8 @@ def robot_scale(robot: Robot) -> RobotScale:
 
 @dataclass(frozen=True)
 class StackGains:
-    """Gains and limits of the paper's stacks (defaults tuned on ``sarcos-lower-body``; use
-    :meth:`for_robot` for any robot, which the stacks do by default).
+    """Gains and limits of the paper's stacks, tuned on ``sarcos-lower-body`` (docs/design.md);
+    :meth:`for_robot` scales them to any robot, as the stacks do by default.
 
     Attributes:
         momentum_P: [1/s^2] on ``m (x_des - x_G)`` (Eq. 17).
@@ -140,70 +140,35 @@ class StackGains:
         com_I, momentum_I: integral gains [1/s^3] on the CoM error of the CoM and momentum
             tasks (0 = the paper's PD); they remove the sag that unmodelled mass causes.
         tracking_com_P, tracking_com_D, tracking_com_I: the CoM task's gains in Table III
-            (tracking): stiffer than com_P/D/I, which the stepping motion needs softer
-            (measured under real conditions: RMSE 2.6 -> 1.7 mm at 0.3 Hz).
+            (tracking), stiffer than com_P/D/I, which the stepping motion needs softer.
         posture_P, posture_D: joint posture PD [1/s^2], [1/s]: one value for every joint or
             one per actuated joint (:meth:`for_robot` lowers them on weak joints).
         base_orientation_P, base_orientation_D: base orientation PD in the posture task.
-        base_orientation_weight: row weight of the posture task's three base-orientation rows
-            where the posture shares a level with the momentum task (Tables II, IV); its joint
-            and base-position rows keep ``posture_weight``. With all posture rows at 0.1 the
-            angular-momentum rows (weight 1) veto the slow pelvis rotation the posture asks
-            for, and an unmodelled 2 kg on the pelvis tipped it back by 26 degrees in 10 s of
-            quiet standing (measured under real conditions; 0.1 degrees with this weight at 1).
+        posture_weight, base_orientation_weight: row weights of the posture task where it
+            shares a level with the momentum task (Tables II, IV): its joint and base-position
+            rows; its three base-orientation rows (as heavy as the angular-momentum rows, so
+            that those do not veto the slow pelvis rotation the posture asks for).
         swing_P, swing_D: swing-foot Cartesian PD [1/s^2], [1/s].
-        mu: friction coefficient of the pyramids.
-        cop_margin: [m] kept from every sole edge.
-        joint_limit_horizon: [s] of the acceleration limits from the joint range.
-        max_joint_acceleration: [rad/s^2] absolute bound.
+        mu, cop_margin: friction coefficient of the pyramids; [m] kept from every sole edge.
+        joint_limit_horizon, max_joint_acceleration: [s] horizon of the acceleration limits
+            from the joint range; [rad/s^2] their absolute bound.
         contact_damping: [1/s] Baumgarte damping of the contact constraint (0 = Eq. 2 as is).
         torque_limit_scale: fraction of the model's effort limits used as torque limits.
-        force_regularizer_weight: row weight of the GRF regulariser when it shares a level.
+        force_regularizer_weight, contact_weight: row weights of the GRF regulariser and of
+            the contact constraint where they share a level (Table IV for the latter).
         internal_force_weight: row weight of the internal-force regulariser
-            (:class:`~hidyn.tasks.InternalForceRegularizer`) in the posture level of Table III
-            (0: none, the table as printed). The posture rows see only ``qdd``, but the level's
-            feasible set depends on the wrenches through the torque limits (Eq. 14), CoP and
-            friction rows carried from above: once the posture is held back by them, its
-            exact optimum buys a 4e-4 relative gain with the internal force between the feet
-            (a vertex of the internal-force polytope: the feet pulling apart at the friction
-            limit), that vertex changes from tick to tick, and the GRF regulariser below has
-            no freedom left to undo it (measured on g1 track seed 2: 90 N lateral squeeze
-            flipping sign, torques jumping 114 N m per tick, fell at 2.5 s;
-            tests/test_internal_force.py). The rows are the GRF regulariser's optimality
-            condition in the internal directions: they cost nothing where the posture holds no
-            such row (the internal force is then the one level 5 would pick) and make the
-            level's optimum unique and continuous in the data where it does.
-        contact_weight: row weight of the contact constraint when it shares a level (Table IV).
-        stepping_contact_damping: [1/s] Baumgarte damping of the contact constraint in the
-            Table I stepping stack, used when ``contact_damping`` is 0: a lightly loaded foot
-            that starts to slide (Eq. 2 only zeroes its acceleration) is brought back to rest.
-        designed_contact_damping: [1/s] Baumgarte damping of the contact constraint in the
-            Table II balance stack with a designed momentum feedback (``balance`` "dcm" or
-            "lqr") that does not split the load (``balance_design.distribute`` False), used
-            when ``contact_damping`` is 0 (the paper's PD keeps Eq. 2 as is). Eq. 2 only
-            zeroes a sole's acceleration: a sole that starts to roll on its edge, or tips
-            once unloaded, keeps the velocity it picked up. Under real conditions the plant's
-            joint friction and damping slowed that (without them the octagon LQR's envelope
-            at 45 deg fell from 24 to 17 N s, seed 0); with 10/s it went from
-            24/26/26/25 to 26/30.5/30/26 N s at 45/135/225/315 deg, 0.5 N s less at 0, 90
-            and 270 deg (README, "Balance envelope"). The load split keeps Eq. 2: with the
-            damping its forward envelope was 20.5 instead of 21 N s (seed 0), below its
-            claim of 0.9 of the bound.
-        designed_cop_margin: [m] the CoP constraint's margin from the sole edges (level 1) in
-            the same stack as ``designed_contact_damping`` (a designed feedback without the
-            split), instead of ``cop_margin``: the designed demand keeps its own, larger
-            margins (:class:`~hidyn.controller.balance.BalanceDesign`), so the plan may put
-            a loaded sole's CoP nearer its edge than the demand asks when the light sole's
-            minimum normal force pulls the net CoP inward. Octagon LQR envelope (seeds 0-2
-            alike, 0.44 N s, with the design's side margin 1.7 cm and corner cut 1.88): 0.003
-            gives 37.9 N s at 135 / 225 deg; probes (seed 0, 0.22-0.25 N s, the design before those
-            two): 135 deg 37.7 at 0.002 / 0.003, 37.5 at 0.004 / 0.005, 37.3 at 0.006.
-        balance: the momentum feedback of the balance stacks (Tables II, IV): "pd" (the
-            paper's Eq. 17 with the gains above), "dcm" (capture-point feedback) or "lqr"
-            (LQR on the linearised centroidal dynamics of the current support), see
-            :mod:`hidyn.controller.balance`; the vertical rows keep the PD.
-        balance_design: the scales and gains of the "dcm" and "lqr" laws (its ``law`` is
-            replaced by ``balance``).
+            (:class:`~hidyn.tasks.InternalForceRegularizer`) in Table III's posture level (0:
+            none, as printed): it keeps the level's optimum unique and continuous in the data
+            where the torque, CoP and friction rows carried from above hold the posture back.
+        stepping_contact_damping: [1/s] the contact constraint's Baumgarte damping in the
+            Table I stepping stack when ``contact_damping`` is 0 (a sliding foot comes to rest).
+        designed_contact_damping, designed_cop_margin: [1/s], [m] the contact constraint's
+            damping (when ``contact_damping`` is 0) and the level-1 CoP margin instead of
+            ``cop_margin`` in the Table II stack with a designed feedback ("dcm", "lqr") that
+            does not split the load (:class:`~hidyn.controller.balance.BalanceDesign`).
+        balance: the balance stacks' momentum feedback (Tables II, IV): "pd" (Eq. 17, the gains
+            above), "dcm" or "lqr" (:mod:`hidyn.controller.balance`); vertical rows: the PD.
+        balance_design: the "dcm" and "lqr" laws' scales and gains (``balance`` sets its law).
     """
 
     momentum_P: float = 40.0
