@@ -6,48 +6,36 @@ driver publishes sample ``k`` at grid point ``G_k`` and applies the newest comma
 point, so the command answering sample ``k`` is due at ``G_{k+1}``, its *apply point* (one
 period of latency by design). A driver without a grid on this host's clock (another host, or a
 driver of one's own: ``grid=None``) is followed by its samples: the next grid point is expected
-one period after the last sample's arrival stamp. Each tick the runner wakes ``lead_ms`` before ``G_k`` (sleep, then
-spin the last ``spin_ns``), spins on the link until sample ``k`` arrives (at most until
-``G_k + wait_ms``), runs the estimator and controller
+one period after the last sample's arrival stamp. Each tick the runner wakes ``lead_ms`` before
+``G_k`` (sleep, then spin the last ``spin_ns``), spins on the link until sample ``k`` arrives
+(at most until ``G_k + wait_ms``), runs the estimator and controller
 (:class:`~hidyn.experiments.loop.ControlSide`) at once and writes the torques; logging comes
 after the write. Nothing in the loop raises or blocks unboundedly; every irregularity is
 counted:
 
-- ``ticks``: grid points of the run (``duration`` times the rate), of which ``control_ticks``
-  ran the controller on a fresh sample;
-- ``overruns``: ticks whose command came after its apply point (the driver's grid point after
-  the sample's publication), plus ``skipped_ticks`` (the loop was more than a period late and
-  skipped grid points: their commands were never sent). The driver counts the same thing from
-  its side (``late_commands``: grid points at which the newest command did not answer the last
-  sample);
+- ``ticks``: grid points of the run, of which ``control_ticks`` ran on a fresh sample;
+- ``overruns``: ticks whose command came after its apply point, plus ``skipped_ticks`` (the
+  loop was more than a period late and skipped grid points: their commands were never sent);
+  the driver counts the same from its side (``late_commands``);
 - ``stale_readings``: ticks without a fresh sample by ``G_k + wait_ms`` (the last command is
-  held), of which ``duplicate_readings`` saw a sample already used and
-  ``out_of_order_readings`` an older one;
+  held), of which ``duplicate_readings`` saw one already used, ``out_of_order_readings`` an older;
 - ``missing_readings``: samples never seen (gaps in the driver's sequence);
 - ``late_readings``: fresh samples older than one period when read;
 - ``link_losses``: no fresh sample for ``link_loss_ms``: the runner asks the driver for its
   safe mode (damping) until samples come back;
-- ``driver_restarts``: the driver's epoch changed (a restarted driver): the controller starts
-  over from the new driver's first sample (``controller_restarts``);
-- ``gc_collections``: garbage collections during the loop (their longest pause is in the
-  report);
-- ``standby_ticks``: grid points spent in stand-by (see below), not in ``ticks``.
+- ``driver_restarts``: the driver's epoch changed: the controller starts over from the new
+  driver's first sample (``controller_restarts``);
+- ``gc_collections``: garbage collections in the loop; ``standby_ticks``: grid points spent
+  in stand-by, not in ``ticks``.
 
 A *stand-by* runner (``run(standby=...)``) is a second controller kept warm beside the one that
-drives the robot: it follows the driver's grid and samples with its garbage collector frozen
-(asleep until ``wait_ms`` after each grid point, then one read: it spins for nothing), but
-neither controls nor writes (nor asks for the safe mode) until ``standby()`` returns True
-(checked once per grid point); then it starts the controller on that tick's sample, as after a
-driver restart. Its take-over costs the check's tick and one controller start, not a process
-start, an import or a compile.
-
-The time a sample spends between the processes is taken apart (:class:`RunReport`): the
-link's own time (:attr:`RunReport.round_trip_ns`: the read call that returned the sample, from
-its publication if that came later, plus the command's write call), the operating system's
-wake-up of the sleeping loop (:attr:`RunReport.wake_latency_ns`: the intended wake time -> the
-actual one) and the time a published sample waited for the loop to read
-(:attr:`RunReport.receive_wait_ns`: the wake-up's lateness, preemption, the polls' yields).
-
+drives the robot: it follows the driver's grid and samples (asleep until ``wait_ms`` after each
+grid point, then one read) but neither controls nor writes (nor asks for the safe mode) until
+``standby()`` returns True (checked once per grid point); then it starts the controller on that
+tick's sample, as after a driver restart: the take-over costs the check's tick and one
+controller start, not a process start, an import or a compile. :class:`RunReport` takes apart
+the time a sample spends between the processes (the link's own, the operating system's
+wake-up, the wait for the read).
 The driver's truth (:class:`~hidyn.sim.shm.TruthTap`) is logged for the metrics only.
 """
 

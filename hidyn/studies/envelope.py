@@ -31,13 +31,12 @@ The measured envelope is a bisection on the impulse per direction; each bisectio
 independent episode (see :mod:`hidyn.studies.sweep`), so rounds of steps run in parallel over
 directions and controllers, and finished episodes are found again in the result store.
 
-Survival (:class:`~hidyn.studies.survival.RestCriteria`, ``RestMonitor``): an episode survives only if, after the
-push has ended, the robot comes back to rest (CoM speed, base angular speed, pelvis tilt, soles
-flat and down, all read from the plant's true state) and stays at rest for ``hold`` seconds
-without interruption. Not having fallen when the episode ends is not enough: a robot still
-tipping slowly when a short episode ends used to count as survived. An episode that never
-reaches such a rest window within its duration is not survived. Episodes stop as soon as the
-verdict is certain (rest held, or fallen), so the duration is only an upper bound.
+Survival (:class:`~hidyn.studies.survival.RestCriteria`, ``RestMonitor``): an episode survives
+only if, after the push has ended, the robot comes back to rest (CoM speed, base angular speed,
+pelvis tilt, soles flat and down, all read from the plant's true state) and stays at rest for
+``hold`` seconds without interruption; not having fallen when the episode ends is not enough.
+Episodes stop as soon as the verdict is certain (rest held, or fallen), so the duration is only
+an upper bound.
 """
 
 from __future__ import annotations
