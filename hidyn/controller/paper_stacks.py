@@ -217,9 +217,8 @@ class StackGains:
           reference's times the usable sole half-length over the reference's (at most 1),
           :attr:`RobotScale.balance_scale`. ``P / omega^2``, the CoP excursion a metre of CoM
           error asks for, is then the reference's times ``sole_scale^2``: on shorter soles a
-          CoM error, or velocity noise, asks for a smaller share of the sole (measured: the
-          pendulum scaling alone left alexander falling in track at 2.07 s; with the sole
-          factor it stands, and g1 gets through its single-support unloading).
+          CoM error, or velocity noise, asks for a smaller share of the sole (with the
+          pendulum scaling alone, robots on short soles fell where they now stand).
         * Posture: each joint's P lowered by its authority (effort limit / own inertia)
           relative to the weakest joint of the reference robot, never raised; D from the
           reference damping ratio (``D = 2 zeta sqrt(P)``). A weak joint (a 22 N m shoulder

@@ -2,13 +2,12 @@
 stays lean.
 
 hidyn's compiled kernels (numba, ``cache=True``) compile once per machine, at construction,
-and load from their cache afterwards. A process that compiled them keeps the compiler's memory:
-measured, a first ``hidyn run push`` held 740 MB (590 MB of it present private pages) against
-300 MB (135 MB) for a run that loaded them from the cache. The two-process loop
-(:mod:`hidyn.experiments.parallel`) breaks every such page's copy-on-write after its fork, so
-that first run spent 1.0 s copying 586 MB before tick 0 (realtime factor 1.7-2.0 against 3.9-4.0
-for the next runs). :func:`compile_apart` runs the compile in a child process instead, which
-fills the cache and exits; the run then loads the kernels as every later run does.
+and load from their cache afterwards. A process that compiled them keeps the compiler's memory,
+several times what a process that loaded them holds, most of it private pages; the two-process
+loop (:mod:`hidyn.experiments.parallel`) breaks every such page's copy-on-write after its fork,
+so a first run spent its start copying them and ran slower than the runs after it.
+:func:`compile_apart` runs the compile in a child process instead, which fills the cache and
+exits; the run then loads the kernels as every later run does.
 """
 
 from __future__ import annotations

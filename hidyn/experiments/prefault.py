@@ -2,18 +2,18 @@
 
 After ``os.fork`` every private writable page is shared by the two processes until one of them
 writes it; the first write then takes a page fault and a page copy. The two-process loop
-(:mod:`hidyn.experiments.parallel`) paid those in its first control ticks: 539 and 128 minor
-faults in ticks 0 and 1 (0.9-1.8 ms of CPU for tick 0 against 0.2-0.3 ms in the serial loop),
-so tick 0 missed the 1 ms deadline. A real-time process pre-faults its memory before its loop
-(the usual advice with ``mlockall``; ``mlockall`` itself would fault in every mapped page,
-untouched reservations included, and needs a memory-lock limit unprivileged users lack).
+(:mod:`hidyn.experiments.parallel`) paid those in its first control ticks, so tick 0 took
+several times the serial loop's CPU time and missed the 1 ms deadline. A real-time process
+pre-faults its memory before its loop (the usual advice with ``mlockall``; ``mlockall`` itself
+would fault in every mapped page, untouched reservations included, and needs a memory-lock
+limit unprivileged users lack).
 
 :func:`break_copy_on_write` asks the kernel (``madvise(MADV_POPULATE_WRITE)``, Linux >= 5.14)
 to write-fault exactly the pages that are present and not exclusively mapped in this process's
 private writable mappings (``/proc/self/pagemap`` bits 63 and 56, readable without privileges):
-the shared copy-on-write pages, nothing that was never touched. Measured after a fork of a
-process holding hidyn, MuJoCo and Pinocchio: 130 MB in 622 runs, 12 ms to find, 60 ms to copy.
-Where the kernel or the platform lacks any of it, nothing happens and the reason is returned.
+the shared copy-on-write pages, nothing that was never touched; it returns the bytes copied
+and the time taken. Where the kernel or the platform lacks any of it, nothing happens and the
+reason is returned.
 """
 
 from __future__ import annotations

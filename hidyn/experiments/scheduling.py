@@ -1,26 +1,20 @@
 """The closed loop under the real-time scheduler (``SCHED_FIFO``), as a robot's control loop runs.
 
-A control loop on the normal scheduler is preempted by whatever else the machine runs: on this
-project's 2-core VM the two-process ``hidyn run push`` missed the 1 ms deadline in 1-3 of 4000
-ticks on an idle machine (1.3-4.2 ms of wall time at 0.2-0.4 ms of CPU: the tick was not
-running), and in 3-73 with another session's job on the machine. Robot frameworks run their
-loop under ``SCHED_FIFO`` where they may (ros2_control's controller manager asks for priority
-50 and warns if it cannot).
+A control loop on the normal scheduler is preempted by whatever else the machine runs: the
+two-process ``hidyn run push`` missed the 1 ms deadline in a few ticks a run on an idle 2-core
+machine (preemptions: those ticks' wall time far above their CPU time), and in many more with
+another job on it. Robot frameworks run their loop under ``SCHED_FIFO`` where they may (ros2_control's
+controller manager asks for priority 50 and warns if it cannot).
 
 One thing more is needed under FIFO. A FIFO task that never sleeps starves the normal tasks of
 its CPU, per-CPU kernel work included; the kernel then serves them their reserve
-(``sched_rt_runtime_us``: 50 ms a second) in one block. Measured: 12 s FIFO runs of the
-two-process loop stalled 46-47 ms twice at 1.1 s intervals, and serial FIFO runs under load
-52-414 ms. So a FIFO loop calls :meth:`FifoScheduling.release` between ticks (outside the
+(``sched_rt_runtime_us``: 50 ms a second) in one block, and the loop stalls for tens of
+milliseconds. So a FIFO loop calls :meth:`FifoScheduling.release` between ticks (outside the
 timed control step): every :data:`RELEASE_PERIOD_S` it sleeps what its thread's CPU time left
 short of :data:`IDLE_SHARE` of the period, at least :data:`RELEASE_SLEEP_S`; the starved work
-runs then, in pieces the loop chooses. With it, on the same machine (``hidyn run push
---processes 2``, 4 and 12 s, spins of 20-200 us): 0 deadline misses in 30 runs, 24 on an idle
-machine and 6 with two CPU-bound processes on it (realtime factor 3.1-4.2; on the normal
-scheduler 1-2 misses a run idle, 209 and 688 with the two processes, realtime factor 1.4-1.5);
-the idle share costs the two-process loop ~10 % of its speed on an idle machine (3.5-3.7
-against 4.0-4.2 in 4 s runs). Serial FIFO runs under another session's load still missed 0-11
-ticks, each with as much CPU time as wall time (not preemptions).
+runs then, in pieces the loop chooses, at the cost of some of the loop's speed on an idle
+machine. The measured deadline misses and realtime factors, with the commands, are in the
+README ("Speed").
 
 :class:`FifoScheduling` does this for the calling thread and never raises: where the process may
 not use FIFO (it needs root or ``CAP_SYS_NICE``) or the platform lacks it, the loop runs on the

@@ -114,7 +114,7 @@ def _clear_qr(F, m, n, tau, work, ints):
 
 @nb.njit(cache=True, nogil=True)
 def _full_rank_qr(BZ, qflat, Rk, cperm, c, work, ints, tau):
-    """Non-pivoted QR (``dgeqrf``, about 3x cheaper than ``dgeqp3`` here) of ``(BZ)^T`` for a
+    """Non-pivoted QR (``dgeqrf``, cheaper than ``dgeqp3``) of ``(BZ)^T`` for a
     (p, z) BZ with p <= z, accepted when the rows are clearly independent: then the outputs
     are those of :func:`_pivoted_qr` with the identity permutation and rank p. Returns p, or
     -3 (rank not clear: use the pivoted QR on a fresh copy; BZ is overwritten)."""

@@ -1,7 +1,7 @@
 """Arrays passed to compiled kernels by address: one small table instead of many arguments.
 
-A numba call unboxes every array argument (~55 ns each on this machine class), so a kernel
-that reads thirty buffers pays ~2 us before it starts. Buffers that live as long as their owner
+A numba call unboxes every array argument, so a kernel that reads thirty buffers pays thirty
+unboxings before it starts. Buffers that live as long as their owner
 (the robot state's arrays, views of Pinocchio's data, a stack plan's rows) can instead be
 passed once as a table of addresses and shapes, and rebuilt inside the kernel as arrays over
 the same memory (:func:`numba.carray` / :func:`numba.farray`). The owner keeps a reference to

@@ -72,14 +72,13 @@ class EstimatorConfig:
             and compensates it; 0 = off.
         angular_velocity_blend_time: Time constant [s] of a first-order low-pass of the
             gyro's base angular velocity (it lags by about that much); 0 uses the gyro as it
-            is. (Predicting it with the planned base acceleration was measured worse than the
-            raw gyro: the plan's base acceleration is not the robot's.)
+            is. (Predicting it with the planned base acceleration does worse than the raw
+            gyro: the plan's base acceleration is not the robot's.)
         observer_gate: [standard deviations of the encoder innovation] beyond which a joint's
             observer takes the gains of ``observer_fast_acceleration_std`` [rad/s^2] for
             ``observer_fast_hold`` [s] (:class:`JointObserver`; 0: never). The planned
             accelerations do not know an external push: with the slow gains alone the CoM
-            velocity from leg kinematics was 0.79 of the true one in the 0.3 s after a 21 N s
-            forward push (seed 0), and the LQR balance fell one bisection step earlier.
+            velocity from leg kinematics falls behind the true one after a push.
     """
 
     kind: Literal["imu_integration", "leg_imu", "mocap"] = "imu_integration"
@@ -107,17 +106,13 @@ class EstimatorConfig:
         filter (10 ms) and the load calibration of the first 0.5 s;
         ``EstimatorConfig(kind=...)`` is the unfiltered (paper's) one.
 
-        Measured (``Conditions.real()``, 2 s of quiet standing, sarcos-lower-body): the
-        knee's tick-to-tick desired torque noise from 3.9 to 0.4 N m (std). The observer's
-        innovation gate (``observer_gate``, off here; 6 standard deviations in the envelope
-        sweep's double-support episodes, :data:`hidyn.studies.sweep.ENVELOPE_OBSERVER_GATE`)
-        costs nothing there (knee 0.53 N m with or without it, seed 0, Table II, 0.5-2 s; a gate of
-        4: 0.65, of 3: 1.6 N m) and gives the CoM velocity 0.86-0.87 of the true one in the
-        0.3 s after a push (0.78-0.79 without it; 21 N s forward, 26 N s left). A gate of 4.5
-        did as well there but raised the single-support scenario's torque jump at the
-        contact switch from 0.28 to 1.31 N m (seed 0; 6: 0.26, 5: 0.70); 6 raised it for
-        seed 2 from 0.85 to 1.08 N m and the stepping scenario's touch-down jump from 0.68
-        to 1.86 N m (seed 0; the impact opens the gate): off by default.
+        The filters take most of the sensor noise out of the desired torques in quiet
+        standing. The observer's innovation gate (``observer_gate``, off here; on in the
+        envelope sweep's double-support episodes,
+        :data:`hidyn.studies.sweep.ENVELOPE_OBSERVER_GATE`) brings the CoM velocity after a
+        push closer to the true one without adding noise at rest, but a touch-down impact opens
+        it and raises the torque jump of the stepping and single-support contact switches: off
+        by default (the measurements: the README, "Balance envelope").
         """
         values = {"kind": kind, "joint_velocity": "observer", "observer_acceleration_std": 3.0,
                   "orientation_blend_time": 0.05,

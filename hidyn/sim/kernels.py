@@ -20,11 +20,11 @@
 
 Each kernel repeats the arithmetic of the numpy code it replaces operation by operation (same
 order, same clipping, no fused multiply-add unless numpy's own product or dot used one: then the
-same fused multiply-adds, :func:`_fma`), so the results agree with it to the last bit on the
-machine this was measured on (x86-64, OpenBLAS, AVX-512); on another CPU numpy's products and
-norms may round differently (another BLAS kernel, SIMD width or summation order), and the
-kernels agree with them to a few ulps, which is what the tests check. The estimators' kernels
-agree with the former numpy code to round-off (~1e-15; numpy's ``exp`` and its products of
+same fused multiply-adds, :func:`_fma`), so the results agree with it to the last bit where
+numpy's BLAS computes the same way; on another CPU numpy's products and norms may round
+differently (another BLAS kernel, SIMD width or summation order), and the kernels agree with
+them to a few ulps, which is what the tests check. The estimators' kernels
+agree with the former numpy code to round-off (numpy's ``exp`` and its products of
 larger matrices are not repeated bit for bit). Compiled once per machine (``cache=True``)
 and loaded at plant construction by :func:`warm_up`, never inside the control loop.
 """
@@ -292,7 +292,7 @@ def transpose_times(R, x, out):
     """``out = R^T x`` for a 3x3 ``R`` with the fused multiply-adds of numpy's product on this
     machine (OpenBLAS' ``dgemv``: ``fma(R[2,i], x2, fma(R[1,i], x1, R[0,i] x0))``), so the
     numbers are numpy's to the last bit where its BLAS does the same (to round-off elsewhere;
-    tested against ``R.T @ x``) at ~0.3 us instead of ~5."""
+    tested against ``R.T @ x``) without numpy's per-call overhead."""
     for i in range(3):
         out[i] = _fma(R[2, i], x[2], _fma(R[1, i], x[1], R[0, i] * x[0]))
 
@@ -528,7 +528,7 @@ def leg_imu_fuse(dt, acceleration, rotation, stance, weights, offsets, foot_velo
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``np.cross`` of two 3-vectors with its arithmetic (``a1 b2 - a2 b1``, ...), without its
-    ~10 us of per-call array handling."""
+    per-call array handling."""
     a0, a1, a2 = a.tolist()
     b0, b1, b2 = b.tolist()
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])

@@ -95,9 +95,8 @@ class GroundConfig:
         friction_cone: MuJoCo's friction cone of every contact, ``"pyramidal"`` (MuJoCo's
             default) or ``"elliptic"``.
         impratio: MuJoCo's ratio of frictional to normal constraint impedance (> 0): with an
-            elliptic cone, 50 removes the creep of feet standing on a slope that the soft
-            friction shows and the no-slip iterations do not (measured on the board at 15
-            degrees: 22 mm in 2 s with the pyramidal cone, 0.2 mm with these).
+            elliptic cone, 50 removes the creep of feet standing on a slope (the board) that
+            the soft friction shows and the no-slip iterations do not.
     """
 
     platform: bool = False

@@ -249,7 +249,7 @@ def make_readings(time, joint_position, joint_velocity, joint_torque, imu_angula
                   imu_linear_acceleration, imu_orientation, foot_wrench, mocap_q=None,
                   mocap_v=None) -> SensorReadings:
     """``SensorReadings(...)`` with the fields in their order, built without the frozen
-    dataclass's per-field ``object.__setattr__`` (~4 us a reading; this takes ~1 us).
+    dataclass's per-field ``object.__setattr__`` (the slower part of a reading's construction).
     The fields are taken as given (as the constructor does)."""
     readings = object.__new__(SensorReadings)
     readings.__dict__.update(

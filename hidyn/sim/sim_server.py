@@ -6,7 +6,8 @@ current state (the readings the controller sees in :class:`hidyn.experiments.loo
 same :class:`~hidyn.sim.sensors.Sensors` and conditions) and, apart, the true state for
 evaluation, both prepared during the previous period, then steps the plant by one control
 period with that command and prepares the next readings. Publishing at the grid point costs a
-copy (~0.05 ms with the truth record), so the controller gets almost the whole period; a command
+copy (the ``publish`` time ``hidyn sim-server`` prints when it stops), so the controller gets
+almost the whole period; a command
 answering sample ``k`` (published at grid point ``k``) is applied from grid point ``k + 1`` on:
 one period of latency by design, as a robot's driver that samples and applies on the same clock.
 A command that arrives after that apply point is late (``late_commands``). It starts

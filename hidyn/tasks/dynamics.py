@@ -100,10 +100,10 @@ class TorqueLimits(Task):
     Joints whose limit is infinite get no row.
 
     The cascade holds its inequalities to its numerical tolerance, so a torque at an active
-    bound can come out a little beyond it (measured: up to ~3e-9 of the limit after a lower
-    level's QP). ``back_off`` moves each finite bound inward by that fraction of its magnitude
-    (1e-6 is ~400 times the error measured), so that the torques of a feasible level stay
-    within the bounds themselves and need no clipping.
+    bound can come out a little beyond it after a lower level's QP. ``back_off`` moves each
+    finite bound inward by that fraction of its magnitude (the default well beyond that
+    error), so that the torques of a feasible level stay within the bounds themselves and need
+    no clipping.
 
     Args:
         tau_max: upper bounds [N·m], ``(na,)``; None: ``state.torque_limits`` (the model's

@@ -4,8 +4,7 @@ Most built-in tasks write their rows from arrays that live as long as the plan: 
 state's buffers (M, h, the stacked contact Jacobians, drifts and rotations, q and v), the
 task's prepared arrays (contact indices, bounds, sole rows) and the plan's row views. Called
 one by one, each writer costs a Python method call and a numba dispatch that unboxes its 7-10
-arrays (~55 ns each): 1-2 us a task for a few hundred flops (measured on sarcos-lower-body,
-Table II: six such writers 8.4 us, the two weighting passes 2 us more).
+arrays: more than its few hundred flops.
 
 A :class:`FusedRows` holds, per writer, the op code of its kernel (the kernels of
 :mod:`hidyn.tasks.kernels`, unchanged) and the addresses and shapes of its arrays, so one

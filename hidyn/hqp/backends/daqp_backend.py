@@ -27,11 +27,8 @@ class DaqpBackend(QPBackend):
     Args:
         eps_prox: DAQP's proximal weight used when H is singular, relative to the largest
             diagonal entry of H (at least 1): the proximal steps converge at a rate set by
-            this weight against the curvature of the problem. Measured on the 19 singular level
-            QPs of a falling g1 (track seed 2, 2.204-2.209 s; H's diagonal at most ~2):
-            absolute 1e-3 took 13789 iterations (12 calls at their limits, up to 5000
-            iterations, 100-300 ms), 1e-5 took 609 (none at a limit, at most 77), the
-            objective within 1e-11 relative of a converged solve.
+            this weight against the curvature of the problem: a large weight makes the
+            singular levels of a falling robot run into the iteration limit.
         polish_iterations: iteration limit when started from a primal guess.
         (``solve(max_iterations=)`` bounds one call's iterations further.)
         **settings: DAQP settings (e.g. ``primal_tol``, ``dual_tol``, ``iter_limit``).
