@@ -81,6 +81,23 @@ def control_loop(robot, io, duration: float) -> dict:
     return {"answered": answered, "missed": missed, "modes": dict(modes)}
 
 
+def drive(robot, endpoint: str, duration: float):
+    """Connect to the driver at ``endpoint``, run :func:`control_loop`, hand the robot over to
+    the driver's safe mode; returns the loop's counts and the driver's last truth record."""
+    # the controller's end of the link; waits for the driver to appear (it loads its model)
+    layout = Layout(nj=robot.model.nq - 7, na=robot.na, nc=len(robot.contacts))
+    io = connect(endpoint, robot.name, tuple(c.frame for c in robot.contacts), layout,
+                 timeout_s=120.0)
+    truth = TruthTap(io)  # the simulator's true state, for this report only
+    try:
+        stats = control_loop(robot, io, duration)
+        final = truth.read()
+        io.damp()  # hand the robot over to the driver's safe mode (joint damping)
+    finally:
+        io.close()
+    return stats, final
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--duration", type=float, default=3.0, help="control time [s]")
@@ -97,19 +114,12 @@ def main(argv: list[str] | None = None) -> int:
     server = None if args.endpoint else start_server(endpoint, args)
     print(f"driver at {endpoint} ({'started here' if server else 'running'})", flush=True)
     try:
-        # the controller's end of the link; waits for the driver to appear (it loads its model)
-        layout = Layout(nj=robot.model.nq - 7, na=robot.na, nc=len(robot.contacts))
-        io = connect(endpoint, robot.name, tuple(c.frame for c in robot.contacts), layout,
-                     timeout_s=120.0)
-        truth = TruthTap(io)  # the simulator's true state, for this report only
-        try:
-            stats = control_loop(robot, io, args.duration)
-            final = truth.read()
-            io.damp()  # hand the robot over to the driver's safe mode
-        finally:
-            io.close()
-    finally:
-        printed = stop_server(server) if server is not None else ""
+        stats, final = drive(robot, endpoint, args.duration)
+    except BaseException:
+        if server is not None:  # what the server said, e.g. why it did not start
+            sys.stderr.write(stop_server(server))
+        raise
+    printed = stop_server(server) if server is not None else ""
 
     print(f"controller: answered {stats['answered']} samples in {args.duration:g} s, "
           f"{stats['missed']} missed; modes {stats['modes']}")
