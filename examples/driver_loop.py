@@ -62,17 +62,21 @@ def control_loop(robot, io, duration: float) -> dict:
     """Answer every new sample of ``io`` for ``duration`` [s] of wall time."""
     # the estimator (leg kinematics + IMU) and the controller (the paper's Table II stack)
     control = ControlSide(robot, Conditions.real(), imu_in_base=io.imu_in_base)
-    last_seq, answered, missed, modes = -1, 0, 0, Counter()
+    # the driver holds the robot until the first command: start the controller where the
+    # first sample says the robot is, before the timed loop
+    sample = io.read()
+    while sample.readings is None:
+        time.sleep(0.001)
+        sample = io.read()
+    control.start(initial_configuration(robot, sample.readings, io.imu_in_base), dt=1e-3)
+    last_seq, answered, missed, modes = sample.seq - 1, 0, 0, Counter()
     end = time.perf_counter() + duration
     while time.perf_counter() < end:
         sample = io.read()
         if sample.readings is None or sample.seq <= last_seq:  # nothing new yet
             os.sched_yield()
             continue
-        if last_seq < 0:  # the first sample: start the controller where the robot is
-            q0 = initial_configuration(robot, sample.readings, io.imu_in_base)
-            control.start(q0, dt=1e-3)
-        elif sample.seq > last_seq + 1:
+        if answered and sample.seq > last_seq + 1:
             missed += sample.seq - last_seq - 1  # samples that came while we computed
         out, _com_des, _times = control.control(sample.readings, sample.readings.time)
         io.write(out.tau, sample.seq)  # the driver applies it at its next tick
