@@ -84,7 +84,8 @@ class Conditions:
         Args:
             estimator: ``"leg_imu"`` (leg kinematics + IMU, the default: its world CoM
                 estimate drifts 0.2 mm in 60 s of quiet standing against 382 mm for the
-                paper's) or ``"imu_integration"`` (the paper's, Sect. III-C).
+                paper's, ``python benchmarks/quiet_standing.py imu_integration leg_imu``) or
+                ``"imu_integration"`` (the paper's, Sect. III-C).
             actuator: ``"robot"`` (the robot's own, the default: ``robot.actuator``, resolved
                 by :meth:`for_robot` when the plant is built), ``"hydraulic"`` (Eq. 15 loop,
                 tuned for Sarcos), ``"electric"`` (a drive's current loop) or ``"lag"``

@@ -148,8 +148,8 @@ def _platform_loop(opts: ScenarioOptions) -> ClosedLoop:
 
     The filters of :meth:`~hidyn.sim.estimation.EstimatorConfig.filtered` predict the joints
     with the planned accelerations. Blind, the plan knows nothing of the platform accelerating
-    the feet (up to ~3 m/s^2 here): with the filters the robot fell in the last phase (8.5-9.4
-    s, every blind variant measured), with the raw readings it stands. Told, the plan moves the
+    the feet (up to ~3 m/s^2 here): with the filters the robot fell in the last phase, with the
+    raw readings it stands. Told, the plan moves the
     CoM relative to the feet as it really moves, and the filters are kept.
     """
     variant = _platform_variant(opts)
@@ -190,7 +190,7 @@ def platform(opts: ScenarioOptions) -> ScenarioResult:
     demand keeps the CoPs off the sole edges and both soles loaded; ``blind-pd``, the same
     with the paper's Table II PD, whose demand of following the feet at 1 Hz takes CoPs on
     the sole edges (the feed-forward of the platform's acceleration into the momentum rate,
-    with that target, asks for it at once: fell at ~8 s); ``compliant``, blind with soft
+    with that target, asks for it at once); ``compliant``, blind with soft
     horizontal PD gains (:data:`COMPLIANT_GAINS`).
     """
     loop = _platform_loop(opts)
