@@ -35,6 +35,10 @@ def add_run_parser(subparsers) -> None:
     p.add_argument("--balance", default="pd", choices=["pd", "dcm", "lqr"],
                    help="hidyn's momentum feedback: pd (the paper's Eq. 17, default), dcm "
                         "(capture point) or lqr (the sweeps' hidyn-lqr-diamond)")
+    p.add_argument("--recovery", default="none", choices=["none", "step"],
+                   help="what hidyn does when the feet cannot hold a push: none (default: the "
+                        "feet stay) or step (the controller steps, re-planning where and when "
+                        "from the measured capture point)")
     p.add_argument("--estimator", default="leg_imu", choices=["imu_integration", "leg_imu"],
                    help="base estimator under real conditions (imu_integration: the paper's; "
                         "leg_imu: leg kinematics + IMU, the default)")
@@ -138,7 +142,8 @@ def run_command(args) -> int:
                            record_video=args.video, faults=args.faults, rerun=args.rerun,
                            viewer=args.viewer, processes=processes,
                            balance=args.balance, rt_priority=rt_priority,
-                           parallel=parallel_options(args))
+                           parallel=parallel_options(args),
+                           recovery=args.recovery)
     out = Path(args.out)
     from hidyn.experiments.kernel_cache import compile_apart, uncached_kernels
 

@@ -359,6 +359,9 @@ class ControlSide:
         self.contact_threshold = 0.0
         self._five_percent_weight = 0.05 * self.robot.total_mass * 9.81  # [N]
         self._carries_com: dict[type, bool] = {}
+        #: a step-recovery supervisor run before each controller tick
+        #: (:class:`hidyn.controller.step_recovery.StepRecovery`), or None
+        self.recovery = None
 
     def start(self, q0: np.ndarray, dt: float | None = None) -> ControlOutput:
         """The standing command at ``q0`` (one controller step at rest); sets the CoM target
@@ -375,6 +378,8 @@ class ControlSide:
             prepare(dt)
         self._last_estimate = (np.array(q0, dtype=float), np.zeros(self.robot.model.nv))
         self.load.reset()
+        if self.recovery is not None:
+            self.recovery.reset()
         return out
 
     def control(self, readings, t: float) -> tuple[ControlOutput, np.ndarray, tuple[float, float]]:
@@ -385,6 +390,8 @@ class ControlSide:
             self.load.update(readings, {c.frame: state.frame_placement(c.name).rotation
                                         for c in self.robot.contacts
                                         if c.name in self.controller.active_contacts})
+        if self.recovery is not None:
+            self._recovery_tick(readings, t)
         com_des = self._apply_com_target()
         t0, c0 = time.perf_counter(), time.thread_time()
         out = self.controller.step(q, v, t)
@@ -394,6 +401,28 @@ class ControlSide:
         # the planned accelerations drive the estimator's joint observer, if it has one
         self.estimator.set_planned_acceleration(out.qdd)
         return out, com_des, times
+
+    def _recovery_tick(self, readings, t: float) -> None:
+        """Run the step-recovery supervisor; a contact change keeps the world CoM target (and
+        its velocity) where it was, and the supervisor's CoM request replaces it."""
+        recovery = self.recovery
+        before = self.controller.active_contacts
+        target = self.support_center() + self.com_offset
+        velocity = self.support_velocity() + self.com_velocity_des
+        forces = {}
+        for c in self.robot.contacts:
+            w = readings.foot_wrench.get(c.frame)
+            if w is not None:
+                forces[c.name] = float(w[2])
+        recovery.update(t, forces, target)
+        if self.controller.active_contacts != before:
+            self.com_offset = target - self.support_center()
+            self.com_velocity_des = velocity - self.support_velocity()
+        request = recovery.com_request
+        if request is not None:
+            self.com_offset = request[0] - self.support_center()
+            self.com_velocity_des = request[1] - self.support_velocity()
+            self.com_acceleration_des = np.array(request[2], dtype=float)
 
     def support_center(self) -> np.ndarray:
         """Centre of the active contact frames in the controller's (estimated) kinematics [m]."""

@@ -28,6 +28,9 @@ from hidyn.sim.faults import (
     saturable_joints,
 )
 
+#: the push recoveries of :attr:`ScenarioOptions.recovery`
+RECOVERIES = ("none", "step")
+
 
 @dataclass(frozen=True)
 class ScenarioOptions:
@@ -57,6 +60,9 @@ class ScenarioOptions:
         balance: the hidyn controller's momentum feedback, "pd" (the paper's Eq. 17, the
             default), "dcm" or "lqr" (:mod:`hidyn.controller.balance`; "lqr" is the sweeps'
             ``hidyn-lqr-diamond``).
+        recovery: "none" (the feet stay where they are) or "step" (the controller steps when
+            the feet cannot hold the push: :class:`hidyn.controller.step_recovery.StepRecovery`;
+            hidyn only).
         rt_priority: run the loop's process(es) under ``SCHED_FIFO`` at this priority (1-99;
             :mod:`hidyn.experiments.scheduling`; where the process may not, the normal
             scheduler, the reason in ``loop.scheduler_used``); None: the normal scheduler.
@@ -83,6 +89,7 @@ class ScenarioOptions:
     balance: str = "pd"
     rt_priority: int | None = None
     parallel: ParallelOptions = field(default_factory=ParallelOptions)
+    recovery: str = "none"
 
     def __post_init__(self) -> None:
         from hidyn.controller.balance import BALANCE_LAWS
@@ -100,6 +107,12 @@ class ScenarioOptions:
             raise ConfigurationError(
                 f"ScenarioOptions.parallel must be a hidyn.experiments.parallel.ParallelOptions, "
                 f"got {type(self.parallel).__name__} {self.parallel!r}")
+        if self.recovery not in RECOVERIES:
+            raise ConfigurationError(f"ScenarioOptions.recovery must be one of {RECOVERIES}, "
+                                     f"got {self.recovery!r}")
+        if self.recovery == "step" and self.controller != "hidyn":
+            raise ConfigurationError("recovery 'step' needs the hidyn controller, got "
+                                     f"{self.controller!r}")
         if self.balance not in BALANCE_LAWS:
             raise ConfigurationError(f"ScenarioOptions.balance must be one of {BALANCE_LAWS}, "
                                      f"got {self.balance!r}")
@@ -285,6 +298,10 @@ def prepare_loop(loop: ClosedLoop, opts: ScenarioOptions) -> ClosedLoop:
     (``opts.record_video``); the tasks' integrals get the loop's control period.
     Every scenario's loop goes through here."""
     use_control_period(loop)
+    if opts.recovery == "step":
+        from hidyn.controller.step_recovery import StepRecovery
+
+        loop.recovery = StepRecovery(loop.controller, loop.dt)
     loop.processes = opts.processes
     loop.rt_priority = opts.rt_priority
     loop.parallel_options = opts.parallel

@@ -13,6 +13,7 @@ import dataclasses
 import numpy as np
 import pinocchio as pin
 
+from hidyn.controller import contact_phases
 from hidyn.experiments.loop import ClosedLoop
 from hidyn.experiments.scenarios.base import (
     ScenarioOptions,
@@ -22,7 +23,7 @@ from hidyn.experiments.scenarios.base import (
 from hidyn.model.capturability import CaptureBounds, capture_bounds
 from hidyn.sim import Conditions
 from hidyn.sim.plant import GroundConfig
-from hidyn.tasks import FrameTask, NormalForceBound
+from hidyn.tasks import FrameTask
 
 #: peak force of the single-support pushes [N] (Sect. IV-D: "peak forces up to 150N")
 PUSH_PEAK_FORCE = 150.0
@@ -189,41 +190,17 @@ def com_over(loop: ClosedLoop, stance: str, offset: np.ndarray,
 
 
 def unload(loop: ClosedLoop, contact: str) -> bool:
-    """Unload a contact with the GRF regulariser (hidyn only); False if there is none."""
-    if loop.stack is None or "force_regularizer" not in loop.stack:
-        return False
-    loop.stack.task("force_regularizer").unload(contact)  # type: ignore[attr-defined]
-    _sync_minimum(loop, contact)
-    return True
-
-
-def _sync_minimum(loop: ClosedLoop, contact: str) -> None:
-    """Take a contact out of a designed stack's minimum normal force (which would hold up the
-    load being taken off it) while the GRF regulariser unloads it or its normal force is
-    capped, and back into it once neither holds."""
-    stack = loop.stack
-    if stack is None or "minimum_normal_force" not in stack:
-        return
-    unloading = ("force_regularizer" in stack
-                 and contact in stack.task("force_regularizer").unloading)  # type: ignore[attr-defined]
-    capped = ("normal_force_bound" in stack
-              and contact in stack.task("normal_force_bound").bounds)  # type: ignore[attr-defined]
-    stack.task("minimum_normal_force").exempt(contact, unloading or capped)  # type: ignore[attr-defined]
+    """Unload a contact with the GRF regulariser (hidyn only); False if there is none
+    (:func:`hidyn.controller.contact_phases.unload`)."""
+    return loop.stack is not None and contact_phases.unload(loop.stack, contact)
 
 
 def bound_normal_force(loop: ClosedLoop, contact: str, f_max: float | None) -> bool:
-    """Cap a contact's planned normal force at ``f_max`` [N] (None: no cap) with a hard
-    :class:`~hidyn.tasks.NormalForceBound` at the priority of the CoP constraints (added on
-    first use; hidyn only). Ramped to 0 before a contact is removed, it leaves that contact
-    no wrench at the switch. False without a stack."""
-    if loop.stack is None or "cop_constraint" not in loop.stack:
-        return False
-    if "normal_force_bound" in loop.stack or f_max is not None:
-        if "normal_force_bound" not in loop.stack:
-            loop.stack.add(NormalForceBound(), loop.stack.priority_of("cop_constraint"))
-        loop.stack.task("normal_force_bound").set_bound(contact, f_max)  # type: ignore[attr-defined]
-    _sync_minimum(loop, contact)
-    return True
+    """Cap a contact's planned normal force at ``f_max`` [N] (None: no cap;
+    :func:`hidyn.controller.contact_phases.cap_normal_force`; hidyn only). Ramped to 0 before
+    a contact is removed, it leaves that contact no wrench at the switch. False without a
+    stack."""
+    return loop.stack is not None and contact_phases.cap_normal_force(loop.stack, contact, f_max)
 
 
 def fade_contact(loop: ClosedLoop, contact: str, scale: float, base_weight: float) -> None:
@@ -254,11 +231,10 @@ def planned_normal_force(loop: ClosedLoop, contact: str) -> float | None:
 
 
 def release(loop: ClosedLoop, contact: str) -> None:
-    """Return a contact from unloading to plain regularisation (and, once it is not capped,
-    into a designed stack's minimum normal force)."""
-    if loop.stack is not None and "force_regularizer" in loop.stack:
-        loop.stack.task("force_regularizer").release(contact)  # type: ignore[attr-defined]
-        _sync_minimum(loop, contact)
+    """Return a contact from unloading to plain regularisation
+    (:func:`hidyn.controller.contact_phases.release`)."""
+    if loop.stack is not None:
+        contact_phases.release(loop.stack, contact)
 
 
 def add_swing_task(loop: ClosedLoop, contact: str, priority: int = 3,
@@ -287,6 +263,15 @@ def remove_swing_task(loop: ClosedLoop) -> None:
     stack = loop.stack if loop.stack is not None else loop.controller.stack
     if "swing_foot" in stack:
         stack.remove("swing_foot")
+
+
+def recovery_metrics(loop: ClosedLoop) -> dict:
+    """The steps a loop's step recovery took: ``steps`` (each foot, decision, lift-off and
+    touch-down times [s], landing position [m]), ``step_count`` and ``recovery_phase`` (the
+    supervisor's phase at the end: "stand" once back in double support)."""
+    recovery = loop.recovery
+    steps = [s.to_dict() for s in recovery.steps]
+    return {"steps": steps, "step_count": len(steps), "recovery_phase": recovery.phase}
 
 
 def phase_stats(loop: ClosedLoop, single: list[tuple[float, float]]) -> dict:

@@ -17,7 +17,11 @@ from hidyn.experiments.scenarios.base import (
     run_phases,
     scenario,
 )
-from hidyn.experiments.scenarios.phases import constant_push_force, push_impulse
+from hidyn.experiments.scenarios.phases import (
+    constant_push_force,
+    push_impulse,
+    recovery_metrics,
+)
 
 
 # ---------------------------------------------------------------------- scenarios
@@ -63,6 +67,8 @@ def push(opts: ScenarioOptions) -> ScenarioResult:
         verdict = {"survived": None, "judgement": "the run ended before the push did",
                    "rest_since_s": None}
     metrics.update(verdict)
+    if loop.recovery is not None:
+        metrics.update(recovery_metrics(loop))
     if not fell and verdict["survived"] is False:
         metrics["status"] = "not at rest"
         metrics["health"] = [*metrics["health"], verdict["judgement"]]

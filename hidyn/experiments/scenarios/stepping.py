@@ -9,6 +9,7 @@ from collections.abc import Callable
 import numpy as np
 import pinocchio as pin
 
+from hidyn.controller import contact_phases
 from hidyn.experiments.loop import ClosedLoop
 from hidyn.experiments.metrics import compute_metrics
 from hidyn.experiments.scenarios.base import (
@@ -46,28 +47,15 @@ STEP_SWING_MOMENT_WEIGHT = 20.0
 
 def _add_swing_moment_regularizer(loop: ClosedLoop, contact: str,
                                   weight: float = STEP_SWING_MOMENT_WEIGHT) -> bool:
-    """Penalise the tangential forces and moments of a lightly loaded foot, hidyn only.
-
-    The GRF regulariser weighs the moments of both feet alike, so the foot that carries a few
-    newtons gets as large a moment as the loaded one and its CoP runs to the sole edge (the foot
-    then tips and slides). Weighted at the regulariser's level, this puts the moments on the
-    loaded foot. Used before unloading a foot and while loading it again after touch-down.
-    """
-    if loop.stack is None or "force_regularizer" not in loop.stack:
-        return False
-    from hidyn.tasks import ForceRegularizer
-
-    if "swing_moments" in loop.stack:
-        loop.stack.task("swing_moments").weight = weight
-        return True
-    loop.stack.add(ForceRegularizer((contact,), name="swing_moments"),
-                   loop.stack.priority_of("force_regularizer"), weight=weight)
-    return True
+    """The light foot's moment regulariser (:func:`hidyn.controller.contact_phases.
+    regularize_moments`), hidyn only."""
+    return loop.stack is not None and contact_phases.regularize_moments(loop.stack, contact,
+                                                                        weight)
 
 
 def _remove_swing_moment_regularizer(loop: ClosedLoop) -> None:
-    if loop.stack is not None and "swing_moments" in loop.stack:
-        loop.stack.remove("swing_moments")
+    if loop.stack is not None:
+        contact_phases.release_moments(loop.stack)
 
 
 def _planned_normal_force(loop: ClosedLoop, contact: str) -> float | None:

@@ -1,0 +1,607 @@
+"""Push recovery by stepping (experimental): the controller decides when to lift a foot,
+where to put it and when it has landed.
+
+:class:`StepRecovery` runs before each controller tick. In double support it watches the
+measured DCM (instantaneous capture point) ``xi = c + v / omega``; while ``xi`` stays deeper
+than :attr:`StepOptions.trigger_margin` inside the support polygon nothing happens (a push the
+feet can hold causes no step). Otherwise it picks the swing foot whose step QP
+(:class:`~hidyn.controller.step_planner.StepPlanner`) is cheaper and goes through the phases
+``unload`` -> ``swing`` -> ``land`` -> ``load`` -> ``stand``:
+
+- unload: the GRF regulariser drives the foot's wrench to zero and a cap on its normal force
+  goes from its planned value to 0; then the contact goes and a swing-foot task, in a level
+  of its own above the balance task, comes, parked where the sole is;
+- swing: each tick the step QP is re-solved from the measured DCM (location and timing), the
+  sole follows quintics re-planned to the landing point; touch-down is the foot's F/T reading
+  above :attr:`StepOptions.touch_force` on the way down (early or late: after the planned
+  time the target goes on down at :attr:`StepOptions.probe_speed`);
+- land: the swing task's errors are blended out; load: the contact is back, its normal-force
+  cap ramped up to the weight, the CoM target moves to the new support; stand: if the DCM is
+  still outside the support, the next step.
+
+From the decision to the end of the loading the CoM request (:attr:`StepRecovery.
+com_request`) is what the feet can give: the CoM where it is, accelerated as the LIP with its
+CoP at the sole point nearest the DCM.
+
+Status: the phases, the contact switches and the landing where the QP says run on hidyn's
+stacks; the robot does not yet recover: on sarcos-lower-body it falls within about 0.5 s of
+the touch-down (the trunk tips while the landed foot takes the load).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from hidyn.controller import contact_phases
+from hidyn.controller.step_planner import StepPlan, StepPlanner, StepWeights
+from hidyn.errors import ConfigurationError
+from hidyn.model.capturability import GRAVITY, StepLimits, robot_step_limits
+from hidyn.tasks import FrameTask
+
+__all__ = ["StepOptions", "StepRecord", "StepRecovery"]
+
+PHASES = ("stand", "unload", "swing", "land", "load")
+
+
+@dataclass(frozen=True)
+class StepOptions:
+    """Timing and thresholds of :class:`StepRecovery` (times [s], distances [m], forces [N]).
+
+    Attributes:
+        trigger_margin: a step is taken once the DCM is closer than this to the edge of the
+            support polygon (or outside it).
+        trigger_ticks: ... for this many ticks in a row (one noisy estimate is no push).
+        unload_time: the swing foot's normal-force cap goes to 0 over this long.
+        height: the swing sole's apex above the stance sole.
+        landing_depth: the swing target ends this far below the stance sole.
+        touch_force: the swing foot's F/T normal force that counts as touch-down.
+        probe_speed: [m/s] descent of the swing target after the planned touch-down time ...
+        probe_timeout: ... for at most this long; then the foot counts as landed.
+        touch_blend: the swing task's errors are blended out over this long at touch-down.
+        load_time: the landed foot's normal-force cap goes up to the weight over this long.
+        settle_time: the CoM target moves to the new support over this long.
+        replan_until: no re-planning of the landing point in the last this long of a step.
+        swing_weight: row weight of the swing-foot task (in a level of its own, just above
+            the level of the GRF regulariser, which moves down by one).
+        swing_P, swing_D: the swing-foot task's gains [1/s^2], [1/s].
+        max_steps: no more steps than this in one recovery.
+        offset_back: the DCM is planned to be this far behind the landed sole's centre at
+            touch-down (and on its inner edge).
+        descent: the last this share of a step is the swing sole's way down.
+        angular_weight: the momentum task's angular rows are weighted by this (relative to
+            its linear rows) from a step's decision to the end of its loading: the swinging
+            leg's angular momentum is left to the base orientation's regulation instead of
+            being cancelled by tipping the trunk.
+        planar_weight: the same for its horizontal linear rows (the CoP is at the sole's edge
+            anyway; the trunk's orientation comes first).
+        moment_weight: weight of the light foot's own wrench regulariser
+            (:func:`~hidyn.controller.contact_phases.regularize_moments`) while it is unloaded
+            and takes load again (0: none; it competes with the balance task in its level).
+        stance_margin: [m] the CoP constraint's margin from the sole edges from a step's
+            decision to the end of its loading (a sole on its edge tips; the stack's own
+            margin otherwise).
+        weights: the step QP's weights.
+    """
+
+    trigger_margin: float = 0.01
+    trigger_ticks: int = 3
+    unload_time: float = 0.06
+    height: float = 0.04
+    landing_depth: float = 0.005
+    touch_force: float = 0.0  # 0: 5 % of the robot's weight
+    probe_speed: float = 0.1
+    probe_timeout: float = 0.2
+    touch_blend: float = 0.02
+    load_time: float = 0.08
+    settle_time: float = 0.5
+    replan_until: float = 0.04
+    swing_weight: float = 1.0
+    swing_P: float = 400.0
+    swing_D: float = 40.0
+    max_steps: int = 4
+    offset_back: float = 0.02
+    angular_weight: float = 0.01
+    planar_weight: float = 0.01
+    moment_weight: float = 0.0
+    stance_margin: float = 0.015
+    descent: float = 0.4
+    weights: StepWeights = field(default_factory=StepWeights)
+
+    def __post_init__(self) -> None:
+        for name in ("trigger_margin", "unload_time", "height", "landing_depth", "touch_force",
+                     "probe_speed", "probe_timeout", "touch_blend", "load_time", "settle_time",
+                     "replan_until", "offset_back", "descent", "angular_weight",
+                     "planar_weight", "moment_weight", "stance_margin", "swing_weight", "swing_P", "swing_D"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ConfigurationError(f"StepOptions.{name} must be a finite number >= 0, "
+                                         f"got {value!r}")
+        for name in ("trigger_ticks", "max_steps"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ConfigurationError(f"StepOptions.{name} must be an integer >= 1, "
+                                         f"got {value!r}")
+
+
+@dataclass
+class StepRecord:
+    """One step: ``foot`` lifted at ``t_lift`` [s], landed at ``t_touch`` [s] (None while in
+    the air) with its sole centre at ``position`` (3,) [m] (the controller's estimate)."""
+
+    foot: str
+    t_decide: float
+    t_lift: float | None = None
+    t_touch: float | None = None
+    position: tuple[float, float, float] | None = None
+    planned: tuple[float, float] | None = None
+
+    def to_dict(self) -> dict:
+        return {"foot": self.foot, "t_decide_s": self.t_decide, "t_lift_s": self.t_lift,
+                "t_touch_s": self.t_touch,
+                "position_m": None if self.position is None else list(self.position),
+                "planned_m": None if self.planned is None else list(self.planned)}
+
+
+def _min_jerk(t: float, t0: float, t1: float) -> tuple[float, float]:
+    """Minimum-jerk blend 0 -> 1 over [t0, t1]: (s, ds/dt [1/s])."""
+    if t <= t0:
+        return 0.0, 0.0
+    if t >= t1 or t1 <= t0:
+        return 1.0, 0.0
+    T = t1 - t0
+    x = (t - t0) / T
+    return x**3 * (10 - 15 * x + 6 * x**2), 30 * x**2 * (1 - x) ** 2 / T
+
+
+class _Quintic:
+    """The quintic from (p, v, a) at ``t0`` to (``goal``, ``v_goal``, 0) at ``t0 + T`` [s];
+    after that it goes on at ``v_goal``."""
+
+    def __init__(self, t0: float, p: float, v: float, a: float, goal: float, T: float,
+                 v_goal: float = 0.0) -> None:
+        T = max(T, 1e-3)
+        T2, T3 = T * T, T * T * T
+        h = goal - p - v * T - 0.5 * a * T2
+        hv = v_goal - v - a * T
+        ha = -a
+        self.t0, self.T, self.goal, self.v_goal = t0, T, goal, v_goal
+        self.c = (p, v, 0.5 * a, (10 * h - 4 * hv * T + 0.5 * ha * T2) / T3,
+                  (-15 * h + 7 * hv * T - ha * T2) / (T3 * T),
+                  (6 * h - 3 * hv * T + 0.5 * ha * T2) / (T3 * T2))
+
+    def __call__(self, t: float) -> tuple[float, float, float]:
+        """(position, velocity, acceleration) at ``t`` [s]."""
+        s = t - self.t0
+        if s >= self.T:
+            return self.goal + self.v_goal * (s - self.T), self.v_goal, 0.0
+        s = max(s, 0.0)
+        c0, c1, c2, c3, c4, c5 = self.c
+        return (c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5)))),
+                c1 + s * (2 * c2 + s * (3 * c3 + s * (4 * c4 + s * 5 * c5))),
+                2 * c2 + s * (6 * c3 + s * (12 * c4 + s * 20 * c5)))
+
+
+class StepRecovery:
+    """Steps when the measured DCM leaves the support (module docstring).
+
+    Args:
+        controller: the hidyn :class:`~hidyn.controller.controller.Controller` it drives (its
+            stack needs a GRF regulariser and CoP constraints).
+        dt: the control period [s].
+        options: timing and thresholds.
+        limits: the step region (default: the robot's, :func:`robot_step_limits`).
+        feet: the two contacts that step (default: ``left_foot`` and ``right_foot``).
+
+    Raises:
+        ConfigurationError: a controller without a stack, a stack without a GRF regulariser
+            or CoP constraints, feet that are not two of the robot's contacts.
+    """
+
+    def __init__(self, controller, dt: float, options: StepOptions | None = None,
+                 limits: StepLimits | None = None,
+                 feet: tuple[str, str] = ("left_foot", "right_foot")) -> None:
+        stack = getattr(controller, "stack", None)
+        if stack is None or not hasattr(stack, "priority_of"):
+            raise ConfigurationError("step recovery needs hidyn's controller with a stack")
+        missing = [t for t in ("force_regularizer", "cop_constraint") if t not in stack]
+        if missing:
+            raise ConfigurationError(f"step recovery needs the stack {stack.name!r} to have "
+                                     f"{missing}")
+        robot = controller.robot
+        names = {c.name for c in robot.contacts}
+        if len(feet) != 2 or not set(feet) <= names:
+            raise ConfigurationError(f"step recovery: feet {feet!r} must be two of the robot's "
+                                     f"contacts {sorted(names)}")
+        if not (math.isfinite(dt) and dt > 0):
+            raise ConfigurationError(f"step recovery: dt must be > 0 [s], got {dt!r}")
+        self.controller = controller
+        self.stack = stack
+        self.robot = robot
+        self.dt = float(dt)
+        self.options = options or StepOptions()
+        self.limits = robot_step_limits(robot) if limits is None else limits
+        self.feet = tuple(feet)
+        self.weight = robot.total_mass * GRAVITY
+        self.touch_force = self.options.touch_force or 0.05 * self.weight
+        self._frames = {c: robot.contact(c).frame for c in self.feet}
+        self._sole = {c: (robot.contact(c).length, robot.contact(c).width) for c in self.feet}
+        # the swing foot gets a level of its own just above the balance task (momentum or
+        # CoM), whose level and those below move down by one
+        from hidyn.tasks import CoMTask, MomentumTask
+
+        balance = next((t for t in stack if isinstance(t, MomentumTask | CoMTask)), None)
+        self._level = stack.priority_of(balance.name if balance is not None
+                                        else "force_regularizer")
+        if "swing_foot" in stack:
+            stack.remove("swing_foot")
+        for task in [t for t in stack if stack.priority_of(t.name) >= self._level]:
+            stack.set_priority(task.name, stack.priority_of(task.name) + 1)
+        from hidyn.tasks import MomentumTask
+
+        self._momentum = next((t for t in stack if isinstance(t, MomentumTask)), None)
+        self._momentum_weight = None if self._momentum is None else self._momentum.weight
+        self._cop = stack.task("cop_constraint")
+        self._cop_margin = float(self._cop.margin)  # type: ignore[attr-defined]
+        self._posture = stack.task("posture") if "posture" in stack else None
+        self._posture_ref = (None if self._posture is None
+                             else np.array(self._posture.q_ref, dtype=float))
+        self.planner: StepPlanner | None = None
+        self.reset()
+
+    # ---------------------------------------------------------------- state
+    def reset(self) -> None:
+        """Back to standing, no steps taken (the stack's step tasks removed)."""
+        self.phase = "stand"
+        self.steps: list[StepRecord] = []
+        self.plan: StepPlan | None = None
+        #: (position, velocity, acceleration) (3,) each of the CoM target, world [m, m/s,
+        #: m/s^2], or None: the caller's own target
+        self.com_request: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._swing: str | None = None
+        self._stance: str | None = None
+        self._t0 = 0.0
+        self._fz0 = 0.0
+        self._above = 0
+        self._desired = np.zeros((3, 3))  # (p, v, a) x (x, y, z) of the swing sole
+        self._path: list[_Quintic | None] = [None, None, None]
+        self._lift_pose: pin.SE3 | None = None
+        self._ground_z = 0.0
+        self._landing: tuple[float, float] | None = None
+        self._com_from: np.ndarray | None = None
+        self._com_target = np.zeros(2)
+        self._settle_from = 0.0
+        self._com_z = 0.0
+        self._com_to: np.ndarray | None = None
+        self._standing_offset: np.ndarray | None = None
+        if "swing_foot" in self.stack:
+            self.stack.remove("swing_foot")
+        contact_phases.release_moments(self.stack)
+        self._weigh_angular(False)
+        if self._posture is not None:
+            self._posture.q_ref = self._posture_ref
+
+    def _hold_posture(self) -> None:
+        """The posture task's joint reference becomes the joints as they are (the reference
+        standing posture does not fit the feet where they landed); the base keeps its
+        reference orientation."""
+        if self._posture is None:
+            return
+        q_ref = np.array(self._posture_ref, dtype=float)
+        q_ref[7:] = self.controller.state.q[7:]
+        self._posture.q_ref = q_ref
+
+    def _weigh_angular(self, stepping: bool) -> None:
+        """The momentum task's row weights and the CoP margin while stepping or not."""
+        margin = max(self.options.stance_margin, self._cop_margin) if stepping else \
+            self._cop_margin
+        if self._cop.margin != margin:  # type: ignore[attr-defined]
+            self._cop.margin = margin  # type: ignore[attr-defined]
+        if self._momentum is None:
+            return
+        if not stepping:
+            self._momentum.weight = self._momentum_weight
+            return
+        w = np.broadcast_to(np.asarray(self._momentum_weight, dtype=float), (6,)).copy()
+        w[3:] *= self.options.angular_weight
+        w[:2] *= self.options.planar_weight
+        self._momentum.weight = w
+
+    @property
+    def stepping(self) -> bool:
+        """Whether a step is under way (not standing)."""
+        return self.phase != "stand"
+
+    # ------------------------------------------------------------- geometry
+    def _omega(self, state) -> float:
+        ground = min(state.frame_translation(self._frames[c])[2] for c in self.feet)
+        return math.sqrt(GRAVITY / max(state.com[2] - ground, 1e-3))
+
+    def dcm(self) -> np.ndarray:
+        """The measured DCM (2,) [m]: CoM + CoM velocity / omega (the controller's estimate)."""
+        state = self.controller.state
+        return state.com[:2] + state.com_velocity[:2] / self._omega(state)
+
+    def _corners(self, contact: str, margin: float = 0.0) -> np.ndarray:
+        oMf = self.controller.state.frame_placement(self._frames[contact])
+        hx, hy = 0.5 * self._sole[contact][0] - margin, 0.5 * self._sole[contact][1] - margin
+        local = np.array([[hx, hy, 0.0], [-hx, hy, 0.0], [-hx, -hy, 0.0], [hx, -hy, 0.0]])
+        return (local @ oMf.rotation.T + oMf.translation)[:, :2]
+
+    def support_distance(self, point: np.ndarray) -> float:
+        """How far ``point`` (2,) lies outside the support polygon of the active feet [m]
+        (negative inside: minus the distance to the nearest edge)."""
+        from hidyn.model.capturability import convex_hull
+
+        active = [c for c in self.controller.active_contacts if c in self._frames]
+        if not active:
+            return math.inf
+        hull = convex_hull(np.concatenate([self._corners(c) for c in active]))
+        edges = np.roll(hull, -1, axis=0) - hull
+        normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)  # outward (counter-clockwise)
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        return float(np.max(np.einsum("ij,ij->i", normals, point - hull)))
+
+    def _nearest_on_sole(self, contact: str, point: np.ndarray, margin: float) -> np.ndarray:
+        oMf = self.controller.state.frame_placement(self._frames[contact])
+        local = oMf.rotation[:2, :2].T @ (point - oMf.translation[:2])
+        hx = max(0.5 * self._sole[contact][0] - margin, 0.0)
+        hy = max(0.5 * self._sole[contact][1] - margin, 0.0)
+        local = np.clip(local, (-hx, -hy), (hx, hy))
+        return oMf.translation[:2] + oMf.rotation[:2, :2] @ local
+
+    def _lip_request(self, support: tuple[str, ...]) -> None:
+        """A CoM request the feet can give: the CoM where it is, moving as it does, and
+        accelerated by the LIP with its CoP at the point of ``support`` nearest the DCM (a
+        demand beyond what the soles can give is met by tipping the body)."""
+        state = self.controller.state
+        dcm = self.dcm()
+        margin = float(getattr(self.stack.task("cop_constraint"), "margin", 0.0))
+        points = [self._nearest_on_sole(c, dcm, margin) for c in support]
+        cop = min(points, key=lambda p: float((p - dcm) @ (p - dcm)))
+        omega = self._omega(state)
+        com = state.com.copy()
+        com[2] = self._com_z
+        velocity = state.com_velocity.copy()
+        velocity[2] = 0.0
+        acceleration = np.zeros(3)
+        acceleration[:2] = omega * omega * (com[:2] - cop)
+        self.com_request = (com, velocity, acceleration)
+
+    def _yaw(self, contact: str) -> float:
+        R = self.controller.state.frame_placement(self._frames[contact]).rotation
+        return math.atan2(R[1, 0], R[0, 0])
+
+    def _side(self, stance: str, swing: str) -> float:
+        """+1 if ``swing`` is on the left of ``stance`` in its heading, else -1."""
+        state = self.controller.state
+        R = state.frame_placement(self._frames[stance]).rotation
+        d = state.frame_translation(self._frames[swing]) - state.frame_translation(
+            self._frames[stance])
+        return 1.0 if float(R[:, 1] @ d) > 0 else -1.0
+
+    def _plan(self, stance: str, swing: str, elapsed: float, dcm: np.ndarray) -> StepPlan:
+        state = self.controller.state
+        if self.planner is None:
+            self.planner = StepPlanner(self.limits, self._omega(state),
+                                       weights=self.options.weights)
+        margin = float(getattr(self.stack.task("cop_constraint"), "margin", 0.0))
+        cop = self._nearest_on_sole(stance, dcm, margin)
+        stance_p = state.frame_translation(self._frames[stance])
+        side = self._side(stance, swing)
+        # the DCM at touch-down on the inner edge of the landed sole, a little behind its
+        # centre: inside the double support that follows, with the landed foot's front ahead
+        half_width = 0.5 * self._sole[swing][1]
+        offset = (-self.options.offset_back, -side * half_width)
+        return self.planner.plan(dcm, stance_p[:2], self._yaw(stance), side, elapsed=elapsed,
+                                 cop=cop, nominal_offset=offset,
+                                 min_remaining=self.options.replan_until)
+
+    # ----------------------------------------------------------------- tick
+    def update(self, t: float, foot_normal_force: dict[str, float],
+               com_target: np.ndarray) -> None:
+        """Advance by one tick at time ``t`` [s], before the controller's step.
+
+        Args:
+            foot_normal_force: each foot's measured normal force [N] (its F/T sensor; a foot
+                without a reading counts as unloaded).
+            com_target: the caller's CoM target (its first two entries, world [m]), where a
+                move of the CoM target after a step starts from.
+        """
+        state = self.controller.state
+        if not state.is_updated:
+            return
+        self._com_target = com_target
+        if self.phase == "stand" and self._com_to is None:
+            self._com_z = float(com_target[2])  # held through a step (the soles may tip)
+        if self._standing_offset is None:
+            self._standing_offset = state.com[:2] - self._support_centre()
+        phase = self.phase
+        if phase == "stand":
+            self._stand(t)
+        elif phase == "unload":
+            self._unload(t)
+        elif phase == "swing":
+            self._swing_tick(t, foot_normal_force)
+        elif phase == "land":
+            self._land(t)
+        elif phase == "load":
+            self._load(t)
+
+    def _support_centre(self) -> np.ndarray:
+        state = self.controller.state
+        active = [c for c in self.controller.active_contacts if c in self._frames]
+        return np.mean([state.frame_translation(self._frames[c])[:2] for c in active], axis=0)
+
+    def _stand(self, t: float) -> None:
+        active = [c for c in self.controller.active_contacts if c in self._frames]
+        if len(active) != 2:
+            return
+        self._settle(t)
+        dcm = self.dcm()
+        if self.support_distance(dcm) > -self.options.trigger_margin:
+            self._above += 1
+        else:
+            self._above = 0
+        if self._above < self.options.trigger_ticks or len(self.steps) >= self.options.max_steps:
+            return
+        # the cheaper of the two steps (each foot as the swing foot)
+        plans = {swing: self._plan(stance, swing, 0.0, dcm)
+                 for stance, swing in (self.feet, self.feet[::-1])}
+        swing = min(plans, key=lambda c: plans[c].cost)
+        self._begin_step(t, swing, plans[swing])
+
+    def _settle(self, t: float) -> None:
+        """The CoM request after a touch-down: a minimum-jerk move from where the CoM was to
+        the middle of the new support; None once there (the caller keeps it)."""
+        if self._com_to is None:
+            self.com_request = None
+            return
+        s, ds = _min_jerk(t, self._settle_from, self._settle_from + self.options.settle_time)
+        d = self._com_to - self._com_from
+        self.com_request = (np.r_[self._com_from + s * d, self._com_z], np.r_[ds * d, 0.0],
+                            np.zeros(3))
+        if s >= 1.0:
+            self._com_to = None
+
+    def _begin_step(self, t: float, swing: str, plan: StepPlan) -> None:
+        self._swing = swing
+        self._stance = next(c for c in self.feet if c != swing)
+        self.plan = plan
+        self.steps.append(StepRecord(foot=swing, t_decide=t))
+        contact_phases.unload(self.stack, swing)
+        contact_phases.release_moments(self.stack)
+        contact_phases.regularize_moments(self.stack, swing, self.options.moment_weight)
+        self._weigh_angular(True)
+        out = getattr(self.controller, "last_output", None)
+        self._fz0 = max(self._planned_normal_force(swing), 0.0) if out is not None else 0.0
+        self._t0 = t
+        self._above = 0
+        self._com_to = None
+        self.phase = "unload"
+
+    def _planned_normal_force(self, contact: str) -> float:
+        out = self.controller.last_output
+        w = None if out is None else out.wrenches.get(contact)
+        if w is None:
+            return 0.0
+        R = self.controller.state.frame_placement(self._frames[contact]).rotation
+        return float(R[:, 2] @ w[:3])
+
+    def _unload(self, t: float) -> None:
+        opts = self.options
+        self._lip_request((self._stance,))
+        s, _ = _min_jerk(t, self._t0, self._t0 + opts.unload_time)
+        contact_phases.cap_normal_force(self.stack, self._swing, (1.0 - s) * self._fz0)
+        if s < 1.0:
+            return
+        # lift-off: the contact goes, the swing task comes parked where the sole is
+        contact_phases.cap_normal_force(self.stack, self._swing, None)
+        contact_phases.release(self.stack, self._swing)
+        contact_phases.release_moments(self.stack)
+        self.controller.set_active_contacts((self._stance,))
+        state = self.controller.state
+        frame = self._frames[self._swing]
+        pose = pin.SE3(state.frame_placement(frame))
+        self._lift_pose = pose
+        self._desired[:] = 0.0
+        self._desired[0] = pose.translation
+        self._desired[1] = state.frame_velocity(frame)[:3]
+        self._ground_z = float(state.frame_translation(self._frames[self._stance])[2])
+        task = FrameTask(frame, P=self.options.swing_P, D=self.options.swing_D,
+                         name="swing_foot")
+        task.set_target(pose)
+        self.stack.add(task, self._level, weight=self.options.swing_weight)
+        self.steps[-1].t_lift = t
+        self._t0 = t
+        self.phase = "swing"
+
+    def _swing_tick(self, t: float, forces: dict[str, float]) -> None:
+        opts = self.options
+        self._lip_request((self._stance,))
+        elapsed = t - self._t0
+        plan = self.plan
+        replan = plan is None or elapsed < plan.duration - opts.replan_until
+        if replan:
+            plan = self.plan = self._plan(self._stance, self._swing, elapsed, self.dcm())
+            self._landing = (float(plan.location[0]), float(plan.location[1]))
+        T = plan.duration
+        t_land = self._t0 + T
+        t_apex = self._t0 + (1.0 - opts.descent) * T
+        d = self._desired
+        # the sole's path: quintics from its desired state, re-planned while the landing point
+        # and time may still move (not in the last replan_until: no squeezed quintic)
+        if replan:
+            for axis in (0, 1):
+                self._path[axis] = _Quintic(t, *d[:, axis], self._landing[axis], t_land - t)
+            if t < t_apex - opts.replan_until:
+                self._path[2] = _Quintic(t, *d[:, 2], self._ground_z + opts.height, t_apex - t)
+        if t >= t_apex and self._path[2].goal > self._ground_z:
+            # on the way down: to the landing depth at the planned time, then on at the probe
+            # speed until the F/T reads the ground (early or late)
+            self._path[2] = _Quintic(t, *d[:, 2], self._ground_z - opts.landing_depth,
+                                     max(t_land - t, opts.replan_until), -opts.probe_speed)
+        t_next = t + self.dt
+        for axis in range(3):
+            d[:, axis] = self._path[axis](t_next)
+        target = pin.SE3(self._lift_pose.rotation, d[0].copy())
+        self.stack.task("swing_foot").set_target(  # type: ignore[attr-defined]
+            target, np.r_[d[1], 0.0, 0.0, 0.0], np.r_[d[2], 0.0, 0.0, 0.0])
+        touched = forces.get(self._swing, 0.0) > self.touch_force and t > t_apex
+        if touched or t > t_land + opts.probe_timeout:
+            self._t0 = t
+            self._touch_target = (target, d[1].copy())
+            self.phase = "land"
+
+    def _land(self, t: float) -> None:
+        opts = self.options
+        self._lip_request((self._stance,))
+        s, _ = _min_jerk(t, self._t0, self._t0 + opts.touch_blend)
+        state = self.controller.state
+        frame = self._frames[self._swing]
+        now = state.frame_placement(frame)
+        target0, vel0 = self._touch_target
+        target = pin.SE3(now.rotation @ pin.exp3((1.0 - s) * pin.log3(
+            now.rotation.T @ target0.rotation)),
+            now.translation + (1.0 - s) * (target0.translation - now.translation))
+        self.stack.task("swing_foot").set_target(  # type: ignore[attr-defined]
+            target, np.r_[(1.0 - s) * vel0, 0.0, 0.0, 0.0], np.zeros(6))
+        if s < 1.0:
+            return
+        self.stack.remove("swing_foot")
+        self.controller.set_active_contacts(self.feet)
+        contact_phases.cap_normal_force(self.stack, self._swing, 0.0)
+        contact_phases.regularize_moments(self.stack, self._swing, self.options.moment_weight)
+        self._hold_posture()
+        # the CoM target moves from where the CoM is to the middle of the new support
+        self._com_from = state.com[:2].copy()
+        self._com_to = self._support_centre() + self._standing_offset
+        self._settle_from = t
+        record = self.steps[-1]
+        record.t_touch = t
+        record.position = tuple(float(x) for x in state.frame_translation(frame))
+        if self._landing is not None:
+            record.planned = self._landing
+        self._t0 = t
+        self.phase = "load"
+
+    def _load(self, t: float) -> None:
+        opts = self.options
+        self._settle(t)
+        s, _ = _min_jerk(t, self._t0, self._t0 + opts.load_time)
+        contact_phases.cap_normal_force(self.stack, self._swing, None if s >= 1.0
+                                        else s * self.weight)
+        if s < 1.0:
+            # the landed foot's own regulariser fades as it takes its load
+            w = max(self.options.moment_weight * (1.0 - s), 1e-3)
+            if contact_phases.SWING_MOMENTS in self.stack:
+                self.stack.task(contact_phases.SWING_MOMENTS).weight = w
+            return
+        contact_phases.release_moments(self.stack)
+        self._swing = self._stance = None
+        self.plan = None
+        self._weigh_angular(False)
+        self.phase = "stand"

@@ -1,0 +1,74 @@
+"""The step-recovery supervisor (hidyn.controller.step_recovery): its settings, the stacks it
+can drive, no step for a push the feet hold, and a step that lands where its QP planned."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from hidyn.controller.step_recovery import StepOptions, StepRecovery
+from hidyn.errors import ConfigurationError
+from hidyn.experiments.registry import run_scenario
+from hidyn.experiments.scenarios.base import ScenarioOptions, make_loop
+from hidyn.experiments.scenarios.phases import capture_bound
+
+
+@pytest.mark.parametrize("field, value", [("trigger_margin", -0.01), ("unload_time", float("nan")),
+                                          ("trigger_ticks", 0), ("max_steps", 1.5),
+                                          ("swing_P", "high")])
+def test_bad_step_options_are_refused(field, value):
+    with pytest.raises(ConfigurationError, match=field):
+        StepOptions(**{field: value})
+
+
+def test_recovery_needs_hidyns_controller_and_a_known_name():
+    with pytest.raises(ConfigurationError, match="hidyn controller"):
+        ScenarioOptions(recovery="step", controller="baseline")
+    with pytest.raises(ConfigurationError, match="recovery"):
+        ScenarioOptions(recovery="jump")
+
+
+def test_a_stack_without_a_grf_regulariser_is_refused():
+    loop = make_loop(ScenarioOptions(conditions="ideal"), "table2-balance")
+    loop.stack.remove("force_regularizer")
+    with pytest.raises(ConfigurationError, match="force_regularizer"):
+        StepRecovery(loop.controller, loop.dt)
+
+
+def test_the_swing_level_sits_above_the_balance_task():
+    loop = make_loop(ScenarioOptions(conditions="ideal", recovery="step"), "table2-balance")
+    stack = loop.stack
+    assert stack.priority_of("momentum") == loop.recovery._level + 1
+    assert stack.priority_of("newton_euler") < loop.recovery._level
+    assert "swing_foot" not in stack  # added at lift-off only
+
+
+def test_a_push_the_feet_hold_causes_no_step():
+    """0.8 of the fixed-support bound, forward, under real conditions: no step, at rest."""
+    opts = ScenarioOptions(balance="lqr", recovery="step", seed=0, duration=4.5)
+    loop = make_loop(dataclasses.replace(opts, recovery="none"), "table2-balance")
+    impulse = 0.8 * capture_bound(loop, 0.0)
+    result = run_scenario("push", dataclasses.replace(opts, impulse=impulse))
+    assert result.metrics["step_count"] == 0
+    assert result.metrics["survived"] is True
+
+
+def test_a_push_beyond_the_bound_makes_a_step_that_lands_where_planned():
+    """1.3 x the fixed-support bound forward (ideal conditions): the supervisor decides during
+    the push, lifts a foot, lands it ahead where the QP planned (the robot does not yet
+    recover afterwards)."""
+    opts = ScenarioOptions(balance="lqr", recovery="step", conditions="ideal", duration=3.0)
+    loop = make_loop(dataclasses.replace(opts, recovery="none"), "table2-balance")
+    bound = capture_bound(loop, 0.0)
+    result = run_scenario("push", dataclasses.replace(opts, impulse=1.3 * bound))
+    steps = result.metrics["steps"]
+    assert steps, "no step was taken"
+    first = steps[0]
+    assert 1.0 <= first["t_decide_s"] <= 1.1  # during the push (1.0-1.1 s)
+    assert first["t_lift_s"] > first["t_decide_s"]
+    assert first["t_touch_s"] is not None and first["t_touch_s"] > first["t_lift_s"] + 0.15
+    landed, planned = np.array(first["position_m"][:2]), np.array(first["planned_m"])
+    assert landed[0] > 0.15  # ahead of the feet (they start at x = 0)
+    assert np.linalg.norm(landed - planned) < 0.03
