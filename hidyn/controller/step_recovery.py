@@ -24,8 +24,8 @@ com_request`) is what the feet can give: the CoM where it is, accelerated as the
 CoP at the sole point nearest the DCM.
 
 Status: the phases, the contact switches and the landing where the QP says run on hidyn's
-stacks; the robot does not yet recover: on sarcos-lower-body it falls within about 0.5 s of
-the touch-down (the trunk tips while the landed foot takes the load).
+stacks; the robot does not yet recover (the Experiments page of the documentation says how
+it falls).
 """
 
 from __future__ import annotations
