@@ -50,6 +50,7 @@ normal force keeps the light sole on the ground (``min_normal_force``).
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
@@ -65,10 +66,54 @@ if TYPE_CHECKING:
     from hidyn.tasks.base import Blocks
     from hidyn.tasks.layout import VariableLayout
 
-__all__ = ["BALANCE_LAWS", "BalanceDesign", "DesignedMomentumTask", "lqr_axis_gains"]
+__all__ = ["BALANCE_LAWS", "COP_REGIONS", "DEFAULT_BALANCE", "DEFAULT_COP_REGION",
+           "BalanceDesign", "DesignedMomentumTask", "balance_law", "cop_region",
+           "lqr_axis_gains"]
 
-#: the momentum feedback laws by name ("pd" is the paper's Eq. 17, :class:`MomentumTask`)
-BALANCE_LAWS = ("pd", "dcm", "lqr")
+#: the momentum feedback laws by name: "paper" is the paper's PD (Eq. 17,
+#: :class:`MomentumTask`), "dcm" and "lqr" the designed laws of this module
+BALANCE_LAWS = ("paper", "dcm", "lqr")
+#: the regions the designed laws keep their demanded CoP in (:attr:`BalanceDesign.cop_region`):
+#: "box" the support box less the margins, "octagon" the box with its corners cut
+COP_REGIONS = ("box", "octagon")
+#: the momentum feedback and CoP region of ``hidyn run`` and the sweeps by default: the designed
+#: LQR with the octagon, the best measured (README, "Balance envelope": 0.90-1.00 of the
+#: capture-point bound in double support against 0.43-0.66 for the paper's PD). The stacks'
+#: own default (:class:`~hidyn.controller.paper_stacks.StackGains`) stays the paper's.
+DEFAULT_BALANCE = "lqr"
+DEFAULT_COP_REGION = "octagon"
+#: names of earlier releases, accepted for one release with a :class:`FutureWarning`
+DEPRECATED_BALANCE = {"pd": "paper"}
+DEPRECATED_COP_REGION = {"diamond": "octagon"}
+
+
+def _canonical(kind: str, name: object, names: tuple[str, ...], old: dict[str, str],
+               stacklevel: int) -> str:
+    if isinstance(name, str) and name in old:
+        warnings.warn(f"{kind} {name!r} is deprecated and will be refused in the next release; "
+                      f"use {old[name]!r}", FutureWarning, stacklevel=stacklevel)
+        return old[name]
+    if not (isinstance(name, str) and name in names):
+        raise ConfigurationError(f"unknown {kind} {name!r}; use one of {names}")
+    return name
+
+
+def balance_law(name: object, stacklevel: int = 2) -> str:
+    """The current name of the momentum feedback ``name`` (one of :data:`BALANCE_LAWS`; a
+    deprecated name, :data:`DEPRECATED_BALANCE`, is mapped with a :class:`FutureWarning`).
+
+    Raises:
+        ConfigurationError: an unknown name."""
+    return _canonical("balance law", name, BALANCE_LAWS, DEPRECATED_BALANCE, stacklevel + 1)
+
+
+def cop_region(name: object, stacklevel: int = 2) -> str:
+    """The current name of the CoP region ``name`` (one of :data:`COP_REGIONS`; a deprecated
+    name, :data:`DEPRECATED_COP_REGION`, is mapped with a :class:`FutureWarning`).
+
+    Raises:
+        ConfigurationError: an unknown name."""
+    return _canonical("CoP region", name, COP_REGIONS, DEPRECATED_COP_REGION, stacklevel + 1)
 
 
 @dataclass(frozen=True)
@@ -113,8 +158,9 @@ class BalanceDesign:
             in 0.15 s at 24 N s, 45 deg) and its rolling corrupts the leg-kinematics velocity
             estimate (25-30 % low). Envelope (3 seeds, median, 4 steps on [12, 36] N s) at
             45 / 90 deg: 19.5 / 22.5 N s with it, 24 / 24 N s without.
-        cop_region: "box" (the support box less the margin) or "diamond" (its corners cut
-            to ``|dx| / X + |dy| / Y <= corner_cut``).
+        cop_region: "box" (the support box less the margin) or "octagon" (its corners cut
+            to ``|dx| / X + |dy| / Y <= corner_cut``; "diamond", its name before, is accepted
+            for one release with a :class:`FutureWarning`).
         corner_cut: see ``cop_region``. 1.9 (was 1.7) with ``centre_cops``: seed 0, 1 N s,
             2 cm margin, 45 / 135 deg 27 / 36 N s at 1.9; with a first version that took the
             loads from the last tick's plan (27 / 36 at 1.9 too) 26 / 36 at 1.85 and
@@ -128,11 +174,11 @@ class BalanceDesign:
             CoP sat on its outer edge limit with 480 N while the other kept 40 N at its
             friction limit; the loaded sole rolled (4-6 deg) and the robot fell. With the
             targets the loaded sole carries the weight with its CoP inside and the robot
-            stands (seed 0). Envelope (3 seeds, median, 0.5 N s; ``hidyn-lqr-split`` against
-            ``hidyn-lqr-diamond``): 0 / 90 / 180 / 270 deg 21 / 27 / 31 / 27 N s (0.91-0.98 of
-            the capture-point bound) against 21 / 26 / 30.5 / 26, but the diagonals 45 / 135
-            deg 25 / 22.5 against 24 / 26 (the loaded sole holds its CoP near toe or heel and
-            the other, at its least share, lifts and tips): off by default.
+            stands (seed 0). Envelope (3 seeds, median, 0.5 N s; ``hidyn-lqr-octagon-split``
+            against ``hidyn-lqr-octagon``): 0 / 90 / 180 / 270 deg 21 / 27 / 31 / 27 N s
+            (0.91-0.98 of the capture-point bound) against 21 / 26 / 30.5 / 26, but the
+            diagonals 45 / 135 deg 25 / 22.5 against 24 / 26 (the loaded sole holds its CoP
+            near toe or heel and the other, at its least share, lifts and tips): off by default.
         min_load_share: the least share of the vertical force the distribution gives each
             sole in double support (a sole with none is not held on the ground; 0.05 lifted
             the unloaded sole at 45 deg from 15 N s on, seed 0).
@@ -150,7 +196,7 @@ class BalanceDesign:
             the robot tipped over the edge; the paper's PD, whose demand exceeds the CoP, got
             from the QP 20 N m of angular-momentum rate (up to 3.3 N m s) and stood at 11 N s.
             With a 1 N m s bound the hip strategy is spent by the push alone. Single-support
-            envelope (``hidyn-lqr-diamond``, seeds 0-2 alike, 1 N s, 0-315 deg):
+            envelope (``hidyn-lqr-octagon``, seeds 0-2 alike, 1 N s, 0-315 deg):
             31/17/11/17/31/18/12/18 N s with these overrides, 24/10/7/10/31/12/8/11 without
             (the PD 31/16/11/16/31/18/13/19; the bound 23.1/13.9/9.9/13.9/31.7/13.9/9.9/13.9).
             Empty: one design for every support.
@@ -218,7 +264,7 @@ class BalanceDesign:
     cop_margin_fraction: float = 0.2
     toe_margin: float = 0.01
     hip_strategy: bool = False
-    cop_region: str = "diamond"
+    cop_region: str = "octagon"
     corner_cut: float = 1.88
     distribute: bool = False
     min_load_share: float = 0.1
@@ -233,6 +279,7 @@ class BalanceDesign:
         ("toe_margin", 0.02), ("side_margin", None), ("corner_cut", 1.9))
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "cop_region", cop_region(self.cop_region, stacklevel=4))
         pairs = tuple(self.single_support)
         if not all(isinstance(p, tuple) and len(p) == 2 for p in pairs):
             raise ConfigurationError(f"single_support must be (field, value) pairs, got "
@@ -252,9 +299,6 @@ class BalanceDesign:
         bad = {k: v for k, v in positive.items() if not (np.isfinite(v) and v > 0)}
         if bad:
             raise ConfigurationError(f"balance design values must be finite and > 0, got {bad}")
-        if self.cop_region not in ("box", "diamond"):
-            raise ConfigurationError(f"cop_region must be 'box' or 'diamond', got "
-                                     f"{self.cop_region!r}")
         if not (np.isfinite(self.corner_cut) and 1.0 <= self.corner_cut <= 2.0):
             raise ConfigurationError(f"corner_cut must be in [1, 2], got {self.corner_cut}")
         if not (np.isfinite(self.cop_margin_fraction) and 0 <= self.cop_margin_fraction < 1):
@@ -588,7 +632,7 @@ class DesignedMomentumTask(MomentumTask):
         lo_, hi_ = (float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1]))
         cop = [xy_[k] - (z * a_[k] + tau_[k] / m) / g for k in range(2)]
         clipped = [min(max(cop[k], lo_[k]), hi_[k]) for k in range(2)]
-        if d.cop_region == "diamond":
+        if d.cop_region == "octagon":
             mid = [0.5 * (lo_[k] + hi_[k]) for k in range(2)]
             half = [max(0.5 * (hi_[k] - lo_[k]), 1e-6) for k in range(2)]
             size = (abs(clipped[0] - mid[0]) / half[0]

@@ -14,7 +14,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pinocchio as pin
 
-from hidyn.controller.balance import BALANCE_LAWS, BalanceDesign, DesignedMomentumTask
+from hidyn.controller.balance import (
+    BALANCE_LAWS,
+    DEPRECATED_BALANCE,
+    BalanceDesign,
+    DesignedMomentumTask,
+    balance_law,
+)
 from hidyn.controller.stack import Stack
 from hidyn.errors import StackError
 from hidyn.model.robots import Robot
@@ -198,10 +204,11 @@ class StackGains:
             alike, 0.44 N s, with the design's side margin 1.7 cm and corner cut 1.88): 0.003
             gives 37.9 N s at 135 / 225 deg; probes (seed 0, 0.22-0.25 N s, the design before those
             two): 135 deg 37.7 at 0.002 / 0.003, 37.5 at 0.004 / 0.005, 37.3 at 0.006.
-        balance: the momentum feedback of the balance stacks (Tables II, IV): "pd" (the
-            paper's Eq. 17 with the gains above), "dcm" (capture-point feedback) or "lqr"
-            (LQR on the linearised centroidal dynamics of the current support), see
-            :mod:`hidyn.controller.balance`; the vertical rows keep the PD.
+        balance: the momentum feedback of the balance stacks (Tables II, IV): "paper" (the
+            paper's Eq. 17 with the gains above, the default here; "pd", its name before, is
+            accepted for one release with a :class:`FutureWarning`), "dcm" (capture-point
+            feedback) or "lqr" (LQR on the linearised centroidal dynamics of the current
+            support), see :mod:`hidyn.controller.balance`; the vertical rows keep the PD.
         balance_design: the scales and gains of the "dcm" and "lqr" laws (its ``law`` is
             replaced by ``balance``).
     """
@@ -236,10 +243,12 @@ class StackGains:
     tracking_com_P: float = 150.0
     tracking_com_D: float = 25.0
     tracking_com_I: float = 200.0
-    balance: str = "pd"
+    balance: str = "paper"
     balance_design: BalanceDesign = field(default_factory=BalanceDesign)
 
     def __post_init__(self) -> None:
+        if self.balance in DEPRECATED_BALANCE:
+            object.__setattr__(self, "balance", balance_law(self.balance, stacklevel=4))
         if self.balance not in BALANCE_LAWS:
             raise StackError(f"unknown balance law {self.balance!r}; use one of {BALANCE_LAWS}")
 
@@ -340,7 +349,7 @@ def _posture_weight(robot: Robot, gains: StackGains) -> np.ndarray:
 
 def _momentum(gains: StackGains, mode: str = "kinematic", robot: Robot | None = None) -> MomentumTask:
     D = np.r_[np.full(3, gains.momentum_D_linear), np.full(3, gains.momentum_D_angular)]
-    if gains.balance == "pd" or robot is None:
+    if gains.balance == "paper" or robot is None:
         return MomentumTask(P=gains.momentum_P, D=D, mode=mode, I=gains.momentum_I)  # type: ignore[arg-type]
     design = replace(gains.balance_design, law=gains.balance)
     return DesignedMomentumTask({c.name: (c.length, c.width) for c in robot.contacts}, design,
@@ -354,7 +363,7 @@ def table2_balance(robot: Robot, gains: StackGains | None = None) -> Stack:
     pyramids, joint acceleration limits; 2: momentum PD (Eq. 17 in the kinematic form Eq. 18),
     posture and GRF regulariser (weighted within the level).
 
-    With a designed momentum feedback (``gains.balance`` not "pd") that does not split the
+    With a designed momentum feedback (``gains.balance`` not "paper") that does not split the
     load, the contact constraint is damped (``gains.designed_contact_damping`` unless
     ``gains.contact_damping`` is set) and the soles' CoPs keep ``gains.designed_cop_margin``
     from their edges instead of ``gains.cop_margin``.
@@ -362,7 +371,7 @@ def table2_balance(robot: Robot, gains: StackGains | None = None) -> Stack:
     gains = _gains(robot, gains)
     stack = Stack("table2-balance", "double-support momentum balance (Table II)")
     _physics(stack, robot, gains)
-    if gains.balance != "pd" and not gains.balance_design.distribute:
+    if gains.balance != "paper" and not gains.balance_design.distribute:
         gains = replace(gains, cop_margin=gains.designed_cop_margin)
         if gains.contact_damping == 0.0:
             gains = replace(gains, contact_damping=gains.designed_contact_damping)
