@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hidyn.controller.balance import DEFAULT_BALANCE, DEFAULT_COP_REGION
 from hidyn.errors import ConfigurationError, HidynError
 from hidyn.experiments.loop import ClosedLoop
 from hidyn.experiments.metrics import detect_fall
@@ -53,9 +54,15 @@ class ScenarioOptions:
         processes: 2 runs the plant and the controller of each tick in two processes at once
             where that gives the serial loop's results exactly, else serially (the reason in
             ``loop.parallel_fallback``); 1: serially (:meth:`ClosedLoop.run`).
-        balance: the hidyn controller's momentum feedback, "pd" (the paper's Eq. 17, the
-            default), "dcm" or "lqr" (:mod:`hidyn.controller.balance`; "lqr" is the sweeps'
-            ``hidyn-lqr-diamond``).
+        balance: the hidyn controller's momentum feedback (:mod:`hidyn.controller.balance`):
+            "lqr" (the designed LQR, the default,
+            :data:`~hidyn.controller.balance.DEFAULT_BALANCE`), "dcm" (capture-point feedback)
+            or "paper" (the paper's PD, Eq. 17; "pd", its name before, is accepted for one
+            release with a :class:`FutureWarning`). With ``cop_region`` it is the sweeps'
+            ``hidyn-<balance>-<cop_region>`` (:data:`hidyn.studies.sweep.DESIGNED`).
+        cop_region: the CoP region of the designed laws, "octagon" (the default) or "box"
+            (:attr:`~hidyn.controller.balance.BalanceDesign.cop_region`; "diamond", the
+            octagon's name before, is accepted for one release); not used by "paper".
         rt_priority: run the loop's process(es) under ``SCHED_FIFO`` at this priority (1-99;
             :mod:`hidyn.experiments.scheduling`; where the process may not, the normal
             scheduler, the reason in ``loop.scheduler_used``); None: the normal scheduler.
@@ -77,11 +84,12 @@ class ScenarioOptions:
     viewer: bool = False
     faults: str = ""
     processes: int = 1
-    balance: str = "pd"
+    balance: str = DEFAULT_BALANCE
+    cop_region: str = DEFAULT_COP_REGION
     rt_priority: int | None = None
 
     def __post_init__(self) -> None:
-        from hidyn.controller.balance import BALANCE_LAWS
+        from hidyn.controller.balance import balance_law, cop_region
 
         if self.processes not in (1, 2):
             raise ConfigurationError(
@@ -92,9 +100,8 @@ class ScenarioOptions:
             raise ConfigurationError(
                 f"ScenarioOptions.rt_priority must be an integer in 1-99 or None, got "
                 f"{self.rt_priority!r}")
-        if self.balance not in BALANCE_LAWS:
-            raise ConfigurationError(f"ScenarioOptions.balance must be one of {BALANCE_LAWS}, "
-                                     f"got {self.balance!r}")
+        object.__setattr__(self, "balance", balance_law(self.balance, stacklevel=4))
+        object.__setattr__(self, "cop_region", cop_region(self.cop_region, stacklevel=4))
         for name in ("duration", "impulse", "direction"):
             value = getattr(self, name)
             if value is not None and not (isinstance(value, numbers.Real) and np.isfinite(value)):
@@ -110,14 +117,16 @@ class ScenarioOptions:
     def stack_options(self, robot=None) -> dict | None:
         """The hidyn stack's options for :attr:`balance` (None: the stack's defaults) on
         ``robot`` (a :class:`~hidyn.model.robots.Robot` or a name; default :attr:`robot`)."""
-        if self.balance == "pd":
+        if self.balance == "paper":
             return None
+        from hidyn.controller.balance import BalanceDesign
         from hidyn.controller.paper_stacks import StackGains
         from hidyn.model.robots import load_robot
 
         robot = self.robot if robot is None else robot
         robot = load_robot(robot) if isinstance(robot, str) else robot
-        return {"gains": StackGains.for_robot(robot, balance=self.balance)}
+        return {"gains": StackGains.for_robot(robot, balance=self.balance, balance_design=(
+            BalanceDesign(cop_region=self.cop_region)))}
 
     def make_conditions(self) -> Conditions:
         if self.conditions == "ideal":
@@ -294,9 +303,12 @@ def prepare_loop(loop: ClosedLoop, opts: ScenarioOptions) -> ClosedLoop:
     return loop
 
 
-def make_loop(opts: ScenarioOptions, stack: str, **kwargs) -> ClosedLoop:
-    """The closed loop of a scenario, reset and ready to run (with its faults, if any)."""
-    loop = ClosedLoop(opts.robot, opts.make_conditions(), controller=opts.controller, stack=stack,
+def make_loop(opts: ScenarioOptions, stack: str, conditions: Conditions | None = None,
+              **kwargs) -> ClosedLoop:
+    """The closed loop of a scenario, reset and ready to run (with its faults, if any), under
+    ``conditions`` (default :meth:`ScenarioOptions.make_conditions`)."""
+    conditions = opts.make_conditions() if conditions is None else conditions
+    loop = ClosedLoop(opts.robot, conditions, controller=opts.controller, stack=stack,
                       formulation=opts.formulation, stack_options=opts.stack_options(), **kwargs)
     return prepare_loop(loop, opts)
 

@@ -14,6 +14,7 @@ import dataclasses
 import numpy as np
 import pinocchio as pin
 
+from hidyn.controller.balance import DEFAULT_BALANCE
 from hidyn.errors import ConfigurationError
 from hidyn.experiments.loop import ClosedLoop
 from hidyn.experiments.metrics import compute_metrics
@@ -108,11 +109,12 @@ def follow_support_yaw(loop: ClosedLoop):
 #: told and the Table II PD; ``compliant`` blind with soft horizontal PD gains
 #: (:data:`COMPLIANT_GAINS`)
 PLATFORM_VARIANTS = ("told", "blind", "blind-pd", "compliant")
-#: the momentum feedback of the ``blind`` variant when ``balance`` is the default "pd"
-#: (:mod:`hidyn.controller.balance`). Blind, holding the CoM on the feet at 1 Hz asks for a CoP
-#: farther from the CoM than the soles reach; the Table II PD asks for it anyway (its CoPs on
-#: the sole edges, a lightly loaded sole sliding), while the designed law keeps its demand inside
-#: the support less its margins and both soles loaded (the README gives the measured slips).
+#: the momentum feedback of the ``blind`` variant when ``balance`` is the default
+#: (:data:`~hidyn.controller.balance.DEFAULT_BALANCE`, :mod:`hidyn.controller.balance`). Blind,
+#: holding the CoM on the feet at 1 Hz asks for a CoP farther from the CoM than the soles
+#: reach; the Table II PD asks for it anyway (its CoPs on the sole edges, a lightly loaded sole
+#: sliding), while the designed law keeps its demand inside the support less its margins and
+#: both soles loaded (the README gives the measured slips).
 BLIND_BALANCE = "dcm"
 #: [N] the least normal force of each sole in double support in the ``blind`` variant (the
 #: designed stack's :class:`~hidyn.tasks.MinimumNormalForce`, 35 N by default): the platform
@@ -136,10 +138,16 @@ def _platform_variant(opts: ScenarioOptions) -> str:
 
 def _platform_balance(opts: ScenarioOptions) -> ScenarioOptions:
     """``opts`` with the momentum feedback the variant runs: :data:`BLIND_BALANCE` for
-    ``blind`` under the default "pd" (a law given with ``balance`` is kept)."""
-    if _platform_variant(opts) == "blind" and opts.balance == "pd" \
-            and opts.controller == "hidyn":
+    ``blind`` under the default ``balance`` (another law given with ``balance`` is kept;
+    ``blind`` with "paper" is ``blind-pd``), the paper's PD for ``blind-pd`` and ``compliant``
+    (the variants are defined by it), ``balance`` as given for ``told``."""
+    if opts.controller != "hidyn":
+        return opts
+    variant = _platform_variant(opts)
+    if variant == "blind" and opts.balance == DEFAULT_BALANCE:
         return dataclasses.replace(opts, balance=BLIND_BALANCE)
+    if variant in ("blind-pd", "compliant") and opts.balance != "paper":
+        return dataclasses.replace(opts, balance="paper")
     return opts
 
 
@@ -188,10 +196,12 @@ def platform(opts: ScenarioOptions) -> ScenarioResult:
     paper's setting (nothing told): the CoM target is fixed relative to the feet, with the
     designed momentum feedback :data:`BLIND_BALANCE` (under the default ``balance``), whose
     demand keeps the CoPs off the sole edges and both soles loaded; ``blind-pd``, the same
-    with the paper's Table II PD, whose demand of following the feet at 1 Hz takes CoPs on
+    with the paper's Table II PD (whatever ``balance`` says), whose demand of following the
+    feet at 1 Hz takes CoPs on
     the sole edges (the feed-forward of the platform's acceleration into the momentum rate,
     with that target, asks for it at once: fell at ~8 s); ``compliant``, blind with soft
-    horizontal PD gains (:data:`COMPLIANT_GAINS`).
+    horizontal gains of the paper's PD (:data:`COMPLIANT_GAINS`; the PD whatever ``balance``
+    says). ``told`` runs the ``balance`` given.
     """
     loop = _platform_loop(opts)
     duration = opts.duration or SCENARIOS["platform"].default_duration
