@@ -60,3 +60,20 @@ def positive_int(text: str) -> int:
 
 
 __all__ = ["finite_float", "nonnegative_float", "nonnegative_int", "positive_float", "positive_int"]
+
+
+def renamed(option: str, old: dict[str, str]):
+    """An argument type that maps the names of an earlier release (``old``: earlier name ->
+    current name) to the current ones, with a deprecation message on stderr; other values
+    pass through to the option's ``choices``."""
+    import sys
+
+    def convert(text: str) -> str:
+        if text in old:
+            print(f"hidyn: warning: {option} {text} is deprecated and will be refused in the next "
+                  f"release; use {option} {old[text]}", file=sys.stderr)
+            return old[text]
+        return text
+
+    convert.__name__ = option.lstrip("-").replace("-", "_")  # argparse names the type by it
+    return convert

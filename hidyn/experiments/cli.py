@@ -8,7 +8,15 @@ from pathlib import Path
 
 import numpy as np
 
-from hidyn.experiments.argtypes import finite_float, nonnegative_int, positive_float
+from hidyn.controller.balance import (
+    BALANCE_LAWS,
+    COP_REGIONS,
+    DEFAULT_BALANCE,
+    DEFAULT_COP_REGION,
+    DEPRECATED_BALANCE,
+    DEPRECATED_COP_REGION,
+)
+from hidyn.experiments.argtypes import finite_float, nonnegative_int, positive_float, renamed
 from hidyn.experiments.registry import SCENARIOS, run_scenario
 from hidyn.experiments.scenarios import ScenarioOptions
 from hidyn.experiments.scheduling import DEFAULT_RT_PRIORITY
@@ -22,22 +30,36 @@ def add_run_parser(subparsers) -> None:
                     "DIR/metrics.json, DIR/log.npz and the plots.")
     p.add_argument("scenario", nargs="?", help="scenario name (see --list)")
     p.add_argument("--list", action="store_true", help="list the scenarios and exit")
-    p.add_argument("--robot", default="sarcos-lower-body")
-    p.add_argument("--controller", default="hidyn", choices=["hidyn", "baseline"])
-    p.add_argument("--conditions", default="real", choices=["real", "ideal"])
-    p.add_argument("--balance", default="pd", choices=["pd", "dcm", "lqr"],
-                   help="hidyn's momentum feedback: pd (the paper's Eq. 17, default), dcm "
-                        "(capture point) or lqr (the sweeps' hidyn-lqr-diamond)")
+    p.add_argument("--robot", default="sarcos-lower-body",
+                   help="robot name (hidyn robots; default sarcos-lower-body)")
+    p.add_argument("--controller", default="hidyn", choices=["hidyn", "baseline"],
+                   help="hidyn (the hierarchical stacks, default) or baseline (ID + force "
+                        "optimisation [8])")
+    p.add_argument("--conditions", default="real", choices=["real", "ideal"],
+                   help="real (sensor noise, delay, actuators, model error; default) or ideal")
+    p.add_argument("--balance", default=DEFAULT_BALANCE, choices=list(BALANCE_LAWS),
+                   type=renamed("--balance", DEPRECATED_BALANCE),
+                   help="hidyn's momentum feedback: lqr (the designed LQR, default), dcm "
+                        "(capture-point feedback) or paper (the paper's PD, Eq. 17; 'pd' before)")
+    p.add_argument("--cop-region", default=DEFAULT_COP_REGION, choices=list(COP_REGIONS),
+                   type=renamed("--cop-region", DEPRECATED_COP_REGION),
+                   help="where the lqr and dcm laws keep the demanded CoP: octagon (the support "
+                        "box with its corners cut, default; 'diamond' before) or box; the sweeps "
+                        "name the pair hidyn-BALANCE-REGION, e.g. hidyn-lqr-octagon")
     p.add_argument("--estimator", default="leg_imu", choices=["imu_integration", "leg_imu"],
                    help="base estimator under real conditions (imu_integration: the paper's; "
                         "leg_imu: leg kinematics + IMU, the default)")
-    p.add_argument("--formulation", default="reduced", choices=["reduced", "full"])
-    p.add_argument("--seed", type=nonnegative_int, default=0)
-    p.add_argument("--duration", type=positive_float, help="simulated time [s]")
-    p.add_argument("--impulse", type=finite_float, help="push impulse [N s]")
-    p.add_argument("--direction", type=finite_float, help="push direction [deg], 0 = forward, 90 = left")
-    p.add_argument("--point", help="push point: pelvis, left_hip, right_hip, left_knee, right_knee "
-                   "(found by their role in the kinematic tree) or a body of the robot")
+    p.add_argument("--formulation", default="reduced", choices=["reduced", "full"],
+                   help="reduced (the floating-base rows of the dynamics, default) or full")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="sensor-noise seed (default 0)")
+    p.add_argument("--duration", type=positive_float,
+                   help="simulated time [s] (default: the scenario's, see --list)")
+    p.add_argument("--impulse", type=finite_float,
+                   help="push impulse [N s] (default: the scenario's, 8 for push)")
+    p.add_argument("--direction", type=finite_float,
+                   help="push direction [deg], 0 = forward, 90 = left (default 0)")
+    p.add_argument("--point", help="push point: pelvis (default), left_hip, right_hip, left_knee, "
+                   "right_knee (found by their role in the kinematic tree) or a body of the robot")
     p.add_argument("--variant", help="scenario variant (track: 0.3hz|0.25hz; board: sagittal|lateral[:AMPLITUDE_DEG[:RATE_DEG_S]]; "
                         "platform: told|blind|blind-pd|compliant)")
     p.add_argument("--faults", default="", help="comma-separated faults from t = 1 s: dropout, "
@@ -59,7 +81,16 @@ def add_run_parser(subparsers) -> None:
                         "found two idle CPUs), else the normal scheduler (a FIFO loop takes its "
                         "CPU from every normal process); none: the normal scheduler")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    p.add_argument("--out", default="out/run", help="output directory")
+    p.add_argument("--out", default="out/run", help="output directory (default out/run)")
+
+
+def balance_preset(opts: ScenarioOptions) -> str:
+    """What the run's momentum feedback is, in words: the paper's preset or the design."""
+    if opts.balance == "paper":
+        return "--balance paper: the paper's momentum PD, Eq. 17"
+    default = (opts.balance, opts.cop_region) == (DEFAULT_BALANCE, DEFAULT_COP_REGION)
+    return (f"--balance {opts.balance} --cop-region {opts.cop_region}"
+            + (": the default; --balance paper for the paper's PD" if default else ""))
 
 
 def _rt_priority(text: str) -> int | str | None:
@@ -109,7 +140,8 @@ def run_command(args) -> int:
                            formulation=args.formulation, variant=args.variant,
                            record_video=args.video, faults=args.faults, rerun=args.rerun,
                            viewer=args.viewer, processes=processes,
-                           balance=args.balance, rt_priority=rt_priority)
+                           balance=args.balance, cop_region=args.cop_region,
+                           rt_priority=rt_priority)
     out = Path(args.out)
     from hidyn.experiments.kernel_cache import compile_apart, uncached_kernels
 
@@ -123,6 +155,7 @@ def run_command(args) -> int:
         result.loop.recorder.close()
     metrics = _jsonable(result.metrics)
     metrics["balance"] = result.options.balance  # the law run (a scenario's variant may pick one)
+    metrics["cop_region"] = result.options.cop_region if result.options.balance != "paper" else None
     metrics["conditions_detail"] = result.loop.conditions.to_dict()
     metrics["processes"] = result.loop.processes_used
     metrics["processes_choice"] = chosen or f"--processes {args.processes}"
@@ -155,13 +188,17 @@ def run_command(args) -> int:
         status = f"NOT BACK AT REST ({m['judgement']})"
     else:
         status = "stood" + (f", degraded: {'; '.join(m['health'])}" if m.get("health") else "")
-    balance = result.options.balance
-    who = opts.controller + (f" ({balance} balance)" if balance != "pd" else "")
+    who = opts.controller + (f" ({balance_preset(result.options)})"
+                             if opts.controller == "hidyn" else "")
     print(f"{args.scenario} on {m['robot']} with {who} under {opts.conditions} conditions: {status}")
     for repair in result.loop.robot.source.get("inertia_repairs", []):
         print(f"  inertia repaired (inertia_fix hidyn): {repair['link']}: {repair['kind']}")
     if m.get("judgement"):
         print(f"  {'judgement':<24} {m['judgement']}")
+    if m.get("capture_bound_ns"):
+        share = m["impulse_ns"] / m["capture_bound_ns"]
+        print(f"  {'impulse_ns':<24} {m['impulse_ns']:.4g} ({share:.2f} of the capture-point "
+              f"bound {m['capture_bound_ns']:.4g} N s)")
     for key in ("max_com_deviation_m", "recovery_time_s", "min_true_cop_margin_m",
                 "min_measured_cop_margin_m", "max_foot_slip_m", "cop_prediction_error_m",
                 "com_rmse_m", "max_torque_jump_nm", "deadline_misses", "realtime_factor"):

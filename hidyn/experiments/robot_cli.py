@@ -8,7 +8,15 @@ from pathlib import Path
 
 import numpy as np
 
+from hidyn.controller.balance import (
+    BALANCE_LAWS,
+    COP_REGIONS,
+    DEFAULT_COP_REGION,
+    DEPRECATED_BALANCE,
+    DEPRECATED_COP_REGION,
+)
 from hidyn.errors import ConfigurationError
+from hidyn.experiments.argtypes import renamed
 
 DEFAULT_ENDPOINT = "shm://hidyn"
 
@@ -42,6 +50,16 @@ def add_robot_parsers(subparsers) -> None:
     c.add_argument("--robot", default="sarcos-lower-body")
     c.add_argument("--stack", default="table2-balance")
     c.add_argument("--controller", default="hidyn", choices=["hidyn", "baseline"])
+    c.add_argument("--balance", default="paper", choices=list(BALANCE_LAWS),
+                   type=renamed("--balance", DEPRECATED_BALANCE),
+                   help="hidyn's momentum feedback in the balance stacks, as 'hidyn run "
+                        "--balance': paper (the paper's PD, Eq. 17; the default here, whose tick "
+                        "fits the --time-budget-ms with room; hidyn run's default is lqr), lqr "
+                        "(the designed LQR, ~3.5x the PD's tick) or dcm (capture-point feedback)")
+    c.add_argument("--cop-region", default=DEFAULT_COP_REGION, choices=list(COP_REGIONS),
+                   type=renamed("--cop-region", DEPRECATED_COP_REGION),
+                   help="where lqr and dcm keep the demanded CoP, as 'hidyn run --cop-region': "
+                        "octagon (default) or box")
     c.add_argument("--conditions", default="real", choices=["real", "ideal"],
                    help="the estimator's conditions (must match the server's sensors)")
     c.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
@@ -252,8 +270,17 @@ def control_command(args) -> int:
                  timeout_s=args.timeout)
     recorder = None
     try:
+        options = None  # the paper's PD: the stacks' default
+        if args.balance != "paper":
+            from hidyn.controller.balance import BalanceDesign
+            from hidyn.controller.paper_stacks import StackGains
+
+            # as ScenarioOptions.stack_options (hidyn run)
+            options = {"gains": StackGains.for_robot(robot, balance=args.balance, balance_design=(
+                BalanceDesign(cop_region=args.cop_region)))}
         control = ControlSide(robot, _conditions(args.conditions), controller=args.controller,
-                              stack=args.stack, imu_in_base=io.imu_in_base)
+                              stack=args.stack, imu_in_base=io.imu_in_base,
+                              stack_options=options)
         if args.controller == "hidyn" and args.time_budget_ms > 0:
             control.controller.time_budget_s = args.time_budget_ms * 1e-3
         grid = io.grid  # None over zenoh: the runner follows the samples
@@ -266,7 +293,9 @@ def control_command(args) -> int:
             recorder = RerunRecorder(args.rerun, robot, every=args.rerun_every)
         runner = WallClockRunner(control, io, config, truth=TruthTap(io), grid=grid,
                                  recorder=recorder)
-        print(f"control: {robot.name} with {args.controller} ({args.stack}) at {args.endpoint}, "
+        who = args.controller + (f", --balance {args.balance}" if args.controller == "hidyn"
+                                 else "")
+        print(f"control: {robot.name} with {who} ({args.stack}) at {args.endpoint}, "
               f"{1e9 / period:.0f} Hz for {args.duration:g} s", flush=True)
         report = runner.run()
         report.last_truth = getattr(runner, "last_truth", None)
