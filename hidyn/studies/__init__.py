@@ -1,4 +1,5 @@
-"""Side-by-side studies: Fig. 3 timing, peers (baseline, TSID-like), balance envelope, sweeps.
+"""Side-by-side studies: Fig. 3 timing, peers (baseline, the weighted two-level peer), balance
+envelope, sweeps.
 
 Modules:
     fig3: per-cycle solve time of the Table I stepping motion, reduced vs full formulation
@@ -7,7 +8,7 @@ Modules:
         largest survived push impulse per direction.
     sweep: episodes (one push run each), local process-pool and Ray back-ends, the resumable
         Parquet result store.
-    tsid_peer: a TSID-like weighted two-level controller built from hidyn's tasks.
+    tsid_peer: the "weighted" peer, TSID's biped set-up as two weighted levels of hidyn tasks.
     report: one Markdown page with the tables and plots of a sweep directory.
     cli: ``hidyn sweep`` and ``hidyn report``.
 """

@@ -23,7 +23,16 @@ import sys
 from pathlib import Path
 
 from hidyn.errors import ConfigurationError, HidynError
-from hidyn.experiments.argtypes import nonnegative_int, positive_float, positive_int
+from hidyn.experiments.argtypes import nonnegative_int, positive_float, positive_int, renamed
+from hidyn.studies.envelope import EnvelopeConfig
+from hidyn.studies.sweep import CONTROLLERS, DEFAULT_CONTROLLER, DEPRECATED_CONTROLLERS
+
+#: the envelope's controllers when none is given
+DEFAULT_ENVELOPE = EnvelopeConfig().controllers
+CONTROLLER_HELP = ("hidyn-BALANCE-REGION[-split] (BALANCE lqr|dcm, REGION octagon|box, as "
+                   "'hidyn run --balance --cop-region'; -split: the demanded CoP also shares the "
+                   "load between the soles), hidyn-paper (the paper's PD, 'hidyn run --balance "
+                   "paper'), baseline or weighted (TSID's set-up as two weighted levels)")
 
 
 def _floats(text: str) -> list[float]:
@@ -39,6 +48,16 @@ def _ints(text: str) -> list[int]:
 
 def _names(text: str) -> list[str]:
     return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def _controllers(text: str) -> list[str]:
+    convert = renamed("--controllers", DEPRECATED_CONTROLLERS)
+    names = [convert(x) for x in _names(text)]
+    unknown = [x for x in names if x not in CONTROLLERS]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown controller(s) {', '.join(unknown)}; use "
+                                         f"{', '.join(CONTROLLERS)}")
+    return names
 
 
 def _backend_options(p: argparse.ArgumentParser) -> None:
@@ -58,11 +77,12 @@ def add_parser(subparsers) -> None:
     sweep.set_defaults(studies_command="sweep")
     kinds = sweep.add_subparsers(dest="sweep_kind", required=True)
     env = kinds.add_parser("envelope", help="largest survived impulse per direction (bisection)")
-    env.add_argument("--controller", action="append",
-                     choices=["hidyn", "baseline", "tsid-like", "hidyn-dcm", "hidyn-lqr",
-                              "hidyn-lqr-diamond", "hidyn-lqr-split"],
-                     help="controller (repeat for several; default: all three)")
-    env.add_argument("--support", default="double", choices=["double", "single"])
+    env.add_argument("--controller", action="append", choices=list(CONTROLLERS),
+                     type=renamed("--controller", DEPRECATED_CONTROLLERS), metavar="C",
+                     help=f"controller, repeat for several: {CONTROLLER_HELP} (default: "
+                          f"{', '.join(DEFAULT_ENVELOPE)}; on one foot without weighted)")
+    env.add_argument("--support", default="double", choices=["double", "single"],
+                     help="double (the push scenario, default) or single (single-support)")
     env.add_argument("--directions", type=positive_int, help="number of directions (default 8, quick 4)")
     env.add_argument("--steps", type=positive_int, help="bisection steps (default 6, quick 3)")
     env.add_argument("--max-impulse", type=positive_float, default=60.0, help="bisection upper end [N s]")
@@ -82,8 +102,11 @@ def add_parser(subparsers) -> None:
     env.add_argument("--quick", action="store_true", help="4 directions, 3 steps, short runs")
     _backend_options(env)
     grid = kinds.add_parser("grid", help="every combination of scenario parameters")
-    grid.add_argument("--controllers", type=_names, default=["hidyn"])
-    grid.add_argument("--support", default="double", choices=["double", "single"])
+    grid.add_argument("--controllers", type=_controllers, default=[DEFAULT_CONTROLLER],
+                      metavar="C1,C2", help=f"comma-separated controllers: {CONTROLLER_HELP} "
+                                            f"(default {DEFAULT_CONTROLLER})")
+    grid.add_argument("--support", default="double", choices=["double", "single"],
+                      help="double (the push scenario, default) or single (single-support)")
     grid.add_argument("--directions", type=_floats, default=[0.0])
     grid.add_argument("--impulses", type=_floats, default=[8.0])
     grid.add_argument("--points", type=_names, default=["pelvis"])
@@ -116,11 +139,11 @@ def _envelope(args) -> int:
     from hidyn.studies.envelope import Bisection, EnvelopeConfig, envelope_document, run_envelope
     from hidyn.studies.sweep import ResultStore, make_backend
 
-    controllers = tuple(args.controller or ("hidyn", "baseline", "tsid-like"))
-    if args.support == "single" and "tsid-like" in controllers:
+    controllers = tuple(args.controller or DEFAULT_ENVELOPE)
+    if args.support == "single" and "weighted" in controllers:
         if args.controller:
-            raise ConfigurationError("the tsid-like peer is a double-support set-up")
-        controllers = tuple(c for c in controllers if c != "tsid-like")
+            raise ConfigurationError("the weighted peer is a double-support set-up")
+        controllers = tuple(c for c in controllers if c != "weighted")
     base = EnvelopeConfig.quick(support=args.support) if args.quick else EnvelopeConfig(
         support=args.support)
     steps = args.steps or base.bisection.steps

@@ -61,6 +61,7 @@ from hidyn.model.capturability import (
 )
 from hidyn.model.robots import Robot
 from hidyn.studies.survival import RestCriteria, RestMonitor
+from hidyn.studies.sweep import DEFAULT_CONTROLLER
 
 __all__ = ["Bisection", "EnvelopeConfig", "Flywheel", "LIPBound", "RestCriteria", "RestMonitor",
            "capture_point_bound", "convex_hull", "directions", "envelope_document",
@@ -256,7 +257,8 @@ class EnvelopeConfig:
     """What an envelope run measures.
 
     Attributes:
-        controllers: controller keys (see :data:`hidyn.studies.sweep.CONTROLLERS`).
+        controllers: controller keys (see :data:`hidyn.studies.sweep.CONTROLLERS`; default the
+            designed LQR with the octagon region, the baseline and the weighted peer).
         support: "double" or "single".
         n_directions: directions evenly spaced from 0 (forward).
         bisection: impulse bracket and steps.
@@ -272,7 +274,7 @@ class EnvelopeConfig:
             that direction and the entry says so (``monotone`` False, ``not_monotone_at``).
     """
 
-    controllers: tuple[str, ...] = ("hidyn", "baseline", "tsid-like")
+    controllers: tuple[str, ...] = (DEFAULT_CONTROLLER, "baseline", "weighted")
     support: str = "double"
     n_directions: int = 8
     bisection: Bisection = Bisection(0.0, 60.0, 6)

@@ -243,6 +243,20 @@ def _fig3_section(doc: dict, out: Path) -> list[str]:
     return lines
 
 
+def _current_names(row: dict) -> dict:
+    """``row`` with its controller under its current key and label (a study written by an
+    earlier release keeps its keys, e.g. "hidyn" for the paper's PD, "tsid-like"); an unknown
+    key is left as it is."""
+    from hidyn.studies.sweep import controller_key, controller_label
+
+    try:
+        key = controller_key(row["controller"], warn=False)
+    except (ConfigurationError, KeyError):
+        return row
+    row.update(controller=key, controller_label=controller_label(key))
+    return row
+
+
 def write_report(directory: str | Path) -> Path:
     """Write DIR/report.md from whatever results DIR holds.
 
@@ -256,14 +270,17 @@ def write_report(directory: str | Path) -> Path:
         lines += _fig3_section(json.loads((out / "fig3.json").read_text()), out)
         found = True
     if (out / "envelope.json").exists():
-        lines += _envelope_section(json.loads((out / "envelope.json").read_text()), out)
+        doc = json.loads((out / "envelope.json").read_text())
+        for e in doc.get("directions", []):
+            _current_names(e)
+        lines += _envelope_section(doc, out)
         found = True
     if (out / "results.parquet").exists():
         from hidyn.studies.sweep import ResultStore
 
         rows = ResultStore(out / "results.parquet").rows()
         if rows:
-            lines += _results_section(rows)
+            lines += _results_section([_current_names(r) for r in rows])
             found = True
     if not found:
         raise ConfigurationError(f"{out} holds no envelope.json, results.parquet or fig3.json; "

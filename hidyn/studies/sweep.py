@@ -26,6 +26,7 @@ import os
 import subprocess
 import sys
 import time
+import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,17 +34,29 @@ from typing import Any, Self
 
 import numpy as np
 
+from hidyn.controller.balance import COP_REGIONS, DEFAULT_BALANCE, DEFAULT_COP_REGION
 from hidyn.errors import ConfigurationError, HidynError
+from hidyn.experiments.scenarios.push import PUSH_OBSERVER_GATE
 
-CONTROLLERS = ("hidyn", "baseline", "tsid-like", "hidyn-dcm", "hidyn-lqr", "hidyn-lqr-diamond",
-               "hidyn-lqr-split")
-#: hidyn with a designed momentum feedback (StackGains.balance, the design's CoP region and
-#: whether the demanded CoP also shares the wrench between the soles), by controller key
-DESIGNED = {"hidyn-dcm": ("dcm", "box", False), "hidyn-lqr": ("lqr", "box", False),
-            "hidyn-lqr-diamond": ("lqr", "diamond", False),
-            "hidyn-lqr-split": ("lqr", "diamond", True)}
-#: designed controllers the single-support scenario runs, as its ``balance`` option
-SINGLE_SUPPORT_BALANCE = {"hidyn-lqr-diamond": "lqr"}
+#: hidyn with a designed momentum feedback, by controller key ``hidyn-<balance>-<cop region>``
+#: (``hidyn run --balance BALANCE --cop-region REGION``), ``-split`` when the demanded CoP also
+#: shares the wrench between the soles (``BalanceDesign.distribute``): (StackGains.balance,
+#: BalanceDesign.cop_region, BalanceDesign.distribute)
+DESIGNED = {f"hidyn-{law}-{region}{'-split' if split else ''}": (law, region, split)
+            for law in ("lqr", "dcm") for split in (False, True) for region in COP_REGIONS}
+#: the default controller of the sweeps, as of ``hidyn run``: the designed LQR, octagon region
+DEFAULT_CONTROLLER = f"hidyn-{DEFAULT_BALANCE}-{DEFAULT_COP_REGION}"
+#: every controller key: the designed ones, ``hidyn-paper`` (the paper's PD, Eq. 17,
+#: ``hidyn run --balance paper``), ``baseline`` (ID + force optimisation [8]) and ``weighted``
+#: (TSID's biped set-up as two weighted levels, :mod:`hidyn.studies.tsid_peer`)
+CONTROLLERS = (DEFAULT_CONTROLLER, *[k for k in DESIGNED if k != DEFAULT_CONTROLLER],
+               "hidyn-paper", "baseline", "weighted")
+#: the keys of earlier releases, accepted for one release (a FutureWarning; the CLI says so on
+#: stderr): the sweeps' "hidyn" was the paper's PD and "hidyn-lqr" the box region
+DEPRECATED_CONTROLLERS = {"hidyn": "hidyn-paper", "tsid-like": "weighted",
+                          "hidyn-dcm": "hidyn-dcm-box", "hidyn-lqr": "hidyn-lqr-box",
+                          "hidyn-lqr-diamond": "hidyn-lqr-octagon",
+                          "hidyn-lqr-split": "hidyn-lqr-octagon-split"}
 SUPPORTS = ("double", "single")
 #: push of the double-support episodes: start [s] and width [s] (as the "push" scenario)
 PUSH_START, PUSH_WIDTH = 1.0, 0.1
@@ -57,17 +70,38 @@ class MissingExtraError(HidynError):
     """An optional dependency is not installed; the message names the pip extra."""
 
 
+def controller_key(name: str, *, warn: bool = True, stacklevel: int = 2) -> str:
+    """The current key of controller ``name`` (:data:`CONTROLLERS`); a key of an earlier
+    release (:data:`DEPRECATED_CONTROLLERS`) is mapped, with a :class:`FutureWarning` if
+    ``warn``.
+
+    Raises:
+        ConfigurationError: an unknown name."""
+    if name in CONTROLLERS:
+        return name
+    if name in DEPRECATED_CONTROLLERS:
+        if warn:
+            warnings.warn(f"controller {name!r} is deprecated and will be refused in the next "
+                          f"release; use {DEPRECATED_CONTROLLERS[name]!r}", FutureWarning,
+                          stacklevel=stacklevel + 1)
+        return DEPRECATED_CONTROLLERS[name]
+    raise ConfigurationError(f"unknown controller {name!r}; use one of {CONTROLLERS}")
+
+
 def controller_label(key: str) -> str:
-    """How a controller is named in tables and plots."""
-    if key == "tsid-like":
+    """How a controller is named in tables and plots: its key, then what it is."""
+    key = controller_key(key, warn=False)
+    if key == "weighted":
         from hidyn.studies.tsid_peer import LABEL
 
         return LABEL
+    if key in DESIGNED:
+        law, region, split = DESIGNED[key]
+        what = {"lqr": "LQR", "dcm": "capture-point"}[law]
+        return (f"{key} (hidyn, {what} momentum feedback, {region} CoP region"
+                + (", load split)" if split else ")"))
     return {"baseline": "baseline [8] (ID + force optimisation)",
-            "hidyn-dcm": "hidyn, capture-point feedback",
-            "hidyn-lqr": "hidyn, LQR momentum feedback",
-            "hidyn-lqr-diamond": "hidyn, LQR, CoP corners cut",
-            "hidyn-lqr-split": "hidyn, LQR, CoP corners cut, load split"}.get(key, key)
+            "hidyn-paper": "hidyn-paper (hidyn, the paper's momentum PD, Eq. 17)"}[key]
 
 
 # ------------------------------------------------------------------- episode
@@ -77,9 +111,10 @@ class Episode:
 
     Attributes:
         sweep: name of the sweep the episode belongs to ("envelope", "grid", ...).
-        controller: "hidyn", "baseline", "tsid-like", or hidyn with a designed momentum
-            feedback, "hidyn-dcm" / "hidyn-lqr" / "hidyn-lqr-diamond" / "hidyn-lqr-split"
-            (:data:`DESIGNED`, double support only).
+        controller: a key of :data:`CONTROLLERS` (default :data:`DEFAULT_CONTROLLER`):
+            ``hidyn-<balance>-<cop region>[-split]`` (:data:`DESIGNED`), ``hidyn-paper``,
+            ``baseline`` or ``weighted`` (double support only; the ``-split`` variants too); a
+            key of an earlier release is mapped (:data:`DEPRECATED_CONTROLLERS`).
         support: "double" (the "push" scenario, push at 1 s for 0.1 s) or "single" (the
             "single-support" scenario, half-sine push at 5 s).
         direction_deg: [deg], 0 = forward, 90 = left.
@@ -96,7 +131,7 @@ class Episode:
     """
 
     sweep: str = "grid"
-    controller: str = "hidyn"
+    controller: str = DEFAULT_CONTROLLER
     support: str = "double"
     direction_deg: float = 0.0
     impulse_ns: float = 8.0
@@ -108,18 +143,17 @@ class Episode:
     rest_hold: float = 2.0
 
     def __post_init__(self) -> None:
-        if self.controller not in CONTROLLERS:
-            raise ConfigurationError(f"unknown controller {self.controller!r}; use {CONTROLLERS}")
+        object.__setattr__(self, "controller", controller_key(self.controller, stacklevel=4))
         if self.support not in SUPPORTS:
             raise ConfigurationError(f"support must be one of {SUPPORTS}, got {self.support!r}")
-        if self.support == "single" and self.controller == "tsid-like":
-            raise ConfigurationError("the tsid-like peer is TSID's double-support biped balance "
+        if self.support == "single" and self.controller == "weighted":
+            raise ConfigurationError("the weighted peer is TSID's double-support biped balance "
                                      "set-up; run it with support='double'")
         if self.support == "single" and self.controller in DESIGNED and \
-                self.controller not in SINGLE_SUPPORT_BALANCE:
+                DESIGNED[self.controller][2]:
             raise ConfigurationError(f"{self.controller!r} runs the double-support push only "
-                                     "(the single-support scenario takes 'hidyn', 'baseline' "
-                                     f"or {', '.join(map(repr, SINGLE_SUPPORT_BALANCE))})")
+                                     "(the single-support scenario takes every controller but "
+                                     "'weighted' and the '-split' variants)")
         if self.support == "single" and self.model_error != 0.0:
             raise ConfigurationError("single-support episodes run the 'single-support' scenario "
                                      "under its real conditions; model_error must be 0")
@@ -142,12 +176,10 @@ class Episode:
         return hashlib.sha1(blob).hexdigest()[:16]
 
 
-#: the joint observer's innovation gate [sd] of the double-support episodes' estimator
-#: (:class:`hidyn.sim.estimation.EstimatorConfig` ``observer_gate``; off in
-#: ``Conditions.real()``, where it costs the stepping touch-down's torque continuity). With it
-#: the CoM velocity 0.3 s after a push is 0.86-0.87 of the true one, not 0.78-0.79, and the
-#: LQR's envelope forward and sideways one to two 0.5 N s steps larger (README).
-ENVELOPE_OBSERVER_GATE = 6.0
+#: the joint observer's innovation gate [sd] of the double-support episodes' estimator, the
+#: ``push`` scenario's (:data:`hidyn.experiments.scenarios.push.PUSH_OBSERVER_GATE`, which says
+#: why; off in ``Conditions.real()``)
+ENVELOPE_OBSERVER_GATE = PUSH_OBSERVER_GATE
 
 
 def _conditions(episode: Episode):
@@ -172,16 +204,19 @@ def make_loop(episode: Episode):
     if episode.controller in DESIGNED:
         from hidyn.controller.balance import BalanceDesign
         from hidyn.controller.paper_stacks import StackGains
+        from hidyn.model.robots import load_robot
 
         law, region, split = DESIGNED[episode.controller]
-        options = {"gains": StackGains(balance=law, balance_design=BalanceDesign(
-            cop_region=region, distribute=split))}
+        # as ScenarioOptions.stack_options (hidyn run): the defaults scaled to the robot
+        options = {"gains": StackGains.for_robot(load_robot(episode.robot), balance=law,
+                                                 balance_design=BalanceDesign(
+                                                     cop_region=region, distribute=split))}
     loop = ClosedLoop(episode.robot, _conditions(episode), controller=kind, stack="table2-balance",
                       stack_options=options)
-    if episode.controller == "tsid-like":
-        from hidyn.studies.tsid_peer import tsid_like_controller
+    if episode.controller == "weighted":
+        from hidyn.studies.tsid_peer import weighted_controller
 
-        loop.controller = tsid_like_controller(loop.robot)
+        loop.controller = weighted_controller(loop.robot)
         loop.stack = loop.controller.stack
     loop.reset()
     return loop
@@ -242,12 +277,12 @@ def judge_log(loop, after: float, hold: float, com_speed: float = 0.02) -> dict:
 def _run_single(episode: Episode) -> dict:
     from hidyn.experiments.registry import run_scenario
 
-    balance = SINGLE_SUPPORT_BALANCE.get(episode.controller)
+    law, region, _ = DESIGNED.get(episode.controller, ("paper", DEFAULT_COP_REGION, False))
     result = run_scenario("single-support", robot=episode.robot,
-                          controller="hidyn" if balance else episode.controller,
+                          controller="baseline" if episode.controller == "baseline" else "hidyn",
                           seed=episode.seed, duration=episode.duration,
                           impulse=episode.impulse_ns, direction=episode.direction_deg,
-                          point=episode.point, balance=balance or "pd")
+                          point=episode.point, balance=law, cop_region=region)
     metrics = result.metrics
     after = result.events.get("push", (0.0, 0.0))[1]
     if metrics.get("fell"):

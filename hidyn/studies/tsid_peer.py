@@ -1,9 +1,10 @@
-"""A TSID-like peer: TSID's documented biped balance set-up as a weighted two-level hidyn stack.
+"""The ``weighted`` peer: TSID's documented biped balance set-up as a weighted two-level hidyn
+stack (hard constraints, then one weighted least squares), "tsid-like" in earlier releases.
 
 TSID itself (PyPI ``tsid``) could not be run next to hidyn's ``pin==4.1.0`` (see the study
 report: the 1.10 wheel crashes with Pinocchio 4, older releases need ``pin<4``). This module
-reproduces TSID's formulation with hidyn's own tasks, and it is labelled
-``"tsid-like (hidyn weighted 2-level)"`` wherever its results appear (:data:`LABEL`).
+reproduces TSID's formulation with hidyn's own tasks; its controller key is ``weighted``
+(:data:`KEY`) and it is labelled :data:`LABEL` wherever its results appear.
 
 TSID's ``InverseDynamicsFormulationAccForce`` for the biped balance demo has two levels:
 
@@ -22,6 +23,7 @@ hierarchical stacks' default) so that all controllers are compared at equal gain
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,9 +45,9 @@ from hidyn.tasks import (
 )
 
 #: how the peer is named in tables, plots and result files
-LABEL = "tsid-like (hidyn weighted 2-level)"
-#: its controller key in sweeps
-KEY = "tsid-like"
+LABEL = "weighted (TSID's biped set-up: hidyn tasks in two weighted levels)"
+#: its controller key in sweeps ("tsid-like" before, accepted for one release)
+KEY = "weighted"
 
 
 @dataclass(frozen=True)
@@ -68,12 +70,12 @@ class TsidWeights:
 _WEIGHTS = TsidWeights()
 
 
-def tsid_like_stack(robot: Robot, gains: StackGains | None = None,
-                    weights: TsidWeights = _WEIGHTS) -> Stack:
+def weighted_stack(robot: Robot, gains: StackGains | None = None,
+                   weights: TsidWeights = _WEIGHTS) -> Stack:
     """The two-level weighted stack of TSID's biped balance set-up (see the module doc);
     ``gains`` default to :meth:`StackGains.for_robot`."""
     gains = StackGains.for_robot(robot) if gains is None else gains
-    stack = Stack("tsid-like", LABEL)
+    stack = Stack(KEY, LABEL)
     stack.add(NewtonEuler(), 1)
     stack.add(TorqueLimits(tau_max=gains.torque_limit_scale * np.asarray(robot.torque_limits)), 1)
     stack.add(ContactConstraint(damping=gains.contact_damping), 1)
@@ -90,8 +92,24 @@ def tsid_like_stack(robot: Robot, gains: StackGains | None = None,
     return stack
 
 
-def tsid_like_controller(robot: Robot, gains: StackGains | None = None,
-                         weights: TsidWeights = _WEIGHTS) -> Controller:
-    """A :class:`~hidyn.controller.Controller` on :func:`tsid_like_stack` (reduced form,
+def weighted_controller(robot: Robot, gains: StackGains | None = None,
+                        weights: TsidWeights = _WEIGHTS) -> Controller:
+    """A :class:`~hidyn.controller.Controller` on :func:`weighted_stack` (reduced form,
     which is also what TSID solves: dynamics through the floating-base rows only)."""
-    return Controller(robot, tsid_like_stack(robot, gains, weights), formulation="reduced")
+    return Controller(robot, weighted_stack(robot, gains, weights), formulation="reduced")
+
+
+def _renamed(new):
+    def old(*args, **kwargs):
+        warnings.warn(f"{old.__name__} is deprecated and will be removed in the next release; "
+                      f"use {new.__name__}", FutureWarning, stacklevel=2)
+        return new(*args, **kwargs)
+
+    return old
+
+
+#: the names of earlier releases, for one release (with a :class:`FutureWarning`)
+tsid_like_stack = _renamed(weighted_stack)
+tsid_like_stack.__name__ = "tsid_like_stack"
+tsid_like_controller = _renamed(weighted_controller)
+tsid_like_controller.__name__ = "tsid_like_controller"
