@@ -6,7 +6,7 @@ LQR's :class:`~hidyn.controller.balance.BalanceDesign` replaced: for quick, targ
 before a full ``hidyn sweep envelope``. It prints every episode and one ``RESULT`` line per
 direction (the largest survived impulse and the smallest fallen one)::
 
-    python benchmarks/balance_probe.py --controller hidyn-lqr-split --directions 45,135 \\
+    python benchmarks/balance_probe.py --controller hidyn-lqr-octagon-split --directions 45,135 \\
         --min-impulse 20 --max-impulse 34 --resolution 1.8 --design corner_cut=2.0
 
 ``--scan`` runs every impulse from ``--min-impulse`` plus one ``--resolution`` to
@@ -19,7 +19,8 @@ velocity, the estimated velocity, the centroidal angular momentum, the CoP the d
 demand asks for (relative to the first sole), each sole's normal force, true CoP (sole frame)
 and tilt [deg], then ("planned") each sole's normal force and CoP in the controller's plan::
 
-    python benchmarks/balance_probe.py --controller hidyn-lqr-split --directions 45 --trace 26
+    python benchmarks/balance_probe.py --controller hidyn-lqr-octagon-split --directions 45 \\
+        --trace 26
 
 ``--gains`` likewise replaces fields of the designed controllers'
 :class:`~hidyn.controller.paper_stacks.StackGains` (e.g. ``contact_damping=10``).
@@ -41,6 +42,8 @@ import argparse
 import ast
 import dataclasses
 import time
+
+from hidyn.studies.sweep import CONTROLLERS, DEFAULT_CONTROLLER
 
 
 def _overrides(text: str) -> dict:
@@ -68,7 +71,7 @@ def _patch_design(overrides: dict) -> None:
     build = stacks._momentum
 
     def momentum(gains, mode="kinematic", robot=None):
-        if gains.balance != "pd":
+        if gains.balance != "paper":
             gains = dataclasses.replace(gains, balance_design=dataclasses.replace(
                 gains.balance_design, **overrides))
         return build(gains, mode, robot)
@@ -151,12 +154,14 @@ def _patch_gains(overrides: dict) -> None:
     :class:`~hidyn.controller.paper_stacks.StackGains`."""
     import hidyn.controller.paper_stacks as stacks
 
-    gains = stacks.StackGains
+    for_robot = stacks.StackGains.for_robot
 
-    def patched(**fields):
-        return gains(**{**fields, **overrides})
+    def patched(robot, **fields):
+        designed = fields.get("balance", "paper") != "paper"
+        return for_robot(robot, **({**fields, **overrides} if designed else fields))
 
-    stacks.StackGains = patched  # read by hidyn.studies.sweep.make_loop at each episode
+    # read by hidyn.studies.sweep.make_loop at each episode of a designed controller
+    stacks.StackGains.for_robot = patched  # type: ignore[method-assign]
 
 
 def _trace_hook(rows: list):
@@ -238,7 +243,9 @@ def _trace(args, duration: float) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--controller", default="hidyn-lqr-diamond")
+    p.add_argument("--controller", default=DEFAULT_CONTROLLER,
+                   help=f"a controller key of the sweeps: {', '.join(CONTROLLERS)} "
+                        f"(default {DEFAULT_CONTROLLER})")
     p.add_argument("--support", default="double", choices=["double", "single"])
     p.add_argument("--directions", default="45", help="comma-separated [deg]")
     p.add_argument("--min-impulse", type=float, default=0.0, help="taken as survived [N s]")

@@ -23,7 +23,7 @@ from hidyn.controller.paper_stacks import StackGains, build_stack
 from hidyn.model.robots import load_robot
 from hidyn.tools.bench_controller import state_sequence
 
-FEEDBACKS = ("pd", "lqr", "dcm")
+FEEDBACKS = ("paper", "lqr", "dcm")
 WARMUP = 100
 
 
@@ -55,9 +55,9 @@ def main() -> None:
                 t0 = clock()
                 ctrl.step(q, v, t)
                 samples[law].append(clock() - t0)
-    base = float(np.median(samples["pd"]))
+    base = float(np.median(samples["paper"]))
     print(f"Table II on {robot.name}, Controller.step per tick [us], {args.ticks} ticks each")
-    print(f"{'feedback':10s} {'median':>8s} {'p99':>8s} {'max':>8s} {'median / pd':>12s}")
+    print(f"{'feedback':10s} {'median':>8s} {'p99':>8s} {'max':>8s} {'median / paper':>12s}")
     for law in FEEDBACKS:
         x = np.asarray(samples[law]) * 1e6
         print(f"{law:10s} {np.median(x):8.1f} {np.percentile(x, 99):8.1f} {x.max():8.1f} "

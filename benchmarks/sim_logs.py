@@ -23,9 +23,15 @@ import os
 
 import numpy as np
 
-CASES = [("push", {"duration": 2.0}), ("push", {"duration": 1.5, "conditions": "ideal"}),
-         ("push", {"duration": 1.5, "estimator": "imu_integration"}),
-         ("push", {"duration": 2.0, "faults": "random"}),
+from hidyn.controller.balance import BALANCE_LAWS
+
+#: the paper's PD, by the name the tree on the path knows ("pd" before it was "paper")
+PAPER = "paper" if "paper" in BALANCE_LAWS else "pd"
+#: the cases (the hidyn pushes with the paper's PD, as ``hidyn run --balance paper``)
+CASES = [("push", {"duration": 2.0, "balance": PAPER}),
+         ("push", {"duration": 1.5, "conditions": "ideal", "balance": PAPER}),
+         ("push", {"duration": 1.5, "estimator": "imu_integration", "balance": PAPER}),
+         ("push", {"duration": 2.0, "faults": "random", "balance": PAPER}),
          ("track", {"duration": 1.0}), ("stepping", {"duration": 2.0}),
          ("push", {"duration": 1.0, "controller": "baseline"})]
 #: ``--cases designed``: the designed momentum feedbacks (``--balance lqr|dcm``), a push near

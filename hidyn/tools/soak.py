@@ -121,7 +121,9 @@ def run_segment(index: int, seed: int, duration: float,
 
     rng = segment_rng(seed, index)
     result = SegmentResult(index)
-    loop = make_loop(ScenarioOptions(seed=seed * 100_003 + index), "table2-balance")
+    # the paper's Table II as printed (momentum PD, Eq. 17), whose soak figures the docs give
+    loop = make_loop(ScenarioOptions(seed=seed * 100_003 + index, balance="paper"),
+                     "table2-balance")
     faults = random_faults(rng, duration, [c.frame for c in loop.robot.contacts],
                            saturable=saturable_joints(loop.robot.actuated_joint_names,
                                                       loop.robot.torque_limits))
