@@ -386,9 +386,9 @@ def test_hip_strategy_stops_at_the_angular_momentum_bound(sarcos):
         assert tau[1] == 0.0 and a_out[1] == pytest.approx(0.0)
 
 
-def test_diamond_region_cuts_the_support_corners(sarcos):
+def test_octagon_region_cuts_the_support_corners(sarcos):
     ctrl = Controller(sarcos, build_stack("table4-single-support", sarcos, StackGains(
-        balance="lqr", balance_design=BalanceDesign(cop_region="diamond", corner_cut=1.0))))
+        balance="lqr", balance_design=BalanceDesign(cop_region="octagon", corner_cut=1.0))))
     task = ctrl.stack.task("momentum")
     lo, hi = np.array([-0.1, -0.2]), np.array([0.1, 0.2])
     xy, z, m, g = np.zeros(2), 0.5, 50.0, 9.81
@@ -397,15 +397,15 @@ def test_diamond_region_cuts_the_support_corners(sarcos):
                                        xy, z, m, g, lo, hi)
     assert saturated
     assert abs(cop[0]) / 0.1 + abs(cop[1]) / 0.2 == pytest.approx(1.0)
-    # along an axis the diamond reaches the box edge
+    # along an axis the region (a diamond at corner_cut 1) reaches the box edge
     _, _, cop_x, _ = task._limit(np.array([-30.0, 0.0]), np.zeros(2), np.zeros(2), xy, z, m, g,
                                  lo, hi)
     assert cop_x == pytest.approx([0.1, 0.0])
-    with pytest.raises(ConfigurationError, match="cop_region"):
+    with pytest.raises(ConfigurationError, match="unknown CoP region 'disc'"):
         BalanceDesign(cop_region="disc")
 
 
-def test_corner_cut_sizes_the_diamond_between_diamond_and_box(sarcos):
+def test_corner_cut_sizes_the_octagon_between_diamond_and_box(sarcos):
     """``corner_cut`` c: the region ``|dx| / X + |dy| / Y <= c`` inside the box (an octagon for
     1 < c < 2): a diagonal demand reaches further than the diamond's, never past the box."""
     lo, hi = np.array([-0.1, -0.2]), np.array([0.1, 0.2])
@@ -413,7 +413,7 @@ def test_corner_cut_sizes_the_diamond_between_diamond_and_box(sarcos):
     reach = {}
     for c in (1.0, 1.5, 2.0):
         ctrl = Controller(sarcos, build_stack("table4-single-support", sarcos, StackGains(
-            balance="lqr", balance_design=BalanceDesign(cop_region="diamond", corner_cut=c))))
+            balance="lqr", balance_design=BalanceDesign(cop_region="octagon", corner_cut=c))))
         task = ctrl.stack.task("momentum")
         _, _, cop, saturated = task._limit(np.array([-10.0, -20.0]), np.zeros(2), np.zeros(2),
                                            xy, z, m, g, lo, hi)
@@ -428,14 +428,39 @@ def test_corner_cut_sizes_the_diamond_between_diamond_and_box(sarcos):
 
 
 def test_sweep_keys_of_the_designed_feedback():
-    from hidyn.studies.sweep import Episode, make_loop
+    """``hidyn-<balance>-<cop region>[-split]`` builds that design (the names of ``hidyn run
+    --balance --cop-region``); ``hidyn-paper`` the paper's PD; the keys of the last release
+    map, with a FutureWarning, to what they ran."""
+    from hidyn.studies.sweep import (
+        CONTROLLERS,
+        DEFAULT_CONTROLLER,
+        DESIGNED,
+        Episode,
+        controller_key,
+        make_loop,
+    )
 
-    loop = make_loop(Episode(controller="hidyn-lqr-diamond"))
-    task = loop.stack.task("momentum")
-    assert isinstance(task, DesignedMomentumTask)
-    assert (task.design.law, task.design.cop_region) == ("lqr", "diamond")
+    assert DEFAULT_CONTROLLER == "hidyn-lqr-octagon" == Episode().controller
+    assert set(CONTROLLERS) == {*DESIGNED, "hidyn-paper", "baseline", "weighted"}
+    for key, law, region, split in (("hidyn-lqr-octagon", "lqr", "octagon", False),
+                                    ("hidyn-dcm-box", "dcm", "box", False),
+                                    ("hidyn-lqr-box-split", "lqr", "box", True)):
+        task = make_loop(Episode(controller=key)).stack.task("momentum")
+        assert isinstance(task, DesignedMomentumTask)
+        assert (task.design.law, task.design.cop_region, task.design.distribute) == (
+            law, region, split)
+    task = make_loop(Episode(controller="hidyn-paper")).stack.task("momentum")
+    assert not isinstance(task, DesignedMomentumTask)
+    for old, new in (("hidyn", "hidyn-paper"), ("hidyn-lqr", "hidyn-lqr-box"),
+                     ("hidyn-lqr-diamond", "hidyn-lqr-octagon"), ("hidyn-dcm", "hidyn-dcm-box"),
+                     ("hidyn-lqr-split", "hidyn-lqr-octagon-split"), ("tsid-like", "weighted")):
+        with pytest.warns(FutureWarning, match=f"'{old}' is deprecated.*use '{new}'"):
+            assert Episode(controller=old).controller == new
+        assert controller_key(old, warn=False) == new
+    with pytest.raises(ConfigurationError, match="unknown controller 'hidyn-mpc'"):
+        Episode(controller="hidyn-mpc")
     with pytest.raises(ConfigurationError, match="double-support push only"):
-        Episode(controller="hidyn-lqr", support="single")
+        Episode(controller="hidyn-lqr-octagon-split", support="single")
 
 
 def test_cop_margin_is_capped_by_the_support_extent(sarcos):

@@ -16,16 +16,37 @@ from hidyn.tasks import MomentumTask
 
 
 def test_scenario_balance_option():
-    assert ScenarioOptions().stack_options() is None  # the paper's PD by default
-    loop = make_loop(ScenarioOptions(), "table2-balance")
+    assert ScenarioOptions(balance="paper").stack_options() is None  # the stacks' defaults
+    loop = make_loop(ScenarioOptions(balance="paper"), "table2-balance")
     assert type(loop.stack.task("momentum")) is MomentumTask
-    opts = ScenarioOptions(balance="lqr")
-    for loop in (make_loop(opts, "table2-balance"),
-                 scenario_loop(opts, "table4-single-support", robot="sarcos-lower-body")):
-        task = loop.stack.task("momentum")
-        assert isinstance(task, DesignedMomentumTask) and task.design.law == "lqr"
-    with pytest.raises(ConfigurationError, match="balance must be one of"):
+    # the default: the designed LQR with the octagon region, as hidyn run's and the sweeps'
+    assert (ScenarioOptions().balance, ScenarioOptions().cop_region) == ("lqr", "octagon")
+    for opts in (ScenarioOptions(), ScenarioOptions(balance="dcm", cop_region="box")):
+        for loop in (make_loop(opts, "table2-balance"),
+                     scenario_loop(opts, "table4-single-support", robot="sarcos-lower-body")):
+            task = loop.stack.task("momentum")
+            assert isinstance(task, DesignedMomentumTask)
+            assert (task.design.law, task.design.cop_region) == (opts.balance, opts.cop_region)
+    with pytest.raises(ConfigurationError, match="unknown balance law 'mpc'"):
         ScenarioOptions(balance="mpc")
+    with pytest.raises(ConfigurationError, match="unknown CoP region 'disc'"):
+        ScenarioOptions(cop_region="disc")
+
+
+def test_the_names_of_the_last_release_are_mapped_with_a_warning():
+    """"pd" and "diamond" (the names before) still run the paper's PD and the octagon, for one
+    release, with a FutureWarning naming the new name."""
+    from hidyn.controller.balance import BalanceDesign
+    from hidyn.controller.paper_stacks import StackGains
+
+    with pytest.warns(FutureWarning, match="'pd' is deprecated.*use 'paper'"):
+        assert ScenarioOptions(balance="pd").balance == "paper"
+    with pytest.warns(FutureWarning, match="'diamond' is deprecated.*use 'octagon'"):
+        assert ScenarioOptions(cop_region="diamond").cop_region == "octagon"
+    with pytest.warns(FutureWarning, match="'pd' is deprecated"):
+        assert StackGains(balance="pd").balance == "paper"
+    with pytest.warns(FutureWarning, match="'diamond' is deprecated"):
+        assert BalanceDesign(cop_region="diamond").cop_region == "octagon"
 
 
 def test_the_minimum_normal_force_follows_unloading_and_caps():
@@ -48,12 +69,13 @@ def test_the_minimum_normal_force_follows_unloading_and_caps():
     assert minimum.exempted == frozenset()
 
 
-def test_single_support_sweep_takes_the_lqr_feedback():
+def test_single_support_sweep_takes_the_designed_feedbacks_without_the_load_split():
     from hidyn.studies.sweep import Episode
 
-    Episode(controller="hidyn-lqr-diamond", support="single")
-    with pytest.raises(ConfigurationError, match="hidyn-lqr-diamond"):
-        Episode(controller="hidyn-dcm", support="single")
+    Episode(controller="hidyn-lqr-octagon", support="single")
+    Episode(controller="hidyn-dcm-box", support="single")
+    with pytest.raises(ConfigurationError, match="hidyn-lqr-octagon-split"):
+        Episode(controller="hidyn-lqr-octagon-split", support="single")
 
 
 #: (direction [deg], impulse [N s]) of pushes above the paper PD's envelope that both designed
@@ -68,18 +90,18 @@ def test_single_support_sweep_takes_the_lqr_feedback():
 DESIGNED_PUSHES = [(0.0, 19.0), (135.0, 26.0)]
 
 
-@pytest.mark.parametrize("balance", ["pd", "lqr", "dcm"])
+@pytest.mark.parametrize("balance", ["paper", "lqr", "dcm"])
 @pytest.mark.parametrize("direction, impulse", DESIGNED_PUSHES)
 def test_designed_feedbacks_survive_a_push_the_paper_pd_does_not(direction, impulse, balance):
     """``hidyn run push --balance lqr|dcm`` in MuJoCo under real conditions (seed 4, not one
     the impulses were chosen on): forward and on a back diagonal, the designed feedbacks come
-    back to rest for the push scenario's 2 s from a push the paper's PD (the default) falls
+    back to rest for the push scenario's 2 s from a push the paper's PD (``--balance paper``) falls
     from within 1 s. The run ends 0.27 s after the latest 2 s of rest of the seeds it was
     chosen on (4.5 s; a fall stops it)."""
     m = run_scenario("push", balance=balance, impulse=impulse, direction=direction,
                      duration=4.5, seed=4).metrics
     assert m["mujoco_warnings"] == []
-    if balance == "pd":
+    if balance == "paper":
         assert m["fell"] and not m["survived"], m["judgement"]
         assert m["fall_time_s"] < 1.1 + 1.0, m["fall_time_s"]
     else:
@@ -105,8 +127,9 @@ def test_lqr_split_envelope_reaches_the_bound_where_claimed(seed):
         impulse = math.ceil(2 * 0.9 * bound.impulse(direction)) / 2
         rows = {c: run_episode(Episode(sweep="envelope", controller=c, direction_deg=direction,
                                        impulse_ns=j, seed=seed, duration=6.0).to_dict())
-                for c, j in (("hidyn-lqr-split", impulse), ("baseline", impulse / 1.5))}
-        assert rows["hidyn-lqr-split"]["survived"], (direction, rows["hidyn-lqr-split"])
+                for c, j in (("hidyn-lqr-octagon-split", impulse), ("baseline", impulse / 1.5))}
+        assert rows["hidyn-lqr-octagon-split"]["survived"], (direction,
+                                                             rows["hidyn-lqr-octagon-split"])
         assert not rows["baseline"]["survived"], (direction, rows["baseline"])
 
 
@@ -125,7 +148,7 @@ def test_lqr_single_support_envelope_reaches_the_bound_in_every_direction():
     bound = model_bound(load_robot("sarcos-lower-body"), "single")
     for direction in range(0, 360, 45):
         impulse = math.ceil(2 * 0.9 * bound.impulse(direction)) / 2
-        row = run_episode(Episode(sweep="envelope", controller="hidyn-lqr-diamond",
+        row = run_episode(Episode(sweep="envelope", controller="hidyn-lqr-octagon",
                                   support="single", direction_deg=float(direction),
                                   impulse_ns=impulse, seed=0, duration=9.5).to_dict())
         assert row["survived"], (direction, impulse, row["judgement"])
@@ -154,7 +177,7 @@ def test_lqr_octagon_envelope_claims_in_eight_directions(seed):
 
     for direction in (0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0):
         impulse = math.ceil(100 * 0.9 * bound.impulse(direction)) / 100
-        assert survived("hidyn-lqr-diamond", direction, impulse), (direction, impulse)
+        assert survived("hidyn-lqr-octagon", direction, impulse), (direction, impulse)
         assert not survived("baseline", direction, impulse / 1.5), (direction, impulse)
     for direction, measured in ((90.0, 27.4), (135.0, 37.9), (225.0, 37.9)):
-        assert not survived("hidyn-lqr-diamond", direction, measured + 2.0), direction
+        assert not survived("hidyn-lqr-octagon", direction, measured + 2.0), direction

@@ -9,7 +9,7 @@ import numpy as np
 from hidyn.controller.baseline import BaselineController
 from hidyn.controller.paper_stacks import StackGains
 from hidyn.model.robots import load_robot
-from hidyn.studies.tsid_peer import tsid_like_stack
+from hidyn.studies.tsid_peer import weighted_stack
 
 
 def test_the_baseline_and_the_peer_scale_their_gains_to_the_robot() -> None:
@@ -18,7 +18,7 @@ def test_the_baseline_and_the_peer_scale_their_gains_to_the_robot() -> None:
     scaled = StackGains.for_robot(talos)
     baseline = BaselineController(talos)
     assert baseline.gains == scaled and scaled != StackGains()
-    peer = tsid_like_stack(talos)
+    peer = weighted_stack(talos)
     for stack in (baseline.stack, peer):
         np.testing.assert_allclose(np.broadcast_to(stack.task("com").P, 3),
                                    np.broadcast_to(scaled.com_P, 3))

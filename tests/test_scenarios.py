@@ -48,7 +48,7 @@ def test_push_stands_and_estimator_velocity_error_is_bounded():
 
     from hidyn.experiments.scenarios import push as sc  # the module whose make_loop runs
 
-    opts = ScenarioOptions(duration=2.5)
+    opts = ScenarioOptions(duration=2.5, balance="paper")
     real_make_loop = sc.make_loop
 
     def make_loop(o, stack, **kw):
@@ -70,11 +70,12 @@ def test_push_stands_and_estimator_velocity_error_is_bounded():
 def test_push_is_judged_by_the_rest_rule():
     """``hidyn run push`` survives only if the robot comes back to rest for 2 s after the push
     (the envelope's rule), not if it has merely not fallen when the run ends."""
-    m = run_scenario("push").metrics  # 8 N s forward, the default 5 s
+    m = run_scenario("push", balance="paper").metrics  # 8 N s forward, the default 6 s
     assert_stood(m)
     assert m["survived"], m["judgement"]
     assert 1.1 <= m["rest_since_s"] <= 3.0
-    short = run_scenario("push", duration=2.0).metrics  # no 2 s of rest after 1.1 s fit in
+    # no 2 s of rest after 1.1 s fit in
+    short = run_scenario("push", duration=2.0, balance="paper").metrics
     assert not short["fell"] and not short["survived"] and short["status"] == "not at rest"
 
 
@@ -82,7 +83,8 @@ def test_push_is_judged_by_the_rest_rule():
 def test_baseline_falls_where_hidyn_stands(seed):
     """12 N s forward at the pelvis (Sect. IV-B: the baseline [8] fell, the hierarchy did not),
     for more than one noise seed; other directions: the slow test below."""
-    hidyn = run_scenario("push", impulse=12.0, direction=0.0, duration=2.5, seed=seed).metrics
+    hidyn = run_scenario("push", impulse=12.0, direction=0.0, duration=2.5, seed=seed,
+                         balance="paper").metrics
     baseline = run_scenario("push", controller="baseline", impulse=12.0, direction=0.0,
                             duration=2.5, seed=seed).metrics
     assert_stood(hidyn)
@@ -97,7 +99,8 @@ def test_12ns_push_by_direction_and_seed(seed, direction):
     and +-30 deg for every seed; the baseline falls forward for every seed (at +-30 deg it is at
     its threshold: it fell for seed 2 only, which is not asserted). At +-30 deg a foot of hidyn's
     slides by 2.1-2.2 cm (measured), so the 1 cm slip bound of the other tests is not asserted."""
-    hidyn = run_scenario("push", impulse=12.0, direction=direction, duration=2.5, seed=seed).metrics
+    hidyn = run_scenario("push", impulse=12.0, direction=direction, duration=2.5, seed=seed,
+                         balance="paper").metrics
     assert_stood(hidyn, slip=float("inf"))
     if direction == 0.0:
         baseline = run_scenario("push", controller="baseline", impulse=12.0, direction=direction,
@@ -106,7 +109,7 @@ def test_12ns_push_by_direction_and_seed(seed, direction):
 
 
 def test_constant_push():
-    m = run_scenario("constant-push", duration=3.5).metrics
+    m = run_scenario("constant-push", duration=3.5, balance="paper").metrics
     assert_stood(m)
 
 
@@ -120,7 +123,7 @@ def test_track_meets_paper_rmse(variant, rmse_paper):
 
 
 def test_block():
-    m = run_scenario("block", duration=3.0).metrics
+    m = run_scenario("block", duration=3.0, balance="paper").metrics
     assert_stood(m)
     assert all(m["feet_in_contact_end"].values())
 
@@ -129,23 +132,27 @@ def test_platform():
     """Through the x and y phases (the y phase unloaded a foot): told the platform's motion, the
     robot holds its CoM still in the world and the feet stay put on the platform. Measured
     (5 s) 1.9 mm; the full 10 s run: the slow test below."""
-    m = run_scenario("platform", duration=5.0).metrics
+    m = run_scenario("platform", duration=5.0, balance="paper").metrics
     assert_stood(m)
     assert m["platform_variant"] == "told"
     assert m["max_foot_slip_m"] < 0.005, m["max_foot_slip_m"]
 
 
 def test_platform_blind_variants_pick_their_feedback():
-    """``blind`` runs the designed feedback under the default ``balance``, a law given is kept,
-    and ``blind-pd`` is the paper's PD."""
+    """``blind`` runs the designed feedback under the default ``balance``, another law given
+    is kept, ``blind-pd`` and ``compliant`` are the paper's PD, ``told`` runs ``balance``."""
+    from hidyn.controller.balance import DEFAULT_BALANCE
     from hidyn.experiments.scenarios.moving_ground import BLIND_BALANCE, _platform_balance
 
-    assert BLIND_BALANCE != "pd"
+    assert BLIND_BALANCE != "paper"
     assert _platform_balance(ScenarioOptions(variant="blind")).balance == BLIND_BALANCE
-    assert _platform_balance(ScenarioOptions(variant="blind", balance="lqr")).balance == "lqr"
-    assert _platform_balance(ScenarioOptions(variant="blind-pd")).balance == "pd"
-    assert _platform_balance(ScenarioOptions(variant="compliant")).balance == "pd"
-    assert _platform_balance(ScenarioOptions()).balance == "pd"
+    assert _platform_balance(ScenarioOptions(variant="blind", balance="paper")).balance == "paper"
+    for variant in ("blind-pd", "compliant"):
+        for balance in ("paper", "lqr", "dcm"):
+            opts = ScenarioOptions(variant=variant, balance=balance)
+            assert _platform_balance(opts).balance == "paper", (variant, balance)
+    assert _platform_balance(ScenarioOptions()).balance == DEFAULT_BALANCE
+    assert _platform_balance(ScenarioOptions(balance="paper")).balance == "paper"
 
 
 def test_platform_full_run_slip_blind():
@@ -153,7 +160,7 @@ def test_platform_full_run_slip_blind():
     paper's PD (``blind-pd``) slid 63.9 mm (seed 0), 53 mm of it in the last phase."""
     m = run_scenario("platform", variant="blind").metrics
     assert_stood(m)
-    assert m["platform_balance"] != "pd"
+    assert m["platform_balance"] == "dcm"
     assert m["max_foot_slip_m"] < 0.005, m["max_foot_slip_m"]
 
 
@@ -164,19 +171,21 @@ def test_platform_full_run_slip(variant, seed):
     """The whole platform run (x, y, yaw, all three): slip < 5 mm in every variant and seed.
     Measured (seeds 0/1/2) told 3.79/3.80/3.79 mm, compliant 4.65/4.66/4.62 mm, blind
     1.47/1.50/1.47 mm; blind-pd (the paper's PD) 63.9/61.4 mm and fell at 9.46 s (seed 2)."""
-    m = run_scenario("platform", variant=variant, seed=seed).metrics
+    # told as measured with the paper's PD; blind under the default picks its own feedback
+    m = run_scenario("platform", variant=variant, seed=seed,
+                     **({"balance": "paper"} if variant == "told" else {})).metrics
     assert_stood(m)
     assert m["max_foot_slip_m"] < 0.005, m["max_foot_slip_m"]
 
 
 def test_board_sagittal():
-    m = run_scenario("board", variant="sagittal", duration=4.0).metrics
+    m = run_scenario("board", variant="sagittal", duration=4.0, balance="paper").metrics
     assert_stood(m)
     assert m["max_sole_tilt_from_board_deg"] < 2.0
 
 
 def test_single_support_switch_and_push():
-    m = run_scenario("single-support").metrics
+    m = run_scenario("single-support", balance="paper").metrics
     assert not m["fell"], m["fall_reason"]
     assert m["mujoco_warnings"] == []
     assert m["recovery_time_s"] is not None
@@ -249,7 +258,8 @@ def test_baseline_runs_every_scenario_and_stands(name, duration, stance):
 
 
 def test_faults_option_injects_and_reports_them():
-    m = run_scenario("push", faults="dropout-nan,imu-bias,ft-spike", duration=2.5).metrics
+    m = run_scenario("push", faults="dropout-nan,imu-bias,ft-spike", duration=2.5,
+                     balance="paper").metrics
     assert not m["fell"], m["fall_reason"]
     assert len(m["faults"]) == 3 and any("nan" in f for f in m["faults"])
 
@@ -291,7 +301,7 @@ def test_task_integrals_use_the_loop_control_period():
     from hidyn.experiments.scenarios import make_loop
     from hidyn.sim import PlantConfig
 
-    loop = make_loop(ScenarioOptions(conditions="ideal"), "table2-balance",
+    loop = make_loop(ScenarioOptions(conditions="ideal", balance="paper"), "table2-balance",
                      plant_config=PlantConfig(control_dt=0.0005))
     integrals = [t.integral for t in loop.stack if getattr(t, "integral", None) is not None]
     assert integrals and all(i.dt == loop.dt == 0.0005 for i in integrals)

@@ -106,9 +106,9 @@ class ThresholdBackend(Backend):
 
 
 def test_envelope_bisection_finds_threshold_and_resumes(tmp_path):
-    cfg = EnvelopeConfig(controllers=("hidyn", "baseline"), n_directions=4,
+    cfg = EnvelopeConfig(controllers=("hidyn-paper", "baseline"), n_directions=4,
                          bisection=Bisection(0.0, 40.0, 6), duration=1.0, monotone_check=())
-    thresholds = {"hidyn": 17.0, "baseline": 9.0}
+    thresholds = {"hidyn-paper": 17.0, "baseline": 9.0}
     backend = ThresholdBackend(lambda e: thresholds[e.controller] + e.direction_deg / 90.0)
     store = ResultStore(tmp_path / "results.parquet")
     entries = run_envelope(cfg, store, backend, progress=False)
@@ -130,18 +130,24 @@ def test_envelope_bisection_finds_threshold_and_resumes(tmp_path):
     keys = {"direction_deg", "max_impulse_ns", "bound_ns", "step_bound_ns", "steps_bound_ns"}
     assert all(keys <= set(d) for d in doc["directions"]) and len(doc["directions"]) == 8
     assert doc["bisection_by_support"]["double"]["steps"] == 6
-    # the report turns it into one page with the table and the polar plot
+    # the report turns it into one page with the table and the polar plot; a study of the last
+    # release ("hidyn" was the paper's PD) is reported under the current names
+    for d in doc["directions"]:
+        if d["controller"] == "hidyn-paper":
+            d.update(controller="hidyn", controller_label="hidyn")
     (tmp_path / "envelope.json").write_text(json.dumps(doc))
     from hidyn.studies.report import write_report
 
     text = write_report(tmp_path).read_text()
     assert ("| direction [deg] | B0 [N s] | B1 [N s] | B∞ [N s] |" in text
             and "envelope_double.png" in text)
+    assert "| hidyn-paper (hidyn, the paper's momentum PD, Eq. 17) [N s]" in text
     assert (tmp_path / "envelope_double.png").stat().st_size > 0
 
 
 def test_envelope_reports_where_survival_is_not_monotone(tmp_path):
-    cfg = EnvelopeConfig(controllers=("hidyn",), n_directions=2, bisection=Bisection(0.0, 40.0, 4),
+    cfg = EnvelopeConfig(controllers=("hidyn-paper",), n_directions=2,
+                         bisection=Bisection(0.0, 40.0, 4),
                          duration=1.0, monotone_check=(0.5, 0.8))
     backend = ThresholdBackend(lambda e: 30.0)
     # direction 180: a window of falls at 14-16 N s below the survived 20 and 30 N s
@@ -246,8 +252,8 @@ def test_envelope_episode_stops_once_at_rest():
 
 
 # ------------------------------------------------------------------ sweeps
-TINY = [Episode(sweep="test", controller="hidyn", impulse_ns=5.0, duration=0.15, seed=1),
-        Episode(sweep="test", controller="tsid-like", direction_deg=90.0, impulse_ns=5.0,
+TINY = [Episode(sweep="test", controller="hidyn-paper", impulse_ns=5.0, duration=0.15, seed=1),
+        Episode(sweep="test", controller="weighted", direction_deg=90.0, impulse_ns=5.0,
                 duration=0.15, seed=2)]
 
 
@@ -255,7 +261,7 @@ def test_episode_validation_messages():
     with pytest.raises(ConfigurationError, match="unknown controller 'tsid'"):
         Episode(controller="tsid")
     with pytest.raises(ConfigurationError, match="double-support"):
-        Episode(controller="tsid-like", support="single")
+        Episode(controller="weighted", support="single")
     with pytest.raises(ConfigurationError, match="unknown sweep axes"):
         grid(speed=[1.0])
     assert len(grid(direction_deg=[0, 90], seed=[0, 1, 2])) == 6
@@ -277,7 +283,7 @@ def test_local_pool_is_deterministic_and_resumes(local_rows):
     # standing for 0.15 s is not surviving a push: the rest must hold 2 s after it
     assert all(r["survived"] is False and "not at rest" in r["judgement"] for r in rows)
     assert rows[0]["git_commit"] and rows[0]["version_pin"] and rows[0]["seed"] == 1
-    assert rows[1]["controller_label"].startswith("tsid-like (hidyn weighted 2-level)")
+    assert rows[1]["controller_label"].startswith("weighted (")
     # the same episode in this process gives the same row
     assert compare_rows([run_episode(TINY[0].to_dict())], rows[:1]) == []
     # resuming runs nothing
@@ -315,12 +321,14 @@ def test_missing_ray_names_the_extra(monkeypatch):
         make_backend("ray")
 
 
-def test_tsid_like_stack_is_two_weighted_levels():
+def test_weighted_stack_is_two_weighted_levels():
     from hidyn.model.robots import load_robot
-    from hidyn.studies.tsid_peer import tsid_like_controller
+    from hidyn.studies.tsid_peer import tsid_like_stack, weighted_controller
 
     robot = load_robot("sarcos-lower-body")
-    ctrl = tsid_like_controller(robot)
+    with pytest.warns(FutureWarning, match="tsid_like_stack is deprecated.*weighted_stack"):
+        assert tsid_like_stack(robot).name == "weighted"
+    ctrl = weighted_controller(robot)
     groups = ctrl.stack.priorities()
     assert len(groups) == 2
     assert {t.name for t in groups[1]} == {"com", "posture", "force_regularizer"}
@@ -330,18 +338,36 @@ def test_tsid_like_stack_is_two_weighted_levels():
     assert fz == pytest.approx(robot.total_mass * 9.81, rel=0.05)
 
 
-def test_cli_parses_the_contract(tmp_path):
+def test_cli_parses_the_contract(tmp_path, capsys):
     import argparse
 
     from hidyn.studies.cli import add_parser
 
     parser = argparse.ArgumentParser(prog="hidyn")
     add_parser(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["sweep", "envelope", "--controller", "hidyn", "--support", "single",
+    args = parser.parse_args(["sweep", "envelope", "--controller", "hidyn-lqr-octagon",
+                              "--controller", "hidyn-paper", "--support", "single",
                               "--directions", "8", "--backend", "ray", "--quick", "--out",
                               str(tmp_path)])
     assert (args.sweep_kind, args.controller, args.support, args.directions, args.backend,
-            args.quick) == ("envelope", ["hidyn"], "single", 8, "ray", True)
+            args.quick) == ("envelope", ["hidyn-lqr-octagon", "hidyn-paper"], "single", 8, "ray",
+                            True)
+    assert capsys.readouterr().err == ""
+    # the names of the last release: mapped, with a message on stderr
+    args = parser.parse_args(["sweep", "envelope", "--controller", "hidyn-lqr-diamond",
+                              "--controller", "tsid-like", "--out", str(tmp_path)])
+    assert args.controller == ["hidyn-lqr-octagon", "weighted"]
+    err = capsys.readouterr().err
+    assert "--controller hidyn-lqr-diamond is deprecated" in err
+    assert "use --controller weighted" in err
+    args = parser.parse_args(["sweep", "grid", "--controllers", "hidyn,baseline", "--out",
+                              str(tmp_path)])
+    assert args.controllers == ["hidyn-paper", "baseline"]
+    assert "--controllers hidyn is deprecated" in capsys.readouterr().err
+    assert parser.parse_args(["sweep", "grid", "--out", "x"]).controllers == ["hidyn-lqr-octagon"]
+    with pytest.raises(SystemExit):
+        parser.parse_args(["sweep", "grid", "--controllers", "hidyn-mpc", "--out", "x"])
+    assert "unknown controller(s) hidyn-mpc" in capsys.readouterr().err
     args = parser.parse_args(["report", str(tmp_path)])
     assert args.studies_command == "report"
     from hidyn.studies.cli import run_command
