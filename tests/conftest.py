@@ -21,7 +21,7 @@ import time
 _WARM = """
 from hidyn.experiments.registry import run_scenario
 runs = [("push", {}), ("push", {"formulation": "full"}), ("push", {"controller": "baseline"}),
-        ("push", {"balance": "dcm"}), ("push", {"balance": "lqr"}), ("push", {"robot": "g1"}),
+        ("push", {"balance": "dcm"}), ("push", {"balance": "paper"}), ("push", {"robot": "g1"}),
         ("push", {"robot": "talos"}), ("track", {}), ("single-support", {}), ("stepping", {}),
         ("platform", {}), ("board", {}), ("block", {}), ("constant-push", {})]
 for name, opts in runs:

@@ -70,7 +70,7 @@ def test_infeasible_first_level_is_reported_and_gives_the_safe_command(sarcos):
 
 
 def test_contact_lost_without_being_removed_is_flagged_and_torques_stay_bounded():
-    loop = make_loop(ScenarioOptions(), "table2-balance")
+    loop = make_loop(ScenarioOptions(balance="paper"), "table2-balance")
     monitor = ContactMonitor(loop.sensors, loop)
     loop.sensors = monitor
     # the raw controller then commands torques beyond the limits (its level 1 is infeasible

@@ -104,7 +104,7 @@ def _run(faults: FaultConfig = NO_FAULTS, duration: float = RUN,
     ``kick_tick``: the command of that tick gets :data:`KICK` on every joint."""
     key = (faults, duration, kick_tick)
     if key not in _RUNS:
-        loop = make_loop(ScenarioOptions(), "table2-balance")
+        loop = make_loop(ScenarioOptions(balance="paper"), "table2-balance")
         installed = apply_faults(loop, faults)
         measured = _Tap(installed.sensors.inner)
         installed.sensors.inner = measured

@@ -86,7 +86,7 @@ def _cases():
 
 @pytest.mark.parametrize("robot, scenario", list(_cases()))
 def test_robot_stands_in_scenario(robot: str, scenario: str) -> None:
-    m = run_scenario(scenario, robot=robot).metrics
+    m = run_scenario(scenario, robot=robot, balance="paper").metrics  # the matrix's measurements
     assert m["duration_s"] >= get_scenario(scenario).default_duration - 2e-3, m["duration_s"]
     assert not m["fell"], f"fell at {m['fall_time_s']} s: {m['fall_reason']}"
     assert m["mujoco_warnings"] == []

@@ -236,7 +236,7 @@ def test_user_json_robot_from_example_robot_data_stands_a_push() -> None:
 
     result = run_scenario(
         "push", robot=str(ALEXANDER_JSON), conditions="real", duration=1.6, impulse=8.0,
-        point="left_hip",
+        point="left_hip", balance="paper",
     )
     m = result.metrics
     assert m["robot"] == "alexander"
@@ -250,6 +250,7 @@ def test_user_json_robot_from_example_robot_data_stands_a_push() -> None:
 def test_user_json_robot_single_support() -> None:
     from hidyn.experiments.registry import run_scenario
 
-    m = run_scenario("single-support", robot=str(ALEXANDER_JSON), conditions="real").metrics
+    m = run_scenario("single-support", robot=str(ALEXANDER_JSON), conditions="real",
+                     balance="paper").metrics
     assert not m["fell"], m["fall_reason"]
     assert m["swing_foot_height_m"] > 0.09 and not m["swing_foot_in_contact_end"]
