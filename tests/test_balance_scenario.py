@@ -181,3 +181,36 @@ def test_lqr_octagon_envelope_claims_in_eight_directions(seed):
         assert not survived("baseline", direction, impulse / 1.5), (direction, impulse)
     for direction, measured in ((90.0, 27.4), (135.0, 37.9), (225.0, 37.9)):
         assert not survived("hidyn-lqr-octagon", direction, measured + 2.0), direction
+
+
+def test_hidyn_run_says_which_feedback_it_runs(tmp_path, capsys):
+    """``hidyn run``: the designed LQR with the octagon by default, the paper's PD by name
+    (``--balance paper``), each said in the output and in metrics.json; the names before
+    ("pd", "diamond") run what they ran, with a deprecation message on stderr; a scenario
+    whose stack has no balance law (track) claims none."""
+    import json
+
+    from hidyn.cli import main
+
+    def run(*flags, scenario="push"):
+        out = tmp_path / "_".join((scenario, *flags)).replace("-", "")
+        assert main(["run", scenario, *flags, "--duration", "0.05", "--no-plots",
+                     "--processes", "1", "--out", str(out)]) == 0
+        text = capsys.readouterr()
+        return text.out, text.err, json.loads((out / "metrics.json").read_text())
+
+    out, err, m = run()
+    assert "--balance lqr --cop-region octagon: the default" in out and err == ""
+    assert (m["balance"], m["cop_region"]) == ("lqr", "octagon")
+    out, err, m = run("--balance", "paper")
+    assert "--balance paper: the paper's momentum PD" in out and err == ""
+    assert (m["balance"], m["cop_region"]) == ("paper", None)
+    out, err, m = run("--balance", "pd", "--cop-region", "diamond")
+    assert "--balance pd is deprecated" in err and "use --balance paper" in err
+    assert "--cop-region diamond is deprecated" in err and "use --cop-region octagon" in err
+    assert m["balance"] == "paper"
+    out, err, m = run("--balance", "dcm", "--cop-region", "box")
+    assert "--balance dcm --cop-region box)" in out and (m["balance"], m["cop_region"]) == (
+        "dcm", "box")
+    out, err, m = run(scenario="track")
+    assert "--balance" not in out and m["balance"] is None

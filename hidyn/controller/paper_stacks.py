@@ -485,6 +485,8 @@ STACKS: dict[str, Callable[..., Stack]] = {
     "table3-tracking": table3_tracking,
     "table4-single-support": table4_single_support,
 }
+#: the stacks whose momentum feedback :attr:`StackGains.balance` chooses (Tables II, IV)
+BALANCE_STACKS = ("table2-balance", "table4-single-support")
 
 
 def build_stack(name: str, robot: Robot, gains: StackGains | None = None, **options) -> Stack:

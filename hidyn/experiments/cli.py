@@ -16,6 +16,7 @@ from hidyn.controller.balance import (
     DEPRECATED_BALANCE,
     DEPRECATED_COP_REGION,
 )
+from hidyn.controller.paper_stacks import BALANCE_STACKS
 from hidyn.experiments.argtypes import finite_float, nonnegative_int, positive_float, renamed
 from hidyn.experiments.registry import SCENARIOS, run_scenario
 from hidyn.experiments.scenarios import ScenarioOptions
@@ -39,8 +40,9 @@ def add_run_parser(subparsers) -> None:
                    help="real (sensor noise, delay, actuators, model error; default) or ideal")
     p.add_argument("--balance", default=DEFAULT_BALANCE, choices=list(BALANCE_LAWS),
                    type=renamed("--balance", DEPRECATED_BALANCE),
-                   help="hidyn's momentum feedback: lqr (the designed LQR, default), dcm "
-                        "(capture-point feedback) or paper (the paper's PD, Eq. 17; 'pd' before)")
+                   help="hidyn's momentum feedback in the balance stacks (Tables II, IV; not "
+                        "track, stepping): lqr (the designed LQR, default), dcm (capture-point "
+                        "feedback) or paper (the paper's PD, Eq. 17; 'pd' before)")
     p.add_argument("--cop-region", default=DEFAULT_COP_REGION, choices=list(COP_REGIONS),
                    type=renamed("--cop-region", DEPRECATED_COP_REGION),
                    help="where the lqr and dcm laws keep the demanded CoP: octagon (the support "
@@ -154,8 +156,11 @@ def run_command(args) -> int:
     if result.loop.recorder is not None:
         result.loop.recorder.close()
     metrics = _jsonable(result.metrics)
-    metrics["balance"] = result.options.balance  # the law run (a scenario's variant may pick one)
-    metrics["cop_region"] = result.options.cop_region if result.options.balance != "paper" else None
+    # the law run (a scenario's variant may pick one); none where the stack has no balance law
+    takes_balance = opts.controller == "hidyn" and SCENARIOS[args.scenario].stack in BALANCE_STACKS
+    metrics["balance"] = result.options.balance if takes_balance else None
+    metrics["cop_region"] = (result.options.cop_region
+                             if takes_balance and result.options.balance != "paper" else None)
     metrics["conditions_detail"] = result.loop.conditions.to_dict()
     metrics["processes"] = result.loop.processes_used
     metrics["processes_choice"] = chosen or f"--processes {args.processes}"
@@ -188,8 +193,7 @@ def run_command(args) -> int:
         status = f"NOT BACK AT REST ({m['judgement']})"
     else:
         status = "stood" + (f", degraded: {'; '.join(m['health'])}" if m.get("health") else "")
-    who = opts.controller + (f" ({balance_preset(result.options)})"
-                             if opts.controller == "hidyn" else "")
+    who = opts.controller + (f" ({balance_preset(result.options)})" if takes_balance else "")
     print(f"{args.scenario} on {m['robot']} with {who} under {opts.conditions} conditions: {status}")
     for repair in result.loop.robot.source.get("inertia_repairs", []):
         print(f"  inertia repaired (inertia_fix hidyn): {repair['link']}: {repair['kind']}")
