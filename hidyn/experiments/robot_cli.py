@@ -47,9 +47,13 @@ def add_robot_parsers(subparsers) -> None:
         "control", help="the controller against a robot driver at 1 kHz wall clock",
         description="Run the controller against the driver at --endpoint (e.g. `hidyn sim-server`) "
                     "at 1 kHz wall clock for --duration s; writes DIR/metrics.json and DIR/log.npz.")
-    c.add_argument("--robot", default="sarcos-lower-body")
-    c.add_argument("--stack", default="table2-balance")
-    c.add_argument("--controller", default="hidyn", choices=["hidyn", "baseline"])
+    c.add_argument("--robot", default="sarcos-lower-body",
+                   help="robot name (must match the server's; default sarcos-lower-body)")
+    c.add_argument("--stack", default="table2-balance",
+                   help="hidyn's stack: table1-stepping, table2-balance (default), "
+                        "table3-tracking or table4-single-support")
+    c.add_argument("--controller", default="hidyn", choices=["hidyn", "baseline"],
+                   help="hidyn (default) or baseline (ID + force optimisation [8])")
     c.add_argument("--balance", default="paper", choices=list(BALANCE_LAWS),
                    type=renamed("--balance", DEPRECATED_BALANCE),
                    help="hidyn's momentum feedback in the balance stacks, as 'hidyn run "

@@ -85,7 +85,8 @@ def add_parser(subparsers) -> None:
                      help="double (the push scenario, default) or single (single-support)")
     env.add_argument("--directions", type=positive_int, help="number of directions (default 8, quick 4)")
     env.add_argument("--steps", type=positive_int, help="bisection steps (default 6, quick 3)")
-    env.add_argument("--max-impulse", type=positive_float, default=60.0, help="bisection upper end [N s]")
+    env.add_argument("--max-impulse", type=positive_float, default=60.0,
+                     help="bisection upper end [N s] (default 60)")
     env.add_argument("--min-impulse", type=float, default=0.0,
                      help="bisection lower end [N s] (default 0; an impulse taken as survived: "
                           "the report gives it if every step falls)")
@@ -96,9 +97,11 @@ def add_parser(subparsers) -> None:
     env.add_argument("--monotone-check", type=_floats,
                      help="fractions of the largest survived impulse re-run to check "
                           "monotonicity (default 0.5,0.8; quick: none; '' for none)")
-    env.add_argument("--point", default="pelvis")
-    env.add_argument("--seed", type=nonnegative_int, default=0)
-    env.add_argument("--robot", default="sarcos-lower-body")
+    env.add_argument("--point", default="pelvis", help="push point (default pelvis; as "
+                                                       "'hidyn run --point')")
+    env.add_argument("--seed", type=nonnegative_int, default=0, help="sensor-noise seed (default 0)")
+    env.add_argument("--robot", default="sarcos-lower-body",
+                     help="robot name (default sarcos-lower-body)")
     env.add_argument("--quick", action="store_true", help="4 directions, 3 steps, short runs")
     _backend_options(env)
     grid = kinds.add_parser("grid", help="every combination of scenario parameters")
@@ -107,23 +110,30 @@ def add_parser(subparsers) -> None:
                                             f"(default {DEFAULT_CONTROLLER})")
     grid.add_argument("--support", default="double", choices=["double", "single"],
                       help="double (the push scenario, default) or single (single-support)")
-    grid.add_argument("--directions", type=_floats, default=[0.0])
-    grid.add_argument("--impulses", type=_floats, default=[8.0])
-    grid.add_argument("--points", type=_names, default=["pelvis"])
+    grid.add_argument("--directions", type=_floats, default=[0.0],
+                      help="comma-separated push directions [deg] (default 0)")
+    grid.add_argument("--impulses", type=_floats, default=[8.0],
+                      help="comma-separated push impulses [N s] (default 8)")
+    grid.add_argument("--points", type=_names, default=["pelvis"],
+                      help="comma-separated push points (default pelvis)")
     grid.add_argument("--model-errors", type=_floats, default=[0.0],
-                      help="relative plant mass errors, e.g. 0,0.1")
-    grid.add_argument("--seeds", type=_ints, default=[0])
-    grid.add_argument("--duration", type=positive_float, default=3.0)
-    grid.add_argument("--robot", default="sarcos-lower-body")
+                      help="relative plant mass errors, e.g. 0,0.1 (default 0)")
+    grid.add_argument("--seeds", type=_ints, default=[0], help="comma-separated seeds (default 0)")
+    grid.add_argument("--duration", type=positive_float, default=3.0,
+                      help="simulated time per episode [s] (default 3)")
+    grid.add_argument("--robot", default="sarcos-lower-body",
+                      help="robot name (default sarcos-lower-body)")
     _backend_options(grid)
     fig3 = kinds.add_parser("fig3", help="Fig. 3: reduced vs full solve time, Table I stepping")
-    fig3.add_argument("--duration", type=positive_float, default=6.0)
-    fig3.add_argument("--conditions", default="real", choices=["real", "ideal"])
-    fig3.add_argument("--seed", type=nonnegative_int, default=0)
+    fig3.add_argument("--duration", type=positive_float, default=6.0,
+                      help="simulated time [s] (default 6)")
+    fig3.add_argument("--conditions", default="real", choices=["real", "ideal"],
+                      help="real (default) or ideal")
+    fig3.add_argument("--seed", type=nonnegative_int, default=0, help="sensor-noise seed (default 0)")
     fig3.add_argument("--repeats", type=positive_int, default=3,
                       help="solves per tick and formulation; the *_best series keep the "
                            "fastest (default 3; 1: one solve, as a controller does)")
-    fig3.add_argument("--out", required=True)
+    fig3.add_argument("--out", required=True, help="output directory")
     report = subparsers.add_parser("report", help="one Markdown page from a study directory")
     report.set_defaults(studies_command="report")
     report.add_argument("dir", help="directory written by 'hidyn sweep'")
