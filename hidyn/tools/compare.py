@@ -1,5 +1,5 @@
 """Every scenario for several controllers (or robots) side by side:
-``hidyn compare [--robot R[,R2...]] [--quick | --duration S] [--out F]``.
+``hidyn compare [--robot R[,R2...]] [--balance paper|lqr|dcm] [--quick | --duration S] [--out F]``.
 
 Runs each scenario of :data:`hidyn.experiments.registry.SCENARIOS` under the same conditions
 and seed for each robot and controller and prints one Markdown table of the headline metrics
@@ -13,8 +13,16 @@ from __future__ import annotations
 import argparse
 import json
 
+from hidyn.controller.balance import (
+    BALANCE_LAWS,
+    COP_REGIONS,
+    DEFAULT_BALANCE,
+    DEFAULT_COP_REGION,
+    DEPRECATED_BALANCE,
+    DEPRECATED_COP_REGION,
+)
 from hidyn.errors import HidynError
-from hidyn.experiments.argtypes import nonnegative_int, positive_float
+from hidyn.experiments.argtypes import nonnegative_int, positive_float, renamed
 from hidyn.experiments.registry import SCENARIOS, run_scenario
 from hidyn.experiments.scenarios import ScenarioOptions
 
@@ -78,7 +86,15 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--robot", default=ScenarioOptions.robot,
                         help="robot name or JSON file; several separated by commas")
-    parser.add_argument("--controllers", default="hidyn,baseline")
+    parser.add_argument("--controllers", default="hidyn,baseline",
+                        help="comma-separated: hidyn, baseline (default hidyn,baseline)")
+    parser.add_argument("--balance", default=DEFAULT_BALANCE, choices=list(BALANCE_LAWS),
+                        type=renamed("--balance", DEPRECATED_BALANCE),
+                        help="hidyn's momentum feedback, as 'hidyn run --balance': lqr "
+                             "(default), dcm or paper (the paper's PD)")
+    parser.add_argument("--cop-region", default=DEFAULT_COP_REGION, choices=list(COP_REGIONS),
+                        type=renamed("--cop-region", DEPRECATED_COP_REGION),
+                        help="as 'hidyn run --cop-region': octagon (default) or box")
     parser.add_argument("--scenarios", default=",".join(SCENARIOS))
     parser.add_argument("--conditions", default="real", choices=["real", "ideal"])
     parser.add_argument("--seed", type=nonnegative_int, default=0)
@@ -96,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
                 try:
                     m = run_scenario(name, robot=robot, controller=controller,
                                      conditions=args.conditions, seed=args.seed,
-                                     duration=duration).metrics
+                                     duration=duration, balance=args.balance,
+                                     cop_region=args.cop_region).metrics
                 except HidynError as e:
                     m = {"error": str(e)}
                 label = m.get("robot", robot)
