@@ -219,10 +219,11 @@ def test_run_summary_names_the_robot_and_reports_smoothness(tmp_path: Path,
                                                             capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "run"
     code = main(["run", "push", "--robot", str(ALEXANDER_JSON), "--duration", "0.3",
-                 "--no-plots", "--out", str(out)])
+                 "--balance", "paper", "--no-plots", "--out", str(out)])
     assert code == 0
     text = capsys.readouterr().out
-    assert text.startswith("push on alexander with hidyn under real conditions: stood")
+    assert text.startswith("push on alexander with hidyn (--balance paper: the paper's momentum "
+                           "PD, Eq. 17) under real conditions: stood")
     assert "torque_step_nm           median" in text
     m = json.loads((out / "metrics.json").read_text())
     assert m["robot"] == "alexander" and m["robot_source"] == str(ALEXANDER_JSON)
