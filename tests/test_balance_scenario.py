@@ -214,3 +214,18 @@ def test_hidyn_run_says_which_feedback_it_runs(tmp_path, capsys):
         "dcm", "box")
     out, err, m = run(scenario="track")
     assert "--balance" not in out and m["balance"] is None
+
+
+def test_hidyn_run_push_is_an_envelope_episode():
+    """``hidyn run push --balance lqr`` runs the design, estimator and push of the envelope's
+    double-support episode ``hidyn-lqr-octagon`` (the same code twice: equal metrics)."""
+    from hidyn.studies.sweep import Episode, run_episode
+
+    row = run_episode(Episode(sweep="grid", controller="hidyn-lqr-octagon", direction_deg=90.0,
+                              impulse_ns=20.0, seed=1, duration=1.4).to_dict())
+    m = run_scenario("push", balance="lqr", cop_region="octagon", direction=90.0, impulse=20.0,
+                     seed=1, duration=1.4).metrics
+    assert row["error"] == ""
+    for key in ("max_com_deviation_m", "min_true_cop_margin_m", "min_measured_cop_margin_m",
+                "max_foot_slip_m", "max_torque_step_nm", "cop_prediction_error_m"):
+        assert row[key] == m[key], key
