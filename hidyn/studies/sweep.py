@@ -43,14 +43,16 @@ from hidyn.experiments.scenarios.push import PUSH_OBSERVER_GATE
 #: shares the wrench between the soles (``BalanceDesign.distribute``): (StackGains.balance,
 #: BalanceDesign.cop_region, BalanceDesign.distribute)
 DESIGNED = {f"hidyn-{law}-{region}{'-split' if split else ''}": (law, region, split)
-            for law in ("lqr", "dcm") for split in (False, True) for region in COP_REGIONS}
+            for law in ("lqr", "dcm")
+            for region in sorted(COP_REGIONS, key=lambda r: r != DEFAULT_COP_REGION)
+            for split in (False, True)}
 #: the default controller of the sweeps, as of ``hidyn run``: the designed LQR, octagon region
-DEFAULT_CONTROLLER = f"hidyn-{DEFAULT_BALANCE}-{DEFAULT_COP_REGION}"
+DEFAULT_CONTROLLER = ("hidyn-paper" if DEFAULT_BALANCE == "paper"
+                      else f"hidyn-{DEFAULT_BALANCE}-{DEFAULT_COP_REGION}")
 #: every controller key: the designed ones, ``hidyn-paper`` (the paper's PD, Eq. 17,
 #: ``hidyn run --balance paper``), ``baseline`` (ID + force optimisation [8]) and ``weighted``
 #: (TSID's biped set-up as two weighted levels, :mod:`hidyn.studies.tsid_peer`)
-CONTROLLERS = (DEFAULT_CONTROLLER, *[k for k in DESIGNED if k != DEFAULT_CONTROLLER],
-               "hidyn-paper", "baseline", "weighted")
+CONTROLLERS = (*DESIGNED, "hidyn-paper", "baseline", "weighted")
 #: the keys of earlier releases, accepted for one release (a FutureWarning; the CLI says so on
 #: stderr): the sweeps' "hidyn" was the paper's PD and "hidyn-lqr" the box region
 DEPRECATED_CONTROLLERS = {"hidyn": "hidyn-paper", "tsid-like": "weighted",
