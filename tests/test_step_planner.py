@@ -82,7 +82,7 @@ def test_the_plan_turns_with_the_stance_foot(yaw):
 def test_the_qp_beats_a_grid_search_of_its_own_cost():
     weights = StepWeights(offset=50.0, location=2.0, timing=5.0)
     planner = StepPlanner(LIMITS, OMEGA, weights=weights)
-    stance, dcm, cop, elapsed = np.array([0.0, 0.1]), np.array([0.03, 0.07]), None, 0.03
+    stance, dcm, elapsed = np.array([0.0, 0.1]), np.array([0.03, 0.07]), 0.03
     nominal_loc, nominal_off = np.array([0.0, -0.11]), np.array([-0.02, 0.04])
     plan = planner.plan(dcm, stance, 0.0, -1.0, elapsed=elapsed, nominal_location=nominal_loc,
                         nominal_offset=nominal_off)

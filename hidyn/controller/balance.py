@@ -42,6 +42,7 @@ load; ``min_normal_force`` keeps the light sole on the ground.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
@@ -57,10 +58,54 @@ if TYPE_CHECKING:
     from hidyn.tasks.base import Blocks
     from hidyn.tasks.layout import VariableLayout
 
-__all__ = ["BALANCE_LAWS", "BalanceDesign", "DesignedMomentumTask", "lqr_axis_gains"]
+__all__ = ["BALANCE_LAWS", "COP_REGIONS", "DEFAULT_BALANCE", "DEFAULT_COP_REGION",
+           "BalanceDesign", "DesignedMomentumTask", "balance_law", "cop_region",
+           "lqr_axis_gains"]
 
-#: the momentum feedback laws by name ("pd" is the paper's Eq. 17, :class:`MomentumTask`)
-BALANCE_LAWS = ("pd", "dcm", "lqr")
+#: the momentum feedback laws by name: "paper" is the paper's PD (Eq. 17,
+#: :class:`MomentumTask`), "dcm" and "lqr" the designed laws of this module
+BALANCE_LAWS = ("paper", "dcm", "lqr")
+#: the regions the designed laws keep their demanded CoP in (:attr:`BalanceDesign.cop_region`):
+#: "box" the support box less the margins, "octagon" the box with its corners cut
+COP_REGIONS = ("box", "octagon")
+#: the momentum feedback and CoP region of ``hidyn run`` and the sweeps by default: the designed
+#: LQR with the octagon, the best measured (README, "Balance envelope": 0.90-1.00 of the
+#: capture-point bound in double support against 0.43-0.66 for the paper's PD). The stacks'
+#: own default (:class:`~hidyn.controller.paper_stacks.StackGains`) stays the paper's.
+DEFAULT_BALANCE = "lqr"
+DEFAULT_COP_REGION = "octagon"
+#: names of earlier releases, accepted for one release with a :class:`FutureWarning`
+DEPRECATED_BALANCE = {"pd": "paper"}
+DEPRECATED_COP_REGION = {"diamond": "octagon"}
+
+
+def _canonical(kind: str, name: object, names: tuple[str, ...], old: dict[str, str],
+               stacklevel: int) -> str:
+    if isinstance(name, str) and name in old:
+        warnings.warn(f"{kind} {name!r} is deprecated and will be refused in the next release; "
+                      f"use {old[name]!r}", FutureWarning, stacklevel=stacklevel)
+        return old[name]
+    if not (isinstance(name, str) and name in names):
+        raise ConfigurationError(f"unknown {kind} {name!r}; use one of {names}")
+    return name
+
+
+def balance_law(name: object, stacklevel: int = 2) -> str:
+    """The current name of the momentum feedback ``name`` (one of :data:`BALANCE_LAWS`; a
+    deprecated name, :data:`DEPRECATED_BALANCE`, is mapped with a :class:`FutureWarning`).
+
+    Raises:
+        ConfigurationError: an unknown name."""
+    return _canonical("balance law", name, BALANCE_LAWS, DEPRECATED_BALANCE, stacklevel + 1)
+
+
+def cop_region(name: object, stacklevel: int = 2) -> str:
+    """The current name of the CoP region ``name`` (one of :data:`COP_REGIONS`; a deprecated
+    name, :data:`DEPRECATED_COP_REGION`, is mapped with a :class:`FutureWarning`).
+
+    Raises:
+        ConfigurationError: an unknown name."""
+    return _canonical("CoP region", name, COP_REGIONS, DEPRECATED_COP_REGION, stacklevel + 1)
 
 
 @dataclass(frozen=True)
@@ -84,8 +129,9 @@ class BalanceDesign:
             +-y edges instead of ``cop_margin`` (``side_margin`` None: ``cop_margin``).
         cop_margin_fraction: each margin is at most this fraction of the support's
             half-extent along its axis (one sole's 4.5 cm half-width keeps 9 mm, not 2 cm).
-        cop_region, corner_cut: "box" (the support box less the margins) or "diamond" (an
-            octagon: its corners cut to ``|dx| / X + |dy| / Y <= corner_cut``).
+        cop_region, corner_cut: "box" (the support box less the margins) or "octagon" (its
+            corners cut to ``|dx| / X + |dy| / Y <= corner_cut``; "diamond", its name before,
+            is accepted for one release).
         hip_strategy: give what the saturated CoP cannot take to ``tau`` (False: cut ``a``).
         saturated_angular_damping: [1/s] with the hip strategy off, ``tau = -k l`` (bounded by
             ``max_angular_rate``) while the CoP saturates, instead of 0.
@@ -118,7 +164,7 @@ class BalanceDesign:
     cop_margin_fraction: float = 0.2
     toe_margin: float = 0.01
     hip_strategy: bool = False
-    cop_region: str = "diamond"
+    cop_region: str = "octagon"
     corner_cut: float = 1.88
     distribute: bool = False
     min_load_share: float = 0.1
@@ -133,6 +179,7 @@ class BalanceDesign:
         ("toe_margin", 0.02), ("side_margin", None), ("corner_cut", 1.9))
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "cop_region", cop_region(self.cop_region, stacklevel=4))
         pairs = tuple(self.single_support)
         if not all(isinstance(p, tuple) and len(p) == 2 for p in pairs):
             raise ConfigurationError(f"single_support must be (field, value) pairs, got "
@@ -152,9 +199,6 @@ class BalanceDesign:
         bad = {k: v for k, v in positive.items() if not (np.isfinite(v) and v > 0)}
         if bad:
             raise ConfigurationError(f"balance design values must be finite and > 0, got {bad}")
-        if self.cop_region not in ("box", "diamond"):
-            raise ConfigurationError(f"cop_region must be 'box' or 'diamond', got "
-                                     f"{self.cop_region!r}")
         if not (np.isfinite(self.corner_cut) and 1.0 <= self.corner_cut <= 2.0):
             raise ConfigurationError(f"corner_cut must be in [1, 2], got {self.corner_cut}")
         if not (np.isfinite(self.cop_margin_fraction) and 0 <= self.cop_margin_fraction < 1):
@@ -488,7 +532,7 @@ class DesignedMomentumTask(MomentumTask):
         lo_, hi_ = (float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1]))
         cop = [xy_[k] - (z * a_[k] + tau_[k] / m) / g for k in range(2)]
         clipped = [min(max(cop[k], lo_[k]), hi_[k]) for k in range(2)]
-        if d.cop_region == "diamond":
+        if d.cop_region == "octagon":
             mid = [0.5 * (lo_[k] + hi_[k]) for k in range(2)]
             half = [max(0.5 * (hi_[k] - lo_[k]), 1e-6) for k in range(2)]
             size = (abs(clipped[0] - mid[0]) / half[0]

@@ -14,7 +14,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pinocchio as pin
 
-from hidyn.controller.balance import BALANCE_LAWS, BalanceDesign, DesignedMomentumTask
+from hidyn.controller.balance import (
+    BALANCE_LAWS,
+    DEPRECATED_BALANCE,
+    BalanceDesign,
+    DesignedMomentumTask,
+    balance_law,
+)
 from hidyn.controller.stack import Stack
 from hidyn.errors import StackError
 from hidyn.model.robots import Robot
@@ -166,8 +172,9 @@ class StackGains:
             damping (when ``contact_damping`` is 0) and the level-1 CoP margin instead of
             ``cop_margin`` in the Table II stack with a designed feedback ("dcm", "lqr") that
             does not split the load (:class:`~hidyn.controller.balance.BalanceDesign`).
-        balance: the balance stacks' momentum feedback (Tables II, IV): "pd" (Eq. 17, the gains
-            above), "dcm" or "lqr" (:mod:`hidyn.controller.balance`); vertical rows: the PD.
+        balance: the balance stacks' momentum feedback (Tables II, IV): "paper" (Eq. 17, the
+            gains above; "pd" before, accepted for one release), "dcm" or "lqr"
+            (:mod:`hidyn.controller.balance`); vertical rows: the PD.
         balance_design: the "dcm" and "lqr" laws' scales and gains (``balance`` sets its law).
     """
 
@@ -201,10 +208,12 @@ class StackGains:
     tracking_com_P: float = 150.0
     tracking_com_D: float = 25.0
     tracking_com_I: float = 200.0
-    balance: str = "pd"
+    balance: str = "paper"
     balance_design: BalanceDesign = field(default_factory=BalanceDesign)
 
     def __post_init__(self) -> None:
+        if self.balance in DEPRECATED_BALANCE:
+            object.__setattr__(self, "balance", balance_law(self.balance, stacklevel=4))
         if self.balance not in BALANCE_LAWS:
             raise StackError(f"unknown balance law {self.balance!r}; use one of {BALANCE_LAWS}")
 
@@ -304,7 +313,7 @@ def _posture_weight(robot: Robot, gains: StackGains) -> np.ndarray:
 
 def _momentum(gains: StackGains, mode: str = "kinematic", robot: Robot | None = None) -> MomentumTask:
     D = np.r_[np.full(3, gains.momentum_D_linear), np.full(3, gains.momentum_D_angular)]
-    if gains.balance == "pd" or robot is None:
+    if gains.balance == "paper" or robot is None:
         return MomentumTask(P=gains.momentum_P, D=D, mode=mode, I=gains.momentum_I)  # type: ignore[arg-type]
     design = replace(gains.balance_design, law=gains.balance)
     return DesignedMomentumTask({c.name: (c.length, c.width) for c in robot.contacts}, design,
@@ -318,7 +327,7 @@ def table2_balance(robot: Robot, gains: StackGains | None = None) -> Stack:
     pyramids, joint acceleration limits; 2: momentum PD (Eq. 17 in the kinematic form Eq. 18),
     posture and GRF regulariser (weighted within the level).
 
-    With a designed momentum feedback (``gains.balance`` not "pd") that does not split the
+    With a designed momentum feedback (``gains.balance`` not "paper") that does not split the
     load, the contact constraint is damped (``gains.designed_contact_damping`` unless
     ``gains.contact_damping`` is set) and the soles' CoPs keep ``gains.designed_cop_margin``
     from their edges instead of ``gains.cop_margin``.
@@ -326,7 +335,7 @@ def table2_balance(robot: Robot, gains: StackGains | None = None) -> Stack:
     gains = _gains(robot, gains)
     stack = Stack("table2-balance", "double-support momentum balance (Table II)")
     _physics(stack, robot, gains)
-    if gains.balance != "pd" and not gains.balance_design.distribute:
+    if gains.balance != "paper" and not gains.balance_design.distribute:
         gains = replace(gains, cop_margin=gains.designed_cop_margin)
         if gains.contact_damping == 0.0:
             gains = replace(gains, contact_damping=gains.designed_contact_damping)
@@ -440,6 +449,8 @@ STACKS: dict[str, Callable[..., Stack]] = {
     "table3-tracking": table3_tracking,
     "table4-single-support": table4_single_support,
 }
+#: the stacks whose momentum feedback :attr:`StackGains.balance` chooses (Tables II, IV)
+BALANCE_STACKS = ("table2-balance", "table4-single-support")
 
 
 def build_stack(name: str, robot: Robot, gains: StackGains | None = None, **options) -> Stack:

@@ -23,7 +23,16 @@ import sys
 from pathlib import Path
 
 from hidyn.errors import ConfigurationError, HidynError
-from hidyn.experiments.argtypes import nonnegative_int, positive_float, positive_int
+from hidyn.experiments.argtypes import nonnegative_int, positive_float, positive_int, renamed
+from hidyn.studies.envelope import EnvelopeConfig
+from hidyn.studies.sweep import CONTROLLERS, DEFAULT_CONTROLLER, DEPRECATED_CONTROLLERS
+
+#: the envelope's controllers when none is given
+DEFAULT_ENVELOPE = EnvelopeConfig().controllers
+CONTROLLER_HELP = ("hidyn-BALANCE-REGION[-split] (BALANCE lqr|dcm, REGION octagon|box, as "
+                   "'hidyn run --balance --cop-region'; -split: the demanded CoP also shares the "
+                   "load between the soles), hidyn-paper (the paper's PD, 'hidyn run --balance "
+                   "paper'), baseline or weighted (TSID's set-up as two weighted levels)")
 
 
 def _floats(text: str) -> list[float]:
@@ -39,6 +48,16 @@ def _ints(text: str) -> list[int]:
 
 def _names(text: str) -> list[str]:
     return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def _controllers(text: str) -> list[str]:
+    convert = renamed("--controllers", DEPRECATED_CONTROLLERS)
+    names = [convert(x) for x in _names(text)]
+    unknown = [x for x in names if x not in CONTROLLERS]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown controller(s) {', '.join(unknown)}; use "
+                                         f"{', '.join(CONTROLLERS)}")
+    return names
 
 
 def _backend_options(p: argparse.ArgumentParser) -> None:
@@ -58,14 +77,16 @@ def add_parser(subparsers) -> None:
     sweep.set_defaults(studies_command="sweep")
     kinds = sweep.add_subparsers(dest="sweep_kind", required=True)
     env = kinds.add_parser("envelope", help="largest survived impulse per direction (bisection)")
-    env.add_argument("--controller", action="append",
-                     choices=["hidyn", "baseline", "tsid-like", "hidyn-dcm", "hidyn-lqr",
-                              "hidyn-lqr-diamond", "hidyn-lqr-split"],
-                     help="controller (repeat for several; default: all three)")
-    env.add_argument("--support", default="double", choices=["double", "single"])
+    env.add_argument("--controller", action="append", choices=list(CONTROLLERS),
+                     type=renamed("--controller", DEPRECATED_CONTROLLERS), metavar="C",
+                     help=f"controller, repeat for several: {CONTROLLER_HELP} (default: "
+                          f"{', '.join(DEFAULT_ENVELOPE)}; on one foot without weighted)")
+    env.add_argument("--support", default="double", choices=["double", "single"],
+                     help="double (the push scenario, default) or single (single-support)")
     env.add_argument("--directions", type=positive_int, help="number of directions (default 8, quick 4)")
     env.add_argument("--steps", type=positive_int, help="bisection steps (default 6, quick 3)")
-    env.add_argument("--max-impulse", type=positive_float, default=60.0, help="bisection upper end [N s]")
+    env.add_argument("--max-impulse", type=positive_float, default=60.0,
+                     help="bisection upper end [N s] (default 60)")
     env.add_argument("--min-impulse", type=float, default=0.0,
                      help="bisection lower end [N s] (default 0; an impulse taken as survived: "
                           "the report gives it if every step falls)")
@@ -76,31 +97,43 @@ def add_parser(subparsers) -> None:
     env.add_argument("--monotone-check", type=_floats,
                      help="fractions of the largest survived impulse re-run to check "
                           "monotonicity (default 0.5,0.8; quick: none; '' for none)")
-    env.add_argument("--point", default="pelvis")
-    env.add_argument("--seed", type=nonnegative_int, default=0)
-    env.add_argument("--robot", default="sarcos-lower-body")
+    env.add_argument("--point", default="pelvis", help="push point (default pelvis; as "
+                                                       "'hidyn run --point')")
+    env.add_argument("--seed", type=nonnegative_int, default=0, help="sensor-noise seed (default 0)")
+    env.add_argument("--robot", default="sarcos-lower-body",
+                     help="robot name (default sarcos-lower-body)")
     env.add_argument("--quick", action="store_true", help="4 directions, 3 steps, short runs")
     _backend_options(env)
     grid = kinds.add_parser("grid", help="every combination of scenario parameters")
-    grid.add_argument("--controllers", type=_names, default=["hidyn"])
-    grid.add_argument("--support", default="double", choices=["double", "single"])
-    grid.add_argument("--directions", type=_floats, default=[0.0])
-    grid.add_argument("--impulses", type=_floats, default=[8.0])
-    grid.add_argument("--points", type=_names, default=["pelvis"])
+    grid.add_argument("--controllers", type=_controllers, default=[DEFAULT_CONTROLLER],
+                      metavar="C1,C2", help=f"comma-separated controllers: {CONTROLLER_HELP} "
+                                            f"(default {DEFAULT_CONTROLLER})")
+    grid.add_argument("--support", default="double", choices=["double", "single"],
+                      help="double (the push scenario, default) or single (single-support)")
+    grid.add_argument("--directions", type=_floats, default=[0.0],
+                      help="comma-separated push directions [deg] (default 0)")
+    grid.add_argument("--impulses", type=_floats, default=[8.0],
+                      help="comma-separated push impulses [N s] (default 8)")
+    grid.add_argument("--points", type=_names, default=["pelvis"],
+                      help="comma-separated push points (default pelvis)")
     grid.add_argument("--model-errors", type=_floats, default=[0.0],
-                      help="relative plant mass errors, e.g. 0,0.1")
-    grid.add_argument("--seeds", type=_ints, default=[0])
-    grid.add_argument("--duration", type=positive_float, default=3.0)
-    grid.add_argument("--robot", default="sarcos-lower-body")
+                      help="relative plant mass errors, e.g. 0,0.1 (default 0)")
+    grid.add_argument("--seeds", type=_ints, default=[0], help="comma-separated seeds (default 0)")
+    grid.add_argument("--duration", type=positive_float, default=3.0,
+                      help="simulated time per episode [s] (default 3)")
+    grid.add_argument("--robot", default="sarcos-lower-body",
+                      help="robot name (default sarcos-lower-body)")
     _backend_options(grid)
     fig3 = kinds.add_parser("fig3", help="Fig. 3: reduced vs full solve time, Table I stepping")
-    fig3.add_argument("--duration", type=positive_float, default=6.0)
-    fig3.add_argument("--conditions", default="real", choices=["real", "ideal"])
-    fig3.add_argument("--seed", type=nonnegative_int, default=0)
+    fig3.add_argument("--duration", type=positive_float, default=6.0,
+                      help="simulated time [s] (default 6)")
+    fig3.add_argument("--conditions", default="real", choices=["real", "ideal"],
+                      help="real (default) or ideal")
+    fig3.add_argument("--seed", type=nonnegative_int, default=0, help="sensor-noise seed (default 0)")
     fig3.add_argument("--repeats", type=positive_int, default=3,
                       help="solves per tick and formulation; the *_best series keep the "
                            "fastest (default 3; 1: one solve, as a controller does)")
-    fig3.add_argument("--out", required=True)
+    fig3.add_argument("--out", required=True, help="output directory")
     report = subparsers.add_parser("report", help="one Markdown page from a study directory")
     report.set_defaults(studies_command="report")
     report.add_argument("dir", help="directory written by 'hidyn sweep'")
@@ -116,11 +149,11 @@ def _envelope(args) -> int:
     from hidyn.studies.envelope import Bisection, EnvelopeConfig, envelope_document, run_envelope
     from hidyn.studies.sweep import ResultStore, make_backend
 
-    controllers = tuple(args.controller or ("hidyn", "baseline", "tsid-like"))
-    if args.support == "single" and "tsid-like" in controllers:
+    controllers = tuple(args.controller or DEFAULT_ENVELOPE)
+    if args.support == "single" and "weighted" in controllers:
         if args.controller:
-            raise ConfigurationError("the tsid-like peer is a double-support set-up")
-        controllers = tuple(c for c in controllers if c != "tsid-like")
+            raise ConfigurationError("the weighted peer is a double-support set-up")
+        controllers = tuple(c for c in controllers if c != "weighted")
     base = EnvelopeConfig.quick(support=args.support) if args.quick else EnvelopeConfig(
         support=args.support)
     steps = args.steps or base.bisection.steps
