@@ -15,6 +15,6 @@ experiments on controller and sim; studies on experiments; tools and the CLI on 
 
 from hidyn.errors import HidynError
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = ["HidynError", "__version__"]
