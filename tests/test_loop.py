@@ -99,3 +99,76 @@ def test_closed_loop_leaves_nothing_to_the_garbage_collector() -> None:
     # 700 ticks
     assert collections == []
     assert long - short < 40, (short, long)
+
+
+def _targets(task) -> dict[str, np.ndarray]:
+    names = ("com_des", "h_des", "hdot_des") if hasattr(task, "h_des") else (
+        "com_des", "vcom_des", "acom_des")
+    return {name: np.array(getattr(task, name)) for name in names}
+
+
+@pytest.mark.parametrize("stack", ["table2-balance", "table3-tracking"])
+def test_com_target_in_place_is_the_validated_setters(stack: str) -> None:
+    """The per-tick CoM target (written into the balance task's own arrays) is what the
+    validated setters of the task set from the support centre and velocity, for two feet and
+    for one (the cached views follow the contact set), and the stack's plan reads it."""
+    loop = ClosedLoop("sarcos-lower-body", Conditions.real(), stack=stack)
+    loop.reset()
+    loop.plant.apply_push("pelvis", [60.0, 0.0, 0.0], start=0.0, duration=0.03)
+    loop.run(0.03)
+    loop.set_com_target([0.01, -0.02, 0.003], [0.05, 0.01, -0.02], [0.3, -0.1, 0.2])
+    loop.load.force = 12.5
+    task = loop.balance_task()
+    for contacts in (loop.controller.active_contacts, loop.controller.active_contacts[:1]):
+        loop.controller.set_active_contacts(contacts)
+
+        def not_in_place(task):  # type: ignore[no-untyped-def]
+            raise AssertionError("the in-place path was not taken")
+
+        def poison() -> None:  # each path must write every entry of every target
+            for name, value in _targets(task).items():
+                setattr(task, name, np.full(value.shape, 7.0))
+
+        poison()
+        loop._apply_com_target_general = not_in_place  # type: ignore[method-assign]
+        com_des = loop._apply_com_target()
+        del loop._apply_com_target_general
+        fast = _targets(task)
+        poison()
+        reference = loop._apply_com_target_general(task)
+        general = _targets(task)
+        scale = np.abs(reference).max()
+        np.testing.assert_allclose(com_des, reference, rtol=1e-14, atol=1e-15 * scale)
+        for name in fast:
+            np.testing.assert_allclose(fast[name], general[name], rtol=1e-14,
+                                       atol=1e-14 * (1.0 + np.abs(general[name]).max()))
+        assert com_des is not task.com_des  # a new array, not the task's
+        support = np.mean([loop.controller.state.frame_translation(c) for c in contacts], axis=0)
+        np.testing.assert_allclose(com_des, support + loop.com_offset, rtol=1e-12, atol=1e-12)
+    out = loop.step()  # the plan reads the arrays written in place
+    assert out.mode == "ok" and np.isfinite(out.tau).all()
+
+
+def test_com_target_bad_offset_raises_and_writes_nothing() -> None:
+    from hidyn.errors import NonFiniteInputError
+
+    loop = ClosedLoop("sarcos-lower-body", Conditions.real())
+    loop.reset()
+    loop.run(0.005)
+    task = loop.balance_task()
+    before = _targets(task)
+    loop.com_offset = np.array([np.nan, 0.0, 0.0])
+    with pytest.raises(NonFiniteInputError, match="com_des"):
+        loop._apply_com_target()
+    for name, value in _targets(task).items():
+        np.testing.assert_array_equal(value, before[name])
+
+
+def test_balance_task_follows_stack_edits() -> None:
+    loop = ClosedLoop("sarcos-lower-body", Conditions.real())
+    task = loop.balance_task()
+    assert task is not None and loop.balance_task() is task
+    loop.stack.remove(task.name)
+    assert loop.balance_task() is None
+    loop.stack.add(task, 3)
+    assert loop.balance_task() is task

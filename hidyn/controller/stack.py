@@ -53,6 +53,9 @@ class Stack:
         self._tasks: dict[str, Task] = {}
         self._groups: list[list[Task]] | None = None  # priorities(), cached until an edit
         self._plans: dict[int, _Plan] = {}  # per layout (id)
+        #: changes at every edit (a task added, removed or moved): what a caller caching
+        #: something found in the stack compares
+        self.revision = 0
 
     # ----------------------------------------------------------------- editing
     def add(self, task: Task, priority: int, weight: float | np.ndarray | None = None) -> Task:
@@ -92,6 +95,7 @@ class Stack:
     def _edited(self) -> None:
         self._groups = None
         self._plans.clear()
+        self.revision += 1
 
     def task(self, name: str) -> Task:
         """The task called ``name``.

@@ -358,6 +358,9 @@ class ControlSide:
         self.contact_threshold = 0.0
         self._five_percent_weight = 0.05 * self.robot.total_mass * 9.81  # [N]
         self._carries_com: dict[type, bool] = {}
+        self._balance: tuple[int, object] | None = None  # (stack revision, balance task)
+        # (state, contacts, their live position and linear-velocity views): see _support_views
+        self._support: tuple | None = None
 
     def start(self, q0: np.ndarray, dt: float | None = None) -> ControlOutput:
         """The standing command at ``q0`` (one controller step at rest); sets the CoM target
@@ -424,14 +427,20 @@ class ControlSide:
         """The task that carries the CoM target (momentum or CoM task), or None."""
         if self.stack is None:
             return None
+        cached = self._balance
+        if cached is not None and cached[0] == self.stack.revision:
+            return cached[1]
         carries = self._carries_com  # task type -> whether it carries the CoM target
+        found = None
         for task in self.stack:
             kind = carries.get(type(task))
             if kind is None:
                 kind = carries[type(task)] = isinstance(task, (MomentumTask, CoMTask))
             if kind:
-                return task
-        return None
+                found = task
+                break
+        self._balance = (self.stack.revision, found)  # until the stack is edited
+        return found
 
     def set_com_target(self, offset: np.ndarray, velocity: np.ndarray | None = None,
                        acceleration: np.ndarray | None = None) -> None:
@@ -440,10 +449,84 @@ class ControlSide:
         self.com_velocity_des = np.zeros(3) if velocity is None else np.asarray(velocity, float)
         self.com_acceleration_des = np.zeros(3) if acceleration is None else np.asarray(acceleration, float)
 
+    def _support_views(self) -> tuple:
+        """``(state, contacts, positions, velocities)``: the active contacts' world positions
+        [m] and linear velocities [m/s] in the controller's state as live views (updated in
+        place by each state update), made again when the contact set or the state changes."""
+        state = self.controller.state
+        contacts = self.controller.active_contacts
+        cached = self._support
+        if cached is None or cached[0] is not state or cached[1] is not contacts:
+            cached = self._support = (
+                state, contacts, tuple(state.frame_translation(c) for c in contacts),
+                tuple(state.frame_velocity(state.contact_frame(c))[:3] for c in contacts))
+        return cached
+
     def _apply_com_target(self) -> np.ndarray:
+        """Set the balance task's CoM target from the support and the offset; returns the
+        desired CoM [m] (a new array).
+
+        The numbers of :meth:`support_center` + ``com_offset`` and :meth:`support_velocity` +
+        ``com_velocity_des`` (summed in the same order, in Python floats: the same IEEE
+        operations as numpy's on the arrays, without a numpy call per operation, ~1 us each
+        on small arrays), written into the task's own target arrays (the ones its setters copy
+        into and the stack's compiled plan reads); anything else (another controller, an
+        offset that is not a 3-vector, a non-finite target) takes the validated setters.
+        """
+        task = self.balance_task()
+        offset, velocity = self.com_offset, self.com_velocity_des
+        acceleration = self.com_acceleration_des
+        if (task is None or type(offset) is not np.ndarray or offset.shape != (3,)
+                or type(velocity) is not np.ndarray or velocity.shape != (3,)
+                or type(acceleration) is not np.ndarray or acceleration.shape != (3,)):
+            return self._apply_com_target_general(task)
+        com = task.com_des
+        if com is None:  # not set or captured yet: the setter makes the array
+            return self._apply_com_target_general(task)
+        state, _, positions, velocities = self._support_views()
+        if positions:
+            x = y = z = vx = vy = vz = 0.0
+            for p, w in zip(positions, velocities):
+                px, py, pz = p.tolist()
+                wx, wy, wz = w.tolist()
+                x += px
+                y += py
+                z += pz
+                vx += wx
+                vy += wy
+                vz += wz
+            n = len(positions)
+            x, y, z, vx, vy, vz = x / n, y / n, z / n, vx / n, vy / n, vz / n
+        else:
+            x, y, z = state.com.tolist()
+            vx = vy = vz = 0.0
+        ox, oy, oz = offset.tolist()
+        dx, dy, dz = velocity.tolist()
+        ax, ay, az = acceleration.tolist()
+        x, y, z, vx, vy, vz = x + ox, y + oy, z + oz, vx + dx, vy + dy, vz + dz
+        force = self.load.force
+        # finite exactly when every term is (or overflowed: the setters look closer)
+        if not math.isfinite(x + y + z + vx + vy + vz + ax + ay + az + force):
+            return self._apply_com_target_general(task)
+        com[0], com[1], com[2] = x, y, z
+        if isinstance(task, MomentumTask):
+            m = state.mass
+            h = task.h_des
+            h[0], h[1], h[2], h[3], h[4], h[5] = m * vx, m * vy, m * vz, 0.0, 0.0, 0.0
+            hdot = task.hdot_des
+            # + the unmodelled weight (0 unless calibrated)
+            hdot[0], hdot[1], hdot[2] = m * ax, m * ay, m * az + force
+            hdot[3], hdot[4], hdot[5] = 0.0, 0.0, 0.0
+        else:
+            vcom, acom = task.vcom_des, task.acom_des
+            vcom[0], vcom[1], vcom[2] = vx, vy, vz
+            acom[0], acom[1], acom[2] = ax, ay, az
+        return com.copy()
+
+    def _apply_com_target_general(self, task) -> np.ndarray:
+        """:meth:`_apply_com_target` for any controller and any offset (fresh arrays)."""
         com_des = self.support_center() + self.com_offset
         vcom_des = self.support_velocity() + self.com_velocity_des
-        task = self.balance_task()
         if isinstance(task, MomentumTask):
             task.com_des = com_des
             h_des = np.zeros(6)

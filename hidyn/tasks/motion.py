@@ -117,7 +117,9 @@ class _Gain:
     """A task gain: a scalar or ``size``-vector, finite, >= 0 (validated when set), read as a
     ``(size,)`` array. Stored as ``_<name>``, the attribute the row kernels read; once set, a
     new value is copied into that same array (a stack's compiled plan reads it by address), so
-    an array read from the attribute follows later settings."""
+    an array read from the attribute follows later settings, and writing into that array sets
+    the value without the setter's validation (for a caller that has checked the value, e.g.
+    a target written every tick)."""
 
     def __init__(self, size: int, doc: str) -> None:
         self.size, self.__doc__ = size, doc
