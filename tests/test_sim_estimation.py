@@ -424,21 +424,24 @@ def test_estimators_load_their_kernels_at_construction_not_in_a_tick():
     before, after = json.loads(result.stdout.strip().splitlines()[-1])
     assert after == before
     assert all(before[name] > 0 for name in ("imu_to_base", "observer_update",
-                                             "observer_update_gated", "leg_imu_fuse",
-                                             "transpose_times"))
+                                             "observer_update_gated", "observed_joints",
+                                             "leg_imu_fuse", "transpose_times"))
 
 
 # ------------------------------------------------- compiled kernels vs the numpy reference
 @pytest.mark.parametrize("kind,filtered", [("leg_imu", True), ("imu_integration", True),
-                                           ("leg_imu", False), ("imu_integration", False)])
+                                           ("leg_imu", False), ("imu_integration", False),
+                                           ("leg_imu", "gated")])
 def test_compiled_estimators_match_the_numpy_reference(recording, kind, filtered) -> None:  # type: ignore[no-untyped-def]
-    """The estimators' arithmetic in kernels (IMU filters, joint observer, leg fusion) gives
-    the former numpy implementation's (q, v) to round-off, tick by tick, through a reset."""
+    """The estimators' arithmetic in kernels (IMU filters, joint observer with and without
+    its gate, leg fusion) gives the former numpy implementation's (q, v) to round-off, tick by
+    tick, through a reset."""
     import reference_estimation as reference
 
     robot, plant, readings, _ = recording
     feet = [c.frame for c in robot.contacts]
-    config = (EstimatorConfig.filtered(kind, position_decay_time=2.0) if filtered
+    gate = {"observer_gate": 3.0} if filtered == "gated" else {}
+    config = (EstimatorConfig.filtered(kind, position_decay_time=2.0, **gate) if filtered
               else EstimatorConfig(kind=kind, position_decay_time=2.0))
     imu = plant.imu_in_base()
     if kind == "leg_imu":
@@ -462,6 +465,9 @@ def test_compiled_estimators_match_the_numpy_reference(recording, kind, filtered
         q_slow, v_slow = slow.update(reading)
         np.testing.assert_allclose(q_fast, q_slow, rtol=0.0, atol=1e-12)
         np.testing.assert_allclose(v_fast, v_slow, rtol=0.0, atol=1e-12)
+        if gate and fast.joint_observer.fast.any():
+            gate["opened"] = True
+    assert not gate or gate.get("opened")  # the gated observer's fast gains were used
     if kind == "leg_imu":
         assert fast.stance_feet(readings[-1]) == slow.stance_feet(readings[-1])
 

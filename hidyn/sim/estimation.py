@@ -230,6 +230,7 @@ class JointObserver:
         self.fast = np.zeros(self.n, dtype=np.int64)  # ticks left on the fast gains, per joint
         self._started = False
         self._gain: tuple[float, float, float] = (float("nan"), 0.0, 0.0)  # (dt, kq, kv)
+        self._last_dt = float("nan")  # the period of the last gains() call, before rounding
         # (dt, kq, kv, residual gate [rad], hold [ticks]) of the fast gains
         self._fast_gain: tuple[float, float, float, float, int] = (float("nan"), 0.0, 0.0, 0.0, 0)
 
@@ -247,6 +248,9 @@ class JointObserver:
         ``fast_acceleration_std`` and the residual gate. The period is taken to the nanosecond
         (tick-to-tick time differences of one nominal period differ in their last bits: they
         get the same gains) and kept with its gains until it changes."""
+        if dt == self._last_dt:  # the same period as the last call: the same gains
+            return self._gain[1], self._gain[2]
+        self._last_dt = dt
         dt = max(round(dt * 1e9), 1) / 1e9
         if self._gain[0] != dt:
             kq, kv, innovation = stationary_gains(dt, self.acceleration_std, self.position_std)
@@ -381,7 +385,8 @@ class _ImuBase:
         observer = self.joint_observer
         if observer is None:
             return
-        valid = (qdd is not None and np.shape(qdd) == (self.model.nv,)
+        shape = qdd.shape if type(qdd) is np.ndarray else np.shape(qdd)
+        valid = (qdd is not None and shape == (self.model.nv,)
                  and self.config.use_planned_acceleration)
         u = observer.u
         if not valid:
@@ -394,7 +399,8 @@ class _ImuBase:
 
     def _joints(self, readings: SensorReadings) -> None:
         position = readings.joint_position
-        if np.shape(position) != (self.model.nq - 7,):
+        shape = position.shape if type(position) is np.ndarray else np.shape(position)
+        if shape != (self.model.nq - 7,):
             raise InputShapeError(f"joint positions have shape {np.shape(position)}, expected "
                                   f"({self.model.nq - 7},)")
         self.q[7:] = position
@@ -477,6 +483,10 @@ class LegImuEstimator(_ImuBase):
                     f"foot frame {frame!r} is not in the model; frames are {[f.name for f in model.frames]}"
                 )
         self._foot_ids = {f: model.getFrameId(f) for f in self.foot_frames}
+        # the feet's world positions in the kinematics pass: live views of the placements
+        # ``pin.updateFramePlacements`` writes
+        self._foot_translation = tuple(self.data.oMf[self._foot_ids[f]].translation
+                                       for f in self.foot_frames)
         nfeet = len(self.foot_frames)
         # per foot: in stance, normal force [N], foot - base [m] and foot velocity with the
         # base at rest [m/s] (world axes), anchor [m] and whether it holds one
@@ -494,6 +504,30 @@ class LegImuEstimator(_ImuBase):
         """Start from a known state; feet anchors are re-taken at the next contact."""
         super().reset(q, v)
         self._anchored[:] = False
+
+    def _joints_for_kinematics(self, readings: SensorReadings) -> None:
+        """:meth:`_joints`, then the kinematics pass's inputs ``q_kin`` and ``v_joint``: ``q``
+        and ``v`` with the base at the origin and its linear velocity zero. With the joint
+        observer running (started, a period > 0) all of it in one compiled call
+        (:func:`hidyn.sim.kernels.observed_joints`: the same arithmetic)."""
+        observer = self.joint_observer
+        dt = self._last_dt
+        if observer is not None and observer._started and dt > 0.0:
+            position = _kernel_input(readings.joint_position)
+            if position.shape == (observer.n,):
+                kq, kv = observer.gains(dt)
+                gated = observer.gate > 0
+                _, kq_fast, kv_fast, gate, hold = observer._fast_gain
+                kernels.observed_joints(position, float(dt), kq, kv, gated, kq_fast, kv_fast,
+                                        gate, hold, observer.fast, observer.q, observer.v,
+                                        observer.u, self.q, self.v, self._q_kin, self._v_joint)
+                return
+        self._joints(readings)  # the shape checks and the observer's start
+        q_kin, v_joint = self._q_kin, self._v_joint
+        q_kin[:] = self.q
+        q_kin[:3] = 0.0
+        v_joint[:] = self.v
+        v_joint[:3] = 0.0
 
     def stance_feet(self, readings: SensorReadings) -> list[str]:
         """Feet loaded above the contact threshold."""
@@ -513,37 +547,35 @@ class LegImuEstimator(_ImuBase):
         and the base position ``anchor - (foot - base)`` (the anchor is where the foot was when
         it touched down); their means weighted by the normal forces pull the prediction with
         ``velocity_blend_time`` and ``position_blend_time``. One forward-kinematics pass of
-        Pinocchio (placements and velocities), the frame placements of the stance feet only,
-        and the arithmetic in :func:`hidyn.sim.kernels.leg_imu_fuse`.
+        Pinocchio (placements and velocities), the frame placements (all, in one call), the
+        stance feet's velocities and the arithmetic in :func:`hidyn.sim.kernels.leg_imu_fuse`.
         """
         dt = self._dt(readings)
         rotation, _, acceleration = self._imu_to_base(readings)  # and q[3:7], v[3:6]
-        self._joints(readings)
+        self._joints_for_kinematics(readings)  # q[7:], v[6:], and q_kin, v_joint
         wrenches = readings.foot_wrench
         threshold = self.config.contact_force_threshold
         stance, weights = self._stance, self._weights
         any_stance = False
         for k, frame in enumerate(self.foot_frames):
             wrench = wrenches.get(frame)
-            on = wrench is not None and wrench[2] > threshold
+            fz = float(wrench[2]) if wrench is not None else 0.0
+            on = wrench is not None and fz > threshold
             stance[k] = on
             if on:
-                weights[k] = float(wrench[2])
+                weights[k] = fz
                 any_stance = True
         if any_stance:
             model, data = self.model, self.data
-            q_kin, v_joint = self._q_kin, self._v_joint
-            q_kin[:] = self.q
-            q_kin[:3] = 0.0
-            v_joint[:] = self.v
-            v_joint[:3] = 0.0
-            pin.forwardKinematics(model, data, q_kin, v_joint)
+            pin.forwardKinematics(model, data, self._q_kin, self._v_joint)
+            # every frame's placement in one call (the same product per frame as
+            # pin.updateFramePlacement, without a call and a copy per foot)
+            pin.updateFramePlacements(model, data)
             for k, frame in enumerate(self.foot_frames):
                 if stance[k]:
-                    frame_id = self._foot_ids[frame]
-                    self._offsets[k] = pin.updateFramePlacement(model, data, frame_id).translation
+                    self._offsets[k] = self._foot_translation[k]
                     self._foot_velocity[k] = pin.getFrameVelocity(
-                        model, data, frame_id, pin.LOCAL_WORLD_ALIGNED).linear
+                        model, data, self._foot_ids[frame], pin.LOCAL_WORLD_ALIGNED).linear
         config = self.config
         kernels.leg_imu_fuse(float(dt), acceleration, rotation, stance, weights, self._offsets,
                              self._foot_velocity, self._anchor_position, self._anchored,

@@ -484,6 +484,31 @@ def observer_update_gated(position, dt, kq, kv, kq_fast, kv_fast, gate, hold, fa
 
 
 @nb.njit(cache=True, nogil=True)
+def observed_joints(position, dt, kq, kv, gated, kq_fast, kv_fast, gate, hold, fast, obs_q,
+                    obs_v, obs_u, q, v, q_kin, v_joint):
+    """The joints of :class:`hidyn.sim.estimation.LegImuEstimator` in one call: the joint
+    observer's step (:func:`observer_update`, or :func:`observer_update_gated` if ``gated``),
+    ``q[7:]`` = the encoder readings ``position``, ``v[6:]`` = the observer's velocities, then
+    the kinematics pass's inputs ``q_kin`` = ``q`` and ``v_joint`` = ``v`` with their first three
+    entries (the base position, the base linear velocity) zero."""
+    if gated:
+        observer_update_gated(position, dt, kq, kv, kq_fast, kv_fast, gate, hold, fast, obs_q,
+                              obs_v, obs_u)
+    else:
+        observer_update(position, dt, kq, kv, obs_q, obs_v, obs_u)
+    for i in range(position.shape[0]):
+        q[7 + i] = position[i]
+        v[6 + i] = obs_v[i]
+    for i in range(3):
+        q_kin[i] = 0.0
+        v_joint[i] = 0.0
+    for i in range(3, q.shape[0]):
+        q_kin[i] = q[i]
+    for i in range(3, v.shape[0]):
+        v_joint[i] = v[i]
+
+
+@nb.njit(cache=True, nogil=True)
 def leg_imu_fuse(dt, acceleration, rotation, stance, weights, offsets, foot_velocity, anchors,
                  anchored, world_velocity, q, v, velocity_blend, position_blend):
     """The rest of :meth:`hidyn.sim.estimation.LegImuEstimator.update` after the IMU and the
@@ -579,6 +604,10 @@ def warm_up() -> float:
     observer_update(np.zeros(n), 1e-3, 0.5, 10.0, np.zeros(n), np.zeros(n), np.zeros(n))
     observer_update_gated(np.zeros(n), 1e-3, 0.5, 10.0, 0.6, 300.0, 1e-4, 50,
                           np.zeros(n, dtype=np.int64), np.zeros(n), np.zeros(n), np.zeros(n))
+    for gated in (True, False):
+        observed_joints(np.zeros(n), 1e-3, 0.5, 10.0, gated, 0.6, 300.0, 1e-4, 50,
+                        np.zeros(n, dtype=np.int64), np.zeros(n), np.zeros(n), np.zeros(n),
+                        np.zeros(7 + n), np.zeros(6 + n), np.zeros(7 + n), np.zeros(6 + n))
     leg_imu_fuse(1e-3, np.zeros(3), eye, np.ones(n, dtype=np.bool_), np.ones(n), np.zeros((n, 3)),
                  np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, dtype=np.bool_), np.zeros(3),
                  np.zeros(7 + n), np.zeros(6 + n), 0.02, 0.05)
@@ -588,6 +617,6 @@ def warm_up() -> float:
 
 __all__ = ["accumulate_slip", "clip_to_ctrl", "contact_forces", "contact_wrenches", "cross3",
            "encoders", "exp3", "hydraulic_to_ctrl", "hydraulic_update", "imu_reading", "imu_to_base", "leg_imu_fuse",
-           "log3", "low_pass_velocity", "matrix_to_quat", "mj_to_pin_q", "observer_update",
-           "observer_update_gated",
+           "log3", "low_pass_velocity", "matrix_to_quat", "mj_to_pin_q", "observed_joints",
+           "observer_update", "observer_update_gated",
            "quat_to_matrix", "rest_quantities", "touching_feet", "transpose_times", "warm_up"]
