@@ -50,10 +50,7 @@ def control_in_parts(loop, readings, t: float, parts: dict):
     _timer(parts, "estimate")(w0, c0)
     if not loop.load.finished(readings.time) and loop.controller.state.is_updated:
         w0, c0 = time.perf_counter_ns(), time.thread_time_ns()
-        state = loop.controller.state
-        loop.load.update(readings, {c.frame: state.frame_placement(c.name).rotation
-                                    for c in loop.robot.contacts
-                                    if c.name in loop.controller.active_contacts})
+        loop.load.update(readings, loop._sole_rotations())
         _timer(parts, "load calibration (first 0.5 s)")(w0, c0)
     w0, c0 = time.perf_counter_ns(), time.thread_time_ns()
     com_des = loop._apply_com_target()

@@ -143,8 +143,14 @@ def test_com_target_in_place_is_the_validated_setters(stack: str) -> None:
             np.testing.assert_allclose(fast[name], general[name], rtol=1e-14,
                                        atol=1e-14 * (1.0 + np.abs(general[name]).max()))
         assert com_des is not task.com_des  # a new array, not the task's
-        support = np.mean([loop.controller.state.frame_translation(c) for c in contacts], axis=0)
+        state = loop.controller.state
+        support = np.mean([state.frame_translation(c) for c in contacts], axis=0)
         np.testing.assert_allclose(com_des, support + loop.com_offset, rtol=1e-12, atol=1e-12)
+        rotations = loop._sole_rotations()  # the load calibration's, for the same contacts
+        assert list(rotations) == [c.frame for c in loop.robot.contacts if c.name in contacts]
+        for c in contacts:
+            np.testing.assert_array_equal(rotations[loop.robot.contact(c).frame],
+                                          state.frame_placement(c).rotation)
     out = loop.step()  # the plan reads the arrays written in place
     assert out.mode == "ok" and np.isfinite(out.tau).all()
 

@@ -361,6 +361,7 @@ class ControlSide:
         self._balance: tuple[int, object] | None = None  # (stack revision, balance task)
         # (state, contacts, their live position and linear-velocity views): see _support_views
         self._support: tuple | None = None
+        self._rotations: tuple | None = None  # (state, contacts, sole rotations): _sole_rotations
 
     def start(self, q0: np.ndarray, dt: float | None = None) -> ControlOutput:
         """The standing command at ``q0`` (one controller step at rest); sets the CoM target
@@ -383,10 +384,7 @@ class ControlSide:
         """One controller tick from sensor readings: (output, desired CoM [m], (wall, CPU) [s])."""
         q, v = self._estimate(readings)
         if not self.load.finished(readings.time) and self.controller.state.is_updated:
-            state = self.controller.state
-            self.load.update(readings, {c.frame: state.frame_placement(c.name).rotation
-                                        for c in self.robot.contacts
-                                        if c.name in self.controller.active_contacts})
+            self.load.update(readings, self._sole_rotations())
         com_des = self._apply_com_target()
         t0, c0 = time.perf_counter(), time.thread_time()
         out = self.controller.step(q, v, t)
@@ -461,6 +459,19 @@ class ControlSide:
                 state, contacts, tuple(state.frame_translation(c) for c in contacts),
                 tuple(state.frame_velocity(state.contact_frame(c))[:3] for c in contacts))
         return cached
+
+    def _sole_rotations(self) -> dict[str, np.ndarray]:
+        """F/T frame -> world rotation of the active contacts' soles in the controller's state,
+        in the robot's contact order, as live read-only views (updated in place by each state
+        update), made again when the contact set or the state changes."""
+        state = self.controller.state
+        contacts = self.controller.active_contacts
+        cached = self._rotations
+        if cached is None or cached[0] is not state or cached[1] is not contacts:
+            cached = self._rotations = (state, contacts, {
+                c.frame: state.frame_rotation(c.name) for c in self.robot.contacts
+                if c.name in contacts})
+        return cached[2]
 
     def _apply_com_target(self) -> np.ndarray:
         """Set the balance task's CoM target from the support and the offset; returns the

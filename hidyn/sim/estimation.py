@@ -665,7 +665,7 @@ class LoadCalibration:
         a_z = float(rotation_imu[2] @ readings.imu_linear_acceleration) + GRAVITY[2]
         dt = 0.0 if self._last is None else max(t - self._last, 0.0)
         self._last = t
-        if not (np.isfinite(fz) and np.isfinite(a_z)) or fz < self.min_force_fraction * self.mass * 9.81:
+        if not (math.isfinite(fz) and math.isfinite(a_z)) or fz < self.min_force_fraction * self.mass * 9.81:
             return self.force
         sample = fz - self.mass * (-GRAVITY[2] + a_z)
         if dt > 0:
