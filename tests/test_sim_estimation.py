@@ -425,7 +425,7 @@ def test_estimators_load_their_kernels_at_construction_not_in_a_tick():
     assert after == before
     assert all(before[name] > 0 for name in ("imu_to_base", "observer_update",
                                              "observer_update_gated", "observed_joints",
-                                             "leg_imu_fuse", "transpose_times"))
+                                             "leg_imu_fuse_kinematics", "transpose_times"))
 
 
 # ------------------------------------------------- compiled kernels vs the numpy reference
@@ -558,3 +558,39 @@ def test_read_only_readings_compile_no_kernel(recording) -> None:  # type: ignor
     q, v = estimator.update(dataclasses.replace(readings[1], **fields))
     assert np.isfinite(q).all() and np.isfinite(v).all()
     assert signatures() == before
+
+
+def test_stance_feet_kinematics_is_pinocchios() -> None:
+    """The fused estimator's compiled sole positions and velocities are Pinocchio's
+    (``(oMi * placement).translation``, ``getFrameVelocity(..., LOCAL_WORLD_ALIGNED).linear``)
+    to a few ulps, for random joints, sole placements and states; feet not in stance are left
+    alone."""
+    from hidyn.model.addresses import address_table
+    from hidyn.sim import kernels
+
+    model = load_robot("sarcos-lower-body").model
+    data = model.createData()
+    rng = np.random.default_rng(5)
+    stance = np.array([True, False, True])
+    for _ in range(100):
+        q = pin.integrate(model, pin.neutral(model), rng.normal(0.0, 1.0, model.nv))
+        v = rng.normal(0.0, 3.0, model.nv)
+        pin.forwardKinematics(model, data, q, v)
+        joints = [int(j) for j in rng.integers(1, model.njoints, size=3)]
+        soles = [pin.SE3(pin.exp3(rng.normal(size=3)), rng.normal(0.0, 0.2, 3)) for _ in joints]
+        views = [x for j in joints for x in (data.oMi[j].rotation, data.oMi[j].translation,
+                                             data.v[j].vector)]
+        addr, dims = address_table(views, [True, False, False] * len(joints))
+        offsets, velocity = np.full((3, 3), 7.0), np.full((3, 3), 7.0)
+        kernels.stance_feet_kinematics(addr, dims, np.array([s.translation for s in soles]),
+                                       stance, offsets, velocity)
+        for k, (j, sole) in enumerate(zip(joints, soles)):
+            if not stance[k]:
+                assert (offsets[k] == 7.0).all() and (velocity[k] == 7.0).all()
+                continue
+            position = (data.oMi[j] * sole).translation
+            linear = pin.getFrameVelocity(model, data, j, sole, pin.LOCAL_WORLD_ALIGNED).linear
+            np.testing.assert_allclose(offsets[k], position, rtol=1e-14,
+                                       atol=1e-15 * np.abs(position).max())
+            np.testing.assert_allclose(velocity[k], linear, rtol=1e-14,
+                                       atol=1e-15 * np.abs(linear).max())

@@ -29,6 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 from hidyn.errors import ConfigurationError, InputShapeError
+from hidyn.model.addresses import address_table
 from hidyn.sim import kernels
 from hidyn.sim.sensors import SensorReadings
 
@@ -483,10 +484,22 @@ class LegImuEstimator(_ImuBase):
                     f"foot frame {frame!r} is not in the model; frames are {[f.name for f in model.frames]}"
                 )
         self._foot_ids = {f: model.getFrameId(f) for f in self.foot_frames}
-        # the feet's world positions in the kinematics pass: live views of the placements
-        # ``pin.updateFramePlacements`` writes
-        self._foot_translation = tuple(self.data.oMf[self._foot_ids[f]].translation
-                                       for f in self.foot_frames)
+        # the kinematics pass's results the feet need, by address (hidyn.model.addresses):
+        # per foot its parent joint's world rotation, translation and spatial velocity, views
+        # of this estimator's Pinocchio data (kept referenced here, as long as the data), and
+        # the sole's position in that joint
+        joints = [model.frames[self._foot_ids[f]].parentJoint for f in self.foot_frames]
+        data = self.data
+        self._joint_views = tuple(view for j in joints for view in (
+            data.oMi[j].rotation, data.oMi[j].translation, data.v[j].vector))
+        try:
+            self._joint_addr, self._joint_dims = address_table(
+                self._joint_views, [True, False, False] * len(joints))
+        except ValueError as e:
+            raise ConfigurationError(f"LegImuEstimator: Pinocchio's data views: {e}") from e
+        self._sole_in_joint = np.array(
+            [model.frames[self._foot_ids[f]].placement.translation for f in self.foot_frames],
+            dtype=float).reshape(len(joints), 3)
         nfeet = len(self.foot_frames)
         # per foot: in stance, normal force [N], foot - base [m] and foot velocity with the
         # base at rest [m/s] (world axes), anchor [m] and whether it holds one
@@ -547,8 +560,9 @@ class LegImuEstimator(_ImuBase):
         and the base position ``anchor - (foot - base)`` (the anchor is where the foot was when
         it touched down); their means weighted by the normal forces pull the prediction with
         ``velocity_blend_time`` and ``position_blend_time``. One forward-kinematics pass of
-        Pinocchio (placements and velocities), the frame placements (all, in one call), the
-        stance feet's velocities and the arithmetic in :func:`hidyn.sim.kernels.leg_imu_fuse`.
+        Pinocchio (placements and velocities), then the stance feet's positions and velocities
+        and the arithmetic in one compiled call
+        (:func:`hidyn.sim.kernels.leg_imu_fuse_kinematics`).
         """
         dt = self._dt(readings)
         rotation, _, acceleration = self._imu_to_base(readings)  # and q[3:7], v[3:6]
@@ -566,21 +580,14 @@ class LegImuEstimator(_ImuBase):
                 weights[k] = fz
                 any_stance = True
         if any_stance:
-            model, data = self.model, self.data
-            pin.forwardKinematics(model, data, self._q_kin, self._v_joint)
-            # every frame's placement in one call (the same product per frame as
-            # pin.updateFramePlacement, without a call and a copy per foot)
-            pin.updateFramePlacements(model, data)
-            for k, frame in enumerate(self.foot_frames):
-                if stance[k]:
-                    self._offsets[k] = self._foot_translation[k]
-                    self._foot_velocity[k] = pin.getFrameVelocity(
-                        model, data, self._foot_ids[frame], pin.LOCAL_WORLD_ALIGNED).linear
+            pin.forwardKinematics(self.model, self.data, self._q_kin, self._v_joint)
         config = self.config
-        kernels.leg_imu_fuse(float(dt), acceleration, rotation, stance, weights, self._offsets,
-                             self._foot_velocity, self._anchor_position, self._anchored,
-                             self._world_velocity, self.q, self.v,
-                             float(config.velocity_blend_time), float(config.position_blend_time))
+        # the stance feet's positions and velocities from that pass, then the fusion
+        kernels.leg_imu_fuse_kinematics(
+            self._joint_addr, self._joint_dims, self._sole_in_joint, float(dt), acceleration,
+            rotation, stance, weights, self._offsets, self._foot_velocity, self._anchor_position,
+            self._anchored, self._world_velocity, self.q, self.v,
+            float(config.velocity_blend_time), float(config.position_blend_time))
         return self.q.copy(), self.v.copy()
 
 

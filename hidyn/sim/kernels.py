@@ -15,8 +15,9 @@
 * :func:`contact_forces` - MuJoCo's ``mj_contactForce`` for all contacts in one pass.
 * :func:`transpose_times` - ``R^T x`` of a 3x3 matrix as numpy computes it.
 * :func:`imu_to_base`, :func:`observer_update`, :func:`observer_update_gated`,
-  :func:`leg_imu_fuse` (with :func:`exp3`, :func:`log3`, :func:`quat_to_matrix`, :func:`matrix_to_quat`: Pinocchio's formulas) - the
-  arithmetic of the estimators of :mod:`hidyn.sim.estimation`.
+  :func:`observed_joints`, :func:`leg_imu_fuse`, :func:`stance_feet_kinematics` (with
+  :func:`exp3`, :func:`log3`, :func:`quat_to_matrix`, :func:`matrix_to_quat`: Pinocchio's
+  formulas) - the arithmetic of the estimators of :mod:`hidyn.sim.estimation`.
 
 Each kernel repeats the arithmetic of the numpy code it replaces operation by operation (same
 order, same clipping, no fused multiply-add unless numpy's own product or dot used one: then the
@@ -40,6 +41,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
+from hidyn.model.addresses import address_table, array1, fortran_array2
 from hidyn.model.lie import exp3, log3, matrix_to_quat, quat_to_matrix
 
 
@@ -551,6 +553,47 @@ def leg_imu_fuse(dt, acceleration, rotation, stance, weights, offsets, foot_velo
                 + rotation[2, r] * world_velocity[2])
 
 
+@nb.njit(cache=True, nogil=True)
+def stance_feet_kinematics(addr, dims, sole_in_joint, stance, offsets, foot_velocity):
+    """Per foot in ``stance``, after Pinocchio's forward kinematics: the sole's world position
+    ``t + R p`` (``offsets[k]``: ``(data.oMi[j] * placement).translation``) and its linear
+    velocity in world axes ``R (v + w x p)`` (``foot_velocity[k]``: ``pin.getFrameVelocity(...,
+    LOCAL_WORLD_ALIGNED).linear``), from its parent joint's world rotation ``R``, translation
+    ``t`` and spatial velocity ``(v, w)`` (``data.oMi[j]``, ``data.v[j]``: entries ``3 k``,
+    ``3 k + 1``, ``3 k + 2`` of the address table) and the sole's position ``p`` in the joint
+    (``sole_in_joint[k]``). In Pinocchio's order of operations (its 3x3 products, two rows
+    in a packet: ``a0 + a1 + a2`` for those, ``a0 + (a1 + a2)`` for the third): the same
+    numbers as those calls where Pinocchio is built without fused multiply-adds (its wheels),
+    to round-off otherwise; without a call and an array per foot."""
+    for k in range(stance.shape[0]):
+        if not stance[k]:
+            continue
+        R = fortran_array2(addr, dims, 3 * k)
+        t = array1(addr, dims, 3 * k + 1)
+        v = array1(addr, dims, 3 * k + 2)
+        p0, p1, p2 = sole_in_joint[k, 0], sole_in_joint[k, 1], sole_in_joint[k, 2]
+        for r in range(2):
+            offsets[k, r] = t[r] + (R[r, 0] * p0 + R[r, 1] * p1 + R[r, 2] * p2)
+        offsets[k, 2] = t[2] + (R[2, 0] * p0 + (R[2, 1] * p1 + R[2, 2] * p2))
+        w0, w1, w2 = v[3], v[4], v[5]
+        c0 = v[0] + (w1 * p2 - w2 * p1)
+        c1 = v[1] + (w2 * p0 - w0 * p2)
+        c2 = v[2] + (w0 * p1 - w1 * p0)
+        for r in range(2):
+            foot_velocity[k, r] = R[r, 0] * c0 + R[r, 1] * c1 + R[r, 2] * c2
+        foot_velocity[k, 2] = R[2, 0] * c0 + (R[2, 1] * c1 + R[2, 2] * c2)
+
+
+@nb.njit(cache=True, nogil=True)
+def leg_imu_fuse_kinematics(addr, dims, sole_in_joint, dt, acceleration, rotation, stance,
+                            weights, offsets, foot_velocity, anchors, anchored, world_velocity,
+                            q, v, velocity_blend, position_blend):
+    """:func:`stance_feet_kinematics`, then :func:`leg_imu_fuse`, in one call."""
+    stance_feet_kinematics(addr, dims, sole_in_joint, stance, offsets, foot_velocity)
+    leg_imu_fuse(dt, acceleration, rotation, stance, weights, offsets, foot_velocity, anchors,
+                 anchored, world_velocity, q, v, velocity_blend, position_blend)
+
+
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``np.cross`` of two 3-vectors with its arithmetic (``a1 b2 - a2 b1``, ...), without its
     ~10 us of per-call array handling."""
@@ -611,12 +654,19 @@ def warm_up() -> float:
     leg_imu_fuse(1e-3, np.zeros(3), eye, np.ones(n, dtype=np.bool_), np.ones(n), np.zeros((n, 3)),
                  np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, dtype=np.bool_), np.zeros(3),
                  np.zeros(7 + n), np.zeros(6 + n), 0.02, 0.05)
+    joints = [np.asfortranarray(np.eye(3)), np.zeros(3), np.zeros(6)] * n  # R, t, v per foot
+    addr, dims = address_table(joints, [True, False, False] * n)
+    leg_imu_fuse_kinematics(addr, dims, np.zeros((n, 3)), 1e-3, np.zeros(3), eye,
+                            np.ones(n, dtype=np.bool_), np.ones(n), np.zeros((n, 3)),
+                            np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, dtype=np.bool_),
+                            np.zeros(3), np.zeros(7 + n), np.zeros(6 + n), 0.02, 0.05)
     _WARM_S = time.perf_counter() - start
     return _WARM_S
 
 
 __all__ = ["accumulate_slip", "clip_to_ctrl", "contact_forces", "contact_wrenches", "cross3",
-           "encoders", "exp3", "hydraulic_to_ctrl", "hydraulic_update", "imu_reading", "imu_to_base", "leg_imu_fuse",
-           "log3", "low_pass_velocity", "matrix_to_quat", "mj_to_pin_q", "observed_joints",
-           "observer_update", "observer_update_gated",
-           "quat_to_matrix", "rest_quantities", "touching_feet", "transpose_times", "warm_up"]
+           "encoders", "exp3", "hydraulic_to_ctrl", "hydraulic_update", "imu_reading",
+           "imu_to_base", "leg_imu_fuse", "leg_imu_fuse_kinematics", "log3", "low_pass_velocity",
+           "matrix_to_quat", "mj_to_pin_q", "observed_joints", "observer_update",
+           "observer_update_gated", "quat_to_matrix", "rest_quantities",
+           "stance_feet_kinematics", "touching_feet", "transpose_times", "warm_up"]
