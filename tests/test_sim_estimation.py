@@ -424,7 +424,7 @@ def test_estimators_load_their_kernels_at_construction_not_in_a_tick():
     before, after = json.loads(result.stdout.strip().splitlines()[-1])
     assert after == before
     assert all(before[name] > 0 for name in ("imu_to_base", "observer_update",
-                                             "observer_update_gated", "observed_joints",
+                                             "observer_update_gated", "imu_and_observed_joints",
                                              "leg_imu_fuse_kinematics", "transpose_times"))
 
 

@@ -518,24 +518,35 @@ class LegImuEstimator(_ImuBase):
         super().reset(q, v)
         self._anchored[:] = False
 
-    def _joints_for_kinematics(self, readings: SensorReadings) -> None:
-        """:meth:`_joints`, then the kinematics pass's inputs ``q_kin`` and ``v_joint``: ``q``
-        and ``v`` with the base at the origin and its linear velocity zero. With the joint
-        observer running (started, a period > 0) all of it in one compiled call
-        (:func:`hidyn.sim.kernels.observed_joints`: the same arithmetic)."""
+    def _imu_and_joints(self, readings: SensorReadings) -> None:
+        """:meth:`_imu_to_base` and :meth:`_joints`, then the kinematics pass's inputs
+        ``q_kin`` and ``v_joint``: ``q`` and ``v`` with the base at the origin and its linear
+        velocity zero. With the joint observer running (started, a period > 0) and readings
+        of the right sizes, all of it in one compiled call
+        (:func:`hidyn.sim.kernels.imu_and_observed_joints`: the same arithmetic); otherwise
+        step by step (which raises on readings of the wrong size)."""
         observer = self.joint_observer
         dt = self._last_dt
         if observer is not None and observer._started and dt > 0.0:
+            quat = _kernel_input(readings.imu_orientation)
+            gyro = _kernel_input(readings.imu_angular_velocity)
+            accel = _kernel_input(readings.imu_linear_acceleration)
             position = _kernel_input(readings.joint_position)
-            if position.shape == (observer.n,):
+            if (quat.shape == (4,) and gyro.shape == (3,) and accel.shape == (3,)
+                    and position.shape == (observer.n,)):
                 kq, kv = observer.gains(dt)
-                gated = observer.gate > 0
                 _, kq_fast, kv_fast, gate, hold = observer._fast_gain
-                kernels.observed_joints(position, float(dt), kq, kv, gated, kq_fast, kv_fast,
-                                        gate, hold, observer.fast, observer.q, observer.v,
-                                        observer.u, self.q, self.v, self._q_kin, self._v_joint)
+                config = self.config
+                kernels.imu_and_observed_joints(
+                    quat, gyro, accel, dt, self._rotation_bi, self._offset_bi,
+                    float(config.orientation_blend_time),
+                    float(config.angular_velocity_blend_time), self._imu_rotation, self._omega,
+                    self._filter_started, self._rotation, self._acceleration, position, kq, kv,
+                    observer.gate > 0, kq_fast, kv_fast, gate, hold, observer.fast, observer.q,
+                    observer.v, observer.u, self.q, self.v, self._q_kin, self._v_joint)
                 return
-        self._joints(readings)  # the shape checks and the observer's start
+        self._imu_to_base(readings)  # the shape checks, the observer's start
+        self._joints(readings)
         q_kin, v_joint = self._q_kin, self._v_joint
         q_kin[:] = self.q
         q_kin[:3] = 0.0
@@ -565,8 +576,8 @@ class LegImuEstimator(_ImuBase):
         (:func:`hidyn.sim.kernels.leg_imu_fuse_kinematics`).
         """
         dt = self._dt(readings)
-        rotation, _, acceleration = self._imu_to_base(readings)  # and q[3:7], v[3:6]
-        self._joints_for_kinematics(readings)  # q[7:], v[6:], and q_kin, v_joint
+        self._imu_and_joints(readings)  # q[3:], v[3:], and q_kin, v_joint
+        rotation, acceleration = self._rotation, self._acceleration  # the base's, this tick
         wrenches = readings.foot_wrench
         threshold = self.config.contact_force_threshold
         stance, weights = self._stance, self._weights

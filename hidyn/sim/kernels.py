@@ -15,7 +15,8 @@
 * :func:`contact_forces` - MuJoCo's ``mj_contactForce`` for all contacts in one pass.
 * :func:`transpose_times` - ``R^T x`` of a 3x3 matrix as numpy computes it.
 * :func:`imu_to_base`, :func:`observer_update`, :func:`observer_update_gated`,
-  :func:`observed_joints`, :func:`leg_imu_fuse`, :func:`stance_feet_kinematics` (with
+  :func:`observed_joints`, :func:`imu_and_observed_joints`, :func:`leg_imu_fuse`,
+  :func:`stance_feet_kinematics` (with
   :func:`exp3`, :func:`log3`, :func:`quat_to_matrix`, :func:`matrix_to_quat`: Pinocchio's
   formulas) - the arithmetic of the estimators of :mod:`hidyn.sim.estimation`.
 
@@ -511,6 +512,18 @@ def observed_joints(position, dt, kq, kv, gated, kq_fast, kv_fast, gate, hold, f
 
 
 @nb.njit(cache=True, nogil=True)
+def imu_and_observed_joints(quat, gyro, accel, dt, rotation_bi, offset_bi, orientation_blend,
+                            angular_blend, state_rotation, state_omega, state_flags, rotation,
+                            acceleration, position, kq, kv, gated, kq_fast, kv_fast, gate, hold,
+                            fast, obs_q, obs_v, obs_u, q, v, q_kin, v_joint):
+    """:func:`imu_to_base`, then :func:`observed_joints`, in one call (the same period ``dt``)."""
+    imu_to_base(quat, gyro, accel, dt, rotation_bi, offset_bi, orientation_blend, angular_blend,
+                state_rotation, state_omega, state_flags, q, v, rotation, acceleration)
+    observed_joints(position, dt, kq, kv, gated, kq_fast, kv_fast, gate, hold, fast, obs_q,
+                    obs_v, obs_u, q, v, q_kin, v_joint)
+
+
+@nb.njit(cache=True, nogil=True)
 def leg_imu_fuse(dt, acceleration, rotation, stance, weights, offsets, foot_velocity, anchors,
                  anchored, world_velocity, q, v, velocity_blend, position_blend):
     """The rest of :meth:`hidyn.sim.estimation.LegImuEstimator.update` after the IMU and the
@@ -648,9 +661,12 @@ def warm_up() -> float:
     observer_update_gated(np.zeros(n), 1e-3, 0.5, 10.0, 0.6, 300.0, 1e-4, 50,
                           np.zeros(n, dtype=np.int64), np.zeros(n), np.zeros(n), np.zeros(n))
     for gated in (True, False):
-        observed_joints(np.zeros(n), 1e-3, 0.5, 10.0, gated, 0.6, 300.0, 1e-4, 50,
-                        np.zeros(n, dtype=np.int64), np.zeros(n), np.zeros(n), np.zeros(n),
-                        np.zeros(7 + n), np.zeros(6 + n), np.zeros(7 + n), np.zeros(6 + n))
+        imu_and_observed_joints(
+            np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3), 1e-3, eye, np.zeros(3),
+            0.05, 0.01, np.eye(3), np.zeros(3), flags, np.zeros((3, 3)), np.zeros(3),
+            np.zeros(n), 0.5, 10.0, gated, 0.6, 300.0, 1e-4, 50, np.zeros(n, dtype=np.int64),
+            np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(7 + n), np.zeros(6 + n),
+            np.zeros(7 + n), np.zeros(6 + n))
     leg_imu_fuse(1e-3, np.zeros(3), eye, np.ones(n, dtype=np.bool_), np.ones(n), np.zeros((n, 3)),
                  np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n, dtype=np.bool_), np.zeros(3),
                  np.zeros(7 + n), np.zeros(6 + n), 0.02, 0.05)
@@ -665,8 +681,8 @@ def warm_up() -> float:
 
 
 __all__ = ["accumulate_slip", "clip_to_ctrl", "contact_forces", "contact_wrenches", "cross3",
-           "encoders", "exp3", "hydraulic_to_ctrl", "hydraulic_update", "imu_reading",
-           "imu_to_base", "leg_imu_fuse", "leg_imu_fuse_kinematics", "log3", "low_pass_velocity",
+           "encoders", "exp3", "hydraulic_to_ctrl", "hydraulic_update", "imu_and_observed_joints",
+           "imu_reading", "imu_to_base", "leg_imu_fuse", "leg_imu_fuse_kinematics", "log3", "low_pass_velocity",
            "matrix_to_quat", "mj_to_pin_q", "observed_joints", "observer_update",
            "observer_update_gated", "quat_to_matrix", "rest_quantities",
            "stance_feet_kinematics", "touching_feet", "transpose_times", "warm_up"]
