@@ -231,7 +231,7 @@ class JointObserver:
         self.fast = np.zeros(self.n, dtype=np.int64)  # ticks left on the fast gains, per joint
         self._started = False
         self._gain: tuple[float, float, float] = (float("nan"), 0.0, 0.0)  # (dt, kq, kv)
-        self._last_dt = float("nan")  # the period of the last gains() call, before rounding
+        self._last_gains_dt = float("nan")  # the period of the last gains() call, unrounded
         # (dt, kq, kv, residual gate [rad], hold [ticks]) of the fast gains
         self._fast_gain: tuple[float, float, float, float, int] = (float("nan"), 0.0, 0.0, 0.0, 0)
 
@@ -249,9 +249,9 @@ class JointObserver:
         ``fast_acceleration_std`` and the residual gate. The period is taken to the nanosecond
         (tick-to-tick time differences of one nominal period differ in their last bits: they
         get the same gains) and kept with its gains until it changes."""
-        if dt == self._last_dt:  # the same period as the last call: the same gains
+        if dt == self._last_gains_dt:  # the same period as the last call: the same gains
             return self._gain[1], self._gain[2]
-        self._last_dt = dt
+        self._last_gains_dt = dt
         dt = max(round(dt * 1e9), 1) / 1e9
         if self._gain[0] != dt:
             kq, kv, innovation = stationary_gains(dt, self.acceleration_std, self.position_std)
