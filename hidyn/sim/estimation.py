@@ -29,6 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 from hidyn.errors import ConfigurationError, InputShapeError
+from hidyn.model.addresses import address_table
 from hidyn.sim import kernels
 from hidyn.sim.sensors import SensorReadings
 
@@ -225,6 +226,7 @@ class JointObserver:
         self.fast = np.zeros(self.n, dtype=np.int64)  # ticks left on the fast gains, per joint
         self._started = False
         self._gain: tuple[float, float, float] = (float("nan"), 0.0, 0.0)  # (dt, kq, kv)
+        self._last_gains_dt = float("nan")  # the period of the last gains() call, unrounded
         # (dt, kq, kv, residual gate [rad], hold [ticks]) of the fast gains
         self._fast_gain: tuple[float, float, float, float, int] = (float("nan"), 0.0, 0.0, 0.0, 0)
 
@@ -242,6 +244,9 @@ class JointObserver:
         ``fast_acceleration_std`` and the residual gate. The period is taken to the nanosecond
         (tick-to-tick time differences of one nominal period differ in their last bits: they
         get the same gains) and kept with its gains until it changes."""
+        if dt == self._last_gains_dt:  # the same period as the last call: the same gains
+            return self._gain[1], self._gain[2]
+        self._last_gains_dt = dt
         dt = max(round(dt * 1e9), 1) / 1e9
         if self._gain[0] != dt:
             kq, kv, innovation = stationary_gains(dt, self.acceleration_std, self.position_std)
@@ -376,7 +381,8 @@ class _ImuBase:
         observer = self.joint_observer
         if observer is None:
             return
-        valid = (qdd is not None and np.shape(qdd) == (self.model.nv,)
+        shape = qdd.shape if type(qdd) is np.ndarray else np.shape(qdd)
+        valid = (qdd is not None and shape == (self.model.nv,)
                  and self.config.use_planned_acceleration)
         u = observer.u
         if not valid:
@@ -389,7 +395,8 @@ class _ImuBase:
 
     def _joints(self, readings: SensorReadings) -> None:
         position = readings.joint_position
-        if np.shape(position) != (self.model.nq - 7,):
+        shape = position.shape if type(position) is np.ndarray else np.shape(position)
+        if shape != (self.model.nq - 7,):
             raise InputShapeError(f"joint positions have shape {np.shape(position)}, expected "
                                   f"({self.model.nq - 7},)")
         self.q[7:] = position
@@ -472,6 +479,22 @@ class LegImuEstimator(_ImuBase):
                     f"foot frame {frame!r} is not in the model; frames are {[f.name for f in model.frames]}"
                 )
         self._foot_ids = {f: model.getFrameId(f) for f in self.foot_frames}
+        # the kinematics pass's results the feet need, by address (hidyn.model.addresses):
+        # per foot its parent joint's world rotation, translation and spatial velocity, views
+        # of this estimator's Pinocchio data (kept referenced here, as long as the data), and
+        # the sole's position in that joint
+        joints = [model.frames[self._foot_ids[f]].parentJoint for f in self.foot_frames]
+        data = self.data
+        self._joint_views = tuple(view for j in joints for view in (
+            data.oMi[j].rotation, data.oMi[j].translation, data.v[j].vector))
+        try:
+            self._joint_addr, self._joint_dims = address_table(
+                self._joint_views, [True, False, False] * len(joints))
+        except ValueError as e:
+            raise ConfigurationError(f"LegImuEstimator: Pinocchio's data views: {e}") from e
+        self._sole_in_joint = np.array(
+            [model.frames[self._foot_ids[f]].placement.translation for f in self.foot_frames],
+            dtype=float).reshape(len(joints), 3)
         nfeet = len(self.foot_frames)
         # per foot: in stance, normal force [N], foot - base [m] and foot velocity with the
         # base at rest [m/s] (world axes), anchor [m] and whether it holds one
@@ -489,6 +512,41 @@ class LegImuEstimator(_ImuBase):
         """Start from a known state; feet anchors are re-taken at the next contact."""
         super().reset(q, v)
         self._anchored[:] = False
+
+    def _imu_and_joints(self, readings: SensorReadings) -> None:
+        """:meth:`_imu_to_base` and :meth:`_joints`, then the kinematics pass's inputs
+        ``q_kin`` and ``v_joint``: ``q`` and ``v`` with the base at the origin and its linear
+        velocity zero. With the joint observer running (started, a period > 0) and readings
+        of the right sizes, all of it in one compiled call
+        (:func:`hidyn.sim.kernels.imu_and_observed_joints`: the same arithmetic); otherwise
+        step by step (which raises on readings of the wrong size)."""
+        observer = self.joint_observer
+        dt = self._last_dt
+        if observer is not None and observer._started and dt > 0.0:
+            quat = _kernel_input(readings.imu_orientation)
+            gyro = _kernel_input(readings.imu_angular_velocity)
+            accel = _kernel_input(readings.imu_linear_acceleration)
+            position = _kernel_input(readings.joint_position)
+            if (quat.shape == (4,) and gyro.shape == (3,) and accel.shape == (3,)
+                    and position.shape == (observer.n,)):
+                kq, kv = observer.gains(dt)
+                _, kq_fast, kv_fast, gate, hold = observer._fast_gain
+                config = self.config
+                kernels.imu_and_observed_joints(
+                    quat, gyro, accel, dt, self._rotation_bi, self._offset_bi,
+                    float(config.orientation_blend_time),
+                    float(config.angular_velocity_blend_time), self._imu_rotation, self._omega,
+                    self._filter_started, self._rotation, self._acceleration, position, kq, kv,
+                    observer.gate > 0, kq_fast, kv_fast, gate, hold, observer.fast, observer.q,
+                    observer.v, observer.u, self.q, self.v, self._q_kin, self._v_joint)
+                return
+        self._imu_to_base(readings)  # the shape checks, the observer's start
+        self._joints(readings)
+        q_kin, v_joint = self._q_kin, self._v_joint
+        q_kin[:] = self.q
+        q_kin[:3] = 0.0
+        v_joint[:] = self.v
+        v_joint[:3] = 0.0
 
     def stance_feet(self, readings: SensorReadings) -> list[str]:
         """Feet loaded above the contact threshold."""
@@ -508,42 +566,34 @@ class LegImuEstimator(_ImuBase):
         and the base position ``anchor - (foot - base)`` (the anchor is where the foot was when
         it touched down); their means weighted by the normal forces pull the prediction with
         ``velocity_blend_time`` and ``position_blend_time``. One forward-kinematics pass of
-        Pinocchio (placements and velocities), the frame placements of the stance feet only,
-        and the arithmetic in :func:`hidyn.sim.kernels.leg_imu_fuse`.
+        Pinocchio (placements and velocities), then the stance feet's positions and velocities
+        and the arithmetic in one compiled call
+        (:func:`hidyn.sim.kernels.leg_imu_fuse_kinematics`).
         """
         dt = self._dt(readings)
-        rotation, _, acceleration = self._imu_to_base(readings)  # and q[3:7], v[3:6]
-        self._joints(readings)
+        self._imu_and_joints(readings)  # q[3:], v[3:], and q_kin, v_joint
+        rotation, acceleration = self._rotation, self._acceleration  # the base's, this tick
         wrenches = readings.foot_wrench
         threshold = self.config.contact_force_threshold
         stance, weights = self._stance, self._weights
         any_stance = False
         for k, frame in enumerate(self.foot_frames):
             wrench = wrenches.get(frame)
-            on = wrench is not None and wrench[2] > threshold
+            fz = float(wrench[2]) if wrench is not None else 0.0
+            on = wrench is not None and fz > threshold
             stance[k] = on
             if on:
-                weights[k] = float(wrench[2])
+                weights[k] = fz
                 any_stance = True
         if any_stance:
-            model, data = self.model, self.data
-            q_kin, v_joint = self._q_kin, self._v_joint
-            q_kin[:] = self.q
-            q_kin[:3] = 0.0
-            v_joint[:] = self.v
-            v_joint[:3] = 0.0
-            pin.forwardKinematics(model, data, q_kin, v_joint)
-            for k, frame in enumerate(self.foot_frames):
-                if stance[k]:
-                    frame_id = self._foot_ids[frame]
-                    self._offsets[k] = pin.updateFramePlacement(model, data, frame_id).translation
-                    self._foot_velocity[k] = pin.getFrameVelocity(
-                        model, data, frame_id, pin.LOCAL_WORLD_ALIGNED).linear
+            pin.forwardKinematics(self.model, self.data, self._q_kin, self._v_joint)
         config = self.config
-        kernels.leg_imu_fuse(float(dt), acceleration, rotation, stance, weights, self._offsets,
-                             self._foot_velocity, self._anchor_position, self._anchored,
-                             self._world_velocity, self.q, self.v,
-                             float(config.velocity_blend_time), float(config.position_blend_time))
+        # the stance feet's positions and velocities from that pass, then the fusion
+        kernels.leg_imu_fuse_kinematics(
+            self._joint_addr, self._joint_dims, self._sole_in_joint, float(dt), acceleration,
+            rotation, stance, weights, self._offsets, self._foot_velocity, self._anchor_position,
+            self._anchored, self._world_velocity, self.q, self.v,
+            float(config.velocity_blend_time), float(config.position_blend_time))
         return self.q.copy(), self.v.copy()
 
 
@@ -628,7 +678,7 @@ class LoadCalibration:
         a_z = float(rotation_imu[2] @ readings.imu_linear_acceleration) + GRAVITY[2]
         dt = 0.0 if self._last is None else max(t - self._last, 0.0)
         self._last = t
-        if not (np.isfinite(fz) and np.isfinite(a_z)) or fz < self.min_force_fraction * self.mass * 9.81:
+        if not (math.isfinite(fz) and math.isfinite(a_z)) or fz < self.min_force_fraction * self.mass * 9.81:
             return self.force
         sample = fz - self.mass * (-GRAVITY[2] + a_z)
         if dt > 0:
