@@ -27,6 +27,12 @@ from hidyn.experiments.scenarios.phases import (
 )
 from hidyn.sim import Conditions
 
+#: the rest and fall criteria of a push with step recovery: a sole that tips or lifts is no
+#: fall while the robot steps (the swing foot lifts, the rear heel rises); the pelvis tilt and
+#: height still are, and being at rest still needs both soles flat and down
+STEPPING_REST = RestCriteria(fail_sole_tilt_deg=90.0, fail_sole_lift=1.0)
+
+
 # ---------------------------------------------------------------------- scenarios
 #: the joint observer's innovation gate [sd] of ``push`` under real conditions
 #: (:class:`hidyn.sim.estimation.EstimatorConfig` ``observer_gate``; off in
@@ -80,7 +86,8 @@ def push(opts: ScenarioOptions) -> ScenarioResult:
     loop.plant.apply_push(body, force, start=t_push, duration=width)
     duration = opts.duration or SCENARIOS["push"].default_duration
     monitor = RestMonitor(loop, [c.frame for c in loop.robot.contacts], t_push + width,
-                          RestCriteria(), stop_when_survived=False)
+                          STEPPING_REST if opts.recovery == "step" else RestCriteria(),
+                          stop_when_survived=False)
 
     @plant_side  # the true state and the log only: the parallel loop may run it with the plant
     def stop(lp) -> str:
