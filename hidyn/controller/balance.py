@@ -130,8 +130,7 @@ class BalanceDesign:
         cop_margin_fraction: each margin is at most this fraction of the support's
             half-extent along its axis (one sole's 4.5 cm half-width keeps 9 mm, not 2 cm).
         cop_region, corner_cut: "box" (the support box less the margins) or "octagon" (its
-            corners cut to ``|dx| / X + |dy| / Y <= corner_cut``; "diamond", its name before,
-            is accepted for one release).
+            corners cut to ``|dx| / X + |dy| / Y <= corner_cut``; "diamond" before).
         hip_strategy: give what the saturated CoP cannot take to ``tau`` (False: cut ``a``).
         saturated_angular_damping: [1/s] with the hip strategy off, ``tau = -k l`` (bounded by
             ``max_angular_rate``) while the CoP saturates, instead of 0.

@@ -173,8 +173,7 @@ class StackGains:
             ``cop_margin`` in the Table II stack with a designed feedback ("dcm", "lqr") that
             does not split the load (:class:`~hidyn.controller.balance.BalanceDesign`).
         balance: the balance stacks' momentum feedback (Tables II, IV): "paper" (Eq. 17, the
-            gains above; "pd" before, accepted for one release), "dcm" or "lqr"
-            (:mod:`hidyn.controller.balance`); vertical rows: the PD.
+            gains above; "pd" before), "dcm" or "lqr" (:mod:`hidyn.controller.balance`).
         balance_design: the "dcm" and "lqr" laws' scales and gains (``balance`` sets its law).
     """
 

@@ -67,9 +67,8 @@ class ScenarioOptions:
         cop_region: the CoP region of the designed laws, "octagon" (the default) or "box"
             (:attr:`~hidyn.controller.balance.BalanceDesign.cop_region`; "diamond", the
             octagon's name before, is accepted for one release); not used by "paper".
-        recovery: "none" (the feet stay where they are) or "step" (the controller steps when
-            the feet cannot hold the push: :class:`hidyn.controller.step_recovery.StepRecovery`;
-            hidyn only).
+        recovery: "none" (the feet stay) or "step" (hidyn steps when they cannot hold a push,
+            :class:`hidyn.controller.step_recovery.StepRecovery`; experimental).
         rt_priority: run the loop's process(es) under ``SCHED_FIFO`` at this priority (1-99;
             :mod:`hidyn.experiments.scheduling`; where the process may not, the normal
             scheduler, the reason in ``loop.scheduler_used``); None: the normal scheduler.
