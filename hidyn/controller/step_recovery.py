@@ -273,6 +273,7 @@ class StepRecovery:
         self._landing: tuple[float, float] | None = None
         self._com_from: np.ndarray | None = None
         self._com_target = np.zeros(2)
+        self._edges: tuple | None = None  # (key, support edges): _support_edges
         self._settle_from = 0.0
         self._com_z = 0.0
         self._com_to: np.ndarray | None = None
@@ -323,7 +324,11 @@ class StepRecovery:
     def dcm(self) -> np.ndarray:
         """The measured DCM (2,) [m]: CoM + CoM velocity / omega (the controller's estimate)."""
         state = self.controller.state
-        return state.com[:2] + state.com_velocity[:2] / self._omega(state)
+        cx, cy, cz = state.com.tolist()
+        vx, vy, _ = state.com_velocity.tolist()
+        ground = min(float(state.frame_translation(self._frames[c])[2]) for c in self.feet)
+        inv_omega = math.sqrt(max(cz - ground, 1e-3) / GRAVITY)
+        return np.array([cx + vx * inv_omega, cy + vy * inv_omega])
 
     def _corners(self, contact: str, margin: float = 0.0) -> np.ndarray:
         oMf = self.controller.state.frame_placement(self._frames[contact])
@@ -331,19 +336,39 @@ class StepRecovery:
         local = np.array([[hx, hy, 0.0], [-hx, hy, 0.0], [-hx, -hy, 0.0], [hx, -hy, 0.0]])
         return (local @ oMf.rotation.T + oMf.translation)[:, :2]
 
-    def support_distance(self, point: np.ndarray) -> float:
+    def support_distance(self, point) -> float:
         """How far ``point`` (2,) lies outside the support polygon of the active feet [m]
-        (negative inside: minus the distance to the nearest edge)."""
+        (negative inside: minus the distance to the nearest edge).
+
+        The polygon's edges are kept until a foot moves by 1 mm or the contacts change, and
+        the test is a few float operations per edge (it runs every standing tick)."""
+        edges = self._support_edges()
+        if not edges:
+            return math.inf
+        x, y = float(point[0]), float(point[1])
+        return max(nx * x + ny * y - c for nx, ny, c in edges)
+
+    def _support_edges(self) -> list[tuple[float, float, float]]:
+        """Outward unit normals and offsets ``(nx, ny, c)`` of the support polygon's edges
+        (``n . p <= c`` inside), cached against the active feet's positions."""
         from hidyn.model.capturability import convex_hull
 
-        active = [c for c in self.controller.active_contacts if c in self._frames]
-        if not active:
-            return math.inf
-        hull = convex_hull(np.concatenate([self._corners(c) for c in active]))
-        edges = np.roll(hull, -1, axis=0) - hull
-        normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)  # outward (counter-clockwise)
-        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-        return float(np.max(np.einsum("ij,ij->i", normals, point - hull)))
+        state = self.controller.state
+        active = tuple(c for c in self.controller.active_contacts if c in self._frames)
+        key = (active, tuple(round(float(v) * 1e3) for c in active
+                             for v in state.frame_translation(self._frames[c])[:2]))
+        if self._edges is not None and self._edges[0] == key:
+            return self._edges[1]
+        edges: list[tuple[float, float, float]] = []
+        if active:
+            hull = convex_hull(np.concatenate([self._corners(c) for c in active]))
+            for a, b in zip(hull, np.roll(hull, -1, axis=0), strict=True):
+                nx, ny = float(b[1] - a[1]), float(a[0] - b[0])  # outward (counter-clockwise)
+                norm = math.hypot(nx, ny)
+                nx, ny = nx / norm, ny / norm
+                edges.append((nx, ny, nx * float(a[0]) + ny * float(a[1])))
+        self._edges = (key, edges)
+        return edges
 
     def _nearest_on_sole(self, contact: str, point: np.ndarray, margin: float) -> np.ndarray:
         oMf = self.controller.state.frame_placement(self._frames[contact])
