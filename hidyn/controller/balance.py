@@ -367,18 +367,21 @@ class DesignedMomentumTask(MomentumTask):
 
     def _gains(self, mass: float, z: float, lo, hi, tick: int = 0) -> tuple:
         """Per-axis LQR gains, recomputed only when the support changes (its contacts, or its
-        extent or the CoM height by more than 1 cm), never per tick; after a change of the
-        contacts ramped from the gains in use over ``gain_ramp`` (``tick``: the state's
-        tick count)."""
+        extent or the CoM height by 1 cm or more from the values the gains were computed
+        for: a hysteresis, so that noise about a value recomputes nothing), never per tick;
+        after a change of the contacts ramped from the gains in use over ``gain_ramp``
+        (``tick``: the state's tick count)."""
         half = np.maximum(0.5 * (hi - lo), 0.01)
-        key = (self._active, round(z, 2), *np.round(half, 2))
-        if key != self._gain_key:
+        used = self._gain_key
+        if (used is None or used[0] != self._active or abs(z - used[1]) >= 0.01
+                or abs(float(half[0]) - used[2]) >= 0.01
+                or abs(float(half[1]) - used[3]) >= 0.01):
             design = self.active_design
-            if (self._K is not None and self._gain_key is not None
-                    and key[0] != self._gain_key[0] and design.gain_ramp > 0):
+            if (self._K is not None and used is not None
+                    and used[0] != self._active and design.gain_ramp > 0):
                 self._ramp = (self._ramped(tick), tick)
             self._K = tuple(lqr_axis_gains(mass, z, float(h), design) for h in half)
-            self._gain_key = key
+            self._gain_key = (self._active, float(z), float(half[0]), float(half[1]))
             self.gain_updates += 1
         return self._ramped(tick)
 
