@@ -45,11 +45,13 @@ def test_the_swing_level_sits_above_the_balance_task():
     assert "swing_foot" not in stack  # added at lift-off only
 
 
-def test_a_push_the_feet_hold_causes_no_step():
-    """0.8 of the fixed-support bound, forward, under real conditions: no step, at rest."""
-    opts = ScenarioOptions(balance="lqr", recovery="step", seed=0, duration=4.5)
+@pytest.mark.parametrize("direction, seed", [(0.0, 0), (90.0, 1), (225.0, 2)])
+def test_a_push_the_feet_hold_causes_no_step(direction, seed):
+    """0.8 of the fixed-support bound under real conditions: no step, back at rest."""
+    opts = ScenarioOptions(balance="lqr", recovery="step", seed=seed, duration=5.0,
+                           direction=direction)
     loop = make_loop(dataclasses.replace(opts, recovery="none"), "table2-balance")
-    impulse = 0.8 * capture_bound(loop, 0.0)
+    impulse = 0.8 * capture_bound(loop, direction)
     result = run_scenario("push", dataclasses.replace(opts, impulse=impulse))
     assert result.metrics["step_count"] == 0
     assert result.metrics["survived"] is True
