@@ -57,6 +57,23 @@ def test_a_push_the_feet_hold_causes_no_step(direction, seed):
     assert result.metrics["survived"] is True
 
 
+def test_the_unloading_cap_starts_at_the_planned_force():
+    """The swing foot's normal force is capped from what the controller planned on it (about
+    half the weight standing) down to 0: no jump of the cap to 0 at the decision."""
+    opts = ScenarioOptions(balance="lqr", recovery="step", conditions="ideal")
+    loop = make_loop(opts, "table2-balance")
+    body = loop.robot.push_points()["pelvis"]
+    loop.plant.apply_push(body, np.array([30.0 / 0.1, 0.0, 0.0]), start=1.0, duration=0.1)
+    recovery = loop.recovery
+    while recovery.phase == "stand" and loop.tick < 1200:
+        loop.step()
+    assert recovery.phase == "unload"
+    swing = recovery.steps[-1].foot
+    loop.step()  # the first tick of the unloading sets the cap
+    cap = loop.stack.task("normal_force_bound").bounds[swing]
+    assert cap > 0.25 * loop.robot.total_mass * 9.81
+
+
 def test_a_push_beyond_the_bound_makes_a_step_that_lands_where_planned():
     """1.3 x the fixed-support bound forward (ideal conditions): the supervisor decides during
     the push, lifts a foot, lands it ahead where the QP planned (the robot does not yet

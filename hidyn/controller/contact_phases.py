@@ -16,8 +16,8 @@ from __future__ import annotations
 from hidyn.controller.stack import Stack
 from hidyn.tasks import ForceRegularizer, NormalForceBound
 
-__all__ = ["cap_normal_force", "regularize_moments", "release", "release_moments",
-           "sync_minimum", "unload"]
+__all__ = ["cap_normal_force", "planned_normal_force", "regularize_moments", "release",
+           "release_moments", "sync_minimum", "unload"]
 
 #: the name of the light foot's wrench regulariser (:func:`regularize_moments`)
 SWING_MOMENTS = "swing_moments"
@@ -92,3 +92,13 @@ def release_moments(stack: Stack) -> None:
     """Remove the regulariser of :func:`regularize_moments`, if there is one."""
     if SWING_MOMENTS in stack:
         stack.remove(SWING_MOMENTS)
+
+
+def planned_normal_force(state, output, contact: str) -> float | None:
+    """The normal force [N] a command (:class:`~hidyn.controller.output.ControlOutput`)
+    planned on ``contact``, along its sole normal at ``state``; None without a command or a
+    planned wrench on that contact."""
+    w = None if output is None else output.wrenches.get(contact)
+    if w is None:
+        return None
+    return float(state.frame_placement(state.contact_frame(contact)).rotation[:, 2] @ w[:3])

@@ -272,7 +272,8 @@ class StepRecovery:
         self._ground_z = 0.0
         self._landing: tuple[float, float] | None = None
         self._com_from: np.ndarray | None = None
-        self._com_target = np.zeros(2)
+        self._last_output = None
+        self._touch_target: tuple | None = None  # (pose, velocity) at the touch-down
         self._edges: tuple | None = None  # (key, support edges): _support_edges
         self._settle_from = 0.0
         self._com_z = 0.0
@@ -427,19 +428,21 @@ class StepRecovery:
 
     # ----------------------------------------------------------------- tick
     def update(self, t: float, foot_normal_force: dict[str, float],
-               com_target: np.ndarray) -> None:
+               com_target: np.ndarray, last_output=None) -> None:
         """Advance by one tick at time ``t`` [s], before the controller's step.
 
         Args:
             foot_normal_force: each foot's measured normal force [N] (its F/T sensor; a foot
                 without a reading counts as unloaded).
-            com_target: the caller's CoM target (its first two entries, world [m]), where a
-                move of the CoM target after a step starts from.
+            com_target: the caller's CoM target (world [m]); its height is held through a
+                step.
+            last_output: the controller's last command (its planned wrenches: the unloading
+                cap starts at the swing foot's planned normal force).
         """
         state = self.controller.state
         if not state.is_updated:
             return
-        self._com_target = com_target
+        self._last_output = last_output
         if self.phase == "stand" and self._com_to is None:
             self._com_z = float(com_target[2])  # held through a step (the soles may tip)
         if self._standing_offset is None:
@@ -501,20 +504,12 @@ class StepRecovery:
         contact_phases.release_moments(self.stack)
         contact_phases.regularize_moments(self.stack, swing, self.options.moment_weight)
         self._weigh_angular(True)
-        out = getattr(self.controller, "last_output", None)
-        self._fz0 = max(self._planned_normal_force(swing), 0.0) if out is not None else 0.0
+        fz = contact_phases.planned_normal_force(self.controller.state, self._last_output, swing)
+        self._fz0 = max(fz or 0.0, 0.0)  # the unloading cap starts at the planned force
         self._t0 = t
         self._above = 0
         self._com_to = None
         self.phase = "unload"
-
-    def _planned_normal_force(self, contact: str) -> float:
-        out = self.controller.last_output
-        w = None if out is None else out.wrenches.get(contact)
-        if w is None:
-            return 0.0
-        R = self.controller.state.frame_placement(self._frames[contact]).rotation
-        return float(R[:, 2] @ w[:3])
 
     def _unload(self, t: float) -> None:
         opts = self.options

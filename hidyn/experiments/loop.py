@@ -415,7 +415,7 @@ class ControlSide:
             w = readings.foot_wrench.get(c.frame)
             if w is not None:
                 forces[c.name] = float(w[2])
-        recovery.update(t, forces, target)
+        recovery.update(t, forces, target, self.last_output)
         if self.controller.active_contacts != before:
             self.com_offset = target - self.support_center()
             self.com_velocity_des = velocity - self.support_velocity()

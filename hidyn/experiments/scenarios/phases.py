@@ -222,12 +222,7 @@ def fade_contact(loop: ClosedLoop, contact: str, scale: float, base_weight: floa
 
 def planned_normal_force(loop: ClosedLoop, contact: str) -> float | None:
     """The last command's planned normal force on a contact [N] (None if none)."""
-    out = loop.last_output
-    w = None if out is None else out.wrenches.get(contact)
-    if w is None:
-        return None
-    state = loop.controller.state
-    return float(state.frame_placement(state.contact_frame(contact)).rotation[:, 2] @ w[:3])
+    return contact_phases.planned_normal_force(loop.controller.state, loop.last_output, contact)
 
 
 def release(loop: ClosedLoop, contact: str) -> None:

@@ -25,6 +25,7 @@ from hidyn.experiments.scenarios.phases import (
     com_over,
     min_jerk,
     phase_stats,
+    planned_normal_force,
     release,
     remove_swing_task,
     scenario_loop,
@@ -56,15 +57,6 @@ def _add_swing_moment_regularizer(loop: ClosedLoop, contact: str,
 def _remove_swing_moment_regularizer(loop: ClosedLoop) -> None:
     if loop.stack is not None:
         contact_phases.release_moments(loop.stack)
-
-
-def _planned_normal_force(loop: ClosedLoop, contact: str) -> float | None:
-    """The last tick's planned normal force on ``contact`` [N] (None before the first tick)."""
-    out = loop.last_output
-    if out is None or contact not in out.wrenches:
-        return None
-    R = loop.controller.state.frame_placement(loop.robot.contact(contact).frame).rotation
-    return float((R.T @ out.wrenches[contact][:3])[2])
 
 
 #: [s] the swing foot's normal-force cap (:func:`~hidyn.experiments.scenarios.phases.
@@ -121,14 +113,14 @@ def stepping_script(loop: ClosedLoop) -> tuple[Callable[[ClosedLoop, float], Non
             com_over(lp, stance, offset0 + s * d, ds * d, dds * d)
         if phase == "double" and t >= t_shift:
             unload(lp, swing)
-            fz = _planned_normal_force(lp, swing)
+            fz = planned_normal_force(lp, swing)
             state["fz0"] = max(fz or 0.0, 0.0)
             state["phase"] = "unload"
         elif phase == "unload":
             # the cap takes the swing foot's normal force down to 0 continuously (hidyn only)
             s_cap = min_jerk(t, t_shift, t_shift + STEP_UNLOAD_RAMP)[0]
             capped = bound_normal_force(lp, swing, (1.0 - s_cap) * state["fz0"])
-            fz = _planned_normal_force(lp, swing)
+            fz = planned_normal_force(lp, swing)
             unloaded = fz is not None and fz < unloaded_force and (not capped or s_cap >= 1.0)
             if (t >= t_shift + STEP_MIN_UNLOAD and (unloaded or lp.stack is None)) \
                     or t >= t_shift + STEP_MAX_UNLOAD:
