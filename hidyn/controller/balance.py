@@ -307,6 +307,9 @@ class DesignedMomentumTask(MomentumTask):
         self._scaled: tuple[str, ...] = ()  # contacts whose regulariser rows are scaled
         #: {contact: (3, 4)} the sole's corners in its frame (support_box)
         self._corner_offsets: dict[str, NDArray[np.float64]] = {}
+        #: when True, ``ḣ_ref`` is the plain PD of Eq. 17 on the targets (a supervisor that
+        #: plans the momentum itself, e.g. while stepping, sets the targets and this)
+        self.passthrough = False
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
         self._active = tuple(layout.active_contacts)
@@ -401,6 +404,11 @@ class DesignedMomentumTask(MomentumTask):
     def reference(self, state: RobotState) -> NDArray[np.float64]:
         """``ḣ_ref`` [N, N·m], ``(6,)``: the PD of Eq. 17 with designed horizontal rows."""
         hdot = super().reference(state)  # PD + integral + feed-forward (z rows kept from it)
+        if self.passthrough:
+            self.last_cop, self.last_saturated = None, False
+            if self.regularizer is not None and self._scaled:
+                self._scale_regularizer(state, state.com[:2], 0.0, self.active_design, False)
+            return hdot
         d, m = self.active_design, state.mass
         g = float(np.linalg.norm(state.gravity))
         lo, hi, sole_z = self.support_box(state)

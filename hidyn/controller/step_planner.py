@@ -116,7 +116,7 @@ class StepPlanner:
     def plan(self, dcm: ArrayLike, stance: ArrayLike, stance_yaw: float, side: float,
              elapsed: float = 0.0, nominal_location: ArrayLike | None = None,
              nominal_offset: ArrayLike | None = None, min_remaining: float = 0.0,
-             cop: ArrayLike | None = None) -> StepPlan:
+             cop: ArrayLike | None = None, transfer_time: float = 0.0) -> StepPlan:
         """The best step from the measured DCM.
 
         Args:
@@ -133,6 +133,9 @@ class StepPlanner:
             cop: (2,) the stance foot's CoP the DCM diverges from [m] (default: the stance
                 sole centre); a controller that holds the CoP at the sole's edge nearest the
                 DCM slows it, and predicting with that point lands the foot shorter.
+            transfer_time: [s] after touch-down the CoP stays at ``cop`` this long (the landed
+                foot takes its load by a ramp): the DCM offset is planned for its end, and
+                ``dcm_at_touchdown`` is the DCM then.
         """
         # plain floats: the QP has three variables, numpy's per-call cost would dominate
         c, s = math.cos(stance_yaw), math.sin(stance_yaw)
@@ -140,7 +143,7 @@ class StepPlanner:
         px, py = (u0x, u0y) if cop is None else (float(cop[0]), float(cop[1]))
         L, w, omega, lim = self.scale, self.weights, self.omega, self.limits
         # the DCM relative to the CoP, in the stance heading, scaled, back at lift-off
-        g = math.exp(-omega * elapsed) / L
+        g = math.exp(omega * (max(transfer_time, 0.0) - elapsed)) / L
         ex, ey = float(dcm[0]) - px, float(dcm[1]) - py
         dx, dy = (c * ex + s * ey) * g, (-s * ex + c * ey) * g
         # the CoP relative to the stance sole centre, local, scaled

@@ -55,6 +55,7 @@ class StepOptions:
         trigger_margin: a step is taken once the DCM is closer than this to the edge of the
             support polygon (or outside it).
         trigger_ticks: ... for this many ticks in a row (one noisy estimate is no push).
+        next_margin: the same as ``trigger_margin`` for the steps after the first.
         unload_time: the swing foot's normal-force cap goes to 0 over this long.
         height: the swing sole's apex above the stance sole.
         landing_depth: the swing target ends this far below the stance sole.
@@ -63,7 +64,12 @@ class StepOptions:
         probe_timeout: ... for at most this long; then the foot counts as landed.
         touch_blend: the swing task's errors are blended out over this long at touch-down.
         load_time: the landed foot's normal-force cap goes up to the weight over this long.
-        settle_time: the CoM target moves to the new support over this long.
+        settle_time: after a touch-down the capture-point feedback drives the DCM to the
+            middle of the new support for at most this long ...
+        capture_gain: ... at the rate ``capture_gain * omega`` [-] ...
+        capture_margin: ... with the CoP kept this far inside the soles' edges [m] ...
+        rest_dcm, rest_speed: ... until the DCM is this near the middle [m] and the CoM this
+            slow [m/s].
         replan_until: no re-planning of the landing point in the last this long of a step.
         swing_weight: row weight of the swing-foot task (in a level of its own, just above
             the level of the GRF regulariser, which moves down by one).
@@ -84,11 +90,20 @@ class StepOptions:
         stance_margin: [m] the CoP constraint's margin from the sole edges from a step's
             decision to the end of its loading (a sole on its edge tips; the stack's own
             margin otherwise).
+        transfer_share: the step is planned for the DCM at the touch-down's blend plus this
+            share of the loading (until then the CoP is still under the stance foot).
+        trunk_weight: the posture task's base-orientation rows are weighted by this (relative
+            to their own weight) from a step's decision to its touch-down ...
+        landed_trunk_weight: ... and by this from the touch-down until the robot is at rest.
+        swing_level: ``"own"``: the swing-foot task in a level of its own just above the
+            balance task; ``"balance"``: in the balance task's level, weighted against it
+            (the foot lags when the balance needs the body).
         weights: the step QP's weights.
     """
 
     trigger_margin: float = 0.01
     trigger_ticks: int = 3
+    next_margin: float = 0.0
     unload_time: float = 0.06
     height: float = 0.04
     landing_depth: float = 0.005
@@ -97,7 +112,11 @@ class StepOptions:
     probe_timeout: float = 0.2
     touch_blend: float = 0.02
     load_time: float = 0.08
-    settle_time: float = 0.5
+    settle_time: float = 3.0
+    capture_gain: float = 1.0
+    capture_margin: float = 0.03
+    rest_dcm: float = 0.01
+    rest_speed: float = 0.05
     replan_until: float = 0.04
     swing_weight: float = 1.0
     swing_P: float = 400.0
@@ -105,21 +124,29 @@ class StepOptions:
     max_steps: int = 4
     offset_back: float = 0.02
     angular_weight: float = 0.01
-    planar_weight: float = 0.01
+    planar_weight: float = 1.0
     moment_weight: float = 0.0
     stance_margin: float = 0.015
     descent: float = 0.4
+    transfer_share: float = 0.5
+    trunk_weight: float = 1.0
+    landed_trunk_weight: float = 10.0
+    passthrough: bool = True
+    swing_level: str = "own"
     weights: StepWeights = field(default_factory=StepWeights)
 
     def __post_init__(self) -> None:
-        for name in ("trigger_margin", "unload_time", "height", "landing_depth", "touch_force",
-                     "probe_speed", "probe_timeout", "touch_blend", "load_time", "settle_time",
+        for name in ("trigger_margin", "next_margin", "unload_time", "height", "landing_depth", "touch_force",
+                     "probe_speed", "probe_timeout", "touch_blend", "load_time", "settle_time", "capture_gain", "capture_margin", "rest_dcm", "rest_speed",
                      "replan_until", "offset_back", "descent", "angular_weight",
-                     "planar_weight", "moment_weight", "stance_margin", "swing_weight", "swing_P", "swing_D"):
+                     "planar_weight", "moment_weight", "transfer_share", "trunk_weight", "landed_trunk_weight", "stance_margin", "swing_weight", "swing_P", "swing_D"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ConfigurationError(f"StepOptions.{name} must be a finite number >= 0, "
                                          f"got {value!r}")
+        if self.swing_level not in ("own", "balance"):
+            raise ConfigurationError(f"StepOptions.swing_level must be 'own' or 'balance', "
+                                     f"got {self.swing_level!r}")
         for name in ("trigger_ticks", "max_steps"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
@@ -154,7 +181,7 @@ def _min_jerk(t: float, t0: float, t1: float) -> tuple[float, float]:
         return 1.0, 0.0
     T = t1 - t0
     x = (t - t0) / T
-    return x**3 * (10 - 15 * x + 6 * x**2), 30 * x**2 * (1 - x) ** 2 / T
+    return min(x**3 * (10 - 15 * x + 6 * x**2), 1.0), 30 * x**2 * (1 - x) ** 2 / T
 
 
 class _Quintic:
@@ -238,15 +265,28 @@ class StepRecovery:
                                         else "force_regularizer")
         if "swing_foot" in stack:
             stack.remove("swing_foot")
-        for task in [t for t in stack if stack.priority_of(t.name) >= self._level]:
-            stack.set_priority(task.name, stack.priority_of(task.name) + 1)
+        if self.options.swing_level == "own":
+            for task in [t for t in stack if stack.priority_of(t.name) >= self._level]:
+                stack.set_priority(task.name, stack.priority_of(task.name) + 1)
         from hidyn.tasks import MomentumTask
 
         self._momentum = next((t for t in stack if isinstance(t, MomentumTask)), None)
         self._momentum_weight = None if self._momentum is None else self._momentum.weight
         self._cop = stack.task("cop_constraint")
+        if "yaw_friction" not in stack:
+            # the stance sole must hold the swinging leg's yaw reaction by friction: without
+            # the contact wrench cone's yaw rows the plan asks for moments the sole answers
+            # by turning on its loaded corner
+            from hidyn.tasks import YawFriction
+
+            mu = getattr(stack.task("friction_pyramid"), "mu", 0.6) \
+                if "friction_pyramid" in stack else 0.6
+            stack.add(YawFriction(self._cop.sole_sizes, mu=mu),  # type: ignore[attr-defined]
+                      stack.priority_of("cop_constraint"))
         self._cop_margin = float(self._cop.margin)  # type: ignore[attr-defined]
         self._posture = stack.task("posture") if "posture" in stack else None
+        self._posture_weight = None if self._posture is None else self._posture.weight
+        self._posture_dim = controller.robot.model.nv
         self._posture_ref = (None if self._posture is None
                              else np.array(self._posture.q_ref, dtype=float))
         self.planner: StepPlanner | None = None
@@ -296,14 +336,22 @@ class StepRecovery:
         q_ref[7:] = self.controller.state.q[7:]
         self._posture.q_ref = q_ref
 
-    def _weigh_angular(self, stepping: bool) -> None:
+    def _weigh_angular(self, stepping: bool, trunk: float | None = None) -> None:
         """The momentum task's row weights and the CoP margin while stepping or not."""
         margin = max(self.options.stance_margin, self._cop_margin) if stepping else \
             self._cop_margin
         if self._cop.margin != margin:  # type: ignore[attr-defined]
             self._cop.margin = margin  # type: ignore[attr-defined]
+        if self._posture is not None:
+            w = np.broadcast_to(np.asarray(self._posture_weight, dtype=float),
+                                (self._posture_dim,)).copy()
+            if stepping:
+                w[3:6] *= self.options.trunk_weight if trunk is None else trunk
+            self._posture.weight = w
         if self._momentum is None:
             return
+        if hasattr(self._momentum, "passthrough"):
+            self._momentum.passthrough = stepping and self.options.passthrough
         if not stepping:
             self._momentum.weight = self._momentum_weight
             return
@@ -424,7 +472,9 @@ class StepRecovery:
         offset = (-self.options.offset_back, -side * half_width)
         return self.planner.plan(dcm, stance_p[:2], self._yaw(stance), side, elapsed=elapsed,
                                  cop=cop, nominal_offset=offset,
-                                 min_remaining=self.options.replan_until)
+                                 min_remaining=self.options.replan_until,
+                                 transfer_time=self.options.touch_blend
+                                 + self.options.transfer_share * self.options.load_time)
 
     # ----------------------------------------------------------------- tick
     def update(self, t: float, foot_normal_force: dict[str, float],
@@ -470,7 +520,10 @@ class StepRecovery:
             return
         self._settle(t)
         dcm = self.dcm()
-        if self.support_distance(dcm) > -self.options.trigger_margin:
+        # after a step the DCM may sit near the new support's edge, held there: only a DCM
+        # that leaves the support calls for the next step
+        margin = self.options.trigger_margin if not self.steps else self.options.next_margin
+        if self.support_distance(dcm) > -margin:
             self._above += 1
         else:
             self._above = 0
@@ -483,17 +536,57 @@ class StepRecovery:
         self._begin_step(t, swing, plans[swing])
 
     def _settle(self, t: float) -> None:
-        """The CoM request after a touch-down: a minimum-jerk move from where the CoM was to
-        the middle of the new support; None once there (the caller keeps it)."""
+        """The CoM request after a touch-down, until the robot is at rest over the new
+        support: capture-point feedback (the DCM driven to the support's middle at the rate
+        ``capture_gain * omega``, by a CoP held inside the support polygon), the CoM where it
+        is, accelerated as the LIP with that CoP; None once at rest (the caller keeps the CoM
+        target where the request left it)."""
         if self._com_to is None:
             self.com_request = None
             return
-        s, ds = _min_jerk(t, self._settle_from, self._settle_from + self.options.settle_time)
-        d = self._com_to - self._com_from
-        self.com_request = (np.r_[self._com_from + s * d, self._com_z], np.r_[ds * d, 0.0],
-                            np.zeros(3))
-        if s >= 1.0:
+        state = self.controller.state
+        dcm = self.dcm()
+        error = dcm - self._com_to
+        speed = float(np.hypot(*state.com_velocity[:2]))
+        if (float(np.hypot(*error)) < self.options.rest_dcm and speed < self.options.rest_speed) \
+                or t - self._settle_from > self.options.settle_time:
             self._com_to = None
+            self.com_request = None
+            if self.phase == "stand":
+                self._weigh_angular(False)
+            return
+        support = tuple(c for c in self.controller.active_contacts if c in self._frames)
+        cop = self._inside(support, dcm + self.options.capture_gain * error,
+                           max(self.options.capture_margin, self._cop_margin))
+        omega = self._omega(state)
+        com = state.com.copy()
+        com[2] = self._com_z
+        velocity = state.com_velocity.copy()
+        velocity[2] = 0.0
+        acceleration = np.zeros(3)
+        acceleration[:2] = omega * omega * (com[:2] - cop)
+        self.com_request = (com, velocity, acceleration)
+
+    def _inside(self, support: tuple[str, ...], point: np.ndarray, margin: float) -> np.ndarray:
+        """The point of the support polygon (the soles' corners ``margin`` in) nearest
+        ``point`` (2,) [m]."""
+        from hidyn.model.capturability import convex_hull
+
+        hull = convex_hull(np.concatenate([self._corners(c, margin) for c in support]))
+        x = np.asarray(point, dtype=float)
+        inside = True
+        best, best_d = x, math.inf
+        for a, b in zip(hull, np.roll(hull, -1, axis=0), strict=True):
+            edge = b - a
+            # counter-clockwise hull: the outward normal is (edge_y, -edge_x)
+            if edge[1] * (x[0] - a[0]) - edge[0] * (x[1] - a[1]) > 0:
+                inside = False
+            s = min(max(float((x - a) @ edge) / max(float(edge @ edge), 1e-12), 0.0), 1.0)
+            q = a + s * edge
+            d = float((x - q) @ (x - q))
+            if d < best_d:
+                best, best_d = q, d
+        return x if inside else best
 
     def _begin_step(self, t: float, swing: str, plan: StepPlan) -> None:
         self._swing = swing
@@ -505,7 +598,8 @@ class StepRecovery:
         contact_phases.regularize_moments(self.stack, swing, self.options.moment_weight)
         self._weigh_angular(True)
         fz = contact_phases.planned_normal_force(self.controller.state, self._last_output, swing)
-        self._fz0 = max(fz or 0.0, 0.0)  # the unloading cap starts at the planned force
+        # the unloading cap starts at the planned force
+        self._fz0 = fz if fz is not None and math.isfinite(fz) and fz > 0.0 else 0.0
         self._t0 = t
         self._above = 0
         self._com_to = None
@@ -515,7 +609,7 @@ class StepRecovery:
         opts = self.options
         self._lip_request((self._stance,))
         s, _ = _min_jerk(t, self._t0, self._t0 + opts.unload_time)
-        contact_phases.cap_normal_force(self.stack, self._swing, (1.0 - s) * self._fz0)
+        contact_phases.cap_normal_force(self.stack, self._swing, max((1.0 - s) * self._fz0, 0.0))
         if s < 1.0:
             return
         # lift-off: the contact goes, the swing task comes parked where the sole is
@@ -596,8 +690,8 @@ class StepRecovery:
         contact_phases.cap_normal_force(self.stack, self._swing, 0.0)
         contact_phases.regularize_moments(self.stack, self._swing, self.options.moment_weight)
         self._hold_posture()
-        # the CoM target moves from where the CoM is to the middle of the new support
-        self._com_from = state.com[:2].copy()
+        self._weigh_angular(True, self.options.landed_trunk_weight)
+        # the DCM is driven to the middle of the new support
         self._com_to = self._support_centre() + self._standing_offset
         self._settle_from = t
         record = self.steps[-1]
@@ -623,5 +717,4 @@ class StepRecovery:
         contact_phases.release_moments(self.stack)
         self._swing = self._stance = None
         self.plan = None
-        self._weigh_angular(False)
-        self.phase = "stand"
+        self.phase = "stand"  # the stepping weights stay until the robot is at rest

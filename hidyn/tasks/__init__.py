@@ -3,7 +3,8 @@
 * :mod:`hidyn.tasks.layout`   the decision vector ``y`` (full or reduced formulation, Eq. 14)
 * :mod:`hidyn.tasks.base`     :class:`Rows`, :class:`Blocks`, :class:`Task`, :func:`stack_rows`
 * :mod:`hidyn.tasks.dynamics` Newton-Euler (Eq. 13), Eq. 12, torque and acceleration limits
-* :mod:`hidyn.tasks.contacts` rigid contact (Eq. 2), CoP, friction pyramid, normal force
+* :mod:`hidyn.tasks.contacts` rigid contact (Eq. 2), CoP, friction pyramid, yaw friction,
+                              normal force
 * :mod:`hidyn.tasks.motion`   momentum (Eqs. 17-19), CoM, posture, Cartesian frame
 * :mod:`hidyn.tasks.forces`   contact-force regularisation and unloading
 """
@@ -14,6 +15,7 @@ from hidyn.tasks.contacts import (
     CoPConstraint,
     FrictionPyramid,
     MinimumNormalForce,
+    YawFriction,
 )
 from hidyn.tasks.dynamics import FullDynamics, JointAccelerationLimits, NewtonEuler, TorqueLimits
 from hidyn.tasks.forces import ForceRegularizer, InternalForceRegularizer, NormalForceBound
@@ -41,5 +43,6 @@ __all__ = [
     "Task",
     "TorqueLimits",
     "VariableLayout",
+    "YawFriction",
     "stack_rows",
 ]

@@ -1,4 +1,5 @@
-"""Contact constraints: rigid contact (Eq. 2), CoP in the sole, friction pyramid, normal force.
+"""Contact constraints: rigid contact (Eq. 2), CoP in the sole, friction pyramid, yaw friction,
+normal force.
 
 Wrench convention (see :mod:`hidyn.tasks.layout`): ``lambda_c = [f; m]`` at the origin of the
 contact frame, world-aligned axes (LOCAL_WORLD_ALIGNED). The sole frame has its z axis along
@@ -30,7 +31,8 @@ if TYPE_CHECKING:
     from hidyn.model.state import RobotState
     from hidyn.tasks.layout import VariableLayout
 
-__all__ = ["CoPConstraint", "ContactConstraint", "FrictionPyramid", "MinimumNormalForce"]
+__all__ = ["CoPConstraint", "ContactConstraint", "FrictionPyramid", "MinimumNormalForce",
+           "YawFriction"]
 
 
 def _contacts_arg(owner: str, contacts: Sequence[str] | None) -> tuple[str, ...] | None:
@@ -336,6 +338,103 @@ class FrictionPyramid(Task):
 
     def fused_rows(self, state, layout, B, b, A, a, prepared):
         return _fused_sole_rows(self, FrictionPyramid, state, A, prepared)
+
+
+class YawFriction(Task):
+    """Yaw moment a rectangular sole can hold by friction (8 inequalities per active contact).
+
+    The yaw rows of the contact wrench cone of a rectangular sole with friction at its
+    corners (Caron, Pham and Nakamura, "Stability of surface contacts for humanoid robots",
+    ICRA 2015, Eq. 22): with the sole-frame wrench ``[f_s; m_s]``, ``X = length/2``,
+    ``Y = width/2`` and ``mu`` the corners' friction coefficient,
+    ``m_z`` lies within::
+
+        -mu (X + Y) f_z + |Y f_x - mu m_x| + |X f_y - mu m_y|
+        <= m_z <=
+         mu (X + Y) f_z - |Y f_x + mu m_x| - |X f_y + mu m_y|
+
+    each bound written as four rows (the signs of the two absolute values). A sole whose
+    pressure sits on an edge or a corner, or which carries a large tangential force, holds
+    little yaw moment: without these rows the plan asks for moments the foot answers by
+    turning on its loaded corner.
+
+    Args:
+        sole_sizes: ``{contact: (length, width)}`` [m]; active contacts not listed get no row.
+        mu: friction coefficient of the corners (> 0).
+        name: task name. weight: row weight.
+    """
+
+    def __init__(
+        self,
+        sole_sizes: Mapping[str, tuple[float, float]],
+        mu: float = 0.6,
+        name: str = "yaw_friction",
+        weight: float | ArrayLike = 1.0,
+    ) -> None:
+        super().__init__(name, weight)
+        sizes: dict[str, tuple[float, float]] = {}
+        for contact, size in sole_sizes.items():
+            arr = np.array(size, dtype=float)
+            if arr.shape != (2,):
+                raise InputShapeError(
+                    f"task {name!r}: sole size of {contact!r} must be (length, width), got {size!r}"
+                )
+            if not np.isfinite(arr).all() or (arr <= 0).any():
+                raise ConfigurationError(
+                    f"task {name!r}: sole size of {contact!r} must be finite and > 0 [m], got {size!r}"
+                )
+            sizes[str(contact)] = (float(arr[0]), float(arr[1]))
+        if not sizes:
+            raise ConfigurationError(f"task {name!r}: sole_sizes is empty")
+        self._sizes = sizes
+        self.mu = mu
+
+    @property
+    def mu(self) -> float:
+        """Friction coefficient of the sole's corners."""
+        return self._mu
+
+    @mu.setter
+    def mu(self, value: float) -> None:
+        self._mu = _positive(self.name, "mu", value, strict=True)
+        self._structure_changed()
+
+    def sole_rows(self, contact: str, R: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The ``(8, 6)`` rows on the LWA wrench of ``contact`` for a sole rotation ``R``."""
+        length, width = self._sizes[contact]
+        X, Y, mu = length / 2, width / 2, self._mu
+        local = np.zeros((8, 6))
+        k = 0
+        for upper in (1.0, -1.0):  # m_z <= max, then -m_z <= -min
+            for s1 in (1.0, -1.0):
+                for s2 in (1.0, -1.0):
+                    # upper * m_z + s1 (Y f_x + upper mu m_x) + s2 (X f_y + upper mu m_y)
+                    #   - mu (X + Y) f_z <= 0
+                    local[k] = (s1 * Y, s2 * X, -mu * (X + Y),
+                                upper * s1 * mu, upper * s2 * mu, upper)
+                    k += 1
+        Rt = R.T
+        return np.hstack((local[:, :3] @ Rt, local[:, 3:] @ Rt))
+
+    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
+        contacts = [c for c in layout.active_contacts if c in self._sizes]
+        lam = {c: self.sole_rows(c, state.frame_placement(c).rotation) for c in contacts}
+        return Blocks("inequality", c=np.zeros(8 * len(contacts)), lam=_stack_per_contact(lam))
+
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        return 0, 8 * sum(1 for c in layout.active_contacts if c in self._sizes)
+
+    def prepare_rows(self, state, layout, B, b, A, a):
+        contacts = [c for c in layout.active_contacts if c in self._sizes]
+        local = np.array([self.sole_rows(c, np.eye(3)) for c in contacts]).reshape(-1, 8, 6)
+        return (local, *contact_columns(state, contacts, layout))
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        local, frames, cols = prepared
+        kernels.sole_rows(local, state.stacked[3], frames, cols, A)
+
+    def fused_rows(self, state, layout, B, b, A, a, prepared):
+        return _fused_sole_rows(self, YawFriction, state, A, prepared)
 
 
 class MinimumNormalForce(Task):
