@@ -82,8 +82,9 @@ class StepOptions:
             its linear rows) from a step's decision to the end of its loading: the swinging
             leg's angular momentum is left to the base orientation's regulation instead of
             being cancelled by tipping the trunk.
-        planar_weight: the same for its horizontal linear rows (the CoP is at the sole's edge
-            anyway; the trunk's orientation comes first).
+        planar_weight: the same for its horizontal linear rows ...
+        vertical_weight: ... and its vertical row (the soles' normal forces are not traded
+            for the trunk's orientation).
         moment_weight: weight of the light foot's own wrench regulariser
             (:func:`~hidyn.controller.contact_phases.regularize_moments`) while it is unloaded
             and takes load again (0: none; it competes with the balance task in its level).
@@ -94,7 +95,9 @@ class StepOptions:
             share of the loading (until then the CoP is still under the stance foot).
         trunk_weight: the posture task's base-orientation rows are weighted by this (relative
             to their own weight) from a step's decision to its touch-down ...
-        landed_trunk_weight: ... and by this from the touch-down until the robot is at rest.
+        landed_trunk_weight: ... and by this from the touch-down until the robot is at rest
+            (both on its roll and pitch rows) ...
+        yaw_weight: ... and its yaw row by this from a step's decision until at rest.
         swing_level: ``"own"``: the swing-foot task in a level of its own just above the
             balance task; ``"balance"``: in the balance task's level, weighted against it
             (the foot lags when the balance needs the body).
@@ -110,8 +113,8 @@ class StepOptions:
     touch_force: float = 0.0  # 0: 5 % of the robot's weight
     probe_speed: float = 0.1
     probe_timeout: float = 0.2
-    touch_blend: float = 0.02
-    load_time: float = 0.08
+    touch_blend: float = 0.005
+    load_time: float = 0.02
     settle_time: float = 3.0
     capture_gain: float = 1.0
     capture_margin: float = 0.03
@@ -131,6 +134,8 @@ class StepOptions:
     transfer_share: float = 0.5
     trunk_weight: float = 1.0
     landed_trunk_weight: float = 10.0
+    yaw_weight: float = 10.0
+    vertical_weight: float = 1.0
     passthrough: bool = True
     swing_level: str = "own"
     weights: StepWeights = field(default_factory=StepWeights)
@@ -139,7 +144,7 @@ class StepOptions:
         for name in ("trigger_margin", "next_margin", "unload_time", "height", "landing_depth", "touch_force",
                      "probe_speed", "probe_timeout", "touch_blend", "load_time", "settle_time", "capture_gain", "capture_margin", "rest_dcm", "rest_speed",
                      "replan_until", "offset_back", "descent", "angular_weight",
-                     "planar_weight", "moment_weight", "transfer_share", "trunk_weight", "landed_trunk_weight", "stance_margin", "swing_weight", "swing_P", "swing_D"):
+                     "planar_weight", "moment_weight", "transfer_share", "trunk_weight", "landed_trunk_weight", "yaw_weight", "vertical_weight", "stance_margin", "swing_weight", "swing_P", "swing_D"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ConfigurationError(f"StepOptions.{name} must be a finite number >= 0, "
@@ -346,7 +351,8 @@ class StepRecovery:
             w = np.broadcast_to(np.asarray(self._posture_weight, dtype=float),
                                 (self._posture_dim,)).copy()
             if stepping:
-                w[3:6] *= self.options.trunk_weight if trunk is None else trunk
+                w[3:5] *= self.options.trunk_weight if trunk is None else trunk
+                w[5] *= self.options.yaw_weight
             self._posture.weight = w
         if self._momentum is None:
             return
@@ -358,6 +364,7 @@ class StepRecovery:
         w = np.broadcast_to(np.asarray(self._momentum_weight, dtype=float), (6,)).copy()
         w[3:] *= self.options.angular_weight
         w[:2] *= self.options.planar_weight
+        w[2] *= self.options.vertical_weight
         self._momentum.weight = w
 
     @property
