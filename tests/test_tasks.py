@@ -31,6 +31,7 @@ from hidyn.tasks import (
     Rows,
     TorqueLimits,
     VariableLayout,
+    YawFriction,
     stack_rows,
 )
 
@@ -82,6 +83,7 @@ def all_tasks(model):
         ContactConstraint(damping=2.0, stiffness=3.0),
         CoPConstraint(SOLES, margin=0.01),
         FrictionPyramid(mu=0.5),
+        YawFriction(SOLES, mu=0.5),
         MinimumNormalForce(10.0),
         MomentumTask(mode="kinematic"),
         MomentumTask(mode="force", name="momentum_force"),
@@ -335,6 +337,66 @@ def test_friction_pyramid_and_minimum_normal_force(model):
         y = layout.compose(zero, lam)
         assert (residual(fr, y)[1].max() <= 0) == ok_friction, f_s
         assert (residual(nr, y)[1].max() <= 0) == ok_normal, f_s
+
+
+def _corner_wrench(size, mu, rng):
+    """A random sole-frame wrench ``[f; m]`` about the sole centre from forces at the four
+    corners of a ``size`` (length, width) sole, each inside its friction pyramid."""
+    X, Y = 0.5 * size[0], 0.5 * size[1]
+    wrench = np.zeros(6)
+    for px, py in ((X, Y), (X, -Y), (-X, Y), (-X, -Y)):
+        fz = rng.uniform(0.0, 200.0) * rng.choice([0.0, 1.0], p=[0.2, 0.8])
+        f = np.array([rng.uniform(-mu, mu) * fz, rng.uniform(-mu, mu) * fz, fz])
+        wrench[:3] += f
+        wrench[3:] += np.cross([px, py, 0.0], f)
+    return wrench
+
+
+def _yaw_range(wrench, size, mu):
+    """Caron et al.'s closed-form yaw-moment interval of a sole-frame wrench (ICRA 2015)."""
+    X, Y = 0.5 * size[0], 0.5 * size[1]
+    fx, fy, fz, mx, my, _ = wrench
+    low = -mu * (X + Y) * fz + abs(Y * fx - mu * mx) + abs(X * fy - mu * my)
+    high = mu * (X + Y) * fz - abs(Y * fx + mu * mx) - abs(X * fy + mu * my)
+    return low, high
+
+
+def test_yaw_friction_holds_every_wrench_of_corner_forces_and_no_more(model):
+    """Wrenches made of corner forces inside their friction pyramids meet the yaw rows (at a
+    tilted sole); the rows are tight: the yaw moment just beyond the closed-form bound
+    breaks a row, just inside it meets all; a sole loaded on a corner holds no yaw moment."""
+    state, _, _ = make_state(model, 3)
+    layout = VariableLayout.for_state(state)
+    mu = 0.5
+    task = YawFriction(SOLES, mu=mu)
+    rows = task.compute(state, layout)
+    assert rows.n_inequalities == 16
+    zero = np.zeros(state.nv)
+    rng = np.random.default_rng(0)
+
+    def worst_row(local: dict) -> float:
+        lam = {}
+        for c, w in local.items():
+            R = state.frame_placement(c).rotation
+            lam[c] = np.r_[R @ w[:3], R @ w[3:]]
+        return float(residual(rows, layout.compose(zero, lam))[1].max())
+
+    size = SOLES["left"]
+    for _ in range(200):
+        w = {c: _corner_wrench(SOLES[c], mu, rng) for c in CONTACTS}
+        assert worst_row(w) <= 1e-9
+        low, high = _yaw_range(w["left"], size, mu)
+        assert low <= w["left"][5] + 1e-9 and w["left"][5] <= high + 1e-9
+        for mz, ok in ((high + 0.5, False), (low - 0.5, False),
+                       (0.5 * (low + high), True)):
+            probe = {"left": w["left"].copy(), "right": np.zeros(6)}
+            probe["left"][5] = mz
+            assert (worst_row(probe) <= 1e-9) == ok, (mz, low, high)
+    # all of 100 N on the front-left corner: no yaw moment can be held
+    corner = np.r_[0.0, 0.0, 100.0, 100.0 * 0.5 * size[1], -100.0 * 0.5 * size[0], 0.0]
+    assert worst_row({"left": corner, "right": np.zeros(6)}) <= 1e-9
+    corner[5] = 1e-3 * 100.0
+    assert worst_row({"left": corner, "right": np.zeros(6)}) > 0.0
 
 
 # -------------------------------------------------------------------------- motion

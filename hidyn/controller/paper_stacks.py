@@ -39,6 +39,7 @@ from hidyn.tasks import (
     NewtonEuler,
     PostureTask,
     TorqueLimits,
+    YawFriction,
 )
 
 #: the robot the defaults of :class:`StackGains` were tuned on, and what :func:`robot_scale`
@@ -156,6 +157,9 @@ class StackGains:
             that those do not veto the slow pelvis rotation the posture asks for).
         swing_P, swing_D: swing-foot Cartesian PD [1/s^2], [1/s].
         mu, cop_margin: friction coefficient of the pyramids; [m] kept from every sole edge.
+        yaw_friction: bound each sole's yaw moment by what friction at its corners can hold
+            (:class:`~hidyn.tasks.YawFriction`, with ``mu``) beside the CoP and friction rows
+            (the step-recovery supervisor adds these rows to its stack in any case).
         joint_limit_horizon, max_joint_acceleration: [s] horizon of the acceleration limits
             from the joint range; [rad/s^2] their absolute bound.
         contact_damping: [1/s] Baumgarte damping of the contact constraint (0 = Eq. 2 as is).
@@ -192,6 +196,7 @@ class StackGains:
     swing_D: float = 30.0
     mu: float = 0.6
     cop_margin: float = 0.005
+    yaw_friction: bool = False
     joint_limit_horizon: float = 0.1
     max_joint_acceleration: float = 200.0
     contact_damping: float = 0.0
@@ -288,6 +293,9 @@ def _contact_tasks(stack: Stack, robot: Robot, gains: StackGains, priority: int,
     stack.add(CoPConstraint({c.name: (c.length, c.width) for c in robot.contacts},
                             margin=gains.cop_margin), priority)
     stack.add(FrictionPyramid(mu=gains.mu), priority)
+    if gains.yaw_friction:
+        stack.add(YawFriction({c.name: (c.length, c.width) for c in robot.contacts},
+                              mu=gains.mu), priority)
 
 
 def _joint_limits(stack: Stack, robot: Robot, gains: StackGains, priority: int) -> None:
