@@ -73,7 +73,9 @@ class StepOptions:
         replan_until: no re-planning of the landing point in the last this long of a step.
         swing_weight: row weight of the swing-foot task (in a level of its own, just above
             the level of the GRF regulariser, which moves down by one).
-        swing_P, swing_D: the swing-foot task's gains [1/s^2], [1/s].
+        swing_P, swing_D: the swing-foot task's position gains [1/s^2], [1/s] ...
+        swing_turn_P, swing_turn_D: ... and orientation gains (a light foot on a joint with
+            unmodelled friction needs stiffer ones) [1/s^2], [1/s].
         max_steps: no more steps than this in one recovery.
         offset_back: the DCM is planned to be this far behind the landed sole's centre at
             touch-down (and on its inner edge).
@@ -124,6 +126,8 @@ class StepOptions:
     swing_weight: float = 1.0
     swing_P: float = 400.0
     swing_D: float = 40.0
+    swing_turn_P: float = 400.0
+    swing_turn_D: float = 40.0
     max_steps: int = 4
     offset_back: float = 0.02
     angular_weight: float = 0.01
@@ -144,7 +148,8 @@ class StepOptions:
         for name in ("trigger_margin", "next_margin", "unload_time", "height", "landing_depth", "touch_force",
                      "probe_speed", "probe_timeout", "touch_blend", "load_time", "settle_time", "capture_gain", "capture_margin", "rest_dcm", "rest_speed",
                      "replan_until", "offset_back", "descent", "angular_weight",
-                     "planar_weight", "moment_weight", "transfer_share", "trunk_weight", "landed_trunk_weight", "yaw_weight", "vertical_weight", "stance_margin", "swing_weight", "swing_P", "swing_D"):
+                     "planar_weight", "moment_weight", "transfer_share", "trunk_weight", "landed_trunk_weight", "yaw_weight", "vertical_weight", "stance_margin", "swing_weight", "swing_P", "swing_D", "swing_turn_P",
+                     "swing_turn_D"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ConfigurationError(f"StepOptions.{name} must be a finite number >= 0, "
@@ -371,6 +376,11 @@ class StepRecovery:
     def stepping(self) -> bool:
         """Whether a step is under way (not standing)."""
         return self.phase != "stand"
+
+    @property
+    def recovering(self) -> bool:
+        """Whether a step is under way or the robot is not yet at rest after one."""
+        return self.phase != "stand" or self._com_to is not None
 
     # ------------------------------------------------------------- geometry
     def _omega(self, state) -> float:
@@ -632,7 +642,9 @@ class StepRecovery:
         self._desired[0] = pose.translation
         self._desired[1] = state.frame_velocity(frame)[:3]
         self._ground_z = float(state.frame_translation(self._frames[self._stance])[2])
-        task = FrameTask(frame, P=self.options.swing_P, D=self.options.swing_D,
+        opts = self.options
+        task = FrameTask(frame, P=np.r_[np.full(3, opts.swing_P), np.full(3, opts.swing_turn_P)],
+                         D=np.r_[np.full(3, opts.swing_D), np.full(3, opts.swing_turn_D)],
                          name="swing_foot")
         task.set_target(pose)
         self.stack.add(task, self._level, weight=self.options.swing_weight)
