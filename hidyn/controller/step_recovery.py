@@ -78,7 +78,9 @@ class StepOptions:
             unmodelled friction needs stiffer ones) [1/s^2], [1/s].
         max_steps: no more steps than this in one recovery.
         offset_back: the DCM is planned to be this far behind the landed sole's centre at
-            touch-down (and on its inner edge).
+            touch-down ...
+        offset_inward: ... and this share of the landed sole's half-width inward of its
+            centre line (1: on its inner edge).
         descent: the last this share of a step is the swing sole's way down.
         angular_weight: the momentum task's angular rows are weighted by this (relative to
             its linear rows) from a step's decision to the end of its loading: the swinging
@@ -130,13 +132,14 @@ class StepOptions:
     swing_turn_D: float = 40.0
     max_steps: int = 4
     offset_back: float = 0.02
+    offset_inward: float = 1.0
     angular_weight: float = 0.01
     planar_weight: float = 1.0
     moment_weight: float = 0.0
     stance_margin: float = 0.015
     descent: float = 0.4
     transfer_share: float = 0.5
-    trunk_weight: float = 1.0
+    trunk_weight: float = 2.0
     landed_trunk_weight: float = 10.0
     yaw_weight: float = 10.0
     vertical_weight: float = 1.0
@@ -147,7 +150,7 @@ class StepOptions:
     def __post_init__(self) -> None:
         for name in ("trigger_margin", "next_margin", "unload_time", "height", "landing_depth", "touch_force",
                      "probe_speed", "probe_timeout", "touch_blend", "load_time", "settle_time", "capture_gain", "capture_margin", "rest_dcm", "rest_speed",
-                     "replan_until", "offset_back", "descent", "angular_weight",
+                     "replan_until", "offset_back", "offset_inward", "descent", "angular_weight",
                      "planar_weight", "moment_weight", "transfer_share", "trunk_weight", "landed_trunk_weight", "yaw_weight", "vertical_weight", "stance_margin", "swing_weight", "swing_P", "swing_D", "swing_turn_P",
                      "swing_turn_D"):
             value = getattr(self, name)
@@ -486,7 +489,7 @@ class StepRecovery:
         # the DCM at touch-down on the inner edge of the landed sole, a little behind its
         # centre: inside the double support that follows, with the landed foot's front ahead
         half_width = 0.5 * self._sole[swing][1]
-        offset = (-self.options.offset_back, -side * half_width)
+        offset = (-self.options.offset_back, -side * self.options.offset_inward * half_width)
         return self.planner.plan(dcm, stance_p[:2], self._yaw(stance), side, elapsed=elapsed,
                                  cop=cop, nominal_offset=offset,
                                  min_remaining=self.options.replan_until,
