@@ -89,6 +89,8 @@ class StepOptions:
         planar_weight: the same for its horizontal linear rows ...
         vertical_weight: ... and its vertical row (the soles' normal forces are not traded
             for the trunk's orientation).
+        height_band: (below, above) [m]: while stepping, the CoM height target is the CoM's
+            height within this band of the standing one.
         moment_weight: weight of the light foot's own wrench regulariser
             (:func:`~hidyn.controller.contact_phases.regularize_moments`) while it is unloaded
             and takes load again (0: none; it competes with the balance task in its level).
@@ -143,6 +145,7 @@ class StepOptions:
     landed_trunk_weight: float = 10.0
     yaw_weight: float = 10.0
     vertical_weight: float = 1.0
+    height_band: tuple[float, float] = (0.05, 0.03)
     passthrough: bool = True
     swing_level: str = "own"
     weights: StepWeights = field(default_factory=StepWeights)
@@ -157,6 +160,11 @@ class StepOptions:
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ConfigurationError(f"StepOptions.{name} must be a finite number >= 0, "
                                          f"got {value!r}")
+        band = self.height_band
+        if not (isinstance(band, tuple) and len(band) == 2
+                and all(isinstance(x, int | float) and math.isfinite(x) and x >= 0 for x in band)):
+            raise ConfigurationError(f"StepOptions.height_band must be (below, above) >= 0 "
+                                     f"[m], got {band!r}")
         if self.swing_level not in ("own", "balance"):
             raise ConfigurationError(f"StepOptions.swing_level must be 'own' or 'balance', "
                                      f"got {self.swing_level!r}")
@@ -458,12 +466,21 @@ class StepRecovery:
         cop = min(points, key=lambda p: float((p - dcm) @ (p - dcm)))
         omega = self._omega(state)
         com = state.com.copy()
-        com[2] = self._com_z
+        com[2] = self._height(float(com[2]))
         velocity = state.com_velocity.copy()
         velocity[2] = 0.0
         acceleration = np.zeros(3)
         acceleration[:2] = omega * omega * (com[:2] - cop)
         self.com_request = (com, velocity, acceleration)
+
+    def _height(self, z: float) -> float:
+        """The CoM height target of a request [m]: the height where it is, within
+        ``height_band`` of the standing one (no height error is fed back while stepping: a
+        controller that pulls a CoM risen in the swing down unloads the soles it brakes
+        with)."""
+        below, above = self.options.height_band
+        lo, hi = self._com_z - below, self._com_z + above
+        return min(max(z, lo), hi)
 
     def _yaw(self, contact: str) -> float:
         R = self.controller.state.frame_placement(self._frames[contact]).rotation
@@ -580,7 +597,7 @@ class StepRecovery:
                            max(self.options.capture_margin, self._cop_margin))
         omega = self._omega(state)
         com = state.com.copy()
-        com[2] = self._com_z
+        com[2] = self._height(float(com[2]))
         velocity = state.com_velocity.copy()
         velocity[2] = 0.0
         acceleration = np.zeros(3)
