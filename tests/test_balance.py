@@ -605,3 +605,30 @@ def test_centre_cops_scales_the_regulariser_by_the_soles_loads(sarcos):
     np.testing.assert_allclose(rows.a, 0.0)  # one sole: no minimum
     with pytest.raises(ConfigurationError, match="min_normal_force"):
         BalanceDesign(min_normal_force=-1.0)
+
+
+def test_passthrough_gives_the_plain_momentum_pd_of_the_targets(sarcos):
+    """``passthrough``: the designed task's reference is Eq. 17's PD of its targets (a plain
+    MomentumTask with the same gains and targets, an independent object), the law and its
+    CoP limit are skipped, and the regulariser's row scales are cleared; off again, the law
+    is back."""
+    gains = StackGains(balance="lqr", momentum_I=0.0)
+    stack = build_stack("table2-balance", sarcos, gains)
+    task = stack.task("momentum")
+    ctrl = Controller(sarcos, stack)
+    q, v = _pushed(sarcos, 5, 0.05)
+    ctrl.step(q, np.zeros(sarcos.model.nv))
+    com_des = ctrl.state.com + np.array([0.01, -0.02, 0.005])
+    task.com_des = com_des
+    ctrl.step(q, v)
+    designed = task.reference(ctrl.state).copy()
+    task.passthrough = True
+    plain_pd = task.reference(ctrl.state).copy()
+    assert task.last_cop is None and not task.last_saturated
+    twin = MomentumTask(P=task.P, D=task.D, I=0.0, mode=task.mode)
+    twin.com_des = com_des
+    twin.h_des = task.h_des
+    np.testing.assert_allclose(plain_pd, twin.reference(ctrl.state), rtol=1e-12, atol=1e-9)
+    assert np.abs(plain_pd[:2] - designed[:2]).max() > 1.0  # the law differs from the PD
+    task.passthrough = False
+    np.testing.assert_allclose(task.reference(ctrl.state), designed, rtol=1e-9, atol=1e-9)

@@ -115,3 +115,21 @@ def test_bad_settings_are_refused():
         StepPlanner(LIMITS, OMEGA, nominal_duration=0.1)
     with pytest.raises(ConfigurationError):
         StepWeights(offset=-1.0)
+
+
+def test_a_transfer_time_plans_for_the_dcm_at_its_end():
+    """With ``transfer_time`` the plan is the plan of the DCM one transfer later by the LIP
+    from the same CoP (integrated numerically here), and the DCM it reports is that one."""
+    planner = StepPlanner(LIMITS, OMEGA)
+    stance, cop, dcm = np.array([0.0, 0.1]), np.array([0.09, 0.06]), [0.16, 0.02]
+    with_transfer = planner.plan(dcm, stance, 0.0, -1.0, elapsed=0.04, cop=cop,
+                                 transfer_time=0.05)
+    advanced = lip_dcm(dcm, cop, 0.0, 0.05)
+    without = planner.plan(advanced, stance, 0.0, -1.0, elapsed=0.04, cop=cop)
+    np.testing.assert_allclose(with_transfer.location, without.location, atol=1e-4)
+    assert abs(with_transfer.duration - without.duration) < 1e-4
+    np.testing.assert_allclose(with_transfer.dcm_at_touchdown, without.dcm_at_touchdown,
+                               atol=1e-4)
+    # planning for the later DCM lands the foot further along the push
+    plain = planner.plan(dcm, stance, 0.0, -1.0, elapsed=0.04, cop=cop)
+    assert with_transfer.location[0] > plain.location[0] + 0.01

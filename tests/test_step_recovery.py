@@ -91,3 +91,47 @@ def test_a_push_beyond_the_bound_makes_a_step_that_lands_where_planned():
     landed, planned = np.array(first["position_m"][:2]), np.array(first["planned_m"])
     assert landed[0] > 0.15  # ahead of the feet (they start at x = 0)
     assert np.linalg.norm(landed - planned) < 0.03
+
+
+@pytest.mark.parametrize("direction", [20.0, 340.0])
+def test_one_step_recovers_a_push_beyond_the_fixed_support_bound(direction):
+    """1.2 x the fixed-support bound B0, 20 degrees either side of forward, under real
+    conditions (seed 0): one step, then at rest for 2 s; the same push without stepping
+    falls. (Straight forward or back, and from 1.3 x B0 in most directions, the robot still
+    falls in its second step: see the Experiments page.)"""
+    opts = ScenarioOptions(balance="lqr", recovery="step", conditions="real", seed=0)
+    bound = capture_bound(make_loop(dataclasses.replace(opts, recovery="none"),
+                                    "table2-balance"), direction)
+    push = dataclasses.replace(opts, impulse=1.2 * bound, direction=direction)
+    stepped = run_scenario("push", push).metrics
+    assert stepped["survived"], stepped["judgement"]
+    assert len(stepped["steps"]) == 1, stepped["steps"]
+    side = "right_foot" if direction < 180.0 else "left_foot"  # the foot on the far side
+    assert stepped["steps"][0]["foot"] == side
+    held = run_scenario("push", dataclasses.replace(push, recovery="none")).metrics
+    assert not held["survived"], held["judgement"]
+
+
+def test_the_capture_cop_is_the_nearest_point_of_the_support():
+    """The capture-point feedback's CoP (``_inside``): a point inside the soles' hull is
+    kept; one outside goes to the hull's nearest point (a dense sampling of its boundary,
+    computed here)."""
+    from hidyn.model.capturability import convex_hull
+
+    loop = make_loop(ScenarioOptions(balance="lqr", recovery="step", conditions="ideal"),
+                     "table2-balance")
+    rec = loop.recovery
+    support = rec.feet
+    inside = rec._support_centre()
+    np.testing.assert_allclose(rec._inside(support, inside, 0.02), inside)
+    hull = convex_hull(np.concatenate([rec._corners(c, 0.02) for c in support]))
+    s = np.linspace(0.0, 1.0, 2001)[:, None]
+    boundary = np.concatenate([a + s * (b - a) for a, b in zip(hull, np.roll(hull, -1, axis=0))])
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        point = inside + rng.uniform(-0.6, 0.6, 2)
+        if rec.support_distance(point) < 0.03:
+            continue
+        got = rec._inside(support, point, 0.02)
+        best = boundary[np.argmin(np.linalg.norm(boundary - point, axis=1))]
+        assert np.linalg.norm(got - best) < 1e-3, (point, got, best)

@@ -388,11 +388,6 @@ class StepRecovery:
         """Whether a step is under way (not standing)."""
         return self.phase != "stand"
 
-    @property
-    def recovering(self) -> bool:
-        """Whether a step is under way or the robot is not yet at rest after one."""
-        return self.phase != "stand" or self._com_to is not None
-
     # ------------------------------------------------------------- geometry
     def _omega(self, state) -> float:
         ground = min(state.frame_translation(self._frames[c])[2] for c in self.feet)

@@ -35,10 +35,6 @@ from hidyn.tasks import CoMTask, MomentumTask
 #: controllers selectable by name
 CONTROLLERS = ("hidyn", "baseline")
 
-#: [rad/s^2] the joint observer's process noise while a step is under way (the real
-#: conditions' filtered estimator uses 3 otherwise; :meth:`ControlSide._observe_stepping`)
-STEPPING_OBSERVER_ACCELERATION_STD = 300.0
-
 
 def plant_side(stop: Callable) -> Callable:
     """Declare that a stop condition of :meth:`ClosedLoop.run` reads only the plant, the log,
@@ -366,8 +362,6 @@ class ControlSide:
         #: a step-recovery supervisor run before each controller tick
         #: (:class:`hidyn.controller.step_recovery.StepRecovery`), or None
         self.recovery = None
-        self._observer_stepping = False  # the joint observer's noise set for a step
-        self._observer_std: float | None = None  # its own process noise [rad/s^2]
         self._balance: tuple[int, object] | None = None  # (stack revision, balance task)
         # (state, contacts, their live position and linear-velocity views): see _support_views
         self._support: tuple | None = None
@@ -422,7 +416,6 @@ class ControlSide:
             if w is not None:
                 forces[c.name] = float(w[2])
         recovery.update(t, forces, target, self.last_output)
-        self._observe_stepping(recovery.recovering)
         if self.controller.active_contacts != before:
             self.com_offset = target - self.support_center()
             self.com_velocity_des = velocity - self.support_velocity()
@@ -431,21 +424,6 @@ class ControlSide:
             self.com_offset = request[0] - self.support_center()
             self.com_velocity_des = request[1] - self.support_velocity()
             self.com_acceleration_des = np.array(request[2], dtype=float)
-
-    def _observe_stepping(self, stepping: bool) -> None:
-        """While a step is under way (and until the robot is at rest after it) the joint
-        observer trusts the plan's accelerations less
-        (:data:`STEPPING_OBSERVER_ACCELERATION_STD`): a swinging leg's unmodelled joint
-        friction makes them wrong by tens of rad/s^2, and the leg's velocity is a third of
-        the CoM velocity the step is planned from."""
-        observer = getattr(self.estimator, "joint_observer", None)
-        if observer is None or stepping == self._observer_stepping:
-            return
-        if self._observer_std is None:
-            self._observer_std = observer.acceleration_std
-        observer.set_acceleration_std(max(STEPPING_OBSERVER_ACCELERATION_STD, self._observer_std)
-                                      if stepping else self._observer_std)
-        self._observer_stepping = stepping
 
     def support_center(self) -> np.ndarray:
         """Centre of the active contact frames in the controller's (estimated) kinematics [m]."""

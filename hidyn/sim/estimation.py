@@ -230,24 +230,6 @@ class JointObserver:
         # (dt, kq, kv, residual gate [rad], hold [ticks]) of the fast gains
         self._fast_gain: tuple[float, float, float, float, int] = (float("nan"), 0.0, 0.0, 0.0, 0)
 
-    def set_acceleration_std(self, acceleration_std: float) -> None:
-        """Change the process noise [rad/s^2] (the gains follow in closed form at the next
-        update, a few microseconds): a caller that knows the plan's accelerations are less
-        reliable for a while (a fast swing of a leg with unmodelled joint friction) raises it
-        and sets it back.
-
-        Raises:
-            ConfigurationError: a non-positive or non-finite value.
-        """
-        value = float(acceleration_std)
-        if not (math.isfinite(value) and value > 0.0):
-            raise ConfigurationError(f"the observer's acceleration std must be > 0 [rad/s^2], "
-                                     f"got {acceleration_std!r}")
-        if value != self.acceleration_std:
-            self.acceleration_std = value
-            self._gain = (float("nan"), 0.0, 0.0)
-            self._last_gains_dt = float("nan")
-
     def reset(self, q: np.ndarray, v: np.ndarray) -> None:
         """Start at joint positions ``q`` [rad] and velocities ``v`` [rad/s]."""
         self.q = np.array(q, dtype=float)
