@@ -141,11 +141,10 @@ class StackGains:
     :meth:`for_robot` scales them to any robot, as the stacks do by default.
 
     Attributes:
-        momentum_P: [1/s^2] on ``m (x_des - x_G)`` (Eq. 17).
-        momentum_D_linear, momentum_D_angular: [1/s] on the momentum error (Eq. 17).
-        com_P, com_D: CoM PD [1/s^2], [1/s] (Table III, force form Eq. 19).
-        com_I, momentum_I: integral gains [1/s^3] on the CoM error of the CoM and momentum
-            tasks (0 = the paper's PD); they remove the sag that unmodelled mass causes.
+        momentum_P, momentum_D_linear, momentum_D_angular: [1/s^2] on ``m (x_des - x_G)``,
+            [1/s] on the momentum error (Eq. 17).
+        com_P, com_D, com_I, momentum_I: CoM PD [1/s^2], [1/s] (Table III, Eq. 19); integral
+            gains [1/s^3] of the CoM and momentum tasks (0: the paper's PD; unmodelled mass).
         tracking_com_P, tracking_com_D, tracking_com_I: the CoM task's gains in Table III
             (tracking), stiffer than com_P/D/I, which the stepping motion needs softer.
         posture_P, posture_D: joint posture PD [1/s^2], [1/s]: one value for every joint or
@@ -156,10 +155,8 @@ class StackGains:
             rows; its three base-orientation rows (as heavy as the angular-momentum rows, so
             that those do not veto the slow pelvis rotation the posture asks for).
         swing_P, swing_D: swing-foot Cartesian PD [1/s^2], [1/s].
-        mu, cop_margin: friction coefficient of the pyramids; [m] kept from every sole edge.
-        yaw_friction: bound each sole's yaw moment by what friction at its corners can hold
-            (:class:`~hidyn.tasks.YawFriction`, with ``mu``) beside the CoP and friction rows
-            (the step-recovery supervisor adds these rows to its stack in any case).
+        mu, cop_margin, yaw_friction: friction coefficient of the pyramids; [m] kept from
+            every sole edge; whether the soles' yaw moments are bounded (``YawFriction``).
         joint_limit_horizon, max_joint_acceleration: [s] horizon of the acceleration limits
             from the joint range; [rad/s^2] their absolute bound.
         contact_damping: [1/s] Baumgarte damping of the contact constraint (0 = Eq. 2 as is).

@@ -16,20 +16,24 @@ feet can hold causes no step). Otherwise it picks the swing foot whose step QP
   above :attr:`StepOptions.touch_force` on the way down (early or late: after the planned
   time the target goes on down at :attr:`StepOptions.probe_speed`);
 - land: the swing task's errors are blended out; load: the contact is back, its normal-force
-  cap ramped up to the weight, the CoM target moves to the new support; stand: if the DCM is
-  still outside the support, the next step.
+  cap ramped up to the weight; stand: if the DCM is still outside the support, the next step.
 
-From the decision to the end of the loading the CoM request (:attr:`StepRecovery.
-com_request`) is what the feet can give: the CoM where it is, accelerated as the LIP with its
-CoP at the sole point nearest the DCM.
+From the decision to the touch-down the CoM request (:attr:`StepRecovery.com_request`) is
+what the feet can give: the CoM where it is, accelerated as the LIP with its CoP at the sole
+point nearest the DCM. From the touch-down until the robot is at rest it is capture-point
+feedback: the DCM driven to the middle of the new support by a CoP inside the support
+polygon. The stance sole's yaw moment is bounded by what friction can hold
+(:class:`~hidyn.tasks.YawFriction`, added to the stack), or the sole turns on its loaded corner.
 
-Status: the phases, the contact switches and the landing where the QP says run on hidyn's
-stacks; the robot does not yet recover (the Experiments page of the documentation says how
-it falls).
+Status (experimental): one step recovers pushes of about 1.2 x the fixed-support bound within
+some 10 degrees of 20 degrees either side of forward under real conditions; straight forward,
+backward and beyond, the robot falls in its second step (the Experiments page of the
+documentation says how).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -49,64 +53,44 @@ PHASES = ("stand", "unload", "swing", "land", "load")
 
 @dataclass(frozen=True)
 class StepOptions:
-    """Timing and thresholds of :class:`StepRecovery` (times [s], distances [m], forces [N]).
+    """Timing, thresholds and weights of :class:`StepRecovery` (times [s], distances [m],
+    forces [N], gains [1/s^2], [1/s]; weights relative to the task's own).
 
     Attributes:
-        trigger_margin: a step is taken once the DCM is closer than this to the edge of the
-            support polygon (or outside it).
-        trigger_ticks: ... for this many ticks in a row (one noisy estimate is no push).
-        next_margin: the same as ``trigger_margin`` for the steps after the first.
+        trigger_margin, next_margin: a (first, next) step is taken once the DCM is closer
+            than this to the support polygon's edge (or outside it) ...
+        trigger_ticks: ... for this many ticks in a row; max_steps: at most this many steps.
         unload_time: the swing foot's normal-force cap goes to 0 over this long.
-        height: the swing sole's apex above the stance sole.
-        landing_depth: the swing target ends this far below the stance sole.
-        touch_force: the swing foot's F/T normal force that counts as touch-down.
-        probe_speed: [m/s] descent of the swing target after the planned touch-down time ...
-        probe_timeout: ... for at most this long; then the foot counts as landed.
-        touch_blend: the swing task's errors are blended out over this long at touch-down.
-        load_time: the landed foot's normal-force cap goes up to the weight over this long.
-        settle_time: after a touch-down the capture-point feedback drives the DCM to the
-            middle of the new support for at most this long ...
-        capture_gain: ... at the rate ``capture_gain * omega`` [-] ...
-        capture_margin: ... with the CoP kept this far inside the soles' edges [m] ...
-        rest_dcm, rest_speed: ... until the DCM is this near the middle [m] and the CoM this
-            slow [m/s].
-        replan_until: no re-planning of the landing point in the last this long of a step.
-        swing_weight: row weight of the swing-foot task (in a level of its own, just above
-            the level of the GRF regulariser, which moves down by one).
-        swing_P, swing_D: the swing-foot task's position gains [1/s^2], [1/s] ...
-        swing_turn_P, swing_turn_D: ... and orientation gains (a light foot on a joint with
-            unmodelled friction needs stiffer ones) [1/s^2], [1/s].
-        max_steps: no more steps than this in one recovery.
-        offset_back: the DCM is planned to be this far behind the landed sole's centre at
-            touch-down ...
-        offset_inward: ... and this share of the landed sole's half-width inward of its
-            centre line (1: on its inner edge).
-        descent: the last this share of a step is the swing sole's way down.
-        angular_weight: the momentum task's angular rows are weighted by this (relative to
-            its linear rows) from a step's decision to the end of its loading: the swinging
-            leg's angular momentum is left to the base orientation's regulation instead of
-            being cancelled by tipping the trunk.
-        planar_weight: the same for its horizontal linear rows ...
-        vertical_weight: ... and its vertical row (the soles' normal forces are not traded
-            for the trunk's orientation).
-        height_band: (below, above) [m]: while stepping, the CoM height target is the CoM's
-            height within this band of the standing one.
-        moment_weight: weight of the light foot's own wrench regulariser
-            (:func:`~hidyn.controller.contact_phases.regularize_moments`) while it is unloaded
-            and takes load again (0: none; it competes with the balance task in its level).
-        stance_margin: [m] the CoP constraint's margin from the sole edges from a step's
-            decision to the end of its loading (a sole on its edge tips; the stack's own
-            margin otherwise).
-        transfer_share: the step is planned for the DCM at the touch-down's blend plus this
-            share of the loading (until then the CoP is still under the stance foot).
-        trunk_weight: the posture task's base-orientation rows are weighted by this (relative
-            to their own weight) from a step's decision to its touch-down ...
-        landed_trunk_weight: ... and by this from the touch-down until the robot is at rest
-            (both on its roll and pitch rows) ...
-        yaw_weight: ... and its yaw row by this from a step's decision until at rest.
-        swing_level: ``"own"``: the swing-foot task in a level of its own just above the
-            balance task; ``"balance"``: in the balance task's level, weighted against it
-            (the foot lags when the balance needs the body).
+        height, descent: the swing sole's apex above the stance sole; the last this share
+            of a step is its way down, to ``landing_depth`` below the stance sole.
+        touch_force: the F/T normal force that is touch-down (0: 5 % of the weight); after
+            the planned time the target goes on down at ``probe_speed`` [m/s] for at most
+            ``probe_timeout``.
+        touch_blend, load_time: at touch-down the swing task's errors are blended out over
+            ``touch_blend``, then the landed foot's cap goes up to the weight over
+            ``load_time``.
+        settle_time, capture_gain, capture_margin, rest_dcm, rest_speed: after a touch-down
+            the DCM is driven to the middle of the new support at ``capture_gain * omega``
+            by a CoP ``capture_margin`` inside the soles, for at most ``settle_time``, until
+            it is ``rest_dcm`` near the middle and the CoM ``rest_speed`` [m/s] slow.
+        replan_until: the landing point is not re-planned in the last this long of a step.
+        swing_weight, swing_P, swing_D, swing_turn_P, swing_turn_D: the swing-foot task's row
+            weight (a level of its own just above the balance task) and position and
+            orientation gains.
+        offset_back, offset_inward: the DCM is planned this far behind the landed sole's
+            centre at touch-down and this share of its half-width inward (1: inner edge).
+        transfer_share: the step is planned for the DCM at the end of the touch-down's blend
+            plus this share of the loading (the CoP is under the stance foot until then).
+        angular_weight, planar_weight: the momentum task's angular and horizontal linear
+            rows while stepping; height_band: (below, above) the standing CoM height, the
+            band in which the height target follows the CoM while stepping.
+        trunk_weight, landed_trunk_weight, yaw_weight: the posture task's base roll and pitch
+            rows until touch-down and from it until at rest, and its yaw row.
+        moment_weight: the light foot's own wrench regulariser (0: none).
+        stance_margin: the CoP constraint's margin while stepping (a sole on its edge tips).
+        passthrough: a designed balance law (:mod:`hidyn.controller.balance`) passes the
+            supervisor's targets through as the plain PD while stepping (its support box
+            fits side-by-side feet, not a stepped support).
         weights: the step QP's weights.
     """
 
@@ -144,30 +128,23 @@ class StepOptions:
     trunk_weight: float = 2.0
     landed_trunk_weight: float = 10.0
     yaw_weight: float = 10.0
-    vertical_weight: float = 1.0
     height_band: tuple[float, float] = (0.05, 0.03)
     passthrough: bool = True
-    swing_level: str = "own"
     weights: StepWeights = field(default_factory=StepWeights)
 
     def __post_init__(self) -> None:
-        for name in ("trigger_margin", "next_margin", "unload_time", "height", "landing_depth", "touch_force",
-                     "probe_speed", "probe_timeout", "touch_blend", "load_time", "settle_time", "capture_gain", "capture_margin", "rest_dcm", "rest_speed",
-                     "replan_until", "offset_back", "offset_inward", "descent", "angular_weight",
-                     "planar_weight", "moment_weight", "transfer_share", "trunk_weight", "landed_trunk_weight", "yaw_weight", "vertical_weight", "stance_margin", "swing_weight", "swing_P", "swing_D", "swing_turn_P",
-                     "swing_turn_D"):
-            value = getattr(self, name)
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.type not in ("float", float):
+                continue
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise ConfigurationError(f"StepOptions.{name} must be a finite number >= 0, "
+                raise ConfigurationError(f"StepOptions.{f.name} must be a finite number >= 0, "
                                          f"got {value!r}")
         band = self.height_band
         if not (isinstance(band, tuple) and len(band) == 2
                 and all(isinstance(x, int | float) and math.isfinite(x) and x >= 0 for x in band)):
             raise ConfigurationError(f"StepOptions.height_band must be (below, above) >= 0 "
                                      f"[m], got {band!r}")
-        if self.swing_level not in ("own", "balance"):
-            raise ConfigurationError(f"StepOptions.swing_level must be 'own' or 'balance', "
-                                     f"got {self.swing_level!r}")
         for name in ("trigger_ticks", "max_steps"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
@@ -286,9 +263,8 @@ class StepRecovery:
                                         else "force_regularizer")
         if "swing_foot" in stack:
             stack.remove("swing_foot")
-        if self.options.swing_level == "own":
-            for task in [t for t in stack if stack.priority_of(t.name) >= self._level]:
-                stack.set_priority(task.name, stack.priority_of(task.name) + 1)
+        for task in [t for t in stack if stack.priority_of(t.name) >= self._level]:
+            stack.set_priority(task.name, stack.priority_of(task.name) + 1)
         from hidyn.tasks import MomentumTask
 
         self._momentum = next((t for t in stack if isinstance(t, MomentumTask)), None)
@@ -380,7 +356,6 @@ class StepRecovery:
         w = np.broadcast_to(np.asarray(self._momentum_weight, dtype=float), (6,)).copy()
         w[3:] *= self.options.angular_weight
         w[:2] *= self.options.planar_weight
-        w[2] *= self.options.vertical_weight
         self._momentum.weight = w
 
     @property
