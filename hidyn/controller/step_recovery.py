@@ -429,11 +429,15 @@ class StepRecovery:
         """A CoM request the feet can give: the CoM where it is, moving as it does, and
         accelerated by the LIP with its CoP at the point of ``support`` nearest the DCM (a
         demand beyond what the soles can give is met by tipping the body)."""
-        state = self.controller.state
         dcm = self.dcm()
         margin = float(getattr(self.stack.task("cop_constraint"), "margin", 0.0))
         points = [self._nearest_on_sole(c, dcm, margin) for c in support]
-        cop = min(points, key=lambda p: float((p - dcm) @ (p - dcm)))
+        self._request_with_cop(min(points, key=lambda p: float((p - dcm) @ (p - dcm))))
+
+    def _request_with_cop(self, cop: np.ndarray) -> None:
+        """The CoM request of the CoM where it is and moving as it does, accelerated as the
+        LIP with its CoP at ``cop`` (2,) [m]; its height :meth:`_height`."""
+        state = self.controller.state
         omega = self._omega(state)
         com = state.com.copy()
         com[2] = self._height(float(com[2]))
@@ -563,16 +567,8 @@ class StepRecovery:
                 self._weigh_angular(False)
             return
         support = tuple(c for c in self.controller.active_contacts if c in self._frames)
-        cop = self._inside(support, dcm + self.options.capture_gain * error,
-                           max(self.options.capture_margin, self._cop_margin))
-        omega = self._omega(state)
-        com = state.com.copy()
-        com[2] = self._height(float(com[2]))
-        velocity = state.com_velocity.copy()
-        velocity[2] = 0.0
-        acceleration = np.zeros(3)
-        acceleration[:2] = omega * omega * (com[:2] - cop)
-        self.com_request = (com, velocity, acceleration)
+        self._request_with_cop(self._inside(support, dcm + self.options.capture_gain * error,
+                                            max(self.options.capture_margin, self._cop_margin)))
 
     def _inside(self, support: tuple[str, ...], point: np.ndarray, margin: float) -> np.ndarray:
         """The point of the support polygon (the soles' corners ``margin`` in) nearest

@@ -54,6 +54,30 @@ def _positive(owner: str, param: str, value: float, *, strict: bool = False) -> 
     return x
 
 
+def _sole_sizes(owner: str, sole_sizes: Mapping[str, tuple[float, float]]
+                ) -> dict[str, tuple[float, float]]:
+    """``{contact: (length, width)}`` [m] checked: pairs of finite positive numbers, not empty.
+
+    Raises:
+        InputShapeError: a size that is not a pair. ConfigurationError: a bad or no size.
+    """
+    sizes: dict[str, tuple[float, float]] = {}
+    for contact, size in sole_sizes.items():
+        arr = np.array(size, dtype=float)
+        if arr.shape != (2,):
+            raise InputShapeError(
+                f"task {owner!r}: sole size of {contact!r} must be (length, width), got {size!r}"
+            )
+        if not np.isfinite(arr).all() or (arr <= 0).any():
+            raise ConfigurationError(
+                f"task {owner!r}: sole size of {contact!r} must be finite and > 0 [m], got {size!r}"
+            )
+        sizes[str(contact)] = (float(arr[0]), float(arr[1]))
+    if not sizes:
+        raise ConfigurationError(f"task {owner!r}: sole_sizes is empty")
+    return sizes
+
+
 class ContactConstraint(Task):
     """Rigid contact, Eq. 2: ``J_c qdd + J̇_c v = a_c`` (6 equalities per active contact).
 
@@ -159,7 +183,40 @@ class ContactConstraint(Task):
         return fused.CONTACT, (J, drift, vel, prepared, self._D, B, b), ()
 
 
-class CoPConstraint(Task):
+class _SoleRows(Task):
+    """A constraint of ``ROWS`` inequalities per active sole, linear in its sole-frame wrench
+    (:meth:`sole_rows` at ``R = I``), rotated to the LWA wrench by the compiled kernel."""
+
+    ROWS = 0
+    _sizes: dict[str, tuple[float, float]]
+
+    def sole_rows(self, contact: str, R: NDArray[np.float64]) -> NDArray[np.float64]:
+        raise NotImplementedError
+
+    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
+        contacts = [c for c in layout.active_contacts if c in self._sizes]
+        lam = {c: self.sole_rows(c, state.frame_placement(c).rotation) for c in contacts}
+        return Blocks("inequality", c=np.zeros(self.ROWS * len(contacts)),
+                      lam=_stack_per_contact(lam))
+
+    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
+        return 0, self.ROWS * sum(1 for c in layout.active_contacts if c in self._sizes)
+
+    def prepare_rows(self, state, layout, B, b, A, a):
+        # per contact its rows on the sole-frame wrench, rotated by blockdiag(R^T, R^T) per tick
+        contacts = [c for c in layout.active_contacts if c in self._sizes]
+        local = np.array([self.sole_rows(c, np.eye(3)) for c in contacts])
+        return (local.reshape(-1, self.ROWS, 6), *contact_columns(state, contacts, layout))
+
+    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
+        local, frames, cols = prepared
+        kernels.sole_rows(local, state.stacked[3], frames, cols, A)
+
+    def fused_rows(self, state, layout, B, b, A, a, prepared):
+        return _fused_sole_rows(self, _SoleRows, state, A, prepared)
+
+
+class CoPConstraint(_SoleRows):
     """Centre of pressure inside the rectangular sole (4 inequalities per active contact).
 
     With the sole-frame wrench ``f_s = R^T f``, ``m_s = R^T m`` the CoP on the sole plane is
@@ -174,6 +231,8 @@ class CoPConstraint(Task):
         name: task name. weight: row weight.
     """
 
+    ROWS = 4
+
     def __init__(
         self,
         sole_sizes: Mapping[str, tuple[float, float]],
@@ -182,21 +241,7 @@ class CoPConstraint(Task):
         weight: float | ArrayLike = 1.0,
     ) -> None:
         super().__init__(name, weight)
-        sizes: dict[str, tuple[float, float]] = {}
-        for contact, size in sole_sizes.items():
-            arr = np.array(size, dtype=float)
-            if arr.shape != (2,):
-                raise InputShapeError(
-                    f"task {name!r}: sole size of {contact!r} must be (length, width), got {size!r}"
-                )
-            if not np.isfinite(arr).all() or (arr <= 0).any():
-                raise ConfigurationError(
-                    f"task {name!r}: sole size of {contact!r} must be finite and > 0 [m], got {size!r}"
-                )
-            sizes[str(contact)] = (float(arr[0]), float(arr[1]))
-        if not sizes:
-            raise ConfigurationError(f"task {name!r}: sole_sizes is empty")
-        self._sizes = sizes
+        self._sizes = _sole_sizes(name, sole_sizes)
         self.margin = margin
 
     @property
@@ -234,26 +279,6 @@ class CoPConstraint(Task):
         Rt = R.T
         return np.hstack((local[:, :3] @ Rt, local[:, 3:] @ Rt))
 
-    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
-        contacts = [c for c in layout.active_contacts if c in self._sizes]
-        lam = {c: self.sole_rows(c, state.frame_placement(c).rotation) for c in contacts}
-        return Blocks("inequality", c=np.zeros(4 * len(contacts)), lam=_stack_per_contact(lam))
-
-    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
-        return 0, 4 * sum(1 for c in layout.active_contacts if c in self._sizes)
-
-    def prepare_rows(self, state, layout, B, b, A, a):
-        # per contact its rows on the sole-frame wrench, rotated by blockdiag(R^T, R^T) per tick
-        contacts = [c for c in layout.active_contacts if c in self._sizes]
-        local = np.array([self.sole_rows(c, np.eye(3)) for c in contacts]).reshape(-1, 4, 6)
-        return (local, *contact_columns(state, contacts, layout))
-
-    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
-        local, frames, cols = prepared
-        kernels.sole_rows(local, state.stacked[3], frames, cols, A)
-
-    def fused_rows(self, state, layout, B, b, A, a, prepared):
-        return _fused_sole_rows(self, CoPConstraint, state, A, prepared)
 
 
 def _fused_sole_rows(task, owner, state, A, prepared):
@@ -340,7 +365,7 @@ class FrictionPyramid(Task):
         return _fused_sole_rows(self, FrictionPyramid, state, A, prepared)
 
 
-class YawFriction(Task):
+class YawFriction(_SoleRows):
     """Yaw moment a rectangular sole can hold by friction (8 inequalities per active contact).
 
     The yaw rows of the contact wrench cone of a rectangular sole with friction at its
@@ -364,6 +389,8 @@ class YawFriction(Task):
         name: task name. weight: row weight.
     """
 
+    ROWS = 8
+
     def __init__(
         self,
         sole_sizes: Mapping[str, tuple[float, float]],
@@ -372,21 +399,7 @@ class YawFriction(Task):
         weight: float | ArrayLike = 1.0,
     ) -> None:
         super().__init__(name, weight)
-        sizes: dict[str, tuple[float, float]] = {}
-        for contact, size in sole_sizes.items():
-            arr = np.array(size, dtype=float)
-            if arr.shape != (2,):
-                raise InputShapeError(
-                    f"task {name!r}: sole size of {contact!r} must be (length, width), got {size!r}"
-                )
-            if not np.isfinite(arr).all() or (arr <= 0).any():
-                raise ConfigurationError(
-                    f"task {name!r}: sole size of {contact!r} must be finite and > 0 [m], got {size!r}"
-                )
-            sizes[str(contact)] = (float(arr[0]), float(arr[1]))
-        if not sizes:
-            raise ConfigurationError(f"task {name!r}: sole_sizes is empty")
-        self._sizes = sizes
+        self._sizes = _sole_sizes(name, sole_sizes)
         self.mu = mu
 
     @property
@@ -416,25 +429,6 @@ class YawFriction(Task):
         Rt = R.T
         return np.hstack((local[:, :3] @ Rt, local[:, 3:] @ Rt))
 
-    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
-        contacts = [c for c in layout.active_contacts if c in self._sizes]
-        lam = {c: self.sole_rows(c, state.frame_placement(c).rotation) for c in contacts}
-        return Blocks("inequality", c=np.zeros(8 * len(contacts)), lam=_stack_per_contact(lam))
-
-    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
-        return 0, 8 * sum(1 for c in layout.active_contacts if c in self._sizes)
-
-    def prepare_rows(self, state, layout, B, b, A, a):
-        contacts = [c for c in layout.active_contacts if c in self._sizes]
-        local = np.array([self.sole_rows(c, np.eye(3)) for c in contacts]).reshape(-1, 8, 6)
-        return (local, *contact_columns(state, contacts, layout))
-
-    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
-        local, frames, cols = prepared
-        kernels.sole_rows(local, state.stacked[3], frames, cols, A)
-
-    def fused_rows(self, state, layout, B, b, A, a, prepared):
-        return _fused_sole_rows(self, YawFriction, state, A, prepared)
 
 
 class MinimumNormalForce(Task):
