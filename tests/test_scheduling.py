@@ -116,3 +116,40 @@ def test_the_cli_option() -> None:
 def test_a_bad_release_period_is_refused_at_set_up(period) -> None:
     with pytest.raises(ConfigurationError, match=r"release_period_s must be a finite number >= 0"):
         FifoScheduling(1, release_period_s=period)
+
+
+@pytest.mark.skipif(not FIFO, reason="this process may not use SCHED_FIFO")
+def test_blas_runs_on_one_thread_under_fifo() -> None:
+    """While FIFO is applied, numpy's and scipy's BLAS compute on one thread (their workers,
+    on the normal scheduler, would wait behind the FIFO thread on its CPU); after, as before."""
+    import scipy.linalg  # noqa: F401  (loads scipy's BLAS too)
+    from threadpoolctl import threadpool_info
+
+    def blas_threads() -> list[int]:
+        return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+    before = blas_threads()
+    assert before
+    with FifoScheduling(5) as fifo:
+        assert fifo.active and blas_threads() == [1] * len(before)
+    assert blas_threads() == before
+
+
+@pytest.mark.skipif(not FIFO, reason="this process may not use SCHED_FIFO")
+def test_a_fifo_run_of_a_fall_ends_at_the_fall(tmp_path) -> None:
+    """`hidyn run push` with its defaults (two pinned processes under FIFO where allowed) and a
+    push the robot falls from stops at the fall as the serial run does, within seconds (it
+    once took minutes: the designed law's Riccati solve waited on starved BLAS threads)."""
+    import subprocess
+    import sys
+
+    def fall_line(*extra: str) -> str:
+        done = subprocess.run([sys.executable, "-m", "hidyn.cli", "run", "push", "--impulse",
+                               "40", "--no-plots", "--out", str(tmp_path), *extra],
+                              capture_output=True, text=True, timeout=240, check=True)
+        return done.stdout.splitlines()[0]
+
+    fifo = fall_line("--processes", "2")
+    assert "FELL at t = " in fifo, fifo
+    assert fall_line("--processes", "1", "--rt-priority", "none").split("FELL at")[1] == \
+        fifo.split("FELL at")[1]

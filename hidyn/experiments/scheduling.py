@@ -19,6 +19,11 @@ documentation's real-time page.
 :class:`FifoScheduling` does this for the calling thread and never raises: where the process may
 not use FIFO (it needs root or ``CAP_SYS_NICE``) or the platform lacks it, the loop runs on the
 normal scheduler and :attr:`FifoScheduling.applied` says why.
+
+And one more: while a thread runs under FIFO its process's BLAS (OpenBLAS, under numpy and
+scipy) computes on one thread. Its worker threads run on the normal scheduler; a FIFO thread
+pinned to their CPU that waits on them starves them, and a single LAPACK call (a Riccati
+solve of the designed balance law) then took tens of milliseconds.
 """
 
 from __future__ import annotations
@@ -28,6 +33,8 @@ import numbers
 import os
 import time
 from typing import Self
+
+from threadpoolctl import threadpool_limits
 
 from hidyn.errors import ConfigurationError
 
@@ -85,6 +92,7 @@ class FifoScheduling:
         self.releases = 0
         self.slept = 0.0
         self._saved: tuple[int, os.sched_param] | None = None  # while active
+        self._blas: threadpool_limits | None = None  # the BLAS thread limit while active
         self._last = self._cpu = 0.0
 
     def __enter__(self) -> Self:
@@ -98,6 +106,7 @@ class FifoScheduling:
             return self
         self.active = True
         self.applied = f"SCHED_FIFO {int(self.priority)}"
+        self._blas = threadpool_limits(limits=1, user_api="blas")
         self._last, self._cpu = time.perf_counter(), time.thread_time()
         return self
 
@@ -119,6 +128,9 @@ class FifoScheduling:
             self._last, self._cpu = time.perf_counter(), time.thread_time()
 
     def __exit__(self, *exc) -> None:
+        if self._blas is not None:
+            self._blas.restore_original_limits()
+            self._blas = None
         if self.active:
             policy, param = self._saved  # type: ignore[misc]
             try:
