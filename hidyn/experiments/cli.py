@@ -59,8 +59,9 @@ def add_run_parser(subparsers) -> None:
     p.add_argument("--recovery", default="none", choices=["none", "step"],
                    help="what hidyn does when the feet cannot hold a push: none (default: the "
                         "feet stay) or step (experimental: the controller steps, re-planning "
-                        "where and when from the measured capture point; the robot does not "
-                        "yet recover from the step)")
+                        "where and when from the measured capture point; one step recovers "
+                        "some pushes beyond the fixed-support bound to either side of forward, "
+                        "elsewhere the robot still falls)")
     p.add_argument("--estimator", default="leg_imu", choices=["imu_integration", "leg_imu"],
                    help="base estimator under real conditions (imu_integration: the paper's; "
                         "leg_imu: leg kinematics + IMU, the default)")
