@@ -308,10 +308,10 @@ class StepRecovery:
         self._lift_pose: pin.SE3 | None = None
         self._ground_z = 0.0
         self._landing: tuple[float, float] | None = None
-        self._com_from: np.ndarray | None = None
         self._last_output = None
         self._touch_target: tuple | None = None  # (pose, velocity) at the touch-down
         self._edges: tuple | None = None  # (key, support edges): _support_edges
+        self._capture_hull: tuple | None = None  # (key, hull): _inside
         self._settle_from = 0.0
         self._com_z = 0.0
         self._com_to: np.ndarray | None = None
@@ -395,15 +395,21 @@ class StepRecovery:
         x, y = float(point[0]), float(point[1])
         return max(nx * x + ny * y - c for nx, ny, c in edges)
 
+    def _support_key(self) -> tuple:
+        """The active feet and their positions to the millimetre: what the cached support
+        polygons are computed for."""
+        state = self.controller.state
+        active = tuple(c for c in self.controller.active_contacts if c in self._frames)
+        return (active, tuple(round(float(v) * 1e3) for c in active
+                              for v in state.frame_translation(self._frames[c])[:2]))
+
     def _support_edges(self) -> list[tuple[float, float, float]]:
         """Outward unit normals and offsets ``(nx, ny, c)`` of the support polygon's edges
         (``n . p <= c`` inside), cached against the active feet's positions."""
         from hidyn.model.capturability import convex_hull
 
-        state = self.controller.state
-        active = tuple(c for c in self.controller.active_contacts if c in self._frames)
-        key = (active, tuple(round(float(v) * 1e3) for c in active
-                             for v in state.frame_translation(self._frames[c])[:2]))
+        key = self._support_key()
+        active = key[0]
         if self._edges is not None and self._edges[0] == key:
             return self._edges[1]
         edges: list[tuple[float, float, float]] = []
@@ -575,7 +581,11 @@ class StepRecovery:
         ``point`` (2,) [m]."""
         from hidyn.model.capturability import convex_hull
 
-        hull = convex_hull(np.concatenate([self._corners(c, margin) for c in support]))
+        key = (self._support_key(), support, margin)  # kept while the feet stay (every tick)
+        if self._capture_hull is None or self._capture_hull[0] != key:
+            self._capture_hull = (key, convex_hull(np.concatenate(
+                [self._corners(c, margin) for c in support])))
+        hull = self._capture_hull[1]
         x = np.asarray(point, dtype=float)
         inside = True
         best, best_d = x, math.inf
