@@ -23,6 +23,17 @@ def sarcos():
     return load_robot("sarcos-lower-body")
 
 
+def _limit(task, a, tau, l, xy, z, m, g, lo, hi):
+    """The compiled CoP limits with ``task``'s design: ``(a, tau, cop, saturated)``."""
+    from hidyn.controller.balance_kernels import design_params, limit_cop
+
+    a, tau, cop = np.array(a, dtype=float), np.array(tau, dtype=float), np.zeros(2)
+    saturated = limit_cop(a, tau, np.asarray(l, dtype=float), np.asarray(xy, dtype=float), z,
+                          m, g, np.asarray(lo, dtype=float), np.asarray(hi, dtype=float),
+                          design_params(task.active_design)[1], cop)
+    return a, tau, cop, saturated
+
+
 def test_lqr_gains_stabilise_and_soften_on_a_narrow_support():
     design = BalanceDesign()
     wide = lqr_axis_gains(51.0, 0.53, 0.12, design)
@@ -112,6 +123,22 @@ def _law_task(robot, law):
     q = np.asarray(robot.reference_q)
     ctrl.step(q, np.zeros(robot.model.nv))
     return ctrl, stack.task("momentum")
+
+
+
+@pytest.mark.parametrize("design", [BalanceDesign(), BalanceDesign().for_support(1),
+                                    BalanceDesign(max_com_error=0.5, max_acceleration=1.0)],
+                         ids=["double", "single", "soft"])
+def test_lqr_gains_match_the_hamiltonian_solution_over_robots_and_supports(design):
+    """The compiled Newton-Kleinman gains against the Hamiltonian's stable subspace (numpy's
+    eigenvectors, an independent method) from a 5 kg to a 150 kg robot, 0.1-1.4 m high, on
+    supports 1-30 cm wide."""
+    for m in (5.0, 51.0, 150.0):
+        for z in (0.1, 0.53, 1.4):
+            for half in (0.01, 0.04, 0.3):
+                K = lqr_axis_gains(m, z, half, design)
+                want = _independent_lqr_gain(m, z, half, design)
+                np.testing.assert_allclose(K, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
 
 
 STATES = [(1, 0.05, (0.01, -0.008)), (2, 0.05, (-0.012, 0.006)), (4, 0.05, (0.004, 0.008))]
@@ -358,7 +385,7 @@ def test_saturated_angular_damping_takes_back_the_angular_momentum(sarcos):
     a, tau0, l = np.array([-5.0, 0.0]), np.array([0.3, 0.2]), np.array([2.0, 1.0])
     for k, expect in ((0.0, 0.0), (4.0, -8.0), (100.0, -10.0)):
         task = _controller(sarcos, "lqr", saturated_angular_damping=k).stack.task("momentum")
-        a_out, tau, cop, saturated = task._limit(a, tau0, l, xy, z, m, g, lo, hi)
+        a_out, tau, cop, saturated = _limit(task, a, tau0, l, xy, z, m, g, lo, hi)
         assert saturated and cop[0] == pytest.approx(hi[0])
         assert tau[0] == pytest.approx(expect) and tau[1] == pytest.approx(0.2)
         assert cop[0] == pytest.approx(xy[0] - (z * a_out[0] + tau[0] / m) / g)
@@ -375,7 +402,7 @@ def test_hip_strategy_stops_at_the_angular_momentum_bound(sarcos):
     for l_x, expect_tau in ((0.0, True), (0.9 * d.max_angular_momentum, True),
                             (-2.0 * d.max_angular_momentum, True),  # tau brings it back
                             (d.max_angular_momentum, False)):
-        a_out, tau, cop, saturated = task._limit(a, np.zeros(2), np.array([l_x, 0.0]), xy, z, m,
+        a_out, tau, cop, saturated = _limit(task, a, np.zeros(2), np.array([l_x, 0.0]), xy, z, m,
                                                  g, lo, hi)
         assert saturated and cop[0] == pytest.approx(hi[0])
         if expect_tau:
@@ -393,12 +420,12 @@ def test_octagon_region_cuts_the_support_corners(sarcos):
     lo, hi = np.array([-0.1, -0.2]), np.array([0.1, 0.2])
     xy, z, m, g = np.zeros(2), 0.5, 50.0, 9.81
     # a diagonal demand: the box would put the CoP in its corner (0.1, 0.2)
-    _, _, cop, saturated = task._limit(np.array([-10.0, -20.0]), np.zeros(2), np.zeros(2),
+    _, _, cop, saturated = _limit(task, np.array([-10.0, -20.0]), np.zeros(2), np.zeros(2),
                                        xy, z, m, g, lo, hi)
     assert saturated
     assert abs(cop[0]) / 0.1 + abs(cop[1]) / 0.2 == pytest.approx(1.0)
     # along an axis the region (a diamond at corner_cut 1) reaches the box edge
-    _, _, cop_x, _ = task._limit(np.array([-30.0, 0.0]), np.zeros(2), np.zeros(2), xy, z, m, g,
+    _, _, cop_x, _ = _limit(task, np.array([-30.0, 0.0]), np.zeros(2), np.zeros(2), xy, z, m, g,
                                  lo, hi)
     assert cop_x == pytest.approx([0.1, 0.0])
     with pytest.raises(ConfigurationError, match="unknown CoP region 'disc'"):
@@ -415,7 +442,7 @@ def test_corner_cut_sizes_the_octagon_between_diamond_and_box(sarcos):
         ctrl = Controller(sarcos, build_stack("table4-single-support", sarcos, StackGains(
             balance="lqr", balance_design=BalanceDesign(cop_region="octagon", corner_cut=c))))
         task = ctrl.stack.task("momentum")
-        _, _, cop, saturated = task._limit(np.array([-10.0, -20.0]), np.zeros(2), np.zeros(2),
+        _, _, cop, saturated = _limit(task, np.array([-10.0, -20.0]), np.zeros(2), np.zeros(2),
                                            xy, z, m, g, lo, hi)
         assert saturated
         assert abs(cop[0]) / 0.1 + abs(cop[1]) / 0.2 == pytest.approx(c)
@@ -632,3 +659,68 @@ def test_passthrough_gives_the_plain_momentum_pd_of_the_targets(sarcos):
     assert np.abs(plain_pd[:2] - designed[:2]).max() > 1.0  # the law differs from the PD
     task.passthrough = False
     np.testing.assert_allclose(task.reference(ctrl.state), designed, rtol=1e-9, atol=1e-9)
+
+
+def _random_rotation(rng, tilt):
+    """A yaw of +-pi and a tilt of up to ``tilt`` rad, column-major like Pinocchio's views."""
+    R = pin.rpy.rpyToMatrix(*rng.uniform(-tilt, tilt, 2), rng.uniform(-np.pi, np.pi))
+    return np.asfortranarray(R)
+
+
+@pytest.mark.parametrize("design", [
+    BalanceDesign(), BalanceDesign().for_support(1), BalanceDesign(law="dcm"),
+    BalanceDesign(cop_region="box", side_margin=None),
+    BalanceDesign(saturated_angular_damping=3.0, max_angular_rate=2.0),
+    BalanceDesign(hip_strategy=True, max_angular_momentum=0.05)],
+    ids=["lqr-double", "lqr-single", "dcm", "box", "saturated-damping", "hip-strategy"])
+def test_compiled_designed_demand_matches_the_python_reference(design):
+    from hidyn.controller import balance_kernels as kernels
+    from hidyn.testing import balance_reference as reference
+    from hidyn.testing.ulps import assert_ulp_close
+
+    rng = np.random.default_rng(11)
+    names = ("left", "right", "hand")
+    task = DesignedMomentumTask({n: (0.2, 0.1) for n in names}, design)
+    mass, g = 51.0, 9.81
+    saturated_seen = unsaturated_seen = 0
+    for trial in range(300):
+        count = 2 if trial % 3 else 1
+        sizes = rng.uniform([0.1, 0.05], [0.3, 0.12], (3, 2))
+        rotations = tuple(_random_rotation(rng, 0.2) for _ in names)
+        positions = tuple(rng.uniform([-0.3, -0.3, 0.0], [0.3, 0.3, 0.05], (3, 3)))
+        active = rng.permutation(3)[:2].astype(np.int64)
+        d, margins, params, law = task._design_for(count)
+        box = np.zeros(5)
+        kernels.support_box(rotations, positions, sizes, active, count, margins, box)
+        lo, hi, height = reference.support_box(
+            [(rotations[i], positions[i]) for i in active[:count]], sizes[active[:count]], d)
+        assert_ulp_close(box[:4], np.r_[lo, hi], ulps=8, scale=1.0)
+        assert_ulp_close(box[4], height, ulps=4)
+
+        # about the box's centre, half of them inside what the CoP limits let through
+        com = np.r_[0.5 * (lo + hi) + rng.normal(0.0, 0.02, 2), height + rng.uniform(0.4, 0.9)]
+        h = rng.normal(0.0, [4.0, 4.0, 5.0, 0.5, 0.5, 0.5])
+        com_des, h_des = com + rng.normal(0.0, 0.01, 3), rng.normal(0.0, 1.0, 6)
+        hdot_des, integral = rng.normal(0.0, 2.0, 6), rng.normal(0.0, 0.05, 3)
+        K = np.array([lqr_axis_gains(mass, 0.8, float(w), d) for w in rng.uniform(0.03, 0.15, 2)])
+        hdot_pd = rng.normal(0.0, 50.0, 6)
+        z = max(float(com[2]) - float(box[4]), 0.05)
+        hdot, cop, scales = hdot_pd.copy(), np.zeros(2), np.zeros((2, 6))
+        saturated = kernels.designed_demand(
+            box, z, com, h, com_des, h_des, hdot_des, integral, K,
+            law, params, mass, g, hdot,
+            cop, positions, sizes, active, count, scales)
+        want, want_cop, want_saturated = reference.designed_demand(
+            d, K, mass, g, com, h, com_des, h_des, hdot_des, integral, hdot_pd,
+            (box[:2], box[2:4], float(box[4])))
+        assert saturated == want_saturated
+        saturated_seen += saturated
+        unsaturated_seen += not saturated
+        assert_ulp_close(hdot, want, ulps=64, scale=np.abs(want).max())
+        assert_ulp_close(cop, want_cop, ulps=64, scale=1.0)
+        if count == 2:
+            want_scales = reference.centre_cop_scales(
+                d, cop, hdot[2] + mass * g, positions[active[0]], positions[active[1]],
+                sizes[active])
+            assert_ulp_close(scales, want_scales, ulps=64, scale=np.abs(want_scales).max())
+    assert saturated_seen > 30 and unsaturated_seen > 30  # both branches exercised

@@ -514,7 +514,13 @@ def test_wake_up_latency_is_reported_beside_the_round_trip_not_in_it(robot, monk
     report = runner.run(stop=lambda: runner.counters["control_ticks"] >= 50)
     assert report.counters["control_ticks"] >= 50, report.counters
     assert np.median(report.wake_latency_ns) >= 300_000
-    assert np.median(report.receive_wait_ns) >= 200_000  # published 0.05 ms after the intent
+    # a sample published at its tick's grid point (0.05 ms after the intended wake-up) waited
+    # at least the 0.25 ms left of the late wake-up; one from a later grid point (the loop was
+    # preempted past it: load) waited less, by as much as the preemption, and is left out
+    t = report.timeline
+    own = (t["written"] > 0) & (t["stamp"] - t["intended"] < 500_000)
+    assert own.sum() >= 25, int(own.sum())
+    assert (t["read"][own] - t["stamp"][own]).min() >= 240_000
     assert np.median(report.round_trip_ns) < 100_000, np.median(report.round_trip_ns)
     np.testing.assert_array_equal(report.read_age_ns,
                                   report.receive_wait_ns + report.link_sample_ns)

@@ -41,7 +41,6 @@ load; ``min_normal_force`` keeps the light sole on the ground.
 
 from __future__ import annotations
 
-import math
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
@@ -50,6 +49,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from hidyn.controller import balance_kernels as _kernels
 from hidyn.errors import ConfigurationError
 from hidyn.tasks import ForceRegularizer, MomentumTask
 
@@ -247,25 +247,20 @@ def lqr_axis_gains(mass: float, com_height: float, half_extent: float, design: B
     Raises:
         ConfigurationError: non-positive mass, height or extent.
     """
-    from scipy.linalg import solve_continuous_are
-
     if not (mass > 0 and com_height > 0 and half_extent > 0):
         raise ConfigurationError(f"LQR design needs mass, CoM height and support extent > 0, "
                                  f"got {mass}, {com_height}, {half_extent}")
-    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-    B = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
-    Q = np.diag([design.max_com_error ** -2, design.max_com_velocity ** -2,
-                 design.max_angular_momentum ** -2])
-    R = np.diag([design.max_acceleration ** -2, design.max_angular_rate ** -2])
-    # CoP excursion from the support centre: dp = e - (z / g) a - tau / (m g)
-    C = np.array([[1.0, 0.0, 0.0]])
-    D = np.array([[-com_height / gravity, -1.0 / (mass * gravity)]])
+    # CoP excursion from the support centre: dp = e - (z / g) a - tau / (m g), weighed by
+    # W = half_extent^-2: Q += W C'C, R += W D'D, N = W C'D with C = [1, 0, 0], D = [d0, d1]
     W = half_extent ** -2
-    Q = Q + W * C.T @ C
-    R = R + W * D.T @ D
-    N = W * C.T @ D
-    P = solve_continuous_are(A, B, Q, R, s=N)
-    return np.linalg.solve(R, B.T @ P + N.T)
+    d0, d1 = -com_height / gravity, -1.0 / (mass * gravity)
+    Q = np.array([[design.max_com_error ** -2 + W, 0.0, 0.0],
+                  [0.0, design.max_com_velocity ** -2, 0.0],
+                  [0.0, 0.0, design.max_angular_momentum ** -2]])
+    R = np.array([[design.max_acceleration ** -2 + W * d0 * d0, W * d0 * d1],
+                  [W * d1 * d0, design.max_angular_rate ** -2 + W * d1 * d1]])
+    N = np.array([[W * d0, W * d1], [0.0, 0.0], [0.0, 0.0]])
+    return _kernels.axis_lqr_gain(Q, R, N)
 
 
 class DesignedMomentumTask(MomentumTask):
@@ -293,7 +288,8 @@ class DesignedMomentumTask(MomentumTask):
         self.sole_sizes = {c: (float(s[0]), float(s[1])) for c, s in sole_sizes.items()}
         self.design = design
         self._active: tuple[str, ...] = ()
-        self._designs: dict[int, BalanceDesign] = {}
+        #: per count of active soles: (design, margins, params, law code) (_design_for)
+        self._designs: dict[int, tuple] = {}
         self._gain_key: tuple | None = None
         self._K: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         #: (gains at the start of the ramp, tick it started) after a contact change, or None
@@ -305,8 +301,18 @@ class DesignedMomentumTask(MomentumTask):
         #: scales (``centre_cops``) (None: none)
         self.regularizer: ForceRegularizer | None = None
         self._scaled: tuple[str, ...] = ()  # contacts whose regulariser rows are scaled
-        #: {contact: (3, 4)} the sole's corners in its frame (support_box)
-        self._corner_offsets: dict[str, NDArray[np.float64]] = {}
+        # the compiled steps' inputs and outputs (_soles, _box, reference)
+        self._views: tuple | None = None
+        self._active_key: tuple[str, ...] | None = None
+        self._active_idx = np.zeros(2, dtype=np.int64)
+        self._active_count = 0
+        self._box_out = np.zeros(5)
+        self._cop_out = np.zeros(2)
+        self._scales_out = np.ones((2, 6))
+        self._no_scales = np.ones((0, 6))
+        self._no_gains = np.zeros((2, 2, 3))
+        self._K_stack = self._no_gains
+        _kernels.warm_up(len(self.sole_sizes))  # loaded (or compiled) here, not in the loop
         #: when True, ``ḣ_ref`` is the plain PD of Eq. 17 on the targets (a supervisor that
         #: plans the momentum itself, e.g. while stepping, sets the targets and this)
         self.passthrough = False
@@ -324,126 +330,141 @@ class DesignedMomentumTask(MomentumTask):
     @property
     def active_design(self) -> BalanceDesign:
         """The design of the current support (:meth:`BalanceDesign.for_support`)."""
-        n = sum(c in self.sole_sizes for c in self._active)
-        design = self._designs.get(n)
-        if design is None:
-            design = self._designs[n] = self.design.for_support(n)
-        return design
+        return self._design_for(sum(c in self.sole_sizes for c in self._active))[0]
+
+    def _design_for(self, soles: int) -> tuple:
+        """(design, margins (4,), params (:data:`~hidyn.controller.balance_kernels.PARAMS`),
+        law code) while ``soles`` soles are active, made once per count."""
+        entry = self._designs.get(soles)
+        if entry is None:
+            d = self.design.for_support(soles)
+            margins, params, law = _kernels.design_params(d)
+            entry = self._designs[soles] = (d, margins, params, law)
+        return entry
+
+    def _soles(self, state: RobotState) -> tuple:
+        """(rotations, positions, sizes (n, 2), gravity [m/s^2], active indices, count) of the
+        soles: views of ``state`` made once per state, the active ones once per support."""
+        views = self._views
+        if views is None or views[0] is not state:
+            names = tuple(self.sole_sizes)
+            views = self._views = (
+                state, tuple(state.frame_rotation(c) for c in names),
+                tuple(state.frame_translation(c) for c in names),
+                np.array([self.sole_sizes[c] for c in names], dtype=float).reshape(-1, 2),
+                float(np.linalg.norm(state.gravity)), {c: i for i, c in enumerate(names)})
+            self._active_key = None
+        if self._active_key != self._active:
+            index = views[5]
+            active = [index[c] for c in self._active if c in index]
+            self._active_idx = np.array(active + [0] * (2 - len(active)), dtype=np.int64)
+            self._active_count = len(active)
+            self._active_key = self._active
+        return views[1], views[2], views[3], views[4], self._active_idx, self._active_count
+
+    def _box(self, state: RobotState, soles: tuple, margins) -> NDArray[np.float64]:
+        """The support box (:meth:`support_box`) as ``(lo_x, lo_y, hi_x, hi_y, height)``."""
+        rotations, positions, sizes, _g, active, count = soles
+        box = self._box_out
+        if count == 0:
+            x = state.com
+            box[0] = box[2] = x[0]
+            box[1] = box[3] = x[1]
+            box[4] = float(x[2]) - 0.5
+        else:
+            _kernels.support_box(rotations, positions, sizes, active, count, margins, box)
+        return box
 
     def support_box(self, state: RobotState) -> tuple[NDArray[np.float64], NDArray[np.float64],
                                                       float]:
         """(lower (2,), upper (2,), sole height) of the active soles' corners [m], world axes,
-        less the margin; None-free: raises nothing, an empty support gives the CoM's point."""
-        # one product per sole for its four corners, the rest in plain floats (every tick)
-        xmin = ymin = math.inf
-        xmax = ymax = -math.inf
-        heights: list[float] = []
-        for c in self._active:
-            offsets = self._corner_offsets.get(c)
-            if offsets is None:
-                size = self.sole_sizes.get(c)
-                if size is None:
-                    continue
-                hx, hy = 0.5 * size[0], 0.5 * size[1]
-                offsets = self._corner_offsets[c] = np.array(
-                    [[hx, hx, -hx, -hx], [hy, -hy, hy, -hy], [0.0, 0.0, 0.0, 0.0]])
-            oMf = state.frame_placement(c)
-            p = oMf.translation
-            xs, ys, _z = (oMf.rotation @ offsets + p[:, None]).tolist()
-            xmin, xmax = min(xmin, *xs), max(xmax, *xs)
-            ymin, ymax = min(ymin, *ys), max(ymax, *ys)
-            heights.append(float(p[2]))
-        if not heights:
-            xy = state.com[:2].copy()
-            return xy, xy.copy(), float(state.com[2]) - 0.5
-        # per edge: cop_margin (toe_margin at the +x edge, side_margin at the +-y edges), at
-        # most cop_margin_fraction of the half-extent along the axis
-        d = self.active_design
-        fraction = d.cop_margin_fraction * 0.5
-        cap_x, cap_y = fraction * (xmax - xmin), fraction * (ymax - ymin)
-        side = d.cop_margin if d.side_margin is None else d.side_margin
-        lo_x, lo_y = xmin + min(d.cop_margin, cap_x), ymin + min(side, cap_y)
-        hi_x, hi_y = xmax - min(d.toe_margin, cap_x), ymax - min(side, cap_y)
-        mid_x, mid_y = 0.5 * (lo_x + hi_x), 0.5 * (lo_y + hi_y)
-        return (np.array([min(lo_x, mid_x), min(lo_y, mid_y)]),
-                np.array([max(hi_x, mid_x), max(hi_y, mid_y)]), sum(heights) / len(heights))
+        less the margins (the heel edge ``cop_margin``, the +x edge ``toe_margin``, the +-y
+        edges ``side_margin``, each at most ``cop_margin_fraction`` of the half-extent); raises
+        nothing: an empty support gives the CoM's point."""
+        soles = self._soles(state)
+        box = self._box(state, soles, self._design_for(soles[5])[1])
+        return box[:2].copy(), box[2:4].copy(), float(box[4])
 
-    def _gains(self, mass: float, z: float, lo, hi, tick: int = 0) -> tuple:
-        """Per-axis LQR gains, recomputed only when the support changes (its contacts, or its
-        extent or the CoM height by 1 cm or more from the values the gains were computed
-        for: a hysteresis, so that noise about a value recomputes nothing), never per tick;
-        after a change of the contacts ramped from the gains in use over ``gain_ramp``
-        (``tick``: the state's tick count)."""
-        half = np.maximum(0.5 * (hi - lo), 0.01)
+    def _gains(self, mass: float, z: float, box, tick: int = 0) -> NDArray[np.float64]:
+        """Per-axis LQR gains ``(2, 2, 3)``, recomputed only when the support changes (its
+        contacts, or its extent or the CoM height by 1 cm or more from the values the gains
+        were computed for: a hysteresis, so that noise about a value recomputes nothing),
+        never per tick; after a change of the contacts ramped from the gains in use over
+        ``gain_ramp`` (``tick``: the state's tick count). ``box``: :meth:`_box`'s."""
+        half = (max(0.5 * (float(box[2]) - float(box[0])), 0.01),
+                max(0.5 * (float(box[3]) - float(box[1])), 0.01))
         used = self._gain_key
         if (used is None or used[0] != self._active or abs(z - used[1]) >= 0.01
-                or abs(float(half[0]) - used[2]) >= 0.01
-                or abs(float(half[1]) - used[3]) >= 0.01):
+                or abs(half[0] - used[2]) >= 0.01 or abs(half[1] - used[3]) >= 0.01):
             design = self.active_design
             if (self._K is not None and used is not None
                     and used[0] != self._active and design.gain_ramp > 0):
                 self._ramp = (self._ramped(tick), tick)
             self._K = tuple(lqr_axis_gains(mass, z, float(h), design) for h in half)
-            self._gain_key = (self._active, float(z), float(half[0]), float(half[1]))
+            self._K_stack = np.array(self._K)
+            self._gain_key = (self._active, float(z), half[0], half[1])
             self.gain_updates += 1
         return self._ramped(tick)
 
-    def _ramped(self, tick: int) -> tuple:
-        """The gains in use at ``tick``: the support's, or on the way to them."""
+    def _ramped(self, tick: int) -> NDArray[np.float64]:
+        """The gains ``(2, 2, 3)`` in use at ``tick``: the support's, or on the way to them."""
         if self._ramp is None:
-            return self._K  # type: ignore[return-value]
+            return self._K_stack
         start_K, start = self._ramp
         s = (tick - start) * self.integral.dt / self.active_design.gain_ramp
         if s >= 1.0:
             self._ramp = None
-            return self._K  # type: ignore[return-value]
+            return self._K_stack
         s = max(s, 0.0)
-        return tuple((1.0 - s) * a + s * b for a, b in zip(start_K, self._K))
+        return (1.0 - s) * start_K + s * self._K_stack
 
     # ------------------------------------------------------------ reference
     def reference(self, state: RobotState) -> NDArray[np.float64]:
-        """``ḣ_ref`` [N, N·m], ``(6,)``: the PD of Eq. 17 with designed horizontal rows."""
+        """``ḣ_ref`` [N, N·m], ``(6,)``: the PD of Eq. 17 with designed horizontal rows
+        (:func:`~hidyn.controller.balance_kernels.designed_demand`)."""
         hdot = super().reference(state)  # PD + integral + feed-forward (z rows kept from it)
         if self.passthrough:
             self.last_cop, self.last_saturated = None, False
-            if self.regularizer is not None and self._scaled:
-                self._scale_regularizer(state, state.com[:2], 0.0, self.active_design, False)
+            self._clear_scales()
             return hdot
-        d, m = self.active_design, state.mass
-        g = float(np.linalg.norm(state.gravity))
-        lo, hi, sole_z = self.support_box(state)
+        soles = self._soles(state)
+        _rot, positions, sizes, g, active, count = soles
+        d, margins, params, law = self._design_for(count)
+        m = state.mass
+        box = self._box(state, soles, margins)
         x = state.com
-        z = max(float(x[2]) - sole_z, 0.05)
-        h = state.centroidal_momentum
-        e = x[:2] - self.com_des[:2]  # type: ignore[index]
-        v = (h[:2] - self.h_des[:2]) / m
-        # the angular momentum paired with each axis: x <-> L_y, y <-> -L_x
-        l = np.array([h[4] - self.h_des[4], -(h[3] - self.h_des[3])])
-        if d.law == "lqr":
-            K = self._gains(m, z, lo, hi, state.ticks)
-            u = [-(K[k] @ np.array([e[k], v[k], l[k]])) for k in range(2)]
-            a, tau = np.array([u[0][0], u[1][0]]), np.array([u[0][1], u[1][1]])
-        else:
-            omega = np.sqrt(g / z)
-            a = -d.dcm_gain * omega * e - (omega + d.dcm_gain) * v
-            tau = -d.angular_damping * l
-        # feed-forward and integral of the base task on the horizontal rows
-        a = a + (self.hdot_des[:2] / m) + self.integral.value[:2]
-        a, tau, cop, saturated = self._limit(a, tau, l, x[:2], z, m, g, lo, hi)
-        self.last_cop, self.last_saturated = cop, saturated
-        hdot[:2] = m * a
-        hdot[4] = tau[0] + self.hdot_des[4]
-        hdot[3] = -tau[1] + self.hdot_des[3]
-        two = sum(c in self.sole_sizes for c in self._active) == 2
-        if self.regularizer is not None:
+        z = max(float(x[2]) - float(box[4]), 0.05)
+        K = self._gains(m, z, box, state.ticks) if law == _kernels.LAW_LQR else self._no_gains
+        reg = self.regularizer
+        scaled = reg is not None and d.centre_cops and not d.distribute and count == 2
+        scales = self._scales_out if scaled else self._no_scales
+        cop = self._cop_out
+        saturated = _kernels.designed_demand(
+            box, z, x, state.centroidal_momentum, self.com_des, self.h_des, self.hdot_des,
+            self.integral.value, K, law, params, m, g, hdot, cop, positions, sizes, active,
+            count, scales)
+        self.last_cop, self.last_saturated = cop.copy(), bool(saturated)
+        if reg is None:
+            return hdot
+        if d.distribute:
             force = hdot[:3].copy()
             force[2] += m * g
-            if d.distribute:
-                for c, wrench in self.distribution(state, cop, force).items():
-                    self.regularizer.set_target(c, wrench)
-            else:
-                self._scale_regularizer(state, cop, float(force[2]), d, two)
+            for c, wrench in self.distribution(state, self.last_cop, force).items():
+                reg.set_target(c, wrench)
+        elif scaled:
+            first, second = [c for c in self._active if c in self.sole_sizes]
+            reg.set_scale(first, scales[0], checked=True)  # > 0 and finite by construction
+            reg.set_scale(second, scales[1], checked=True)
+            self._scaled = (first, second)
+        else:
+            self._clear_scales()
         return hdot
+
+    def _clear_scales(self) -> None:
+        """The regulariser's row scales of ``centre_cops`` back to 1."""
+        for c in self._scaled:
+            self.regularizer.set_scale(c, None)  # type: ignore[union-attr]
+        self._scaled = ()
 
     def expected_loads(self, state: RobotState, cop: NDArray[np.float64],
                        normal_force: float) -> dict[str, float]:
@@ -467,28 +488,6 @@ class DesignedMomentumTask(MomentumTask):
         share = (((float(cop[0]) - float(p1[0])) * sx + (float(cop[1]) - float(p1[1])) * sy)
                  / max(sx * sx + sy * sy, 1e-12))
         return min(max(share, d.min_load_share), 1.0 - d.min_load_share)
-
-    def _scale_regularizer(self, state: RobotState, cop: NDArray[np.float64],
-                           normal_force: float, d: BalanceDesign, two: bool) -> None:
-        """The regulariser's row scales of ``centre_cops`` (cleared off double support)."""
-        reg = self.regularizer
-        if not (d.centre_cops and two):
-            for c in self._scaled:
-                reg.set_scale(c, None)  # type: ignore[union-attr]
-            self._scaled = ()
-            return
-        first, second = [c for c in self._active if c in self.sole_sizes]
-        share = self._load_share(state, cop, first, second)
-        fz = abs(normal_force)
-        floor = max(d.min_normal_force, 0.02 * fz, 1.0)
-        reference = 0.5 * fz if fz > 0.0 else 1.0
-        for c, load in ((first, share * fz), (second, (1.0 - share) * fz)):
-            length, width = self.sole_sizes[c]
-            t = reference / max(load, floor)
-            half_diagonal = 0.5 * (length * length + width * width) ** 0.5
-            reg.set_scale(c, (t, t, t, t * length / max(width, 1e-6), t,  # type: ignore[union-attr]
-                              t * 0.5 * length / max(half_diagonal, 1e-6)))
-        self._scaled = (first, second)
 
     def distribution(self, state: RobotState, cop: NDArray[np.float64],
                      force: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
@@ -531,39 +530,3 @@ class DesignedMomentumTask(MomentumTask):
             f = R.T @ (share * force)
             out[c] = np.array([f[0], f[1], f[2], f[2] * py, -f[2] * px, 0.0])
         return out
-
-    def _limit(self, a, tau, l, xy, z, m, g, lo, hi):
-        """Keep the implied CoP in [lo, hi]: edge CoP, the rest to tau (bounded in rate and
-        in accumulated angular momentum ``l``), then to a."""
-        # per axis in plain floats (it runs every tick), the same operations as on arrays
-        d = self.active_design
-        a_, tau_ = [float(a[0]), float(a[1])], [float(tau[0]), float(tau[1])]
-        xy_, l_ = (float(xy[0]), float(xy[1])), (float(l[0]), float(l[1]))
-        lo_, hi_ = (float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1]))
-        cop = [xy_[k] - (z * a_[k] + tau_[k] / m) / g for k in range(2)]
-        clipped = [min(max(cop[k], lo_[k]), hi_[k]) for k in range(2)]
-        if d.cop_region == "octagon":
-            mid = [0.5 * (lo_[k] + hi_[k]) for k in range(2)]
-            half = [max(0.5 * (hi_[k] - lo_[k]), 1e-6) for k in range(2)]
-            size = (abs(clipped[0] - mid[0]) / half[0]
-                    + abs(clipped[1] - mid[1]) / half[1]) / d.corner_cut
-            if size > 1.0:
-                clipped = [mid[k] + (clipped[k] - mid[k]) / size for k in range(2)]
-        hit = [abs(clipped[k] - cop[k]) > 1e-12 for k in range(2)]
-        saturated = hit[0] or hit[1]
-        if saturated:
-            rate = d.max_angular_rate
-            for k in range(2):
-                if not hit[k]:
-                    continue
-                if d.hip_strategy:
-                    hip = min(max(m * (g * (xy_[k] - clipped[k]) - z * a_[k]), -rate), rate)
-                    full = abs(l_[k]) >= d.max_angular_momentum and hip * l_[k] > 0
-                    tau_[k] = 0.0 if full else hip
-                else:
-                    tau_[k] = min(max(-d.saturated_angular_damping * l_[k], -rate), rate)
-            a_ = [(g * (xy_[k] - clipped[k]) - tau_[k] / m) / z for k in range(2)]
-            cop = clipped
-        return np.array(a_), np.array(tau_), np.array(cop), saturated
-
-

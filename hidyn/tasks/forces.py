@@ -77,6 +77,7 @@ class ForceRegularizer(Task):
     @component_weights.setter
     def component_weights(self, value: ArrayLike) -> None:
         self._w = check_gain(self.name, "component_weights", value, 6)
+        self._keep = np.flatnonzero(self._w > 0)  # the components with rows, in order
         self._structure_changed()
 
     def set_target(self, contact: str, wrench_sole: ArrayLike | None) -> None:
@@ -88,20 +89,31 @@ class ForceRegularizer(Task):
                 self.name, f"target of {contact!r}", wrench_sole, 6
             )
 
-    def set_scale(self, contact: str, factors: ArrayLike | None) -> None:
+    def set_scale(self, contact: str, factors: ArrayLike | None, checked: bool = False) -> None:
         """Multiply the component weights of ``contact``'s rows (and its target's) by
         ``factors`` (6,), > 0, from the next time its rows are written (a task earlier in the
         same level may set them within the tick), without re-planning the stack (None: back
         to 1). Not applied while the contact is unloaded, nor by an
-        :class:`InternalForceRegularizer` that follows this one."""
+        :class:`InternalForceRegularizer` that follows this one. ``checked``: ``factors`` is a
+        float array of 6 finite values > 0 (a caller that computes them every tick)."""
         if factors is None:
             self._scales.pop(contact, None)
             return
-        values = [float(x) for x in np.ravel(factors)]  # called every tick: a light check
+        current = self._scales.get(contact)
+        if checked:
+            if current is None:
+                self._scales[contact] = np.array(factors, dtype=float)
+            else:
+                np.copyto(current, factors)
+            return
+        values = [float(x) for x in np.ravel(factors)]
         if len(values) != 6 or not all(0.0 < x < math.inf for x in values):
             raise ConfigurationError(f"task {self.name!r}: scale of {contact!r} must be 6 "
                                      f"finite values > 0, got {factors!r}")
-        self._scales[contact] = np.array(values)
+        if current is None:
+            self._scales[contact] = np.array(values)
+        else:
+            current[:] = values
 
     def _scaled_weights(self, contact: str) -> NDArray[np.float64]:
         w = self._weights_of(contact)
@@ -205,14 +217,14 @@ class ForceRegularizer(Task):
             prepared[6], prepared[7]
         scales = self._scales
         if scales or scaled[0]:
-            keep = self._w > 0
+            keep = self._keep
             for k, (c, _rows) in enumerate(ranges):
                 scale = None if c in self._unloading else scales.get(c)
-                n = counts[k]
+                n = int(counts[k])
                 if scale is None:
                     select[k, :n] = base[k, :n]
                 else:
-                    np.multiply(base[k, :n], scale[keep][:, None], out=select[k, :n])
+                    kernels.scale_selection(base, k, n, scale, keep, select)
             scaled[0] = bool(scales)
         self._write_targets(state, layout, B, b, A, a, prepared)
 

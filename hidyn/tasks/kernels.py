@@ -177,6 +177,16 @@ def selected_rotated_rows(select, counts, W, frames, cols, B):
 
 
 @nb.njit(cache=True, nogil=True)
+def scale_selection(base, k, n, scale, keep, select):
+    """``select[k, i] = base[k, i] * scale[keep[i]]`` for the first ``n`` rows: contact k's
+    selection of the force regulariser with its per-component scales."""
+    for i in range(n):
+        f = scale[keep[i]]
+        for j in range(base.shape[2]):
+            select[k, i, j] = base[k, i, j] * f
+
+
+@nb.njit(cache=True, nogil=True)
 def internal_force_rows(weights, targets, W, frames, points, cols, B, b):
     """Rows ``U^T (R lambda - t)`` of :class:`hidyn.tasks.InternalForceRegularizer` into B
     (6 (k - 1), n) at each contact's wrench columns ``cols`` (other columns untouched) and b.
@@ -430,6 +440,7 @@ def warm_up() -> float:
                       np.zeros(nv), np.zeros(nv))
     selected_rotated_rows(np.zeros((1, 6, 6)), np.full(1, 6, dtype=np.int64), np.zeros((1, 6, 6)),
                           frames, cols, np.zeros((6, nv + 6)))
+    scale_selection(np.zeros((1, 6, 6)), 0, 6, np.ones(6), np.arange(6), np.zeros((1, 6, 6)))
     three, six = np.zeros(3), np.zeros(6)
     momentum_rate_reference(six, six, six, six, three, three, 1.0, three, three, np.zeros(3), 1.0,
                             1e-3, np.zeros(6))
