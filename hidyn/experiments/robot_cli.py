@@ -11,6 +11,7 @@ import numpy as np
 from hidyn.controller.balance import (
     BALANCE_LAWS,
     COP_REGIONS,
+    DEFAULT_BALANCE,
     DEFAULT_COP_REGION,
     DEPRECATED_BALANCE,
     DEPRECATED_COP_REGION,
@@ -54,12 +55,12 @@ def add_robot_parsers(subparsers) -> None:
                         "table3-tracking or table4-single-support")
     c.add_argument("--controller", default="hidyn", choices=["hidyn", "baseline"],
                    help="hidyn (default) or baseline (ID + force optimisation [8])")
-    c.add_argument("--balance", default="paper", choices=list(BALANCE_LAWS),
+    c.add_argument("--balance", default=DEFAULT_BALANCE, choices=list(BALANCE_LAWS),
                    type=renamed("--balance", DEPRECATED_BALANCE),
                    help="hidyn's momentum feedback in the balance stacks, as 'hidyn run "
-                        "--balance': paper (the paper's PD, Eq. 17; the default here, whose tick "
-                        "fits the --time-budget-ms with room; hidyn run's default is lqr), lqr "
-                        "(the designed LQR, ~3.5x the PD's tick) or dcm (capture-point feedback)")
+                        "--balance': lqr (the designed LQR, the default, as for hidyn run), "
+                        "paper (the paper's PD, Eq. 17; ~0.75x the LQR's tick) or dcm "
+                        "(capture-point feedback)")
     c.add_argument("--cop-region", default=DEFAULT_COP_REGION, choices=list(COP_REGIONS),
                    type=renamed("--cop-region", DEPRECATED_COP_REGION),
                    help="where lqr and dcm keep the demanded CoP, as 'hidyn run --cop-region': "
