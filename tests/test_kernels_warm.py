@@ -6,11 +6,12 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+import hidyn.controller.balance_kernels as balance_kernels
 import hidyn.hqp.kernels as hqp_kernels
 import hidyn.model.state as state_module
 import hidyn.tasks.kernels as task_kernels
 from hidyn.controller.controller import Controller
-from hidyn.controller.paper_stacks import build_stack
+from hidyn.controller.paper_stacks import StackGains, build_stack
 from hidyn.hqp import HierarchicalSolver, Level, LevelStatus
 from hidyn.model.robots import load_robot
 from hidyn.tools.bench_controller import state_sequence
@@ -18,7 +19,7 @@ from hidyn.tools.bench_controller import state_sequence
 
 def compiled_signatures() -> dict[str, int]:
     out = {}
-    for module in (hqp_kernels, task_kernels, state_module):
+    for module in (hqp_kernels, task_kernels, state_module, balance_kernels):
         for name in dir(module):
             f = getattr(module, name)
             if isinstance(f, numba.core.registry.CPUDispatcher):
@@ -31,6 +32,10 @@ def test_stepping_compiles_nothing():
     controllers = [Controller(robot, build_stack(name, robot), formulation=formulation)
                    for name in ("table2-balance", "table3-tracking")
                    for formulation in ("reduced", "full")]
+    # the designed feedbacks too (their law, CoP limits, row scales and LQR gains compiled)
+    controllers += [Controller(robot, build_stack("table2-balance", robot,
+                                                  StackGains.for_robot(robot, balance=law)))
+                    for law in ("lqr", "dcm")]
     qp_solver = HierarchicalSolver(2, pinned_steps=False)  # the QP path, built here too
     top = Level(A=[[1.0, 0.0]], a=[-1.0], name="y0 <= 1")
     low = Level(B=np.eye(2), b=[-3.0, -2.0], name="y = (3, 2)")
