@@ -49,6 +49,7 @@ from hidyn.tasks import FrameTask
 __all__ = ["StepOptions", "StepRecord", "StepRecovery"]
 
 PHASES = ("stand", "unload", "swing", "land", "load")
+_ZERO3 = np.zeros(3)  # the angular rows of the swing sole's velocity and acceleration targets
 
 
 @dataclass(frozen=True)
@@ -424,12 +425,18 @@ class StepRecovery:
         return edges
 
     def _nearest_on_sole(self, contact: str, point: np.ndarray, margin: float) -> np.ndarray:
-        oMf = self.controller.state.frame_placement(self._frames[contact])
-        local = oMf.rotation[:2, :2].T @ (point - oMf.translation[:2])
+        """The point of the sole (``margin`` in) nearest ``point`` (2,), in the sole's plane
+        projected on the ground [m]; plain floats (it runs twice a tick while stepping)."""
+        state, frame = self.controller.state, self._frames[contact]
+        R = state.frame_rotation(frame)
+        tx, ty, _ = state.frame_translation(frame).tolist()
+        r00, r01, r10, r11 = float(R[0, 0]), float(R[0, 1]), float(R[1, 0]), float(R[1, 1])
+        dx, dy = float(point[0]) - tx, float(point[1]) - ty
         hx = max(0.5 * self._sole[contact][0] - margin, 0.0)
         hy = max(0.5 * self._sole[contact][1] - margin, 0.0)
-        local = np.clip(local, (-hx, -hy), (hx, hy))
-        return oMf.translation[:2] + oMf.rotation[:2, :2] @ local
+        lx = min(max(r00 * dx + r10 * dy, -hx), hx)
+        ly = min(max(r01 * dx + r11 * dy, -hy), hy)
+        return np.array([tx + (r00 * lx + r01 * ly), ty + (r10 * lx + r11 * ly)])
 
     def _lip_request(self, support: tuple[str, ...]) -> None:
         """A CoM request the feet can give: the CoM where it is, moving as it does, and
@@ -678,7 +685,7 @@ class StepRecovery:
             d[:, axis] = self._path[axis](t_next)
         target = pin.SE3(self._lift_pose.rotation, d[0].copy())
         self.stack.task("swing_foot").set_target(  # type: ignore[attr-defined]
-            target, np.r_[d[1], 0.0, 0.0, 0.0], np.r_[d[2], 0.0, 0.0, 0.0])
+            target, np.concatenate((d[1], _ZERO3)), np.concatenate((d[2], _ZERO3)))
         touched = forces.get(self._swing, 0.0) > self.touch_force and t > t_apex
         if touched or t > t_land + opts.probe_timeout:
             self._t0 = t
@@ -697,7 +704,7 @@ class StepRecovery:
             now.rotation.T @ target0.rotation)),
             now.translation + (1.0 - s) * (target0.translation - now.translation))
         self.stack.task("swing_foot").set_target(  # type: ignore[attr-defined]
-            target, np.r_[(1.0 - s) * vel0, 0.0, 0.0, 0.0], np.zeros(6))
+            target, np.concatenate(((1.0 - s) * vel0, _ZERO3)), np.zeros(6))
         if s < 1.0:
             return
         self.stack.remove("swing_foot")
