@@ -6,10 +6,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-import hidyn.controller.balance_kernels as balance_kernels
 import hidyn.hqp.kernels as hqp_kernels
 import hidyn.model.state as state_module
 import hidyn.tasks.kernels as task_kernels
+from hidyn.controller import balance_kernels
 from hidyn.controller.controller import Controller
 from hidyn.controller.paper_stacks import StackGains, build_stack
 from hidyn.hqp import HierarchicalSolver, Level, LevelStatus

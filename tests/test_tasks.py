@@ -172,7 +172,11 @@ def test_row_writers_match_the_blocks_at_a_moving_state(model, formulation):
     state, _, v = make_state(model, 6)
     assert np.abs(v).max() > 0.1
     layout = VariableLayout.for_state(state, formulation=formulation)
-    for task in [*all_tasks(model), ContactConstraint(damping=2.0, name="contact_kernel")]:
+    scaled = ForceRegularizer(name="scaled_regularizer")  # the per-contact scales' path too
+    scaled.set_scale("left", [2.0, 3.0, 5.0, 7.0, 11.0, 13.0])
+    scaled.set_target("right", np.arange(1.0, 7.0))
+    for task in [*all_tasks(model), ContactConstraint(damping=2.0, name="contact_kernel"),
+                 scaled]:
         rows = task.compute(state, layout)
         p, m = task.row_counts(state, layout)
         B, b = np.zeros((p, layout.n)), np.zeros(p)
@@ -572,6 +576,13 @@ def test_force_regularizer_scales_its_rows_per_contact(model):
     for bad in ([1.0] * 5, [1.0, 1.0, 1.0, 0.0, 1.0, 1.0], [np.nan] * 6):
         with pytest.raises(ConfigurationError, match="scale of 'left'"):
             task.set_scale("left", bad)
+    # a caller's checked factors (every tick): the same rows, and copied, not referenced
+    mine = factors.copy()
+    task.set_scale("left", mine, checked=True)
+    mine[:] = 1.0
+    np.testing.assert_array_equal(task.compute(state, layout).B, scaled.B)
+    task.set_scale("left", mine, checked=True)  # into the array it holds
+    np.testing.assert_allclose(task.compute(state, layout).B, plain.B)
 
 
 def test_minimum_normal_force_exemptions_and_contact_count(model):
