@@ -21,8 +21,8 @@ import math
 import numba as nb
 import numpy as np
 
-__all__ = ["LAW_DCM", "LAW_LQR", "PARAMS", "axis_lqr_gain", "design_params", "designed_demand", "limit_cop",
-           "support_box", "warm_up"]
+__all__ = ["LAW_DCM", "LAW_LQR", "PARAMS", "axis_lqr_gain", "design_params", "designed_demand",
+           "limit_cop", "support_box", "warm_up"]
 
 #: the law codes of :func:`designed_demand`
 LAW_LQR, LAW_DCM = 0, 1

@@ -240,7 +240,7 @@ class ForceRegularizer(Task):
                 b[rows] = 0.0
             else:
                 w = self._scaled_weights(c)
-                b[rows] = -(w * target)[self._w > 0]
+                b[rows] = -(w * target)[self._keep]
         written[0] = bool(targets)
 
 
