@@ -93,16 +93,16 @@ def test_a_push_beyond_the_bound_makes_a_step_that_lands_where_planned():
     assert np.linalg.norm(landed - planned) < 0.03
 
 
-@pytest.mark.parametrize("direction", [20.0, 340.0])
+@pytest.mark.parametrize("direction", [22.5, 337.5])
 def test_one_step_recovers_a_push_beyond_the_fixed_support_bound(direction):
-    """1.2 x the fixed-support bound B0, 20 degrees either side of forward, under real
+    """1.3 x the fixed-support bound B0, 22.5 degrees either side of forward, under real
     conditions (seed 0): one step, then at rest for 2 s; the same push without stepping
-    falls. (Straight forward or back, and from 1.3 x B0 in most directions, the robot still
-    falls in its second step: see the Experiments page.)"""
+    falls. (Straight forward, backward and sideways the robot still falls: see the
+    Experiments page.)"""
     opts = ScenarioOptions(balance="lqr", recovery="step", conditions="real", seed=0)
     bound = capture_bound(make_loop(dataclasses.replace(opts, recovery="none"),
                                     "table2-balance"), direction)
-    push = dataclasses.replace(opts, impulse=1.2 * bound, direction=direction)
+    push = dataclasses.replace(opts, impulse=1.3 * bound, direction=direction)
     stepped = run_scenario("push", push).metrics
     assert stepped["survived"], stepped["judgement"]
     assert len(stepped["steps"]) == 1, stepped["steps"]

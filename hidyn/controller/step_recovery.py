@@ -25,10 +25,10 @@ feedback: the DCM driven to the middle of the new support by a CoP inside the su
 polygon. The stance sole's yaw moment is bounded by what friction can hold
 (:class:`~hidyn.tasks.YawFriction`, added to the stack), or the sole turns on its loaded corner.
 
-Status (experimental): one step recovers pushes of about 1.2 x the fixed-support bound within
-some 10 degrees of 20 degrees either side of forward under real conditions; straight forward,
-backward and beyond, the robot falls in its second step (the Experiments page of the
-documentation says how).
+Status (experimental): one step recovers pushes of 1.3 x the fixed-support bound 15-22.5
+degrees either side of forward under real conditions; straight forward, backward and
+sideways the robot still falls (the Experiments page of the documentation says how, and what
+the capture bounds allow in each direction).
 """
 
 from __future__ import annotations
@@ -98,7 +98,7 @@ class StepOptions:
     trigger_margin: float = 0.01
     trigger_ticks: int = 3
     next_margin: float = 0.0
-    unload_time: float = 0.06
+    unload_time: float = 0.03
     height: float = 0.04
     landing_depth: float = 0.005
     touch_force: float = 0.0  # 0: 5 % of the robot's weight
