@@ -183,28 +183,33 @@ class ContactConstraint(Task):
         return fused.CONTACT, (J, drift, vel, prepared, self._D, B, b), ()
 
 
-class _SoleRows(Task):
-    """A constraint of ``ROWS`` inequalities per active sole, linear in its sole-frame wrench
-    (:meth:`sole_rows` at ``R = I``), rotated to the LWA wrench by the compiled kernel."""
+class _LocalWrenchRows(Task):
+    """``ROWS`` inequalities per contact of :meth:`row_contacts`, linear in its sole-frame
+    wrench (:meth:`sole_rows` at ``R = I``, constants zero), rotated to the LWA wrench by the
+    compiled kernel each tick."""
 
     ROWS = 0
-    _sizes: dict[str, tuple[float, float]]
+
+    def row_contacts(self, layout: VariableLayout) -> Sequence[str]:
+        """The active contacts that get rows, in the layout's order."""
+        raise NotImplementedError
 
     def sole_rows(self, contact: str, R: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The ``(ROWS, 6)`` rows on the LWA wrench of ``contact`` for a sole rotation ``R``."""
         raise NotImplementedError
 
     def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
-        contacts = [c for c in layout.active_contacts if c in self._sizes]
+        contacts = self.row_contacts(layout)
         lam = {c: self.sole_rows(c, state.frame_placement(c).rotation) for c in contacts}
         return Blocks("inequality", c=np.zeros(self.ROWS * len(contacts)),
                       lam=_stack_per_contact(lam))
 
     def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
-        return 0, self.ROWS * sum(1 for c in layout.active_contacts if c in self._sizes)
+        return 0, self.ROWS * len(self.row_contacts(layout))
 
     def prepare_rows(self, state, layout, B, b, A, a):
         # per contact its rows on the sole-frame wrench, rotated by blockdiag(R^T, R^T) per tick
-        contacts = [c for c in layout.active_contacts if c in self._sizes]
+        contacts = self.row_contacts(layout)
         local = np.array([self.sole_rows(c, np.eye(3)) for c in contacts])
         return (local.reshape(-1, self.ROWS, 6), *contact_columns(state, contacts, layout))
 
@@ -213,7 +218,24 @@ class _SoleRows(Task):
         kernels.sole_rows(local, state.stacked[3], frames, cols, A)
 
     def fused_rows(self, state, layout, B, b, A, a, prepared):
-        return _fused_sole_rows(self, _SoleRows, state, A, prepared)
+        return _fused_sole_rows(self, _LocalWrenchRows, state, A, prepared)
+
+
+class _SoleRows(_LocalWrenchRows):
+    """Rows for each active contact of ``sole_sizes`` (``{contact: (length, width)}`` [m])."""
+
+    def __init__(self, name: str, weight: float | ArrayLike,
+                 sole_sizes: Mapping[str, tuple[float, float]]) -> None:
+        super().__init__(name, weight)
+        self._sizes = _sole_sizes(name, sole_sizes)
+
+    @property
+    def sole_sizes(self) -> dict[str, tuple[float, float]]:
+        """``{contact: (length, width)}`` [m]."""
+        return dict(self._sizes)
+
+    def row_contacts(self, layout: VariableLayout) -> Sequence[str]:
+        return [c for c in layout.active_contacts if c in self._sizes]
 
 
 class CoPConstraint(_SoleRows):
@@ -240,14 +262,8 @@ class CoPConstraint(_SoleRows):
         name: str = "cop_constraint",
         weight: float | ArrayLike = 1.0,
     ) -> None:
-        super().__init__(name, weight)
-        self._sizes = _sole_sizes(name, sole_sizes)
+        super().__init__(name, weight, sole_sizes)
         self.margin = margin
-
-    @property
-    def sole_sizes(self) -> dict[str, tuple[float, float]]:
-        """``{contact: (length, width)}`` [m]."""
-        return dict(self._sizes)
 
     @property
     def margin(self) -> float:
@@ -302,7 +318,7 @@ def _stack_per_contact(blocks: dict[str, NDArray[np.float64]]) -> dict[str, NDAr
     return out
 
 
-class FrictionPyramid(Task):
+class FrictionPyramid(_LocalWrenchRows):
     """Ground reaction force inside the linearised friction cone (4 inequalities per contact).
 
     With ``f_s = R^T f`` in the sole frame: ``±f_{s,x} - mu f_{s,z} <= 0`` and
@@ -314,6 +330,8 @@ class FrictionPyramid(Task):
         contacts: contact names (None: every active contact).
         name: task name. weight: row weight.
     """
+
+    ROWS = 4
 
     def __init__(
         self,
@@ -344,25 +362,11 @@ class FrictionPyramid(Task):
         rows[:, :3] = local @ R.T  # on f, with f_s = R^T f
         return rows
 
-    def compute_blocks(self, state: RobotState, layout: VariableLayout) -> Blocks:
-        contacts = active_contacts(self._contacts, layout)
-        lam = {c: self.pyramid_rows(state.frame_placement(c).rotation) for c in contacts}
-        return Blocks("inequality", c=np.zeros(4 * len(contacts)), lam=_stack_per_contact(lam))
+    def row_contacts(self, layout: VariableLayout) -> Sequence[str]:
+        return active_contacts(self._contacts, layout)
 
-    def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:
-        return 0, 4 * len(active_contacts(self._contacts, layout))
-
-    def prepare_rows(self, state, layout, B, b, A, a):
-        contacts = active_contacts(self._contacts, layout)
-        local = np.array([self.pyramid_rows(np.eye(3))] * len(contacts)).reshape(-1, 4, 6)
-        return (local, *contact_columns(state, contacts, layout))
-
-    def write_rows(self, state, layout, B, b, A, a, prepared=None) -> None:
-        local, frames, cols = prepared
-        kernels.sole_rows(local, state.stacked[3], frames, cols, A)
-
-    def fused_rows(self, state, layout, B, b, A, a, prepared):
-        return _fused_sole_rows(self, FrictionPyramid, state, A, prepared)
+    def sole_rows(self, contact: str, R: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self.pyramid_rows(R)
 
 
 class YawFriction(_SoleRows):
@@ -398,8 +402,7 @@ class YawFriction(_SoleRows):
         name: str = "yaw_friction",
         weight: float | ArrayLike = 1.0,
     ) -> None:
-        super().__init__(name, weight)
-        self._sizes = _sole_sizes(name, sole_sizes)
+        super().__init__(name, weight, sole_sizes)
         self.mu = mu
 
     @property
