@@ -211,6 +211,19 @@ def test_bad_endpoint_and_absent_driver_are_clear_errors(robot, endpoint):
         RemoteRobot(endpoint, robot.name, _frames(robot), _layout(robot), timeout_s=0.1)
 
 
+@pytest.mark.parametrize("command", ["control", "sim-server"])
+@pytest.mark.parametrize("spin", ["-1", "nan", "inf"])
+def test_a_bad_spin_is_a_clear_error_before_anything_starts(command, spin, tmp_path, capsys):
+    from hidyn.cli import main
+
+    code = main([command, "--endpoint", "shm://hidyn-no-such-driver", "--spin-us", spin,
+                 "--duration", "1"] + (["--out", str(tmp_path / "x")] if command == "control"
+                                       else []))
+    assert code != 0
+    err = capsys.readouterr().err
+    assert "--spin-us must be a finite number >= 0" in err  # not a failed connection
+
+
 # ------------------------------------------------------------------ against the server
 def test_control_command_writes_the_metrics(server, tmp_path):
     from hidyn.cli import main
@@ -230,6 +243,7 @@ def test_control_command_writes_the_metrics(server, tmp_path):
         assert key in m, key
     assert m["ticks"] > 0 and m["control_ticks"] > 0 and m["driver"]["commands"] > 0
     assert m["time_budget_ms"] == 0.8  # the default budget of the hidyn controller
+    assert m["spin_us"] == 200.0  # the default spin before each tick
     # the timeline is consistent: each command written after its sample was seen, and the
     # runner's overruns are the commands written after their apply point (plus skipped ticks)
     line = np.load(out / "log.npz")

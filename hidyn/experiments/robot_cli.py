@@ -88,6 +88,18 @@ def _add_realtime_options(p) -> None:
     p.add_argument("--rt-priority", type=int, metavar="P",
                    help="run under SCHED_FIFO at priority P (1-99; needs root or CAP_SYS_NICE; "
                         "takes the CPU from every normal process when it wants it)")
+    p.add_argument("--spin-us", type=float, default=200.0, metavar="US",
+                   help="spin the last US microseconds of each wait for the next tick instead "
+                        "of sleeping (default 200; the period, e.g. 1000, never sleeps: the "
+                        "CPU stays awake, which on a virtual machine or a CPU with deep idle "
+                        "states shortens the compute and the late ticks, for a busy core)")
+
+
+def _spin_ns(args) -> int:
+    """``--spin-us`` as whole nanoseconds, checked."""
+    if not (args.spin_us >= 0 and np.isfinite(args.spin_us)):
+        raise ConfigurationError(f"--spin-us must be a finite number >= 0, got {args.spin_us}")
+    return round(args.spin_us * 1e3)
 
 
 def _conditions(name: str, seed: int = 0):
@@ -101,11 +113,12 @@ def sim_server_command(args) -> int:
     from hidyn.model.robots import load_robot
     from hidyn.sim.sim_server import ServerConfig, SimServer, server_pushes
 
+    spin_ns = _spin_ns(args)
     robot = load_robot(args.robot)
     pushes = server_pushes(args.scenario, robot.total_mass, args.impulse, args.direction)
     config = ServerConfig(endpoint=args.endpoint, watchdog_ms=args.watchdog_ms,
                           damping=args.damping, pushes=pushes, cpu=args.cpu,
-                          rt_priority=args.rt_priority)
+                          rt_priority=args.rt_priority, spin_ns=spin_ns)
     server = SimServer(robot, _conditions(args.conditions, args.seed), config)
     viewer = None
     if args.viewer:
@@ -265,6 +278,7 @@ def control_command(args) -> int:
     if not args.time_budget_ms >= 0:
         raise ConfigurationError(
             f"--time-budget-ms must be >= 0 (0: no budget), got {args.time_budget_ms}")
+    spin_ns = _spin_ns(args)
 
     robot = load_robot(args.robot)
     out_dir = Path(args.out)
@@ -291,7 +305,7 @@ def control_command(args) -> int:
         grid = io.grid  # None over zenoh: the runner follows the samples
         period = grid[1] if grid is not None else round(io.info["period_ns"])
         config = RunnerConfig(duration=args.duration, period_ms=period / 1e6, cpu=args.cpu,
-                              rt_priority=args.rt_priority)
+                              rt_priority=args.rt_priority, spin_ns=spin_ns)
         if args.rerun:
             from hidyn.experiments.recording import RerunRecorder
 
@@ -312,6 +326,7 @@ def control_command(args) -> int:
         if recorder is not None:
             recorder.close()
     metrics = remote_metrics(report, robot, period / 1e9)
+    metrics["spin_us"] = spin_ns / 1e3
     metrics["time_budget_ms"] = (args.time_budget_ms if args.controller == "hidyn"
                                  and args.time_budget_ms > 0 else None)
     if delays is not None:  # meaningful when both ends share the host's clock
