@@ -21,6 +21,8 @@ from hidyn.experiments.metrics import (
     detect_fall,
     run_health,
     sole_margin,
+    switch_torque_jump,
+    torque_jump_floor,
     torque_saturation,
 )
 from hidyn.experiments.plots import RunData
@@ -285,3 +287,32 @@ def test_events_after_the_fall_are_not_drawn() -> None:
 def test_leg_joints_by_role(name: str, expected: tuple[str, ...]) -> None:
     roles = load_robot(name).leg_joints("left")
     assert tuple(roles[r] for r in ("hip_pitch", "knee", "ankle_pitch", "ankle_roll")) == expected
+
+
+def test_the_switch_torque_jump_is_the_change_of_the_five_tick_means() -> None:
+    """A command that steps by 3 N m on one joint at the switch and drifts on another: the
+    jump is the largest change of the means over the 5 ticks either side (noise of single
+    ticks averaged out); too short a log on either side gives None."""
+    t = np.arange(20) * 1e-3
+    tau = np.zeros((20, 2))
+    tau[10:, 0] = 3.0
+    tau[:, 1] = 0.1 * np.arange(20)  # 0.5 N m between the two windows' means
+    assert switch_torque_jump(tau, t, 0.010) == pytest.approx(3.0)
+    tau[9, 0] = 5.0  # one tick before the switch moves its window's mean by 1 N m
+    assert switch_torque_jump(tau, t, 0.010) == pytest.approx(2.0)
+    assert switch_torque_jump(tau, t, 0.003) is None
+    assert switch_torque_jump(tau, t, 0.017) is None
+
+
+def test_the_torque_jump_floor_leaves_the_switches_out() -> None:
+    """Noise of 1 N m on every tick of three joints and a 50 N m step at a switch: the floor
+    is the noise's (the largest of three differences of 5-tick means, about 0.9 N m), not
+    the step's; too short a log has none."""
+    rng = np.random.default_rng(3)
+    t = np.arange(2000) * 1e-3
+    tau = rng.normal(0.0, 1.0, (2000, 3))
+    tau[1000:, 1] += 50.0
+    floor = torque_jump_floor(tau, t, (1.0,))
+    assert 0.4 < floor < 1.2
+    assert switch_torque_jump(tau, t, 1.0) > 45.0
+    assert torque_jump_floor(tau[:10], t[:10]) is None

@@ -100,6 +100,28 @@ def test_platform_pose_moves_the_support(sarcos) -> None:  # type: ignore[no-unt
     plant.check_warnings()
 
 
+def test_sole_positions_at_logged_states_leave_the_plant_as_it_is(sarcos) -> None:  # type: ignore[no-untyped-def]
+    """The soles at a logged qpos are those the plant had in that state (rows in the order
+    of ``sole_frames``); the plant's own state does not move; a wrong width is refused."""
+    plant = Plant.from_robot(sarcos)
+    plant.reset(sarcos.reference_q)
+    rows = [plant.data.qpos.copy()]
+    soles = [plant.sole_positions().copy()]
+    for _ in range(200):
+        plant.step(np.zeros(plant.n_actuated))  # the robot sags: the soles move relative to it
+    rows.append(plant.data.qpos.copy())
+    soles.append(plant.sole_positions().copy())
+    qpos_now = plant.data.qpos.copy()
+    got = plant.sole_positions_at(np.array(rows))
+    assert got.shape == (2, len(plant.sole_frames), 3)
+    np.testing.assert_allclose(got, np.array(soles), rtol=0, atol=1e-12)
+    assert np.abs(soles[1] - soles[0]).max() > 1e-4  # two different states were compared
+    np.testing.assert_array_equal(plant.data.qpos, qpos_now)
+    np.testing.assert_array_equal(plant.sole_positions(), soles[1])
+    with pytest.raises(InputShapeError, match="sole_positions_at"):
+        plant.sole_positions_at(np.zeros((2, plant.model.nq + 1)))
+
+
 def test_block_under_one_foot(sarcos) -> None:  # type: ignore[no-untyped-def]
     left = sarcos.contacts[0]
     plant = Plant.from_robot(sarcos)

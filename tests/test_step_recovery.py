@@ -106,8 +106,16 @@ def test_one_step_recovers_a_push_beyond_the_fixed_support_bound(direction):
     stepped = run_scenario("push", push).metrics
     assert stepped["survived"], stepped["judgement"]
     assert len(stepped["steps"]) == 1, stepped["steps"]
+    step = stepped["steps"][0]
     side = "right_foot" if direction < 180.0 else "left_foot"  # the foot on the far side
-    assert stepped["steps"][0]["foot"] == side
+    assert step["foot"] == side
+    # the contact changes as metrics.json reports them: the lift-off is smooth (about 5-10 N m
+    # here), the touch-down not yet (about 100 N m: the heel strikes first); the stance sole
+    # holds (about 2 mm), judged here against the plant's own kinematics of the logged state
+    assert step["torque_jump_liftoff_nm"] < 20.0
+    assert stepped["max_torque_jump_nm"] == max(step["torque_jump_liftoff_nm"],
+                                                step["torque_jump_touchdown_nm"])
+    assert step["stance_slip_m"] < 0.005
     held = run_scenario("push", dataclasses.replace(push, recovery="none")).metrics
     assert not held["survived"], held["judgement"]
 

@@ -242,10 +242,13 @@ def run_command(args) -> int:
               f"bound {m['capture_bound_ns']:.4g} N s)")
     for key in ("max_com_deviation_m", "recovery_time_s", "min_true_cop_margin_m",
                 "min_measured_cop_margin_m", "max_foot_slip_m", "cop_prediction_error_m",
-                "com_rmse_m", "max_torque_jump_nm", "deadline_misses", "realtime_factor"):
+                "com_rmse_m", "max_torque_jump_nm", "torque_jump_floor_nm", "deadline_misses",
+                "realtime_factor"):
         if m.get(key) is not None:
             value = m[key]
             print(f"  {key:<24} {value:.4g}" if isinstance(value, float) else f"  {key:<24} {value}")
+    for i, step in enumerate(m.get("steps") or []):
+        print(f"  {'step ' + str(i + 1):<24} {_step_line(step)}")
     if result.loop.parallel_fallback:
         print(f"  processes                1 ({result.loop.parallel_fallback})")
     elif chosen:
@@ -262,3 +265,21 @@ def run_command(args) -> int:
               + ", ".join(f"{j} from {v['first_s']:.2f} s" for j, v in list(saturated.items())[:6]))
     print(f"wrote {', '.join(written)} to {out}/")
     return 0
+
+
+def _step_line(step: dict) -> str:
+    """One step of ``metrics.json``'s ``steps`` as a summary line."""
+
+    def at(key: str) -> str:
+        return "-" if step.get(key) is None else f"{step[key]:.3f} s"
+
+    def nm(key: str) -> str:
+        return "-" if step.get(key) is None else f"{step[key]:.3g}"
+
+    where = step.get("position_m")
+    landed = "" if where is None else f" at ({where[0]:.3f}, {where[1]:.3f}) m"
+    slip = step.get("stance_slip_m")
+    return (f"{step['foot']} lifted {at('t_lift_s')}, landed {at('t_touch_s')}{landed}; "
+            f"torque jump {nm('torque_jump_liftoff_nm')} / {nm('torque_jump_touchdown_nm')} N m "
+            f"(lift-off / touch-down); stance slip "
+            + ("-" if slip is None else f"{1e3 * slip:.1f} mm"))

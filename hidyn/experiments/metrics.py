@@ -147,6 +147,35 @@ def run_health(metrics: dict) -> list[str]:
     return issues
 
 
+def switch_torque_jump(tau_des: np.ndarray, t: np.ndarray, ts: float,
+                       ticks: int = 5) -> float | None:
+    """Torque continuity at a contact switch at ``ts`` [s]: the largest change over the joints
+    of the mean command ``tau_des`` (T, na) [N m] over the ``ticks`` ticks from ``ts`` against
+    the ``ticks`` before it (sensor noise moves single ticks by several N m); None when the
+    log ``t`` [s] does not hold that many ticks on either side."""
+    k = int(np.searchsorted(t, ts))
+    if k < ticks or k + ticks > t.size:
+        return None
+    before = tau_des[k - ticks:k].mean(axis=0)
+    after = tau_des[k:k + ticks].mean(axis=0)
+    return float(np.abs(after - before).max())
+
+
+def torque_jump_floor(tau_des: np.ndarray, t: np.ndarray, switches=(), every: float = 0.01,
+                      away: float = 0.05) -> float | None:
+    """What :func:`switch_torque_jump` gives where nothing switches: its median [N m] over
+    times every ``every`` [s] of the log, more than ``away`` [s] from each of ``switches``
+    (and from the log's first 0.1 s); the noise floor a switch's jump is read against. None
+    for a log too short."""
+    if t.size < 20:
+        return None
+    times = np.arange(t[0] + 0.1, t[-1], every)
+    for ts in switches:
+        times = times[np.abs(times - ts) > away]
+    jumps = [j for j in (switch_torque_jump(tau_des, t, ts) for ts in times) if j is not None]
+    return float(np.median(jumps)) if jumps else None
+
+
 def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
                     disturbance_end: float | None = None, switch_times: tuple[float, ...] = (),
                     tracking_window: tuple[float, float] | None = None,
@@ -159,7 +188,8 @@ def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
         disturbance_end: time [s] the last disturbance ended (for the recovery time).
         disturbance_start: time [s] the disturbance began (default: the first push, else
             ``disturbance_end``); the CoM over the 0.3 s before it is the reference.
-        switch_times: contact-switch times [s] (for the torque jump).
+        switch_times: contact-switch times [s] (for the torque jump and, beside it, the same
+            statistic where nothing switches: ``torque_jump_floor_nm``).
         tracking_window: (t0, t1) [s] over which ``com_rmse_m`` is computed (default: all).
         settle_threshold: [m] CoM error under which the robot counts as recovered.
     """
@@ -224,11 +254,9 @@ def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
     # the run ended (fell) before any switch it was to score
     switch_jump = None
     for ts in switch_times:
-        k = int(np.searchsorted(t, ts))
-        if k >= 5 and k + 5 <= t.size:
-            before = a["tau_des"][k - 5:k].mean(axis=0)
-            after = a["tau_des"][k:k + 5].mean(axis=0)
-            switch_jump = max(switch_jump or 0.0, float(np.abs(after - before).max()))
+        jump = switch_torque_jump(a["tau_des"], t, ts)
+        if jump is not None:
+            switch_jump = max(switch_jump or 0.0, jump)
     step = a["step_time"]
     slip = loop.plant.foot_slip()
     modes = {m: loop.log.mode.count(m) for m in set(loop.log.mode)}
@@ -248,6 +276,8 @@ def compute_metrics(loop: ClosedLoop, fell: bool, fall_reason: str,
         "cop_prediction_error_m": float(np.mean(pred_err)) if pred_err else None,
         "com_rmse_m": com_rmse,
         "max_torque_jump_nm": switch_jump,
+        "torque_jump_floor_nm": (torque_jump_floor(a["tau_des"], t, switch_times)
+                                 if switch_times else None),
         "max_torque_step_nm": float(jumps.max()) if jumps.size else 0.0,
         "torque_step_nm": {k: v / 1e3 for k, v in _stats(jumps).items()},
         "torque_saturation": saturation,

@@ -822,6 +822,22 @@ class Plant:
         ``sole_pose(sole_frames[k]).translation``."""
         return self.data.site_xpos[self._sole_sites]
 
+    def sole_positions_at(self, qpos: np.ndarray) -> np.ndarray:
+        """World positions of the sole sites [m] at each row of ``qpos`` ((T, nq), MuJoCo's
+        order, as a loop log's ``plant_qpos``): ``(T, len(sole_frames), 3)``. The plant's own
+        state is untouched (a scratch ``MjData`` runs the kinematics)."""
+        qpos = np.atleast_2d(np.asarray(qpos, dtype=float))
+        if qpos.shape[1] != self.model.nq:
+            raise InputShapeError(f"sole_positions_at: qpos has shape {qpos.shape}, expected "
+                                  f"(T, {self.model.nq})")
+        scratch = mujoco.MjData(self.model)
+        out = np.empty((qpos.shape[0], len(self._sole_sites), 3))
+        for k, q in enumerate(qpos):
+            scratch.qpos[:] = q
+            mujoco.mj_kinematics(self.model, scratch)
+            out[k] = scratch.site_xpos[self._sole_sites]
+        return out
+
     def _contact_wrenches(self) -> tuple[np.ndarray, np.ndarray]:
         """Every sole's wrench, (nsoles, 6) in world and in sole axes (views of the cache).
 

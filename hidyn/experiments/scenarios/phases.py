@@ -15,6 +15,7 @@ import pinocchio as pin
 
 from hidyn.controller import contact_phases
 from hidyn.experiments.loop import ClosedLoop
+from hidyn.experiments.metrics import switch_torque_jump, torque_jump_floor
 from hidyn.experiments.scenarios.base import (
     ScenarioOptions,
     make_loop,
@@ -261,12 +262,57 @@ def remove_swing_task(loop: ClosedLoop) -> None:
 
 
 def recovery_metrics(loop: ClosedLoop) -> dict:
-    """The steps a loop's step recovery took: ``steps`` (each foot, decision, lift-off and
-    touch-down times [s], landing position [m]), ``step_count`` and ``recovery_phase`` (the
-    supervisor's phase at the end: "stand" once back in double support)."""
+    """The steps a loop's step recovery took and how smooth each contact change was.
+
+    ``steps``: per step the foot, the decision, lift-off and touch-down times [s], the landing
+    position [m], and from the log and the true state:
+
+    - ``torque_jump_liftoff_nm``, ``torque_jump_touchdown_nm``: the change of the mean command
+      over the 5 ticks after the lift-off (touch-down) against the 5 before
+      (:func:`~hidyn.experiments.metrics.switch_torque_jump`; None where the log is short);
+    - ``stance_slip_m``: how far the stance sole's centre moved horizontally from the decision
+      to the end of the landed foot's loading (touch-down + blend + load time; the log's end
+      if it ends first).
+
+    Also ``step_count``, ``recovery_phase`` (the supervisor's phase at the end: "stand" once
+    back in double support), ``max_torque_jump_nm`` (the largest of the steps' jumps; None
+    without a step), ``torque_jump_floor_nm`` (the same statistic away from the steps: the
+    sensor noise's floor) and ``max_stance_slip_m``.
+    """
     recovery = loop.recovery
     steps = [s.to_dict() for s in recovery.steps]
-    return {"steps": steps, "step_count": len(steps), "recovery_phase": recovery.phase}
+    out = {"steps": steps, "step_count": len(steps), "recovery_phase": recovery.phase}
+    a = loop.log.arrays()
+    t = a["t"]
+    if not steps or not t.size:
+        return out
+    opts = recovery.options
+    frames = list(loop.plant.sole_frames)
+    contacts = [c.name for c in loop.robot.contacts]
+    jumps, slips = [], []
+    for step in steps:
+        for key, ts in (("torque_jump_liftoff_nm", step["t_lift_s"]),
+                        ("torque_jump_touchdown_nm", step["t_touch_s"])):
+            step[key] = None if ts is None else switch_torque_jump(a["tau_des"], t, ts)
+            if step[key] is not None:
+                jumps.append(step[key])
+        stance = [c for c in contacts if c != step["foot"]]
+        t_end = (t[-1] if step["t_touch_s"] is None
+                 else step["t_touch_s"] + opts.touch_blend + opts.load_time)
+        k0 = min(int(np.searchsorted(t, step["t_decide_s"])), t.size - 1)
+        k1 = min(int(np.searchsorted(t, t_end)), t.size - 1)
+        soles = loop.plant.sole_positions_at(loop.log.array("plant_qpos")[[k0, k1]])
+        moved = [float(np.linalg.norm(soles[1, j, :2] - soles[0, j, :2]))
+                 for j in (frames.index(loop.robot.contact(c).frame) for c in stance)]
+        step["stance_slip_m"] = max(moved) if moved else None
+        if step["stance_slip_m"] is not None:
+            slips.append(step["stance_slip_m"])
+    out["max_torque_jump_nm"] = max(jumps) if jumps else None
+    switches = [ts for step in steps for ts in (step["t_lift_s"], step["t_touch_s"])
+                if ts is not None]
+    out["torque_jump_floor_nm"] = torque_jump_floor(a["tau_des"], t, switches)
+    out["max_stance_slip_m"] = max(slips) if slips else None
+    return out
 
 
 def phase_stats(loop: ClosedLoop, single: list[tuple[float, float]]) -> dict:
