@@ -268,6 +268,54 @@ def test_episode_validation_messages():
     assert Episode(seed=1).id != Episode(seed=2).id == Episode(seed=2).id
 
 
+def test_stepping_controllers_are_the_standing_ones_with_step_recovery():
+    """A ``-step`` key is the same controller with the step-recovery supervisor; it runs the
+    double-support push only, and ``--recovery step`` maps the envelope's controllers to their
+    stepping variants (and refuses those that cannot step) before anything runs."""
+    from hidyn.studies.cli import _stepping
+    from hidyn.studies.sweep import STEPPING, controller_label, make_loop
+
+    assert STEPPING["hidyn-lqr-octagon-step"] == "hidyn-lqr-octagon"
+    assert "stepping" in controller_label("hidyn-dcm-box-step")
+    with pytest.raises(ConfigurationError, match="double-support push only"):
+        Episode(controller="hidyn-lqr-octagon-step", support="single")
+    stepping = make_loop(Episode(controller="hidyn-lqr-octagon-step"))
+    standing = make_loop(Episode(controller="hidyn-lqr-octagon"))
+    assert stepping.recovery is not None and standing.recovery is None
+    assert {t.name for t in standing.stack} == {t.name for t in stepping.stack} - {"yaw_friction"}
+    assert _stepping(("hidyn-lqr-octagon", "hidyn-dcm-box-step"), "double") == (
+        "hidyn-lqr-octagon-step", "hidyn-dcm-box-step")
+    with pytest.raises(ConfigurationError, match="baseline cannot step"):
+        _stepping(("baseline",), "double")
+    with pytest.raises(ConfigurationError, match="double-support push only"):
+        _stepping(("hidyn-lqr-octagon",), "single")
+
+
+def test_a_stepping_episode_is_the_push_scenario_with_recovery():
+    """1.3 x B0 at 337.5 deg (real conditions, seed 0): the envelope's stepping episode takes
+    the step the push scenario takes, judged the same; the standing controller falls."""
+    from hidyn.experiments.registry import run_scenario
+    from hidyn.experiments.scenarios.base import ScenarioOptions, make_loop
+    from hidyn.experiments.scenarios.phases import capture_bound
+
+    direction = 337.5
+    impulse = round(1.3 * capture_bound(make_loop(ScenarioOptions(), "table2-balance"),
+                                        direction), 6)
+    row = run_episode(Episode(sweep="envelope", controller="hidyn-lqr-octagon-step",
+                              direction_deg=direction, impulse_ns=impulse,
+                              duration=6.0).to_dict())
+    scenario = run_scenario("push", recovery="step", impulse=impulse,
+                            direction=direction).metrics
+    assert row["error"] == "" and row["survived"] is True, row["judgement"]
+    assert row["judgement"] == scenario["judgement"]
+    assert row["step_count"] == scenario["step_count"] == 1
+    assert row["max_torque_jump_nm"] == pytest.approx(scenario["max_torque_jump_nm"], rel=1e-9)
+    standing = run_episode(Episode(sweep="envelope", controller="hidyn-lqr-octagon",
+                                   direction_deg=direction, impulse_ns=impulse,
+                                   duration=6.0).to_dict())
+    assert standing["survived"] is False and standing["step_count"] is None
+
+
 @pytest.fixture(scope="module")
 def local_rows(tmp_path_factory):
     store = ResultStore(tmp_path_factory.mktemp("local") / "results.parquet")

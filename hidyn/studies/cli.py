@@ -1,7 +1,7 @@
 """``hidyn sweep`` and ``hidyn report``.
 
-  hidyn sweep envelope [--controller C] [--support double|single] [--directions N]
-                       [--backend local|ray] [--quick] --out DIR
+  hidyn sweep envelope [--controller C] [--support double|single] [--recovery none|step]
+                       [--directions N] [--backend local|ray] [--quick] --out DIR
       DIR/results.parquet (every episode) and DIR/envelope.json (per controller and direction:
       direction_deg, max_impulse_ns, bound_ns, ...).
   hidyn sweep grid --directions 0,90 --impulses 5,10 [--points ...] [--model-errors ...]
@@ -29,10 +29,12 @@ from hidyn.studies.sweep import CONTROLLERS, DEFAULT_CONTROLLER, DEPRECATED_CONT
 
 #: the envelope's controllers when none is given
 DEFAULT_ENVELOPE = EnvelopeConfig().controllers
-CONTROLLER_HELP = ("hidyn-BALANCE-REGION[-split] (BALANCE lqr|dcm, REGION octagon|box, as "
-                   "'hidyn run --balance --cop-region'; -split: the demanded CoP also shares the "
-                   "load between the soles), hidyn-paper (the paper's PD, 'hidyn run --balance "
-                   "paper'), baseline or weighted (TSID's set-up as two weighted levels)")
+CONTROLLER_HELP = ("hidyn-BALANCE-REGION[-split|-step] (BALANCE lqr|dcm, REGION octagon|box, "
+                   "as 'hidyn run --balance --cop-region'; -split: the demanded CoP also shares "
+                   "the load between the soles; -step: it steps when the feet cannot hold the "
+                   "push, as 'hidyn run push --recovery step'), hidyn-paper (the paper's PD, "
+                   "'hidyn run --balance paper'), baseline or weighted (TSID's set-up as two "
+                   "weighted levels)")
 
 
 def _floats(text: str) -> list[float]:
@@ -83,6 +85,11 @@ def add_parser(subparsers) -> None:
                           f"{', '.join(DEFAULT_ENVELOPE)}; on one foot without weighted)")
     env.add_argument("--support", default="double", choices=["double", "single"],
                      help="double (the push scenario, default) or single (single-support)")
+    env.add_argument("--recovery", default="none", choices=["none", "step"],
+                     help="step: each controller's stepping variant (-step; default "
+                          f"{DEFAULT_CONTROLLER}-step), as 'hidyn run push --recovery step'; "
+                          "run it into the directory of a standing envelope to see both side "
+                          "by side (default none)")
     env.add_argument("--directions", type=positive_int, help="number of directions (default 8, quick 4)")
     env.add_argument("--steps", type=positive_int, help="bisection steps (default 6, quick 3)")
     env.add_argument("--max-impulse", type=positive_float, default=60.0,
@@ -145,11 +152,27 @@ def _monotone(entry: dict) -> str:
     return "yes" if entry["monotone"] else f"no, falls at {entry['not_monotone_at']}"
 
 
+def _stepping(controllers: tuple[str, ...], support: str) -> tuple[str, ...]:
+    """The stepping variants of ``controllers`` (``--recovery step``)."""
+    from hidyn.studies.sweep import STEPPING
+
+    if support != "double":
+        raise ConfigurationError("--recovery step runs the double-support push only "
+                                 "(--support double)")
+    cannot = [c for c in controllers if c not in STEPPING and f"{c}-step" not in STEPPING]
+    if cannot:
+        raise ConfigurationError(f"controller(s) {', '.join(cannot)} cannot step; the stepping "
+                                 f"ones are {', '.join(STEPPING.values())}")
+    return tuple(c if c in STEPPING else f"{c}-step" for c in controllers)
+
+
 def _envelope(args) -> int:
     from hidyn.studies.envelope import Bisection, EnvelopeConfig, envelope_document, run_envelope
     from hidyn.studies.sweep import ResultStore, make_backend
 
     controllers = tuple(args.controller or DEFAULT_ENVELOPE)
+    if args.recovery == "step":
+        controllers = _stepping(tuple(args.controller or (DEFAULT_CONTROLLER,)), args.support)
     if args.support == "single" and "weighted" in controllers:
         if args.controller:
             raise ConfigurationError("the weighted peer is a double-support set-up")

@@ -52,7 +52,11 @@ DEFAULT_CONTROLLER = ("hidyn-paper" if DEFAULT_BALANCE == "paper"
 #: every controller key: the designed ones, ``hidyn-paper`` (the paper's PD, Eq. 17,
 #: ``hidyn run --balance paper``), ``baseline`` (ID + force optimisation [8]) and ``weighted``
 #: (TSID's biped set-up as two weighted levels, :mod:`hidyn.studies.tsid_peer`)
-CONTROLLERS = (*DESIGNED, "hidyn-paper", "baseline", "weighted")
+#: hidyn controllers that step when the feet cannot hold the push (``hidyn run push
+#: --recovery step``, :class:`hidyn.controller.step_recovery.StepRecovery`; double support):
+#: ``<key>-step`` -> the key of the same controller standing
+STEPPING = {f"{key}-step": key for key, (_, _, split) in DESIGNED.items() if not split}
+CONTROLLERS = (*DESIGNED, "hidyn-paper", "baseline", "weighted", *STEPPING)
 #: the keys of earlier releases, accepted for one release (a FutureWarning; the CLI says so on
 #: stderr): the sweeps' "hidyn" was the paper's PD and "hidyn-lqr" the box region
 DEPRECATED_CONTROLLERS = {"hidyn": "hidyn-paper", "tsid-like": "weighted",
@@ -93,6 +97,10 @@ def controller_key(name: str, *, warn: bool = True, stacklevel: int = 2) -> str:
 def controller_label(key: str) -> str:
     """How a controller is named in tables and plots: its key, then what it is."""
     key = controller_key(key, warn=False)
+    if key in STEPPING:
+        standing = STEPPING[key]
+        what = controller_label(standing)[len(standing):].rstrip(")")
+        return f"{key}{what}, stepping when the feet cannot hold the push)"
     if key == "weighted":
         from hidyn.studies.tsid_peer import LABEL
 
@@ -115,8 +123,9 @@ class Episode:
         sweep: name of the sweep the episode belongs to ("envelope", "grid", ...).
         controller: a key of :data:`CONTROLLERS` (default :data:`DEFAULT_CONTROLLER`):
             ``hidyn-<balance>-<cop region>[-split]`` (:data:`DESIGNED`), ``hidyn-paper``,
-            ``baseline`` or ``weighted`` (double support only; the ``-split`` variants too); a
-            key of an earlier release is mapped (:data:`DEPRECATED_CONTROLLERS`).
+            ``baseline`` or ``weighted`` (double support only; the ``-split`` variants and
+            the stepping ``-step`` ones, :data:`STEPPING`, too); a key of an earlier release
+            is mapped (:data:`DEPRECATED_CONTROLLERS`).
         support: "double" (the "push" scenario, push at 1 s for 0.1 s) or "single" (the
             "single-support" scenario, half-sine push at 5 s).
         direction_deg: [deg], 0 = forward, 90 = left.
@@ -156,6 +165,9 @@ class Episode:
             raise ConfigurationError(f"{self.controller!r} runs the double-support push only "
                                      "(the single-support scenario takes every controller but "
                                      "'weighted' and the '-split' variants)")
+        if self.support == "single" and self.controller in STEPPING:
+            raise ConfigurationError(f"{self.controller!r} steps in the double-support push "
+                                     "only; use support='double'")
         if self.support == "single" and self.model_error != 0.0:
             raise ConfigurationError("single-support episodes run the 'single-support' scenario "
                                      "under its real conditions; model_error must be 0")
@@ -202,13 +214,14 @@ def make_loop(episode: Episode):
     from hidyn.experiments.loop import ClosedLoop
 
     kind = "baseline" if episode.controller == "baseline" else "hidyn"
+    controller = STEPPING.get(episode.controller, episode.controller)
     options = None
-    if episode.controller in DESIGNED:
+    if controller in DESIGNED:
         from hidyn.controller.balance import BalanceDesign
         from hidyn.controller.paper_stacks import StackGains
         from hidyn.model.robots import load_robot
 
-        law, region, split = DESIGNED[episode.controller]
+        law, region, split = DESIGNED[controller]
         # as ScenarioOptions.stack_options (hidyn run): the defaults scaled to the robot
         options = {"gains": StackGains.for_robot(load_robot(episode.robot), balance=law,
                                                  balance_design=BalanceDesign(
@@ -220,6 +233,10 @@ def make_loop(episode: Episode):
 
         loop.controller = weighted_controller(loop.robot)
         loop.stack = loop.controller.stack
+    if episode.controller in STEPPING:  # as hidyn run push --recovery step
+        from hidyn.controller.step_recovery import StepRecovery
+
+        loop.recovery = StepRecovery(loop.controller, loop.dt)
     loop.reset()
     return loop
 
@@ -238,9 +255,13 @@ def _run_double(episode: Episode) -> dict:
     if episode.impulse_ns > 0:
         loop.plant.apply_push(body, episode.impulse_ns / PUSH_WIDTH * u, start=PUSH_START,
                               duration=PUSH_WIDTH)
+    criteria = RestCriteria(hold=episode.rest_hold)
+    if loop.recovery is not None:  # as the push scenario's: a sole may tip or lift in a step
+        from hidyn.experiments.scenarios.push import STEPPING_REST
+
+        criteria = dataclasses.replace(STEPPING_REST, hold=episode.rest_hold)
     monitor = RestMonitor(loop, [c.frame for c in loop.robot.contacts], PUSH_START + PUSH_WIDTH,
-                          RestCriteria(hold=episode.rest_hold),
-                          stop_when_survived=episode.sweep == "envelope")
+                          criteria, stop_when_survived=episode.sweep == "envelope")
 
     def stop(lp) -> str:
         return detect_fall(lp) or monitor(lp)
@@ -254,6 +275,13 @@ def _run_double(episode: Episode) -> dict:
     if fell and not monitor.failed:
         verdict.update(survived=False, judgement=f"fell: {reason}")
     metrics.update(verdict)
+    if loop.recovery is not None:
+        from hidyn.experiments.scenarios.phases import recovery_metrics
+
+        steps = recovery_metrics(loop)
+        metrics.update(step_count=steps["step_count"],
+                       max_torque_jump_nm=steps.get("max_torque_jump_nm"),
+                       max_stance_slip_m=steps.get("max_stance_slip_m"))
     return metrics
 
 
@@ -297,7 +325,8 @@ def _run_single(episode: Episode) -> dict:
 
 _METRICS = ("survived", "judgement", "rest_since_s", "fell", "fall_reason", "duration_s", "max_com_deviation_m", "recovery_time_s",
             "min_true_cop_margin_m", "min_measured_cop_margin_m", "max_foot_slip_m", "cop_prediction_error_m", "max_torque_step_nm",
-            "deadline_misses", "realtime_factor", "mean_qp_solves", "push_body")
+            "deadline_misses", "realtime_factor", "mean_qp_solves", "push_body", "step_count",
+            "max_torque_jump_nm", "max_stance_slip_m")
 
 
 def run_episode(params: dict) -> dict:
