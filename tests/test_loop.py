@@ -48,6 +48,29 @@ def test_ends_with_mode() -> None:
     assert not log.ends_with_mode("hold", 1) and not log.ends_with_mode("damping", 5)
 
 
+def test_undo_takes_back_the_rows_cops_and_modes_since_the_marker() -> None:
+    log = TickLog(["left_foot", "right_foot"], na=1, capacity=1)
+    row = log.next_row()
+    log.array("mode")[row] = log.mode_code("ok")
+    log.array("cop_meas")[row, 0] = (0.01, 0.02)
+    log.mark_cop(0)
+    marker = log.marker()
+    for mode in ("damping", "hold"):  # the second row grows the log
+        row = log.next_row()
+        log.array("mode")[row] = log.mode_code(mode)
+        log.array("cop_meas")[row, 1] = (0.03, 0.04)
+        log.array("tau_des")[row] = 7.0
+    log.mark_cop(1)
+    assert (log.n, log.mode_count, log.mode_name(2)) == (3, 3, "hold")
+    log.undo(marker)
+    assert (log.n, log.mode_count, list(log.mode)) == (1, 1, ["ok"])
+    assert "cop_meas:right_foot" not in log.arrays() and "cop_meas:left_foot" in log.arrays()
+    columns = log.columns()
+    assert np.isnan(columns["cop_meas"][1:3]).all() and (columns["tau_des"][1:3] == 0).all()
+    row = log.next_row()  # the next tick starts from clean cells
+    assert row == 1 and log.mode_code("damping") == 1
+
+
 def test_closed_loop_log_is_the_true_state() -> None:
     loop = ClosedLoop("sarcos-lower-body", Conditions.real())
     loop.reset()

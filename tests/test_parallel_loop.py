@@ -42,7 +42,7 @@ def _state(loop: ClosedLoop) -> dict[str, object]:
         "torque_desired": plant.torque_log.desired, "torque_actual": plant.torque_log.actual,
         "applied": loop.io.applied.copy(), "readings": _flat(loop.sensors.read()),
         "rng": str(inner.rng.bit_generator.state), "tau": loop.last_output.tau.copy(),
-        "estimator_faults": loop.estimator_faults, "target_bias": loop._target_bias.copy(),
+        "estimator_faults": loop.estimator_faults, "target_bias": loop.target_bias.copy(),
     })
     return state
 

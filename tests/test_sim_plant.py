@@ -158,6 +158,28 @@ def test_control_delay_shifts_the_command(sarcos) -> None:  # type: ignore[no-un
     np.testing.assert_allclose(plant.torque_log.actual[0], 0.0)
 
 
+def test_the_command_queued_last_can_be_amended_before_it_applies(sarcos) -> None:  # type: ignore[no-untyped-def]
+    """A loop that steps the plant with a placeholder fills in the real command afterwards:
+    the amended command is the one applied a tick later and the one the torque log shows;
+    without a delay line there is nothing to amend."""
+    plant = Plant.from_robot(sarcos, PlantConfig(control_delay_ticks=1))
+    plant.reset(sarcos.reference_q)
+    placeholder = np.zeros(plant.n_actuated)
+    np.testing.assert_array_equal(plant.last_queued_command(), placeholder)
+    plant.step(placeholder)
+    tau = np.full(plant.n_actuated, 5.0)
+    plant.amend_last_command(tau)
+    np.testing.assert_array_equal(plant.last_queued_command(), tau)
+    np.testing.assert_array_equal(plant.torque_log.desired[-1], tau)
+    np.testing.assert_allclose(plant.step(placeholder), tau)
+    undelayed = Plant.from_robot(sarcos, PlantConfig(control_delay_ticks=0))
+    undelayed.reset(sarcos.reference_q)
+    with pytest.raises(SimulationError, match="no control delay"):
+        undelayed.amend_last_command(tau)
+    with pytest.raises(SimulationError, match="no control delay"):
+        undelayed.last_queued_command()
+
+
 def test_bad_input_is_reported(sarcos) -> None:  # type: ignore[no-untyped-def]
     plant = Plant.from_robot(sarcos)
     with pytest.raises(InputShapeError, match="tau has shape"):

@@ -41,7 +41,7 @@ def record_com_target(loop, plant, a, k: int, rows: dict[str, int] | None, activ
                       com_offset: np.ndarray, com_des: np.ndarray) -> None:
     """The scored CoM target of log row ``k``: the target as the plant sees it, the true
     support centre of the ``active`` contacts plus the commanded offset [m] (``com_des`` when
-    none is active), anchored at the true CoM of the first tick (``loop._target_bias``): the
+    none is active), anchored at the true CoM of the first tick (``loop.target_bias``): the
     controller's model misses mass (model error), so its idea of where the CoM sits over the
     feet is off by a constant; the desired *motion* is what is scored."""
     if active:
@@ -56,6 +56,6 @@ def record_com_target(loop, plant, a, k: int, rows: dict[str, int] | None, activ
         target = centre / len(active) + com_offset
     else:
         target = com_des.copy()
-    if loop._target_bias is None:
-        loop._target_bias = plant.com() - target
-    a["com_des"][k] = target + loop._target_bias
+    if loop.target_bias is None:
+        loop.target_bias = plant.com() - target
+    a["com_des"][k] = target + loop.target_bias

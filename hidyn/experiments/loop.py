@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -124,6 +125,15 @@ _SERIES: dict[str, int | str | None] = {
     "base_height": None, "tau_des": "na", "tau_applied": "na", "push_force": 3,
     "step_time": None, "step_cpu_time": None, "qp_solves": None,
 }
+
+
+class LogMarker(NamedTuple):
+    """Where a :class:`TickLog` stood: its rows, which contacts had a CoP, how many modes
+    had a code."""
+
+    rows: int
+    cop_seen: np.ndarray
+    modes: int
 
 
 class TickLog:
@@ -264,6 +274,29 @@ class TickLog:
 
     def mark_cop(self, contact_index: int) -> None:
         self._cop_seen[contact_index] = True
+
+    @property
+    def mode_count(self) -> int:
+        """How many controller modes have a code (:meth:`mode_code`)."""
+        return len(self._mode_names)
+
+    def mode_name(self, code: int) -> str:
+        """The controller mode of integer ``code``."""
+        return self._mode_names[code]
+
+    def marker(self) -> LogMarker:
+        """Where the log stands, for :meth:`undo`."""
+        return LogMarker(self.n, self._cop_seen.copy(), len(self._mode_names))
+
+    def undo(self, marker: LogMarker) -> None:
+        """Take back every row recorded since :meth:`marker` gave ``marker`` (their cells
+        back to the fill values, the CoPs seen and the modes named as they were then)."""
+        row, cop_seen, modes = marker
+        for key, array in self._data.items():
+            array[row:self.n] = np.nan if key.startswith("cop_") else 0
+        self.n = row
+        self._cop_seen[:] = cop_seen
+        del self._mode_names[modes:]
 
     def __getattr__(self, key: str):
         data = self.__dict__.get("_data")
@@ -704,7 +737,7 @@ class ClosedLoop(ControlSide):
         # when the log is read, not in the tick (:meth:`TickLog.defer`)
         self.log.defer("momentum", {"plant_qpos": self.plant.model.nq,
                                     "plant_qvel": self.plant.model.nv}, self._true_momentum)
-        self._sole_rows: tuple[object, dict[str, int]] | None = None  # (plant, contact -> row)
+        self._sole_rows: tuple[object, dict[str, int] | None] | None = None  # (plant, contact -> row)
         self.dt = self.plant.config.control_dt
         self.tick = 0
         self._pin_data = self.robot.model.createData()
@@ -712,7 +745,9 @@ class ClosedLoop(ControlSide):
         self.wall_time = 0.0
         self.faults = None  # the injected FaultConfig, if any (hidyn.sim.faults)
         self.recorder = None  # a rerun recorder (hidyn.experiments.recording), if any
-        self._target_bias: np.ndarray | None = None
+        #: [m] the true CoM minus the scored CoM target at the first tick, or None before it
+        #: (:func:`hidyn.experiments.log_rows.record_com_target`)
+        self.target_bias: np.ndarray | None = None
         #: processes ``run`` uses by default (1 or 2, see :meth:`run`)
         self.processes = 1
         #: processes the last ``run`` used, and why not 2 when 2 were asked for ("" if they were)
@@ -836,7 +871,7 @@ class ClosedLoop(ControlSide):
                                       mapping.mj_to_pin_v(qpos, qvel))
         return self._pin_data.hg.vector
 
-    def _contact_rows(self, plant) -> dict[str, int] | None:
+    def contact_rows(self, plant) -> dict[str, int] | None:
         """Robot contact name -> row of ``plant.sole_positions()`` (None: the plant has none)."""
         if self._sole_rows is None or self._sole_rows[0] is not plant:
             rows = None
@@ -853,7 +888,7 @@ class ClosedLoop(ControlSide):
         k = self.record_control(log, t, out, readings, times, loaded)
         a = log.columns()
         plant = self.plant
-        rows = self._contact_rows(plant)
+        rows = self.contact_rows(plant)
         record_plant_row(plant, a, k, rows, self.robot.contacts, loaded, applied)
         record_com_target(self, plant, a, k, rows, self.controller.active_contacts,
                           self.com_offset, com_des)

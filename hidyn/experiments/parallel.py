@@ -772,11 +772,11 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, s
         a = log.columns()
         contacts = loop.robot.contacts
         names = [c.name for c in contacts]
-        rows = loop._contact_rows(plant)
+        rows = loop.contact_rows(plant)
         loaded = loop.loaded_threshold()
-        commands = plant._commands  # the delay line: the command appended last is u_k
-        torque_log = plant.torque_log if plant.config.log_torques else None
-        placeholder = np.array(commands[-1])
+        # the plant steps with a placeholder queued in its delay line, then the
+        # controller's command u_k replaces it (amend_last_command)
+        placeholder = plant.last_queued_command()
         layouts_sent = 0
         staging = np.zeros_like(shared.sample)
         prepare = getattr(stop, "prepare", None)
@@ -804,7 +804,6 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, s
             shared.samples.post(k + 1)
 
         publish(sense(shared.sample), 0)
-        mode_names = log._mode_names
         clock = time.thread_time if options.cpu_clock else time.perf_counter
         # [s] step + plant columns, prepared stop + read ahead, wait, target + stop + send
         spent = [0.0] * 5
@@ -831,13 +830,11 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, s
             t3 = clock()
             # the controller's row k is in the shared log; its command joins the delay line
             tau = shared.tau
-            commands[-1][:] = tau
+            plant.amend_last_command(tau)
             placeholder[:] = tau
-            if torque_log is not None:
-                torque_log._rows[torque_log._n - 1, 1: 1 + len(tau)] = tau
             code = int(ints[_MODE])
-            if code >= len(mode_names):
-                mode_names.append(bytes(shared.mode_name[: ints[_MODE_NAME_LEN]]).decode())
+            if code >= log.mode_count:  # a new mode: its name, as the controller coded it
+                log.mode_code(bytes(shared.mode_name[: ints[_MODE_NAME_LEN]]).decode())
             active = [names[j] for j in ints[_ACTIVE: _ACTIVE + ints[_NACTIVE]].tolist()]
             record_com_target(loop, plant, a, row, rows, active, shared.com_offset,
                               shared.com_des)
@@ -866,7 +863,7 @@ def _plant_process(loop, ticks, stop, sync, shared, readings_io, fd, prefault, s
     except BaseException as e:  # noqa: BLE001
         outcome.update(status="failed", error="".join(traceback.format_exception(e)))
     try:
-        extra = (loop.tick, loop._target_bias, loop._sole_rows)
+        extra = (loop.tick, loop.target_bias)
         payload = sync.dumps((outcome, sync.capture(), extra))
     except BaseException as e:  # noqa: BLE001
         outcome.update(status="failed", error="".join(traceback.format_exception(e)))
@@ -896,7 +893,7 @@ def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard, fifo,
         done, status = os.waitpid(pid, os.WNOHANG)
         return "" if done == 0 else f"the plant process ended (wait status {status})"
 
-    last_row = None  # (row, cop marks, mode names) of the tick in flight, to undo on an error
+    last_row = None  # the log's marker before the tick in flight, to undo it on an error
     first_row = log.n
     clock = time.thread_time if options.cpu_clock else time.perf_counter
     spent = [0.0] * 4  # [s] wait, receive, control + its columns + send, all
@@ -930,11 +927,11 @@ def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard, fifo,
                 f"parallel loop: non-finite command at t = {t:.3f} s; the serial loop stops "
                 "before the plant's step, which the plant's process has taken already: rerun "
                 "with processes=1")
-        last_row = (log.n, log._cop_seen.copy(), len(log._mode_names))
+        last_row = log.marker()
         loop.record_control(log, t, out, readings, times, loaded)
         code = int(log.columns()["mode"][log.n - 1])
-        if len(log._mode_names) > last_row[2]:  # a new mode: the plant side learns its name
-            name = log._mode_names[code].encode()[:64]
+        if log.mode_count > last_row.modes:  # a new mode: the plant side learns its name
+            name = log.mode_name(code).encode()[:64]
             shared.mode_name[: len(name)] = np.frombuffer(name, np.uint8)
             ints[_MODE_NAME_LEN] = len(name)
         ints[_MODE] = code
@@ -961,19 +958,11 @@ def _control_process(loop, ticks, sync, shared, pid, fd, prefault, guard, fifo,
     if outcome["status"] == "failed":
         raise SimulationError(f"parallel loop: the plant process failed:\n{outcome['error']}")
     sync.apply(states)
-    loop.tick, loop._target_bias, loop._sole_rows = extra
+    loop.tick, loop.target_bias = extra
     # the serial loop records no row for the tick whose plant step failed: the controller's
     # row of that tick is undone if it was recorded (the controller may have seen the plant
     # side end first, its last row then the tick before, which stays)
     if (outcome["status"] == "error" and last_row is not None
-            and last_row[0] == first_row + outcome["failed_tick"] and log.n > last_row[0]):
-        _undo_row(log, *last_row)
+            and last_row.rows == first_row + outcome["failed_tick"] and log.n > last_row.rows):
+        log.undo(last_row)
     return outcome["reason"]
-
-
-def _undo_row(log, row: int, cop_seen: np.ndarray, modes: int) -> None:
-    for key, array in log.columns().items():
-        array[row] = np.nan if key.startswith("cop_") else 0
-    log.n = row
-    log._cop_seen[:] = cop_seen
-    del log._mode_names[modes:]

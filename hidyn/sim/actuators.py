@@ -402,6 +402,11 @@ class TorqueLog:
         row[1 + n :] = actual
         self._n += 1
 
+    def amend_desired(self, desired: np.ndarray) -> None:
+        """Replace the desired torques of the last row [N m] (nothing without a row)."""
+        if self._n:
+            self._rows[self._n - 1, 1: 1 + len(desired)] = desired
+
     def __len__(self) -> int:
         return self._n
 

@@ -620,6 +620,32 @@ class Plant:
             self.torque_log.append(float(data.time), command_in, self._last_applied)
         return self._last_applied.copy()
 
+    def last_queued_command(self) -> np.ndarray:
+        """A copy of the command queued last in the control-delay line [N m] (the one applied
+        ``control_delay_ticks`` steps from now).
+
+        Raises:
+            SimulationError: the plant has no delay line (``control_delay_ticks`` 0).
+        """
+        if not self._commands:
+            raise SimulationError("the plant has no control delay: no command is queued")
+        return self._commands[-1].copy()
+
+    def amend_last_command(self, tau: np.ndarray) -> None:
+        """Replace the command queued last in the control-delay line by ``tau`` [N m] (in
+        place, unchecked; the torque log's last desired row too): a loop that steps the plant
+        before this tick's command is ready queues a placeholder and fills it in here, before
+        the step that applies it.
+
+        Raises:
+            SimulationError: the plant has no delay line (``control_delay_ticks`` 0).
+        """
+        if not self._commands:
+            raise SimulationError("the plant has no control delay: no command is queued")
+        self._commands[-1][:] = tau
+        if self.config.log_torques:
+            self.torque_log.amend_desired(tau)
+
     @property
     def last_applied_torque(self) -> np.ndarray:
         """Torque applied over the last control period [N m] (the 'load cell' value)."""
