@@ -462,13 +462,15 @@ def test_sweep_keys_of_the_designed_feedback():
         CONTROLLERS,
         DEFAULT_CONTROLLER,
         DESIGNED,
+        STEPPING,
         Episode,
         controller_key,
         make_loop,
     )
 
     assert DEFAULT_CONTROLLER == "hidyn-lqr-octagon" == Episode().controller
-    assert set(CONTROLLERS) == {*DESIGNED, "hidyn-paper", "baseline", "weighted"}
+    assert set(CONTROLLERS) == {*DESIGNED, "hidyn-paper", "baseline", "weighted", *STEPPING}
+    assert set(STEPPING) == {f"{k}-step" for k, (_, _, split) in DESIGNED.items() if not split}
     for key, law, region, split in (("hidyn-lqr-octagon", "lqr", "octagon", False),
                                     ("hidyn-dcm-box", "dcm", "box", False),
                                     ("hidyn-lqr-box-split", "lqr", "box", True)):

@@ -67,6 +67,13 @@ def test_estimator_prepare_computes_the_observer_gains_of_the_period():
     assert observer.gains(1e-3 + 1e-15) == observer._gain[1:]  # the same period: no recursion
 
 
+def _inner_pages(block: np.ndarray) -> slice:
+    """The entries of :func:`_frames` for the pages that lie wholly inside ``block``."""
+    page = os.sysconf("SC_PAGE_SIZE")
+    lo, hi = block.ctypes.data, block.ctypes.data + block.nbytes
+    return slice(-(-lo // page) - lo // page, hi // page - lo // page)
+
+
 def _frames(block: np.ndarray) -> np.ndarray:
     """Page frame numbers of the block's pages (zeros without CAP_SYS_ADMIN)."""
     page = os.sysconf("SC_PAGE_SIZE")
@@ -100,4 +107,7 @@ def test_after_the_partner_copied_the_pages_stay_where_they_are():
     assert reason == "" and populated >= block.nbytes
     assert (block == np.arange(float(block.size))).all()
     if frames.any():  # readable with CAP_SYS_ADMIN only: the same physical pages, no copy
-        assert (_frames(block) == frames).all()
+        # (of the pages wholly inside the block: the first and last may hold other objects,
+        # which this process or the child's exit may write to, and so copy, meanwhile)
+        inner = _inner_pages(block)
+        assert (_frames(block)[inner] == frames[inner]).all()
