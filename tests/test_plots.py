@@ -183,3 +183,34 @@ def test_fig2_joints_by_role_whatever_the_naming():
     chosen = plots.fig2_joints(names, len(names), roles)
     assert [i for _, i in chosen] == [2, 3, 4, 5]
     assert chosen[0][0] == "left hip flexion/extension (LEFT_HIP_Y)"
+
+
+def test_footprints_of_a_step_recovery_drawn_from_the_log(tmp_path):
+    """A run with a step recovery draws its ground plane (from the result and again from
+    log.npz and metrics.json); the sole poses come from the logged true state, one row per
+    tick; a run without a recovery has no such figure."""
+    from hidyn.experiments.scenarios.base import ScenarioOptions, make_loop
+    from hidyn.experiments.scenarios.phases import capture_bound
+
+    direction = 22.5
+    bound = capture_bound(make_loop(ScenarioOptions(), "table2-balance"), direction)
+    result = run_scenario("push", recovery="step", impulse=1.3 * bound, direction=direction,
+                          duration=1.6)
+    assert result.metrics["step_count"] == 1
+    extra = extra_arrays(result)
+    pose = extra["sole_pose:right_foot"]
+    assert pose.shape == (len(result.loop.log.t), 4)
+    landed = np.array(result.metrics["steps"][0]["position_m"][:2])  # the estimate at touch-down
+    assert np.linalg.norm(pose[-1, :2] - landed) < 0.05  # the true sole, where it landed
+    assert np.linalg.norm(pose[-1, :2] - pose[0, :2]) > 0.2  # it stepped forward
+    assert np.abs(extra["sole_pose:left_foot"][-1, :2] - extra["sole_pose:left_foot"][0, :2]).max() < 0.02
+    written = plot_result(result, tmp_path / "result")
+    assert (tmp_path / "result" / "footprints.png") in written
+    check_png(tmp_path / "result" / "footprints.png")
+    np.savez_compressed(tmp_path / "log.npz", **result.loop.log.arrays(), **extra)
+    (tmp_path / "metrics.json").write_text(json.dumps(result.metrics, default=float))
+    again = plot_log(tmp_path / "log.npz", tmp_path / "metrics.json", tmp_path / "again")
+    assert (tmp_path / "again" / "footprints.png") in again
+    standing = run_scenario("push", duration=0.2)
+    assert not (set(plot_result(standing, tmp_path / "standing"))
+                & {tmp_path / "standing" / "footprints.png"})

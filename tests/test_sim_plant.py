@@ -115,10 +115,13 @@ def test_sole_positions_at_logged_states_leave_the_plant_as_it_is(sarcos) -> Non
     got = plant.sole_positions_at(np.array(rows))
     assert got.shape == (2, len(plant.sole_frames), 3)
     np.testing.assert_allclose(got, np.array(soles), rtol=0, atol=1e-12)
+    rotations = plant.sole_placements_at(np.array(rows))[1]
+    for k, frame in enumerate(plant.sole_frames):
+        np.testing.assert_allclose(rotations[1, k], plant.sole_pose(frame).rotation, atol=1e-12)
     assert np.abs(soles[1] - soles[0]).max() > 1e-4  # two different states were compared
     np.testing.assert_array_equal(plant.data.qpos, qpos_now)
     np.testing.assert_array_equal(plant.sole_positions(), soles[1])
-    with pytest.raises(InputShapeError, match="sole_positions_at"):
+    with pytest.raises(InputShapeError, match="sole_placements_at"):
         plant.sole_positions_at(np.zeros((2, plant.model.nq + 1)))
 
 

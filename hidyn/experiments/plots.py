@@ -13,8 +13,11 @@ Figures, each drawn where it applies to the scenario:
 * ``fig7_push_force_com.png`` -- CoM and push-force magnitude (Fig. 7), runs where a push was
   applied (titled with the impulse applied, and the planned one when the run ended first).
 
-A run that fell is marked in every time plot (a vertical line at the fall, with the reason).
 * ``solve_time.png`` -- controller time per tick against the 1 ms deadline (as Fig. 3).
+* ``footprints.png`` -- the ground plane of a step recovery: soles at the start and where
+  they landed, CoP paths, CoM and capture point (runs with ``recovery="step"``).
+
+A run that fell is marked in every time plot (a vertical line at the fall, with the reason).
 
 Colours follow Figs. 6 and 7: actual in solid lines, desired dashed.
 """
@@ -116,6 +119,29 @@ def extra_arrays(result) -> dict[str, np.ndarray]:
         toe = np.nan if c.toe_joint_from_tip is None else c.toe_joint_from_tip
         out[f"sole:{c.name}"] = np.array([c.length, c.width, toe], dtype=float)
         out[f"active:{c.name}"] = np.array([c.name in a for a in result.loop.log.active], dtype=float)
+    out.update(_sole_ground_poses(result.loop))
+    return out
+
+
+def _sole_ground_poses(loop) -> dict[str, np.ndarray]:
+    """``sole_pose:<contact>``: (T, 4) the true sole's [x, y, z, yaw] per tick ([m], [rad]:
+    its heading in the ground plane), from the logged plant state (none where the loop logs
+    no plant state)."""
+    log, plant = loop.log, loop.plant
+    try:
+        qpos = log.array("plant_qpos")[:log.n]
+    except KeyError:
+        return {}
+    if not hasattr(plant, "sole_placements_at") or not len(qpos):
+        return {}
+    positions, rotations = plant.sole_placements_at(qpos)
+    frames = list(plant.sole_frames)
+    out = {}
+    for c in loop.robot.contacts:
+        if c.frame in frames:
+            k = frames.index(c.frame)
+            yaw = np.arctan2(rotations[:, k, 1, 0], rotations[:, k, 0, 0])
+            out[f"sole_pose:{c.name}"] = np.column_stack([positions[:, k], yaw])
     return out
 
 
@@ -139,7 +165,8 @@ def run_data_from_result(result) -> RunData:
     """:class:`RunData` of a :class:`~hidyn.experiments.scenarios.ScenarioResult`."""
     robot = result.loop.robot
     soles = tuple(robot.contacts)
-    return RunData(result.name, result.loop.log.arrays(), dict(result.events),
+    arrays = {**result.loop.log.arrays(), **_sole_ground_poses(result.loop)}
+    return RunData(result.name, arrays, dict(result.events),
                    tuple(robot.actuated_joint_names), soles, dict(result.metrics),
                    _leg_joints(robot))
 
@@ -203,7 +230,8 @@ def plot_run(run: RunData, out_dir: str | Path) -> list[Path]:
                ("fig4_momentum_cop.png", fig4_momentum_cop, "momentum" in run.arrays),
                ("fig6_tracking.png", fig6_tracking, is_tracking(run)),
                ("fig7_push_force_com.png", fig7_push_force_com, is_push(run)),
-               ("solve_time.png", solve_time, "step_time" in run.arrays)]
+               ("solve_time.png", solve_time, "step_time" in run.arrays),
+               ("footprints.png", footprints, has_footprints(run))]
     written = []
     for name, draw, applies in figures:
         if applies and len(run.t) > 1:
@@ -482,6 +510,68 @@ def fig7_push_force_com(run: RunData) -> Figure:
     fell = f", fell at {run.metrics['fall_time_s']:.2f} s" if run.metrics.get("fell") else ""
     fig.suptitle(f"CoM under a push ({run.scenario}): peak {force.max():.0f} N, "
                  f"applied impulse {impulse:.1f} N s{plan}{fell}")
+    fig.tight_layout()
+    return fig
+
+
+def has_footprints(run: RunData) -> bool:
+    """A run with a step recovery (its metrics list ``steps``) and the soles' ground poses."""
+    return "steps" in run.metrics and any(k.startswith("sole_pose:") for k in run.arrays)
+
+
+def footprints(run: RunData) -> Figure:
+    """The ground plane of a step recovery: where each sole stood at the start and where it
+    landed, the soles' CoP paths (true, each while loaded), the CoM and the capture point
+    ``c + v / omega`` (true state), the push's direction."""
+    a, t = run.arrays, run.t
+    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+    colors = dict(zip(run.feet() or [k.split(":", 1)[1] for k in a if k.startswith("sole_pose:")],
+                      ("tab:blue", "tab:orange", "tab:green", "tab:purple"), strict=False))
+    steps = run.metrics.get("steps") or []
+    for foot, color in colors.items():
+        pose = a.get(f"sole_pose:{foot}")
+        sole = run.sole(foot)
+        if pose is None or sole is None:
+            continue
+        shown = [0]
+        for step in steps:  # where it landed: once its load is on (the end of the log at most)
+            if step.get("foot") == foot and step.get("t_touch_s") is not None:
+                shown.append(min(int(np.searchsorted(t, step["t_touch_s"] + 0.1)), len(t) - 1))
+        for j, k in enumerate(shown):
+            x, y, _, yaw = pose[k]
+            corners = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1], [1, 1]]) * [
+                0.5 * sole.length, 0.5 * sole.width]
+            c, s = np.cos(yaw), np.sin(yaw)
+            world = corners @ np.array([[c, s], [-s, c]]) + [x, y]
+            label = (f"{foot}: start" if j == 0 else f"{foot}: landed" if j == 1 else None)
+            ax.plot(world[:, 0], world[:, 1], color=color, lw=1.6 if j else 1.0,
+                    ls="-" if j else "--", label=label)
+        cop = a.get(f"cop_true:{foot}")
+        if cop is not None:
+            c, s = np.cos(pose[:, 3]), np.sin(pose[:, 3])
+            wx = pose[:, 0] + c * cop[:, 0] - s * cop[:, 1]
+            wy = pose[:, 1] + s * cop[:, 0] + c * cop[:, 1]
+            ax.plot(wx, wy, ".", color=color, ms=1.5, alpha=0.5, label=f"CoP, {foot}")
+    com, vel = a["com"], a["com_vel"]
+    # the LIP's height above the lower sole, tick by tick
+    ground = np.min([a[k][:, 2] for k in a if k.startswith("sole_pose:")], axis=0)
+    omega = np.sqrt(9.81 / np.maximum(com[:, 2] - ground, 1e-3))
+    dcm = com[:, :2] + vel[:, :2] / omega[:, None]
+    ax.plot(com[:, 0], com[:, 1], color="0.4", lw=1.2, label="CoM")
+    ax.plot(dcm[:, 0], dcm[:, 1], color="tab:red", lw=1.2, label="capture point")
+    push = a.get("push_force")
+    if push is not None and np.abs(push).max() > 0:
+        k = int(np.argmax(np.linalg.norm(push[:, :2], axis=1)))
+        d = push[k, :2] / np.linalg.norm(push[k, :2])
+        ax.annotate("", xy=com[k, :2] + 0.08 * d, xytext=com[k, :2],
+                    arrowprops={"arrowstyle": "->", "color": "tab:red", "lw": 1.5})
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (forward) [m]")
+    ax.set_ylabel("y (left) [m]")
+    outcome = ("fell" if run.metrics.get("fell") else
+               "at rest" if run.metrics.get("survived") else "not at rest")
+    ax.set_title(f"Footprints ({run.scenario}): {len(steps)} step(s), {outcome}", fontsize=10)
+    ax.legend(loc="best", fontsize=7)
     fig.tight_layout()
     return fig
 

@@ -851,18 +851,32 @@ class Plant:
     def sole_positions_at(self, qpos: np.ndarray) -> np.ndarray:
         """World positions of the sole sites [m] at each row of ``qpos`` ((T, nq), MuJoCo's
         order, as a loop log's ``plant_qpos``): ``(T, len(sole_frames), 3)``. The plant's own
-        state is untouched (a scratch ``MjData`` runs the kinematics)."""
+        state is untouched (:meth:`sole_placements_at`)."""
+        return self.sole_placements_at(qpos)[0]
+
+    def sole_placements_at(self, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World positions [m] ``(T, len(sole_frames), 3)`` and rotations ``(T,
+        len(sole_frames), 3, 3)`` of the sole sites at each row of ``qpos`` ((T, nq),
+        MuJoCo's order); a scratch ``MjData`` runs the kinematics, the plant's own state is
+        untouched.
+
+        Raises:
+            InputShapeError: ``qpos`` rows of the wrong width.
+        """
         qpos = np.atleast_2d(np.asarray(qpos, dtype=float))
         if qpos.shape[1] != self.model.nq:
-            raise InputShapeError(f"sole_positions_at: qpos has shape {qpos.shape}, expected "
+            raise InputShapeError(f"sole_placements_at: qpos has shape {qpos.shape}, expected "
                                   f"(T, {self.model.nq})")
         scratch = mujoco.MjData(self.model)
-        out = np.empty((qpos.shape[0], len(self._sole_sites), 3))
+        ns = len(self._sole_sites)
+        positions = np.empty((qpos.shape[0], ns, 3))
+        rotations = np.empty((qpos.shape[0], ns, 3, 3))
         for k, q in enumerate(qpos):
             scratch.qpos[:] = q
             mujoco.mj_kinematics(self.model, scratch)
-            out[k] = scratch.site_xpos[self._sole_sites]
-        return out
+            positions[k] = scratch.site_xpos[self._sole_sites]
+            rotations[k] = scratch.site_xmat[self._sole_sites].reshape(ns, 3, 3)
+        return positions, rotations
 
     def _contact_wrenches(self) -> tuple[np.ndarray, np.ndarray]:
         """Every sole's wrench, (nsoles, 6) in world and in sole axes (views of the cache).
