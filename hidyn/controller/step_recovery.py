@@ -25,10 +25,11 @@ feedback: the DCM driven to the middle of the new support by a CoP inside the su
 polygon. The stance sole's yaw moment is bounded by what friction can hold
 (:class:`~hidyn.tasks.YawFriction`, added to the stack), or the sole turns on its loaded corner.
 
-Status (experimental): one step recovers pushes of 1.3 x the fixed-support bound 15-22.5
-degrees either side of forward under real conditions; straight forward, backward and
-sideways the robot still falls (the Experiments page of the documentation says how, and what
-the capture bounds allow in each direction).
+Status (experimental): on sarcos-lower-body under real conditions the envelope with stepping
+reaches 1.28 x the fixed-support bound 22.5 degrees either side of forward and 1.14 x forward,
+but not monotonically (just above the bound a false second step fells the robot); backward
+and sideways it adds nothing yet (the Balance and Experiments pages of the documentation say
+why, and what the capture bounds allow in each direction).
 """
 
 from __future__ import annotations
