@@ -120,6 +120,22 @@ def test_one_step_recovers_a_push_beyond_the_fixed_support_bound(direction):
     assert not held["survived"], held["judgement"]
 
 
+def test_talos_steps_out_of_one_and_a_half_times_the_fixed_support_bound():
+    """talos-legs, 45 N s forward (about 1.5 x its fixed-support bound), real conditions,
+    seed 1 (the envelope was measured on seed 0): the stepping controller is back at rest
+    after its step, the standing one falls."""
+    opts = ScenarioOptions(robot="talos-legs", balance="lqr", recovery="step", seed=1,
+                           impulse=45.0, direction=0.0)
+    bound = capture_bound(make_loop(dataclasses.replace(opts, recovery="none"),
+                                    "table2-balance"), 0.0)
+    assert 1.4 < 45.0 / bound < 1.6
+    stepped = run_scenario("push", opts).metrics
+    assert stepped["survived"], stepped["judgement"]
+    assert stepped["step_count"] >= 1
+    held = run_scenario("push", dataclasses.replace(opts, recovery="none")).metrics
+    assert not held["survived"], held["judgement"]
+
+
 def test_the_capture_cop_is_the_nearest_point_of_the_support():
     """The capture-point feedback's CoP (``_inside``): a point inside the soles' hull is
     kept; one outside goes to the hull's nearest point (a dense sampling of its boundary,
