@@ -105,8 +105,9 @@ def extra_arrays(result) -> dict[str, np.ndarray]:
 
     Keys: ``joint_names`` (str), ``events`` (JSON str), ``scenario`` (str), ``sole:<contact>``
     ([length, width, toe_joint_from_tip or NaN] [m]), ``active:<contact>`` (1.0 while the
-    controller holds that contact, per tick) and ``leg_joints`` (JSON str: the left leg's joints
-    by role). All load without ``allow_pickle``.
+    controller holds that contact, per tick), ``leg_joints`` (JSON str: the left leg's joints
+    by role) and, for a step recovery, ``sole_pose:<contact>`` (:func:`_sole_ground_poses`).
+    All load without ``allow_pickle``.
     """
     robot = result.loop.robot
     out: dict[str, np.ndarray] = {
@@ -125,8 +126,10 @@ def extra_arrays(result) -> dict[str, np.ndarray]:
 
 def _sole_ground_poses(loop) -> dict[str, np.ndarray]:
     """``sole_pose:<contact>``: (T, 4) the true sole's [x, y, z, yaw] per tick ([m], [rad]:
-    its heading in the ground plane), from the logged plant state (none where the loop logs
-    no plant state)."""
+    its heading in the ground plane), from the logged plant state, for a loop with a step
+    recovery (none otherwise, or where the loop logs no plant state)."""
+    if getattr(loop, "recovery", None) is None:
+        return {}
     log, plant = loop.log, loop.plant
     try:
         qpos = log.array("plant_qpos")[:log.n]
