@@ -100,7 +100,7 @@ def controller_label(key: str) -> str:
     if key in STEPPING:
         standing = STEPPING[key]
         what = controller_label(standing)[len(standing):].rstrip(")")
-        return f"{key}{what}, stepping when the feet cannot hold the push)"
+        return f"{key}{what}, stepping)"
     if key == "weighted":
         from hidyn.studies.tsid_peer import LABEL
 
