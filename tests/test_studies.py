@@ -316,6 +316,17 @@ def test_a_stepping_episode_is_the_push_scenario_with_recovery():
     assert standing["survived"] is False and standing["step_count"] is None
 
 
+def test_a_column_newer_than_the_stored_rows_is_kept(tmp_path):
+    """Rows appended with a column the stored ones lack keep it (None in the older rows),
+    and the stored rows keep theirs; read back from the file as written."""
+    store = ResultStore(tmp_path / "results.parquet")
+    store.append([{"episode_id": "a", "survived": True}])
+    store.append([{"episode_id": "b", "survived": False, "step_count": 2}])
+    rows = ResultStore(tmp_path / "results.parquet").rows()
+    assert rows == [{"episode_id": "a", "survived": True, "step_count": None},
+                    {"episode_id": "b", "survived": False, "step_count": 2}]
+
+
 @pytest.fixture(scope="module")
 def local_rows(tmp_path_factory):
     store = ResultStore(tmp_path_factory.mktemp("local") / "results.parquet")

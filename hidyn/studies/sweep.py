@@ -421,6 +421,10 @@ class ResultStore:
             return
         pa, pq = _pyarrow()
         rows = self.rows() + list(new)
+        # every row with every column any row has (a column newer than the stored rows is
+        # None there): the table's schema would otherwise be the first row's keys alone
+        keys = dict.fromkeys(k for r in rows for k in r)
+        rows = [{k: r.get(k) for k in keys} for r in rows]
         table = pa.Table.from_pylist(rows)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_suffix(".parquet.tmp")
