@@ -28,7 +28,7 @@ polygon. The stance sole's yaw moment is bounded by what friction can hold
 Status (experimental): on sarcos-lower-body under real conditions the envelope with stepping
 reaches 1.28 x the fixed-support bound 22.5 degrees either side of forward and 1.14 x forward,
 but not monotonically (just above the bound a false second step fells the robot); on
-talos-legs 1.92 x forward and 1.78 x at 22.5 degrees, monotonically. Backward and sideways it
+talos-legs 1.95 x forward and 1.75-1.83 x at 22.5 degrees, monotonically. Backward and sideways it
 adds nothing yet (the Balance and Experiments pages of the documentation say why, and what
 the capture bounds allow in each direction).
 """
