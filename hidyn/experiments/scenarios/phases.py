@@ -288,7 +288,6 @@ def recovery_metrics(loop: ClosedLoop) -> dict:
         return out
     opts = recovery.options
     frames = list(loop.plant.sole_frames)
-    contacts = [c.name for c in loop.robot.contacts]
     jumps, slips = [], []
     for step in steps:
         for key, ts in (("torque_jump_liftoff_nm", step["t_lift_s"]),
@@ -296,7 +295,7 @@ def recovery_metrics(loop: ClosedLoop) -> dict:
             step[key] = None if ts is None else switch_torque_jump(a["tau_des"], t, ts)
             if step[key] is not None:
                 jumps.append(step[key])
-        stance = [c for c in contacts if c != step["foot"]]
+        stance = [c for c in recovery.feet if c != step["foot"]]
         t_end = (t[-1] if step["t_touch_s"] is None
                  else step["t_touch_s"] + opts.touch_blend + opts.load_time)
         k0 = min(int(np.searchsorted(t, step["t_decide_s"])), t.size - 1)
