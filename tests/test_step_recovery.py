@@ -120,6 +120,21 @@ def test_one_step_recovers_a_push_beyond_the_fixed_support_bound(direction):
     assert not held["survived"], held["judgement"]
 
 
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="known failure: just above the fixed-support bound the "
+                   "step lands wide while the landed sole still rolls flat from its heel strike; "
+                   "the leg-IMU estimator takes that sole for stationary, reads the CoM velocity "
+                   "about 0.5 m/s wrong sideways and starts a second step the robot does not "
+                   "survive (the same push 25 % larger is survived with one step)")
+def test_a_push_just_above_the_fixed_support_bound_beside_forward_is_survived():
+    """25.5 N s at 22.5 degrees on sarcos-lower-body (1.05 x the scenario's bound), real
+    conditions, seed 0: back at rest after stepping."""
+    opts = ScenarioOptions(balance="lqr", recovery="step", seed=0, impulse=25.5,
+                           direction=22.5)
+    stepped = run_scenario("push", opts).metrics
+    assert stepped["survived"], (stepped["judgement"], stepped["steps"])
+
+
 def test_talos_steps_out_of_one_and_a_half_times_the_fixed_support_bound():
     """talos-legs, 45 N s forward (about 1.5 x its fixed-support bound), real conditions,
     seed 1 (the envelope was measured on seed 0): the stepping controller is back at rest
