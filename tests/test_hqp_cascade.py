@@ -356,7 +356,12 @@ def test_a_singular_level_qp_past_the_budget_takes_the_regularised_optimum(monke
     from hidyn.hqp import cascade
     from hidyn.hqp.backends import daqp_backend
 
-    levels = table3_levels(2)  # level 2 needs a singular QP: regularised guess, then polish
+    levels = table3_levels(2)
+    # bounds tight enough that level 2's equalities cannot be met: a trade-off whose QP is
+    # singular (12 equalities, 26 free directions): regularised guess, then polish
+    contacts = levels[1]
+    levels[1] = Level(B=contacts.B, b=contacts.b, A=contacts.A, a=0.3 * contacts.a,
+                      name=contacts.name)
     exact = HierarchicalSolver(32).solve(levels)
     singular_calls = []
     solve = daqp_backend.DaqpBackend.solve
@@ -367,7 +372,8 @@ def test_a_singular_level_qp_past_the_budget_takes_the_regularised_optimum(monke
 
     monkeypatch.setattr(daqp_backend.DaqpBackend, "solve", spy)
     HierarchicalSolver(32).solve(levels)
-    assert singular_calls == [False, True]  # the guess, then the exact polish
+    # the cost-free projection (no point of it keeps every row), the guess, the exact polish
+    assert singular_calls[:3] == [False, False, True]
     level_qp = cascade.HierarchicalSolver._solve_level_qp
     monkeypatch.setattr(cascade.HierarchicalSolver, "_solve_level_qp",
                         lambda self, *args, deadline_at=None: level_qp(self, *args,
@@ -530,6 +536,43 @@ def test_a_zero_cost_level_whose_step_breaks_a_carried_row_is_pinned_without_a_q
     assert qp.levels[1].status is LevelStatus.OPTIMAL_QP
     np.testing.assert_allclose(qp.levels[1].w, [0.0], atol=1e-9)
 
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_singular_level_whose_least_squares_point_can_keep_its_rows_needs_no_polish(
+        backend, monkeypatch):
+    """A level with fewer equalities than freedom (a singular QP) whose equalities can be met
+    exactly while its bounds hold, as the controller's hard level while a foot unloads: its
+    optimum is found by one strictly convex projection (no proximal iterations), and the
+    hierarchy matches the independent reference, below it too."""
+    from hidyn.hqp.backends import daqp_backend
+
+    rng = np.random.default_rng(4)
+    n = 12
+    B = rng.standard_normal((3, n))
+    y_ls = np.linalg.lstsq(B, np.ones(3), rcond=None)[0]  # where the least-squares step goes
+    bounds = np.eye(n)[:4]
+    top = Level(B=B, b=-np.ones(3), A=bounds, a=-(y_ls[:4] - 0.3 * np.abs(y_ls[:4]) - 0.05),
+                name="equalities under bounds the least-squares point breaks")
+    low = Level(B=np.eye(n), b=-rng.standard_normal(n), name="posture")
+    singular_calls = []
+    solve = daqp_backend.DaqpBackend.solve
+
+    def spy(self, H, f, G, upper, warm_active=None, singular=False, **kwargs):
+        singular_calls.append(singular)
+        return solve(self, H, f, G, upper, warm_active, singular, **kwargs)
+
+    monkeypatch.setattr(daqp_backend.DaqpBackend, "solve", spy)
+    sol = HierarchicalSolver(n, backend=backend, pinned_steps=False).solve([top, low])
+    assert sol.ok and sol.levels[0].status is LevelStatus.OPTIMAL_QP
+    assert sol.levels[0].qp_solves == 1
+    if backend == "daqp":  # (the posture level below may need its own, regular, QP)
+        assert singular_calls and not any(singular_calls)
+    np.testing.assert_allclose(sol.levels[0].w, 0.0, atol=1e-9)
+    assert (bounds @ sol.y - (y_ls[:4] - 0.3 * np.abs(y_ls[:4]) - 0.05)).max() <= 1e-9
+    assert sol.levels[0].nullspace_dim == n - 3  # nothing held: the cost is 0 on the whole set
+    ref = reference_hierarchy([top, low], n)
+    assert judge_against_reference(sol, ref, [top, low], n) == ""
 
 
 def test_a_pinned_step_with_a_residual_is_certified_by_its_multipliers():

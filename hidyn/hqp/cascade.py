@@ -435,6 +435,47 @@ class HierarchicalSolver:
         return LevelResult(level.name, status, np.maximum(own, 0.0), w, own >= 0, 0, 0,
                            time_s=time_s, message=message)
 
+    def _project_cost_free(self, index, G_u, upper, z, rank, Rk, cperm, mc, m, warm_active):
+        """A level's exact optimum when its equalities' least-squares point can keep every row.
+
+        In the coordinates u = [s; t] of a singular level QP the cost sees s only, and its
+        unconstrained minimiser s* is unique (Rk has full row rank). When some t keeps every
+        carried and own row at s = s*, every such (s*, t) reaches the cost's lower bound with
+        no slack: the level's optimal set is {s*} x {feasible t}, and its gradient vanishes
+        there, so no row is held for the levels below (as on the QP path). The point taken is
+        the feasible t nearest to 0 (the least change of y): a strictly convex QP with an
+        identity Hessian, which a dual active-set back-end solves in a few iterations from
+        the last tick's active set, where the singular QP needs proximal iterations.
+        Returns the result tuple of :meth:`_solve_level_qp`, or None (no such t: the QP path
+        decides, with slacks where needed).
+        """
+        p = Rk.shape[1]
+        s = np.zeros(rank)
+        if rank:
+            _kernels.least_squares_rt(Rk, rank, p, -cperm, s)
+        G_t = np.ascontiguousarray(G_u[:, rank:])
+        bound = upper - G_u[:, :rank] @ s if rank else upper.copy()
+        if bound.min(initial=0.0) >= 0.0:  # t = 0 keeps every row (round-off of the kernel's check)
+            t = np.zeros(z - rank)
+            result, iterations = None, 0
+        else:
+            H = np.eye(z - rank)
+            f = np.zeros(z - rank)
+            result = self.backend.solve(H, f, G_t, bound, warm_active)
+            iterations = result.iterations
+            if result.status is not QPStatus.OPTIMAL and warm_active is not None:
+                result = self.backend.solve(H, f, G_t, bound, None)
+                iterations += result.iterations
+            if result.status is not QPStatus.OPTIMAL or not np.isfinite(result.x).all():
+                return None
+            t = result.x
+            if (G_t @ t - bound).max(initial=0.0) > self.feasibility_tol:
+                return None
+        if result is not None:
+            self._warm[index] = ((mc, m), result.multipliers > self.dual_tol,
+                                 np.zeros(m, dtype=bool))
+        return np.concatenate((s, t)), iterations, 1, "", None, 0
+
     def _solve_level_qp(self, index, level, ZQ, z, rank, Rk, cperm, A_c, r_c, own0,
                         deadline_at=None):
         """QP of Eqs. (10)-(11) in the coordinates u = [s; t] of ZQ.
@@ -463,6 +504,11 @@ class HierarchicalSolver:
         else:
             warm_active = None
         scale_H = max(1.0, float(Hs.diagonal().max())) if rank else 1.0
+        if rank < z:
+            projected = self._project_cost_free(index, G_u, upper, z, rank, Rk_c, cperm_c, mc,
+                                                m, warm_active)
+            if projected is not None:
+                return projected
         iterations = solves = 0
         last = ""
         backend = self.backend
