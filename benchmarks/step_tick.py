@@ -1,14 +1,16 @@
 """Cost of the step-recovery supervisor in the control tick, by phase.
 
 Runs ``hidyn run push --recovery step`` (sarcos-lower-body, the designed LQR, a push of
-``--share`` times the fixed-support bound forward at 1 s) tick by tick in one process and
+``--share`` times the fixed-support bound at 1 s, ``--direction`` degrees from forward; by
+default 1.3 x at 22.5 degrees under real conditions, a push one step recovers) tick by tick in one process and
 times, per tick, the supervisor's update (``StepRecovery.update``: the trigger test while
 standing, the step QP and the swing path each tick of the swing) and ``Controller.step``
 (thread CPU time, which preemption by other processes does not inflate). Prints per phase the
 median, p99 and max [us] of both and of their sum, and the supervisor's median as a share of
 ``Controller.step``'s, from the same run; then the steps taken.
 
-    PYTHONPATH=$PWD python benchmarks/step_tick.py [--share 1.3] [--conditions ideal]
+    PYTHONPATH=$PWD python benchmarks/step_tick.py [--share 1.3] [--direction 22.5]
+        [--conditions real]
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from hidyn.experiments.metrics import detect_fall
 from hidyn.experiments.scenarios import ScenarioOptions, make_loop
 from hidyn.experiments.scenarios.base import push_body
 from hidyn.experiments.scenarios.phases import capture_bound
+from hidyn.experiments.scenarios.push import push_conditions
 from hidyn.tools.machine import format_machine_header
 
 
@@ -30,17 +33,21 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--share", type=float, default=1.3,
                         help="the push as a share of the fixed-support bound B0 (default 1.3)")
-    parser.add_argument("--conditions", default="ideal", choices=["ideal", "real"])
+    parser.add_argument("--direction", type=float, default=22.5,
+                        help="[deg] from forward, counter-clockwise (default 22.5)")
+    parser.add_argument("--conditions", default="real", choices=["ideal", "real"])
     parser.add_argument("--duration", type=float, default=3.0, help="[s] (default 3)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     opts = ScenarioOptions(balance="lqr", recovery="step", conditions=args.conditions,
                            seed=args.seed)
     bound = capture_bound(make_loop(dataclasses.replace(opts, recovery="none"),
-                                    "table2-balance"), 0.0)
-    loop = make_loop(opts, "table2-balance")
+                                    "table2-balance"), args.direction)
+    loop = make_loop(opts, "table2-balance", conditions=push_conditions(opts))
     impulse = args.share * bound
-    loop.plant.apply_push(push_body(loop, "pelvis"), np.array([impulse / 0.1, 0.0, 0.0]),
+    heading = np.radians(args.direction)
+    loop.plant.apply_push(push_body(loop, "pelvis"),
+                          impulse / 0.1 * np.array([np.cos(heading), np.sin(heading), 0.0]),
                           start=1.0, duration=0.1)
     recovery, controller = loop.recovery, loop.controller
     times: dict[str, list[tuple[int, int]]] = {}
@@ -69,7 +76,7 @@ def main() -> None:
             break
     print(format_machine_header())
     outcome = f"fell at {loop.tick * loop.dt:.3f} s ({reason})" if reason else "stood"
-    print(f"push {impulse:.1f} N s forward ({args.share} x B0 = {bound:.1f} N s), "
+    print(f"push {impulse:.1f} N s at {args.direction:g} deg ({args.share} x B0 = {bound:.1f} N s), "
           f"{args.conditions} conditions, seed {args.seed}: {outcome}")
     print(f"{'phase':8s} {'ticks':>6s} {'update med/p99/max [us]':>26s} "
           f"{'Controller.step med/p99/max [us]':>34s} {'sum med [us]':>13s} {'update/step':>11s}")

@@ -634,11 +634,12 @@ class StepRecovery:
         contact_phases.cap_normal_force(self.stack, self._swing, max((1.0 - s) * self._fz0, 0.0))
         if s < 1.0:
             return
-        # lift-off: the contact goes, the swing task comes parked where the sole is
+        # lift-off: the contact goes, the swing task comes parked where the sole is (the
+        # stack's edits first, the contact set last: the stack's plan is made once, for the
+        # new tasks and contacts)
         contact_phases.cap_normal_force(self.stack, self._swing, None)
         contact_phases.release(self.stack, self._swing)
         contact_phases.release_moments(self.stack)
-        self.controller.set_active_contacts((self._stance,))
         state = self.controller.state
         frame = self._frames[self._swing]
         pose = pin.SE3(state.frame_placement(frame))
@@ -653,6 +654,7 @@ class StepRecovery:
                          name="swing_foot")
         task.set_target(pose)
         self.stack.add(task, self._level, weight=self.options.swing_weight)
+        self.controller.set_active_contacts((self._stance,))
         self.steps[-1].t_lift = t
         self._t0 = t
         self.phase = "swing"
@@ -710,9 +712,9 @@ class StepRecovery:
         if s < 1.0:
             return
         self.stack.remove("swing_foot")
-        self.controller.set_active_contacts(self.feet)
         contact_phases.cap_normal_force(self.stack, self._swing, 0.0)
         contact_phases.regularize_moments(self.stack, self._swing, self.options.moment_weight)
+        self.controller.set_active_contacts(self.feet)
         self._hold_posture()
         self._weigh_angular(True, self.options.landed_trunk_weight)
         # the DCM is driven to the middle of the new support

@@ -68,11 +68,11 @@ def convex_hull(points: ArrayLike) -> NDArray[np.float64]:
     Raises:
         ConfigurationError: fewer than 3 points not all on one line.
     """
-    pts = np.unique(np.asarray(points, dtype=float)[:, :2], axis=0)
-    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
+    # a few soles' corners, every tick of a step: Python floats, not numpy, for them
+    pts = sorted({(x, y) for x, y in np.asarray(points, dtype=float)[:, :2].tolist()})
 
     def cross(o, a, b) -> float:
-        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
 
     lower: list = []
     for p in pts:
@@ -84,9 +84,9 @@ def convex_hull(points: ArrayLike) -> NDArray[np.float64]:
         while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
             upper.pop()
         upper.append(p)
-    hull = np.array(lower[:-1] + upper[:-1])
+    hull = np.array(lower[:-1] + upper[:-1], dtype=float).reshape(-1, 2)
     if hull.shape[0] < 3:
-        raise ConfigurationError(f"support polygon is degenerate: {pts.tolist()}")
+        raise ConfigurationError(f"support polygon is degenerate: {[list(p) for p in pts]}")
     return hull
 
 

@@ -188,13 +188,17 @@ class FusedRows:
         if len(arrays) != n_arrays or len(scalars) != n_scalars:
             raise ValueError(f"op {code} takes {n_arrays} arrays and {n_scalars} scalars, got "
                              f"{len(arrays)} and {len(scalars)}")
-        if not self.takes(arrays):
+        try:
+            addr, dims = address_table(arrays)
+        except ValueError:
             return False
         self._ops.append((code, len(self._arrays), len(self._scalars)))
         self._arrays.extend(arrays)
         self._scalars.extend(float(s) for s in scalars)
+        # the tables grow by the new writer's entries only (a plan adds some 20 writers)
         self.ops = np.array(self._ops, dtype=np.int64).reshape(-1, 3)
-        self.addr, self.dims = address_table(self._arrays)
+        self.addr = np.concatenate((self.addr, addr))
+        self.dims = np.concatenate((self.dims, dims))
         self.scalars = np.array(self._scalars, dtype=float)
         return True
 
