@@ -10,6 +10,10 @@ velocities, and the CoM target moves as in the tracking experiment (0.3 Hz, 0.02
 0.03 m up), ticks at 1 kHz. Prints median, p99 and max per tick [ms], the split into
 model / tasks / solve from :attr:`ControlOutput.timings`, and the full/reduced ratio per table
 (the paper reports about 40% less time with the reduction in the worst case, Fig. 3).
+
+Then the stepping case (``--no-stepping`` leaves it out): the control tick while the robot
+recovers from a push by stepping, per phase of the step, in closed loop in MuJoCo
+(:mod:`hidyn.tools.bench_stepping`).
 """
 
 from __future__ import annotations
@@ -184,6 +188,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--ticks", type=int, default=2000, help="timed ticks per configuration")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", help="also write the figures to this file")
+    parser.add_argument("--no-stepping", action="store_true",
+                        help="leave out the stepping case (a push recovered by a step, in MuJoCo)")
     args = parser.parse_args(argv)
     if args.ticks < 1:
         parser.error("--ticks must be >= 1")
@@ -192,9 +198,17 @@ def main(argv: list[str] | None = None) -> int:
     print(f"Controller.step, {args.ticks} ticks per configuration after {WARMUP} warm-up ticks, "
           f"backend daqp")
     print(report(results))
+    figures = as_json(results)
+    if not args.no_stepping:
+        from hidyn.tools import bench_stepping
+
+        stepping = bench_stepping.run(seed=args.seed)
+        print()
+        print(bench_stepping.report(stepping))
+        figures["stepping"] = bench_stepping.as_json(stepping)
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump(as_json(results), fh, indent=2)
+            json.dump(figures, fh, indent=2)
         print(f"wrote {args.json}")
     return 0
 
