@@ -278,3 +278,100 @@ def test_table1_swing_foot_rows_are_fused_and_follow_its_targets():
         state.update(*random_state(r, rng))
         assert_assembly_matches(stack, state, ctrl.layout)
         assert task.target.isApprox(target)
+
+
+def _count_plans(monkeypatch):
+    from hidyn.controller import stack as stack_module
+
+    made = []
+    init = stack_module._Plan.__init__
+
+    def counted(self, *args, **kwargs):
+        made.append(1)
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(stack_module._Plan, "__init__", counted)
+    return made
+
+
+def test_plans_of_structures_that_come_back_serve_again_with_the_same_rows(monkeypatch):
+    """A step's changes (a foot unloaded, capped, its contact gone and back, tasks added and
+    removed, a CoP margin changed and back), gone through twice at random states: the rows
+    are the tasks' own each time, and the second time no plan is made."""
+    from hidyn.controller import contact_phases
+    from hidyn.tasks import FrameTask
+
+    r = robot("sarcos-lower-body")
+    ctrl = Controller(r, build_stack("table2-balance", r, GAINS))
+    stack, state = ctrl.stack, ctrl.state
+    left, right = (c.name for c in r.contacts)
+    swing_task = FrameTask(r.contact(left).frame, P=100.0, D=20.0, name="swing_foot")
+    moments: dict = {}
+    cop = stack.task("cop_constraint")
+    rng = np.random.default_rng(9)
+
+    def check():
+        state.update(*random_state(r, rng))
+        assert_assembly_matches(stack, state, ctrl.layout)
+
+    def one_step():
+        contact_phases.unload(stack, left)
+        contact_phases.regularize_moments(stack, left, 10.0, moments)
+        cop.margin = 0.015
+        check()
+        contact_phases.cap_normal_force(stack, left, 200.0)
+        check()
+        contact_phases.cap_normal_force(stack, left, None)
+        contact_phases.release(stack, left)
+        contact_phases.release_moments(stack)
+        stack.add(swing_task, 2)
+        ctrl.set_active_contacts((right,))
+        check()
+        stack.remove("swing_foot")
+        contact_phases.cap_normal_force(stack, left, 0.0)
+        contact_phases.regularize_moments(stack, left, 10.0, moments)
+        ctrl.set_active_contacts((left, right))
+        check()
+        contact_phases.cap_normal_force(stack, left, None)
+        contact_phases.release_moments(stack)
+        cop.margin = 0.003
+        check()
+
+    contact_phases.cap_normal_force(stack, left, 0.0)  # the bound in the stack from the start
+    contact_phases.cap_normal_force(stack, left, None)
+    one_step()
+    made = _count_plans(monkeypatch)
+    one_step()
+    assert made == []  # every plan came from the first time
+    # a change that declares no value is new: its plan is made again
+    stack.task("friction_pyramid").mu = 0.5
+    check()
+    assert len(made) == 1
+    stack.task("friction_pyramid").mu = 0.6
+    check()
+    assert len(made) == 2
+
+
+def test_a_structure_key_follows_the_declared_values_and_counts_the_rest():
+    from hidyn.tasks import ForceRegularizer, NormalForceBound
+
+    regulariser = ForceRegularizer()
+    start = regulariser.structure_key()
+    regulariser.unload("left_foot")
+    assert regulariser.structure_key() != start
+    regulariser.release("left_foot")
+    assert regulariser.structure_key() == start  # back where it was
+    regulariser.component_weights = np.ones(6)  # replaces an array a plan may address
+    assert regulariser.structure_key() != start
+    bound = NormalForceBound()
+    bound.set_bound("left_foot", 10.0)
+    bound.set_bound("right_foot", 20.0)
+    two = bound.structure_key()
+    bound.set_bound("left_foot", 30.0)  # a value, written each tick: the same plan
+    assert bound.structure_key() == two
+    bound.set_bound("left_foot", None)
+    bound.set_bound("left_foot", 30.0)  # the rows now in the other order
+    assert bound.structure_key() != two
+    before = bound.structure_key()
+    Task._structure_changed()  # declared on the class: every task's key changes
+    assert bound.structure_key() != before and regulariser.structure_key() != start

@@ -93,6 +93,34 @@ def test_a_push_beyond_the_bound_makes_a_step_that_lands_where_planned():
     assert np.linalg.norm(landed - planned) < 0.03
 
 
+def test_a_step_makes_no_plan_of_the_stack_in_the_loop(monkeypatch):
+    """The supervisor makes the stack's plans of every phase of a step when it is built: the
+    steps themselves (here two, under ideal conditions) make none in the control loop."""
+    from hidyn.controller import stack as stack_module
+    from hidyn.experiments.metrics import detect_fall
+
+    opts = ScenarioOptions(balance="lqr", recovery="step", conditions="ideal")
+    bound = capture_bound(make_loop(dataclasses.replace(opts, recovery="none"),
+                                    "table2-balance"), 22.5)
+    loop = make_loop(opts, "table2-balance")
+    made = []
+    init = stack_module._Plan.__init__
+
+    def counted(self, *args, **kwargs):
+        made.append(loop.tick)
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(stack_module._Plan, "__init__", counted)
+    u = np.array([np.cos(np.radians(22.5)), np.sin(np.radians(22.5)), 0.0])
+    loop.plant.apply_push(loop.robot.push_points()["pelvis"], 1.3 * bound / 0.1 * u, start=1.0,
+                          duration=0.1)
+    while loop.tick < 2000 and not detect_fall(loop):
+        loop.step()
+    touched = [s for s in loop.recovery.steps if s.t_touch is not None]
+    assert len(touched) >= 2, loop.recovery.steps  # both feet stepped
+    assert made == []
+
+
 @pytest.mark.parametrize("direction", [22.5, 337.5])
 def test_one_step_recovers_a_push_beyond_the_fixed_support_bound(direction):
     """1.3 x the fixed-support bound B0, 22.5 degrees either side of forward, under real

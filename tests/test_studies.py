@@ -282,7 +282,9 @@ def test_stepping_controllers_are_the_standing_ones_with_step_recovery():
     stepping = make_loop(Episode(controller="hidyn-lqr-octagon-step"))
     standing = make_loop(Episode(controller="hidyn-lqr-octagon"))
     assert stepping.recovery is not None and standing.recovery is None
-    assert {t.name for t in standing.stack} == {t.name for t in stepping.stack} - {"yaw_friction"}
+    # the supervisor adds the stance sole's yaw friction and the swing foot's normal-force cap
+    assert {t.name for t in standing.stack} == {t.name for t in stepping.stack} - {
+        "yaw_friction", "normal_force_bound"}
     assert _stepping(("hidyn-lqr-octagon", "hidyn-dcm-box-step"), "double") == (
         "hidyn-lqr-octagon-step", "hidyn-dcm-box-step")
     with pytest.raises(ConfigurationError, match="baseline cannot step"):

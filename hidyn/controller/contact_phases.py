@@ -68,7 +68,8 @@ def cap_normal_force(stack: Stack, contact: str, f_max: float | None) -> bool:
     return True
 
 
-def regularize_moments(stack: Stack, contact: str, weight: float) -> bool:
+def regularize_moments(stack: Stack, contact: str, weight: float,
+                       tasks: dict | None = None) -> bool:
     """Penalise the tangential forces and moments of a lightly loaded ``contact`` with a
     regulariser of its own at the GRF regulariser's priority, with row ``weight`` (relative to
     the GRF regulariser's 1; set again if it is there); False if the stack has no GRF
@@ -77,14 +78,21 @@ def regularize_moments(stack: Stack, contact: str, weight: float) -> bool:
     The GRF regulariser weighs the moments of both feet alike, so a foot that carries a few
     newtons gets as large a moment as the loaded one and its CoP runs to the sole's edge (the
     foot then tips and slides). Used before a foot is unloaded and while it takes load again.
+    ``tasks`` (contact -> regulariser), when given, keeps the regulariser made for each
+    contact and adds the same one again next time: the stack's plan made for it then serves
+    again.
     """
     if "force_regularizer" not in stack or weight <= 0.0:
         return False
     if SWING_MOMENTS in stack:
         stack.task(SWING_MOMENTS).weight = weight
         return True
-    stack.add(ForceRegularizer((contact,), name=SWING_MOMENTS),
-              stack.priority_of("force_regularizer"), weight=weight)
+    task = None if tasks is None else tasks.get(contact)
+    if task is None:
+        task = ForceRegularizer((contact,), name=SWING_MOMENTS)
+        if tasks is not None:
+            tasks[contact] = task
+    stack.add(task, stack.priority_of("force_regularizer"), weight=weight)
     return True
 
 

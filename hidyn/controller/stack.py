@@ -24,7 +24,7 @@ from hidyn.tasks import kernels as task_kernels
 from hidyn.tasks.base import CONSTANT_ROWS, RowCountChanged, Rows, Task
 from hidyn.tasks.layout import VariableLayout
 
-_MAX_PLANS = 16  # plans kept per stack (one per contact set in a controller)
+_MAX_PLANS = 64  # plans kept per stack (per contact set, task set and structure)
 
 
 @dataclass(frozen=True)
@@ -52,7 +52,12 @@ class Stack:
         self._priority: dict[str, int] = {}
         self._tasks: dict[str, Task] = {}
         self._groups: list[list[Task]] | None = None  # priorities(), cached until an edit
-        self._plans: dict[int, _Plan] = {}  # per layout (id)
+        self._composition: tuple = ()  # the groups' task ids, made with _groups
+        # plans per (layout id, composition, the tasks' structure keys): a plan made for tasks,
+        # contacts and structures that come back (at every step of a walk) serves again
+        self._plans: dict[tuple, _Plan] = {}
+        self._current: dict[int, tuple[int, tuple, _Plan]] = {}  # per layout id: (epoch,
+        # composition, plan) of the last assembly, the per-tick check
         #: changes at every edit (a task added, removed or moved): what a caller caching
         #: something found in the stack compares
         self.revision = 0
@@ -94,7 +99,6 @@ class Stack:
 
     def _edited(self) -> None:
         self._groups = None
-        self._plans.clear()
         self.revision += 1
 
     def task(self, name: str) -> Task:
@@ -132,6 +136,7 @@ class Stack:
             order = sorted(set(self._priority.values()))
             self._groups = [[t for n, t in self._tasks.items() if self._priority[n] == p]
                             for p in order]
+            self._composition = tuple(tuple(id(t) for t in group) for group in self._groups)
         return [list(group) for group in self._groups]
 
     # ---------------------------------------------------------------- per tick
@@ -158,21 +163,32 @@ class Stack:
         self._plan_for(state, layout)
 
     def _plan_for(self, state: RobotState, layout: VariableLayout) -> _Plan:
-        plan = self._plans.get(id(layout))
-        if (plan is None or plan.layout is not layout or plan.state is not state
-                or plan.structure_epoch != Task.structure_epoch):
+        groups = self.priorities() if self._groups is None else self._groups
+        current = self._current.get(id(layout))
+        if (current is not None and current[0] == Task.structure_epoch
+                and current[1] is self._composition and current[2].layout is layout
+                and current[2].state is state):
+            return current[2]  # nothing changed since the last assembly (every tick)
+        key = (id(layout), self._composition,
+               tuple(task.structure_key() for group in groups for task in group))
+        plan = self._plans.get(key)
+        if plan is None or plan.layout is not layout or plan.state is not state:
             if len(self._plans) >= _MAX_PLANS:  # callers that make a layout per call
                 self._plans.clear()
-            plan = self._plans[id(layout)] = _Plan(self.priorities(), state, layout)
+                self._current.clear()
+            plan = self._plans[key] = _Plan(self.priorities(), state, layout)
+        plan.key = key
+        self._current[id(layout)] = (Task.structure_epoch, self._composition, plan)
         return plan
 
     def assemble(self, state: RobotState, layout: VariableLayout,
                  deadline: float | None = None) -> tuple[PackedLevels, int]:
         """Write this tick's rows of every level into the stack's preallocated matrices.
 
-        Each task has a fixed row range per layout (the plan, made when the contact set, the
-        stack or a task's structure changes); it writes only its changing entries, and the
-        row weights are applied in one compiled pass.
+        Each task has a fixed row range per layout (the plan, made the first time a contact
+        set, task set and the tasks' structure keys occur, and kept for when they come back);
+        it writes only its changing entries, and the row weights are applied in one compiled
+        pass.
 
         Args:
             state: the updated robot state.
@@ -193,7 +209,10 @@ class Stack:
         try:
             complete = plan.write(state, layout, deadline)
         except RowCountChanged:
-            plan = self._plans[id(layout)] = _Plan(self.priorities(), state, layout)
+            key = plan.key
+            plan = self._plans[key] = _Plan(self.priorities(), state, layout)
+            plan.key = key
+            self._current[id(layout)] = (Task.structure_epoch, self._composition, plan)
             complete = plan.write(state, layout, deadline)
         return plan.packed, complete
 
@@ -244,7 +263,7 @@ class _Plan:
         self.fused = fused_rows.FusedRows()
         self.layout = layout
         self.state = state  # tasks may keep live views of this state's arrays
-        self.structure_epoch = Task.structure_epoch
+        self.key: tuple = ()  # the stack's key of this plan
         n = layout.n
         counts = [[task.row_counts(state, layout) for task in group] for group in groups]
         n_eq = sum(e for group in counts for e, _ in group)

@@ -290,7 +290,68 @@ class StepRecovery:
         self._posture_ref = (None if self._posture is None
                              else np.array(self._posture.q_ref, dtype=float))
         self.planner: StepPlanner | None = None
+        # the tasks a step adds, made once per foot and added again at every step: the
+        # stack's plans made for them serve again
+        self._swing_tasks: dict[str, FrameTask] = {}
+        self._moment_tasks: dict[str, object] = {}
         self.reset()
+        self._prepare_steps()
+
+    def _prepare_steps(self) -> None:
+        """Make the stack's plans of every phase of a step of either foot now, outside the
+        control loop: each costs 1-2 ms (the rows of a new contact set or task set), which a
+        step's first ticks would pay otherwise. Goes through the stack's and the contact
+        set's changes of :meth:`_begin_step`, :meth:`_unload`, :meth:`_land` and
+        :meth:`_load` in their order (not their timing), then back to standing: the stack,
+        its tasks and the contact set end as they were, with the normal-force bound that
+        the first step would add in place (and bounding nothing)."""
+        stack, controller = self.stack, self.controller
+        state = controller.state
+        if not state.is_updated or tuple(controller.active_contacts) != self.feet:
+            return  # made when a step first needs them
+        stepping_margin = max(self.options.stance_margin, self._cop_margin)
+        contact_phases.cap_normal_force(stack, self.feet[0], 0.0)  # the bound, from now on
+        contact_phases.cap_normal_force(stack, self.feet[0], None)
+        for swing in self.feet:
+            stance = next(c for c in self.feet if c != swing)
+            # the decision: unloading, the swing foot's moments, the stepping CoP margin
+            contact_phases.unload(stack, swing)
+            contact_phases.regularize_moments(stack, swing, self.options.moment_weight,
+                                              self._moment_tasks)
+            self._cop.margin = stepping_margin  # type: ignore[attr-defined]
+            stack.prepare(state, controller.layout)
+            contact_phases.cap_normal_force(stack, swing, 0.0)  # the unloading
+            stack.prepare(state, controller.layout)
+            # the lift-off and the swing
+            contact_phases.cap_normal_force(stack, swing, None)
+            contact_phases.release(stack, swing)
+            contact_phases.release_moments(stack)
+            task = self._swing_task(swing)
+            stack.add(task, self._level, weight=self.options.swing_weight)
+            controller.set_active_contacts((stance,))
+            # the touch-down and the loading
+            stack.remove(task.name)
+            contact_phases.cap_normal_force(stack, swing, 0.0)
+            contact_phases.regularize_moments(stack, swing, self.options.moment_weight,
+                                              self._moment_tasks)
+            controller.set_active_contacts(self.feet)
+            contact_phases.cap_normal_force(stack, swing, None)
+            contact_phases.release_moments(stack)
+            stack.prepare(state, controller.layout)
+        self._cop.margin = self._cop_margin  # type: ignore[attr-defined]
+        stack.prepare(state, controller.layout)
+
+    def _swing_task(self, foot: str) -> FrameTask:
+        """The swing-foot task of ``foot`` (made at its first step)."""
+        task = self._swing_tasks.get(foot)
+        if task is None:
+            opts = self.options
+            task = self._swing_tasks[foot] = FrameTask(
+                self._frames[foot],
+                P=np.r_[np.full(3, opts.swing_P), np.full(3, opts.swing_turn_P)],
+                D=np.r_[np.full(3, opts.swing_D), np.full(3, opts.swing_turn_D)],
+                name="swing_foot")
+        return task
 
     # ---------------------------------------------------------------- state
     def reset(self) -> None:
@@ -617,7 +678,8 @@ class StepRecovery:
         self.steps.append(StepRecord(foot=swing, t_decide=t))
         contact_phases.unload(self.stack, swing)
         contact_phases.release_moments(self.stack)
-        contact_phases.regularize_moments(self.stack, swing, self.options.moment_weight)
+        contact_phases.regularize_moments(self.stack, swing, self.options.moment_weight,
+                                          self._moment_tasks)
         self._weigh_angular(True)
         fz = contact_phases.planned_normal_force(self.controller.state, self._last_output, swing)
         # the unloading cap starts at the planned force
@@ -648,10 +710,7 @@ class StepRecovery:
         self._desired[0] = pose.translation
         self._desired[1] = state.frame_velocity(frame)[:3]
         self._ground_z = float(state.frame_translation(self._frames[self._stance])[2])
-        opts = self.options
-        task = FrameTask(frame, P=np.r_[np.full(3, opts.swing_P), np.full(3, opts.swing_turn_P)],
-                         D=np.r_[np.full(3, opts.swing_D), np.full(3, opts.swing_turn_D)],
-                         name="swing_foot")
+        task = self._swing_task(self._swing)
         task.set_target(pose)
         self.stack.add(task, self._level, weight=self.options.swing_weight)
         self.controller.set_active_contacts((self._stance,))
@@ -713,7 +772,8 @@ class StepRecovery:
             return
         self.stack.remove("swing_foot")
         contact_phases.cap_normal_force(self.stack, self._swing, 0.0)
-        contact_phases.regularize_moments(self.stack, self._swing, self.options.moment_weight)
+        contact_phases.regularize_moments(self.stack, self._swing, self.options.moment_weight,
+                                          self._moment_tasks)
         self.controller.set_active_contacts(self.feet)
         self._hold_posture()
         self._weigh_angular(True, self.options.landed_trunk_weight)

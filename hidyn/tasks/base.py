@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -236,6 +236,30 @@ class RowCountChanged(HidynError):
     """A task's rows no longer fit the rows reserved for it (the stack re-plans)."""
 
 
+class _StructureChange:
+    """``task._structure_changed(aspect=None, value=None)``: tell stacks that the task's row
+    count or constant rows changed. With ``aspect`` (a name) and ``value`` (hashable: the
+    new value of what changed, e.g. the set of contacts being unloaded), a plan made earlier
+    for that value serves again once it is back; without, the change counts as new, as does
+    ``Task._structure_changed()`` called on the class (for every task's plans). A setter that
+    replaces an array a plan may address declares no value: the old array's plan must not
+    serve the new one."""
+
+    #: changes declared on the class, not by a task
+    unattributed = 0
+
+    def __get__(self, task: Task | None, owner: type) -> Callable[..., None]:
+        def changed(aspect: str | None = None, value: Hashable = None) -> None:
+            Task.structure_epoch += 1
+            if task is None:
+                _StructureChange.unattributed += 1
+            elif aspect is None:
+                task.__dict__["_structure_changes"] = task.__dict__.get("_structure_changes", 0) + 1
+            else:
+                task.__dict__.setdefault("_structure_values", {})[aspect] = value
+        return changed
+
+
 class Task(ABC):
     """A named control objective or constraint producing affine rows each tick.
 
@@ -248,7 +272,8 @@ class Task(ABC):
     (:meth:`write_rows`), unweighted, straight into the level matrices. The default
     implementations derive all three from :meth:`compute_blocks`, so a task written in
     Python with blocks only works unchanged (just slower). A task whose row count or
-    constant entries change calls :meth:`_structure_changed`.
+    constant entries change calls ``self._structure_changed()``, with the aspect and its new
+    value where a plan made for that value may serve again (:meth:`structure_key`).
 
     Args:
         name: unique name of the task in a stack (used to retarget / remove it).
@@ -291,10 +316,16 @@ class Task(ABC):
         self._weight = float(arr) if arr.ndim == 0 else arr
         Task.weight_epoch += 1
 
-    @staticmethod
-    def _structure_changed() -> None:
-        """Tell stacks that some task's row count or constant rows changed."""
-        Task.structure_epoch += 1
+    _structure_changed = _StructureChange()
+
+    def structure_key(self) -> tuple:
+        """What a stack's plan of this task's rows was made for (hashable): the values this
+        task's structural changes declared (``_structure_changed`` with an aspect), and
+        how many changes it declared without one. A plan a stack made for the same tasks,
+        contact set and keys serves again, without re-planning (a foot's unloading, its
+        normal-force cap or a CoP margin going and coming back at every step)."""
+        return (_StructureChange.unattributed, self.__dict__.get("_structure_changes", 0),
+                tuple(sorted(self.__dict__.get("_structure_values", {}).items())))
 
     # ----------------------------------------------------------- fast assembly
     def row_counts(self, state: RobotState, layout: VariableLayout) -> tuple[int, int]:

@@ -280,7 +280,7 @@ class CoPConstraint(_SoleRows):
                 f"dimension ({smallest / 2} m)"
             )
         self._margin = margin
-        self._structure_changed()
+        self._structure_changed("margin", margin)
 
     def sole_rows(self, contact: str, R: NDArray[np.float64]) -> NDArray[np.float64]:
         """The ``(4, 6)`` rows on the LWA wrench of ``contact`` for a sole rotation ``R``."""

@@ -67,6 +67,7 @@ class ForceRegularizer(Task):
         self.component_weights = component_weights  # type: ignore[assignment]
         self._targets: dict[str, NDArray[np.float64]] = {}
         self._unloading: set[str] = set()
+        self._structure_changed("unloading", ())
         self._scales: dict[str, NDArray[np.float64]] = {}
 
     @property
@@ -129,13 +130,13 @@ class ForceRegularizer(Task):
             )
         if contact not in self._unloading:
             self._unloading.add(contact)
-            self._structure_changed()
+            self._structure_changed("unloading", tuple(sorted(self._unloading)))
 
     def release(self, contact: str) -> None:
         """Return ``contact`` from unloading to plain regularisation."""
         if contact in self._unloading:
             self._unloading.discard(contact)
-            self._structure_changed()
+            self._structure_changed("unloading", tuple(sorted(self._unloading)))
 
     @property
     def unloading(self) -> frozenset[str]:
@@ -291,6 +292,11 @@ class InternalForceRegularizer(ForceRegularizer):
             self._targets = follow._targets
             self._unloading = follow._unloading
 
+    def structure_key(self) -> tuple:
+        """This task's key and the followed regulariser's (whose unloading it shares)."""
+        own = super().structure_key()
+        return own if self._source is None else (own, self._source.structure_key())
+
     @property
     def component_weights(self) -> NDArray[np.float64]:
         """Weights of the sole-frame wrench components (the followed regulariser's)."""
@@ -402,6 +408,7 @@ class NormalForceBound(Task):
     def __init__(self, name: str = "normal_force_bound", weight: float | ArrayLike = 1.0) -> None:
         super().__init__(name, weight)
         self._bounds: dict[str, float] = {}
+        self._structure_changed("bounded", ())
 
     @property
     def bounds(self) -> dict[str, float]:
@@ -417,16 +424,17 @@ class NormalForceBound(Task):
         if f_max is None:
             if contact in self._bounds:
                 del self._bounds[contact]
-                self._structure_changed()
+                self._structure_changed("bounded", tuple(self._bounds))  # rows in this order
             return
         value = float(f_max)
         if not np.isfinite(value) or value < 0.0:
             raise ConfigurationError(
                 f"task {self.name!r}: the normal-force bound of {contact!r} must be a finite "
                 f"number >= 0 [N], got {f_max!r}")
-        if contact not in self._bounds:
-            self._structure_changed()
+        added = contact not in self._bounds
         self._bounds[contact] = value
+        if added:
+            self._structure_changed("bounded", tuple(self._bounds))
 
     def _active(self, layout: VariableLayout) -> list[str]:
         return [c for c in self._bounds if layout.is_active(c)]
