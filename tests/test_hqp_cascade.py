@@ -349,12 +349,26 @@ def table3_levels(seed: int, n: int = 32) -> list[Level]:
     return [L1, L2, L3, L4, L5]
 
 
+def spy_on_singular_solves(monkeypatch) -> list[bool]:
+    """Record, per DAQP solve from now on, whether it was a singular (proximal) one."""
+    from hidyn.hqp.backends import daqp_backend
+
+    calls: list[bool] = []
+    solve = daqp_backend.DaqpBackend.solve
+
+    def spy(self, H, f, G, upper, warm_active=None, singular=False, **kwargs):
+        calls.append(singular)
+        return solve(self, H, f, G, upper, warm_active, singular, **kwargs)
+
+    monkeypatch.setattr(daqp_backend.DaqpBackend, "solve", spy)
+    return calls
+
+
 def test_a_singular_level_qp_past_the_budget_takes_the_regularised_optimum(monkeypatch):
     """Past the caller's budget a singular level QP is not polished by proximal iterations: the
     regularised optimum (1e-8 relative weight on the cost-free directions) stands in, and the
     levels' slacks are those of the exact solve within the property tests' tolerance."""
     from hidyn.hqp import cascade
-    from hidyn.hqp.backends import daqp_backend
 
     levels = table3_levels(2)
     # bounds tight enough that level 2's equalities cannot be met: a trade-off whose QP is
@@ -363,14 +377,7 @@ def test_a_singular_level_qp_past_the_budget_takes_the_regularised_optimum(monke
     levels[1] = Level(B=contacts.B, b=contacts.b, A=contacts.A, a=0.3 * contacts.a,
                       name=contacts.name)
     exact = HierarchicalSolver(32).solve(levels)
-    singular_calls = []
-    solve = daqp_backend.DaqpBackend.solve
-
-    def spy(self, H, f, G, upper, warm_active=None, singular=False, **kwargs):
-        singular_calls.append(singular)
-        return solve(self, H, f, G, upper, warm_active, singular, **kwargs)
-
-    monkeypatch.setattr(daqp_backend.DaqpBackend, "solve", spy)
+    singular_calls = spy_on_singular_solves(monkeypatch)
     HierarchicalSolver(32).solve(levels)
     # the cost-free projection (no point of it keeps every row), the guess, the exact polish
     assert singular_calls[:3] == [False, False, True]
@@ -545,8 +552,6 @@ def test_a_singular_level_whose_least_squares_point_can_keep_its_rows_needs_no_p
     exactly while its bounds hold, as the controller's hard level while a foot unloads: its
     optimum is found by one strictly convex projection (no proximal iterations), and the
     hierarchy matches the independent reference, below it too."""
-    from hidyn.hqp.backends import daqp_backend
-
     rng = np.random.default_rng(4)
     n = 12
     B = rng.standard_normal((3, n))
@@ -555,14 +560,7 @@ def test_a_singular_level_whose_least_squares_point_can_keep_its_rows_needs_no_p
     top = Level(B=B, b=-np.ones(3), A=bounds, a=-(y_ls[:4] - 0.3 * np.abs(y_ls[:4]) - 0.05),
                 name="equalities under bounds the least-squares point breaks")
     low = Level(B=np.eye(n), b=-rng.standard_normal(n), name="posture")
-    singular_calls = []
-    solve = daqp_backend.DaqpBackend.solve
-
-    def spy(self, H, f, G, upper, warm_active=None, singular=False, **kwargs):
-        singular_calls.append(singular)
-        return solve(self, H, f, G, upper, warm_active, singular, **kwargs)
-
-    monkeypatch.setattr(daqp_backend.DaqpBackend, "solve", spy)
+    singular_calls = spy_on_singular_solves(monkeypatch)
     sol = HierarchicalSolver(n, backend=backend, pinned_steps=False).solve([top, low])
     assert sol.ok and sol.levels[0].status is LevelStatus.OPTIMAL_QP
     assert sol.levels[0].qp_solves == 1
