@@ -139,10 +139,13 @@ def test_platform():
 
 
 def test_platform_blind_variants_pick_their_feedback():
-    """``blind`` runs the designed feedback under the default ``balance``, another law given
-    is kept, ``blind-pd`` and ``compliant`` are the paper's PD, ``told`` runs ``balance``."""
-    from hidyn.controller.balance import DEFAULT_BALANCE
-    from hidyn.experiments.scenarios.moving_ground import BLIND_BALANCE, _platform_balance
+    """``blind`` and ``told`` run their designed feedback under the default ``balance``,
+    another law given is kept, ``blind-pd`` and ``compliant`` are the paper's PD."""
+    from hidyn.experiments.scenarios.moving_ground import (
+        BLIND_BALANCE,
+        TOLD_BALANCE,
+        _platform_balance,
+    )
 
     assert BLIND_BALANCE != "paper"
     assert _platform_balance(ScenarioOptions(variant="blind")).balance == BLIND_BALANCE
@@ -151,8 +154,9 @@ def test_platform_blind_variants_pick_their_feedback():
         for balance in ("paper", "lqr", "dcm"):
             opts = ScenarioOptions(variant=variant, balance=balance)
             assert _platform_balance(opts).balance == "paper", (variant, balance)
-    assert _platform_balance(ScenarioOptions()).balance == DEFAULT_BALANCE
+    assert _platform_balance(ScenarioOptions()).balance == TOLD_BALANCE
     assert _platform_balance(ScenarioOptions(balance="paper")).balance == "paper"
+    assert _platform_balance(ScenarioOptions(balance="dcm")).balance == "dcm"
 
 
 def test_platform_full_run_slip_blind():
@@ -168,12 +172,11 @@ def test_platform_full_run_slip_blind():
 @pytest.mark.parametrize("variant,seed", [(v, s) for v in ("told", "blind", "compliant")
                                           for s in (0, 1, 2)])
 def test_platform_full_run_slip(variant, seed):
-    """The whole platform run (x, y, yaw, all three): slip < 5 mm in every variant and seed.
-    Measured (seeds 0/1/2) told 3.79/3.80/3.79 mm, compliant 4.65/4.66/4.62 mm, blind
-    1.47/1.50/1.47 mm; blind-pd (the paper's PD) 63.9/61.4 mm and fell at 9.46 s (seed 2)."""
-    # told as measured with the paper's PD; blind under the default picks its own feedback
-    m = run_scenario("platform", variant=variant, seed=seed,
-                     **({"balance": "paper"} if variant == "told" else {})).metrics
+    """The whole platform run (x, y, yaw, all three) as ``hidyn run platform --variant V``
+    runs it: slip < 5 mm in every variant and seed. Measured (seeds 0/1/2) told 3.66/3.68/3.66
+    mm, compliant 4.65/4.66/4.62 mm, blind 1.47/1.50/1.47 mm; blind-pd (the paper's PD)
+    63.9/61.4 mm and fell at 9.46 s (seed 2)."""
+    m = run_scenario("platform", variant=variant, seed=seed).metrics
     assert_stood(m)
     assert m["max_foot_slip_m"] < 0.005, m["max_foot_slip_m"]
 

@@ -117,6 +117,10 @@ PLATFORM_VARIANTS = ("told", "blind", "blind-pd", "compliant")
 #: both soles loaded (the documentation's Experiments page
 #: gives the measured slips).
 BLIND_BALANCE = "dcm"
+#: the momentum feedback of the ``told`` variant when ``balance`` is the default: the designed
+#: DCM feedback too; the designed LQR, the default elsewhere, lets the soles slide 5.6 mm over
+#: the run where this one keeps them within 3.7 mm (seeds 0-3; the paper's PD: 3.8 mm)
+TOLD_BALANCE = "dcm"
 #: [N] the least normal force of each sole in double support in the ``blind`` variant (the
 #: designed stack's :class:`~hidyn.tasks.MinimumNormalForce`, 35 N by default): the platform
 #: pushes on both soles, and a sole left with 35 N still slid in the last phase (friction use
@@ -139,14 +143,16 @@ def _platform_variant(opts: ScenarioOptions) -> str:
 
 def _platform_balance(opts: ScenarioOptions) -> ScenarioOptions:
     """``opts`` with the momentum feedback the variant runs: :data:`BLIND_BALANCE` for
-    ``blind`` under the default ``balance`` (another law given with ``balance`` is kept;
-    ``blind`` with "paper" is ``blind-pd``), the paper's PD for ``blind-pd`` and ``compliant``
-    (the variants are defined by it), ``balance`` as given for ``told``."""
+    ``blind`` and :data:`TOLD_BALANCE` for ``told`` under the default ``balance`` (another law
+    given with ``balance`` is kept; ``blind`` with "paper" is ``blind-pd``), the paper's PD for
+    ``blind-pd`` and ``compliant`` (the variants are defined by it)."""
     if opts.controller != "hidyn":
         return opts
     variant = _platform_variant(opts)
     if variant == "blind" and opts.balance == DEFAULT_BALANCE:
         return dataclasses.replace(opts, balance=BLIND_BALANCE)
+    if variant == "told" and opts.balance == DEFAULT_BALANCE:
+        return dataclasses.replace(opts, balance=TOLD_BALANCE)
     if variant in ("blind-pd", "compliant") and opts.balance != "paper":
         return dataclasses.replace(opts, balance="paper")
     return opts
