@@ -379,8 +379,9 @@ def test_a_singular_level_qp_past_the_budget_takes_the_regularised_optimum(monke
     exact = HierarchicalSolver(32).solve(levels)
     singular_calls = spy_on_singular_solves(monkeypatch)
     HierarchicalSolver(32).solve(levels)
-    # the cost-free projection (no point of it keeps every row), the guess, the exact polish
-    assert singular_calls[:3] == [False, False, True]
+    # the cost-free projection (no point of it keeps every row) and the guess; the exact
+    # optimum then comes from the guess's active set, certified (no proximal iterations)
+    assert singular_calls[:2] == [False, False] and not any(singular_calls)
     level_qp = cascade.HierarchicalSolver._solve_level_qp
     monkeypatch.setattr(cascade.HierarchicalSolver, "_solve_level_qp",
                         lambda self, *args, deadline_at=None: level_qp(self, *args,
@@ -630,3 +631,30 @@ def test_held_rows_of_the_last_solve_are_guessed_and_still_certified():
     sol = solver.solve(moved)  # now only y0 <= 1 binds: (1, -0.5)
     np.testing.assert_allclose(sol.y, [1.0, -0.5], atol=1e-9)
     np.testing.assert_allclose(sol.y, solve_hierarchy(moved, 2, pinned_steps=False).y, atol=1e-6)
+
+
+def test_the_active_set_polish_certifies_the_optimum_of_a_singular_qp_and_nothing_else():
+    """``min 1/2 (x0^2 + x1^2) - x0 - x1`` (x2 free of cost) subject to ``x0 + x2 <= 0.5``,
+    ``x1 <= 0.25``, ``-x2 <= 0``: on its active set (all three rows) the KKT solve gives
+    the proximal back-end's optimum; an active set with a row that should not
+    be in it (a negative multiplier) or without one that should (a row broken) is refused."""
+    H = np.diag([1.0, 1.0, 0.0])
+    f = np.array([-1.0, -1.0, 0.0])
+    G = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]])
+    upper = np.array([0.5, 0.25, 0.0])
+    solver = HierarchicalSolver(3)
+    exact = solver.backend.solve(H, f, G, upper, singular=True)
+    active = exact.multipliers > 1e-9
+    polished = solver._kkt_polish(H, f, G, upper, active)
+    assert polished is not None
+
+    def cost(x):
+        return 0.5 * x @ H @ x + f @ x
+
+    assert cost(polished.x) <= cost(exact.x) + 1e-9
+    assert (G @ polished.x - upper).max() <= 1e-12 and (polished.multipliers >= 0).all()
+    np.testing.assert_allclose(polished.x[:2], [0.5, 0.25], atol=1e-12)
+    wrong = active.copy()
+    wrong[1] = False  # x1 <= 0.25 left out: the minimiser breaks it
+    assert solver._kkt_polish(H, f, G, upper, wrong) is None
+    assert solver._kkt_polish(H, f, G, np.array([0.5, 2.0, 0.0]), active) is None  # x1 = 2 pushes back

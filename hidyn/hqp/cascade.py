@@ -39,10 +39,11 @@ import time
 from collections.abc import Sequence
 
 import numpy as np
+import scipy.linalg
 
 from hidyn.errors import BackendNotAvailableError, ConfigurationError, InputShapeError, SolverError
 from hidyn.hqp import kernels as _kernels
-from hidyn.hqp.backends import QPStatus, make_backend
+from hidyn.hqp.backends import QPResult, QPStatus, make_backend
 from hidyn.hqp.level import Level
 from hidyn.hqp.solution import HierarchySolution, LevelResult, LevelStatus, PackedSolution
 
@@ -476,14 +477,52 @@ class HierarchicalSolver:
                                  np.zeros(m, dtype=bool))
         return np.concatenate((s, t)), iterations, 1, "", None, 0
 
+    def _kkt_polish(self, H, f, G, upper, active):
+        """The QP's optimum on a guessed active set, or None when the guess is not it.
+
+        Solves the KKT system of ``min 1/2 x'Hx + f'x`` with the ``active`` rows of
+        ``G x <= upper`` held (H may be singular: the minimum-norm solution of the system,
+        by least squares), then certifies it: every row kept (within ``feasibility_tol``),
+        the held rows' multipliers not negative (within ``dual_tol``) and the system solved
+        (stationarity). Those are the KKT conditions of the whole QP, which is convex, so a
+        certified point is an exact minimiser; one small dense solve, where proximal
+        iterations on a singular level QP may take milliseconds.
+        """
+        rows = np.flatnonzero(active)
+        nx, k = H.shape[0], rows.size
+        if k == 0 or k > nx:
+            return None
+        A = G[rows]
+        K = np.zeros((nx + k, nx + k))
+        K[:nx, :nx] = H
+        K[:nx, nx:] = A.T
+        K[nx:, :nx] = A
+        rhs = np.concatenate((-f, upper[rows]))
+        sol = scipy.linalg.lstsq(K, rhs, lapack_driver="gelsy", check_finite=False)[0]
+        if not np.isfinite(sol).all():
+            return None
+        x, lam = sol[:nx], sol[nx:]
+        if (np.abs(K @ sol - rhs).max(initial=0.0)
+                > self.feasibility_tol * (1.0 + float(np.abs(rhs).max(initial=0.0)))
+                or (G @ x - upper).max(initial=0.0)
+                > self.feasibility_tol * (1.0 + float(np.abs(upper).max(initial=0.0)))
+                or lam.min(initial=0.0) < -self.dual_tol * (1.0 + float(np.abs(lam).max()))):
+            return None
+        multipliers = np.zeros(G.shape[0])
+        multipliers[rows] = np.maximum(lam, 0.0)
+        return QPResult(x=x, status=QPStatus.OPTIMAL, raw_status=0, multipliers=multipliers,
+                        iterations=1)
+
     def _solve_level_qp(self, index, level, ZQ, z, rank, Rk, cperm, A_c, r_c, own0,
                         deadline_at=None):
         """QP of Eqs. (10)-(11) in the coordinates u = [s; t] of ZQ.
 
         Variables x = [s (rank), t (z - rank), v_S (|S|)]; objective
         1/2 ||Rk^T s + cperm||^2 + 1/2 ||v_S||^2 (half the level's cost). The Hessian is singular
-        in t when rank < z; the back-end is told so (DAQP then iterates proximal steps, which
-        converge to an exact minimiser), starting from the active set of a regularised copy.
+        in t when rank < z: first :meth:`_project_cost_free`; then the KKT solve on last tick's
+        active set, or on that of a regularised copy (:meth:`_kkt_polish`, certified); only
+        when neither is certified does the back-end iterate (DAQP's proximal steps, which
+        converge to an exact minimiser), from the regularised copy's active set.
         Past ``deadline_at`` (a ``time.perf_counter()`` value: the caller's budget) a singular
         QP is not polished: the regularised copy's optimum (1e-8 relative weight on the
         directions the cost does not see) stands in, as it does when a polish fails.
@@ -522,7 +561,10 @@ class HierarchicalSolver:
             H, f, G = _kernels.qp_matrices(G_u, Hs, fs, slack, z, mc)
             singular = rank < z
             late = deadline_at is not None and time.perf_counter() > deadline_at
-            if singular and (warm_active is None or late) and not guessed:
+            # last tick's active set, when it is still this QP's: exact in one small solve
+            polished = (self._kkt_polish(H, f, G, upper, warm_active)
+                        if singular and warm_active is not None and not late else None)
+            if singular and polished is None and not guessed:
                 guessed = True
                 # No active set to start from: find one on a slightly regularised copy (the
                 # directions the cost does not see get a tiny weight; a dual active-set solver
@@ -537,7 +579,11 @@ class HierarchicalSolver:
                     warm_active = guess.multipliers > self.dual_tol
                     x_start = guess.x
                     regularized = guess
-            if late and regularized is not None:  # over budget: no exact polish
+                    if not late:  # the guess's active set, certified: exact
+                        polished = self._kkt_polish(H, f, G, upper, warm_active)
+            if polished is not None:  # exact on that active set, certified
+                result, regularized = polished, None
+            elif late and regularized is not None:  # over budget: no exact polish
                 result, regularized = regularized, None
             elif x_start is not None and _accepts(backend, "x_start"):
                 result = backend.solve(H, f, G, upper, warm_active, singular=singular,
