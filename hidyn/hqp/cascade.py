@@ -566,10 +566,11 @@ class HierarchicalSolver:
                         if singular and warm_active is not None and not late else None)
             if singular and polished is None and not guessed:
                 guessed = True
-                # No active set to start from: find one on a slightly regularised copy (the
-                # directions the cost does not see get a tiny weight; a dual active-set solver
-                # converges in a few iterations there), then solve the exact singular QP from
-                # it. Measured 10x faster than cold proximal iterations on stepping hierarchies.
+                # No active set to start from, or last tick's is not this QP's: find one on
+                # a slightly regularised copy (the directions the cost does not see get a tiny
+                # weight; a dual active-set solver converges in a few iterations there), then
+                # solve the exact singular QP on it (certified) or from it. Measured 10x
+                # faster than cold proximal iterations on stepping hierarchies.
                 Hreg = H.copy()
                 free = np.arange(rank, z)
                 Hreg[free, free] = self.regularization * scale_H
