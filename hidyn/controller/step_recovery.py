@@ -314,32 +314,55 @@ class StepRecovery:
         contact_phases.cap_normal_force(stack, self.feet[0], None)
         for swing in self.feet:
             stance = next(c for c in self.feet if c != swing)
-            # the decision: unloading, the swing foot's moments, the stepping CoP margin
-            contact_phases.unload(stack, swing)
-            contact_phases.regularize_moments(stack, swing, self.options.moment_weight,
-                                              self._moment_tasks)
+            self._decision_changes(swing)
             self._cop.margin = stepping_margin  # type: ignore[attr-defined]
             stack.prepare(state, controller.layout)
             contact_phases.cap_normal_force(stack, swing, 0.0)  # the unloading
             stack.prepare(state, controller.layout)
-            # the lift-off and the swing
-            contact_phases.cap_normal_force(stack, swing, None)
-            contact_phases.release(stack, swing)
-            contact_phases.release_moments(stack)
-            task = self._swing_task(swing)
-            stack.add(task, self._level, weight=self.options.swing_weight)
-            controller.set_active_contacts((stance,))
-            # the touch-down and the loading
-            stack.remove(task.name)
-            contact_phases.cap_normal_force(stack, swing, 0.0)
-            contact_phases.regularize_moments(stack, swing, self.options.moment_weight,
-                                              self._moment_tasks)
-            controller.set_active_contacts(self.feet)
-            contact_phases.cap_normal_force(stack, swing, None)
-            contact_phases.release_moments(stack)
+            self._lift_off_changes(swing, stance)  # plans the single support
+            self._touch_down_changes(swing)  # plans the landed double support
+            self._loaded_changes(swing)
             stack.prepare(state, controller.layout)
         self._cop.margin = self._cop_margin  # type: ignore[attr-defined]
         stack.prepare(state, controller.layout)
+
+    # the stack's and the contact set's changes of a step's phases, in one place for the
+    # phases and for :meth:`_prepare_steps`
+    def _decision_changes(self, swing: str) -> None:
+        """The decision: the swing foot unloaded, with a moment regulariser of its own."""
+        contact_phases.unload(self.stack, swing)
+        contact_phases.release_moments(self.stack)
+        contact_phases.regularize_moments(self.stack, swing, self.options.moment_weight,
+                                          self._moment_tasks)
+
+    def _lift_off_changes(self, swing: str, stance: str,
+                          pose: pin.SE3 | None = None) -> FrameTask:
+        """The lift-off: the cap and the unloading go, the swing task comes (parked at
+        ``pose``), then the contact goes (the stack's changes before the contact set's: the
+        stack's plan is made once, for the new tasks and contacts)."""
+        contact_phases.cap_normal_force(self.stack, swing, None)
+        contact_phases.release(self.stack, swing)
+        contact_phases.release_moments(self.stack)
+        task = self._swing_task(swing)
+        if pose is not None:
+            task.set_target(pose)
+        self.stack.add(task, self._level, weight=self.options.swing_weight)
+        self.controller.set_active_contacts((stance,))
+        return task
+
+    def _touch_down_changes(self, swing: str) -> None:
+        """The end of the touch-down: the swing task goes, the landed foot comes back capped
+        at 0 with its moment regulariser."""
+        self.stack.remove("swing_foot")
+        contact_phases.cap_normal_force(self.stack, swing, 0.0)
+        contact_phases.regularize_moments(self.stack, swing, self.options.moment_weight,
+                                          self._moment_tasks)
+        self.controller.set_active_contacts(self.feet)
+
+    def _loaded_changes(self, swing: str) -> None:
+        """The end of the loading: the cap and the moment regulariser go."""
+        contact_phases.cap_normal_force(self.stack, swing, None)
+        contact_phases.release_moments(self.stack)
 
     def _swing_task(self, foot: str) -> FrameTask:
         """The swing-foot task of ``foot`` (made at its first step)."""
@@ -676,10 +699,7 @@ class StepRecovery:
         self._stance = next(c for c in self.feet if c != swing)
         self.plan = plan
         self.steps.append(StepRecord(foot=swing, t_decide=t))
-        contact_phases.unload(self.stack, swing)
-        contact_phases.release_moments(self.stack)
-        contact_phases.regularize_moments(self.stack, swing, self.options.moment_weight,
-                                          self._moment_tasks)
+        self._decision_changes(swing)
         self._weigh_angular(True)
         fz = contact_phases.planned_normal_force(self.controller.state, self._last_output, swing)
         # the unloading cap starts at the planned force
@@ -696,12 +716,7 @@ class StepRecovery:
         contact_phases.cap_normal_force(self.stack, self._swing, max((1.0 - s) * self._fz0, 0.0))
         if s < 1.0:
             return
-        # lift-off: the contact goes, the swing task comes parked where the sole is (the
-        # stack's edits first, the contact set last: the stack's plan is made once, for the
-        # new tasks and contacts)
-        contact_phases.cap_normal_force(self.stack, self._swing, None)
-        contact_phases.release(self.stack, self._swing)
-        contact_phases.release_moments(self.stack)
+        # lift-off: the contact goes, the swing task comes parked where the sole is
         state = self.controller.state
         frame = self._frames[self._swing]
         pose = pin.SE3(state.frame_placement(frame))
@@ -710,10 +725,7 @@ class StepRecovery:
         self._desired[0] = pose.translation
         self._desired[1] = state.frame_velocity(frame)[:3]
         self._ground_z = float(state.frame_translation(self._frames[self._stance])[2])
-        task = self._swing_task(self._swing)
-        task.set_target(pose)
-        self.stack.add(task, self._level, weight=self.options.swing_weight)
-        self.controller.set_active_contacts((self._stance,))
+        self._lift_off_changes(self._swing, self._stance, pose)
         self.steps[-1].t_lift = t
         self._t0 = t
         self.phase = "swing"
@@ -770,11 +782,7 @@ class StepRecovery:
             target, np.concatenate(((1.0 - s) * vel0, _ZERO3)), np.zeros(6))
         if s < 1.0:
             return
-        self.stack.remove("swing_foot")
-        contact_phases.cap_normal_force(self.stack, self._swing, 0.0)
-        contact_phases.regularize_moments(self.stack, self._swing, self.options.moment_weight,
-                                          self._moment_tasks)
-        self.controller.set_active_contacts(self.feet)
+        self._touch_down_changes(self._swing)
         self._hold_posture()
         self._weigh_angular(True, self.options.landed_trunk_weight)
         # the DCM is driven to the middle of the new support
@@ -792,15 +800,14 @@ class StepRecovery:
         opts = self.options
         self._settle(t)
         s, _ = _min_jerk(t, self._t0, self._t0 + opts.load_time)
-        contact_phases.cap_normal_force(self.stack, self._swing, None if s >= 1.0
-                                        else s * self.weight)
         if s < 1.0:
+            contact_phases.cap_normal_force(self.stack, self._swing, s * self.weight)
             # the landed foot's own regulariser fades as it takes its load
             w = max(self.options.moment_weight * (1.0 - s), 1e-3)
             if contact_phases.SWING_MOMENTS in self.stack:
                 self.stack.task(contact_phases.SWING_MOMENTS).weight = w
             return
-        contact_phases.release_moments(self.stack)
+        self._loaded_changes(self._swing)
         self._swing = self._stance = None
         self.plan = None
         self.phase = "stand"  # the stepping weights stay until the robot is at rest
